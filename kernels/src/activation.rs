@@ -1,0 +1,117 @@
+//! Pointwise activations. Each backward reads what its derivative needs:
+//! relu and relu6 the input, sigmoid and tanh the output.
+
+use crate::Float;
+use rayon::prelude::*;
+
+/// Elements per rayon task in pointwise loops.
+pub(crate) const POINTWISE_CHUNK: usize = 1 << 14;
+
+/// y = max(x, 0)
+pub fn relu_forward<T: Float>(y: &mut [T], x: &[T]) {
+    map_into(y, x, |v| if v > T::ZERO { v } else { T::ZERO });
+}
+
+/// dx += dy · [x > 0]   (the derivative at exactly 0 is taken as 0, as PyTorch)
+pub fn relu_backward<T: Float>(dx: &mut [T], dy: &[T], x: &[T]) {
+    accumulate_with(dx, dy, x, |d, v| if v > T::ZERO { d } else { T::ZERO });
+}
+
+/// y = min(max(x, 0), 6)
+pub fn relu6_forward<T: Float>(y: &mut [T], x: &[T]) {
+    let six = T::from_f64(6.0);
+    map_into(y, x, |v| {
+        if v <= T::ZERO {
+            T::ZERO
+        } else if v >= six {
+            six
+        } else {
+            v
+        }
+    });
+}
+
+/// dx += dy · [0 < x < 6]
+pub fn relu6_backward<T: Float>(dx: &mut [T], dy: &[T], x: &[T]) {
+    let six = T::from_f64(6.0);
+    accumulate_with(
+        dx,
+        dy,
+        x,
+        |d, v| if v > T::ZERO && v < six { d } else { T::ZERO },
+    );
+}
+
+/// σ(x) = 1 / (1 + e^{-x}), written so that neither branch overflows.
+#[inline(always)]
+pub fn sigmoid<T: Float>(v: T) -> T {
+    if v >= T::ZERO {
+        T::ONE / (T::ONE + (-v).exp())
+    } else {
+        let e = v.exp();
+        e / (T::ONE + e)
+    }
+}
+
+/// y = σ(x)
+pub fn sigmoid_forward<T: Float>(y: &mut [T], x: &[T]) {
+    map_into(y, x, sigmoid);
+}
+
+/// dx += dy · y (1 − y)
+pub fn sigmoid_backward<T: Float>(dx: &mut [T], dy: &[T], y: &[T]) {
+    accumulate_with(dx, dy, y, |d, s| d * s * (T::ONE - s));
+}
+
+/// y = tanh(x)
+pub fn tanh_forward<T: Float>(y: &mut [T], x: &[T]) {
+    map_into(y, x, |v| v.tanh());
+}
+
+/// dx += dy · (1 − y²)
+pub fn tanh_backward<T: Float>(dx: &mut [T], dy: &[T], y: &[T]) {
+    accumulate_with(dx, dy, y, |d, t| d * (T::ONE - t * t));
+}
+
+/// y[i] = f(x[i]), in parallel chunks (disjoint outputs).
+pub(crate) fn map_into<T: Float>(y: &mut [T], x: &[T], f: impl Fn(T) -> T + Sync) {
+    assert_eq!(
+        y.len(),
+        x.len(),
+        "pointwise op: input and output lengths differ"
+    );
+    y.par_chunks_mut(POINTWISE_CHUNK)
+        .zip(x.par_chunks(POINTWISE_CHUNK))
+        .for_each(|(y, x)| {
+            for (o, &v) in y.iter_mut().zip(x) {
+                *o = f(v);
+            }
+        });
+}
+
+/// dx[i] += f(dy[i], s[i]), in parallel chunks (disjoint outputs).
+pub(crate) fn accumulate_with<T: Float>(
+    dx: &mut [T],
+    dy: &[T],
+    saved: &[T],
+    f: impl Fn(T, T) -> T + Sync,
+) {
+    assert_eq!(
+        dx.len(),
+        dy.len(),
+        "pointwise backward: dx and dy lengths differ"
+    );
+    assert_eq!(
+        dx.len(),
+        saved.len(),
+        "pointwise backward: dx and saved lengths differ"
+    );
+    dx.par_chunks_mut(POINTWISE_CHUNK)
+        .zip(dy.par_chunks(POINTWISE_CHUNK))
+        .zip(saved.par_chunks(POINTWISE_CHUNK))
+        .for_each(|((dx, dy), s)| {
+            for ((g, &d), &v) in dx.iter_mut().zip(dy).zip(s) {
+                *g += f(d, v);
+            }
+        });
+}

@@ -1,0 +1,284 @@
+//! Batch normalization over the channels of NCHW, PyTorch's `nn.BatchNorm2d`.
+//!
+//! Per channel c, over the M = N·H·W values of that channel:
+//!   mean = Σ x / M,   var = Σ (x − mean)² / M   (biased: used to normalize)
+//!   invstd = 1 / √(var + eps),   x̂ = (x − mean) · invstd,   y = γ x̂ + β
+//! Training mode normalizes with the batch statistics and moves the running ones:
+//!   running_mean ← (1 − momentum) running_mean + momentum · mean
+//!   running_var  ← (1 − momentum) running_var  + momentum · var · M / (M − 1)   (unbiased)
+//! Eval mode normalizes with the running statistics.
+
+use crate::Float;
+use rayon::prelude::*;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BatchNormParams {
+    pub batch: usize,
+    pub channels: usize,
+    /// H · W
+    pub spatial: usize,
+    pub eps: f64,
+    pub momentum: f64,
+}
+
+impl BatchNormParams {
+    pub fn new(batch: usize, channels: usize, spatial: usize) -> Self {
+        BatchNormParams {
+            batch,
+            channels,
+            spatial,
+            eps: 1e-5,
+            momentum: 0.1,
+        }
+    }
+    fn len(&self) -> usize {
+        self.batch * self.channels * self.spatial
+    }
+    /// Values per channel.
+    fn count(&self) -> usize {
+        self.batch * self.spatial
+    }
+    /// The values of channel c in sample n.
+    fn plane<'a, T>(&self, x: &'a [T], n: usize, c: usize) -> &'a [T] {
+        &x[(n * self.channels + c) * self.spatial..][..self.spatial]
+    }
+}
+
+/// Training forward. Writes y and the saved statistics, and updates the running ones.
+#[allow(clippy::too_many_arguments)]
+pub fn batchnorm2d_train_forward<T: Float>(
+    y: &mut [T],            // [N, C, H, W]
+    saved_mean: &mut [T],   // [C]
+    saved_invstd: &mut [T], // [C]
+    running_mean: &mut [T], // [C]
+    running_var: &mut [T],  // [C]
+    x: &[T],                // [N, C, H, W]
+    gamma: &[T],            // [C]
+    beta: &[T],             // [C]
+    p: &BatchNormParams,
+) {
+    assert_eq!(x.len(), p.len(), "batchnorm: x is not [N, C, H, W]");
+    assert_eq!(y.len(), p.len(), "batchnorm: y is not [N, C, H, W]");
+    assert!(
+        p.count() > 1,
+        "batchnorm: training needs more than one value per channel"
+    );
+    let m = T::from_usize(p.count());
+    // Statistics per channel, channels in parallel; inside a channel the sums run in order.
+    let stats: Vec<(T, T)> = (0..p.channels)
+        .into_par_iter()
+        .map(|c| {
+            let mut sum = T::ZERO;
+            for n in 0..p.batch {
+                for &v in p.plane(x, n, c) {
+                    sum += v;
+                }
+            }
+            let mean = sum / m;
+            let mut sq = T::ZERO;
+            for n in 0..p.batch {
+                for &v in p.plane(x, n, c) {
+                    sq += (v - mean) * (v - mean);
+                }
+            }
+            (mean, sq / m)
+        })
+        .collect();
+    let eps = T::from_f64(p.eps);
+    let mom = T::from_f64(p.momentum);
+    let unbias = m / (m - T::ONE);
+    for (c, &(mean, var)) in stats.iter().enumerate() {
+        saved_mean[c] = mean;
+        saved_invstd[c] = T::ONE / (var + eps).sqrt();
+        running_mean[c] = (T::ONE - mom) * running_mean[c] + mom * mean;
+        running_var[c] = (T::ONE - mom) * running_var[c] + mom * var * unbias;
+    }
+    normalize(y, x, saved_mean, saved_invstd, gamma, beta, p);
+}
+
+/// Eval forward: y = γ (x − running_mean) / √(running_var + eps) + β.
+#[allow(clippy::too_many_arguments)]
+pub fn batchnorm2d_eval_forward<T: Float>(
+    y: &mut [T],        // [N, C, H, W]
+    x: &[T],            // [N, C, H, W]
+    running_mean: &[T], // [C]
+    running_var: &[T],  // [C]
+    gamma: &[T],        // [C]
+    beta: &[T],         // [C]
+    p: &BatchNormParams,
+) {
+    assert_eq!(x.len(), p.len(), "batchnorm: x is not [N, C, H, W]");
+    let invstd = eval_invstd(running_var, p);
+    normalize(y, x, running_mean, &invstd, gamma, beta, p);
+}
+
+/// 1 / √(running_var + eps), per channel.
+pub fn eval_invstd<T: Float>(running_var: &[T], p: &BatchNormParams) -> Vec<T> {
+    let eps = T::from_f64(p.eps);
+    running_var
+        .iter()
+        .map(|&v| T::ONE / (v + eps).sqrt())
+        .collect()
+}
+
+/// y = γ (x − mean) · invstd + β, planes in parallel.
+fn normalize<T: Float>(
+    y: &mut [T],
+    x: &[T],
+    mean: &[T],
+    invstd: &[T],
+    gamma: &[T],
+    beta: &[T],
+    p: &BatchNormParams,
+) {
+    y.par_chunks_mut(p.spatial.max(1))
+        .zip(x.par_chunks(p.spatial.max(1)))
+        .enumerate()
+        .for_each(|(plane, (y, x))| {
+            let c = plane % p.channels;
+            let scale = gamma[c] * invstd[c];
+            let shift = beta[c] - mean[c] * scale;
+            for (o, &v) in y.iter_mut().zip(x) {
+                *o = v * scale + shift;
+            }
+        });
+}
+
+/// Σ dy and Σ dy·x̂ per channel.
+fn grad_sums<T: Float>(
+    dy: &[T],
+    x: &[T],
+    mean: &[T],
+    invstd: &[T],
+    p: &BatchNormParams,
+) -> Vec<(T, T)> {
+    (0..p.channels)
+        .into_par_iter()
+        .map(|c| {
+            let (mut sum_dy, mut sum_dy_xhat) = (T::ZERO, T::ZERO);
+            for n in 0..p.batch {
+                for (&d, &v) in p.plane(dy, n, c).iter().zip(p.plane(x, n, c)) {
+                    sum_dy += d;
+                    sum_dy_xhat += d * (v - mean[c]) * invstd[c];
+                }
+            }
+            (sum_dy, sum_dy_xhat)
+        })
+        .collect()
+}
+
+/// Training backward. With x̂ = (x − mean)·invstd and the batch statistics depending on x:
+///   dβ += Σ dy            dγ += Σ dy·x̂
+///   dx += γ·invstd / M · (M·dy − Σ dy − x̂ · Σ dy·x̂)
+/// (term 1 is the direct path, term 2 flows through the mean, term 3 through the variance).
+#[allow(clippy::too_many_arguments)]
+pub fn batchnorm2d_train_backward<T: Float>(
+    dx: Option<&mut [T]>,     // [N, C, H, W]
+    dgamma: Option<&mut [T]>, // [C]
+    dbeta: Option<&mut [T]>,  // [C]
+    dy: &[T],                 // [N, C, H, W]
+    x: &[T],                  // [N, C, H, W]
+    saved_mean: &[T],         // [C]
+    saved_invstd: &[T],       // [C]
+    gamma: &[T],              // [C]
+    p: &BatchNormParams,
+) {
+    let sums = grad_sums(dy, x, saved_mean, saved_invstd, p);
+    accumulate_affine(dgamma, dbeta, &sums);
+    if let Some(dx) = dx {
+        let m = T::from_usize(p.count());
+        dx.par_chunks_mut(p.spatial.max(1))
+            .enumerate()
+            .for_each(|(plane, dx)| {
+                let (n, c) = (plane / p.channels, plane % p.channels);
+                let (sum_dy, sum_dy_xhat) = sums[c];
+                let k = gamma[c] * saved_invstd[c] / m;
+                for ((g, &d), &v) in dx.iter_mut().zip(p.plane(dy, n, c)).zip(p.plane(x, n, c)) {
+                    let xhat = (v - saved_mean[c]) * saved_invstd[c];
+                    *g += k * (m * d - sum_dy - xhat * sum_dy_xhat);
+                }
+            });
+    }
+}
+
+/// Eval backward: the statistics are constants, so
+///   dx += dy · γ · invstd,   dγ += Σ dy·x̂,   dβ += Σ dy.
+#[allow(clippy::too_many_arguments)]
+pub fn batchnorm2d_eval_backward<T: Float>(
+    dx: Option<&mut [T]>,     // [N, C, H, W]
+    dgamma: Option<&mut [T]>, // [C]
+    dbeta: Option<&mut [T]>,  // [C]
+    dy: &[T],                 // [N, C, H, W]
+    x: &[T],                  // [N, C, H, W]
+    running_mean: &[T],       // [C]
+    running_var: &[T],        // [C]
+    gamma: &[T],              // [C]
+    p: &BatchNormParams,
+) {
+    let invstd = eval_invstd(running_var, p);
+    if dgamma.is_some() || dbeta.is_some() {
+        let sums = grad_sums(dy, x, running_mean, &invstd, p);
+        accumulate_affine(dgamma, dbeta, &sums);
+    }
+    if let Some(dx) = dx {
+        dx.par_chunks_mut(p.spatial.max(1))
+            .enumerate()
+            .for_each(|(plane, dx)| {
+                let (n, c) = (plane / p.channels, plane % p.channels);
+                let k = gamma[c] * invstd[c];
+                for (g, &d) in dx.iter_mut().zip(p.plane(dy, n, c)) {
+                    *g += k * d;
+                }
+            });
+    }
+}
+
+fn accumulate_affine<T: Float>(dgamma: Option<&mut [T]>, dbeta: Option<&mut [T]>, sums: &[(T, T)]) {
+    if let Some(dg) = dgamma {
+        for (g, &(_, s)) in dg.iter_mut().zip(sums) {
+            *g += s;
+        }
+    }
+    if let Some(db) = dbeta {
+        for (g, &(s, _)) in db.iter_mut().zip(sums) {
+            *g += s;
+        }
+    }
+}
+
+/// The reference training forward: the definition in one sequential pass per channel,
+/// variance from E[x²] − E[x]² accumulated in f64 (a different route to the same numbers).
+pub fn batchnorm2d_train_naive<T: Float>(
+    y: &mut [T],
+    running_mean: &mut [T],
+    running_var: &mut [T],
+    x: &[T],
+    gamma: &[T],
+    beta: &[T],
+    p: &BatchNormParams,
+) {
+    let m = p.count() as f64;
+    for c in 0..p.channels {
+        let (mut s, mut s2) = (0.0f64, 0.0f64);
+        for n in 0..p.batch {
+            for &v in p.plane(x, n, c) {
+                s += v.to_f64();
+                s2 += v.to_f64() * v.to_f64();
+            }
+        }
+        let mean = s / m;
+        let var = (s2 / m - mean * mean).max(0.0);
+        let invstd = 1.0 / (var + p.eps).sqrt();
+        for n in 0..p.batch {
+            for hw in 0..p.spatial {
+                let i = (n * p.channels + c) * p.spatial + hw;
+                let xhat = (x[i].to_f64() - mean) * invstd;
+                y[i] = T::from_f64(gamma[c].to_f64() * xhat + beta[c].to_f64());
+            }
+        }
+        let mom = p.momentum;
+        running_mean[c] = T::from_f64((1.0 - mom) * running_mean[c].to_f64() + mom * mean);
+        running_var[c] =
+            T::from_f64((1.0 - mom) * running_var[c].to_f64() + mom * var * m / (m - 1.0));
+    }
+}

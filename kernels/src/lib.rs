@@ -1,0 +1,49 @@
+//! `ria-kernels`: the math of `ria`, and nothing else.
+//!
+//! Every op is a pair of plain functions over slices, `<op>_forward` and
+//! `<op>_backward`, in the style of llm.c:
+//! - outputs come first, then saved state, then inputs, then a small params struct;
+//! - every buffer's shape is written beside it (`// x: [N, C, H, W]`), row-major;
+//! - forward OVERWRITES its outputs; backward ACCUMULATES (`+=`) into gradient
+//!   buffers, so a caller that wants fresh gradients zeroes them first;
+//! - a gradient argument that is `None` is not wanted and not computed;
+//! - where a kernel is optimized, a naive reference kernel (`*_naive`) sits beside it
+//!   and the tests check one against the other.
+//!
+//! No I/O, no global state. Parallel loops write disjoint outputs and every
+//! reduction runs in a fixed order, so results are bitwise identical for any
+//! number of threads. Inside our own rayon loops faer always runs with `Par::Seq`.
+
+pub mod activation;
+pub mod attention;
+pub mod batchnorm;
+pub mod concat;
+pub mod conv;
+pub mod dropout;
+pub mod elementwise;
+pub mod embedding;
+pub mod float;
+pub mod layout;
+pub mod linear;
+pub mod loss;
+pub mod lstm;
+pub mod matmul;
+pub mod optim;
+pub mod pool;
+pub mod reduce;
+pub mod softmax;
+
+pub use faer::Par;
+pub use float::Float;
+
+/// Below this many multiply-adds a GEMM runs sequentially: thread start-up costs more.
+pub(crate) const PARALLEL_GEMM_MIN_WORK: usize = 1 << 18;
+
+/// `par`, or `Par::Seq` when `work` multiply-adds are too few to share out.
+pub(crate) fn par_for_work(par: Par, work: usize) -> Par {
+    if work < PARALLEL_GEMM_MIN_WORK {
+        Par::Seq
+    } else {
+        par
+    }
+}

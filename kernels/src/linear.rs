@@ -1,0 +1,96 @@
+//! Linear layer, PyTorch's `nn.Linear`: y = x Wᵀ + b, with W stored `[out, in]`.
+
+use crate::matmul::{gemm, MatView};
+use crate::{Float, Par};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LinearParams {
+    /// Rows of x: every leading dimension flattened.
+    pub rows: usize,
+    pub in_features: usize,
+    pub out_features: usize,
+}
+
+/// y[r, o] = Σ_i x[r, i] · w[o, i] + b[o]
+pub fn linear_forward<T: Float>(
+    y: &mut [T],        // [rows, out]
+    x: &[T],            // [rows, in]
+    w: &[T],            // [out, in]
+    bias: Option<&[T]>, // [out]
+    p: &LinearParams,
+    par: Par,
+) {
+    let (r, i, o) = (p.rows, p.in_features, p.out_features);
+    assert_eq!(y.len(), r * o, "linear: y is not [rows, out]");
+    assert_eq!(x.len(), r * i, "linear: x is not [rows, in]");
+    assert_eq!(w.len(), o * i, "linear: w is not [out, in]");
+    match bias {
+        Some(b) => {
+            assert_eq!(b.len(), o, "linear: bias is not [out]");
+            for row in y.chunks_exact_mut(o) {
+                row.copy_from_slice(b);
+            }
+            gemm(
+                y,
+                true,
+                MatView::new(x, r, i),
+                MatView::new(w, o, i).t(),
+                T::ONE,
+                par,
+            );
+        }
+        None => gemm(
+            y,
+            false,
+            MatView::new(x, r, i),
+            MatView::new(w, o, i).t(),
+            T::ONE,
+            par,
+        ),
+    }
+}
+
+/// dx += dy W          ([rows, out] · [out, in])
+/// dW += dyᵀ x         ([out, rows] · [rows, in])
+/// db += Σ_rows dy
+pub fn linear_backward<T: Float>(
+    dx: Option<&mut [T]>, // [rows, in]
+    dw: Option<&mut [T]>, // [out, in]
+    db: Option<&mut [T]>, // [out]
+    dy: &[T],             // [rows, out]
+    x: &[T],              // [rows, in]
+    w: &[T],              // [out, in]
+    p: &LinearParams,
+    par: Par,
+) {
+    let (r, i, o) = (p.rows, p.in_features, p.out_features);
+    let dy_m = MatView::new(dy, r, o);
+    if let Some(dx) = dx {
+        gemm(dx, true, dy_m, MatView::new(w, o, i), T::ONE, par);
+    }
+    if let Some(dw) = dw {
+        gemm(dw, true, dy_m.t(), MatView::new(x, r, i), T::ONE, par);
+    }
+    if let Some(db) = db {
+        // Rows in order, so the sum is the same for any thread count.
+        for row in dy.chunks_exact(o) {
+            for (g, &d) in db.iter_mut().zip(row) {
+                *g += d;
+            }
+        }
+    }
+}
+
+/// The reference: the formula above as loops.
+pub fn linear_naive<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &LinearParams) {
+    let (r, i, o) = (p.rows, p.in_features, p.out_features);
+    for row in 0..r {
+        for out in 0..o {
+            let mut acc = bias.map_or(T::ZERO, |b| b[out]);
+            for inp in 0..i {
+                acc += x[row * i + inp] * w[out * i + inp];
+            }
+            y[row * o + out] = acc;
+        }
+    }
+}

@@ -1,0 +1,75 @@
+//! Cross-entropy over class indices fused with log-softmax, PyTorch's
+//! `F.cross_entropy(logits, target, ignore_index=…, reduction="mean")`:
+//!   loss = (1 / K) Σ_{n kept} [ logsumexp(z[n, :]) − z[n, target[n]] ]
+//! where the kept rows are those whose target is not `ignore_index`, K their number.
+//! With no row kept the mean is 0/0 = NaN, as in PyTorch.
+
+use crate::Float;
+
+/// Returns the loss and the number of kept rows; `probs` saves softmax(z) for backward.
+pub fn cross_entropy_forward<T: Float>(
+    probs: &mut [T], // [N, C] (saved)
+    logits: &[T],    // [N, C]
+    target: &[i64],  // [N]
+    classes: usize,
+    ignore_index: i64,
+) -> (T, usize) {
+    assert_eq!(
+        logits.len(),
+        target.len() * classes,
+        "cross_entropy: logits are not [N, C]"
+    );
+    let mut total = T::ZERO;
+    let mut kept = 0;
+    for ((p, z), &t) in probs
+        .chunks_exact_mut(classes)
+        .zip(logits.chunks_exact(classes))
+        .zip(target)
+    {
+        let max = z.iter().fold(z[0], |m, &v| m.max_of(v));
+        let sum: T = z.iter().map(|&v| (v - max).exp()).sum();
+        let lse = max + sum.ln();
+        for (pi, &v) in p.iter_mut().zip(z) {
+            *pi = (v - lse).exp();
+        }
+        if t == ignore_index {
+            continue;
+        }
+        assert!(
+            t >= 0 && (t as usize) < classes,
+            "cross_entropy: target {t} outside [0, {classes})"
+        );
+        total += lse - z[t as usize];
+        kept += 1;
+    }
+    (total / T::from_usize(kept), kept)
+}
+
+/// dlogits[n, c] += dloss · (probs[n, c] − [c = target[n]]) / K, for kept rows only.
+pub fn cross_entropy_backward<T: Float>(
+    dlogits: &mut [T], // [N, C]
+    dloss: T,
+    probs: &[T],    // [N, C]
+    target: &[i64], // [N]
+    classes: usize,
+    ignore_index: i64,
+    kept: usize,
+) {
+    if kept == 0 {
+        return;
+    }
+    let scale = dloss / T::from_usize(kept);
+    for ((g, p), &t) in dlogits
+        .chunks_exact_mut(classes)
+        .zip(probs.chunks_exact(classes))
+        .zip(target)
+    {
+        if t == ignore_index {
+            continue;
+        }
+        for (c, (gc, &pc)) in g.iter_mut().zip(p).enumerate() {
+            let onehot = if c as i64 == t { T::ONE } else { T::ZERO };
+            *gc += scale * (pc - onehot);
+        }
+    }
+}

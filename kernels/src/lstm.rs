@@ -1,0 +1,204 @@
+//! One step of an LSTM, PyTorch's `nn.LSTMCell` (names weight_ih, weight_hh, bias_ih,
+//! bias_hh; gates stacked in the order i, f, g, o):
+//!   z  = x W_ihᵀ + b_ih + h W_hhᵀ + b_hh                 z: [B, 4H]
+//!   i = σ(z_i),  f = σ(z_f),  g = tanh(z_g),  o = σ(z_o)
+//!   c' = f ⊙ c + i ⊙ g
+//!   h' = o ⊙ tanh(c')
+
+use crate::activation::sigmoid;
+use crate::linear::{linear_backward, linear_forward, LinearParams};
+use crate::{Float, Par};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LstmCellParams {
+    pub batch: usize,
+    pub input_size: usize,
+    pub hidden_size: usize,
+}
+
+/// The weights of one cell, PyTorch's layouts.
+#[derive(Clone, Copy)]
+pub struct LstmWeights<'a, T> {
+    pub weight_ih: &'a [T], // [4H, I]
+    pub weight_hh: &'a [T], // [4H, H]
+    pub bias_ih: &'a [T],   // [4H]
+    pub bias_hh: &'a [T],   // [4H]
+}
+
+/// Writes h', c' and what backward needs: the activated gates and tanh(c').
+#[allow(clippy::too_many_arguments)]
+pub fn lstm_cell_forward<T: Float>(
+    h_out: &mut [T],  // [B, H]
+    c_out: &mut [T],  // [B, H]
+    gates: &mut [T],  // [B, 4H]: i, f, g, o after their activations (saved)
+    tanh_c: &mut [T], // [B, H]: tanh(c') (saved)
+    x: &[T],          // [B, I]
+    h: &[T],          // [B, H]
+    c: &[T],          // [B, H]
+    w: &LstmWeights<'_, T>,
+    p: &LstmCellParams,
+    par: Par,
+) {
+    let (b, hs) = (p.batch, p.hidden_size);
+    // z = x W_ihᵀ + b_ih, then z += h W_hhᵀ + b_hh
+    linear_forward(
+        gates,
+        x,
+        w.weight_ih,
+        Some(w.bias_ih),
+        &LinearParams {
+            rows: b,
+            in_features: p.input_size,
+            out_features: 4 * hs,
+        },
+        par,
+    );
+    let mut z_hh = vec![T::ZERO; b * 4 * hs];
+    linear_forward(
+        &mut z_hh,
+        h,
+        w.weight_hh,
+        Some(w.bias_hh),
+        &LinearParams {
+            rows: b,
+            in_features: hs,
+            out_features: 4 * hs,
+        },
+        par,
+    );
+    for (z, &v) in gates.iter_mut().zip(&z_hh) {
+        *z += v;
+    }
+    for r in 0..b {
+        let z = &mut gates[r * 4 * hs..(r + 1) * 4 * hs];
+        for j in 0..hs {
+            let (i, f, g, o) = (
+                sigmoid(z[j]),
+                sigmoid(z[hs + j]),
+                z[2 * hs + j].tanh(),
+                sigmoid(z[3 * hs + j]),
+            );
+            z[j] = i;
+            z[hs + j] = f;
+            z[2 * hs + j] = g;
+            z[3 * hs + j] = o;
+            let c_new = f * c[r * hs + j] + i * g;
+            let t = c_new.tanh();
+            c_out[r * hs + j] = c_new;
+            tanh_c[r * hs + j] = t;
+            h_out[r * hs + j] = o * t;
+        }
+    }
+}
+
+/// The gradients of h' and c' may each be absent (zero).
+///   dc_total = dc' + dh' ⊙ o ⊙ (1 − tanh²(c'))
+///   do = dh' ⊙ tanh(c'),  di = dc_total ⊙ g,  dg = dc_total ⊙ i,  df = dc_total ⊙ c
+///   dc += dc_total ⊙ f
+///   dz = [di·i(1−i), df·f(1−f), dg·(1−g²), do·o(1−o)]
+///   dx += dz W_ih,  dh += dz W_hh,  dW_ih += dzᵀ x,  dW_hh += dzᵀ h,  db_ih += Σ dz,  db_hh += Σ dz
+pub struct LstmCellGrads<'a, T> {
+    pub dx: Option<&'a mut [T]>,         // [B, I]
+    pub dh: Option<&'a mut [T]>,         // [B, H]
+    pub dc: Option<&'a mut [T]>,         // [B, H]
+    pub dweight_ih: Option<&'a mut [T]>, // [4H, I]
+    pub dweight_hh: Option<&'a mut [T]>, // [4H, H]
+    pub dbias_ih: Option<&'a mut [T]>,   // [4H]
+    pub dbias_hh: Option<&'a mut [T]>,   // [4H]
+}
+
+#[allow(clippy::too_many_arguments)]
+pub fn lstm_cell_backward<T: Float>(
+    grads: LstmCellGrads<'_, T>,
+    dh_out: Option<&[T]>, // [B, H]
+    dc_out: Option<&[T]>, // [B, H]
+    gates: &[T],          // [B, 4H] (saved)
+    tanh_c: &[T],         // [B, H] (saved)
+    x: &[T],              // [B, I]
+    h: &[T],              // [B, H]
+    c: &[T],              // [B, H]
+    w: &LstmWeights<'_, T>,
+    p: &LstmCellParams,
+    par: Par,
+) {
+    let (b, hs) = (p.batch, p.hidden_size);
+    let mut dz = vec![T::ZERO; b * 4 * hs];
+    let LstmCellGrads {
+        dx,
+        dh,
+        mut dc,
+        dweight_ih,
+        dweight_hh,
+        dbias_ih,
+        dbias_hh,
+    } = grads;
+    for r in 0..b {
+        let gt = &gates[r * 4 * hs..(r + 1) * 4 * hs];
+        let dz_r = &mut dz[r * 4 * hs..(r + 1) * 4 * hs];
+        for j in 0..hs {
+            let k = r * hs + j;
+            let (i, f, g, o) = (gt[j], gt[hs + j], gt[2 * hs + j], gt[3 * hs + j]);
+            let t = tanh_c[k];
+            let dh_k = dh_out.map_or(T::ZERO, |d| d[k]);
+            let dc_total = dc_out.map_or(T::ZERO, |d| d[k]) + dh_k * o * (T::ONE - t * t);
+            let (d_o, d_i, d_g, d_f) = (dh_k * t, dc_total * g, dc_total * i, dc_total * c[k]);
+            if let Some(dc) = dc.as_deref_mut() {
+                dc[k] += dc_total * f;
+            }
+            dz_r[j] = d_i * i * (T::ONE - i);
+            dz_r[hs + j] = d_f * f * (T::ONE - f);
+            dz_r[2 * hs + j] = d_g * (T::ONE - g * g);
+            dz_r[3 * hs + j] = d_o * o * (T::ONE - o);
+        }
+    }
+    let ih = LinearParams {
+        rows: b,
+        in_features: p.input_size,
+        out_features: 4 * hs,
+    };
+    let hh = LinearParams {
+        rows: b,
+        in_features: hs,
+        out_features: 4 * hs,
+    };
+    linear_backward(dx, dweight_ih, dbias_ih, &dz, x, w.weight_ih, &ih, par);
+    linear_backward(dh, dweight_hh, dbias_hh, &dz, h, w.weight_hh, &hh, par);
+}
+
+/// The reference forward: every gate's dot products written out.
+#[allow(clippy::too_many_arguments)]
+pub fn lstm_cell_naive<T: Float>(
+    h_out: &mut [T],
+    c_out: &mut [T],
+    x: &[T],
+    h: &[T],
+    c: &[T],
+    w: &LstmWeights<'_, T>,
+    p: &LstmCellParams,
+) {
+    let (isz, hs) = (p.input_size, p.hidden_size);
+    for r in 0..p.batch {
+        let pre = |gate: usize, j: usize| {
+            let row = gate * hs + j;
+            let mut acc = w.bias_ih[row] + w.bias_hh[row];
+            for k in 0..isz {
+                acc += w.weight_ih[row * isz + k] * x[r * isz + k];
+            }
+            for k in 0..hs {
+                acc += w.weight_hh[row * hs + k] * h[r * hs + k];
+            }
+            acc
+        };
+        for j in 0..hs {
+            let (i, f, g, o) = (
+                sigmoid(pre(0, j)),
+                sigmoid(pre(1, j)),
+                pre(2, j).tanh(),
+                sigmoid(pre(3, j)),
+            );
+            let c_new = f * c[r * hs + j] + i * g;
+            c_out[r * hs + j] = c_new;
+            h_out[r * hs + j] = o * c_new.tanh();
+        }
+    }
+}

@@ -1,0 +1,229 @@
+//! Matrix products: C = op(A) · op(B), optionally batched, where op is the identity
+//! or the transpose (read through strides: nothing is copied).
+//!
+//! Every matrix product in ria goes through [`gemm`], a thin wrapper over faer.
+//! [`matmul_naive`] is the triple loop the tests hold it to.
+
+use crate::{par_for_work, Float, Par};
+use faer::{Accum, MatMut, MatRef};
+
+/// A row-major matrix in a slice, read as itself or as its transpose.
+#[derive(Clone, Copy)]
+pub struct MatView<'a, T> {
+    /// The stored matrix: `[stored_rows, stored_cols]`, row-major.
+    pub data: &'a [T],
+    pub stored_rows: usize,
+    pub stored_cols: usize,
+    /// Read it transposed: the view is `[stored_cols, stored_rows]`.
+    pub transposed: bool,
+}
+
+impl<'a, T: Float> MatView<'a, T> {
+    pub fn new(data: &'a [T], stored_rows: usize, stored_cols: usize) -> Self {
+        debug_assert_eq!(data.len(), stored_rows * stored_cols);
+        MatView {
+            data,
+            stored_rows,
+            stored_cols,
+            transposed: false,
+        }
+    }
+    pub fn t(self) -> Self {
+        MatView {
+            transposed: !self.transposed,
+            ..self
+        }
+    }
+    pub fn rows(&self) -> usize {
+        if self.transposed {
+            self.stored_cols
+        } else {
+            self.stored_rows
+        }
+    }
+    pub fn cols(&self) -> usize {
+        if self.transposed {
+            self.stored_rows
+        } else {
+            self.stored_cols
+        }
+    }
+    fn faer(&self) -> MatRef<'a, T> {
+        let m = MatRef::from_row_major_slice(self.data, self.stored_rows, self.stored_cols);
+        if self.transposed {
+            m.transpose()
+        } else {
+            m
+        }
+    }
+}
+
+/// dst[m, n] (= or +=) alpha · lhs[m, k] · rhs[k, n]. With `accumulate` false the
+/// old contents of dst are ignored (they may be anything, even NaN).
+pub fn gemm<T: Float>(
+    dst: &mut [T], // [m, n]
+    accumulate: bool,
+    lhs: MatView<'_, T>,
+    rhs: MatView<'_, T>,
+    alpha: T,
+    par: Par,
+) {
+    let (m, k, n) = (lhs.rows(), lhs.cols(), rhs.cols());
+    assert_eq!(rhs.rows(), k, "gemm: inner dimensions differ");
+    assert_eq!(dst.len(), m * n, "gemm: dst is not [m, n]");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst.fill(T::ZERO);
+        }
+        return;
+    }
+    let accum = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
+    let par = par_for_work(par, m * n * k);
+    faer::linalg::matmul::matmul(
+        MatMut::from_row_major_slice_mut(dst, m, n),
+        accum,
+        lhs.faer(),
+        rhs.faer(),
+        alpha,
+        par,
+    );
+}
+
+/// Sizes of C = op(A) · op(B), repeated over `batch` independent products.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MatmulParams {
+    pub batch: usize,
+    pub m: usize,
+    pub n: usize,
+    pub k: usize,
+    /// A is stored `[k, m]` and read transposed.
+    pub transpose_a: bool,
+    /// B is stored `[n, k]` and read transposed.
+    pub transpose_b: bool,
+}
+
+impl MatmulParams {
+    fn a_view<'a, T: Float>(&self, a: &'a [T], bi: usize) -> MatView<'a, T> {
+        let a = &a[bi * self.m * self.k..(bi + 1) * self.m * self.k];
+        if self.transpose_a {
+            MatView::new(a, self.k, self.m).t()
+        } else {
+            MatView::new(a, self.m, self.k)
+        }
+    }
+    fn b_view<'a, T: Float>(&self, b: &'a [T], bi: usize) -> MatView<'a, T> {
+        let b = &b[bi * self.k * self.n..(bi + 1) * self.k * self.n];
+        if self.transpose_b {
+            MatView::new(b, self.n, self.k).t()
+        } else {
+            MatView::new(b, self.k, self.n)
+        }
+    }
+    fn check<T>(&self, c: usize, a: usize, b: usize) {
+        assert_eq!(
+            c,
+            self.batch * self.m * self.n,
+            "matmul: c is not [batch, m, n]"
+        );
+        assert_eq!(
+            a,
+            self.batch * self.m * self.k,
+            "matmul: a does not hold batch·m·k values"
+        );
+        assert_eq!(
+            b,
+            self.batch * self.k * self.n,
+            "matmul: b does not hold batch·k·n values"
+        );
+    }
+}
+
+/// c = op(a) · op(b), for each of the `batch` products.
+pub fn matmul_forward<T: Float>(
+    c: &mut [T], // [batch, m, n]
+    a: &[T],     // [batch, m, k], or [batch, k, m] if transpose_a
+    b: &[T],     // [batch, k, n], or [batch, n, k] if transpose_b
+    p: &MatmulParams,
+    par: Par,
+) {
+    p.check::<T>(c.len(), a.len(), b.len());
+    for bi in 0..p.batch {
+        let c_b = &mut c[bi * p.m * p.n..(bi + 1) * p.m * p.n];
+        gemm(c_b, false, p.a_view(a, bi), p.b_view(b, bi), T::ONE, par);
+    }
+}
+
+/// With C = op(A)·op(B):  dop(A) = dC · op(B)ᵀ  and  dop(B) = op(A)ᵀ · dC.
+/// When A is stored transposed, dA = (dop(A))ᵀ = op(B) · dCᵀ; likewise for B.
+pub fn matmul_backward<T: Float>(
+    da: Option<&mut [T]>, // like a
+    db: Option<&mut [T]>, // like b
+    dc: &[T],             // [batch, m, n]
+    a: &[T],
+    b: &[T],
+    p: &MatmulParams,
+    par: Par,
+) {
+    p.check::<T>(dc.len(), a.len(), b.len());
+    let (m, n, k) = (p.m, p.n, p.k);
+    if let Some(da) = da {
+        for bi in 0..p.batch {
+            let dc_b = MatView::new(&dc[bi * m * n..(bi + 1) * m * n], m, n);
+            let da_b = &mut da[bi * m * k..(bi + 1) * m * k];
+            let op_b = p.b_view(b, bi); // [k, n]
+            if p.transpose_a {
+                gemm(da_b, true, op_b, dc_b.t(), T::ONE, par); // [k, m]
+            } else {
+                gemm(da_b, true, dc_b, op_b.t(), T::ONE, par); // [m, k]
+            }
+        }
+    }
+    if let Some(db) = db {
+        for bi in 0..p.batch {
+            let dc_b = MatView::new(&dc[bi * m * n..(bi + 1) * m * n], m, n);
+            let db_b = &mut db[bi * k * n..(bi + 1) * k * n];
+            let op_a = p.a_view(a, bi); // [m, k]
+            if p.transpose_b {
+                gemm(db_b, true, dc_b.t(), op_a, T::ONE, par); // [n, k]
+            } else {
+                gemm(db_b, true, op_a.t(), dc_b, T::ONE, par); // [k, n]
+            }
+        }
+    }
+}
+
+/// The reference: c[b, i, j] = Σ_l op(a)[b, i, l] · op(b)[b, l, j], three plain loops.
+pub fn matmul_naive<T: Float>(c: &mut [T], a: &[T], b: &[T], p: &MatmulParams) {
+    p.check::<T>(c.len(), a.len(), b.len());
+    let (m, n, k) = (p.m, p.n, p.k);
+    for bi in 0..p.batch {
+        let a_b = &a[bi * m * k..];
+        let b_b = &b[bi * k * n..];
+        for i in 0..m {
+            for j in 0..n {
+                let mut acc = T::ZERO;
+                for l in 0..k {
+                    let a_il = if p.transpose_a {
+                        a_b[l * m + i]
+                    } else {
+                        a_b[i * k + l]
+                    };
+                    let b_lj = if p.transpose_b {
+                        b_b[j * k + l]
+                    } else {
+                        b_b[l * n + j]
+                    };
+                    acc += a_il * b_lj;
+                }
+                c[bi * m * n + i * n + j] = acc;
+            }
+        }
+    }
+}

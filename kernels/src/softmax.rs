@@ -1,0 +1,46 @@
+//! Softmax over the last axis, computed stably (the row maximum is subtracted first).
+
+use crate::Float;
+use rayon::prelude::*;
+
+/// y[r, :] = exp(x[r, :] − max) / Σ exp(x[r, :] − max)
+pub fn softmax_forward<T: Float>(
+    y: &mut [T], // [rows, len]
+    x: &[T],     // [rows, len]
+    len: usize,
+) {
+    assert_eq!(y.len(), x.len(), "softmax: x and y differ in length");
+    y.par_chunks_mut(len.max(1))
+        .zip(x.par_chunks(len.max(1)))
+        .for_each(|(y, x)| softmax_row(y, x));
+}
+
+/// One row of softmax; also used by the attention kernel.
+pub fn softmax_row<T: Float>(y: &mut [T], x: &[T]) {
+    let max = x.iter().fold(x[0], |m, &v| m.max_of(v));
+    let mut sum = T::ZERO;
+    for (o, &v) in y.iter_mut().zip(x) {
+        *o = (v - max).exp();
+        sum += *o;
+    }
+    let inv = T::ONE / sum;
+    y.iter_mut().for_each(|o| *o *= inv);
+}
+
+/// dx += y ⊙ (dy − Σ dy ⊙ y)   (the Jacobian diag(y) − y yᵀ applied to dy)
+pub fn softmax_backward<T: Float>(
+    dx: &mut [T], // [rows, len]
+    dy: &[T],     // [rows, len]
+    y: &[T],      // [rows, len]
+    len: usize,
+) {
+    dx.par_chunks_mut(len.max(1))
+        .zip(dy.par_chunks(len.max(1)))
+        .zip(y.par_chunks(len.max(1)))
+        .for_each(|((dx, dy), y)| {
+            let dot: T = dy.iter().zip(y).map(|(&d, &s)| d * s).sum();
+            for ((g, &d), &s) in dx.iter_mut().zip(dy).zip(y) {
+                *g += s * (d - dot);
+            }
+        });
+}

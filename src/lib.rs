@@ -1,0 +1,16 @@
+//! `ria`: Reason-Induced Attention, an explainable driving model on a from-scratch
+//! CPU deep-learning engine.
+//!
+//! Layers, bottom up (arrows point one way): `ria-kernels` (the math) → [`tensor`],
+//! [`tape`], [`ops`], [`params`] (autodiff) → [`nn`] (layers and blocks) → [`optim`] →
+//! [`gradcheck`] → the `ria` binary.
+
+pub mod gradcheck;
+pub mod nn;
+pub mod ops;
+pub mod optim;
+pub mod params;
+pub mod tape;
+pub mod tensor;
+
+pub use ria_kernels::{Float, Par};

@@ -1,0 +1,65 @@
+//! relu, relu6, sigmoid, tanh on the tape.
+
+use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tensor::Tensor;
+use ria_kernels::activation as k;
+use ria_kernels::Float;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    Relu,
+    Relu6,
+    Sigmoid,
+    Tanh,
+}
+
+struct ActivationOp(Activation);
+
+impl<T: Float> Op<T> for ActivationOp {
+    fn name(&self) -> &'static str {
+        match self.0 {
+            Activation::Relu => "relu",
+            Activation::Relu6 => "relu6",
+            Activation::Sigmoid => "sigmoid",
+            Activation::Tanh => "tanh",
+        }
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let (x, y) = (ctx.input(0), ctx.output(0));
+        let (Some(dy), Some(dx)) = (ctx.output_grad(0), ctx.input_grad(0)) else {
+            return;
+        };
+        match self.0 {
+            Activation::Relu => k::relu_backward(dx, dy, x),
+            Activation::Relu6 => k::relu6_backward(dx, dy, x),
+            Activation::Sigmoid => k::sigmoid_backward(dx, dy, y),
+            Activation::Tanh => k::tanh_backward(dx, dy, y),
+        }
+    }
+}
+
+impl<T: Float> Tape<'_, T> {
+    pub fn activation(&mut self, x: Var, kind: Activation) -> Var {
+        let mut y = Tensor::zeros(self.shape(x).clone());
+        let xd = self.data(x);
+        match kind {
+            Activation::Relu => k::relu_forward(&mut y.data, xd),
+            Activation::Relu6 => k::relu6_forward(&mut y.data, xd),
+            Activation::Sigmoid => k::sigmoid_forward(&mut y.data, xd),
+            Activation::Tanh => k::tanh_forward(&mut y.data, xd),
+        }
+        self.record1(ActivationOp(kind), &[x], y)
+    }
+    pub fn relu(&mut self, x: Var) -> Var {
+        self.activation(x, Activation::Relu)
+    }
+    pub fn relu6(&mut self, x: Var) -> Var {
+        self.activation(x, Activation::Relu6)
+    }
+    pub fn sigmoid(&mut self, x: Var) -> Var {
+        self.activation(x, Activation::Sigmoid)
+    }
+    pub fn tanh(&mut self, x: Var) -> Var {
+        self.activation(x, Activation::Tanh)
+    }
+}

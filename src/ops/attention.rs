@@ -1,0 +1,65 @@
+//! The paper's attention of a decoder state over image regions, on the tape.
+
+use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tensor::Tensor;
+use ria_kernels::attention::{attention_backward, attention_forward, AttentionParams};
+use ria_kernels::Float;
+
+struct AttentionOp(AttentionParams);
+
+impl<T: Float> Op<T> for AttentionOp {
+    fn name(&self) -> &'static str {
+        "attention"
+    }
+    fn attributes(&self) -> String {
+        format!("{} regions, scale 1/√{}", self.0.regions, self.0.dim)
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let (x, h, alpha) = (ctx.input(0), ctx.input(1), ctx.output(1));
+        let (dctx, dalpha) = (ctx.output_grad(0), ctx.output_grad(1));
+        let mut g = ctx.input_grads().into_iter();
+        attention_backward(
+            g.next().flatten(),
+            g.next().flatten(),
+            dctx,
+            dalpha,
+            x,
+            h,
+            alpha,
+            &self.0,
+        );
+    }
+}
+
+impl<T: Float> Tape<'_, T> {
+    /// x: [B, S, D] region features, h: [B, D] decoder state →
+    /// (context [B, D], alpha [B, S]) with alpha = softmax(x·h/√D) over regions.
+    pub fn attention(&mut self, x: Var, h: Var) -> (Var, Var) {
+        let (sx, sh) = (self.shape(x).clone(), self.shape(h).clone());
+        assert!(
+            sx.rank() == 3 && sh.rank() == 2,
+            "attention: regions {sx} must be [B, S, D] and state {sh} [B, D]"
+        );
+        let p = AttentionParams {
+            batch: sx.dim(0),
+            regions: sx.dim(1),
+            dim: sx.dim(2),
+        };
+        assert_eq!(
+            sh.dims(),
+            &[p.batch, p.dim],
+            "attention: state {sh} does not match regions {sx}"
+        );
+        let mut ctx = Tensor::zeros([p.batch, p.dim]);
+        let mut alpha = Tensor::zeros([p.batch, p.regions]);
+        attention_forward(
+            &mut ctx.data,
+            &mut alpha.data,
+            self.data(x),
+            self.data(h),
+            &p,
+        );
+        let out = self.record(AttentionOp(p), &[x, h], vec![ctx, alpha]);
+        (out[0], out[1])
+    }
+}

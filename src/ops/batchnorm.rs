@@ -1,0 +1,152 @@
+//! Batch normalization on the tape, in training mode (batch statistics; the running
+//! ones are updated in the store) or eval mode (running statistics).
+
+use crate::params::ParamId;
+use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tensor::Tensor;
+use ria_kernels::batchnorm::*;
+use ria_kernels::Float;
+
+/// The buffers of one batchnorm layer in the store.
+#[derive(Clone, Copy, Debug)]
+pub struct BatchNormState {
+    pub running_mean: ParamId,
+    pub running_var: ParamId,
+    /// PyTorch's counter of training batches (kept so checkpoints round-trip).
+    pub num_batches_tracked: Option<ParamId>,
+    pub eps: f64,
+    pub momentum: f64,
+}
+
+struct BatchNormTrainOp<T> {
+    p: BatchNormParams,
+    saved_mean: Vec<T>,   // [C]
+    saved_invstd: Vec<T>, // [C]
+}
+
+impl<T: Float> Op<T> for BatchNormTrainOp<T> {
+    fn name(&self) -> &'static str {
+        "batchnorm2d(train)"
+    }
+    fn attributes(&self) -> String {
+        format!("eps {} momentum {}", self.p.eps, self.p.momentum)
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let (x, gamma) = (ctx.input(0), ctx.input(1));
+        let Some(dy) = ctx.output_grad(0) else { return };
+        let mut g = ctx.input_grads().into_iter();
+        let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
+        batchnorm2d_train_backward(
+            dx,
+            dgamma,
+            dbeta,
+            dy,
+            x,
+            &self.saved_mean,
+            &self.saved_invstd,
+            gamma,
+            &self.p,
+        );
+    }
+}
+
+struct BatchNormEvalOp(BatchNormParams);
+
+impl<T: Float> Op<T> for BatchNormEvalOp {
+    fn name(&self) -> &'static str {
+        "batchnorm2d(eval)"
+    }
+    fn attributes(&self) -> String {
+        format!("eps {}", self.0.eps)
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let (x, gamma, rm, rv) = (ctx.input(0), ctx.input(1), ctx.input(3), ctx.input(4));
+        let Some(dy) = ctx.output_grad(0) else { return };
+        let mut g = ctx.input_grads().into_iter();
+        let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
+        batchnorm2d_eval_backward(dx, dgamma, dbeta, dy, x, rm, rv, gamma, &self.0);
+    }
+}
+
+impl<T: Float> Tape<'_, T> {
+    /// x: [N, C, H, W], gamma/beta: [C]. In training mode the store's running
+    /// statistics move (momentum, unbiased variance) and the batch counter counts.
+    pub fn batchnorm2d(
+        &mut self,
+        x: Var,
+        gamma: Var,
+        beta: Var,
+        state: &BatchNormState,
+        training: bool,
+    ) -> Var {
+        let s = self.shape(x).clone();
+        assert_eq!(s.rank(), 4, "batchnorm2d: input {s} is not [N, C, H, W]");
+        let (n, c) = (s.dim(0), s.dim(1));
+        for v in [gamma, beta] {
+            assert_eq!(
+                self.shape(v).dims(),
+                &[c],
+                "batchnorm2d: affine parameter is not [{c}]"
+            );
+        }
+        let p = BatchNormParams {
+            batch: n,
+            channels: c,
+            spatial: s.dim(2) * s.dim(3),
+            eps: state.eps,
+            momentum: state.momentum,
+        };
+        let mut y = Tensor::zeros(s.clone());
+        if training {
+            assert!(
+                n * p.spatial > 1,
+                "batchnorm2d: training needs more than one value per channel, got input {s}"
+            );
+            // The running statistics leave the store for the kernel call and come back updated.
+            let mut rm = std::mem::take(&mut self.store_mut().value_mut(state.running_mean).data);
+            let mut rv = std::mem::take(&mut self.store_mut().value_mut(state.running_var).data);
+            let (mut mean, mut invstd) = (vec![T::ZERO; c], vec![T::ZERO; c]);
+            batchnorm2d_train_forward(
+                &mut y.data,
+                &mut mean,
+                &mut invstd,
+                &mut rm,
+                &mut rv,
+                self.data(x),
+                self.data(gamma),
+                self.data(beta),
+                &p,
+            );
+            let store = self.store_mut();
+            store.value_mut(state.running_mean).data = rm;
+            store.value_mut(state.running_var).data = rv;
+            if let Some(id) = state.num_batches_tracked {
+                store.value_mut(id).data[0] += T::ONE;
+            }
+            self.record1(
+                BatchNormTrainOp {
+                    p,
+                    saved_mean: mean,
+                    saved_invstd: invstd,
+                },
+                &[x, gamma, beta],
+                y,
+            )
+        } else {
+            let (rm, rv) = (
+                self.param(state.running_mean),
+                self.param(state.running_var),
+            );
+            batchnorm2d_eval_forward(
+                &mut y.data,
+                self.data(x),
+                self.data(rm),
+                self.data(rv),
+                self.data(gamma),
+                self.data(beta),
+                &p,
+            );
+            self.record1(BatchNormEvalOp(p), &[x, gamma, beta, rm, rv], y)
+        }
+    }
+}

@@ -1,0 +1,131 @@
+//! 2-D convolution on the tape.
+
+use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tensor::Tensor;
+use ria_kernels::conv::{conv2d_backward, conv2d_forward, Conv2dParams};
+use ria_kernels::Float;
+
+/// The settings of a convolution besides its weight's shape.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dConfig {
+    pub stride: (usize, usize),
+    pub padding: (usize, usize),
+    pub dilation: (usize, usize),
+    pub groups: usize,
+}
+
+impl Default for Conv2dConfig {
+    fn default() -> Self {
+        Conv2dConfig {
+            stride: (1, 1),
+            padding: (0, 0),
+            dilation: (1, 1),
+            groups: 1,
+        }
+    }
+}
+
+impl Conv2dConfig {
+    pub fn new(stride: usize, padding: usize) -> Self {
+        Conv2dConfig {
+            stride: (stride, stride),
+            padding: (padding, padding),
+            ..Default::default()
+        }
+    }
+    pub fn groups(self, groups: usize) -> Self {
+        Conv2dConfig { groups, ..self }
+    }
+    pub fn dilation(self, dilation: usize) -> Self {
+        Conv2dConfig {
+            dilation: (dilation, dilation),
+            ..self
+        }
+    }
+}
+
+struct Conv2dOp(Conv2dParams);
+
+impl<T: Float> Op<T> for Conv2dOp {
+    fn name(&self) -> &'static str {
+        "conv2d"
+    }
+    fn attributes(&self) -> String {
+        let p = &self.0;
+        let mut s = format!(
+            "kernel {}×{} stride {}×{} pad {}×{}",
+            p.kernel_h, p.kernel_w, p.stride_h, p.stride_w, p.pad_h, p.pad_w
+        );
+        if p.dilation_h != 1 || p.dilation_w != 1 {
+            s += &format!(" dilation {}×{}", p.dilation_h, p.dilation_w);
+        }
+        if p.groups != 1 {
+            s += &format!(" groups {}", p.groups);
+        }
+        s
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let (x, w, par) = (ctx.input(0), ctx.input(1), ctx.par());
+        let Some(dy) = ctx.output_grad(0) else { return };
+        let mut g = ctx.input_grads().into_iter();
+        let (dx, dw, db) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
+        conv2d_backward(dx, dw, db, dy, x, w, &self.0, par);
+    }
+}
+
+impl<T: Float> Tape<'_, T> {
+    /// x: [N, C_in, H, W], weight: [C_out, C_in/groups, kH, kW], bias: [C_out]
+    /// → [N, C_out, H_out, W_out]
+    pub fn conv2d(&mut self, x: Var, weight: Var, bias: Option<Var>, cfg: Conv2dConfig) -> Var {
+        let (sx, sw) = (self.shape(x).clone(), self.shape(weight).clone());
+        assert!(
+            sx.rank() == 4 && sw.rank() == 4,
+            "conv2d: input {sx} and weight {sw} must be rank 4"
+        );
+        let p = Conv2dParams {
+            batch: sx.dim(0),
+            in_channels: sx.dim(1),
+            in_h: sx.dim(2),
+            in_w: sx.dim(3),
+            out_channels: sw.dim(0),
+            kernel_h: sw.dim(2),
+            kernel_w: sw.dim(3),
+            stride_h: cfg.stride.0,
+            stride_w: cfg.stride.1,
+            pad_h: cfg.padding.0,
+            pad_w: cfg.padding.1,
+            dilation_h: cfg.dilation.0,
+            dilation_w: cfg.dilation.1,
+            groups: cfg.groups,
+        };
+        if let Err(e) = p.validate() {
+            panic!("{e} (input {sx}, weight {sw})");
+        }
+        assert_eq!(
+            sw.dim(1),
+            p.in_per_group(),
+            "conv2d: weight {sw} does not take {} channels per group",
+            p.in_per_group()
+        );
+        if let Some(b) = bias {
+            assert_eq!(
+                self.shape(b).dims(),
+                &[p.out_channels],
+                "conv2d: bias is not [{}]",
+                p.out_channels
+            );
+        }
+        let mut y = Tensor::zeros([p.batch, p.out_channels, p.out_h(), p.out_w()]);
+        conv2d_forward(
+            &mut y.data,
+            self.data(x),
+            self.data(weight),
+            bias.map(|b| self.data(b)),
+            &p,
+            self.par(),
+        );
+        let mut inputs = vec![x, weight];
+        inputs.extend(bias);
+        self.record1(Conv2dOp(p), &inputs, y)
+    }
+}

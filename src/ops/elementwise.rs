@@ -1,0 +1,59 @@
+//! Elementwise add and mul of two values of the same shape.
+
+use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tensor::Tensor;
+use ria_kernels::elementwise as k;
+use ria_kernels::Float;
+
+struct AddOp;
+
+impl<T: Float> Op<T> for AddOp {
+    fn name(&self) -> &'static str {
+        "add"
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let Some(dy) = ctx.output_grad(0) else { return };
+        let mut g = ctx.input_grads().into_iter();
+        k::add_backward(g.next().flatten(), g.next().flatten(), dy);
+    }
+}
+
+struct MulOp;
+
+impl<T: Float> Op<T> for MulOp {
+    fn name(&self) -> &'static str {
+        "mul"
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let (a, b) = (ctx.input(0), ctx.input(1));
+        let Some(dy) = ctx.output_grad(0) else { return };
+        let mut g = ctx.input_grads().into_iter();
+        k::mul_backward(g.next().flatten(), g.next().flatten(), dy, a, b);
+    }
+}
+
+impl<T: Float> Tape<'_, T> {
+    fn same_shape(&self, op: &str, a: Var, b: Var) {
+        assert_eq!(
+            self.shape(a),
+            self.shape(b),
+            "{op}: {a} is {} but {b} is {}",
+            self.shape(a),
+            self.shape(b)
+        );
+    }
+    /// a + b
+    pub fn add(&mut self, a: Var, b: Var) -> Var {
+        self.same_shape("add", a, b);
+        let mut y = Tensor::zeros(self.shape(a).clone());
+        k::add_forward(&mut y.data, self.data(a), self.data(b));
+        self.record1(AddOp, &[a, b], y)
+    }
+    /// a ⊙ b
+    pub fn mul(&mut self, a: Var, b: Var) -> Var {
+        self.same_shape("mul", a, b);
+        let mut y = Tensor::zeros(self.shape(a).clone());
+        k::mul_forward(&mut y.data, self.data(a), self.data(b));
+        self.record1(MulOp, &[a, b], y)
+    }
+}

@@ -1,0 +1,64 @@
+//! Linear layer: y = x Wᵀ + b over the last axis of x.
+
+use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tensor::Tensor;
+use ria_kernels::linear::{linear_backward, linear_forward, LinearParams};
+use ria_kernels::Float;
+
+struct LinearOp(LinearParams);
+
+impl<T: Float> Op<T> for LinearOp {
+    fn name(&self) -> &'static str {
+        "linear"
+    }
+    fn attributes(&self) -> String {
+        format!("{} → {}", self.0.in_features, self.0.out_features)
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let (x, w, par) = (ctx.input(0), ctx.input(1), ctx.par());
+        let Some(dy) = ctx.output_grad(0) else { return };
+        let mut g = ctx.input_grads().into_iter();
+        let (dx, dw, db) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
+        linear_backward(dx, dw, db, dy, x, w, &self.0, par);
+    }
+}
+
+impl<T: Float> Tape<'_, T> {
+    /// x: [..., in], weight: [out, in], bias: [out] → [..., out]
+    pub fn linear(&mut self, x: Var, weight: Var, bias: Option<Var>) -> Var {
+        let (sx, sw) = (self.shape(x).clone(), self.shape(weight).clone());
+        assert_eq!(sw.rank(), 2, "linear: weight {sw} is not [out, in]");
+        let (out_features, in_features) = (sw.dim(0), sw.dim(1));
+        assert_eq!(
+            sx.dim(-1),
+            in_features,
+            "linear: input {sx} does not end in {in_features}"
+        );
+        if let Some(b) = bias {
+            assert_eq!(
+                self.shape(b).dims(),
+                &[out_features],
+                "linear: bias is not [{out_features}]"
+            );
+        }
+        let p = LinearParams {
+            rows: sx.numel() / in_features.max(1),
+            in_features,
+            out_features,
+        };
+        let mut dims = sx.dims().to_vec();
+        *dims.last_mut().unwrap() = out_features;
+        let mut y = Tensor::zeros(dims.as_slice());
+        linear_forward(
+            &mut y.data,
+            self.data(x),
+            self.data(weight),
+            bias.map(|b| self.data(b)),
+            &p,
+            self.par(),
+        );
+        let mut inputs = vec![x, weight];
+        inputs.extend(bias);
+        self.record1(LinearOp(p), &inputs, y)
+    }
+}

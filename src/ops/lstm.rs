@@ -1,0 +1,130 @@
+//! One LSTM step on the tape.
+
+use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tensor::Tensor;
+use ria_kernels::lstm::*;
+use ria_kernels::Float;
+
+/// The four parameters of an `nn.LSTMCell`, as tape values.
+#[derive(Clone, Copy, Debug)]
+pub struct LstmCellVars {
+    pub weight_ih: Var, // [4H, I]
+    pub weight_hh: Var, // [4H, H]
+    pub bias_ih: Var,   // [4H]
+    pub bias_hh: Var,   // [4H]
+}
+
+struct LstmCellOp<T> {
+    p: LstmCellParams,
+    gates: Vec<T>,  // [B, 4H] activated i, f, g, o
+    tanh_c: Vec<T>, // [B, H]
+}
+
+impl<T: Float> Op<T> for LstmCellOp<T> {
+    fn name(&self) -> &'static str {
+        "lstm_cell"
+    }
+    fn attributes(&self) -> String {
+        format!("input {} hidden {}", self.p.input_size, self.p.hidden_size)
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let (x, h, c) = (ctx.input(0), ctx.input(1), ctx.input(2));
+        let w = LstmWeights {
+            weight_ih: ctx.input(3),
+            weight_hh: ctx.input(4),
+            bias_ih: ctx.input(5),
+            bias_hh: ctx.input(6),
+        };
+        let (dh_out, dc_out, par) = (ctx.output_grad(0), ctx.output_grad(1), ctx.par());
+        let mut g = ctx.input_grads().into_iter();
+        let grads = LstmCellGrads {
+            dx: g.next().flatten(),
+            dh: g.next().flatten(),
+            dc: g.next().flatten(),
+            dweight_ih: g.next().flatten(),
+            dweight_hh: g.next().flatten(),
+            dbias_ih: g.next().flatten(),
+            dbias_hh: g.next().flatten(),
+        };
+        lstm_cell_backward(
+            grads,
+            dh_out,
+            dc_out,
+            &self.gates,
+            &self.tanh_c,
+            x,
+            h,
+            c,
+            &w,
+            &self.p,
+            par,
+        );
+    }
+}
+
+impl<T: Float> Tape<'_, T> {
+    /// x: [B, I], h and c: [B, H] → (h', c'), PyTorch's LSTMCell.
+    pub fn lstm_cell(&mut self, x: Var, h: Var, c: Var, w: &LstmCellVars) -> (Var, Var) {
+        let (sx, sh) = (self.shape(x).clone(), self.shape(h).clone());
+        assert!(
+            sx.rank() == 2 && sh.rank() == 2,
+            "lstm_cell: input {sx} and state {sh} must be rank 2"
+        );
+        let p = LstmCellParams {
+            batch: sx.dim(0),
+            input_size: sx.dim(1),
+            hidden_size: sh.dim(1),
+        };
+        let hs = p.hidden_size;
+        assert_eq!(
+            self.shape(c),
+            &sh,
+            "lstm_cell: cell state {} differs from hidden {sh}",
+            self.shape(c)
+        );
+        assert_eq!(
+            self.shape(w.weight_ih).dims(),
+            &[4 * hs, p.input_size],
+            "lstm_cell: weight_ih is not [4H, I]"
+        );
+        assert_eq!(
+            self.shape(w.weight_hh).dims(),
+            &[4 * hs, hs],
+            "lstm_cell: weight_hh is not [4H, H]"
+        );
+        assert_eq!(
+            self.shape(w.bias_ih).dims(),
+            &[4 * hs],
+            "lstm_cell: bias_ih is not [4H]"
+        );
+        assert_eq!(
+            self.shape(w.bias_hh).dims(),
+            &[4 * hs],
+            "lstm_cell: bias_hh is not [4H]"
+        );
+        let (mut h_out, mut c_out) = (Tensor::zeros(sh.clone()), Tensor::zeros(sh.clone()));
+        let (mut gates, mut tanh_c) =
+            (vec![T::ZERO; p.batch * 4 * hs], vec![T::ZERO; p.batch * hs]);
+        let weights = LstmWeights {
+            weight_ih: self.data(w.weight_ih),
+            weight_hh: self.data(w.weight_hh),
+            bias_ih: self.data(w.bias_ih),
+            bias_hh: self.data(w.bias_hh),
+        };
+        lstm_cell_forward(
+            &mut h_out.data,
+            &mut c_out.data,
+            &mut gates,
+            &mut tanh_c,
+            self.data(x),
+            self.data(h),
+            self.data(c),
+            &weights,
+            &p,
+            self.par(),
+        );
+        let inputs = [x, h, c, w.weight_ih, w.weight_hh, w.bias_ih, w.bias_hh];
+        let out = self.record(LstmCellOp { p, gates, tanh_c }, &inputs, vec![h_out, c_out]);
+        (out[0], out[1])
+    }
+}

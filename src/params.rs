@@ -1,0 +1,170 @@
+//! `ParamStore`: every named tensor a model owns, with the gradients of the trainable ones.
+//!
+//! Names are dotted paths exactly as PyTorch's `state_dict` spells them
+//! (`encoder.layer1.0.conv1.weight`, `encoder.bn1.running_mean`), so the store is what a
+//! checkpoint saves and loads. Entries keep the order they were registered in.
+
+use crate::tensor::{Shape, Tensor};
+use ria_kernels::Float;
+use std::collections::HashMap;
+
+/// Index of an entry in its store.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct ParamId(pub usize);
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EntryKind {
+    /// Learned by gradient descent; has a gradient buffer.
+    Parameter,
+    /// State that is not learned (running statistics, counters); no gradient.
+    Buffer,
+}
+
+#[derive(Clone, Debug)]
+pub struct Entry<T> {
+    pub name: String,
+    pub kind: EntryKind,
+    pub value: Tensor<T>,
+    /// Same shape as value; zeros until a backward pass accumulates into it.
+    /// `None` for buffers.
+    pub grad: Option<Tensor<T>>,
+    /// A frozen parameter keeps its gradient buffer at zero: backward skips it.
+    pub requires_grad: bool,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct ParamStore<T> {
+    entries: Vec<Entry<T>>,
+    by_name: HashMap<String, ParamId>,
+}
+
+impl<T: Float> ParamStore<T> {
+    pub fn new() -> Self {
+        ParamStore {
+            entries: Vec::new(),
+            by_name: HashMap::new(),
+        }
+    }
+
+    /// Registers a trainable parameter. Panics on a duplicate name: two layers claiming
+    /// one path is a bug in the model's construction.
+    pub fn add_parameter(&mut self, name: &str, value: Tensor<T>) -> ParamId {
+        let grad = Some(Tensor::zeros(value.shape.clone()));
+        self.insert(Entry {
+            name: name.to_string(),
+            kind: EntryKind::Parameter,
+            value,
+            grad,
+            requires_grad: true,
+        })
+    }
+
+    /// Registers a buffer (not learned, no gradient).
+    pub fn add_buffer(&mut self, name: &str, value: Tensor<T>) -> ParamId {
+        self.insert(Entry {
+            name: name.to_string(),
+            kind: EntryKind::Buffer,
+            value,
+            grad: None,
+            requires_grad: false,
+        })
+    }
+
+    fn insert(&mut self, entry: Entry<T>) -> ParamId {
+        assert!(
+            !self.by_name.contains_key(&entry.name),
+            "parameter {} registered twice",
+            entry.name
+        );
+        let id = ParamId(self.entries.len());
+        self.by_name.insert(entry.name.clone(), id);
+        self.entries.push(entry);
+        id
+    }
+
+    pub fn id(&self, name: &str) -> Option<ParamId> {
+        self.by_name.get(name).copied()
+    }
+    pub fn entry(&self, id: ParamId) -> &Entry<T> {
+        &self.entries[id.0]
+    }
+    pub fn entry_mut(&mut self, id: ParamId) -> &mut Entry<T> {
+        &mut self.entries[id.0]
+    }
+    pub fn value(&self, id: ParamId) -> &Tensor<T> {
+        &self.entries[id.0].value
+    }
+    pub fn value_mut(&mut self, id: ParamId) -> &mut Tensor<T> {
+        &mut self.entries[id.0].value
+    }
+    pub fn name(&self, id: ParamId) -> &str {
+        &self.entries[id.0].name
+    }
+    pub fn shape(&self, id: ParamId) -> &Shape {
+        &self.entries[id.0].value.shape
+    }
+    /// The gradient buffer of a parameter (None for a buffer).
+    pub fn grad(&self, id: ParamId) -> Option<&Tensor<T>> {
+        self.entries[id.0].grad.as_ref()
+    }
+    pub fn entries(&self) -> &[Entry<T>] {
+        &self.entries
+    }
+    pub fn entries_mut(&mut self) -> &mut [Entry<T>] {
+        &mut self.entries
+    }
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+    pub fn ids(&self) -> impl Iterator<Item = ParamId> {
+        (0..self.entries.len()).map(ParamId)
+    }
+    /// Parameters (not buffers) and how many numbers they hold.
+    pub fn parameter_count(&self) -> usize {
+        self.entries
+            .iter()
+            .filter(|e| e.kind == EntryKind::Parameter)
+            .map(|e| e.value.numel())
+            .sum()
+    }
+
+    /// Sets every gradient buffer to zero (the explicit zeroing backward never does).
+    pub fn zero_grads(&mut self) {
+        for e in &mut self.entries {
+            if let Some(g) = &mut e.grad {
+                g.data.fill(T::ZERO);
+            }
+        }
+    }
+
+    /// Freezes or unfreezes every parameter whose name starts with `prefix`.
+    pub fn set_requires_grad(&mut self, prefix: &str, requires_grad: bool) {
+        for e in &mut self.entries {
+            if e.kind == EntryKind::Parameter && e.name.starts_with(prefix) {
+                e.requires_grad = requires_grad;
+            }
+        }
+    }
+
+    /// The store in another precision (f32 ⇄ f64), names and kinds unchanged.
+    pub fn cast<U: Float>(&self) -> ParamStore<U> {
+        let entries = self
+            .entries
+            .iter()
+            .map(|e| Entry {
+                name: e.name.clone(),
+                kind: e.kind,
+                value: e.value.cast(),
+                grad: e.grad.as_ref().map(|g| g.cast()),
+                requires_grad: e.requires_grad,
+            })
+            .collect();
+        ParamStore {
+            entries,
+            by_name: self.by_name.clone(),
+        }
+    }
+}

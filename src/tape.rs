@@ -1,0 +1,444 @@
+//! The tape: reverse-mode automatic differentiation as a plain, ordered record.
+//!
+//! Every value a computation makes gets a slot and a [`Var`] (its index). Leaves are
+//! inputs and parameters; every op appends one [`Node`] naming its inputs, its outputs
+//! and what it saved for backward (its [`Op`]). `backward` walks the nodes in reverse
+//! and hands each its outputs' gradients; the op's backward, written next to its forward
+//! in `src/ops/`, calls its kernel, which accumulates into its inputs' gradients.
+//! At the end the gradients of parameter leaves are added into the [`ParamStore`].
+//!
+//! In inference mode nothing is recorded and no op saves anything; a model may also
+//! `release` a value it has finished with, so activations do not pile up.
+//!
+//! `Display` prints one line per leaf and per op with every shape, so an auditor can
+//! read exactly what ran.
+
+use crate::params::{ParamId, ParamStore};
+use crate::tensor::{Shape, Tensor};
+use ria_kernels::{Float, Par};
+use std::collections::HashMap;
+use std::fmt;
+
+/// A value on the tape: the index of its slot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Var(pub usize);
+
+impl fmt::Display for Var {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "%{}", self.0)
+    }
+}
+
+/// What an op keeps for its backward pass, and that pass.
+pub trait Op<T: Float> {
+    /// The op's name as the tape prints it.
+    fn name(&self) -> &'static str;
+    /// Its settings as the tape prints them ("stride 2×2, pad 3×3"), if any.
+    fn attributes(&self) -> String {
+        String::new()
+    }
+    /// Accumulates the inputs' gradients from the outputs' gradients.
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>);
+}
+
+/// What an op's backward sees: its inputs' and outputs' values, its outputs'
+/// gradients (None where nothing flowed back), and its inputs' gradient buffers
+/// (None where an input needs no gradient).
+pub struct BackwardCtx<'a, T> {
+    inputs: Vec<&'a [T]>,
+    outputs: Vec<&'a [T]>,
+    output_grads: Vec<Option<&'a [T]>>,
+    input_grads: &'a mut [Option<Tensor<T>>],
+    par: Par,
+}
+
+impl<'a, T: Float> BackwardCtx<'a, T> {
+    /// The parallelism for matrix products (as the forward had it).
+    pub fn par(&self) -> Par {
+        self.par
+    }
+    pub fn input(&self, k: usize) -> &'a [T] {
+        self.inputs[k]
+    }
+    pub fn output(&self, k: usize) -> &'a [T] {
+        self.outputs[k]
+    }
+    pub fn output_grad(&self, k: usize) -> Option<&'a [T]> {
+        self.output_grads[k]
+    }
+    /// The gradient buffers of all inputs, in input order (disjoint borrows).
+    pub fn input_grads(&mut self) -> Vec<Option<&mut [T]>> {
+        self.input_grads
+            .iter_mut()
+            .map(|g| g.as_mut().map(|t| t.data.as_mut_slice()))
+            .collect()
+    }
+    /// The gradient buffer of one input.
+    pub fn input_grad(&mut self, k: usize) -> Option<&mut [T]> {
+        self.input_grads[k].as_mut().map(|t| t.data.as_mut_slice())
+    }
+}
+
+/// One op application.
+pub struct Node<T: Float> {
+    pub inputs: Vec<Var>,
+    pub outputs: Vec<Var>,
+    pub op: Box<dyn Op<T>>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Origin {
+    Input,
+    Param(ParamId),
+    /// Output of the node with this index.
+    Op(usize),
+    /// Output of an op on an inference tape (no node).
+    Computed,
+}
+
+enum Slot<T> {
+    Owned(Tensor<T>),
+    /// A parameter leaf: the value is read from the store, never copied.
+    Param(ParamId),
+    /// Freed by `release` in inference mode.
+    Released,
+}
+
+pub struct Tape<'s, T: Float> {
+    store: &'s mut ParamStore<T>,
+    recording: bool,
+    par: Par,
+    slots: Vec<Slot<T>>,
+    shapes: Vec<Shape>,
+    requires_grad: Vec<bool>,
+    origins: Vec<Origin>,
+    nodes: Vec<Node<T>>,
+    param_vars: HashMap<ParamId, Var>,
+}
+
+/// The gradient of the backward's output with respect to every value on the tape
+/// (None where it does not depend on that value, or the value needs no gradient).
+pub struct Gradients<T> {
+    grads: Vec<Option<Tensor<T>>>,
+}
+
+impl<T: Float> Gradients<T> {
+    pub fn get(&self, v: Var) -> Option<&Tensor<T>> {
+        self.grads.get(v.0).and_then(|g| g.as_ref())
+    }
+}
+
+impl<'s, T: Float> Tape<'s, T> {
+    /// A tape that records ops for a backward pass.
+    pub fn new(store: &'s mut ParamStore<T>) -> Self {
+        Self::with_mode(store, true)
+    }
+
+    /// A tape that records nothing and saves no activations: for evaluation.
+    pub fn inference(store: &'s mut ParamStore<T>) -> Self {
+        Self::with_mode(store, false)
+    }
+
+    fn with_mode(store: &'s mut ParamStore<T>, recording: bool) -> Self {
+        Tape {
+            store,
+            recording,
+            par: Par::rayon(0),
+            slots: Vec::new(),
+            shapes: Vec::new(),
+            requires_grad: Vec::new(),
+            origins: Vec::new(),
+            nodes: Vec::new(),
+            param_vars: HashMap::new(),
+        }
+    }
+
+    pub fn is_recording(&self) -> bool {
+        self.recording
+    }
+    /// The parallelism handed to faer's matrix products outside our own parallel loops.
+    pub fn par(&self) -> Par {
+        self.par
+    }
+    pub fn store(&self) -> &ParamStore<T> {
+        self.store
+    }
+    /// The store, for ops that update buffers (batchnorm's running statistics).
+    pub fn store_mut(&mut self) -> &mut ParamStore<T> {
+        self.store
+    }
+    pub fn nodes(&self) -> &[Node<T>] {
+        &self.nodes
+    }
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+
+    /// A data leaf that needs no gradient (an image batch, a target).
+    pub fn input(&mut self, value: Tensor<T>) -> Var {
+        self.push_leaf(value, false)
+    }
+
+    /// A data leaf whose gradient backward should compute (gradient checks use this).
+    pub fn input_with_grad(&mut self, value: Tensor<T>) -> Var {
+        let rg = self.recording;
+        self.push_leaf(value, rg)
+    }
+
+    fn push_leaf(&mut self, value: Tensor<T>, requires_grad: bool) -> Var {
+        let v = Var(self.slots.len());
+        self.shapes.push(value.shape.clone());
+        self.slots.push(Slot::Owned(value));
+        self.requires_grad.push(requires_grad);
+        self.origins.push(Origin::Input);
+        v
+    }
+
+    /// A parameter or buffer leaf, read from the store without a copy. Asking twice
+    /// for the same entry gives the same Var, so its gradient accumulates in one place.
+    pub fn param(&mut self, id: ParamId) -> Var {
+        if let Some(&v) = self.param_vars.get(&id) {
+            return v;
+        }
+        let v = Var(self.slots.len());
+        let entry = self.store.entry(id);
+        self.shapes.push(entry.value.shape.clone());
+        self.requires_grad
+            .push(self.recording && entry.requires_grad && entry.grad.is_some());
+        self.slots.push(Slot::Param(id));
+        self.origins.push(Origin::Param(id));
+        self.param_vars.insert(id, v);
+        v
+    }
+
+    /// A parameter by name; panics if the model never registered it (a construction bug).
+    pub fn param_named(&mut self, name: &str) -> Var {
+        let id = self
+            .store
+            .id(name)
+            .unwrap_or_else(|| panic!("no parameter named {name}"));
+        self.param(id)
+    }
+
+    pub fn value(&self, v: Var) -> &Tensor<T> {
+        match &self.slots[v.0] {
+            Slot::Owned(t) => t,
+            Slot::Param(id) => self.store.value(*id),
+            Slot::Released => panic!("{v} was released and read again"),
+        }
+    }
+    pub fn data(&self, v: Var) -> &[T] {
+        &self.value(v).data
+    }
+    pub fn shape(&self, v: Var) -> &Shape {
+        &self.shapes[v.0]
+    }
+    pub fn requires_grad(&self, v: Var) -> bool {
+        self.requires_grad[v.0]
+    }
+
+    /// Frees a value the caller has finished with. Only in inference mode: a recording
+    /// tape keeps every value, since backward reads them.
+    pub fn release(&mut self, v: Var) {
+        if self.origins[v.0] == Origin::Computed {
+            self.slots[v.0] = Slot::Released;
+        }
+    }
+
+    /// Appends the outputs of an op and, when recording, the node that can send
+    /// gradients back through it (its outputs need a gradient when any input does).
+    /// Ops in `src/ops/` call this.
+    pub fn record(
+        &mut self,
+        op: impl Op<T> + 'static,
+        inputs: &[Var],
+        outputs: Vec<Tensor<T>>,
+    ) -> Vec<Var> {
+        let needs_grad = self.recording && inputs.iter().any(|&v| self.requires_grad[v.0]);
+        let recording = self.recording;
+        let node_index = self.nodes.len();
+        let vars: Vec<Var> = outputs
+            .into_iter()
+            .map(|t| {
+                let v = Var(self.slots.len());
+                self.shapes.push(t.shape.clone());
+                self.slots.push(Slot::Owned(t));
+                self.requires_grad.push(needs_grad);
+                self.origins.push(if recording {
+                    Origin::Op(node_index)
+                } else {
+                    Origin::Computed
+                });
+                v
+            })
+            .collect();
+        if recording {
+            self.nodes.push(Node {
+                inputs: inputs.to_vec(),
+                outputs: vars.clone(),
+                op: Box::new(op),
+            });
+        }
+        vars
+    }
+
+    /// `record` for an op with one output.
+    pub fn record1(&mut self, op: impl Op<T> + 'static, inputs: &[Var], output: Tensor<T>) -> Var {
+        self.record(op, inputs, vec![output])[0]
+    }
+
+    /// Backward from a scalar loss: d loss / d loss = 1.
+    pub fn backward(&mut self, loss: Var) -> Gradients<T> {
+        assert_eq!(
+            self.shape(loss).numel(),
+            1,
+            "backward needs a scalar; {loss} is {}",
+            self.shape(loss)
+        );
+        let seed = Tensor::full(self.shape(loss).clone(), T::ONE);
+        self.backward_from(loss, seed)
+    }
+
+    /// Backward from any value, given the gradient arriving at it (a vector-Jacobian
+    /// product): the gradients of Σ output ⊙ seed. Parameter gradients are ADDED into
+    /// the store; call `ParamStore::zero_grads` first for fresh ones.
+    pub fn backward_from(&mut self, output: Var, seed: Tensor<T>) -> Gradients<T> {
+        assert_eq!(
+            &seed.shape,
+            self.shape(output),
+            "backward seed shape differs from {output}"
+        );
+        let mut grads: Vec<Option<Tensor<T>>> = (0..self.slots.len()).map(|_| None).collect();
+        grads[output.0] = Some(seed);
+        for node in self.nodes.iter().rev() {
+            if node.outputs.iter().all(|o| grads[o.0].is_none()) {
+                continue;
+            }
+            let output_grads: Vec<Option<Tensor<T>>> =
+                node.outputs.iter().map(|o| grads[o.0].take()).collect();
+            // Each input's gradient buffer is moved out, so the kernel accumulates into it
+            // in place; an input named twice (x · x) gets a second buffer, added afterwards.
+            let mut taken: Vec<bool> = vec![false; node.inputs.len()];
+            let mut input_grads: Vec<Option<Tensor<T>>> = Vec::with_capacity(node.inputs.len());
+            for (k, &v) in node.inputs.iter().enumerate() {
+                if !self.requires_grad[v.0] {
+                    input_grads.push(None);
+                } else if node.inputs[..k].contains(&v) {
+                    input_grads.push(Some(Tensor::zeros(self.shapes[v.0].clone())));
+                } else {
+                    taken[k] = true;
+                    let buf = grads[v.0]
+                        .take()
+                        .unwrap_or_else(|| Tensor::zeros(self.shapes[v.0].clone()));
+                    input_grads.push(Some(buf));
+                }
+            }
+            {
+                let mut ctx = BackwardCtx {
+                    inputs: node.inputs.iter().map(|&v| self.data(v)).collect(),
+                    outputs: node.outputs.iter().map(|&v| self.data(v)).collect(),
+                    output_grads: output_grads
+                        .iter()
+                        .map(|g| g.as_ref().map(|t| t.data.as_slice()))
+                        .collect(),
+                    input_grads: &mut input_grads,
+                    par: self.par,
+                };
+                node.op.backward(&mut ctx);
+            }
+            for (o, g) in node.outputs.iter().zip(output_grads) {
+                grads[o.0] = g;
+            }
+            for ((k, &v), g) in node.inputs.iter().enumerate().zip(input_grads) {
+                let Some(g) = g else { continue };
+                if taken[k] {
+                    grads[v.0] = Some(g);
+                } else if let Some(acc) = grads[v.0].as_mut() {
+                    ria_kernels::elementwise::accumulate(&mut acc.data, &g.data);
+                }
+            }
+        }
+        for (&id, &v) in &self.param_vars {
+            if let (Some(g), Some(store_grad)) =
+                (&grads[v.0], self.store.entry_mut(id).grad.as_mut())
+            {
+                if self.requires_grad[v.0] {
+                    ria_kernels::elementwise::accumulate(&mut store_grad.data, &g.data);
+                }
+            }
+        }
+        Gradients { grads }
+    }
+
+    fn leaf_label(&self, v: Var) -> String {
+        match self.origins[v.0] {
+            Origin::Param(id) => format!("param {}", self.store.name(id)),
+            _ => {
+                if self.requires_grad[v.0] {
+                    "input (grad)".to_string()
+                } else {
+                    "input".to_string()
+                }
+            }
+        }
+    }
+}
+
+impl<T: Float> fmt::Display for Tape<'_, T> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let mode = if self.recording {
+            "recording"
+        } else {
+            "inference"
+        };
+        writeln!(
+            f,
+            "tape ({mode}): {} values, {} ops",
+            self.slots.len(),
+            self.nodes.len()
+        )?;
+        // Leaves in slot order, each op where its first output appears.
+        let mut node_at: HashMap<usize, usize> = HashMap::new();
+        for (i, n) in self.nodes.iter().enumerate() {
+            node_at.insert(n.outputs[0].0, i);
+        }
+        for slot in 0..self.slots.len() {
+            let v = Var(slot);
+            match self.origins[slot] {
+                Origin::Op(i) => {
+                    let Some(&first) = node_at.get(&slot).filter(|&&n| n == i) else {
+                        continue;
+                    };
+                    let node = &self.nodes[first];
+                    let outs: Vec<String> = node
+                        .outputs
+                        .iter()
+                        .map(|o| format!("{o} {}", self.shapes[o.0]))
+                        .collect();
+                    let ins: Vec<String> = node
+                        .inputs
+                        .iter()
+                        .map(|i| format!("{i} {}", self.shapes[i.0]))
+                        .collect();
+                    write!(
+                        f,
+                        "  {} = {}({})",
+                        outs.join(", "),
+                        node.op.name(),
+                        ins.join(", ")
+                    )?;
+                    let attrs = node.op.attributes();
+                    if !attrs.is_empty() {
+                        write!(f, "  {attrs}")?;
+                    }
+                    writeln!(f)?;
+                }
+                _ => writeln!(f, "  {v} {} = {}", self.shapes[slot], self.leaf_label(v))?,
+            }
+        }
+        Ok(())
+    }
+}
