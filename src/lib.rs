@@ -5,11 +5,14 @@
 //! [`tape`], [`ops`], [`params`] (autodiff) → [`nn`] (layers and blocks) → [`optim`] →
 //! [`gradcheck`] → the `ria` binary.
 
+pub mod cli;
 pub mod gradcheck;
+pub mod models;
 pub mod nn;
 pub mod ops;
 pub mod optim;
 pub mod params;
+pub mod rng;
 pub mod tape;
 pub mod tensor;
 

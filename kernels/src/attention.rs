@@ -182,3 +182,29 @@ pub fn attention_naive<T: Float>(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{assert_close, random_vec};
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn fast_attention_matches_naive(batch in 1usize..5, regions in 1usize..70, dim in 1usize..40, seed: u64) {
+            let p = AttentionParams { batch, regions, dim };
+            let x: Vec<f32> = random_vec(seed, batch * regions * dim).iter().map(|v| 2.0 * v).collect();
+            let h: Vec<f32> = random_vec(seed ^ 1, batch * dim).iter().map(|v| 2.0 * v).collect();
+            let (mut c_f, mut a_f) = (vec![0.0; batch * dim], vec![0.0; batch * regions]);
+            let (mut c_n, mut a_n) = (c_f.clone(), a_f.clone());
+            attention_forward(&mut c_f, &mut a_f, &x, &h, &p);
+            attention_naive(&mut c_n, &mut a_n, &x, &h, &p);
+            assert_close(&a_f, &a_n, 1e-5, "alpha");
+            assert_close(&c_f, &c_n, 1e-5, "context");
+            for row in a_f.chunks(regions) {
+                let s: f32 = row.iter().sum();
+                prop_assert!((s - 1.0).abs() < 1e-5, "attention sums to {}", s);
+            }
+        }
+    }
+}

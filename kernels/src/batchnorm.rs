@@ -282,3 +282,58 @@ pub fn batchnorm2d_train_naive<T: Float>(
             T::from_f64((1.0 - mom) * running_var[c].to_f64() + mom * var * m / (m - 1.0));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{assert_close, random_vec};
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The parallel two-pass kernel equals the sequential E[x²] − E[x]² reference,
+        /// outputs and running statistics alike.
+        #[test]
+        fn train_forward_matches_naive(batch in 1usize..4, channels in 1usize..6, spatial in 2usize..40, seed: u64) {
+            let p = BatchNormParams::new(batch, channels, spatial);
+            let x: Vec<f32> = random_vec(seed, batch * channels * spatial).iter().map(|v| 3.0 * v + 1.0).collect();
+            let gamma = random_vec(seed ^ 1, channels);
+            let beta = random_vec(seed ^ 2, channels);
+            let (mut rm_f, mut rv_f) = (random_vec(seed ^ 3, channels), vec![1.5f32; channels]);
+            let (mut rm_n, mut rv_n) = (rm_f.clone(), rv_f.clone());
+            let (mut y_f, mut y_n) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+            let (mut mean, mut invstd) = (vec![0.0; channels], vec![0.0; channels]);
+            batchnorm2d_train_forward(&mut y_f, &mut mean, &mut invstd, &mut rm_f, &mut rv_f, &x, &gamma, &beta, &p);
+            batchnorm2d_train_naive(&mut y_n, &mut rm_n, &mut rv_n, &x, &gamma, &beta, &p);
+            assert_close(&y_f, &y_n, 1e-4, "batchnorm y");
+            assert_close(&rm_f, &rm_n, 1e-5, "running_mean");
+            assert_close(&rv_f, &rv_n, 1e-4, "running_var");
+        }
+    }
+
+    /// PyTorch's numbers for one channel of [1, 2, 3, 4]: mean 2.5, biased var 1.25,
+    /// running_var moves with the unbiased 5/3.
+    #[test]
+    fn running_statistics_follow_pytorch() {
+        let p = BatchNormParams::new(1, 1, 4);
+        let (mut y, mut mean, mut invstd, mut rm, mut rv) =
+            (vec![0.0f64; 4], vec![0.0], vec![0.0], vec![0.0], vec![1.0]);
+        batchnorm2d_train_forward(
+            &mut y,
+            &mut mean,
+            &mut invstd,
+            &mut rm,
+            &mut rv,
+            &[1.0, 2.0, 3.0, 4.0],
+            &[1.0],
+            &[0.0],
+            &p,
+        );
+        assert!((mean[0] - 2.5).abs() < 1e-15);
+        assert!((invstd[0] - 1.0 / (1.25f64 + 1e-5).sqrt()).abs() < 1e-12);
+        assert!((rm[0] - 0.25).abs() < 1e-15, "0.9·0 + 0.1·2.5");
+        assert!(
+            (rv[0] - (0.9 + 0.1 * 5.0 / 3.0)).abs() < 1e-15,
+            "0.9·1 + 0.1·(5/3)"
+        );
+    }
+}

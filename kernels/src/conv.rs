@@ -632,3 +632,153 @@ pub fn conv2d_naive_backward<T: Float>(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{assert_close, random_vec};
+    use proptest::prelude::*;
+
+    /// Random convolutions: groups, dilation, stride, padding, batch; the input made
+    /// large enough for the dilated kernel.
+    fn conv_params(depthwise: bool) -> impl Strategy<Value = Conv2dParams> {
+        (
+            (
+                1usize..4,
+                1usize..4,
+                1usize..3,
+                1usize..4,
+                1usize..4,
+                1usize..4,
+            ),
+            (
+                0usize..3,
+                0usize..3,
+                1usize..3,
+                1usize..3,
+                0usize..8,
+                0usize..8,
+                1usize..4,
+            ),
+        )
+            .prop_map(
+                move |(
+                    (groups, per_group, batch, kh, kw, stride),
+                    (pad_h, pad_w, dh, dw, extra_h, extra_w, out_per_group),
+                )| {
+                    let groups = if depthwise { groups + 1 } else { groups };
+                    let in_channels = if depthwise {
+                        groups
+                    } else {
+                        groups * per_group
+                    };
+                    let span_h = dh * (kh - 1) + 1;
+                    let span_w = dw * (kw - 1) + 1;
+                    Conv2dParams {
+                        batch,
+                        in_channels,
+                        in_h: span_h.saturating_sub(2 * pad_h).max(1) + extra_h,
+                        in_w: span_w.saturating_sub(2 * pad_w).max(1) + extra_w,
+                        out_channels: groups * out_per_group,
+                        kernel_h: kh,
+                        kernel_w: kw,
+                        stride_h: stride,
+                        stride_w: 1 + (stride + extra_w) % 3,
+                        pad_h,
+                        pad_w,
+                        dilation_h: dh,
+                        dilation_w: dw,
+                        groups,
+                    }
+                },
+            )
+    }
+
+    fn check_against_naive(p: Conv2dParams, seed: u64, bias: bool) {
+        let x = random_vec(seed, p.x_len());
+        let w = random_vec(seed ^ 1, p.w_len());
+        let b = random_vec(seed ^ 2, p.out_channels);
+        let dy = random_vec(seed ^ 3, p.y_len());
+        let bias = bias.then_some(&b[..]);
+        let (mut fast, mut naive) = (vec![0.0; p.y_len()], vec![0.0; p.y_len()]);
+        conv2d_forward(&mut fast, &x, &w, bias, &p, Par::rayon(0));
+        conv2d_naive_forward(&mut naive, &x, &w, bias, &p);
+        assert_close(&fast, &naive, 1e-5, "conv2d forward");
+
+        // Backward accumulates: start both from the same nonzero buffers.
+        let start_dx = random_vec(seed ^ 4, p.x_len());
+        let start_dw = random_vec(seed ^ 5, p.w_len());
+        let (mut dx_f, mut dw_f, mut db_f) = (
+            start_dx.clone(),
+            start_dw.clone(),
+            vec![0.5; p.out_channels],
+        );
+        let (mut dx_n, mut dw_n, mut db_n) = (start_dx, start_dw, vec![0.5; p.out_channels]);
+        conv2d_backward(
+            Some(&mut dx_f),
+            Some(&mut dw_f),
+            Some(&mut db_f),
+            &dy,
+            &x,
+            &w,
+            &p,
+            Par::rayon(0),
+        );
+        conv2d_naive_backward(
+            Some(&mut dx_n),
+            Some(&mut dw_n),
+            Some(&mut db_n),
+            &dy,
+            &x,
+            &w,
+            &p,
+        );
+        assert_close(&dx_f, &dx_n, 1e-5, "conv2d dx");
+        assert_close(&dw_f, &dw_n, 1e-4, "conv2d dw");
+        assert_close(&db_f, &db_n, 1e-5, "conv2d dbias");
+    }
+
+    proptest! {
+        #[test]
+        fn im2col_conv_matches_naive(p in conv_params(false), seed: u64, bias: bool) {
+            check_against_naive(p, seed, bias);
+        }
+
+        #[test]
+        fn depthwise_conv_matches_naive(p in conv_params(true), seed: u64, bias: bool) {
+            prop_assert!(p.is_depthwise());
+            check_against_naive(p, seed, bias);
+        }
+
+        /// The GEMM-only 1×1 path (no im2col) against the loops.
+        #[test]
+        fn pointwise_conv_matches_naive(batch in 1usize..3, cin in 1usize..9, cout in 1usize..9, h in 1usize..7, w in 1usize..7, seed: u64) {
+            let p = Conv2dParams::square(batch, cin, h, w, cout, 1, 1, 0);
+            prop_assert!(p.is_pointwise());
+            check_against_naive(p, seed, true);
+        }
+
+        /// valid_range returns exactly the outputs whose tap lies inside the input.
+        #[test]
+        fn valid_range_is_exact(out in 0usize..12, input in 1usize..12, stride in 1usize..4, pad in 0usize..4, offset in 0usize..7) {
+            let (lo, hi) = valid_range(out, input, stride, pad, offset);
+            for o in 0..out {
+                let pos = (o * stride + offset) as isize - pad as isize;
+                let inside = pos >= 0 && (pos as usize) < input;
+                prop_assert_eq!(inside, o >= lo && o < hi, "o {}", o);
+            }
+        }
+    }
+
+    /// A real ResNet shape (layer2's strided 3×3) through the fast path, batch 1 and 2.
+    #[test]
+    fn resnet_like_shape_matches_naive() {
+        for batch in [1, 2] {
+            check_against_naive(
+                Conv2dParams::square(batch, 16, 12, 10, 8, 3, 2, 1),
+                7,
+                false,
+            );
+        }
+    }
+}

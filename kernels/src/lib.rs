@@ -47,3 +47,6 @@ pub(crate) fn par_for_work(par: Par, work: usize) -> Par {
         par
     }
 }
+
+#[cfg(test)]
+pub(crate) mod testing;

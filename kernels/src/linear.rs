@@ -94,3 +94,22 @@ pub fn linear_naive<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>,
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{assert_close, random_vec};
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn fast_linear_matches_naive(rows in 1usize..40, i in 1usize..40, o in 1usize..40, bias: bool, seed: u64) {
+            let p = LinearParams { rows, in_features: i, out_features: o };
+            let (x, w, b) = (random_vec(seed, rows * i), random_vec(seed ^ 1, o * i), random_vec(seed ^ 2, o));
+            let (mut fast, mut naive) = (vec![0.0; rows * o], vec![0.0; rows * o]);
+            linear_forward(&mut fast, &x, &w, bias.then_some(&b[..]), &p, Par::rayon(0));
+            linear_naive(&mut naive, &x, &w, bias.then_some(&b[..]), &p);
+            assert_close(&fast, &naive, 1e-5, "linear");
+        }
+    }
+}

@@ -202,3 +202,27 @@ pub fn lstm_cell_naive<T: Float>(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{assert_close, random_vec};
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn fast_lstm_cell_matches_naive(batch in 1usize..5, input_size in 1usize..20, hidden in 1usize..20, seed: u64) {
+            let p = LstmCellParams { batch, input_size, hidden_size: hidden };
+            let (wih, whh) = (random_vec(seed, 4 * hidden * input_size), random_vec(seed ^ 1, 4 * hidden * hidden));
+            let (bih, bhh) = (random_vec(seed ^ 2, 4 * hidden), random_vec(seed ^ 3, 4 * hidden));
+            let w = LstmWeights { weight_ih: &wih, weight_hh: &whh, bias_ih: &bih, bias_hh: &bhh };
+            let (x, h, c) = (random_vec(seed ^ 4, batch * input_size), random_vec(seed ^ 5, batch * hidden), random_vec(seed ^ 6, batch * hidden));
+            let (mut h_f, mut c_f, mut gates, mut tanh_c) = (vec![0.0; batch * hidden], vec![0.0; batch * hidden], vec![0.0; batch * 4 * hidden], vec![0.0; batch * hidden]);
+            let (mut h_n, mut c_n) = (h_f.clone(), c_f.clone());
+            lstm_cell_forward(&mut h_f, &mut c_f, &mut gates, &mut tanh_c, &x, &h, &c, &w, &p, Par::Seq);
+            lstm_cell_naive(&mut h_n, &mut c_n, &x, &h, &c, &w, &p);
+            assert_close(&h_f, &h_n, 1e-5, "h'");
+            assert_close(&c_f, &c_n, 1e-5, "c'");
+        }
+    }
+}

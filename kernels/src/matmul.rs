@@ -227,3 +227,46 @@ pub fn matmul_naive<T: Float>(c: &mut [T], a: &[T], b: &[T], p: &MatmulParams) {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{assert_close, random_vec};
+    use proptest::prelude::*;
+
+    proptest! {
+        /// faer's product equals the triple loop for any sizes and transposes,
+        /// including sizes past faer's small-matrix paths.
+        #[test]
+        fn fast_matmul_matches_naive(batch in 1usize..3, m in 1usize..70, n in 1usize..70, k in 1usize..70,
+                                     ta: bool, tb: bool, seed: u64) {
+            let p = MatmulParams { batch, m, n, k, transpose_a: ta, transpose_b: tb };
+            let a = random_vec(seed, batch * m * k);
+            let b = random_vec(seed ^ 1, batch * k * n);
+            let (mut fast, mut naive) = (vec![0.0; batch * m * n], vec![0.0; batch * m * n]);
+            matmul_forward(&mut fast, &a, &b, &p, Par::rayon(0));
+            matmul_naive(&mut naive, &a, &b, &p);
+            assert_close(&fast, &naive, 1e-5 * (k as f32).sqrt(), "matmul");
+        }
+
+        /// Backward = the naive product with the transposes spelled out.
+        #[test]
+        fn matmul_backward_matches_naive_products(m in 1usize..20, n in 1usize..20, k in 1usize..20, ta: bool, tb: bool, seed: u64) {
+            let p = MatmulParams { batch: 1, m, n, k, transpose_a: ta, transpose_b: tb };
+            let (a, b, dc) = (random_vec(seed, m * k), random_vec(seed ^ 1, k * n), random_vec(seed ^ 2, m * n));
+            let (mut da, mut db) = (vec![0.0; m * k], vec![0.0; k * n]);
+            matmul_backward(Some(&mut da), Some(&mut db), &dc, &a, &b, &p, Par::Seq);
+            // dA as a naive product: dop(A) = dC · op(B)ᵀ is [m, k]; stored transposed if ta.
+            let mut dop_a = vec![0.0; m * k];
+            let op_b_t = MatmulParams { batch: 1, m, n: k, k: n, transpose_a: false, transpose_b: !tb };
+            matmul_naive(&mut dop_a, &dc, &b, &op_b_t);
+            let expect_a: Vec<f32> = if ta { (0..m * k).map(|i| dop_a[(i % m) * k + i / m]).collect() } else { dop_a };
+            assert_close(&da, &expect_a, 1e-5, "dA");
+            let mut dop_b = vec![0.0; k * n];
+            let op_a_t = MatmulParams { batch: 1, m: k, n, k: m, transpose_a: !ta, transpose_b: false };
+            matmul_naive(&mut dop_b, &a, &dc, &op_a_t);
+            let expect_b: Vec<f32> = if tb { (0..k * n).map(|i| dop_b[(i % k) * n + i / k]).collect() } else { dop_b };
+            assert_close(&db, &expect_b, 1e-5, "dB");
+        }
+    }
+}

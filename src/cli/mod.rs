@@ -1,0 +1,3 @@
+//! The commands behind the `ria` binary, one file each.
+
+pub mod gradcheck;

@@ -1,0 +1,157 @@
+//! The reason decoder of Chen et al. (eqs. 1–5): an LSTM that writes the reasons word
+//! by word, attending over the image regions at every step.
+//!
+//!   x    = X W_projᵀ                                   [B, S, d]   (eq. 1, no bias)
+//!   h_0  = init_h(mean_s X),  c_0 = init_c(mean_s X)   [B, d]
+//!   A_t  = softmax_s(x · h_{t−1} / √d)                 [B, S]      (eq. 2)
+//!   ctx_t = Σ_s A_t,s x_s                               [B, d]      (eq. 3)
+//!   ctx_t ← σ(W_g h_{t−1} + b_g) ⊙ ctx_t               (optional gate, eq. 5)
+//!   (h_t, c_t) = LSTMCell([ctx_t ; E(y_{t−1})], (h_{t−1}, c_{t−1}))
+//!   logits_t = W_out h_t + b_out                        [B, V]
+//!
+//! Parameters live under `decoder.`: `proj`, `init_h`, `init_c`, `embed`, `lstm`,
+//! `gate` (when enabled), `out`, with PyTorch's layouts.
+
+use crate::nn::{Embedding, Linear, LstmCell};
+use crate::params::ParamStore;
+use crate::rng::Rng;
+use crate::tape::{Tape, Var};
+use ria_kernels::Float;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct DecoderConfig {
+    /// f: channels of the encoder's feature map.
+    pub feature_dim: usize,
+    /// d: the LSTM's hidden size (and the projected region size).
+    pub hidden: usize,
+    /// d_e: the word embedding size.
+    pub embed: usize,
+    pub vocab: usize,
+    /// The input gate of eq. 5.
+    pub gate: bool,
+}
+
+#[derive(Clone, Debug)]
+pub struct Decoder {
+    pub cfg: DecoderConfig,
+    pub proj: Linear,
+    pub init_h: Linear,
+    pub init_c: Linear,
+    pub embed: Embedding,
+    pub lstm: LstmCell,
+    pub gate: Option<Linear>,
+    pub out: Linear,
+}
+
+/// What one decoding step produced, every piece a tape value an auditor can read.
+#[derive(Clone, Copy, Debug)]
+pub struct DecoderStep {
+    pub h: Var,            // [B, d]
+    pub c: Var,            // [B, d]
+    pub alpha: Var,        // [B, S] attention over regions
+    pub context: Var,      // [B, d] after the gate
+    pub gate: Option<Var>, // [B, d]
+    pub logits: Var,       // [B, V]
+}
+
+/// The decoder's state between steps.
+#[derive(Clone, Copy, Debug)]
+pub struct DecoderState {
+    /// Projected regions x: [B, S, d].
+    pub regions: Var,
+    pub h: Var,
+    pub c: Var,
+}
+
+impl Decoder {
+    pub fn new<T: Float>(
+        store: &mut ParamStore<T>,
+        prefix: &str,
+        cfg: DecoderConfig,
+        rng: &mut Rng,
+    ) -> Self {
+        let (f, d, de, v) = (cfg.feature_dim, cfg.hidden, cfg.embed, cfg.vocab);
+        Decoder {
+            cfg,
+            proj: Linear::new(store, &format!("{prefix}.proj"), f, d, false, rng),
+            init_h: Linear::new(store, &format!("{prefix}.init_h"), f, d, true, rng),
+            init_c: Linear::new(store, &format!("{prefix}.init_c"), f, d, true, rng),
+            embed: Embedding::new(store, &format!("{prefix}.embed"), v, de, rng),
+            lstm: LstmCell::new(store, &format!("{prefix}.lstm"), d + de, d, rng),
+            gate: cfg
+                .gate
+                .then(|| Linear::new(store, &format!("{prefix}.gate"), d, d, true, rng)),
+            out: Linear::new(store, &format!("{prefix}.out"), d, v, true, rng),
+        }
+    }
+
+    /// features X: [B, S, f] → the projected regions and (h_0, c_0).
+    pub fn start<T: Float>(&self, tape: &mut Tape<'_, T>, features: Var) -> DecoderState {
+        let mean = tape.mean(features, 1);
+        let h = self.init_h.forward(tape, mean);
+        let c = self.init_c.forward(tape, mean);
+        let regions = self.proj.forward(tape, features);
+        DecoderState { regions, h, c }
+    }
+
+    /// One word: attend with h_{t−1}, feed [ctx ; E(previous word)], predict the next.
+    pub fn step<T: Float>(
+        &self,
+        tape: &mut Tape<'_, T>,
+        state: &mut DecoderState,
+        previous: &[usize],
+    ) -> DecoderStep {
+        let (mut context, alpha) = tape.attention(state.regions, state.h);
+        let gate = self.gate.as_ref().map(|g| {
+            let z = g.forward(tape, state.h);
+            tape.sigmoid(z)
+        });
+        if let Some(g) = gate {
+            context = tape.mul(g, context);
+        }
+        let word = self.embed.forward(tape, previous);
+        let input = tape.concat(&[context, word], 1);
+        let (h, c) = self.lstm.forward(tape, input, state.h, state.c);
+        let logits = self.out.forward(tape, h);
+        state.h = h;
+        state.c = c;
+        DecoderStep {
+            h,
+            c,
+            alpha,
+            context,
+            gate,
+            logits,
+        }
+    }
+
+    /// Teacher forcing: `inputs[t]` holds the B words fed at step t (the label shifted
+    /// right, starting with <SOS>). Returns every step.
+    pub fn teacher_forcing<T: Float>(
+        &self,
+        tape: &mut Tape<'_, T>,
+        features: Var,
+        inputs: &[Vec<usize>],
+    ) -> Vec<DecoderStep> {
+        let mut state = self.start(tape, features);
+        inputs
+            .iter()
+            .map(|words| self.step(tape, &mut state, words))
+            .collect()
+    }
+
+    /// Mean cross-entropy of the steps' logits against `targets[t]` (B indices each),
+    /// over every (step, image) whose target is not `ignore_index`.
+    pub fn loss<T: Float>(
+        &self,
+        tape: &mut Tape<'_, T>,
+        steps: &[DecoderStep],
+        targets: &[Vec<i64>],
+        ignore_index: i64,
+    ) -> Var {
+        let logits: Vec<Var> = steps.iter().map(|s| s.logits).collect();
+        let all = tape.concat(&logits, 0); // [T·B, V], time-major
+        let flat: Vec<i64> = targets.iter().flatten().copied().collect();
+        tape.cross_entropy(all, &flat, ignore_index)
+    }
+}

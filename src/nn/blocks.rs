@@ -1,0 +1,272 @@
+//! The two residual blocks the encoders are built from, named as torchvision names them.
+
+use crate::nn::layers::{BatchNorm2d, Conv2d};
+use crate::ops::Conv2dConfig;
+use crate::params::ParamStore;
+use crate::rng::Rng;
+use crate::tape::{Tape, Var};
+use ria_kernels::Float;
+
+/// torchvision's ResNet `Bottleneck` (v1.5: the stride sits in the 3×3 conv2):
+///   out = relu(bn3(conv3(relu(bn2(conv2(relu(bn1(conv1(x)))))))) + identity)
+/// where identity is x, or `downsample` (1×1 conv with the stride, then bn) when the
+/// shape changes. Output channels: planes · 4.
+#[derive(Clone, Debug)]
+pub struct Bottleneck {
+    pub conv1: Conv2d,
+    pub bn1: BatchNorm2d,
+    pub conv2: Conv2d,
+    pub bn2: BatchNorm2d,
+    pub conv3: Conv2d,
+    pub bn3: BatchNorm2d,
+    pub downsample: Option<(Conv2d, BatchNorm2d)>,
+}
+
+impl Bottleneck {
+    pub const EXPANSION: usize = 4;
+
+    /// `name` is the block's path, e.g. `encoder.layer1.0`; `width` the 3×3 conv's channels
+    /// (planes · base_width/64 · groups in torchvision; planes for ResNet50).
+    pub fn new<T: Float>(
+        store: &mut ParamStore<T>,
+        name: &str,
+        in_channels: usize,
+        planes: usize,
+        stride: usize,
+        rng: &mut Rng,
+    ) -> Self {
+        let width = planes;
+        let out = planes * Self::EXPANSION;
+        let conv1 = Conv2d::new(
+            store,
+            &format!("{name}.conv1"),
+            in_channels,
+            width,
+            1,
+            Conv2dConfig::new(1, 0),
+            false,
+            rng,
+        );
+        let bn1 = BatchNorm2d::new(store, &format!("{name}.bn1"), width);
+        let conv2 = Conv2d::new(
+            store,
+            &format!("{name}.conv2"),
+            width,
+            width,
+            3,
+            Conv2dConfig::new(stride, 1),
+            false,
+            rng,
+        );
+        let bn2 = BatchNorm2d::new(store, &format!("{name}.bn2"), width);
+        let conv3 = Conv2d::new(
+            store,
+            &format!("{name}.conv3"),
+            width,
+            out,
+            1,
+            Conv2dConfig::new(1, 0),
+            false,
+            rng,
+        );
+        let bn3 = BatchNorm2d::new(store, &format!("{name}.bn3"), out);
+        let downsample = (stride != 1 || in_channels != out).then(|| {
+            let conv = Conv2d::new(
+                store,
+                &format!("{name}.downsample.0"),
+                in_channels,
+                out,
+                1,
+                Conv2dConfig::new(stride, 0),
+                false,
+                rng,
+            );
+            (
+                conv,
+                BatchNorm2d::new(store, &format!("{name}.downsample.1"), out),
+            )
+        });
+        Bottleneck {
+            conv1,
+            bn1,
+            conv2,
+            bn2,
+            conv3,
+            bn3,
+            downsample,
+        }
+    }
+
+    pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
+        let mut y = x;
+        for (conv, bn, relu) in [
+            (&self.conv1, &self.bn1, true),
+            (&self.conv2, &self.bn2, true),
+            (&self.conv3, &self.bn3, false),
+        ] {
+            let c = conv.forward(tape, y);
+            let b = bn.forward(tape, c, training);
+            tape.release(c);
+            if y != x {
+                tape.release(y);
+            }
+            y = if relu {
+                let r = tape.relu(b);
+                tape.release(b);
+                r
+            } else {
+                b
+            };
+        }
+        let identity = match &self.downsample {
+            Some((conv, bn)) => {
+                let c = conv.forward(tape, x);
+                let d = bn.forward(tape, c, training);
+                tape.release(c);
+                d
+            }
+            None => x,
+        };
+        let sum = tape.add(y, identity);
+        tape.release(y);
+        if identity != x {
+            tape.release(identity);
+        }
+        let out = tape.relu(sum);
+        tape.release(sum);
+        out
+    }
+}
+
+/// A convolution, its batchnorm and optionally ReLU6: torchvision's `Conv2dNormActivation`
+/// inside MobileNetV2 (`{name}.0` conv, `{name}.1` bn).
+#[derive(Clone, Debug)]
+pub struct ConvBnAct {
+    pub conv: Conv2d,
+    pub bn: BatchNorm2d,
+    pub relu6: bool,
+}
+
+impl ConvBnAct {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new<T: Float>(
+        store: &mut ParamStore<T>,
+        conv_name: &str,
+        bn_name: &str,
+        in_c: usize,
+        out_c: usize,
+        kernel: usize,
+        cfg: Conv2dConfig,
+        relu6: bool,
+        rng: &mut Rng,
+    ) -> Self {
+        let conv = Conv2d::new(store, conv_name, in_c, out_c, kernel, cfg, false, rng);
+        let bn = BatchNorm2d::new(store, bn_name, out_c);
+        ConvBnAct { conv, bn, relu6 }
+    }
+    pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
+        let c = self.conv.forward(tape, x);
+        let b = self.bn.forward(tape, c, training);
+        tape.release(c);
+        if !self.relu6 {
+            return b;
+        }
+        let r = tape.relu6(b);
+        tape.release(b);
+        r
+    }
+}
+
+/// torchvision's MobileNetV2 `InvertedResidual`: an optional 1×1 expansion to
+/// in·expand_ratio channels (ReLU6), a 3×3 depthwise conv with the stride (ReLU6), and a
+/// linear 1×1 projection; x is added back when stride is 1 and the channels agree.
+/// Names: with expansion `conv.0.{0,1}`, `conv.1.{0,1}`, `conv.2`, `conv.3`; without,
+/// `conv.0.{0,1}`, `conv.1`, `conv.2`.
+#[derive(Clone, Debug)]
+pub struct InvertedResidual {
+    pub expand: Option<ConvBnAct>,
+    pub depthwise: ConvBnAct,
+    pub project: ConvBnAct,
+    pub use_residual: bool,
+}
+
+impl InvertedResidual {
+    pub fn new<T: Float>(
+        store: &mut ParamStore<T>,
+        name: &str,
+        in_c: usize,
+        out_c: usize,
+        stride: usize,
+        expand_ratio: usize,
+        rng: &mut Rng,
+    ) -> Self {
+        let hidden = in_c * expand_ratio;
+        let mut index = 0;
+        let mut next = || {
+            index += 1;
+            format!("{name}.conv.{}", index - 1)
+        };
+        let expand = (expand_ratio != 1).then(|| {
+            let n = next();
+            ConvBnAct::new(
+                store,
+                &format!("{n}.0"),
+                &format!("{n}.1"),
+                in_c,
+                hidden,
+                1,
+                Conv2dConfig::new(1, 0),
+                true,
+                rng,
+            )
+        });
+        let n = next();
+        let dw_cfg = Conv2dConfig::new(stride, 1).groups(hidden);
+        let depthwise = ConvBnAct::new(
+            store,
+            &format!("{n}.0"),
+            &format!("{n}.1"),
+            hidden,
+            hidden,
+            3,
+            dw_cfg,
+            true,
+            rng,
+        );
+        let (conv_name, bn_name) = (next(), next());
+        let project = ConvBnAct::new(
+            store,
+            &conv_name,
+            &bn_name,
+            hidden,
+            out_c,
+            1,
+            Conv2dConfig::new(1, 0),
+            false,
+            rng,
+        );
+        InvertedResidual {
+            expand,
+            depthwise,
+            project,
+            use_residual: stride == 1 && in_c == out_c,
+        }
+    }
+
+    pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
+        let mut y = x;
+        for layer in self.expand.iter().chain([&self.depthwise, &self.project]) {
+            let next = layer.forward(tape, y, training);
+            if y != x {
+                tape.release(y);
+            }
+            y = next;
+        }
+        if !self.use_residual {
+            return y;
+        }
+        let out = tape.add(x, y);
+        tape.release(y);
+        out
+    }
+}

@@ -1,0 +1,205 @@
+//! The basic layers, named and initialized as PyTorch's `nn` modules.
+
+use crate::nn::init;
+use crate::ops::{BatchNormState, Conv2dConfig, LstmCellVars};
+use crate::params::{ParamId, ParamStore};
+use crate::rng::Rng;
+use crate::tape::{Tape, Var};
+use crate::tensor::Tensor;
+use ria_kernels::Float;
+
+/// `nn.Conv2d`: `{name}.weight` [C_out, C_in/groups, k, k], optional `{name}.bias` [C_out].
+#[derive(Clone, Debug)]
+pub struct Conv2d {
+    pub weight: ParamId,
+    pub bias: Option<ParamId>,
+    pub cfg: Conv2dConfig,
+}
+
+impl Conv2d {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new<T: Float>(
+        store: &mut ParamStore<T>,
+        name: &str,
+        in_channels: usize,
+        out_channels: usize,
+        kernel: usize,
+        cfg: Conv2dConfig,
+        bias: bool,
+        rng: &mut Rng,
+    ) -> Self {
+        let fan_in = in_channels / cfg.groups * kernel * kernel;
+        let w = init::uniform_fan_in(
+            [out_channels, in_channels / cfg.groups, kernel, kernel],
+            fan_in,
+            rng,
+        );
+        let weight = store.add_parameter(&format!("{name}.weight"), w);
+        let bias = bias.then(|| {
+            store.add_parameter(
+                &format!("{name}.bias"),
+                init::uniform_fan_in([out_channels], fan_in, rng),
+            )
+        });
+        Conv2d { weight, bias, cfg }
+    }
+    pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var) -> Var {
+        let w = tape.param(self.weight);
+        let b = self.bias.map(|b| tape.param(b));
+        tape.conv2d(x, w, b, self.cfg)
+    }
+}
+
+/// `nn.BatchNorm2d`: `{name}.weight` (γ, ones), `.bias` (β, zeros), and the buffers
+/// `.running_mean` (zeros), `.running_var` (ones), `.num_batches_tracked` (0).
+#[derive(Clone, Debug)]
+pub struct BatchNorm2d {
+    pub weight: ParamId,
+    pub bias: ParamId,
+    pub state: BatchNormState,
+}
+
+impl BatchNorm2d {
+    pub fn new<T: Float>(store: &mut ParamStore<T>, name: &str, channels: usize) -> Self {
+        let weight =
+            store.add_parameter(&format!("{name}.weight"), Tensor::full([channels], T::ONE));
+        let bias = store.add_parameter(&format!("{name}.bias"), Tensor::zeros([channels]));
+        let running_mean =
+            store.add_buffer(&format!("{name}.running_mean"), Tensor::zeros([channels]));
+        let running_var = store.add_buffer(
+            &format!("{name}.running_var"),
+            Tensor::full([channels], T::ONE),
+        );
+        let tracked = store.add_buffer(
+            &format!("{name}.num_batches_tracked"),
+            Tensor::scalar(T::ZERO),
+        );
+        let state = BatchNormState {
+            running_mean,
+            running_var,
+            num_batches_tracked: Some(tracked),
+            eps: 1e-5,
+            momentum: 0.1,
+        };
+        BatchNorm2d {
+            weight,
+            bias,
+            state,
+        }
+    }
+    /// Training mode normalizes with batch statistics and updates the running ones.
+    pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
+        let (g, b) = (tape.param(self.weight), tape.param(self.bias));
+        tape.batchnorm2d(x, g, b, &self.state, training)
+    }
+}
+
+/// `nn.Linear`: `{name}.weight` [out, in], optional `{name}.bias` [out].
+#[derive(Clone, Debug)]
+pub struct Linear {
+    pub weight: ParamId,
+    pub bias: Option<ParamId>,
+}
+
+impl Linear {
+    pub fn new<T: Float>(
+        store: &mut ParamStore<T>,
+        name: &str,
+        in_features: usize,
+        out_features: usize,
+        bias: bool,
+        rng: &mut Rng,
+    ) -> Self {
+        let weight = store.add_parameter(
+            &format!("{name}.weight"),
+            init::uniform_fan_in([out_features, in_features], in_features, rng),
+        );
+        let bias = bias.then(|| {
+            store.add_parameter(
+                &format!("{name}.bias"),
+                init::uniform_fan_in([out_features], in_features, rng),
+            )
+        });
+        Linear { weight, bias }
+    }
+    pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var) -> Var {
+        let w = tape.param(self.weight);
+        let b = self.bias.map(|b| tape.param(b));
+        tape.linear(x, w, b)
+    }
+}
+
+/// `nn.Embedding`: `{name}.weight` [V, D], N(0, 1).
+#[derive(Clone, Debug)]
+pub struct Embedding {
+    pub weight: ParamId,
+}
+
+impl Embedding {
+    pub fn new<T: Float>(
+        store: &mut ParamStore<T>,
+        name: &str,
+        vocab: usize,
+        dim: usize,
+        rng: &mut Rng,
+    ) -> Self {
+        Embedding {
+            weight: store.add_parameter(
+                &format!("{name}.weight"),
+                init::normal([vocab, dim], 1.0, rng),
+            ),
+        }
+    }
+    pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, index: &[usize]) -> Var {
+        let w = tape.param(self.weight);
+        tape.embedding(w, index)
+    }
+}
+
+/// `nn.LSTMCell`: `{name}.weight_ih` [4H, I], `.weight_hh` [4H, H], `.bias_ih`, `.bias_hh` [4H],
+/// all U(−1/√H, 1/√H); gates in the order i, f, g, o.
+#[derive(Clone, Debug)]
+pub struct LstmCell {
+    pub weight_ih: ParamId,
+    pub weight_hh: ParamId,
+    pub bias_ih: ParamId,
+    pub bias_hh: ParamId,
+}
+
+impl LstmCell {
+    pub fn new<T: Float>(
+        store: &mut ParamStore<T>,
+        name: &str,
+        input_size: usize,
+        hidden_size: usize,
+        rng: &mut Rng,
+    ) -> Self {
+        let h = hidden_size;
+        let mut add = |suffix: &str, shape: &[usize], rng: &mut Rng| {
+            store.add_parameter(
+                &format!("{name}.{suffix}"),
+                init::uniform_fan_in(shape, h, rng),
+            )
+        };
+        let weight_ih = add("weight_ih", &[4 * h, input_size], rng);
+        let weight_hh = add("weight_hh", &[4 * h, h], rng);
+        let bias_ih = add("bias_ih", &[4 * h], rng);
+        let bias_hh = add("bias_hh", &[4 * h], rng);
+        LstmCell {
+            weight_ih,
+            weight_hh,
+            bias_ih,
+            bias_hh,
+        }
+    }
+    /// (h', c') from the input and the previous state.
+    pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, h: Var, c: Var) -> (Var, Var) {
+        let vars = LstmCellVars {
+            weight_ih: tape.param(self.weight_ih),
+            weight_hh: tape.param(self.weight_hh),
+            bias_ih: tape.param(self.bias_ih),
+            bias_hh: tape.param(self.bias_hh),
+        };
+        tape.lstm_cell(x, h, c, &vars)
+    }
+}
