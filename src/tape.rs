@@ -236,6 +236,11 @@ impl<'s, T: Float> Tape<'s, T> {
     pub fn shape(&self, v: Var) -> &Shape {
         &self.shapes[v.0]
     }
+    /// How many numbers the tape itself holds (inputs and computed values, not the
+    /// parameters it reads from the store, not what ops saved for backward).
+    pub fn held_values(&self) -> usize {
+        self.slots.iter().map(|s| if let Slot::Owned(t) = s { t.numel() } else { 0 }).sum()
+    }
     pub fn requires_grad(&self, v: Var) -> bool {
         self.requires_grad[v.0]
     }

@@ -1,0 +1,80 @@
+//! Every op's analytic backward against central finite differences in f64, over random
+//! configurations (shapes, strides, paddings, dilations, groups, batch sizes) drawn from
+//! the seed proptest picks. Inputs are drawn off every kink by the case generators
+//! (relu: |x| > 0.05; relu6: 0.05 from 0 and 6; maxpool: distinct values 0.02 apart),
+//! and the step h = 1e-5 cannot cross one.
+
+use proptest::prelude::*;
+use ria::gradcheck::{all_checks, run, TOLERANCE};
+use ria::rng::Rng;
+
+fn check(name: &str, seed: u64) -> Result<(), TestCaseError> {
+    let kind = all_checks().into_iter().find(|c| c.name == name).unwrap_or_else(|| panic!("no check named {name}"));
+    let mut rng = Rng::new(seed);
+    let outcome = run((kind.generate)(&mut rng), &mut rng);
+    prop_assert!(outcome.coords > 0, "{name}: nothing was checked ({})", outcome.config);
+    prop_assert!(
+        outcome.max_rel_error <= TOLERANCE,
+        "{name}: {} has relative error {:e} in {} (bar {TOLERANCE:e})",
+        outcome.config,
+        outcome.max_rel_error,
+        outcome.worst
+    );
+    prop_assert_eq!(outcome.skipped, 0, "{}: a coordinate sat on a kink although inputs are drawn off them", name);
+    Ok(())
+}
+
+macro_rules! gradcheck_tests {
+    ($($test:ident => $name:literal),* $(,)?) => {
+        proptest! {
+            #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+            $(
+                #[test]
+                fn $test(seed: u64) {
+                    check($name, seed)?;
+                }
+            )*
+        }
+    };
+}
+
+gradcheck_tests! {
+    matmul_backward_matches_finite_differences => "matmul",
+    batched_matmul_backward_matches_finite_differences => "matmul (batched)",
+    linear_backward_matches_finite_differences => "linear",
+    conv2d_backward_matches_finite_differences => "conv2d (im2col)",
+    depthwise_conv2d_backward_matches_finite_differences => "conv2d (depthwise)",
+    batchnorm_train_backward_matches_finite_differences => "batchnorm2d (train)",
+    batchnorm_eval_backward_matches_finite_differences => "batchnorm2d (eval)",
+    relu_backward_matches_finite_differences => "relu",
+    relu6_backward_matches_finite_differences => "relu6",
+    sigmoid_backward_matches_finite_differences => "sigmoid",
+    tanh_backward_matches_finite_differences => "tanh",
+    add_backward_matches_finite_differences => "add",
+    mul_backward_matches_finite_differences => "mul",
+    maxpool_backward_matches_finite_differences => "maxpool2d",
+    global_avg_pool_backward_matches_finite_differences => "global_avg_pool",
+    mean_backward_matches_finite_differences => "mean (axis)",
+    embedding_backward_matches_finite_differences => "embedding",
+    concat_backward_matches_finite_differences => "concat",
+    split_backward_matches_finite_differences => "split",
+    reshape_transpose_backward_matches_finite_differences => "reshape + transpose",
+    lstm_cell_backward_matches_finite_differences => "lstm_cell",
+    softmax_backward_matches_finite_differences => "softmax",
+    attention_backward_matches_finite_differences => "attention",
+    cross_entropy_backward_matches_finite_differences => "cross_entropy",
+    dropout_backward_matches_finite_differences => "dropout",
+}
+
+/// The checks cover every op of the engine: a renamed or dropped check fails here.
+#[test]
+fn every_op_has_a_check() {
+    let names: Vec<&str> = all_checks().iter().map(|c| c.name).collect();
+    for op in [
+        "matmul", "matmul (batched)", "linear", "conv2d (im2col)", "conv2d (depthwise)", "batchnorm2d (train)", "batchnorm2d (eval)", "relu", "relu6",
+        "sigmoid", "tanh", "add", "mul", "maxpool2d", "global_avg_pool", "mean (axis)", "embedding", "concat", "split", "reshape + transpose",
+        "lstm_cell", "softmax", "attention", "cross_entropy", "dropout",
+    ] {
+        assert!(names.contains(&op), "no gradient check for {op}");
+    }
+}
