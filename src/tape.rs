@@ -239,7 +239,10 @@ impl<'s, T: Float> Tape<'s, T> {
     /// How many numbers the tape itself holds (inputs and computed values, not the
     /// parameters it reads from the store, not what ops saved for backward).
     pub fn held_values(&self) -> usize {
-        self.slots.iter().map(|s| if let Slot::Owned(t) = s { t.numel() } else { 0 }).sum()
+        self.slots
+            .iter()
+            .map(|s| if let Slot::Owned(t) = s { t.numel() } else { 0 })
+            .sum()
     }
     pub fn requires_grad(&self, v: Var) -> bool {
         self.requires_grad[v.0]

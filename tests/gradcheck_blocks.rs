@@ -13,7 +13,10 @@ use ria::gradcheck::{all_checks, run, TOLERANCE};
 use ria::rng::Rng;
 
 fn check(name: &str, seed: u64) -> Result<(), TestCaseError> {
-    let kind = all_checks().into_iter().find(|c| c.name == name).unwrap_or_else(|| panic!("no check named {name}"));
+    let kind = all_checks()
+        .into_iter()
+        .find(|c| c.name == name)
+        .unwrap_or_else(|| panic!("no check named {name}"));
     let mut rng = Rng::new(seed);
     let outcome = run((kind.generate)(&mut rng), &mut rng);
     prop_assert!(
@@ -23,7 +26,12 @@ fn check(name: &str, seed: u64) -> Result<(), TestCaseError> {
         outcome.max_rel_error,
         outcome.worst
     );
-    prop_assert!(outcome.skipped * 20 <= outcome.coords, "{name}: {} of {} coordinates skipped", outcome.skipped, outcome.coords);
+    prop_assert!(
+        outcome.skipped * 20 <= outcome.coords,
+        "{name}: {} of {} coordinates skipped",
+        outcome.skipped,
+        outcome.coords
+    );
     Ok(())
 }
 

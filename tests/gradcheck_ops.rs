@@ -9,10 +9,17 @@ use ria::gradcheck::{all_checks, run, TOLERANCE};
 use ria::rng::Rng;
 
 fn check(name: &str, seed: u64) -> Result<(), TestCaseError> {
-    let kind = all_checks().into_iter().find(|c| c.name == name).unwrap_or_else(|| panic!("no check named {name}"));
+    let kind = all_checks()
+        .into_iter()
+        .find(|c| c.name == name)
+        .unwrap_or_else(|| panic!("no check named {name}"));
     let mut rng = Rng::new(seed);
     let outcome = run((kind.generate)(&mut rng), &mut rng);
-    prop_assert!(outcome.coords > 0, "{name}: nothing was checked ({})", outcome.config);
+    prop_assert!(
+        outcome.coords > 0,
+        "{name}: nothing was checked ({})",
+        outcome.config
+    );
     prop_assert!(
         outcome.max_rel_error <= TOLERANCE,
         "{name}: {} has relative error {:e} in {} (bar {TOLERANCE:e})",
@@ -20,14 +27,19 @@ fn check(name: &str, seed: u64) -> Result<(), TestCaseError> {
         outcome.max_rel_error,
         outcome.worst
     );
-    prop_assert_eq!(outcome.skipped, 0, "{}: a coordinate sat on a kink although inputs are drawn off them", name);
+    prop_assert_eq!(
+        outcome.skipped,
+        0,
+        "{}: a coordinate sat on a kink although inputs are drawn off them",
+        name
+    );
     Ok(())
 }
 
 macro_rules! gradcheck_tests {
     ($($test:ident => $name:literal),* $(,)?) => {
         proptest! {
-            #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+            #![proptest_config(ProptestConfig { cases: 128, ..ProptestConfig::default() })]
             $(
                 #[test]
                 fn $test(seed: u64) {
@@ -71,9 +83,31 @@ gradcheck_tests! {
 fn every_op_has_a_check() {
     let names: Vec<&str> = all_checks().iter().map(|c| c.name).collect();
     for op in [
-        "matmul", "matmul (batched)", "linear", "conv2d (im2col)", "conv2d (depthwise)", "batchnorm2d (train)", "batchnorm2d (eval)", "relu", "relu6",
-        "sigmoid", "tanh", "add", "mul", "maxpool2d", "global_avg_pool", "mean (axis)", "embedding", "concat", "split", "reshape + transpose",
-        "lstm_cell", "softmax", "attention", "cross_entropy", "dropout",
+        "matmul",
+        "matmul (batched)",
+        "linear",
+        "conv2d (im2col)",
+        "conv2d (depthwise)",
+        "batchnorm2d (train)",
+        "batchnorm2d (eval)",
+        "relu",
+        "relu6",
+        "sigmoid",
+        "tanh",
+        "add",
+        "mul",
+        "maxpool2d",
+        "global_avg_pool",
+        "mean (axis)",
+        "embedding",
+        "concat",
+        "split",
+        "reshape + transpose",
+        "lstm_cell",
+        "softmax",
+        "attention",
+        "cross_entropy",
+        "dropout",
     ] {
         assert!(names.contains(&op), "no gradient check for {op}");
     }

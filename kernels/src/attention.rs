@@ -68,7 +68,6 @@ pub fn attention_forward<T: Float>(
 /// and   dscore = alpha ⊙ (g − Σ_s alpha ⊙ g)                   (softmax backward):
 ///   dx[b, s, d] += alpha[b, s] · dctx[b, d]  +  dscore[b, s] · h[b, d] / √D
 ///   dh[b, d]    += Σ_s dscore[b, s] · x[b, s, d] / √D
-#[allow(clippy::too_many_arguments)]
 pub fn attention_backward<T: Float>(
     dx: Option<&mut [T]>, // [B, S, D]
     dh: Option<&mut [T]>, // [B, D]

@@ -45,7 +45,6 @@ impl BatchNormParams {
 }
 
 /// Training forward. Writes y and the saved statistics, and updates the running ones.
-#[allow(clippy::too_many_arguments)]
 pub fn batchnorm2d_train_forward<T: Float>(
     y: &mut [T],            // [N, C, H, W]
     saved_mean: &mut [T],   // [C]
@@ -97,7 +96,6 @@ pub fn batchnorm2d_train_forward<T: Float>(
 }
 
 /// Eval forward: y = γ (x − running_mean) / √(running_var + eps) + β.
-#[allow(clippy::too_many_arguments)]
 pub fn batchnorm2d_eval_forward<T: Float>(
     y: &mut [T],        // [N, C, H, W]
     x: &[T],            // [N, C, H, W]
@@ -171,7 +169,6 @@ fn grad_sums<T: Float>(
 ///   dβ += Σ dy            dγ += Σ dy·x̂
 ///   dx += γ·invstd / M · (M·dy − Σ dy − x̂ · Σ dy·x̂)
 /// (term 1 is the direct path, term 2 flows through the mean, term 3 through the variance).
-#[allow(clippy::too_many_arguments)]
 pub fn batchnorm2d_train_backward<T: Float>(
     dx: Option<&mut [T]>,     // [N, C, H, W]
     dgamma: Option<&mut [T]>, // [C]
@@ -203,7 +200,6 @@ pub fn batchnorm2d_train_backward<T: Float>(
 
 /// Eval backward: the statistics are constants, so
 ///   dx += dy · γ · invstd,   dγ += Σ dy·x̂,   dβ += Σ dy.
-#[allow(clippy::too_many_arguments)]
 pub fn batchnorm2d_eval_backward<T: Float>(
     dx: Option<&mut [T]>,     // [N, C, H, W]
     dgamma: Option<&mut [T]>, // [C]

@@ -132,7 +132,9 @@ impl Conv2dParams {
                 return Err(format!("conv2d: {name} must be positive"));
             }
         }
-        if self.in_channels % self.groups != 0 || self.out_channels % self.groups != 0 {
+        if !self.in_channels.is_multiple_of(self.groups)
+            || !self.out_channels.is_multiple_of(self.groups)
+        {
             return Err(format!(
                 "conv2d: groups {} must divide in_channels {} and out_channels {}",
                 self.groups, self.in_channels, self.out_channels

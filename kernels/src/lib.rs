@@ -14,6 +14,10 @@
 //! reduction runs in a fixed order, so results are bitwise identical for any
 //! number of threads. Inside our own rayon loops faer always runs with `Par::Seq`.
 
+// Kernels take every buffer as its own argument, outputs first, as llm.c does: the
+// signature is the documentation of what a kernel reads and writes.
+#![allow(clippy::too_many_arguments)]
+
 pub mod activation;
 pub mod attention;
 pub mod batchnorm;

@@ -26,7 +26,6 @@ pub struct LstmWeights<'a, T> {
 }
 
 /// Writes h', c' and what backward needs: the activated gates and tanh(c').
-#[allow(clippy::too_many_arguments)]
 pub fn lstm_cell_forward<T: Float>(
     h_out: &mut [T],  // [B, H]
     c_out: &mut [T],  // [B, H]
@@ -107,7 +106,6 @@ pub struct LstmCellGrads<'a, T> {
     pub dbias_hh: Option<&'a mut [T]>,   // [4H]
 }
 
-#[allow(clippy::too_many_arguments)]
 pub fn lstm_cell_backward<T: Float>(
     grads: LstmCellGrads<'_, T>,
     dh_out: Option<&[T]>, // [B, H]
@@ -166,7 +164,6 @@ pub fn lstm_cell_backward<T: Float>(
 }
 
 /// The reference forward: every gate's dot products written out.
-#[allow(clippy::too_many_arguments)]
 pub fn lstm_cell_naive<T: Float>(
     h_out: &mut [T],
     c_out: &mut [T],

@@ -126,7 +126,7 @@ impl MatmulParams {
             MatView::new(b, self.k, self.n)
         }
     }
-    fn check<T>(&self, c: usize, a: usize, b: usize) {
+    fn check(&self, c: usize, a: usize, b: usize) {
         assert_eq!(
             c,
             self.batch * self.m * self.n,
@@ -153,7 +153,7 @@ pub fn matmul_forward<T: Float>(
     p: &MatmulParams,
     par: Par,
 ) {
-    p.check::<T>(c.len(), a.len(), b.len());
+    p.check(c.len(), a.len(), b.len());
     for bi in 0..p.batch {
         let c_b = &mut c[bi * p.m * p.n..(bi + 1) * p.m * p.n];
         gemm(c_b, false, p.a_view(a, bi), p.b_view(b, bi), T::ONE, par);
@@ -171,7 +171,7 @@ pub fn matmul_backward<T: Float>(
     p: &MatmulParams,
     par: Par,
 ) {
-    p.check::<T>(dc.len(), a.len(), b.len());
+    p.check(dc.len(), a.len(), b.len());
     let (m, n, k) = (p.m, p.n, p.k);
     if let Some(da) = da {
         for bi in 0..p.batch {
@@ -201,7 +201,7 @@ pub fn matmul_backward<T: Float>(
 
 /// The reference: c[b, i, j] = Σ_l op(a)[b, i, l] · op(b)[b, l, j], three plain loops.
 pub fn matmul_naive<T: Float>(c: &mut [T], a: &[T], b: &[T], p: &MatmulParams) {
-    p.check::<T>(c.len(), a.len(), b.len());
+    p.check(c.len(), a.len(), b.len());
     let (m, n, k) = (p.m, p.n, p.k);
     for bi in 0..p.batch {
         let a_b = &a[bi * m * k..];

@@ -32,13 +32,16 @@ pub const MAX_COORDS_PER_TENSOR: usize = 24;
 /// The bar every check must clear.
 pub const TOLERANCE: f64 = 1e-6;
 
+/// Builds a graph on the tape from its input values and returns the value to check.
+pub type BuildFn = Box<dyn Fn(&mut Tape<'_, f64>, &[Var]) -> Var>;
+
 /// A graph to check: its parameters, its data inputs, and how to build it.
 pub struct Case {
     /// The configuration drawn, as a person reads it ("N 2, C 3→4, k 3×1, stride 2, …").
     pub config: String,
     pub store: ParamStore<f64>,
     pub inputs: Vec<Tensor<f64>>,
-    pub build: Box<dyn Fn(&mut Tape<'_, f64>, &[Var]) -> Var>,
+    pub build: BuildFn,
 }
 
 /// What a check found.

@@ -95,7 +95,7 @@ impl<T: Float> Adam<T> {
         }
     }
     /// Adam with PyTorch's defaults (β 0.9, 0.999, eps 1e-8) and L2 weight decay.
-    pub fn adam(lr: f64, weight_decay: f64) -> Self {
+    pub fn plain(lr: f64, weight_decay: f64) -> Self {
         Self::new(AdamParams {
             lr,
             beta1: 0.9,
