@@ -37,6 +37,10 @@ pub trait Op<T: Float> {
     fn attributes(&self) -> String {
         String::new()
     }
+    /// Multiply-adds of the forward (convolutions, products), for `ria summary`.
+    fn macs(&self) -> u64 {
+        0
+    }
     /// Accumulates the inputs' gradients from the outputs' gradients.
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>);
 }
@@ -114,6 +118,10 @@ pub struct Tape<'s, T: Float> {
     origins: Vec<Origin>,
     nodes: Vec<Node<T>>,
     param_vars: HashMap<ParamId, Var>,
+    /// Named copies of intermediate values, kept when tracing is on (`ria trace`).
+    trace: Option<Vec<(String, Tensor<T>)>>,
+    /// Module paths and the values they output, kept when tagging is on (`ria summary`).
+    tags: Option<Vec<(String, Var)>>,
 }
 
 /// The gradient of the backward's output with respect to every value on the tape
@@ -150,6 +158,8 @@ impl<'s, T: Float> Tape<'s, T> {
             origins: Vec::new(),
             nodes: Vec::new(),
             param_vars: HashMap::new(),
+            trace: None,
+            tags: None,
         }
     }
 
@@ -246,6 +256,52 @@ impl<'s, T: Float> Tape<'s, T> {
     }
     pub fn requires_grad(&self, v: Var) -> bool {
         self.requires_grad[v.0]
+    }
+
+    /// From now on, `tag` keeps a copy of every value it names.
+    pub fn start_trace(&mut self) {
+        self.trace.get_or_insert_with(Vec::new);
+    }
+
+    /// Names a value as a module path (`encoder.layer1.0`, `decoder.step3.alpha`). When
+    /// tracing, a copy is kept under that name; otherwise this costs nothing.
+    pub fn tag(&mut self, v: Var, name: impl FnOnce() -> String) {
+        if self.trace.is_none() && self.tags.is_none() {
+            return;
+        }
+        let name = name();
+        if self.trace.is_some() {
+            let copy = self.value(v).clone();
+            if let Some(trace) = self.trace.as_mut() {
+                trace.push((name.clone(), copy));
+            }
+        }
+        if let Some(tags) = self.tags.as_mut() {
+            tags.push((name, v));
+        }
+    }
+
+    /// From now on, `tag` records every module path with the value it output.
+    pub fn start_tagging(&mut self) {
+        self.tags.get_or_insert_with(Vec::new);
+    }
+
+    /// The module paths tagged since `start_tagging`, in order.
+    pub fn tags(&self) -> &[(String, Var)] {
+        self.tags.as_deref().unwrap_or_default()
+    }
+
+    /// The node that computed a value, if it was recorded.
+    pub fn node_of(&self, v: Var) -> Option<&Node<T>> {
+        match self.origins[v.0] {
+            Origin::Op(i) => Some(&self.nodes[i]),
+            _ => None,
+        }
+    }
+
+    /// The named values kept since `start_trace`, in the order they were made.
+    pub fn take_trace(&mut self) -> Vec<(String, Tensor<T>)> {
+        self.trace.take().unwrap_or_default()
     }
 
     /// Frees a value the caller has finished with. Only in inference mode: a recording

@@ -13,6 +13,7 @@ use ria_kernels::Float;
 /// shape changes. Output channels: planes · 4.
 #[derive(Clone, Debug)]
 pub struct Bottleneck {
+    pub name: String,
     pub conv1: Conv2d,
     pub bn1: BatchNorm2d,
     pub conv2: Conv2d,
@@ -87,6 +88,7 @@ impl Bottleneck {
             )
         });
         Bottleneck {
+            name: name.to_string(),
             conv1,
             bn1,
             conv2,
@@ -134,6 +136,7 @@ impl Bottleneck {
         }
         let out = tape.relu(sum);
         tape.release(sum);
+        tape.tag(out, || self.name.clone());
         out
     }
 }
@@ -184,6 +187,7 @@ impl ConvBnAct {
 /// `conv.0.{0,1}`, `conv.1`, `conv.2`.
 #[derive(Clone, Debug)]
 pub struct InvertedResidual {
+    pub name: String,
     pub expand: Option<ConvBnAct>,
     pub depthwise: ConvBnAct,
     pub project: ConvBnAct,
@@ -246,6 +250,7 @@ impl InvertedResidual {
             rng,
         );
         InvertedResidual {
+            name: name.to_string(),
             expand,
             depthwise,
             project,
@@ -262,11 +267,14 @@ impl InvertedResidual {
             }
             y = next;
         }
-        if !self.use_residual {
-            return y;
-        }
-        let out = tape.add(x, y);
-        tape.release(y);
+        let out = if self.use_residual {
+            let sum = tape.add(x, y);
+            tape.release(y);
+            sum
+        } else {
+            y
+        };
+        tape.tag(out, || self.name.clone());
         out
     }
 }

@@ -11,6 +11,8 @@ use ria_kernels::Float;
 /// `nn.Conv2d`: `{name}.weight` [C_out, C_in/groups, k, k], optional `{name}.bias` [C_out].
 #[derive(Clone, Debug)]
 pub struct Conv2d {
+    /// The module path, e.g. `encoder.layer1.0.conv1`.
+    pub name: String,
     pub weight: ParamId,
     pub bias: Option<ParamId>,
     pub cfg: Conv2dConfig,
@@ -41,12 +43,19 @@ impl Conv2d {
                 init::uniform_fan_in([out_channels], fan_in, rng),
             )
         });
-        Conv2d { weight, bias, cfg }
+        Conv2d {
+            name: name.to_string(),
+            weight,
+            bias,
+            cfg,
+        }
     }
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var) -> Var {
         let w = tape.param(self.weight);
         let b = self.bias.map(|b| tape.param(b));
-        tape.conv2d(x, w, b, self.cfg)
+        let y = tape.conv2d(x, w, b, self.cfg);
+        tape.tag(y, || self.name.clone());
+        y
     }
 }
 
@@ -54,6 +63,8 @@ impl Conv2d {
 /// `.running_mean` (zeros), `.running_var` (ones), `.num_batches_tracked` (0).
 #[derive(Clone, Debug)]
 pub struct BatchNorm2d {
+    /// The module path, e.g. `encoder.layer1.0.conv1`.
+    pub name: String,
     pub weight: ParamId,
     pub bias: ParamId,
     pub state: BatchNormState,
@@ -82,6 +93,7 @@ impl BatchNorm2d {
             momentum: 0.1,
         };
         BatchNorm2d {
+            name: name.to_string(),
             weight,
             bias,
             state,
@@ -90,13 +102,17 @@ impl BatchNorm2d {
     /// Training mode normalizes with batch statistics and updates the running ones.
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
         let (g, b) = (tape.param(self.weight), tape.param(self.bias));
-        tape.batchnorm2d(x, g, b, &self.state, training)
+        let y = tape.batchnorm2d(x, g, b, &self.state, training);
+        tape.tag(y, || self.name.clone());
+        y
     }
 }
 
 /// `nn.Linear`: `{name}.weight` [out, in], optional `{name}.bias` [out].
 #[derive(Clone, Debug)]
 pub struct Linear {
+    /// The module path, e.g. `encoder.layer1.0.conv1`.
+    pub name: String,
     pub weight: ParamId,
     pub bias: Option<ParamId>,
 }
@@ -120,18 +136,26 @@ impl Linear {
                 init::uniform_fan_in([out_features], in_features, rng),
             )
         });
-        Linear { weight, bias }
+        Linear {
+            name: name.to_string(),
+            weight,
+            bias,
+        }
     }
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var) -> Var {
         let w = tape.param(self.weight);
         let b = self.bias.map(|b| tape.param(b));
-        tape.linear(x, w, b)
+        let y = tape.linear(x, w, b);
+        tape.tag(y, || self.name.clone());
+        y
     }
 }
 
 /// `nn.Embedding`: `{name}.weight` [V, D], N(0, 1).
 #[derive(Clone, Debug)]
 pub struct Embedding {
+    /// The module path, e.g. `encoder.layer1.0.conv1`.
+    pub name: String,
     pub weight: ParamId,
 }
 
@@ -144,6 +168,7 @@ impl Embedding {
         rng: &mut Rng,
     ) -> Self {
         Embedding {
+            name: name.to_string(),
             weight: store.add_parameter(
                 &format!("{name}.weight"),
                 init::normal([vocab, dim], 1.0, rng),
@@ -160,6 +185,8 @@ impl Embedding {
 /// all U(−1/√H, 1/√H); gates in the order i, f, g, o.
 #[derive(Clone, Debug)]
 pub struct LstmCell {
+    /// The module path, e.g. `encoder.layer1.0.conv1`.
+    pub name: String,
     pub weight_ih: ParamId,
     pub weight_hh: ParamId,
     pub bias_ih: ParamId,
@@ -186,6 +213,7 @@ impl LstmCell {
         let bias_ih = add("bias_ih", &[4 * h], rng);
         let bias_hh = add("bias_hh", &[4 * h], rng);
         LstmCell {
+            name: name.to_string(),
             weight_ih,
             weight_hh,
             bias_ih,

@@ -14,6 +14,9 @@ impl<T: Float> Op<T> for AttentionOp {
     fn attributes(&self) -> String {
         format!("{} regions, scale 1/√{}", self.0.regions, self.0.dim)
     }
+    fn macs(&self) -> u64 {
+        (2 * self.0.batch * self.0.regions * self.0.dim) as u64
+    }
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
         let (x, h, alpha) = (ctx.input(0), ctx.input(1), ctx.output(1));
         let (dctx, dalpha) = (ctx.output_grad(0), ctx.output_grad(1));

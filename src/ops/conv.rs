@@ -64,6 +64,9 @@ impl<T: Float> Op<T> for Conv2dOp {
         }
         s
     }
+    fn macs(&self) -> u64 {
+        (self.0.y_len() * self.0.col_rows()) as u64
+    }
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
         let (x, w, par) = (ctx.input(0), ctx.input(1), ctx.par());
         let Some(dy) = ctx.output_grad(0) else { return };

@@ -14,6 +14,9 @@ impl<T: Float> Op<T> for LinearOp {
     fn attributes(&self) -> String {
         format!("{} → {}", self.0.in_features, self.0.out_features)
     }
+    fn macs(&self) -> u64 {
+        (self.0.rows * self.0.in_features * self.0.out_features) as u64
+    }
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
         let (x, w, par) = (ctx.input(0), ctx.input(1), ctx.par());
         let Some(dy) = ctx.output_grad(0) else { return };

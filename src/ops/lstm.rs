@@ -27,6 +27,9 @@ impl<T: Float> Op<T> for LstmCellOp<T> {
     fn attributes(&self) -> String {
         format!("input {} hidden {}", self.p.input_size, self.p.hidden_size)
     }
+    fn macs(&self) -> u64 {
+        (self.p.batch * 4 * self.p.hidden_size * (self.p.input_size + self.p.hidden_size)) as u64
+    }
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
         let (x, h, c) = (ctx.input(0), ctx.input(1), ctx.input(2));
         let w = LstmWeights {

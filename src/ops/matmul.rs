@@ -22,6 +22,9 @@ impl<T: Float> Op<T> for MatmulOp {
         }
         s
     }
+    fn macs(&self) -> u64 {
+        (self.0.batch * self.0.m * self.0.n * self.0.k) as u64
+    }
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
         let (a, b, par) = (ctx.input(0), ctx.input(1), ctx.par());
         let Some(dc) = ctx.output_grad(0) else { return };

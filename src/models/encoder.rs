@@ -1,0 +1,102 @@
+//! The image feature encoder: a CNN backbone without its classifier, whose feature map
+//! [N, f, h, w] becomes s = h·w region features X: [N, s, f].
+
+use super::mobilenet_v2::{MobileNetV2, MobileNetV2Config};
+use super::resnet::{ResNet, ResNetConfig};
+use crate::params::ParamStore;
+use crate::rng::Rng;
+use crate::tape::{Tape, Var};
+use ria_kernels::Float;
+
+/// ImageNet statistics the torchvision backbones were trained with.
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum EncoderConfig {
+    ResNet(ResNetConfig),
+    MobileNetV2(MobileNetV2Config),
+}
+
+impl EncoderConfig {
+    pub fn feature_dim(&self) -> usize {
+        match self {
+            EncoderConfig::ResNet(c) => c.feature_dim(),
+            EncoderConfig::MobileNetV2(c) => c.feature_dim(),
+        }
+    }
+    pub fn arch_name(&self) -> &'static str {
+        match self {
+            EncoderConfig::ResNet(_) => "resnet50",
+            EncoderConfig::MobileNetV2(_) => "mobilenet_v2",
+        }
+    }
+    /// The output stride: both backbones downsample by 32.
+    pub fn stride(&self) -> usize {
+        32
+    }
+    /// Feature map size for an input of h × w (each stride-2 layer maps n to ⌊(n−1)/2⌋+1).
+    pub fn feature_size(&self, h: usize, w: usize) -> (usize, usize) {
+        let halve = |n: usize| (n - 1) / 2 + 1;
+        let (mut fh, mut fw) = (h, w);
+        for _ in 0..5 {
+            fh = halve(fh);
+            fw = halve(fw);
+        }
+        (fh, fw)
+    }
+}
+
+#[derive(Clone, Debug)]
+pub enum Encoder {
+    ResNet(ResNet),
+    MobileNetV2(MobileNetV2),
+}
+
+impl Encoder {
+    pub fn new<T: Float>(
+        store: &mut ParamStore<T>,
+        prefix: &str,
+        cfg: EncoderConfig,
+        rng: &mut Rng,
+    ) -> Self {
+        match cfg {
+            EncoderConfig::ResNet(c) => Encoder::ResNet(ResNet::new(store, prefix, c, rng)),
+            EncoderConfig::MobileNetV2(c) => {
+                Encoder::MobileNetV2(MobileNetV2::new(store, prefix, c, rng))
+            }
+        }
+    }
+
+    pub fn config(&self) -> EncoderConfig {
+        match self {
+            Encoder::ResNet(r) => EncoderConfig::ResNet(r.cfg),
+            Encoder::MobileNetV2(m) => EncoderConfig::MobileNetV2(m.cfg),
+        }
+    }
+
+    /// images: [N, 3, H, W] (normalized) → feature map [N, f, h, w]. `training` selects
+    /// batchnorm's mode: a frozen encoder runs in eval mode.
+    pub fn feature_map<T: Float>(
+        &self,
+        tape: &mut Tape<'_, T>,
+        images: Var,
+        training: bool,
+    ) -> Var {
+        match self {
+            Encoder::ResNet(r) => r.forward(tape, images, training),
+            Encoder::MobileNetV2(m) => m.forward(tape, images, training),
+        }
+    }
+
+    /// images → region features X: [N, s = h·w, f], regions in row-major order of the map.
+    pub fn regions<T: Float>(&self, tape: &mut Tape<'_, T>, images: Var, training: bool) -> Var {
+        let map = self.feature_map(tape, images, training);
+        let s = tape.shape(map).clone();
+        let flat = tape.reshape(map, [s.dim(0), s.dim(1), s.dim(2) * s.dim(3)]);
+        tape.release(map);
+        let x = tape.transpose(flat);
+        tape.release(flat);
+        x
+    }
+}
