@@ -6,7 +6,9 @@
 //! [`gradcheck`] → the `ria` binary.
 
 pub mod cli;
+pub mod error;
 pub mod gradcheck;
+pub mod io;
 pub mod models;
 pub mod nn;
 pub mod ops;
@@ -15,5 +17,6 @@ pub mod params;
 pub mod rng;
 pub mod tape;
 pub mod tensor;
+pub mod weights;
 
 pub use ria_kernels::{Float, Par};

@@ -40,17 +40,12 @@ fn main() -> ExitCode {
             eprintln!("error: --threads must be at least 1");
             return ExitCode::FAILURE;
         }
-        if let Err(e) = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build_global()
-        {
+        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(threads).build_global() {
             eprintln!("error: could not set up {threads} threads: {e}");
             return ExitCode::FAILURE;
         }
     }
     match cli.command {
-        Command::Gradcheck { cases, seed, only } => {
-            ria::cli::gradcheck::run(cases, seed, only.as_deref())
-        }
+        Command::Gradcheck { cases, seed, only } => ria::cli::gradcheck::run(cases, seed, only.as_deref()),
     }
 }

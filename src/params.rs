@@ -40,42 +40,23 @@ pub struct ParamStore<T> {
 
 impl<T: Float> ParamStore<T> {
     pub fn new() -> Self {
-        ParamStore {
-            entries: Vec::new(),
-            by_name: HashMap::new(),
-        }
+        ParamStore { entries: Vec::new(), by_name: HashMap::new() }
     }
 
     /// Registers a trainable parameter. Panics on a duplicate name: two layers claiming
     /// one path is a bug in the model's construction.
     pub fn add_parameter(&mut self, name: &str, value: Tensor<T>) -> ParamId {
         let grad = Some(Tensor::zeros(value.shape.clone()));
-        self.insert(Entry {
-            name: name.to_string(),
-            kind: EntryKind::Parameter,
-            value,
-            grad,
-            requires_grad: true,
-        })
+        self.insert(Entry { name: name.to_string(), kind: EntryKind::Parameter, value, grad, requires_grad: true })
     }
 
     /// Registers a buffer (not learned, no gradient).
     pub fn add_buffer(&mut self, name: &str, value: Tensor<T>) -> ParamId {
-        self.insert(Entry {
-            name: name.to_string(),
-            kind: EntryKind::Buffer,
-            value,
-            grad: None,
-            requires_grad: false,
-        })
+        self.insert(Entry { name: name.to_string(), kind: EntryKind::Buffer, value, grad: None, requires_grad: false })
     }
 
     fn insert(&mut self, entry: Entry<T>) -> ParamId {
-        assert!(
-            !self.by_name.contains_key(&entry.name),
-            "parameter {} registered twice",
-            entry.name
-        );
+        assert!(!self.by_name.contains_key(&entry.name), "parameter {} registered twice", entry.name);
         let id = ParamId(self.entries.len());
         self.by_name.insert(entry.name.clone(), id);
         self.entries.push(entry);
@@ -124,11 +105,7 @@ impl<T: Float> ParamStore<T> {
     }
     /// Parameters (not buffers) and how many numbers they hold.
     pub fn parameter_count(&self) -> usize {
-        self.entries
-            .iter()
-            .filter(|e| e.kind == EntryKind::Parameter)
-            .map(|e| e.value.numel())
-            .sum()
+        self.entries.iter().filter(|e| e.kind == EntryKind::Parameter).map(|e| e.value.numel()).sum()
     }
 
     /// Sets every gradient buffer to zero (the explicit zeroing backward never does).
@@ -162,9 +139,6 @@ impl<T: Float> ParamStore<T> {
                 requires_grad: e.requires_grad,
             })
             .collect();
-        ParamStore {
-            entries,
-            by_name: self.by_name.clone(),
-        }
+        ParamStore { entries, by_name: self.by_name.clone() }
     }
 }

@@ -72,10 +72,7 @@ impl<'a, T: Float> BackwardCtx<'a, T> {
     }
     /// The gradient buffers of all inputs, in input order (disjoint borrows).
     pub fn input_grads(&mut self) -> Vec<Option<&mut [T]>> {
-        self.input_grads
-            .iter_mut()
-            .map(|g| g.as_mut().map(|t| t.data.as_mut_slice()))
-            .collect()
+        self.input_grads.iter_mut().map(|g| g.as_mut().map(|t| t.data.as_mut_slice())).collect()
     }
     /// The gradient buffer of one input.
     pub fn input_grad(&mut self, k: usize) -> Option<&mut [T]> {
@@ -216,8 +213,7 @@ impl<'s, T: Float> Tape<'s, T> {
         let v = Var(self.slots.len());
         let entry = self.store.entry(id);
         self.shapes.push(entry.value.shape.clone());
-        self.requires_grad
-            .push(self.recording && entry.requires_grad && entry.grad.is_some());
+        self.requires_grad.push(self.recording && entry.requires_grad && entry.grad.is_some());
         self.slots.push(Slot::Param(id));
         self.origins.push(Origin::Param(id));
         self.param_vars.insert(id, v);
@@ -226,10 +222,7 @@ impl<'s, T: Float> Tape<'s, T> {
 
     /// A parameter by name; panics if the model never registered it (a construction bug).
     pub fn param_named(&mut self, name: &str) -> Var {
-        let id = self
-            .store
-            .id(name)
-            .unwrap_or_else(|| panic!("no parameter named {name}"));
+        let id = self.store.id(name).unwrap_or_else(|| panic!("no parameter named {name}"));
         self.param(id)
     }
 
@@ -249,10 +242,7 @@ impl<'s, T: Float> Tape<'s, T> {
     /// How many numbers the tape itself holds (inputs and computed values, not the
     /// parameters it reads from the store, not what ops saved for backward).
     pub fn held_values(&self) -> usize {
-        self.slots
-            .iter()
-            .map(|s| if let Slot::Owned(t) = s { t.numel() } else { 0 })
-            .sum()
+        self.slots.iter().map(|s| if let Slot::Owned(t) = s { t.numel() } else { 0 }).sum()
     }
     pub fn requires_grad(&self, v: Var) -> bool {
         self.requires_grad[v.0]
@@ -315,12 +305,7 @@ impl<'s, T: Float> Tape<'s, T> {
     /// Appends the outputs of an op and, when recording, the node that can send
     /// gradients back through it (its outputs need a gradient when any input does).
     /// Ops in `src/ops/` call this.
-    pub fn record(
-        &mut self,
-        op: impl Op<T> + 'static,
-        inputs: &[Var],
-        outputs: Vec<Tensor<T>>,
-    ) -> Vec<Var> {
+    pub fn record(&mut self, op: impl Op<T> + 'static, inputs: &[Var], outputs: Vec<Tensor<T>>) -> Vec<Var> {
         let needs_grad = self.recording && inputs.iter().any(|&v| self.requires_grad[v.0]);
         let recording = self.recording;
         let node_index = self.nodes.len();
@@ -331,20 +316,12 @@ impl<'s, T: Float> Tape<'s, T> {
                 self.shapes.push(t.shape.clone());
                 self.slots.push(Slot::Owned(t));
                 self.requires_grad.push(needs_grad);
-                self.origins.push(if recording {
-                    Origin::Op(node_index)
-                } else {
-                    Origin::Computed
-                });
+                self.origins.push(if recording { Origin::Op(node_index) } else { Origin::Computed });
                 v
             })
             .collect();
         if recording {
-            self.nodes.push(Node {
-                inputs: inputs.to_vec(),
-                outputs: vars.clone(),
-                op: Box::new(op),
-            });
+            self.nodes.push(Node { inputs: inputs.to_vec(), outputs: vars.clone(), op: Box::new(op) });
         }
         vars
     }
@@ -356,12 +333,7 @@ impl<'s, T: Float> Tape<'s, T> {
 
     /// Backward from a scalar loss: d loss / d loss = 1.
     pub fn backward(&mut self, loss: Var) -> Gradients<T> {
-        assert_eq!(
-            self.shape(loss).numel(),
-            1,
-            "backward needs a scalar; {loss} is {}",
-            self.shape(loss)
-        );
+        assert_eq!(self.shape(loss).numel(), 1, "backward needs a scalar; {loss} is {}", self.shape(loss));
         let seed = Tensor::full(self.shape(loss).clone(), T::ONE);
         self.backward_from(loss, seed)
     }
@@ -370,19 +342,14 @@ impl<'s, T: Float> Tape<'s, T> {
     /// product): the gradients of Σ output ⊙ seed. Parameter gradients are ADDED into
     /// the store; call `ParamStore::zero_grads` first for fresh ones.
     pub fn backward_from(&mut self, output: Var, seed: Tensor<T>) -> Gradients<T> {
-        assert_eq!(
-            &seed.shape,
-            self.shape(output),
-            "backward seed shape differs from {output}"
-        );
+        assert_eq!(&seed.shape, self.shape(output), "backward seed shape differs from {output}");
         let mut grads: Vec<Option<Tensor<T>>> = (0..self.slots.len()).map(|_| None).collect();
         grads[output.0] = Some(seed);
         for node in self.nodes.iter().rev() {
             if node.outputs.iter().all(|o| grads[o.0].is_none()) {
                 continue;
             }
-            let output_grads: Vec<Option<Tensor<T>>> =
-                node.outputs.iter().map(|o| grads[o.0].take()).collect();
+            let output_grads: Vec<Option<Tensor<T>>> = node.outputs.iter().map(|o| grads[o.0].take()).collect();
             // Each input's gradient buffer is moved out, so the kernel accumulates into it
             // in place; an input named twice (x · x) gets a second buffer, added afterwards.
             let mut taken: Vec<bool> = vec![false; node.inputs.len()];
@@ -394,9 +361,7 @@ impl<'s, T: Float> Tape<'s, T> {
                     input_grads.push(Some(Tensor::zeros(self.shapes[v.0].clone())));
                 } else {
                     taken[k] = true;
-                    let buf = grads[v.0]
-                        .take()
-                        .unwrap_or_else(|| Tensor::zeros(self.shapes[v.0].clone()));
+                    let buf = grads[v.0].take().unwrap_or_else(|| Tensor::zeros(self.shapes[v.0].clone()));
                     input_grads.push(Some(buf));
                 }
             }
@@ -404,10 +369,7 @@ impl<'s, T: Float> Tape<'s, T> {
                 let mut ctx = BackwardCtx {
                     inputs: node.inputs.iter().map(|&v| self.data(v)).collect(),
                     outputs: node.outputs.iter().map(|&v| self.data(v)).collect(),
-                    output_grads: output_grads
-                        .iter()
-                        .map(|g| g.as_ref().map(|t| t.data.as_slice()))
-                        .collect(),
+                    output_grads: output_grads.iter().map(|g| g.as_ref().map(|t| t.data.as_slice())).collect(),
                     input_grads: &mut input_grads,
                     par: self.par,
                 };
@@ -426,9 +388,7 @@ impl<'s, T: Float> Tape<'s, T> {
             }
         }
         for (&id, &v) in &self.param_vars {
-            if let (Some(g), Some(store_grad)) =
-                (&grads[v.0], self.store.entry_mut(id).grad.as_mut())
-            {
+            if let (Some(g), Some(store_grad)) = (&grads[v.0], self.store.entry_mut(id).grad.as_mut()) {
                 if self.requires_grad[v.0] {
                     ria_kernels::elementwise::accumulate(&mut store_grad.data, &g.data);
                 }
@@ -453,17 +413,8 @@ impl<'s, T: Float> Tape<'s, T> {
 
 impl<T: Float> fmt::Display for Tape<'_, T> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let mode = if self.recording {
-            "recording"
-        } else {
-            "inference"
-        };
-        writeln!(
-            f,
-            "tape ({mode}): {} values, {} ops",
-            self.slots.len(),
-            self.nodes.len()
-        )?;
+        let mode = if self.recording { "recording" } else { "inference" };
+        writeln!(f, "tape ({mode}): {} values, {} ops", self.slots.len(), self.nodes.len())?;
         // Leaves in slot order, each op where its first output appears.
         let mut node_at: HashMap<usize, usize> = HashMap::new();
         for (i, n) in self.nodes.iter().enumerate() {
@@ -477,23 +428,9 @@ impl<T: Float> fmt::Display for Tape<'_, T> {
                         continue;
                     };
                     let node = &self.nodes[first];
-                    let outs: Vec<String> = node
-                        .outputs
-                        .iter()
-                        .map(|o| format!("{o} {}", self.shapes[o.0]))
-                        .collect();
-                    let ins: Vec<String> = node
-                        .inputs
-                        .iter()
-                        .map(|i| format!("{i} {}", self.shapes[i.0]))
-                        .collect();
-                    write!(
-                        f,
-                        "  {} = {}({})",
-                        outs.join(", "),
-                        node.op.name(),
-                        ins.join(", ")
-                    )?;
+                    let outs: Vec<String> = node.outputs.iter().map(|o| format!("{o} {}", self.shapes[o.0])).collect();
+                    let ins: Vec<String> = node.inputs.iter().map(|i| format!("{i} {}", self.shapes[i.0])).collect();
+                    write!(f, "  {} = {}({})", outs.join(", "), node.op.name(), ins.join(", "))?;
                     let attrs = node.op.attributes();
                     if !attrs.is_empty() {
                         write!(f, "  {attrs}")?;

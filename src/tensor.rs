@@ -74,35 +74,20 @@ pub struct Tensor<T> {
 impl<T: Float> Tensor<T> {
     pub fn zeros(shape: impl Into<Shape>) -> Self {
         let shape = shape.into();
-        Tensor {
-            data: vec![T::ZERO; shape.numel()],
-            shape,
-        }
+        Tensor { data: vec![T::ZERO; shape.numel()], shape }
     }
     pub fn full(shape: impl Into<Shape>, value: T) -> Self {
         let shape = shape.into();
-        Tensor {
-            data: vec![value; shape.numel()],
-            shape,
-        }
+        Tensor { data: vec![value; shape.numel()], shape }
     }
     /// Panics if the data does not fill the shape (an internal invariant: callers build both).
     pub fn from_vec(shape: impl Into<Shape>, data: Vec<T>) -> Self {
         let shape = shape.into();
-        assert_eq!(
-            shape.numel(),
-            data.len(),
-            "Tensor::from_vec: {} values do not fill {}",
-            data.len(),
-            shape
-        );
+        assert_eq!(shape.numel(), data.len(), "Tensor::from_vec: {} values do not fill {}", data.len(), shape);
         Tensor { shape, data }
     }
     pub fn scalar(v: T) -> Self {
-        Tensor {
-            shape: Shape(vec![]),
-            data: vec![v],
-        }
+        Tensor { shape: Shape(vec![]), data: vec![v] }
     }
     pub fn numel(&self) -> usize {
         self.data.len()
@@ -110,49 +95,22 @@ impl<T: Float> Tensor<T> {
     /// The same data under another shape with as many elements.
     pub fn reshape(mut self, shape: impl Into<Shape>) -> Self {
         let shape = shape.into();
-        assert_eq!(
-            shape.numel(),
-            self.data.len(),
-            "reshape: {} into {}",
-            self.shape,
-            shape
-        );
+        assert_eq!(shape.numel(), self.data.len(), "reshape: {} into {}", self.shape, shape);
         self.shape = shape;
         self
     }
     /// Converts between f32 and f64 (or to itself).
     pub fn cast<U: Float>(&self) -> Tensor<U> {
-        Tensor {
-            shape: self.shape.clone(),
-            data: self.data.iter().map(|v| U::from_f64(v.to_f64())).collect(),
-        }
+        Tensor { shape: self.shape.clone(), data: self.data.iter().map(|v| U::from_f64(v.to_f64())).collect() }
     }
     /// Summary statistics as an auditor reads them: mean, std (population), min, max.
     pub fn stats(&self) -> TensorStats {
         let n = self.data.len().max(1) as f64;
         let mean = self.data.iter().map(|v| v.to_f64()).sum::<f64>() / n;
-        let var = self
-            .data
-            .iter()
-            .map(|v| (v.to_f64() - mean).powi(2))
-            .sum::<f64>()
-            / n;
-        let min = self
-            .data
-            .iter()
-            .map(|v| v.to_f64())
-            .fold(f64::INFINITY, f64::min);
-        let max = self
-            .data
-            .iter()
-            .map(|v| v.to_f64())
-            .fold(f64::NEG_INFINITY, f64::max);
-        TensorStats {
-            mean,
-            std: var.sqrt(),
-            min,
-            max,
-        }
+        let var = self.data.iter().map(|v| (v.to_f64() - mean).powi(2)).sum::<f64>() / n;
+        let min = self.data.iter().map(|v| v.to_f64()).fold(f64::INFINITY, f64::min);
+        let max = self.data.iter().map(|v| v.to_f64()).fold(f64::NEG_INFINITY, f64::max);
+        TensorStats { mean, std: var.sqrt(), min, max }
     }
 }
 
@@ -167,12 +125,7 @@ pub struct TensorStats {
 impl<T: fmt::Debug> fmt::Debug for Tensor<T> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         const SHOWN: usize = 8;
-        write!(
-            f,
-            "Tensor{} {:?}",
-            self.shape,
-            &self.data[..self.data.len().min(SHOWN)]
-        )?;
+        write!(f, "Tensor{} {:?}", self.shape, &self.data[..self.data.len().min(SHOWN)])?;
         if self.data.len() > SHOWN {
             write!(f, " … ({} values)", self.data.len())?;
         }

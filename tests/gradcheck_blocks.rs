@@ -13,10 +13,7 @@ use ria::gradcheck::{all_checks, run, TOLERANCE};
 use ria::rng::Rng;
 
 fn check(name: &str, seed: u64) -> Result<(), TestCaseError> {
-    let kind = all_checks()
-        .into_iter()
-        .find(|c| c.name == name)
-        .unwrap_or_else(|| panic!("no check named {name}"));
+    let kind = all_checks().into_iter().find(|c| c.name == name).unwrap_or_else(|| panic!("no check named {name}"));
     let mut rng = Rng::new(seed);
     let outcome = run((kind.generate)(&mut rng), &mut rng);
     prop_assert!(

@@ -9,17 +9,10 @@ use ria::gradcheck::{all_checks, run, TOLERANCE};
 use ria::rng::Rng;
 
 fn check(name: &str, seed: u64) -> Result<(), TestCaseError> {
-    let kind = all_checks()
-        .into_iter()
-        .find(|c| c.name == name)
-        .unwrap_or_else(|| panic!("no check named {name}"));
+    let kind = all_checks().into_iter().find(|c| c.name == name).unwrap_or_else(|| panic!("no check named {name}"));
     let mut rng = Rng::new(seed);
     let outcome = run((kind.generate)(&mut rng), &mut rng);
-    prop_assert!(
-        outcome.coords > 0,
-        "{name}: nothing was checked ({})",
-        outcome.config
-    );
+    prop_assert!(outcome.coords > 0, "{name}: nothing was checked ({})", outcome.config);
     prop_assert!(
         outcome.max_rel_error <= TOLERANCE,
         "{name}: {} has relative error {:e} in {} (bar {TOLERANCE:e})",
@@ -27,12 +20,7 @@ fn check(name: &str, seed: u64) -> Result<(), TestCaseError> {
         outcome.max_rel_error,
         outcome.worst
     );
-    prop_assert_eq!(
-        outcome.skipped,
-        0,
-        "{}: a coordinate sat on a kink although inputs are drawn off them",
-        name
-    );
+    prop_assert_eq!(outcome.skipped, 0, "{}: a coordinate sat on a kink although inputs are drawn off them", name);
     Ok(())
 }
 
@@ -64,6 +52,7 @@ gradcheck_tests! {
     tanh_backward_matches_finite_differences => "tanh",
     add_backward_matches_finite_differences => "add",
     mul_backward_matches_finite_differences => "mul",
+    scale_backward_matches_finite_differences => "scale",
     maxpool_backward_matches_finite_differences => "maxpool2d",
     global_avg_pool_backward_matches_finite_differences => "global_avg_pool",
     mean_backward_matches_finite_differences => "mean (axis)",

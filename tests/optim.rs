@@ -1,9 +1,7 @@
 //! Optimizers, clipping and schedules against updates computed by hand from
 //! torch.optim's documented formulas.
 
-use ria::optim::{
-    clip_grad_norm, Adam, AdamParams, Optimizer, ReduceOnPlateau, Sgd, SgdParams, StepLr,
-};
+use ria::optim::{clip_grad_norm, Adam, AdamParams, Optimizer, ReduceOnPlateau, Sgd, SgdParams, StepLr};
 use ria::params::ParamStore;
 use ria::tensor::Tensor;
 
@@ -40,23 +38,13 @@ fn sgd_with_momentum_and_weight_decay_matches_hand_computation() {
     let d2 = [0.5 + 0.01 * p1[0], 0.25 + 0.01 * p1[1]];
     let buf = [0.9 * d1[0] + d2[0], 0.9 * d1[1] + d2[1]];
     close(&value(&s), &[p1[0] - 0.1 * buf[0], p1[1] - 0.1 * buf[1]]);
-    assert_eq!(
-        s.value(s.id("b").unwrap()).data,
-        vec![7.0],
-        "a buffer was updated"
-    );
+    assert_eq!(s.value(s.id("b").unwrap()).data, vec![7.0], "a buffer was updated");
 }
 
 #[test]
 fn nesterov_sgd_with_dampening_matches_hand_computation() {
     let mut s = store_with([1.0, -1.0]);
-    let mut opt = Sgd::new(SgdParams {
-        lr: 0.5,
-        momentum: 0.5,
-        dampening: 0.25,
-        weight_decay: 0.0,
-        nesterov: true,
-    });
+    let mut opt = Sgd::new(SgdParams { lr: 0.5, momentum: 0.5, dampening: 0.25, weight_decay: 0.0, nesterov: true });
     opt.step(&mut s);
     // first step: buf = g (no dampening), d = g + 0.5 buf = 1.5 g
     let p1 = [1.0 - 0.5 * 1.5, -2.0 + 0.5 * 1.5];
@@ -90,14 +78,8 @@ fn adam_reference(p: f64, grads: &[f64], lr: f64, wd: f64, decoupled: bool) -> f
 fn adam_and_adamw_match_hand_computation() {
     for decoupled in [false, true] {
         let mut s = store_with([0.5, 0.25]);
-        let mut opt = Adam::new(AdamParams {
-            lr: 0.1,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            weight_decay: 0.1,
-            decoupled,
-        });
+        let mut opt =
+            Adam::new(AdamParams { lr: 0.1, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.1, decoupled });
         let grads = [[0.5, 0.25], [-0.2, 0.4], [0.3, 0.3]];
         for g in &grads {
             s.entry_mut(s.id("p").unwrap()).grad.as_mut().unwrap().data = g.to_vec();
@@ -143,31 +125,20 @@ fn clipping_scales_to_the_max_norm_and_reports_the_old_norm() {
     close(g, &[3.0 / (5.0 + 1e-6), 4.0 / (5.0 + 1e-6)]);
     // Below the limit nothing changes.
     let before = g.clone();
-    assert!(
-        (clip_grad_norm(&mut s, 10.0) - 1.0).abs() < 1e-6,
-        "the clipped norm is 1"
-    );
+    assert!((clip_grad_norm(&mut s, 10.0) - 1.0).abs() < 1e-6, "the clipped norm is 1");
     close(&s.grad(s.id("p").unwrap()).unwrap().data, &before);
 }
 
 #[test]
 fn step_schedule_multiplies_every_step_size_epochs() {
-    let s = StepLr {
-        base_lr: 0.1,
-        step_size: 2,
-        gamma: 0.5,
-    };
+    let s = StepLr { base_lr: 0.1, step_size: 2, gamma: 0.5 };
     let lrs: Vec<f64> = (0..5).map(|e| s.lr_at(e)).collect();
     close(&lrs, &[0.1, 0.1, 0.05, 0.05, 0.025]);
 }
 
 #[test]
 fn plateau_schedule_waits_patience_epochs_then_cuts() {
-    let mut s = ReduceOnPlateau {
-        patience: 2,
-        factor: 0.5,
-        ..ReduceOnPlateau::new()
-    };
+    let mut s = ReduceOnPlateau { patience: 2, factor: 0.5, ..ReduceOnPlateau::new() };
     let mut lr = 1.0;
     let mut seen = Vec::new();
     for metric in [1.0, 0.9, 0.95, 0.95, 0.95, 0.95, 0.5, 0.6, 0.6, 0.6] {

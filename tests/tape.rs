@@ -14,29 +14,18 @@ use ria::tensor::Tensor;
 /// store's gradient buffers receive the gradient of every argument of every op.
 fn as_parameters(case: Case) -> (ParamStore<f64>, Vec<ria::params::ParamId>, Case) {
     let mut store = case.store.clone();
-    let ids = case
-        .inputs
-        .iter()
-        .enumerate()
-        .map(|(k, t)| store.add_parameter(&format!("input.{k}"), t.clone()))
-        .collect();
+    let ids =
+        case.inputs.iter().enumerate().map(|(k, t)| store.add_parameter(&format!("input.{k}"), t.clone())).collect();
     (store, ids, case)
 }
 
-fn run_backward(
-    store: &mut ParamStore<f64>,
-    ids: &[ria::params::ParamId],
-    case: &Case,
-    times: usize,
-) {
+fn run_backward(store: &mut ParamStore<f64>, ids: &[ria::params::ParamId], case: &Case, times: usize) {
     let mut tape = Tape::new(store);
     let vars: Vec<Var> = ids.iter().map(|&id| tape.param(id)).collect();
     let out = (case.build)(&mut tape, &vars);
     let seed = Tensor::from_vec(
         tape.shape(out).clone(),
-        (0..tape.shape(out).numel())
-            .map(|i| 1.0 + (i % 7) as f64 * 0.25)
-            .collect(),
+        (0..tape.shape(out).numel()).map(|i| 1.0 + (i % 7) as f64 * 0.25).collect(),
     );
     for _ in 0..times {
         tape.backward_from(out, seed.clone());
@@ -60,21 +49,11 @@ fn backward_twice_doubles_every_gradient() {
             };
             for (x, y) in g1.data.iter().zip(&g2.data) {
                 // x + x is exact in floating point, and the second pass repeats the first bit for bit.
-                assert_eq!(
-                    2.0 * x,
-                    *y,
-                    "{}: {} after two backward passes",
-                    kind.name,
-                    a.name
-                );
+                assert_eq!(2.0 * x, *y, "{}: {} after two backward passes", kind.name, a.name);
                 nonzero += (*x != 0.0) as usize;
             }
         }
-        assert!(
-            nonzero > 0,
-            "{}: no gradient reached any parameter",
-            kind.name
-        );
+        assert!(nonzero > 0, "{}: no gradient reached any parameter", kind.name);
     }
 }
 
@@ -82,16 +61,7 @@ fn backward_twice_doubles_every_gradient() {
 fn frozen_parameters_get_no_gradient() {
     let mut rng = Rng::new(1);
     let mut store = ParamStore::<f64>::new();
-    let conv = Conv2d::new(
-        &mut store,
-        "conv",
-        2,
-        3,
-        3,
-        Conv2dConfig::new(1, 1),
-        true,
-        &mut rng,
-    );
+    let conv = Conv2d::new(&mut store, "conv", 2, 3, 3, Conv2dConfig::new(1, 1), true, &mut rng);
     store.set_requires_grad("conv.weight", false);
     let mut tape = Tape::new(&mut store);
     let x = tape.input(Tensor::full([1, 2, 4, 4], 0.5));
@@ -102,33 +72,13 @@ fn frozen_parameters_get_no_gradient() {
     let loss = tape.mean(m, 0);
     tape.backward(loss);
     drop(tape);
-    assert!(
-        store
-            .grad(conv.weight)
-            .unwrap()
-            .data
-            .iter()
-            .all(|&g| g == 0.0),
-        "frozen weight moved"
-    );
-    assert!(
-        store
-            .grad(conv.bias.unwrap())
-            .unwrap()
-            .data
-            .iter()
-            .any(|&g| g != 0.0),
-        "bias got no gradient"
-    );
+    assert!(store.grad(conv.weight).unwrap().data.iter().all(|&g| g == 0.0), "frozen weight moved");
+    assert!(store.grad(conv.bias.unwrap()).unwrap().data.iter().any(|&g| g != 0.0), "bias got no gradient");
 }
 
 /// Runs `f` on a pool of `threads` threads.
 fn with_threads<R: Send>(threads: usize, f: impl FnOnce() -> R + Send) -> R {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .expect("thread pool")
-        .install(f)
+    rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool").install(f)
 }
 
 /// A strided conv then a depthwise conv, forward and backward, at batch 1 (faer shares
@@ -146,26 +96,8 @@ fn conv_forward_backward() -> (Vec<f32>, Vec<Vec<f32>>) {
 fn conv_at_batch(batch: usize) -> (Vec<f32>, Vec<Vec<f32>>) {
     let mut rng = Rng::new(3);
     let mut store = ParamStore::<f32>::new();
-    let conv = Conv2d::new(
-        &mut store,
-        "conv",
-        16,
-        32,
-        3,
-        Conv2dConfig::new(2, 1),
-        true,
-        &mut rng,
-    );
-    let dw = Conv2d::new(
-        &mut store,
-        "dw",
-        32,
-        32,
-        3,
-        Conv2dConfig::new(1, 1).groups(32),
-        false,
-        &mut rng,
-    );
+    let conv = Conv2d::new(&mut store, "conv", 16, 32, 3, Conv2dConfig::new(2, 1), true, &mut rng);
+    let dw = Conv2d::new(&mut store, "dw", 32, 32, 3, Conv2dConfig::new(1, 1).groups(32), false, &mut rng);
     let image = ria::nn::init::uniform([batch, 16, 40, 48], -1.0, 1.0, &mut rng);
     let mut tape = Tape::new(&mut store);
     let x = tape.input_with_grad(image);
@@ -177,34 +109,18 @@ fn conv_at_batch(batch: usize) -> (Vec<f32>, Vec<Vec<f32>>) {
     let dx = grads.get(x).unwrap().data.clone();
     drop(tape);
     let mut all = vec![dx];
-    all.extend(
-        store
-            .entries()
-            .iter()
-            .filter_map(|e| e.grad.as_ref().map(|g| g.data.clone())),
-    );
+    all.extend(store.entries().iter().filter_map(|e| e.grad.as_ref().map(|g| g.data.clone())));
     (out, all)
 }
 
 fn decoder_forward_backward() -> (Vec<f32>, Vec<Vec<f32>>) {
     let mut rng = Rng::new(4);
     let mut store = ParamStore::<f32>::new();
-    let cfg = DecoderConfig {
-        feature_dim: 64,
-        hidden: 32,
-        embed: 16,
-        vocab: 20,
-        gate: true,
-    };
+    let cfg = DecoderConfig { feature_dim: 64, hidden: 32, embed: 16, vocab: 20, gate: true };
     let dec = Decoder::new(&mut store, "decoder", cfg, &mut rng);
     let (b, s, steps) = (10, 60, 8);
-    let words: Vec<Vec<usize>> = (0..=steps)
-        .map(|_| (0..b).map(|_| rng.range(0, 19)).collect())
-        .collect();
-    let targets: Vec<Vec<i64>> = words[1..]
-        .iter()
-        .map(|w| w.iter().map(|&x| x as i64).collect())
-        .collect();
+    let words: Vec<Vec<usize>> = (0..=steps).map(|_| (0..b).map(|_| rng.range(0, 19)).collect()).collect();
+    let targets: Vec<Vec<i64>> = words[1..].iter().map(|w| w.iter().map(|&x| x as i64).collect()).collect();
     let features = ria::nn::init::uniform([b, s, 64], -1.0, 1.0, &mut rng);
     let mut tape = Tape::new(&mut store);
     let x = tape.input(features);
@@ -217,14 +133,7 @@ fn decoder_forward_backward() -> (Vec<f32>, Vec<Vec<f32>>) {
     }
     tape.backward(loss);
     drop(tape);
-    (
-        values,
-        store
-            .entries()
-            .iter()
-            .filter_map(|e| e.grad.as_ref().map(|g| g.data.clone()))
-            .collect(),
-    )
+    (values, store.entries().iter().filter_map(|e| e.grad.as_ref().map(|g| g.data.clone())).collect())
 }
 
 #[test]
@@ -239,10 +148,7 @@ fn conv_is_bitwise_identical_on_one_and_two_threads() {
 fn unrolled_decoder_is_bitwise_identical_on_one_and_two_threads() {
     let one = with_threads(1, decoder_forward_backward);
     let two = with_threads(2, decoder_forward_backward);
-    assert!(
-        one.0 == two.0,
-        "logits or attention differ between 1 and 2 threads"
-    );
+    assert!(one.0 == two.0, "logits or attention differ between 1 and 2 threads");
     assert!(one.1 == two.1, "gradients differ between 1 and 2 threads");
 }
 
@@ -250,16 +156,7 @@ fn unrolled_decoder_is_bitwise_identical_on_one_and_two_threads() {
 fn the_printout_names_every_op_with_its_shapes() {
     let mut rng = Rng::new(5);
     let mut store = ParamStore::<f32>::new();
-    let conv = Conv2d::new(
-        &mut store,
-        "encoder.conv1",
-        3,
-        4,
-        3,
-        Conv2dConfig::new(2, 1),
-        false,
-        &mut rng,
-    );
+    let conv = Conv2d::new(&mut store, "encoder.conv1", 3, 4, 3, Conv2dConfig::new(2, 1), false, &mut rng);
     let mut tape = Tape::new(&mut store);
     let x = tape.input(Tensor::zeros([1, 3, 8, 8]));
     let y = conv.forward(&mut tape, x);
@@ -298,33 +195,14 @@ fn inference_records_nothing_and_releases_activations() {
     let mut record = Tape::new(&mut store);
     let x = record.input(image);
     let y = block.forward(&mut record, x, false);
-    assert!(
-        record.held_values() > 5 * numel,
-        "a recording tape keeps what backward needs"
-    );
-    assert_eq!(
-        record.data(y),
-        &inferred[..],
-        "inference and recording compute the same values"
-    );
-    let buffers_before: Vec<_> = record
-        .store()
-        .entries()
-        .iter()
-        .filter(|e| e.kind == EntryKind::Buffer)
-        .map(|e| e.value.data.clone())
-        .collect();
+    assert!(record.held_values() > 5 * numel, "a recording tape keeps what backward needs");
+    assert_eq!(record.data(y), &inferred[..], "inference and recording compute the same values");
+    let buffers_before: Vec<_> =
+        record.store().entries().iter().filter(|e| e.kind == EntryKind::Buffer).map(|e| e.value.data.clone()).collect();
     drop(record);
-    let buffers_after: Vec<_> = store
-        .entries()
-        .iter()
-        .filter(|e| e.kind == EntryKind::Buffer)
-        .map(|e| e.value.data.clone())
-        .collect();
-    assert_eq!(
-        buffers_before, buffers_after,
-        "eval-mode batchnorm moved its running statistics"
-    );
+    let buffers_after: Vec<_> =
+        store.entries().iter().filter(|e| e.kind == EntryKind::Buffer).map(|e| e.value.data.clone()).collect();
+    assert_eq!(buffers_before, buffers_after, "eval-mode batchnorm moved its running statistics");
 }
 
 #[test]
@@ -337,8 +215,5 @@ fn training_batchnorm_moves_running_statistics() {
     drop(tape);
     assert_eq!(store.value(bn.state.running_mean).data, vec![0.25]);
     assert!((store.value(bn.state.running_var).data[0] - (0.9 + 0.1 * 5.0 / 3.0)).abs() < 1e-15);
-    assert_eq!(
-        store.value(bn.state.num_batches_tracked.unwrap()).data,
-        vec![1.0]
-    );
+    assert_eq!(store.value(bn.state.num_batches_tracked.unwrap()).data, vec![1.0]);
 }

@@ -34,12 +34,7 @@ pub fn relu6_forward<T: Float>(y: &mut [T], x: &[T]) {
 /// dx += dy · [0 < x < 6]
 pub fn relu6_backward<T: Float>(dx: &mut [T], dy: &[T], x: &[T]) {
     let six = T::from_f64(6.0);
-    accumulate_with(
-        dx,
-        dy,
-        x,
-        |d, v| if v > T::ZERO && v < six { d } else { T::ZERO },
-    );
+    accumulate_with(dx, dy, x, |d, v| if v > T::ZERO && v < six { d } else { T::ZERO });
 }
 
 /// σ(x) = 1 / (1 + e^{-x}), written so that neither branch overflows.
@@ -75,37 +70,18 @@ pub fn tanh_backward<T: Float>(dx: &mut [T], dy: &[T], y: &[T]) {
 
 /// y[i] = f(x[i]), in parallel chunks (disjoint outputs).
 pub(crate) fn map_into<T: Float>(y: &mut [T], x: &[T], f: impl Fn(T) -> T + Sync) {
-    assert_eq!(
-        y.len(),
-        x.len(),
-        "pointwise op: input and output lengths differ"
-    );
-    y.par_chunks_mut(POINTWISE_CHUNK)
-        .zip(x.par_chunks(POINTWISE_CHUNK))
-        .for_each(|(y, x)| {
-            for (o, &v) in y.iter_mut().zip(x) {
-                *o = f(v);
-            }
-        });
+    assert_eq!(y.len(), x.len(), "pointwise op: input and output lengths differ");
+    y.par_chunks_mut(POINTWISE_CHUNK).zip(x.par_chunks(POINTWISE_CHUNK)).for_each(|(y, x)| {
+        for (o, &v) in y.iter_mut().zip(x) {
+            *o = f(v);
+        }
+    });
 }
 
 /// dx[i] += f(dy[i], s[i]), in parallel chunks (disjoint outputs).
-pub(crate) fn accumulate_with<T: Float>(
-    dx: &mut [T],
-    dy: &[T],
-    saved: &[T],
-    f: impl Fn(T, T) -> T + Sync,
-) {
-    assert_eq!(
-        dx.len(),
-        dy.len(),
-        "pointwise backward: dx and dy lengths differ"
-    );
-    assert_eq!(
-        dx.len(),
-        saved.len(),
-        "pointwise backward: dx and saved lengths differ"
-    );
+pub(crate) fn accumulate_with<T: Float>(dx: &mut [T], dy: &[T], saved: &[T], f: impl Fn(T, T) -> T + Sync) {
+    assert_eq!(dx.len(), dy.len(), "pointwise backward: dx and dy lengths differ");
+    assert_eq!(dx.len(), saved.len(), "pointwise backward: dx and saved lengths differ");
     dx.par_chunks_mut(POINTWISE_CHUNK)
         .zip(dy.par_chunks(POINTWISE_CHUNK))
         .zip(saved.par_chunks(POINTWISE_CHUNK))

@@ -24,11 +24,7 @@ impl AttentionParams {
         T::ONE / T::from_usize(self.dim).sqrt()
     }
     fn check(&self, x: usize, h: usize) {
-        assert_eq!(
-            x,
-            self.batch * self.regions * self.dim,
-            "attention: x is not [B, S, D]"
-        );
+        assert_eq!(x, self.batch * self.regions * self.dim, "attention: x is not [B, S, D]");
         assert_eq!(h, self.batch * self.dim, "attention: h is not [B, D]");
         assert!(self.regions > 0, "attention over zero regions");
     }
@@ -45,23 +41,15 @@ pub fn attention_forward<T: Float>(
     p.check(x.len(), h.len());
     let (s, d) = (p.regions, p.dim);
     let scale = p.scale::<T>();
-    ctx.par_chunks_mut(d)
-        .zip(alpha.par_chunks_mut(s))
-        .zip(x.par_chunks(s * d).zip(h.par_chunks(d)))
-        .for_each(|((ctx, alpha), (x, h))| {
+    ctx.par_chunks_mut(d).zip(alpha.par_chunks_mut(s)).zip(x.par_chunks(s * d).zip(h.par_chunks(d))).for_each(
+        |((ctx, alpha), (x, h))| {
             let x_m = MatView::new(x, s, d);
             let mut score = vec![T::ZERO; s];
-            gemm(
-                &mut score,
-                false,
-                x_m,
-                MatView::new(h, d, 1),
-                scale,
-                Par::Seq,
-            ); // [S, D]·[D, 1]
+            gemm(&mut score, false, x_m, MatView::new(h, d, 1), scale, Par::Seq); // [S, D]·[D, 1]
             softmax_row(alpha, &score);
             gemm(ctx, false, MatView::new(alpha, 1, s), x_m, T::ONE, Par::Seq); // [1, S]·[S, D]
-        });
+        },
+    );
 }
 
 /// With g[b, s] = dalpha[b, s] + Σ_d dctx[b, d] x[b, s, d]   (all the gradient reaching alpha)
@@ -92,69 +80,32 @@ pub fn attention_backward<T: Float>(
                 None => vec![T::ZERO; s],
             };
             if let Some(dctx) = dctx {
-                gemm(
-                    &mut g,
-                    true,
-                    x_b,
-                    MatView::new(&dctx[b * d..(b + 1) * d], d, 1),
-                    T::ONE,
-                    Par::Seq,
-                );
+                gemm(&mut g, true, x_b, MatView::new(&dctx[b * d..(b + 1) * d], d, 1), T::ONE, Par::Seq);
             }
             let dot: T = g.iter().zip(alpha_b).map(|(&gi, &a)| gi * a).sum();
-            g.iter()
-                .zip(alpha_b)
-                .map(move |(&gi, &a)| a * (gi - dot))
-                .collect::<Vec<_>>()
+            g.iter().zip(alpha_b).map(move |(&gi, &a)| a * (gi - dot)).collect::<Vec<_>>()
         })
         .collect();
     if let Some(dx) = dx {
         dx.par_chunks_mut(s * d).enumerate().for_each(|(b, dx_b)| {
             let ds = MatView::new(&dscore[b * s..(b + 1) * s], s, 1);
-            gemm(
-                dx_b,
-                true,
-                ds,
-                MatView::new(&h[b * d..(b + 1) * d], 1, d),
-                scale,
-                Par::Seq,
-            );
+            gemm(dx_b, true, ds, MatView::new(&h[b * d..(b + 1) * d], 1, d), scale, Par::Seq);
             if let Some(dctx) = dctx {
                 let a = MatView::new(&alpha[b * s..(b + 1) * s], s, 1);
-                gemm(
-                    dx_b,
-                    true,
-                    a,
-                    MatView::new(&dctx[b * d..(b + 1) * d], 1, d),
-                    T::ONE,
-                    Par::Seq,
-                );
+                gemm(dx_b, true, a, MatView::new(&dctx[b * d..(b + 1) * d], 1, d), T::ONE, Par::Seq);
             }
         });
     }
     if let Some(dh) = dh {
         dh.par_chunks_mut(d).enumerate().for_each(|(b, dh_b)| {
             let ds = MatView::new(&dscore[b * s..(b + 1) * s], 1, s);
-            gemm(
-                dh_b,
-                true,
-                ds,
-                MatView::new(&x[b * s * d..(b + 1) * s * d], s, d),
-                scale,
-                Par::Seq,
-            );
+            gemm(dh_b, true, ds, MatView::new(&x[b * s * d..(b + 1) * s * d], s, d), scale, Par::Seq);
         });
     }
 }
 
 /// The reference forward: the three equations as loops.
-pub fn attention_naive<T: Float>(
-    ctx: &mut [T],
-    alpha: &mut [T],
-    x: &[T],
-    h: &[T],
-    p: &AttentionParams,
-) {
+pub fn attention_naive<T: Float>(ctx: &mut [T], alpha: &mut [T], x: &[T], h: &[T], p: &AttentionParams) {
     p.check(x.len(), h.len());
     let (s, d) = (p.regions, p.dim);
     let scale = p.scale::<T>();

@@ -23,13 +23,7 @@ pub struct BatchNormParams {
 
 impl BatchNormParams {
     pub fn new(batch: usize, channels: usize, spatial: usize) -> Self {
-        BatchNormParams {
-            batch,
-            channels,
-            spatial,
-            eps: 1e-5,
-            momentum: 0.1,
-        }
+        BatchNormParams { batch, channels, spatial, eps: 1e-5, momentum: 0.1 }
     }
     fn len(&self) -> usize {
         self.batch * self.channels * self.spatial
@@ -58,10 +52,7 @@ pub fn batchnorm2d_train_forward<T: Float>(
 ) {
     assert_eq!(x.len(), p.len(), "batchnorm: x is not [N, C, H, W]");
     assert_eq!(y.len(), p.len(), "batchnorm: y is not [N, C, H, W]");
-    assert!(
-        p.count() > 1,
-        "batchnorm: training needs more than one value per channel"
-    );
+    assert!(p.count() > 1, "batchnorm: training needs more than one value per channel");
     let m = T::from_usize(p.count());
     // Statistics per channel, channels in parallel; inside a channel the sums run in order.
     let stats: Vec<(T, T)> = (0..p.channels)
@@ -113,43 +104,23 @@ pub fn batchnorm2d_eval_forward<T: Float>(
 /// 1 / √(running_var + eps), per channel.
 pub fn eval_invstd<T: Float>(running_var: &[T], p: &BatchNormParams) -> Vec<T> {
     let eps = T::from_f64(p.eps);
-    running_var
-        .iter()
-        .map(|&v| T::ONE / (v + eps).sqrt())
-        .collect()
+    running_var.iter().map(|&v| T::ONE / (v + eps).sqrt()).collect()
 }
 
 /// y = γ (x − mean) · invstd + β, planes in parallel.
-fn normalize<T: Float>(
-    y: &mut [T],
-    x: &[T],
-    mean: &[T],
-    invstd: &[T],
-    gamma: &[T],
-    beta: &[T],
-    p: &BatchNormParams,
-) {
-    y.par_chunks_mut(p.spatial.max(1))
-        .zip(x.par_chunks(p.spatial.max(1)))
-        .enumerate()
-        .for_each(|(plane, (y, x))| {
-            let c = plane % p.channels;
-            let scale = gamma[c] * invstd[c];
-            let shift = beta[c] - mean[c] * scale;
-            for (o, &v) in y.iter_mut().zip(x) {
-                *o = v * scale + shift;
-            }
-        });
+fn normalize<T: Float>(y: &mut [T], x: &[T], mean: &[T], invstd: &[T], gamma: &[T], beta: &[T], p: &BatchNormParams) {
+    y.par_chunks_mut(p.spatial.max(1)).zip(x.par_chunks(p.spatial.max(1))).enumerate().for_each(|(plane, (y, x))| {
+        let c = plane % p.channels;
+        let scale = gamma[c] * invstd[c];
+        let shift = beta[c] - mean[c] * scale;
+        for (o, &v) in y.iter_mut().zip(x) {
+            *o = v * scale + shift;
+        }
+    });
 }
 
 /// Σ dy and Σ dy·x̂ per channel.
-fn grad_sums<T: Float>(
-    dy: &[T],
-    x: &[T],
-    mean: &[T],
-    invstd: &[T],
-    p: &BatchNormParams,
-) -> Vec<(T, T)> {
+fn grad_sums<T: Float>(dy: &[T], x: &[T], mean: &[T], invstd: &[T], p: &BatchNormParams) -> Vec<(T, T)> {
     (0..p.channels)
         .into_par_iter()
         .map(|c| {
@@ -184,17 +155,15 @@ pub fn batchnorm2d_train_backward<T: Float>(
     accumulate_affine(dgamma, dbeta, &sums);
     if let Some(dx) = dx {
         let m = T::from_usize(p.count());
-        dx.par_chunks_mut(p.spatial.max(1))
-            .enumerate()
-            .for_each(|(plane, dx)| {
-                let (n, c) = (plane / p.channels, plane % p.channels);
-                let (sum_dy, sum_dy_xhat) = sums[c];
-                let k = gamma[c] * saved_invstd[c] / m;
-                for ((g, &d), &v) in dx.iter_mut().zip(p.plane(dy, n, c)).zip(p.plane(x, n, c)) {
-                    let xhat = (v - saved_mean[c]) * saved_invstd[c];
-                    *g += k * (m * d - sum_dy - xhat * sum_dy_xhat);
-                }
-            });
+        dx.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, dx)| {
+            let (n, c) = (plane / p.channels, plane % p.channels);
+            let (sum_dy, sum_dy_xhat) = sums[c];
+            let k = gamma[c] * saved_invstd[c] / m;
+            for ((g, &d), &v) in dx.iter_mut().zip(p.plane(dy, n, c)).zip(p.plane(x, n, c)) {
+                let xhat = (v - saved_mean[c]) * saved_invstd[c];
+                *g += k * (m * d - sum_dy - xhat * sum_dy_xhat);
+            }
+        });
     }
 }
 
@@ -217,15 +186,13 @@ pub fn batchnorm2d_eval_backward<T: Float>(
         accumulate_affine(dgamma, dbeta, &sums);
     }
     if let Some(dx) = dx {
-        dx.par_chunks_mut(p.spatial.max(1))
-            .enumerate()
-            .for_each(|(plane, dx)| {
-                let (n, c) = (plane / p.channels, plane % p.channels);
-                let k = gamma[c] * invstd[c];
-                for (g, &d) in dx.iter_mut().zip(p.plane(dy, n, c)) {
-                    *g += k * d;
-                }
-            });
+        dx.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, dx)| {
+            let (n, c) = (plane / p.channels, plane % p.channels);
+            let k = gamma[c] * invstd[c];
+            for (g, &d) in dx.iter_mut().zip(p.plane(dy, n, c)) {
+                *g += k * d;
+            }
+        });
     }
 }
 
@@ -274,8 +241,7 @@ pub fn batchnorm2d_train_naive<T: Float>(
         }
         let mom = p.momentum;
         running_mean[c] = T::from_f64((1.0 - mom) * running_mean[c].to_f64() + mom * mean);
-        running_var[c] =
-            T::from_f64((1.0 - mom) * running_var[c].to_f64() + mom * var * m / (m - 1.0));
+        running_var[c] = T::from_f64((1.0 - mom) * running_var[c].to_f64() + mom * var * m / (m - 1.0));
     }
 }
 
@@ -327,9 +293,6 @@ mod tests {
         assert!((mean[0] - 2.5).abs() < 1e-15);
         assert!((invstd[0] - 1.0 / (1.25f64 + 1e-5).sqrt()).abs() < 1e-12);
         assert!((rm[0] - 0.25).abs() < 1e-15, "0.9·0 + 0.1·2.5");
-        assert!(
-            (rv[0] - (0.9 + 0.1 * 5.0 / 3.0)).abs() < 1e-15,
-            "0.9·1 + 0.1·(5/3)"
-        );
+        assert!((rv[0] - (0.9 + 0.1 * 5.0 / 3.0)).abs() < 1e-15, "0.9·1 + 0.1·(5/3)");
     }
 }

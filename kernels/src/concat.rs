@@ -12,11 +12,7 @@ pub fn concat_forward<T: Float>(
     inner: usize,
 ) {
     let total: usize = axis_sizes.iter().sum();
-    assert_eq!(
-        y.len(),
-        outer * total * inner,
-        "concat: y is not [outer, Σ axis, inner]"
-    );
+    assert_eq!(y.len(), outer * total * inner, "concat: y is not [outer, Σ axis, inner]");
     for o in 0..outer {
         let mut offset = 0;
         for (x, &a) in xs.iter().zip(axis_sizes) {
@@ -59,16 +55,11 @@ pub fn split_forward<T: Float>(
     inner: usize,
 ) {
     let total: usize = axis_sizes.iter().sum();
-    assert_eq!(
-        x.len(),
-        outer * total * inner,
-        "split: x is not [outer, Σ axis, inner]"
-    );
+    assert_eq!(x.len(), outer * total * inner, "split: x is not [outer, Σ axis, inner]");
     for o in 0..outer {
         let mut offset = 0;
         for (y, &a) in ys.iter_mut().zip(axis_sizes) {
-            y[o * a * inner..(o + 1) * a * inner]
-                .copy_from_slice(&x[(o * total + offset) * inner..][..a * inner]);
+            y[o * a * inner..(o + 1) * a * inner].copy_from_slice(&x[(o * total + offset) * inner..][..a * inner]);
             offset += a;
         }
     }

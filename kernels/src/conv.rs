@@ -65,22 +65,10 @@ impl Conv2dParams {
         }
     }
     pub fn out_h(&self) -> usize {
-        out_len(
-            self.in_h,
-            self.kernel_h,
-            self.stride_h,
-            self.pad_h,
-            self.dilation_h,
-        )
+        out_len(self.in_h, self.kernel_h, self.stride_h, self.pad_h, self.dilation_h)
     }
     pub fn out_w(&self) -> usize {
-        out_len(
-            self.in_w,
-            self.kernel_w,
-            self.stride_w,
-            self.pad_w,
-            self.dilation_w,
-        )
+        out_len(self.in_w, self.kernel_w, self.stride_w, self.pad_w, self.dilation_w)
     }
     pub fn in_per_group(&self) -> usize {
         self.in_channels / self.groups
@@ -132,9 +120,7 @@ impl Conv2dParams {
                 return Err(format!("conv2d: {name} must be positive"));
             }
         }
-        if !self.in_channels.is_multiple_of(self.groups)
-            || !self.out_channels.is_multiple_of(self.groups)
-        {
+        if !self.in_channels.is_multiple_of(self.groups) || !self.out_channels.is_multiple_of(self.groups) {
             return Err(format!(
                 "conv2d: groups {} must divide in_channels {} and out_channels {}",
                 self.groups, self.in_channels, self.out_channels
@@ -159,11 +145,7 @@ impl Conv2dParams {
         }
         assert_eq!(x, self.x_len(), "conv2d: x is not [N, C_in, H, W]");
         assert_eq!(y, self.y_len(), "conv2d: y is not [N, C_out, H_out, W_out]");
-        assert_eq!(
-            w,
-            self.w_len(),
-            "conv2d: w is not [C_out, C_in/groups, kH, kW]"
-        );
+        assert_eq!(w, self.w_len(), "conv2d: w is not [C_out, C_in/groups, kH, kW]");
     }
 }
 
@@ -174,25 +156,11 @@ pub fn out_len(input: usize, kernel: usize, stride: usize, pad: usize, dilation:
 
 /// The outputs o in [lo, hi) whose tap `o·stride − pad + offset` lands inside [0, input).
 #[inline]
-pub(crate) fn valid_range(
-    out: usize,
-    input: usize,
-    stride: usize,
-    pad: usize,
-    offset: usize,
-) -> (usize, usize) {
+pub(crate) fn valid_range(out: usize, input: usize, stride: usize, pad: usize, offset: usize) -> (usize, usize) {
     // o·stride + offset ≥ pad  ⇔  o ≥ ceil((pad − offset) / stride)
-    let lo = if offset >= pad {
-        0
-    } else {
-        (pad - offset).div_ceil(stride)
-    };
+    let lo = if offset >= pad { 0 } else { (pad - offset).div_ceil(stride) };
     // o·stride + offset − pad ≤ input − 1  ⇔  o ≤ floor((input − 1 + pad − offset) / stride)
-    let hi = if input + pad < offset + 1 {
-        0
-    } else {
-        (input - 1 + pad - offset) / stride + 1
-    };
+    let hi = if input + pad < offset + 1 { 0 } else { (input - 1 + pad - offset) / stride + 1 };
     (lo.min(out), hi.min(out).max(lo.min(out)))
 }
 
@@ -213,19 +181,10 @@ pub fn conv2d_forward<T: Float>(
     // Samples in parallel with sequential GEMMs, or one sample with a parallel GEMM:
     // faer's product is bitwise the same either way, so results do not depend on threads.
     let inner_par = if p.batch > 1 { Par::Seq } else { par };
-    y.par_chunks_mut(y_per_n.max(1))
-        .zip(x.par_chunks(x_per_n.max(1)))
-        .for_each(|(y_n, x_n)| {
-            let mut col = vec![
-                T::ZERO;
-                if p.is_pointwise() {
-                    0
-                } else {
-                    p.col_rows() * p.out_h() * p.out_w()
-                }
-            ];
-            forward_one_sample(y_n, x_n, w, bias, p, &mut col, inner_par);
-        });
+    y.par_chunks_mut(y_per_n.max(1)).zip(x.par_chunks(x_per_n.max(1))).for_each(|(y_n, x_n)| {
+        let mut col = vec![T::ZERO; if p.is_pointwise() { 0 } else { p.col_rows() * p.out_h() * p.out_w() }];
+        forward_one_sample(y_n, x_n, w, bias, p, &mut col, inner_par);
+    });
 }
 
 fn forward_one_sample<T: Float>(
@@ -283,23 +242,20 @@ pub fn conv2d_backward<T: Float>(
     let col_len = if p.is_pointwise() { 0 } else { k * hw_out };
     if let Some(dx) = dx {
         let inner_par = if p.batch > 1 { Par::Seq } else { par };
-        dx.par_chunks_mut(x_per_n.max(1))
-            .zip(dy.par_chunks(y_per_n.max(1)))
-            .for_each(|(dx_n, dy_n)| {
-                let mut dcol = vec![T::ZERO; col_len];
-                for g in 0..p.groups {
-                    let dx_g = &mut dx_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
-                    let w_g = MatView::new(&w[g * cog * k..(g + 1) * cog * k], cog, k);
-                    let dy_g =
-                        MatView::new(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out);
-                    if p.is_pointwise() {
-                        gemm(dx_g, true, w_g.t(), dy_g, T::ONE, inner_par);
-                    } else {
-                        gemm(&mut dcol, false, w_g.t(), dy_g, T::ONE, inner_par);
-                        col2im_accumulate(dx_g, &dcol, p);
-                    }
+        dx.par_chunks_mut(x_per_n.max(1)).zip(dy.par_chunks(y_per_n.max(1))).for_each(|(dx_n, dy_n)| {
+            let mut dcol = vec![T::ZERO; col_len];
+            for g in 0..p.groups {
+                let dx_g = &mut dx_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
+                let w_g = MatView::new(&w[g * cog * k..(g + 1) * cog * k], cog, k);
+                let dy_g = MatView::new(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out);
+                if p.is_pointwise() {
+                    gemm(dx_g, true, w_g.t(), dy_g, T::ONE, inner_par);
+                } else {
+                    gemm(&mut dcol, false, w_g.t(), dy_g, T::ONE, inner_par);
+                    col2im_accumulate(dx_g, &dcol, p);
                 }
-            });
+            }
+        });
     }
     if let Some(dw) = dw {
         // Samples in order: the sum over n is the same for any thread count.
@@ -307,8 +263,7 @@ pub fn conv2d_backward<T: Float>(
         for (x_n, dy_n) in x.chunks_exact(x_per_n).zip(dy.chunks_exact(y_per_n)) {
             for g in 0..p.groups {
                 let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
-                let dy_g =
-                    MatView::new(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out);
+                let dy_g = MatView::new(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out);
                 let dw_g = &mut dw[g * cog * k..(g + 1) * cog * k];
                 let col_g = if p.is_pointwise() {
                     MatView::new(x_g, k, hw_out)
@@ -350,8 +305,7 @@ fn im2col<T: Float>(
         for ki in 0..p.kernel_h {
             let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
             for kj in 0..p.kernel_w {
-                let (ox_lo, ox_hi) =
-                    valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
+                let (ox_lo, ox_hi) = valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
                 let dst = &mut col[row * ho * wo..(row + 1) * ho * wo];
                 for oy in 0..ho {
                     let dst_row = &mut dst[oy * wo..(oy + 1) * wo];
@@ -387,8 +341,7 @@ fn col2im_accumulate<T: Float>(
         for ki in 0..p.kernel_h {
             let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
             for kj in 0..p.kernel_w {
-                let (ox_lo, ox_hi) =
-                    valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
+                let (ox_lo, ox_hi) = valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
                 let src = &dcol[row * ho * wo..(row + 1) * ho * wo];
                 for oy in oy_lo..oy_hi {
                     let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
@@ -417,43 +370,39 @@ fn depthwise_forward<T: Float>(
     let (ho, wo) = (p.out_h(), p.out_w());
     let (hw_in, taps) = (p.in_h * p.in_w, p.kernel_h * p.kernel_w);
     let mult = p.out_per_group();
-    y.par_chunks_mut(ho * wo)
-        .enumerate()
-        .for_each(|(plane_idx, y_plane)| {
-            let (n, oc) = (plane_idx / p.out_channels, plane_idx % p.out_channels);
-            let ic = oc / mult;
-            let x_plane = &x[(n * p.in_channels + ic) * hw_in..][..hw_in];
-            let w_oc = &w[oc * taps..(oc + 1) * taps];
-            y_plane.fill(bias.map_or(T::ZERO, |b| b[oc]));
-            for ki in 0..p.kernel_h {
-                let (oy_lo, oy_hi) =
-                    valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
-                for kj in 0..p.kernel_w {
-                    let (ox_lo, ox_hi) =
-                        valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
-                    let wv = w_oc[ki * p.kernel_w + kj];
-                    for oy in oy_lo..oy_hi {
-                        let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
-                        let x_row = &x_plane[iy * p.in_w..(iy + 1) * p.in_w];
-                        let y_row = &mut y_plane[oy * wo..(oy + 1) * wo];
-                        let base = kj * p.dilation_w;
-                        if ox_lo >= ox_hi {
-                            continue;
+    y.par_chunks_mut(ho * wo).enumerate().for_each(|(plane_idx, y_plane)| {
+        let (n, oc) = (plane_idx / p.out_channels, plane_idx % p.out_channels);
+        let ic = oc / mult;
+        let x_plane = &x[(n * p.in_channels + ic) * hw_in..][..hw_in];
+        let w_oc = &w[oc * taps..(oc + 1) * taps];
+        y_plane.fill(bias.map_or(T::ZERO, |b| b[oc]));
+        for ki in 0..p.kernel_h {
+            let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
+            for kj in 0..p.kernel_w {
+                let (ox_lo, ox_hi) = valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
+                let wv = w_oc[ki * p.kernel_w + kj];
+                for oy in oy_lo..oy_hi {
+                    let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
+                    let x_row = &x_plane[iy * p.in_w..(iy + 1) * p.in_w];
+                    let y_row = &mut y_plane[oy * wo..(oy + 1) * wo];
+                    let base = kj * p.dilation_w;
+                    if ox_lo >= ox_hi {
+                        continue;
+                    }
+                    if p.stride_w == 1 {
+                        let x_seg = &x_row[ox_lo + base - p.pad_w..ox_hi + base - p.pad_w];
+                        for (o, &v) in y_row[ox_lo..ox_hi].iter_mut().zip(x_seg) {
+                            *o += wv * v;
                         }
-                        if p.stride_w == 1 {
-                            let x_seg = &x_row[ox_lo + base - p.pad_w..ox_hi + base - p.pad_w];
-                            for (o, &v) in y_row[ox_lo..ox_hi].iter_mut().zip(x_seg) {
-                                *o += wv * v;
-                            }
-                        } else {
-                            for ox in ox_lo..ox_hi {
-                                y_row[ox] += wv * x_row[ox * p.stride_w + base - p.pad_w];
-                            }
+                    } else {
+                        for ox in ox_lo..ox_hi {
+                            y_row[ox] += wv * x_row[ox * p.stride_w + base - p.pad_w];
                         }
                     }
                 }
             }
-        });
+        }
+    });
 }
 
 /// Depthwise backward, direct.
@@ -471,32 +420,28 @@ fn depthwise_backward<T: Float>(
     let (hw_in, taps) = (p.in_h * p.in_w, p.kernel_h * p.kernel_w);
     let mult = p.out_per_group();
     if let Some(dx) = dx {
-        dx.par_chunks_mut(hw_in)
-            .enumerate()
-            .for_each(|(plane_idx, dx_plane)| {
-                let (n, ic) = (plane_idx / p.in_channels, plane_idx % p.in_channels);
-                for oc in ic * mult..(ic + 1) * mult {
-                    let dy_plane = &dy[(n * p.out_channels + oc) * ho * wo..][..ho * wo];
-                    for ki in 0..p.kernel_h {
-                        let (oy_lo, oy_hi) =
-                            valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
-                        for kj in 0..p.kernel_w {
-                            let (ox_lo, ox_hi) =
-                                valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
-                            let wv = w[oc * taps + ki * p.kernel_w + kj];
-                            let base = kj * p.dilation_w;
-                            for oy in oy_lo..oy_hi {
-                                let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
-                                let dx_row = &mut dx_plane[iy * p.in_w..(iy + 1) * p.in_w];
-                                let dy_row = &dy_plane[oy * wo..(oy + 1) * wo];
-                                for ox in ox_lo..ox_hi {
-                                    dx_row[ox * p.stride_w + base - p.pad_w] += wv * dy_row[ox];
-                                }
+        dx.par_chunks_mut(hw_in).enumerate().for_each(|(plane_idx, dx_plane)| {
+            let (n, ic) = (plane_idx / p.in_channels, plane_idx % p.in_channels);
+            for oc in ic * mult..(ic + 1) * mult {
+                let dy_plane = &dy[(n * p.out_channels + oc) * ho * wo..][..ho * wo];
+                for ki in 0..p.kernel_h {
+                    let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
+                    for kj in 0..p.kernel_w {
+                        let (ox_lo, ox_hi) = valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
+                        let wv = w[oc * taps + ki * p.kernel_w + kj];
+                        let base = kj * p.dilation_w;
+                        for oy in oy_lo..oy_hi {
+                            let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
+                            let dx_row = &mut dx_plane[iy * p.in_w..(iy + 1) * p.in_w];
+                            let dy_row = &dy_plane[oy * wo..(oy + 1) * wo];
+                            for ox in ox_lo..ox_hi {
+                                dx_row[ox * p.stride_w + base - p.pad_w] += wv * dy_row[ox];
                             }
                         }
                     }
                 }
-            });
+            }
+        });
     }
     if let Some(dw) = dw {
         dw.par_chunks_mut(taps).enumerate().for_each(|(oc, dw_oc)| {
@@ -505,11 +450,9 @@ fn depthwise_backward<T: Float>(
                 let x_plane = &x[(n * p.in_channels + ic) * hw_in..][..hw_in];
                 let dy_plane = &dy[(n * p.out_channels + oc) * ho * wo..][..ho * wo];
                 for ki in 0..p.kernel_h {
-                    let (oy_lo, oy_hi) =
-                        valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
+                    let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
                     for kj in 0..p.kernel_w {
-                        let (ox_lo, ox_hi) =
-                            valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
+                        let (ox_lo, ox_hi) = valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
                         let base = kj * p.dilation_w;
                         let mut s = T::ZERO;
                         for oy in oy_lo..oy_hi {
@@ -530,26 +473,13 @@ fn depthwise_backward<T: Float>(
 
 /// The input position a tap reads, or None in the padding.
 #[inline]
-fn tap(
-    o: usize,
-    k: usize,
-    stride: usize,
-    pad: usize,
-    dilation: usize,
-    input: usize,
-) -> Option<usize> {
+fn tap(o: usize, k: usize, stride: usize, pad: usize, dilation: usize, input: usize) -> Option<usize> {
     let pos = (o * stride + k * dilation) as isize - pad as isize;
     (pos >= 0 && (pos as usize) < input).then_some(pos as usize)
 }
 
 /// The reference forward: the definition, one output at a time.
-pub fn conv2d_naive_forward<T: Float>(
-    y: &mut [T],
-    x: &[T],
-    w: &[T],
-    bias: Option<&[T]>,
-    p: &Conv2dParams,
-) {
+pub fn conv2d_naive_forward<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &Conv2dParams) {
     p.check_lengths(y.len(), x.len(), w.len());
     let (ho, wo, cg, cog) = (p.out_h(), p.out_w(), p.in_per_group(), p.out_per_group());
     for n in 0..p.batch {
@@ -561,14 +491,11 @@ pub fn conv2d_naive_forward<T: Float>(
                     for c in 0..cg {
                         let ic = g * cg + c;
                         for ki in 0..p.kernel_h {
-                            let Some(iy) = tap(oy, ki, p.stride_h, p.pad_h, p.dilation_h, p.in_h)
-                            else {
+                            let Some(iy) = tap(oy, ki, p.stride_h, p.pad_h, p.dilation_h, p.in_h) else {
                                 continue;
                             };
                             for kj in 0..p.kernel_w {
-                                let Some(ix) =
-                                    tap(ox, kj, p.stride_w, p.pad_w, p.dilation_w, p.in_w)
-                                else {
+                                let Some(ix) = tap(ox, kj, p.stride_w, p.pad_w, p.dilation_w, p.in_w) else {
                                     continue;
                                 };
                                 let xv = x[((n * p.in_channels + ic) * p.in_h + iy) * p.in_w + ix];
@@ -608,14 +535,11 @@ pub fn conv2d_naive_backward<T: Float>(
                     for c in 0..cg {
                         let ic = g * cg + c;
                         for ki in 0..p.kernel_h {
-                            let Some(iy) = tap(oy, ki, p.stride_h, p.pad_h, p.dilation_h, p.in_h)
-                            else {
+                            let Some(iy) = tap(oy, ki, p.stride_h, p.pad_h, p.dilation_h, p.in_h) else {
                                 continue;
                             };
                             for kj in 0..p.kernel_w {
-                                let Some(ix) =
-                                    tap(ox, kj, p.stride_w, p.pad_w, p.dilation_w, p.in_w)
-                                else {
+                                let Some(ix) = tap(ox, kj, p.stride_w, p.pad_w, p.dilation_w, p.in_w) else {
                                     continue;
                                 };
                                 let xi = ((n * p.in_channels + ic) * p.in_h + iy) * p.in_w + ix;
@@ -645,23 +569,8 @@ mod tests {
     /// large enough for the dilated kernel.
     fn conv_params(depthwise: bool) -> impl Strategy<Value = Conv2dParams> {
         (
-            (
-                1usize..4,
-                1usize..4,
-                1usize..3,
-                1usize..4,
-                1usize..4,
-                1usize..4,
-            ),
-            (
-                0usize..3,
-                0usize..3,
-                1usize..3,
-                1usize..3,
-                0usize..8,
-                0usize..8,
-                1usize..4,
-            ),
+            (1usize..4, 1usize..4, 1usize..3, 1usize..4, 1usize..4, 1usize..4),
+            (0usize..3, 0usize..3, 1usize..3, 1usize..3, 0usize..8, 0usize..8, 1usize..4),
         )
             .prop_map(
                 move |(
@@ -669,11 +578,7 @@ mod tests {
                     (pad_h, pad_w, dh, dw, extra_h, extra_w, out_per_group),
                 )| {
                     let groups = if depthwise { groups + 1 } else { groups };
-                    let in_channels = if depthwise {
-                        groups
-                    } else {
-                        groups * per_group
-                    };
+                    let in_channels = if depthwise { groups } else { groups * per_group };
                     let span_h = dh * (kh - 1) + 1;
                     let span_w = dw * (kw - 1) + 1;
                     Conv2dParams {
@@ -710,31 +615,10 @@ mod tests {
         // Backward accumulates: start both from the same nonzero buffers.
         let start_dx = random_vec(seed ^ 4, p.x_len());
         let start_dw = random_vec(seed ^ 5, p.w_len());
-        let (mut dx_f, mut dw_f, mut db_f) = (
-            start_dx.clone(),
-            start_dw.clone(),
-            vec![0.5; p.out_channels],
-        );
+        let (mut dx_f, mut dw_f, mut db_f) = (start_dx.clone(), start_dw.clone(), vec![0.5; p.out_channels]);
         let (mut dx_n, mut dw_n, mut db_n) = (start_dx, start_dw, vec![0.5; p.out_channels]);
-        conv2d_backward(
-            Some(&mut dx_f),
-            Some(&mut dw_f),
-            Some(&mut db_f),
-            &dy,
-            &x,
-            &w,
-            &p,
-            Par::rayon(0),
-        );
-        conv2d_naive_backward(
-            Some(&mut dx_n),
-            Some(&mut dw_n),
-            Some(&mut db_n),
-            &dy,
-            &x,
-            &w,
-            &p,
-        );
+        conv2d_backward(Some(&mut dx_f), Some(&mut dw_f), Some(&mut db_f), &dy, &x, &w, &p, Par::rayon(0));
+        conv2d_naive_backward(Some(&mut dx_n), Some(&mut dw_n), Some(&mut db_n), &dy, &x, &w, &p);
         assert_close(&dx_f, &dx_n, 1e-5, "conv2d dx");
         assert_close(&dw_f, &dw_n, 1e-4, "conv2d dw");
         assert_close(&db_f, &db_n, 1e-5, "conv2d dbias");
@@ -776,11 +660,7 @@ mod tests {
     #[test]
     fn resnet_like_shape_matches_naive() {
         for batch in [1, 2] {
-            check_against_naive(
-                Conv2dParams::square(batch, 16, 12, 10, 8, 3, 2, 1),
-                7,
-                false,
-            );
+            check_against_naive(Conv2dParams::square(batch, 16, 12, 10, 8, 3, 2, 1), 7, false);
         }
     }
 }

@@ -30,17 +30,9 @@ pub fn dropout_forward<T: Float>(
     seed: u64,
 ) {
     assert!((0.0..=1.0).contains(&p), "dropout: p = {p} outside [0, 1]");
-    let keep_scale = if p < 1.0 {
-        T::from_f64(1.0 / (1.0 - p))
-    } else {
-        T::ZERO
-    };
+    let keep_scale = if p < 1.0 { T::from_f64(1.0 / (1.0 - p)) } else { T::ZERO };
     mask.par_iter_mut().enumerate().for_each(|(i, m)| {
-        *m = if uniform(seed, i as u64) >= p {
-            keep_scale
-        } else {
-            T::ZERO
-        };
+        *m = if uniform(seed, i as u64) >= p { keep_scale } else { T::ZERO };
     });
     crate::elementwise::mul_forward(y, x, mask);
 }

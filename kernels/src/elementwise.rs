@@ -22,13 +22,7 @@ pub fn mul_forward<T: Float>(y: &mut [T], a: &[T], b: &[T]) {
 }
 
 /// da += dy ⊙ b,  db += dy ⊙ a
-pub fn mul_backward<T: Float>(
-    da: Option<&mut [T]>,
-    db: Option<&mut [T]>,
-    dy: &[T],
-    a: &[T],
-    b: &[T],
-) {
+pub fn mul_backward<T: Float>(da: Option<&mut [T]>, db: Option<&mut [T]>, dy: &[T], a: &[T], b: &[T]) {
     if let Some(da) = da {
         crate::activation::accumulate_with(da, dy, b, |d, v| d * v);
     }
@@ -37,35 +31,34 @@ pub fn mul_backward<T: Float>(
     }
 }
 
+/// y = c · x
+pub fn scale_forward<T: Float>(y: &mut [T], x: &[T], c: T) {
+    crate::activation::map_into(y, x, |v| c * v);
+}
+
+/// dx += c · dy
+pub fn scale_backward<T: Float>(dx: &mut [T], dy: &[T], c: T) {
+    crate::activation::accumulate_with(dx, dy, dy, |d, _| c * d);
+}
+
 /// dst += src
 pub fn accumulate<T: Float>(dst: &mut [T], src: &[T]) {
     assert_eq!(dst.len(), src.len(), "accumulate: lengths differ");
-    dst.par_chunks_mut(POINTWISE_CHUNK)
-        .zip(src.par_chunks(POINTWISE_CHUNK))
-        .for_each(|(d, s)| {
-            for (g, &v) in d.iter_mut().zip(s) {
-                *g += v;
-            }
-        });
+    dst.par_chunks_mut(POINTWISE_CHUNK).zip(src.par_chunks(POINTWISE_CHUNK)).for_each(|(d, s)| {
+        for (g, &v) in d.iter_mut().zip(s) {
+            *g += v;
+        }
+    });
 }
 
 fn zip_into<T: Float>(y: &mut [T], a: &[T], b: &[T], f: impl Fn(T, T) -> T + Sync) {
-    assert_eq!(
-        y.len(),
-        a.len(),
-        "elementwise op: a has another length than y"
-    );
-    assert_eq!(
-        y.len(),
-        b.len(),
-        "elementwise op: b has another length than y"
-    );
-    y.par_chunks_mut(POINTWISE_CHUNK)
-        .zip(a.par_chunks(POINTWISE_CHUNK))
-        .zip(b.par_chunks(POINTWISE_CHUNK))
-        .for_each(|((y, a), b)| {
+    assert_eq!(y.len(), a.len(), "elementwise op: a has another length than y");
+    assert_eq!(y.len(), b.len(), "elementwise op: b has another length than y");
+    y.par_chunks_mut(POINTWISE_CHUNK).zip(a.par_chunks(POINTWISE_CHUNK)).zip(b.par_chunks(POINTWISE_CHUNK)).for_each(
+        |((y, a), b)| {
             for ((o, &u), &v) in y.iter_mut().zip(a).zip(b) {
                 *o = f(u, v);
             }
-        });
+        },
+    );
 }

@@ -12,10 +12,7 @@ pub fn embedding_forward<T: Float>(
     assert_eq!(y.len(), index.len() * dim, "embedding: y is not [B, D]");
     let vocab = w.len() / dim.max(1);
     for (row, &i) in y.chunks_exact_mut(dim).zip(index) {
-        assert!(
-            i < vocab,
-            "embedding: index {i} outside the table of {vocab} rows"
-        );
+        assert!(i < vocab, "embedding: index {i} outside the table of {vocab} rows");
         row.copy_from_slice(&w[i * dim..(i + 1) * dim]);
     }
 }

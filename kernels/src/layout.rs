@@ -10,17 +10,10 @@ pub fn transpose_forward<T: Float>(
     rows: usize,
     cols: usize,
 ) {
-    assert_eq!(
-        x.len(),
-        batch * rows * cols,
-        "transpose: x is not [batch, rows, cols]"
-    );
+    assert_eq!(x.len(), batch * rows * cols, "transpose: x is not [batch, rows, cols]");
     assert_eq!(y.len(), x.len(), "transpose: y is not [batch, cols, rows]");
     for b in 0..batch {
-        let (xb, yb) = (
-            &x[b * rows * cols..][..rows * cols],
-            &mut y[b * rows * cols..][..rows * cols],
-        );
+        let (xb, yb) = (&x[b * rows * cols..][..rows * cols], &mut y[b * rows * cols..][..rows * cols]);
         for i in 0..rows {
             for j in 0..cols {
                 yb[j * rows + i] = xb[i * cols + j];
@@ -38,10 +31,7 @@ pub fn transpose_backward<T: Float>(
     cols: usize,
 ) {
     for b in 0..batch {
-        let (dxb, dyb) = (
-            &mut dx[b * rows * cols..][..rows * cols],
-            &dy[b * rows * cols..][..rows * cols],
-        );
+        let (dxb, dyb) = (&mut dx[b * rows * cols..][..rows * cols], &dy[b * rows * cols..][..rows * cols]);
         for i in 0..rows {
             for j in 0..cols {
                 dxb[i * cols + j] += dyb[j * rows + i];

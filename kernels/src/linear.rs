@@ -30,23 +30,9 @@ pub fn linear_forward<T: Float>(
             for row in y.chunks_exact_mut(o) {
                 row.copy_from_slice(b);
             }
-            gemm(
-                y,
-                true,
-                MatView::new(x, r, i),
-                MatView::new(w, o, i).t(),
-                T::ONE,
-                par,
-            );
+            gemm(y, true, MatView::new(x, r, i), MatView::new(w, o, i).t(), T::ONE, par);
         }
-        None => gemm(
-            y,
-            false,
-            MatView::new(x, r, i),
-            MatView::new(w, o, i).t(),
-            T::ONE,
-            par,
-        ),
+        None => gemm(y, false, MatView::new(x, r, i), MatView::new(w, o, i).t(), T::ONE, par),
     }
 }
 

@@ -1,8 +1,18 @@
 //! Cross-entropy over class indices fused with log-softmax, PyTorch's
-//! `F.cross_entropy(logits, target, ignore_index=…, reduction="mean")`:
-//!   loss = (1 / K) Σ_{n kept} [ logsumexp(z[n, :]) − z[n, target[n]] ]
+//! `F.cross_entropy(logits, target, ignore_index=…, reduction=…)`:
+//!   sum  = Σ_{n kept} [ logsumexp(z[n, :]) − z[n, target[n]] ]
+//!   mean = sum / K
 //! where the kept rows are those whose target is not `ignore_index`, K their number.
 //! With no row kept the mean is 0/0 = NaN, as in PyTorch.
+
+/// How the per-row losses are combined.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reduction {
+    /// Mean over the kept rows.
+    Mean,
+    /// Sum over the kept rows.
+    Sum,
+}
 
 use crate::Float;
 
@@ -13,19 +23,12 @@ pub fn cross_entropy_forward<T: Float>(
     target: &[i64],  // [N]
     classes: usize,
     ignore_index: i64,
+    reduction: Reduction,
 ) -> (T, usize) {
-    assert_eq!(
-        logits.len(),
-        target.len() * classes,
-        "cross_entropy: logits are not [N, C]"
-    );
+    assert_eq!(logits.len(), target.len() * classes, "cross_entropy: logits are not [N, C]");
     let mut total = T::ZERO;
     let mut kept = 0;
-    for ((p, z), &t) in probs
-        .chunks_exact_mut(classes)
-        .zip(logits.chunks_exact(classes))
-        .zip(target)
-    {
+    for ((p, z), &t) in probs.chunks_exact_mut(classes).zip(logits.chunks_exact(classes)).zip(target) {
         let max = z.iter().fold(z[0], |m, &v| m.max_of(v));
         let sum: T = z.iter().map(|&v| (v - max).exp()).sum();
         let lse = max + sum.ln();
@@ -35,17 +38,17 @@ pub fn cross_entropy_forward<T: Float>(
         if t == ignore_index {
             continue;
         }
-        assert!(
-            t >= 0 && (t as usize) < classes,
-            "cross_entropy: target {t} outside [0, {classes})"
-        );
+        assert!(t >= 0 && (t as usize) < classes, "cross_entropy: target {t} outside [0, {classes})");
         total += lse - z[t as usize];
         kept += 1;
     }
-    (total / T::from_usize(kept), kept)
+    match reduction {
+        Reduction::Mean => (total / T::from_usize(kept), kept),
+        Reduction::Sum => (total, kept),
+    }
 }
 
-/// dlogits[n, c] += dloss · (probs[n, c] − [c = target[n]]) / K, for kept rows only.
+/// dlogits[n, c] += dloss · (probs[n, c] − [c = target[n]]) (/ K for the mean), kept rows only.
 pub fn cross_entropy_backward<T: Float>(
     dlogits: &mut [T], // [N, C]
     dloss: T,
@@ -54,16 +57,16 @@ pub fn cross_entropy_backward<T: Float>(
     classes: usize,
     ignore_index: i64,
     kept: usize,
+    reduction: Reduction,
 ) {
     if kept == 0 {
         return;
     }
-    let scale = dloss / T::from_usize(kept);
-    for ((g, p), &t) in dlogits
-        .chunks_exact_mut(classes)
-        .zip(probs.chunks_exact(classes))
-        .zip(target)
-    {
+    let scale = match reduction {
+        Reduction::Mean => dloss / T::from_usize(kept),
+        Reduction::Sum => dloss,
+    };
+    for ((g, p), &t) in dlogits.chunks_exact_mut(classes).zip(probs.chunks_exact(classes)).zip(target) {
         if t == ignore_index {
             continue;
         }

@@ -45,11 +45,7 @@ pub fn lstm_cell_forward<T: Float>(
         x,
         w.weight_ih,
         Some(w.bias_ih),
-        &LinearParams {
-            rows: b,
-            in_features: p.input_size,
-            out_features: 4 * hs,
-        },
+        &LinearParams { rows: b, in_features: p.input_size, out_features: 4 * hs },
         par,
     );
     let mut z_hh = vec![T::ZERO; b * 4 * hs];
@@ -58,11 +54,7 @@ pub fn lstm_cell_forward<T: Float>(
         h,
         w.weight_hh,
         Some(w.bias_hh),
-        &LinearParams {
-            rows: b,
-            in_features: hs,
-            out_features: 4 * hs,
-        },
+        &LinearParams { rows: b, in_features: hs, out_features: 4 * hs },
         par,
     );
     for (z, &v) in gates.iter_mut().zip(&z_hh) {
@@ -71,12 +63,7 @@ pub fn lstm_cell_forward<T: Float>(
     for r in 0..b {
         let z = &mut gates[r * 4 * hs..(r + 1) * 4 * hs];
         for j in 0..hs {
-            let (i, f, g, o) = (
-                sigmoid(z[j]),
-                sigmoid(z[hs + j]),
-                z[2 * hs + j].tanh(),
-                sigmoid(z[3 * hs + j]),
-            );
+            let (i, f, g, o) = (sigmoid(z[j]), sigmoid(z[hs + j]), z[2 * hs + j].tanh(), sigmoid(z[3 * hs + j]));
             z[j] = i;
             z[hs + j] = f;
             z[2 * hs + j] = g;
@@ -121,15 +108,7 @@ pub fn lstm_cell_backward<T: Float>(
 ) {
     let (b, hs) = (p.batch, p.hidden_size);
     let mut dz = vec![T::ZERO; b * 4 * hs];
-    let LstmCellGrads {
-        dx,
-        dh,
-        mut dc,
-        dweight_ih,
-        dweight_hh,
-        dbias_ih,
-        dbias_hh,
-    } = grads;
+    let LstmCellGrads { dx, dh, mut dc, dweight_ih, dweight_hh, dbias_ih, dbias_hh } = grads;
     for r in 0..b {
         let gt = &gates[r * 4 * hs..(r + 1) * 4 * hs];
         let dz_r = &mut dz[r * 4 * hs..(r + 1) * 4 * hs];
@@ -149,16 +128,8 @@ pub fn lstm_cell_backward<T: Float>(
             dz_r[3 * hs + j] = d_o * o * (T::ONE - o);
         }
     }
-    let ih = LinearParams {
-        rows: b,
-        in_features: p.input_size,
-        out_features: 4 * hs,
-    };
-    let hh = LinearParams {
-        rows: b,
-        in_features: hs,
-        out_features: 4 * hs,
-    };
+    let ih = LinearParams { rows: b, in_features: p.input_size, out_features: 4 * hs };
+    let hh = LinearParams { rows: b, in_features: hs, out_features: 4 * hs };
     linear_backward(dx, dweight_ih, dbias_ih, &dz, x, w.weight_ih, &ih, par);
     linear_backward(dh, dweight_hh, dbias_hh, &dz, h, w.weight_hh, &hh, par);
 }
@@ -187,12 +158,7 @@ pub fn lstm_cell_naive<T: Float>(
             acc
         };
         for j in 0..hs {
-            let (i, f, g, o) = (
-                sigmoid(pre(0, j)),
-                sigmoid(pre(1, j)),
-                pre(2, j).tanh(),
-                sigmoid(pre(3, j)),
-            );
+            let (i, f, g, o) = (sigmoid(pre(0, j)), sigmoid(pre(1, j)), pre(2, j).tanh(), sigmoid(pre(3, j)));
             let c_new = f * c[r * hs + j] + i * g;
             c_out[r * hs + j] = c_new;
             h_out[r * hs + j] = o * c_new.tanh();

@@ -21,18 +21,10 @@ pub struct MatView<'a, T> {
 impl<'a, T: Float> MatView<'a, T> {
     pub fn new(data: &'a [T], stored_rows: usize, stored_cols: usize) -> Self {
         debug_assert_eq!(data.len(), stored_rows * stored_cols);
-        MatView {
-            data,
-            stored_rows,
-            stored_cols,
-            transposed: false,
-        }
+        MatView { data, stored_rows, stored_cols, transposed: false }
     }
     pub fn t(self) -> Self {
-        MatView {
-            transposed: !self.transposed,
-            ..self
-        }
+        MatView { transposed: !self.transposed, ..self }
     }
     pub fn rows(&self) -> usize {
         if self.transposed {
@@ -80,11 +72,7 @@ pub fn gemm<T: Float>(
         }
         return;
     }
-    let accum = if accumulate {
-        Accum::Add
-    } else {
-        Accum::Replace
-    };
+    let accum = if accumulate { Accum::Add } else { Accum::Replace };
     let par = par_for_work(par, m * n * k);
     faer::linalg::matmul::matmul(
         MatMut::from_row_major_slice_mut(dst, m, n),
@@ -127,21 +115,9 @@ impl MatmulParams {
         }
     }
     fn check(&self, c: usize, a: usize, b: usize) {
-        assert_eq!(
-            c,
-            self.batch * self.m * self.n,
-            "matmul: c is not [batch, m, n]"
-        );
-        assert_eq!(
-            a,
-            self.batch * self.m * self.k,
-            "matmul: a does not hold batch·m·k values"
-        );
-        assert_eq!(
-            b,
-            self.batch * self.k * self.n,
-            "matmul: b does not hold batch·k·n values"
-        );
+        assert_eq!(c, self.batch * self.m * self.n, "matmul: c is not [batch, m, n]");
+        assert_eq!(a, self.batch * self.m * self.k, "matmul: a does not hold batch·m·k values");
+        assert_eq!(b, self.batch * self.k * self.n, "matmul: b does not hold batch·k·n values");
     }
 }
 
@@ -210,16 +186,8 @@ pub fn matmul_naive<T: Float>(c: &mut [T], a: &[T], b: &[T], p: &MatmulParams) {
             for j in 0..n {
                 let mut acc = T::ZERO;
                 for l in 0..k {
-                    let a_il = if p.transpose_a {
-                        a_b[l * m + i]
-                    } else {
-                        a_b[i * k + l]
-                    };
-                    let b_lj = if p.transpose_b {
-                        b_b[j * k + l]
-                    } else {
-                        b_b[l * n + j]
-                    };
+                    let a_il = if p.transpose_a { a_b[l * m + i] } else { a_b[i * k + l] };
+                    let b_lj = if p.transpose_b { b_b[j * k + l] } else { b_b[l * n + j] };
                     acc += a_il * b_lj;
                 }
                 c[bi * m * n + i * n + j] = acc;

@@ -25,12 +25,8 @@ pub fn sgd_step<T: Float>(
     first_step: bool,
     p: &SgdParams,
 ) {
-    let (lr, mom, damp, wd) = (
-        T::from_f64(p.lr),
-        T::from_f64(p.momentum),
-        T::from_f64(p.dampening),
-        T::from_f64(p.weight_decay),
-    );
+    let (lr, mom, damp, wd) =
+        (T::from_f64(p.lr), T::from_f64(p.momentum), T::from_f64(p.dampening), T::from_f64(p.weight_decay));
     for i in 0..param.len() {
         let mut d = grad[i];
         if p.weight_decay != 0.0 {
@@ -38,11 +34,7 @@ pub fn sgd_step<T: Float>(
         }
         if p.momentum != 0.0 {
             let buf = &mut momentum_buf[i];
-            *buf = if first_step {
-                d
-            } else {
-                mom * *buf + (T::ONE - damp) * d
-            };
+            *buf = if first_step { d } else { mom * *buf + (T::ONE - damp) * d };
             d = if p.nesterov { d + mom * *buf } else { *buf };
         }
         param[i] -= lr * d;

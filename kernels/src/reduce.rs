@@ -17,26 +17,20 @@ pub fn mean_axis_forward<T: Float>(
     x: &[T],     // [outer, axis, inner]
     p: &MeanAxisParams,
 ) {
-    assert_eq!(
-        x.len(),
-        p.outer * p.axis * p.inner,
-        "mean: x is not [outer, axis, inner]"
-    );
+    assert_eq!(x.len(), p.outer * p.axis * p.inner, "mean: x is not [outer, axis, inner]");
     assert_eq!(y.len(), p.outer * p.inner, "mean: y is not [outer, inner]");
     assert!(p.axis > 0, "mean over an empty axis");
     let scale = T::ONE / T::from_usize(p.axis);
     let inner = p.inner.max(1);
-    y.par_chunks_mut(inner)
-        .zip(x.par_chunks((p.axis * p.inner).max(1)))
-        .for_each(|(y, x)| {
-            y.fill(T::ZERO);
-            for row in x.chunks_exact(inner) {
-                for (o, &v) in y.iter_mut().zip(row) {
-                    *o += v;
-                }
+    y.par_chunks_mut(inner).zip(x.par_chunks((p.axis * p.inner).max(1))).for_each(|(y, x)| {
+        y.fill(T::ZERO);
+        for row in x.chunks_exact(inner) {
+            for (o, &v) in y.iter_mut().zip(row) {
+                *o += v;
             }
-            y.iter_mut().for_each(|o| *o *= scale);
-        });
+        }
+        y.iter_mut().for_each(|o| *o *= scale);
+    });
 }
 
 /// dx[o, a, i] += dy[o, i] / axis
@@ -47,13 +41,11 @@ pub fn mean_axis_backward<T: Float>(
 ) {
     let scale = T::ONE / T::from_usize(p.axis);
     let inner = p.inner.max(1);
-    dx.par_chunks_mut((p.axis * p.inner).max(1))
-        .zip(dy.par_chunks(inner))
-        .for_each(|(dx, dy)| {
-            for row in dx.chunks_exact_mut(inner) {
-                for (g, &d) in row.iter_mut().zip(dy) {
-                    *g += d * scale;
-                }
+    dx.par_chunks_mut((p.axis * p.inner).max(1)).zip(dy.par_chunks(inner)).for_each(|(dx, dy)| {
+        for row in dx.chunks_exact_mut(inner) {
+            for (g, &d) in row.iter_mut().zip(dy) {
+                *g += d * scale;
             }
-        });
+        }
+    });
 }

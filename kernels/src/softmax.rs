@@ -10,9 +10,7 @@ pub fn softmax_forward<T: Float>(
     len: usize,
 ) {
     assert_eq!(y.len(), x.len(), "softmax: x and y differ in length");
-    y.par_chunks_mut(len.max(1))
-        .zip(x.par_chunks(len.max(1)))
-        .for_each(|(y, x)| softmax_row(y, x));
+    y.par_chunks_mut(len.max(1)).zip(x.par_chunks(len.max(1))).for_each(|(y, x)| softmax_row(y, x));
 }
 
 /// One row of softmax; also used by the attention kernel.
@@ -34,13 +32,12 @@ pub fn softmax_backward<T: Float>(
     y: &[T],      // [rows, len]
     len: usize,
 ) {
-    dx.par_chunks_mut(len.max(1))
-        .zip(dy.par_chunks(len.max(1)))
-        .zip(y.par_chunks(len.max(1)))
-        .for_each(|((dx, dy), y)| {
+    dx.par_chunks_mut(len.max(1)).zip(dy.par_chunks(len.max(1))).zip(y.par_chunks(len.max(1))).for_each(
+        |((dx, dy), y)| {
             let dot: T = dy.iter().zip(y).map(|(&d, &s)| d * s).sum();
             for ((g, &d), &s) in dx.iter_mut().zip(dy).zip(y) {
                 *g += s * (d - dot);
             }
-        });
+        },
+    );
 }

@@ -10,20 +10,12 @@ pub fn run(cases: usize, seed: u64, only: Option<&str>) -> ExitCode {
         eprintln!("error: --cases must be at least 1");
         return ExitCode::FAILURE;
     }
-    let checks: Vec<_> = all_checks()
-        .into_iter()
-        .filter(|c| only.is_none_or(|o| c.name.contains(o)))
-        .collect();
+    let checks: Vec<_> = all_checks().into_iter().filter(|c| only.is_none_or(|o| c.name.contains(o))).collect();
     if checks.is_empty() {
-        eprintln!(
-            "error: no check's name contains {:?}",
-            only.unwrap_or_default()
-        );
+        eprintln!("error: no check's name contains {:?}", only.unwrap_or_default());
         return ExitCode::FAILURE;
     }
-    println!(
-        "Gradient checks: analytic backward vs central differences (h = 1e-5) in f64, seed {seed}"
-    );
+    println!("Gradient checks: analytic backward vs central differences (h = 1e-5) in f64, seed {seed}");
     println!("error = ‖analytic − numeric‖∞ / max(‖analytic‖∞, ‖numeric‖∞), worst tensor of the worst case; pass ≤ {TOLERANCE:e}\n");
     println!(
         "{:<42} {:>5} {:>7} {:>7} {:>12}  {:<4}  worst tensor",
@@ -33,8 +25,7 @@ pub fn run(cases: usize, seed: u64, only: Option<&str>) -> ExitCode {
     let mut failures = Vec::new();
     let start = Instant::now();
     for check in &checks {
-        let (mut worst, mut worst_at, mut coords, mut skipped, mut ok) =
-            (0.0f64, String::new(), 0, 0, true);
+        let (mut worst, mut worst_at, mut coords, mut skipped, mut ok) = (0.0f64, String::new(), 0, 0, true);
         for _ in 0..cases {
             let mut case_rng = rng.fork();
             let case = (check.generate)(&mut case_rng);
@@ -59,11 +50,7 @@ pub fn run(cases: usize, seed: u64, only: Option<&str>) -> ExitCode {
             check.name, cases, coords, skipped, worst
         );
     }
-    println!(
-        "\n{} checks × {cases} cases in {:.1} s",
-        checks.len(),
-        start.elapsed().as_secs_f64()
-    );
+    println!("\n{} checks × {cases} cases in {:.1} s", checks.len(), start.elapsed().as_secs_f64());
     if failures.is_empty() {
         println!("all passed");
         ExitCode::SUCCESS

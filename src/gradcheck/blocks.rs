@@ -12,61 +12,26 @@ use crate::tape::{Tape, Var};
 
 pub fn checks() -> Vec<CheckKind> {
     vec![
-        CheckKind {
-            name: "bottleneck (identity, stride 1)",
-            generate: bottleneck_identity,
-        },
-        CheckKind {
-            name: "bottleneck (downsample, stride 1)",
-            generate: bottleneck_downsample,
-        },
-        CheckKind {
-            name: "bottleneck (downsample, stride 2)",
-            generate: bottleneck_stride2,
-        },
-        CheckKind {
-            name: "inverted residual (expand 1)",
-            generate: inverted_expand1,
-        },
-        CheckKind {
-            name: "inverted residual (expand 6, residual)",
-            generate: inverted_residual,
-        },
-        CheckKind {
-            name: "inverted residual (expand 6, stride 2)",
-            generate: inverted_stride2,
-        },
-        CheckKind {
-            name: "LSTM step",
-            generate: lstm_step,
-        },
-        CheckKind {
-            name: "attention step (gated)",
-            generate: attention_step,
-        },
-        CheckKind {
-            name: "decoder unrolled",
-            generate: decoder_unrolled,
-        },
-        CheckKind {
-            name: "encoder + decoder + cross-entropy",
-            generate: full_model,
-        },
+        CheckKind { name: "bottleneck (identity, stride 1)", generate: bottleneck_identity },
+        CheckKind { name: "bottleneck (downsample, stride 1)", generate: bottleneck_downsample },
+        CheckKind { name: "bottleneck (downsample, stride 2)", generate: bottleneck_stride2 },
+        CheckKind { name: "inverted residual (expand 1)", generate: inverted_expand1 },
+        CheckKind { name: "inverted residual (expand 6, residual)", generate: inverted_residual },
+        CheckKind { name: "inverted residual (expand 6, stride 2)", generate: inverted_stride2 },
+        CheckKind { name: "LSTM step", generate: lstm_step },
+        CheckKind { name: "attention step (gated)", generate: attention_step },
+        CheckKind { name: "decoder unrolled", generate: decoder_unrolled },
+        CheckKind { name: "encoder + decoder + cross-entropy", generate: full_model },
     ]
 }
 
 /// Batchnorm layers start at γ = 1, β = 0; a check wants general values.
 fn randomize_batchnorm(store: &mut ParamStore<f64>, rng: &mut Rng) {
-    let prefixes: Vec<String> = store
-        .entries()
-        .iter()
-        .filter_map(|e| e.name.strip_suffix(".running_mean").map(str::to_string))
-        .collect();
+    let prefixes: Vec<String> =
+        store.entries().iter().filter_map(|e| e.name.strip_suffix(".running_mean").map(str::to_string)).collect();
     for p in prefixes {
         for (suffix, lo, hi) in [("weight", 0.5, 1.5), ("bias", -0.5, 0.5)] {
-            let id = store
-                .id(&format!("{p}.{suffix}"))
-                .expect("batchnorm has weight and bias");
+            let id = store.id(&format!("{p}.{suffix}")).expect("batchnorm has weight and bias");
             for v in &mut store.value_mut(id).data {
                 *v = rng.uniform(lo, hi);
             }
@@ -81,12 +46,7 @@ fn bottleneck_case(rng: &mut Rng, in_c: usize, planes: usize, stride: usize) -> 
     let (n, h, w) = (2, rng.range(3, 5), rng.range(3, 5));
     let x = uniform(&[n, in_c, h, w], 1.0, rng);
     let config = format!("x [{n}, {in_c}, {h}, {w}] planes {planes} stride {stride}, BN training");
-    Case {
-        config,
-        store,
-        inputs: vec![x],
-        build: Box::new(move |t, v| block.forward(t, v[0], true)),
-    }
+    Case { config, store, inputs: vec![x], build: Box::new(move |t, v| block.forward(t, v[0], true)) }
 }
 
 // At least two channels into every convolution that feeds a batchnorm: with one, BN(w·x)
@@ -128,13 +88,9 @@ fn inverted_case(rng: &mut Rng, in_c: usize, out_c: usize, stride: usize, expand
     // Inputs of a few units, so ReLU6's upper kink at 6 is reached too.
     let x = uniform(&[n, in_c, h, w], 3.0, rng);
     let residual = block.use_residual;
-    let config = format!("x [{n}, {in_c}, {h}, {w}] → {out_c} stride {stride} expand {expand} residual {residual}, BN training");
-    Case {
-        config,
-        store,
-        inputs: vec![x],
-        build: Box::new(move |t, v| block.forward(t, v[0], true)),
-    }
+    let config =
+        format!("x [{n}, {in_c}, {h}, {w}] → {out_c} stride {stride} expand {expand} residual {residual}, BN training");
+    Case { config, store, inputs: vec![x], build: Box::new(move |t, v| block.forward(t, v[0], true)) }
 }
 
 fn inverted_expand1(rng: &mut Rng) -> Case {
@@ -156,21 +112,12 @@ fn lstm_step(rng: &mut Rng) -> Case {
     let (b, i, h) = (rng.range(1, 3), rng.range(2, 5), rng.range(2, 4));
     let mut store = ParamStore::new();
     let cell = LstmCell::new(&mut store, "lstm", i, h, rng);
-    let inputs = vec![
-        uniform(&[b, i], 1.0, rng),
-        uniform(&[b, h], 1.0, rng),
-        uniform(&[b, h], 1.0, rng),
-    ];
+    let inputs = vec![uniform(&[b, i], 1.0, rng), uniform(&[b, h], 1.0, rng), uniform(&[b, h], 1.0, rng)];
     let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
         let (h1, c1) = cell.forward(t, v[0], v[1], v[2]);
         t.concat(&[h1, c1], 1)
     };
-    Case {
-        config: format!("B {b} I {i} H {h}"),
-        store,
-        inputs,
-        build: Box::new(build),
-    }
+    Case { config: format!("B {b} I {i} H {h}"), store, inputs, build: Box::new(build) }
 }
 
 fn small_decoder(store: &mut ParamStore<f64>, rng: &mut Rng, gate: bool) -> Decoder {
@@ -189,10 +136,7 @@ fn attention_step(rng: &mut Rng) -> Case {
     let dec = small_decoder(&mut store, rng, true);
     let (b, s) = (rng.range(1, 3), rng.range(2, 6));
     let x = uniform(&[b, s, dec.cfg.feature_dim], 1.0, rng);
-    let config = format!(
-        "B {b} S {s} f {} d {}: proj, init_h, attention, gate",
-        dec.cfg.feature_dim, dec.cfg.hidden
-    );
+    let config = format!("B {b} S {s} f {} d {}: proj, init_h, attention, gate", dec.cfg.feature_dim, dec.cfg.hidden);
     let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
         let state = dec.start(t, v[0]);
         let (ctx, alpha) = t.attention(state.regions, state.h);
@@ -202,30 +146,15 @@ fn attention_step(rng: &mut Rng) -> Case {
         let gated = t.mul(g, ctx);
         t.concat(&[gated, alpha], 1)
     };
-    Case {
-        config,
-        store,
-        inputs: vec![x],
-        build: Box::new(build),
-    }
+    Case { config, store, inputs: vec![x], build: Box::new(build) }
 }
 
 /// Random word sequences for teacher forcing: inputs[t] and targets[t] for B images,
 /// the last target of the first image set to the ignore index (padding).
-fn word_sequences(
-    rng: &mut Rng,
-    b: usize,
-    steps: usize,
-    vocab: usize,
-) -> (Vec<Vec<usize>>, Vec<Vec<i64>>) {
-    let words: Vec<Vec<usize>> = (0..=steps)
-        .map(|_| (0..b).map(|_| rng.range(0, vocab - 1)).collect())
-        .collect();
+fn word_sequences(rng: &mut Rng, b: usize, steps: usize, vocab: usize) -> (Vec<Vec<usize>>, Vec<Vec<i64>>) {
+    let words: Vec<Vec<usize>> = (0..=steps).map(|_| (0..b).map(|_| rng.range(0, vocab - 1)).collect()).collect();
     let inputs = words[..steps].to_vec();
-    let mut targets: Vec<Vec<i64>> = words[1..]
-        .iter()
-        .map(|w| w.iter().map(|&x| x as i64).collect())
-        .collect();
+    let mut targets: Vec<Vec<i64>> = words[1..].iter().map(|w| w.iter().map(|&x| x as i64).collect()).collect();
     targets[steps - 1][0] = -100;
     (inputs, targets)
 }
@@ -237,20 +166,12 @@ fn decoder_unrolled(rng: &mut Rng) -> Case {
     let (b, s, steps) = (rng.range(1, 3), rng.range(2, 5), rng.range(2, 4));
     let (inputs, targets) = word_sequences(rng, b, steps, dec.cfg.vocab);
     let x = uniform(&[b, s, dec.cfg.feature_dim], 1.0, rng);
-    let config = format!(
-        "B {b} S {s} T {steps} vocab {} gate {gate}, loss = mean cross-entropy",
-        dec.cfg.vocab
-    );
+    let config = format!("B {b} S {s} T {steps} vocab {} gate {gate}, loss = mean cross-entropy", dec.cfg.vocab);
     let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
         let out = dec.teacher_forcing(t, v[0], &inputs);
         dec.loss(t, &out, &targets, -100)
     };
-    Case {
-        config,
-        store,
-        inputs: vec![x],
-        build: Box::new(build),
-    }
+    Case { config, store, inputs: vec![x], build: Box::new(build) }
 }
 
 fn full_model(rng: &mut Rng) -> Case {
@@ -269,13 +190,7 @@ fn full_model(rng: &mut Rng) -> Case {
     let block = InvertedResidual::new(&mut store, "encoder.features.1", 4, 4, 1, 6, rng);
     randomize_batchnorm(&mut store, rng);
     let gate = rng.range(0, 1) == 1;
-    let cfg = DecoderConfig {
-        feature_dim: 4,
-        hidden: 3,
-        embed: 2,
-        vocab: 5,
-        gate,
-    };
+    let cfg = DecoderConfig { feature_dim: 4, hidden: 3, embed: 2, vocab: 5, gate };
     let dec = Decoder::new(&mut store, "decoder", cfg, rng);
     let (b, steps) = (2, 3);
     let (inputs, targets) = word_sequences(rng, b, steps, cfg.vocab);
@@ -292,10 +207,5 @@ fn full_model(rng: &mut Rng) -> Case {
         let out = dec.teacher_forcing(t, regions, &inputs);
         dec.loss(t, &out, &targets, -100)
     };
-    Case {
-        config,
-        store,
-        inputs: vec![image],
-        build: Box::new(build),
-    }
+    Case { config, store, inputs: vec![image], build: Box::new(build) }
 }

@@ -90,19 +90,11 @@ fn weighted_output(
 
 /// Runs one check: the analytic gradients from one backward, then finite differences.
 pub fn run(case: Case, rng: &mut Rng) -> Outcome {
-    let Case {
-        config,
-        mut store,
-        inputs,
-        build,
-    } = case;
+    let Case { config, mut store, inputs, build } = case;
     store.zero_grads();
     let (input_grads, weights) = {
         let mut tape = Tape::new(&mut store);
-        let vars: Vec<Var> = inputs
-            .iter()
-            .map(|t| tape.input_with_grad(t.clone()))
-            .collect();
+        let vars: Vec<Var> = inputs.iter().map(|t| tape.input_with_grad(t.clone())).collect();
         let out = build(&mut tape, &vars);
         let shape = tape.shape(out).clone();
         let weights: Vec<f64> = (0..shape.numel()).map(|_| rng.normal()).collect();
@@ -110,12 +102,7 @@ pub fn run(case: Case, rng: &mut Rng) -> Outcome {
         let input_grads: Vec<Tensor<f64>> = vars
             .iter()
             .zip(&inputs)
-            .map(|(&v, t)| {
-                grads
-                    .get(v)
-                    .cloned()
-                    .unwrap_or_else(|| Tensor::zeros(t.shape.clone()))
-            })
+            .map(|(&v, t)| grads.get(v).cloned().unwrap_or_else(|| Tensor::zeros(t.shape.clone())))
             .collect();
         (input_grads, weights)
     };
@@ -154,11 +141,7 @@ pub fn run(case: Case, rng: &mut Rng) -> Outcome {
         .filter(|&id| store.entry(id).kind == EntryKind::Parameter && store.entry(id).requires_grad)
         .collect();
     for id in ids {
-        let analytic = store
-            .grad(id)
-            .expect("parameters have gradients")
-            .data
-            .clone();
+        let analytic = store.grad(id).expect("parameters have gradients").data.clone();
         let coords = pick_coords(analytic.len(), rng);
         let (mut a, mut n, mut skipped) = (Vec::new(), Vec::new(), 0);
         for &j in &coords {
@@ -189,29 +172,12 @@ pub fn run(case: Case, rng: &mut Rng) -> Outcome {
 /// the finite difference resolves rounding noise (≈ eps·|f|/h), not the gradient.
 fn judge(config: String, checked: &[(String, Vec<f64>, Vec<f64>)], skipped: usize) -> Outcome {
     const FLOOR: f64 = 1e-3;
-    let largest = checked
-        .iter()
-        .flat_map(|(_, _, n)| n.iter())
-        .fold(0.0f64, |m, v| m.max(v.abs()));
-    let mut outcome = Outcome {
-        config,
-        max_rel_error: 0.0,
-        worst: String::new(),
-        coords: 0,
-        skipped,
-    };
+    let largest = checked.iter().flat_map(|(_, _, n)| n.iter()).fold(0.0f64, |m, v| m.max(v.abs()));
+    let mut outcome = Outcome { config, max_rel_error: 0.0, worst: String::new(), coords: 0, skipped };
     for (label, a, n) in checked {
         outcome.coords += n.len();
-        let diff = a
-            .iter()
-            .zip(n)
-            .map(|(a, n)| (a - n).abs())
-            .fold(0.0, f64::max);
-        let scale = a
-            .iter()
-            .chain(n)
-            .map(|v| v.abs())
-            .fold(FLOOR * largest, f64::max);
+        let diff = a.iter().zip(n).map(|(a, n)| (a - n).abs()).fold(0.0, f64::max);
+        let scale = a.iter().chain(n).map(|v| v.abs()).fold(FLOOR * largest, f64::max);
         let err = if scale == 0.0 { 0.0 } else { diff / scale };
         if err >= outcome.max_rel_error {
             outcome.max_rel_error = err;
@@ -249,13 +215,7 @@ fn pick_coords(len: usize, rng: &mut Rng) -> Vec<usize> {
 }
 
 /// Values uniform in [−range, range], none within `margin` of any kink.
-pub fn off_kinks(
-    shape: &[usize],
-    range: f64,
-    kinks: &[f64],
-    margin: f64,
-    rng: &mut Rng,
-) -> Tensor<f64> {
+pub fn off_kinks(shape: &[usize], range: f64, kinks: &[f64], margin: f64, rng: &mut Rng) -> Tensor<f64> {
     let n: usize = shape.iter().product();
     let data = (0..n)
         .map(|_| loop {
@@ -276,9 +236,7 @@ pub fn uniform(shape: &[usize], range: f64, rng: &mut Rng) -> Tensor<f64> {
 /// Distinct values at least 0.01 apart in random order: no two can tie within a step.
 pub fn distinct(shape: &[usize], rng: &mut Rng) -> Tensor<f64> {
     let n: usize = shape.iter().product();
-    let mut data: Vec<f64> = (0..n)
-        .map(|i| (i as f64 - n as f64 / 2.0) * 0.02 + rng.uniform(0.0, 0.005))
-        .collect();
+    let mut data: Vec<f64> = (0..n).map(|i| (i as f64 - n as f64 / 2.0) * 0.02 + rng.uniform(0.0, 0.005)).collect();
     rng.shuffle(&mut data);
     Tensor::from_vec(shape, data)
 }

@@ -2,6 +2,7 @@
 //! paddings, dilations, groups, batch sizes) and random inputs, off every kink.
 
 use super::{distinct, off_kinks, uniform, Case, CheckKind};
+use crate::ops::loss::Reduction;
 use crate::ops::{BatchNormState, Conv2dConfig, LstmCellVars};
 use crate::params::ParamStore;
 use crate::rng::Rng;
@@ -10,106 +11,32 @@ use crate::tensor::Tensor;
 
 pub fn checks() -> Vec<CheckKind> {
     vec![
-        CheckKind {
-            name: "matmul",
-            generate: matmul,
-        },
-        CheckKind {
-            name: "matmul (batched)",
-            generate: matmul_batched,
-        },
-        CheckKind {
-            name: "linear",
-            generate: linear,
-        },
-        CheckKind {
-            name: "conv2d (im2col)",
-            generate: conv2d,
-        },
-        CheckKind {
-            name: "conv2d (depthwise)",
-            generate: conv2d_depthwise,
-        },
-        CheckKind {
-            name: "batchnorm2d (train)",
-            generate: batchnorm_train,
-        },
-        CheckKind {
-            name: "batchnorm2d (eval)",
-            generate: batchnorm_eval,
-        },
-        CheckKind {
-            name: "relu",
-            generate: relu,
-        },
-        CheckKind {
-            name: "relu6",
-            generate: relu6,
-        },
-        CheckKind {
-            name: "sigmoid",
-            generate: sigmoid,
-        },
-        CheckKind {
-            name: "tanh",
-            generate: tanh,
-        },
-        CheckKind {
-            name: "add",
-            generate: add,
-        },
-        CheckKind {
-            name: "mul",
-            generate: mul,
-        },
-        CheckKind {
-            name: "maxpool2d",
-            generate: maxpool2d,
-        },
-        CheckKind {
-            name: "global_avg_pool",
-            generate: global_avg_pool,
-        },
-        CheckKind {
-            name: "mean (axis)",
-            generate: mean_axis,
-        },
-        CheckKind {
-            name: "embedding",
-            generate: embedding,
-        },
-        CheckKind {
-            name: "concat",
-            generate: concat,
-        },
-        CheckKind {
-            name: "split",
-            generate: split,
-        },
-        CheckKind {
-            name: "reshape + transpose",
-            generate: reshape_transpose,
-        },
-        CheckKind {
-            name: "lstm_cell",
-            generate: lstm_cell,
-        },
-        CheckKind {
-            name: "softmax",
-            generate: softmax,
-        },
-        CheckKind {
-            name: "attention",
-            generate: attention,
-        },
-        CheckKind {
-            name: "cross_entropy",
-            generate: cross_entropy,
-        },
-        CheckKind {
-            name: "dropout",
-            generate: dropout,
-        },
+        CheckKind { name: "matmul", generate: matmul },
+        CheckKind { name: "matmul (batched)", generate: matmul_batched },
+        CheckKind { name: "linear", generate: linear },
+        CheckKind { name: "conv2d (im2col)", generate: conv2d },
+        CheckKind { name: "conv2d (depthwise)", generate: conv2d_depthwise },
+        CheckKind { name: "batchnorm2d (train)", generate: batchnorm_train },
+        CheckKind { name: "batchnorm2d (eval)", generate: batchnorm_eval },
+        CheckKind { name: "relu", generate: relu },
+        CheckKind { name: "relu6", generate: relu6 },
+        CheckKind { name: "sigmoid", generate: sigmoid },
+        CheckKind { name: "tanh", generate: tanh },
+        CheckKind { name: "add", generate: add },
+        CheckKind { name: "mul", generate: mul },
+        CheckKind { name: "scale", generate: scale },
+        CheckKind { name: "maxpool2d", generate: maxpool2d },
+        CheckKind { name: "global_avg_pool", generate: global_avg_pool },
+        CheckKind { name: "mean (axis)", generate: mean_axis },
+        CheckKind { name: "embedding", generate: embedding },
+        CheckKind { name: "concat", generate: concat },
+        CheckKind { name: "split", generate: split },
+        CheckKind { name: "reshape + transpose", generate: reshape_transpose },
+        CheckKind { name: "lstm_cell", generate: lstm_cell },
+        CheckKind { name: "softmax", generate: softmax },
+        CheckKind { name: "attention", generate: attention },
+        CheckKind { name: "cross_entropy", generate: cross_entropy },
+        CheckKind { name: "dropout", generate: dropout },
     ]
 }
 
@@ -120,12 +47,7 @@ fn inputs_only(
     inputs: Vec<Tensor<f64>>,
     build: impl Fn(&mut Tape<'_, f64>, &[Var]) -> Var + 'static,
 ) -> Case {
-    Case {
-        config,
-        store: ParamStore::new(),
-        inputs,
-        build: Box::new(build),
-    }
+    Case { config, store: ParamStore::new(), inputs, build: Box::new(build) }
 }
 
 fn pick<T: Copy>(rng: &mut Rng, options: &[T]) -> T {
@@ -137,28 +59,17 @@ fn matmul(rng: &mut Rng) -> Case {
     let (ta, tb) = (rng.range(0, 1) == 1, rng.range(0, 1) == 1);
     let a = uniform(&if ta { [k, m] } else { [m, k] }, 1.0, rng);
     let b = uniform(&if tb { [n, k] } else { [k, n] }, 1.0, rng);
-    inputs_only(
-        format!("m {m} n {n} k {k} Aᵀ {ta} Bᵀ {tb}"),
-        vec![a, b],
-        move |t, v| t.matmul(v[0], v[1], ta, tb),
-    )
+    inputs_only(format!("m {m} n {n} k {k} Aᵀ {ta} Bᵀ {tb}"), vec![a, b], move |t, v| t.matmul(v[0], v[1], ta, tb))
 }
 
 fn matmul_batched(rng: &mut Rng) -> Case {
-    let (bs, m, n, k) = (
-        rng.range(1, 3),
-        rng.range(1, 5),
-        rng.range(1, 5),
-        rng.range(1, 5),
-    );
+    let (bs, m, n, k) = (rng.range(1, 3), rng.range(1, 5), rng.range(1, 5), rng.range(1, 5));
     let (ta, tb) = (rng.range(0, 1) == 1, rng.range(0, 1) == 1);
     let a = uniform(&if ta { [bs, k, m] } else { [bs, m, k] }, 1.0, rng);
     let b = uniform(&if tb { [bs, n, k] } else { [bs, k, n] }, 1.0, rng);
-    inputs_only(
-        format!("batch {bs} m {m} n {n} k {k} Aᵀ {ta} Bᵀ {tb}"),
-        vec![a, b],
-        move |t, v| t.matmul(v[0], v[1], ta, tb),
-    )
+    inputs_only(format!("batch {bs} m {m} n {n} k {k} Aᵀ {ta} Bᵀ {tb}"), vec![a, b], move |t, v| {
+        t.matmul(v[0], v[1], ta, tb)
+    })
 }
 
 fn linear(rng: &mut Rng) -> Case {
@@ -171,38 +82,14 @@ fn linear(rng: &mut Rng) -> Case {
     if bias {
         inputs.push(uniform(&[o], 1.0, rng));
     }
-    inputs_only(
-        format!("x {xs:?} → {o}, bias {bias}"),
-        inputs,
-        move |t, v| t.linear(v[0], v[1], v.get(2).copied()),
-    )
+    inputs_only(format!("x {xs:?} → {o}, bias {bias}"), inputs, move |t, v| t.linear(v[0], v[1], v.get(2).copied()))
 }
 
 /// A random convolution that fits its input: groups, dilation, stride and padding drawn
 /// first, the input made large enough for the dilated kernel.
-fn conv_config(
-    rng: &mut Rng,
-    depthwise: bool,
-) -> (
-    usize,
-    usize,
-    usize,
-    usize,
-    usize,
-    usize,
-    usize,
-    Conv2dConfig,
-) {
-    let groups = if depthwise {
-        rng.range(2, 4)
-    } else {
-        pick(rng, &[1, 1, 2, 3])
-    };
-    let cin = if depthwise {
-        groups
-    } else {
-        groups * rng.range(1, 2)
-    };
+fn conv_config(rng: &mut Rng, depthwise: bool) -> (usize, usize, usize, usize, usize, usize, usize, Conv2dConfig) {
+    let groups = if depthwise { rng.range(2, 4) } else { pick(rng, &[1, 1, 2, 3]) };
+    let cin = if depthwise { groups } else { groups * rng.range(1, 2) };
     let cout = groups * rng.range(1, 2);
     let (kh, kw) = (rng.range(1, 3), rng.range(1, 3));
     let cfg = Conv2dConfig {
@@ -211,12 +98,8 @@ fn conv_config(
         dilation: (rng.range(1, 2), rng.range(1, 2)),
         groups,
     };
-    let min_h = (cfg.dilation.0 * (kh - 1) + 1)
-        .saturating_sub(2 * cfg.padding.0)
-        .max(1);
-    let min_w = (cfg.dilation.1 * (kw - 1) + 1)
-        .saturating_sub(2 * cfg.padding.1)
-        .max(1);
+    let min_h = (cfg.dilation.0 * (kh - 1) + 1).saturating_sub(2 * cfg.padding.0).max(1);
+    let min_w = (cfg.dilation.1 * (kw - 1) + 1).saturating_sub(2 * cfg.padding.1).max(1);
     let (h, w) = (min_h + rng.range(0, 4), min_w + rng.range(0, 4));
     (rng.range(1, 3), cin, cout, h, w, kh, kw, cfg)
 }
@@ -224,10 +107,7 @@ fn conv_config(
 fn conv_case(rng: &mut Rng, depthwise: bool) -> Case {
     let (n, cin, cout, h, w, kh, kw, cfg) = conv_config(rng, depthwise);
     let bias = rng.range(0, 1) == 1;
-    let mut inputs = vec![
-        uniform(&[n, cin, h, w], 1.0, rng),
-        uniform(&[cout, cin / cfg.groups, kh, kw], 1.0, rng),
-    ];
+    let mut inputs = vec![uniform(&[n, cin, h, w], 1.0, rng), uniform(&[cout, cin / cfg.groups, kh, kw], 1.0, rng)];
     if bias {
         inputs.push(uniform(&[cout], 1.0, rng));
     }
@@ -235,9 +115,7 @@ fn conv_case(rng: &mut Rng, depthwise: bool) -> Case {
         "N {n} C {cin}→{cout} {h}×{w} k {kh}×{kw} stride {:?} pad {:?} dil {:?} groups {} bias {bias}",
         cfg.stride, cfg.padding, cfg.dilation, cfg.groups
     );
-    inputs_only(config, inputs, move |t, v| {
-        t.conv2d(v[0], v[1], v.get(2).copied(), cfg)
-    })
+    inputs_only(config, inputs, move |t, v| t.conv2d(v[0], v[1], v.get(2).copied(), cfg))
 }
 
 fn conv2d(rng: &mut Rng) -> Case {
@@ -256,37 +134,18 @@ fn bn_store(c: usize, rng: &mut Rng) -> (ParamStore<f64>, BatchNormState) {
     let running_mean = store.add_buffer("bn.running_mean", uniform(&[c], 0.5, rng));
     let var = Tensor::from_vec([c], (0..c).map(|_| rng.uniform(0.5, 2.0)).collect());
     let running_var = store.add_buffer("bn.running_var", var);
-    (
-        store,
-        BatchNormState {
-            running_mean,
-            running_var,
-            num_batches_tracked: None,
-            eps: 1e-5,
-            momentum: 0.1,
-        },
-    )
+    (store, BatchNormState { running_mean, running_var, num_batches_tracked: None, eps: 1e-5, momentum: 0.1 })
 }
 
 fn batchnorm(rng: &mut Rng, training: bool) -> Case {
-    let (n, c, h, w) = (
-        rng.range(1, 3),
-        rng.range(1, 4),
-        rng.range(1, 4),
-        rng.range(2, 4),
-    );
+    let (n, c, h, w) = (rng.range(1, 3), rng.range(1, 4), rng.range(1, 4), rng.range(2, 4));
     let (store, state) = bn_store(c, rng);
     let x = uniform(&[n, c, h, w], 2.0, rng);
     let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
         let (g, b) = (t.param_named("bn.weight"), t.param_named("bn.bias"));
         t.batchnorm2d(v[0], g, b, &state, training)
     };
-    Case {
-        config: format!("x [{n}, {c}, {h}, {w}]"),
-        store,
-        inputs: vec![x],
-        build: Box::new(build),
-    }
+    Case { config: format!("x [{n}, {c}, {h}, {w}]"), store, inputs: vec![x], build: Box::new(build) }
 }
 
 fn batchnorm_train(rng: &mut Rng) -> Case {
@@ -310,23 +169,17 @@ fn relu(rng: &mut Rng) -> Case {
 fn relu6(rng: &mut Rng) -> Case {
     let s = random_shape(rng);
     let x = off_kinks(&s, 8.0, &[0.0, 6.0], 0.05, rng);
-    inputs_only(format!("x {s:?}, 0.05 from 0 and 6"), vec![x], |t, v| {
-        t.relu6(v[0])
-    })
+    inputs_only(format!("x {s:?}, 0.05 from 0 and 6"), vec![x], |t, v| t.relu6(v[0]))
 }
 
 fn sigmoid(rng: &mut Rng) -> Case {
     let s = random_shape(rng);
-    inputs_only(format!("x {s:?}"), vec![uniform(&s, 4.0, rng)], |t, v| {
-        t.sigmoid(v[0])
-    })
+    inputs_only(format!("x {s:?}"), vec![uniform(&s, 4.0, rng)], |t, v| t.sigmoid(v[0]))
 }
 
 fn tanh(rng: &mut Rng) -> Case {
     let s = random_shape(rng);
-    inputs_only(format!("x {s:?}"), vec![uniform(&s, 3.0, rng)], |t, v| {
-        t.tanh(v[0])
-    })
+    inputs_only(format!("x {s:?}"), vec![uniform(&s, 3.0, rng)], |t, v| t.tanh(v[0]))
 }
 
 fn add(rng: &mut Rng) -> Case {
@@ -360,36 +213,21 @@ fn maxpool2d(rng: &mut Rng) -> Case {
 }
 
 fn global_avg_pool(rng: &mut Rng) -> Case {
-    let s = [
-        rng.range(1, 3),
-        rng.range(1, 3),
-        rng.range(1, 4),
-        rng.range(1, 4),
-    ];
-    inputs_only(format!("x {s:?}"), vec![uniform(&s, 1.0, rng)], |t, v| {
-        t.global_avg_pool(v[0])
-    })
+    let s = [rng.range(1, 3), rng.range(1, 3), rng.range(1, 4), rng.range(1, 4)];
+    inputs_only(format!("x {s:?}"), vec![uniform(&s, 1.0, rng)], |t, v| t.global_avg_pool(v[0]))
 }
 
 fn mean_axis(rng: &mut Rng) -> Case {
     let s: Vec<usize> = (0..rng.range(1, 4)).map(|_| rng.range(1, 4)).collect();
     let axis = rng.range(0, s.len() - 1);
-    inputs_only(
-        format!("x {s:?} axis {axis}"),
-        vec![uniform(&s, 1.0, rng)],
-        move |t, v| t.mean(v[0], axis),
-    )
+    inputs_only(format!("x {s:?} axis {axis}"), vec![uniform(&s, 1.0, rng)], move |t, v| t.mean(v[0], axis))
 }
 
 fn embedding(rng: &mut Rng) -> Case {
     let (vocab, dim, count) = (rng.range(2, 6), rng.range(1, 4), rng.range(1, 8));
     let index: Vec<usize> = (0..count).map(|_| rng.range(0, vocab - 1)).collect();
     let config = format!("table [{vocab}, {dim}], indices {index:?}");
-    inputs_only(
-        config,
-        vec![uniform(&[vocab, dim], 1.0, rng)],
-        move |t, v| t.embedding(v[0], &index),
-    )
+    inputs_only(config, vec![uniform(&[vocab, dim], 1.0, rng)], move |t, v| t.embedding(v[0], &index))
 }
 
 fn concat(rng: &mut Rng) -> Case {
@@ -404,11 +242,7 @@ fn concat(rng: &mut Rng) -> Case {
         })
         .collect();
     let shapes: Vec<_> = pieces.iter().map(|p| p.shape.clone()).collect();
-    inputs_only(
-        format!("{shapes:?} along axis {axis}"),
-        pieces,
-        move |t, v| t.concat(v, axis),
-    )
+    inputs_only(format!("{shapes:?} along axis {axis}"), pieces, move |t, v| t.concat(v, axis))
 }
 
 fn split(rng: &mut Rng) -> Case {
@@ -452,40 +286,25 @@ fn lstm_cell(rng: &mut Rng) -> Case {
         uniform(&[4 * h], 1.0, rng),
         uniform(&[4 * h], 1.0, rng),
     ];
-    inputs_only(
-        format!("B {b} I {i} H {h}, gradient on h' and c'"),
-        inputs,
-        |t, v| {
-            let w = LstmCellVars {
-                weight_ih: v[3],
-                weight_hh: v[4],
-                bias_ih: v[5],
-                bias_hh: v[6],
-            };
-            let (h1, c1) = t.lstm_cell(v[0], v[1], v[2], &w);
-            t.concat(&[h1, c1], 1)
-        },
-    )
+    inputs_only(format!("B {b} I {i} H {h}, gradient on h' and c'"), inputs, |t, v| {
+        let w = LstmCellVars { weight_ih: v[3], weight_hh: v[4], bias_ih: v[5], bias_hh: v[6] };
+        let (h1, c1) = t.lstm_cell(v[0], v[1], v[2], &w);
+        t.concat(&[h1, c1], 1)
+    })
 }
 
 fn softmax(rng: &mut Rng) -> Case {
     let s: Vec<usize> = (0..rng.range(1, 3)).map(|_| rng.range(1, 5)).collect();
-    inputs_only(format!("x {s:?}"), vec![uniform(&s, 3.0, rng)], |t, v| {
-        t.softmax(v[0])
-    })
+    inputs_only(format!("x {s:?}"), vec![uniform(&s, 3.0, rng)], |t, v| t.softmax(v[0]))
 }
 
 fn attention(rng: &mut Rng) -> Case {
     let (b, s, d) = (rng.range(1, 3), rng.range(1, 6), rng.range(1, 5));
     let inputs = vec![uniform(&[b, s, d], 1.5, rng), uniform(&[b, d], 1.5, rng)];
-    inputs_only(
-        format!("B {b} S {s} D {d}, gradient on context and alpha"),
-        inputs,
-        |t, v| {
-            let (ctx, alpha) = t.attention(v[0], v[1]);
-            t.concat(&[ctx, alpha], 1)
-        },
-    )
+    inputs_only(format!("B {b} S {s} D {d}, gradient on context and alpha"), inputs, |t, v| {
+        let (ctx, alpha) = t.attention(v[0], v[1]);
+        t.concat(&[ctx, alpha], 1)
+    })
 }
 
 fn cross_entropy(rng: &mut Rng) -> Case {
@@ -496,19 +315,22 @@ fn cross_entropy(rng: &mut Rng) -> Case {
     if n > 1 {
         target[rng.range(0, n - 1)] = ignore;
     }
-    let config = format!("logits [{n}, {c}] targets {target:?}");
+    let reduction = if rng.range(0, 1) == 0 { Reduction::Mean } else { Reduction::Sum };
+    let config = format!("logits [{n}, {c}] targets {target:?} {reduction:?}");
     inputs_only(config, vec![uniform(&[n, c], 2.0, rng)], move |t, v| {
-        t.cross_entropy(v[0], &target, ignore)
+        t.cross_entropy_with(v[0], &target, ignore, reduction)
     })
+}
+
+fn scale(rng: &mut Rng) -> Case {
+    let s = random_shape(rng);
+    let c = rng.uniform(-2.0, 2.0);
+    inputs_only(format!("x {s:?} by {c:.3}"), vec![uniform(&s, 1.0, rng)], move |t, v| t.scale(v[0], c))
 }
 
 fn dropout(rng: &mut Rng) -> Case {
     let s = random_shape(rng);
     let p = pick(rng, &[0.0, 0.25, 0.5]);
     let seed = rng.next_u64();
-    inputs_only(
-        format!("x {s:?} p {p}"),
-        vec![uniform(&s, 1.0, rng)],
-        move |t, v| t.dropout(v[0], p, seed),
-    )
+    inputs_only(format!("x {s:?} p {p}"), vec![uniform(&s, 1.0, rng)], move |t, v| t.dropout(v[0], p, seed))
 }

@@ -64,12 +64,7 @@ pub struct DecoderState {
 }
 
 impl Decoder {
-    pub fn new<T: Float>(
-        store: &mut ParamStore<T>,
-        prefix: &str,
-        cfg: DecoderConfig,
-        rng: &mut Rng,
-    ) -> Self {
+    pub fn new<T: Float>(store: &mut ParamStore<T>, prefix: &str, cfg: DecoderConfig, rng: &mut Rng) -> Self {
         let (f, d, de, v) = (cfg.feature_dim, cfg.hidden, cfg.embed, cfg.vocab);
         Decoder {
             cfg,
@@ -78,9 +73,7 @@ impl Decoder {
             init_c: Linear::new(store, &format!("{prefix}.init_c"), f, d, true, rng),
             embed: Embedding::new(store, &format!("{prefix}.embed"), v, de, rng),
             lstm: LstmCell::new(store, &format!("{prefix}.lstm"), d + de, d, rng),
-            gate: cfg
-                .gate
-                .then(|| Linear::new(store, &format!("{prefix}.gate"), d, d, true, rng)),
+            gate: cfg.gate.then(|| Linear::new(store, &format!("{prefix}.gate"), d, d, true, rng)),
             out: Linear::new(store, &format!("{prefix}.out"), d, v, true, rng),
         }
     }
@@ -95,12 +88,7 @@ impl Decoder {
     }
 
     /// One word: attend with h_{t−1}, feed [ctx ; E(previous word)], predict the next.
-    pub fn step<T: Float>(
-        &self,
-        tape: &mut Tape<'_, T>,
-        state: &mut DecoderState,
-        previous: &[usize],
-    ) -> DecoderStep {
+    pub fn step<T: Float>(&self, tape: &mut Tape<'_, T>, state: &mut DecoderState, previous: &[usize]) -> DecoderStep {
         let (mut context, alpha) = tape.attention(state.regions, state.h);
         let gate = self.gate.as_ref().map(|g| {
             let z = g.forward(tape, state.h);
@@ -115,14 +103,7 @@ impl Decoder {
         let logits = self.out.forward(tape, h);
         state.h = h;
         state.c = c;
-        DecoderStep {
-            h,
-            c,
-            alpha,
-            context,
-            gate,
-            logits,
-        }
+        DecoderStep { h, c, alpha, context, gate, logits }
     }
 
     /// Teacher forcing: `inputs[t]` holds the B words fed at step t (the label shifted
@@ -134,10 +115,7 @@ impl Decoder {
         inputs: &[Vec<usize>],
     ) -> Vec<DecoderStep> {
         let mut state = self.start(tape, features);
-        inputs
-            .iter()
-            .map(|words| self.step(tape, &mut state, words))
-            .collect()
+        inputs.iter().map(|words| self.step(tape, &mut state, words)).collect()
     }
 
     /// Mean cross-entropy of the steps' logits against `targets[t]` (B indices each),

@@ -54,17 +54,10 @@ pub enum Encoder {
 }
 
 impl Encoder {
-    pub fn new<T: Float>(
-        store: &mut ParamStore<T>,
-        prefix: &str,
-        cfg: EncoderConfig,
-        rng: &mut Rng,
-    ) -> Self {
+    pub fn new<T: Float>(store: &mut ParamStore<T>, prefix: &str, cfg: EncoderConfig, rng: &mut Rng) -> Self {
         match cfg {
             EncoderConfig::ResNet(c) => Encoder::ResNet(ResNet::new(store, prefix, c, rng)),
-            EncoderConfig::MobileNetV2(c) => {
-                Encoder::MobileNetV2(MobileNetV2::new(store, prefix, c, rng))
-            }
+            EncoderConfig::MobileNetV2(c) => Encoder::MobileNetV2(MobileNetV2::new(store, prefix, c, rng)),
         }
     }
 
@@ -77,12 +70,7 @@ impl Encoder {
 
     /// images: [N, 3, H, W] (normalized) → feature map [N, f, h, w]. `training` selects
     /// batchnorm's mode: a frozen encoder runs in eval mode.
-    pub fn feature_map<T: Float>(
-        &self,
-        tape: &mut Tape<'_, T>,
-        images: Var,
-        training: bool,
-    ) -> Var {
+    pub fn feature_map<T: Float>(&self, tape: &mut Tape<'_, T>, images: Var, training: bool) -> Var {
         match self {
             Encoder::ResNet(r) => r.forward(tape, images, training),
             Encoder::MobileNetV2(m) => m.forward(tape, images, training),

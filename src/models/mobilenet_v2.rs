@@ -16,15 +16,8 @@ use crate::tape::{Tape, Var};
 use ria_kernels::Float;
 
 /// (expand ratio t, output channels c, repeats n, first stride s)
-pub const INVERTED_RESIDUAL_SETTING: [(usize, usize, usize, usize); 7] = [
-    (1, 16, 1, 1),
-    (6, 24, 2, 2),
-    (6, 32, 3, 2),
-    (6, 64, 4, 2),
-    (6, 96, 3, 1),
-    (6, 160, 3, 2),
-    (6, 320, 1, 1),
-];
+pub const INVERTED_RESIDUAL_SETTING: [(usize, usize, usize, usize); 7] =
+    [(1, 16, 1, 1), (6, 24, 2, 2), (6, 32, 3, 2), (6, 64, 4, 2), (6, 96, 3, 1), (6, 160, 3, 2), (6, 320, 1, 1)];
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MobileNetV2Config {
@@ -34,10 +27,7 @@ pub struct MobileNetV2Config {
 }
 
 impl MobileNetV2Config {
-    pub const STANDARD: MobileNetV2Config = MobileNetV2Config {
-        width: 1.0,
-        max_repeats: None,
-    };
+    pub const STANDARD: MobileNetV2Config = MobileNetV2Config { width: 1.0, max_repeats: None };
 
     pub fn feature_dim(&self) -> usize {
         make_divisible(1280.0 * self.width.max(1.0), 8)
@@ -48,8 +38,7 @@ impl MobileNetV2Config {
 /// `divisor`), rounded up once more if rounding lost over 10 %.
 pub fn make_divisible(v: f64, divisor: usize) -> usize {
     let d = divisor as f64;
-    let mut new_v =
-        (divisor as i64).max(((v + d / 2.0) as i64) / divisor as i64 * divisor as i64) as usize;
+    let mut new_v = (divisor as i64).max(((v + d / 2.0) as i64) / divisor as i64 * divisor as i64) as usize;
     if (new_v as f64) < 0.9 * v {
         new_v += divisor;
     }
@@ -66,40 +55,17 @@ pub struct MobileNetV2 {
 }
 
 impl MobileNetV2 {
-    pub fn new<T: Float>(
-        store: &mut ParamStore<T>,
-        prefix: &str,
-        cfg: MobileNetV2Config,
-        rng: &mut Rng,
-    ) -> Self {
+    pub fn new<T: Float>(store: &mut ParamStore<T>, prefix: &str, cfg: MobileNetV2Config, rng: &mut Rng) -> Self {
         let first = store.len();
         let mut in_c = make_divisible(32.0 * cfg.width, 8);
         let f = |i: usize, part: usize| format!("{prefix}.features.{i}.{part}");
-        let stem = ConvBnAct::new(
-            store,
-            &f(0, 0),
-            &f(0, 1),
-            3,
-            in_c,
-            3,
-            Conv2dConfig::new(2, 1),
-            true,
-            rng,
-        );
+        let stem = ConvBnAct::new(store, &f(0, 0), &f(0, 1), 3, in_c, 3, Conv2dConfig::new(2, 1), true, rng);
         let mut blocks = Vec::new();
         for &(t, c, n, s) in &INVERTED_RESIDUAL_SETTING {
             let out_c = make_divisible(c as f64 * cfg.width, 8);
             for i in 0..cfg.max_repeats.map_or(n, |m| n.min(m)) {
                 let name = format!("{prefix}.features.{}", blocks.len() + 1);
-                blocks.push(InvertedResidual::new(
-                    store,
-                    &name,
-                    in_c,
-                    out_c,
-                    if i == 0 { s } else { 1 },
-                    t,
-                    rng,
-                ));
+                blocks.push(InvertedResidual::new(store, &name, in_c, out_c, if i == 0 { s } else { 1 }, t, rng));
                 in_c = out_c;
             }
         }
@@ -116,13 +82,7 @@ impl MobileNetV2 {
             rng,
         );
         super::resnet::reinit_convs(store, first, rng);
-        MobileNetV2 {
-            cfg,
-            prefix: prefix.to_string(),
-            stem,
-            blocks,
-            last,
-        }
+        MobileNetV2 { cfg, prefix: prefix.to_string(), stem, blocks, last }
     }
 
     /// images: [N, 3, H, W] → features [N, f, H/32, W/32]
@@ -136,9 +96,7 @@ impl MobileNetV2 {
         }
         let y = self.last.forward(tape, x, training);
         tape.release(x);
-        tape.tag(y, || {
-            format!("{}.features.{}", self.prefix, self.blocks.len() + 1)
-        });
+        tape.tag(y, || format!("{}.features.{}", self.prefix, self.blocks.len() + 1));
         y
     }
 }

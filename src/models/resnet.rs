@@ -22,10 +22,7 @@ pub struct ResNetConfig {
 }
 
 impl ResNetConfig {
-    pub const RESNET50: ResNetConfig = ResNetConfig {
-        layers: [3, 4, 6, 3],
-        width: 64,
-    };
+    pub const RESNET50: ResNetConfig = ResNetConfig { layers: [3, 4, 6, 3], width: 64 };
 
     /// Channels of the output feature map: width · 8 · 4.
     pub fn feature_dim(&self) -> usize {
@@ -47,24 +44,10 @@ impl ResNet {
     /// Registers every parameter under `{prefix}.` with torchvision's names and
     /// initializes as torchvision does (kaiming_normal fan_out for convolutions,
     /// γ = 1 and β = 0 for batchnorm).
-    pub fn new<T: Float>(
-        store: &mut ParamStore<T>,
-        prefix: &str,
-        cfg: ResNetConfig,
-        rng: &mut Rng,
-    ) -> Self {
+    pub fn new<T: Float>(store: &mut ParamStore<T>, prefix: &str, cfg: ResNetConfig, rng: &mut Rng) -> Self {
         let first = store.len();
         let w = cfg.width;
-        let conv1 = Conv2d::new(
-            store,
-            &format!("{prefix}.conv1"),
-            3,
-            w,
-            7,
-            Conv2dConfig::new(2, 3),
-            false,
-            rng,
-        );
+        let conv1 = Conv2d::new(store, &format!("{prefix}.conv1"), 3, w, 7, Conv2dConfig::new(2, 3), false, rng);
         let bn1 = BatchNorm2d::new(store, &format!("{prefix}.bn1"), w);
         let mut in_c = w;
         let mut stages = Vec::new();
@@ -88,13 +71,7 @@ impl ResNet {
             stages.push(stage);
         }
         reinit_convs(store, first, rng);
-        ResNet {
-            cfg,
-            prefix: prefix.to_string(),
-            conv1,
-            bn1,
-            stages,
-        }
+        ResNet { cfg, prefix: prefix.to_string(), conv1, bn1, stages }
     }
 
     /// images: [N, 3, H, W] → features [N, f, H/32, W/32]

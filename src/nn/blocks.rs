@@ -38,38 +38,13 @@ impl Bottleneck {
     ) -> Self {
         let width = planes;
         let out = planes * Self::EXPANSION;
-        let conv1 = Conv2d::new(
-            store,
-            &format!("{name}.conv1"),
-            in_channels,
-            width,
-            1,
-            Conv2dConfig::new(1, 0),
-            false,
-            rng,
-        );
+        let conv1 =
+            Conv2d::new(store, &format!("{name}.conv1"), in_channels, width, 1, Conv2dConfig::new(1, 0), false, rng);
         let bn1 = BatchNorm2d::new(store, &format!("{name}.bn1"), width);
-        let conv2 = Conv2d::new(
-            store,
-            &format!("{name}.conv2"),
-            width,
-            width,
-            3,
-            Conv2dConfig::new(stride, 1),
-            false,
-            rng,
-        );
+        let conv2 =
+            Conv2d::new(store, &format!("{name}.conv2"), width, width, 3, Conv2dConfig::new(stride, 1), false, rng);
         let bn2 = BatchNorm2d::new(store, &format!("{name}.bn2"), width);
-        let conv3 = Conv2d::new(
-            store,
-            &format!("{name}.conv3"),
-            width,
-            out,
-            1,
-            Conv2dConfig::new(1, 0),
-            false,
-            rng,
-        );
+        let conv3 = Conv2d::new(store, &format!("{name}.conv3"), width, out, 1, Conv2dConfig::new(1, 0), false, rng);
         let bn3 = BatchNorm2d::new(store, &format!("{name}.bn3"), out);
         let downsample = (stride != 1 || in_channels != out).then(|| {
             let conv = Conv2d::new(
@@ -82,30 +57,16 @@ impl Bottleneck {
                 false,
                 rng,
             );
-            (
-                conv,
-                BatchNorm2d::new(store, &format!("{name}.downsample.1"), out),
-            )
+            (conv, BatchNorm2d::new(store, &format!("{name}.downsample.1"), out))
         });
-        Bottleneck {
-            name: name.to_string(),
-            conv1,
-            bn1,
-            conv2,
-            bn2,
-            conv3,
-            bn3,
-            downsample,
-        }
+        Bottleneck { name: name.to_string(), conv1, bn1, conv2, bn2, conv3, bn3, downsample }
     }
 
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
         let mut y = x;
-        for (conv, bn, relu) in [
-            (&self.conv1, &self.bn1, true),
-            (&self.conv2, &self.bn2, true),
-            (&self.conv3, &self.bn3, false),
-        ] {
+        for (conv, bn, relu) in
+            [(&self.conv1, &self.bn1, true), (&self.conv2, &self.bn2, true), (&self.conv3, &self.bn3, false)]
+        {
             let c = conv.forward(tape, y);
             let b = bn.forward(tape, c, training);
             tape.release(c);
@@ -226,29 +187,11 @@ impl InvertedResidual {
         });
         let n = next();
         let dw_cfg = Conv2dConfig::new(stride, 1).groups(hidden);
-        let depthwise = ConvBnAct::new(
-            store,
-            &format!("{n}.0"),
-            &format!("{n}.1"),
-            hidden,
-            hidden,
-            3,
-            dw_cfg,
-            true,
-            rng,
-        );
+        let depthwise =
+            ConvBnAct::new(store, &format!("{n}.0"), &format!("{n}.1"), hidden, hidden, 3, dw_cfg, true, rng);
         let (conv_name, bn_name) = (next(), next());
-        let project = ConvBnAct::new(
-            store,
-            &conv_name,
-            &bn_name,
-            hidden,
-            out_c,
-            1,
-            Conv2dConfig::new(1, 0),
-            false,
-            rng,
-        );
+        let project =
+            ConvBnAct::new(store, &conv_name, &bn_name, hidden, out_c, 1, Conv2dConfig::new(1, 0), false, rng);
         InvertedResidual {
             name: name.to_string(),
             expand,

@@ -31,24 +31,11 @@ impl Conv2d {
         rng: &mut Rng,
     ) -> Self {
         let fan_in = in_channels / cfg.groups * kernel * kernel;
-        let w = init::uniform_fan_in(
-            [out_channels, in_channels / cfg.groups, kernel, kernel],
-            fan_in,
-            rng,
-        );
+        let w = init::uniform_fan_in([out_channels, in_channels / cfg.groups, kernel, kernel], fan_in, rng);
         let weight = store.add_parameter(&format!("{name}.weight"), w);
-        let bias = bias.then(|| {
-            store.add_parameter(
-                &format!("{name}.bias"),
-                init::uniform_fan_in([out_channels], fan_in, rng),
-            )
-        });
-        Conv2d {
-            name: name.to_string(),
-            weight,
-            bias,
-            cfg,
-        }
+        let bias = bias
+            .then(|| store.add_parameter(&format!("{name}.bias"), init::uniform_fan_in([out_channels], fan_in, rng)));
+        Conv2d { name: name.to_string(), weight, bias, cfg }
     }
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var) -> Var {
         let w = tape.param(self.weight);
@@ -72,32 +59,14 @@ pub struct BatchNorm2d {
 
 impl BatchNorm2d {
     pub fn new<T: Float>(store: &mut ParamStore<T>, name: &str, channels: usize) -> Self {
-        let weight =
-            store.add_parameter(&format!("{name}.weight"), Tensor::full([channels], T::ONE));
+        let weight = store.add_parameter(&format!("{name}.weight"), Tensor::full([channels], T::ONE));
         let bias = store.add_parameter(&format!("{name}.bias"), Tensor::zeros([channels]));
-        let running_mean =
-            store.add_buffer(&format!("{name}.running_mean"), Tensor::zeros([channels]));
-        let running_var = store.add_buffer(
-            &format!("{name}.running_var"),
-            Tensor::full([channels], T::ONE),
-        );
-        let tracked = store.add_buffer(
-            &format!("{name}.num_batches_tracked"),
-            Tensor::scalar(T::ZERO),
-        );
-        let state = BatchNormState {
-            running_mean,
-            running_var,
-            num_batches_tracked: Some(tracked),
-            eps: 1e-5,
-            momentum: 0.1,
-        };
-        BatchNorm2d {
-            name: name.to_string(),
-            weight,
-            bias,
-            state,
-        }
+        let running_mean = store.add_buffer(&format!("{name}.running_mean"), Tensor::zeros([channels]));
+        let running_var = store.add_buffer(&format!("{name}.running_var"), Tensor::full([channels], T::ONE));
+        let tracked = store.add_buffer(&format!("{name}.num_batches_tracked"), Tensor::scalar(T::ZERO));
+        let state =
+            BatchNormState { running_mean, running_var, num_batches_tracked: Some(tracked), eps: 1e-5, momentum: 0.1 };
+        BatchNorm2d { name: name.to_string(), weight, bias, state }
     }
     /// Training mode normalizes with batch statistics and updates the running ones.
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
@@ -131,16 +100,9 @@ impl Linear {
             init::uniform_fan_in([out_features, in_features], in_features, rng),
         );
         let bias = bias.then(|| {
-            store.add_parameter(
-                &format!("{name}.bias"),
-                init::uniform_fan_in([out_features], in_features, rng),
-            )
+            store.add_parameter(&format!("{name}.bias"), init::uniform_fan_in([out_features], in_features, rng))
         });
-        Linear {
-            name: name.to_string(),
-            weight,
-            bias,
-        }
+        Linear { name: name.to_string(), weight, bias }
     }
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var) -> Var {
         let w = tape.param(self.weight);
@@ -160,19 +122,10 @@ pub struct Embedding {
 }
 
 impl Embedding {
-    pub fn new<T: Float>(
-        store: &mut ParamStore<T>,
-        name: &str,
-        vocab: usize,
-        dim: usize,
-        rng: &mut Rng,
-    ) -> Self {
+    pub fn new<T: Float>(store: &mut ParamStore<T>, name: &str, vocab: usize, dim: usize, rng: &mut Rng) -> Self {
         Embedding {
             name: name.to_string(),
-            weight: store.add_parameter(
-                &format!("{name}.weight"),
-                init::normal([vocab, dim], 1.0, rng),
-            ),
+            weight: store.add_parameter(&format!("{name}.weight"), init::normal([vocab, dim], 1.0, rng)),
         }
     }
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, index: &[usize]) -> Var {
@@ -203,22 +156,13 @@ impl LstmCell {
     ) -> Self {
         let h = hidden_size;
         let mut add = |suffix: &str, shape: &[usize], rng: &mut Rng| {
-            store.add_parameter(
-                &format!("{name}.{suffix}"),
-                init::uniform_fan_in(shape, h, rng),
-            )
+            store.add_parameter(&format!("{name}.{suffix}"), init::uniform_fan_in(shape, h, rng))
         };
         let weight_ih = add("weight_ih", &[4 * h, input_size], rng);
         let weight_hh = add("weight_hh", &[4 * h, h], rng);
         let bias_ih = add("bias_ih", &[4 * h], rng);
         let bias_hh = add("bias_hh", &[4 * h], rng);
-        LstmCell {
-            name: name.to_string(),
-            weight_ih,
-            weight_hh,
-            bias_ih,
-            bias_hh,
-        }
+        LstmCell { name: name.to_string(), weight_ih, weight_hh, bias_ih, bias_hh }
     }
     /// (h', c') from the input and the previous state.
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, h: Var, c: Var) -> (Var, Var) {

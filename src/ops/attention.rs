@@ -21,16 +21,7 @@ impl<T: Float> Op<T> for AttentionOp {
         let (x, h, alpha) = (ctx.input(0), ctx.input(1), ctx.output(1));
         let (dctx, dalpha) = (ctx.output_grad(0), ctx.output_grad(1));
         let mut g = ctx.input_grads().into_iter();
-        attention_backward(
-            g.next().flatten(),
-            g.next().flatten(),
-            dctx,
-            dalpha,
-            x,
-            h,
-            alpha,
-            &self.0,
-        );
+        attention_backward(g.next().flatten(), g.next().flatten(), dctx, dalpha, x, h, alpha, &self.0);
     }
 }
 
@@ -39,29 +30,12 @@ impl<T: Float> Tape<'_, T> {
     /// (context [B, D], alpha [B, S]) with alpha = softmax(x·h/√D) over regions.
     pub fn attention(&mut self, x: Var, h: Var) -> (Var, Var) {
         let (sx, sh) = (self.shape(x).clone(), self.shape(h).clone());
-        assert!(
-            sx.rank() == 3 && sh.rank() == 2,
-            "attention: regions {sx} must be [B, S, D] and state {sh} [B, D]"
-        );
-        let p = AttentionParams {
-            batch: sx.dim(0),
-            regions: sx.dim(1),
-            dim: sx.dim(2),
-        };
-        assert_eq!(
-            sh.dims(),
-            &[p.batch, p.dim],
-            "attention: state {sh} does not match regions {sx}"
-        );
+        assert!(sx.rank() == 3 && sh.rank() == 2, "attention: regions {sx} must be [B, S, D] and state {sh} [B, D]");
+        let p = AttentionParams { batch: sx.dim(0), regions: sx.dim(1), dim: sx.dim(2) };
+        assert_eq!(sh.dims(), &[p.batch, p.dim], "attention: state {sh} does not match regions {sx}");
         let mut ctx = Tensor::zeros([p.batch, p.dim]);
         let mut alpha = Tensor::zeros([p.batch, p.regions]);
-        attention_forward(
-            &mut ctx.data,
-            &mut alpha.data,
-            self.data(x),
-            self.data(h),
-            &p,
-        );
+        attention_forward(&mut ctx.data, &mut alpha.data, self.data(x), self.data(h), &p);
         let out = self.record(AttentionOp(p), &[x, h], vec![ctx, alpha]);
         (out[0], out[1])
     }

@@ -36,17 +36,7 @@ impl<T: Float> Op<T> for BatchNormTrainOp<T> {
         let Some(dy) = ctx.output_grad(0) else { return };
         let mut g = ctx.input_grads().into_iter();
         let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
-        batchnorm2d_train_backward(
-            dx,
-            dgamma,
-            dbeta,
-            dy,
-            x,
-            &self.saved_mean,
-            &self.saved_invstd,
-            gamma,
-            &self.p,
-        );
+        batchnorm2d_train_backward(dx, dgamma, dbeta, dy, x, &self.saved_mean, &self.saved_invstd, gamma, &self.p);
     }
 }
 
@@ -71,23 +61,12 @@ impl<T: Float> Op<T> for BatchNormEvalOp {
 impl<T: Float> Tape<'_, T> {
     /// x: [N, C, H, W], gamma/beta: [C]. In training mode the store's running
     /// statistics move (momentum, unbiased variance) and the batch counter counts.
-    pub fn batchnorm2d(
-        &mut self,
-        x: Var,
-        gamma: Var,
-        beta: Var,
-        state: &BatchNormState,
-        training: bool,
-    ) -> Var {
+    pub fn batchnorm2d(&mut self, x: Var, gamma: Var, beta: Var, state: &BatchNormState, training: bool) -> Var {
         let s = self.shape(x).clone();
         assert_eq!(s.rank(), 4, "batchnorm2d: input {s} is not [N, C, H, W]");
         let (n, c) = (s.dim(0), s.dim(1));
         for v in [gamma, beta] {
-            assert_eq!(
-                self.shape(v).dims(),
-                &[c],
-                "batchnorm2d: affine parameter is not [{c}]"
-            );
+            assert_eq!(self.shape(v).dims(), &[c], "batchnorm2d: affine parameter is not [{c}]");
         }
         let p = BatchNormParams {
             batch: n,
@@ -98,10 +77,7 @@ impl<T: Float> Tape<'_, T> {
         };
         let mut y = Tensor::zeros(s.clone());
         if training {
-            assert!(
-                n * p.spatial > 1,
-                "batchnorm2d: training needs more than one value per channel, got input {s}"
-            );
+            assert!(n * p.spatial > 1, "batchnorm2d: training needs more than one value per channel, got input {s}");
             // The running statistics leave the store for the kernel call and come back updated.
             let mut rm = std::mem::take(&mut self.store_mut().value_mut(state.running_mean).data);
             let mut rv = std::mem::take(&mut self.store_mut().value_mut(state.running_var).data);
@@ -123,20 +99,9 @@ impl<T: Float> Tape<'_, T> {
             if let Some(id) = state.num_batches_tracked {
                 store.value_mut(id).data[0] += T::ONE;
             }
-            self.record1(
-                BatchNormTrainOp {
-                    p,
-                    saved_mean: mean,
-                    saved_invstd: invstd,
-                },
-                &[x, gamma, beta],
-                y,
-            )
+            self.record1(BatchNormTrainOp { p, saved_mean: mean, saved_invstd: invstd }, &[x, gamma, beta], y)
         } else {
-            let (rm, rv) = (
-                self.param(state.running_mean),
-                self.param(state.running_var),
-            );
+            let (rm, rv) = (self.param(state.running_mean), self.param(state.running_var));
             batchnorm2d_eval_forward(
                 &mut y.data,
                 self.data(x),

@@ -16,31 +16,19 @@ pub struct Conv2dConfig {
 
 impl Default for Conv2dConfig {
     fn default() -> Self {
-        Conv2dConfig {
-            stride: (1, 1),
-            padding: (0, 0),
-            dilation: (1, 1),
-            groups: 1,
-        }
+        Conv2dConfig { stride: (1, 1), padding: (0, 0), dilation: (1, 1), groups: 1 }
     }
 }
 
 impl Conv2dConfig {
     pub fn new(stride: usize, padding: usize) -> Self {
-        Conv2dConfig {
-            stride: (stride, stride),
-            padding: (padding, padding),
-            ..Default::default()
-        }
+        Conv2dConfig { stride: (stride, stride), padding: (padding, padding), ..Default::default() }
     }
     pub fn groups(self, groups: usize) -> Self {
         Conv2dConfig { groups, ..self }
     }
     pub fn dilation(self, dilation: usize) -> Self {
-        Conv2dConfig {
-            dilation: (dilation, dilation),
-            ..self
-        }
+        Conv2dConfig { dilation: (dilation, dilation), ..self }
     }
 }
 
@@ -81,10 +69,7 @@ impl<T: Float> Tape<'_, T> {
     /// → [N, C_out, H_out, W_out]
     pub fn conv2d(&mut self, x: Var, weight: Var, bias: Option<Var>, cfg: Conv2dConfig) -> Var {
         let (sx, sw) = (self.shape(x).clone(), self.shape(weight).clone());
-        assert!(
-            sx.rank() == 4 && sw.rank() == 4,
-            "conv2d: input {sx} and weight {sw} must be rank 4"
-        );
+        assert!(sx.rank() == 4 && sw.rank() == 4, "conv2d: input {sx} and weight {sw} must be rank 4");
         let p = Conv2dParams {
             batch: sx.dim(0),
             in_channels: sx.dim(1),
@@ -111,22 +96,10 @@ impl<T: Float> Tape<'_, T> {
             p.in_per_group()
         );
         if let Some(b) = bias {
-            assert_eq!(
-                self.shape(b).dims(),
-                &[p.out_channels],
-                "conv2d: bias is not [{}]",
-                p.out_channels
-            );
+            assert_eq!(self.shape(b).dims(), &[p.out_channels], "conv2d: bias is not [{}]", p.out_channels);
         }
         let mut y = Tensor::zeros([p.batch, p.out_channels, p.out_h(), p.out_w()]);
-        conv2d_forward(
-            &mut y.data,
-            self.data(x),
-            self.data(weight),
-            bias.map(|b| self.data(b)),
-            &p,
-            self.par(),
-        );
+        conv2d_forward(&mut y.data, self.data(x), self.data(weight), bias.map(|b| self.data(b)), &p, self.par());
         let mut inputs = vec![x, weight];
         inputs.extend(bias);
         self.record1(Conv2dOp(p), &inputs, y)

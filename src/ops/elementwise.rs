@@ -32,15 +32,33 @@ impl<T: Float> Op<T> for MulOp {
     }
 }
 
+struct ScaleOp(f64);
+
+impl<T: Float> Op<T> for ScaleOp {
+    fn name(&self) -> &'static str {
+        "scale"
+    }
+    fn attributes(&self) -> String {
+        format!("by {}", self.0)
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let Some(dy) = ctx.output_grad(0) else { return };
+        if let Some(dx) = ctx.input_grad(0) {
+            k::scale_backward(dx, dy, T::from_f64(self.0));
+        }
+    }
+}
+
 impl<T: Float> Tape<'_, T> {
+    /// c · x for a constant c.
+    pub fn scale(&mut self, x: Var, c: f64) -> Var {
+        let mut y = Tensor::zeros(self.shape(x).clone());
+        k::scale_forward(&mut y.data, self.data(x), T::from_f64(c));
+        self.record1(ScaleOp(c), &[x], y)
+    }
+
     fn same_shape(&self, op: &str, a: Var, b: Var) {
-        assert_eq!(
-            self.shape(a),
-            self.shape(b),
-            "{op}: {a} is {} but {b} is {}",
-            self.shape(a),
-            self.shape(b)
-        );
+        assert_eq!(self.shape(a), self.shape(b), "{op}: {a} is {} but {b} is {}", self.shape(a), self.shape(b));
     }
     /// a + b
     pub fn add(&mut self, a: Var, b: Var) -> Var {

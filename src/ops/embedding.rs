@@ -36,13 +36,6 @@ impl<T: Float> Tape<'_, T> {
         }
         let mut y = Tensor::zeros([index.len(), dim]);
         embedding_forward(&mut y.data, self.data(weight), index, dim);
-        self.record1(
-            EmbeddingOp {
-                index: index.to_vec(),
-                dim,
-            },
-            &[weight],
-            y,
-        )
+        self.record1(EmbeddingOp { index: index.to_vec(), dim }, &[weight], y)
     }
 }

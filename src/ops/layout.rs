@@ -42,12 +42,7 @@ impl<T: Float> Tape<'_, T> {
     /// The same values, row-major, under a shape with as many elements.
     pub fn reshape(&mut self, x: Var, shape: impl Into<Shape>) -> Var {
         let shape = shape.into();
-        assert_eq!(
-            shape.numel(),
-            self.shape(x).numel(),
-            "reshape: {} into {shape}",
-            self.shape(x)
-        );
+        assert_eq!(shape.numel(), self.shape(x).numel(), "reshape: {} into {shape}", self.shape(x));
         let y = Tensor::from_vec(shape, self.data(x).to_vec());
         self.record1(ReshapeOp, &[x], y)
     }

@@ -32,34 +32,15 @@ impl<T: Float> Tape<'_, T> {
         let (sx, sw) = (self.shape(x).clone(), self.shape(weight).clone());
         assert_eq!(sw.rank(), 2, "linear: weight {sw} is not [out, in]");
         let (out_features, in_features) = (sw.dim(0), sw.dim(1));
-        assert_eq!(
-            sx.dim(-1),
-            in_features,
-            "linear: input {sx} does not end in {in_features}"
-        );
+        assert_eq!(sx.dim(-1), in_features, "linear: input {sx} does not end in {in_features}");
         if let Some(b) = bias {
-            assert_eq!(
-                self.shape(b).dims(),
-                &[out_features],
-                "linear: bias is not [{out_features}]"
-            );
+            assert_eq!(self.shape(b).dims(), &[out_features], "linear: bias is not [{out_features}]");
         }
-        let p = LinearParams {
-            rows: sx.numel() / in_features.max(1),
-            in_features,
-            out_features,
-        };
+        let p = LinearParams { rows: sx.numel() / in_features.max(1), in_features, out_features };
         let mut dims = sx.dims().to_vec();
         *dims.last_mut().unwrap() = out_features;
         let mut y = Tensor::zeros(dims.as_slice());
-        linear_forward(
-            &mut y.data,
-            self.data(x),
-            self.data(weight),
-            bias.map(|b| self.data(b)),
-            &p,
-            self.par(),
-        );
+        linear_forward(&mut y.data, self.data(x), self.data(weight), bias.map(|b| self.data(b)), &p, self.par());
         let mut inputs = vec![x, weight];
         inputs.extend(bias);
         self.record1(LinearOp(p), &inputs, y)

@@ -49,19 +49,7 @@ impl<T: Float> Op<T> for LstmCellOp<T> {
             dbias_ih: g.next().flatten(),
             dbias_hh: g.next().flatten(),
         };
-        lstm_cell_backward(
-            grads,
-            dh_out,
-            dc_out,
-            &self.gates,
-            &self.tanh_c,
-            x,
-            h,
-            c,
-            &w,
-            &self.p,
-            par,
-        );
+        lstm_cell_backward(grads, dh_out, dc_out, &self.gates, &self.tanh_c, x, h, c, &w, &self.p, par);
     }
 }
 
@@ -69,45 +57,16 @@ impl<T: Float> Tape<'_, T> {
     /// x: [B, I], h and c: [B, H] → (h', c'), PyTorch's LSTMCell.
     pub fn lstm_cell(&mut self, x: Var, h: Var, c: Var, w: &LstmCellVars) -> (Var, Var) {
         let (sx, sh) = (self.shape(x).clone(), self.shape(h).clone());
-        assert!(
-            sx.rank() == 2 && sh.rank() == 2,
-            "lstm_cell: input {sx} and state {sh} must be rank 2"
-        );
-        let p = LstmCellParams {
-            batch: sx.dim(0),
-            input_size: sx.dim(1),
-            hidden_size: sh.dim(1),
-        };
+        assert!(sx.rank() == 2 && sh.rank() == 2, "lstm_cell: input {sx} and state {sh} must be rank 2");
+        let p = LstmCellParams { batch: sx.dim(0), input_size: sx.dim(1), hidden_size: sh.dim(1) };
         let hs = p.hidden_size;
-        assert_eq!(
-            self.shape(c),
-            &sh,
-            "lstm_cell: cell state {} differs from hidden {sh}",
-            self.shape(c)
-        );
-        assert_eq!(
-            self.shape(w.weight_ih).dims(),
-            &[4 * hs, p.input_size],
-            "lstm_cell: weight_ih is not [4H, I]"
-        );
-        assert_eq!(
-            self.shape(w.weight_hh).dims(),
-            &[4 * hs, hs],
-            "lstm_cell: weight_hh is not [4H, H]"
-        );
-        assert_eq!(
-            self.shape(w.bias_ih).dims(),
-            &[4 * hs],
-            "lstm_cell: bias_ih is not [4H]"
-        );
-        assert_eq!(
-            self.shape(w.bias_hh).dims(),
-            &[4 * hs],
-            "lstm_cell: bias_hh is not [4H]"
-        );
+        assert_eq!(self.shape(c), &sh, "lstm_cell: cell state {} differs from hidden {sh}", self.shape(c));
+        assert_eq!(self.shape(w.weight_ih).dims(), &[4 * hs, p.input_size], "lstm_cell: weight_ih is not [4H, I]");
+        assert_eq!(self.shape(w.weight_hh).dims(), &[4 * hs, hs], "lstm_cell: weight_hh is not [4H, H]");
+        assert_eq!(self.shape(w.bias_ih).dims(), &[4 * hs], "lstm_cell: bias_ih is not [4H]");
+        assert_eq!(self.shape(w.bias_hh).dims(), &[4 * hs], "lstm_cell: bias_hh is not [4H]");
         let (mut h_out, mut c_out) = (Tensor::zeros(sh.clone()), Tensor::zeros(sh.clone()));
-        let (mut gates, mut tanh_c) =
-            (vec![T::ZERO; p.batch * 4 * hs], vec![T::ZERO; p.batch * hs]);
+        let (mut gates, mut tanh_c) = (vec![T::ZERO; p.batch * 4 * hs], vec![T::ZERO; p.batch * hs]);
         let weights = LstmWeights {
             weight_ih: self.data(w.weight_ih),
             weight_hh: self.data(w.weight_hh),

@@ -29,15 +29,7 @@ impl<T: Float> Op<T> for MatmulOp {
         let (a, b, par) = (ctx.input(0), ctx.input(1), ctx.par());
         let Some(dc) = ctx.output_grad(0) else { return };
         let mut g = ctx.input_grads().into_iter();
-        matmul_backward(
-            g.next().flatten(),
-            g.next().flatten(),
-            dc,
-            a,
-            b,
-            &self.0,
-            par,
-        );
+        matmul_backward(g.next().flatten(), g.next().flatten(), dc, a, b, &self.0, par);
     }
 }
 
@@ -51,35 +43,12 @@ impl<T: Float> Tape<'_, T> {
             "matmul: {sa} · {sb} are not both rank 2 or both rank 3"
         );
         let batch = if sa.rank() == 3 { sa.dim(0) } else { 1 };
-        assert_eq!(
-            batch,
-            if sb.rank() == 3 { sb.dim(0) } else { 1 },
-            "matmul: batch sizes of {sa} and {sb} differ"
-        );
-        let (m, ka) = if transpose_a {
-            (sa.dim(-1), sa.dim(-2))
-        } else {
-            (sa.dim(-2), sa.dim(-1))
-        };
-        let (kb, n) = if transpose_b {
-            (sb.dim(-1), sb.dim(-2))
-        } else {
-            (sb.dim(-2), sb.dim(-1))
-        };
+        assert_eq!(batch, if sb.rank() == 3 { sb.dim(0) } else { 1 }, "matmul: batch sizes of {sa} and {sb} differ");
+        let (m, ka) = if transpose_a { (sa.dim(-1), sa.dim(-2)) } else { (sa.dim(-2), sa.dim(-1)) };
+        let (kb, n) = if transpose_b { (sb.dim(-1), sb.dim(-2)) } else { (sb.dim(-2), sb.dim(-1)) };
         assert_eq!(ka, kb, "matmul: inner sizes of {sa} and {sb} differ");
-        let p = MatmulParams {
-            batch,
-            m,
-            n,
-            k: ka,
-            transpose_a,
-            transpose_b,
-        };
-        let shape = if sa.rank() == 3 {
-            vec![batch, m, n]
-        } else {
-            vec![m, n]
-        };
+        let p = MatmulParams { batch, m, n, k: ka, transpose_a, transpose_b };
+        let shape = if sa.rank() == 3 { vec![batch, m, n] } else { vec![m, n] };
         let mut c = Tensor::zeros(shape.as_slice());
         matmul_forward(&mut c.data, self.data(a), self.data(b), &p, self.par());
         self.record1(MatmulOp(p), &[a, b], c)

@@ -15,10 +15,7 @@ impl<T: Float> Op<T> for MaxPoolOp {
         "maxpool2d"
     }
     fn attributes(&self) -> String {
-        format!(
-            "kernel {} stride {} pad {}",
-            self.p.kernel, self.p.stride, self.p.pad
-        )
+        format!("kernel {} stride {} pad {}", self.p.kernel, self.p.stride, self.p.pad)
     }
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
         let Some(dy) = ctx.output_grad(0) else { return };
@@ -71,11 +68,7 @@ impl<T: Float> Tape<'_, T> {
     /// x: [N, C, H, W] → [N, C], the mean of each plane.
     pub fn global_avg_pool(&mut self, x: Var) -> Var {
         let s = self.shape(x).clone();
-        assert_eq!(
-            s.rank(),
-            4,
-            "global_avg_pool: input {s} is not [N, C, H, W]"
-        );
+        assert_eq!(s.rank(), 4, "global_avg_pool: input {s} is not [N, C, H, W]");
         let (planes, spatial) = (s.dim(0) * s.dim(1), s.dim(2) * s.dim(3));
         let mut y = Tensor::zeros([s.dim(0), s.dim(1)]);
         global_avg_pool_forward(&mut y.data, self.data(x), planes, spatial);

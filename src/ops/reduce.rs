@@ -31,11 +31,7 @@ impl<T: Float> Tape<'_, T> {
         let s = self.shape(x).clone();
         assert!(axis < s.rank(), "mean: axis {axis} of {s}");
         let (outer, len, inner) = s.around(axis);
-        let p = MeanAxisParams {
-            outer,
-            axis: len,
-            inner,
-        };
+        let p = MeanAxisParams { outer, axis: len, inner };
         let mut dims = s.dims().to_vec();
         dims.remove(axis);
         let mut y = Tensor::zeros(dims.as_slice());

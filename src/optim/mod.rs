@@ -36,20 +36,11 @@ pub struct Sgd<T> {
 
 impl<T: Float> Sgd<T> {
     pub fn new(hyper: SgdParams) -> Self {
-        Sgd {
-            hyper,
-            momentum_buffers: Vec::new(),
-        }
+        Sgd { hyper, momentum_buffers: Vec::new() }
     }
     /// Plain SGD with momentum and weight decay, no dampening, no Nesterov.
     pub fn with_momentum(lr: f64, momentum: f64, weight_decay: f64) -> Self {
-        Self::new(SgdParams {
-            lr,
-            momentum,
-            dampening: 0.0,
-            weight_decay,
-            nesterov: false,
-        })
+        Self::new(SgdParams { lr, momentum, dampening: 0.0, weight_decay, nesterov: false })
     }
 }
 
@@ -87,34 +78,15 @@ pub struct Adam<T> {
 
 impl<T: Float> Adam<T> {
     pub fn new(hyper: AdamParams) -> Self {
-        Adam {
-            hyper,
-            steps: Vec::new(),
-            first_moment: Vec::new(),
-            second_moment: Vec::new(),
-        }
+        Adam { hyper, steps: Vec::new(), first_moment: Vec::new(), second_moment: Vec::new() }
     }
     /// Adam with PyTorch's defaults (β 0.9, 0.999, eps 1e-8) and L2 weight decay.
     pub fn plain(lr: f64, weight_decay: f64) -> Self {
-        Self::new(AdamParams {
-            lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            weight_decay,
-            decoupled: false,
-        })
+        Self::new(AdamParams { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay, decoupled: false })
     }
     /// AdamW with PyTorch's defaults and decoupled weight decay (PyTorch's default 0.01).
     pub fn adamw(lr: f64, weight_decay: f64) -> Self {
-        Self::new(AdamParams {
-            lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            weight_decay,
-            decoupled: true,
-        })
+        Self::new(AdamParams { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay, decoupled: true })
     }
 }
 
@@ -134,14 +106,7 @@ impl<T: Float> Optimizer<T> for Adam<T> {
             let m = self.first_moment[i].get_or_insert_with(|| vec![T::ZERO; len]);
             let v = self.second_moment[i].get_or_insert_with(|| vec![T::ZERO; len]);
             self.steps[i] += 1;
-            adam_step(
-                &mut e.value.data,
-                &grad.data,
-                m,
-                v,
-                self.steps[i],
-                &self.hyper,
-            );
+            adam_step(&mut e.value.data, &grad.data, m, v, self.steps[i], &self.hyper);
         }
     }
     fn lr(&self) -> f64 {

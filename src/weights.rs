@@ -1,0 +1,213 @@
+//! Checkpoints as safetensors files, with PyTorch's names and layouts, so a `ria`
+//! checkpoint loads into the reference PyTorch model (`tools/reference_model.py`) and a
+//! PyTorch state_dict saved with `safetensors.torch.save_file` loads into `ria`.
+//!
+//! - Saved: every store entry as F32, except `num_batches_tracked`, which PyTorch keeps
+//!   as an I64 scalar. Metadata holds `format: pt` and whatever the caller adds (the
+//!   model's configuration).
+//! - Loaded: F32 as is; F16, BF16 and F64 converted; I64 only for `num_batches_tracked`;
+//!   any other dtype is an error. Loading is strict: a missing key, an unexpected key or
+//!   a shape mismatch is an error naming the key (and both shapes).
+//! - A torchvision backbone's own state_dict (names without `encoder.`, with its `fc.*`
+//!   or `classifier.*` head) loads as the encoder: its names get the `encoder.` prefix,
+//!   the head is ignored, and the decoder keeps its values.
+
+use crate::error::{Error, Result};
+use crate::params::ParamStore;
+use crate::tensor::Tensor;
+use ria_kernels::Float;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+/// Keys of a torchvision classifier head, ignored when a backbone loads as an encoder.
+const HEAD_PREFIXES: [&str; 2] = ["fc.", "classifier."];
+
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct LoadOptions {
+    /// Load only the entries under `encoder.`; the others keep their values.
+    pub encoder_only: bool,
+}
+
+/// What a load did.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct LoadReport {
+    pub loaded: usize,
+    /// Head keys of a torchvision state_dict that were skipped.
+    pub ignored: Vec<String>,
+    /// True when the file was a bare backbone state_dict.
+    pub backbone: bool,
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// The bytes of a safetensors file holding every store entry.
+pub fn to_bytes<T: Float>(store: &ParamStore<T>, metadata: &BTreeMap<String, String>) -> Result<Vec<u8>> {
+    let mut buffers: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::with_capacity(store.len());
+    for e in store.entries() {
+        let shape = e.value.shape.dims().to_vec();
+        let (dtype, bytes) = if is_counter(&e.name) {
+            (Dtype::I64, e.value.data.iter().flat_map(|v| (v.to_f64().round() as i64).to_le_bytes()).collect())
+        } else {
+            (Dtype::F32, e.value.data.iter().flat_map(|v| (v.to_f64() as f32).to_le_bytes()).collect())
+        };
+        buffers.push((e.name.clone(), dtype, shape, bytes));
+    }
+    let views: Vec<(String, TensorView<'_>)> = buffers
+        .iter()
+        .map(|(name, dtype, shape, bytes)| {
+            TensorView::new(*dtype, shape.clone(), bytes)
+                .map(|v| (name.clone(), v))
+                .map_err(|e| Error::new(format!("{name}: {e}")))
+        })
+        .collect::<Result<_>>()?;
+    let mut info: HashMap<String, String> = metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    info.insert("format".into(), "pt".into());
+    safetensors::serialize(views, Some(info)).map_err(|e| Error::new(format!("serializing weights: {e}")))
+}
+
+/// Saves the store atomically.
+pub fn save<T: Float>(store: &ParamStore<T>, path: &Path, metadata: &BTreeMap<String, String>) -> Result<()> {
+    let bytes = to_bytes(store, metadata)?;
+    crate::io::write_atomic(path, &bytes)
+}
+
+/// Reads a file and loads it into the store; errors name the file.
+pub fn load<T: Float>(store: &mut ParamStore<T>, path: &Path, opts: &LoadOptions) -> Result<LoadReport> {
+    let bytes = std::fs::read(path).map_err(|e| Error::new(format!("reading {}: {e}", path.display())))?;
+    load_bytes(store, &bytes, opts).map_err(|e| e.context(path.display()))
+}
+
+/// Only the metadata of a safetensors file (the model configuration lives there).
+pub fn read_metadata(path: &Path) -> Result<BTreeMap<String, String>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::new(format!("reading {}: {e}", path.display())))?;
+    let (_, meta) = SafeTensors::read_metadata(&bytes)
+        .map_err(|e| Error::new(format!("{}: not a safetensors file ({e})", path.display())))?;
+    Ok(meta.metadata().clone().unwrap_or_default().into_iter().collect())
+}
+
+/// Loads a safetensors file's bytes into the store; see the module docs for the rules.
+pub fn load_bytes<T: Float>(store: &mut ParamStore<T>, bytes: &[u8], opts: &LoadOptions) -> Result<LoadReport> {
+    let file =
+        SafeTensors::deserialize(bytes).map_err(|e| Error::new(format!("not a valid safetensors file ({e})")))?;
+    let (_, meta) =
+        SafeTensors::read_metadata(bytes).map_err(|e| Error::new(format!("not a valid safetensors file ({e})")))?;
+    let mut report = LoadReport {
+        metadata: meta.metadata().clone().unwrap_or_default().into_iter().collect(),
+        ..LoadReport::default()
+    };
+    let names: Vec<String> = file.names().into_iter().map(str::to_string).collect();
+    report.backbone = !names.iter().any(|n| n.starts_with("encoder.") || n.starts_with("decoder."));
+    let encoder_only = opts.encoder_only || report.backbone;
+
+    // File key → store name.
+    let mut by_store_name: HashMap<String, String> = HashMap::new();
+    for key in &names {
+        if report.backbone && HEAD_PREFIXES.iter().any(|p| key.starts_with(p)) {
+            report.ignored.push(key.clone());
+            continue;
+        }
+        let store_name = if report.backbone { format!("encoder.{key}") } else { key.clone() };
+        if store.id(&store_name).is_none() {
+            if encoder_only && !store_name.starts_with("encoder.") {
+                report.ignored.push(key.clone());
+                continue;
+            }
+            return Err(Error::new(format!("unexpected key {key}: the model has no such entry")));
+        }
+        by_store_name.insert(store_name, key.clone());
+    }
+
+    // Check everything before changing anything: a failed load leaves the store as it was.
+    let mut staged: Vec<(crate::params::ParamId, Vec<T>)> = Vec::new();
+    for id in store.ids() {
+        let name = store.name(id).to_string();
+        if encoder_only && !name.starts_with("encoder.") {
+            continue;
+        }
+        let Some(key) = by_store_name.get(&name) else {
+            return Err(Error::new(format!("missing key {name} (shape {})", store.shape(id))));
+        };
+        let view = file.tensor(key).map_err(|e| Error::new(format!("{key}: {e}")))?;
+        let want = store.shape(id).clone();
+        if view.shape() != want.dims() {
+            return Err(Error::new(format!("{key}: shape {:?} in the file, {} in the model", view.shape(), want)));
+        }
+        staged.push((id, decode(key, &view)?));
+    }
+    for (id, data) in staged {
+        store.value_mut(id).data = data;
+        report.loaded += 1;
+    }
+    report.ignored.sort();
+    Ok(report)
+}
+
+fn is_counter(name: &str) -> bool {
+    name.ends_with("num_batches_tracked")
+}
+
+/// A tensor's little-endian bytes as T.
+fn decode<T: Float>(key: &str, view: &TensorView<'_>) -> Result<Vec<T>> {
+    let bytes = view.data();
+    let values: Vec<T> = match view.dtype() {
+        Dtype::F32 => {
+            bytes.chunks_exact(4).map(|b| T::from_f64(f32::from_le_bytes(b.try_into().unwrap()) as f64)).collect()
+        }
+        Dtype::F64 => bytes.chunks_exact(8).map(|b| T::from_f64(f64::from_le_bytes(b.try_into().unwrap()))).collect(),
+        Dtype::F16 => {
+            bytes.chunks_exact(2).map(|b| T::from_f64(half::f16::from_le_bytes([b[0], b[1]]).to_f64())).collect()
+        }
+        Dtype::BF16 => {
+            bytes.chunks_exact(2).map(|b| T::from_f64(half::bf16::from_le_bytes([b[0], b[1]]).to_f64())).collect()
+        }
+        Dtype::I64 if is_counter(key) => {
+            bytes.chunks_exact(8).map(|b| T::from_f64(i64::from_le_bytes(b.try_into().unwrap()) as f64)).collect()
+        }
+        other => {
+            return Err(Error::new(format!(
+                "{key}: dtype {other:?} is not supported (F32, F16, BF16 or F64; I64 only for num_batches_tracked)"
+            )))
+        }
+    };
+    Ok(values)
+}
+
+/// A store entry's data as a Tensor named by the file, for tools that read single tensors.
+pub fn read_tensors(path: &Path) -> Result<Vec<(String, Tensor<f32>)>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::new(format!("reading {}: {e}", path.display())))?;
+    let file = SafeTensors::deserialize(&bytes)
+        .map_err(|e| Error::new(format!("{}: not a valid safetensors file ({e})", path.display())))?;
+    let mut out = Vec::new();
+    for (name, view) in file.tensors() {
+        let data = decode::<f32>(&name, &view).or_else(|_| match view.dtype() {
+            Dtype::I64 => {
+                Ok(view.data().chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().unwrap()) as f32).collect())
+            }
+            other => Err(Error::new(format!("{name}: dtype {other:?} is not supported"))),
+        })?;
+        out.push((name, Tensor::from_vec(view.shape(), data)));
+    }
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(out)
+}
+
+/// Writes named tensors (a trace, a fixture) as F32 safetensors, atomically.
+pub fn save_tensors(path: &Path, tensors: &[(String, Tensor<f32>)], metadata: &BTreeMap<String, String>) -> Result<()> {
+    let buffers: Vec<(String, Vec<usize>, Vec<u8>)> =
+        tensors.iter().map(|(n, t)| (n.clone(), t.shape.dims().to_vec(), bytemuck_f32(&t.data))).collect();
+    let views: Vec<(String, TensorView<'_>)> = buffers
+        .iter()
+        .map(|(n, s, b)| {
+            TensorView::new(Dtype::F32, s.clone(), b)
+                .map(|v| (n.clone(), v))
+                .map_err(|e| Error::new(format!("{n}: {e}")))
+        })
+        .collect::<Result<_>>()?;
+    let info: HashMap<String, String> = metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let bytes = safetensors::serialize(views, Some(info)).map_err(|e| Error::new(format!("serializing: {e}")))?;
+    crate::io::write_atomic(path, &bytes)
+}
+
+fn bytemuck_f32(data: &[f32]) -> Vec<u8> {
+    data.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
