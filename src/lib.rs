@@ -6,6 +6,7 @@
 //! [`gradcheck`] → the `ria` binary.
 
 pub mod cli;
+pub mod data;
 pub mod error;
 pub mod gradcheck;
 pub mod io;

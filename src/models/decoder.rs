@@ -83,6 +83,7 @@ impl Decoder {
         let mean = tape.mean(features, 1);
         let h = self.init_h.forward(tape, mean);
         let c = self.init_c.forward(tape, mean);
+        tape.release(mean);
         let regions = self.proj.forward(tape, features);
         DecoderState { regions, h, c }
     }
@@ -118,8 +119,10 @@ impl Decoder {
         inputs.iter().map(|words| self.step(tape, &mut state, words)).collect()
     }
 
-    /// Mean cross-entropy of the steps' logits against `targets[t]` (B indices each),
-    /// over every (step, image) whose target is not `ignore_index`.
+    /// The paper's eq. 4, averaged over the batch: (1/B) Σ_b Σ_t −log p(y_t | …), the steps'
+    /// logits against `targets[t]` (B word indices each). Targets equal to `ignore_index`
+    /// (the padding, by default) are left out of the sum; pass an index no target uses
+    /// (e.g. −1) to include the padding, the paper's literal fixed-length setup.
     pub fn loss<T: Float>(
         &self,
         tape: &mut Tape<'_, T>,
@@ -130,6 +133,8 @@ impl Decoder {
         let logits: Vec<Var> = steps.iter().map(|s| s.logits).collect();
         let all = tape.concat(&logits, 0); // [T·B, V], time-major
         let flat: Vec<i64> = targets.iter().flatten().copied().collect();
-        tape.cross_entropy(all, &flat, ignore_index)
+        let batch = targets.first().map_or(1, |t| t.len()).max(1);
+        let sum = tape.cross_entropy_with(all, &flat, ignore_index, crate::ops::loss::Reduction::Sum);
+        tape.scale(sum, 1.0 / batch as f64)
     }
 }

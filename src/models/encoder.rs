@@ -12,9 +12,12 @@ use ria_kernels::Float;
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "arch")]
 pub enum EncoderConfig {
+    #[serde(rename = "resnet50")]
     ResNet(ResNetConfig),
+    #[serde(rename = "mobilenet_v2")]
     MobileNetV2(MobileNetV2Config),
 }
 

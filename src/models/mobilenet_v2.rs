@@ -19,7 +19,7 @@ use ria_kernels::Float;
 pub const INVERTED_RESIDUAL_SETTING: [(usize, usize, usize, usize); 7] =
     [(1, 16, 1, 1), (6, 24, 2, 2), (6, 32, 3, 2), (6, 64, 4, 2), (6, 96, 3, 1), (6, 160, 3, 2), (6, 320, 1, 1)];
 
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MobileNetV2Config {
     pub width: f64,
     /// At most this many blocks per stage (None: the table's n).

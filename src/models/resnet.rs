@@ -13,7 +13,7 @@ use crate::rng::Rng;
 use crate::tape::{Tape, Var};
 use ria_kernels::Float;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ResNetConfig {
     /// Bottleneck blocks in layer1 … layer4.
     pub layers: [usize; 4],

@@ -1,0 +1,57 @@
+//! Images as the encoder sees them: decoded, resized, normalized with ImageNet's
+//! statistics, as a [3, H, W] tensor.
+
+use crate::error::{Error, Result};
+use crate::models::encoder::{IMAGENET_MEAN, IMAGENET_STD};
+use crate::tensor::Tensor;
+use image::imageops::FilterType;
+use image::{ImageReader, Limits, RgbImage};
+use std::path::Path;
+
+/// The largest width or height accepted; larger headers are refused before decoding.
+pub const MAX_SIDE: u32 = 16_384;
+/// The most memory a decoder may allocate for one image.
+pub const MAX_DECODE_BYTES: u64 = 512 << 20;
+
+/// Decodes an image file (JPEG or PNG; gray and RGBA are converted to RGB), refusing
+/// absurd dimensions before decoding.
+pub fn load_rgb(path: &Path) -> Result<RgbImage> {
+    let fail = |e: &dyn std::fmt::Display| Error::new(format!("{}: {e}", path.display()));
+    let mut reader = ImageReader::open(path).map_err(|e| fail(&e))?.with_guessed_format().map_err(|e| fail(&e))?;
+    let mut limits = Limits::default();
+    limits.max_image_width = Some(MAX_SIDE);
+    limits.max_image_height = Some(MAX_SIDE);
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    reader.limits(limits.clone());
+    let (w, h) = reader.into_dimensions().map_err(|e| fail(&format!("not a readable image ({e})")))?;
+    if w == 0 || h == 0 {
+        return Err(fail(&format!("the image is {w}×{h}")));
+    }
+    let mut reader = ImageReader::open(path).map_err(|e| fail(&e))?.with_guessed_format().map_err(|e| fail(&e))?;
+    reader.limits(limits);
+    let img = reader.decode().map_err(|e| fail(&format!("not a readable image ({e})")))?;
+    Ok(img.to_rgb8())
+}
+
+/// An RGB image resized to h × w (bilinear, exact size) and normalized:
+/// x[c, y, x] = (pixel / 255 − mean[c]) / std[c].
+pub fn to_tensor(img: &RgbImage, h: usize, w: usize) -> Tensor<f32> {
+    let resized = if img.width() as usize == w && img.height() as usize == h {
+        img.clone()
+    } else {
+        image::imageops::resize(img, w as u32, h as u32, FilterType::Triangle)
+    };
+    let mut t = Tensor::zeros([3, h, w]);
+    for (x, y, p) in resized.enumerate_pixels() {
+        for c in 0..3 {
+            let v = p.0[c] as f32 / 255.0;
+            t.data[(c * h + y as usize) * w + x as usize] = (v - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+        }
+    }
+    t
+}
+
+/// Loads, resizes and normalizes one image file.
+pub fn load_tensor(path: &Path, h: usize, w: usize) -> Result<Tensor<f32>> {
+    Ok(to_tensor(&load_rgb(path)?, h, w))
+}

@@ -1,0 +1,3 @@
+//! Data: images as the model sees them.
+
+pub mod image;

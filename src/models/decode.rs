@@ -1,0 +1,198 @@
+//! Writing sentences: greedy decoding and beam search over the decoder, on an inference
+//! tape. Every word comes with its log-probability and the attention map it was
+//! written with (the alpha of its step, S = h·w values in row-major map order).
+
+use super::decoder::{Decoder, DecoderState};
+use crate::tape::{Tape, Var};
+use ria_kernels::Float;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct DecodeConfig {
+    pub sos: usize,
+    pub eos: usize,
+    /// At most this many words (the <EOS> included).
+    pub max_len: usize,
+}
+
+/// One generated sentence.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sentence {
+    /// Token ids, ending in <EOS> unless max_len was reached first.
+    pub tokens: Vec<usize>,
+    /// log p of each token given the ones before it.
+    pub log_probs: Vec<f64>,
+    /// For each token, the attention over the S regions it was written with.
+    pub attention: Vec<Vec<f32>>,
+}
+
+impl Sentence {
+    /// Σ log p: the score beam search ranks by.
+    pub fn score(&self) -> f64 {
+        self.log_probs.iter().sum()
+    }
+}
+
+/// log_softmax of each row of logits, in f64.
+fn log_softmax_rows<T: Float>(logits: &[T], vocab: usize) -> Vec<Vec<f64>> {
+    logits
+        .chunks_exact(vocab)
+        .map(|row| {
+            let max = row.iter().map(|v| v.to_f64()).fold(f64::NEG_INFINITY, f64::max);
+            let lse = max + row.iter().map(|v| (v.to_f64() - max).exp()).sum::<f64>().ln();
+            row.iter().map(|v| v.to_f64() - lse).collect()
+        })
+        .collect()
+}
+
+/// Frees what a step made, keeping only the state it moved to.
+fn release_step<T: Float>(tape: &mut Tape<'_, T>, vars: &[Var]) {
+    for &v in vars {
+        tape.release(v);
+    }
+}
+
+/// Greedy decoding of a batch: at each step every image takes its most probable word
+/// (the lowest id on a tie). regions: [B, S, f].
+pub fn greedy<T: Float>(decoder: &Decoder, tape: &mut Tape<'_, T>, regions: Var, cfg: &DecodeConfig) -> Vec<Sentence> {
+    let batch = tape.shape(regions).dim(0);
+    let vocab = decoder.cfg.vocab;
+    let mut state = decoder.start(tape, regions);
+    let mut sentences = vec![Sentence { tokens: vec![], log_probs: vec![], attention: vec![] }; batch];
+    let mut previous = vec![cfg.sos; batch];
+    let mut done = vec![false; batch];
+    for t in 0..cfg.max_len {
+        let (old_h, old_c) = (state.h, state.c);
+        let step = decoder.step(tape, &mut state, &previous);
+        tag_step(tape, t, &step);
+        let rows = log_softmax_rows(tape.data(step.logits), vocab);
+        let regions_count = tape.shape(step.alpha).dim(1);
+        for b in 0..batch {
+            if done[b] {
+                continue;
+            }
+            let (best, lp) =
+                rows[b]
+                    .iter()
+                    .enumerate()
+                    .fold((0, f64::NEG_INFINITY), |acc, (i, &v)| if v > acc.1 { (i, v) } else { acc });
+            let s = &mut sentences[b];
+            s.tokens.push(best);
+            s.log_probs.push(lp);
+            s.attention.push(
+                tape.data(step.alpha)[b * regions_count..(b + 1) * regions_count]
+                    .iter()
+                    .map(|v| v.to_f64() as f32)
+                    .collect(),
+            );
+            previous[b] = best;
+            done[b] = best == cfg.eos;
+        }
+        release_step(tape, &[step.logits, step.alpha, step.context, old_h, old_c]);
+        if let Some(g) = step.gate {
+            tape.release(g);
+        }
+        if done.iter().all(|&d| d) {
+            break;
+        }
+    }
+    sentences
+}
+
+/// Beam search of width k for one image (regions: [1, S, f]): keeps the k most probable
+/// partial sentences by Σ log p; a hypothesis that writes <EOS> is finished. Stops when
+/// k are finished or after max_len words, and returns the finished one with the highest
+/// score (an unfinished one only if none finished). Ties go to the earlier candidate
+/// (lower beam, then lower token id), so the result is deterministic.
+pub fn beam_search<T: Float>(
+    decoder: &Decoder,
+    tape: &mut Tape<'_, T>,
+    regions: Var,
+    cfg: &DecodeConfig,
+    width: usize,
+) -> Sentence {
+    assert!(width >= 1, "beam width must be at least 1");
+    assert_eq!(tape.shape(regions).dim(0), 1, "beam search decodes one image at a time");
+    let vocab = decoder.cfg.vocab;
+    let start = decoder.start(tape, regions);
+    let mut state = start;
+    let mut live = vec![Sentence { tokens: vec![], log_probs: vec![], attention: vec![] }];
+    let mut finished: Vec<Sentence> = Vec::new();
+    for t in 0..cfg.max_len {
+        let previous: Vec<usize> = live.iter().map(|s| s.tokens.last().copied().unwrap_or(cfg.sos)).collect();
+        let step = decoder.step(tape, &mut state, &previous);
+        tag_step(tape, t, &step);
+        let rows = log_softmax_rows(tape.data(step.logits), vocab);
+        let s_count = tape.shape(step.alpha).dim(1);
+        let alpha: Vec<f32> = tape.data(step.alpha).iter().map(|v| v.to_f64() as f32).collect();
+        // Every (beam, token) candidate, best first; stable sort keeps ties in (beam, token) order.
+        let mut candidates: Vec<(usize, usize, f64)> = rows
+            .iter()
+            .enumerate()
+            .flat_map(|(b, row)| row.iter().enumerate().map(move |(v, &lp)| (b, v, lp)))
+            .collect();
+        let base: Vec<f64> = live.iter().map(Sentence::score).collect();
+        candidates.sort_by(|x, y| (base[y.0] + y.2).total_cmp(&(base[x.0] + x.2)));
+        let keep = width - finished.len();
+        let mut next_live = Vec::new();
+        let mut parents = Vec::new();
+        for &(b, v, lp) in candidates.iter().take(keep) {
+            let mut s = live[b].clone();
+            s.tokens.push(v);
+            s.log_probs.push(lp);
+            s.attention.push(alpha[b * s_count..(b + 1) * s_count].to_vec());
+            if v == cfg.eos {
+                finished.push(s);
+            } else {
+                next_live.push(s);
+                parents.push(b);
+            }
+        }
+        let old = [step.logits, step.alpha, step.context];
+        release_step(tape, &old);
+        if finished.len() >= width || next_live.is_empty() {
+            break;
+        }
+        // The surviving hypotheses continue from their parents' states.
+        state = reorder(tape, &state, &parents);
+        live = next_live;
+        if t + 1 == cfg.max_len {
+            finished.extend(live.drain(..));
+        }
+    }
+    if finished.is_empty() {
+        finished = live;
+    }
+    finished
+        .into_iter()
+        .fold(None::<Sentence>, |best, s| match best {
+            Some(b) if b.score() >= s.score() => Some(b),
+            _ => Some(s),
+        })
+        .expect("beam search keeps at least one hypothesis")
+}
+
+/// The decoder state with its rows gathered by `parents` (the embedding op is a row gather).
+fn reorder<T: Float>(tape: &mut Tape<'_, T>, state: &DecoderState, parents: &[usize]) -> DecoderState {
+    let h = tape.embedding(state.h, parents);
+    let c = tape.embedding(state.c, parents);
+    let shape = tape.shape(state.regions).clone();
+    let (rows, s, d) = (shape.dim(0), shape.dim(1), shape.dim(2));
+    let flat = tape.reshape(state.regions, [rows, s * d]);
+    let picked = tape.embedding(flat, parents);
+    let regions = tape.reshape(picked, [parents.len(), s, d]);
+    for v in [state.h, state.c, state.regions, flat, picked] {
+        tape.release(v);
+    }
+    DecoderState { regions, h, c }
+}
+
+/// Names a step's values for `ria trace`.
+fn tag_step<T: Float>(tape: &mut Tape<'_, T>, t: usize, step: &super::DecoderStep) {
+    tape.tag(step.alpha, || format!("decoder.step{t}.attention"));
+    tape.tag(step.context, || format!("decoder.step{t}.context"));
+    if let Some(g) = step.gate {
+        tape.tag(g, || format!("decoder.step{t}.gate"));
+    }
+    tape.tag(step.h, || format!("decoder.step{t}.hidden"));
+    tape.tag(step.logits, || format!("decoder.step{t}.logits"));
+}

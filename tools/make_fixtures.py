@@ -1,0 +1,148 @@
+"""Writes the PyTorch fidelity fixtures under tests/fixtures/ (each well under 2 MB).
+
+Run it from the repository root with a PyTorch installed outside the repo:
+    python3 -m venv /tmp/peer && /tmp/peer/bin/pip install torch torchvision safetensors numpy
+    /tmp/peer/bin/python tools/make_fixtures.py
+
+Weights are not stored: both sides make them with the seeded generator (tools/seeded.py
+here, src/models/seeded.rs in ria). Each fixture holds the inputs, PyTorch's outputs,
+and (for the decoder fixtures) the gradients and one SGD and one Adam step.
+"""
+import copy
+import json
+import os
+import sys
+
+import numpy as np
+import torch
+import torchvision
+from safetensors.torch import save_file
+
+sys.path.insert(0, os.path.dirname(__file__))
+from reference_model import RiaModel, loss  # noqa: E402
+from seeded import seeded_state_dict, seeded_tensor  # noqa: E402
+
+OUT = os.path.join(os.path.dirname(__file__), "..", "tests", "fixtures")
+IMAGE_SHAPE = (1, 3, 64, 96)
+torch.use_deterministic_algorithms(True)
+
+
+def f32(a):
+    return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+
+
+def save(name, tensors, metadata):
+    path = os.path.join(OUT, name)
+    save_file({k: v.detach().contiguous() for k, v in tensors.items()}, path, metadata=metadata)
+    print(f"{path}: {os.path.getsize(path) / 1e6:.2f} MB, {len(tensors)} tensors")
+
+
+def capture(modules):
+    """Forward hooks that keep a copy of each named module's output."""
+    outputs = {}
+    for name, module in modules:
+        module.register_forward_hook(lambda m, i, o, name=name: outputs.__setitem__(name, o.detach().clone()))
+    return outputs
+
+
+def forward_fixture(file, backbone, stages, config):
+    backbone.load_state_dict(seeded_state_dict(backbone, prefix="encoder."), strict=True)
+    backbone.eval()
+    outputs = capture([(f"encoder.{n}", m) for n, m in stages])
+    image = f32(seeded_tensor("input.image", IMAGE_SHAPE, 2.0))
+    with torch.no_grad():
+        run = backbone.features if hasattr(backbone, "features") else None
+        if run is not None:
+            run(image)
+        else:
+            x = backbone.maxpool(backbone.relu(backbone.bn1(backbone.conv1(image))))
+            backbone.layer4(backbone.layer3(backbone.layer2(backbone.layer1(x))))
+    tensors = {"input.image": image, **outputs}
+    save(file, tensors, {"ria.encoder": json.dumps(config), "fixture.source": f"torch {torch.__version__}, torchvision {torchvision.__version__}"})
+
+
+TOKENS = ["<NULL>", "<SOS>", "<EOS>", "<;>", "obstacles", "on", "the", "left", "lane", "right", "no", "solid"]
+
+
+def decoder_fixture(file, cfg, training, last_block_prefixes, optimizer_prefixes, steps=5, batch=2):
+    torch.manual_seed(0)
+    model = RiaModel(cfg)
+    model.load_state_dict(seeded_state_dict(model), strict=True)
+    model.train(training)
+    images = f32(seeded_tensor("input.images", (batch, 3, cfg["image_h"], cfg["image_w"]), 2.0))
+    vocab = len(cfg["tokens"])
+    words = torch.from_numpy((np.floor((seeded_tensor("input.words", (steps, batch), 0.5) + 0.5) * vocab)).astype(np.int64))
+    targets = torch.from_numpy((np.floor((seeded_tensor("input.targets", (steps, batch), 0.5) + 0.5) * vocab)).astype(np.int64))
+    targets[steps - 1, 0] = 0  # padding (<NULL>, the ignore index) at the end of the first sentence
+    targets[steps - 2, 0] = 0
+    logits, alphas = model(images, words)
+    value = loss(logits, targets, ignore_index=0)
+    value.backward()
+
+    keep = lambda name, prefixes: any(name.startswith(p) for p in prefixes)  # noqa: E731
+    tensors = {
+        "input.images": images,
+        "input.words": words,
+        "input.targets": targets,
+        "out.logits": logits,
+        "out.attention": alphas,
+        "out.loss": value.reshape(()),
+    }
+    params = dict(model.named_parameters())
+    for name, p in params.items():
+        if keep(name, ["decoder."] + last_block_prefixes):
+            tensors[f"grad.{name}"] = p.grad
+    for name, b in model.named_buffers():
+        if name.startswith("encoder.bn1.") or name.startswith("encoder.features.0.1."):
+            tensors[f"buffer.{name}"] = b.float() if b.dtype != torch.int64 else b
+
+    # One step of each optimizer from the same parameters and gradients.
+    saved = {n: (p.detach().clone(), p.grad.detach().clone()) for n, p in params.items()}
+    for label, make in [
+        ("sgd", lambda ps: torch.optim.SGD(ps, lr=0.01, momentum=0.9, weight_decay=5e-4)),
+        ("adam", lambda ps: torch.optim.Adam(ps, lr=1e-3)),
+    ]:
+        with torch.no_grad():
+            for n, p in params.items():
+                p.copy_(saved[n][0])
+                p.grad = saved[n][1].clone()
+        make(list(params.values())).step()
+        for n, p in params.items():
+            if keep(n, optimizer_prefixes):
+                tensors[f"{label}.{n}"] = p.detach().clone()
+    meta = {
+        "ria.model": json.dumps(cfg),
+        "fixture.bn": "train" if training else "eval",
+        "fixture.ignore_index": "0",
+        "fixture.sgd": "lr 0.01 momentum 0.9 weight_decay 5e-4",
+        "fixture.adam": "lr 1e-3 betas (0.9, 0.999) eps 1e-8",
+        "fixture.source": f"torch {torch.__version__}",
+    }
+    save(file, tensors, meta)
+
+
+def main():
+    os.makedirs(OUT, exist_ok=True)
+    resnet = torchvision.models.resnet50(weights=None)
+    stages = [(n, getattr(resnet, n)) for n in ["conv1", "maxpool", "layer1", "layer2", "layer3", "layer4"]]
+    forward_fixture("resnet50_forward.safetensors", resnet, stages, {"arch": "resnet50", "layers": [3, 4, 6, 3], "width": 64})
+
+    mobilenet = torchvision.models.mobilenet_v2(weights=None)
+    stages = [(f"features.{i}", m) for i, m in enumerate(mobilenet.features)]
+    forward_fixture("mobilenet_v2_forward.safetensors", mobilenet, stages, {"arch": "mobilenet_v2", "width": 1.0, "max_repeats": None})
+
+    resnet_cfg = {
+        "encoder": {"arch": "resnet50", "layers": [1, 1, 1, 1], "width": 4},
+        "hidden": 16, "embed": 8, "gate": True, "tokens": TOKENS, "image_h": 64, "image_w": 96,
+    }
+    decoder_fixture("decoder_resnet_gate_train.safetensors", resnet_cfg, True, ["encoder.layer4."], ["decoder.", "encoder.layer4."])
+
+    mobilenet_cfg = {
+        "encoder": {"arch": "mobilenet_v2", "width": 0.25, "max_repeats": 1},
+        "hidden": 8, "embed": 8, "gate": False, "tokens": TOKENS, "image_h": 64, "image_w": 96,
+    }
+    decoder_fixture("decoder_mobilenet_eval.safetensors", mobilenet_cfg, False, ["encoder.features.7.", "encoder.features.8."], ["decoder.", "encoder.features.7."])
+
+
+if __name__ == "__main__":
+    main()
