@@ -25,6 +25,7 @@ from seeded import seeded_state_dict, seeded_tensor  # noqa: E402
 OUT = os.path.join(os.path.dirname(__file__), "..", "tests", "fixtures")
 IMAGE_SHAPE = (1, 3, 64, 96)
 torch.use_deterministic_algorithms(True)
+torch.set_num_threads(1)  # the same bits on every run
 
 
 def f32(a):
@@ -121,8 +122,20 @@ def decoder_fixture(file, cfg, training, last_block_prefixes, optimizer_prefixes
     save(file, tensors, meta)
 
 
+def torchvision_backbone_fixture(file):
+    """A torchvision MobileNetV2's own state_dict (names without "encoder.", with its
+    classifier, num_batches_tracked as int64), as safetensors.torch writes it."""
+    setting = [[t, c, 1, s] for t, c, n, s in [[1, 16, 1, 1], [6, 24, 2, 2], [6, 32, 3, 2], [6, 64, 4, 2], [6, 96, 3, 1], [6, 160, 3, 2], [6, 320, 1, 1]]]
+    net = torchvision.models.mobilenet_v2(weights=None, width_mult=0.25, num_classes=10, inverted_residual_setting=setting)
+    net.load_state_dict(seeded_state_dict(net, prefix="encoder."))
+    path = os.path.join(OUT, file)
+    save_file(net.state_dict(), path, metadata={"format": "pt"})
+    print(f"{path}: {os.path.getsize(path) / 1e6:.2f} MB")
+
+
 def main():
     os.makedirs(OUT, exist_ok=True)
+    torchvision_backbone_fixture("mobilenet_v2_tiny_torchvision.safetensors")
     resnet = torchvision.models.resnet50(weights=None)
     stages = [(n, getattr(resnet, n)) for n in ["conv1", "maxpool", "layer1", "layer2", "layer3", "layer4"]]
     forward_fixture("resnet50_forward.safetensors", resnet, stages, {"arch": "resnet50", "layers": [3, 4, 6, 3], "width": 64})

@@ -1,0 +1,213 @@
+//! Checkpoints: round trips, PyTorch's conventions, strict loading with errors that name
+//! the key, dtype conversion, and torchvision backbones loading as encoders.
+
+use ria::models::seeded::apply_seeded_weights;
+use ria::models::{EncoderConfig, MobileNetV2Config, ModelConfig, ResNetConfig, RiaModel};
+use ria::params::ParamStore;
+use ria::rng::Rng;
+use ria::weights::{self, LoadOptions};
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use std::collections::HashMap;
+use std::path::PathBuf;
+
+fn config(gate: bool, hidden: usize) -> ModelConfig {
+    ModelConfig {
+        encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 4 }),
+        hidden,
+        embed: 4,
+        gate,
+        tokens: ["<NULL>", "<SOS>", "<EOS>", "a", "b"].map(String::from).to_vec(),
+        image_h: 64,
+        image_w: 64,
+    }
+}
+
+fn seeded_model(cfg: ModelConfig) -> (RiaModel, ParamStore<f32>) {
+    let mut store = ParamStore::new();
+    let model = RiaModel::new(&mut store, cfg, &mut Rng::new(1));
+    apply_seeded_weights(&mut store);
+    (model, store)
+}
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("ria-weights-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+/// A safetensors file from (name, dtype, shape, bytes).
+fn file_with(entries: &[(String, Dtype, Vec<usize>, Vec<u8>)]) -> Vec<u8> {
+    let views: Vec<(String, TensorView<'_>)> =
+        entries.iter().map(|(n, d, s, b)| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap())).collect();
+    safetensors::serialize(views, None::<HashMap<String, String>>).unwrap()
+}
+
+/// The store's entries as f32 (i64 for the counters) file entries, names mapped.
+fn entries_of(
+    store: &ParamStore<f32>,
+    rename: impl Fn(&str) -> Option<String>,
+) -> Vec<(String, Dtype, Vec<usize>, Vec<u8>)> {
+    store
+        .entries()
+        .iter()
+        .filter_map(|e| {
+            let name = rename(&e.name)?;
+            let (d, b) = if e.name.ends_with("num_batches_tracked") {
+                (Dtype::I64, e.value.data.iter().flat_map(|v| (*v as i64).to_le_bytes()).collect())
+            } else {
+                (Dtype::F32, e.value.data.iter().flat_map(|v| v.to_le_bytes()).collect())
+            };
+            Some((name, d, e.value.shape.dims().to_vec(), b))
+        })
+        .collect()
+}
+
+#[test]
+fn a_checkpoint_round_trips_bit_for_bit_with_its_configuration() {
+    let (model, store) = seeded_model(config(true, 6));
+    let path = temp("roundtrip.safetensors");
+    model.save(&store, &path).unwrap();
+    let (loaded_model, loaded) = RiaModel::load(&path).unwrap();
+    assert_eq!(loaded_model.cfg, model.cfg);
+    for (a, b) in store.entries().iter().zip(loaded.entries()) {
+        assert_eq!(a.name, b.name);
+        assert_eq!(a.value.data, b.value.data, "{}", a.name);
+    }
+    // PyTorch's conventions in the file: F32, and num_batches_tracked as an I64 scalar.
+    let bytes = std::fs::read(&path).unwrap();
+    let file = SafeTensors::deserialize(&bytes).unwrap();
+    assert_eq!(file.tensor("encoder.bn1.num_batches_tracked").unwrap().dtype(), Dtype::I64);
+    assert_eq!(file.tensor("encoder.bn1.num_batches_tracked").unwrap().shape(), &[] as &[usize]);
+    assert_eq!(file.tensor("decoder.lstm.weight_ih").unwrap().dtype(), Dtype::F32);
+    assert_eq!(file.tensor("decoder.lstm.weight_ih").unwrap().shape(), &[4 * 6, 6 + 4]);
+}
+
+#[test]
+fn strict_loading_names_the_missing_key() {
+    let (model, store) = seeded_model(config(false, 6));
+    let path = temp("no_gate.safetensors");
+    model.save(&store, &path).unwrap();
+    let (_, mut with_gate) = seeded_model(config(true, 6));
+    let before = with_gate.clone();
+    let err = weights::load(&mut with_gate, &path, &LoadOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("missing key decoder.gate.weight") && err.contains("[6, 6]"), "{err}");
+    assert!(err.contains("no_gate.safetensors"), "the error names the file: {err}");
+    for (a, b) in before.entries().iter().zip(with_gate.entries()) {
+        assert_eq!(a.value.data, b.value.data, "a failed load changed {}", a.name);
+    }
+}
+
+#[test]
+fn strict_loading_names_the_unexpected_key() {
+    let (model, store) = seeded_model(config(true, 6));
+    let path = temp("gate.safetensors");
+    model.save(&store, &path).unwrap();
+    let (_, mut no_gate) = seeded_model(config(false, 6));
+    let err = weights::load(&mut no_gate, &path, &LoadOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("unexpected key decoder.gate."), "{err}");
+}
+
+#[test]
+fn strict_loading_names_the_key_and_both_shapes_on_a_mismatch() {
+    let (model, store) = seeded_model(config(false, 6));
+    let path = temp("hidden6.safetensors");
+    model.save(&store, &path).unwrap();
+    let (_, mut other) = seeded_model(config(false, 8));
+    let err = weights::load(&mut other, &path, &LoadOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("decoder.proj.weight: shape [6, 128] in the file, [8, 128] in the model"), "{err}");
+}
+
+#[test]
+fn f16_bf16_and_f64_are_converted_and_other_dtypes_refused() {
+    let (_, store) = seeded_model(config(false, 6));
+    for dtype in [Dtype::F64, Dtype::F16, Dtype::BF16] {
+        let entries: Vec<_> = entries_of(&store, |n| Some(n.to_string()))
+            .into_iter()
+            .map(|(n, d, s, b)| {
+                if d != Dtype::F32 {
+                    return (n, d, s, b);
+                }
+                let vals = b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()));
+                let bytes: Vec<u8> = match dtype {
+                    Dtype::F64 => vals.flat_map(|v| (v as f64).to_le_bytes()).collect(),
+                    Dtype::F16 => vals.flat_map(|v| half::f16::from_f32(v).to_le_bytes()).collect(),
+                    _ => vals.flat_map(|v| half::bf16::from_f32(v).to_le_bytes()).collect(),
+                };
+                (n, dtype, s, bytes)
+            })
+            .collect();
+        let mut target = ParamStore::new();
+        RiaModel::new(&mut target, config(false, 6), &mut Rng::new(9));
+        weights::load_bytes(&mut target, &file_with(&entries), &LoadOptions::default()).unwrap();
+        // F64 is exact; F16 keeps 11 significant bits, BF16 8.
+        let tol: f32 = match dtype {
+            Dtype::F64 => 0.0,
+            Dtype::F16 => 1e-3,
+            _ => 8e-3,
+        };
+        for (a, b) in store.entries().iter().zip(target.entries()) {
+            for (x, y) in a.value.data.iter().zip(&b.value.data).map(|(x, y): (&f32, &f32)| (*x, *y)) {
+                assert!((x - y).abs() <= tol * x.abs().max(1e-2), "{dtype:?} {}: {x} vs {y}", a.name);
+            }
+        }
+    }
+    let mut entries = entries_of(&store, |n| Some(n.to_string()));
+    let i = entries.iter().position(|e| e.0 == "decoder.out.bias").unwrap();
+    let n = entries[i].2.iter().product::<usize>();
+    entries[i] = ("decoder.out.bias".into(), Dtype::I32, entries[i].2.clone(), vec![0u8; 4 * n]);
+    let mut target = store.clone();
+    let err = weights::load_bytes(&mut target, &file_with(&entries), &LoadOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("decoder.out.bias: dtype I32 is not supported"), "{err}");
+}
+
+#[test]
+fn a_torchvision_state_dict_loads_as_the_encoder() {
+    // tools/make_fixtures.py: torchvision.models.mobilenet_v2(width_mult=0.25, num_classes=10,
+    // one block per stage), seeded, saved with safetensors.torch.save_file.
+    let path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mobilenet_v2_tiny_torchvision.safetensors");
+    let cfg = ModelConfig {
+        encoder: EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.25, max_repeats: Some(1) }),
+        ..config(true, 6)
+    };
+    let mut store = ParamStore::<f32>::new();
+    RiaModel::new(&mut store, cfg, &mut Rng::new(3));
+    let decoder_before: Vec<Vec<f32>> =
+        store.entries().iter().filter(|e| e.name.starts_with("decoder.")).map(|e| e.value.data.clone()).collect();
+    let report = weights::load(&mut store, &path, &LoadOptions::default()).unwrap();
+    assert!(report.backbone);
+    assert_eq!(report.ignored, vec!["classifier.1.bias".to_string(), "classifier.1.weight".to_string()]);
+    // The loaded values are the seeded ones torchvision held.
+    let mut expected = store.clone();
+    apply_seeded_weights(&mut expected);
+    for (a, b) in store.entries().iter().zip(expected.entries()).filter(|(a, _)| a.name.starts_with("encoder.")) {
+        assert_eq!(a.value.data, b.value.data, "{}", a.name);
+    }
+    let decoder_after: Vec<Vec<f32>> =
+        store.entries().iter().filter(|e| e.name.starts_with("decoder.")).map(|e| e.value.data.clone()).collect();
+    assert_eq!(decoder_before, decoder_after, "loading a backbone changed the decoder");
+    assert_eq!(report.loaded, store.entries().iter().filter(|e| e.name.starts_with("encoder.")).count());
+}
+
+#[test]
+fn an_encoder_only_file_needs_the_encoder_only_option() {
+    let (_, store) = seeded_model(config(false, 6));
+    let bytes = file_with(&entries_of(&store, |n| n.starts_with("encoder.").then(|| n.to_string())));
+    let mut target = store.clone();
+    let err = weights::load_bytes(&mut target, &bytes, &LoadOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("missing key decoder."), "{err}");
+    let report = weights::load_bytes(&mut target, &bytes, &LoadOptions { encoder_only: true }).unwrap();
+    assert_eq!(report.loaded, store.entries().iter().filter(|e| e.name.starts_with("encoder.")).count());
+}
+
+#[test]
+fn garbage_is_an_error_not_a_panic() {
+    let (_, mut store) = seeded_model(config(false, 6));
+    // Empty, too short, a header length past the end, and a valid file with nothing in it.
+    for bytes in [&b""[..], b"12345678", b"\xff\xff\xff\xff\xff\xff\xff\xff{}", b"\x02\x00\x00\x00\x00\x00\x00\x00{}"] {
+        assert!(weights::load_bytes(&mut store, bytes, &LoadOptions::default()).is_err(), "{bytes:?} loaded");
+    }
+    let err = weights::load(&mut store, std::path::Path::new("/no/such/file.safetensors"), &LoadOptions::default())
+        .unwrap_err();
+    assert!(err.to_string().contains("/no/such/file.safetensors"), "{err}");
+}
