@@ -119,6 +119,8 @@ pub struct Tape<'s, T: Float> {
     trace: Option<Vec<(String, Tensor<T>)>>,
     /// Module paths and the values they output, kept when tagging is on (`ria summary`).
     tags: Option<Vec<(String, Var)>>,
+    /// How often each name was tagged, so repeats get distinct names.
+    tag_counts: HashMap<String, usize>,
 }
 
 /// The gradient of the backward's output with respect to every value on the tape
@@ -157,6 +159,7 @@ impl<'s, T: Float> Tape<'s, T> {
             param_vars: HashMap::new(),
             trace: None,
             tags: None,
+            tag_counts: HashMap::new(),
         }
     }
 
@@ -254,12 +257,19 @@ impl<'s, T: Float> Tape<'s, T> {
     }
 
     /// Names a value as a module path (`encoder.layer1.0`, `decoder.step3.alpha`). When
-    /// tracing, a copy is kept under that name; otherwise this costs nothing.
+    /// tracing, a copy is kept under that name; otherwise this costs nothing. A module that
+    /// runs several times (the decoder's layers, once per word) is named `path`, `path#1`,
+    /// `path#2`, … in the order of its runs.
     pub fn tag(&mut self, v: Var, name: impl FnOnce() -> String) {
         if self.trace.is_none() && self.tags.is_none() {
             return;
         }
-        let name = name();
+        let mut name = name();
+        let count = self.tag_counts.entry(name.clone()).or_insert(0);
+        if *count > 0 {
+            name = format!("{name}#{count}");
+        }
+        *count += 1;
         if self.trace.is_some() {
             let copy = self.value(v).clone();
             if let Some(trace) = self.trace.as_mut() {

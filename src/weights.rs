@@ -193,6 +193,10 @@ pub fn read_tensors(path: &Path) -> Result<Vec<(String, Tensor<f32>)>> {
 
 /// Writes named tensors (a trace, a fixture) as F32 safetensors, atomically.
 pub fn save_tensors(path: &Path, tensors: &[(String, Tensor<f32>)], metadata: &BTreeMap<String, String>) -> Result<()> {
+    let mut seen = std::collections::HashSet::new();
+    if let Some((dup, _)) = tensors.iter().find(|(n, _)| !seen.insert(n.as_str())) {
+        return Err(Error::new(format!("{}: the name {dup} appears twice", path.display())));
+    }
     let buffers: Vec<(String, Vec<usize>, Vec<u8>)> =
         tensors.iter().map(|(n, t)| (n.clone(), t.shape.dims().to_vec(), bytemuck_f32(&t.data))).collect();
     let views: Vec<(String, TensorView<'_>)> = buffers

@@ -34,3 +34,99 @@ fn gradcheck_refuses_zero_cases_and_unknown_filters() {
     let (ok, _, stderr) = ria(&["--threads", "0", "gradcheck"]);
     assert!(!ok && stderr.contains("--threads must be at least 1"), "{stderr}");
 }
+
+#[test]
+fn summary_totals_match_torchvision() {
+    let (ok, stdout, stderr) = ria(&["summary", "--arch", "resnet50", "--input", "224x224"]);
+    assert!(ok, "{stderr}");
+    // torchvision.models.resnet50 has 25,557,032 parameters; fc holds 2,049,000 of them.
+    assert!(stdout.contains("total parameters: 23,508,032"), "{stdout}");
+    assert!(stdout.contains("layer4.2.conv3"), "every layer has a row");
+    assert!(stdout.contains("output: [1, 2048, 7, 7] → 49 regions of 2048 features"), "{stdout}");
+    let (ok, stdout, stderr) = ria(&["summary", "--arch", "mobilenet_v2", "--input", "180x320"]);
+    assert!(ok, "{stderr}");
+    // torchvision.models.mobilenet_v2: 3,504,872 parameters; classifier.1 holds 1,281,000.
+    assert!(stdout.contains("total parameters: 2,223,872"), "{stdout}");
+    assert!(stdout.contains("output: [1, 1280, 6, 10] → 60 regions of 1280 features"), "{stdout}");
+}
+
+#[test]
+fn summary_refuses_bad_arguments() {
+    for (args, expect) in [
+        (&["summary", "--arch", "vgg16"][..], "unknown architecture \"vgg16\""),
+        (&["summary", "--input", "180"], "expected HEIGHTxWIDTH"),
+        (&["summary", "--input", "0x320"], "expected HEIGHTxWIDTH"),
+        (&["summary", "--arch", "mobilenet_v2", "--width=-1"], "width multiplier"),
+        (&["summary", "--depth", "0"], "--depth must be at least 1"),
+    ] {
+        let (ok, _, stderr) = ria(args);
+        assert!(!ok && stderr.contains(expect), "{args:?}: {stderr}");
+    }
+}
+
+#[test]
+fn trace_writes_every_named_value_and_keeps_existing_files() {
+    use ria::models::seeded::apply_seeded_weights;
+    use ria::models::{EncoderConfig, ModelConfig, ResNetConfig, RiaModel};
+    let dir = std::env::temp_dir().join(format!("ria-trace-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = ModelConfig {
+        encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 4 }),
+        hidden: 8,
+        embed: 4,
+        gate: true,
+        tokens: ["<NULL>", "<SOS>", "<EOS>", "<;>", "left", "right"].map(String::from).to_vec(),
+        image_h: 64,
+        image_w: 96,
+    };
+    let mut store = ria::params::ParamStore::<f32>::new();
+    let model = RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(0));
+    apply_seeded_weights(&mut store);
+    let weights = dir.join("model.safetensors");
+    model.save(&store, &weights).unwrap();
+    let image = dir.join("frame.png");
+    image::RgbImage::from_fn(200, 120, |x, y| image::Rgb([(x % 256) as u8, (y * 2 % 256) as u8, 90]))
+        .save(&image)
+        .unwrap();
+    let out = dir.join("trace.safetensors");
+    let args = [
+        "trace",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--image",
+        image.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--max-len",
+        "4",
+    ];
+    let (ok, stdout, stderr) = ria(&args);
+    assert!(ok, "{stdout}\n{stderr}");
+    let names: Vec<String> = ria::weights::read_tensors(&out).unwrap().into_iter().map(|(n, _)| n).collect();
+    for name in [
+        "input",
+        "encoder.conv1",
+        "encoder.bn1",
+        "encoder.maxpool",
+        "encoder.layer1.0.conv2",
+        "encoder.layer4",
+        "encoder.regions",
+        "decoder.init_h",
+        "decoder.proj",
+        "decoder.step0.attention",
+        "decoder.step0.gate",
+        "decoder.step0.context",
+        "decoder.step0.hidden",
+        "decoder.step0.logits",
+        "decoder.out",
+        "decoder.out#1",
+    ] {
+        assert!(names.iter().any(|n| n == name), "no {name} in the trace: {names:?}");
+    }
+    assert!(stdout.contains("encoder.layer4") && stdout.contains("mean"), "{stdout}");
+    let (ok, _, stderr) = ria(&args);
+    assert!(!ok && stderr.contains("exists: pass --force"), "{stderr}");
+    let (ok, _, stderr) = ria(&["trace", "--weights", image.to_str().unwrap(), "--image", image.to_str().unwrap()]);
+    assert!(!ok && stderr.contains("frame.png"), "a PNG is not a checkpoint: {stderr}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

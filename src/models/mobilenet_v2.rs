@@ -87,8 +87,8 @@ impl MobileNetV2 {
 
     /// images: [N, 3, H, W] → features [N, f, H/32, W/32]
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, images: Var, training: bool) -> Var {
+        // Each part tags its own output with its torchvision path (`features.0`, …).
         let mut x = self.stem.forward(tape, images, training);
-        tape.tag(x, || format!("{}.features.0", self.prefix));
         for block in &self.blocks {
             let y = block.forward(tape, x, training);
             tape.release(x);
@@ -96,7 +96,6 @@ impl MobileNetV2 {
         }
         let y = self.last.forward(tape, x, training);
         tape.release(x);
-        tape.tag(y, || format!("{}.features.{}", self.prefix, self.blocks.len() + 1));
         y
     }
 }

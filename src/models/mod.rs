@@ -8,6 +8,7 @@ pub mod mobilenet_v2;
 pub mod resnet;
 pub mod ria;
 pub mod seeded;
+pub mod summary;
 
 pub use decoder::{Decoder, DecoderConfig, DecoderStep};
 pub use encoder::{Encoder, EncoderConfig};

@@ -106,6 +106,8 @@ impl Bottleneck {
 /// inside MobileNetV2 (`{name}.0` conv, `{name}.1` bn).
 #[derive(Clone, Debug)]
 pub struct ConvBnAct {
+    /// The `Conv2dNormActivation` path when conv and bn are its `.0` and `.1`.
+    pub name: Option<String>,
     pub conv: Conv2d,
     pub bn: BatchNorm2d,
     pub relu6: bool,
@@ -126,18 +128,30 @@ impl ConvBnAct {
     ) -> Self {
         let conv = Conv2d::new(store, conv_name, in_c, out_c, kernel, cfg, false, rng);
         let bn = BatchNorm2d::new(store, bn_name, out_c);
-        ConvBnAct { conv, bn, relu6 }
+        let name = match (conv_name.strip_suffix(".0"), bn_name.strip_suffix(".1")) {
+            (Some(a), Some(b)) if a == b => Some(a.to_string()),
+            _ => None,
+        };
+        ConvBnAct { name, conv, bn, relu6 }
     }
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
         let c = self.conv.forward(tape, x);
         let b = self.bn.forward(tape, c, training);
         tape.release(c);
-        if !self.relu6 {
-            return b;
+        let out = if self.relu6 {
+            let r = tape.relu6(b);
+            tape.release(b);
+            if let Some(name) = &self.name {
+                tape.tag(r, || format!("{name}.2"));
+            }
+            r
+        } else {
+            b
+        };
+        if let Some(name) = &self.name {
+            tape.tag(out, || name.clone());
         }
-        let r = tape.relu6(b);
-        tape.release(b);
-        r
+        out
     }
 }
 

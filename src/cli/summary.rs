@@ -1,0 +1,85 @@
+//! `ria summary`: every layer of an encoder with its output shape, parameters and
+//! multiply-adds, and the totals.
+
+use crate::error::{Error, Result};
+use crate::models::summary::summarize;
+use crate::models::{EncoderConfig, MobileNetV2Config, ResNetConfig};
+
+/// "180x320" → (180, 320)
+pub fn parse_size(text: &str) -> Result<(usize, usize)> {
+    let bad = || Error::new(format!("--input {text:?}: expected HEIGHTxWIDTH, e.g. 180x320, each at least 32"));
+    let (h, w) = text.split_once(['x', 'X', '×']).ok_or_else(bad)?;
+    let (h, w): (usize, usize) = (h.trim().parse().map_err(|_| bad())?, w.trim().parse().map_err(|_| bad())?);
+    if h < 32 || w < 32 || h > 8192 || w > 8192 {
+        return Err(bad());
+    }
+    Ok((h, w))
+}
+
+/// The encoder configuration an `--arch` (and optional `--width`, `--depth`) names.
+pub fn encoder_config(arch: &str, width: Option<f64>, depth: Option<usize>) -> Result<EncoderConfig> {
+    match arch {
+        "resnet50" => {
+            let w = width.unwrap_or(64.0);
+            if w < 1.0 || w.fract() != 0.0 {
+                return Err(Error::new(format!(
+                    "--width {w}: ResNet's width is the stem's channel count, a whole number ≥ 1 (64 in ResNet50)"
+                )));
+            }
+            let layers = match depth {
+                None => ResNetConfig::RESNET50.layers,
+                Some(0) => return Err(Error::new("--depth must be at least 1")),
+                Some(d) => ResNetConfig::RESNET50.layers.map(|n| n.min(d)),
+            };
+            Ok(EncoderConfig::ResNet(ResNetConfig { layers, width: w as usize }))
+        }
+        "mobilenet_v2" => {
+            let w = width.unwrap_or(1.0);
+            if !(w > 0.0 && w <= 4.0) {
+                return Err(Error::new(format!("--width {w}: MobileNetV2's width multiplier must be in (0, 4]")));
+            }
+            if depth == Some(0) {
+                return Err(Error::new("--depth must be at least 1"));
+            }
+            Ok(EncoderConfig::MobileNetV2(MobileNetV2Config { width: w, max_repeats: depth }))
+        }
+        other => Err(Error::new(format!("unknown architecture {other:?}: expected resnet50 or mobilenet_v2"))),
+    }
+}
+
+fn thousands(n: u64) -> String {
+    let s = n.to_string();
+    let mut out = String::new();
+    for (i, c) in s.chars().enumerate() {
+        if i > 0 && (s.len() - i) % 3 == 0 {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
+pub fn run(arch: &str, input: &str, width: Option<f64>, depth: Option<usize>) -> Result<()> {
+    let (h, w) = parse_size(input)?;
+    let cfg = encoder_config(arch, width, depth)?;
+    let s = summarize(cfg, h, w);
+    println!("{arch} encoder, input {}", s.input);
+    println!("{:<48} {:>20} {:>14} {:>18}", "layer (torchvision path)", "output shape", "parameters", "mult-adds");
+    for r in &s.rows {
+        let path = format!("{}{}", "  ".repeat(r.depth), r.path.strip_prefix("encoder.").unwrap_or(&r.path));
+        println!(
+            "{:<48} {:>20} {:>14} {:>18}",
+            path,
+            r.output.to_string(),
+            thousands(r.parameters as u64),
+            thousands(r.macs)
+        );
+    }
+    println!("{}", "-".repeat(103));
+    println!("total parameters: {}", thousands(s.parameters as u64));
+    println!("buffers (batchnorm statistics and counters): {}", thousands(s.buffers as u64));
+    println!("total mult-adds: {} ({:.2} G)", thousands(s.macs), s.macs as f64 / 1e9);
+    let o = &s.output;
+    println!("output: {o} → {} regions of {} features", o.dim(2) * o.dim(3), o.dim(1));
+    Ok(())
+}

@@ -1,0 +1,58 @@
+//! `ria trace`: runs the model on one image and keeps every named intermediate value,
+//! to compare with PyTorch forward hooks.
+
+use crate::data::image::load_tensor;
+use crate::error::{Error, Result};
+use crate::models::decode::{greedy, DecodeConfig};
+use crate::models::RiaModel;
+use crate::tape::Tape;
+use crate::weights::save_tensors;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+pub fn run(weights: &Path, image: &Path, out: Option<&Path>, max_len: usize, force: bool) -> Result<()> {
+    if let Some(out) = out {
+        if out.exists() && !force {
+            return Err(Error::new(format!("{} exists: pass --force to overwrite it", out.display())));
+        }
+    }
+    if max_len == 0 {
+        return Err(Error::new("--max-len must be at least 1"));
+    }
+    let (model, mut store) = RiaModel::load(weights)?;
+    let cfg = model.cfg.clone();
+    let pixels = load_tensor(image, cfg.image_h, cfg.image_w)?.reshape([1, 3, cfg.image_h, cfg.image_w]);
+    let decode = DecodeConfig { sos: cfg.token_id("<SOS>")?, eos: cfg.token_id("<EOS>")?, max_len };
+    let mut tape = Tape::inference(&mut store);
+    tape.start_trace();
+    let x = tape.input(pixels);
+    tape.tag(x, || "input".into());
+    let regions = model.encoder.regions(&mut tape, x, false);
+    tape.tag(regions, || "encoder.regions".into());
+    let sentence = greedy(&model.decoder, &mut tape, regions, &decode).remove(0);
+    let trace = tape.take_trace();
+    drop(tape);
+
+    let words: Vec<&str> = sentence.tokens.iter().map(|&t| cfg.tokens[t].as_str()).collect();
+    println!("{}: {}", image.display(), words.join(" "));
+    println!("\n{:<40} {:>20} {:>12} {:>12} {:>12} {:>12}", "name", "shape", "mean", "std", "min", "max");
+    for (name, t) in &trace {
+        let s = t.stats();
+        println!(
+            "{:<40} {:>20} {:>12.5} {:>12.5} {:>12.5} {:>12.5}",
+            name,
+            t.shape.to_string(),
+            s.mean,
+            s.std,
+            s.min,
+            s.max
+        );
+    }
+    if let Some(out) = out {
+        let mut meta = BTreeMap::from([("ria.sentence".to_string(), words.join(" "))]);
+        meta.insert("ria.image".into(), image.display().to_string());
+        save_tensors(out, &trace, &meta)?;
+        println!("\n{} values written to {}", trace.len(), out.display());
+    }
+    Ok(())
+}

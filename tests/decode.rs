@@ -1,0 +1,126 @@
+//! Greedy decoding and beam search: consistent with teacher forcing, beam width 1 is
+//! greedy, attention maps are distributions.
+
+use ria::models::decode::{beam_search, greedy, DecodeConfig, Sentence};
+use ria::models::seeded::{apply_seeded_weights, seeded_tensor};
+use ria::models::{EncoderConfig, MobileNetV2Config, ModelConfig, RiaModel};
+use ria::params::ParamStore;
+use ria::rng::Rng;
+use ria::tape::Tape;
+
+const SOS: usize = 1;
+const EOS: usize = 2;
+
+fn model() -> (RiaModel, ParamStore<f64>) {
+    let cfg = ModelConfig {
+        encoder: EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.25, max_repeats: Some(1) }),
+        hidden: 12,
+        embed: 6,
+        gate: true,
+        tokens: ["<NULL>", "<SOS>", "<EOS>", "<;>", "a", "b", "c"].map(String::from).to_vec(),
+        image_h: 64,
+        image_w: 96,
+    };
+    let mut store = ParamStore::new();
+    let model = RiaModel::new(&mut store, cfg, &mut Rng::new(5));
+    apply_seeded_weights(&mut store);
+    // Larger output weights, so the decoder is confident enough to end its sentences.
+    let out = store.id("decoder.out.weight").unwrap();
+    store.value_mut(out).data.iter_mut().for_each(|v| *v *= 6.0);
+    (model, store)
+}
+
+fn image(i: usize) -> ria::tensor::Tensor<f64> {
+    seeded_tensor(&format!("decode.image{i}"), &[1, 3, 64, 96], 2.0)
+}
+
+/// Decodes one image with `f` on a fresh inference tape.
+fn decode_with(f: impl Fn(&RiaModel, &mut Tape<'_, f64>, ria::tape::Var) -> Sentence, i: usize) -> Sentence {
+    let (model, mut store) = model();
+    let mut tape = Tape::inference(&mut store);
+    let x = tape.input(image(i));
+    let regions = model.encoder.regions(&mut tape, x, false);
+    f(&model, &mut tape, regions)
+}
+
+/// log p of each word of `s` when the decoder is fed the sentence itself (teacher forcing).
+fn teacher_forced_log_probs(s: &Sentence, i: usize) -> Vec<f64> {
+    let (model, mut store) = model();
+    let mut tape = Tape::inference(&mut store);
+    let x = tape.input(image(i));
+    let regions = model.encoder.regions(&mut tape, x, false);
+    let inputs: Vec<Vec<usize>> =
+        std::iter::once(SOS).chain(s.tokens.iter().copied()).take(s.tokens.len()).map(|t| vec![t]).collect();
+    let steps = model.decoder.teacher_forcing(&mut tape, regions, &inputs);
+    steps
+        .iter()
+        .zip(&s.tokens)
+        .map(|(step, &tok)| {
+            let z = tape.data(step.logits);
+            let max = z.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let lse = max + z.iter().map(|v| (v - max).exp()).sum::<f64>().ln();
+            z[tok] - lse
+        })
+        .collect()
+}
+
+const CFG: DecodeConfig = DecodeConfig { sos: SOS, eos: EOS, max_len: 12 };
+
+#[test]
+fn greedy_log_probs_and_attention_agree_with_teacher_forcing() {
+    for i in 0..4 {
+        let s = decode_with(|m, t, r| greedy(&m.decoder, t, r, &CFG).remove(0), i);
+        assert!(!s.tokens.is_empty() && s.tokens.len() <= CFG.max_len);
+        assert!(s.tokens.last() == Some(&EOS) || s.tokens.len() == CFG.max_len);
+        for (a, b) in s.log_probs.iter().zip(teacher_forced_log_probs(&s, i)) {
+            assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+        }
+        for map in &s.attention {
+            assert_eq!(map.len(), 2 * 3, "a 64×96 input gives a 2×3 map");
+            assert!((map.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        }
+    }
+}
+
+#[test]
+fn beam_search_of_width_one_is_greedy() {
+    for i in 0..4 {
+        let g = decode_with(|m, t, r| greedy(&m.decoder, t, r, &CFG).remove(0), i);
+        let b = decode_with(|m, t, r| beam_search(&m.decoder, t, r, &CFG, 1), i);
+        assert_eq!(g.tokens, b.tokens);
+        assert_eq!(g.log_probs, b.log_probs);
+    }
+}
+
+#[test]
+fn beam_search_hypotheses_carry_their_own_states() {
+    // If reordering the states mixed hypotheses up, the log-probabilities recorded during
+    // the search would differ from those of feeding the chosen sentence back in.
+    let mut ended = 0;
+    for i in 0..6 {
+        let s = decode_with(|m, t, r| beam_search(&m.decoder, t, r, &CFG, 4), i);
+        for (a, b) in s.log_probs.iter().zip(teacher_forced_log_probs(&s, i)) {
+            assert!((a - b).abs() < 1e-10, "image {i}: {a} vs {b}");
+        }
+        ended += (s.tokens.last() == Some(&EOS)) as usize;
+    }
+    assert!(ended > 0, "no sentence ended: the test exercised no finished hypothesis");
+}
+
+#[test]
+fn greedy_decodes_a_batch_as_it_decodes_each_image() {
+    let (model, mut store) = model();
+    let mut tape = Tape::inference(&mut store);
+    let batch = ria::tensor::Tensor::from_vec([2, 3, 64, 96], [image(0).data, image(1).data].concat());
+    let x = tape.input(batch);
+    let regions = model.encoder.regions(&mut tape, x, false);
+    let both = greedy(&model.decoder, &mut tape, regions, &CFG);
+    drop(tape);
+    for (i, s) in both.iter().enumerate() {
+        let alone = decode_with(|m, t, r| greedy(&m.decoder, t, r, &CFG).remove(0), i);
+        assert_eq!(s.tokens, alone.tokens);
+        for (a, b) in s.log_probs.iter().zip(&alone.log_probs) {
+            assert!((a - b).abs() < 1e-12);
+        }
+    }
+}
