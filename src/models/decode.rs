@@ -156,7 +156,7 @@ pub fn beam_search<T: Float>(
         state = reorder(tape, &state, &parents);
         live = next_live;
         if t + 1 == cfg.max_len {
-            finished.extend(live.drain(..));
+            finished.append(&mut live);
         }
     }
     if finished.is_empty() {

@@ -52,15 +52,15 @@ impl EncoderConfig {
 
 #[derive(Clone, Debug)]
 pub enum Encoder {
-    ResNet(ResNet),
-    MobileNetV2(MobileNetV2),
+    ResNet(Box<ResNet>),
+    MobileNetV2(Box<MobileNetV2>),
 }
 
 impl Encoder {
     pub fn new<T: Float>(store: &mut ParamStore<T>, prefix: &str, cfg: EncoderConfig, rng: &mut Rng) -> Self {
         match cfg {
-            EncoderConfig::ResNet(c) => Encoder::ResNet(ResNet::new(store, prefix, c, rng)),
-            EncoderConfig::MobileNetV2(c) => Encoder::MobileNetV2(MobileNetV2::new(store, prefix, c, rng)),
+            EncoderConfig::ResNet(c) => Encoder::ResNet(Box::new(ResNet::new(store, prefix, c, rng))),
+            EncoderConfig::MobileNetV2(c) => Encoder::MobileNetV2(Box::new(MobileNetV2::new(store, prefix, c, rng))),
         }
     }
 
