@@ -8,6 +8,7 @@
 pub mod cli;
 pub mod data;
 pub mod error;
+pub mod eval;
 pub mod gradcheck;
 pub mod io;
 pub mod models;
@@ -18,6 +19,7 @@ pub mod params;
 pub mod rng;
 pub mod tape;
 pub mod tensor;
+pub mod train;
 pub mod weights;
 
 pub use ria_kernels::{Float, Par};

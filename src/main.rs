@@ -32,6 +32,23 @@ enum Command {
         #[arg(long)]
         only: Option<String>,
     },
+    /// Write a synthetic data set of driving scenes in BDD-OIA's layout.
+    Generate {
+        /// The folder to write (refused if it holds anything, unless --force).
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 1000)]
+        count: usize,
+        #[arg(long, default_value_t = 2022)]
+        seed: u64,
+        /// Frame size HEIGHTxWIDTH.
+        #[arg(long, default_value = "180x320")]
+        size: String,
+        #[arg(long)]
+        force: bool,
+    },
+    /// Train a model (teacher forcing, checkpoints every epoch and on Ctrl-C).
+    Train(TrainArgs),
     /// Every layer of an encoder: torchvision path, output shape, parameters, mult-adds.
     Summary {
         /// resnet50 or mobilenet_v2
@@ -67,12 +84,210 @@ enum Command {
     },
 }
 
+/// The tape allocates a fresh buffer for every value; glibc would hand buffers over
+/// 128 KiB back to the kernel at once and fault them in again on the next step (measured:
+/// half the training time in the kernel). Keep freed memory in the process instead.
+fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator thresholds; called before any allocation-heavy work.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+    }
+}
+
+/// Flags override the config file, which overrides the defaults (the authors' settings).
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// A JSON file with any of the settings below (snake_case names).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Continue the run in this folder where it stopped.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// A data set folder in BDD-OIA's layout.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// The run folder.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// mobilenet_v2 or resnet50
+    #[arg(long)]
+    arch: Option<String>,
+    #[arg(long)]
+    width: Option<f64>,
+    #[arg(long)]
+    depth: Option<usize>,
+    /// The input gate of eq. 5.
+    #[arg(long)]
+    gate: bool,
+    /// Train the decoder only, on cached encoder features.
+    #[arg(long)]
+    freeze_encoder: bool,
+    /// Initial weights (a ria checkpoint, or a torchvision backbone).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Frame size HEIGHTxWIDTH.
+    #[arg(long)]
+    size: Option<String>,
+    #[arg(long)]
+    hidden: Option<usize>,
+    #[arg(long)]
+    embed: Option<usize>,
+    /// six or twenty_one
+    #[arg(long)]
+    reasons: Option<String>,
+    /// official or seeded (80/20)
+    #[arg(long)]
+    split: Option<String>,
+    #[arg(long, allow_hyphen_values = true)]
+    epochs: Option<i64>,
+    #[arg(long, allow_hyphen_values = true)]
+    batch_size: Option<i64>,
+    /// sgd, adam or adamw
+    #[arg(long)]
+    optimizer: Option<String>,
+    #[arg(long, allow_hyphen_values = true)]
+    lr: Option<f64>,
+    #[arg(long)]
+    momentum: Option<f64>,
+    #[arg(long)]
+    weight_decay: Option<f64>,
+    /// Clip gradients to this global norm (0: off).
+    #[arg(long)]
+    clip: Option<f64>,
+    /// none, step or plateau
+    #[arg(long)]
+    schedule: Option<String>,
+    #[arg(long)]
+    gamma: Option<f64>,
+    /// λ of the doubly stochastic attention penalty.
+    #[arg(long)]
+    attention_reg: Option<f64>,
+    /// Count the padding after <EOS> in the loss.
+    #[arg(long)]
+    include_padding: bool,
+    #[arg(long)]
+    seed: Option<u64>,
+    #[arg(long)]
+    max_train: Option<usize>,
+    /// Fail on a missing image instead of skipping it.
+    #[arg(long)]
+    strict_images: bool,
+    /// Overwrite a run folder that holds anything.
+    #[arg(long)]
+    force: bool,
+}
+
+impl TrainArgs {
+    fn into_config(self) -> Result<(ria::train::config::TrainConfig, Option<PathBuf>), ria::error::Error> {
+        use ria::error::Error;
+        let mut c = match &self.config {
+            Some(p) => ria::cli::train::read_config(p)?,
+            None => ria::train::config::TrainConfig::default(),
+        };
+        let enum_value = |flag: &str, v: &str| -> Result<serde_json::Value, Error> {
+            serde_json::from_str(&format!("\"{v}\""))
+                .map_err(|_| Error::new(format!("--{flag} {v}: not a valid value")))
+        };
+        let count = |flag: &str, v: i64| -> Result<usize, Error> {
+            usize::try_from(v)
+                .ok()
+                .filter(|&n| n > 0)
+                .ok_or_else(|| Error::new(format!("--{flag} {v}: must be at least 1")))
+        };
+        if let Some(v) = self.data {
+            c.data = v;
+        }
+        if let Some(v) = self.out {
+            c.out = v;
+        }
+        if let Some(v) = self.arch {
+            c.arch = v;
+        }
+        if self.width.is_some() {
+            c.width = self.width;
+        }
+        if self.depth.is_some() {
+            c.depth = self.depth;
+        }
+        c.gate |= self.gate;
+        c.freeze_encoder |= self.freeze_encoder;
+        if self.weights.is_some() {
+            c.weights = self.weights;
+        }
+        if let Some(s) = self.size {
+            let (h, w) = ria::cli::summary::parse_size(&s)?;
+            c.image_h = h;
+            c.image_w = w;
+        }
+        if let Some(v) = self.hidden {
+            c.hidden = v;
+        }
+        if let Some(v) = self.embed {
+            c.embed = v;
+        }
+        if let Some(v) = self.reasons {
+            c.reasons = serde_json::from_value(enum_value("reasons", &v)?)
+                .map_err(|_| Error::new(format!("--reasons {v}: expected six or twenty_one")))?;
+        }
+        if let Some(v) = self.split {
+            c.split = serde_json::from_value(enum_value("split", &v)?)
+                .map_err(|_| Error::new(format!("--split {v}: expected official or seeded")))?;
+        }
+        if let Some(v) = self.epochs {
+            c.epochs = count("epochs", v)?;
+        }
+        if let Some(v) = self.batch_size {
+            c.batch_size = count("batch-size", v)?;
+        }
+        if let Some(v) = self.optimizer {
+            c.optimizer = serde_json::from_value(enum_value("optimizer", &v)?)
+                .map_err(|_| Error::new(format!("--optimizer {v}: expected sgd, adam or adamw")))?;
+        }
+        if let Some(v) = self.lr {
+            c.lr = v;
+        }
+        if let Some(v) = self.momentum {
+            c.momentum = v;
+        }
+        if let Some(v) = self.weight_decay {
+            c.weight_decay = v;
+        }
+        if let Some(v) = self.clip {
+            c.clip = v;
+        }
+        if let Some(v) = self.schedule {
+            c.schedule = serde_json::from_value(enum_value("schedule", &v)?)
+                .map_err(|_| Error::new(format!("--schedule {v}: expected none, step or plateau")))?;
+        }
+        if let Some(v) = self.gamma {
+            c.gamma = v;
+        }
+        if let Some(v) = self.attention_reg {
+            c.attention_reg = v;
+        }
+        c.include_padding |= self.include_padding;
+        if let Some(v) = self.seed {
+            c.seed = v;
+        }
+        if self.max_train.is_some() {
+            c.max_train = self.max_train;
+        }
+        c.strict_images |= self.strict_images;
+        c.force |= self.force;
+        Ok((c, self.resume))
+    }
+}
+
 fn main() -> ExitCode {
     // Die quietly when the reader of our output goes away (`ria summary | head`).
     // SAFETY: restoring the default action of a signal before any thread starts.
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    tune_allocator();
     let cli = Cli::parse();
     if let Some(threads) = cli.threads {
         if threads == 0 {
@@ -86,6 +301,8 @@ fn main() -> ExitCode {
     }
     let result = match cli.command {
         Command::Gradcheck { cases, seed, only } => return ria::cli::gradcheck::run(cases, seed, only.as_deref()),
+        Command::Generate { out, count, seed, size, force } => ria::cli::generate::run(&out, count, seed, &size, force),
+        Command::Train(args) => args.into_config().and_then(|(cfg, resume)| ria::cli::train::run(cfg, resume)),
         Command::Summary { arch, input, width, depth } => ria::cli::summary::run(&arch, &input, width, depth),
         Command::Trace { weights, image, out, max_len, force } => {
             ria::cli::trace::run(&weights, &image, out.as_deref(), max_len, force)

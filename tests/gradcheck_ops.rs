@@ -53,6 +53,7 @@ gradcheck_tests! {
     add_backward_matches_finite_differences => "add",
     mul_backward_matches_finite_differences => "mul",
     scale_backward_matches_finite_differences => "scale",
+    attention_penalty_backward_matches_finite_differences => "attention penalty",
     maxpool_backward_matches_finite_differences => "maxpool2d",
     global_avg_pool_backward_matches_finite_differences => "global_avg_pool",
     mean_backward_matches_finite_differences => "mean (axis)",

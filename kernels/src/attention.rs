@@ -158,3 +158,38 @@ mod tests {
         }
     }
 }
+
+/// Show, Attend and Tell's doubly stochastic penalty over T steps of attention:
+///   loss = λ / B · Σ_b Σ_s (1 − Σ_t alpha_t[b, s])²
+/// which asks every region to receive, summed over the sentence, about one unit of attention.
+pub fn attention_penalty_forward<T: Float>(
+    alphas: &[&[T]], // T of [B, S]
+    batch: usize,
+    lambda: f64,
+) -> T {
+    let len = alphas.first().map_or(0, |a| a.len());
+    let mut total = T::ZERO;
+    for i in 0..len {
+        let s: T = alphas.iter().map(|a| a[i]).sum();
+        total += (T::ONE - s) * (T::ONE - s);
+    }
+    total * T::from_f64(lambda / batch as f64)
+}
+
+/// dalpha_t[b, s] += dloss · (−2λ / B) · (1 − Σ_t alpha_t[b, s]), for every t.
+pub fn attention_penalty_backward<T: Float>(
+    dalphas: &mut [Option<&mut [T]>], // T of [B, S]
+    dloss: T,
+    alphas: &[&[T]],
+    batch: usize,
+    lambda: f64,
+) {
+    let len = alphas.first().map_or(0, |a| a.len());
+    let k = dloss * T::from_f64(-2.0 * lambda / batch as f64);
+    for i in 0..len {
+        let s: T = alphas.iter().map(|a| a[i]).sum();
+        for d in dalphas.iter_mut().flatten() {
+            d[i] += k * (T::ONE - s);
+        }
+    }
+}

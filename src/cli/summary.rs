@@ -3,7 +3,7 @@
 
 use crate::error::{Error, Result};
 use crate::models::summary::summarize;
-use crate::models::{EncoderConfig, MobileNetV2Config, ResNetConfig};
+use crate::models::EncoderConfig;
 
 /// "180x320" → (180, 320)
 pub fn parse_size(text: &str) -> Result<(usize, usize)> {
@@ -14,37 +14,6 @@ pub fn parse_size(text: &str) -> Result<(usize, usize)> {
         return Err(bad());
     }
     Ok((h, w))
-}
-
-/// The encoder configuration an `--arch` (and optional `--width`, `--depth`) names.
-pub fn encoder_config(arch: &str, width: Option<f64>, depth: Option<usize>) -> Result<EncoderConfig> {
-    match arch {
-        "resnet50" => {
-            let w = width.unwrap_or(64.0);
-            if w < 1.0 || w.fract() != 0.0 {
-                return Err(Error::new(format!(
-                    "--width {w}: ResNet's width is the stem's channel count, a whole number ≥ 1 (64 in ResNet50)"
-                )));
-            }
-            let layers = match depth {
-                None => ResNetConfig::RESNET50.layers,
-                Some(0) => return Err(Error::new("--depth must be at least 1")),
-                Some(d) => ResNetConfig::RESNET50.layers.map(|n| n.min(d)),
-            };
-            Ok(EncoderConfig::ResNet(ResNetConfig { layers, width: w as usize }))
-        }
-        "mobilenet_v2" => {
-            let w = width.unwrap_or(1.0);
-            if !(w > 0.0 && w <= 4.0) {
-                return Err(Error::new(format!("--width {w}: MobileNetV2's width multiplier must be in (0, 4]")));
-            }
-            if depth == Some(0) {
-                return Err(Error::new("--depth must be at least 1"));
-            }
-            Ok(EncoderConfig::MobileNetV2(MobileNetV2Config { width: w, max_repeats: depth }))
-        }
-        other => Err(Error::new(format!("unknown architecture {other:?}: expected resnet50 or mobilenet_v2"))),
-    }
 }
 
 fn thousands(n: u64) -> String {
@@ -61,7 +30,7 @@ fn thousands(n: u64) -> String {
 
 pub fn run(arch: &str, input: &str, width: Option<f64>, depth: Option<usize>) -> Result<()> {
     let (h, w) = parse_size(input)?;
-    let cfg = encoder_config(arch, width, depth)?;
+    let cfg = EncoderConfig::from_arch(arch, width, depth)?;
     let s = summarize(cfg, h, w);
     println!("{arch} encoder, input {}", s.input);
     println!("{:<48} {:>20} {:>14} {:>18}", "layer (torchvision path)", "output shape", "parameters", "mult-adds");

@@ -24,6 +24,7 @@ pub fn checks() -> Vec<CheckKind> {
         CheckKind { name: "tanh", generate: tanh },
         CheckKind { name: "add", generate: add },
         CheckKind { name: "mul", generate: mul },
+        CheckKind { name: "attention penalty", generate: attention_penalty },
         CheckKind { name: "scale", generate: scale },
         CheckKind { name: "maxpool2d", generate: maxpool2d },
         CheckKind { name: "global_avg_pool", generate: global_avg_pool },
@@ -333,4 +334,11 @@ fn dropout(rng: &mut Rng) -> Case {
     let p = pick(rng, &[0.0, 0.25, 0.5]);
     let seed = rng.next_u64();
     inputs_only(format!("x {s:?} p {p}"), vec![uniform(&s, 1.0, rng)], move |t, v| t.dropout(v[0], p, seed))
+}
+
+fn attention_penalty(rng: &mut Rng) -> Case {
+    let (steps, b, s) = (rng.range(1, 4), rng.range(1, 3), rng.range(1, 5));
+    let lambda = rng.uniform(0.1, 2.0);
+    let maps: Vec<Tensor<f64>> = (0..steps).map(|_| uniform(&[b, s], 1.0, rng)).collect();
+    inputs_only(format!("{steps} maps of [{b}, {s}] λ {lambda:.2}"), maps, move |t, v| t.attention_penalty(v, lambda))
 }

@@ -3,6 +3,7 @@
 
 use super::mobilenet_v2::{MobileNetV2, MobileNetV2Config};
 use super::resnet::{ResNet, ResNetConfig};
+use crate::error::{Error, Result};
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
@@ -22,6 +23,37 @@ pub enum EncoderConfig {
 }
 
 impl EncoderConfig {
+    /// The encoder configuration an `--arch` (and optional `--width`, `--depth`) names.
+    pub fn from_arch(arch: &str, width: Option<f64>, depth: Option<usize>) -> Result<EncoderConfig> {
+        match arch {
+            "resnet50" => {
+                let w = width.unwrap_or(64.0);
+                if w < 1.0 || w.fract() != 0.0 {
+                    return Err(Error::new(format!(
+                        "--width {w}: ResNet's width is the stem's channel count, a whole number ≥ 1 (64 in ResNet50)"
+                    )));
+                }
+                let layers = match depth {
+                    None => ResNetConfig::RESNET50.layers,
+                    Some(0) => return Err(Error::new("--depth must be at least 1")),
+                    Some(d) => ResNetConfig::RESNET50.layers.map(|n| n.min(d)),
+                };
+                Ok(EncoderConfig::ResNet(ResNetConfig { layers, width: w as usize }))
+            }
+            "mobilenet_v2" => {
+                let w = width.unwrap_or(1.0);
+                if !(w > 0.0 && w <= 4.0) {
+                    return Err(Error::new(format!("--width {w}: MobileNetV2's width multiplier must be in (0, 4]")));
+                }
+                if depth == Some(0) {
+                    return Err(Error::new("--depth must be at least 1"));
+                }
+                Ok(EncoderConfig::MobileNetV2(MobileNetV2Config { width: w, max_repeats: depth }))
+            }
+            other => Err(Error::new(format!("unknown architecture {other:?}: expected resnet50 or mobilenet_v2"))),
+        }
+    }
+
     pub fn feature_dim(&self) -> usize {
         match self {
             EncoderConfig::ResNet(c) => c.feature_dim(),

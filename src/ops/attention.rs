@@ -2,7 +2,9 @@
 
 use crate::tape::{BackwardCtx, Op, Tape, Var};
 use crate::tensor::Tensor;
-use ria_kernels::attention::{attention_backward, attention_forward, AttentionParams};
+use ria_kernels::attention::{
+    attention_backward, attention_forward, attention_penalty_backward, attention_penalty_forward, AttentionParams,
+};
 use ria_kernels::Float;
 
 struct AttentionOp(AttentionParams);
@@ -38,5 +40,41 @@ impl<T: Float> Tape<'_, T> {
         attention_forward(&mut ctx.data, &mut alpha.data, self.data(x), self.data(h), &p);
         let out = self.record(AttentionOp(p), &[x, h], vec![ctx, alpha]);
         (out[0], out[1])
+    }
+}
+
+struct AttentionPenaltyOp {
+    batch: usize,
+    lambda: f64,
+}
+
+impl<T: Float> Op<T> for AttentionPenaltyOp {
+    fn name(&self) -> &'static str {
+        "attention_penalty"
+    }
+    fn attributes(&self) -> String {
+        format!("λ {}", self.lambda)
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let Some(dloss) = ctx.output_grad(0) else { return };
+        let steps = ctx.input_grads().len();
+        let alphas: Vec<&[T]> = (0..steps).map(|k| ctx.input(k)).collect();
+        let mut grads = ctx.input_grads();
+        attention_penalty_backward(&mut grads, dloss[0], &alphas, self.batch, self.lambda);
+    }
+}
+
+impl<T: Float> Tape<'_, T> {
+    /// λ/B · Σ_b Σ_s (1 − Σ_t α_t[b, s])² over the attention maps of every step (each [B, S]).
+    pub fn attention_penalty(&mut self, alphas: &[Var], lambda: f64) -> Var {
+        let shape = self.shape(alphas[0]).clone();
+        assert_eq!(shape.rank(), 2, "attention_penalty: maps {shape} are not [B, S]");
+        for &a in alphas {
+            assert_eq!(self.shape(a), &shape, "attention_penalty: maps of different shapes");
+        }
+        let batch = shape.dim(0);
+        let data: Vec<&[T]> = alphas.iter().map(|&a| self.data(a)).collect();
+        let loss = attention_penalty_forward(&data, batch, lambda);
+        self.record1(AttentionPenaltyOp { batch, lambda }, alphas, Tensor::scalar(loss))
     }
 }

@@ -17,13 +17,14 @@ impl StepLr {
 /// ReduceLROnPlateau in mode "min" with a relative threshold: after more than `patience`
 /// epochs without a metric below best · (1 − threshold), lr ← max(lr · factor, min_lr),
 /// then `cooldown` epochs pass before bad epochs count again.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ReduceOnPlateau {
     pub factor: f64,
     pub patience: usize,
     pub threshold: f64,
     pub cooldown: usize,
     pub min_lr: f64,
+    /// The best metric so far (f64::MAX before the first: finite, so it serializes).
     pub best: f64,
     pub bad_epochs: usize,
     pub cooldown_left: usize,
@@ -38,7 +39,7 @@ impl ReduceOnPlateau {
             threshold: 1e-4,
             cooldown: 0,
             min_lr: 0.0,
-            best: f64::INFINITY,
+            best: f64::MAX,
             bad_epochs: 0,
             cooldown_left: 0,
         }

@@ -1,0 +1,263 @@
+//! BDD-OIA in its published layout (Xu et al., CVPR 2020), and the synthetic data sets
+//! `ria generate` writes in the same layout:
+//!
+//! ```text
+//! DIR/lastframe/data/*.jpg                      the frames (1280×720 in BDD-OIA)
+//! DIR/{train,val,test}_25k_images_actions.json  COCO-like: {"images": [{id, file_name, width, height}],
+//!                                               "annotations": [{id, category}]}, category a 4-long
+//!                                               multi-hot (forward, stop, left, right) or 5-long
+//!                                               (a 5th "confuse")
+//! DIR/{split}_25k_images_reasons.json           [{file_name, reason}], reason a 21-long multi-hot
+//! DIR/masks/<stem>.png                          (synthetic only) bit r set where reason r is grounded
+//! ```
+//!
+//! The two lists are matched by file name (an annotation by its `id` to the image with
+//! that id); "confuse" frames are skipped and counted.
+
+use super::reasons::ReasonSet;
+use crate::error::{Error, Result};
+use crate::rng::Rng;
+use serde::Deserialize;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+pub const SPLITS: [&str; 3] = ["train", "val", "test"];
+
+#[derive(Deserialize)]
+struct ActionsFile {
+    images: Vec<ImageEntry>,
+    annotations: Vec<Annotation>,
+}
+
+#[derive(Deserialize)]
+struct ImageEntry {
+    id: i64,
+    file_name: String,
+}
+
+#[derive(Deserialize)]
+struct Annotation {
+    id: i64,
+    category: Vec<serde_json::Value>,
+}
+
+#[derive(Deserialize)]
+struct ReasonEntry {
+    file_name: String,
+    reason: Vec<serde_json::Value>,
+}
+
+/// One labelled frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sample {
+    pub file_name: String,
+    pub image: PathBuf,
+    /// The reasons of the chosen reason set, in its canonical order.
+    pub reasons: Vec<bool>,
+    /// The dataset's own action labels (forward, stop, left, right).
+    pub dataset_actions: Vec<bool>,
+    /// The grounding masks (synthetic data), if present.
+    pub mask: Option<PathBuf>,
+}
+
+/// What to do with an annotation whose image file is missing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum MissingImages {
+    /// Leave the frame out and count it.
+    #[default]
+    Skip,
+    /// Stop with an error naming the file.
+    Fail,
+}
+
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct SplitStats {
+    pub confuse: usize,
+    pub missing_images: usize,
+    /// Frames with none of the set's reasons (left out of the paper's subset).
+    pub without_reason: usize,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Split {
+    pub samples: Vec<Sample>,
+    pub stats: SplitStats,
+}
+
+#[derive(Clone, Debug)]
+pub struct LoadOptions {
+    pub set: ReasonSet,
+    pub missing_images: MissingImages,
+    /// Keep only frames with at least one of the set's reasons (the paper's subset).
+    pub require_reason: bool,
+}
+
+fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
+    serde_json::from_str(&text).map_err(|e| Error::new(format!("{}: {e}", path.display())))
+}
+
+/// A multi-hot vector of 0/1 integers, checked.
+fn multi_hot(values: &[serde_json::Value], lengths: &[usize], what: &str) -> Result<Vec<bool>> {
+    if !lengths.contains(&values.len()) {
+        return Err(Error::new(format!(
+            "{what}: {} values, expected {}",
+            values.len(),
+            lengths.iter().map(|l| l.to_string()).collect::<Vec<_>>().join(" or ")
+        )));
+    }
+    values
+        .iter()
+        .enumerate()
+        .map(|(i, v)| match v.as_i64() {
+            Some(0) => Ok(false),
+            Some(1) => Ok(true),
+            _ => Err(Error::new(format!("{what}: value {i} is {v}, expected 0 or 1"))),
+        })
+        .collect()
+}
+
+/// Loads one split (`train`, `val` or `test`) of a data set folder.
+pub fn load_split(root: &Path, split: &str, opts: &LoadOptions) -> Result<Split> {
+    let actions_path = root.join(format!("{split}_25k_images_actions.json"));
+    let reasons_path = root.join(format!("{split}_25k_images_reasons.json"));
+    for p in [&actions_path, &reasons_path] {
+        if !p.exists() {
+            return Err(Error::new(format!("{}: missing (a data set folder holds {split}_25k_images_actions.json and {split}_25k_images_reasons.json)", p.display())));
+        }
+    }
+    let actions: ActionsFile = read_json(&actions_path)?;
+    let reasons: Vec<ReasonEntry> = read_json(&reasons_path)?;
+
+    let file_of: HashMap<i64, &str> = actions.images.iter().map(|i| (i.id, i.file_name.as_str())).collect();
+    let mut by_file: HashMap<&str, Vec<bool>> = HashMap::new();
+    for a in &actions.annotations {
+        let file = file_of
+            .get(&a.id)
+            .ok_or_else(|| Error::new(format!("{}: annotation {} names no image", actions_path.display(), a.id)))?;
+        let what = format!("{}: category of {file}", actions_path.display());
+        by_file.insert(file, multi_hot(&a.category, &[4, 5], &what)?);
+    }
+    let reason_files: std::collections::HashSet<&str> = reasons.iter().map(|r| r.file_name.as_str()).collect();
+    let mut only_actions: Vec<&str> = by_file.keys().filter(|f| !reason_files.contains(*f)).copied().collect();
+    let mut only_reasons: Vec<&str> =
+        reasons.iter().map(|r| r.file_name.as_str()).filter(|f| !by_file.contains_key(f)).collect();
+    if !only_actions.is_empty() || !only_reasons.is_empty() {
+        only_actions.sort();
+        only_reasons.sort();
+        let show = |v: &[&str]| {
+            v.iter().take(3).copied().collect::<Vec<_>>().join(", ") + if v.len() > 3 { ", …" } else { "" }
+        };
+        return Err(Error::new(format!(
+            "{split}: the actions and reasons lists do not cover the same files: {} only in {} ({}), {} only in {} ({})",
+            only_actions.len(),
+            actions_path.display(),
+            show(&only_actions),
+            only_reasons.len(),
+            reasons_path.display(),
+            show(&only_reasons)
+        )));
+    }
+
+    let images_dir = root.join("lastframe").join("data");
+    let masks_dir = root.join("masks");
+    let wanted = opts.set.bdd_oia_indices();
+    let mut stats = SplitStats::default();
+    let mut samples = Vec::new();
+    for r in &reasons {
+        let category = &by_file[r.file_name.as_str()];
+        if category.len() == 5 && category[4] {
+            stats.confuse += 1;
+            continue;
+        }
+        let all = multi_hot(&r.reason, &[21], &format!("{}: reason of {}", reasons_path.display(), r.file_name))?;
+        let chosen: Vec<bool> = wanted.iter().map(|&i| all[i]).collect();
+        if opts.require_reason && !chosen.iter().any(|&b| b) {
+            stats.without_reason += 1;
+            continue;
+        }
+        let image = images_dir.join(&r.file_name);
+        if !image.is_file() {
+            match opts.missing_images {
+                MissingImages::Skip => {
+                    stats.missing_images += 1;
+                    continue;
+                }
+                MissingImages::Fail => {
+                    return Err(Error::new(format!(
+                        "{}: listed in {} but missing",
+                        image.display(),
+                        reasons_path.display()
+                    )))
+                }
+            }
+        }
+        let stem = Path::new(&r.file_name).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let mask = Some(masks_dir.join(format!("{stem}.png"))).filter(|m| m.is_file());
+        samples.push(Sample {
+            file_name: r.file_name.clone(),
+            image,
+            reasons: chosen,
+            dataset_actions: category[..4].to_vec(),
+            mask,
+        });
+    }
+    if samples.is_empty() {
+        return Err(Error::new(format!("{split} split of {}: no usable frames ({stats:?})", root.display())));
+    }
+    Ok(Split { samples, stats })
+}
+
+/// How train / validation / test sets are drawn from a folder.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SplitMode {
+    /// The data set's own train, val and test files.
+    Official,
+    /// All frames pooled and split 80/20 (train/test, as the paper) with a seeded
+    /// shuffle; a tenth of the training part is held out for validation.
+    Seeded,
+}
+
+pub struct DataSplits {
+    pub train: Split,
+    pub val: Split,
+    pub test: Split,
+}
+
+/// Loads a folder's frames as train, val and test sets.
+pub fn load_splits(root: &Path, mode: SplitMode, seed: u64, opts: &LoadOptions) -> Result<DataSplits> {
+    match mode {
+        SplitMode::Official => Ok(DataSplits {
+            train: load_split(root, "train", opts)?,
+            val: load_split(root, "val", opts)?,
+            test: load_split(root, "test", opts)?,
+        }),
+        SplitMode::Seeded => {
+            let mut all = Vec::new();
+            let mut stats = SplitStats::default();
+            for split in SPLITS {
+                if root.join(format!("{split}_25k_images_actions.json")).exists() {
+                    let s = load_split(root, split, opts)?;
+                    stats.confuse += s.stats.confuse;
+                    stats.missing_images += s.stats.missing_images;
+                    stats.without_reason += s.stats.without_reason;
+                    all.extend(s.samples);
+                }
+            }
+            if all.len() < 3 {
+                return Err(Error::new(format!("{}: {} usable frames, too few to split", root.display(), all.len())));
+            }
+            all.sort_by(|a, b| a.file_name.cmp(&b.file_name));
+            Rng::new(seed).shuffle(&mut all);
+            let test_len = (all.len() / 5).max(1);
+            let test = all.split_off(all.len() - test_len);
+            let val_len = (all.len() / 10).max(1);
+            let val = all.split_off(all.len() - val_len);
+            let part = |samples: Vec<Sample>| Split { samples, stats: SplitStats::default() };
+            let mut train = part(all);
+            train.stats = stats;
+            Ok(DataSplits { train, val: part(val), test: part(test) })
+        }
+    }
+}

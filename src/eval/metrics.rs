@@ -1,0 +1,182 @@
+//! The paper's Table 2 metrics: BLEU-4 over the generated sentences, and F1 scores of
+//! the reasons and actions read from them.
+
+use std::collections::HashMap;
+
+/// n-gram counts of a token sequence.
+fn ngrams(tokens: &[usize], n: usize) -> HashMap<&[usize], usize> {
+    let mut counts = HashMap::new();
+    if tokens.len() >= n {
+        for g in tokens.windows(n) {
+            *counts.entry(g).or_insert(0) += 1;
+        }
+    }
+    counts
+}
+
+/// Clipped matches and candidate n-grams of one (candidate, reference) pair, n = 1..=4.
+fn matches(candidate: &[usize], reference: &[usize]) -> [(usize, usize); 4] {
+    let mut out = [(0, 0); 4];
+    for n in 1..=4 {
+        let (c, r) = (ngrams(candidate, n), ngrams(reference, n));
+        let hit: usize = c.iter().map(|(g, &k)| k.min(*r.get(g).unwrap_or(&0))).sum();
+        out[n - 1] = (hit, candidate.len().saturating_sub(n - 1));
+    }
+    out
+}
+
+fn brevity_penalty(candidate_len: usize, reference_len: usize) -> f64 {
+    if candidate_len == 0 {
+        0.0
+    } else if candidate_len > reference_len {
+        1.0
+    } else {
+        (1.0 - reference_len as f64 / candidate_len as f64).exp()
+    }
+}
+
+/// Sentence-level BLEU-4 against one reference, with Chen & Cherry's (2014) smoothing
+/// method 1: an n-gram precision with no match counts as ε / total (ε = 0.1) instead of 0.
+/// Equal weights 1/4, brevity penalty as in corpus BLEU.
+pub fn sentence_bleu(candidate: &[usize], reference: &[usize]) -> f64 {
+    if candidate.is_empty() {
+        return 0.0;
+    }
+    let m = matches(candidate, reference);
+    let mut log_sum = 0.0;
+    for &(hit, total) in &m {
+        let p = if total == 0 {
+            // Shorter than n: the precision is undefined; method 1 smooths it like a miss.
+            0.1
+        } else if hit == 0 {
+            0.1 / total as f64
+        } else {
+            hit as f64 / total as f64
+        };
+        log_sum += 0.25 * p.ln();
+    }
+    brevity_penalty(candidate.len(), reference.len()) * log_sum.exp()
+}
+
+/// Corpus BLEU-4 (Papineni et al.): clipped matches and lengths summed over the corpus.
+pub fn corpus_bleu(pairs: &[(Vec<usize>, Vec<usize>)]) -> f64 {
+    let mut hits = [0usize; 4];
+    let mut totals = [0usize; 4];
+    let (mut c_len, mut r_len) = (0, 0);
+    for (c, r) in pairs {
+        for (n, (h, t)) in matches(c, r).into_iter().enumerate() {
+            hits[n] += h;
+            totals[n] += t;
+        }
+        c_len += c.len();
+        r_len += r.len();
+    }
+    if hits.contains(&0) {
+        return 0.0;
+    }
+    let log_sum: f64 = (0..4).map(|n| 0.25 * (hits[n] as f64 / totals[n] as f64).ln()).sum();
+    brevity_penalty(c_len, r_len) * log_sum.exp()
+}
+
+/// F1 of one set of binary predictions against labels. With no positive in either,
+/// nothing was there to find and nothing was claimed: F1 = 1.
+pub fn f1(tp: usize, fp: usize, fn_: usize) -> f64 {
+    if tp + fp + fn_ == 0 {
+        1.0
+    } else {
+        2.0 * tp as f64 / (2 * tp + fp + fn_) as f64
+    }
+}
+
+/// Confusion counts per class.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ClassCounts {
+    pub tp: usize,
+    pub fp: usize,
+    #[serde(rename = "fn")]
+    pub fn_: usize,
+    pub support: usize,
+}
+
+/// The three F1 scores of the paper's Table 2 over multi-label predictions.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct F1Scores {
+    /// Eq. 6: the mean over images of each image's F1 over its classes.
+    pub f1: f64,
+    /// Micro F1 over all (image, class) pairs.
+    pub micro_f1: f64,
+    /// Eq. 7: the mean over classes of each class's F1.
+    pub mf1: f64,
+    pub per_class: Vec<ClassCounts>,
+}
+
+pub fn f1_scores(predicted: &[Vec<bool>], truth: &[Vec<bool>]) -> F1Scores {
+    let classes = truth.first().map_or(0, Vec::len);
+    let mut per_class = vec![ClassCounts::default(); classes];
+    let mut image_f1 = 0.0;
+    for (p, t) in predicted.iter().zip(truth) {
+        let (mut tp, mut fp, mut fn_) = (0, 0, 0);
+        for c in 0..classes {
+            let k = &mut per_class[c];
+            match (p[c], t[c]) {
+                (true, true) => {
+                    tp += 1;
+                    k.tp += 1;
+                }
+                (true, false) => {
+                    fp += 1;
+                    k.fp += 1;
+                }
+                (false, true) => {
+                    fn_ += 1;
+                    k.fn_ += 1;
+                }
+                _ => {}
+            }
+            k.support += t[c] as usize;
+        }
+        image_f1 += f1(tp, fp, fn_);
+    }
+    let n = truth.len().max(1) as f64;
+    let (tp, fp, fn_) = per_class.iter().fold((0, 0, 0), |a, k| (a.0 + k.tp, a.1 + k.fp, a.2 + k.fn_));
+    let mf1 = per_class.iter().map(|k| f1(k.tp, k.fp, k.fn_)).sum::<f64>() / classes.max(1) as f64;
+    F1Scores { f1: image_f1 / n, micro_f1: f1(tp, fp, fn_), mf1, per_class }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn identical_sentences_score_one_and_disjoint_ones_almost_zero() {
+        let s = vec![4, 5, 6, 7, 8, 3, 9, 10, 6, 7];
+        assert!((sentence_bleu(&s, &s) - 1.0).abs() < 1e-12);
+        assert!((corpus_bleu(&[(s.clone(), s.clone())]) - 1.0).abs() < 1e-12);
+        let other = vec![11, 12, 13, 14];
+        // Every precision is smoothed: (0.1/4 · 0.1/3 · 0.1/2 · 0.1/1)^(1/4) with brevity (1 − 10/4).
+        let expected = (1.0f64 - 10.0 / 4.0).exp() * (0.1 / 4.0 * 0.1 / 3.0 * 0.1 / 2.0 * 0.1f64).powf(0.25);
+        assert!((sentence_bleu(&other, &s) - expected).abs() < 1e-12);
+        assert_eq!(corpus_bleu(&[(other, s)]), 0.0);
+    }
+
+    #[test]
+    fn bleu_of_a_partial_match_by_hand() {
+        // candidate a b c d, reference a b c e: 1-grams 3/4, 2-grams 2/3, 3-grams 1/2, 4-grams 0/1 → ε/1.
+        let (c, r) = (vec![1, 2, 3, 4], vec![1, 2, 3, 5]);
+        let expected = (0.75f64 * (2.0 / 3.0) * 0.5 * 0.1).powf(0.25);
+        assert!((sentence_bleu(&c, &r) - expected).abs() < 1e-12);
+    }
+
+    #[test]
+    fn f1_scores_follow_the_papers_equations() {
+        let truth = vec![vec![true, false, true], vec![false, false, true]];
+        let pred = vec![vec![true, true, false], vec![false, false, true]];
+        let s = f1_scores(&pred, &truth);
+        // Image 1: tp 1, fp 1, fn 1 → 0.5; image 2: tp 1 → 1.0. Eq. 6: 0.75.
+        assert!((s.f1 - 0.75).abs() < 1e-12);
+        // Micro: tp 2, fp 1, fn 1 → 4/6.
+        assert!((s.micro_f1 - 2.0 / 3.0).abs() < 1e-12);
+        // Classes: c0 tp 1 → 1; c1 fp 1 → 0; c2 tp 1 fn 1 → 2/3. Eq. 7: (1 + 0 + 2/3)/3.
+        assert!((s.mf1 - (1.0 + 0.0 + 2.0 / 3.0) / 3.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,157 @@
+//! Every setting of a training run. Read from a JSON file (`--config`), overridden by
+//! command-line flags, and written to the run folder as `config.json`.
+
+use crate::data::bddoia::SplitMode;
+use crate::data::reasons::ReasonSet;
+use crate::error::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OptimizerKind {
+    Sgd,
+    Adam,
+    Adamw,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ScheduleKind {
+    None,
+    /// lr · gamma every `step_size` epochs.
+    Step,
+    /// lr · gamma after `patience` epochs without a lower validation loss.
+    Plateau,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// A data set folder in BDD-OIA's layout.
+    pub data: PathBuf,
+    /// The run folder.
+    pub out: PathBuf,
+    /// resnet50 or mobilenet_v2
+    pub arch: String,
+    /// ResNet: the stem's channels (64); MobileNetV2: the width multiplier (1.0).
+    pub width: Option<f64>,
+    /// At most this many blocks per stage.
+    pub depth: Option<usize>,
+    pub gate: bool,
+    /// Train the decoder only: the encoder is fixed (eval-mode batchnorm) and its features
+    /// are computed once and cached on disk.
+    pub freeze_encoder: bool,
+    /// Initial weights: a ria checkpoint, or a torchvision backbone for the encoder.
+    pub weights: Option<PathBuf>,
+    pub image_h: usize,
+    pub image_w: usize,
+    pub hidden: usize,
+    pub embed: usize,
+    pub reasons: ReasonSet,
+    pub split: SplitMode,
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub optimizer: OptimizerKind,
+    pub lr: f64,
+    pub momentum: f64,
+    pub weight_decay: f64,
+    /// Clip gradients to this global norm (0: no clipping).
+    pub clip: f64,
+    pub schedule: ScheduleKind,
+    pub step_size: usize,
+    pub gamma: f64,
+    pub patience: usize,
+    /// λ of Show, Attend and Tell's doubly stochastic attention penalty λ Σ_s (1 − Σ_t α_ts)² (0: off).
+    pub attention_reg: f64,
+    /// Count the padding after <EOS> in the loss (the paper's literal fixed-length setup).
+    pub include_padding: bool,
+    pub seed: u64,
+    /// Use at most this many training frames (quick runs).
+    pub max_train: Option<usize>,
+    /// Fail on a listed image that is missing instead of skipping it.
+    pub strict_images: bool,
+    /// Overwrite a run folder that holds anything.
+    pub force: bool,
+}
+
+impl Default for TrainConfig {
+    /// The authors' prototype: MobileNetV2 … ResNet50, SGD lr 1e-3, momentum 0.9, weight
+    /// decay 5e-4, batch 10, 15 epochs; d = d_e = 128; 180×320 frames.
+    fn default() -> Self {
+        TrainConfig {
+            data: PathBuf::new(),
+            out: PathBuf::from("runs/ria"),
+            arch: "mobilenet_v2".into(),
+            width: None,
+            depth: None,
+            gate: false,
+            freeze_encoder: false,
+            weights: None,
+            image_h: 180,
+            image_w: 320,
+            hidden: 128,
+            embed: 128,
+            reasons: ReasonSet::Six,
+            split: SplitMode::Official,
+            epochs: 15,
+            batch_size: 10,
+            optimizer: OptimizerKind::Sgd,
+            lr: 1e-3,
+            momentum: 0.9,
+            weight_decay: 5e-4,
+            clip: 5.0,
+            schedule: ScheduleKind::None,
+            step_size: 5,
+            gamma: 0.1,
+            patience: 2,
+            attention_reg: 0.0,
+            include_padding: false,
+            seed: 2022,
+            max_train: None,
+            strict_images: false,
+            force: false,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Settings a run cannot work with, named.
+    pub fn validate(&self) -> Result<()> {
+        let positive = [
+            ("--epochs", self.epochs),
+            ("--batch-size", self.batch_size),
+            ("--hidden", self.hidden),
+            ("--embed", self.embed),
+        ];
+        for (flag, v) in positive {
+            if v == 0 {
+                return Err(Error::new(format!("{flag} must be at least 1")));
+            }
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return Err(Error::new(format!("--lr {}: the learning rate must be positive", self.lr)));
+        }
+        if !(0.0..1.0).contains(&self.momentum) {
+            return Err(Error::new(format!("--momentum {}: must be in [0, 1)", self.momentum)));
+        }
+        for (flag, v) in
+            [("--weight-decay", self.weight_decay), ("--clip", self.clip), ("--attention-reg", self.attention_reg)]
+        {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(Error::new(format!("{flag} {v}: must be zero or positive")));
+            }
+        }
+        if self.schedule != ScheduleKind::None && !(self.gamma > 0.0 && self.gamma < 1.0) {
+            return Err(Error::new(format!("--gamma {}: a schedule's factor must be in (0, 1)", self.gamma)));
+        }
+        if self.image_h < 32 || self.image_w < 32 {
+            return Err(Error::new(format!("--size {}x{}: each side must be at least 32", self.image_h, self.image_w)));
+        }
+        if self.data.as_os_str().is_empty() {
+            return Err(Error::new("--data is required: a data set folder (ria generate writes one)"));
+        }
+        crate::models::EncoderConfig::from_arch(&self.arch, self.width, self.depth)?;
+        Ok(())
+    }
+}

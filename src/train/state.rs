@@ -1,0 +1,154 @@
+//! What a run needs to continue exactly where it stopped: the optimizer's buffers, the
+//! schedule, where in which epoch it is, and the history of its metrics. Saved beside
+//! the weights as `state.safetensors` (buffers as tensors, the rest as JSON metadata).
+
+use super::config::OptimizerKind;
+use crate::error::{Error, Result};
+use crate::optim::{Adam, AdamParams, ReduceOnPlateau, Sgd, SgdParams};
+use crate::params::ParamStore;
+use crate::tensor::Tensor;
+use crate::weights::{read_metadata, read_tensors, save_tensors};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// One epoch's numbers, as the metrics log and the plot hold them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochMetrics {
+    pub epoch: usize,
+    pub train_loss: f64,
+    pub val_loss: f64,
+    pub val_f1: f64,
+    pub val_bleu4: f64,
+    pub lr: f64,
+    pub seconds: f64,
+    pub images_per_second: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// The epoch in progress (0-based).
+    pub epoch: usize,
+    /// The next batch of that epoch.
+    pub batch: usize,
+    /// Optimizer steps taken.
+    pub step: u64,
+    pub lr: f64,
+    pub plateau: Option<ReduceOnPlateau>,
+    /// Σ of the epoch's batch losses so far and their count (for the epoch's mean).
+    pub epoch_loss_sum: f64,
+    pub epoch_batches: usize,
+    pub best_val_f1: f64,
+    pub history: Vec<EpochMetrics>,
+}
+
+/// The optimizer with its buffers.
+pub enum OptimizerState {
+    Sgd(Sgd<f32>),
+    Adam(Adam<f32>),
+}
+
+impl OptimizerState {
+    pub fn new(kind: OptimizerKind, lr: f64, momentum: f64, weight_decay: f64) -> Self {
+        match kind {
+            OptimizerKind::Sgd => {
+                OptimizerState::Sgd(Sgd::new(SgdParams { lr, momentum, dampening: 0.0, weight_decay, nesterov: false }))
+            }
+            OptimizerKind::Adam | OptimizerKind::Adamw => OptimizerState::Adam(Adam::new(AdamParams {
+                lr,
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: 1e-8,
+                weight_decay,
+                decoupled: kind == OptimizerKind::Adamw,
+            })),
+        }
+    }
+    pub fn optimizer(&mut self) -> &mut dyn crate::optim::Optimizer<f32> {
+        match self {
+            OptimizerState::Sgd(o) => o,
+            OptimizerState::Adam(o) => o,
+        }
+    }
+
+    /// The buffers as named tensors: `momentum.<param>`, or `exp_avg.<param>`,
+    /// `exp_avg_sq.<param>` and the step counts in the metadata.
+    fn tensors(&self, store: &ParamStore<f32>) -> (Vec<(String, Tensor<f32>)>, Vec<u64>) {
+        let mut out = Vec::new();
+        let as_tensor =
+            |i: usize, data: &Vec<f32>| Tensor::from_vec(store.entries()[i].value.shape.clone(), data.clone());
+        match self {
+            OptimizerState::Sgd(o) => {
+                for (i, b) in o.momentum_buffers.iter().enumerate() {
+                    if let Some(b) = b {
+                        out.push((format!("momentum.{}", store.entries()[i].name), as_tensor(i, b)));
+                    }
+                }
+                (out, Vec::new())
+            }
+            OptimizerState::Adam(o) => {
+                for (i, (m, v)) in o.first_moment.iter().zip(&o.second_moment).enumerate() {
+                    if let (Some(m), Some(v)) = (m, v) {
+                        out.push((format!("exp_avg.{}", store.entries()[i].name), as_tensor(i, m)));
+                        out.push((format!("exp_avg_sq.{}", store.entries()[i].name), as_tensor(i, v)));
+                    }
+                }
+                (out, o.steps.clone())
+            }
+        }
+    }
+
+    fn restore(
+        &mut self,
+        store: &ParamStore<f32>,
+        tensors: &BTreeMap<String, Tensor<f32>>,
+        adam_steps: &[u64],
+    ) -> Result<()> {
+        let n = store.len();
+        let take = |prefix: &str, i: usize| {
+            tensors.get(&format!("{prefix}.{}", store.entries()[i].name)).map(|t| t.data.clone())
+        };
+        match self {
+            OptimizerState::Sgd(o) => o.momentum_buffers = (0..n).map(|i| take("momentum", i)).collect(),
+            OptimizerState::Adam(o) => {
+                o.first_moment = (0..n).map(|i| take("exp_avg", i)).collect();
+                o.second_moment = (0..n).map(|i| take("exp_avg_sq", i)).collect();
+                if adam_steps.len() != n && !adam_steps.is_empty() {
+                    return Err(Error::new(format!(
+                        "the saved state counts Adam steps for {} entries, the model has {n}",
+                        adam_steps.len()
+                    )));
+                }
+                o.steps = if adam_steps.is_empty() { vec![0; n] } else { adam_steps.to_vec() };
+            }
+        }
+        Ok(())
+    }
+}
+
+const PROGRESS_KEY: &str = "ria.progress";
+const ADAM_STEPS_KEY: &str = "ria.adam_steps";
+
+/// Writes the state file atomically.
+pub fn save_state(path: &Path, progress: &Progress, optimizer: &OptimizerState, store: &ParamStore<f32>) -> Result<()> {
+    let (tensors, adam_steps) = optimizer.tensors(store);
+    let meta = BTreeMap::from([
+        (PROGRESS_KEY.to_string(), serde_json::to_string(progress).expect("progress serializes")),
+        (ADAM_STEPS_KEY.to_string(), serde_json::to_string(&adam_steps).expect("steps serialize")),
+    ]);
+    save_tensors(path, &tensors, &meta)
+}
+
+/// Reads the state file into the optimizer; returns the progress.
+pub fn load_state(path: &Path, optimizer: &mut OptimizerState, store: &ParamStore<f32>) -> Result<Progress> {
+    let meta = read_metadata(path)?;
+    let bad = |what: &str, e: String| Error::new(format!("{}: {what}: {e}", path.display()));
+    let progress: Progress =
+        serde_json::from_str(meta.get(PROGRESS_KEY).ok_or_else(|| bad(PROGRESS_KEY, "missing".into()))?)
+            .map_err(|e| bad(PROGRESS_KEY, e.to_string()))?;
+    let steps: Vec<u64> = serde_json::from_str(meta.get(ADAM_STEPS_KEY).map_or("[]", String::as_str))
+        .map_err(|e| bad(ADAM_STEPS_KEY, e.to_string()))?;
+    let tensors: BTreeMap<String, Tensor<f32>> = read_tensors(path)?.into_iter().collect();
+    optimizer.restore(store, &tensors, &steps)?;
+    Ok(progress)
+}
