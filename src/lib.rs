@@ -9,6 +9,7 @@ pub mod cli;
 pub mod data;
 pub mod error;
 pub mod eval;
+pub mod explain;
 pub mod gradcheck;
 pub mod io;
 pub mod models;

@@ -49,6 +49,61 @@ enum Command {
     },
     /// Train a model (teacher forcing, checkpoints every epoch and on Ctrl-C).
     Train(TrainArgs),
+    /// The paper's Table 2 metrics (BLEU-4, F1, mF1) of a checkpoint on a labelled split.
+    Eval {
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long)]
+        data: PathBuf,
+        /// train, val or test
+        #[arg(long, default_value = "test")]
+        split: String,
+        /// official (the data set's files) or seeded (80/20)
+        #[arg(long, default_value = "official")]
+        split_mode: String,
+        #[arg(long, default_value_t = 2022)]
+        seed: u64,
+        /// Also write the report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        #[arg(long, default_value_t = 16)]
+        batch_size: usize,
+    },
+    /// Reasons, actions and per-word attention pictures for images, with an HTML report.
+    Explain {
+        /// A ria checkpoint (default: the shipped weights/demo.safetensors).
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Labelled images from a data set folder, marked right or wrong in the report.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        #[arg(long, default_value = "test")]
+        split: String,
+        #[arg(long, default_value_t = 12)]
+        count: usize,
+        /// Where the figures and report.html go.
+        #[arg(long, default_value = "explain")]
+        out: PathBuf,
+        #[arg(long)]
+        force: bool,
+        /// Image files (JPEG or PNG).
+        images: Vec<PathBuf>,
+    },
+    /// Generate a synthetic data set, train a small model on it, evaluate it and write a report.
+    Demo {
+        #[arg(long, default_value = "demo")]
+        out: PathBuf,
+        /// Frames to generate (70 % train, 15 % val, 15 % test).
+        #[arg(long, default_value_t = 3000)]
+        count: usize,
+        #[arg(long, default_value_t = 6)]
+        epochs: usize,
+        #[arg(long, default_value_t = 2022)]
+        seed: u64,
+        /// Overwrite the demo folder.
+        #[arg(long)]
+        force: bool,
+    },
     /// Every layer of an encoder: torchvision path, output shape, parameters, mult-adds.
     Summary {
         /// resnet50 or mobilenet_v2
@@ -281,6 +336,14 @@ impl TrainArgs {
     }
 }
 
+fn parse_split_mode(text: &str) -> Result<ria::data::bddoia::SplitMode, ria::error::Error> {
+    match text {
+        "official" => Ok(ria::data::bddoia::SplitMode::Official),
+        "seeded" => Ok(ria::data::bddoia::SplitMode::Seeded),
+        other => Err(ria::error::Error::new(format!("--split-mode {other}: expected official or seeded"))),
+    }
+}
+
 fn main() -> ExitCode {
     // Die quietly when the reader of our output goes away (`ria summary | head`).
     // SAFETY: restoring the default action of a signal before any thread starts.
@@ -303,6 +366,13 @@ fn main() -> ExitCode {
         Command::Gradcheck { cases, seed, only } => return ria::cli::gradcheck::run(cases, seed, only.as_deref()),
         Command::Generate { out, count, seed, size, force } => ria::cli::generate::run(&out, count, seed, &size, force),
         Command::Train(args) => args.into_config().and_then(|(cfg, resume)| ria::cli::train::run(cfg, resume)),
+        Command::Eval { weights, data, split, split_mode, seed, json, batch_size } => parse_split_mode(&split_mode)
+            .and_then(|mode| ria::cli::eval::run(&weights, &data, &split, mode, seed, json.as_deref(), batch_size)),
+        Command::Explain { weights, data, split, count, out, force, images } => {
+            ria::cli::explain::run(weights.as_deref(), &images, data.as_deref(), &split, count, &out, force, "")
+                .map(|_| ())
+        }
+        Command::Demo { out, count, epochs, seed, force } => ria::cli::demo::run(&out, count, epochs, seed, force),
         Command::Summary { arch, input, width, depth } => ria::cli::summary::run(&arch, &input, width, depth),
         Command::Trace { weights, image, out, max_len, force } => {
             ria::cli::trace::run(&weights, &image, out.as_deref(), max_len, force)

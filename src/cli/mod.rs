@@ -1,5 +1,8 @@
 //! The commands behind the `ria` binary, one file each.
 
+pub mod demo;
+pub mod eval;
+pub mod explain;
 pub mod generate;
 pub mod gradcheck;
 pub mod summary;

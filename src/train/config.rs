@@ -69,6 +69,8 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Use at most this many training frames (quick runs).
     pub max_train: Option<usize>,
+    /// Validate on at most this many frames each epoch.
+    pub max_val: Option<usize>,
     /// Fail on a listed image that is missing instead of skipping it.
     pub strict_images: bool,
     /// Overwrite a run folder that holds anything.
@@ -109,6 +111,7 @@ impl Default for TrainConfig {
             include_padding: false,
             seed: 2022,
             max_train: None,
+            max_val: None,
             strict_images: false,
             force: false,
         }

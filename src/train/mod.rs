@@ -140,7 +140,10 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
     if let Some(m) = cfg.max_train {
         train_set.truncate(m.max(1));
     }
-    let val_set = splits.val.samples;
+    let mut val_set = splits.val.samples;
+    if let Some(m) = cfg.max_val {
+        val_set.truncate(m.max(1));
+    }
     writeln!(
         log,
         "data: {} training, {} validation frames from {} ({:?})",

@@ -1,0 +1,195 @@
+//! The data: BDD-OIA's published format read from small files made here, and the
+//! synthetic scenes `ria generate` writes in the same format.
+
+use ria::data::bddoia::{load_split, load_splits, LoadOptions, MissingImages, SplitMode};
+use ria::data::reasons::ReasonSet;
+use ria::data::synthetic::{generate, scene_for};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ria-data-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(d.join("lastframe/data")).unwrap();
+    d
+}
+
+fn write_image(dir: &Path, name: &str) {
+    image::RgbImage::from_pixel(32, 18, image::Rgb([90, 90, 90])).save(dir.join("lastframe/data").join(name)).unwrap();
+}
+
+/// 21-long reason vector with the given indices set.
+fn reason(on: &[usize]) -> Vec<u8> {
+    (0..21).map(|i| on.contains(&i) as u8).collect()
+}
+
+/// A BDD-OIA-format split: four frames, one "confuse", the reasons listed in another order.
+fn bdd_oia_split(dir: &Path, split: &str) {
+    for f in ["a.jpg", "b.jpg", "c.jpg", "d.jpg"] {
+        write_image(dir, f);
+    }
+    let actions = json!({
+        "images": [
+            {"id": 10, "file_name": "a.jpg", "width": 1280, "height": 720},
+            {"id": 11, "file_name": "b.jpg", "width": 1280, "height": 720},
+            {"id": 12, "file_name": "c.jpg", "width": 1280, "height": 720},
+            {"id": 13, "file_name": "d.jpg", "width": 1280, "height": 720}
+        ],
+        "annotations": [
+            {"id": 12, "category": [1, 0, 0, 1, 0]},
+            {"id": 10, "category": [1, 0, 1, 0, 0]},
+            {"id": 11, "category": [0, 1, 0, 0, 1]},
+            {"id": 13, "category": [1, 0, 1, 1]}
+        ]
+    });
+    let reasons = json!([
+        {"file_name": "d.jpg", "reason": reason(&[1])},
+        {"file_name": "c.jpg", "reason": reason(&[15, 17, 0])},
+        {"file_name": "b.jpg", "reason": reason(&[5])},
+        {"file_name": "a.jpg", "reason": reason(&[19, 20])}
+    ]);
+    std::fs::write(dir.join(format!("{split}_25k_images_actions.json")), actions.to_string()).unwrap();
+    std::fs::write(dir.join(format!("{split}_25k_images_reasons.json")), reasons.to_string()).unwrap();
+}
+
+fn six() -> LoadOptions {
+    LoadOptions { set: ReasonSet::Six, missing_images: MissingImages::Skip, require_reason: false }
+}
+
+#[test]
+fn bdd_oia_files_are_matched_by_file_name_and_confuse_frames_skipped() {
+    let dir = temp("format");
+    bdd_oia_split(&dir, "train");
+    let split = load_split(&dir, "train", &six()).unwrap();
+    assert_eq!(split.stats.confuse, 1, "b.jpg is marked confuse");
+    let by_name = |n: &str| split.samples.iter().find(|s| s.file_name == n).unwrap();
+    // Indices 15–20 are no_l_car, no_l_lane, no_l_solid_line, no_r_car, no_r_lane, no_r_solid_line.
+    assert_eq!(by_name("c.jpg").reasons, vec![true, false, true, false, false, false]);
+    assert_eq!(by_name("a.jpg").reasons, vec![false, false, false, false, true, true]);
+    assert_eq!(by_name("c.jpg").dataset_actions, vec![true, false, false, true]);
+    assert_eq!(by_name("d.jpg").dataset_actions, vec![true, false, true, true], "4-long categories are read too");
+    // The paper's subset: frames with at least one of the six.
+    let subset = load_split(&dir, "train", &LoadOptions { require_reason: true, ..six() }).unwrap();
+    assert_eq!(subset.samples.len(), 2);
+    assert_eq!(subset.stats.without_reason, 1);
+    // All 21.
+    let all = load_split(&dir, "train", &LoadOptions { set: ReasonSet::TwentyOne, ..six() }).unwrap();
+    assert!(all.samples.iter().find(|s| s.file_name == "d.jpg").unwrap().reasons[1]);
+}
+
+#[test]
+fn missing_images_are_skipped_and_counted_or_fail_by_option() {
+    let dir = temp("missing");
+    bdd_oia_split(&dir, "train");
+    std::fs::remove_file(dir.join("lastframe/data/a.jpg")).unwrap();
+    let split = load_split(&dir, "train", &six()).unwrap();
+    assert_eq!(split.stats.missing_images, 1);
+    assert_eq!(split.samples.len(), 2);
+    let err = load_split(&dir, "train", &LoadOptions { missing_images: MissingImages::Fail, ..six() })
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("a.jpg") && err.contains("missing"), "{err}");
+}
+
+#[test]
+fn malformed_files_are_errors_that_name_the_problem() {
+    let dir = temp("bad");
+    bdd_oia_split(&dir, "train");
+    let reasons_path = dir.join("train_25k_images_reasons.json");
+    // The four frames, the first one's entry replaced.
+    let with_first = |first: serde_json::Value| {
+        let mut list = vec![first];
+        for f in ["b.jpg", "c.jpg", "d.jpg"] {
+            list.push(json!({"file_name": f, "reason": reason(&[])}));
+        }
+        serde_json::Value::from(list)
+    };
+    let cases: Vec<(serde_json::Value, &str)> = vec![
+        (with_first(json!({"file_name": "a.jpg", "reason": [0, 1]})), "reason of a.jpg: 2 values, expected 21"),
+        (
+            with_first(
+                json!({"file_name": "a.jpg", "reason": reason(&[2]).iter().map(|&v| v * 2).collect::<Vec<_>>()}),
+            ),
+            "value 2 is 2, expected 0 or 1",
+        ),
+        (with_first(json!({"file_name": "a.jpg"})), "missing field `reason`"),
+    ];
+    for (bad, expect) in cases {
+        std::fs::write(&reasons_path, bad.to_string()).unwrap();
+        let err = load_split(&dir, "train", &six()).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(err.contains(expect), "expected {expect:?} in {err:?}");
+    }
+    // Lists that do not cover the same files say which.
+    std::fs::write(
+        &reasons_path,
+        json!([{"file_name": "a.jpg", "reason": reason(&[])}, {"file_name": "z.jpg", "reason": reason(&[])}])
+            .to_string(),
+    )
+    .unwrap();
+    let err = load_split(&dir, "train", &six()).unwrap_err().to_string();
+    assert!(err.contains("do not cover the same files") && err.contains("z.jpg") && err.contains("b.jpg"), "{err}");
+    std::fs::write(&reasons_path, "{ not json").unwrap();
+    assert!(load_split(&dir, "train", &six()).unwrap_err().to_string().contains("train_25k_images_reasons.json"));
+    std::fs::remove_file(&reasons_path).unwrap();
+    assert!(load_split(&dir, "train", &six()).unwrap_err().to_string().contains("missing"));
+}
+
+#[test]
+fn generated_scenes_are_read_back_by_the_bdd_oia_loader_with_their_labels() {
+    let dir = std::env::temp_dir().join(format!("ria-gen-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let report = generate(&dir, 40, 7, 96, 64, false).unwrap();
+    assert_eq!(report.per_split.iter().map(|s| s.1).sum::<usize>(), 40);
+    let splits = load_splits(&dir, SplitMode::Official, 0, &six()).unwrap();
+    let all: Vec<_> = [splits.train.samples, splits.val.samples, splits.test.samples].concat();
+    assert_eq!(all.len(), 40);
+    for s in &all {
+        let i: usize = s.file_name["synthetic_".len().."synthetic_".len() + 6].parse().unwrap();
+        let scene = scene_for(7, i, 96, 64);
+        assert_eq!(s.reasons, scene.reasons().to_vec(), "{}", s.file_name);
+        // Every reason that holds has a nonempty mask, every other an empty one.
+        let mask = image::open(s.mask.as_ref().expect("masks are written")).unwrap().to_luma8();
+        for r in 0..6 {
+            let any = mask.pixels().any(|p| p.0[0] >> r & 1 == 1);
+            assert_eq!(any, s.reasons[r], "{} reason {r}", s.file_name);
+        }
+        assert_eq!(s.dataset_actions[2], !(s.reasons[0] || s.reasons[1] || s.reasons[2]));
+    }
+    // A second run refuses the folder; with overwrite it writes the same frames.
+    assert!(generate(&dir, 40, 7, 96, 64, false).unwrap_err().to_string().contains("--force"));
+    let before = std::fs::read(dir.join("lastframe/data/synthetic_000005.jpg")).unwrap();
+    generate(&dir, 40, 7, 96, 64, true).unwrap();
+    assert_eq!(before, std::fs::read(dir.join("lastframe/data/synthetic_000005.jpg")).unwrap());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn the_six_reasons_are_all_common_in_generated_scenes() {
+    let mut counts = [0usize; 6];
+    let n = 2000;
+    for i in 0..n {
+        for (c, r) in counts.iter_mut().zip(scene_for(1, i, 64, 36).reasons()) {
+            *c += r as usize;
+        }
+    }
+    for (k, c) in counts.iter().enumerate() {
+        let share = *c as f64 / n as f64;
+        assert!((0.15..0.7).contains(&share), "reason {k} holds in {share:.2} of the scenes");
+    }
+}
+
+#[test]
+fn seeded_splits_are_80_20_and_reproducible() {
+    let dir = std::env::temp_dir().join(format!("ria-seeded-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    generate(&dir, 50, 3, 64, 48, false).unwrap();
+    let a = load_splits(&dir, SplitMode::Seeded, 9, &six()).unwrap();
+    let b = load_splits(&dir, SplitMode::Seeded, 9, &six()).unwrap();
+    assert_eq!(a.test.samples.len(), 10);
+    assert_eq!(a.train.samples.len() + a.val.samples.len(), 40);
+    assert_eq!(
+        a.test.samples.iter().map(|s| &s.file_name).collect::<Vec<_>>(),
+        b.test.samples.iter().map(|s| &s.file_name).collect::<Vec<_>>()
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
