@@ -48,7 +48,7 @@ enum Command {
         force: bool,
     },
     /// Train a model (teacher forcing, checkpoints every epoch and on Ctrl-C).
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// The paper's Table 2 metrics (BLEU-4, F1, mF1) of a checkpoint on a labelled split.
     Eval {
         #[arg(long)]
@@ -227,6 +227,9 @@ struct TrainArgs {
     seed: Option<u64>,
     #[arg(long)]
     max_train: Option<usize>,
+    /// Validate on at most this many frames each epoch.
+    #[arg(long)]
+    max_val: Option<usize>,
     /// Fail on a missing image instead of skipping it.
     #[arg(long)]
     strict_images: bool,
@@ -236,7 +239,11 @@ struct TrainArgs {
 }
 
 impl TrainArgs {
-    fn into_config(self) -> Result<(ria::train::config::TrainConfig, Option<PathBuf>), ria::error::Error> {
+    /// The settings, the run to resume, and the epoch count when --epochs was given.
+    #[allow(clippy::type_complexity)]
+    fn into_config(
+        self,
+    ) -> Result<(ria::train::config::TrainConfig, Option<PathBuf>, Option<usize>), ria::error::Error> {
         use ria::error::Error;
         let mut c = match &self.config {
             Some(p) => ria::cli::train::read_config(p)?,
@@ -291,8 +298,9 @@ impl TrainArgs {
             c.split = serde_json::from_value(enum_value("split", &v)?)
                 .map_err(|_| Error::new(format!("--split {v}: expected official or seeded")))?;
         }
-        if let Some(v) = self.epochs {
-            c.epochs = count("epochs", v)?;
+        let epochs = self.epochs.map(|v| count("epochs", v)).transpose()?;
+        if let Some(v) = epochs {
+            c.epochs = v;
         }
         if let Some(v) = self.batch_size {
             c.batch_size = count("batch-size", v)?;
@@ -332,7 +340,7 @@ impl TrainArgs {
         }
         c.strict_images |= self.strict_images;
         c.force |= self.force;
-        Ok((c, self.resume))
+        Ok((c, self.resume, epochs))
     }
 }
 
@@ -365,7 +373,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Gradcheck { cases, seed, only } => return ria::cli::gradcheck::run(cases, seed, only.as_deref()),
         Command::Generate { out, count, seed, size, force } => ria::cli::generate::run(&out, count, seed, &size, force),
-        Command::Train(args) => args.into_config().and_then(|(cfg, resume)| ria::cli::train::run(cfg, resume)),
+        Command::Train(args) => {
+            args.into_config().and_then(|(cfg, resume, epochs)| ria::cli::train::run(cfg, resume, epochs))
+        }
         Command::Eval { weights, data, split, split_mode, seed, json, batch_size } => parse_split_mode(&split_mode)
             .and_then(|mode| ria::cli::eval::run(&weights, &data, &split, mode, seed, json.as_deref(), batch_size)),
         Command::Explain { weights, data, split, count, out, force, images } => {

@@ -133,32 +133,6 @@ pub fn attention_naive<T: Float>(ctx: &mut [T], alpha: &mut [T], x: &[T], h: &[T
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::testing::{assert_close, random_vec};
-    use proptest::prelude::*;
-
-    proptest! {
-        #[test]
-        fn fast_attention_matches_naive(batch in 1usize..5, regions in 1usize..70, dim in 1usize..40, seed: u64) {
-            let p = AttentionParams { batch, regions, dim };
-            let x: Vec<f32> = random_vec(seed, batch * regions * dim).iter().map(|v| 2.0 * v).collect();
-            let h: Vec<f32> = random_vec(seed ^ 1, batch * dim).iter().map(|v| 2.0 * v).collect();
-            let (mut c_f, mut a_f) = (vec![0.0; batch * dim], vec![0.0; batch * regions]);
-            let (mut c_n, mut a_n) = (c_f.clone(), a_f.clone());
-            attention_forward(&mut c_f, &mut a_f, &x, &h, &p);
-            attention_naive(&mut c_n, &mut a_n, &x, &h, &p);
-            assert_close(&a_f, &a_n, 1e-5, "alpha");
-            assert_close(&c_f, &c_n, 1e-5, "context");
-            for row in a_f.chunks(regions) {
-                let s: f32 = row.iter().sum();
-                prop_assert!((s - 1.0).abs() < 1e-5, "attention sums to {}", s);
-            }
-        }
-    }
-}
-
 /// Show, Attend and Tell's doubly stochastic penalty over T steps of attention:
 ///   loss = λ / B · Σ_b Σ_s (1 − Σ_t alpha_t[b, s])²
 /// which asks every region to receive, summed over the sentence, about one unit of attention.
@@ -190,6 +164,32 @@ pub fn attention_penalty_backward<T: Float>(
         let s: T = alphas.iter().map(|a| a[i]).sum();
         for d in dalphas.iter_mut().flatten() {
             d[i] += k * (T::ONE - s);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{assert_close, random_vec};
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn fast_attention_matches_naive(batch in 1usize..5, regions in 1usize..70, dim in 1usize..40, seed: u64) {
+            let p = AttentionParams { batch, regions, dim };
+            let x: Vec<f32> = random_vec(seed, batch * regions * dim).iter().map(|v| 2.0 * v).collect();
+            let h: Vec<f32> = random_vec(seed ^ 1, batch * dim).iter().map(|v| 2.0 * v).collect();
+            let (mut c_f, mut a_f) = (vec![0.0; batch * dim], vec![0.0; batch * regions]);
+            let (mut c_n, mut a_n) = (c_f.clone(), a_f.clone());
+            attention_forward(&mut c_f, &mut a_f, &x, &h, &p);
+            attention_naive(&mut c_n, &mut a_n, &x, &h, &p);
+            assert_close(&a_f, &a_n, 1e-5, "alpha");
+            assert_close(&c_f, &c_n, 1e-5, "context");
+            for row in a_f.chunks(regions) {
+                let s: f32 = row.iter().sum();
+                prop_assert!((s - 1.0).abs() < 1e-5, "attention sums to {}", s);
+            }
         }
     }
 }

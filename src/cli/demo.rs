@@ -34,6 +34,7 @@ pub fn demo_config(data: &Path, out: &Path, epochs: usize, seed: u64) -> TrainCo
         step_size: 4,
         gamma: 0.3,
         max_val: Some(240),
+        attention_reg: 1.0,
         seed,
         force: true,
         ..TrainConfig::default()
@@ -84,7 +85,7 @@ pub fn run(out: &Path, count: usize, epochs: usize, seed: u64, force: bool) -> R
             g.pointing
         );
     }
-    summary += &format!(" Training curves: <a href=\"../run/curves.png\">curves.png</a>.</p><img src=\"../run/curves.png\" alt=\"training curves\">");
+    summary += " Training curves: <a href=\"../run/curves.png\">curves.png</a>.</p><img src=\"../run/curves.png\" alt=\"training curves\">";
     let report_path =
         crate::cli::explain::run(Some(&weights), &[], Some(&data), "test", 12, &out.join("report"), true, &summary)?;
     println!("\ndemo finished in {:.0} s; open {}", start.elapsed().as_secs_f64(), report_path.display());

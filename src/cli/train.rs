@@ -22,10 +22,18 @@ pub fn read_config(path: &Path) -> Result<TrainConfig> {
     serde_json::from_str(&text).map_err(|e| Error::new(format!("{}: {e}", path.display())))
 }
 
-pub fn run(cfg: TrainConfig, resume: Option<PathBuf>) -> Result<()> {
+/// Trains with `cfg`, or continues the run in `resume` (its own settings, with
+/// `more_epochs` raising its epoch count when given).
+pub fn run(cfg: TrainConfig, resume: Option<PathBuf>, more_epochs: Option<usize>) -> Result<()> {
     let stop = stop_flag();
     let (cfg, resuming) = match resume {
-        Some(dir) => (TrainConfig { out: dir, ..cfg }, true),
+        Some(dir) => {
+            let mut saved = crate::train::load_run_config(&dir)?;
+            if let Some(e) = more_epochs {
+                saved.epochs = e;
+            }
+            (saved, true)
+        }
         None => (cfg, false),
     };
     let out = cfg.out.clone();

@@ -233,8 +233,9 @@ mod tests {
             let v = Vocabulary::new(set);
             let n = v.reason_count();
             for mask in 0..(1u32 << n.min(12)) {
-                let reasons: Vec<bool> =
-                    (0..n).map(|i| i < 12 && mask >> i & 1 == 1 || i >= 12 && (mask as usize + i) % 3 == 0).collect();
+                let reasons: Vec<bool> = (0..n)
+                    .map(|i| i < 12 && mask >> i & 1 == 1 || i >= 12 && (mask as usize + i).is_multiple_of(3))
+                    .collect();
                 assert_eq!(v.decode(&v.encode(&reasons)).reasons, reasons);
             }
         }

@@ -110,25 +110,30 @@ fn epoch_order(len: usize, seed: u64, epoch: usize) -> Vec<usize> {
     order
 }
 
-/// Trains (or, with `resume`, continues) the run `cfg.out` describes. `stop` is checked
+/// The settings a run folder was started with (`config.json`).
+pub fn load_run_config(dir: &Path) -> Result<TrainConfig> {
+    let path = dir.join("config.json");
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| Error::new(format!("{}: {e} (is this a run folder?)", path.display())))?;
+    let mut cfg: TrainConfig =
+        serde_json::from_str(&text).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
+    cfg.out = dir.to_path_buf();
+    Ok(cfg)
+}
+
+/// Trains (or, with `resume`, continues: `cfg` is then the run's own, see `load_run_config`)
+/// the run `cfg.out` describes. `stop` is checked
 /// after every step: when set, a checkpoint is written and the run returns.
 pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Write) -> Result<Outcome> {
     let paths = RunPaths { dir: cfg.out.clone() };
-    let cfg = if resume {
-        let text = std::fs::read_to_string(paths.config())
-            .map_err(|e| Error::new(format!("{}: {e} (is this a run folder?)", paths.config().display())))?;
-        let saved: TrainConfig =
-            serde_json::from_str(&text).map_err(|e| Error::new(format!("{}: {e}", paths.config().display())))?;
-        TrainConfig { epochs: cfg.epochs.max(saved.epochs), ..saved }
-    } else {
+    if !resume {
         cfg.validate()?;
         prepare_run_folder(&paths.dir, cfg.force)?;
         crate::io::write_atomic(
             &paths.config(),
             serde_json::to_string_pretty(&cfg).expect("config serializes").as_bytes(),
         )?;
-        cfg
-    };
+    }
     let vocab = Vocabulary::new(cfg.reasons);
     let data_opts = DataOptions {
         set: cfg.reasons,
@@ -172,12 +177,16 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
         progress.plateau =
             Some(ReduceOnPlateau { factor: cfg.gamma, patience: cfg.patience, ..ReduceOnPlateau::new() });
     }
-    if resume {
-        weights::load(&mut store, &paths.model(), &LoadOptions::default())?;
-        progress = load_state(&paths.state(), &mut optimizer, &store)?;
+    // A run killed before its first checkpoint resumes from the beginning.
+    let checkpoint = resume && paths.state().exists();
+    if checkpoint {
+        progress = load_state(&paths.state(), &mut optimizer, &mut store)?;
         writeln!(log, "resuming at epoch {} batch {} (step {})", progress.epoch + 1, progress.batch, progress.step)
             .ok();
-    } else if let Some(init) = &cfg.weights {
+    } else if resume {
+        writeln!(log, "no checkpoint in {} yet: starting the run from the beginning", paths.dir.display()).ok();
+    }
+    if let (false, Some(init)) = (checkpoint, &cfg.weights) {
         let report = weights::load(&mut store, init, &LoadOptions { encoder_only: false })
             .or_else(|_| weights::load(&mut store, init, &LoadOptions { encoder_only: true }))?;
         writeln!(
@@ -267,7 +276,7 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
                     b.set_message(format!("loss {loss_value:.4} {rate:.1} img/s"));
                 }
                 None => {
-                    if progress.batch % 20 == 0 || progress.batch == batches_per_epoch {
+                    if progress.batch.is_multiple_of(20) || progress.batch == batches_per_epoch {
                         writeln!(
                             log,
                             "epoch {}/{} batch {}/{} loss {loss_value:.4} {rate:.1} img/s",
@@ -348,8 +357,8 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
             progress.best_val_f1 = metrics.val_f1;
             model.save(&store, &paths.best())?;
         }
-        model.save(&store, &paths.model())?;
         save_state(&paths.state(), &progress, &optimizer, &store)?;
+        model.save(&store, &paths.model())?;
         plot_history(&paths.curves(), &progress.history)?;
         if stop.load(Ordering::SeqCst) {
             return Ok(Outcome::Interrupted { epoch: progress.epoch, batch: 0 });

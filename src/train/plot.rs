@@ -114,7 +114,10 @@ fn line(canvas: &mut Canvas, a: (f32, f32), b: (f32, f32), color: [f32; 3]) {
 }
 
 /// Series of (epoch, value) drawn over a shared y range; returns the PNG.
-pub fn plot_curves(path: &Path, series: &[(&str, [f32; 3], Vec<(f64, f64)>)]) -> Result<()> {
+/// A named, coloured series of (epoch, value) points.
+pub type Series<'a> = (&'a str, [f32; 3], Vec<(f64, f64)>);
+
+pub fn plot_curves(path: &Path, series: &[Series<'_>]) -> Result<()> {
     let (w, h) = (640usize, 400usize);
     let (left, right, top, bottom) = (60.0f32, 150.0f32, 20.0f32, 40.0f32);
     let mut c = Canvas::new(w, h, [1.0, 1.0, 1.0]);

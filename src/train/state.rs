@@ -1,6 +1,8 @@
-//! What a run needs to continue exactly where it stopped: the optimizer's buffers, the
-//! schedule, where in which epoch it is, and the history of its metrics. Saved beside
-//! the weights as `state.safetensors` (buffers as tensors, the rest as JSON metadata).
+//! What a run needs to continue exactly where it stopped, in ONE file written atomically
+//! (`state.safetensors`): the weights (`weights.<name>`), the optimizer's buffers, the
+//! schedule, where in which epoch it is, and the history of its metrics (JSON metadata).
+//! One file, so a crash can never pair the weights of one step with the optimizer of
+//! another; `model.safetensors` beside it is a copy of the weights for eval and explain.
 
 use super::config::OptimizerKind;
 use crate::error::{Error, Result};
@@ -131,7 +133,8 @@ const ADAM_STEPS_KEY: &str = "ria.adam_steps";
 
 /// Writes the state file atomically.
 pub fn save_state(path: &Path, progress: &Progress, optimizer: &OptimizerState, store: &ParamStore<f32>) -> Result<()> {
-    let (tensors, adam_steps) = optimizer.tensors(store);
+    let (mut tensors, adam_steps) = optimizer.tensors(store);
+    tensors.extend(store.entries().iter().map(|e| (format!("weights.{}", e.name), e.value.clone())));
     let meta = BTreeMap::from([
         (PROGRESS_KEY.to_string(), serde_json::to_string(progress).expect("progress serializes")),
         (ADAM_STEPS_KEY.to_string(), serde_json::to_string(&adam_steps).expect("steps serialize")),
@@ -139,8 +142,8 @@ pub fn save_state(path: &Path, progress: &Progress, optimizer: &OptimizerState, 
     save_tensors(path, &tensors, &meta)
 }
 
-/// Reads the state file into the optimizer; returns the progress.
-pub fn load_state(path: &Path, optimizer: &mut OptimizerState, store: &ParamStore<f32>) -> Result<Progress> {
+/// Reads the state file into the store and the optimizer; returns the progress.
+pub fn load_state(path: &Path, optimizer: &mut OptimizerState, store: &mut ParamStore<f32>) -> Result<Progress> {
     let meta = read_metadata(path)?;
     let bad = |what: &str, e: String| Error::new(format!("{}: {what}: {e}", path.display()));
     let progress: Progress =
@@ -149,6 +152,18 @@ pub fn load_state(path: &Path, optimizer: &mut OptimizerState, store: &ParamStor
     let steps: Vec<u64> = serde_json::from_str(meta.get(ADAM_STEPS_KEY).map_or("[]", String::as_str))
         .map_err(|e| bad(ADAM_STEPS_KEY, e.to_string()))?;
     let tensors: BTreeMap<String, Tensor<f32>> = read_tensors(path)?.into_iter().collect();
+    for e in store.entries_mut() {
+        let saved = tensors
+            .get(&format!("weights.{}", e.name))
+            .ok_or_else(|| bad("weights", format!("no weights.{}", e.name)))?;
+        if saved.shape != e.value.shape {
+            return Err(bad(
+                "weights",
+                format!("{}: shape {} saved, {} in the model", e.name, saved.shape, e.value.shape),
+            ));
+        }
+        e.value.data.copy_from_slice(&saved.data);
+    }
     optimizer.restore(store, &tensors, &steps)?;
     Ok(progress)
 }

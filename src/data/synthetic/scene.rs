@@ -24,6 +24,11 @@ use crate::rng::Rng;
 /// label sits on the boundary.
 pub const NEAR: f32 = 0.30;
 pub const FAR: f32 = 0.48;
+/// Dashed markings: metres from the bottom row to the camera's ground point, and the
+/// length and period of a dash on the ground.
+const DASH_NEAR: f32 = 4.0;
+const DASH_LENGTH: f32 = 3.0;
+const DASH_PERIOD: f32 = 9.0;
 
 #[derive(Clone, Debug)]
 pub struct Car {
@@ -211,11 +216,19 @@ impl Scene {
             if self.solid[b] {
                 img.polygon(&self.strip(b as f32, 0.0, 0.97, half), color, 1.0);
             } else {
-                let phase = rng.uniform(0.0, 0.12) as f32;
-                let mut t = phase;
-                while t < 0.95 {
-                    img.polygon(&self.strip(b as f32, t, (t + 0.06).min(0.97), half), color, 1.0);
-                    t += 0.12;
+                // Dashes of constant length on the ground: in depth t (a flat road, the
+                // bottom row DASH_NEAR metres ahead) a point d metres ahead sits at
+                // t = 1 − DASH_NEAR / d, so near dashes look long and far ones short.
+                let mut d = DASH_NEAR + rng.uniform(0.0, DASH_PERIOD as f64) as f32 - DASH_PERIOD;
+                while d < 200.0 {
+                    let (t0, t1) = (
+                        (1.0 - DASH_NEAR / d.max(DASH_NEAR)).max(0.0),
+                        (1.0 - DASH_NEAR / (d + DASH_LENGTH).max(DASH_NEAR)).min(0.97),
+                    );
+                    if t1 > t0 {
+                        img.polygon(&self.strip(b as f32, t0, t1, half), color, 1.0);
+                    }
+                    d += DASH_PERIOD;
                 }
             }
         }
