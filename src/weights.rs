@@ -20,6 +20,31 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
+/// The largest JSON header accepted (the header of ResNet50's checkpoint is about 30 KB).
+pub const MAX_HEADER_BYTES: u64 = 16 << 20;
+
+/// Checks the 8-byte header length against the limit and the file's size before the
+/// header is parsed.
+fn check_header(bytes: &[u8]) -> Result<()> {
+    let Some(len) = bytes.get(..8) else {
+        return Err(Error::new(format!(
+            "not a safetensors file: {} bytes, shorter than the 8-byte header length",
+            bytes.len()
+        )));
+    };
+    let n = u64::from_le_bytes(len.try_into().expect("8 bytes"));
+    if n > MAX_HEADER_BYTES {
+        return Err(Error::new(format!("the header claims {n} bytes, over the {MAX_HEADER_BYTES}-byte limit")));
+    }
+    if n > bytes.len() as u64 - 8 {
+        return Err(Error::new(format!(
+            "the header claims {n} bytes but the file has {} after the length: truncated",
+            bytes.len() - 8
+        )));
+    }
+    Ok(())
+}
+
 /// Keys of a torchvision classifier head, ignored when a backbone loads as an encoder.
 const HEAD_PREFIXES: [&str; 2] = ["fc.", "classifier."];
 
@@ -80,6 +105,7 @@ pub fn load<T: Float>(store: &mut ParamStore<T>, path: &Path, opts: &LoadOptions
 /// Only the metadata of a safetensors file (the model configuration lives there).
 pub fn read_metadata(path: &Path) -> Result<BTreeMap<String, String>> {
     let bytes = std::fs::read(path).map_err(|e| Error::new(format!("reading {}: {e}", path.display())))?;
+    check_header(&bytes).map_err(|e| e.context(path.display()))?;
     let (_, meta) = SafeTensors::read_metadata(&bytes)
         .map_err(|e| Error::new(format!("{}: not a safetensors file ({e})", path.display())))?;
     Ok(meta.metadata().clone().unwrap_or_default().into_iter().collect())
@@ -87,6 +113,7 @@ pub fn read_metadata(path: &Path) -> Result<BTreeMap<String, String>> {
 
 /// Loads a safetensors file's bytes into the store; see the module docs for the rules.
 pub fn load_bytes<T: Float>(store: &mut ParamStore<T>, bytes: &[u8], opts: &LoadOptions) -> Result<LoadReport> {
+    check_header(bytes)?;
     let file =
         SafeTensors::deserialize(bytes).map_err(|e| Error::new(format!("not a valid safetensors file ({e})")))?;
     let (_, meta) =
@@ -175,6 +202,7 @@ fn decode<T: Float>(key: &str, view: &TensorView<'_>) -> Result<Vec<T>> {
 /// A store entry's data as a Tensor named by the file, for tools that read single tensors.
 pub fn read_tensors(path: &Path) -> Result<Vec<(String, Tensor<f32>)>> {
     let bytes = std::fs::read(path).map_err(|e| Error::new(format!("reading {}: {e}", path.display())))?;
+    check_header(&bytes).map_err(|e| e.context(path.display()))?;
     let file = SafeTensors::deserialize(&bytes)
         .map_err(|e| Error::new(format!("{}: not a valid safetensors file ({e})", path.display())))?;
     let mut out = Vec::new();

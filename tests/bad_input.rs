@@ -1,0 +1,214 @@
+//! Input ria did not write gets an error that says what is wrong, never a panic: broken
+//! checkpoints, broken images, arbitrary bytes to every loader, a loss that diverges.
+
+use proptest::prelude::*;
+use ria::data::bddoia::{load_split, LoadOptions as DataOptions, MissingImages};
+use ria::data::image::load_rgb;
+use ria::data::reasons::ReasonSet;
+use ria::models::seeded::apply_seeded_weights;
+use ria::models::{EncoderConfig, ModelConfig, ResNetConfig, RiaModel};
+use ria::params::ParamStore;
+use ria::rng::Rng;
+use ria::weights::{self, LoadOptions};
+use std::path::PathBuf;
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ria-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+fn small_model() -> (RiaModel, ParamStore<f32>) {
+    let cfg = ModelConfig {
+        encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 4 }),
+        hidden: 6,
+        embed: 4,
+        gate: false,
+        tokens: ["<NULL>", "<SOS>", "<EOS>", "a"].map(String::from).to_vec(),
+        image_h: 64,
+        image_w: 64,
+    };
+    let mut store = ParamStore::new();
+    let model = RiaModel::new(&mut store, cfg, &mut Rng::new(0));
+    apply_seeded_weights(&mut store);
+    (model, store)
+}
+
+fn load_error(bytes: &[u8]) -> String {
+    let (_, mut store) = small_model();
+    weights::load_bytes(&mut store, bytes, &LoadOptions::default()).unwrap_err().to_string()
+}
+
+#[test]
+fn broken_checkpoints_say_what_is_wrong() {
+    let (model, store) = small_model();
+    let path = temp("good.safetensors");
+    model.save(&store, &path).unwrap();
+    let good = std::fs::read(&path).unwrap();
+    let header_len = u64::from_le_bytes(good[..8].try_into().unwrap()) as usize;
+    // Truncated in the data, in the header, and before the header length.
+    assert!(load_error(&good[..good.len() - 10]).contains("not a valid safetensors file"));
+    assert!(load_error(&good[..8 + header_len / 2]).contains("truncated"));
+    assert!(load_error(&good[..5]).contains("shorter than the 8-byte header length"));
+    // A header that claims more than the limit, or more than the file holds.
+    let mut huge = good.clone();
+    huge[..8].copy_from_slice(&(1u64 << 40).to_le_bytes());
+    assert!(load_error(&huge).contains("over the"), "{}", load_error(&huge));
+    let mut long = good.clone();
+    long[..8].copy_from_slice(&((good.len() as u64) * 2).to_le_bytes());
+    assert!(load_error(&long).contains("truncated"));
+    // Garbage in the header.
+    let mut garbage = good.clone();
+    for b in &mut garbage[8..8 + header_len.min(40)] {
+        *b = b'#';
+    }
+    assert!(load_error(&garbage).contains("not a valid safetensors file"));
+    // A tensor whose bytes do not match its shape: the file's own offsets disagree.
+    let text = String::from_utf8(good[8..8 + header_len].to_vec()).unwrap();
+    let tampered = text.replacen("\"shape\":[4,3,7,7]", "\"shape\":[4,3,7,8]", 1);
+    assert_ne!(tampered, text, "the test expects conv1's shape in the header");
+    let mut bytes = (tampered.len() as u64).to_le_bytes().to_vec();
+    bytes.extend(tampered.as_bytes());
+    bytes.extend(&good[8 + header_len..]);
+    let err = load_error(&bytes);
+    assert!(err.contains("not a valid safetensors file"), "{err}");
+}
+
+fn write(name: &str, bytes: &[u8]) -> PathBuf {
+    let p = temp(name);
+    std::fs::write(&p, bytes).unwrap();
+    p
+}
+
+#[test]
+fn broken_images_say_what_is_wrong_and_odd_ones_are_converted() {
+    let not_image = write("notes.jpg", b"this is not a picture");
+    assert!(load_rgb(&not_image).unwrap_err().to_string().contains("notes.jpg"));
+    let mut png = Vec::new();
+    image::RgbImage::from_pixel(40, 30, image::Rgb([1, 2, 3]))
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .unwrap();
+    let truncated = write("truncated.png", &png[..png.len() / 2]);
+    assert!(load_rgb(&truncated).unwrap_err().to_string().contains("truncated.png"));
+    let mut jpg = Vec::new();
+    image::RgbImage::from_pixel(40, 30, image::Rgb([100, 50, 20]))
+        .write_to(&mut std::io::Cursor::new(&mut jpg), image::ImageFormat::Jpeg)
+        .unwrap();
+    let truncated = write("truncated.jpg", &jpg[..jpg.len() / 3]);
+    assert!(load_rgb(&truncated).is_err());
+    // A PNG header claiming 100000 × 100000 pixels is refused before any decoding.
+    let mut bomb = png.clone();
+    bomb[16..20].copy_from_slice(&100_000u32.to_be_bytes());
+    bomb[20..24].copy_from_slice(&100_000u32.to_be_bytes());
+    let bomb = write("bomb.png", &bomb);
+    let err = load_rgb(&bomb).unwrap_err().to_string();
+    assert!(err.contains("bomb.png"), "{err}");
+    // Gray and RGBA images become RGB.
+    let gray = temp("gray.png");
+    image::GrayImage::from_pixel(8, 6, image::Luma([200])).save(&gray).unwrap();
+    assert_eq!(load_rgb(&gray).unwrap().get_pixel(0, 0).0, [200, 200, 200]);
+    let rgba = temp("rgba.png");
+    image::RgbaImage::from_pixel(8, 6, image::Rgba([10, 20, 30, 128])).save(&rgba).unwrap();
+    assert_eq!(load_rgb(&rgba).unwrap().get_pixel(0, 0).0, [10, 20, 30]);
+    assert!(load_rgb(&temp("no-such.png")).unwrap_err().to_string().contains("no-such.png"));
+}
+
+#[test]
+fn an_empty_data_set_is_an_error() {
+    let dir = temp("empty-set");
+    std::fs::create_dir_all(dir.join("lastframe/data")).unwrap();
+    std::fs::write(dir.join("train_25k_images_actions.json"), r#"{"images": [], "annotations": []}"#).unwrap();
+    std::fs::write(dir.join("train_25k_images_reasons.json"), "[]").unwrap();
+    let opts = DataOptions { set: ReasonSet::Six, missing_images: MissingImages::Skip, require_reason: false };
+    assert!(load_split(&dir, "train", &opts).unwrap_err().to_string().contains("no usable frames"));
+}
+
+#[test]
+fn a_diverging_loss_stops_the_run_naming_the_step() {
+    let data = temp("diverge-data");
+    let run = temp("diverge-run");
+    let ria = env!("CARGO_BIN_EXE_ria");
+    let _ = std::fs::remove_dir_all(&data);
+    assert!(std::process::Command::new(ria)
+        .args(["generate", "--out", data.to_str().unwrap(), "--count", "12", "--size", "64x96"])
+        .output()
+        .unwrap()
+        .status
+        .success());
+    let out = std::process::Command::new(ria)
+        .args([
+            "train",
+            "--data",
+            data.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--force",
+            "--epochs",
+            "3",
+            "--arch",
+            "mobilenet_v2",
+            "--width",
+            "0.25",
+            "--depth",
+            "1",
+        ])
+        .args([
+            "--size",
+            "64x96",
+            "--hidden",
+            "8",
+            "--embed",
+            "4",
+            "--batch-size",
+            "2",
+            "--optimizer",
+            "sgd",
+            "--momentum",
+            "0",
+            "--lr",
+            "1e30",
+            "--clip",
+            "0",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "a loss of inf trained on");
+    assert!(err.contains("the loss became") && err.contains("(step "), "{err}");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    /// Arbitrary bytes, and valid files with bytes flipped, load as an error or a value.
+    #[test]
+    fn the_checkpoint_loader_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..512), flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..8)) {
+        let (model, store) = small_model();
+        let mut target = store.clone();
+        let _ = weights::load_bytes(&mut target, &bytes, &LoadOptions::default());
+        let mut good = ria::weights::to_bytes(&store, &model.metadata()).unwrap();
+        for (at, v) in flips {
+            let i = at % good.len();
+            good[i] = v;
+        }
+        let _ = weights::load_bytes(&mut target, &good, &LoadOptions::default());
+    }
+
+    #[test]
+    fn the_data_set_loader_never_panics(actions in "[\\[\\]{}\",:0-9a-z_ .]{0,200}", reasons in "[\\[\\]{}\",:0-9a-z_ .]{0,200}") {
+        let dir = temp(&format!("fuzz-json-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("train_25k_images_actions.json"), actions).unwrap();
+        std::fs::write(dir.join("train_25k_images_reasons.json"), reasons).unwrap();
+        let opts = DataOptions { set: ReasonSet::Six, missing_images: MissingImages::Skip, require_reason: false };
+        let _ = load_split(&dir, "train", &opts);
+    }
+
+    #[test]
+    fn the_image_loader_never_panics(bytes in proptest::collection::vec(any::<u8>(), 0..256), png_prefix: bool) {
+        let mut data = if png_prefix { b"\x89PNG\r\n\x1a\n".to_vec() } else { Vec::new() };
+        data.extend(bytes);
+        let p = write(&format!("fuzz-{}.img", std::process::id()), &data);
+        let _ = load_rgb(&p);
+    }
+}
