@@ -24,3 +24,17 @@ pub mod train;
 pub mod weights;
 
 pub use ria_kernels::{Float, Par};
+
+/// The tape allocates a fresh buffer for every value; glibc would hand buffers over
+/// 128 KiB back to the kernel at once and fault them in again on the next step (measured:
+/// half the training time spent in the kernel). Programs that train call this first to
+/// keep freed memory in the process instead.
+pub fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator thresholds.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+    }
+}

@@ -139,19 +139,6 @@ enum Command {
     },
 }
 
-/// The tape allocates a fresh buffer for every value; glibc would hand buffers over
-/// 128 KiB back to the kernel at once and fault them in again on the next step (measured:
-/// half the training time in the kernel). Keep freed memory in the process instead.
-fn tune_allocator() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: mallopt only changes allocator thresholds; called before any allocation-heavy work.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
-        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
-    }
-}
-
 /// Flags override the config file, which overrides the defaults (the authors' settings).
 #[derive(clap::Args)]
 struct TrainArgs {
@@ -358,7 +345,7 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-    tune_allocator();
+    ria::tune_allocator();
     let cli = Cli::parse();
     if let Some(threads) = cli.threads {
         if threads == 0 {

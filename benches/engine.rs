@@ -1,0 +1,179 @@
+//! The benchmark cases of docs/performance.md, timed as tools/bench_pytorch.py times
+//! PyTorch's: one warm-up run, then the median of several. Prints `case<TAB>ms` lines
+//! (and the peak resident memory of the training steps) for tools/bench.sh to join.
+//!
+//! cargo bench --bench engine [-- FILTER]
+
+use ria::data::reasons::{ReasonSet, Vocabulary};
+use ria::models::decode::{beam_search, greedy, DecodeConfig};
+use ria::models::seeded::apply_seeded_weights;
+use ria::models::{EncoderConfig, MobileNetV2Config, ModelConfig, ResNetConfig, RiaModel};
+use ria::nn::init::uniform;
+use ria::params::ParamStore;
+use ria::rng::Rng;
+use ria::tape::Tape;
+use ria_kernels::conv::{conv2d_backward, conv2d_forward, Conv2dParams};
+use ria_kernels::matmul::{matmul_forward, MatmulParams};
+use ria_kernels::Par;
+use std::time::Instant;
+
+fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut times: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+fn report(filter: &Option<String>, name: &str, reps: usize, f: impl FnMut()) {
+    if filter.as_ref().is_some_and(|flt| !name.contains(flt.as_str())) {
+        return;
+    }
+    println!("{name}\t{:.3}", median_ms(reps, f));
+}
+
+fn model(arch: &str) -> (RiaModel, ParamStore<f32>) {
+    let encoder = match arch {
+        "resnet50" => EncoderConfig::ResNet(ResNetConfig::RESNET50),
+        _ => EncoderConfig::MobileNetV2(MobileNetV2Config::STANDARD),
+    };
+    let cfg = ModelConfig {
+        encoder,
+        hidden: 128,
+        embed: 128,
+        gate: true,
+        tokens: Vocabulary::new(ReasonSet::Six).tokens,
+        image_h: 180,
+        image_w: 320,
+    };
+    let mut store = ParamStore::new();
+    let m = RiaModel::new(&mut store, cfg, &mut Rng::new(0));
+    apply_seeded_weights(&mut store);
+    (m, store)
+}
+
+/// Teacher-forcing words for B images over T steps.
+fn words(b: usize, steps: usize) -> (Vec<Vec<usize>>, Vec<Vec<i64>>) {
+    let v = Vocabulary::new(ReasonSet::Six);
+    let labels: Vec<Vec<usize>> =
+        (0..b).map(|i| v.encode(&[(i % 2 == 0), false, (i % 3 == 0), true, false, (i % 5 == 0)])).collect();
+    let inputs = (0..steps).map(|t| labels.iter().map(|l| l[t]).collect()).collect();
+    let targets = (0..steps).map(|t| labels.iter().map(|l| l[t + 1] as i64).collect()).collect();
+    (inputs, targets)
+}
+
+fn main() {
+    ria::tune_allocator();
+    let filter = std::env::args().skip(1).find(|a| !a.starts_with('-'));
+    let mut rng = Rng::new(1);
+    for (m, n, k) in [(1024, 1024, 1024), (256, 3136, 576), (2048, 49, 4608), (64, 12544, 147)] {
+        let a = uniform::<f32>([m * k], -1.0, 1.0, &mut rng).data;
+        let b = uniform::<f32>([k * n], -1.0, 1.0, &mut rng).data;
+        let mut c = vec![0.0f32; m * n];
+        let p = MatmulParams { batch: 1, m, n, k, transpose_a: false, transpose_b: false };
+        report(&filter, &format!("matmul {m}x{n}x{k}"), 7, || matmul_forward(&mut c, &a, &b, &p, Par::rayon(0)));
+    }
+    let convs = [
+        ("conv 3x3 64->64 56x56 b10", Conv2dParams::square(10, 64, 56, 56, 64, 3, 1, 1)),
+        ("conv 1x1 256->64 56x56 b10", Conv2dParams::square(10, 256, 56, 56, 64, 1, 1, 0)),
+        (
+            "conv depthwise 3x3 144 56x56 b10",
+            Conv2dParams { groups: 144, ..Conv2dParams::square(10, 144, 56, 56, 144, 3, 1, 1) },
+        ),
+    ];
+    for (name, p) in convs {
+        let x = uniform::<f32>([p.x_len()], -1.0, 1.0, &mut rng).data;
+        let w = uniform::<f32>([p.w_len()], -1.0, 1.0, &mut rng).data;
+        let dy = uniform::<f32>([p.y_len()], -1.0, 1.0, &mut rng).data;
+        let mut y = vec![0.0f32; p.y_len()];
+        report(&filter, &format!("{name} forward"), 5, || conv2d_forward(&mut y, &x, &w, None, &p, Par::rayon(0)));
+        let (mut dx, mut dw) = (vec![0.0f32; p.x_len()], vec![0.0f32; p.w_len()]);
+        report(&filter, &format!("{name} backward"), 5, || {
+            conv2d_backward(Some(&mut dx), Some(&mut dw), None, &dy, &x, &w, &p, Par::rayon(0))
+        });
+    }
+    {
+        use ria_kernels::batchnorm::*;
+        let p = BatchNormParams::new(10, 64, 56 * 56);
+        let x = uniform::<f32>([10 * 64 * 3136], -1.0, 1.0, &mut rng).data;
+        let (g, b) = (vec![1.0f32; 64], vec![0.0f32; 64]);
+        let (mut y, mut m, mut s, mut rm, mut rv) =
+            (vec![0.0f32; x.len()], vec![0.0; 64], vec![0.0; 64], vec![0.0; 64], vec![1.0; 64]);
+        report(&filter, "batchnorm 64 56x56 b10 forward", 5, || {
+            batchnorm2d_train_forward(&mut y, &mut m, &mut s, &mut rm, &mut rv, &x, &g, &b, &p)
+        });
+        let mut dx = vec![0.0f32; x.len()];
+        let (mut dg, mut db) = (vec![0.0f32; 64], vec![0.0f32; 64]);
+        report(&filter, "batchnorm 64 56x56 b10 backward", 5, || {
+            batchnorm2d_train_backward(Some(&mut dx), Some(&mut dg), Some(&mut db), &y, &x, &m, &s, &g, &p)
+        });
+    }
+    for arch in ["mobilenet_v2", "resnet50"] {
+        let (model, mut store) = model(arch);
+        for (b, h, w) in [(1, 224, 224), (1, 180, 320), (10, 180, 320)] {
+            let img = uniform::<f32>([b, 3, h, w], -2.0, 2.0, &mut rng);
+            report(&filter, &format!("{arch} forward b{b} {h}x{w}"), if b == 1 { 7 } else { 3 }, || {
+                let mut tape = Tape::inference(&mut store);
+                let x = tape.input(img.clone());
+                model.encoder.feature_map(&mut tape, x, false);
+            });
+        }
+        let steps = 34;
+        let (inputs, targets) = words(10, steps);
+        let img = uniform::<f32>([10, 3, 180, 320], -2.0, 2.0, &mut rng);
+        report(&filter, &format!("{arch} train step b10 180x320 T{steps}"), 3, || {
+            store.zero_grads();
+            let mut tape = Tape::new(&mut store);
+            let x = tape.input(img.clone());
+            let r = model.encoder.regions(&mut tape, x, true);
+            let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
+            let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
+            tape.backward(loss);
+        });
+        if arch == "mobilenet_v2" {
+            report(&filter, &format!("{arch} frozen-encoder step b10 180x320 T{steps}"), 3, || {
+                store.zero_grads();
+                let regions = {
+                    let mut tape = Tape::inference(&mut store);
+                    let x = tape.input(img.clone());
+                    let r = model.encoder.regions(&mut tape, x, false);
+                    tape.value(r).clone()
+                };
+                let mut tape = Tape::new(&mut store);
+                let r = tape.input(regions);
+                let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
+                let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
+                tape.backward(loss);
+            });
+            let feats = uniform::<f32>([10, 60, 1280], -1.0, 1.0, &mut rng);
+            report(&filter, &format!("decoder-only step b10 60 regions f1280 T{steps}"), 7, || {
+                store.zero_grads();
+                let mut tape = Tape::new(&mut store);
+                let r = tape.input(feats.clone());
+                let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
+                let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
+                tape.backward(loss);
+            });
+            let v = Vocabulary::new(ReasonSet::Six);
+            let cfg = DecodeConfig { sos: v.sos(), eos: usize::MAX, max_len: steps };
+            let one = uniform::<f32>([1, 3, 180, 320], -2.0, 2.0, &mut rng);
+            for (name, width) in [("greedy", 0), ("beam-5", 5)] {
+                report(&filter, &format!("{arch} {name} decoding 1 image 180x320 {steps} words"), 5, || {
+                    let mut tape = Tape::inference(&mut store);
+                    let x = tape.input(one.clone());
+                    let r = model.encoder.regions(&mut tape, x, false);
+                    if width == 0 {
+                        greedy(&model.decoder, &mut tape, r, &cfg);
+                    } else {
+                        beam_search(&model.decoder, &mut tape, r, &cfg, width);
+                    }
+                });
+            }
+        }
+    }
+}

@@ -1,0 +1,120 @@
+"""The cases of benches/engine.rs in PyTorch, timed the same way (one warm-up, the median
+of several runs), same shapes, same model (tools/reference_model.py), same thread count.
+Prints `case<TAB>ms` lines. Run by tools/bench.sh."""
+import os
+import sys
+import time
+
+import torch
+import torch.nn.functional as F
+
+sys.path.insert(0, os.path.dirname(__file__))
+from reference_model import RiaModel, loss  # noqa: E402
+
+THREADS = int(os.environ.get("RIA_THREADS", "2"))
+torch.set_num_threads(THREADS)
+TOKENS = ["<NULL>", "<SOS>", "<EOS>", "<;>", "obstacles", "on", "the", "left", "lane", "no", "solid", "line", "right"]
+FILTER = sys.argv[1] if len(sys.argv) > 1 else None
+
+
+def report(name, reps, f):
+    if FILTER and FILTER not in name:
+        return
+    f()
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        f()
+        times.append((time.perf_counter() - t) * 1e3)
+    times.sort()
+    print(f"{name}\t{times[len(times) // 2]:.3f}", flush=True)
+
+
+def main():
+    for m, n, k in [(1024, 1024, 1024), (256, 3136, 576), (2048, 49, 4608), (64, 12544, 147)]:
+        a, b = torch.rand(m, k) * 2 - 1, torch.rand(k, n) * 2 - 1
+        report(f"matmul {m}x{n}x{k}", 7, lambda: torch.mm(a, b))
+    for name, cin, cout, k, groups in [("conv 3x3 64->64 56x56 b10", 64, 64, 3, 1), ("conv 1x1 256->64 56x56 b10", 256, 64, 1, 1), ("conv depthwise 3x3 144 56x56 b10", 144, 144, 3, 144)]:
+        x = torch.rand(10, cin, 56, 56, requires_grad=True)
+        w = torch.rand(cout, cin // groups, k, k, requires_grad=True)
+        with torch.no_grad():
+            report(f"{name} forward", 5, lambda: F.conv2d(x, w, padding=k // 2, groups=groups))
+        y = F.conv2d(x, w, padding=k // 2, groups=groups)
+        dy = torch.rand_like(y)
+        report(f"{name} backward", 5, lambda: torch.autograd.grad(y, (x, w), dy, retain_graph=True))
+    bn = torch.nn.BatchNorm2d(64).train()
+    x = torch.rand(10, 64, 56, 56, requires_grad=True)
+    with torch.no_grad():
+        report("batchnorm 64 56x56 b10 forward", 5, lambda: bn(x))
+    y = bn(x)
+    dy = torch.rand_like(y)
+    report("batchnorm 64 56x56 b10 backward", 5, lambda: torch.autograd.grad(y, (x, bn.weight, bn.bias), dy, retain_graph=True))
+
+    for arch in ["mobilenet_v2", "resnet50"]:
+        enc = {"arch": "resnet50", "layers": [3, 4, 6, 3], "width": 64} if arch == "resnet50" else {"arch": "mobilenet_v2", "width": 1.0, "max_repeats": None}
+        model = RiaModel({"encoder": enc, "hidden": 128, "embed": 128, "gate": True, "tokens": TOKENS, "image_h": 180, "image_w": 320})
+        model.eval()
+        for b, h, w in [(1, 224, 224), (1, 180, 320), (10, 180, 320)]:
+            img = torch.rand(b, 3, h, w) * 4 - 2
+            with torch.no_grad():
+                report(f"{arch} forward b{b} {h}x{w}", 7 if b == 1 else 3, lambda: model.encoder(img))
+        steps = 34
+        inputs = torch.randint(0, len(TOKENS), (steps, 10))
+        targets = torch.randint(1, len(TOKENS), (steps, 10))
+        img = torch.rand(10, 3, 180, 320) * 4 - 2
+
+        def train_step():
+            model.train()
+            model.zero_grad(set_to_none=False)
+            logits, _ = model(img, inputs)
+            loss(logits, targets, 0).backward()
+
+        report(f"{arch} train step b10 180x320 T{steps}", 3, train_step)
+        if arch == "mobilenet_v2":
+            def frozen_step():
+                model.zero_grad(set_to_none=False)
+                model.encoder.eval()
+                with torch.no_grad():
+                    regions = model.regions(img)
+                logits, _ = model.decoder(regions, inputs)
+                loss(logits, targets, 0).backward()
+
+            report(f"{arch} frozen-encoder step b10 180x320 T{steps}", 3, frozen_step)
+            feats = torch.rand(10, 60, 1280) * 2 - 1
+
+            def decoder_step():
+                model.zero_grad(set_to_none=False)
+                logits, _ = model.decoder(feats, inputs)
+                loss(logits, targets, 0).backward()
+
+            report(f"decoder-only step b10 60 regions f1280 T{steps}", 7, decoder_step)
+            model.eval()
+            one = torch.rand(1, 3, 180, 320) * 4 - 2
+            for name, width in [("greedy", 1), ("beam-5", 5)]:
+                def decode():
+                    with torch.no_grad():
+                        d = model.decoder
+                        x = model.regions(one)
+                        mean = x.mean(1)
+                        h, c = d.init_h(mean), d.init_c(mean)
+                        p = d.proj(x)
+                        scores = torch.zeros(1)
+                        words = torch.full((1,), 1, dtype=torch.long)
+                        for _ in range(steps):
+                            att = F.softmax(torch.bmm(p.expand(h.shape[0], -1, -1), h.unsqueeze(2)).squeeze(2) / (d.hidden ** 0.5), 1)
+                            ctx = torch.bmm(att.unsqueeze(1), p.expand(h.shape[0], -1, -1)).squeeze(1)
+                            ctx = torch.sigmoid(d.gate(h)) * ctx
+                            h, c = d.lstm(torch.cat([ctx, d.embed(words)], 1), (h, c))
+                            logp = F.log_softmax(d.out(h), 1)
+                            cand = (scores.unsqueeze(1) + logp).reshape(-1)
+                            top = cand.topk(width)
+                            parent = top.indices // logp.shape[1]
+                            words = top.indices % logp.shape[1]
+                            scores = top.values
+                            h, c = h[parent], c[parent]
+
+                report(f"{arch} {name} decoding 1 image 180x320 {steps} words", 5, decode)
+
+
+if __name__ == "__main__":
+    main()
