@@ -325,6 +325,9 @@ impl TrainArgs {
         if self.max_train.is_some() {
             c.max_train = self.max_train;
         }
+        if self.max_val.is_some() {
+            c.max_val = self.max_val;
+        }
         c.strict_images |= self.strict_images;
         c.force |= self.force;
         Ok((c, self.resume, epochs))

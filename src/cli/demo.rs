@@ -31,10 +31,10 @@ pub fn demo_config(data: &Path, out: &Path, epochs: usize, seed: u64) -> TrainCo
         weight_decay: 0.0,
         clip: 5.0,
         schedule: ScheduleKind::Step,
-        step_size: 4,
+        step_size: 5,
         gamma: 0.3,
         max_val: Some(240),
-        attention_reg: 1.0,
+        attention_reg: 0.1,
         seed,
         force: true,
         ..TrainConfig::default()
