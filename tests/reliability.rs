@@ -78,7 +78,8 @@ fn run_through(data: &Path, name: &str, threads: &str) -> PathBuf {
     let out = dir(name);
     let o = ria().args(["--threads", threads]).args(train_args(data, &out)).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let config: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("config.json")).unwrap()).unwrap();
     assert_eq!(config["max_val"], 8, "--max-val reaches the run's settings");
     assert_eq!(config["gate"], true);
     out
