@@ -68,6 +68,9 @@ enum Command {
         json: Option<PathBuf>,
         #[arg(long, default_value_t = 16)]
         batch_size: usize,
+        /// Beam width (1: greedy decoding).
+        #[arg(long, default_value_t = 1)]
+        beam: usize,
     },
     /// Reasons, actions and per-word attention pictures for images, with an HTML report.
     Explain {
@@ -86,6 +89,9 @@ enum Command {
         out: PathBuf,
         #[arg(long)]
         force: bool,
+        /// Beam width (1: greedy decoding).
+        #[arg(long, default_value_t = 1)]
+        beam: usize,
         /// Image files (JPEG or PNG).
         images: Vec<PathBuf>,
     },
@@ -366,10 +372,13 @@ fn main() -> ExitCode {
         Command::Train(args) => {
             args.into_config().and_then(|(cfg, resume, epochs)| ria::cli::train::run(cfg, resume, epochs))
         }
-        Command::Eval { weights, data, split, split_mode, seed, json, batch_size } => parse_split_mode(&split_mode)
-            .and_then(|mode| ria::cli::eval::run(&weights, &data, &split, mode, seed, json.as_deref(), batch_size)),
-        Command::Explain { weights, data, split, count, out, force, images } => {
-            ria::cli::explain::run(weights.as_deref(), &images, data.as_deref(), &split, count, &out, force, "")
+        Command::Eval { weights, data, split, split_mode, seed, json, batch_size, beam } => {
+            parse_split_mode(&split_mode).and_then(|mode| {
+                ria::cli::eval::run(&weights, &data, &split, mode, seed, json.as_deref(), batch_size, beam)
+            })
+        }
+        Command::Explain { weights, data, split, count, out, force, beam, images } => {
+            ria::cli::explain::run(weights.as_deref(), &images, data.as_deref(), &split, count, &out, force, "", beam)
                 .map(|_| ())
         }
         Command::Demo { out, count, epochs, seed, force } => ria::cli::demo::run(&out, count, epochs, seed, force),

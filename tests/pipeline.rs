@@ -90,6 +90,24 @@ fn generate_train_resume_evaluate_explain() {
     }
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(report["reasons"]["f1"].as_f64().is_some() && report["grounding"]["pointing"].as_f64().is_some());
+    // Beam search from the command line; a width of 0 is refused.
+    let (ok, out, err) = ria(&[
+        "eval",
+        "--weights",
+        s(&run.join("model.safetensors")),
+        "--data",
+        s(&data),
+        "--beam",
+        "3",
+        "--json",
+        s(&json),
+    ]);
+    assert!(ok && out.contains("BLEU-4"), "{out}{err}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["beam"], 3);
+    let (ok, _, err) =
+        ria(&["eval", "--weights", s(&run.join("model.safetensors")), "--data", s(&data), "--beam", "0"]);
+    assert!(!ok && err.contains("--beam must be at least 1"), "{err}");
 
     // Explanations: one figure per image, an HTML report with the labels marked.
     let exp = dir("explain");

@@ -67,7 +67,7 @@ pub fn run(out: &Path, count: usize, epochs: usize, seed: u64, force: bool) -> R
     }
     let weights = run_dir.join("model.safetensors");
     println!("\n3/4 evaluating on the held-out test scenes");
-    let report = crate::cli::eval::evaluate_checkpoint(&weights, &data, "test", SplitMode::Official, seed, 16)?;
+    let report = crate::cli::eval::evaluate_checkpoint(&weights, &data, "test", SplitMode::Official, seed, 16, 1)?;
     print!("{}", report.table());
     crate::io::write_atomic(
         &out.join("eval.json"),
@@ -87,7 +87,7 @@ pub fn run(out: &Path, count: usize, epochs: usize, seed: u64, force: bool) -> R
     }
     summary += " Training curves: <a href=\"../run/curves.png\">curves.png</a>.</p><img src=\"../run/curves.png\" alt=\"training curves\">";
     let report_path =
-        crate::cli::explain::run(Some(&weights), &[], Some(&data), "test", 12, &out.join("report"), true, &summary)?;
+        crate::cli::explain::run(Some(&weights), &[], Some(&data), "test", 12, &out.join("report"), true, &summary, 1)?;
     println!("\ndemo finished in {:.0} s; open {}", start.elapsed().as_secs_f64(), report_path.display());
     Ok(())
 }

@@ -36,6 +36,7 @@ pub fn samples(
     })
 }
 
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate_checkpoint(
     weights: &Path,
     data: &Path,
@@ -43,16 +44,21 @@ pub fn evaluate_checkpoint(
     mode: SplitMode,
     seed: u64,
     batch: usize,
+    beam: usize,
 ) -> Result<EvalReport> {
     if batch == 0 {
         return Err(Error::new("--batch-size must be at least 1"));
     }
+    if beam == 0 {
+        return Err(Error::new("--beam must be at least 1 (1 decodes greedily)"));
+    }
     let (model, mut store) = RiaModel::load(weights)?;
     let vocab = vocabulary_of(&model)?;
     let set = samples(data, split, mode, seed, &vocab)?;
-    evaluate(&model, &mut store, &set, &vocab, batch)
+    evaluate(&model, &mut store, &set, &vocab, batch, beam)
 }
 
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     weights: &Path,
     data: &Path,
@@ -61,8 +67,9 @@ pub fn run(
     seed: u64,
     json: Option<&Path>,
     batch: usize,
+    beam: usize,
 ) -> Result<()> {
-    let report = evaluate_checkpoint(weights, data, split, mode, seed, batch)?;
+    let report = evaluate_checkpoint(weights, data, split, mode, seed, batch, beam)?;
     println!("{} on the {split} split of {}\n", weights.display(), data.display());
     print!("{}", report.table());
     if let Some(path) = json {

@@ -26,8 +26,12 @@ pub fn run(
     out: &Path,
     force: bool,
     summary_html: &str,
+    beam: usize,
 ) -> Result<PathBuf> {
     let weights = weights.map(Path::to_path_buf).unwrap_or_else(default_weights);
+    if beam == 0 {
+        return Err(Error::new("--beam must be at least 1 (1 decodes greedily)"));
+    }
     if images.is_empty() && data.is_none() {
         return Err(Error::new("nothing to explain: name image files, or --data DIR (with --split and --count)"));
     }
@@ -43,7 +47,7 @@ pub fn run(
             items.push((s.image, Some(s.reasons)));
         }
     }
-    let done = explain(&model, &mut store, &vocab, &items, out)?;
+    let done = explain(&model, &mut store, &vocab, &items, out, beam)?;
     for e in &done {
         let acts: Vec<&str> =
             vocab.set.action_names().into_iter().zip(&e.actions).filter(|(_, &a)| a).map(|(n, _)| n).collect();

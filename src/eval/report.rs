@@ -7,7 +7,7 @@ use crate::data::bddoia::Sample;
 use crate::data::loader::{load_images, load_mask};
 use crate::data::reasons::Vocabulary;
 use crate::error::Result;
-use crate::models::decode::{greedy, DecodeConfig, Sentence};
+use crate::models::decode::{decode_batch, DecodeConfig, Sentence};
 use crate::models::RiaModel;
 use crate::params::ParamStore;
 use crate::tape::Tape;
@@ -48,6 +48,8 @@ pub struct Grounding {
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalReport {
     pub images: usize,
+    /// 1: greedy decoding; k > 1: beam search of width k.
+    pub beam: usize,
     /// Mean sentence-level BLEU-4 (Chen & Cherry smoothing 1), special tokens stripped, `<;>` kept.
     pub bleu4: f64,
     pub corpus_bleu4: f64,
@@ -96,6 +98,7 @@ pub fn evaluate(
     samples: &[Sample],
     vocab: &Vocabulary,
     batch: usize,
+    beam: usize,
 ) -> Result<EvalReport> {
     let cfg = &model.cfg;
     let decode = DecodeConfig { sos: vocab.sos(), eos: vocab.eos(), max_len: vocab.sentence_len() + 4 };
@@ -107,7 +110,7 @@ pub fn evaluate(
         let mut tape = Tape::inference(store);
         let x = tape.input(images);
         let regions = model.encoder.regions(&mut tape, x, false);
-        let sentences = greedy(&model.decoder, &mut tape, regions, &decode);
+        let sentences = decode_batch(&model.decoder, &mut tape, regions, &decode, beam);
         for (s, decoded) in chunk.iter().zip(sentences) {
             let parsed = vocab.decode(&decoded.tokens);
             predictions.push(Prediction {
@@ -177,6 +180,7 @@ pub fn evaluate(
     let true_actions: Vec<Vec<bool>> = predictions.iter().map(|p| p.true_actions.clone()).collect();
     Ok(EvalReport {
         images: predictions.len(),
+        beam,
         bleu4,
         corpus_bleu4: corpus_bleu(&pairs),
         reason_names,

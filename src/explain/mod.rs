@@ -7,7 +7,7 @@ pub mod html;
 use crate::data::image::{load_rgb, to_tensor};
 use crate::data::reasons::Vocabulary;
 use crate::error::{Error, Result};
-use crate::models::decode::{greedy, DecodeConfig};
+use crate::models::decode::{decode_batch, DecodeConfig};
 use crate::models::RiaModel;
 use crate::params::ParamStore;
 use crate::tape::Tape;
@@ -35,6 +35,7 @@ pub fn explain(
     vocab: &Vocabulary,
     images: &[(PathBuf, Option<Vec<bool>>)],
     out: &Path,
+    beam: usize,
 ) -> Result<Vec<Explained>> {
     std::fs::create_dir_all(out).map_err(|e| Error::new(format!("{}: {e}", out.display())))?;
     let cfg = &model.cfg;
@@ -54,7 +55,7 @@ pub fn explain(
             let mut tape = Tape::inference(store);
             let v = tape.input(Tensor::from_vec([1, 3, cfg.image_h, cfg.image_w], x.data));
             let regions = model.encoder.regions(&mut tape, v, false);
-            greedy(&model.decoder, &mut tape, regions, &decode).remove(0)
+            decode_batch(&model.decoder, &mut tape, regions, &decode, beam).remove(0)
         };
         let parsed = vocab.decode(&sentence.tokens);
         let words: Vec<String> = sentence

@@ -196,3 +196,28 @@ fn tag_step<T: Float>(tape: &mut Tape<'_, T>, t: usize, step: &super::DecoderSte
     tape.tag(step.h, || format!("decoder.step{t}.hidden"));
     tape.tag(step.logits, || format!("decoder.step{t}.logits"));
 }
+
+/// Decodes every image of a batch (regions: [B, S, f]): greedily when `beam` ≤ 1, else by
+/// beam search of that width, one image at a time.
+pub fn decode_batch<T: Float>(
+    decoder: &Decoder,
+    tape: &mut Tape<'_, T>,
+    regions: Var,
+    cfg: &DecodeConfig,
+    beam: usize,
+) -> Vec<Sentence> {
+    if beam <= 1 {
+        return greedy(decoder, tape, regions, cfg);
+    }
+    let shape = tape.shape(regions).clone();
+    let (b, s, f) = (shape.dim(0), shape.dim(1), shape.dim(2));
+    let flat = tape.reshape(regions, [b, s * f]);
+    (0..b)
+        .map(|i| {
+            let row = tape.embedding(flat, &[i]); // the embedding op gathers row i
+            let one = tape.reshape(row, [1, s, f]);
+            tape.release(row);
+            beam_search(decoder, tape, one, cfg, beam)
+        })
+        .collect()
+}

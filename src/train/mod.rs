@@ -311,7 +311,7 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
         }
         // Validation: the loss under teacher forcing, and what greedy decoding writes.
         let val_loss = validation_loss(&model, &mut store, &val_set, &vocab, &cfg)?;
-        let report = evaluate(&model, &mut store, &val_set, &vocab, cfg.batch_size.max(16))?;
+        let report = evaluate(&model, &mut store, &val_set, &vocab, cfg.batch_size.max(16), 1)?;
         let metrics = EpochMetrics {
             epoch: epoch + 1,
             train_loss: progress.epoch_loss_sum / progress.epoch_batches.max(1) as f64,
