@@ -169,3 +169,40 @@ fn bad_settings_are_refused_with_a_clear_message() {
     std::fs::remove_dir_all(&data).unwrap();
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn a_frozen_encoder_trains_the_decoder_alone_on_cached_features() {
+    let data = dir("frozen-data");
+    assert!(ria(&["generate", "--out", s(&data), "--count", "30", "--size", "64x96", "--seed", "8"]).0);
+    let tensors = |run: &Path| -> Vec<(String, Vec<f32>)> {
+        ria::weights::read_tensors(&run.join("model.safetensors"))
+            .unwrap()
+            .into_iter()
+            .map(|(n, t)| (n, t.data))
+            .collect()
+    };
+    let mut runs = Vec::new();
+    for epochs in ["1", "2"] {
+        let run = dir(&format!("frozen-{epochs}"));
+        let mut args = vec!["train", "--data", s(&data), "--out", s(&run), "--epochs", epochs, "--freeze-encoder"];
+        args.extend(TINY);
+        let (ok, out, err) = ria(&args);
+        assert!(ok, "{out}{err}");
+        assert!(err.contains("feature cache:"), "{err}");
+        assert!(run.join("cache/train_00000.safetensors").is_file(), "no feature shard");
+        runs.push(run);
+    }
+    let (one, two) = (tensors(&runs[0]), tensors(&runs[1]));
+    let mut decoder_moved = false;
+    for ((name, a), (_, b)) in one.iter().zip(&two) {
+        if name.starts_with("encoder.") {
+            assert_eq!(a, b, "{name} changed although the encoder is frozen");
+        } else if a != b {
+            decoder_moved = true;
+        }
+    }
+    assert!(decoder_moved, "the decoder did not train");
+    for d in runs.into_iter().chain([data]) {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
