@@ -139,7 +139,9 @@ fn bn_store(c: usize, rng: &mut Rng) -> (ParamStore<f64>, BatchNormState) {
 }
 
 fn batchnorm(rng: &mut Rng, training: bool) -> Case {
-    let (n, c, h, w) = (rng.range(1, 3), rng.range(1, 4), rng.range(1, 4), rng.range(2, 4));
+    // At least four values per channel: with two close ones the batch variance is tiny and
+    // the function so curved that finite differences lose their accuracy.
+    let (n, c, h, w) = (rng.range(1, 3), rng.range(1, 4), rng.range(2, 4), rng.range(2, 4));
     let (store, state) = bn_store(c, rng);
     let x = uniform(&[n, c, h, w], 2.0, rng);
     let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
