@@ -1,6 +1,8 @@
 //! Input ria did not write gets an error that says what is wrong, never a panic: broken
 //! checkpoints, broken images, arbitrary bytes to every loader, a loss that diverges.
 
+mod common;
+
 use proptest::prelude::*;
 use ria::data::bddoia::{load_split, LoadOptions as DataOptions, MissingImages};
 use ria::data::image::load_rgb;
@@ -125,17 +127,9 @@ fn an_empty_data_set_is_an_error() {
 
 #[test]
 fn a_diverging_loss_stops_the_run_naming_the_step() {
-    let data = temp("diverge-data");
+    let data = common::generate("diverge-data", 12, "64x96", 2022);
     let run = temp("diverge-run");
-    let ria = env!("CARGO_BIN_EXE_ria");
-    let _ = std::fs::remove_dir_all(&data);
-    assert!(std::process::Command::new(ria)
-        .args(["generate", "--out", data.to_str().unwrap(), "--count", "12", "--size", "64x96"])
-        .output()
-        .unwrap()
-        .status
-        .success());
-    let out = std::process::Command::new(ria)
+    let out = common::command()
         .args([
             "train",
             "--data",

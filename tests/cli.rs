@@ -1,15 +1,8 @@
 //! The `ria` binary as a user runs it.
 
-use std::process::Command;
+mod common;
 
-fn ria(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_ria")).args(args).output().expect("run ria");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use common::ria;
 
 #[test]
 fn gradcheck_prints_a_passing_row_for_every_op_and_block() {

@@ -1,7 +1,7 @@
 //! Every op's analytic backward against central finite differences in f64, over random
 //! configurations (shapes, strides, paddings, dilations, groups, batch sizes) drawn from
-//! the seed proptest picks. Inputs are drawn off every kink by the case generators
-//! (relu: |x| > 0.05; relu6: 0.05 from 0 and 6; maxpool: distinct values 0.02 apart),
+//! seeds proptest draws from a fixed seed, so every run checks the same cases. Inputs are
+//! drawn off every kink by the case generators (relu: |x| > 0.05; relu6: 0.05 from 0 and 6; maxpool: distinct values 0.02 apart),
 //! and the step h = 1e-5 cannot cross one.
 
 use proptest::prelude::*;

@@ -1,27 +1,10 @@
 //! The whole pipeline from the command line, on a tiny synthetic set and a tiny model:
 //! generate, train (with resume), evaluate, explain; and the errors a user gets.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
 
-fn ria(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_ria")).args(args).output().expect("run ria");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ria-pipeline-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+use common::{fresh_dir as dir, ria, s};
+use std::path::Path;
 
 const TINY: [&str; 16] = [
     "--arch",

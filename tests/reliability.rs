@@ -2,35 +2,16 @@
 //! SIGINT) and resumed ends with the same weights, bit for bit, as one that ran through;
 //! and the thread count does not change them either.
 
+mod common;
+
+use common::{command as ria, fresh_dir as dir, s};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
-
-fn ria() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_ria"))
-}
-
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ria-reliability-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
 
 /// A small data set, made once per test.
 fn data(name: &str) -> PathBuf {
-    let d = dir(name);
-    let ok = ria()
-        .args(["generate", "--out", s(&d), "--count", "80", "--size", "64x96", "--seed", "11"])
-        .output()
-        .unwrap()
-        .status
-        .success();
-    assert!(ok);
-    d
+    common::generate(name, 80, "64x96", 11)
 }
 
 fn train_args<'a>(data: &'a Path, out: &'a Path) -> Vec<&'a str> {

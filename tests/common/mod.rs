@@ -1,0 +1,41 @@
+//! Helpers the command-line tests share: running the `ria` binary, fresh temporary
+//! folders, and generating a small synthetic data set.
+#![allow(dead_code)] // each test file uses some of these
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The `ria` binary this test build made.
+pub fn command() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ria"))
+}
+
+/// Runs `ria` with `args`: (succeeded, stdout, stderr).
+pub fn ria(args: &[&str]) -> (bool, String, String) {
+    let out = command().args(args).output().expect("run ria");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// A path in the temporary folder, unique to this process and `name`, emptied.
+pub fn fresh_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ria-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+pub fn s(p: &Path) -> &str {
+    p.to_str().expect("temporary paths are UTF-8")
+}
+
+/// `ria generate` into a fresh folder; panics with ria's message if it fails.
+pub fn generate(name: &str, count: usize, size: &str, seed: u64) -> PathBuf {
+    let d = fresh_dir(name);
+    let (ok, out, err) =
+        ria(&["generate", "--out", s(&d), "--count", &count.to_string(), "--size", size, "--seed", &seed.to_string()]);
+    assert!(ok, "{out}{err}");
+    d
+}
