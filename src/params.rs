@@ -36,11 +36,81 @@ pub struct Entry<T> {
 pub struct ParamStore<T> {
     entries: Vec<Entry<T>>,
     by_name: HashMap<String, ParamId>,
+    /// At most this many elements may be allocated (see `with_budget`).
+    budget: Option<usize>,
+    allocated: usize,
+    /// The first entry that did not fit the budget.
+    over_budget: Option<String>,
 }
 
 impl<T: Float> ParamStore<T> {
     pub fn new() -> Self {
-        ParamStore { entries: Vec::new(), by_name: HashMap::new() }
+        ParamStore { entries: Vec::new(), by_name: HashMap::new(), budget: None, allocated: 0, over_budget: None }
+    }
+
+    /// A store that allocates at most `elements` values in all. A model described by
+    /// a file's metadata is built in one, with the file's element count as the budget,
+    /// so a configuration that claims more than the file holds is refused before it
+    /// allocates. Entries past the budget are registered empty (no values) and named
+    /// by `over_budget`: such a store is to be dropped, not used.
+    pub fn with_budget(elements: usize) -> Self {
+        ParamStore { budget: Some(elements), ..Self::new() }
+    }
+
+    /// The first entry that did not fit the budget, with its shape.
+    pub fn over_budget(&self) -> Option<&str> {
+        self.over_budget.as_deref()
+    }
+
+    /// Whether `shape` fits the budget (values counted, not gradients: the budget is a
+    /// file's element count); counts it when it does.
+    fn admit(&mut self, name: &str, shape: &Shape) -> bool {
+        let Some(budget) = self.budget else { return true };
+        let n = shape.dims().iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+        match n.and_then(|n| self.allocated.checked_add(n)) {
+            Some(total) if total <= budget && self.over_budget.is_none() => {
+                self.allocated = total;
+                true
+            }
+            _ => {
+                self.over_budget.get_or_insert_with(|| format!("{name} {:?}", shape.dims()));
+                false
+            }
+        }
+    }
+
+    /// Registers a trainable parameter of `shape` with the value `init(shape)`; `init`
+    /// is not called when the shape does not fit the budget.
+    pub fn add_parameter_with(
+        &mut self,
+        name: &str,
+        shape: impl Into<Shape>,
+        init: impl FnOnce(Shape) -> Tensor<T>,
+    ) -> ParamId {
+        let shape = shape.into();
+        if !self.admit(name, &shape) {
+            return self.insert_empty(name, EntryKind::Parameter);
+        }
+        self.add_parameter(name, init(shape))
+    }
+
+    /// Registers a buffer of `shape` with the value `init(shape)`, within the budget.
+    pub fn add_buffer_with(
+        &mut self,
+        name: &str,
+        shape: impl Into<Shape>,
+        init: impl FnOnce(Shape) -> Tensor<T>,
+    ) -> ParamId {
+        let shape = shape.into();
+        if !self.admit(name, &shape) {
+            return self.insert_empty(name, EntryKind::Buffer);
+        }
+        self.add_buffer(name, init(shape))
+    }
+
+    fn insert_empty(&mut self, name: &str, kind: EntryKind) -> ParamId {
+        let value = Tensor::zeros([0]);
+        self.insert(Entry { name: name.to_string(), kind, value, grad: None, requires_grad: false })
     }
 
     /// Registers a trainable parameter. Panics on a duplicate name: two layers claiming
@@ -139,6 +209,6 @@ impl<T: Float> ParamStore<T> {
                 requires_grad: e.requires_grad,
             })
             .collect();
-        ParamStore { entries, by_name: self.by_name.clone() }
+        ParamStore { entries, by_name: self.by_name.clone(), ..ParamStore::new() }
     }
 }

@@ -111,6 +111,18 @@ pub fn read_metadata(path: &Path) -> Result<BTreeMap<String, String>> {
     Ok(meta.metadata().clone().unwrap_or_default().into_iter().collect())
 }
 
+/// A safetensors file's metadata and the number of values its tensors hold (from the
+/// header alone; a header whose tensors do not fit the file is an error).
+pub fn header_summary(bytes: &[u8]) -> Result<(BTreeMap<String, String>, usize)> {
+    check_header(bytes)?;
+    let file =
+        SafeTensors::deserialize(bytes).map_err(|e| Error::new(format!("not a valid safetensors file ({e})")))?;
+    let (_, meta) =
+        SafeTensors::read_metadata(bytes).map_err(|e| Error::new(format!("not a valid safetensors file ({e})")))?;
+    let elements = file.iter().map(|(_, t)| t.shape().iter().product::<usize>()).sum();
+    Ok((meta.metadata().clone().unwrap_or_default().into_iter().collect(), elements))
+}
+
 /// Loads a safetensors file's bytes into the store; see the module docs for the rules.
 pub fn load_bytes<T: Float>(store: &mut ParamStore<T>, bytes: &[u8], opts: &LoadOptions) -> Result<LoadReport> {
     check_header(bytes)?;

@@ -76,6 +76,41 @@ fn broken_checkpoints_say_what_is_wrong() {
     assert!(err.contains("not a valid safetensors file"), "{err}");
 }
 
+/// A checkpoint's metadata describes the model to rebuild; one that claims more than
+/// the file holds (it used to be allocated before loading) or an unusable size
+/// is refused before anything is allocated for it.
+#[test]
+fn checkpoint_metadata_that_does_not_fit_the_file_is_refused() {
+    let (model, store) = small_model();
+    let good = ria::weights::to_bytes(&store, &model.metadata()).unwrap();
+    let (rebuilt, loaded) = RiaModel::from_bytes(&good).unwrap();
+    assert_eq!(rebuilt.cfg, model.cfg);
+    assert_eq!(loaded.parameter_count(), store.parameter_count());
+
+    let with_cfg = |edit: &dyn Fn(&mut ModelConfig)| {
+        let mut cfg = model.cfg.clone();
+        edit(&mut cfg);
+        let meta = RiaModel { cfg, ..model.clone() }.metadata();
+        RiaModel::from_bytes(&ria::weights::to_bytes(&store, &meta).unwrap()).unwrap_err().to_string()
+    };
+    // A hidden size whose LSTM alone would take 4·10⁹·(10⁵+…) values.
+    let err = with_cfg(&|c| c.hidden = 100_000);
+    assert!(err.contains("larger than the file") && err.contains("decoder."), "{err}");
+    let err = with_cfg(&|c| {
+        c.encoder = EncoderConfig::ResNet(ResNetConfig { layers: [1000, 1000, 1000, 1000], width: 4000 })
+    });
+    assert!(err.contains("larger than the file") && err.contains("encoder."), "{err}");
+    // Sizes no model can have.
+    assert!(with_cfg(&|c| c.hidden = 0).contains("hidden is 0"));
+    assert!(with_cfg(&|c| c.image_w = 1 << 30).contains("image_w"));
+    assert!(with_cfg(&|c| c.encoder = EncoderConfig::ResNet(ResNetConfig { layers: [1, 0, 1, 1], width: 4 }))
+        .contains("ResNet"));
+    assert!(with_cfg(&|c| c.tokens.clear()).contains("0 tokens"));
+    // A model smaller than the file loads nothing: strict loading names the extra keys.
+    let err = with_cfg(&|c| c.hidden = 5);
+    assert!(err.contains("decoder."), "{err}");
+}
+
 fn write(name: &str, bytes: &[u8]) -> PathBuf {
     let p = temp(name);
     std::fs::write(&p, bytes).unwrap();

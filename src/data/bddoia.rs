@@ -92,9 +92,8 @@ pub struct LoadOptions {
     pub require_reason: bool,
 }
 
-fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
-    serde_json::from_str(&text).map_err(|e| Error::new(format!("{}: {e}", path.display())))
+fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))
 }
 
 /// A multi-hot vector of 0/1 integers, checked.
@@ -117,25 +116,38 @@ fn multi_hot(values: &[serde_json::Value], lengths: &[usize], what: &str) -> Res
         .collect()
 }
 
-/// Loads one split (`train`, `val` or `test`) of a data set folder.
-pub fn load_split(root: &Path, split: &str, opts: &LoadOptions) -> Result<Split> {
-    let actions_path = root.join(format!("{split}_25k_images_actions.json"));
-    let reasons_path = root.join(format!("{split}_25k_images_reasons.json"));
-    for p in [&actions_path, &reasons_path] {
-        if !p.exists() {
-            return Err(Error::new(format!("{}: missing (a data set folder holds {split}_25k_images_actions.json and {split}_25k_images_reasons.json)", p.display())));
-        }
-    }
-    let actions: ActionsFile = read_json(&actions_path)?;
-    let reasons: Vec<ReasonEntry> = read_json(&reasons_path)?;
+/// One frame's labels as the two JSON files give them, matched by file name.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Labels {
+    pub file_name: String,
+    /// The 4 actions (forward, stop, left, right).
+    pub actions: Vec<bool>,
+    /// The 21 reasons; empty for a "confuse" frame (its reasons are not read).
+    pub reasons: Vec<bool>,
+    pub confuse: bool,
+}
+
+/// Parses a split's actions and reasons files (their texts; `actions_name` and
+/// `reasons_name` name them in errors) and matches them by file name, in the order
+/// of the reasons file. Touches no file: this is what the fuzz target drives.
+pub fn parse_labels(
+    actions_json: &str,
+    reasons_json: &str,
+    actions_name: &str,
+    reasons_name: &str,
+) -> Result<Vec<Labels>> {
+    let actions: ActionsFile =
+        serde_json::from_str(actions_json).map_err(|e| Error::new(format!("{actions_name}: {e}")))?;
+    let reasons: Vec<ReasonEntry> =
+        serde_json::from_str(reasons_json).map_err(|e| Error::new(format!("{reasons_name}: {e}")))?;
 
     let file_of: HashMap<i64, &str> = actions.images.iter().map(|i| (i.id, i.file_name.as_str())).collect();
     let mut by_file: HashMap<&str, Vec<bool>> = HashMap::new();
     for a in &actions.annotations {
         let file = file_of
             .get(&a.id)
-            .ok_or_else(|| Error::new(format!("{}: annotation {} names no image", actions_path.display(), a.id)))?;
-        let what = format!("{}: category of {file}", actions_path.display());
+            .ok_or_else(|| Error::new(format!("{actions_name}: annotation {} names no image", a.id)))?;
+        let what = format!("{actions_name}: category of {file}");
         by_file.insert(file, multi_hot(&a.category, &[4, 5], &what)?);
     }
     let reason_files: std::collections::HashSet<&str> = reasons.iter().map(|r| r.file_name.as_str()).collect();
@@ -149,34 +161,61 @@ pub fn load_split(root: &Path, split: &str, opts: &LoadOptions) -> Result<Split>
             v.iter().take(3).copied().collect::<Vec<_>>().join(", ") + if v.len() > 3 { ", …" } else { "" }
         };
         return Err(Error::new(format!(
-            "{split}: the actions and reasons lists do not cover the same files: {} only in {} ({}), {} only in {} ({})",
+            "the actions and reasons lists do not cover the same files: {} only in {actions_name} ({}), {} only in {reasons_name} ({})",
             only_actions.len(),
-            actions_path.display(),
             show(&only_actions),
             only_reasons.len(),
-            reasons_path.display(),
             show(&only_reasons)
         )));
     }
+    reasons
+        .iter()
+        .map(|r| {
+            let category = &by_file[r.file_name.as_str()];
+            let confuse = category.len() == 5 && category[4];
+            let reasons = if confuse {
+                Vec::new()
+            } else {
+                multi_hot(&r.reason, &[21], &format!("{reasons_name}: reason of {}", r.file_name))?
+            };
+            Ok(Labels { file_name: r.file_name.clone(), actions: category[..4].to_vec(), reasons, confuse })
+        })
+        .collect()
+}
+
+/// Loads one split (`train`, `val` or `test`) of a data set folder.
+pub fn load_split(root: &Path, split: &str, opts: &LoadOptions) -> Result<Split> {
+    let actions_path = root.join(format!("{split}_25k_images_actions.json"));
+    let reasons_path = root.join(format!("{split}_25k_images_reasons.json"));
+    for p in [&actions_path, &reasons_path] {
+        if !p.exists() {
+            return Err(Error::new(format!("{}: missing (a data set folder holds {split}_25k_images_actions.json and {split}_25k_images_reasons.json)", p.display())));
+        }
+    }
+    let labels = parse_labels(
+        &read_text(&actions_path)?,
+        &read_text(&reasons_path)?,
+        &actions_path.display().to_string(),
+        &reasons_path.display().to_string(),
+    )
+    .map_err(|e| Error::new(format!("{split}: {e}")))?;
 
     let images_dir = root.join("lastframe").join("data");
     let masks_dir = root.join("masks");
     let wanted = opts.set.bdd_oia_indices();
     let mut stats = SplitStats::default();
     let mut samples = Vec::new();
-    for r in &reasons {
-        let category = &by_file[r.file_name.as_str()];
-        if category.len() == 5 && category[4] {
+    for l in labels {
+        if l.confuse {
             stats.confuse += 1;
             continue;
         }
-        let all = multi_hot(&r.reason, &[21], &format!("{}: reason of {}", reasons_path.display(), r.file_name))?;
-        let chosen: Vec<bool> = wanted.iter().map(|&i| all[i]).collect();
+        let chosen: Vec<bool> = wanted.iter().map(|&i| l.reasons[i]).collect();
         if opts.require_reason && !chosen.iter().any(|&b| b) {
             stats.without_reason += 1;
             continue;
         }
-        let image = images_dir.join(&r.file_name);
+        let image = images_dir.join(&l.file_name);
         if !image.is_file() {
             match opts.missing_images {
                 MissingImages::Skip => {
@@ -192,15 +231,9 @@ pub fn load_split(root: &Path, split: &str, opts: &LoadOptions) -> Result<Split>
                 }
             }
         }
-        let stem = Path::new(&r.file_name).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let stem = Path::new(&l.file_name).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
         let mask = Some(masks_dir.join(format!("{stem}.png"))).filter(|m| m.is_file());
-        samples.push(Sample {
-            file_name: r.file_name.clone(),
-            image,
-            reasons: chosen,
-            dataset_actions: category[..4].to_vec(),
-            mask,
-        });
+        samples.push(Sample { file_name: l.file_name, image, reasons: chosen, dataset_actions: l.actions, mask });
     }
     if samples.is_empty() {
         return Err(Error::new(format!("{split} split of {}: no usable frames ({stats:?})", root.display())));

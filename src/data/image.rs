@@ -6,6 +6,7 @@ use crate::models::encoder::{IMAGENET_MEAN, IMAGENET_STD};
 use crate::tensor::Tensor;
 use image::imageops::FilterType;
 use image::{ImageReader, Limits, RgbImage};
+use std::io::Cursor;
 use std::path::Path;
 
 /// The largest width or height accepted; larger headers are refused before decoding.
@@ -16,20 +17,30 @@ pub const MAX_DECODE_BYTES: u64 = 512 << 20;
 /// Decodes an image file (JPEG or PNG; gray and RGBA are converted to RGB), refusing
 /// absurd dimensions before decoding.
 pub fn load_rgb(path: &Path) -> Result<RgbImage> {
-    let fail = |e: &dyn std::fmt::Display| Error::new(format!("{}: {e}", path.display()));
-    let mut reader = ImageReader::open(path).map_err(|e| fail(&e))?.with_guessed_format().map_err(|e| fail(&e))?;
-    let mut limits = Limits::default();
-    limits.max_image_width = Some(MAX_SIDE);
-    limits.max_image_height = Some(MAX_SIDE);
-    limits.max_alloc = Some(MAX_DECODE_BYTES);
-    reader.limits(limits.clone());
-    let (w, h) = reader.into_dimensions().map_err(|e| fail(&format!("not a readable image ({e})")))?;
+    let bytes = std::fs::read(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
+    decode_rgb(&bytes, &path.display().to_string())
+}
+
+/// Decodes an image held in memory (`name` names it in errors): the format is guessed
+/// from the bytes, the dimensions are read from the header and refused above
+/// [`MAX_SIDE`] or at zero before anything is decoded, and the decoder may allocate at
+/// most [`MAX_DECODE_BYTES`]. This is what the fuzz target drives.
+pub fn decode_rgb(bytes: &[u8], name: &str) -> Result<RgbImage> {
+    let fail = |e: &dyn std::fmt::Display| Error::new(format!("{name}: {e}"));
+    let reader = || -> Result<ImageReader<Cursor<&[u8]>>> {
+        let mut reader = ImageReader::new(Cursor::new(bytes)).with_guessed_format().map_err(|e| fail(&e))?;
+        let mut limits = Limits::default();
+        limits.max_image_width = Some(MAX_SIDE);
+        limits.max_image_height = Some(MAX_SIDE);
+        limits.max_alloc = Some(MAX_DECODE_BYTES);
+        reader.limits(limits);
+        Ok(reader)
+    };
+    let (w, h) = reader()?.into_dimensions().map_err(|e| fail(&format!("not a readable image ({e})")))?;
     if w == 0 || h == 0 {
         return Err(fail(&format!("the image is {w}×{h}")));
     }
-    let mut reader = ImageReader::open(path).map_err(|e| fail(&e))?.with_guessed_format().map_err(|e| fail(&e))?;
-    reader.limits(limits);
-    let img = reader.decode().map_err(|e| fail(&format!("not a readable image ({e})")))?;
+    let img = reader()?.decode().map_err(|e| fail(&format!("not a readable image ({e})")))?;
     Ok(img.to_rgb8())
 }
 

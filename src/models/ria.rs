@@ -46,6 +46,39 @@ impl ModelConfig {
             .position(|t| t == token)
             .ok_or_else(|| Error::new(format!("the vocabulary has no token {token}")))
     }
+    /// A configuration read from a file, checked before a model is built from it: sizes
+    /// at least 1 and small enough that no count overflows, images within the image
+    /// loader's limit, a vocabulary holding the decoder's special tokens.
+    pub fn check(&self) -> Result<()> {
+        let bad = |what: String| Err(Error::new(format!("the model configuration is not usable: {what}")));
+        const MAX_SIZE: usize = 1 << 20;
+        for (name, v) in
+            [("hidden", self.hidden), ("embed", self.embed), ("image_h", self.image_h), ("image_w", self.image_w)]
+        {
+            if v == 0 || v > MAX_SIZE {
+                return bad(format!("{name} is {v}, expected 1 to {MAX_SIZE}"));
+            }
+        }
+        if self.image_h.max(self.image_w) > crate::data::image::MAX_SIDE as usize {
+            return bad(format!("the image size {}×{} is over the loader's limit", self.image_h, self.image_w));
+        }
+        if self.tokens.len() < 2 || self.tokens.len() > MAX_SIZE {
+            return bad(format!("{} tokens", self.tokens.len()));
+        }
+        match &self.encoder {
+            EncoderConfig::ResNet(r) => {
+                if r.width == 0 || r.width > 4096 || r.layers.iter().any(|&n| n == 0 || n > 1024) {
+                    return bad(format!("ResNet width {} and layers {:?}", r.width, r.layers));
+                }
+            }
+            EncoderConfig::MobileNetV2(m) => {
+                if !(m.width > 0.0 && m.width <= 64.0) || m.max_repeats == Some(0) {
+                    return bad(format!("MobileNetV2 width {} and depth {:?}", m.width, m.max_repeats));
+                }
+            }
+        }
+        Ok(())
+    }
     /// Feature map size h × w for the configured input.
     pub fn feature_size(&self) -> (usize, usize) {
         self.encoder.feature_size(self.image_h, self.image_w)
@@ -79,19 +112,31 @@ impl RiaModel {
 
     /// Rebuilds the model a checkpoint describes and loads its weights (strictly).
     pub fn load(path: &Path) -> Result<(RiaModel, ParamStore<f32>)> {
-        let meta = weights::read_metadata(path)?;
+        let bytes = std::fs::read(path).map_err(|e| Error::new(format!("reading {}: {e}", path.display())))?;
+        Self::from_bytes(&bytes).map_err(|e| e.context(path.display()))
+    }
+
+    /// `load` on a checkpoint's bytes. The model is built within a budget of the file's
+    /// own element count, so metadata that describes a larger model than the file holds
+    /// is refused before anything is allocated for it.
+    pub fn from_bytes(bytes: &[u8]) -> Result<(RiaModel, ParamStore<f32>)> {
+        let (meta, elements) = weights::header_summary(bytes)?;
         let json = meta.get(CONFIG_KEY).ok_or_else(|| {
             Error::new(format!(
-                "{}: no {CONFIG_KEY} metadata: not a ria checkpoint (a bare backbone loads with --backbone)",
-                path.display()
+                "no {CONFIG_KEY} metadata: not a ria checkpoint (a bare backbone loads with --backbone)"
             ))
         })?;
-        let cfg: ModelConfig = serde_json::from_str(json).map_err(|e| {
-            Error::new(format!("{}: metadata {CONFIG_KEY} is not a model configuration: {e}", path.display()))
-        })?;
-        let mut store = ParamStore::new();
+        let cfg: ModelConfig = serde_json::from_str(json)
+            .map_err(|e| Error::new(format!("metadata {CONFIG_KEY} is not a model configuration: {e}")))?;
+        cfg.check()?;
+        let mut store = ParamStore::with_budget(elements);
         let model = RiaModel::new(&mut store, cfg, &mut Rng::new(0));
-        weights::load(&mut store, path, &weights::LoadOptions::default())?;
+        if let Some(entry) = store.over_budget() {
+            return Err(Error::new(format!(
+                "metadata {CONFIG_KEY} describes a model larger than the file's {elements} values (it does not fit at {entry})"
+            )));
+        }
+        weights::load_bytes(&mut store, bytes, &weights::LoadOptions::default())?;
         Ok((model, store))
     }
 }

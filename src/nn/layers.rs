@@ -31,10 +31,12 @@ impl Conv2d {
         rng: &mut Rng,
     ) -> Self {
         let fan_in = in_channels / cfg.groups * kernel * kernel;
-        let w = init::uniform_fan_in([out_channels, in_channels / cfg.groups, kernel, kernel], fan_in, rng);
-        let weight = store.add_parameter(&format!("{name}.weight"), w);
-        let bias = bias
-            .then(|| store.add_parameter(&format!("{name}.bias"), init::uniform_fan_in([out_channels], fan_in, rng)));
+        let shape = [out_channels, in_channels / cfg.groups, kernel, kernel];
+        let weight =
+            store.add_parameter_with(&format!("{name}.weight"), shape, |s| init::uniform_fan_in(s, fan_in, rng));
+        let bias = bias.then(|| {
+            store.add_parameter_with(&format!("{name}.bias"), [out_channels], |s| init::uniform_fan_in(s, fan_in, rng))
+        });
         Conv2d { name: name.to_string(), weight, bias, cfg }
     }
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var) -> Var {
@@ -59,11 +61,12 @@ pub struct BatchNorm2d {
 
 impl BatchNorm2d {
     pub fn new<T: Float>(store: &mut ParamStore<T>, name: &str, channels: usize) -> Self {
-        let weight = store.add_parameter(&format!("{name}.weight"), Tensor::full([channels], T::ONE));
-        let bias = store.add_parameter(&format!("{name}.bias"), Tensor::zeros([channels]));
-        let running_mean = store.add_buffer(&format!("{name}.running_mean"), Tensor::zeros([channels]));
-        let running_var = store.add_buffer(&format!("{name}.running_var"), Tensor::full([channels], T::ONE));
-        let tracked = store.add_buffer(&format!("{name}.num_batches_tracked"), Tensor::scalar(T::ZERO));
+        let c = [channels];
+        let weight = store.add_parameter_with(&format!("{name}.weight"), c, |s| Tensor::full(s, T::ONE));
+        let bias = store.add_parameter_with(&format!("{name}.bias"), c, Tensor::zeros);
+        let running_mean = store.add_buffer_with(&format!("{name}.running_mean"), c, Tensor::zeros);
+        let running_var = store.add_buffer_with(&format!("{name}.running_var"), c, |s| Tensor::full(s, T::ONE));
+        let tracked = store.add_buffer_with(&format!("{name}.num_batches_tracked"), [0usize; 0], Tensor::zeros);
         let state =
             BatchNormState { running_mean, running_var, num_batches_tracked: Some(tracked), eps: 1e-5, momentum: 0.1 };
         BatchNorm2d { name: name.to_string(), weight, bias, state }
@@ -95,12 +98,13 @@ impl Linear {
         bias: bool,
         rng: &mut Rng,
     ) -> Self {
-        let weight = store.add_parameter(
-            &format!("{name}.weight"),
-            init::uniform_fan_in([out_features, in_features], in_features, rng),
-        );
+        let weight = store.add_parameter_with(&format!("{name}.weight"), [out_features, in_features], |s| {
+            init::uniform_fan_in(s, in_features, rng)
+        });
         let bias = bias.then(|| {
-            store.add_parameter(&format!("{name}.bias"), init::uniform_fan_in([out_features], in_features, rng))
+            store.add_parameter_with(&format!("{name}.bias"), [out_features], |s| {
+                init::uniform_fan_in(s, in_features, rng)
+            })
         });
         Linear { name: name.to_string(), weight, bias }
     }
@@ -125,7 +129,7 @@ impl Embedding {
     pub fn new<T: Float>(store: &mut ParamStore<T>, name: &str, vocab: usize, dim: usize, rng: &mut Rng) -> Self {
         Embedding {
             name: name.to_string(),
-            weight: store.add_parameter(&format!("{name}.weight"), init::normal([vocab, dim], 1.0, rng)),
+            weight: store.add_parameter_with(&format!("{name}.weight"), [vocab, dim], |s| init::normal(s, 1.0, rng)),
         }
     }
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, index: &[usize]) -> Var {
@@ -156,7 +160,7 @@ impl LstmCell {
     ) -> Self {
         let h = hidden_size;
         let mut add = |suffix: &str, shape: &[usize], rng: &mut Rng| {
-            store.add_parameter(&format!("{name}.{suffix}"), init::uniform_fan_in(shape, h, rng))
+            store.add_parameter_with(&format!("{name}.{suffix}"), shape, |s| init::uniform_fan_in(s, h, rng))
         };
         let weight_ih = add("weight_ih", &[4 * h, input_size], rng);
         let weight_hh = add("weight_hh", &[4 * h, h], rng);
