@@ -30,11 +30,14 @@ fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
     times[times.len() / 2]
 }
 
+/// Times a case if its name contains the filter. `RIA_BENCH_REPEAT=K` runs every case
+/// K times as often (for profiling the timed part under perf).
 fn report(filter: &Option<String>, name: &str, reps: usize, f: impl FnMut()) {
     if filter.as_ref().is_some_and(|flt| !name.contains(flt.as_str())) {
         return;
     }
-    println!("{name}\t{:.3}", median_ms(reps, f));
+    let repeat: usize = std::env::var("RIA_BENCH_REPEAT").ok().and_then(|v| v.parse().ok()).unwrap_or(1);
+    println!("{name}\t{:.3}", median_ms(reps * repeat.max(1), f));
 }
 
 fn model(arch: &str) -> (RiaModel, ParamStore<f32>) {
@@ -114,6 +117,12 @@ fn main() {
         });
     }
     for arch in ["mobilenet_v2", "resnet50"] {
+        // Building a model takes longer than most cases: skip it when no case that
+        // needs it is wanted (every such case names the model, but the decoder-only one).
+        let needs = |f: &str| arch.contains(f) || f.contains(arch) || (arch == "mobilenet_v2" && f.contains("decoder"));
+        if filter.as_ref().is_some_and(|f| !needs(f)) {
+            continue;
+        }
         let (model, mut store) = model(arch);
         for (b, h, w) in [(1, 224, 224), (1, 180, 320), (10, 180, 320)] {
             let img = uniform::<f32>([b, 3, h, w], -2.0, 2.0, &mut rng);

@@ -1,6 +1,7 @@
 //! Pointwise activations. Each backward reads what its derivative needs:
 //! relu and relu6 the input, sigmoid and tanh the output.
 
+use crate::float::exp_nonpositive;
 use crate::Float;
 use rayon::prelude::*;
 
@@ -37,13 +38,14 @@ pub fn relu6_backward<T: Float>(dx: &mut [T], dy: &[T], x: &[T]) {
     accumulate_with(dx, dy, x, |d, v| if v > T::ZERO && v < six { d } else { T::ZERO });
 }
 
-/// σ(x) = 1 / (1 + e^{-x}), written so that neither branch overflows.
+/// σ(x) = 1 / (1 + e^{−x}) for x ≥ 0 and e^{x} / (1 + e^{x}) below, so that e^{·}
+/// never overflows (nor underflows: see `exp_nonpositive`).
 #[inline(always)]
 pub fn sigmoid<T: Float>(v: T) -> T {
+    let e = exp_nonpositive(-v.abs());
     if v >= T::ZERO {
-        T::ONE / (T::ONE + (-v).exp())
+        T::ONE / (T::ONE + e)
     } else {
-        let e = v.exp();
         e / (T::ONE + e)
     }
 }

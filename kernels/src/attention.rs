@@ -6,6 +6,7 @@
 //! Both ctx and alpha are outputs: alpha is the attention map a word is explained by,
 //! and a regularizer may put a gradient on it.
 
+use crate::float::exp_nonpositive;
 use crate::matmul::{gemm, MatView};
 use crate::softmax::softmax_row;
 use crate::{Float, Par};
@@ -119,9 +120,9 @@ pub fn attention_naive<T: Float>(ctx: &mut [T], alpha: &mut [T], x: &[T], h: &[T
             *sc = acc * scale;
         }
         let max = score.iter().fold(score[0], |m, &v| m.max_of(v));
-        let z: T = score.iter().map(|&v| (v - max).exp()).sum();
+        let z: T = score.iter().map(|&v| exp_nonpositive(v - max)).sum();
         for r in 0..s {
-            alpha[b * s + r] = (score[r] - max).exp() / z;
+            alpha[b * s + r] = exp_nonpositive(score[r] - max) / z;
         }
         for k in 0..d {
             let mut acc = T::ZERO;

@@ -99,3 +99,13 @@ macro_rules! impl_float {
 
 impl_float!(f32, "f32");
 impl_float!(f64, "f64");
+
+/// e^{v} for the v ≤ 0 of a softmax or a sigmoid (a value minus the maximum), with v
+/// kept ≥ −80. e^{−80} ≈ 1.8·10⁻³⁵ is still a normal f32, so the result is exact to
+/// rounding wherever it exceeds that and off by less than it elsewhere; and libm's exp
+/// never takes its underflow path, which sets errno and is slower than the exp itself
+/// by an order of magnitude (it took a quarter of a decoder step on saturated gates).
+#[inline(always)]
+pub fn exp_nonpositive<T: Float>(v: T) -> T {
+    v.max_of(T::from_f64(-80.0)).exp()
+}

@@ -14,6 +14,7 @@ pub enum Reduction {
     Sum,
 }
 
+use crate::float::exp_nonpositive;
 use crate::Float;
 
 /// Returns the loss and the number of kept rows; `probs` saves softmax(z) for backward.
@@ -30,10 +31,10 @@ pub fn cross_entropy_forward<T: Float>(
     let mut kept = 0;
     for ((p, z), &t) in probs.chunks_exact_mut(classes).zip(logits.chunks_exact(classes)).zip(target) {
         let max = z.iter().fold(z[0], |m, &v| m.max_of(v));
-        let sum: T = z.iter().map(|&v| (v - max).exp()).sum();
+        let sum: T = z.iter().map(|&v| exp_nonpositive(v - max)).sum();
         let lse = max + sum.ln();
         for (pi, &v) in p.iter_mut().zip(z) {
-            *pi = (v - lse).exp();
+            *pi = exp_nonpositive(v - lse);
         }
         if t == ignore_index {
             continue;

@@ -82,6 +82,33 @@ pub fn gemm<T: Float>(
         alpha,
         par,
     );
+    clear_upper_vector_state(par);
+}
+
+/// faer's AVX-512 kernels return with the upper halves of the vector registers dirty
+/// (no `vzeroupper`). Until they are cleared, every legacy-SSE instruction after them,
+/// which is what scalar Rust code for baseline x86-64 compiles to, pays a transition
+/// penalty: libm's expf was measured 60–120× slower after a GEMM (2.4 → 140–300 ns a
+/// call; examples in docs/performance.md). So every GEMM is followed by `vzeroupper`
+/// on each thread that may have run its kernels: this one, and with a parallel GEMM
+/// every thread of the pool.
+fn clear_upper_vector_state(par: Par) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx")]
+        unsafe fn vzeroupper() {
+            std::arch::x86_64::_mm256_zeroupper();
+        }
+        if std::arch::is_x86_feature_detected!("avx") {
+            let clear = || unsafe { vzeroupper() };
+            if matches!(par, Par::Rayon(n) if n.get() > 1) {
+                rayon::broadcast(|_| clear());
+            }
+            clear();
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = par;
 }
 
 /// Sizes of C = op(A) · op(B), repeated over `batch` independent products.

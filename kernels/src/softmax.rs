@@ -1,5 +1,6 @@
 //! Softmax over the last axis, computed stably (the row maximum is subtracted first).
 
+use crate::float::exp_nonpositive;
 use crate::Float;
 use rayon::prelude::*;
 
@@ -18,7 +19,7 @@ pub fn softmax_row<T: Float>(y: &mut [T], x: &[T]) {
     let max = x.iter().fold(x[0], |m, &v| m.max_of(v));
     let mut sum = T::ZERO;
     for (o, &v) in y.iter_mut().zip(x) {
-        *o = (v - max).exp();
+        *o = exp_nonpositive(v - max);
         sum += *o;
     }
     let inv = T::ONE / sum;
