@@ -76,6 +76,26 @@ fn broken_checkpoints_say_what_is_wrong() {
     assert!(err.contains("not a valid safetensors file"), "{err}");
 }
 
+/// Found by the image fuzz target: a crafted JPEG on which the JPEG decoder panics.
+/// It must load as an error that names the file, from memory and from disk.
+#[test]
+fn a_jpeg_that_crashes_the_decoder_is_an_error() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz/jpeg-decoder-panic.jpg");
+    let bytes = std::fs::read(&path).unwrap();
+    let err = ria::data::image::decode_rgb(&bytes, "crafted.jpg").unwrap_err().to_string();
+    assert!(err.starts_with("crafted.jpg: not a readable image"), "{err}");
+    let err = load_rgb(&path).unwrap_err().to_string();
+    // (The panic is in the AVX2 IDCT; elsewhere the decoder may refuse the file itself.)
+    assert!(err.contains("jpeg-decoder-panic.jpg: not a readable image"), "{err}");
+    // A good image still loads afterwards, on this thread and others.
+    let good = write("after-panic.png", &{
+        let mut v = Vec::new();
+        image::RgbImage::new(3, 2).write_to(&mut std::io::Cursor::new(&mut v), image::ImageFormat::Png).unwrap();
+        v
+    });
+    assert_eq!(load_rgb(&good).unwrap().dimensions(), (3, 2));
+}
+
 /// A checkpoint's metadata describes the model to rebuild; one that claims more than
 /// the file holds (it used to be allocated before loading) or an unusable size
 /// is refused before anything is allocated for it.

@@ -40,8 +40,46 @@ pub fn decode_rgb(bytes: &[u8], name: &str) -> Result<RgbImage> {
     if w == 0 || h == 0 {
         return Err(fail(&format!("the image is {w}×{h}")));
     }
-    let img = reader()?.decode().map_err(|e| fail(&format!("not a readable image ({e})")))?;
+    let decoded = quietly_catching_panics(|| reader().map(|r| r.decode()));
+    let img = match decoded {
+        Ok(Ok(Ok(img))) => img,
+        Ok(Ok(Err(e))) => return Err(fail(&format!("not a readable image ({e})"))),
+        Ok(Err(e)) => return Err(e),
+        // Found by fuzzing: a crafted JPEG makes zune-jpeg 0.5.15 (the image crate's JPEG
+        // decoder) panic in its IDCT (tests/fixtures/fuzz/jpeg-decoder-panic.jpg).
+        Err(message) => return Err(fail(&format!("not a readable image (the decoder failed: {message})"))),
+    };
     Ok(img.to_rgb8())
+}
+
+thread_local! {
+    static QUIET_PANICS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f`, turning a panic inside it into `Err(its message)`. The decoders are
+/// third-party code that can panic on hostile input; a user's broken file must give
+/// an error, not a crash, and no panic report on stderr (the panic hook stays silent
+/// for panics caught here and reports all others as before).
+fn quietly_catching_panics<R>(f: impl FnOnce() -> R) -> std::result::Result<R, String> {
+    static HOOK: std::sync::Once = std::sync::Once::new();
+    HOOK.call_once(|| {
+        let previous = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if !QUIET_PANICS.with(|q| q.get()) {
+                previous(info);
+            }
+        }));
+    });
+    QUIET_PANICS.with(|q| q.set(true));
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    QUIET_PANICS.with(|q| q.set(false));
+    result.map_err(|payload| {
+        payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic".to_string())
+    })
 }
 
 /// An RGB image resized to h × w (bilinear, exact size) and normalized:
