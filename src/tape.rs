@@ -304,6 +304,29 @@ impl<'s, T: Float> Tape<'s, T> {
         self.trace.take().unwrap_or_default()
     }
 
+    /// Whether ops may overwrite a computed value in place (`update_in_place`): only on
+    /// an inference tape that keeps no trace and no tags, where nothing can read the
+    /// value after its one consumer.
+    pub fn can_fuse(&self) -> bool {
+        !self.recording && self.trace.is_none() && self.tags.is_none()
+    }
+
+    /// Applies `f` to a computed value in place and returns it as a new value; the old
+    /// Var is released. Only where `can_fuse` holds; panics otherwise (a caller bug).
+    pub fn update_in_place(&mut self, v: Var, f: impl FnOnce(&mut Tensor<T>)) -> Var {
+        assert!(self.can_fuse() && self.origins[v.0] == Origin::Computed, "update_in_place needs a fusable tape");
+        let Slot::Owned(mut t) = std::mem::replace(&mut self.slots[v.0], Slot::Released) else {
+            panic!("{v} was released and updated again");
+        };
+        f(&mut t);
+        let out = Var(self.slots.len());
+        self.shapes.push(t.shape.clone());
+        self.slots.push(Slot::Owned(t));
+        self.requires_grad.push(false);
+        self.origins.push(Origin::Computed);
+        out
+    }
+
     /// Frees a value the caller has finished with. Only in inference mode: a recording
     /// tape keeps every value, since backward reads them.
     pub fn release(&mut self, v: Var) {

@@ -8,6 +8,7 @@
 //!   running_var  ← (1 − momentum) running_var  + momentum · var · M / (M − 1)   (unbiased)
 //! Eval mode normalizes with the running statistics.
 
+use crate::simd::simd_dispatch;
 use crate::Float;
 use rayon::prelude::*;
 
@@ -99,6 +100,63 @@ pub fn batchnorm2d_eval_forward<T: Float>(
     assert_eq!(x.len(), p.len(), "batchnorm: x is not [N, C, H, W]");
     let invstd = eval_invstd(running_var, p);
     normalize(y, x, running_mean, &invstd, gamma, beta, p);
+}
+
+/// What follows a batchnorm in an inference-only fused pass.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    Identity,
+    Relu,
+    Relu6,
+}
+
+/// Inference batchnorm and its activation in one pass, in place over a convolution's
+/// output: y = act(y · s + t), s = γ / √(running_var + eps), t = β − running_mean · s.
+/// Computes exactly what `batchnorm2d_eval_forward` followed by `relu_forward` or
+/// `relu6_forward` computes (the same products and sums in the same order), without
+/// the second buffer and the second pass over memory.
+pub fn batchnorm2d_eval_act_inplace<T: Float>(
+    y: &mut [T],        // [N, C, H, W], in: x, out: act(bn(x))
+    running_mean: &[T], // [C]
+    running_var: &[T],  // [C]
+    gamma: &[T],        // [C]
+    beta: &[T],         // [C]
+    act: Activation,
+    p: &BatchNormParams,
+) {
+    assert_eq!(y.len(), p.len(), "batchnorm: y is not [N, C, H, W]");
+    let invstd = eval_invstd(running_var, p);
+    y.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, y)| {
+        let c = plane % p.channels;
+        let scale = gamma[c] * invstd[c];
+        let shift = beta[c] - running_mean[c] * scale;
+        scale_shift_act(y, scale, shift, act);
+    });
+}
+
+simd_dispatch!(fn scale_shift_act<T>(y: &mut [T], scale: T, shift: T, act: Activation) => scale_shift_act_body);
+
+#[inline(always)]
+fn scale_shift_act_body<T: Float>(y: &mut [T], scale: T, shift: T, act: Activation) {
+    let six = T::from_f64(6.0);
+    match act {
+        Activation::Identity => y.iter_mut().for_each(|o| *o = *o * scale + shift),
+        // The comparisons are exactly those of relu_forward and relu6_forward.
+        Activation::Relu => y.iter_mut().for_each(|o| {
+            let v = *o * scale + shift;
+            *o = if v > T::ZERO { v } else { T::ZERO };
+        }),
+        Activation::Relu6 => y.iter_mut().for_each(|o| {
+            let v = *o * scale + shift;
+            *o = if v <= T::ZERO {
+                T::ZERO
+            } else if v >= six {
+                six
+            } else {
+                v
+            };
+        }),
+    }
 }
 
 /// 1 / √(running_var + eps), per channel.
@@ -269,6 +327,28 @@ mod tests {
             assert_close(&y_f, &y_n, 1e-4, "batchnorm y");
             assert_close(&rm_f, &rm_n, 1e-5, "running_mean");
             assert_close(&rv_f, &rv_n, 1e-4, "running_var");
+        }
+
+        /// The fused in-place inference pass gives the bits of eval batchnorm followed by
+        /// the separate activation kernel (at every SIMD level the CPU has: see simd.rs).
+        #[test]
+        fn fused_eval_act_is_bitwise_the_separate_ops(batch in 1usize..3, channels in 1usize..6, spatial in 1usize..70, act in 0u8..3, seed: u64) {
+            let p = BatchNormParams::new(batch, channels, spatial);
+            let x: Vec<f32> = random_vec(seed, batch * channels * spatial).iter().map(|v| 8.0 * v).collect();
+            let (rm, g, b) = (random_vec(seed ^ 1, channels), random_vec(seed ^ 2, channels), random_vec(seed ^ 3, channels));
+            let rv: Vec<f32> = random_vec(seed ^ 4, channels).iter().map(|v| v.abs() + 0.1).collect();
+            let act = [Activation::Identity, Activation::Relu, Activation::Relu6][act as usize];
+            let mut bn = vec![0.0; x.len()];
+            batchnorm2d_eval_forward(&mut bn, &x, &rm, &rv, &g, &b, &p);
+            let mut separate = bn.clone();
+            match act {
+                Activation::Identity => {}
+                Activation::Relu => crate::activation::relu_forward(&mut separate, &bn),
+                Activation::Relu6 => crate::activation::relu6_forward(&mut separate, &bn),
+            }
+            let mut fused = x.clone();
+            batchnorm2d_eval_act_inplace(&mut fused, &rm, &rv, &g, &b, act, &p);
+            prop_assert_eq!(fused, separate);
         }
     }
 

@@ -35,6 +35,7 @@ pub mod matmul;
 pub mod optim;
 pub mod pool;
 pub mod reduce;
+pub mod simd;
 pub mod softmax;
 
 pub use faer::Par;

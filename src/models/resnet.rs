@@ -11,6 +11,7 @@ use crate::ops::Conv2dConfig;
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
+use ria_kernels::batchnorm::Activation;
 use ria_kernels::Float;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -77,10 +78,8 @@ impl ResNet {
     /// images: [N, 3, H, W] → features [N, f, H/32, W/32]
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, images: Var, training: bool) -> Var {
         let c = self.conv1.forward(tape, images);
-        let b = self.bn1.forward(tape, c, training);
+        let r = self.bn1.forward_act(tape, c, training, Activation::Relu);
         tape.release(c);
-        let r = tape.relu(b);
-        tape.release(b);
         tape.tag(r, || format!("{}.relu", self.prefix));
         let mut x = tape.maxpool2d(r, 3, 2, 1);
         tape.release(r);

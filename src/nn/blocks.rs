@@ -5,6 +5,7 @@ use crate::ops::Conv2dConfig;
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
+use ria_kernels::batchnorm::Activation;
 use ria_kernels::Float;
 
 /// torchvision's ResNet `Bottleneck` (v1.5: the stride sits in the 3×3 conv2):
@@ -68,23 +69,17 @@ impl Bottleneck {
             [(&self.conv1, &self.bn1, true), (&self.conv2, &self.bn2, true), (&self.conv3, &self.bn3, false)]
         {
             let c = conv.forward(tape, y);
-            let b = bn.forward(tape, c, training);
-            tape.release(c);
             if y != x {
                 tape.release(y);
             }
-            y = if relu {
-                let r = tape.relu(b);
-                tape.release(b);
-                r
-            } else {
-                b
-            };
+            let act = if relu { Activation::Relu } else { Activation::Identity };
+            y = bn.forward_act(tape, c, training, act);
+            tape.release(c);
         }
         let identity = match &self.downsample {
             Some((conv, bn)) => {
                 let c = conv.forward(tape, x);
-                let d = bn.forward(tape, c, training);
+                let d = bn.forward_act(tape, c, training, Activation::Identity);
                 tape.release(c);
                 d
             }
@@ -136,18 +131,14 @@ impl ConvBnAct {
     }
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
         let c = self.conv.forward(tape, x);
-        let b = self.bn.forward(tape, c, training);
+        let act = if self.relu6 { Activation::Relu6 } else { Activation::Identity };
+        let out = self.bn.forward_act(tape, c, training, act);
         tape.release(c);
-        let out = if self.relu6 {
-            let r = tape.relu6(b);
-            tape.release(b);
+        if self.relu6 {
             if let Some(name) = &self.name {
-                tape.tag(r, || format!("{name}.2"));
+                tape.tag(out, || format!("{name}.2"));
             }
-            r
-        } else {
-            b
-        };
+        }
         if let Some(name) = &self.name {
             tape.tag(out, || name.clone());
         }

@@ -6,6 +6,7 @@ use crate::params::{ParamId, ParamStore};
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
+use ria_kernels::batchnorm::Activation;
 use ria_kernels::Float;
 
 /// `nn.Conv2d`: `{name}.weight` [C_out, C_in/groups, k, k], optional `{name}.bias` [C_out].
@@ -70,6 +71,24 @@ impl BatchNorm2d {
         let state =
             BatchNormState { running_mean, running_var, num_batches_tracked: Some(tracked), eps: 1e-5, momentum: 0.1 };
         BatchNorm2d { name: name.to_string(), weight, bias, state }
+    }
+    /// The batchnorm then `act` (ReLU, ReLU6 or none). On an inference tape without
+    /// trace or tags this is one fused in-place pass over `x`, which must then be a
+    /// computed value nothing else reads (a convolution's output); elsewhere it is the
+    /// separate ops, `x` is left alone, and the batchnorm's output is tagged as usual.
+    pub fn forward_act<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool, act: Activation) -> Var {
+        if !training && tape.can_fuse() {
+            let (g, b) = (tape.param(self.weight), tape.param(self.bias));
+            return tape.batchnorm2d_eval_act(x, g, b, &self.state, act);
+        }
+        let y = self.forward(tape, x, training);
+        let out = match act {
+            Activation::Identity => return y,
+            Activation::Relu => tape.relu(y),
+            Activation::Relu6 => tape.relu6(y),
+        };
+        tape.release(y);
+        out
     }
     /// Training mode normalizes with batch statistics and updates the running ones.
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {

@@ -115,3 +115,36 @@ impl<T: Float> Tape<'_, T> {
         }
     }
 }
+
+impl<T: Float> Tape<'_, T> {
+    /// Inference batchnorm then `act`, fused into one in-place pass over `x`, a
+    /// computed value the caller is done with (a convolution's output). Only on a tape
+    /// where `can_fuse` holds; layers fall back to the separate ops elsewhere, and both
+    /// give the same bits (tests/models.rs).
+    pub fn batchnorm2d_eval_act(
+        &mut self,
+        x: Var,
+        gamma: Var,
+        beta: Var,
+        state: &BatchNormState,
+        act: Activation,
+    ) -> Var {
+        let s = self.shape(x).clone();
+        assert_eq!(s.rank(), 4, "batchnorm2d: input {s} is not [N, C, H, W]");
+        let c = s.dim(1);
+        let p = BatchNormParams {
+            batch: s.dim(0),
+            channels: c,
+            spatial: s.dim(2) * s.dim(3),
+            eps: state.eps,
+            momentum: state.momentum,
+        };
+        let (rm, rv) = (self.param(state.running_mean), self.param(state.running_var));
+        let (mean, var, g, b) =
+            (self.data(rm).to_vec(), self.data(rv).to_vec(), self.data(gamma).to_vec(), self.data(beta).to_vec());
+        for (name, v) in [("weight", &g), ("bias", &b), ("running_mean", &mean), ("running_var", &var)] {
+            assert_eq!(v.len(), c, "batchnorm2d: {name} is not [{c}]");
+        }
+        self.update_in_place(x, |t| batchnorm2d_eval_act_inplace(&mut t.data, &mean, &var, &g, &b, act, &p))
+    }
+}

@@ -1,0 +1,162 @@
+//! Runtime choice of the vector unit. `ria` is built for baseline x86-64 (SSE2, four
+//! f32 lanes) so that one binary runs anywhere; the hot loops that are not GEMMs
+//! (faer picks its own kernels) are compiled a second and third time with AVX2 and
+//! AVX-512 enabled and the widest one the CPU has is called.
+//!
+//! The three versions compute bit-for-bit the same thing: Rust never fuses a multiply
+//! and an add unless asked to, and every reduction in these loops spells out its
+//! order (see `conv::dot`), so wider registers change the speed and nothing else.
+
+/// `simd_dispatch!(vis fn name<T>(args) => body);` defines `name`, which calls
+/// `body(args)` compiled for AVX-512, AVX2 or baseline x86-64, whichever is the widest
+/// this CPU runs. `body` should be `#[inline(always)]` so that it is compiled inside
+/// each version.
+macro_rules! simd_dispatch {
+    ($vis:vis fn $name:ident<$t:ident>($($arg:ident : $ty:ty),* $(,)?) => $body:ident) => {
+        $vis fn $name<$t: $crate::Float>($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
+                unsafe fn avx512<$t: $crate::Float>($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2<$t: $crate::Float>($($arg: $ty),*) {
+                    $body($($arg),*)
+                }
+                match $crate::simd::level() {
+                    // SAFETY: `level` reported that this CPU has these features.
+                    $crate::simd::Level::Avx512 => return unsafe { avx512($($arg),*) },
+                    $crate::simd::Level::Avx2 => return unsafe { avx2($($arg),*) },
+                    $crate::simd::Level::Baseline => {}
+                }
+            }
+            $body($($arg),*)
+        }
+    };
+}
+pub(crate) use simd_dispatch;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Level {
+    Baseline,
+    Avx2,
+    Avx512,
+}
+
+thread_local! {
+    static CAP: std::cell::Cell<Option<Level>> = const { std::cell::Cell::new(None) };
+}
+
+/// Runs `f` with the level capped at `cap` on this thread (tests use it, in a
+/// one-thread pool, to check that every level gives the same bits).
+pub fn with_level_cap<R>(cap: Level, f: impl FnOnce() -> R) -> R {
+    let old = CAP.with(|c| c.replace(Some(cap)));
+    let r = f();
+    CAP.with(|c| c.set(old));
+    r
+}
+
+/// The widest vector unit this CPU has, capped by `RIA_SIMD=baseline|avx2` and by
+/// `with_level_cap`.
+pub fn level() -> Level {
+    let cap = CAP.with(|c| c.get());
+    let machine = machine_level();
+    cap.map_or(machine, |cap| machine.min_by_rank(cap))
+}
+
+fn machine_level() -> Level {
+    use std::sync::OnceLock;
+    static LEVEL: OnceLock<Level> = OnceLock::new();
+    *LEVEL.get_or_init(|| {
+        let cap = match std::env::var("RIA_SIMD").as_deref() {
+            Ok("baseline") => Level::Baseline,
+            Ok("avx2") => Level::Avx2,
+            _ => Level::Avx512,
+        };
+        detected().min_by_rank(cap)
+    })
+}
+
+impl Level {
+    fn rank(self) -> u8 {
+        match self {
+            Level::Baseline => 0,
+            Level::Avx2 => 1,
+            Level::Avx512 => 2,
+        }
+    }
+    fn min_by_rank(self, other: Level) -> Level {
+        if self.rank() <= other.rank() {
+            self
+        } else {
+            other
+        }
+    }
+}
+
+fn detected() -> Level {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::is_x86_feature_detected as has;
+        if has!("avx512f") && has!("avx512vl") && has!("avx2") && has!("fma") {
+            return Level::Avx512;
+        }
+        if has!("avx2") && has!("fma") {
+            return Level::Avx2;
+        }
+    }
+    Level::Baseline
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::batchnorm::{batchnorm2d_eval_act_inplace, Activation, BatchNormParams};
+    use crate::conv::{conv2d_backward, conv2d_forward, Conv2dParams};
+    use crate::testing::random_vec;
+    use crate::Par;
+
+    /// Every kernel with SIMD versions, at every level this CPU has: the same bits.
+    #[test]
+    fn every_level_gives_the_same_bits() {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let run = |cap: Level| {
+            pool.install(|| {
+                with_level_cap(cap, || {
+                    let mut out = Vec::new();
+                    for (stride, mult) in [(1, 1), (2, 1), (1, 2)] {
+                        let p = Conv2dParams {
+                            groups: 6,
+                            stride_h: stride,
+                            stride_w: stride,
+                            ..Conv2dParams::square(2, 6, 13, 37, 6 * mult, 3, 1, 1)
+                        };
+                        let x = random_vec(1, p.x_len());
+                        let w = random_vec(2, p.w_len());
+                        let dy = random_vec(3, p.y_len());
+                        let mut y = vec![0.0f32; p.y_len()];
+                        conv2d_forward(&mut y, &x, &w, None, &p, Par::Seq);
+                        let (mut dx, mut dw) = (vec![0.0f32; p.x_len()], vec![0.0f32; p.w_len()]);
+                        conv2d_backward(Some(&mut dx), Some(&mut dw), None, &dy, &x, &w, &p, Par::Seq);
+                        out.extend(y.iter().chain(&dx).chain(&dw).map(|v| v.to_bits()));
+                    }
+                    let p = BatchNormParams::new(2, 3, 45);
+                    for act in [Activation::Identity, Activation::Relu, Activation::Relu6] {
+                        let mut y: Vec<f32> = random_vec(4, 2 * 3 * 45).iter().map(|v| 9.0 * v).collect();
+                        let (m, g, b) = (random_vec(5, 3), random_vec(6, 3), random_vec(7, 3));
+                        batchnorm2d_eval_act_inplace(&mut y, &m, &[0.5, 2.0, 1.0], &g, &b, act, &p);
+                        out.extend(y.iter().map(|v| v.to_bits()));
+                    }
+                    (level(), out)
+                })
+            })
+        };
+        let (top, reference) = run(Level::Avx512);
+        for cap in [Level::Avx2, Level::Baseline] {
+            let (got_level, got) = run(cap);
+            assert!(got_level.rank() <= cap.rank());
+            assert!(got == reference, "{got_level:?} and {top:?} differ");
+        }
+    }
+}
