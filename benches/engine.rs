@@ -72,6 +72,11 @@ fn words(b: usize, steps: usize) -> (Vec<Vec<usize>>, Vec<Vec<i64>>) {
 
 fn main() {
     ria::tune_allocator();
+    // As `ria` runs its commands: on a thread of the pool (see ria::run_in_pool).
+    ria::run_in_pool(cases);
+}
+
+fn cases() {
     let filter = std::env::args().skip(1).find(|a| !a.starts_with('-'));
     let mut rng = Rng::new(1);
     for (m, n, k) in [(1024, 1024, 1024), (256, 3136, 576), (2048, 49, 4608), (64, 12544, 147)] {
@@ -117,10 +122,26 @@ fn main() {
         });
     }
     for arch in ["mobilenet_v2", "resnet50"] {
-        // Building a model takes longer than most cases: skip it when no case that
-        // needs it is wanted (every such case names the model, but the decoder-only one).
-        let needs = |f: &str| arch.contains(f) || f.contains(arch) || (arch == "mobilenet_v2" && f.contains("decoder"));
-        if filter.as_ref().is_some_and(|f| !needs(f)) {
+        // Building a model takes longer than most cases: skip it when none of the
+        // cases below that need it is wanted.
+        let mut cases: Vec<String> =
+            ["forward b1 224x224", "forward b1 180x320", "forward b10 180x320", "train step b10 180x320 T34"]
+                .iter()
+                .map(|c| format!("{arch} {c}"))
+                .collect();
+        if arch == "mobilenet_v2" {
+            cases.extend(
+                [
+                    "frozen-encoder step b10 180x320 T34",
+                    "greedy decoding 1 image 180x320 34 words",
+                    "beam-5 decoding 1 image 180x320 34 words",
+                ]
+                .iter()
+                .map(|c| format!("{arch} {c}")),
+            );
+            cases.push("decoder-only step b10 60 regions f1280 T34".to_string());
+        }
+        if filter.as_ref().is_some_and(|f| !cases.iter().any(|c| c.contains(f.as_str()))) {
             continue;
         }
         let (model, mut store) = model(arch);

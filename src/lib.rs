@@ -25,15 +25,28 @@ pub mod weights;
 
 pub use ria_kernels::{Float, Par};
 
+/// Runs `f` on a thread of rayon's global pool. Every kernel's parallel loop then
+/// starts from inside the pool, where rayon splits work by stealing; called from
+/// outside, each loop is handed to the pool and the caller sleeps until it is done,
+/// and for the decoder's many small ops those hand-overs cost more than the ops
+/// (measured: a decoder step 3× slower on two threads than on one).
+pub fn run_in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| f())
+}
+
 /// The tape allocates a fresh buffer for every value; glibc would hand buffers over
 /// 128 KiB back to the kernel at once and fault them in again on the next step (measured:
 /// half the training time spent in the kernel). Programs that train call this first to
-/// keep freed memory in the process instead.
+/// keep freed memory in the process instead. glibc serves any block over 32 MiB (its
+/// highest mmap threshold) with its own mmap whatever the threshold, and ResNet50's
+/// activations at batch 10 are 37 MiB each: unmapping them cost page clearing, faults
+/// and TLB shoot-downs on every step (a third of a ResNet50 training step), so mmap is
+/// turned off altogether and every block comes from the heap, which is kept.
 pub fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only changes allocator thresholds.
     unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_MMAP_MAX, 0);
         libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
         libc::mallopt(libc::M_TOP_PAD, 64 << 20);
     }

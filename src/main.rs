@@ -356,17 +356,22 @@ fn main() -> ExitCode {
     }
     ria::tune_allocator();
     let cli = Cli::parse();
-    if let Some(threads) = cli.threads {
-        if threads == 0 {
-            eprintln!("error: --threads must be at least 1");
-            return ExitCode::FAILURE;
-        }
-        if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(threads).build_global() {
-            eprintln!("error: could not set up {threads} threads: {e}");
-            return ExitCode::FAILURE;
-        }
+    if cli.threads == Some(0) {
+        eprintln!("error: --threads must be at least 1");
+        return ExitCode::FAILURE;
     }
-    let result = match cli.command {
+    // The whole command runs on a thread of the pool (`ria::run_in_pool`), with the
+    // main thread's stack size.
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(cli.threads.unwrap_or(0)).stack_size(8 << 20);
+    if let Err(e) = pool.build_global() {
+        eprintln!("error: could not set up {} threads: {e}", cli.threads.unwrap_or(0));
+        return ExitCode::FAILURE;
+    }
+    ria::run_in_pool(|| run(cli.command))
+}
+
+fn run(command: Command) -> ExitCode {
+    let result = match command {
         Command::Gradcheck { cases, seed, only } => return ria::cli::gradcheck::run(cases, seed, only.as_deref()),
         Command::Generate { out, count, seed, size, force } => ria::cli::generate::run(&out, count, seed, &size, force),
         Command::Train(args) => {
