@@ -182,10 +182,12 @@ pub fn conv2d_forward<T: Float>(
     // Samples in parallel with sequential GEMMs, or one sample with a parallel GEMM:
     // faer's product is bitwise the same either way, so results do not depend on threads.
     let inner_par = if p.batch > 1 { Par::Seq } else { par };
-    y.par_chunks_mut(y_per_n.max(1)).zip(x.par_chunks(x_per_n.max(1))).for_each(|(y_n, x_n)| {
-        let mut col = vec![T::ZERO; if p.is_pointwise() { 0 } else { p.col_rows() * p.out_h() * p.out_w() }];
-        forward_one_sample(y_n, x_n, w, bias, p, &mut col, inner_par);
-    });
+    // One column buffer per rayon job, reused across its samples (im2col overwrites it).
+    let col_len = if p.is_pointwise() { 0 } else { p.col_rows() * p.out_h() * p.out_w() };
+    y.par_chunks_mut(y_per_n.max(1)).zip(x.par_chunks(x_per_n.max(1))).for_each_init(
+        || vec![T::ZERO; col_len],
+        |col, (y_n, x_n)| forward_one_sample(y_n, x_n, w, bias, p, col, inner_par),
+    );
 }
 
 fn forward_one_sample<T: Float>(
@@ -243,38 +245,78 @@ pub fn conv2d_backward<T: Float>(
     let col_len = if p.is_pointwise() { 0 } else { k * hw_out };
     if let Some(dx) = dx {
         let inner_par = if p.batch > 1 { Par::Seq } else { par };
-        dx.par_chunks_mut(x_per_n.max(1)).zip(dy.par_chunks(y_per_n.max(1))).for_each(|(dx_n, dy_n)| {
-            let mut dcol = vec![T::ZERO; col_len];
-            for g in 0..p.groups {
-                let dx_g = &mut dx_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
-                let w_g = MatView::new(&w[g * cog * k..(g + 1) * cog * k], cog, k);
-                let dy_g = MatView::new(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out);
-                if p.is_pointwise() {
-                    gemm(dx_g, true, w_g.t(), dy_g, T::ONE, inner_par);
-                } else {
-                    gemm(&mut dcol, false, w_g.t(), dy_g, T::ONE, inner_par);
-                    col2im_accumulate(dx_g, &dcol, p);
+        // One scratch buffer per rayon job (the GEMM overwrites it for every group).
+        dx.par_chunks_mut(x_per_n.max(1)).zip(dy.par_chunks(y_per_n.max(1))).for_each_init(
+            || vec![T::ZERO; col_len],
+            |dcol, (dx_n, dy_n)| {
+                for g in 0..p.groups {
+                    let dx_g = &mut dx_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
+                    let w_g = MatView::new(&w[g * cog * k..(g + 1) * cog * k], cog, k);
+                    let dy_g = MatView::new(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out);
+                    if p.is_pointwise() {
+                        gemm(dx_g, true, w_g.t(), dy_g, T::ONE, inner_par);
+                    } else {
+                        gemm(dcol, false, w_g.t(), dy_g, T::ONE, inner_par);
+                        col2im_accumulate(dx_g, dcol, p);
+                    }
                 }
-            }
-        });
+            },
+        );
     }
     if let Some(dw) = dw {
-        // Samples in order: the sum over n is the same for any thread count.
-        let mut col = vec![T::ZERO; col_len];
-        for (x_n, dy_n) in x.chunks_exact(x_per_n).zip(dy.chunks_exact(y_per_n)) {
-            for g in 0..p.groups {
-                let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
-                let dy_g = MatView::new(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out);
-                let dw_g = &mut dw[g * cog * k..(g + 1) * cog * k];
-                let col_g = if p.is_pointwise() {
-                    MatView::new(x_g, k, hw_out)
-                } else {
-                    im2col(&mut col, x_g, p);
-                    MatView::new(&col[..], k, hw_out)
-                };
-                gemm(dw_g, true, dy_g, col_g.t(), T::ONE, par);
-            }
+        // dw_n = dy_n · im2col(x_n)ᵀ for every sample in parallel (sequential GEMMs),
+        // then dw += Σ_n dw_n with the samples in order: the same sum for any thread
+        // count. (One sample's product runs as one parallel GEMM instead.)
+        if p.batch == 1 {
+            let mut col = vec![T::ZERO; col_len];
+            weight_grad_one_sample(dw, &mut col, &dy[..y_per_n], &x[..x_per_n], p, true, par);
+        } else {
+            let per_sample: Vec<Vec<T>> = x
+                .par_chunks_exact(x_per_n)
+                .zip(dy.par_chunks_exact(y_per_n))
+                .map_init(
+                    || vec![T::ZERO; col_len],
+                    |col, (x_n, dy_n)| {
+                        let mut dw_n = vec![T::ZERO; dw.len()];
+                        weight_grad_one_sample(&mut dw_n, col, dy_n, x_n, p, false, Par::Seq);
+                        dw_n
+                    },
+                )
+                .collect();
+            dw.par_chunks_mut(4096).enumerate().for_each(|(i, dst)| {
+                for dw_n in &per_sample {
+                    for (d, &v) in dst.iter_mut().zip(&dw_n[i * 4096..]) {
+                        *d += v;
+                    }
+                }
+            });
         }
+    }
+}
+
+/// dw (+)= dy_n · im2col(x_n)ᵀ, group by group.
+fn weight_grad_one_sample<T: Float>(
+    dw: &mut [T],  // [C_out, C_in/groups, kH, kW]
+    col: &mut [T], // [Cg·kH·kW, H_out·W_out] scratch
+    dy_n: &[T],    // [C_out, H_out·W_out]
+    x_n: &[T],     // [C_in, H·W]
+    p: &Conv2dParams,
+    accumulate: bool,
+    par: Par,
+) {
+    let (k, hw_out) = (p.col_rows(), p.out_h() * p.out_w());
+    let (cg, cog) = (p.in_per_group(), p.out_per_group());
+    for g in 0..p.groups {
+        let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
+        let dy_g = MatView::new(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out);
+        let dw_g = &mut dw[g * cog * k..(g + 1) * cog * k];
+        let col_g = if p.is_pointwise() {
+            MatView::new(x_g, k, hw_out)
+        } else {
+            im2col(col, x_g, p);
+            MatView::new(&col[..], k, hw_out)
+        };
+        gemm(dw_g, accumulate, dy_g, col_g.t(), T::ONE, par);
     }
 }
 
@@ -319,8 +361,15 @@ fn im2col<T: Float>(
                     dst_row[..ox_lo].fill(T::ZERO);
                     dst_row[ox_hi..].fill(T::ZERO);
                     let base = kj * p.dilation_w; // ix = ox·sw + base − pw
-                    for ox in ox_lo..ox_hi {
-                        dst_row[ox] = src[ox * p.stride_w + base - p.pad_w];
+                    if ox_lo >= ox_hi {
+                        continue;
+                    }
+                    if p.stride_w == 1 {
+                        dst_row[ox_lo..ox_hi].copy_from_slice(&src[ox_lo + base - p.pad_w..ox_hi + base - p.pad_w]);
+                    } else {
+                        for ox in ox_lo..ox_hi {
+                            dst_row[ox] = src[ox * p.stride_w + base - p.pad_w];
+                        }
                     }
                 }
                 row += 1;
@@ -329,8 +378,11 @@ fn im2col<T: Float>(
     }
 }
 
+simd_dispatch!(fn col2im_accumulate<T>(dx_g: &mut [T], dcol: &[T], p: &Conv2dParams) => col2im_accumulate_body);
+
 /// The adjoint of im2col: dx_g[c, iy, ix] += dcol[(c·kH + ki)·kW + kj, oy·W_out + ox].
-fn col2im_accumulate<T: Float>(
+#[inline(always)]
+fn col2im_accumulate_body<T: Float>(
     dx_g: &mut [T], // [Cg, H, W]
     dcol: &[T],     // [Cg·kH·kW, H_out·W_out]
     p: &Conv2dParams,
@@ -348,8 +400,21 @@ fn col2im_accumulate<T: Float>(
                     let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
                     let dst = &mut plane[iy * p.in_w..(iy + 1) * p.in_w];
                     let base = kj * p.dilation_w;
-                    for ox in ox_lo..ox_hi {
-                        dst[ox * p.stride_w + base - p.pad_w] += src[oy * wo + ox];
+                    if ox_lo >= ox_hi {
+                        continue;
+                    }
+                    if p.stride_w == 1 {
+                        let (d, s) = (
+                            &mut dst[ox_lo + base - p.pad_w..ox_hi + base - p.pad_w],
+                            &src[oy * wo + ox_lo..oy * wo + ox_hi],
+                        );
+                        for (o, &v) in d.iter_mut().zip(s) {
+                            *o += v;
+                        }
+                    } else {
+                        for ox in ox_lo..ox_hi {
+                            dst[ox * p.stride_w + base - p.pad_w] += src[oy * wo + ox];
+                        }
                     }
                 }
                 row += 1;

@@ -42,7 +42,7 @@ pub use faer::Par;
 pub use float::Float;
 
 /// Below this many multiply-adds a GEMM runs sequentially: thread start-up costs more.
-pub(crate) const PARALLEL_GEMM_MIN_WORK: usize = 1 << 18;
+pub(crate) const PARALLEL_GEMM_MIN_WORK: usize = 1 << 20;
 
 /// `par`, or `Par::Seq` when `work` multiply-adds are too few to share out.
 pub(crate) fn par_for_work(par: Par, work: usize) -> Par {
