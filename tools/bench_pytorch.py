@@ -51,6 +51,10 @@ def main():
     report("batchnorm 64 56x56 b10 backward", 5, lambda: torch.autograd.grad(y, (x, bn.weight, bn.bias), dy, retain_graph=True))
 
     for arch in ["mobilenet_v2", "resnet50"]:
+        # Build a model only when one of its cases is wanted (the peak-memory runs
+        # measure one case in a process of its own).
+        if FILTER and arch not in FILTER and FILTER not in arch and not (arch == "mobilenet_v2" and "decoder" in FILTER) and not any(k in FILTER for k in ["forward", "step", "decoding", "b1", "180x320", "224x224"]):
+            continue
         enc = {"arch": "resnet50", "layers": [3, 4, 6, 3], "width": 64} if arch == "resnet50" else {"arch": "mobilenet_v2", "width": 1.0, "max_repeats": None}
         model = RiaModel({"encoder": enc, "hidden": 128, "embed": 128, "gate": True, "tokens": TOKENS, "image_h": 180, "image_w": 320})
         model.eval()
