@@ -43,6 +43,15 @@ pub trait Op<T: Float> {
     }
     /// Accumulates the inputs' gradients from the outputs' gradients.
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>);
+    /// Whether backward reads the value of input `k` (most ops do). A value that no
+    /// recorded op reads can be freed by `Tape::release` on a recording tape too.
+    fn reads_input(&self, _k: usize) -> bool {
+        true
+    }
+    /// Whether backward reads the value of output `k`.
+    fn reads_output(&self, _k: usize) -> bool {
+        true
+    }
 }
 
 /// What an op's backward sees: its inputs' and outputs' values, its outputs'
@@ -113,6 +122,8 @@ pub struct Tape<'s, T: Float> {
     shapes: Vec<Shape>,
     requires_grad: Vec<bool>,
     origins: Vec<Origin>,
+    /// Whether some recorded op's backward reads each value (see `Op::reads_input`).
+    read_by_backward: Vec<bool>,
     nodes: Vec<Node<T>>,
     param_vars: HashMap<ParamId, Var>,
     /// Named copies of intermediate values, kept when tracing is on (`ria trace`).
@@ -123,8 +134,9 @@ pub struct Tape<'s, T: Float> {
     tag_counts: HashMap<String, usize>,
 }
 
-/// The gradient of the backward's output with respect to every value on the tape
-/// (None where it does not depend on that value, or the value needs no gradient).
+/// The gradient of the backward's output with respect to every leaf of the tape, inputs
+/// and parameters (None where it does not depend on that leaf, or the leaf needs no
+/// gradient). Computed values' gradients are dropped as soon as backward has used them.
 pub struct Gradients<T> {
     grads: Vec<Option<Tensor<T>>>,
 }
@@ -155,6 +167,7 @@ impl<'s, T: Float> Tape<'s, T> {
             shapes: Vec::new(),
             requires_grad: Vec::new(),
             origins: Vec::new(),
+            read_by_backward: Vec::new(),
             nodes: Vec::new(),
             param_vars: HashMap::new(),
             trace: None,
@@ -204,6 +217,7 @@ impl<'s, T: Float> Tape<'s, T> {
         self.slots.push(Slot::Owned(value));
         self.requires_grad.push(requires_grad);
         self.origins.push(Origin::Input);
+        self.read_by_backward.push(false);
         v
     }
 
@@ -219,6 +233,7 @@ impl<'s, T: Float> Tape<'s, T> {
         self.requires_grad.push(self.recording && entry.requires_grad && entry.grad.is_some());
         self.slots.push(Slot::Param(id));
         self.origins.push(Origin::Param(id));
+        self.read_by_backward.push(false);
         self.param_vars.insert(id, v);
         v
     }
@@ -238,6 +253,13 @@ impl<'s, T: Float> Tape<'s, T> {
     }
     pub fn data(&self, v: Var) -> &[T] {
         &self.value(v).data
+    }
+    /// The values of v, or [] if it was released.
+    fn data_if_held(&self, v: Var) -> &[T] {
+        match &self.slots[v.0] {
+            Slot::Released => &[],
+            _ => self.data(v),
+        }
     }
     pub fn shape(&self, v: Var) -> &Shape {
         &self.shapes[v.0]
@@ -324,13 +346,22 @@ impl<'s, T: Float> Tape<'s, T> {
         self.slots.push(Slot::Owned(t));
         self.requires_grad.push(false);
         self.origins.push(Origin::Computed);
+        self.read_by_backward.push(false);
         out
     }
 
-    /// Frees a value the caller has finished with. Only in inference mode: a recording
-    /// tape keeps every value, since backward reads them.
+    /// Frees a value the caller has finished with: in inference mode any computed value;
+    /// on a recording tape a computed value that no recorded op's backward reads (a
+    /// batchnorm's output that only a ReLU consumes: the ReLU's backward reads its own
+    /// output). Later ops may still record it as an input, as long as they do not read
+    /// it either; reading it is a bug and panics.
     pub fn release(&mut self, v: Var) {
-        if self.origins[v.0] == Origin::Computed {
+        let computed = match self.origins[v.0] {
+            Origin::Computed => true,
+            Origin::Op(_) => !self.read_by_backward[v.0],
+            _ => false,
+        };
+        if computed {
             self.slots[v.0] = Slot::Released;
         }
     }
@@ -350,10 +381,17 @@ impl<'s, T: Float> Tape<'s, T> {
                 self.slots.push(Slot::Owned(t));
                 self.requires_grad.push(needs_grad);
                 self.origins.push(if recording { Origin::Op(node_index) } else { Origin::Computed });
+                self.read_by_backward.push(false);
                 v
             })
             .collect();
         if recording {
+            for (k, &v) in inputs.iter().enumerate() {
+                self.read_by_backward[v.0] |= op.reads_input(k);
+            }
+            for (k, &v) in vars.iter().enumerate() {
+                self.read_by_backward[v.0] |= op.reads_output(k);
+            }
             self.nodes.push(Node { inputs: inputs.to_vec(), outputs: vars.clone(), op: Box::new(op) });
         }
         vars
@@ -399,18 +437,20 @@ impl<'s, T: Float> Tape<'s, T> {
                 }
             }
             {
+                // A value the op does not read may have been released: it sees [].
+                let read = |v: Var, wanted: bool| if wanted { self.data(v) } else { self.data_if_held(v) };
                 let mut ctx = BackwardCtx {
-                    inputs: node.inputs.iter().map(|&v| self.data(v)).collect(),
-                    outputs: node.outputs.iter().map(|&v| self.data(v)).collect(),
+                    inputs: node.inputs.iter().enumerate().map(|(k, &v)| read(v, node.op.reads_input(k))).collect(),
+                    outputs: node.outputs.iter().enumerate().map(|(k, &v)| read(v, node.op.reads_output(k))).collect(),
                     output_grads: output_grads.iter().map(|g| g.as_ref().map(|t| t.data.as_slice())).collect(),
                     input_grads: &mut input_grads,
                     par: self.par,
                 };
                 node.op.backward(&mut ctx);
             }
-            for (o, g) in node.outputs.iter().zip(output_grads) {
-                grads[o.0] = g;
-            }
+            // The outputs' gradients are complete and used: drop them now rather than
+            // hold a gradient for every value until the end (only leaves' are returned).
+            drop(output_grads);
             for ((k, &v), g) in node.inputs.iter().enumerate().zip(input_grads) {
                 let Some(g) = g else { continue };
                 if taken[k] {

@@ -217,3 +217,29 @@ fn training_batchnorm_moves_running_statistics() {
     assert!((store.value(bn.state.running_var).data[0] - (0.9 + 0.1 * 5.0 / 3.0)).abs() < 1e-15);
     assert_eq!(store.value(bn.state.num_batches_tracked.unwrap()).data, vec![1.0]);
 }
+
+/// A recording tape frees what no backward reads: a batchnorm's output consumed only by
+/// a ReLU6 (its backward reads its own output), so a conv–bn–act block holds its conv
+/// output and its result, not the batchnorm output between them; and backward still
+/// gives the parameters' gradients.
+#[test]
+fn a_recording_tape_frees_values_no_backward_reads() {
+    use ria::nn::blocks::ConvBnAct;
+    use ria::ops::Conv2dConfig;
+    let mut store = ria::params::ParamStore::<f64>::new();
+    let cfg = Conv2dConfig { stride: (1, 1), padding: (1, 1), dilation: (1, 1), groups: 1 };
+    let block = ConvBnAct::new(&mut store, "f.0.0", "f.0.1", 3, 4, 3, cfg, true, &mut ria::rng::Rng::new(0));
+    let x = ria::nn::init::uniform::<f64>([2, 3, 5, 5], -1.0, 1.0, &mut ria::rng::Rng::new(1));
+    let mut tape = ria::tape::Tape::new(&mut store);
+    let xv = tape.input(x);
+    let y = block.forward(&mut tape, xv, true);
+    let one = 2 * 4 * 5 * 5;
+    assert_eq!(tape.held_values(), 2 * 3 * 5 * 5 + 2 * one, "input, conv output and result only");
+    let loss = tape.mean(y, 1);
+    let loss = tape.mean(loss, 0);
+    let s = tape.shape(loss).clone();
+    tape.backward_from(loss, ria::tensor::Tensor::full(s, 1.0));
+    drop(tape);
+    let g = store.grad(store.id("f.0.0.weight").unwrap()).unwrap();
+    assert!(g.data.iter().any(|&v| v != 0.0));
+}

@@ -25,16 +25,21 @@ impl<T: Float> Op<T> for ActivationOp {
         }
     }
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
-        let (x, y) = (ctx.input(0), ctx.output(0));
+        // Every one of them from its output: y > 0 exactly where x > 0, and 0 < y < 6
+        // exactly where 0 < x < 6, so ReLU's input can be freed (Tape::release).
+        let y = ctx.output(0);
         let (Some(dy), Some(dx)) = (ctx.output_grad(0), ctx.input_grad(0)) else {
             return;
         };
         match self.0 {
-            Activation::Relu => k::relu_backward(dx, dy, x),
-            Activation::Relu6 => k::relu6_backward(dx, dy, x),
+            Activation::Relu => k::relu_backward(dx, dy, y),
+            Activation::Relu6 => k::relu6_backward(dx, dy, y),
             Activation::Sigmoid => k::sigmoid_backward(dx, dy, y),
             Activation::Tanh => k::tanh_backward(dx, dy, y),
         }
+    }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
     }
 }
 

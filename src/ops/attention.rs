@@ -62,6 +62,9 @@ impl<T: Float> Op<T> for AttentionPenaltyOp {
         let mut grads = ctx.input_grads();
         attention_penalty_backward(&mut grads, dloss[0], &alphas, self.batch, self.lambda);
     }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 impl<T: Float> Tape<'_, T> {

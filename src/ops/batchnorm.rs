@@ -38,6 +38,9 @@ impl<T: Float> Op<T> for BatchNormTrainOp<T> {
         let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
         batchnorm2d_train_backward(dx, dgamma, dbeta, dy, x, &self.saved_mean, &self.saved_invstd, gamma, &self.p);
     }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 struct BatchNormEvalOp(BatchNormParams);
@@ -55,6 +58,9 @@ impl<T: Float> Op<T> for BatchNormEvalOp {
         let mut g = ctx.input_grads().into_iter();
         let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
         batchnorm2d_eval_backward(dx, dgamma, dbeta, dy, x, rm, rv, gamma, &self.0);
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
     }
 }
 

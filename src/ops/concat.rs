@@ -23,6 +23,12 @@ impl<T: Float> Op<T> for ConcatOp {
         let mut grads = ctx.input_grads();
         concat_backward(&mut grads, dy, &self.axis_sizes, self.outer, self.inner);
     }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 struct SplitOp {
@@ -43,6 +49,12 @@ impl<T: Float> Op<T> for SplitOp {
         if let Some(dx) = ctx.input_grad(0) {
             split_backward(dx, &dys, &self.axis_sizes, self.outer, self.inner);
         }
+    }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
     }
 }
 

@@ -62,6 +62,9 @@ impl<T: Float> Op<T> for Conv2dOp {
         let (dx, dw, db) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
         conv2d_backward(dx, dw, db, dy, x, w, &self.0, par);
     }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 impl<T: Float> Tape<'_, T> {

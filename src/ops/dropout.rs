@@ -24,6 +24,12 @@ impl<T: Float> Op<T> for DropoutOp<T> {
             dropout_backward(dx, dy, &self.mask);
         }
     }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 impl<T: Float> Tape<'_, T> {

@@ -16,6 +16,12 @@ impl<T: Float> Op<T> for AddOp {
         let mut g = ctx.input_grads().into_iter();
         k::add_backward(g.next().flatten(), g.next().flatten(), dy);
     }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 struct MulOp;
@@ -29,6 +35,9 @@ impl<T: Float> Op<T> for MulOp {
         let Some(dy) = ctx.output_grad(0) else { return };
         let mut g = ctx.input_grads().into_iter();
         k::mul_backward(g.next().flatten(), g.next().flatten(), dy, a, b);
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
     }
 }
 
@@ -46,6 +55,12 @@ impl<T: Float> Op<T> for ScaleOp {
         if let Some(dx) = ctx.input_grad(0) {
             k::scale_backward(dx, dy, T::from_f64(self.0));
         }
+    }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
     }
 }
 

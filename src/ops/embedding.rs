@@ -23,6 +23,12 @@ impl<T: Float> Op<T> for EmbeddingOp {
             embedding_backward(dw, dy, &self.index, self.dim);
         }
     }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 impl<T: Float> Tape<'_, T> {

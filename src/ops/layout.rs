@@ -18,6 +18,12 @@ impl<T: Float> Op<T> for ReshapeOp {
             accumulate(dx, dy);
         }
     }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 struct TransposeOp {
@@ -35,6 +41,12 @@ impl<T: Float> Op<T> for TransposeOp {
         if let Some(dx) = ctx.input_grad(0) {
             transpose_backward(dx, dy, self.batch, self.rows, self.cols);
         }
+    }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
     }
 }
 

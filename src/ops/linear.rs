@@ -24,6 +24,9 @@ impl<T: Float> Op<T> for LinearOp {
         let (dx, dw, db) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
         linear_backward(dx, dw, db, dy, x, w, &self.0, par);
     }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 impl<T: Float> Tape<'_, T> {

@@ -45,6 +45,12 @@ impl<T: Float> Op<T> for CrossEntropyOp<T> {
             );
         }
     }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 impl<T: Float> Tape<'_, T> {

@@ -51,6 +51,9 @@ impl<T: Float> Op<T> for LstmCellOp<T> {
         };
         lstm_cell_backward(grads, dh_out, dc_out, &self.gates, &self.tanh_c, x, h, c, &w, &self.p, par);
     }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 impl<T: Float> Tape<'_, T> {

@@ -31,6 +31,9 @@ impl<T: Float> Op<T> for MatmulOp {
         let mut g = ctx.input_grads().into_iter();
         matmul_backward(g.next().flatten(), g.next().flatten(), dc, a, b, &self.0, par);
     }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 impl<T: Float> Tape<'_, T> {

@@ -23,6 +23,12 @@ impl<T: Float> Op<T> for MaxPoolOp {
             maxpool2d_backward(dx, dy, &self.argmax, &self.p);
         }
     }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 struct GlobalAvgPoolOp {
@@ -39,6 +45,12 @@ impl<T: Float> Op<T> for GlobalAvgPoolOp {
         if let Some(dx) = ctx.input_grad(0) {
             global_avg_pool_backward(dx, dy, self.planes, self.spatial);
         }
+    }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
     }
 }
 

@@ -23,6 +23,12 @@ impl<T: Float> Op<T> for MeanOp {
             mean_axis_backward(dx, dy, &self.p);
         }
     }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
+    fn reads_output(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 impl<T: Float> Tape<'_, T> {

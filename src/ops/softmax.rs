@@ -20,6 +20,9 @@ impl<T: Float> Op<T> for SoftmaxOp {
             softmax_backward(dx, dy, y, self.len);
         }
     }
+    fn reads_input(&self, _k: usize) -> bool {
+        false
+    }
 }
 
 impl<T: Float> Tape<'_, T> {
