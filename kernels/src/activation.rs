@@ -2,6 +2,7 @@
 //! relu and relu6 the input, sigmoid and tanh the output.
 
 use crate::float::exp_nonpositive;
+use crate::simd::simd_dispatch;
 use crate::Float;
 use rayon::prelude::*;
 
@@ -70,26 +71,37 @@ pub fn tanh_backward<T: Float>(dx: &mut [T], dy: &[T], y: &[T]) {
     accumulate_with(dx, dy, y, |d, t| d * (T::ONE - t * t));
 }
 
-/// y[i] = f(x[i]), in parallel chunks (disjoint outputs).
+/// y[i] = f(x[i]), in parallel chunks (disjoint outputs), each chunk compiled for the
+/// widest vector unit (simd.rs).
 pub(crate) fn map_into<T: Float>(y: &mut [T], x: &[T], f: impl Fn(T) -> T + Sync) {
     assert_eq!(y.len(), x.len(), "pointwise op: input and output lengths differ");
-    y.par_chunks_mut(POINTWISE_CHUNK).zip(x.par_chunks(POINTWISE_CHUNK)).for_each(|(y, x)| {
-        for (o, &v) in y.iter_mut().zip(x) {
-            *o = f(v);
-        }
-    });
+    y.par_chunks_mut(POINTWISE_CHUNK).zip(x.par_chunks(POINTWISE_CHUNK)).for_each(|(y, x)| map_chunk(y, x, &f));
 }
 
-/// dx[i] += f(dy[i], s[i]), in parallel chunks (disjoint outputs).
+simd_dispatch!(pub(crate) fn map_chunk<T, F: Fn(T) -> T>(y: &mut [T], x: &[T], f: &F) => map_chunk_body);
+
+#[inline(always)]
+fn map_chunk_body<T: Float, F: Fn(T) -> T>(y: &mut [T], x: &[T], f: &F) {
+    for (o, &v) in y.iter_mut().zip(x) {
+        *o = f(v);
+    }
+}
+
+/// dx[i] += f(dy[i], s[i]), in parallel chunks (disjoint outputs), vectorized as map_into.
 pub(crate) fn accumulate_with<T: Float>(dx: &mut [T], dy: &[T], saved: &[T], f: impl Fn(T, T) -> T + Sync) {
     assert_eq!(dx.len(), dy.len(), "pointwise backward: dx and dy lengths differ");
     assert_eq!(dx.len(), saved.len(), "pointwise backward: dx and saved lengths differ");
     dx.par_chunks_mut(POINTWISE_CHUNK)
         .zip(dy.par_chunks(POINTWISE_CHUNK))
         .zip(saved.par_chunks(POINTWISE_CHUNK))
-        .for_each(|((dx, dy), s)| {
-            for ((g, &d), &v) in dx.iter_mut().zip(dy).zip(s) {
-                *g += f(d, v);
-            }
-        });
+        .for_each(|((dx, dy), s)| accumulate_chunk(dx, dy, s, &f));
+}
+
+simd_dispatch!(pub(crate) fn accumulate_chunk<T, F: Fn(T, T) -> T>(dx: &mut [T], dy: &[T], s: &[T], f: &F) => accumulate_chunk_body);
+
+#[inline(always)]
+fn accumulate_chunk_body<T: Float, F: Fn(T, T) -> T>(dx: &mut [T], dy: &[T], s: &[T], f: &F) {
+    for ((g, &d), &v) in dx.iter_mut().zip(dy).zip(s) {
+        *g += f(d, v);
+    }
 }

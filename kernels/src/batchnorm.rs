@@ -8,7 +8,7 @@
 //!   running_var  ← (1 − momentum) running_var  + momentum · var · M / (M − 1)   (unbiased)
 //! Eval mode normalizes with the running statistics.
 
-use crate::simd::simd_dispatch;
+use crate::simd::{self, simd_dispatch};
 use crate::Float;
 use rayon::prelude::*;
 
@@ -28,6 +28,10 @@ impl BatchNormParams {
     }
     fn len(&self) -> usize {
         self.batch * self.channels * self.spatial
+    }
+    #[cfg(test)]
+    pub(crate) fn len_for_tests(&self) -> usize {
+        self.len()
     }
     /// Values per channel.
     fn count(&self) -> usize {
@@ -59,18 +63,15 @@ pub fn batchnorm2d_train_forward<T: Float>(
     let stats: Vec<(T, T)> = (0..p.channels)
         .into_par_iter()
         .map(|c| {
+            // Each plane's sum in the fixed lane order of simd::sum, planes in order.
             let mut sum = T::ZERO;
             for n in 0..p.batch {
-                for &v in p.plane(x, n, c) {
-                    sum += v;
-                }
+                sum += simd::sum(p.plane(x, n, c));
             }
             let mean = sum / m;
             let mut sq = T::ZERO;
             for n in 0..p.batch {
-                for &v in p.plane(x, n, c) {
-                    sq += (v - mean) * (v - mean);
-                }
+                sq += simd::sum_sq_dev(p.plane(x, n, c), mean);
             }
             (mean, sq / m)
         })
@@ -171,9 +172,7 @@ fn normalize<T: Float>(y: &mut [T], x: &[T], mean: &[T], invstd: &[T], gamma: &[
         let c = plane % p.channels;
         let scale = gamma[c] * invstd[c];
         let shift = beta[c] - mean[c] * scale;
-        for (o, &v) in y.iter_mut().zip(x) {
-            *o = v * scale + shift;
-        }
+        crate::activation::map_chunk(y, x, &|v| v * scale + shift);
     });
 }
 
@@ -182,14 +181,14 @@ fn grad_sums<T: Float>(dy: &[T], x: &[T], mean: &[T], invstd: &[T], p: &BatchNor
     (0..p.channels)
         .into_par_iter()
         .map(|c| {
-            let (mut sum_dy, mut sum_dy_xhat) = (T::ZERO, T::ZERO);
+            // Σ dy·x̂ = invstd · Σ dy·(x − mean), each plane in simd's fixed lane order.
+            let (mut sum_dy, mut sum_dy_dev) = (T::ZERO, T::ZERO);
             for n in 0..p.batch {
-                for (&d, &v) in p.plane(dy, n, c).iter().zip(p.plane(x, n, c)) {
-                    sum_dy += d;
-                    sum_dy_xhat += d * (v - mean[c]) * invstd[c];
-                }
+                let (a, b) = simd::sum_and_dot_dev(p.plane(dy, n, c), p.plane(x, n, c), mean[c]);
+                sum_dy += a;
+                sum_dy_dev += b;
             }
-            (sum_dy, sum_dy_xhat)
+            (sum_dy, sum_dy_dev * invstd[c])
         })
         .collect()
 }
@@ -217,10 +216,11 @@ pub fn batchnorm2d_train_backward<T: Float>(
             let (n, c) = (plane / p.channels, plane % p.channels);
             let (sum_dy, sum_dy_xhat) = sums[c];
             let k = gamma[c] * saved_invstd[c] / m;
-            for ((g, &d), &v) in dx.iter_mut().zip(p.plane(dy, n, c)).zip(p.plane(x, n, c)) {
-                let xhat = (v - saved_mean[c]) * saved_invstd[c];
-                *g += k * (m * d - sum_dy - xhat * sum_dy_xhat);
-            }
+            let (mean, invstd) = (saved_mean[c], saved_invstd[c]);
+            crate::activation::accumulate_chunk(dx, p.plane(dy, n, c), p.plane(x, n, c), &|d, v| {
+                let xhat = (v - mean) * invstd;
+                k * (m * d - sum_dy - xhat * sum_dy_xhat)
+            });
         });
     }
 }

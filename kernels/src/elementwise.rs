@@ -1,6 +1,7 @@
 //! Elementwise sum and product of two tensors of the same shape.
 
 use crate::activation::POINTWISE_CHUNK;
+use crate::simd::simd_dispatch;
 use crate::Float;
 use rayon::prelude::*;
 
@@ -44,21 +45,32 @@ pub fn scale_backward<T: Float>(dx: &mut [T], dy: &[T], c: T) {
 /// dst += src
 pub fn accumulate<T: Float>(dst: &mut [T], src: &[T]) {
     assert_eq!(dst.len(), src.len(), "accumulate: lengths differ");
-    dst.par_chunks_mut(POINTWISE_CHUNK).zip(src.par_chunks(POINTWISE_CHUNK)).for_each(|(d, s)| {
-        for (g, &v) in d.iter_mut().zip(s) {
-            *g += v;
-        }
-    });
+    dst.par_chunks_mut(POINTWISE_CHUNK).zip(src.par_chunks(POINTWISE_CHUNK)).for_each(|(d, s)| add_into(d, s));
+}
+
+simd_dispatch!(fn add_into<T>(d: &mut [T], s: &[T]) => add_into_body);
+
+#[inline(always)]
+fn add_into_body<T: Float>(d: &mut [T], s: &[T]) {
+    for (g, &v) in d.iter_mut().zip(s) {
+        *g += v;
+    }
 }
 
 fn zip_into<T: Float>(y: &mut [T], a: &[T], b: &[T], f: impl Fn(T, T) -> T + Sync) {
     assert_eq!(y.len(), a.len(), "elementwise op: a has another length than y");
     assert_eq!(y.len(), b.len(), "elementwise op: b has another length than y");
-    y.par_chunks_mut(POINTWISE_CHUNK).zip(a.par_chunks(POINTWISE_CHUNK)).zip(b.par_chunks(POINTWISE_CHUNK)).for_each(
-        |((y, a), b)| {
-            for ((o, &u), &v) in y.iter_mut().zip(a).zip(b) {
-                *o = f(u, v);
-            }
-        },
-    );
+    y.par_chunks_mut(POINTWISE_CHUNK)
+        .zip(a.par_chunks(POINTWISE_CHUNK))
+        .zip(b.par_chunks(POINTWISE_CHUNK))
+        .for_each(|((y, a), b)| zip_chunk(y, a, b, &f));
+}
+
+simd_dispatch!(fn zip_chunk<T, F: Fn(T, T) -> T>(y: &mut [T], a: &[T], b: &[T], f: &F) => zip_chunk_body);
+
+#[inline(always)]
+fn zip_chunk_body<T: Float, F: Fn(T, T) -> T>(y: &mut [T], a: &[T], b: &[T], f: &F) {
+    for ((o, &u), &v) in y.iter_mut().zip(a).zip(b) {
+        *o = f(u, v);
+    }
 }

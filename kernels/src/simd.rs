@@ -12,16 +12,19 @@
 /// this CPU runs. `body` should be `#[inline(always)]` so that it is compiled inside
 /// each version.
 macro_rules! simd_dispatch {
-    ($vis:vis fn $name:ident<$t:ident>($($arg:ident : $ty:ty),* $(,)?) => $body:ident) => {
-        $vis fn $name<$t: $crate::Float>($($arg: $ty),*) {
+    ($vis:vis fn $name:ident<$t:ident $(, $g:ident : $bound:path)*>($($arg:ident : $ty:ty),* $(,)?) => $body:ident) => {
+        $crate::simd::simd_dispatch!($vis fn $name<$t $(, $g: $bound)*>($($arg: $ty),*) -> () => $body);
+    };
+    ($vis:vis fn $name:ident<$t:ident $(, $g:ident : $bound:path)*>($($arg:ident : $ty:ty),* $(,)?) -> $ret:ty => $body:ident) => {
+        $vis fn $name<$t: $crate::Float $(, $g: $bound)*>($($arg: $ty),*) -> $ret {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx512vl,avx2,fma")]
-                unsafe fn avx512<$t: $crate::Float>($($arg: $ty),*) {
+                unsafe fn avx512<$t: $crate::Float $(, $g: $bound)*>($($arg: $ty),*) -> $ret {
                     $body($($arg),*)
                 }
                 #[target_feature(enable = "avx2,fma")]
-                unsafe fn avx2<$t: $crate::Float>($($arg: $ty),*) {
+                unsafe fn avx2<$t: $crate::Float $(, $g: $bound)*>($($arg: $ty),*) -> $ret {
                     $body($($arg),*)
                 }
                 match $crate::simd::level() {
@@ -148,6 +151,45 @@ mod tests {
                         batchnorm2d_eval_act_inplace(&mut y, &m, &[0.5, 2.0, 1.0], &g, &b, act, &p);
                         out.extend(y.iter().map(|v| v.to_bits()));
                     }
+                    // Batchnorm training (the sums of simd::sum*, the pointwise passes).
+                    let x: Vec<f32> = random_vec(8, p.len_for_tests()).iter().map(|v| 3.0 * v + 1.0).collect();
+                    let dy = random_vec(9, x.len());
+                    let (g, b) = (random_vec(10, 3), random_vec(11, 3));
+                    let (mut y, mut mean, mut invstd, mut rm, mut rv) =
+                        (vec![0.0f32; x.len()], vec![0.0; 3], vec![0.0; 3], vec![0.0; 3], vec![1.0; 3]);
+                    crate::batchnorm::batchnorm2d_train_forward(
+                        &mut y,
+                        &mut mean,
+                        &mut invstd,
+                        &mut rm,
+                        &mut rv,
+                        &x,
+                        &g,
+                        &b,
+                        &p,
+                    );
+                    let (mut dx, mut dg, mut db) = (vec![0.0f32; x.len()], vec![0.0; 3], vec![0.0; 3]);
+                    crate::batchnorm::batchnorm2d_train_backward(
+                        Some(&mut dx),
+                        Some(&mut dg),
+                        Some(&mut db),
+                        &dy,
+                        &x,
+                        &mean,
+                        &invstd,
+                        &g,
+                        &p,
+                    );
+                    // Pointwise ops through map_into / accumulate_with / zip_into / accumulate.
+                    let mut r = vec![0.0f32; x.len()];
+                    crate::activation::relu6_forward(&mut r, &x);
+                    crate::activation::relu6_backward(&mut dx, &dy, &r);
+                    crate::activation::sigmoid_forward(&mut r, &y);
+                    crate::elementwise::mul_forward(&mut y, &r, &x);
+                    crate::elementwise::accumulate(&mut dx, &y);
+                    for v in [&y, &rm, &rv, &dx, &dg, &db] {
+                        out.extend(v.iter().map(|v| v.to_bits()));
+                    }
                     (level(), out)
                 })
             })
@@ -159,4 +201,75 @@ mod tests {
             assert!(got == reference, "{got_level:?} and {top:?} differ");
         }
     }
+}
+
+/// Sums with a fixed order that vectorizes: lane j of 16 takes the elements i ≡ j
+/// (mod 16) of the whole chunks, in order; the lanes are added pairwise (0+1, 2+3, …,
+/// then the pairs' sums likewise), then the remaining elements in order. The order
+/// depends on the length only, so the result is the same on every thread count and
+/// every SIMD level.
+macro_rules! lane_sum {
+    ($lanes:ident, $rem_acc:expr) => {{
+        let mut width = 16;
+        while width > 1 {
+            width /= 2;
+            for j in 0..width {
+                $lanes[j] = $lanes[2 * j] + $lanes[2 * j + 1];
+            }
+        }
+        $lanes[0] + $rem_acc
+    }};
+}
+
+simd_dispatch!(pub fn sum<T>(x: &[T]) -> T => sum_body);
+simd_dispatch!(pub fn sum_sq_dev<T>(x: &[T], mean: T) -> T => sum_sq_dev_body);
+simd_dispatch!(pub fn sum_and_dot_dev<T>(d: &[T], x: &[T], mean: T) -> (T, T) => sum_and_dot_dev_body);
+
+/// Σ x
+#[inline(always)]
+fn sum_body<T: crate::Float>(x: &[T]) -> T {
+    let mut lanes = [T::ZERO; 16];
+    let chunks = x.chunks_exact(16);
+    let rem = chunks.remainder().iter().fold(T::ZERO, |a, &v| a + v);
+    for c in chunks {
+        for j in 0..16 {
+            lanes[j] += c[j];
+        }
+    }
+    lane_sum!(lanes, rem)
+}
+
+/// Σ (x − mean)²
+#[inline(always)]
+fn sum_sq_dev_body<T: crate::Float>(x: &[T], mean: T) -> T {
+    let mut lanes = [T::ZERO; 16];
+    let chunks = x.chunks_exact(16);
+    let rem = chunks.remainder().iter().fold(T::ZERO, |a, &v| a + (v - mean) * (v - mean));
+    for c in chunks {
+        for j in 0..16 {
+            lanes[j] += (c[j] - mean) * (c[j] - mean);
+        }
+    }
+    lane_sum!(lanes, rem)
+}
+
+/// (Σ d, Σ d·(x − mean)) over equal lengths.
+#[inline(always)]
+fn sum_and_dot_dev_body<T: crate::Float>(d: &[T], x: &[T], mean: T) -> (T, T) {
+    let n = d.len().min(x.len());
+    let (d, x) = (&d[..n], &x[..n]);
+    let (mut a, mut b) = ([T::ZERO; 16], [T::ZERO; 16]);
+    let (dc, xc) = (d.chunks_exact(16), x.chunks_exact(16));
+    let (ra, rb) = dc
+        .remainder()
+        .iter()
+        .zip(xc.remainder())
+        .fold((T::ZERO, T::ZERO), |(sa, sb), (&dv, &xv)| (sa + dv, sb + dv * (xv - mean)));
+    for (cd, cx) in dc.zip(xc) {
+        for j in 0..16 {
+            a[j] += cd[j];
+            b[j] += cd[j] * (cx[j] - mean);
+        }
+    }
+    (lane_sum!(a, ra), lane_sum!(b, rb))
 }
