@@ -1,21 +1,26 @@
 #!/usr/bin/env bash
 # Runs ria's benchmarks and PyTorch's on the same machine with the same thread count,
-# and prints one table: case, ria median, PyTorch median, ratio ria/PyTorch; then the
+# and prints one table: case, ria median, PyTorch median, ratio ria/PyTorch (medians
+# over ROUNDS rounds, default 3, with the range of the ratio); then the
 # peak memory of each training step, measured in a process of its own for each side
 # (the whole process's peak resident set: model, inputs, activations, gradients).
-#   PYTHON=/tmp/peer/bin/python RIA_THREADS=2 tools/bench.sh [FILTER]
+#   PYTHON=/tmp/peer/bin/python RIA_THREADS=2 [ROUNDS=3] tools/bench.sh [FILTER]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 threads=${RIA_THREADS:-2}
 python=${PYTHON:-/tmp/peer/bin/python}
 filter=${1:-}
+rounds=${ROUNDS:-3}
 out=$(mktemp -d)
-RIA_THREADS=$threads RAYON_NUM_THREADS=$threads cargo bench --quiet --bench engine -- "$filter" > "$out/ria.tsv"
-RIA_THREADS=$threads "$python" tools/bench_pytorch.py "$filter" > "$out/torch.tsv"
-echo "CPU: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores, $threads threads"
-printf '%-56s %12s %12s %8s\n' case "ria ms" "PyTorch ms" ratio
-join -t $'\t' <(sort "$out/ria.tsv") <(sort "$out/torch.tsv") | sort -t $'\t' -k1,1 | \
-  awk -F'\t' '{ printf "%-56s %12.2f %12.2f %8.2f\n", $1, $2, $3, $2 / $3 }'
+# The machines are shared and noisy: the whole suite runs ROUNDS times, ria and PyTorch
+# alternating (and swapping which goes first), and the table gives medians over rounds.
+for r in $(seq 1 "$rounds"); do
+  ria() { RIA_THREADS=$threads RAYON_NUM_THREADS=$threads cargo bench --quiet --bench engine -- "$filter" > "$out/ria.$r.tsv"; }
+  torch() { RIA_THREADS=$threads "$python" tools/bench_pytorch.py "$filter" > "$out/torch.$r.tsv"; }
+  if (( r % 2 )); then ria; torch; else torch; ria; fi
+done
+echo "CPU: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores, $threads threads, $rounds rounds"
+python3 tools/bench_table.py "$out"
 printf '%-56s %12s %12s %8s\n' "peak memory (whole process)" "ria MiB" "PyTorch MiB" ratio
 for arch in mobilenet_v2 resnet50; do
   case="$arch train step b10 180x320 T34"
