@@ -89,7 +89,7 @@ pub fn gemm<T: Float>(
 /// (no `vzeroupper`). Until they are cleared, every legacy-SSE instruction after them,
 /// which is what scalar Rust code for baseline x86-64 compiles to, pays a transition
 /// penalty: libm's expf was measured 60–120× slower after a GEMM (2.4 → 140–300 ns a
-/// call; examples in docs/performance.md). So every GEMM is followed by `vzeroupper`
+/// call; docs/performance.md). So every GEMM is followed by `vzeroupper`
 /// on each thread that may have run its kernels: this one, and with a parallel GEMM
 /// every thread of the pool.
 fn clear_upper_vector_state(par: Par) {
