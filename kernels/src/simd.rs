@@ -204,21 +204,14 @@ mod tests {
 }
 
 /// Sums with a fixed order that vectorizes: lane j of 16 takes the elements i ≡ j
-/// (mod 16) of the whole chunks, in order; the lanes are added pairwise (0+1, 2+3, …,
-/// then the pairs' sums likewise), then the remaining elements in order. The order
-/// depends on the length only, so the result is the same on every thread count and
-/// every SIMD level.
-macro_rules! lane_sum {
-    ($lanes:ident, $rem_acc:expr) => {{
-        let mut width = 16;
-        while width > 1 {
-            width /= 2;
-            for j in 0..width {
-                $lanes[j] = $lanes[2 * j] + $lanes[2 * j + 1];
-            }
-        }
-        $lanes[0] + $rem_acc
-    }};
+/// (mod 16) of the whole chunks, in order; then the lanes are added in order 0..16, then
+/// the remaining elements in order. The order depends on the length only, so the result
+/// is the same on every thread count and every SIMD level. (Written as elementwise adds
+/// of a chunk into the lanes, which the compiler turns into one vector add: an indexed
+/// loop over the lanes measured 4× slower.)
+#[inline(always)]
+fn fold_lanes<T: crate::Float>(lanes: [T; 16], rest: T) -> T {
+    lanes.iter().fold(T::ZERO, |a, &l| a + l) + rest
 }
 
 simd_dispatch!(pub fn sum<T>(x: &[T]) -> T => sum_body);
@@ -230,13 +223,13 @@ simd_dispatch!(pub fn sum_and_dot_dev<T>(d: &[T], x: &[T], mean: T) -> (T, T) =>
 fn sum_body<T: crate::Float>(x: &[T]) -> T {
     let mut lanes = [T::ZERO; 16];
     let chunks = x.chunks_exact(16);
-    let rem = chunks.remainder().iter().fold(T::ZERO, |a, &v| a + v);
+    let rest = chunks.remainder().iter().fold(T::ZERO, |a, &v| a + v);
     for c in chunks {
-        for j in 0..16 {
-            lanes[j] += c[j];
+        for (l, &v) in lanes.iter_mut().zip(c) {
+            *l += v;
         }
     }
-    lane_sum!(lanes, rem)
+    fold_lanes(lanes, rest)
 }
 
 /// Σ (x − mean)²
@@ -244,32 +237,28 @@ fn sum_body<T: crate::Float>(x: &[T]) -> T {
 fn sum_sq_dev_body<T: crate::Float>(x: &[T], mean: T) -> T {
     let mut lanes = [T::ZERO; 16];
     let chunks = x.chunks_exact(16);
-    let rem = chunks.remainder().iter().fold(T::ZERO, |a, &v| a + (v - mean) * (v - mean));
+    let rest = chunks.remainder().iter().fold(T::ZERO, |a, &v| a + (v - mean) * (v - mean));
     for c in chunks {
-        for j in 0..16 {
-            lanes[j] += (c[j] - mean) * (c[j] - mean);
+        for (l, &v) in lanes.iter_mut().zip(c) {
+            *l += (v - mean) * (v - mean);
         }
     }
-    lane_sum!(lanes, rem)
+    fold_lanes(lanes, rest)
 }
 
-/// (Σ d, Σ d·(x − mean)) over equal lengths.
+/// (Σ d, Σ d·(x − mean)) over equal lengths, as two passes (one loop with two lane
+/// arrays did not vectorize: 5× slower).
 #[inline(always)]
 fn sum_and_dot_dev_body<T: crate::Float>(d: &[T], x: &[T], mean: T) -> (T, T) {
     let n = d.len().min(x.len());
     let (d, x) = (&d[..n], &x[..n]);
-    let (mut a, mut b) = ([T::ZERO; 16], [T::ZERO; 16]);
+    let mut lanes = [T::ZERO; 16];
     let (dc, xc) = (d.chunks_exact(16), x.chunks_exact(16));
-    let (ra, rb) = dc
-        .remainder()
-        .iter()
-        .zip(xc.remainder())
-        .fold((T::ZERO, T::ZERO), |(sa, sb), (&dv, &xv)| (sa + dv, sb + dv * (xv - mean)));
+    let rest = dc.remainder().iter().zip(xc.remainder()).fold(T::ZERO, |a, (&dv, &xv)| a + dv * (xv - mean));
     for (cd, cx) in dc.zip(xc) {
-        for j in 0..16 {
-            a[j] += cd[j];
-            b[j] += cd[j] * (cx[j] - mean);
+        for ((l, &dv), &xv) in lanes.iter_mut().zip(cd).zip(cx) {
+            *l += dv * (xv - mean);
         }
     }
-    (lane_sum!(a, ra), lane_sum!(b, rb))
+    (sum_body(d), fold_lanes(lanes, rest))
 }
