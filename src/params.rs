@@ -87,11 +87,7 @@ impl<T: Float> ParamStore<T> {
         shape: impl Into<Shape>,
         init: impl FnOnce(Shape) -> Tensor<T>,
     ) -> ParamId {
-        let shape = shape.into();
-        if !self.admit(name, &shape) {
-            return self.insert_empty(name, EntryKind::Parameter);
-        }
-        self.add_parameter(name, init(shape))
+        self.add_within_budget(name, shape.into(), EntryKind::Parameter, init)
     }
 
     /// Registers a buffer of `shape` with the value `init(shape)`, within the budget.
@@ -101,11 +97,23 @@ impl<T: Float> ParamStore<T> {
         shape: impl Into<Shape>,
         init: impl FnOnce(Shape) -> Tensor<T>,
     ) -> ParamId {
-        let shape = shape.into();
+        self.add_within_budget(name, shape.into(), EntryKind::Buffer, init)
+    }
+
+    fn add_within_budget(
+        &mut self,
+        name: &str,
+        shape: Shape,
+        kind: EntryKind,
+        init: impl FnOnce(Shape) -> Tensor<T>,
+    ) -> ParamId {
         if !self.admit(name, &shape) {
-            return self.insert_empty(name, EntryKind::Buffer);
+            return self.insert_empty(name, kind);
         }
-        self.add_buffer(name, init(shape))
+        match kind {
+            EntryKind::Parameter => self.add_parameter(name, init(shape)),
+            EntryKind::Buffer => self.add_buffer(name, init(shape)),
+        }
     }
 
     fn insert_empty(&mut self, name: &str, kind: EntryKind) -> ParamId {

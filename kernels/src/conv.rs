@@ -205,13 +205,7 @@ fn forward_one_sample<T: Float>(
         let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
         let w_g = MatView::new(&w[g * cog * k..(g + 1) * cog * k], cog, k);
         let y_g = &mut y_n[g * cog * hw_out..(g + 1) * cog * hw_out];
-        let col_g = if p.is_pointwise() {
-            MatView::new(x_g, k, hw_out)
-        } else {
-            im2col(col, x_g, p);
-            MatView::new(&*col, k, hw_out)
-        };
-        gemm(y_g, false, w_g, col_g, T::ONE, par);
+        gemm(y_g, false, w_g, columns(col, x_g, p), T::ONE, par);
         if let Some(b) = bias {
             for (oc, plane) in y_g.chunks_exact_mut(hw_out).enumerate() {
                 let b_oc = b[g * cog + oc];
@@ -310,13 +304,7 @@ fn weight_grad_one_sample<T: Float>(
         let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
         let dy_g = MatView::new(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out);
         let dw_g = &mut dw[g * cog * k..(g + 1) * cog * k];
-        let col_g = if p.is_pointwise() {
-            MatView::new(x_g, k, hw_out)
-        } else {
-            im2col(col, x_g, p);
-            MatView::new(&col[..], k, hw_out)
-        };
-        gemm(dw_g, accumulate, dy_g, col_g.t(), T::ONE, par);
+        gemm(dw_g, accumulate, dy_g, columns(col, x_g, p).t(), T::ONE, par);
     }
 }
 
@@ -333,6 +321,18 @@ fn bias_backward<T: Float>(db: &mut [T], dy: &[T], p: &Conv2dParams) {
             *g += s;
         }
     });
+}
+
+/// One group's column matrix [Cg·kH·kW, H_out·W_out]: the input plane itself for a 1×1
+/// stride-1 convolution, else im2col written into `col`.
+fn columns<'a, T: Float>(col: &'a mut [T], x_g: &'a [T], p: &Conv2dParams) -> MatView<'a, T> {
+    let (k, hw_out) = (p.col_rows(), p.out_h() * p.out_w());
+    if p.is_pointwise() {
+        MatView::new(x_g, k, hw_out)
+    } else {
+        im2col(col, x_g, p);
+        MatView::new(col, k, hw_out)
+    }
 }
 
 /// col[(c·kH + ki)·kW + kj, oy·W_out + ox] = x[c, oy·sh − ph + ki·dh, ox·sw − pw + kj·dw], 0 in the padding.
