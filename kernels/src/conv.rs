@@ -448,6 +448,10 @@ fn depthwise_forward<T: Float>(
 simd_dispatch!(fn depthwise_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams) => depthwise_forward_plane_body);
 
 /// One output plane: y_plane [H_out, W_out] from x_plane [H, W] and w_oc [kH, kW].
+///
+/// This and the two backward plane kernels below walk the same taps and rows, each
+/// written out: one walker taking a closure was measured 2× slower (the row loops inside
+/// the closure no longer vectorized).
 #[inline(always)]
 fn depthwise_forward_plane_body<T: Float>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams) {
     let (ho, wo) = (p.out_h(), p.out_w());
