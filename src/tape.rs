@@ -43,15 +43,27 @@ pub trait Op<T: Float> {
     }
     /// Accumulates the inputs' gradients from the outputs' gradients.
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>);
-    /// Whether backward reads the value of input `k` (most ops do). A value that no
-    /// recorded op reads can be freed by `Tape::release` on a recording tape too.
-    fn reads_input(&self, _k: usize) -> bool {
-        true
+    /// Which values backward reads (all, by default). A value that no recorded op
+    /// reads can be freed by `Tape::release` on a recording tape too.
+    fn reads(&self) -> Reads {
+        Reads::ALL
     }
-    /// Whether backward reads the value of output `k`.
-    fn reads_output(&self, _k: usize) -> bool {
-        true
-    }
+}
+
+/// What an op's backward reads: its inputs' values, its outputs' values, both or
+/// neither (an op that reads a released value would see an empty slice).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Reads {
+    pub inputs: bool,
+    pub outputs: bool,
+}
+
+impl Reads {
+    pub const ALL: Reads = Reads { inputs: true, outputs: true };
+    pub const INPUTS: Reads = Reads { inputs: true, outputs: false };
+    pub const OUTPUTS: Reads = Reads { inputs: false, outputs: true };
+    /// Backward uses only the gradients and what the op saved itself.
+    pub const NOTHING: Reads = Reads { inputs: false, outputs: false };
 }
 
 /// What an op's backward sees: its inputs' and outputs' values, its outputs'
@@ -122,7 +134,7 @@ pub struct Tape<'s, T: Float> {
     shapes: Vec<Shape>,
     requires_grad: Vec<bool>,
     origins: Vec<Origin>,
-    /// Whether some recorded op's backward reads each value (see `Op::reads_input`).
+    /// Whether some recorded op's backward reads each value (see `Op::reads`).
     read_by_backward: Vec<bool>,
     nodes: Vec<Node<T>>,
     param_vars: HashMap<ParamId, Var>,
@@ -386,11 +398,12 @@ impl<'s, T: Float> Tape<'s, T> {
             })
             .collect();
         if recording {
-            for (k, &v) in inputs.iter().enumerate() {
-                self.read_by_backward[v.0] |= op.reads_input(k);
+            let reads = op.reads();
+            for &v in inputs {
+                self.read_by_backward[v.0] |= reads.inputs;
             }
-            for (k, &v) in vars.iter().enumerate() {
-                self.read_by_backward[v.0] |= op.reads_output(k);
+            for &v in &vars {
+                self.read_by_backward[v.0] |= reads.outputs;
             }
             self.nodes.push(Node { inputs: inputs.to_vec(), outputs: vars.clone(), op: Box::new(op) });
         }
@@ -440,8 +453,8 @@ impl<'s, T: Float> Tape<'s, T> {
                 // A value the op does not read may have been released: it sees [].
                 let read = |v: Var, wanted: bool| if wanted { self.data(v) } else { self.data_if_held(v) };
                 let mut ctx = BackwardCtx {
-                    inputs: node.inputs.iter().enumerate().map(|(k, &v)| read(v, node.op.reads_input(k))).collect(),
-                    outputs: node.outputs.iter().enumerate().map(|(k, &v)| read(v, node.op.reads_output(k))).collect(),
+                    inputs: node.inputs.iter().map(|&v| read(v, node.op.reads().inputs)).collect(),
+                    outputs: node.outputs.iter().map(|&v| read(v, node.op.reads().outputs)).collect(),
                     output_grads: output_grads.iter().map(|g| g.as_ref().map(|t| t.data.as_slice())).collect(),
                     input_grads: &mut input_grads,
                     par: self.par,

@@ -52,8 +52,12 @@ def main():
 
     for arch in ["mobilenet_v2", "resnet50"]:
         # Build a model only when one of its cases is wanted (the peak-memory runs
-        # measure one case in a process of its own).
-        if FILTER and arch not in FILTER and FILTER not in arch and not (arch == "mobilenet_v2" and "decoder" in FILTER) and not any(k in FILTER for k in ["forward", "step", "decoding", "b1", "180x320", "224x224"]):
+        # measure one case in a process of its own), as benches/engine.rs does.
+        cases = [f"{arch} {c}" for c in ["forward b1 224x224", "forward b1 180x320", "forward b10 180x320", "train step b10 180x320 T34"]]
+        if arch == "mobilenet_v2":
+            cases += [f"{arch} {c}" for c in ["frozen-encoder step b10 180x320 T34", "greedy decoding 1 image 180x320 34 words", "beam-5 decoding 1 image 180x320 34 words"]]
+            cases.append("decoder-only step b10 60 regions f1280 T34")
+        if FILTER and not any(FILTER in c for c in cases):
             continue
         enc = {"arch": "resnet50", "layers": [3, 4, 6, 3], "width": 64} if arch == "resnet50" else {"arch": "mobilenet_v2", "width": 1.0, "max_repeats": None}
         model = RiaModel({"encoder": enc, "hidden": 128, "embed": 128, "gate": True, "tokens": TOKENS, "image_h": 180, "image_w": 320})

@@ -26,12 +26,8 @@ impl BatchNormParams {
     pub fn new(batch: usize, channels: usize, spatial: usize) -> Self {
         BatchNormParams { batch, channels, spatial, eps: 1e-5, momentum: 0.1 }
     }
-    fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.batch * self.channels * self.spatial
-    }
-    #[cfg(test)]
-    pub(crate) fn len_for_tests(&self) -> usize {
-        self.len()
     }
     /// Values per channel.
     fn count(&self) -> usize {

@@ -152,7 +152,7 @@ mod tests {
                         out.extend(y.iter().map(|v| v.to_bits()));
                     }
                     // Batchnorm training (the sums of simd::sum*, the pointwise passes).
-                    let x: Vec<f32> = random_vec(8, p.len_for_tests()).iter().map(|v| 3.0 * v + 1.0).collect();
+                    let x: Vec<f32> = random_vec(8, p.len()).iter().map(|v| 3.0 * v + 1.0).collect();
                     let dy = random_vec(9, x.len());
                     let (g, b) = (random_vec(10, 3), random_vec(11, 3));
                     let (mut y, mut mean, mut invstd, mut rm, mut rv) =

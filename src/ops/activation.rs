@@ -1,6 +1,6 @@
 //! relu, relu6, sigmoid, tanh on the tape.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::activation as k;
 use ria_kernels::Float;
@@ -38,8 +38,8 @@ impl<T: Float> Op<T> for ActivationOp {
             Activation::Tanh => k::tanh_backward(dx, dy, y),
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::OUTPUTS
     }
 }
 

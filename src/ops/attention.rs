@@ -1,6 +1,6 @@
 //! The paper's attention of a decoder state over image regions, on the tape.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::attention::{
     attention_backward, attention_forward, attention_penalty_backward, attention_penalty_forward, AttentionParams,
@@ -62,8 +62,8 @@ impl<T: Float> Op<T> for AttentionPenaltyOp {
         let mut grads = ctx.input_grads();
         attention_penalty_backward(&mut grads, dloss[0], &alphas, self.batch, self.lambda);
     }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::INPUTS
     }
 }
 

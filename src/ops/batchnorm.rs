@@ -2,7 +2,7 @@
 //! ones are updated in the store) or eval mode (running statistics).
 
 use crate::params::ParamId;
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::batchnorm::*;
 use ria_kernels::Float;
@@ -38,8 +38,8 @@ impl<T: Float> Op<T> for BatchNormTrainOp<T> {
         let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
         batchnorm2d_train_backward(dx, dgamma, dbeta, dy, x, &self.saved_mean, &self.saved_invstd, gamma, &self.p);
     }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::INPUTS
     }
 }
 
@@ -59,8 +59,8 @@ impl<T: Float> Op<T> for BatchNormEvalOp {
         let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
         batchnorm2d_eval_backward(dx, dgamma, dbeta, dy, x, rm, rv, gamma, &self.0);
     }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::INPUTS
     }
 }
 

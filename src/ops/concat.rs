@@ -1,6 +1,6 @@
 //! Concatenation and splitting along one axis on the tape.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::concat::*;
 use ria_kernels::Float;
@@ -23,11 +23,8 @@ impl<T: Float> Op<T> for ConcatOp {
         let mut grads = ctx.input_grads();
         concat_backward(&mut grads, dy, &self.axis_sizes, self.outer, self.inner);
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 
@@ -50,11 +47,8 @@ impl<T: Float> Op<T> for SplitOp {
             split_backward(dx, &dys, &self.axis_sizes, self.outer, self.inner);
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 

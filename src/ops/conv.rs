@@ -1,6 +1,6 @@
 //! 2-D convolution on the tape.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::conv::{conv2d_backward, conv2d_forward, Conv2dParams};
 use ria_kernels::Float;
@@ -62,8 +62,8 @@ impl<T: Float> Op<T> for Conv2dOp {
         let (dx, dw, db) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
         conv2d_backward(dx, dw, db, dy, x, w, &self.0, par);
     }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::INPUTS
     }
 }
 

@@ -1,6 +1,6 @@
 //! Seeded dropout on the tape. Layers call it only in training; evaluation skips it.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::dropout::{dropout_backward, dropout_forward};
 use ria_kernels::Float;
@@ -24,11 +24,8 @@ impl<T: Float> Op<T> for DropoutOp<T> {
             dropout_backward(dx, dy, &self.mask);
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 

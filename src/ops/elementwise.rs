@@ -1,6 +1,6 @@
 //! Elementwise add and mul of two values of the same shape.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::elementwise as k;
 use ria_kernels::Float;
@@ -16,11 +16,8 @@ impl<T: Float> Op<T> for AddOp {
         let mut g = ctx.input_grads().into_iter();
         k::add_backward(g.next().flatten(), g.next().flatten(), dy);
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 
@@ -36,8 +33,8 @@ impl<T: Float> Op<T> for MulOp {
         let mut g = ctx.input_grads().into_iter();
         k::mul_backward(g.next().flatten(), g.next().flatten(), dy, a, b);
     }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::INPUTS
     }
 }
 
@@ -56,11 +53,8 @@ impl<T: Float> Op<T> for ScaleOp {
             k::scale_backward(dx, dy, T::from_f64(self.0));
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 

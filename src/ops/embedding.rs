@@ -1,6 +1,6 @@
 //! Embedding lookup on the tape.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::embedding::{embedding_backward, embedding_forward};
 use ria_kernels::Float;
@@ -23,11 +23,8 @@ impl<T: Float> Op<T> for EmbeddingOp {
             embedding_backward(dw, dy, &self.index, self.dim);
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 

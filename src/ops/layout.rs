@@ -1,6 +1,6 @@
 //! Reshape (same data, new shape) and the transpose of the last two axes.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::{Shape, Tensor};
 use ria_kernels::elementwise::accumulate;
 use ria_kernels::layout::{transpose_backward, transpose_forward};
@@ -18,11 +18,8 @@ impl<T: Float> Op<T> for ReshapeOp {
             accumulate(dx, dy);
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 
@@ -42,11 +39,8 @@ impl<T: Float> Op<T> for TransposeOp {
             transpose_backward(dx, dy, self.batch, self.rows, self.cols);
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 

@@ -1,6 +1,6 @@
 //! Linear layer: y = x Wᵀ + b over the last axis of x.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::linear::{linear_backward, linear_forward, LinearParams};
 use ria_kernels::Float;
@@ -24,8 +24,8 @@ impl<T: Float> Op<T> for LinearOp {
         let (dx, dw, db) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
         linear_backward(dx, dw, db, dy, x, w, &self.0, par);
     }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::INPUTS
     }
 }
 

@@ -1,6 +1,6 @@
 //! Cross-entropy with log-softmax over class indices, on the tape.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 pub use ria_kernels::loss::Reduction;
 use ria_kernels::loss::{cross_entropy_backward, cross_entropy_forward};
@@ -45,11 +45,8 @@ impl<T: Float> Op<T> for CrossEntropyOp<T> {
             );
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 

@@ -1,6 +1,6 @@
 //! One LSTM step on the tape.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::lstm::*;
 use ria_kernels::Float;
@@ -51,8 +51,8 @@ impl<T: Float> Op<T> for LstmCellOp<T> {
         };
         lstm_cell_backward(grads, dh_out, dc_out, &self.gates, &self.tanh_c, x, h, c, &w, &self.p, par);
     }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::INPUTS
     }
 }
 

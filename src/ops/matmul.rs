@@ -1,6 +1,6 @@
 //! Matrix products of rank-2 values, or batched over the leading axis of rank-3 values.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::matmul::{matmul_backward, matmul_forward, MatmulParams};
 use ria_kernels::Float;
@@ -31,8 +31,8 @@ impl<T: Float> Op<T> for MatmulOp {
         let mut g = ctx.input_grads().into_iter();
         matmul_backward(g.next().flatten(), g.next().flatten(), dc, a, b, &self.0, par);
     }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::INPUTS
     }
 }
 

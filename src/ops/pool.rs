@@ -1,6 +1,6 @@
 //! Max pooling and global average pooling on the tape.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::pool::*;
 use ria_kernels::Float;
@@ -23,11 +23,8 @@ impl<T: Float> Op<T> for MaxPoolOp {
             maxpool2d_backward(dx, dy, &self.argmax, &self.p);
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 
@@ -46,11 +43,8 @@ impl<T: Float> Op<T> for GlobalAvgPoolOp {
             global_avg_pool_backward(dx, dy, self.planes, self.spatial);
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 

@@ -1,6 +1,6 @@
 //! Mean over one axis on the tape.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::reduce::{mean_axis_backward, mean_axis_forward, MeanAxisParams};
 use ria_kernels::Float;
@@ -23,11 +23,8 @@ impl<T: Float> Op<T> for MeanOp {
             mean_axis_backward(dx, dy, &self.p);
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
-    }
-    fn reads_output(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::NOTHING
     }
 }
 

@@ -1,6 +1,6 @@
 //! Softmax over the last axis on the tape.
 
-use crate::tape::{BackwardCtx, Op, Tape, Var};
+use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::softmax::{softmax_backward, softmax_forward};
 use ria_kernels::Float;
@@ -20,8 +20,8 @@ impl<T: Float> Op<T> for SoftmaxOp {
             softmax_backward(dx, dy, y, self.len);
         }
     }
-    fn reads_input(&self, _k: usize) -> bool {
-        false
+    fn reads(&self) -> Reads {
+        Reads::OUTPUTS
     }
 }
 
