@@ -7,9 +7,9 @@
 //! and a regularizer may put a gradient on it.
 
 use crate::float::exp_nonpositive;
-use crate::matmul::{gemm, MatView};
+use crate::simd::{dot_body, simd_dispatch};
 use crate::softmax::softmax_row;
-use crate::{Float, Par};
+use crate::Float;
 use rayon::prelude::*;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -31,7 +31,44 @@ impl AttentionParams {
     }
 }
 
-/// Images in parallel; per image two matrix-vector products through faer.
+/// Below this many multiply-adds (B·S·D) the images run one after another: sharing
+/// them out costs more than they take.
+const PARALLEL_MIN_WORK: usize = 1 << 18;
+
+/// `buf` cut into the `batch` chunks of one image each; `batch` empty chunks when `buf`
+/// is absent (a gradient that is not wanted).
+fn per_image<T>(buf: Option<&mut [T]>, batch: usize) -> Vec<&mut [T]> {
+    match buf {
+        Some(buf) if batch > 0 => {
+            let len = buf.len() / batch;
+            buf.chunks_mut(len).collect()
+        }
+        _ => (0..batch).map(|_| &mut [][..]).collect(),
+    }
+}
+
+/// Runs `f(b, a_b, c_b)` for every image b, in parallel when there are `work` ≥
+/// PARALLEL_MIN_WORK multiply-adds. Each image is computed the same way either way,
+/// so the bits do not depend on it.
+fn for_each_image<A: Send, C: Send>(
+    work: usize,
+    mut a: Vec<&mut [A]>,
+    mut c: Vec<&mut [C]>,
+    f: impl Fn(usize, &mut [A], &mut [C]) + Sync + Send,
+) {
+    if work >= PARALLEL_MIN_WORK {
+        a.par_iter_mut().zip(c.par_iter_mut()).enumerate().for_each(|(b, (a, c))| f(b, a, c));
+    } else {
+        a.iter_mut().zip(c.iter_mut()).enumerate().for_each(|(b, (a, c))| f(b, a, c));
+    }
+}
+
+/// Per image: S dot products of length D (the scores), a softmax, and S row updates of
+/// the context. These matrix-vector products are written out rather than handed to
+/// faer: at the paper's sizes one is 7,680 multiply-adds, and faer's cost per call
+/// (about 6 µs measured, 40 calls a step) was several times the work itself. The sums
+/// run in a fixed order (simd.rs: `dot`), so every thread count and vector unit gives
+/// the same bits.
 pub fn attention_forward<T: Float>(
     ctx: &mut [T],   // [B, D]
     alpha: &mut [T], // [B, S]
@@ -42,21 +79,42 @@ pub fn attention_forward<T: Float>(
     p.check(x.len(), h.len());
     let (s, d) = (p.regions, p.dim);
     let scale = p.scale::<T>();
-    ctx.par_chunks_mut(d).zip(alpha.par_chunks_mut(s)).zip(x.par_chunks(s * d).zip(h.par_chunks(d))).for_each(
-        |((ctx, alpha), (x, h))| {
-            let x_m = MatView::new(x, s, d);
-            let mut score = vec![T::ZERO; s];
-            gemm(&mut score, false, x_m, MatView::new(h, d, 1), scale, Par::Seq); // [S, D]·[D, 1]
-            softmax_row(alpha, &score);
-            gemm(ctx, false, MatView::new(alpha, 1, s), x_m, T::ONE, Par::Seq); // [1, S]·[S, D]
-        },
-    );
+    let work = p.batch * s * d;
+    let (ctx, alpha) = (per_image(Some(ctx), p.batch), per_image(Some(alpha), p.batch));
+    for_each_image(work, ctx, alpha, |b, ctx, alpha| {
+        attention_image_forward(ctx, alpha, &x[b * s * d..(b + 1) * s * d], &h[b * d..(b + 1) * d], scale)
+    });
+}
+
+simd_dispatch!(fn attention_image_forward<T>(ctx: &mut [T], alpha: &mut [T], x: &[T], h: &[T], scale: T) => attention_image_forward_body);
+
+#[inline(always)]
+fn attention_image_forward_body<T: Float>(
+    ctx: &mut [T],   // [D]
+    alpha: &mut [T], // [S]
+    x: &[T],         // [S, D]
+    h: &[T],         // [D]
+    scale: T,
+) {
+    let d = h.len();
+    let mut score = vec![T::ZERO; alpha.len()];
+    for (sc, row) in score.iter_mut().zip(x.chunks_exact(d)) {
+        *sc = dot_body(row, h) * scale;
+    }
+    softmax_row(alpha, &score);
+    ctx.fill(T::ZERO);
+    for (&a, row) in alpha.iter().zip(x.chunks_exact(d)) {
+        for (c, &v) in ctx.iter_mut().zip(row) {
+            *c += a * v;
+        }
+    }
 }
 
 /// With g[b, s] = dalpha[b, s] + Σ_d dctx[b, d] x[b, s, d]   (all the gradient reaching alpha)
 /// and   dscore = alpha ⊙ (g − Σ_s alpha ⊙ g)                   (softmax backward):
 ///   dx[b, s, d] += alpha[b, s] · dctx[b, d]  +  dscore[b, s] · h[b, d] / √D
 ///   dh[b, d]    += Σ_s dscore[b, s] · x[b, s, d] / √D
+/// Written out per image as the forward is (see there).
 pub fn attention_backward<T: Float>(
     dx: Option<&mut [T]>, // [B, S, D]
     dh: Option<&mut [T]>, // [B, D]
@@ -70,38 +128,67 @@ pub fn attention_backward<T: Float>(
     p.check(x.len(), h.len());
     let (s, d) = (p.regions, p.dim);
     let scale = p.scale::<T>();
-    // dscore for every image first: the two gradients below both need it.
-    let dscore: Vec<T> = (0..p.batch)
-        .into_par_iter()
-        .flat_map_iter(|b| {
-            let x_b = MatView::new(&x[b * s * d..(b + 1) * s * d], s, d);
-            let alpha_b = &alpha[b * s..(b + 1) * s];
-            let mut g = match dalpha {
-                Some(da) => da[b * s..(b + 1) * s].to_vec(),
-                None => vec![T::ZERO; s],
-            };
-            if let Some(dctx) = dctx {
-                gemm(&mut g, true, x_b, MatView::new(&dctx[b * d..(b + 1) * d], d, 1), T::ONE, Par::Seq);
-            }
-            let dot: T = g.iter().zip(alpha_b).map(|(&gi, &a)| gi * a).sum();
-            g.iter().zip(alpha_b).map(move |(&gi, &a)| a * (gi - dot)).collect::<Vec<_>>()
-        })
-        .collect();
-    if let Some(dx) = dx {
-        dx.par_chunks_mut(s * d).enumerate().for_each(|(b, dx_b)| {
-            let ds = MatView::new(&dscore[b * s..(b + 1) * s], s, 1);
-            gemm(dx_b, true, ds, MatView::new(&h[b * d..(b + 1) * d], 1, d), scale, Par::Seq);
-            if let Some(dctx) = dctx {
-                let a = MatView::new(&alpha[b * s..(b + 1) * s], s, 1);
-                gemm(dx_b, true, a, MatView::new(&dctx[b * d..(b + 1) * d], 1, d), T::ONE, Par::Seq);
-            }
-        });
+    let work = p.batch * s * d;
+    for_each_image(work, per_image(dx, p.batch), per_image(dh, p.batch), |b, dx_b, dh_b| {
+        attention_image_backward(
+            dx_b,
+            dh_b,
+            dctx.map(|g| &g[b * d..(b + 1) * d]),
+            dalpha.map(|g| &g[b * s..(b + 1) * s]),
+            &x[b * s * d..(b + 1) * s * d],
+            &h[b * d..(b + 1) * d],
+            &alpha[b * s..(b + 1) * s],
+            scale,
+        )
+    });
+}
+
+simd_dispatch!(fn attention_image_backward<T>(dx: &mut [T], dh: &mut [T], dctx: Option<&[T]>, dalpha: Option<&[T]>, x: &[T], h: &[T], alpha: &[T], scale: T) => attention_image_backward_body);
+
+/// One image; dx or dh empty when not wanted.
+#[inline(always)]
+fn attention_image_backward_body<T: Float>(
+    dx: &mut [T],         // [S, D] or []
+    dh: &mut [T],         // [D] or []
+    dctx: Option<&[T]>,   // [D]
+    dalpha: Option<&[T]>, // [S]
+    x: &[T],              // [S, D]
+    h: &[T],              // [D]
+    alpha: &[T],          // [S]
+    scale: T,
+) {
+    let (s, d) = (alpha.len(), h.len());
+    let mut g = match dalpha {
+        Some(da) => da.to_vec(),
+        None => vec![T::ZERO; s],
+    };
+    if let Some(dctx) = dctx {
+        for (gs, row) in g.iter_mut().zip(x.chunks_exact(d)) {
+            *gs += dot_body(row, dctx);
+        }
     }
-    if let Some(dh) = dh {
-        dh.par_chunks_mut(d).enumerate().for_each(|(b, dh_b)| {
-            let ds = MatView::new(&dscore[b * s..(b + 1) * s], 1, s);
-            gemm(dh_b, true, ds, MatView::new(&x[b * s * d..(b + 1) * s * d], s, d), scale, Par::Seq);
-        });
+    let dot = dot_body(&g, alpha);
+    // dscore · scale, the factor both gradients below take.
+    let ds: Vec<T> = g.iter().zip(alpha).map(|(&gs, &a)| a * (gs - dot) * scale).collect();
+    if !dx.is_empty() {
+        for r in 0..s {
+            let dx_r = &mut dx[r * d..(r + 1) * d];
+            for (o, &hv) in dx_r.iter_mut().zip(h) {
+                *o += ds[r] * hv;
+            }
+            if let Some(dctx) = dctx {
+                for (o, &gv) in dx_r.iter_mut().zip(dctx) {
+                    *o += alpha[r] * gv;
+                }
+            }
+        }
+    }
+    if !dh.is_empty() {
+        for (&dsr, row) in ds.iter().zip(x.chunks_exact(d)) {
+            for (o, &v) in dh.iter_mut().zip(row) {
+                *o += dsr * v;
+            }
+        }
     }
 }
 

@@ -7,6 +7,7 @@
 
 use crate::activation::sigmoid;
 use crate::linear::{linear_backward, linear_forward, LinearParams};
+use crate::simd::simd_dispatch;
 use crate::{Float, Par};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -25,7 +26,22 @@ pub struct LstmWeights<'a, T> {
     pub bias_hh: &'a [T],   // [4H]
 }
 
+/// Runs `a` and `b`, on two threads when `par` allows it (their outputs are disjoint,
+/// and each runs its matrix products with `Par::Seq`, so the bits do not depend on it).
+fn join<A: FnOnce(Par) + Send, B: FnOnce(Par) + Send>(par: Par, a: A, b: B) {
+    match par {
+        Par::Rayon(n) if n.get() > 1 => {
+            rayon::join(|| a(Par::Seq), || b(Par::Seq));
+        }
+        _ => {
+            a(Par::Seq);
+            b(Par::Seq);
+        }
+    }
+}
+
 /// Writes h', c' and what backward needs: the activated gates and tanh(c').
+/// The input and hidden products run side by side (two threads when `par` has them).
 pub fn lstm_cell_forward<T: Float>(
     h_out: &mut [T],  // [B, H]
     c_out: &mut [T],  // [B, H]
@@ -39,41 +55,58 @@ pub fn lstm_cell_forward<T: Float>(
     par: Par,
 ) {
     let (b, hs) = (p.batch, p.hidden_size);
-    // z = x W_ihᵀ + b_ih, then z += h W_hhᵀ + b_hh
-    linear_forward(
-        gates,
-        x,
-        w.weight_ih,
-        Some(w.bias_ih),
-        &LinearParams { rows: b, in_features: p.input_size, out_features: 4 * hs },
+    // z = (x W_ihᵀ + b_ih) + (h W_hhᵀ + b_hh)
+    let mut z_hh = vec![T::ZERO; b * 4 * hs]; // [B, 4H]
+    let ih = LinearParams { rows: b, in_features: p.input_size, out_features: 4 * hs };
+    let hh = LinearParams { rows: b, in_features: hs, out_features: 4 * hs };
+    join(
         par,
+        |par| linear_forward(gates, x, w.weight_ih, Some(w.bias_ih), &ih, par),
+        |par| linear_forward(&mut z_hh, h, w.weight_hh, Some(w.bias_hh), &hh, par),
     );
-    let mut z_hh = vec![T::ZERO; b * 4 * hs];
-    linear_forward(
-        &mut z_hh,
-        h,
-        w.weight_hh,
-        Some(w.bias_hh),
-        &LinearParams { rows: b, in_features: hs, out_features: 4 * hs },
-        par,
-    );
-    for (z, &v) in gates.iter_mut().zip(&z_hh) {
-        *z += v;
-    }
     for r in 0..b {
-        let z = &mut gates[r * 4 * hs..(r + 1) * 4 * hs];
-        for j in 0..hs {
-            let (i, f, g, o) = (sigmoid(z[j]), sigmoid(z[hs + j]), z[2 * hs + j].tanh(), sigmoid(z[3 * hs + j]));
-            z[j] = i;
-            z[hs + j] = f;
-            z[2 * hs + j] = g;
-            z[3 * hs + j] = o;
-            let c_new = f * c[r * hs + j] + i * g;
-            let t = c_new.tanh();
-            c_out[r * hs + j] = c_new;
-            tanh_c[r * hs + j] = t;
-            h_out[r * hs + j] = o * t;
-        }
+        let rows = r * 4 * hs..(r + 1) * 4 * hs;
+        let state = r * hs..(r + 1) * hs;
+        lstm_pointwise_forward(
+            &mut gates[rows.clone()],
+            &mut c_out[state.clone()],
+            &mut tanh_c[state.clone()],
+            &mut h_out[state.clone()],
+            &z_hh[rows],
+            &c[state],
+        );
+    }
+}
+
+simd_dispatch!(fn lstm_pointwise_forward<T>(z: &mut [T], c_out: &mut [T], tanh_c: &mut [T], h_out: &mut [T], z_hh: &[T], c: &[T]) => lstm_pointwise_forward_body);
+
+/// One row: z ← activated gates (z + z_hh in, [i, f, g, o] out), then c', tanh(c'), h'.
+/// Branch-free sigmoid and tanh, so the loop vectorizes.
+#[inline(always)]
+fn lstm_pointwise_forward_body<T: Float>(
+    z: &mut [T],      // [4H]
+    c_out: &mut [T],  // [H]
+    tanh_c: &mut [T], // [H]
+    h_out: &mut [T],  // [H]
+    z_hh: &[T],       // [4H]
+    c: &[T],          // [H]
+) {
+    let hs = c.len();
+    let (zi, rest) = z.split_at_mut(hs);
+    let (zf, rest) = rest.split_at_mut(hs);
+    let (zg, zo) = rest.split_at_mut(hs);
+    let (hi, rest) = z_hh.split_at(hs);
+    let (hf, rest) = rest.split_at(hs);
+    let (hg, ho) = rest.split_at(hs);
+    for j in 0..hs {
+        let (i, f) = (sigmoid(zi[j] + hi[j]), sigmoid(zf[j] + hf[j]));
+        let (g, o) = ((zg[j] + hg[j]).tanh(), sigmoid(zo[j] + ho[j]));
+        (zi[j], zf[j], zg[j], zo[j]) = (i, f, g, o);
+        let c_new = f * c[j] + i * g;
+        let t = c_new.tanh();
+        c_out[j] = c_new;
+        tanh_c[j] = t;
+        h_out[j] = o * t;
     }
 }
 
@@ -93,6 +126,8 @@ pub struct LstmCellGrads<'a, T> {
     pub dbias_hh: Option<&'a mut [T]>,   // [4H]
 }
 
+/// The input side (dx, dW_ih, db_ih) and the hidden side (dh, dW_hh, db_hh) run side by
+/// side (two threads when `par` has them): their outputs are disjoint.
 pub fn lstm_cell_backward<T: Float>(
     grads: LstmCellGrads<'_, T>,
     dh_out: Option<&[T]>, // [B, H]
@@ -130,8 +165,12 @@ pub fn lstm_cell_backward<T: Float>(
     }
     let ih = LinearParams { rows: b, in_features: p.input_size, out_features: 4 * hs };
     let hh = LinearParams { rows: b, in_features: hs, out_features: 4 * hs };
-    linear_backward(dx, dweight_ih, dbias_ih, &dz, x, w.weight_ih, &ih, par);
-    linear_backward(dh, dweight_hh, dbias_hh, &dz, h, w.weight_hh, &hh, par);
+    let dz = &dz;
+    join(
+        par,
+        |par| linear_backward(dx, dweight_ih, dbias_ih, dz, x, w.weight_ih, &ih, par),
+        |par| linear_backward(dh, dweight_hh, dbias_hh, dz, h, w.weight_hh, &hh, par),
+    );
 }
 
 /// The reference forward: every gate's dot products written out.

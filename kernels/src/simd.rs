@@ -187,7 +187,40 @@ mod tests {
                     crate::activation::sigmoid_forward(&mut r, &y);
                     crate::elementwise::mul_forward(&mut y, &r, &x);
                     crate::elementwise::accumulate(&mut dx, &y);
-                    for v in [&y, &rm, &rv, &dx, &dg, &db] {
+                    crate::activation::tanh_forward(&mut r, &x);
+                    for v in [&y, &r, &rm, &rv, &dx, &dg, &db] {
+                        out.extend(v.iter().map(|v| v.to_bits()));
+                    }
+                    // The attention (dot products, row updates, softmax) and the LSTM's
+                    // gates (sigmoid and tanh through exp_nonpositive_f32), forward and back.
+                    let ap = crate::attention::AttentionParams { batch: 3, regions: 37, dim: 21 };
+                    let xa: Vec<f32> = random_vec(12, 3 * 37 * 21).iter().map(|v| 4.0 * v).collect();
+                    let ha: Vec<f32> = random_vec(13, 3 * 21).iter().map(|v| 4.0 * v).collect();
+                    let (mut ctx, mut alpha) = (vec![0.0f32; 3 * 21], vec![0.0f32; 3 * 37]);
+                    crate::attention::attention_forward(&mut ctx, &mut alpha, &xa, &ha, &ap);
+                    let (mut dxa, mut dha) = (vec![0.0f32; xa.len()], vec![0.0f32; ha.len()]);
+                    let (dctx, dalpha) = (random_vec(14, 3 * 21), random_vec(15, 3 * 37));
+                    crate::attention::attention_backward(
+                        Some(&mut dxa),
+                        Some(&mut dha),
+                        Some(&dctx),
+                        Some(&dalpha),
+                        &xa,
+                        &ha,
+                        &alpha,
+                        &ap,
+                    );
+                    use crate::lstm::*;
+                    let lp = LstmCellParams { batch: 2, input_size: 19, hidden_size: 23 };
+                    let (wih, whh) = (random_vec(16, 4 * 23 * 19), random_vec(17, 4 * 23 * 23));
+                    let (bih, bhh) = (random_vec(18, 4 * 23), random_vec(19, 4 * 23));
+                    let lw = LstmWeights { weight_ih: &wih, weight_hh: &whh, bias_ih: &bih, bias_hh: &bhh };
+                    let xl: Vec<f32> = random_vec(20, 2 * 19).iter().map(|v| 6.0 * v).collect();
+                    let (hl, cl) = (random_vec(21, 2 * 23), random_vec(22, 2 * 23));
+                    let (mut ho, mut co) = (vec![0.0f32; 2 * 23], vec![0.0f32; 2 * 23]);
+                    let (mut gates, mut tanh_c) = (vec![0.0f32; 2 * 4 * 23], vec![0.0f32; 2 * 23]);
+                    lstm_cell_forward(&mut ho, &mut co, &mut gates, &mut tanh_c, &xl, &hl, &cl, &lw, &lp, Par::Seq);
+                    for v in [&ctx, &alpha, &dxa, &dha, &ho, &co, &gates, &tanh_c] {
                         out.extend(v.iter().map(|v| v.to_bits()));
                     }
                     (level(), out)
@@ -215,6 +248,7 @@ fn fold_lanes<T: crate::Float>(lanes: [T; 16], rest: T) -> T {
 }
 
 simd_dispatch!(pub fn sum<T>(x: &[T]) -> T => sum_body);
+simd_dispatch!(pub fn dot<T>(a: &[T], b: &[T]) -> T => dot_body);
 simd_dispatch!(pub fn sum_sq_dev<T>(x: &[T], mean: T) -> T => sum_sq_dev_body);
 simd_dispatch!(pub fn sum_and_dot_dev<T>(d: &[T], x: &[T], mean: T) -> (T, T) => sum_and_dot_dev_body);
 
@@ -227,6 +261,23 @@ fn sum_body<T: crate::Float>(x: &[T]) -> T {
     for c in chunks {
         for (l, &v) in lanes.iter_mut().zip(c) {
             *l += v;
+        }
+    }
+    fold_lanes(lanes, rest)
+}
+
+/// Σ a·b over equal lengths, in the lane order of `sum`. Also inlined into other
+/// dispatched bodies (the attention kernel's).
+#[inline(always)]
+pub(crate) fn dot_body<T: crate::Float>(a: &[T], b: &[T]) -> T {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut lanes = [T::ZERO; 16];
+    let (ac, bc) = (a.chunks_exact(16), b.chunks_exact(16));
+    let rest = ac.remainder().iter().zip(bc.remainder()).fold(T::ZERO, |acc, (&x, &y)| acc + x * y);
+    for (ca, cb) in ac.zip(bc) {
+        for ((l, &x), &y) in lanes.iter_mut().zip(ca).zip(cb) {
+            *l += x * y;
         }
     }
     fold_lanes(lanes, rest)
