@@ -139,17 +139,11 @@ pub fn exp_nonpositive_f32(v: f32) -> f32 {
     const C2: f32 = -2.121_944_4e-4; // ln 2 − C1
                                      // 1.5·2²³: adding and subtracting it rounds to the nearest integer (|v/ln 2| < 2²²).
     const ROUND: f32 = 12_582_912.0;
-    let v = if v < -80.0 {
-        -80.0
-    } else if v > 0.0 {
-        0.0
-    } else {
-        v
-    };
+    let v = v.clamp(-80.0, 0.0);
     let n = (v * LOG2E + ROUND) - ROUND;
     let r = (v - n * C1) - n * C2;
-    let p = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1) * r
-        + 5.000_000_1e-1;
+    let p =
+        ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1) * r + 0.5;
     let e_r = (p * (r * r) + r) + 1.0;
     // 2ⁿ from its exponent bits: n ∈ [−116, 0], so n + 127 is a normal exponent.
     let two_n = f32::from_bits(((n as i32 + 127) as u32) << 23);
@@ -165,11 +159,9 @@ pub fn exp_nonpositive_f32(v: f32) -> f32 {
 pub fn tanh_f32(x: f32) -> f32 {
     let a = x.abs();
     let z = x * x;
-    let small = ((((-5.704_988_7e-3 * z + 2.063_908_9e-2) * z - 5.373_971_6e-2) * z + 1.333_144_2e-1) * z
-        - 3.333_328_2e-1)
-        * z
-        * x
-        + x;
+    let small =
+        ((((-5.704_988_7e-3 * z + 2.063_909e-2) * z - 5.373_971_6e-2) * z + 1.333_144_2e-1) * z - 3.333_328e-1) * z * x
+            + x;
     let e = exp_nonpositive_f32(-2.0 * a);
     let large = ((1.0 - e) / (1.0 + e)).copysign(x);
     if a < 0.625 {
