@@ -1,7 +1,8 @@
 //! Composite gradient checks through the tape, in f64: the ResNet bottleneck and the
 //! MobileNetV2 inverted residual in every variant (BN in training mode), an LSTM step,
-//! the gated attention step, the decoder unrolled over several steps, and a tiny
-//! encoder + decoder with a cross-entropy loss.
+//! the gated attention step, the decoder unrolled step by step over several steps, the
+//! decoder as one teacher-forced op with a gradient on every output, and a tiny encoder
+//! + decoder (through the one-op decoder) with a cross-entropy loss.
 //!
 //! Pre-activations inside a block cannot be placed off the ReLU kinks, so the harness
 //! skips (and counts) any coordinate whose step straddles one; the seeds are fixed so
@@ -55,6 +56,7 @@ block_tests! {
     inverted_residual_stride2_backward_matches_finite_differences => "inverted residual (expand 6, stride 2)",
     lstm_step_backward_matches_finite_differences => "LSTM step",
     attention_step_backward_matches_finite_differences => "attention step (gated)",
-    decoder_unrolled_backward_matches_finite_differences => "decoder unrolled",
+    decoder_unrolled_backward_matches_finite_differences => "decoder unrolled step by step",
+    decoder_teacher_forced_backward_matches_finite_differences => "decoder teacher-forced op, all outputs",
     full_model_backward_matches_finite_differences => "encoder + decoder + cross-entropy",
 }

@@ -113,10 +113,10 @@ fn conv_at_batch(batch: usize) -> (Vec<f32>, Vec<Vec<f32>>) {
     (out, all)
 }
 
-fn decoder_forward_backward() -> (Vec<f32>, Vec<Vec<f32>>) {
+fn decoder_forward_backward(one_op: bool, gate: bool) -> (Vec<f32>, Vec<Vec<f32>>) {
     let mut rng = Rng::new(4);
     let mut store = ParamStore::<f32>::new();
-    let cfg = DecoderConfig { feature_dim: 64, hidden: 32, embed: 16, vocab: 20, gate: true };
+    let cfg = DecoderConfig { feature_dim: 64, hidden: 32, embed: 16, vocab: 20, gate };
     let dec = Decoder::new(&mut store, "decoder", cfg, &mut rng);
     let (b, s, steps) = (10, 60, 8);
     let words: Vec<Vec<usize>> = (0..=steps).map(|_| (0..b).map(|_| rng.range(0, 19)).collect()).collect();
@@ -124,12 +124,21 @@ fn decoder_forward_backward() -> (Vec<f32>, Vec<Vec<f32>>) {
     let features = ria::nn::init::uniform([b, s, 64], -1.0, 1.0, &mut rng);
     let mut tape = Tape::new(&mut store);
     let x = tape.input(features);
-    let out = dec.teacher_forcing(&mut tape, x, &words[..steps]);
+    let out = if one_op {
+        dec.teacher_forcing(&mut tape, x, &words[..steps])
+    } else {
+        dec.teacher_forcing_stepwise(&mut tape, x, &words[..steps])
+    };
     let loss = dec.loss(&mut tape, &out, &targets, -100);
+    let alphas: Vec<Var> = out.iter().map(|s| s.alpha).collect();
+    let penalty = tape.attention_penalty(&alphas, 0.5);
+    let penalty = tape.reshape(penalty, tape.shape(loss).clone());
+    let loss = tape.add(loss, penalty);
     let mut values = tape.data(loss).to_vec();
     for step in &out {
-        values.extend_from_slice(tape.data(step.logits));
-        values.extend_from_slice(tape.data(step.alpha));
+        for v in [step.logits, step.alpha, step.h, step.c, step.context].into_iter().chain(step.gate) {
+            values.extend_from_slice(tape.data(v));
+        }
     }
     tape.backward(loss);
     drop(tape);
@@ -146,10 +155,34 @@ fn conv_is_bitwise_identical_on_one_and_two_threads() {
 
 #[test]
 fn unrolled_decoder_is_bitwise_identical_on_one_and_two_threads() {
-    let one = with_threads(1, decoder_forward_backward);
-    let two = with_threads(2, decoder_forward_backward);
-    assert!(one.0 == two.0, "logits or attention differ between 1 and 2 threads");
-    assert!(one.1 == two.1, "gradients differ between 1 and 2 threads");
+    for one_op in [true, false] {
+        let one = with_threads(1, || decoder_forward_backward(one_op, true));
+        let two = with_threads(2, || decoder_forward_backward(one_op, true));
+        assert!(one.0 == two.0, "forward differs between 1 and 2 threads (one op: {one_op})");
+        assert!(one.1 == two.1, "gradients differ between 1 and 2 threads (one op: {one_op})");
+    }
+}
+
+/// The one-op decoder against T calls of `Decoder::step` in f32 at B 10, S 60, T 8:
+/// every output of every step and every parameter's gradient, gate on and off (the
+/// f64 finite-difference checks are in tests/gradcheck_blocks.rs).
+#[test]
+fn one_op_decoder_matches_the_step_by_step_decoder() {
+    for gate in [true, false] {
+        let (v_op, g_op) = decoder_forward_backward(true, gate);
+        let (v_step, g_step) = decoder_forward_backward(false, gate);
+        let close = |a: &[f32], b: &[f32], what: &str| {
+            assert_eq!(a.len(), b.len(), "{what}: lengths differ");
+            let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-3);
+            let err = a.iter().zip(b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs())) / scale;
+            assert!(err < 2e-5, "{what} (gate {gate}): relative difference {err:e}");
+        };
+        close(&v_op, &v_step, "outputs");
+        assert_eq!(g_op.len(), g_step.len());
+        for (k, (a, b)) in g_op.iter().zip(&g_step).enumerate() {
+            close(a, b, &format!("gradient {k}"));
+        }
+    }
 }
 
 #[test]

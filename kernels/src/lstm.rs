@@ -28,7 +28,7 @@ pub struct LstmWeights<'a, T> {
 
 /// Runs `a` and `b`, on two threads when `par` allows it (their outputs are disjoint,
 /// and each runs its matrix products with `Par::Seq`, so the bits do not depend on it).
-fn join<A: FnOnce(Par) + Send, B: FnOnce(Par) + Send>(par: Par, a: A, b: B) {
+pub(crate) fn join<A: FnOnce(Par) + Send, B: FnOnce(Par) + Send>(par: Par, a: A, b: B) {
     match par {
         Par::Rayon(n) if n.get() > 1 => {
             rayon::join(|| a(Par::Seq), || b(Par::Seq));
@@ -78,7 +78,7 @@ pub fn lstm_cell_forward<T: Float>(
     }
 }
 
-simd_dispatch!(fn lstm_pointwise_forward<T>(z: &mut [T], c_out: &mut [T], tanh_c: &mut [T], h_out: &mut [T], z_hh: &[T], c: &[T]) => lstm_pointwise_forward_body);
+simd_dispatch!(pub(crate) fn lstm_pointwise_forward<T>(z: &mut [T], c_out: &mut [T], tanh_c: &mut [T], h_out: &mut [T], z_hh: &[T], c: &[T]) => lstm_pointwise_forward_body);
 
 /// One row: z ← activated gates (z + z_hh in, [i, f, g, o] out), then c', tanh(c'), h'.
 /// Branch-free sigmoid and tanh, so the loop vectorizes.
@@ -126,6 +126,34 @@ pub struct LstmCellGrads<'a, T> {
     pub dbias_hh: Option<&'a mut [T]>,   // [4H]
 }
 
+simd_dispatch!(pub(crate) fn lstm_pointwise_backward<T>(dz: &mut [T], dc_prev: &mut [T], dh_out: &[T], dc_out: &[T], gates: &[T], tanh_c: &[T], c: &[T]) => lstm_pointwise_backward_body);
+
+/// One row: dz (overwritten) and dc_prev (accumulated) from the gradients of h' and c'.
+#[inline(always)]
+fn lstm_pointwise_backward_body<T: Float>(
+    dz: &mut [T],      // [4H]
+    dc_prev: &mut [T], // [H]   += dc_total ⊙ f
+    dh_out: &[T],      // [H]
+    dc_out: &[T],      // [H]
+    gates: &[T],       // [4H] activated i, f, g, o
+    tanh_c: &[T],      // [H]
+    c: &[T],           // [H]  the old cell state
+) {
+    let hs = c.len();
+    for j in 0..hs {
+        let (i, f, g, o) = (gates[j], gates[hs + j], gates[2 * hs + j], gates[3 * hs + j]);
+        let t = tanh_c[j];
+        let dh = dh_out[j];
+        let dc_total = dc_out[j] + dh * o * (T::ONE - t * t);
+        let (d_o, d_i, d_g, d_f) = (dh * t, dc_total * g, dc_total * i, dc_total * c[j]);
+        dc_prev[j] += dc_total * f;
+        dz[j] = d_i * i * (T::ONE - i);
+        dz[hs + j] = d_f * f * (T::ONE - f);
+        dz[2 * hs + j] = d_g * (T::ONE - g * g);
+        dz[3 * hs + j] = d_o * o * (T::ONE - o);
+    }
+}
+
 /// The input side (dx, dW_ih, db_ih) and the hidden side (dh, dW_hh, db_hh) run side by
 /// side (two threads when `par` has them): their outputs are disjoint.
 pub fn lstm_cell_backward<T: Float>(
@@ -143,25 +171,30 @@ pub fn lstm_cell_backward<T: Float>(
 ) {
     let (b, hs) = (p.batch, p.hidden_size);
     let mut dz = vec![T::ZERO; b * 4 * hs];
-    let LstmCellGrads { dx, dh, mut dc, dweight_ih, dweight_hh, dbias_ih, dbias_hh } = grads;
-    for r in 0..b {
-        let gt = &gates[r * 4 * hs..(r + 1) * 4 * hs];
-        let dz_r = &mut dz[r * 4 * hs..(r + 1) * 4 * hs];
-        for j in 0..hs {
-            let k = r * hs + j;
-            let (i, f, g, o) = (gt[j], gt[hs + j], gt[2 * hs + j], gt[3 * hs + j]);
-            let t = tanh_c[k];
-            let dh_k = dh_out.map_or(T::ZERO, |d| d[k]);
-            let dc_total = dc_out.map_or(T::ZERO, |d| d[k]) + dh_k * o * (T::ONE - t * t);
-            let (d_o, d_i, d_g, d_f) = (dh_k * t, dc_total * g, dc_total * i, dc_total * c[k]);
-            if let Some(dc) = dc.as_deref_mut() {
-                dc[k] += dc_total * f;
-            }
-            dz_r[j] = d_i * i * (T::ONE - i);
-            dz_r[hs + j] = d_f * f * (T::ONE - f);
-            dz_r[2 * hs + j] = d_g * (T::ONE - g * g);
-            dz_r[3 * hs + j] = d_o * o * (T::ONE - o);
+    let LstmCellGrads { dx, dh, dc, dweight_ih, dweight_hh, dbias_ih, dbias_hh } = grads;
+    // Absent gradients are zeros here; dc of the old state is accumulated into a scratch
+    // when it is not wanted.
+    let zeros = vec![T::ZERO; b * hs];
+    let (dh_out, dc_out) = (dh_out.unwrap_or(&zeros), dc_out.unwrap_or(&zeros));
+    let mut dc_scratch = Vec::new();
+    let dc = match dc {
+        Some(dc) => dc,
+        None => {
+            dc_scratch.resize(b * hs, T::ZERO);
+            &mut dc_scratch[..]
         }
+    };
+    for r in 0..b {
+        let (rows, state) = (r * 4 * hs..(r + 1) * 4 * hs, r * hs..(r + 1) * hs);
+        lstm_pointwise_backward(
+            &mut dz[rows.clone()],
+            &mut dc[state.clone()],
+            &dh_out[state.clone()],
+            &dc_out[state.clone()],
+            &gates[rows],
+            &tanh_c[state.clone()],
+            &c[state],
+        );
     }
     let ih = LinearParams { rows: b, in_features: p.input_size, out_features: 4 * hs };
     let hh = LinearParams { rows: b, in_features: hs, out_features: 4 * hs };

@@ -16,12 +16,22 @@ pub struct MatView<'a, T> {
     pub stored_cols: usize,
     /// Read it transposed: the view is `[stored_cols, stored_rows]`.
     pub transposed: bool,
+    /// Elements from one stored row to the next: `stored_cols` for a whole matrix, more
+    /// for a block of columns inside a wider one (see [`MatView::columns`]).
+    pub row_stride: usize,
 }
 
 impl<'a, T: Float> MatView<'a, T> {
     pub fn new(data: &'a [T], stored_rows: usize, stored_cols: usize) -> Self {
         debug_assert_eq!(data.len(), stored_rows * stored_cols);
-        MatView { data, stored_rows, stored_cols, transposed: false }
+        MatView { data, stored_rows, stored_cols, transposed: false, row_stride: stored_cols }
+    }
+    /// Columns `first..first + count` of the row-major `[rows, width]` matrix in `data`:
+    /// a `[rows, count]` view that reads them in place.
+    pub fn columns(data: &'a [T], rows: usize, width: usize, first: usize, count: usize) -> Self {
+        assert!(first + count <= width && data.len() == rows * width, "MatView::columns: block outside the matrix");
+        let end = if rows == 0 { first } else { (rows - 1) * width + first + count };
+        MatView { data: &data[first..end], stored_rows: rows, stored_cols: count, transposed: false, row_stride: width }
     }
     pub fn t(self) -> Self {
         MatView { transposed: !self.transposed, ..self }
@@ -41,7 +51,8 @@ impl<'a, T: Float> MatView<'a, T> {
         }
     }
     fn faer(&self) -> MatRef<'a, T> {
-        let m = MatRef::from_row_major_slice(self.data, self.stored_rows, self.stored_cols);
+        let m =
+            MatRef::from_row_major_slice_with_stride(self.data, self.stored_rows, self.stored_cols, self.row_stride);
         if self.transposed {
             m.transpose()
         } else {

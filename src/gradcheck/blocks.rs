@@ -20,7 +20,8 @@ pub fn checks() -> Vec<CheckKind> {
         CheckKind { name: "inverted residual (expand 6, stride 2)", generate: inverted_stride2 },
         CheckKind { name: "LSTM step", generate: lstm_step },
         CheckKind { name: "attention step (gated)", generate: attention_step },
-        CheckKind { name: "decoder unrolled", generate: decoder_unrolled },
+        CheckKind { name: "decoder unrolled step by step", generate: decoder_unrolled },
+        CheckKind { name: "decoder teacher-forced op, all outputs", generate: decoder_teacher_forced },
         CheckKind { name: "encoder + decoder + cross-entropy", generate: full_model },
     ]
 }
@@ -168,8 +169,48 @@ fn decoder_unrolled(rng: &mut Rng) -> Case {
     let x = uniform(&[b, s, dec.cfg.feature_dim], 1.0, rng);
     let config = format!("B {b} S {s} T {steps} vocab {} gate {gate}, loss = mean cross-entropy", dec.cfg.vocab);
     let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
-        let out = dec.teacher_forcing(t, v[0], &inputs);
+        let out = dec.teacher_forcing_stepwise(t, v[0], &inputs);
         dec.loss(t, &out, &targets, -100)
+    };
+    Case { config, store, inputs: vec![x], build: Box::new(build) }
+}
+
+/// The one-op decoder with a gradient arriving at every one of its outputs: the loss
+/// (logits), the attention penalty (alpha), and Σ R ⊙ value with fixed random R for
+/// every step's h, c, context and gate.
+fn decoder_teacher_forced(rng: &mut Rng) -> Case {
+    let gate = rng.range(0, 1) == 1;
+    let mut store = ParamStore::new();
+    let dec = small_decoder(&mut store, rng, gate);
+    let (b, s, steps) = (rng.range(1, 3), rng.range(2, 5), rng.range(2, 4));
+    let (inputs, targets) = word_sequences(rng, b, steps, dec.cfg.vocab);
+    let x = uniform(&[b, s, dec.cfg.feature_dim], 1.0, rng);
+    let d = dec.cfg.hidden;
+    let weights: Vec<_> = (0..4 * steps).map(|_| uniform(&[b, d], 1.0, rng)).collect();
+    let config = format!(
+        "B {b} S {s} T {steps} vocab {} gate {gate}, loss = cross-entropy + penalty + Σ R ⊙ (h, c, context, gate)",
+        dec.cfg.vocab
+    );
+    let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
+        let out = dec.teacher_forcing(t, v[0], &inputs);
+        let mut loss = dec.loss(t, &out, &targets, -100);
+        let alphas: Vec<Var> = out.iter().map(|s| s.alpha).collect();
+        let penalty = t.attention_penalty(&alphas, 0.7);
+        let shape = t.shape(loss).clone();
+        let penalty = t.reshape(penalty, shape.clone());
+        loss = t.add(loss, penalty);
+        for (k, step) in out.iter().enumerate() {
+            for (j, value) in [Some(step.h), Some(step.c), Some(step.context), step.gate].into_iter().enumerate() {
+                let Some(value) = value else { continue };
+                let r = t.input(weights[4 * k + j].clone());
+                let weighted = t.mul(value, r);
+                let rows = t.mean(weighted, 1);
+                let term = t.mean(rows, 0);
+                let term = t.reshape(term, shape.clone());
+                loss = t.add(loss, term);
+            }
+        }
+        loss
     };
     Case { config, store, inputs: vec![x], build: Box::new(build) }
 }

@@ -13,6 +13,7 @@
 //! `gate` (when enabled), `out`, with PyTorch's layouts.
 
 use crate::nn::{Embedding, Linear, LstmCell};
+use crate::ops::decoder::DecoderVars;
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
@@ -108,8 +109,39 @@ impl Decoder {
     }
 
     /// Teacher forcing: `inputs[t]` holds the B words fed at step t (the label shifted
-    /// right, starting with <SOS>). Returns every step.
+    /// right, starting with <SOS>). Returns every step. All steps run as one op
+    /// (kernels/decoder.rs), which batches over time every product that is not on the
+    /// recurrence; the values are those of [`Decoder::teacher_forcing_stepwise`].
     pub fn teacher_forcing<T: Float>(
+        &self,
+        tape: &mut Tape<'_, T>,
+        features: Var,
+        inputs: &[Vec<usize>],
+    ) -> Vec<DecoderStep> {
+        let state = self.start(tape, features);
+        let param = |tape: &mut Tape<'_, T>, l: &Linear| (tape.param(l.weight), tape.param(l.bias.expect("bias")));
+        let (out_weight, out_bias) = param(tape, &self.out);
+        let vars = DecoderVars {
+            weight_ih: tape.param(self.lstm.weight_ih),
+            weight_hh: tape.param(self.lstm.weight_hh),
+            bias_ih: tape.param(self.lstm.bias_ih),
+            bias_hh: tape.param(self.lstm.bias_hh),
+            gate: self.gate.as_ref().map(|g| param(tape, g)),
+            out_weight,
+            out_bias,
+            embed: tape.param(self.embed.weight),
+        };
+        let steps = tape.decoder_teacher_forcing(state.regions, state.h, state.c, inputs, &vars);
+        tape.release(state.regions);
+        steps
+            .into_iter()
+            .map(|s| DecoderStep { h: s.h, c: s.c, alpha: s.alpha, context: s.context, gate: s.gate, logits: s.logits })
+            .collect()
+    }
+
+    /// Teacher forcing as T calls of [`Decoder::step`], one tape op per equation: the
+    /// reference `teacher_forcing` is tested against, and the path decoding takes.
+    pub fn teacher_forcing_stepwise<T: Float>(
         &self,
         tape: &mut Tape<'_, T>,
         features: Var,

@@ -8,6 +8,7 @@ pub mod attention;
 pub mod batchnorm;
 pub mod concat;
 pub mod conv;
+pub mod decoder;
 pub mod dropout;
 pub mod elementwise;
 pub mod embedding;

@@ -1,0 +1,400 @@
+//! The reason decoder of Chen et al. run teacher-forced over a whole sentence: T steps
+//! of attention, the optional input gate, the LSTM cell and the output layer as one
+//! forward and one backward, with every buffer time-major (`[T, B, ·]`), as llm.c lays
+//! out a whole model. Step t, with d the hidden size and d_e the embedding size:
+//!   alpha_t, a_t = attention(regions, h_{t−1})                    [B, S], [B, d]
+//!   g_t   = σ(h_{t−1} W_gᵀ + b_g)   (gate on; else g_t = 1)        [B, d]
+//!   x_t   = [g_t ⊙ a_t ; E(y_{t−1})]                             [B, d + d_e]
+//!   z_t   = x_t W_ihᵀ + b_ih + h_{t−1} W_hhᵀ + b_hh                [B, 4d]
+//!   (h_t, c_t) = LSTM gates of z_t (lstm.rs)
+//!   logits_t = h_t W_outᵀ + b_out                                  [B, V]
+//! Only the recurrence runs step by step. Everything else is one matrix product over all
+//! T·B rows: the embeddings' share of z (E W_ih[:, d:]ᵀ) before the loop, the logits
+//! after it, and in backward every weight gradient (dW = Σ_t dz_tᵀ x_t as one product with
+//! K = T·B instead of T products with K = B) and the embeddings' gradient. Per step the
+//! products are [B, d]·[d, 4d] (ctx and h into z, and back) and [B, d]·[d, d] (the gate).
+//!
+//! It computes exactly what the step-by-step decoder on the tape computes
+//! (`Decoder::step`), only in another order of summation; the tests hold the two
+//! together, and the finite-difference checks run through this one.
+
+use crate::activation::sigmoid;
+use crate::attention::{attention_backward, attention_forward, AttentionParams};
+use crate::lstm::{join, lstm_pointwise_backward, lstm_pointwise_forward};
+use crate::matmul::{gemm, MatView};
+use crate::{Float, Par};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct DecoderParams {
+    pub batch: usize,
+    pub regions: usize,
+    /// d: the hidden size, and the size of a projected region.
+    pub hidden: usize,
+    /// d_e: the word embedding size.
+    pub embed: usize,
+    pub vocab: usize,
+    pub steps: usize,
+    pub gate: bool,
+}
+
+impl DecoderParams {
+    fn attention(&self) -> AttentionParams {
+        AttentionParams { batch: self.batch, regions: self.regions, dim: self.hidden }
+    }
+    /// Width of the LSTM's input: d + d_e.
+    fn input(&self) -> usize {
+        self.hidden + self.embed
+    }
+}
+
+/// The decoder's weights, PyTorch's layouts and names (`decoder.lstm.weight_ih`, …).
+#[derive(Clone, Copy)]
+pub struct DecoderWeights<'a, T> {
+    pub weight_ih: &'a [T],           // [4d, d + d_e]
+    pub weight_hh: &'a [T],           // [4d, d]
+    pub bias_ih: &'a [T],             // [4d]
+    pub bias_hh: &'a [T],             // [4d]
+    pub gate_weight: Option<&'a [T]>, // [d, d]
+    pub gate_bias: Option<&'a [T]>,   // [d]
+    pub out_weight: &'a [T],          // [V, d]
+    pub out_bias: &'a [T],            // [V]
+    pub embed: &'a [T],               // [V, d_e]
+}
+
+/// Everything the forward computes, kept for backward; also the values a caller reads.
+#[derive(Clone, Debug, Default)]
+pub struct DecoderActivations<T> {
+    pub h: Vec<T>,        // [T + 1, B, d]: h_0, then h_t after step t
+    pub c: Vec<T>,        // [T + 1, B, d]
+    pub alpha: Vec<T>,    // [T, B, S]
+    pub attended: Vec<T>, // [T, B, d]: a_t, the attention's context before the gate
+    pub gate: Vec<T>,     // [T, B, d]: g_t (empty with the gate off)
+    pub x: Vec<T>,        // [T, B, d + d_e]: the LSTM's input [g_t ⊙ a_t ; E(y_{t−1})]
+    pub gates: Vec<T>,    // [T, B, 4d]: activated i, f, g, o
+    pub tanh_c: Vec<T>,   // [T, B, d]
+    pub logits: Vec<T>,   // [T, B, V]
+}
+
+fn check<T>(regions: &[T], h0: &[T], c0: &[T], words: &[usize], w: &DecoderWeights<'_, T>, p: &DecoderParams) {
+    let (b, d, v) = (p.batch, p.hidden, p.vocab);
+    assert_eq!(regions.len(), b * p.regions * d, "decoder: regions are not [B, S, d]");
+    assert!(h0.len() == b * d && c0.len() == b * d, "decoder: h_0 or c_0 is not [B, d]");
+    assert_eq!(words.len(), p.steps * b, "decoder: words are not [T, B]");
+    assert!(words.iter().all(|&y| y < v), "decoder: a word index is outside the vocabulary");
+    assert_eq!(w.weight_ih.len(), 4 * d * p.input(), "decoder: weight_ih is not [4d, d + d_e]");
+    assert_eq!(w.weight_hh.len(), 4 * d * d, "decoder: weight_hh is not [4d, d]");
+    assert!(w.bias_ih.len() == 4 * d && w.bias_hh.len() == 4 * d, "decoder: an LSTM bias is not [4d]");
+    assert_eq!(w.gate_weight.is_some(), p.gate, "decoder: gate weights present iff the gate is on");
+    assert_eq!(w.gate_weight.map_or(d * d, |g| g.len()), d * d, "decoder: gate weight is not [d, d]");
+    assert_eq!(w.gate_bias.map_or(d, |g| g.len()), d, "decoder: gate bias is not [d]");
+    assert!(w.out_weight.len() == v * d && w.out_bias.len() == v, "decoder: output layer is not [V, d], [V]");
+    assert_eq!(w.embed.len(), v * p.embed, "decoder: embedding is not [V, d_e]");
+}
+
+/// Teacher-forced forward over T steps. `words[t·B + b]` is the word fed to image b at
+/// step t (the label shifted right, starting with <SOS>).
+pub fn decoder_forward<T: Float>(
+    acts: &mut DecoderActivations<T>, // overwritten, resized to the shapes above
+    regions: &[T],                    // [B, S, d] the projected regions
+    h0: &[T],                         // [B, d]
+    c0: &[T],                         // [B, d]
+    words: &[usize],                  // [T, B]
+    w: &DecoderWeights<'_, T>,
+    p: &DecoderParams,
+    par: Par,
+) {
+    check(regions, h0, c0, words, w, p);
+    let (b, s, d, de, v, steps) = (p.batch, p.regions, p.hidden, p.embed, p.vocab, p.steps);
+    let (n, xw) = (steps * b, p.input());
+    let zero = |len| vec![T::ZERO; len];
+    *acts = DecoderActivations {
+        h: zero((steps + 1) * b * d),
+        c: zero((steps + 1) * b * d),
+        alpha: zero(n * s),
+        attended: zero(n * d),
+        gate: zero(if p.gate { n * d } else { 0 }),
+        x: zero(n * xw),
+        gates: zero(n * 4 * d),
+        tanh_c: zero(n * d),
+        logits: zero(n * v),
+    };
+    acts.h[..b * d].copy_from_slice(h0);
+    acts.c[..b * d].copy_from_slice(c0);
+    // The embeddings into x[t, b, d..]; then the pre-activations' parts that do not
+    // depend on the recurrence, for all steps at once:
+    //   gates[t, b] = b_ih + b_hh + E(y) W_ih[:, d:]ᵀ          [T·B, d_e]·[d_e, 4d]
+    for (row, &y) in acts.x.chunks_exact_mut(xw).zip(words) {
+        row[d..].copy_from_slice(&w.embed[y * de..(y + 1) * de]);
+    }
+    for row in acts.gates.chunks_exact_mut(4 * d) {
+        for ((z, &bi), &bh) in row.iter_mut().zip(w.bias_ih).zip(w.bias_hh) {
+            *z = bi + bh;
+        }
+    }
+    let w_ih_embed = MatView::columns(w.weight_ih, 4 * d, xw, d, de); // [4d, d_e]
+    let w_ih_ctx = MatView::columns(w.weight_ih, 4 * d, xw, 0, d); // [4d, d]
+    gemm(&mut acts.gates, true, MatView::columns(&acts.x, n, xw, d, de), w_ih_embed.t(), T::ONE, par);
+
+    // The recurrence's weights, transposed once for the T steps: faer reads a [B, d]·[d, ·]
+    // product's right side in place when its rows are contiguous, and packs (copies) it
+    // on every call otherwise; the packing was a third of each step.
+    let w_ctx_t = transposed(w_ih_ctx); // [d, 4d]
+    let w_hh_t = transposed(MatView::new(w.weight_hh, 4 * d, d)); // [d, 4d]
+    let w_gate_t = w.gate_weight.map(|g| transposed(MatView::new(g, d, d))); // [d, d]
+    let ap = p.attention();
+    let mut z_hh = zero(b * 4 * d); // [B, 4d]
+    let mut gated = zero(b * d); // [B, d]
+    for t in 0..steps {
+        let (bd, bs) = (t * b * d..(t + 1) * b * d, t * b * s..(t + 1) * b * s);
+        let (h_prev, h_next) = acts.h.split_at_mut((t + 1) * b * d);
+        let h_prev = &h_prev[t * b * d..];
+        attention_forward(&mut acts.attended[bd.clone()], &mut acts.alpha[bs], regions, h_prev, &ap);
+        gated.copy_from_slice(&acts.attended[bd.clone()]);
+        if let (Some(gw_t), Some(gb)) = (&w_gate_t, w.gate_bias) {
+            let g = &mut acts.gate[bd.clone()];
+            for row in g.chunks_exact_mut(d) {
+                row.copy_from_slice(gb);
+            }
+            gemm(g, true, MatView::new(h_prev, b, d), MatView::new(gw_t, d, d), T::ONE, Par::Seq);
+            for (gv, a) in g.iter_mut().zip(gated.iter_mut()) {
+                *gv = sigmoid(*gv);
+                *a *= *gv;
+            }
+        }
+        let x_t = &mut acts.x[t * b * xw..(t + 1) * b * xw];
+        for (row, a) in x_t.chunks_exact_mut(xw).zip(gated.chunks_exact(d)) {
+            row[..d].copy_from_slice(a);
+        }
+        // z_t = gates[t] (bias and embedding share) + (g ⊙ a) W_ih[:, :d]ᵀ, then + h W_hhᵀ
+        let z = &mut acts.gates[t * b * 4 * d..(t + 1) * b * 4 * d];
+        gemm(z, true, MatView::new(&gated, b, d), MatView::new(&w_ctx_t, d, 4 * d), T::ONE, Par::Seq);
+        gemm(&mut z_hh, false, MatView::new(h_prev, b, d), MatView::new(&w_hh_t, d, 4 * d), T::ONE, Par::Seq);
+        let (c_prev, c_next) = acts.c.split_at_mut((t + 1) * b * d);
+        let c_prev = &c_prev[t * b * d..];
+        for r in 0..b {
+            let (rows, state) = (r * 4 * d..(r + 1) * 4 * d, r * d..(r + 1) * d);
+            lstm_pointwise_forward(
+                &mut z[rows.clone()],
+                &mut c_next[state.clone()],
+                &mut acts.tanh_c[t * b * d + r * d..t * b * d + (r + 1) * d],
+                &mut h_next[state.clone()],
+                &z_hh[rows],
+                &c_prev[state],
+            );
+        }
+    }
+    // logits = h_{1..T} W_outᵀ + b_out                          [T·B, d]·[d, V]
+    for row in acts.logits.chunks_exact_mut(v) {
+        row.copy_from_slice(w.out_bias);
+    }
+    let h_all = MatView::new(&acts.h[b * d..], n, d);
+    gemm(&mut acts.logits, true, h_all, MatView::new(w.out_weight, v, d).t(), T::ONE, par);
+}
+
+/// A row-major copy of the view's transpose: `[cols, rows]` for a `[rows, cols]` view
+/// that is not itself transposed. In 16 × 16 tiles, so that reads and writes both stay
+/// in cache lines already loaded.
+fn transposed<T: Float>(m: MatView<'_, T>) -> Vec<T> {
+    assert!(!m.transposed, "transposed: the view is already transposed");
+    const TILE: usize = 16;
+    let (rows, cols) = (m.rows(), m.cols());
+    let mut out = vec![T::ZERO; rows * cols];
+    for r0 in (0..rows).step_by(TILE) {
+        for c0 in (0..cols).step_by(TILE) {
+            for r in r0..(r0 + TILE).min(rows) {
+                let src = &m.data[r * m.row_stride..r * m.row_stride + cols];
+                for c in c0..(c0 + TILE).min(cols) {
+                    out[c * rows + r] = src[c];
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The gradients backward produces, each accumulated (`+=`), each optional.
+#[derive(Default)]
+pub struct DecoderGrads<'a, T> {
+    pub regions: Option<&'a mut [T]>,     // [B, S, d]
+    pub h0: Option<&'a mut [T]>,          // [B, d]
+    pub c0: Option<&'a mut [T]>,          // [B, d]
+    pub weight_ih: Option<&'a mut [T]>,   // [4d, d + d_e]
+    pub weight_hh: Option<&'a mut [T]>,   // [4d, d]
+    pub bias_ih: Option<&'a mut [T]>,     // [4d]
+    pub bias_hh: Option<&'a mut [T]>,     // [4d]
+    pub gate_weight: Option<&'a mut [T]>, // [d, d]
+    pub gate_bias: Option<&'a mut [T]>,   // [d]
+    pub out_weight: Option<&'a mut [T]>,  // [V, d]
+    pub out_bias: Option<&'a mut [T]>,    // [V]
+    pub embed: Option<&'a mut [T]>,       // [V, d_e]
+}
+
+/// The gradients arriving at the forward's outputs, dense and time-major; a caller
+/// passes zeros where none arrives.
+pub struct DecoderOutputGrads<'a, T> {
+    pub h: &'a [T],       // [T, B, d]  at h_t (beyond what reaches it through the logits)
+    pub c: &'a [T],       // [T, B, d]  at c_t
+    pub alpha: &'a [T],   // [T, B, S]  at the attention maps (a penalty's)
+    pub context: &'a [T], // [T, B, d] at g_t ⊙ a_t, the context the LSTM reads
+    pub gate: &'a [T],    // [T, B, d]  at g_t (empty with the gate off)
+    pub logits: &'a [T],  // [T, B, V]
+}
+
+/// Backward through all T steps (backpropagation through time):
+///   dH = dlogits W_out + (dh arriving at each h_t)                 one product, [T·B, V]·[V, d]
+///   then for t = T−1 … 0, with dh_t = dH[t] + (from step t+1), dc_t likewise:
+///     dz_t, dc_{t−1} from the LSTM gates (lstm.rs)
+///     d(g ⊙ a) = dz_t W_ih[:, :d] + dcontext_t,  dh_{t−1} = dz_t W_hh
+///     gate on: dg = d(g ⊙ a) ⊙ a_t + dgate_t,  dz_g = dg ⊙ g(1 − g),  da = d(g ⊙ a) ⊙ g,
+///              dh_{t−1} += dz_g W_g
+///     attention backward with da and dalpha_t: dregions += …, dh_{t−1} += …
+///   then every weight gradient as one product over the T·B rows:
+///     dW_ih += DZᵀ X,  dW_hh += DZᵀ H_{0..T−1},  db_ih = db_hh += Σ DZ,
+///     dW_g += DZ_gᵀ H_{0..T−1},  db_g += Σ DZ_g,  dW_out += dlogitsᵀ H_{1..T},  db_out += Σ dlogits,
+///     dE[y_t] += (DZ W_ih[:, d:])[t]  (rows added in the order t, b)
+pub fn decoder_backward<T: Float>(
+    grads: DecoderGrads<'_, T>,
+    dout: &DecoderOutputGrads<'_, T>,
+    acts: &DecoderActivations<T>,
+    regions: &[T],   // [B, S, d]
+    words: &[usize], // [T, B]
+    w: &DecoderWeights<'_, T>,
+    p: &DecoderParams,
+    par: Par,
+) {
+    let (b, s, d, de, v, steps) = (p.batch, p.regions, p.hidden, p.embed, p.vocab, p.steps);
+    let (n, xw) = (steps * b, p.input());
+    assert_eq!(dout.logits.len(), n * v, "decoder backward: dlogits is not [T, B, V]");
+    assert!(dout.h.len() == n * d && dout.c.len() == n * d, "decoder backward: dh or dc is not [T, B, d]");
+    assert!(dout.alpha.len() == n * s && dout.context.len() == n * d, "decoder backward: dalpha or dcontext");
+    assert_eq!(dout.gate.len(), if p.gate { n * d } else { 0 }, "decoder backward: dgate is not [T, B, d]");
+    let zero = |len| vec![T::ZERO; len];
+    let h_prev_all = MatView::new(&acts.h[..n * d], n, d); // h_0 … h_{T−1}
+    let h_all = MatView::new(&acts.h[b * d..], n, d); // h_1 … h_T
+    let dlogits = MatView::new(dout.logits, n, v);
+    let mut dh_all = dout.h.to_vec(); // [T, B, d]
+    gemm(&mut dh_all, true, dlogits, MatView::new(w.out_weight, v, d), T::ONE, par);
+
+    let w_ih_ctx = MatView::columns(w.weight_ih, 4 * d, xw, 0, d); // [4d, d]
+    let w_hh = MatView::new(w.weight_hh, 4 * d, d);
+    let ap = p.attention();
+    let mut dz_all = zero(n * 4 * d); // [T, B, 4d]
+    let mut dzg_all = zero(if p.gate { n * d } else { 0 }); // [T, B, d]
+    let (mut dh_next, mut dc_next) = (zero(b * d), zero(b * d)); // reaching h_t, c_t from step t+1
+    let mut regions_grad = grads.regions;
+    for t in (0..steps).rev() {
+        let bd = t * b * d..(t + 1) * b * d;
+        let (dh, dc): (Vec<T>, Vec<T>) = (
+            dh_all[bd.clone()].iter().zip(&dh_next).map(|(&a, &x)| a + x).collect(),
+            dout.c[bd.clone()].iter().zip(&dc_next).map(|(&a, &x)| a + x).collect(),
+        );
+        let dz = &mut dz_all[t * b * 4 * d..(t + 1) * b * 4 * d];
+        let mut dc_prev = zero(b * d);
+        for r in 0..b {
+            let (rows, state) = (r * 4 * d..(r + 1) * 4 * d, r * d..(r + 1) * d);
+            let (row, at) = (t * b * 4 * d + r * 4 * d, bd.start + r * d);
+            lstm_pointwise_backward(
+                &mut dz[rows],
+                &mut dc_prev[state.clone()],
+                &dh[state.clone()],
+                &dc[state],
+                &acts.gates[row..row + 4 * d],
+                &acts.tanh_c[at..at + d],
+                &acts.c[at..at + d],
+            );
+        }
+        let dz = MatView::new(dz, b, 4 * d);
+        let h_prev = &acts.h[bd.clone()];
+        let mut dcontext = dout.context[bd.clone()].to_vec(); // d(g ⊙ a): [B, d]
+        gemm(&mut dcontext, true, dz, w_ih_ctx, T::ONE, Par::Seq);
+        let mut dh_prev = zero(b * d);
+        gemm(&mut dh_prev, true, dz, w_hh, T::ONE, Par::Seq);
+        let dattended = match w.gate_weight {
+            Some(gw) => {
+                let (g, a) = (&acts.gate[bd.clone()], &acts.attended[bd.clone()]);
+                let dzg = &mut dzg_all[bd.clone()];
+                for k in 0..b * d {
+                    let dg = dcontext[k] * a[k] + dout.gate[bd.start + k];
+                    dzg[k] = dg * g[k] * (T::ONE - g[k]);
+                }
+                gemm(&mut dh_prev, true, MatView::new(dzg, b, d), MatView::new(gw, d, d), T::ONE, Par::Seq);
+                dcontext.iter().zip(g).map(|(&dc, &gv)| dc * gv).collect()
+            }
+            None => dcontext,
+        };
+        let alpha_t = &acts.alpha[t * b * s..(t + 1) * b * s];
+        attention_backward(
+            regions_grad.as_deref_mut(),
+            Some(&mut dh_prev),
+            Some(&dattended),
+            Some(&dout.alpha[t * b * s..(t + 1) * b * s]),
+            regions,
+            h_prev,
+            alpha_t,
+            &ap,
+        );
+        dh_next = dh_prev;
+        dc_next = dc_prev;
+    }
+    let add = |dst: Option<&mut [T]>, src: &[T]| {
+        if let Some(dst) = dst {
+            dst.iter_mut().zip(src).for_each(|(g, &x)| *g += x);
+        }
+    };
+    add(grads.h0, &dh_next);
+    add(grads.c0, &dc_next);
+    // Column sums of [rows, width] in row order (the same for any thread count).
+    let column_sums = |dst: Option<&mut [T]>, src: &[T], width: usize| {
+        if let Some(dst) = dst {
+            for row in src.chunks_exact(width) {
+                dst.iter_mut().zip(row).for_each(|(g, &x)| *g += x);
+            }
+        }
+    };
+    // Every weight gradient, as products over all T·B rows, in two groups of about the
+    // same work that run side by side (their outputs are disjoint; each product runs
+    // with Par::Seq, so the bits do not depend on the thread count).
+    let dz = MatView::new(&dz_all, n, 4 * d);
+    let DecoderGrads {
+        weight_ih,
+        weight_hh,
+        bias_ih,
+        bias_hh,
+        gate_weight,
+        gate_bias,
+        out_weight,
+        out_bias,
+        embed,
+        ..
+    } = grads;
+    let input_side = |_: Par| {
+        if let Some(dw) = weight_ih {
+            gemm(dw, true, dz.t(), MatView::new(&acts.x, n, xw), T::ONE, Par::Seq);
+        }
+        column_sums(bias_ih, &dz_all, 4 * d);
+        column_sums(bias_hh, &dz_all, 4 * d);
+        if let Some(dw) = out_weight {
+            gemm(dw, true, dlogits.t(), h_all, T::ONE, Par::Seq);
+        }
+        column_sums(out_bias, dout.logits, v);
+    };
+    let hidden_side = |_: Par| {
+        if let Some(dw) = weight_hh {
+            gemm(dw, true, dz.t(), h_prev_all, T::ONE, Par::Seq);
+        }
+        if p.gate {
+            if let Some(dw) = gate_weight {
+                gemm(dw, true, MatView::new(&dzg_all, n, d).t(), h_prev_all, T::ONE, Par::Seq);
+            }
+            column_sums(gate_bias, &dzg_all, d);
+        }
+        if let Some(de_grad) = embed {
+            let mut dx_embed = vec![T::ZERO; n * de]; // [T·B, d_e]
+            gemm(&mut dx_embed, false, dz, MatView::columns(w.weight_ih, 4 * d, xw, d, de), T::ONE, Par::Seq);
+            for (row, &y) in dx_embed.chunks_exact(de).zip(words) {
+                de_grad[y * de..(y + 1) * de].iter_mut().zip(row).for_each(|(g, &x)| *g += x);
+            }
+        }
+    };
+    join(par, input_side, hidden_side);
+}
