@@ -396,5 +396,5 @@ pub fn decoder_backward<T: Float>(
             }
         }
     };
-    join(par, input_side, hidden_side);
+    join(par, n * 4 * d * (2 * d + de), input_side, hidden_side);
 }

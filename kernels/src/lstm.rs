@@ -8,7 +8,7 @@
 use crate::activation::sigmoid;
 use crate::linear::{linear_backward, linear_forward, LinearParams};
 use crate::simd::simd_dispatch;
-use crate::{Float, Par};
+use crate::{par_for_work, Float, Par};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct LstmCellParams {
@@ -26,10 +26,11 @@ pub struct LstmWeights<'a, T> {
     pub bias_hh: &'a [T],   // [4H]
 }
 
-/// Runs `a` and `b`, on two threads when `par` allows it (their outputs are disjoint,
-/// and each runs its matrix products with `Par::Seq`, so the bits do not depend on it).
-pub(crate) fn join<A: FnOnce(Par) + Send, B: FnOnce(Par) + Send>(par: Par, a: A, b: B) {
-    match par {
+/// Runs `a` and `b`, on two threads when `par` allows it and the `work` (multiply-adds)
+/// is worth a hand-over (their outputs are disjoint, and each runs its matrix products
+/// with `Par::Seq`, so the bits do not depend on it).
+pub(crate) fn join<A: FnOnce(Par) + Send, B: FnOnce(Par) + Send>(par: Par, work: usize, a: A, b: B) {
+    match par_for_work(par, work) {
         Par::Rayon(n) if n.get() > 1 => {
             rayon::join(|| a(Par::Seq), || b(Par::Seq));
         }
@@ -61,6 +62,7 @@ pub fn lstm_cell_forward<T: Float>(
     let hh = LinearParams { rows: b, in_features: hs, out_features: 4 * hs };
     join(
         par,
+        b * 4 * hs * (p.input_size + hs),
         |par| linear_forward(gates, x, w.weight_ih, Some(w.bias_ih), &ih, par),
         |par| linear_forward(&mut z_hh, h, w.weight_hh, Some(w.bias_hh), &hh, par),
     );
@@ -201,6 +203,7 @@ pub fn lstm_cell_backward<T: Float>(
     let dz = &dz;
     join(
         par,
+        2 * b * 4 * hs * (p.input_size + hs),
         |par| linear_backward(dx, dweight_ih, dbias_ih, dz, x, w.weight_ih, &ih, par),
         |par| linear_backward(dh, dweight_hh, dbias_hh, dz, h, w.weight_hh, &hh, par),
     );
