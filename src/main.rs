@@ -102,7 +102,7 @@ enum Command {
         /// Frames to generate (70 % train, 15 % val, 15 % test).
         #[arg(long, default_value_t = 3000)]
         count: usize,
-        #[arg(long, default_value_t = 6)]
+        #[arg(long, default_value_t = 10)]
         epochs: usize,
         #[arg(long, default_value_t = 2022)]
         seed: u64,

@@ -28,10 +28,12 @@ pub fn demo_config(data: &Path, out: &Path, epochs: usize, seed: u64) -> TrainCo
         batch_size: 16,
         optimizer: OptimizerKind::Adam,
         lr: 2e-3,
-        weight_decay: 0.0,
+        // L2 weight decay 5e-4 (the authors' setting) and 10 epochs, the lr cut after
+        // epoch 7: measured against no decay, 6 epochs, cut after 5 (weights/README.md).
+        weight_decay: 5e-4,
         clip: 5.0,
         schedule: ScheduleKind::Step,
-        step_size: 5,
+        step_size: 7,
         gamma: 0.3,
         max_val: Some(240),
         attention_reg: 0.1,
