@@ -140,6 +140,7 @@ fn cases() {
                 .map(|c| format!("{arch} {c}")),
             );
             cases.push("decoder-only step b10 60 regions f1280 T34".to_string());
+            cases.extend(["greedy", "beam-5"].map(|n| format!("{n} decoding 60 cached regions f1280 34 words")));
         }
         if filter.as_ref().is_some_and(|f| !cases.iter().any(|c| c.contains(f.as_str()))) {
             continue;
@@ -192,17 +193,36 @@ fn cases() {
             let v = Vocabulary::new(ReasonSet::Six);
             let cfg = DecodeConfig { sos: v.sos(), eos: usize::MAX, max_len: steps };
             let one = uniform::<f32>([1, 3, 180, 320], -2.0, 2.0, &mut rng);
-            for (name, width) in [("greedy", 0), ("beam-5", 5)] {
-                report(&filter, &format!("{arch} {name} decoding 1 image 180x320 {steps} words"), 5, || {
-                    let mut tape = Tape::inference(&mut store);
-                    let x = tape.input(one.clone());
-                    let r = model.encoder.regions(&mut tape, x, false);
-                    if width == 0 {
-                        greedy(&model.decoder, &mut tape, r, &cfg);
+            // Decoding one image, from the image (the encoder's forward included) and from
+            // its regions computed beforehand (the decoder alone).
+            let cached = {
+                let mut tape = Tape::inference(&mut store);
+                let x = tape.input(one.clone());
+                let r = model.encoder.regions(&mut tape, x, false);
+                tape.value(r).clone()
+            };
+            for from_image in [true, false] {
+                for (name, width) in [("greedy", 0), ("beam-5", 5)] {
+                    let case = if from_image {
+                        format!("{arch} {name} decoding 1 image 180x320 {steps} words")
                     } else {
-                        beam_search(&model.decoder, &mut tape, r, &cfg, width);
-                    }
-                });
+                        format!("{name} decoding 60 cached regions f1280 {steps} words")
+                    };
+                    report(&filter, &case, 5, || {
+                        let mut tape = Tape::inference(&mut store);
+                        let r = if from_image {
+                            let x = tape.input(one.clone());
+                            model.encoder.regions(&mut tape, x, false)
+                        } else {
+                            tape.input(cached.clone())
+                        };
+                        if width == 0 {
+                            greedy(&model.decoder, &mut tape, r, &cfg);
+                        } else {
+                            beam_search(&model.decoder, &mut tape, r, &cfg, width);
+                        }
+                    });
+                }
             }
         }
     }

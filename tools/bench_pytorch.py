@@ -57,6 +57,7 @@ def main():
         if arch == "mobilenet_v2":
             cases += [f"{arch} {c}" for c in ["frozen-encoder step b10 180x320 T34", "greedy decoding 1 image 180x320 34 words", "beam-5 decoding 1 image 180x320 34 words"]]
             cases.append("decoder-only step b10 60 regions f1280 T34")
+            cases += [f"{n} decoding 60 cached regions f1280 34 words" for n in ("greedy", "beam-5")]
         if FILTER and not any(FILTER in c for c in cases):
             continue
         enc = {"arch": "resnet50", "layers": [3, 4, 6, 3], "width": 64} if arch == "resnet50" else {"arch": "mobilenet_v2", "width": 1.0, "max_repeats": None}
@@ -98,11 +99,13 @@ def main():
             report(f"decoder-only step b10 60 regions f1280 T{steps}", 7, decoder_step)
             model.eval()
             one = torch.rand(1, 3, 180, 320) * 4 - 2
-            for name, width in [("greedy", 1), ("beam-5", 5)]:
+            with torch.no_grad():
+                cached = model.regions(one)
+            for (name, width), from_image in [(nw, f) for f in (True, False) for nw in [("greedy", 1), ("beam-5", 5)]]:
                 def decode():
                     with torch.no_grad():
                         d = model.decoder
-                        x = model.regions(one)
+                        x = model.regions(one) if from_image else cached
                         mean = x.mean(1)
                         h, c = d.init_h(mean), d.init_c(mean)
                         p = d.proj(x)
@@ -121,7 +124,10 @@ def main():
                             scores = top.values
                             h, c = h[parent], c[parent]
 
-                report(f"{arch} {name} decoding 1 image 180x320 {steps} words", 5, decode)
+                if from_image:
+                    report(f"{arch} {name} decoding 1 image 180x320 {steps} words", 5, decode)
+                else:
+                    report(f"{name} decoding 60 cached regions f1280 {steps} words", 5, decode)
 
 
 if __name__ == "__main__":

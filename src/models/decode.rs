@@ -172,15 +172,23 @@ pub fn beam_search<T: Float>(
 }
 
 /// The decoder state with its rows gathered by `parents` (the embedding op is a row gather).
+/// Every hypothesis attends over the same image, so the regions' rows are all equal: they
+/// are kept as they are when the number of hypotheses stays, and only re-gathered
+/// (copied) when it changes.
 fn reorder<T: Float>(tape: &mut Tape<'_, T>, state: &DecoderState, parents: &[usize]) -> DecoderState {
     let h = tape.embedding(state.h, parents);
     let c = tape.embedding(state.c, parents);
+    tape.release(state.h);
+    tape.release(state.c);
     let shape = tape.shape(state.regions).clone();
     let (rows, s, d) = (shape.dim(0), shape.dim(1), shape.dim(2));
+    if parents.len() == rows {
+        return DecoderState { regions: state.regions, h, c };
+    }
     let flat = tape.reshape(state.regions, [rows, s * d]);
     let picked = tape.embedding(flat, parents);
     let regions = tape.reshape(picked, [parents.len(), s, d]);
-    for v in [state.h, state.c, state.regions, flat, picked] {
+    for v in [state.regions, flat, picked] {
         tape.release(v);
     }
     DecoderState { regions, h, c }
