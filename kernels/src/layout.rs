@@ -2,6 +2,10 @@
 
 use crate::Float;
 
+/// Square tiles the transposes walk: reads and writes both stay within cache lines
+/// already loaded (a plain row-by-row walk writes one element per line).
+const TILE: usize = 16;
+
 /// y[b, j, i] = x[b, i, j]
 pub fn transpose_forward<T: Float>(
     y: &mut [T], // [batch, cols, rows]
@@ -14,9 +18,13 @@ pub fn transpose_forward<T: Float>(
     assert_eq!(y.len(), x.len(), "transpose: y is not [batch, cols, rows]");
     for b in 0..batch {
         let (xb, yb) = (&x[b * rows * cols..][..rows * cols], &mut y[b * rows * cols..][..rows * cols]);
-        for i in 0..rows {
-            for j in 0..cols {
-                yb[j * rows + i] = xb[i * cols + j];
+        for i0 in (0..rows).step_by(TILE) {
+            for j0 in (0..cols).step_by(TILE) {
+                for i in i0..(i0 + TILE).min(rows) {
+                    for j in j0..(j0 + TILE).min(cols) {
+                        yb[j * rows + i] = xb[i * cols + j];
+                    }
+                }
             }
         }
     }
@@ -32,9 +40,13 @@ pub fn transpose_backward<T: Float>(
 ) {
     for b in 0..batch {
         let (dxb, dyb) = (&mut dx[b * rows * cols..][..rows * cols], &dy[b * rows * cols..][..rows * cols]);
-        for i in 0..rows {
-            for j in 0..cols {
-                dxb[i * cols + j] += dyb[j * rows + i];
+        for i0 in (0..rows).step_by(TILE) {
+            for j0 in (0..cols).step_by(TILE) {
+                for i in i0..(i0 + TILE).min(rows) {
+                    for j in j0..(j0 + TILE).min(cols) {
+                        dxb[i * cols + j] += dyb[j * rows + i];
+                    }
+                }
             }
         }
     }

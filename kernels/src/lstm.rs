@@ -15,15 +15,28 @@ pub struct LstmCellParams {
     pub batch: usize,
     pub input_size: usize,
     pub hidden_size: usize,
+    /// weight_ih and weight_hh are stored transposed, [I, 4H] and [H, 4H] (linear.rs).
+    pub weights_transposed: bool,
 }
 
 /// The weights of one cell, PyTorch's layouts.
 #[derive(Clone, Copy)]
 pub struct LstmWeights<'a, T> {
-    pub weight_ih: &'a [T], // [4H, I]
-    pub weight_hh: &'a [T], // [4H, H]
+    pub weight_ih: &'a [T], // [4H, I]  ([I, 4H] when transposed)
+    pub weight_hh: &'a [T], // [4H, H]  ([H, 4H] when transposed)
     pub bias_ih: &'a [T],   // [4H]
     pub bias_hh: &'a [T],   // [4H]
+}
+
+impl LstmCellParams {
+    /// The input and the hidden product as linear layers.
+    fn products(&self) -> (LinearParams, LinearParams) {
+        let (b, hs, t) = (self.batch, self.hidden_size, self.weights_transposed);
+        (
+            LinearParams { weight_transposed: t, ..LinearParams::new(b, self.input_size, 4 * hs) },
+            LinearParams { weight_transposed: t, ..LinearParams::new(b, hs, 4 * hs) },
+        )
+    }
 }
 
 /// Runs `a` and `b`, on two threads when `par` allows it and the `work` (multiply-adds)
@@ -58,8 +71,7 @@ pub fn lstm_cell_forward<T: Float>(
     let (b, hs) = (p.batch, p.hidden_size);
     // z = (x W_ihᵀ + b_ih) + (h W_hhᵀ + b_hh)
     let mut z_hh = vec![T::ZERO; b * 4 * hs]; // [B, 4H]
-    let ih = LinearParams { rows: b, in_features: p.input_size, out_features: 4 * hs };
-    let hh = LinearParams { rows: b, in_features: hs, out_features: 4 * hs };
+    let (ih, hh) = p.products();
     join(
         par,
         b * 4 * hs * (p.input_size + hs),
@@ -198,8 +210,7 @@ pub fn lstm_cell_backward<T: Float>(
             &c[state],
         );
     }
-    let ih = LinearParams { rows: b, in_features: p.input_size, out_features: 4 * hs };
-    let hh = LinearParams { rows: b, in_features: hs, out_features: 4 * hs };
+    let (ih, hh) = p.products();
     let dz = &dz;
     join(
         par,
@@ -220,15 +231,22 @@ pub fn lstm_cell_naive<T: Float>(
     p: &LstmCellParams,
 ) {
     let (isz, hs) = (p.input_size, p.hidden_size);
+    let at = |m: &[T], row: usize, k: usize, cols: usize| {
+        if p.weights_transposed {
+            m[k * 4 * hs + row]
+        } else {
+            m[row * cols + k]
+        }
+    };
     for r in 0..p.batch {
         let pre = |gate: usize, j: usize| {
             let row = gate * hs + j;
             let mut acc = w.bias_ih[row] + w.bias_hh[row];
             for k in 0..isz {
-                acc += w.weight_ih[row * isz + k] * x[r * isz + k];
+                acc += at(w.weight_ih, row, k, isz) * x[r * isz + k];
             }
             for k in 0..hs {
-                acc += w.weight_hh[row * hs + k] * h[r * hs + k];
+                acc += at(w.weight_hh, row, k, hs) * h[r * hs + k];
             }
             acc
         };
@@ -249,8 +267,8 @@ mod tests {
 
     proptest! {
         #[test]
-        fn fast_lstm_cell_matches_naive(batch in 1usize..5, input_size in 1usize..20, hidden in 1usize..20, seed: u64) {
-            let p = LstmCellParams { batch, input_size, hidden_size: hidden };
+        fn fast_lstm_cell_matches_naive(batch in 1usize..5, input_size in 1usize..20, hidden in 1usize..20, transposed: bool, seed: u64) {
+            let p = LstmCellParams { batch, input_size, hidden_size: hidden, weights_transposed: transposed };
             let (wih, whh) = (random_vec(seed, 4 * hidden * input_size), random_vec(seed ^ 1, 4 * hidden * hidden));
             let (bih, bhh) = (random_vec(seed ^ 2, 4 * hidden), random_vec(seed ^ 3, 4 * hidden));
             let w = LstmWeights { weight_ih: &wih, weight_hh: &whh, bias_ih: &bih, bias_hh: &bhh };

@@ -211,7 +211,7 @@ mod tests {
                         &ap,
                     );
                     use crate::lstm::*;
-                    let lp = LstmCellParams { batch: 2, input_size: 19, hidden_size: 23 };
+                    let lp = LstmCellParams { batch: 2, input_size: 19, hidden_size: 23, weights_transposed: false };
                     let (wih, whh) = (random_vec(16, 4 * 23 * 19), random_vec(17, 4 * 23 * 23));
                     let (bih, bhh) = (random_vec(18, 4 * 23), random_vec(19, 4 * 23));
                     let lw = LstmWeights { weight_ih: &wih, weight_hh: &whh, bias_ih: &bih, bias_hh: &bhh };

@@ -14,6 +14,7 @@ pub fn checks() -> Vec<CheckKind> {
         CheckKind { name: "matmul", generate: matmul },
         CheckKind { name: "matmul (batched)", generate: matmul_batched },
         CheckKind { name: "linear", generate: linear },
+        CheckKind { name: "linear (weight stored [in, out])", generate: linear_transposed },
         CheckKind { name: "conv2d (im2col)", generate: conv2d },
         CheckKind { name: "conv2d (depthwise)", generate: conv2d_depthwise },
         CheckKind { name: "batchnorm2d (train)", generate: batchnorm_train },
@@ -34,6 +35,7 @@ pub fn checks() -> Vec<CheckKind> {
         CheckKind { name: "split", generate: split },
         CheckKind { name: "reshape + transpose", generate: reshape_transpose },
         CheckKind { name: "lstm_cell", generate: lstm_cell },
+        CheckKind { name: "lstm_cell (weights stored transposed)", generate: lstm_cell_transposed },
         CheckKind { name: "softmax", generate: softmax },
         CheckKind { name: "attention", generate: attention },
         CheckKind { name: "cross_entropy", generate: cross_entropy },
@@ -74,16 +76,31 @@ fn matmul_batched(rng: &mut Rng) -> Case {
 }
 
 fn linear(rng: &mut Rng) -> Case {
+    linear_case(rng, false)
+}
+
+fn linear_transposed(rng: &mut Rng) -> Case {
+    linear_case(rng, true)
+}
+
+fn linear_case(rng: &mut Rng, transposed: bool) -> Case {
     let (i, o) = (rng.range(1, 6), rng.range(1, 6));
     let lead: Vec<usize> = (0..rng.range(1, 2)).map(|_| rng.range(1, 3)).collect();
     let bias = rng.range(0, 1) == 1;
     let mut xs = lead.clone();
     xs.push(i);
-    let mut inputs = vec![uniform(&xs, 1.0, rng), uniform(&[o, i], 1.0, rng)];
+    let w = if transposed { [i, o] } else { [o, i] };
+    let mut inputs = vec![uniform(&xs, 1.0, rng), uniform(&w, 1.0, rng)];
     if bias {
         inputs.push(uniform(&[o], 1.0, rng));
     }
-    inputs_only(format!("x {xs:?} → {o}, bias {bias}"), inputs, move |t, v| t.linear(v[0], v[1], v.get(2).copied()))
+    inputs_only(format!("x {xs:?} → {o}, bias {bias}"), inputs, move |t, v| {
+        if transposed {
+            t.linear_transposed(v[0], v[1], v.get(2).copied())
+        } else {
+            t.linear(v[0], v[1], v.get(2).copied())
+        }
+    })
 }
 
 /// A random convolution that fits its input: groups, dilation, stride and padding drawn
@@ -279,18 +296,27 @@ fn reshape_transpose(rng: &mut Rng) -> Case {
 }
 
 fn lstm_cell(rng: &mut Rng) -> Case {
+    lstm_cell_case(rng, false)
+}
+
+fn lstm_cell_transposed(rng: &mut Rng) -> Case {
+    lstm_cell_case(rng, true)
+}
+
+fn lstm_cell_case(rng: &mut Rng, transposed: bool) -> Case {
     let (b, i, h) = (rng.range(1, 3), rng.range(1, 4), rng.range(1, 4));
+    let (w_ih, w_hh) = if transposed { ([i, 4 * h], [h, 4 * h]) } else { ([4 * h, i], [4 * h, h]) };
     let inputs = vec![
         uniform(&[b, i], 1.0, rng),
         uniform(&[b, h], 1.0, rng),
         uniform(&[b, h], 1.0, rng),
-        uniform(&[4 * h, i], 1.0, rng),
-        uniform(&[4 * h, h], 1.0, rng),
+        uniform(&w_ih, 1.0, rng),
+        uniform(&w_hh, 1.0, rng),
         uniform(&[4 * h], 1.0, rng),
         uniform(&[4 * h], 1.0, rng),
     ];
-    inputs_only(format!("B {b} I {i} H {h}, gradient on h' and c'"), inputs, |t, v| {
-        let w = LstmCellVars { weight_ih: v[3], weight_hh: v[4], bias_ih: v[5], bias_hh: v[6] };
+    inputs_only(format!("B {b} I {i} H {h}, gradient on h' and c'"), inputs, move |t, v| {
+        let w = LstmCellVars { weight_ih: v[3], weight_hh: v[4], bias_ih: v[5], bias_hh: v[6], transposed };
         let (h1, c1) = t.lstm_cell(v[0], v[1], v[2], &w);
         t.concat(&[h1, c1], 1)
     })

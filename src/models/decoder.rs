@@ -14,6 +14,7 @@
 
 use crate::nn::{Embedding, Linear, LstmCell};
 use crate::ops::decoder::DecoderVars;
+use crate::ops::LstmCellVars;
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
@@ -55,6 +56,15 @@ pub struct DecoderStep {
     pub logits: Var,       // [B, V]
 }
 
+/// The decoder's weights for decoding word by word ([`Decoder::step_weights`]): the
+/// gate's, LSTM's and output layer's weights transposed, the biases as they are.
+#[derive(Clone, Copy, Debug)]
+pub struct StepWeights {
+    pub lstm: LstmCellVars,
+    pub gate: Option<(Var, Option<Var>)>,
+    pub out: (Var, Option<Var>),
+}
+
 /// The decoder's state between steps.
 #[derive(Clone, Copy, Debug)]
 pub struct DecoderState {
@@ -91,9 +101,47 @@ impl Decoder {
 
     /// One word: attend with h_{t−1}, feed [ctx ; E(previous word)], predict the next.
     pub fn step<T: Float>(&self, tape: &mut Tape<'_, T>, state: &mut DecoderState, previous: &[usize]) -> DecoderStep {
+        self.step_with(tape, state, previous, None)
+    }
+
+    /// The gate's, the LSTM's and the output layer's weights as transposed copies, made
+    /// once (tape `transpose` ops) for decoding word by word: at a batch of one image or
+    /// a few beams, faer packs a PyTorch-layout weight on every product, and that cost as
+    /// much as the product (kernels/linear.rs). Pass them to [`Decoder::step_with`].
+    pub fn step_weights<T: Float>(&self, tape: &mut Tape<'_, T>) -> StepWeights {
+        let transposed = |tape: &mut Tape<'_, T>, id| {
+            let w = tape.param(id);
+            tape.transpose(w)
+        };
+        let linear = |tape: &mut Tape<'_, T>, l: &Linear| (transposed(tape, l.weight), l.bias.map(|b| tape.param(b)));
+        StepWeights {
+            lstm: LstmCellVars {
+                weight_ih: transposed(tape, self.lstm.weight_ih),
+                weight_hh: transposed(tape, self.lstm.weight_hh),
+                bias_ih: tape.param(self.lstm.bias_ih),
+                bias_hh: tape.param(self.lstm.bias_hh),
+                transposed: true,
+            },
+            gate: self.gate.as_ref().map(|g| linear(tape, g)),
+            out: linear(tape, &self.out),
+        }
+    }
+
+    /// [`Decoder::step`], with the weights of [`Decoder::step_weights`] when given (the
+    /// same values; only where the products read their weights from differs).
+    pub fn step_with<T: Float>(
+        &self,
+        tape: &mut Tape<'_, T>,
+        state: &mut DecoderState,
+        previous: &[usize],
+        weights: Option<&StepWeights>,
+    ) -> DecoderStep {
         let (mut context, alpha) = tape.attention(state.regions, state.h);
         let gate = self.gate.as_ref().map(|g| {
-            let z = g.forward(tape, state.h);
+            let z = match weights.and_then(|w| w.gate) {
+                Some((wt, b)) => tape.linear_transposed(state.h, wt, b),
+                None => g.forward(tape, state.h),
+            };
             tape.sigmoid(z)
         });
         if let Some(g) = gate {
@@ -101,8 +149,14 @@ impl Decoder {
         }
         let word = self.embed.forward(tape, previous);
         let input = tape.concat(&[context, word], 1);
-        let (h, c) = self.lstm.forward(tape, input, state.h, state.c);
-        let logits = self.out.forward(tape, h);
+        let (h, c) = match weights {
+            Some(w) => tape.lstm_cell(input, state.h, state.c, &w.lstm),
+            None => self.lstm.forward(tape, input, state.h, state.c),
+        };
+        let logits = match weights {
+            Some(&StepWeights { out: (wt, b), .. }) => tape.linear_transposed(h, wt, b),
+            None => self.out.forward(tape, h),
+        };
         state.h = h;
         state.c = c;
         DecoderStep { h, c, alpha, context, gate, logits }

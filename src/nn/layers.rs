@@ -194,6 +194,7 @@ impl LstmCell {
             weight_hh: tape.param(self.weight_hh),
             bias_ih: tape.param(self.bias_ih),
             bias_hh: tape.param(self.bias_hh),
+            transposed: false,
         };
         tape.lstm_cell(x, h, c, &vars)
     }

@@ -12,6 +12,8 @@ pub struct LstmCellVars {
     pub weight_hh: Var, // [4H, H]
     pub bias_ih: Var,   // [4H]
     pub bias_hh: Var,   // [4H]
+    /// The two weights are transposed copies, [I, 4H] and [H, 4H] (kernels/linear.rs).
+    pub transposed: bool,
 }
 
 struct LstmCellOp<T> {
@@ -61,11 +63,18 @@ impl<T: Float> Tape<'_, T> {
     pub fn lstm_cell(&mut self, x: Var, h: Var, c: Var, w: &LstmCellVars) -> (Var, Var) {
         let (sx, sh) = (self.shape(x).clone(), self.shape(h).clone());
         assert!(sx.rank() == 2 && sh.rank() == 2, "lstm_cell: input {sx} and state {sh} must be rank 2");
-        let p = LstmCellParams { batch: sx.dim(0), input_size: sx.dim(1), hidden_size: sh.dim(1) };
+        let p = LstmCellParams {
+            batch: sx.dim(0),
+            input_size: sx.dim(1),
+            hidden_size: sh.dim(1),
+            weights_transposed: w.transposed,
+        };
         let hs = p.hidden_size;
         assert_eq!(self.shape(c), &sh, "lstm_cell: cell state {} differs from hidden {sh}", self.shape(c));
-        assert_eq!(self.shape(w.weight_ih).dims(), &[4 * hs, p.input_size], "lstm_cell: weight_ih is not [4H, I]");
-        assert_eq!(self.shape(w.weight_hh).dims(), &[4 * hs, hs], "lstm_cell: weight_hh is not [4H, H]");
+        let (ih, hh) =
+            if w.transposed { ([p.input_size, 4 * hs], [hs, 4 * hs]) } else { ([4 * hs, p.input_size], [4 * hs, hs]) };
+        assert_eq!(self.shape(w.weight_ih).dims(), &ih, "lstm_cell: weight_ih is not {ih:?}");
+        assert_eq!(self.shape(w.weight_hh).dims(), &hh, "lstm_cell: weight_hh is not {hh:?}");
         assert_eq!(self.shape(w.bias_ih).dims(), &[4 * hs], "lstm_cell: bias_ih is not [4H]");
         assert_eq!(self.shape(w.bias_hh).dims(), &[4 * hs], "lstm_cell: bias_hh is not [4H]");
         let (mut h_out, mut c_out) = (Tensor::zeros(sh.clone()), Tensor::zeros(sh.clone()));
