@@ -9,6 +9,7 @@ use crate::ops::Conv2dConfig;
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
+use crate::tensor::Tensor;
 
 pub fn checks() -> Vec<CheckKind> {
     vec![
@@ -160,13 +161,31 @@ fn word_sequences(rng: &mut Rng, b: usize, steps: usize, vocab: usize) -> (Vec<V
     (inputs, targets)
 }
 
-fn decoder_unrolled(rng: &mut Rng) -> Case {
+/// A small decoder (gate on or off at random) with regions [B, S, f] and word sequences.
+struct DecoderSetup {
+    store: ParamStore<f64>,
+    dec: Decoder,
+    gate: bool,
+    b: usize,
+    s: usize,
+    steps: usize,
+    inputs: Vec<Vec<usize>>,
+    targets: Vec<Vec<i64>>,
+    x: Tensor<f64>,
+}
+
+fn decoder_setup(rng: &mut Rng) -> DecoderSetup {
     let gate = rng.range(0, 1) == 1;
     let mut store = ParamStore::new();
     let dec = small_decoder(&mut store, rng, gate);
     let (b, s, steps) = (rng.range(1, 3), rng.range(2, 5), rng.range(2, 4));
     let (inputs, targets) = word_sequences(rng, b, steps, dec.cfg.vocab);
     let x = uniform(&[b, s, dec.cfg.feature_dim], 1.0, rng);
+    DecoderSetup { store, dec, gate, b, s, steps, inputs, targets, x }
+}
+
+fn decoder_unrolled(rng: &mut Rng) -> Case {
+    let DecoderSetup { store, dec, gate, b, s, steps, inputs, targets, x } = decoder_setup(rng);
     let config = format!("B {b} S {s} T {steps} vocab {} gate {gate}, loss = mean cross-entropy", dec.cfg.vocab);
     let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
         let out = dec.teacher_forcing_stepwise(t, v[0], &inputs);
@@ -179,12 +198,7 @@ fn decoder_unrolled(rng: &mut Rng) -> Case {
 /// (logits), the attention penalty (alpha), and Σ R ⊙ value with fixed random R for
 /// every step's h, c, context and gate.
 fn decoder_teacher_forced(rng: &mut Rng) -> Case {
-    let gate = rng.range(0, 1) == 1;
-    let mut store = ParamStore::new();
-    let dec = small_decoder(&mut store, rng, gate);
-    let (b, s, steps) = (rng.range(1, 3), rng.range(2, 5), rng.range(2, 4));
-    let (inputs, targets) = word_sequences(rng, b, steps, dec.cfg.vocab);
-    let x = uniform(&[b, s, dec.cfg.feature_dim], 1.0, rng);
+    let DecoderSetup { store, dec, gate, b, s, steps, inputs, targets, x } = decoder_setup(rng);
     let d = dec.cfg.hidden;
     let weights: Vec<_> = (0..4 * steps).map(|_| uniform(&[b, d], 1.0, rng)).collect();
     let config = format!(
