@@ -249,7 +249,7 @@ pub struct DecoderOutputGrads<'a, T> {
 ///              dh_{t−1} += dz_g W_g
 ///     attention backward with da and dalpha_t: dregions += …, dh_{t−1} += …
 ///   then every weight gradient as one product over the T·B rows:
-///     dW_ih += DZᵀ X,  dW_hh += DZᵀ H_{0..T−1},  db_ih = db_hh += Σ DZ,
+///     dW_ih += DZᵀ X,  dW_hh += DZᵀ H_{0..T−1},  db_ih += Σ DZ,  db_hh += Σ DZ,
 ///     dW_g += DZ_gᵀ H_{0..T−1},  db_g += Σ DZ_g,  dW_out += dlogitsᵀ H_{1..T},  db_out += Σ dlogits,
 ///     dE[y_t] += (DZ W_ih[:, d:])[t]  (rows added in the order t, b)
 pub fn decoder_backward<T: Float>(
