@@ -33,9 +33,11 @@ pub struct DecoderStepVars {
 }
 
 /// The batch runs as this many fixed groups of images, side by side (one thread each
-/// when there are threads). The recurrence is a chain of small products that cannot be
-/// shared out step by step (that measured slower); whole groups can. The grouping
-/// depends on the batch size only, never on the thread count, so neither do the bits.
+/// when there are threads). The recurrence is a chain of small products: sharing each
+/// step's work between threads (its attention's images in parallel) made the decoder
+/// step slower, 13.0 against 10.9 ms; whole groups of images need no hand-over per
+/// step. The grouping depends on the batch size only, never on the thread count, so
+/// neither do the bits.
 const GROUPS: usize = 2;
 
 /// The images of each group: `GROUPS` contiguous ranges of sizes as equal as can be
