@@ -20,6 +20,7 @@
 
 use crate::activation::sigmoid;
 use crate::attention::{attention_backward, attention_forward, AttentionParams};
+use crate::layout::transpose_forward;
 use crate::lstm::{join, lstm_pointwise_backward, lstm_pointwise_forward};
 use crate::matmul::{gemm, MatView};
 use crate::{Float, Par};
@@ -132,15 +133,16 @@ pub fn decoder_forward<T: Float>(
         }
     }
     let w_ih_embed = MatView::columns(w.weight_ih, 4 * d, xw, d, de); // [4d, d_e]
-    let w_ih_ctx = MatView::columns(w.weight_ih, 4 * d, xw, 0, d); // [4d, d]
     gemm(&mut acts.gates, true, MatView::columns(&acts.x, n, xw, d, de), w_ih_embed.t(), T::ONE, par);
 
     // The recurrence's weights, transposed once for the T steps: faer reads a [B, d]·[d, ·]
     // product's right side in place when its rows are contiguous, and packs (copies) it
     // on every call otherwise; the packing was a third of each step.
-    let w_ctx_t = transposed(w_ih_ctx); // [d, 4d]
-    let w_hh_t = transposed(MatView::new(w.weight_hh, 4 * d, d)); // [d, 4d]
-    let w_gate_t = w.gate_weight.map(|g| transposed(MatView::new(g, d, d))); // [d, d]
+    // W_ihᵀ is [d + d_e, 4d]: its first d rows are W_ih[:, :d]ᵀ, the context's share.
+    let w_ih_t = transposed(w.weight_ih, 4 * d, xw); // [d + d_e, 4d]
+    let w_ctx_t = &w_ih_t[..d * 4 * d]; // [d, 4d]
+    let w_hh_t = transposed(w.weight_hh, 4 * d, d); // [d, 4d]
+    let w_gate_t = w.gate_weight.map(|g| transposed(g, d, d)); // [d, d]
     let ap = p.attention();
     let mut z_hh = zero(b * 4 * d); // [B, 4d]
     let mut gated = zero(b * d); // [B, d]
@@ -167,7 +169,7 @@ pub fn decoder_forward<T: Float>(
         }
         // z_t = gates[t] (bias and embedding share) + (g ⊙ a) W_ih[:, :d]ᵀ, then + h W_hhᵀ
         let z = &mut acts.gates[t * b * 4 * d..(t + 1) * b * 4 * d];
-        gemm(z, true, MatView::new(&gated, b, d), MatView::new(&w_ctx_t, d, 4 * d), T::ONE, Par::Seq);
+        gemm(z, true, MatView::new(&gated, b, d), MatView::new(w_ctx_t, d, 4 * d), T::ONE, Par::Seq);
         gemm(&mut z_hh, false, MatView::new(h_prev, b, d), MatView::new(&w_hh_t, d, 4 * d), T::ONE, Par::Seq);
         let (c_prev, c_next) = acts.c.split_at_mut((t + 1) * b * d);
         let c_prev = &c_prev[t * b * d..];
@@ -191,24 +193,10 @@ pub fn decoder_forward<T: Float>(
     gemm(&mut acts.logits, true, h_all, MatView::new(w.out_weight, v, d).t(), T::ONE, par);
 }
 
-/// A row-major copy of the view's transpose: `[cols, rows]` for a `[rows, cols]` view
-/// that is not itself transposed. In 16 × 16 tiles, so that reads and writes both stay
-/// in cache lines already loaded.
-fn transposed<T: Float>(m: MatView<'_, T>) -> Vec<T> {
-    assert!(!m.transposed, "transposed: the view is already transposed");
-    const TILE: usize = 16;
-    let (rows, cols) = (m.rows(), m.cols());
+/// The transpose of the row-major `[rows, cols]` matrix m, as a new `[cols, rows]` one.
+fn transposed<T: Float>(m: &[T], rows: usize, cols: usize) -> Vec<T> {
     let mut out = vec![T::ZERO; rows * cols];
-    for r0 in (0..rows).step_by(TILE) {
-        for c0 in (0..cols).step_by(TILE) {
-            for r in r0..(r0 + TILE).min(rows) {
-                let src = &m.data[r * m.row_stride..r * m.row_stride + cols];
-                for c in c0..(c0 + TILE).min(cols) {
-                    out[c * rows + r] = src[c];
-                }
-            }
-        }
-    }
+    transpose_forward(&mut out, m, 1, rows, cols);
     out
 }
 
