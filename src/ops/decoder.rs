@@ -166,18 +166,9 @@ impl<T: Float> Op<T> for DecoderOp<T> {
                     gate_weight: next(),
                     gate_bias: next(),
                 };
-                let o = job.dout;
-                let dout = DecoderOutputGrads {
-                    h: &o.h,
-                    c: &o.c,
-                    alpha: &o.alpha,
-                    context: &o.context,
-                    gate: &o.gate,
-                    logits: &o.logits,
-                };
                 let g = job.group;
                 let images = g.images.start * s * d..g.images.end * s * d;
-                decoder_backward(grads, &dout, &g.acts, &regions[images], &g.words, &w, &g.p, Par::Seq);
+                decoder_backward(grads, &job.dout.view(), &g.acts, &regions[images], &g.words, &w, &g.p, Par::Seq);
             };
             if matches!(par, Par::Rayon(t) if t.get() > 1) {
                 jobs.par_iter_mut().for_each(run);
@@ -206,6 +197,19 @@ struct Dense<T> {
     context: Vec<T>,
     gate: Vec<T>,
     logits: Vec<T>,
+}
+
+impl<T> Dense<T> {
+    fn view(&self) -> DecoderOutputGrads<'_, T> {
+        DecoderOutputGrads {
+            h: &self.h,
+            c: &self.c,
+            alpha: &self.alpha,
+            context: &self.context,
+            gate: &self.gate,
+            logits: &self.logits,
+        }
+    }
 }
 
 /// What one group's backward writes.
