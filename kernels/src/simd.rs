@@ -248,7 +248,6 @@ fn fold_lanes<T: crate::Float>(lanes: [T; 16], rest: T) -> T {
 }
 
 simd_dispatch!(pub fn sum<T>(x: &[T]) -> T => sum_body);
-simd_dispatch!(pub fn dot<T>(a: &[T], b: &[T]) -> T => dot_body);
 simd_dispatch!(pub fn sum_sq_dev<T>(x: &[T], mean: T) -> T => sum_sq_dev_body);
 simd_dispatch!(pub fn sum_and_dot_dev<T>(d: &[T], x: &[T], mean: T) -> (T, T) => sum_and_dot_dev_body);
 
@@ -266,8 +265,8 @@ fn sum_body<T: crate::Float>(x: &[T]) -> T {
     fold_lanes(lanes, rest)
 }
 
-/// Σ a·b over equal lengths, in the lane order of `sum`. Also inlined into other
-/// dispatched bodies (the attention kernel's).
+/// Σ a·b over equal lengths, in the lane order of `sum`; inlined into the dispatched
+/// bodies that call it (the attention kernel's), so it runs at their vector width.
 #[inline(always)]
 pub(crate) fn dot_body<T: crate::Float>(a: &[T], b: &[T]) -> T {
     let n = a.len().min(b.len());
