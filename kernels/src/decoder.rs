@@ -21,9 +21,9 @@
 use crate::activation::sigmoid;
 use crate::attention::{attention_backward, attention_forward, AttentionParams};
 use crate::layout::transpose_forward;
-use crate::lstm::{join, lstm_pointwise_backward, lstm_pointwise_forward};
+use crate::lstm::{lstm_pointwise_backward, lstm_pointwise_forward};
 use crate::matmul::{gemm, MatView};
-use crate::{Float, Par};
+use crate::{join_for_work, Float, Par};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct DecoderParams {
@@ -384,5 +384,5 @@ pub fn decoder_backward<T: Float>(
             }
         }
     };
-    join(par, n * 4 * d * (2 * d + de), input_side, hidden_side);
+    join_for_work(par, n * 4 * d * (2 * d + de), input_side, hidden_side);
 }

@@ -54,5 +54,20 @@ pub(crate) fn par_for_work(par: Par, work: usize) -> Par {
     }
 }
 
+/// Runs `a` and `b`, on two threads when `par` allows it and `work` multiply-adds are
+/// worth a hand-over. Their outputs must be disjoint; each runs its matrix products with
+/// `Par::Seq`, so the bits do not depend on whether they ran side by side.
+pub(crate) fn join_for_work<A: FnOnce(Par) + Send, B: FnOnce(Par) + Send>(par: Par, work: usize, a: A, b: B) {
+    match par_for_work(par, work) {
+        Par::Rayon(n) if n.get() > 1 => {
+            rayon::join(|| a(Par::Seq), || b(Par::Seq));
+        }
+        _ => {
+            a(Par::Seq);
+            b(Par::Seq);
+        }
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod testing;

@@ -8,7 +8,7 @@
 use crate::activation::sigmoid;
 use crate::linear::{linear_backward, linear_forward, LinearParams};
 use crate::simd::simd_dispatch;
-use crate::{par_for_work, Float, Par};
+use crate::{join_for_work, Float, Par};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct LstmCellParams {
@@ -39,23 +39,8 @@ impl LstmCellParams {
     }
 }
 
-/// Runs `a` and `b`, on two threads when `par` allows it and the `work` (multiply-adds)
-/// is worth a hand-over (their outputs are disjoint, and each runs its matrix products
-/// with `Par::Seq`, so the bits do not depend on it).
-pub(crate) fn join<A: FnOnce(Par) + Send, B: FnOnce(Par) + Send>(par: Par, work: usize, a: A, b: B) {
-    match par_for_work(par, work) {
-        Par::Rayon(n) if n.get() > 1 => {
-            rayon::join(|| a(Par::Seq), || b(Par::Seq));
-        }
-        _ => {
-            a(Par::Seq);
-            b(Par::Seq);
-        }
-    }
-}
-
-/// Writes h', c' and what backward needs: the activated gates and tanh(c').
-/// The input and hidden products run side by side (two threads when `par` has them).
+/// The input and hidden products run side by side (`join_for_work`: two threads when
+/// `par` has them and the products are large enough to share).
 pub fn lstm_cell_forward<T: Float>(
     h_out: &mut [T],  // [B, H]
     c_out: &mut [T],  // [B, H]
@@ -72,7 +57,7 @@ pub fn lstm_cell_forward<T: Float>(
     // z = (x W_ihᵀ + b_ih) + (h W_hhᵀ + b_hh)
     let mut z_hh = vec![T::ZERO; b * 4 * hs]; // [B, 4H]
     let (ih, hh) = p.products();
-    join(
+    join_for_work(
         par,
         b * 4 * hs * (p.input_size + hs),
         |par| linear_forward(gates, x, w.weight_ih, Some(w.bias_ih), &ih, par),
@@ -169,7 +154,7 @@ fn lstm_pointwise_backward_body<T: Float>(
 }
 
 /// The input side (dx, dW_ih, db_ih) and the hidden side (dh, dW_hh, db_hh) run side by
-/// side (two threads when `par` has them): their outputs are disjoint.
+/// side (`join_for_work`): their outputs are disjoint.
 pub fn lstm_cell_backward<T: Float>(
     grads: LstmCellGrads<'_, T>,
     dh_out: Option<&[T]>, // [B, H]
@@ -212,7 +197,7 @@ pub fn lstm_cell_backward<T: Float>(
     }
     let (ih, hh) = p.products();
     let dz = &dz;
-    join(
+    join_for_work(
         par,
         2 * b * 4 * hs * (p.input_size + hs),
         |par| linear_backward(dx, dweight_ih, dbias_ih, dz, x, w.weight_ih, &ih, par),
