@@ -173,7 +173,12 @@ impl Decoder {
         inputs: &[Vec<usize>],
     ) -> Vec<DecoderStep> {
         let state = self.start(tape, features);
-        let param = |tape: &mut Tape<'_, T>, l: &Linear| (tape.param(l.weight), tape.param(l.bias.expect("bias")));
+        let param = |tape: &mut Tape<'_, T>, l: &Linear| {
+            (
+                tape.param(l.weight),
+                tape.param(l.bias.expect("the gate and output layers are built with a bias (Decoder::new)")),
+            )
+        };
         let (out_weight, out_bias) = param(tape, &self.out);
         let vars = DecoderVars {
             weight_ih: tape.param(self.lstm.weight_ih),
