@@ -50,6 +50,7 @@ fn model(arch: &str) -> (RiaModel, ParamStore<f32>) {
         hidden: 128,
         embed: 128,
         gate: true,
+        init_state: Default::default(),
         tokens: Vocabulary::new(ReasonSet::Six).tokens,
         image_h: 180,
         image_w: 320,
@@ -191,7 +192,7 @@ fn cases() {
                 tape.backward(loss);
             });
             let v = Vocabulary::new(ReasonSet::Six);
-            let cfg = DecodeConfig { sos: v.sos(), eos: usize::MAX, max_len: steps };
+            let cfg = DecodeConfig { sos: v.sos(), eos: usize::MAX, max_len: steps, attend: Default::default() };
             let one = uniform::<f32>([1, 3, 180, 320], -2.0, 2.0, &mut rng);
             // Decoding one image, from the image (the encoder's forward included) and from
             // its regions computed beforehand (the decoder alone).

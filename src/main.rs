@@ -72,6 +72,9 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         beam: usize,
     },
+    /// How faithful a checkpoint's explanations are: grounding on the reason masks, and
+    /// what happens to the decisions when the attention or the attended pixels change.
+    Audit(ria::cli::audit::AuditArgs),
     /// Reasons, actions and per-word attention pictures for images, with an HTML report.
     Explain {
         /// A ria checkpoint (default: the shipped weights/demo.safetensors).
@@ -213,6 +216,15 @@ struct TrainArgs {
     /// λ of the doubly stochastic attention penalty.
     #[arg(long)]
     attention_reg: Option<f64>,
+    /// λ of attention supervision with the reason masks (Liu et al. 2017; needs masks).
+    #[arg(long)]
+    attention_supervision: Option<f64>,
+    /// The LSTM's first state: mean (from the mean region, the paper) or zeros.
+    #[arg(long)]
+    init_state: Option<String>,
+    /// The encoder's output stride: 32, or 16 (the last stage dilated).
+    #[arg(long)]
+    feature_stride: Option<usize>,
     /// Count the padding after <EOS> in the loss.
     #[arg(long)]
     include_padding: bool,
@@ -324,6 +336,16 @@ impl TrainArgs {
         if let Some(v) = self.attention_reg {
             c.attention_reg = v;
         }
+        if let Some(v) = self.attention_supervision {
+            c.attention_supervision = v;
+        }
+        if let Some(v) = self.init_state {
+            c.init_state = serde_json::from_value(enum_value("init-state", &v)?)
+                .map_err(|_| Error::new(format!("--init-state {v}: expected mean or zeros")))?;
+        }
+        if let Some(v) = self.feature_stride {
+            c.feature_stride = v;
+        }
         c.include_padding |= self.include_padding;
         if let Some(v) = self.seed {
             c.seed = v;
@@ -386,6 +408,7 @@ fn run(command: Command) -> ExitCode {
             ria::cli::explain::run(weights.as_deref(), &images, data.as_deref(), &split, count, &out, force, "", beam)
                 .map(|_| ())
         }
+        Command::Audit(args) => ria::cli::audit::run(&args),
         Command::Demo { out, count, epochs, seed, force } => ria::cli::demo::run(&out, count, epochs, seed, force),
         Command::Summary { arch, input, width, depth } => ria::cli::summary::run(&arch, &input, width, depth),
         Command::Trace { weights, image, out, max_len, force } => {

@@ -22,10 +22,11 @@ fn temp(name: &str) -> PathBuf {
 
 fn small_model() -> (RiaModel, ParamStore<f32>) {
     let cfg = ModelConfig {
-        encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 4 }),
+        encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 4, output_stride: 32 }),
         hidden: 6,
         embed: 4,
         gate: false,
+        init_state: Default::default(),
         tokens: ["<NULL>", "<SOS>", "<EOS>", "a"].map(String::from).to_vec(),
         image_h: 64,
         image_w: 64,
@@ -117,14 +118,17 @@ fn checkpoint_metadata_that_does_not_fit_the_file_is_refused() {
     let err = with_cfg(&|c| c.hidden = 100_000);
     assert!(err.contains("larger than the file") && err.contains("decoder."), "{err}");
     let err = with_cfg(&|c| {
-        c.encoder = EncoderConfig::ResNet(ResNetConfig { layers: [1000, 1000, 1000, 1000], width: 4000 })
+        c.encoder =
+            EncoderConfig::ResNet(ResNetConfig { layers: [1000, 1000, 1000, 1000], width: 4000, output_stride: 32 })
     });
     assert!(err.contains("larger than the file") && err.contains("encoder."), "{err}");
     // Sizes no model can have.
     assert!(with_cfg(&|c| c.hidden = 0).contains("hidden is 0"));
     assert!(with_cfg(&|c| c.image_w = 1 << 30).contains("image_w"));
-    assert!(with_cfg(&|c| c.encoder = EncoderConfig::ResNet(ResNetConfig { layers: [1, 0, 1, 1], width: 4 }))
-        .contains("ResNet"));
+    assert!(with_cfg(
+        &|c| c.encoder = EncoderConfig::ResNet(ResNetConfig { layers: [1, 0, 1, 1], width: 4, output_stride: 32 })
+    )
+    .contains("ResNet"));
     assert!(with_cfg(&|c| c.tokens.clear()).contains("0 tokens"));
     // A model smaller than the file loads nothing: strict loading names the extra keys.
     let err = with_cfg(&|c| c.hidden = 5);

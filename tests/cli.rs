@@ -64,10 +64,11 @@ fn trace_writes_every_named_value_and_keeps_existing_files() {
     let dir = std::env::temp_dir().join(format!("ria-trace-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let cfg = ModelConfig {
-        encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 4 }),
+        encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 4, output_stride: 32 }),
         hidden: 8,
         embed: 4,
         gate: true,
+        init_state: Default::default(),
         tokens: ["<NULL>", "<SOS>", "<EOS>", "<;>", "left", "right"].map(String::from).to_vec(),
         image_h: 64,
         image_w: 96,

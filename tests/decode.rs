@@ -3,7 +3,7 @@
 
 use ria::models::decode::{beam_search, greedy, DecodeConfig, Sentence};
 use ria::models::seeded::{apply_seeded_weights, seeded_tensor};
-use ria::models::{EncoderConfig, MobileNetV2Config, ModelConfig, RiaModel};
+use ria::models::{Attend, EncoderConfig, MobileNetV2Config, ModelConfig, RiaModel};
 use ria::params::ParamStore;
 use ria::rng::Rng;
 use ria::tape::Tape;
@@ -13,10 +13,11 @@ const EOS: usize = 2;
 
 fn model() -> (RiaModel, ParamStore<f64>) {
     let cfg = ModelConfig {
-        encoder: EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.25, max_repeats: Some(1) }),
+        encoder: EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.25, max_repeats: Some(1), output_stride: 32 }),
         hidden: 12,
         embed: 6,
         gate: true,
+        init_state: Default::default(),
         tokens: ["<NULL>", "<SOS>", "<EOS>", "<;>", "a", "b", "c"].map(String::from).to_vec(),
         image_h: 64,
         image_w: 96,
@@ -64,7 +65,7 @@ fn teacher_forced_log_probs(s: &Sentence, i: usize) -> Vec<f64> {
         .collect()
 }
 
-const CFG: DecodeConfig = DecodeConfig { sos: SOS, eos: EOS, max_len: 12 };
+const CFG: DecodeConfig = DecodeConfig { sos: SOS, eos: EOS, max_len: 12, attend: Attend::Model };
 
 #[test]
 fn greedy_log_probs_and_attention_agree_with_teacher_forcing() {

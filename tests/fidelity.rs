@@ -69,6 +69,19 @@ fn full_mobilenet_v2_forward_matches_torchvision() {
     encoder_forward_matches("mobilenet_v2_forward.safetensors");
 }
 
+/// Output stride 16: torchvision's `replace_stride_with_dilation=[False, False, True]`.
+#[test]
+fn dilated_resnet50_forward_matches_torchvision() {
+    encoder_forward_matches("resnet50_dilated_forward.safetensors");
+}
+
+/// Output stride 16: torchvision's MobileNetV2 with the same rule applied to its last
+/// stride-2 stage (tools/make_fixtures.py, `dilate_mobilenet_v2`).
+#[test]
+fn dilated_mobilenet_v2_forward_matches_torchvision() {
+    encoder_forward_matches("mobilenet_v2_dilated_forward.safetensors");
+}
+
 fn as_words(t: &Tensor<f32>) -> Vec<Vec<usize>> {
     let (steps, batch) = (t.shape.dim(0), t.shape.dim(1));
     (0..steps).map(|s| (0..batch).map(|b| t.data[s * batch + b] as usize).collect()).collect()

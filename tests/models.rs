@@ -31,8 +31,8 @@ fn fused_inference_gives_the_bits_of_the_separate_ops() {
     use ria::nn::init::uniform;
     use ria::tape::Tape;
     for cfg in [
-        EncoderConfig::ResNet(ResNetConfig { layers: [1, 2, 1, 1], width: 8 }),
-        EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.35, max_repeats: Some(2) }),
+        EncoderConfig::ResNet(ResNetConfig { layers: [1, 2, 1, 1], width: 8, output_stride: 32 }),
+        EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.35, max_repeats: Some(2), output_stride: 32 }),
     ] {
         let mut store = ParamStore::<f32>::new();
         let encoder = ria::models::Encoder::new(&mut store, "encoder", cfg, &mut Rng::new(0));

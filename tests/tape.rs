@@ -116,7 +116,7 @@ fn conv_at_batch(batch: usize) -> (Vec<f32>, Vec<Vec<f32>>) {
 fn decoder_forward_backward(one_op: bool, gate: bool) -> (Vec<f32>, Vec<Vec<f32>>) {
     let mut rng = Rng::new(4);
     let mut store = ParamStore::<f32>::new();
-    let cfg = DecoderConfig { feature_dim: 64, hidden: 32, embed: 16, vocab: 20, gate };
+    let cfg = DecoderConfig { feature_dim: 64, hidden: 32, embed: 16, vocab: 20, gate, init_state: Default::default() };
     let dec = Decoder::new(&mut store, "decoder", cfg, &mut rng);
     let (b, s, steps) = (10, 60, 8);
     let words: Vec<Vec<usize>> = (0..=steps).map(|_| (0..b).map(|_| rng.range(0, 19)).collect()).collect();

@@ -12,10 +12,11 @@ use std::path::PathBuf;
 
 fn config(gate: bool, hidden: usize) -> ModelConfig {
     ModelConfig {
-        encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 4 }),
+        encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 4, output_stride: 32 }),
         hidden,
         embed: 4,
         gate,
+        init_state: Default::default(),
         tokens: ["<NULL>", "<SOS>", "<EOS>", "a", "b"].map(String::from).to_vec(),
         image_h: 64,
         image_w: 64,
@@ -167,7 +168,7 @@ fn a_torchvision_state_dict_loads_as_the_encoder() {
     let path =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mobilenet_v2_tiny_torchvision.safetensors");
     let cfg = ModelConfig {
-        encoder: EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.25, max_repeats: Some(1) }),
+        encoder: EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.25, max_repeats: Some(1), output_stride: 32 }),
         ..config(true, 6)
     };
     let mut store = ParamStore::<f32>::new();

@@ -2,7 +2,8 @@
 
 Run it from the repository root with a PyTorch installed outside the repo:
     python3 -m venv /tmp/peer && /tmp/peer/bin/pip install torch torchvision safetensors numpy
-    /tmp/peer/bin/python tools/make_fixtures.py
+    /tmp/peer/bin/python tools/make_fixtures.py            # every fixture
+    /tmp/peer/bin/python tools/make_fixtures.py dilated    # only the output-stride-16 encoders
 
 Weights are not stored: both sides make them with the seeded generator (tools/seeded.py
 here, src/models/seeded.rs in ria). Each fixture holds the inputs, PyTorch's outputs,
@@ -133,8 +134,39 @@ def torchvision_backbone_fixture(file):
     print(f"{path}: {os.path.getsize(path) / 1e6:.2f} MB")
 
 
+def dilate_mobilenet_v2(net):
+    """Output stride 16 for torchvision's MobileNetV2, by the rule torchvision's
+    `replace_stride_with_dilation` applies to ResNet (torchvision has no such option for
+    MobileNetV2): the last stride-2 stage (features.14-16, c = 160) runs with stride 1,
+    its first block's depthwise conv keeps dilation 1, every later depthwise conv
+    (features.15-17) gets dilation 2 and padding 2. The weights are untouched."""
+    net.features[14].conv[1][0].stride = (1, 1)
+    for i in (15, 16, 17):
+        dw = net.features[i].conv[1][0]
+        assert dw.groups == dw.in_channels and dw.kernel_size == (3, 3)
+        dw.dilation, dw.padding = (2, 2), (2, 2)
+    return net
+
+
+def dilated_fixtures():
+    resnet = torchvision.models.resnet50(weights=None, replace_stride_with_dilation=[False, False, True])
+    stages = [(n, getattr(resnet, n)) for n in ["conv1", "layer3"]]
+    stages += [(f"layer4.{i}", resnet.layer4[i]) for i in range(3)] + [("layer4", resnet.layer4)]
+    config = {"arch": "resnet50", "layers": [3, 4, 6, 3], "width": 64, "output_stride": 16}
+    forward_fixture("resnet50_dilated_forward.safetensors", resnet, stages, config)
+
+    mobilenet = dilate_mobilenet_v2(torchvision.models.mobilenet_v2(weights=None))
+    stages = [(f"features.{i}", mobilenet.features[i]) for i in range(13, 19)]
+    config = {"arch": "mobilenet_v2", "width": 1.0, "max_repeats": None, "output_stride": 16}
+    forward_fixture("mobilenet_v2_dilated_forward.safetensors", mobilenet, stages, config)
+
+
 def main():
     os.makedirs(OUT, exist_ok=True)
+    if sys.argv[1:] == ["dilated"]:  # only the output-stride-16 encoders
+        dilated_fixtures()
+        return
+    dilated_fixtures()
     torchvision_backbone_fixture("mobilenet_v2_tiny_torchvision.safetensors")
     resnet = torchvision.models.resnet50(weights=None)
     stages = [(n, getattr(resnet, n)) for n in ["conv1", "maxpool", "layer1", "layer2", "layer3", "layer4"]]

@@ -19,10 +19,11 @@ fn store() -> &'static ParamStore<f32> {
     static STORE: OnceLock<ParamStore<f32>> = OnceLock::new();
     STORE.get_or_init(|| {
         let cfg = ModelConfig {
-            encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 1 }),
+            encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 1, output_stride: 32 }),
             hidden: 2,
             embed: 2,
             gate: false,
+            init_state: Default::default(),
             tokens: Vocabulary::new(ReasonSet::Six).tokens,
             image_h: 32,
             image_w: 32,

@@ -256,6 +256,59 @@ pub fn attention_penalty_backward<T: Float>(
     }
 }
 
+/// Attention supervision (Liu et al., "Attention correctness in neural image captioning",
+/// AAAI 2017): the cross-entropy of each step's attention against a target map,
+///   loss = λ / B · Σ_t Σ_b Σ_s −beta_t[b, s] · log max(alpha_t[b, s], ε)
+/// where beta_t[b, :] is the target of the word image b writes at step t (a reason's mask
+/// pooled to the feature grid, summing to 1) or all zeros where that word is not
+/// supervised. ε = [`SUPERVISION_FLOOR`] keeps the loss finite where a softmax underflowed.
+pub fn attention_supervision_forward<T: Float>(
+    alphas: &[&[T]], // T of [B, S]
+    targets: &[T],   // [T, B, S]
+    batch: usize,
+    lambda: f64,
+) -> T {
+    let floor = T::from_f64(SUPERVISION_FLOOR);
+    let len = alphas.first().map_or(0, |a| a.len());
+    assert_eq!(targets.len(), alphas.len() * len, "attention supervision: targets are not [T, B, S]");
+    let mut total = T::ZERO;
+    for (alpha, beta) in alphas.iter().zip(targets.chunks_exact(len.max(1))) {
+        for (&a, &b) in alpha.iter().zip(beta) {
+            if b != T::ZERO {
+                total -= b * a.max_of(floor).ln();
+            }
+        }
+    }
+    total * T::from_f64(lambda / batch as f64)
+}
+
+/// Below this an attention weight counts as this in the supervision's log (its gradient
+/// there is zero: the derivative of log max(α, ε)).
+pub const SUPERVISION_FLOOR: f64 = 1e-12;
+
+/// dalpha_t[b, s] += dloss · (−λ / B) · beta_t[b, s] / alpha_t[b, s]   where alpha ≥ ε.
+/// Through the softmax this is the familiar dscore = λ/B · (alpha · Σ_s beta − beta).
+pub fn attention_supervision_backward<T: Float>(
+    dalphas: &mut [Option<&mut [T]>], // T of [B, S]
+    dloss: T,
+    alphas: &[&[T]], // T of [B, S]
+    targets: &[T],   // [T, B, S]
+    batch: usize,
+    lambda: f64,
+) {
+    let floor = T::from_f64(SUPERVISION_FLOOR);
+    let len = alphas.first().map_or(0, |a| a.len());
+    let k = dloss * T::from_f64(-lambda / batch as f64);
+    for ((d, alpha), beta) in dalphas.iter_mut().zip(alphas).zip(targets.chunks_exact(len.max(1))) {
+        let Some(d) = d else { continue };
+        for ((g, &a), &b) in d.iter_mut().zip(alpha.iter()).zip(beta) {
+            if b != T::ZERO && a >= floor {
+                *g += k * b / a;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -83,8 +83,8 @@ pub fn run(out: &Path, count: usize, epochs: usize, seed: u64, force: bool) -> R
     if let Some(g) = &report.grounding {
         summary += &format!(
             " Attention grounding: {:.1} % of a reason's attention inside its mask, pointing accuracy {:.3}.",
-            100.0 * g.mass,
-            g.pointing
+            100.0 * g.overall.mass,
+            g.overall.pointing
         );
     }
     summary += " Training curves: <a href=\"../run/curves.png\">curves.png</a>.</p><img src=\"../run/curves.png\" alt=\"training curves\">";

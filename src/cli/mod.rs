@@ -1,5 +1,6 @@
 //! The commands behind the `ria` binary, one file each.
 
+pub mod audit;
 pub mod demo;
 pub mod eval;
 pub mod explain;

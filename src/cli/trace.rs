@@ -4,7 +4,7 @@
 use crate::data::image::load_tensor;
 use crate::error::{Error, Result};
 use crate::models::decode::{greedy, DecodeConfig};
-use crate::models::RiaModel;
+use crate::models::{Attend, RiaModel};
 use crate::tape::Tape;
 use crate::weights::save_tensors;
 use std::collections::BTreeMap;
@@ -22,7 +22,8 @@ pub fn run(weights: &Path, image: &Path, out: Option<&Path>, max_len: usize, for
     let (model, mut store) = RiaModel::load(weights)?;
     let cfg = model.cfg.clone();
     let pixels = load_tensor(image, cfg.image_h, cfg.image_w)?.reshape([1, 3, cfg.image_h, cfg.image_w]);
-    let decode = DecodeConfig { sos: cfg.token_id("<SOS>")?, eos: cfg.token_id("<EOS>")?, max_len };
+    let decode =
+        DecodeConfig { sos: cfg.token_id("<SOS>")?, eos: cfg.token_id("<EOS>")?, max_len, attend: Attend::Model };
     let mut tape = Tape::inference(&mut store);
     tape.start_trace();
     let x = tape.input(pixels);

@@ -26,6 +26,12 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage> {
 /// [`MAX_SIDE`] or at zero before anything is decoded, and the decoder may allocate at
 /// most [`MAX_DECODE_BYTES`]. This is what the fuzz target drives.
 pub fn decode_rgb(bytes: &[u8], name: &str) -> Result<RgbImage> {
+    Ok(decode_any(bytes, name)?.to_rgb8())
+}
+
+/// [`decode_rgb`] without the conversion to RGB: the image as its file stores it (reason
+/// masks must stay 8-bit gray).
+pub fn decode_any(bytes: &[u8], name: &str) -> Result<image::DynamicImage> {
     let fail = |e: &dyn std::fmt::Display| Error::new(format!("{name}: {e}"));
     let reader = || -> Result<ImageReader<Cursor<&[u8]>>> {
         let mut reader = ImageReader::new(Cursor::new(bytes)).with_guessed_format().map_err(|e| fail(&e))?;
@@ -49,7 +55,7 @@ pub fn decode_rgb(bytes: &[u8], name: &str) -> Result<RgbImage> {
         // decoder) panic in its IDCT (tests/fixtures/fuzz/jpeg-decoder-panic.jpg).
         Err(message) => return Err(fail(&format!("not a readable image (the decoder failed: {message})"))),
     };
-    Ok(img.to_rgb8())
+    Ok(img)
 }
 
 thread_local! {

@@ -3,6 +3,7 @@
 
 use super::bddoia::Sample;
 use super::image::load_tensor;
+use super::masks::ReasonMasks;
 use super::reasons::Vocabulary;
 use crate::error::Result;
 use crate::tensor::Tensor;
@@ -28,9 +29,29 @@ pub fn teacher_forcing(samples: &[&Sample], vocab: &Vocabulary) -> (Vec<Vec<usiz
     (inputs, targets)
 }
 
-/// A reason mask file (bit r for reason r), at its own resolution.
-pub fn load_mask(path: &std::path::Path) -> Result<(Vec<u8>, usize, usize)> {
-    let img = image::open(path).map_err(|e| crate::error::Error::new(format!("{}: {e}", path.display())))?.to_luma8();
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    Ok((img.into_raw(), w, h))
+/// The reason masks of the samples that have them, loaded in parallel (masks.rs).
+pub fn load_masks(samples: &[&Sample]) -> Result<Vec<Option<ReasonMasks>>> {
+    samples.par_iter().map(|s| s.mask.as_deref().map(ReasonMasks::load).transpose()).collect()
+}
+
+/// The attention targets of teacher forcing: β[t, b] is the target of the word image b
+/// writes at step t (`targets[t][b]`), the pooled mask of the reason that word belongs
+/// to, or zeros for delimiters, `<EOS>`, padding and reasons without a mask.
+/// reason_targets: [B, R, S] (masks.rs); returns [T, B, S].
+pub fn supervision_targets(samples: &[&Sample], vocab: &Vocabulary, reason_targets: &Tensor<f32>) -> Tensor<f32> {
+    let (b, r, s) = (samples.len(), vocab.reason_count(), reason_targets.shape.dim(2));
+    assert_eq!(reason_targets.shape.dims(), &[b, r, s], "supervision targets: reason targets are not [B, R, S]");
+    let steps = vocab.sentence_len() - 1;
+    let mut beta = vec![0.0f32; steps * b * s];
+    for (i, sample) in samples.iter().enumerate() {
+        let label = vocab.encode(&sample.reasons);
+        for (reason, span) in vocab.reason_spans(&label) {
+            let row = &reason_targets.data[(i * r + reason) * s..(i * r + reason + 1) * s];
+            // The word at label position p is the target of step p − 1.
+            for p in span {
+                beta[((p - 1) * b + i) * s..((p - 1) * b + i + 1) * s].copy_from_slice(row);
+            }
+        }
+    }
+    Tensor::from_vec([steps, b, s], beta)
 }

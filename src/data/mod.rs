@@ -3,5 +3,6 @@
 pub mod bddoia;
 pub mod image;
 pub mod loader;
+pub mod masks;
 pub mod reasons;
 pub mod synthetic;

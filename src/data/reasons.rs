@@ -186,6 +186,29 @@ impl Vocabulary {
         Parsed { reasons, malformed }
     }
 
+    /// Where each reason phrase sits in a token sequence (generated, or a label with its
+    /// `<SOS>`): (reason index, token range) for every piece between `<SOS>`, delimiters
+    /// and the first `<EOS>` that is a reason's exact phrase, in order. Malformed pieces
+    /// are left out.
+    pub fn reason_spans(&self, tokens: &[usize]) -> Vec<(usize, std::ops::Range<usize>)> {
+        let mut spans = Vec::new();
+        let mut start = 0;
+        for (i, &t) in tokens.iter().enumerate().chain(std::iter::once((tokens.len(), &self.eos()))) {
+            let boundary = t == self.sos() || t == self.delimiter() || t == self.eos();
+            if !boundary {
+                continue;
+            }
+            if let Some(r) = self.phrases.iter().position(|p| p.as_slice() == &tokens[start..i]) {
+                spans.push((r, start..i));
+            }
+            start = i + 1;
+            if t == self.eos() {
+                break;
+            }
+        }
+        spans
+    }
+
     /// Token ids as text, separated by spaces.
     pub fn words(&self, tokens: &[usize]) -> String {
         tokens.iter().map(|&t| self.tokens.get(t).map_or("<?>", String::as_str)).collect::<Vec<_>>().join(" ")
@@ -225,6 +248,18 @@ mod tests {
         );
         assert_eq!(v.sentence(&label), "obstacles on the left lane ; solid line on the right");
         assert_eq!(v.decode(&v.encode(&[false; 6])).reasons, vec![false; 6]);
+    }
+
+    #[test]
+    fn reason_spans_find_each_phrase_in_labels_and_generated_sentences() {
+        let v = Vocabulary::new(ReasonSet::Six);
+        let label = v.encode(&[true, false, false, false, false, true]);
+        // <SOS> obstacles on the left lane <;> solid line on the right <EOS> …
+        assert_eq!(v.reason_spans(&label), vec![(0, 1..6), (5, 7..12)]);
+        assert_eq!(v.reason_spans(&label[1..]), vec![(0, 0..5), (5, 6..11)], "without <SOS>");
+        let unfinished = &label[1..10]; // no <EOS>: the last piece is cut short
+        assert_eq!(v.reason_spans(unfinished), vec![(0, 0..5)]);
+        assert!(v.reason_spans(&v.encode(&[false; 6])).is_empty());
     }
 
     #[test]

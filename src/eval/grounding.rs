@@ -1,50 +1,28 @@
 //! Attention grounding on data with reason masks: does a reason's attention fall on the
 //! part of the image that makes the reason true?
 //!
-//! The attention map of a reason is the mean of the maps of its words. Each of the
-//! h × w cells covers a block of the mask image; a cell's share of a mask is the fraction
-//! of its pixels inside it.
-//! - mass: Σ_cells attention(cell) · share(cell), the share of the attention inside the mask;
-//! - pointing: the cell with the most attention overlaps the mask (at this grid's
-//!   resolution a cell is the smallest place attention can point to).
+//! A reason's words each have an attention map over the h × w cells; the reason's
+//! *pooled* map is the mean of its words' maps. Each cell covers a block of the mask
+//! image, and its share of the mask is the fraction of its pixels inside it
+//! (data/masks.rs). For one map:
+//! - mass (Liu et al. 2017's attention correctness): Σ_cells attention(cell) · share(cell),
+//!   the share of the attention inside the mask;
+//! - pointing (Zhang et al. 2016's pointing game): the cell with the most attention
+//!   overlaps the mask (at this grid's resolution a cell is the smallest place attention
+//!   can point to).
+//!
+//! Both are reported for the pooled maps (one judgement per reason) and for every word
+//! on its own, per reason class and over all reasons (each reason instance counts once).
 
-/// A reason's mask at its own resolution.
-pub struct Mask<'a> {
-    pub bits: &'a [u8],
-    pub width: usize,
-    pub height: usize,
-    pub bit: usize,
-}
+use serde::ser::{SerializeMap, Serializer};
+use serde::Serialize;
 
-impl Mask<'_> {
-    /// The fraction of each of the grid's cells inside the mask, row-major.
-    pub fn cell_shares(&self, grid_h: usize, grid_w: usize) -> Vec<f64> {
-        let mut shares = vec![0.0; grid_h * grid_w];
-        for gy in 0..grid_h {
-            let (y0, y1) = (gy * self.height / grid_h, (gy + 1) * self.height / grid_h);
-            for gx in 0..grid_w {
-                let (x0, x1) = (gx * self.width / grid_w, (gx + 1) * self.width / grid_w);
-                let mut inside = 0usize;
-                for y in y0..y1 {
-                    for x in x0..x1 {
-                        inside += ((self.bits[y * self.width + x] >> self.bit) & 1) as usize;
-                    }
-                }
-                shares[gy * grid_w + gx] = inside as f64 / ((y1 - y0) * (x1 - x0)).max(1) as f64;
-            }
-        }
-        shares
-    }
-    pub fn is_empty(&self) -> bool {
-        self.bits.iter().all(|b| (b >> self.bit) & 1 == 0)
-    }
-}
-
-/// (mass inside the mask, whether the peak cell overlaps it) for one attention map.
-pub fn ground(attention: &[f32], grid_h: usize, grid_w: usize, mask: &Mask<'_>) -> (f64, bool) {
-    let shares = mask.cell_shares(grid_h, grid_w);
+/// (mass inside the mask, whether the peak cell overlaps it) for one attention map and
+/// the mask's cell shares.
+pub fn ground(attention: &[f32], shares: &[f64]) -> (f64, bool) {
+    assert_eq!(attention.len(), shares.len(), "ground: the map and the mask's grid differ");
     let total: f64 = attention.iter().map(|&a| a as f64).sum::<f64>().max(f64::MIN_POSITIVE);
-    let mass = attention.iter().zip(&shares).map(|(&a, s)| a as f64 * s).sum::<f64>() / total;
+    let mass = attention.iter().zip(shares).map(|(&a, s)| a as f64 * s).sum::<f64>() / total;
     let peak = attention.iter().enumerate().fold(0, |best, (i, &a)| if a > attention[best] { i } else { best });
     (mass, shares[peak] > 0.0)
 }
@@ -61,21 +39,159 @@ pub fn mean_map(maps: &[&[f32]]) -> Vec<f32> {
     out
 }
 
+#[derive(Clone, Copy, Debug, Default)]
+struct Tally {
+    count: usize,
+    mass: f64,
+    hits: usize,
+}
+
+impl Tally {
+    fn add(&mut self, (mass, hit): (f64, bool)) {
+        self.count += 1;
+        self.mass += mass;
+        self.hits += hit as usize;
+    }
+    fn merge(&mut self, other: &Tally) {
+        self.count += other.count;
+        self.mass += other.mass;
+        self.hits += other.hits;
+    }
+    fn mean_mass(&self) -> f64 {
+        self.mass / self.count.max(1) as f64
+    }
+    fn pointing(&self) -> f64 {
+        self.hits as f64 / self.count.max(1) as f64
+    }
+}
+
+/// Grounding judgements collected reason by reason, per reason class.
+#[derive(Clone, Debug)]
+pub struct GroundingTally {
+    pooled: Vec<Tally>,
+    words: Vec<Tally>,
+}
+
+impl GroundingTally {
+    pub fn new(reasons: usize) -> Self {
+        GroundingTally { pooled: vec![Tally::default(); reasons], words: vec![Tally::default(); reasons] }
+    }
+
+    /// One reason instance of class `reason`: its words' maps and its mask's cell shares.
+    pub fn add(&mut self, reason: usize, word_maps: &[&[f32]], shares: &[f64]) {
+        self.pooled[reason].add(ground(&mean_map(word_maps), shares));
+        for map in word_maps {
+            self.words[reason].add(ground(map, shares));
+        }
+    }
+
+    pub fn count(&self) -> usize {
+        self.pooled.iter().map(|t| t.count).sum()
+    }
+
+    /// The figures, per reason class (`names`, in class order) and over all.
+    pub fn summary(&self, names: &[String]) -> Grounding {
+        let figures = |pooled: &Tally, words: &Tally| GroundingFigures {
+            count: pooled.count,
+            pointing: pooled.pointing(),
+            mass: pooled.mean_mass(),
+            word_count: words.count,
+            word_pointing: words.pointing(),
+            word_mass: words.mean_mass(),
+        };
+        let (mut pooled, mut words) = (Tally::default(), Tally::default());
+        for (p, w) in self.pooled.iter().zip(&self.words) {
+            pooled.merge(p);
+            words.merge(w);
+        }
+        Grounding {
+            overall: figures(&pooled, &words),
+            per_reason: names
+                .iter()
+                .cloned()
+                .zip(self.pooled.iter().zip(&self.words).map(|(p, w)| figures(p, w)))
+                .collect(),
+        }
+    }
+}
+
+/// Pointing and mass of the pooled maps (`count` reasons) and of every word on its own.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct GroundingFigures {
+    pub count: usize,
+    pub pointing: f64,
+    pub mass: f64,
+    pub word_count: usize,
+    pub word_pointing: f64,
+    pub word_mass: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Grounding {
+    #[serde(flatten)]
+    pub overall: GroundingFigures,
+    /// By reason phrase, in the reasons' canonical order.
+    #[serde(serialize_with = "ordered_map")]
+    pub per_reason: Vec<(String, GroundingFigures)>,
+}
+
+/// A list of (key, value) pairs as a JSON object, in the list's order.
+pub fn ordered_map<S: Serializer, V: Serialize>(pairs: &[(String, V)], s: S) -> Result<S::Ok, S::Error> {
+    let mut map = s.serialize_map(Some(pairs.len()))?;
+    for (k, v) in pairs {
+        map.serialize_entry(k, v)?;
+    }
+    map.end()
+}
+
+impl Grounding {
+    /// The figures as text, one line overall and one per reason class.
+    pub fn table(&self, title: &str) -> String {
+        let g = &self.overall;
+        let mut s = format!(
+            "{title} over {} reasons: pointing {:.3}, mass in mask {:.3} (each word alone: pointing {:.3}, mass {:.3})\n",
+            g.count, g.pointing, g.mass, g.word_pointing, g.word_mass
+        );
+        for (name, r) in &self.per_reason {
+            s += &format!(
+                "  {:<28} {:>5} pointing {:.3} mass {:.3}  words: pointing {:.3} mass {:.3}\n",
+                name, r.count, r.pointing, r.mass, r.word_pointing, r.word_mass
+            );
+        }
+        s
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn attention_on_the_mask_is_grounded() {
-        // A 4×6 mask whose left column block (x < 2) is set; a 2×3 grid: cells 0 and 3 are inside.
-        let bits: Vec<u8> = (0..24).map(|i| if i % 6 < 2 { 1 } else { 0 }).collect();
-        let mask = Mask { bits: &bits, width: 6, height: 4, bit: 0 };
-        assert_eq!(mask.cell_shares(2, 3), vec![1.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+        // A 2×3 grid whose cells 0 and 3 lie inside the mask.
+        let shares = [1.0, 0.0, 0.0, 1.0, 0.0, 0.0];
         let on = [0.5, 0.1, 0.0, 0.3, 0.1, 0.0];
-        let (mass, hit) = ground(&on, 2, 3, &mask);
+        let (mass, hit) = ground(&on, &shares);
         assert!((mass - 0.8).abs() < 1e-6 && hit);
         let off = [0.0, 0.6, 0.0, 0.1, 0.3, 0.0];
-        let (mass, hit) = ground(&off, 2, 3, &mask);
+        let (mass, hit) = ground(&off, &shares);
         assert!((mass - 0.1).abs() < 1e-6 && !hit);
+    }
+
+    #[test]
+    fn pooled_and_word_figures_are_counted_apart() {
+        let shares = [1.0, 0.0];
+        let mut tally = GroundingTally::new(2);
+        // Reason 0, two words: one on the mask, one off; pooled they point at the mask.
+        tally.add(0, &[&[0.9, 0.1], &[0.4, 0.6]], &shares);
+        let g = tally.summary(&["a".into(), "b".into()]);
+        assert_eq!((g.overall.count, g.overall.word_count), (1, 2));
+        assert_eq!(g.overall.pointing, 1.0);
+        assert_eq!(g.overall.word_pointing, 0.5);
+        assert!((g.overall.mass - 0.65).abs() < 1e-6 && (g.overall.word_mass - 0.65).abs() < 1e-6);
+        assert_eq!(g.per_reason[1].1.count, 0);
+        let json = serde_json::to_value(&g).unwrap();
+        assert_eq!(json["per_reason"]["a"]["pointing"], 1.0);
+        assert_eq!(json["pointing"], 1.0, "the overall figures sit at the top level");
     }
 }

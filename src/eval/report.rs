@@ -1,14 +1,15 @@
 //! Evaluating a model on a labelled set: every image decoded greedily, its sentence read
 //! back as reasons, actions derived, and the paper's Table 2 columns computed.
 
-use super::grounding::{ground, mean_map, Mask};
+use super::grounding::{Grounding, GroundingTally};
 use super::metrics::{corpus_bleu, f1_scores, sentence_bleu, F1Scores};
 use crate::data::bddoia::Sample;
-use crate::data::loader::{load_images, load_mask};
+use crate::data::loader::load_images;
+use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
 use crate::error::Result;
 use crate::models::decode::{decode_batch, DecodeConfig, Sentence};
-use crate::models::RiaModel;
+use crate::models::{Attend, RiaModel};
 use crate::params::ParamStore;
 use crate::tape::Tape;
 use serde::Serialize;
@@ -24,25 +25,6 @@ pub struct Prediction {
     pub malformed: Vec<String>,
     #[serde(skip)]
     pub decoded: Sentence,
-}
-
-#[derive(Clone, Debug, Serialize)]
-pub struct ReasonGrounding {
-    pub reason: String,
-    /// Correctly generated reasons whose mask was checked.
-    pub count: usize,
-    pub mass: f64,
-    pub pointing: f64,
-}
-
-#[derive(Clone, Debug, Serialize)]
-pub struct Grounding {
-    pub count: usize,
-    /// Mean share of a reason's attention inside its mask.
-    pub mass: f64,
-    /// Share of reasons whose attention peak lies on their mask.
-    pub pointing: f64,
-    pub per_reason: Vec<ReasonGrounding>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -74,24 +56,6 @@ fn bleu_tokens(tokens: &[usize], vocab: &Vocabulary) -> Vec<usize> {
         .collect()
 }
 
-/// The (start, end) token positions of each reason phrase in a generated sentence.
-fn phrase_spans(tokens: &[usize], vocab: &Vocabulary) -> Vec<(usize, usize)> {
-    let mut spans = Vec::new();
-    let mut start = 0;
-    for (i, &t) in tokens.iter().enumerate() {
-        if t == vocab.delimiter() || t == vocab.eos() {
-            if i > start {
-                spans.push((start, i));
-            }
-            start = i + 1;
-        }
-        if t == vocab.eos() {
-            break;
-        }
-    }
-    spans
-}
-
 pub fn evaluate(
     model: &RiaModel,
     store: &mut ParamStore<f32>,
@@ -101,7 +65,8 @@ pub fn evaluate(
     beam: usize,
 ) -> Result<EvalReport> {
     let cfg = &model.cfg;
-    let decode = DecodeConfig { sos: vocab.sos(), eos: vocab.eos(), max_len: vocab.sentence_len() + 4 };
+    let decode =
+        DecodeConfig { sos: vocab.sos(), eos: vocab.eos(), max_len: vocab.sentence_len() + 4, attend: Attend::Model };
     let (grid_h, grid_w) = cfg.feature_size();
     let mut predictions = Vec::with_capacity(samples.len());
     for chunk in samples.chunks(batch.max(1)) {
@@ -135,44 +100,15 @@ pub fn evaluate(
 
     // Grounding: every correctly generated reason of an image that has masks.
     let reason_names: Vec<String> = vocab.set.phrases().iter().map(|s| s.to_string()).collect();
-    let mut per_reason: Vec<(usize, f64, usize)> = vec![(0, 0.0, 0); reason_names.len()];
+    let mut tally = GroundingTally::new(reason_names.len());
     let mut any_mask = false;
     for (p, s) in predictions.iter().zip(samples) {
         let Some(mask_path) = &s.mask else { continue };
         any_mask = true;
-        let (bits, mw, mh) = load_mask(mask_path)?;
-        for (start, end) in phrase_spans(&p.decoded.tokens, vocab) {
-            let Some(r) = vocab.decode(&p.decoded.tokens[start..end]).reasons.iter().position(|&b| b) else { continue };
-            let mask = Mask { bits: &bits, width: mw, height: mh, bit: r };
-            if !s.reasons[r] || mask.is_empty() {
-                continue;
-            }
-            let maps: Vec<&[f32]> = p.decoded.attention[start..end].iter().map(Vec::as_slice).collect();
-            let (mass, hit) = ground(&mean_map(&maps), grid_h, grid_w, &mask);
-            let e = &mut per_reason[r];
-            e.0 += 1;
-            e.1 += mass;
-            e.2 += hit as usize;
-        }
+        let masks = ReasonMasks::load(mask_path)?;
+        add_generated_grounding(&mut tally, &masks, vocab, &p.decoded, &s.reasons, (grid_h, grid_w));
     }
-    let grounding = any_mask.then(|| {
-        let count: usize = per_reason.iter().map(|e| e.0).sum();
-        Grounding {
-            count,
-            mass: per_reason.iter().map(|e| e.1).sum::<f64>() / count.max(1) as f64,
-            pointing: per_reason.iter().map(|e| e.2).sum::<usize>() as f64 / count.max(1) as f64,
-            per_reason: reason_names
-                .iter()
-                .zip(&per_reason)
-                .map(|(n, e)| ReasonGrounding {
-                    reason: n.clone(),
-                    count: e.0,
-                    mass: e.1 / e.0.max(1) as f64,
-                    pointing: e.2 as f64 / e.0.max(1) as f64,
-                })
-                .collect(),
-        }
-    });
+    let grounding = any_mask.then(|| tally.summary(&reason_names));
 
     let pred_reasons: Vec<Vec<bool>> = predictions.iter().map(|p| p.reasons.clone()).collect();
     let true_reasons: Vec<Vec<bool>> = predictions.iter().map(|p| p.truth.clone()).collect();
@@ -231,11 +167,26 @@ impl EvalReport {
             s += &format!("\n{} generated pieces were no reason's phrase (counted as no reason)\n", self.malformed);
         }
         if let Some(g) = &self.grounding {
-            s += &format!("\nattention grounding over {} correctly generated reasons: mass in mask {:.3}, pointing accuracy {:.3}\n", g.count, g.mass, g.pointing);
-            for r in &g.per_reason {
-                s += &format!("  {:<28} {:>5} mass {:.3} pointing {:.3}\n", r.reason, r.count, r.mass, r.pointing);
-            }
+            s += "\n";
+            s += &g.table("attention grounding, correctly generated reasons");
         }
         s
+    }
+}
+
+/// Judges every correctly generated reason of one sentence whose mask exists: its words'
+/// maps against the mask (grounding.rs).
+pub fn add_generated_grounding(
+    tally: &mut GroundingTally,
+    masks: &ReasonMasks,
+    vocab: &Vocabulary,
+    sentence: &Sentence,
+    truth: &[bool],
+    grid: (usize, usize),
+) {
+    for (r, span) in vocab.reason_spans(&sentence.tokens) {
+        let Some(bit) = mask_bit(vocab.set, r).filter(|&b| truth[r] && masks.has(b)) else { continue };
+        let maps: Vec<&[f32]> = sentence.attention[span].iter().map(Vec::as_slice).collect();
+        tally.add(r, &maps, &masks.cell_shares(bit, grid.0, grid.1));
     }
 }

@@ -8,7 +8,7 @@ use crate::data::image::{load_rgb, to_tensor};
 use crate::data::reasons::Vocabulary;
 use crate::error::{Error, Result};
 use crate::models::decode::{decode_batch, DecodeConfig};
-use crate::models::RiaModel;
+use crate::models::{Attend, RiaModel};
 use crate::params::ParamStore;
 use crate::tape::Tape;
 use crate::tensor::Tensor;
@@ -40,7 +40,8 @@ pub fn explain(
     std::fs::create_dir_all(out).map_err(|e| Error::new(format!("{}: {e}", out.display())))?;
     let cfg = &model.cfg;
     let (grid_h, grid_w) = cfg.feature_size();
-    let decode = DecodeConfig { sos: vocab.sos(), eos: vocab.eos(), max_len: vocab.sentence_len() + 4 };
+    let decode =
+        DecodeConfig { sos: vocab.sos(), eos: vocab.eos(), max_len: vocab.sentence_len() + 4, attend: Attend::Model };
     let mut done = Vec::new();
     for (k, (path, truth)) in images.iter().enumerate() {
         let rgb = load_rgb(path)?;

@@ -2,7 +2,7 @@
 //! made of, with every parameter's gradient checked.
 
 use super::{uniform, Case, CheckKind};
-use crate::models::{Decoder, DecoderConfig};
+use crate::models::{Decoder, DecoderConfig, InitState};
 use crate::nn::blocks::ConvBnAct;
 use crate::nn::{Bottleneck, InvertedResidual, LstmCell};
 use crate::ops::Conv2dConfig;
@@ -123,12 +123,17 @@ fn lstm_step(rng: &mut Rng) -> Case {
 }
 
 fn small_decoder(store: &mut ParamStore<f64>, rng: &mut Rng, gate: bool) -> Decoder {
+    small_decoder_with(store, rng, gate, InitState::Mean)
+}
+
+fn small_decoder_with(store: &mut ParamStore<f64>, rng: &mut Rng, gate: bool, init_state: InitState) -> Decoder {
     let cfg = DecoderConfig {
         feature_dim: rng.range(2, 5),
         hidden: rng.range(2, 4),
         embed: rng.range(2, 3),
         vocab: rng.range(3, 6),
         gate,
+        init_state,
     };
     Decoder::new(store, "decoder", cfg, rng)
 }
@@ -176,8 +181,10 @@ struct DecoderSetup {
 
 fn decoder_setup(rng: &mut Rng) -> DecoderSetup {
     let gate = rng.range(0, 1) == 1;
+    // Every third case starts from h_0 = c_0 = 0 (`--init-state zeros`).
+    let init_state = if rng.range(0, 2) == 0 { InitState::Zeros } else { InitState::Mean };
     let mut store = ParamStore::new();
-    let dec = small_decoder(&mut store, rng, gate);
+    let dec = small_decoder_with(&mut store, rng, gate, init_state);
     let (b, s, steps) = (rng.range(1, 3), rng.range(2, 5), rng.range(2, 4));
     let (inputs, targets) = word_sequences(rng, b, steps, dec.cfg.vocab);
     let x = uniform(&[b, s, dec.cfg.feature_dim], 1.0, rng);
@@ -186,7 +193,10 @@ fn decoder_setup(rng: &mut Rng) -> DecoderSetup {
 
 fn decoder_unrolled(rng: &mut Rng) -> Case {
     let DecoderSetup { store, dec, gate, b, s, steps, inputs, targets, x } = decoder_setup(rng);
-    let config = format!("B {b} S {s} T {steps} vocab {} gate {gate}, loss = mean cross-entropy", dec.cfg.vocab);
+    let config = format!(
+        "B {b} S {s} T {steps} vocab {} gate {gate} init {:?}, loss = mean cross-entropy",
+        dec.cfg.vocab, dec.cfg.init_state
+    );
     let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
         let out = dec.teacher_forcing_stepwise(t, v[0], &inputs);
         dec.loss(t, &out, &targets, -100)
@@ -194,16 +204,31 @@ fn decoder_unrolled(rng: &mut Rng) -> Case {
     Case { config, store, inputs: vec![x], build: Box::new(build) }
 }
 
+/// Attention targets [T, B, S] for the decoder checks: every other word supervised, each
+/// supervised row a random distribution over the regions.
+fn supervision_targets(rng: &mut Rng, steps: usize, b: usize, s: usize) -> Tensor<f64> {
+    let mut beta = vec![0.0; steps * b * s];
+    for (k, row) in beta.chunks_exact_mut(s).enumerate() {
+        if k % 2 == 0 {
+            row.iter_mut().for_each(|v| *v = rng.uniform(0.1, 1.0));
+            let total: f64 = row.iter().sum();
+            row.iter_mut().for_each(|v| *v /= total);
+        }
+    }
+    Tensor::from_vec([steps, b, s], beta)
+}
+
 /// The one-op decoder with a gradient arriving at every one of its outputs: the loss
-/// (logits), the attention penalty (alpha), and Σ R ⊙ value with fixed random R for
+/// (logits), the attention penalty and supervision (alpha), and Σ R ⊙ value with fixed random R for
 /// every step's h, c, context and gate.
 fn decoder_teacher_forced(rng: &mut Rng) -> Case {
     let DecoderSetup { store, dec, gate, b, s, steps, inputs, targets, x } = decoder_setup(rng);
     let d = dec.cfg.hidden;
     let weights: Vec<_> = (0..4 * steps).map(|_| uniform(&[b, d], 1.0, rng)).collect();
+    let beta = supervision_targets(rng, steps, b, s);
     let config = format!(
-        "B {b} S {s} T {steps} vocab {} gate {gate}, loss = cross-entropy + penalty + Σ R ⊙ (h, c, context, gate)",
-        dec.cfg.vocab
+        "B {b} S {s} T {steps} vocab {} gate {gate} init {:?}, loss = cross-entropy + penalty + supervision + Σ R ⊙ (h, c, context, gate)",
+        dec.cfg.vocab, dec.cfg.init_state
     );
     let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
         let out = dec.teacher_forcing(t, v[0], &inputs);
@@ -213,6 +238,9 @@ fn decoder_teacher_forced(rng: &mut Rng) -> Case {
         let shape = t.shape(loss).clone();
         let penalty = t.reshape(penalty, shape.clone());
         loss = t.add(loss, penalty);
+        let supervision = t.attention_supervision(&alphas, beta.clone(), 0.4);
+        let supervision = t.reshape(supervision, shape.clone());
+        loss = t.add(loss, supervision);
         for (k, step) in out.iter().enumerate() {
             for (j, value) in [Some(step.h), Some(step.c), Some(step.context), step.gate].into_iter().enumerate() {
                 let Some(value) = value else { continue };
@@ -245,7 +273,7 @@ fn full_model(rng: &mut Rng) -> Case {
     let block = InvertedResidual::new(&mut store, "encoder.features.1", 4, 4, 1, 6, rng);
     randomize_batchnorm(&mut store, rng);
     let gate = rng.range(0, 1) == 1;
-    let cfg = DecoderConfig { feature_dim: 4, hidden: 3, embed: 2, vocab: 5, gate };
+    let cfg = DecoderConfig { feature_dim: 4, hidden: 3, embed: 2, vocab: 5, gate, init_state: Default::default() };
     let dec = Decoder::new(&mut store, "decoder", cfg, rng);
     let (b, steps) = (2, 3);
     let (inputs, targets) = word_sequences(rng, b, steps, cfg.vocab);

@@ -26,6 +26,7 @@ pub fn checks() -> Vec<CheckKind> {
         CheckKind { name: "add", generate: add },
         CheckKind { name: "mul", generate: mul },
         CheckKind { name: "attention penalty", generate: attention_penalty },
+        CheckKind { name: "attention supervision", generate: attention_supervision },
         CheckKind { name: "scale", generate: scale },
         CheckKind { name: "maxpool2d", generate: maxpool2d },
         CheckKind { name: "global_avg_pool", generate: global_avg_pool },
@@ -369,4 +370,25 @@ fn attention_penalty(rng: &mut Rng) -> Case {
     let lambda = rng.uniform(0.1, 2.0);
     let maps: Vec<Tensor<f64>> = (0..steps).map(|_| uniform(&[b, s], 1.0, rng)).collect();
     inputs_only(format!("{steps} maps of [{b}, {s}] λ {lambda:.2}"), maps, move |t, v| t.attention_penalty(v, lambda))
+}
+
+/// Maps of positive weights (as a softmax makes them) against targets that are zero on
+/// some rows (unsupervised words) and sum to 1 on the others.
+fn attention_supervision(rng: &mut Rng) -> Case {
+    let (steps, b, s) = (rng.range(1, 4), rng.range(1, 3), rng.range(1, 5));
+    let lambda = rng.uniform(0.1, 2.0);
+    let maps: Vec<Tensor<f64>> =
+        (0..steps).map(|_| Tensor::from_vec([b, s], (0..b * s).map(|_| rng.uniform(0.05, 1.0)).collect())).collect();
+    let mut beta = Vec::with_capacity(steps * b * s);
+    for _ in 0..steps * b {
+        let row: Vec<f64> = (0..s).map(|_| if rng.range(0, 2) > 0 { rng.uniform(0.0, 1.0) } else { 0.0 }).collect();
+        let total: f64 = row.iter().sum();
+        let supervised = rng.range(0, 3) > 0 && total > 0.0;
+        beta.extend(row.iter().map(|v| if supervised { v / total } else { 0.0 }));
+    }
+    let rows = beta.chunks(s).filter(|r| r.iter().any(|&v| v > 0.0)).count();
+    let targets = Tensor::from_vec([steps, b, s], beta);
+    inputs_only(format!("{steps} maps of [{b}, {s}], {rows} supervised rows, λ {lambda:.2}"), maps, move |t, v| {
+        t.attention_supervision(v, targets.clone(), lambda)
+    })
 }

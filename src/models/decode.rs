@@ -2,7 +2,7 @@
 //! tape. Every word comes with its log-probability and the attention map it was
 //! written with (the alpha of its step, S = h·w values in row-major map order).
 
-use super::decoder::{Decoder, DecoderState};
+use super::decoder::{Attend, Decoder, DecoderState};
 use crate::tape::{Tape, Var};
 use ria_kernels::Float;
 
@@ -12,6 +12,8 @@ pub struct DecodeConfig {
     pub eos: usize,
     /// At most this many words (the <EOS> included).
     pub max_len: usize,
+    /// The model's attention, or an intervention in its place (the audit's).
+    pub attend: Attend,
 }
 
 /// One generated sentence.
@@ -66,7 +68,7 @@ pub fn greedy<T: Float>(decoder: &Decoder, tape: &mut Tape<'_, T>, regions: Var,
     let mut done = vec![false; batch];
     for t in 0..cfg.max_len {
         let (old_h, old_c) = (state.h, state.c);
-        let step = decoder.step_with(tape, &mut state, &previous, weights.as_ref());
+        let step = decoder.step_with(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
         tag_step(tape, t, &step);
         let rows = log_softmax_rows(tape.data(step.logits), vocab);
         let regions_count = tape.shape(step.alpha).dim(1);
@@ -102,6 +104,47 @@ pub fn greedy<T: Float>(decoder: &Decoder, tape: &mut Tape<'_, T>, regions: Var,
     sentences
 }
 
+/// Teacher-forced scoring: each image's given sentence (token ids without `<SOS>`, up to
+/// its `<EOS>` or `cfg.max_len` words) fed word by word, with the log-probability the
+/// decoder gives each token and the attention it is written with. regions: [B, S, f].
+pub fn score<T: Float>(
+    decoder: &Decoder,
+    tape: &mut Tape<'_, T>,
+    regions: Var,
+    sentences: &[Vec<usize>],
+    cfg: &DecodeConfig,
+) -> Vec<Sentence> {
+    let batch = tape.shape(regions).dim(0);
+    assert_eq!(sentences.len(), batch, "score: {} sentences for {batch} images", sentences.len());
+    let vocab = decoder.cfg.vocab;
+    let lengths: Vec<usize> = sentences.iter().map(|s| s.len().min(cfg.max_len)).collect();
+    let steps = lengths.iter().copied().max().unwrap_or(0);
+    let mut state = decoder.start(tape, regions);
+    let weights = (batch > 1).then(|| decoder.step_weights(tape)); // as in `greedy`
+    let mut scored = vec![Sentence { tokens: vec![], log_probs: vec![], attention: vec![] }; batch];
+    for t in 0..steps {
+        let previous: Vec<usize> =
+            sentences.iter().map(|s| if t == 0 { cfg.sos } else { s.get(t - 1).copied().unwrap_or(cfg.eos) }).collect();
+        let (old_h, old_c) = (state.h, state.c);
+        let step = decoder.step_with(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
+        let rows = log_softmax_rows(tape.data(step.logits), vocab);
+        let s_count = tape.shape(step.alpha).dim(1);
+        for (b, out) in scored.iter_mut().enumerate().filter(|(b, _)| t < lengths[*b]) {
+            let token = sentences[b][t];
+            out.tokens.push(token);
+            out.log_probs.push(rows[b][token]);
+            out.attention.push(
+                tape.data(step.alpha)[b * s_count..(b + 1) * s_count].iter().map(|v| v.to_f64() as f32).collect(),
+            );
+        }
+        release_step(tape, &[step.logits, step.alpha, step.context, old_h, old_c]);
+        if let Some(g) = step.gate {
+            tape.release(g);
+        }
+    }
+    scored
+}
+
 /// Beam search of width k for one image (regions: [1, S, f]): keeps the k most probable
 /// partial sentences by Σ log p; a hypothesis that writes <EOS> is finished. Stops when
 /// k are finished or after max_len words, and returns the finished one with the highest
@@ -124,7 +167,7 @@ pub fn beam_search<T: Float>(
     let mut finished: Vec<Sentence> = Vec::new();
     for t in 0..cfg.max_len {
         let previous: Vec<usize> = live.iter().map(|s| s.tokens.last().copied().unwrap_or(cfg.sos)).collect();
-        let step = decoder.step_with(tape, &mut state, &previous, weights.as_ref());
+        let step = decoder.step_with(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
         tag_step(tape, t, &step);
         let rows = log_softmax_rows(tape.data(step.logits), vocab);
         let s_count = tape.shape(step.alpha).dim(1);

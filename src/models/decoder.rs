@@ -2,7 +2,7 @@
 //! by word, attending over the image regions at every step.
 //!
 //!   x    = X W_projᵀ                                   [B, S, d]   (eq. 1, no bias)
-//!   h_0  = init_h(mean_s X),  c_0 = init_c(mean_s X)   [B, d]
+//!   h_0  = init_h(mean_s X),  c_0 = init_c(mean_s X)   [B, d]   (or zeros, see InitState)
 //!   A_t  = softmax_s(x · h_{t−1} / √d)                 [B, S]      (eq. 2)
 //!   ctx_t = Σ_s A_t,s x_s                               [B, d]      (eq. 3)
 //!   ctx_t ← σ(W_g h_{t−1} + b_g) ⊙ ctx_t               (optional gate, eq. 5)
@@ -18,7 +18,21 @@ use crate::ops::LstmCellVars;
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
+use crate::tensor::Tensor;
 use ria_kernels::Float;
+
+/// Where the LSTM's first state comes from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InitState {
+    /// h_0 = init_h(mean_s X), c_0 = init_c(mean_s X): the paper's (and Show, Attend and
+    /// Tell's) choice, which gives the decoder a view of the whole image besides attention.
+    #[default]
+    Mean,
+    /// h_0 = c_0 = 0: the attention's context is the decoder's only way to the image
+    /// (the first word then attends uniformly, since its scores x · h_0 are all zero).
+    Zeros,
+}
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct DecoderConfig {
@@ -31,14 +45,15 @@ pub struct DecoderConfig {
     pub vocab: usize,
     /// The input gate of eq. 5.
     pub gate: bool,
+    pub init_state: InitState,
 }
 
 #[derive(Clone, Debug)]
 pub struct Decoder {
     pub cfg: DecoderConfig,
     pub proj: Linear,
-    pub init_h: Linear,
-    pub init_c: Linear,
+    /// init_h and init_c, with `InitState::Mean` only.
+    pub init: Option<(Linear, Linear)>,
     pub embed: Embedding,
     pub lstm: LstmCell,
     pub gate: Option<Linear>,
@@ -65,6 +80,37 @@ pub struct StepWeights {
     pub out: (Var, Option<Var>),
 }
 
+/// What a decoding step attends with: the model's own attention, or an intervention that
+/// replaces it (for the audit: does the sentence change when the attention does?).
+/// Interventions compute on the values the tape holds and record no op, so they belong
+/// on inference tapes only.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Attend {
+    #[default]
+    Model,
+    /// α = 1/S over every region: the context is the mean region.
+    Uniform,
+    /// The model's α moved to other regions by a fixed derangement π of the S regions
+    /// (Sattolo's shuffle seeded with `seed`, the same for every image and step):
+    /// α'_s = α_{π(s)}, and the context is Σ_s α'_s x_s.
+    Permuted { seed: u64 },
+    /// The context the LSTM reads (after the gate) is zero.
+    ZeroContext,
+}
+
+impl Attend {
+    /// A permutation of 0..n without fixed points (n > 1): Sattolo's algorithm.
+    pub fn derangement(seed: u64, n: usize) -> Vec<usize> {
+        let mut p: Vec<usize> = (0..n).collect();
+        let mut rng = Rng::new(seed);
+        for i in (1..n).rev() {
+            let j = rng.range(0, i - 1);
+            p.swap(i, j);
+        }
+        p
+    }
+}
+
 /// The decoder's state between steps.
 #[derive(Clone, Copy, Debug)]
 pub struct DecoderState {
@@ -80,8 +126,10 @@ impl Decoder {
         Decoder {
             cfg,
             proj: Linear::new(store, &format!("{prefix}.proj"), f, d, false, rng),
-            init_h: Linear::new(store, &format!("{prefix}.init_h"), f, d, true, rng),
-            init_c: Linear::new(store, &format!("{prefix}.init_c"), f, d, true, rng),
+            init: (cfg.init_state == InitState::Mean).then(|| {
+                let init_h = Linear::new(store, &format!("{prefix}.init_h"), f, d, true, rng);
+                (init_h, Linear::new(store, &format!("{prefix}.init_c"), f, d, true, rng))
+            }),
             embed: Embedding::new(store, &format!("{prefix}.embed"), v, de, rng),
             lstm: LstmCell::new(store, &format!("{prefix}.lstm"), d + de, d, rng),
             gate: cfg.gate.then(|| Linear::new(store, &format!("{prefix}.gate"), d, d, true, rng)),
@@ -91,17 +139,26 @@ impl Decoder {
 
     /// features X: [B, S, f] → the projected regions and (h_0, c_0).
     pub fn start<T: Float>(&self, tape: &mut Tape<'_, T>, features: Var) -> DecoderState {
-        let mean = tape.mean(features, 1);
-        let h = self.init_h.forward(tape, mean);
-        let c = self.init_c.forward(tape, mean);
-        tape.release(mean);
+        let (h, c) = match &self.init {
+            Some((init_h, init_c)) => {
+                let mean = tape.mean(features, 1);
+                let h = init_h.forward(tape, mean);
+                let c = init_c.forward(tape, mean);
+                tape.release(mean);
+                (h, c)
+            }
+            None => {
+                let shape = [tape.shape(features).dim(0), self.cfg.hidden];
+                (tape.input(Tensor::zeros(shape)), tape.input(Tensor::zeros(shape)))
+            }
+        };
         let regions = self.proj.forward(tape, features);
         DecoderState { regions, h, c }
     }
 
     /// One word: attend with h_{t−1}, feed [ctx ; E(previous word)], predict the next.
     pub fn step<T: Float>(&self, tape: &mut Tape<'_, T>, state: &mut DecoderState, previous: &[usize]) -> DecoderStep {
-        self.step_with(tape, state, previous, None)
+        self.step_with(tape, state, previous, None, Attend::Model)
     }
 
     /// The gate's, the LSTM's and the output layer's weights as transposed copies, made
@@ -128,15 +185,17 @@ impl Decoder {
     }
 
     /// [`Decoder::step`], with the weights of [`Decoder::step_weights`] when given (the
-    /// same values; only where the products read their weights from differs).
+    /// same values; only where the products read their weights from differs), attending
+    /// as `attend` says.
     pub fn step_with<T: Float>(
         &self,
         tape: &mut Tape<'_, T>,
         state: &mut DecoderState,
         previous: &[usize],
         weights: Option<&StepWeights>,
+        attend: Attend,
     ) -> DecoderStep {
-        let (mut context, alpha) = tape.attention(state.regions, state.h);
+        let (mut context, alpha) = self.attend(tape, state, attend);
         let gate = self.gate.as_ref().map(|g| {
             let z = match weights.and_then(|w| w.gate) {
                 Some((wt, b)) => tape.linear_transposed(state.h, wt, b),
@@ -146,6 +205,10 @@ impl Decoder {
         });
         if let Some(g) = gate {
             context = tape.mul(g, context);
+        }
+        if attend == Attend::ZeroContext {
+            tape.release(context);
+            context = tape.input(Tensor::zeros([previous.len(), self.cfg.hidden]));
         }
         let word = self.embed.forward(tape, previous);
         let input = tape.concat(&[context, word], 1);
@@ -160,6 +223,40 @@ impl Decoder {
         state.h = h;
         state.c = c;
         DecoderStep { h, c, alpha, context, gate, logits }
+    }
+
+    /// The context [B, d] and attention map [B, S] of one step: eqs. 2–3, or an
+    /// intervention's replacement (see [`Attend`]).
+    fn attend<T: Float>(&self, tape: &mut Tape<'_, T>, state: &DecoderState, attend: Attend) -> (Var, Var) {
+        let (context, alpha) = match attend {
+            Attend::Uniform => {
+                let shape = tape.shape(state.regions).clone();
+                let (b, s) = (shape.dim(0), shape.dim(1));
+                let alpha = tape.input(Tensor::full([b, s], T::ONE / T::from_usize(s)));
+                return (tape.mean(state.regions, 1), alpha);
+            }
+            _ => tape.attention(state.regions, state.h),
+        };
+        let Attend::Permuted { seed } = attend else { return (context, alpha) };
+        assert!(!tape.is_recording(), "attention interventions are for inference tapes");
+        let shape = tape.shape(state.regions).clone();
+        let (b, s, d) = (shape.dim(0), shape.dim(1), shape.dim(2));
+        let pi = Attend::derangement(seed, s);
+        let (x, a) = (tape.data(state.regions), tape.data(alpha));
+        let mut permuted = vec![T::ZERO; b * s];
+        let mut mixed = vec![T::ZERO; b * d];
+        for i in 0..b {
+            for r in 0..s {
+                let w = a[i * s + pi[r]];
+                permuted[i * s + r] = w;
+                for (c, &v) in mixed[i * d..(i + 1) * d].iter_mut().zip(&x[(i * s + r) * d..(i * s + r + 1) * d]) {
+                    *c += w * v;
+                }
+            }
+        }
+        tape.release(context);
+        tape.release(alpha);
+        (tape.input(Tensor::from_vec([b, d], mixed)), tape.input(Tensor::from_vec([b, s], permuted)))
     }
 
     /// Teacher forcing: `inputs[t]` holds the B words fed at step t (the label shifted

@@ -13,6 +13,11 @@ use ria_kernels::Float;
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
+/// What a configuration without an `output_stride` (written before the option) means.
+pub fn default_output_stride() -> usize {
+    32
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "arch")]
 pub enum EncoderConfig {
@@ -25,6 +30,21 @@ pub enum EncoderConfig {
 impl EncoderConfig {
     /// The encoder configuration an `--arch` (and optional `--width`, `--depth`) names.
     pub fn from_arch(arch: &str, width: Option<f64>, depth: Option<usize>) -> Result<EncoderConfig> {
+        Self::from_arch_with_stride(arch, width, depth, 32)
+    }
+
+    /// [`EncoderConfig::from_arch`] with an output stride of 32 (the backbones as
+    /// torchvision builds them) or 16 (the last stage dilated, see resnet.rs and
+    /// mobilenet_v2.rs).
+    pub fn from_arch_with_stride(
+        arch: &str,
+        width: Option<f64>,
+        depth: Option<usize>,
+        output_stride: usize,
+    ) -> Result<EncoderConfig> {
+        if output_stride != 32 && output_stride != 16 {
+            return Err(Error::new(format!("--feature-stride {output_stride}: expected 32 or 16")));
+        }
         match arch {
             "resnet50" => {
                 let w = width.unwrap_or(64.0);
@@ -38,7 +58,7 @@ impl EncoderConfig {
                     Some(0) => return Err(Error::new("--depth must be at least 1")),
                     Some(d) => ResNetConfig::RESNET50.layers.map(|n| n.min(d)),
                 };
-                Ok(EncoderConfig::ResNet(ResNetConfig { layers, width: w as usize }))
+                Ok(EncoderConfig::ResNet(ResNetConfig { layers, width: w as usize, output_stride }))
             }
             "mobilenet_v2" => {
                 let w = width.unwrap_or(1.0);
@@ -48,7 +68,7 @@ impl EncoderConfig {
                 if depth == Some(0) {
                     return Err(Error::new("--depth must be at least 1"));
                 }
-                Ok(EncoderConfig::MobileNetV2(MobileNetV2Config { width: w, max_repeats: depth }))
+                Ok(EncoderConfig::MobileNetV2(MobileNetV2Config { width: w, max_repeats: depth, output_stride }))
             }
             other => Err(Error::new(format!("unknown architecture {other:?}: expected resnet50 or mobilenet_v2"))),
         }
@@ -66,15 +86,19 @@ impl EncoderConfig {
             EncoderConfig::MobileNetV2(_) => "mobilenet_v2",
         }
     }
-    /// The output stride: both backbones downsample by 32.
+    /// The output stride: 32 as torchvision builds both backbones, or 16 with the last
+    /// stage dilated.
     pub fn stride(&self) -> usize {
-        32
+        match self {
+            EncoderConfig::ResNet(c) => c.output_stride,
+            EncoderConfig::MobileNetV2(c) => c.output_stride,
+        }
     }
     /// Feature map size for an input of h × w (each stride-2 layer maps n to ⌊(n−1)/2⌋+1).
     pub fn feature_size(&self, h: usize, w: usize) -> (usize, usize) {
         let halve = |n: usize| (n - 1) / 2 + 1;
         let (mut fh, mut fw) = (h, w);
-        for _ in 0..5 {
+        for _ in 0..self.stride().trailing_zeros() {
             fh = halve(fh);
             fw = halve(fw);
         }

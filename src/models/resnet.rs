@@ -4,6 +4,12 @@
 //! Output: a feature map [N, 2048, H/32, W/32]. Depth (blocks per stage) and width
 //! (the stem's channels, 64 in ResNet50) are configurable for small models; the code
 //! path is the same.
+//!
+//! Output stride 16 is torchvision's `replace_stride_with_dilation=[False, False, True]`
+//! (as DeepLab uses it): layer4 keeps layer3's resolution; its first block runs with
+//! stride 1 and dilation 1 (the downsample 1×1 with stride 1), the others with dilation
+//! 2 (padding 2) in their 3×3 conv. The weights are the same tensors, so torchvision's
+//! pretrained weights stay valid; the map is [N, 2048, H/16, W/16].
 
 use crate::nn::init::kaiming_normal_fan_out;
 use crate::nn::{BatchNorm2d, Bottleneck, Conv2d};
@@ -20,10 +26,14 @@ pub struct ResNetConfig {
     pub layers: [usize; 4],
     /// Channels of the stem; stage i has planes = width · 2^i.
     pub width: usize,
+    /// 32 (torchvision's ResNet50) or 16 (layer4 dilated); checkpoints written before the
+    /// option have none and mean 32.
+    #[serde(default = "super::encoder::default_output_stride")]
+    pub output_stride: usize,
 }
 
 impl ResNetConfig {
-    pub const RESNET50: ResNetConfig = ResNetConfig { layers: [3, 4, 6, 3], width: 64 };
+    pub const RESNET50: ResNetConfig = ResNetConfig { layers: [3, 4, 6, 3], width: 64, output_stride: 32 };
 
     /// Channels of the output feature map: width · 8 · 4.
     pub fn feature_dim(&self) -> usize {
@@ -54,15 +64,19 @@ impl ResNet {
         let mut stages = Vec::new();
         for (i, &blocks) in cfg.layers.iter().enumerate() {
             let planes = w << i;
-            let stride = if i == 0 { 1 } else { 2 };
+            // torchvision's _make_layer: a dilated stage's first block keeps the dilation
+            // before it, the others take the stride's place as dilation.
+            let dilate = i == 3 && cfg.output_stride == 16;
+            let stride = if i == 0 || dilate { 1 } else { 2 };
             let stage = (0..blocks)
                 .map(|b| {
-                    let block = Bottleneck::new(
+                    let block = Bottleneck::dilated(
                         store,
                         &format!("{prefix}.layer{}.{b}", i + 1),
                         in_c,
                         planes,
                         if b == 0 { stride } else { 1 },
+                        if dilate && b > 0 { 2 } else { 1 },
                         rng,
                     );
                     in_c = planes * Bottleneck::EXPANSION;
@@ -75,7 +89,7 @@ impl ResNet {
         ResNet { cfg, prefix: prefix.to_string(), conv1, bn1, stages }
     }
 
-    /// images: [N, 3, H, W] → features [N, f, H/32, W/32]
+    /// images: [N, 3, H, W] → features [N, f, H/s, W/s], s the output stride
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, images: Var, training: bool) -> Var {
         let c = self.conv1.forward(tape, images);
         let r = self.bn1.forward_act(tape, c, training, Activation::Relu);

@@ -1,6 +1,6 @@
 //! The whole model: encoder and decoder under one configuration, saved with the weights.
 
-use super::decoder::{Decoder, DecoderConfig};
+use super::decoder::{Decoder, DecoderConfig, InitState};
 use super::encoder::{Encoder, EncoderConfig};
 use crate::error::{Error, Result};
 use crate::params::ParamStore;
@@ -22,6 +22,10 @@ pub struct ModelConfig {
     pub embed: usize,
     /// The input gate of eq. 5.
     pub gate: bool,
+    /// h_0, c_0 from the mean region (the paper) or zeros; checkpoints written before
+    /// the option have none and mean the paper's.
+    #[serde(default)]
+    pub init_state: InitState,
     /// The vocabulary, by token id: its size is the decoder's output size.
     pub tokens: Vec<String>,
     /// Input images are resized to image_h × image_w.
@@ -37,6 +41,7 @@ impl ModelConfig {
             embed: self.embed,
             vocab: self.tokens.len(),
             gate: self.gate,
+            init_state: self.init_state,
         }
     }
     /// The id of a token, or an error naming it.
@@ -64,6 +69,9 @@ impl ModelConfig {
         }
         if self.tokens.len() < 2 || self.tokens.len() > MAX_SIZE {
             return bad(format!("{} tokens", self.tokens.len()));
+        }
+        if !matches!(self.encoder.stride(), 16 | 32) {
+            return bad(format!("output stride {}, expected 16 or 32", self.encoder.stride()));
         }
         match &self.encoder {
             EncoderConfig::ResNet(r) => {

@@ -37,13 +37,27 @@ impl Bottleneck {
         stride: usize,
         rng: &mut Rng,
     ) -> Self {
+        Self::dilated(store, name, in_channels, planes, stride, 1, rng)
+    }
+
+    /// A block whose 3×3 conv2 has this dilation (and padding): torchvision's
+    /// `replace_stride_with_dilation`, which trades a stage's stride for dilation.
+    pub fn dilated<T: Float>(
+        store: &mut ParamStore<T>,
+        name: &str,
+        in_channels: usize,
+        planes: usize,
+        stride: usize,
+        dilation: usize,
+        rng: &mut Rng,
+    ) -> Self {
         let width = planes;
         let out = planes * Self::EXPANSION;
         let conv1 =
             Conv2d::new(store, &format!("{name}.conv1"), in_channels, width, 1, Conv2dConfig::new(1, 0), false, rng);
         let bn1 = BatchNorm2d::new(store, &format!("{name}.bn1"), width);
-        let conv2 =
-            Conv2d::new(store, &format!("{name}.conv2"), width, width, 3, Conv2dConfig::new(stride, 1), false, rng);
+        let conv2_cfg = Conv2dConfig::new(stride, dilation).dilation(dilation);
+        let conv2 = Conv2d::new(store, &format!("{name}.conv2"), width, width, 3, conv2_cfg, false, rng);
         let bn2 = BatchNorm2d::new(store, &format!("{name}.bn2"), width);
         let conv3 = Conv2d::new(store, &format!("{name}.conv3"), width, out, 1, Conv2dConfig::new(1, 0), false, rng);
         let bn3 = BatchNorm2d::new(store, &format!("{name}.bn3"), out);
@@ -170,6 +184,22 @@ impl InvertedResidual {
         expand_ratio: usize,
         rng: &mut Rng,
     ) -> Self {
+        Self::dilated(store, name, in_c, out_c, stride, expand_ratio, 1, rng)
+    }
+
+    /// A block whose 3×3 depthwise conv has this dilation (and padding), for an encoder
+    /// whose last stages trade their stride for dilation (see `MobileNetV2Config`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn dilated<T: Float>(
+        store: &mut ParamStore<T>,
+        name: &str,
+        in_c: usize,
+        out_c: usize,
+        stride: usize,
+        expand_ratio: usize,
+        dilation: usize,
+        rng: &mut Rng,
+    ) -> Self {
         let hidden = in_c * expand_ratio;
         let mut index = 0;
         let mut next = || {
@@ -191,7 +221,7 @@ impl InvertedResidual {
             )
         });
         let n = next();
-        let dw_cfg = Conv2dConfig::new(stride, 1).groups(hidden);
+        let dw_cfg = Conv2dConfig::new(stride, dilation).dilation(dilation).groups(hidden);
         let depthwise =
             ConvBnAct::new(store, &format!("{n}.0"), &format!("{n}.1"), hidden, hidden, 3, dw_cfg, true, rng);
         let (conv_name, bn_name) = (next(), next());

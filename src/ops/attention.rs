@@ -3,7 +3,8 @@
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::attention::{
-    attention_backward, attention_forward, attention_penalty_backward, attention_penalty_forward, AttentionParams,
+    attention_backward, attention_forward, attention_penalty_backward, attention_penalty_forward,
+    attention_supervision_backward, attention_supervision_forward, AttentionParams,
 };
 use ria_kernels::Float;
 
@@ -79,5 +80,52 @@ impl<T: Float> Tape<'_, T> {
         let data: Vec<&[T]> = alphas.iter().map(|&a| self.data(a)).collect();
         let loss = attention_penalty_forward(&data, batch, lambda);
         self.record1(AttentionPenaltyOp { batch, lambda }, alphas, Tensor::scalar(loss))
+    }
+}
+
+struct AttentionSupervisionOp<T> {
+    batch: usize,
+    lambda: f64,
+    /// β: [T, B, S], zero rows where a word is not supervised.
+    targets: Vec<T>,
+}
+
+impl<T: Float> Op<T> for AttentionSupervisionOp<T> {
+    fn name(&self) -> &'static str {
+        "attention_supervision"
+    }
+    fn attributes(&self) -> String {
+        let supervised = self.targets.iter().filter(|&&b| b != T::ZERO).count();
+        format!("λ {}, {supervised} target weights", self.lambda)
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        let Some(dloss) = ctx.output_grad(0) else { return };
+        let steps = ctx.input_grads().len();
+        let alphas: Vec<&[T]> = (0..steps).map(|k| ctx.input(k)).collect();
+        let mut grads = ctx.input_grads();
+        attention_supervision_backward(&mut grads, dloss[0], &alphas, &self.targets, self.batch, self.lambda);
+    }
+    fn reads(&self) -> Reads {
+        Reads::INPUTS
+    }
+}
+
+impl<T: Float> Tape<'_, T> {
+    /// λ/B · Σ_t Σ_b Σ_s −β_t[b, s] log α_t[b, s] over the attention maps of every step
+    /// (each [B, S]) against targets β: [T, B, S] (a row of zeros: that word is not
+    /// supervised). Liu et al. 2017's attention supervision; see kernels/attention.rs.
+    pub fn attention_supervision(&mut self, alphas: &[Var], targets: Tensor<T>, lambda: f64) -> Var {
+        let shape = self.shape(alphas[0]).clone();
+        assert_eq!(shape.rank(), 2, "attention_supervision: maps {shape} are not [B, S]");
+        for &a in alphas {
+            assert_eq!(self.shape(a), &shape, "attention_supervision: maps of different shapes");
+        }
+        let expected = [alphas.len(), shape.dim(0), shape.dim(1)];
+        assert_eq!(targets.shape.dims(), &expected, "attention_supervision: targets are not [T, B, S]");
+        let batch = shape.dim(0);
+        let data: Vec<&[T]> = alphas.iter().map(|&a| self.data(a)).collect();
+        let loss = attention_supervision_forward(&data, &targets.data, batch, lambda);
+        let op = AttentionSupervisionOp { batch, lambda, targets: targets.data };
+        self.record1(op, alphas, Tensor::scalar(loss))
     }
 }

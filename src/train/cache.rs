@@ -3,9 +3,14 @@
 //! safetensors shards under `cache/`, and later epochs train the decoder alone.
 //! Memory holds at most two shards; an epoch visits the shards in a shuffled order and
 //! the frames of each shard in a shuffled order.
+//!
+//! With attention supervision a shard also holds each frame's pooled reason masks
+//! (`attention_targets`, [n, R, S], masks.rs), so the epochs read no mask files either.
 
 use crate::data::bddoia::Sample;
-use crate::data::loader::load_images;
+use crate::data::loader::{load_images, load_masks};
+use crate::data::masks::{batch_targets, ReasonMasks};
+use crate::data::reasons::Vocabulary;
 use crate::error::{Error, Result};
 use crate::models::RiaModel;
 use crate::params::ParamStore;
@@ -25,8 +30,14 @@ pub struct FeatureCache {
     len: usize,
     /// [S, f] of one frame.
     row_shape: Vec<usize>,
-    loaded: RefCell<Vec<(usize, Tensor<f32>)>>,
+    /// R·S values of one frame's attention targets, when the cache holds them.
+    target_len: Option<usize>,
+    /// At most two shards in memory.
+    loaded: RefCell<Vec<LoadedShard>>,
 }
+
+/// (shard index, its regions, its attention targets)
+type LoadedShard = (usize, Tensor<f32>, Option<Tensor<f32>>);
 
 impl FeatureCache {
     fn shard_path(dir: &Path, k: usize) -> PathBuf {
@@ -34,47 +45,57 @@ impl FeatureCache {
     }
 
     /// Computes (or finds, when a previous run of this folder wrote them) the regions of
-    /// every training frame.
+    /// every training frame, and with `targets` (the vocabulary of the reasons) their
+    /// attention targets.
     pub fn build(
         dir: &Path,
         model: &RiaModel,
         store: &mut ParamStore<f32>,
         samples: &[Sample],
         batch: usize,
+        targets: Option<&Vocabulary>,
         log: &mut dyn Write,
     ) -> Result<Self> {
         std::fs::create_dir_all(dir).map_err(|e| Error::new(format!("{}: {e}", dir.display())))?;
         let cfg = &model.cfg;
         let (h, w) = cfg.feature_size();
         let row_shape = vec![h * w, cfg.encoder.feature_dim()];
+        let target_shape = targets.map(|v| [v.reason_count(), h * w]);
         let shards = samples.len().div_ceil(SHARD);
         let mut computed = 0;
         for k in 0..shards {
             let path = Self::shard_path(dir, k);
-            let names: Vec<String> =
-                samples[k * SHARD..((k + 1) * SHARD).min(samples.len())].iter().map(|s| s.file_name.clone()).collect();
-            if path.exists()
-                && crate::weights::read_metadata(&path).ok().and_then(|m| m.get("files").cloned())
-                    == Some(names.join("\n"))
-            {
+            let frames = &samples[k * SHARD..((k + 1) * SHARD).min(samples.len())];
+            // What a shard is valid for: its frames, the grid, whether it holds targets.
+            let key = BTreeMap::from([
+                ("files".to_string(), frames.iter().map(|s| s.file_name.as_str()).collect::<Vec<_>>().join("\n")),
+                ("grid".to_string(), format!("{h}x{w}")),
+                ("targets".to_string(), target_shape.map_or("none".into(), |[r, s]| format!("{r}x{s}"))),
+            ]);
+            if path.exists() && crate::weights::read_metadata(&path).ok().as_ref() == Some(&key) {
                 continue;
             }
             let mut rows = Vec::new();
-            for chunk in samples[k * SHARD..((k + 1) * SHARD).min(samples.len())].chunks(batch.max(1)) {
+            let mut target_rows = Vec::new();
+            for chunk in frames.chunks(batch.max(1)) {
                 let refs: Vec<&Sample> = chunk.iter().collect();
                 let images = load_images(&refs, cfg.image_h, cfg.image_w)?;
+                if let Some(vocab) = targets {
+                    let masks = load_masks(&refs)?;
+                    let masks: Vec<Option<&ReasonMasks>> = masks.iter().map(Option::as_ref).collect();
+                    target_rows.extend(batch_targets(&masks, vocab.set, vocab.reason_count(), (h, w)).data);
+                }
                 let mut tape = Tape::inference(store);
                 let x = tape.input(images);
                 let regions = model.encoder.regions(&mut tape, x, false);
                 rows.extend_from_slice(tape.data(regions));
             }
-            let n = names.len();
-            let tensor = Tensor::from_vec([n, row_shape[0], row_shape[1]], rows);
-            save_tensors(
-                &path,
-                &[("regions".to_string(), tensor)],
-                &BTreeMap::from([("files".to_string(), names.join("\n"))]),
-            )?;
+            let n = frames.len();
+            let mut tensors = vec![("regions".to_string(), Tensor::from_vec([n, row_shape[0], row_shape[1]], rows))];
+            if let Some([r, s]) = target_shape {
+                tensors.push(("attention_targets".to_string(), Tensor::from_vec([n, r, s], target_rows)));
+            }
+            save_tensors(&path, &tensors, &key)?;
             computed += n;
         }
         writeln!(
@@ -85,7 +106,13 @@ impl FeatureCache {
             dir.display()
         )
         .ok();
-        Ok(FeatureCache { dir: dir.to_path_buf(), len: samples.len(), row_shape, loaded: RefCell::new(Vec::new()) })
+        Ok(FeatureCache {
+            dir: dir.to_path_buf(),
+            len: samples.len(),
+            row_shape,
+            target_len: target_shape.map(|[r, s]| r * s),
+            loaded: RefCell::new(Vec::new()),
+        })
     }
 
     /// Shards in a shuffled order, frames shuffled within each.
@@ -102,29 +129,46 @@ impl FeatureCache {
         order
     }
 
-    /// The regions [B, S, f] of the frames `idx`.
-    pub fn regions(&self, idx: &[usize]) -> Result<Tensor<f32>> {
+    /// The regions [B, S, f] of the frames `idx`, and their attention targets [B, R, S]
+    /// when the cache holds them.
+    pub fn regions(&self, idx: &[usize]) -> Result<(Tensor<f32>, Option<Tensor<f32>>)> {
         let row = self.row_shape[0] * self.row_shape[1];
         let mut data = Vec::with_capacity(idx.len() * row);
+        let mut targets = Vec::new();
         for &i in idx {
             let k = i / SHARD;
             let mut loaded = self.loaded.borrow_mut();
-            if !loaded.iter().any(|(s, _)| *s == k) {
+            if !loaded.iter().any(|(s, _, _)| *s == k) {
                 let path = Self::shard_path(&self.dir, k);
-                let t = read_tensors(&path)?
-                    .into_iter()
-                    .find(|(n, _)| n == "regions")
-                    .map(|(_, t)| t)
+                let mut tensors: BTreeMap<String, Tensor<f32>> = read_tensors(&path)?.into_iter().collect();
+                let regions = tensors
+                    .remove("regions")
                     .ok_or_else(|| Error::new(format!("{}: no regions tensor", path.display())))?;
+                let shard_targets = match self.target_len {
+                    Some(_) => Some(
+                        tensors
+                            .remove("attention_targets")
+                            .ok_or_else(|| Error::new(format!("{}: no attention_targets tensor", path.display())))?,
+                    ),
+                    None => None,
+                };
                 if loaded.len() == 2 {
                     loaded.remove(0);
                 }
-                loaded.push((k, t));
+                loaded.push((k, regions, shard_targets));
             }
-            let shard = &loaded.iter().find(|(s, _)| *s == k).expect("just loaded").1;
+            let (_, shard, shard_targets) = loaded.iter().find(|(s, _, _)| *s == k).expect("just loaded");
             let r = i - k * SHARD;
             data.extend_from_slice(&shard.data[r * row..(r + 1) * row]);
+            if let (Some(len), Some(t)) = (self.target_len, shard_targets) {
+                targets.extend_from_slice(&t.data[r * len..(r + 1) * len]);
+            }
         }
-        Ok(Tensor::from_vec([idx.len(), self.row_shape[0], self.row_shape[1]], data))
+        let regions = Tensor::from_vec([idx.len(), self.row_shape[0], self.row_shape[1]], data);
+        let targets = self.target_len.map(|len| {
+            let (r, s) = (len / self.row_shape[0], self.row_shape[0]);
+            Tensor::from_vec([idx.len(), r, s], targets)
+        });
+        Ok((regions, targets))
     }
 }

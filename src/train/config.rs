@@ -4,6 +4,7 @@
 use crate::data::bddoia::SplitMode;
 use crate::data::reasons::ReasonSet;
 use crate::error::{Error, Result};
+use crate::models::InitState;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -64,6 +65,14 @@ pub struct TrainConfig {
     pub patience: usize,
     /// λ of Show, Attend and Tell's doubly stochastic attention penalty λ Σ_s (1 − Σ_t α_ts)² (0: off).
     pub attention_reg: f64,
+    /// λ of attention supervision (Liu et al. 2017): λ Σ_t −Σ_s β_ts log α_ts over the
+    /// words of each reason, β its mask pooled to the feature grid (0: off; needs masks).
+    pub attention_supervision: f64,
+    /// The LSTM's first state: from the mean region (the paper) or zeros.
+    pub init_state: InitState,
+    /// The encoder's output stride: 32 (torchvision's backbones) or 16 (the last stage
+    /// dilated: twice the feature map's resolution in each direction).
+    pub feature_stride: usize,
     /// Count the padding after <EOS> in the loss (the paper's literal fixed-length setup).
     pub include_padding: bool,
     pub seed: u64,
@@ -108,6 +117,9 @@ impl Default for TrainConfig {
             gamma: 0.1,
             patience: 2,
             attention_reg: 0.0,
+            attention_supervision: 0.0,
+            init_state: InitState::Mean,
+            feature_stride: 32,
             include_padding: false,
             seed: 2022,
             max_train: None,
@@ -138,9 +150,12 @@ impl TrainConfig {
         if !(0.0..1.0).contains(&self.momentum) {
             return Err(Error::new(format!("--momentum {}: must be in [0, 1)", self.momentum)));
         }
-        for (flag, v) in
-            [("--weight-decay", self.weight_decay), ("--clip", self.clip), ("--attention-reg", self.attention_reg)]
-        {
+        for (flag, v) in [
+            ("--weight-decay", self.weight_decay),
+            ("--clip", self.clip),
+            ("--attention-reg", self.attention_reg),
+            ("--attention-supervision", self.attention_supervision),
+        ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return Err(Error::new(format!("{flag} {v}: must be zero or positive")));
             }
@@ -154,7 +169,7 @@ impl TrainConfig {
         if self.data.as_os_str().is_empty() {
             return Err(Error::new("--data is required: a data set folder (ria generate writes one)"));
         }
-        crate::models::EncoderConfig::from_arch(&self.arch, self.width, self.depth)?;
+        crate::models::EncoderConfig::from_arch_with_stride(&self.arch, self.width, self.depth, self.feature_stride)?;
         Ok(())
     }
 }

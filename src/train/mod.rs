@@ -12,7 +12,8 @@ pub mod plot;
 pub mod state;
 
 use crate::data::bddoia::{load_splits, LoadOptions as DataOptions, MissingImages, Sample};
-use crate::data::loader::{load_images, teacher_forcing};
+use crate::data::loader::{load_images, load_masks, supervision_targets, teacher_forcing};
+use crate::data::masks::{batch_targets, ReasonMasks};
 use crate::data::reasons::Vocabulary;
 use crate::error::{Error, Result};
 use crate::eval::report::evaluate;
@@ -21,6 +22,7 @@ use crate::optim::{clip_grad_norm, ReduceOnPlateau};
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
+use crate::tensor::Tensor;
 use crate::weights::{self, LoadOptions};
 use config::{ScheduleKind, TrainConfig};
 use state::{load_state, save_state, EpochMetrics, OptimizerState, Progress};
@@ -71,10 +73,11 @@ impl RunPaths {
 /// The model a training configuration describes.
 pub fn model_config(cfg: &TrainConfig) -> Result<ModelConfig> {
     Ok(ModelConfig {
-        encoder: EncoderConfig::from_arch(&cfg.arch, cfg.width, cfg.depth)?,
+        encoder: EncoderConfig::from_arch_with_stride(&cfg.arch, cfg.width, cfg.depth, cfg.feature_stride)?,
         hidden: cfg.hidden,
         embed: cfg.embed,
         gate: cfg.gate,
+        init_state: cfg.init_state,
         tokens: Vocabulary::new(cfg.reasons).tokens,
         image_h: cfg.image_h,
         image_w: cfg.image_w,
@@ -82,7 +85,9 @@ pub fn model_config(cfg: &TrainConfig) -> Result<ModelConfig> {
 }
 
 /// The loss of one batch on a recording tape: eq. 4 averaged over the batch (padding
-/// left out unless asked), plus the attention penalty when λ > 0.
+/// left out unless asked), plus the attention penalty and the attention supervision
+/// when their λ > 0. `reason_targets` [B, R, S]: the batch's pooled reason masks
+/// (masks.rs), needed with supervision only.
 fn batch_loss(
     tape: &mut Tape<'_, f32>,
     model: &RiaModel,
@@ -90,17 +95,30 @@ fn batch_loss(
     samples: &[&Sample],
     vocab: &Vocabulary,
     cfg: &TrainConfig,
+    reason_targets: Option<&Tensor<f32>>,
 ) -> Var {
     let (inputs, targets) = teacher_forcing(samples, vocab);
     let steps = model.decoder.teacher_forcing(tape, regions, &inputs);
     let ignore = if cfg.include_padding { -1 } else { vocab.null() as i64 };
-    let loss = model.decoder.loss(tape, &steps, &targets, ignore);
+    let mut loss = model.decoder.loss(tape, &steps, &targets, ignore);
+    let alphas: Vec<Var> = steps.iter().map(|s| s.alpha).collect();
     if cfg.attention_reg > 0.0 {
-        let alphas: Vec<Var> = steps.iter().map(|s| s.alpha).collect();
         let penalty = tape.attention_penalty(&alphas, cfg.attention_reg);
-        return tape.add(loss, penalty);
+        loss = tape.add(loss, penalty);
+    }
+    if let (true, Some(reason_targets)) = (cfg.attention_supervision > 0.0, reason_targets) {
+        let beta = supervision_targets(samples, vocab, reason_targets);
+        let supervision = tape.attention_supervision(&alphas, beta, cfg.attention_supervision);
+        loss = tape.add(loss, supervision);
     }
     loss
+}
+
+/// The pooled reason masks [B, R, S] of a batch, when attention is supervised.
+fn batch_reason_targets(samples: &[&Sample], model: &RiaModel, vocab: &Vocabulary) -> Result<Tensor<f32>> {
+    let masks = load_masks(samples)?;
+    let refs: Vec<Option<&ReasonMasks>> = masks.iter().map(Option::as_ref).collect();
+    Ok(batch_targets(&refs, vocab.set, vocab.reason_count(), model.cfg.feature_size()))
 }
 
 /// The order of the training frames in an epoch: a seeded shuffle, the same on resume.
@@ -148,6 +166,13 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
     let mut val_set = splits.val.samples;
     if let Some(m) = cfg.max_val {
         val_set.truncate(m.max(1));
+    }
+    if cfg.attention_supervision > 0.0 && !train_set.iter().any(|s| s.mask.is_some()) {
+        return Err(Error::new(format!(
+            "--attention-supervision needs reason masks, and none of the {} training frames has one ({}/masks/<stem>.png, see docs/usage.md)",
+            train_set.len(),
+            cfg.data.display()
+        )));
     }
     writeln!(
         log,
@@ -203,7 +228,8 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
     }
     optimizer.optimizer().set_lr(progress.lr);
     let cache = if cfg.freeze_encoder {
-        Some(cache::FeatureCache::build(&paths.cache(), &model, &mut store, &train_set, cfg.batch_size, log)?)
+        let targets = (cfg.attention_supervision > 0.0).then_some(&vocab);
+        Some(cache::FeatureCache::build(&paths.cache(), &model, &mut store, &train_set, cfg.batch_size, targets, log)?)
     } else {
         None
     };
@@ -235,18 +261,21 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
             store.zero_grads();
             let loss_value = {
                 let mut tape = Tape::new(&mut store);
-                let regions = match &cache {
+                let (regions, reason_targets) = match &cache {
                     Some(c) => {
-                        let x = c.regions(idx)?;
-                        tape.input(x)
+                        let (x, targets) = c.regions(idx)?;
+                        (tape.input(x), targets)
                     }
                     None => {
                         let images = load_images(&samples, cfg.image_h, cfg.image_w)?;
+                        let targets = (cfg.attention_supervision > 0.0)
+                            .then(|| batch_reason_targets(&samples, &model, &vocab))
+                            .transpose()?;
                         let x = tape.input(images);
-                        model.encoder.regions(&mut tape, x, !cfg.freeze_encoder)
+                        (model.encoder.regions(&mut tape, x, !cfg.freeze_encoder), targets)
                     }
                 };
-                let loss = batch_loss(&mut tape, &model, regions, &samples, &vocab, &cfg);
+                let loss = batch_loss(&mut tape, &model, regions, &samples, &vocab, &cfg, reason_targets.as_ref());
                 let value = tape.data(loss)[0] as f64;
                 if !value.is_finite() {
                     return Err(Error::new(format!(
@@ -378,10 +407,12 @@ fn validation_loss(
     for chunk in samples.chunks(cfg.batch_size.max(1)) {
         let refs: Vec<&Sample> = chunk.iter().collect();
         let images = load_images(&refs, cfg.image_h, cfg.image_w)?;
+        let targets =
+            (cfg.attention_supervision > 0.0).then(|| batch_reason_targets(&refs, model, vocab)).transpose()?;
         let mut tape = Tape::inference(store);
         let x = tape.input(images);
         let regions = model.encoder.regions(&mut tape, x, false);
-        let loss = batch_loss(&mut tape, model, regions, &refs, vocab, cfg);
+        let loss = batch_loss(&mut tape, model, regions, &refs, vocab, cfg, targets.as_ref());
         sum += tape.data(loss)[0] as f64 * chunk.len() as f64;
         n += chunk.len();
     }

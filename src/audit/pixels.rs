@@ -1,0 +1,330 @@
+//! Pixel interventions: does a reason disappear when the part of the frame its attention
+//! points at is removed?
+//!
+//! A cell of the h × w feature grid covers the block of the model's input frame laid
+//! over it proportionally (rows ⌊i·H/h⌋ … ⌊(i+1)·H/h⌋, as data/masks.rs lays masks);
+//! removing a cell sets its pixels to the frame's mean colour (per channel, over the
+//! whole normalized frame). For each generated reason, with A its pooled attention map:
+//! - masked: the fewest cells, most attended first, that hold half of Σ A; random: as
+//!   many cells drawn uniformly. The frame is encoded and decoded again: is the reason
+//!   still generated? And its log-probability, the original sentence teacher-forced.
+//! - deletion (Petsiuk et al. 2018's deletion metric, on cells): the reason's
+//!   probability Π p(word) after removing the first n_i = round(i·S/K) cells of the
+//!   attention order or of a random order, i = 0 … K; the area under p against n_i / S.
+
+use super::report::{DeletionFigures, DeletionReasonFigures, PixelFigures, PixelReasonFigures};
+use super::{AuditConfig, GeneratedReason};
+use crate::data::reasons::Vocabulary;
+use crate::error::Result;
+use crate::models::decode::{greedy, score, DecodeConfig, Sentence};
+use crate::models::RiaModel;
+use crate::params::ParamStore;
+use crate::rng::Rng;
+use crate::tape::Tape;
+use crate::tensor::Tensor;
+
+/// What the pixel interventions found for one generated reason.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct PixelOutcome {
+    /// The masked cells, most attended first.
+    pub attended: Vec<usize>,
+    pub removed_masked: bool,
+    pub removed_random: bool,
+    pub log_prob_masked: f64,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Removal {
+    count: usize,
+    removed: usize,
+    drop: f64,
+    cells: usize,
+}
+
+#[derive(Clone, Debug, Default)]
+struct Deletion {
+    count: usize,
+    attention_auc: f64,
+    random_auc: f64,
+    attention_curve: Vec<f64>,
+    random_curve: Vec<f64>,
+}
+
+/// The pixel interventions' tallies, per reason class.
+pub(crate) struct PixelTally {
+    cells: usize,
+    /// K: points of a deletion curve after the first.
+    steps: usize,
+    masked: Vec<Removal>,
+    random: Vec<Removal>,
+    deletion: Vec<Deletion>,
+}
+
+/// A frame with some of its cells removed.
+struct Variant {
+    image: usize,
+    cells: Vec<usize>,
+}
+
+/// The cells of one reason's interventions.
+struct Plan {
+    attention_order: Vec<usize>,
+    /// How many of the attention order's first cells hold half the attention.
+    top: usize,
+    random_cells: Vec<usize>,
+    random_order: Vec<usize>,
+}
+
+fn plan(reason: &GeneratedReason, seed: u64, image_index: usize, j: usize) -> Plan {
+    let a = &reason.pooled;
+    let mut attention_order: Vec<usize> = (0..a.len()).collect();
+    attention_order.sort_by(|&x, &y| a[y].total_cmp(&a[x]).then(x.cmp(&y)));
+    let total: f64 = a.iter().map(|&v| v as f64).sum();
+    let (mut held, mut top) = (0.0, 0);
+    while top < a.len() && (top == 0 || held < 0.5 * total) {
+        held += a[attention_order[top]] as f64;
+        top += 1;
+    }
+    let stream = seed
+        ^ (image_index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (j as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93);
+    let mut rng = Rng::new(ria_kernels::dropout::splitmix64(stream));
+    let mut random_cells: Vec<usize> = (0..a.len()).collect();
+    rng.shuffle(&mut random_cells);
+    random_cells.truncate(top);
+    let mut random_order: Vec<usize> = (0..a.len()).collect();
+    rng.shuffle(&mut random_order);
+    Plan { attention_order, top, random_cells, random_order }
+}
+
+impl PixelTally {
+    pub fn new(reasons: usize, cells: usize, deletion_steps: usize) -> Self {
+        let steps = deletion_steps.clamp(1, cells.max(1));
+        let deletion = Deletion {
+            attention_curve: vec![0.0; steps + 1],
+            random_curve: vec![0.0; steps + 1],
+            ..Default::default()
+        };
+        PixelTally {
+            cells,
+            steps,
+            masked: vec![Removal::default(); reasons],
+            random: vec![Removal::default(); reasons],
+            deletion: vec![deletion; reasons],
+        }
+    }
+
+    /// The cells removed at each point of a deletion curve after the first.
+    fn deletion_counts(&self) -> Vec<usize> {
+        (1..=self.steps).map(|i| ((i * self.cells) as f64 / self.steps as f64).round() as usize).collect()
+    }
+
+    /// Runs every pixel intervention for the generated reasons of one batch of frames
+    /// ([B, 3, H, W], normalized; the first is frame `first` of the audited set).
+    #[allow(clippy::too_many_arguments)]
+    pub fn run(
+        &mut self,
+        model: &RiaModel,
+        store: &mut ParamStore<f32>,
+        vocab: &Vocabulary,
+        decode: &DecodeConfig,
+        frames: &Tensor<f32>,
+        sentences: &[Sentence],
+        reasons: &[Vec<GeneratedReason>],
+        first: usize,
+        cfg: &AuditConfig,
+    ) -> Result<Vec<Vec<PixelOutcome>>> {
+        let plans: Vec<Vec<Plan>> = reasons
+            .iter()
+            .enumerate()
+            .map(|(b, rs)| rs.iter().enumerate().map(|(j, r)| plan(r, cfg.seed, first + b, j)).collect())
+            .collect();
+        // Masked and random cells: decoded again and scored.
+        let mut removal = Vec::new();
+        for (b, ps) in plans.iter().enumerate() {
+            for p in ps {
+                removal.push(Variant { image: b, cells: p.attention_order[..p.top].to_vec() });
+                removal.push(Variant { image: b, cells: p.random_cells.clone() });
+            }
+        }
+        let runner =
+            Runner { model, decode, frames, sentences, grid: model.cfg.feature_size(), batch: cfg.batch.max(1) };
+        let removed = runner.run(store, &removal, true)?;
+        // Deletion curves: scored only.
+        let counts = self.deletion_counts();
+        let mut deletion = Vec::new();
+        for (b, ps) in plans.iter().enumerate() {
+            for p in ps {
+                for order in [&p.attention_order, &p.random_order] {
+                    deletion.extend(counts.iter().map(|&n| Variant { image: b, cells: order[..n].to_vec() }));
+                }
+            }
+        }
+        let deleted = runner.run(store, &deletion, false)?;
+
+        let (mut outcomes, mut k, mut d) = (Vec::with_capacity(reasons.len()), 0, 0);
+        for (b, rs) in reasons.iter().enumerate() {
+            let mut per_reason = Vec::with_capacity(rs.len());
+            for (r, p) in rs.iter().zip(&plans[b]) {
+                let gone = |run: &Run| run.decoded.as_ref().is_some_and(|s| !vocab.decode(&s.tokens).reasons[r.reason]);
+                let (m, x) = (&removed[k], &removed[k + 1]);
+                k += 2;
+                let lp = |run: &Run| run.rescored.log_probs[r.span.clone()].iter().sum::<f64>();
+                for (tally, run) in [(&mut self.masked[r.reason], m), (&mut self.random[r.reason], x)] {
+                    tally.count += 1;
+                    tally.removed += gone(run) as usize;
+                    tally.drop += r.log_prob - lp(run);
+                    tally.cells += p.top;
+                }
+                let curve = |runs: &[Run]| -> Vec<f64> {
+                    std::iter::once(r.log_prob.exp()).chain(runs.iter().map(|run| lp(run).exp())).collect()
+                };
+                let attention_curve = curve(&deleted[d..d + self.steps]);
+                let random_curve = curve(&deleted[d + self.steps..d + 2 * self.steps]);
+                d += 2 * self.steps;
+                self.add_deletion(r.reason, &counts, &attention_curve, &random_curve);
+                per_reason.push(PixelOutcome {
+                    attended: p.attention_order[..p.top].to_vec(),
+                    removed_masked: gone(m),
+                    removed_random: gone(x),
+                    log_prob_masked: lp(m),
+                });
+            }
+            outcomes.push(per_reason);
+        }
+        Ok(outcomes)
+    }
+
+    fn add_deletion(&mut self, reason: usize, counts: &[usize], attention: &[f64], random: &[f64]) {
+        let x: Vec<f64> = std::iter::once(0.0).chain(counts.iter().map(|&n| n as f64 / self.cells as f64)).collect();
+        let auc = |p: &[f64]| (1..p.len()).map(|i| (x[i] - x[i - 1]) * (p[i] + p[i - 1]) / 2.0).sum::<f64>();
+        let t = &mut self.deletion[reason];
+        t.count += 1;
+        t.attention_auc += auc(attention);
+        t.random_auc += auc(random);
+        t.attention_curve.iter_mut().zip(attention).for_each(|(s, v)| *s += v);
+        t.random_curve.iter_mut().zip(random).for_each(|(s, v)| *s += v);
+    }
+
+    /// The masked and the random cells' figures.
+    pub fn figures(&self, names: &[String]) -> (PixelFigures, PixelFigures) {
+        let figures = |tallies: &[Removal]| {
+            let all = tallies.iter().fold(Removal::default(), |a, t| Removal {
+                count: a.count + t.count,
+                removed: a.removed + t.removed,
+                drop: a.drop + t.drop,
+                cells: a.cells + t.cells,
+            });
+            let per = |t: &Removal| PixelReasonFigures {
+                count: t.count,
+                removed: t.removed as f64 / t.count.max(1) as f64,
+                log_prob_drop: t.drop / t.count.max(1) as f64,
+            };
+            PixelFigures {
+                count: all.count,
+                removed: per(&all).removed,
+                log_prob_drop: per(&all).log_prob_drop,
+                mean_cells: all.cells as f64 / all.count.max(1) as f64,
+                per_reason: names.iter().cloned().zip(tallies.iter().map(per)).collect(),
+            }
+        };
+        (figures(&self.masked), figures(&self.random))
+    }
+
+    pub fn deletion(&self, names: &[String]) -> DeletionFigures {
+        let count: usize = self.deletion.iter().map(|t| t.count).sum();
+        let mean = |f: &dyn Fn(&Deletion) -> f64| self.deletion.iter().map(f).sum::<f64>() / count.max(1) as f64;
+        let curve = |f: &dyn Fn(&Deletion) -> &Vec<f64>| -> Vec<f64> {
+            (0..=self.steps).map(|i| self.deletion.iter().map(|t| f(t)[i]).sum::<f64>() / count.max(1) as f64).collect()
+        };
+        DeletionFigures {
+            count,
+            fractions: std::iter::once(0.0)
+                .chain(self.deletion_counts().iter().map(|&n| n as f64 / self.cells as f64))
+                .collect(),
+            attention_curve: curve(&|t| &t.attention_curve),
+            random_curve: curve(&|t| &t.random_curve),
+            attention_auc: mean(&|t| t.attention_auc),
+            random_auc: mean(&|t| t.random_auc),
+            per_reason: names
+                .iter()
+                .zip(&self.deletion)
+                .map(|(n, t)| {
+                    let c = t.count.max(1) as f64;
+                    let f = DeletionReasonFigures {
+                        count: t.count,
+                        attention_auc: t.attention_auc / c,
+                        random_auc: t.random_auc / c,
+                    };
+                    (n.clone(), f)
+                })
+                .collect(),
+        }
+    }
+}
+
+/// One modified frame's decoding: the sentence it now gets (when asked) and the original
+/// sentence's scores.
+struct Run {
+    decoded: Option<Sentence>,
+    rescored: Sentence,
+}
+
+/// Encodes and decodes modified frames, a batch at a time.
+struct Runner<'a> {
+    model: &'a RiaModel,
+    decode: &'a DecodeConfig,
+    frames: &'a Tensor<f32>,
+    sentences: &'a [Sentence],
+    grid: (usize, usize),
+    batch: usize,
+}
+
+impl Runner<'_> {
+    fn run(&self, store: &mut ParamStore<f32>, variants: &[Variant], redecode: bool) -> Result<Vec<Run>> {
+        let mut runs = Vec::with_capacity(variants.len());
+        for chunk in variants.chunks(self.batch) {
+            let images = self.modified(chunk);
+            let mut tape = Tape::inference(store);
+            let x = tape.input(images);
+            let regions = self.model.encoder.regions(&mut tape, x, false);
+            let decoded = redecode.then(|| greedy(&self.model.decoder, &mut tape, regions, self.decode));
+            let originals: Vec<Vec<usize>> = chunk.iter().map(|v| self.sentences[v.image].tokens.clone()).collect();
+            let rescored = score(&self.model.decoder, &mut tape, regions, &originals, self.decode);
+            let mut decoded = decoded.map(Vec::into_iter);
+            for r in rescored {
+                runs.push(Run { decoded: decoded.as_mut().and_then(Iterator::next), rescored: r });
+            }
+        }
+        Ok(runs)
+    }
+
+    /// The variants' frames [n, 3, H, W], their cells set to their frame's mean colour.
+    fn modified(&self, variants: &[Variant]) -> Tensor<f32> {
+        let dims = self.frames.shape.dims();
+        let (h, w) = (dims[2], dims[3]);
+        let (gh, gw) = self.grid;
+        let frame_len = 3 * h * w;
+        let mut data = Vec::with_capacity(variants.len() * frame_len);
+        for v in variants {
+            let frame = &self.frames.data[v.image * frame_len..(v.image + 1) * frame_len];
+            let mean: Vec<f32> = frame
+                .chunks_exact(h * w)
+                .map(|plane| (plane.iter().map(|&p| p as f64).sum::<f64>() / (h * w) as f64) as f32)
+                .collect();
+            let start = data.len();
+            data.extend_from_slice(frame);
+            let out = &mut data[start..];
+            for &cell in &v.cells {
+                let (gy, gx) = (cell / gw, cell % gw);
+                let (y0, y1, x0, x1) = (gy * h / gh, (gy + 1) * h / gh, gx * w / gw, (gx + 1) * w / gw);
+                for (c, &m) in mean.iter().enumerate() {
+                    for y in y0..y1 {
+                        out[(c * h + y) * w + x0..(c * h + y) * w + x1].fill(m);
+                    }
+                }
+            }
+        }
+        Tensor::from_vec([variants.len(), 3, h, w], data)
+    }
+}

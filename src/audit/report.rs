@@ -1,0 +1,352 @@
+//! The audit's figures: tallies collected batch by batch, then one report with stable
+//! JSON keys (docs/explain.md lists them), a text table and a verdict in plain words.
+
+use super::pixels::{PixelOutcome, PixelTally};
+use super::{GeneratedReason, DECODING};
+use crate::data::bddoia::Sample;
+use crate::data::masks::{mask_bit, ReasonMasks};
+use crate::data::reasons::Vocabulary;
+use crate::eval::grounding::{ground, ordered_map, Grounding};
+use crate::eval::metrics::f1_scores;
+use crate::models::decode::Sentence;
+use serde::Serialize;
+
+/// Reasons F1 of decoded sentences, and how far each generated reason's log-probability
+/// fell when its sentence was scored again under an intervention.
+#[derive(Clone, Debug)]
+pub(crate) struct DecodingTally {
+    predicted: Vec<Vec<bool>>,
+    truth: Vec<Vec<bool>>,
+    /// Per reason class: (reasons scored, Σ drop of log p).
+    drops: Vec<(usize, f64)>,
+}
+
+impl DecodingTally {
+    pub fn new(reasons: usize) -> Self {
+        DecodingTally { predicted: Vec::new(), truth: Vec::new(), drops: vec![(0, 0.0); reasons] }
+    }
+
+    /// A sentence decoded (under the intervention, or not), and with `rescored` the
+    /// original sentence and its scores under the intervention.
+    pub fn add_sentence(
+        &mut self,
+        vocab: &Vocabulary,
+        decoded: &Sentence,
+        truth: &[bool],
+        rescored: Option<(&Sentence, &Sentence)>,
+    ) {
+        self.predicted.push(vocab.decode(&decoded.tokens).reasons);
+        self.truth.push(truth.to_vec());
+        if let Some((original, again)) = rescored {
+            for (r, span) in vocab.reason_spans(&original.tokens) {
+                let before: f64 = original.log_probs[span.clone()].iter().sum();
+                let after: f64 = again.log_probs[span].iter().sum();
+                self.drops[r].0 += 1;
+                self.drops[r].1 += before - after;
+            }
+        }
+    }
+
+    pub fn f1(&self) -> f64 {
+        f1_scores(&self.predicted, &self.truth).f1
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct LogProbDrop {
+    pub count: usize,
+    pub log_prob_drop: f64,
+}
+
+/// A decoding intervention: reasons F1 when decoding under it, its drop from the model's
+/// own, and the mean drop of a generated reason's log-probability (its words' Σ log p).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct DecodingFigures {
+    pub reasons_f1: f64,
+    pub f1_drop: f64,
+    pub count: usize,
+    pub log_prob_drop: f64,
+    #[serde(serialize_with = "ordered_map")]
+    pub per_reason: Vec<(String, LogProbDrop)>,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PixelReasonFigures {
+    pub count: usize,
+    /// Share of these reasons no longer generated.
+    pub removed: f64,
+    pub log_prob_drop: f64,
+}
+
+/// Masking cells: over `count` generated reasons, the share that disappear, the mean
+/// drop of their log-probability, and the mean number of cells masked.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PixelFigures {
+    pub count: usize,
+    pub removed: f64,
+    pub log_prob_drop: f64,
+    pub mean_cells: f64,
+    #[serde(serialize_with = "ordered_map")]
+    pub per_reason: Vec<(String, PixelReasonFigures)>,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct DeletionReasonFigures {
+    pub count: usize,
+    pub attention_auc: f64,
+    pub random_auc: f64,
+}
+
+/// Deletion curves: a reason's probability (its words' Π p) as the share `fractions[i]`
+/// of the cells is replaced by the mean colour, most attended first or in random order;
+/// the mean curves and the mean areas under them (lower: the reason falls sooner).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct DeletionFigures {
+    pub count: usize,
+    pub fractions: Vec<f64>,
+    pub attention_curve: Vec<f64>,
+    pub random_curve: Vec<f64>,
+    pub attention_auc: f64,
+    pub random_auc: f64,
+    #[serde(serialize_with = "ordered_map")]
+    pub per_reason: Vec<(String, DeletionReasonFigures)>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Interventions {
+    pub uniform: DecodingFigures,
+    pub permuted: DecodingFigures,
+    pub zero_context: DecodingFigures,
+    pub masked_pixels: PixelFigures,
+    pub random_pixels: PixelFigures,
+}
+
+/// Grounding over the correctly generated reasons (its figures at the top level) and
+/// with the ground-truth sentences teacher-forced.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct AuditGrounding {
+    #[serde(flatten)]
+    pub generated: Grounding,
+    pub teacher_forced: Grounding,
+}
+
+/// One generated reason of one frame.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ReasonAudit {
+    pub reason: String,
+    #[serde(skip)]
+    pub index: usize,
+    /// The frame's label has this reason.
+    pub correct: bool,
+    /// The pooled attention map: [S].
+    #[serde(skip)]
+    pub pooled: Vec<f32>,
+    /// The cells masked (most attended first).
+    pub attended_cells: Vec<usize>,
+    pub removed_by_masking: bool,
+    pub removed_by_random_cells: bool,
+    pub log_prob: f64,
+    pub log_prob_masked: f64,
+    /// With a mask: the pooled map's pointing and mass.
+    pub pointing: Option<bool>,
+    pub mass: Option<f64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ImageAudit {
+    pub file_name: String,
+    pub sentence: String,
+    pub reasons: Vec<ReasonAudit>,
+}
+
+impl ImageAudit {
+    pub(crate) fn new(
+        sample: &Sample,
+        vocab: &Vocabulary,
+        sentence: &Sentence,
+        reasons: &[GeneratedReason],
+        outcomes: &[PixelOutcome],
+        masks: Option<&ReasonMasks>,
+        grid: (usize, usize),
+    ) -> Self {
+        let reasons = reasons
+            .iter()
+            .zip(outcomes)
+            .map(|(g, o)| {
+                let grounded = masks
+                    .zip(mask_bit(vocab.set, g.reason))
+                    .filter(|(m, bit)| sample.reasons[g.reason] && m.has(*bit))
+                    .map(|(m, bit)| ground(&g.pooled, &m.cell_shares(bit, grid.0, grid.1)));
+                ReasonAudit {
+                    reason: vocab.set.phrases()[g.reason].to_string(),
+                    index: g.reason,
+                    correct: sample.reasons[g.reason],
+                    pooled: g.pooled.clone(),
+                    attended_cells: o.attended.clone(),
+                    removed_by_masking: o.removed_masked,
+                    removed_by_random_cells: o.removed_random,
+                    log_prob: g.log_prob,
+                    log_prob_masked: o.log_prob_masked,
+                    pointing: grounded.map(|(_, hit)| hit),
+                    mass: grounded.map(|(mass, _)| mass),
+                }
+            })
+            .collect();
+        ImageAudit { file_name: sample.file_name.clone(), sentence: vocab.sentence(&sentence.tokens), reasons }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct AuditReport {
+    pub images: usize,
+    /// Reasons F1 (eq. 6) of the model's own greedy decoding.
+    pub reasons_f1: f64,
+    /// Reasons the model generated (the pixel interventions' population).
+    pub generated_reasons: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub grounding: Option<AuditGrounding>,
+    pub interventions: Interventions,
+    pub deletion: DeletionFigures,
+    /// What the figures say, in plain words.
+    pub verdict: Vec<String>,
+    pub per_image: Vec<ImageAudit>,
+}
+
+impl AuditReport {
+    pub(crate) fn assemble(
+        names: &[String],
+        images: usize,
+        base: &DecodingTally,
+        grounding: Option<(Grounding, Grounding)>,
+        decoding: &[DecodingTally],
+        pixel: &PixelTally,
+        per_image: Vec<ImageAudit>,
+    ) -> AuditReport {
+        let base_f1 = base.f1();
+        let decoding_figures = |t: &DecodingTally| {
+            let (count, sum) = t.drops.iter().fold((0, 0.0), |(c, s), &(n, d)| (c + n, s + d));
+            DecodingFigures {
+                reasons_f1: t.f1(),
+                f1_drop: base_f1 - t.f1(),
+                count,
+                log_prob_drop: sum / count.max(1) as f64,
+                per_reason: names
+                    .iter()
+                    .zip(&t.drops)
+                    .map(|(n, &(c, d))| (n.clone(), LogProbDrop { count: c, log_prob_drop: d / c.max(1) as f64 }))
+                    .collect(),
+            }
+        };
+        let (masked, random) = pixel.figures(names);
+        let interventions = Interventions {
+            uniform: decoding_figures(&decoding[0]),
+            permuted: decoding_figures(&decoding[1]),
+            zero_context: decoding_figures(&decoding[2]),
+            masked_pixels: masked,
+            random_pixels: random,
+        };
+        debug_assert_eq!(DECODING.len(), 3);
+        let mut report = AuditReport {
+            images,
+            reasons_f1: base_f1,
+            generated_reasons: per_image.iter().map(|i| i.reasons.len()).sum(),
+            grounding: grounding.map(|(generated, teacher_forced)| AuditGrounding { generated, teacher_forced }),
+            interventions,
+            deletion: pixel.deletion(names),
+            verdict: Vec::new(),
+            per_image,
+        };
+        report.verdict = report.verdict_lines();
+        report
+    }
+
+    /// The verdict: what each family of figures says about faithfulness.
+    fn verdict_lines(&self) -> Vec<String> {
+        let pct = |v: f64| format!("{:.0} %", 100.0 * v);
+        let (m, r) = (&self.interventions.masked_pixels, &self.interventions.random_pixels);
+        let mut lines = vec![format!(
+            "Masking the cells each reason's attention points at (the fewest holding half of it) made {} of the {} generated reasons disappear; as many random cells made {} disappear.",
+            pct(m.removed), m.count, pct(r.removed)
+        )];
+        lines.push(if m.count == 0 {
+            "No reason was generated, so nothing could be tested.".to_string()
+        } else if m.removed >= 0.5 && m.removed >= r.removed + 0.3 {
+            "Removing what the attention points at changes the decision far more than removing random parts of the frame: by this test the attention marks the evidence the decisions rest on, and the explanations are faithful.".to_string()
+        } else if m.removed > r.removed + 0.1 {
+            "Removing what the attention points at changes the decision more often than removing random parts, but often it does not: the attention marks part of the evidence; the explanations are only partly faithful.".to_string()
+        } else {
+            "Removing what the attention points at changes the decision no more than removing random parts of the frame: by this test the attention maps are not evidence of what the decisions rest on, and the explanations are not faithful.".to_string()
+        });
+        let d = &self.deletion;
+        lines.push(format!(
+            "Deleting cells most attended first, a reason's probability falls {} than in random order (area under the curve {:.3} against {:.3}; lower falls sooner).",
+            if d.attention_auc < d.random_auc { "sooner" } else { "no sooner" },
+            d.attention_auc,
+            d.random_auc
+        ));
+        let i = &self.interventions;
+        lines.push(format!(
+            "Decoding again with the attention moved to other regions lowers reasons F1 by {:.3}, with uniform attention by {:.3}, with no context at all by {:.3} (from {:.3}). A decoder that did not use where it looks would lose nothing when its attention is moved.",
+            i.permuted.f1_drop, i.uniform.f1_drop, i.zero_context.f1_drop, self.reasons_f1
+        ));
+        if let Some(g) = &self.grounding {
+            lines.push(format!(
+                "On the reason masks, the attention's peak lies on the reason's region for {} of the {} correctly generated reasons, and {} of their attention falls inside it ({} and {} with the true sentences teacher-forced).",
+                pct(g.generated.overall.pointing),
+                g.generated.overall.count,
+                pct(g.generated.overall.mass),
+                pct(g.teacher_forced.overall.pointing),
+                pct(g.teacher_forced.overall.mass)
+            ));
+        }
+        lines
+    }
+
+    /// The figures as text.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "{} images, {} generated reasons, reasons F1 {:.3}\n\n",
+            self.images, self.generated_reasons, self.reasons_f1
+        );
+        if let Some(g) = &self.grounding {
+            s += &g.generated.table("grounding, correctly generated reasons");
+            s += &g.teacher_forced.table("grounding, true sentences teacher-forced");
+            s += "\n";
+        }
+        s += &format!("{:<14} {:>10} {:>8} {:>14}\n", "decoding with", "reasons F1", "drop", "log p drop");
+        let i = &self.interventions;
+        for (name, f) in [("uniform", &i.uniform), ("permuted", &i.permuted), ("zero context", &i.zero_context)] {
+            s += &format!("{:<14} {:>10.3} {:>8.3} {:>14.3}\n", name, f.reasons_f1, f.f1_drop, f.log_prob_drop);
+        }
+        s += &format!(
+            "\n{:<30} {:>7} {:>10} {:>10} {:>11} {:>11}\n",
+            "masking cells", "reasons", "attended", "random", "lp drop att", "lp drop rnd"
+        );
+        s += &format!(
+            "{:<30} {:>7} {:>10.3} {:>10.3} {:>11.3} {:>11.3}\n",
+            "all (share removed)",
+            i.masked_pixels.count,
+            i.masked_pixels.removed,
+            i.random_pixels.removed,
+            i.masked_pixels.log_prob_drop,
+            i.random_pixels.log_prob_drop
+        );
+        for ((name, m), (_, r)) in i.masked_pixels.per_reason.iter().zip(&i.random_pixels.per_reason) {
+            s += &format!(
+                "  {:<28} {:>7} {:>10.3} {:>10.3} {:>11.3} {:>11.3}\n",
+                name, m.count, m.removed, r.removed, m.log_prob_drop, r.log_prob_drop
+            );
+        }
+        let d = &self.deletion;
+        s += &format!(
+            "\ndeletion curves over {} reasons: AUC attention order {:.3}, random order {:.3}\n",
+            d.count, d.attention_auc, d.random_auc
+        );
+        s += "\n";
+        for line in &self.verdict {
+            s += line;
+            s += "\n";
+        }
+        s
+    }
+}
