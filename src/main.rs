@@ -405,8 +405,18 @@ fn run(command: Command) -> ExitCode {
             })
         }
         Command::Explain { weights, data, split, count, out, force, beam, images } => {
-            ria::cli::explain::run(weights.as_deref(), &images, data.as_deref(), &split, count, &out, force, "", beam)
-                .map(|_| ())
+            let opts = ria::cli::explain::ExplainOptions {
+                weights,
+                images,
+                data,
+                split,
+                count,
+                out,
+                force,
+                beam,
+                ..Default::default()
+            };
+            ria::cli::explain::run(&opts).map(|_| ())
         }
         Command::Audit(args) => ria::cli::audit::run(&args),
         Command::Demo { out, count, epochs, seed, force } => ria::cli::demo::run(&out, count, epochs, seed, force),

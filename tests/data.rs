@@ -193,3 +193,57 @@ fn seeded_splits_are_80_20_and_reproducible() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Attention targets follow the label: the words of each reason are supervised with that
+/// reason's pooled mask, everything else (delimiters, <EOS>, padding) with nothing; a
+/// frame without a mask contributes nothing.
+#[test]
+fn supervision_targets_put_each_reasons_mask_on_its_words() {
+    use ria::data::bddoia::Sample;
+    use ria::data::loader::supervision_targets;
+    use ria::data::masks::{batch_targets, ReasonMasks};
+    use ria::data::reasons::Vocabulary;
+    let vocab = Vocabulary::new(ReasonSet::Six);
+    // 2×2 mask: reason 0 in the top-left quarter, reason 5 in the bottom row.
+    let masks = ReasonMasks { bits: vec![1, 0, 32, 32], width: 2, height: 2 };
+    let sample = |reasons: Vec<bool>| Sample {
+        file_name: String::new(),
+        image: PathBuf::new(),
+        reasons,
+        dataset_actions: vec![],
+        mask: None,
+    };
+    let both = [true, false, false, false, false, true];
+    let samples = [sample(both.to_vec()), sample(both.to_vec())];
+    let refs: Vec<&Sample> = samples.iter().collect();
+    let targets = batch_targets(&[Some(&masks), None], ReasonSet::Six, 6, (2, 2));
+    let beta = supervision_targets(&refs, &vocab, &targets);
+    assert_eq!(beta.shape.dims(), &[vocab.sentence_len() - 1, 2, 4]);
+    let at = |t: usize, b: usize| beta.data[(t * 2 + b) * 4..(t * 2 + b + 1) * 4].to_vec();
+    // Label: <SOS> obstacles on the left lane <;> solid line on the right <EOS> …; step t writes word t + 1.
+    for t in 0..5 {
+        assert_eq!(at(t, 0), vec![1.0, 0.0, 0.0, 0.0], "step {t}: a word of reason 0");
+    }
+    assert_eq!(at(5, 0), vec![0.0; 4], "the delimiter is not supervised");
+    for t in 6..11 {
+        assert_eq!(at(t, 0), vec![0.0, 0.0, 0.5, 0.5], "step {t}: a word of reason 5");
+    }
+    for t in 11..beta.shape.dim(0) {
+        assert_eq!(at(t, 0), vec![0.0; 4], "<EOS> and padding are not supervised");
+    }
+    assert!(beta.data.chunks(4).skip(1).step_by(2).all(|row| row.iter().all(|&v| v == 0.0)), "no mask, no target");
+}
+
+/// A mask that is not 8-bit grayscale would not keep its bits: refused, with the file named.
+#[test]
+fn a_mask_that_is_not_8_bit_gray_is_refused() {
+    let d = temp("mask16");
+    let path = d.join("m.png");
+    image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(4, 4, image::Luma([256])).save(&path).unwrap();
+    let err = ria::data::masks::ReasonMasks::load(&path).unwrap_err().to_string();
+    assert!(err.contains("m.png") && err.contains("8-bit grayscale"), "{err}");
+    image::GrayImage::from_pixel(4, 4, image::Luma([5])).save(&path).unwrap();
+    let m = ria::data::masks::ReasonMasks::load(&path).unwrap();
+    assert!(m.has(0) && !m.has(1) && m.has(2));
+    std::fs::remove_dir_all(d).unwrap();
+}

@@ -1,7 +1,7 @@
 //! Greedy decoding and beam search: consistent with teacher forcing, beam width 1 is
 //! greedy, attention maps are distributions.
 
-use ria::models::decode::{beam_search, greedy, DecodeConfig, Sentence};
+use ria::models::decode::{beam_search, greedy, score, DecodeConfig, Sentence};
 use ria::models::seeded::{apply_seeded_weights, seeded_tensor};
 use ria::models::{Attend, EncoderConfig, MobileNetV2Config, ModelConfig, RiaModel};
 use ria::params::ParamStore;
@@ -123,5 +123,56 @@ fn greedy_decodes_a_batch_as_it_decodes_each_image() {
         for (a, b) in s.log_probs.iter().zip(&alone.log_probs) {
             assert!((a - b).abs() < 1e-12);
         }
+    }
+}
+
+#[test]
+fn scoring_a_sentence_gives_what_greedy_decoding_recorded() {
+    let (model, mut store) = model();
+    let mut tape = Tape::inference(&mut store);
+    let batch = ria::tensor::Tensor::from_vec([2, 3, 64, 96], [image(0).data, image(1).data].concat());
+    let x = tape.input(batch);
+    let regions = model.encoder.regions(&mut tape, x, false);
+    let decoded = greedy(&model.decoder, &mut tape, regions, &CFG);
+    // Score each image's sentence, and image 1's sentence cut short, in one batch.
+    let sentences = vec![decoded[0].tokens.clone(), decoded[1].tokens[..1].to_vec()];
+    let scored = score(&model.decoder, &mut tape, regions, &sentences, &CFG);
+    assert_eq!(scored[0].tokens, decoded[0].tokens);
+    assert_eq!(scored[1].tokens.len(), 1);
+    for (s, d) in scored.iter().zip(&decoded) {
+        for (k, (a, b)) in s.log_probs.iter().zip(&d.log_probs).enumerate() {
+            assert!((a - b).abs() < 1e-12, "word {k}: {a} vs {b}");
+            assert_eq!(s.attention[k], d.attention[k]);
+        }
+    }
+}
+
+/// The audit's interventions replace the attention as documented: uniform weights, the
+/// model's weights moved by a derangement, or no context at all.
+#[test]
+fn attention_interventions_change_only_the_attention() {
+    let (model, mut store) = model();
+    let mut tape = Tape::inference(&mut store);
+    let x = tape.input(image(2));
+    let regions = model.encoder.regions(&mut tape, x, false);
+    let own = greedy(&model.decoder, &mut tape, regions, &CFG).remove(0);
+    let tokens = vec![own.tokens.clone()];
+    let with = |tape: &mut Tape<'_, f64>, attend| {
+        score(&model.decoder, tape, regions, &tokens, &DecodeConfig { attend, ..CFG }).remove(0)
+    };
+    let uniform = with(&mut tape, Attend::Uniform);
+    assert!(uniform.attention.iter().flatten().all(|&a| (a - 1.0 / 6.0).abs() < 1e-7));
+    let permuted = with(&mut tape, Attend::Permuted { seed: 3 });
+    let pi = Attend::derangement(3, 6);
+    assert!(pi.iter().enumerate().all(|(i, &p)| p != i), "{pi:?} has a fixed point");
+    for (p, o) in permuted.attention.iter().zip(&own.attention).take(1) {
+        // The first step attends from h_0, which no intervention changes.
+        let moved: Vec<f32> = (0..6).map(|s| o[pi[s]]).collect();
+        assert_eq!(p, &moved);
+    }
+    let zero = with(&mut tape, Attend::ZeroContext);
+    assert_eq!(zero.attention[0], own.attention[0], "the map is the model's; only the context is dropped");
+    for changed in [&uniform, &permuted, &zero] {
+        assert!(changed.log_probs.iter().zip(&own.log_probs).any(|(a, b)| (a - b).abs() > 1e-9), "no effect");
     }
 }

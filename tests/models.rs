@@ -67,3 +67,59 @@ fn fused_inference_gives_the_bits_of_the_separate_ops() {
         assert_eq!(fused, run(&mut store, 2), "{cfg:?}: fused vs a recording tape");
     }
 }
+
+/// Output stride 16 keeps the weights' names and shapes (torchvision's weights load into
+/// it unchanged) and doubles the feature map's resolution, as `feature_size` says.
+#[test]
+fn output_stride_16_doubles_the_map_and_keeps_the_weights() {
+    use ria::models::EncoderConfig;
+    use ria::tape::Tape;
+    use ria::tensor::Tensor;
+    for arch in ["resnet50", "mobilenet_v2"] {
+        let mut shapes = Vec::new();
+        for stride in [32, 16] {
+            let cfg = EncoderConfig::from_arch_with_stride(
+                arch,
+                Some(if arch == "resnet50" { 4.0 } else { 0.25 }),
+                Some(1),
+                stride,
+            )
+            .unwrap();
+            let mut store = ParamStore::<f32>::new();
+            let encoder = ria::models::Encoder::new(&mut store, "encoder", cfg, &mut Rng::new(0));
+            let names: Vec<(String, Vec<usize>)> =
+                store.entries().iter().map(|e| (e.name.clone(), e.value.shape.dims().to_vec())).collect();
+            shapes.push(names);
+            for (h, w) in [(64, 96), (128, 224), (90, 161)] {
+                let mut tape = Tape::inference(&mut store);
+                let x = tape.input(Tensor::zeros([1, 3, h, w]));
+                let y = encoder.feature_map(&mut tape, x, false);
+                let dims = tape.shape(y).dims().to_vec();
+                assert_eq!((dims[2], dims[3]), cfg.feature_size(h, w), "{arch} stride {stride} at {h}×{w}");
+            }
+        }
+        assert_eq!(shapes[0], shapes[1], "{arch}: the dilated encoder has other parameters");
+    }
+    assert_eq!(
+        EncoderConfig::from_arch_with_stride("resnet50", None, None, 16).unwrap().feature_size(128, 224),
+        (8, 14)
+    );
+    assert!(EncoderConfig::from_arch_with_stride("resnet50", None, None, 8).is_err());
+}
+
+/// `--init-state zeros` builds no init_h / init_c and starts the LSTM from zeros, so the
+/// first word's attention is uniform.
+#[test]
+fn a_zero_initial_state_has_no_init_layers_and_attends_uniformly_first() {
+    use ria::models::{Decoder, DecoderConfig, InitState};
+    use ria::tape::Tape;
+    let cfg = DecoderConfig { feature_dim: 8, hidden: 6, embed: 4, vocab: 7, gate: true, init_state: InitState::Zeros };
+    let mut store = ParamStore::<f32>::new();
+    let dec = Decoder::new(&mut store, "decoder", cfg, &mut Rng::new(1));
+    assert!(store.entries().iter().all(|e| !e.name.contains("init_")), "init layers were built");
+    let mut tape = Tape::inference(&mut store);
+    let x = tape.input(ria::nn::init::uniform::<f32>([2, 5, 8], -1.0, 1.0, &mut Rng::new(2)));
+    let steps = dec.teacher_forcing(&mut tape, x, &[vec![1, 1], vec![4, 5]]);
+    assert!(tape.data(steps[0].alpha).iter().all(|&a| (a - 0.2).abs() < 1e-6), "step 0 attends from h_0 = 0");
+    assert!(tape.data(steps[1].alpha).iter().any(|&a| (a - 0.2).abs() > 1e-4));
+}

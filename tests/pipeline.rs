@@ -110,15 +110,92 @@ fn generate_train_resume_evaluate_explain() {
     assert!(ok, "{out}{err}");
     let html = std::fs::read_to_string(exp.join("report.html")).unwrap();
     assert_eq!(html.matches("<figure>").count(), 4);
+    assert!(html.contains("Is the explanation faithful?"), "the labelled images were not audited");
     let figures = std::fs::read_dir(&exp)
         .unwrap()
         .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "png"))
         .count();
-    assert_eq!(figures, 4);
+    assert_eq!(figures, 8, "a per-word and a per-reason figure for each of the 4 images");
+    assert_references_stay_inside(&exp);
     assert!(out.contains("synthetic_000001.jpg:"), "{out}");
     let (ok, _, err) = ria(&["explain", "--weights", s(&run.join("model.safetensors")), "--out", s(&exp), s(&image)]);
     assert!(!ok && err.contains("exists: pass --force"), "{err}");
     for d in [data, run, exp] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+/// Every `src="…"` and `href="…"` of the folder's report.html names a file inside the
+/// folder that exists: the report can be moved or sent as it is.
+fn assert_references_stay_inside(folder: &Path) {
+    let html = std::fs::read_to_string(folder.join("report.html")).unwrap();
+    let mut count = 0;
+    for attr in ["src=\"", "href=\""] {
+        for piece in html.split(attr).skip(1) {
+            let target = &piece[..piece.find('"').expect("a closed attribute")];
+            assert!(
+                !target.contains("..") && !target.starts_with('/') && !target.contains(':'),
+                "report.html refers outside its folder: {target}"
+            );
+            assert!(
+                folder.join(target).is_file(),
+                "report.html refers to {target}, which is not in {}",
+                folder.display()
+            );
+            count += 1;
+        }
+    }
+    assert!(count > 0, "report.html refers to nothing");
+}
+
+/// `ria audit` prints its verdict and writes its figures under the documented keys.
+#[test]
+fn audit_writes_every_figure_under_its_stable_key() {
+    let data = dir("audit-data");
+    assert!(ria(&["generate", "--out", s(&data), "--count", "40", "--size", "64x96", "--seed", "3"]).0);
+    let run = dir("audit-run");
+    // 30 epochs at a high rate: enough for the tiny model to write some reasons (measured:
+    // 9 on the 6 test frames), so the pixel interventions have something to test.
+    let mut args = vec!["train", "--data", s(&data), "--out", s(&run), "--epochs", "30", "--lr", "0.01"];
+    args.extend(["--attention-supervision", "1"]);
+    args.extend(TINY);
+    let (ok, out, err) = ria(&args);
+    assert!(ok, "{out}{err}");
+    let json = run.join("audit.json");
+    let weights = run.join("model.safetensors");
+    let (ok, out, err) =
+        ria(&["audit", "--weights", s(&weights), "--data", s(&data), "--deletion-steps", "3", "--json", s(&json)]);
+    assert!(ok, "{out}{err}");
+    assert!(out.contains("Masking the cells") && out.contains("faithful"), "{out}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(report["generated_reasons"].as_u64().unwrap() > 0, "the model wrote no reason: nothing was tested");
+    assert_eq!(report["interventions"]["masked_pixels"]["count"], report["generated_reasons"]);
+    for key in [
+        "grounding.pointing",
+        "grounding.mass",
+        "grounding.per_reason.no lane on the left.pointing",
+        "grounding.teacher_forced.pointing",
+        "interventions.uniform.reasons_f1",
+        "interventions.permuted.reasons_f1",
+        "interventions.zero_context.reasons_f1",
+        "interventions.masked_pixels.removed",
+        "interventions.random_pixels.removed",
+        "deletion.attention_auc",
+        "deletion.random_auc",
+    ] {
+        let value = key.split('.').fold(&report, |v, k| &v[k]);
+        assert!(value.as_f64().is_some_and(f64::is_finite), "{key} is {value}");
+    }
+    assert_eq!(report["deletion"]["fractions"].as_array().unwrap().len(), 4);
+    let (ok, _, err) = ria(&["audit", "--weights", s(&weights), "--data", s(&data), "--deletion-steps", "0"]);
+    assert!(!ok && err.contains("--deletion-steps must be at least 1"), "{err}");
+    // Supervision needs masks: without them the run is refused before it trains.
+    std::fs::remove_dir_all(data.join("masks")).unwrap();
+    let fresh = dir("audit-refused");
+    let (ok, _, err) = ria(&args.iter().map(|a| if *a == s(&run) { s(&fresh) } else { a }).collect::<Vec<_>>());
+    assert!(!ok && err.contains("--attention-supervision needs reason masks"), "{err}");
+    assert!(!fresh.exists(), "a refused run left {} behind", fresh.display());
+    for d in [data, run] {
         std::fs::remove_dir_all(d).unwrap();
     }
 }
@@ -145,6 +222,9 @@ fn bad_settings_are_refused_with_a_clear_message() {
     }
     let (ok, _, err) = ria(&["train", "--data", "/no/such/folder", "--out", s(&out), "--force"]);
     assert!(!ok && err.contains("/no/such/folder/train_25k_images_actions.json: missing"), "{err}");
+    assert!(!out.exists(), "a run refused for its data left {} behind", out.display());
+    let (ok, _, err) = ria(&["train", "--data", "/no/such/folder", "--out", s(&out)]);
+    assert!(!ok && !err.contains("not empty"), "the refused run blocked the next one: {err}");
     let (ok, _, err) = ria(&["eval", "--weights", "/no/model.safetensors", "--data", s(&data)]);
     assert!(!ok && err.contains("/no/model.safetensors"), "{err}");
     let (ok, _, err) = ria(&["generate", "--out", s(&data), "--count", "6"]);
@@ -188,4 +268,48 @@ fn a_frozen_encoder_trains_the_decoder_alone_on_cached_features() {
     for d in runs.into_iter().chain([data]) {
         std::fs::remove_dir_all(d).unwrap();
     }
+}
+
+/// With a frozen encoder the attention targets come from the feature cache: they must be
+/// the ones read from the mask files, frame for frame.
+#[test]
+fn the_feature_cache_holds_the_attention_targets_the_masks_give() {
+    use ria::data::bddoia::{load_split, LoadOptions, MissingImages, Sample};
+    use ria::data::loader::load_masks;
+    use ria::data::masks::{batch_targets, ReasonMasks};
+    use ria::data::reasons::{ReasonSet, Vocabulary};
+    use ria::models::{EncoderConfig, ModelConfig, RiaModel};
+    let data = dir("cache-targets");
+    assert!(ria(&["generate", "--out", s(&data), "--count", "24", "--size", "64x96", "--seed", "4"]).0);
+    let opts = LoadOptions { set: ReasonSet::Six, missing_images: MissingImages::Fail, require_reason: false };
+    let samples = load_split(&data, "train", &opts).unwrap().samples;
+    let vocab = Vocabulary::new(ReasonSet::Six);
+    let cfg = ModelConfig {
+        encoder: EncoderConfig::from_arch("mobilenet_v2", Some(0.25), Some(1)).unwrap(),
+        hidden: 8,
+        embed: 4,
+        gate: false,
+        init_state: Default::default(),
+        tokens: vocab.tokens.clone(),
+        image_h: 64,
+        image_w: 96,
+    };
+    let mut store = ria::params::ParamStore::<f32>::new();
+    let model = RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(1));
+    let cache_dir = data.join("cache");
+    let mut log = Vec::new();
+    let cache =
+        ria::train::cache::FeatureCache::build(&cache_dir, &model, &mut store, &samples, 5, Some(&vocab), &mut log)
+            .unwrap();
+    let idx = [3usize, 0, 7];
+    let (regions, targets) = cache.regions(&idx).unwrap();
+    assert_eq!(regions.shape.dims(), &[3, 6, model.cfg.encoder.feature_dim()]);
+    let refs: Vec<&Sample> = idx.iter().map(|&i| &samples[i]).collect();
+    let masks = load_masks(&refs).unwrap();
+    let masks: Vec<Option<&ReasonMasks>> = masks.iter().map(Option::as_ref).collect();
+    let direct = batch_targets(&masks, ReasonSet::Six, 6, model.cfg.feature_size());
+    let targets = targets.expect("the cache was built with targets");
+    assert_eq!(targets.data, direct.data);
+    assert!(targets.data.iter().any(|&v| v > 0.0), "no frame has a mask: the test compares nothing");
+    std::fs::remove_dir_all(data).unwrap();
 }

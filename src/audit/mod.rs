@@ -59,7 +59,7 @@ pub const DECODING: [(&str, Attend); 3] =
 
 /// One generated reason of one frame, as the pixel interventions and the report see it.
 #[derive(Clone, Debug)]
-pub(crate) struct GeneratedReason {
+pub struct GeneratedReason {
     pub reason: usize,
     pub span: std::ops::Range<usize>,
     /// The mean of its words' attention maps: [S].
@@ -155,7 +155,7 @@ fn add_teacher_forced_grounding(
 }
 
 /// The reasons a sentence states, each with its pooled attention and log-probability.
-pub(crate) fn generated_reasons(vocab: &Vocabulary, sentence: &Sentence) -> Vec<GeneratedReason> {
+pub fn generated_reasons(vocab: &Vocabulary, sentence: &Sentence) -> Vec<GeneratedReason> {
     vocab
         .reason_spans(&sentence.tokens)
         .into_iter()

@@ -299,32 +299,77 @@ impl Runner<'_> {
         Ok(runs)
     }
 
-    /// The variants' frames [n, 3, H, W], their cells set to their frame's mean colour.
     fn modified(&self, variants: &[Variant]) -> Tensor<f32> {
-        let dims = self.frames.shape.dims();
-        let (h, w) = (dims[2], dims[3]);
-        let (gh, gw) = self.grid;
-        let frame_len = 3 * h * w;
-        let mut data = Vec::with_capacity(variants.len() * frame_len);
-        for v in variants {
-            let frame = &self.frames.data[v.image * frame_len..(v.image + 1) * frame_len];
-            let mean: Vec<f32> = frame
-                .chunks_exact(h * w)
-                .map(|plane| (plane.iter().map(|&p| p as f64).sum::<f64>() / (h * w) as f64) as f32)
-                .collect();
-            let start = data.len();
-            data.extend_from_slice(frame);
-            let out = &mut data[start..];
-            for &cell in &v.cells {
-                let (gy, gx) = (cell / gw, cell % gw);
-                let (y0, y1, x0, x1) = (gy * h / gh, (gy + 1) * h / gh, gx * w / gw, (gx + 1) * w / gw);
-                for (c, &m) in mean.iter().enumerate() {
-                    for y in y0..y1 {
-                        out[(c * h + y) * w + x0..(c * h + y) * w + x1].fill(m);
-                    }
+        modified_frames(self.frames, self.grid, variants)
+    }
+}
+
+/// The variants' frames [n, 3, H, W] (from `frames`, [B, 3, H, W]), their cells set to
+/// their frame's mean colour.
+fn modified_frames(frames: &Tensor<f32>, grid: (usize, usize), variants: &[Variant]) -> Tensor<f32> {
+    let dims = frames.shape.dims();
+    let (h, w) = (dims[2], dims[3]);
+    let (gh, gw) = grid;
+    let frame_len = 3 * h * w;
+    let mut data = Vec::with_capacity(variants.len() * frame_len);
+    for v in variants {
+        let frame = &frames.data[v.image * frame_len..(v.image + 1) * frame_len];
+        let mean: Vec<f32> = frame
+            .chunks_exact(h * w)
+            .map(|plane| (plane.iter().map(|&p| p as f64).sum::<f64>() / (h * w) as f64) as f32)
+            .collect();
+        let start = data.len();
+        data.extend_from_slice(frame);
+        let out = &mut data[start..];
+        for &cell in &v.cells {
+            let (gy, gx) = (cell / gw, cell % gw);
+            let (y0, y1, x0, x1) = (gy * h / gh, (gy + 1) * h / gh, gx * w / gw, (gx + 1) * w / gw);
+            for (c, &m) in mean.iter().enumerate() {
+                for y in y0..y1 {
+                    out[(c * h + y) * w + x0..(c * h + y) * w + x1].fill(m);
                 }
             }
         }
-        Tensor::from_vec([variants.len(), 3, h, w], data)
+    }
+    Tensor::from_vec([variants.len(), 3, h, w], data)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_masked_cells_are_the_fewest_holding_half_the_attention() {
+        let reason =
+            GeneratedReason { reason: 0, span: 0..1, pooled: vec![0.1, 0.3, 0.05, 0.25, 0.2, 0.1], log_prob: 0.0 };
+        let p = plan(&reason, 1, 0, 0);
+        assert_eq!(p.attention_order, vec![1, 3, 4, 0, 5, 2]);
+        assert_eq!(p.top, 2, "0.3 + 0.25 ≥ half of 1.0");
+        assert_eq!(p.random_cells.len(), 2);
+        let mut order = p.random_order.clone();
+        order.sort();
+        assert_eq!(order, (0..6).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_removed_cell_takes_its_frames_mean_colour() {
+        // One 4×6 frame, three channels; a 2×3 grid of 2×2 cells.
+        let data: Vec<f32> = (0..72).map(|i| (i % 24) as f32 + 100.0 * (i / 24) as f32).collect();
+        let frames = Tensor::from_vec([1, 3, 4, 6], data.clone());
+        let runner_grid = (2usize, 3usize);
+        let (h, w) = (4, 6);
+        // Cell 4 is row 1, column 1: pixels y 2..4, x 2..4.
+        let variant = Variant { image: 0, cells: vec![4] };
+        let out = modified_frames(&frames, runner_grid, &[variant]);
+        for c in 0..3 {
+            let mean = 11.5 + 100.0 * c as f32;
+            for y in 0..h {
+                for x in 0..w {
+                    let i = (c * h + y) * w + x;
+                    let inside = (2..4).contains(&y) && (2..4).contains(&x);
+                    assert_eq!(out.data[i], if inside { mean } else { data[i] }, "c {c} y {y} x {x}");
+                }
+            }
+        }
     }
 }

@@ -75,7 +75,21 @@ pub fn run(out: &Path, count: usize, epochs: usize, seed: u64, force: bool) -> R
         &out.join("eval.json"),
         serde_json::to_string_pretty(&report).expect("the report serializes").as_bytes(),
     )?;
-    println!("\n4/4 explaining test scenes");
+    println!("\n4/4 auditing and explaining test scenes");
+    let audit_args = crate::cli::audit::AuditArgs {
+        weights: weights.clone(),
+        data: data.clone(),
+        split: "test".into(),
+        split_mode: "official".into(),
+        count: None,
+        seed,
+        deletion_steps: 16,
+        batch_size: 16,
+        json: None,
+    };
+    let audit = crate::cli::audit::audit_checkpoint(&audit_args)?;
+    print!("{}", audit.table());
+    crate::cli::audit::write_json(&audit, &out.join("audit.json"))?;
     let mut summary = format!(
         "<p>Test set: {} synthetic scenes. BLEU-4 {:.3} (corpus {:.3}); reasons F1 {:.3}, mF1 {:.3}, micro F1 {:.3}; actions F1 {:.3}, mF1 {:.3}.",
         report.images, report.bleu4, report.corpus_bleu4, report.reasons.f1, report.reasons.mf1, report.reasons.micro_f1, report.actions.f1, report.actions.mf1
@@ -87,9 +101,21 @@ pub fn run(out: &Path, count: usize, epochs: usize, seed: u64, force: bool) -> R
             g.overall.pointing
         );
     }
-    summary += " Training curves: <a href=\"../run/curves.png\">curves.png</a>.</p><img src=\"../run/curves.png\" alt=\"training curves\">";
-    let report_path =
-        crate::cli::explain::run(Some(&weights), &[], Some(&data), "test", 12, &out.join("report"), true, &summary, 1)?;
+    summary += " The audit below covers every test scene; the figures show the first twelve.</p>";
+    let opts = crate::cli::explain::ExplainOptions {
+        weights: Some(weights.clone()),
+        data: Some(data.clone()),
+        split: "test".into(),
+        count: 12,
+        out: out.join("report"),
+        force: true,
+        beam: 1,
+        summary_html: summary,
+        curves: Some(run_dir.join("curves.png")),
+        audit: Some(audit),
+        ..Default::default()
+    };
+    let report_path = crate::cli::explain::run(&opts)?;
     println!("\ndemo finished in {:.0} s; open {}", start.elapsed().as_secs_f64(), report_path.display());
     Ok(())
 }

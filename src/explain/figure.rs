@@ -1,54 +1,25 @@
-//! A picture like the paper's Figure 5: the frame, and for every generated word the
-//! attention map it was written with, upsampled and blended over the frame.
+//! The explanation figures.
+//! - `words_figure`, like the paper's Figure 5: the frame under its caption, then one tile
+//!   per generated word with the attention it was written with, upsampled and blended
+//!   over the frame.
+//! - `reasons_figure`: one tile per generated reason with its pooled attention (the mean
+//!   of its words' maps), the outline of the reason's ground-truth mask when there is one
+//!   (cyan), and the cells the audit masked (white boxes), with what was found below.
 
-use crate::data::synthetic::raster::Canvas;
-use crate::train::plot::text;
+use crate::draw::colormap::{outline, overlay};
+use crate::draw::font::{paragraph, text, wrap, LINE_HEIGHT};
+use crate::draw::Canvas;
 use image::RgbImage;
 
-/// A blue → green → yellow → red colour ramp for attention in [0, 1].
-fn heat(v: f32) -> [f32; 3] {
-    let v = v.clamp(0.0, 1.0);
-    let stops = [[0.0, 0.0, 0.5], [0.0, 0.4, 1.0], [0.0, 0.9, 0.4], [1.0, 0.9, 0.0], [1.0, 0.1, 0.0]];
-    let x = v * (stops.len() - 1) as f32;
-    let i = (x as usize).min(stops.len() - 2);
-    let t = x - i as f32;
-    [0, 1, 2].map(|c| stops[i][c] * (1.0 - t) + stops[i + 1][c] * t)
-}
+const INK: [f32; 3] = [0.1, 0.1, 0.1];
+const MARGIN: usize = 6;
 
-/// The attention map (grid_h × grid_w, row-major) at pixel (x, y) of a w × h image,
-/// bilinear between cell centres.
-fn sample(map: &[f32], grid_h: usize, grid_w: usize, x: f32, y: f32, w: usize, h: usize) -> f32 {
-    let gx = ((x + 0.5) / w as f32 * grid_w as f32 - 0.5).clamp(0.0, (grid_w - 1) as f32);
-    let gy = ((y + 0.5) / h as f32 * grid_h as f32 - 0.5).clamp(0.0, (grid_h - 1) as f32);
-    let (x0, y0) = (gx.floor() as usize, gy.floor() as usize);
-    let (x1, y1) = ((x0 + 1).min(grid_w - 1), (y0 + 1).min(grid_h - 1));
-    let (tx, ty) = (gx - x0 as f32, gy - y0 as f32);
-    let at = |r: usize, c: usize| map[r * grid_w + c];
-    (at(y0, x0) * (1.0 - tx) + at(y0, x1) * tx) * (1.0 - ty) + (at(y1, x0) * (1.0 - tx) + at(y1, x1) * tx) * ty
-}
-
-/// The frame blended with one attention map (scaled so its peak is 1).
-pub fn overlay(frame: &RgbImage, map: &[f32], grid_h: usize, grid_w: usize) -> RgbImage {
-    let (w, h) = (frame.width() as usize, frame.height() as usize);
-    let peak = map.iter().cloned().fold(f32::MIN_POSITIVE, f32::max);
-    RgbImage::from_fn(w as u32, h as u32, |x, y| {
-        let a = sample(map, grid_h, grid_w, x as f32, y as f32, w, h) / peak;
-        let c = heat(a);
-        let p = frame.get_pixel(x, y).0;
-        let mix = 0.55 * a.sqrt();
-        image::Rgb([0, 1, 2].map(|k| {
-            ((p[k] as f32 / 255.0) * (1.0 - mix) + c[k] * mix).clamp(0.0, 1.0).mul_add(255.0, 0.0).round() as u8
-        }))
-    })
-}
-
-/// The figure: the frame with the sentence above, then one tile per word.
-pub fn figure(
+/// The frame with the caption above (wrapped to the figure's width), then one tile per word.
+pub fn words_figure(
     frame: &RgbImage,
     words: &[String],
     maps: &[Vec<f32>],
-    grid_h: usize,
-    grid_w: usize,
+    grid: (usize, usize),
     caption: &str,
 ) -> RgbImage {
     let (fw, fh) = (frame.width() as usize, frame.height() as usize);
@@ -56,36 +27,70 @@ pub fn figure(
     let tile_h = tile_w * fh / fw;
     let cols = 4.min(words.len().max(1));
     let rows = words.len().div_ceil(cols);
-    let label_h = 14;
-    let width = (cols * (tile_w + 6) + 6).max(fw + 12);
-    let height = 24 + fh + 10 + rows * (tile_h + label_h + 6) + 6;
+    let label_h = LINE_HEIGHT + 4;
+    let width = (cols * (tile_w + MARGIN) + MARGIN).max(fw + 2 * MARGIN);
+    let caption_h = wrap(caption, width - 2 * MARGIN, 1).len() * LINE_HEIGHT + 8;
+    let height = caption_h + fh + 10 + rows * (tile_h + label_h + MARGIN) + MARGIN;
     let mut canvas = Canvas::new(width, height, [1.0, 1.0, 1.0]);
-    text(&mut canvas, 6.0, 6.0, &ascii(caption), [0.1, 0.1, 0.1]);
-    blit(&mut canvas, frame, 6, 24);
+    paragraph(&mut canvas, MARGIN as f32, MARGIN as f32, caption, width - 2 * MARGIN, INK, 1);
+    canvas.blit(frame, MARGIN, caption_h);
     for (k, (word, map)) in words.iter().zip(maps).enumerate() {
-        let tile = image::imageops::resize(
-            &overlay(frame, map, grid_h, grid_w),
-            tile_w as u32,
-            tile_h as u32,
-            image::imageops::FilterType::Triangle,
-        );
-        let (x, y) = (6 + (k % cols) * (tile_w + 6), 24 + fh + 10 + (k / cols) * (tile_h + label_h + 6));
-        blit(&mut canvas, &tile, x, y);
-        text(&mut canvas, x as f32, (y + tile_h + 3) as f32, &ascii(word), [0.1, 0.1, 0.1]);
+        let tile = resize(&overlay(frame, map, grid.0, grid.1), tile_w, tile_h);
+        let (x, y) =
+            (MARGIN + (k % cols) * (tile_w + MARGIN), caption_h + fh + 10 + (k / cols) * (tile_h + label_h + MARGIN));
+        canvas.blit(&tile, x, y);
+        let label: String = word.chars().take(tile_w / crate::draw::font::ADVANCE).collect();
+        text(&mut canvas, x as f32, (y + tile_h + 3) as f32, &label, INK, 1);
     }
     canvas.to_rgb8()
 }
 
-/// The font draws ASCII letters, digits and a little punctuation; others become '?'.
-fn ascii(s: &str) -> String {
-    s.chars().map(|c| if c.is_ascii_graphic() || c == ' ' { c } else { '?' }).collect()
+/// One generated reason as its tile shows it.
+pub struct ReasonTile<'a> {
+    pub pooled: &'a [f32],
+    /// `inside(x, y)` over the mask's own `(width, height)`, when the reason has a mask.
+    pub mask: Option<(usize, usize, &'a dyn Fn(usize, usize) -> bool)>,
+    /// Cells to box (the audit's masked cells).
+    pub cells: &'a [usize],
+    /// Lines under the tile: the phrase, then what was measured.
+    pub lines: Vec<String>,
 }
 
-fn blit(canvas: &mut Canvas, img: &RgbImage, x0: usize, y0: usize) {
-    for (x, y, p) in img.enumerate_pixels() {
-        let (x, y) = (x0 + x as usize, y0 + y as usize);
-        if x < canvas.width && y < canvas.height {
-            canvas.pixels[y * canvas.width + x] = p.0.map(|v| v as f32 / 255.0);
+/// One tile per generated reason (an empty figure says there was none).
+pub fn reasons_figure(frame: &RgbImage, tiles: &[ReasonTile<'_>], grid: (usize, usize)) -> RgbImage {
+    let (fw, fh) = (frame.width() as usize, frame.height() as usize);
+    let (tile_w, tile_h) = (fw.max(160), fw.max(160) * fh / fw);
+    let cols = 3.min(tiles.len().max(1));
+    let text_lines = |t: &ReasonTile<'_>| t.lines.iter().map(|l| wrap(l, tile_w, 1).len()).sum::<usize>();
+    let label_h = tiles.iter().map(text_lines).max().unwrap_or(1) * LINE_HEIGHT + 6;
+    let rows = tiles.len().div_ceil(cols).max(1);
+    let width = cols * (tile_w + MARGIN) + MARGIN;
+    let height = rows * (tile_h + label_h + MARGIN) + MARGIN;
+    let mut canvas = Canvas::new(width, height, [1.0, 1.0, 1.0]);
+    if tiles.is_empty() {
+        text(&mut canvas, MARGIN as f32, MARGIN as f32, "no reason generated", INK, 1);
+    }
+    for (k, t) in tiles.iter().enumerate() {
+        let mut tile = resize(&overlay(frame, t.pooled, grid.0, grid.1), tile_w, tile_h);
+        if let Some((mw, mh, inside)) = t.mask {
+            outline(&mut tile, mw, mh, inside, [0, 230, 255]);
+        }
+        let (x, y) = (MARGIN + (k % cols) * (tile_w + MARGIN), MARGIN + (k / cols) * (tile_h + label_h + MARGIN));
+        canvas.blit(&tile, x, y);
+        for &cell in t.cells {
+            let (gy, gx) = (cell / grid.1, cell % grid.1);
+            let (x0, x1) = (x + gx * tile_w / grid.1, x + (gx + 1) * tile_w / grid.1);
+            let (y0, y1) = (y + gy * tile_h / grid.0, y + (gy + 1) * tile_h / grid.0);
+            canvas.rect_outline(x0 as f32, y0 as f32, x1 as f32, y1 as f32, 1.0, [1.0, 1.0, 1.0]);
+        }
+        let mut ty = y + tile_h + 4;
+        for line in &t.lines {
+            ty += paragraph(&mut canvas, x as f32, ty as f32, line, tile_w, INK, 1);
         }
     }
+    canvas.to_rgb8()
+}
+
+fn resize(img: &RgbImage, w: usize, h: usize) -> RgbImage {
+    image::imageops::resize(img, w as u32, h as u32, image::imageops::FilterType::Triangle)
 }

@@ -1,18 +1,31 @@
 //! Explanations a person reads: for each image, the generated reasons, the actions they
-//! imply, and a picture of where each word looked; one HTML report for a run.
+//! imply, a picture of where each word looked, and one of where each reason looked
+//! (with its mask and what the audit found); one self-contained HTML report for a run.
 
 pub mod figure;
 pub mod html;
 
+use crate::audit::{generated_reasons, AuditReport, ReasonAudit};
 use crate::data::image::{load_rgb, to_tensor};
+use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
 use crate::error::{Error, Result};
-use crate::models::decode::{decode_batch, DecodeConfig};
+use crate::eval::grounding::ground;
+use crate::models::decode::{decode_batch, DecodeConfig, Sentence};
 use crate::models::{Attend, RiaModel};
 use crate::params::ParamStore;
 use crate::tape::Tape;
 use crate::tensor::Tensor;
+use figure::{reasons_figure, words_figure, ReasonTile};
 use std::path::{Path, PathBuf};
+
+/// An image to explain, with its labels and reason masks when known.
+#[derive(Clone, Debug, Default)]
+pub struct Item {
+    pub image: PathBuf,
+    pub truth: Option<Vec<bool>>,
+    pub mask: Option<PathBuf>,
+}
 
 /// One explained image.
 #[derive(Clone, Debug)]
@@ -23,28 +36,31 @@ pub struct Explained {
     pub actions: Vec<bool>,
     /// The labelled reasons, when known.
     pub truth: Option<Vec<bool>>,
-    /// The figure's file name inside the output folder.
+    /// The figures' file names inside the output folder: per word, and per reason.
     pub figure: String,
+    pub reasons_figure: String,
 }
 
-/// Explains each image (with its labels when given) and writes `<stem>.png` figures into
-/// `out`. Returns what it wrote, in order.
+/// Explains each image and writes `<k>_<stem>.png` (per word) and `<k>_<stem>_reasons.png`
+/// (per reason) into `out`. With an audit of these images, the reason tiles say what
+/// masking their cells did. Returns what it wrote, in order.
 pub fn explain(
     model: &RiaModel,
     store: &mut ParamStore<f32>,
     vocab: &Vocabulary,
-    images: &[(PathBuf, Option<Vec<bool>>)],
+    items: &[Item],
     out: &Path,
     beam: usize,
+    audit: Option<&AuditReport>,
 ) -> Result<Vec<Explained>> {
     std::fs::create_dir_all(out).map_err(|e| Error::new(format!("{}: {e}", out.display())))?;
     let cfg = &model.cfg;
-    let (grid_h, grid_w) = cfg.feature_size();
+    let grid = cfg.feature_size();
     let decode =
         DecodeConfig { sos: vocab.sos(), eos: vocab.eos(), max_len: vocab.sentence_len() + 4, attend: Attend::Model };
     let mut done = Vec::new();
-    for (k, (path, truth)) in images.iter().enumerate() {
-        let rgb = load_rgb(path)?;
+    for (k, item) in items.iter().enumerate() {
+        let rgb = load_rgb(&item.image)?;
         let x = to_tensor(&rgb, cfg.image_h, cfg.image_w);
         let shown = image::imageops::resize(
             &rgb,
@@ -59,35 +75,146 @@ pub fn explain(
             decode_batch(&model.decoder, &mut tape, regions, &decode, beam).remove(0)
         };
         let parsed = vocab.decode(&sentence.tokens);
+        let text = vocab.sentence(&sentence.tokens);
+        let actions = vocab.set.actions(&parsed.reasons);
+        let stem =
+            item.image.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| format!("image{k}"));
+        let name = format!("{k:04}_{stem}.png");
         let words: Vec<String> = sentence
             .tokens
             .iter()
             .map(|&t| if t == vocab.delimiter() { ";".to_string() } else { vocab.tokens[t].clone() })
             .collect();
-        let text = vocab.sentence(&sentence.tokens);
-        let actions = vocab.set.actions(&parsed.reasons);
-        let action_text: Vec<&str> =
-            vocab.set.action_names().into_iter().zip(&actions).filter(|(_, &a)| a).map(|(n, _)| n).collect();
-        let caption = format!(
-            "{} | {}",
-            if text.is_empty() { "(no reason)" } else { &text },
-            if action_text.is_empty() { "no restriction".to_string() } else { action_text.join(", ") }
-        );
-        let fig = figure::figure(&shown, &words, &sentence.attention, grid_h, grid_w, &caption);
-        let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| format!("image{k}"));
-        let name = format!("{k:04}_{stem}.png");
-        let mut bytes = Vec::new();
-        fig.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
-            .map_err(|e| Error::new(format!("{name}: {e}")))?;
-        crate::io::write_atomic(&out.join(&name), &bytes)?;
+        let caption =
+            format!("{} → {}", if text.is_empty() { "(no reason)" } else { &text }, action_text(vocab, &actions));
+        write_png(&out.join(&name), &words_figure(&shown, &words, &sentence.attention, grid, &caption))?;
+        let file_name = item.image.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let audited = audit.and_then(|a| a.per_image.iter().find(|i| i.file_name == file_name));
+        let masks = item.mask.as_deref().map(ReasonMasks::load).transpose()?;
+        let reasons_name = format!("{k:04}_{stem}_reasons.png");
+        let tiles_figure =
+            reason_tiles(vocab, &sentence, item, masks.as_ref(), audited.map(|a| &a.reasons[..]), grid, &shown);
+        write_png(&out.join(&reasons_name), &tiles_figure)?;
         done.push(Explained {
-            image: path.clone(),
+            image: item.image.clone(),
             sentence: text,
             reasons: parsed.reasons,
             actions,
-            truth: truth.clone(),
+            truth: item.truth.clone(),
             figure: name,
+            reasons_figure: reasons_name,
         });
     }
     Ok(done)
+}
+
+/// The actions as a person reads them.
+pub fn action_text(vocab: &Vocabulary, actions: &[bool]) -> String {
+    let names: Vec<&str> =
+        vocab.set.action_names().into_iter().zip(actions).filter(|(_, &a)| a).map(|(n, _)| n).collect();
+    if names.is_empty() {
+        "no restriction".to_string()
+    } else {
+        names.join(", ")
+    }
+}
+
+/// The per-reason figure of one image: pooled attention, mask outline, audited cells.
+fn reason_tiles(
+    vocab: &Vocabulary,
+    sentence: &Sentence,
+    item: &Item,
+    masks: Option<&ReasonMasks>,
+    audited: Option<&[ReasonAudit]>,
+    grid: (usize, usize),
+    shown: &image::RgbImage,
+) -> image::RgbImage {
+    let reasons = generated_reasons(vocab, sentence);
+    let insides: Vec<Option<Box<dyn Fn(usize, usize) -> bool + '_>>> = reasons
+        .iter()
+        .map(|g| {
+            let (m, bit) = (masks?, mask_bit(vocab.set, g.reason).filter(|&b| masks.is_some_and(|m| m.has(b)))?);
+            let f: Box<dyn Fn(usize, usize) -> bool> = Box::new(move |x, y| (m.bits[y * m.width + x] >> bit) & 1 == 1);
+            Some(f)
+        })
+        .collect();
+    let tiles: Vec<ReasonTile<'_>> = reasons
+        .iter()
+        .zip(&insides)
+        .map(|(g, inside)| {
+            let phrase = vocab.set.phrases()[g.reason];
+            let mut lines = vec![match &item.truth {
+                Some(t) if t[g.reason] => format!("{phrase} ✓ true"),
+                Some(_) => format!("{phrase} ✗ not in the label"),
+                None => phrase.to_string(),
+            }];
+            let m = masks.filter(|_| inside.is_some());
+            if let (Some(m), Some(bit)) = (m, mask_bit(vocab.set, g.reason)) {
+                let (mass, hit) = ground(&g.pooled, &m.cell_shares(bit, grid.0, grid.1));
+                lines.push(format!("peak on the mask {} · {:.0} % of the attention inside", mark(hit), 100.0 * mass));
+            }
+            let audit = audited.and_then(|a| a.iter().find(|r| r.index == g.reason));
+            if let Some(a) = audit {
+                lines.push(format!(
+                    "masking its {} boxed cells: {} · as many random cells: {}",
+                    a.attended_cells.len(),
+                    if a.removed_by_masking { "reason gone" } else { "reason kept" },
+                    if a.removed_by_random_cells { "gone" } else { "kept" }
+                ));
+            }
+            ReasonTile {
+                pooled: &g.pooled,
+                mask: m.zip(inside.as_deref()).map(|(m, f)| (m.width, m.height, f)),
+                cells: audit.map_or(&[][..], |a| &a.attended_cells),
+                lines,
+            }
+        })
+        .collect();
+    reasons_figure(shown, &tiles, grid)
+}
+
+fn mark(ok: bool) -> &'static str {
+    if ok {
+        "✓"
+    } else {
+        "✗"
+    }
+}
+
+fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
+    let mut bytes = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+        .map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
+    crate::io::write_atomic(path, &bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::reasons::ReasonSet;
+    use crate::draw::font::missing_glyphs;
+
+    /// Every text the figures and the curves write: the words of both vocabularies, the
+    /// reasons, the actions and the fixed labels. None may fall back to '?'.
+    #[test]
+    fn every_glyph_the_figures_write_is_in_the_font() {
+        let mut texts: Vec<String> = vec![
+            "(no reason) → no restriction".into(),
+            "✓ true ✗ not in the label".into(),
+            "peak on the mask ✓ ✗ · 12 % of the attention inside".into(),
+            "masking its 3 boxed cells: reason gone · as many random cells: kept".into(),
+            "no reason generated".into(),
+            "loss per epoch (training objective) validation scores (greedy decoding) epoch".into(),
+            "train loss val loss val F1 val BLEU-4 0.25 1.00".into(),
+        ];
+        for set in [ReasonSet::Six, ReasonSet::TwentyOne] {
+            let v = Vocabulary::new(set);
+            texts.extend(v.tokens.iter().cloned());
+            texts.extend(set.phrases().iter().map(|p| p.to_string()));
+            texts.extend(set.action_names().iter().map(|a| a.to_string()));
+        }
+        for t in &texts {
+            assert_eq!(missing_glyphs(t), Vec::<char>::new(), "in {t:?}");
+        }
+    }
 }

@@ -8,7 +8,6 @@
 
 pub mod cache;
 pub mod config;
-pub mod plot;
 pub mod state;
 
 use crate::data::bddoia::{load_splits, LoadOptions as DataOptions, MissingImages, Sample};
@@ -144,13 +143,10 @@ pub fn load_run_config(dir: &Path) -> Result<TrainConfig> {
 /// after every step: when set, a checkpoint is written and the run returns.
 pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Write) -> Result<Outcome> {
     let paths = RunPaths { dir: cfg.out.clone() };
+    // Everything is checked (settings, folder, data) before anything is written.
     if !resume {
         cfg.validate()?;
-        prepare_run_folder(&paths.dir, cfg.force)?;
-        crate::io::write_atomic(
-            &paths.config(),
-            serde_json::to_string_pretty(&cfg).expect("config serializes").as_bytes(),
-        )?;
+        check_run_folder(&paths.dir, cfg.force)?;
     }
     let vocab = Vocabulary::new(cfg.reasons);
     let data_opts = DataOptions {
@@ -173,6 +169,13 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
             train_set.len(),
             cfg.data.display()
         )));
+    }
+    if !resume {
+        prepare_run_folder(&paths.dir)?;
+        crate::io::write_atomic(
+            &paths.config(),
+            serde_json::to_string_pretty(&cfg).expect("config serializes").as_bytes(),
+        )?;
     }
     writeln!(
         log,
@@ -419,29 +422,56 @@ fn validation_loss(
     Ok(sum / n.max(1) as f64)
 }
 
+/// The training curves (the paper's Figure 4): losses on one axis, validation scores on
+/// another, since they live on different scales.
 fn plot_history(path: &Path, history: &[EpochMetrics]) -> Result<()> {
-    let series = [
-        ("train loss", [0.1, 0.3, 0.8], history.iter().map(|m| (m.epoch as f64, m.train_loss)).collect::<Vec<_>>()),
-        ("val loss", [0.9, 0.4, 0.1], history.iter().map(|m| (m.epoch as f64, m.val_loss)).collect()),
-        ("val F1", [0.1, 0.6, 0.2], history.iter().map(|m| (m.epoch as f64, m.val_f1)).collect()),
+    use crate::draw::plot::{plot_panels, save_png, Panel, Series};
+    let series = |name: &str, color, value: fn(&EpochMetrics) -> f64| Series {
+        name: name.to_string(),
+        color,
+        points: history.iter().map(|m| (m.epoch as f64, value(m))).collect(),
+    };
+    let panels = [
+        Panel {
+            title: "loss per epoch (training objective)".into(),
+            series: vec![
+                series("train loss", [0.1, 0.3, 0.8], |m| m.train_loss),
+                series("val loss", [0.9, 0.4, 0.1], |m| m.val_loss),
+            ],
+            y_range: None,
+        },
+        Panel {
+            title: "validation scores (greedy decoding)".into(),
+            series: vec![
+                series("val F1", [0.1, 0.6, 0.2], |m| m.val_f1),
+                series("val BLEU-4", [0.6, 0.2, 0.7], |m| m.val_bleu4),
+            ],
+            y_range: Some((0.0, 1.0)),
+        },
     ];
-    plot::plot_curves(path, &series)
+    save_png(&plot_panels(&panels, "epoch"), path)
 }
 
 /// A new run refuses a folder that holds anything, unless told to overwrite.
-fn prepare_run_folder(dir: &Path, force: bool) -> Result<()> {
-    if dir.exists() {
+fn check_run_folder(dir: &Path, force: bool) -> Result<()> {
+    if dir.exists() && !force {
         let non_empty =
             std::fs::read_dir(dir).map_err(|e| Error::new(format!("{}: {e}", dir.display())))?.next().is_some();
-        if non_empty && !force {
+        if non_empty {
             return Err(Error::new(format!(
                 "{} exists and is not empty: pass --force to overwrite it, or --resume to continue it",
                 dir.display()
             )));
         }
-        for f in ["metrics.jsonl", "state.safetensors"] {
-            let _ = std::fs::remove_file(dir.join(f));
-        }
+    }
+    Ok(())
+}
+
+/// The run folder, made or (with --force, checked before) cleared of a previous run's
+/// history and position.
+fn prepare_run_folder(dir: &Path) -> Result<()> {
+    for f in ["metrics.jsonl", "state.safetensors"] {
+        let _ = std::fs::remove_file(dir.join(f));
     }
     std::fs::create_dir_all(dir).map_err(|e| Error::new(format!("{}: {e}", dir.display())))
 }

@@ -1,7 +1,6 @@
 //! The embedded default data set: seeded synthetic driving scenes written in BDD-OIA's
 //! layout (see `data::bddoia`), so the loader that reads BDD-OIA reads them too.
 
-pub mod raster;
 pub mod scene;
 
 use crate::data::reasons::SIX_IN_BDD_OIA;

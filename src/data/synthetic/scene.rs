@@ -16,7 +16,7 @@
 //! buildings, trees, signs, shadows, lighting and colour jitter, noise, small camera
 //! pitch and yaw, and curvature.
 
-use super::raster::{Canvas, MaskCanvas};
+use crate::draw::{Canvas, MaskCanvas};
 use crate::rng::Rng;
 
 /// A car nearer than this (in depth t, 0 at the bottom of the image, 1 at the horizon)

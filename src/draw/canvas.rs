@@ -1,5 +1,6 @@
-//! A tiny rasterizer for the synthetic scenes: filled polygons, rectangles and ellipses
-//! over an RGB canvas of f32 in [0, 1], and over a bit mask.
+//! A tiny rasterizer: filled polygons, rectangles, ellipses and lines over an RGB canvas
+//! of f32 in [0, 1] (the synthetic scenes, the figures, the plots), and over a bit mask
+//! (the scenes' reason masks).
 
 /// An RGB image, row-major, values in [0, 1].
 pub struct Canvas {
@@ -87,6 +88,33 @@ impl Canvas {
             for x in 0..self.width {
                 self.pixels[y * self.width + x] = c;
             }
+        }
+    }
+    /// A line of the given width from a to b (a thin filled quadrilateral).
+    pub fn line(&mut self, a: (f32, f32), b: (f32, f32), width: f32, color: [f32; 3]) {
+        let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+        let len = (dx * dx + dy * dy).sqrt().max(1e-3);
+        let (nx, ny) = (-dy / len * width / 2.0, dx / len * width / 2.0);
+        let quad = [(a.0 + nx, a.1 + ny), (b.0 + nx, b.1 + ny), (b.0 - nx, b.1 - ny), (a.0 - nx, a.1 - ny)];
+        self.polygon(&quad, color, 1.0);
+    }
+    /// The outline of a rectangle, `width` pixels wide, inside its bounds.
+    pub fn rect_outline(&mut self, x0: f32, y0: f32, x1: f32, y1: f32, width: f32, color: [f32; 3]) {
+        self.rect(x0, y0, x1, y0 + width, color, 1.0);
+        self.rect(x0, y1 - width, x1, y1, color, 1.0);
+        self.rect(x0, y0, x0 + width, y1, color, 1.0);
+        self.rect(x1 - width, y0, x1, y1, color, 1.0);
+    }
+    /// Sets one pixel, if it lies on the canvas.
+    pub fn set(&mut self, x: usize, y: usize, color: [f32; 3]) {
+        if x < self.width && y < self.height {
+            self.pixels[y * self.width + x] = color;
+        }
+    }
+    /// Copies an 8-bit image onto the canvas with its top-left corner at (x0, y0).
+    pub fn blit(&mut self, img: &image::RgbImage, x0: usize, y0: usize) {
+        for (x, y, p) in img.enumerate_pixels() {
+            self.set(x0 + x as usize, y0 + y as usize, p.0.map(|v| v as f32 / 255.0));
         }
     }
     pub fn to_rgb8(&self) -> image::RgbImage {
