@@ -45,11 +45,14 @@ pub struct AuditConfig {
     /// Points of each deletion curve after the first (the cells removed at point i are
     /// round(i·S / steps)); at most S.
     pub deletion_steps: usize,
+    /// The masked cells are the fewest, most attended first, holding this share of a
+    /// reason's pooled attention (0.5: half, the documented test).
+    pub mask_share: f64,
 }
 
 impl Default for AuditConfig {
     fn default() -> Self {
-        AuditConfig { batch: 16, seed: 2022, deletion_steps: 16 }
+        AuditConfig { batch: 16, seed: 2022, deletion_steps: 16, mask_share: 0.5 }
     }
 }
 
@@ -84,7 +87,7 @@ pub fn audit(
     let mut teacher_forced = GroundingTally::new(names.len());
     let mut any_mask = false;
     let mut decoding: Vec<DecodingTally> = DECODING.iter().map(|_| DecodingTally::new(names.len())).collect();
-    let mut pixel = PixelTally::new(names.len(), grid.0 * grid.1, cfg.deletion_steps);
+    let mut pixel = PixelTally::new(names.len(), grid.0 * grid.1, cfg.deletion_steps, cfg.mask_share);
     let mut base = DecodingTally::new(names.len());
     let mut images = Vec::with_capacity(samples.len());
     for (chunk_index, chunk) in samples.chunks(cfg.batch.max(1)).enumerate() {

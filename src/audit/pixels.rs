@@ -5,8 +5,8 @@
 //! over it proportionally (rows ⌊i·H/h⌋ … ⌊(i+1)·H/h⌋, as data/masks.rs lays masks);
 //! removing a cell sets its pixels to the frame's mean colour (per channel, over the
 //! whole normalized frame). For each generated reason, with A its pooled attention map:
-//! - masked: the fewest cells, most attended first, that hold half of Σ A; random: as
-//!   many cells drawn uniformly. The frame is encoded and decoded again: is the reason
+//! - masked: the fewest cells, most attended first, that hold half of Σ A (or the share
+//!   `AuditConfig::mask_share` says); random: as many cells drawn uniformly. The frame is encoded and decoded again: is the reason
 //!   still generated? And its log-probability, the original sentence teacher-forced.
 //! - deletion (Petsiuk et al. 2018's deletion metric, on cells): the reason's
 //!   probability Π p(word) after removing the first n_i = round(i·S/K) cells of the
@@ -53,6 +53,8 @@ struct Deletion {
 /// The pixel interventions' tallies, per reason class.
 pub(crate) struct PixelTally {
     cells: usize,
+    /// The share of a reason's attention its masked cells hold.
+    share: f64,
     /// K: points of a deletion curve after the first.
     steps: usize,
     masked: Vec<Removal>,
@@ -75,13 +77,13 @@ struct Plan {
     random_order: Vec<usize>,
 }
 
-fn plan(reason: &GeneratedReason, seed: u64, image_index: usize, j: usize) -> Plan {
+fn plan(reason: &GeneratedReason, share: f64, seed: u64, image_index: usize, j: usize) -> Plan {
     let a = &reason.pooled;
     let mut attention_order: Vec<usize> = (0..a.len()).collect();
     attention_order.sort_by(|&x, &y| a[y].total_cmp(&a[x]).then(x.cmp(&y)));
     let total: f64 = a.iter().map(|&v| v as f64).sum();
     let (mut held, mut top) = (0.0, 0);
-    while top < a.len() && (top == 0 || held < 0.5 * total) {
+    while top < a.len() && (top == 0 || held < share * total) {
         held += a[attention_order[top]] as f64;
         top += 1;
     }
@@ -98,7 +100,7 @@ fn plan(reason: &GeneratedReason, seed: u64, image_index: usize, j: usize) -> Pl
 }
 
 impl PixelTally {
-    pub fn new(reasons: usize, cells: usize, deletion_steps: usize) -> Self {
+    pub fn new(reasons: usize, cells: usize, deletion_steps: usize, share: f64) -> Self {
         let steps = deletion_steps.clamp(1, cells.max(1));
         let deletion = Deletion {
             attention_curve: vec![0.0; steps + 1],
@@ -107,6 +109,7 @@ impl PixelTally {
         };
         PixelTally {
             cells,
+            share,
             steps,
             masked: vec![Removal::default(); reasons],
             random: vec![Removal::default(); reasons],
@@ -137,7 +140,9 @@ impl PixelTally {
         let plans: Vec<Vec<Plan>> = reasons
             .iter()
             .enumerate()
-            .map(|(b, rs)| rs.iter().enumerate().map(|(j, r)| plan(r, cfg.seed, first + b, j)).collect())
+            .map(|(b, rs)| {
+                rs.iter().enumerate().map(|(j, r)| plan(r, cfg.mask_share, cfg.seed, first + b, j)).collect()
+            })
             .collect();
         // Masked and random cells: decoded again and scored.
         let mut removal = Vec::new();
@@ -221,6 +226,7 @@ impl PixelTally {
                 log_prob_drop: t.drop / t.count.max(1) as f64,
             };
             PixelFigures {
+                attention_share: self.share,
                 count: all.count,
                 removed: per(&all).removed,
                 log_prob_drop: per(&all).log_prob_drop,
@@ -342,7 +348,7 @@ mod tests {
     fn the_masked_cells_are_the_fewest_holding_half_the_attention() {
         let reason =
             GeneratedReason { reason: 0, span: 0..1, pooled: vec![0.1, 0.3, 0.05, 0.25, 0.2, 0.1], log_prob: 0.0 };
-        let p = plan(&reason, 1, 0, 0);
+        let p = plan(&reason, 0.5, 1, 0, 0);
         assert_eq!(p.attention_order, vec![1, 3, 4, 0, 5, 2]);
         assert_eq!(p.top, 2, "0.3 + 0.25 ≥ half of 1.0");
         assert_eq!(p.random_cells.len(), 2);

@@ -82,6 +82,9 @@ pub struct PixelReasonFigures {
 /// drop of their log-probability, and the mean number of cells masked.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct PixelFigures {
+    /// The masked cells are the fewest, most attended first, holding this share of the
+    /// reason's attention (the random ones as many).
+    pub attention_share: f64,
     pub count: usize,
     pub removed: f64,
     pub log_prob_drop: f64,
@@ -264,8 +267,9 @@ impl AuditReport {
     fn verdict_lines(&self) -> Vec<String> {
         let pct = |v: f64| format!("{:.0} %", 100.0 * v);
         let (m, r) = (&self.interventions.masked_pixels, &self.interventions.random_pixels);
+        let held = if m.attention_share == 0.5 { "half of it".to_string() } else { pct(m.attention_share) + " of it" };
         let mut lines = vec![format!(
-            "Masking the cells each reason's attention points at (the fewest holding half of it) made {} of the {} generated reasons disappear; as many random cells made {} disappear.",
+            "Masking the cells each reason's attention points at (the fewest holding {held}) made {} of the {} generated reasons disappear; as many random cells made {} disappear.",
             pct(m.removed), m.count, pct(r.removed)
         )];
         lines.push(if m.count == 0 {

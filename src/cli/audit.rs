@@ -32,6 +32,9 @@ pub struct AuditArgs {
     /// Points of each deletion curve after the first.
     #[arg(long, default_value_t = 16)]
     pub deletion_steps: usize,
+    /// Mask the fewest most attended cells holding this share of a reason's attention.
+    #[arg(long, default_value_t = 0.5)]
+    pub mask_share: f64,
     #[arg(long, default_value_t = 16)]
     pub batch_size: usize,
     /// Also write the figures as JSON here.
@@ -47,6 +50,9 @@ pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
     if args.deletion_steps == 0 {
         return Err(Error::new("--deletion-steps must be at least 1"));
     }
+    if !(args.mask_share > 0.0 && args.mask_share <= 1.0) {
+        return Err(Error::new(format!("--mask-share {}: expected a share in (0, 1]", args.mask_share)));
+    }
     let mode = match args.split_mode.as_str() {
         "official" => SplitMode::Official,
         "seeded" => SplitMode::Seeded,
@@ -61,7 +67,12 @@ pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
         }
         set.truncate(n);
     }
-    let cfg = AuditConfig { batch: args.batch_size, seed: args.seed, deletion_steps: args.deletion_steps };
+    let cfg = AuditConfig {
+        batch: args.batch_size,
+        seed: args.seed,
+        deletion_steps: args.deletion_steps,
+        mask_share: args.mask_share,
+    };
     audit(&model, &mut store, &set, &vocab, &cfg)
 }
 

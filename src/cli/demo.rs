@@ -84,6 +84,7 @@ pub fn run(out: &Path, count: usize, epochs: usize, seed: u64, force: bool) -> R
         count: None,
         seed,
         deletion_steps: 16,
+        mask_share: 0.5,
         batch_size: 16,
         json: None,
     };

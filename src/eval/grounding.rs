@@ -39,23 +39,40 @@ pub fn mean_map(maps: &[&[f32]]) -> Vec<f32> {
     out
 }
 
+/// What mass the grid allows for one mask: (the largest cell share, the mass of
+/// attention equal to the pooled mask β = share / Σ share). Attention can put at most
+/// the first inside the mask (all of it on the best cell); supervision that matched its
+/// target would reach the second.
+pub fn mass_limits(shares: &[f64]) -> (f64, f64) {
+    let total: f64 = shares.iter().sum();
+    let best = shares.iter().copied().fold(0.0, f64::max);
+    let target = if total > 0.0 { shares.iter().map(|s| s * s).sum::<f64>() / total } else { 0.0 };
+    (best, target)
+}
+
 #[derive(Clone, Copy, Debug, Default)]
 struct Tally {
     count: usize,
     mass: f64,
     hits: usize,
+    best_mass: f64,
+    target_mass: f64,
 }
 
 impl Tally {
-    fn add(&mut self, (mass, hit): (f64, bool)) {
+    fn add(&mut self, (mass, hit): (f64, bool), (best, target): (f64, f64)) {
         self.count += 1;
         self.mass += mass;
         self.hits += hit as usize;
+        self.best_mass += best;
+        self.target_mass += target;
     }
     fn merge(&mut self, other: &Tally) {
         self.count += other.count;
         self.mass += other.mass;
         self.hits += other.hits;
+        self.best_mass += other.best_mass;
+        self.target_mass += other.target_mass;
     }
     fn mean_mass(&self) -> f64 {
         self.mass / self.count.max(1) as f64
@@ -79,9 +96,10 @@ impl GroundingTally {
 
     /// One reason instance of class `reason`: its words' maps and its mask's cell shares.
     pub fn add(&mut self, reason: usize, word_maps: &[&[f32]], shares: &[f64]) {
-        self.pooled[reason].add(ground(&mean_map(word_maps), shares));
+        let limits = mass_limits(shares);
+        self.pooled[reason].add(ground(&mean_map(word_maps), shares), limits);
         for map in word_maps {
-            self.words[reason].add(ground(map, shares));
+            self.words[reason].add(ground(map, shares), limits);
         }
     }
 
@@ -98,6 +116,8 @@ impl GroundingTally {
             word_count: words.count,
             word_pointing: words.pointing(),
             word_mass: words.mean_mass(),
+            best_possible_mass: pooled.best_mass / pooled.count.max(1) as f64,
+            mask_as_attention_mass: pooled.target_mass / pooled.count.max(1) as f64,
         };
         let (mut pooled, mut words) = (Tally::default(), Tally::default());
         for (p, w) in self.pooled.iter().zip(&self.words) {
@@ -124,6 +144,10 @@ pub struct GroundingFigures {
     pub word_count: usize,
     pub word_pointing: f64,
     pub word_mass: f64,
+    /// The grid's limits on mass for these masks (`mass_limits`): all attention on the
+    /// best cell, and attention equal to the pooled mask.
+    pub best_possible_mass: f64,
+    pub mask_as_attention_mass: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -149,13 +173,14 @@ impl Grounding {
     pub fn table(&self, title: &str) -> String {
         let g = &self.overall;
         let mut s = format!(
-            "{title} over {} reasons: pointing {:.3}, mass in mask {:.3} (each word alone: pointing {:.3}, mass {:.3})\n",
-            g.count, g.pointing, g.mass, g.word_pointing, g.word_mass
+            "{title} over {} reasons: pointing {:.3}, mass in mask {:.3} (each word alone: pointing {:.3}, mass {:.3}; \
+             the grid allows mass {:.3} at best, {:.3} for attention equal to the mask)\n",
+            g.count, g.pointing, g.mass, g.word_pointing, g.word_mass, g.best_possible_mass, g.mask_as_attention_mass
         );
         for (name, r) in &self.per_reason {
             s += &format!(
-                "  {:<28} {:>5} pointing {:.3} mass {:.3}  words: pointing {:.3} mass {:.3}\n",
-                name, r.count, r.pointing, r.mass, r.word_pointing, r.word_mass
+                "  {:<28} {:>5} pointing {:.3} mass {:.3}  words: pointing {:.3} mass {:.3}  (mass at best {:.3}, as the mask {:.3})\n",
+                name, r.count, r.pointing, r.mass, r.word_pointing, r.word_mass, r.best_possible_mass, r.mask_as_attention_mass
             );
         }
         s
@@ -189,6 +214,8 @@ mod tests {
         assert_eq!(g.overall.pointing, 1.0);
         assert_eq!(g.overall.word_pointing, 0.5);
         assert!((g.overall.mass - 0.65).abs() < 1e-6 && (g.overall.word_mass - 0.65).abs() < 1e-6);
+        assert_eq!((g.overall.best_possible_mass, g.overall.mask_as_attention_mass), (1.0, 1.0));
+        assert_eq!(mass_limits(&[0.5, 0.25, 0.0, 0.25]), (0.5, (0.25 + 0.0625 + 0.0625) / 1.0));
         assert_eq!(g.per_reason[1].1.count, 0);
         let json = serde_json::to_value(&g).unwrap();
         assert_eq!(json["per_reason"]["a"]["pointing"], 1.0);

@@ -6,6 +6,7 @@
 //!   of its words' maps), the outline of the reason's ground-truth mask when there is one
 //!   (cyan), and the cells the audit masked (white boxes), with what was found below.
 
+use crate::data::masks::ReasonMasks;
 use crate::draw::colormap::{outline, overlay};
 use crate::draw::font::{paragraph, text, wrap, LINE_HEIGHT};
 use crate::draw::Canvas;
@@ -14,33 +15,35 @@ use image::RgbImage;
 const INK: [f32; 3] = [0.1, 0.1, 0.1];
 const MARGIN: usize = 6;
 
-/// The frame with the caption above (wrapped to the figure's width), then one tile per word.
+/// The frame with the caption above (wrapped to the figure's width), then one tile per
+/// word; text at `scale` (2 for small frames shown enlarged).
 pub fn words_figure(
     frame: &RgbImage,
     words: &[String],
     maps: &[Vec<f32>],
     grid: (usize, usize),
     caption: &str,
+    scale: usize,
 ) -> RgbImage {
     let (fw, fh) = (frame.width() as usize, frame.height() as usize);
     let tile_w = (fw / 2).max(64);
     let tile_h = tile_w * fh / fw;
     let cols = 4.min(words.len().max(1));
     let rows = words.len().div_ceil(cols);
-    let label_h = LINE_HEIGHT + 4;
+    let label_h = LINE_HEIGHT * scale + 4;
     let width = (cols * (tile_w + MARGIN) + MARGIN).max(fw + 2 * MARGIN);
-    let caption_h = wrap(caption, width - 2 * MARGIN, 1).len() * LINE_HEIGHT + 8;
+    let caption_h = wrap(caption, width - 2 * MARGIN, scale).len() * LINE_HEIGHT * scale + 8;
     let height = caption_h + fh + 10 + rows * (tile_h + label_h + MARGIN) + MARGIN;
     let mut canvas = Canvas::new(width, height, [1.0, 1.0, 1.0]);
-    paragraph(&mut canvas, MARGIN as f32, MARGIN as f32, caption, width - 2 * MARGIN, INK, 1);
+    paragraph(&mut canvas, MARGIN as f32, MARGIN as f32, caption, width - 2 * MARGIN, INK, scale);
     canvas.blit(frame, MARGIN, caption_h);
     for (k, (word, map)) in words.iter().zip(maps).enumerate() {
         let tile = resize(&overlay(frame, map, grid.0, grid.1), tile_w, tile_h);
         let (x, y) =
             (MARGIN + (k % cols) * (tile_w + MARGIN), caption_h + fh + 10 + (k / cols) * (tile_h + label_h + MARGIN));
         canvas.blit(&tile, x, y);
-        let label: String = word.chars().take(tile_w / crate::draw::font::ADVANCE).collect();
-        text(&mut canvas, x as f32, (y + tile_h + 3) as f32, &label, INK, 1);
+        let label: String = word.chars().take(tile_w / (crate::draw::font::ADVANCE * scale)).collect();
+        text(&mut canvas, x as f32, (y + tile_h + 3) as f32, &label, INK, scale);
     }
     canvas.to_rgb8()
 }
@@ -48,32 +51,32 @@ pub fn words_figure(
 /// One generated reason as its tile shows it.
 pub struct ReasonTile<'a> {
     pub pooled: &'a [f32],
-    /// `inside(x, y)` over the mask's own `(width, height)`, when the reason has a mask.
-    pub mask: Option<(usize, usize, &'a dyn Fn(usize, usize) -> bool)>,
+    /// The frame's masks and the reason's bit, when the reason has a mask.
+    pub mask: Option<(&'a ReasonMasks, usize)>,
     /// Cells to box (the audit's masked cells).
     pub cells: &'a [usize],
     /// Lines under the tile: the phrase, then what was measured.
     pub lines: Vec<String>,
 }
 
-/// One tile per generated reason (an empty figure says there was none).
-pub fn reasons_figure(frame: &RgbImage, tiles: &[ReasonTile<'_>], grid: (usize, usize)) -> RgbImage {
+/// One tile per generated reason (an empty figure says there was none); text at `scale`.
+pub fn reasons_figure(frame: &RgbImage, tiles: &[ReasonTile<'_>], grid: (usize, usize), scale: usize) -> RgbImage {
     let (fw, fh) = (frame.width() as usize, frame.height() as usize);
     let (tile_w, tile_h) = (fw.max(160), fw.max(160) * fh / fw);
     let cols = 3.min(tiles.len().max(1));
-    let text_lines = |t: &ReasonTile<'_>| t.lines.iter().map(|l| wrap(l, tile_w, 1).len()).sum::<usize>();
-    let label_h = tiles.iter().map(text_lines).max().unwrap_or(1) * LINE_HEIGHT + 6;
+    let text_lines = |t: &ReasonTile<'_>| t.lines.iter().map(|l| wrap(l, tile_w, scale).len()).sum::<usize>();
+    let label_h = tiles.iter().map(text_lines).max().unwrap_or(1) * LINE_HEIGHT * scale + 6;
     let rows = tiles.len().div_ceil(cols).max(1);
     let width = cols * (tile_w + MARGIN) + MARGIN;
     let height = rows * (tile_h + label_h + MARGIN) + MARGIN;
     let mut canvas = Canvas::new(width, height, [1.0, 1.0, 1.0]);
     if tiles.is_empty() {
-        text(&mut canvas, MARGIN as f32, MARGIN as f32, "no reason generated", INK, 1);
+        text(&mut canvas, MARGIN as f32, MARGIN as f32, "no reason generated", INK, scale);
     }
     for (k, t) in tiles.iter().enumerate() {
         let mut tile = resize(&overlay(frame, t.pooled, grid.0, grid.1), tile_w, tile_h);
-        if let Some((mw, mh, inside)) = t.mask {
-            outline(&mut tile, mw, mh, inside, [0, 230, 255]);
+        if let Some((m, bit)) = t.mask {
+            outline(&mut tile, m.width, m.height, |x, y| (m.bits[y * m.width + x] >> bit) & 1 == 1, [0, 230, 255]);
         }
         let (x, y) = (MARGIN + (k % cols) * (tile_w + MARGIN), MARGIN + (k / cols) * (tile_h + label_h + MARGIN));
         canvas.blit(&tile, x, y);
@@ -81,11 +84,11 @@ pub fn reasons_figure(frame: &RgbImage, tiles: &[ReasonTile<'_>], grid: (usize, 
             let (gy, gx) = (cell / grid.1, cell % grid.1);
             let (x0, x1) = (x + gx * tile_w / grid.1, x + (gx + 1) * tile_w / grid.1);
             let (y0, y1) = (y + gy * tile_h / grid.0, y + (gy + 1) * tile_h / grid.0);
-            canvas.rect_outline(x0 as f32, y0 as f32, x1 as f32, y1 as f32, 1.0, [1.0, 1.0, 1.0]);
+            canvas.rect_outline(x0 as f32, y0 as f32, x1 as f32, y1 as f32, scale as f32, [1.0, 1.0, 1.0]);
         }
         let mut ty = y + tile_h + 4;
         for line in &t.lines {
-            ty += paragraph(&mut canvas, x as f32, ty as f32, line, tile_w, INK, 1);
+            ty += paragraph(&mut canvas, x as f32, ty as f32, line, tile_w, INK, scale);
         }
     }
     canvas.to_rgb8()

@@ -103,9 +103,17 @@ fn audit_section(a: &AuditReport) -> String {
             g.generated.per_reason.iter().zip(&g.teacher_forced.per_reason).map(|((n, x), (_, y))| (n.as_str(), x, y)),
         );
         for (name, x, y) in rows {
+            let f = |count: usize, v: f64| if count == 0 { "–".to_string() } else { format!("{v:.3}") };
             h += &format!(
-                "<tr><td>{}</td><td>{}</td><td>{:.3}</td><td>{:.3}</td><td>{:.3}</td><td>{:.3}</td><td>{:.3}</td><td>{:.3}</td></tr>\n",
-                escape(name), x.count, x.pointing, x.mass, x.word_pointing, x.word_mass, y.pointing, y.mass
+                "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
+                escape(name),
+                x.count,
+                f(x.count, x.pointing),
+                f(x.count, x.mass),
+                f(x.count, x.word_pointing),
+                f(x.count, x.word_mass),
+                f(y.count, y.pointing),
+                f(y.count, y.mass)
             );
         }
         h += "</table>\n";
@@ -133,6 +141,10 @@ fn audit_section(a: &AuditReport) -> String {
     );
     let per = i.masked_pixels.per_reason.iter().zip(&i.random_pixels.per_reason).zip(&a.deletion.per_reason);
     for (((name, m), (_, r)), (_, d)) in per {
+        if m.count == 0 {
+            h += &format!("<tr><td>{}</td><td>0</td><td>–</td><td>–</td><td>–</td><td>–</td></tr>\n", escape(name));
+            continue;
+        }
         h += &format!(
             "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{:.3}</td><td>{:.3}</td></tr>\n",
             escape(name),

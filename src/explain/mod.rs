@@ -58,14 +58,16 @@ pub fn explain(
     let grid = cfg.feature_size();
     let decode =
         DecodeConfig { sos: vocab.sos(), eos: vocab.eos(), max_len: vocab.sentence_len() + 4, attend: Attend::Model };
+    // Small frames are shown enlarged, with text to match, so the figures can be read.
+    let zoom = (448 / cfg.image_w).clamp(1, 4);
     let mut done = Vec::new();
     for (k, item) in items.iter().enumerate() {
         let rgb = load_rgb(&item.image)?;
         let x = to_tensor(&rgb, cfg.image_h, cfg.image_w);
         let shown = image::imageops::resize(
             &rgb,
-            cfg.image_w as u32,
-            cfg.image_h as u32,
+            (cfg.image_w * zoom) as u32,
+            (cfg.image_h * zoom) as u32,
             image::imageops::FilterType::Triangle,
         );
         let sentence = {
@@ -87,13 +89,13 @@ pub fn explain(
             .collect();
         let caption =
             format!("{} → {}", if text.is_empty() { "(no reason)" } else { &text }, action_text(vocab, &actions));
-        write_png(&out.join(&name), &words_figure(&shown, &words, &sentence.attention, grid, &caption))?;
+        write_png(&out.join(&name), &words_figure(&shown, &words, &sentence.attention, grid, &caption, zoom))?;
         let file_name = item.image.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let audited = audit.and_then(|a| a.per_image.iter().find(|i| i.file_name == file_name));
         let masks = item.mask.as_deref().map(ReasonMasks::load).transpose()?;
         let reasons_name = format!("{k:04}_{stem}_reasons.png");
         let tiles_figure =
-            reason_tiles(vocab, &sentence, item, masks.as_ref(), audited.map(|a| &a.reasons[..]), grid, &shown);
+            reason_tiles(vocab, &sentence, item, masks.as_ref(), audited.map(|a| &a.reasons[..]), grid, (&shown, zoom));
         write_png(&out.join(&reasons_name), &tiles_figure)?;
         done.push(Explained {
             image: item.image.clone(),
@@ -127,29 +129,20 @@ fn reason_tiles(
     masks: Option<&ReasonMasks>,
     audited: Option<&[ReasonAudit]>,
     grid: (usize, usize),
-    shown: &image::RgbImage,
+    (shown, zoom): (&image::RgbImage, usize),
 ) -> image::RgbImage {
     let reasons = generated_reasons(vocab, sentence);
-    let insides: Vec<Option<Box<dyn Fn(usize, usize) -> bool + '_>>> = reasons
-        .iter()
-        .map(|g| {
-            let (m, bit) = (masks?, mask_bit(vocab.set, g.reason).filter(|&b| masks.is_some_and(|m| m.has(b)))?);
-            let f: Box<dyn Fn(usize, usize) -> bool> = Box::new(move |x, y| (m.bits[y * m.width + x] >> bit) & 1 == 1);
-            Some(f)
-        })
-        .collect();
     let tiles: Vec<ReasonTile<'_>> = reasons
         .iter()
-        .zip(&insides)
-        .map(|(g, inside)| {
+        .map(|g| {
+            let mask = masks.zip(mask_bit(vocab.set, g.reason)).filter(|(m, bit)| m.has(*bit));
             let phrase = vocab.set.phrases()[g.reason];
             let mut lines = vec![match &item.truth {
                 Some(t) if t[g.reason] => format!("{phrase} ✓ true"),
                 Some(_) => format!("{phrase} ✗ not in the label"),
                 None => phrase.to_string(),
             }];
-            let m = masks.filter(|_| inside.is_some());
-            if let (Some(m), Some(bit)) = (m, mask_bit(vocab.set, g.reason)) {
+            if let Some((m, bit)) = mask {
                 let (mass, hit) = ground(&g.pooled, &m.cell_shares(bit, grid.0, grid.1));
                 lines.push(format!("peak on the mask {} · {:.0} % of the attention inside", mark(hit), 100.0 * mass));
             }
@@ -162,15 +155,10 @@ fn reason_tiles(
                     if a.removed_by_random_cells { "gone" } else { "kept" }
                 ));
             }
-            ReasonTile {
-                pooled: &g.pooled,
-                mask: m.zip(inside.as_deref()).map(|(m, f)| (m.width, m.height, f)),
-                cells: audit.map_or(&[][..], |a| &a.attended_cells),
-                lines,
-            }
+            ReasonTile { pooled: &g.pooled, mask, cells: audit.map_or(&[][..], |a| &a.attended_cells), lines }
         })
         .collect();
-    reasons_figure(shown, &tiles, grid)
+    reasons_figure(shown, &tiles, grid, zoom)
 }
 
 fn mark(ok: bool) -> &'static str {
