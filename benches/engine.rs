@@ -5,7 +5,7 @@
 //! cargo bench --bench engine [-- FILTER]
 
 use ria::data::reasons::{ReasonSet, Vocabulary};
-use ria::models::decode::{beam_search, greedy, DecodeConfig};
+use ria::describe::DescribeOptions;
 use ria::models::seeded::apply_seeded_weights;
 use ria::models::{EncoderConfig, MobileNetV2Config, ModelConfig, ResNetConfig, RiaModel};
 use ria::nn::init::uniform;
@@ -162,7 +162,7 @@ fn cases() {
             store.zero_grads();
             let mut tape = Tape::new(&mut store);
             let x = tape.input(img.clone());
-            let r = model.encoder.regions(&mut tape, x, true);
+            let r = model.encoder.features(&mut tape, x, true);
             let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
             let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
             tape.backward(loss);
@@ -173,7 +173,7 @@ fn cases() {
                 let regions = {
                     let mut tape = Tape::inference(&mut store);
                     let x = tape.input(img.clone());
-                    let r = model.encoder.regions(&mut tape, x, false);
+                    let r = model.encoder.features(&mut tape, x, false);
                     tape.value(r).clone()
                 };
                 let mut tape = Tape::new(&mut store);
@@ -192,18 +192,19 @@ fn cases() {
                 tape.backward(loss);
             });
             let v = Vocabulary::new(ReasonSet::Six);
-            let cfg = DecodeConfig { sos: v.sos(), eos: usize::MAX, max_len: steps, attend: Default::default() };
+            // Exactly `steps` words, as PyTorch's side decodes them (bench_pytorch.py).
+            let opts = |beam| DescribeOptions { beam, max_words: Some(steps), ignore_eos: true, ..Default::default() };
             let one = uniform::<f32>([1, 3, 180, 320], -2.0, 2.0, &mut rng);
             // Decoding one image, from the image (the encoder's forward included) and from
             // its regions computed beforehand (the decoder alone).
             let cached = {
                 let mut tape = Tape::inference(&mut store);
                 let x = tape.input(one.clone());
-                let r = model.encoder.regions(&mut tape, x, false);
+                let r = model.encoder.features(&mut tape, x, false);
                 tape.value(r).clone()
             };
             for from_image in [true, false] {
-                for (name, width) in [("greedy", 0), ("beam-5", 5)] {
+                for (name, width) in [("greedy", 1), ("beam-5", 5)] {
                     let case = if from_image {
                         format!("{arch} {name} decoding 1 image 180x320 {steps} words")
                     } else {
@@ -211,16 +212,12 @@ fn cases() {
                     };
                     report(&filter, &case, 5, || {
                         let mut tape = Tape::inference(&mut store);
-                        let r = if from_image {
+                        if from_image {
                             let x = tape.input(one.clone());
-                            model.encoder.regions(&mut tape, x, false)
+                            model.describe(&mut tape, x, &v, &opts(width));
                         } else {
-                            tape.input(cached.clone())
-                        };
-                        if width == 0 {
-                            greedy(&model.decoder, &mut tape, r, &cfg);
-                        } else {
-                            beam_search(&model.decoder, &mut tape, r, &cfg, width);
+                            let features = tape.input(cached.clone());
+                            model.describe_features(&mut tape, features, &v, &opts(width));
                         }
                     });
                 }

@@ -8,6 +8,7 @@
 pub mod audit;
 pub mod cli;
 pub mod data;
+pub mod describe;
 pub mod draw;
 pub mod error;
 pub mod eval;

@@ -69,7 +69,7 @@ fn trace_writes_every_named_value_and_keeps_existing_files() {
         embed: 4,
         gate: true,
         init_state: Default::default(),
-        tokens: ["<NULL>", "<SOS>", "<EOS>", "<;>", "left", "right"].map(String::from).to_vec(),
+        tokens: ria::data::reasons::Vocabulary::new(ria::data::reasons::ReasonSet::Six).tokens,
         image_h: 64,
         image_w: 96,
     };
@@ -104,7 +104,7 @@ fn trace_writes_every_named_value_and_keeps_existing_files() {
         "encoder.maxpool",
         "encoder.layer1.0.conv2",
         "encoder.layer4",
-        "encoder.regions",
+        "encoder.features",
         "decoder.init_h",
         "decoder.proj",
         "decoder.step0.attention",

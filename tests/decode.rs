@@ -40,7 +40,7 @@ fn decode_with(f: impl Fn(&RiaModel, &mut Tape<'_, f64>, ria::tape::Var) -> Sent
     let (model, mut store) = model();
     let mut tape = Tape::inference(&mut store);
     let x = tape.input(image(i));
-    let regions = model.encoder.regions(&mut tape, x, false);
+    let regions = model.encoder.features(&mut tape, x, false);
     f(&model, &mut tape, regions)
 }
 
@@ -49,7 +49,7 @@ fn teacher_forced_log_probs(s: &Sentence, i: usize) -> Vec<f64> {
     let (model, mut store) = model();
     let mut tape = Tape::inference(&mut store);
     let x = tape.input(image(i));
-    let regions = model.encoder.regions(&mut tape, x, false);
+    let regions = model.encoder.features(&mut tape, x, false);
     let inputs: Vec<Vec<usize>> =
         std::iter::once(SOS).chain(s.tokens.iter().copied()).take(s.tokens.len()).map(|t| vec![t]).collect();
     let steps = model.decoder.teacher_forcing(&mut tape, regions, &inputs);
@@ -114,7 +114,7 @@ fn greedy_decodes_a_batch_as_it_decodes_each_image() {
     let mut tape = Tape::inference(&mut store);
     let batch = ria::tensor::Tensor::from_vec([2, 3, 64, 96], [image(0).data, image(1).data].concat());
     let x = tape.input(batch);
-    let regions = model.encoder.regions(&mut tape, x, false);
+    let regions = model.encoder.features(&mut tape, x, false);
     let both = greedy(&model.decoder, &mut tape, regions, &CFG);
     drop(tape);
     for (i, s) in both.iter().enumerate() {
@@ -132,7 +132,7 @@ fn scoring_a_sentence_gives_what_greedy_decoding_recorded() {
     let mut tape = Tape::inference(&mut store);
     let batch = ria::tensor::Tensor::from_vec([2, 3, 64, 96], [image(0).data, image(1).data].concat());
     let x = tape.input(batch);
-    let regions = model.encoder.regions(&mut tape, x, false);
+    let regions = model.encoder.features(&mut tape, x, false);
     let decoded = greedy(&model.decoder, &mut tape, regions, &CFG);
     // Score each image's sentence, and image 1's sentence cut short, in one batch.
     let sentences = vec![decoded[0].tokens.clone(), decoded[1].tokens[..1].to_vec()];
@@ -154,7 +154,7 @@ fn attention_interventions_change_only_the_attention() {
     let (model, mut store) = model();
     let mut tape = Tape::inference(&mut store);
     let x = tape.input(image(2));
-    let regions = model.encoder.regions(&mut tape, x, false);
+    let regions = model.encoder.features(&mut tape, x, false);
     let own = greedy(&model.decoder, &mut tape, regions, &CFG).remove(0);
     let tokens = vec![own.tokens.clone()];
     let with = |tape: &mut Tape<'_, f64>, attend| {

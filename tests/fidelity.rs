@@ -102,7 +102,7 @@ fn decoder_matches(fixture_name: &str) {
 
     let mut tape = Tape::new(&mut store);
     let images = tape.input(tensors["input.images"].clone());
-    let regions = model.encoder.regions(&mut tape, images, training);
+    let regions = model.encoder.features(&mut tape, images, training);
     let steps = model.decoder.teacher_forcing(&mut tape, regions, &words);
     let loss = model.decoder.loss(&mut tape, &steps, &targets, ignore);
     let logits: Vec<f32> = steps.iter().flat_map(|s| tape.data(s.logits).to_vec()).collect();

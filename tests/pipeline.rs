@@ -302,7 +302,7 @@ fn the_feature_cache_holds_the_attention_targets_the_masks_give() {
         ria::train::cache::FeatureCache::build(&cache_dir, &model, &mut store, &samples, 5, Some(&vocab), &mut log)
             .unwrap();
     let idx = [3usize, 0, 7];
-    let (regions, targets) = cache.regions(&idx).unwrap();
+    let (regions, targets) = cache.features(&idx).unwrap();
     assert_eq!(regions.shape.dims(), &[3, 6, model.cfg.encoder.feature_dim()]);
     let refs: Vec<&Sample> = idx.iter().map(|&i| &samples[i]).collect();
     let masks = load_masks(&refs).unwrap();

@@ -25,10 +25,11 @@ use crate::data::bddoia::Sample;
 use crate::data::loader::load_images;
 use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
+use crate::describe::{decode_config, DescribeOptions, Explanation};
 use crate::error::Result;
 use crate::eval::grounding::{mean_map, GroundingTally};
 use crate::eval::report::add_generated_grounding;
-use crate::models::decode::{greedy, score, DecodeConfig, Sentence};
+use crate::models::decode::{score, Sentence};
 use crate::models::{Attend, RiaModel};
 use crate::params::ParamStore;
 use crate::tape::{Tape, Var};
@@ -71,6 +72,19 @@ pub struct GeneratedReason {
     pub log_prob: f64,
 }
 
+/// Every tally of the audit, filled batch by batch.
+struct Tallies {
+    names: Vec<String>,
+    grid: (usize, usize),
+    generated: GroundingTally,
+    teacher_forced: GroundingTally,
+    any_mask: bool,
+    base: DecodingTally,
+    decoding: Vec<DecodingTally>,
+    pixel: PixelTally,
+    images: Vec<ImageAudit>,
+}
+
 /// Audits a model on labelled frames.
 pub fn audit(
     model: &RiaModel,
@@ -80,58 +94,69 @@ pub fn audit(
     cfg: &AuditConfig,
 ) -> Result<AuditReport> {
     let names: Vec<String> = vocab.set.phrases().iter().map(|s| s.to_string()).collect();
-    let decode =
-        DecodeConfig { sos: vocab.sos(), eos: vocab.eos(), max_len: vocab.sentence_len() + 4, attend: Attend::Model };
     let grid = model.cfg.feature_size();
-    let mut generated = GroundingTally::new(names.len());
-    let mut teacher_forced = GroundingTally::new(names.len());
-    let mut any_mask = false;
-    let mut decoding: Vec<DecodingTally> = DECODING.iter().map(|_| DecodingTally::new(names.len())).collect();
-    let mut pixel = PixelTally::new(names.len(), grid.0 * grid.1, cfg.deletion_steps, cfg.mask_share);
-    let mut base = DecodingTally::new(names.len());
-    let mut images = Vec::with_capacity(samples.len());
+    let mut t = Tallies {
+        generated: GroundingTally::new(names.len()),
+        teacher_forced: GroundingTally::new(names.len()),
+        any_mask: false,
+        base: DecodingTally::new(names.len()),
+        decoding: DECODING.iter().map(|_| DecodingTally::new(names.len())).collect(),
+        pixel: PixelTally::new(names.len(), grid.0 * grid.1, cfg.deletion_steps, cfg.mask_share),
+        images: Vec::with_capacity(samples.len()),
+        names,
+        grid,
+    };
     for (chunk_index, chunk) in samples.chunks(cfg.batch.max(1)).enumerate() {
-        let refs: Vec<&Sample> = chunk.iter().collect();
-        let frames = load_images(&refs, model.cfg.image_h, model.cfg.image_w)?;
-        let masks: Vec<Option<ReasonMasks>> = crate::data::loader::load_masks(&refs)?;
-        let mut tape = Tape::inference(store);
-        let x = tape.input(frames.clone());
-        let regions = model.encoder.regions(&mut tape, x, false);
-        let sentences = greedy(&model.decoder, &mut tape, regions, &decode);
-        let labels: Vec<Vec<usize>> = chunk.iter().map(|s| label_tokens(vocab, &s.reasons)).collect();
-        let gt = score(&model.decoder, &mut tape, regions, &labels, &decode);
-        for (k, sample) in chunk.iter().enumerate() {
-            base.add_sentence(vocab, &sentences[k], &sample.reasons, None);
-            let Some(m) = &masks[k] else { continue };
-            any_mask = true;
-            add_generated_grounding(&mut generated, m, vocab, &sentences[k], &sample.reasons, grid);
-            add_teacher_forced_grounding(&mut teacher_forced, m, vocab, &gt[k], grid);
-        }
-        for ((_, attend), tally) in DECODING.iter().zip(&mut decoding) {
-            let attend = match attend {
-                Attend::Permuted { .. } => Attend::Permuted { seed: cfg.seed },
-                other => *other,
-            };
-            run_decoding_intervention(model, &mut tape, regions, vocab, &decode, attend, &sentences, chunk, tally);
-        }
-        drop(tape);
-        let reasons: Vec<Vec<GeneratedReason>> = sentences.iter().map(|s| generated_reasons(vocab, s)).collect();
-        let first = chunk_index * cfg.batch.max(1);
-        let per_image = pixel.run(model, store, vocab, &decode, &frames, &sentences, &reasons, first, cfg)?;
-        for (k, sample) in chunk.iter().enumerate() {
-            images.push(ImageAudit::new(
-                sample,
-                vocab,
-                &sentences[k],
-                &reasons[k],
-                &per_image[k],
-                masks[k].as_ref(),
-                grid,
-            ));
-        }
+        audit_batch(model, store, vocab, cfg, chunk, chunk_index * cfg.batch.max(1), &mut t)?;
     }
-    let grounding = any_mask.then(|| (generated.summary(&names), teacher_forced.summary(&names)));
-    Ok(AuditReport::assemble(&names, samples.len(), &base, grounding, &decoding, &pixel, images))
+    let grounding = t.any_mask.then(|| (t.generated.summary(&t.names), t.teacher_forced.summary(&t.names)));
+    Ok(AuditReport::assemble(&t.names, samples.len(), &t.base, grounding, &t.decoding, &t.pixel, t.images))
+}
+
+/// One batch of frames (the first is frame `first` of the audited set): decoded, judged
+/// on its masks, decoded under each intervention, then its pixels changed.
+fn audit_batch(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    vocab: &Vocabulary,
+    cfg: &AuditConfig,
+    chunk: &[Sample],
+    first: usize,
+    t: &mut Tallies,
+) -> Result<()> {
+    let refs: Vec<&Sample> = chunk.iter().collect();
+    let frames = load_images(&refs, model.cfg.image_h, model.cfg.image_w)?;
+    let masks: Vec<Option<ReasonMasks>> = crate::data::loader::load_masks(&refs)?;
+    let mut tape = Tape::inference(store);
+    let x = tape.input(frames.clone());
+    let features = model.encoder.features(&mut tape, x, false);
+    let own = model.describe_features(&mut tape, features, vocab, &DescribeOptions::default());
+    let labels: Vec<Vec<usize>> = chunk.iter().map(|s| label_tokens(vocab, &s.reasons)).collect();
+    let truth = score(&model.decoder, &mut tape, features, &labels, &decode_config(vocab, Attend::Model));
+    for (k, sample) in chunk.iter().enumerate() {
+        t.base.add(&own[k], &sample.reasons, None, vocab);
+        let Some(m) = &masks[k] else { continue };
+        t.any_mask = true;
+        add_generated_grounding(&mut t.generated, m, vocab, &own[k].sentence, &sample.reasons, t.grid);
+        add_teacher_forced_grounding(&mut t.teacher_forced, m, vocab, &truth[k], t.grid);
+    }
+    for ((_, attend), tally) in DECODING.iter().zip(&mut t.decoding) {
+        let attend = match attend {
+            Attend::Permuted { .. } => Attend::Permuted { seed: cfg.seed },
+            other => *other,
+        };
+        decoding_intervention(model, &mut tape, features, vocab, attend, &own, chunk, tally);
+    }
+    drop(tape);
+    let sentences: Vec<Sentence> = own.into_iter().map(|e| e.sentence).collect();
+    let reasons: Vec<Vec<GeneratedReason>> = sentences.iter().map(|s| generated_reasons(vocab, s)).collect();
+    let per_image = t.pixel.run(model, store, vocab, &frames, &sentences, &reasons, first, cfg)?;
+    for (k, sample) in chunk.iter().enumerate() {
+        let image =
+            ImageAudit::new(sample, vocab, &sentences[k], &reasons[k], &per_image[k], masks[k].as_ref(), t.grid);
+        t.images.push(image);
+    }
+    Ok(())
 }
 
 /// A label as the sentence teacher forcing scores: without `<SOS>`, up to its `<EOS>`.
@@ -177,22 +202,20 @@ pub fn generated_reasons(vocab: &Vocabulary, sentence: &Sentence) -> Vec<Generat
 /// One decoding intervention on one batch: decoded again (for F1) and the generated
 /// sentences scored again (for each reason's log-probability), attending as `attend` says.
 #[allow(clippy::too_many_arguments)]
-fn run_decoding_intervention(
+fn decoding_intervention(
     model: &RiaModel,
     tape: &mut Tape<'_, f32>,
-    regions: Var,
+    features: Var,
     vocab: &Vocabulary,
-    decode: &DecodeConfig,
     attend: Attend,
-    sentences: &[Sentence],
+    own: &[Explanation],
     chunk: &[Sample],
     tally: &mut DecodingTally,
 ) {
-    let cfg = DecodeConfig { attend, ..*decode };
-    let redecoded = greedy(&model.decoder, tape, regions, &cfg);
-    let tokens: Vec<Vec<usize>> = sentences.iter().map(|s| s.tokens.clone()).collect();
-    let rescored = score(&model.decoder, tape, regions, &tokens, &cfg);
+    let redecoded = model.describe_features(tape, features, vocab, &DescribeOptions { attend, ..Default::default() });
+    let tokens: Vec<Vec<usize>> = own.iter().map(|e| e.sentence.tokens.clone()).collect();
+    let rescored = score(&model.decoder, tape, features, &tokens, &decode_config(vocab, attend));
     for (k, sample) in chunk.iter().enumerate() {
-        tally.add_sentence(vocab, &redecoded[k], &sample.reasons, Some((&sentences[k], &rescored[k])));
+        tally.add(&redecoded[k], &sample.reasons, Some((&own[k].sentence, &rescored[k])), vocab);
     }
 }

@@ -15,9 +15,10 @@
 use super::report::{DeletionFigures, DeletionReasonFigures, PixelFigures, PixelReasonFigures};
 use super::{AuditConfig, GeneratedReason};
 use crate::data::reasons::Vocabulary;
+use crate::describe::{decode_config, DescribeOptions, Explanation};
 use crate::error::Result;
-use crate::models::decode::{greedy, score, DecodeConfig, Sentence};
-use crate::models::RiaModel;
+use crate::models::decode::{score, Sentence};
+use crate::models::{Attend, RiaModel};
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::Tape;
@@ -130,7 +131,6 @@ impl PixelTally {
         model: &RiaModel,
         store: &mut ParamStore<f32>,
         vocab: &Vocabulary,
-        decode: &DecodeConfig,
         frames: &Tensor<f32>,
         sentences: &[Sentence],
         reasons: &[Vec<GeneratedReason>],
@@ -153,7 +153,7 @@ impl PixelTally {
             }
         }
         let runner =
-            Runner { model, decode, frames, sentences, grid: model.cfg.feature_size(), batch: cfg.batch.max(1) };
+            Runner { model, vocab, frames, sentences, grid: model.cfg.feature_size(), batch: cfg.batch.max(1) };
         let removed = runner.run(store, &removal, true)?;
         // Deletion curves: scored only.
         let counts = self.deletion_counts();
@@ -171,7 +171,7 @@ impl PixelTally {
         for (b, rs) in reasons.iter().enumerate() {
             let mut per_reason = Vec::with_capacity(rs.len());
             for (r, p) in rs.iter().zip(&plans[b]) {
-                let gone = |run: &Run| run.decoded.as_ref().is_some_and(|s| !vocab.decode(&s.tokens).reasons[r.reason]);
+                let gone = |run: &Run| run.decoded.as_ref().is_some_and(|e| !e.reasons[r.reason]);
                 let (m, x) = (&removed[k], &removed[k + 1]);
                 k += 2;
                 let lp = |run: &Run| run.rescored.log_probs[r.span.clone()].iter().sum::<f64>();
@@ -272,14 +272,14 @@ impl PixelTally {
 /// One modified frame's decoding: the sentence it now gets (when asked) and the original
 /// sentence's scores.
 struct Run {
-    decoded: Option<Sentence>,
+    decoded: Option<Explanation>,
     rescored: Sentence,
 }
 
 /// Encodes and decodes modified frames, a batch at a time.
 struct Runner<'a> {
     model: &'a RiaModel,
-    decode: &'a DecodeConfig,
+    vocab: &'a Vocabulary,
     frames: &'a Tensor<f32>,
     sentences: &'a [Sentence],
     grid: (usize, usize),
@@ -293,10 +293,12 @@ impl Runner<'_> {
             let images = self.modified(chunk);
             let mut tape = Tape::inference(store);
             let x = tape.input(images);
-            let regions = self.model.encoder.regions(&mut tape, x, false);
-            let decoded = redecode.then(|| greedy(&self.model.decoder, &mut tape, regions, self.decode));
+            let features = self.model.encoder.features(&mut tape, x, false);
+            let decoded = redecode
+                .then(|| self.model.describe_features(&mut tape, features, self.vocab, &DescribeOptions::default()));
             let originals: Vec<Vec<usize>> = chunk.iter().map(|v| self.sentences[v.image].tokens.clone()).collect();
-            let rescored = score(&self.model.decoder, &mut tape, regions, &originals, self.decode);
+            let decode = decode_config(self.vocab, Attend::Model);
+            let rescored = score(&self.model.decoder, &mut tape, features, &originals, &decode);
             let mut decoded = decoded.map(Vec::into_iter);
             for r in rescored {
                 runs.push(Run { decoded: decoded.as_mut().and_then(Iterator::next), rescored: r });

@@ -6,6 +6,7 @@ use super::{GeneratedReason, DECODING};
 use crate::data::bddoia::Sample;
 use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
+use crate::describe::Explanation;
 use crate::eval::grounding::{ground, ordered_map, Grounding};
 use crate::eval::metrics::f1_scores;
 use crate::models::decode::Sentence;
@@ -26,16 +27,16 @@ impl DecodingTally {
         DecodingTally { predicted: Vec::new(), truth: Vec::new(), drops: vec![(0, 0.0); reasons] }
     }
 
-    /// A sentence decoded (under the intervention, or not), and with `rescored` the
-    /// original sentence and its scores under the intervention.
-    pub fn add_sentence(
+    /// A frame decoded (under the intervention, or not), and with `rescored` the original
+    /// sentence and its scores under the intervention.
+    pub fn add(
         &mut self,
-        vocab: &Vocabulary,
-        decoded: &Sentence,
+        decoded: &Explanation,
         truth: &[bool],
         rescored: Option<(&Sentence, &Sentence)>,
+        vocab: &Vocabulary,
     ) {
-        self.predicted.push(vocab.decode(&decoded.tokens).reasons);
+        self.predicted.push(decoded.reasons.clone());
         self.truth.push(truth.to_vec());
         if let Some((original, again)) = rescored {
             for (r, span) in vocab.reason_spans(&original.tokens) {

@@ -2,7 +2,7 @@
 //! (src/audit/, docs/explain.md).
 
 use crate::audit::{audit, AuditConfig, AuditReport};
-use crate::cli::eval::{samples, vocabulary_of};
+use crate::cli::eval::samples;
 use crate::data::bddoia::SplitMode;
 use crate::error::{Error, Result};
 use crate::models::RiaModel;
@@ -59,7 +59,7 @@ pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
         other => return Err(Error::new(format!("--split-mode {other}: expected official or seeded"))),
     };
     let (model, mut store) = RiaModel::load(&args.weights)?;
-    let vocab = vocabulary_of(&model)?;
+    let vocab = model.vocabulary()?;
     let mut set = samples(&args.data, &args.split, mode, args.seed, &vocab)?;
     if let Some(n) = args.count {
         if n == 0 {

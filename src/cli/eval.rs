@@ -1,22 +1,11 @@
 //! `ria eval`: the paper's Table 2 metrics of a checkpoint on a labelled split.
 
 use crate::data::bddoia::{load_splits, LoadOptions, MissingImages, SplitMode};
-use crate::data::reasons::{ReasonSet, Vocabulary};
+use crate::data::reasons::Vocabulary;
 use crate::error::{Error, Result};
 use crate::eval::report::{evaluate, EvalReport};
 use crate::models::RiaModel;
 use std::path::Path;
-
-/// The reason set a checkpoint's vocabulary was built for.
-pub fn vocabulary_of(model: &RiaModel) -> Result<Vocabulary> {
-    for set in [ReasonSet::Six, ReasonSet::TwentyOne] {
-        let v = Vocabulary::new(set);
-        if v.tokens == model.cfg.tokens {
-            return Ok(v);
-        }
-    }
-    Err(Error::new("the checkpoint's vocabulary is neither the six-reason nor the 21-reason one"))
-}
 
 /// Loads the split a user names (`train`, `val` or `test`) from a data set folder.
 pub fn samples(
@@ -53,7 +42,7 @@ pub fn evaluate_checkpoint(
         return Err(Error::new("--beam must be at least 1 (1 decodes greedily)"));
     }
     let (model, mut store) = RiaModel::load(weights)?;
-    let vocab = vocabulary_of(&model)?;
+    let vocab = model.vocabulary()?;
     let set = samples(data, split, mode, seed, &vocab)?;
     evaluate(&model, &mut store, &set, &vocab, batch, beam)
 }

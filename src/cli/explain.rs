@@ -1,7 +1,7 @@
 //! `ria explain`: reasons, actions and attention pictures for images, and an HTML report.
 
 use crate::audit::{audit, AuditConfig, AuditReport};
-use crate::cli::eval::{samples, vocabulary_of};
+use crate::cli::eval::samples;
 use crate::data::bddoia::SplitMode;
 use crate::error::{Error, Result};
 use crate::explain::html::{report, ReportParts};
@@ -53,7 +53,7 @@ pub fn run(opts: &ExplainOptions) -> Result<PathBuf> {
         return Err(Error::new(format!("{} exists: pass --force to overwrite it", report_path.display())));
     }
     let (model, mut store) = RiaModel::load(&weights)?;
-    let vocab = vocabulary_of(&model)?;
+    let vocab = model.vocabulary()?;
     let mut items: Vec<Item> = opts.images.iter().map(|p| Item { image: p.clone(), ..Item::default() }).collect();
     let labelled = match &opts.data {
         Some(data) => {

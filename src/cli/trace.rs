@@ -2,9 +2,9 @@
 //! to compare with PyTorch forward hooks.
 
 use crate::data::image::load_tensor;
+use crate::describe::DescribeOptions;
 use crate::error::{Error, Result};
-use crate::models::decode::{greedy, DecodeConfig};
-use crate::models::{Attend, RiaModel};
+use crate::models::RiaModel;
 use crate::tape::Tape;
 use crate::weights::save_tensors;
 use std::collections::BTreeMap;
@@ -22,15 +22,13 @@ pub fn run(weights: &Path, image: &Path, out: Option<&Path>, max_len: usize, for
     let (model, mut store) = RiaModel::load(weights)?;
     let cfg = model.cfg.clone();
     let pixels = load_tensor(image, cfg.image_h, cfg.image_w)?.reshape([1, 3, cfg.image_h, cfg.image_w]);
-    let decode =
-        DecodeConfig { sos: cfg.token_id("<SOS>")?, eos: cfg.token_id("<EOS>")?, max_len, attend: Attend::Model };
+    let vocab = model.vocabulary()?;
+    let opts = DescribeOptions { max_words: Some(max_len), ..DescribeOptions::default() };
     let mut tape = Tape::inference(&mut store);
     tape.start_trace();
     let x = tape.input(pixels);
     tape.tag(x, || "input".into());
-    let regions = model.encoder.regions(&mut tape, x, false);
-    tape.tag(regions, || "encoder.regions".into());
-    let sentence = greedy(&model.decoder, &mut tape, regions, &decode).remove(0);
+    let sentence = model.describe(&mut tape, x, &vocab, &opts).remove(0).sentence;
     let trace = tape.take_trace();
     drop(tape);
 

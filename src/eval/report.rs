@@ -7,9 +7,10 @@ use crate::data::bddoia::Sample;
 use crate::data::loader::load_images;
 use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
+use crate::describe::{DescribeOptions, Explanation};
 use crate::error::Result;
-use crate::models::decode::{decode_batch, DecodeConfig, Sentence};
-use crate::models::{Attend, RiaModel};
+use crate::models::decode::Sentence;
+use crate::models::RiaModel;
 use crate::params::ParamStore;
 use crate::tape::Tape;
 use serde::Serialize;
@@ -56,6 +57,8 @@ fn bleu_tokens(tokens: &[usize], vocab: &Vocabulary) -> Vec<usize> {
         .collect()
 }
 
+/// Decodes every sample (greedily, or by beam search of width `beam`), `batch` frames at
+/// a time, and computes the report.
 pub fn evaluate(
     model: &RiaModel,
     store: &mut ParamStore<f32>,
@@ -65,32 +68,46 @@ pub fn evaluate(
     beam: usize,
 ) -> Result<EvalReport> {
     let cfg = &model.cfg;
-    let decode =
-        DecodeConfig { sos: vocab.sos(), eos: vocab.eos(), max_len: vocab.sentence_len() + 4, attend: Attend::Model };
-    let (grid_h, grid_w) = cfg.feature_size();
+    let opts = DescribeOptions { beam, ..DescribeOptions::default() };
     let mut predictions = Vec::with_capacity(samples.len());
     for chunk in samples.chunks(batch.max(1)) {
         let refs: Vec<&Sample> = chunk.iter().collect();
         let images = load_images(&refs, cfg.image_h, cfg.image_w)?;
         let mut tape = Tape::inference(store);
         let x = tape.input(images);
-        let regions = model.encoder.regions(&mut tape, x, false);
-        let sentences = decode_batch(&model.decoder, &mut tape, regions, &decode, beam);
-        for (s, decoded) in chunk.iter().zip(sentences) {
-            let parsed = vocab.decode(&decoded.tokens);
-            predictions.push(Prediction {
-                file_name: s.file_name.clone(),
-                sentence: vocab.sentence(&decoded.tokens),
-                actions: vocab.set.actions(&parsed.reasons),
-                true_actions: vocab.set.actions(&s.reasons),
-                reasons: parsed.reasons,
-                truth: s.reasons.clone(),
-                malformed: parsed.malformed,
-                decoded,
-            });
-        }
+        predictions.extend(predict(&refs, vocab, model.describe(&mut tape, x, vocab, &opts)));
     }
+    report(predictions, samples, vocab, cfg.feature_size(), beam)
+}
 
+/// The samples' predictions from their explanations.
+pub fn predict(samples: &[&Sample], vocab: &Vocabulary, explanations: Vec<Explanation>) -> Vec<Prediction> {
+    samples
+        .iter()
+        .zip(explanations)
+        .map(|(s, e)| Prediction {
+            file_name: s.file_name.clone(),
+            sentence: e.text,
+            true_actions: vocab.set.actions(&s.reasons),
+            actions: e.actions,
+            reasons: e.reasons,
+            truth: s.reasons.clone(),
+            malformed: e.malformed,
+            decoded: e.sentence,
+        })
+        .collect()
+}
+
+/// The paper's Table 2 columns, the per-class table and grounding from the predictions
+/// of `samples` (in order); `grid` is the feature map's h × w.
+pub fn report(
+    predictions: Vec<Prediction>,
+    samples: &[Sample],
+    vocab: &Vocabulary,
+    grid: (usize, usize),
+    beam: usize,
+) -> Result<EvalReport> {
+    let (grid_h, grid_w) = grid;
     let pairs: Vec<(Vec<usize>, Vec<usize>)> = predictions
         .iter()
         .zip(samples)

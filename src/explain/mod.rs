@@ -9,10 +9,11 @@ use crate::audit::{generated_reasons, AuditReport, ReasonAudit};
 use crate::data::image::{load_rgb, to_tensor};
 use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
+use crate::describe::{DescribeOptions, Explanation};
 use crate::error::{Error, Result};
 use crate::eval::grounding::ground;
-use crate::models::decode::{decode_batch, DecodeConfig, Sentence};
-use crate::models::{Attend, RiaModel};
+use crate::models::decode::Sentence;
+use crate::models::RiaModel;
 use crate::params::ParamStore;
 use crate::tape::Tape;
 use crate::tensor::Tensor;
@@ -54,60 +55,65 @@ pub fn explain(
     audit: Option<&AuditReport>,
 ) -> Result<Vec<Explained>> {
     std::fs::create_dir_all(out).map_err(|e| Error::new(format!("{}: {e}", out.display())))?;
-    let cfg = &model.cfg;
-    let grid = cfg.feature_size();
-    let decode =
-        DecodeConfig { sos: vocab.sos(), eos: vocab.eos(), max_len: vocab.sentence_len() + 4, attend: Attend::Model };
-    // Small frames are shown enlarged, with text to match, so the figures can be read.
-    let zoom = (448 / cfg.image_w).clamp(1, 4);
+    let opts = DescribeOptions { beam, ..DescribeOptions::default() };
     let mut done = Vec::new();
     for (k, item) in items.iter().enumerate() {
+        let cfg = &model.cfg;
         let rgb = load_rgb(&item.image)?;
         let x = to_tensor(&rgb, cfg.image_h, cfg.image_w);
-        let shown = image::imageops::resize(
-            &rgb,
-            (cfg.image_w * zoom) as u32,
-            (cfg.image_h * zoom) as u32,
-            image::imageops::FilterType::Triangle,
-        );
-        let sentence = {
+        let explanation = {
             let mut tape = Tape::inference(store);
             let v = tape.input(Tensor::from_vec([1, 3, cfg.image_h, cfg.image_w], x.data));
-            let regions = model.encoder.regions(&mut tape, v, false);
-            decode_batch(&model.decoder, &mut tape, regions, &decode, beam).remove(0)
+            model.describe(&mut tape, v, vocab, &opts).remove(0)
         };
-        let parsed = vocab.decode(&sentence.tokens);
-        let text = vocab.sentence(&sentence.tokens);
-        let actions = vocab.set.actions(&parsed.reasons);
-        let stem =
-            item.image.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| format!("image{k}"));
-        let name = format!("{k:04}_{stem}.png");
-        let words: Vec<String> = sentence
-            .tokens
-            .iter()
-            .map(|&t| if t == vocab.delimiter() { ";".to_string() } else { vocab.tokens[t].clone() })
-            .collect();
-        let caption =
-            format!("{} → {}", if text.is_empty() { "(no reason)" } else { &text }, action_text(vocab, &actions));
-        write_png(&out.join(&name), &words_figure(&shown, &words, &sentence.attention, grid, &caption, zoom))?;
-        let file_name = item.image.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let audited = audit.and_then(|a| a.per_image.iter().find(|i| i.file_name == file_name));
-        let masks = item.mask.as_deref().map(ReasonMasks::load).transpose()?;
-        let reasons_name = format!("{k:04}_{stem}_reasons.png");
-        let tiles_figure =
-            reason_tiles(vocab, &sentence, item, masks.as_ref(), audited.map(|a| &a.reasons[..]), grid, (&shown, zoom));
-        write_png(&out.join(&reasons_name), &tiles_figure)?;
-        done.push(Explained {
-            image: item.image.clone(),
-            sentence: text,
-            reasons: parsed.reasons,
-            actions,
-            truth: item.truth.clone(),
-            figure: name,
-            reasons_figure: reasons_name,
-        });
+        done.push(draw_explanation(model, vocab, item, &rgb, explanation, k, out, audit)?);
     }
     Ok(done)
+}
+
+/// Writes the two figures of one explained image.
+#[allow(clippy::too_many_arguments)]
+fn draw_explanation(
+    model: &RiaModel,
+    vocab: &Vocabulary,
+    item: &Item,
+    rgb: &image::RgbImage,
+    e: Explanation,
+    k: usize,
+    out: &Path,
+    audit: Option<&AuditReport>,
+) -> Result<Explained> {
+    let (cfg, grid) = (&model.cfg, model.cfg.feature_size());
+    // Small frames are shown enlarged, with text to match, so the figures can be read.
+    let zoom = (448 / cfg.image_w).clamp(1, 4);
+    let (w, h) = ((cfg.image_w * zoom) as u32, (cfg.image_h * zoom) as u32);
+    let shown = image::imageops::resize(rgb, w, h, image::imageops::FilterType::Triangle);
+    let stem = item.image.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| format!("image{k}"));
+    let words: Vec<String> = e
+        .sentence
+        .tokens
+        .iter()
+        .map(|&t| if t == vocab.delimiter() { ";".to_string() } else { vocab.tokens[t].clone() })
+        .collect();
+    let text = if e.text.is_empty() { "(no reason)" } else { &e.text };
+    let caption = format!("{text} → {}", action_text(vocab, &e.actions));
+    let name = format!("{k:04}_{stem}.png");
+    write_png(&out.join(&name), &words_figure(&shown, &words, &e.sentence.attention, grid, &caption, zoom))?;
+    let file_name = item.image.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let audited = audit.and_then(|a| a.per_image.iter().find(|i| i.file_name == file_name)).map(|a| &a.reasons[..]);
+    let masks = item.mask.as_deref().map(ReasonMasks::load).transpose()?;
+    let reasons_name = format!("{k:04}_{stem}_reasons.png");
+    let tiles = reason_tiles(vocab, &e.sentence, item, masks.as_ref(), audited, grid, (&shown, zoom));
+    write_png(&out.join(&reasons_name), &tiles)?;
+    Ok(Explained {
+        image: item.image.clone(),
+        sentence: e.text,
+        reasons: e.reasons,
+        actions: e.actions,
+        truth: item.truth.clone(),
+        figure: name,
+        reasons_figure: reasons_name,
+    })
 }
 
 /// The actions as a person reads them.

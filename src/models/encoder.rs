@@ -136,14 +136,16 @@ impl Encoder {
         }
     }
 
-    /// images → region features X: [N, s = h·w, f], regions in row-major order of the map.
-    pub fn regions<T: Float>(&self, tape: &mut Tape<'_, T>, images: Var, training: bool) -> Var {
+    /// images → the region features X: [N, S = h·w, f], one row per cell of the map in
+    /// row-major order. (The decoder's *regions* are these projected: [N, S, d].)
+    pub fn features<T: Float>(&self, tape: &mut Tape<'_, T>, images: Var, training: bool) -> Var {
         let map = self.feature_map(tape, images, training);
         let s = tape.shape(map).clone();
         let flat = tape.reshape(map, [s.dim(0), s.dim(1), s.dim(2) * s.dim(3)]);
         tape.release(map);
         let x = tape.transpose(flat);
         tape.release(flat);
+        tape.tag(x, || "encoder.features".into());
         x
     }
 }

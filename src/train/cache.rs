@@ -87,7 +87,7 @@ impl FeatureCache {
                 }
                 let mut tape = Tape::inference(store);
                 let x = tape.input(images);
-                let regions = model.encoder.regions(&mut tape, x, false);
+                let regions = model.encoder.features(&mut tape, x, false);
                 rows.extend_from_slice(tape.data(regions));
             }
             let n = frames.len();
@@ -129,9 +129,9 @@ impl FeatureCache {
         order
     }
 
-    /// The regions [B, S, f] of the frames `idx`, and their attention targets [B, R, S]
-    /// when the cache holds them.
-    pub fn regions(&self, idx: &[usize]) -> Result<(Tensor<f32>, Option<Tensor<f32>>)> {
+    /// The region features [B, S, f] of the frames `idx`, and their attention targets
+    /// [B, R, S] when the cache holds them.
+    pub fn features(&self, idx: &[usize]) -> Result<(Tensor<f32>, Option<Tensor<f32>>)> {
         let row = self.row_shape[0] * self.row_shape[1];
         let mut data = Vec::with_capacity(idx.len() * row);
         let mut targets = Vec::new();

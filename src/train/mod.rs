@@ -266,7 +266,7 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
                 let mut tape = Tape::new(&mut store);
                 let (regions, reason_targets) = match &cache {
                     Some(c) => {
-                        let (x, targets) = c.regions(idx)?;
+                        let (x, targets) = c.features(idx)?;
                         (tape.input(x), targets)
                     }
                     None => {
@@ -275,7 +275,7 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
                             .then(|| batch_reason_targets(&samples, &model, &vocab))
                             .transpose()?;
                         let x = tape.input(images);
-                        (model.encoder.regions(&mut tape, x, !cfg.freeze_encoder), targets)
+                        (model.encoder.features(&mut tape, x, !cfg.freeze_encoder), targets)
                     }
                 };
                 let loss = batch_loss(&mut tape, &model, regions, &samples, &vocab, &cfg, reason_targets.as_ref());
@@ -414,7 +414,7 @@ fn validation_loss(
             (cfg.attention_supervision > 0.0).then(|| batch_reason_targets(&refs, model, vocab)).transpose()?;
         let mut tape = Tape::inference(store);
         let x = tape.input(images);
-        let regions = model.encoder.regions(&mut tape, x, false);
+        let regions = model.encoder.features(&mut tape, x, false);
         let loss = batch_loss(&mut tape, model, regions, &refs, vocab, cfg, targets.as_ref());
         sum += tape.data(loss)[0] as f64 * chunk.len() as f64;
         n += chunk.len();
