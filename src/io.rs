@@ -29,3 +29,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     }
     result.map_err(fail)
 }
+
+/// Writes a value as pretty-printed JSON, atomically.
+pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
+    write_atomic(path, text.as_bytes())
+}

@@ -124,3 +124,36 @@ fn trace_writes_every_named_value_and_keeps_existing_files() {
     assert!(!ok && stderr.contains("frame.png"), "a PNG is not a checkpoint: {stderr}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Settings come from the defaults, then the --config file, then the flags, merged in one
+/// place; an unknown name in the file is refused, naming the file.
+#[test]
+fn train_settings_merge_defaults_then_file_then_flags() {
+    use clap::Parser;
+    use ria::cli::train::TrainArgs;
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        train: TrainArgs,
+    }
+    let dir = std::env::temp_dir().join(format!("ria-config-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("settings.json");
+    std::fs::write(&file, r#"{"arch": "resnet50", "lr": 0.01, "epochs": 3, "optimizer": "adam"}"#).unwrap();
+    let parse = |extra: &[&str]| {
+        let mut args = vec!["ria", "--config", file.to_str().unwrap()];
+        args.extend(extra);
+        Cli::try_parse_from(args).unwrap().train.config()
+    };
+    let cfg = parse(&["--epochs", "7", "--size", "90x160", "--gate", "--init-state", "zeros"]).unwrap();
+    let defaults = ria::train::config::TrainConfig::default();
+    assert_eq!((cfg.arch.as_str(), cfg.lr), ("resnet50", 0.01), "from the file");
+    assert_eq!(cfg.optimizer, ria::train::config::OptimizerKind::Adam, "from the file");
+    assert_eq!((cfg.epochs, cfg.image_h, cfg.image_w, cfg.gate), (7, 90, 160, true), "flags over the file");
+    assert_eq!(cfg.init_state, ria::models::InitState::Zeros);
+    assert_eq!((cfg.batch_size, cfg.momentum, cfg.hidden), (defaults.batch_size, defaults.momentum, defaults.hidden));
+    std::fs::write(&file, r#"{"learning_rate": 0.01}"#).unwrap();
+    let err = parse(&[]).unwrap_err().to_string();
+    assert!(err.contains("settings.json") && err.contains("unknown field `learning_rate`"), "{err}");
+    std::fs::remove_dir_all(dir).unwrap();
+}

@@ -188,7 +188,7 @@ fn audit_writes_every_figure_under_its_stable_key() {
     }
     assert_eq!(report["deletion"]["fractions"].as_array().unwrap().len(), 4);
     let (ok, _, err) = ria(&["audit", "--weights", s(&weights), "--data", s(&data), "--deletion-steps", "0"]);
-    assert!(!ok && err.contains("--deletion-steps must be at least 1"), "{err}");
+    assert!(!ok && err.contains("'0' for '--deletion-steps <DELETION_STEPS>': must be at least 1"), "{err}");
     // Supervision needs masks: without them the run is refused before it trains.
     std::fs::remove_dir_all(data.join("masks")).unwrap();
     let fresh = dir("audit-refused");
@@ -206,12 +206,12 @@ fn bad_settings_are_refused_with_a_clear_message() {
     assert!(ria(&["generate", "--out", s(&data), "--count", "6", "--size", "64x96"]).0);
     let out = dir("bad-run");
     let cases: [(&[&str], &str); 7] = [
-        (&["--batch-size", "0"], "--batch-size 0: must be at least 1"),
-        (&["--batch-size", "-3"], "--batch-size -3: must be at least 1"),
-        (&["--epochs", "0"], "--epochs 0: must be at least 1"),
+        (&["--batch-size", "0"], "'0' for '--batch-size <BATCH_SIZE>': must be at least 1"),
+        (&["--batch-size", "-3"], "'-3' for '--batch-size <BATCH_SIZE>': must be at least 1"),
+        (&["--epochs", "0"], "'0' for '--epochs <EPOCHS>': must be at least 1"),
         (&["--lr", "-0.1"], "--lr -0.1: the learning rate must be positive"),
         (&["--arch", "vgg"], "unknown architecture \"vgg\""),
-        (&["--optimizer", "rmsprop"], "--optimizer rmsprop"),
+        (&["--optimizer", "rmsprop"], "'rmsprop' for '--optimizer <OPTIMIZER>': unknown variant `rmsprop`, expected one of `sgd`, `adam`, `adamw`"),
         (&["--size", "10x10"], "expected HEIGHTxWIDTH"),
     ];
     for (extra, expect) in cases {

@@ -1,13 +1,39 @@
 //! `ria demo`: the whole pipeline on the embedded default, in minutes on two cores:
-//! generate synthetic scenes, train a small MobileNetV2-based model end to end, evaluate
-//! it on held-out scenes, and write the explanation report.
+//! generate synthetic scenes, train a small MobileNetV2-based model end to end with its
+//! attention supervised by the scenes' reason masks, evaluate it on held-out scenes,
+//! audit its explanations, and write the explanation report. Each step is a library
+//! call with a typed configuration.
 
-use crate::data::bddoia::SplitMode;
+use crate::audit::{audit, AuditConfig, AuditReport};
+use crate::data::bddoia::{load_named_split, SplitMode};
 use crate::data::reasons::ReasonSet;
 use crate::error::{Error, Result};
+use crate::eval::report::{evaluate, EvalReport};
+use crate::explain::{write_report, Item, ReportConfig};
+use crate::models::RiaModel;
 use crate::train::config::{OptimizerKind, ScheduleKind, TrainConfig};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// Generate a synthetic data set, train a small model on it, evaluate and audit it, and write a report.
+#[derive(clap::Args, Debug)]
+pub struct DemoArgs {
+    #[arg(long, default_value = "demo")]
+    pub out: PathBuf,
+    /// Frames to generate (70 % train, 15 % val, 15 % test).
+    #[arg(long, default_value_t = 3000)]
+    pub count: usize,
+    #[arg(long, default_value_t = 10, value_parser = super::positive)]
+    pub epochs: usize,
+    #[arg(long, default_value_t = 2022)]
+    pub seed: u64,
+    /// Overwrite the demo folder.
+    #[arg(long)]
+    pub force: bool,
+}
+
+/// The demo's frames: 128 × 224.
+pub const FRAME: (usize, usize) = (128, 224);
 
 /// The demo's model and schedule (also how weights/demo.safetensors was made).
 pub fn demo_config(data: &Path, out: &Path, epochs: usize, seed: u64) -> TrainConfig {
@@ -18,8 +44,8 @@ pub fn demo_config(data: &Path, out: &Path, epochs: usize, seed: u64) -> TrainCo
         width: Some(0.35),
         depth: Some(2),
         gate: true,
-        image_h: 128,
-        image_w: 224,
+        image_h: FRAME.0,
+        image_w: FRAME.1,
         hidden: 64,
         embed: 32,
         reasons: ReasonSet::Six,
@@ -37,86 +63,81 @@ pub fn demo_config(data: &Path, out: &Path, epochs: usize, seed: u64) -> TrainCo
         gamma: 0.3,
         max_val: Some(240),
         attention_reg: 0.1,
+        // Attention supervised by the reason masks: without it, where the attention
+        // points changes from seed to seed (docs/explain.md, weights/README.md).
+        attention_supervision: 1.0,
         seed,
         force: true,
         ..TrainConfig::default()
     }
 }
 
-pub fn run(out: &Path, count: usize, epochs: usize, seed: u64, force: bool) -> Result<()> {
-    if out.exists() && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false) && !force {
+pub fn run(args: &DemoArgs) -> Result<()> {
+    let out = &args.out;
+    if out.exists() && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false) && !args.force {
         return Err(Error::new(format!("{} exists and is not empty: pass --force to overwrite it", out.display())));
     }
-    if epochs == 0 {
-        return Err(Error::new("--epochs must be at least 1"));
-    }
     let start = Instant::now();
-    let data = out.join("data");
-    let run_dir = out.join("run");
-    println!("1/4 generating {count} synthetic scenes in {}", data.display());
-    crate::cli::generate::run(&data, count, seed, "128x224", true)?;
+    let (data, run_dir) = (out.join("data"), out.join("run"));
+    println!("1/4 generating {} synthetic scenes in {}", args.count, data.display());
+    crate::data::synthetic::generate(&data, args.count, args.seed, FRAME.1, FRAME.0, true)?;
     println!(
-        "\n2/4 training (MobileNetV2 ×0.35 encoder fine-tuned end to end, gated decoder) in {}",
+        "\n2/4 training (MobileNetV2 ×0.35 encoder fine-tuned end to end, gated decoder, attention supervised) in {}",
         run_dir.display()
     );
-    let cfg = demo_config(&data, &run_dir, epochs, seed);
-    let stop = crate::cli::train::stop_flag();
-    match crate::train::train(cfg, false, &stop, &mut std::io::stderr())? {
-        crate::train::Outcome::Finished => {}
-        crate::train::Outcome::Interrupted { .. } => {
-            return Err(Error::new(format!("interrupted; continue with: ria train --resume {}", run_dir.display())))
-        }
+    let cfg = demo_config(&data, &run_dir, args.epochs, args.seed);
+    let stop = super::train::stop_flag();
+    if let crate::train::Outcome::Interrupted { .. } = crate::train::train(cfg, false, &stop, &mut std::io::stderr())? {
+        return Err(Error::new(format!("interrupted; continue with: ria train --resume {}", run_dir.display())));
     }
     let weights = run_dir.join("model.safetensors");
-    println!("\n3/4 evaluating on the held-out test scenes");
-    let report = crate::cli::eval::evaluate_checkpoint(&weights, &data, "test", SplitMode::Official, seed, 16, 1)?;
+    let (model, mut store) = RiaModel::load(&weights)?;
+    let vocab = model.vocabulary()?;
+    let test = load_named_split(&data, "test", SplitMode::Official, args.seed, vocab.set)?;
+    println!("\n3/4 evaluating on the {} held-out test scenes", test.len());
+    let report = evaluate(&model, &mut store, &test, &vocab, 16, 1)?;
     print!("{}", report.table());
-    crate::io::write_atomic(
-        &out.join("eval.json"),
-        serde_json::to_string_pretty(&report).expect("the report serializes").as_bytes(),
-    )?;
-    println!("\n4/4 auditing and explaining test scenes");
-    let audit_args = crate::cli::audit::AuditArgs {
-        weights: weights.clone(),
-        data: data.clone(),
-        split: "test".into(),
-        split_mode: "official".into(),
-        count: None,
-        seed,
-        deletion_steps: 16,
-        mask_share: 0.5,
-        batch_size: 16,
-        json: None,
+    crate::io::write_json(&out.join("eval.json"), &report)?;
+    println!("\n4/4 auditing the explanations of the test scenes, and writing the report");
+    let audited = audit(&model, &mut store, &test, &vocab, &AuditConfig { seed: args.seed, ..AuditConfig::default() })?;
+    print!("{}", audited.table());
+    crate::io::write_json(&out.join("audit.json"), &audited)?;
+    let items: Vec<Item> = test
+        .iter()
+        .take(12)
+        .map(|s| Item { image: s.image.clone(), truth: Some(s.reasons.clone()), mask: s.mask.clone() })
+        .collect();
+    let cfg = ReportConfig {
+        out: out.join("report"),
+        title: format!("ria demo: explanations by {}", weights.display()),
+        summary_html: summary(&report, &audited),
+        curves: Some(run_dir.join("curves.png")),
+        beam: 1,
     };
-    let audit = crate::cli::audit::audit_checkpoint(&audit_args)?;
-    print!("{}", audit.table());
-    crate::cli::audit::write_json(&audit, &out.join("audit.json"))?;
-    let mut summary = format!(
+    let (path, _) = write_report(&model, &mut store, &vocab, &items, Some(&audited), &cfg)?;
+    println!("\ndemo finished in {:.0} s; open {}", start.elapsed().as_secs_f64(), path.display());
+    Ok(())
+}
+
+/// The report's opening paragraph: the evaluation's figures.
+fn summary(report: &EvalReport, audited: &AuditReport) -> String {
+    let mut s = format!(
         "<p>Test set: {} synthetic scenes. BLEU-4 {:.3} (corpus {:.3}); reasons F1 {:.3}, mF1 {:.3}, micro F1 {:.3}; actions F1 {:.3}, mF1 {:.3}.",
-        report.images, report.bleu4, report.corpus_bleu4, report.reasons.f1, report.reasons.mf1, report.reasons.micro_f1, report.actions.f1, report.actions.mf1
+        report.images,
+        report.bleu4,
+        report.corpus_bleu4,
+        report.reasons.f1,
+        report.reasons.mf1,
+        report.reasons.micro_f1,
+        report.actions.f1,
+        report.actions.mf1
     );
     if let Some(g) = &report.grounding {
-        summary += &format!(
+        s += &format!(
             " Attention grounding: {:.1} % of a reason's attention inside its mask, pointing accuracy {:.3}.",
             100.0 * g.overall.mass,
             g.overall.pointing
         );
     }
-    summary += " The audit below covers every test scene; the figures show the first twelve.</p>";
-    let opts = crate::cli::explain::ExplainOptions {
-        weights: Some(weights.clone()),
-        data: Some(data.clone()),
-        split: "test".into(),
-        count: 12,
-        out: out.join("report"),
-        force: true,
-        beam: 1,
-        summary_html: summary,
-        curves: Some(run_dir.join("curves.png")),
-        audit: Some(audit),
-        ..Default::default()
-    };
-    let report_path = crate::cli::explain::run(&opts)?;
-    println!("\ndemo finished in {:.0} s; open {}", start.elapsed().as_secs_f64(), report_path.display());
-    Ok(())
+    s + &format!(" The audit below covers all {} test scenes; the figures show the first twelve.</p>", audited.images)
 }

@@ -1,69 +1,53 @@
 //! `ria eval`: the paper's Table 2 metrics of a checkpoint on a labelled split.
 
-use crate::data::bddoia::{load_splits, LoadOptions, MissingImages, SplitMode};
-use crate::data::reasons::Vocabulary;
+use crate::data::bddoia::{load_named_split, SplitMode};
 use crate::error::{Error, Result};
 use crate::eval::report::{evaluate, EvalReport};
 use crate::models::RiaModel;
-use std::path::Path;
+use std::path::PathBuf;
 
-/// Loads the split a user names (`train`, `val` or `test`) from a data set folder.
-pub fn samples(
-    data: &Path,
-    split: &str,
-    mode: SplitMode,
-    seed: u64,
-    vocab: &Vocabulary,
-) -> Result<Vec<crate::data::bddoia::Sample>> {
-    let opts = LoadOptions { set: vocab.set, missing_images: MissingImages::Skip, require_reason: false };
-    let splits = load_splits(data, mode, seed, &opts)?;
-    Ok(match split {
-        "train" => splits.train.samples,
-        "val" => splits.val.samples,
-        "test" => splits.test.samples,
-        other => return Err(Error::new(format!("--split {other}: expected train, val or test"))),
-    })
+/// The paper's Table 2 metrics (BLEU-4, F1, mF1) of a checkpoint on a labelled split.
+#[derive(clap::Args, Debug, Clone)]
+pub struct EvalArgs {
+    #[arg(long)]
+    pub weights: PathBuf,
+    #[arg(long)]
+    pub data: PathBuf,
+    /// train, val or test
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// official (the data set's files) or seeded (80/20)
+    #[arg(long, default_value = "official", value_parser = super::serde_name::<SplitMode>)]
+    pub split_mode: SplitMode,
+    #[arg(long, default_value_t = 2022)]
+    pub seed: u64,
+    /// Also write the report as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    #[arg(long, default_value_t = 16, value_parser = super::positive)]
+    pub batch_size: usize,
+    /// Beam width (1: greedy decoding).
+    #[arg(long, default_value_t = 1)]
+    pub beam: usize,
 }
 
-#[allow(clippy::too_many_arguments)]
-pub fn evaluate_checkpoint(
-    weights: &Path,
-    data: &Path,
-    split: &str,
-    mode: SplitMode,
-    seed: u64,
-    batch: usize,
-    beam: usize,
-) -> Result<EvalReport> {
-    if batch == 0 {
-        return Err(Error::new("--batch-size must be at least 1"));
-    }
-    if beam == 0 {
+/// Evaluates the checkpoint on the split the flags name.
+pub fn evaluate_checkpoint(args: &EvalArgs) -> Result<EvalReport> {
+    if args.beam == 0 {
         return Err(Error::new("--beam must be at least 1 (1 decodes greedily)"));
     }
-    let (model, mut store) = RiaModel::load(weights)?;
+    let (model, mut store) = RiaModel::load(&args.weights)?;
     let vocab = model.vocabulary()?;
-    let set = samples(data, split, mode, seed, &vocab)?;
-    evaluate(&model, &mut store, &set, &vocab, batch, beam)
+    let set = load_named_split(&args.data, &args.split, args.split_mode, args.seed, vocab.set)?;
+    evaluate(&model, &mut store, &set, &vocab, args.batch_size, args.beam)
 }
 
-#[allow(clippy::too_many_arguments)]
-pub fn run(
-    weights: &Path,
-    data: &Path,
-    split: &str,
-    mode: SplitMode,
-    seed: u64,
-    json: Option<&Path>,
-    batch: usize,
-    beam: usize,
-) -> Result<()> {
-    let report = evaluate_checkpoint(weights, data, split, mode, seed, batch, beam)?;
-    println!("{} on the {split} split of {}\n", weights.display(), data.display());
+pub fn run(args: &EvalArgs) -> Result<()> {
+    let report = evaluate_checkpoint(args)?;
+    println!("{} on the {} split of {}\n", args.weights.display(), args.split, args.data.display());
     print!("{}", report.table());
-    if let Some(path) = json {
-        let text = serde_json::to_string_pretty(&report).expect("the report serializes");
-        crate::io::write_atomic(path, text.as_bytes())?;
+    if let Some(path) = &args.json {
+        crate::io::write_json(path, &report)?;
         println!("\nwritten to {}", path.display());
     }
     Ok(())

@@ -1,13 +1,11 @@
 //! `ria explain`: reasons, actions and attention pictures for images, and an HTML report.
 
-use crate::audit::{audit, AuditConfig, AuditReport};
-use crate::cli::eval::samples;
-use crate::data::bddoia::SplitMode;
+use crate::audit::{audit, AuditConfig};
+use crate::data::bddoia::{load_named_split, SplitMode};
 use crate::error::{Error, Result};
-use crate::explain::html::{report, ReportParts};
-use crate::explain::{action_text, explain, Item};
+use crate::explain::{action_text, write_report, Item, ReportConfig};
 use crate::models::RiaModel;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 /// The shipped demo weights: `weights/demo.safetensors` here, or in the source tree.
 pub fn default_weights() -> PathBuf {
@@ -18,81 +16,72 @@ pub fn default_weights() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("weights/demo.safetensors")
 }
 
-/// What to explain and where the report goes.
-#[derive(Clone, Debug, Default)]
-pub struct ExplainOptions {
-    /// A checkpoint; the shipped demo weights when `None`.
+/// Reasons, actions and per-word attention pictures for images, with an HTML report.
+#[derive(clap::Args, Debug)]
+pub struct ExplainArgs {
+    /// A ria checkpoint (default: the shipped weights/demo.safetensors).
+    #[arg(long)]
     pub weights: Option<PathBuf>,
-    pub images: Vec<PathBuf>,
-    /// Labelled images from a data set folder: `count` of its `split`.
+    /// Labelled images from a data set folder, marked right or wrong and audited in the report.
+    #[arg(long)]
     pub data: Option<PathBuf>,
+    #[arg(long, default_value = "test")]
     pub split: String,
+    #[arg(long, default_value_t = 12)]
     pub count: usize,
+    /// Where the figures and report.html go.
+    #[arg(long, default_value = "explain")]
     pub out: PathBuf,
+    #[arg(long)]
     pub force: bool,
+    /// Beam width (1: greedy decoding).
+    #[arg(long, default_value_t = 1, value_parser = super::positive)]
     pub beam: usize,
-    /// Trusted HTML put at the top of the report.
-    pub summary_html: String,
-    /// Training curves, copied into the report folder.
-    pub curves: Option<PathBuf>,
-    /// An audit already made (of a larger set); otherwise labelled images are audited here.
-    pub audit: Option<AuditReport>,
+    /// Image files (JPEG or PNG).
+    pub images: Vec<PathBuf>,
 }
 
-/// Explains, writes the figures and `report.html` into `out`; returns the report's path.
-pub fn run(opts: &ExplainOptions) -> Result<PathBuf> {
-    let weights = opts.weights.clone().unwrap_or_else(default_weights);
-    if opts.beam == 0 {
-        return Err(Error::new("--beam must be at least 1 (1 decodes greedily)"));
-    }
-    if opts.images.is_empty() && opts.data.is_none() {
+pub fn run(args: &ExplainArgs) -> Result<()> {
+    let weights = args.weights.clone().unwrap_or_else(default_weights);
+    if args.images.is_empty() && args.data.is_none() {
         return Err(Error::new("nothing to explain: name image files, or --data DIR (with --split and --count)"));
     }
-    let report_path = opts.out.join("report.html");
-    if report_path.exists() && !opts.force {
-        return Err(Error::new(format!("{} exists: pass --force to overwrite it", report_path.display())));
+    if args.out.join("report.html").exists() && !args.force {
+        return Err(Error::new(format!(
+            "{} exists: pass --force to overwrite it",
+            args.out.join("report.html").display()
+        )));
     }
     let (model, mut store) = RiaModel::load(&weights)?;
     let vocab = model.vocabulary()?;
-    let mut items: Vec<Item> = opts.images.iter().map(|p| Item { image: p.clone(), ..Item::default() }).collect();
-    let labelled = match &opts.data {
-        Some(data) => {
-            let mut set = samples(data, &opts.split, SplitMode::Official, 2022, &vocab)?;
-            set.truncate(opts.count);
-            set
-        }
+    let mut items: Vec<Item> = args.images.iter().map(|p| Item { image: p.clone(), ..Item::default() }).collect();
+    let mut labelled = match &args.data {
+        Some(data) => load_named_split(data, &args.split, SplitMode::Official, 2022, vocab.set)?,
         None => Vec::new(),
     };
+    labelled.truncate(args.count);
     items.extend(labelled.iter().map(|s| Item {
         image: s.image.clone(),
         truth: Some(s.reasons.clone()),
         mask: s.mask.clone(),
     }));
-    let own_audit = match (&opts.audit, labelled.is_empty()) {
-        (None, false) => Some(audit(&model, &mut store, &labelled, &vocab, &AuditConfig::default())?),
-        _ => None,
+    // The labelled images are audited: the report opens with the audit's figures.
+    let audited = if labelled.is_empty() {
+        None
+    } else {
+        Some(audit(&model, &mut store, &labelled, &vocab, &AuditConfig::default())?)
     };
-    let audited = opts.audit.as_ref().or(own_audit.as_ref());
-    let done = explain(&model, &mut store, &vocab, &items, &opts.out, opts.beam, audited)?;
+    let cfg = ReportConfig {
+        out: args.out.clone(),
+        title: format!("ria: explanations by {}", weights.display()),
+        beam: args.beam,
+        ..ReportConfig::default()
+    };
+    let (path, done) = write_report(&model, &mut store, &vocab, &items, audited.as_ref(), &cfg)?;
     for e in &done {
         let sentence = if e.sentence.is_empty() { "(no reason)" } else { &e.sentence };
         println!("{}: {sentence} → {}", e.image.display(), action_text(&vocab, &e.actions));
     }
-    let curves = match &opts.curves {
-        Some(path) => Some(copy_into(path, &opts.out, "curves.png")?),
-        None => None,
-    };
-    let title = format!("ria: explanations by {}", weights.display());
-    let parts =
-        ReportParts { title: &title, summary_html: &opts.summary_html, audit: audited, curves: curves.as_deref() };
-    crate::io::write_atomic(&report_path, report(&parts, &done, &vocab).as_bytes())?;
-    println!("report: {}", report_path.display());
-    Ok(report_path)
-}
-
-/// Copies a file into the report folder under `name` (the report links nothing outside it).
-fn copy_into(path: &Path, folder: &Path, name: &str) -> Result<String> {
-    let bytes = std::fs::read(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
-    crate::io::write_atomic(&folder.join(name), &bytes)?;
-    Ok(name.to_string())
+    println!("report: {}", path.display());
+    Ok(())
 }

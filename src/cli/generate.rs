@@ -1,17 +1,33 @@
 //! `ria generate`: a synthetic data set in BDD-OIA's layout.
 
-use crate::cli::summary::parse_size;
 use crate::data::reasons::ReasonSet;
 use crate::data::synthetic::generate;
 use crate::error::Result;
-use std::path::Path;
+use std::path::PathBuf;
 use std::time::Instant;
 
-pub fn run(out: &Path, count: usize, seed: u64, size: &str, force: bool) -> Result<()> {
-    let (h, w) = parse_size(size)?;
+/// Write a synthetic data set of driving scenes in BDD-OIA's layout.
+#[derive(clap::Args, Debug)]
+pub struct GenerateArgs {
+    /// The folder to write (refused if it holds anything, unless --force).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 1000)]
+    pub count: usize,
+    #[arg(long, default_value_t = 2022)]
+    pub seed: u64,
+    /// Frame size HEIGHTxWIDTH.
+    #[arg(long, default_value = "180x320", value_parser = super::parse_size)]
+    pub size: (usize, usize),
+    #[arg(long)]
+    pub force: bool,
+}
+
+pub fn run(args: &GenerateArgs) -> Result<()> {
+    let (h, w) = args.size;
     let start = Instant::now();
-    let report = generate(out, count, seed, w, h, force)?;
-    println!("{} frames of {h}×{w} in {} ({:.1} s)", report.count, out.display(), start.elapsed().as_secs_f64());
+    let report = generate(&args.out, args.count, args.seed, w, h, args.force)?;
+    println!("{} frames of {h}×{w} in {} ({:.1} s)", report.count, args.out.display(), start.elapsed().as_secs_f64());
     for (split, n) in &report.per_split {
         println!("  {split}: {n}");
     }

@@ -5,7 +5,22 @@ use crate::rng::Rng;
 use std::process::ExitCode;
 use std::time::Instant;
 
-pub fn run(cases: usize, seed: u64, only: Option<&str>) -> ExitCode {
+/// Check every op's and block's backward against central finite differences (f64).
+#[derive(clap::Args, Debug)]
+pub struct GradcheckArgs {
+    /// Random configurations drawn per op or block.
+    #[arg(long, default_value_t = 5)]
+    pub cases: usize,
+    /// Seed of the configurations (the same seed draws the same cases).
+    #[arg(long, default_value_t = 2022)]
+    pub seed: u64,
+    /// Only the checks whose name contains this text.
+    #[arg(long)]
+    pub only: Option<String>,
+}
+
+pub fn run(args: &GradcheckArgs) -> ExitCode {
+    let (cases, seed, only) = (args.cases, args.seed, args.only.as_deref());
     if cases == 0 {
         eprintln!("error: --cases must be at least 1");
         return ExitCode::FAILURE;

@@ -1,19 +1,28 @@
 //! `ria summary`: every layer of an encoder with its output shape, parameters and
 //! multiply-adds, and the totals.
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::models::summary::summarize;
 use crate::models::EncoderConfig;
 
-/// "180x320" → (180, 320)
-pub fn parse_size(text: &str) -> Result<(usize, usize)> {
-    let bad = || Error::new(format!("--input {text:?}: expected HEIGHTxWIDTH, e.g. 180x320, each at least 32"));
-    let (h, w) = text.split_once(['x', 'X', '×']).ok_or_else(bad)?;
-    let (h, w): (usize, usize) = (h.trim().parse().map_err(|_| bad())?, w.trim().parse().map_err(|_| bad())?);
-    if h < 32 || w < 32 || h > 8192 || w > 8192 {
-        return Err(bad());
-    }
-    Ok((h, w))
+/// Every layer of an encoder: torchvision path, output shape, parameters, mult-adds.
+#[derive(clap::Args, Debug)]
+pub struct SummaryArgs {
+    /// resnet50 or mobilenet_v2
+    #[arg(long, default_value = "resnet50")]
+    pub arch: String,
+    /// Input size HEIGHTxWIDTH.
+    #[arg(long, default_value = "180x320", value_parser = super::parse_size)]
+    pub input: (usize, usize),
+    /// ResNet: the stem's channels (64); MobileNetV2: the width multiplier (1.0).
+    #[arg(long)]
+    pub width: Option<f64>,
+    /// At most this many blocks per stage (a smaller model).
+    #[arg(long)]
+    pub depth: Option<usize>,
+    /// The encoder's output stride: 32, or 16 (the last stage dilated).
+    #[arg(long, default_value_t = 32)]
+    pub feature_stride: usize,
 }
 
 fn thousands(n: u64) -> String {
@@ -28,9 +37,9 @@ fn thousands(n: u64) -> String {
     out
 }
 
-pub fn run(arch: &str, input: &str, width: Option<f64>, depth: Option<usize>) -> Result<()> {
-    let (h, w) = parse_size(input)?;
-    let cfg = EncoderConfig::from_arch(arch, width, depth)?;
+pub fn run(args: &SummaryArgs) -> Result<()> {
+    let ((h, w), arch) = (args.input, &args.arch);
+    let cfg = EncoderConfig::from_arch_with_stride(arch, args.width, args.depth, args.feature_stride)?;
     let s = summarize(cfg, h, w);
     println!("{arch} encoder, input {}", s.input);
     println!("{:<48} {:>20} {:>14} {:>18}", "layer (torchvision path)", "output shape", "parameters", "mult-adds");

@@ -8,11 +8,32 @@ use crate::models::RiaModel;
 use crate::tape::Tape;
 use crate::weights::save_tensors;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::PathBuf;
 
-pub fn run(weights: &Path, image: &Path, out: Option<&Path>, max_len: usize, force: bool) -> Result<()> {
+/// Run a checkpoint on one image and keep every named intermediate value.
+#[derive(clap::Args, Debug)]
+pub struct TraceArgs {
+    /// A ria checkpoint (.safetensors).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// A JPEG or PNG image.
+    #[arg(long)]
+    pub image: PathBuf,
+    /// Write the values to this safetensors file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Longest sentence, in words.
+    #[arg(long, default_value_t = 40)]
+    pub max_len: usize,
+    /// Overwrite --out if it exists.
+    #[arg(long)]
+    pub force: bool,
+}
+
+pub fn run(args: &TraceArgs) -> Result<()> {
+    let (weights, image, out, max_len) = (&args.weights, &args.image, args.out.as_deref(), args.max_len);
     if let Some(out) = out {
-        if out.exists() && !force {
+        if out.exists() && !args.force {
             return Err(Error::new(format!("{} exists: pass --force to overwrite it", out.display())));
         }
     }

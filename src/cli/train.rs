@@ -1,11 +1,172 @@
-//! `ria train`: settings from an optional JSON config file, overridden by flags.
+//! `ria train`: settings from the defaults, then an optional JSON file, then flags,
+//! merged in one place (`TrainConfig::merge`); or `--resume RUN` with the run's own.
 
+use crate::data::bddoia::SplitMode;
+use crate::data::reasons::ReasonSet;
 use crate::error::{Error, Result};
-use crate::train::config::TrainConfig;
+use crate::models::InitState;
+use crate::train::config::{OptimizerKind, ScheduleKind, TrainConfig};
 use crate::train::{train, Outcome};
-use std::path::{Path, PathBuf};
+use serde::Serialize;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+
+/// Train a model (teacher forcing, checkpoints every epoch and on Ctrl-C). Flags
+/// override the config file, which overrides the defaults (the authors' settings); each
+/// flag has the name of its setting in `TrainConfig` (`--batch-size` is `batch_size`).
+#[derive(clap::Args, Debug, Default, Serialize)]
+pub struct TrainArgs {
+    /// A JSON file with any of the settings below (snake_case names).
+    #[arg(long)]
+    #[serde(skip)]
+    pub config: Option<PathBuf>,
+    /// Continue the run in this folder where it stopped (with --epochs: to that many).
+    #[arg(long)]
+    #[serde(skip)]
+    pub resume: Option<PathBuf>,
+    /// A data set folder in BDD-OIA's layout.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub data: Option<PathBuf>,
+    /// The run folder.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub out: Option<PathBuf>,
+    /// mobilenet_v2 or resnet50
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub arch: Option<String>,
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub width: Option<f64>,
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub depth: Option<usize>,
+    /// The input gate of eq. 5.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "is_false")]
+    pub gate: bool,
+    /// Train the decoder only, on cached encoder features.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "is_false")]
+    pub freeze_encoder: bool,
+    /// Initial weights (a ria checkpoint, or a torchvision backbone).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub weights: Option<PathBuf>,
+    /// Frame size HEIGHTxWIDTH.
+    #[arg(long, value_parser = super::parse_size)]
+    #[serde(skip)]
+    pub size: Option<(usize, usize)>,
+    #[arg(long, value_parser = super::positive)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hidden: Option<usize>,
+    #[arg(long, value_parser = super::positive)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub embed: Option<usize>,
+    /// six or twenty_one
+    #[arg(long, value_parser = super::serde_name::<ReasonSet>)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reasons: Option<ReasonSet>,
+    /// official or seeded (80/20)
+    #[arg(long, value_parser = super::serde_name::<SplitMode>)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub split: Option<SplitMode>,
+    #[arg(long, value_parser = super::positive, allow_hyphen_values = true)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<usize>,
+    #[arg(long, value_parser = super::positive, allow_hyphen_values = true)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub batch_size: Option<usize>,
+    /// sgd, adam or adamw
+    #[arg(long, value_parser = super::serde_name::<OptimizerKind>)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub optimizer: Option<OptimizerKind>,
+    #[arg(long, allow_hyphen_values = true)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lr: Option<f64>,
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub momentum: Option<f64>,
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub weight_decay: Option<f64>,
+    /// Clip gradients to this global norm (0: off).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub clip: Option<f64>,
+    /// none, step or plateau
+    #[arg(long, value_parser = super::serde_name::<ScheduleKind>)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub schedule: Option<ScheduleKind>,
+    /// step: epochs between cuts.
+    #[arg(long, value_parser = super::positive)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub step_size: Option<usize>,
+    /// The schedule's factor.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gamma: Option<f64>,
+    /// plateau: epochs without a lower validation loss before a cut.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub patience: Option<usize>,
+    /// λ of the doubly stochastic attention penalty.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub attention_reg: Option<f64>,
+    /// λ of attention supervision with the reason masks (Liu et al. 2017; needs masks).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub attention_supervision: Option<f64>,
+    /// The LSTM's first state: mean (from the mean region, the paper) or zeros.
+    #[arg(long, value_parser = super::serde_name::<InitState>)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub init_state: Option<InitState>,
+    /// The encoder's output stride: 32, or 16 (the last stage dilated).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub feature_stride: Option<usize>,
+    /// Count the padding after <EOS> in the loss.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "is_false")]
+    pub include_padding: bool,
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    #[arg(long, value_parser = super::positive)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_train: Option<usize>,
+    /// Validate on at most this many frames each epoch.
+    #[arg(long, value_parser = super::positive)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_val: Option<usize>,
+    /// Fail on a missing image instead of skipping it.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "is_false")]
+    pub strict_images: bool,
+    /// Overwrite a run folder that holds anything.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "is_false")]
+    pub force: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
+impl TrainArgs {
+    /// The run's settings: defaults ← `--config` file ← flags.
+    pub fn config(&self) -> Result<TrainConfig> {
+        let mut flags = serde_json::to_value(self).map_err(|e| Error::new(format!("the flags: {e}")))?;
+        if let (Some((h, w)), Some(object)) = (self.size, flags.as_object_mut()) {
+            object.insert("image_h".into(), h.into());
+            object.insert("image_w".into(), w.into());
+        }
+        TrainConfig::merge(self.config.as_deref(), flags)
+    }
+}
 
 /// Ctrl-C (SIGINT) and SIGTERM set this flag; the training loop saves and returns.
 pub fn stop_flag() -> Arc<AtomicBool> {
@@ -16,25 +177,19 @@ pub fn stop_flag() -> Arc<AtomicBool> {
     flag
 }
 
-/// Reads a JSON config file (every field optional; unknown fields are an error).
-pub fn read_config(path: &Path) -> Result<TrainConfig> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
-    serde_json::from_str(&text).map_err(|e| Error::new(format!("{}: {e}", path.display())))
-}
-
-/// Trains with `cfg`, or continues the run in `resume` (its own settings, with
-/// `more_epochs` raising its epoch count when given).
-pub fn run(cfg: TrainConfig, resume: Option<PathBuf>, more_epochs: Option<usize>) -> Result<()> {
+/// Trains with the flags' settings, or continues the run `--resume` names (its own
+/// settings, `--epochs` raising its epoch count when given).
+pub fn run(args: &TrainArgs) -> Result<()> {
     let stop = stop_flag();
-    let (cfg, resuming) = match resume {
+    let (cfg, resuming) = match &args.resume {
         Some(dir) => {
-            let mut saved = crate::train::load_run_config(&dir)?;
-            if let Some(e) = more_epochs {
+            let mut saved = TrainConfig::of_run(dir)?;
+            if let Some(e) = args.epochs {
                 saved.epochs = e;
             }
             (saved, true)
         }
-        None => (cfg, false),
+        None => (args.config()?, false),
     };
     let out = cfg.out.clone();
     match train(cfg, resuming, &stop, &mut std::io::stderr())? {

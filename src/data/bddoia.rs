@@ -294,3 +294,18 @@ pub fn load_splits(root: &Path, mode: SplitMode, seed: u64, opts: &LoadOptions) 
         }
     }
 }
+
+/// The split a user names (`train`, `val` or `test`) of a data set folder, drawn as
+/// `mode` says, with the reasons of `set`; missing images are skipped.
+pub fn load_named_split(root: &Path, split: &str, mode: SplitMode, seed: u64, set: ReasonSet) -> Result<Vec<Sample>> {
+    if !SPLITS.contains(&split) {
+        return Err(Error::new(format!("--split {split}: expected train, val or test")));
+    }
+    let opts = LoadOptions { set, missing_images: MissingImages::Skip, require_reason: false };
+    let splits = load_splits(root, mode, seed, &opts)?;
+    Ok(match split {
+        "train" => splits.train.samples,
+        "val" => splits.val.samples,
+        _ => splits.test.samples,
+    })
+}

@@ -116,6 +116,46 @@ fn draw_explanation(
     })
 }
 
+/// Where a report goes and what heads it.
+#[derive(Clone, Debug, Default)]
+pub struct ReportConfig {
+    /// The report folder: `report.html` and every figure it shows.
+    pub out: PathBuf,
+    pub title: String,
+    /// Trusted HTML (ria's own summary of an evaluation) under the title.
+    pub summary_html: String,
+    /// Training curves, copied into the report folder.
+    pub curves: Option<PathBuf>,
+    /// 1: greedy decoding; k > 1: beam search of width k.
+    pub beam: usize,
+}
+
+/// Explains `items` and writes the self-contained report (figures, curves, the audit's
+/// figures when given) into `cfg.out`; returns the path of `report.html` and what was
+/// explained.
+pub fn write_report(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    vocab: &Vocabulary,
+    items: &[Item],
+    audit: Option<&AuditReport>,
+    cfg: &ReportConfig,
+) -> Result<(PathBuf, Vec<Explained>)> {
+    let done = explain(model, store, vocab, items, &cfg.out, cfg.beam.max(1), audit)?;
+    let curves = match &cfg.curves {
+        Some(path) => {
+            let bytes = std::fs::read(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
+            crate::io::write_atomic(&cfg.out.join("curves.png"), &bytes)?;
+            Some("curves.png")
+        }
+        None => None,
+    };
+    let parts = html::ReportParts { title: &cfg.title, summary_html: &cfg.summary_html, audit, curves };
+    let path = cfg.out.join("report.html");
+    crate::io::write_atomic(&path, html::report(&parts, &done, vocab).as_bytes())?;
+    Ok((path, done))
+}
+
 /// The actions as a person reads them.
 pub fn action_text(vocab: &Vocabulary, actions: &[bool]) -> String {
     let names: Vec<&str> =

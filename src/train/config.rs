@@ -6,7 +6,7 @@ use crate::data::reasons::ReasonSet;
 use crate::error::{Error, Result};
 use crate::models::InitState;
 use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -131,6 +131,39 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// The settings of a job, merged in one place: the defaults, then the JSON file's
+    /// settings (every field optional, unknown names refused), then `flags` (a JSON
+    /// object of the settings given on the command line, by the same names).
+    pub fn merge(file: Option<&Path>, flags: serde_json::Value) -> Result<TrainConfig> {
+        let mut settings = match file {
+            Some(path) => {
+                let text = std::fs::read_to_string(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
+                serde_json::from_str::<serde_json::Value>(&text)
+                    .map_err(|e| Error::new(format!("{}: {e}", path.display())))?
+            }
+            None => serde_json::json!({}),
+        };
+        let source = file.map_or("the settings".to_string(), |p| p.display().to_string());
+        let Some(object) = settings.as_object_mut() else {
+            return Err(Error::new(format!("{source}: expected a JSON object of settings")));
+        };
+        for (name, value) in flags.as_object().into_iter().flatten() {
+            object.insert(name.clone(), value.clone());
+        }
+        serde_json::from_value(settings).map_err(|e| Error::new(format!("{source}: {e}")))
+    }
+
+    /// The settings a run folder was started with (its `config.json`).
+    pub fn of_run(dir: &Path) -> Result<TrainConfig> {
+        let path = dir.join("config.json");
+        if !path.is_file() {
+            return Err(Error::new(format!("{}: missing (is {} a run folder?)", path.display(), dir.display())));
+        }
+        let mut cfg = Self::merge(Some(&path), serde_json::json!({}))?;
+        cfg.out = dir.to_path_buf();
+        Ok(cfg)
+    }
+
     /// Settings a run cannot work with, named.
     pub fn validate(&self) -> Result<()> {
         let positive = [

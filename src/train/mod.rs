@@ -127,18 +127,7 @@ fn epoch_order(len: usize, seed: u64, epoch: usize) -> Vec<usize> {
     order
 }
 
-/// The settings a run folder was started with (`config.json`).
-pub fn load_run_config(dir: &Path) -> Result<TrainConfig> {
-    let path = dir.join("config.json");
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| Error::new(format!("{}: {e} (is this a run folder?)", path.display())))?;
-    let mut cfg: TrainConfig =
-        serde_json::from_str(&text).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
-    cfg.out = dir.to_path_buf();
-    Ok(cfg)
-}
-
-/// Trains (or, with `resume`, continues: `cfg` is then the run's own, see `load_run_config`)
+/// Trains (or, with `resume`, continues: `cfg` is then the run's own, see `TrainConfig::of_run`)
 /// the run `cfg.out` describes. `stop` is checked
 /// after every step: when set, a checkpoint is written and the run returns.
 pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Write) -> Result<Outcome> {
