@@ -44,6 +44,23 @@ pub struct Progress {
     pub history: Vec<EpochMetrics>,
 }
 
+impl Progress {
+    /// A run's position before its first step.
+    pub fn start(lr: f64) -> Self {
+        Progress {
+            epoch: 0,
+            batch: 0,
+            step: 0,
+            lr,
+            plateau: None,
+            epoch_loss_sum: 0.0,
+            epoch_batches: 0,
+            best_val_f1: -1.0,
+            history: Vec::new(),
+        }
+    }
+}
+
 /// The optimizer with its buffers.
 pub enum OptimizerState {
     Sgd(Sgd<f32>),
