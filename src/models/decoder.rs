@@ -60,16 +60,10 @@ pub struct Decoder {
     pub out: Linear,
 }
 
-/// What one decoding step produced, every piece a tape value an auditor can read.
-#[derive(Clone, Copy, Debug)]
-pub struct DecoderStep {
-    pub h: Var,            // [B, d]
-    pub c: Var,            // [B, d]
-    pub alpha: Var,        // [B, S] attention over regions
-    pub context: Var,      // [B, d] after the gate
-    pub gate: Option<Var>, // [B, d]
-    pub logits: Var,       // [B, V]
-}
+/// What one decoding step produced, every piece a tape value an auditor can read: h, c,
+/// the attention map alpha [B, S], the context after the gate, the gate, the logits.
+/// (The one-op decoder's outputs are these too.)
+pub use crate::ops::decoder::DecoderStepVars as DecoderStep;
 
 /// The decoder's weights for decoding word by word ([`Decoder::step_weights`]): the
 /// gate's, LSTM's and output layer's weights transposed, the biases as they are.
@@ -270,6 +264,14 @@ impl Decoder {
         inputs: &[Vec<usize>],
     ) -> Vec<DecoderStep> {
         let state = self.start(tape, features);
+        let vars = self.vars(tape);
+        let steps = tape.decoder_teacher_forcing(state.regions, state.h, state.c, inputs, &vars);
+        tape.release(state.regions);
+        steps
+    }
+
+    /// The weights the one-op decoder reads, as tape values.
+    fn vars<T: Float>(&self, tape: &mut Tape<'_, T>) -> DecoderVars {
         let param = |tape: &mut Tape<'_, T>, l: &Linear| {
             (
                 tape.param(l.weight),
@@ -277,7 +279,7 @@ impl Decoder {
             )
         };
         let (out_weight, out_bias) = param(tape, &self.out);
-        let vars = DecoderVars {
+        DecoderVars {
             weight_ih: tape.param(self.lstm.weight_ih),
             weight_hh: tape.param(self.lstm.weight_hh),
             bias_ih: tape.param(self.lstm.bias_ih),
@@ -286,13 +288,7 @@ impl Decoder {
             out_weight,
             out_bias,
             embed: tape.param(self.embed.weight),
-        };
-        let steps = tape.decoder_teacher_forcing(state.regions, state.h, state.c, inputs, &vars);
-        tape.release(state.regions);
-        steps
-            .into_iter()
-            .map(|s| DecoderStep { h: s.h, c: s.c, alpha: s.alpha, context: s.context, gate: s.gate, logits: s.logits })
-            .collect()
+        }
     }
 
     /// Teacher forcing as T calls of [`Decoder::step`], one tape op per equation: the

@@ -1,14 +1,13 @@
-//! The reason decoder teacher-forced over a whole sentence as one op (kernels/decoder.rs).
+//! The reason decoder teacher-forced over a whole sentence as one op (kernels/decoder/).
 //! Every step's h, c, attention map, context, gate and logits are outputs of their own,
 //! so the caller sees the same values as from T calls of `Decoder::step`.
 
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
-use rayon::prelude::*;
 use ria_kernels::decoder::*;
-use ria_kernels::{Float, Par};
+use ria_kernels::Float;
 
-/// The decoder's parameters as tape values.
+/// The decoder's parameters as tape values, PyTorch's layouts.
 #[derive(Clone, Copy, Debug)]
 pub struct DecoderVars {
     pub weight_ih: Var,           // [4d, d + d_e]
@@ -21,53 +20,70 @@ pub struct DecoderVars {
     pub embed: Var,               // [V, d_e]
 }
 
-/// One step's outputs.
+/// What one decoding step produced, every piece a tape value an auditor can read (the
+/// decoder's `DecoderStep`).
 #[derive(Clone, Copy, Debug)]
 pub struct DecoderStepVars {
     pub h: Var,            // [B, d]
     pub c: Var,            // [B, d]
-    pub alpha: Var,        // [B, S]
+    pub alpha: Var,        // [B, S] attention over regions
     pub context: Var,      // [B, d] after the gate
     pub gate: Option<Var>, // [B, d]
     pub logits: Var,       // [B, V]
 }
 
-/// The batch runs as this many fixed groups of images, side by side (one thread each
-/// when there are threads). The recurrence is a chain of small products: sharing each
-/// step's work between threads (its attention's images in parallel) made the decoder
-/// step slower, 13.0 against 10.9 ms; whole groups of images need no hand-over per
-/// step. The grouping depends on the batch size only, never on the thread count, so
-/// neither do the bits.
-const GROUPS: usize = 2;
-
-/// The images of each group: `GROUPS` contiguous ranges of sizes as equal as can be
-/// (fewer when the batch is smaller).
-fn groups(batch: usize) -> Vec<std::ops::Range<usize>> {
-    let g = GROUPS.min(batch).max(1);
-    (0..g).map(|k| k * batch / g..(k + 1) * batch / g).collect()
+/// The op's inputs, by name.
+mod slot {
+    pub const REGIONS: usize = 0;
+    pub const H0: usize = 1;
+    pub const C0: usize = 2;
+    pub const WEIGHT_IH: usize = 3;
+    pub const WEIGHT_HH: usize = 4;
+    pub const BIAS_IH: usize = 5;
+    pub const BIAS_HH: usize = 6;
+    pub const OUT_WEIGHT: usize = 7;
+    pub const OUT_BIAS: usize = 8;
+    pub const EMBED: usize = 9;
+    /// Present with the gate on only.
+    pub const GATE_WEIGHT: usize = 10;
+    pub const GATE_BIAS: usize = 11;
 }
 
-/// One group's share: its parameters, words and activations.
-struct Group<T> {
-    images: std::ops::Range<usize>,
-    p: DecoderParams,
-    words: Vec<usize>, // [T, B_g]
-    acts: DecoderActivations<T>,
+/// Each step's outputs, by name: h, c, alpha, context, (gate), logits.
+mod output {
+    pub const H: usize = 0;
+    pub const C: usize = 1;
+    pub const ALPHA: usize = 2;
+    pub const CONTEXT: usize = 3;
+    pub const GATE: usize = 4;
 }
 
 struct DecoderOp<T> {
     p: DecoderParams,
-    groups: Vec<Group<T>>,
+    groups: Vec<DecoderGroup<T>>,
 }
 
-impl<T> DecoderOp<T> {
-    /// Outputs per step: h, c, alpha, context, (gate), logits.
-    fn per_step(&self) -> usize {
-        if self.p.gate {
-            6
-        } else {
-            5
-        }
+/// Outputs per step (the gate's only with the gate on).
+fn per_step(p: &DecoderParams) -> usize {
+    if p.gate {
+        6
+    } else {
+        5
+    }
+}
+
+/// The kernel's weights from the op's inputs.
+fn weights<'a, T>(input: impl Fn(usize) -> &'a [T], gate: bool) -> DecoderWeights<'a, T> {
+    DecoderWeights {
+        weight_ih: input(slot::WEIGHT_IH),
+        weight_hh: input(slot::WEIGHT_HH),
+        bias_ih: input(slot::BIAS_IH),
+        bias_hh: input(slot::BIAS_HH),
+        out_weight: input(slot::OUT_WEIGHT),
+        out_bias: input(slot::OUT_BIAS),
+        embed: input(slot::EMBED),
+        gate_weight: gate.then(|| input(slot::GATE_WEIGHT)),
+        gate_bias: gate.then(|| input(slot::GATE_BIAS)),
     }
 }
 
@@ -92,156 +108,45 @@ impl<T: Float> Op<T> for DecoderOp<T> {
     }
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
         let p = self.p;
-        let (d, s, v) = (p.hidden, p.regions, p.vocab);
-        let k = self.per_step();
-        // One group's output gradients: dense, time-major, zeros where none arrived.
-        let dense = |g: &Group<T>, slot: usize, width: usize| -> Vec<T> {
-            let bg = g.images.len();
-            let mut out = vec![T::ZERO; p.steps * bg * width];
-            for t in 0..p.steps {
-                if let Some(grad) = ctx.output_grad(t * k + slot) {
-                    out[t * bg * width..(t + 1) * bg * width]
-                        .copy_from_slice(&grad[g.images.start * width..g.images.end * width]);
+        let (k, b) = (per_step(&p), p.batch);
+        // Output `which` of every step, dense and time-major [T, B, width], zeros where
+        // no gradient arrived.
+        let dense = |which: usize, width: usize| -> Vec<T> {
+            let mut out = vec![T::ZERO; p.steps * b * width];
+            for (t, rows) in out.chunks_exact_mut(b * width).enumerate() {
+                if let Some(grad) = ctx.output_grad(t * k + which) {
+                    rows.copy_from_slice(grad);
                 }
             }
             out
         };
-        let dout: Vec<Dense<T>> = self
-            .groups
-            .iter()
-            .map(|g| Dense {
-                h: dense(g, 0, d),
-                c: dense(g, 1, d),
-                alpha: dense(g, 2, s),
-                context: dense(g, 3, d),
-                gate: if p.gate { dense(g, 4, d) } else { Vec::new() },
-                logits: dense(g, k - 1, v),
-            })
-            .collect();
-        let regions = ctx.input(0);
-        let w = weights(|i| ctx.input(i), p.gate);
-        let par = ctx.par();
-        let mut grads = ctx.input_grads().into_iter();
-        let (dregions, dh0, dc0) = (grads.next().flatten(), grads.next().flatten(), grads.next().flatten());
-        // The weights' gradients, in the order of `weights`. The first group accumulates
-        // into them, every other group into zeroed scratch that is added afterwards in
-        // group order: the same sums on any thread count.
-        let mut weight_grads: Vec<Option<&mut [T]>> = grads.collect();
-        let mut scratch: Vec<Vec<Vec<T>>> = self.groups[1..]
-            .iter()
-            .map(|_| weight_grads.iter().map(|g| g.as_ref().map_or(Vec::new(), |g| vec![T::ZERO; g.len()])).collect())
-            .collect();
-        {
-            let mut jobs: Vec<Job<'_, T>> = Vec::new();
-            let (mut dregions, mut dh0, mut dc0) = (dregions, dh0, dc0);
-            let first: Vec<Option<&mut [T]>> = weight_grads.iter_mut().map(|g| g.as_deref_mut()).collect();
-            let others = scratch
-                .iter_mut()
-                .map(|sc| sc.iter_mut().map(|v| (!v.is_empty()).then_some(v.as_mut_slice())).collect::<Vec<_>>());
-            for ((gi, g), wg) in self.groups.iter().enumerate().zip(std::iter::once(first).chain(others)) {
-                let n = g.images.len();
-                jobs.push(Job {
-                    group: g,
-                    dout: &dout[gi],
-                    regions: split_rows(&mut dregions, n * s * d),
-                    h0: split_rows(&mut dh0, n * d),
-                    c0: split_rows(&mut dc0, n * d),
-                    weights: wg,
-                });
-            }
-            let run = |job: &mut Job<'_, T>| {
-                let mut wg = std::mem::take(&mut job.weights).into_iter();
-                let mut next = || wg.next().flatten();
-                let grads = DecoderGrads {
-                    regions: job.regions.take(),
-                    h0: job.h0.take(),
-                    c0: job.c0.take(),
-                    weight_ih: next(),
-                    weight_hh: next(),
-                    bias_ih: next(),
-                    bias_hh: next(),
-                    out_weight: next(),
-                    out_bias: next(),
-                    embed: next(),
-                    gate_weight: next(),
-                    gate_bias: next(),
-                };
-                let g = job.group;
-                let images = g.images.start * s * d..g.images.end * s * d;
-                decoder_backward(grads, &job.dout.view(), &g.acts, &regions[images], &g.words, &w, &g.p, Par::Seq);
-            };
-            if matches!(par, Par::Rayon(t) if t.get() > 1) {
-                jobs.par_iter_mut().for_each(run);
-            } else {
-                jobs.iter_mut().for_each(run);
-            }
-        }
-        for group in &scratch {
-            for (total, part) in weight_grads.iter_mut().zip(group) {
-                if let Some(total) = total {
-                    ria_kernels::elementwise::accumulate(total, part);
-                }
-            }
-        }
+        let (d, s, v) = (p.hidden, p.regions, p.vocab);
+        let (h, c, alpha, context) =
+            (dense(output::H, d), dense(output::C, d), dense(output::ALPHA, s), dense(output::CONTEXT, d));
+        let gate = if p.gate { dense(output::GATE, d) } else { Vec::new() };
+        let logits = dense(k - 1, v);
+        let dout = DecoderOutputGrads { h: &h, c: &c, alpha: &alpha, context: &context, gate: &gate, logits: &logits };
+        let (regions, w, par) = (ctx.input(slot::REGIONS), weights(|i| ctx.input(i), p.gate), ctx.par());
+        let mut g = ctx.input_grads();
+        let mut take = |i: usize| g.get_mut(i).and_then(Option::take);
+        let grads = DecoderGrads {
+            regions: take(slot::REGIONS),
+            h0: take(slot::H0),
+            c0: take(slot::C0),
+            weight_ih: take(slot::WEIGHT_IH),
+            weight_hh: take(slot::WEIGHT_HH),
+            bias_ih: take(slot::BIAS_IH),
+            bias_hh: take(slot::BIAS_HH),
+            out_weight: take(slot::OUT_WEIGHT),
+            out_bias: take(slot::OUT_BIAS),
+            embed: take(slot::EMBED),
+            gate_weight: take(slot::GATE_WEIGHT),
+            gate_bias: take(slot::GATE_BIAS),
+        };
+        decoder_batch_backward(grads, &dout, &self.groups, regions, &w, &p, par);
     }
     fn reads(&self) -> Reads {
         Reads::INPUTS
-    }
-}
-
-/// One group's output gradients, dense and time-major (zeros where none arrived).
-struct Dense<T> {
-    h: Vec<T>,
-    c: Vec<T>,
-    alpha: Vec<T>,
-    context: Vec<T>,
-    gate: Vec<T>,
-    logits: Vec<T>,
-}
-
-impl<T> Dense<T> {
-    fn view(&self) -> DecoderOutputGrads<'_, T> {
-        DecoderOutputGrads {
-            h: &self.h,
-            c: &self.c,
-            alpha: &self.alpha,
-            context: &self.context,
-            gate: &self.gate,
-            logits: &self.logits,
-        }
-    }
-}
-
-/// What one group's backward writes.
-struct Job<'a, T> {
-    group: &'a Group<T>,
-    dout: &'a Dense<T>,
-    regions: Option<&'a mut [T]>,
-    h0: Option<&'a mut [T]>,
-    c0: Option<&'a mut [T]>,
-    weights: Vec<Option<&'a mut [T]>>,
-}
-
-/// The first `len` elements of `buf`, leaving the rest in it (None stays None).
-fn split_rows<'a, T>(buf: &mut Option<&'a mut [T]>, len: usize) -> Option<&'a mut [T]> {
-    let (head, tail) = buf.take()?.split_at_mut(len);
-    *buf = Some(tail);
-    Some(head)
-}
-
-/// The kernel's weights from the op's inputs, in the order `decoder_teacher_forcing`
-/// records them: regions, h_0, c_0, then the weights, the gate's last.
-fn weights<'a, T>(input: impl Fn(usize) -> &'a [T], gate: bool) -> DecoderWeights<'a, T> {
-    DecoderWeights {
-        weight_ih: input(3),
-        weight_hh: input(4),
-        bias_ih: input(5),
-        bias_hh: input(6),
-        out_weight: input(7),
-        out_bias: input(8),
-        embed: input(9),
-        gate_weight: gate.then(|| input(10)),
-        gate_bias: gate.then(|| input(11)),
     }
 }
 
@@ -257,14 +162,57 @@ impl<T: Float> Tape<'_, T> {
         words: &[Vec<usize>],
         w: &DecoderVars,
     ) -> Vec<DecoderStepVars> {
+        let p = self.decoder_params(regions, h0, c0, words, w);
+        let mut inputs =
+            vec![regions, h0, c0, w.weight_ih, w.weight_hh, w.bias_ih, w.bias_hh, w.out_weight, w.out_bias, w.embed];
+        if let Some((gw, gb)) = w.gate {
+            inputs.extend([gw, gb]);
+        }
+        let flat_words: Vec<usize> = words.iter().flatten().copied().collect(); // [T, B]
+        let groups = {
+            let data = |i: usize| self.data(inputs[i]);
+            let (r, h, c) = (data(slot::REGIONS), data(slot::H0), data(slot::C0));
+            decoder_batch_forward(r, h, c, &flat_words, &weights(data, p.gate), &p, self.par())
+        };
+        let (batch, d, s, v, xw) = (p.batch, p.hidden, p.regions, p.vocab, p.hidden + p.embed);
+        let mut outputs = Vec::new();
+        for t in 0..p.steps {
+            outputs.push(Tensor::from_vec([batch, d], gather_step(&groups, t + 1, d, |a| &a.h)));
+            outputs.push(Tensor::from_vec([batch, d], gather_step(&groups, t + 1, d, |a| &a.c)));
+            outputs.push(Tensor::from_vec([batch, s], gather_step(&groups, t, s, |a| &a.alpha)));
+            // The context the LSTM reads: the first d columns of its input x_t.
+            let x = gather_step(&groups, t, xw, |a| &a.x);
+            let context: Vec<T> = x.chunks_exact(xw).flat_map(|row| row[..d].iter().copied()).collect();
+            outputs.push(Tensor::from_vec([batch, d], context));
+            if p.gate {
+                outputs.push(Tensor::from_vec([batch, d], gather_step(&groups, t, d, |a| &a.gate)));
+            }
+            outputs.push(Tensor::from_vec([batch, v], gather_step(&groups, t, v, |a| &a.logits)));
+        }
+        let k = per_step(&p);
+        let vars = self.record(DecoderOp { p, groups }, &inputs, outputs);
+        vars.chunks_exact(k)
+            .map(|o| DecoderStepVars {
+                h: o[output::H],
+                c: o[output::C],
+                alpha: o[output::ALPHA],
+                context: o[output::CONTEXT],
+                gate: p.gate.then(|| o[output::GATE]),
+                logits: o[k - 1],
+            })
+            .collect()
+    }
+
+    /// The op's sizes from its inputs' shapes, each checked.
+    fn decoder_params(&self, regions: Var, h0: Var, c0: Var, words: &[Vec<usize>], w: &DecoderVars) -> DecoderParams {
         let sr = self.shape(regions).clone();
         assert_eq!(sr.rank(), 3, "decoder: regions {sr} are not [B, S, d]");
-        let (batch, regions_n, hidden) = (sr.dim(0), sr.dim(1), sr.dim(2));
+        let (batch, hidden) = (sr.dim(0), sr.dim(2));
         let sw = self.shape(w.embed).clone();
         assert_eq!(sw.rank(), 2, "decoder: embedding {sw} is not [V, d_e]");
         let p = DecoderParams {
             batch,
-            regions: regions_n,
+            regions: sr.dim(1),
             hidden,
             embed: sw.dim(1),
             vocab: sw.dim(0),
@@ -284,71 +232,6 @@ impl<T: Float> Tape<'_, T> {
             assert_eq!(self.shape(var).dims(), &dims[..], "decoder: {name} is {}, not {dims:?}", self.shape(var));
         }
         assert!(words.iter().all(|w| w.len() == batch), "decoder: every step needs {batch} words");
-        let mut inputs =
-            vec![regions, h0, c0, w.weight_ih, w.weight_hh, w.bias_ih, w.bias_hh, w.out_weight, w.out_bias, w.embed];
-        if let Some((gw, gb)) = w.gate {
-            inputs.extend([gw, gb]);
-        }
-        // Each group's words ([T, B_g]) and parameters; then the groups side by side.
-        let mut groups: Vec<Group<T>> = groups(batch)
-            .into_iter()
-            .map(|images| Group {
-                p: DecoderParams { batch: images.len(), ..p },
-                words: words.iter().flat_map(|w| w[images.clone()].iter().copied()).collect(),
-                images,
-                acts: DecoderActivations::default(),
-            })
-            .collect();
-        {
-            let data = |i: usize| self.data(inputs[i]);
-            let w = weights(data, p.gate);
-            let (regions, h0, c0) = (data(0), data(1), data(2));
-            let (s, d) = (regions_n, hidden);
-            let run = |g: &mut Group<T>| {
-                let (r, hc) = (g.images.start * s * d..g.images.end * s * d, g.images.start * d..g.images.end * d);
-                decoder_forward(&mut g.acts, &regions[r], &h0[hc.clone()], &c0[hc], &g.words, &w, &g.p, Par::Seq);
-            };
-            if matches!(self.par(), Par::Rayon(t) if t.get() > 1) {
-                groups.par_iter_mut().for_each(run);
-            } else {
-                groups.iter_mut().for_each(run);
-            }
-        }
-        let (d, s, v, xw) = (hidden, regions_n, p.vocab, hidden + p.embed);
-        // Step t's output `width` values per image, gathered from the groups.
-        let gather = |t: usize, width: usize, pick: &dyn Fn(&DecoderActivations<T>) -> &[T]| -> Vec<T> {
-            let mut out = Vec::with_capacity(batch * width);
-            for g in &groups {
-                let n = g.images.len() * width;
-                out.extend_from_slice(&pick(&g.acts)[t * n..(t + 1) * n]);
-            }
-            out
-        };
-        let mut outputs = Vec::new();
-        for t in 0..p.steps {
-            outputs.push(Tensor::from_vec([batch, d], gather(t + 1, d, &|a| &a.h)));
-            outputs.push(Tensor::from_vec([batch, d], gather(t + 1, d, &|a| &a.c)));
-            outputs.push(Tensor::from_vec([batch, s], gather(t, s, &|a| &a.alpha)));
-            let x = gather(t, xw, &|a| &a.x);
-            let context: Vec<T> = x.chunks_exact(xw).flat_map(|row| row[..d].iter().copied()).collect();
-            outputs.push(Tensor::from_vec([batch, d], context));
-            if p.gate {
-                outputs.push(Tensor::from_vec([batch, d], gather(t, d, &|a| &a.gate)));
-            }
-            outputs.push(Tensor::from_vec([batch, v], gather(t, v, &|a| &a.logits)));
-        }
-        let op = DecoderOp { p, groups };
-        let k = op.per_step();
-        let vars = self.record(op, &inputs, outputs);
-        vars.chunks_exact(k)
-            .map(|o| DecoderStepVars {
-                h: o[0],
-                c: o[1],
-                alpha: o[2],
-                context: o[3],
-                gate: p.gate.then(|| o[4]),
-                logits: o[k - 1],
-            })
-            .collect()
+        p
     }
 }

@@ -14,9 +14,16 @@
 //! K = T·B instead of T products with K = B) and the embeddings' gradient. Per step the
 //! products are [B, d]·[d, 4d] (ctx and h into z, and back) and [B, d]·[d, d] (the gate).
 //!
+//! A batch runs as fixed groups of images side by side (batch.rs); this file is one
+//! group's forward and backward.
+//!
 //! It computes exactly what the step-by-step decoder on the tape computes
 //! (`Decoder::step`), only in another order of summation; the tests hold the two
 //! together, and the finite-difference checks run through this one.
+
+pub mod batch;
+
+pub use batch::{decoder_batch_backward, decoder_batch_forward, gather_step, DecoderGroup};
 
 use crate::activation::sigmoid;
 use crate::attention::{attention_backward, attention_forward, AttentionParams};

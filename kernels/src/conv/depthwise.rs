@@ -1,0 +1,180 @@
+//! The direct depthwise kernels of conv.rs (groups == in_channels): no im2col, one
+//! output plane at a time, the inner loops over rows of valid outputs.
+
+use super::{valid_range, Conv2dParams};
+use crate::simd::simd_dispatch;
+use crate::Float;
+use rayon::prelude::*;
+
+/// Depthwise forward, direct: y[n, oc] = b[oc] + Σ_{ki,kj} w[oc, 0, ki, kj] · x[n, oc / mult] shifted,
+/// where mult = C_out / C_in. Output planes in parallel; the inner loop runs over a row
+/// of valid outputs with no bounds tests.
+pub(super) fn depthwise_forward<T: Float>(
+    y: &mut [T],        // [N, C_out, H_out, W_out]
+    x: &[T],            // [N, C_in, H, W]
+    w: &[T],            // [C_out, 1, kH, kW]
+    bias: Option<&[T]>, // [C_out]
+    p: &Conv2dParams,
+) {
+    let (ho, wo) = (p.out_h(), p.out_w());
+    let (hw_in, taps) = (p.in_h * p.in_w, p.kernel_h * p.kernel_w);
+    let mult = p.out_per_group();
+    y.par_chunks_mut(ho * wo).enumerate().for_each(|(plane_idx, y_plane)| {
+        let (n, oc) = (plane_idx / p.out_channels, plane_idx % p.out_channels);
+        let ic = oc / mult;
+        let x_plane = &x[(n * p.in_channels + ic) * hw_in..][..hw_in];
+        let w_oc = &w[oc * taps..(oc + 1) * taps];
+        depthwise_forward_plane(y_plane, x_plane, w_oc, bias.map_or(T::ZERO, |b| b[oc]), p);
+    });
+}
+
+simd_dispatch!(fn depthwise_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams) => depthwise_forward_plane_body);
+
+/// One output plane: y_plane [H_out, W_out] from x_plane [H, W] and w_oc [kH, kW].
+///
+/// This and the two backward plane kernels below walk the same taps and rows, each
+/// written out: one walker taking a closure was measured 2× slower (the row loops inside
+/// the closure no longer vectorized).
+#[inline(always)]
+fn depthwise_forward_plane_body<T: Float>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams) {
+    let (ho, wo) = (p.out_h(), p.out_w());
+    y_plane.fill(bias);
+    for ki in 0..p.kernel_h {
+        let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
+        for kj in 0..p.kernel_w {
+            let (ox_lo, ox_hi) = valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
+            if ox_lo >= ox_hi {
+                continue;
+            }
+            let wv = w_oc[ki * p.kernel_w + kj];
+            let base = kj * p.dilation_w;
+            for oy in oy_lo..oy_hi {
+                let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
+                let x_row = &x_plane[iy * p.in_w..(iy + 1) * p.in_w];
+                let y_row = &mut y_plane[oy * wo..(oy + 1) * wo];
+                if p.stride_w == 1 {
+                    axpy(&mut y_row[ox_lo..ox_hi], wv, &x_row[ox_lo + base - p.pad_w..ox_hi + base - p.pad_w]);
+                } else {
+                    for ox in ox_lo..ox_hi {
+                        y_row[ox] += wv * x_row[ox * p.stride_w + base - p.pad_w];
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Depthwise backward, direct.
+/// dx[n, ic] += Σ_{oc of ic} Σ_{ki,kj} w[oc, ki, kj] · dy[n, oc] shifted back (input planes in parallel);
+/// dw[oc, ki, kj] += Σ_n Σ_{oy,ox} dy[n, oc, oy, ox] · x[n, ic, iy, ix] (output channels in parallel, n in order).
+pub(super) fn depthwise_backward<T: Float>(
+    dx: Option<&mut [T]>, // [N, C_in, H, W]
+    dw: Option<&mut [T]>, // [C_out, 1, kH, kW]
+    dy: &[T],             // [N, C_out, H_out, W_out]
+    x: &[T],              // [N, C_in, H, W]
+    w: &[T],              // [C_out, 1, kH, kW]
+    p: &Conv2dParams,
+) {
+    let (ho, wo) = (p.out_h(), p.out_w());
+    let (hw_in, taps) = (p.in_h * p.in_w, p.kernel_h * p.kernel_w);
+    let mult = p.out_per_group();
+    if let Some(dx) = dx {
+        dx.par_chunks_mut(hw_in).enumerate().for_each(|(plane_idx, dx_plane)| {
+            let (n, ic) = (plane_idx / p.in_channels, plane_idx % p.in_channels);
+            for oc in ic * mult..(ic + 1) * mult {
+                let dy_plane = &dy[(n * p.out_channels + oc) * ho * wo..][..ho * wo];
+                depthwise_input_grad_plane(dx_plane, dy_plane, &w[oc * taps..(oc + 1) * taps], p);
+            }
+        });
+    }
+    if let Some(dw) = dw {
+        dw.par_chunks_mut(taps).enumerate().for_each(|(oc, dw_oc)| {
+            let ic = oc / mult;
+            // acc[tap, ox]: the products of each tap summed over samples and rows, one
+            // column per output x, then summed across x in order at the end.
+            let mut acc = vec![T::ZERO; taps * wo];
+            for n in 0..p.batch {
+                let x_plane = &x[(n * p.in_channels + ic) * hw_in..][..hw_in];
+                let dy_plane = &dy[(n * p.out_channels + oc) * ho * wo..][..ho * wo];
+                depthwise_weight_grad_plane(&mut acc, dy_plane, x_plane, p);
+            }
+            for (d, row) in dw_oc.iter_mut().zip(acc.chunks_exact(wo)) {
+                *d += row.iter().fold(T::ZERO, |a, &v| a + v);
+            }
+        });
+    }
+}
+
+simd_dispatch!(fn depthwise_input_grad_plane<T>(dx_plane: &mut [T], dy_plane: &[T], w_oc: &[T], p: &Conv2dParams) => depthwise_input_grad_plane_body);
+
+/// dx_plane [H, W] += the taps w_oc [kH, kW] of dy_plane [H_out, W_out], shifted back.
+#[inline(always)]
+fn depthwise_input_grad_plane_body<T: Float>(dx_plane: &mut [T], dy_plane: &[T], w_oc: &[T], p: &Conv2dParams) {
+    let (ho, wo) = (p.out_h(), p.out_w());
+    for ki in 0..p.kernel_h {
+        let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
+        for kj in 0..p.kernel_w {
+            let (ox_lo, ox_hi) = valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
+            if ox_lo >= ox_hi {
+                continue;
+            }
+            let wv = w_oc[ki * p.kernel_w + kj];
+            let base = kj * p.dilation_w;
+            for oy in oy_lo..oy_hi {
+                let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
+                let dx_row = &mut dx_plane[iy * p.in_w..(iy + 1) * p.in_w];
+                let dy_row = &dy_plane[oy * wo..(oy + 1) * wo];
+                if p.stride_w == 1 {
+                    axpy(&mut dx_row[ox_lo + base - p.pad_w..ox_hi + base - p.pad_w], wv, &dy_row[ox_lo..ox_hi]);
+                } else {
+                    for ox in ox_lo..ox_hi {
+                        dx_row[ox * p.stride_w + base - p.pad_w] += wv * dy_row[ox];
+                    }
+                }
+            }
+        }
+    }
+}
+
+simd_dispatch!(fn depthwise_weight_grad_plane<T>(acc: &mut [T], dy_plane: &[T], x_plane: &[T], p: &Conv2dParams) => depthwise_weight_grad_plane_body);
+
+/// acc[tap, ox] += Σ_oy dy_plane[oy, ox] · x_plane[iy, ix] for each tap (kH·kW rows of
+/// W_out): multiply-adds along rows, which vectorize, with no reduction inside.
+#[inline(always)]
+fn depthwise_weight_grad_plane_body<T: Float>(acc: &mut [T], dy_plane: &[T], x_plane: &[T], p: &Conv2dParams) {
+    let (ho, wo) = (p.out_h(), p.out_w());
+    for ki in 0..p.kernel_h {
+        let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
+        for kj in 0..p.kernel_w {
+            let (ox_lo, ox_hi) = valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
+            if ox_lo >= ox_hi {
+                continue;
+            }
+            let base = kj * p.dilation_w;
+            let acc_row = &mut acc[(ki * p.kernel_w + kj) * wo..][..wo];
+            for oy in oy_lo..oy_hi {
+                let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
+                let x_row = &x_plane[iy * p.in_w..(iy + 1) * p.in_w];
+                let dy_row = &dy_plane[oy * wo..(oy + 1) * wo];
+                if p.stride_w == 1 {
+                    let x_seg = &x_row[ox_lo + base - p.pad_w..ox_hi + base - p.pad_w];
+                    for ((a, &d), &v) in acc_row[ox_lo..ox_hi].iter_mut().zip(&dy_row[ox_lo..ox_hi]).zip(x_seg) {
+                        *a += d * v;
+                    }
+                } else {
+                    for ox in ox_lo..ox_hi {
+                        acc_row[ox] += dy_row[ox] * x_row[ox * p.stride_w + base - p.pad_w];
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// y += alpha · x, elementwise over equal lengths.
+#[inline(always)]
+fn axpy<T: Float>(y: &mut [T], alpha: T, x: &[T]) {
+    for (o, &v) in y.iter_mut().zip(x) {
+        *o += alpha * v;
+    }
+}

@@ -1,0 +1,332 @@
+//! 2-D convolution, PyTorch's `nn.Conv2d` (cross-correlation), NCHW.
+//!
+//! Three kernels compute the same function:
+//! - [`conv2d_forward`] / [`conv2d_backward`]: the fast path. Depthwise convolutions
+//!   (groups == in_channels) use a direct kernel; all others lower each sample and
+//!   group to one GEMM, via im2col (a 1×1 stride-1 convolution needs no im2col: the
+//!   input plane already is the column matrix).
+//! - [`conv2d_naive_forward`] / [`conv2d_naive_backward`]: seven plain loops, the
+//!   reference the tests hold the fast path to.
+//!
+//! Files: im2col.rs (the GEMM path), depthwise.rs (the direct depthwise kernels),
+//! naive.rs (the reference); this one holds the parameters, the dispatch and the bias.
+//!
+//! Index map (shared by all three): output (n, oc, oy, ox) reads input
+//! (n, g·Cg + c, oy·sh − ph + ki·dh, ox·sw − pw + kj·dw) with weight (oc, c, ki, kj),
+//! g = oc / Cog, where Cg = C_in / groups and Cog = C_out / groups. Taps that fall
+//! in the padding read zero.
+
+mod depthwise;
+mod im2col;
+mod naive;
+
+pub use naive::{conv2d_naive_backward, conv2d_naive_forward};
+
+use crate::{Float, Par};
+use depthwise::{depthwise_backward, depthwise_forward};
+use rayon::prelude::*;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dParams {
+    pub batch: usize,
+    pub in_channels: usize,
+    pub in_h: usize,
+    pub in_w: usize,
+    pub out_channels: usize,
+    pub kernel_h: usize,
+    pub kernel_w: usize,
+    pub stride_h: usize,
+    pub stride_w: usize,
+    pub pad_h: usize,
+    pub pad_w: usize,
+    pub dilation_h: usize,
+    pub dilation_w: usize,
+    pub groups: usize,
+}
+
+impl Conv2dParams {
+    /// A square convolution: kernel k, stride s, padding pad, no dilation, one group.
+    pub fn square(
+        batch: usize,
+        in_channels: usize,
+        in_h: usize,
+        in_w: usize,
+        out_channels: usize,
+        k: usize,
+        s: usize,
+        pad: usize,
+    ) -> Self {
+        Conv2dParams {
+            batch,
+            in_channels,
+            in_h,
+            in_w,
+            out_channels,
+            kernel_h: k,
+            kernel_w: k,
+            stride_h: s,
+            stride_w: s,
+            pad_h: pad,
+            pad_w: pad,
+            dilation_h: 1,
+            dilation_w: 1,
+            groups: 1,
+        }
+    }
+    pub fn out_h(&self) -> usize {
+        out_len(self.in_h, self.kernel_h, self.stride_h, self.pad_h, self.dilation_h)
+    }
+    pub fn out_w(&self) -> usize {
+        out_len(self.in_w, self.kernel_w, self.stride_w, self.pad_w, self.dilation_w)
+    }
+    pub fn in_per_group(&self) -> usize {
+        self.in_channels / self.groups
+    }
+    pub fn out_per_group(&self) -> usize {
+        self.out_channels / self.groups
+    }
+    /// Rows of the im2col matrix: Cg · kh · kw.
+    pub fn col_rows(&self) -> usize {
+        self.in_per_group() * self.kernel_h * self.kernel_w
+    }
+    pub fn x_len(&self) -> usize {
+        self.batch * self.in_channels * self.in_h * self.in_w
+    }
+    pub fn y_len(&self) -> usize {
+        self.batch * self.out_channels * self.out_h() * self.out_w()
+    }
+    pub fn w_len(&self) -> usize {
+        self.out_channels * self.col_rows()
+    }
+    /// Depthwise: one input channel per group (each output channel sees one input channel).
+    pub fn is_depthwise(&self) -> bool {
+        self.groups == self.in_channels && self.groups > 1
+    }
+    /// 1×1, stride 1, no padding: the input plane is its own im2col matrix.
+    pub fn is_pointwise(&self) -> bool {
+        self.kernel_h == 1
+            && self.kernel_w == 1
+            && self.stride_h == 1
+            && self.stride_w == 1
+            && self.pad_h == 0
+            && self.pad_w == 0
+    }
+    /// Why these sizes do not describe a convolution, if they do not.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("in_channels", self.in_channels),
+            ("out_channels", self.out_channels),
+            ("kernel_h", self.kernel_h),
+            ("kernel_w", self.kernel_w),
+            ("stride_h", self.stride_h),
+            ("stride_w", self.stride_w),
+            ("dilation_h", self.dilation_h),
+            ("dilation_w", self.dilation_w),
+            ("groups", self.groups),
+        ];
+        for (name, v) in positive {
+            if v == 0 {
+                return Err(format!("conv2d: {name} must be positive"));
+            }
+        }
+        if !self.in_channels.is_multiple_of(self.groups) || !self.out_channels.is_multiple_of(self.groups) {
+            return Err(format!(
+                "conv2d: groups {} must divide in_channels {} and out_channels {}",
+                self.groups, self.in_channels, self.out_channels
+            ));
+        }
+        let span_h = self.dilation_h * (self.kernel_h - 1) + 1;
+        let span_w = self.dilation_w * (self.kernel_w - 1) + 1;
+        if self.in_h + 2 * self.pad_h < span_h || self.in_w + 2 * self.pad_w < span_w {
+            return Err(format!(
+                "conv2d: the padded input {}×{} is smaller than the dilated kernel {}×{}",
+                self.in_h + 2 * self.pad_h,
+                self.in_w + 2 * self.pad_w,
+                span_h,
+                span_w
+            ));
+        }
+        Ok(())
+    }
+    fn check_lengths(&self, y: usize, x: usize, w: usize) {
+        if let Err(e) = self.validate() {
+            panic!("{e}");
+        }
+        assert_eq!(x, self.x_len(), "conv2d: x is not [N, C_in, H, W]");
+        assert_eq!(y, self.y_len(), "conv2d: y is not [N, C_out, H_out, W_out]");
+        assert_eq!(w, self.w_len(), "conv2d: w is not [C_out, C_in/groups, kH, kW]");
+    }
+}
+
+/// Output length of a convolution or pooling window along one axis.
+pub fn out_len(input: usize, kernel: usize, stride: usize, pad: usize, dilation: usize) -> usize {
+    (input + 2 * pad - dilation * (kernel - 1) - 1) / stride + 1
+}
+
+/// The outputs o in [lo, hi) whose tap `o·stride − pad + offset` lands inside [0, input).
+#[inline]
+pub(crate) fn valid_range(out: usize, input: usize, stride: usize, pad: usize, offset: usize) -> (usize, usize) {
+    // o·stride + offset ≥ pad  ⇔  o ≥ ceil((pad − offset) / stride)
+    let lo = if offset >= pad { 0 } else { (pad - offset).div_ceil(stride) };
+    // o·stride + offset − pad ≤ input − 1  ⇔  o ≤ floor((input − 1 + pad − offset) / stride)
+    let hi = if input + pad < offset + 1 { 0 } else { (input - 1 + pad - offset) / stride + 1 };
+    (lo.min(out), hi.min(out).max(lo.min(out)))
+}
+
+/// y = conv(x, w) + bias
+pub fn conv2d_forward<T: Float>(
+    y: &mut [T],        // [N, C_out, H_out, W_out]
+    x: &[T],            // [N, C_in, H, W]
+    w: &[T],            // [C_out, C_in/groups, kH, kW]
+    bias: Option<&[T]>, // [C_out]
+    p: &Conv2dParams,
+    par: Par,
+) {
+    p.check_lengths(y.len(), x.len(), w.len());
+    if p.is_depthwise() {
+        return depthwise_forward(y, x, w, bias, p);
+    }
+    im2col::forward(y, x, w, bias, p, par);
+}
+
+/// dx += convᵀ(dy, w);  dw += Σ_n dy_n · im2col(x_n)ᵀ;  dbias += Σ_{n,y,x} dy
+pub fn conv2d_backward<T: Float>(
+    dx: Option<&mut [T]>, // [N, C_in, H, W]
+    dw: Option<&mut [T]>, // [C_out, C_in/groups, kH, kW]
+    db: Option<&mut [T]>, // [C_out]
+    dy: &[T],             // [N, C_out, H_out, W_out]
+    x: &[T],              // [N, C_in, H, W]
+    w: &[T],              // [C_out, C_in/groups, kH, kW]
+    p: &Conv2dParams,
+    par: Par,
+) {
+    p.check_lengths(dy.len(), x.len(), w.len());
+    if let Some(db) = db {
+        bias_backward(db, dy, p);
+    }
+    if p.is_depthwise() {
+        return depthwise_backward(dx, dw, dy, x, w, p);
+    }
+    im2col::backward(dx, dw, dy, x, w, p, par);
+}
+
+/// dbias[oc] += Σ_n Σ_{oy,ox} dy[n, oc, oy, ox], channels in parallel, samples in order.
+fn bias_backward<T: Float>(db: &mut [T], dy: &[T], p: &Conv2dParams) {
+    let hw_out = p.out_h() * p.out_w();
+    db.par_iter_mut().enumerate().for_each(|(oc, g)| {
+        for n in 0..p.batch {
+            let start = (n * p.out_channels + oc) * hw_out;
+            let mut s = T::ZERO;
+            for &v in &dy[start..start + hw_out] {
+                s += v;
+            }
+            *g += s;
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{assert_close, random_vec};
+    use proptest::prelude::*;
+
+    /// Random convolutions: groups, dilation, stride, padding, batch; the input made
+    /// large enough for the dilated kernel.
+    fn conv_params(depthwise: bool) -> impl Strategy<Value = Conv2dParams> {
+        (
+            (1usize..4, 1usize..4, 1usize..3, 1usize..4, 1usize..4, 1usize..4),
+            (0usize..3, 0usize..3, 1usize..3, 1usize..3, 0usize..8, 0usize..8, 1usize..4),
+        )
+            .prop_map(
+                move |(
+                    (groups, per_group, batch, kh, kw, stride),
+                    (pad_h, pad_w, dh, dw, extra_h, extra_w, out_per_group),
+                )| {
+                    let groups = if depthwise { groups + 1 } else { groups };
+                    let in_channels = if depthwise { groups } else { groups * per_group };
+                    let span_h = dh * (kh - 1) + 1;
+                    let span_w = dw * (kw - 1) + 1;
+                    Conv2dParams {
+                        batch,
+                        in_channels,
+                        in_h: span_h.saturating_sub(2 * pad_h).max(1) + extra_h,
+                        in_w: span_w.saturating_sub(2 * pad_w).max(1) + extra_w,
+                        out_channels: groups * out_per_group,
+                        kernel_h: kh,
+                        kernel_w: kw,
+                        stride_h: stride,
+                        stride_w: 1 + (stride + extra_w) % 3,
+                        pad_h,
+                        pad_w,
+                        dilation_h: dh,
+                        dilation_w: dw,
+                        groups,
+                    }
+                },
+            )
+    }
+
+    fn check_against_naive(p: Conv2dParams, seed: u64, bias: bool) {
+        let x = random_vec(seed, p.x_len());
+        let w = random_vec(seed ^ 1, p.w_len());
+        let b = random_vec(seed ^ 2, p.out_channels);
+        let dy = random_vec(seed ^ 3, p.y_len());
+        let bias = bias.then_some(&b[..]);
+        let (mut fast, mut naive) = (vec![0.0; p.y_len()], vec![0.0; p.y_len()]);
+        conv2d_forward(&mut fast, &x, &w, bias, &p, Par::rayon(0));
+        conv2d_naive_forward(&mut naive, &x, &w, bias, &p);
+        assert_close(&fast, &naive, 1e-5, "conv2d forward");
+
+        // Backward accumulates: start both from the same nonzero buffers.
+        let start_dx = random_vec(seed ^ 4, p.x_len());
+        let start_dw = random_vec(seed ^ 5, p.w_len());
+        let (mut dx_f, mut dw_f, mut db_f) = (start_dx.clone(), start_dw.clone(), vec![0.5; p.out_channels]);
+        let (mut dx_n, mut dw_n, mut db_n) = (start_dx, start_dw, vec![0.5; p.out_channels]);
+        conv2d_backward(Some(&mut dx_f), Some(&mut dw_f), Some(&mut db_f), &dy, &x, &w, &p, Par::rayon(0));
+        conv2d_naive_backward(Some(&mut dx_n), Some(&mut dw_n), Some(&mut db_n), &dy, &x, &w, &p);
+        assert_close(&dx_f, &dx_n, 1e-5, "conv2d dx");
+        assert_close(&dw_f, &dw_n, 1e-4, "conv2d dw");
+        assert_close(&db_f, &db_n, 1e-5, "conv2d dbias");
+    }
+
+    proptest! {
+        #[test]
+        fn im2col_conv_matches_naive(p in conv_params(false), seed: u64, bias: bool) {
+            check_against_naive(p, seed, bias);
+        }
+
+        #[test]
+        fn depthwise_conv_matches_naive(p in conv_params(true), seed: u64, bias: bool) {
+            prop_assert!(p.is_depthwise());
+            check_against_naive(p, seed, bias);
+        }
+
+        /// The GEMM-only 1×1 path (no im2col) against the loops.
+        #[test]
+        fn pointwise_conv_matches_naive(batch in 1usize..3, cin in 1usize..9, cout in 1usize..9, h in 1usize..7, w in 1usize..7, seed: u64) {
+            let p = Conv2dParams::square(batch, cin, h, w, cout, 1, 1, 0);
+            prop_assert!(p.is_pointwise());
+            check_against_naive(p, seed, true);
+        }
+
+        /// valid_range returns exactly the outputs whose tap lies inside the input.
+        #[test]
+        fn valid_range_is_exact(out in 0usize..12, input in 1usize..12, stride in 1usize..4, pad in 0usize..4, offset in 0usize..7) {
+            let (lo, hi) = valid_range(out, input, stride, pad, offset);
+            for o in 0..out {
+                let pos = (o * stride + offset) as isize - pad as isize;
+                let inside = pos >= 0 && (pos as usize) < input;
+                prop_assert_eq!(inside, o >= lo && o < hi, "o {}", o);
+            }
+        }
+    }
+
+    /// A real ResNet shape (layer2's strided 3×3) through the fast path, batch 1 and 2.
+    #[test]
+    fn resnet_like_shape_matches_naive() {
+        for batch in [1, 2] {
+            check_against_naive(Conv2dParams::square(batch, 16, 12, 10, 8, 3, 2, 1), 7, false);
+        }
+    }
+}
