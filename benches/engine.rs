@@ -80,12 +80,20 @@ fn main() {
 fn cases() {
     let filter = std::env::args().skip(1).find(|a| !a.starts_with('-'));
     let mut rng = Rng::new(1);
+    kernel_cases(&filter, &mut rng);
+    for arch in ["mobilenet_v2", "resnet50"] {
+        model_cases(&filter, arch, &mut rng);
+    }
+}
+
+/// Single kernels: matmul, convolutions, batchnorm.
+fn kernel_cases(filter: &Option<String>, rng: &mut Rng) {
     for (m, n, k) in [(1024, 1024, 1024), (256, 3136, 576), (2048, 49, 4608), (64, 12544, 147)] {
-        let a = uniform::<f32>([m * k], -1.0, 1.0, &mut rng).data;
-        let b = uniform::<f32>([k * n], -1.0, 1.0, &mut rng).data;
+        let a = uniform::<f32>([m * k], -1.0, 1.0, rng).data;
+        let b = uniform::<f32>([k * n], -1.0, 1.0, rng).data;
         let mut c = vec![0.0f32; m * n];
         let p = MatmulParams { batch: 1, m, n, k, transpose_a: false, transpose_b: false };
-        report(&filter, &format!("matmul {m}x{n}x{k}"), 7, || matmul_forward(&mut c, &a, &b, &p, Par::rayon(0)));
+        report(filter, &format!("matmul {m}x{n}x{k}"), 7, || matmul_forward(&mut c, &a, &b, &p, Par::rayon(0)));
     }
     let convs = [
         ("conv 3x3 64->64 56x56 b10", Conv2dParams::square(10, 64, 56, 56, 64, 3, 1, 1)),
@@ -96,132 +104,148 @@ fn cases() {
         ),
     ];
     for (name, p) in convs {
-        let x = uniform::<f32>([p.x_len()], -1.0, 1.0, &mut rng).data;
-        let w = uniform::<f32>([p.w_len()], -1.0, 1.0, &mut rng).data;
-        let dy = uniform::<f32>([p.y_len()], -1.0, 1.0, &mut rng).data;
+        let x = uniform::<f32>([p.x_len()], -1.0, 1.0, rng).data;
+        let w = uniform::<f32>([p.w_len()], -1.0, 1.0, rng).data;
+        let dy = uniform::<f32>([p.y_len()], -1.0, 1.0, rng).data;
         let mut y = vec![0.0f32; p.y_len()];
-        report(&filter, &format!("{name} forward"), 5, || conv2d_forward(&mut y, &x, &w, None, &p, Par::rayon(0)));
+        report(filter, &format!("{name} forward"), 5, || conv2d_forward(&mut y, &x, &w, None, &p, Par::rayon(0)));
         let (mut dx, mut dw) = (vec![0.0f32; p.x_len()], vec![0.0f32; p.w_len()]);
-        report(&filter, &format!("{name} backward"), 5, || {
+        report(filter, &format!("{name} backward"), 5, || {
             conv2d_backward(Some(&mut dx), Some(&mut dw), None, &dy, &x, &w, &p, Par::rayon(0))
         });
     }
     {
         use ria_kernels::batchnorm::*;
         let p = BatchNormParams::new(10, 64, 56 * 56);
-        let x = uniform::<f32>([10 * 64 * 3136], -1.0, 1.0, &mut rng).data;
+        let x = uniform::<f32>([10 * 64 * 3136], -1.0, 1.0, rng).data;
         let (g, b) = (vec![1.0f32; 64], vec![0.0f32; 64]);
         let (mut y, mut m, mut s, mut rm, mut rv) =
             (vec![0.0f32; x.len()], vec![0.0; 64], vec![0.0; 64], vec![0.0; 64], vec![1.0; 64]);
-        report(&filter, "batchnorm 64 56x56 b10 forward", 5, || {
+        report(filter, "batchnorm 64 56x56 b10 forward", 5, || {
             batchnorm2d_train_forward(&mut y, &mut m, &mut s, &mut rm, &mut rv, &x, &g, &b, &p)
         });
         let mut dx = vec![0.0f32; x.len()];
         let (mut dg, mut db) = (vec![0.0f32; 64], vec![0.0f32; 64]);
-        report(&filter, "batchnorm 64 56x56 b10 backward", 5, || {
+        report(filter, "batchnorm 64 56x56 b10 backward", 5, || {
             batchnorm2d_train_backward(Some(&mut dx), Some(&mut dg), Some(&mut db), &y, &x, &m, &s, &g, &p)
         });
     }
-    for arch in ["mobilenet_v2", "resnet50"] {
-        // Building a model takes longer than most cases: skip it when none of the
-        // cases below that need it is wanted.
-        let mut cases: Vec<String> =
-            ["forward b1 224x224", "forward b1 180x320", "forward b10 180x320", "train step b10 180x320 T34"]
-                .iter()
-                .map(|c| format!("{arch} {c}"))
-                .collect();
-        if arch == "mobilenet_v2" {
-            cases.extend(
-                [
-                    "frozen-encoder step b10 180x320 T34",
-                    "greedy decoding 1 image 180x320 34 words",
-                    "beam-5 decoding 1 image 180x320 34 words",
-                ]
-                .iter()
-                .map(|c| format!("{arch} {c}")),
-            );
-            cases.push("decoder-only step b10 60 regions f1280 T34".to_string());
-            cases.extend(["greedy", "beam-5"].map(|n| format!("{n} decoding 60 cached regions f1280 34 words")));
-        }
-        if filter.as_ref().is_some_and(|f| !cases.iter().any(|c| c.contains(f.as_str()))) {
-            continue;
-        }
-        let (model, mut store) = model(arch);
-        for (b, h, w) in [(1, 224, 224), (1, 180, 320), (10, 180, 320)] {
-            let img = uniform::<f32>([b, 3, h, w], -2.0, 2.0, &mut rng);
-            report(&filter, &format!("{arch} forward b{b} {h}x{w}"), if b == 1 { 7 } else { 3 }, || {
-                let mut tape = Tape::inference(&mut store);
-                let x = tape.input(img.clone());
-                model.encoder.feature_map(&mut tape, x, false);
-            });
-        }
-        let steps = 34;
-        let (inputs, targets) = words(10, steps);
-        let img = uniform::<f32>([10, 3, 180, 320], -2.0, 2.0, &mut rng);
-        report(&filter, &format!("{arch} train step b10 180x320 T{steps}"), 3, || {
-            store.zero_grads();
-            let mut tape = Tape::new(&mut store);
+}
+
+/// One encoder's forwards and training step, and (MobileNetV2) the decoder's cases.
+fn model_cases(filter: &Option<String>, arch: &str, rng: &mut Rng) {
+    // Building a model takes longer than most cases: skip it when none of the
+    // cases below that need it is wanted.
+    let mut cases: Vec<String> =
+        ["forward b1 224x224", "forward b1 180x320", "forward b10 180x320", "train step b10 180x320 T34"]
+            .iter()
+            .map(|c| format!("{arch} {c}"))
+            .collect();
+    if arch == "mobilenet_v2" {
+        cases.extend(
+            [
+                "frozen-encoder step b10 180x320 T34",
+                "greedy decoding 1 image 180x320 34 words",
+                "beam-5 decoding 1 image 180x320 34 words",
+            ]
+            .iter()
+            .map(|c| format!("{arch} {c}")),
+        );
+        cases.push("decoder-only step b10 60 regions f1280 T34".to_string());
+        cases.extend(["greedy", "beam-5"].map(|n| format!("{n} decoding 60 cached regions f1280 34 words")));
+    }
+    if filter.as_ref().is_some_and(|f| !cases.iter().any(|c| c.contains(f.as_str()))) {
+        return;
+    }
+    let (model, mut store) = model(arch);
+    for (b, h, w) in [(1, 224, 224), (1, 180, 320), (10, 180, 320)] {
+        let img = uniform::<f32>([b, 3, h, w], -2.0, 2.0, rng);
+        report(filter, &format!("{arch} forward b{b} {h}x{w}"), if b == 1 { 7 } else { 3 }, || {
+            let mut tape = Tape::inference(&mut store);
             let x = tape.input(img.clone());
-            let r = model.encoder.features(&mut tape, x, true);
-            let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
-            let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
-            tape.backward(loss);
+            model.encoder.feature_map(&mut tape, x, false);
         });
-        if arch == "mobilenet_v2" {
-            report(&filter, &format!("{arch} frozen-encoder step b10 180x320 T{steps}"), 3, || {
-                store.zero_grads();
-                let regions = {
-                    let mut tape = Tape::inference(&mut store);
-                    let x = tape.input(img.clone());
-                    let r = model.encoder.features(&mut tape, x, false);
-                    tape.value(r).clone()
-                };
-                let mut tape = Tape::new(&mut store);
-                let r = tape.input(regions);
-                let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
-                let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
-                tape.backward(loss);
-            });
-            let feats = uniform::<f32>([10, 60, 1280], -1.0, 1.0, &mut rng);
-            report(&filter, &format!("decoder-only step b10 60 regions f1280 T{steps}"), 7, || {
-                store.zero_grads();
-                let mut tape = Tape::new(&mut store);
-                let r = tape.input(feats.clone());
-                let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
-                let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
-                tape.backward(loss);
-            });
-            let v = Vocabulary::new(ReasonSet::Six);
-            // Exactly `steps` words, as PyTorch's side decodes them (bench_pytorch.py).
-            let opts = |beam| DescribeOptions { beam, max_words: Some(steps), ignore_eos: true, ..Default::default() };
-            let one = uniform::<f32>([1, 3, 180, 320], -2.0, 2.0, &mut rng);
-            // Decoding one image, from the image (the encoder's forward included) and from
-            // its regions computed beforehand (the decoder alone).
-            let cached = {
-                let mut tape = Tape::inference(&mut store);
-                let x = tape.input(one.clone());
-                let r = model.encoder.features(&mut tape, x, false);
-                tape.value(r).clone()
+    }
+    let steps = 34;
+    let (inputs, targets) = words(10, steps);
+    let img = uniform::<f32>([10, 3, 180, 320], -2.0, 2.0, rng);
+    report(filter, &format!("{arch} train step b10 180x320 T{steps}"), 3, || {
+        store.zero_grads();
+        let mut tape = Tape::new(&mut store);
+        let x = tape.input(img.clone());
+        let r = model.encoder.features(&mut tape, x, true);
+        let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
+        let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
+        tape.backward(loss);
+    });
+    if arch == "mobilenet_v2" {
+        decoder_cases(filter, arch, &model, &mut store, &img, (&inputs, &targets), rng);
+    }
+}
+
+/// The frozen-encoder and decoder-only steps, and decoding (MobileNetV2's decoder).
+fn decoder_cases(
+    filter: &Option<String>,
+    arch: &str,
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    img: &ria::tensor::Tensor<f32>,
+    (inputs, targets): (&[Vec<usize>], &[Vec<i64>]),
+    rng: &mut Rng,
+) {
+    let steps = 34;
+    report(filter, &format!("{arch} frozen-encoder step b10 180x320 T{steps}"), 3, || {
+        store.zero_grads();
+        let regions = {
+            let mut tape = Tape::inference(store);
+            let x = tape.input(img.clone());
+            let r = model.encoder.features(&mut tape, x, false);
+            tape.value(r).clone()
+        };
+        let mut tape = Tape::new(store);
+        let r = tape.input(regions);
+        let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
+        let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
+        tape.backward(loss);
+    });
+    let feats = uniform::<f32>([10, 60, 1280], -1.0, 1.0, rng);
+    report(filter, &format!("decoder-only step b10 60 regions f1280 T{steps}"), 7, || {
+        store.zero_grads();
+        let mut tape = Tape::new(store);
+        let r = tape.input(feats.clone());
+        let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
+        let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
+        tape.backward(loss);
+    });
+    let v = Vocabulary::new(ReasonSet::Six);
+    // Exactly `steps` words, as PyTorch's side decodes them (bench_pytorch.py).
+    let opts = |beam| DescribeOptions { beam, max_words: Some(steps), ignore_eos: true, ..Default::default() };
+    let one = uniform::<f32>([1, 3, 180, 320], -2.0, 2.0, rng);
+    // Decoding one image, from the image (the encoder's forward included) and from
+    // its regions computed beforehand (the decoder alone).
+    let cached = {
+        let mut tape = Tape::inference(store);
+        let x = tape.input(one.clone());
+        let r = model.encoder.features(&mut tape, x, false);
+        tape.value(r).clone()
+    };
+    for from_image in [true, false] {
+        for (name, width) in [("greedy", 1), ("beam-5", 5)] {
+            let case = if from_image {
+                format!("{arch} {name} decoding 1 image 180x320 {steps} words")
+            } else {
+                format!("{name} decoding 60 cached regions f1280 {steps} words")
             };
-            for from_image in [true, false] {
-                for (name, width) in [("greedy", 1), ("beam-5", 5)] {
-                    let case = if from_image {
-                        format!("{arch} {name} decoding 1 image 180x320 {steps} words")
-                    } else {
-                        format!("{name} decoding 60 cached regions f1280 {steps} words")
-                    };
-                    report(&filter, &case, 5, || {
-                        let mut tape = Tape::inference(&mut store);
-                        if from_image {
-                            let x = tape.input(one.clone());
-                            model.describe(&mut tape, x, &v, &opts(width));
-                        } else {
-                            let features = tape.input(cached.clone());
-                            model.describe_features(&mut tape, features, &v, &opts(width));
-                        }
-                    });
+            report(filter, &case, 5, || {
+                let mut tape = Tape::inference(store);
+                if from_image {
+                    let x = tape.input(one.clone());
+                    model.describe(&mut tape, x, &v, &opts(width));
+                } else {
+                    let features = tape.input(cached.clone());
+                    model.describe_features(&mut tape, features, &v, &opts(width));
                 }
-            }
+            });
         }
     }
 }

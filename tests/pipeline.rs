@@ -90,7 +90,7 @@ fn generate_train_resume_evaluate_explain() {
     assert_eq!(report["beam"], 3);
     let (ok, _, err) =
         ria(&["eval", "--weights", s(&run.join("model.safetensors")), "--data", s(&data), "--beam", "0"]);
-    assert!(!ok && err.contains("--beam must be at least 1"), "{err}");
+    assert!(!ok && err.contains("'0' for '--beam <BEAM>': must be at least 1"), "{err}");
 
     // Explanations: one figure per image, an HTML report with the labels marked.
     let exp = dir("explain");

@@ -1,34 +1,20 @@
 //! `ria audit`: how faithful a checkpoint's explanations are on a labelled split
 //! (src/audit/, docs/explain.md).
 
+use super::CheckpointOnSplit;
 use crate::audit::{audit, AuditConfig, AuditReport};
-use crate::data::bddoia::{load_named_split, SplitMode};
 use crate::error::{Error, Result};
-use crate::models::RiaModel;
 use std::path::PathBuf;
 
 /// How faithful a checkpoint's explanations are: grounding on the reason masks, and
 /// what happens to the decisions when the attention or the attended pixels change.
 #[derive(clap::Args, Debug)]
 pub struct AuditArgs {
-    /// A ria checkpoint.
-    #[arg(long)]
-    pub weights: PathBuf,
-    /// A data set folder in BDD-OIA's layout (reason masks, when present, are used).
-    #[arg(long)]
-    pub data: PathBuf,
-    /// train, val or test
-    #[arg(long, default_value = "test")]
-    pub split: String,
-    /// official (the data set's files) or seeded (80/20)
-    #[arg(long, default_value = "official", value_parser = super::serde_name::<SplitMode>)]
-    pub split_mode: SplitMode,
+    #[command(flatten)]
+    pub on: CheckpointOnSplit,
     /// Audit at most this many frames of the split (its first ones).
     #[arg(long, value_parser = super::positive)]
     pub count: Option<usize>,
-    /// Seed of the permuted attention and the random cells.
-    #[arg(long, default_value_t = 2022)]
-    pub seed: u64,
     /// Points of each deletion curve after the first.
     #[arg(long, default_value_t = 16, value_parser = super::positive)]
     pub deletion_steps: usize,
@@ -50,7 +36,7 @@ impl AuditArgs {
         }
         Ok(AuditConfig {
             batch: self.batch_size,
-            seed: self.seed,
+            seed: self.on.seed,
             deletion_steps: self.deletion_steps,
             mask_share: self.mask_share,
         })
@@ -60,16 +46,14 @@ impl AuditArgs {
 /// Audits the checkpoint on the split the flags name.
 pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
     let cfg = args.config()?;
-    let (model, mut store) = RiaModel::load(&args.weights)?;
-    let vocab = model.vocabulary()?;
-    let mut set = load_named_split(&args.data, &args.split, args.split_mode, args.seed, vocab.set)?;
-    set.truncate(args.count.unwrap_or(usize::MAX));
+    let (model, mut store, vocab, set) = args.on.load(args.count)?;
     audit(&model, &mut store, &set, &vocab, &cfg)
 }
 
 pub fn run(args: &AuditArgs) -> Result<()> {
     let report = audit_checkpoint(args)?;
-    println!("audit of {} on the {} split of {}\n", args.weights.display(), args.split, args.data.display());
+    let on = &args.on;
+    println!("audit of {} on the {} split of {}\n", on.weights.display(), on.split, on.data.display());
     print!("{}", report.table());
     if let Some(path) = &args.json {
         crate::io::write_json(path, &report)?;

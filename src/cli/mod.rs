@@ -32,3 +32,44 @@ pub fn positive(text: &str) -> std::result::Result<usize, String> {
 pub fn serde_name<T: serde::de::DeserializeOwned>(text: &str) -> std::result::Result<T, String> {
     serde_json::from_value(serde_json::Value::String(text.to_string())).map_err(|e| e.to_string())
 }
+
+/// A checkpoint and the labelled split it runs on: the flags `ria eval` and `ria audit`
+/// share.
+#[derive(clap::Args, Debug, Clone)]
+pub struct CheckpointOnSplit {
+    /// A ria checkpoint.
+    #[arg(long)]
+    pub weights: std::path::PathBuf,
+    /// A data set folder in BDD-OIA's layout (reason masks, when present, are used).
+    #[arg(long)]
+    pub data: std::path::PathBuf,
+    /// train, val or test
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// official (the data set's files) or seeded (80/20)
+    #[arg(long, default_value = "official", value_parser = serde_name::<crate::data::bddoia::SplitMode>)]
+    pub split_mode: crate::data::bddoia::SplitMode,
+    /// Seed of a seeded split (and of the audit's random choices).
+    #[arg(long, default_value_t = 2022)]
+    pub seed: u64,
+}
+
+impl CheckpointOnSplit {
+    /// The checkpoint, its vocabulary and the split's frames (at most `count`).
+    pub fn load(
+        &self,
+        count: Option<usize>,
+    ) -> crate::error::Result<(
+        crate::models::RiaModel,
+        crate::params::ParamStore<f32>,
+        crate::data::reasons::Vocabulary,
+        Vec<crate::data::bddoia::Sample>,
+    )> {
+        let (model, store) = crate::models::RiaModel::load(&self.weights)?;
+        let vocab = model.vocabulary()?;
+        let mut set =
+            crate::data::bddoia::load_named_split(&self.data, &self.split, self.split_mode, self.seed, vocab.set)?;
+        set.truncate(count.unwrap_or(usize::MAX));
+        Ok((model, store, vocab, set))
+    }
+}

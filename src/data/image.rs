@@ -2,12 +2,16 @@
 //! statistics, as a [3, H, W] tensor.
 
 use crate::error::{Error, Result};
-use crate::models::encoder::{IMAGENET_MEAN, IMAGENET_STD};
 use crate::tensor::Tensor;
 use image::imageops::FilterType;
 use image::{ImageReader, Limits, RgbImage};
 use std::io::Cursor;
 use std::path::Path;
+
+/// ImageNet statistics the torchvision backbones were trained with: the normalization
+/// every frame gets before the encoder sees it.
+pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
 /// The largest width or height accepted; larger headers are refused before decoding.
 pub const MAX_SIDE: u32 = 16_384;

@@ -9,7 +9,8 @@ pub const ADVANCE: usize = 6;
 pub const LINE_HEIGHT: usize = 9;
 
 /// The 5×7 bitmap of `c`, one row per byte (the low 5 bits, most significant on the
-/// left), or `None` when the font has no glyph for it.
+/// left), or `None` when the font has no glyph for it. (A table, one line a glyph: the
+/// function is long because the font is.)
 pub fn glyph(c: char) -> Option<[u8; 7]> {
     Some(match c {
         'a' => [0, 0, 14, 1, 15, 17, 15],

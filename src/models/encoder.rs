@@ -9,10 +9,6 @@ use crate::rng::Rng;
 use crate::tape::{Tape, Var};
 use ria_kernels::Float;
 
-/// ImageNet statistics the torchvision backbones were trained with.
-pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
-pub const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
-
 /// What a configuration without an `output_stride` (written before the option) means.
 pub fn default_output_stride() -> usize {
     32

@@ -10,6 +10,9 @@ use ria_kernels::Float;
 use std::collections::BTreeMap;
 use std::path::Path;
 
+/// The largest input side a configuration may ask for (the frames are resized to it).
+pub const MAX_INPUT_SIDE: usize = 16_384;
+
 /// The metadata key under which a checkpoint stores its `ModelConfig` as JSON.
 pub const CONFIG_KEY: &str = "ria.model";
 
@@ -52,8 +55,8 @@ impl ModelConfig {
             .ok_or_else(|| Error::new(format!("the vocabulary has no token {token}")))
     }
     /// A configuration read from a file, checked before a model is built from it: sizes
-    /// at least 1 and small enough that no count overflows, images within the image
-    /// loader's limit, a vocabulary holding the decoder's special tokens.
+    /// at least 1 and small enough that no count overflows, an input side of at most
+    /// [`MAX_INPUT_SIDE`], a vocabulary holding the decoder's special tokens.
     pub fn check(&self) -> Result<()> {
         let bad = |what: String| Err(Error::new(format!("the model configuration is not usable: {what}")));
         const MAX_SIZE: usize = 1 << 20;
@@ -64,8 +67,8 @@ impl ModelConfig {
                 return bad(format!("{name} is {v}, expected 1 to {MAX_SIZE}"));
             }
         }
-        if self.image_h.max(self.image_w) > crate::data::image::MAX_SIDE as usize {
-            return bad(format!("the image size {}×{} is over the loader's limit", self.image_h, self.image_w));
+        if self.image_h.max(self.image_w) > MAX_INPUT_SIDE {
+            return bad(format!("the input size {}×{} is over {MAX_INPUT_SIDE} a side", self.image_h, self.image_w));
         }
         if self.tokens.len() < 2 || self.tokens.len() > MAX_SIZE {
             return bad(format!("{} tokens", self.tokens.len()));

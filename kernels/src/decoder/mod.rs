@@ -100,7 +100,9 @@ fn check<T>(regions: &[T], h0: &[T], c0: &[T], words: &[usize], w: &DecoderWeigh
 }
 
 /// Teacher-forced forward over T steps. `words[t·B + b]` is the word fed to image b at
-/// step t (the label shifted right, starting with <SOS>).
+/// step t (the label shifted right, starting with <SOS>). One function, in the order of
+/// the equations in the header (as llm.c writes a layer's forward): the batched
+/// products before the loop, the recurrence, the logits after it.
 pub fn decoder_forward<T: Float>(
     acts: &mut DecoderActivations<T>, // overwritten, resized to the shapes above
     regions: &[T],                    // [B, S, d] the projected regions
@@ -235,7 +237,8 @@ pub struct DecoderOutputGrads<'a, T> {
     pub logits: &'a [T],  // [T, B, V]
 }
 
-/// Backward through all T steps (backpropagation through time):
+/// Backward through all T steps (backpropagation through time), one function in the
+/// order of the math below (the weight gradients, one product each, in `weight_gradients`):
 ///   dH = dlogits W_out + (dh arriving at each h_t)                 one product, [T·B, V]·[V, d]
 ///   then for t = T−1 … 0, with dh_t = dH[t] + (from step t+1), dc_t likewise:
 ///     dz_t, dc_{t−1} from the LSTM gates (lstm.rs)
@@ -257,15 +260,13 @@ pub fn decoder_backward<T: Float>(
     p: &DecoderParams,
     par: Par,
 ) {
-    let (b, s, d, de, v, steps) = (p.batch, p.regions, p.hidden, p.embed, p.vocab, p.steps);
+    let (b, s, d, v, steps) = (p.batch, p.regions, p.hidden, p.vocab, p.steps);
     let (n, xw) = (steps * b, p.input());
     assert_eq!(dout.logits.len(), n * v, "decoder backward: dlogits is not [T, B, V]");
     assert!(dout.h.len() == n * d && dout.c.len() == n * d, "decoder backward: dh or dc is not [T, B, d]");
     assert!(dout.alpha.len() == n * s && dout.context.len() == n * d, "decoder backward: dalpha or dcontext");
     assert_eq!(dout.gate.len(), if p.gate { n * d } else { 0 }, "decoder backward: dgate is not [T, B, d]");
     let zero = |len| vec![T::ZERO; len];
-    let h_prev_all = MatView::new(&acts.h[..n * d], n, d); // h_0 … h_{T−1}
-    let h_all = MatView::new(&acts.h[b * d..], n, d); // h_1 … h_T
     let dlogits = MatView::new(dout.logits, n, v);
     let mut dh_all = dout.h.to_vec(); // [T, B, d]
     gemm(&mut dh_all, true, dlogits, MatView::new(w.out_weight, v, d), T::ONE, par);
@@ -276,7 +277,8 @@ pub fn decoder_backward<T: Float>(
     let mut dz_all = zero(n * 4 * d); // [T, B, 4d]
     let mut dzg_all = zero(if p.gate { n * d } else { 0 }); // [T, B, d]
     let (mut dh_next, mut dc_next) = (zero(b * d), zero(b * d)); // reaching h_t, c_t from step t+1
-    let mut regions_grad = grads.regions;
+    let mut grads = grads;
+    let mut regions_grad = grads.regions.take();
     for t in (0..steps).rev() {
         let bd = t * b * d..(t + 1) * b * d;
         let (dh, dc): (Vec<T>, Vec<T>) = (
@@ -336,9 +338,31 @@ pub fn decoder_backward<T: Float>(
             dst.iter_mut().zip(src).for_each(|(g, &x)| *g += x);
         }
     };
-    add(grads.h0, &dh_next);
-    add(grads.c0, &dc_next);
-    // Column sums of [rows, width] in row order (the same for any thread count).
+    add(grads.h0.take(), &dh_next);
+    add(grads.c0.take(), &dc_next);
+    weight_gradients(grads, &dz_all, &dzg_all, dout.logits, acts, words, w, p, par);
+}
+
+/// Every weight gradient of the sentence, as products over all T·B rows (see
+/// `decoder_backward`), in two groups of about the same work that run side by side
+/// (their outputs are disjoint; each product runs with Par::Seq, so the bits do not
+/// depend on the thread count).
+fn weight_gradients<T: Float>(
+    grads: DecoderGrads<'_, T>,
+    dz_all: &[T],  // [T·B, 4d] at the LSTM's pre-activations
+    dzg_all: &[T], // [T·B, d] at the gate's pre-activation (empty with the gate off)
+    dlogits: &[T], // [T·B, V]
+    acts: &DecoderActivations<T>,
+    words: &[usize], // [T, B]
+    w: &DecoderWeights<'_, T>,
+    p: &DecoderParams,
+    par: Par,
+) {
+    let (d, de, v) = (p.hidden, p.embed, p.vocab);
+    let (n, xw) = (p.steps * p.batch, p.input());
+    let h_prev_all = MatView::new(&acts.h[..n * d], n, d); // h_0 … h_{T−1}
+    let h_all = MatView::new(&acts.h[p.batch * d..], n, d); // h_1 … h_T
+                                                            // Column sums of [rows, width] in row order (the same for any thread count).
     let column_sums = |dst: Option<&mut [T]>, src: &[T], width: usize| {
         if let Some(dst) = dst {
             for row in src.chunks_exact(width) {
@@ -346,10 +370,7 @@ pub fn decoder_backward<T: Float>(
             }
         }
     };
-    // Every weight gradient, as products over all T·B rows, in two groups of about the
-    // same work that run side by side (their outputs are disjoint; each product runs
-    // with Par::Seq, so the bits do not depend on the thread count).
-    let dz = MatView::new(&dz_all, n, 4 * d);
+    let dz = MatView::new(dz_all, n, 4 * d);
     let DecoderGrads {
         weight_ih,
         weight_hh,
@@ -366,12 +387,12 @@ pub fn decoder_backward<T: Float>(
         if let Some(dw) = weight_ih {
             gemm(dw, true, dz.t(), MatView::new(&acts.x, n, xw), T::ONE, Par::Seq);
         }
-        column_sums(bias_ih, &dz_all, 4 * d);
-        column_sums(bias_hh, &dz_all, 4 * d);
+        column_sums(bias_ih, dz_all, 4 * d);
+        column_sums(bias_hh, dz_all, 4 * d);
         if let Some(dw) = out_weight {
-            gemm(dw, true, dlogits.t(), h_all, T::ONE, Par::Seq);
+            gemm(dw, true, MatView::new(dlogits, n, v).t(), h_all, T::ONE, Par::Seq);
         }
-        column_sums(out_bias, dout.logits, v);
+        column_sums(out_bias, dlogits, v);
     };
     let hidden_side = |_: Par| {
         if let Some(dw) = weight_hh {
@@ -379,9 +400,9 @@ pub fn decoder_backward<T: Float>(
         }
         if p.gate {
             if let Some(dw) = gate_weight {
-                gemm(dw, true, MatView::new(&dzg_all, n, d).t(), h_prev_all, T::ONE, Par::Seq);
+                gemm(dw, true, MatView::new(dzg_all, n, d).t(), h_prev_all, T::ONE, Par::Seq);
             }
-            column_sums(gate_bias, &dzg_all, d);
+            column_sums(gate_bias, dzg_all, d);
         }
         if let Some(de_grad) = embed {
             let mut dx_embed = vec![T::ZERO; n * de]; // [T·B, d_e]

@@ -163,12 +163,24 @@ impl Scene {
         (cx - cw / 2.0, bottom - ch, cx + cw / 2.0, bottom)
     }
 
-    /// Renders the frame and the reasons' masks.
+    /// Renders the frame and the reasons' masks. The painters run in this order from one
+    /// generator, so a scene always paints the same frame.
     pub fn render(&self) -> (Canvas, MaskCanvas) {
         let mut rng = Rng::new(self.seed);
+        let mut img = Canvas::new(self.width, self.height, [0.3, 0.5, 0.3]);
+        self.paint_surroundings(&mut img, &mut rng);
+        self.paint_road(&mut img, &mut rng);
+        self.paint_markings(&mut img, &mut rng);
+        self.paint_sign(&mut img, &mut rng);
+        self.paint_cars(&mut img);
+        self.paint_lighting(&mut img, &mut rng);
+        (img, self.masks())
+    }
+
+    /// Sky, ground, buildings and trees along the horizon.
+    fn paint_surroundings(&self, img: &mut Canvas, rng: &mut Rng) {
         let (w, h) = (self.width as f32, self.height as f32);
         let hz = self.horizon;
-        let mut img = Canvas::new(self.width, self.height, [0.3, 0.5, 0.3]);
         // Sky and ground.
         let sky_top = [rng.uniform(0.35, 0.6) as f32, rng.uniform(0.5, 0.7) as f32, rng.uniform(0.75, 0.95) as f32];
         img.gradient(0, hz as usize + 1, sky_top, [0.85, 0.88, 0.9]);
@@ -196,6 +208,10 @@ impl Scene {
             img.rect(x - r * 0.12, hz - r, x + r * 0.12, hz + r * 0.6, [0.35, 0.25, 0.15], 1.0);
             img.ellipse(x, hz - r * 1.3, r, r * 0.9, [0.12, rng.uniform(0.35, 0.55) as f32, 0.15], 1.0);
         }
+    }
+
+    /// The asphalt over all lanes, and shadows across it.
+    fn paint_road(&self, img: &mut Canvas, rng: &mut Rng) {
         // The road: asphalt over all lanes, with a little shoulder.
         let lanes = self.lanes as f32;
         let grey = rng.uniform(0.28, 0.45) as f32;
@@ -207,7 +223,12 @@ impl Scene {
             let b0 = rng.uniform(-0.5, lanes as f64) as f32;
             img.polygon(&self.band(b0, b0 + rng.uniform(0.3, 1.5) as f32, t0, t1), [0.05, 0.05, 0.08], 0.35);
         }
-        // Markings: solid or dashed, white or yellow for the boundaries between lanes.
+    }
+
+    /// Solid or dashed markings on every boundary.
+    fn paint_markings(&self, img: &mut Canvas, rng: &mut Rng) {
+        let w = self.width as f32;
+        // White, or yellow for the boundaries between lanes.
         let white = [0.95, 0.95, 0.92];
         let yellow = [0.95, 0.8, 0.2];
         let half = w * 0.009;
@@ -232,7 +253,11 @@ impl Scene {
                 }
             }
         }
-        // A sign beside the road.
+    }
+
+    /// A sign beside the road, half the time.
+    fn paint_sign(&self, img: &mut Canvas, rng: &mut Rng) {
+        let (h, lanes) = (self.height as f32, self.lanes as f32);
         if rng.next_f64() < 0.5 {
             let t = rng.uniform(0.2, 0.6) as f32;
             let side = if rng.next_f64() < 0.5 { -0.35 } else { lanes + 0.35 };
@@ -241,7 +266,10 @@ impl Scene {
             img.rect(x - s * 0.06, y - s * 1.6, x + s * 0.06, y, [0.5, 0.5, 0.5], 1.0);
             img.rect(x - s * 0.4, y - s * 2.2, x + s * 0.4, y - s * 1.5, [0.1, 0.3, 0.75], 1.0);
         }
-        // Cars, far to near, each with its shadow.
+    }
+
+    /// Cars, far to near, each with its shadow.
+    fn paint_cars(&self, img: &mut Canvas) {
         for car in &self.cars {
             let (x0, y0, x1, y1) = self.car_box(car);
             let cw = x1 - x0;
@@ -275,6 +303,10 @@ impl Scene {
             img.rect(x0 + cw * 0.05, y1 - (y1 - y0) * 0.1, x0 + cw * 0.22, y1, [0.05, 0.05, 0.05], 1.0);
             img.rect(x1 - cw * 0.22, y1 - (y1 - y0) * 0.1, x1 - cw * 0.05, y1, [0.05, 0.05, 0.05], 1.0);
         }
+    }
+
+    /// Lighting, colour jitter and noise over the whole frame.
+    fn paint_lighting(&self, img: &mut Canvas, rng: &mut Rng) {
         // Lighting, colour jitter and noise.
         let gain = rng.uniform(0.75, 1.2) as f32;
         let tint = [0, 1, 2].map(|_| rng.uniform(0.92, 1.08) as f32);
@@ -284,7 +316,11 @@ impl Scene {
                 p[c] = p[c] * gain * tint[c] + noise * (2.0 * rng.next_f64() as f32 - 1.0);
             }
         }
+    }
 
+    /// The masks, bit r where reason r is grounded.
+    fn masks(&self) -> MaskCanvas {
+        let w = self.width as f32;
         // Masks, bit r for reason r.
         let mut mask = MaskCanvas::new(self.width, self.height);
         let e = self.ego as f32;
@@ -307,7 +343,7 @@ impl Scene {
                 mask.polygon(&self.strip(boundary, 0.0, 0.75, w * 0.035), side + 2);
             }
         }
-        (img, mask)
+        mask
     }
 }
 
