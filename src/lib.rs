@@ -14,6 +14,7 @@ pub mod error;
 pub mod eval;
 pub mod explain;
 pub mod gradcheck;
+pub mod inspect;
 pub mod io;
 pub mod models;
 pub mod nn;

@@ -40,6 +40,8 @@ enum Command {
     Summary(cli::summary::SummaryArgs),
     /// Run a checkpoint on one image and keep every named intermediate value.
     Trace(cli::trace::TraceArgs),
+    /// A checkpoint's configuration, tensors and value statistics; a run folder's history.
+    Inspect(cli::inspect::InspectArgs),
 }
 
 fn main() -> ExitCode {
@@ -75,6 +77,7 @@ fn run(command: Command) -> ExitCode {
         Command::Demo(a) => cli::demo::run(&a),
         Command::Summary(a) => cli::summary::run(&a),
         Command::Trace(a) => cli::trace::run(&a),
+        Command::Inspect(a) => cli::inspect::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

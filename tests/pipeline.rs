@@ -54,6 +54,18 @@ fn generate_train_resume_evaluate_explain() {
     assert!(err.contains("resuming at epoch 3"), "{err}");
     assert_eq!(lines(&run.join("metrics.jsonl")), 3);
 
+    // Inspecting the run: its position, its history and its model.
+    let inspected = run.join("inspect.json");
+    let (ok, out, err) = ria(&["inspect", s(&run), "--json", s(&inspected)]);
+    assert!(ok, "{out}{err}");
+    assert!(out.contains("state: 3 epochs done (config.json: 2), 12 optimizer steps"), "{out}");
+    assert!(out.contains("exactly the entries of this model"), "{out}");
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&inspected).unwrap()).unwrap();
+    assert_eq!(report["progress"]["history"].as_array().unwrap().len(), 3);
+    assert!(report["model"]["tensors"].as_array().unwrap().iter().any(|t| t["name"] == "decoder.out.weight"));
+    let (ok, _, err) = ria(&["inspect", s(&run.join("nothing.safetensors"))]);
+    assert!(!ok && err.contains("no such file"), "{err}");
+
     // Evaluation prints Table 2 and writes JSON.
     let json = run.join("eval.json");
     let (ok, out, err) = ria(&[

@@ -212,3 +212,76 @@ fn garbage_is_an_error_not_a_panic() {
         .unwrap_err();
     assert!(err.to_string().contains("/no/such/file.safetensors"), "{err}");
 }
+
+// ---- ria inspect -------------------------------------------------------------------
+
+#[test]
+fn inspect_lists_every_entry_with_its_kind_and_statistics() {
+    use ria::inspect::inspect_bytes;
+    let (model, store) = seeded_model(config(true, 8));
+    let bytes = weights::to_bytes(&store, &model.metadata()).unwrap();
+    let f = inspect_bytes(&bytes).unwrap();
+    let m = f.model.as_ref().expect("a ria checkpoint describes its model");
+    assert!(m.matches.exact(), "{:?}", m.matches);
+    assert_eq!(f.tensors.len(), store.len());
+    assert_eq!(f.values, store.entries().iter().map(|e| e.value.data.len()).sum::<usize>());
+    let trained: usize = store
+        .entries()
+        .iter()
+        .filter(|e| e.kind == ria::params::EntryKind::Parameter)
+        .map(|e| e.value.data.len())
+        .sum();
+    assert_eq!(m.parameters, trained);
+    assert_eq!(m.by_module.iter().map(|(_, n)| n).sum::<usize>(), trained);
+    // Every tensor's figures are those of the store's values.
+    for e in store.entries() {
+        let t = f.tensors.iter().find(|t| t.name == e.name).unwrap();
+        assert_eq!(t.shape, e.value.shape.dims());
+        let v: Vec<f64> = e.value.data.iter().map(|&x| x as f64).collect();
+        let mean = v.iter().sum::<f64>() / v.len() as f64;
+        let min = v.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!((t.stats.mean - mean).abs() <= 1e-12 * mean.abs().max(1.0), "{}", e.name);
+        assert_eq!(t.stats.min, min, "{}", e.name);
+        let kind = if e.kind == ria::params::EntryKind::Parameter { "parameter" } else { "buffer" };
+        assert_eq!(t.kind, Some(kind), "{}", e.name);
+    }
+    // PyTorch's order: layer1.2 before layer1.10.
+    let names: Vec<&str> = f.tensors.iter().map(|t| t.name.as_str()).collect();
+    let mut sorted = names.clone();
+    sorted.sort_by(|a, b| ria::inspect::natural_order(a, b));
+    assert_eq!(names, sorted);
+    assert_eq!(ria::inspect::natural_order("a.2.w", "a.10.w"), std::cmp::Ordering::Less);
+}
+
+#[test]
+fn inspect_flags_non_finite_values_and_entries_the_model_does_not_have() {
+    use ria::inspect::{inspect_bytes, value_stats};
+    let s = value_stats(&[1.0, f64::NAN, 3.0, 0.0, f64::INFINITY]);
+    assert_eq!((s.min, s.max, s.non_finite), (0.0, 3.0, 2));
+    assert!((s.mean - 4.0 / 3.0).abs() < 1e-15 && (s.zeros - 0.2).abs() < 1e-15);
+    assert!(
+        (s.std - (((1.0f64 - 4.0 / 3.0).powi(2) + (3.0f64 - 4.0 / 3.0).powi(2) + (16.0 / 9.0)) / 3.0).sqrt()).abs()
+            < 1e-15
+    );
+
+    // Metadata of one model over the tensors of another: the shapes that differ are named.
+    let (small, _) = seeded_model(config(true, 8));
+    let (_, mut big) = seeded_model(config(true, 12));
+    big.value_mut(big.id("decoder.out.bias").unwrap()).data[0] = f32::NAN;
+    let bytes = weights::to_bytes(&big, &small.metadata()).unwrap();
+    let f = inspect_bytes(&bytes).unwrap();
+    let m = f.model.unwrap();
+    assert!(!m.matches.exact());
+    assert!(m.matches.wrong_shape.iter().any(|l| l.starts_with("decoder.init_h.weight")), "{:?}", m.matches);
+    let bias = f.tensors.iter().find(|t| t.name == "decoder.out.bias").unwrap();
+    assert_eq!(bias.stats.non_finite, 1);
+
+    // A gateless model's metadata over a gated model's tensors: the gate is unexpected.
+    let (no_gate, _) = seeded_model(config(false, 8));
+    let (_, gated) = seeded_model(config(true, 8));
+    let m = inspect_bytes(&weights::to_bytes(&gated, &no_gate.metadata()).unwrap()).unwrap().model.unwrap();
+    assert!(m.matches.unexpected.iter().any(|n| n.starts_with("decoder.gate.")), "{:?}", m.matches);
+    assert!(m.matches.missing.is_empty());
+    // Not a safetensors file: an error, not a panic.
+    assert!(inspect_bytes(b"hello").is_err());
+}

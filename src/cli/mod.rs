@@ -8,6 +8,7 @@ pub mod eval;
 pub mod explain;
 pub mod generate;
 pub mod gradcheck;
+pub mod inspect;
 pub mod summary;
 pub mod trace;
 pub mod train;

@@ -159,13 +159,19 @@ pub fn save_state(path: &Path, progress: &Progress, optimizer: &OptimizerState, 
     save_tensors(path, &tensors, &meta)
 }
 
+/// Only the progress a state file records (where the run stands, its history).
+pub fn read_progress(path: &Path) -> Result<Progress> {
+    let meta = read_metadata(path)?;
+    let bad = |what: &str, e: String| Error::new(format!("{}: {what}: {e}", path.display()));
+    serde_json::from_str(meta.get(PROGRESS_KEY).ok_or_else(|| bad(PROGRESS_KEY, "missing".into()))?)
+        .map_err(|e| bad(PROGRESS_KEY, e.to_string()))
+}
+
 /// Reads the state file into the store and the optimizer; returns the progress.
 pub fn load_state(path: &Path, optimizer: &mut OptimizerState, store: &mut ParamStore<f32>) -> Result<Progress> {
     let meta = read_metadata(path)?;
     let bad = |what: &str, e: String| Error::new(format!("{}: {what}: {e}", path.display()));
-    let progress: Progress =
-        serde_json::from_str(meta.get(PROGRESS_KEY).ok_or_else(|| bad(PROGRESS_KEY, "missing".into()))?)
-            .map_err(|e| bad(PROGRESS_KEY, e.to_string()))?;
+    let progress = read_progress(path)?;
     let steps: Vec<u64> = serde_json::from_str(meta.get(ADAM_STEPS_KEY).map_or("[]", String::as_str))
         .map_err(|e| bad(ADAM_STEPS_KEY, e.to_string()))?;
     let tensors: BTreeMap<String, Tensor<f32>> = read_tensors(path)?.into_iter().collect();
