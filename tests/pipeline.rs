@@ -325,3 +325,66 @@ fn the_feature_cache_holds_the_attention_targets_the_masks_give() {
     assert!(targets.data.iter().any(|&v| v > 0.0), "no frame has a mask: the test compares nothing");
     std::fs::remove_dir_all(data).unwrap();
 }
+
+/// `ria gradcheck --weights W --data DIR`: a checkpoint's training loss (here with the
+/// attention penalty and supervision) passes; the same check with a planted fault, the
+/// analytic gradient of one tensor 1 % off as a wrong backward would make it, fails and
+/// names that tensor.
+#[test]
+fn gradcheck_of_a_checkpoint_passes_and_catches_a_wrong_backward() {
+    use ria::data::bddoia::{load_split, LoadOptions, MissingImages};
+    use ria::data::reasons::{ReasonSet, Vocabulary};
+    use ria::models::{EncoderConfig, ModelConfig, RiaModel};
+    use ria::train::check::{check_model_gradients, CheckOptions, LossSettings};
+    let data = dir("gradcheck-data");
+    assert!(ria(&["generate", "--out", s(&data), "--count", "16", "--size", "64x96", "--seed", "6"]).0);
+    let vocab = Vocabulary::new(ReasonSet::Six);
+    let cfg = ModelConfig {
+        encoder: EncoderConfig::from_arch("mobilenet_v2", Some(0.25), Some(1)).unwrap(),
+        hidden: 8,
+        embed: 4,
+        gate: true,
+        init_state: Default::default(),
+        tokens: vocab.tokens.clone(),
+        image_h: 64,
+        image_w: 96,
+    };
+    let mut store = ria::params::ParamStore::<f32>::new();
+    let model = RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(2));
+    let run = dir("gradcheck-run");
+    std::fs::create_dir_all(&run).unwrap();
+    let weights = run.join("model.safetensors");
+    model.save(&store, &weights).unwrap();
+    let config = run.join("config.json");
+    std::fs::write(&config, r#"{"attention_reg": 0.5, "attention_supervision": 1.0}"#).unwrap();
+
+    let (ok, out, err) = ria(&["gradcheck", "--weights", s(&weights), "--data", s(&data), "--coords", "2"]);
+    assert!(ok, "{out}{err}");
+    assert!(out.contains("attention supervision λ 1") && out.contains("passed"), "{out}");
+    assert!(out.contains("decoder.lstm.weight_hh") && out.contains("input images"), "{out}");
+
+    let opts = LoadOptions { set: ReasonSet::Six, missing_images: MissingImages::Fail, require_reason: false };
+    let samples = load_split(&data, "train", &opts).unwrap().samples;
+    let batch: Vec<_> = samples.iter().take(2).collect();
+    let settings =
+        LossSettings::of(ria::train::config::TrainConfig::merge(Some(&config), serde_json::json!({})).unwrap());
+    let (model, store) = RiaModel::load_as::<f64>(&weights).unwrap();
+    for tensor in ["decoder.lstm.weight_hh", "encoder.features.0.0.weight", "input images"] {
+        let opts = CheckOptions { coords: 2, fault: Some((tensor.to_string(), 1.01)) };
+        let check = check_model_gradients(
+            &model,
+            store.clone(),
+            &batch,
+            &vocab,
+            &settings,
+            &opts,
+            &mut ria::rng::Rng::new(3),
+            &mut |_| {},
+        )
+        .unwrap();
+        assert!(!check.passed(), "a 1 % error in {tensor} went unnoticed: {:.2e}", check.max_rel_error);
+        assert_eq!(check.worst, tensor);
+    }
+    std::fs::remove_dir_all(data).unwrap();
+    std::fs::remove_dir_all(run).unwrap();
+}

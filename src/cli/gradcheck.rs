@@ -1,7 +1,13 @@
-//! `ria gradcheck`: the f64 finite-difference checks of every op and block, as a table.
+//! `ria gradcheck`: the f64 finite-difference checks of every op and block, as a table;
+//! with `--weights` and `--data`, the check of a trained model's own training loss on the
+//! user's frames (`crate::train::check`).
 
+use crate::error::{Error, Result};
 use crate::gradcheck::{all_checks, run as run_check, TOLERANCE};
 use crate::rng::Rng;
+use crate::train::check::{check_model_gradients, CheckOptions, LossSettings};
+use crate::train::config::TrainConfig;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -14,12 +20,44 @@ pub struct GradcheckArgs {
     /// Seed of the configurations (the same seed draws the same cases).
     #[arg(long, default_value_t = 2022)]
     pub seed: u64,
-    /// Only the checks whose name contains this text.
+    /// Only the checks (or, with --weights, the tensors) whose name contains this text.
     #[arg(long)]
     pub only: Option<String>,
+    /// Check this ria checkpoint's training loss instead, on frames of --data.
+    #[arg(long, requires = "data")]
+    pub weights: Option<PathBuf>,
+    /// The data set folder whose frames the checkpoint's loss is checked on.
+    #[arg(long, requires = "weights")]
+    pub data: Option<PathBuf>,
+    /// train, val or test: the split the batch comes from.
+    #[arg(long, default_value = "train")]
+    pub split: String,
+    /// Frames in the batch (the first of the split).
+    #[arg(long, default_value_t = 2, value_parser = super::positive)]
+    pub batch: usize,
+    /// Coordinates checked per tensor (and of the input images).
+    #[arg(long, default_value_t = 3, value_parser = super::positive)]
+    pub coords: usize,
+    /// The run's config.json, for the loss's settings (default: config.json beside
+    /// --weights, else ria train's defaults).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Also write the checked tensors as JSON to this file.
+    #[arg(long, requires = "weights")]
+    pub json: Option<PathBuf>,
 }
 
 pub fn run(args: &GradcheckArgs) -> ExitCode {
+    if let Some(weights) = &args.weights {
+        return match check_checkpoint(args, weights) {
+            Ok(passed) if passed => ExitCode::SUCCESS,
+            Ok(_) => ExitCode::FAILURE,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     let (cases, seed, only) = (args.cases, args.seed, args.only.as_deref());
     if cases == 0 {
         eprintln!("error: --cases must be at least 1");
@@ -76,4 +114,91 @@ pub fn run(args: &GradcheckArgs) -> ExitCode {
         }
         ExitCode::FAILURE
     }
+}
+
+/// The loss settings: --config, else the run folder's config.json beside the weights,
+/// else `ria train`'s defaults; and where they came from.
+fn loss_settings(args: &GradcheckArgs, weights: &Path) -> Result<(LossSettings, String)> {
+    let beside = weights.parent().map(|d| d.join("config.json")).filter(|p| p.is_file());
+    let (cfg, from) = match args.config.as_ref().or(beside.as_ref()) {
+        Some(path) => (TrainConfig::merge(Some(path), serde_json::json!({}))?, path.display().to_string()),
+        None => (TrainConfig::default(), "ria train's defaults (no config.json beside the weights)".to_string()),
+    };
+    Ok((LossSettings::of(cfg), from))
+}
+
+/// `ria gradcheck --weights W --data DIR`: prints a row per tensor; true when all pass.
+fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
+    let data = args.data.as_ref().expect("clap requires --data with --weights");
+    let (model, store) = crate::models::RiaModel::load_as::<f64>(weights)?;
+    let vocab = model.vocabulary()?;
+    let (settings, from) = loss_settings(args, weights)?;
+    let frames = crate::data::bddoia::load_named_split(data, &args.split, settings.train.split, args.seed, vocab.set)?;
+    if frames.is_empty() {
+        return Err(Error::new(format!("{}: the {} split has no frames", data.display(), args.split)));
+    }
+    let batch: Vec<_> = frames.iter().take(args.batch).collect();
+    let t = &settings.train;
+    println!(
+        "Gradient of the training loss of {} on {} {} frames of {}, in f64",
+        weights.display(),
+        batch.len(),
+        args.split,
+        data.display()
+    );
+    println!(
+        "loss: eq. 4{}{}{}; encoder batchnorms with {} statistics; settings from {from}",
+        if t.include_padding { " with padding" } else { "" },
+        if t.attention_reg > 0.0 { format!(" + attention penalty λ {}", t.attention_reg) } else { String::new() },
+        if t.attention_supervision > 0.0 {
+            format!(" + attention supervision λ {}", t.attention_supervision)
+        } else {
+            String::new()
+        },
+        if settings.batch_statistics { "batch" } else { "running" },
+    );
+    println!(
+        "{} coordinates per tensor, central differences h = {:e} (with h/2 to detect kinks), seed {}\nerror = ‖analytic − numeric‖∞ / max(‖analytic‖∞, ‖numeric‖∞, 1e-3·largest gradient, resolution / bar); pass ≤ {:e} (docs/usage.md)\n",
+        args.coords,
+        crate::gradcheck::STEP,
+        args.seed,
+        crate::gradcheck::TOLERANCE
+    );
+    let mut rng = crate::rng::Rng::new(args.seed);
+    let mut progress = |name: &str| eprint!("\rchecking {name:<60}");
+    let opts = CheckOptions { coords: args.coords, fault: None };
+    let check = check_model_gradients(&model, store, &batch, &vocab, &settings, &opts, &mut rng, &mut progress)?;
+    eprint!("\r{:<70}\r", "");
+    println!(
+        "{:<52} {:>10} {:>6} {:>7} {:>12} {:>12}",
+        "tensor", "values", "coords", "skipped", "|grad| max", "max rel err"
+    );
+    for tc in check.tensors.iter().filter(|t| args.only.as_deref().is_none_or(|o| t.name.contains(o))) {
+        let mark = if tc.max_rel_error <= crate::gradcheck::TOLERANCE { "" } else { "  FAIL" };
+        println!(
+            "{:<52} {:>10} {:>6} {:>7} {:>12.3e} {:>12.2e}{mark}",
+            tc.name, tc.values, tc.coords, tc.skipped, tc.largest_gradient, tc.max_rel_error
+        );
+    }
+    let coords: usize = check.tensors.iter().map(|t| t.coords).sum();
+    let skipped: usize = check.tensors.iter().map(|t| t.skipped).sum();
+    println!(
+        "\nloss {:.6}; {} tensors, {coords} coordinates checked, {skipped} skipped at kinks; {} forward passes in {:.1} s",
+        check.loss,
+        check.tensors.len(),
+        check.forward_passes,
+        check.seconds
+    );
+    println!(
+        "resolution of the differences {:.1e} (rounding noise of L divided by h, measured); largest error {:.2e} in {}: {}",
+        check.resolution,
+        check.max_rel_error,
+        check.worst,
+        if check.passed() { "passed" } else { "FAILED" }
+    );
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&check).map_err(|e| Error::new(format!("serializing: {e}")))?;
+        crate::io::write_atomic(path, text.as_bytes())?;
+    }
+    Ok(check.passed())
 }

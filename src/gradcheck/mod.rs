@@ -171,14 +171,9 @@ pub fn run(case: Case, rng: &mut Rng) -> Outcome {
 /// smaller than the case's largest is measured against that thousandth, since below it
 /// the finite difference resolves rounding noise (≈ eps·|f|/h), not the gradient.
 fn judge(config: String, checked: &[(String, Vec<f64>, Vec<f64>)], skipped: usize) -> Outcome {
-    const FLOOR: f64 = 1e-3;
-    let largest = checked.iter().flat_map(|(_, _, n)| n.iter()).fold(0.0f64, |m, v| m.max(v.abs()));
     let mut outcome = Outcome { config, max_rel_error: 0.0, worst: String::new(), coords: 0, skipped };
-    for (label, a, n) in checked {
+    for ((label, _, n), err) in checked.iter().zip(tensor_errors(checked)) {
         outcome.coords += n.len();
-        let diff = a.iter().zip(n).map(|(a, n)| (a - n).abs()).fold(0.0, f64::max);
-        let scale = a.iter().chain(n).map(|v| v.abs()).fold(FLOOR * largest, f64::max);
-        let err = if scale == 0.0 { 0.0 } else { diff / scale };
         if err >= outcome.max_rel_error {
             outcome.max_rel_error = err;
             outcome.worst = label.clone();
@@ -187,9 +182,27 @@ fn judge(config: String, checked: &[(String, Vec<f64>, Vec<f64>)], skipped: usiz
     outcome
 }
 
+/// Each (label, analytic, numeric) tensor's error, by `judge`'s rule.
+pub fn tensor_errors(checked: &[(String, Vec<f64>, Vec<f64>)]) -> Vec<f64> {
+    const FLOOR: f64 = 1e-3;
+    let largest = checked.iter().flat_map(|(_, _, n)| n.iter()).fold(0.0f64, |m, v| m.max(v.abs()));
+    checked
+        .iter()
+        .map(|(_, a, n)| {
+            let diff = a.iter().zip(n).map(|(a, n)| (a - n).abs()).fold(0.0, f64::max);
+            let scale = a.iter().chain(n).map(|v| v.abs()).fold(FLOOR * largest, f64::max);
+            if scale == 0.0 {
+                0.0
+            } else {
+                diff / scale
+            }
+        })
+        .collect()
+}
+
 /// (f(θ+h) − f(θ−h)) / 2h, or None when the estimate with h/2 disagrees beyond what a
 /// smooth f allows (a kink within the step).
-fn central_difference(f_at: &mut dyn FnMut(f64) -> f64) -> Option<f64> {
+pub fn central_difference(f_at: &mut dyn FnMut(f64) -> f64) -> Option<f64> {
     let (fp, fm) = (f_at(STEP), f_at(-STEP));
     let (hp, hm) = (f_at(STEP / 2.0), f_at(-STEP / 2.0));
     let d_full = (fp - fm) / (2.0 * STEP);
@@ -204,12 +217,18 @@ fn central_difference(f_at: &mut dyn FnMut(f64) -> f64) -> Option<f64> {
 
 /// Every coordinate of a small tensor, a random sample of a large one.
 fn pick_coords(len: usize, rng: &mut Rng) -> Vec<usize> {
-    if len <= MAX_COORDS_PER_TENSOR {
+    pick_n_coords(len, MAX_COORDS_PER_TENSOR, rng)
+}
+
+/// `n` distinct coordinates of `0..len` drawn by `rng`, in increasing order (all of
+/// them when `len <= n`).
+pub fn pick_n_coords(len: usize, n: usize, rng: &mut Rng) -> Vec<usize> {
+    if len <= n {
         return (0..len).collect();
     }
     let mut all: Vec<usize> = (0..len).collect();
     rng.shuffle(&mut all);
-    all.truncate(MAX_COORDS_PER_TENSOR);
+    all.truncate(n);
     all.sort_unstable();
     all
 }

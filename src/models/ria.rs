@@ -131,6 +131,18 @@ impl RiaModel {
     /// own element count, so metadata that describes a larger model than the file holds
     /// is refused before anything is allocated for it.
     pub fn from_bytes(bytes: &[u8]) -> Result<(RiaModel, ParamStore<f32>)> {
+        Self::from_bytes_as(bytes)
+    }
+
+    /// `load` in the precision `T`: f64 for the gradient and precision checks (a
+    /// checkpoint's f32 values are exact in f64).
+    pub fn load_as<T: Float>(path: &Path) -> Result<(RiaModel, ParamStore<T>)> {
+        let bytes = std::fs::read(path).map_err(|e| Error::new(format!("reading {}: {e}", path.display())))?;
+        Self::from_bytes_as(&bytes).map_err(|e| e.context(path.display()))
+    }
+
+    /// `from_bytes` in the precision `T`.
+    pub fn from_bytes_as<T: Float>(bytes: &[u8]) -> Result<(RiaModel, ParamStore<T>)> {
         let (meta, elements) = weights::header_summary(bytes)?;
         let json = meta.get(CONFIG_KEY).ok_or_else(|| {
             Error::new(format!(

@@ -7,6 +7,7 @@
 //! `metrics.jsonl` (one line per epoch) and `curves.png` (the training curves).
 
 pub mod cache;
+pub mod check;
 pub mod config;
 pub mod run;
 pub mod state;
@@ -19,6 +20,7 @@ use crate::error::Result;
 use crate::models::{EncoderConfig, ModelConfig, RiaModel};
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
+use crate::Float;
 use config::TrainConfig;
 use run::Run;
 use state::EpochMetrics;
@@ -84,8 +86,8 @@ pub fn model_config(cfg: &TrainConfig) -> Result<ModelConfig> {
 /// left out unless asked), plus the attention penalty and the attention supervision
 /// when their λ > 0. `reason_targets` [B, R, S]: the batch's pooled reason masks
 /// (masks.rs), needed with supervision only.
-fn batch_loss(
-    tape: &mut Tape<'_, f32>,
+pub fn batch_loss<T: Float>(
+    tape: &mut Tape<'_, T>,
     model: &RiaModel,
     regions: Var,
     samples: &[&Sample],
@@ -103,7 +105,7 @@ fn batch_loss(
         loss = tape.add(loss, penalty);
     }
     if let (true, Some(reason_targets)) = (cfg.attention_supervision > 0.0, reason_targets) {
-        let beta = supervision_targets(samples, vocab, reason_targets);
+        let beta = supervision_targets(samples, vocab, reason_targets).cast::<T>();
         let supervision = tape.attention_supervision(&alphas, beta, cfg.attention_supervision);
         loss = tape.add(loss, supervision);
     }
@@ -111,7 +113,7 @@ fn batch_loss(
 }
 
 /// The pooled reason masks [B, R, S] of a batch, when attention is supervised.
-fn batch_reason_targets(samples: &[&Sample], model: &RiaModel, vocab: &Vocabulary) -> Result<Tensor<f32>> {
+pub fn batch_reason_targets(samples: &[&Sample], model: &RiaModel, vocab: &Vocabulary) -> Result<Tensor<f32>> {
     let masks = load_masks(samples)?;
     let refs: Vec<Option<&ReasonMasks>> = masks.iter().map(Option::as_ref).collect();
     Ok(batch_targets(&refs, vocab.set, vocab.reason_count(), model.cfg.feature_size()))
