@@ -21,6 +21,7 @@ pub mod nn;
 pub mod ops;
 pub mod optim;
 pub mod params;
+pub mod precision;
 pub mod rng;
 pub mod tape;
 pub mod tensor;

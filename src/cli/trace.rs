@@ -28,6 +28,13 @@ pub struct TraceArgs {
     /// Overwrite --out if it exists.
     #[arg(long)]
     pub force: bool,
+    /// Also run the checkpoint in f64 and print, per named value, how far the f32 value
+    /// is from it (`crate::precision`).
+    #[arg(long)]
+    pub f64: bool,
+    /// With --f64: write the comparison as JSON to this file.
+    #[arg(long, requires = "f64")]
+    pub json: Option<PathBuf>,
 }
 
 pub fn run(args: &TraceArgs) -> Result<()> {
@@ -45,6 +52,20 @@ pub fn run(args: &TraceArgs) -> Result<()> {
     let pixels = load_tensor(image, cfg.image_h, cfg.image_w)?.reshape([1, 3, cfg.image_h, cfg.image_w]);
     let vocab = model.vocabulary()?;
     let opts = DescribeOptions { max_words: Some(max_len), ..DescribeOptions::default() };
+    if args.f64 {
+        let (_, mut store64) = RiaModel::load_as::<f64>(weights)?;
+        let report = crate::precision::compare(&model, &mut store, &mut store64, &pixels, &opts)?;
+        print_precision(&report, &cfg.tokens, image);
+        if let Some(path) = &args.json {
+            let text = serde_json::to_string_pretty(&report).map_err(|e| Error::new(format!("serializing: {e}")))?;
+            crate::io::write_atomic(path, text.as_bytes())?;
+            println!("\nwrote {}", path.display());
+        }
+        if out.is_none() {
+            return Ok(());
+        }
+        println!();
+    }
     let mut tape = Tape::inference(&mut store);
     tape.start_trace();
     let x = tape.input(pixels);
@@ -75,4 +96,36 @@ pub fn run(args: &TraceArgs) -> Result<()> {
         println!("\n{} values written to {}", trace.len(), out.display());
     }
     Ok(())
+}
+
+fn print_precision(report: &crate::precision::PrecisionReport, tokens: &[String], image: &std::path::Path) {
+    let words = |s: &[usize]| s.iter().map(|&t| tokens[t].as_str()).collect::<Vec<_>>().join(" ");
+    println!("{}: f32 writes \"{}\"", image.display(), words(&report.sentence_f32));
+    match report.diverged_at {
+        None => println!("f64 writes the same sentence"),
+        Some(t) => println!(
+            "f64 writes \"{}\": they part at word {t}; steps after it are not compared",
+            words(&report.sentence_f64)
+        ),
+    }
+    println!("\nrelative difference e = ‖f32 − f64‖∞ / ‖f64‖∞ per named value; growth = e / e of the value before\n");
+    println!("{:<40} {:>18} {:>11} {:>11} {:>11} {:>9}", "name", "shape", "‖f64‖∞", "‖f32−f64‖∞", "relative", "growth");
+    for r in &report.rows {
+        let growth = r.growth.map_or(String::new(), |g| format!("{g:.2}×"));
+        println!(
+            "{:<40} {:>18} {:>11.3e} {:>11.3e} {:>11.3e} {:>9}",
+            r.name,
+            format!("{:?}", r.shape),
+            r.scale,
+            r.absolute,
+            r.relative,
+            growth
+        );
+    }
+    if let Some(r) = report.largest_growth() {
+        println!("\nlargest growth: {:.1}× at {} (relative difference {:.2e})", r.growth.unwrap(), r.name, r.relative);
+    }
+    if let Some(r) = report.rows.iter().max_by(|a, b| a.relative.total_cmp(&b.relative)) {
+        println!("largest relative difference: {:.2e} at {}", r.relative, r.name);
+    }
 }

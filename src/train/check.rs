@@ -225,7 +225,7 @@ pub fn check_model_gradients(
             restore(&mut store);
             f
         };
-        estimate(&mut at, value, image_grad.data[j], sigma, &mut c);
+        estimate(&mut at, value, image_grad.data[j], sigma, floor, &mut c);
         passes += 4;
     }
     checked.push(("input images".to_string(), images.numel(), c));
@@ -242,7 +242,7 @@ pub fn check_model_gradients(
                 restore(&mut store);
                 f
             };
-            estimate(&mut at, value, analytic[j], sigma, &mut c);
+            estimate(&mut at, value, analytic[j], sigma, floor, &mut c);
             passes += 4;
         }
         checked.push((name, analytic.len(), c));
@@ -286,16 +286,18 @@ pub fn check_model_gradients(
 ///   so D(h) = 2·D(h/2), but about s for both with a kink close to θ: this finds the
 ///   kinks the first test cannot see (both differences then carry the same s/2).
 ///
-/// Either beyond KINK_SHARE of the larger difference plus its rounding (σ = n/h for a
-/// difference with h, 2σ with h/2; 4σ and 16σ for the second differences): skipped.
-fn estimate(at: &mut dyn FnMut(f64) -> f64, center: f64, analytic: f64, sigma: f64, c: &mut Coords) {
+/// Either beyond KINK_SHARE of the scale the error is judged against (the larger
+/// difference, or the check's floor) plus its rounding (σ = n/h for a difference with
+/// h, 2σ with h/2; 4σ and 16σ for the second differences): skipped. A kink below both
+/// tests moves the estimate by less than the bar allows.
+fn estimate(at: &mut dyn FnMut(f64) -> f64, center: f64, analytic: f64, sigma: f64, floor: f64, c: &mut Coords) {
     let (fp, fm) = (at(STEP), at(-STEP));
     let (hp, hm) = (at(STEP / 2.0), at(-STEP / 2.0));
     let full = (fp - fm) / (2.0 * STEP);
     let half = (hp - hm) / STEP;
     let curvature_full = (fp - 2.0 * center + fm) / STEP;
     let curvature_half = (hp - 2.0 * center + hm) / (STEP / 2.0);
-    let allowed = KINK_SHARE * full.abs().max(half.abs());
+    let allowed = KINK_SHARE * full.abs().max(half.abs()).max(floor);
     let away = (full - half).abs() > allowed + 3.0 * sigma;
     let close = (curvature_full - 2.0 * curvature_half).abs() > allowed + 20.0 * sigma;
     if away || close {
