@@ -157,3 +157,64 @@ fn train_settings_merge_defaults_then_file_then_flags() {
     assert!(err.contains("settings.json") && err.contains("unknown field `learning_rate`"), "{err}");
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+/// `ria trace --f64` on both encoders: every named value of the f32 run set against the
+/// f64 run of the same weights; single precision is close but not exact, and the first
+/// value, the input, is the same in both.
+#[test]
+fn trace_f64_compares_every_value_in_both_precisions() {
+    use ria::models::seeded::apply_seeded_weights;
+    use ria::models::{EncoderConfig, ModelConfig, RiaModel};
+    let dir = std::env::temp_dir().join(format!("ria-trace64-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let image = dir.join("frame.png");
+    image::RgbImage::from_fn(160, 96, |x, y| image::Rgb([(x * 3 % 256) as u8, (y * 5 % 256) as u8, 40]))
+        .save(&image)
+        .unwrap();
+    for arch in ["resnet50", "mobilenet_v2"] {
+        let width = if arch == "resnet50" { 8.0 } else { 0.25 };
+        let cfg = ModelConfig {
+            encoder: EncoderConfig::from_arch(arch, Some(width), Some(1)).unwrap(),
+            hidden: 16,
+            embed: 8,
+            gate: true,
+            init_state: Default::default(),
+            tokens: ria::data::reasons::Vocabulary::new(ria::data::reasons::ReasonSet::Six).tokens,
+            image_h: 64,
+            image_w: 96,
+        };
+        let mut store = ria::params::ParamStore::<f32>::new();
+        let model = RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(0));
+        apply_seeded_weights(&mut store);
+        let weights = dir.join(format!("{arch}.safetensors"));
+        model.save(&store, &weights).unwrap();
+        let json = dir.join(format!("{arch}.json"));
+        let (ok, out, err) = ria(&[
+            "trace",
+            "--weights",
+            weights.to_str().unwrap(),
+            "--image",
+            image.to_str().unwrap(),
+            "--max-len",
+            "5",
+            "--f64",
+            "--json",
+            json.to_str().unwrap(),
+        ]);
+        assert!(ok, "{out}{err}");
+        assert!(out.contains("largest growth") && out.contains("relative"), "{out}");
+        let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let rows = report["rows"].as_array().unwrap();
+        let relative = |name: &str| {
+            rows.iter().find(|r| r["name"] == name).unwrap_or_else(|| panic!("{arch}: no {name}"))["relative"]
+                .as_f64()
+                .unwrap()
+        };
+        assert_eq!(relative("input"), 0.0, "{arch}: the input is the same pixels");
+        for name in ["encoder.features", "decoder.proj", "decoder.step0.attention", "decoder.step0.logits"] {
+            let e = relative(name);
+            assert!(e > 0.0 && e < 1e-4, "{arch}: {name} differs by {e:e} between f32 and f64");
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
