@@ -22,6 +22,7 @@ pub mod ops;
 pub mod optim;
 pub mod params;
 pub mod precision;
+pub mod reproduce;
 pub mod rng;
 pub mod tape;
 pub mod tensor;

@@ -42,6 +42,8 @@ enum Command {
     Trace(cli::trace::TraceArgs),
     /// A checkpoint's configuration, tensors and value statistics; a run folder's history.
     Inspect(cli::inspect::InspectArgs),
+    /// The paper's Table 2: its three models trained, evaluated and audited, beside its figures.
+    Reproduce(cli::reproduce::ReproduceArgs),
 }
 
 fn main() -> ExitCode {
@@ -78,6 +80,7 @@ fn run(command: Command) -> ExitCode {
         Command::Summary(a) => cli::summary::run(&a),
         Command::Trace(a) => cli::trace::run(&a),
         Command::Inspect(a) => cli::inspect::run(&a),
+        Command::Reproduce(a) => cli::reproduce::run(&a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -62,13 +62,16 @@ impl PrecisionReport {
     }
 }
 
-/// One run's sentence and named values, in the order they were computed.
+/// Named values in the order they were computed, as f64.
+type Trace = Vec<(String, Tensor<f64>)>;
+
+/// One run's sentence and named values.
 fn traced<T: Float>(
     model: &RiaModel,
     store: &mut ParamStore<T>,
     pixels: &Tensor<f32>,
     opts: &DescribeOptions,
-) -> Result<(Vec<usize>, Vec<(String, Tensor<f64>)>)> {
+) -> Result<(Vec<usize>, Trace)> {
     let vocab = model.vocabulary()?;
     let mut tape = Tape::inference(store);
     tape.start_trace();

@@ -87,7 +87,26 @@ pub fn to_bytes<T: Float>(store: &ParamStore<T>, metadata: &BTreeMap<String, Str
         .collect::<Result<_>>()?;
     let mut info: HashMap<String, String> = metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     info.insert("format".into(), "pt".into());
-    safetensors::serialize(views, Some(info)).map_err(|e| Error::new(format!("serializing weights: {e}")))
+    let bytes =
+        safetensors::serialize(views, Some(info)).map_err(|e| Error::new(format!("serializing weights: {e}")))?;
+    Ok(canonical_header(bytes))
+}
+
+/// safetensors writes the metadata in a HashMap's order, which changes from process to
+/// process; the same weights then give different bytes. This writes the header again with
+/// every key in sorted order (the same JSON, so the same length; should it ever differ,
+/// the file is returned as it was).
+fn canonical_header(mut bytes: Vec<u8>) -> Vec<u8> {
+    let len = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes")) as usize;
+    let Ok(header) = serde_json::from_slice::<serde_json::Value>(&bytes[8..8 + len]) else { return bytes };
+    // serde_json's maps are BTreeMaps here: serializing sorts every object's keys.
+    let Ok(sorted) = serde_json::to_vec(&header) else { return bytes };
+    if sorted.len() > len {
+        return bytes;
+    }
+    bytes[8..8 + sorted.len()].copy_from_slice(&sorted);
+    bytes[8 + sorted.len()..8 + len].fill(b' ');
+    bytes
 }
 
 /// Saves the store atomically.
@@ -249,7 +268,7 @@ pub fn save_tensors(path: &Path, tensors: &[(String, Tensor<f32>)], metadata: &B
         .collect::<Result<_>>()?;
     let info: HashMap<String, String> = metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     let bytes = safetensors::serialize(views, Some(info)).map_err(|e| Error::new(format!("serializing: {e}")))?;
-    crate::io::write_atomic(path, &bytes)
+    crate::io::write_atomic(path, &canonical_header(bytes))
 }
 
 fn bytemuck_f32(data: &[f32]) -> Vec<u8> {

@@ -388,3 +388,82 @@ fn gradcheck_of_a_checkpoint_passes_and_catches_a_wrong_backward() {
     std::fs::remove_dir_all(data).unwrap();
     std::fs::remove_dir_all(run).unwrap();
 }
+
+/// `ria reproduce` end to end on synthetic data with small encoders: three runs, the
+/// table beside the paper's figures, the JSON and the figure; interrupted, it continues
+/// where it stopped and ends with the weights an uninterrupted reproduction gives.
+#[test]
+fn reproduce_trains_the_three_rows_and_continues_after_an_interruption() {
+    use ria::reproduce::{reproduce, ReproduceConfig, TABLE2};
+    use std::sync::atomic::AtomicBool;
+    let data = dir("reproduce-data");
+    assert!(ria(&["generate", "--out", s(&data), "--count", "40", "--size", "64x96", "--seed", "8"]).0);
+    let settings = dir("reproduce-settings.json");
+    std::fs::write(
+        &settings,
+        r#"{"depth": 1, "image_h": 64, "image_w": 96, "hidden": 12, "embed": 8, "epochs": 2, "batch_size": 8,
+            "optimizer": "adam", "lr": 0.003, "mobilenet_v2": {"width": 0.25}, "resnet50": {"width": 8}}"#,
+    )
+    .unwrap();
+    let out = dir("reproduce-out");
+    let (ok, stdout, err) =
+        ria(&["reproduce", "--data", s(&data), "--out", s(&out), "--config", s(&settings), "--audit-count", "6"]);
+    assert!(ok, "{stdout}{err}");
+    for row in TABLE2 {
+        assert!(stdout.contains(row.name), "{stdout}");
+        assert!(stdout.contains(&format!("{:.3}", row.figures[1])), "the paper's F1 of {} is not shown", row.name);
+    }
+    assert!(out.join("curves.png").is_file());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("reproduce.json")).unwrap()).unwrap();
+    for (row, paper) in report["rows"].as_array().unwrap().iter().zip(TABLE2) {
+        let run = std::path::PathBuf::from(row["run"].as_str().unwrap());
+        let eval: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).unwrap()).unwrap();
+        assert_eq!(row["ours"][1].as_f64(), eval["reasons"]["f1"].as_f64());
+        assert_eq!(row["ours"][0].as_f64(), eval["bleu4"].as_f64());
+        let diff = row["difference"][3].as_f64().unwrap();
+        assert!((diff - (eval["actions"]["f1"].as_f64().unwrap() - paper.figures[3])).abs() < 1e-12);
+        assert_eq!(row["epochs"], 2);
+        assert!(row["audit"]["images"] == 6, "{row}");
+        let config: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+        assert_eq!(config["arch"], paper.arch);
+        assert_eq!(config["gate"], paper.gate);
+        assert_eq!(config["freeze_encoder"], true);
+    }
+    // A second call finds everything done and trains nothing.
+    let (ok, _, err) = ria(&["reproduce", "--data", s(&data), "--out", s(&out), "--config", s(&settings)]);
+    assert!(ok && !err.contains("epoch 1/2"), "{err}");
+
+    // Interrupted at its first step, then run again: the same weights.
+    let again = dir("reproduce-again");
+    let cfg = ReproduceConfig {
+        data: data.clone(),
+        out: again.clone(),
+        resnet50: None,
+        mobilenet_v2: None,
+        fine_tune: false,
+        settings: Some(settings.clone()),
+        audit_count: 0,
+    };
+    let mut log = Vec::new();
+    assert!(reproduce(&cfg, &AtomicBool::new(true), &mut log).unwrap().is_none());
+    assert!(again.join(TABLE2[0].slug).join("state.safetensors").is_file());
+    let done = reproduce(&cfg, &AtomicBool::new(false), &mut log).unwrap().expect("finished");
+    assert_eq!(done.rows.len(), 3);
+    assert!(String::from_utf8_lossy(&log).contains("continuing the run where it stopped"));
+    for row in TABLE2 {
+        let a = std::fs::read(out.join(row.slug).join("model.safetensors")).unwrap();
+        let b = std::fs::read(again.join(row.slug).join("model.safetensors")).unwrap();
+        assert!(a == b, "{}: the interrupted reproduction ended with other weights", row.name);
+    }
+    // Settings that do not fit an encoder are refused before anything runs.
+    let bad = dir("reproduce-bad.json");
+    std::fs::write(&bad, r#"{"width": 0.25}"#).unwrap();
+    let (ok, _, err) = ria(&["reproduce", "--data", s(&data), "--out", s(&dir("reproduce-bad")), "--config", s(&bad)]);
+    assert!(!ok && err.contains("ResNet") && err.contains("width"), "{err}");
+    for d in [data, out, again] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}

@@ -9,6 +9,7 @@ pub mod explain;
 pub mod generate;
 pub mod gradcheck;
 pub mod inspect;
+pub mod reproduce;
 pub mod summary;
 pub mod trace;
 pub mod train;
