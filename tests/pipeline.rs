@@ -311,7 +311,7 @@ fn the_feature_cache_holds_the_attention_targets_the_masks_give() {
     let cache_dir = data.join("cache");
     let mut log = Vec::new();
     let cache =
-        ria::train::cache::FeatureCache::build(&cache_dir, &model, &mut store, &samples, 5, Some(&vocab), &mut log)
+        ria::train::cache::FeatureCache::build(&cache_dir, "train", &model, &mut store, &samples, 5, Some(&vocab), &mut log)
             .unwrap();
     let idx = [3usize, 0, 7];
     let (regions, targets) = cache.features(&idx).unwrap();

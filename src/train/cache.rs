@@ -1,6 +1,7 @@
 //! The frozen-encoder feature cache: with `--freeze-encoder` the encoder is a fixed
 //! function, so each training frame's regions X are computed once, written to
-//! safetensors shards under `cache/`, and later epochs train the decoder alone.
+//! safetensors shards under `cache/`, and later epochs train the decoder alone; the
+//! validation frames likewise, so validating an epoch runs the decoder alone too.
 //! Memory holds at most two shards; an epoch visits the shards in a shuffled order and
 //! the frames of each shard in a shuffled order.
 //!
@@ -27,6 +28,8 @@ pub const SHARD: usize = 256;
 
 pub struct FeatureCache {
     dir: PathBuf,
+    /// The shards' name prefix.
+    split: String,
     len: usize,
     /// [S, f] of one frame.
     row_shape: Vec<usize>,
@@ -40,15 +43,17 @@ pub struct FeatureCache {
 type LoadedShard = (usize, Tensor<f32>, Option<Tensor<f32>>);
 
 impl FeatureCache {
-    fn shard_path(dir: &Path, k: usize) -> PathBuf {
-        dir.join(format!("train_{k:05}.safetensors"))
+    fn shard_path(dir: &Path, split: &str, k: usize) -> PathBuf {
+        dir.join(format!("{split}_{k:05}.safetensors"))
     }
 
     /// Computes (or finds, when a previous run of this folder wrote them) the regions of
-    /// every training frame, and with `targets` (the vocabulary of the reasons) their
-    /// attention targets.
+    /// every frame of `split` ("train", "val": the shards' names), and with `targets`
+    /// (the vocabulary of the reasons) their attention targets.
+    #[allow(clippy::too_many_arguments)]
     pub fn build(
         dir: &Path,
+        split: &str,
         model: &RiaModel,
         store: &mut ParamStore<f32>,
         samples: &[Sample],
@@ -64,7 +69,7 @@ impl FeatureCache {
         let shards = samples.len().div_ceil(SHARD);
         let mut computed = 0;
         for k in 0..shards {
-            let path = Self::shard_path(dir, k);
+            let path = Self::shard_path(dir, split, k);
             let frames = &samples[k * SHARD..((k + 1) * SHARD).min(samples.len())];
             // What a shard is valid for: its frames, the grid, whether it holds targets.
             let key = BTreeMap::from([
@@ -100,7 +105,7 @@ impl FeatureCache {
         }
         writeln!(
             log,
-            "feature cache: {} frames in {} shards under {} ({computed} computed now)",
+            "feature cache: {} {split} frames in {} shards under {} ({computed} computed now)",
             samples.len(),
             shards,
             dir.display()
@@ -108,6 +113,7 @@ impl FeatureCache {
         .ok();
         Ok(FeatureCache {
             dir: dir.to_path_buf(),
+            split: split.to_string(),
             len: samples.len(),
             row_shape,
             target_len: target_shape.map(|[r, s]| r * s),
@@ -139,7 +145,7 @@ impl FeatureCache {
             let k = i / SHARD;
             let mut loaded = self.loaded.borrow_mut();
             if !loaded.iter().any(|(s, _, _)| *s == k) {
-                let path = Self::shard_path(&self.dir, k);
+                let path = Self::shard_path(&self.dir, &self.split, k);
                 let mut tensors: BTreeMap<String, Tensor<f32>> = read_tensors(&path)?.into_iter().collect();
                 let regions = tensors
                     .remove("regions")

@@ -35,6 +35,8 @@ pub struct Run {
     pub progress: Progress,
     /// With a frozen encoder, the training frames' features.
     pub cache: Option<FeatureCache>,
+    /// The validation frames' regions, with a frozen encoder.
+    pub val_cache: Option<FeatureCache>,
 }
 
 /// What one validation pass measured.
@@ -85,14 +87,17 @@ impl Run {
         }
         optimizer.optimizer().set_lr(progress.lr);
         let vocab = Vocabulary::new(cfg.reasons);
-        let cache = match cfg.freeze_encoder {
+        let (cache, val_cache) = match cfg.freeze_encoder {
             true => {
                 let targets = (cfg.attention_supervision > 0.0).then_some(&vocab);
-                Some(FeatureCache::build(&paths.cache(), &model, &mut store, &train_set, cfg.batch_size, targets, log)?)
+                let (dir, batch) = (paths.cache(), cfg.batch_size);
+                let train = FeatureCache::build(&dir, "train", &model, &mut store, &train_set, batch, targets, log)?;
+                let val = FeatureCache::build(&dir, "val", &model, &mut store, &val_set, batch, targets, log)?;
+                (Some(train), Some(val))
             }
-            false => None,
+            false => (None, None),
         };
-        Ok(Run { cfg, paths, vocab, train_set, val_set, store, model, optimizer, progress, cache })
+        Ok(Run { cfg, paths, vocab, train_set, val_set, store, model, optimizer, progress, cache, val_cache })
     }
 
     pub fn batches_per_epoch(&self) -> usize {
@@ -164,14 +169,24 @@ impl Run {
     pub fn validate(&mut self) -> Result<Validation> {
         let (cfg, model, vocab) = (&self.cfg, &self.model, &self.vocab);
         let (mut sum, mut predictions) = (0.0, Vec::with_capacity(self.val_set.len()));
-        for chunk in self.val_set.chunks(cfg.batch_size.max(1)) {
+        let size = cfg.batch_size.max(1);
+        for (k, chunk) in self.val_set.chunks(size).enumerate() {
             let refs: Vec<&Sample> = chunk.iter().collect();
-            let images = load_images(&refs, cfg.image_h, cfg.image_w)?;
             let supervised = cfg.attention_supervision > 0.0;
-            let targets = supervised.then(|| batch_reason_targets(&refs, model, vocab)).transpose()?;
             let mut tape = Tape::inference(&mut self.store);
-            let x = tape.input(images);
-            let features = model.encoder.features(&mut tape, x, false);
+            let (features, targets) = match &self.val_cache {
+                Some(c) => {
+                    let idx: Vec<usize> = (k * size..k * size + chunk.len()).collect();
+                    let (x, targets) = c.features(&idx)?;
+                    (tape.input(x), targets)
+                }
+                None => {
+                    let images = load_images(&refs, cfg.image_h, cfg.image_w)?;
+                    let targets = supervised.then(|| batch_reason_targets(&refs, model, vocab)).transpose()?;
+                    let x = tape.input(images);
+                    (model.encoder.features(&mut tape, x, false), targets)
+                }
+            };
             let loss = batch_loss(&mut tape, model, features, &refs, vocab, cfg, targets.as_ref());
             sum += tape.data(loss)[0] as f64 * chunk.len() as f64;
             let explanations = model.describe_features(&mut tape, features, vocab, &DescribeOptions::default());
