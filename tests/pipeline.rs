@@ -310,9 +310,17 @@ fn the_feature_cache_holds_the_attention_targets_the_masks_give() {
     let model = RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(1));
     let cache_dir = data.join("cache");
     let mut log = Vec::new();
-    let cache =
-        ria::train::cache::FeatureCache::build(&cache_dir, "train", &model, &mut store, &samples, 5, Some(&vocab), &mut log)
-            .unwrap();
+    let cache = ria::train::cache::FeatureCache::build(
+        &cache_dir,
+        "train",
+        &model,
+        &mut store,
+        &samples,
+        5,
+        Some(&vocab),
+        &mut log,
+    )
+    .unwrap();
     let idx = [3usize, 0, 7];
     let (regions, targets) = cache.features(&idx).unwrap();
     assert_eq!(regions.shape.dims(), &[3, 6, model.cfg.encoder.feature_dim()]);

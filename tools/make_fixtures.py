@@ -4,6 +4,7 @@ Run it from the repository root with a PyTorch installed outside the repo:
     python3 -m venv /tmp/peer && /tmp/peer/bin/pip install torch torchvision safetensors numpy
     /tmp/peer/bin/python tools/make_fixtures.py            # every fixture
     /tmp/peer/bin/python tools/make_fixtures.py dilated    # only the output-stride-16 encoders
+    /tmp/peer/bin/python tools/make_fixtures.py precision  # only the f32-against-f64 fixture
 
 Weights are not stored: both sides make them with the seeded generator (tools/seeded.py
 here, src/models/seeded.rs in ria). Each fixture holds the inputs, PyTorch's outputs,
@@ -161,11 +162,66 @@ def dilated_fixtures():
     forward_fixture("mobilenet_v2_dilated_forward.safetensors", mobilenet, stages, config)
 
 
+SIX_TOKENS = ["<NULL>", "<SOS>", "<EOS>", "<;>", "obstacles", "on", "the", "left", "lane", "no", "solid", "line", "right"]
+
+
+def precision_fixture(file="precision_ill_conditioned.json", steps=12):
+    """PyTorch's own f32-against-f64 differences on an ill-conditioned model (tests/precision.rs):
+    seeded weights with every batchnorm's running variance x 0.25, so the features grow to ~10^3
+    and the attention is sharp; 180x320 input from the seeded generator. The f64 model decodes
+    greedily (lowest id on a tie); both precisions are then fed those words, and each step's
+    ||x32 - x64||_inf / ||x64||_inf is kept for the attention and the logits."""
+    cfg = {
+        "encoder": {"arch": "resnet50", "layers": [1, 1, 1, 1], "width": 8},
+        "hidden": 32, "embed": 16, "gate": True, "tokens": SIX_TOKENS, "image_h": 180, "image_w": 320,
+    }
+    model = RiaModel(cfg)
+    sd = seeded_state_dict(model)
+    for k in sd:
+        if k.endswith("running_var"):
+            sd[k] = sd[k] * 0.25
+    model.load_state_dict(sd, strict=True)
+    model.eval()
+    m64 = copy.deepcopy(model).double()
+    image = f32(seeded_tensor("precision.input.9", (1, 3, 180, 320), 1.0))
+    with torch.no_grad():
+        r64, r32 = m64.regions(image.double()), model.regions(image)
+        words, previous = [], [1]  # <SOS>
+        for _ in range(steps):
+            logits, _ = m64.decoder(r64, torch.tensor([[w] for w in previous]))
+            words.append(int(torch.argmax(logits[-1, 0])))  # argmax: the first maximum
+            previous = [1] + words
+        inputs = torch.tensor([[w] for w in [1] + words[:-1]])
+        l64, a64 = m64.decoder(r64, inputs)
+        l32, a32 = model.decoder(r32, inputs)
+    rel = lambda a, b: float((a.double() - b).abs().max() / b.abs().max())
+    fixture = {
+        "description": precision_fixture.__doc__,
+        "config": cfg,
+        "variance_scale": 0.25,
+        "input": "seeded_tensor('precision.input.9', [1, 3, 180, 320], 1.0)",
+        "torch": torch.__version__,
+        "features_max": float(r64.abs().max()),
+        "features_relative": rel(r32, r64),
+        "words": words,
+        "attention_relative": [rel(a32[t], a64[t]) for t in range(steps)],
+        "logits_relative": [rel(l32[t], l64[t]) for t in range(steps)],
+    }
+    path = os.path.join(OUT, file)
+    with open(path, "w") as f:
+        json.dump(fixture, f, indent=1)
+    print(f"{path}: features up to {fixture['features_max']:.3g}")
+
+
 def main():
     os.makedirs(OUT, exist_ok=True)
     if sys.argv[1:] == ["dilated"]:  # only the output-stride-16 encoders
         dilated_fixtures()
         return
+    if sys.argv[1:] == ["precision"]:  # only the f32-against-f64 fixture
+        precision_fixture()
+        return
+    precision_fixture()
     dilated_fixtures()
     torchvision_backbone_fixture("mobilenet_v2_tiny_torchvision.safetensors")
     resnet = torchvision.models.resnet50(weights=None)
