@@ -82,6 +82,31 @@ fn traced<T: Float>(
     Ok((sentence, values))
 }
 
+/// The decoder's run on given region features [1, S, f]: its sentence and named values.
+fn traced_decoder<T: Float>(
+    model: &RiaModel,
+    store: &mut ParamStore<T>,
+    features: Tensor<T>,
+    opts: &DescribeOptions,
+) -> Result<(Vec<usize>, Trace)> {
+    let vocab = model.vocabulary()?;
+    let mut tape = Tape::inference(store);
+    tape.start_trace();
+    let x = tape.input(features);
+    tape.tag(x, || "encoder.features".into());
+    let sentence = model.describe_features(&mut tape, x, &vocab, opts).remove(0).sentence.tokens;
+    let values = tape.take_trace().into_iter().map(|(n, t)| (n, t.cast())).collect();
+    Ok((sentence, values))
+}
+
+/// The encoder's features of `pixels` in f64.
+pub fn features_f64(model: &RiaModel, store64: &mut ParamStore<f64>, pixels: &Tensor<f32>) -> Tensor<f64> {
+    let mut tape = Tape::inference(store64);
+    let x = tape.input(pixels.cast());
+    let f = model.encoder.features(&mut tape, x, false);
+    tape.value(f).clone()
+}
+
 /// The step a traced name belongs to (`decoder.step7.attention` → 7).
 fn step_of(name: &str) -> Option<usize> {
     let rest = name.strip_prefix("decoder.step")?;
@@ -99,10 +124,28 @@ pub fn compare(
 ) -> Result<PrecisionReport> {
     let (sentence_f32, single) = traced(model, store32, pixels, opts)?;
     let (sentence_f64, double) = traced(model, store64, pixels, opts)?;
+    Ok(report(sentence_f32, sentence_f64, &single, &double))
+}
+
+/// The decoder alone: both precisions read the same region features, `features` [1, S, f]
+/// in f64 and those values rounded to f32, so the differences are the decoder's own.
+pub fn compare_decoder(
+    model: &RiaModel,
+    store32: &mut ParamStore<f32>,
+    store64: &mut ParamStore<f64>,
+    features: &Tensor<f64>,
+    opts: &DescribeOptions,
+) -> Result<PrecisionReport> {
+    let (sentence_f32, single) = traced_decoder(model, store32, features.cast(), opts)?;
+    let (sentence_f64, double) = traced_decoder(model, store64, features.clone(), opts)?;
+    Ok(report(sentence_f32, sentence_f64, &single, &double))
+}
+
+fn report(sentence_f32: Vec<usize>, sentence_f64: Vec<usize>, single: &Trace, double: &Trace) -> PrecisionReport {
     let diverged_at =
         (0..sentence_f32.len().max(sentence_f64.len())).find(|&t| sentence_f32.get(t) != sentence_f64.get(t));
     let mut rows: Vec<PrecisionRow> = Vec::new();
-    for (name, x32) in &single {
+    for (name, x32) in single {
         // A step's values are compared while both runs fed it the same words: the word
         // written at step t is the input of step t + 1.
         if let (Some(t), Some(d)) = (step_of(name), diverged_at) {
@@ -128,5 +171,5 @@ pub fn compare(
             growth,
         });
     }
-    Ok(PrecisionReport { sentence_f32, sentence_f64, diverged_at, rows })
+    PrecisionReport { sentence_f32, sentence_f64, diverged_at, rows }
 }

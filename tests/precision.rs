@@ -78,3 +78,60 @@ fn decoder_f32_stays_within_twice_pytorch_f32_on_ill_conditioned_features() {
     assert!(sharp >= 6, "only {sharp} of the steps attend sharply: the case tests nothing");
     assert!(logits.iter().any(|&e| e > 1e-4), "PyTorch's f32 loses little here: the case is too easy");
 }
+
+/// The decoder alone: both precisions read the same features (f64, and the same values
+/// rounded to f32), so what differs is the decoder's own arithmetic; set against PyTorch's
+/// f32 decoder fed the same rounded features, on 24 inputs of the same model.
+///
+/// Measured, the ratio ria / PyTorch of a step's f32 error swings both ways (from 0.2 to
+/// 13 for the logits): the recurrence amplifies each step's rounding by a factor that
+/// depends on its direction, and the two libraries round differently (PyTorch with
+/// another order of the LSTM's sums moves its own error by up to 1.8×). One step's
+/// ratio is therefore luck; what a less accurate decoder would move is the typical
+/// ratio. Measured over the 168 compared steps: geometric mean 0.93, median 1.00, 13 %
+/// of the steps above 2 (and 10 % below 1/3). The test holds the geometric mean and the
+/// median at or below 1.25 and the share above 2 at or below a fifth: a decoder twice
+/// as inexact as PyTorch's fails all three.
+#[test]
+fn decoder_alone_f32_is_as_accurate_as_pytorch_f32_over_many_inputs() {
+    let fixture: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/precision_ill_conditioned.json"))
+            .unwrap(),
+    )
+    .unwrap();
+    let (model, mut store32) = ill_conditioned();
+    let bytes = ria::weights::to_bytes(&store32, &model.metadata()).unwrap();
+    let (_, mut store64) = RiaModel::from_bytes_as::<f64>(&bytes).unwrap();
+    let opts = DescribeOptions { max_words: Some(12), ..DescribeOptions::default() };
+    let mut ratios = Vec::new();
+    for run in fixture["decoder_runs"].as_array().unwrap() {
+        let k = run["input"].as_u64().unwrap();
+        let pixels = seeded_tensor::<f32>(&format!("precision.input.{k}"), &[1, 3, 180, 320], 1.0);
+        let features = ria::precision::features_f64(&model, &mut store64, &pixels);
+        let report = ria::precision::compare_decoder(&model, &mut store32, &mut store64, &features, &opts).unwrap();
+        let words: Vec<usize> = run["words"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
+        // Steps both decoded with the same words (ria stops at <EOS>; PyTorch wrote 12).
+        for t in 0..report.sentence_f64.len().min(words.len()) {
+            if report.sentence_f64[..=t] != words[..=t] || report.diverged_at.is_some_and(|d| t > d) {
+                break;
+            }
+            for what in ["attention", "logits"] {
+                let ours = report.row(&format!("decoder.step{t}.{what}")).unwrap().relative;
+                let theirs = run[what][t].as_f64().unwrap();
+                if ours > FLOOR || theirs > FLOOR {
+                    ratios.push(ours.max(FLOOR) / theirs.max(FLOOR));
+                }
+            }
+        }
+    }
+    assert!(ratios.len() >= 100, "only {} steps compared", ratios.len());
+    ratios.sort_by(f64::total_cmp);
+    let geometric = (ratios.iter().map(|r| r.ln()).sum::<f64>() / ratios.len() as f64).exp();
+    let median = ratios[ratios.len() / 2];
+    let above = ratios.iter().filter(|&&r| r > 2.0).count() as f64 / ratios.len() as f64;
+    assert!(
+        geometric <= 1.25 && median <= 1.25 && above <= 0.2,
+        "{} steps: geometric mean ratio {geometric:.2}, median {median:.2}, share above 2 {above:.2}",
+        ratios.len()
+    );
+}

@@ -165,12 +165,36 @@ def dilated_fixtures():
 SIX_TOKENS = ["<NULL>", "<SOS>", "<EOS>", "<;>", "obstacles", "on", "the", "left", "lane", "no", "solid", "line", "right"]
 
 
+def decoder_runs(model, m64, steps, inputs=24):
+    """The decoder alone on 24 more inputs (precision.input.0 ... 23): the f64 model's greedy
+    words, and each step's f32 differences with the f32 decoder reading the rounded f64 features."""
+    rel = lambda a, b: float((a.double() - b).abs().max() / b.abs().max())
+    runs = []
+    with torch.no_grad():
+        for k in range(inputs):
+            image = f32(seeded_tensor(f"precision.input.{k}", (1, 3, 180, 320), 1.0))
+            r64 = m64.regions(image.double())
+            words, previous = [], [1]
+            for _ in range(steps):
+                logits, _ = m64.decoder(r64, torch.tensor([[w] for w in previous]))
+                words.append(int(torch.argmax(logits[-1, 0])))
+                previous = [1] + words
+            fed = torch.tensor([[w] for w in [1] + words[:-1]])
+            l64, a64 = m64.decoder(r64, fed)
+            d32, e32 = model.decoder(r64.float(), fed)
+            runs.append({"input": k, "words": words,
+                         "attention": [rel(e32[t], a64[t]) for t in range(steps)],
+                         "logits": [rel(d32[t], l64[t]) for t in range(steps)]})
+    return runs
+
+
 def precision_fixture(file="precision_ill_conditioned.json", steps=12):
     """PyTorch's own f32-against-f64 differences on an ill-conditioned model (tests/precision.rs):
     seeded weights with every batchnorm's running variance x 0.25, so the features grow to ~10^3
     and the attention is sharp; 180x320 input from the seeded generator. The f64 model decodes
     greedily (lowest id on a tie); both precisions are then fed those words, and each step's
-    ||x32 - x64||_inf / ||x64||_inf is kept for the attention and the logits."""
+    ||x32 - x64||_inf / ||x64||_inf is kept for the attention and the logits: the whole model
+    in f32, and the decoder alone in f32 reading the f64 features rounded to f32."""
     cfg = {
         "encoder": {"arch": "resnet50", "layers": [1, 1, 1, 1], "width": 8},
         "hidden": 32, "embed": 16, "gate": True, "tokens": SIX_TOKENS, "image_h": 180, "image_w": 320,
@@ -194,6 +218,8 @@ def precision_fixture(file="precision_ill_conditioned.json", steps=12):
         inputs = torch.tensor([[w] for w in [1] + words[:-1]])
         l64, a64 = m64.decoder(r64, inputs)
         l32, a32 = model.decoder(r32, inputs)
+        # The decoder alone: the f32 decoder reads the f64 features rounded to f32.
+        d32, e32 = model.decoder(r64.float(), inputs)
     rel = lambda a, b: float((a.double() - b).abs().max() / b.abs().max())
     fixture = {
         "description": precision_fixture.__doc__,
@@ -206,6 +232,9 @@ def precision_fixture(file="precision_ill_conditioned.json", steps=12):
         "words": words,
         "attention_relative": [rel(a32[t], a64[t]) for t in range(steps)],
         "logits_relative": [rel(l32[t], l64[t]) for t in range(steps)],
+        "decoder_attention_relative": [rel(e32[t], a64[t]) for t in range(steps)],
+        "decoder_logits_relative": [rel(d32[t], l64[t]) for t in range(steps)],
+        "decoder_runs": decoder_runs(model, m64, steps),
     }
     path = os.path.join(OUT, file)
     with open(path, "w") as f:
