@@ -8,8 +8,13 @@
 //! - [`conv2d_naive_forward`] / [`conv2d_naive_backward`]: seven plain loops, the
 //!   reference the tests hold the fast path to.
 //!
-//! Files: im2col.rs (the GEMM path), depthwise.rs (the direct depthwise kernels),
-//! naive.rs (the reference); this one holds the parameters, the dispatch and the bias.
+//!   Stride-1 3×3 convolutions with padding 1 (no groups, no dilation, ≥ 16 channels
+//!   each way) use Winograd's F(2×2, 3×3) instead for the output and the input gradient
+//!   (winograd.rs: 2.25× fewer multiplications); their weight gradient stays im2col.
+//!
+//! Files: im2col.rs (the GEMM path), winograd.rs, depthwise.rs (the direct depthwise
+//! kernels), naive.rs (the reference); this one holds the parameters, the dispatch and
+//! the bias.
 //!
 //! Index map (shared by all three): output (n, oc, oy, ox) reads input
 //! (n, g·Cg + c, oy·sh − ph + ki·dh, ox·sw − pw + kj·dw) with weight (oc, c, ki, kj),
@@ -19,6 +24,7 @@
 mod depthwise;
 mod im2col;
 mod naive;
+pub mod winograd;
 
 pub use naive::{conv2d_naive_backward, conv2d_naive_forward};
 
@@ -186,6 +192,9 @@ pub fn conv2d_forward<T: Float>(
     if p.is_depthwise() {
         return depthwise_forward(y, x, w, bias, p);
     }
+    if winograd::applies(p) {
+        return winograd::forward(y, x, w, bias, p, par);
+    }
     im2col::forward(y, x, w, bias, p, par);
 }
 
@@ -206,6 +215,12 @@ pub fn conv2d_backward<T: Float>(
     }
     if p.is_depthwise() {
         return depthwise_backward(dx, dw, dy, x, w, p);
+    }
+    if winograd::applies(p) {
+        if let Some(dx) = dx {
+            winograd::data_gradient(dx, dy, w, p, par);
+        }
+        return im2col::backward(None, dw, dy, x, w, p, par);
     }
     im2col::backward(dx, dw, dy, x, w, p, par);
 }
@@ -320,6 +335,15 @@ mod tests {
                 prop_assert_eq!(inside, o >= lo && o < hi, "o {}", o);
             }
         }
+    }
+
+    /// A 3×3 stride-1 shape the dispatch sends to Winograd (forward and input gradient;
+    /// the weight gradient through im2col), against the loops.
+    #[test]
+    fn winograd_dispatch_matches_naive() {
+        let p = Conv2dParams::square(2, 64, 16, 32, 64, 3, 1, 1);
+        assert!(winograd::applies(&p));
+        check_against_naive(p, 13, true);
     }
 
     /// A real ResNet shape (layer2's strided 3×3) through the fast path, batch 1 and 2.

@@ -1,0 +1,347 @@
+//! Winograd's minimal filtering F(2×2, 3×3) (Lavin and Gray, "Fast algorithms for
+//! convolutional neural networks", CVPR 2016) for the stride-1, padding-1, 3×3
+//! convolutions without groups or dilation (most of ResNet50's 3×3 convolutions).
+//!
+//! The output is cut into 2×2 tiles; tile (ty, tx) of channel k reads the 4×4 input
+//! patch d_c at rows 2ty − 1 … 2ty + 2 and columns 2tx − 1 … 2tx + 2 of every input
+//! channel c (zero outside the input). With
+//!   Bᵀ = [1 0 −1 0; 0 1 1 0; 0 −1 1 0; 0 1 0 −1],  G = [1 0 0; ½ ½ ½; ½ −½ ½; 0 0 1],
+//!   Aᵀ = [1 1 1 0; 0 1 −1 −1],
+//! the tile is  Y = Aᵀ [ Σ_c (G g_kc Gᵀ) ⊙ (Bᵀ d_c B) ] A.  For each of the 16 positions
+//! ξ of the 4×4 transformed domain the sum over c is one matrix product
+//!   M_ξ [K, P] = U_ξ [K, C] · V_ξ [C, P],   U_ξ = (G g Gᵀ)_ξ,  V_ξ = (Bᵀ d B)_ξ,
+//! P the number of tiles: 16 GEMMs with 4·K·C·P multiplications in all, against
+//! 9·K·C·(2·2·P) for the direct convolution, 2.25× fewer. The transforms are adds (and
+//! the halves of G, exact in binary), done per tile in parallel over channels.
+//!
+//! The input gradient of such a convolution is one too: dx = conv(dy, w′) with
+//! w′[c, k, i, j] = w[k, c, 2 − i, 2 − j] (the filter flipped, its channels swapped) and
+//! the same padding, so [`data_gradient`] runs the forward on dy.
+//!
+//! Every step is a fixed sequence of operations per element or a faer product, so the
+//! result does not depend on the number of threads.
+
+use super::Conv2dParams;
+use crate::matmul::{gemm, MatView};
+use crate::{Float, Par};
+use rayon::prelude::*;
+
+/// Whether F(2×2, 3×3) computes this convolution: 3×3, stride 1, padding 1, no
+/// dilation, one group, and channels enough that the products dominate the transforms
+/// (measured: docs/performance.md).
+pub fn applies(p: &Conv2dParams) -> bool {
+    let tiles = p.in_h.div_ceil(2) * p.in_w.div_ceil(2);
+    fits(p) && p.in_channels >= MIN_CHANNELS && p.out_channels >= MIN_CHANNELS && tiles >= MIN_TILES
+}
+
+/// The geometry F(2×2, 3×3) computes, whatever the channels.
+pub fn fits(p: &Conv2dParams) -> bool {
+    p.kernel_h == 3
+        && p.kernel_w == 3
+        && p.stride_h == 1
+        && p.stride_w == 1
+        && p.pad_h == 1
+        && p.pad_w == 1
+        && p.dilation_h == 1
+        && p.dilation_w == 1
+        && p.groups == 1
+}
+
+/// Below this many input or output channels the im2col path is faster (measured, 2
+/// threads: 16 channels at 45×80 1.27×, 32 at 23×40 1.13× the im2col time).
+pub const MIN_CHANNELS: usize = 64;
+/// Below this many output tiles per sample the filter transform and the thin products
+/// cost more than they save (measured: 256 channels at 12×20, 60 tiles, 0.93× forward
+/// but 1.17× for the input gradient; 512 at 6×10, 15 tiles, 1.9×).
+pub const MIN_TILES: usize = 128;
+
+/// U [K, 16·C]: row k holds G g Gᵀ of every filter g = w[k, c] (3×3), position ξ of
+/// filter c at column ξ·C + c, so that U_ξ is the column block ξ (read in place).
+fn filter_transform<T: Float>(w: &[T], k_out: usize, c_in: usize) -> Vec<T> {
+    let mut u = vec![T::ZERO; 16 * k_out * c_in];
+    let half = T::from_f64(0.5);
+    u.par_chunks_mut(16 * c_in).enumerate().for_each(|(k, row)| {
+        for c in 0..c_in {
+            let g = &w[(k * c_in + c) * 9..(k * c_in + c) * 9 + 9];
+            // t = G g (4×3), then (G g) Gᵀ (4×4).
+            let mut t = [T::ZERO; 12];
+            for j in 0..3 {
+                let (g0, g1, g2) = (g[j], g[3 + j], g[6 + j]);
+                t[j] = g0;
+                t[3 + j] = (g0 + g1 + g2) * half;
+                t[6 + j] = (g0 - g1 + g2) * half;
+                t[9 + j] = g2;
+            }
+            for i in 0..4 {
+                let (t0, t1, t2) = (t[3 * i], t[3 * i + 1], t[3 * i + 2]);
+                row[(4 * i) * c_in + c] = t0;
+                row[(4 * i + 1) * c_in + c] = (t0 + t1 + t2) * half;
+                row[(4 * i + 2) * c_in + c] = (t0 - t1 + t2) * half;
+                row[(4 * i + 3) * c_in + c] = t2;
+            }
+        }
+    });
+    u
+}
+
+/// V [C, 16·P] of one sample x_n [C, H, W]: row c holds Bᵀ d B of every tile's 4×4
+/// patch, position ξ of tile p at column ξ·P + p (V_ξ is the column block ξ).
+fn input_transform<T: Float>(v: &mut [T], x_n: &[T], c_in: usize, h: usize, w: usize, th: usize, tw: usize) {
+    let tiles = th * tw;
+    v.par_chunks_mut(16 * tiles).enumerate().take(c_in).for_each(|(c, out)| {
+        let x_c = &x_n[c * h * w..(c + 1) * h * w];
+        for ty in 0..th {
+            let r0 = 2 * ty as isize - 1;
+            for tx in 0..tw {
+                let c0 = 2 * tx as isize - 1;
+                let mut d = [T::ZERO; 16];
+                let inside = r0 >= 0 && c0 >= 0 && r0 + 4 <= h as isize && c0 + 4 <= w as isize;
+                if inside {
+                    for i in 0..4 {
+                        let at = (r0 as usize + i) * w + c0 as usize;
+                        d[4 * i..4 * i + 4].copy_from_slice(&x_c[at..at + 4]);
+                    }
+                } else {
+                    for i in 0..4 {
+                        let r = r0 + i as isize;
+                        if r < 0 || r >= h as isize {
+                            continue;
+                        }
+                        for j in 0..4 {
+                            let col = c0 + j as isize;
+                            if col >= 0 && col < w as isize {
+                                d[4 * i + j] = x_c[r as usize * w + col as usize];
+                            }
+                        }
+                    }
+                }
+                // t = Bᵀ d (rows), then t B (columns).
+                let mut t = [T::ZERO; 16];
+                for j in 0..4 {
+                    let (d0, d1, d2, d3) = (d[j], d[4 + j], d[8 + j], d[12 + j]);
+                    t[j] = d0 - d2;
+                    t[4 + j] = d1 + d2;
+                    t[8 + j] = d2 - d1;
+                    t[12 + j] = d1 - d3;
+                }
+                let tile = ty * tw + tx;
+                for i in 0..4 {
+                    let (t0, t1, t2, t3) = (t[4 * i], t[4 * i + 1], t[4 * i + 2], t[4 * i + 3]);
+                    out[(4 * i) * tiles + tile] = t0 - t2;
+                    out[(4 * i + 1) * tiles + tile] = t1 + t2;
+                    out[(4 * i + 2) * tiles + tile] = t2 - t1;
+                    out[(4 * i + 3) * tiles + tile] = t1 - t3;
+                }
+            }
+        }
+    });
+}
+
+/// y_n [K, H, W] (+)= Aᵀ m A of every tile, m from M [16, K, P]; plus the bias.
+#[allow(clippy::too_many_arguments)]
+fn output_transform<T: Float>(
+    y_n: &mut [T],
+    m: &[T],
+    bias: Option<&[T]>,
+    k_out: usize,
+    h: usize,
+    w: usize,
+    th: usize,
+    tw: usize,
+    accumulate: bool,
+) {
+    let tiles = th * tw;
+    let plane = k_out * tiles;
+    y_n.par_chunks_mut(h * w).enumerate().for_each(|(k, y_k)| {
+        let b = bias.map_or(T::ZERO, |b| b[k]);
+        for ty in 0..th {
+            for tx in 0..tw {
+                let tile = ty * tw + tx;
+                let mut s = [T::ZERO; 16];
+                for (xi, v) in s.iter_mut().enumerate() {
+                    *v = m[xi * plane + k * tiles + tile];
+                }
+                // t = Aᵀ s (2×4), then t A (2×2).
+                let mut t = [T::ZERO; 8];
+                for j in 0..4 {
+                    let (s0, s1, s2, s3) = (s[j], s[4 + j], s[8 + j], s[12 + j]);
+                    t[j] = s0 + s1 + s2;
+                    t[4 + j] = s1 - s2 - s3;
+                }
+                for i in 0..2 {
+                    let (t0, t1, t2, t3) = (t[4 * i], t[4 * i + 1], t[4 * i + 2], t[4 * i + 3]);
+                    let out = [t0 + t1 + t2, t1 - t2 - t3];
+                    let row = 2 * ty + i;
+                    if row >= h {
+                        continue;
+                    }
+                    for (j, &o) in out.iter().enumerate() {
+                        let col = 2 * tx + j;
+                        if col < w {
+                            let dst = &mut y_k[row * w + col];
+                            *dst = if accumulate { *dst + o + b } else { o + b };
+                        }
+                    }
+                }
+            }
+        }
+    });
+}
+
+/// y (+)= conv(x, w) + bias for a convolution `applies` accepts.
+#[allow(clippy::too_many_arguments)]
+fn run<T: Float>(
+    y: &mut [T],
+    x: &[T],
+    u: &[T],
+    bias: Option<&[T]>,
+    batch: usize,
+    c_in: usize,
+    k_out: usize,
+    h: usize,
+    w: usize,
+    accumulate: bool,
+    par: Par,
+) {
+    let (th, tw) = (h.div_ceil(2), w.div_ceil(2));
+    let tiles = th * tw;
+    let mut v = vec![T::ZERO; 16 * c_in * tiles];
+    let mut m = vec![T::ZERO; 16 * k_out * tiles];
+    for n in 0..batch {
+        let x_n = &x[n * c_in * h * w..(n + 1) * c_in * h * w];
+        input_transform(&mut v, x_n, c_in, h, w, th, tw);
+        // The 16 products side by side, each sequential inside (the bits do not depend
+        // on the threads), or one after another with a parallel product when one
+        // thread is all there is to share.
+        let product = |xi: usize, m_xi: &mut [T], par: Par| {
+            let lhs = MatView::columns(u, k_out, 16 * c_in, xi * c_in, c_in);
+            let rhs = MatView::columns(&v, c_in, 16 * tiles, xi * tiles, tiles);
+            gemm(m_xi, false, lhs, rhs, T::ONE, par);
+        };
+        match par {
+            Par::Rayon(_) => {
+                m.par_chunks_mut(k_out * tiles).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi, Par::Seq))
+            }
+            Par::Seq => m.chunks_mut(k_out * tiles).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi, Par::Seq)),
+        }
+        let y_n = &mut y[n * k_out * h * w..(n + 1) * k_out * h * w];
+        output_transform(y_n, &m, bias, k_out, h, w, th, tw, accumulate);
+    }
+}
+
+/// y = conv(x, w) + bias.
+pub fn forward<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &Conv2dParams, par: Par) {
+    assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
+    let u = filter_transform(w, p.out_channels, p.in_channels);
+    run(y, x, &u, bias, p.batch, p.in_channels, p.out_channels, p.in_h, p.in_w, false, par);
+}
+
+/// dx += convᵀ(dy, w) = conv(dy, w′), w′ the flipped filter with its channels swapped.
+pub fn data_gradient<T: Float>(dx: &mut [T], dy: &[T], w: &[T], p: &Conv2dParams, par: Par) {
+    assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
+    let (k_out, c_in) = (p.out_channels, p.in_channels);
+    let mut flipped = vec![T::ZERO; w.len()];
+    for k in 0..k_out {
+        for c in 0..c_in {
+            for i in 0..3 {
+                for j in 0..3 {
+                    flipped[((c * k_out + k) * 3 + i) * 3 + j] = w[((k * c_in + c) * 3 + 2 - i) * 3 + 2 - j];
+                }
+            }
+        }
+    }
+    let u = filter_transform(&flipped, c_in, k_out);
+    run(dx, dy, &u, None, p.batch, k_out, c_in, p.in_h, p.in_w, true, par);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::conv::{conv2d_naive_backward, conv2d_naive_forward};
+    use crate::testing::{assert_close, random_vec};
+    use proptest::prelude::*;
+
+    fn check(batch: usize, c: usize, k: usize, h: usize, w: usize, seed: u64) {
+        let p = Conv2dParams::square(batch, c, h, w, k, 3, 1, 1);
+        let x = random_vec(seed, p.x_len());
+        let wt = random_vec(seed ^ 1, p.w_len());
+        let b = random_vec(seed ^ 2, k);
+        let (mut fast, mut naive) = (vec![0.0; p.y_len()], vec![0.0; p.y_len()]);
+        forward(&mut fast, &x, &wt, Some(&b), &p, Par::rayon(0));
+        conv2d_naive_forward(&mut naive, &x, &wt, Some(&b), &p);
+        assert_close(&fast, &naive, 1e-5, "winograd forward");
+        let dy = random_vec(seed ^ 3, p.y_len());
+        let start = random_vec(seed ^ 4, p.x_len());
+        let (mut dx_f, mut dx_n) = (start.clone(), start);
+        data_gradient(&mut dx_f, &dy, &wt, &p, Par::rayon(0));
+        conv2d_naive_backward(Some(&mut dx_n), None, None, &dy, &x, &wt, &p);
+        assert_close(&dx_f, &dx_n, 1e-5, "winograd data gradient");
+    }
+
+    proptest! {
+        /// Any sizes (odd ones leave partial tiles), against the seven loops.
+        #[test]
+        fn winograd_matches_naive(batch in 1usize..3, c in 1usize..6, k in 1usize..6, h in 1usize..9, w in 1usize..9, seed: u64) {
+            check(batch, c, k, h, w, seed);
+        }
+    }
+
+    #[test]
+    fn resnet_like_shape_matches_naive() {
+        check(2, 16, 24, 9, 14, 5);
+    }
+
+    /// Bitwise the same on one thread and on the pool.
+    #[test]
+    fn threads_do_not_change_the_bits() {
+        let p = Conv2dParams::square(1, 32, 13, 17, 32, 3, 1, 1);
+        let (x, w) = (random_vec(9, p.x_len()), random_vec(10, p.w_len()));
+        let (mut a, mut b) = (vec![0.0f32; p.y_len()], vec![0.0f32; p.y_len()]);
+        forward(&mut a, &x, &w, None, &p, Par::Seq);
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap()
+            .install(|| forward(&mut b, &x, &w, None, &p, Par::rayon(0)));
+        assert_eq!(a, b);
+    }
+}
+
+#[cfg(test)]
+mod accuracy {
+    use super::*;
+    use crate::testing::random_vec;
+
+    /// max |f32 − f64| / max |f64| of the output, for the given f32 kernel.
+    fn error(p: &Conv2dParams, f: impl Fn(&mut [f32], &[f32], &[f32])) -> f64 {
+        let (x, w) = (random_vec(11, p.x_len()), random_vec(12, p.w_len()));
+        // ResNet-like scales: unit inputs, He-initialized filters.
+        let scale = (2.0 / (9 * p.in_channels) as f64).sqrt() as f32;
+        let w: Vec<f32> = w.iter().map(|v| v * scale).collect();
+        let mut y32 = vec![0.0f32; p.y_len()];
+        f(&mut y32, &x, &w);
+        let (x64, w64): (Vec<f64>, Vec<f64>) =
+            (x.iter().map(|&v| v as f64).collect(), w.iter().map(|&v| v as f64).collect());
+        let mut y64 = vec![0.0f64; p.y_len()];
+        crate::conv::conv2d_naive_forward(&mut y64, &x64, &w64, None, p);
+        let max = y64.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        y32.iter().zip(&y64).fold(0.0f64, |m, (a, b)| m.max((*a as f64 - b).abs())) / max
+    }
+
+    /// On ResNet50's layer1 and layer2 shapes at 180×320, F(2×2, 3×3) in f32 stays within 4× the
+    /// im2col path's error against the f64 convolution (measured: docs/performance.md).
+    #[test]
+    fn winograd_error_on_resnet_shapes() {
+        for (c, h, w) in [(64, 45, 80), (128, 23, 40)] {
+            let p = Conv2dParams::square(1, c, h, w, c, 3, 1, 1);
+            assert!(applies(&p));
+            let wino = error(&p, |y, x, w| forward(y, x, w, None, &p, Par::rayon(0)));
+            let im2col = error(&p, |y, x, w| super::super::im2col::forward(y, x, w, None, &p, Par::rayon(0)));
+            println!("{c}×{h}×{w}: winograd {wino:.2e}, im2col {im2col:.2e}");
+            assert!(
+                wino <= 4.0 * im2col && wino < 1e-5,
+                "{c}×{h}×{w}: winograd {wino:.2e} against im2col {im2col:.2e}"
+            );
+        }
+    }
+}
