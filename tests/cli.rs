@@ -60,19 +60,11 @@ fn summary_refuses_bad_arguments() {
 #[test]
 fn trace_writes_every_named_value_and_keeps_existing_files() {
     use ria::models::seeded::apply_seeded_weights;
-    use ria::models::{EncoderConfig, ModelConfig, ResNetConfig, RiaModel};
+    use ria::models::{EncoderConfig, ResNetConfig, RiaModel};
     let dir = std::env::temp_dir().join(format!("ria-trace-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let cfg = ModelConfig {
-        encoder: EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 4, output_stride: 32 }),
-        hidden: 8,
-        embed: 4,
-        gate: true,
-        init_state: Default::default(),
-        tokens: ria::data::reasons::Vocabulary::new(ria::data::reasons::ReasonSet::Six).tokens,
-        image_h: 64,
-        image_w: 96,
-    };
+    let encoder = EncoderConfig::ResNet(ResNetConfig { layers: [1, 1, 1, 1], width: 4, output_stride: 32 });
+    let cfg = common::six_reason_config(encoder, 8, 4, true, (64, 96));
     let mut store = ria::params::ParamStore::<f32>::new();
     let model = RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(0));
     apply_seeded_weights(&mut store);
@@ -164,7 +156,7 @@ fn train_settings_merge_defaults_then_file_then_flags() {
 #[test]
 fn trace_f64_compares_every_value_in_both_precisions() {
     use ria::models::seeded::apply_seeded_weights;
-    use ria::models::{EncoderConfig, ModelConfig, RiaModel};
+    use ria::models::{EncoderConfig, RiaModel};
     let dir = std::env::temp_dir().join(format!("ria-trace64-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let image = dir.join("frame.png");
@@ -173,16 +165,8 @@ fn trace_f64_compares_every_value_in_both_precisions() {
         .unwrap();
     for arch in ["resnet50", "mobilenet_v2"] {
         let width = if arch == "resnet50" { 8.0 } else { 0.25 };
-        let cfg = ModelConfig {
-            encoder: EncoderConfig::from_arch(arch, Some(width), Some(1)).unwrap(),
-            hidden: 16,
-            embed: 8,
-            gate: true,
-            init_state: Default::default(),
-            tokens: ria::data::reasons::Vocabulary::new(ria::data::reasons::ReasonSet::Six).tokens,
-            image_h: 64,
-            image_w: 96,
-        };
+        let encoder = EncoderConfig::from_arch(arch, Some(width), Some(1)).unwrap();
+        let cfg = common::six_reason_config(encoder, 16, 8, true, (64, 96));
         let mut store = ria::params::ParamStore::<f32>::new();
         let model = RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(0));
         apply_seeded_weights(&mut store);

@@ -290,22 +290,14 @@ fn the_feature_cache_holds_the_attention_targets_the_masks_give() {
     use ria::data::loader::load_masks;
     use ria::data::masks::{batch_targets, ReasonMasks};
     use ria::data::reasons::{ReasonSet, Vocabulary};
-    use ria::models::{EncoderConfig, ModelConfig, RiaModel};
+    use ria::models::{EncoderConfig, RiaModel};
     let data = dir("cache-targets");
     assert!(ria(&["generate", "--out", s(&data), "--count", "24", "--size", "64x96", "--seed", "4"]).0);
     let opts = LoadOptions { set: ReasonSet::Six, missing_images: MissingImages::Fail, require_reason: false };
     let samples = load_split(&data, "train", &opts).unwrap().samples;
     let vocab = Vocabulary::new(ReasonSet::Six);
-    let cfg = ModelConfig {
-        encoder: EncoderConfig::from_arch("mobilenet_v2", Some(0.25), Some(1)).unwrap(),
-        hidden: 8,
-        embed: 4,
-        gate: false,
-        init_state: Default::default(),
-        tokens: vocab.tokens.clone(),
-        image_h: 64,
-        image_w: 96,
-    };
+    let encoder = EncoderConfig::from_arch("mobilenet_v2", Some(0.25), Some(1)).unwrap();
+    let cfg = common::six_reason_config(encoder, 8, 4, false, (64, 96));
     let mut store = ria::params::ParamStore::<f32>::new();
     let model = RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(1));
     let cache_dir = data.join("cache");
@@ -342,21 +334,13 @@ fn the_feature_cache_holds_the_attention_targets_the_masks_give() {
 fn gradcheck_of_a_checkpoint_passes_and_catches_a_wrong_backward() {
     use ria::data::bddoia::{load_split, LoadOptions, MissingImages};
     use ria::data::reasons::{ReasonSet, Vocabulary};
-    use ria::models::{EncoderConfig, ModelConfig, RiaModel};
+    use ria::models::{EncoderConfig, RiaModel};
     use ria::train::check::{check_model_gradients, CheckOptions, LossSettings};
     let data = dir("gradcheck-data");
     assert!(ria(&["generate", "--out", s(&data), "--count", "16", "--size", "64x96", "--seed", "6"]).0);
     let vocab = Vocabulary::new(ReasonSet::Six);
-    let cfg = ModelConfig {
-        encoder: EncoderConfig::from_arch("mobilenet_v2", Some(0.25), Some(1)).unwrap(),
-        hidden: 8,
-        embed: 4,
-        gate: true,
-        init_state: Default::default(),
-        tokens: vocab.tokens.clone(),
-        image_h: 64,
-        image_w: 96,
-    };
+    let encoder = EncoderConfig::from_arch("mobilenet_v2", Some(0.25), Some(1)).unwrap();
+    let cfg = common::six_reason_config(encoder, 8, 4, true, (64, 96));
     let mut store = ria::params::ParamStore::<f32>::new();
     let model = RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(2));
     let run = dir("gradcheck-run");

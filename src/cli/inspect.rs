@@ -44,19 +44,6 @@ fn write_json(args: &InspectArgs, value: &impl serde::Serialize) -> Result<()> {
     Ok(())
 }
 
-/// `1234567` as `1,234,567`.
-fn thousands(n: usize) -> String {
-    let s = n.to_string();
-    let mut out = String::new();
-    for (i, c) in s.chars().enumerate() {
-        if i > 0 && (s.len() - i).is_multiple_of(3) {
-            out.push(',');
-        }
-        out.push(c);
-    }
-    out
-}
-
 /// A JSON value's leaves as `a.b.c = value` lines.
 fn flatten(prefix: &str, value: &serde_json::Value, out: &mut Vec<String>) {
     match value {
@@ -74,9 +61,9 @@ fn print_file(f: &FileInspection, only: Option<&str>) {
     println!(
         "{}: {} bytes, {} tensors, {} values",
         f.path.display(),
-        thousands(f.bytes),
+        super::thousands(f.bytes as u64),
         f.tensors.len(),
-        thousands(f.values)
+        super::thousands(f.values as u64)
     );
     println!("\nmetadata:");
     for (k, v) in &f.metadata {
@@ -97,11 +84,11 @@ fn print_file(f: &FileInspection, only: Option<&str>) {
         }
         println!(
             "\ntrained parameters {} values, buffers {} values",
-            thousands(m.parameters),
-            thousands(m.buffer_values)
+            super::thousands(m.parameters as u64),
+            super::thousands(m.buffer_values as u64)
         );
         for (module, n) in &m.by_module {
-            println!("  {module:<40} {:>12}", thousands(*n));
+            println!("  {module:<40} {:>12}", super::thousands(*n as u64));
         }
         if m.matches.exact() {
             println!("the file holds exactly the entries of this model, each with its shape");
@@ -144,7 +131,7 @@ fn print_tensors(f: &FileInspection, only: Option<&str>) {
             t.name,
             t.dtype,
             format!("{:?}", t.shape),
-            thousands(t.values),
+            super::thousands(t.values as u64),
             t.kind.unwrap_or("-"),
             number(s.min),
             number(s.max),

@@ -25,18 +25,6 @@ pub struct SummaryArgs {
     pub feature_stride: usize,
 }
 
-fn thousands(n: u64) -> String {
-    let s = n.to_string();
-    let mut out = String::new();
-    for (i, c) in s.chars().enumerate() {
-        if i > 0 && (s.len() - i).is_multiple_of(3) {
-            out.push(',');
-        }
-        out.push(c);
-    }
-    out
-}
-
 pub fn run(args: &SummaryArgs) -> Result<()> {
     let ((h, w), arch) = (args.input, &args.arch);
     let cfg = EncoderConfig::from_arch_with_stride(arch, args.width, args.depth, args.feature_stride)?;
@@ -49,14 +37,14 @@ pub fn run(args: &SummaryArgs) -> Result<()> {
             "{:<48} {:>20} {:>14} {:>18}",
             path,
             r.output.to_string(),
-            thousands(r.parameters as u64),
-            thousands(r.macs)
+            super::thousands(r.parameters as u64),
+            super::thousands(r.macs)
         );
     }
     println!("{}", "-".repeat(103));
-    println!("total parameters: {}", thousands(s.parameters as u64));
-    println!("buffers (batchnorm statistics and counters): {}", thousands(s.buffers as u64));
-    println!("total mult-adds: {} ({:.2} G)", thousands(s.macs), s.macs as f64 / 1e9);
+    println!("total parameters: {}", super::thousands(s.parameters as u64));
+    println!("buffers (batchnorm statistics and counters): {}", super::thousands(s.buffers as u64));
+    println!("total mult-adds: {} ({:.2} G)", super::thousands(s.macs), s.macs as f64 / 1e9);
     let o = &s.output;
     println!("output: {o} → {} regions of {} features", o.dim(2) * o.dim(3), o.dim(1));
     Ok(())

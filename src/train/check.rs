@@ -161,7 +161,6 @@ pub fn check_model_gradients(
     rng: &mut Rng,
     progress: &mut dyn FnMut(&str),
 ) -> Result<ModelCheck> {
-    let coords = opts.coords;
     let start = Instant::now();
     let images: Tensor<f64> = load_images(batch, model.cfg.image_h, model.cfg.image_w)?.cast();
     let supervised = settings.train.attention_supervision > 0.0;
@@ -170,13 +169,8 @@ pub fn check_model_gradients(
     // Training-mode batchnorms update their running statistics on every pass; the
     // weights are put back as they were given after each.
     let saved: Vec<Vec<f64>> = store.entries().iter().map(|e| e.value.data.clone()).collect();
-    let restore = |store: &mut ParamStore<f64>| {
-        for (e, s) in store.entries_mut().iter_mut().zip(&saved) {
-            e.value.data.copy_from_slice(s);
-        }
-    };
     let (value, mut image_grad) = loss.gradients(&mut store, &images);
-    restore(&mut store);
+    restore(&mut store, &saved);
     if let Some((name, factor)) = &opts.fault {
         match store.id(name) {
             Some(id) => {
@@ -192,78 +186,48 @@ pub fn check_model_gradients(
         .chain(std::iter::once(&image_grad))
         .flat_map(|g| g.data.iter())
         .fold(0.0f64, |m, v| m.max(v.abs()));
-    let mut passes = 1;
-
-    // ρ from eight perturbations far below anything L can show.
     let ids: Vec<_> = store.ids().filter(|&id| store.entry(id).kind == EntryKind::Parameter).collect();
-    let mut noise = 0.0f64;
-    for k in 0..8 {
-        let id = ids[rng.range(0, ids.len() - 1)];
-        let j = rng.range(0, store.value(id).numel() - 1);
-        let original = store.value(id).data[j];
-        store.value_mut(id).data[j] = original + 1e-13 * (k as f64 + 1.0);
-        noise = noise.max((loss.value(&mut store, &images) - value).abs());
-        store.value_mut(id).data[j] = original;
-        restore(&mut store);
-        passes += 1;
-    }
     // σ = n/h bounds a central difference's rounding error; an undetected kink (its jump
     // below the tests' 20σ) biases one by at most 10σ: that is the resolution ρ.
-    let sigma = noise / STEP;
+    let sigma = rounding_noise(&loss, &mut store, &images, value, &ids, &saved, rng) / STEP;
     let resolution = 10.0 * sigma;
     let floor = (1e-3 * largest).max(resolution / TOLERANCE);
+    let mut passes = 1 + NOISE_PASSES;
 
-    let mut checked: Vec<(String, usize, Coords)> = Vec::new();
+    let mut tensors = Vec::new();
     progress("input images");
     let mut perturbed = images.clone();
     let mut c = Coords::default();
-    for j in pick_n_coords(images.numel(), coords, rng) {
+    for j in pick_n_coords(images.numel(), opts.coords, rng) {
         let mut at = |delta: f64| {
             perturbed.data[j] = images.data[j] + delta;
             let f = loss.value(&mut store, &perturbed);
             perturbed.data[j] = images.data[j];
-            restore(&mut store);
+            restore(&mut store, &saved);
             f
         };
         estimate(&mut at, value, image_grad.data[j], sigma, floor, &mut c);
         passes += 4;
     }
-    checked.push(("input images".to_string(), images.numel(), c));
+    tensors.push(judge("input images".to_string(), images.numel(), c, floor));
     for id in ids {
         let name = store.name(id).to_string();
         progress(&name);
         let analytic = store.grad(id).expect("parameters have gradients").data.clone();
         let mut c = Coords::default();
-        for j in pick_n_coords(analytic.len(), coords, rng) {
+        for j in pick_n_coords(analytic.len(), opts.coords, rng) {
             let original = saved[id.0][j];
             let mut at = |delta: f64| {
                 store.value_mut(id).data[j] = original + delta;
                 let f = loss.value(&mut store, &images);
-                restore(&mut store);
+                restore(&mut store, &saved);
                 f
             };
             estimate(&mut at, value, analytic[j], sigma, floor, &mut c);
             passes += 4;
         }
-        checked.push((name, analytic.len(), c));
+        tensors.push(judge(name, analytic.len(), c, floor));
     }
-
-    let tensors: Vec<TensorCheck> = checked
-        .into_iter()
-        .map(|(name, values, c)| {
-            let norm = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-            let diff = c.analytic.iter().zip(&c.numeric).map(|(a, n)| (a - n).abs()).fold(0.0, f64::max);
-            let scale = norm(&c.analytic).max(norm(&c.numeric)).max(floor);
-            TensorCheck {
-                name,
-                values,
-                coords: c.numeric.len(),
-                skipped: c.skipped,
-                max_rel_error: if scale > 0.0 { diff / scale } else { 0.0 },
-                largest_gradient: norm(&c.numeric),
-            }
-        })
-        .collect();
     let worst = tensors.iter().fold(&tensors[0], |w, t| if t.max_rel_error > w.max_rel_error { t } else { w });
     Ok(ModelCheck {
         loss: value,
@@ -275,6 +239,53 @@ pub fn check_model_gradients(
         forward_passes: passes,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// Puts every entry's values back as `saved` holds them.
+fn restore(store: &mut ParamStore<f64>, saved: &[Vec<f64>]) {
+    for (e, s) in store.entries_mut().iter_mut().zip(saved) {
+        e.value.data.copy_from_slice(s);
+    }
+}
+
+/// Perturbations of L's rounding noise: each moves a parameter by 10⁻¹³ or so, far
+/// below anything L can show (a gradient of 10⁻⁴ moves it by 10⁻¹⁷).
+const NOISE_PASSES: usize = 8;
+
+/// n: the largest change of L over NOISE_PASSES such perturbations of random entries.
+fn rounding_noise(
+    loss: &Loss<'_>,
+    store: &mut ParamStore<f64>,
+    images: &Tensor<f64>,
+    value: f64,
+    ids: &[crate::params::ParamId],
+    saved: &[Vec<f64>],
+    rng: &mut Rng,
+) -> f64 {
+    let mut noise = 0.0f64;
+    for k in 0..NOISE_PASSES {
+        let id = ids[rng.range(0, ids.len() - 1)];
+        let j = rng.range(0, store.value(id).numel() - 1);
+        store.value_mut(id).data[j] += 1e-13 * (k as f64 + 1.0);
+        noise = noise.max((loss.value(store, images) - value).abs());
+        restore(store, saved);
+    }
+    noise
+}
+
+/// A tensor's error: ‖a − n‖∞ over its checked coordinates against max(‖a‖∞, ‖n‖∞, floor).
+fn judge(name: String, values: usize, c: Coords, floor: f64) -> TensorCheck {
+    let norm = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    let diff = c.analytic.iter().zip(&c.numeric).map(|(a, n)| (a - n).abs()).fold(0.0, f64::max);
+    let scale = norm(&c.analytic).max(norm(&c.numeric)).max(floor);
+    TensorCheck {
+        name,
+        values,
+        coords: c.numeric.len(),
+        skipped: c.skipped,
+        max_rel_error: if scale > 0.0 { diff / scale } else { 0.0 },
+        largest_gradient: norm(&c.numeric),
+    }
 }
 
 /// One coordinate: L at θ ± h and θ ± h/2 (`at(δ)` is L with the coordinate moved by

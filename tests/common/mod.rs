@@ -39,3 +39,24 @@ pub fn generate(name: &str, count: usize, size: &str, seed: u64) -> PathBuf {
     assert!(ok, "{out}{err}");
     d
 }
+
+/// A model configuration with the six reasons' vocabulary: the encoder, hidden and
+/// embedding sizes, the gate, the input size.
+pub fn six_reason_config(
+    encoder: ria::models::EncoderConfig,
+    hidden: usize,
+    embed: usize,
+    gate: bool,
+    (image_h, image_w): (usize, usize),
+) -> ria::models::ModelConfig {
+    ria::models::ModelConfig {
+        encoder,
+        hidden,
+        embed,
+        gate,
+        init_state: Default::default(),
+        tokens: ria::data::reasons::Vocabulary::new(ria::data::reasons::ReasonSet::Six).tokens,
+        image_h,
+        image_w,
+    }
+}
