@@ -112,7 +112,7 @@ pub fn inspect_bytes(bytes: &[u8]) -> Result<FileInspection> {
         file.tensors().into_iter().map(|(name, view)| tensor_info(name, &view)).collect::<Result<_>>()?;
     tensors.sort_by(|a, b| natural_order(&a.name, &b.name));
     let model = match metadata.get(crate::models::ria::CONFIG_KEY) {
-        Some(_) => Some(model_summary(bytes, &mut tensors)?),
+        Some(json) => Some(model_summary(json, values, &mut tensors)?),
         None => None,
     };
     Ok(FileInspection { path: PathBuf::new(), bytes: bytes.len(), metadata, tensors, values, model })
@@ -170,11 +170,9 @@ pub fn value_stats(values: &[f64]) -> ValueStats {
     }
 }
 
-/// Builds the model the metadata describes (within the file's own size, as `RiaModel`
-/// does) and matches its entries with the file's; marks each tensor's kind.
-fn model_summary(bytes: &[u8], tensors: &mut [TensorInfo]) -> Result<ModelSummary> {
-    let (meta, elements) = crate::weights::header_summary(bytes)?;
-    let json = &meta[crate::models::ria::CONFIG_KEY];
+/// Builds the model the metadata's `json` describes (within the file's own `elements`,
+/// as `RiaModel` does) and matches its entries with the file's; marks each tensor's kind.
+fn model_summary(json: &str, elements: usize, tensors: &mut [TensorInfo]) -> Result<ModelSummary> {
     let config: ModelConfig = serde_json::from_str(json)
         .map_err(|e| Error::new(format!("metadata ria.model is not a model configuration: {e}")))?;
     config.check()?;
