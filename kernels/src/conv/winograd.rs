@@ -30,7 +30,7 @@ use rayon::prelude::*;
 /// dilation, one group, and channels enough that the products dominate the transforms
 /// (measured: docs/performance.md).
 pub fn applies(p: &Conv2dParams) -> bool {
-    let tiles = p.in_h.div_ceil(2) * p.in_w.div_ceil(2);
+    let tiles = p.batch * p.in_h.div_ceil(2) * p.in_w.div_ceil(2);
     fits(p) && p.in_channels >= MIN_CHANNELS && p.out_channels >= MIN_CHANNELS && tiles >= MIN_TILES
 }
 
@@ -50,9 +50,9 @@ pub fn fits(p: &Conv2dParams) -> bool {
 /// Below this many input or output channels the im2col path is faster (measured, 2
 /// threads: 16 channels at 45×80 1.27×, 32 at 23×40 1.13× the im2col time).
 pub const MIN_CHANNELS: usize = 64;
-/// Below this many output tiles per sample the filter transform and the thin products
-/// cost more than they save (measured: 256 channels at 12×20, 60 tiles, 0.93× forward
-/// but 1.17× for the input gradient; 512 at 6×10, 15 tiles, 1.9×).
+/// Below this many output tiles in the batch the filter transform and the thin products
+/// cost more than they save (measured one sample at a time: 256 channels at 12×20, 60
+/// tiles, 0.93× forward but 1.17× for the input gradient; 512 at 6×10, 15 tiles, 1.9×).
 pub const MIN_TILES: usize = 128;
 
 /// U [K, 16·C]: row k holds G g Gᵀ of every filter g = w[k, c] (3×3), position ξ of
@@ -84,63 +84,76 @@ fn filter_transform<T: Float>(w: &[T], k_out: usize, c_in: usize) -> Vec<T> {
     u
 }
 
-/// V [C, 16·P] of one sample x_n [C, H, W]: row c holds Bᵀ d B of every tile's 4×4
-/// patch, position ξ of tile p at column ξ·P + p (V_ξ is the column block ξ).
-fn input_transform<T: Float>(v: &mut [T], x_n: &[T], c_in: usize, h: usize, w: usize, th: usize, tw: usize) {
+/// V [C, 16·N·P] of the batch x [N, C, H, W]: row c holds Bᵀ d B of every tile's 4×4
+/// patch, position ξ of tile p of sample n at column ξ·N·P + n·P + p (V_ξ is the column
+/// block ξ: all samples' tiles in one product).
+fn input_transform<T: Float>(
+    v: &mut [T],
+    x: &[T],
+    batch: usize,
+    c_in: usize,
+    h: usize,
+    w: usize,
+    th: usize,
+    tw: usize,
+) {
     let tiles = th * tw;
-    v.par_chunks_mut(16 * tiles).enumerate().take(c_in).for_each(|(c, out)| {
-        let x_c = &x_n[c * h * w..(c + 1) * h * w];
-        for ty in 0..th {
-            let r0 = 2 * ty as isize - 1;
-            for tx in 0..tw {
-                let c0 = 2 * tx as isize - 1;
-                let mut d = [T::ZERO; 16];
-                let inside = r0 >= 0 && c0 >= 0 && r0 + 4 <= h as isize && c0 + 4 <= w as isize;
-                if inside {
-                    for i in 0..4 {
-                        let at = (r0 as usize + i) * w + c0 as usize;
-                        d[4 * i..4 * i + 4].copy_from_slice(&x_c[at..at + 4]);
-                    }
-                } else {
-                    for i in 0..4 {
-                        let r = r0 + i as isize;
-                        if r < 0 || r >= h as isize {
-                            continue;
+    let all = batch * tiles;
+    v.par_chunks_mut(16 * all).enumerate().take(c_in).for_each(|(c, out)| {
+        for n in 0..batch {
+            let x_c = &x[(n * c_in + c) * h * w..(n * c_in + c + 1) * h * w];
+            for ty in 0..th {
+                let r0 = 2 * ty as isize - 1;
+                for tx in 0..tw {
+                    let c0 = 2 * tx as isize - 1;
+                    let mut d = [T::ZERO; 16];
+                    let inside = r0 >= 0 && c0 >= 0 && r0 + 4 <= h as isize && c0 + 4 <= w as isize;
+                    if inside {
+                        for i in 0..4 {
+                            let at = (r0 as usize + i) * w + c0 as usize;
+                            d[4 * i..4 * i + 4].copy_from_slice(&x_c[at..at + 4]);
                         }
-                        for j in 0..4 {
-                            let col = c0 + j as isize;
-                            if col >= 0 && col < w as isize {
-                                d[4 * i + j] = x_c[r as usize * w + col as usize];
+                    } else {
+                        for i in 0..4 {
+                            let r = r0 + i as isize;
+                            if r < 0 || r >= h as isize {
+                                continue;
+                            }
+                            for j in 0..4 {
+                                let col = c0 + j as isize;
+                                if col >= 0 && col < w as isize {
+                                    d[4 * i + j] = x_c[r as usize * w + col as usize];
+                                }
                             }
                         }
                     }
-                }
-                // t = Bᵀ d (rows), then t B (columns).
-                let mut t = [T::ZERO; 16];
-                for j in 0..4 {
-                    let (d0, d1, d2, d3) = (d[j], d[4 + j], d[8 + j], d[12 + j]);
-                    t[j] = d0 - d2;
-                    t[4 + j] = d1 + d2;
-                    t[8 + j] = d2 - d1;
-                    t[12 + j] = d1 - d3;
-                }
-                let tile = ty * tw + tx;
-                for i in 0..4 {
-                    let (t0, t1, t2, t3) = (t[4 * i], t[4 * i + 1], t[4 * i + 2], t[4 * i + 3]);
-                    out[(4 * i) * tiles + tile] = t0 - t2;
-                    out[(4 * i + 1) * tiles + tile] = t1 + t2;
-                    out[(4 * i + 2) * tiles + tile] = t2 - t1;
-                    out[(4 * i + 3) * tiles + tile] = t1 - t3;
+                    // t = Bᵀ d (rows), then t B (columns).
+                    let mut t = [T::ZERO; 16];
+                    for j in 0..4 {
+                        let (d0, d1, d2, d3) = (d[j], d[4 + j], d[8 + j], d[12 + j]);
+                        t[j] = d0 - d2;
+                        t[4 + j] = d1 + d2;
+                        t[8 + j] = d2 - d1;
+                        t[12 + j] = d1 - d3;
+                    }
+                    let tile = n * tiles + ty * tw + tx;
+                    for i in 0..4 {
+                        let (t0, t1, t2, t3) = (t[4 * i], t[4 * i + 1], t[4 * i + 2], t[4 * i + 3]);
+                        out[(4 * i) * all + tile] = t0 - t2;
+                        out[(4 * i + 1) * all + tile] = t1 + t2;
+                        out[(4 * i + 2) * all + tile] = t2 - t1;
+                        out[(4 * i + 3) * all + tile] = t1 - t3;
+                    }
                 }
             }
         }
     });
 }
 
-/// y_n [K, H, W] (+)= Aᵀ m A of every tile, m from M [16, K, P]; plus the bias.
+/// y [N, K, H, W] (+)= Aᵀ m A of every tile, m from M [16, K, N·P]; plus the bias.
 #[allow(clippy::too_many_arguments)]
 fn output_transform<T: Float>(
-    y_n: &mut [T],
+    y: &mut [T],
     m: &[T],
     bias: Option<&[T]>,
     k_out: usize,
@@ -151,15 +164,17 @@ fn output_transform<T: Float>(
     accumulate: bool,
 ) {
     let tiles = th * tw;
-    let plane = k_out * tiles;
-    y_n.par_chunks_mut(h * w).enumerate().for_each(|(k, y_k)| {
+    let all = y.len() / (k_out * h * w) * tiles;
+    let plane = k_out * all;
+    y.par_chunks_mut(h * w).enumerate().for_each(|(nk, y_k)| {
+        let (n, k) = (nk / k_out, nk % k_out);
         let b = bias.map_or(T::ZERO, |b| b[k]);
         for ty in 0..th {
             for tx in 0..tw {
-                let tile = ty * tw + tx;
+                let tile = n * tiles + ty * tw + tx;
                 let mut s = [T::ZERO; 16];
                 for (xi, v) in s.iter_mut().enumerate() {
-                    *v = m[xi * plane + k * tiles + tile];
+                    *v = m[xi * plane + k * all + tile];
                 }
                 // t = Aᵀ s (2×4), then t A (2×2).
                 let mut t = [T::ZERO; 8];
@@ -204,30 +219,36 @@ fn run<T: Float>(
     par: Par,
 ) {
     let (th, tw) = (h.div_ceil(2), w.div_ceil(2));
-    let tiles = th * tw;
-    let mut v = vec![T::ZERO; 16 * c_in * tiles];
-    let mut m = vec![T::ZERO; 16 * k_out * tiles];
-    for n in 0..batch {
-        let x_n = &x[n * c_in * h * w..(n + 1) * c_in * h * w];
-        input_transform(&mut v, x_n, c_in, h, w, th, tw);
+    // Samples go through together in groups of about GROUP_TILES tiles: enough columns
+    // for faer on small maps, little enough that V and M stay in cache on large ones.
+    let group = GROUP_TILES.div_ceil(th * tw).clamp(1, batch.max(1));
+    let all = group * th * tw;
+    let mut v = vec![T::ZERO; 16 * c_in * all];
+    let mut m = vec![T::ZERO; 16 * k_out * all];
+    for first in (0..batch).step_by(group) {
+        let n = group.min(batch - first);
+        let cols = n * th * tw;
+        let (v, m) = (&mut v[..16 * c_in * cols], &mut m[..16 * k_out * cols]);
+        input_transform(v, &x[first * c_in * h * w..(first + n) * c_in * h * w], n, c_in, h, w, th, tw);
         // The 16 products side by side, each sequential inside (the bits do not depend
-        // on the threads), or one after another with a parallel product when one
-        // thread is all there is to share.
-        let product = |xi: usize, m_xi: &mut [T], par: Par| {
+        // on the threads).
+        let v = &*v;
+        let product = |xi: usize, m_xi: &mut [T]| {
             let lhs = MatView::columns(u, k_out, 16 * c_in, xi * c_in, c_in);
-            let rhs = MatView::columns(&v, c_in, 16 * tiles, xi * tiles, tiles);
-            gemm(m_xi, false, lhs, rhs, T::ONE, par);
+            let rhs = MatView::columns(v, c_in, 16 * cols, xi * cols, cols);
+            gemm(m_xi, false, lhs, rhs, T::ONE, Par::Seq);
         };
         match par {
-            Par::Rayon(_) => {
-                m.par_chunks_mut(k_out * tiles).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi, Par::Seq))
-            }
-            Par::Seq => m.chunks_mut(k_out * tiles).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi, Par::Seq)),
+            Par::Rayon(_) => m.par_chunks_mut(k_out * cols).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi)),
+            Par::Seq => m.chunks_mut(k_out * cols).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi)),
         }
-        let y_n = &mut y[n * k_out * h * w..(n + 1) * k_out * h * w];
-        output_transform(y_n, &m, bias, k_out, h, w, th, tw, accumulate);
+        let y_group = &mut y[first * k_out * h * w..(first + n) * k_out * h * w];
+        output_transform(y_group, m, bias, k_out, h, w, th, tw, accumulate);
     }
 }
+
+/// Tiles a group of samples holds at least (one sample when it has more).
+const GROUP_TILES: usize = 512;
 
 /// y = conv(x, w) + bias.
 pub fn forward<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &Conv2dParams, par: Par) {
