@@ -149,7 +149,9 @@ pub struct CheckOptions {
 }
 
 /// Checks ∂L/∂θ of `model` (weights `store`) on `batch`. `progress` is told each
-/// tensor's name before it is checked.
+/// tensor's name before it is checked. (One function of about ninety lines: the images'
+/// loop and the parameters' share the loss, the store, the saved weights, L(θ), σ and
+/// the floor; apart, each would take all of them.)
 #[allow(clippy::too_many_arguments)]
 pub fn check_model_gradients(
     model: &RiaModel,
