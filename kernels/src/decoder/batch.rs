@@ -122,6 +122,8 @@ fn split_rows<'a, T>(buf: &mut Option<&'a mut [T]>, len: usize) -> Option<&'a mu
 /// batch's output gradients, dense and time-major. The gradients of the regions, h_0 and
 /// c_0 are split by image; the weights' gradients are accumulated by the first group
 /// and, for every other group, into zeroed scratch added afterwards in group order.
+/// (About ninety lines, most of them the per-group slicing of a dozen gradient buffers;
+/// they are kept side by side so that each buffer's split can be read against the next.)
 pub fn decoder_batch_backward<T: Float>(
     grads: DecoderGrads<'_, T>,
     dout: &DecoderOutputGrads<'_, T>,
