@@ -12,6 +12,7 @@ use ria::nn::init::uniform;
 use ria::params::ParamStore;
 use ria::rng::Rng;
 use ria::tape::Tape;
+use ria::train::run::Run;
 use ria_kernels::conv::{conv2d_backward, conv2d_forward, Conv2dParams};
 use ria_kernels::matmul::{matmul_forward, MatmulParams};
 use ria_kernels::Par;
@@ -84,6 +85,31 @@ fn cases() {
     for arch in ["mobilenet_v2", "resnet50"] {
         model_cases(&filter, arch, &mut rng);
     }
+    demo_epoch(&filter);
+}
+
+/// One training epoch of `ria demo`'s model on its data, as `ria train` runs it: each
+/// batch's frames read and decoded, its masks pooled, forward, backward, clipping, Adam.
+/// The data is the folder `RIA_BENCH_DEMO_DATA` names (tools/bench.sh writes it with
+/// `ria generate --size 128x224 --count 3000`, the demo's frames); without it the case
+/// is skipped. Timed once, after one warm-up step: an epoch is long enough.
+fn demo_epoch(filter: &Option<String>) {
+    let name = "demo train epoch b16 128x224 T36";
+    if filter.as_ref().is_some_and(|f| !name.contains(f.as_str())) {
+        return;
+    }
+    let Ok(data) = std::env::var("RIA_BENCH_DEMO_DATA") else { return };
+    let out = std::env::temp_dir().join(format!("ria-bench-demo-{}", std::process::id()));
+    let cfg = ria::cli::demo::demo_config(std::path::Path::new(&data), &out, 1, 2022);
+    let mut run = Run::set_up(cfg, false, &mut std::io::sink()).expect("the demo data set");
+    let (order, size) = (run.epoch_order(), run.cfg.batch_size);
+    run.train_step(&order[..size]).expect("a training step");
+    let t = Instant::now();
+    for idx in order.chunks(size) {
+        run.train_step(idx).expect("a training step");
+    }
+    println!("{name}\t{:.3}", t.elapsed().as_secs_f64() * 1e3);
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// Single kernels: matmul, convolutions, batchnorm.
@@ -136,11 +162,19 @@ fn kernel_cases(filter: &Option<String>, rng: &mut Rng) {
 fn model_cases(filter: &Option<String>, arch: &str, rng: &mut Rng) {
     // Building a model takes longer than most cases: skip it when none of the
     // cases below that need it is wanted.
-    let mut cases: Vec<String> =
-        ["forward b1 224x224", "forward b1 180x320", "forward b10 180x320", "train step b10 180x320 T34"]
-            .iter()
-            .map(|c| format!("{arch} {c}"))
-            .collect();
+    let mut cases: Vec<String> = [
+        "forward b1 224x224",
+        "forward b1 180x320",
+        "forward b10 180x320",
+        "train step b10 180x320 T34",
+        "forward b1 360x640",
+        "forward b1 720x1280",
+        "train step b1 180x320 T34",
+        "train step b32 180x320 T34",
+    ]
+    .iter()
+    .map(|c| format!("{arch} {c}"))
+    .collect();
     if arch == "mobilenet_v2" {
         cases.extend(
             [
@@ -158,7 +192,9 @@ fn model_cases(filter: &Option<String>, arch: &str, rng: &mut Rng) {
         return;
     }
     let (model, mut store) = model(arch);
-    for (b, h, w) in [(1, 224, 224), (1, 180, 320), (10, 180, 320)] {
+    // The first three are the standing cases; the last two the scaling table's larger
+    // frames (BDD-OIA's native 720×1280 among them).
+    for (b, h, w) in [(1, 224, 224), (1, 180, 320), (10, 180, 320), (1, 360, 640), (1, 720, 1280)] {
         let img = uniform::<f32>([b, 3, h, w], -2.0, 2.0, rng);
         report(filter, &format!("{arch} forward b{b} {h}x{w}"), if b == 1 { 7 } else { 3 }, || {
             let mut tape = Tape::inference(&mut store);
@@ -167,17 +203,21 @@ fn model_cases(filter: &Option<String>, arch: &str, rng: &mut Rng) {
         });
     }
     let steps = 34;
+    for b in [10, 1, 32] {
+        let (inputs, targets) = words(b, steps);
+        let img = uniform::<f32>([b, 3, 180, 320], -2.0, 2.0, rng);
+        report(filter, &format!("{arch} train step b{b} 180x320 T{steps}"), 3, || {
+            store.zero_grads();
+            let mut tape = Tape::new(&mut store);
+            let x = tape.input(img.clone());
+            let r = model.encoder.features(&mut tape, x, true);
+            let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
+            let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
+            tape.backward(loss);
+        });
+    }
     let (inputs, targets) = words(10, steps);
     let img = uniform::<f32>([10, 3, 180, 320], -2.0, 2.0, rng);
-    report(filter, &format!("{arch} train step b10 180x320 T{steps}"), 3, || {
-        store.zero_grads();
-        let mut tape = Tape::new(&mut store);
-        let x = tape.input(img.clone());
-        let r = model.encoder.features(&mut tape, x, true);
-        let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
-        let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
-        tape.backward(loss);
-    });
     if arch == "mobilenet_v2" {
         decoder_cases(filter, arch, &model, &mut store, &img, (&inputs, &targets), rng);
     }

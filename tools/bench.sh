@@ -12,6 +12,11 @@ python=${PYTHON:-/tmp/peer/bin/python}
 filter=${1:-}
 rounds=${ROUNDS:-3}
 out=$(mktemp -d)
+# The demo-epoch case trains on the demo's own data: 3000 generated frames of 128×224.
+if [[ -z "$filter" || "demo train epoch b16 128x224 T36" == *"$filter"* ]]; then
+  cargo run --release --quiet -- generate --out "$out/demo-data" --count 3000 --seed 2022 --size 128x224 > /dev/null
+  export RIA_BENCH_DEMO_DATA="$out/demo-data"
+fi
 # The machines are shared and noisy: the whole suite runs ROUNDS times, ria and PyTorch
 # alternating (and swapping which goes first), and the table gives medians over rounds.
 for r in $(seq 1 "$rounds"); do

@@ -53,7 +53,8 @@ def main():
     for arch in ["mobilenet_v2", "resnet50"]:
         # Build a model only when one of its cases is wanted (the peak-memory runs
         # measure one case in a process of its own), as benches/engine.rs does.
-        cases = [f"{arch} {c}" for c in ["forward b1 224x224", "forward b1 180x320", "forward b10 180x320", "train step b10 180x320 T34"]]
+        cases = [f"{arch} {c}" for c in ["forward b1 224x224", "forward b1 180x320", "forward b10 180x320", "train step b10 180x320 T34",
+                                         "forward b1 360x640", "forward b1 720x1280", "train step b1 180x320 T34", "train step b32 180x320 T34"]]
         if arch == "mobilenet_v2":
             cases += [f"{arch} {c}" for c in ["frozen-encoder step b10 180x320 T34", "greedy decoding 1 image 180x320 34 words", "beam-5 decoding 1 image 180x320 34 words"]]
             cases.append("decoder-only step b10 60 regions f1280 T34")
@@ -63,14 +64,11 @@ def main():
         enc = {"arch": "resnet50", "layers": [3, 4, 6, 3], "width": 64} if arch == "resnet50" else {"arch": "mobilenet_v2", "width": 1.0, "max_repeats": None}
         model = RiaModel({"encoder": enc, "hidden": 128, "embed": 128, "gate": True, "tokens": TOKENS, "image_h": 180, "image_w": 320})
         model.eval()
-        for b, h, w in [(1, 224, 224), (1, 180, 320), (10, 180, 320)]:
+        for b, h, w in [(1, 224, 224), (1, 180, 320), (10, 180, 320), (1, 360, 640), (1, 720, 1280)]:
             img = torch.rand(b, 3, h, w) * 4 - 2
             with torch.no_grad():
                 report(f"{arch} forward b{b} {h}x{w}", 7 if b == 1 else 3, lambda: model.encoder(img))
         steps = 34
-        inputs = torch.randint(0, len(TOKENS), (steps, 10))
-        targets = torch.randint(1, len(TOKENS), (steps, 10))
-        img = torch.rand(10, 3, 180, 320) * 4 - 2
 
         def train_step():
             model.train()
@@ -78,7 +76,14 @@ def main():
             logits, _ = model(img, inputs)
             loss(logits, targets, 0).backward()
 
-        report(f"{arch} train step b10 180x320 T{steps}", 3, train_step)
+        for b in (10, 1, 32):
+            inputs = torch.randint(0, len(TOKENS), (steps, b))
+            targets = torch.randint(1, len(TOKENS), (steps, b))
+            img = torch.rand(b, 3, 180, 320) * 4 - 2
+            report(f"{arch} train step b{b} 180x320 T{steps}", 3, train_step)
+        inputs = torch.randint(0, len(TOKENS), (steps, 10))
+        targets = torch.randint(1, len(TOKENS), (steps, 10))
+        img = torch.rand(10, 3, 180, 320) * 4 - 2
         if arch == "mobilenet_v2":
             def frozen_step():
                 model.zero_grad(set_to_none=False)
@@ -130,5 +135,85 @@ def main():
                     report(f"{name} decoding 60 cached regions f1280 {steps} words", 5, decode)
 
 
+PHRASES = [["obstacles", "on", "the", "left", "lane"], ["no", "lane", "on", "the", "left"], ["solid", "line", "on", "the", "left"],
+           ["obstacles", "on", "the", "right", "lane"], ["no", "lane", "on", "the", "right"], ["solid", "line", "on", "the", "right"]]
+SENTENCE_LEN = sum(map(len, PHRASES)) + len(PHRASES) - 1 + 2  # as Vocabulary::sentence_len
+
+
+def encode(reasons):
+    """As Vocabulary::encode: `<SOS> r1 <;> r2 ... <EOS> <NULL>...`, with the reason each
+    token belongs to (-1 for the others)."""
+    ids, owner = [1], [-1]
+    for r, on in enumerate(reasons):
+        if on:
+            if len(ids) > 1:
+                ids.append(3)
+                owner.append(-1)
+            ids += [TOKENS.index(w) for w in PHRASES[r]]
+            owner += [r] * len(PHRASES[r])
+    ids.append(2)
+    owner.append(-1)
+    return ids + [0] * (SENTENCE_LEN - len(ids)), owner + [-1] * (SENTENCE_LEN - len(owner))
+
+
+def demo_epoch():
+    """One training epoch of `ria demo`'s model on its data (benches/engine.rs's
+    demo_epoch): per batch the frames and masks read and decoded (PIL, in this process,
+    as ria reads them in its step), the masks pooled to the feature grid, the loss of
+    src/train/mod.rs's batch_loss (eq. 4 + 0.1 x the doubly stochastic penalty + 1.0 x the
+    attention supervision), backward, clipping at 5, Adam with L2 decay 5e-4."""
+    import json
+    import numpy as np
+    from PIL import Image
+    name = "demo train epoch b16 128x224 T36"
+    data = os.environ.get("RIA_BENCH_DEMO_DATA")
+    if not data or (FILTER and FILTER not in name):
+        return
+    frames = json.load(open(os.path.join(data, "train_25k_images_reasons.json")))
+    torch.manual_seed(2022)
+    model = RiaModel({"encoder": {"arch": "mobilenet_v2", "width": 0.35, "max_repeats": 2}, "hidden": 64, "embed": 32, "gate": True,
+                      "tokens": TOKENS, "image_h": 128, "image_w": 224}).train()
+    opt = torch.optim.Adam(model.parameters(), lr=2e-3, weight_decay=5e-4)
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
+
+    def step(batch):
+        images, labels, owners, masks = [], [], [], []
+        for f in batch:
+            img = np.asarray(Image.open(os.path.join(data, "lastframe", "data", f["file_name"])).convert("RGB"), dtype=np.float32)
+            images.append((torch.from_numpy(img).permute(2, 0, 1) / 255 - mean) / std)
+            ids, owner = encode([bool(v) for v in f["reason"][15:21]])
+            labels.append(ids)
+            owners.append(owner)
+            bits = np.asarray(Image.open(os.path.join(data, "masks", f["file_name"][:-4] + ".png")), dtype=np.uint8)
+            masks.append(torch.from_numpy(np.stack([(bits >> r) & 1 for r in range(6)]).astype(np.float32)))
+        x = torch.stack(images)
+        seq = torch.tensor(labels).t()  # [L, B]
+        inputs, targets = seq[:-1], seq[1:]
+        cells = F.adaptive_avg_pool2d(torch.stack(masks), (4, 7)).flatten(2)  # [B, 6, S]: the cells' shares
+        cells = cells / cells.sum(2, keepdim=True).clamp_min(1e-12)
+        owner = torch.tensor(owners).t()[1:]  # [T, B]: the reason of each target word
+        beta = torch.zeros(owner.shape[0], len(batch), cells.shape[2])
+        for t, b in (owner >= 0).nonzero().tolist():
+            beta[t, b] = cells[b, owner[t, b]]
+        opt.zero_grad(set_to_none=False)
+        logits, alphas = model(x, inputs)
+        b = len(batch)
+        total = loss(logits, targets, 0)
+        total = total + 0.1 / b * ((1 - alphas.sum(0)) ** 2).sum()
+        total = total - 1.0 / b * (beta * alphas.clamp_min(1e-12).log()).sum()
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+        opt.step()
+
+    order = [frames[i] for i in torch.randperm(len(frames)).tolist()]
+    step(order[:16])
+    t = time.perf_counter()
+    for i in range(0, len(order), 16):
+        step(order[i:i + 16])
+    print(f"{name}\t{(time.perf_counter() - t) * 1e3:.3f}", flush=True)
+
+
 if __name__ == "__main__":
     main()
+    demo_epoch()
