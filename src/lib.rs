@@ -9,6 +9,7 @@ pub mod audit;
 pub mod cli;
 pub mod data;
 pub mod describe;
+pub mod dist;
 pub mod draw;
 pub mod error;
 pub mod eval;

@@ -13,11 +13,13 @@
 //! `Display` prints one line per leaf and per op with every shape, so an auditor can
 //! read exactly what ran.
 
+use crate::dist::Collective;
 use crate::params::{ParamId, ParamStore};
 use crate::tensor::{Shape, Tensor};
 use ria_kernels::{Float, Par};
 use std::collections::HashMap;
 use std::fmt;
+use std::sync::Arc;
 
 /// A value on the tape: the index of its slot.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -144,6 +146,9 @@ pub struct Tape<'s, T: Float> {
     tags: Option<Vec<(String, Var)>>,
     /// How often each name was tagged, so repeats get distinct names.
     tag_counts: HashMap<String, usize>,
+    /// With data-parallel training and `--sync-batchnorm`: the ranks whose batches
+    /// training-mode batch norm takes its statistics over (ops/batchnorm.rs).
+    batchnorm_sync: Option<Arc<dyn Collective>>,
 }
 
 /// The gradient of the backward's output with respect to every leaf of the tape, inputs
@@ -185,7 +190,16 @@ impl<'s, T: Float> Tape<'s, T> {
             trace: None,
             tags: None,
             tag_counts: HashMap::new(),
+            batchnorm_sync: None,
         }
+    }
+
+    /// Training-mode batch norm on this tape takes its statistics over all ranks' batches.
+    pub fn sync_batchnorm(&mut self, dist: Arc<dyn Collective>) {
+        self.batchnorm_sync = Some(dist);
+    }
+    pub fn batchnorm_sync(&self) -> Option<Arc<dyn Collective>> {
+        self.batchnorm_sync.clone()
     }
 
     pub fn is_recording(&self) -> bool {

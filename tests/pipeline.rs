@@ -310,6 +310,7 @@ fn the_feature_cache_holds_the_attention_targets_the_masks_give() {
         &samples,
         5,
         Some(&vocab),
+        (0, 1),
         &mut log,
     )
     .unwrap();

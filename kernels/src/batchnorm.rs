@@ -55,27 +55,60 @@ pub fn batchnorm2d_train_forward<T: Float>(
     assert_eq!(y.len(), p.len(), "batchnorm: y is not [N, C, H, W]");
     assert!(p.count() > 1, "batchnorm: training needs more than one value per channel");
     let m = T::from_usize(p.count());
-    // Statistics per channel, channels in parallel; inside a channel the sums run in order.
-    let stats: Vec<(T, T)> = (0..p.channels)
+    let mean: Vec<T> = batchnorm2d_channel_sums(x, p).into_iter().map(|s| s / m).collect();
+    let var: Vec<T> = batchnorm2d_channel_sq_dev(x, &mean, p).into_iter().map(|s| s / m).collect();
+    let stats = BatchStats { mean: &mean, var: &var, count: p.count() };
+    batchnorm2d_train_apply(y, saved_mean, saved_invstd, running_mean, running_var, x, gamma, beta, &stats, p);
+}
+
+/// Per channel Σ x over the batch: each plane's sum in the fixed lane order of
+/// simd::sum, the planes in order; channels in parallel.
+pub fn batchnorm2d_channel_sums<T: Float>(x: &[T], p: &BatchNormParams) -> Vec<T> {
+    (0..p.channels)
         .into_par_iter()
-        .map(|c| {
-            // Each plane's sum in the fixed lane order of simd::sum, planes in order.
-            let mut sum = T::ZERO;
-            for n in 0..p.batch {
-                sum += simd::sum(p.plane(x, n, c));
-            }
-            let mean = sum / m;
-            let mut sq = T::ZERO;
-            for n in 0..p.batch {
-                sq += simd::sum_sq_dev(p.plane(x, n, c), mean);
-            }
-            (mean, sq / m)
-        })
-        .collect();
+        .map(|c| (0..p.batch).fold(T::ZERO, |s, n| s + simd::sum(p.plane(x, n, c))))
+        .collect()
+}
+
+/// Per channel Σ (x − mean)², in the same order as `batchnorm2d_channel_sums`.
+pub fn batchnorm2d_channel_sq_dev<T: Float>(x: &[T], mean: &[T], p: &BatchNormParams) -> Vec<T> {
+    (0..p.channels)
+        .into_par_iter()
+        .map(|c| (0..p.batch).fold(T::ZERO, |s, n| s + simd::sum_sq_dev(p.plane(x, n, c), mean[c])))
+        .collect()
+}
+
+/// A batch's statistics per channel over `count` values (this batch's, or, with
+/// batch norm synchronized across ranks, all ranks' batches').
+pub struct BatchStats<'a, T> {
+    pub mean: &'a [T],
+    /// Biased: Σ (x − mean)² / count.
+    pub var: &'a [T],
+    pub count: usize,
+}
+
+/// The rest of the training forward once the statistics are known: the saved ones, the
+/// running ones moved (unbiased variance over `stats.count`), y written.
+#[allow(clippy::too_many_arguments)]
+pub fn batchnorm2d_train_apply<T: Float>(
+    y: &mut [T],            // [N, C, H, W]
+    saved_mean: &mut [T],   // [C]
+    saved_invstd: &mut [T], // [C]
+    running_mean: &mut [T], // [C]
+    running_var: &mut [T],  // [C]
+    x: &[T],                // [N, C, H, W]
+    gamma: &[T],            // [C]
+    beta: &[T],             // [C]
+    stats: &BatchStats<'_, T>,
+    p: &BatchNormParams,
+) {
+    assert!(stats.count > 1, "batchnorm: training needs more than one value per channel");
     let eps = T::from_f64(p.eps);
     let mom = T::from_f64(p.momentum);
+    let m = T::from_usize(stats.count);
     let unbias = m / (m - T::ONE);
-    for (c, &(mean, var)) in stats.iter().enumerate() {
+    for c in 0..p.channels {
+        let (mean, var) = (stats.mean[c], stats.var[c]);
         saved_mean[c] = mean;
         saved_invstd[c] = T::ONE / (var + eps).sqrt();
         running_mean[c] = (T::ONE - mom) * running_mean[c] + mom * mean;
@@ -173,7 +206,13 @@ fn normalize<T: Float>(y: &mut [T], x: &[T], mean: &[T], invstd: &[T], gamma: &[
 }
 
 /// Σ dy and Σ dy·x̂ per channel.
-fn grad_sums<T: Float>(dy: &[T], x: &[T], mean: &[T], invstd: &[T], p: &BatchNormParams) -> Vec<(T, T)> {
+pub fn batchnorm2d_grad_sums<T: Float>(
+    dy: &[T],
+    x: &[T],
+    mean: &[T],
+    invstd: &[T],
+    p: &BatchNormParams,
+) -> Vec<(T, T)> {
     (0..p.channels)
         .into_par_iter()
         .map(|c| {
@@ -204,21 +243,38 @@ pub fn batchnorm2d_train_backward<T: Float>(
     gamma: &[T],              // [C]
     p: &BatchNormParams,
 ) {
-    let sums = grad_sums(dy, x, saved_mean, saved_invstd, p);
-    accumulate_affine(dgamma, dbeta, &sums);
+    let sums = batchnorm2d_grad_sums(dy, x, saved_mean, saved_invstd, p);
+    batchnorm2d_accumulate_affine(dgamma, dbeta, &sums);
     if let Some(dx) = dx {
-        let m = T::from_usize(p.count());
-        dx.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, dx)| {
-            let (n, c) = (plane / p.channels, plane % p.channels);
-            let (sum_dy, sum_dy_xhat) = sums[c];
-            let k = gamma[c] * saved_invstd[c] / m;
-            let (mean, invstd) = (saved_mean[c], saved_invstd[c]);
-            crate::activation::accumulate_chunk(dx, p.plane(dy, n, c), p.plane(x, n, c), &|d, v| {
-                let xhat = (v - mean) * invstd;
-                k * (m * d - sum_dy - xhat * sum_dy_xhat)
-            });
-        });
+        batchnorm2d_train_input_grad(dx, dy, x, saved_mean, saved_invstd, gamma, &sums, p.count(), p);
     }
+}
+
+/// The training backward's dx from the gradient sums over `count` values (this batch's,
+/// or all ranks' with synchronized batch norm, whose sums are then all ranks' too).
+#[allow(clippy::too_many_arguments)]
+pub fn batchnorm2d_train_input_grad<T: Float>(
+    dx: &mut [T],       // [N, C, H, W]
+    dy: &[T],           // [N, C, H, W]
+    x: &[T],            // [N, C, H, W]
+    saved_mean: &[T],   // [C]
+    saved_invstd: &[T], // [C]
+    gamma: &[T],        // [C]
+    sums: &[(T, T)],    // [C] of (Σ dy, Σ dy·x̂)
+    count: usize,
+    p: &BatchNormParams,
+) {
+    let m = T::from_usize(count);
+    dx.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, dx)| {
+        let (n, c) = (plane / p.channels, plane % p.channels);
+        let (sum_dy, sum_dy_xhat) = sums[c];
+        let k = gamma[c] * saved_invstd[c] / m;
+        let (mean, invstd) = (saved_mean[c], saved_invstd[c]);
+        crate::activation::accumulate_chunk(dx, p.plane(dy, n, c), p.plane(x, n, c), &|d, v| {
+            let xhat = (v - mean) * invstd;
+            k * (m * d - sum_dy - xhat * sum_dy_xhat)
+        });
+    });
 }
 
 /// Eval backward: the statistics are constants, so
@@ -236,8 +292,8 @@ pub fn batchnorm2d_eval_backward<T: Float>(
 ) {
     let invstd = eval_invstd(running_var, p);
     if dgamma.is_some() || dbeta.is_some() {
-        let sums = grad_sums(dy, x, running_mean, &invstd, p);
-        accumulate_affine(dgamma, dbeta, &sums);
+        let sums = batchnorm2d_grad_sums(dy, x, running_mean, &invstd, p);
+        batchnorm2d_accumulate_affine(dgamma, dbeta, &sums);
     }
     if let Some(dx) = dx {
         dx.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, dx)| {
@@ -250,7 +306,8 @@ pub fn batchnorm2d_eval_backward<T: Float>(
     }
 }
 
-fn accumulate_affine<T: Float>(dgamma: Option<&mut [T]>, dbeta: Option<&mut [T]>, sums: &[(T, T)]) {
+/// dγ += Σ dy·x̂, dβ += Σ dy.
+pub fn batchnorm2d_accumulate_affine<T: Float>(dgamma: Option<&mut [T]>, dbeta: Option<&mut [T]>, sums: &[(T, T)]) {
     if let Some(dg) = dgamma {
         for (g, &(_, s)) in dg.iter_mut().zip(sums) {
             *g += s;

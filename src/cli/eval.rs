@@ -2,7 +2,7 @@
 
 use super::CheckpointOnSplit;
 use crate::error::Result;
-use crate::eval::report::{evaluate, EvalReport};
+use crate::eval::report::{evaluate, evaluate_on, EvalReport};
 use std::path::PathBuf;
 
 /// The paper's Table 2 metrics (BLEU-4, F1, mF1) of a checkpoint on a labelled split.
@@ -26,8 +26,28 @@ pub fn evaluate_checkpoint(args: &EvalArgs) -> Result<EvalReport> {
     evaluate(&model, &mut store, &set, &vocab, args.batch_size, args.beam)
 }
 
+/// Under mpirun the batches are shared out over the processes, and rank 0 prints and
+/// writes the report (the figures one process would give).
 pub fn run(args: &EvalArgs) -> Result<()> {
-    let report = evaluate_checkpoint(args)?;
+    let report = match super::mpi_processes()? {
+        None => evaluate_checkpoint(args)?,
+        Some(_) => {
+            let dist = super::mpi_collective()?;
+            let (model, mut store, vocab, set) = args.on.load(None)?;
+            let report = evaluate_on(&model, &mut store, &set, &vocab, args.batch_size, args.beam, &*dist);
+            let report = match report {
+                Ok(r) => r,
+                Err(e) => {
+                    dist.abort(&format!("rank {}: {e}", dist.rank()));
+                    return Err(e);
+                }
+            };
+            if dist.rank() != 0 {
+                return Ok(());
+            }
+            report
+        }
+    };
     let on = &args.on;
     println!("{} on the {} split of {}\n", on.weights.display(), on.split, on.data.display());
     print!("{}", report.table());

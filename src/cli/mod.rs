@@ -14,6 +14,8 @@ pub mod summary;
 pub mod trace;
 pub mod train;
 
+use crate::error::{Error, Result};
+
 /// A frame size flag: "180x320" → (180, 320), each side 32 to 8192.
 pub fn parse_size(text: &str) -> std::result::Result<(usize, usize), String> {
     let bad = || format!("expected HEIGHTxWIDTH, e.g. 180x320, each side 32 to 8192 (got {text:?})");
@@ -87,4 +89,33 @@ impl CheckpointOnSplit {
         set.truncate(count.unwrap_or(usize::MAX));
         Ok((model, store, vocab, set))
     }
+}
+
+/// The process count when this process was started by mpirun (MPICH's and Open MPI's
+/// launchers set these variables), if more than one; an error when this ria was built
+/// without MPI.
+pub fn mpi_processes() -> Result<Option<usize>> {
+    let size = ["PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE"]
+        .iter()
+        .find_map(|v| std::env::var(v).ok())
+        .and_then(|v| v.trim().parse::<usize>().ok())
+        .filter(|&n| n > 1);
+    if let (Some(n), false) = (size, cfg!(feature = "mpi")) {
+        return Err(Error::new(format!(
+            "started by mpirun with {n} processes, but this ria was built without MPI: build it with \
+             `cargo build --release --features mpi` (README, \"Many machines\")"
+        )));
+    }
+    Ok(size)
+}
+
+/// This process's MPI rank (the `mpi` feature).
+#[cfg(feature = "mpi")]
+pub fn mpi_collective() -> Result<std::sync::Arc<dyn crate::dist::Collective>> {
+    Ok(crate::dist::mpi::Mpi::init()?)
+}
+
+#[cfg(not(feature = "mpi"))]
+pub fn mpi_collective() -> Result<std::sync::Arc<dyn crate::dist::Collective>> {
+    Err(Error::new("this ria was built without MPI: build it with `cargo build --release --features mpi`"))
 }

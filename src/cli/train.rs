@@ -3,11 +3,13 @@
 
 use crate::data::bddoia::SplitMode;
 use crate::data::reasons::ReasonSet;
+use crate::dist::threads;
 use crate::error::{Error, Result};
 use crate::models::InitState;
 use crate::train::config::{OptimizerKind, ScheduleKind, TrainConfig};
-use crate::train::{train, Outcome};
+use crate::train::{train, train_on, Outcome};
 use serde::Serialize;
+use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -150,6 +152,19 @@ pub struct TrainArgs {
     #[arg(long)]
     #[serde(skip_serializing_if = "is_false")]
     pub force: bool,
+    /// Data-parallel runs: batch norm with the statistics of all ranks' frames.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "is_false")]
+    pub sync_batchnorm: bool,
+    /// Also checkpoint every this many steps (0: each epoch and on Ctrl-C only).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub checkpoint_every: Option<usize>,
+    /// Train as N data-parallel ranks simulated on threads of this process: the same
+    /// model `mpirun -n N` trains (a check of a cluster run, or of the scheme).
+    #[arg(long, value_parser = super::positive)]
+    #[serde(skip)]
+    pub simulate_ranks: Option<usize>,
 }
 
 fn is_false(b: &bool) -> bool {
@@ -192,7 +207,19 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         None => (args.config()?, false),
     };
     let out = cfg.out.clone();
-    match train(cfg, resuming, &stop, &mut std::io::stderr())? {
+    let outcome = match (args.simulate_ranks, super::mpi_processes()?) {
+        (Some(_), Some(n)) => {
+            return Err(Error::new(format!("--simulate-ranks under mpirun ({n} processes): use one or the other")))
+        }
+        (Some(n), None) if n > 1 => threads::first_failure(threads::run(n, |dist| {
+            let (mut quiet, mut loud) = (std::io::sink(), std::io::stderr());
+            let log: &mut dyn Write = if dist.rank() == 0 { &mut loud } else { &mut quiet };
+            train_on(cfg.clone(), resuming, &stop, log, dist)
+        }))?,
+        (_, None) => train(cfg, resuming, &stop, &mut std::io::stderr())?,
+        (None, Some(_)) => train_mpi(cfg, resuming, &stop)?,
+    };
+    match outcome {
         Outcome::Finished => {
             println!("trained: {}", out.join("model.safetensors").display());
             Ok(())
@@ -201,4 +228,17 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             Err(Error::new(format!("interrupted; continue with: ria train --resume {}", out.display())))
         }
     }
+}
+
+/// Trains as this process's MPI rank; rank 0 logs. An error on one rank aborts the job
+/// with its message (the others are waiting in a collective).
+fn train_mpi(cfg: TrainConfig, resuming: bool, stop: &AtomicBool) -> Result<Outcome> {
+    let dist = super::mpi_collective()?;
+    let (mut quiet, mut loud) = (std::io::sink(), std::io::stderr());
+    let log: &mut dyn Write = if dist.rank() == 0 { &mut loud } else { &mut quiet };
+    let out = train_on(cfg, resuming, stop, log, dist.clone());
+    if let Err(e) = &out {
+        dist.abort(&format!("rank {}: {e}", dist.rank()));
+    }
+    out
 }

@@ -8,7 +8,8 @@ use crate::data::loader::load_images;
 use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
 use crate::describe::{DescribeOptions, Explanation};
-use crate::error::Result;
+use crate::dist::{gather_pieces, Collective};
+use crate::error::{Error, Result};
 use crate::models::decode::Sentence;
 use crate::models::RiaModel;
 use crate::params::ParamStore;
@@ -67,17 +68,56 @@ pub fn evaluate(
     batch: usize,
     beam: usize,
 ) -> Result<EvalReport> {
+    evaluate_on(model, store, samples, vocab, batch, beam, &crate::dist::Single)
+}
+
+/// `evaluate` with its batches shared out over `dist`'s ranks (each batch computed as
+/// one process computes it, then every rank holds every prediction): the same figures.
+pub fn evaluate_on(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    samples: &[Sample],
+    vocab: &Vocabulary,
+    batch: usize,
+    beam: usize,
+    dist: &dyn Collective,
+) -> Result<EvalReport> {
     let cfg = &model.cfg;
     let opts = DescribeOptions { beam, ..DescribeOptions::default() };
-    let mut predictions = Vec::with_capacity(samples.len());
-    for chunk in samples.chunks(batch.max(1)) {
-        let refs: Vec<&Sample> = chunk.iter().collect();
+    let chunks: Vec<&[Sample]> = samples.chunks(batch.max(1)).collect();
+    let pieces = gather_pieces(dist, chunks.len(), |k| {
+        let refs: Vec<&Sample> = chunks[k].iter().collect();
         let images = load_images(&refs, cfg.image_h, cfg.image_w)?;
         let mut tape = Tape::inference(store);
         let x = tape.input(images);
-        predictions.extend(predict(&refs, vocab, model.describe(&mut tape, x, vocab, &opts)));
+        Ok(sentence_bytes(model.describe(&mut tape, x, vocab, &opts)))
+    })?;
+    let mut predictions = Vec::with_capacity(samples.len());
+    for (chunk, bytes) in chunks.iter().zip(&pieces) {
+        let refs: Vec<&Sample> = chunk.iter().collect();
+        predictions.extend(predict(&refs, vocab, explanations_of(bytes, vocab, refs.len())?));
     }
     report(predictions, samples, vocab, cfg.feature_size(), beam)
+}
+
+/// Explanations' sentences as bytes (the rest of an explanation follows from them).
+pub fn sentence_bytes(explanations: Vec<Explanation>) -> Vec<u8> {
+    let mut b = Vec::new();
+    for e in explanations {
+        e.sentence.write_bytes(&mut b);
+    }
+    b
+}
+
+/// The `count` explanations `sentence_bytes` wrote.
+pub fn explanations_of(mut bytes: &[u8], vocab: &Vocabulary, count: usize) -> Result<Vec<Explanation>> {
+    (0..count)
+        .map(|_| {
+            Sentence::read_bytes(&mut bytes)
+                .map(|s| Explanation::new(vocab, s))
+                .ok_or_else(|| Error::new("a rank sent a truncated sentence"))
+        })
+        .collect()
 }
 
 /// The samples' predictions from their explanations.

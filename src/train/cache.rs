@@ -49,7 +49,9 @@ impl FeatureCache {
 
     /// Computes (or finds, when a previous run of this folder wrote them) the regions of
     /// every frame of `split` ("train", "val": the shards' names), and with `targets`
-    /// (the vocabulary of the reasons) their attention targets.
+    /// (the vocabulary of the reasons) their attention targets. `part` = (rank, ranks):
+    /// this rank computes the shards k with k mod ranks = rank (one process: (0, 1));
+    /// the caller waits for every rank before reading (`Run::set_up_on`).
     #[allow(clippy::too_many_arguments)]
     pub fn build(
         dir: &Path,
@@ -59,6 +61,7 @@ impl FeatureCache {
         samples: &[Sample],
         batch: usize,
         targets: Option<&Vocabulary>,
+        (rank, ranks): (usize, usize),
         log: &mut dyn Write,
     ) -> Result<Self> {
         std::fs::create_dir_all(dir).map_err(|e| Error::new(format!("{}: {e}", dir.display())))?;
@@ -68,7 +71,7 @@ impl FeatureCache {
         let target_shape = targets.map(|v| [v.reason_count(), h * w]);
         let shards = samples.len().div_ceil(SHARD);
         let mut computed = 0;
-        for k in 0..shards {
+        for k in (rank..shards).step_by(ranks.max(1)) {
             let path = Self::shard_path(dir, split, k);
             let frames = &samples[k * SHARD..((k + 1) * SHARD).min(samples.len())];
             // What a shard is valid for: its frames, the grid, whether it holds targets.

@@ -84,6 +84,12 @@ pub struct TrainConfig {
     pub strict_images: bool,
     /// Overwrite a run folder that holds anything.
     pub force: bool,
+    /// Data-parallel runs: batch norm takes its statistics over all ranks' frames
+    /// (torch.nn.SyncBatchNorm) instead of each rank's own (DistributedDataParallel's default).
+    pub sync_batchnorm: bool,
+    /// Also write the resumable checkpoint every this many steps (0: at the end of each
+    /// epoch and on interruption only).
+    pub checkpoint_every: usize,
 }
 
 impl Default for TrainConfig {
@@ -126,6 +132,8 @@ impl Default for TrainConfig {
             max_val: None,
             strict_images: false,
             force: false,
+            sync_batchnorm: false,
+            checkpoint_every: 0,
         }
     }
 }

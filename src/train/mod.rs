@@ -9,6 +9,7 @@
 pub mod cache;
 pub mod check;
 pub mod config;
+pub mod parallel;
 pub mod run;
 pub mod state;
 
@@ -16,6 +17,7 @@ use crate::data::bddoia::Sample;
 use crate::data::loader::{load_masks, supervision_targets, teacher_forcing};
 use crate::data::masks::{batch_targets, ReasonMasks};
 use crate::data::reasons::Vocabulary;
+use crate::dist::Collective;
 use crate::error::Result;
 use crate::models::{EncoderConfig, ModelConfig, RiaModel};
 use crate::tape::{Tape, Var};
@@ -27,6 +29,7 @@ use state::EpochMetrics;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// How a run ended.
@@ -123,7 +126,22 @@ pub fn batch_reason_targets(samples: &[&Sample], model: &RiaModel, vocab: &Vocab
 /// `TrainConfig::of_run`) the run `cfg.out` describes. `stop` is checked after every
 /// step: when set, a checkpoint is written and the run returns.
 pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Write) -> Result<Outcome> {
-    let mut run = Run::set_up(cfg, resume, log)?;
+    train_on(cfg, resume, stop, log, crate::dist::single())
+}
+
+/// `train` as one of `dist`'s ranks: every rank runs this with the same settings; rank 0
+/// shows the progress and writes the run folder (src/dist/mod.rs has the scheme).
+pub fn train_on(
+    cfg: TrainConfig,
+    resume: bool,
+    stop: &AtomicBool,
+    log: &mut dyn Write,
+    dist: Arc<dyn Collective>,
+) -> Result<Outcome> {
+    let mut run = Run::set_up_on(cfg, resume, log, dist.clone())?;
+    if dist.size() > 1 {
+        writeln!(log, "data-parallel: {}, each batch of {} shared out", dist.describe(), run.cfg.batch_size).ok();
+    }
     while run.progress.epoch < run.cfg.epochs {
         let order = run.epoch_order();
         let started = Instant::now();
@@ -132,10 +150,10 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
         let mut images = 0;
         while run.progress.batch < batches {
             let idx = &order[run.progress.batch * size..((run.progress.batch + 1) * size).min(order.len())];
-            let loss = run.train_step(idx)?;
+            let (loss, stopping) = run.step(idx, stop.load(Ordering::SeqCst))?;
             images += idx.len();
             display.step(&run, loss, images as f64 / started.elapsed().as_secs_f64().max(1e-9), log);
-            if stop.load(Ordering::SeqCst) {
+            if stopping {
                 display.abandon();
                 run.checkpoint()?;
                 let (epoch, batch) = (run.progress.epoch, run.progress.batch);
@@ -148,6 +166,10 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
                 .ok();
                 return Ok(Outcome::Interrupted { epoch, batch });
             }
+            let every = run.cfg.checkpoint_every;
+            if every > 0 && run.progress.step.is_multiple_of(every as u64) && run.progress.batch < batches {
+                run.checkpoint()?;
+            }
         }
         display.finish();
         let val = run.validate()?;
@@ -158,7 +180,19 @@ pub fn train(cfg: TrainConfig, resume: bool, stop: &AtomicBool, log: &mut dyn Wr
             m.epoch, run.cfg.epochs, m.train_loss, m.val_loss, m.val_f1, m.val_bleu4, m.lr, m.seconds
         )
         .ok();
-        if stop.load(Ordering::SeqCst) {
+        for t in &m.ranks {
+            let share = 100.0 * t.communication_seconds / (t.compute_seconds + t.communication_seconds).max(1e-9);
+            writeln!(
+                log,
+                "  rank {}: compute {:.1} s, communication {:.1} s ({share:.1} %)",
+                t.rank, t.compute_seconds, t.communication_seconds
+            )
+            .ok();
+        }
+        // Every rank must take the same decision: the stop flags are summed.
+        let mut flag = [stop.load(Ordering::SeqCst) as u8 as f32];
+        dist.all_reduce_f32(&mut flag)?;
+        if flag[0] > 0.0 {
             return Ok(Outcome::Interrupted { epoch: run.progress.epoch, batch: 0 });
         }
     }
@@ -172,7 +206,7 @@ struct EpochDisplay {
 
 impl EpochDisplay {
     fn new(run: &Run) -> Self {
-        let bar = std::io::stderr().is_terminal().then(|| {
+        let bar = (run.dist.rank() == 0 && std::io::stderr().is_terminal()).then(|| {
             let b = indicatif::ProgressBar::new(run.batches_per_epoch() as u64);
             b.set_style(
                 indicatif::ProgressStyle::with_template("epoch {prefix} [{bar:30}] {pos}/{len} {msg} eta {eta}")

@@ -5,14 +5,16 @@
 
 use super::cache::FeatureCache;
 use super::config::{ScheduleKind, TrainConfig};
+use super::parallel::{self, RankTime};
 use super::state::{load_state, save_state, EpochMetrics, OptimizerState, Progress};
 use super::{batch_loss, batch_reason_targets, model_config, RunPaths};
 use crate::data::bddoia::{load_splits, LoadOptions, MissingImages, Sample};
 use crate::data::loader::load_images;
 use crate::data::reasons::Vocabulary;
 use crate::describe::DescribeOptions;
+use crate::dist::{agree, gather_pieces, reduce_gradients, share, Collective, CommTimer};
 use crate::error::{Error, Result};
-use crate::eval::report::{predict, report, EvalReport};
+use crate::eval::report::{explanations_of, predict, report, sentence_bytes, EvalReport};
 use crate::models::RiaModel;
 use crate::optim::{clip_grad_norm, ReduceOnPlateau, StepLr};
 use crate::params::ParamStore;
@@ -21,6 +23,7 @@ use crate::tape::Tape;
 use crate::weights::{self, LoadOptions as WeightOptions};
 use std::io::Write;
 use std::path::Path;
+use std::sync::Arc;
 
 /// Everything a run holds between steps.
 pub struct Run {
@@ -37,6 +40,10 @@ pub struct Run {
     pub cache: Option<FeatureCache>,
     /// The validation frames' regions, with a frozen encoder.
     pub val_cache: Option<FeatureCache>,
+    /// The ranks this run trains on (`dist::Single` in one process; src/dist/mod.rs).
+    pub dist: Arc<dyn Collective>,
+    /// This rank's time in communication since the epoch began.
+    pub comm: CommTimer,
 }
 
 /// What one validation pass measured.
@@ -52,16 +59,35 @@ impl Run {
     /// `config.json`; builds the model (or restores the checkpoint to resume) and, with
     /// a frozen encoder, the feature cache.
     pub fn set_up(cfg: TrainConfig, resume: bool, log: &mut dyn Write) -> Result<Run> {
+        Self::set_up_on(cfg, resume, log, crate::dist::single())
+    }
+
+    /// `set_up` as one of `dist`'s ranks (data-parallel training, src/dist/mod.rs):
+    /// rank 0 checks and prepares the run folder and writes into it; every rank loads
+    /// the data and builds the model; the ranks must agree on the settings and the data;
+    /// the parameters are then rank 0's everywhere; with a frozen encoder each rank
+    /// computes its share of the feature cache. A failure on any rank fails every rank
+    /// with its message.
+    pub fn set_up_on(cfg: TrainConfig, resume: bool, log: &mut dyn Write, dist: Arc<dyn Collective>) -> Result<Run> {
         let paths = RunPaths { dir: cfg.out.clone() };
+        let lead = dist.rank() == 0;
         if !resume {
-            cfg.validate()?;
-            check_run_folder(&paths.dir, cfg.force)?;
+            agree(
+                &*dist,
+                cfg.validate().and_then(|_| if lead { check_run_folder(&paths.dir, cfg.force) } else { Ok(()) }),
+            )?;
         }
-        let (train_set, val_set) = load_data(&cfg, log)?;
+        let (train_set, val_set) = agree(&*dist, load_data(&cfg, log))?;
+        parallel::check_ranks(&*dist, &cfg, &train_set, &val_set)?;
         if !resume {
-            prepare_run_folder(&paths.dir)?;
-            crate::io::write_json(&paths.config(), &cfg)?;
+            let prepared = if lead {
+                prepare_run_folder(&paths.dir).and_then(|_| crate::io::write_json(&paths.config(), &cfg))
+            } else {
+                Ok(())
+            };
+            agree(&*dist, prepared)?;
         }
+        parallel::check_shared_folder(&*dist, &paths)?;
         let mut store = ParamStore::<f32>::new();
         let model = RiaModel::new(&mut store, model_config(&cfg)?, &mut Rng::new(cfg.seed));
         let mut optimizer = OptimizerState::new(cfg.optimizer, cfg.lr, cfg.momentum, cfg.weight_decay);
@@ -73,15 +99,16 @@ impl Run {
         // A run killed before its first checkpoint resumes from the beginning.
         let checkpoint = resume && paths.state().exists();
         if checkpoint {
-            progress = load_state(&paths.state(), &mut optimizer, &mut store)?;
+            progress = agree(&*dist, load_state(&paths.state(), &mut optimizer, &mut store))?;
             writeln!(log, "resuming at epoch {} batch {} (step {})", progress.epoch + 1, progress.batch, progress.step)
                 .ok();
         } else if resume {
             writeln!(log, "no checkpoint in {} yet: starting the run from the beginning", paths.dir.display()).ok();
         }
         if let (false, Some(init)) = (checkpoint, &cfg.weights) {
-            load_initial_weights(&mut store, init, log)?;
+            agree(&*dist, load_initial_weights(&mut store, init, log))?;
         }
+        crate::dist::broadcast_store(&*dist, &mut store, true, true)?;
         if cfg.freeze_encoder {
             store.set_requires_grad("encoder.", false);
         }
@@ -91,13 +118,32 @@ impl Run {
             true => {
                 let targets = (cfg.attention_supervision > 0.0).then_some(&vocab);
                 let (dir, batch) = (paths.cache(), cfg.batch_size);
-                let train = FeatureCache::build(&dir, "train", &model, &mut store, &train_set, batch, targets, log)?;
-                let val = FeatureCache::build(&dir, "val", &model, &mut store, &val_set, batch, targets, log)?;
+                let part = (dist.rank(), dist.size());
+                let train =
+                    FeatureCache::build(&dir, "train", &model, &mut store, &train_set, batch, targets, part, log);
+                let train = agree(&*dist, train)?;
+                let val = FeatureCache::build(&dir, "val", &model, &mut store, &val_set, batch, targets, part, log);
+                let val = agree(&*dist, val)?;
                 (Some(train), Some(val))
             }
             false => (None, None),
         };
-        Ok(Run { cfg, paths, vocab, train_set, val_set, store, model, optimizer, progress, cache, val_cache })
+        let comm = CommTimer::default();
+        Ok(Run {
+            cfg,
+            paths,
+            vocab,
+            train_set,
+            val_set,
+            store,
+            model,
+            optimizer,
+            progress,
+            cache,
+            val_cache,
+            dist,
+            comm,
+        })
     }
 
     pub fn batches_per_epoch(&self) -> usize {
@@ -121,62 +167,109 @@ impl Run {
     /// One optimizer step on the frames `idx` of the training set: the loss on a
     /// recording tape, backward, clipping, the update. Returns the batch's loss.
     pub fn train_step(&mut self, idx: &[usize]) -> Result<f64> {
-        let samples: Vec<&Sample> = idx.iter().map(|&i| &self.train_set[i]).collect();
-        let (cfg, model, vocab) = (&self.cfg, &self.model, &self.vocab);
+        self.step(idx, false).map(|(loss, _)| loss)
+    }
+
+    /// `train_step` on the global batch `idx`, of which this rank computes its share;
+    /// `stop`: this rank was asked to stop. Returns the batch's loss and whether any
+    /// rank was asked to stop (all ranks then stop after the same step).
+    pub fn step(&mut self, idx: &[usize], stop: bool) -> Result<(f64, bool)> {
+        let (rank, ranks) = (self.dist.rank(), self.dist.size());
+        let mine = &idx[share(idx.len(), rank, ranks)];
         self.store.zero_grads();
-        let value = {
-            let mut tape = Tape::new(&mut self.store);
-            let (features, reason_targets) = match &self.cache {
-                Some(c) => {
-                    let (x, targets) = c.features(idx)?;
-                    (tape.input(x), targets)
-                }
-                None => {
-                    let images = load_images(&samples, cfg.image_h, cfg.image_w)?;
-                    let supervised = cfg.attention_supervision > 0.0;
-                    let targets = supervised.then(|| batch_reason_targets(&samples, model, vocab)).transpose()?;
-                    let x = tape.input(images);
-                    (model.encoder.features(&mut tape, x, !cfg.freeze_encoder), targets)
-                }
-            };
-            let loss = batch_loss(&mut tape, model, features, &samples, vocab, cfg, reason_targets.as_ref());
-            let value = tape.data(loss)[0] as f64;
-            if !value.is_finite() {
-                let p = &self.progress;
-                return Err(Error::new(format!(
-                    "the loss became {value} at epoch {} batch {} (step {}): stopped; {} holds the last good checkpoint",
-                    p.epoch + 1,
-                    p.batch,
-                    p.step + 1,
-                    self.paths.model().display()
-                )));
-            }
-            tape.backward(loss);
-            value
+        let mut value = match mine.is_empty() {
+            true => 0.0,
+            false => self.local_loss_backward(mine, idx.len())?,
         };
+        let mut stop = stop;
+        if ranks > 1 {
+            // The gradients, the loss and the stop flags summed over the ranks: one all-reduce.
+            let (dist, store) = (self.dist.clone(), &mut self.store);
+            let extra = self.comm.time(|| reduce_gradients(&*dist, store, &[value as f32, stop as u8 as f32]))?;
+            (value, stop) = (extra[0] as f64, extra[1] > 0.0);
+        }
+        if !value.is_finite() {
+            let p = &self.progress;
+            return Err(Error::new(format!(
+                "the loss became {value} at epoch {} batch {} (step {}): stopped; {} holds the last good checkpoint",
+                p.epoch + 1,
+                p.batch,
+                p.step + 1,
+                self.paths.model().display()
+            )));
+        }
         if self.cfg.clip > 0.0 {
             clip_grad_norm(&mut self.store, self.cfg.clip);
         }
         self.optimizer.optimizer().step(&mut self.store);
+        if ranks > 1 && !self.cfg.freeze_encoder && !self.cfg.sync_batchnorm {
+            // Per-rank batch statistics: rank 0's running ones are everyone's (as
+            // PyTorch's DistributedDataParallel broadcasts its buffers).
+            let dist = self.dist.clone();
+            self.comm.time(|| crate::dist::broadcast_store(&*dist, &mut self.store, false, true))?;
+        }
         let p = &mut self.progress;
         (p.step, p.batch, p.epoch_loss_sum, p.epoch_batches) =
             (p.step + 1, p.batch + 1, p.epoch_loss_sum + value, p.epoch_batches + 1);
+        Ok((value, stop))
+    }
+
+    /// The loss of this rank's frames `mine` of a global batch of `global` frames, as
+    /// their share of the batch's loss (Σ over `mine` / `global`), with its gradients
+    /// accumulated into the store.
+    fn local_loss_backward(&mut self, mine: &[usize], global: usize) -> Result<f64> {
+        let samples: Vec<&Sample> = mine.iter().map(|&i| &self.train_set[i]).collect();
+        let (cfg, model, vocab) = (&self.cfg, &self.model, &self.vocab);
+        let mut tape = Tape::new(&mut self.store);
+        if cfg.sync_batchnorm && self.dist.size() > 1 {
+            tape.sync_batchnorm(self.dist.clone());
+        }
+        let (features, reason_targets) = match &self.cache {
+            Some(c) => {
+                let (x, targets) = c.features(mine)?;
+                (tape.input(x), targets)
+            }
+            None => {
+                let images = load_images(&samples, cfg.image_h, cfg.image_w)?;
+                let supervised = cfg.attention_supervision > 0.0;
+                let targets = supervised.then(|| batch_reason_targets(&samples, model, vocab)).transpose()?;
+                let x = tape.input(images);
+                (model.encoder.features(&mut tape, x, !cfg.freeze_encoder), targets)
+            }
+        };
+        let mut loss = batch_loss(&mut tape, model, features, &samples, vocab, cfg, reason_targets.as_ref());
+        if mine.len() != global {
+            // batch_loss is the mean over `mine`: × |mine| / B makes it Σ / B.
+            loss = tape.scale(loss, mine.len() as f64 / global as f64);
+        }
+        let value = tape.data(loss)[0] as f64;
+        tape.backward(loss);
         Ok(value)
+    }
+
+    /// Every rank's compute and communication time since `started` (when the epoch
+    /// began), gathered on every rank; the communication timer restarts.
+    pub fn rank_times(&mut self, seconds: f64) -> Result<Vec<RankTime>> {
+        let comm = std::mem::take(&mut self.comm).communication.as_secs_f64();
+        parallel::gather_times(&*self.dist, seconds, comm)
     }
 
     /// One pass over the validation frames: each batch encoded once, then its
     /// teacher-forced loss and its greedy decoding (for F1 and BLEU-4).
     pub fn validate(&mut self) -> Result<Validation> {
         let (cfg, model, vocab) = (&self.cfg, &self.model, &self.vocab);
-        let (mut sum, mut predictions) = (0.0, Vec::with_capacity(self.val_set.len()));
+        let (val_set, val_cache, store) = (&self.val_set, &self.val_cache, &mut self.store);
         let size = cfg.batch_size.max(1);
-        for (k, chunk) in self.val_set.chunks(size).enumerate() {
-            let refs: Vec<&Sample> = chunk.iter().collect();
+        let chunks: Vec<&[Sample]> = val_set.chunks(size).collect();
+        // The batches shared out over the ranks; each rank then holds every batch's
+        // loss and sentences (one process: all of them, computed here).
+        let pieces = gather_pieces(&*self.dist, chunks.len(), |k| {
+            let refs: Vec<&Sample> = chunks[k].iter().collect();
             let supervised = cfg.attention_supervision > 0.0;
-            let mut tape = Tape::inference(&mut self.store);
-            let (features, targets) = match &self.val_cache {
+            let mut tape = Tape::inference(store);
+            let (features, targets) = match val_cache {
                 Some(c) => {
-                    let idx: Vec<usize> = (k * size..k * size + chunk.len()).collect();
+                    let idx: Vec<usize> = (k * size..k * size + refs.len()).collect();
                     let (x, targets) = c.features(&idx)?;
                     (tape.input(x), targets)
                 }
@@ -188,17 +281,28 @@ impl Run {
                 }
             };
             let loss = batch_loss(&mut tape, model, features, &refs, vocab, cfg, targets.as_ref());
-            sum += tape.data(loss)[0] as f64 * chunk.len() as f64;
+            let loss_sum = tape.data(loss)[0] as f64 * refs.len() as f64;
             let explanations = model.describe_features(&mut tape, features, vocab, &DescribeOptions::default());
-            predictions.extend(predict(&refs, vocab, explanations));
+            let mut bytes = loss_sum.to_bits().to_le_bytes().to_vec();
+            bytes.extend(sentence_bytes(explanations));
+            Ok(bytes)
+        })?;
+        let (mut sum, mut predictions) = (0.0, Vec::with_capacity(val_set.len()));
+        for (chunk, bytes) in chunks.iter().zip(&pieces) {
+            let refs: Vec<&Sample> = chunk.iter().collect();
+            let (loss, sentences) = bytes.split_first_chunk::<8>().ok_or_else(|| Error::new("a truncated batch"))?;
+            sum += f64::from_bits(u64::from_le_bytes(*loss));
+            predictions.extend(predict(&refs, vocab, explanations_of(sentences, vocab, refs.len())?));
         }
-        let loss = sum / self.val_set.len().max(1) as f64;
-        Ok(Validation { loss, report: report(predictions, &self.val_set, vocab, model.cfg.feature_size(), 1)? })
+        let loss = sum / val_set.len().max(1) as f64;
+        Ok(Validation { loss, report: report(predictions, val_set, vocab, model.cfg.feature_size(), 1)? })
     }
 
     /// The end of an epoch: its metrics logged and plotted, the schedule's next rate, the
     /// best weights kept, and a checkpoint.
     pub fn end_epoch(&mut self, val: &Validation, seconds: f64, images: usize) -> Result<EpochMetrics> {
+        let ranks = if self.dist.size() > 1 { self.rank_times(seconds)? } else { Vec::new() };
+        let lead = self.dist.rank() == 0;
         let p = &mut self.progress;
         let metrics = EpochMetrics {
             epoch: p.epoch + 1,
@@ -209,25 +313,36 @@ impl Run {
             lr: p.lr,
             seconds,
             images_per_second: images as f64 / seconds.max(1e-9),
+            ranks,
         };
         p.history.push(metrics.clone());
         let lines: Vec<String> =
             p.history.iter().map(|m| serde_json::to_string(m).expect("metrics serialize")).collect();
-        crate::io::write_atomic(&self.paths.metrics(), (lines.join("\n") + "\n").as_bytes())?;
+        if lead {
+            crate::io::write_atomic(&self.paths.metrics(), (lines.join("\n") + "\n").as_bytes())?;
+        }
         p.lr = next_lr(&self.cfg, p, val.loss);
         self.optimizer.optimizer().set_lr(p.lr);
         (p.epoch, p.batch, p.epoch_loss_sum, p.epoch_batches) = (p.epoch + 1, 0, 0.0, 0);
         if metrics.val_f1 > p.best_val_f1 {
             p.best_val_f1 = metrics.val_f1;
-            self.model.save(&self.store, &self.paths.best())?;
+            if lead {
+                self.model.save(&self.store, &self.paths.best())?;
+            }
         }
         self.checkpoint()?;
-        super::plot_history(&self.paths.curves(), &self.progress.history)?;
+        if lead {
+            super::plot_history(&self.paths.curves(), &self.progress.history)?;
+        }
         Ok(metrics)
     }
 
-    /// The latest weights and the resumable state, each written atomically.
+    /// The latest weights and the resumable state, each written atomically (by rank 0:
+    /// every rank holds the same).
     pub fn checkpoint(&self) -> Result<()> {
+        if self.dist.rank() != 0 {
+            return Ok(());
+        }
         save_state(&self.paths.state(), &self.progress, &self.optimizer, &self.store)?;
         self.model.save(&self.store, &self.paths.model())
     }

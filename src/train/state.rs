@@ -25,6 +25,9 @@ pub struct EpochMetrics {
     pub lr: f64,
     pub seconds: f64,
     pub images_per_second: f64,
+    /// Data-parallel runs: each rank's compute and communication time in this epoch.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub ranks: Vec<super::parallel::RankTime>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

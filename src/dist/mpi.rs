@@ -1,0 +1,135 @@
+//! The MPI backend (cargo feature `mpi`): rsmpi over the system's MPI library (MPICH
+//! from Debian in tools/mpi_test.sh). One process per rank, started by `mpirun`.
+//!
+//! The all-reduce is not MPI_Allreduce, whose order of summation is the library's
+//! choice: the buffer is cut into N chunks, chunk j goes to rank j from every rank
+//! (MPI_Alltoallv), rank j sums the N pieces of its chunk in rank order, and the summed
+//! chunks are gathered back everywhere (MPI_Allgatherv). Each rank sends and receives
+//! 2·(N−1)/N of the buffer, as a ring all-reduce does, and every element is
+//! ((x_0 + x_1) + x_2) + …, the sum the simulated backend computes: the same bits.
+//!
+//! MPI errors are fatal (the library's default handler ends the job), so the operations
+//! here return Ok or do not return.
+
+use super::Collective;
+use crate::error::{Error, Result};
+use mpi::datatype::{Partition, PartitionMut};
+use mpi::topology::SimpleCommunicator;
+use mpi::traits::*;
+use mpi::Count;
+use std::sync::{Arc, Mutex};
+
+pub struct Mpi {
+    /// Every call goes through this lock, so the library sees one thread at a time
+    /// (initialized with MPI_THREAD_SERIALIZED).
+    world: Mutex<SimpleCommunicator>,
+    rank: usize,
+    size: usize,
+    library: String,
+    /// Finalizes MPI when the last reference goes; declared last, so dropped last.
+    _universe: mpi::environment::Universe,
+}
+
+// SAFETY: the communicator is only used under the `world` lock, and MPI was initialized
+// with MPI_THREAD_SERIALIZED (calls from any thread, one at a time).
+unsafe impl Send for Mpi {}
+unsafe impl Sync for Mpi {}
+
+impl Mpi {
+    /// Initializes MPI (once per process).
+    pub fn init() -> Result<Arc<Mpi>> {
+        let (universe, threading) = mpi::initialize_with_threading(mpi::Threading::Serialized)
+            .ok_or_else(|| Error::new("MPI was initialized already in this process"))?;
+        if threading < mpi::Threading::Serialized {
+            return Err(Error::new(format!(
+                "the MPI library offers {threading:?} threading; ria needs at least Serialized"
+            )));
+        }
+        let world = universe.world();
+        let (rank, size) = (world.rank() as usize, world.size() as usize);
+        let library = mpi::environment::library_version()
+            .ok()
+            .and_then(|v| v.lines().next().map(|l| l.trim().to_string()))
+            .unwrap_or_else(|| "an MPI library".into());
+        Ok(Arc::new(Mpi { world: Mutex::new(world), rank, size, library, _universe: universe }))
+    }
+
+    fn world(&self) -> std::sync::MutexGuard<'_, SimpleCommunicator> {
+        self.world.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn all_reduce<T>(&self, buf: &mut [T]) -> Result<()>
+    where
+        T: Equivalence + Copy + Default + std::ops::AddAssign,
+    {
+        let (n, len) = (self.size, buf.len());
+        if n == 1 {
+            return Ok(());
+        }
+        let bounds: Vec<usize> = (0..=n).map(|r| r * len / n).collect();
+        let counts: Vec<Count> = (0..n).map(|r| (bounds[r + 1] - bounds[r]) as Count).collect();
+        let displs: Vec<Count> = bounds[..n].iter().map(|&b| b as Count).collect();
+        let mine = counts[self.rank] as usize;
+        let mut pieces = vec![T::default(); mine * n];
+        let piece_counts = vec![mine as Count; n];
+        let piece_displs: Vec<Count> = (0..n).map(|r| (r * mine) as Count).collect();
+        let world = self.world();
+        {
+            let send = Partition::new(&buf[..], &counts[..], &displs[..]);
+            let mut recv = PartitionMut::new(&mut pieces[..], &piece_counts[..], &piece_displs[..]);
+            world.all_to_all_varcount_into(&send, &mut recv);
+        }
+        let mut chunk = pieces[..mine].to_vec();
+        for piece in pieces.chunks_exact(mine.max(1)).skip(1) {
+            for (a, &b) in chunk.iter_mut().zip(piece) {
+                *a += b;
+            }
+        }
+        let mut gathered = PartitionMut::new(buf, &counts[..], &displs[..]);
+        world.all_gather_varcount_into(&chunk[..], &mut gathered);
+        Ok(())
+    }
+}
+
+impl Collective for Mpi {
+    fn rank(&self) -> usize {
+        self.rank
+    }
+    fn size(&self) -> usize {
+        self.size
+    }
+    fn all_reduce_f32(&self, buf: &mut [f32]) -> Result<()> {
+        self.all_reduce(buf)
+    }
+    fn all_reduce_f64(&self, buf: &mut [f64]) -> Result<()> {
+        self.all_reduce(buf)
+    }
+    fn broadcast_f32(&self, buf: &mut [f32], root: usize) -> Result<()> {
+        self.world().process_at_rank(root as i32).broadcast_into(buf);
+        Ok(())
+    }
+    fn all_gather_bytes(&self, bytes: &[u8]) -> Result<Vec<Vec<u8>>> {
+        let world = self.world();
+        let mut lengths = vec![0 as Count; self.size];
+        world.all_gather_into(&(bytes.len() as Count), &mut lengths[..]);
+        let displs: Vec<Count> = lengths.iter().scan(0, |at, &l| Some(std::mem::replace(at, *at + l))).collect();
+        let mut all = vec![0u8; lengths.iter().map(|&l| l as usize).sum()];
+        {
+            let mut recv = PartitionMut::new(&mut all[..], &lengths[..], &displs[..]);
+            world.all_gather_varcount_into(bytes, &mut recv);
+        }
+        Ok(lengths.iter().zip(&displs).map(|(&l, &d)| all[d as usize..(d + l) as usize].to_vec()).collect())
+    }
+    fn barrier(&self) -> Result<()> {
+        self.world().barrier();
+        Ok(())
+    }
+    fn describe(&self) -> String {
+        format!("MPI, {} processes ({})", self.size, self.library)
+    }
+    fn abort(&self, message: &str) {
+        eprintln!("error: {message}");
+        // Not through the lock: the rank may hold it, waiting in a collective.
+        SimpleCommunicator::world().abort(1);
+    }
+}

@@ -1,0 +1,79 @@
+#!/usr/bin/env bash
+# Data-parallel training under MPI, end to end (docs/scaling.md). Installs MPICH if it is
+# missing, builds ria with `--features mpi` (in target/mpi, beside the default build),
+# and checks:
+#   1. `mpirun -n 2 ria train` trains the weights `ria train --simulate-ranks 2` trains, bit for bit;
+#   2. a rank killed with SIGKILL stops the job with a message naming it, and `--resume`
+#      then ends with the uninterrupted run's weights, bit for bit;
+#   3. refused setups: more ranks than frames in a batch; a ria built without MPI under mpirun.
+# MPICH runs as root without further settings (Open MPI would need
+# OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1).
+#   tools/mpi_test.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+need=0
+command -v mpirun >/dev/null 2>&1 || need=1
+command -v mpicc >/dev/null 2>&1 || need=1
+ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 || need=1
+if (( need )); then
+  echo "installing MPICH and libclang (bindgen needs it)"
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mpich libmpich-dev libclang-dev >/dev/null
+fi
+echo "building ria with --features mpi (target/mpi)"
+cargo build --release --quiet --features mpi --target-dir target/mpi
+cargo build --release --quiet
+mpi_ria=$PWD/target/mpi/release/ria
+plain_ria=$PWD/target/release/ria
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+fail() { echo "FAIL: $*"; exit 1; }
+
+"$plain_ria" generate --out "$work/data" --count 200 --size 128x224 --seed 3 > /dev/null
+common=(--data "$work/data" --arch mobilenet_v2 --width 0.35 --depth 2 --size 128x224 --hidden 32 --embed 16
+        --gate --batch-size 6 --epochs 3 --max-train 96 --max-val 12 --lr 0.05 --attention-supervision 1
+        --sync-batchnorm --checkpoint-every 1 --seed 5)
+
+echo "1. mpirun -n 2 against 2 simulated ranks"
+"$mpi_ria" train "${common[@]}" --out "$work/simulated" --simulate-ranks 2 > "$work/simulated.log" 2>&1 \
+  || { cat "$work/simulated.log"; fail "the simulated run"; }
+mpirun -n 2 "$mpi_ria" train "${common[@]}" --out "$work/mpi" > "$work/mpi.log" 2>&1 \
+  || { cat "$work/mpi.log"; fail "the MPI run"; }
+grep -q "data-parallel: MPI, 2 processes" "$work/mpi.log" || { cat "$work/mpi.log"; fail "the MPI run did not say it ran on 2 MPI ranks"; }
+cmp "$work/simulated/model.safetensors" "$work/mpi/model.safetensors" \
+  || fail "mpirun -n 2 and --simulate-ranks 2 trained different weights"
+echo "   the same weights, bit for bit ($(stat -c %s "$work/mpi/model.safetensors") bytes)"
+
+echo "2. SIGKILL of rank 1, then --resume"
+mpirun -n 2 "$mpi_ria" train "${common[@]}" --out "$work/killed" > "$work/killed.log" 2>&1 &
+job=$!
+for _ in $(seq 1 600); do [[ -e "$work/killed/state.safetensors" ]] && break; sleep 0.05; done
+[[ -e "$work/killed/state.safetensors" ]] || fail "no checkpoint appeared"
+rank1=""
+for pid in $(pgrep -f "$work/killed" || true); do
+  if tr '\0' '\n' < "/proc/$pid/environ" 2>/dev/null | grep -qx "PMI_RANK=1"; then rank1=$pid; fi
+done
+[[ -n "$rank1" ]] || fail "rank 1's process not found"
+kill -0 "$job" 2>/dev/null || fail "the run ended before the kill"
+kill -9 "$rank1"
+if wait "$job"; then fail "the job went on after rank 1 was killed"; fi
+grep -Eiq "rank 1|RANK 1" "$work/killed.log" || { cat "$work/killed.log"; fail "the message does not name rank 1"; }
+echo "   stopped: $(grep -Ei -m1 "rank 1" "$work/killed.log" | sed 's/^[= ]*//')"
+mpirun -n 2 "$mpi_ria" train --resume "$work/killed" > "$work/resumed.log" 2>&1 \
+  || { cat "$work/resumed.log"; fail "the resumed run"; }
+echo "   $(grep -m1 resuming "$work/resumed.log")"
+cmp "$work/killed/model.safetensors" "$work/mpi/model.safetensors" \
+  || fail "the resumed run's weights differ from the uninterrupted run's"
+echo "   resumed to the uninterrupted run's weights, bit for bit"
+
+echo "3. refused setups"
+if mpirun -n 3 "$mpi_ria" train "${common[@]}" --batch-size 2 --out "$work/bad" > "$work/bad.log" 2>&1; then
+  fail "3 ranks for batches of 2 were accepted"
+fi
+grep -q "3 ranks for a global batch of 2" "$work/bad.log" || { cat "$work/bad.log"; fail "no clear message for 3 ranks, batch 2"; }
+[[ ! -e "$work/bad" ]] || fail "a refused run wrote its folder"
+if mpirun -n 2 "$plain_ria" train "${common[@]}" --out "$work/plain" > "$work/plain.log" 2>&1; then
+  fail "a ria without MPI ran under mpirun"
+fi
+grep -q "built without MPI" "$work/plain.log" || { cat "$work/plain.log"; fail "no clear message for a ria without MPI"; }
+echo "   both refused with their reasons"
+echo "mpi_test: all passed"
