@@ -65,6 +65,14 @@ fn main() -> ExitCode {
         eprintln!("error: could not set up {} threads: {e}", args.threads.unwrap_or(0));
         return ExitCode::FAILURE;
     }
+    // Simulated ranks are threads of their own whose kernels hand work to the pool (and
+    // broadcast to every pool thread, kernels/src/matmul.rs): the command must not hold
+    // one of the pool's threads while it waits for them.
+    if let Command::Train(a) = &args.command {
+        if a.simulate_ranks.is_some_and(|n| n > 1) {
+            return run(args.command);
+        }
+    }
     ria::run_in_pool(|| run(args.command))
 }
 

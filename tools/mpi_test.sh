@@ -30,24 +30,31 @@ fail() { echo "FAIL: $*"; exit 1; }
 
 "$plain_ria" generate --out "$work/data" --count 200 --size 128x224 --seed 3 > /dev/null
 common=(--data "$work/data" --arch mobilenet_v2 --width 0.35 --depth 2 --size 128x224 --hidden 32 --embed 16
-        --gate --batch-size 6 --epochs 3 --max-train 96 --max-val 12 --lr 0.05 --attention-supervision 1
+        --gate --epochs 3 --max-train 96 --max-val 12 --lr 0.05 --attention-supervision 1
         --sync-batchnorm --checkpoint-every 1 --seed 5)
 
 echo "1. mpirun -n 2 against 2 simulated ranks"
-"$mpi_ria" train "${common[@]}" --out "$work/simulated" --simulate-ranks 2 > "$work/simulated.log" 2>&1 \
+"$mpi_ria" train "${common[@]}" --batch-size 6 --out "$work/simulated" --simulate-ranks 2 > "$work/simulated.log" 2>&1 \
   || { cat "$work/simulated.log"; fail "the simulated run"; }
-mpirun -n 2 "$mpi_ria" train "${common[@]}" --out "$work/mpi" > "$work/mpi.log" 2>&1 \
+mpirun -n 2 "$mpi_ria" train "${common[@]}" --batch-size 6 --out "$work/mpi" > "$work/mpi.log" 2>&1 \
   || { cat "$work/mpi.log"; fail "the MPI run"; }
 grep -q "data-parallel: MPI, 2 processes" "$work/mpi.log" || { cat "$work/mpi.log"; fail "the MPI run did not say it ran on 2 MPI ranks"; }
 cmp "$work/simulated/model.safetensors" "$work/mpi/model.safetensors" \
   || fail "mpirun -n 2 and --simulate-ranks 2 trained different weights"
 echo "   the same weights, bit for bit ($(stat -c %s "$work/mpi/model.safetensors") bytes)"
+grep -q '"communication_seconds"' "$work/mpi/metrics.jsonl" || fail "metrics.jsonl has no per-rank timings"
+"$plain_ria" eval --weights "$work/mpi/model.safetensors" --data "$work/data" --batch-size 7 --json "$work/eval1.json" > /dev/null
+mpirun -n 2 "$mpi_ria" eval --weights "$work/mpi/model.safetensors" --data "$work/data" --batch-size 7 --json "$work/eval2.json" > "$work/eval2.log" 2>&1 \
+  || { cat "$work/eval2.log"; fail "the MPI eval"; }
+cmp "$work/eval1.json" "$work/eval2.json" || fail "mpirun -n 2 ria eval reported other figures than one process"
+echo "   ria eval under mpirun -n 2: the one-process report, byte for byte"
 
 echo "2. SIGKILL of rank 1, then --resume"
-mpirun -n 2 "$mpi_ria" train "${common[@]}" --out "$work/killed" > "$work/killed.log" 2>&1 &
+mpirun -n 2 "$mpi_ria" train "${common[@]}" --batch-size 6 --out "$work/killed" > "$work/killed.log" 2>&1 &
 job=$!
 for _ in $(seq 1 600); do [[ -e "$work/killed/state.safetensors" ]] && break; sleep 0.05; done
 [[ -e "$work/killed/state.safetensors" ]] || fail "no checkpoint appeared"
+sleep 1.5  # a few steps and checkpoints more
 rank1=""
 for pid in $(pgrep -f "$work/killed" || true); do
   if tr '\0' '\n' < "/proc/$pid/environ" 2>/dev/null | grep -qx "PMI_RANK=1"; then rank1=$pid; fi
@@ -56,8 +63,10 @@ done
 kill -0 "$job" 2>/dev/null || fail "the run ended before the kill"
 kill -9 "$rank1"
 if wait "$job"; then fail "the job went on after rank 1 was killed"; fi
-grep -Eiq "rank 1|RANK 1" "$work/killed.log" || { cat "$work/killed.log"; fail "the message does not name rank 1"; }
-echo "   stopped: $(grep -Ei -m1 "rank 1" "$work/killed.log" | sed 's/^[= ]*//')"
+# MPICH names the process that died by its PID; ria's start-up line says which rank it was.
+grep -q "PID $rank1 RUNNING AT" "$work/killed.log" || { cat "$work/killed.log"; fail "mpirun did not report the killed process"; }
+grep -q "rank 1 pid $rank1 on" "$work/killed.log" || { cat "$work/killed.log"; fail "the log does not say which rank PID $rank1 was"; }
+echo "   stopped: mpirun reports PID $rank1, which the log names: $(grep -o "rank 1 pid $rank1 on [^,)]*" "$work/killed.log")"
 mpirun -n 2 "$mpi_ria" train --resume "$work/killed" > "$work/resumed.log" 2>&1 \
   || { cat "$work/resumed.log"; fail "the resumed run"; }
 echo "   $(grep -m1 resuming "$work/resumed.log")"
@@ -71,7 +80,7 @@ if mpirun -n 3 "$mpi_ria" train "${common[@]}" --batch-size 2 --out "$work/bad" 
 fi
 grep -q "3 ranks for a global batch of 2" "$work/bad.log" || { cat "$work/bad.log"; fail "no clear message for 3 ranks, batch 2"; }
 [[ ! -e "$work/bad" ]] || fail "a refused run wrote its folder"
-if mpirun -n 2 "$plain_ria" train "${common[@]}" --out "$work/plain" > "$work/plain.log" 2>&1; then
+if mpirun -n 2 "$plain_ria" train "${common[@]}" --batch-size 6 --out "$work/plain" > "$work/plain.log" 2>&1; then
   fail "a ria without MPI ran under mpirun"
 fi
 grep -q "built without MPI" "$work/plain.log" || { cat "$work/plain.log"; fail "no clear message for a ria without MPI"; }

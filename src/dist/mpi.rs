@@ -26,6 +26,8 @@ pub struct Mpi {
     rank: usize,
     size: usize,
     library: String,
+    /// "rank 0 pid 1234 on host-a, rank 1 pid …": every rank's process.
+    peers: String,
     /// Finalizes MPI when the last reference goes; declared last, so dropped last.
     _universe: mpi::environment::Universe,
 }
@@ -49,9 +51,15 @@ impl Mpi {
         let (rank, size) = (world.rank() as usize, world.size() as usize);
         let library = mpi::environment::library_version()
             .ok()
-            .and_then(|v| v.lines().next().map(|l| l.trim().to_string()))
+            .and_then(|v| v.lines().next().map(|l| l.split_whitespace().collect::<Vec<_>>().join(" ")))
             .unwrap_or_else(|| "an MPI library".into());
-        Ok(Arc::new(Mpi { world: Mutex::new(world), rank, size, library, _universe: universe }))
+        let mpi = Mpi { world: Mutex::new(world), rank, size, library, peers: String::new(), _universe: universe };
+        // Which process is which rank: mpirun names a process that died by its PID and
+        // host, so the log says which rank that was.
+        let me = format!("rank {rank} pid {} on {}", std::process::id(), hostname());
+        let all = mpi.all_gather_bytes(me.as_bytes())?;
+        let peers = all.iter().map(|b| String::from_utf8_lossy(b).into_owned()).collect::<Vec<_>>().join(", ");
+        Ok(Arc::new(Mpi { peers, ..mpi }))
     }
 
     fn world(&self) -> std::sync::MutexGuard<'_, SimpleCommunicator> {
@@ -91,6 +99,19 @@ impl Mpi {
     }
 }
 
+/// This machine's name, as the log shows it beside each rank.
+fn hostname() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname writes at most buf.len() bytes into buf.
+    let ok = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) } == 0;
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    if ok {
+        String::from_utf8_lossy(&buf[..end]).into_owned()
+    } else {
+        "an unnamed host".into()
+    }
+}
+
 impl Collective for Mpi {
     fn rank(&self) -> usize {
         self.rank
@@ -125,7 +146,7 @@ impl Collective for Mpi {
         Ok(())
     }
     fn describe(&self) -> String {
-        format!("MPI, {} processes ({})", self.size, self.library)
+        format!("MPI, {} processes ({}; {})", self.size, self.library, self.peers)
     }
     fn abort(&self, message: &str) {
         eprintln!("error: {message}");

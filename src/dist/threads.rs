@@ -144,9 +144,14 @@ impl Collective for Threads {
 
 /// Runs `f` once per simulated rank, each on a thread of its own, and returns the ranks'
 /// results in rank order. A rank that fails (an error or a panic) aborts the others'
-/// waits, so the call always returns.
+/// waits, so the call always returns. Not from a thread of rayon's pool: the ranks'
+/// kernels need every pool thread (a GEMM ends with a broadcast to all of them).
 pub fn run<R: Send>(size: usize, f: impl Fn(Arc<dyn Collective>) -> Result<R> + Sync) -> Vec<Result<R>> {
     assert!(size > 0, "simulated ranks: zero ranks");
+    assert!(
+        rayon::current_thread_index().is_none(),
+        "simulated ranks started from a thread of rayon's pool, which their kernels need"
+    );
     let shared = Arc::new(Shared {
         size,
         state: Mutex::new(State { arrived: 0, generation: 0, failed: None }),
