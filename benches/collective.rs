@@ -6,13 +6,32 @@
 //! cargo bench --bench collective
 //! mpirun -n 2 target/mpi/release/deps/collective-HASH      (after cargo bench --no-run --features mpi)
 
+use ria::data::reasons::{ReasonSet, Vocabulary};
 use ria::dist::Collective;
+use ria::models::{EncoderConfig, MobileNetV2Config, ModelConfig, ResNetConfig, RiaModel};
+use ria::params::ParamStore;
 use std::sync::Arc;
 use std::time::Instant;
 
-/// Trainable values of the full models at the paper's sizes (d = d_e = 128, six reasons),
-/// as `ria inspect` counts them.
-const CASES: [(&str, usize); 2] = [("mobilenet_v2", 2_905_421), ("resnet50", 24_528_493)];
+/// The trainable values of a full model at the paper's sizes (d = d_e = 128, six
+/// reasons, gated): what a fine-tuning step reduces; and its batch-norm layers (three
+/// small all-reduces each per step with --sync-batchnorm).
+fn gradient_len(encoder: EncoderConfig) -> (usize, usize) {
+    let cfg = ModelConfig {
+        encoder,
+        hidden: 128,
+        embed: 128,
+        gate: true,
+        init_state: Default::default(),
+        tokens: Vocabulary::new(ReasonSet::Six).tokens,
+        image_h: 180,
+        image_w: 320,
+    };
+    let mut store = ParamStore::<f32>::new();
+    RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(0));
+    let bn = store.entries().iter().filter(|e| e.name.ends_with(".running_mean")).count();
+    (store.parameter_count(), bn)
+}
 
 fn time(dist: &dyn Collective, len: usize) -> f64 {
     let mut buf: Vec<f32> = (0..len).map(|i| (i % 97) as f32 * 1e-3 + dist.rank() as f32).collect();
@@ -30,10 +49,17 @@ fn time(dist: &dyn Collective, len: usize) -> f64 {
 }
 
 fn cases(dist: Arc<dyn Collective>) -> ria::error::Result<()> {
-    for (name, len) in CASES {
+    let cases = [
+        ("mobilenet_v2", gradient_len(EncoderConfig::MobileNetV2(MobileNetV2Config::STANDARD))),
+        ("resnet50", gradient_len(EncoderConfig::ResNet(ResNetConfig::RESNET50))),
+    ];
+    for (name, (len, bn)) in cases {
         let ms = time(&*dist, len);
+        // One synchronized batch norm's forward sums: 2048 channels and a count.
+        let small = time(&*dist, 2049);
         if dist.rank() == 0 {
-            println!("{}\t{name} {:.1} MB\t{ms:.2}", dist.describe(), len as f64 * 4.0 / 1e6);
+            let mb = len as f64 * 4.0 / 1e6;
+            println!("{}\t{name} gradients {mb:.1} MB\t{ms:.2} ms\t{bn} batch norms, 2049 values\t{small:.3} ms", dist.describe());
         }
     }
     Ok(())

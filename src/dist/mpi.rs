@@ -8,6 +8,10 @@
 //! 2·(N−1)/N of the buffer, as a ring all-reduce does, and every element is
 //! ((x_0 + x_1) + x_2) + …, the sum the simulated backend computes: the same bits.
 //!
+//! Buffers of at most 256 KiB over all ranks (synchronized batch norm's per-channel
+//! sums, three per layer and step) are instead all-gathered whole and summed in rank
+//! order by every rank: the same bits, in log N steps instead of 2·(N−1).
+//!
 //! MPI errors are fatal (the library's default handler ends the job), so the operations
 //! here return Ok or do not return.
 
@@ -18,6 +22,10 @@ use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 use mpi::Count;
 use std::sync::{Arc, Mutex};
+
+/// Up to this many bytes gathered from all ranks, a buffer is summed from an
+/// all-gather rather than cut into chunks (see `Mpi::all_reduce`).
+const SMALL: usize = 256 << 10;
 
 pub struct Mpi {
     /// Every call goes through this lock, so the library sees one thread at a time
@@ -72,6 +80,20 @@ impl Mpi {
     {
         let (n, len) = (self.size, buf.len());
         if n == 1 {
+            return Ok(());
+        }
+        if len * n * std::mem::size_of::<T>() <= SMALL {
+            // Small buffers (synchronized batch norm's sums): every rank's whole buffer
+            // gathered (MPI_Allgather, a logarithmic number of steps) and summed here in
+            // rank order: the same sum as below, without its N − 1 exchanges' latency.
+            let mut all = vec![T::default(); len * n];
+            self.world().all_gather_into(&buf[..], &mut all[..]);
+            buf.copy_from_slice(&all[..len]);
+            for piece in all.chunks_exact(len.max(1)).skip(1) {
+                for (a, &b) in buf.iter_mut().zip(piece) {
+                    *a += b;
+                }
+            }
             return Ok(());
         }
         let bounds: Vec<usize> = (0..=n).map(|r| r * len / n).collect();
