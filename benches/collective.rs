@@ -59,7 +59,10 @@ fn cases(dist: Arc<dyn Collective>) -> ria::error::Result<()> {
         let small = time(&*dist, 2049);
         if dist.rank() == 0 {
             let mb = len as f64 * 4.0 / 1e6;
-            println!("{}\t{name} gradients {mb:.1} MB\t{ms:.2} ms\t{bn} batch norms, 2049 values\t{small:.3} ms", dist.describe());
+            println!(
+                "{}\t{name} gradients {mb:.1} MB\t{ms:.2} ms\t{bn} batch norms, 2049 values\t{small:.3} ms",
+                dist.describe()
+            );
         }
     }
     Ok(())

@@ -433,3 +433,76 @@ fn encoder_grads<T: ria_kernels::Float>(
     let grads = store.entries().iter().filter_map(|e| e.grad.as_ref().map(|g| (e.name.clone(), g)));
     grads.map(|(n, g)| (n, g.data.iter().map(|v| v.to_f64()).collect())).collect()
 }
+
+/// A frozen-encoder run of 2 simulated ranks for one epoch, resumed for a second one on 3
+/// ranks, ends with the model of 3 ranks for both epochs (up to the order of the sums):
+/// the position is global, the feature cache was computed by two ranks and read by three.
+#[test]
+fn resume_with_another_rank_count() {
+    use std::sync::atomic::AtomicBool;
+    let stop = AtomicBool::new(false);
+    let train = |cfg: &TrainConfig, resume: bool, n: usize| {
+        let out = threads::run(n, |d| ria::train::train_on(cfg.clone(), resume, &stop, &mut std::io::sink(), d));
+        threads::first_failure(out).unwrap();
+    };
+    let (a, b) = (fresh_dir("dist-resume-a"), fresh_dir("dist-resume-b"));
+    let mut cfg = config(&a, "mobilenet_v2", true, false);
+    train(&cfg, false, 2);
+    cfg.epochs = 2;
+    let mut saved = TrainConfig::of_run(&a).unwrap();
+    saved.epochs = 2;
+    train(&saved, true, 3);
+    cfg.out = b.clone();
+    train(&cfg, false, 3);
+    let read = |dir: &Path| -> Values {
+        let mut t = ria::weights::read_tensors(&dir.join("model.safetensors")).unwrap();
+        t.sort_by(|x, y| x.0.cmp(&y.0));
+        t.into_iter().map(|(n, v): (String, Tensor<f32>)| (n, v.data)).collect()
+    };
+    let (name, d) = worst(&read(&a), &read(&b));
+    println!("resumed on another rank count vs uninterrupted: {d:.2e} at {name}");
+    assert!(d <= 1e-6, "resumed with 3 ranks after 2: {d:.2e} from 3 ranks throughout, at {name}");
+    let metrics = std::fs::read_to_string(a.join("metrics.jsonl")).unwrap();
+    assert_eq!(metrics.lines().count(), 2);
+    assert!(metrics.contains("\"communication_seconds\""), "{metrics}");
+}
+
+/// `ria train --simulate-ranks 2` end to end through the binary.
+#[test]
+fn the_command_line_trains_on_simulated_ranks() {
+    let out = fresh_dir("dist-cli");
+    let (ok, stdout, stderr) = common::ria(&[
+        "train",
+        "--data",
+        s(data()),
+        "--out",
+        s(&out),
+        "--arch",
+        "mobilenet_v2",
+        "--width",
+        "0.25",
+        "--depth",
+        "1",
+        "--size",
+        "64x96",
+        "--hidden",
+        "16",
+        "--embed",
+        "8",
+        "--epochs",
+        "1",
+        "--batch-size",
+        "6",
+        "--max-train",
+        "12",
+        "--max-val",
+        "6",
+        "--sync-batchnorm",
+        "--simulate-ranks",
+        "2",
+    ]);
+    assert!(ok, "{stdout}{stderr}");
+    assert!(stderr.contains("data-parallel: 2 simulated ranks"), "{stderr}");
+    assert!(stderr.contains("rank 1: compute"), "{stderr}");
+    assert!(out.join("model.safetensors").exists());
+}
