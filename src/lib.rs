@@ -49,12 +49,23 @@ pub fn run_in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
 /// activations at batch 10 are 37 MiB each: unmapping them cost page clearing, faults
 /// and TLB shoot-downs on every step (a third of a ResNet50 training step), so mmap is
 /// turned off altogether and every block comes from the heap, which is kept.
+///
+/// That holds for the main arena only. A thread of rayon's pool (where commands run,
+/// `run_in_pool`) allocates from an arena of its own, whose heaps are at most 64 MiB:
+/// glibc serves any larger block there with mmap even with M_MMAP_MAX at 0, and unmaps it
+/// on free. Batch 32's activations are 90–180 MiB, so the MobileNetV2 training step at
+/// batch 32 spent more time in the kernel than in ria (measured: 2.06 M page faults over
+/// six steps, 18.6 s system time against 14.0 s user) and was 5.4× the batch-10 step for
+/// 3.2× the work. One arena for all threads (M_ARENA_MAX 1): 0.67 M faults, the step
+/// 4.18 → 2.21 s, the batch-10 step 720 → 611 ms too. The heap is never trimmed
+/// (M_TRIM_THRESHOLD −1): a training process keeps its peak, as it would reach it again.
 pub fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: mallopt only changes allocator thresholds.
+    // SAFETY: mallopt only changes allocator settings.
     unsafe {
+        libc::mallopt(libc::M_ARENA_MAX, 1);
         libc::mallopt(libc::M_MMAP_MAX, 0);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, -1);
         libc::mallopt(libc::M_TOP_PAD, 64 << 20);
     }
 }
