@@ -376,6 +376,23 @@ impl<'s, T: Float> Tape<'s, T> {
         out
     }
 
+    /// Takes a computed value's buffer for an op that overwrites it (`activation_consuming`),
+    /// when nothing can read the value again: no recorded backward reads it, and no trace
+    /// or tags keep it. The value is released; None (and nothing changes) otherwise.
+    pub fn take_for_overwrite(&mut self, v: Var) -> Option<Tensor<T>> {
+        let computed = matches!(self.origins[v.0], Origin::Computed | Origin::Op(_));
+        if !computed || self.read_by_backward[v.0] || self.trace.is_some() || self.tags.is_some() {
+            return None;
+        }
+        match std::mem::replace(&mut self.slots[v.0], Slot::Released) {
+            Slot::Owned(t) => Some(t),
+            other => {
+                self.slots[v.0] = other;
+                None
+            }
+        }
+    }
+
     /// Frees a value the caller has finished with: in inference mode any computed value;
     /// on a recording tape a computed value that no recorded op's backward reads (a
     /// batchnorm's output that only a ReLU consumes: the ReLU's backward reads its own

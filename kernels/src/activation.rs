@@ -11,7 +11,22 @@ pub(crate) const POINTWISE_CHUNK: usize = 1 << 14;
 
 /// y = max(x, 0)
 pub fn relu_forward<T: Float>(y: &mut [T], x: &[T]) {
-    map_into(y, x, |v| if v > T::ZERO { v } else { T::ZERO });
+    map_into(y, x, relu);
+}
+
+/// `relu_forward` over x itself: x ← max(x, 0), the same values, for an input nothing
+/// reads again (a batch norm's output inside a layer: no second buffer to fill).
+pub fn relu_forward_inplace<T: Float>(x: &mut [T]) {
+    map_inplace(x, relu);
+}
+
+#[inline(always)]
+fn relu<T: Float>(v: T) -> T {
+    if v > T::ZERO {
+        v
+    } else {
+        T::ZERO
+    }
 }
 
 /// dx += dy · [x > 0]   (the derivative at exactly 0 is taken as 0, as PyTorch)
@@ -21,16 +36,24 @@ pub fn relu_backward<T: Float>(dx: &mut [T], dy: &[T], x: &[T]) {
 
 /// y = min(max(x, 0), 6)
 pub fn relu6_forward<T: Float>(y: &mut [T], x: &[T]) {
+    map_into(y, x, relu6);
+}
+
+/// `relu6_forward` over x itself (see `relu_forward_inplace`).
+pub fn relu6_forward_inplace<T: Float>(x: &mut [T]) {
+    map_inplace(x, relu6);
+}
+
+#[inline(always)]
+fn relu6<T: Float>(v: T) -> T {
     let six = T::from_f64(6.0);
-    map_into(y, x, |v| {
-        if v <= T::ZERO {
-            T::ZERO
-        } else if v >= six {
-            six
-        } else {
-            v
-        }
-    });
+    if v <= T::ZERO {
+        T::ZERO
+    } else if v >= six {
+        six
+    } else {
+        v
+    }
 }
 
 /// dx += dy · [0 < x < 6]
@@ -87,6 +110,20 @@ fn map_chunk_body<T: Float, F: Fn(T) -> T>(y: &mut [T], x: &[T], f: &F) {
     }
 }
 
+/// x[i] ← f(x[i]), in parallel chunks, vectorized as map_into.
+pub(crate) fn map_inplace<T: Float>(x: &mut [T], f: impl Fn(T) -> T + Sync) {
+    x.par_chunks_mut(POINTWISE_CHUNK).for_each(|x| map_inplace_chunk(x, &f));
+}
+
+simd_dispatch!(pub(crate) fn map_inplace_chunk<T, F: Fn(T) -> T>(x: &mut [T], f: &F) => map_inplace_chunk_body);
+
+#[inline(always)]
+fn map_inplace_chunk_body<T: Float, F: Fn(T) -> T>(x: &mut [T], f: &F) {
+    for v in x.iter_mut() {
+        *v = f(*v);
+    }
+}
+
 /// dx[i] += f(dy[i], s[i]), in parallel chunks (disjoint outputs), vectorized as map_into.
 pub(crate) fn accumulate_with<T: Float>(dx: &mut [T], dy: &[T], saved: &[T], f: impl Fn(T, T) -> T + Sync) {
     assert_eq!(dx.len(), dy.len(), "pointwise backward: dx and dy lengths differ");
@@ -103,5 +140,31 @@ simd_dispatch!(pub(crate) fn accumulate_chunk<T, F: Fn(T, T) -> T>(dx: &mut [T],
 fn accumulate_chunk_body<T: Float, F: Fn(T, T) -> T>(dx: &mut [T], dy: &[T], s: &[T], f: &F) {
     for ((g, &d), &v) in dx.iter_mut().zip(dy).zip(s) {
         *g += f(d, v);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::random_vec;
+
+    /// The in-place forms give the bits of the two-buffer ones (NaN, ±0 and the clamps
+    /// included), across the chunk boundary of the parallel loop.
+    #[test]
+    fn in_place_relus_equal_the_two_buffer_ones() {
+        let mut x: Vec<f32> = random_vec(7, POINTWISE_CHUNK + 37).iter().map(|v| 9.0 * v).collect();
+        x[..5].copy_from_slice(&[f32::NAN, -0.0, 0.0, 6.0, -f32::INFINITY]);
+        type Pair = (fn(&mut [f32]), fn(&mut [f32], &[f32]));
+        let pairs: [Pair; 2] = [(relu_forward_inplace, relu_forward), (relu6_forward_inplace, relu6_forward)];
+        for (inplace, two) in pairs {
+            let mut y = vec![0.0f32; x.len()];
+            two(&mut y, &x);
+            let mut z = x.clone();
+            inplace(&mut z);
+            assert_eq!(
+                y.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                z.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+        }
     }
 }

@@ -82,13 +82,11 @@ impl BatchNorm2d {
             return tape.batchnorm2d_eval_act(x, g, b, &self.state, act);
         }
         let y = self.forward(tape, x, training);
-        let out = match act {
-            Activation::Identity => return y,
-            Activation::Relu => tape.relu(y),
-            Activation::Relu6 => tape.relu6(y),
-        };
-        tape.release(y);
-        out
+        match act {
+            Activation::Identity => y,
+            Activation::Relu => tape.activation_consuming(y, crate::ops::activation::Activation::Relu),
+            Activation::Relu6 => tape.activation_consuming(y, crate::ops::activation::Activation::Relu6),
+        }
     }
     /// Training mode normalizes with batch statistics and updates the running ones.
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {

@@ -55,6 +55,27 @@ impl<T: Float> Tape<'_, T> {
         }
         self.record1(ActivationOp(kind), &[x], y)
     }
+    /// ReLU or ReLU6 of `x`, a value the caller is done with (a batch norm's output inside
+    /// a layer), written over x's buffer when nothing else can read x (`take_for_overwrite`;
+    /// the activation's backward reads its output only); otherwise the plain op, x then
+    /// released. The same values either way.
+    pub fn activation_consuming(&mut self, x: Var, kind: Activation) -> Var {
+        let inplace = matches!(kind, Activation::Relu | Activation::Relu6);
+        match inplace.then(|| self.take_for_overwrite(x)).flatten() {
+            Some(mut y) => {
+                match kind {
+                    Activation::Relu => k::relu_forward_inplace(&mut y.data),
+                    _ => k::relu6_forward_inplace(&mut y.data),
+                }
+                self.record1(ActivationOp(kind), &[x], y)
+            }
+            None => {
+                let y = self.activation(x, kind);
+                self.release(x);
+                y
+            }
+        }
+    }
     pub fn relu(&mut self, x: Var) -> Var {
         self.activation(x, Activation::Relu)
     }
