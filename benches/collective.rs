@@ -6,29 +6,20 @@
 //! cargo bench --bench collective
 //! mpirun -n 2 target/mpi/release/deps/collective-HASH      (after cargo bench --no-run --features mpi)
 
-use ria::data::reasons::{ReasonSet, Vocabulary};
 use ria::dist::Collective;
-use ria::models::{EncoderConfig, MobileNetV2Config, ModelConfig, ResNetConfig, RiaModel};
+use ria::models::RiaModel;
 use ria::params::ParamStore;
 use std::sync::Arc;
 use std::time::Instant;
 
-/// The trainable values of a full model at the paper's sizes (d = d_e = 128, six
-/// reasons, gated): what a fine-tuning step reduces; and its batch-norm layers (three
-/// small all-reduces each per step with --sync-batchnorm).
-fn gradient_len(encoder: EncoderConfig) -> (usize, usize) {
-    let cfg = ModelConfig {
-        encoder,
-        hidden: 128,
-        embed: 128,
-        gate: true,
-        init_state: Default::default(),
-        tokens: Vocabulary::new(ReasonSet::Six).tokens,
-        image_h: 180,
-        image_w: 320,
-    };
+/// The trainable values of a full model with the paper's settings (`TrainConfig`'s
+/// defaults: d = d_e = 128, six reasons, 180×320; gated): what a fine-tuning step
+/// reduces; and its batch-norm layers (three small all-reduces each per step with
+/// --sync-batchnorm).
+fn gradient_len(arch: &str) -> (usize, usize) {
+    let cfg = ria::train::config::TrainConfig { arch: arch.into(), gate: true, ..Default::default() };
     let mut store = ParamStore::<f32>::new();
-    RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(0));
+    RiaModel::new(&mut store, ria::train::model_config(&cfg).expect("the paper's model"), &mut ria::rng::Rng::new(0));
     let bn = store.entries().iter().filter(|e| e.name.ends_with(".running_mean")).count();
     (store.parameter_count(), bn)
 }
@@ -49,10 +40,7 @@ fn time(dist: &dyn Collective, len: usize) -> f64 {
 }
 
 fn cases(dist: Arc<dyn Collective>) -> ria::error::Result<()> {
-    let cases = [
-        ("mobilenet_v2", gradient_len(EncoderConfig::MobileNetV2(MobileNetV2Config::STANDARD))),
-        ("resnet50", gradient_len(EncoderConfig::ResNet(ResNetConfig::RESNET50))),
-    ];
+    let cases = ["mobilenet_v2", "resnet50"].map(|arch| (arch, gradient_len(arch)));
     for (name, (len, bn)) in cases {
         let ms = time(&*dist, len);
         // One synchronized batch norm's forward sums: 2048 channels and a count.
