@@ -471,36 +471,11 @@ fn resume_with_another_rank_count() {
 #[test]
 fn the_command_line_trains_on_simulated_ranks() {
     let out = fresh_dir("dist-cli");
-    let (ok, stdout, stderr) = common::ria(&[
-        "train",
-        "--data",
-        s(data()),
-        "--out",
-        s(&out),
-        "--arch",
-        "mobilenet_v2",
-        "--width",
-        "0.25",
-        "--depth",
-        "1",
-        "--size",
-        "64x96",
-        "--hidden",
-        "16",
-        "--embed",
-        "8",
-        "--epochs",
-        "1",
-        "--batch-size",
-        "6",
-        "--max-train",
-        "12",
-        "--max-val",
-        "6",
-        "--sync-batchnorm",
-        "--simulate-ranks",
-        "2",
-    ]);
+    let mut args = vec!["train", "--data", s(data()), "--out", s(&out)];
+    args.extend(common::TINY_MODEL);
+    args.extend(["--epochs", "1", "--batch-size", "6", "--max-train", "12", "--max-val", "6"]);
+    args.extend(["--sync-batchnorm", "--simulate-ranks", "2"]);
+    let (ok, stdout, stderr) = common::ria(&args);
     assert!(ok, "{stdout}{stderr}");
     assert!(stderr.contains("data-parallel: 2 simulated ranks"), "{stderr}");
     assert!(stderr.contains("rank 1: compute"), "{stderr}");

@@ -6,24 +6,28 @@ mod common;
 use common::{fresh_dir as dir, ria, s};
 use std::path::Path;
 
-const TINY: [&str; 16] = [
-    "--arch",
-    "mobilenet_v2",
-    "--width",
-    "0.25",
-    "--depth",
-    "1",
-    "--size",
-    "64x96",
-    "--hidden",
-    "12",
-    "--embed",
-    "8",
-    "--batch-size",
-    "8",
-    "--optimizer",
-    "adam",
-];
+/// The tiny model, batches of 8, Adam.
+const TINY: [&str; 16] = {
+    let m = common::TINY_MODEL;
+    [
+        m[0],
+        m[1],
+        m[2],
+        m[3],
+        m[4],
+        m[5],
+        m[6],
+        m[7],
+        m[8],
+        m[9],
+        m[10],
+        m[11],
+        "--batch-size",
+        "8",
+        "--optimizer",
+        "adam",
+    ]
+};
 
 #[test]
 fn generate_train_resume_evaluate_explain() {

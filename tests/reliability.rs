@@ -15,34 +15,10 @@ fn data(name: &str) -> PathBuf {
 }
 
 fn train_args<'a>(data: &'a Path, out: &'a Path) -> Vec<&'a str> {
-    vec![
-        "train",
-        "--data",
-        s(data),
-        "--out",
-        s(out),
-        "--epochs",
-        "3",
-        "--arch",
-        "mobilenet_v2",
-        "--width",
-        "0.25",
-        "--depth",
-        "1",
-        "--size",
-        "64x96",
-        "--hidden",
-        "12",
-        "--embed",
-        "8",
-        "--batch-size",
-        "4",
-        "--optimizer",
-        "adam",
-        "--gate",
-        "--max-val",
-        "8",
-    ]
+    let mut args = vec!["train", "--data", s(data), "--out", s(out), "--epochs", "3"];
+    args.extend(common::TINY_MODEL);
+    args.extend(["--batch-size", "4", "--optimizer", "adam", "--gate", "--max-val", "8"]);
+    args
 }
 
 /// Every tensor of the run's weights, by name (the file's bytes also hold metadata in

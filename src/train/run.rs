@@ -247,8 +247,8 @@ impl Run {
         Ok(value)
     }
 
-    /// Every rank's compute and communication time since `started` (when the epoch
-    /// began), gathered on every rank; the communication timer restarts.
+    /// Every rank's compute and communication time in an epoch of `seconds` (wall time),
+    /// gathered on every rank; the communication timer restarts.
     pub fn rank_times(&mut self, seconds: f64) -> Result<Vec<RankTime>> {
         let comm = std::mem::take(&mut self.comm).communication.as_secs_f64();
         parallel::gather_times(&*self.dist, seconds, comm)

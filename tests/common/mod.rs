@@ -5,6 +5,11 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// The small model the command-line tests train: MobileNetV2 ×0.25 with one block per
+/// stage on 64×96 frames, d = 12, d_e = 8.
+pub const TINY_MODEL: [&str; 12] =
+    ["--arch", "mobilenet_v2", "--width", "0.25", "--depth", "1", "--size", "64x96", "--hidden", "12", "--embed", "8"];
+
 /// The `ria` binary this test build made.
 pub fn command() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ria"))
