@@ -17,6 +17,7 @@ pub fn checks() -> Vec<CheckKind> {
         CheckKind { name: "linear (weight stored [in, out])", generate: linear_transposed },
         CheckKind { name: "conv2d (im2col)", generate: conv2d },
         CheckKind { name: "conv2d (depthwise)", generate: conv2d_depthwise },
+        CheckKind { name: "conv2d (depthwise 3×3, MobileNetV2's)", generate: conv2d_depthwise_3x3 },
         CheckKind { name: "batchnorm2d (train)", generate: batchnorm_train },
         CheckKind { name: "batchnorm2d (eval)", generate: batchnorm_eval },
         CheckKind { name: "relu", generate: relu },
@@ -143,6 +144,21 @@ fn conv2d(rng: &mut Rng) -> Case {
 
 fn conv2d_depthwise(rng: &mut Rng) -> Case {
     conv_case(rng, true)
+}
+
+/// The depthwise shape with its own kernels (MobileNetV2's: 3×3, padding 1, stride 1 or
+/// 2), planes from 1×1 up, one or two output channels per input channel.
+fn conv2d_depthwise_3x3(rng: &mut Rng) -> Case {
+    let (n, cin, mult, h, w, s) =
+        (rng.range(1, 2), rng.range(2, 3), rng.range(1, 2), rng.range(1, 7), rng.range(1, 9), rng.range(1, 2));
+    let cfg = Conv2dConfig { stride: (s, s), padding: (1, 1), dilation: (1, 1), groups: cin };
+    let bias = rng.range(0, 1) == 1;
+    let mut inputs = vec![uniform(&[n, cin, h, w], 1.0, rng), uniform(&[cin * mult, 1, 3, 3], 1.0, rng)];
+    if bias {
+        inputs.push(uniform(&[cin * mult], 1.0, rng));
+    }
+    let config = format!("N {n} C {cin}→{} {h}×{w} k 3×3 stride {s} pad 1 bias {bias}", cin * mult);
+    inputs_only(config, inputs, move |t, v| t.conv2d(v[0], v[1], v.get(2).copied(), cfg))
 }
 
 /// A batchnorm layer's store with random γ, β and running statistics.

@@ -1,6 +1,7 @@
 //! The direct depthwise kernels of conv.rs (groups == in_channels): no im2col, one
 //! output plane at a time, the inner loops over rows of valid outputs.
 
+use super::depthwise3x3::{self, forward_plane_body, input_grad_plane_body, weight_grad_body};
 use super::{valid_range, Conv2dParams};
 use crate::simd::simd_dispatch;
 use crate::Float;
@@ -19,16 +20,25 @@ pub(super) fn depthwise_forward<T: Float>(
     let (ho, wo) = (p.out_h(), p.out_w());
     let (hw_in, taps) = (p.in_h * p.in_w, p.kernel_h * p.kernel_w);
     let mult = p.out_per_group();
-    y.par_chunks_mut(ho * wo).enumerate().for_each(|(plane_idx, y_plane)| {
+    let three = depthwise3x3::applies(p);
+    y.par_chunks_mut(ho * wo).enumerate().for_each_init(Vec::new, |phases, (plane_idx, y_plane)| {
         let (n, oc) = (plane_idx / p.out_channels, plane_idx % p.out_channels);
         let ic = oc / mult;
         let x_plane = &x[(n * p.in_channels + ic) * hw_in..][..hw_in];
         let w_oc = &w[oc * taps..(oc + 1) * taps];
-        depthwise_forward_plane(y_plane, x_plane, w_oc, bias.map_or(T::ZERO, |b| b[oc]), p);
+        let b = bias.map_or(T::ZERO, |b| b[oc]);
+        if three {
+            depthwise3x3_forward_plane(y_plane, x_plane, w_oc, b, p, phases);
+        } else {
+            depthwise_forward_plane(y_plane, x_plane, w_oc, b, p);
+        }
     });
 }
 
 simd_dispatch!(fn depthwise_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams) => depthwise_forward_plane_body);
+simd_dispatch!(fn depthwise3x3_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams, phases: &mut Vec<T>) => forward_plane_body);
+simd_dispatch!(fn depthwise3x3_input_grad_plane<T>(dx_plane: &mut [T], dy_plane: &[T], w_oc: &[T], p: &Conv2dParams, edges: &mut Vec<T>) => input_grad_plane_body);
+simd_dispatch!(fn depthwise3x3_weight_grad<T>(dw_oc: &mut [T], x: &[T], dy: &[T], oc: usize, ic: usize, p: &Conv2dParams, phases: &mut Vec<T>, masked: &mut Vec<T>) => weight_grad_body);
 
 /// One output plane: y_plane [H_out, W_out] from x_plane [H, W] and w_oc [kH, kW].
 ///
@@ -36,7 +46,13 @@ simd_dispatch!(fn depthwise_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w
 /// written out: one walker taking a closure was measured 2× slower (the row loops inside
 /// the closure no longer vectorized).
 #[inline(always)]
-fn depthwise_forward_plane_body<T: Float>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams) {
+pub(super) fn depthwise_forward_plane_body<T: Float>(
+    y_plane: &mut [T],
+    x_plane: &[T],
+    w_oc: &[T],
+    bias: T,
+    p: &Conv2dParams,
+) {
     let (ho, wo) = (p.out_h(), p.out_w());
     y_plane.fill(bias);
     for ki in 0..p.kernel_h {
@@ -68,26 +84,38 @@ fn depthwise_forward_plane_body<T: Float>(y_plane: &mut [T], x_plane: &[T], w_oc
 /// dx[n, ic] += Σ_{oc of ic} Σ_{ki,kj} w[oc, ki, kj] · dy[n, oc] shifted back (input planes in parallel);
 /// dw[oc, ki, kj] += Σ_n Σ_{oy,ox} dy[n, oc, oy, ox] · x[n, ic, iy, ix] (output channels in parallel, n in order).
 pub(super) fn depthwise_backward<T: Float>(
-    dx: Option<&mut [T]>, // [N, C_in, H, W]
-    dw: Option<&mut [T]>, // [C_out, 1, kH, kW]
-    dy: &[T],             // [N, C_out, H_out, W_out]
-    x: &[T],              // [N, C_in, H, W]
-    w: &[T],              // [C_out, 1, kH, kW]
+    dx: Option<&mut [T]>,     // [N, C_in, H, W]
+    mut dw: Option<&mut [T]>, // [C_out, 1, kH, kW]
+    dy: &[T],                 // [N, C_out, H_out, W_out]
+    x: &[T],                  // [N, C_in, H, W]
+    w: &[T],                  // [C_out, 1, kH, kW]
     p: &Conv2dParams,
 ) {
     let (ho, wo) = (p.out_h(), p.out_w());
     let (hw_in, taps) = (p.in_h * p.in_w, p.kernel_h * p.kernel_w);
     let mult = p.out_per_group();
+    let three = depthwise3x3::applies(p);
     if let Some(dx) = dx {
-        dx.par_chunks_mut(hw_in).enumerate().for_each(|(plane_idx, dx_plane)| {
+        let three = three && p.stride_h == 1;
+        dx.par_chunks_mut(hw_in).enumerate().for_each_init(Vec::new, |edges, (plane_idx, dx_plane)| {
             let (n, ic) = (plane_idx / p.in_channels, plane_idx % p.in_channels);
             for oc in ic * mult..(ic + 1) * mult {
                 let dy_plane = &dy[(n * p.out_channels + oc) * ho * wo..][..ho * wo];
-                depthwise_input_grad_plane(dx_plane, dy_plane, &w[oc * taps..(oc + 1) * taps], p);
+                let w_oc = &w[oc * taps..(oc + 1) * taps];
+                if three {
+                    depthwise3x3_input_grad_plane(dx_plane, dy_plane, w_oc, p, edges);
+                } else {
+                    depthwise_input_grad_plane(dx_plane, dy_plane, w_oc, p);
+                }
             }
         });
     }
-    if let Some(dw) = dw {
+    if let (Some(dw), true) = (dw.as_deref_mut(), three) {
+        let scratch = || (Vec::new(), Vec::new());
+        dw.par_chunks_mut(taps).enumerate().for_each_init(scratch, |(phases, masked), (oc, dw_oc)| {
+            depthwise3x3_weight_grad(dw_oc, x, dy, oc, oc / mult, p, phases, masked);
+        });
+    } else if let Some(dw) = dw {
         dw.par_chunks_mut(taps).enumerate().for_each(|(oc, dw_oc)| {
             let ic = oc / mult;
             // acc[tap, ox]: the products of each tap summed over samples and rows, one
@@ -109,7 +137,12 @@ simd_dispatch!(fn depthwise_input_grad_plane<T>(dx_plane: &mut [T], dy_plane: &[
 
 /// dx_plane [H, W] += the taps w_oc [kH, kW] of dy_plane [H_out, W_out], shifted back.
 #[inline(always)]
-fn depthwise_input_grad_plane_body<T: Float>(dx_plane: &mut [T], dy_plane: &[T], w_oc: &[T], p: &Conv2dParams) {
+pub(super) fn depthwise_input_grad_plane_body<T: Float>(
+    dx_plane: &mut [T],
+    dy_plane: &[T],
+    w_oc: &[T],
+    p: &Conv2dParams,
+) {
     let (ho, wo) = (p.out_h(), p.out_w());
     for ki in 0..p.kernel_h {
         let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);

@@ -22,6 +22,7 @@
 //! in the padding read zero.
 
 mod depthwise;
+mod depthwise3x3;
 mod im2col;
 mod naive;
 pub mod winograd;
