@@ -10,12 +10,13 @@ use ria::models::seeded::apply_seeded_weights;
 use ria::models::{EncoderConfig, MobileNetV2Config, ModelConfig, ResNetConfig, RiaModel};
 use ria::nn::init::uniform;
 use ria::params::ParamStore;
+use ria::pool::BufferPool;
 use ria::rng::Rng;
 use ria::tape::Tape;
 use ria::train::run::Run;
 use ria_kernels::conv::{conv2d_backward, conv2d_forward, Conv2dParams};
 use ria_kernels::matmul::{matmul_forward, MatmulParams};
-use ria_kernels::Par;
+use ria_kernels::{GradStore, Par};
 use std::time::Instant;
 
 fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
@@ -137,7 +138,7 @@ fn kernel_cases(filter: &Option<String>, rng: &mut Rng) {
         report(filter, &format!("{name} forward"), 5, || conv2d_forward(&mut y, &x, &w, None, &p, Par::rayon(0)));
         let (mut dx, mut dw) = (vec![0.0f32; p.x_len()], vec![0.0f32; p.w_len()]);
         report(filter, &format!("{name} backward"), 5, || {
-            conv2d_backward(Some(&mut dx), Some(&mut dw), None, &dy, &x, &w, &p, Par::rayon(0))
+            conv2d_backward(Some(&mut dx), GradStore::Write, Some(&mut dw), None, &dy, &x, &w, &p, Par::rayon(0))
         });
     }
     {
@@ -153,7 +154,18 @@ fn kernel_cases(filter: &Option<String>, rng: &mut Rng) {
         let mut dx = vec![0.0f32; x.len()];
         let (mut dg, mut db) = (vec![0.0f32; 64], vec![0.0f32; 64]);
         report(filter, "batchnorm 64 56x56 b10 backward", 5, || {
-            batchnorm2d_train_backward(Some(&mut dx), Some(&mut dg), Some(&mut db), &y, &x, &m, &s, &g, &p)
+            batchnorm2d_train_backward(
+                Some(&mut dx),
+                GradStore::Write,
+                Some(&mut dg),
+                Some(&mut db),
+                &y,
+                &x,
+                &m,
+                &s,
+                &g,
+                &p,
+            )
         });
     }
 }
@@ -206,14 +218,18 @@ fn model_cases(filter: &Option<String>, arch: &str, rng: &mut Rng) {
     for b in [10, 1, 32] {
         let (inputs, targets) = words(b, steps);
         let img = uniform::<f32>([b, 3, 180, 320], -2.0, 2.0, rng);
+        // As train::Run steps: the tape's buffer pool kept from one step to the next.
+        let mut pool = BufferPool::new();
         report(filter, &format!("{arch} train step b{b} 180x320 T{steps}"), 3, || {
             store.zero_grads();
             let mut tape = Tape::new(&mut store);
+            tape.set_pool(std::mem::take(&mut pool));
             let x = tape.input(img.clone());
             let r = model.encoder.features(&mut tape, x, true);
             let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
             let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
             tape.backward(loss);
+            pool = tape.into_pool();
         });
     }
     let (inputs, targets) = words(10, steps);

@@ -4,8 +4,11 @@
 //! inputs and parameters; every op appends one [`Node`] naming its inputs, its outputs
 //! and what it saved for backward (its [`Op`]). `backward` walks the nodes in reverse
 //! and hands each its outputs' gradients; the op's backward, written next to its forward
-//! in `src/ops/`, calls its kernel, which accumulates into its inputs' gradients.
+//! in `src/ops/`, calls its kernel, which accumulates into its inputs' gradients (or,
+//! for the first gradient an input receives, may write it: `input_grads_stored`).
 //! At the end the gradients of parameter leaves are added into the [`ParamStore`].
+//! Buffers the tape is done with go to its [`BufferPool`] (src/pool.rs), which ops
+//! whose kernels write every element take their outputs from (`output_buffer`).
 //!
 //! In inference mode nothing is recorded and no op saves anything; a model may also
 //! `release` a value it has finished with, so activations do not pile up.
@@ -15,8 +18,9 @@
 
 use crate::dist::Collective;
 use crate::params::{ParamId, ParamStore};
+use crate::pool::BufferPool;
 use crate::tensor::{Shape, Tensor};
-use ria_kernels::{Float, Par};
+use ria_kernels::{Float, GradStore, Par};
 use std::collections::HashMap;
 use std::fmt;
 use std::sync::Arc;
@@ -76,6 +80,10 @@ pub struct BackwardCtx<'a, T> {
     outputs: Vec<&'a [T]>,
     output_grads: Vec<Option<&'a [T]>>,
     input_grads: &'a mut [Option<Tensor<T>>],
+    /// Which input gradients have no buffer yet (no gradient has reached that input):
+    /// made on first use, zeroed or (input_grads_stored) from the pool.
+    fresh: &'a mut [bool],
+    pool: &'a mut BufferPool<T>,
     par: Par,
 }
 
@@ -93,13 +101,44 @@ impl<'a, T: Float> BackwardCtx<'a, T> {
     pub fn output_grad(&self, k: usize) -> Option<&'a [T]> {
         self.output_grads[k]
     }
-    /// The gradient buffers of all inputs, in input order (disjoint borrows).
+    /// The gradient buffers of all inputs, in input order (disjoint borrows), to
+    /// accumulate into.
     pub fn input_grads(&mut self) -> Vec<Option<&mut [T]>> {
-        self.input_grads.iter_mut().map(|g| g.as_mut().map(|t| t.data.as_mut_slice())).collect()
+        self.input_grads_stored(&[]).into_iter().map(|g| g.map(|(buf, _)| buf)).collect()
     }
-    /// The gradient buffer of one input.
+    /// The gradient buffer of one input, to accumulate into.
     pub fn input_grad(&mut self, k: usize) -> Option<&mut [T]> {
+        self.materialize(k, false);
         self.input_grads[k].as_mut().map(|t| t.data.as_mut_slice())
+    }
+    /// The gradient buffers of all inputs with how to store into each: `Write` (every
+    /// element, over unspecified values) where input k is the first to receive a
+    /// gradient and `write[k]` says the op's kernel can write it; `Add` otherwise.
+    pub fn input_grads_stored(&mut self, write: &[bool]) -> Vec<Option<(&mut [T], GradStore)>> {
+        let stores: Vec<GradStore> = (0..self.input_grads.len())
+            .map(|k| {
+                let w = self.fresh[k] && write.get(k).copied().unwrap_or(false);
+                self.materialize(k, w);
+                if w {
+                    GradStore::Write
+                } else {
+                    GradStore::Add
+                }
+            })
+            .collect();
+        self.input_grads.iter_mut().zip(stores).map(|(g, s)| g.as_mut().map(|t| (t.data.as_mut_slice(), s))).collect()
+    }
+    /// Gives input k a buffer if it has none yet: from the pool when it is to be
+    /// written, zeroed when it is to be added to.
+    fn materialize(&mut self, k: usize, write: bool) {
+        if !self.fresh[k] {
+            return;
+        }
+        self.fresh[k] = false;
+        if let Some(t) = self.input_grads[k].as_mut() {
+            let n = t.shape.numel();
+            t.data = if write { self.pool.take(n) } else { vec![T::ZERO; n] };
+        }
     }
 }
 
@@ -149,6 +188,8 @@ pub struct Tape<'s, T: Float> {
     /// With data-parallel training and `--sync-batchnorm`: the ranks whose batches
     /// training-mode batch norm takes its statistics over (ops/batchnorm.rs).
     batchnorm_sync: Option<Arc<dyn Collective>>,
+    /// Buffers the tape is done with, for outputs that are written in full (src/pool.rs).
+    pool: BufferPool<T>,
 }
 
 /// The gradient of the backward's output with respect to every leaf of the tape, inputs
@@ -191,7 +232,35 @@ impl<'s, T: Float> Tape<'s, T> {
             tags: None,
             tag_counts: HashMap::new(),
             batchnorm_sync: None,
+            pool: BufferPool::new(),
         }
+    }
+
+    /// Takes its buffers from `pool` (a training loop's, kept from the last step).
+    pub fn set_pool(&mut self, pool: BufferPool<T>) {
+        self.pool = pool;
+    }
+
+    /// Ends the tape, giving every value it holds to its pool, and returns the pool
+    /// with its round ended (BufferPool::end_backward, end_round).
+    pub fn into_pool(mut self) -> BufferPool<T> {
+        self.pool.end_backward();
+        for slot in std::mem::take(&mut self.slots) {
+            if let Slot::Owned(t) = slot {
+                self.pool.give(t.data);
+            }
+        }
+        let mut pool = std::mem::take(&mut self.pool);
+        pool.end_round();
+        pool
+    }
+
+    /// A tensor of `shape` whose values are unspecified (a pooled buffer, left over
+    /// from an earlier value): for an op's output that its kernel writes in full.
+    pub fn output_buffer(&mut self, shape: impl Into<Shape>) -> Tensor<T> {
+        let shape = shape.into();
+        let data = self.pool.take(shape.numel());
+        Tensor { shape, data }
     }
 
     /// Training-mode batch norm on this tape takes its statistics over all ranks' batches.
@@ -405,7 +474,9 @@ impl<'s, T: Float> Tape<'s, T> {
             _ => false,
         };
         if computed {
-            self.slots[v.0] = Slot::Released;
+            if let Slot::Owned(t) = std::mem::replace(&mut self.slots[v.0], Slot::Released) {
+                self.pool.give(t.data);
+            }
         }
     }
 
@@ -458,6 +529,9 @@ impl<'s, T: Float> Tape<'s, T> {
     /// the store; call `ParamStore::zero_grads` first for fresh ones.
     pub fn backward_from(&mut self, output: Var, seed: Tensor<T>) -> Gradients<T> {
         assert_eq!(&seed.shape, self.shape(output), "backward seed shape differs from {output}");
+        // The pool leaves the tape while the nodes' values are borrowed.
+        let mut pool = std::mem::take(&mut self.pool);
+        pool.start_backward();
         let mut grads: Vec<Option<Tensor<T>>> = (0..self.slots.len()).map(|_| None).collect();
         grads[output.0] = Some(seed);
         for node in self.nodes.iter().rev() {
@@ -467,16 +541,24 @@ impl<'s, T: Float> Tape<'s, T> {
             let output_grads: Vec<Option<Tensor<T>>> = node.outputs.iter().map(|o| grads[o.0].take()).collect();
             // Each input's gradient buffer is moved out, so the kernel accumulates into it
             // in place; an input named twice (x · x) gets a second buffer, added afterwards.
+            // An input no gradient has reached yet gets an empty placeholder, which the
+            // op's backward turns into a zeroed or (GradStore::Write) a pooled buffer.
             let mut taken: Vec<bool> = vec![false; node.inputs.len()];
+            let mut fresh: Vec<bool> = vec![false; node.inputs.len()];
             let mut input_grads: Vec<Option<Tensor<T>>> = Vec::with_capacity(node.inputs.len());
+            let placeholder = |v: Var| Tensor { shape: self.shapes[v.0].clone(), data: Vec::new() };
             for (k, &v) in node.inputs.iter().enumerate() {
                 if !self.requires_grad[v.0] {
                     input_grads.push(None);
                 } else if node.inputs[..k].contains(&v) {
-                    input_grads.push(Some(Tensor::zeros(self.shapes[v.0].clone())));
+                    fresh[k] = true;
+                    input_grads.push(Some(placeholder(v)));
                 } else {
                     taken[k] = true;
-                    let buf = grads[v.0].take().unwrap_or_else(|| Tensor::zeros(self.shapes[v.0].clone()));
+                    let buf = grads[v.0].take().unwrap_or_else(|| {
+                        fresh[k] = true;
+                        placeholder(v)
+                    });
                     input_grads.push(Some(buf));
                 }
             }
@@ -488,19 +570,29 @@ impl<'s, T: Float> Tape<'s, T> {
                     outputs: node.outputs.iter().map(|&v| read(v, node.op.reads().outputs)).collect(),
                     output_grads: output_grads.iter().map(|g| g.as_ref().map(|t| t.data.as_slice())).collect(),
                     input_grads: &mut input_grads,
+                    fresh: &mut fresh,
+                    pool: &mut pool,
                     par: self.par,
                 };
                 node.op.backward(&mut ctx);
+                // A placeholder the op did not touch is a zero gradient, as before.
+                for k in 0..node.inputs.len() {
+                    ctx.materialize(k, false);
+                }
             }
-            // The outputs' gradients are complete and used: drop them now rather than
-            // hold a gradient for every value until the end (only leaves' are returned).
-            drop(output_grads);
+            // The outputs' gradients are complete and used: give them to the pool now
+            // rather than hold a gradient for every value until the end (only leaves'
+            // are returned).
+            for g in output_grads.into_iter().flatten() {
+                pool.give(g.data);
+            }
             for ((k, &v), g) in node.inputs.iter().enumerate().zip(input_grads) {
                 let Some(g) = g else { continue };
                 if taken[k] {
                     grads[v.0] = Some(g);
                 } else if let Some(acc) = grads[v.0].as_mut() {
                     ria_kernels::elementwise::accumulate(&mut acc.data, &g.data);
+                    pool.give(g.data);
                 }
             }
         }
@@ -511,6 +603,7 @@ impl<'s, T: Float> Tape<'s, T> {
                 }
             }
         }
+        self.pool = pool;
         Gradients { grads }
     }
 

@@ -3,7 +3,7 @@
 
 use crate::float::exp_nonpositive;
 use crate::simd::simd_dispatch;
-use crate::Float;
+use crate::{Float, GradStore};
 use rayon::prelude::*;
 
 /// Elements per rayon task in pointwise loops.
@@ -30,8 +30,8 @@ fn relu<T: Float>(v: T) -> T {
 }
 
 /// dx += dy · [x > 0]   (the derivative at exactly 0 is taken as 0, as PyTorch)
-pub fn relu_backward<T: Float>(dx: &mut [T], dy: &[T], x: &[T]) {
-    accumulate_with(dx, dy, x, |d, v| if v > T::ZERO { d } else { T::ZERO });
+pub fn relu_backward<T: Float>(dx: &mut [T], store: GradStore, dy: &[T], x: &[T]) {
+    pointwise_grad(dx, store, dy, x, |d, v| if v > T::ZERO { d } else { T::ZERO });
 }
 
 /// y = min(max(x, 0), 6)
@@ -57,9 +57,9 @@ fn relu6<T: Float>(v: T) -> T {
 }
 
 /// dx += dy · [0 < x < 6]
-pub fn relu6_backward<T: Float>(dx: &mut [T], dy: &[T], x: &[T]) {
+pub fn relu6_backward<T: Float>(dx: &mut [T], store: GradStore, dy: &[T], x: &[T]) {
     let six = T::from_f64(6.0);
-    accumulate_with(dx, dy, x, |d, v| if v > T::ZERO && v < six { d } else { T::ZERO });
+    pointwise_grad(dx, store, dy, x, |d, v| if v > T::ZERO && v < six { d } else { T::ZERO });
 }
 
 /// σ(x) = 1 / (1 + e^{−x}) for x ≥ 0 and e^{x} / (1 + e^{x}) below, so that e^{·}
@@ -140,6 +140,36 @@ simd_dispatch!(pub(crate) fn accumulate_chunk<T, F: Fn(T, T) -> T>(dx: &mut [T],
 fn accumulate_chunk_body<T: Float, F: Fn(T, T) -> T>(dx: &mut [T], dy: &[T], s: &[T], f: &F) {
     for ((g, &d), &v) in dx.iter_mut().zip(dy).zip(s) {
         *g += f(d, v);
+    }
+}
+
+/// dx[i] = f(dy[i], s[i]) (Write) or dx[i] += f(dy[i], s[i]) (Add), in parallel chunks.
+pub(crate) fn pointwise_grad<T: Float>(
+    dx: &mut [T],
+    store: GradStore,
+    dy: &[T],
+    saved: &[T],
+    f: impl Fn(T, T) -> T + Sync,
+) {
+    match store {
+        GradStore::Add => accumulate_with(dx, dy, saved, f),
+        GradStore::Write => {
+            assert_eq!(dx.len(), dy.len(), "pointwise backward: dx and dy lengths differ");
+            assert_eq!(dx.len(), saved.len(), "pointwise backward: dx and saved lengths differ");
+            dx.par_chunks_mut(POINTWISE_CHUNK)
+                .zip(dy.par_chunks(POINTWISE_CHUNK))
+                .zip(saved.par_chunks(POINTWISE_CHUNK))
+                .for_each(|((dx, dy), s)| write_chunk(dx, dy, s, &f));
+        }
+    }
+}
+
+simd_dispatch!(pub(crate) fn write_chunk<T, F: Fn(T, T) -> T>(dx: &mut [T], dy: &[T], s: &[T], f: &F) => write_chunk_body);
+
+#[inline(always)]
+fn write_chunk_body<T: Float, F: Fn(T, T) -> T>(dx: &mut [T], dy: &[T], s: &[T], f: &F) {
+    for ((g, &d), &v) in dx.iter_mut().zip(dy).zip(s) {
+        *g = f(d, v);
     }
 }
 

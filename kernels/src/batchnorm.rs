@@ -9,7 +9,7 @@
 //! Eval mode normalizes with the running statistics.
 
 use crate::simd::{self, simd_dispatch};
-use crate::Float;
+use crate::{Float, GradStore};
 use rayon::prelude::*;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -233,7 +233,8 @@ pub fn batchnorm2d_grad_sums<T: Float>(
 ///   dx += γ·invstd / M · (M·dy − Σ dy − x̂ · Σ dy·x̂)
 /// (term 1 is the direct path, term 2 flows through the mean, term 3 through the variance).
 pub fn batchnorm2d_train_backward<T: Float>(
-    dx: Option<&mut [T]>,     // [N, C, H, W]
+    dx: Option<&mut [T]>, // [N, C, H, W]
+    dx_store: GradStore,
     dgamma: Option<&mut [T]>, // [C]
     dbeta: Option<&mut [T]>,  // [C]
     dy: &[T],                 // [N, C, H, W]
@@ -246,7 +247,7 @@ pub fn batchnorm2d_train_backward<T: Float>(
     let sums = batchnorm2d_grad_sums(dy, x, saved_mean, saved_invstd, p);
     batchnorm2d_accumulate_affine(dgamma, dbeta, &sums);
     if let Some(dx) = dx {
-        batchnorm2d_train_input_grad(dx, dy, x, saved_mean, saved_invstd, gamma, &sums, p.count(), p);
+        batchnorm2d_train_input_grad(dx, dx_store, dy, x, saved_mean, saved_invstd, gamma, &sums, p.count(), p);
     }
 }
 
@@ -254,7 +255,8 @@ pub fn batchnorm2d_train_backward<T: Float>(
 /// or all ranks' with synchronized batch norm, whose sums are then all ranks' too).
 #[allow(clippy::too_many_arguments)]
 pub fn batchnorm2d_train_input_grad<T: Float>(
-    dx: &mut [T],       // [N, C, H, W]
+    dx: &mut [T], // [N, C, H, W]
+    store: GradStore,
     dy: &[T],           // [N, C, H, W]
     x: &[T],            // [N, C, H, W]
     saved_mean: &[T],   // [C]
@@ -270,10 +272,14 @@ pub fn batchnorm2d_train_input_grad<T: Float>(
         let (sum_dy, sum_dy_xhat) = sums[c];
         let k = gamma[c] * saved_invstd[c] / m;
         let (mean, invstd) = (saved_mean[c], saved_invstd[c]);
-        crate::activation::accumulate_chunk(dx, p.plane(dy, n, c), p.plane(x, n, c), &|d, v| {
+        let grad = |d: T, v: T| {
             let xhat = (v - mean) * invstd;
             k * (m * d - sum_dy - xhat * sum_dy_xhat)
-        });
+        };
+        match store {
+            GradStore::Add => crate::activation::accumulate_chunk(dx, p.plane(dy, n, c), p.plane(x, n, c), &grad),
+            GradStore::Write => crate::activation::write_chunk(dx, p.plane(dy, n, c), p.plane(x, n, c), &grad),
+        }
     });
 }
 

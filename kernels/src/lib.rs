@@ -5,7 +5,10 @@
 //! - outputs come first, then saved state, then inputs, then a small params struct;
 //! - every buffer's shape is written beside it (`// x: [N, C, H, W]`), row-major;
 //! - forward OVERWRITES its outputs; backward ACCUMULATES (`+=`) into gradient
-//!   buffers, so a caller that wants fresh gradients zeroes them first;
+//!   buffers, so a caller that wants fresh gradients zeroes them first; the kernels
+//!   whose input gradient is a large activation's (convolution, batch norm, ReLU) also
+//!   take a [`GradStore`]: `Write` writes every element over whatever the buffer held
+//!   (the first gradient to arrive needs no zeroed buffer), `Add` accumulates;
 //! - a gradient argument that is `None` is not wanted and not computed;
 //! - where a kernel is optimized, a naive reference kernel (`*_naive`) sits beside it
 //!   and the tests check one against the other.
@@ -41,6 +44,16 @@ pub mod softmax;
 
 pub use faer::Par;
 pub use float::Float;
+
+/// How a backward kernel stores an input gradient: added to the buffer (`+=`, the
+/// contract of every backward), or written over it, every element, whatever the buffer
+/// held before (for the first gradient an input receives: the caller need not zero it).
+/// From a zeroed buffer both give the same values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GradStore {
+    Add,
+    Write,
+}
 
 /// Below this many multiply-adds a GEMM runs sequentially: thread start-up costs more.
 pub(crate) const PARALLEL_GEMM_MIN_WORK: usize = 1 << 20;

@@ -141,7 +141,17 @@ mod tests {
                         let mut y = vec![0.0f32; p.y_len()];
                         conv2d_forward(&mut y, &x, &w, None, &p, Par::Seq);
                         let (mut dx, mut dw) = (vec![0.0f32; p.x_len()], vec![0.0f32; p.w_len()]);
-                        conv2d_backward(Some(&mut dx), Some(&mut dw), None, &dy, &x, &w, &p, Par::Seq);
+                        conv2d_backward(
+                            Some(&mut dx),
+                            crate::GradStore::Add,
+                            Some(&mut dw),
+                            None,
+                            &dy,
+                            &x,
+                            &w,
+                            &p,
+                            Par::Seq,
+                        );
                         out.extend(y.iter().chain(&dx).chain(&dw).map(|v| v.to_bits()));
                     }
                     let p = BatchNormParams::new(2, 3, 45);
@@ -171,6 +181,7 @@ mod tests {
                     let (mut dx, mut dg, mut db) = (vec![0.0f32; x.len()], vec![0.0; 3], vec![0.0; 3]);
                     crate::batchnorm::batchnorm2d_train_backward(
                         Some(&mut dx),
+                        crate::GradStore::Add,
                         Some(&mut dg),
                         Some(&mut db),
                         &dy,
@@ -183,7 +194,7 @@ mod tests {
                     // Pointwise ops through map_into / accumulate_with / zip_into / accumulate.
                     let mut r = vec![0.0f32; x.len()];
                     crate::activation::relu6_forward(&mut r, &x);
-                    crate::activation::relu6_backward(&mut dx, &dy, &r);
+                    crate::activation::relu6_backward(&mut dx, crate::GradStore::Add, &dy, &r);
                     crate::activation::sigmoid_forward(&mut r, &y);
                     crate::elementwise::mul_forward(&mut y, &r, &x);
                     crate::elementwise::accumulate(&mut dx, &y);

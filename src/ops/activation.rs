@@ -1,7 +1,6 @@
 //! relu, relu6, sigmoid, tanh on the tape.
 
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
-use crate::tensor::Tensor;
 use ria_kernels::activation as k;
 use ria_kernels::Float;
 
@@ -28,12 +27,15 @@ impl<T: Float> Op<T> for ActivationOp {
         // Every one of them from its output: y > 0 exactly where x > 0, and 0 < y < 6
         // exactly where 0 < x < 6, so ReLU's input can be freed (Tape::release).
         let y = ctx.output(0);
-        let (Some(dy), Some(dx)) = (ctx.output_grad(0), ctx.input_grad(0)) else {
+        let Some(dy) = ctx.output_grad(0) else { return };
+        // ReLU and ReLU6 write the first gradient their input receives.
+        let writes = matches!(self.0, Activation::Relu | Activation::Relu6);
+        let Some(Some((dx, store))) = ctx.input_grads_stored(&[writes]).into_iter().next() else {
             return;
         };
         match self.0 {
-            Activation::Relu => k::relu_backward(dx, dy, y),
-            Activation::Relu6 => k::relu6_backward(dx, dy, y),
+            Activation::Relu => k::relu_backward(dx, store, dy, y),
+            Activation::Relu6 => k::relu6_backward(dx, store, dy, y),
             Activation::Sigmoid => k::sigmoid_backward(dx, dy, y),
             Activation::Tanh => k::tanh_backward(dx, dy, y),
         }
@@ -45,7 +47,7 @@ impl<T: Float> Op<T> for ActivationOp {
 
 impl<T: Float> Tape<'_, T> {
     pub fn activation(&mut self, x: Var, kind: Activation) -> Var {
-        let mut y = Tensor::zeros(self.shape(x).clone());
+        let mut y = self.output_buffer(self.shape(x).clone()); // map_into writes all of y
         let xd = self.data(x);
         match kind {
             Activation::Relu => k::relu_forward(&mut y.data, xd),

@@ -4,7 +4,6 @@
 use crate::dist::Collective;
 use crate::params::ParamId;
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
-use crate::tensor::Tensor;
 use ria_kernels::batchnorm::*;
 use ria_kernels::Float;
 use std::sync::Arc;
@@ -36,9 +35,12 @@ impl<T: Float> Op<T> for BatchNormTrainOp<T> {
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
         let (x, gamma) = (ctx.input(0), ctx.input(1));
         let Some(dy) = ctx.output_grad(0) else { return };
-        let mut g = ctx.input_grads().into_iter();
+        let mut g = ctx.input_grads_stored(&[true]).into_iter();
         let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
-        batchnorm2d_train_backward(dx, dgamma, dbeta, dy, x, &self.saved_mean, &self.saved_invstd, gamma, &self.p);
+        let (dx, store) = crate::ops::split_store(dx);
+        let (dgamma, dbeta) = (dgamma.map(|g| g.0), dbeta.map(|g| g.0));
+        let (mean, invstd) = (&self.saved_mean, &self.saved_invstd);
+        batchnorm2d_train_backward(dx, store, dgamma, dbeta, dy, x, mean, invstd, gamma, &self.p);
     }
     fn reads(&self) -> Reads {
         Reads::INPUTS
@@ -74,16 +76,17 @@ impl<T: Float> Op<T> for SyncBatchNormOp<T> {
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
         let (x, gamma) = (ctx.input(0), ctx.input(1));
         let Some(dy) = ctx.output_grad(0) else { return };
-        let mut g = ctx.input_grads().into_iter();
+        let mut g = ctx.input_grads_stored(&[true]).into_iter();
         let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
+        let (dgamma, dbeta) = (dgamma.map(|g| g.0), dbeta.map(|g| g.0));
         let local = batchnorm2d_grad_sums(dy, x, &self.saved_mean, &self.saved_invstd, &self.p);
         batchnorm2d_accumulate_affine(dgamma, dbeta, &local);
         let mut flat: Vec<f64> = local.iter().flat_map(|&(a, b)| [a.to_f64(), b.to_f64()]).collect();
         sync(&*self.dist, &mut flat);
         let global: Vec<(T, T)> = flat.chunks_exact(2).map(|v| (T::from_f64(v[0]), T::from_f64(v[1]))).collect();
-        if let Some(dx) = dx {
+        if let Some((dx, store)) = dx {
             let (mean, invstd) = (&self.saved_mean, &self.saved_invstd);
-            batchnorm2d_train_input_grad(dx, dy, x, mean, invstd, gamma, &global, self.count, &self.p);
+            batchnorm2d_train_input_grad(dx, store, dy, x, mean, invstd, gamma, &global, self.count, &self.p);
         }
     }
     fn reads(&self) -> Reads {
@@ -137,7 +140,8 @@ impl<T: Float> Tape<'_, T> {
             eps: state.eps,
             momentum: state.momentum,
         };
-        let mut y = Tensor::zeros(s.clone());
+        // Training and eval forward both write every element of y.
+        let mut y = self.output_buffer(s.clone());
         if training {
             let sync = self.batchnorm_sync().filter(|d| d.size() > 1);
             assert!(

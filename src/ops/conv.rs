@@ -1,7 +1,6 @@
 //! 2-D convolution on the tape.
 
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
-use crate::tensor::Tensor;
 use ria_kernels::conv::{conv2d_backward, conv2d_forward, Conv2dParams};
 use ria_kernels::Float;
 
@@ -58,9 +57,10 @@ impl<T: Float> Op<T> for Conv2dOp {
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
         let (x, w, par) = (ctx.input(0), ctx.input(1), ctx.par());
         let Some(dy) = ctx.output_grad(0) else { return };
-        let mut g = ctx.input_grads().into_iter();
+        let mut g = ctx.input_grads_stored(&[true]).into_iter();
         let (dx, dw, db) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
-        conv2d_backward(dx, dw, db, dy, x, w, &self.0, par);
+        let (dx, store) = crate::ops::split_store(dx);
+        conv2d_backward(dx, store, dw.map(|g| g.0), db.map(|g| g.0), dy, x, w, &self.0, par);
     }
     fn reads(&self) -> Reads {
         Reads::INPUTS
@@ -101,7 +101,8 @@ impl<T: Float> Tape<'_, T> {
         if let Some(b) = bias {
             assert_eq!(self.shape(b).dims(), &[p.out_channels], "conv2d: bias is not [{}]", p.out_channels);
         }
-        let mut y = Tensor::zeros([p.batch, p.out_channels, p.out_h(), p.out_w()]);
+        // Every path of conv2d_forward writes all of y.
+        let mut y = self.output_buffer([p.batch, p.out_channels, p.out_h(), p.out_w()]);
         conv2d_forward(&mut y.data, self.data(x), self.data(weight), bias.map(|b| self.data(b)), &p, self.par());
         let mut inputs = vec![x, weight];
         inputs.extend(bias);

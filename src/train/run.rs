@@ -18,6 +18,7 @@ use crate::eval::report::{explanations_of, predict, report, sentence_bytes, Eval
 use crate::models::RiaModel;
 use crate::optim::{clip_grad_norm, ReduceOnPlateau, StepLr};
 use crate::params::ParamStore;
+use crate::pool::BufferPool;
 use crate::rng::Rng;
 use crate::tape::Tape;
 use crate::weights::{self, LoadOptions as WeightOptions};
@@ -44,6 +45,10 @@ pub struct Run {
     pub dist: Arc<dyn Collective>,
     /// This rank's time in communication since the epoch began.
     pub comm: CommTimer,
+    /// The last step's buffers, for the next step's tape (src/pool.rs), and the
+    /// number of frames that step had (a different number needs other lengths).
+    pool: BufferPool<f32>,
+    pool_frames: usize,
 }
 
 /// What one validation pass measured.
@@ -143,7 +148,16 @@ impl Run {
             val_cache,
             dist,
             comm,
+            pool: BufferPool::new(),
+            pool_frames: 0,
         })
+    }
+
+    /// From now on every buffer the steps take from their pool is filled with NaN
+    /// first: for the test that every op taking one writes all of it (tests/pool.rs).
+    #[doc(hidden)]
+    pub fn poison_pool(&mut self) {
+        self.pool = BufferPool::poisoned();
     }
 
     pub fn batches_per_epoch(&self) -> usize {
@@ -221,6 +235,11 @@ impl Run {
         let samples: Vec<&Sample> = mine.iter().map(|&i| &self.train_set[i]).collect();
         let (cfg, model, vocab) = (&self.cfg, &self.model, &self.vocab);
         let mut tape = Tape::new(&mut self.store);
+        if self.pool_frames != mine.len() {
+            self.pool.clear();
+            self.pool_frames = mine.len();
+        }
+        tape.set_pool(std::mem::take(&mut self.pool));
         if cfg.sync_batchnorm && self.dist.size() > 1 {
             tape.sync_batchnorm(self.dist.clone());
         }
@@ -244,6 +263,7 @@ impl Run {
         }
         let value = tape.data(loss)[0] as f64;
         tape.backward(loss);
+        self.pool = tape.into_pool();
         Ok(value)
     }
 

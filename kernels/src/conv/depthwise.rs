@@ -4,7 +4,7 @@
 use super::depthwise3x3::{self, forward_plane_body, input_grad_plane_body, weight_grad_body};
 use super::{valid_range, Conv2dParams};
 use crate::simd::simd_dispatch;
-use crate::Float;
+use crate::{Float, GradStore};
 use rayon::prelude::*;
 
 /// Depthwise forward, direct: y[n, oc] = b[oc] + Σ_{ki,kj} w[oc, 0, ki, kj] · x[n, oc / mult] shifted,
@@ -37,7 +37,7 @@ pub(super) fn depthwise_forward<T: Float>(
 
 simd_dispatch!(fn depthwise_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams) => depthwise_forward_plane_body);
 simd_dispatch!(fn depthwise3x3_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams, phases: &mut Vec<T>) => forward_plane_body);
-simd_dispatch!(fn depthwise3x3_input_grad_plane<T>(dx_plane: &mut [T], dy_plane: &[T], w_oc: &[T], p: &Conv2dParams, edges: &mut Vec<T>) => input_grad_plane_body);
+simd_dispatch!(fn depthwise3x3_input_grad_plane<T>(dx_plane: &mut [T], store: GradStore, dy_plane: &[T], w_oc: &[T], p: &Conv2dParams, sum: &mut Vec<T>) => input_grad_plane_body);
 simd_dispatch!(fn depthwise3x3_weight_grad<T>(dw_oc: &mut [T], x: &[T], dy: &[T], oc: usize, ic: usize, p: &Conv2dParams, phases: &mut Vec<T>, masked: &mut Vec<T>) => weight_grad_body);
 
 /// One output plane: y_plane [H_out, W_out] from x_plane [H, W] and w_oc [kH, kW].
@@ -84,7 +84,8 @@ pub(super) fn depthwise_forward_plane_body<T: Float>(
 /// dx[n, ic] += Σ_{oc of ic} Σ_{ki,kj} w[oc, ki, kj] · dy[n, oc] shifted back (input planes in parallel);
 /// dw[oc, ki, kj] += Σ_n Σ_{oy,ox} dy[n, oc, oy, ox] · x[n, ic, iy, ix] (output channels in parallel, n in order).
 pub(super) fn depthwise_backward<T: Float>(
-    dx: Option<&mut [T]>,     // [N, C_in, H, W]
+    dx: Option<&mut [T]>, // [N, C_in, H, W]
+    dx_store: GradStore,
     mut dw: Option<&mut [T]>, // [C_out, 1, kH, kW]
     dy: &[T],                 // [N, C_out, H_out, W_out]
     x: &[T],                  // [N, C_in, H, W]
@@ -102,9 +103,14 @@ pub(super) fn depthwise_backward<T: Float>(
             for oc in ic * mult..(ic + 1) * mult {
                 let dy_plane = &dy[(n * p.out_channels + oc) * ho * wo..][..ho * wo];
                 let w_oc = &w[oc * taps..(oc + 1) * taps];
+                // The first output channel of this input channel writes, when told to.
+                let store = if oc == ic * mult { dx_store } else { GradStore::Add };
                 if three {
-                    depthwise3x3_input_grad_plane(dx_plane, dy_plane, w_oc, p, edges);
+                    depthwise3x3_input_grad_plane(dx_plane, store, dy_plane, w_oc, p, edges);
                 } else {
+                    if store == GradStore::Write {
+                        dx_plane.fill(T::ZERO);
+                    }
                     depthwise_input_grad_plane(dx_plane, dy_plane, w_oc, p);
                 }
             }

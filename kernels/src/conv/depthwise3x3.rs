@@ -34,7 +34,7 @@
 //! not the general kernel's bits, the same bits for any thread count and SIMD level.
 
 use super::{valid_range, Conv2dParams};
-use crate::Float;
+use crate::{Float, GradStore};
 
 /// Whether `p` is a depthwise convolution this kernel computes.
 pub(super) fn applies(p: &Conv2dParams) -> bool {
@@ -89,10 +89,12 @@ pub(super) fn forward_plane_body<T: Float>(
 }
 
 /// Stride 1: dx_plane [H, W] += Σ_{ki,kj} w_oc[ki, kj] · dy_plane [H, W] shifted back by
-/// (ki − 1, kj − 1): the sum is formed in `sum` (scratch), then added to dx_plane.
+/// (ki − 1, kj − 1): the sum is formed in `sum` (scratch), then added to dx_plane; or
+/// (store Write) formed in dx_plane itself.
 #[inline(always)]
 pub(super) fn input_grad_plane_body<T: Float>(
     dx_plane: &mut [T],
+    store: GradStore,
     dy_plane: &[T],
     w_oc: &[T],
     p: &Conv2dParams,
@@ -108,9 +110,14 @@ pub(super) fn input_grad_plane_body<T: Float>(
         (ox >= 0 && (ox as usize) < w).then(|| dy_plane[(iy + 1 - ki) * w + ox as usize])
     };
     let geometry = Geometry { rows: h, cols: w, interior_hi: w.saturating_sub(1) };
+    let tap = |ki: usize, kj: usize| (dy_plane, (1 - ki as isize) * w as isize + 1 - kj as isize);
+    if store == GradStore::Write {
+        geometry.flat_runs(dx_plane, ki_range, tap, weight, T::ZERO);
+        geometry.edge_columns(dx_plane, ki_range, at, weight, T::ZERO);
+        return;
+    }
     sum.clear();
     sum.resize(h * w, T::ZERO);
-    let tap = |ki: usize, kj: usize| (dy_plane, (1 - ki as isize) * w as isize + 1 - kj as isize);
     geometry.flat_runs(sum, ki_range, tap, weight, T::ZERO);
     geometry.edge_columns(sum, ki_range, at, weight, T::ZERO);
     for (d, &v) in dx_plane.iter_mut().zip(sum.iter()) {
@@ -317,20 +324,33 @@ fn fold_lanes<T: Float>(lanes: [T; 64], rest: T) -> T {
 }
 
 /// phases [4, rows, W_out] = P[rp, cp][r, c] = x_plane[2r + rp, 2c + cp], zero where
-/// that lies past the input [H, W].
+/// that lies past the input [H, W]. Each input row is read once, into its even and odd
+/// phase rows together.
 #[inline(always)]
 fn split_phases<T: Float>(phases: &mut Vec<T>, x_plane: &[T], h: usize, w: usize, rows: usize, wo: usize) {
-    phases.clear();
-    phases.reserve(4 * rows * wo);
+    let plane = rows * wo;
+    phases.resize(4 * plane, T::ZERO);
     for rp in 0..2 {
-        for cp in 0..2 {
-            for r in 0..rows {
-                let iy = 2 * r + rp;
-                let start = phases.len();
-                if iy < h {
-                    phases.extend(x_plane[iy * w..(iy + 1) * w].iter().skip(cp).step_by(2));
-                }
-                phases.resize(start + wo, T::ZERO);
+        let (even, odd) = phases[2 * rp * plane..(2 * rp + 2) * plane].split_at_mut(plane);
+        for r in 0..rows {
+            let (e, o) = (&mut even[r * wo..(r + 1) * wo], &mut odd[r * wo..(r + 1) * wo]);
+            let iy = 2 * r + rp;
+            if iy >= h {
+                e.fill(T::ZERO);
+                o.fill(T::ZERO);
+                continue;
+            }
+            let row = &x_plane[iy * w..(iy + 1) * w];
+            let pairs = row.chunks_exact(2);
+            let last = pairs.remainder().first().copied();
+            for ((e, o), pair) in e.iter_mut().zip(o.iter_mut()).zip(pairs) {
+                *e = pair[0];
+                *o = pair[1];
+            }
+            // W odd: the last even column, and no odd one to pair with it.
+            if let Some(v) = last {
+                e[w / 2] = v;
+                o[w / 2..].fill(T::ZERO);
             }
         }
     }
@@ -369,12 +389,12 @@ mod tests {
             let dy = random_vec(seed, h * w);
             let taps = random_vec(seed ^ 1, 9);
             let (mut fast, mut general) = (vec![0.0; h * w], vec![0.0; h * w]);
-            input_grad_plane_body(&mut fast, &dy, &taps, &p, &mut Vec::new());
+            input_grad_plane_body(&mut fast, GradStore::Add, &dy, &taps, &p, &mut Vec::new());
             depthwise_input_grad_plane_body(&mut general, &dy, &taps, &p);
             let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             prop_assert_eq!(bits(&fast), bits(&general));
             let (mut fast, mut general) = (random_vec(seed ^ 2, h * w), random_vec(seed ^ 2, h * w));
-            input_grad_plane_body(&mut fast, &dy, &taps, &p, &mut Vec::new());
+            input_grad_plane_body(&mut fast, GradStore::Add, &dy, &taps, &p, &mut Vec::new());
             depthwise_input_grad_plane_body(&mut general, &dy, &taps, &p);
             assert_close(&fast, &general, 1e-6, "depthwise 3×3 dx onto a nonzero dx");
         }

@@ -5,7 +5,7 @@
 use super::{valid_range, Conv2dParams};
 use crate::matmul::{gemm, MatView};
 use crate::simd::simd_dispatch;
-use crate::{Float, Par};
+use crate::{Float, GradStore, Par};
 use rayon::prelude::*;
 
 /// y = conv(x, w) + bias, the samples in parallel.
@@ -50,6 +50,7 @@ fn forward_one_sample<T: Float>(
 /// dx += convᵀ(dy, w) (col2im of wᵀ·dy per group) and dw += Σ_n dy_n · im2col(x_n)ᵀ.
 pub(super) fn backward<T: Float>(
     dx: Option<&mut [T]>,
+    dx_store: GradStore,
     dw: Option<&mut [T]>,
     dy: &[T],
     x: &[T],
@@ -67,12 +68,16 @@ pub(super) fn backward<T: Float>(
         dx.par_chunks_mut(x_per_n.max(1)).zip(dy.par_chunks(y_per_n.max(1))).for_each_init(
             || vec![T::ZERO; col_len],
             |dcol, (dx_n, dy_n)| {
+                let add = dx_store == GradStore::Add;
+                if !add && !p.is_pointwise() {
+                    dx_n.fill(T::ZERO); // col2im adds into it
+                }
                 for g in 0..p.groups {
                     let dx_g = &mut dx_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
                     let w_g = MatView::new(&w[g * cog * k..(g + 1) * cog * k], cog, k);
                     let dy_g = MatView::new(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out);
                     if p.is_pointwise() {
-                        gemm(dx_g, true, w_g.t(), dy_g, T::ONE, inner_par);
+                        gemm(dx_g, add, w_g.t(), dy_g, T::ONE, inner_par);
                     } else {
                         gemm(dcol, false, w_g.t(), dy_g, T::ONE, inner_par);
                         col2im_accumulate(dx_g, dcol, p);

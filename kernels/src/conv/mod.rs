@@ -13,7 +13,8 @@
 //!   (winograd.rs: 2.25× fewer multiplications); their weight gradient stays im2col.
 //!
 //! Files: im2col.rs (the GEMM path), winograd.rs, depthwise.rs (the direct depthwise
-//! kernels), naive.rs (the reference); this one holds the parameters, the dispatch and
+//! kernels), depthwise3x3.rs (MobileNetV2's 3×3 depthwise shape as flat loops over the
+//! plane), naive.rs (the reference); this one holds the parameters, the dispatch and
 //! the bias.
 //!
 //! Index map (shared by all three): output (n, oc, oy, ox) reads input
@@ -29,7 +30,7 @@ pub mod winograd;
 
 pub use naive::{conv2d_naive_backward, conv2d_naive_forward};
 
-use crate::{Float, Par};
+use crate::{Float, GradStore, Par};
 use depthwise::{depthwise_backward, depthwise_forward};
 use rayon::prelude::*;
 
@@ -199,9 +200,11 @@ pub fn conv2d_forward<T: Float>(
     im2col::forward(y, x, w, bias, p, par);
 }
 
-/// dx += convᵀ(dy, w);  dw += Σ_n dy_n · im2col(x_n)ᵀ;  dbias += Σ_{n,y,x} dy
+/// dx += convᵀ(dy, w) (or dx = …, dx_store Write);  dw += Σ_n dy_n · im2col(x_n)ᵀ;
+/// dbias += Σ_{n,y,x} dy
 pub fn conv2d_backward<T: Float>(
     dx: Option<&mut [T]>, // [N, C_in, H, W]
+    dx_store: GradStore,
     dw: Option<&mut [T]>, // [C_out, C_in/groups, kH, kW]
     db: Option<&mut [T]>, // [C_out]
     dy: &[T],             // [N, C_out, H_out, W_out]
@@ -215,15 +218,15 @@ pub fn conv2d_backward<T: Float>(
         bias_backward(db, dy, p);
     }
     if p.is_depthwise() {
-        return depthwise_backward(dx, dw, dy, x, w, p);
+        return depthwise_backward(dx, dx_store, dw, dy, x, w, p);
     }
     if winograd::applies(p) {
         if let Some(dx) = dx {
-            winograd::data_gradient(dx, dy, w, p, par);
+            winograd::data_gradient(dx, dx_store, dy, w, p, par);
         }
-        return im2col::backward(None, dw, dy, x, w, p, par);
+        return im2col::backward(None, dx_store, dw, dy, x, w, p, par);
     }
-    im2col::backward(dx, dw, dy, x, w, p, par);
+    im2col::backward(dx, dx_store, dw, dy, x, w, p, par);
 }
 
 /// dbias[oc] += Σ_n Σ_{oy,ox} dy[n, oc, oy, ox], channels in parallel, samples in order.
@@ -299,7 +302,17 @@ mod tests {
         let start_dw = random_vec(seed ^ 5, p.w_len());
         let (mut dx_f, mut dw_f, mut db_f) = (start_dx.clone(), start_dw.clone(), vec![0.5; p.out_channels]);
         let (mut dx_n, mut dw_n, mut db_n) = (start_dx, start_dw, vec![0.5; p.out_channels]);
-        conv2d_backward(Some(&mut dx_f), Some(&mut dw_f), Some(&mut db_f), &dy, &x, &w, &p, Par::rayon(0));
+        conv2d_backward(
+            Some(&mut dx_f),
+            GradStore::Add,
+            Some(&mut dw_f),
+            Some(&mut db_f),
+            &dy,
+            &x,
+            &w,
+            &p,
+            Par::rayon(0),
+        );
         conv2d_naive_backward(Some(&mut dx_n), Some(&mut dw_n), Some(&mut db_n), &dy, &x, &w, &p);
         assert_close(&dx_f, &dx_n, 1e-5, "conv2d dx");
         assert_close(&dw_f, &dw_n, 1e-4, "conv2d dw");
@@ -336,6 +349,59 @@ mod tests {
                 prop_assert_eq!(inside, o >= lo && o < hi, "o {}", o);
             }
         }
+    }
+
+    /// GradStore::Write over a buffer of NaNs gives the bits of Add onto zeros, on every
+    /// path of the dispatch (depthwise general and 3×3 at both strides, 1×1, im2col,
+    /// Winograd) and in the ReLUs' and batch norm's backward.
+    #[test]
+    fn write_over_garbage_equals_add_onto_zeros() {
+        let dw = |c: usize, k: usize, s: usize, pad: usize, mult: usize| Conv2dParams {
+            groups: c,
+            ..Conv2dParams::square(2, c, 9, 13, c * mult, k, s, pad)
+        };
+        let shapes = [
+            dw(3, 3, 1, 1, 1),
+            dw(3, 3, 2, 1, 1),
+            dw(3, 3, 1, 1, 2),
+            dw(3, 5, 1, 2, 1),
+            Conv2dParams::square(2, 5, 9, 13, 4, 1, 1, 0),
+            Conv2dParams::square(2, 5, 9, 13, 4, 3, 2, 1),
+            Conv2dParams::square(2, 16, 9, 13, 16, 3, 1, 1),
+        ];
+        let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for p in shapes {
+            let (x, w, dy) = (random_vec(1, p.x_len()), random_vec(2, p.w_len()), random_vec(3, p.y_len()));
+            let (mut added, mut written) = (vec![0.0f32; p.x_len()], vec![f32::NAN; p.x_len()]);
+            conv2d_backward(Some(&mut added), GradStore::Add, None, None, &dy, &x, &w, &p, Par::rayon(0));
+            conv2d_backward(Some(&mut written), GradStore::Write, None, None, &dy, &x, &w, &p, Par::rayon(0));
+            assert_eq!(bits(&added), bits(&written), "{p:?}");
+        }
+        let (dy, y) = (random_vec(4, 5000), random_vec(5, 5000).iter().map(|v| 7.0 * v).collect::<Vec<f32>>());
+        for backward in [crate::activation::relu_backward::<f32>, crate::activation::relu6_backward::<f32>] {
+            let (mut added, mut written) = (vec![0.0f32; 5000], vec![f32::NAN; 5000]);
+            backward(&mut added, GradStore::Add, &dy, &y);
+            backward(&mut written, GradStore::Write, &dy, &y);
+            assert_eq!(bits(&added), bits(&written));
+        }
+        let bn = crate::batchnorm::BatchNormParams::new(2, 5, 500);
+        let (mean, invstd, gamma) = (random_vec(6, 5), vec![1.5f32; 5], random_vec(7, 5));
+        let (mut added, mut written) = (vec![0.0f32; 5000], vec![f32::NAN; 5000]);
+        for (dx, store) in [(&mut added, GradStore::Add), (&mut written, GradStore::Write)] {
+            crate::batchnorm::batchnorm2d_train_backward(
+                Some(dx),
+                store,
+                None,
+                None,
+                &dy,
+                &y,
+                &mean,
+                &invstd,
+                &gamma,
+                &bn,
+            );
+        }
+        assert_eq!(bits(&added), bits(&written));
     }
 
     /// A 3×3 stride-1 shape the dispatch sends to Winograd (forward and input gradient;

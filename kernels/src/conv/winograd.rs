@@ -23,7 +23,7 @@
 
 use super::Conv2dParams;
 use crate::matmul::{gemm, MatView};
-use crate::{Float, Par};
+use crate::{Float, GradStore, Par};
 use rayon::prelude::*;
 
 /// Whether F(2×2, 3×3) computes this convolution: 3×3, stride 1, padding 1, no
@@ -257,8 +257,9 @@ pub fn forward<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &
     run(y, x, &u, bias, p.batch, p.in_channels, p.out_channels, p.in_h, p.in_w, false, par);
 }
 
-/// dx += convᵀ(dy, w) = conv(dy, w′), w′ the flipped filter with its channels swapped.
-pub fn data_gradient<T: Float>(dx: &mut [T], dy: &[T], w: &[T], p: &Conv2dParams, par: Par) {
+/// dx += convᵀ(dy, w) = conv(dy, w′) (or dx = …, store Write), w′ the flipped filter
+/// with its channels swapped.
+pub fn data_gradient<T: Float>(dx: &mut [T], store: GradStore, dy: &[T], w: &[T], p: &Conv2dParams, par: Par) {
     assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
     let (k_out, c_in) = (p.out_channels, p.in_channels);
     let mut flipped = vec![T::ZERO; w.len()];
@@ -272,7 +273,7 @@ pub fn data_gradient<T: Float>(dx: &mut [T], dy: &[T], w: &[T], p: &Conv2dParams
         }
     }
     let u = filter_transform(&flipped, c_in, k_out);
-    run(dx, dy, &u, None, p.batch, k_out, c_in, p.in_h, p.in_w, true, par);
+    run(dx, dy, &u, None, p.batch, k_out, c_in, p.in_h, p.in_w, store == GradStore::Add, par);
 }
 
 #[cfg(test)]
@@ -294,7 +295,7 @@ mod tests {
         let dy = random_vec(seed ^ 3, p.y_len());
         let start = random_vec(seed ^ 4, p.x_len());
         let (mut dx_f, mut dx_n) = (start.clone(), start);
-        data_gradient(&mut dx_f, &dy, &wt, &p, Par::rayon(0));
+        data_gradient(&mut dx_f, GradStore::Add, &dy, &wt, &p, Par::rayon(0));
         conv2d_naive_backward(Some(&mut dx_n), None, None, &dy, &x, &wt, &p);
         assert_close(&dx_f, &dx_n, 1e-5, "winograd data gradient");
     }

@@ -1,0 +1,64 @@
+//! The buffer pool's promise (src/pool.rs): an op that takes its output or its input's
+//! first gradient from the pool writes every element of it. Training steps whose pooled
+//! buffers are all filled with NaN before use must give the bits of steps with a clean
+//! pool, for both encoders, fine-tuned (every convolution, batch norm and activation
+//! path) and frozen.
+
+mod common;
+
+use common::{fresh_dir, generate};
+use ria::train::config::{OptimizerKind, TrainConfig};
+use ria::train::run::Run;
+
+fn config(arch: &str, freeze: bool, out: &str) -> TrainConfig {
+    TrainConfig {
+        data: generate("pool-data", 30, "64x96", 3),
+        out: fresh_dir(out),
+        arch: arch.into(),
+        width: Some(if arch == "resnet50" { 8.0 } else { 0.25 }),
+        depth: Some(1),
+        image_h: 64,
+        image_w: 96,
+        hidden: 16,
+        embed: 8,
+        epochs: 1,
+        batch_size: 5,
+        max_train: Some(20),
+        max_val: Some(5),
+        optimizer: OptimizerKind::Adam,
+        lr: 0.01,
+        attention_supervision: 1.0,
+        freeze_encoder: freeze,
+        seed: 9,
+        force: true,
+        ..TrainConfig::default()
+    }
+}
+
+/// Every parameter's bits after four steps (the last of them a smaller batch, which
+/// empties the pool), with a clean or a poisoned pool.
+fn four_steps(arch: &str, freeze: bool, poison: bool) -> Vec<Vec<u32>> {
+    let tag = format!("pool-{arch}-{freeze}-{poison}");
+    let mut run = Run::set_up(config(arch, freeze, &tag), false, &mut std::io::sink()).unwrap();
+    if poison {
+        run.poison_pool();
+    }
+    let order = run.epoch_order();
+    for batch in [&order[0..5], &order[5..10], &order[10..15], &order[15..18], &order[0..3]] {
+        run.step(batch, false).unwrap();
+    }
+    run.store.entries().iter().map(|e| e.value.data.iter().map(|v| v.to_bits()).collect()).collect()
+}
+
+#[test]
+fn poisoned_buffers_change_nothing() {
+    for (arch, freeze) in [("mobilenet_v2", false), ("resnet50", false), ("mobilenet_v2", true)] {
+        let clean = four_steps(arch, freeze, false);
+        assert!(clean.iter().flatten().all(|b| f32::from_bits(*b).is_finite()), "{arch}: a clean run went non-finite");
+        assert_eq!(
+            clean,
+            four_steps(arch, freeze, true),
+            "{arch} (frozen {freeze}): a pooled buffer was read before it was written"
+        );
+    }
+}
