@@ -126,12 +126,7 @@ fn map_inplace_chunk_body<T: Float, F: Fn(T) -> T>(x: &mut [T], f: &F) {
 
 /// dx[i] += f(dy[i], s[i]), in parallel chunks (disjoint outputs), vectorized as map_into.
 pub(crate) fn accumulate_with<T: Float>(dx: &mut [T], dy: &[T], saved: &[T], f: impl Fn(T, T) -> T + Sync) {
-    assert_eq!(dx.len(), dy.len(), "pointwise backward: dx and dy lengths differ");
-    assert_eq!(dx.len(), saved.len(), "pointwise backward: dx and saved lengths differ");
-    dx.par_chunks_mut(POINTWISE_CHUNK)
-        .zip(dy.par_chunks(POINTWISE_CHUNK))
-        .zip(saved.par_chunks(POINTWISE_CHUNK))
-        .for_each(|((dx, dy), s)| accumulate_chunk(dx, dy, s, &f));
+    pointwise_grad(dx, GradStore::Add, dy, saved, f);
 }
 
 simd_dispatch!(pub(crate) fn accumulate_chunk<T, F: Fn(T, T) -> T>(dx: &mut [T], dy: &[T], s: &[T], f: &F) => accumulate_chunk_body);
@@ -151,17 +146,15 @@ pub(crate) fn pointwise_grad<T: Float>(
     saved: &[T],
     f: impl Fn(T, T) -> T + Sync,
 ) {
-    match store {
-        GradStore::Add => accumulate_with(dx, dy, saved, f),
-        GradStore::Write => {
-            assert_eq!(dx.len(), dy.len(), "pointwise backward: dx and dy lengths differ");
-            assert_eq!(dx.len(), saved.len(), "pointwise backward: dx and saved lengths differ");
-            dx.par_chunks_mut(POINTWISE_CHUNK)
-                .zip(dy.par_chunks(POINTWISE_CHUNK))
-                .zip(saved.par_chunks(POINTWISE_CHUNK))
-                .for_each(|((dx, dy), s)| write_chunk(dx, dy, s, &f));
-        }
-    }
+    assert_eq!(dx.len(), dy.len(), "pointwise backward: dx and dy lengths differ");
+    assert_eq!(dx.len(), saved.len(), "pointwise backward: dx and saved lengths differ");
+    dx.par_chunks_mut(POINTWISE_CHUNK)
+        .zip(dy.par_chunks(POINTWISE_CHUNK))
+        .zip(saved.par_chunks(POINTWISE_CHUNK))
+        .for_each(|((dx, dy), s)| match store {
+            GradStore::Add => accumulate_chunk(dx, dy, s, &f),
+            GradStore::Write => write_chunk(dx, dy, s, &f),
+        });
 }
 
 simd_dispatch!(pub(crate) fn write_chunk<T, F: Fn(T, T) -> T>(dx: &mut [T], dy: &[T], s: &[T], f: &F) => write_chunk_body);

@@ -121,6 +121,8 @@ mod tests {
     use crate::Par;
 
     /// Every kernel with SIMD versions, at every level this CPU has: the same bits.
+    /// (One long list on purpose: each kernel runs once per level inside the same
+    /// capped pool, and its output joins one vector of bits compared across levels.)
     #[test]
     fn every_level_gives_the_same_bits() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
