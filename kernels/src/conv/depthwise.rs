@@ -1,7 +1,9 @@
 //! The direct depthwise kernels of conv.rs (groups == in_channels): no im2col, one
 //! output plane at a time, the inner loops over rows of valid outputs.
 
-use super::depthwise3x3::{self, forward_plane_body, input_grad_plane_body, weight_grad_body};
+use super::depthwise3x3::{
+    self, forward_plane_body, input_grad_plane_body, input_grad_s2_plane_body, weight_grad_body,
+};
 use super::{valid_range, Conv2dParams};
 use crate::simd::simd_dispatch;
 use crate::{Float, GradStore};
@@ -38,6 +40,7 @@ pub(super) fn depthwise_forward<T: Float>(
 simd_dispatch!(fn depthwise_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams) => depthwise_forward_plane_body);
 simd_dispatch!(fn depthwise3x3_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams, phases: &mut Vec<T>) => forward_plane_body);
 simd_dispatch!(fn depthwise3x3_input_grad_plane<T>(dx_plane: &mut [T], store: GradStore, dy_plane: &[T], w_oc: &[T], p: &Conv2dParams, sum: &mut Vec<T>) => input_grad_plane_body);
+simd_dispatch!(fn depthwise3x3_input_grad_s2_plane<T>(dx_plane: &mut [T], store: GradStore, dy_plane: &[T], w_oc: &[T], p: &Conv2dParams, split: &mut Vec<T>) => input_grad_s2_plane_body);
 simd_dispatch!(fn depthwise3x3_weight_grad<T>(dw_oc: &mut [T], x: &[T], dy: &[T], oc: usize, ic: usize, p: &Conv2dParams, phases: &mut Vec<T>, masked: &mut Vec<T>) => weight_grad_body);
 
 /// One output plane: y_plane [H_out, W_out] from x_plane [H, W] and w_oc [kH, kW].
@@ -97,7 +100,6 @@ pub(super) fn depthwise_backward<T: Float>(
     let mult = p.out_per_group();
     let three = depthwise3x3::applies(p);
     if let Some(dx) = dx {
-        let three = three && p.stride_h == 1;
         dx.par_chunks_mut(hw_in).enumerate().for_each_init(Vec::new, |edges, (plane_idx, dx_plane)| {
             let (n, ic) = (plane_idx / p.in_channels, plane_idx % p.in_channels);
             for oc in ic * mult..(ic + 1) * mult {
@@ -105,8 +107,10 @@ pub(super) fn depthwise_backward<T: Float>(
                 let w_oc = &w[oc * taps..(oc + 1) * taps];
                 // The first output channel of this input channel writes, when told to.
                 let store = if oc == ic * mult { dx_store } else { GradStore::Add };
-                if three {
+                if three && p.stride_h == 1 {
                     depthwise3x3_input_grad_plane(dx_plane, store, dy_plane, w_oc, p, edges);
+                } else if three {
+                    depthwise3x3_input_grad_s2_plane(dx_plane, store, dy_plane, w_oc, p, edges);
                 } else {
                     if store == GradStore::Write {
                         dx_plane.fill(T::ZERO);

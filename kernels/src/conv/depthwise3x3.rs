@@ -25,8 +25,8 @@
 //! The input gradient at stride 1 is the same loop with the offsets negated,
 //! s[iy, ix] = Σ_{ki,kj} w[ki, kj]·dy[iy + 1 − ki, ix + 1 − kj], taps in (ki, kj) order,
 //! then dx += s (the general kernel adds each tap to dx in turn: the same bits when dx
-//! starts at zero, as the tape's gradient buffers do). At stride 2 it stays on the
-//! general kernel. The weight gradient is nine dot products over the flat planes,
+//! starts at zero, as the tape's gradient buffers do). At stride 2 each input row is
+//! two flat loops over dy's rows, for its even and its odd columns, then interleaved. The weight gradient is nine dot products over the flat planes,
 //! dw[ki, kj] += Σ_n Σ_j dy[j]·src_(ki,kj)[j], with dy's first (kj = 0) or last (kj = 2,
 //! where that column's tap falls outside) column masked to zero where the flat run wraps:
 //! those terms are added as exact zeros (an inf or NaN in x makes them NaN, as in any
@@ -122,6 +122,86 @@ pub(super) fn input_grad_plane_body<T: Float>(
     geometry.edge_columns(sum, ki_range, at, weight, T::ZERO);
     for (d, &v) in dx_plane.iter_mut().zip(sum.iter()) {
         *d += v;
+    }
+}
+
+/// Stride 2: dx_plane [H, W] += Σ_{ki,kj} w_oc[ki, kj] · dy_plane[oy, ox] over the
+/// taps with iy = 2·oy − 1 + ki, ix = 2·ox − 1 + kj (or = …, store Write). An even
+/// input row takes ki = 1 (oy = iy / 2), an odd one ki = 0 and 2 (oy = (iy + 1) / 2,
+/// (iy − 1) / 2); likewise an even column takes kj = 1 (ox = ix / 2), an odd one
+/// kj = 0 and 2. So each input row is two flat loops over dy's rows, one for its even
+/// and one for its odd columns (into `split`, scratch), then interleaved into dx. The
+/// terms are added in (ki, kj) order from zero: from a zero dx, the general kernel's bits.
+#[inline(always)]
+pub(super) fn input_grad_s2_plane_body<T: Float>(
+    dx_plane: &mut [T],
+    store: GradStore,
+    dy_plane: &[T],
+    w_oc: &[T],
+    p: &Conv2dParams,
+    split: &mut Vec<T>,
+) {
+    assert_eq!(p.stride_h, 2, "depthwise 3×3 stride-2 input gradient");
+    let (h, w, ho, wo) = (p.in_h, p.in_w, p.out_h(), p.out_w());
+    let (evens, odds) = (w.div_ceil(2), w / 2);
+    split.clear();
+    split.resize(evens + odds, T::ZERO);
+    let wt = |ki: usize| [w_oc[3 * ki], w_oc[3 * ki + 1], w_oc[3 * ki + 2]];
+    let dy_row = |oy: usize| &dy_plane[oy * wo..(oy + 1) * wo];
+    for iy in 0..h {
+        let (e, o) = split.split_at_mut(evens);
+        if iy % 2 == 0 {
+            spread_row::<T, 1>(e, o, [(dy_row(iy / 2), wt(1))], wo);
+        } else if (iy + 1) / 2 < ho {
+            spread_row::<T, 2>(e, o, [(dy_row((iy + 1) / 2), wt(0)), (dy_row((iy - 1) / 2), wt(2))], wo);
+        } else {
+            spread_row::<T, 1>(e, o, [(dy_row((iy - 1) / 2), wt(2))], wo);
+        }
+        let dx_row = &mut dx_plane[iy * w..(iy + 1) * w];
+        let pairs = dx_row.chunks_exact_mut(2);
+        for (pair, (&ev, &od)) in pairs.zip(e.iter().zip(o.iter())) {
+            match store {
+                GradStore::Write => (pair[0], pair[1]) = (ev, od),
+                GradStore::Add => (pair[0], pair[1]) = (pair[0] + ev, pair[1] + od),
+            }
+        }
+        if w % 2 == 1 {
+            let last = &mut dx_row[w - 1];
+            *last = if store == GradStore::Write { e[evens - 1] } else { *last + e[evens - 1] };
+        }
+    }
+}
+
+/// One input row's even columns e[c] = Σ_r w_r[1]·d_r[c] and odd columns
+/// o[c] = Σ_r (w_r[0]·d_r[c + 1] + w_r[2]·d_r[c]) (the first only where c + 1 < W_out),
+/// over the R dy rows d_r with their taps w_r, in order.
+#[inline(always)]
+fn spread_row<T: Float, const R: usize>(e: &mut [T], o: &mut [T], rows: [(&[T], [T; 3]); R], wo: usize) {
+    let n = e.len();
+    for (c, v) in e.iter_mut().enumerate() {
+        let mut acc = T::ZERO;
+        for (d, w) in &rows {
+            acc += w[1] * d[..n][c];
+        }
+        *v = acc;
+    }
+    let full = o.len().min(wo - 1);
+    let (o_full, o_last) = o.split_at_mut(full);
+    for (c, v) in o_full.iter_mut().enumerate() {
+        let mut acc = T::ZERO;
+        for (d, w) in &rows {
+            let (right, here) = (&d[1..=full], &d[..full]);
+            acc += w[0] * right[c];
+            acc += w[2] * here[c];
+        }
+        *v = acc;
+    }
+    for (c, v) in o_last.iter_mut().enumerate() {
+        let mut acc = T::ZERO;
+        for (d, w) in &rows {
+            acc += w[2] * d[full + c];
+        }
+        *v = acc;
     }
 }
 
@@ -397,6 +477,24 @@ mod tests {
             input_grad_plane_body(&mut fast, GradStore::Add, &dy, &taps, &p, &mut Vec::new());
             depthwise_input_grad_plane_body(&mut general, &dy, &taps, &p);
             assert_close(&fast, &general, 1e-6, "depthwise 3×3 dx onto a nonzero dx");
+        }
+
+        /// The stride-2 input gradient: from a zero dx, the general kernel's bits; onto a
+        /// nonzero dx, close to it.
+        #[test]
+        fn stride_2_input_grad_same_bits_as_the_general_kernel(h in 1usize..20, w in 1usize..40, seed: u64) {
+            let p = Conv2dParams { groups: 1, stride_h: 2, stride_w: 2, ..Conv2dParams::square(1, 1, h, w, 1, 3, 1, 1) };
+            let dy = random_vec(seed, p.out_h() * p.out_w());
+            let taps = random_vec(seed ^ 1, 9);
+            let (mut fast, mut general) = (vec![f32::NAN; h * w], vec![0.0; h * w]);
+            input_grad_s2_plane_body(&mut fast, GradStore::Write, &dy, &taps, &p, &mut Vec::new());
+            depthwise_input_grad_plane_body(&mut general, &dy, &taps, &p);
+            let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(bits(&fast), bits(&general));
+            let (mut fast, mut general) = (random_vec(seed ^ 2, h * w), random_vec(seed ^ 2, h * w));
+            input_grad_s2_plane_body(&mut fast, GradStore::Add, &dy, &taps, &p, &mut Vec::new());
+            depthwise_input_grad_plane_body(&mut general, &dy, &taps, &p);
+            assert_close(&fast, &general, 1e-6, "depthwise 3×3 stride-2 dx onto a nonzero dx");
         }
 
         /// The weight gradient over a batch, both strides, two output channels per input
