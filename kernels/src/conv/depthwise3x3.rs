@@ -152,8 +152,8 @@ pub(super) fn input_grad_s2_plane_body<T: Float>(
         let (e, o) = split.split_at_mut(evens);
         if iy % 2 == 0 {
             spread_row::<T, 1>(e, o, [(dy_row(iy / 2), wt(1))], wo);
-        } else if (iy + 1) / 2 < ho {
-            spread_row::<T, 2>(e, o, [(dy_row((iy + 1) / 2), wt(0)), (dy_row((iy - 1) / 2), wt(2))], wo);
+        } else if iy.div_ceil(2) < ho {
+            spread_row::<T, 2>(e, o, [(dy_row(iy.div_ceil(2)), wt(0)), (dy_row((iy - 1) / 2), wt(2))], wo);
         } else {
             spread_row::<T, 1>(e, o, [(dy_row((iy - 1) / 2), wt(2))], wo);
         }
