@@ -35,9 +35,9 @@ fn config(arch: &str, freeze: bool, out: &str) -> TrainConfig {
     }
 }
 
-/// Every parameter's bits after four steps (the last of them a smaller batch, which
-/// empties the pool), with a clean or a poisoned pool.
-fn four_steps(arch: &str, freeze: bool, poison: bool) -> Vec<Vec<u32>> {
+/// Every parameter's bits after five steps (the fourth and fifth smaller batches: the
+/// pool is emptied when the batch size changes), with a clean or a poisoned pool.
+fn five_steps(arch: &str, freeze: bool, poison: bool) -> Vec<Vec<u32>> {
     let tag = format!("pool-{arch}-{freeze}-{poison}");
     let mut run = Run::set_up(config(arch, freeze, &tag), false, &mut std::io::sink()).unwrap();
     if poison {
@@ -53,11 +53,11 @@ fn four_steps(arch: &str, freeze: bool, poison: bool) -> Vec<Vec<u32>> {
 #[test]
 fn poisoned_buffers_change_nothing() {
     for (arch, freeze) in [("mobilenet_v2", false), ("resnet50", false), ("mobilenet_v2", true)] {
-        let clean = four_steps(arch, freeze, false);
+        let clean = five_steps(arch, freeze, false);
         assert!(clean.iter().flatten().all(|b| f32::from_bits(*b).is_finite()), "{arch}: a clean run went non-finite");
         assert_eq!(
             clean,
-            four_steps(arch, freeze, true),
+            five_steps(arch, freeze, true),
             "{arch} (frozen {freeze}): a pooled buffer was read before it was written"
         );
     }
