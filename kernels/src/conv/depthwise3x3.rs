@@ -461,40 +461,26 @@ mod tests {
             prop_assert_eq!(bits(&fast), bits(&general));
         }
 
-        /// The stride-1 input gradient: from a zero dx, the same bits as the general
-        /// plane kernel; accumulated onto a nonzero dx, close to it.
+        /// The input gradient at both strides: written over NaN, the general plane
+        /// kernel's bits from a zero dx; accumulated onto a nonzero dx, close to it.
         #[test]
-        fn input_grad_same_bits_as_the_general_kernel(h in 1usize..20, w in 1usize..40, seed: u64) {
-            let p = Conv2dParams { groups: 1, ..Conv2dParams::square(1, 1, h, w, 1, 3, 1, 1) };
-            let dy = random_vec(seed, h * w);
-            let taps = random_vec(seed ^ 1, 9);
-            let (mut fast, mut general) = (vec![0.0; h * w], vec![0.0; h * w]);
-            input_grad_plane_body(&mut fast, GradStore::Add, &dy, &taps, &p, &mut Vec::new());
-            depthwise_input_grad_plane_body(&mut general, &dy, &taps, &p);
-            let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-            prop_assert_eq!(bits(&fast), bits(&general));
-            let (mut fast, mut general) = (random_vec(seed ^ 2, h * w), random_vec(seed ^ 2, h * w));
-            input_grad_plane_body(&mut fast, GradStore::Add, &dy, &taps, &p, &mut Vec::new());
-            depthwise_input_grad_plane_body(&mut general, &dy, &taps, &p);
-            assert_close(&fast, &general, 1e-6, "depthwise 3×3 dx onto a nonzero dx");
-        }
-
-        /// The stride-2 input gradient: from a zero dx, the general kernel's bits; onto a
-        /// nonzero dx, close to it.
-        #[test]
-        fn stride_2_input_grad_same_bits_as_the_general_kernel(h in 1usize..20, w in 1usize..40, seed: u64) {
-            let p = Conv2dParams { groups: 1, stride_h: 2, stride_w: 2, ..Conv2dParams::square(1, 1, h, w, 1, 3, 1, 1) };
+        fn input_grad_same_bits_as_the_general_kernel(h in 1usize..20, w in 1usize..40, stride in 1usize..3, seed: u64) {
+            let p = Conv2dParams { groups: 1, stride_h: stride, stride_w: stride, ..Conv2dParams::square(1, 1, h, w, 1, 3, 1, 1) };
             let dy = random_vec(seed, p.out_h() * p.out_w());
             let taps = random_vec(seed ^ 1, 9);
-            let (mut fast, mut general) = (vec![f32::NAN; h * w], vec![0.0; h * w]);
-            input_grad_s2_plane_body(&mut fast, GradStore::Write, &dy, &taps, &p, &mut Vec::new());
+            let fast = |dx: &mut [f32], store| match stride {
+                1 => input_grad_plane_body(dx, store, &dy, &taps, &p, &mut Vec::new()),
+                _ => input_grad_s2_plane_body(dx, store, &dy, &taps, &p, &mut Vec::new()),
+            };
+            let (mut written, mut general) = (vec![f32::NAN; h * w], vec![0.0; h * w]);
+            fast(&mut written, GradStore::Write);
             depthwise_input_grad_plane_body(&mut general, &dy, &taps, &p);
             let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-            prop_assert_eq!(bits(&fast), bits(&general));
-            let (mut fast, mut general) = (random_vec(seed ^ 2, h * w), random_vec(seed ^ 2, h * w));
-            input_grad_s2_plane_body(&mut fast, GradStore::Add, &dy, &taps, &p, &mut Vec::new());
+            prop_assert_eq!(bits(&written), bits(&general));
+            let (mut added, mut general) = (random_vec(seed ^ 2, h * w), random_vec(seed ^ 2, h * w));
+            fast(&mut added, GradStore::Add);
             depthwise_input_grad_plane_body(&mut general, &dy, &taps, &p);
-            assert_close(&fast, &general, 1e-6, "depthwise 3×3 stride-2 dx onto a nonzero dx");
+            assert_close(&added, &general, 1e-6, "depthwise 3×3 dx onto a nonzero dx");
         }
 
         /// The weight gradient over a batch, both strides, two output channels per input
