@@ -149,44 +149,95 @@ fn columns<'a, T: Float>(col: &'a mut [T], x_g: &'a [T], p: &Conv2dParams) -> Ma
     }
 }
 
+simd_dispatch!(fn im2col<T>(col: &mut [T], x_g: &[T], p: &Conv2dParams) => im2col_body);
+
 /// col[(c·kH + ki)·kW + kj, oy·W_out + ox] = x[c, oy·sh − ph + ki·dh, ox·sw − pw + kj·dw], 0 in the padding.
-fn im2col<T: Float>(
+///
+/// With a column stride sw > 1 each input row is first split into its sw phases
+/// (columns r, r + sw, r + 2·sw, … for r < sw): tap kj then reads one phase at unit
+/// stride, ix = ox·sw + o with o = kj·dw − pw is element ox + ⌊o / sw⌋ of phase
+/// o mod sw, so every row of col is a contiguous copy (a strided gather per element
+/// before: a quarter of a strided convolution's time).
+#[inline(always)]
+fn im2col_body<T: Float>(
     col: &mut [T], // [Cg·kH·kW, H_out·W_out]
     x_g: &[T],     // [Cg, H, W]
     p: &Conv2dParams,
 ) {
     let (ho, wo) = (p.out_h(), p.out_w());
+    let (sw, pw) = (p.stride_w, p.pad_w as isize);
+    let phase_w = p.in_w.div_ceil(sw); // the longest phase's length (phase 0)
+    let mut phases = vec![T::ZERO; if sw > 1 { sw * p.in_h * phase_w } else { 0 }]; // [sw, H, phase_w]
     let mut row = 0;
     for c in 0..p.in_per_group() {
         let plane = &x_g[c * p.in_h * p.in_w..(c + 1) * p.in_h * p.in_w];
+        if sw > 1 {
+            split_phases(&mut phases, plane, p.in_h, p.in_w, sw);
+        }
         for ki in 0..p.kernel_h {
             let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
             for kj in 0..p.kernel_w {
-                let (ox_lo, ox_hi) = valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
+                let (ox_lo, ox_hi) = valid_range(wo, p.in_w, sw, p.pad_w, kj * p.dilation_w);
+                // The tap's source row: the plane's (sw = 1) or one phase's, and where ox = 0 reads in it.
+                let o = (kj * p.dilation_w) as isize - pw;
+                let (src_plane, src_w, shift) = if sw == 1 {
+                    (plane, p.in_w, o)
+                } else {
+                    let r = o.rem_euclid(sw as isize) as usize;
+                    (&phases[r * p.in_h * phase_w..(r + 1) * p.in_h * phase_w], phase_w, o.div_euclid(sw as isize))
+                };
                 let dst = &mut col[row * ho * wo..(row + 1) * ho * wo];
                 for oy in 0..ho {
                     let dst_row = &mut dst[oy * wo..(oy + 1) * wo];
-                    if oy < oy_lo || oy >= oy_hi {
+                    if oy < oy_lo || oy >= oy_hi || ox_lo >= ox_hi {
                         dst_row.fill(T::ZERO);
                         continue;
                     }
                     let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
-                    let src = &plane[iy * p.in_w..(iy + 1) * p.in_w];
+                    let src = &src_plane[iy * src_w..(iy + 1) * src_w];
                     dst_row[..ox_lo].fill(T::ZERO);
                     dst_row[ox_hi..].fill(T::ZERO);
-                    let base = kj * p.dilation_w; // ix = ox·sw + base − pw
-                    if ox_lo >= ox_hi {
-                        continue;
-                    }
-                    if p.stride_w == 1 {
-                        dst_row[ox_lo..ox_hi].copy_from_slice(&src[ox_lo + base - p.pad_w..ox_hi + base - p.pad_w]);
-                    } else {
-                        for ox in ox_lo..ox_hi {
-                            dst_row[ox] = src[ox * p.stride_w + base - p.pad_w];
-                        }
-                    }
+                    let (lo, hi) = ((ox_lo as isize + shift) as usize, (ox_hi as isize + shift) as usize);
+                    dst_row[ox_lo..ox_hi].copy_from_slice(&src[lo..hi]);
                 }
                 row += 1;
+            }
+        }
+    }
+}
+
+/// phases[r, iy, j] = plane[iy, j·sw + r] for j < ⌈(W − r) / sw⌉ (the rest of each phase
+/// row is never read).
+#[inline(always)]
+fn split_phases<T: Float>(
+    phases: &mut [T], // [sw, H, ⌈W / sw⌉]
+    plane: &[T],      // [H, W]
+    h: usize,
+    w: usize,
+    sw: usize,
+) {
+    let phase_w = w.div_ceil(sw);
+    if sw == 2 {
+        // Every strided convolution of ResNet50 and MobileNetV2: pairs, which vectorize.
+        let (even, odd) = phases.split_at_mut(h * phase_w);
+        for (iy, src) in plane.chunks_exact(w).enumerate().take(h) {
+            let (e, o) = (&mut even[iy * phase_w..(iy + 1) * phase_w], &mut odd[iy * phase_w..(iy + 1) * phase_w]);
+            let pairs = src.chunks_exact(2);
+            if let &[last] = pairs.remainder() {
+                e[w / 2] = last;
+            }
+            for ((e, o), pair) in e.iter_mut().zip(o.iter_mut()).zip(pairs) {
+                *e = pair[0];
+                *o = pair[1];
+            }
+        }
+        return;
+    }
+    for (iy, src) in plane.chunks_exact(w).enumerate().take(h) {
+        for r in 0..sw.min(w) {
+            let dst = &mut phases[(r * h + iy) * phase_w..(r * h + iy + 1) * phase_w];
+            for (d, &v) in dst.iter_mut().zip(src[r..].iter().step_by(sw)) {
+                *d = v;
             }
         }
     }
@@ -195,6 +246,10 @@ fn im2col<T: Float>(
 simd_dispatch!(fn col2im_accumulate<T>(dx_g: &mut [T], dcol: &[T], p: &Conv2dParams) => col2im_accumulate_body);
 
 /// The adjoint of im2col: dx_g[c, iy, ix] += dcol[(c·kH + ki)·kW + kj, oy·W_out + ox].
+/// With a column stride sw > 1 the plane is split into its phases (as im2col reads
+/// them), every row of dcol is added at unit stride into one phase, and the phases are
+/// merged back: each element receives the same additions in the same order as it would
+/// in place, so the bits are those of the strided loop.
 #[inline(always)]
 fn col2im_accumulate_body<T: Float>(
     dx_g: &mut [T], // [Cg, H, W]
@@ -202,36 +257,77 @@ fn col2im_accumulate_body<T: Float>(
     p: &Conv2dParams,
 ) {
     let (ho, wo) = (p.out_h(), p.out_w());
+    let (sw, pw) = (p.stride_w, p.pad_w as isize);
+    let phase_w = p.in_w.div_ceil(sw);
+    let mut phases = vec![T::ZERO; if sw > 1 { sw * p.in_h * phase_w } else { 0 }]; // [sw, H, phase_w]
     let mut row = 0;
     for c in 0..p.in_per_group() {
         let plane = &mut dx_g[c * p.in_h * p.in_w..(c + 1) * p.in_h * p.in_w];
+        if sw > 1 {
+            split_phases(&mut phases, plane, p.in_h, p.in_w, sw);
+        }
         for ki in 0..p.kernel_h {
             let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
             for kj in 0..p.kernel_w {
-                let (ox_lo, ox_hi) = valid_range(wo, p.in_w, p.stride_w, p.pad_w, kj * p.dilation_w);
+                let (ox_lo, ox_hi) = valid_range(wo, p.in_w, sw, p.pad_w, kj * p.dilation_w);
                 let src = &dcol[row * ho * wo..(row + 1) * ho * wo];
+                row += 1;
+                if ox_lo >= ox_hi {
+                    continue;
+                }
+                let o = (kj * p.dilation_w) as isize - pw;
+                let (dst_plane, dst_w, shift): (&mut [T], usize, isize) = if sw == 1 {
+                    (&mut *plane, p.in_w, o)
+                } else {
+                    let r = o.rem_euclid(sw as isize) as usize;
+                    (&mut phases[r * p.in_h * phase_w..(r + 1) * p.in_h * phase_w], phase_w, o.div_euclid(sw as isize))
+                };
+                let (lo, hi) = ((ox_lo as isize + shift) as usize, (ox_hi as isize + shift) as usize);
                 for oy in oy_lo..oy_hi {
                     let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
-                    let dst = &mut plane[iy * p.in_w..(iy + 1) * p.in_w];
-                    let base = kj * p.dilation_w;
-                    if ox_lo >= ox_hi {
-                        continue;
-                    }
-                    if p.stride_w == 1 {
-                        let (d, s) = (
-                            &mut dst[ox_lo + base - p.pad_w..ox_hi + base - p.pad_w],
-                            &src[oy * wo + ox_lo..oy * wo + ox_hi],
-                        );
-                        for (o, &v) in d.iter_mut().zip(s) {
-                            *o += v;
-                        }
-                    } else {
-                        for ox in ox_lo..ox_hi {
-                            dst[ox * p.stride_w + base - p.pad_w] += src[oy * wo + ox];
-                        }
+                    let d = &mut dst_plane[iy * dst_w + lo..iy * dst_w + hi];
+                    for (o, &v) in d.iter_mut().zip(&src[oy * wo + ox_lo..oy * wo + ox_hi]) {
+                        *o += v;
                     }
                 }
-                row += 1;
+            }
+        }
+        if sw > 1 {
+            merge_phases(plane, &phases, p.in_h, p.in_w, sw);
+        }
+    }
+}
+
+/// The inverse of [`split_phases`]: plane[iy, j·sw + r] = phases[r, iy, j].
+#[inline(always)]
+fn merge_phases<T: Float>(
+    plane: &mut [T], // [H, W]
+    phases: &[T],    // [sw, H, ⌈W / sw⌉]
+    h: usize,
+    w: usize,
+    sw: usize,
+) {
+    let phase_w = w.div_ceil(sw);
+    if sw == 2 {
+        let (even, odd) = phases.split_at(h * phase_w);
+        for (iy, dst) in plane.chunks_exact_mut(w).enumerate().take(h) {
+            let (e, o) = (&even[iy * phase_w..(iy + 1) * phase_w], &odd[iy * phase_w..(iy + 1) * phase_w]);
+            let mut pairs = dst.chunks_exact_mut(2);
+            for ((pair, &e), &o) in pairs.by_ref().zip(e).zip(o) {
+                pair[0] = e;
+                pair[1] = o;
+            }
+            if let [last] = pairs.into_remainder() {
+                *last = e[w / 2];
+            }
+        }
+        return;
+    }
+    for (iy, dst) in plane.chunks_exact_mut(w).enumerate().take(h) {
+        for r in 0..sw.min(w) {
+            let src = &phases[(r * h + iy) * phase_w..(r * h + iy + 1) * phase_w];
+            for (d, &v) in dst[r..].iter_mut().step_by(sw).zip(src) {
+                *d = v;
             }
         }
     }
