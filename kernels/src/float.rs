@@ -140,13 +140,18 @@ pub fn exp_nonpositive_f32(v: f32) -> f32 {
                                      // 1.5·2²³: adding and subtracting it rounds to the nearest integer (|v/ln 2| < 2²²).
     const ROUND: f32 = 12_582_912.0;
     let v = v.clamp(-80.0, 0.0);
-    let n = (v * LOG2E + ROUND) - ROUND;
+    let shifted = v * LOG2E + ROUND; // ROUND + n, exactly (its ulp is 1)
+    let n = shifted - ROUND;
     let r = (v - n * C1) - n * C2;
     let p =
         ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1) * r + 0.5;
     let e_r = (p * (r * r) + r) + 1.0;
-    // 2ⁿ from its exponent bits: n ∈ [−116, 0], so n + 127 is a normal exponent.
-    let two_n = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    // 2ⁿ from its exponent bits: n ∈ [−116, 0], so n + 127 is a normal exponent. n is
+    // read off shifted's bits (ROUND + n lies in [2²³, 2²⁴), where consecutive integers
+    // are consecutive bit patterns), not by `n as i32`: Rust's saturating float-to-int
+    // cast does not vectorize, and made every vector exp sixteen scalar conversions.
+    let n_int = shifted.to_bits().wrapping_sub(ROUND.to_bits()) as i32;
+    let two_n = f32::from_bits(((n_int + 127) as u32) << 23);
     e_r * two_n
 }
 
@@ -196,6 +201,19 @@ mod tests {
         assert_eq!(exp_nonpositive_f32(0.0), 1.0);
         assert_eq!(exp_nonpositive_f32(-1000.0), exp_nonpositive_f32(-80.0));
         assert!(exp_nonpositive_f32(-80.0) > 0.0);
+    }
+
+    /// The exponent read off the bits is the one `n as i32` gives, at every n the clamp
+    /// allows and at points between (so the vectorizable form has the cast's values).
+    #[test]
+    fn exponent_bits_are_the_cast() {
+        const ROUND: f32 = 12_582_912.0;
+        for i in 0..=1_000_000 {
+            let v = -80.0 * (i as f32 / 1_000_000.0);
+            let shifted = v * std::f32::consts::LOG2_E + ROUND;
+            let n = shifted - ROUND;
+            assert_eq!(shifted.to_bits().wrapping_sub(ROUND.to_bits()) as i32, n as i32, "at {v}");
+        }
     }
 
     #[test]
