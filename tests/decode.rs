@@ -108,6 +108,98 @@ fn beam_search_hypotheses_carry_their_own_states() {
     assert!(ended > 0, "no sentence ended: the test exercised no finished hypothesis");
 }
 
+/// Beam search written plainly, each hypothesis a whole `Sentence` copied when it is
+/// extended: the reference for `beam_search`, which keeps a tree of words instead.
+fn beam_search_reference(
+    m: &RiaModel,
+    tape: &mut Tape<'_, f64>,
+    regions: ria::tape::Var,
+    cfg: &DecodeConfig,
+    width: usize,
+) -> Sentence {
+    let d = &m.decoder;
+    let mut state = d.start(tape, regions);
+    let weights = d.step_weights(tape);
+    let mut live = vec![Sentence { tokens: vec![], log_probs: vec![], attention: vec![] }];
+    let mut finished: Vec<Sentence> = Vec::new();
+    for t in 0..cfg.max_len {
+        let previous: Vec<usize> = live.iter().map(|s| s.tokens.last().copied().unwrap_or(cfg.sos)).collect();
+        let step = d.step_with(tape, &mut state, &previous, Some(&weights), cfg.attend);
+        let vocab = d.cfg.vocab;
+        let rows: Vec<Vec<f64>> = tape
+            .data(step.logits)
+            .chunks_exact(vocab)
+            .map(|row| {
+                let max = row.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                let lse = max + row.iter().map(|v| (v - max).exp()).sum::<f64>().ln();
+                row.iter().map(|v| v - lse).collect()
+            })
+            .collect();
+        let s_count = tape.shape(step.alpha).dim(1);
+        let alpha: Vec<f32> = tape.data(step.alpha).iter().map(|&v| v as f32).collect();
+        let mut candidates: Vec<(usize, usize, f64)> = rows
+            .iter()
+            .enumerate()
+            .flat_map(|(b, row)| row.iter().enumerate().map(move |(v, &lp)| (b, v, lp)))
+            .collect();
+        let base: Vec<f64> = live.iter().map(Sentence::score).collect();
+        candidates.sort_by(|x, y| (base[y.0] + y.2).total_cmp(&(base[x.0] + x.2)));
+        let keep = width - finished.len();
+        let (mut next_live, mut parents) = (Vec::new(), Vec::new());
+        for &(b, v, lp) in candidates.iter().take(keep) {
+            let mut s = live[b].clone();
+            s.tokens.push(v);
+            s.log_probs.push(lp);
+            s.attention.push(alpha[b * s_count..(b + 1) * s_count].to_vec());
+            if v == cfg.eos {
+                finished.push(s);
+            } else {
+                next_live.push(s);
+                parents.push(b);
+            }
+        }
+        if finished.len() >= width || next_live.is_empty() {
+            break;
+        }
+        let (h, c) = (tape.embedding(state.h, &parents), tape.embedding(state.c, &parents));
+        let shape = tape.shape(state.regions).clone();
+        let (rows_now, s, f) = (shape.dim(0), shape.dim(1), shape.dim(2));
+        let regions = if parents.len() == rows_now {
+            state.regions
+        } else {
+            let flat = tape.reshape(state.regions, [rows_now, s * f]);
+            let picked = tape.embedding(flat, &parents);
+            tape.reshape(picked, [parents.len(), s, f])
+        };
+        state = ria::models::decoder::DecoderState { regions, h, c };
+        live = next_live;
+        if t + 1 == cfg.max_len {
+            finished.append(&mut live);
+        }
+    }
+    if finished.is_empty() {
+        finished = live;
+    }
+    finished
+        .into_iter()
+        .fold(None::<Sentence>, |best, s| match best {
+            Some(b) if b.score() >= s.score() => Some(b),
+            _ => Some(s),
+        })
+        .unwrap()
+}
+
+#[test]
+fn beam_search_matches_the_plain_reference() {
+    for width in 2..=5 {
+        for i in 0..4 {
+            let fast = decode_with(|m, t, r| beam_search(&m.decoder, t, r, &CFG, width), i);
+            let plain = decode_with(|m, t, r| beam_search_reference(m, t, r, &CFG, width), i);
+            assert_eq!(fast, plain, "width {width}, image {i}");
+        }
+    }
+}
+
 #[test]
 fn greedy_decodes_a_batch_as_it_decodes_each_image() {
     let (model, mut store) = model();

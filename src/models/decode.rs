@@ -193,6 +193,11 @@ pub fn score<T: Float>(
 /// k are finished or after max_len words, and returns the finished one with the highest
 /// score (an unfinished one only if none finished). Ties go to the earlier candidate
 /// (lower beam, then lower token id), so the result is deterministic.
+///
+/// A hypothesis is its last word, kept in a tree: each word points at the word before
+/// it (`Word::parent`), and its attention row sits in one arena. Extending a hypothesis
+/// adds one word instead of copying the whole sentence (copying every kept sentence at
+/// every step was a sixth of a beam-5 search); the sentence is read back at the end.
 pub fn beam_search<T: Float>(
     decoder: &Decoder,
     tape: &mut Tape<'_, T>,
@@ -206,35 +211,36 @@ pub fn beam_search<T: Float>(
     let start = decoder.start(tape, regions);
     let weights = (width > 1).then(|| decoder.step_weights(tape)); // as in `greedy`
     let mut state = start;
-    let mut live = vec![Sentence { tokens: vec![], log_probs: vec![], attention: vec![] }];
-    let mut finished: Vec<Sentence> = Vec::new();
+    let mut tree = Tree::default();
+    // The hypotheses: their last word (None before the first) and Σ log p, summed as
+    // `Sentence::score` sums (from the same start, in the same order).
+    let empty_score: f64 = std::iter::empty::<f64>().sum();
+    let mut live: Vec<(Option<usize>, f64)> = vec![(None, empty_score)];
+    let mut finished: Vec<(Option<usize>, f64)> = Vec::new();
     for t in 0..cfg.max_len {
-        let previous: Vec<usize> = live.iter().map(|s| s.tokens.last().copied().unwrap_or(cfg.sos)).collect();
+        let previous: Vec<usize> = live.iter().map(|&(w, _)| w.map_or(cfg.sos, |w| tree.words[w].token)).collect();
         let step = decoder.step_with(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
         tag_step(tape, t, &step);
         let rows = log_softmax_rows(tape.data(step.logits), vocab);
         let s_count = tape.shape(step.alpha).dim(1);
-        let alpha: Vec<f32> = tape.data(step.alpha).iter().map(|v| v.to_f64() as f32).collect();
         // Every (beam, token) candidate, best first; stable sort keeps ties in (beam, token) order.
         let mut candidates: Vec<(usize, usize, f64)> = rows
             .iter()
             .enumerate()
             .flat_map(|(b, row)| row.iter().enumerate().map(move |(v, &lp)| (b, v, lp)))
             .collect();
-        let base: Vec<f64> = live.iter().map(Sentence::score).collect();
-        candidates.sort_by(|x, y| (base[y.0] + y.2).total_cmp(&(base[x.0] + x.2)));
+        candidates.sort_by(|x, y| (live[y.0].1 + y.2).total_cmp(&(live[x.0].1 + x.2)));
         let keep = width - finished.len();
         let mut next_live = Vec::new();
         let mut parents = Vec::new();
         for &(b, v, lp) in candidates.iter().take(keep) {
-            let mut s = live[b].clone();
-            s.tokens.push(v);
-            s.log_probs.push(lp);
-            s.attention.push(alpha[b * s_count..(b + 1) * s_count].to_vec());
+            let alpha = tape.data(step.alpha)[b * s_count..(b + 1) * s_count].iter().map(|a| a.to_f64() as f32);
+            let word = tree.push(live[b].0, v, lp, alpha);
+            let hypothesis = (Some(word), live[b].1 + lp);
             if v == cfg.eos {
-                finished.push(s);
+                finished.push(hypothesis);
             } else {
-                next_live.push(s);
+                next_live.push(hypothesis);
                 parents.push(b);
             }
         }
@@ -253,13 +259,58 @@ pub fn beam_search<T: Float>(
     if finished.is_empty() {
         finished = live;
     }
-    finished
+    let (best, _) = finished
         .into_iter()
-        .fold(None::<Sentence>, |best, s| match best {
-            Some(b) if b.score() >= s.score() => Some(b),
-            _ => Some(s),
+        .fold(None::<(Option<usize>, f64)>, |best, h| match best {
+            Some(b) if b.1 >= h.1 => Some(b),
+            _ => Some(h),
         })
-        .expect("beam search keeps at least one hypothesis")
+        .expect("beam search keeps at least one hypothesis");
+    tree.sentence(best)
+}
+
+/// The words of every hypothesis beam search made, each pointing at the one before it.
+#[derive(Default)]
+struct Tree {
+    words: Vec<Word>,
+    /// The attention rows, one per word, in the order the words were made.
+    attention: Vec<f32>,
+    regions: usize,
+}
+
+struct Word {
+    parent: Option<usize>,
+    token: usize,
+    log_prob: f64,
+}
+
+impl Tree {
+    /// Adds `token` after the word `parent` (None: the sentence's first), written with
+    /// attention `alpha`; returns the new word's index.
+    fn push(&mut self, parent: Option<usize>, token: usize, log_prob: f64, alpha: impl Iterator<Item = f32>) -> usize {
+        let before = self.attention.len();
+        self.attention.extend(alpha);
+        self.regions = self.attention.len() - before;
+        self.words.push(Word { parent, token, log_prob });
+        self.words.len() - 1
+    }
+
+    /// The sentence that ends at word `last`.
+    fn sentence(&self, last: Option<usize>) -> Sentence {
+        let mut path = Vec::new();
+        let mut at = last;
+        while let Some(w) = at {
+            path.push(w);
+            at = self.words[w].parent;
+        }
+        path.reverse();
+        let row = |w: usize| self.attention[w * self.regions..(w + 1) * self.regions].to_vec();
+        Sentence {
+            tokens: path.iter().map(|&w| self.words[w].token).collect(),
+            log_probs: path.iter().map(|&w| self.words[w].log_prob).collect(),
+            attention: path.iter().map(|&w| row(w)).collect(),
+        }
+    }
 }
 
 /// The decoder state with its rows gathered by `parents` (the embedding op is a row gather).
