@@ -102,9 +102,26 @@ fn attention_image_forward_body<T: Float>(
         *sc = dot_body(row, h) * scale;
     }
     softmax_row(alpha, &score);
-    ctx.fill(T::ZERO);
+    // ctx = Σ_s alpha_s x_s, in order of s, a block of 64 columns at a time held in
+    // registers across the regions (updating ctx in memory for every region was a
+    // third of the kernel).
+    const BLOCK: usize = 64;
+    let mut blocks = ctx.chunks_exact_mut(BLOCK);
+    for (k0, ctx_block) in (0..d).step_by(BLOCK).zip(blocks.by_ref()) {
+        let mut acc = [T::ZERO; BLOCK];
+        for (&a, row) in alpha.iter().zip(x.chunks_exact(d)) {
+            let row: &[T; BLOCK] = row[k0..k0 + BLOCK].try_into().expect("a block of 64 columns");
+            for (c, &v) in acc.iter_mut().zip(row) {
+                *c += a * v;
+            }
+        }
+        ctx_block.copy_from_slice(&acc);
+    }
+    let tail = blocks.into_remainder();
+    let k0 = d - tail.len();
+    tail.fill(T::ZERO);
     for (&a, row) in alpha.iter().zip(x.chunks_exact(d)) {
-        for (c, &v) in ctx.iter_mut().zip(row) {
+        for (c, &v) in tail.iter_mut().zip(&row[k0..]) {
             *c += a * v;
         }
     }
@@ -317,7 +334,7 @@ mod tests {
 
     proptest! {
         #[test]
-        fn fast_attention_matches_naive(batch in 1usize..5, regions in 1usize..70, dim in 1usize..40, seed: u64) {
+        fn fast_attention_matches_naive(batch in 1usize..5, regions in 1usize..70, dim in 1usize..150, seed: u64) {
             let p = AttentionParams { batch, regions, dim };
             let x: Vec<f32> = random_vec(seed, batch * regions * dim).iter().map(|v| 2.0 * v).collect();
             let h: Vec<f32> = random_vec(seed ^ 1, batch * dim).iter().map(|v| 2.0 * v).collect();

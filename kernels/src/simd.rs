@@ -206,13 +206,14 @@ mod tests {
                     }
                     // The attention (dot products, row updates, softmax) and the LSTM's
                     // gates (sigmoid and tanh through exp_nonpositive_f32), forward and back.
-                    let ap = crate::attention::AttentionParams { batch: 3, regions: 37, dim: 21 };
-                    let xa: Vec<f32> = random_vec(12, 3 * 37 * 21).iter().map(|v| 4.0 * v).collect();
-                    let ha: Vec<f32> = random_vec(13, 3 * 21).iter().map(|v| 4.0 * v).collect();
-                    let (mut ctx, mut alpha) = (vec![0.0f32; 3 * 21], vec![0.0f32; 3 * 37]);
+                    // (dim 85: one block of 64 context columns held in registers, and a tail.)
+                    let ap = crate::attention::AttentionParams { batch: 3, regions: 37, dim: 85 };
+                    let xa: Vec<f32> = random_vec(12, 3 * 37 * 85).iter().map(|v| 4.0 * v).collect();
+                    let ha: Vec<f32> = random_vec(13, 3 * 85).iter().map(|v| 4.0 * v).collect();
+                    let (mut ctx, mut alpha) = (vec![0.0f32; 3 * 85], vec![0.0f32; 3 * 37]);
                     crate::attention::attention_forward(&mut ctx, &mut alpha, &xa, &ha, &ap);
                     let (mut dxa, mut dha) = (vec![0.0f32; xa.len()], vec![0.0f32; ha.len()]);
-                    let (dctx, dalpha) = (random_vec(14, 3 * 21), random_vec(15, 3 * 37));
+                    let (dctx, dalpha) = (random_vec(14, 3 * 85), random_vec(15, 3 * 37));
                     crate::attention::attention_backward(
                         Some(&mut dxa),
                         Some(&mut dha),

@@ -14,14 +14,15 @@ pub fn softmax_forward<T: Float>(
     y.par_chunks_mut(len.max(1)).zip(x.par_chunks(len.max(1))).for_each(|(y, x)| softmax_row(y, x));
 }
 
-/// One row of softmax; also used by the attention kernel.
+/// One row of softmax; also used by the attention kernel (inlined into its vector
+/// body). The exponentials in one loop, which vectorizes, the sum after it in order.
+#[inline(always)]
 pub fn softmax_row<T: Float>(y: &mut [T], x: &[T]) {
     let max = x.iter().fold(x[0], |m, &v| m.max_of(v));
-    let mut sum = T::ZERO;
     for (o, &v) in y.iter_mut().zip(x) {
         *o = exp_nonpositive(v - max);
-        sum += *o;
     }
+    let sum = y.iter().fold(T::ZERO, |s, &o| s + o);
     let inv = T::ONE / sum;
     y.iter_mut().for_each(|o| *o *= inv);
 }
