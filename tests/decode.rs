@@ -200,6 +200,42 @@ fn beam_search_matches_the_plain_reference() {
     }
 }
 
+/// Decodes with `f` on a recording tape, where a step runs op by op (the one-op step
+/// `Tape::decoder_step` is for inference tapes that keep no trace).
+fn decode_op_by_op(f: impl Fn(&RiaModel, &mut Tape<'_, f64>, ria::tape::Var) -> Sentence, i: usize) -> Sentence {
+    let (model, mut store) = model();
+    let mut tape = Tape::new(&mut store);
+    let x = tape.input(image(i));
+    let regions = model.encoder.features(&mut tape, x, false);
+    f(&model, &mut tape, regions)
+}
+
+#[test]
+fn the_one_op_step_gives_the_op_by_op_bits() {
+    // Greedy (one row, weights as stored), beam search (several rows over one shared
+    // copy of the regions, transposed weights), each against the op-by-op step.
+    for i in 0..4 {
+        let one_op = decode_with(|m, t, r| greedy(&m.decoder, t, r, &CFG).remove(0), i);
+        let by_ops = decode_op_by_op(|m, t, r| greedy(&m.decoder, t, r, &CFG).remove(0), i);
+        assert_eq!(one_op, by_ops, "greedy, image {i}");
+        for width in [2, 5] {
+            let one_op = decode_with(|m, t, r| beam_search(&m.decoder, t, r, &CFG, width), i);
+            let by_ops = decode_op_by_op(|m, t, r| beam_search(&m.decoder, t, r, &CFG, width), i);
+            assert_eq!(one_op, by_ops, "beam {width}, image {i}");
+        }
+    }
+    // A batch of two images, transposed weights, a region set per row.
+    let (model, mut store) = model();
+    let batch = ria::tensor::Tensor::from_vec([2, 3, 64, 96], [image(0).data, image(1).data].concat());
+    let mut run = |recording: bool| {
+        let mut tape = if recording { Tape::new(&mut store) } else { Tape::inference(&mut store) };
+        let x = tape.input(batch.clone());
+        let regions = model.encoder.features(&mut tape, x, false);
+        greedy(&model.decoder, &mut tape, regions, &CFG)
+    };
+    assert_eq!(run(false), run(true), "greedy on a batch of two");
+}
+
 #[test]
 fn greedy_decodes_a_batch_as_it_decodes_each_image() {
     let (model, mut store) = model();

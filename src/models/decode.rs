@@ -212,6 +212,9 @@ pub fn beam_search<T: Float>(
     let weights = (width > 1).then(|| decoder.step_weights(tape)); // as in `greedy`
     let mut state = start;
     let mut tree = Tree::default();
+    // The one-op step (`Decoder::step_with`) lets every hypothesis attend over the one
+    // copy of the image's regions; the op-by-op step needs a copy per hypothesis.
+    let shared_regions = tape.can_fuse() && cfg.attend == Attend::Model;
     // The hypotheses: their last word (None before the first) and Σ log p, summed as
     // `Sentence::score` sums (from the same start, in the same order).
     let empty_score: f64 = std::iter::empty::<f64>().sum();
@@ -250,7 +253,7 @@ pub fn beam_search<T: Float>(
             break;
         }
         // The surviving hypotheses continue from their parents' states.
-        state = reorder(tape, &state, &parents);
+        state = reorder(tape, &state, &parents, shared_regions);
         live = next_live;
         if t + 1 == cfg.max_len {
             finished.append(&mut live);
@@ -315,16 +318,16 @@ impl Tree {
 
 /// The decoder state with its rows gathered by `parents` (the embedding op is a row gather).
 /// Every hypothesis attends over the same image, so the regions' rows are all equal: they
-/// are kept as they are when the number of hypotheses stays, and only re-gathered
-/// (copied) when it changes.
-fn reorder<T: Float>(tape: &mut Tape<'_, T>, state: &DecoderState, parents: &[usize]) -> DecoderState {
+/// are kept as they are when `shared` (one copy for all hypotheses) or when the number
+/// of hypotheses stays, and only re-gathered (copied) when it changes.
+fn reorder<T: Float>(tape: &mut Tape<'_, T>, state: &DecoderState, parents: &[usize], shared: bool) -> DecoderState {
     let h = tape.embedding(state.h, parents);
     let c = tape.embedding(state.c, parents);
     tape.release(state.h);
     tape.release(state.c);
     let shape = tape.shape(state.regions).clone();
     let (rows, s, d) = (shape.dim(0), shape.dim(1), shape.dim(2));
-    if parents.len() == rows {
+    if parents.len() == rows || (shared && rows == 1) {
         return DecoderState { regions: state.regions, h, c };
     }
     let flat = tape.reshape(state.regions, [rows, s * d]);

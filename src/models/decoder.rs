@@ -13,7 +13,7 @@
 //! `gate` (when enabled), `out`, with PyTorch's layouts.
 
 use crate::nn::{Embedding, Linear, LstmCell};
-use crate::ops::decoder::DecoderVars;
+use crate::ops::decoder::{DecoderVars, StepVars};
 use crate::ops::LstmCellVars;
 use crate::params::ParamStore;
 use crate::rng::Rng;
@@ -189,6 +189,16 @@ impl Decoder {
         weights: Option<&StepWeights>,
         attend: Attend,
     ) -> DecoderStep {
+        // One op for the whole step (kernels/decoder/step.rs, the same values) where no
+        // one reads the values between the equations: not on a recording tape, not while
+        // `ria trace` names every layer's output, not with an intervention.
+        if tape.can_fuse() && attend == Attend::Model {
+            let vars = self.step_vars(tape, weights);
+            let step = tape.decoder_step(state.regions, state.h, state.c, previous, &vars);
+            state.h = step.h;
+            state.c = step.c;
+            return step;
+        }
         let (mut context, alpha) = self.attend(tape, state, attend);
         let gate = self.gate.as_ref().map(|g| {
             let z = match weights.and_then(|w| w.gate) {
@@ -217,6 +227,31 @@ impl Decoder {
         state.h = h;
         state.c = c;
         DecoderStep { h, c, alpha, context, gate, logits }
+    }
+
+    /// The weights of the one-op step (`Tape::decoder_step`): the transposed copies when
+    /// given, else the parameters in PyTorch's layouts.
+    fn step_vars<T: Float>(&self, tape: &mut Tape<'_, T>, weights: Option<&StepWeights>) -> StepVars {
+        let with_bias =
+            |(w, b): (Var, Option<Var>)| (w, b.expect("the gate and output layers have a bias (Decoder::new)"));
+        let param =
+            |tape: &mut Tape<'_, T>, l: &Linear| with_bias((tape.param(l.weight), l.bias.map(|b| tape.param(b))));
+        let embed = tape.param(self.embed.weight);
+        match weights {
+            Some(w) => StepVars { lstm: w.lstm, gate: w.gate.map(with_bias), out: with_bias(w.out), embed },
+            None => StepVars {
+                lstm: LstmCellVars {
+                    weight_ih: tape.param(self.lstm.weight_ih),
+                    weight_hh: tape.param(self.lstm.weight_hh),
+                    bias_ih: tape.param(self.lstm.bias_ih),
+                    bias_hh: tape.param(self.lstm.bias_hh),
+                    transposed: false,
+                },
+                gate: self.gate.as_ref().map(|g| param(tape, g)),
+                out: param(tape, &self.out),
+                embed,
+            },
+        }
     }
 
     /// The context [B, d] and attention map [B, S] of one step: eqs. 2–3, or an

@@ -4,6 +4,7 @@
 
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
+use ria_kernels::decoder::step::{decoder_step_forward, StepOutputs, StepParams, StepWeights};
 use ria_kernels::decoder::*;
 use ria_kernels::Float;
 
@@ -233,5 +234,120 @@ impl<T: Float> Tape<'_, T> {
         }
         assert!(words.iter().all(|w| w.len() == batch), "decoder: every step needs {batch} words");
         p
+    }
+}
+
+/// One word of decoding as one op (kernels/decoder/step.rs), for inference tapes: it has
+/// no backward. Its outputs are `DecoderStepVars`, the values `Decoder::step` gives.
+struct DecoderStepOp(StepParams);
+
+impl<T: Float> Op<T> for DecoderStepOp {
+    fn name(&self) -> &'static str {
+        "decoder_step"
+    }
+    fn attributes(&self) -> String {
+        let p = &self.0;
+        format!(
+            "B {} S {} hidden {} embed {} vocab {} gate {} shared regions {}",
+            p.batch, p.regions, p.hidden, p.embed, p.vocab, p.gate, p.shared_regions
+        )
+    }
+    fn macs(&self) -> u64 {
+        let p = &self.0;
+        let (b, d) = (p.batch as u64, p.hidden as u64);
+        let gate = if p.gate { b * d * d } else { 0 };
+        b * 4 * d * (2 * d + p.embed as u64) + 2 * b * p.regions as u64 * d + gate + b * d * p.vocab as u64
+    }
+    fn backward(&self, _: &mut BackwardCtx<'_, T>) {
+        unreachable!("decoder_step is recorded on inference tapes only")
+    }
+    fn reads(&self) -> Reads {
+        Reads::INPUTS
+    }
+}
+
+/// The weights one decoding step reads, as tape values: PyTorch's layouts, or the
+/// transposed copies of `Decoder::step_weights` (`transposed`; the embedding never is).
+#[derive(Clone, Copy, Debug)]
+pub struct StepVars {
+    pub lstm: crate::ops::LstmCellVars,
+    pub gate: Option<(Var, Var)>, // weight, bias
+    pub out: (Var, Var),          // weight, bias
+    pub embed: Var,               // [V, d_e]
+}
+
+impl<T: Float> Tape<'_, T> {
+    /// One decoding step for B rows on an inference tape: regions [B, S, d] (or [1, S, d],
+    /// one image every row attends over), h and c [B, d], `words` the B words written
+    /// last. The values of `Decoder::step` from one op, its outputs taken from the pool.
+    pub fn decoder_step(&mut self, regions: Var, h: Var, c: Var, words: &[usize], w: &StepVars) -> DecoderStepVars {
+        assert!(!self.is_recording(), "decoder_step has no backward: it is for inference tapes");
+        let (sr, sh, se) = (self.shape(regions).clone(), self.shape(h).clone(), self.shape(w.embed).clone());
+        assert!(
+            sr.rank() == 3 && sh.rank() == 2 && se.rank() == 2,
+            "decoder_step: regions {sr}, h {sh}, embedding {se}"
+        );
+        let (batch, hidden) = (sh.dim(0), sh.dim(1));
+        let p = StepParams {
+            batch,
+            regions: sr.dim(1),
+            hidden,
+            embed: se.dim(1),
+            vocab: se.dim(0),
+            gate: w.gate.is_some(),
+            shared_regions: sr.dim(0) == 1 && batch != 1,
+            transposed: w.lstm.transposed,
+        };
+        assert!(sr.dim(0) == batch || sr.dim(0) == 1, "decoder_step: regions {sr} for {batch} rows");
+        assert_eq!(sr.dim(2), hidden, "decoder_step: regions {sr} are not [·, S, {hidden}]");
+        assert_eq!(self.shape(c), &sh, "decoder_step: c {} is not h's {sh}", self.shape(c));
+        assert_eq!(words.len(), batch, "decoder_step: {} words for {batch} rows", words.len());
+        let (d, s, v) = (hidden, p.regions, p.vocab);
+        let mut h_out = self.output_buffer([batch, d]);
+        let mut c_out = self.output_buffer([batch, d]);
+        let mut alpha = self.output_buffer([batch, s]);
+        let mut context = self.output_buffer([batch, d]);
+        let mut gate = p.gate.then(|| self.output_buffer([batch, d]));
+        let mut logits = self.output_buffer([batch, v]);
+        let lstm = &w.lstm;
+        let mut inputs =
+            vec![regions, h, c, lstm.weight_ih, lstm.weight_hh, lstm.bias_ih, lstm.bias_hh, w.out.0, w.out.1];
+        inputs.push(w.embed);
+        if let Some((gw, gb)) = w.gate {
+            inputs.extend([gw, gb]);
+        }
+        let weights = StepWeights {
+            lstm: ria_kernels::lstm::LstmWeights {
+                weight_ih: self.data(lstm.weight_ih),
+                weight_hh: self.data(lstm.weight_hh),
+                bias_ih: self.data(lstm.bias_ih),
+                bias_hh: self.data(lstm.bias_hh),
+            },
+            gate: w.gate.map(|(gw, gb)| (self.data(gw), self.data(gb))),
+            out_weight: self.data(w.out.0),
+            out_bias: self.data(w.out.1),
+            embed: self.data(w.embed),
+        };
+        let out = StepOutputs {
+            h: &mut h_out.data,
+            c: &mut c_out.data,
+            alpha: &mut alpha.data,
+            context: &mut context.data,
+            gate: gate.as_mut().map(|g| &mut g.data[..]),
+            logits: &mut logits.data,
+        };
+        decoder_step_forward(out, self.data(regions), self.data(h), self.data(c), words, &weights, &p, self.par());
+        let mut outputs = vec![h_out, c_out, alpha, context];
+        outputs.extend(gate);
+        outputs.push(logits);
+        let vars = self.record(DecoderStepOp(p), &inputs, outputs);
+        DecoderStepVars {
+            h: vars[output::H],
+            c: vars[output::C],
+            alpha: vars[output::ALPHA],
+            context: vars[output::CONTEXT],
+            gate: p.gate.then(|| vars[output::GATE]),
+            logits: vars[vars.len() - 1],
+        }
     }
 }

@@ -22,6 +22,7 @@
 //! together, and the finite-difference checks run through this one.
 
 pub mod batch;
+pub mod step;
 
 pub use batch::{decoder_batch_backward, decoder_batch_forward, gather_step, DecoderGroup};
 
