@@ -26,6 +26,7 @@ use crate::matmul::{gemm, MatView};
 use crate::simd::simd_dispatch;
 use crate::{Float, GradStore, Par};
 use rayon::prelude::*;
+use std::ops::Range;
 
 /// Whether F(2×2, 3×3) computes this convolution: 3×3, stride 1, padding 1, no
 /// dilation, one group, and channels enough that the products dominate the transforms
@@ -102,24 +103,25 @@ fn input_transform<T: Float>(
     c_in: usize,
     h: usize,
     w: usize,
-    th: usize,
+    rows: Range<usize>,
     tw: usize,
 ) {
-    let all = batch * th * tw;
+    let all = batch * rows.len() * tw;
     v.par_chunks_mut(16 * all).enumerate().take(c_in).for_each_init(
         || vec![T::ZERO; 16 * (tw + 1)],
         |scratch, (c, out)| {
             for n in 0..batch {
                 let x_c = &x[(n * c_in + c) * h * w..(n * c_in + c + 1) * h * w];
-                input_transform_plane(out, scratch, x_c, n * th * tw, all, h, w, th, tw);
+                input_transform_plane(out, scratch, x_c, n * rows.len() * tw, all, h, w, rows.clone(), tw);
             }
         },
     );
 }
 
-simd_dispatch!(fn input_transform_plane<T>(out: &mut [T], scratch: &mut [T], x_c: &[T], first_tile: usize, all: usize, h: usize, w: usize, th: usize, tw: usize) => input_transform_plane_body);
+simd_dispatch!(fn input_transform_plane<T>(out: &mut [T], scratch: &mut [T], x_c: &[T], first_tile: usize, all: usize, h: usize, w: usize, rows: Range<usize>, tw: usize) => input_transform_plane_body);
 
-/// One input plane's tiles into `out` [16, all] at columns first_tile…, tile row by tile row.
+/// The tiles of one input plane's tile rows `rows` into `out` [16, all] at columns
+/// first_tile…, tile row by tile row.
 #[inline(always)]
 fn input_transform_plane_body<T: Float>(
     out: &mut [T],     // [16, all]: this channel's row of V
@@ -129,11 +131,12 @@ fn input_transform_plane_body<T: Float>(
     all: usize,
     h: usize,
     w: usize,
-    th: usize,
+    rows: Range<usize>,
     tw: usize,
 ) {
     let len = tw + 1;
-    for ty in 0..th {
+    let start = rows.start;
+    for ty in rows {
         // The four input rows 2ty − 1 … 2ty + 2, split: rows[2i] = e, rows[2i + 1] = o.
         let (rows, t) = scratch.split_at_mut(8 * len);
         for i in 0..4 {
@@ -157,7 +160,7 @@ fn input_transform_plane_body<T: Float>(
             combine(&mut t[at(3)], d1, d3, |a, b| a - b);
         }
         // d B across the columns: for tile tx, (t0, t1, t2, t3) = (e[tx], o[tx], e[tx + 1], o[tx + 1]).
-        let first = first_tile + ty * tw;
+        let first = first_tile + (ty - start) * tw;
         for k in 0..4 {
             let (e, o) = (&t[2 * k * len..(2 * k + 1) * len], &t[(2 * k + 1) * len..(2 * k + 2) * len]);
             let dst = |xi: usize| xi * all + first..xi * all + first + tw;
@@ -204,11 +207,11 @@ fn output_transform<T: Float>(
     k_out: usize,
     h: usize,
     w: usize,
-    th: usize,
+    rows: Range<usize>,
     tw: usize,
     accumulate: bool,
 ) {
-    let tiles = th * tw;
+    let tiles = rows.len() * tw;
     let all = y.len() / (k_out * h * w) * tiles;
     let plane = k_out * all;
     y.par_chunks_mut(h * w).enumerate().for_each_init(
@@ -217,12 +220,12 @@ fn output_transform<T: Float>(
             let (n, k) = (nk / k_out, nk % k_out);
             let b = bias.map_or(T::ZERO, |b| b[k]);
             let first = k * all + n * tiles;
-            output_transform_plane(y_k, scratch, m, first, plane, b, h, w, th, tw, accumulate);
+            output_transform_plane(y_k, scratch, m, first, plane, b, h, w, rows.clone(), tw, accumulate);
         },
     );
 }
 
-simd_dispatch!(fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, plane: usize, b: T, h: usize, w: usize, th: usize, tw: usize, accumulate: bool) => output_transform_plane_body);
+simd_dispatch!(fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, plane: usize, b: T, h: usize, w: usize, rows: Range<usize>, tw: usize, accumulate: bool) => output_transform_plane_body);
 
 #[inline(always)]
 fn output_transform_plane_body<T: Float>(
@@ -234,13 +237,15 @@ fn output_transform_plane_body<T: Float>(
     b: T,
     h: usize,
     w: usize,
-    th: usize,
+    rows: Range<usize>,
     tw: usize,
     accumulate: bool,
 ) {
     let (t, out) = scratch.split_at_mut(8 * tw);
-    for ty in 0..th {
-        let s = |xi: usize| &m[xi * plane + first + ty * tw..xi * plane + first + ty * tw + tw];
+    let start = rows.start;
+    for ty in rows {
+        let at = first + (ty - start) * tw;
+        let s = |xi: usize| &m[xi * plane + at..xi * plane + at + tw];
         // t = Aᵀ s: t[j] = s0j + s1j + s2j, t[4 + j] = s1j − s2j − s3j (s_ij at ξ = 4i + j).
         for j in 0..4 {
             let (s0, s1, s2, s3) = (s(j), s(4 + j), s(8 + j), s(12 + j));
@@ -304,35 +309,44 @@ fn run<T: Float>(
 ) {
     let (th, tw) = (h.div_ceil(2), w.div_ceil(2));
     // Samples go through together in groups of about GROUP_TILES tiles: enough columns
-    // for faer on small maps, little enough that V and M stay in cache on large ones.
+    // for faer on small maps. A sample of more than MAX_TILES tiles goes through in bands
+    // of tile rows instead, so that V and M stay in cache (a whole 180×320 map of 64
+    // channels at once made them 59 MB each). Groups and bands depend on the shape only.
     let group = GROUP_TILES.div_ceil(th * tw).clamp(1, batch.max(1));
-    let all = group * th * tw;
+    let band = if th * tw > MAX_TILES { MAX_TILES.div_ceil(tw).min(th) } else { th };
+    let all = group * band * tw;
     let mut v = vec![T::ZERO; 16 * c_in * all];
     let mut m = vec![T::ZERO; 16 * k_out * all];
     for first in (0..batch).step_by(group) {
         let n = group.min(batch - first);
-        let cols = n * th * tw;
-        let (v, m) = (&mut v[..16 * c_in * cols], &mut m[..16 * k_out * cols]);
-        input_transform(v, &x[first * c_in * h * w..(first + n) * c_in * h * w], n, c_in, h, w, th, tw);
-        // The 16 products side by side, each sequential inside (the bits do not depend
-        // on the threads).
-        let v = &*v;
-        let product = |xi: usize, m_xi: &mut [T]| {
-            let lhs = MatView::columns(u, k_out, 16 * c_in, xi * c_in, c_in);
-            let rhs = MatView::columns(v, c_in, 16 * cols, xi * cols, cols);
-            gemm(m_xi, false, lhs, rhs, T::ONE, Par::Seq);
-        };
-        match par {
-            Par::Rayon(_) => m.par_chunks_mut(k_out * cols).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi)),
-            Par::Seq => m.chunks_mut(k_out * cols).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi)),
+        for ty0 in (0..th).step_by(band) {
+            let rows = ty0..(ty0 + band).min(th);
+            let cols = n * rows.len() * tw;
+            let (v, m) = (&mut v[..16 * c_in * cols], &mut m[..16 * k_out * cols]);
+            let x_group = &x[first * c_in * h * w..(first + n) * c_in * h * w];
+            input_transform(v, x_group, n, c_in, h, w, rows.clone(), tw);
+            // The 16 products side by side, each sequential inside (the bits do not depend
+            // on the threads).
+            let v = &*v;
+            let product = |xi: usize, m_xi: &mut [T]| {
+                let lhs = MatView::columns(u, k_out, 16 * c_in, xi * c_in, c_in);
+                let rhs = MatView::columns(v, c_in, 16 * cols, xi * cols, cols);
+                gemm(m_xi, false, lhs, rhs, T::ONE, Par::Seq);
+            };
+            match par {
+                Par::Rayon(_) => m.par_chunks_mut(k_out * cols).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi)),
+                Par::Seq => m.chunks_mut(k_out * cols).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi)),
+            }
+            let y_group = &mut y[first * k_out * h * w..(first + n) * k_out * h * w];
+            output_transform(y_group, m, bias, k_out, h, w, rows, tw, accumulate);
         }
-        let y_group = &mut y[first * k_out * h * w..(first + n) * k_out * h * w];
-        output_transform(y_group, m, bias, k_out, h, w, th, tw, accumulate);
     }
 }
 
 /// Tiles a group of samples holds at least (one sample when it has more).
 const GROUP_TILES: usize = 512;
+/// Tiles one product takes at most (a larger sample goes through in bands of tile rows).
+const MAX_TILES: usize = 1024;
 
 /// y = conv(x, w) + bias.
 pub fn forward<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &Conv2dParams, par: Par) {
@@ -395,6 +409,14 @@ mod tests {
     #[test]
     fn resnet_like_shape_matches_naive() {
         check(2, 16, 24, 9, 14, 5);
+    }
+
+    /// A map of more than MAX_TILES tiles goes through in bands of tile rows (here 32
+    /// and 4 of its 36; odd sizes, so the last tiles are partial), forward and back.
+    #[test]
+    fn a_large_map_goes_through_in_bands() {
+        assert!(36 * 33 > MAX_TILES && MAX_TILES.div_ceil(33) == 32);
+        check(2, 3, 4, 71, 66, 6);
     }
 
     /// Bitwise the same on one thread and on the pool.
