@@ -35,10 +35,20 @@ pub struct BufferPool<T> {
     taken: HashMap<usize, (usize, usize)>,
     ending: bool,
     poison: bool,
+    /// How many of the most recently given buffers a round keeps (RECENT, or
+    /// INFERENCE_RECENT for an inference tape's pool).
+    keep: usize,
 }
 
-/// Buffers kept during a round.
+/// Buffers kept during a training round.
 const RECENT: usize = 2;
+/// Buffers an inference tape's pool keeps: the values of one block of layers (a
+/// MobileNetV2 block frees four, of three lengths, and the next block of its stage takes
+/// the same four), so a forward pass takes its outputs from the pool instead of from
+/// the allocator, zero-filled (measured: 16 % of MobileNetV2's batch-1 forward in memset
+/// with 2). An inference tape frees each value after its last reader, so this is at most
+/// four buffers over what the forward holds.
+const INFERENCE_RECENT: usize = 4;
 
 impl<T: Float> Default for BufferPool<T> {
     fn default() -> Self {
@@ -48,6 +58,7 @@ impl<T: Float> Default for BufferPool<T> {
             taken: HashMap::new(),
             ending: false,
             poison: false,
+            keep: RECENT,
         }
     }
 }
@@ -55,6 +66,11 @@ impl<T: Float> Default for BufferPool<T> {
 impl<T: Float> BufferPool<T> {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// The pool of an inference tape (`Tape::inference`): it keeps more recent buffers.
+    pub fn for_inference() -> Self {
+        BufferPool { keep: INFERENCE_RECENT, ..Self::default() }
     }
 
     /// A pool whose buffers are filled with NaN when taken: for tests of the promise
@@ -94,7 +110,7 @@ impl<T: Float> BufferPool<T> {
         }
         free.push(buf);
         self.recent.push_back(len);
-        if self.recent.len() > RECENT {
+        if self.recent.len() > self.keep {
             let oldest = self.recent.pop_front().expect("more than RECENT lengths");
             if let Some(bufs) = self.free.get_mut(&oldest) {
                 bufs.remove(0);
@@ -158,6 +174,13 @@ mod tests {
         }
         pool.give(b);
         assert!(pool.free.values().map(Vec::len).sum::<usize>() == RECENT, "only the last RECENT are kept");
+        let mut inference = BufferPool::<f32>::for_inference();
+        for len in 100..110 {
+            inference.give(vec![0.0; len]);
+        }
+        let kept: Vec<usize> =
+            (100..110).filter(|len| inference.free.get(len).is_some_and(|b| !b.is_empty())).collect();
+        assert_eq!(kept, (110 - INFERENCE_RECENT..110).collect::<Vec<_>>(), "an inference pool keeps the last few");
         let mut poisoned = BufferPool::<f64>::poisoned();
         poisoned.give(vec![1.0; 3]);
         assert!(poisoned.take(3).iter().all(|v| v.is_nan()));

@@ -232,7 +232,7 @@ impl<'s, T: Float> Tape<'s, T> {
             tags: None,
             tag_counts: HashMap::new(),
             batchnorm_sync: None,
-            pool: BufferPool::new(),
+            pool: if recording { BufferPool::new() } else { BufferPool::for_inference() },
         }
     }
 

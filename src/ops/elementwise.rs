@@ -72,14 +72,14 @@ impl<T: Float> Tape<'_, T> {
     /// a + b
     pub fn add(&mut self, a: Var, b: Var) -> Var {
         self.same_shape("add", a, b);
-        let mut y = Tensor::zeros(self.shape(a).clone());
+        let mut y = self.output_buffer(self.shape(a).clone()); // add_forward writes all of y
         k::add_forward(&mut y.data, self.data(a), self.data(b));
         self.record1(AddOp, &[a, b], y)
     }
     /// a ⊙ b
     pub fn mul(&mut self, a: Var, b: Var) -> Var {
         self.same_shape("mul", a, b);
-        let mut y = Tensor::zeros(self.shape(a).clone());
+        let mut y = self.output_buffer(self.shape(a).clone()); // mul_forward writes all of y
         k::mul_forward(&mut y.data, self.data(a), self.data(b));
         self.record1(MulOp, &[a, b], y)
     }
