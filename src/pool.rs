@@ -43,11 +43,12 @@ pub struct BufferPool<T> {
 /// Buffers kept during a training round.
 const RECENT: usize = 2;
 /// Buffers an inference tape's pool keeps: the values of one block of layers (a
-/// MobileNetV2 block frees four, of three lengths, and the next block of its stage takes
-/// the same four), so a forward pass takes its outputs from the pool instead of from
-/// the allocator, zero-filled (measured: 16 % of MobileNetV2's batch-1 forward in memset
-/// with 2). An inference tape frees each value after its last reader, so this is at most
-/// four buffers over what the forward holds.
+/// MobileNetV2 inverted residual block frees four — the expansion's and the depthwise
+/// convolution's outputs, its input and the projection's output — and the next block of
+/// its stage takes four of the same lengths), so a forward pass takes its outputs from
+/// the pool instead of from the allocator, zero-filled (measured: 16 % of MobileNetV2's
+/// batch-1 forward in memset with 2). An inference tape frees each value after its last
+/// reader, so this is at most four buffers over what the forward holds.
 const INFERENCE_RECENT: usize = 4;
 
 impl<T: Float> Default for BufferPool<T> {
