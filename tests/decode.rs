@@ -37,8 +37,17 @@ fn image(i: usize) -> ria::tensor::Tensor<f64> {
 
 /// Decodes one image with `f` on a fresh inference tape.
 fn decode_with(f: impl Fn(&RiaModel, &mut Tape<'_, f64>, ria::tape::Var) -> Sentence, i: usize) -> Sentence {
+    decode_on(false, f, i)
+}
+
+/// Decodes one image with `f` on a fresh tape, recording or not.
+fn decode_on(
+    recording: bool,
+    f: impl Fn(&RiaModel, &mut Tape<'_, f64>, ria::tape::Var) -> Sentence,
+    i: usize,
+) -> Sentence {
     let (model, mut store) = model();
-    let mut tape = Tape::inference(&mut store);
+    let mut tape = if recording { Tape::new(&mut store) } else { Tape::inference(&mut store) };
     let x = tape.input(image(i));
     let regions = model.encoder.features(&mut tape, x, false);
     f(&model, &mut tape, regions)
@@ -203,11 +212,7 @@ fn beam_search_matches_the_plain_reference() {
 /// Decodes with `f` on a recording tape, where a step runs op by op (the one-op step
 /// `Tape::decoder_step` is for inference tapes that keep no trace).
 fn decode_op_by_op(f: impl Fn(&RiaModel, &mut Tape<'_, f64>, ria::tape::Var) -> Sentence, i: usize) -> Sentence {
-    let (model, mut store) = model();
-    let mut tape = Tape::new(&mut store);
-    let x = tape.input(image(i));
-    let regions = model.encoder.features(&mut tape, x, false);
-    f(&model, &mut tape, regions)
+    decode_on(true, f, i)
 }
 
 #[test]

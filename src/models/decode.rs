@@ -276,9 +276,9 @@ pub fn beam_search<T: Float>(
 #[derive(Default)]
 struct Tree {
     words: Vec<Word>,
-    /// The attention rows, one per word, in the order the words were made.
+    /// The attention rows, one per word, in the order the words were made (all of one
+    /// length, the number of regions).
     attention: Vec<f32>,
-    regions: usize,
 }
 
 struct Word {
@@ -291,9 +291,7 @@ impl Tree {
     /// Adds `token` after the word `parent` (None: the sentence's first), written with
     /// attention `alpha`; returns the new word's index.
     fn push(&mut self, parent: Option<usize>, token: usize, log_prob: f64, alpha: impl Iterator<Item = f32>) -> usize {
-        let before = self.attention.len();
         self.attention.extend(alpha);
-        self.regions = self.attention.len() - before;
         self.words.push(Word { parent, token, log_prob });
         self.words.len() - 1
     }
@@ -307,7 +305,8 @@ impl Tree {
             at = self.words[w].parent;
         }
         path.reverse();
-        let row = |w: usize| self.attention[w * self.regions..(w + 1) * self.regions].to_vec();
+        let regions = self.attention.len() / self.words.len().max(1);
+        let row = |w: usize| self.attention[w * regions..(w + 1) * regions].to_vec();
         Sentence {
             tokens: path.iter().map(|&w| self.words[w].token).collect(),
             log_probs: path.iter().map(|&w| self.words[w].log_prob).collect(),

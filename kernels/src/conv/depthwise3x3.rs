@@ -33,7 +33,7 @@
 //! dense convolution). Its sums run in a fixed lane order (dot_into), samples in order:
 //! not the general kernel's bits, the same bits for any thread count and SIMD level.
 
-use super::{valid_range, Conv2dParams};
+use super::{deinterleave, interleave_with, valid_range, Conv2dParams};
 use crate::{Float, GradStore};
 
 /// Whether `p` is a depthwise convolution this kernel computes.
@@ -158,16 +158,9 @@ pub(super) fn input_grad_s2_plane_body<T: Float>(
             spread_row::<T, 1>(e, o, [(dy_row((iy - 1) / 2), wt(2))], wo);
         }
         let dx_row = &mut dx_plane[iy * w..(iy + 1) * w];
-        let pairs = dx_row.chunks_exact_mut(2);
-        for (pair, (&ev, &od)) in pairs.zip(e.iter().zip(o.iter())) {
-            match store {
-                GradStore::Write => (pair[0], pair[1]) = (ev, od),
-                GradStore::Add => (pair[0], pair[1]) = (pair[0] + ev, pair[1] + od),
-            }
-        }
-        if w % 2 == 1 {
-            let last = &mut dx_row[w - 1];
-            *last = if store == GradStore::Write { e[evens - 1] } else { *last + e[evens - 1] };
+        match store {
+            GradStore::Write => interleave_with(dx_row, e, o, |_, v| v),
+            GradStore::Add => interleave_with(dx_row, e, o, |d, v| d + v),
         }
     }
 }
@@ -420,16 +413,9 @@ fn split_phases<T: Float>(phases: &mut Vec<T>, x_plane: &[T], h: usize, w: usize
                 o.fill(T::ZERO);
                 continue;
             }
-            let row = &x_plane[iy * w..(iy + 1) * w];
-            let pairs = row.chunks_exact(2);
-            let last = pairs.remainder().first().copied();
-            for ((e, o), pair) in e.iter_mut().zip(o.iter_mut()).zip(pairs) {
-                *e = pair[0];
-                *o = pair[1];
-            }
-            // W odd: the last even column, and no odd one to pair with it.
-            if let Some(v) = last {
-                e[w / 2] = v;
+            deinterleave(e, o, &x_plane[iy * w..(iy + 1) * w]);
+            // W odd: the last even column has no odd one to pair with it.
+            if w % 2 == 1 {
                 o[w / 2..].fill(T::ZERO);
             }
         }

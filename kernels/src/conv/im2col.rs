@@ -2,7 +2,7 @@
 //! im2col (a 1×1 stride-1 convolution needs none: the input plane already is the
 //! column matrix), and its adjoint col2im for the input gradient.
 
-use super::{valid_range, Conv2dParams};
+use super::{deinterleave, interleave_with, valid_range, Conv2dParams};
 use crate::matmul::{gemm, MatView};
 use crate::simd::simd_dispatch;
 use crate::{Float, GradStore, Par};
@@ -221,15 +221,8 @@ fn split_phases<T: Float>(
         // Every strided convolution of ResNet50 and MobileNetV2: pairs, which vectorize.
         let (even, odd) = phases.split_at_mut(h * phase_w);
         for (iy, src) in plane.chunks_exact(w).enumerate().take(h) {
-            let (e, o) = (&mut even[iy * phase_w..(iy + 1) * phase_w], &mut odd[iy * phase_w..(iy + 1) * phase_w]);
-            let pairs = src.chunks_exact(2);
-            if let &[last] = pairs.remainder() {
-                e[w / 2] = last;
-            }
-            for ((e, o), pair) in e.iter_mut().zip(o.iter_mut()).zip(pairs) {
-                *e = pair[0];
-                *o = pair[1];
-            }
+            let at = iy * phase_w..(iy + 1) * phase_w;
+            deinterleave(&mut even[at.clone()], &mut odd[at], src);
         }
         return;
     }
@@ -311,15 +304,8 @@ fn merge_phases<T: Float>(
     if sw == 2 {
         let (even, odd) = phases.split_at(h * phase_w);
         for (iy, dst) in plane.chunks_exact_mut(w).enumerate().take(h) {
-            let (e, o) = (&even[iy * phase_w..(iy + 1) * phase_w], &odd[iy * phase_w..(iy + 1) * phase_w]);
-            let mut pairs = dst.chunks_exact_mut(2);
-            for ((pair, &e), &o) in pairs.by_ref().zip(e).zip(o) {
-                pair[0] = e;
-                pair[1] = o;
-            }
-            if let [last] = pairs.into_remainder() {
-                *last = e[w / 2];
-            }
+            let at = iy * phase_w..(iy + 1) * phase_w;
+            interleave_with(dst, &even[at.clone()], &odd[at], |_, v| v);
         }
         return;
     }

@@ -21,7 +21,7 @@
 //! Every step is a fixed sequence of operations per element or a faer product, so the
 //! result does not depend on the number of threads.
 
-use super::Conv2dParams;
+use super::{deinterleave, interleave_with, Conv2dParams};
 use crate::matmul::{gemm, MatView};
 use crate::simd::simd_dispatch;
 use crate::{Float, GradStore, Par};
@@ -177,14 +177,7 @@ fn input_transform_plane_body<T: Float>(
 fn split_shifted<T: Float>(e: &mut [T], o: &mut [T], x: &[T]) {
     e.fill(T::ZERO);
     o.fill(T::ZERO);
-    let pairs = x.chunks_exact(2);
-    if let &[last] = pairs.remainder() {
-        o[x.len() / 2] = last;
-    }
-    for ((o, e), pair) in o.iter_mut().zip(&mut e[1..]).zip(pairs) {
-        *o = pair[0];
-        *e = pair[1];
-    }
+    deinterleave(o, &mut e[1..], x); // x's even columns are o, its odd ones e shifted by one
 }
 
 /// dst[i] = f(a[i], b[i]).
@@ -272,21 +265,10 @@ fn output_transform_plane_body<T: Float>(
                 *d = a - bb - c;
             }
             let y_row = &mut y_k[row * w..(row + 1) * w];
-            let mut pairs = y_row.chunks_exact_mut(2);
             if accumulate {
-                for ((pair, &e), &o) in pairs.by_ref().zip(&even[..tw]).zip(&odd[..tw]) {
-                    pair[0] = pair[0] + e + b;
-                    pair[1] = pair[1] + o + b;
-                }
+                interleave_with(y_row, &even[..tw], &odd[..tw], |y, v| y + v + b);
             } else {
-                for ((pair, &e), &o) in pairs.by_ref().zip(&even[..tw]).zip(&odd[..tw]) {
-                    pair[0] = e + b;
-                    pair[1] = o + b;
-                }
-            }
-            if let [last] = pairs.into_remainder() {
-                let e = even[w / 2];
-                *last = if accumulate { *last + e + b } else { e + b };
+                interleave_with(y_row, &even[..tw], &odd[..tw], |_, v| v + b);
             }
         }
     }
