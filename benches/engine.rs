@@ -206,12 +206,17 @@ fn model_cases(filter: &Option<String>, arch: &str, rng: &mut Rng) {
     let (model, mut store) = model(arch);
     // The first three are the standing cases; the last two the scaling table's larger
     // frames (BDD-OIA's native 720×1280 among them).
+    // As an inference loop runs (train::cache, eval, explain): the pool kept from one
+    // forward to the next.
     for (b, h, w) in [(1, 224, 224), (1, 180, 320), (10, 180, 320), (1, 360, 640), (1, 720, 1280)] {
         let img = uniform::<f32>([b, 3, h, w], -2.0, 2.0, rng);
+        let mut pool = BufferPool::for_inference();
         report(filter, &format!("{arch} forward b{b} {h}x{w}"), if b == 1 { 7 } else { 3 }, || {
             let mut tape = Tape::inference(&mut store);
+            tape.set_pool(pool.hand_over());
             let x = tape.input(img.clone());
             model.encoder.feature_map(&mut tape, x, false);
+            pool = tape.into_pool();
         });
     }
     let steps = 34;
@@ -250,13 +255,17 @@ fn decoder_cases(
     rng: &mut Rng,
 ) {
     let steps = 34;
+    let mut pool = BufferPool::for_inference();
     report(filter, &format!("{arch} frozen-encoder step b10 180x320 T{steps}"), 3, || {
         store.zero_grads();
         let regions = {
             let mut tape = Tape::inference(store);
+            tape.set_pool(pool.hand_over());
             let x = tape.input(img.clone());
             let r = model.encoder.features(&mut tape, x, false);
-            tape.value(r).clone()
+            let r = tape.value(r).clone();
+            pool = tape.into_pool();
+            r
         };
         let mut tape = Tape::new(store);
         let r = tape.input(regions);
@@ -294,6 +303,7 @@ fn decoder_cases(
             };
             report(filter, &case, 5, || {
                 let mut tape = Tape::inference(store);
+                tape.set_pool(pool.hand_over());
                 if from_image {
                     let x = tape.input(one.clone());
                     model.describe(&mut tape, x, &v, &opts(width));
@@ -301,6 +311,7 @@ fn decoder_cases(
                     let features = tape.input(cached.clone());
                     model.describe_features(&mut tape, features, &v, &opts(width));
                 }
+                pool = tape.into_pool();
             });
         }
     }

@@ -18,9 +18,9 @@
 use ria_kernels::Float;
 use std::collections::{HashMap, VecDeque};
 
-/// Free buffers by length, over rounds (a training step each).
+/// Free buffers by length, over rounds (a training step, or an inference tape's forward).
 ///
-/// What it keeps: during a round, the last `RECENT` buffers given back (a gradient
+/// What a training tape's pool keeps (an inference tape's: `for_inference`): during a round, the last `RECENT` buffers given back (a gradient
 /// given back after one node's backward is often the length the next node's input
 /// needs); at the end of a round (`end_backward`, then the tape's values given back),
 /// as many buffers of each length as the round's forward pass took (counted up to
@@ -35,21 +35,16 @@ pub struct BufferPool<T> {
     taken: HashMap<usize, (usize, usize)>,
     ending: bool,
     poison: bool,
-    /// How many of the most recently given buffers a round keeps (RECENT, or
-    /// INFERENCE_RECENT for an inference tape's pool).
-    keep: usize,
+    /// An inference tape's pool: kept by `in_use` instead of by recency.
+    inference: bool,
+    /// Inference only, per length: the buffers taken and not given back this round
+    /// (negative when the tape gives back buffers it did not take from the pool: its
+    /// inputs), and the most ever taken at once.
+    in_use: HashMap<usize, (isize, usize)>,
 }
 
 /// Buffers kept during a training round.
 const RECENT: usize = 2;
-/// Buffers an inference tape's pool keeps: the values of one block of layers (a
-/// MobileNetV2 inverted residual block frees four — the expansion's and the depthwise
-/// convolution's outputs, its input and the projection's output — and the next block of
-/// its stage takes four of the same lengths), so a forward pass takes its outputs from
-/// the pool instead of from the allocator, zero-filled (measured: 16 % of MobileNetV2's
-/// batch-1 forward in memset with 2). An inference tape frees each value after its last
-/// reader, so this is at most four buffers over what the forward holds.
-const INFERENCE_RECENT: usize = 4;
 
 impl<T: Float> Default for BufferPool<T> {
     fn default() -> Self {
@@ -59,7 +54,8 @@ impl<T: Float> Default for BufferPool<T> {
             taken: HashMap::new(),
             ending: false,
             poison: false,
-            keep: RECENT,
+            inference: false,
+            in_use: HashMap::new(),
         }
     }
 }
@@ -69,9 +65,30 @@ impl<T: Float> BufferPool<T> {
         Self::default()
     }
 
-    /// The pool of an inference tape (`Tape::inference`): it keeps more recent buffers.
+    /// The pool of an inference tape (`Tape::inference`). An inference tape frees each
+    /// value after its last reader, so what a forward pass needs is known by length: the
+    /// most buffers of that length in use at once. This pool keeps a freed buffer while
+    /// the buffers of its length, free and in use, are no more than that (measured over
+    /// this and earlier rounds). Memory: at most Σ over lengths of that peak times the
+    /// length, the forward's working set counted per length. Kept from one forward to
+    /// the next (`Tape::set_pool`, `Tape::into_pool`), it serves every output of the
+    /// next forward of the same shapes: before, each forward's outputs came from the
+    /// allocator, zero-filled (8 % of MobileNetV2's batch-1 forward in memset; with a
+    /// window of recent buffers instead, 16 %). A round drops the lengths it did not
+    /// take (the last, smaller batch of a loop leaves none behind).
     pub fn for_inference() -> Self {
-        BufferPool { keep: INFERENCE_RECENT, ..Self::default() }
+        BufferPool { inference: true, ..Self::default() }
+    }
+
+    /// Moves the pool out, leaving an empty one of the same kind (what a loop hands to
+    /// its next tape; `into_pool` gives it back).
+    pub fn hand_over(&mut self) -> Self {
+        let empty = if self.inference { Self::for_inference() } else { Self::new() };
+        std::mem::replace(self, BufferPool { poison: self.poison, ..empty })
+    }
+
+    pub fn is_inference(&self) -> bool {
+        self.inference
     }
 
     /// A pool whose buffers are filled with NaN when taken: for tests of the promise
@@ -80,10 +97,20 @@ impl<T: Float> BufferPool<T> {
         BufferPool { poison: true, ..Self::default() }
     }
 
+    /// This pool, with its buffers filled with NaN when taken (as `poisoned`).
+    pub fn with_poison(self) -> Self {
+        BufferPool { poison: true, ..self }
+    }
+
     /// A buffer of `len` values that are unspecified (zeros when none is free): only
     /// for an output that the caller's kernel writes in full.
     pub fn take(&mut self, len: usize) -> Vec<T> {
         self.taken.entry(len).or_default().0 += 1;
+        if self.inference {
+            let (now, peak) = self.in_use.entry(len).or_default();
+            *now += 1;
+            *peak = (*peak).max(*now as usize);
+        }
         let Some(mut buf) = self.free.get_mut(&len).and_then(Vec::pop) else {
             return vec![T::ZERO; len];
         };
@@ -100,6 +127,14 @@ impl<T: Float> BufferPool<T> {
     pub fn give(&mut self, buf: Vec<T>) {
         let len = buf.len();
         let free = self.free.entry(len).or_default();
+        if self.inference {
+            let (now, peak) = self.in_use.entry(len).or_default();
+            *now -= 1;
+            if len > 0 && free.len() + ((*now).max(0) as usize) < *peak {
+                free.push(buf);
+            }
+            return;
+        }
         if self.ending {
             if free.len() < self.taken.get(&len).map_or(0, |t| t.1) {
                 free.push(buf);
@@ -111,7 +146,7 @@ impl<T: Float> BufferPool<T> {
         }
         free.push(buf);
         self.recent.push_back(len);
-        if self.recent.len() > self.keep {
+        if self.recent.len() > RECENT {
             let oldest = self.recent.pop_front().expect("more than RECENT lengths");
             if let Some(bufs) = self.free.get_mut(&oldest) {
                 bufs.remove(0);
@@ -128,6 +163,9 @@ impl<T: Float> BufferPool<T> {
 
     /// From here to `end_round` the pool keeps what the next round's forward will take.
     pub fn end_backward(&mut self) {
+        if self.inference {
+            return; // no backward: what is free is what the next forward takes
+        }
         self.free.clear();
         self.recent.clear();
         self.ending = true;
@@ -135,6 +173,12 @@ impl<T: Float> BufferPool<T> {
 
     /// Ends a round and starts the counts again.
     pub fn end_round(&mut self) {
+        if self.inference {
+            let taken = &self.taken;
+            self.free.retain(|len, _| taken.contains_key(len));
+            self.in_use.retain(|len, _| taken.contains_key(len));
+            self.in_use.values_mut().for_each(|(now, _)| *now = 0);
+        }
         self.free.retain(|_, bufs| !bufs.is_empty());
         self.taken.clear();
         self.ending = false;
@@ -143,6 +187,7 @@ impl<T: Float> BufferPool<T> {
     /// Drops every free buffer (when the lengths a step needs change: the last, smaller
     /// batch of an epoch).
     pub fn clear(&mut self) {
+        self.in_use.clear();
         self.free.clear();
         self.recent.clear();
         self.taken.clear();
@@ -175,13 +220,6 @@ mod tests {
         }
         pool.give(b);
         assert!(pool.free.values().map(Vec::len).sum::<usize>() == RECENT, "only the last RECENT are kept");
-        let mut inference = BufferPool::<f32>::for_inference();
-        for len in 100..110 {
-            inference.give(vec![0.0; len]);
-        }
-        let kept: Vec<usize> =
-            (100..110).filter(|len| inference.free.get(len).is_some_and(|b| !b.is_empty())).collect();
-        assert_eq!(kept, (110 - INFERENCE_RECENT..110).collect::<Vec<_>>(), "an inference pool keeps the last few");
         let mut poisoned = BufferPool::<f64>::poisoned();
         poisoned.give(vec![1.0; 3]);
         assert!(poisoned.take(3).iter().all(|v| v.is_nan()));
@@ -204,5 +242,29 @@ mod tests {
         pool.give(vec![0.0; 20]);
         pool.end_round();
         assert_eq!(pool.held_bytes(), 40);
+    }
+
+    /// An inference pool keeps, per length, as many buffers as were in use at once, and
+    /// from one round to the next only the lengths the round took.
+    #[test]
+    fn an_inference_pool_keeps_the_peak_in_use() {
+        let mut pool = BufferPool::<f32>::for_inference();
+        let (a, b, c) = (pool.take(10), pool.take(10), pool.take(20));
+        pool.give(a);
+        pool.give(c);
+        let d = pool.take(10);
+        pool.give(b);
+        pool.give(d);
+        pool.give(vec![0.0; 30]);
+        assert_eq!(pool.held_bytes(), (2 * 10 + 20) * 4, "two of 10 (its peak), one of 20, none of 30");
+        pool.give(vec![0.0; 10]);
+        assert_eq!(pool.held_bytes(), (2 * 10 + 20) * 4, "never more than the peak");
+        pool.end_round();
+        let taken: Vec<Vec<f32>> = (0..3).map(|_| pool.take(10)).collect();
+        assert!(taken[0].as_ptr() != taken[1].as_ptr() && pool.held_bytes() == 20 * 4, "the next round takes them");
+        taken.into_iter().for_each(|b| pool.give(b));
+        assert_eq!(pool.held_bytes(), (3 * 10 + 20) * 4, "its peak is three now");
+        pool.end_round();
+        assert_eq!(pool.held_bytes(), 3 * 10 * 4, "a round that took no 20 drops it");
     }
 }

@@ -236,8 +236,14 @@ impl<'s, T: Float> Tape<'s, T> {
         }
     }
 
-    /// Takes its buffers from `pool` (a training loop's, kept from the last step).
+    /// Takes its buffers from `pool` (a training loop's, kept from the last step, or an
+    /// inference loop's, `BufferPool::for_inference`, kept from the last forward).
     pub fn set_pool(&mut self, pool: BufferPool<T>) {
+        assert_eq!(
+            pool.is_inference(),
+            !self.recording,
+            "set_pool: a training pool on an inference tape, or the reverse"
+        );
         self.pool = pool;
     }
 

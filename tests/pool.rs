@@ -2,17 +2,24 @@
 //! first gradient from the pool writes every element of it. Training steps whose pooled
 //! buffers are all filled with NaN before use must give the bits of steps with a clean
 //! pool, for both encoders, fine-tuned (every convolution, batch norm and activation
-//! path) and frozen.
+//! path) and frozen. The same for inference: forwards that carry a poisoned pool from
+//! one batch to the next (as train::cache, eval and explain do) describe their images
+//! with the bits of fresh tapes.
 
 mod common;
 
 use common::{fresh_dir, generate};
+use ria::data::loader::load_images;
+use ria::describe::DescribeOptions;
+use ria::pool::BufferPool;
+use ria::tape::Tape;
 use ria::train::config::{OptimizerKind, TrainConfig};
 use ria::train::run::Run;
 
+/// `out` names the run's folder and its data's (each test writes its own).
 fn config(arch: &str, freeze: bool, out: &str) -> TrainConfig {
     TrainConfig {
-        data: generate("pool-data", 30, "64x96", 3),
+        data: generate(&format!("{out}-data"), 30, "64x96", 3),
         out: fresh_dir(out),
         arch: arch.into(),
         width: Some(if arch == "resnet50" { 8.0 } else { 0.25 }),
@@ -60,5 +67,43 @@ fn poisoned_buffers_change_nothing() {
             five_steps(arch, freeze, true),
             "{arch} (frozen {freeze}): a pooled buffer was read before it was written"
         );
+    }
+}
+
+/// Every token, log-probability and attention value of beam-2 descriptions of batches
+/// of 3, 3, 2 and 3 frames, each on a fresh tape or on one carrying `pool` over.
+fn described(arch: &str, mut pool: Option<BufferPool<f32>>) -> Vec<u64> {
+    let mut run =
+        Run::set_up(config(arch, false, &format!("pool-describe-{arch}")), false, &mut std::io::sink()).unwrap();
+    let (h, w) = (run.model.cfg.image_h, run.model.cfg.image_w);
+    let opts = DescribeOptions { beam: 2, max_words: Some(6), ..Default::default() };
+    let mut bits = Vec::new();
+    for range in [0..3, 3..6, 6..8, 0..3] {
+        let refs: Vec<_> = run.train_set[range].iter().collect();
+        let images = load_images(&refs, h, w).unwrap();
+        let mut tape = Tape::inference(&mut run.store);
+        if let Some(p) = pool.as_mut() {
+            tape.set_pool(p.hand_over());
+        }
+        let x = tape.input(images);
+        for e in run.model.describe(&mut tape, x, &run.vocab, &opts) {
+            let s = e.sentence;
+            bits.extend(s.tokens.iter().map(|&t| t as u64));
+            bits.extend(s.log_probs.iter().map(|v| v.to_bits()));
+            bits.extend(s.attention.iter().flatten().map(|v| v.to_bits() as u64));
+        }
+        if let Some(p) = pool.as_mut() {
+            *p = tape.into_pool();
+        }
+    }
+    bits
+}
+
+#[test]
+fn a_poisoned_inference_pool_changes_nothing() {
+    for arch in ["mobilenet_v2", "resnet50"] {
+        let fresh = described(arch, None);
+        let carried = described(arch, Some(BufferPool::for_inference().with_poison()));
+        assert!(fresh == carried, "{arch}: a pooled buffer was read before it was written");
     }
 }

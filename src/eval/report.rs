@@ -13,6 +13,7 @@ use crate::error::{Error, Result};
 use crate::models::decode::Sentence;
 use crate::models::RiaModel;
 use crate::params::ParamStore;
+use crate::pool::BufferPool;
 use crate::tape::Tape;
 use serde::Serialize;
 
@@ -85,12 +86,16 @@ pub fn evaluate_on(
     let cfg = &model.cfg;
     let opts = DescribeOptions { beam, ..DescribeOptions::default() };
     let chunks: Vec<&[Sample]> = samples.chunks(batch.max(1)).collect();
+    let mut pool = BufferPool::for_inference();
     let pieces = gather_pieces(dist, chunks.len(), |k| {
         let refs: Vec<&Sample> = chunks[k].iter().collect();
         let images = load_images(&refs, cfg.image_h, cfg.image_w)?;
         let mut tape = Tape::inference(store);
+        tape.set_pool(pool.hand_over());
         let x = tape.input(images);
-        Ok(sentence_bytes(model.describe(&mut tape, x, vocab, &opts)))
+        let bytes = sentence_bytes(model.describe(&mut tape, x, vocab, &opts));
+        pool = tape.into_pool();
+        Ok(bytes)
     })?;
     let mut predictions = Vec::with_capacity(samples.len());
     for (chunk, bytes) in chunks.iter().zip(&pieces) {

@@ -15,6 +15,7 @@ use crate::eval::grounding::ground;
 use crate::models::decode::Sentence;
 use crate::models::RiaModel;
 use crate::params::ParamStore;
+use crate::pool::BufferPool;
 use crate::tape::Tape;
 use crate::tensor::Tensor;
 use figure::{reasons_figure, words_figure, ReasonTile};
@@ -57,14 +58,18 @@ pub fn explain(
     std::fs::create_dir_all(out).map_err(|e| Error::new(format!("{}: {e}", out.display())))?;
     let opts = DescribeOptions { beam, ..DescribeOptions::default() };
     let mut done = Vec::new();
+    let mut pool = BufferPool::for_inference();
     for (k, item) in items.iter().enumerate() {
         let cfg = &model.cfg;
         let rgb = load_rgb(&item.image)?;
         let x = to_tensor(&rgb, cfg.image_h, cfg.image_w);
         let explanation = {
             let mut tape = Tape::inference(store);
+            tape.set_pool(pool.hand_over());
             let v = tape.input(Tensor::from_vec([1, 3, cfg.image_h, cfg.image_w], x.data));
-            model.describe(&mut tape, v, vocab, &opts).remove(0)
+            let e = model.describe(&mut tape, v, vocab, &opts).remove(0);
+            pool = tape.into_pool();
+            e
         };
         done.push(draw_explanation(model, vocab, item, &rgb, explanation, k, out, audit)?);
     }

@@ -15,6 +15,7 @@ use crate::data::reasons::Vocabulary;
 use crate::error::{Error, Result};
 use crate::models::RiaModel;
 use crate::params::ParamStore;
+use crate::pool::BufferPool;
 use crate::rng::Rng;
 use crate::tape::Tape;
 use crate::tensor::Tensor;
@@ -85,6 +86,7 @@ impl FeatureCache {
             }
             let mut rows = Vec::new();
             let mut target_rows = Vec::new();
+            let mut pool = BufferPool::for_inference();
             for chunk in frames.chunks(batch.max(1)) {
                 let refs: Vec<&Sample> = chunk.iter().collect();
                 let images = load_images(&refs, cfg.image_h, cfg.image_w)?;
@@ -94,9 +96,11 @@ impl FeatureCache {
                     target_rows.extend(batch_targets(&masks, vocab.set, vocab.reason_count(), (h, w)).data);
                 }
                 let mut tape = Tape::inference(store);
+                tape.set_pool(pool.hand_over());
                 let x = tape.input(images);
                 let regions = model.encoder.features(&mut tape, x, false);
                 rows.extend_from_slice(tape.data(regions));
+                pool = tape.into_pool();
             }
             let n = frames.len();
             let mut tensors = vec![("regions".to_string(), Tensor::from_vec([n, row_shape[0], row_shape[1]], rows))];

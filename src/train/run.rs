@@ -281,12 +281,14 @@ impl Run {
         let (val_set, val_cache, store) = (&self.val_set, &self.val_cache, &mut self.store);
         let size = cfg.batch_size.max(1);
         let chunks: Vec<&[Sample]> = val_set.chunks(size).collect();
+        let mut pool = BufferPool::for_inference();
         // The batches shared out over the ranks; each rank then holds every batch's
         // loss and sentences (one process: all of them, computed here).
         let pieces = gather_pieces(&*self.dist, chunks.len(), |k| {
             let refs: Vec<&Sample> = chunks[k].iter().collect();
             let supervised = cfg.attention_supervision > 0.0;
             let mut tape = Tape::inference(store);
+            tape.set_pool(pool.hand_over());
             let (features, targets) = match val_cache {
                 Some(c) => {
                     let idx: Vec<usize> = (k * size..k * size + refs.len()).collect();
@@ -305,6 +307,7 @@ impl Run {
             let explanations = model.describe_features(&mut tape, features, vocab, &DescribeOptions::default());
             let mut bytes = loss_sum.to_bits().to_le_bytes().to_vec();
             bytes.extend(sentence_bytes(explanations));
+            pool = tape.into_pool();
             Ok(bytes)
         })?;
         let (mut sum, mut predictions) = (0.0, Vec::with_capacity(val_set.len()));
