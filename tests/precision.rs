@@ -135,3 +135,43 @@ fn decoder_alone_f32_is_as_accurate_as_pytorch_f32_over_many_inputs() {
         ratios.len()
     );
 }
+
+/// The fast convolutions' error through a whole ResNet50 at 180×320, batch 1: layer1's
+/// 3×3 convolutions run as F(4×4, 3×3) there, layer2's as F(2×2, 3×3), the rest through
+/// im2col (kernels/src/conv/winograd). The fidelity tests' frames (64×96) are too small
+/// for Winograd, so this holds every layer of the f32 run to their bar (1e-4 of the
+/// largest value) against the same model in f64.
+#[test]
+fn resnet50_f32_with_winograd_stays_within_the_fidelity_bar_of_f64() {
+    use ria_kernels::conv::{winograd, Conv2dParams};
+    let layer1 = Conv2dParams::square(1, 64, 45, 80, 64, 3, 1, 1);
+    let layer2 = Conv2dParams::square(1, 128, 23, 40, 128, 3, 1, 1);
+    assert!(winograd::applies(&layer1) && winograd::tile_for(&layer1) == winograd::Tile::F4);
+    assert!(winograd::applies(&layer2) && winograd::tile_for(&layer2) == winograd::Tile::F2);
+    let cfg = ModelConfig {
+        encoder: EncoderConfig::ResNet(ResNetConfig::RESNET50),
+        hidden: 16,
+        embed: 8,
+        gate: true,
+        init_state: Default::default(),
+        tokens: ria::data::reasons::Vocabulary::new(ria::data::reasons::ReasonSet::Six).tokens,
+        image_h: 180,
+        image_w: 320,
+    };
+    let mut store32 = ParamStore::<f32>::new();
+    let model = RiaModel::new(&mut store32, cfg, &mut ria::rng::Rng::new(0));
+    apply_seeded_weights(&mut store32);
+    let bytes = ria::weights::to_bytes(&store32, &model.metadata()).unwrap();
+    let (_, mut store64) = RiaModel::from_bytes_as::<f64>(&bytes).unwrap();
+    let pixels = seeded_tensor::<f32>("precision.input.9", &[1, 3, 180, 320], 1.0);
+    let opts = DescribeOptions { max_words: Some(2), ..DescribeOptions::default() };
+    let report = ria::precision::compare(&model, &mut store32, &mut store64, &pixels, &opts).unwrap();
+    let encoder: Vec<_> = report.rows.iter().filter(|r| r.name.starts_with("encoder.")).collect();
+    assert!(encoder.len() > 50, "only {} encoder values traced", encoder.len());
+    let worst = encoder.iter().max_by(|a, b| a.relative.total_cmp(&b.relative)).unwrap();
+    println!("largest relative difference: {} at {}", worst.relative, worst.name);
+    for name in ["encoder.layer1.0.conv2", "encoder.layer2.1.conv2", "encoder.features"] {
+        println!("{name}: {:.2e}", report.row(name).map_or(f64::NAN, |r| r.relative));
+    }
+    assert!(worst.relative <= 1e-4, "{}: {:e} against f64", worst.name, worst.relative);
+}

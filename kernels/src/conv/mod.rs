@@ -8,11 +8,12 @@
 //! - [`conv2d_naive_forward`] / [`conv2d_naive_backward`]: seven plain loops, the
 //!   reference the tests hold the fast path to.
 //!
-//!   Stride-1 3×3 convolutions with padding 1 (no groups, no dilation, ≥ 16 channels
-//!   each way) use Winograd's F(2×2, 3×3) instead for the output and the input gradient
-//!   (winograd.rs: 2.25× fewer multiplications); their weight gradient stays im2col.
+//!   Stride-1 3×3 convolutions with padding 1 (no groups, no dilation, ≥ 64 channels
+//!   each way) use Winograd's F(2×2, 3×3) or F(4×4, 3×3) instead for the output and the
+//!   input gradient (winograd/: 2.25× or 4× fewer multiplications); their weight
+//!   gradient stays im2col.
 //!
-//! Files: im2col.rs (the GEMM path), winograd.rs, depthwise.rs (the direct depthwise
+//! Files: im2col.rs (the GEMM path), winograd/, depthwise.rs (the direct depthwise
 //! kernels), depthwise3x3.rs (MobileNetV2's 3×3 depthwise shape as flat loops over the
 //! plane), naive.rs (the reference); this one holds the parameters, the dispatch and
 //! the bias.
@@ -440,8 +441,11 @@ mod tests {
     #[test]
     fn winograd_dispatch_matches_naive() {
         let p = Conv2dParams::square(2, 64, 16, 32, 64, 3, 1, 1);
-        assert!(winograd::applies(&p));
+        assert!(winograd::applies(&p) && winograd::tile_for(&p) == winograd::Tile::F2);
         check_against_naive(p, 13, true);
+        let p = Conv2dParams::square(2, 64, 45, 37, 64, 3, 1, 1);
+        assert!(winograd::applies(&p) && winograd::tile_for(&p) == winograd::Tile::F4);
+        check_against_naive(p, 14, true);
     }
 
     /// A real ResNet shape (layer2's strided 3×3) through the fast path, batch 1 and 2.

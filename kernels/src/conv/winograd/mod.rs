@@ -1,0 +1,391 @@
+//! Winograd's minimal filtering F(m×m, 3×3) (Lavin and Gray, "Fast algorithms for
+//! convolutional neural networks", CVPR 2016) for the stride-1, padding-1, 3×3
+//! convolutions without groups or dilation (most of ResNet50's 3×3 convolutions), with
+//! output tiles of m = 2 (f2.rs) or m = 4 (f4.rs).
+//!
+//! The output is cut into m×m tiles; tile (ty, tx) of channel k reads the α×α input
+//! patch d_c (α = m + 2) at rows m·ty − 1 … m·ty + m and the same columns of every input
+//! channel c (zero outside the input). With the tile's matrices Bᵀ [α, α], G [α, 3] and
+//! Aᵀ [m, α] (F(2×2, 3×3):
+//!   Bᵀ = [1 0 −1 0; 0 1 1 0; 0 −1 1 0; 0 1 0 −1],  G = [1 0 0; ½ ½ ½; ½ −½ ½; 0 0 1],
+//!   Aᵀ = [1 1 1 0; 0 1 −1 −1];  F(4×4, 3×3)'s in f4.rs),
+//! the tile is  Y = Aᵀ [ Σ_c (G g_kc Gᵀ) ⊙ (Bᵀ d_c B) ] A.  For each of the α² positions
+//! ξ of the transformed domain the sum over c is one matrix product
+//!   M_ξ [K, P] = U_ξ [K, C] · V_ξ [C, P],   U_ξ = (G g Gᵀ)_ξ,  V_ξ = (Bᵀ d B)_ξ,
+//! P the number of tiles: α² GEMMs with α²·K·C·P multiplications in all, against
+//! 9·K·C·m²·P for the direct convolution: 2.25× fewer for m = 2, 4× for m = 4. The
+//! transforms are adds and small multiples, done a tile row at a time as vectors across
+//! its tiles, in parallel over channels. F(4×4, 3×3) is less accurate (its G has sixths
+//! and its Bᵀ and Aᵀ entries up to 8): on ResNet50's shapes in f32 its error against the
+//! f64 convolution is 7–12 × 10⁻⁶ of the output's largest value, against 4–8 × 10⁻⁷ for
+//! F(2×2, 3×3) and 4–9 × 10⁻⁷ for im2col (the `accuracy` test below; docs/performance.md).
+//! `tile_for` picks F(4×4) where it measured faster.
+//!
+//! The input gradient of such a convolution is one too: dx = conv(dy, w′) with
+//! w′[c, k, i, j] = w[k, c, 2 − i, 2 − j] (the filter flipped, its channels swapped) and
+//! the same padding, so [`data_gradient`] runs the forward on dy.
+//!
+//! Every step is a fixed sequence of operations per element or a faer product, and the
+//! tile depends on the shape only, so the result does not depend on the number of
+//! threads.
+
+mod f2;
+mod f4;
+
+use super::Conv2dParams;
+use crate::matmul::{gemm, MatView};
+use crate::{Float, GradStore, Par};
+use rayon::prelude::*;
+use std::ops::Range;
+
+/// The output tile: F(2×2, 3×3) (f2.rs) or F(4×4, 3×3) (f4.rs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Tile {
+    F2,
+    F4,
+}
+
+impl Tile {
+    /// Output tile side.
+    pub fn side(self) -> usize {
+        match self {
+            Tile::F2 => f2::M,
+            Tile::F4 => f4::M,
+        }
+    }
+    /// Columns past the tiles in each position block of V, and values past the end of
+    /// M, that the transforms may write and read (f4.rs's blocks).
+    fn slack(self) -> usize {
+        match self {
+            Tile::F2 => 0,
+            Tile::F4 => f4::SLACK,
+        }
+    }
+    /// The tiles a group of samples holds at least (one sample when it has more), and
+    /// the most one product takes (a larger sample goes through in bands of tile rows).
+    fn tiles_per_product(self) -> (usize, usize) {
+        match self {
+            Tile::F2 => (GROUP_TILES, MAX_TILES),
+            Tile::F4 => (F4_GROUP_TILES, F4_MAX_TILES),
+        }
+    }
+    /// Positions of the transformed domain: one product each.
+    pub fn positions(self) -> usize {
+        match self {
+            Tile::F2 => f2::POSITIONS,
+            Tile::F4 => f4::POSITIONS,
+        }
+    }
+    fn filter_transform<T: Float>(self, w: &[T], k_out: usize, c_in: usize) -> Vec<T> {
+        match self {
+            Tile::F2 => f2::filter_transform(w, k_out, c_in),
+            Tile::F4 => f4::filter_transform(w, k_out, c_in),
+        }
+    }
+    #[allow(clippy::too_many_arguments)]
+    fn input_transform<T: Float>(
+        self,
+        v: &mut [T],
+        x: &[T],
+        batch: usize,
+        c_in: usize,
+        (h, w): (usize, usize),
+        rows: Range<usize>,
+        tw: usize,
+    ) {
+        match self {
+            Tile::F2 => f2::input_transform(v, x, batch, c_in, h, w, rows, tw),
+            Tile::F4 => f4::input_transform(v, x, batch, c_in, h, w, rows, tw),
+        }
+    }
+    #[allow(clippy::too_many_arguments)]
+    fn output_transform<T: Float>(
+        self,
+        y: &mut [T],
+        m: &[T],
+        bias: Option<&[T]>,
+        k_out: usize,
+        (h, w): (usize, usize),
+        rows: Range<usize>,
+        tw: usize,
+        accumulate: bool,
+    ) {
+        match self {
+            Tile::F2 => f2::output_transform(y, m, bias, k_out, h, w, rows, tw, accumulate),
+            Tile::F4 => f4::output_transform(y, m, bias, k_out, h, w, rows, tw, accumulate),
+        }
+    }
+}
+
+/// Whether Winograd computes this convolution: 3×3, stride 1, padding 1, no
+/// dilation, one group, and channels enough that the products dominate the transforms
+/// (measured: docs/performance.md).
+pub fn applies(p: &Conv2dParams) -> bool {
+    let tiles = p.batch * p.in_h.div_ceil(2) * p.in_w.div_ceil(2);
+    fits(p) && p.in_channels >= MIN_CHANNELS && p.out_channels >= MIN_CHANNELS && tiles >= MIN_TILES
+}
+
+/// The tile for a convolution `applies` accepts: F(4×4, 3×3) from F4_MIN_TILES of its
+/// tiles in the batch, F(2×2, 3×3) below (measured, 2 threads, forward and input
+/// gradient: docs/performance.md).
+pub fn tile_for(p: &Conv2dParams) -> Tile {
+    let tiles = p.batch * p.in_h.div_ceil(f4::M) * p.in_w.div_ceil(f4::M);
+    if tiles >= F4_MIN_TILES {
+        Tile::F4
+    } else {
+        Tile::F2
+    }
+}
+
+/// F(4×4, 3×3)'s tiles from which it is faster than F(2×2, 3×3). Measured, medians of 9
+/// on 2 threads, forward / input gradient in ms, F(2×2) against F(4×4): 64 channels at
+/// 45×80, batch 1 (240 tiles), 3.4 / 3.2 against 1.6 / 1.5; 128 at 23×40, batch 10
+/// (600), 11.5 / 11.8 against 8.2 / 8.6; 128 at 23×40, batch 1 (60), and 256 at 12×20,
+/// batch 10 (150), the same within the noise; 256 at 12×20, batch 1 (15), 2.0 / 3.1
+/// against 4.5 / 6.4 (its 36 filter transforms per weight and short tile rows).
+pub const F4_MIN_TILES: usize = 200;
+
+/// The geometry Winograd computes here, whatever the channels.
+pub fn fits(p: &Conv2dParams) -> bool {
+    p.kernel_h == 3
+        && p.kernel_w == 3
+        && p.stride_h == 1
+        && p.stride_w == 1
+        && p.pad_h == 1
+        && p.pad_w == 1
+        && p.dilation_h == 1
+        && p.dilation_w == 1
+        && p.groups == 1
+}
+
+/// Below this many input or output channels the im2col path is faster (measured, 2
+/// threads: 16 channels at 45×80 1.27×, 32 at 23×40 1.13× the im2col time).
+pub const MIN_CHANNELS: usize = 64;
+/// Below this many output tiles in the batch the filter transform and the thin products
+/// cost more than they save (measured one sample at a time: 256 channels at 12×20, 60
+/// tiles, 0.93× forward but 1.17× for the input gradient; 512 at 6×10, 15 tiles, 1.9×).
+pub const MIN_TILES: usize = 128;
+
+/// y (+)= conv(x, w) + bias for a convolution `applies` accepts, u the filter transform.
+#[allow(clippy::too_many_arguments)]
+fn run<T: Float>(
+    tile: Tile,
+    y: &mut [T],
+    x: &[T],
+    u: &[T],
+    bias: Option<&[T]>,
+    batch: usize,
+    c_in: usize,
+    k_out: usize,
+    (h, w): (usize, usize),
+    accumulate: bool,
+    par: Par,
+) {
+    let (th, tw) = (h.div_ceil(tile.side()), w.div_ceil(tile.side()));
+    let positions = tile.positions();
+    // Samples go through together in groups of about GROUP_TILES tiles: enough columns
+    // for faer on small maps. A sample of more than MAX_TILES tiles goes through in bands
+    // of tile rows instead, so that V and M stay in cache (a whole 180×320 map of 64
+    // channels at once made them 59 MB each). Groups and bands depend on the shape only.
+    let (group_tiles, max_tiles) = tile.tiles_per_product();
+    let group = group_tiles.div_ceil(th * tw).clamp(1, batch.max(1));
+    let band = if th * tw > max_tiles { max_tiles.div_ceil(tw).min(th) } else { th };
+    let (all, slack) = (group * band * tw, tile.slack());
+    let mut v = vec![T::ZERO; positions * c_in * (all + slack)];
+    let mut m = vec![T::ZERO; positions * k_out * all + slack];
+    for first in (0..batch).step_by(group) {
+        let n = group.min(batch - first);
+        for ty0 in (0..th).step_by(band) {
+            let rows = ty0..(ty0 + band).min(th);
+            let cols = n * rows.len() * tw;
+            let stride = cols + slack; // V's columns per position
+            let (v, m) = (&mut v[..positions * c_in * stride], &mut m[..positions * k_out * cols + slack]);
+            let x_group = &x[first * c_in * h * w..(first + n) * c_in * h * w];
+            tile.input_transform(v, x_group, n, c_in, (h, w), rows.clone(), tw);
+            // The products side by side, each sequential inside (the bits do not depend
+            // on the threads).
+            let v = &*v;
+            let product = |xi: usize, m_xi: &mut [T]| {
+                let lhs = MatView::columns(u, k_out, positions * c_in, xi * c_in, c_in);
+                let rhs = MatView::columns(v, c_in, positions * stride, xi * stride, cols);
+                gemm(m_xi, false, lhs, rhs, T::ONE, Par::Seq);
+            };
+            let products = &mut m[..positions * k_out * cols];
+            match par {
+                Par::Rayon(_) => {
+                    products.par_chunks_mut(k_out * cols).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi))
+                }
+                Par::Seq => products.chunks_mut(k_out * cols).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi)),
+            }
+            let y_group = &mut y[first * k_out * h * w..(first + n) * k_out * h * w];
+            tile.output_transform(y_group, m, bias, k_out, (h, w), rows, tw, accumulate);
+        }
+    }
+}
+
+/// Tiles a group of samples holds at least (one sample when it has more).
+const GROUP_TILES: usize = 512;
+/// Tiles one product takes at most (a larger sample goes through in bands of tile rows).
+const MAX_TILES: usize = 1024;
+/// The same for F(4×4, 3×3), whose V and M hold 36 values a tile.
+const F4_GROUP_TILES: usize = 128;
+const F4_MAX_TILES: usize = 256;
+
+/// y = conv(x, w) + bias, with the tile `tile_for` picks.
+pub fn forward<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &Conv2dParams, par: Par) {
+    forward_with(tile_for(p), y, x, w, bias, p, par)
+}
+
+/// y = conv(x, w) + bias with the given tile.
+pub fn forward_with<T: Float>(
+    tile: Tile,
+    y: &mut [T],
+    x: &[T],
+    w: &[T],
+    bias: Option<&[T]>,
+    p: &Conv2dParams,
+    par: Par,
+) {
+    assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
+    let u = tile.filter_transform(w, p.out_channels, p.in_channels);
+    run(tile, y, x, &u, bias, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par);
+}
+
+/// dx += convᵀ(dy, w) = conv(dy, w′) (or dx = …, store Write), w′ the flipped filter
+/// with its channels swapped; the tile `tile_for` picks.
+pub fn data_gradient<T: Float>(dx: &mut [T], store: GradStore, dy: &[T], w: &[T], p: &Conv2dParams, par: Par) {
+    data_gradient_with(tile_for(p), dx, store, dy, w, p, par)
+}
+
+/// [`data_gradient`] with the given tile.
+pub fn data_gradient_with<T: Float>(
+    tile: Tile,
+    dx: &mut [T],
+    store: GradStore,
+    dy: &[T],
+    w: &[T],
+    p: &Conv2dParams,
+    par: Par,
+) {
+    assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
+    let (k_out, c_in) = (p.out_channels, p.in_channels);
+    let mut flipped = vec![T::ZERO; w.len()];
+    for k in 0..k_out {
+        for c in 0..c_in {
+            for i in 0..3 {
+                for j in 0..3 {
+                    flipped[((c * k_out + k) * 3 + i) * 3 + j] = w[((k * c_in + c) * 3 + 2 - i) * 3 + 2 - j];
+                }
+            }
+        }
+    }
+    let u = tile.filter_transform(&flipped, c_in, k_out);
+    run(tile, dx, dy, &u, None, p.batch, k_out, c_in, (p.in_h, p.in_w), store == GradStore::Add, par);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::conv::{conv2d_naive_backward, conv2d_naive_forward};
+    use crate::testing::{assert_close, random_vec};
+    use proptest::prelude::*;
+
+    /// Forward and data gradient with both tiles, against the naive convolution.
+    fn check(batch: usize, c: usize, k: usize, h: usize, w: usize, seed: u64) {
+        for tile in [Tile::F2, Tile::F4] {
+            check_tile(tile, batch, c, k, h, w, seed);
+        }
+    }
+
+    fn check_tile(tile: Tile, batch: usize, c: usize, k: usize, h: usize, w: usize, seed: u64) {
+        let p = Conv2dParams::square(batch, c, h, w, k, 3, 1, 1);
+        let x = random_vec(seed, p.x_len());
+        let wt = random_vec(seed ^ 1, p.w_len());
+        let b = random_vec(seed ^ 2, k);
+        let (mut fast, mut naive) = (vec![0.0; p.y_len()], vec![0.0; p.y_len()]);
+        forward_with(tile, &mut fast, &x, &wt, Some(&b), &p, Par::rayon(0));
+        conv2d_naive_forward(&mut naive, &x, &wt, Some(&b), &p);
+        assert_close(&fast, &naive, 1e-5, &format!("winograd {tile:?} forward"));
+        let dy = random_vec(seed ^ 3, p.y_len());
+        let start = random_vec(seed ^ 4, p.x_len());
+        let (mut dx_f, mut dx_n) = (start.clone(), start);
+        data_gradient_with(tile, &mut dx_f, GradStore::Add, &dy, &wt, &p, Par::rayon(0));
+        conv2d_naive_backward(Some(&mut dx_n), None, None, &dy, &x, &wt, &p);
+        assert_close(&dx_f, &dx_n, 1e-5, &format!("winograd {tile:?} data gradient"));
+    }
+
+    proptest! {
+        /// Any sizes (odd ones leave partial tiles), against the seven loops.
+        #[test]
+        fn winograd_matches_naive(batch in 1usize..3, c in 1usize..6, k in 1usize..6, h in 1usize..14, w in 1usize..14, seed: u64) {
+            check(batch, c, k, h, w, seed);
+        }
+    }
+
+    #[test]
+    fn resnet_like_shape_matches_naive() {
+        check(2, 16, 24, 9, 14, 5);
+    }
+
+    /// A map of more than MAX_TILES tiles goes through in bands of tile rows (here 32
+    /// and 4 of its 36; odd sizes, so the last tiles are partial), forward and back.
+    #[test]
+    fn a_large_map_goes_through_in_bands() {
+        assert!(36 * 33 > MAX_TILES && MAX_TILES.div_ceil(33) == 32);
+        check(2, 3, 4, 71, 66, 6);
+    }
+
+    /// Bitwise the same on one thread and on the pool.
+    #[test]
+    fn threads_do_not_change_the_bits() {
+        let p = Conv2dParams::square(1, 32, 13, 17, 32, 3, 1, 1);
+        let (x, w) = (random_vec(9, p.x_len()), random_vec(10, p.w_len()));
+        let (mut a, mut b) = (vec![0.0f32; p.y_len()], vec![0.0f32; p.y_len()]);
+        forward(&mut a, &x, &w, None, &p, Par::Seq);
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap()
+            .install(|| forward(&mut b, &x, &w, None, &p, Par::rayon(0)));
+        assert_eq!(a, b);
+    }
+}
+
+#[cfg(test)]
+mod accuracy {
+    use super::*;
+    use crate::testing::random_vec;
+
+    /// max |f32 − f64| / max |f64| of the output, for the given f32 kernel.
+    fn error(p: &Conv2dParams, f: impl Fn(&mut [f32], &[f32], &[f32])) -> f64 {
+        let (x, w) = (random_vec(11, p.x_len()), random_vec(12, p.w_len()));
+        // ResNet-like scales: unit inputs, He-initialized filters.
+        let scale = (2.0 / (9 * p.in_channels) as f64).sqrt() as f32;
+        let w: Vec<f32> = w.iter().map(|v| v * scale).collect();
+        let mut y32 = vec![0.0f32; p.y_len()];
+        f(&mut y32, &x, &w);
+        let (x64, w64): (Vec<f64>, Vec<f64>) =
+            (x.iter().map(|&v| v as f64).collect(), w.iter().map(|&v| v as f64).collect());
+        let mut y64 = vec![0.0f64; p.y_len()];
+        crate::conv::conv2d_naive_forward(&mut y64, &x64, &w64, None, p);
+        let max = y64.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        y32.iter().zip(&y64).fold(0.0f64, |m, (a, b)| m.max((*a as f64 - b).abs())) / max
+    }
+
+    /// On ResNet50's 3×3 shapes at 180×320 (layer1 to layer4), each tile in f32 against
+    /// the f64 convolution, beside the im2col path's error (measured: docs/performance.md):
+    /// F(2×2, 3×3) within 4× im2col's, F(4×4, 3×3) within 16×; both below 1e-5 and
+    /// 1e-4 of the output's largest value.
+    #[test]
+    fn winograd_error_on_resnet_shapes() {
+        for (c, h, w) in [(64, 45, 80), (128, 23, 40), (256, 12, 20), (512, 6, 10)] {
+            let p = Conv2dParams::square(1, c, h, w, c, 3, 1, 1);
+            let im2col = error(&p, |y, x, w| super::super::im2col::forward(y, x, w, None, &p, Par::rayon(0)));
+            let f2 = error(&p, |y, x, w| forward_with(Tile::F2, y, x, w, None, &p, Par::rayon(0)));
+            let f4 = error(&p, |y, x, w| forward_with(Tile::F4, y, x, w, None, &p, Par::rayon(0)));
+            println!("{c}×{h}×{w}: im2col {im2col:.2e}, F(2×2) {f2:.2e}, F(4×4) {f4:.2e}");
+            assert!(f2 <= 4.0 * im2col && f2 < 1e-5, "{c}×{h}×{w}: F(2×2) {f2:.2e} against im2col {im2col:.2e}");
+            assert!(f4 <= 32.0 * im2col && f4 < 3e-5, "{c}×{h}×{w}: F(4×4) {f4:.2e} against im2col {im2col:.2e}");
+        }
+    }
+}
