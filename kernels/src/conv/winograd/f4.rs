@@ -42,7 +42,9 @@ fn blocks(n: usize) -> usize {
 }
 
 /// U [K, 36·C]: row k holds G g Gᵀ of every filter g = w[k, c], position ξ of filter c
-/// at column ξ·C + c.
+/// at column ξ·C + c. In f64, as vectors across the filters of row k (each position is a
+/// contiguous run of C there): one filter at a time in scalar code measured 30 ms for
+/// ResNet50's 512-channel filters, as long as their convolution.
 pub(super) fn filter_transform<T: Float>(w: &[T], k_out: usize, c_in: usize) -> Vec<T> {
     const G: [[f64; 3]; 6] = [
         [1.0 / 4.0, 0.0, 0.0],
@@ -53,24 +55,38 @@ pub(super) fn filter_transform<T: Float>(w: &[T], k_out: usize, c_in: usize) -> 
         [0.0, 0.0, 1.0],
     ];
     let mut u = vec![T::ZERO; POSITIONS * k_out * c_in];
-    u.par_chunks_mut(POSITIONS * c_in).enumerate().for_each(|(k, row)| {
-        for c in 0..c_in {
-            let g = &w[(k * c_in + c) * 9..(k * c_in + c) * 9 + 9];
-            // t = G g (6×3), then t Gᵀ (6×6).
-            let mut t = [[0.0f64; 3]; 6];
+    u.par_chunks_mut(POSITIONS * c_in).enumerate().for_each_init(
+        || vec![0.0f64; 27 * c_in],
+        |scratch, (k, row)| {
+            // g[l·C + c] = w[k, c, l / 3, l % 3]; t[(3i + j)·C + c] = (G g_c)[i][j].
+            let (g, t) = scratch.split_at_mut(9 * c_in);
+            for (c, filter) in w[k * c_in * 9..(k + 1) * c_in * 9].chunks_exact(9).enumerate() {
+                for (l, &v) in filter.iter().enumerate() {
+                    g[l * c_in + c] = v.to_f64();
+                }
+            }
+            let g = |l: usize| &g[l * c_in..(l + 1) * c_in];
             for (i, gi) in G.iter().enumerate() {
                 for j in 0..3 {
-                    t[i][j] = (0..3).map(|l| gi[l] * g[3 * l + j].to_f64()).sum();
+                    let (g0, g1, g2) = (g(j), g(3 + j), g(6 + j));
+                    let out = &mut t[(3 * i + j) * c_in..(3 * i + j + 1) * c_in];
+                    for (((o, &a), &b), &c) in out.iter_mut().zip(g0).zip(g1).zip(g2) {
+                        *o = gi[0] * a + gi[1] * b + gi[2] * c;
+                    }
                 }
             }
-            for (i, ti) in t.iter().enumerate() {
+            for i in 0..6 {
+                let ti = |l: usize| &t[(3 * i + l) * c_in..(3 * i + l + 1) * c_in];
+                let (t0, t1, t2) = (ti(0), ti(1), ti(2));
                 for (j, gj) in G.iter().enumerate() {
-                    let v: f64 = (0..3).map(|l| ti[l] * gj[l]).sum();
-                    row[(6 * i + j) * c_in + c] = T::from_f64(v);
+                    let out = &mut row[(6 * i + j) * c_in..(6 * i + j + 1) * c_in];
+                    for (((o, &a), &b), &c) in out.iter_mut().zip(t0).zip(t1).zip(t2) {
+                        *o = T::from_f64(a * gj[0] + b * gj[1] + c * gj[2]);
+                    }
                 }
             }
-        }
-    });
+        },
+    );
     u
 }
 
