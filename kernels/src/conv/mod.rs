@@ -10,8 +10,8 @@
 //!
 //!   Stride-1 3×3 convolutions with padding 1 (no groups, no dilation, ≥ 64 channels
 //!   each way) use Winograd's F(2×2, 3×3) or F(4×4, 3×3) instead for the output and the
-//!   input gradient (winograd/: 2.25× or 4× fewer multiplications); their weight
-//!   gradient stays im2col.
+//!   input gradient (winograd/: 2.25× or 4× fewer multiplications), and for the weight
+//!   gradient where the tile is F(4×4, 3×3) (im2col otherwise).
 //!
 //! Files: im2col.rs (the GEMM path), winograd/, depthwise.rs (the direct depthwise
 //! kernels), depthwise3x3.rs (MobileNetV2's 3×3 depthwise shape as flat loops over the
@@ -256,7 +256,10 @@ pub fn conv2d_backward<T: Float>(
         if let Some(dx) = dx {
             winograd::data_gradient(dx, dx_store, dy, w, p, par);
         }
-        return im2col::backward(None, dx_store, dw, dy, x, w, p, par);
+        return match dw {
+            Some(dw) if winograd::weight_gradient_applies(p) => winograd::weight_gradient(dw, dy, x, p, par),
+            dw => im2col::backward(None, dx_store, dw, dy, x, w, p, par),
+        };
     }
     im2col::backward(dx, dx_store, dw, dy, x, w, p, par);
 }

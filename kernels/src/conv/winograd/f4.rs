@@ -32,12 +32,12 @@ pub(super) const POSITIONS: usize = 36;
 /// them in 4-wide and scalar remainders. A tile row's last block runs past its end: into
 /// the next row's tiles (written after it) or into SLACK columns at the end of each of
 /// V's position blocks (never read by the products), and reads as far past the end of M.
-const L: usize = 16;
+pub(super) const L: usize = 16;
 /// Columns past the tiles in each position block of V, and values past the end of M.
 pub(super) const SLACK: usize = L;
 
 /// n rounded up to whole blocks.
-fn blocks(n: usize) -> usize {
+pub(super) fn blocks(n: usize) -> usize {
     n.div_ceil(L) * L
 }
 
@@ -148,7 +148,7 @@ fn at<T: Float>(o0: &mut [T], o1: &mut [T], o2: &mut [T], o3: &mut [T], [s0, s1,
 /// (which the compiler turns into vector instructions; indexed lanes stayed scalar).
 /// Formulas of fewer inputs repeat one.
 #[inline(always)]
-fn lanes<T: Float>([a, b, c, d, e]: [&[T; L]; 5], f: impl Fn([T; 5]) -> T) -> [T; L] {
+pub(super) fn lanes<T: Float>([a, b, c, d, e]: [&[T; L]; 5], f: impl Fn([T; 5]) -> T) -> [T; L] {
     let mut o = [T::ZERO; L];
     let ins = a.iter().zip(b).zip(c.iter().zip(d)).zip(e);
     for (o, (((&a, &b), (&c, &d)), &e)) in o.iter_mut().zip(ins) {
@@ -159,19 +159,19 @@ fn lanes<T: Float>([a, b, c, d, e]: [&[T; L]; 5], f: impl Fn([T; 5]) -> T) -> [T
 
 /// The block of L values at b (a fixed length, so the loop over it is vectors).
 #[inline(always)]
-fn block<T>(s: &[T], b: usize) -> &[T; L] {
+pub(super) fn block<T>(s: &[T], b: usize) -> &[T; L] {
     s[b..b + L].try_into().expect("L values")
 }
 
 #[inline(always)]
-fn block_mut<T>(s: &mut [T], b: usize) -> &mut [T; L] {
+pub(super) fn block_mut<T>(s: &mut [T], b: usize) -> &mut [T; L] {
     (&mut s[b..b + L]).try_into().expect("L values")
 }
 
 /// N disjoint runs of `len` values of s, the k-th at k · stride (stride ≥ len), by
 /// splitting (an array built by a closure stayed an opaque call).
 #[inline(always)]
-fn runs<T, const N: usize>(s: &mut [T], stride: usize, len: usize) -> [&mut [T]; N] {
+pub(super) fn runs<T, const N: usize>(s: &mut [T], stride: usize, len: usize) -> [&mut [T]; N] {
     let mut rest = s;
     let mut out: [&mut [T]; N] = [(); N].map(|_| Default::default());
     for o in out.iter_mut() {

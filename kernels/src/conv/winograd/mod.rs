@@ -31,6 +31,7 @@
 
 mod f2;
 mod f4;
+mod weights;
 
 use super::Conv2dParams;
 use crate::matmul::{gemm, MatView};
@@ -251,6 +252,24 @@ pub fn forward_with<T: Float>(
     run(tile, y, x, &u, bias, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par);
 }
 
+/// Whether [`weight_gradient`] computes this convolution's weight gradient: where
+/// `tile_for` picks F(4×4, 3×3) (the weight gradient has no F(2×2) form here; im2col
+/// computes it elsewhere).
+pub fn weight_gradient_applies(p: &Conv2dParams) -> bool {
+    applies(p) && tile_for(p) == Tile::F4
+}
+
+/// dw += the weight gradient through F(4×4, 3×3) (weights.rs), for a convolution that
+/// `fits` (any size; the dispatch uses it where `weight_gradient_applies`).
+pub fn weight_gradient<T: Float>(dw: &mut [T], dy: &[T], x: &[T], p: &Conv2dParams, par: Par) {
+    assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
+    let (th, tw) = (p.in_h.div_ceil(f4::M), p.in_w.div_ceil(f4::M));
+    let group = F4_GROUP_TILES.div_ceil(th * tw).clamp(1, p.batch.max(1));
+    let band = if th * tw > F4_MAX_TILES { F4_MAX_TILES.div_ceil(tw).min(th) } else { th };
+    let dims = (p.in_h, p.in_w);
+    weights::weight_gradient(dw, dy, x, p.batch, p.in_channels, p.out_channels, dims, (group, band), par);
+}
+
 /// dx += convᵀ(dy, w) = conv(dy, w′) (or dx = …, store Write), w′ the flipped filter
 /// with its channels swapped; the tile `tile_for` picks.
 pub fn data_gradient<T: Float>(dx: &mut [T], store: GradStore, dy: &[T], w: &[T], p: &Conv2dParams, par: Par) {
@@ -312,6 +331,13 @@ mod tests {
         data_gradient_with(tile, &mut dx_f, GradStore::Add, &dy, &wt, &p, Par::rayon(0));
         conv2d_naive_backward(Some(&mut dx_n), None, None, &dy, &x, &wt, &p);
         assert_close(&dx_f, &dx_n, 1e-5, &format!("winograd {tile:?} data gradient"));
+        if tile == Tile::F4 {
+            let start = random_vec(seed ^ 5, p.w_len());
+            let (mut dw_f, mut dw_n) = (start.clone(), start);
+            weight_gradient(&mut dw_f, &dy, &x, &p, Par::rayon(0));
+            conv2d_naive_backward(None, Some(&mut dw_n), None, &dy, &x, &wt, &p);
+            assert_close(&dw_f, &dw_n, 1e-5, "winograd F4 weight gradient");
+        }
     }
 
     proptest! {
@@ -338,16 +364,23 @@ mod tests {
     /// Bitwise the same on one thread and on the pool.
     #[test]
     fn threads_do_not_change_the_bits() {
-        let p = Conv2dParams::square(1, 32, 13, 17, 32, 3, 1, 1);
-        let (x, w) = (random_vec(9, p.x_len()), random_vec(10, p.w_len()));
-        let (mut a, mut b) = (vec![0.0f32; p.y_len()], vec![0.0f32; p.y_len()]);
-        forward(&mut a, &x, &w, None, &p, Par::Seq);
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(3)
-            .build()
-            .unwrap()
-            .install(|| forward(&mut b, &x, &w, None, &p, Par::rayon(0)));
-        assert_eq!(a, b);
+        let p = Conv2dParams::square(3, 32, 13, 17, 32, 3, 1, 1);
+        let (x, w, dy) = (random_vec(9, p.x_len()), random_vec(10, p.w_len()), random_vec(11, p.y_len()));
+        let run = |par: Par| {
+            let mut out = Vec::new();
+            for tile in [Tile::F2, Tile::F4] {
+                let mut y = vec![0.0f32; p.y_len()];
+                forward_with(tile, &mut y, &x, &w, None, &p, par);
+                out.extend(y);
+            }
+            let mut dw = vec![0.0f32; p.w_len()];
+            weight_gradient(&mut dw, &dy, &x, &p, par);
+            out.extend(dw);
+            out
+        };
+        let one = run(Par::Seq);
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+        assert!(one == pool.install(|| run(Par::rayon(0))));
     }
 }
 
@@ -386,6 +419,32 @@ mod accuracy {
             println!("{c}×{h}×{w}: im2col {im2col:.2e}, F(2×2) {f2:.2e}, F(4×4) {f4:.2e}");
             assert!(f2 <= 4.0 * im2col && f2 < 1e-5, "{c}×{h}×{w}: F(2×2) {f2:.2e} against im2col {im2col:.2e}");
             assert!(f4 <= 32.0 * im2col && f4 < 3e-5, "{c}×{h}×{w}: F(4×4) {f4:.2e} against im2col {im2col:.2e}");
+        }
+    }
+
+    /// The weight gradient through F(4×4, 3×3) against the f64 one, beside im2col's, on
+    /// the shapes it computes in ResNet50 (layer1 at 180×320, batch 1 and 4; layer2 at
+    /// batch 10): within 32× im2col's error and 3e-5 of the largest value.
+    #[test]
+    fn winograd_weight_gradient_error_on_resnet_shapes() {
+        for (n, c, h, w) in [(1, 64, 45, 80), (4, 64, 45, 80), (10, 128, 23, 40)] {
+            let p = Conv2dParams::square(n, c, h, w, c, 3, 1, 1);
+            assert!(weight_gradient_applies(&p));
+            let (x, dy) = (random_vec(13, p.x_len()), random_vec(14, p.y_len()));
+            let (x64, dy64): (Vec<f64>, Vec<f64>) =
+                (x.iter().map(|&v| v as f64).collect(), dy.iter().map(|&v| v as f64).collect());
+            let mut exact = vec![0.0f64; p.w_len()];
+            let w64 = vec![0.0f64; p.w_len()];
+            crate::conv::conv2d_naive_backward(None, Some(&mut exact), None, &dy64, &x64, &w64, &p);
+            let max = exact.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let err = |dw: &[f32]| dw.iter().zip(&exact).fold(0.0f64, |m, (a, b)| m.max((*a as f64 - b).abs())) / max;
+            let w32 = vec![0.0f32; p.w_len()];
+            let (mut f4, mut im2col) = (vec![0.0f32; p.w_len()], vec![0.0f32; p.w_len()]);
+            weight_gradient(&mut f4, &dy, &x, &p, Par::rayon(0));
+            super::super::im2col::backward(None, GradStore::Add, Some(&mut im2col), &dy, &x, &w32, &p, Par::rayon(0));
+            let (f4, im2col) = (err(&f4), err(&im2col));
+            println!("b{n} {c}×{h}×{w} weight gradient: im2col {im2col:.2e}, F(4×4) {f4:.2e}");
+            assert!(f4 <= 32.0 * im2col && f4 < 3e-5, "b{n} {c}×{h}×{w}: F(4×4) {f4:.2e} against im2col {im2col:.2e}");
         }
     }
 }
