@@ -41,19 +41,21 @@ pub(super) fn blocks(n: usize) -> usize {
     n.div_ceil(L) * L
 }
 
+/// G [6, 3], in f64 (its sixths are not exact in binary).
+pub(super) const G: [[f64; 3]; 6] = [
+    [1.0 / 4.0, 0.0, 0.0],
+    [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+    [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+    [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+    [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+    [0.0, 0.0, 1.0],
+];
+
 /// U [K, 36·C]: row k holds G g Gᵀ of every filter g = w[k, c], position ξ of filter c
 /// at column ξ·C + c. In f64, as vectors across the filters of row k (each position is a
 /// contiguous run of C there): one filter at a time in scalar code measured 30 ms for
 /// ResNet50's 512-channel filters, as long as their convolution.
 pub(super) fn filter_transform<T: Float>(w: &[T], k_out: usize, c_in: usize) -> Vec<T> {
-    const G: [[f64; 3]; 6] = [
-        [1.0 / 4.0, 0.0, 0.0],
-        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
-        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
-        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
-        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
-        [0.0, 0.0, 1.0],
-    ];
     let mut u = vec![T::ZERO; POSITIONS * k_out * c_in];
     u.par_chunks_mut(POSITIONS * c_in).enumerate().for_each_init(
         || vec![0.0f64; 27 * c_in],
@@ -263,19 +265,24 @@ fn input_transform_plane_body<T: Float>(
 }
 
 /// ph [4, len] = the phases p_r[m] = x[4m − 1 + r] of one input row (zeroed by the
-/// caller), through two even/odd splits: x[2j] and x[2j + 1] first, then each again.
+/// caller): the unshifted phases x[4m + r] are p_1, p_2, p_3 and p_0 one further on.
 #[inline(always)]
 fn split_phases<T: Float>(ph: &mut [T], pairs: &mut [T], x: &[T], len: usize) {
-    let half = x.len().div_ceil(2);
-    let (e, o) = pairs[..2 * half].split_at_mut(half);
-    o.fill(T::ZERO);
-    deinterleave(e, o, x);
     let (p0, rest) = ph.split_at_mut(len);
     let (p1, rest) = rest.split_at_mut(len);
     let (p2, p3) = rest.split_at_mut(len);
-    // x[4m] = p1[m], x[4m + 2] = p3[m]; x[4m + 1] = p2[m], x[4m + 3] = p0[m + 1].
-    deinterleave(p1, p3, e);
-    deinterleave(p2, &mut p0[1..], &o[..x.len() / 2]);
+    split4([p1, p2, p3, &mut p0[1..]], pairs, x);
+}
+
+/// q_r[m] = x[4m + r] for the values x has, through two even/odd splits (x[2j] and
+/// x[2j + 1] first, then each again; `pairs` holds the first: W + 1 values).
+#[inline(always)]
+pub(super) fn split4<T: Float>([q0, q1, q2, q3]: [&mut [T]; 4], pairs: &mut [T], x: &[T]) {
+    let half = x.len().div_ceil(2);
+    let (e, o) = pairs[..2 * half].split_at_mut(half);
+    deinterleave(e, o, x);
+    deinterleave(q0, q2, e); // x[4m], x[4m + 2]
+    deinterleave(q1, q3, &o[..x.len() / 2]); // x[4m + 1], x[4m + 3]
 }
 
 /// y [N, K, H, W] (+)= Aᵀ m A of every tile, m from M [36, K, N·P]; plus the bias.

@@ -9,8 +9,7 @@
 //! row (dy's rows split into their four column phases, q_r[m] = dy[4m + r]), and dg per
 //! filter in f64.
 
-use super::super::deinterleave;
-use super::f4::{block, block_mut, blocks, input_transform, lanes, runs, L, POSITIONS, SLACK};
+use super::f4::{block, block_mut, blocks, input_transform, lanes, runs, split4, G, L, POSITIONS, SLACK};
 use crate::matmul::{gemm, MatView};
 use crate::simd::simd_dispatch;
 use crate::{Float, Par};
@@ -96,17 +95,11 @@ fn output_adjoint_plane_body<T: Float>(
         for a in 0..4 {
             let row = 4 * ty + a;
             if row < h {
-                let src = &dy_k[row * w..(row + 1) * w];
-                let half = w.div_ceil(2);
-                let (e, o) = pairs[..2 * half].split_at_mut(half);
-                deinterleave(e, o, src);
                 let ph = &mut phases[4 * a * n..4 * (a + 1) * n];
                 let (q0, rest) = ph.split_at_mut(n);
                 let (q1, rest) = rest.split_at_mut(n);
                 let (q2, q3) = rest.split_at_mut(n);
-                // dy[4m] = q0[m], dy[4m + 2] = q2[m]; dy[4m + 1] = q1[m], dy[4m + 3] = q3[m].
-                deinterleave(q0, q2, e);
-                deinterleave(q1, q3, &o[..w / 2]);
+                split4([q0, q1, q2, q3], pairs, &dy_k[row * w..(row + 1) * w]);
             }
         }
         for r in 0..4 {
@@ -171,34 +164,44 @@ pub(super) fn weight_gradient<T: Float>(
     filter_gradient(dw, &du, k_out, c_in);
 }
 
-/// dw[k, c] += Gᵀ dU_kc G (3×3 from 6×6) for every filter, in f64; dU [36, K, C].
+/// dw[k, c] += Gᵀ dU_kc G (3×3 from 6×6) for every filter, in f64; dU [36, K, C]. As
+/// vectors across the filters of row k (each position of dU is a run of C there), as
+/// f4.rs's filter transform.
 fn filter_gradient<T: Float>(dw: &mut [T], du: &[T], k_out: usize, c_in: usize) {
-    const G: [[f64; 3]; 6] = [
-        [1.0 / 4.0, 0.0, 0.0],
-        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
-        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
-        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
-        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
-        [0.0, 0.0, 1.0],
-    ];
     let plane = k_out * c_in;
-    dw.par_chunks_mut(9 * c_in).enumerate().for_each(|(k, dw_k)| {
-        for c in 0..c_in {
-            let d = |i: usize, j: usize| du[(6 * i + j) * plane + k * c_in + c].to_f64();
-            // s = Gᵀ dU (3×6), then s G (3×3).
-            let mut s = [[0.0f64; 6]; 3];
-            for (a, s_a) in s.iter_mut().enumerate() {
-                for (j, v) in s_a.iter_mut().enumerate() {
-                    *v = (0..6).map(|i| G[i][a] * d(i, j)).sum();
+    dw.par_chunks_mut(9 * c_in).enumerate().for_each_init(
+        || vec![0.0f64; 27 * c_in],
+        |scratch, (k, dw_k)| {
+            // s[(6a + j)·C + c] = (Gᵀ dU_kc)[a][j]; g[(3a + b)·C + c] = (s G)[a][b].
+            let (s, g) = scratch.split_at_mut(18 * c_in);
+            let d = |xi: usize| &du[xi * plane + k * c_in..xi * plane + (k + 1) * c_in];
+            for a in 0..3 {
+                for j in 0..6 {
+                    let out = &mut s[(6 * a + j) * c_in..(6 * a + j + 1) * c_in];
+                    out.fill(0.0);
+                    for (i, gi) in G.iter().enumerate() {
+                        for (o, &v) in out.iter_mut().zip(d(6 * i + j)) {
+                            *o += gi[a] * v.to_f64();
+                        }
+                    }
                 }
             }
-            for (a, s_a) in s.iter().enumerate() {
+            for a in 0..3 {
                 for b in 0..3 {
-                    let v: f64 = (0..6).map(|j| s_a[j] * G[j][b]).sum();
-                    let dst = &mut dw_k[c * 9 + 3 * a + b];
-                    *dst = T::from_f64(dst.to_f64() + v);
+                    let out = &mut g[(3 * a + b) * c_in..(3 * a + b + 1) * c_in];
+                    out.fill(0.0);
+                    for (j, gj) in G.iter().enumerate() {
+                        for (o, &v) in out.iter_mut().zip(&s[(6 * a + j) * c_in..(6 * a + j + 1) * c_in]) {
+                            *o += v * gj[b];
+                        }
+                    }
                 }
             }
-        }
-    });
+            for (c, dst) in dw_k.chunks_exact_mut(9).enumerate() {
+                for (l, d) in dst.iter_mut().enumerate() {
+                    *d = T::from_f64(d.to_f64() + g[l * c_in + c]);
+                }
+            }
+        },
+    );
 }
