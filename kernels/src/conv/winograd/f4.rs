@@ -18,6 +18,7 @@
 //! p_1[tx], p_2[tx], p_3[tx], p_0[tx + 1], p_1[tx + 1].
 
 use super::super::{deinterleave, interleave_with};
+use super::{over_channels, over_output_planes};
 use crate::simd::simd_dispatch;
 use crate::Float;
 use rayon::prelude::*;
@@ -198,16 +199,12 @@ pub(super) fn input_transform<T: Float>(
     rows: Range<usize>,
     tw: usize,
 ) {
-    let all = batch * rows.len() * tw + SLACK;
-    v.par_chunks_mut(POSITIONS * all).enumerate().take(c_in).for_each_init(
-        || vec![T::ZERO; (4 * (4 * rows.len() + 3) + 24) * (blocks(tw) + L) + w + 2],
-        |scratch, (c, out)| {
-            for n in 0..batch {
-                let x_c = &x[(n * c_in + c) * h * w..(n * c_in + c + 1) * h * w];
-                input_transform_plane(out, scratch, x_c, n * rows.len() * tw, all, h, w, rows.clone(), tw);
-            }
-        },
-    );
+    let (tiles, all) = (rows.len() * tw, batch * rows.len() * tw + SLACK);
+    let scratch = (4 * (4 * rows.len() + 3) + 24) * (blocks(tw) + L) + w + 2;
+    let sizes = ((batch, c_in, h * w), (POSITIONS, all, tiles));
+    over_channels(v, x, sizes.0, sizes.1, scratch, |out, scratch, x_c, first| {
+        input_transform_plane(out, scratch, x_c, first, all, h, w, rows.clone(), tw)
+    });
 }
 
 simd_dispatch!(fn input_transform_plane<T>(out: &mut [T], scratch: &mut [T], x_c: &[T], first_tile: usize, all: usize, h: usize, w: usize, rows: Range<usize>, tw: usize) => input_transform_plane_body);
@@ -299,17 +296,10 @@ pub(super) fn output_transform<T: Float>(
     accumulate: bool,
 ) {
     let tiles = rows.len() * tw;
-    let all = y.len() / (k_out * h * w) * tiles;
-    let plane = k_out * all;
-    y.par_chunks_mut(h * w).enumerate().for_each_init(
-        || vec![T::ZERO; 28 * blocks(tw) + 4 * tw],
-        |scratch, (nk, y_k)| {
-            let (n, k) = (nk / k_out, nk % k_out);
-            let b = bias.map_or(T::ZERO, |b| b[k]);
-            let first = k * all + n * tiles;
-            output_transform_plane(y_k, scratch, m, first, plane, b, h, w, rows.clone(), tw, accumulate);
-        },
-    );
+    let plane = k_out * (y.len() / (k_out * h * w) * tiles);
+    over_output_planes(y, bias, (k_out, h * w, tiles), 28 * blocks(tw) + 4 * tw, |y_k, scratch, b, first| {
+        output_transform_plane(y_k, scratch, m, first, plane, b, h, w, rows.clone(), tw, accumulate)
+    });
 }
 
 simd_dispatch!(fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, plane: usize, b: T, h: usize, w: usize, rows: Range<usize>, tw: usize, accumulate: bool) => output_transform_plane_body);

@@ -167,6 +167,47 @@ pub const MIN_CHANNELS: usize = 64;
 /// tiles, 0.93× forward but 1.17× for the input gradient; 512 at 6×10, 15 tiles, 1.9×).
 pub const MIN_TILES: usize = 128;
 
+/// The parallel loop of the transforms that write V (or dM): for every channel c of
+/// `planes` [N, C, H·W], f(its row of `out` [C, positions·all], scratch, its plane of
+/// sample n, the first column of sample n's tiles), the samples in order; `scratch`
+/// values per thread.
+fn over_channels<T: Float>(
+    out: &mut [T],
+    planes: &[T],
+    (batch, channels, hw): (usize, usize, usize),
+    (positions, all, tiles): (usize, usize, usize),
+    scratch: usize,
+    f: impl Fn(&mut [T], &mut [T], &[T], usize) + Sync + Send,
+) {
+    out.par_chunks_mut(positions * all).enumerate().take(channels).for_each_init(
+        || vec![T::ZERO; scratch],
+        |scratch, (c, row)| {
+            for n in 0..batch {
+                f(row, scratch, &planes[(n * channels + c) * hw..(n * channels + c + 1) * hw], n * tiles);
+            }
+        },
+    );
+}
+
+/// The parallel loop of the output transforms: for every plane (n, k) of y [N, K, H·W],
+/// f(the plane, scratch, bias k, where its tiles start in each M_ξ [K, N·tiles]).
+fn over_output_planes<T: Float>(
+    y: &mut [T],
+    bias: Option<&[T]>,
+    (k_out, hw, tiles): (usize, usize, usize),
+    scratch: usize,
+    f: impl Fn(&mut [T], &mut [T], T, usize) + Sync + Send,
+) {
+    let all = y.len() / (k_out * hw) * tiles;
+    y.par_chunks_mut(hw).enumerate().for_each_init(
+        || vec![T::ZERO; scratch],
+        |scratch, (nk, y_k)| {
+            let (n, k) = (nk / k_out, nk % k_out);
+            f(y_k, scratch, bias.map_or(T::ZERO, |b| b[k]), k * all + n * tiles);
+        },
+    );
+}
+
 /// y (+)= conv(x, w) + bias for a convolution `applies` accepts, u the filter transform.
 #[allow(clippy::too_many_arguments)]
 fn run<T: Float>(

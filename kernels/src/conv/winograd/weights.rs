@@ -10,6 +10,7 @@
 //! filter in f64.
 
 use super::f4::{block, block_mut, blocks, input_transform, lanes, runs, split4, G, L, POSITIONS, SLACK};
+use super::over_channels;
 use crate::matmul::{gemm, MatView};
 use crate::simd::simd_dispatch;
 use crate::{Float, Par};
@@ -56,16 +57,11 @@ fn output_adjoint<T: Float>(
     rows: Range<usize>,
     tw: usize,
 ) {
-    let all = batch * rows.len() * tw + SLACK;
-    dm.par_chunks_mut(POSITIONS * all).enumerate().take(k_out).for_each_init(
-        || vec![T::ZERO; 40 * blocks(tw) + w + 2],
-        |scratch, (k, out)| {
-            for n in 0..batch {
-                let dy_k = &dy[(n * k_out + k) * h * w..(n * k_out + k + 1) * h * w];
-                output_adjoint_plane(out, scratch, dy_k, n * rows.len() * tw, all, h, w, rows.clone(), tw);
-            }
-        },
-    );
+    let (tiles, all) = (rows.len() * tw, batch * rows.len() * tw + SLACK);
+    let sizes = ((batch, k_out, h * w), (POSITIONS, all, tiles));
+    over_channels(dm, dy, sizes.0, sizes.1, 40 * blocks(tw) + w + 2, |out, scratch, dy_k, first| {
+        output_adjoint_plane(out, scratch, dy_k, first, all, h, w, rows.clone(), tw)
+    });
 }
 
 simd_dispatch!(fn output_adjoint_plane<T>(out: &mut [T], scratch: &mut [T], dy_k: &[T], first_tile: usize, all: usize, h: usize, w: usize, rows: Range<usize>, tw: usize) => output_adjoint_plane_body);
