@@ -1,7 +1,6 @@
 //! F(2×2, 3×3): 2×2 output tiles from 4×4 input patches (the matrices in mod.rs).
 
 use super::super::{deinterleave, interleave_with};
-use super::{over_channels, over_output_planes};
 use crate::simd::simd_dispatch;
 use crate::Float;
 use rayon::prelude::*;
@@ -40,35 +39,22 @@ pub(super) fn filter_transform<T: Float>(w: &[T], k_out: usize, c_in: usize) -> 
     });
     u
 }
-
-/// V [C, 16·N·P] of the batch x [N, C, H, W]: row c holds Bᵀ d B of every tile's 4×4
-/// patch, position ξ of tile p of sample n at column ξ·N·P + n·P + p (V_ξ is the column
-/// block ξ: all samples' tiles in one product).
-///
-/// A tile row at a time, as vectors across its tiles: tile tx reads columns 2tx − 1 …
-/// 2tx + 2, that is, of the row split into its odd and even columns (e[m] = x[2m − 1],
-/// o[m] = x[2m], zero outside the input), e[tx], o[tx], e[tx + 1], o[tx + 1]. So Bᵀ d
-/// (across the four rows) is computed once on e and o, and d B (across the columns) is
-/// one vector operation per position ξ, written to V's contiguous run of the tile row:
-/// the same additions per tile as the 4×4 formula, in the same order.
-pub(super) fn input_transform<T: Float>(
-    v: &mut [T],
-    x: &[T],
-    batch: usize,
-    c_in: usize,
-    h: usize,
-    w: usize,
-    rows: Range<usize>,
-    tw: usize,
-) {
-    let (tiles, all) = (rows.len() * tw, batch * rows.len() * tw);
-    let sizes = ((batch, c_in, h * w), (POSITIONS, all, tiles));
-    over_channels(v, x, sizes.0, sizes.1, 16 * (tw + 1), |out, scratch, x_c, first| {
-        input_transform_plane(out, scratch, x_c, first, all, h, w, rows.clone(), tw)
-    });
+/// Scratch per thread for `input_transform_plane`.
+pub(super) fn input_scratch(tw: usize) -> usize {
+    16 * (tw + 1)
 }
 
-simd_dispatch!(fn input_transform_plane<T>(out: &mut [T], scratch: &mut [T], x_c: &[T], first_tile: usize, all: usize, h: usize, w: usize, rows: Range<usize>, tw: usize) => input_transform_plane_body);
+// V [C, 16·N·P] of the batch x [N, C, H, W]: row c holds Bᵀ d B of every tile's 4×4
+// patch, position ξ of tile p of sample n at column ξ·N·P + n·P + p (V_ξ is the column
+// block ξ: all samples' tiles in one product).
+//
+// A tile row at a time, as vectors across its tiles: tile tx reads columns 2tx − 1 …
+// 2tx + 2, that is, of the row split into its odd and even columns (e[m] = x[2m − 1],
+// o[m] = x[2m], zero outside the input), e[tx], o[tx], e[tx + 1], o[tx + 1]. So Bᵀ d
+// (across the four rows) is computed once on e and o, and d B (across the columns) is
+// one vector operation per position ξ, written to V's contiguous run of the tile row:
+// the same additions per tile as the 4×4 formula, in the same order.
+simd_dispatch!(pub(super) fn input_transform_plane<T>(out: &mut [T], scratch: &mut [T], x_c: &[T], first_tile: usize, all: usize, h: usize, w: usize, rows: Range<usize>, tw: usize) => input_transform_plane_body);
 
 /// The tiles of one input plane's tile rows `rows` into `out` [16, all] at columns
 /// first_tile…, tile row by tile row.
@@ -137,31 +123,16 @@ fn combine<T: Float>(dst: &mut [T], a: &[T], b: &[T], f: impl Fn(T, T) -> T) {
         *d = f(a, b);
     }
 }
-
-/// y [N, K, H, W] (+)= Aᵀ m A of every tile, m from M [16, K, N·P]; plus the bias.
-/// A tile row at a time, as vectors across its tiles (as the input transform): Aᵀ s
-/// across the rows of the 4×4 tiles, then s A across their columns, giving the even and
-/// the odd output columns of two output rows, interleaved into y.
-#[allow(clippy::too_many_arguments)]
-pub(super) fn output_transform<T: Float>(
-    y: &mut [T],
-    m: &[T],
-    bias: Option<&[T]>,
-    k_out: usize,
-    h: usize,
-    w: usize,
-    rows: Range<usize>,
-    tw: usize,
-    accumulate: bool,
-) {
-    let tiles = rows.len() * tw;
-    let plane = k_out * (y.len() / (k_out * h * w) * tiles);
-    over_output_planes(y, bias, (k_out, h * w, tiles), 12 * tw, |y_k, scratch, b, first| {
-        output_transform_plane(y_k, scratch, m, first, plane, b, h, w, rows.clone(), tw, accumulate)
-    });
+/// Scratch per thread for `output_transform_plane`.
+pub(super) fn output_scratch(tw: usize) -> usize {
+    12 * tw
 }
 
-simd_dispatch!(fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, plane: usize, b: T, h: usize, w: usize, rows: Range<usize>, tw: usize, accumulate: bool) => output_transform_plane_body);
+// y [N, K, H, W] (+)= Aᵀ m A of every tile, m from M [16, K, N·P]; plus the bias.
+// A tile row at a time, as vectors across its tiles (as the input transform): Aᵀ s
+// across the rows of the 4×4 tiles, then s A across their columns, giving the even and
+// the odd output columns of two output rows, interleaved into y.
+simd_dispatch!(pub(super) fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, plane: usize, b: T, h: usize, w: usize, rows: Range<usize>, tw: usize, accumulate: bool) => output_transform_plane_body);
 
 #[inline(always)]
 fn output_transform_plane_body<T: Float>(

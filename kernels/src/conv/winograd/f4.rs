@@ -18,7 +18,6 @@
 //! p_1[tx], p_2[tx], p_3[tx], p_0[tx + 1], p_1[tx + 1].
 
 use super::super::{deinterleave, interleave_with};
-use super::{over_channels, over_output_planes};
 use crate::simd::simd_dispatch;
 use crate::Float;
 use rayon::prelude::*;
@@ -185,29 +184,14 @@ pub(super) fn runs<T, const N: usize>(s: &mut [T], stride: usize, len: usize) ->
     }
     out
 }
-
-/// V [C, 36·(N·P + SLACK)] of the batch x [N, C, H, W] (layout as f2.rs's, each
-/// position block SLACK columns longer).
-#[allow(clippy::too_many_arguments)]
-pub(super) fn input_transform<T: Float>(
-    v: &mut [T],
-    x: &[T],
-    batch: usize,
-    c_in: usize,
-    h: usize,
-    w: usize,
-    rows: Range<usize>,
-    tw: usize,
-) {
-    let (tiles, all) = (rows.len() * tw, batch * rows.len() * tw + SLACK);
-    let scratch = (4 * (4 * rows.len() + 3) + 24) * (blocks(tw) + L) + w + 2;
-    let sizes = ((batch, c_in, h * w), (POSITIONS, all, tiles));
-    over_channels(v, x, sizes.0, sizes.1, scratch, |out, scratch, x_c, first| {
-        input_transform_plane(out, scratch, x_c, first, all, h, w, rows.clone(), tw)
-    });
+/// Scratch per thread for `input_transform_plane` over `rows` tile rows.
+pub(super) fn input_scratch(tw: usize, w: usize, rows: usize) -> usize {
+    (4 * (4 * rows + 3) + 24) * (blocks(tw) + L) + w + 2
 }
 
-simd_dispatch!(fn input_transform_plane<T>(out: &mut [T], scratch: &mut [T], x_c: &[T], first_tile: usize, all: usize, h: usize, w: usize, rows: Range<usize>, tw: usize) => input_transform_plane_body);
+// V [C, 36·(N·P + SLACK)] of the batch x [N, C, H, W] (layout as f2.rs's, each
+// position block SLACK columns longer).
+simd_dispatch!(pub(super) fn input_transform_plane<T>(out: &mut [T], scratch: &mut [T], x_c: &[T], first_tile: usize, all: usize, h: usize, w: usize, rows: Range<usize>, tw: usize) => input_transform_plane_body);
 
 /// The tiles of one input plane's tile rows `rows` into `out` [36, all] at columns
 /// first_tile…: the input rows these tiles read split into phases (once: neighbouring
@@ -281,28 +265,13 @@ pub(super) fn split4<T: Float>([q0, q1, q2, q3]: [&mut [T]; 4], pairs: &mut [T],
     deinterleave(q0, q2, e); // x[4m], x[4m + 2]
     deinterleave(q1, q3, &o[..x.len() / 2]); // x[4m + 1], x[4m + 3]
 }
-
-/// y [N, K, H, W] (+)= Aᵀ m A of every tile, m from M [36, K, N·P]; plus the bias.
-#[allow(clippy::too_many_arguments)]
-pub(super) fn output_transform<T: Float>(
-    y: &mut [T],
-    m: &[T],
-    bias: Option<&[T]>,
-    k_out: usize,
-    h: usize,
-    w: usize,
-    rows: Range<usize>,
-    tw: usize,
-    accumulate: bool,
-) {
-    let tiles = rows.len() * tw;
-    let plane = k_out * (y.len() / (k_out * h * w) * tiles);
-    over_output_planes(y, bias, (k_out, h * w, tiles), 28 * blocks(tw) + 4 * tw, |y_k, scratch, b, first| {
-        output_transform_plane(y_k, scratch, m, first, plane, b, h, w, rows.clone(), tw, accumulate)
-    });
+/// Scratch per thread for `output_transform_plane`.
+pub(super) fn output_scratch(tw: usize) -> usize {
+    28 * blocks(tw) + 4 * tw
 }
 
-simd_dispatch!(fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, plane: usize, b: T, h: usize, w: usize, rows: Range<usize>, tw: usize, accumulate: bool) => output_transform_plane_body);
+// y [N, K, H, W] (+)= Aᵀ m A of every tile, m from M [36, K, N·P]; plus the bias.
+simd_dispatch!(pub(super) fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, plane: usize, b: T, h: usize, w: usize, rows: Range<usize>, tw: usize, accumulate: bool) => output_transform_plane_body);
 
 /// Aᵀ s across the rows of the 6×6 tiles (t [6, 4, tw]), then t A across their columns:
 /// four output rows, each as its four column phases, interleaved into y.

@@ -94,9 +94,20 @@ impl Tile {
         rows: Range<usize>,
         tw: usize,
     ) {
+        // V's layout: row c holds `positions` blocks of `all` columns (the batch's tiles
+        // and the tile's slack), sample n's tiles from n · tiles.
+        let (tiles, all) = (rows.len() * tw, batch * rows.len() * tw + self.slack());
+        let sizes = ((batch, c_in, h * w), (self.positions(), all, tiles));
         match self {
-            Tile::F2 => f2::input_transform(v, x, batch, c_in, h, w, rows, tw),
-            Tile::F4 => f4::input_transform(v, x, batch, c_in, h, w, rows, tw),
+            Tile::F2 => over_channels(v, x, sizes.0, sizes.1, f2::input_scratch(tw), |out, scratch, x_c, first| {
+                f2::input_transform_plane(out, scratch, x_c, first, all, h, w, rows.clone(), tw)
+            }),
+            Tile::F4 => {
+                let scratch = f4::input_scratch(tw, w, rows.len());
+                over_channels(v, x, sizes.0, sizes.1, scratch, |out, scratch, x_c, first| {
+                    f4::input_transform_plane(out, scratch, x_c, first, all, h, w, rows.clone(), tw)
+                })
+            }
         }
     }
     #[allow(clippy::too_many_arguments)]
@@ -111,9 +122,17 @@ impl Tile {
         tw: usize,
         accumulate: bool,
     ) {
+        // M's layout: `positions` blocks [K, N·tiles].
+        let tiles = rows.len() * tw;
+        let plane = k_out * (y.len() / (k_out * h * w) * tiles);
+        let sizes = (k_out, h * w, tiles);
         match self {
-            Tile::F2 => f2::output_transform(y, m, bias, k_out, h, w, rows, tw, accumulate),
-            Tile::F4 => f4::output_transform(y, m, bias, k_out, h, w, rows, tw, accumulate),
+            Tile::F2 => over_output_planes(y, bias, sizes, f2::output_scratch(tw), |y_k, scratch, b, first| {
+                f2::output_transform_plane(y_k, scratch, m, first, plane, b, h, w, rows.clone(), tw, accumulate)
+            }),
+            Tile::F4 => over_output_planes(y, bias, sizes, f4::output_scratch(tw), |y_k, scratch, b, first| {
+                f4::output_transform_plane(y_k, scratch, m, first, plane, b, h, w, rows.clone(), tw, accumulate)
+            }),
         }
     }
 }

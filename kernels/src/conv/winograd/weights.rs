@@ -9,8 +9,8 @@
 //! row (dy's rows split into their four column phases, q_r[m] = dy[4m + r]), and dg per
 //! filter in f64.
 
-use super::f4::{block, block_mut, blocks, input_transform, lanes, runs, split4, G, L, POSITIONS, SLACK};
-use super::over_channels;
+use super::f4::{block, block_mut, blocks, lanes, runs, split4, G, L, POSITIONS, SLACK};
+use super::{over_channels, Tile};
 use crate::matmul::{gemm, MatView};
 use crate::simd::simd_dispatch;
 use crate::{Float, Par};
@@ -142,7 +142,15 @@ pub(super) fn weight_gradient<T: Float>(
             let cols = n * rows.len() * tw;
             let stride = cols + SLACK;
             let (v, dm) = (&mut v[..POSITIONS * c_in * stride], &mut dm[..POSITIONS * k_out * stride]);
-            input_transform(v, &x[first * c_in * h * w..(first + n) * c_in * h * w], n, c_in, h, w, rows.clone(), tw);
+            Tile::F4.input_transform(
+                v,
+                &x[first * c_in * h * w..(first + n) * c_in * h * w],
+                n,
+                c_in,
+                (h, w),
+                rows.clone(),
+                tw,
+            );
             output_adjoint(dm, &dy[first * k_out * h * w..(first + n) * k_out * h * w], n, k_out, (h, w), rows, tw);
             let (v, dm) = (&*v, &*dm);
             let product = |xi: usize, du_xi: &mut [T]| {
