@@ -7,9 +7,15 @@ use crate::matmul::{gemm, MatView};
 use crate::simd::simd_dispatch;
 use crate::{Float, GradStore, Par};
 use rayon::prelude::*;
+use std::ops::Range;
 
-/// y = conv(x, w) + bias, the samples in parallel.
+/// y = conv(x, w) + bias: the samples in parallel, or (where a sample's column matrix
+/// is larger than [`BAND_VALUES`]) bands of its output rows in parallel.
 pub(super) fn forward<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &Conv2dParams, par: Par) {
+    let rows = band_rows(p);
+    if rows < p.out_h() {
+        return forward_in_bands(y, x, w, bias, p, rows);
+    }
     let (x_per_n, y_per_n) = (x.len() / p.batch.max(1), y.len() / p.batch.max(1));
     // Samples in parallel with sequential GEMMs, or one sample with a parallel GEMM:
     // faer's product is bitwise the same either way, so results do not depend on threads.
@@ -37,7 +43,7 @@ fn forward_one_sample<T: Float>(
         let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
         let w_g = MatView::new(&w[g * cog * k..(g + 1) * cog * k], cog, k);
         let y_g = &mut y_n[g * cog * hw_out..(g + 1) * cog * hw_out];
-        gemm(y_g, false, w_g, columns(col, x_g, p), T::ONE, par);
+        gemm(y_g, false, w_g, columns(col, x_g, p, par), T::ONE, par);
         if let Some(b) = bias {
             for (oc, plane) in y_g.chunks_exact_mut(hw_out).enumerate() {
                 let b_oc = b[g * cog + oc];
@@ -45,6 +51,65 @@ fn forward_one_sample<T: Float>(
             }
         }
     }
+}
+
+/// Values of a band's column matrix: bands of this size stay in a core's L2 cache
+/// between im2col writing them and the GEMM reading them (a whole ResNet50 stem's at
+/// 180×320 is 8.5 MB, written to memory and read back). Measured on the stem at
+/// 180×320, batch 1, 2 threads, medians of 31: 4.0–4.8 ms whole, 2.0–2.3 in bands of
+/// 2¹⁷ values, 2.4 in bands of 2¹⁸.
+const BAND_VALUES: usize = 1 << 17;
+/// Columns a band has at least, so that the GEMM's packing of w (C_out × K) is spread
+/// over enough work: the stem in bands of 640 columns took 3.4 ms, of 800–1600 1.7–2.3.
+const MIN_BAND_COLUMNS: usize = 768;
+
+/// Output rows per band of the forward (H_out when a sample goes through whole), the
+/// bands as even as whole rows allow. They depend on the shape only.
+pub(super) fn band_rows(p: &Conv2dParams) -> usize {
+    let (k, ho, wo) = (p.col_rows(), p.out_h(), p.out_w().max(1));
+    if p.is_pointwise() || k * ho * wo <= BAND_VALUES {
+        return ho;
+    }
+    let rows = (BAND_VALUES / (k * wo)).max(MIN_BAND_COLUMNS.div_ceil(wo)).clamp(1, ho);
+    ho.div_ceil(ho.div_ceil(rows))
+}
+
+/// The forward in bands of `rows` output rows: every (sample, band) is one job of
+/// im2col into a column buffer that stays in cache, a sequential GEMM into a buffer
+/// [C_out/groups, band] and a copy (+ bias) into y's rows. Each job's result depends on
+/// its band alone, so the bits do not depend on the threads.
+fn forward_in_bands<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &Conv2dParams, rows: usize) {
+    let (k, ho, wo) = (p.col_rows(), p.out_h(), p.out_w());
+    let (cg, cog) = (p.in_per_group(), p.out_per_group());
+    let (x_per_n, bands) = (p.in_channels * p.in_h * p.in_w, ho.div_ceil(rows));
+    // Job (n, b) owns band b's columns of every output row of sample n.
+    let mut jobs: Vec<Vec<&mut [T]>> = (0..p.batch * bands).map(|_| Vec::with_capacity(p.out_channels)).collect();
+    for (row, plane) in y.chunks_exact_mut(ho * wo).enumerate() {
+        let n = row / p.out_channels;
+        for (b, part) in plane.chunks_mut(rows * wo).enumerate() {
+            jobs[n * bands + b].push(part);
+        }
+    }
+    let scratch = || (vec![T::ZERO; k * rows * wo], vec![T::ZERO; cog * rows * wo]);
+    jobs.into_par_iter().enumerate().for_each_init(scratch, |(col, out), (job, mut y_band)| {
+        let (n, b) = (job / bands, job % bands);
+        let oys = b * rows..((b + 1) * rows).min(ho);
+        let cols = oys.len() * wo;
+        let (col, out) = (&mut col[..k * cols], &mut out[..cog * cols]);
+        for g in 0..p.groups {
+            let x_g = &x[n * x_per_n + g * cg * p.in_h * p.in_w..][..cg * p.in_h * p.in_w];
+            im2col(col, x_g, p, oys.clone());
+            let w_g = MatView::new(&w[g * cog * k..(g + 1) * cog * k], cog, k);
+            gemm(out, false, w_g, MatView::new(col, k, cols), T::ONE, Par::Seq);
+            for (oc, (dst, src)) in y_band[g * cog..(g + 1) * cog].iter_mut().zip(out.chunks_exact(cols)).enumerate() {
+                match bias {
+                    Some(bias) => dst.iter_mut().zip(src).for_each(|(d, &s)| *d = s + bias[g * cog + oc]),
+                    None => dst.copy_from_slice(src),
+                }
+            }
+        }
+        y_band.clear();
+    });
 }
 
 /// dx += convᵀ(dy, w) (col2im of wᵀ·dy per group) and dw += Σ_n dy_n · im2col(x_n)ᵀ.
@@ -87,71 +152,113 @@ pub(super) fn backward<T: Float>(
         );
     }
     if let Some(dw) = dw {
-        // dw_n = dy_n · im2col(x_n)ᵀ for every sample in parallel (sequential GEMMs),
-        // then dw += Σ_n dw_n with the samples in order: the same sum for any thread
-        // count. (One sample's product runs as one parallel GEMM instead.)
-        if p.batch == 1 {
-            let mut col = vec![T::ZERO; col_len];
-            weight_grad_one_sample(dw, &mut col, &dy[..y_per_n], &x[..x_per_n], p, true, par);
+        // dw += Σ_n dy_n · im2col(x_n)ᵀ. Several samples: every sample's dw_n in parallel
+        // (sequential GEMMs, band after band where the forward goes in bands), then
+        // dw += Σ_n dw_n with the samples in order. One sample: one parallel GEMM into
+        // dw, or where it goes in bands, the bands' products in parallel and then their
+        // sum in order. The same sums for any thread count.
+        let (rows, ho, wo, dw_len) = (band_rows(p), p.out_h(), p.out_w(), dw.len());
+        let bands: Vec<Range<usize>> = (0..ho).step_by(rows.max(1)).map(|oy| oy..(oy + rows).min(ho)).collect();
+        let band_len = if p.is_pointwise() { 0 } else { k * rows * wo };
+        if p.batch == 1 && bands.len() <= 1 {
+            let mut col = vec![T::ZERO; band_len];
+            weight_grad(dw, &mut col, dy, x, p, 0..ho, true, par);
+            return;
+        }
+        let partials: Vec<Vec<T>> = if p.batch == 1 {
+            bands
+                .par_iter()
+                .map_init(
+                    || vec![T::ZERO; band_len],
+                    |col, oys| {
+                        let mut part = vec![T::ZERO; dw_len];
+                        weight_grad(&mut part, col, dy, x, p, oys.clone(), false, Par::Seq);
+                        part
+                    },
+                )
+                .collect()
         } else {
-            let per_sample: Vec<Vec<T>> = x
-                .par_chunks_exact(x_per_n)
+            x.par_chunks_exact(x_per_n)
                 .zip(dy.par_chunks_exact(y_per_n))
                 .map_init(
-                    || vec![T::ZERO; col_len],
+                    || vec![T::ZERO; band_len],
                     |col, (x_n, dy_n)| {
-                        let mut dw_n = vec![T::ZERO; dw.len()];
-                        weight_grad_one_sample(&mut dw_n, col, dy_n, x_n, p, false, Par::Seq);
+                        let mut dw_n = vec![T::ZERO; dw_len];
+                        for (i, oys) in bands.iter().enumerate() {
+                            weight_grad(&mut dw_n, col, dy_n, x_n, p, oys.clone(), i > 0, Par::Seq);
+                        }
                         dw_n
                     },
                 )
-                .collect();
-            dw.par_chunks_mut(4096).enumerate().for_each(|(i, dst)| {
-                for dw_n in &per_sample {
-                    for (d, &v) in dst.iter_mut().zip(&dw_n[i * 4096..]) {
-                        *d += v;
-                    }
+                .collect()
+        };
+        dw.par_chunks_mut(4096).enumerate().for_each(|(i, dst)| {
+            for part in &partials {
+                for (d, &v) in dst.iter_mut().zip(&part[i * 4096..]) {
+                    *d += v;
                 }
-            });
-        }
+            }
+        });
     }
 }
 
-/// dw (+)= dy_n · im2col(x_n)ᵀ, group by group.
-fn weight_grad_one_sample<T: Float>(
+/// dw (+)= dy_n[:, band] · im2col(x_n)[:, band]ᵀ for the output rows `oys`, group by group.
+#[allow(clippy::too_many_arguments)]
+fn weight_grad<T: Float>(
     dw: &mut [T],  // [C_out, C_in/groups, kH, kW]
-    col: &mut [T], // [Cg·kH·kW, H_out·W_out] scratch
+    col: &mut [T], // [Cg·kH·kW, |oys|·W_out] scratch
     dy_n: &[T],    // [C_out, H_out·W_out]
     x_n: &[T],     // [C_in, H·W]
     p: &Conv2dParams,
+    oys: Range<usize>,
     accumulate: bool,
     par: Par,
 ) {
-    let (k, hw_out) = (p.col_rows(), p.out_h() * p.out_w());
-    let (cg, cog) = (p.in_per_group(), p.out_per_group());
+    let (k, hw_out, wo) = (p.col_rows(), p.out_h() * p.out_w(), p.out_w());
+    let (cg, cog, cols) = (p.in_per_group(), p.out_per_group(), oys.len() * wo);
     for g in 0..p.groups {
         let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
-        let dy_g = MatView::new(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out);
+        let dy_g = MatView::columns(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out, oys.start * wo, cols);
         let dw_g = &mut dw[g * cog * k..(g + 1) * cog * k];
-        gemm(dw_g, accumulate, dy_g, columns(col, x_g, p).t(), T::ONE, par);
+        let col_g = if oys.len() == p.out_h() {
+            columns(col, x_g, p, par)
+        } else {
+            im2col(&mut col[..k * cols], x_g, p, oys.clone());
+            MatView::new(&col[..k * cols], k, cols)
+        };
+        gemm(dw_g, accumulate, dy_g, col_g.t(), T::ONE, par);
     }
 }
 
 /// One group's column matrix [Cg·kH·kW, H_out·W_out]: the input plane itself for a 1×1
-/// stride-1 convolution, else im2col written into `col`.
-fn columns<'a, T: Float>(col: &'a mut [T], x_g: &'a [T], p: &Conv2dParams) -> MatView<'a, T> {
+/// stride-1 convolution, else im2col written into `col` (blocks of channels in parallel
+/// when `par` is: one sample's GEMM runs on every thread, and its im2col should too).
+fn columns<'a, T: Float>(col: &'a mut [T], x_g: &'a [T], p: &Conv2dParams, par: Par) -> MatView<'a, T> {
     let (k, hw_out) = (p.col_rows(), p.out_h() * p.out_w());
     if p.is_pointwise() {
-        MatView::new(x_g, k, hw_out)
-    } else {
-        im2col(col, x_g, p);
-        MatView::new(col, k, hw_out)
+        return MatView::new(x_g, k, hw_out);
     }
+    let (cg, plane, taps) = (p.in_per_group(), p.in_h * p.in_w, p.kernel_h * p.kernel_w);
+    if matches!(par, Par::Rayon(_)) && cg >= 2 * IM2COL_CHANNELS {
+        col.par_chunks_mut(IM2COL_CHANNELS * taps * hw_out).zip(x_g.par_chunks(IM2COL_CHANNELS * plane)).for_each(
+            |(col, x)| {
+                let block = Conv2dParams { in_channels: x.len() / plane, groups: 1, ..*p };
+                im2col(col, x, &block, 0..p.out_h());
+            },
+        );
+    } else {
+        im2col(col, x_g, p, 0..p.out_h());
+    }
+    MatView::new(col, k, hw_out)
 }
 
-simd_dispatch!(fn im2col<T>(col: &mut [T], x_g: &[T], p: &Conv2dParams) => im2col_body);
+/// Input channels per parallel job of one sample's im2col.
+const IM2COL_CHANNELS: usize = 16;
 
-/// col[(c·kH + ki)·kW + kj, oy·W_out + ox] = x[c, oy·sh − ph + ki·dh, ox·sw − pw + kj·dw], 0 in the padding.
+simd_dispatch!(fn im2col<T>(col: &mut [T], x_g: &[T], p: &Conv2dParams, oys: Range<usize>) => im2col_body);
+
+/// col[(c·kH + ki)·kW + kj, (oy − oy₀)·W_out + ox] = x[c, oy·sh − ph + ki·dh, ox·sw − pw + kj·dw]
+/// for the output rows oy in `oys` = oy₀…, 0 in the padding.
 ///
 /// With a column stride sw > 1 each input row is first split into its sw phases
 /// (columns r, r + sw, r + 2·sw, … for r < sw): tap kj then reads one phase at unit
@@ -160,11 +267,16 @@ simd_dispatch!(fn im2col<T>(col: &mut [T], x_g: &[T], p: &Conv2dParams) => im2co
 /// before: a quarter of a strided convolution's time).
 #[inline(always)]
 fn im2col_body<T: Float>(
-    col: &mut [T], // [Cg·kH·kW, H_out·W_out]
+    col: &mut [T], // [Cg·kH·kW, |oys|·W_out]
     x_g: &[T],     // [Cg, H, W]
     p: &Conv2dParams,
+    oys: Range<usize>,
 ) {
-    let (ho, wo) = (p.out_h(), p.out_w());
+    let (ho, wo, band) = (p.out_h(), p.out_w(), oys.len());
+    // The input rows the band reads (the phases need only those).
+    let iy_lo = (oys.start * p.stride_h).saturating_sub(p.pad_h).min(p.in_h);
+    let iy_hi = ((oys.end.max(1) - 1) * p.stride_h + (p.kernel_h - 1) * p.dilation_h + 1).saturating_sub(p.pad_h);
+    let iys = iy_lo..iy_hi.clamp(iy_lo, p.in_h);
     let (sw, pw) = (p.stride_w, p.pad_w as isize);
     let phase_w = p.in_w.div_ceil(sw); // the longest phase's length (phase 0)
     let mut phases = vec![T::ZERO; if sw > 1 { sw * p.in_h * phase_w } else { 0 }]; // [sw, H, phase_w]
@@ -172,7 +284,7 @@ fn im2col_body<T: Float>(
     for c in 0..p.in_per_group() {
         let plane = &x_g[c * p.in_h * p.in_w..(c + 1) * p.in_h * p.in_w];
         if sw > 1 {
-            split_phases(&mut phases, plane, p.in_h, p.in_w, sw);
+            split_phases(&mut phases, plane, p.in_h, p.in_w, sw, iys.clone());
         }
         for ki in 0..p.kernel_h {
             let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
@@ -186,9 +298,9 @@ fn im2col_body<T: Float>(
                     let r = o.rem_euclid(sw as isize) as usize;
                     (&phases[r * p.in_h * phase_w..(r + 1) * p.in_h * phase_w], phase_w, o.div_euclid(sw as isize))
                 };
-                let dst = &mut col[row * ho * wo..(row + 1) * ho * wo];
-                for oy in 0..ho {
-                    let dst_row = &mut dst[oy * wo..(oy + 1) * wo];
+                let dst = &mut col[row * band * wo..(row + 1) * band * wo];
+                for oy in oys.clone() {
+                    let dst_row = &mut dst[(oy - oys.start) * wo..(oy - oys.start + 1) * wo];
                     if oy < oy_lo || oy >= oy_hi || ox_lo >= ox_hi {
                         dst_row.fill(T::ZERO);
                         continue;
@@ -206,8 +318,8 @@ fn im2col_body<T: Float>(
     }
 }
 
-/// phases[r, iy, j] = plane[iy, j·sw + r] for j < ⌈(W − r) / sw⌉ (the rest of each phase
-/// row is never read).
+/// phases[r, iy, j] = plane[iy, j·sw + r] for j < ⌈(W − r) / sw⌉ and iy in `iys` (the
+/// rest of each phase is never read).
 #[inline(always)]
 fn split_phases<T: Float>(
     phases: &mut [T], // [sw, H, ⌈W / sw⌉]
@@ -215,18 +327,20 @@ fn split_phases<T: Float>(
     h: usize,
     w: usize,
     sw: usize,
+    iys: Range<usize>,
 ) {
     let phase_w = w.div_ceil(sw);
+    let rows = || plane.chunks_exact(w).enumerate().take(iys.end).skip(iys.start);
     if sw == 2 {
         // Every strided convolution of ResNet50 and MobileNetV2: pairs, which vectorize.
         let (even, odd) = phases.split_at_mut(h * phase_w);
-        for (iy, src) in plane.chunks_exact(w).enumerate().take(h) {
+        for (iy, src) in rows() {
             let at = iy * phase_w..(iy + 1) * phase_w;
             deinterleave(&mut even[at.clone()], &mut odd[at], src);
         }
         return;
     }
-    for (iy, src) in plane.chunks_exact(w).enumerate().take(h) {
+    for (iy, src) in rows() {
         for r in 0..sw.min(w) {
             let dst = &mut phases[(r * h + iy) * phase_w..(r * h + iy + 1) * phase_w];
             for (d, &v) in dst.iter_mut().zip(src[r..].iter().step_by(sw)) {
@@ -257,7 +371,7 @@ fn col2im_accumulate_body<T: Float>(
     for c in 0..p.in_per_group() {
         let plane = &mut dx_g[c * p.in_h * p.in_w..(c + 1) * p.in_h * p.in_w];
         if sw > 1 {
-            split_phases(&mut phases, plane, p.in_h, p.in_w, sw);
+            split_phases(&mut phases, plane, p.in_h, p.in_w, sw, 0..p.in_h);
         }
         for ki in 0..p.kernel_h {
             let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);

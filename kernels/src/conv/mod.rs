@@ -451,6 +451,34 @@ mod tests {
         check_against_naive(p, 14, true);
     }
 
+    /// Shapes whose forward and weight gradient go through im2col in bands of output
+    /// rows (a stem-like 7×7/2 with bias at batch 2, a grouped dilated 5×5 at batch 1),
+    /// against the loops, and with the same bits on one thread and on three.
+    #[test]
+    fn banded_im2col_matches_naive_and_ignores_threads() {
+        let stem = Conv2dParams::square(2, 3, 80, 96, 8, 7, 2, 3);
+        let grouped =
+            Conv2dParams { groups: 2, dilation_h: 2, dilation_w: 2, ..Conv2dParams::square(1, 8, 40, 41, 6, 5, 1, 4) };
+        for (i, p) in [stem, grouped].into_iter().enumerate() {
+            assert!(im2col::band_rows(&p) < p.out_h(), "{p:?} goes through whole");
+            check_against_naive(p, 21 + i as u64, true);
+            let (x, w, b) = (random_vec(1, p.x_len()), random_vec(2, p.w_len()), random_vec(3, p.out_channels));
+            let dy = random_vec(4, p.y_len());
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                let (mut y, mut dx, mut dw) =
+                    (vec![0.0f32; p.y_len()], vec![0.0f32; p.x_len()], vec![0.0f32; p.w_len()]);
+                pool.install(|| {
+                    conv2d_forward(&mut y, &x, &w, Some(&b), &p, Par::rayon(0));
+                    let (dx, dw) = (Some(&mut dx[..]), Some(&mut dw[..]));
+                    conv2d_backward(dx, GradStore::Add, dw, None, &dy, &x, &w, &p, Par::rayon(0));
+                });
+                [y, dx, dw].concat()
+            };
+            assert!(run(1) == run(3), "{p:?}: the bits depend on the threads");
+        }
+    }
+
     /// A real ResNet shape (layer2's strided 3×3) through the fast path, batch 1 and 2.
     #[test]
     fn resnet_like_shape_matches_naive() {
