@@ -5,8 +5,10 @@
 //! checkpoint saves and loads. Entries keep the order they were registered in.
 
 use crate::tensor::{Shape, Tensor};
+use ria_kernels::conv::winograd::{Filters, Tile};
 use ria_kernels::Float;
 use std::collections::HashMap;
+use std::sync::Arc;
 
 /// Index of an entry in its store.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -41,11 +43,21 @@ pub struct ParamStore<T> {
     allocated: usize,
     /// The first entry that did not fit the budget.
     over_budget: Option<String>,
+    /// Winograd filter transforms of weights for inference tapes (`winograd_filters`):
+    /// values derived from the entries, dropped by every access that could change one.
+    filters: HashMap<(ParamId, Tile), Arc<Filters<T>>>,
 }
 
 impl<T: Float> ParamStore<T> {
     pub fn new() -> Self {
-        ParamStore { entries: Vec::new(), by_name: HashMap::new(), budget: None, allocated: 0, over_budget: None }
+        ParamStore {
+            entries: Vec::new(),
+            by_name: HashMap::new(),
+            budget: None,
+            allocated: 0,
+            over_budget: None,
+            filters: HashMap::new(),
+        }
     }
 
     /// A store that allocates at most `elements` values in all. A model described by
@@ -148,13 +160,13 @@ impl<T: Float> ParamStore<T> {
         &self.entries[id.0]
     }
     pub fn entry_mut(&mut self, id: ParamId) -> &mut Entry<T> {
-        &mut self.entries[id.0]
+        &mut self.changing()[id.0]
     }
     pub fn value(&self, id: ParamId) -> &Tensor<T> {
         &self.entries[id.0].value
     }
     pub fn value_mut(&mut self, id: ParamId) -> &mut Tensor<T> {
-        &mut self.entries[id.0].value
+        &mut self.changing()[id.0].value
     }
     pub fn name(&self, id: ParamId) -> &str {
         &self.entries[id.0].name
@@ -170,7 +182,32 @@ impl<T: Float> ParamStore<T> {
         &self.entries
     }
     pub fn entries_mut(&mut self) -> &mut [Entry<T>] {
+        self.changing()
+    }
+
+    /// The entries, for an access that may change a value: what was derived from the
+    /// values goes first. Every `&mut` path to an entry passes here.
+    fn changing(&mut self) -> &mut [Entry<T>] {
+        if !self.filters.is_empty() {
+            self.filters.clear();
+        }
         &mut self.entries
+    }
+
+    /// Winograd's transform of the weight `id` [K, C, 3, 3] for `tile`, made on first
+    /// use and kept until an entry may change (`entry_mut`, `value_mut`, `entries_mut`,
+    /// `zero_grads`). Inference tapes take their stride-1 3×3 convolutions' filters
+    /// from here, so that a loop of forwards transforms each weight once; it holds
+    /// α²/9 of the weight's values (16/9 for F(2×2), 4 for F(4×4)).
+    pub fn winograd_filters(&mut self, id: ParamId, tile: Tile) -> Arc<Filters<T>> {
+        let value = &self.entries[id.0].value;
+        let (k, c) = (value.shape.dim(0), value.shape.dim(1));
+        self.filters.entry((id, tile)).or_insert_with(|| Arc::new(Filters::new(tile, &value.data, k, c))).clone()
+    }
+
+    /// Values held by the derived filter transforms (`winograd_filters`).
+    pub fn derived_len(&self) -> usize {
+        self.filters.values().map(|f| f.len()).sum()
     }
     pub fn len(&self) -> usize {
         self.entries.len()
@@ -188,7 +225,7 @@ impl<T: Float> ParamStore<T> {
 
     /// Sets every gradient buffer to zero (the explicit zeroing backward never does).
     pub fn zero_grads(&mut self) {
-        for e in &mut self.entries {
+        for e in self.changing() {
             if let Some(g) = &mut e.grad {
                 g.data.fill(T::ZERO);
             }

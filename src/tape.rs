@@ -355,6 +355,22 @@ impl<'s, T: Float> Tape<'s, T> {
     pub fn data(&self, v: Var) -> &[T] {
         &self.value(v).data
     }
+    /// The parameter v reads, if it is one (not a computed value).
+    pub fn param_id(&self, v: Var) -> Option<ParamId> {
+        match self.slots[v.0] {
+            Slot::Param(id) => Some(id),
+            _ => None,
+        }
+    }
+    /// Winograd's transform of the weight parameter `id` for `tile`, kept by the store
+    /// while its values do not change (`ParamStore::winograd_filters`).
+    pub fn winograd_filters(
+        &mut self,
+        id: ParamId,
+        tile: ria_kernels::conv::winograd::Tile,
+    ) -> Arc<ria_kernels::conv::winograd::Filters<T>> {
+        self.store.winograd_filters(id, tile)
+    }
     /// The values of v, or [] if it was released.
     fn data_if_held(&self, v: Var) -> &[T] {
         match &self.slots[v.0] {

@@ -136,18 +136,21 @@ fn decoder_alone_f32_is_as_accurate_as_pytorch_f32_over_many_inputs() {
     );
 }
 
-/// The fast convolutions' error through a whole ResNet50 at 180×320, batch 1: layer1's
-/// 3×3 convolutions run as F(4×4, 3×3) there, layer2's as F(2×2, 3×3), the rest through
-/// im2col (kernels/src/conv/winograd). The fidelity tests' frames (64×96) are too small
-/// for Winograd, so this holds every layer of the f32 run to their bar (1e-4 of the
-/// largest value) against the same model in f64.
+/// The fast convolutions' error through a whole ResNet50 at 180×320, batch 1, on an
+/// inference tape (filter transforms kept by the store): layer1's and layer2's stride-1
+/// 3×3 convolutions run as F(4×4, 3×3) there, layer3's and layer4's as F(2×2, 3×3), the
+/// strided ones and the stem through im2col in bands (kernels/src/conv). The fidelity
+/// tests' frames (64×96) are too small for Winograd, so this holds every layer of the
+/// f32 run to their bar (1e-4 of the largest value) against the same model in f64.
 #[test]
 fn resnet50_f32_with_winograd_stays_within_the_fidelity_bar_of_f64() {
-    use ria_kernels::conv::{winograd, Conv2dParams};
-    let layer1 = Conv2dParams::square(1, 64, 45, 80, 64, 3, 1, 1);
-    let layer2 = Conv2dParams::square(1, 128, 23, 40, 128, 3, 1, 1);
-    assert!(winograd::applies(&layer1) && winograd::tile_for(&layer1) == winograd::Tile::F4);
-    assert!(winograd::applies(&layer2) && winograd::tile_for(&layer2) == winograd::Tile::F2);
+    use ria_kernels::conv::{winograd, winograd::Tile, Conv2dParams};
+    for (c, h, w, tile) in
+        [(64, 45, 80, Tile::F4), (128, 23, 40, Tile::F4), (256, 12, 20, Tile::F2), (512, 6, 10, Tile::F2)]
+    {
+        let p = Conv2dParams::square(1, c, h, w, c, 3, 1, 1);
+        assert_eq!(winograd::tile_for_reused_filters(&p), Some(tile), "{c} channels at {h}×{w}");
+    }
     let cfg = ModelConfig {
         encoder: EncoderConfig::ResNet(ResNetConfig::RESNET50),
         hidden: 16,

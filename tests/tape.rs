@@ -276,3 +276,45 @@ fn a_recording_tape_frees_values_no_backward_reads() {
     let g = store.grad(store.id("f.0.0.weight").unwrap()).unwrap();
     assert!(g.data.iter().any(|&v| v != 0.0));
 }
+
+/// An inference tape's stride-1 3×3 convolution takes Winograd's filter transform from
+/// the store: the first forward makes it, the next ones reuse it with the same bits, a
+/// recording tape neither makes nor reads one, and any access that may change a weight
+/// drops it, so the forward after a change computes with the new weights.
+#[test]
+fn inference_reuses_filter_transforms_until_a_weight_may_change() {
+    let mut rng = Rng::new(5);
+    let mut store = ParamStore::<f32>::new();
+    let conv = Conv2d::new(&mut store, "conv", 64, 64, 3, Conv2dConfig::new(1, 1), true, &mut rng);
+    let image = ria::nn::init::uniform([1, 64, 12, 20], -1.0, 1.0, &mut rng);
+    let naive = |store: &ParamStore<f32>| {
+        let (w, b) =
+            (&store.value(store.id("conv.weight").unwrap()).data, &store.value(store.id("conv.bias").unwrap()).data);
+        let p = ria_kernels::conv::Conv2dParams::square(1, 64, 12, 20, 64, 3, 1, 1);
+        let mut y = vec![0.0f32; p.y_len()];
+        ria_kernels::conv::conv2d_naive_forward(&mut y, &image.data, w, Some(b), &p);
+        y
+    };
+    let forward = |store: &mut ParamStore<f32>, recording: bool| {
+        let mut tape = if recording { Tape::new(store) } else { Tape::inference(store) };
+        let x = tape.input(image.clone());
+        let y = conv.forward(&mut tape, x);
+        tape.data(y).to_vec()
+    };
+    let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(a, b)| (a - b).abs() <= 1e-4 * (1.0 + b.abs()));
+
+    let recorded = forward(&mut store, true);
+    assert_eq!(store.derived_len(), 0, "a recording tape made a filter transform");
+    let first = forward(&mut store, false);
+    assert_eq!(store.derived_len(), 16 * 64 * 64, "no F(2×2) transform kept for 64×64 filters");
+    assert!(forward(&mut store, false) == first, "the kept transform changed the bits");
+    assert!(close(&first, &naive(&store)) && close(&recorded, &naive(&store)));
+
+    let id = store.id("conv.weight").unwrap();
+    store.value_mut(id).data.iter_mut().for_each(|v| *v *= -2.0);
+    assert_eq!(store.derived_len(), 0, "changing a weight kept its old transform");
+    let changed = forward(&mut store, false);
+    assert!(close(&changed, &naive(&store)), "the forward after a change used the old weights");
+    store.zero_grads();
+    assert_eq!(store.derived_len(), 0);
+}

@@ -1,7 +1,7 @@
 //! 2-D convolution on the tape.
 
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
-use ria_kernels::conv::{conv2d_backward, conv2d_forward, Conv2dParams};
+use ria_kernels::conv::{conv2d_backward, conv2d_forward, winograd, Conv2dParams};
 use ria_kernels::Float;
 
 /// The settings of a convolution besides its weight's shape.
@@ -103,7 +103,16 @@ impl<T: Float> Tape<'_, T> {
         }
         // Every path of conv2d_forward writes all of y.
         let mut y = self.output_buffer([p.batch, p.out_channels, p.out_h(), p.out_w()]);
-        conv2d_forward(&mut y.data, self.data(x), self.data(weight), bias.map(|b| self.data(b)), &p, self.par());
+        // An inference tape's Winograd convolutions of a parameter take its filter
+        // transform from the store, made once for every forward while the weights stay.
+        let reused = (!self.is_recording()).then(|| winograd::tile_for_reused_filters(&p)).flatten();
+        if let (Some(tile), Some(id)) = (reused, self.param_id(weight)) {
+            let filters = self.winograd_filters(id, tile);
+            let (x, bias) = (self.data(x), bias.map(|b| self.data(b)));
+            winograd::forward_transformed(&mut y.data, x, &filters, bias, &p, self.par());
+        } else {
+            conv2d_forward(&mut y.data, self.data(x), self.data(weight), bias.map(|b| self.data(b)), &p, self.par());
+        }
         let mut inputs = vec![x, weight];
         inputs.extend(bias);
         self.record1(Conv2dOp(p), &inputs, y)

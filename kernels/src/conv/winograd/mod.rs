@@ -40,7 +40,7 @@ use rayon::prelude::*;
 use std::ops::Range;
 
 /// The output tile: F(2×2, 3×3) (f2.rs) or F(4×4, 3×3) (f4.rs).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Tile {
     F2,
     F4,
@@ -312,6 +312,73 @@ pub fn forward_with<T: Float>(
     run(tile, y, x, &u, bias, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par);
 }
 
+/// A filter bank's transform for one tile, U [α², K·C] as the products read it, made
+/// once for many forwards where the weights do not change (inference), instead of in
+/// every call: there it was as costly as the products on small maps (512 channels at
+/// 6×10, batch 1: 2.0 of 3.8 ms for F(2×2); F(4×4)'s 36 values per weight 13.5 of 16).
+#[derive(Clone, Debug)]
+pub struct Filters<T> {
+    tile: Tile,
+    k_out: usize,
+    c_in: usize,
+    u: Vec<T>,
+}
+
+impl<T: Float> Filters<T> {
+    /// The transform of w [K, C, 3, 3] for `tile`.
+    pub fn new(tile: Tile, w: &[T], k_out: usize, c_in: usize) -> Self {
+        assert_eq!(w.len(), k_out * c_in * 9, "winograd: weights are not [{k_out}, {c_in}, 3, 3]");
+        Filters { tile, k_out, c_in, u: tile.filter_transform(w, k_out, c_in) }
+    }
+    pub fn tile(&self) -> Tile {
+        self.tile
+    }
+    /// Values held: α² per weight's 3×3 filter (16 or 36 against 9).
+    pub fn len(&self) -> usize {
+        self.u.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.u.is_empty()
+    }
+}
+
+/// The tile for a convolution whose filter transform is made once ([`Filters`]), or
+/// None where im2col is faster even so. Without the transform in every call, Winograd
+/// wins from 64 channels at any map (512 channels at 6×10, batch 1: 1.1–1.9 against
+/// im2col's 1.9–2.4 ms), and F(4×4) from 48 of its tiles and 3 tile rows and columns
+/// (128 channels at 23×40, batch 1, 60 tiles: 0.8–1.2 against F(2×2)'s 1.6–2.0; 512 at
+/// 6×10, batch 10, 2 tile rows: 7.9–8.9 against 7.1–7.6; medians of 21, 2 threads).
+pub fn tile_for_reused_filters(p: &Conv2dParams) -> Option<Tile> {
+    if !fits(p) || p.in_channels < MIN_CHANNELS || p.out_channels < MIN_CHANNELS {
+        return None;
+    }
+    let (th, tw) = (p.in_h.div_ceil(f4::M), p.in_w.div_ceil(f4::M));
+    Some(if p.batch * th * tw >= 48 && th.min(tw) >= 3 { Tile::F4 } else { Tile::F2 })
+}
+
+/// y = conv(x, w) + bias with w's transform made beforehand.
+pub fn forward_transformed<T: Float>(
+    y: &mut [T],
+    x: &[T],
+    filters: &Filters<T>,
+    bias: Option<&[T]>,
+    p: &Conv2dParams,
+    par: Par,
+) {
+    assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
+    assert!(
+        (filters.k_out, filters.c_in) == (p.out_channels, p.in_channels),
+        "winograd: filters for {}×{} channels, convolution of {}×{}",
+        filters.k_out,
+        filters.c_in,
+        p.out_channels,
+        p.in_channels
+    );
+    p.check_lengths(y.len(), x.len(), p.w_len());
+    let (tile, u) = (filters.tile, &filters.u[..]);
+    run(tile, y, x, u, bias, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par);
+}
+
 /// Whether [`weight_gradient`] computes this convolution's weight gradient: where
 /// `tile_for` picks F(4×4, 3×3) (the weight gradient has no F(2×2) form here; im2col
 /// computes it elsewhere).
@@ -419,6 +486,28 @@ mod tests {
     fn a_large_map_goes_through_in_bands() {
         assert!(36 * 33 > MAX_TILES && MAX_TILES.div_ceil(33) == 32);
         check(2, 3, 4, 71, 66, 6);
+    }
+
+    /// A transform made once ([`Filters`]) gives the bits of the one made in the call,
+    /// on shapes the reused-filter rule sends to each tile; the rule declines what
+    /// Winograd does not compute or below 64 channels.
+    #[test]
+    fn reused_filters_give_the_bits_of_the_call() {
+        let sq = |b, c, h, w, s| Conv2dParams::square(b, c, h, w, c, 3, s, 1);
+        for (p, tile) in
+            [(sq(1, 64, 7, 7, 1), Tile::F2), (sq(1, 64, 23, 40, 1), Tile::F4), (sq(2, 64, 6, 10, 1), Tile::F2)]
+        {
+            assert_eq!(tile_for_reused_filters(&p), Some(tile), "{p:?}");
+            let (x, w, b) = (random_vec(3, p.x_len()), random_vec(4, p.w_len()), random_vec(5, p.out_channels));
+            let (mut once, mut call) = (vec![0.0f32; p.y_len()], vec![0.0f32; p.y_len()]);
+            let filters = Filters::new(tile, &w, p.out_channels, p.in_channels);
+            assert_eq!(filters.len(), tile.positions() * p.w_len() / 9);
+            forward_transformed(&mut once, &x, &filters, Some(&b), &p, Par::rayon(0));
+            forward_with(tile, &mut call, &x, &w, Some(&b), &p, Par::rayon(0));
+            assert!(once == call, "{p:?}");
+        }
+        assert_eq!(tile_for_reused_filters(&sq(1, 32, 20, 20, 1)), None);
+        assert_eq!(tile_for_reused_filters(&sq(1, 64, 20, 20, 2)), None);
     }
 
     /// Bitwise the same on one thread and on the pool.
