@@ -45,6 +45,8 @@ macro_rules! gradcheck_tests {
                 }
             )*
         }
+        /// The checks the suite runs, by name.
+        const SUITE: &[&str] = &[$($name),*];
     };
 }
 
@@ -64,6 +66,8 @@ gradcheck_tests! {
     tanh_backward_matches_finite_differences => "tanh",
     add_backward_matches_finite_differences => "add",
     mul_backward_matches_finite_differences => "mul",
+    add_relu_backward_matches_finite_differences => "add_relu",
+    attention_supervision_backward_matches_finite_differences => "attention supervision",
     scale_backward_matches_finite_differences => "scale",
     attention_penalty_backward_matches_finite_differences => "attention penalty",
     maxpool_backward_matches_finite_differences => "maxpool2d",
@@ -101,6 +105,7 @@ fn every_op_has_a_check() {
         "tanh",
         "add",
         "mul",
+        "add_relu",
         "maxpool2d",
         "global_avg_pool",
         "mean (axis)",
@@ -116,5 +121,9 @@ fn every_op_has_a_check() {
         "dropout",
     ] {
         assert!(names.contains(&op), "no gradient check for {op}");
+    }
+    // And the suite runs every op's check (the blocks' are tests/gradcheck_blocks.rs's).
+    for kind in ria::gradcheck::ops::checks() {
+        assert!(SUITE.contains(&kind.name), "the suite does not run the check {}", kind.name);
     }
 }

@@ -21,7 +21,7 @@ pub fn relu_forward_inplace<T: Float>(x: &mut [T]) {
 }
 
 #[inline(always)]
-fn relu<T: Float>(v: T) -> T {
+pub(crate) fn relu<T: Float>(v: T) -> T {
     if v > T::ZERO {
         v
     } else {

@@ -1,8 +1,8 @@
-//! Elementwise sum and product of two tensors of the same shape.
+//! Elementwise sum and product of two tensors of the same shape, and the sum with its ReLU.
 
 use crate::activation::POINTWISE_CHUNK;
 use crate::simd::simd_dispatch;
-use crate::Float;
+use crate::{Float, GradStore};
 use rayon::prelude::*;
 
 /// y = a + b
@@ -14,6 +14,41 @@ pub fn add_forward<T: Float>(y: &mut [T], a: &[T], b: &[T]) {
 pub fn add_backward<T: Float>(da: Option<&mut [T]>, db: Option<&mut [T]>, dy: &[T]) {
     for d in [da, db].into_iter().flatten() {
         accumulate(d, dy);
+    }
+}
+
+/// y = max(a + b, 0): a residual sum and its ReLU in one pass (ResNet's block output),
+/// the bits of `add_forward` then `relu_forward`.
+pub fn add_relu_forward<T: Float>(y: &mut [T], a: &[T], b: &[T]) {
+    zip_into(y, a, b, |u, v| crate::activation::relu(u + v));
+}
+
+/// `add_relu_forward` over a itself: a ← max(a + b, 0), for an a nothing reads again.
+pub fn add_relu_forward_inplace<T: Float>(a: &mut [T], b: &[T]) {
+    assert_eq!(a.len(), b.len(), "add_relu: a and b lengths differ");
+    a.par_chunks_mut(POINTWISE_CHUNK).zip(b.par_chunks(POINTWISE_CHUNK)).for_each(|(a, b)| add_relu_into(a, b));
+}
+
+simd_dispatch!(fn add_relu_into<T>(a: &mut [T], b: &[T]) => add_relu_into_body);
+
+#[inline(always)]
+fn add_relu_into_body<T: Float>(a: &mut [T], b: &[T]) {
+    for (u, &v) in a.iter_mut().zip(b) {
+        *u = crate::activation::relu(*u + v);
+    }
+}
+
+/// da (+)= dy · [y > 0],  db (+)= dy · [y > 0], from the output y (each written or added
+/// as its store says): the bits of `relu_backward` into the sum's gradient, then
+/// `add_backward`.
+pub fn add_relu_backward<T: Float>(
+    da: Option<(&mut [T], GradStore)>,
+    db: Option<(&mut [T], GradStore)>,
+    dy: &[T],
+    y: &[T],
+) {
+    for (d, store) in [da, db].into_iter().flatten() {
+        crate::activation::relu_backward(d, store, dy, y);
     }
 }
 
@@ -72,5 +107,43 @@ simd_dispatch!(fn zip_chunk<T, F: Fn(T, T) -> T>(y: &mut [T], a: &[T], b: &[T], 
 fn zip_chunk_body<T: Float, F: Fn(T, T) -> T>(y: &mut [T], a: &[T], b: &[T], f: &F) {
     for ((o, &u), &v) in y.iter_mut().zip(a).zip(b) {
         *o = f(u, v);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::activation::{relu_backward, relu_forward};
+    use crate::testing::random_vec;
+
+    /// The fused sum and ReLU, both forms, give the bits of `add` then `relu` (NaN, ±0
+    /// and a chunk boundary included), and its backward those of relu's then add's, into
+    /// written and added gradients.
+    #[test]
+    fn add_relu_equals_add_then_relu() {
+        let n = POINTWISE_CHUNK + 37;
+        let (mut a, b): (Vec<f32>, Vec<f32>) = (random_vec(1, n), random_vec(2, n));
+        a[..4].copy_from_slice(&[f32::NAN, -0.0, 0.5, -b[3]]);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let (mut sum, mut want) = (vec![0.0; n], vec![0.0; n]);
+        add_forward(&mut sum, &a, &b);
+        relu_forward(&mut want, &sum);
+        let mut fused = vec![0.0; n];
+        add_relu_forward(&mut fused, &a, &b);
+        let mut inplace = a.clone();
+        add_relu_forward_inplace(&mut inplace, &b);
+        assert_eq!(bits(&fused), bits(&want));
+        assert_eq!(bits(&inplace), bits(&want));
+
+        let dy = random_vec(3, n);
+        let start = random_vec(4, n);
+        let mut dsum = vec![0.0; n];
+        relu_backward(&mut dsum, GradStore::Write, &dy, &want);
+        let (mut da_want, mut db_want) = (vec![0.0; n], start.clone());
+        add_backward(Some(&mut da_want), Some(&mut db_want), &dsum);
+        let (mut da, mut db) = (vec![f32::NAN; n], start);
+        add_relu_backward(Some((&mut da, GradStore::Write)), Some((&mut db, GradStore::Add)), &dy, &fused);
+        assert_eq!(bits(&da), bits(&da_want));
+        assert_eq!(bits(&db), bits(&db_want));
     }
 }

@@ -26,6 +26,7 @@ pub fn checks() -> Vec<CheckKind> {
         CheckKind { name: "tanh", generate: tanh },
         CheckKind { name: "add", generate: add },
         CheckKind { name: "mul", generate: mul },
+        CheckKind { name: "add_relu", generate: add_relu },
         CheckKind { name: "attention penalty", generate: attention_penalty },
         CheckKind { name: "attention supervision", generate: attention_supervision },
         CheckKind { name: "scale", generate: scale },
@@ -223,6 +224,21 @@ fn add(rng: &mut Rng) -> Case {
     let s = random_shape(rng);
     let (a, b) = (uniform(&s, 1.0, rng), uniform(&s, 1.0, rng));
     inputs_only(format!("{s:?}"), vec![a, b], |t, v| t.add(v[0], v[1]))
+}
+
+fn add_relu(rng: &mut Rng) -> Case {
+    let s = random_shape(rng);
+    // a off 0 and a + b off 0: the kinks of a + a and of a + b.
+    let a = off_kinks(&s, 1.0, &[0.0], 0.05, rng);
+    let sum = off_kinks(&s, 2.0, &[0.0], 0.05, rng);
+    let b = Tensor::from_vec(a.shape.clone(), sum.data.iter().zip(&a.data).map(|(s, a)| s - a).collect());
+    // Also a + a: one value in both arguments. The inputs are the caller's, so neither is
+    // overwritten.
+    inputs_only(format!("{s:?}, |a|, |a + b| > 0.05, then relu(a + a)"), vec![a, b], |t, v| {
+        let ab = t.add_relu_consuming(v[0], v[1]);
+        let aa = t.add_relu_consuming(v[0], v[0]);
+        t.add(ab, aa)
+    })
 }
 
 fn mul(rng: &mut Rng) -> Case {

@@ -99,13 +99,10 @@ impl Bottleneck {
             }
             None => x,
         };
-        let sum = tape.add(y, identity);
-        tape.release(y);
+        let out = tape.add_relu_consuming(y, identity);
         if identity != x {
             tape.release(identity);
         }
-        let out = tape.relu(sum);
-        tape.release(sum);
         tape.tag(out, || self.name.clone());
         out
     }

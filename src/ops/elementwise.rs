@@ -21,6 +21,25 @@ impl<T: Float> Op<T> for AddOp {
     }
 }
 
+/// max(a + b, 0) in one op: ResNet's residual sum and its ReLU.
+struct AddReluOp;
+
+impl<T: Float> Op<T> for AddReluOp {
+    fn name(&self) -> &'static str {
+        "add_relu"
+    }
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+        // From the output, as ReLU's: y > 0 exactly where a + b > 0.
+        let y = ctx.output(0);
+        let Some(dy) = ctx.output_grad(0) else { return };
+        let mut g = ctx.input_grads_stored(&[true, true]).into_iter();
+        k::add_relu_backward(g.next().flatten(), g.next().flatten(), dy, y);
+    }
+    fn reads(&self) -> Reads {
+        Reads::OUTPUTS
+    }
+}
+
 struct MulOp;
 
 impl<T: Float> Op<T> for MulOp {
@@ -75,6 +94,26 @@ impl<T: Float> Tape<'_, T> {
         let mut y = self.output_buffer(self.shape(a).clone()); // add_forward writes all of y
         k::add_forward(&mut y.data, self.data(a), self.data(b));
         self.record1(AddOp, &[a, b], y)
+    }
+    /// max(a + b, 0), written over a's buffer when a is a value the caller is done with
+    /// and nothing else can read (`take_for_overwrite`; the backward reads the output
+    /// only), else into a new one, a then released. The bits of `add` then `relu`.
+    pub fn add_relu_consuming(&mut self, a: Var, b: Var) -> Var {
+        self.same_shape("add_relu", a, b);
+        let y = match self.take_for_overwrite(a) {
+            Some(mut y) => {
+                k::add_relu_forward_inplace(&mut y.data, self.data(b));
+                y
+            }
+            None => {
+                let mut y = self.output_buffer(self.shape(a).clone()); // add_relu_forward writes all of y
+                k::add_relu_forward(&mut y.data, self.data(a), self.data(b));
+                y
+            }
+        };
+        let out = self.record1(AddReluOp, &[a, b], y);
+        self.release(a);
+        out
     }
     /// a ⊙ b
     pub fn mul(&mut self, a: Var, b: Var) -> Var {
