@@ -4,14 +4,17 @@
 //! - [`conv2d_forward`] / [`conv2d_backward`]: the fast path. Depthwise convolutions
 //!   (groups == in_channels) use a direct kernel; all others lower each sample and
 //!   group to one GEMM, via im2col (a 1×1 stride-1 convolution needs no im2col: the
-//!   input plane already is the column matrix).
+//!   input plane already is the column matrix), in bands of output rows where a
+//!   sample's column matrix would not stay in cache (im2col.rs).
 //! - [`conv2d_naive_forward`] / [`conv2d_naive_backward`]: seven plain loops, the
 //!   reference the tests hold the fast path to.
 //!
 //!   Stride-1 3×3 convolutions with padding 1 (no groups, no dilation, ≥ 64 channels
 //!   each way) use Winograd's F(2×2, 3×3) or F(4×4, 3×3) instead for the output and the
 //!   input gradient (winograd/: 2.25× or 4× fewer multiplications), and for the weight
-//!   gradient where the tile is F(4×4, 3×3) (im2col otherwise).
+//!   gradient where the tile is F(4×4, 3×3) (im2col otherwise). Where the weights stay
+//!   the same over many forwards, [`winograd::Filters`] holds their transform, made once,
+//!   for [`winograd::forward_transformed`] (the tile by `tile_for_reused_filters`).
 //!
 //! Files: im2col.rs (the GEMM path), winograd/, depthwise.rs (the direct depthwise
 //! kernels), depthwise3x3.rs (MobileNetV2's 3×3 depthwise shape as flat loops over the
