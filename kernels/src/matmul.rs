@@ -85,15 +85,48 @@ pub fn gemm<T: Float>(
     }
     let accum = if accumulate { Accum::Add } else { Accum::Replace };
     let par = par_for_work(par, m * n * k);
-    faer::linalg::matmul::matmul(
-        MatMut::from_row_major_slice_mut(dst, m, n),
-        accum,
-        lhs.faer(),
-        rhs.faer(),
-        alpha,
-        par,
-    );
+    let dst = MatMut::from_row_major_slice_mut(dst, m, n);
+    // Whatever the pool's size (the bits must not depend on it).
+    if matches!(par, Par::Rayon(_)) && (n >= 2 * MIN_BAND_COLUMNS || m >= 2 * MIN_BAND_ROWS) {
+        return gemm_in_bands(dst, accum, lhs.faer(), rhs.faer(), alpha);
+    }
+    faer::linalg::matmul::matmul(dst, accum, lhs.faer(), rhs.faer(), alpha, par);
     clear_upper_vector_state(par);
+}
+
+/// Columns (or rows, where the columns are too few) a band of a parallel product has at
+/// least, and the most bands it is cut into.
+const MIN_BAND_COLUMNS: usize = 384;
+const MIN_BAND_ROWS: usize = 192;
+const MAX_BANDS: usize = 8;
+
+/// A parallel product as bands of dst's columns (or, with fewer than 2·MIN_BAND_COLUMNS
+/// of them, of its rows), each band one sequential faer product, the bands side by side
+/// on the pool. faer's own parallel product scaled to 1.5× on two threads here (ResNet50's
+/// 1×1 convolutions at batch 1: 1024 → 256 channels at 45×80, 14.3 ms on one thread,
+/// 8.7 on two; 7.0 in bands). The bands depend on the shape only, and every element is
+/// the same sequence of operations in a band as in the whole product, so the bits do
+/// not depend on the threads.
+fn gemm_in_bands<T: Float>(dst: MatMut<'_, T>, accum: Accum, lhs: MatRef<'_, T>, rhs: MatRef<'_, T>, alpha: T) {
+    use rayon::prelude::*;
+    let (m, n) = (dst.nrows(), dst.ncols());
+    let by_columns = n >= 2 * MIN_BAND_COLUMNS;
+    let (len, min) = if by_columns { (n, MIN_BAND_COLUMNS) } else { (m, MIN_BAND_ROWS) };
+    let width = len.div_ceil((len / min).clamp(2, MAX_BANDS));
+    let mut bands = Vec::with_capacity(MAX_BANDS);
+    let (mut rest, mut first) = (dst, 0);
+    while first < len {
+        let w = width.min(len - first);
+        let (band, tail) = if by_columns { rest.split_at_col_mut(w) } else { rest.split_at_row_mut(w) };
+        bands.push((first, band));
+        (rest, first) = (tail, first + w);
+    }
+    bands.into_par_iter().for_each(|(first, band)| {
+        let (lhs, rhs) =
+            if by_columns { (lhs, rhs.subcols(first, band.ncols())) } else { (lhs.subrows(first, band.nrows()), rhs) };
+        faer::linalg::matmul::matmul(band, accum, lhs, rhs, alpha, Par::Seq);
+        clear_upper_vector_state(Par::Seq);
+    });
 }
 
 /// faer's AVX-512 kernels return with the upper halves of the vector registers dirty
@@ -239,6 +272,34 @@ mod tests {
     use super::*;
     use crate::testing::{assert_close, random_vec};
     use proptest::prelude::*;
+
+    /// Parallel products in bands of columns and of rows (transposed operands,
+    /// accumulating and not) equal the triple loop, and give the bits of the whole
+    /// sequential product on a pool of one thread and of three.
+    #[test]
+    fn banded_products_match_naive_and_the_whole_product() {
+        for (m, n, k, ta, tb) in [(64, 800, 40, false, true), (512, 16, 160, true, false), (200, 1000, 9, true, true)] {
+            let p = MatmulParams { batch: 1, m, n, k, transpose_a: ta, transpose_b: tb };
+            assert!(
+                m * n * k >= crate::PARALLEL_GEMM_MIN_WORK && (n >= 2 * MIN_BAND_COLUMNS || m >= 2 * MIN_BAND_ROWS)
+            );
+            let (a, b, start) = (random_vec(1, m * k), random_vec(2, k * n), random_vec(3, m * n));
+            let mut naive = start.clone();
+            let mut fresh = vec![0.0f32; m * n];
+            matmul_naive(&mut fresh, &a, &b, &p);
+            naive.iter_mut().zip(&fresh).for_each(|(c, f)| *c += 0.5 * f);
+            let run = |threads: usize, par: Par| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                let mut c = start.clone();
+                pool.install(|| gemm(&mut c, true, p.a_view(&a, 0), p.b_view(&b, 0), 0.5, par));
+                c
+            };
+            let banded = run(3, Par::rayon(0));
+            assert_close(&banded, &naive, 1e-5, "banded gemm");
+            assert!(banded == run(1, Par::rayon(0)), "{m}×{n}×{k}: the bands' bits depend on the threads");
+            assert!(banded == run(1, Par::Seq), "{m}×{n}×{k}: the bands' bits are not the whole product's");
+        }
+    }
 
     proptest! {
         /// faer's product equals the triple loop for any sizes and transposes,
