@@ -169,6 +169,10 @@ fn resnet50_f32_with_winograd_stays_within_the_fidelity_bar_of_f64() {
     let pixels = seeded_tensor::<f32>("precision.input.9", &[1, 3, 180, 320], 1.0);
     let opts = DescribeOptions { max_words: Some(2), ..DescribeOptions::default() };
     let report = ria::precision::compare(&model, &mut store32, &mut store64, &pixels, &opts).unwrap();
+    // The inference tape kept layer1's and layer2's 3×3 transforms for F(4×4) (36 values
+    // per filter), layer3's and layer4's for F(2×2) (16): 15.8 M values.
+    let kept = 3 * 64 * 64 * 36 + 3 * 128 * 128 * 36 + 5 * 256 * 256 * 16 + 2 * 512 * 512 * 16;
+    assert_eq!(store32.derived_len(), kept, "filter transforms kept");
     let encoder: Vec<_> = report.rows.iter().filter(|r| r.name.starts_with("encoder.")).collect();
     assert!(encoder.len() > 50, "only {} encoder values traced", encoder.len());
     let worst = encoder.iter().max_by(|a, b| a.relative.total_cmp(&b.relative)).unwrap();
