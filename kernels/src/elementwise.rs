@@ -25,17 +25,7 @@ pub fn add_relu_forward<T: Float>(y: &mut [T], a: &[T], b: &[T]) {
 
 /// `add_relu_forward` over a itself: a ← max(a + b, 0), for an a nothing reads again.
 pub fn add_relu_forward_inplace<T: Float>(a: &mut [T], b: &[T]) {
-    assert_eq!(a.len(), b.len(), "add_relu: a and b lengths differ");
-    a.par_chunks_mut(POINTWISE_CHUNK).zip(b.par_chunks(POINTWISE_CHUNK)).for_each(|(a, b)| add_relu_into(a, b));
-}
-
-simd_dispatch!(fn add_relu_into<T>(a: &mut [T], b: &[T]) => add_relu_into_body);
-
-#[inline(always)]
-fn add_relu_into_body<T: Float>(a: &mut [T], b: &[T]) {
-    for (u, &v) in a.iter_mut().zip(b) {
-        *u = crate::activation::relu(*u + v);
-    }
+    update_with(a, b, |u, v| crate::activation::relu(u + v));
 }
 
 /// da (+)= dy · [y > 0],  db (+)= dy · [y > 0], from the output y (each written or added
@@ -79,16 +69,21 @@ pub fn scale_backward<T: Float>(dx: &mut [T], dy: &[T], c: T) {
 
 /// dst += src
 pub fn accumulate<T: Float>(dst: &mut [T], src: &[T]) {
-    assert_eq!(dst.len(), src.len(), "accumulate: lengths differ");
-    dst.par_chunks_mut(POINTWISE_CHUNK).zip(src.par_chunks(POINTWISE_CHUNK)).for_each(|(d, s)| add_into(d, s));
+    update_with(dst, src, |d, s| d + s);
 }
 
-simd_dispatch!(fn add_into<T>(d: &mut [T], s: &[T]) => add_into_body);
+/// dst[i] = f(dst[i], src[i]), in parallel chunks.
+fn update_with<T: Float>(dst: &mut [T], src: &[T], f: impl Fn(T, T) -> T + Sync) {
+    assert_eq!(dst.len(), src.len(), "elementwise update: lengths differ");
+    dst.par_chunks_mut(POINTWISE_CHUNK).zip(src.par_chunks(POINTWISE_CHUNK)).for_each(|(d, s)| update_chunk(d, s, &f));
+}
+
+simd_dispatch!(fn update_chunk<T, F: Fn(T, T) -> T>(d: &mut [T], s: &[T], f: &F) => update_chunk_body);
 
 #[inline(always)]
-fn add_into_body<T: Float>(d: &mut [T], s: &[T]) {
+fn update_chunk_body<T: Float, F: Fn(T, T) -> T>(d: &mut [T], s: &[T], f: &F) {
     for (g, &v) in d.iter_mut().zip(s) {
-        *g += v;
+        *g = f(*g, v);
     }
 }
 

@@ -152,59 +152,65 @@ pub(super) fn backward<T: Float>(
         );
     }
     if let Some(dw) = dw {
-        // dw += Σ_n dy_n · im2col(x_n)ᵀ. Several samples: every sample's dw_n in parallel
-        // (sequential GEMMs, band after band where the forward goes in bands), then
-        // dw += Σ_n dw_n with the samples in order. One sample: one parallel GEMM into
-        // dw, or where it goes in bands, the bands' products in parallel and then their
-        // sum in order. The same sums for any thread count.
-        let (rows, ho, wo, dw_len) = (band_rows(p), p.out_h(), p.out_w(), dw.len());
-        let bands: Vec<Range<usize>> = (0..ho).step_by(rows.max(1)).map(|oy| oy..(oy + rows).min(ho)).collect();
-        let band_len = if p.is_pointwise() { 0 } else { k * rows * wo };
-        if p.batch == 1 && bands.len() <= 1 {
-            let mut col = vec![T::ZERO; band_len];
-            weight_grad(dw, &mut col, dy, x, p, 0..ho, true, par);
-            return;
-        }
-        let partials: Vec<Vec<T>> = if p.batch == 1 {
-            bands
-                .par_iter()
-                .map_init(
-                    || vec![T::ZERO; band_len],
-                    |col, oys| {
-                        let mut part = vec![T::ZERO; dw_len];
-                        weight_grad(&mut part, col, dy, x, p, oys.clone(), false, Par::Seq);
-                        part
-                    },
-                )
-                .collect()
-        } else {
-            x.par_chunks_exact(x_per_n)
-                .zip(dy.par_chunks_exact(y_per_n))
-                .map_init(
-                    || vec![T::ZERO; band_len],
-                    |col, (x_n, dy_n)| {
-                        let mut dw_n = vec![T::ZERO; dw_len];
-                        for (i, oys) in bands.iter().enumerate() {
-                            weight_grad(&mut dw_n, col, dy_n, x_n, p, oys.clone(), i > 0, Par::Seq);
-                        }
-                        dw_n
-                    },
-                )
-                .collect()
-        };
-        dw.par_chunks_mut(4096).enumerate().for_each(|(i, dst)| {
-            for part in &partials {
-                for (d, &v) in dst.iter_mut().zip(&part[i * 4096..]) {
-                    *d += v;
-                }
-            }
-        });
+        weight_gradient(dw, dy, x, p, par);
     }
+}
+
+/// dw += Σ_n dy_n · im2col(x_n)ᵀ. Several samples: every sample's dw_n in parallel
+/// (sequential GEMMs, band after band where the forward goes in bands), then
+/// dw += Σ_n dw_n with the samples in order. One sample: one parallel GEMM into dw, or
+/// where it goes in bands, the bands' products in parallel and then their sum in order.
+/// The same sums for any thread count.
+fn weight_gradient<T: Float>(dw: &mut [T], dy: &[T], x: &[T], p: &Conv2dParams, par: Par) {
+    let (x_per_n, y_per_n) = (x.len() / p.batch.max(1), dy.len() / p.batch.max(1));
+    let k = p.col_rows();
+    let (rows, ho, wo, dw_len) = (band_rows(p), p.out_h(), p.out_w(), dw.len());
+    let bands: Vec<Range<usize>> = (0..ho).step_by(rows.max(1)).map(|oy| oy..(oy + rows).min(ho)).collect();
+    let band_len = if p.is_pointwise() { 0 } else { k * rows * wo };
+    if p.batch == 1 && bands.len() <= 1 {
+        let mut col = vec![T::ZERO; band_len];
+        weight_grad_band(dw, &mut col, dy, x, p, 0..ho, true, par);
+        return;
+    }
+    let partials: Vec<Vec<T>> = if p.batch == 1 {
+        bands
+            .par_iter()
+            .map_init(
+                || vec![T::ZERO; band_len],
+                |col, oys| {
+                    let mut part = vec![T::ZERO; dw_len];
+                    weight_grad_band(&mut part, col, dy, x, p, oys.clone(), false, Par::Seq);
+                    part
+                },
+            )
+            .collect()
+    } else {
+        x.par_chunks_exact(x_per_n)
+            .zip(dy.par_chunks_exact(y_per_n))
+            .map_init(
+                || vec![T::ZERO; band_len],
+                |col, (x_n, dy_n)| {
+                    let mut dw_n = vec![T::ZERO; dw_len];
+                    for (i, oys) in bands.iter().enumerate() {
+                        weight_grad_band(&mut dw_n, col, dy_n, x_n, p, oys.clone(), i > 0, Par::Seq);
+                    }
+                    dw_n
+                },
+            )
+            .collect()
+    };
+    dw.par_chunks_mut(4096).enumerate().for_each(|(i, dst)| {
+        for part in &partials {
+            for (d, &v) in dst.iter_mut().zip(&part[i * 4096..]) {
+                *d += v;
+            }
+        }
+    });
 }
 
 /// dw (+)= dy_n[:, band] · im2col(x_n)[:, band]ᵀ for the output rows `oys`, group by group.
 #[allow(clippy::too_many_arguments)]
-fn weight_grad<T: Float>(
+fn weight_grad_band<T: Float>(
     dw: &mut [T],  // [C_out, C_in/groups, kH, kW]
     col: &mut [T], // [Cg·kH·kW, |oys|·W_out] scratch
     dy_n: &[T],    // [C_out, H_out·W_out]
@@ -279,24 +285,27 @@ fn im2col_body<T: Float>(
     let iys = iy_lo..iy_hi.clamp(iy_lo, p.in_h);
     let (sw, pw) = (p.stride_w, p.pad_w as isize);
     let phase_w = p.in_w.div_ceil(sw); // the longest phase's length (phase 0)
-    let mut phases = vec![T::ZERO; if sw > 1 { sw * p.in_h * phase_w } else { 0 }]; // [sw, H, phase_w]
+    let nrows = iys.len();
+    let mut phases = vec![T::ZERO; if sw > 1 { sw * nrows * phase_w } else { 0 }]; // [sw, |iys|, phase_w]
     let mut row = 0;
     for c in 0..p.in_per_group() {
         let plane = &x_g[c * p.in_h * p.in_w..(c + 1) * p.in_h * p.in_w];
         if sw > 1 {
-            split_phases(&mut phases, plane, p.in_h, p.in_w, sw, iys.clone());
+            split_phases(&mut phases, plane, p.in_w, sw, iys.clone());
         }
         for ki in 0..p.kernel_h {
             let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
             for kj in 0..p.kernel_w {
                 let (ox_lo, ox_hi) = valid_range(wo, p.in_w, sw, p.pad_w, kj * p.dilation_w);
-                // The tap's source row: the plane's (sw = 1) or one phase's, and where ox = 0 reads in it.
+                // The tap's source rows: the plane's (sw = 1) or one phase's (from row iys.start),
+                // and where ox = 0 reads in them.
                 let o = (kj * p.dilation_w) as isize - pw;
-                let (src_plane, src_w, shift) = if sw == 1 {
-                    (plane, p.in_w, o)
+                let (src_plane, src_w, first, shift) = if sw == 1 {
+                    (plane, p.in_w, 0, o)
                 } else {
                     let r = o.rem_euclid(sw as isize) as usize;
-                    (&phases[r * p.in_h * phase_w..(r + 1) * p.in_h * phase_w], phase_w, o.div_euclid(sw as isize))
+                    let phase = &phases[r * nrows * phase_w..(r + 1) * nrows * phase_w];
+                    (phase, phase_w, iys.start, o.div_euclid(sw as isize))
                 };
                 let dst = &mut col[row * band * wo..(row + 1) * band * wo];
                 for oy in oys.clone() {
@@ -305,7 +314,7 @@ fn im2col_body<T: Float>(
                         dst_row.fill(T::ZERO);
                         continue;
                     }
-                    let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h;
+                    let iy = oy * p.stride_h + ki * p.dilation_h - p.pad_h - first;
                     let src = &src_plane[iy * src_w..(iy + 1) * src_w];
                     dst_row[..ox_lo].fill(T::ZERO);
                     dst_row[ox_hi..].fill(T::ZERO);
@@ -318,19 +327,19 @@ fn im2col_body<T: Float>(
     }
 }
 
-/// phases[r, iy, j] = plane[iy, j·sw + r] for j < ⌈(W − r) / sw⌉ and iy in `iys` (the
-/// rest of each phase is never read).
+/// phases[r, iy − iys.start, j] = plane[iy, j·sw + r] for j < ⌈(W − r) / sw⌉ and iy in
+/// `iys` (the rest of each phase row is never read).
 #[inline(always)]
 fn split_phases<T: Float>(
-    phases: &mut [T], // [sw, H, ⌈W / sw⌉]
+    phases: &mut [T], // [sw, |iys|, ⌈W / sw⌉]
     plane: &[T],      // [H, W]
-    h: usize,
     w: usize,
     sw: usize,
     iys: Range<usize>,
 ) {
-    let phase_w = w.div_ceil(sw);
-    let rows = || plane.chunks_exact(w).enumerate().take(iys.end).skip(iys.start);
+    let (phase_w, h) = (w.div_ceil(sw), iys.len());
+    let first = iys.start;
+    let rows = || plane.chunks_exact(w).enumerate().take(iys.end).skip(first).map(|(iy, src)| (iy - first, src));
     if sw == 2 {
         // Every strided convolution of ResNet50 and MobileNetV2: pairs, which vectorize.
         let (even, odd) = phases.split_at_mut(h * phase_w);
@@ -371,7 +380,7 @@ fn col2im_accumulate_body<T: Float>(
     for c in 0..p.in_per_group() {
         let plane = &mut dx_g[c * p.in_h * p.in_w..(c + 1) * p.in_h * p.in_w];
         if sw > 1 {
-            split_phases(&mut phases, plane, p.in_h, p.in_w, sw, 0..p.in_h);
+            split_phases(&mut phases, plane, p.in_w, sw, 0..p.in_h);
         }
         for ki in 0..p.kernel_h {
             let (oy_lo, oy_hi) = valid_range(ho, p.in_h, p.stride_h, p.pad_h, ki * p.dilation_h);
