@@ -102,7 +102,7 @@ const MAX_BANDS: usize = 8;
 
 /// A parallel product as bands of dst's columns (or, with fewer than 2·MIN_BAND_COLUMNS
 /// of them, of its rows), each band one sequential faer product, the bands side by side
-/// on the pool. faer's own parallel product scaled to 1.5× on two threads here (ResNet50's
+/// on the pool. faer's own parallel product scaled to 1.6× on two threads here (ResNet50's
 /// 1×1 convolutions at batch 1: 1024 → 256 channels at 45×80, 14.3 ms on one thread,
 /// 8.7 on two; 7.0 in bands). The bands depend on the shape only, and every element is
 /// the same sequence of operations in a band as in the whole product, so the bits do
