@@ -273,9 +273,9 @@ mod tests {
     use crate::testing::{assert_close, random_vec};
     use proptest::prelude::*;
 
-    /// Parallel products in bands of columns and of rows (transposed operands,
-    /// accumulating and not) equal the triple loop, and give the bits of the whole
-    /// sequential product on a pool of one thread and of three.
+    /// Parallel products in bands of columns and of rows (transposed operands, added
+    /// into a nonzero dst with α = ½) equal the triple loop, and give the bits of the
+    /// whole sequential product on a pool of one thread and of three.
     #[test]
     fn banded_products_match_naive_and_the_whole_product() {
         for (m, n, k, ta, tb) in [(64, 800, 40, false, true), (512, 16, 160, true, false), (200, 1000, 9, true, true)] {

@@ -108,7 +108,6 @@ fn forward_in_bands<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>,
                 }
             }
         }
-        y_band.clear();
     });
 }
 
