@@ -43,7 +43,7 @@ fn forward_one_sample<T: Float>(
         let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
         let w_g = MatView::new(&w[g * cog * k..(g + 1) * cog * k], cog, k);
         let y_g = &mut y_n[g * cog * hw_out..(g + 1) * cog * hw_out];
-        gemm(y_g, false, w_g, columns(col, x_g, p, par), T::ONE, par);
+        gemm(y_g, false, w_g, columns(col, x_g, p, 0..p.out_h(), par), T::ONE, par);
         if let Some(b) = bias {
             for (oc, plane) in y_g.chunks_exact_mut(hw_out).enumerate() {
                 let b_oc = b[g * cog + oc];
@@ -155,17 +155,31 @@ pub(super) fn backward<T: Float>(
     }
 }
 
-/// dw += Σ_n dy_n · im2col(x_n)ᵀ. Several samples: every sample's dw_n in parallel
-/// (sequential GEMMs, band after band where the forward goes in bands), then
-/// dw += Σ_n dw_n with the samples in order. One sample: one parallel GEMM into dw, or
-/// where it goes in bands, the bands' products in parallel and then their sum in order.
-/// The same sums for any thread count.
+/// dw += Σ_n dy_n · im2col(x_n)ᵀ. Several samples, where dw has at least
+/// [`ROW_BAND_VALUES`] values: the samples in order, each sample's product (band after
+/// band where the forward goes in bands) as bands of dw's rows in parallel, each band a
+/// sequential GEMM adding into dw. Several samples with a smaller dw: every sample's dw_n
+/// in parallel, then dw += Σ_n dw_n with the samples in order (a large dw so made cost
+/// a zeroed, a written and a read dw per sample: 10 × 4 MB each for ResNet50's
+/// 2048 → 512 at batch 10). One sample: one parallel GEMM into dw, or where it goes in
+/// bands, the bands' products in parallel and then their sum in order. Which way is
+/// fixed by the shape, so the sums are the same for any thread count.
 fn weight_gradient<T: Float>(dw: &mut [T], dy: &[T], x: &[T], p: &Conv2dParams, par: Par) {
     let (x_per_n, y_per_n) = (x.len() / p.batch.max(1), dy.len() / p.batch.max(1));
     let k = p.col_rows();
     let (rows, ho, wo, dw_len) = (band_rows(p), p.out_h(), p.out_w(), dw.len());
     let bands: Vec<Range<usize>> = (0..ho).step_by(rows.max(1)).map(|oy| oy..(oy + rows).min(ho)).collect();
     let band_len = if p.is_pointwise() { 0 } else { k * rows * wo };
+    let dw_rows = weight_grad_row_band(p);
+    if p.batch > 1 && dw_rows < p.out_per_group() {
+        let mut col = vec![T::ZERO; band_len];
+        for (x_n, dy_n) in x.chunks_exact(x_per_n).zip(dy.chunks_exact(y_per_n)) {
+            for oys in &bands {
+                weight_grad_rows(dw, &mut col, dy_n, x_n, p, oys.clone(), dw_rows, par);
+            }
+        }
+        return;
+    }
     if p.batch == 1 && bands.len() <= 1 {
         let mut col = vec![T::ZERO; band_len];
         weight_grad_band(dw, &mut col, dy, x, p, 0..ho, true, par);
@@ -207,6 +221,58 @@ fn weight_gradient<T: Float>(dw: &mut [T], dy: &[T], x: &[T], p: &Conv2dParams, 
     });
 }
 
+/// dw at least this large, from maps of at most this many output positions, goes by
+/// bands of its rows (`weight_gradient`): the per-sample dw_n cost three passes over dw
+/// per sample against a product of H_out·W_out multiply-adds per value of dw. Measured
+/// at batch 10, 2 threads, medians of 9 (ResNet50 at 180×320): 2048 → 512 at 6×10
+/// 34 → 9 ms, 512 → 2048 at 6×10 34 → 8, the 1×1/2 downsample 1024 → 2048 to 6×10
+/// 35 → 18; at 240 positions even (1024 → 256 at 12×20: 10.9 and 11.0; the 3×3/2 of 256
+/// channels 27.3 and 28.5), at 920 slower (128 → 512 at 23×40: 7.6 → 8.3).
+const ROW_BAND_VALUES: usize = 1 << 16;
+const ROW_BAND_MAX_POSITIONS: usize = 128;
+/// Rows of dw per band: at least 64 (faer's micro-kernels are 96 and 64 rows tall), at
+/// most 8 bands. All of a group's rows (no bands) where the per-sample dw_n go instead.
+pub(super) fn weight_grad_row_band(p: &Conv2dParams) -> usize {
+    let cog = p.out_per_group();
+    if p.batch == 1 || p.w_len() < ROW_BAND_VALUES || p.out_h() * p.out_w() > ROW_BAND_MAX_POSITIONS {
+        return cog;
+    }
+    cog.div_ceil((cog / 64).clamp(1, 8))
+}
+
+/// dw += dy_n[:, band] · im2col(x_n)[:, band]ᵀ for the output rows `oys`, group by
+/// group, with dw's rows in bands of `dw_rows` in parallel (each a sequential GEMM); the
+/// band's im2col in parallel blocks of channels first.
+#[allow(clippy::too_many_arguments)]
+fn weight_grad_rows<T: Float>(
+    dw: &mut [T],  // [C_out, C_in/groups, kH, kW]
+    col: &mut [T], // [Cg·kH·kW, |oys|·W_out] scratch
+    dy_n: &[T],    // [C_out, H_out·W_out]
+    x_n: &[T],     // [C_in, H·W]
+    p: &Conv2dParams,
+    oys: Range<usize>,
+    dw_rows: usize,
+    par: Par,
+) {
+    let (k, hw_out, wo) = (p.col_rows(), p.out_h() * p.out_w(), p.out_w());
+    let (cg, cog, cols) = (p.in_per_group(), p.out_per_group(), oys.len() * wo);
+    for g in 0..p.groups {
+        let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
+        let col_g = columns(col, x_g, p, oys.clone(), par);
+        let dw_g = &mut dw[g * cog * k..(g + 1) * cog * k];
+        let band = |(j, dw_b): (usize, &mut [T])| {
+            let (first, count) = (g * cog + j * dw_rows, dw_b.len() / k);
+            let dy_b =
+                MatView::columns(&dy_n[first * hw_out..(first + count) * hw_out], count, hw_out, oys.start * wo, cols);
+            gemm(dw_b, true, dy_b, col_g.t(), T::ONE, Par::Seq);
+        };
+        match par {
+            Par::Rayon(_) => dw_g.par_chunks_mut(dw_rows * k).enumerate().for_each(band),
+            Par::Seq => dw_g.chunks_mut(dw_rows * k).enumerate().for_each(band),
+        }
+    }
+}
+
 /// dw (+)= dy_n[:, band] · im2col(x_n)[:, band]ᵀ for the output rows `oys`, group by group.
 #[allow(clippy::too_many_arguments)]
 fn weight_grad_band<T: Float>(
@@ -225,36 +291,40 @@ fn weight_grad_band<T: Float>(
         let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
         let dy_g = MatView::columns(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out, oys.start * wo, cols);
         let dw_g = &mut dw[g * cog * k..(g + 1) * cog * k];
-        let col_g = if oys.len() == p.out_h() {
-            columns(col, x_g, p, par)
-        } else {
-            im2col(&mut col[..k * cols], x_g, p, oys.clone());
-            MatView::new(&col[..k * cols], k, cols)
-        };
+        let col_g = columns(col, x_g, p, oys.clone(), par);
         gemm(dw_g, accumulate, dy_g, col_g.t(), T::ONE, par);
     }
 }
 
-/// One group's column matrix [Cg·kH·kW, H_out·W_out]: the input plane itself for a 1×1
-/// stride-1 convolution, else im2col written into `col` (blocks of channels in parallel
-/// when `par` is: one sample's GEMM runs on every thread, and its im2col should too).
-fn columns<'a, T: Float>(col: &'a mut [T], x_g: &'a [T], p: &Conv2dParams, par: Par) -> MatView<'a, T> {
-    let (k, hw_out) = (p.col_rows(), p.out_h() * p.out_w());
+/// One group's column matrix for the output rows `oys`, [Cg·kH·kW, |oys|·W_out]: the
+/// input plane itself for a 1×1 stride-1 convolution (all rows), else im2col written
+/// into `col` (blocks of channels in parallel when `par` is: one sample's GEMM runs on
+/// every thread, and its im2col should too).
+fn columns<'a, T: Float>(
+    col: &'a mut [T],
+    x_g: &'a [T],
+    p: &Conv2dParams,
+    oys: Range<usize>,
+    par: Par,
+) -> MatView<'a, T> {
+    let (k, cols) = (p.col_rows(), oys.len() * p.out_w());
     if p.is_pointwise() {
-        return MatView::new(x_g, k, hw_out);
+        debug_assert_eq!(oys, 0..p.out_h(), "a pointwise convolution goes whole");
+        return MatView::new(x_g, k, cols);
     }
     let (cg, plane, taps) = (p.in_per_group(), p.in_h * p.in_w, p.kernel_h * p.kernel_w);
+    let col = &mut col[..k * cols];
     if matches!(par, Par::Rayon(_)) && cg >= 2 * IM2COL_CHANNELS {
-        col.par_chunks_mut(IM2COL_CHANNELS * taps * hw_out).zip(x_g.par_chunks(IM2COL_CHANNELS * plane)).for_each(
+        col.par_chunks_mut(IM2COL_CHANNELS * taps * cols).zip(x_g.par_chunks(IM2COL_CHANNELS * plane)).for_each(
             |(col, x)| {
                 let block = Conv2dParams { in_channels: x.len() / plane, groups: 1, ..*p };
-                im2col(col, x, &block, 0..p.out_h());
+                im2col(col, x, &block, oys.clone());
             },
         );
     } else {
-        im2col(col, x_g, p, 0..p.out_h());
+        im2col(col, x_g, p, oys);
     }
-    MatView::new(col, k, hw_out)
+    MatView::new(col, k, cols)
 }
 
 /// Input channels per parallel job of one sample's im2col.

@@ -482,6 +482,31 @@ mod tests {
         }
     }
 
+    /// Shapes whose weight gradient goes by bands of dw's rows, the samples in order (a
+    /// 1×1 of 256 channels, a grouped 1×1, a 3×3/2 of 128 channels, all on small maps):
+    /// against the loops onto a nonzero dw, and with the same bits on one thread and on
+    /// three.
+    #[test]
+    fn weight_gradient_in_row_bands_matches_naive_and_ignores_threads() {
+        let pointwise = Conv2dParams::square(3, 256, 4, 5, 256, 1, 1, 0);
+        let grouped = Conv2dParams { groups: 2, ..Conv2dParams::square(2, 512, 3, 3, 256, 1, 1, 0) };
+        let strided = Conv2dParams::square(2, 128, 9, 9, 128, 3, 2, 1);
+        for (i, p) in [pointwise, grouped, strided].into_iter().enumerate() {
+            assert!(im2col::weight_grad_row_band(&p) < p.out_per_group(), "{p:?} goes by per-sample dw");
+            check_against_naive(p, 31 + i as u64, false);
+            let (x, w, dy) = (random_vec(1, p.x_len()), random_vec(2, p.w_len()), random_vec(4, p.y_len()));
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                let mut dw = random_vec(5, p.w_len());
+                pool.install(|| {
+                    conv2d_backward(None, GradStore::Add, Some(&mut dw), None, &dy, &x, &w, &p, Par::rayon(0))
+                });
+                dw
+            };
+            assert!(run(1) == run(3), "{p:?}: the bits depend on the threads");
+        }
+    }
+
     /// A real ResNet shape (layer2's strided 3×3) through the fast path, batch 1 and 2.
     #[test]
     fn resnet_like_shape_matches_naive() {
