@@ -269,6 +269,16 @@ impl<'s, T: Float> Tape<'s, T> {
         Tensor { shape, data }
     }
 
+    /// A buffer of `len` values for a kernel's scratch, from the pool: its values are
+    /// whatever an earlier use left (NaN with a poisoned pool), so only for kernels that
+    /// read nothing of it they have not written. Give it back with `give_scratch`.
+    pub fn scratch(&mut self, len: usize) -> Vec<T> {
+        self.pool.take(len)
+    }
+    pub fn give_scratch(&mut self, buf: Vec<T>) {
+        self.pool.give(buf);
+    }
+
     /// Training-mode batch norm on this tape takes its statistics over all ranks' batches.
     pub fn sync_batchnorm(&mut self, dist: Arc<dyn Collective>) {
         self.batchnorm_sync = Some(dist);

@@ -4,14 +4,19 @@
 //! pool, for both encoders, fine-tuned (every convolution, batch norm and activation
 //! path) and frozen. The same for inference: forwards that carry a poisoned pool from
 //! one batch to the next (as train::cache, eval and explain do) describe their images
-//! with the bits of fresh tapes.
+//! with the bits of fresh tapes, and Winograd's scratch taken from such a pool (the
+//! small models above have too few channels for Winograd) changes no bit of a forward.
 
 mod common;
 
 use common::{fresh_dir, generate};
 use ria::data::loader::load_images;
 use ria::describe::DescribeOptions;
+use ria::nn::Conv2d;
+use ria::ops::Conv2dConfig;
+use ria::params::ParamStore;
 use ria::pool::BufferPool;
+use ria::rng::Rng;
 use ria::tape::Tape;
 use ria::train::config::{OptimizerKind, TrainConfig};
 use ria::train::run::Run;
@@ -106,4 +111,38 @@ fn a_poisoned_inference_pool_changes_nothing() {
         let carried = described(arch, Some(BufferPool::for_inference().with_poison()));
         assert!(fresh == carried, "{arch}: a pooled buffer was read before it was written");
     }
+}
+
+/// An inference loop's Winograd convolutions (64 channels: F(2×2) at batch 1, F(4×4) at
+/// batch 2 on a larger map) take their V and M from the tape's pool: forwards carrying a
+/// poisoned pool give the bits of forwards on fresh tapes (each shape twice in a row: a
+/// round drops the lengths it did not take).
+#[test]
+fn winograd_scratch_from_a_poisoned_pool_changes_nothing() {
+    let mut rng = Rng::new(3);
+    let mut store = ParamStore::<f32>::new();
+    let conv = Conv2d::new(&mut store, "conv", 64, 64, 3, Conv2dConfig::new(1, 1), true, &mut rng);
+    let images: Vec<_> = [[1, 64, 12, 20], [1, 64, 12, 20], [2, 64, 24, 40], [2, 64, 24, 40]]
+        .into_iter()
+        .map(|shape| ria::nn::init::uniform(shape, -1.0, 1.0, &mut rng))
+        .collect();
+    let mut forwards = |mut pool: Option<BufferPool<f32>>| -> Vec<u32> {
+        let mut bits = Vec::new();
+        for image in &images {
+            let mut tape = Tape::inference(&mut store);
+            if let Some(p) = pool.as_mut() {
+                tape.set_pool(p.hand_over());
+            }
+            let x = tape.input(image.clone());
+            let y = conv.forward(&mut tape, x);
+            bits.extend(tape.data(y).iter().map(|v| v.to_bits()));
+            if let Some(p) = pool.as_mut() {
+                *p = tape.into_pool();
+            }
+        }
+        bits
+    };
+    let fresh = forwards(None);
+    let carried = forwards(Some(BufferPool::for_inference().with_poison()));
+    assert!(fresh == carried, "Winograd read a scratch value it had not written");
 }

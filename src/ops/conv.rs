@@ -106,10 +106,16 @@ impl<T: Float> Tape<'_, T> {
         // An inference tape's Winograd convolutions of a parameter take its filter
         // transform from the store, made once for every forward while the weights stay.
         let reused = (!self.is_recording()).then(|| winograd::tile_for_reused_filters(&p)).flatten();
+        // Its V and M come from the tape's pool (kept from one forward to the next), as
+        // the kernel reads no value of theirs it has not written.
         if let (Some(tile), Some(id)) = (reused, self.param_id(weight)) {
             let filters = self.winograd_filters(id, tile);
+            let (v_len, m_len) = winograd::forward_scratch_lens(&filters, &p);
+            let (mut v, mut m) = (self.scratch(v_len), self.scratch(m_len));
             let (x, bias) = (self.data(x), bias.map(|b| self.data(b)));
-            winograd::forward_transformed(&mut y.data, x, &filters, bias, &p, self.par());
+            winograd::forward_transformed_in(&mut y.data, x, &filters, bias, &p, self.par(), (&mut v, &mut m));
+            self.give_scratch(v);
+            self.give_scratch(m);
         } else {
             conv2d_forward(&mut y.data, self.data(x), self.data(weight), bias.map(|b| self.data(b)), &p, self.par());
         }

@@ -242,6 +242,19 @@ fn run<T: Float>(
     accumulate: bool,
     par: Par,
 ) {
+    let (v_len, m_len) = scratch_lens(tile, batch, c_in, k_out, (h, w));
+    let (mut v, mut m) = (vec![T::ZERO; v_len], vec![T::ZERO; m_len]);
+    run_in(tile, y, x, u, bias, batch, c_in, k_out, (h, w), accumulate, par, (&mut v, &mut m));
+}
+
+/// Samples per group and tile rows per band of `run_in`, and the lengths of V and M.
+fn grouping(
+    tile: Tile,
+    batch: usize,
+    c_in: usize,
+    k_out: usize,
+    (h, w): (usize, usize),
+) -> (usize, usize, usize, usize) {
     let (th, tw) = (h.div_ceil(tile.side()), w.div_ceil(tile.side()));
     let positions = tile.positions();
     // Samples go through together in groups of about GROUP_TILES tiles: enough columns
@@ -252,8 +265,43 @@ fn run<T: Float>(
     let group = group_tiles.div_ceil(th * tw).clamp(1, batch.max(1));
     let band = if th * tw > max_tiles { max_tiles.div_ceil(tw).min(th) } else { th };
     let (all, slack) = (group * band * tw, tile.slack());
-    let mut v = vec![T::ZERO; positions * c_in * (all + slack)];
-    let mut m = vec![T::ZERO; positions * k_out * all + slack];
+    (group, band, positions * c_in * (all + slack), positions * k_out * all + slack)
+}
+
+fn scratch_lens(tile: Tile, batch: usize, c_in: usize, k_out: usize, dims: (usize, usize)) -> (usize, usize) {
+    let (_, _, v_len, m_len) = grouping(tile, batch, c_in, k_out, dims);
+    (v_len, m_len)
+}
+
+/// The lengths of the two buffers [`forward_transformed_in`] takes for this
+/// convolution with these filters: V (the input's transform) and M (the products').
+pub fn forward_scratch_lens<T: Float>(filters: &Filters<T>, p: &Conv2dParams) -> (usize, usize) {
+    scratch_lens(filters.tile, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w))
+}
+
+/// `run` with V and M of `scratch_lens` supplied; their values on entry do not matter
+/// (each call writes every value of V and M that it reads for a result: the transforms'
+/// blocks that run past a tile row read values they then discard).
+#[allow(clippy::too_many_arguments)]
+fn run_in<T: Float>(
+    tile: Tile,
+    y: &mut [T],
+    x: &[T],
+    u: &[T],
+    bias: Option<&[T]>,
+    batch: usize,
+    c_in: usize,
+    k_out: usize,
+    (h, w): (usize, usize),
+    accumulate: bool,
+    par: Par,
+    (v, m): (&mut [T], &mut [T]),
+) {
+    let (th, tw) = (h.div_ceil(tile.side()), w.div_ceil(tile.side()));
+    let positions = tile.positions();
+    let (group, band, v_len, m_len) = grouping(tile, batch, c_in, k_out, (h, w));
+    assert!(v.len() == v_len && m.len() == m_len, "winograd: scratch is not [{v_len}] and [{m_len}]");
+    let slack = tile.slack();
     for first in (0..batch).step_by(group) {
         let n = group.min(batch - first);
         for ty0 in (0..th).step_by(band) {
@@ -374,9 +422,35 @@ pub fn forward_transformed<T: Float>(
         p.out_channels,
         p.in_channels
     );
+    let (v_len, m_len) = forward_scratch_lens(filters, p);
+    let (mut v, mut m) = (vec![T::ZERO; v_len], vec![T::ZERO; m_len]);
+    forward_transformed_in(y, x, filters, bias, p, par, (&mut v, &mut m));
+}
+
+/// [`forward_transformed`] with its V and M buffers supplied, of the lengths
+/// [`forward_scratch_lens`] gives, whatever values they hold (an inference loop's
+/// buffers from an earlier call, not zero-filled again: 2 % of ResNet50's forward).
+pub fn forward_transformed_in<T: Float>(
+    y: &mut [T],
+    x: &[T],
+    filters: &Filters<T>,
+    bias: Option<&[T]>,
+    p: &Conv2dParams,
+    par: Par,
+    scratch: (&mut [T], &mut [T]),
+) {
+    assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
+    assert!(
+        (filters.k_out, filters.c_in) == (p.out_channels, p.in_channels),
+        "winograd: filters for {}×{} channels, convolution of {}×{}",
+        filters.k_out,
+        filters.c_in,
+        p.out_channels,
+        p.in_channels
+    );
     p.check_lengths(y.len(), x.len(), p.w_len());
     let (tile, u) = (filters.tile, &filters.u[..]);
-    run(tile, y, x, u, bias, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par);
+    run_in(tile, y, x, u, bias, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par, scratch);
 }
 
 /// Whether [`weight_gradient`] computes this convolution's weight gradient: where
