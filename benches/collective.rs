@@ -4,7 +4,7 @@
 //! simulated ranks (threads). Prints `backend<TAB>MB<TAB>median ms` from rank 0.
 //!
 //! cargo bench --bench collective
-//! mpirun -n 2 target/mpi/release/deps/collective-HASH      (after cargo bench --no-run --features mpi)
+//! mpirun -n 2 target/mpi/release/deps/collective-HASH      (after cargo bench --no-run --features mpi --target-dir target/mpi)
 
 use ria::dist::Collective;
 use ria::models::RiaModel;

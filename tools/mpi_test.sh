@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Data-parallel training under MPI, end to end (docs/scaling.md). Installs MPICH if it is
-# missing, builds ria with `--features mpi` (in target/mpi, beside the default build),
+# missing, builds ria with `--features mpi` (its binary copied to target/mpi/ria),
 # and checks:
 #   1. `mpirun -n 2 ria train` trains the weights `ria train --simulate-ranks 2` trains, bit for bit;
 #   2. a rank killed with SIGKILL stops the job with a message naming it, and `--resume`
@@ -19,10 +19,15 @@ if (( need )); then
   echo "installing MPICH and libclang (bindgen needs it)"
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mpich libmpich-dev libclang-dev >/dev/null
 fi
-echo "building ria with --features mpi (target/mpi)"
-cargo build --release --quiet --features mpi --target-dir target/mpi
+# In the default target directory, so that the dependencies the test build compiled are
+# reused (a target directory of its own compiled them all again: 5–6 of CI's 15 minutes);
+# the MPI binary is copied aside before the plain one is linked again.
+echo "building ria with --features mpi (copied to target/mpi/ria)"
+cargo build --release --quiet --features mpi
+mkdir -p target/mpi
+cp target/release/ria target/mpi/ria
 cargo build --release --quiet
-mpi_ria=$PWD/target/mpi/release/ria
+mpi_ria=$PWD/target/mpi/ria
 plain_ria=$PWD/target/release/ria
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
