@@ -175,14 +175,14 @@ fn weight_gradient<T: Float>(dw: &mut [T], dy: &[T], x: &[T], p: &Conv2dParams, 
         let mut col = vec![T::ZERO; band_len];
         for (x_n, dy_n) in x.chunks_exact(x_per_n).zip(dy.chunks_exact(y_per_n)) {
             for oys in &bands {
-                weight_grad_rows(dw, &mut col, dy_n, x_n, p, oys.clone(), dw_rows, par);
+                weight_grad_band(dw, &mut col, dy_n, x_n, p, oys.clone(), dw_rows, true, par);
             }
         }
         return;
     }
     if p.batch == 1 && bands.len() <= 1 {
         let mut col = vec![T::ZERO; band_len];
-        weight_grad_band(dw, &mut col, dy, x, p, 0..ho, true, par);
+        weight_grad_band(dw, &mut col, dy, x, p, 0..ho, dw_rows, true, par);
         return;
     }
     let partials: Vec<Vec<T>> = if p.batch == 1 {
@@ -192,7 +192,7 @@ fn weight_gradient<T: Float>(dw: &mut [T], dy: &[T], x: &[T], p: &Conv2dParams, 
                 || vec![T::ZERO; band_len],
                 |col, oys| {
                     let mut part = vec![T::ZERO; dw_len];
-                    weight_grad_band(&mut part, col, dy, x, p, oys.clone(), false, Par::Seq);
+                    weight_grad_band(&mut part, col, dy, x, p, oys.clone(), dw_rows, false, Par::Seq);
                     part
                 },
             )
@@ -205,7 +205,7 @@ fn weight_gradient<T: Float>(dw: &mut [T], dy: &[T], x: &[T], p: &Conv2dParams, 
                 |col, (x_n, dy_n)| {
                     let mut dw_n = vec![T::ZERO; dw_len];
                     for (i, oys) in bands.iter().enumerate() {
-                        weight_grad_band(&mut dw_n, col, dy_n, x_n, p, oys.clone(), i > 0, Par::Seq);
+                        weight_grad_band(&mut dw_n, col, dy_n, x_n, p, oys.clone(), dw_rows, i > 0, Par::Seq);
                     }
                     dw_n
                 },
@@ -240,40 +240,10 @@ pub(super) fn weight_grad_row_band(p: &Conv2dParams) -> usize {
     cog.div_ceil((cog / 64).clamp(1, 8))
 }
 
-/// dw += dy_n[:, band] · im2col(x_n)[:, band]ᵀ for the output rows `oys`, group by
-/// group, with dw's rows in bands of `dw_rows` in parallel (each a sequential GEMM); the
-/// band's im2col in parallel blocks of channels first.
-#[allow(clippy::too_many_arguments)]
-fn weight_grad_rows<T: Float>(
-    dw: &mut [T],  // [C_out, C_in/groups, kH, kW]
-    col: &mut [T], // [Cg·kH·kW, |oys|·W_out] scratch
-    dy_n: &[T],    // [C_out, H_out·W_out]
-    x_n: &[T],     // [C_in, H·W]
-    p: &Conv2dParams,
-    oys: Range<usize>,
-    dw_rows: usize,
-    par: Par,
-) {
-    let (k, hw_out, wo) = (p.col_rows(), p.out_h() * p.out_w(), p.out_w());
-    let (cg, cog, cols) = (p.in_per_group(), p.out_per_group(), oys.len() * wo);
-    for g in 0..p.groups {
-        let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
-        let col_g = columns(col, x_g, p, oys.clone(), par);
-        let dw_g = &mut dw[g * cog * k..(g + 1) * cog * k];
-        let band = |(j, dw_b): (usize, &mut [T])| {
-            let (first, count) = (g * cog + j * dw_rows, dw_b.len() / k);
-            let dy_b =
-                MatView::columns(&dy_n[first * hw_out..(first + count) * hw_out], count, hw_out, oys.start * wo, cols);
-            gemm(dw_b, true, dy_b, col_g.t(), T::ONE, Par::Seq);
-        };
-        match par {
-            Par::Rayon(_) => dw_g.par_chunks_mut(dw_rows * k).enumerate().for_each(band),
-            Par::Seq => dw_g.chunks_mut(dw_rows * k).enumerate().for_each(band),
-        }
-    }
-}
-
-/// dw (+)= dy_n[:, band] · im2col(x_n)[:, band]ᵀ for the output rows `oys`, group by group.
+/// dw (+)= dy_n[:, band] · im2col(x_n)[:, band]ᵀ for the output rows `oys`, group by
+/// group: one GEMM per group (parallel as `par` says) where `dw_rows` covers a group's
+/// rows, else bands of `dw_rows` rows in parallel, each a sequential GEMM. The band's
+/// im2col runs in parallel blocks of channels when `par` is parallel.
 #[allow(clippy::too_many_arguments)]
 fn weight_grad_band<T: Float>(
     dw: &mut [T],  // [C_out, C_in/groups, kH, kW]
@@ -282,6 +252,7 @@ fn weight_grad_band<T: Float>(
     x_n: &[T],     // [C_in, H·W]
     p: &Conv2dParams,
     oys: Range<usize>,
+    dw_rows: usize,
     accumulate: bool,
     par: Par,
 ) {
@@ -289,10 +260,22 @@ fn weight_grad_band<T: Float>(
     let (cg, cog, cols) = (p.in_per_group(), p.out_per_group(), oys.len() * wo);
     for g in 0..p.groups {
         let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
-        let dy_g = MatView::columns(&dy_n[g * cog * hw_out..(g + 1) * cog * hw_out], cog, hw_out, oys.start * wo, cols);
-        let dw_g = &mut dw[g * cog * k..(g + 1) * cog * k];
         let col_g = columns(col, x_g, p, oys.clone(), par);
-        gemm(dw_g, accumulate, dy_g, col_g.t(), T::ONE, par);
+        let dw_g = &mut dw[g * cog * k..(g + 1) * cog * k];
+        let band = |(j, dw_b): (usize, &mut [T]), par: Par| {
+            let (first, count) = (g * cog + j * dw_rows, dw_b.len() / k);
+            let dy_b =
+                MatView::columns(&dy_n[first * hw_out..(first + count) * hw_out], count, hw_out, oys.start * wo, cols);
+            gemm(dw_b, accumulate, dy_b, col_g.t(), T::ONE, par);
+        };
+        if dw_rows >= cog {
+            band((0, dw_g), par);
+            continue;
+        }
+        match par {
+            Par::Rayon(_) => dw_g.par_chunks_mut(dw_rows * k).enumerate().for_each(|b| band(b, Par::Seq)),
+            Par::Seq => dw_g.chunks_mut(dw_rows * k).enumerate().for_each(|b| band(b, Par::Seq)),
+        }
     }
 }
 

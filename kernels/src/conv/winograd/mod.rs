@@ -242,7 +242,7 @@ fn run<T: Float>(
     accumulate: bool,
     par: Par,
 ) {
-    let (v_len, m_len) = scratch_lens(tile, batch, c_in, k_out, (h, w));
+    let (_, _, v_len, m_len) = grouping(tile, batch, c_in, k_out, (h, w));
     let (mut v, mut m) = (vec![T::ZERO; v_len], vec![T::ZERO; m_len]);
     run_in(tile, y, x, u, bias, batch, c_in, k_out, (h, w), accumulate, par, (&mut v, &mut m));
 }
@@ -268,18 +268,14 @@ fn grouping(
     (group, band, positions * c_in * (all + slack), positions * k_out * all + slack)
 }
 
-fn scratch_lens(tile: Tile, batch: usize, c_in: usize, k_out: usize, dims: (usize, usize)) -> (usize, usize) {
-    let (_, _, v_len, m_len) = grouping(tile, batch, c_in, k_out, dims);
-    (v_len, m_len)
-}
-
 /// The lengths of the two buffers [`forward_transformed_in`] takes for this
 /// convolution with these filters: V (the input's transform) and M (the products').
 pub fn forward_scratch_lens<T: Float>(filters: &Filters<T>, p: &Conv2dParams) -> (usize, usize) {
-    scratch_lens(filters.tile, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w))
+    let (_, _, v_len, m_len) = grouping(filters.tile, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w));
+    (v_len, m_len)
 }
 
-/// `run` with V and M of `scratch_lens` supplied; their values on entry do not matter
+/// `run` with V and M of `grouping`'s lengths supplied; their values on entry do not matter
 /// (each call writes every value of V and M that it reads for a result: the transforms'
 /// blocks that run past a tile row read values they then discard).
 #[allow(clippy::too_many_arguments)]
