@@ -94,6 +94,50 @@ pub fn gemm<T: Float>(
     clear_upper_vector_state(par);
 }
 
+/// Independent products into the column blocks of one row-major matrix: block i of
+/// dst [m, blocks·n] (columns i·n … i·n + n − 1) (= or +=) alpha · lhs_i [m, k] · rhs_i
+/// [k, n] with (lhs_i, rhs_i) = operands(i), each product sequential, the blocks side by
+/// side under `par` (each block is the same sequence of operations on any number of
+/// threads). Winograd's α² products write M this way, so that one output channel's
+/// values of every position lie together.
+pub fn gemm_column_blocks<'a, T: Float>(
+    dst: &mut [T], // [m, blocks · n]
+    (m, n, blocks): (usize, usize, usize),
+    accumulate: bool,
+    operands: impl Fn(usize) -> (MatView<'a, T>, MatView<'a, T>) + Sync,
+    alpha: T,
+    par: Par,
+) {
+    assert_eq!(dst.len(), m * n * blocks, "gemm_column_blocks: dst is not [m, blocks · n]");
+    if m == 0 || n == 0 {
+        return;
+    }
+    let accum = if accumulate { Accum::Add } else { Accum::Replace };
+    let mut rest = MatMut::from_row_major_slice_mut(dst, m, blocks * n);
+    let mut parts = Vec::with_capacity(blocks);
+    for i in 0..blocks {
+        let (block, tail) = rest.split_at_col_mut(n);
+        parts.push((i, block));
+        rest = tail;
+    }
+    let product = |(i, block): (usize, MatMut<'_, T>)| {
+        let (lhs, rhs) = operands(i);
+        assert!(
+            lhs.rows() == m && rhs.cols() == n && lhs.cols() == rhs.rows(),
+            "gemm_column_blocks: operands of block {i} are not [{m}, k] and [k, {n}]"
+        );
+        faer::linalg::matmul::matmul(block, accum, lhs.faer(), rhs.faer(), alpha, Par::Seq);
+    };
+    match par {
+        Par::Rayon(_) => {
+            use rayon::prelude::*;
+            parts.into_par_iter().for_each(product);
+        }
+        Par::Seq => parts.into_iter().for_each(product),
+    }
+    clear_upper_vector_state(par);
+}
+
 /// Columns (or rows, where the columns are too few) a band of a parallel product has at
 /// least, and the most bands it is cut into.
 const MIN_BAND_COLUMNS: usize = 384;

@@ -30,12 +30,14 @@ mod depthwise;
 mod depthwise3x3;
 mod im2col;
 mod naive;
+mod phases;
 pub mod winograd;
 
 pub use naive::{conv2d_naive_backward, conv2d_naive_forward};
 
 use crate::{Float, GradStore, Par};
 use depthwise::{depthwise_backward, depthwise_forward};
+pub(crate) use phases::{deinterleave, interleave_with};
 use rayon::prelude::*;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -183,37 +185,6 @@ pub(crate) fn valid_range(out: usize, input: usize, stride: usize, pad: usize, o
     // o·stride + offset − pad ≤ input − 1  ⇔  o ≤ floor((input − 1 + pad − offset) / stride)
     let hi = if input + pad < offset + 1 { 0 } else { (input - 1 + pad - offset) / stride + 1 };
     (lo.min(out), hi.min(out).max(lo.min(out)))
-}
-
-/// even[m] = row[2m], odd[m] = row[2m + 1] for every pair of `row`; with W odd the
-/// last element goes to even[W / 2]. The stride-2 kernels split rows into their column
-/// phases with it (pairs, which vectorize).
-#[inline(always)]
-pub(crate) fn deinterleave<T: Copy>(even: &mut [T], odd: &mut [T], row: &[T]) {
-    let pairs = row.chunks_exact(2);
-    if let &[last] = pairs.remainder() {
-        even[row.len() / 2] = last;
-    }
-    for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(pairs) {
-        *e = pair[0];
-        *o = pair[1];
-    }
-}
-
-/// The inverse of [`deinterleave`], combining with what `row` holds:
-/// row[2m] = f(row[2m], even[m]), row[2m + 1] = f(row[2m + 1], odd[m]), and with W odd
-/// row[W − 1] = f(row[W − 1], even[W / 2]).
-#[inline(always)]
-pub(crate) fn interleave_with<T: Copy>(row: &mut [T], even: &[T], odd: &[T], f: impl Fn(T, T) -> T) {
-    let w = row.len();
-    let mut pairs = row.chunks_exact_mut(2);
-    for ((pair, &e), &o) in pairs.by_ref().zip(even).zip(odd) {
-        pair[0] = f(pair[0], e);
-        pair[1] = f(pair[1], o);
-    }
-    if let [last] = pairs.into_remainder() {
-        *last = f(*last, even[w / 2]);
-    }
 }
 
 /// y = conv(x, w) + bias

@@ -128,7 +128,7 @@ pub(super) fn output_scratch(tw: usize) -> usize {
     12 * tw
 }
 
-// y [N, K, H, W] (+)= Aᵀ m A of every tile, m from M [16, K, N·P]; plus the bias.
+// y [N, K, H, W] (+)= Aᵀ m A of every tile, m from M [K, 16·N·P]; plus the bias.
 // A tile row at a time, as vectors across its tiles (as the input transform): Aᵀ s
 // across the rows of the 4×4 tiles, then s A across their columns, giving the even and
 // the odd output columns of two output rows, interleaved into y.
@@ -138,9 +138,9 @@ simd_dispatch!(pub(super) fn output_transform_plane<T>(y_k: &mut [T], scratch: &
 fn output_transform_plane_body<T: Float>(
     y_k: &mut [T],     // [H, W]: one output plane
     scratch: &mut [T], // [12, tw]
-    m: &[T],           // [16, K, N·P]
-    first: usize,      // where this plane's tiles start in each M_ξ
-    plane: usize,      // K·N·P
+    m: &[T],           // [K, 16·N·P]: M_ξ in columns ξ·N·P…
+    first: usize,      // where this plane's tiles start in M_0
+    plane: usize,      // N·P: from M_ξ to M_ξ+1
     b: T,
     h: usize,
     w: usize,

@@ -17,7 +17,7 @@
 //! one: p_r[m] = x[4m − 1 + r] (zero outside), so tile tx's six columns are p_0[tx],
 //! p_1[tx], p_2[tx], p_3[tx], p_0[tx + 1], p_1[tx + 1].
 
-use super::super::{deinterleave, interleave_with};
+use super::super::phases::{deinterleave4, interleave4_with};
 use crate::simd::simd_dispatch;
 use crate::Float;
 use rayon::prelude::*;
@@ -185,8 +185,8 @@ pub(super) fn runs<T, const N: usize>(s: &mut [T], stride: usize, len: usize) ->
     out
 }
 /// Scratch per thread for `input_transform_plane` over `rows` tile rows.
-pub(super) fn input_scratch(tw: usize, w: usize, rows: usize) -> usize {
-    (4 * (4 * rows + 3) + 24) * (blocks(tw) + L) + w + 2
+pub(super) fn input_scratch(tw: usize, rows: usize) -> usize {
+    (4 * (4 * rows + 3) + 24) * (blocks(tw) + L)
 }
 
 // V [C, 36·(N·P + SLACK)] of the batch x [N, C, H, W] (layout as f2.rs's, each
@@ -201,7 +201,7 @@ simd_dispatch!(pub(super) fn input_transform_plane<T>(out: &mut [T], scratch: &m
 #[allow(clippy::too_many_arguments)]
 fn input_transform_plane_body<T: Float>(
     out: &mut [T],     // [36, all]: this channel's row of V
-    scratch: &mut [T], // [(4 · (4 · rows + 3) + 24) · (blocks(tw) + L) + W + 2]
+    scratch: &mut [T], // [(4 · (4 · rows + 3) + 24) · (blocks(tw) + L)]
     x_c: &[T],         // [H, W]
     first_tile: usize,
     all: usize,
@@ -218,13 +218,13 @@ fn input_transform_plane_body<T: Float>(
     // four phases: split[(4·i + r)·len…] is phase r of row 4·start − 1 + i.
     let count = 4 * rows.len() + 2;
     let (split, rest) = scratch.split_at_mut(4 * (count + 1) * len);
-    let (t, pairs) = rest.split_at_mut(24 * len);
+    let t = &mut rest[..24 * len];
     split.fill(T::ZERO);
     for i in 0..count {
         let r = (4 * start + i) as isize - 1;
         if r >= 0 && r < h as isize {
             let ph = &mut split[4 * i * len..4 * (i + 1) * len];
-            split_phases(ph, pairs, &x_c[r as usize * w..(r as usize + 1) * w], len);
+            split_phases(ph, &x_c[r as usize * w..(r as usize + 1) * w], len);
         }
     }
     for ty in rows {
@@ -248,29 +248,18 @@ fn input_transform_plane_body<T: Float>(
 /// ph [4, len] = the phases p_r[m] = x[4m − 1 + r] of one input row (zeroed by the
 /// caller): the unshifted phases x[4m + r] are p_1, p_2, p_3 and p_0 one further on.
 #[inline(always)]
-fn split_phases<T: Float>(ph: &mut [T], pairs: &mut [T], x: &[T], len: usize) {
+fn split_phases<T: Float>(ph: &mut [T], x: &[T], len: usize) {
     let (p0, rest) = ph.split_at_mut(len);
     let (p1, rest) = rest.split_at_mut(len);
     let (p2, p3) = rest.split_at_mut(len);
-    split4([p1, p2, p3, &mut p0[1..]], pairs, x);
-}
-
-/// q_r[m] = x[4m + r] for the values x has, through two even/odd splits (x[2j] and
-/// x[2j + 1] first, then each again; `pairs` holds the first: W + 1 values).
-#[inline(always)]
-pub(super) fn split4<T: Float>([q0, q1, q2, q3]: [&mut [T]; 4], pairs: &mut [T], x: &[T]) {
-    let half = x.len().div_ceil(2);
-    let (e, o) = pairs[..2 * half].split_at_mut(half);
-    deinterleave(e, o, x);
-    deinterleave(q0, q2, e); // x[4m], x[4m + 2]
-    deinterleave(q1, q3, &o[..x.len() / 2]); // x[4m + 1], x[4m + 3]
+    deinterleave4([p1, p2, p3, &mut p0[1..]], x);
 }
 /// Scratch per thread for `output_transform_plane`.
 pub(super) fn output_scratch(tw: usize) -> usize {
-    28 * blocks(tw) + 4 * tw
+    28 * blocks(tw)
 }
 
-// y [N, K, H, W] (+)= Aᵀ m A of every tile, m from M [36, K, N·P]; plus the bias.
+// y [N, K, H, W] (+)= Aᵀ m A of every tile, m from M [K, 36·N·P]; plus the bias.
 simd_dispatch!(pub(super) fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, plane: usize, b: T, h: usize, w: usize, rows: Range<usize>, tw: usize, accumulate: bool) => output_transform_plane_body);
 
 /// Aᵀ s across the rows of the 6×6 tiles (t [6, 4, tw]), then t A across their columns:
@@ -280,9 +269,9 @@ simd_dispatch!(pub(super) fn output_transform_plane<T>(y_k: &mut [T], scratch: &
 fn output_transform_plane_body<T: Float>(
     y_k: &mut [T],     // [H, W]: one output plane
     scratch: &mut [T], // [28 · blocks(tw) + 4 · tw]
-    m: &[T],           // [36, K, N·P], and SLACK values more
-    first: usize,      // where this plane's tiles start in each M_ξ
-    plane: usize,      // K·N·P
+    m: &[T],           // [K, 36·N·P]: M_ξ in columns ξ·N·P…; and SLACK values more
+    first: usize,      // where this plane's tiles start in M_0
+    plane: usize,      // N·P: from M_ξ to M_ξ+1
     b: T,
     h: usize,
     w: usize,
@@ -291,9 +280,7 @@ fn output_transform_plane_body<T: Float>(
     accumulate: bool,
 ) {
     let n = blocks(tw);
-    let (t, rest) = scratch.split_at_mut(24 * n);
-    let (phases, halves) = rest.split_at_mut(4 * n);
-    let (even, odd) = halves.split_at_mut(2 * tw);
+    let (t, phases) = scratch.split_at_mut(24 * n);
     let start = rows.start;
     for ty in rows {
         let base = first + (ty - start) * tw;
@@ -311,16 +298,13 @@ fn output_transform_plane_body<T: Float>(
             let col = |j: usize| &t[(4 * j + a) * n..(4 * j + a + 1) * n];
             let [p0, p1, p2, p3] = runs(phases, n, n);
             at(p0, p1, p2, p3, [col(0), col(1), col(2), col(3), col(4), col(5)]);
-            // Output column 4m + r is phase r at m: phases 0 and 2 make the even columns,
-            // 1 and 3 the odd ones.
-            let ph = |r: usize| &phases[r * n..r * n + tw];
-            interleave_with(even, ph(0), ph(2), |_, v| v);
-            interleave_with(odd, ph(1), ph(3), |_, v| v);
+            // Output column 4m + r is phase r at m.
+            let ph = |r: usize| &phases[r * n..(r + 1) * n];
             let y_row = &mut y_k[row * w..(row + 1) * w];
             if accumulate {
-                interleave_with(y_row, even, odd, |y, v| y + v + b);
+                interleave4_with(y_row, [ph(0), ph(1), ph(2), ph(3)], |y, v| y + v + b);
             } else {
-                interleave_with(y_row, even, odd, |_, v| v + b);
+                interleave4_with(y_row, [ph(0), ph(1), ph(2), ph(3)], |_, v| v + b);
             }
         }
     }

@@ -34,7 +34,7 @@ mod f4;
 mod weights;
 
 use super::Conv2dParams;
-use crate::matmul::{gemm, MatView};
+use crate::matmul::{gemm_column_blocks, MatView};
 use crate::{Float, GradStore, Par};
 use rayon::prelude::*;
 use std::ops::Range;
@@ -103,7 +103,7 @@ impl Tile {
                 f2::input_transform_plane(out, scratch, x_c, first, all, h, w, rows.clone(), tw)
             }),
             Tile::F4 => {
-                let scratch = f4::input_scratch(tw, w, rows.len());
+                let scratch = f4::input_scratch(tw, rows.len());
                 over_channels(v, x, sizes.0, sizes.1, scratch, |out, scratch, x_c, first| {
                     f4::input_transform_plane(out, scratch, x_c, first, all, h, w, rows.clone(), tw)
                 })
@@ -122,16 +122,16 @@ impl Tile {
         tw: usize,
         accumulate: bool,
     ) {
-        // M's layout: `positions` blocks [K, N·tiles].
+        // M's layout: [K, positions · N·tiles], M_ξ in columns ξ·N·tiles….
         let tiles = rows.len() * tw;
-        let plane = k_out * (y.len() / (k_out * h * w) * tiles);
-        let sizes = (k_out, h * w, tiles);
+        let all = y.len() / (k_out * h * w) * tiles;
+        let sizes = (k_out, h * w, tiles, self.positions());
         match self {
             Tile::F2 => over_output_planes(y, bias, sizes, f2::output_scratch(tw), |y_k, scratch, b, first| {
-                f2::output_transform_plane(y_k, scratch, m, first, plane, b, h, w, rows.clone(), tw, accumulate)
+                f2::output_transform_plane(y_k, scratch, m, first, all, b, h, w, rows.clone(), tw, accumulate)
             }),
             Tile::F4 => over_output_planes(y, bias, sizes, f4::output_scratch(tw), |y_k, scratch, b, first| {
-                f4::output_transform_plane(y_k, scratch, m, first, plane, b, h, w, rows.clone(), tw, accumulate)
+                f4::output_transform_plane(y_k, scratch, m, first, all, b, h, w, rows.clone(), tw, accumulate)
             }),
         }
     }
@@ -209,11 +209,12 @@ fn over_channels<T: Float>(
 }
 
 /// The parallel loop of the output transforms: for every plane (n, k) of y [N, K, H·W],
-/// f(the plane, scratch, bias k, where its tiles start in each M_ξ [K, N·tiles]).
+/// f(the plane, scratch, bias k, where its tiles start in M_0, the first of the
+/// `positions` blocks of row k of M [K, positions·N·tiles]).
 fn over_output_planes<T: Float>(
     y: &mut [T],
     bias: Option<&[T]>,
-    (k_out, hw, tiles): (usize, usize, usize),
+    (k_out, hw, tiles, positions): (usize, usize, usize, usize),
     scratch: usize,
     f: impl Fn(&mut [T], &mut [T], T, usize) + Sync + Send,
 ) {
@@ -222,7 +223,7 @@ fn over_output_planes<T: Float>(
         || vec![T::ZERO; scratch],
         |scratch, (nk, y_k)| {
             let (n, k) = (nk / k_out, nk % k_out);
-            f(y_k, scratch, bias.map_or(T::ZERO, |b| b[k]), k * all + n * tiles);
+            f(y_k, scratch, bias.map_or(T::ZERO, |b| b[k]), k * positions * all + n * tiles);
         },
     );
 }
@@ -308,20 +309,16 @@ fn run_in<T: Float>(
             let x_group = &x[first * c_in * h * w..(first + n) * c_in * h * w];
             tile.input_transform(v, x_group, n, c_in, (h, w), rows.clone(), tw);
             // The products side by side, each sequential inside (the bits do not depend
-            // on the threads).
+            // on the threads), M_ξ into columns ξ·cols… of M [K, α²·cols].
             let v = &*v;
-            let product = |xi: usize, m_xi: &mut [T]| {
-                let lhs = MatView::columns(u, k_out, positions * c_in, xi * c_in, c_in);
-                let rhs = MatView::columns(v, c_in, positions * stride, xi * stride, cols);
-                gemm(m_xi, false, lhs, rhs, T::ONE, Par::Seq);
+            let operands = |xi: usize| {
+                (
+                    MatView::columns(u, k_out, positions * c_in, xi * c_in, c_in),
+                    MatView::columns(v, c_in, positions * stride, xi * stride, cols),
+                )
             };
             let products = &mut m[..positions * k_out * cols];
-            match par {
-                Par::Rayon(_) => {
-                    products.par_chunks_mut(k_out * cols).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi))
-                }
-                Par::Seq => products.chunks_mut(k_out * cols).enumerate().for_each(|(xi, m_xi)| product(xi, m_xi)),
-            }
+            gemm_column_blocks(products, (k_out, cols, positions), false, operands, T::ONE, par);
             let y_group = &mut y[first * k_out * h * w..(first + n) * k_out * h * w];
             tile.output_transform(y_group, m, bias, k_out, (h, w), rows, tw, accumulate);
         }

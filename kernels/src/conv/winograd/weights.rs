@@ -9,7 +9,8 @@
 //! row (dy's rows split into their four column phases, q_r[m] = dy[4m + r]), and dg per
 //! filter in f64.
 
-use super::f4::{block, block_mut, blocks, lanes, runs, split4, G, L, POSITIONS, SLACK};
+use super::super::phases::deinterleave4;
+use super::f4::{block, block_mut, blocks, lanes, runs, G, L, POSITIONS, SLACK};
 use super::{over_channels, Tile};
 use crate::matmul::{gemm, MatView};
 use crate::simd::simd_dispatch;
@@ -59,7 +60,7 @@ fn output_adjoint<T: Float>(
 ) {
     let (tiles, all) = (rows.len() * tw, batch * rows.len() * tw + SLACK);
     let sizes = ((batch, k_out, h * w), (POSITIONS, all, tiles));
-    over_channels(dm, dy, sizes.0, sizes.1, 40 * blocks(tw) + w + 2, |out, scratch, dy_k, first| {
+    over_channels(dm, dy, sizes.0, sizes.1, 40 * blocks(tw), |out, scratch, dy_k, first| {
         output_adjoint_plane(out, scratch, dy_k, first, all, h, w, rows.clone(), tw)
     });
 }
@@ -72,7 +73,7 @@ simd_dispatch!(fn output_adjoint_plane<T>(out: &mut [T], scratch: &mut [T], dy_k
 #[allow(clippy::too_many_arguments)]
 fn output_adjoint_plane_body<T: Float>(
     out: &mut [T],     // [36, all]: this channel's row of dM
-    scratch: &mut [T], // [40 · blocks(tw) + W + 2]
+    scratch: &mut [T], // [40 · blocks(tw)]
     dy_k: &[T],        // [H, W]
     first_tile: usize,
     all: usize,
@@ -84,7 +85,7 @@ fn output_adjoint_plane_body<T: Float>(
     let n = blocks(tw);
     // phases[(4a + r)·n…]: phase r of dY row a; t[(6r + i)·n…]: (A d)_i of phase r.
     let (phases, rest) = scratch.split_at_mut(16 * n);
-    let (t, pairs) = rest.split_at_mut(24 * n);
+    let t = &mut rest[..24 * n];
     let start = rows.start;
     for ty in rows {
         phases.fill(T::ZERO);
@@ -95,7 +96,7 @@ fn output_adjoint_plane_body<T: Float>(
                 let (q0, rest) = ph.split_at_mut(n);
                 let (q1, rest) = rest.split_at_mut(n);
                 let (q2, q3) = rest.split_at_mut(n);
-                split4([q0, q1, q2, q3], pairs, &dy_k[row * w..(row + 1) * w]);
+                deinterleave4([q0, q1, q2, q3], &dy_k[row * w..(row + 1) * w]);
             }
         }
         for r in 0..4 {
