@@ -1,6 +1,6 @@
 //! The `ria` binary as a user runs it.
 
-mod common;
+use crate::common;
 
 use common::ria;
 

@@ -1,0 +1,20 @@
+//! The integration tests, one binary: each file a module (one link and one copy of the
+//! generic code they instantiate, instead of one per file).
+
+mod bad_input;
+mod cli;
+mod common;
+mod data;
+mod decode;
+mod distributed;
+mod fidelity;
+mod gradcheck_blocks;
+mod gradcheck_ops;
+mod models;
+mod optim;
+mod pipeline;
+mod pool;
+mod precision;
+mod reliability;
+mod tape;
+mod weights;
