@@ -11,7 +11,7 @@
 //! activations and gradients reuse the last step's buffers of the same length.
 //!
 //! Which ops may take one is a per-kernel promise ("writes every element"), and a
-//! broken promise would show as results that depend on earlier steps: tests/pool.rs
+//! broken promise would show as results that depend on earlier steps: tests/it/pool.rs
 //! runs training steps with every buffer taken from the pool filled with NaN first
 //! (`BufferPool::poisoned`) and requires the bits of a run without a pool.
 

@@ -189,7 +189,7 @@ def decoder_runs(model, m64, steps, inputs=24):
 
 
 def precision_fixture(file="precision_ill_conditioned.json", steps=12):
-    """PyTorch's own f32-against-f64 differences on an ill-conditioned model (tests/precision.rs):
+    """PyTorch's own f32-against-f64 differences on an ill-conditioned model (tests/it/precision.rs):
     seeded weights with every batchnorm's running variance x 0.25, so the features grow to ~10^3
     and the attention is sharp; 180x320 input from the seeded generator. The f64 model decodes
     greedily (lowest id on a tie); both precisions are then fed those words, and each step's

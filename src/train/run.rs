@@ -154,7 +154,7 @@ impl Run {
     }
 
     /// From now on every buffer the steps take from their pool is filled with NaN
-    /// first: for the test that every op taking one writes all of it (tests/pool.rs).
+    /// first: for the test that every op taking one writes all of it (tests/it/pool.rs).
     #[doc(hidden)]
     pub fn poison_pool(&mut self) {
         self.pool = BufferPool::poisoned();

@@ -122,7 +122,7 @@ fn every_op_has_a_check() {
     ] {
         assert!(names.contains(&op), "no gradient check for {op}");
     }
-    // And the suite runs every op's check (the blocks' are tests/gradcheck_blocks.rs's).
+    // And the suite runs every op's check (the blocks' are tests/it/gradcheck_blocks.rs's).
     for kind in ria::gradcheck::ops::checks() {
         assert!(SUITE.contains(&kind.name), "the suite does not run the check {}", kind.name);
     }

@@ -165,7 +165,7 @@ fn unrolled_decoder_is_bitwise_identical_on_one_and_two_threads() {
 
 /// The one-op decoder against T calls of `Decoder::step` in f32 at B 10, S 60, T 8:
 /// every output of every step and every parameter's gradient, gate on and off (the
-/// f64 finite-difference checks are in tests/gradcheck_blocks.rs).
+/// f64 finite-difference checks are in tests/it/gradcheck_blocks.rs).
 #[test]
 fn one_op_decoder_matches_the_step_by_step_decoder() {
     for gate in [true, false] {
