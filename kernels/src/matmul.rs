@@ -317,6 +317,55 @@ mod tests {
     use crate::testing::{assert_close, random_vec};
     use proptest::prelude::*;
 
+    /// Each column block is its own product (here with the left operand read
+    /// transposed, added into a nonzero dst with α = ½, and written over it), whatever
+    /// the pool: block i against the triple loop, bits the same on 1 and 3 threads and
+    /// sequentially.
+    #[test]
+    fn column_blocks_are_independent_products() {
+        let (m, n, k, blocks) = (24, 19, 7, 5);
+        let a = random_vec(1, blocks * k * m); // block i: [k, m] at i·k·m, read transposed
+        let b = random_vec(2, k * blocks * n); // [k, blocks·n]: block i in columns i·n…
+        let start = random_vec(3, m * blocks * n);
+        for accumulate in [false, true] {
+            let run = |threads: usize, par: Par| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                let mut c = start.clone();
+                let operands = |i: usize| {
+                    (
+                        MatView::new(&a[i * k * m..(i + 1) * k * m], k, m).t(),
+                        MatView::columns(&b, k, blocks * n, i * n, n),
+                    )
+                };
+                pool.install(|| gemm_column_blocks(&mut c, (m, n, blocks), accumulate, operands, 0.5, par));
+                c
+            };
+            let got = run(3, Par::rayon(0));
+            for i in 0..blocks {
+                let p = MatmulParams { batch: 1, m, n, k, transpose_a: true, transpose_b: false };
+                let b_i: Vec<f32> =
+                    (0..k).flat_map(|r| b[r * blocks * n + i * n..r * blocks * n + (i + 1) * n].to_vec()).collect();
+                let mut want = vec![0.0f32; m * n];
+                matmul_naive(&mut want, &a[i * k * m..(i + 1) * k * m], &b_i, &p);
+                for r in 0..m {
+                    for j in 0..n {
+                        let (at, old) = (
+                            r * blocks * n + i * n + j,
+                            if accumulate { start[r * blocks * n + i * n + j] } else { 0.0 },
+                        );
+                        let expect = old + 0.5 * want[r * n + j];
+                        assert!(
+                            (got[at] - expect).abs() <= 1e-5 * (1.0 + expect.abs()),
+                            "block {i} ({r}, {j}): {} against {expect}",
+                            got[at]
+                        );
+                    }
+                }
+            }
+            assert!(got == run(1, Par::rayon(0)) && got == run(1, Par::Seq), "the blocks' bits depend on the threads");
+        }
+    }
+
     /// Parallel products in bands of columns and of rows (transposed operands, added
     /// into a nonzero dst with α = ½) equal the triple loop, and give the bits of the
     /// whole sequential product on a pool of one thread and of three.

@@ -132,7 +132,7 @@ pub(super) fn output_scratch(tw: usize) -> usize {
 // A tile row at a time, as vectors across its tiles (as the input transform): Aᵀ s
 // across the rows of the 4×4 tiles, then s A across their columns, giving the even and
 // the odd output columns of two output rows, interleaved into y.
-simd_dispatch!(pub(super) fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, plane: usize, b: T, h: usize, w: usize, rows: Range<usize>, tw: usize, accumulate: bool) => output_transform_plane_body);
+simd_dispatch!(pub(super) fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, xi_stride: usize, b: T, h: usize, w: usize, rows: Range<usize>, tw: usize, accumulate: bool) => output_transform_plane_body);
 
 #[inline(always)]
 fn output_transform_plane_body<T: Float>(
@@ -140,7 +140,7 @@ fn output_transform_plane_body<T: Float>(
     scratch: &mut [T], // [12, tw]
     m: &[T],           // [K, 16·N·P]: M_ξ in columns ξ·N·P…
     first: usize,      // where this plane's tiles start in M_0
-    plane: usize,      // N·P: from M_ξ to M_ξ+1
+    xi_stride: usize,  // N·P: from M_ξ to M_ξ+1
     b: T,
     h: usize,
     w: usize,
@@ -152,7 +152,7 @@ fn output_transform_plane_body<T: Float>(
     let start = rows.start;
     for ty in rows {
         let at = first + (ty - start) * tw;
-        let s = |xi: usize| &m[xi * plane + at..xi * plane + at + tw];
+        let s = |xi: usize| &m[xi * xi_stride + at..xi * xi_stride + at + tw];
         // t = Aᵀ s: t[j] = s0j + s1j + s2j, t[4 + j] = s1j − s2j − s3j (s_ij at ξ = 4i + j).
         for j in 0..4 {
             let (s0, s1, s2, s3) = (s(j), s(4 + j), s(8 + j), s(12 + j));

@@ -260,7 +260,7 @@ pub(super) fn output_scratch(tw: usize) -> usize {
 }
 
 // y [N, K, H, W] (+)= Aᵀ m A of every tile, m from M [K, 36·N·P]; plus the bias.
-simd_dispatch!(pub(super) fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, plane: usize, b: T, h: usize, w: usize, rows: Range<usize>, tw: usize, accumulate: bool) => output_transform_plane_body);
+simd_dispatch!(pub(super) fn output_transform_plane<T>(y_k: &mut [T], scratch: &mut [T], m: &[T], first: usize, xi_stride: usize, b: T, h: usize, w: usize, rows: Range<usize>, tw: usize, accumulate: bool) => output_transform_plane_body);
 
 /// Aᵀ s across the rows of the 6×6 tiles (t [6, 4, tw]), then t A across their columns:
 /// four output rows, each as its four column phases, interleaved into y.
@@ -268,10 +268,10 @@ simd_dispatch!(pub(super) fn output_transform_plane<T>(y_k: &mut [T], scratch: &
 #[allow(clippy::too_many_arguments)]
 fn output_transform_plane_body<T: Float>(
     y_k: &mut [T],     // [H, W]: one output plane
-    scratch: &mut [T], // [28 · blocks(tw) + 4 · tw]
+    scratch: &mut [T], // [28 · blocks(tw)]
     m: &[T],           // [K, 36·N·P]: M_ξ in columns ξ·N·P…; and SLACK values more
     first: usize,      // where this plane's tiles start in M_0
-    plane: usize,      // N·P: from M_ξ to M_ξ+1
+    xi_stride: usize,  // N·P: from M_ξ to M_ξ+1
     b: T,
     h: usize,
     w: usize,
@@ -284,7 +284,7 @@ fn output_transform_plane_body<T: Float>(
     let start = rows.start;
     for ty in rows {
         let base = first + (ty - start) * tw;
-        let s = |xi: usize| &m[xi * plane + base..xi * plane + base + n];
+        let s = |xi: usize| &m[xi * xi_stride + base..xi * xi_stride + base + n];
         // t[(4j + a)·n…] = (Aᵀ s)_a of column j.
         for j in 0..6 {
             let [o0, o1, o2, o3] = runs(&mut t[4 * j * n..4 * (j + 1) * n], n, n);
