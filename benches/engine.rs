@@ -233,8 +233,7 @@ fn model_cases(filter: &Option<String>, arch: &str, rng: &mut Rng) {
             let r = model.encoder.features(&mut tape, x, true);
             let out = model.decoder.teacher_forcing(&mut tape, r, &inputs[..steps]);
             let loss = model.decoder.loss(&mut tape, &out, &targets[..steps], 0);
-            tape.backward(loss);
-            pool = tape.into_pool();
+            pool = tape.backward_into_pool(loss);
         });
     }
     let (inputs, targets) = words(10, steps);

@@ -20,13 +20,18 @@ use std::collections::{HashMap, VecDeque};
 
 /// Free buffers by length, over rounds (a training step, or an inference tape's forward).
 ///
-/// What a training tape's pool keeps (an inference tape's: `for_inference`): during a round, the last `RECENT` buffers given back (a gradient
-/// given back after one node's backward is often the length the next node's input
-/// needs); at the end of a round (`end_backward`, then the tape's values given back),
-/// as many buffers of each length as the round's forward pass took (counted up to
-/// `start_backward`), which the next round's forward takes again. Everything else goes
-/// back to the allocator, which can reuse its memory for any length: kept per length,
-/// a step's gradient buffers raised a ResNet50 step's peak memory by half.
+/// What a training tape's pool keeps (an inference tape's: `for_inference`): during a
+/// round, the last `RECENT` buffers given back (a gradient given back after one node's
+/// backward is often the length the next node's input needs); at the end of a round
+/// (`end_backward`, then the tape's values given back), as many buffers of each length
+/// as the round's forward pass took (counted up to `start_backward`), which the next
+/// round's forward takes again. Everything else goes back to the allocator, which can
+/// reuse its memory for any length: kept per length, a step's gradient buffers raised a
+/// ResNet50 step's peak memory by half. When the tape frees its values during backward
+/// (`Tape::backward_into_pool`), the pool keeps, besides the recent ones, up to what the
+/// forward took of each length from `start_backward` on: the freed values' buffers,
+/// which then serve the gradients of that length (no zero-filled allocation, no fresh
+/// pages) and the next round's forward; never more than the forward's values held.
 pub struct BufferPool<T> {
     free: HashMap<usize, Vec<Vec<T>>>,
     /// The lengths of the buffers kept during the round, oldest first.
@@ -34,6 +39,8 @@ pub struct BufferPool<T> {
     /// Per length: taken this round, and taken by this round's forward.
     taken: HashMap<usize, (usize, usize)>,
     ending: bool,
+    /// While the tape frees its values during backward (`start_backward(Some(..))`).
+    releasing: Option<Releasing>,
     poison: bool,
     /// An inference tape's pool: kept by `in_use` instead of by recency.
     inference: bool,
@@ -46,6 +53,14 @@ pub struct BufferPool<T> {
 /// Buffers kept during a training round.
 const RECENT: usize = 2;
 
+/// A backward during which the tape frees its values, per length: how many buffers the
+/// pool and the tape may hold together (what the tape held when backward started, at
+/// most what the forward took from the pool), and how many the tape still holds.
+struct Releasing {
+    bound: HashMap<usize, usize>,
+    held: HashMap<usize, usize>,
+}
+
 impl<T: Float> Default for BufferPool<T> {
     fn default() -> Self {
         BufferPool {
@@ -53,6 +68,7 @@ impl<T: Float> Default for BufferPool<T> {
             recent: VecDeque::new(),
             taken: HashMap::new(),
             ending: false,
+            releasing: None,
             poison: false,
             inference: false,
             in_use: HashMap::new(),
@@ -123,6 +139,17 @@ impl<T: Float> BufferPool<T> {
         buf
     }
 
+    /// A buffer of `len` zeros: a free one filled with zeros, or (none free) a new one
+    /// from the allocator, zeroed there.
+    pub fn take_zeroed(&mut self, len: usize) -> Vec<T> {
+        let reused = self.free.get(&len).is_some_and(|b| !b.is_empty());
+        let mut buf = self.take(len);
+        if reused {
+            buf.fill(T::ZERO);
+        }
+        buf
+    }
+
     /// Keeps a buffer whose values are no longer needed, or drops it (see the type).
     pub fn give(&mut self, buf: Vec<T>) {
         let len = buf.len();
@@ -144,21 +171,63 @@ impl<T: Float> BufferPool<T> {
         if len == 0 {
             return;
         }
+        let forward = self.forward_kept(len);
+        let free = self.free.entry(len).or_default();
+        if free.len() < forward {
+            free.push(buf);
+            return;
+        }
         free.push(buf);
         self.recent.push_back(len);
         if self.recent.len() > RECENT {
             let oldest = self.recent.pop_front().expect("more than RECENT lengths");
-            if let Some(bufs) = self.free.get_mut(&oldest) {
+            // Beyond what the forward took (while releasing) and the recent ones, one
+            // buffer of that length goes (they are interchangeable).
+            let keep = self.forward_kept(oldest) + self.recent.iter().filter(|&&l| l == oldest).count();
+            if let Some(bufs) = self.free.get_mut(&oldest).filter(|b| b.len() > keep) {
                 bufs.remove(0);
             }
         }
     }
 
+    /// Buffers of `len` this round's forward took (0 before `start_backward`).
+    fn forward_took(&self, len: usize) -> usize {
+        self.taken.get(&len).map_or(0, |t| t.1)
+    }
+
+    /// Buffers of `len` kept beyond the recent ones: while the tape frees its values
+    /// during backward, its bound less what the tape still holds; otherwise none.
+    fn forward_kept(&self, len: usize) -> usize {
+        match &self.releasing {
+            Some(r) => r.bound.get(&len).copied().unwrap_or(0).saturating_sub(r.held.get(&len).copied().unwrap_or(0)),
+            None => 0,
+        }
+    }
+
+    /// A value the tape freed during backward (`start_backward(Some(..))`): one fewer of
+    /// its length held, then `give`.
+    pub fn give_value(&mut self, buf: Vec<T>) {
+        if let Some(n) = self.releasing.as_mut().and_then(|r| r.held.get_mut(&buf.len())) {
+            *n = n.saturating_sub(1);
+        }
+        self.give(buf);
+    }
+
     /// This round's forward pass ends here: what it took, the next round's takes again.
-    pub fn start_backward(&mut self) {
+    /// `held`: the tape gives its values back during the backward (`give_value`), each
+    /// once no remaining op reads it (`Tape::backward_into_pool`), and holds this many of
+    /// each length now. The pool then keeps, of each length, as many as the tape has
+    /// freed, up to what the forward took: later gradients of that length and the next
+    /// round's forward find buffers, and the pool and the tape together never hold
+    /// more of a length than the tape held at the forward's end.
+    pub fn start_backward(&mut self, held: Option<HashMap<usize, usize>>) {
         for t in self.taken.values_mut() {
             t.1 = t.0;
         }
+        self.releasing = held.map(|held| {
+            let bound = held.iter().map(|(&len, &h)| (len, h.min(self.forward_took(len)))).collect();
+            Releasing { bound, held }
+        });
     }
 
     /// From here to `end_round` the pool keeps what the next round's forward will take.
@@ -166,7 +235,13 @@ impl<T: Float> BufferPool<T> {
         if self.inference {
             return; // no backward: what is free is what the next forward takes
         }
-        self.free.clear();
+        if let Some(r) = self.releasing.take() {
+            for (len, bufs) in self.free.iter_mut() {
+                bufs.truncate(r.bound.get(len).copied().unwrap_or(0));
+            }
+        } else {
+            self.free.clear();
+        }
         self.recent.clear();
         self.ending = true;
     }
@@ -192,6 +267,7 @@ impl<T: Float> BufferPool<T> {
         self.recent.clear();
         self.taken.clear();
         self.ending = false;
+        self.releasing = None;
     }
 
     /// Bytes held in free buffers.
@@ -231,7 +307,7 @@ mod tests {
     fn a_round_keeps_what_its_forward_took() {
         let mut pool = BufferPool::<f32>::new();
         let a = pool.take(10);
-        pool.start_backward();
+        pool.start_backward(None);
         let (b, c) = (pool.take(20), pool.take(20));
         pool.give(b);
         pool.give(c);
@@ -242,6 +318,29 @@ mod tests {
         pool.give(vec![0.0; 20]);
         pool.end_round();
         assert_eq!(pool.held_bytes(), 40);
+    }
+
+    /// While the tape frees its values during backward, the pool keeps of each length up
+    /// to what the forward took less what the tape still holds, the rest by recency; the
+    /// round's end keeps the forward's set.
+    #[test]
+    fn a_releasing_round_keeps_the_forward_set() {
+        let mut pool = BufferPool::<f32>::new();
+        let (a, b, c) = (pool.take(10), pool.take(10), pool.take(10));
+        pool.start_backward(Some(HashMap::from([(10, 3)])));
+        pool.give_value(a); // the tape holds 2 of 3: room for 1
+        pool.give(vec![0.0; 10]); // a gradient: the forward's set is full, kept as recent
+        assert_eq!(pool.held_bytes(), 80);
+        pool.give(vec![0.0; 20]);
+        pool.give(vec![0.0; 20]); // the recent 10 goes, the freed value stays
+        assert_eq!(pool.held_bytes(), (10 + 2 * 20) * 4);
+        pool.give_value(b);
+        pool.give_value(c);
+        assert_eq!(pool.held_bytes(), (3 * 10 + 2 * 20) * 4);
+        pool.end_backward();
+        assert_eq!(pool.held_bytes(), 3 * 10 * 4, "what the forward took, no more");
+        pool.end_round();
+        assert_eq!(pool.held_bytes(), 3 * 10 * 4);
     }
 
     /// An inference pool keeps, per length, as many buffers as were in use at once, and

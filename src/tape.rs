@@ -137,7 +137,7 @@ impl<'a, T: Float> BackwardCtx<'a, T> {
         self.fresh[k] = false;
         if let Some(t) = self.input_grads[k].as_mut() {
             let n = t.shape.numel();
-            t.data = if write { self.pool.take(n) } else { vec![T::ZERO; n] };
+            t.data = if write { self.pool.take(n) } else { self.pool.take_zeroed(n) };
         }
     }
 }
@@ -457,7 +457,13 @@ impl<'s, T: Float> Tape<'s, T> {
     /// an inference tape that keeps no trace and no tags, where nothing can read the
     /// value after its one consumer.
     pub fn can_fuse(&self) -> bool {
-        !self.recording && self.trace.is_none() && self.tags.is_none()
+        !self.recording && !self.names_values()
+    }
+
+    /// Whether the tape keeps named intermediate values (a trace or tags: `ria trace`,
+    /// `ria summary`), so layers record their ops one by one, each output there to name.
+    pub fn names_values(&self) -> bool {
+        self.trace.is_some() || self.tags.is_some()
     }
 
     /// Applies `f` to a computed value in place and returns it as a new value; the old
@@ -560,13 +566,80 @@ impl<'s, T: Float> Tape<'s, T> {
     /// product): the gradients of Σ output ⊙ seed. Parameter gradients are ADDED into
     /// the store; call `ParamStore::zero_grads` first for fresh ones.
     pub fn backward_from(&mut self, output: Var, seed: Tensor<T>) -> Gradients<T> {
+        self.backward_with(output, seed, false)
+    }
+
+    /// `backward(loss)` as a training step's last use of its tape: each value is freed
+    /// as soon as no op still to run backward reads it (values no backward reads, at the
+    /// start), its buffer kept by the pool for a later gradient of its length and the
+    /// next step's forward; then the tape ends as `into_pool` ends it. The gradients
+    /// are those of `backward`, bit for bit (the parameters' in the store); only where
+    /// their buffers come from differs.
+    pub fn backward_into_pool(mut self, loss: Var) -> BufferPool<T> {
+        assert_eq!(self.shape(loss).numel(), 1, "backward needs a scalar; {loss} is {}", self.shape(loss));
+        let seed = Tensor::full(self.shape(loss).clone(), T::ONE);
+        self.backward_with(loss, seed, true);
+        self.into_pool()
+    }
+
+    /// For each value, the first node (in forward order) whose backward reads it, if
+    /// any: the last to read it when backward walks the nodes in reverse.
+    fn first_backward_readers(&self) -> Vec<Option<usize>> {
+        let mut first: Vec<Option<usize>> = vec![None; self.slots.len()];
+        for (i, node) in self.nodes.iter().enumerate().rev() {
+            let reads = node.op.reads();
+            let inputs = node.inputs.iter().filter(|_| reads.inputs);
+            for v in inputs.chain(node.outputs.iter().filter(|_| reads.outputs)) {
+                first[v.0] = Some(i);
+            }
+        }
+        first
+    }
+
+    /// How many values of each length the tape holds.
+    fn held_by_length(&self) -> HashMap<usize, usize> {
+        let mut held = HashMap::new();
+        for slot in &self.slots {
+            if let Slot::Owned(t) = slot {
+                *held.entry(t.data.len()).or_default() += 1;
+            }
+        }
+        held
+    }
+
+    /// A value's buffer to the pool, its slot released (a parameter's is the store's).
+    fn free_slot(slot: &mut Slot<T>, pool: &mut BufferPool<T>) {
+        if let Slot::Owned(t) = std::mem::replace(slot, Slot::Released) {
+            pool.give_value(t.data);
+        }
+    }
+
+    /// `release`: each value freed once the backward of the first node that reads it has
+    /// run (see `backward_into_pool`).
+    fn backward_with(&mut self, output: Var, seed: Tensor<T>, release: bool) -> Gradients<T> {
         assert_eq!(&seed.shape, self.shape(output), "backward seed shape differs from {output}");
         // The pool leaves the tape while the nodes' values are borrowed.
         let mut pool = std::mem::take(&mut self.pool);
-        pool.start_backward();
+        let first_reader = if release { self.first_backward_readers() } else { Vec::new() };
+        pool.start_backward(release.then(|| self.held_by_length()));
+        if release {
+            for (slot, first) in self.slots.iter_mut().zip(&first_reader) {
+                if first.is_none() {
+                    Self::free_slot(slot, &mut pool);
+                }
+            }
+        }
         let mut grads: Vec<Option<Tensor<T>>> = (0..self.slots.len()).map(|_| None).collect();
         grads[output.0] = Some(seed);
-        for node in self.nodes.iter().rev() {
+        for (i, node) in self.nodes.iter().enumerate().rev() {
+            if let Some(done) = self.nodes.get(i + 1).filter(|_| release) {
+                // Node i + 1's backward has run: the values it was the last to read go.
+                for v in done.inputs.iter().chain(&done.outputs) {
+                    if first_reader[v.0] == Some(i + 1) {
+                        Self::free_slot(&mut self.slots[v.0], &mut pool);
+                    }
+                }
+            }
             if node.outputs.iter().all(|o| grads[o.0].is_none()) {
                 continue;
             }

@@ -262,8 +262,7 @@ impl Run {
             loss = tape.scale(loss, mine.len() as f64 / global as f64);
         }
         let value = tape.data(loss)[0] as f64;
-        tape.backward(loss);
-        self.pool = tape.into_pool();
+        self.pool = tape.backward_into_pool(loss);
         Ok(value)
     }
 

@@ -146,3 +146,55 @@ fn winograd_scratch_from_a_poisoned_pool_changes_nothing() {
     let carried = forwards(Some(BufferPool::for_inference().with_poison()));
     assert!(fresh == carried, "Winograd read a scratch value it had not written");
 }
+
+/// A training step's backward that frees each value once no op still to run reads it
+/// (`Tape::backward_into_pool`, as train::Run and the benches step) gives the parameter
+/// gradients of `backward` bit for bit, over three steps carrying a poisoned pool (so a
+/// freed value's buffer that a later gradient takes is written before it is read), for
+/// both encoders in training mode; and the pool it leaves holds no more than the one
+/// `backward` then `into_pool` leave.
+#[test]
+fn a_releasing_backward_gives_backwards_gradients() {
+    use ria::models::{Encoder, EncoderConfig, MobileNetV2Config, ResNetConfig};
+    use ria::nn::init::uniform;
+    for cfg in [
+        EncoderConfig::ResNet(ResNetConfig { layers: [1, 2, 1, 1], width: 8, output_stride: 32 }),
+        EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.35, max_repeats: Some(2), output_stride: 32 }),
+    ] {
+        let mut store = ParamStore::<f32>::new();
+        let encoder = Encoder::new(&mut store, "encoder", cfg, &mut Rng::new(0));
+        let images = uniform::<f32>([2, 3, 64, 96], -2.0, 2.0, &mut Rng::new(7));
+        let steps = |store: &mut ParamStore<f32>, releasing: bool| {
+            let (mut pool, mut bits, mut held) = (BufferPool::poisoned(), Vec::new(), Vec::new());
+            for _ in 0..3 {
+                store.zero_grads();
+                let mut tape = Tape::new(store);
+                tape.set_pool(std::mem::take(&mut pool));
+                let x = tape.input(images.clone());
+                let y = encoder.features(&mut tape, x, true);
+                let shape = tape.shape(y).clone();
+                let weights = tape.input(uniform::<f32>(shape.clone(), -1.0, 1.0, &mut Rng::new(11)));
+                let weighted = tape.mul(y, weights);
+                let flat = tape.reshape(weighted, [shape.numel()]);
+                let loss = tape.mean(flat, 0);
+                pool = if releasing {
+                    tape.backward_into_pool(loss)
+                } else {
+                    tape.backward(loss);
+                    tape.into_pool()
+                };
+                held.push(pool.held_bytes());
+                let grads = store.entries().iter().filter_map(|e| e.grad.as_ref());
+                bits.push(grads.flat_map(|g| g.data.iter().map(|v| v.to_bits())).collect::<Vec<_>>());
+            }
+            (bits, held)
+        };
+        let (plain, plain_held) = steps(&mut store, false);
+        let (released, released_held) = steps(&mut store, true);
+        assert!(plain[0].iter().any(|&b| f32::from_bits(b) != 0.0), "{cfg:?}: no gradient reached the parameters");
+        assert!(plain == released, "{cfg:?}: the releasing backward's gradients differ");
+        for (a, b) in released_held.iter().zip(&plain_held) {
+            assert!(a <= b, "{cfg:?}: the releasing backward left {a} bytes in the pool, the plain one {b}");
+        }
+    }
+}
