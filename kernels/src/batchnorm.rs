@@ -51,6 +51,27 @@ pub fn batchnorm2d_train_forward<T: Float>(
     beta: &[T],             // [C]
     p: &BatchNormParams,
 ) {
+    let act = Activation::Identity;
+    batchnorm2d_train_act_forward(y, saved_mean, saved_invstd, running_mean, running_var, x, gamma, beta, act, p);
+}
+
+/// `batchnorm2d_train_forward` and then `act` in the same pass over y:
+/// y = act(γ x̂ + β), the bits of the two kernels in turn (the same products, sums and
+/// comparisons) with a pass over memory fewer. Its backward
+/// ([`batchnorm2d_train_act_backward`]) recomputes act's input from x, so reads no y.
+#[allow(clippy::too_many_arguments)]
+pub fn batchnorm2d_train_act_forward<T: Float>(
+    y: &mut [T],            // [N, C, H, W]
+    saved_mean: &mut [T],   // [C]
+    saved_invstd: &mut [T], // [C]
+    running_mean: &mut [T], // [C]
+    running_var: &mut [T],  // [C]
+    x: &[T],                // [N, C, H, W]
+    gamma: &[T],            // [C]
+    beta: &[T],             // [C]
+    act: Activation,
+    p: &BatchNormParams,
+) {
     assert_eq!(x.len(), p.len(), "batchnorm: x is not [N, C, H, W]");
     assert_eq!(y.len(), p.len(), "batchnorm: y is not [N, C, H, W]");
     assert!(p.count() > 1, "batchnorm: training needs more than one value per channel");
@@ -58,7 +79,8 @@ pub fn batchnorm2d_train_forward<T: Float>(
     let mean: Vec<T> = batchnorm2d_channel_sums(x, p).into_iter().map(|s| s / m).collect();
     let var: Vec<T> = batchnorm2d_channel_sq_dev(x, &mean, p).into_iter().map(|s| s / m).collect();
     let stats = BatchStats { mean: &mean, var: &var, count: p.count() };
-    batchnorm2d_train_apply(y, saved_mean, saved_invstd, running_mean, running_var, x, gamma, beta, &stats, p);
+    let saved = (saved_mean, saved_invstd);
+    train_apply_act(y, saved, (running_mean, running_var), x, (gamma, beta), &stats, act, p);
 }
 
 /// Per channel Σ x over the batch: each plane's sum in the fixed lane order of
@@ -102,6 +124,22 @@ pub fn batchnorm2d_train_apply<T: Float>(
     stats: &BatchStats<'_, T>,
     p: &BatchNormParams,
 ) {
+    let (saved, running) = ((saved_mean, saved_invstd), (running_mean, running_var));
+    train_apply_act(y, saved, running, x, (gamma, beta), stats, Activation::Identity, p);
+}
+
+/// `batchnorm2d_train_apply` with `act` applied as y is written.
+#[allow(clippy::too_many_arguments)]
+fn train_apply_act<T: Float>(
+    y: &mut [T],
+    (saved_mean, saved_invstd): (&mut [T], &mut [T]),
+    (running_mean, running_var): (&mut [T], &mut [T]),
+    x: &[T],
+    (gamma, beta): (&[T], &[T]),
+    stats: &BatchStats<'_, T>,
+    act: Activation,
+    p: &BatchNormParams,
+) {
     assert!(stats.count > 1, "batchnorm: training needs more than one value per channel");
     let eps = T::from_f64(p.eps);
     let mom = T::from_f64(p.momentum);
@@ -114,7 +152,7 @@ pub fn batchnorm2d_train_apply<T: Float>(
         running_mean[c] = (T::ONE - mom) * running_mean[c] + mom * mean;
         running_var[c] = (T::ONE - mom) * running_var[c] + mom * var * unbias;
     }
-    normalize(y, x, saved_mean, saved_invstd, gamma, beta, p);
+    normalize(y, x, saved_mean, saved_invstd, (gamma, beta), act, p);
 }
 
 /// Eval forward: y = γ (x − running_mean) / √(running_var + eps) + β.
@@ -129,10 +167,10 @@ pub fn batchnorm2d_eval_forward<T: Float>(
 ) {
     assert_eq!(x.len(), p.len(), "batchnorm: x is not [N, C, H, W]");
     let invstd = eval_invstd(running_var, p);
-    normalize(y, x, running_mean, &invstd, gamma, beta, p);
+    normalize(y, x, running_mean, &invstd, (gamma, beta), Activation::Identity, p);
 }
 
-/// What follows a batchnorm in an inference-only fused pass.
+/// What follows a batchnorm in a fused pass (inference's, in place, and training's).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Activation {
     Identity,
@@ -165,6 +203,31 @@ pub fn batchnorm2d_eval_act_inplace<T: Float>(
 }
 
 simd_dispatch!(fn scale_shift_act<T>(y: &mut [T], scale: T, shift: T, act: Activation) => scale_shift_act_body);
+simd_dispatch!(fn scale_shift_act_into<T>(y: &mut [T], x: &[T], scale: T, shift: T, act: Activation) => scale_shift_act_into_body);
+
+/// y = act(x · scale + shift): `scale_shift_act_body` from x into y.
+#[inline(always)]
+fn scale_shift_act_into_body<T: Float>(y: &mut [T], x: &[T], scale: T, shift: T, act: Activation) {
+    let six = T::from_f64(6.0);
+    let pairs = y.iter_mut().zip(x);
+    match act {
+        Activation::Identity => pairs.for_each(|(o, &v)| *o = v * scale + shift),
+        Activation::Relu => pairs.for_each(|(o, &v)| {
+            let u = v * scale + shift;
+            *o = if u > T::ZERO { u } else { T::ZERO };
+        }),
+        Activation::Relu6 => pairs.for_each(|(o, &v)| {
+            let u = v * scale + shift;
+            *o = if u <= T::ZERO {
+                T::ZERO
+            } else if u >= six {
+                six
+            } else {
+                u
+            };
+        }),
+    }
+}
 
 #[inline(always)]
 fn scale_shift_act_body<T: Float>(y: &mut [T], scale: T, shift: T, act: Activation) {
@@ -195,14 +258,65 @@ pub fn eval_invstd<T: Float>(running_var: &[T], p: &BatchNormParams) -> Vec<T> {
     running_var.iter().map(|&v| T::ONE / (v + eps).sqrt()).collect()
 }
 
-/// y = γ (x − mean) · invstd + β, planes in parallel.
-fn normalize<T: Float>(y: &mut [T], x: &[T], mean: &[T], invstd: &[T], gamma: &[T], beta: &[T], p: &BatchNormParams) {
+/// y = act(γ (x − mean) · invstd + β), planes in parallel, as x · scale + shift.
+fn normalize<T: Float>(
+    y: &mut [T],
+    x: &[T],
+    mean: &[T],
+    invstd: &[T],
+    (gamma, beta): (&[T], &[T]),
+    act: Activation,
+    p: &BatchNormParams,
+) {
     y.par_chunks_mut(p.spatial.max(1)).zip(x.par_chunks(p.spatial.max(1))).enumerate().for_each(|(plane, (y, x))| {
         let c = plane % p.channels;
-        let scale = gamma[c] * invstd[c];
-        let shift = beta[c] - mean[c] * scale;
-        crate::activation::map_chunk(y, x, &|v| v * scale + shift);
+        let (scale, shift) = scale_shift(mean[c], invstd[c], gamma[c], beta[c]);
+        scale_shift_act_into(y, x, scale, shift, act);
     });
+}
+
+/// The affine map of a channel's normalization: γ (x − mean) · invstd + β computed as
+/// x · scale + shift (forward and the fused backward's gate compute it alike).
+#[inline(always)]
+fn scale_shift<T: Float>(mean: T, invstd: T, gamma: T, beta: T) -> (T, T) {
+    let scale = gamma * invstd;
+    (scale, beta - mean * scale)
+}
+
+/// What reaches a batch norm's output through the ReLU or ReLU6 after it, from x alone
+/// (act's input u = x · scale + shift recomputed as forward computed it): d where act
+/// passes it, else 0. ReLU passes u > 0, ReLU6 0 < u < 6: the comparisons relu_backward
+/// and relu6_backward make on act's output, which hold exactly where these do. Both as
+/// `u > 0 && !(u >= upper)`, upper 6 or NaN (no bound: every comparison with NaN is
+/// false), one branch-free select per value that vectorizes (a match on the kind per
+/// value did not: 3× slower).
+#[derive(Clone, Copy)]
+struct Gate<T> {
+    scale: T,
+    shift: T,
+    upper: T,
+}
+
+impl<T: Float> Gate<T> {
+    fn new(act: Activation, c: usize, mean: &[T], invstd: &[T], gamma: &[T], beta: &[T]) -> Self {
+        let (scale, shift) = scale_shift(mean[c], invstd[c], gamma[c], beta[c]);
+        let upper = match act {
+            Activation::Relu6 => T::from_f64(6.0),
+            Activation::Relu => T::from_f64(f64::NAN),
+            Activation::Identity => unreachable!("no gate for Identity (grad_sums takes None)"),
+        };
+        Gate { scale, shift, upper }
+    }
+    #[inline(always)]
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // !(u >= NaN) holds for every u: see above
+    fn apply(self, d: T, x: T) -> T {
+        let u = x * self.scale + self.shift;
+        if u > T::ZERO && !(u >= self.upper) {
+            d
+        } else {
+            T::ZERO
+        }
+    }
 }
 
 /// Σ dy and Σ dy·x̂ per channel.
@@ -213,13 +327,31 @@ pub fn batchnorm2d_grad_sums<T: Float>(
     invstd: &[T],
     p: &BatchNormParams,
 ) -> Vec<(T, T)> {
+    grad_sums(dy, x, mean, invstd, None, p)
+}
+
+/// `batchnorm2d_grad_sums` of dy, or (`gate`: the activation after the batch norm, with
+/// γ and β) of the gradient that reaches the batch norm's output through it.
+fn grad_sums<T: Float>(
+    dy: &[T],
+    x: &[T],
+    mean: &[T],
+    invstd: &[T],
+    gate: Option<(Activation, &[T], &[T])>,
+    p: &BatchNormParams,
+) -> Vec<(T, T)> {
     (0..p.channels)
         .into_par_iter()
         .map(|c| {
             // Σ dy·x̂ = invstd · Σ dy·(x − mean), each plane in simd's fixed lane order.
             let (mut sum_dy, mut sum_dy_dev) = (T::ZERO, T::ZERO);
+            let gate = gate.map(|(act, gamma, beta)| Gate::new(act, c, mean, invstd, gamma, beta));
             for n in 0..p.batch {
-                let (a, b) = simd::sum_and_dot_dev(p.plane(dy, n, c), p.plane(x, n, c), mean[c]);
+                let (d, v) = (p.plane(dy, n, c), p.plane(x, n, c));
+                let (a, b) = match gate {
+                    None => simd::sum_and_dot_dev(d, v, mean[c]),
+                    Some(g) => simd::sum_and_dot_dev_with(d, v, mean[c], &move |d, v| g.apply(d, v)),
+                };
                 sum_dy += a;
                 sum_dy_dev += b;
             }
@@ -251,6 +383,34 @@ pub fn batchnorm2d_train_backward<T: Float>(
     }
 }
 
+/// The backward of [`batchnorm2d_train_act_forward`]: `batchnorm2d_train_backward` of
+/// the gradient that reaches the batch norm's output through act (its gate recomputed
+/// from x, γ and β: no y read, no buffer for it), the bits of relu_backward or
+/// relu6_backward followed by `batchnorm2d_train_backward`.
+#[allow(clippy::too_many_arguments)]
+pub fn batchnorm2d_train_act_backward<T: Float>(
+    dx: Option<&mut [T]>, // [N, C, H, W]
+    dx_store: GradStore,
+    dgamma: Option<&mut [T]>, // [C]
+    dbeta: Option<&mut [T]>,  // [C]
+    dy: &[T],                 // [N, C, H, W], the gradient of act's output
+    x: &[T],                  // [N, C, H, W]
+    saved_mean: &[T],         // [C]
+    saved_invstd: &[T],       // [C]
+    gamma: &[T],              // [C]
+    beta: &[T],               // [C]
+    act: Activation,
+    p: &BatchNormParams,
+) {
+    let gate = (act != Activation::Identity).then_some((act, gamma, beta));
+    let sums = grad_sums(dy, x, saved_mean, saved_invstd, gate, p);
+    batchnorm2d_accumulate_affine(dgamma, dbeta, &sums);
+    if let Some(dx) = dx {
+        let saved = (saved_mean, saved_invstd);
+        train_input_grad(dx, dx_store, dy, x, saved, gamma, &sums, p.count(), gate, p);
+    }
+}
+
 /// The training backward's dx from the gradient sums over `count` values (this batch's,
 /// or all ranks' with synchronized batch norm, whose sums are then all ranks' too).
 #[allow(clippy::too_many_arguments)]
@@ -266,19 +426,43 @@ pub fn batchnorm2d_train_input_grad<T: Float>(
     count: usize,
     p: &BatchNormParams,
 ) {
+    train_input_grad(dx, store, dy, x, (saved_mean, saved_invstd), gamma, sums, count, None, p);
+}
+
+/// `batchnorm2d_train_input_grad`, with dy through `gate` as in `grad_sums`.
+#[allow(clippy::too_many_arguments)]
+fn train_input_grad<T: Float>(
+    dx: &mut [T],
+    store: GradStore,
+    dy: &[T],
+    x: &[T],
+    (saved_mean, saved_invstd): (&[T], &[T]),
+    gamma: &[T],
+    sums: &[(T, T)],
+    count: usize,
+    gate: Option<(Activation, &[T], &[T])>,
+    p: &BatchNormParams,
+) {
     let m = T::from_usize(count);
     dx.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, dx)| {
         let (n, c) = (plane / p.channels, plane % p.channels);
         let (sum_dy, sum_dy_xhat) = sums[c];
         let k = gamma[c] * saved_invstd[c] / m;
         let (mean, invstd) = (saved_mean[c], saved_invstd[c]);
-        let grad = |d: T, v: T| {
+        let grad = move |d: T, v: T| {
             let xhat = (v - mean) * invstd;
             k * (m * d - sum_dy - xhat * sum_dy_xhat)
         };
-        match store {
-            GradStore::Add => crate::activation::accumulate_chunk(dx, p.plane(dy, n, c), p.plane(x, n, c), &grad),
-            GradStore::Write => crate::activation::write_chunk(dx, p.plane(dy, n, c), p.plane(x, n, c), &grad),
+        let (dy, x) = (p.plane(dy, n, c), p.plane(x, n, c));
+        match (gate.map(|(act, g, b)| Gate::new(act, c, saved_mean, saved_invstd, g, b)), store) {
+            (None, GradStore::Add) => crate::activation::accumulate_chunk(dx, dy, x, &grad),
+            (None, GradStore::Write) => crate::activation::write_chunk(dx, dy, x, &grad),
+            (Some(g), GradStore::Add) => {
+                crate::activation::accumulate_chunk(dx, dy, x, &move |d, v| grad(g.apply(d, v), v))
+            }
+            (Some(g), GradStore::Write) => {
+                crate::activation::write_chunk(dx, dy, x, &move |d, v| grad(g.apply(d, v), v))
+            }
         }
     });
 }
@@ -408,6 +592,55 @@ mod tests {
             let mut fused = x.clone();
             batchnorm2d_eval_act_inplace(&mut fused, &rm, &rv, &g, &b, act, &p);
             prop_assert_eq!(fused, separate);
+        }
+    }
+
+    proptest! {
+        /// Training batch norm with its activation fused (forward and backward) gives the
+        /// bits of batch norm, then relu/relu6 and relu_backward/relu6_backward on their
+        /// output, then batch norm's backward: y, the saved and running statistics, dx
+        /// (written, and added to), dγ and dβ, at every SIMD level the CPU has (one
+        /// thread, so the level cap holds in every task), lengths with and without a
+        /// tail of the 16-lane loops.
+        #[test]
+        fn train_act_pair_is_bitwise_bn_then_act(batch in 1usize..3, channels in 1usize..5, spatial in 2usize..70, relu6: bool, add: bool, seed: u64) {
+            use crate::activation::{relu6_backward, relu6_forward, relu_backward, relu_forward};
+            use crate::simd::{with_level_cap, Level};
+            let p = BatchNormParams::new(batch, channels, spatial);
+            let x: Vec<f32> = random_vec(seed, p.len()).iter().map(|v| 4.0 * v + 0.5).collect();
+            let dy = random_vec(seed ^ 1, p.len());
+            let gamma: Vec<f32> = random_vec(seed ^ 2, channels).iter().map(|v| 6.0 * v).collect();
+            let beta: Vec<f32> = random_vec(seed ^ 3, channels).iter().map(|v| 3.0 * v).collect();
+            let dx0 = if add { random_vec(seed ^ 4, p.len()) } else { vec![f32::NAN; p.len()] };
+            let store = if add { GradStore::Add } else { GradStore::Write };
+            let act = if relu6 { Activation::Relu6 } else { Activation::Relu };
+            let run = |fused: bool| {
+                let (mut mean, mut invstd, mut rm, mut rv) = (vec![0.0; channels], vec![0.0; channels], vec![0.1; channels], vec![1.5; channels]);
+                let mut y = vec![0.0f32; p.len()];
+                let (mut dx, mut dg, mut db) = (dx0.clone(), vec![0.25f32; channels], vec![0.5f32; channels]);
+                if fused {
+                    batchnorm2d_train_act_forward(&mut y, &mut mean, &mut invstd, &mut rm, &mut rv, &x, &gamma, &beta, act, &p);
+                    batchnorm2d_train_act_backward(Some(&mut dx), store, Some(&mut dg), Some(&mut db), &dy, &x, &mean, &invstd, &gamma, &beta, act, &p);
+                } else {
+                    let mut bn = vec![0.0f32; p.len()];
+                    batchnorm2d_train_forward(&mut bn, &mut mean, &mut invstd, &mut rm, &mut rv, &x, &gamma, &beta, &p);
+                    let mut dr = vec![f32::NAN; p.len()];
+                    if relu6 {
+                        relu6_forward(&mut y, &bn);
+                        relu6_backward(&mut dr, GradStore::Write, &dy, &y);
+                    } else {
+                        relu_forward(&mut y, &bn);
+                        relu_backward(&mut dr, GradStore::Write, &dy, &y);
+                    }
+                    batchnorm2d_train_backward(Some(&mut dx), store, Some(&mut dg), Some(&mut db), &dr, &x, &mean, &invstd, &gamma, &p);
+                }
+                [y, mean, invstd, rm, rv, dx, dg, db].concat().iter().map(|v| v.to_bits()).collect::<Vec<u32>>()
+            };
+            let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+            for cap in [Level::Baseline, Level::Avx2, Level::Avx512] {
+                let (separate, fused) = one.install(|| with_level_cap(cap, || (run(false), run(true))));
+                prop_assert!(separate == fused, "{:?} at {:?}: the fused pair's bits differ", act, cap);
+            }
         }
     }
 

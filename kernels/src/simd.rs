@@ -264,6 +264,7 @@ fn fold_lanes<T: crate::Float>(lanes: [T; 16], rest: T) -> T {
 simd_dispatch!(pub fn sum<T>(x: &[T]) -> T => sum_body);
 simd_dispatch!(pub fn sum_sq_dev<T>(x: &[T], mean: T) -> T => sum_sq_dev_body);
 simd_dispatch!(pub fn sum_and_dot_dev<T>(d: &[T], x: &[T], mean: T) -> (T, T) => sum_and_dot_dev_body);
+simd_dispatch!(pub fn sum_and_dot_dev_with<T, F: Fn(T, T) -> T>(d: &[T], x: &[T], mean: T, f: &F) -> (T, T) => sum_and_dot_dev_with_body);
 
 /// Σ x
 #[inline(always)]
@@ -325,4 +326,28 @@ fn sum_and_dot_dev_body<T: crate::Float>(d: &[T], x: &[T], mean: T) -> (T, T) {
         }
     }
     (sum_body(d), fold_lanes(lanes, rest))
+}
+
+/// `sum_and_dot_dev` of e = f(d, x) (a gradient through a gate computed from x), in
+/// the same lane orders: the bits of `sum_and_dot_dev(e, x, mean)`, without e stored.
+#[inline(always)]
+fn sum_and_dot_dev_with_body<T: crate::Float, F: Fn(T, T) -> T>(d: &[T], x: &[T], mean: T, f: &F) -> (T, T) {
+    let n = d.len().min(x.len());
+    let (d, x) = (&d[..n], &x[..n]);
+    let (mut sums, mut dots) = ([T::ZERO; 16], [T::ZERO; 16]);
+    let (dc, xc) = (d.chunks_exact(16), x.chunks_exact(16));
+    let (dr, xr) = (dc.remainder(), xc.remainder());
+    let sum_rest = dr.iter().zip(xr).fold(T::ZERO, |a, (&dv, &xv)| a + f(dv, xv));
+    let dot_rest = dr.iter().zip(xr).fold(T::ZERO, |a, (&dv, &xv)| a + f(dv, xv) * (xv - mean));
+    for (cd, cx) in dc.clone().zip(xc.clone()) {
+        for ((l, &dv), &xv) in sums.iter_mut().zip(cd).zip(cx) {
+            *l += f(dv, xv);
+        }
+    }
+    for (cd, cx) in dc.zip(xc) {
+        for ((l, &dv), &xv) in dots.iter_mut().zip(cd).zip(cx) {
+            *l += f(dv, xv) * (xv - mean);
+        }
+    }
+    (fold_lanes(sums, sum_rest), fold_lanes(dots, dot_rest))
 }

@@ -8,6 +8,7 @@ use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
+use ria_kernels::batchnorm::Activation;
 
 pub fn checks() -> Vec<CheckKind> {
     vec![
@@ -20,6 +21,8 @@ pub fn checks() -> Vec<CheckKind> {
         CheckKind { name: "conv2d (depthwise 3×3, MobileNetV2's)", generate: conv2d_depthwise_3x3 },
         CheckKind { name: "batchnorm2d (train)", generate: batchnorm_train },
         CheckKind { name: "batchnorm2d (eval)", generate: batchnorm_eval },
+        CheckKind { name: "batchnorm2d (train) + relu, one op", generate: batchnorm_relu },
+        CheckKind { name: "batchnorm2d (train) + relu6, one op", generate: batchnorm_relu6 },
         CheckKind { name: "relu", generate: relu },
         CheckKind { name: "relu6", generate: relu6 },
         CheckKind { name: "sigmoid", generate: sigmoid },
@@ -192,6 +195,34 @@ fn batchnorm_train(rng: &mut Rng) -> Case {
 
 fn batchnorm_eval(rng: &mut Rng) -> Case {
     batchnorm(rng, false)
+}
+
+/// Training batchnorm and its activation as one op (`Tape::batchnorm2d_act`). β inside
+/// the activation's open range (0.5–1.5 for ReLU, 0.5–5.5 for ReLU6), so values near
+/// the mean pass in every channel, and for ReLU6 γ up to ±5, so that others clip at 6 as
+/// well as at 0.
+fn batchnorm_act(rng: &mut Rng, act: Activation) -> Case {
+    let (n, c, h, w) = (rng.range(1, 3), rng.range(1, 4), rng.range(2, 4), rng.range(2, 4));
+    let (mut store, state) = bn_store(c, rng);
+    // γ ← γ · g, β ← β · b + shift (bn_store's are uniform in ±1).
+    let (g, b, shift) = if act == Activation::Relu6 { (5.0, 2.5, 3.0) } else { (1.0, 0.5, 1.0) };
+    let (weight, bias) = (store.id("bn.weight").expect("bn_store's"), store.id("bn.bias").expect("bn_store's"));
+    store.value_mut(weight).data.iter_mut().for_each(|v| *v *= g);
+    store.value_mut(bias).data.iter_mut().for_each(|v| *v = *v * b + shift);
+    let x = uniform(&[n, c, h, w], 2.0, rng);
+    let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
+        let (g, b) = (t.param_named("bn.weight"), t.param_named("bn.bias"));
+        t.batchnorm2d_act(v[0], g, b, &state, act)
+    };
+    Case { config: format!("x [{n}, {c}, {h}, {w}] {act:?}"), store, inputs: vec![x], build: Box::new(build) }
+}
+
+fn batchnorm_relu(rng: &mut Rng) -> Case {
+    batchnorm_act(rng, Activation::Relu)
+}
+
+fn batchnorm_relu6(rng: &mut Rng) -> Case {
+    batchnorm_act(rng, Activation::Relu6)
 }
 
 fn random_shape(rng: &mut Rng) -> Vec<usize> {

@@ -74,12 +74,19 @@ impl BatchNorm2d {
     }
     /// The batchnorm then `act` (ReLU, ReLU6 or none). On an inference tape without
     /// trace or tags this is one fused in-place pass over `x`, which must then be a
-    /// computed value nothing else reads (a convolution's output); elsewhere it is the
-    /// separate ops, `x` is left alone, and the batchnorm's output is tagged as usual.
+    /// computed value nothing else reads (a convolution's output); in training mode on a
+    /// tape without trace or tags (and batch norm not synchronized across ranks), with
+    /// an activation, one op (`Tape::batchnorm2d_act`); elsewhere it is the separate
+    /// ops, and the batchnorm's output is tagged as usual. `x` is left alone but there.
     pub fn forward_act<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool, act: Activation) -> Var {
         if !training && tape.can_fuse() {
             let (g, b) = (tape.param(self.weight), tape.param(self.bias));
             return tape.batchnorm2d_eval_act(x, g, b, &self.state, act);
+        }
+        let synced = tape.batchnorm_sync().is_some_and(|d| d.size() > 1);
+        if training && act != Activation::Identity && !tape.names_values() && !synced {
+            let (g, b) = (tape.param(self.weight), tape.param(self.bias));
+            return tape.batchnorm2d_act(x, g, b, &self.state, act);
         }
         let y = self.forward(tape, x, training);
         match act {

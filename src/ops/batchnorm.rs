@@ -19,28 +19,39 @@ pub struct BatchNormState {
     pub momentum: f64,
 }
 
+/// Training batch norm, and with `act` other than Identity the ReLU or ReLU6 after it
+/// as the same op (`Tape::batchnorm2d_act`): its backward recomputes the activation's
+/// gate from x, γ and β (kernels' batchnorm2d_train_act_backward).
 struct BatchNormTrainOp<T> {
     p: BatchNormParams,
     saved_mean: Vec<T>,   // [C]
     saved_invstd: Vec<T>, // [C]
+    act: Activation,
 }
 
 impl<T: Float> Op<T> for BatchNormTrainOp<T> {
     fn name(&self) -> &'static str {
-        "batchnorm2d(train)"
+        match self.act {
+            Activation::Identity => "batchnorm2d(train)",
+            Activation::Relu => "batchnorm2d(train)+relu",
+            Activation::Relu6 => "batchnorm2d(train)+relu6",
+        }
     }
     fn attributes(&self) -> String {
         format!("eps {} momentum {}", self.p.eps, self.p.momentum)
     }
     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
-        let (x, gamma) = (ctx.input(0), ctx.input(1));
+        let (x, gamma, beta) = (ctx.input(0), ctx.input(1), ctx.input(2));
         let Some(dy) = ctx.output_grad(0) else { return };
         let mut g = ctx.input_grads_stored(&[true]).into_iter();
         let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
         let (dx, store) = crate::ops::split_store(dx);
         let (dgamma, dbeta) = (dgamma.map(|g| g.0), dbeta.map(|g| g.0));
-        let (mean, invstd) = (&self.saved_mean, &self.saved_invstd);
-        batchnorm2d_train_backward(dx, store, dgamma, dbeta, dy, x, mean, invstd, gamma, &self.p);
+        let (mean, invstd, p) = (&self.saved_mean, &self.saved_invstd, &self.p);
+        match self.act {
+            Activation::Identity => batchnorm2d_train_backward(dx, store, dgamma, dbeta, dy, x, mean, invstd, gamma, p),
+            act => batchnorm2d_train_act_backward(dx, store, dgamma, dbeta, dy, x, mean, invstd, gamma, beta, act, p),
+        }
     }
     fn reads(&self) -> Reads {
         Reads::INPUTS
@@ -127,6 +138,30 @@ impl<T: Float> Tape<'_, T> {
     /// x: [N, C, H, W], gamma/beta: [C]. In training mode the store's running
     /// statistics move (momentum, unbiased variance) and the batch counter counts.
     pub fn batchnorm2d(&mut self, x: Var, gamma: Var, beta: Var, state: &BatchNormState, training: bool) -> Var {
+        self.batchnorm2d_with(x, gamma, beta, state, training, Activation::Identity)
+    }
+
+    /// Training-mode `batchnorm2d` and then `act` as one op: y = act(bn(x)) written in
+    /// one pass, and in backward no pass of act's own and no buffer for the gradient
+    /// between them; the bits of `batchnorm2d` then `activation` (tests/it/models.rs).
+    /// Not with batch norm synchronized across ranks (layers use the separate ops there).
+    pub fn batchnorm2d_act(&mut self, x: Var, gamma: Var, beta: Var, state: &BatchNormState, act: Activation) -> Var {
+        assert!(
+            self.batchnorm_sync().filter(|d| d.size() > 1).is_none(),
+            "batchnorm2d_act: not with synchronized batch norm"
+        );
+        self.batchnorm2d_with(x, gamma, beta, state, true, act)
+    }
+
+    fn batchnorm2d_with(
+        &mut self,
+        x: Var,
+        gamma: Var,
+        beta: Var,
+        state: &BatchNormState,
+        training: bool,
+        act: Activation,
+    ) -> Var {
         let s = self.shape(x).clone();
         assert_eq!(s.rank(), 4, "batchnorm2d: input {s} is not [N, C, H, W]");
         let (n, c) = (s.dim(0), s.dim(1));
@@ -155,7 +190,8 @@ impl<T: Float> Tape<'_, T> {
             let (x_data, g, b) = (self.data(x), self.data(gamma), self.data(beta));
             let count = match &sync {
                 None => {
-                    batchnorm2d_train_forward(&mut y.data, &mut mean, &mut invstd, &mut rm, &mut rv, x_data, g, b, &p);
+                    let (y, saved) = (&mut y.data, (&mut mean, &mut invstd));
+                    batchnorm2d_train_act_forward(y, saved.0, saved.1, &mut rm, &mut rv, x_data, g, b, act, &p);
                     n * p.spatial
                 }
                 Some(dist) => {
@@ -184,7 +220,7 @@ impl<T: Float> Tape<'_, T> {
             }
             let inputs = [x, gamma, beta];
             match sync {
-                None => self.record1(BatchNormTrainOp { p, saved_mean: mean, saved_invstd: invstd }, &inputs, y),
+                None => self.record1(BatchNormTrainOp { p, saved_mean: mean, saved_invstd: invstd, act }, &inputs, y),
                 Some(dist) => {
                     let op = SyncBatchNormOp { p, count, saved_mean: mean, saved_invstd: invstd, dist };
                     self.record1(op, &inputs, y)

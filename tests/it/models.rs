@@ -123,3 +123,47 @@ fn a_zero_initial_state_has_no_init_layers_and_attends_uniformly_first() {
     assert!(tape.data(steps[0].alpha).iter().all(|&a| (a - 0.2).abs() < 1e-6), "step 0 attends from h_0 = 0");
     assert!(tape.data(steps[1].alpha).iter().any(|&a| (a - 0.2).abs() > 1e-4));
 }
+
+/// In training mode each batch norm and the ReLU or ReLU6 after it are one op
+/// (`Tape::batchnorm2d_act`); with tags on (as `ria summary` runs) they stay separate.
+/// Both give the same bits: the features, and every parameter's gradient after backward.
+#[test]
+fn fused_training_batchnorm_gives_the_bits_of_the_separate_ops() {
+    use ria::models::{Encoder, EncoderConfig};
+    use ria::nn::init::uniform;
+    use ria::tape::Tape;
+    for cfg in [
+        EncoderConfig::ResNet(ResNetConfig { layers: [1, 2, 1, 1], width: 8, output_stride: 32 }),
+        EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.35, max_repeats: Some(2), output_stride: 32 }),
+    ] {
+        let mut store = ParamStore::<f32>::new();
+        let encoder = Encoder::new(&mut store, "encoder", cfg, &mut Rng::new(0));
+        let images = uniform::<f32>([2, 3, 64, 96], -2.0, 2.0, &mut Rng::new(7));
+        let run = |store: &mut ParamStore<f32>, tagged: bool| {
+            store.zero_grads();
+            let mut tape = Tape::new(store);
+            if tagged {
+                tape.start_tagging();
+            }
+            let x = tape.input(images.clone());
+            let y = encoder.features(&mut tape, x, true);
+            let fused = tape.nodes().iter().filter(|n| n.op.name().contains("+relu")).count();
+            let mut bits: Vec<u32> = tape.value(y).data.iter().map(|v| v.to_bits()).collect();
+            let shape = tape.shape(y).clone();
+            let w = tape.input(uniform::<f32>(shape.clone(), -1.0, 1.0, &mut Rng::new(11)));
+            let weighted = tape.mul(y, w);
+            let flat = tape.reshape(weighted, [shape.numel()]);
+            let loss = tape.mean(flat, 0);
+            tape.backward(loss);
+            drop(tape);
+            bits.extend(
+                store.entries().iter().filter_map(|e| e.grad.as_ref()).flat_map(|g| g.data.iter().map(|v| v.to_bits())),
+            );
+            (bits, fused)
+        };
+        let (fused, fused_ops) = run(&mut store, false);
+        let (separate, separate_ops) = run(&mut store, true);
+        assert!(fused_ops > 0 && separate_ops == 0, "{cfg:?}: {fused_ops} fused ops untagged, {separate_ops} tagged");
+        assert!(fused == separate, "{cfg:?}: the fused training batch norm's bits differ");
+    }
+}
