@@ -614,6 +614,67 @@ impl<'s, T: Float> Tape<'s, T> {
         }
     }
 
+    /// The values node `index` (`done`, None past the last node) was the first to read
+    /// (the last to read them in backward), given to the pool; for the index past the
+    /// last node, the values no backward reads.
+    fn free_read_last_by(
+        index: usize,
+        done: Option<&Node<T>>,
+        first_reader: &[Option<usize>],
+        slots: &mut [Slot<T>],
+        pool: &mut BufferPool<T>,
+    ) {
+        match done {
+            Some(node) => {
+                for v in node.inputs.iter().chain(&node.outputs) {
+                    if first_reader[v.0] == Some(index) {
+                        Self::free_slot(&mut slots[v.0], pool);
+                    }
+                }
+            }
+            None => {
+                for (slot, first) in slots.iter_mut().zip(first_reader) {
+                    if first.is_none() {
+                        Self::free_slot(slot, pool);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Each input's gradient buffer, moved out of `grads` so the kernel accumulates into
+    /// it in place (`taken`); an input named twice (x · x) gets a second buffer, added
+    /// afterwards. An input no gradient has reached yet gets an empty placeholder
+    /// (`fresh`), which the op's backward turns into a zeroed or (GradStore::Write) a
+    /// pooled buffer. None for inputs that need no gradient.
+    #[allow(clippy::type_complexity)]
+    fn input_grad_buffers(
+        &self,
+        node: &Node<T>,
+        grads: &mut [Option<Tensor<T>>],
+    ) -> (Vec<Option<Tensor<T>>>, Vec<bool>, Vec<bool>) {
+        let mut taken: Vec<bool> = vec![false; node.inputs.len()];
+        let mut fresh: Vec<bool> = vec![false; node.inputs.len()];
+        let mut input_grads: Vec<Option<Tensor<T>>> = Vec::with_capacity(node.inputs.len());
+        let placeholder = |v: Var| Tensor { shape: self.shapes[v.0].clone(), data: Vec::new() };
+        for (k, &v) in node.inputs.iter().enumerate() {
+            if !self.requires_grad[v.0] {
+                input_grads.push(None);
+            } else if node.inputs[..k].contains(&v) {
+                fresh[k] = true;
+                input_grads.push(Some(placeholder(v)));
+            } else {
+                taken[k] = true;
+                let buf = grads[v.0].take().unwrap_or_else(|| {
+                    fresh[k] = true;
+                    placeholder(v)
+                });
+                input_grads.push(Some(buf));
+            }
+        }
+        (input_grads, taken, fresh)
+    }
+
     /// `release`: each value freed once the backward of the first node that reads it has
     /// run (see `backward_into_pool`).
     fn backward_with(&mut self, output: Var, seed: Tensor<T>, release: bool) -> Gradients<T> {
@@ -622,51 +683,18 @@ impl<'s, T: Float> Tape<'s, T> {
         let mut pool = std::mem::take(&mut self.pool);
         let first_reader = if release { self.first_backward_readers() } else { Vec::new() };
         pool.start_backward(release.then(|| self.held_by_length()));
-        if release {
-            for (slot, first) in self.slots.iter_mut().zip(&first_reader) {
-                if first.is_none() {
-                    Self::free_slot(slot, &mut pool);
-                }
-            }
-        }
         let mut grads: Vec<Option<Tensor<T>>> = (0..self.slots.len()).map(|_| None).collect();
         grads[output.0] = Some(seed);
         for (i, node) in self.nodes.iter().enumerate().rev() {
-            if let Some(done) = self.nodes.get(i + 1).filter(|_| release) {
-                // Node i + 1's backward has run: the values it was the last to read go.
-                for v in done.inputs.iter().chain(&done.outputs) {
-                    if first_reader[v.0] == Some(i + 1) {
-                        Self::free_slot(&mut self.slots[v.0], &mut pool);
-                    }
-                }
+            if release {
+                // Node i + 1's backward has run (at the start: values no backward reads).
+                Self::free_read_last_by(i + 1, self.nodes.get(i + 1), &first_reader, &mut self.slots, &mut pool);
             }
             if node.outputs.iter().all(|o| grads[o.0].is_none()) {
                 continue;
             }
             let output_grads: Vec<Option<Tensor<T>>> = node.outputs.iter().map(|o| grads[o.0].take()).collect();
-            // Each input's gradient buffer is moved out, so the kernel accumulates into it
-            // in place; an input named twice (x · x) gets a second buffer, added afterwards.
-            // An input no gradient has reached yet gets an empty placeholder, which the
-            // op's backward turns into a zeroed or (GradStore::Write) a pooled buffer.
-            let mut taken: Vec<bool> = vec![false; node.inputs.len()];
-            let mut fresh: Vec<bool> = vec![false; node.inputs.len()];
-            let mut input_grads: Vec<Option<Tensor<T>>> = Vec::with_capacity(node.inputs.len());
-            let placeholder = |v: Var| Tensor { shape: self.shapes[v.0].clone(), data: Vec::new() };
-            for (k, &v) in node.inputs.iter().enumerate() {
-                if !self.requires_grad[v.0] {
-                    input_grads.push(None);
-                } else if node.inputs[..k].contains(&v) {
-                    fresh[k] = true;
-                    input_grads.push(Some(placeholder(v)));
-                } else {
-                    taken[k] = true;
-                    let buf = grads[v.0].take().unwrap_or_else(|| {
-                        fresh[k] = true;
-                        placeholder(v)
-                    });
-                    input_grads.push(Some(buf));
-                }
-            }
+            let (mut input_grads, taken, mut fresh) = self.input_grad_buffers(node, &mut grads);
             {
                 // A value the op does not read may have been released: it sees [].
                 let read = |v: Var, wanted: bool| if wanted { self.data(v) } else { self.data_if_held(v) };

@@ -4,6 +4,7 @@
 use crate::dist::Collective;
 use crate::params::ParamId;
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
+use crate::tensor::Tensor;
 use ria_kernels::batchnorm::*;
 use ria_kernels::Float;
 use std::sync::Arc;
@@ -178,54 +179,7 @@ impl<T: Float> Tape<'_, T> {
         // Training and eval forward both write every element of y.
         let mut y = self.output_buffer(s.clone());
         if training {
-            let sync = self.batchnorm_sync().filter(|d| d.size() > 1);
-            assert!(
-                sync.is_some() || n * p.spatial > 1,
-                "batchnorm2d: training needs more than one value per channel, got input {s}"
-            );
-            // The running statistics leave the store for the kernel call and come back updated.
-            let mut rm = std::mem::take(&mut self.store_mut().value_mut(state.running_mean).data);
-            let mut rv = std::mem::take(&mut self.store_mut().value_mut(state.running_var).data);
-            let (mut mean, mut invstd) = (vec![T::ZERO; c], vec![T::ZERO; c]);
-            let (x_data, g, b) = (self.data(x), self.data(gamma), self.data(beta));
-            let count = match &sync {
-                None => {
-                    let (y, saved) = (&mut y.data, (&mut mean, &mut invstd));
-                    batchnorm2d_train_act_forward(y, saved.0, saved.1, &mut rm, &mut rv, x_data, g, b, act, &p);
-                    n * p.spatial
-                }
-                Some(dist) => {
-                    let (stats_mean, stats_var, count) = synced_stats(&**dist, x_data, &p);
-                    let stats = BatchStats { mean: &stats_mean, var: &stats_var, count };
-                    batchnorm2d_train_apply(
-                        &mut y.data,
-                        &mut mean,
-                        &mut invstd,
-                        &mut rm,
-                        &mut rv,
-                        x_data,
-                        g,
-                        b,
-                        &stats,
-                        &p,
-                    );
-                    count
-                }
-            };
-            let store = self.store_mut();
-            store.value_mut(state.running_mean).data = rm;
-            store.value_mut(state.running_var).data = rv;
-            if let Some(id) = state.num_batches_tracked {
-                store.value_mut(id).data[0] += T::ONE;
-            }
-            let inputs = [x, gamma, beta];
-            match sync {
-                None => self.record1(BatchNormTrainOp { p, saved_mean: mean, saved_invstd: invstd, act }, &inputs, y),
-                Some(dist) => {
-                    let op = SyncBatchNormOp { p, count, saved_mean: mean, saved_invstd: invstd, dist };
-                    self.record1(op, &inputs, y)
-                }
-            }
+            self.batchnorm2d_training(x, gamma, beta, state, p, y, act)
         } else {
             let (rm, rv) = (self.param(state.running_mean), self.param(state.running_var));
             batchnorm2d_eval_forward(
@@ -238,6 +192,75 @@ impl<T: Float> Tape<'_, T> {
                 &p,
             );
             self.record1(BatchNormEvalOp(p), &[x, gamma, beta, rm, rv], y)
+        }
+    }
+
+    /// `batchnorm2d_with`'s training mode, writing y: the batch statistics (all ranks'
+    /// with synchronized batch norm), the running ones moved in the store, the op.
+    #[allow(clippy::too_many_arguments)]
+    fn batchnorm2d_training(
+        &mut self,
+        x: Var,
+        gamma: Var,
+        beta: Var,
+        state: &BatchNormState,
+        p: BatchNormParams,
+        mut y: Tensor<T>,
+        act: Activation,
+    ) -> Var {
+        let (n, c) = (p.batch, p.channels);
+        let sync = self.batchnorm_sync().filter(|d| d.size() > 1);
+        assert!(
+            sync.is_some() || n * p.spatial > 1,
+            "batchnorm2d: training needs more than one value per channel, got input {}",
+            self.shape(x)
+        );
+        assert!(
+            sync.is_none() || act == Activation::Identity,
+            "batchnorm2d: no activation with synchronized batch norm"
+        );
+        // The running statistics leave the store for the kernel call and come back updated.
+        let mut rm = std::mem::take(&mut self.store_mut().value_mut(state.running_mean).data);
+        let mut rv = std::mem::take(&mut self.store_mut().value_mut(state.running_var).data);
+        let (mut mean, mut invstd) = (vec![T::ZERO; c], vec![T::ZERO; c]);
+        let (x_data, g, b) = (self.data(x), self.data(gamma), self.data(beta));
+        let count = match &sync {
+            None => {
+                let (y, saved) = (&mut y.data, (&mut mean, &mut invstd));
+                batchnorm2d_train_act_forward(y, saved.0, saved.1, &mut rm, &mut rv, x_data, g, b, act, &p);
+                n * p.spatial
+            }
+            Some(dist) => {
+                let (stats_mean, stats_var, count) = synced_stats(&**dist, x_data, &p);
+                let stats = BatchStats { mean: &stats_mean, var: &stats_var, count };
+                batchnorm2d_train_apply(
+                    &mut y.data,
+                    &mut mean,
+                    &mut invstd,
+                    &mut rm,
+                    &mut rv,
+                    x_data,
+                    g,
+                    b,
+                    &stats,
+                    &p,
+                );
+                count
+            }
+        };
+        let store = self.store_mut();
+        store.value_mut(state.running_mean).data = rm;
+        store.value_mut(state.running_var).data = rv;
+        if let Some(id) = state.num_batches_tracked {
+            store.value_mut(id).data[0] += T::ONE;
+        }
+        let inputs = [x, gamma, beta];
+        match sync {
+            None => self.record1(BatchNormTrainOp { p, saved_mean: mean, saved_invstd: invstd, act }, &inputs, y),
+            Some(dist) => {
+                let op = SyncBatchNormOp { p, count, saved_mean: mean, saved_invstd: invstd, dist };
+                self.record1(op, &inputs, y)
+            }
         }
     }
 }

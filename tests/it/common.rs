@@ -65,3 +65,22 @@ pub fn six_reason_config(
         image_w,
     }
 }
+
+/// A small ResNet and a small MobileNetV2 (few blocks and channels), for tests that run
+/// both encoders through forward and backward.
+pub fn small_encoder_configs() -> [ria::models::EncoderConfig; 2] {
+    use ria::models::{EncoderConfig, MobileNetV2Config, ResNetConfig};
+    [
+        EncoderConfig::ResNet(ResNetConfig { layers: [1, 2, 1, 1], width: 8, output_stride: 32 }),
+        EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.35, max_repeats: Some(2), output_stride: 32 }),
+    ]
+}
+
+/// A scalar to differentiate: the mean of y ⊙ w, w uniform in ±1 (a fixed seed).
+pub fn weighted_mean(tape: &mut ria::tape::Tape<'_, f32>, y: ria::tape::Var) -> ria::tape::Var {
+    let shape = tape.shape(y).clone();
+    let w = tape.input(ria::nn::init::uniform::<f32>(shape.clone(), -1.0, 1.0, &mut ria::rng::Rng::new(11)));
+    let weighted = tape.mul(y, w);
+    let flat = tape.reshape(weighted, [shape.numel()]);
+    tape.mean(flat, 0)
+}

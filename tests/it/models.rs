@@ -27,13 +27,9 @@ fn mobilenet_v2_has_torchvisions_parameter_count() {
 #[test]
 fn fused_inference_gives_the_bits_of_the_separate_ops() {
     use ria::models::seeded::apply_seeded_weights;
-    use ria::models::EncoderConfig;
     use ria::nn::init::uniform;
     use ria::tape::Tape;
-    for cfg in [
-        EncoderConfig::ResNet(ResNetConfig { layers: [1, 2, 1, 1], width: 8, output_stride: 32 }),
-        EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.35, max_repeats: Some(2), output_stride: 32 }),
-    ] {
+    for cfg in crate::common::small_encoder_configs() {
         let mut store = ParamStore::<f32>::new();
         let encoder = ria::models::Encoder::new(&mut store, "encoder", cfg, &mut Rng::new(0));
         apply_seeded_weights(&mut store);
@@ -129,13 +125,10 @@ fn a_zero_initial_state_has_no_init_layers_and_attends_uniformly_first() {
 /// Both give the same bits: the features, and every parameter's gradient after backward.
 #[test]
 fn fused_training_batchnorm_gives_the_bits_of_the_separate_ops() {
-    use ria::models::{Encoder, EncoderConfig};
+    use ria::models::Encoder;
     use ria::nn::init::uniform;
     use ria::tape::Tape;
-    for cfg in [
-        EncoderConfig::ResNet(ResNetConfig { layers: [1, 2, 1, 1], width: 8, output_stride: 32 }),
-        EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.35, max_repeats: Some(2), output_stride: 32 }),
-    ] {
+    for cfg in crate::common::small_encoder_configs() {
         let mut store = ParamStore::<f32>::new();
         let encoder = Encoder::new(&mut store, "encoder", cfg, &mut Rng::new(0));
         let images = uniform::<f32>([2, 3, 64, 96], -2.0, 2.0, &mut Rng::new(7));
@@ -149,11 +142,7 @@ fn fused_training_batchnorm_gives_the_bits_of_the_separate_ops() {
             let y = encoder.features(&mut tape, x, true);
             let fused = tape.nodes().iter().filter(|n| n.op.name().contains("+relu")).count();
             let mut bits: Vec<u32> = tape.value(y).data.iter().map(|v| v.to_bits()).collect();
-            let shape = tape.shape(y).clone();
-            let w = tape.input(uniform::<f32>(shape.clone(), -1.0, 1.0, &mut Rng::new(11)));
-            let weighted = tape.mul(y, w);
-            let flat = tape.reshape(weighted, [shape.numel()]);
-            let loss = tape.mean(flat, 0);
+            let loss = crate::common::weighted_mean(&mut tape, y);
             tape.backward(loss);
             drop(tape);
             bits.extend(

@@ -155,12 +155,9 @@ fn winograd_scratch_from_a_poisoned_pool_changes_nothing() {
 /// `backward` then `into_pool` leave.
 #[test]
 fn a_releasing_backward_gives_backwards_gradients() {
-    use ria::models::{Encoder, EncoderConfig, MobileNetV2Config, ResNetConfig};
+    use ria::models::Encoder;
     use ria::nn::init::uniform;
-    for cfg in [
-        EncoderConfig::ResNet(ResNetConfig { layers: [1, 2, 1, 1], width: 8, output_stride: 32 }),
-        EncoderConfig::MobileNetV2(MobileNetV2Config { width: 0.35, max_repeats: Some(2), output_stride: 32 }),
-    ] {
+    for cfg in common::small_encoder_configs() {
         let mut store = ParamStore::<f32>::new();
         let encoder = Encoder::new(&mut store, "encoder", cfg, &mut Rng::new(0));
         let images = uniform::<f32>([2, 3, 64, 96], -2.0, 2.0, &mut Rng::new(7));
@@ -172,11 +169,7 @@ fn a_releasing_backward_gives_backwards_gradients() {
                 tape.set_pool(std::mem::take(&mut pool));
                 let x = tape.input(images.clone());
                 let y = encoder.features(&mut tape, x, true);
-                let shape = tape.shape(y).clone();
-                let weights = tape.input(uniform::<f32>(shape.clone(), -1.0, 1.0, &mut Rng::new(11)));
-                let weighted = tape.mul(y, weights);
-                let flat = tape.reshape(weighted, [shape.numel()]);
-                let loss = tape.mean(flat, 0);
+                let loss = common::weighted_mean(&mut tape, y);
                 pool = if releasing {
                     tape.backward_into_pool(loss)
                 } else {
