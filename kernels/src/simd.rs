@@ -311,25 +311,15 @@ fn sum_sq_dev_body<T: crate::Float>(x: &[T], mean: T) -> T {
     fold_lanes(lanes, rest)
 }
 
-/// (Σ d, Σ d·(x − mean)) over equal lengths, as two passes (one loop with two lane
-/// arrays did not vectorize: 5× slower).
+/// (Σ d, Σ d·(x − mean)) over equal lengths: `sum_and_dot_dev_with_body` of d itself.
 #[inline(always)]
 fn sum_and_dot_dev_body<T: crate::Float>(d: &[T], x: &[T], mean: T) -> (T, T) {
-    let n = d.len().min(x.len());
-    let (d, x) = (&d[..n], &x[..n]);
-    let mut lanes = [T::ZERO; 16];
-    let (dc, xc) = (d.chunks_exact(16), x.chunks_exact(16));
-    let rest = dc.remainder().iter().zip(xc.remainder()).fold(T::ZERO, |a, (&dv, &xv)| a + dv * (xv - mean));
-    for (cd, cx) in dc.zip(xc) {
-        for ((l, &dv), &xv) in lanes.iter_mut().zip(cd).zip(cx) {
-            *l += dv * (xv - mean);
-        }
-    }
-    (sum_body(d), fold_lanes(lanes, rest))
+    sum_and_dot_dev_with_body(d, x, mean, &|d, _| d)
 }
 
-/// `sum_and_dot_dev` of e = f(d, x) (a gradient through a gate computed from x), in
-/// the same lane orders: the bits of `sum_and_dot_dev(e, x, mean)`, without e stored.
+/// (Σ e, Σ e·(x − mean)) of e = f(d, x) (a gradient through a gate computed from x),
+/// without e stored: Σ e in the lane order of `sum`, as two passes (one loop with two
+/// lane arrays did not vectorize: 5× slower).
 #[inline(always)]
 fn sum_and_dot_dev_with_body<T: crate::Float, F: Fn(T, T) -> T>(d: &[T], x: &[T], mean: T, f: &F) -> (T, T) {
     let n = d.len().min(x.len());
