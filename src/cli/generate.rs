@@ -1,7 +1,7 @@
 //! `ria generate`: a synthetic data set in BDD-OIA's layout.
 
 use crate::data::reasons::ReasonSet;
-use crate::data::synthetic::generate;
+use crate::data::synthetic::{generate_with, GenerateConfig};
 use crate::error::Result;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -12,22 +12,40 @@ pub struct GenerateArgs {
     /// The folder to write (refused if it holds anything, unless --force).
     #[arg(long)]
     pub out: PathBuf,
+    /// Frames to write (70 % train, 15 % val, 15 % test).
     #[arg(long, default_value_t = 1000)]
     pub count: usize,
+    /// Seeds every scene (frame i's scene depends only on the seed and i).
     #[arg(long, default_value_t = 2022)]
     pub seed: u64,
     /// Frame size HEIGHTxWIDTH.
     #[arg(long, default_value = "180x320", value_parser = super::parse_size)]
     pub size: (usize, usize),
+    /// Overwrite a folder that holds anything.
     #[arg(long)]
     pub force: bool,
+    /// Also write each frame's counterfactuals (each true reason's cause removed) and
+    /// invariance edits as images under counterfactuals/, with their masks and an index.
+    #[arg(long)]
+    pub counterfactuals: bool,
 }
 
 pub fn run(args: &GenerateArgs) -> Result<()> {
     let (h, w) = args.size;
     let start = Instant::now();
-    let report = generate(&args.out, args.count, args.seed, w, h, args.force)?;
+    let cfg = GenerateConfig {
+        count: args.count,
+        seed: args.seed,
+        width: w,
+        height: h,
+        overwrite: args.force,
+        counterfactuals: args.counterfactuals,
+    };
+    let report = generate_with(&args.out, &cfg)?;
     println!("{} frames of {h}×{w} in {} ({:.1} s)", report.count, args.out.display(), start.elapsed().as_secs_f64());
+    if args.counterfactuals {
+        println!("  {} counterfactual and invariance images in counterfactuals/", report.counterfactuals);
+    }
     for (split, n) in &report.per_split {
         println!("  {split}: {n}");
     }

@@ -3,7 +3,7 @@
 
 use ria::data::bddoia::{load_split, load_splits, LoadOptions, MissingImages, SplitMode};
 use ria::data::reasons::ReasonSet;
-use ria::data::synthetic::{generate, scene_for};
+use ria::data::synthetic::{frame_jpeg, generate, load_scenes, scene_for};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 
@@ -160,6 +160,41 @@ fn generated_scenes_are_read_back_by_the_bdd_oia_loader_with_their_labels() {
     let before = std::fs::read(dir.join("lastframe/data/synthetic_000005.jpg")).unwrap();
     generate(&dir, 40, 7, 96, 64, true).unwrap();
     assert_eq!(before, std::fs::read(dir.join("lastframe/data/synthetic_000005.jpg")).unwrap());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// scenes.jsonl holds every frame's scene: re-rendered, each gives the frame's JPEG byte
+/// for byte; a file of another generator version, or with broken parameters, is refused
+/// with its line named.
+#[test]
+fn a_stored_scene_re_renders_its_frame_exactly() {
+    let dir = std::env::temp_dir().join(format!("ria-scenes-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    generate(&dir, 30, 5, 96, 64, false).unwrap();
+    let scenes = load_scenes(&dir).unwrap().expect("generate writes scenes.jsonl");
+    assert_eq!(scenes.len(), 30);
+    for (name, scene) in &scenes {
+        let file = std::fs::read(dir.join("lastframe/data").join(name)).unwrap();
+        assert_eq!(frame_jpeg(scene).unwrap(), file, "{name}");
+        assert_eq!(scene, &scene_for(5, name[10..16].parse().unwrap(), 96, 64));
+    }
+    let path = dir.join("scenes.jsonl");
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(&path, text.replacen("\"generator\":2", "\"generator\":1", 1)).unwrap();
+    let err = load_scenes(&dir).unwrap_err().to_string();
+    assert!(err.contains("line 1") && err.contains("version 1") && err.contains("regenerate"), "{err}");
+    std::fs::write(&path, text.replacen("\"lanes\":", "\"lanes\":0,\"x\":", 1)).unwrap();
+    assert!(load_scenes(&dir).unwrap_err().to_string().contains("line 1"));
+    // A scene whose ego lane is not one of its lanes: refused before rendering.
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let mut third: serde_json::Value = serde_json::from_str(&lines[2]).unwrap();
+    third["scene"]["ego"] = json!(9);
+    lines[2] = third.to_string();
+    std::fs::write(&path, lines.join("\n")).unwrap();
+    let err = load_scenes(&dir).unwrap_err().to_string();
+    assert!(err.contains("line 3") && err.contains("ego car in lane 9"), "{err}");
+    std::fs::remove_file(&path).unwrap();
+    assert!(load_scenes(&dir).unwrap().is_none(), "a folder without scenes has none");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

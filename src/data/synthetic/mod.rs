@@ -1,18 +1,36 @@
 //! The embedded default data set: seeded synthetic driving scenes written in BDD-OIA's
-//! layout (see `data::bddoia`), so the loader that reads BDD-OIA reads them too.
+//! layout (see `data::bddoia`), so the loader that reads BDD-OIA reads them too, with
+//! each frame's scene parameters beside the labels (`scenes.jsonl`), so that any later
+//! command can re-render a frame and its counterfactuals (edit.rs) exactly.
 
+pub mod edit;
+mod render;
 pub mod scene;
+
+pub use edit::{Edit, Object};
+pub use scene::{Scene, Side};
 
 use crate::data::reasons::SIX_IN_BDD_OIA;
 use crate::error::{Error, Result};
 use crate::rng::Rng;
 use rayon::prelude::*;
-use scene::Scene;
+use serde::{Deserialize, Serialize};
 use serde_json::json;
+use std::collections::HashMap;
 use std::path::Path;
 
 /// Shares of the frames in the train, val and test files.
 pub const SPLIT_SHARES: [(&str, f64); 3] = [("train", 0.7), ("val", 0.15), ("test", 0.15)];
+
+/// The file beside the labels holding every frame's scene, one JSON object a line.
+pub const SCENES_FILE: &str = "scenes.jsonl";
+
+/// The renderer's version, stored with every scene: a scene re-rendered by another
+/// version could paint another frame, so such a file is refused (`load_scenes`).
+pub const GENERATOR: u32 = 2;
+
+/// JPEG quality of the written frames.
+pub const JPEG_QUALITY: u8 = 92;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct GenerateReport {
@@ -20,6 +38,30 @@ pub struct GenerateReport {
     /// How many frames carry each of the six reasons.
     pub reason_counts: [usize; 6],
     pub per_split: Vec<(String, usize)>,
+    /// Counterfactual and invariance images written (with `counterfactuals`).
+    pub counterfactuals: usize,
+}
+
+/// What to write.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GenerateConfig {
+    pub count: usize,
+    pub seed: u64,
+    pub width: usize,
+    pub height: usize,
+    pub overwrite: bool,
+    /// Also write every frame's counterfactuals and invariance edits as images
+    /// (`counterfactuals/`), for a person to look at.
+    pub counterfactuals: bool,
+}
+
+/// One line of `scenes.jsonl`.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SceneLine {
+    file_name: String,
+    generator: u32,
+    scene: Scene,
 }
 
 /// The scene of frame `index` of the data set with this seed: each frame has its own
@@ -29,8 +71,22 @@ pub fn scene_for(seed: u64, index: usize, width: usize, height: usize) -> Scene 
     Scene::sample(&mut rng, width, height)
 }
 
-/// Writes `count` frames (JPEG), their masks (PNG, bit r for reason r) and the two JSON
-/// files of each split into `out`. Refuses a folder that holds anything unless `overwrite`.
+/// A scene's frame as the data set stores it: rendered, then JPEG at [`JPEG_QUALITY`].
+pub fn frame_jpeg(scene: &Scene) -> Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, JPEG_QUALITY);
+    enc.encode_image(&scene.picture().to_rgb8()).map_err(|e| Error::new(format!("encoding a scene's JPEG: {e}")))?;
+    Ok(bytes)
+}
+
+/// A scene's frame as the model reads it from the data set: the JPEG decoded.
+pub fn frame_rgb(scene: &Scene) -> Result<image::RgbImage> {
+    crate::data::image::decode_rgb(&frame_jpeg(scene)?, "a rendered scene")
+}
+
+/// Writes `count` frames (JPEG), their masks (PNG, bit r for reason r), their scenes
+/// (`scenes.jsonl`) and the two JSON files of each split into `out`. Refuses a folder
+/// that holds anything unless `overwrite`.
 pub fn generate(
     out: &Path,
     count: usize,
@@ -39,37 +95,95 @@ pub fn generate(
     height: usize,
     overwrite: bool,
 ) -> Result<GenerateReport> {
+    generate_with(out, &GenerateConfig { count, seed, width, height, overwrite, counterfactuals: false })
+}
+
+/// [`generate`] with every setting.
+pub fn generate_with(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport> {
+    let (count, width, height) = (cfg.count, cfg.width, cfg.height);
     if count < 3 {
         return Err(Error::new(format!("--count {count}: at least 3 frames (one per split)")));
     }
     if !(32..=4096).contains(&width) || !(32..=4096).contains(&height) {
         return Err(Error::new(format!("--size {height}x{width}: each side must be in 32..=4096")));
     }
-    if out.exists() && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(true) && !overwrite {
+    if out.exists() && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(true) && !cfg.overwrite {
         return Err(Error::new(format!("{} exists and is not empty: pass --force to overwrite it", out.display())));
     }
     let images = out.join("lastframe").join("data");
     let masks = out.join("masks");
-    for d in [&images, &masks] {
+    let edits_dir = out.join("counterfactuals");
+    let mut dirs = vec![&images, &masks];
+    if cfg.counterfactuals {
+        dirs.push(&edits_dir);
+    }
+    for d in dirs {
         std::fs::create_dir_all(d).map_err(|e| Error::new(format!("{}: {e}", d.display())))?;
     }
     let name = |i: usize| format!("synthetic_{i:06}");
-    let labels: Vec<[bool; 6]> = (0..count)
+    let written: Vec<(Scene, Vec<String>)> = (0..count)
         .into_par_iter()
-        .map(|i| -> Result<[bool; 6]> {
-            let scene = scene_for(seed, i, width, height);
-            let (img, mask) = scene.render();
-            let img_path = images.join(format!("{}.jpg", name(i)));
-            let file =
-                std::fs::File::create(&img_path).map_err(|e| Error::new(format!("{}: {e}", img_path.display())))?;
-            let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(std::io::BufWriter::new(file), 92);
-            enc.encode_image(&img.to_rgb8()).map_err(|e| Error::new(format!("{}: {e}", img_path.display())))?;
-            let mask_path = masks.join(format!("{}.png", name(i)));
-            mask.to_luma8().save(&mask_path).map_err(|e| Error::new(format!("{}: {e}", mask_path.display())))?;
-            Ok(scene.reasons())
+        .map(|i| -> Result<(Scene, Vec<String>)> {
+            let scene = scene_for(cfg.seed, i, width, height);
+            write_frame(&scene, &images.join(format!("{}.jpg", name(i))), &masks.join(format!("{}.png", name(i))))?;
+            let edits =
+                if cfg.counterfactuals { write_counterfactuals(&scene, &edits_dir, &name(i))? } else { Vec::new() };
+            Ok((scene, edits))
         })
         .collect::<Result<_>>()?;
 
+    let mut lines = String::new();
+    for (i, (scene, _)) in written.iter().enumerate() {
+        let line = SceneLine { file_name: format!("{}.jpg", name(i)), generator: GENERATOR, scene: scene.clone() };
+        lines += &serde_json::to_string(&line).expect("a scene serializes");
+        lines.push('\n');
+    }
+    crate::io::write_atomic(&out.join(SCENES_FILE), lines.as_bytes())?;
+    if cfg.counterfactuals {
+        let index: String = written.iter().flat_map(|(_, e)| e.iter().map(|l| l.clone() + "\n")).collect();
+        crate::io::write_atomic(&edits_dir.join("index.jsonl"), index.as_bytes())?;
+    }
+    let labels: Vec<[bool; 6]> = written.iter().map(|(s, _)| s.reasons()).collect();
+    let per_split = write_splits(out, &labels, width, height, name)?;
+    let mut reason_counts = [0; 6];
+    for r in &labels {
+        for j in 0..6 {
+            reason_counts[j] += r[j] as usize;
+        }
+    }
+    let counterfactuals = written.iter().map(|(_, e)| e.len()).sum();
+    Ok(GenerateReport { count, reason_counts, per_split, counterfactuals })
+}
+
+/// A scene's frame and its mask.
+fn write_frame(scene: &Scene, image: &Path, mask: &Path) -> Result<()> {
+    std::fs::write(image, frame_jpeg(scene)?).map_err(|e| Error::new(format!("{}: {e}", image.display())))?;
+    scene.masks().to_luma8().save(mask).map_err(|e| Error::new(format!("{}: {e}", mask.display())))
+}
+
+/// Every causal and invariance edit of a scene as `<stem>__<edit>.jpg` and its mask;
+/// returns their index lines.
+fn write_counterfactuals(scene: &Scene, dir: &Path, stem: &str) -> Result<Vec<String>> {
+    let mut lines = Vec::new();
+    for edit in scene.causal_edits().into_iter().chain(scene.invariance_edits()) {
+        let edited = scene.edited(edit).expect("listed edits apply");
+        let file = format!("{stem}__{}", edit.name());
+        write_frame(&edited, &dir.join(format!("{file}.jpg")), &dir.join(format!("{file}.png")))?;
+        let line = json!({"file_name": format!("{file}.jpg"), "of": format!("{stem}.jpg"), "edit": edit, "reasons": edited.reasons()});
+        lines.push(line.to_string());
+    }
+    Ok(lines)
+}
+
+/// The actions and reasons files of each split: frames in order, cut by [`SPLIT_SHARES`].
+fn write_splits(
+    out: &Path,
+    labels: &[[bool; 6]],
+    width: usize,
+    height: usize,
+    name: impl Fn(usize) -> String,
+) -> Result<Vec<(String, usize)>> {
+    let count = labels.len();
     let mut start = 0;
     let mut per_split = Vec::new();
     for (k, (split, share)) in SPLIT_SHARES.iter().enumerate() {
@@ -101,11 +215,31 @@ pub fn generate(
         per_split.push((split.to_string(), end - start));
         start = end;
     }
-    let mut reason_counts = [0; 6];
-    for r in &labels {
-        for j in 0..6 {
-            reason_counts[j] += r[j] as usize;
-        }
+    Ok(per_split)
+}
+
+/// The scenes of a data set folder by file name, or `None` when it has no
+/// `scenes.jsonl` (BDD-OIA, or a synthetic set written before scenes were stored). Every
+/// line is checked: its JSON, the generator version, the scene's parameters.
+pub fn load_scenes(root: &Path) -> Result<Option<HashMap<String, Scene>>> {
+    let path = root.join(SCENES_FILE);
+    if !path.exists() {
+        return Ok(None);
     }
-    Ok(GenerateReport { count, reason_counts, per_split })
+    let text = std::fs::read_to_string(&path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
+    let mut scenes = HashMap::new();
+    for (k, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let at = || format!("{} line {}", path.display(), k + 1);
+        let parsed: SceneLine = serde_json::from_str(line).map_err(|e| Error::new(format!("{}: {e}", at())))?;
+        if parsed.generator != GENERATOR {
+            return Err(Error::new(format!(
+                "{}: a scene of generator version {}, this ria renders version {GENERATOR}: regenerate the data set (ria generate)",
+                at(),
+                parsed.generator
+            )));
+        }
+        parsed.scene.check().map_err(|e| Error::new(format!("{}: {e}", at())))?;
+        scenes.insert(parsed.file_name, parsed.scene);
+    }
+    Ok(Some(scenes))
 }

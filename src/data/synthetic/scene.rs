@@ -15,9 +15,14 @@
 //! Distractors that do not change the labels: far cars, cars ahead in the ego lane, sky,
 //! buildings, trees, signs, shadows, lighting and colour jitter, noise, small camera
 //! pitch and yaw, and curvature.
+//!
+//! A [`Scene`] holds every parameter of its picture explicitly (no generator is consumed
+//! while painting, except the pixel noise's own seed), so an edit of one parameter
+//! (edit.rs: a counterfactual) changes the picture only where that parameter is drawn,
+//! and a scene stored as JSON (`scenes.jsonl`) re-renders to the same frame.
 
-use crate::draw::{Canvas, MaskCanvas};
 use crate::rng::Rng;
+use serde::{Deserialize, Serialize};
 
 /// A car nearer than this (in depth t, 0 at the bottom of the image, 1 at the horizon)
 /// is an obstacle; cars are placed either nearer than NEAR or farther than FAR, so no
@@ -26,11 +31,12 @@ pub const NEAR: f32 = 0.30;
 pub const FAR: f32 = 0.48;
 /// Dashed markings: metres from the bottom row to the camera's ground point, and the
 /// length and period of a dash on the ground.
-const DASH_NEAR: f32 = 4.0;
-const DASH_LENGTH: f32 = 3.0;
-const DASH_PERIOD: f32 = 9.0;
+pub(super) const DASH_NEAR: f32 = 4.0;
+pub(super) const DASH_LENGTH: f32 = 3.0;
+pub(super) const DASH_PERIOD: f32 = 9.0;
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Car {
     /// Lane index, 0 = leftmost.
     pub lane: usize,
@@ -39,7 +45,96 @@ pub struct Car {
     pub color: [f32; 3],
 }
 
-#[derive(Clone, Debug)]
+/// Where the road lies in the picture (pixels).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Camera {
+    /// The horizon's row.
+    pub horizon: f32,
+    /// The vanishing point's column.
+    pub vanish_x: f32,
+    /// A lane's width at the bottom row.
+    pub lane_width: f32,
+    /// The ego lane's centre at the bottom row, from the frame's centre.
+    pub ego_offset: f32,
+    /// Sideways bend of the road at the horizon (quadratic in depth).
+    pub curvature: f32,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Building {
+    pub x0: f32,
+    pub width: f32,
+    pub height: f32,
+    pub color: [f32; 3],
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tree {
+    pub x: f32,
+    pub radius: f32,
+    pub leaves: [f32; 3],
+}
+
+/// A shadow across the road between depths t0 and t1, from boundary coordinate b0 to b1
+/// (lane units, 0 = the left edge of lane 0).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Shadow {
+    pub t0: f32,
+    pub t1: f32,
+    pub b0: f32,
+    pub b1: f32,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Side {
+    Left,
+    Right,
+}
+
+impl Side {
+    pub const BOTH: [Side; 2] = [Side::Left, Side::Right];
+    /// The first of the side's three reasons (obstacles, no lane, solid line).
+    pub fn first_reason(self) -> usize {
+        match self {
+            Side::Left => 0,
+            Side::Right => 3,
+        }
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Side::Left => "left",
+            Side::Right => "right",
+        }
+    }
+}
+
+/// A sign beside the road, a third of a lane beyond the road's edge on its side.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sign {
+    pub side: Side,
+    pub depth: f32,
+}
+
+/// Lighting, colour jitter and noise over the whole frame: p ← p · gain · tint + noise · u,
+/// u uniform in [−1, 1) from the generator seeded with `noise_seed`, one draw per pixel
+/// and channel in row-major order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Lighting {
+    pub gain: f32,
+    pub tint: [f32; 3],
+    pub noise: f32,
+    pub noise_seed: u64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Scene {
     pub width: usize,
     pub height: usize,
@@ -48,14 +143,60 @@ pub struct Scene {
     pub ego: usize,
     /// For each of the lanes + 1 boundaries, left to right: solid (true) or dashed.
     pub solid: Vec<bool>,
+    /// For each boundary: where its dashes start, in metres, in [0, DASH_PERIOD) (used
+    /// where the boundary is dashed).
+    pub dash_phase: Vec<f32>,
+    /// In the order they were placed; painted far to near.
     pub cars: Vec<Car>,
-    horizon: f32,
-    vanish_x: f32,
-    lane_width: f32,
-    ego_offset: f32,
-    curvature: f32,
-    marking_yellow: bool,
-    seed: u64,
+    pub camera: Camera,
+    /// The markings between lanes are yellow (the road's edges stay white).
+    pub marking_yellow: bool,
+    pub sky_top: [f32; 3],
+    pub verge: [f32; 3],
+    pub road_grey: f32,
+    pub buildings: Vec<Building>,
+    pub trees: Vec<Tree>,
+    pub shadows: Vec<Shadow>,
+    pub sign: Option<Sign>,
+    pub lighting: Lighting,
+    /// Seeds the choices an edit makes (a new car's colour, a new lighting), so each
+    /// edit of a scene is the same every time.
+    pub edit_seed: u64,
+}
+
+pub(super) fn car_color(rng: &mut Rng) -> [f32; 3] {
+    const PALETTE: [[f32; 3]; 7] = [
+        [0.8, 0.1, 0.1],
+        [0.1, 0.2, 0.7],
+        [0.9, 0.9, 0.9],
+        [0.15, 0.15, 0.15],
+        [0.6, 0.6, 0.62],
+        [0.1, 0.5, 0.2],
+        [0.85, 0.65, 0.1],
+    ];
+    let c = PALETTE[rng.range(0, PALETTE.len() - 1)];
+    c.map(|v| (v * rng.uniform(0.85, 1.1) as f32).min(1.0))
+}
+
+fn uniform3(rng: &mut Rng, lo: [f64; 3], hi: [f64; 3]) -> [f32; 3] {
+    [0, 1, 2].map(|k| rng.uniform(lo[k], hi[k]) as f32)
+}
+
+pub(super) fn sample_sky(rng: &mut Rng) -> [f32; 3] {
+    uniform3(rng, [0.35, 0.5, 0.75], [0.6, 0.7, 0.95])
+}
+
+pub(super) fn sample_building_color(rng: &mut Rng) -> [f32; 3] {
+    let g = rng.uniform(0.35, 0.75) as f32;
+    [g, g * rng.uniform(0.9, 1.05) as f32, g * rng.uniform(0.85, 1.1) as f32]
+}
+
+pub(super) fn sample_leaves(rng: &mut Rng) -> [f32; 3] {
+    [0.12, rng.uniform(0.35, 0.55) as f32, 0.15]
+}
+
+pub(super) fn sample_tint(rng: &mut Rng) -> [f32; 3] {
+    [0, 1, 2].map(|_| rng.uniform(0.92, 1.08) as f32)
 }
 
 impl Scene {
@@ -65,6 +206,7 @@ impl Scene {
         let lanes = rng.range(1, 4);
         let ego = rng.range(0, lanes - 1);
         let solid: Vec<bool> = (0..=lanes).map(|b| b == 0 || b == lanes || rng.next_f64() < 0.45).collect();
+        let dash_phase = (0..=lanes).map(|_| rng.uniform(0.0, DASH_PERIOD as f64) as f32).collect();
         let mut cars = Vec::new();
         for lane in 0..lanes {
             let adjacent = lane + 1 == ego || lane == ego + 1;
@@ -79,50 +221,171 @@ impl Scene {
                 }
             }
         }
-        cars.sort_by(|a, b| b.depth.total_cmp(&a.depth)); // far first: near cars are drawn over them
+        let camera = Camera {
+            horizon: h * rng.uniform(0.38, 0.46) as f32,
+            vanish_x: w * rng.uniform(0.44, 0.56) as f32,
+            lane_width: w * rng.uniform(0.42, 0.56) as f32,
+            ego_offset: w * rng.uniform(-0.05, 0.05) as f32,
+            curvature: w * rng.uniform(-0.12, 0.12) as f32,
+        };
+        let marking_yellow = rng.next_f64() < 0.3;
+        let sky_top = sample_sky(rng);
+        let verge = uniform3(rng, [0.25, 0.4, 0.2], [0.45, 0.6, 0.35]);
+        let buildings = (0..rng.range(3, 8))
+            .map(|_| {
+                let width = w * rng.uniform(0.05, 0.16) as f32;
+                let x0 = if rng.next_f64() < 0.5 { rng.uniform(0.0, 0.35) } else { rng.uniform(0.6, 0.95) } as f32 * w;
+                let height = h * rng.uniform(0.06, 0.22) as f32;
+                Building { x0, width, height, color: sample_building_color(rng) }
+            })
+            .collect();
+        let trees = (0..rng.range(0, 4))
+            .map(|_| {
+                let x = if rng.next_f64() < 0.5 { rng.uniform(0.0, 0.2) } else { rng.uniform(0.8, 1.0) } as f32 * w;
+                Tree { x, radius: h * rng.uniform(0.04, 0.09) as f32, leaves: sample_leaves(rng) }
+            })
+            .collect();
+        let road_grey = rng.uniform(0.28, 0.45) as f32;
+        let shadows = (0..rng.range(0, 3))
+            .map(|_| {
+                let t0 = rng.uniform(0.0, 0.7) as f32;
+                let t1 = (t0 + rng.uniform(0.05, 0.2) as f32).min(0.95);
+                let b0 = rng.uniform(-0.5, lanes as f64) as f32;
+                Shadow { t0, t1, b0, b1: b0 + rng.uniform(0.3, 1.5) as f32 }
+            })
+            .collect();
+        let sign = (rng.next_f64() < 0.5).then(|| {
+            let depth = rng.uniform(0.2, 0.6) as f32;
+            Sign { side: if rng.next_f64() < 0.5 { Side::Left } else { Side::Right }, depth }
+        });
+        let lighting = Lighting {
+            gain: rng.uniform(0.75, 1.2) as f32,
+            tint: sample_tint(rng),
+            noise: rng.uniform(0.0, 0.04) as f32,
+            noise_seed: rng.next_u64(),
+        };
         Scene {
             width,
             height,
             lanes,
             ego,
             solid,
+            dash_phase,
             cars,
-            horizon: h * rng.uniform(0.38, 0.46) as f32,
-            vanish_x: w * rng.uniform(0.44, 0.56) as f32,
-            lane_width: w * rng.uniform(0.42, 0.56) as f32,
-            ego_offset: w * rng.uniform(-0.05, 0.05) as f32,
-            curvature: w * rng.uniform(-0.12, 0.12) as f32,
-            marking_yellow: rng.next_f64() < 0.3,
-            seed: rng.next_u64(),
+            camera,
+            marking_yellow,
+            sky_top,
+            verge,
+            road_grey,
+            buildings,
+            trees,
+            shadows,
+            sign,
+            lighting,
+            edit_seed: rng.next_u64(),
         }
+    }
+
+    /// The lane beside the ego lane on `side`, if there is one.
+    pub fn lane_beside(&self, side: Side) -> Option<usize> {
+        match side {
+            Side::Left => self.ego.checked_sub(1),
+            Side::Right => (self.ego + 1 < self.lanes).then_some(self.ego + 1),
+        }
+    }
+
+    /// The boundary between the ego lane and `side`.
+    pub fn ego_boundary(&self, side: Side) -> usize {
+        match side {
+            Side::Left => self.ego,
+            Side::Right => self.ego + 1,
+        }
+    }
+
+    /// Whether a car counts as an obstacle on `side`: near, in the lane beside ego there.
+    pub fn is_obstacle(&self, car: &Car, side: Side) -> bool {
+        self.lane_beside(side) == Some(car.lane) && car.depth < NEAR
     }
 
     /// The six reasons, in canonical order.
     pub fn reasons(&self) -> [bool; 6] {
-        let left = self.ego.checked_sub(1);
-        let right = (self.ego + 1 < self.lanes).then_some(self.ego + 1);
-        let near_car =
-            |lane: Option<usize>| lane.is_some_and(|l| self.cars.iter().any(|c| c.lane == l && c.depth < NEAR));
-        [
-            near_car(left),
-            left.is_none(),
-            left.is_some() && self.solid[self.ego],
-            near_car(right),
-            right.is_none(),
-            right.is_some() && self.solid[self.ego + 1],
-        ]
+        let mut r = [false; 6];
+        for side in Side::BOTH {
+            let k = side.first_reason();
+            let lane = self.lane_beside(side);
+            r[k] = self.cars.iter().any(|c| self.is_obstacle(c, side));
+            r[k + 1] = lane.is_none();
+            r[k + 2] = lane.is_some() && self.solid[self.ego_boundary(side)];
+        }
+        r
     }
 
-    /// Image position of boundary `b` (0 = left edge of lane 0) at depth t.
-    fn boundary_x(&self, b: f32, t: f32) -> f32 {
-        let bottom = self.width as f32 / 2.0 + self.ego_offset + (b - self.ego as f32 - 0.5) * self.lane_width;
-        bottom + t * (self.vanish_x - bottom) + self.curvature * t * t
+    /// Parameters a stored scene must satisfy before it is rendered (scenes.jsonl is a
+    /// user's file): sizes, lane counts and every list's length consistent, every number
+    /// finite.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        if !(1..=4096).contains(&self.width) || !(1..=4096).contains(&self.height) {
+            return Err(format!("frame size {}×{} outside 1..=4096", self.height, self.width));
+        }
+        if self.lanes == 0 || self.lanes > 16 || self.ego >= self.lanes {
+            return Err(format!("{} lanes with the ego car in lane {}", self.lanes, self.ego));
+        }
+        if self.solid.len() != self.lanes + 1 || self.dash_phase.len() != self.lanes + 1 {
+            return Err(format!(
+                "{} lanes need {} boundaries; solid has {}, dash_phase {}",
+                self.lanes,
+                self.lanes + 1,
+                self.solid.len(),
+                self.dash_phase.len()
+            ));
+        }
+        if let Some(car) = self.cars.iter().find(|c| c.lane >= self.lanes || !(0.0..1.0).contains(&c.depth)) {
+            return Err(format!(
+                "a car in lane {} at depth {} (lanes 0..{}, depth in [0, 1))",
+                car.lane, car.depth, self.lanes
+            ));
+        }
+        if self.cars.len() > 64 || self.buildings.len() > 64 || self.trees.len() > 64 || self.shadows.len() > 64 {
+            return Err("more than 64 cars, buildings, trees or shadows".into());
+        }
+        let c = &self.camera;
+        let mut numbers = vec![c.horizon, c.vanish_x, c.lane_width, c.ego_offset, c.curvature, self.road_grey];
+        numbers.extend(self.dash_phase.iter().copied());
+        numbers.extend([self.lighting.gain, self.lighting.noise]);
+        numbers.extend(self.lighting.tint.iter().chain(&self.sky_top).chain(&self.verge).copied());
+        for car in &self.cars {
+            numbers.extend(car.color);
+        }
+        for b in &self.buildings {
+            numbers.extend([b.x0, b.width, b.height]);
+            numbers.extend(b.color);
+        }
+        for t in &self.trees {
+            numbers.extend([t.x, t.radius]);
+            numbers.extend(t.leaves);
+        }
+        for s in &self.shadows {
+            numbers.extend([s.t0, s.t1, s.b0, s.b1]);
+        }
+        numbers.extend(self.sign.iter().map(|s| s.depth));
+        if numbers.iter().any(|v| !v.is_finite() || v.abs() > 1e6) {
+            return Err("a number that is not finite or over 10⁶ in magnitude".into());
+        }
+        Ok(())
     }
-    fn y_at(&self, t: f32) -> f32 {
-        self.height as f32 - t * (self.height as f32 - self.horizon)
+
+    /// Image column of boundary `b` (0 = left edge of lane 0) at depth t.
+    pub(super) fn boundary_x(&self, b: f32, t: f32) -> f32 {
+        let c = &self.camera;
+        let bottom = self.width as f32 / 2.0 + c.ego_offset + (b - self.ego as f32 - 0.5) * c.lane_width;
+        bottom + t * (c.vanish_x - bottom) + c.curvature * t * t
+    }
+    /// Image row of depth t.
+    pub(super) fn y_at(&self, t: f32) -> f32 {
+        self.height as f32 - t * (self.height as f32 - self.camera.horizon)
     }
     /// A strip along boundary b between depths t0 and t1, `half` pixels wide at t = 0.
-    fn strip(&self, b: f32, t0: f32, t1: f32, half: f32) -> Vec<(f32, f32)> {
+    pub(super) fn strip(&self, b: f32, t0: f32, t1: f32, half: f32) -> Vec<(f32, f32)> {
         let steps = 8;
         let mut left = Vec::new();
         let mut right = Vec::new();
@@ -138,7 +401,7 @@ impl Scene {
         left
     }
     /// The area between boundaries b0 and b1 from depth t0 to t1.
-    fn band(&self, b0: f32, b1: f32, t0: f32, t1: f32) -> Vec<(f32, f32)> {
+    pub(super) fn band(&self, b0: f32, b1: f32, t0: f32, t1: f32) -> Vec<(f32, f32)> {
         let steps = 8;
         let mut pts: Vec<(f32, f32)> = (0..=steps)
             .map(|k| t0 + (t1 - t0) * k as f32 / steps as f32)
@@ -153,210 +416,47 @@ impl Scene {
         pts
     }
     /// A car's box in the image: (x0, y0, x1, y1).
-    fn car_box(&self, car: &Car) -> (f32, f32, f32, f32) {
+    pub(super) fn car_box(&self, car: &Car) -> (f32, f32, f32, f32) {
         let t = car.depth;
-        let cx = (self.boundary_x(car.lane as f32, t) + self.boundary_x(car.lane as f32 + 1.0, t)) / 2.0;
-        let lane_w = self.boundary_x(car.lane as f32 + 1.0, t) - self.boundary_x(car.lane as f32, t);
-        let cw = lane_w * 0.72;
+        let (left, right) = (self.boundary_x(car.lane as f32, t), self.boundary_x(car.lane as f32 + 1.0, t));
+        let cx = (left + right) / 2.0;
+        let cw = (right - left) * 0.72;
         let ch = cw * 0.78;
         let bottom = self.y_at(t);
         (cx - cw / 2.0, bottom - ch, cx + cw / 2.0, bottom)
     }
-
-    /// Renders the frame and the reasons' masks. The painters run in this order from one
-    /// generator, so a scene always paints the same frame.
-    pub fn render(&self) -> (Canvas, MaskCanvas) {
-        let mut rng = Rng::new(self.seed);
-        let mut img = Canvas::new(self.width, self.height, [0.3, 0.5, 0.3]);
-        self.paint_surroundings(&mut img, &mut rng);
-        self.paint_road(&mut img, &mut rng);
-        self.paint_markings(&mut img, &mut rng);
-        self.paint_sign(&mut img, &mut rng);
-        self.paint_cars(&mut img);
-        self.paint_lighting(&mut img, &mut rng);
-        (img, self.masks())
+    /// The region a car's reason mask covers: its box padded by a tenth of its width,
+    /// which holds everything painted for it (its shadow too).
+    pub(super) fn car_region(&self, car: &Car) -> (f32, f32, f32, f32) {
+        let (x0, y0, x1, y1) = self.car_box(car);
+        let pad = (x1 - x0) * 0.1;
+        (x0 - pad, y0 - pad, x1 + pad, y1 + pad)
     }
-
-    /// Sky, ground, buildings and trees along the horizon.
-    fn paint_surroundings(&self, img: &mut Canvas, rng: &mut Rng) {
-        let (w, h) = (self.width as f32, self.height as f32);
-        let hz = self.horizon;
-        // Sky and ground.
-        let sky_top = [rng.uniform(0.35, 0.6) as f32, rng.uniform(0.5, 0.7) as f32, rng.uniform(0.75, 0.95) as f32];
-        img.gradient(0, hz as usize + 1, sky_top, [0.85, 0.88, 0.9]);
-        let verge = [rng.uniform(0.25, 0.45) as f32, rng.uniform(0.4, 0.6) as f32, rng.uniform(0.2, 0.35) as f32];
-        img.gradient(hz as usize + 1, self.height, [verge[0] * 0.8, verge[1] * 0.8, verge[2] * 0.8], verge);
-        // Buildings and trees along the horizon, on both sides.
-        for _ in 0..rng.range(3, 8) {
-            let bw = w * rng.uniform(0.05, 0.16) as f32;
-            let left_side = rng.next_f64() < 0.5;
-            let x0 = if left_side { rng.uniform(0.0, 0.35) as f32 * w } else { rng.uniform(0.6, 0.95) as f32 * w };
-            let bh = h * rng.uniform(0.06, 0.22) as f32;
-            let g = rng.uniform(0.35, 0.75) as f32;
-            img.rect(
-                x0,
-                hz - bh,
-                x0 + bw,
-                hz + 2.0,
-                [g, g * rng.uniform(0.9, 1.05) as f32, g * rng.uniform(0.85, 1.1) as f32],
-                1.0,
-            );
-        }
-        for _ in 0..rng.range(0, 4) {
-            let x = if rng.next_f64() < 0.5 { rng.uniform(0.0, 0.2) } else { rng.uniform(0.8, 1.0) } as f32 * w;
-            let r = h * rng.uniform(0.04, 0.09) as f32;
-            img.rect(x - r * 0.12, hz - r, x + r * 0.12, hz + r * 0.6, [0.35, 0.25, 0.15], 1.0);
-            img.ellipse(x, hz - r * 1.3, r, r * 0.9, [0.12, rng.uniform(0.35, 0.55) as f32, 0.15], 1.0);
-        }
-    }
-
-    /// The asphalt over all lanes, and shadows across it.
-    fn paint_road(&self, img: &mut Canvas, rng: &mut Rng) {
-        // The road: asphalt over all lanes, with a little shoulder.
-        let lanes = self.lanes as f32;
-        let grey = rng.uniform(0.28, 0.45) as f32;
-        img.polygon(&self.band(-0.08, lanes + 0.08, 0.0, 1.0), [grey, grey, grey * 1.03], 1.0);
-        // Shadows across the road.
-        for _ in 0..rng.range(0, 3) {
-            let t0 = rng.uniform(0.0, 0.7) as f32;
-            let t1 = (t0 + rng.uniform(0.05, 0.2) as f32).min(0.95);
-            let b0 = rng.uniform(-0.5, lanes as f64) as f32;
-            img.polygon(&self.band(b0, b0 + rng.uniform(0.3, 1.5) as f32, t0, t1), [0.05, 0.05, 0.08], 0.35);
-        }
-    }
-
-    /// Solid or dashed markings on every boundary.
-    fn paint_markings(&self, img: &mut Canvas, rng: &mut Rng) {
-        let w = self.width as f32;
-        // White, or yellow for the boundaries between lanes.
-        let white = [0.95, 0.95, 0.92];
-        let yellow = [0.95, 0.8, 0.2];
-        let half = w * 0.009;
-        for b in 0..=self.lanes {
-            let color = if self.marking_yellow && b > 0 && b < self.lanes { yellow } else { white };
-            if self.solid[b] {
-                img.polygon(&self.strip(b as f32, 0.0, 0.97, half), color, 1.0);
-            } else {
-                // Dashes of constant length on the ground: in depth t (a flat road, the
-                // bottom row DASH_NEAR metres ahead) a point d metres ahead sits at
-                // t = 1 − DASH_NEAR / d, so near dashes look long and far ones short.
-                let mut d = DASH_NEAR + rng.uniform(0.0, DASH_PERIOD as f64) as f32 - DASH_PERIOD;
-                while d < 200.0 {
-                    let (t0, t1) = (
-                        (1.0 - DASH_NEAR / d.max(DASH_NEAR)).max(0.0),
-                        (1.0 - DASH_NEAR / (d + DASH_LENGTH).max(DASH_NEAR)).min(0.97),
-                    );
-                    if t1 > t0 {
-                        img.polygon(&self.strip(b as f32, t0, t1, half), color, 1.0);
-                    }
-                    d += DASH_PERIOD;
-                }
-            }
-        }
-    }
-
-    /// A sign beside the road, half the time.
-    fn paint_sign(&self, img: &mut Canvas, rng: &mut Rng) {
-        let (h, lanes) = (self.height as f32, self.lanes as f32);
-        if rng.next_f64() < 0.5 {
-            let t = rng.uniform(0.2, 0.6) as f32;
-            let side = if rng.next_f64() < 0.5 { -0.35 } else { lanes + 0.35 };
-            let (x, y) = (self.boundary_x(side, t), self.y_at(t));
-            let s = (1.0 - t) * h * 0.12;
-            img.rect(x - s * 0.06, y - s * 1.6, x + s * 0.06, y, [0.5, 0.5, 0.5], 1.0);
-            img.rect(x - s * 0.4, y - s * 2.2, x + s * 0.4, y - s * 1.5, [0.1, 0.3, 0.75], 1.0);
-        }
-    }
-
-    /// Cars, far to near, each with its shadow.
-    fn paint_cars(&self, img: &mut Canvas) {
-        for car in &self.cars {
-            let (x0, y0, x1, y1) = self.car_box(car);
-            let cw = x1 - x0;
-            img.ellipse((x0 + x1) / 2.0, y1, cw * 0.6, cw * 0.08, [0.02, 0.02, 0.02], 0.6);
-            img.rect(x0, y0 + (y1 - y0) * 0.3, x1, y1 - (y1 - y0) * 0.08, car.color, 1.0);
-            img.rect(x0 + cw * 0.12, y0, x1 - cw * 0.12, y0 + (y1 - y0) * 0.35, car.color.map(|c| c * 0.85), 1.0);
-            img.rect(
-                x0 + cw * 0.18,
-                y0 + (y1 - y0) * 0.05,
-                x1 - cw * 0.18,
-                y0 + (y1 - y0) * 0.3,
-                [0.15, 0.18, 0.22],
-                1.0,
-            );
-            img.rect(
-                x0 + cw * 0.04,
-                y0 + (y1 - y0) * 0.45,
-                x0 + cw * 0.18,
-                y0 + (y1 - y0) * 0.58,
-                [0.85, 0.1, 0.1],
-                1.0,
-            );
-            img.rect(
-                x1 - cw * 0.18,
-                y0 + (y1 - y0) * 0.45,
-                x1 - cw * 0.04,
-                y0 + (y1 - y0) * 0.58,
-                [0.85, 0.1, 0.1],
-                1.0,
-            );
-            img.rect(x0 + cw * 0.05, y1 - (y1 - y0) * 0.1, x0 + cw * 0.22, y1, [0.05, 0.05, 0.05], 1.0);
-            img.rect(x1 - cw * 0.22, y1 - (y1 - y0) * 0.1, x1 - cw * 0.05, y1, [0.05, 0.05, 0.05], 1.0);
-        }
-    }
-
-    /// Lighting, colour jitter and noise over the whole frame.
-    fn paint_lighting(&self, img: &mut Canvas, rng: &mut Rng) {
-        // Lighting, colour jitter and noise.
-        let gain = rng.uniform(0.75, 1.2) as f32;
-        let tint = [0, 1, 2].map(|_| rng.uniform(0.92, 1.08) as f32);
-        let noise = rng.uniform(0.0, 0.04) as f32;
-        for p in &mut img.pixels {
-            for c in 0..3 {
-                p[c] = p[c] * gain * tint[c] + noise * (2.0 * rng.next_f64() as f32 - 1.0);
-            }
-        }
-    }
-
-    /// The masks, bit r where reason r is grounded.
-    fn masks(&self) -> MaskCanvas {
-        let w = self.width as f32;
-        // Masks, bit r for reason r.
-        let mut mask = MaskCanvas::new(self.width, self.height);
+    /// The verge beside the ego lane on `side` (a reason mask: to depth 0.6).
+    pub(super) fn verge_region(&self, side: Side) -> Vec<(f32, f32)> {
         let e = self.ego as f32;
-        let reasons = self.reasons();
-        for (side, lane, boundary, verge_from, verge_to) in [
-            (0usize, self.ego.checked_sub(1), e, -3.0, e),
-            (3, (self.ego + 1 < self.lanes).then_some(self.ego + 1), e + 1.0, e + 1.0, e + 4.0),
-        ] {
-            if reasons[side] {
-                for car in self.cars.iter().filter(|c| Some(c.lane) == lane && c.depth < NEAR) {
-                    let (x0, y0, x1, y1) = self.car_box(car);
-                    let pad = (x1 - x0) * 0.1;
-                    mask.rect(x0 - pad, y0 - pad, x1 + pad, y1 + pad, side);
-                }
-            }
-            if reasons[side + 1] {
-                mask.polygon(&self.band(verge_from, verge_to, 0.0, 0.6), side + 1);
-            }
-            if reasons[side + 2] {
-                mask.polygon(&self.strip(boundary, 0.0, 0.75, w * 0.035), side + 2);
-            }
+        match side {
+            Side::Left => self.band(-3.0, e, 0.0, 0.6),
+            Side::Right => self.band(e + 1.0, e + 4.0, 0.0, 0.6),
         }
-        mask
     }
-}
-
-fn car_color(rng: &mut Rng) -> [f32; 3] {
-    const PALETTE: [[f32; 3]; 7] = [
-        [0.8, 0.1, 0.1],
-        [0.1, 0.2, 0.7],
-        [0.9, 0.9, 0.9],
-        [0.15, 0.15, 0.15],
-        [0.6, 0.6, 0.62],
-        [0.1, 0.5, 0.2],
-        [0.85, 0.65, 0.1],
-    ];
-    let c = PALETTE[rng.range(0, PALETTE.len() - 1)];
-    c.map(|v| (v * rng.uniform(0.85, 1.1) as f32).min(1.0))
+    /// The marking between ego and `side` (a reason mask: a strip 3.5 % of the width
+    /// either side of the line at the bottom, to depth 0.75).
+    pub(super) fn marking_region(&self, side: Side) -> Vec<(f32, f32)> {
+        self.strip(self.ego_boundary(side) as f32, 0.0, 0.75, self.width as f32 * 0.035)
+    }
+    /// A sign's post and plate: (x0, y0, x1, y1) around both.
+    pub(super) fn sign_box(&self, sign: &Sign) -> (f32, f32, f32, f32) {
+        let (x, y, s) = self.sign_anchor(sign);
+        (x - s * 0.4, y - s * 2.2, x + s * 0.4, y)
+    }
+    /// The sign's foot and size.
+    pub(super) fn sign_anchor(&self, sign: &Sign) -> (f32, f32, f32) {
+        let b = match sign.side {
+            Side::Left => -0.35,
+            Side::Right => self.lanes as f32 + 0.35,
+        };
+        let t = sign.depth;
+        (self.boundary_x(b, t), self.y_at(t), (1.0 - t) * self.height as f32 * 0.12)
+    }
 }
