@@ -210,7 +210,10 @@ fn run_row(
     } else {
         writeln!(log, "auditing the explanations of {} test frames", cfg.audit_count.min(test.len())).ok();
         let frames: Vec<_> = test.iter().take(cfg.audit_count).cloned().collect();
-        let audited = audit(&model, &mut store, &frames, &vocab, &AuditConfig { seed, ..AuditConfig::default() })?;
+        let scenes = crate::data::synthetic::load_scenes(&cfg.data)?;
+        let inputs = crate::audit::AuditInputs { scenes: scenes.as_ref() };
+        let audited =
+            audit(&model, &mut store, &frames, &vocab, &AuditConfig { seed, ..AuditConfig::default() }, &inputs)?;
         crate::io::write_json(&audit_path, &audited)?;
         Some(headline(&serde_json::to_value(&audited).map_err(|e| Error::new(e.to_string()))?))
     };

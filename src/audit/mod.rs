@@ -16,25 +16,32 @@
 //! One batch of frames at a time: load, encode once, decode, then every intervention on
 //! the same encoded regions; the pixel interventions encode their modified frames.
 
+mod counterfactual;
 mod pixels;
 mod report;
+mod runs;
 
+pub use counterfactual::{CounterfactualFigures, Estimate, ReasonCounterfactual, ShownCounterfactual};
 pub use report::{AuditReport, DecodingFigures, DeletionFigures, PixelFigures, ReasonAudit};
 
 use crate::data::bddoia::Sample;
 use crate::data::loader::load_images;
 use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
+use crate::data::synthetic::Scene;
 use crate::describe::{decode_config, DescribeOptions, Explanation};
 use crate::error::Result;
 use crate::eval::grounding::{mean_map, GroundingTally};
 use crate::eval::report::add_generated_grounding;
+use crate::eval::stats::Bootstrap;
 use crate::models::decode::{score, Sentence};
 use crate::models::{Attend, RiaModel};
 use crate::params::ParamStore;
 use crate::tape::{Tape, Var};
+use counterfactual::CounterfactualTally;
 use pixels::PixelTally;
 use report::{DecodingTally, ImageAudit};
+use std::collections::HashMap;
 
 /// How the audit runs.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -49,13 +56,26 @@ pub struct AuditConfig {
     /// The masked cells are the fewest, most attended first, holding this share of a
     /// reason's pooled attention (0.5: half, the documented test).
     pub mask_share: f64,
+    /// The intervals' resamples over frames.
+    pub bootstrap: Bootstrap,
 }
 
 impl Default for AuditConfig {
     fn default() -> Self {
-        AuditConfig { batch: 16, seed: 2022, deletion_steps: 16, mask_share: 0.5 }
+        AuditConfig { batch: 16, seed: 2022, deletion_steps: 16, mask_share: 0.5, bootstrap: Bootstrap::default() }
     }
 }
+
+/// What the audit reads besides the frames.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct AuditInputs<'a> {
+    /// The scenes of a synthetic data set by file name (`data::synthetic::load_scenes`):
+    /// with them the audit renders each frame's counterfactuals.
+    pub scenes: Option<&'a HashMap<String, Scene>>,
+}
+
+/// How many frames' counterfactuals the report shows.
+pub const SHOWN_COUNTERFACTUALS: usize = 6;
 
 /// The three decoding interventions, in report order.
 pub const DECODING: [(&str, Attend); 3] =
@@ -82,6 +102,7 @@ struct Tallies {
     base: DecodingTally,
     decoding: Vec<DecodingTally>,
     pixel: PixelTally,
+    counterfactual: Option<CounterfactualTally>,
     images: Vec<ImageAudit>,
 }
 
@@ -92,6 +113,7 @@ pub fn audit(
     samples: &[Sample],
     vocab: &Vocabulary,
     cfg: &AuditConfig,
+    inputs: &AuditInputs<'_>,
 ) -> Result<AuditReport> {
     let names: Vec<String> = vocab.set.phrases().iter().map(|s| s.to_string()).collect();
     let grid = model.cfg.feature_size();
@@ -102,24 +124,30 @@ pub fn audit(
         base: DecodingTally::new(names.len()),
         decoding: DECODING.iter().map(|_| DecodingTally::new(names.len())).collect(),
         pixel: PixelTally::new(names.len(), grid.0 * grid.1, cfg.deletion_steps, cfg.mask_share),
+        counterfactual: inputs.scenes.map(|_| CounterfactualTally::new(SHOWN_COUNTERFACTUALS)),
         images: Vec::with_capacity(samples.len()),
         names,
         grid,
     };
     for (chunk_index, chunk) in samples.chunks(cfg.batch.max(1)).enumerate() {
-        audit_batch(model, store, vocab, cfg, chunk, chunk_index * cfg.batch.max(1), &mut t)?;
+        audit_batch(model, store, vocab, cfg, inputs, chunk, chunk_index * cfg.batch.max(1), &mut t)?;
     }
     let grounding = t.any_mask.then(|| (t.generated.summary(&t.names), t.teacher_forced.summary(&t.names)));
-    Ok(AuditReport::assemble(&t.names, samples.len(), &t.base, grounding, &t.decoding, &t.pixel, t.images))
+    let counterfactual = t.counterfactual.as_ref().map(|c| (c.figures(&t.names, &cfg.bootstrap), c.shown()));
+    let parts = report::Parts { grounding, decoding: &t.decoding, pixel: &t.pixel, counterfactual };
+    Ok(AuditReport::assemble(&t.names, samples.len(), &t.base, parts, t.images))
 }
 
 /// One batch of frames (the first is frame `first` of the audited set): decoded, judged
-/// on its masks, decoded under each intervention, then its pixels changed.
+/// on its masks, decoded under each intervention, then its pixels changed, then its
+/// counterfactuals rendered.
+#[allow(clippy::too_many_arguments)]
 fn audit_batch(
     model: &RiaModel,
     store: &mut ParamStore<f32>,
     vocab: &Vocabulary,
     cfg: &AuditConfig,
+    inputs: &AuditInputs<'_>,
     chunk: &[Sample],
     first: usize,
     t: &mut Tallies,
@@ -148,8 +176,11 @@ fn audit_batch(
         decoding_intervention(model, &mut tape, features, vocab, attend, &own, chunk, tally);
     }
     drop(tape);
+    let reasons: Vec<Vec<GeneratedReason>> = own.iter().map(|e| generated_reasons(vocab, &e.sentence)).collect();
+    if let (Some(tally), Some(scenes)) = (t.counterfactual.as_mut(), inputs.scenes) {
+        tally.run(model, store, vocab, chunk, scenes, &own, &reasons, cfg.batch)?;
+    }
     let sentences: Vec<Sentence> = own.into_iter().map(|e| e.sentence).collect();
-    let reasons: Vec<Vec<GeneratedReason>> = sentences.iter().map(|s| generated_reasons(vocab, s)).collect();
     let per_image = t.pixel.run(model, store, vocab, &frames, &sentences, &reasons, first, cfg)?;
     for (k, sample) in chunk.iter().enumerate() {
         let image =

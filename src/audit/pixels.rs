@@ -13,15 +13,14 @@
 //!   attention order or of a random order, i = 0 … K; the area under p against n_i / S.
 
 use super::report::{DeletionFigures, DeletionReasonFigures, PixelFigures, PixelReasonFigures};
+use super::runs::{run_variants, Run};
 use super::{AuditConfig, GeneratedReason};
 use crate::data::reasons::Vocabulary;
-use crate::describe::{decode_config, DescribeOptions, Explanation};
 use crate::error::Result;
-use crate::models::decode::{score, Sentence};
-use crate::models::{Attend, RiaModel};
+use crate::models::decode::Sentence;
+use crate::models::RiaModel;
 use crate::params::ParamStore;
 use crate::rng::Rng;
-use crate::tape::Tape;
 use crate::tensor::Tensor;
 
 /// What the pixel interventions found for one generated reason.
@@ -152,9 +151,20 @@ impl PixelTally {
                 removal.push(Variant { image: b, cells: p.random_cells.clone() });
             }
         }
-        let runner =
-            Runner { model, vocab, frames, sentences, grid: model.cfg.feature_size(), batch: cfg.batch.max(1) };
-        let removed = runner.run(store, &removal, true)?;
+        let grid = model.cfg.feature_size();
+        let run = |store: &mut ParamStore<f32>, variants: &[Variant], redecode: bool| {
+            run_variants(
+                model,
+                store,
+                vocab,
+                variants,
+                cfg.batch,
+                redecode,
+                |chunk| Ok(modified_frames(frames, grid, chunk)),
+                |v| sentences[v.image].tokens.clone(),
+            )
+        };
+        let removed = run(store, &removal, true)?;
         // Deletion curves: scored only.
         let counts = self.deletion_counts();
         let mut deletion = Vec::new();
@@ -165,7 +175,7 @@ impl PixelTally {
                 }
             }
         }
-        let deleted = runner.run(store, &deletion, false)?;
+        let deleted = run(store, &deletion, false)?;
 
         let (mut outcomes, mut k, mut d) = (Vec::with_capacity(reasons.len()), 0, 0);
         for (b, rs) in reasons.iter().enumerate() {
@@ -174,7 +184,7 @@ impl PixelTally {
                 let gone = |run: &Run| run.decoded.as_ref().is_some_and(|e| !e.reasons[r.reason]);
                 let (m, x) = (&removed[k], &removed[k + 1]);
                 k += 2;
-                let lp = |run: &Run| run.rescored.log_probs[r.span.clone()].iter().sum::<f64>();
+                let lp = |run: &Run| run.log_prob(&r.span);
                 for (tally, run) in [(&mut self.masked[r.reason], m), (&mut self.random[r.reason], x)] {
                     tally.count += 1;
                     tally.removed += gone(run) as usize;
@@ -266,49 +276,6 @@ impl PixelTally {
                 })
                 .collect(),
         }
-    }
-}
-
-/// One modified frame's decoding: the sentence it now gets (when asked) and the original
-/// sentence's scores.
-struct Run {
-    decoded: Option<Explanation>,
-    rescored: Sentence,
-}
-
-/// Encodes and decodes modified frames, a batch at a time.
-struct Runner<'a> {
-    model: &'a RiaModel,
-    vocab: &'a Vocabulary,
-    frames: &'a Tensor<f32>,
-    sentences: &'a [Sentence],
-    grid: (usize, usize),
-    batch: usize,
-}
-
-impl Runner<'_> {
-    fn run(&self, store: &mut ParamStore<f32>, variants: &[Variant], redecode: bool) -> Result<Vec<Run>> {
-        let mut runs = Vec::with_capacity(variants.len());
-        for chunk in variants.chunks(self.batch) {
-            let images = self.modified(chunk);
-            let mut tape = Tape::inference(store);
-            let x = tape.input(images);
-            let features = self.model.encoder.features(&mut tape, x, false);
-            let decoded = redecode
-                .then(|| self.model.describe_features(&mut tape, features, self.vocab, &DescribeOptions::default()));
-            let originals: Vec<Vec<usize>> = chunk.iter().map(|v| self.sentences[v.image].tokens.clone()).collect();
-            let decode = decode_config(self.vocab, Attend::Model);
-            let rescored = score(&self.model.decoder, &mut tape, features, &originals, &decode);
-            let mut decoded = decoded.map(Vec::into_iter);
-            for r in rescored {
-                runs.push(Run { decoded: decoded.as_mut().and_then(Iterator::next), rescored: r });
-            }
-        }
-        Ok(runs)
-    }
-
-    fn modified(&self, variants: &[Variant]) -> Tensor<f32> {
-        modified_frames(self.frames, self.grid, variants)
     }
 }
 

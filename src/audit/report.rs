@@ -1,6 +1,7 @@
 //! The audit's figures: tallies collected batch by batch, then one report with stable
 //! JSON keys (docs/explain.md lists them), a text table and a verdict in plain words.
 
+use super::counterfactual::{CounterfactualFigures, ShownCounterfactual};
 use super::pixels::{PixelOutcome, PixelTally};
 use super::{GeneratedReason, DECODING};
 use crate::data::bddoia::Sample;
@@ -209,11 +210,27 @@ pub struct AuditReport {
     pub generated_reasons: usize,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub grounding: Option<AuditGrounding>,
+    /// With the scenes of a synthetic data set: what removing each cause did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub counterfactual: Option<CounterfactualFigures>,
     pub interventions: Interventions,
     pub deletion: DeletionFigures,
+    /// The verdict in one word: "faithful", "partly faithful" or "not faithful".
+    pub faithfulness: String,
     /// What the figures say, in plain words.
     pub verdict: Vec<String>,
     pub per_image: Vec<ImageAudit>,
+    /// The first frames' counterfactuals, for the report.
+    #[serde(skip)]
+    pub shown_counterfactuals: Vec<ShownCounterfactual>,
+}
+
+/// The audit's sections besides the model's own decoding, as `assemble` takes them.
+pub(crate) struct Parts<'a> {
+    pub grounding: Option<(Grounding, Grounding)>,
+    pub decoding: &'a [DecodingTally],
+    pub pixel: &'a PixelTally,
+    pub counterfactual: Option<(CounterfactualFigures, Vec<ShownCounterfactual>)>,
 }
 
 impl AuditReport {
@@ -221,9 +238,7 @@ impl AuditReport {
         names: &[String],
         images: usize,
         base: &DecodingTally,
-        grounding: Option<(Grounding, Grounding)>,
-        decoding: &[DecodingTally],
-        pixel: &PixelTally,
+        parts: Parts<'_>,
         per_image: Vec<ImageAudit>,
     ) -> AuditReport {
         let base_f1 = base.f1();
@@ -241,47 +256,64 @@ impl AuditReport {
                     .collect(),
             }
         };
-        let (masked, random) = pixel.figures(names);
+        let (masked, random) = parts.pixel.figures(names);
         let interventions = Interventions {
-            uniform: decoding_figures(&decoding[0]),
-            permuted: decoding_figures(&decoding[1]),
-            zero_context: decoding_figures(&decoding[2]),
+            uniform: decoding_figures(&parts.decoding[0]),
+            permuted: decoding_figures(&parts.decoding[1]),
+            zero_context: decoding_figures(&parts.decoding[2]),
             masked_pixels: masked,
             random_pixels: random,
         };
         debug_assert_eq!(DECODING.len(), 3);
+        let (counterfactual, shown) = parts.counterfactual.unzip();
         let mut report = AuditReport {
             images,
             reasons_f1: base_f1,
             generated_reasons: per_image.iter().map(|i| i.reasons.len()).sum(),
-            grounding: grounding.map(|(generated, teacher_forced)| AuditGrounding { generated, teacher_forced }),
+            grounding: parts.grounding.map(|(generated, teacher_forced)| AuditGrounding { generated, teacher_forced }),
+            counterfactual,
             interventions,
-            deletion: pixel.deletion(names),
+            deletion: parts.pixel.deletion(names),
+            faithfulness: String::new(),
             verdict: Vec::new(),
             per_image,
+            shown_counterfactuals: shown.unwrap_or_default(),
         };
-        report.verdict = report.verdict_lines();
+        (report.faithfulness, report.verdict) = report.verdict_lines();
         report
     }
 
-    /// The verdict: what each family of figures says about faithfulness.
-    fn verdict_lines(&self) -> Vec<String> {
+    /// The verdict: what each family of figures says about faithfulness, and the word
+    /// it comes to. With counterfactuals, they decide it (counterfactual.rs) and the cell
+    /// masking below is a secondary test; without, the cell masking decides.
+    fn verdict_lines(&self) -> (String, Vec<String>) {
         let pct = |v: f64| format!("{:.0} %", 100.0 * v);
         let (m, r) = (&self.interventions.masked_pixels, &self.interventions.random_pixels);
         let held = if m.attention_share == 0.5 { "half of it".to_string() } else { pct(m.attention_share) + " of it" };
-        let mut lines = vec![format!(
-            "Masking the cells each reason's attention points at (the fewest holding {held}) made {} of the {} generated reasons disappear; as many random cells made {} disappear.",
-            pct(m.removed), m.count, pct(r.removed)
-        )];
-        lines.push(if m.count == 0 {
-            "No reason was generated, so nothing could be tested.".to_string()
-        } else if m.removed >= 0.5 && m.removed >= r.removed + 0.3 {
-            "Removing what the attention points at changes the decision far more than removing random parts of the frame: by this test the attention marks the evidence the decisions rest on, and the explanations are faithful.".to_string()
-        } else if m.removed > r.removed + 0.1 {
-            "Removing what the attention points at changes the decision more often than removing random parts, but often it does not: the attention marks part of the evidence; the explanations are only partly faithful.".to_string()
+        let mut lines = Vec::new();
+        let primary = self.counterfactual.as_ref().map(|c| c.verdict());
+        if let Some((_, cf_lines)) = &primary {
+            lines.extend(cf_lines.iter().cloned());
+        }
+        let secondary = if primary.is_some() {
+            "Secondary test (confounded: a masked half of a car still shows a car, and a blanked verge is no lane): m"
         } else {
-            "Removing what the attention points at changes the decision no more than removing random parts of the frame: by this test the attention maps are not evidence of what the decisions rest on, and the explanations are not faithful.".to_string()
-        });
+            "M"
+        };
+        lines.push(format!(
+            "{secondary}asking the cells each reason's attention points at (the fewest holding {held}) made {} of the {} generated reasons disappear; as many random cells made {} disappear.",
+            pct(m.removed), m.count, pct(r.removed)
+        ));
+        let (masking_word, masking_line) = if m.count == 0 {
+            ("not faithful", "No reason was generated, so nothing could be tested.")
+        } else if m.removed >= 0.5 && m.removed >= r.removed + 0.3 {
+            ("faithful", "Removing what the attention points at changes the decision far more than removing random parts of the frame: by this test the attention marks the evidence the decisions rest on, and the explanations are faithful.")
+        } else if m.removed > r.removed + 0.1 {
+            ("partly faithful", "Removing what the attention points at changes the decision more often than removing random parts, but often it does not: the attention marks part of the evidence; the explanations are only partly faithful.")
+        } else {
+            ("not faithful", "Removing what the attention points at changes the decision no more than removing random parts of the frame: by this test the attention maps are not evidence of what the decisions rest on, and the explanations are not faithful.")
+        };
+        lines.push(masking_line.to_string());
         let d = &self.deletion;
         lines.push(format!(
             "Deleting cells most attended first, a reason's probability falls {} than in random order (area under the curve {:.3} against {:.3}; lower falls sooner).",
@@ -304,7 +336,8 @@ impl AuditReport {
                 pct(g.teacher_forced.overall.mass)
             ));
         }
-        lines
+        let word = primary.map_or(masking_word, |(w, _)| w).to_string();
+        (word, lines)
     }
 
     /// The figures as text.
@@ -316,6 +349,10 @@ impl AuditReport {
         if let Some(g) = &self.grounding {
             s += &g.generated.table("grounding, correctly generated reasons");
             s += &g.teacher_forced.table("grounding, true sentences teacher-forced");
+            s += "\n";
+        }
+        if let Some(c) = &self.counterfactual {
+            s += &c.table();
             s += "\n";
         }
         s += &format!("{:<14} {:>10} {:>8} {:>14}\n", "decoding with", "reasons F1", "drop", "log p drop");

@@ -2,8 +2,9 @@
 //! (src/audit/, docs/explain.md).
 
 use super::CheckpointOnSplit;
-use crate::audit::{audit, AuditConfig, AuditReport};
+use crate::audit::{audit, AuditConfig, AuditInputs, AuditReport};
 use crate::error::{Error, Result};
+use crate::eval::stats::Bootstrap;
 use std::path::PathBuf;
 
 /// How faithful a checkpoint's explanations are: grounding on the reason masks, and
@@ -21,8 +22,12 @@ pub struct AuditArgs {
     /// Mask the fewest most attended cells holding this share of a reason's attention.
     #[arg(long, default_value_t = 0.5)]
     pub mask_share: f64,
+    /// Frames encoded together.
     #[arg(long, default_value_t = 16, value_parser = super::positive)]
     pub batch_size: usize,
+    /// Resamples of the frames for each figure's 95 % interval (0: no intervals).
+    #[arg(long, default_value_t = 1000)]
+    pub bootstrap: usize,
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -39,6 +44,7 @@ impl AuditArgs {
             seed: self.on.seed,
             deletion_steps: self.deletion_steps,
             mask_share: self.mask_share,
+            bootstrap: Bootstrap { resamples: self.bootstrap, seed: self.on.seed },
         })
     }
 }
@@ -47,7 +53,8 @@ impl AuditArgs {
 pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
     let cfg = args.config()?;
     let (model, mut store, vocab, set) = args.on.load(args.count)?;
-    audit(&model, &mut store, &set, &vocab, &cfg)
+    let scenes = crate::data::synthetic::load_scenes(&args.on.data)?;
+    audit(&model, &mut store, &set, &vocab, &cfg, &AuditInputs { scenes: scenes.as_ref() })
 }
 
 pub fn run(args: &AuditArgs) -> Result<()> {

@@ -4,7 +4,7 @@
 //! audit its explanations, and write the explanation report. Each step is a library
 //! call with a typed configuration.
 
-use crate::audit::{audit, AuditConfig, AuditReport};
+use crate::audit::{audit, AuditConfig, AuditInputs, AuditReport};
 use crate::data::bddoia::{load_named_split, SplitMode};
 use crate::data::reasons::ReasonSet;
 use crate::error::{Error, Result};
@@ -99,7 +99,9 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     print!("{}", report.table());
     crate::io::write_json(&out.join("eval.json"), &report)?;
     println!("\n4/4 auditing the explanations of the test scenes, and writing the report");
-    let audited = audit(&model, &mut store, &test, &vocab, &AuditConfig { seed: args.seed, ..AuditConfig::default() })?;
+    let scenes = crate::data::synthetic::load_scenes(&data)?;
+    let audit_cfg = AuditConfig { seed: args.seed, ..AuditConfig::default() };
+    let audited = audit(&model, &mut store, &test, &vocab, &audit_cfg, &AuditInputs { scenes: scenes.as_ref() })?;
     print!("{}", audited.table());
     crate::io::write_json(&out.join("audit.json"), &audited)?;
     let items: Vec<Item> = test

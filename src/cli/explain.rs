@@ -1,6 +1,6 @@
 //! `ria explain`: reasons, actions and attention pictures for images, and an HTML report.
 
-use crate::audit::{audit, AuditConfig};
+use crate::audit::{audit, AuditConfig, AuditInputs};
 use crate::data::bddoia::{load_named_split, SplitMode};
 use crate::error::{Error, Result};
 use crate::explain::{action_text, write_report, Item, ReportConfig};
@@ -69,7 +69,12 @@ pub fn run(args: &ExplainArgs) -> Result<()> {
     let audited = if labelled.is_empty() {
         None
     } else {
-        Some(audit(&model, &mut store, &labelled, &vocab, &AuditConfig::default())?)
+        let scenes = match &args.data {
+            Some(data) => crate::data::synthetic::load_scenes(data)?,
+            None => None,
+        };
+        let inputs = AuditInputs { scenes: scenes.as_ref() };
+        Some(audit(&model, &mut store, &labelled, &vocab, &AuditConfig::default(), &inputs)?)
     };
     let cfg = ReportConfig {
         out: args.out.clone(),

@@ -1,5 +1,7 @@
-//! Evaluation: the paper's Table 2 metrics and attention grounding.
+//! Evaluation: the paper's Table 2 metrics, attention grounding, and the statistics
+//! (bootstrap intervals, rank correlation, SSIM) figures are read with.
 
 pub mod grounding;
 pub mod metrics;
 pub mod report;
+pub mod stats;

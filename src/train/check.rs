@@ -9,8 +9,8 @@
 //!   run's λ. The encoder runs as in training: batch statistics in its batchnorms unless
 //!   the run froze it (running statistics then). One backward gives every analytic
 //!   gradient ∂L/∂θ.
-//! - For N coordinates of every trained parameter tensor and of the input images (drawn
-//!   by the seed), ∂L/∂θ ≈ (L(θ + h) − L(θ − h)) / 2h with h = 1e-5, each L a forward
+//! - For N coordinates of every trained parameter tensor and of the input images (the
+//!   one with the largest analytic gradient and N − 1 drawn by the seed), ∂L/∂θ ≈ (L(θ + h) − L(θ − h)) / 2h with h = 1e-5, each L a forward
 //!   pass of the whole model on an inference tape; the estimate with h/2 beside it
 //!   detects a ReLU or max-pool kink within the step (the coordinate is then skipped and
 //!   counted: it says nothing about the backward). Only the chosen coordinates are
@@ -200,7 +200,7 @@ pub fn check_model_gradients(
     progress("input images");
     let mut perturbed = images.clone();
     let mut c = Coords::default();
-    for j in pick_n_coords(images.numel(), opts.coords, rng) {
+    for j in coords_to_check(&image_grad.data, opts.coords, rng) {
         let mut at = |delta: f64| {
             perturbed.data[j] = images.data[j] + delta;
             let f = loss.value(&mut store, &perturbed);
@@ -217,7 +217,7 @@ pub fn check_model_gradients(
         progress(&name);
         let analytic = store.grad(id).expect("parameters have gradients").data.clone();
         let mut c = Coords::default();
-        for j in pick_n_coords(analytic.len(), opts.coords, rng) {
+        for j in coords_to_check(&analytic, opts.coords, rng) {
             let original = saved[id.0][j];
             let mut at = |delta: f64| {
                 store.value_mut(id).data[j] = original + delta;
@@ -241,6 +241,21 @@ pub fn check_model_gradients(
         forward_passes: passes,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// The coordinates of a tensor to check: its largest analytic gradient (so that a tensor
+/// whose random coordinates all sit where the gradient is zero, behind a dead ReLU, is
+/// still tested where it matters) and n − 1 others drawn by `rng`; in index order.
+fn coords_to_check(analytic: &[f64], n: usize, rng: &mut Rng) -> Vec<usize> {
+    if n == 0 || analytic.is_empty() {
+        return Vec::new();
+    }
+    let top = (0..analytic.len()).fold(0, |b, i| if analytic[i].abs() > analytic[b].abs() { i } else { b });
+    let mut picked: Vec<usize> = pick_n_coords(analytic.len(), n, rng).into_iter().filter(|&j| j != top).collect();
+    picked.truncate(n - 1);
+    picked.push(top);
+    picked.sort_unstable();
+    picked
 }
 
 /// Puts every entry's values back as `saved` holds them.

@@ -182,7 +182,8 @@ fn audit_writes_every_figure_under_its_stable_key() {
     let (ok, out, err) =
         ria(&["audit", "--weights", s(&weights), "--data", s(&data), "--deletion-steps", "3", "--json", s(&json)]);
     assert!(ok, "{out}{err}");
-    assert!(out.contains("Masking the cells") && out.contains("faithful"), "{out}");
+    assert!(out.contains("masking the cells") && out.contains("faithful"), "{out}");
+    assert!(out.contains("counterfactuals of 6 frames") && out.contains("Removing a reason's cause"), "{out}");
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(report["generated_reasons"].as_u64().unwrap() > 0, "the model wrote no reason: nothing was tested");
     assert_eq!(report["interventions"]["masked_pixels"]["count"], report["generated_reasons"]);
@@ -198,10 +199,35 @@ fn audit_writes_every_figure_under_its_stable_key() {
         "interventions.random_pixels.removed",
         "deletion.attention_auc",
         "deletion.random_auc",
+        "counterfactual.collateral_flip_rate",
+        "counterfactual.invariance_flip_rate",
     ] {
         let value = key.split('.').fold(&report, |v, k| &v[k]);
         assert!(value.as_f64().is_some_and(f64::is_finite), "{key} is {value}");
     }
+    // Each counterfactual figure has its interval beside it, holding it; a figure with
+    // nothing to measure (no reason of that class generated) is null with no interval.
+    let cf = &report["counterfactual"];
+    for key in ["flip_rate", "collateral_flip_rate", "invariance_flip_rate", "log_prob_drop", "attention_spearman"] {
+        match (cf[key].as_f64(), cf[format!("{key}_ci95")].as_array()) {
+            (Some(v), Some(ci)) => {
+                let (lo, hi) = (ci[0].as_f64().unwrap(), ci[1].as_f64().unwrap());
+                assert!(lo <= v + 1e-12 && v <= hi + 1e-12, "{key} {v} outside {lo}–{hi}");
+            }
+            (v, ci) => assert!(v.is_none() && ci.is_none(), "{key}: {v:?} with {ci:?}"),
+        }
+        assert!(cf[format!("{key}_count")].is_u64(), "{key}_count");
+    }
+    assert!(cf["per_reason"]["no lane on the left"]["flip_rate_count"].is_u64());
+    assert!(["faithful", "partly faithful", "not faithful"].contains(&report["faithfulness"].as_str().unwrap()));
+    // A frame that is not its stored scene re-rendered is refused, by name.
+    let frame = data.join("lastframe/data/synthetic_000039.jpg");
+    let mut bytes = std::fs::read(&frame).unwrap();
+    let last = bytes.len() - 3;
+    bytes[last] ^= 1;
+    std::fs::write(&frame, bytes).unwrap();
+    let (ok, _, err) = ria(&["audit", "--weights", s(&weights), "--data", s(&data)]);
+    assert!(!ok && err.contains("synthetic_000039.jpg") && err.contains("regenerate"), "{err}");
     assert_eq!(report["deletion"]["fractions"].as_array().unwrap().len(), 4);
     let (ok, _, err) = ria(&["audit", "--weights", s(&weights), "--data", s(&data), "--deletion-steps", "0"]);
     assert!(!ok && err.contains("'0' for '--deletion-steps <DELETION_STEPS>': must be at least 1"), "{err}");
@@ -366,19 +392,25 @@ fn gradcheck_of_a_checkpoint_passes_and_catches_a_wrong_backward() {
     let settings =
         LossSettings::of(ria::train::config::TrainConfig::merge(Some(&config), serde_json::json!({})).unwrap());
     let (model, store) = RiaModel::load_as::<f64>(&weights).unwrap();
-    for tensor in ["decoder.lstm.weight_hh", "encoder.features.0.0.weight", "input images"] {
-        let opts = CheckOptions { coords: 2, fault: Some((tensor.to_string(), 1.01)) };
-        let check = check_model_gradients(
-            &model,
-            store.clone(),
-            &batch,
-            &vocab,
-            &settings,
-            &opts,
-            &mut ria::rng::Rng::new(3),
-            &mut |_| {},
-        )
-        .unwrap();
+    let check = |fault: Option<(String, f64)>| {
+        let opts = CheckOptions { coords: 2, fault };
+        let mut rng = ria::rng::Rng::new(3);
+        check_model_gradients(&model, store.clone(), &batch, &vocab, &settings, &opts, &mut rng, &mut |_| {}).unwrap()
+    };
+    // The encoder tensor to break: one whose coordinates the check resolves on these
+    // frames (at initialization some of a small MobileNetV2's channels sit exactly on a
+    // ReLU6 kink, where every coordinate is skipped).
+    let clean = check(None);
+    let encoder_tensor = clean
+        .tensors
+        .iter()
+        .filter(|t| t.name.starts_with("encoder.") && t.largest_gradient > 0.0 && t.skipped == 0)
+        .max_by(|a, b| a.largest_gradient.total_cmp(&b.largest_gradient))
+        .expect("some encoder tensor is checked at every coordinate")
+        .name
+        .clone();
+    for tensor in ["decoder.lstm.weight_hh", encoder_tensor.as_str(), "input images"] {
+        let check = check(Some((tensor.to_string(), 1.01)));
         assert!(!check.passed(), "a 1 % error in {tensor} went unnoticed: {:.2e}", check.max_rel_error);
         assert_eq!(check.worst, tensor);
     }

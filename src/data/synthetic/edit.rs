@@ -49,11 +49,13 @@ pub enum Edit {
     RemoveFarCars,
     /// Invariance: those cars moved to other depths beyond FAR.
     MoveFarCars,
-    /// Invariance: the cars in the ego lane removed, or one added if there is none.
+    /// Invariance: the cars in the ego lane removed, or one added if there is none (at a
+    /// depth the sampler places them, 0.25–0.85).
     ToggleEgoCar,
     /// Invariance: the sky, the buildings and the trees' leaves in new colours.
     Recolour,
-    /// Invariance: the lighting's gain moved by 0.15–0.25 and a new tint.
+    /// Invariance: the lighting's gain moved by 0.15–0.225 (within the sampler's range)
+    /// and a new tint.
     Relight,
 }
 
@@ -145,7 +147,8 @@ impl Scene {
                 if self.cars.iter().any(|c| c.lane == self.ego) {
                     s.cars.retain(|c| c.lane != self.ego);
                 } else {
-                    let depth = rng.uniform(0.1, 0.7) as f32;
+                    // Where the sampler places cars ahead in the ego lane.
+                    let depth = rng.uniform(0.25, 0.85) as f32;
                     s.cars.push(Car { lane: self.ego, depth, color: car_color(&mut rng) });
                 }
             }
@@ -159,7 +162,8 @@ impl Scene {
                 }
             }
             Edit::Relight => {
-                let shift = rng.uniform(0.15, 0.25) as f32;
+                // Within the sampler's gains, [0.75, 1.2].
+                let shift = rng.uniform(0.15, 0.225) as f32;
                 s.lighting.gain += if s.lighting.gain > 0.975 { -shift } else { shift };
                 s.lighting.tint = sample_tint(&mut rng);
             }
@@ -197,16 +201,13 @@ impl Scene {
         self.lanes += 1;
     }
 
-    /// The objects of this scene that an edit can remove: every car whose region lies
-    /// in the frame (a car may still be hidden behind a nearer one), the solid markings
-    /// beside the ego lane, the verges beside it.
-    pub fn objects(&self) -> Vec<Object> {
+    /// The causes of this scene's reasons, each an object an edit can remove: the
+    /// obstacles (near cars in the lanes beside ego), the solid markings beside the ego
+    /// lane, the verges beside it.
+    pub fn causes(&self) -> Vec<Object> {
         let reasons = self.reasons();
         let mut objects: Vec<Object> = (0..self.cars.len())
-            .filter(|&i| {
-                let (x0, y0, x1, y1) = self.car_region(&self.cars[i]);
-                x1 > 0.5 && x0 < self.width as f32 - 0.5 && y1 > 0.5 && y0 < self.height as f32 - 0.5
-            })
+            .filter(|&i| Side::BOTH.iter().any(|&s| self.is_obstacle(&self.cars[i], s)))
             .map(Object::Car)
             .collect();
         for side in Side::BOTH {
@@ -358,7 +359,8 @@ mod tests {
         for scene in scenes().take(120) {
             let before = scene.picture();
             let causal = scene.causal_edits();
-            let objects = scene.objects().into_iter().map(Edit::RemoveObject);
+            let cars = (0..scene.cars.len()).map(|i| Edit::RemoveObject(Object::Car(i)));
+            let objects = scene.causes().into_iter().map(Edit::RemoveObject).chain(cars);
             for edit in causal.iter().copied().chain(objects) {
                 let after = scene.edited(edit).unwrap().picture();
                 let region = scene.changed_region(edit).unwrap();
@@ -376,8 +378,10 @@ mod tests {
                         );
                     }
                 }
-                // A removed car may have been hidden behind a nearer one; a cause never is.
-                assert!(changed > 0 || !causal.contains(&edit), "{} changes the picture", edit.name());
+                // A removed car may have been hidden behind a nearer one, or outside the
+                // frame; a cause never is.
+                let cause = matches!(edit, Edit::RemoveObject(o) if scene.causes().contains(&o));
+                assert!(changed > 0 || !(causal.contains(&edit) || cause), "{} changes the picture", edit.name());
             }
         }
     }
@@ -396,26 +400,28 @@ mod tests {
     }
 
     #[test]
-    fn an_object_mask_covers_its_object() {
+    fn every_reason_has_its_causes_and_their_regions_lie_in_its_mask() {
         for scene in scenes().take(60) {
             let masks = scene.masks();
-            for object in scene.objects() {
+            let mut reasons = [false; 6];
+            for object in scene.causes() {
                 let m = scene.object_mask(object);
                 assert!(m.bits.iter().any(|&b| b == 1), "{object:?} has a region");
-                // An obstacle's, a verge's and a marking's region is its reason's mask.
-                let reason = match object {
+                // A cause's region lies inside its reason's mask (which is the union of
+                // its causes' regions).
+                let r = match object {
                     Object::Car(i) => {
                         let c = &scene.cars[i];
-                        Side::BOTH.into_iter().find(|&s| scene.is_obstacle(c, s)).map(|s| s.first_reason())
+                        Side::BOTH.into_iter().find(|&s| scene.is_obstacle(c, s)).unwrap().first_reason()
                     }
-                    Object::Verge(s) => Some(s.first_reason() + 1),
-                    Object::Marking(s) => Some(s.first_reason() + 2),
+                    Object::Verge(s) => s.first_reason() + 1,
+                    Object::Marking(s) => s.first_reason() + 2,
                 };
-                if let Some(r) = reason {
-                    let inside = m.bits.iter().zip(&masks.bits).filter(|(o, _)| **o == 1).all(|(_, b)| b >> r & 1 == 1);
-                    assert!(inside, "{object:?}'s region lies inside reason {r}'s mask");
-                }
+                reasons[r] = true;
+                let inside = m.bits.iter().zip(&masks.bits).filter(|(o, _)| **o == 1).all(|(_, b)| b >> r & 1 == 1);
+                assert!(inside, "{object:?}'s region lies inside reason {r}'s mask");
             }
+            assert_eq!(reasons, scene.reasons(), "every reason that holds has a cause, and no other");
         }
     }
 }
