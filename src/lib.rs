@@ -5,6 +5,7 @@
 //! [`tape`], [`ops`], [`params`] (autodiff) → [`nn`] (layers and blocks) → [`optim`] →
 //! [`gradcheck`] → the `ria` binary.
 
+pub mod attribution;
 pub mod audit;
 pub mod cli;
 pub mod data;

@@ -24,6 +24,11 @@ pub fn checks() -> Vec<CheckKind> {
         CheckKind { name: "decoder unrolled step by step", generate: decoder_unrolled },
         CheckKind { name: "decoder teacher-forced op, all outputs", generate: decoder_teacher_forced },
         CheckKind { name: "encoder + decoder + cross-entropy", generate: full_model },
+        CheckKind { name: "attribution objective w.r.t. features (Grad-CAM)", generate: attribution_features },
+        CheckKind {
+            name: "attribution objective w.r.t. the frame, eval encoder (input × gradient, IG)",
+            generate: attribution_frame,
+        },
     ]
 }
 
@@ -291,4 +296,81 @@ fn full_model(rng: &mut Rng) -> Case {
         dec.loss(t, &out, &targets, -100)
     };
     Case { config, store, inputs: vec![image], build: Box::new(build) }
+}
+
+/// Targets for the attribution checks: each row a random sentence of T words and a
+/// random nonempty subset of its positions (the words whose Σ log p is explained).
+fn attribution_targets(rng: &mut Rng, rows: usize, steps: usize, vocab: usize) -> Vec<crate::attribution::Target> {
+    (0..rows)
+        .map(|frame| {
+            let tokens: Vec<usize> = (0..steps).map(|_| rng.range(0, vocab - 1)).collect();
+            let mut words: Vec<usize> = (0..steps).filter(|_| rng.range(0, 1) == 1).collect();
+            if words.is_empty() {
+                words.push(rng.range(0, steps - 1));
+            }
+            crate::attribution::Target { frame, tokens, words }
+        })
+        .collect()
+}
+
+/// y = Σ log p of chosen words, teacher-forced, as `attribution` computes it: its gradient
+/// with respect to the features is the one Grad-CAM weighs the feature map with.
+fn attribution_features(rng: &mut Rng) -> Case {
+    let DecoderSetup { store, dec, gate, b, s, steps, x, .. } = decoder_setup(rng);
+    let targets = attribution_targets(rng, b, steps, dec.cfg.vocab);
+    let config = format!(
+        "B {b} S {s} T {steps} vocab {} gate {gate} init {:?}, y = Σ log p of chosen words",
+        dec.cfg.vocab, dec.cfg.init_state
+    );
+    let build =
+        move |t: &mut Tape<'_, f64>, v: &[Var]| crate::attribution::words_log_prob(&dec, t, v[0], &targets, 1, 0);
+    Case { config, store, inputs: vec![x], build: Box::new(build) }
+}
+
+/// The same y from the frame, through an encoder block in eval mode (running statistics),
+/// as input × gradient and integrated gradients differentiate it.
+fn attribution_frame(rng: &mut Rng) -> Case {
+    let mut store = ParamStore::new();
+    let stem = ConvBnAct::new(
+        &mut store,
+        "encoder.features.0.0",
+        "encoder.features.0.1",
+        3,
+        4,
+        3,
+        Conv2dConfig::new(2, 1),
+        true,
+        rng,
+    );
+    let block = InvertedResidual::new(&mut store, "encoder.features.1", 4, 4, 1, 6, rng);
+    randomize_batchnorm(&mut store, rng);
+    randomize_running_statistics(&mut store, rng);
+    let gate = rng.range(0, 1) == 1;
+    let cfg = DecoderConfig { feature_dim: 4, hidden: 3, embed: 2, vocab: 5, gate, init_state: Default::default() };
+    let dec = Decoder::new(&mut store, "decoder", cfg, rng);
+    let (b, steps) = (2, 3);
+    let targets = attribution_targets(rng, b, steps, cfg.vocab);
+    let image = uniform(&[b, 3, 6, 8], 2.0, rng);
+    let config = format!("image [{b}, 3, 6, 8] → conv-bn-relu6 s2 → inverted residual (eval) → [{b}, 12, 4] → decoder T {steps} gate {gate}, y = Σ log p of chosen words");
+    let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
+        let x = stem.forward(t, v[0], false);
+        let x = block.forward(t, x, false); // [B, 4, 3, 4]
+        let s = t.shape(x).clone();
+        let x = t.reshape(x, [s.dim(0), s.dim(1), s.dim(2) * s.dim(3)]);
+        let regions = t.transpose(x); // [B, S, f]
+        crate::attribution::words_log_prob(&dec, t, regions, &targets, 1, 0)
+    };
+    Case { config, store, inputs: vec![image], build: Box::new(build) }
+}
+
+/// Running statistics away from their initial 0 and 1, as a trained model's are.
+fn randomize_running_statistics(store: &mut ParamStore<f64>, rng: &mut Rng) {
+    for e in store.entries_mut() {
+        let (lo, hi) = match e.name.rsplit('.').next() {
+            Some("running_mean") => (-0.5, 0.5),
+            Some("running_var") => (0.5, 2.0),
+            _ => continue,
+        };
+        e.value.data.iter_mut().for_each(|v| *v = rng.uniform(lo, hi));
+    }
 }

@@ -2,7 +2,9 @@
 //! MobileNetV2 inverted residual in every variant (BN in training mode), an LSTM step,
 //! the gated attention step, the decoder unrolled step by step over several steps, the
 //! decoder as one teacher-forced op with a gradient on every output, and a tiny encoder
-//! + decoder (through the one-op decoder) with a cross-entropy loss.
+//! + decoder (through the one-op decoder) with a cross-entropy loss; and the attribution
+//! methods' objective (Σ log p of chosen words) from features and, through an eval-mode
+//! encoder block, from the frame.
 //!
 //! Pre-activations inside a block cannot be placed off the ReLU kinks, so the harness
 //! skips (and counts) any coordinate whose step straddles one; the seeds are fixed so
@@ -59,4 +61,15 @@ block_tests! {
     decoder_unrolled_backward_matches_finite_differences => "decoder unrolled step by step",
     decoder_teacher_forced_backward_matches_finite_differences => "decoder teacher-forced op, all outputs",
     full_model_backward_matches_finite_differences => "encoder + decoder + cross-entropy",
+    attribution_feature_gradient_matches_finite_differences => "attribution objective w.r.t. features (Grad-CAM)",
+    attribution_frame_gradient_matches_finite_differences => "attribution objective w.r.t. the frame, eval encoder (input × gradient, IG)",
+}
+
+/// Every block check registered in `ria gradcheck` runs here.
+#[test]
+fn every_block_check_is_run_by_the_suite() {
+    let source = include_str!("gradcheck_blocks.rs");
+    for kind in ria::gradcheck::blocks::checks() {
+        assert!(source.contains(&format!("=> \"{}\"", kind.name)), "{} is not in block_tests!", kind.name);
+    }
 }

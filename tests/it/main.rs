@@ -1,6 +1,7 @@
 //! The integration tests, one binary: each file a module (one link and one copy of the
 //! generic code they instantiate, instead of one per file).
 
+mod attribution;
 mod bad_input;
 mod cli;
 mod common;
