@@ -33,9 +33,10 @@ use crate::tensor::Tensor;
 use ria_kernels::Float;
 
 /// An explanation method.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub enum Method {
     /// The model's own attention (eqs. 2–3).
+    #[default]
     Attention,
     GradCam,
     InputXGradient,
@@ -198,6 +199,9 @@ pub fn gradcam(
     frames: &Tensor<f32>,
     targets: &[Target],
 ) -> Vec<Vec<f32>> {
+    if targets.is_empty() {
+        return Vec::new();
+    }
     let features = {
         let mut tape = Tape::inference(store);
         let x = tape.input(frames.clone());
@@ -226,6 +230,9 @@ pub fn input_x_gradient(
     frames: &Tensor<f32>,
     targets: &[Target],
 ) -> Vec<Vec<f32>> {
+    if targets.is_empty() {
+        return Vec::new();
+    }
     let rows = rows_of(frames, targets);
     let grad = input_gradients(model, store, rows.clone(), true, targets);
     let len = rows.numel() / targets.len().max(1);
@@ -236,6 +243,33 @@ pub fn input_x_gradient(
             pool_to_grid(&a, (h, w), model.cfg.feature_size())
         })
         .collect()
+}
+
+/// One map per word of a sentence written for frame 0 of `frames` [1, 3, H, W], by
+/// `method` (the attention's are the sentence's own; a post-hoc method's explain each
+/// word's log p on its own).
+pub fn word_maps(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    frames: &Tensor<f32>,
+    sentence: &crate::models::decode::Sentence,
+    method: Method,
+    ig_steps: usize,
+) -> Vec<Vec<f32>> {
+    let targets: Vec<Target> = (0..sentence.tokens.len())
+        .map(|t| Target { frame: 0, tokens: sentence.tokens.clone(), words: vec![t] })
+        .collect();
+    if targets.is_empty() {
+        return Vec::new();
+    }
+    match method {
+        Method::Attention => sentence.attention.clone(),
+        Method::GradCam => gradcam(model, store, frames, &targets),
+        Method::InputXGradient => input_x_gradient(model, store, frames, &targets),
+        Method::IntegratedGradients => {
+            integrated_gradients(model, store, frames, &targets, ig_steps).into_iter().map(|g| g.map).collect()
+        }
+    }
 }
 
 /// One target's integrated gradients: the map, and completeness — Σ attributions

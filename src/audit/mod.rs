@@ -17,11 +17,13 @@
 //! the same encoded regions; the pixel interventions encode their modified frames.
 
 mod counterfactual;
+mod methods;
 mod pixels;
 mod report;
 mod runs;
 
 pub use counterfactual::{CounterfactualFigures, Estimate, ReasonCounterfactual, ShownCounterfactual};
+pub use methods::{MethodFigures, MethodScores};
 pub use report::{AuditReport, DecodingFigures, DeletionFigures, PixelFigures, ReasonAudit};
 
 use crate::data::bddoia::Sample;
@@ -39,6 +41,7 @@ use crate::models::{Attend, RiaModel};
 use crate::params::ParamStore;
 use crate::tape::{Tape, Var};
 use counterfactual::CounterfactualTally;
+use methods::MethodTally;
 use pixels::PixelTally;
 use report::{DecodingTally, ImageAudit};
 use std::collections::HashMap;
@@ -58,11 +61,24 @@ pub struct AuditConfig {
     pub mask_share: f64,
     /// The intervals' resamples over frames.
     pub bootstrap: Bootstrap,
+    /// The explanation methods are compared on this many of the first frames (0: not
+    /// compared).
+    pub methods_frames: usize,
+    /// Points of each integrated-gradients path.
+    pub ig_steps: usize,
 }
 
 impl Default for AuditConfig {
     fn default() -> Self {
-        AuditConfig { batch: 16, seed: 2022, deletion_steps: 16, mask_share: 0.5, bootstrap: Bootstrap::default() }
+        AuditConfig {
+            batch: 16,
+            seed: 2022,
+            deletion_steps: 16,
+            mask_share: 0.5,
+            bootstrap: Bootstrap::default(),
+            methods_frames: 100,
+            ig_steps: 32,
+        }
     }
 }
 
@@ -103,6 +119,7 @@ struct Tallies {
     decoding: Vec<DecodingTally>,
     pixel: PixelTally,
     counterfactual: Option<CounterfactualTally>,
+    methods: Option<MethodTally>,
     images: Vec<ImageAudit>,
 }
 
@@ -125,6 +142,8 @@ pub fn audit(
         decoding: DECODING.iter().map(|_| DecodingTally::new(names.len())).collect(),
         pixel: PixelTally::new(names.len(), grid.0 * grid.1, cfg.deletion_steps, cfg.mask_share),
         counterfactual: inputs.scenes.map(|_| CounterfactualTally::new(SHOWN_COUNTERFACTUALS)),
+        methods: (cfg.methods_frames > 0)
+            .then(|| MethodTally::new(cfg.methods_frames, cfg.ig_steps, cfg.deletion_steps)),
         images: Vec::with_capacity(samples.len()),
         names,
         grid,
@@ -134,7 +153,9 @@ pub fn audit(
     }
     let grounding = t.any_mask.then(|| (t.generated.summary(&t.names), t.teacher_forced.summary(&t.names)));
     let counterfactual = t.counterfactual.as_ref().map(|c| (c.figures(&t.names, &cfg.bootstrap), c.shown()));
-    let parts = report::Parts { grounding, decoding: &t.decoding, pixel: &t.pixel, counterfactual };
+    let cf_frames = t.counterfactual.as_ref().map(|c| &c.frames[..]);
+    let methods = t.methods.as_ref().filter(|m| m.frames() > 0).map(|m| m.figures(&cfg.bootstrap, cf_frames));
+    let parts = report::Parts { grounding, decoding: &t.decoding, pixel: &t.pixel, counterfactual, methods };
     Ok(AuditReport::assemble(&t.names, samples.len(), &t.base, parts, t.images))
 }
 
@@ -181,6 +202,11 @@ fn audit_batch(
         tally.run(model, store, vocab, chunk, scenes, &own, &reasons, cfg.batch)?;
     }
     let sentences: Vec<Sentence> = own.into_iter().map(|e| e.sentence).collect();
+    if let Some(m) = t.methods.as_mut() {
+        let truth = chunk.iter().map(|s| &s.reasons[..]).collect();
+        let batch = methods::Batch { frames: &frames, sentences: &sentences, reasons: &reasons, masks: &masks, truth };
+        m.run(model, store, vocab, &batch, cfg.batch)?;
+    }
     let per_image = t.pixel.run(model, store, vocab, &frames, &sentences, &reasons, first, cfg)?;
     for (k, sample) in chunk.iter().enumerate() {
         let image =

@@ -13,7 +13,7 @@
 //!   attention order or of a random order, i = 0 … K; the area under p against n_i / S.
 
 use super::report::{DeletionFigures, DeletionReasonFigures, PixelFigures, PixelReasonFigures};
-use super::runs::{run_variants, Run};
+use super::runs::{cell_edited_frames, run_variants, CellEdit, Run};
 use super::{AuditConfig, GeneratedReason};
 use crate::data::reasons::Vocabulary;
 use crate::error::Result;
@@ -60,12 +60,6 @@ pub(crate) struct PixelTally {
     masked: Vec<Removal>,
     random: Vec<Removal>,
     deletion: Vec<Deletion>,
-}
-
-/// A frame with some of its cells removed.
-struct Variant {
-    image: usize,
-    cells: Vec<usize>,
 }
 
 /// The cells of one reason's interventions.
@@ -147,12 +141,12 @@ impl PixelTally {
         let mut removal = Vec::new();
         for (b, ps) in plans.iter().enumerate() {
             for p in ps {
-                removal.push(Variant { image: b, cells: p.attention_order[..p.top].to_vec() });
-                removal.push(Variant { image: b, cells: p.random_cells.clone() });
+                removal.push(CellEdit::removed(b, p.attention_order[..p.top].to_vec()));
+                removal.push(CellEdit::removed(b, p.random_cells.clone()));
             }
         }
         let grid = model.cfg.feature_size();
-        let run = |store: &mut ParamStore<f32>, variants: &[Variant], redecode: bool| {
+        let run = |store: &mut ParamStore<f32>, variants: &[CellEdit], redecode: bool| {
             run_variants(
                 model,
                 store,
@@ -160,7 +154,7 @@ impl PixelTally {
                 variants,
                 cfg.batch,
                 redecode,
-                |chunk| Ok(modified_frames(frames, grid, chunk)),
+                |chunk| Ok(cell_edited_frames(frames, grid, chunk)),
                 |v| sentences[v.image].tokens.clone(),
             )
         };
@@ -171,7 +165,7 @@ impl PixelTally {
         for (b, ps) in plans.iter().enumerate() {
             for p in ps {
                 for order in [&p.attention_order, &p.random_order] {
-                    deletion.extend(counts.iter().map(|&n| Variant { image: b, cells: order[..n].to_vec() }));
+                    deletion.extend(counts.iter().map(|&n| CellEdit::removed(b, order[..n].to_vec())));
                 }
             }
         }
@@ -279,36 +273,6 @@ impl PixelTally {
     }
 }
 
-/// The variants' frames [n, 3, H, W] (from `frames`, [B, 3, H, W]), their cells set to
-/// their frame's mean colour.
-fn modified_frames(frames: &Tensor<f32>, grid: (usize, usize), variants: &[Variant]) -> Tensor<f32> {
-    let dims = frames.shape.dims();
-    let (h, w) = (dims[2], dims[3]);
-    let (gh, gw) = grid;
-    let frame_len = 3 * h * w;
-    let mut data = Vec::with_capacity(variants.len() * frame_len);
-    for v in variants {
-        let frame = &frames.data[v.image * frame_len..(v.image + 1) * frame_len];
-        let mean: Vec<f32> = frame
-            .chunks_exact(h * w)
-            .map(|plane| (plane.iter().map(|&p| p as f64).sum::<f64>() / (h * w) as f64) as f32)
-            .collect();
-        let start = data.len();
-        data.extend_from_slice(frame);
-        let out = &mut data[start..];
-        for &cell in &v.cells {
-            let (gy, gx) = (cell / gw, cell % gw);
-            let (y0, y1, x0, x1) = (gy * h / gh, (gy + 1) * h / gh, gx * w / gw, (gx + 1) * w / gw);
-            for (c, &m) in mean.iter().enumerate() {
-                for y in y0..y1 {
-                    out[(c * h + y) * w + x0..(c * h + y) * w + x1].fill(m);
-                }
-            }
-        }
-    }
-    Tensor::from_vec([variants.len(), 3, h, w], data)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -324,27 +288,5 @@ mod tests {
         let mut order = p.random_order.clone();
         order.sort();
         assert_eq!(order, (0..6).collect::<Vec<_>>());
-    }
-
-    #[test]
-    fn a_removed_cell_takes_its_frames_mean_colour() {
-        // One 4×6 frame, three channels; a 2×3 grid of 2×2 cells.
-        let data: Vec<f32> = (0..72).map(|i| (i % 24) as f32 + 100.0 * (i / 24) as f32).collect();
-        let frames = Tensor::from_vec([1, 3, 4, 6], data.clone());
-        let runner_grid = (2usize, 3usize);
-        let (h, w) = (4, 6);
-        // Cell 4 is row 1, column 1: pixels y 2..4, x 2..4.
-        let variant = Variant { image: 0, cells: vec![4] };
-        let out = modified_frames(&frames, runner_grid, &[variant]);
-        for c in 0..3 {
-            let mean = 11.5 + 100.0 * c as f32;
-            for y in 0..h {
-                for x in 0..w {
-                    let i = (c * h + y) * w + x;
-                    let inside = (2..4).contains(&y) && (2..4).contains(&x);
-                    assert_eq!(out.data[i], if inside { mean } else { data[i] }, "c {c} y {y} x {x}");
-                }
-            }
-        }
     }
 }

@@ -2,6 +2,7 @@
 //! JSON keys (docs/explain.md lists them), a text table and a verdict in plain words.
 
 use super::counterfactual::{CounterfactualFigures, ShownCounterfactual};
+use super::methods::MethodFigures;
 use super::pixels::{PixelOutcome, PixelTally};
 use super::{GeneratedReason, DECODING};
 use crate::data::bddoia::Sample;
@@ -215,6 +216,9 @@ pub struct AuditReport {
     pub counterfactual: Option<CounterfactualFigures>,
     pub interventions: Interventions,
     pub deletion: DeletionFigures,
+    /// The attention against post-hoc explanations, on the same figures.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub methods: Option<MethodFigures>,
     /// The verdict in one word: "faithful", "partly faithful" or "not faithful".
     pub faithfulness: String,
     /// What the figures say, in plain words.
@@ -231,6 +235,7 @@ pub(crate) struct Parts<'a> {
     pub decoding: &'a [DecodingTally],
     pub pixel: &'a PixelTally,
     pub counterfactual: Option<(CounterfactualFigures, Vec<ShownCounterfactual>)>,
+    pub methods: Option<MethodFigures>,
 }
 
 impl AuditReport {
@@ -274,6 +279,7 @@ impl AuditReport {
             counterfactual,
             interventions,
             deletion: parts.pixel.deletion(names),
+            methods: parts.methods,
             faithfulness: String::new(),
             verdict: Vec::new(),
             per_image,
@@ -336,6 +342,9 @@ impl AuditReport {
                 pct(g.teacher_forced.overall.mass)
             ));
         }
+        if let Some(m) = &self.methods {
+            lines.push(m.verdict());
+        }
         let word = primary.map_or(masking_word, |(w, _)| w).to_string();
         (word, lines)
     }
@@ -353,6 +362,10 @@ impl AuditReport {
         }
         if let Some(c) = &self.counterfactual {
             s += &c.table();
+            s += "\n";
+        }
+        if let Some(m) = &self.methods {
+            s += &m.table();
             s += "\n";
         }
         s += &format!("{:<14} {:>10} {:>8} {:>14}\n", "decoding with", "reasons F1", "drop", "log p drop");

@@ -55,3 +55,88 @@ pub(crate) fn run_variants<V>(
     }
     Ok(runs)
 }
+
+/// A frame with some of its grid's cells changed: removed (set to the frame's mean
+/// colour, per channel) or, for insertion curves, kept while every other cell is.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct CellEdit {
+    pub image: usize,
+    pub cells: Vec<usize>,
+    /// Start from the mean-colour frame and put these cells back.
+    pub insert: bool,
+}
+
+impl CellEdit {
+    pub fn removed(image: usize, cells: Vec<usize>) -> Self {
+        CellEdit { image, cells, insert: false }
+    }
+    pub fn inserted(image: usize, cells: Vec<usize>) -> Self {
+        CellEdit { image, cells, insert: true }
+    }
+}
+
+/// The edits' frames [n, 3, H, W] (from `frames`, [B, 3, H, W], normalized). A cell of
+/// the h × w grid covers rows ⌊i·H/h⌋ … ⌊(i+1)·H/h⌋ and columns likewise (as
+/// data/masks.rs lays cells); the mean colour is over the whole frame.
+pub(crate) fn cell_edited_frames(frames: &Tensor<f32>, grid: (usize, usize), edits: &[CellEdit]) -> Tensor<f32> {
+    let dims = frames.shape.dims();
+    let (h, w) = (dims[2], dims[3]);
+    let (gh, gw) = grid;
+    let frame_len = 3 * h * w;
+    let mut data = Vec::with_capacity(edits.len() * frame_len);
+    for e in edits {
+        let frame = &frames.data[e.image * frame_len..(e.image + 1) * frame_len];
+        let mean: Vec<f32> = frame
+            .chunks_exact(h * w)
+            .map(|plane| (plane.iter().map(|&p| p as f64).sum::<f64>() / (h * w) as f64) as f32)
+            .collect();
+        let start = data.len();
+        if e.insert {
+            data.extend(mean.iter().flat_map(|&m| std::iter::repeat_n(m, h * w)));
+        } else {
+            data.extend_from_slice(frame);
+        }
+        let out = &mut data[start..];
+        for &cell in &e.cells {
+            let (gy, gx) = (cell / gw, cell % gw);
+            let (y0, y1, x0, x1) = (gy * h / gh, (gy + 1) * h / gh, gx * w / gw, (gx + 1) * w / gw);
+            for (c, &m) in mean.iter().enumerate() {
+                for y in y0..y1 {
+                    let row = (c * h + y) * w;
+                    if e.insert {
+                        out[row + x0..row + x1].copy_from_slice(&frame[row + x0..row + x1]);
+                    } else {
+                        out[row + x0..row + x1].fill(m);
+                    }
+                }
+            }
+        }
+    }
+    Tensor::from_vec([edits.len(), 3, h, w], data)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_removed_cell_takes_its_frames_mean_colour_and_an_inserted_one_keeps_its_own() {
+        // One 4×6 frame, three channels; a 2×3 grid of 2×2 cells.
+        let data: Vec<f32> = (0..72).map(|i| (i % 24) as f32 + 100.0 * (i / 24) as f32).collect();
+        let frames = Tensor::from_vec([1, 3, 4, 6], data.clone());
+        let (h, w) = (4, 6);
+        // Cell 4 is row 1, column 1: pixels y 2..4, x 2..4.
+        let out = cell_edited_frames(&frames, (2, 3), &[CellEdit::removed(0, vec![4]), CellEdit::inserted(0, vec![4])]);
+        for c in 0..3 {
+            let mean = 11.5 + 100.0 * c as f32;
+            for y in 0..h {
+                for x in 0..w {
+                    let i = (c * h + y) * w + x;
+                    let inside = (2..4).contains(&y) && (2..4).contains(&x);
+                    assert_eq!(out.data[i], if inside { mean } else { data[i] }, "removed: c {c} y {y} x {x}");
+                    assert_eq!(out.data[72 + i], if inside { data[i] } else { mean }, "inserted: c {c} y {y} x {x}");
+                }
+            }
+        }
+    }
+}

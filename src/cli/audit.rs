@@ -28,6 +28,13 @@ pub struct AuditArgs {
     /// Resamples of the frames for each figure's 95 % interval (0: no intervals).
     #[arg(long, default_value_t = 1000)]
     pub bootstrap: usize,
+    /// Compare the attention with Grad-CAM, input × gradient and integrated gradients on
+    /// this many of the first frames (0: no comparison).
+    #[arg(long, default_value_t = 100)]
+    pub methods_count: usize,
+    /// Points of each integrated-gradients path.
+    #[arg(long, default_value_t = 32, value_parser = super::positive)]
+    pub ig_steps: usize,
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -45,6 +52,8 @@ impl AuditArgs {
             deletion_steps: self.deletion_steps,
             mask_share: self.mask_share,
             bootstrap: Bootstrap { resamples: self.bootstrap, seed: self.on.seed },
+            methods_frames: self.methods_count,
+            ig_steps: self.ig_steps,
         })
     }
 }

@@ -115,6 +115,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         summary_html: summary(&report, &audited),
         curves: Some(run_dir.join("curves.png")),
         beam: 1,
+        method: crate::attribution::Method::Attention,
     };
     let (path, _) = write_report(&model, &mut store, &vocab, &items, Some(&audited), &cfg)?;
     println!("\ndemo finished in {:.0} s; open {}", start.elapsed().as_secs_f64(), path.display());

@@ -37,6 +37,10 @@ pub struct ExplainArgs {
     /// Beam width (1: greedy decoding).
     #[arg(long, default_value_t = 1, value_parser = super::positive)]
     pub beam: usize,
+    /// What the maps show: attention (the model's own), gradcam, input-x-gradient or
+    /// integrated-gradients (post-hoc, per word, with the same overlays).
+    #[arg(long, default_value = "attention", value_parser = crate::attribution::Method::parse)]
+    pub method: crate::attribution::Method,
     /// Image files (JPEG or PNG).
     pub images: Vec<PathBuf>,
 }
@@ -78,8 +82,13 @@ pub fn run(args: &ExplainArgs) -> Result<()> {
     };
     let cfg = ReportConfig {
         out: args.out.clone(),
-        title: format!("ria: explanations by {}", weights.display()),
+        title: if args.method == crate::attribution::Method::Attention {
+            format!("ria: explanations by {}", weights.display())
+        } else {
+            format!("ria: explanations by {}, maps by {}", weights.display(), args.method.flag())
+        },
         beam: args.beam,
+        method: args.method,
         ..ReportConfig::default()
     };
     let (path, done) = write_report(&model, &mut store, &vocab, &items, audited.as_ref(), &cfg)?;

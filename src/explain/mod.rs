@@ -5,6 +5,7 @@
 pub mod figure;
 pub mod html;
 
+use crate::attribution::{word_maps, Method};
 use crate::audit::{generated_reasons, AuditReport, ReasonAudit};
 use crate::data::image::{load_rgb, to_tensor};
 use crate::data::masks::{mask_bit, ReasonMasks};
@@ -20,6 +21,9 @@ use crate::tape::Tape;
 use crate::tensor::Tensor;
 use figure::{reasons_figure, words_figure, ReasonTile};
 use std::path::{Path, PathBuf};
+
+/// Points of integrated gradients' path when a report draws them.
+pub const IG_STEPS: usize = 32;
 
 /// An image to explain, with its labels and reason masks when known.
 #[derive(Clone, Debug, Default)]
@@ -44,8 +48,11 @@ pub struct Explained {
 }
 
 /// Explains each image and writes `<k>_<stem>.png` (per word) and `<k>_<stem>_reasons.png`
-/// (per reason) into `out`. With an audit of these images, the reason tiles say what
-/// masking their cells did. Returns what it wrote, in order.
+/// (per reason) into `out`, the maps drawn by `method` (the attention, or a post-hoc
+/// method's per-word maps, pooled per reason by their mean as the attention's are).
+/// With an audit of these images, the reason tiles say what masking their cells did.
+/// Returns what it wrote, in order.
+#[allow(clippy::too_many_arguments)]
 pub fn explain(
     model: &RiaModel,
     store: &mut ParamStore<f32>,
@@ -53,6 +60,7 @@ pub fn explain(
     items: &[Item],
     out: &Path,
     beam: usize,
+    method: Method,
     audit: Option<&AuditReport>,
 ) -> Result<Vec<Explained>> {
     std::fs::create_dir_all(out).map_err(|e| Error::new(format!("{}: {e}", out.display())))?;
@@ -63,14 +71,19 @@ pub fn explain(
         let cfg = &model.cfg;
         let rgb = load_rgb(&item.image)?;
         let x = to_tensor(&rgb, cfg.image_h, cfg.image_w);
-        let explanation = {
+        let frame = Tensor::from_vec([1, 3, cfg.image_h, cfg.image_w], x.data);
+        let mut explanation = {
             let mut tape = Tape::inference(store);
             tape.set_pool(pool.hand_over());
-            let v = tape.input(Tensor::from_vec([1, 3, cfg.image_h, cfg.image_w], x.data));
+            let v = tape.input(frame.clone());
             let e = model.describe(&mut tape, v, vocab, &opts).remove(0);
             pool = tape.into_pool();
             e
         };
+        if method != Method::Attention {
+            explanation.sentence.attention = word_maps(model, store, &frame, &explanation.sentence, method, IG_STEPS);
+        }
+        let audit = audit.filter(|_| method == Method::Attention);
         done.push(draw_explanation(model, vocab, item, &rgb, explanation, k, out, audit)?);
     }
     Ok(done)
@@ -133,6 +146,8 @@ pub struct ReportConfig {
     pub curves: Option<PathBuf>,
     /// 1: greedy decoding; k > 1: beam search of width k.
     pub beam: usize,
+    /// What the figures draw: the attention (the default) or a post-hoc method's maps.
+    pub method: Method,
 }
 
 /// Explains `items` and writes the self-contained report (figures, curves, the audit's
@@ -146,7 +161,7 @@ pub fn write_report(
     audit: Option<&AuditReport>,
     cfg: &ReportConfig,
 ) -> Result<(PathBuf, Vec<Explained>)> {
-    let done = explain(model, store, vocab, items, &cfg.out, cfg.beam.max(1), audit)?;
+    let done = explain(model, store, vocab, items, &cfg.out, cfg.beam.max(1), cfg.method, audit)?;
     let curves = match &cfg.curves {
         Some(path) => {
             let bytes = std::fs::read(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;

@@ -136,6 +136,26 @@ fn generate_train_resume_evaluate_explain() {
     assert!(out.contains("synthetic_000001.jpg:"), "{out}");
     let (ok, _, err) = ria(&["explain", "--weights", s(&run.join("model.safetensors")), "--out", s(&exp), s(&image)]);
     assert!(!ok && err.contains("exists: pass --force"), "{err}");
+    // A post-hoc method's maps, drawn the same way; an unknown method is refused.
+    for method in ["gradcam", "input-x-gradient", "integrated-gradients"] {
+        let weights = run.join("model.safetensors");
+        let args = ["explain", "--weights", s(&weights), "--out", s(&exp), "--force", "--method", method, s(&image)];
+        let (ok, out, err) = ria(&args);
+        assert!(ok && out.contains("synthetic_000001.jpg:"), "{method}: {out}{err}");
+        let html = std::fs::read_to_string(exp.join("report.html")).unwrap();
+        assert!(html.contains(&format!("maps by {method}")), "{method}: the report names its method");
+    }
+    let (ok, _, err) = ria(&[
+        "explain",
+        "--weights",
+        s(&run.join("model.safetensors")),
+        "--out",
+        s(&exp),
+        "--method",
+        "lime",
+        s(&image),
+    ]);
+    assert!(!ok && err.contains("unknown method \"lime\": expected one of attention, gradcam"), "{err}");
     for d in [data, run, exp] {
         std::fs::remove_dir_all(d).unwrap();
     }
@@ -219,6 +239,16 @@ fn audit_writes_every_figure_under_its_stable_key() {
         assert!(cf[format!("{key}_count")].is_u64(), "{key}_count");
     }
     assert!(cf["per_reason"]["no lane on the left"]["flip_rate_count"].is_u64());
+    // The method comparison: every method under its key with every figure.
+    for method in ["attention", "gradcam", "input_x_gradient", "integrated_gradients"] {
+        for figure in ["pointing", "mass", "deletion_auc", "insertion_auc", "counterfactual_spearman"] {
+            let m = &report["methods"][method];
+            assert!(m.get(figure).is_some() && m.get(format!("{figure}_ci95")).is_some(), "methods.{method}.{figure}");
+        }
+        let deletion = report["methods"][method]["deletion_auc"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&deletion), "{method}: deletion AUC {deletion}");
+    }
+    assert_eq!(report["methods"]["frames"], 6);
     assert!(["faithful", "partly faithful", "not faithful"].contains(&report["faithfulness"].as_str().unwrap()));
     // A frame that is not its stored scene re-rendered is refused, by name.
     let frame = data.join("lastframe/data/synthetic_000039.jpg");
