@@ -211,9 +211,9 @@ fn run_row(
         writeln!(log, "auditing the explanations of {} test frames", cfg.audit_count.min(test.len())).ok();
         let frames: Vec<_> = test.iter().take(cfg.audit_count).cloned().collect();
         let scenes = crate::data::synthetic::load_scenes(&cfg.data)?;
-        let inputs = crate::audit::AuditInputs { scenes: scenes.as_ref() };
+        let inputs = crate::audit::AuditInputs { scenes: scenes.as_ref(), ..Default::default() };
         let audited =
-            audit(&model, &mut store, &frames, &vocab, &AuditConfig { seed, ..AuditConfig::default() }, &inputs)?;
+            audit(&model, &mut store, &frames, &vocab, &AuditConfig { seed, ..AuditConfig::default() }, inputs)?;
         crate::io::write_json(&audit_path, &audited)?;
         Some(headline(&serde_json::to_value(&audited).map_err(|e| Error::new(e.to_string()))?))
     };

@@ -16,6 +16,7 @@
 //!   (reason, cause) pairs of frames with more than one cause, between the attention mass
 //!   the reason puts on the cause's cells and the Δ log p of removing it; and how often
 //!   the most attended cause is the one whose removal lowers the reason most.
+//!
 //! Rates are over frames' items, with bootstrap 95 % intervals over frames (eval/stats.rs).
 
 use super::runs::{run_variants, Run};
@@ -683,8 +684,8 @@ impl CounterfactualFigures {
             pct(self.attention_in_region_after.value)
         ));
         let all_flip = !measured.is_empty() && measured.iter().all(|(_, r)| r.flip_rate.value >= FLIP_BAR);
-        let quiet =
-            self.collateral_flip_rate.value <= SIDE_FLIP_BAR && !(self.invariance_flip_rate.value > SIDE_FLIP_BAR);
+        let quiet = self.collateral_flip_rate.value <= SIDE_FLIP_BAR
+            && (self.invariance_flip_rate.value <= SIDE_FLIP_BAR || self.invariance_flip_rate.value.is_nan());
         let ranked = self.attention_spearman.value >= SPEARMAN_BAR;
         let (word, line) = if all_flip && quiet && ranked {
             ("faithful", format!("Every reason goes when its cause goes (each at least {}), almost nothing else moves (at most {} collateral or invariance flips), and the attention marks the causes (Spearman at least {SPEARMAN_BAR}): the explanations are faithful.", pct(FLIP_BAR), pct(SIDE_FLIP_BAR)))

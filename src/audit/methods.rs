@@ -11,6 +11,7 @@
 //! - the counterfactual fidelity of the counterfactual section (Spearman between the
 //!   map's mass on each cause and the Δ log p of removing it; the top cause), on
 //!   synthetic data.
+//!
 //! Each figure is a mean over reasons with a bootstrap 95 % interval over frames.
 
 use super::counterfactual::{map_fidelity, put_estimate, shown, Estimate, FrameOutcome};
@@ -334,7 +335,8 @@ impl MethodFigures {
     /// What the comparison shows, figure by figure: the best method, and whether its
     /// interval clears the attention's (or the attention's clears the best other's).
     pub fn verdict(&self) -> String {
-        let figures: [(&str, bool, fn(&MethodScores) -> Option<&Estimate>); 5] = [
+        type Figure = fn(&MethodScores) -> Option<&Estimate>;
+        let figures: [(&str, bool, Figure); 5] = [
             ("pointing", true, |m| Some(&m.pointing)),
             ("mass in the mask", true, |m| Some(&m.mass)),
             ("deletion AUC", false, |m| Some(&m.deletion_auc)),

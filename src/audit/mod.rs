@@ -21,10 +21,12 @@ mod methods;
 mod pixels;
 mod report;
 mod runs;
+mod sanity;
 
 pub use counterfactual::{CounterfactualFigures, Estimate, ReasonCounterfactual, ShownCounterfactual};
 pub use methods::{MethodFigures, MethodScores};
 pub use report::{AuditReport, DecodingFigures, DeletionFigures, PixelFigures, ReasonAudit};
+pub use sanity::{SanityFigures, SanityRow};
 
 use crate::data::bddoia::Sample;
 use crate::data::loader::load_images;
@@ -66,6 +68,8 @@ pub struct AuditConfig {
     pub methods_frames: usize,
     /// Points of each integrated-gradients path.
     pub ig_steps: usize,
+    /// The sanity checks run on this many of the first frames (0: not run).
+    pub sanity_frames: usize,
 }
 
 impl Default for AuditConfig {
@@ -78,16 +82,71 @@ impl Default for AuditConfig {
             bootstrap: Bootstrap::default(),
             methods_frames: 100,
             ig_steps: 32,
+            sanity_frames: 100,
         }
     }
 }
 
 /// What the audit reads besides the frames.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Default)]
 pub struct AuditInputs<'a> {
     /// The scenes of a synthetic data set by file name (`data::synthetic::load_scenes`):
     /// with them the audit renders each frame's counterfactuals.
     pub scenes: Option<&'a HashMap<String, Scene>>,
+    /// Independently trained models of the same setup (their names and weights): the
+    /// sanity checks' reference band.
+    pub references: Vec<(String, RiaModel, ParamStore<f32>)>,
+    /// A model trained on permuted labels: the data randomization check.
+    pub label_randomized: Option<(String, RiaModel, ParamStore<f32>)>,
+}
+
+/// The sanity checks' models: the cascade, then the label-randomized model, then the
+/// references; each must write the same words over the same grid from the same frames.
+fn sanity_models(
+    model: &RiaModel,
+    store: &ParamStore<f32>,
+    inputs: &mut AuditInputs<'_>,
+) -> Result<(Vec<sanity::Compared>, usize)> {
+    let mut compared = sanity::cascade(model, store);
+    let check = |name: &str, other: &RiaModel| -> Result<()> {
+        let (a, b) = (&model.cfg, &other.cfg);
+        if (a.image_h, a.image_w) != (b.image_h, b.image_w)
+            || a.feature_size() != b.feature_size()
+            || a.tokens != b.tokens
+        {
+            return Err(crate::error::Error::new(format!(
+                "{name}: its input {}×{}, grid {:?} and vocabulary must be the audited model's ({}×{}, grid {:?}) for its maps to be compared",
+                b.image_h,
+                b.image_w,
+                b.feature_size(),
+                a.image_h,
+                a.image_w,
+                a.feature_size()
+            )));
+        }
+        Ok(())
+    };
+    if let Some((name, m, s)) = inputs.label_randomized.take() {
+        check(&name, &m)?;
+        compared.push(sanity::Compared {
+            key: "label_randomized".into(),
+            what: format!("trained on permuted labels ({name})"),
+            model: m,
+            store: s,
+        });
+    }
+    let references = std::mem::take(&mut inputs.references);
+    let count = references.len();
+    for (k, (name, m, s)) in references.into_iter().enumerate() {
+        check(&name, &m)?;
+        compared.push(sanity::Compared {
+            key: format!("reference_{}", k + 1),
+            what: format!("trained independently ({name})"),
+            model: m,
+            store: s,
+        });
+    }
+    Ok((compared, count))
 }
 
 /// How many frames' counterfactuals the report shows.
@@ -120,6 +179,7 @@ struct Tallies {
     pixel: PixelTally,
     counterfactual: Option<CounterfactualTally>,
     methods: Option<MethodTally>,
+    sanity: Option<sanity::SanityTally>,
     images: Vec<ImageAudit>,
 }
 
@@ -130,8 +190,14 @@ pub fn audit(
     samples: &[Sample],
     vocab: &Vocabulary,
     cfg: &AuditConfig,
-    inputs: &AuditInputs<'_>,
+    mut inputs: AuditInputs<'_>,
 ) -> Result<AuditReport> {
+    let sanity = if cfg.sanity_frames > 0 {
+        let (compared, references) = sanity_models(model, store, &mut inputs)?;
+        Some(sanity::SanityTally::new(cfg.sanity_frames, compared, references))
+    } else {
+        None
+    };
     let names: Vec<String> = vocab.set.phrases().iter().map(|s| s.to_string()).collect();
     let grid = model.cfg.feature_size();
     let mut t = Tallies {
@@ -144,18 +210,20 @@ pub fn audit(
         counterfactual: inputs.scenes.map(|_| CounterfactualTally::new(SHOWN_COUNTERFACTUALS)),
         methods: (cfg.methods_frames > 0)
             .then(|| MethodTally::new(cfg.methods_frames, cfg.ig_steps, cfg.deletion_steps)),
+        sanity,
         images: Vec::with_capacity(samples.len()),
         names,
         grid,
     };
     for (chunk_index, chunk) in samples.chunks(cfg.batch.max(1)).enumerate() {
-        audit_batch(model, store, vocab, cfg, inputs, chunk, chunk_index * cfg.batch.max(1), &mut t)?;
+        audit_batch(model, store, vocab, cfg, &inputs, chunk, chunk_index * cfg.batch.max(1), &mut t)?;
     }
     let grounding = t.any_mask.then(|| (t.generated.summary(&t.names), t.teacher_forced.summary(&t.names)));
     let counterfactual = t.counterfactual.as_ref().map(|c| (c.figures(&t.names, &cfg.bootstrap), c.shown()));
     let cf_frames = t.counterfactual.as_ref().map(|c| &c.frames[..]);
     let methods = t.methods.as_ref().filter(|m| m.frames() > 0).map(|m| m.figures(&cfg.bootstrap, cf_frames));
-    let parts = report::Parts { grounding, decoding: &t.decoding, pixel: &t.pixel, counterfactual, methods };
+    let sanity = t.sanity.as_ref().filter(|s| s.frames() > 0).map(|s| s.figures(&cfg.bootstrap));
+    let parts = report::Parts { grounding, decoding: &t.decoding, pixel: &t.pixel, counterfactual, methods, sanity };
     Ok(AuditReport::assemble(&t.names, samples.len(), &t.base, parts, t.images))
 }
 
@@ -202,6 +270,9 @@ fn audit_batch(
         tally.run(model, store, vocab, chunk, scenes, &own, &reasons, cfg.batch)?;
     }
     let sentences: Vec<Sentence> = own.into_iter().map(|e| e.sentence).collect();
+    if let Some(s) = t.sanity.as_mut() {
+        s.run(&frames, &sentences, vocab);
+    }
     if let Some(m) = t.methods.as_mut() {
         let truth = chunk.iter().map(|s| &s.reasons[..]).collect();
         let batch = methods::Batch { frames: &frames, sentences: &sentences, reasons: &reasons, masks: &masks, truth };

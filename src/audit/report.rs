@@ -4,6 +4,7 @@
 use super::counterfactual::{CounterfactualFigures, ShownCounterfactual};
 use super::methods::MethodFigures;
 use super::pixels::{PixelOutcome, PixelTally};
+use super::sanity::SanityFigures;
 use super::{GeneratedReason, DECODING};
 use crate::data::bddoia::Sample;
 use crate::data::masks::{mask_bit, ReasonMasks};
@@ -219,6 +220,9 @@ pub struct AuditReport {
     /// The attention against post-hoc explanations, on the same figures.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub methods: Option<MethodFigures>,
+    /// Whether the attention maps survive randomizing the model (Adebayo et al.).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sanity: Option<SanityFigures>,
     /// The verdict in one word: "faithful", "partly faithful" or "not faithful".
     pub faithfulness: String,
     /// What the figures say, in plain words.
@@ -236,6 +240,7 @@ pub(crate) struct Parts<'a> {
     pub pixel: &'a PixelTally,
     pub counterfactual: Option<(CounterfactualFigures, Vec<ShownCounterfactual>)>,
     pub methods: Option<MethodFigures>,
+    pub sanity: Option<SanityFigures>,
 }
 
 impl AuditReport {
@@ -280,6 +285,7 @@ impl AuditReport {
             interventions,
             deletion: parts.pixel.deletion(names),
             methods: parts.methods,
+            sanity: parts.sanity,
             faithfulness: String::new(),
             verdict: Vec::new(),
             per_image,
@@ -345,6 +351,9 @@ impl AuditReport {
         if let Some(m) = &self.methods {
             lines.push(m.verdict());
         }
+        if let Some(s) = &self.sanity {
+            lines.push(s.verdict());
+        }
         let word = primary.map_or(masking_word, |(w, _)| w).to_string();
         (word, lines)
     }
@@ -365,6 +374,10 @@ impl AuditReport {
             s += "\n";
         }
         if let Some(m) = &self.methods {
+            s += &m.table();
+            s += "\n";
+        }
+        if let Some(m) = &self.sanity {
             s += &m.table();
             s += "\n";
         }

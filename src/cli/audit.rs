@@ -35,6 +35,18 @@ pub struct AuditArgs {
     /// Points of each integrated-gradients path.
     #[arg(long, default_value_t = 32, value_parser = super::positive)]
     pub ig_steps: usize,
+    /// Run the sanity checks (the model randomized layer by layer) on this many of the
+    /// first frames (0: not run).
+    #[arg(long, default_value_t = 100)]
+    pub sanity_count: usize,
+    /// A model of the same setup trained independently (another seed): the sanity
+    /// checks' reference band. Repeat for more.
+    #[arg(long)]
+    pub sanity_reference: Vec<PathBuf>,
+    /// A model trained on permuted labels (ria train --permute-labels): the data
+    /// randomization check.
+    #[arg(long)]
+    pub sanity_label_randomized: Option<PathBuf>,
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -54,6 +66,7 @@ impl AuditArgs {
             bootstrap: Bootstrap { resamples: self.bootstrap, seed: self.on.seed },
             methods_frames: self.methods_count,
             ig_steps: self.ig_steps,
+            sanity_frames: self.sanity_count,
         })
     }
 }
@@ -63,7 +76,25 @@ pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
     let cfg = args.config()?;
     let (model, mut store, vocab, set) = args.on.load(args.count)?;
     let scenes = crate::data::synthetic::load_scenes(&args.on.data)?;
-    audit(&model, &mut store, &set, &vocab, &cfg, &AuditInputs { scenes: scenes.as_ref() })
+    let inputs = AuditInputs {
+        scenes: scenes.as_ref(),
+        references: sanity_models(&args.sanity_reference)?,
+        label_randomized: sanity_models(args.sanity_label_randomized.as_slice())?.pop(),
+    };
+    audit(&model, &mut store, &set, &vocab, &cfg, inputs)
+}
+
+/// The checkpoints the sanity checks compare with, loaded, each with its path.
+pub fn sanity_models(
+    paths: &[PathBuf],
+) -> Result<Vec<(String, crate::models::RiaModel, crate::params::ParamStore<f32>)>> {
+    paths
+        .iter()
+        .map(|p| {
+            let (m, s) = crate::models::RiaModel::load(p)?;
+            Ok((p.display().to_string(), m, s))
+        })
+        .collect()
 }
 
 pub fn run(args: &AuditArgs) -> Result<()> {

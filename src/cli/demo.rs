@@ -101,7 +101,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     println!("\n4/4 auditing the explanations of the test scenes, and writing the report");
     let scenes = crate::data::synthetic::load_scenes(&data)?;
     let audit_cfg = AuditConfig { seed: args.seed, ..AuditConfig::default() };
-    let audited = audit(&model, &mut store, &test, &vocab, &audit_cfg, &AuditInputs { scenes: scenes.as_ref() })?;
+    let inputs = AuditInputs { scenes: scenes.as_ref(), ..AuditInputs::default() };
+    let audited = audit(&model, &mut store, &test, &vocab, &audit_cfg, inputs)?;
     print!("{}", audited.table());
     crate::io::write_json(&out.join("audit.json"), &audited)?;
     let items: Vec<Item> = test

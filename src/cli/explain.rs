@@ -77,8 +77,8 @@ pub fn run(args: &ExplainArgs) -> Result<()> {
             Some(data) => crate::data::synthetic::load_scenes(data)?,
             None => None,
         };
-        let inputs = AuditInputs { scenes: scenes.as_ref() };
-        Some(audit(&model, &mut store, &labelled, &vocab, &AuditConfig::default(), &inputs)?)
+        let inputs = AuditInputs { scenes: scenes.as_ref(), ..AuditInputs::default() };
+        Some(audit(&model, &mut store, &labelled, &vocab, &AuditConfig::default(), inputs)?)
     };
     let cfg = ReportConfig {
         out: args.out.clone(),

@@ -148,6 +148,11 @@ pub struct TrainArgs {
     #[arg(long)]
     #[serde(skip_serializing_if = "is_false")]
     pub strict_images: bool,
+    /// Train on the training frames' labels (and reason masks) permuted among them by the
+    /// seed: the data randomization check of ria audit --sanity-label-randomized.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "is_false")]
+    pub permute_labels: bool,
     /// Overwrite a run folder that holds anything.
     #[arg(long)]
     #[serde(skip_serializing_if = "is_false")]

@@ -82,6 +82,10 @@ pub struct TrainConfig {
     pub max_val: Option<usize>,
     /// Fail on a listed image that is missing instead of skipping it.
     pub strict_images: bool,
+    /// Train on labels permuted among the training frames (each frame gets another's
+    /// reasons, actions and reason masks, by the seed): the sanity checks' data
+    /// randomization (Adebayo et al. 2018). Validation keeps its true labels.
+    pub permute_labels: bool,
     /// Overwrite a run folder that holds anything.
     pub force: bool,
     /// Data-parallel runs: batch norm takes its statistics over all ranks' frames
@@ -131,6 +135,7 @@ impl Default for TrainConfig {
             max_train: None,
             max_val: None,
             strict_images: false,
+            permute_labels: false,
             force: false,
             sync_batchnorm: false,
             checkpoint_every: 0,

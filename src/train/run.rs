@@ -391,6 +391,9 @@ fn load_data(cfg: &TrainConfig, log: &mut dyn Write) -> Result<(Vec<Sample>, Vec
     let splits = load_splits(&cfg.data, cfg.split, cfg.seed, &opts)?;
     let mut train_set = splits.train.samples;
     train_set.truncate(cfg.max_train.unwrap_or(usize::MAX).max(1));
+    if cfg.permute_labels {
+        permute_labels(&mut train_set, cfg.seed);
+    }
     let mut val_set = splits.val.samples;
     val_set.truncate(cfg.max_val.unwrap_or(usize::MAX).max(1));
     if cfg.attention_supervision > 0.0 && !train_set.iter().any(|s| s.mask.is_some()) {
@@ -410,6 +413,22 @@ fn load_data(cfg: &TrainConfig, log: &mut dyn Write) -> Result<(Vec<Sample>, Vec
     )
     .ok();
     Ok((train_set, val_set))
+}
+
+/// Each frame takes the labels (reasons, actions, masks) of another, by a permutation the
+/// seed draws: the images stay, what they are said to show is shuffled.
+pub fn permute_labels(samples: &mut [Sample], seed: u64) {
+    let mut order: Vec<usize> = (0..samples.len()).collect();
+    Rng::new(seed ^ 0x7065_726D_7574_6521).shuffle(&mut order);
+    let labels: Vec<_> = order
+        .iter()
+        .map(|&i| (samples[i].reasons.clone(), samples[i].dataset_actions.clone(), samples[i].mask.clone()))
+        .collect();
+    for (s, (reasons, actions, mask)) in samples.iter_mut().zip(labels) {
+        s.reasons = reasons;
+        s.dataset_actions = actions;
+        s.mask = mask;
+    }
 }
 
 /// `--weights`: a ria checkpoint, or else a torchvision backbone as the encoder.
@@ -443,4 +462,39 @@ fn prepare_run_folder(dir: &Path) -> Result<()> {
         let _ = std::fs::remove_file(dir.join(f));
     }
     std::fs::create_dir_all(dir).map_err(|e| Error::new(format!("{}: {e}", dir.display())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn permuted_labels_are_the_same_labels_on_other_frames() {
+        let samples: Vec<Sample> = (0..40)
+            .map(|i| Sample {
+                file_name: format!("f{i}.jpg"),
+                image: format!("f{i}.jpg").into(),
+                reasons: (0..6).map(|r| (i >> r) & 1 == 1).collect(),
+                dataset_actions: vec![i % 2 == 0; 4],
+                mask: Some(format!("m{i}.png").into()),
+            })
+            .collect();
+        let mut permuted = samples.clone();
+        permute_labels(&mut permuted, 3);
+        let key = |s: &Sample| (s.reasons.clone(), s.mask.clone());
+        let mut before: Vec<_> = samples.iter().map(key).collect();
+        let mut after: Vec<_> = permuted.iter().map(key).collect();
+        let moved = samples.iter().zip(&permuted).filter(|(a, b)| a.mask != b.mask).count();
+        assert!(moved > 30, "most frames get another frame's labels: {moved} of 40");
+        for (a, b) in samples.iter().zip(&permuted) {
+            assert_eq!(a.image, b.image, "the images stay");
+            // Each frame's mask travels with its reasons.
+            let source: usize =
+                b.mask.as_ref().unwrap().to_str().unwrap()[1..].trim_end_matches(".png").parse().unwrap();
+            assert_eq!(b.reasons, samples[source].reasons);
+        }
+        before.sort();
+        after.sort();
+        assert_eq!(before, after, "a permutation: the same labels, each once");
+    }
 }

@@ -1,8 +1,8 @@
 //! Composite gradient checks through the tape, in f64: the ResNet bottleneck and the
 //! MobileNetV2 inverted residual in every variant (BN in training mode), an LSTM step,
 //! the gated attention step, the decoder unrolled step by step over several steps, the
-//! decoder as one teacher-forced op with a gradient on every output, and a tiny encoder
-//! + decoder (through the one-op decoder) with a cross-entropy loss; and the attribution
+//! decoder as one teacher-forced op with a gradient on every output, a tiny encoder and
+//! decoder (through the one-op decoder) with a cross-entropy loss, and the attribution
 //! methods' objective (Σ log p of chosen words) from features and, through an eval-mode
 //! encoder block, from the frame.
 //!

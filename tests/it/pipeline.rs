@@ -199,9 +199,34 @@ fn audit_writes_every_figure_under_its_stable_key() {
     assert!(ok, "{out}{err}");
     let json = run.join("audit.json");
     let weights = run.join("model.safetensors");
-    let (ok, out, err) =
-        ria(&["audit", "--weights", s(&weights), "--data", s(&data), "--deletion-steps", "3", "--json", s(&json)]);
+    // The sanity checks' models: one trained with another seed, one on permuted labels.
+    let others = dir("audit-others");
+    for (name, extra) in [("reference", &["--seed", "9"][..]), ("permuted", &["--permute-labels"][..])] {
+        let out_dir = others.join(name);
+        let mut a: Vec<&str> = args.iter().map(|a| if *a == s(&run) { s(&out_dir) } else { a }).collect();
+        a.extend(extra);
+        let (ok, out, err) = ria(&a);
+        assert!(ok, "{name}: {out}{err}");
+    }
+    let reference = others.join("reference/model.safetensors");
+    let permuted = others.join("permuted/model.safetensors");
+    let (ok, out, err) = ria(&[
+        "audit",
+        "--weights",
+        s(&weights),
+        "--data",
+        s(&data),
+        "--deletion-steps",
+        "3",
+        "--json",
+        s(&json),
+        "--sanity-reference",
+        s(&reference),
+        "--sanity-label-randomized",
+        s(&permuted),
+    ]);
     assert!(ok, "{out}{err}");
+    assert!(out.contains("sanity checks on 6 frames") && out.contains("Sanity checks "), "{out}");
     assert!(out.contains("masking the cells") && out.contains("faithful"), "{out}");
     assert!(out.contains("counterfactuals of 6 frames") && out.contains("Removing a reason's cause"), "{out}");
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
@@ -249,6 +274,34 @@ fn audit_writes_every_figure_under_its_stable_key() {
         assert!((0.0..=1.0).contains(&deletion), "{method}: deletion AUC {deletion}");
     }
     assert_eq!(report["methods"]["frames"], 6);
+    // The sanity checks: the cascade from the decoder's top to the encoder's stem, the
+    // label-randomized model and the reference, and a judgement against the band.
+    let sanity = &report["sanity"];
+    let stages: Vec<&str> = sanity["stages"].as_array().unwrap().iter().map(|v| v.as_str().unwrap()).collect();
+    assert_eq!(stages.first(), Some(&"decoder_output_and_attention"));
+    assert_eq!(stages.last(), Some(&"label_randomized"));
+    assert!(stages.contains(&"encoder_features_0"), "{stages:?}");
+    for stage in &stages {
+        assert!(
+            sanity[stage]["spearman"].is_number() || sanity[stage]["spearman"].is_null(),
+            "sanity.{stage}.spearman"
+        );
+        assert!(sanity[stage].get("ssim_ci95").is_some() && sanity[stage].get("top_cell").is_some(), "sanity.{stage}");
+    }
+    assert!(sanity["references"][0]["spearman"].is_number());
+    assert!(sanity["passes"].is_boolean());
+    // A reference that cannot be read is named.
+    let (ok, _, err) = ria(&[
+        "audit",
+        "--weights",
+        s(&weights),
+        "--data",
+        s(&data),
+        "--sanity-reference",
+        s(&run.join("model.safetensors")).replace("audit-run", "nowhere").as_str(),
+    ]);
+    assert!(!ok && err.contains("nowhere"), "{err}");
+    std::fs::remove_dir_all(&others).unwrap();
     assert!(["faithful", "partly faithful", "not faithful"].contains(&report["faithfulness"].as_str().unwrap()));
     // A frame that is not its stored scene re-rendered is refused, by name.
     let frame = data.join("lastframe/data/synthetic_000039.jpg");

@@ -406,7 +406,7 @@ mod tests {
             let mut reasons = [false; 6];
             for object in scene.causes() {
                 let m = scene.object_mask(object);
-                assert!(m.bits.iter().any(|&b| b == 1), "{object:?} has a region");
+                assert!(m.bits.contains(&1), "{object:?} has a region");
                 // A cause's region lies inside its reason's mask (which is the union of
                 // its causes' regions).
                 let r = match object {

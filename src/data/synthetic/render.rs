@@ -116,8 +116,8 @@ impl Scene {
         let l = &self.lighting;
         let mut rng = Rng::new(l.noise_seed);
         for p in &mut img.pixels {
-            for c in 0..3 {
-                p[c] = p[c] * l.gain * l.tint[c] + l.noise * (2.0 * rng.next_f64() as f32 - 1.0);
+            for (v, tint) in p.iter_mut().zip(l.tint) {
+                *v = *v * l.gain * tint + l.noise * (2.0 * rng.next_f64() as f32 - 1.0);
             }
         }
     }
