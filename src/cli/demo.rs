@@ -100,7 +100,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     crate::io::write_json(&out.join("eval.json"), &report)?;
     println!("\n4/4 auditing the explanations of the test scenes, and writing the report");
     let scenes = crate::data::synthetic::load_scenes(&data)?;
-    let audit_cfg = AuditConfig { seed: args.seed, ..AuditConfig::default() };
+    // The method comparison's integrated gradients cost 32 backward passes per reason: the
+    // demo compares the methods on its first 40 test frames (the intervals say how far
+    // that goes), the rest of the audit covers them all.
+    let audit_cfg = AuditConfig { seed: args.seed, methods_frames: 40, ..AuditConfig::default() };
     let inputs = AuditInputs { scenes: scenes.as_ref(), ..AuditInputs::default() };
     let audited = audit(&model, &mut store, &test, &vocab, &audit_cfg, inputs)?;
     print!("{}", audited.table());

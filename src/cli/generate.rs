@@ -28,6 +28,10 @@ pub struct GenerateArgs {
     /// invariance edits as images under counterfactuals/, with their masks and an index.
     #[arg(long)]
     pub counterfactuals: bool,
+    /// Counterfactual pairs for training: every second training frame is its
+    /// predecessor with one cause removed (ria train --pair-twins batches them together).
+    #[arg(long)]
+    pub twins: bool,
 }
 
 pub fn run(args: &GenerateArgs) -> Result<()> {
@@ -40,6 +44,7 @@ pub fn run(args: &GenerateArgs) -> Result<()> {
         height: h,
         overwrite: args.force,
         counterfactuals: args.counterfactuals,
+        twins: args.twins,
     };
     let report = generate_with(&args.out, &cfg)?;
     println!("{} frames of {h}×{w} in {} ({:.1} s)", report.count, args.out.display(), start.elapsed().as_secs_f64());

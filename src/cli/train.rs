@@ -153,6 +153,10 @@ pub struct TrainArgs {
     #[arg(long)]
     #[serde(skip_serializing_if = "is_false")]
     pub permute_labels: bool,
+    /// Keep each counterfactual twin (ria generate --twins) in its original's batch.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "is_false")]
+    pub pair_twins: bool,
     /// Overwrite a run folder that holds anything.
     #[arg(long)]
     #[serde(skip_serializing_if = "is_false")]

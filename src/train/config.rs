@@ -86,6 +86,9 @@ pub struct TrainConfig {
     /// reasons, actions and reason masks, by the seed): the sanity checks' data
     /// randomization (Adebayo et al. 2018). Validation keeps its true labels.
     pub permute_labels: bool,
+    /// Keep each counterfactual twin (`ria generate --twins`) in the batch of the frame
+    /// it was made from, so that a reason's presence must come from its cause.
+    pub pair_twins: bool,
     /// Overwrite a run folder that holds anything.
     pub force: bool,
     /// Data-parallel runs: batch norm takes its statistics over all ranks' frames
@@ -136,6 +139,7 @@ impl Default for TrainConfig {
             max_val: None,
             strict_images: false,
             permute_labels: false,
+            pair_twins: false,
             force: false,
             sync_batchnorm: false,
             checkpoint_every: 0,

@@ -33,6 +33,9 @@ pub struct Run {
     pub vocab: Vocabulary,
     pub train_set: Vec<Sample>,
     pub val_set: Vec<Sample>,
+    /// With `--pair-twins`: the training frames as the units an epoch shuffles (a frame
+    /// and its twin together, every other frame alone).
+    pub units: Option<Vec<Vec<usize>>>,
     pub store: ParamStore<f32>,
     pub model: RiaModel,
     pub optimizer: OptimizerState,
@@ -83,6 +86,7 @@ impl Run {
             )?;
         }
         let (train_set, val_set) = agree(&*dist, load_data(&cfg, log))?;
+        let units = if cfg.pair_twins { Some(agree(&*dist, twin_units(&cfg, &train_set, log))?) } else { None };
         parallel::check_ranks(&*dist, &cfg, &train_set, &val_set)?;
         if !resume {
             let prepared = if lead {
@@ -140,6 +144,7 @@ impl Run {
             vocab,
             train_set,
             val_set,
+            units,
             store,
             model,
             optimizer,
@@ -171,9 +176,19 @@ impl Run {
         match &self.cache {
             Some(c) => c.epoch_order(self.cfg.seed, epoch),
             None => {
-                let mut order: Vec<usize> = (0..self.train_set.len()).collect();
-                Rng::new(self.cfg.seed ^ (epoch as u64 + 1).wrapping_mul(0x2545_F491_4F6C_DD1D)).shuffle(&mut order);
-                order
+                let mut rng = Rng::new(self.cfg.seed ^ (epoch as u64 + 1).wrapping_mul(0x2545_F491_4F6C_DD1D));
+                match &self.units {
+                    Some(units) => {
+                        let mut order: Vec<&Vec<usize>> = units.iter().collect();
+                        rng.shuffle(&mut order);
+                        order.into_iter().flatten().copied().collect()
+                    }
+                    None => {
+                        let mut order: Vec<usize> = (0..self.train_set.len()).collect();
+                        rng.shuffle(&mut order);
+                        order
+                    }
+                }
             }
         }
     }
@@ -413,6 +428,43 @@ fn load_data(cfg: &TrainConfig, log: &mut dyn Write) -> Result<(Vec<Sample>, Vec
     )
     .ok();
     Ok((train_set, val_set))
+}
+
+/// `--pair-twins`: the training frames grouped into units, each twin (scenes.jsonl) with
+/// the frame it was made from; refused where a pair could not share a batch.
+fn twin_units(cfg: &TrainConfig, train_set: &[Sample], log: &mut dyn Write) -> Result<Vec<Vec<usize>>> {
+    if cfg.freeze_encoder {
+        return Err(Error::new("--pair-twins: not with --freeze-encoder (the feature cache orders its own shards)"));
+    }
+    if cfg.batch_size % 2 == 1 {
+        return Err(Error::new(format!(
+            "--pair-twins needs an even --batch-size, so that each pair shares a batch; got {}",
+            cfg.batch_size
+        )));
+    }
+    let index: std::collections::HashMap<&str, usize> =
+        train_set.iter().enumerate().map(|(i, s)| (s.file_name.as_str(), i)).collect();
+    let mut paired = vec![false; train_set.len()];
+    let mut units = Vec::new();
+    for (original, twin) in crate::data::synthetic::load_twins(&cfg.data)? {
+        if let (Some(&a), Some(&b)) = (index.get(original.as_str()), index.get(twin.as_str())) {
+            if !paired[a] && !paired[b] {
+                paired[a] = true;
+                paired[b] = true;
+                units.push(vec![a, b]);
+            }
+        }
+    }
+    if units.is_empty() {
+        return Err(Error::new(format!(
+            "--pair-twins: {} records no twins among the training frames (ria generate --twins writes them)",
+            cfg.data.join(crate::data::synthetic::SCENES_FILE).display()
+        )));
+    }
+    writeln!(log, "twins: {} pairs, {} frames alone", units.len(), paired.iter().filter(|p| !**p).count()).ok();
+    units.extend((0..train_set.len()).filter(|&i| !paired[i]).map(|i| vec![i]));
+    units.sort();
+    Ok(units)
 }
 
 /// Each frame takes the labels (reasons, actions, masks) of another, by a permutation the

@@ -282,3 +282,64 @@ fn a_mask_that_is_not_8_bit_gray_is_refused() {
     assert!(m.has(0) && !m.has(1) && m.has(2));
     std::fs::remove_dir_all(d).unwrap();
 }
+
+/// `generate --twins`: every second training frame is its predecessor with one cause
+/// removed (its labels differ in exactly that reason) or, without a cause, an invariance
+/// edit (the same labels); `train --pair-twins` shuffles the pairs as units, so each
+/// shares a batch.
+#[test]
+fn twins_are_counterfactual_pairs_that_train_in_one_batch() {
+    use ria::data::synthetic::{generate_with, load_twins, GenerateConfig};
+    let dir = std::env::temp_dir().join(format!("ria-twins-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = GenerateConfig {
+        count: 40,
+        seed: 4,
+        width: 96,
+        height: 64,
+        overwrite: false,
+        counterfactuals: false,
+        twins: true,
+    };
+    let report = generate_with(&dir, &cfg).unwrap();
+    let train = report.per_split[0].1;
+    let twins = load_twins(&dir).unwrap();
+    assert_eq!(twins.len(), train / 2, "every second training frame is a twin");
+    let scenes = load_scenes(&dir).unwrap().unwrap();
+    for (original, twin) in &twins {
+        let (a, b) = (scenes[original].reasons(), scenes[twin].reasons());
+        let differ = a.iter().zip(&b).filter(|(x, y)| x != y).count();
+        assert!(differ == 1 || (differ == 0 && !a.iter().any(|&r| r)), "{original} → {twin}: {a:?} → {b:?}");
+        if differ == 1 {
+            let k = (0..6).find(|&k| a[k] != b[k]).unwrap();
+            assert!(a[k] && !b[k], "the twin loses a reason, never gains one");
+        }
+    }
+    // Training keeps each pair together, at an even position of the epoch's order.
+    let run_dir = dir.join("run");
+    let settings = serde_json::json!({
+        "data": dir, "out": run_dir, "width": 0.25, "depth": 1, "image_h": 64, "image_w": 96,
+        "hidden": 8, "embed": 4, "batch_size": 4, "pair_twins": true
+    });
+    let mut log = Vec::new();
+    let config = ria::train::config::TrainConfig::merge(None, settings.clone()).unwrap();
+    let run = ria::train::run::Run::set_up(config, false, &mut log).unwrap();
+    let order = run.epoch_order();
+    let name = |i: usize| run.train_set[i].file_name.clone();
+    for (original, twin) in &twins {
+        let at = order.iter().position(|&i| name(i) == *original).unwrap();
+        assert_eq!(at % 2, 0, "{original} starts a pair");
+        assert_eq!(name(order[at + 1]), *twin);
+    }
+    // An odd batch cannot hold whole pairs: refused before anything is written.
+    let mut odd = settings;
+    odd["batch_size"] = serde_json::json!(3);
+    odd["out"] = serde_json::json!(dir.join("odd"));
+    let err = ria::train::run::Run::set_up(ria::train::config::TrainConfig::merge(None, odd).unwrap(), false, &mut log)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("even --batch-size"), "{err}");
+    assert!(!dir.join("odd").exists(), "a refused run writes nothing");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

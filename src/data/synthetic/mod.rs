@@ -53,6 +53,11 @@ pub struct GenerateConfig {
     /// Also write every frame's counterfactuals and invariance edits as images
     /// (`counterfactuals/`), for a person to look at.
     pub counterfactuals: bool,
+    /// Counterfactual pairs as training data: every second training frame is the frame
+    /// before it with one of its causes removed (or, for a scene without a reason, an
+    /// invariance edit), recorded as its twin in `scenes.jsonl` (`ria train
+    /// --pair-twins` keeps each pair in one batch).
+    pub twins: bool,
 }
 
 /// One line of `scenes.jsonl`.
@@ -62,6 +67,20 @@ struct SceneLine {
     file_name: String,
     generator: u32,
     scene: Scene,
+    /// A twin: the frame it was made from, and the edit that made it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    twin_of: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    edit: Option<Edit>,
+}
+
+/// The twin of a scene: one of its causes removed (`RemoveCause`, chosen by the scene's
+/// own edit seed), or for a scene without a reason one of its invariance edits.
+pub fn twin(scene: &Scene) -> Option<(Edit, Scene)> {
+    let causes: Vec<Edit> = scene.causal_edits().into_iter().filter(|e| matches!(e, Edit::RemoveCause(_))).collect();
+    let edits = if causes.is_empty() { scene.invariance_edits() } else { causes };
+    let edit = *edits.get(Rng::new(scene.edit_seed ^ 0x7477_696E).range(0, edits.len().max(1) - 1))?;
+    Some((edit, scene.edited(edit)?))
 }
 
 /// The scene of frame `index` of the data set with this seed: each frame has its own
@@ -95,7 +114,7 @@ pub fn generate(
     height: usize,
     overwrite: bool,
 ) -> Result<GenerateReport> {
-    generate_with(out, &GenerateConfig { count, seed, width, height, overwrite, counterfactuals: false })
+    generate_with(out, &GenerateConfig { count, seed, width, height, overwrite, counterfactuals: false, twins: false })
 }
 
 /// [`generate`] with every setting.
@@ -121,37 +140,55 @@ pub fn generate_with(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport>
         std::fs::create_dir_all(d).map_err(|e| Error::new(format!("{}: {e}", d.display())))?;
     }
     let name = |i: usize| format!("synthetic_{i:06}");
-    let written: Vec<(Scene, Vec<String>)> = (0..count)
+    let ranges = split_ranges(count);
+    // Frame i's scene; with twins, an odd frame of the training split is its
+    // predecessor's twin.
+    let scene_of = |i: usize| -> (Scene, Option<Edit>) {
+        let original = scene_for(cfg.seed, i, width, height);
+        if cfg.twins && ranges[0].contains(&i) && (i - ranges[0].start) % 2 == 1 {
+            if let Some((edit, twin)) = twin(&scene_for(cfg.seed, i - 1, width, height)) {
+                return (twin, Some(edit));
+            }
+        }
+        (original, None)
+    };
+    let written: Vec<(Scene, Option<Edit>, Vec<String>)> = (0..count)
         .into_par_iter()
-        .map(|i| -> Result<(Scene, Vec<String>)> {
-            let scene = scene_for(cfg.seed, i, width, height);
+        .map(|i| -> Result<(Scene, Option<Edit>, Vec<String>)> {
+            let (scene, edit) = scene_of(i);
             write_frame(&scene, &images.join(format!("{}.jpg", name(i))), &masks.join(format!("{}.png", name(i))))?;
             let edits =
                 if cfg.counterfactuals { write_counterfactuals(&scene, &edits_dir, &name(i))? } else { Vec::new() };
-            Ok((scene, edits))
+            Ok((scene, edit, edits))
         })
         .collect::<Result<_>>()?;
 
     let mut lines = String::new();
-    for (i, (scene, _)) in written.iter().enumerate() {
-        let line = SceneLine { file_name: format!("{}.jpg", name(i)), generator: GENERATOR, scene: scene.clone() };
+    for (i, (scene, edit, _)) in written.iter().enumerate() {
+        let line = SceneLine {
+            file_name: format!("{}.jpg", name(i)),
+            generator: GENERATOR,
+            scene: scene.clone(),
+            twin_of: edit.map(|_| format!("{}.jpg", name(i - 1))),
+            edit: *edit,
+        };
         lines += &serde_json::to_string(&line).expect("a scene serializes");
         lines.push('\n');
     }
     crate::io::write_atomic(&out.join(SCENES_FILE), lines.as_bytes())?;
     if cfg.counterfactuals {
-        let index: String = written.iter().flat_map(|(_, e)| e.iter().map(|l| l.clone() + "\n")).collect();
+        let index: String = written.iter().flat_map(|(_, _, e)| e.iter().map(|l| l.clone() + "\n")).collect();
         crate::io::write_atomic(&edits_dir.join("index.jsonl"), index.as_bytes())?;
     }
-    let labels: Vec<[bool; 6]> = written.iter().map(|(s, _)| s.reasons()).collect();
-    let per_split = write_splits(out, &labels, width, height, name)?;
+    let labels: Vec<[bool; 6]> = written.iter().map(|(s, _, _)| s.reasons()).collect();
+    let per_split = write_splits(out, &labels, &ranges, width, height, name)?;
     let mut reason_counts = [0; 6];
     for r in &labels {
         for j in 0..6 {
             reason_counts[j] += r[j] as usize;
         }
     }
-    let counterfactuals = written.iter().map(|(_, e)| e.len()).sum();
+    let counterfactuals = written.iter().map(|(_, _, e)| e.len()).sum();
     Ok(GenerateReport { count, reason_counts, per_split, counterfactuals })
 }
 
@@ -175,23 +212,34 @@ fn write_counterfactuals(scene: &Scene, dir: &Path, stem: &str) -> Result<Vec<St
     Ok(lines)
 }
 
-/// The actions and reasons files of each split: frames in order, cut by [`SPLIT_SHARES`].
-fn write_splits(
-    out: &Path,
-    labels: &[[bool; 6]],
-    width: usize,
-    height: usize,
-    name: impl Fn(usize) -> String,
-) -> Result<Vec<(String, usize)>> {
-    let count = labels.len();
+/// The frames of each split, in order: cut by [`SPLIT_SHARES`], each split at least one.
+fn split_ranges(count: usize) -> Vec<std::ops::Range<usize>> {
     let mut start = 0;
-    let mut per_split = Vec::new();
-    for (k, (split, share)) in SPLIT_SHARES.iter().enumerate() {
+    let mut ranges = Vec::new();
+    for (k, (_, share)) in SPLIT_SHARES.iter().enumerate() {
         let end = if k + 1 == SPLIT_SHARES.len() {
             count
         } else {
             (start + ((count as f64 * share).round() as usize).max(1)).min(count - (SPLIT_SHARES.len() - 1 - k))
         };
+        ranges.push(start..end);
+        start = end;
+    }
+    ranges
+}
+
+/// The actions and reasons files of each split.
+fn write_splits(
+    out: &Path,
+    labels: &[[bool; 6]],
+    ranges: &[std::ops::Range<usize>],
+    width: usize,
+    height: usize,
+    name: impl Fn(usize) -> String,
+) -> Result<Vec<(String, usize)>> {
+    let mut per_split = Vec::new();
+    for ((split, _), range) in SPLIT_SHARES.iter().zip(ranges) {
+        let (start, end) = (range.start, range.end);
         let (mut imgs, mut anns, mut reasons) = (Vec::new(), Vec::new(), Vec::new());
         for (i, r) in labels.iter().enumerate().take(end).skip(start) {
             let file_name = format!("{}.jpg", name(i));
@@ -213,9 +261,25 @@ fn write_splits(
             serde_json::Value::from(reasons).to_string().as_bytes(),
         )?;
         per_split.push((split.to_string(), end - start));
-        start = end;
     }
     Ok(per_split)
+}
+
+/// The twin pairs of a data set folder's `scenes.jsonl`: (original, twin) file names.
+pub fn load_twins(root: &Path) -> Result<Vec<(String, String)>> {
+    let path = root.join(SCENES_FILE);
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        Error::new(format!("{}: {e} (twins are recorded there; ria generate --twins writes them)", path.display()))
+    })?;
+    let mut pairs = Vec::new();
+    for (k, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
+        let parsed: SceneLine =
+            serde_json::from_str(line).map_err(|e| Error::new(format!("{} line {}: {e}", path.display(), k + 1)))?;
+        if let Some(original) = parsed.twin_of {
+            pairs.push((original, parsed.file_name));
+        }
+    }
+    Ok(pairs)
 }
 
 /// The scenes of a data set folder by file name, or `None` when it has no
