@@ -17,5 +17,6 @@ mod pipeline;
 mod pool;
 mod precision;
 mod reliability;
+mod sweep;
 mod tape;
 mod weights;
