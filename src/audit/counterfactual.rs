@@ -58,6 +58,15 @@ pub(crate) struct CausalOutcome {
     pub shown: Option<(Scene, Explanation)>,
 }
 
+/// The original frame of kept counterfactuals, as the report shows it.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct ShownOriginal {
+    pub image: std::path::PathBuf,
+    pub mask: Option<std::path::PathBuf>,
+    pub truth: Vec<bool>,
+    pub explanation: Explanation,
+}
+
 /// One frame's counterfactual results.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct FrameOutcome {
@@ -73,6 +82,8 @@ pub(crate) struct FrameOutcome {
     pub object_shares: Vec<Vec<f64>>,
     /// Δ log p of generated reason j when cause o is removed: [j][o].
     pub object_drop: Vec<Vec<f64>>,
+    /// For the report's first frames: the frame as the model saw it.
+    pub original: Option<ShownOriginal>,
 }
 
 impl FrameOutcome {
@@ -251,6 +262,12 @@ fn frame_outcome(
         file_name: sample.file_name.clone(),
         reasons: generated.iter().map(|g| g.reason).collect(),
         attention: generated.iter().map(|g| g.pooled.clone()).collect(),
+        original: keep.then(|| ShownOriginal {
+            image: sample.image.clone(),
+            mask: sample.mask.clone(),
+            truth: sample.reasons.clone(),
+            explanation: own.clone(),
+        }),
         ..FrameOutcome::default()
     };
     for &(edit, slot) in &plan.causal {
@@ -543,11 +560,16 @@ impl CounterfactualTally {
     }
 }
 
-/// One frame's counterfactual as the report shows it: the edited scene and the model's
-/// explanation of it.
+/// One frame's counterfactual as the report shows it: the frame (its file, masks,
+/// labels and the model's explanation of it) and the edited scene with the model's
+/// explanation of that.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ShownCounterfactual {
     pub file_name: String,
+    pub image: std::path::PathBuf,
+    pub mask: Option<std::path::PathBuf>,
+    pub truth: Vec<bool>,
+    pub original: Explanation,
     pub edit: Edit,
     pub reason: usize,
     pub scene: Scene,
@@ -559,10 +581,15 @@ impl CounterfactualTally {
     pub fn shown(&self) -> Vec<ShownCounterfactual> {
         self.frames
             .iter()
-            .flat_map(|f| {
+            .filter_map(|f| f.original.as_ref().map(|orig| (f, orig)))
+            .flat_map(|(f, orig)| {
                 f.causal.iter().filter_map(move |o| {
                     o.shown.as_ref().map(|(scene, e)| ShownCounterfactual {
                         file_name: f.file_name.clone(),
+                        image: orig.image.clone(),
+                        mask: orig.mask.clone(),
+                        truth: orig.truth.clone(),
+                        original: orig.explanation.clone(),
                         edit: o.edit,
                         reason: o.reason,
                         scene: scene.clone(),

@@ -325,7 +325,11 @@ impl AuditReport {
         } else {
             ("not faithful", "Removing what the attention points at changes the decision no more than removing random parts of the frame: by this test the attention maps are not evidence of what the decisions rest on, and the explanations are not faithful.")
         };
-        lines.push(masking_line.to_string());
+        let masking_line = match &primary {
+            Some(_) => format!("By this secondary test alone, {masking_word}: it cannot tell a model that ignores the attended cells from a test that leaves the cause in the frame; the counterfactuals above can."),
+            None => masking_line.to_string(),
+        };
+        lines.push(masking_line);
         let d = &self.deletion;
         lines.push(format!(
             "Deleting cells most attended first, a reason's probability falls {} than in random order (area under the curve {:.3} against {:.3}; lower falls sooner).",

@@ -59,11 +59,18 @@ pub struct ReasonTile<'a> {
     pub lines: Vec<String>,
 }
 
-/// One tile per generated reason (an empty figure says there was none); text at `scale`.
-pub fn reasons_figure(frame: &RgbImage, tiles: &[ReasonTile<'_>], grid: (usize, usize), scale: usize) -> RgbImage {
+/// One tile per generated reason, at most `columns` a row (an empty figure says there
+/// was none); text at `scale`.
+pub fn reasons_figure(
+    frame: &RgbImage,
+    tiles: &[ReasonTile<'_>],
+    grid: (usize, usize),
+    scale: usize,
+    columns: usize,
+) -> RgbImage {
     let (fw, fh) = (frame.width() as usize, frame.height() as usize);
     let (tile_w, tile_h) = (fw.max(160), fw.max(160) * fh / fw);
-    let cols = 3.min(tiles.len().max(1));
+    let cols = columns.max(1).min(tiles.len().max(1));
     let text_lines = |t: &ReasonTile<'_>| t.lines.iter().map(|l| wrap(l, tile_w, scale).len()).sum::<usize>();
     let label_h = tiles.iter().map(text_lines).max().unwrap_or(1) * LINE_HEIGHT * scale + 6;
     let rows = tiles.len().div_ceil(cols).max(1);
@@ -91,6 +98,21 @@ pub fn reasons_figure(frame: &RgbImage, tiles: &[ReasonTile<'_>], grid: (usize, 
             ty += paragraph(&mut canvas, x as f32, ty as f32, line, tile_w, INK, scale);
         }
     }
+    canvas.to_rgb8()
+}
+
+/// A frame under its title, and below it the reasons' tiles two a row: one side of a
+/// counterfactual pair.
+pub fn titled_reasons(frame: &RgbImage, title: &str, tiles: &[ReasonTile<'_>], grid: (usize, usize)) -> RgbImage {
+    let reasons = reasons_figure(frame, tiles, grid, 1, 2);
+    let fw = frame.width() as usize;
+    let width = (reasons.width() as usize).max(fw + 2 * MARGIN).max(2 * (fw.max(160) + MARGIN) + MARGIN);
+    let title_h = wrap(title, width - 2 * MARGIN, 1).len() * LINE_HEIGHT + 8;
+    let height = title_h + frame.height() as usize + MARGIN + reasons.height() as usize;
+    let mut canvas = Canvas::new(width, height, [1.0, 1.0, 1.0]);
+    paragraph(&mut canvas, MARGIN as f32, MARGIN as f32, title, width - 2 * MARGIN, INK, 1);
+    canvas.blit(frame, MARGIN, title_h);
+    canvas.blit(&reasons, 0, title_h + frame.height() as usize + MARGIN);
     canvas.to_rgb8()
 }
 

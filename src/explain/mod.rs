@@ -2,6 +2,7 @@
 //! imply, a picture of where each word looked, and one of where each reason looked
 //! (with its mask and what the audit found); one self-contained HTML report for a run.
 
+pub mod audit_html;
 pub mod figure;
 pub mod html;
 
@@ -19,7 +20,7 @@ use crate::params::ParamStore;
 use crate::pool::BufferPool;
 use crate::tape::Tape;
 use crate::tensor::Tensor;
-use figure::{reasons_figure, words_figure, ReasonTile};
+use figure::{reasons_figure, titled_reasons, words_figure, ReasonTile};
 use std::path::{Path, PathBuf};
 
 /// Points of integrated gradients' path when a report draws them.
@@ -170,10 +171,96 @@ pub fn write_report(
         }
         None => None,
     };
-    let parts = html::ReportParts { title: &cfg.title, summary_html: &cfg.summary_html, audit, curves };
+    let audit_figures = match audit {
+        Some(a) => draw_audit_figures(model, vocab, a, &cfg.out)?,
+        None => audit_html::AuditFigures::default(),
+    };
+    let parts = html::ReportParts {
+        title: &cfg.title,
+        summary_html: &cfg.summary_html,
+        audit,
+        curves,
+        audit_figures: &audit_figures,
+    };
     let path = cfg.out.join("report.html");
     crate::io::write_atomic(&path, html::report(&parts, &done, vocab).as_bytes())?;
     Ok((path, done))
+}
+
+/// The audit's figures for the report: each shown counterfactual beside its frame (the
+/// generated reasons' pooled attention and masks on each), and the sanity checks'
+/// similarity by stage against the reference band.
+fn draw_audit_figures(
+    model: &RiaModel,
+    vocab: &Vocabulary,
+    audit: &AuditReport,
+    out: &Path,
+) -> Result<audit_html::AuditFigures> {
+    let (cfg, grid) = (&model.cfg, model.cfg.feature_size());
+    let mut figures = audit_html::AuditFigures::default();
+    for (k, c) in audit.shown_counterfactuals.iter().enumerate() {
+        let frame = to_model_size(&load_rgb(&c.image)?, cfg.image_h, cfg.image_w);
+        let edited = to_model_size(&crate::data::synthetic::frame_rgb(&c.scene)?, cfg.image_h, cfg.image_w);
+        let masks = c.mask.as_deref().map(ReasonMasks::load).transpose()?;
+        let canvas = c.scene.masks();
+        let edited_masks = ReasonMasks { width: canvas.width, height: canvas.height, bits: canvas.bits };
+        let original = Item { image: c.image.clone(), truth: Some(c.truth.clone()), mask: c.mask.clone() };
+        let twin = Item { image: c.image.clone(), truth: Some(c.scene.reasons().to_vec()), mask: None };
+        let text = |t: &str| if t.is_empty() { "(no reason)".to_string() } else { t.to_string() };
+        let sides = [
+            (format!("the frame: {}", text(&c.original.text)), &frame, &c.original.sentence, &original, masks.as_ref()),
+            (
+                format!("{}: {}", c.edit.describe(), text(&c.explanation.text)),
+                &edited,
+                &c.explanation.sentence,
+                &twin,
+                Some(&edited_masks),
+            ),
+        ];
+        let mut files = Vec::new();
+        for (side, (title, img, sentence, item, masks)) in sides.into_iter().enumerate() {
+            let figure =
+                reason_tiles_with(vocab, sentence, item, masks, grid, |tiles| titled_reasons(img, &title, tiles, grid));
+            let name = format!("cf_{k:02}_{}.png", ["frame", "counterfactual"][side]);
+            write_png(&out.join(&name), &figure)?;
+            files.push(name);
+        }
+        let caption = format!("{}: {}", c.file_name, c.edit.describe());
+        figures.pairs.push((files[0].clone(), files[1].clone(), caption));
+    }
+    if let Some(s) = &audit.sanity {
+        use crate::draw::plot::{plot_panels, save_png, Panel, Series};
+        let rows: Vec<_> = s.randomized.iter().collect();
+        let mut series = vec![Series {
+            name: "randomized".into(),
+            color: [0.8, 0.15, 0.1],
+            points: rows.iter().enumerate().map(|(k, r)| ((k + 1) as f64, r.spearman.value)).collect(),
+        }];
+        let n = rows.len() as f64;
+        if let Some(low) = s.band_low {
+            let high =
+                s.references.iter().map(|r| r.spearman.ci95.map_or(r.spearman.value, |c| c[1])).fold(low, f64::max);
+            for (name, v) in [("band, low", low), ("band, high", high)] {
+                series.push(Series { name: name.into(), color: [0.1, 0.45, 0.8], points: vec![(1.0, v), (n, v)] });
+            }
+        }
+        let panel = Panel {
+            title: "Spearman with the trained model's maps, by stage".into(),
+            series,
+            y_range: Some((-0.5, 1.0)),
+        };
+        save_png(&plot_panels(&[panel], "stage"), &out.join("sanity.png"))?;
+        figures.sanity_plot = Some("sanity.png".into());
+    }
+    Ok(figures)
+}
+
+/// An image at the model's input size, as the model sees it (before normalization).
+fn to_model_size(img: &image::RgbImage, h: usize, w: usize) -> image::RgbImage {
+    if (img.width() as usize, img.height() as usize) == (w, h) {
+        return img.clone();
+    }
+    image::imageops::resize(img, w as u32, h as u32, image::imageops::FilterType::Triangle)
 }
 
 /// The actions as a person reads them.
@@ -198,7 +285,33 @@ fn reason_tiles(
     (shown, zoom): (&image::RgbImage, usize),
 ) -> image::RgbImage {
     let reasons = generated_reasons(vocab, sentence);
-    let tiles: Vec<ReasonTile<'_>> = reasons
+    let tiles = tiles_of(vocab, &reasons, item, masks, audited, grid);
+    reasons_figure(shown, &tiles, grid, zoom, 3)
+}
+
+/// `draw` of the tiles of a sentence's generated reasons, without audit marks.
+fn reason_tiles_with(
+    vocab: &Vocabulary,
+    sentence: &Sentence,
+    item: &Item,
+    masks: Option<&ReasonMasks>,
+    grid: (usize, usize),
+    draw: impl FnOnce(&[ReasonTile<'_>]) -> image::RgbImage,
+) -> image::RgbImage {
+    let reasons = generated_reasons(vocab, sentence);
+    draw(&tiles_of(vocab, &reasons, item, masks, None, grid))
+}
+
+/// One tile per generated reason: its pooled map, its mask, and what was measured.
+fn tiles_of<'a>(
+    vocab: &Vocabulary,
+    reasons: &'a [crate::audit::GeneratedReason],
+    item: &Item,
+    masks: Option<&'a ReasonMasks>,
+    audited: Option<&'a [ReasonAudit]>,
+    grid: (usize, usize),
+) -> Vec<ReasonTile<'a>> {
+    reasons
         .iter()
         .map(|g| {
             let mask = masks.zip(mask_bit(vocab.set, g.reason)).filter(|(m, bit)| m.has(*bit));
@@ -223,8 +336,7 @@ fn reason_tiles(
             }
             ReasonTile { pooled: &g.pooled, mask, cells: audit.map_or(&[][..], |a| &a.attended_cells), lines }
         })
-        .collect();
-    reasons_figure(shown, &tiles, grid, zoom)
+        .collect()
 }
 
 fn mark(ok: bool) -> &'static str {

@@ -127,11 +127,19 @@ fn generate_train_resume_evaluate_explain() {
     let html = std::fs::read_to_string(exp.join("report.html")).unwrap();
     assert_eq!(html.matches("<figure>").count(), 4);
     assert!(html.contains("Is the explanation faithful?"), "the labelled images were not audited");
-    let figures = std::fs::read_dir(&exp)
+    let pngs: Vec<String> = std::fs::read_dir(&exp)
         .unwrap()
-        .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "png"))
-        .count();
-    assert_eq!(figures, 8, "a per-word and a per-reason figure for each of the 4 images");
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".png"))
+        .collect();
+    let per_image = pngs.iter().filter(|n| n.starts_with("000")).count();
+    assert_eq!(per_image, 8, "a per-word and a per-reason figure for each of the 4 images: {pngs:?}");
+    // The audit's figures: the sanity curve, and each shown counterfactual beside its frame.
+    assert!(pngs.contains(&"sanity.png".to_string()), "{pngs:?}");
+    let pairs = pngs.iter().filter(|n| n.starts_with("cf_") && n.ends_with("_counterfactual.png")).count();
+    assert_eq!(pairs, pngs.iter().filter(|n| n.starts_with("cf_") && n.ends_with("_frame.png")).count());
+    assert!(pairs > 0 && html.contains("class=\"pairs\""), "the pairs are drawn and in the report: {pngs:?}");
+    assert!(html.contains("Sanity checks") && html.contains("post-hoc"), "the audit's sections are in the report");
     assert_references_stay_inside(&exp);
     assert!(out.contains("synthetic_000001.jpg:"), "{out}");
     let (ok, _, err) = ria(&["explain", "--weights", s(&run.join("model.safetensors")), "--out", s(&exp), s(&image)]);

@@ -92,6 +92,27 @@ impl Edit {
         }
     }
 
+    /// What the edit does, as a person reads it.
+    pub fn describe(&self) -> String {
+        let side = |r: usize| side_of(r).name();
+        match *self {
+            Edit::RemoveCause(r) => match r % 3 {
+                0 => format!("the obstacle in the {} lane removed", side(r)),
+                1 => format!("an empty lane where the {} verge was", side(r)),
+                _ => format!("the solid line on the {} painted dashed", side(r)),
+            },
+            Edit::MoveObstaclesFar(r) => format!("the obstacle in the {} lane moved beyond the near range", side(r)),
+            Edit::RemoveObject(Object::Car(i)) => format!("car {i} removed"),
+            Edit::RemoveObject(Object::Marking(s)) => format!("the solid line on the {} painted dashed", s.name()),
+            Edit::RemoveObject(Object::Verge(s)) => format!("an empty lane where the {} verge was", s.name()),
+            Edit::RemoveFarCars => "the far cars removed".into(),
+            Edit::MoveFarCars => "the far cars moved".into(),
+            Edit::ToggleEgoCar => "the car ahead in the ego lane added or removed".into(),
+            Edit::Recolour => "sky, buildings and trees recoloured".into(),
+            Edit::Relight => "the lighting shifted".into(),
+        }
+    }
+
     /// Whether the edit is meant to change no label.
     pub fn is_invariance(&self) -> bool {
         Edit::INVARIANCE.contains(self)
