@@ -32,6 +32,10 @@ pub struct DemoArgs {
     pub force: bool,
 }
 
+/// The shipped models the demo's sanity checks compare with (weights/README.md).
+pub const REFERENCE: &str = "demo-reference.safetensors";
+pub const PERMUTED: &str = "demo-permuted.safetensors";
+
 /// The demo's frames: 128 × 224.
 pub const FRAME: (usize, usize) = (128, 224);
 
@@ -104,7 +108,22 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     // demo compares the methods on its first 40 test frames (the intervals say how far
     // that goes), the rest of the audit covers them all.
     let audit_cfg = AuditConfig { seed: args.seed, methods_frames: 40, ..AuditConfig::default() };
-    let inputs = AuditInputs { scenes: scenes.as_ref(), ..AuditInputs::default() };
+    // The sanity checks' band and data randomization: models of the demo's setup the
+    // project ships (weights/README.md), trained with another seed and on permuted labels.
+    let load = |name: &str| -> Result<Option<(String, RiaModel, crate::params::ParamStore<f32>)>> {
+        let path = super::explain::shipped(name);
+        if !path.exists() {
+            println!("note: {} is missing: the sanity checks run without it", path.display());
+            return Ok(None);
+        }
+        let (m, s) = RiaModel::load(&path)?;
+        Ok(Some((path.display().to_string(), m, s)))
+    };
+    let inputs = AuditInputs {
+        scenes: scenes.as_ref(),
+        references: load(REFERENCE)?.into_iter().collect(),
+        label_randomized: load(PERMUTED)?,
+    };
     let audited = audit(&model, &mut store, &test, &vocab, &audit_cfg, inputs)?;
     print!("{}", audited.table());
     crate::io::write_json(&out.join("audit.json"), &audited)?;

@@ -9,11 +9,16 @@ use std::path::PathBuf;
 
 /// The shipped demo weights: `weights/demo.safetensors` here, or in the source tree.
 pub fn default_weights() -> PathBuf {
-    let local = PathBuf::from("weights/demo.safetensors");
+    shipped("demo.safetensors")
+}
+
+/// A file of `weights/`: here, or in the source tree.
+pub fn shipped(name: &str) -> PathBuf {
+    let local = PathBuf::from("weights").join(name);
     if local.exists() {
         return local;
     }
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("weights/demo.safetensors")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("weights").join(name)
 }
 
 /// Reasons, actions and per-word attention pictures for images, with an HTML report.
