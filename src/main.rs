@@ -32,6 +32,8 @@ enum Command {
     /// How faithful a checkpoint's explanations are: grounding on the reason masks, and
     /// what happens to the decisions when the attention or the attended pixels change.
     Audit(cli::audit::AuditArgs),
+    /// Table 2's figures for predictors that never look at the image (label files only).
+    Baselines(cli::baselines::BaselinesArgs),
     /// Reasons, actions and per-word attention pictures for images, with an HTML report.
     Explain(cli::explain::ExplainArgs),
     /// Generate a synthetic data set, train a small model on it, evaluate and audit it, write a report.
@@ -83,6 +85,7 @@ fn run(command: Command) -> ExitCode {
         Command::Train(a) => cli::train::run(&a),
         Command::Eval(a) => cli::eval::run(&a),
         Command::Audit(a) => cli::audit::run(&a),
+        Command::Baselines(a) => cli::baselines::run(&a),
         Command::Explain(a) => cli::explain::run(&a),
         Command::Demo(a) => cli::demo::run(&a),
         Command::Summary(a) => cli::summary::run(&a),

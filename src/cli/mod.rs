@@ -3,6 +3,7 @@
 //! functions with typed values, never one another; src/main.rs only dispatches.
 
 pub mod audit;
+pub mod baselines;
 pub mod demo;
 pub mod eval;
 pub mod explain;

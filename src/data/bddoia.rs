@@ -183,8 +183,80 @@ pub fn parse_labels(
         .collect()
 }
 
-/// Loads one split (`train`, `val` or `test`) of a data set folder.
-pub fn load_split(root: &Path, split: &str, opts: &LoadOptions) -> Result<Split> {
+/// A split's labels alone, without its images: BDD-OIA's two files
+/// (`{split}_25k_images_{actions,reasons}.json`), or, where those are missing, the one-file
+/// form `gt_4a_21r_{split}.json` (`{frame: {"actions": [4], "reason": [21]}}`, as the
+/// public label-only releases hold them). Each frame's reasons are the set's; "confuse"
+/// frames are dropped, and with `require_reason` those with none of the set's reasons
+/// (both counted).
+pub fn load_labels(
+    root: &Path,
+    split: &str,
+    set: ReasonSet,
+    require_reason: bool,
+) -> Result<(Vec<Vec<bool>>, SplitStats)> {
+    let one_file = root.join(format!("gt_4a_21r_{split}.json"));
+    let labels = if !root.join(format!("{split}_25k_images_reasons.json")).exists() && one_file.exists() {
+        parse_one_file_labels(&read_text(&one_file)?, &one_file.display().to_string())?
+    } else {
+        let (actions_path, reasons_path) = label_files(root, split)?;
+        parse_labels(
+            &read_text(&actions_path)?,
+            &read_text(&reasons_path)?,
+            &actions_path.display().to_string(),
+            &reasons_path.display().to_string(),
+        )
+        .map_err(|e| Error::new(format!("{split}: {e}")))?
+    };
+    let wanted = set.bdd_oia_indices();
+    let mut stats = SplitStats::default();
+    let mut out = Vec::new();
+    for l in labels {
+        if l.confuse {
+            stats.confuse += 1;
+            continue;
+        }
+        let chosen: Vec<bool> = wanted.iter().map(|&i| l.reasons[i]).collect();
+        if require_reason && !chosen.iter().any(|&b| b) {
+            stats.without_reason += 1;
+            continue;
+        }
+        out.push(chosen);
+    }
+    if out.is_empty() {
+        return Err(Error::new(format!(
+            "{split} split of {}: no frames with labels ({})",
+            root.display(),
+            stats.words()
+        )));
+    }
+    Ok((out, stats))
+}
+
+/// Parses `gt_4a_21r_{split}.json`: frame id → its 4 actions and 21 reasons.
+pub fn parse_one_file_labels(text: &str, name: &str) -> Result<Vec<Labels>> {
+    #[derive(Deserialize)]
+    struct Entry {
+        actions: Vec<serde_json::Value>,
+        reason: Vec<serde_json::Value>,
+    }
+    let entries: std::collections::BTreeMap<String, Entry> =
+        serde_json::from_str(text).map_err(|e| Error::new(format!("{name}: {e}")))?;
+    entries
+        .into_iter()
+        .map(|(id, e)| {
+            Ok(Labels {
+                actions: multi_hot(&e.actions, &[4], &format!("{name}: actions of {id}"))?,
+                reasons: multi_hot(&e.reason, &[21], &format!("{name}: reason of {id}"))?,
+                file_name: format!("{id}.jpg"),
+                confuse: false,
+            })
+        })
+        .collect()
+}
+
+/// A split's two label files, which must exist.
+fn label_files(root: &Path, split: &str) -> Result<(std::path::PathBuf, std::path::PathBuf)> {
     let actions_path = root.join(format!("{split}_25k_images_actions.json"));
     let reasons_path = root.join(format!("{split}_25k_images_reasons.json"));
     for p in [&actions_path, &reasons_path] {
@@ -192,6 +264,25 @@ pub fn load_split(root: &Path, split: &str, opts: &LoadOptions) -> Result<Split>
             return Err(Error::new(format!("{}: missing (a data set folder holds {split}_25k_images_actions.json and {split}_25k_images_reasons.json)", p.display())));
         }
     }
+    Ok((actions_path, reasons_path))
+}
+
+impl SplitStats {
+    /// The counts as words: "2 confuse frames skipped, 1 listed image missing, …".
+    pub fn words(&self) -> String {
+        let plural = |n: usize, one: &str, many: &str| format!("{n} {}", if n == 1 { one } else { many });
+        format!(
+            "{} skipped, {}, {} left out",
+            plural(self.confuse, "\"confuse\" frame", "\"confuse\" frames"),
+            plural(self.missing_images, "listed image missing", "listed images missing"),
+            plural(self.without_reason, "frame without any of the reasons", "frames without any of the reasons")
+        )
+    }
+}
+
+/// Loads one split (`train`, `val` or `test`) of a data set folder.
+pub fn load_split(root: &Path, split: &str, opts: &LoadOptions) -> Result<Split> {
+    let (actions_path, reasons_path) = label_files(root, split)?;
     let labels = parse_labels(
         &read_text(&actions_path)?,
         &read_text(&reasons_path)?,

@@ -105,8 +105,14 @@ pub struct F1Scores {
     pub f1: f64,
     /// Micro F1 over all (image, class) pairs.
     pub micro_f1: f64,
-    /// Eq. 7: the mean over classes of each class's F1.
+    /// Eq. 7: the mean over classes of each class's F1, over the classes with support
+    /// (some true label) in these images; NaN (null in JSON) if none has. A class the
+    /// images do not contain has no F1 to speak of: counting it as 1 (nothing to find,
+    /// nothing claimed) or as 0 (scikit-learn's choice, with a warning) would move the mean
+    /// by what the split happens to lack. Its false positives still count in F1 and micro F1.
     pub mf1: f64,
+    /// How many classes mF1 is over.
+    pub mf1_classes: usize,
     pub per_class: Vec<ClassCounts>,
 }
 
@@ -139,8 +145,13 @@ pub fn f1_scores(predicted: &[Vec<bool>], truth: &[Vec<bool>]) -> F1Scores {
     }
     let n = truth.len().max(1) as f64;
     let (tp, fp, fn_) = per_class.iter().fold((0, 0, 0), |a, k| (a.0 + k.tp, a.1 + k.fp, a.2 + k.fn_));
-    let mf1 = per_class.iter().map(|k| f1(k.tp, k.fp, k.fn_)).sum::<f64>() / classes.max(1) as f64;
-    F1Scores { f1: image_f1 / n, micro_f1: f1(tp, fp, fn_), mf1, per_class }
+    let supported: Vec<&ClassCounts> = per_class.iter().filter(|k| k.support > 0).collect();
+    let mf1 = if supported.is_empty() {
+        f64::NAN
+    } else {
+        supported.iter().map(|k| f1(k.tp, k.fp, k.fn_)).sum::<f64>() / supported.len() as f64
+    };
+    F1Scores { f1: image_f1 / n, micro_f1: f1(tp, fp, fn_), mf1, mf1_classes: supported.len(), per_class }
 }
 
 #[cfg(test)]
@@ -176,7 +187,9 @@ mod tests {
         assert!((s.f1 - 0.75).abs() < 1e-12);
         // Micro: tp 2, fp 1, fn 1 → 4/6.
         assert!((s.micro_f1 - 2.0 / 3.0).abs() < 1e-12);
-        // Classes: c0 tp 1 → 1; c1 fp 1 → 0; c2 tp 1 fn 1 → 2/3. Eq. 7: (1 + 0 + 2/3)/3.
-        assert!((s.mf1 - (1.0 + 0.0 + 2.0 / 3.0) / 3.0).abs() < 1e-12);
+        // Classes: c0 tp 1 → 1; c2 tp 1 fn 1 → 2/3; c1 has no support (one false
+        // positive, which F1 and micro F1 count): eq. 7 over c0 and c2, (1 + 2/3) / 2.
+        assert!((s.mf1 - (1.0 + 2.0 / 3.0) / 2.0).abs() < 1e-12);
+        assert_eq!(s.mf1_classes, 2);
     }
 }

@@ -1,6 +1,7 @@
 //! Evaluation: the paper's Table 2 metrics, attention grounding, and the statistics
 //! (bootstrap intervals, rank correlation, SSIM) figures are read with.
 
+pub mod baselines;
 pub mod grounding;
 pub mod metrics;
 pub mod report;

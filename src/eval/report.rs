@@ -214,16 +214,17 @@ impl EvalReport {
         s += &format!("{:<30} {:>7} {:>6} {:>6} {:>6} {:>7}\n", "class", "support", "tp", "fp", "fn", "F1");
         for (names, scores) in [(&self.reason_names, &self.reasons), (&self.action_names, &self.actions)] {
             for (n, k) in names.iter().zip(&scores.per_class) {
-                s += &format!(
-                    "{:<30} {:>7} {:>6} {:>6} {:>6} {:>7.3}\n",
-                    n,
-                    k.support,
-                    k.tp,
-                    k.fp,
-                    k.fn_,
-                    super::metrics::f1(k.tp, k.fp, k.fn_)
-                );
+                let f1 = match k.support {
+                    0 => "no support".to_string(),
+                    _ => format!("{:.3}", super::metrics::f1(k.tp, k.fp, k.fn_)),
+                };
+                s += &format!("{:<30} {:>7} {:>6} {:>6} {:>6} {:>10}\n", n, k.support, k.tp, k.fp, k.fn_, f1);
             }
+        }
+        let unsupported = self.reasons.per_class.len() - self.reasons.mf1_classes + self.actions.per_class.len()
+            - self.actions.mf1_classes;
+        if unsupported > 0 {
+            s += "(mF1 is over the classes with support in these images; a class with none has no F1)\n";
         }
         if self.malformed > 0 {
             s += &format!("\n{} generated pieces were no reason's phrase (counted as no reason)\n", self.malformed);

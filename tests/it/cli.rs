@@ -2,7 +2,7 @@
 
 use crate::common;
 
-use common::ria;
+use common::{fresh_dir, ria, s};
 
 #[test]
 fn gradcheck_prints_a_passing_row_for_every_op_and_block() {
@@ -200,5 +200,40 @@ fn trace_f64_compares_every_value_in_both_precisions() {
             assert!(e > 0.0 && e < 1e-4, "{arch}: {name} differs by {e:e} between f32 and f64");
         }
     }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `ria baselines` reads label files alone (here the one-file form, without any image),
+/// leaves out frames with none of the six reasons, and writes each baseline's figures
+/// under the eval JSON's keys.
+#[test]
+fn baselines_come_from_the_label_files_alone() {
+    let dir = fresh_dir("baselines");
+    std::fs::create_dir_all(&dir).unwrap();
+    // Reasons 15–20 of BDD-OIA's 21 are the paper's six.
+    let frame = |six: [u8; 6]| {
+        let mut r = vec![0u8; 21];
+        r[15..].copy_from_slice(&six);
+        serde_json::json!({"actions": [1, 0, 0, 0], "reason": r})
+    };
+    let train = serde_json::json!({"a": frame([0, 1, 0, 0, 1, 0]), "b": frame([0, 1, 0, 0, 1, 0]), "c": frame([1, 0, 0, 0, 0, 0]), "z": frame([0; 6])});
+    let test = serde_json::json!({"d": frame([0, 1, 0, 0, 1, 0]), "e": frame([0, 1, 0, 0, 0, 0]), "f": frame([0; 6])});
+    std::fs::write(dir.join("gt_4a_21r_train.json"), train.to_string()).unwrap();
+    std::fs::write(dir.join("gt_4a_21r_test.json"), test.to_string()).unwrap();
+    let json = dir.join("baselines.json");
+    let (ok, out, err) = ria(&["baselines", "--data", s(&dir), "--json", s(&json)]);
+    assert!(ok, "{out}{err}");
+    assert!(out.contains("2 test frames") && out.contains("1 frame without any of the reasons left out"), "{out}");
+    let b: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for name in ["all_true", "best_constant", "train_mode", "prior_sampling"] {
+        for key in ["bleu4", "reasons/f1", "reasons/mf1", "actions/f1", "actions/mf1", "images"] {
+            assert!(b[name].pointer(&format!("/{key}")).is_some_and(|v| v.is_number()), "{name}.{key}");
+        }
+    }
+    // The mode of {1, 4}, {1, 4}, {0} is {1, 4}: F1 1 on d, 2/3 on e.
+    assert_eq!(b["train_mode"]["reasons"]["set"], serde_json::json!(["no lane on the left", "no lane on the right"]));
+    assert!((b["train_mode"]["reasons"]["f1"].as_f64().unwrap() - 5.0 / 6.0).abs() < 1e-12);
+    let (ok, _, err) = ria(&["baselines", "--data", s(&dir), "--split", "val"]);
+    assert!(!ok && err.contains("val_25k_images_actions.json: missing"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

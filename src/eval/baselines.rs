@@ -1,0 +1,278 @@
+//! Blind baselines: what Table 2's figures are for predictors that never look at the
+//! image, from the label files alone. Each predicts a reason set per frame; its actions
+//! follow by the same fixed rule as the model's, and its sentence is the label sentence
+//! of that set, so every figure is computed as `ria eval` computes the model's.
+//!
+//! - **all true**: every reason for every frame;
+//! - **best constant**: the one reason set with the highest reasons F1 (eq. 6) on the
+//!   training split, applied to every frame (all 2⁶ sets tried for the six reasons; for
+//!   the 21, greedy forward selection: add the reason that raises F1 most while one does);
+//! - **train mode**: the training split's most frequent reason set (ties: the set with
+//!   the lowest bit pattern, reason k as bit k);
+//! - **prior sampling**: each reason drawn on its own with its training frequency;
+//!   the figures are means over `draws` seeded draws of every frame's prediction (their
+//!   spread over draws is reported beside them).
+
+use super::metrics::{f1_scores, sentence_bleu, F1Scores};
+use crate::data::reasons::{ReasonSet, Vocabulary};
+use crate::rng::Rng;
+use serde::Serialize;
+
+/// One baseline's figures, in the eval JSON's shape.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct BaselineFigures {
+    pub images: usize,
+    pub bleu4: f64,
+    pub reasons: BaselineScores,
+    pub actions: BaselineScores,
+    /// Prior sampling: the draws averaged and each figure's standard deviation over them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub draws: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub std_over_draws: Option<[f64; 5]>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct BaselineScores {
+    pub f1: f64,
+    pub mf1: f64,
+    /// The constant reason set's phrases (the constant baselines).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub set: Option<Vec<String>>,
+}
+
+/// Every baseline, in report order.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Baselines {
+    pub all_true: BaselineFigures,
+    pub best_constant: BaselineFigures,
+    pub train_mode: BaselineFigures,
+    pub prior_sampling: BaselineFigures,
+}
+
+impl Baselines {
+    pub fn rows(&self) -> [(&'static str, &BaselineFigures); 4] {
+        [
+            ("all true", &self.all_true),
+            ("best constant", &self.best_constant),
+            ("train mode", &self.train_mode),
+            ("prior sampling", &self.prior_sampling),
+        ]
+    }
+
+    /// The best baseline value of each of the five figures (BLEU-4, reasons F1 and mF1,
+    /// actions F1 and mF1): what a model's figure is to be read against.
+    pub fn best(&self) -> [f64; 5] {
+        let mut best = [f64::NEG_INFINITY; 5];
+        for (_, b) in self.rows() {
+            for (k, v) in b.five().into_iter().enumerate() {
+                if v > best[k] {
+                    best[k] = v;
+                }
+            }
+        }
+        best
+    }
+
+    /// The rows as a text table, each figure beside the column names of the eval table.
+    pub fn table(&self) -> String {
+        let show = |v: f64| if v.is_finite() { format!("{v:.3}") } else { "–".into() };
+        let mut s = String::new();
+        for (name, b) in self.rows() {
+            let f = b.five();
+            s += &format!(
+                "{:<16} {:>8} {:>8} {:>8} {:>8} {:>8}",
+                name,
+                show(f[0]),
+                show(f[1]),
+                show(f[2]),
+                show(f[3]),
+                show(f[4])
+            );
+            if let Some(set) = &b.reasons.set {
+                s += &format!("   {{{}}}", set.join(", "));
+            }
+            if let Some(n) = b.draws {
+                s += &format!("   (mean of {n} draws)");
+            }
+            s += "\n";
+        }
+        s
+    }
+}
+
+impl BaselineFigures {
+    /// BLEU-4, reasons F1, reasons mF1, actions F1, actions mF1.
+    pub fn five(&self) -> [f64; 5] {
+        [self.bleu4, self.reasons.f1, self.reasons.mf1, self.actions.f1, self.actions.mf1]
+    }
+}
+
+/// The label sentence's tokens as BLEU compares them (special tokens but `<;>` dropped).
+fn sentence(vocab: &Vocabulary, reasons: &[bool]) -> Vec<usize> {
+    vocab.encode(reasons).into_iter().filter(|&t| t != vocab.sos() && t != vocab.eos() && t != vocab.null()).collect()
+}
+
+/// The figures of per-frame predictions against the truth.
+fn figures(vocab: &Vocabulary, predicted: &[Vec<bool>], truth: &[Vec<bool>], set: Option<&[bool]>) -> BaselineFigures {
+    let bleu4 =
+        predicted.iter().zip(truth).map(|(p, t)| sentence_bleu(&sentence(vocab, p), &sentence(vocab, t))).sum::<f64>()
+            / truth.len().max(1) as f64;
+    let actions = |r: &[Vec<bool>]| -> Vec<Vec<bool>> { r.iter().map(|x| vocab.set.actions(x)).collect() };
+    let (reasons, acts): (F1Scores, F1Scores) =
+        (f1_scores(predicted, truth), f1_scores(&actions(predicted), &actions(truth)));
+    let phrases =
+        |s: &[bool]| vocab.set.phrases().iter().zip(s).filter(|(_, &on)| on).map(|(p, _)| p.to_string()).collect();
+    BaselineFigures {
+        images: truth.len(),
+        bleu4,
+        reasons: BaselineScores { f1: reasons.f1, mf1: reasons.mf1, set: set.map(phrases) },
+        actions: BaselineScores { f1: acts.f1, mf1: acts.mf1, set: None },
+        draws: None,
+        std_over_draws: None,
+    }
+}
+
+/// Reasons F1 (eq. 6) of one constant set on every frame.
+fn constant_f1(set: &[bool], truth: &[Vec<bool>]) -> f64 {
+    f1_scores(&vec![set.to_vec(); truth.len()], truth).f1
+}
+
+/// The constant set with the best reasons F1 on `train`.
+fn best_constant(train: &[Vec<bool>], reasons: usize) -> Vec<bool> {
+    if reasons <= 12 {
+        return (0..1usize << reasons)
+            .map(|bits| (0..reasons).map(|k| bits >> k & 1 == 1).collect::<Vec<bool>>())
+            .map(|s| (constant_f1(&s, train), s))
+            .fold((f64::NEG_INFINITY, Vec::new()), |best, c| if c.0 > best.0 { c } else { best })
+            .1;
+    }
+    let mut set = vec![false; reasons];
+    let mut score = constant_f1(&set, train);
+    loop {
+        let trial = (0..reasons)
+            .filter(|&k| !set[k])
+            .map(|k| {
+                let mut s = set.clone();
+                s[k] = true;
+                (constant_f1(&s, train), s)
+            })
+            .fold((f64::NEG_INFINITY, Vec::new()), |best, c| if c.0 > best.0 { c } else { best });
+        if trial.0 <= score {
+            return set;
+        }
+        (score, set) = trial;
+    }
+}
+
+/// The most frequent set (ties: the lowest bit pattern).
+fn mode(train: &[Vec<bool>]) -> Vec<bool> {
+    let mut counts: std::collections::BTreeMap<Vec<bool>, usize> = std::collections::BTreeMap::new();
+    for t in train {
+        *counts.entry(t.clone()).or_insert(0) += 1;
+    }
+    let key = |s: &Vec<bool>| s.iter().enumerate().map(|(k, &b)| (b as u64) << k).sum::<u64>();
+    counts.into_iter().max_by(|a, b| a.1.cmp(&b.1).then(key(&b.0).cmp(&key(&a.0)))).map(|(s, _)| s).unwrap_or_default()
+}
+
+/// Every baseline of the evaluated frames' labels `truth`, chosen on `train`'s.
+pub fn baselines(set: ReasonSet, train: &[Vec<bool>], truth: &[Vec<bool>], draws: usize, seed: u64) -> Baselines {
+    let vocab = Vocabulary::new(set);
+    let reasons = set.phrases().len();
+    let constant = |s: &[bool]| figures(&vocab, &vec![s.to_vec(); truth.len()], truth, Some(s));
+    let all = vec![true; reasons];
+    let best = best_constant(train, reasons);
+    let frequent = mode(train);
+    let prior: Vec<f64> =
+        (0..reasons).map(|k| train.iter().filter(|t| t[k]).count() as f64 / train.len().max(1) as f64).collect();
+    let runs: Vec<[f64; 5]> = (0..draws.max(1))
+        .map(|d| {
+            let mut rng =
+                Rng::new(ria_kernels::dropout::splitmix64(seed ^ (d as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)));
+            let predicted: Vec<Vec<bool>> =
+                truth.iter().map(|_| prior.iter().map(|&p| rng.next_f64() < p).collect()).collect();
+            figures(&vocab, &predicted, truth, None).five()
+        })
+        .collect();
+    let mean: Vec<f64> = (0..5).map(|k| runs.iter().map(|r| r[k]).sum::<f64>() / runs.len() as f64).collect();
+    let std: Vec<f64> = (0..5)
+        .map(|k| {
+            let m = mean[k];
+            (runs.iter().map(|r| (r[k] - m).powi(2)).sum::<f64>() / (runs.len().max(2) - 1) as f64).sqrt()
+        })
+        .collect();
+    let prior_sampling = BaselineFigures {
+        images: truth.len(),
+        bleu4: mean[0],
+        reasons: BaselineScores { f1: mean[1], mf1: mean[2], set: None },
+        actions: BaselineScores { f1: mean[3], mf1: mean[4], set: None },
+        draws: Some(runs.len()),
+        std_over_draws: Some([std[0], std[1], std[2], std[3], std[4]]),
+    };
+    Baselines {
+        all_true: constant(&all),
+        best_constant: constant(&best),
+        train_mode: constant(&frequent),
+        prior_sampling,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn set(bits: &[usize]) -> Vec<bool> {
+        (0..6).map(|k| bits.contains(&k)).collect()
+    }
+
+    /// Four frames worked by hand.
+    #[test]
+    fn the_baselines_of_a_small_label_set_are_the_figures_worked_by_hand() {
+        // Training: {1, 4} three times, {0} once. Evaluated: {1, 4}, {1}, {0, 5}, {4}.
+        let train = vec![set(&[1, 4]), set(&[1, 4]), set(&[1, 4]), set(&[0])];
+        let truth = vec![set(&[1, 4]), set(&[1]), set(&[0, 5]), set(&[4])];
+        let b = baselines(ReasonSet::Six, &train, &truth, 50, 1);
+        // All true: per frame F1 = 2·tp / (2·tp + fp + fn): 2·2/(4+4) = 0.5, 2/(2+5) = 2/7,
+        // 4/(4+4) = 0.5, 2/7. Mean (1 + 4/7) / 4 = 11/28.
+        assert!((b.all_true.reasons.f1 - 11.0 / 28.0).abs() < 1e-12);
+        // Its classes: 0, 1, 4 and 5 have support: F1 = 2·tp/(2·tp + fp) with tp the support
+        // and fp the rest: c0 2/(2+3) = 0.4, c1 4/(4+2) = 2/3, c4 2/3, c5 0.4; c2 and c3 have
+        // no support and are left out: mF1 = (0.4 + 2/3 + 2/3 + 0.4) / 4 = 8/15.
+        assert!((b.all_true.reasons.mf1 - 8.0 / 15.0).abs() < 1e-12);
+        // The training mode and the best constant are both {1, 4} (F1 on train: 0.75 for
+        // {1, 4}; {1, 4} beats every other set there). On the evaluated frames: 1, 2/3,
+        // 0, 2/3: mean 7/12.
+        assert_eq!(
+            b.train_mode.reasons.set.as_deref(),
+            Some(&["no lane on the left".to_string(), "no lane on the right".to_string()][..])
+        );
+        assert_eq!(b.best_constant.reasons.set, b.train_mode.reasons.set);
+        assert!((b.best_constant.reasons.f1 - 7.0 / 12.0).abs() < 1e-12);
+        // Actions of {1, 4}: cannot turn left and right, always. True actions: both, left,
+        // both (0 left, 5 right), right: per frame F1 1, 2/3, 1, 2/3 → 5/6.
+        assert!((b.best_constant.actions.f1 - 5.0 / 6.0).abs() < 1e-12);
+        // The sentence of {1, 4} against the frame's own: identical for frame 1.
+        assert!(b.best_constant.bleu4 > 0.25 && b.best_constant.bleu4 < 1.0);
+        // Prior sampling: frequencies 1/4 for reason 0, 3/4 for 1 and 4, 0 for 2, 3, 5, so
+        // reasons 2, 3 and 5 are never drawn; its mean F1 lies between the worst and best
+        // constants' and it says how many draws it averages.
+        assert_eq!(b.prior_sampling.draws, Some(50));
+        assert!(b.prior_sampling.reasons.f1 > 0.2 && b.prior_sampling.reasons.f1 < 7.0 / 12.0 + 0.05);
+    }
+
+    #[test]
+    fn greedy_selection_finds_the_best_constant_of_many_reasons() {
+        // With 21 reasons: reasons 7 and 15 true in most frames, others rare.
+        let mut train = Vec::new();
+        for i in 0..40 {
+            let mut t = vec![false; 21];
+            t[7] = i % 10 != 0;
+            t[15] = i % 4 != 0;
+            t[i % 21] |= i % 7 == 0;
+            train.push(t);
+        }
+        let best = best_constant(&train, 21);
+        assert!(best[7] && best[15], "{best:?}");
+        assert_eq!(best.iter().filter(|&&b| b).count(), 2);
+    }
+}
