@@ -194,7 +194,7 @@ fn run_row(
     }
     let (model, mut store) = RiaModel::load(&dir.join("model.safetensors"))?;
     let vocab = model.vocabulary()?;
-    let test = load_named_split(&cfg.data, "test", split, seed, vocab.set)?;
+    let test = load_named_split(&cfg.data, "test", split, seed, vocab.set, true)?;
     let report: serde_json::Value = if eval_path.is_file() {
         read_json(&eval_path)?
     } else {

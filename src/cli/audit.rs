@@ -74,7 +74,7 @@ impl AuditArgs {
 /// Audits the checkpoint on the split the flags name.
 pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
     let cfg = args.config()?;
-    let (model, mut store, vocab, set) = args.on.load(args.count)?;
+    let (model, mut store, vocab, set) = args.on.load(args.count, false)?;
     let scenes = crate::data::synthetic::load_scenes(&args.on.data)?;
     let inputs = AuditInputs {
         scenes: scenes.as_ref(),

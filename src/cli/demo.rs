@@ -97,9 +97,16 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let weights = run_dir.join("model.safetensors");
     let (model, mut store) = RiaModel::load(&weights)?;
     let vocab = model.vocabulary()?;
-    let test = load_named_split(&data, "test", SplitMode::Official, args.seed, vocab.set)?;
-    println!("\n3/4 evaluating on the {} held-out test scenes", test.len());
-    let report = evaluate(&model, &mut store, &test, &vocab, 16, 1)?;
+    // Table 2's figures on the paper's subset (scenes with at least one reason); the audit
+    // on every test scene.
+    let subset = load_named_split(&data, "test", SplitMode::Official, args.seed, vocab.set, true)?;
+    let test = load_named_split(&data, "test", SplitMode::Official, args.seed, vocab.set, false)?;
+    println!(
+        "\n3/4 evaluating on the {} held-out test scenes with a reason ({} without one left out, as the paper's subset)",
+        subset.len(),
+        test.len() - subset.len()
+    );
+    let report = evaluate(&model, &mut store, &subset, &vocab, 16, 1)?;
     print!("{}", report.table());
     crate::io::write_json(&out.join("eval.json"), &report)?;
     println!("\n4/4 auditing the explanations of the test scenes, and writing the report");

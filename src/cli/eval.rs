@@ -1,8 +1,10 @@
-//! `ria eval`: the paper's Table 2 metrics of a checkpoint on a labelled split.
+//! `ria eval`: the paper's Table 2 metrics of a checkpoint on a labelled split, beside
+//! the blind baselines of the same frames.
 
 use super::CheckpointOnSplit;
+use crate::data::bddoia::load_labels;
 use crate::error::Result;
-use crate::eval::report::{evaluate, evaluate_on, EvalReport};
+use crate::eval::report::{evaluate_on, EvalReport};
 use std::path::PathBuf;
 
 /// The paper's Table 2 metrics (BLEU-4, F1, mF1) of a checkpoint on a labelled split.
@@ -13,6 +15,7 @@ pub struct EvalArgs {
     /// Also write the report as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Frames decoded together.
     #[arg(long, default_value_t = 16, value_parser = super::positive)]
     pub batch_size: usize,
     /// Beam width (1: greedy decoding).
@@ -20,22 +23,26 @@ pub struct EvalArgs {
     pub beam: usize,
 }
 
-/// Evaluates the checkpoint on the split the flags name.
-pub fn evaluate_checkpoint(args: &EvalArgs) -> Result<EvalReport> {
-    let (model, mut store, vocab, set) = args.on.load(None)?;
-    evaluate(&model, &mut store, &set, &vocab, args.batch_size, args.beam)
+/// Evaluates the checkpoint on the split the flags name (the paper's subset of it: frames
+/// with at least one of the model's reasons), its batches shared out over `dist`, with
+/// the blind baselines of the same frames (their constants chosen on the train split's
+/// labels, which need no images).
+pub fn evaluate_checkpoint(args: &EvalArgs, dist: &dyn crate::dist::Collective) -> Result<EvalReport> {
+    let (model, mut store, vocab, set) = args.on.load(None, true)?;
+    let mut report = evaluate_on(&model, &mut store, &set, &vocab, args.batch_size, args.beam, dist)?;
+    let (train, _) = load_labels(&args.on.data, "train", vocab.set, true)?;
+    report.attach_baselines(&vocab, &train, 200, args.on.seed);
+    Ok(report)
 }
 
 /// Under mpirun the batches are shared out over the processes, and rank 0 prints and
 /// writes the report (the figures one process would give).
 pub fn run(args: &EvalArgs) -> Result<()> {
     let report = match super::mpi_processes()? {
-        None => evaluate_checkpoint(args)?,
+        None => evaluate_checkpoint(args, &crate::dist::Single)?,
         Some(_) => {
             let dist = super::mpi_collective()?;
-            let (model, mut store, vocab, set) = args.on.load(None)?;
-            let report = evaluate_on(&model, &mut store, &set, &vocab, args.batch_size, args.beam, &*dist);
-            let report = match report {
+            let report = match evaluate_checkpoint(args, &*dist) {
                 Ok(r) => r,
                 Err(e) => {
                     dist.abort(&format!("rank {}: {e}", dist.rank()));
@@ -49,7 +56,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
     };
     let on = &args.on;
-    println!("{} on the {} split of {}\n", on.weights.display(), on.split, on.data.display());
+    println!(
+        "{} on the {} split of {}: {} frames with a reason (the paper's subset)\n",
+        on.weights.display(),
+        on.split,
+        on.data.display(),
+        report.images
+    );
     print!("{}", report.table());
     if let Some(path) = &args.json {
         crate::io::write_json(path, &report)?;

@@ -65,7 +65,7 @@ pub fn run(args: &ExplainArgs) -> Result<()> {
     let vocab = model.vocabulary()?;
     let mut items: Vec<Item> = args.images.iter().map(|p| Item { image: p.clone(), ..Item::default() }).collect();
     let mut labelled = match &args.data {
-        Some(data) => load_named_split(data, &args.split, SplitMode::Official, 2022, vocab.set)?,
+        Some(data) => load_named_split(data, &args.split, SplitMode::Official, 2022, vocab.set, false)?,
         None => Vec::new(),
     };
     labelled.truncate(args.count);

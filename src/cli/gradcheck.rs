@@ -133,7 +133,8 @@ fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
     let (model, store) = crate::models::RiaModel::load_as::<f64>(weights)?;
     let vocab = model.vocabulary()?;
     let (settings, from) = loss_settings(args, weights)?;
-    let frames = crate::data::bddoia::load_named_split(data, &args.split, settings.train.split, args.seed, vocab.set)?;
+    let frames =
+        crate::data::bddoia::load_named_split(data, &args.split, settings.train.split, args.seed, vocab.set, false)?;
     if frames.is_empty() {
         return Err(Error::new(format!("{}: the {} split has no frames", data.display(), args.split)));
     }

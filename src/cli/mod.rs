@@ -73,10 +73,12 @@ pub struct CheckpointOnSplit {
 }
 
 impl CheckpointOnSplit {
-    /// The checkpoint, its vocabulary and the split's frames (at most `count`).
+    /// The checkpoint, its vocabulary and the split's frames (at most `count`); with
+    /// `subset`, only those with at least one of the vocabulary's reasons (the paper's).
     pub fn load(
         &self,
         count: Option<usize>,
+        subset: bool,
     ) -> crate::error::Result<(
         crate::models::RiaModel,
         crate::params::ParamStore<f32>,
@@ -85,8 +87,14 @@ impl CheckpointOnSplit {
     )> {
         let (model, store) = crate::models::RiaModel::load(&self.weights)?;
         let vocab = model.vocabulary()?;
-        let mut set =
-            crate::data::bddoia::load_named_split(&self.data, &self.split, self.split_mode, self.seed, vocab.set)?;
+        let mut set = crate::data::bddoia::load_named_split(
+            &self.data,
+            &self.split,
+            self.split_mode,
+            self.seed,
+            vocab.set,
+            subset,
+        )?;
         set.truncate(count.unwrap_or(usize::MAX));
         Ok((model, store, vocab, set))
     }

@@ -68,6 +68,8 @@ pub enum MissingImages {
     Skip,
     /// Stop with an error naming the file.
     Fail,
+    /// Keep the frame (its image is not looked for: labels only).
+    Keep,
 }
 
 #[derive(Clone, Debug, PartialEq, Default)]
@@ -307,8 +309,9 @@ pub fn load_split(root: &Path, split: &str, opts: &LoadOptions) -> Result<Split>
             continue;
         }
         let image = images_dir.join(&l.file_name);
-        if !image.is_file() {
+        if opts.missing_images != MissingImages::Keep && !image.is_file() {
             match opts.missing_images {
+                MissingImages::Keep => unreachable!("not looked for"),
                 MissingImages::Skip => {
                     stats.missing_images += 1;
                     continue;
@@ -387,16 +390,42 @@ pub fn load_splits(root: &Path, mode: SplitMode, seed: u64, opts: &LoadOptions) 
 }
 
 /// The split a user names (`train`, `val` or `test`) of a data set folder, drawn as
-/// `mode` says, with the reasons of `set`; missing images are skipped.
-pub fn load_named_split(root: &Path, split: &str, mode: SplitMode, seed: u64, set: ReasonSet) -> Result<Vec<Sample>> {
+/// `mode` says, with the reasons of `set`; missing images are skipped. Only that split's
+/// images are looked for (a folder holding the test split's images alone evaluates);
+/// with `require_reason`, frames with none of the set's reasons are left out (the
+/// paper's subset).
+pub fn load_named_split(
+    root: &Path,
+    split: &str,
+    mode: SplitMode,
+    seed: u64,
+    set: ReasonSet,
+    require_reason: bool,
+) -> Result<Vec<Sample>> {
     if !SPLITS.contains(&split) {
         return Err(Error::new(format!("--split {split}: expected train, val or test")));
     }
-    let opts = LoadOptions { set, missing_images: MissingImages::Skip, require_reason: false };
-    let splits = load_splits(root, mode, seed, &opts)?;
-    Ok(match split {
-        "train" => splits.train.samples,
-        "val" => splits.val.samples,
-        _ => splits.test.samples,
-    })
+    let opts = LoadOptions { set, missing_images: MissingImages::Skip, require_reason };
+    match mode {
+        SplitMode::Official => Ok(load_split(root, split, &opts)?.samples),
+        SplitMode::Seeded => {
+            // The seeded split is drawn from every split's labels, then only the named
+            // part's images are looked for.
+            let all = LoadOptions { missing_images: MissingImages::Keep, ..opts };
+            let splits = load_splits(root, mode, seed, &all)?;
+            let part = match split {
+                "train" => splits.train.samples,
+                "val" => splits.val.samples,
+                _ => splits.test.samples,
+            };
+            let kept: Vec<Sample> = part.into_iter().filter(|s| s.image.is_file()).collect();
+            if kept.is_empty() {
+                return Err(Error::new(format!(
+                    "{split} part of the seeded split of {}: no frame's image exists",
+                    root.display()
+                )));
+            }
+            Ok(kept)
+        }
+    }
 }

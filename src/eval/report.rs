@@ -1,6 +1,7 @@
 //! Evaluating a model on a labelled set: every image decoded greedily, its sentence read
 //! back as reasons, actions derived, and the paper's Table 2 columns computed.
 
+use super::baselines::{baselines, Baselines};
 use super::grounding::{Grounding, GroundingTally};
 use super::metrics::{corpus_bleu, f1_scores, sentence_bleu, F1Scores};
 use crate::data::bddoia::Sample;
@@ -45,6 +46,9 @@ pub struct EvalReport {
     /// Generated pieces that were no reason's phrase.
     pub malformed: usize,
     pub grounding: Option<Grounding>,
+    /// What predictors that never look at the images score on these frames' labels.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub baselines: Option<Baselines>,
     pub predictions: Vec<Prediction>,
 }
 
@@ -187,30 +191,83 @@ pub fn report(
         actions: f1_scores(&pred_actions, &true_actions),
         malformed: predictions.iter().map(|p| p.malformed.len()).sum(),
         grounding,
+        baselines: None,
         predictions,
     })
 }
 
 impl EvalReport {
+    /// The blind baselines of these frames' labels, the constants chosen on `train`'s
+    /// (eval/baselines.rs).
+    pub fn attach_baselines(&mut self, vocab: &Vocabulary, train: &[Vec<bool>], draws: usize, seed: u64) {
+        let truth: Vec<Vec<bool>> = self.predictions.iter().map(|p| p.truth.clone()).collect();
+        self.baselines = Some(baselines(vocab.set, train, &truth, draws, seed));
+    }
+
+    /// BLEU-4, reasons F1, reasons mF1, actions F1, actions mF1: the figures the blind
+    /// baselines have too.
+    pub fn five(&self) -> [f64; 5] {
+        [self.bleu4, self.reasons.f1, self.reasons.mf1, self.actions.f1, self.actions.mf1]
+    }
+
     /// The paper's Table 2 layout, then the per-class table and grounding.
     pub fn table(&self) -> String {
         let mut s = String::new();
         s += &format!("{} images\n\n", self.images);
         s += &format!(
-            "{:<10} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}\n",
+            "{:<16} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}\n",
             "", "BLEU-4", "corpus", "F1", "mF1", "microF1", "act F1", "act mF1"
         );
+        let show = |v: f64| if v.is_finite() { format!("{v:.3}") } else { "–".into() };
         s += &format!(
-            "{:<10} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3} {:>8.3}\n\n",
+            "{:<16} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}\n",
             "ria",
-            self.bleu4,
-            self.corpus_bleu4,
-            self.reasons.f1,
-            self.reasons.mf1,
-            self.reasons.micro_f1,
-            self.actions.f1,
-            self.actions.mf1
+            show(self.bleu4),
+            show(self.corpus_bleu4),
+            show(self.reasons.f1),
+            show(self.reasons.mf1),
+            show(self.reasons.micro_f1),
+            show(self.actions.f1),
+            show(self.actions.mf1)
         );
+        if let Some(b) = &self.baselines {
+            s += "blind baselines (labels only: what never looking at the image scores):\n";
+            for (name, row) in b.rows() {
+                let f = row.five();
+                s += &format!(
+                    "{:<16} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}\n",
+                    name,
+                    show(f[0]),
+                    "",
+                    show(f[1]),
+                    show(f[2]),
+                    "",
+                    show(f[3]),
+                    show(f[4])
+                );
+            }
+            let (ours, best) = (self.five(), b.best());
+            let margin = |k: usize| {
+                let d = ours[k] - best[k];
+                if d.is_finite() {
+                    format!("{d:+.3}")
+                } else {
+                    "–".into()
+                }
+            };
+            s += &format!(
+                "{:<16} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}\n",
+                "ria − best",
+                margin(0),
+                "",
+                margin(1),
+                margin(2),
+                "",
+                margin(3),
+                margin(4)
+            );
+        }
+        s += "\n";
         s += &format!("{:<30} {:>7} {:>6} {:>6} {:>6} {:>7}\n", "class", "support", "tp", "fp", "fn", "F1");
         for (names, scores) in [(&self.reason_names, &self.reasons), (&self.action_names, &self.actions)] {
             for (n, k) in names.iter().zip(&scores.per_class) {

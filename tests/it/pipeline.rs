@@ -89,6 +89,21 @@ fn generate_train_resume_evaluate_explain() {
     }
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(report["reasons"]["f1"].as_f64().is_some() && report["grounding"]["pointing"].as_f64().is_some());
+    // The blind baselines of the same frames beneath the model's row, and in the JSON.
+    assert!(out.contains("blind baselines") && out.contains("best constant") && out.contains("ria − best"), "{out}");
+    assert_eq!(report["baselines"]["all_true"]["images"], report["images"]);
+    // The evaluated split is all that is read: without the training frames' images, the
+    // test split still evaluates (the baselines need only the training labels).
+    let no_train = dir("data-test-only");
+    copy_dir(&data, &no_train);
+    let train_labels: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("train_25k_images_reasons.json")).unwrap()).unwrap();
+    for entry in train_labels.as_array().unwrap() {
+        std::fs::remove_file(no_train.join("lastframe/data").join(entry["file_name"].as_str().unwrap())).unwrap();
+    }
+    let (ok, out, err) = ria(&["eval", "--weights", s(&run.join("model.safetensors")), "--data", s(&no_train)]);
+    assert!(ok && out.contains("blind baselines"), "{out}{err}");
+    std::fs::remove_dir_all(&no_train).unwrap();
     // Beam search from the command line; a width of 0 is refused.
     let (ok, out, err) = ria(&[
         "eval",
@@ -166,6 +181,20 @@ fn generate_train_resume_evaluate_explain() {
     assert!(!ok && err.contains("unknown method \"lime\": expected one of attention, gradcam"), "{err}");
     for d in [data, run, exp] {
         std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+/// A copy of a folder tree.
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
     }
 }
 

@@ -101,7 +101,7 @@ fn audited(root: &Path, row: &Row, seed: u64, models: &[PathBuf], permuted: &Pat
     let data = data(root, seed, false);
     let (model, mut store) = RiaModel::load(&models[me]).unwrap();
     let vocab = model.vocabulary().unwrap();
-    let test = load_named_split(&data, "test", SplitMode::Official, seed, vocab.set).unwrap();
+    let test = load_named_split(&data, "test", SplitMode::Official, seed, vocab.set, false).unwrap();
     let scenes = load_scenes(&data).unwrap();
     let load = |p: &Path| {
         let (m, s) = RiaModel::load(p).unwrap();
