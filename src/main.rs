@@ -34,6 +34,8 @@ enum Command {
     Audit(cli::audit::AuditArgs),
     /// Table 2's figures for predictors that never look at the image (label files only).
     Baselines(cli::baselines::BaselinesArgs),
+    /// Two evaluations of the same frames, figure by figure, with paired intervals.
+    Compare(cli::compare::CompareArgs),
     /// Reasons, actions and per-word attention pictures for images, with an HTML report.
     Explain(cli::explain::ExplainArgs),
     /// Generate a synthetic data set, train a small model on it, evaluate and audit it, write a report.
@@ -86,6 +88,7 @@ fn run(command: Command) -> ExitCode {
         Command::Eval(a) => cli::eval::run(&a),
         Command::Audit(a) => cli::audit::run(&a),
         Command::Baselines(a) => cli::baselines::run(&a),
+        Command::Compare(a) => cli::compare::run(&a),
         Command::Explain(a) => cli::explain::run(&a),
         Command::Demo(a) => cli::demo::run(&a),
         Command::Summary(a) => cli::summary::run(&a),

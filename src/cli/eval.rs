@@ -21,6 +21,9 @@ pub struct EvalArgs {
     /// Beam width (1: greedy decoding).
     #[arg(long, default_value_t = 1, value_parser = super::positive)]
     pub beam: usize,
+    /// Resamples of the frames for each figure's 95 % interval (0: no intervals).
+    #[arg(long, default_value_t = 1000)]
+    pub bootstrap: usize,
 }
 
 /// Evaluates the checkpoint on the split the flags name (the paper's subset of it: frames
@@ -32,6 +35,8 @@ pub fn evaluate_checkpoint(args: &EvalArgs, dist: &dyn crate::dist::Collective) 
     let mut report = evaluate_on(&model, &mut store, &set, &vocab, args.batch_size, args.beam, dist)?;
     let (train, _) = load_labels(&args.on.data, "train", vocab.set, true)?;
     report.attach_baselines(&vocab, &train, 200, args.on.seed);
+    let boot = crate::eval::stats::Bootstrap { resamples: args.bootstrap, seed: args.on.seed };
+    crate::eval::intervals::attach_intervals(&mut report, &boot);
     Ok(report)
 }
 

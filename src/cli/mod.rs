@@ -4,6 +4,7 @@
 
 pub mod audit;
 pub mod baselines;
+pub mod compare;
 pub mod demo;
 pub mod eval;
 pub mod explain;

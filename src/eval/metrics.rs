@@ -58,18 +58,46 @@ pub fn sentence_bleu(candidate: &[usize], reference: &[usize]) -> f64 {
     brevity_penalty(candidate.len(), reference.len()) * log_sum.exp()
 }
 
+/// One pair's share of corpus BLEU: clipped matches and candidate n-grams for n = 1..=4
+/// and the two lengths (corpus BLEU sums them over pairs, so resampling pairs resamples
+/// these).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct BleuCounts {
+    pub hits: [usize; 4],
+    pub totals: [usize; 4],
+    pub candidate_len: usize,
+    pub reference_len: usize,
+}
+
+pub fn bleu_counts(candidate: &[usize], reference: &[usize]) -> BleuCounts {
+    let m = matches(candidate, reference);
+    BleuCounts {
+        hits: m.map(|(h, _)| h),
+        totals: m.map(|(_, t)| t),
+        candidate_len: candidate.len(),
+        reference_len: reference.len(),
+    }
+}
+
 /// Corpus BLEU-4 (Papineni et al.): clipped matches and lengths summed over the corpus.
 pub fn corpus_bleu(pairs: &[(Vec<usize>, Vec<usize>)]) -> f64 {
+    let counts: Vec<BleuCounts> = pairs.iter().map(|(c, r)| bleu_counts(c, r)).collect();
+    corpus_bleu_of(counts.iter().map(|c| (c, 1)))
+}
+
+/// Corpus BLEU-4 from pairs' counts, each taken `weight` times.
+pub fn corpus_bleu_of<'a>(counts: impl Iterator<Item = (&'a BleuCounts, u32)>) -> f64 {
     let mut hits = [0usize; 4];
     let mut totals = [0usize; 4];
     let (mut c_len, mut r_len) = (0, 0);
-    for (c, r) in pairs {
-        for (n, (h, t)) in matches(c, r).into_iter().enumerate() {
-            hits[n] += h;
-            totals[n] += t;
+    for (c, w) in counts {
+        let w = w as usize;
+        for n in 0..4 {
+            hits[n] += w * c.hits[n];
+            totals[n] += w * c.totals[n];
         }
-        c_len += c.len();
-        r_len += r.len();
+        c_len += w * c.candidate_len;
+        r_len += w * c.reference_len;
     }
     if hits.contains(&0) {
         return 0.0;
@@ -114,36 +142,54 @@ pub struct F1Scores {
     /// How many classes mF1 is over.
     pub mf1_classes: usize,
     pub per_class: Vec<ClassCounts>,
+    /// Bootstrap 95 % intervals over images (eval/intervals.rs), when computed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub f1_ci95: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mf1_ci95: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub micro_f1_ci95: Option<[f64; 2]>,
 }
 
 pub fn f1_scores(predicted: &[Vec<bool>], truth: &[Vec<bool>]) -> F1Scores {
+    f1_scores_weighted(predicted, truth, &vec![1; truth.len()])
+}
+
+/// `f1_scores` with image i counted `weight[i]` times (a bootstrap resample).
+pub fn f1_scores_weighted(predicted: &[Vec<bool>], truth: &[Vec<bool>], weight: &[u32]) -> F1Scores {
     let classes = truth.first().map_or(0, Vec::len);
     let mut per_class = vec![ClassCounts::default(); classes];
     let mut image_f1 = 0.0;
-    for (p, t) in predicted.iter().zip(truth) {
+    let mut images = 0usize;
+    for ((p, t), &w) in predicted.iter().zip(truth).zip(weight) {
+        let w = w as usize;
+        if w == 0 {
+            continue;
+        }
+        images += w;
         let (mut tp, mut fp, mut fn_) = (0, 0, 0);
         for c in 0..classes {
             let k = &mut per_class[c];
             match (p[c], t[c]) {
                 (true, true) => {
                     tp += 1;
-                    k.tp += 1;
+                    k.tp += w;
                 }
                 (true, false) => {
                     fp += 1;
-                    k.fp += 1;
+                    k.fp += w;
                 }
                 (false, true) => {
                     fn_ += 1;
-                    k.fn_ += 1;
+                    k.fn_ += w;
                 }
                 _ => {}
             }
-            k.support += t[c] as usize;
+            k.support += w * t[c] as usize;
         }
-        image_f1 += f1(tp, fp, fn_);
+        image_f1 += w as f64 * f1(tp, fp, fn_);
     }
-    let n = truth.len().max(1) as f64;
+    let n = images.max(1) as f64;
     let (tp, fp, fn_) = per_class.iter().fold((0, 0, 0), |a, k| (a.0 + k.tp, a.1 + k.fp, a.2 + k.fn_));
     let supported: Vec<&ClassCounts> = per_class.iter().filter(|k| k.support > 0).collect();
     let mf1 = if supported.is_empty() {
@@ -151,7 +197,16 @@ pub fn f1_scores(predicted: &[Vec<bool>], truth: &[Vec<bool>]) -> F1Scores {
     } else {
         supported.iter().map(|k| f1(k.tp, k.fp, k.fn_)).sum::<f64>() / supported.len() as f64
     };
-    F1Scores { f1: image_f1 / n, micro_f1: f1(tp, fp, fn_), mf1, mf1_classes: supported.len(), per_class }
+    F1Scores {
+        f1: image_f1 / n,
+        micro_f1: f1(tp, fp, fn_),
+        mf1,
+        mf1_classes: supported.len(),
+        per_class,
+        f1_ci95: None,
+        mf1_ci95: None,
+        micro_f1_ci95: None,
+    }
 }
 
 #[cfg(test)]

@@ -3,6 +3,7 @@
 
 pub mod baselines;
 pub mod grounding;
+pub mod intervals;
 pub mod metrics;
 pub mod report;
 pub mod stats;

@@ -3,7 +3,7 @@
 
 use super::baselines::{baselines, Baselines};
 use super::grounding::{Grounding, GroundingTally};
-use super::metrics::{corpus_bleu, f1_scores, sentence_bleu, F1Scores};
+use super::metrics::{bleu_counts, corpus_bleu, f1_scores, sentence_bleu, BleuCounts, F1Scores};
 use crate::data::bddoia::Sample;
 use crate::data::loader::load_images;
 use crate::data::masks::{mask_bit, ReasonMasks};
@@ -18,7 +18,9 @@ use crate::pool::BufferPool;
 use crate::tape::Tape;
 use serde::Serialize;
 
-#[derive(Clone, Debug, Serialize)]
+/// One frame's prediction and what every Table 2 figure needs of it (so that intervals
+/// and paired comparisons can recompute the figures from an eval JSON's frames).
+#[derive(Clone, Debug, Serialize, serde::Deserialize)]
 pub struct Prediction {
     pub file_name: String,
     pub sentence: String,
@@ -27,6 +29,9 @@ pub struct Prediction {
     pub actions: Vec<bool>,
     pub true_actions: Vec<bool>,
     pub malformed: Vec<String>,
+    /// The sentence's BLEU-4 against the label's, and its share of corpus BLEU.
+    pub bleu4: f64,
+    pub bleu_counts: BleuCounts,
     #[serde(skip)]
     pub decoded: Sentence,
 }
@@ -39,6 +44,12 @@ pub struct EvalReport {
     /// Mean sentence-level BLEU-4 (Chen & Cherry smoothing 1), special tokens stripped, `<;>` kept.
     pub bleu4: f64,
     pub corpus_bleu4: f64,
+    /// Bootstrap 95 % intervals over images (eval/intervals.rs), when computed; the F1
+    /// scores' are theirs.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bleu4_ci95: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub corpus_bleu4_ci95: Option<[f64; 2]>,
     pub reason_names: Vec<String>,
     pub reasons: F1Scores,
     pub action_names: Vec<String>,
@@ -142,6 +153,8 @@ pub fn predict(samples: &[&Sample], vocab: &Vocabulary, explanations: Vec<Explan
             reasons: e.reasons,
             truth: s.reasons.clone(),
             malformed: e.malformed,
+            bleu4: f64::NAN,
+            bleu_counts: BleuCounts::default(),
             decoded: e.sentence,
         })
         .collect()
@@ -150,7 +163,7 @@ pub fn predict(samples: &[&Sample], vocab: &Vocabulary, explanations: Vec<Explan
 /// The paper's Table 2 columns, the per-class table and grounding from the predictions
 /// of `samples` (in order); `grid` is the feature map's h × w.
 pub fn report(
-    predictions: Vec<Prediction>,
+    mut predictions: Vec<Prediction>,
     samples: &[Sample],
     vocab: &Vocabulary,
     grid: (usize, usize),
@@ -162,7 +175,11 @@ pub fn report(
         .zip(samples)
         .map(|(p, s)| (bleu_tokens(&p.decoded.tokens, vocab), bleu_tokens(&vocab.encode(&s.reasons), vocab)))
         .collect();
-    let bleu4 = pairs.iter().map(|(c, r)| sentence_bleu(c, r)).sum::<f64>() / pairs.len().max(1) as f64;
+    for (p, (c, r)) in predictions.iter_mut().zip(&pairs) {
+        p.bleu4 = sentence_bleu(c, r);
+        p.bleu_counts = bleu_counts(c, r);
+    }
+    let bleu4 = predictions.iter().map(|p| p.bleu4).sum::<f64>() / pairs.len().max(1) as f64;
 
     // Grounding: every correctly generated reason of an image that has masks.
     let reason_names: Vec<String> = vocab.set.phrases().iter().map(|s| s.to_string()).collect();
@@ -185,6 +202,8 @@ pub fn report(
         beam,
         bleu4,
         corpus_bleu4: corpus_bleu(&pairs),
+        bleu4_ci95: None,
+        corpus_bleu4_ci95: None,
         reason_names,
         reasons: f1_scores(&pred_reasons, &true_reasons),
         action_names: vocab.set.action_names().iter().map(|s| s.to_string()).collect(),
@@ -230,6 +249,19 @@ impl EvalReport {
             show(self.actions.f1),
             show(self.actions.mf1)
         );
+        let ci = |c: Option<[f64; 2]>| c.map_or("–".to_string(), |[lo, hi]| format!("{lo:.3}–{hi:.3}"));
+        if self.bleu4_ci95.is_some() {
+            s += &format!(
+                "  95 % intervals over frames: BLEU-4 {}, corpus {}, F1 {}, mF1 {}, micro F1 {}, act F1 {}, act mF1 {}\n",
+                ci(self.bleu4_ci95),
+                ci(self.corpus_bleu4_ci95),
+                ci(self.reasons.f1_ci95),
+                ci(self.reasons.mf1_ci95),
+                ci(self.reasons.micro_f1_ci95),
+                ci(self.actions.f1_ci95),
+                ci(self.actions.mf1_ci95)
+            );
+        }
         if let Some(b) = &self.baselines {
             s += "blind baselines (labels only: what never looking at the image scores):\n";
             for (name, row) in b.rows() {

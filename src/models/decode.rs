@@ -17,7 +17,7 @@ pub struct DecodeConfig {
 }
 
 /// One generated sentence.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Sentence {
     /// Token ids, ending in <EOS> unless max_len was reached first.
     pub tokens: Vec<usize>,

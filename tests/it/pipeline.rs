@@ -92,6 +92,18 @@ fn generate_train_resume_evaluate_explain() {
     // The blind baselines of the same frames beneath the model's row, and in the JSON.
     assert!(out.contains("blind baselines") && out.contains("best constant") && out.contains("ria − best"), "{out}");
     assert_eq!(report["baselines"]["all_true"]["images"], report["images"]);
+    // Every figure has its interval beside it, holding it.
+    for key in ["bleu4", "reasons/f1", "reasons/mf1", "actions/f1"] {
+        let v = report.pointer(&format!("/{key}")).unwrap().as_f64().unwrap();
+        let ci = report.pointer(&format!("/{key}_ci95")).unwrap();
+        let (lo, hi) = (ci[0].as_f64().unwrap(), ci[1].as_f64().unwrap());
+        assert!(lo <= v + 1e-12 && v <= hi + 1e-12, "{key}: {v} outside {lo}–{hi}");
+    }
+    // An evaluation compared with itself differs by exactly 0, figure by figure.
+    let (ok, out, err) = ria(&["compare", s(&json), s(&json), "--bootstrap", "100"]);
+    assert!(ok && out.matches("no difference shown").count() == 8 && out.contains("+0.000 … +0.000"), "{out}{err}");
+    let (ok, _, err) = ria(&["compare", s(&json), s(&run.join("config.json"))]);
+    assert!(!ok && err.contains("config.json: no \"predictions\""), "{err}");
     // The evaluated split is all that is read: without the training frames' images, the
     // test split still evaluates (the baselines need only the training labels).
     let no_train = dir("data-test-only");

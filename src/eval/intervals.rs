@@ -1,0 +1,230 @@
+//! How far Table 2's figures can be trusted: bootstrap 95 % intervals over frames, and
+//! paired comparisons of two evaluations of the same frames (eval/stats.rs has the
+//! bootstrap).
+//!
+//! Every figure is recomputed from the frames' records (`Prediction`: each frame's
+//! reasons, labels, actions, BLEU-4 and share of corpus BLEU), with frame i counted as
+//! often as a resample draws it. A paired comparison resamples the frames once for both
+//! evaluations, so what the two have in common (a hard frame is hard for both) cancels:
+//! the interval of the difference is narrower than the two intervals side by side.
+
+use super::metrics::{corpus_bleu_of, f1_scores_weighted};
+use super::report::{EvalReport, Prediction};
+use super::stats::{percentile, Bootstrap};
+use crate::error::{Error, Result};
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// The figures every evaluation has, in order (their JSON keys).
+pub const FIGURES: [&str; 8] = [
+    "bleu4",
+    "corpus_bleu4",
+    "reasons.f1",
+    "reasons.mf1",
+    "reasons.micro_f1",
+    "actions.f1",
+    "actions.mf1",
+    "actions.micro_f1",
+];
+
+/// The eight figures of the frames, frame i counted `w[i]` times.
+pub fn figures(frames: &[Prediction], w: &[u32]) -> [f64; 8] {
+    let total: u32 = w.iter().sum();
+    let bleu = frames.iter().zip(w).map(|(p, &k)| k as f64 * p.bleu4).sum::<f64>() / total.max(1) as f64;
+    let corpus = corpus_bleu_of(frames.iter().zip(w).map(|(p, &k)| (&p.bleu_counts, k)));
+    let column = |f: fn(&Prediction) -> &Vec<bool>| -> Vec<Vec<bool>> { frames.iter().map(|p| f(p).clone()).collect() };
+    let reasons = f1_scores_weighted(&column(|p| &p.reasons), &column(|p| &p.truth), w);
+    let actions = f1_scores_weighted(&column(|p| &p.actions), &column(|p| &p.true_actions), w);
+    [bleu, corpus, reasons.f1, reasons.mf1, reasons.micro_f1, actions.f1, actions.mf1, actions.micro_f1]
+}
+
+/// Every figure's values over the bootstrap's resamples: [figure][resample].
+fn resampled(frames: &[Prediction], b: &Bootstrap) -> Vec<Vec<f64>> {
+    let runs: Vec<[f64; 8]> =
+        (0..b.resamples).into_par_iter().map(|k| figures(frames, &b.weights(frames.len(), k))).collect();
+    (0..8).map(|f| runs.iter().map(|r| r[f]).collect()).collect()
+}
+
+/// The 2.5th and 97.5th percentiles of the finite values.
+fn interval(values: &[f64]) -> Option<[f64; 2]> {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some([percentile(&v, 0.025), percentile(&v, 0.975)])
+}
+
+/// Sets every figure's interval in the report.
+pub fn attach_intervals(report: &mut EvalReport, b: &Bootstrap) {
+    if report.predictions.is_empty() || b.resamples == 0 {
+        return;
+    }
+    let per = resampled(&report.predictions, b);
+    let ci = |f: usize| interval(&per[f]);
+    report.bleu4_ci95 = ci(0);
+    report.corpus_bleu4_ci95 = ci(1);
+    (report.reasons.f1_ci95, report.reasons.mf1_ci95, report.reasons.micro_f1_ci95) = (ci(2), ci(3), ci(4));
+    (report.actions.f1_ci95, report.actions.mf1_ci95, report.actions.micro_f1_ci95) = (ci(5), ci(6), ci(7));
+}
+
+/// One figure of two evaluations of the same frames.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Difference {
+    pub figure: &'static str,
+    pub a: f64,
+    pub b: f64,
+    /// a − b on every frame, its 95 % interval over paired resamples, and the share of
+    /// resamples in which a's figure is the higher.
+    pub difference: f64,
+    pub difference_ci95: Option<[f64; 2]>,
+    pub a_higher_share: f64,
+    /// "a is higher", "b is higher", or "no difference shown" (the interval holds 0).
+    pub verdict: &'static str,
+}
+
+/// Two evaluations' frames, matched by file name: the same frames, or an error naming
+/// what differs.
+fn paired(a: &[Prediction], b: &[Prediction]) -> Result<Vec<(Prediction, Prediction)>> {
+    let by_name: std::collections::HashMap<&str, &Prediction> = b.iter().map(|p| (p.file_name.as_str(), p)).collect();
+    if a.len() != b.len() || a.iter().any(|p| !by_name.contains_key(p.file_name.as_str())) {
+        let missing: Vec<&str> =
+            a.iter().map(|p| p.file_name.as_str()).filter(|f| !by_name.contains_key(f)).take(3).collect();
+        return Err(Error::new(format!(
+            "the two evaluations are not of the same frames ({} and {} frames; in the first only: {})",
+            a.len(),
+            b.len(),
+            if missing.is_empty() { "none".to_string() } else { missing.join(", ") }
+        )));
+    }
+    let mut pairs = Vec::with_capacity(a.len());
+    for p in a {
+        let q = by_name[p.file_name.as_str()];
+        if p.truth != q.truth {
+            return Err(Error::new(format!("{}: the two evaluations give it different labels", p.file_name)));
+        }
+        pairs.push((p.clone(), q.clone()));
+    }
+    Ok(pairs)
+}
+
+/// Every figure of `a` against `b`, the frames resampled together.
+pub fn compare(a: &[Prediction], b: &[Prediction], boot: &Bootstrap) -> Result<Vec<Difference>> {
+    let pairs = paired(a, b)?;
+    let (pa, pb): (Vec<Prediction>, Vec<Prediction>) = pairs.into_iter().unzip();
+    let ones = vec![1; pa.len()];
+    let (fa, fb) = (figures(&pa, &ones), figures(&pb, &ones));
+    let runs: Vec<([f64; 8], [f64; 8])> = (0..boot.resamples)
+        .into_par_iter()
+        .map(|k| {
+            let w = boot.weights(pa.len(), k);
+            (figures(&pa, &w), figures(&pb, &w))
+        })
+        .collect();
+    Ok((0..8)
+        .map(|f| {
+            let diffs: Vec<f64> = runs.iter().map(|(x, y)| x[f] - y[f]).collect();
+            let ci = interval(&diffs);
+            let higher = runs.iter().filter(|(x, y)| x[f] > y[f]).count() as f64 / runs.len().max(1) as f64;
+            let verdict = match ci {
+                Some([lo, _]) if lo > 0.0 => "a is higher",
+                Some([_, hi]) if hi < 0.0 => "b is higher",
+                _ => "no difference shown",
+            };
+            Difference {
+                figure: FIGURES[f],
+                a: fa[f],
+                b: fb[f],
+                difference: fa[f] - fb[f],
+                difference_ci95: ci,
+                a_higher_share: higher,
+                verdict,
+            }
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::eval::metrics::bleu_counts;
+
+    fn frames(n: usize, wrong_every: usize) -> Vec<Prediction> {
+        (0..n)
+            .map(|i| {
+                let truth = vec![i % 2 == 0, i % 3 == 0, true];
+                let mut reasons = truth.clone();
+                if wrong_every > 0 && i % wrong_every == 0 {
+                    reasons[0] = !reasons[0];
+                }
+                let (c, r) =
+                    (vec![1, 2, 3, 4, 5], if reasons == truth { vec![1, 2, 3, 4, 5] } else { vec![1, 2, 9, 4, 5] });
+                Prediction {
+                    file_name: format!("f{i}"),
+                    sentence: String::new(),
+                    actions: vec![reasons[0], reasons[2]],
+                    true_actions: vec![truth[0], truth[2]],
+                    reasons,
+                    truth,
+                    malformed: Vec::new(),
+                    bleu4: crate::eval::metrics::sentence_bleu(&c, &r),
+                    bleu_counts: bleu_counts(&c, &r),
+                    decoded: Default::default(),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn an_evaluation_compared_with_itself_differs_by_exactly_zero() {
+        let a = frames(60, 4);
+        for d in compare(&a, &a, &Bootstrap { resamples: 200, seed: 3 }).unwrap() {
+            assert_eq!(d.difference, 0.0, "{}", d.figure);
+            assert_eq!(d.difference_ci95, Some([0.0, 0.0]), "{}", d.figure);
+            assert_eq!(d.a_higher_share, 0.0);
+            assert_eq!(d.verdict, "no difference shown");
+        }
+    }
+
+    #[test]
+    fn a_better_model_is_said_to_be_better_only_where_the_interval_clears_zero() {
+        let (good, bad) = (frames(400, 0), frames(400, 3));
+        let diffs = compare(&good, &bad, &Bootstrap::default()).unwrap();
+        let f1 = diffs.iter().find(|d| d.figure == "reasons.f1").unwrap();
+        assert!(f1.difference > 0.0 && f1.verdict == "a is higher", "{f1:?}");
+        assert!(f1.a_higher_share > 0.99);
+        // The reversed comparison says the opposite.
+        let back = compare(&bad, &good, &Bootstrap::default()).unwrap();
+        assert_eq!(back.iter().find(|d| d.figure == "reasons.f1").unwrap().verdict, "b is higher");
+        // On 12 frames, whatever each verdict is, it is the interval's.
+        for d in compare(&frames(12, 0), &frames(12, 3), &Bootstrap::default()).unwrap() {
+            let clears = d.difference_ci95.is_some_and(|[lo, hi]| lo > 0.0 || hi < 0.0);
+            assert_eq!(clears, d.verdict != "no difference shown", "{d:?}");
+        }
+    }
+
+    #[test]
+    fn intervals_hold_the_figure_and_are_the_same_on_any_thread_count() {
+        let frames = frames(80, 5);
+        let b = Bootstrap { resamples: 300, seed: 7 };
+        let on = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| resampled(&frames, &b))
+        };
+        let (one, three) = (on(1), on(3));
+        assert_eq!(one, three);
+        let point = figures(&frames, &vec![1; frames.len()]);
+        for f in 0..8 {
+            let [lo, hi] = interval(&one[f]).unwrap();
+            assert!(lo <= point[f] + 1e-12 && point[f] <= hi + 1e-12, "{}: {} outside {lo}–{hi}", FIGURES[f], point[f]);
+        }
+    }
+
+    #[test]
+    fn frames_that_differ_are_refused_by_name() {
+        let (a, mut b) = (frames(5, 0), frames(5, 0));
+        b[2].file_name = "other".into();
+        let err = compare(&a, &b, &Bootstrap::default()).unwrap_err().to_string();
+        assert!(err.contains("not of the same frames") && err.contains("f2"), "{err}");
+    }
+}
