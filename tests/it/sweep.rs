@@ -151,18 +151,14 @@ const PHRASES: [&str; 6] = [
 fn explanation_sweep() {
     let root = PathBuf::from(std::env::var("RIA_SWEEP").unwrap_or_else(|_| "/tmp/ria-sweep".into()));
     std::fs::create_dir_all(&root).unwrap();
-    // Phase 1: every run (the references need every seed of a row).
-    let mut models: Vec<Vec<PathBuf>> = Vec::new();
-    for row in &ROWS {
-        let mut of_row = Vec::new();
-        for &seed in &SEEDS {
-            let mut cfg =
-                demo_config(&data(&root, seed, row.twins), &root.join(row.name).join(seed.to_string()), 10, seed);
-            (row.change)(&mut cfg);
-            of_row.push(trained(cfg));
-        }
-        models.push(of_row);
-    }
+    // RIA_SWEEP_ROWS=demo,paper,... picks the rows and their order (all by default).
+    let picked: Vec<&Row> = match std::env::var("RIA_SWEEP_ROWS") {
+        Ok(names) => names
+            .split(',')
+            .map(|n| ROWS.iter().find(|r| r.name == n).unwrap_or_else(|| panic!("no sweep row {n}")))
+            .collect(),
+        Err(_) => ROWS.iter().collect(),
+    };
     let permuted: Vec<PathBuf> = SEEDS
         .iter()
         .map(|&seed| {
@@ -172,16 +168,30 @@ fn explanation_sweep() {
             trained(cfg)
         })
         .collect();
-    // Phase 2: every audit.
-    let audits: Vec<Vec<Value>> = ROWS
-        .iter()
-        .zip(&models)
-        .map(|(row, ms)| SEEDS.iter().zip(&permuted).map(|(&seed, p)| audited(&root, row, seed, ms, p)).collect())
-        .collect();
+    // Row by row: every seed's run (the references need them all), then every audit; the
+    // tables so far are printed after each row, so a sweep stopped early still reports.
+    let mut done: Vec<(&Row, Vec<Value>)> = Vec::new();
+    for row in picked {
+        let models: Vec<PathBuf> = SEEDS
+            .iter()
+            .map(|&seed| {
+                let out = root.join(row.name).join(seed.to_string());
+                let mut cfg = demo_config(&data(&root, seed, row.twins), &out, 10, seed);
+                (row.change)(&mut cfg);
+                trained(cfg)
+            })
+            .collect();
+        let audits = SEEDS.iter().zip(&permuted).map(|(&seed, p)| audited(&root, row, seed, &models, p)).collect();
+        done.push((row, audits));
+        tables(&done);
+    }
+}
 
+/// Prints docs/explain.md's tables for the rows audited so far.
+fn tables(done: &[(&Row, Vec<Value>)]) {
     println!("\n| setting | reasons F1 | pointing | worst seed | mass in mask | flip rate | lowest reason, worst seed | collateral | invariance | attention–Δ Spearman | top cause | sanity passes | verdicts |");
     println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
-    for (row, a) in ROWS.iter().zip(&audits) {
+    for (row, a) in done {
         let each = |p: &str| a.iter().map(|v| at(v, p)).collect::<Vec<f64>>();
         let lowest: Vec<f64> = a
             .iter()
@@ -210,7 +220,7 @@ fn explanation_sweep() {
             verdicts.join(", ")
         );
     }
-    for (row, a) in ROWS.iter().zip(&audits).filter(|(r, _)| r.name == "demo" || r.name == "paper") {
+    for (row, a) in done.iter().filter(|(r, _)| r.name == "demo" || r.name == "paper") {
         println!("\n{}: explanation methods (first 40 test frames of each seed)\n", row.what);
         println!("| method | pointing | mass | deletion AUC | insertion AUC | Spearman with Δ log p | top cause |");
         println!("| --- | --- | --- | --- | --- | --- | --- |");
@@ -266,7 +276,7 @@ fn explanation_sweep() {
         );
     }
     println!("\nper seed (flip rate per reason, worst of the six; Spearman):");
-    for (row, a) in ROWS.iter().zip(&audits) {
+    for (row, a) in done {
         let per_seed: Vec<String> = a
             .iter()
             .zip(SEEDS)
