@@ -218,12 +218,25 @@ pub fn audit(
     for (chunk_index, chunk) in samples.chunks(cfg.batch.max(1)).enumerate() {
         audit_batch(model, store, vocab, cfg, &inputs, chunk, chunk_index * cfg.batch.max(1), &mut t)?;
     }
-    let grounding = t.any_mask.then(|| (t.generated.summary(&t.names), t.teacher_forced.summary(&t.names)));
+    let grounding = t.any_mask.then(|| {
+        let (mut generated, mut forced) = (t.generated.summary(&t.names), t.teacher_forced.summary(&t.names));
+        generated.attach_intervals(&cfg.bootstrap);
+        forced.attach_intervals(&cfg.bootstrap);
+        (generated, forced)
+    });
     let counterfactual = t.counterfactual.as_ref().map(|c| (c.figures(&t.names, &cfg.bootstrap), c.shown()));
     let cf_frames = t.counterfactual.as_ref().map(|c| &c.frames[..]);
     let methods = t.methods.as_ref().filter(|m| m.frames() > 0).map(|m| m.figures(&cfg.bootstrap, cf_frames));
     let sanity = t.sanity.as_ref().filter(|s| s.frames() > 0).map(|s| s.figures(&cfg.bootstrap));
-    let parts = report::Parts { grounding, decoding: &t.decoding, pixel: &t.pixel, counterfactual, methods, sanity };
+    let parts = report::Parts {
+        grounding,
+        decoding: &t.decoding,
+        pixel: &t.pixel,
+        bootstrap: &cfg.bootstrap,
+        counterfactual,
+        methods,
+        sanity,
+    };
     Ok(AuditReport::assemble(&t.names, samples.len(), &t.base, parts, t.images))
 }
 
@@ -254,8 +267,8 @@ fn audit_batch(
         t.base.add(&own[k], &sample.reasons, None, vocab);
         let Some(m) = &masks[k] else { continue };
         t.any_mask = true;
-        add_generated_grounding(&mut t.generated, m, vocab, &own[k].sentence, &sample.reasons, t.grid);
-        add_teacher_forced_grounding(&mut t.teacher_forced, m, vocab, &truth[k], t.grid);
+        add_generated_grounding(&mut t.generated, first + k, m, vocab, &own[k].sentence, &sample.reasons, t.grid);
+        add_teacher_forced_grounding(&mut t.teacher_forced, first + k, m, vocab, &truth[k], t.grid);
     }
     for ((_, attend), tally) in DECODING.iter().zip(&mut t.decoding) {
         let attend = match attend {
@@ -298,6 +311,7 @@ fn label_tokens(vocab: &Vocabulary, reasons: &[bool]) -> Vec<usize> {
 /// the decoder writes its words with when the sentence is teacher-forced.
 fn add_teacher_forced_grounding(
     tally: &mut GroundingTally,
+    frame: usize,
     masks: &ReasonMasks,
     vocab: &Vocabulary,
     scored: &Sentence,
@@ -306,7 +320,7 @@ fn add_teacher_forced_grounding(
     for (r, span) in vocab.reason_spans(&scored.tokens) {
         let Some(bit) = mask_bit(vocab.set, r).filter(|&b| masks.has(b)) else { continue };
         let maps: Vec<&[f32]> = scored.attention[span].iter().map(Vec::as_slice).collect();
-        tally.add(r, &maps, &masks.cell_shares(bit, grid.0, grid.1));
+        tally.add(frame, r, &maps, &masks.cell_shares(bit, grid.0, grid.1));
     }
 }
 

@@ -17,6 +17,7 @@ use super::runs::{cell_edited_frames, run_variants, CellEdit, Run};
 use super::{AuditConfig, GeneratedReason};
 use crate::data::reasons::Vocabulary;
 use crate::error::Result;
+use crate::eval::stats::Bootstrap;
 use crate::models::decode::Sentence;
 use crate::models::RiaModel;
 use crate::params::ParamStore;
@@ -50,8 +51,22 @@ struct Deletion {
     random_curve: Vec<f64>,
 }
 
+/// One frame's generated reasons under the pixel interventions, summed (the intervals
+/// resample frames): reasons, removed by the masked cells, by the random ones, and the
+/// deletion curves' areas.
+#[derive(Clone, Copy, Debug, Default)]
+struct FrameSums {
+    count: f64,
+    masked_removed: f64,
+    random_removed: f64,
+    attention_auc: f64,
+    random_auc: f64,
+}
+
 /// The pixel interventions' tallies, per reason class.
 pub(crate) struct PixelTally {
+    /// Indexed by the frame's place in the audited set.
+    frames: Vec<FrameSums>,
     cells: usize,
     /// The share of a reason's attention its masked cells hold.
     share: f64,
@@ -102,6 +117,7 @@ impl PixelTally {
             ..Default::default()
         };
         PixelTally {
+            frames: Vec::new(),
             cells,
             share,
             steps,
@@ -191,7 +207,16 @@ impl PixelTally {
                 let attention_curve = curve(&deleted[d..d + self.steps]);
                 let random_curve = curve(&deleted[d + self.steps..d + 2 * self.steps]);
                 d += 2 * self.steps;
-                self.add_deletion(r.reason, &counts, &attention_curve, &random_curve);
+                let (a_auc, r_auc) = self.add_deletion(r.reason, &counts, &attention_curve, &random_curve);
+                if self.frames.len() <= first + b {
+                    self.frames.resize(first + b + 1, FrameSums::default());
+                }
+                let f = &mut self.frames[first + b];
+                f.count += 1.0;
+                f.masked_removed += gone(m) as u8 as f64;
+                f.random_removed += gone(x) as u8 as f64;
+                f.attention_auc += a_auc;
+                f.random_auc += r_auc;
                 per_reason.push(PixelOutcome {
                     attended: p.attention_order[..p.top].to_vec(),
                     removed_masked: gone(m),
@@ -204,7 +229,8 @@ impl PixelTally {
         Ok(outcomes)
     }
 
-    fn add_deletion(&mut self, reason: usize, counts: &[usize], attention: &[f64], random: &[f64]) {
+    /// Adds one reason's deletion curves; returns their areas.
+    fn add_deletion(&mut self, reason: usize, counts: &[usize], attention: &[f64], random: &[f64]) -> (f64, f64) {
         let x: Vec<f64> = std::iter::once(0.0).chain(counts.iter().map(|&n| n as f64 / self.cells as f64)).collect();
         let auc = |p: &[f64]| (1..p.len()).map(|i| (x[i] - x[i - 1]) * (p[i] + p[i - 1]) / 2.0).sum::<f64>();
         let t = &mut self.deletion[reason];
@@ -213,11 +239,19 @@ impl PixelTally {
         t.random_auc += auc(random);
         t.attention_curve.iter_mut().zip(attention).for_each(|(s, v)| *s += v);
         t.random_curve.iter_mut().zip(random).for_each(|(s, v)| *s += v);
+        (auc(attention), auc(random))
+    }
+
+    /// A rate over the generated reasons, its 95 % interval with frames resampled.
+    fn ci(&self, b: &Bootstrap, num: fn(&FrameSums) -> f64) -> Option<[f64; 2]> {
+        let n: Vec<f64> = self.frames.iter().map(num).collect();
+        let d: Vec<f64> = self.frames.iter().map(|f| f.count).collect();
+        b.ratio_ci95(&n, &d)
     }
 
     /// The masked and the random cells' figures.
-    pub fn figures(&self, names: &[String]) -> (PixelFigures, PixelFigures) {
-        let figures = |tallies: &[Removal]| {
+    pub fn figures(&self, names: &[String], b: &Bootstrap) -> (PixelFigures, PixelFigures) {
+        let figures = |tallies: &[Removal], removed_ci95| {
             let all = tallies.iter().fold(Removal::default(), |a, t| Removal {
                 count: a.count + t.count,
                 removed: a.removed + t.removed,
@@ -233,15 +267,19 @@ impl PixelTally {
                 attention_share: self.share,
                 count: all.count,
                 removed: per(&all).removed,
+                removed_ci95,
                 log_prob_drop: per(&all).log_prob_drop,
                 mean_cells: all.cells as f64 / all.count.max(1) as f64,
                 per_reason: names.iter().cloned().zip(tallies.iter().map(per)).collect(),
             }
         };
-        (figures(&self.masked), figures(&self.random))
+        (
+            figures(&self.masked, self.ci(b, |f| f.masked_removed)),
+            figures(&self.random, self.ci(b, |f| f.random_removed)),
+        )
     }
 
-    pub fn deletion(&self, names: &[String]) -> DeletionFigures {
+    pub fn deletion(&self, names: &[String], b: &Bootstrap) -> DeletionFigures {
         let count: usize = self.deletion.iter().map(|t| t.count).sum();
         let mean = |f: &dyn Fn(&Deletion) -> f64| self.deletion.iter().map(f).sum::<f64>() / count.max(1) as f64;
         let curve = |f: &dyn Fn(&Deletion) -> &Vec<f64>| -> Vec<f64> {
@@ -255,7 +293,9 @@ impl PixelTally {
             attention_curve: curve(&|t| &t.attention_curve),
             random_curve: curve(&|t| &t.random_curve),
             attention_auc: mean(&|t| t.attention_auc),
+            attention_auc_ci95: self.ci(b, |f| f.attention_auc),
             random_auc: mean(&|t| t.random_auc),
+            random_auc_ci95: self.ci(b, |f| f.random_auc),
             per_reason: names
                 .iter()
                 .zip(&self.deletion)

@@ -11,7 +11,8 @@ use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
 use crate::describe::Explanation;
 use crate::eval::grounding::{ground, ordered_map, Grounding};
-use crate::eval::metrics::f1_scores;
+use crate::eval::metrics::{f1_scores, f1_scores_weighted};
+use crate::eval::stats::Bootstrap;
 use crate::models::decode::Sentence;
 use serde::Serialize;
 
@@ -54,6 +55,14 @@ impl DecodingTally {
     pub fn f1(&self) -> f64 {
         f1_scores(&self.predicted, &self.truth).f1
     }
+
+    /// The interval of `base`'s F1 minus this one's, the frames resampled together.
+    pub fn f1_drop_ci95(&self, base: &DecodingTally, b: &Bootstrap) -> Option<[f64; 2]> {
+        b.ci95(self.predicted.len(), |w| {
+            f1_scores_weighted(&base.predicted, &base.truth, w).f1
+                - f1_scores_weighted(&self.predicted, &self.truth, w).f1
+        })
+    }
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
@@ -68,6 +77,8 @@ pub struct LogProbDrop {
 pub struct DecodingFigures {
     pub reasons_f1: f64,
     pub f1_drop: f64,
+    /// Frames resampled together for the model's own decoding and this one.
+    pub f1_drop_ci95: Option<[f64; 2]>,
     pub count: usize,
     pub log_prob_drop: f64,
     #[serde(serialize_with = "ordered_map")]
@@ -91,6 +102,7 @@ pub struct PixelFigures {
     pub attention_share: f64,
     pub count: usize,
     pub removed: f64,
+    pub removed_ci95: Option<[f64; 2]>,
     pub log_prob_drop: f64,
     pub mean_cells: f64,
     #[serde(serialize_with = "ordered_map")]
@@ -114,7 +126,9 @@ pub struct DeletionFigures {
     pub attention_curve: Vec<f64>,
     pub random_curve: Vec<f64>,
     pub attention_auc: f64,
+    pub attention_auc_ci95: Option<[f64; 2]>,
     pub random_auc: f64,
+    pub random_auc_ci95: Option<[f64; 2]>,
     #[serde(serialize_with = "ordered_map")]
     pub per_reason: Vec<(String, DeletionReasonFigures)>,
 }
@@ -238,6 +252,7 @@ pub(crate) struct Parts<'a> {
     pub grounding: Option<(Grounding, Grounding)>,
     pub decoding: &'a [DecodingTally],
     pub pixel: &'a PixelTally,
+    pub bootstrap: &'a Bootstrap,
     pub counterfactual: Option<(CounterfactualFigures, Vec<ShownCounterfactual>)>,
     pub methods: Option<MethodFigures>,
     pub sanity: Option<SanityFigures>,
@@ -257,6 +272,7 @@ impl AuditReport {
             DecodingFigures {
                 reasons_f1: t.f1(),
                 f1_drop: base_f1 - t.f1(),
+                f1_drop_ci95: t.f1_drop_ci95(base, parts.bootstrap),
                 count,
                 log_prob_drop: sum / count.max(1) as f64,
                 per_reason: names
@@ -266,7 +282,7 @@ impl AuditReport {
                     .collect(),
             }
         };
-        let (masked, random) = parts.pixel.figures(names);
+        let (masked, random) = parts.pixel.figures(names, parts.bootstrap);
         let interventions = Interventions {
             uniform: decoding_figures(&parts.decoding[0]),
             permuted: decoding_figures(&parts.decoding[1]),
@@ -283,7 +299,7 @@ impl AuditReport {
             grounding: parts.grounding.map(|(generated, teacher_forced)| AuditGrounding { generated, teacher_forced }),
             counterfactual,
             interventions,
-            deletion: parts.pixel.deletion(names),
+            deletion: parts.pixel.deletion(names, parts.bootstrap),
             methods: parts.methods,
             sanity: parts.sanity,
             faithfulness: String::new(),
@@ -385,10 +401,20 @@ impl AuditReport {
             s += &m.table();
             s += "\n";
         }
-        s += &format!("{:<14} {:>10} {:>8} {:>14}\n", "decoding with", "reasons F1", "drop", "log p drop");
+        s += &format!(
+            "{:<14} {:>10} {:>8} {:>18} {:>14}\n",
+            "decoding with", "reasons F1", "drop", "drop 95 % interval", "log p drop"
+        );
         let i = &self.interventions;
         for (name, f) in [("uniform", &i.uniform), ("permuted", &i.permuted), ("zero context", &i.zero_context)] {
-            s += &format!("{:<14} {:>10.3} {:>8.3} {:>14.3}\n", name, f.reasons_f1, f.f1_drop, f.log_prob_drop);
+            s += &format!(
+                "{:<14} {:>10.3} {:>8.3} {:>18} {:>14.3}\n",
+                name,
+                f.reasons_f1,
+                f.f1_drop,
+                interval(f.f1_drop_ci95),
+                f.log_prob_drop
+            );
         }
         s += &format!(
             "\n{:<30} {:>7} {:>10} {:>10} {:>11} {:>11}\n",
@@ -403,6 +429,13 @@ impl AuditReport {
             i.masked_pixels.log_prob_drop,
             i.random_pixels.log_prob_drop
         );
+        s += &format!(
+            "{:<30} {:>7} {:>10} {:>10}\n",
+            "  95 % intervals over frames",
+            "",
+            interval(i.masked_pixels.removed_ci95),
+            interval(i.random_pixels.removed_ci95)
+        );
         for ((name, m), (_, r)) in i.masked_pixels.per_reason.iter().zip(&i.random_pixels.per_reason) {
             s += &format!(
                 "  {:<28} {:>7} {:>10.3} {:>10.3} {:>11.3} {:>11.3}\n",
@@ -411,8 +444,12 @@ impl AuditReport {
         }
         let d = &self.deletion;
         s += &format!(
-            "\ndeletion curves over {} reasons: AUC attention order {:.3}, random order {:.3}\n",
-            d.count, d.attention_auc, d.random_auc
+            "\ndeletion curves over {} reasons: AUC attention order {:.3} {}, random order {:.3} {}\n",
+            d.count,
+            d.attention_auc,
+            interval(d.attention_auc_ci95),
+            d.random_auc,
+            interval(d.random_auc_ci95)
         );
         s += "\n";
         for line in &self.verdict {
@@ -421,4 +458,9 @@ impl AuditReport {
         }
         s
     }
+}
+
+/// An interval as text, "[0.120, 0.180]", or "–" when none was computed.
+pub fn interval(ci: Option<[f64; 2]>) -> String {
+    ci.map_or("–".into(), |[lo, hi]| format!("[{lo:.3}, {hi:.3}]"))
 }

@@ -14,6 +14,7 @@
 //! Both are reported for the pooled maps (one judgement per reason) and for every word
 //! on its own, per reason class and over all reasons (each reason instance counts once).
 
+use super::stats::Bootstrap;
 use serde::ser::{SerializeMap, Serializer};
 use serde::Serialize;
 
@@ -82,22 +83,40 @@ impl Tally {
     }
 }
 
+/// One pooled judgement, kept for the intervals: the frame it belongs to, its reason
+/// class, whether its peak hit the mask and its mass inside.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Instance {
+    pub frame: usize,
+    pub reason: usize,
+    pub hit: bool,
+    pub mass: f64,
+}
+
 /// Grounding judgements collected reason by reason, per reason class.
 #[derive(Clone, Debug)]
 pub struct GroundingTally {
     pooled: Vec<Tally>,
     words: Vec<Tally>,
+    instances: Vec<Instance>,
 }
 
 impl GroundingTally {
     pub fn new(reasons: usize) -> Self {
-        GroundingTally { pooled: vec![Tally::default(); reasons], words: vec![Tally::default(); reasons] }
+        GroundingTally {
+            pooled: vec![Tally::default(); reasons],
+            words: vec![Tally::default(); reasons],
+            instances: Vec::new(),
+        }
     }
 
-    /// One reason instance of class `reason`: its words' maps and its mask's cell shares.
-    pub fn add(&mut self, reason: usize, word_maps: &[&[f32]], shares: &[f64]) {
+    /// One reason instance of class `reason` in frame `frame`: its words' maps and its
+    /// mask's cell shares.
+    pub fn add(&mut self, frame: usize, reason: usize, word_maps: &[&[f32]], shares: &[f64]) {
         let limits = mass_limits(shares);
-        self.pooled[reason].add(ground(&mean_map(word_maps), shares), limits);
+        let (mass, hit) = ground(&mean_map(word_maps), shares);
+        self.instances.push(Instance { frame, reason, hit, mass });
+        self.pooled[reason].add((mass, hit), limits);
         for map in word_maps {
             self.words[reason].add(ground(map, shares), limits);
         }
@@ -118,6 +137,8 @@ impl GroundingTally {
             word_mass: words.mean_mass(),
             best_possible_mass: pooled.best_mass / pooled.count.max(1) as f64,
             mask_as_attention_mass: pooled.target_mass / pooled.count.max(1) as f64,
+            pointing_ci95: None,
+            mass_ci95: None,
         };
         let (mut pooled, mut words) = (Tally::default(), Tally::default());
         for (p, w) in self.pooled.iter().zip(&self.words) {
@@ -131,6 +152,7 @@ impl GroundingTally {
                 .cloned()
                 .zip(self.pooled.iter().zip(&self.words).map(|(p, w)| figures(p, w)))
                 .collect(),
+            instances: self.instances.clone(),
         }
     }
 }
@@ -148,6 +170,12 @@ pub struct GroundingFigures {
     /// best cell, and attention equal to the pooled mask.
     pub best_possible_mass: f64,
     pub mask_as_attention_mass: f64,
+    /// Bootstrap 95 % intervals of pointing and mass over the frames that hold reasons
+    /// (`Grounding::attach_intervals`); absent until computed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pointing_ci95: Option<[f64; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mass_ci95: Option<[f64; 2]>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -157,6 +185,9 @@ pub struct Grounding {
     /// By reason phrase, in the reasons' canonical order.
     #[serde(serialize_with = "ordered_map")]
     pub per_reason: Vec<(String, GroundingFigures)>,
+    /// Every pooled judgement, for the intervals.
+    #[serde(skip)]
+    pub instances: Vec<Instance>,
 }
 
 /// A list of (key, value) pairs as a JSON object, in the list's order.
@@ -169,10 +200,43 @@ pub fn ordered_map<S: Serializer, V: Serialize>(pairs: &[(String, V)], s: S) -> 
 }
 
 impl Grounding {
+    /// Sets pointing's and mass's intervals, overall and per reason class: the frames that
+    /// hold judged reasons are resampled, each bringing all of its reasons (a rate over
+    /// reasons, which frames hold different numbers of).
+    pub fn attach_intervals(&mut self, b: &Bootstrap) {
+        let ci = |class: Option<usize>| {
+            let mut frames: Vec<usize> = self.instances.iter().map(|i| i.frame).collect();
+            frames.sort_unstable();
+            frames.dedup();
+            let (mut count, mut hits, mut mass) =
+                (vec![0.0; frames.len()], vec![0.0; frames.len()], vec![0.0; frames.len()]);
+            for i in self.instances.iter().filter(|i| class.is_none_or(|c| c == i.reason)) {
+                let f = frames.binary_search(&i.frame).expect("a judged frame");
+                count[f] += 1.0;
+                hits[f] += i.hit as u8 as f64;
+                mass[f] += i.mass;
+            }
+            (b.ratio_ci95(&hits, &count), b.ratio_ci95(&mass, &count))
+        };
+        (self.overall.pointing_ci95, self.overall.mass_ci95) = ci(None);
+        for (r, (_, figures)) in self.per_reason.iter_mut().enumerate() {
+            if figures.count > 0 {
+                (figures.pointing_ci95, figures.mass_ci95) = ci(Some(r));
+            }
+        }
+    }
+
     /// The figures as text, one line overall and one per reason class.
     pub fn table(&self, title: &str) -> String {
         let g = &self.overall;
-        let mut s = format!(
+        let mut s = String::new();
+        if let (Some(p), Some(m)) = (g.pointing_ci95, g.mass_ci95) {
+            s += &format!(
+                "{title}, 95 % intervals over frames: pointing [{:.3}, {:.3}], mass [{:.3}, {:.3}]\n",
+                p[0], p[1], m[0], m[1]
+            );
+        }
+        s += &format!(
             "{title} over {} reasons: pointing {:.3}, mass in mask {:.3} (each word alone: pointing {:.3}, mass {:.3}; \
              the grid allows mass {:.3} at best, {:.3} for attention equal to the mask)\n",
             g.count, g.pointing, g.mass, g.word_pointing, g.word_mass, g.best_possible_mass, g.mask_as_attention_mass
@@ -208,7 +272,7 @@ mod tests {
         let shares = [1.0, 0.0];
         let mut tally = GroundingTally::new(2);
         // Reason 0, two words: one on the mask, one off; pooled they point at the mask.
-        tally.add(0, &[&[0.9, 0.1], &[0.4, 0.6]], &shares);
+        tally.add(0, 0, &[&[0.9, 0.1], &[0.4, 0.6]], &shares);
         let g = tally.summary(&["a".into(), "b".into()]);
         assert_eq!((g.overall.count, g.overall.word_count), (1, 2));
         assert_eq!(g.overall.pointing, 1.0);
@@ -220,5 +284,26 @@ mod tests {
         let json = serde_json::to_value(&g).unwrap();
         assert_eq!(json["per_reason"]["a"]["pointing"], 1.0);
         assert_eq!(json["pointing"], 1.0, "the overall figures sit at the top level");
+    }
+
+    #[test]
+    fn intervals_resample_frames_with_all_their_reasons() {
+        let shares = [1.0, 0.0];
+        let mut tally = GroundingTally::new(2);
+        // 40 frames: reason 0 always on the mask; reason 1 on it in every other frame.
+        for frame in 0..40 {
+            tally.add(frame, 0, &[&[0.8, 0.2]], &shares);
+            let map: &[f32] = if frame % 2 == 0 { &[0.7, 0.3] } else { &[0.1, 0.9] };
+            tally.add(frame, 1, &[map], &shares);
+        }
+        let mut g = tally.summary(&["a".into(), "b".into()]);
+        assert_eq!(g.overall.pointing_ci95, None, "no interval until asked for");
+        g.attach_intervals(&Bootstrap::default());
+        assert_eq!(g.per_reason[0].1.pointing_ci95, Some([1.0, 1.0]), "a reason that always hits");
+        let [lo, hi] = g.overall.pointing_ci95.unwrap();
+        assert!(lo < 0.75 && 0.75 < hi && hi - lo < 0.3, "{lo}–{hi} around 0.75");
+        let [lo, hi] = g.per_reason[1].1.mass_ci95.unwrap();
+        assert!(lo < 0.4 && 0.4 < hi, "{lo}–{hi} around 0.4");
+        assert!(serde_json::to_value(&g).unwrap()["pointing_ci95"].is_array());
     }
 }

@@ -66,6 +66,9 @@ pub fn attach_intervals(report: &mut EvalReport, b: &Bootstrap) {
     report.corpus_bleu4_ci95 = ci(1);
     (report.reasons.f1_ci95, report.reasons.mf1_ci95, report.reasons.micro_f1_ci95) = (ci(2), ci(3), ci(4));
     (report.actions.f1_ci95, report.actions.mf1_ci95, report.actions.micro_f1_ci95) = (ci(5), ci(6), ci(7));
+    if let Some(g) = report.grounding.as_mut() {
+        g.attach_intervals(b);
+    }
 }
 
 /// One figure of two evaluations of the same frames.

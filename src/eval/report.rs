@@ -185,11 +185,11 @@ pub fn report(
     let reason_names: Vec<String> = vocab.set.phrases().iter().map(|s| s.to_string()).collect();
     let mut tally = GroundingTally::new(reason_names.len());
     let mut any_mask = false;
-    for (p, s) in predictions.iter().zip(samples) {
+    for (frame, (p, s)) in predictions.iter().zip(samples).enumerate() {
         let Some(mask_path) = &s.mask else { continue };
         any_mask = true;
         let masks = ReasonMasks::load(mask_path)?;
-        add_generated_grounding(&mut tally, &masks, vocab, &p.decoded, &s.reasons, (grid_h, grid_w));
+        add_generated_grounding(&mut tally, frame, &masks, vocab, &p.decoded, &s.reasons, (grid_h, grid_w));
     }
     let grounding = any_mask.then(|| tally.summary(&reason_names));
 
@@ -330,6 +330,7 @@ impl EvalReport {
 /// maps against the mask (grounding.rs).
 pub fn add_generated_grounding(
     tally: &mut GroundingTally,
+    frame: usize,
     masks: &ReasonMasks,
     vocab: &Vocabulary,
     sentence: &Sentence,
@@ -339,6 +340,6 @@ pub fn add_generated_grounding(
     for (r, span) in vocab.reason_spans(&sentence.tokens) {
         let Some(bit) = mask_bit(vocab.set, r).filter(|&b| truth[r] && masks.has(b)) else { continue };
         let maps: Vec<&[f32]> = sentence.attention[span].iter().map(Vec::as_slice).collect();
-        tally.add(r, &maps, &masks.cell_shares(bit, grid.0, grid.1));
+        tally.add(frame, r, &maps, &masks.cell_shares(bit, grid.0, grid.1));
     }
 }

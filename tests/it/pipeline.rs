@@ -299,6 +299,24 @@ fn audit_writes_every_figure_under_its_stable_key() {
         let value = key.split('.').fold(&report, |v, k| &v[k]);
         assert!(value.as_f64().is_some_and(f64::is_finite), "{key} is {value}");
     }
+    // The grounding, intervention and deletion figures have intervals over frames too.
+    for key in [
+        "grounding.pointing",
+        "grounding.mass",
+        "grounding.teacher_forced.mass",
+        "interventions.uniform.f1_drop",
+        "interventions.masked_pixels.removed",
+        "interventions.random_pixels.removed",
+        "deletion.attention_auc",
+        "deletion.random_auc",
+    ] {
+        let (path, last) = key.rsplit_once('.').unwrap();
+        let parent = path.split('.').fold(&report, |v, k| &v[k]);
+        let v = parent[last].as_f64().unwrap();
+        let ci = parent[format!("{last}_ci95")].as_array().unwrap_or_else(|| panic!("{key}_ci95"));
+        let (lo, hi) = (ci[0].as_f64().unwrap(), ci[1].as_f64().unwrap());
+        assert!(lo <= v + 1e-9 && v <= hi + 1e-9 && lo <= hi, "{key} {v} outside {lo}–{hi}");
+    }
     // Each counterfactual figure has its interval beside it, holding it; a figure with
     // nothing to measure (no reason of that class generated) is null with no interval.
     let cf = &report["counterfactual"];
