@@ -31,6 +31,13 @@ pub struct ReproduceArgs {
     /// Test frames each row's audit covers (0: no audit).
     #[arg(long, default_value_t = 200)]
     pub audit_count: usize,
+    /// Runs of each row, with seeds s, s + 1, … (s: the settings' seed): figures are
+    /// reported as mean ± std over them.
+    #[arg(long, default_value_t = 1, value_parser = super::positive)]
+    pub seeds: usize,
+    /// Resamples of the test frames for each figure's 95 % interval (0: no intervals).
+    #[arg(long, default_value_t = 1000)]
+    pub bootstrap: usize,
 }
 
 pub fn run(args: &ReproduceArgs) -> Result<()> {
@@ -42,6 +49,8 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         fine_tune: args.fine_tune,
         settings: args.config.clone(),
         audit_count: args.audit_count,
+        seeds: args.seeds,
+        bootstrap: args.bootstrap,
     };
     if cfg.resnet50.is_none() || cfg.mobilenet_v2.is_none() {
         eprintln!(

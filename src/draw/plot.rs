@@ -6,12 +6,14 @@ use super::font::{text, text_width, wrap, ADVANCE, LINE_HEIGHT};
 use crate::error::{Error, Result};
 use std::path::Path;
 
-/// A named, coloured series of (x, y) points.
+/// A named, coloured series of (x, y) points, with a shaded band (low, high) around each
+/// point when `band` has one per point (e.g. ± one standard deviation over seeds).
 #[derive(Clone, Debug)]
 pub struct Series {
     pub name: String,
     pub color: [f32; 3],
     pub points: Vec<(f64, f64)>,
+    pub band: Vec<(f64, f64)>,
 }
 
 /// One panel: its series drawn over a y range of their own, or a fixed one.
@@ -48,8 +50,12 @@ fn draw_panel(c: &mut Canvas, panel: &Panel, top: f32, x_max: f64, x_label: Opti
     for (i, line) in wrap(&panel.title, WIDTH - 20, SCALE).iter().take(1).enumerate() {
         text(c, 10.0, top + 6.0 + i as f32 * line_h, line, AXIS, SCALE);
     }
-    let values: Vec<f64> =
-        panel.series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).filter(|v| v.is_finite()).collect();
+    let values: Vec<f64> = panel
+        .series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|p| p.1).chain(s.band.iter().flat_map(|b| [b.0, b.1])))
+        .filter(|v| v.is_finite())
+        .collect();
     let (lo, hi) = panel.y_range.unwrap_or_else(|| {
         let hi = values.iter().copied().fold(f64::MIN_POSITIVE, f64::max) * 1.05;
         (values.iter().copied().fold(0.0, f64::min), hi)
@@ -73,6 +79,13 @@ fn draw_panel(c: &mut Canvas, panel: &Panel, top: f32, x_max: f64, x_label: Opti
     if let Some(label) = x_label {
         let x = (left + plot_right) / 2.0 - text_width(label, SCALE) as f32 / 2.0;
         text(c, x, plot_bottom + 8.0 + line_h, label, AXIS, SCALE);
+    }
+    for s in panel.series.iter().filter(|s| s.band.len() == s.points.len()) {
+        for (p, b) in s.points.windows(2).zip(s.band.windows(2)) {
+            let (x0, x1) = (px(p[0].0), px(p[1].0));
+            let quad = [(x0, py(b[0].0)), (x1, py(b[1].0)), (x1, py(b[1].1)), (x0, py(b[0].1))];
+            c.polygon(&quad, s.color, 0.18);
+        }
     }
     for (k, s) in panel.series.iter().enumerate() {
         for pair in s.points.windows(2) {

@@ -86,42 +86,89 @@ pub struct Difference {
     pub verdict: &'static str,
 }
 
-/// Two evaluations' frames, matched by file name: the same frames, or an error naming
-/// what differs.
-fn paired(a: &[Prediction], b: &[Prediction]) -> Result<Vec<(Prediction, Prediction)>> {
-    let by_name: std::collections::HashMap<&str, &Prediction> = b.iter().map(|p| (p.file_name.as_str(), p)).collect();
-    if a.len() != b.len() || a.iter().any(|p| !by_name.contains_key(p.file_name.as_str())) {
+/// `other`'s frames in `reference`'s order, matched by file name: the same frames with
+/// the same labels, or an error naming what differs.
+fn aligned(reference: &[Prediction], other: &[Prediction]) -> Result<Vec<Prediction>> {
+    let by_name: std::collections::HashMap<&str, &Prediction> =
+        other.iter().map(|p| (p.file_name.as_str(), p)).collect();
+    if reference.len() != other.len() || reference.iter().any(|p| !by_name.contains_key(p.file_name.as_str())) {
         let missing: Vec<&str> =
-            a.iter().map(|p| p.file_name.as_str()).filter(|f| !by_name.contains_key(f)).take(3).collect();
+            reference.iter().map(|p| p.file_name.as_str()).filter(|f| !by_name.contains_key(f)).take(3).collect();
         return Err(Error::new(format!(
             "the two evaluations are not of the same frames ({} and {} frames; in the first only: {})",
-            a.len(),
-            b.len(),
+            reference.len(),
+            other.len(),
             if missing.is_empty() { "none".to_string() } else { missing.join(", ") }
         )));
     }
-    let mut pairs = Vec::with_capacity(a.len());
-    for p in a {
-        let q = by_name[p.file_name.as_str()];
-        if p.truth != q.truth {
-            return Err(Error::new(format!("{}: the two evaluations give it different labels", p.file_name)));
-        }
-        pairs.push((p.clone(), q.clone()));
+    reference
+        .iter()
+        .map(|p| {
+            let q = by_name[p.file_name.as_str()];
+            if p.truth != q.truth {
+                return Err(Error::new(format!("{}: the two evaluations give it different labels", p.file_name)));
+            }
+            Ok(q.clone())
+        })
+        .collect()
+}
+
+/// Evaluations of the same frames by several models (a setting trained with several
+/// seeds): every one in the first's frame order.
+#[derive(Clone, Debug)]
+pub struct Runs(Vec<Vec<Prediction>>);
+
+impl Runs {
+    pub fn new(runs: &[Vec<Prediction>]) -> Result<Runs> {
+        let Some(first) = runs.first() else { return Err(Error::new("no evaluation to compare")) };
+        Ok(Runs(runs.iter().map(|r| aligned(first, r)).collect::<Result<_>>()?))
     }
-    Ok(pairs)
+
+    fn frames(&self) -> usize {
+        self.0[0].len()
+    }
+
+    /// The mean over the runs of each figure, frame i counted `w[i]` times in every run.
+    pub fn mean_figures(&self, w: &[u32]) -> [f64; 8] {
+        let mut sum = [0.0; 8];
+        for run in &self.0 {
+            for (s, v) in sum.iter_mut().zip(figures(run, w)) {
+                *s += v;
+            }
+        }
+        sum.map(|s| s / self.0.len() as f64)
+    }
+
+    /// Each figure's mean over the runs and its 95 % interval over frames (the frames
+    /// resampled once for all runs: the uncertainty of the seed mean due to the test
+    /// frames; the spread over seeds is the runs' own).
+    pub fn seed_mean(&self, b: &Bootstrap) -> ([f64; 8], [Option<[f64; 2]>; 8]) {
+        let point = self.mean_figures(&vec![1; self.frames()]);
+        if b.resamples == 0 || self.frames() == 0 {
+            return (point, [None; 8]);
+        }
+        let runs: Vec<[f64; 8]> =
+            (0..b.resamples).into_par_iter().map(|k| self.mean_figures(&b.weights(self.frames(), k))).collect();
+        (point, std::array::from_fn(|f| interval(&runs.iter().map(|r| r[f]).collect::<Vec<f64>>())))
+    }
 }
 
 /// Every figure of `a` against `b`, the frames resampled together.
 pub fn compare(a: &[Prediction], b: &[Prediction], boot: &Bootstrap) -> Result<Vec<Difference>> {
-    let pairs = paired(a, b)?;
-    let (pa, pb): (Vec<Prediction>, Vec<Prediction>) = pairs.into_iter().unzip();
-    let ones = vec![1; pa.len()];
-    let (fa, fb) = (figures(&pa, &ones), figures(&pb, &ones));
+    compare_runs(&Runs::new(&[a.to_vec()])?, &Runs::new(&[b.to_vec()])?, boot)
+}
+
+/// Every figure's seed mean of `a` against `b`'s, on the same frames resampled together.
+pub fn compare_runs(a: &Runs, b: &Runs, boot: &Bootstrap) -> Result<Vec<Difference>> {
+    // b's runs in a's frame order.
+    let b = Runs(b.0.iter().map(|r| aligned(&a.0[0], r)).collect::<Result<_>>()?);
+    let ones = vec![1; a.frames()];
+    let (fa, fb) = (a.mean_figures(&ones), b.mean_figures(&ones));
     let runs: Vec<([f64; 8], [f64; 8])> = (0..boot.resamples)
         .into_par_iter()
         .map(|k| {
-            let w = boot.weights(pa.len(), k);
-            (figures(&pa, &w), figures(&pb, &w))
+            let w = boot.weights(a.frames(), k);
+            (a.mean_figures(&w), b.mean_figures(&w))
         })
         .collect();
     Ok((0..8)
@@ -229,5 +276,28 @@ mod tests {
         b[2].file_name = "other".into();
         let err = compare(&a, &b, &Bootstrap::default()).unwrap_err().to_string();
         assert!(err.contains("not of the same frames") && err.contains("f2"), "{err}");
+    }
+
+    #[test]
+    fn a_seed_mean_lies_between_its_runs_and_its_interval_holds_it() {
+        let (good, bad) = (frames(200, 0), frames(200, 3));
+        // The second run lists its frames in another order: they are matched by name.
+        let mut shuffled = bad.clone();
+        shuffled.reverse();
+        let runs = Runs::new(&[good.clone(), shuffled]).unwrap();
+        let b = Bootstrap { resamples: 300, seed: 1 };
+        let (mean, ci) = runs.seed_mean(&b);
+        let ones = vec![1; 200];
+        let (g, w) = (figures(&good, &ones), figures(&bad, &ones));
+        for f in 0..8 {
+            assert!((mean[f] - (g[f] + w[f]) / 2.0).abs() < 1e-12, "{}", FIGURES[f]);
+            let [lo, hi] = ci[f].unwrap();
+            assert!(lo <= mean[f] + 1e-12 && mean[f] <= hi + 1e-12, "{}", FIGURES[f]);
+        }
+        // Two seeds of a setting against themselves: exactly zero.
+        for d in compare_runs(&runs, &runs, &b).unwrap() {
+            assert_eq!((d.difference, d.difference_ci95), (0.0, Some([0.0, 0.0])), "{}", d.figure);
+        }
+        assert!(Runs::new(&[]).is_err());
     }
 }

@@ -235,14 +235,18 @@ fn draw_audit_figures(
             name: "randomized".into(),
             color: [0.8, 0.15, 0.1],
             points: rows.iter().enumerate().map(|(k, r)| ((k + 1) as f64, r.spearman.value)).collect(),
+            band: Vec::new(),
         }];
         let n = rows.len() as f64;
         if let Some(low) = s.band_low {
             let high =
                 s.references.iter().map(|r| r.spearman.ci95.map_or(r.spearman.value, |c| c[1])).fold(low, f64::max);
-            for (name, v) in [("band, low", low), ("band, high", high)] {
-                series.push(Series { name: name.into(), color: [0.1, 0.45, 0.8], points: vec![(1.0, v), (n, v)] });
-            }
+            series.push(Series {
+                name: "reference band".into(),
+                color: [0.1, 0.45, 0.8],
+                points: vec![(1.0, (low + high) / 2.0), (n, (low + high) / 2.0)],
+                band: vec![(low, high); 2],
+            });
         }
         let panel = Panel {
             title: "Spearman with the trained model's maps, by stage".into(),

@@ -253,6 +253,7 @@ fn plot_history(path: &Path, history: &[EpochMetrics]) -> Result<()> {
         name: name.to_string(),
         color,
         points: history.iter().map(|m| (m.epoch as f64, value(m))).collect(),
+        band: Vec::new(),
     };
     let panels = [
         Panel {

@@ -585,34 +585,75 @@ fn reproduce_trains_the_three_rows_and_continues_after_an_interruption() {
     )
     .unwrap();
     let out = dir("reproduce-out");
-    let (ok, stdout, err) =
-        ria(&["reproduce", "--data", s(&data), "--out", s(&out), "--config", s(&settings), "--audit-count", "6"]);
+    let (ok, stdout, err) = ria(&[
+        "reproduce",
+        "--data",
+        s(&data),
+        "--out",
+        s(&out),
+        "--config",
+        s(&settings),
+        "--audit-count",
+        "6",
+        "--seeds",
+        "2",
+        "--bootstrap",
+        "200",
+    ]);
     assert!(ok, "{stdout}{err}");
     for row in TABLE2 {
         assert!(stdout.contains(row.name), "{stdout}");
         assert!(stdout.contains(&format!("{:.3}", row.figures[1])), "the paper's F1 of {} is not shown", row.name);
     }
+    // The baselines come first, then the rows over seeds, then the paired comparisons.
+    let (b, m, c) = (
+        stdout.find("best constant").unwrap(),
+        stdout.find("mean ± std over 2 seeds").unwrap(),
+        stdout.find("paired comparisons").unwrap(),
+    );
+    assert!(b < m && m < c, "{stdout}");
     assert!(out.join("curves.png").is_file());
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("reproduce.json")).unwrap()).unwrap();
+    assert!(report["baselines"]["best_constant"]["reasons"]["f1"].is_number());
+    assert_eq!(report["comparisons"].as_array().unwrap().len(), 3);
     for (row, paper) in report["rows"].as_array().unwrap().iter().zip(TABLE2) {
-        let run = std::path::PathBuf::from(row["run"].as_str().unwrap());
-        let eval: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).unwrap()).unwrap();
-        assert_eq!(row["ours"][1].as_f64(), eval["reasons"]["f1"].as_f64());
-        assert_eq!(row["ours"][0].as_f64(), eval["bleu4"].as_f64());
+        let evals: Vec<serde_json::Value> = row["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                let path = std::path::PathBuf::from(r.as_str().unwrap()).join("eval.json");
+                serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+            })
+            .collect();
+        assert_eq!(evals.len(), 2);
+        assert_eq!(row["seeds"], serde_json::json!([2022, 2023]));
+        let f1s: Vec<f64> = evals.iter().map(|e| e["reasons"]["f1"].as_f64().unwrap()).collect();
+        assert_eq!(row["per_seed"][1][1].as_f64(), Some(f1s[1]));
+        assert!((row["ours"][1].as_f64().unwrap() - (f1s[0] + f1s[1]) / 2.0).abs() < 1e-12);
+        let sd = (f1s[0] - f1s[1]).abs() / 2f64.sqrt();
+        assert!((row["ours_std"][1].as_f64().unwrap() - sd).abs() < 1e-12, "{row}");
+        let ci = row["ours_ci95"][1].as_array().unwrap();
+        let (lo, hi) = (ci[0].as_f64().unwrap(), ci[1].as_f64().unwrap());
+        assert!(lo <= row["ours"][1].as_f64().unwrap() + 1e-9 && row["ours"][1].as_f64().unwrap() <= hi + 1e-9);
+        assert_eq!(row["paper_inside"][1].as_bool(), Some(lo <= paper.figures[1] && paper.figures[1] <= hi));
         let diff = row["difference"][3].as_f64().unwrap();
-        assert!((diff - (eval["actions"]["f1"].as_f64().unwrap() - paper.figures[3])).abs() < 1e-12);
+        assert!((diff - (row["ours"][3].as_f64().unwrap() - paper.figures[3])).abs() < 1e-12);
+        assert!(evals[0]["reasons"]["f1_ci95"].is_array() && evals[0]["baselines"]["all_true"].is_object());
         assert_eq!(row["epochs"], 2);
         assert!(row["audit"]["images"] == 6, "{row}");
+        let run = std::path::PathBuf::from(row["runs"][0].as_str().unwrap());
         let config: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
         assert_eq!(config["arch"], paper.arch);
         assert_eq!(config["gate"], paper.gate);
         assert_eq!(config["freeze_encoder"], true);
+        assert!(!run.join("../seed-2023/audit.json").exists(), "only the first seed's run is audited");
     }
     // A second call finds everything done and trains nothing.
-    let (ok, _, err) = ria(&["reproduce", "--data", s(&data), "--out", s(&out), "--config", s(&settings)]);
+    let (ok, _, err) =
+        ria(&["reproduce", "--data", s(&data), "--out", s(&out), "--config", s(&settings), "--seeds", "2"]);
     assert!(ok && !err.contains("epoch 1/2"), "{err}");
 
     // Interrupted at its first step, then run again: the same weights.
@@ -625,16 +666,18 @@ fn reproduce_trains_the_three_rows_and_continues_after_an_interruption() {
         fine_tune: false,
         settings: Some(settings.clone()),
         audit_count: 0,
+        seeds: 1,
+        bootstrap: 0,
     };
     let mut log = Vec::new();
     assert!(reproduce(&cfg, &AtomicBool::new(true), &mut log).unwrap().is_none());
-    assert!(again.join(TABLE2[0].slug).join("state.safetensors").is_file());
+    assert!(again.join(TABLE2[0].slug).join("seed-2022/state.safetensors").is_file());
     let done = reproduce(&cfg, &AtomicBool::new(false), &mut log).unwrap().expect("finished");
     assert_eq!(done.rows.len(), 3);
     assert!(String::from_utf8_lossy(&log).contains("continuing the run where it stopped"));
     for row in TABLE2 {
-        let a = std::fs::read(out.join(row.slug).join("model.safetensors")).unwrap();
-        let b = std::fs::read(again.join(row.slug).join("model.safetensors")).unwrap();
+        let a = std::fs::read(out.join(row.slug).join("seed-2022/model.safetensors")).unwrap();
+        let b = std::fs::read(again.join(row.slug).join("seed-2022/model.safetensors")).unwrap();
         assert!(a == b, "{}: the interrupted reproduction ended with other weights", row.name);
     }
     // Settings that do not fit an encoder are refused before anything runs.

@@ -11,21 +11,33 @@
 //!
 //! Each row here is a `ria train` run with the authors' settings (`TrainConfig::default`,
 //! the encoder frozen on a cached feature pass unless `fine_tune`), overridden by the
-//! user's settings file where given (how the synthetic test runs small encoders), then
-//! `evaluate` on the test split and, on `audit_count` test frames, `audit`. The rows'
-//! runs live in `out/<row>/`; a row whose `eval.json` exists is done, a row with a
-//! `state.safetensors` continues where it stopped (`ria train --resume`), so running the
-//! same command again after an interruption finishes the reproduction. The table (ours,
-//! the paper's, the difference), `reproduce.json` and `curves.png` (the three runs'
-//! training curves on one plot, the Figure 4 analogue) are written at the end.
+//! user's settings file where given (how the synthetic test runs small encoders), trained
+//! once per seed (`seeds`: the settings' seed, then the next ones), then `evaluate`d on
+//! the test split and, on `audit_count` test frames of the first seed's run, `audit`ed.
+//! The runs live in `out/<row>/seed-<seed>/`; a run whose `eval.json` exists is done, a
+//! run with a `state.safetensors` continues where it stopped (`ria train --resume`), so
+//! running the same command again after an interruption finishes the reproduction.
+//!
+//! What is printed and written at the end (`table.rs`): the blind baselines of the test
+//! frames first; each row's figures as the mean over seeds with their spread and their
+//! 95 % interval over the test frames, the paper's figure and whether it lies inside that
+//! interval; the paired comparisons of the rows the paper compares; `reproduce.json`;
+//! `curves.png` (Figure 4: each row's training curves, the mean over seeds with a band of
+//! ± one standard deviation).
+
+mod table;
+
+pub use table::table;
 
 use crate::audit::{audit, AuditConfig};
-use crate::data::bddoia::load_named_split;
+use crate::data::bddoia::{load_labels, load_named_split};
 use crate::error::{Error, Result};
+use crate::eval::intervals::attach_intervals;
 use crate::eval::report::evaluate;
+use crate::eval::report::Prediction;
+use crate::eval::stats::Bootstrap;
 use crate::models::RiaModel;
 use crate::train::config::TrainConfig;
-use crate::train::state::{read_progress, EpochMetrics};
 use crate::train::{train, Outcome};
 use serde::Serialize;
 use std::io::Write;
@@ -85,28 +97,68 @@ pub struct ReproduceConfig {
     pub settings: Option<PathBuf>,
     /// Test frames each row's audit covers (0: no audit).
     pub audit_count: usize,
+    /// Runs of each row, seeds s, s + 1, … from the settings' seed s.
+    pub seeds: usize,
+    /// Resamples of the test frames for the intervals (0: none).
+    pub bootstrap: usize,
 }
 
+/// One row of Table 2 over its seeds, in the order of `COLUMNS`.
 #[derive(Clone, Debug, Serialize)]
 pub struct RowResult {
     pub name: String,
-    pub run: PathBuf,
-    /// Ours, in the order of `COLUMNS`.
+    pub seeds: Vec<u64>,
+    pub runs: Vec<PathBuf>,
+    /// The mean over seeds.
     pub ours: [f64; 5],
+    /// The sample standard deviation over seeds (None with one seed).
+    pub ours_std: Option<[f64; 5]>,
+    /// The 95 % interval over test frames of the mean over seeds.
+    pub ours_ci95: [Option<[f64; 2]>; 5],
+    pub per_seed: Vec<[f64; 5]>,
     pub paper: [f64; 5],
     pub difference: [f64; 5],
+    /// Whether the paper's figure lies inside `ours_ci95`.
+    pub paper_inside: [Option<bool>; 5],
+    /// Ours minus the best blind baseline's figure.
+    pub margin_over_best_baseline: [f64; 5],
     pub test_frames: usize,
     pub epochs: usize,
+    /// Summed over seeds.
     pub training_seconds: f64,
-    /// The audit's headline figures, when it ran.
+    /// The audit's headline figures (the first seed's run), when it ran.
     pub audit: Option<serde_json::Value>,
+}
+
+/// Two rows compared on the same test frames (their seed means, frames resampled together).
+#[derive(Clone, Debug, Serialize)]
+pub struct RowComparison {
+    pub a: String,
+    pub b: String,
+    /// The five Table 2 figures, in the order of `COLUMNS`: the seed means' difference
+    /// with its interval over frames.
+    pub differences: Vec<crate::eval::intervals::Difference>,
+    /// a − b seed by seed (the k-th seed of each row).
+    pub per_seed_differences: Vec<[f64; 5]>,
+    /// Per figure: "<a> is higher" / "<b> is higher" where the interval over frames
+    /// excludes 0 and every seed's difference has its sign; "no difference shown" where
+    /// the interval holds 0; "not the same over seeds" where seeds disagree.
+    pub verdicts: Vec<String>,
 }
 
 #[derive(Clone, Debug, Serialize)]
 pub struct Reproduction {
     pub data: PathBuf,
+    pub seeds: usize,
+    pub bootstrap: usize,
+    pub baselines: crate::eval::baselines::Baselines,
     pub rows: Vec<RowResult>,
+    pub comparisons: Vec<RowComparison>,
 }
+
+/// The pairs of rows the paper's discussion compares: encoder (with the gate) and gate
+/// (with ResNet), and its best against its worst.
+pub const COMPARED: [(usize, usize); 3] = [(0, 1), (2, 1), (2, 0)];
 
 /// A row's training settings: the defaults, the user's file (its top-level settings,
 /// then those under the row's encoder name, `"resnet50": {…}` or `"mobilenet_v2": {…}`,
@@ -140,15 +192,23 @@ pub fn row_config(cfg: &ReproduceConfig, row: &PaperRow) -> Result<TrainConfig> 
     train.freeze_encoder = !cfg.fine_tune;
     train.weights = if row.arch == "resnet50" { cfg.resnet50.clone() } else { cfg.mobilenet_v2.clone() };
     train.force = true;
+    train.out = train.out.join(format!("seed-{}", train.seed));
     crate::train::model_config(&train)?.check().map_err(|e| e.context(row.name))?;
     Ok(train)
 }
 
-/// Trains, evaluates and audits every row not yet done; then the table and the figure.
+/// Trains, evaluates and audits every run not yet done; then the table and the figure.
 /// Returns None when a training was interrupted (its checkpoint is saved).
 pub fn reproduce(cfg: &ReproduceConfig, stop: &AtomicBool, log: &mut dyn Write) -> Result<Option<Reproduction>> {
-    // Every row's settings are checked before anything runs.
-    let trains: Vec<TrainConfig> = TABLE2.iter().map(|r| row_config(cfg, r)).collect::<Result<_>>()?;
+    if cfg.seeds == 0 {
+        return Err(Error::new("reproduce: --seeds must be at least 1"));
+    }
+    // Every run's settings are checked before anything runs.
+    let mut trains: Vec<Vec<TrainConfig>> = Vec::new();
+    for row in &TABLE2 {
+        let first = row_config(cfg, row)?;
+        trains.push((0..cfg.seeds as u64).map(|k| seeded(&first, first.seed + k, cfg, row)).collect());
+    }
     for w in [&cfg.resnet50, &cfg.mobilenet_v2].into_iter().flatten() {
         if !w.is_file() {
             return Err(Error::new(format!("{}: no such weights file", w.display())));
@@ -156,31 +216,53 @@ pub fn reproduce(cfg: &ReproduceConfig, stop: &AtomicBool, log: &mut dyn Write) 
     }
     std::fs::create_dir_all(&cfg.out).map_err(|e| Error::new(format!("creating {}: {e}", cfg.out.display())))?;
     let mut rows = Vec::new();
-    for (i, (row, train_cfg)) in TABLE2.iter().zip(trains).enumerate() {
-        writeln!(log, "\n[{}/3] {} in {}", i + 1, row.name, train_cfg.out.display()).ok();
-        match run_row(cfg, row, train_cfg, stop, log)? {
-            Some(result) => rows.push(result),
-            None => return Ok(None),
+    let total = TABLE2.len() * cfg.seeds;
+    for (i, (row, runs)) in TABLE2.iter().zip(trains).enumerate() {
+        let mut done = Vec::new();
+        for (k, train_cfg) in runs.into_iter().enumerate() {
+            let n = i * cfg.seeds + k + 1;
+            writeln!(log, "\n[{n}/{total}] {} seed {} in {}", row.name, train_cfg.seed, train_cfg.out.display()).ok();
+            match run_seed(cfg, train_cfg, k == 0, stop, log)? {
+                Some(run) => done.push(run),
+                None => return Ok(None),
+            }
         }
+        rows.push((row, done));
     }
-    let reproduction = Reproduction { data: cfg.data.clone(), rows };
+    let reproduction = table::summarize(cfg, rows)?;
     crate::io::write_json(&cfg.out.join("reproduce.json"), &reproduction)?;
-    plot_curves(&cfg.out, &reproduction)?;
+    table::plot_curves(&cfg.out, &reproduction)?;
     Ok(Some(reproduction))
 }
 
-/// One row: train (or continue), evaluate, audit; each step skipped when its file exists.
-fn run_row(
+/// The row's settings with seed `seed` and its folder.
+fn seeded(first: &TrainConfig, seed: u64, cfg: &ReproduceConfig, row: &PaperRow) -> TrainConfig {
+    TrainConfig { seed, out: cfg.out.join(row.slug).join(format!("seed-{seed}")), ..first.clone() }
+}
+
+/// One finished run: its folder, its evaluation (eval.json) with its frames, and (the
+/// first seed's) audit headline.
+pub(crate) struct SeedRun {
+    pub dir: PathBuf,
+    pub seed: u64,
+    pub eval: serde_json::Value,
+    pub predictions: Vec<Prediction>,
+    /// The blind baselines of its test frames.
+    pub baselines: crate::eval::baselines::Baselines,
+    pub audit: Option<serde_json::Value>,
+}
+
+/// One run: train (or continue), evaluate, audit; each step skipped when its file exists.
+fn run_seed(
     cfg: &ReproduceConfig,
-    row: &PaperRow,
     train_cfg: TrainConfig,
+    audited: bool,
     stop: &AtomicBool,
     log: &mut dyn Write,
-) -> Result<Option<RowResult>> {
+) -> Result<Option<SeedRun>> {
     let dir = train_cfg.out.clone();
     let (eval_path, audit_path) = (dir.join("eval.json"), dir.join("audit.json"));
-    let split = train_cfg.split;
-    let seed = train_cfg.seed;
+    let (split, seed) = (train_cfg.split, train_cfg.seed);
     if !eval_path.is_file() {
         let outcome = if dir.join("state.safetensors").is_file() {
             writeln!(log, "continuing the run where it stopped").ok();
@@ -195,15 +277,21 @@ fn run_row(
     let (model, mut store) = RiaModel::load(&dir.join("model.safetensors"))?;
     let vocab = model.vocabulary()?;
     let test = load_named_split(&cfg.data, "test", split, seed, vocab.set, true)?;
-    let report: serde_json::Value = if eval_path.is_file() {
+    let (train_labels, _) = load_labels(&cfg.data, "train", vocab.set, true)?;
+    let eval: serde_json::Value = if eval_path.is_file() {
         read_json(&eval_path)?
     } else {
         writeln!(log, "evaluating on {} test frames", test.len()).ok();
-        let report = evaluate(&model, &mut store, &test, &vocab, 16, 1)?;
+        let mut report = evaluate(&model, &mut store, &test, &vocab, 16, 1)?;
+        report.attach_baselines(&vocab, &train_labels, 200, seed);
+        attach_intervals(&mut report, &Bootstrap { resamples: cfg.bootstrap, seed });
         crate::io::write_json(&eval_path, &report)?;
         serde_json::to_value(&report).map_err(|e| Error::new(e.to_string()))?
     };
-    let audit_summary = if cfg.audit_count == 0 || test.is_empty() {
+    let predictions = crate::cli::compare::predictions(&eval_path)?;
+    let truth: Vec<Vec<bool>> = predictions.iter().map(|p| p.truth.clone()).collect();
+    let baselines = crate::eval::baselines::baselines(vocab.set, &train_labels, &truth, 200, seed);
+    let audit = if !audited || cfg.audit_count == 0 || test.is_empty() {
         None
     } else if audit_path.is_file() {
         Some(headline(&read_json::<serde_json::Value>(&audit_path)?))
@@ -217,30 +305,7 @@ fn run_row(
         crate::io::write_json(&audit_path, &audited)?;
         Some(headline(&serde_json::to_value(&audited).map_err(|e| Error::new(e.to_string()))?))
     };
-    let figure = |path: &str| {
-        report.pointer(path).and_then(serde_json::Value::as_f64).ok_or_else(|| {
-            Error::new(format!("{}: no number at {path} (delete it to evaluate again)", eval_path.display()))
-        })
-    };
-    let ours = [
-        figure("/bleu4")?,
-        figure("/reasons/f1")?,
-        figure("/reasons/mf1")?,
-        figure("/actions/f1")?,
-        figure("/actions/mf1")?,
-    ];
-    let history = read_progress(&dir.join("state.safetensors"))?.history;
-    Ok(Some(RowResult {
-        name: row.name.to_string(),
-        run: dir,
-        ours,
-        paper: row.figures,
-        difference: std::array::from_fn(|k| ours[k] - row.figures[k]),
-        test_frames: figure("/images")? as usize,
-        epochs: history.len(),
-        training_seconds: history.iter().map(|m| m.seconds).sum(),
-        audit: audit_summary,
-    }))
+    Ok(Some(SeedRun { dir, seed, eval, predictions, baselines, audit }))
 }
 
 fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
@@ -259,58 +324,4 @@ fn headline(audit: &serde_json::Value) -> serde_json::Value {
         "masked_removed": at("/interventions/masked_pixels/removed"),
         "random_removed": at("/interventions/random_pixels/removed"),
     })
-}
-
-/// Table 2 as text: each row ours, the paper's, and the difference.
-pub fn table(r: &Reproduction) -> String {
-    let mut s = format!("Table 2 on the test split of {}: ours / the paper's / difference\n\n", r.data.display());
-    s += &format!("{:<18} {:>7}", "model", "frames");
-    for c in COLUMNS {
-        s += &format!(" {:>24}", c);
-    }
-    s += "\n";
-    for row in &r.rows {
-        s += &format!("{:<18} {:>7}", row.name, row.test_frames);
-        for k in 0..5 {
-            s += &format!(" {:>24}", format!("{:.3} / {:.3} / {:+.3}", row.ours[k], row.paper[k], row.difference[k]));
-        }
-        s += "\n";
-    }
-    let audited: Vec<_> = r.rows.iter().filter_map(|row| row.audit.as_ref().map(|a| (row, a))).collect();
-    if !audited.is_empty() {
-        s += "\naudit (docs/explain.md):\n";
-        for (row, a) in audited {
-            let f = |k: &str| a[k].as_f64().map_or("–".to_string(), |v| format!("{v:.3}"));
-            s += &format!(
-                "{:<18} {} frames: pointing {}, mass in mask {}, F1 drop with permuted attention {}, reasons gone with attended cells masked {} (random cells {})\n",
-                row.name,
-                a["images"],
-                f("pointing"),
-                f("mass"),
-                f("permuted_f1_drop"),
-                f("masked_removed"),
-                f("random_removed")
-            );
-        }
-    }
-    s
-}
-
-/// The three runs' training loss and validation F1 per epoch (the paper's Figure 4).
-fn plot_curves(out: &Path, r: &Reproduction) -> Result<()> {
-    use crate::draw::plot::{plot_panels, save_png, Panel, Series};
-    const COLORS: [[f32; 3]; 3] = [[0.1, 0.3, 0.8], [0.9, 0.4, 0.1], [0.1, 0.6, 0.2]];
-    let mut loss = Vec::new();
-    let mut f1 = Vec::new();
-    for (row, color) in r.rows.iter().zip(COLORS) {
-        let history: Vec<EpochMetrics> = read_progress(&row.run.join("state.safetensors"))?.history;
-        let points = |v: fn(&EpochMetrics) -> f64| history.iter().map(|m| (m.epoch as f64, v(m))).collect();
-        loss.push(Series { name: row.name.to_string(), color, points: points(|m| m.train_loss) });
-        f1.push(Series { name: row.name.to_string(), color, points: points(|m| m.val_f1) });
-    }
-    let panels = [
-        Panel { title: "training loss per epoch".into(), series: loss, y_range: None },
-        Panel { title: "validation reasons F1 (greedy decoding)".into(), series: f1, y_range: Some((0.0, 1.0)) },
-    ];
-    save_png(&plot_panels(&panels, "epoch"), &out.join("curves.png"))
 }
