@@ -106,7 +106,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         subset.len(),
         test.len() - subset.len()
     );
-    let report = evaluate(&model, &mut store, &subset, &vocab, 16, 1)?;
+    let mut report = evaluate(&model, &mut store, &subset, &vocab, 16, 1)?;
+    let (train_labels, _) = crate::data::bddoia::load_labels(&data, "train", vocab.set, true)?;
+    report.attach_baselines(&vocab, &train_labels, 200, args.seed);
+    crate::eval::intervals::attach_intervals(&mut report, &Default::default());
     print!("{}", report.table());
     crate::io::write_json(&out.join("eval.json"), &report)?;
     println!("\n4/4 auditing the explanations of the test scenes, and writing the report");
@@ -155,15 +158,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
 /// The report's opening paragraph: the evaluation's figures.
 fn summary(report: &EvalReport, audited: &AuditReport) -> String {
     let mut s = format!(
-        "<p>Test set: {} synthetic scenes. BLEU-4 {:.3} (corpus {:.3}); reasons F1 {:.3}, mF1 {:.3}, micro F1 {:.3}; actions F1 {:.3}, mF1 {:.3}.",
+        "<p>Test set: {} synthetic scenes with at least one reason (the paper's subset). Table 2's figures, beside what \
+         predictors that never look at the image score on the same scenes (their constants chosen on the training labels):</p>\n{}<p>",
         report.images,
-        report.bleu4,
-        report.corpus_bleu4,
-        report.reasons.f1,
-        report.reasons.mf1,
-        report.reasons.micro_f1,
-        report.actions.f1,
-        report.actions.mf1
+        crate::explain::html::eval_table(report)
     );
     if let Some(g) = &report.grounding {
         s += &format!(

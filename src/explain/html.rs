@@ -84,3 +84,47 @@ fn item(it: &Explained, vocab: &Vocabulary) -> String {
     }
     h + "</figcaption></figure>\n"
 }
+
+/// An evaluation's Table 2 figures as an HTML table: the model's row with each figure's
+/// 95 % interval, the blind baselines of the same frames, and the model's margin over the
+/// best of them.
+pub fn eval_table(report: &crate::eval::report::EvalReport) -> String {
+    let show = |v: f64| if v.is_finite() { format!("{v:.3}") } else { "–".into() };
+    let ci = |c: Option<[f64; 2]>| c.map_or(String::new(), |[lo, hi]| format!("<br><small>{lo:.3}–{hi:.3}</small>"));
+    let mut h = String::from(
+        "<table><tr><th></th><th>BLEU-4</th><th>reasons F1</th><th>reasons mF1</th><th>actions F1</th><th>actions mF1</th></tr>\n",
+    );
+    let ours = report.five();
+    let cis = [
+        report.bleu4_ci95,
+        report.reasons.f1_ci95,
+        report.reasons.mf1_ci95,
+        report.actions.f1_ci95,
+        report.actions.mf1_ci95,
+    ];
+    h += "<tr><td><b>the model</b> (95 % interval over frames)</td>";
+    for (v, c) in ours.iter().zip(cis) {
+        h += &format!("<td><b>{}</b>{}</td>", show(*v), ci(c));
+    }
+    h += "</tr>\n";
+    if let Some(b) = &report.baselines {
+        for (name, row) in b.rows() {
+            let set = row
+                .reasons
+                .set
+                .as_ref()
+                .map_or(String::new(), |s| format!(" <small>{{{}}}</small>", escape(&s.join(", "))));
+            h += &format!("<tr><td>blind: {name}{set}</td>");
+            for v in row.five() {
+                h += &format!("<td>{}</td>", show(v));
+            }
+            h += "</tr>\n";
+        }
+        h += "<tr><td>the model − the best baseline</td>";
+        for (v, best) in ours.iter().zip(b.best()) {
+            h += &format!("<td>{:+.3}</td>", v - best);
+        }
+        h += "</tr>\n";
+    }
+    h + "</table>\n"
+}

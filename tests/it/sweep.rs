@@ -112,7 +112,9 @@ fn audited(root: &Path, row: &Row, seed: u64, models: &[PathBuf], permuted: &Pat
         references: models.iter().enumerate().filter(|(k, _)| *k != me).map(|(_, p)| load(p)).collect(),
         label_randomized: Some(load(permuted)),
     };
-    let cfg = AuditConfig { seed, methods_frames: 40, ..AuditConfig::default() };
+    // The method comparison is tabled for the demo's and the paper's rows only.
+    let methods_frames = if row.name == "demo" || row.name == "paper" { 40 } else { 0 };
+    let cfg = AuditConfig { seed, methods_frames, ..AuditConfig::default() };
     let report = audit(&model, &mut store, &test, &vocab, &cfg, inputs).unwrap();
     ria::io::write_json(&path, &report).unwrap();
     serde_json::to_value(&report).unwrap()
