@@ -7,6 +7,7 @@
 use crate::audit::{audit, AuditConfig, AuditInputs, AuditReport};
 use crate::data::bddoia::{load_named_split, SplitMode};
 use crate::data::reasons::ReasonSet;
+use crate::data::synthetic::{GenerateConfig, Preset};
 use crate::error::{Error, Result};
 use crate::eval::report::{evaluate, EvalReport};
 use crate::explain::{write_report, Item, ReportConfig};
@@ -30,6 +31,11 @@ pub struct DemoArgs {
     /// Overwrite the demo folder.
     #[arg(long)]
     pub force: bool,
+    /// The scenes: the demo's own, or bdd-oia (BDD-OIA's reason statistics and dash-cam
+    /// conditions at 720×1280, downscaled to the model's 128×224 as the paper downscales
+    /// BDD-OIA's frames): the same model and budget on a benchmark that is not saturated.
+    #[arg(long, value_enum, default_value_t = Preset::Default)]
+    pub preset: Preset,
 }
 
 /// The shipped models the demo's sanity checks compare with (weights/README.md).
@@ -83,8 +89,22 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     }
     let start = Instant::now();
     let (data, run_dir) = (out.join("data"), out.join("run"));
-    println!("1/4 generating {} synthetic scenes in {}", args.count, data.display());
-    crate::data::synthetic::generate(&data, args.count, args.seed, FRAME.1, FRAME.0, true)?;
+    let (height, width) = match args.preset {
+        Preset::Default => FRAME,
+        Preset::BddOia => crate::data::synthetic::preset::FRAME,
+    };
+    println!("1/4 generating {} synthetic scenes of {height}×{width} in {}", args.count, data.display());
+    let generate = GenerateConfig {
+        count: args.count,
+        seed: args.seed,
+        width,
+        height,
+        overwrite: true,
+        counterfactuals: false,
+        twins: false,
+        preset: args.preset,
+    };
+    crate::data::synthetic::generate_with(&data, &generate)?;
     println!(
         "\n2/4 training (MobileNetV2 ×0.35 encoder fine-tuned end to end, gated decoder, attention supervised) in {}",
         run_dir.display()
@@ -122,6 +142,13 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     // project ships (weights/README.md), trained with another seed and on permuted labels.
     let load = |name: &str| -> Result<Option<(String, RiaModel, crate::params::ParamStore<f32>)>> {
         let path = super::explain::shipped(name);
+        if args.preset != Preset::Default {
+            println!(
+                "note: {} was trained on the default scenes, not this preset's: the sanity checks run without it",
+                path.display()
+            );
+            return Ok(None);
+        }
         if !path.exists() {
             println!("note: {} is missing: the sanity checks run without it", path.display());
             return Ok(None);

@@ -1,7 +1,7 @@
 //! `ria generate`: a synthetic data set in BDD-OIA's layout.
 
 use crate::data::reasons::ReasonSet;
-use crate::data::synthetic::{generate_with, GenerateConfig};
+use crate::data::synthetic::{generate_with, GenerateConfig, Preset};
 use crate::error::Result;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -18,9 +18,14 @@ pub struct GenerateArgs {
     /// Seeds every scene (frame i's scene depends only on the seed and i).
     #[arg(long, default_value_t = 2022)]
     pub seed: u64,
-    /// Frame size HEIGHTxWIDTH.
-    #[arg(long, default_value = "180x320", value_parser = super::parse_size)]
-    pub size: (usize, usize),
+    /// Frame size HEIGHTxWIDTH (default 180x320; with --preset bdd-oia, BDD-OIA's 720x1280).
+    #[arg(long, value_parser = super::parse_size)]
+    pub size: Option<(usize, usize)>,
+    /// The scenes: the demo's (default), or bdd-oia: BDD-OIA's joint distribution of the
+    /// six reasons and dash-cam conditions (night, fog, rain, glare, blur, JPEG, worn
+    /// markings, ambiguous "confuse" frames; docs/usage.md).
+    #[arg(long, value_enum, default_value_t = Preset::Default)]
+    pub preset: Preset,
     /// Overwrite a folder that holds anything.
     #[arg(long)]
     pub force: bool,
@@ -35,7 +40,10 @@ pub struct GenerateArgs {
 }
 
 pub fn run(args: &GenerateArgs) -> Result<()> {
-    let (h, w) = args.size;
+    let (h, w) = args.size.unwrap_or(match args.preset {
+        Preset::Default => (180, 320),
+        Preset::BddOia => crate::data::synthetic::preset::FRAME,
+    });
     let start = Instant::now();
     let cfg = GenerateConfig {
         count: args.count,
@@ -45,6 +53,7 @@ pub fn run(args: &GenerateArgs) -> Result<()> {
         overwrite: args.force,
         counterfactuals: args.counterfactuals,
         twins: args.twins,
+        preset: args.preset,
     };
     let report = generate_with(&args.out, &cfg)?;
     println!("{} frames of {h}×{w} in {} ({:.1} s)", report.count, args.out.display(), start.elapsed().as_secs_f64());
@@ -54,9 +63,12 @@ pub fn run(args: &GenerateArgs) -> Result<()> {
     for (split, n) in &report.per_split {
         println!("  {split}: {n}");
     }
+    if report.confuse > 0 {
+        println!("  {} frames marked \"confuse\" (ambiguous; the loader skips them)", report.confuse);
+    }
     let phrases = ReasonSet::Six.phrases();
     for (p, n) in phrases.iter().zip(report.reason_counts) {
-        println!("  {p:<28} {n:>6} ({:.0} %)", 100.0 * n as f64 / report.count as f64);
+        println!("  {p:<28} {n:>6} ({:.0} %)", 100.0 * n as f64 / (report.count - report.confuse).max(1) as f64);
     }
     Ok(())
 }

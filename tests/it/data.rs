@@ -163,6 +163,62 @@ fn generated_scenes_are_read_back_by_the_bdd_oia_loader_with_their_labels() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// `ria generate --preset bdd-oia`: its frames are read back with their labels and
+/// masks, its ambiguous frames are marked "confuse" and skipped by the loader, and its
+/// scenes re-render their frames (JPEG at each scene's own quality).
+#[test]
+fn the_bdd_oia_preset_is_read_back_with_its_confuse_frames_skipped() {
+    use ria::data::synthetic::{preset_scene_for, Preset};
+    let dir = temp("preset");
+    let (ok, out, err) = crate::common::ria(&[
+        "generate",
+        "--preset",
+        "bdd-oia",
+        "--out",
+        crate::common::s(&dir),
+        "--count",
+        "120",
+        "--size",
+        "72x128",
+        "--force",
+    ]);
+    assert!(ok, "{out}{err}");
+    let ambiguous: Vec<usize> =
+        (0..120).filter(|&i| preset_scene_for(Preset::BddOia, 2022, i, 128, 72).is_ambiguous()).collect();
+    assert!(!ambiguous.is_empty(), "120 preset scenes hold an ambiguous one");
+    assert!(out.contains(&format!("{} frames marked \"confuse\"", ambiguous.len())), "{out}");
+    let splits = load_splits(&dir, SplitMode::Official, 0, &six()).unwrap();
+    let confuse = splits.train.stats.confuse + splits.val.stats.confuse + splits.test.stats.confuse;
+    assert_eq!(confuse, ambiguous.len(), "every ambiguous frame is skipped as confuse, and no other");
+    let scenes = load_scenes(&dir).unwrap().unwrap();
+    for s in [splits.train.samples, splits.val.samples, splits.test.samples].concat() {
+        let scene = &scenes[&s.file_name];
+        assert!(!scene.is_ambiguous() && scene.edge_lines_count);
+        assert_eq!(s.reasons, scene.reasons().to_vec(), "{}", s.file_name);
+        let jpeg = std::fs::read(&s.image).unwrap();
+        assert_eq!(jpeg, frame_jpeg(scene).unwrap(), "{} re-renders", s.file_name);
+    }
+    // Without --size, BDD-OIA's 720×1280.
+    let big = temp("preset-big");
+    assert!(
+        crate::common::ria(&[
+            "generate",
+            "--preset",
+            "bdd-oia",
+            "--out",
+            crate::common::s(&big),
+            "--count",
+            "3",
+            "--force"
+        ])
+        .0
+    );
+    let frame = image::open(big.join("lastframe/data/synthetic_000000.jpg")).unwrap();
+    assert_eq!((frame.width(), frame.height()), (1280, 720));
+    std::fs::remove_dir_all(&dir).unwrap();
+    std::fs::remove_dir_all(&big).unwrap();
+}
+
 /// scenes.jsonl holds every frame's scene: re-rendered, each gives the frame's JPEG byte
 /// for byte; a file of another generator version, or with broken parameters, is refused
 /// with its line named.
@@ -300,6 +356,7 @@ fn twins_are_counterfactual_pairs_that_train_in_one_batch() {
         overwrite: false,
         counterfactuals: false,
         twins: true,
+        preset: Default::default(),
     };
     let report = generate_with(&dir, &cfg).unwrap();
     let train = report.per_split[0].1;

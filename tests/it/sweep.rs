@@ -61,6 +61,7 @@ fn data(root: &Path, seed: u64, twins: bool) -> PathBuf {
             overwrite: true,
             counterfactuals: false,
             twins,
+            preset: Default::default(),
         };
         generate_with(&dir, &cfg).unwrap();
     }

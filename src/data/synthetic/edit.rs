@@ -211,12 +211,24 @@ impl Scene {
                 }
                 self.solid.insert(0, true);
                 self.dash_phase.insert(0, phase);
-                self.solid[1] = false;
+                // Where a solid edge counts as the solid line (the bdd-oia preset), the
+                // old edge keeps its paint: that reason stays as it was.
+                if !self.edge_lines_count {
+                    self.solid[1] = false;
+                }
+                if let Some(&paint) = self.marking_paint.first() {
+                    self.marking_paint.insert(0, paint);
+                }
             }
             Side::Right => {
-                self.solid[self.lanes] = false;
+                if !self.edge_lines_count {
+                    self.solid[self.lanes] = false;
+                }
                 self.solid.push(true);
                 self.dash_phase.push(phase);
+                if let Some(&paint) = self.marking_paint.last() {
+                    self.marking_paint.push(paint);
+                }
             }
         }
         self.lanes += 1;
@@ -307,6 +319,9 @@ impl Scene {
             Edit::RemoveObject(Object::Verge(side)) => self.lane_change(&edited, side, &mut region),
             _ => return None,
         }
+        if self.capture.motion_blur > 0 {
+            region = widened(&region, self.capture.motion_blur);
+        }
         Some(region)
     }
 
@@ -333,13 +348,34 @@ impl Scene {
     }
 }
 
+/// A region grown along rows by k pixels each way: where a motion blur of k pixels can
+/// carry a change.
+fn widened(region: &MaskCanvas, k: usize) -> MaskCanvas {
+    let (w, h) = (region.width, region.height);
+    let mut out = MaskCanvas::new(w, h);
+    for y in 0..h {
+        let row = &region.bits[y * w..(y + 1) * w];
+        for x in (0..w).filter(|&x| row[x] & 1 == 1) {
+            for o in &mut out.bits[y * w + x.saturating_sub(k)..y * w + (x + k + 1).min(w)] {
+                *o |= 1;
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::data::synthetic::scene_for;
+    use crate::data::synthetic::{preset_scene_for, scene_for, Preset};
 
+    /// 300 of the default scenes, each of the first 200 followed by a scene of the
+    /// bdd-oia preset (unless it is ambiguous: the loader leaves those out).
     fn scenes() -> impl Iterator<Item = Scene> {
-        (0..300).map(|i| scene_for(11, i, 224, 128))
+        (0..300).flat_map(|i| {
+            let preset = preset_scene_for(Preset::BddOia, 12, i, 224, 128);
+            std::iter::once(scene_for(11, i, 224, 128)).chain((i < 200 && !preset.is_ambiguous()).then_some(preset))
+        })
     }
 
     #[test]

@@ -3,11 +3,14 @@
 //! each frame's scene parameters beside the labels (`scenes.jsonl`), so that any later
 //! command can re-render a frame and its counterfactuals (edit.rs) exactly.
 
+mod capture;
 pub mod edit;
+pub mod preset;
 mod render;
 pub mod scene;
 
 pub use edit::{Edit, Object};
+pub use preset::Preset;
 pub use scene::{Scene, Side};
 
 use crate::data::reasons::SIX_IN_BDD_OIA;
@@ -40,6 +43,8 @@ pub struct GenerateReport {
     pub per_split: Vec<(String, usize)>,
     /// Counterfactual and invariance images written (with `counterfactuals`).
     pub counterfactuals: usize,
+    /// Frames marked "confuse" (`Scene::is_ambiguous`; not counted in `reason_counts`).
+    pub confuse: usize,
 }
 
 /// What to write.
@@ -58,6 +63,8 @@ pub struct GenerateConfig {
     /// invariance edit), recorded as its twin in `scenes.jsonl` (`ria train
     /// --pair-twins` keeps each pair in one batch).
     pub twins: bool,
+    /// Which scenes (preset.rs).
+    pub preset: Preset,
 }
 
 /// One line of `scenes.jsonl`.
@@ -86,14 +93,24 @@ pub fn twin(scene: &Scene) -> Option<(Edit, Scene)> {
 /// The scene of frame `index` of the data set with this seed: each frame has its own
 /// generator, so frames do not depend on the thread count or on one another.
 pub fn scene_for(seed: u64, index: usize, width: usize, height: usize) -> Scene {
-    let mut rng = Rng::new(ria_kernels::dropout::splitmix64(seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)));
-    Scene::sample(&mut rng, width, height)
+    preset_scene_for(Preset::Default, seed, index, width, height)
 }
 
-/// A scene's frame as the data set stores it: rendered, then JPEG at [`JPEG_QUALITY`].
+/// [`scene_for`] of a preset.
+pub fn preset_scene_for(preset: Preset, seed: u64, index: usize, width: usize, height: usize) -> Scene {
+    let mut rng = Rng::new(ria_kernels::dropout::splitmix64(seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)));
+    match preset {
+        Preset::Default => Scene::sample(&mut rng, width, height),
+        Preset::BddOia => preset::sample_bdd_oia(&mut rng, width, height),
+    }
+}
+
+/// A scene's frame as the data set stores it: rendered, then JPEG at its capture's
+/// quality ([`JPEG_QUALITY`] unless it says otherwise).
 pub fn frame_jpeg(scene: &Scene) -> Result<Vec<u8>> {
     let mut bytes = Vec::new();
-    let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, JPEG_QUALITY);
+    let quality = scene.capture.jpeg_quality.unwrap_or(JPEG_QUALITY);
+    let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality);
     enc.encode_image(&scene.picture().to_rgb8()).map_err(|e| Error::new(format!("encoding a scene's JPEG: {e}")))?;
     Ok(bytes)
 }
@@ -114,7 +131,17 @@ pub fn generate(
     height: usize,
     overwrite: bool,
 ) -> Result<GenerateReport> {
-    generate_with(out, &GenerateConfig { count, seed, width, height, overwrite, counterfactuals: false, twins: false })
+    let cfg = GenerateConfig {
+        count,
+        seed,
+        width,
+        height,
+        overwrite,
+        counterfactuals: false,
+        twins: false,
+        preset: Preset::Default,
+    };
+    generate_with(out, &cfg)
 }
 
 /// [`generate`] with every setting.
@@ -144,9 +171,9 @@ pub fn generate_with(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport>
     // Frame i's scene; with twins, an odd frame of the training split is its
     // predecessor's twin.
     let scene_of = |i: usize| -> (Scene, Option<Edit>) {
-        let original = scene_for(cfg.seed, i, width, height);
+        let original = preset_scene_for(cfg.preset, cfg.seed, i, width, height);
         if cfg.twins && ranges[0].contains(&i) && (i - ranges[0].start) % 2 == 1 {
-            if let Some((edit, twin)) = twin(&scene_for(cfg.seed, i - 1, width, height)) {
+            if let Some((edit, twin)) = twin(&preset_scene_for(cfg.preset, cfg.seed, i - 1, width, height)) {
                 return (twin, Some(edit));
             }
         }
@@ -180,16 +207,17 @@ pub fn generate_with(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport>
         let index: String = written.iter().flat_map(|(_, _, e)| e.iter().map(|l| l.clone() + "\n")).collect();
         crate::io::write_atomic(&edits_dir.join("index.jsonl"), index.as_bytes())?;
     }
-    let labels: Vec<[bool; 6]> = written.iter().map(|(s, _, _)| s.reasons()).collect();
+    let labels: Vec<([bool; 6], bool)> = written.iter().map(|(s, _, _)| (s.reasons(), s.is_ambiguous())).collect();
     let per_split = write_splits(out, &labels, &ranges, width, height, name)?;
     let mut reason_counts = [0; 6];
-    for r in &labels {
+    let confuse = labels.iter().filter(|(_, c)| *c).count();
+    for (r, _) in labels.iter().filter(|(_, c)| !c) {
         for j in 0..6 {
             reason_counts[j] += r[j] as usize;
         }
     }
     let counterfactuals = written.iter().map(|(_, _, e)| e.len()).sum();
-    Ok(GenerateReport { count, reason_counts, per_split, counterfactuals })
+    Ok(GenerateReport { count, reason_counts, per_split, counterfactuals, confuse })
 }
 
 /// A scene's frame and its mask.
@@ -231,7 +259,7 @@ fn split_ranges(count: usize) -> Vec<std::ops::Range<usize>> {
 /// The actions and reasons files of each split.
 fn write_splits(
     out: &Path,
-    labels: &[[bool; 6]],
+    labels: &[([bool; 6], bool)],
     ranges: &[std::ops::Range<usize>],
     width: usize,
     height: usize,
@@ -241,12 +269,16 @@ fn write_splits(
     for ((split, _), range) in SPLIT_SHARES.iter().zip(ranges) {
         let (start, end) = (range.start, range.end);
         let (mut imgs, mut anns, mut reasons) = (Vec::new(), Vec::new(), Vec::new());
-        for (i, r) in labels.iter().enumerate().take(end).skip(start) {
+        for (i, (r, confuse)) in labels.iter().enumerate().take(end).skip(start) {
             let file_name = format!("{}.jpg", name(i));
             imgs.push(json!({"id": i, "file_name": file_name, "width": width, "height": height}));
             let cannot_left = r[0] || r[1] || r[2];
             let cannot_right = r[3] || r[4] || r[5];
-            anns.push(json!({"id": i, "category": [1, 0, (!cannot_left) as u8, (!cannot_right) as u8]}));
+            let mut category = vec![1, 0, (!cannot_left) as u8, (!cannot_right) as u8];
+            if *confuse {
+                category.push(1); // BDD-OIA's fifth entry: "confuse", skipped by the loader
+            }
+            anns.push(json!({"id": i, "category": category}));
             let mut reason = [0u8; 21];
             for (j, &idx) in SIX_IN_BDD_OIA.iter().enumerate() {
                 reason[idx] = r[j] as u8;

@@ -26,6 +26,7 @@ impl Scene {
         self.paint_sign(&mut img);
         self.paint_cars(&mut img);
         self.paint_lighting(&mut img);
+        self.paint_capture(&mut img);
         img
     }
 
@@ -61,8 +62,9 @@ impl Scene {
         let half = self.width as f32 * 0.009;
         for b in 0..=self.lanes {
             let color = if self.marking_yellow && b > 0 && b < self.lanes { yellow } else { white };
+            let paint = self.marking_paint.get(b).copied().unwrap_or(1.0);
             if self.solid[b] {
-                img.polygon(&self.strip(b as f32, 0.0, 0.97, half), color, 1.0);
+                img.polygon(&self.strip(b as f32, 0.0, 0.97, half), color, paint);
                 continue;
             }
             // Dashes of constant length on the ground: in depth t (a flat road, the
@@ -75,7 +77,7 @@ impl Scene {
                     (1.0 - DASH_NEAR / (d + DASH_LENGTH).max(DASH_NEAR)).min(0.97),
                 );
                 if t1 > t0 {
-                    img.polygon(&self.strip(b as f32, t0, t1, half), color, 1.0);
+                    img.polygon(&self.strip(b as f32, t0, t1, half), color, paint);
                 }
                 d += DASH_PERIOD;
             }

@@ -29,6 +29,8 @@ use serde::{Deserialize, Serialize};
 /// label sits on the boundary.
 pub const NEAR: f32 = 0.30;
 pub const FAR: f32 = 0.48;
+/// Cars beside ego within this depth of NEAR make a frame ambiguous (`is_ambiguous`).
+pub const AMBIGUOUS: f32 = 0.015;
 /// Dashed markings: metres from the bottom row to the camera's ground point, and the
 /// length and period of a dash on the ground.
 pub(super) const DASH_NEAR: f32 = 4.0;
@@ -133,6 +135,25 @@ pub struct Lighting {
     pub noise_seed: u64,
 }
 
+/// How the camera saw the frame (the `bdd-oia` preset; all off by default): fog thickening
+/// with depth, rain streaks, a glare spot, horizontal motion blur, JPEG quality. Painted
+/// after the lighting, in that order (capture.rs).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Capture {
+    /// Share of the fog colour at the horizon (0: none); below it falls with depth.
+    pub fog: f32,
+    /// Rain streaks drawn, and the seed of their places.
+    pub rain: usize,
+    pub rain_seed: u64,
+    /// A glare spot: centre (pixels), radius, added brightness at the centre.
+    pub glare: Option<[f32; 4]>,
+    /// Box blur along rows, in pixels (0: none).
+    pub motion_blur: usize,
+    /// JPEG quality the frame is stored at (None: the data set's default).
+    pub jpeg_quality: Option<u8>,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scene {
@@ -159,9 +180,26 @@ pub struct Scene {
     pub shadows: Vec<Shadow>,
     pub sign: Option<Sign>,
     pub lighting: Lighting,
+    /// Worn markings: each boundary's paint strength in (0, 1] (empty: all 1).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub marking_paint: Vec<f32>,
+    /// The label rule of the `bdd-oia` preset: a solid road edge beside the ego lane
+    /// counts as "solid line" on that side, as BDD-OIA's annotators often marked it
+    /// (there "no lane" and "solid line" come together); by default only a marking
+    /// between lanes does.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub edge_lines_count: bool,
+    #[serde(default, skip_serializing_if = "Capture::is_none")]
+    pub capture: Capture,
     /// Seeds the choices an edit makes (a new car's colour, a new lighting), so each
     /// edit of a scene is the same every time.
     pub edit_seed: u64,
+}
+
+impl Capture {
+    pub fn is_none(&self) -> bool {
+        *self == Capture::default()
+    }
 }
 
 pub(super) fn car_color(rng: &mut Rng) -> [f32; 3] {
@@ -282,6 +320,9 @@ impl Scene {
             shadows,
             sign,
             lighting,
+            marking_paint: Vec::new(),
+            edge_lines_count: false,
+            capture: Capture::default(),
             edit_seed: rng.next_u64(),
         }
     }
@@ -315,9 +356,18 @@ impl Scene {
             let lane = self.lane_beside(side);
             r[k] = self.cars.iter().any(|c| self.is_obstacle(c, side));
             r[k + 1] = lane.is_none();
-            r[k + 2] = lane.is_some() && self.solid[self.ego_boundary(side)];
+            r[k + 2] = (lane.is_some() || self.edge_lines_count) && self.solid[self.ego_boundary(side)];
         }
         r
+    }
+
+    /// A frame BDD-OIA would mark "confuse": a car in a lane beside ego within
+    /// [`AMBIGUOUS`] of the NEAR boundary, where whether it is an obstacle is a judgement
+    /// call. The loader skips such frames as it skips BDD-OIA's.
+    pub fn is_ambiguous(&self) -> bool {
+        self.cars.iter().any(|c| {
+            Side::BOTH.iter().any(|&s| self.lane_beside(s) == Some(c.lane)) && (c.depth - NEAR).abs() < AMBIGUOUS
+        })
     }
 
     /// Parameters a stored scene must satisfy before it is rendered (scenes.jsonl is a
@@ -345,6 +395,15 @@ impl Scene {
                 car.lane, car.depth, self.lanes
             ));
         }
+        if !self.marking_paint.is_empty() && self.marking_paint.len() != self.lanes + 1 {
+            return Err(format!("{} boundaries but {} marking_paint values", self.lanes + 1, self.marking_paint.len()));
+        }
+        let c = &self.capture;
+        if c.rain > 10_000 || c.motion_blur > 64 || c.jpeg_quality.is_some_and(|q| !(1..=100).contains(&q)) {
+            return Err(
+                "capture: rain over 10000 streaks, motion blur over 64 pixels or JPEG quality outside 1..=100".into()
+            );
+        }
         if self.cars.len() > 64 || self.buildings.len() > 64 || self.trees.len() > 64 || self.shadows.len() > 64 {
             return Err("more than 64 cars, buildings, trees or shadows".into());
         }
@@ -368,6 +427,9 @@ impl Scene {
             numbers.extend([s.t0, s.t1, s.b0, s.b1]);
         }
         numbers.extend(self.sign.iter().map(|s| s.depth));
+        numbers.extend(self.marking_paint.iter().copied());
+        numbers.push(self.capture.fog);
+        numbers.extend(self.capture.glare.iter().flatten().copied());
         if numbers.iter().any(|v| !v.is_finite() || v.abs() > 1e6) {
             return Err("a number that is not finite or over 10⁶ in magnitude".into());
         }
