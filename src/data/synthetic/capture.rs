@@ -6,8 +6,9 @@
 //!   opacity, their places drawn from `rain_seed`;
 //! - glare: brightness added as strength · (1 − r / radius)² within the radius;
 //! - motion blur: each row averaged over a window of 2·`motion_blur` + 1 pixels (the
-//!   window clipped at the frame's edges);
-//! then the frame is clamped to [0, 1]. JPEG quality applies when the frame is stored.
+//!   window clipped at the frame's edges).
+//!
+//! The frame is then clamped to [0, 1]. JPEG quality applies when the frame is stored.
 
 use super::scene::Scene;
 use crate::draw::Canvas;
