@@ -90,7 +90,9 @@ fn item(it: &Explained, vocab: &Vocabulary) -> String {
 /// best of them.
 pub fn eval_table(report: &crate::eval::report::EvalReport) -> String {
     let show = |v: f64| if v.is_finite() { format!("{v:.3}") } else { "–".into() };
-    let ci = |c: Option<[f64; 2]>| c.map_or(String::new(), |[lo, hi]| format!("<br><small style=\"white-space:nowrap\">{lo:.3}–{hi:.3}</small>"));
+    let ci = |c: Option<[f64; 2]>| {
+        c.map_or(String::new(), |[lo, hi]| format!("<br><small style=\"white-space:nowrap\">{lo:.3}–{hi:.3}</small>"))
+    };
     let mut h = String::from(
         "<table><tr><th></th><th>BLEU-4</th><th>reasons F1</th><th>reasons mF1</th><th>actions F1</th><th>actions mF1</th></tr>\n",
     );
