@@ -82,13 +82,8 @@ pub fn demo_config(data: &Path, out: &Path, epochs: usize, seed: u64) -> TrainCo
     }
 }
 
-pub fn run(args: &DemoArgs) -> Result<()> {
-    let out = &args.out;
-    if out.exists() && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false) && !args.force {
-        return Err(Error::new(format!("{} exists and is not empty: pass --force to overwrite it", out.display())));
-    }
-    let start = Instant::now();
-    let (data, run_dir) = (out.join("data"), out.join("run"));
+/// Step 1: the scenes, at the preset's frame size (the default's is the model's input).
+fn generate_scenes(args: &DemoArgs, data: &Path) -> Result<()> {
     let (height, width) = match args.preset {
         Preset::Default => FRAME,
         Preset::BddOia => crate::data::synthetic::preset::FRAME,
@@ -104,7 +99,18 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         twins: false,
         preset: args.preset,
     };
-    crate::data::synthetic::generate_with(&data, &generate)?;
+    crate::data::synthetic::generate_with(data, &generate)?;
+    Ok(())
+}
+
+pub fn run(args: &DemoArgs) -> Result<()> {
+    let out = &args.out;
+    if out.exists() && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false) && !args.force {
+        return Err(Error::new(format!("{} exists and is not empty: pass --force to overwrite it", out.display())));
+    }
+    let start = Instant::now();
+    let (data, run_dir) = (out.join("data"), out.join("run"));
+    generate_scenes(args, &data)?;
     println!(
         "\n2/4 training (MobileNetV2 ×0.35 encoder fine-tuned end to end, gated decoder, attention supervised) in {}",
         run_dir.display()

@@ -22,6 +22,17 @@ const IN_FIGURES: [usize; 5] = [0, 2, 3, 5, 6];
 /// The eval JSON keys of Table 2's columns.
 const KEYS: [&str; 5] = ["/bleu4", "/reasons/f1", "/reasons/mf1", "/actions/f1", "/actions/mf1"];
 
+/// A run's Table 2 figures, from its eval.json.
+fn five(s: &SeedRun) -> Result<[f64; 5]> {
+    let mut f = [0.0; 5];
+    for (v, key) in f.iter_mut().zip(KEYS) {
+        *v = s.eval.pointer(key).and_then(serde_json::Value::as_f64).ok_or_else(|| {
+            Error::new(format!("{}: no number at {key} (delete eval.json to evaluate again)", s.dir.display()))
+        })?;
+    }
+    Ok(f)
+}
+
 /// Every row over its seeds, the baselines of the test frames and the paired comparisons.
 pub(crate) fn summarize(cfg: &ReproduceConfig, rows: Vec<(&PaperRow, Vec<SeedRun>)>) -> Result<Reproduction> {
     let boot = |seed| Bootstrap { resamples: cfg.bootstrap, seed };
@@ -34,21 +45,7 @@ pub(crate) fn summarize(cfg: &ReproduceConfig, rows: Vec<(&PaperRow, Vec<SeedRun
         let runs = Runs::new(&seeds.iter().map(|s| s.predictions.clone()).collect::<Vec<_>>())
             .map_err(|e| e.context(row.name))?;
         let (_, ci) = runs.seed_mean(&boot(first.seed));
-        let per_seed: Vec<[f64; 5]> = seeds
-            .iter()
-            .map(|s| {
-                let mut f = [0.0; 5];
-                for (v, key) in f.iter_mut().zip(KEYS) {
-                    *v = s.eval.pointer(key).and_then(serde_json::Value::as_f64).ok_or_else(|| {
-                        Error::new(format!(
-                            "{}: no number at {key} (delete eval.json to evaluate again)",
-                            s.dir.display()
-                        ))
-                    })?;
-                }
-                Ok(f)
-            })
-            .collect::<Result<_>>()?;
+        let per_seed: Vec<[f64; 5]> = seeds.iter().map(five).collect::<Result<_>>()?;
         let n = per_seed.len() as f64;
         let ours: [f64; 5] = std::array::from_fn(|k| per_seed.iter().map(|f| f[k]).sum::<f64>() / n);
         let ours_std = (per_seed.len() > 1).then(|| {

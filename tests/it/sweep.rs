@@ -140,14 +140,10 @@ fn min(values: &[f64]) -> f64 {
     values.iter().copied().filter(|x| x.is_finite()).fold(f64::INFINITY, f64::min)
 }
 
-const PHRASES: [&str; 6] = [
-    "obstacles on the left lane",
-    "no lane on the left",
-    "solid line on the left",
-    "obstacles on the right lane",
-    "no lane on the right",
-    "solid line on the right",
-];
+/// The six reasons' phrases, the audit's per-reason keys.
+fn phrases() -> Vec<&'static str> {
+    ria::data::reasons::ReasonSet::Six.phrases()
+}
 
 #[test]
 #[ignore = "hours on two cores: the sweep behind docs/explain.md"]
@@ -199,7 +195,7 @@ fn tables(done: &[(&Row, Vec<Value>)]) {
         let lowest: Vec<f64> = a
             .iter()
             .map(|v| {
-                PHRASES
+                phrases()
                     .iter()
                     .map(|n| at(v, &format!("/counterfactual/per_reason/{n}/flip_rate")))
                     .fold(f64::INFINITY, f64::min)
@@ -284,7 +280,7 @@ fn tables(done: &[(&Row, Vec<Value>)]) {
             .iter()
             .zip(SEEDS)
             .map(|(v, s)| {
-                let low = PHRASES
+                let low = phrases()
                     .iter()
                     .map(|n| at(v, &format!("/counterfactual/per_reason/{n}/flip_rate")))
                     .fold(f64::INFINITY, f64::min);
