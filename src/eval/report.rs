@@ -229,6 +229,31 @@ impl EvalReport {
         [self.bleu4, self.reasons.f1, self.reasons.mf1, self.actions.f1, self.actions.mf1]
     }
 
+    /// The blind baselines beneath the model's row, in its columns, and the model's
+    /// margin over the best of them.
+    fn baseline_rows(&self, b: &Baselines) -> String {
+        // The five figures in the model row's columns (corpus BLEU and micro F1 blank).
+        let row = |name: &str, f: [String; 5]| {
+            let [b4, f1, mf1, af1, amf1] = f;
+            format!("{name:<16} {b4:>8} {:>8} {f1:>8} {mf1:>8} {:>8} {af1:>8} {amf1:>8}\n", "", "")
+        };
+        let show = |v: f64| if v.is_finite() { format!("{v:.3}") } else { "–".into() };
+        let mut s = String::from("blind baselines (labels only: what never looking at the image scores):\n");
+        for (name, figures) in b.rows() {
+            s += &row(name, figures.five().map(show));
+        }
+        let (ours, best) = (self.five(), b.best());
+        let margin = |k: usize| {
+            let d = ours[k] - best[k];
+            if d.is_finite() {
+                format!("{d:+.3}")
+            } else {
+                "–".into()
+            }
+        };
+        s + &row("ria − best", std::array::from_fn(margin))
+    }
+
     /// The paper's Table 2 layout, then the per-class table and grounding.
     pub fn table(&self) -> String {
         let mut s = String::new();
@@ -263,41 +288,7 @@ impl EvalReport {
             );
         }
         if let Some(b) = &self.baselines {
-            s += "blind baselines (labels only: what never looking at the image scores):\n";
-            for (name, row) in b.rows() {
-                let f = row.five();
-                s += &format!(
-                    "{:<16} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}\n",
-                    name,
-                    show(f[0]),
-                    "",
-                    show(f[1]),
-                    show(f[2]),
-                    "",
-                    show(f[3]),
-                    show(f[4])
-                );
-            }
-            let (ours, best) = (self.five(), b.best());
-            let margin = |k: usize| {
-                let d = ours[k] - best[k];
-                if d.is_finite() {
-                    format!("{d:+.3}")
-                } else {
-                    "–".into()
-                }
-            };
-            s += &format!(
-                "{:<16} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}\n",
-                "ria − best",
-                margin(0),
-                "",
-                margin(1),
-                margin(2),
-                "",
-                margin(3),
-                margin(4)
-            );
+            s += &self.baseline_rows(b);
         }
         s += "\n";
         s += &format!("{:<30} {:>7} {:>6} {:>6} {:>6} {:>7}\n", "class", "support", "tp", "fp", "fn", "F1");

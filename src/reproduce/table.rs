@@ -77,9 +77,23 @@ pub(crate) fn summarize(cfg: &ReproduceConfig, rows: Vec<(&PaperRow, Vec<SeedRun
         });
         all_runs.push(runs);
     }
+    let comparisons = compare_rows(&results, &all_runs, &boot(first.seed))?;
+    Ok(Reproduction {
+        data: cfg.data.clone(),
+        seeds: cfg.seeds,
+        bootstrap: cfg.bootstrap,
+        baselines,
+        rows: results,
+        comparisons,
+    })
+}
+
+/// The paper's comparisons of rows (`COMPARED`): each figure's difference with its
+/// interval over frames, seed by seed, and whether it is real.
+fn compare_rows(results: &[RowResult], all_runs: &[Runs], boot: &Bootstrap) -> Result<Vec<RowComparison>> {
     let mut comparisons = Vec::new();
     for (a, b) in COMPARED.into_iter().filter(|&(a, b)| a < all_runs.len() && b < all_runs.len()) {
-        let d = compare_runs(&all_runs[a], &all_runs[b], &boot(first.seed))?;
+        let d = compare_runs(&all_runs[a], &all_runs[b], boot)?;
         let differences: Vec<_> = IN_FIGURES.iter().map(|&f| d[f].clone()).collect();
         let per_seed_differences: Vec<[f64; 5]> = results[a]
             .per_seed
@@ -109,14 +123,7 @@ pub(crate) fn summarize(cfg: &ReproduceConfig, rows: Vec<(&PaperRow, Vec<SeedRun
             verdicts,
         });
     }
-    Ok(Reproduction {
-        data: cfg.data.clone(),
-        seeds: cfg.seeds,
-        bootstrap: cfg.bootstrap,
-        baselines,
-        rows: results,
-        comparisons,
-    })
+    Ok(comparisons)
 }
 
 fn interval(ci: Option<[f64; 2]>) -> String {
