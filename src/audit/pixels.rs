@@ -132,6 +132,8 @@ impl PixelTally {
         (1..=self.steps).map(|i| ((i * self.cells) as f64 / self.steps as f64).round() as usize).collect()
     }
 
+    // One function on purpose: the plans, the two batched runs and the tally read the
+    // variants back in the order they were queued; split, that order would cross calls.
     /// Runs every pixel intervention for the generated reasons of one batch of frames
     /// ([B, 3, H, W], normalized; the first is frame `first` of the audited set).
     #[allow(clippy::too_many_arguments)]

@@ -103,6 +103,8 @@ fn generate_scenes(args: &DemoArgs, data: &Path) -> Result<()> {
     Ok(())
 }
 
+// The demo's four steps in order, each a library call with its printed line; the
+// length is the steps' messages.
 pub fn run(args: &DemoArgs) -> Result<()> {
     let out = &args.out;
     if out.exists() && std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false) && !args.force {

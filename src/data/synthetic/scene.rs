@@ -238,6 +238,8 @@ pub(super) fn sample_tint(rng: &mut Rng) -> [f32; 3] {
 }
 
 impl Scene {
+    // One function on purpose: every parameter is drawn here, in a fixed order that
+    // defines the data set (reordering draws would change every stored scene).
     /// Draws a scene; the six reasons come out roughly balanced.
     pub fn sample(rng: &mut Rng, width: usize, height: usize) -> Scene {
         let (w, h) = (width as f32, height as f32);
