@@ -350,4 +350,65 @@ mod tests {
             }
         }
     }
+
+    /// The attention (ctx and alpha both outputs, so both gradient paths are checked),
+    /// the doubly stochastic penalty and the supervision loss: every input's gradient
+    /// against central differences in f64.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        let p = AttentionParams { batch: 2, regions: 5, dim: 3 };
+        let (x, h) = (random_f64(20, 2 * 5 * 3, -1.5, 1.5), random_f64(21, 2 * 3, -1.5, 1.5));
+        let forward = |v: &[Vec<f64>]| {
+            let (mut ctx, mut alpha) = (vec![0.0; 2 * 3], vec![0.0; 2 * 5]);
+            attention_forward(&mut ctx, &mut alpha, &v[0], &v[1], &p);
+            (ctx, alpha)
+        };
+        check_gradients(
+            "attention",
+            &[x, h],
+            &[0, 1],
+            |v| {
+                let (ctx, alpha) = forward(v);
+                [ctx, alpha].concat()
+            },
+            |v, dy, g| {
+                let (_, alpha) = forward(v);
+                let [dx, dh] = g else { unreachable!() };
+                let (dctx, dalpha) = dy.split_at(2 * 3);
+                attention_backward(Some(dx), Some(dh), Some(dctx), Some(dalpha), &v[0], &v[1], &alpha, &p);
+            },
+        );
+        // Three steps of [B 2, S 4] attention, held as one buffer; targets with zeros
+        // (unsupervised words) among them.
+        let (steps, len, batch, lambda) = (3, 8, 2, 0.7);
+        let alphas = random_f64(22, steps * len, 0.05, 0.6);
+        let targets: Vec<f64> = random_f64(23, steps * len, -0.5, 1.0).into_iter().map(|t| t.max(0.0)).collect();
+        let each = |v: &[f64]| v.chunks(len).map(|a| a.to_vec()).collect::<Vec<_>>();
+        let losses: [(&str, fn(&[&[f64]], &[f64], usize, f64) -> f64); 2] = [
+            ("attention penalty", |a, _, b, l| attention_penalty_forward(a, b, l)),
+            ("attention supervision", attention_supervision_forward),
+        ];
+        for (k, (what, loss)) in losses.into_iter().enumerate() {
+            check_gradients(
+                what,
+                &[alphas.clone()],
+                &[0],
+                |v| {
+                    let a = each(&v[0]);
+                    vec![loss(&a.iter().map(|a| &a[..]).collect::<Vec<_>>(), &targets, batch, lambda)]
+                },
+                |v, dy, g| {
+                    let a = each(&v[0]);
+                    let a: Vec<&[f64]> = a.iter().map(|a| &a[..]).collect();
+                    let mut d: Vec<Option<&mut [f64]>> = g[0].chunks_mut(len).map(Some).collect();
+                    if k == 0 {
+                        attention_penalty_backward(&mut d, dy[0], &a, batch, lambda);
+                    } else {
+                        attention_supervision_backward(&mut d, dy[0], &a, &targets, batch, lambda);
+                    }
+                },
+            );
+        }
+    }
 }

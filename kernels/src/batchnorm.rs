@@ -667,4 +667,74 @@ mod tests {
         assert!((rm[0] - 0.25).abs() < 1e-15, "0.9·0 + 0.1·2.5");
         assert!((rv[0] - (0.9 + 0.1 * 5.0 / 3.0)).abs() < 1e-15, "0.9·1 + 0.1·(5/3)");
     }
+
+    /// The statistics a training forward saves, for a backward to read.
+    fn saved(x: &[f64], gamma: &[f64], beta: &[f64], act: Activation, p: &BatchNormParams) -> [Vec<f64>; 3] {
+        let (mut y, mut mean, mut invstd) = (vec![0.0; x.len()], vec![0.0; p.channels], vec![0.0; p.channels]);
+        let (mut rm, mut rv) = (vec![0.0; p.channels], vec![1.0; p.channels]);
+        batchnorm2d_train_act_forward(&mut y, &mut mean, &mut invstd, &mut rm, &mut rv, x, gamma, beta, act, p);
+        [y, mean, invstd]
+    }
+
+    /// Training batch norm alone and fused with ReLU and ReLU6, and eval batch norm:
+    /// dx, dγ and dβ against central differences in f64. γ is large enough for ReLU6's
+    /// upper bound to be crossed, and the draw is checked to keep every activation input
+    /// off its kinks.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, off_zero, random_f64};
+        let p = BatchNormParams::new(2, 3, 5);
+        let x = random_f64(1, p.len(), -1.5, 1.5);
+        let beta = random_f64(3, p.channels, -0.5, 0.5);
+        for (act, gain) in [(Activation::Identity, 1.0), (Activation::Relu, 1.0), (Activation::Relu6, 4.0)] {
+            let gamma: Vec<f64> = off_zero(2, p.channels, 0.5, 1.5).iter().map(|g| g * gain).collect();
+            let [u, ..] = saved(&x, &gamma, &beta, Activation::Identity, &p);
+            let kink = u.iter().map(|&u| u.abs().min((u - 6.0).abs())).fold(f64::MAX, f64::min);
+            assert!(kink > 1e-3, "the draw puts an activation input {kink:e} from a kink");
+            if act == Activation::Relu6 {
+                assert!(u.iter().any(|&u| u > 6.0), "the draw never reaches ReLU6's bound");
+            }
+            check_gradients(
+                &format!("batchnorm2d_train_act ({act:?})"),
+                &[x.clone(), gamma, beta.clone()],
+                &[0, 1, 2],
+                |v| saved(&v[0], &v[1], &v[2], act, &p)[0].clone(),
+                |v, dy, g| {
+                    let [_, mean, invstd] = saved(&v[0], &v[1], &v[2], act, &p);
+                    let [dx, dgamma, dbeta] = g else { unreachable!() };
+                    let (dx, store) = (Some(&mut dx[..]), GradStore::Add);
+                    batchnorm2d_train_act_backward(
+                        dx,
+                        store,
+                        Some(dgamma),
+                        Some(dbeta),
+                        dy,
+                        &v[0],
+                        &mean,
+                        &invstd,
+                        &v[1],
+                        &v[2],
+                        act,
+                        &p,
+                    );
+                },
+            );
+        }
+        let (mean, var) = (random_f64(4, p.channels, -0.5, 0.5), random_f64(5, p.channels, 0.5, 1.5));
+        let gamma = off_zero(2, p.channels, 0.5, 1.5);
+        check_gradients(
+            "batchnorm2d_eval",
+            &[x, gamma, beta],
+            &[0, 1, 2],
+            |v| {
+                let mut y = vec![0.0; v[0].len()];
+                batchnorm2d_eval_forward(&mut y, &v[0], &mean, &var, &v[1], &v[2], &p);
+                y
+            },
+            |v, dy, g| {
+                let [dx, dgamma, dbeta] = g else { unreachable!() };
+                batchnorm2d_eval_backward(Some(dx), Some(dgamma), Some(dbeta), dy, &v[0], &mean, &var, &v[1], &p);
+            },
+        );
+    }
 }

@@ -266,4 +266,51 @@ mod tests {
             assert_close(&c_f, &c_n, 1e-5, "c'");
         }
     }
+
+    /// h' and c' with every input's gradient (x, h, c, both weights, both biases)
+    /// against central differences in f64, for both weight layouts.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        for transposed in [false, true] {
+            let (b, i, hs) = (2, 3, 4);
+            let p = LstmCellParams { batch: b, input_size: i, hidden_size: hs, weights_transposed: transposed };
+            let sizes = [b * i, b * hs, b * hs, 4 * hs * i, 4 * hs * hs, 4 * hs, 4 * hs];
+            let inputs: Vec<Vec<f64>> =
+                sizes.iter().enumerate().map(|(k, &n)| random_f64(k as u64 + 10, n, -1.0, 1.0)).collect();
+            let forward = |v: &[Vec<f64>]| {
+                let w = LstmWeights { weight_ih: &v[3], weight_hh: &v[4], bias_ih: &v[5], bias_hh: &v[6] };
+                let (mut h, mut c) = (vec![0.0; b * hs], vec![0.0; b * hs]);
+                let (mut gates, mut tanh_c) = (vec![0.0; 4 * b * hs], vec![0.0; b * hs]);
+                lstm_cell_forward(&mut h, &mut c, &mut gates, &mut tanh_c, &v[0], &v[1], &v[2], &w, &p, Par::Seq);
+                (h, c, gates, tanh_c)
+            };
+            check_gradients(
+                &format!("lstm_cell (weights transposed: {transposed})"),
+                &inputs,
+                &[0, 1, 2, 3, 4, 5, 6],
+                |v| {
+                    let (h, c, ..) = forward(v);
+                    [h, c].concat()
+                },
+                |v, dy, g| {
+                    let (_, _, gates, tanh_c) = forward(v);
+                    let w = LstmWeights { weight_ih: &v[3], weight_hh: &v[4], bias_ih: &v[5], bias_hh: &v[6] };
+                    let [dx, dh, dc, dweight_ih, dweight_hh, dbias_ih, dbias_hh] = g else { unreachable!() };
+                    let grads = LstmCellGrads {
+                        dx: Some(dx),
+                        dh: Some(dh),
+                        dc: Some(dc),
+                        dweight_ih: Some(dweight_ih),
+                        dweight_hh: Some(dweight_hh),
+                        dbias_ih: Some(dbias_ih),
+                        dbias_hh: Some(dbias_hh),
+                    };
+                    let (dh_out, dc_out) = dy.split_at(b * hs);
+                    let (x, h, c) = (&v[0], &v[1], &v[2]);
+                    lstm_cell_backward(grads, Some(dh_out), Some(dc_out), &gates, &tanh_c, x, h, c, &w, &p, Par::Seq);
+                },
+            );
+        }
+    }
 }

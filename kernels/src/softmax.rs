@@ -43,3 +43,23 @@ pub fn softmax_backward<T: Float>(
         },
     );
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// dx against central differences in f64.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        let len = 5;
+        let forward = |v: &[Vec<f64>]| {
+            let mut y = vec![0.0; v[0].len()];
+            softmax_forward(&mut y, &v[0], len);
+            y
+        };
+        check_gradients("softmax", &[random_f64(30, 3 * len, -2.0, 2.0)], &[0], forward, |v, dy, g| {
+            softmax_backward(&mut g[0], dy, &forward(v), len)
+        });
+    }
+}
