@@ -385,18 +385,19 @@ mod tests {
         let alphas = random_f64(22, steps * len, 0.05, 0.6);
         let targets: Vec<f64> = random_f64(23, steps * len, -0.5, 1.0).into_iter().map(|t| t.max(0.0)).collect();
         let each = |v: &[f64]| v.chunks(len).map(|a| a.to_vec()).collect::<Vec<_>>();
-        let losses: [(&str, fn(&[&[f64]], &[f64], usize, f64) -> f64); 2] = [
-            ("attention penalty", |a, _, b, l| attention_penalty_forward(a, b, l)),
-            ("attention supervision", attention_supervision_forward),
-        ];
-        for (k, (what, loss)) in losses.into_iter().enumerate() {
+        for (k, what) in ["attention penalty", "attention supervision"].into_iter().enumerate() {
             check_gradients(
                 what,
-                &[alphas.clone()],
+                std::slice::from_ref(&alphas),
                 &[0],
                 |v| {
                     let a = each(&v[0]);
-                    vec![loss(&a.iter().map(|a| &a[..]).collect::<Vec<_>>(), &targets, batch, lambda)]
+                    let a: Vec<&[f64]> = a.iter().map(|a| &a[..]).collect();
+                    if k == 0 {
+                        vec![attention_penalty_forward(&a, batch, lambda)]
+                    } else {
+                        vec![attention_supervision_forward(&a, &targets, batch, lambda)]
+                    }
                 },
                 |v, dy, g| {
                     let a = each(&v[0]);
