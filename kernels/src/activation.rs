@@ -190,4 +190,28 @@ mod tests {
             );
         }
     }
+
+    /// Each activation's backward (ReLU's and ReLU6's from x, sigmoid's and tanh's from
+    /// their output) against central differences in f64, inputs off the kinks.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, off_zero};
+        let x = off_zero(40, 24, 0.05, 3.2).iter().map(|v| v * 2.5).collect::<Vec<_>>();
+        assert!(x.iter().all(|v| (v - 6.0).abs() > 1e-3) && x.iter().any(|&v| v > 6.0));
+        type Pair = (&'static str, fn(&mut [f64], &[f64]), fn(&mut [f64], &[f64], &[f64], &[f64]));
+        let pairs: [Pair; 4] = [
+            ("relu", relu_forward, |dx, dy, x, _| relu_backward(dx, GradStore::Add, dy, x)),
+            ("relu6", relu6_forward, |dx, dy, x, _| relu6_backward(dx, GradStore::Add, dy, x)),
+            ("sigmoid", sigmoid_forward, |dx, dy, _, y| sigmoid_backward(dx, dy, y)),
+            ("tanh", tanh_forward, |dx, dy, _, y| tanh_backward(dx, dy, y)),
+        ];
+        for (what, forward, backward) in pairs {
+            let run = |v: &[Vec<f64>]| {
+                let mut y = vec![0.0; v[0].len()];
+                forward(&mut y, &v[0]);
+                y
+            };
+            check_gradients(what, std::slice::from_ref(&x), &[0], run, |v, dy, g| backward(&mut g[0], dy, &v[0], &run(v)));
+        }
+    }
 }

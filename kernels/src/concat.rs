@@ -87,3 +87,49 @@ pub fn split_backward<T: Float>(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// concat's and split's gradients against central differences in f64.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        let (sizes, outer, inner) = ([2usize, 1, 3], 2, 3);
+        let parts: Vec<Vec<f64>> =
+            sizes.iter().enumerate().map(|(k, &a)| random_f64(83 + k as u64, outer * a * inner, -1.0, 1.0)).collect();
+        let total = outer * 6 * inner;
+        check_gradients(
+            "concat",
+            &parts,
+            &[0, 1, 2],
+            |v| {
+                let mut y = vec![0.0; total];
+                concat_forward(&mut y, &v.iter().map(|x| &x[..]).collect::<Vec<_>>(), &sizes, outer, inner);
+                y
+            },
+            |_, dy, g| {
+                let mut d: Vec<Option<&mut [f64]>> = g.iter_mut().map(|g| Some(&mut g[..])).collect();
+                concat_backward(&mut d, dy, &sizes, outer, inner)
+            },
+        );
+        let x = random_f64(86, total, -1.0, 1.0);
+        let lens: Vec<usize> = sizes.iter().map(|a| outer * a * inner).collect();
+        check_gradients(
+            "split",
+            &[x],
+            &[0],
+            |v| {
+                let mut ys: Vec<Vec<f64>> = lens.iter().map(|&n| vec![0.0; n]).collect();
+                split_forward(&mut ys.iter_mut().map(|y| &mut y[..]).collect::<Vec<_>>(), &v[0], &sizes, outer, inner);
+                ys.concat()
+            },
+            |_, dy, g| {
+                let (a, rest) = dy.split_at(lens[0]);
+                let (b, c) = rest.split_at(lens[1]);
+                split_backward(&mut g[0], &[Some(a), Some(b), Some(c)], &sizes, outer, inner)
+            },
+        );
+    }
+}

@@ -41,3 +41,23 @@ pub fn dropout_forward<T: Float>(
 pub fn dropout_backward<T: Float>(dx: &mut [T], dy: &[T], mask: &[T]) {
     crate::activation::accumulate_with(dx, dy, mask, |d, m| d * m);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// dx against central differences in f64 (the mask is a function of the seed, so
+    /// every evaluation draws the same one).
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        let forward = |v: &[Vec<f64>]| {
+            let (mut y, mut mask) = (vec![0.0; v[0].len()], vec![0.0; v[0].len()]);
+            dropout_forward(&mut y, &mut mask, &v[0], 0.4, 9);
+            (y, mask)
+        };
+        let x = random_f64(87, 20, -1.0, 1.0);
+        assert!(forward(std::slice::from_ref(&x)).1.iter().any(|&m| m == 0.0), "the draw drops nothing");
+        check_gradients("dropout", &[x], &[0], |v| forward(v).0, |v, dy, g| dropout_backward(&mut g[0], dy, &forward(v).1));
+    }
+}

@@ -141,4 +141,41 @@ mod tests {
         assert_eq!(bits(&da), bits(&da_want));
         assert_eq!(bits(&db), bits(&db_want));
     }
+
+    /// add, the residual add + ReLU (from its output), mul and scale: every input's
+    /// gradient against central differences in f64.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, off_zero, random_f64};
+        let (a, b) = (random_f64(50, 12, -1.0, 1.0), off_zero(51, 12, 0.1, 1.0));
+        let sum: Vec<f64> = a.iter().zip(&b).map(|(a, b)| a + b).collect();
+        assert!(sum.iter().all(|s| s.abs() > 1e-3), "the draw puts a + b on ReLU's kink");
+        let inputs = [a, b];
+        let binary = |f: fn(&mut [f64], &[f64], &[f64])| {
+            move |v: &[Vec<f64>]| {
+                let mut y = vec![0.0; v[0].len()];
+                f(&mut y, &v[0], &v[1]);
+                y
+            }
+        };
+        check_gradients("add", &inputs, &[0, 1], binary(add_forward), |_, dy, g| {
+            let [da, db] = g else { unreachable!() };
+            add_backward(Some(da), Some(db), dy)
+        });
+        check_gradients("add_relu", &inputs, &[0, 1], binary(add_relu_forward), |v, dy, g| {
+            let y = binary(add_relu_forward)(v);
+            let [da, db] = g else { unreachable!() };
+            add_relu_backward(Some((da, GradStore::Add)), Some((db, GradStore::Add)), dy, &y)
+        });
+        check_gradients("mul", &inputs, &[0, 1], binary(mul_forward), |v, dy, g| {
+            let [da, db] = g else { unreachable!() };
+            mul_backward(Some(da), Some(db), dy, &v[0], &v[1])
+        });
+        let scale = |v: &[Vec<f64>]| {
+            let mut y = vec![0.0; v[0].len()];
+            scale_forward(&mut y, &v[0], -0.7);
+            y
+        };
+        check_gradients("scale", &inputs[..1], &[0], scale, |_, dy, g| scale_backward(&mut g[0], dy, -0.7));
+    }
 }

@@ -30,3 +30,23 @@ pub fn embedding_backward<T: Float>(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// dW against central differences in f64, an index repeated (its rows add up).
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        let (index, dim) = ([2usize, 0, 2, 3], 3);
+        let forward = |v: &[Vec<f64>]| {
+            let mut y = vec![0.0; index.len() * dim];
+            embedding_forward(&mut y, &v[0], &index, dim);
+            y
+        };
+        check_gradients("embedding", &[random_f64(82, 5 * dim, -1.0, 1.0)], &[0], forward, |_, dy, g| {
+            embedding_backward(&mut g[0], dy, &index, dim)
+        });
+    }
+}

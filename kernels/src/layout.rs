@@ -150,4 +150,19 @@ mod tests {
             }
         }
     }
+
+    /// dx against central differences in f64, tiles cut at the edges (17 × 3).
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        let (batch, rows, cols) = (2, 17, 3);
+        let forward = |v: &[Vec<f64>]| {
+            let mut y = vec![0.0; v[0].len()];
+            transpose_forward(&mut y, &v[0], batch, rows, cols);
+            y
+        };
+        check_gradients("transpose", &[random_f64(89, batch * rows * cols, -1.0, 1.0)], &[0], forward, |_, dy, g| {
+            transpose_backward(&mut g[0], dy, batch, rows, cols)
+        });
+    }
 }

@@ -125,4 +125,28 @@ mod tests {
             assert_close(&fast, &naive, 1e-5, "linear");
         }
     }
+
+    /// dx, dW and db against central differences in f64, both weight layouts.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        for transposed in [false, true] {
+            let p = LinearParams { weight_transposed: transposed, ..LinearParams::new(3, 4, 5) };
+            let inputs = [random_f64(60, 12, -1.0, 1.0), random_f64(61, 20, -1.0, 1.0), random_f64(62, 5, -1.0, 1.0)];
+            check_gradients(
+                &format!("linear (weight transposed: {transposed})"),
+                &inputs,
+                &[0, 1, 2],
+                |v| {
+                    let mut y = vec![0.0; 15];
+                    linear_forward(&mut y, &v[0], &v[1], Some(&v[2]), &p, Par::Seq);
+                    y
+                },
+                |v, dy, g| {
+                    let [dx, dw, db] = g else { unreachable!() };
+                    linear_backward(Some(dx), Some(dw), Some(db), dy, &v[0], &v[1], &p, Par::Seq)
+                },
+            );
+        }
+    }
 }

@@ -77,3 +77,32 @@ pub fn cross_entropy_backward<T: Float>(
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// dlogits against central differences in f64, mean and sum, a row ignored.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        let (classes, target) = (4, [2i64, -100, 0]);
+        for reduction in [Reduction::Mean, Reduction::Sum] {
+            let forward = |v: &[Vec<f64>]| {
+                let mut probs = vec![0.0; v[0].len()];
+                let (loss, kept) = cross_entropy_forward(&mut probs, &v[0], &target, classes, -100, reduction);
+                (loss, kept, probs)
+            };
+            check_gradients(
+                &format!("cross_entropy ({reduction:?})"),
+                &[random_f64(88, 12, -2.0, 2.0)],
+                &[0],
+                |v| vec![forward(v).0],
+                |v, dy, g| {
+                    let (_, kept, probs) = forward(v);
+                    cross_entropy_backward(&mut g[0], dy[0], &probs, &target, classes, -100, kept, reduction)
+                },
+            );
+        }
+    }
+}

@@ -429,4 +429,28 @@ mod tests {
             assert_close(&db, &expect_b, 1e-5, "dB");
         }
     }
+
+    /// dA and dB against central differences in f64, for every transposition, batched.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        for (transpose_a, transpose_b) in [(false, false), (true, false), (false, true), (true, true)] {
+            let p = MatmulParams { batch: 2, m: 3, n: 4, k: 5, transpose_a, transpose_b };
+            let inputs = [random_f64(70, 2 * 3 * 5, -1.0, 1.0), random_f64(71, 2 * 5 * 4, -1.0, 1.0)];
+            check_gradients(
+                &format!("matmul (Aᵀ {transpose_a}, Bᵀ {transpose_b})"),
+                &inputs,
+                &[0, 1],
+                |v| {
+                    let mut c = vec![0.0; 2 * 3 * 4];
+                    matmul_forward(&mut c, &v[0], &v[1], &p, Par::Seq);
+                    c
+                },
+                |v, dc, g| {
+                    let [da, db] = g else { unreachable!() };
+                    matmul_backward(Some(da), Some(db), dc, &v[0], &v[1], &p, Par::Seq)
+                },
+            );
+        }
+    }
 }

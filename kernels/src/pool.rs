@@ -302,4 +302,31 @@ mod tests {
             prop_assert_eq!(arg, arg_ref);
         }
     }
+
+    /// Max pooling (padded, strided; values 0.05 apart so no step reaches a tie) and
+    /// global average pooling against central differences in f64.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        let p = MaxPool2dParams { batch: 2, channels: 2, in_h: 5, in_w: 6, kernel: 3, stride: 2, pad: 1 };
+        let len = 2 * 2 * 5 * 6;
+        let x: Vec<f64> = (0..len).map(|i| ((i * 37) % len) as f64 * 0.05 - 1.0).collect();
+        let out = 2 * 2 * p.out_h() * p.out_w();
+        let forward = |v: &[Vec<f64>]| {
+            let (mut y, mut argmax) = (vec![0.0; out], vec![0u32; out]);
+            maxpool2d_forward(&mut y, &mut argmax, &v[0], &p);
+            (y, argmax)
+        };
+        check_gradients("maxpool2d", &[x], &[0], |v| forward(v).0, |v, dy, g| {
+            maxpool2d_backward(&mut g[0], dy, &forward(v).1, &p)
+        });
+        let gap = |v: &[Vec<f64>]| {
+            let mut y = vec![0.0; 4];
+            global_avg_pool_forward(&mut y, &v[0], 4, 7);
+            y
+        };
+        check_gradients("global_avg_pool", &[random_f64(80, 28, -1.0, 1.0)], &[0], gap, |_, dy, g| {
+            global_avg_pool_backward(&mut g[0], dy, 4, 7)
+        });
+    }
 }

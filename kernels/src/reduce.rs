@@ -49,3 +49,23 @@ pub fn mean_axis_backward<T: Float>(
         }
     });
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// dx against central differences in f64.
+    #[test]
+    fn backward_matches_finite_differences() {
+        use crate::testing::{check_gradients, random_f64};
+        let p = MeanAxisParams { outer: 2, axis: 3, inner: 4 };
+        let forward = |v: &[Vec<f64>]| {
+            let mut y = vec![0.0; 8];
+            mean_axis_forward(&mut y, &v[0], &p);
+            y
+        };
+        check_gradients("mean (axis)", &[random_f64(81, 24, -1.0, 1.0)], &[0], forward, |_, dy, g| {
+            mean_axis_backward(&mut g[0], dy, &p)
+        });
+    }
+}
