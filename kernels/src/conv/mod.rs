@@ -485,4 +485,73 @@ mod tests {
             check_against_naive(Conv2dParams::square(batch, 16, 12, 10, 8, 3, 2, 1), 7, false);
         }
     }
+
+    /// One convolution's x, w and bias gradients against central differences in f64,
+    /// through `forward` and `backward` (which add into their buffers).
+    fn check_conv(
+        what: &str,
+        p: &Conv2dParams,
+        forward: impl Fn(&mut [f64], &[f64], &[f64], &[f64]),
+        backward: impl Fn(&mut [f64], &mut [f64], &mut [f64], &[f64], &[f64], &[f64]),
+    ) {
+        use crate::testing::{check_gradients, random_f64};
+        let inputs = [random_f64(90, p.x_len(), -1.0, 1.0), random_f64(91, p.w_len(), -1.0, 1.0), random_f64(92, p.out_channels, -1.0, 1.0)];
+        check_gradients(
+            what,
+            &inputs,
+            &[0, 1, 2],
+            |v| {
+                let mut y = vec![0.0; p.y_len()];
+                forward(&mut y, &v[0], &v[1], &v[2]);
+                y
+            },
+            |v, dy, g| {
+                let [dx, dw, db] = g else { unreachable!() };
+                backward(dx, dw, db, dy, &v[0], &v[1])
+            },
+        );
+    }
+
+    /// Every path the dispatch takes (im2col with groups, dilation, strides and padding;
+    /// pointwise; depthwise, general and MobileNetV2's 3×3 at strides 1 and 2), Winograd's
+    /// F(2×2) and F(4×4) forward and data gradient and its weight gradient called
+    /// directly (the dispatch takes them only from 64 channels), and the naive pair.
+    #[test]
+    fn backward_matches_finite_differences() {
+        let square = Conv2dParams::square;
+        let general = Conv2dParams {
+            kernel_w: 2,
+            stride_w: 1,
+            pad_w: 0,
+            dilation_h: 2,
+            groups: 2,
+            ..square(2, 4, 7, 6, 6, 3, 2, 1)
+        };
+        let depthwise = Conv2dParams { kernel_h: 2, groups: 3, ..square(2, 3, 6, 5, 6, 3, 1, 1) };
+        let cases = [
+            ("conv2d (im2col: groups 2, dilation 2, stride 2×1)", general),
+            ("conv2d (pointwise)", square(2, 3, 4, 5, 4, 1, 1, 0)),
+            ("conv2d (depthwise 2×3, 2 outputs per channel)", depthwise),
+            ("conv2d (depthwise 3×3, stride 1)", Conv2dParams { groups: 3, ..square(2, 3, 6, 7, 3, 3, 1, 1) }),
+            ("conv2d (depthwise 3×3, stride 2)", Conv2dParams { groups: 3, ..square(2, 3, 7, 6, 3, 3, 2, 1) }),
+        ];
+        for (what, p) in cases {
+            p.validate().unwrap();
+            assert!(!winograd::applies(&p));
+            check_conv(what, &p, |y, x, w, b| conv2d_forward(y, x, w, Some(b), &p, Par::Seq), |dx, dw, db, dy, x, w| {
+                conv2d_backward(Some(dx), GradStore::Add, Some(dw), Some(db), dy, x, w, &p, Par::Seq)
+            });
+            check_conv(&format!("{what}, naive"), &p, |y, x, w, b| conv2d_naive_forward(y, x, w, Some(b), &p), |dx, dw, db, dy, x, w| {
+                conv2d_naive_backward(Some(dx), Some(dw), Some(db), dy, x, w, &p)
+            });
+        }
+        let p = square(2, 2, 7, 9, 3, 3, 1, 1);
+        for tile in [winograd::Tile::F2, winograd::Tile::F4] {
+            check_conv(&format!("winograd {tile:?}"), &p, |y, x, w, b| winograd::forward_with(tile, y, x, w, Some(b), &p, Par::Seq), |dx, dw, db, dy, x, w| {
+                winograd::data_gradient_with(tile, dx, GradStore::Add, dy, w, &p, Par::Seq);
+                winograd::weight_gradient(dw, dy, x, &p, Par::Seq);
+                bias_backward(db, dy, &p);
+            });
+        }
+    }
 }
