@@ -211,7 +211,9 @@ mod tests {
                 forward(&mut y, &v[0]);
                 y
             };
-            check_gradients(what, std::slice::from_ref(&x), &[0], run, |v, dy, g| backward(&mut g[0], dy, &v[0], &run(v)));
+            check_gradients(what, std::slice::from_ref(&x), &[0], run, |v, dy, g| {
+                backward(&mut g[0], dy, &v[0], &run(v))
+            });
         }
     }
 }

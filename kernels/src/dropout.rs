@@ -57,7 +57,13 @@ mod tests {
             (y, mask)
         };
         let x = random_f64(87, 20, -1.0, 1.0);
-        assert!(forward(std::slice::from_ref(&x)).1.iter().any(|&m| m == 0.0), "the draw drops nothing");
-        check_gradients("dropout", &[x], &[0], |v| forward(v).0, |v, dy, g| dropout_backward(&mut g[0], dy, &forward(v).1));
+        assert!(forward(std::slice::from_ref(&x)).1.contains(&0.0), "the draw drops nothing");
+        check_gradients(
+            "dropout",
+            &[x],
+            &[0],
+            |v| forward(v).0,
+            |v, dy, g| dropout_backward(&mut g[0], dy, &forward(v).1),
+        );
     }
 }

@@ -317,9 +317,13 @@ mod tests {
             maxpool2d_forward(&mut y, &mut argmax, &v[0], &p);
             (y, argmax)
         };
-        check_gradients("maxpool2d", &[x], &[0], |v| forward(v).0, |v, dy, g| {
-            maxpool2d_backward(&mut g[0], dy, &forward(v).1, &p)
-        });
+        check_gradients(
+            "maxpool2d",
+            &[x],
+            &[0],
+            |v| forward(v).0,
+            |v, dy, g| maxpool2d_backward(&mut g[0], dy, &forward(v).1, &p),
+        );
         let gap = |v: &[Vec<f64>]| {
             let mut y = vec![0.0; 4];
             global_avg_pool_forward(&mut y, &v[0], 4, 7);

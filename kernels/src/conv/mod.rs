@@ -495,7 +495,11 @@ mod tests {
         backward: impl Fn(&mut [f64], &mut [f64], &mut [f64], &[f64], &[f64], &[f64]),
     ) {
         use crate::testing::{check_gradients, random_f64};
-        let inputs = [random_f64(90, p.x_len(), -1.0, 1.0), random_f64(91, p.w_len(), -1.0, 1.0), random_f64(92, p.out_channels, -1.0, 1.0)];
+        let inputs = [
+            random_f64(90, p.x_len(), -1.0, 1.0),
+            random_f64(91, p.w_len(), -1.0, 1.0),
+            random_f64(92, p.out_channels, -1.0, 1.0),
+        ];
         check_gradients(
             what,
             &inputs,
@@ -538,20 +542,33 @@ mod tests {
         for (what, p) in cases {
             p.validate().unwrap();
             assert!(!winograd::applies(&p));
-            check_conv(what, &p, |y, x, w, b| conv2d_forward(y, x, w, Some(b), &p, Par::Seq), |dx, dw, db, dy, x, w| {
-                conv2d_backward(Some(dx), GradStore::Add, Some(dw), Some(db), dy, x, w, &p, Par::Seq)
-            });
-            check_conv(&format!("{what}, naive"), &p, |y, x, w, b| conv2d_naive_forward(y, x, w, Some(b), &p), |dx, dw, db, dy, x, w| {
-                conv2d_naive_backward(Some(dx), Some(dw), Some(db), dy, x, w, &p)
-            });
+            check_conv(
+                what,
+                &p,
+                |y, x, w, b| conv2d_forward(y, x, w, Some(b), &p, Par::Seq),
+                |dx, dw, db, dy, x, w| {
+                    conv2d_backward(Some(dx), GradStore::Add, Some(dw), Some(db), dy, x, w, &p, Par::Seq)
+                },
+            );
+            check_conv(
+                &format!("{what}, naive"),
+                &p,
+                |y, x, w, b| conv2d_naive_forward(y, x, w, Some(b), &p),
+                |dx, dw, db, dy, x, w| conv2d_naive_backward(Some(dx), Some(dw), Some(db), dy, x, w, &p),
+            );
         }
         let p = square(2, 2, 7, 9, 3, 3, 1, 1);
         for tile in [winograd::Tile::F2, winograd::Tile::F4] {
-            check_conv(&format!("winograd {tile:?}"), &p, |y, x, w, b| winograd::forward_with(tile, y, x, w, Some(b), &p, Par::Seq), |dx, dw, db, dy, x, w| {
-                winograd::data_gradient_with(tile, dx, GradStore::Add, dy, w, &p, Par::Seq);
-                winograd::weight_gradient(dw, dy, x, &p, Par::Seq);
-                bias_backward(db, dy, &p);
-            });
+            check_conv(
+                &format!("winograd {tile:?}"),
+                &p,
+                |y, x, w, b| winograd::forward_with(tile, y, x, w, Some(b), &p, Par::Seq),
+                |dx, dw, db, dy, x, w| {
+                    winograd::data_gradient_with(tile, dx, GradStore::Add, dy, w, &p, Par::Seq);
+                    winograd::weight_gradient(dw, dy, x, &p, Par::Seq);
+                    bias_backward(db, dy, &p);
+                },
+            );
         }
     }
 }

@@ -415,3 +415,98 @@ fn weight_gradients<T: Float>(
     };
     join_for_work(par, n * 4 * d * (2 * d + de), input_side, hidden_side);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{check_gradients, random_f64};
+
+    /// The batch's outputs, whole-batch time-major, in the order logits, h_1..T,
+    /// c_1..T, alpha, context, gate.
+    fn outputs(groups: &[DecoderGroup<f64>], p: &DecoderParams) -> Vec<f64> {
+        let (d, s, v, xw) = (p.hidden, p.regions, p.vocab, p.input());
+        let every = |width, offset, pick: &dyn Fn(&DecoderActivations<f64>) -> &[f64]| -> Vec<f64> {
+            (0..p.steps).flat_map(|t| gather_step(groups, t + offset, width, pick)).collect()
+        };
+        let context: Vec<f64> = every(xw, 0, &|a| &a.x).chunks_exact(xw).flat_map(|row| row[..d].to_vec()).collect();
+        let gate = if p.gate { every(d, 0, &|a| &a.gate) } else { Vec::new() };
+        [
+            every(v, 0, &|a| &a.logits),
+            every(d, 1, &|a| &a.h),
+            every(d, 1, &|a| &a.c),
+            every(s, 0, &|a| &a.alpha),
+            context,
+            gate,
+        ]
+        .concat()
+    }
+
+    /// The teacher-forced decoder over a batch of three (two groups of unequal size),
+    /// gate on and off: the gradient of every output (logits, h, c, attention, context,
+    /// gate) reaches the regions, h_0, c_0 and every weight, against central
+    /// differences in f64.
+    #[test]
+    fn backward_matches_finite_differences() {
+        for gate in [true, false] {
+            let p = DecoderParams { batch: 3, regions: 4, hidden: 3, embed: 2, vocab: 5, steps: 3, gate };
+            let (b, d, v, xw) = (p.batch, p.hidden, p.vocab, p.input());
+            let words = [0, 1, 4, 2, 2, 3, 1, 0, 4];
+            let mut sizes = vec![b * p.regions * d, b * d, b * d, 4 * d * xw, 4 * d * d, 4 * d, 4 * d];
+            sizes.extend(if gate { vec![d * d, d] } else { vec![0, 0] });
+            sizes.extend([v * d, v, v * p.embed]);
+            let inputs: Vec<Vec<f64>> =
+                sizes.iter().enumerate().map(|(k, &n)| random_f64(100 + k as u64, n, -1.0, 1.0)).collect();
+            fn weights(x: &[Vec<f64>], gate: bool) -> DecoderWeights<'_, f64> {
+                DecoderWeights {
+                    weight_ih: &x[3],
+                    weight_hh: &x[4],
+                    bias_ih: &x[5],
+                    bias_hh: &x[6],
+                    gate_weight: gate.then_some(&x[7][..]),
+                    gate_bias: gate.then_some(&x[8][..]),
+                    out_weight: &x[9],
+                    out_bias: &x[10],
+                    embed: &x[11],
+                }
+            }
+            let forward =
+                |x: &[Vec<f64>]| decoder_batch_forward(&x[0], &x[1], &x[2], &words, &weights(x, gate), &p, Par::Seq);
+            let wrt: Vec<usize> = (0..12).filter(|&k| gate || !(7..=8).contains(&k)).collect();
+            check_gradients(
+                &format!("decoder (gate {gate})"),
+                &inputs,
+                &wrt,
+                |x| outputs(&forward(x), &p),
+                |x, dy, g| {
+                    let n = p.steps * b;
+                    let (logits, rest) = dy.split_at(n * v);
+                    let (h, rest) = rest.split_at(n * d);
+                    let (c, rest) = rest.split_at(n * d);
+                    let (alpha, rest) = rest.split_at(n * p.regions);
+                    let (context, dgate) = rest.split_at(n * d);
+                    let dout = DecoderOutputGrads { h, c, alpha, context, gate: dgate, logits };
+                    let [regions, h0, c0, weight_ih, weight_hh, bias_ih, bias_hh, gate_weight, gate_bias, out_weight, out_bias, embed] =
+                        g
+                    else {
+                        unreachable!()
+                    };
+                    let grads = DecoderGrads {
+                        regions: Some(regions),
+                        h0: Some(h0),
+                        c0: Some(c0),
+                        weight_ih: Some(weight_ih),
+                        weight_hh: Some(weight_hh),
+                        bias_ih: Some(bias_ih),
+                        bias_hh: Some(bias_hh),
+                        gate_weight: gate.then_some(gate_weight),
+                        gate_bias: gate.then_some(gate_bias),
+                        out_weight: Some(out_weight),
+                        out_bias: Some(out_bias),
+                        embed: Some(embed),
+                    };
+                    decoder_batch_backward(grads, &dout, &forward(x), &x[0], &weights(x, gate), &p, Par::Seq);
+                },
+            );
+        }
+    }
+}
