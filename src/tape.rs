@@ -16,7 +16,7 @@
 //! `Display` prints one line per leaf and per op with every shape, so an auditor can
 //! read exactly what ran.
 
-use crate::dist::Collective;
+use crate::ops::batchnorm::SharedBatchNorm;
 use crate::params::{ParamId, ParamStore};
 use crate::pool::BufferPool;
 use crate::tensor::{Shape, Tensor};
@@ -185,9 +185,9 @@ pub struct Tape<'s, T: Float> {
     tags: Option<Vec<(String, Var)>>,
     /// How often each name was tagged, so repeats get distinct names.
     tag_counts: HashMap<String, usize>,
-    /// With data-parallel training and `--sync-batchnorm`: the ranks whose batches
-    /// training-mode batch norm takes its statistics over (ops/batchnorm.rs).
-    batchnorm_sync: Option<Arc<dyn Collective>>,
+    /// With data-parallel training and `--sync-batchnorm`: the batch norm that takes its
+    /// statistics over every rank's batch (ops/batchnorm.rs defines it, dist implements it).
+    shared_batchnorm: Option<Arc<dyn SharedBatchNorm<T>>>,
     /// Buffers the tape is done with, for outputs that are written in full (src/pool.rs).
     pool: BufferPool<T>,
 }
@@ -231,7 +231,7 @@ impl<'s, T: Float> Tape<'s, T> {
             trace: None,
             tags: None,
             tag_counts: HashMap::new(),
-            batchnorm_sync: None,
+            shared_batchnorm: None,
             pool: if recording { BufferPool::new() } else { BufferPool::for_inference() },
         }
     }
@@ -279,12 +279,14 @@ impl<'s, T: Float> Tape<'s, T> {
         self.pool.give(buf);
     }
 
-    /// Training-mode batch norm on this tape takes its statistics over all ranks' batches.
-    pub fn sync_batchnorm(&mut self, dist: Arc<dyn Collective>) {
-        self.batchnorm_sync = Some(dist);
+    /// Training-mode batch norm on this tape takes its statistics from `shared` (over
+    /// every rank's batch: dist's `SyncBatchNorm`); over one replica it is the tape's own.
+    pub fn sync_batchnorm(&mut self, shared: Arc<dyn SharedBatchNorm<T>>) {
+        assert!(self.recording, "sync_batchnorm: synchronized batch norm is for training tapes");
+        self.shared_batchnorm = (shared.replicas() > 1).then_some(shared);
     }
-    pub fn batchnorm_sync(&self) -> Option<Arc<dyn Collective>> {
-        self.batchnorm_sync.clone()
+    pub fn shared_batchnorm(&self) -> Option<Arc<dyn SharedBatchNorm<T>>> {
+        self.shared_batchnorm.clone()
     }
 
     pub fn is_recording(&self) -> bool {

@@ -19,6 +19,7 @@
 //! (N simulated ranks on threads of one process: the test suite's), and `mpi::Mpi`
 //! (behind the cargo feature `mpi`).
 
+pub mod batchnorm;
 pub mod threads;
 
 #[cfg(feature = "mpi")]

@@ -83,7 +83,7 @@ impl BatchNorm2d {
             let (g, b) = (tape.param(self.weight), tape.param(self.bias));
             return tape.batchnorm2d_eval_act(x, g, b, &self.state, act);
         }
-        let synced = tape.batchnorm_sync().is_some_and(|d| d.size() > 1);
+        let synced = tape.shared_batchnorm().is_some();
         if training && act != Activation::Identity && !tape.names_values() && !synced {
             let (g, b) = (tape.param(self.weight), tape.param(self.bias));
             return tape.batchnorm2d_act(x, g, b, &self.state, act);

@@ -1,13 +1,11 @@
 //! Batch normalization on the tape, in training mode (batch statistics; the running
 //! ones are updated in the store) or eval mode (running statistics).
 
-use crate::dist::Collective;
 use crate::params::ParamId;
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::batchnorm::*;
 use ria_kernels::Float;
-use std::sync::Arc;
 
 /// The buffers of one batchnorm layer in the store.
 #[derive(Clone, Copy, Debug)]
@@ -59,59 +57,16 @@ impl<T: Float> Op<T> for BatchNormTrainOp<T> {
     }
 }
 
-/// Batch norm synchronized across ranks (torch.nn.SyncBatchNorm): the statistics are
-/// those of all ranks' batches together, M values per channel in all. Forward sums
-/// Σ x, then Σ (x − mean)², over the ranks; backward sums the ranks' Σ dy and Σ dy·x̂
-/// for dx, while dγ and dβ take this rank's sums only (the gradient all-reduce adds the
-/// ranks'). Cross-rank sums run in f64.
-struct SyncBatchNormOp<T> {
-    p: BatchNormParams,
-    count: usize,
-    saved_mean: Vec<T>,
-    saved_invstd: Vec<T>,
-    dist: Arc<dyn Collective>,
-}
-
-impl<T: Float> Op<T> for SyncBatchNormOp<T> {
-    fn name(&self) -> &'static str {
-        "batchnorm2d(train, synchronized)"
-    }
-    fn attributes(&self) -> String {
-        format!(
-            "eps {} momentum {}, {} ranks, {} values per channel",
-            self.p.eps,
-            self.p.momentum,
-            self.dist.size(),
-            self.count
-        )
-    }
-    fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
-        let (x, gamma) = (ctx.input(0), ctx.input(1));
-        let Some(dy) = ctx.output_grad(0) else { return };
-        let mut g = ctx.input_grads_stored(&[true]).into_iter();
-        let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
-        let (dgamma, dbeta) = (dgamma.map(|g| g.0), dbeta.map(|g| g.0));
-        let local = batchnorm2d_grad_sums(dy, x, &self.saved_mean, &self.saved_invstd, &self.p);
-        batchnorm2d_accumulate_affine(dgamma, dbeta, &local);
-        let mut flat: Vec<f64> = local.iter().flat_map(|&(a, b)| [a.to_f64(), b.to_f64()]).collect();
-        sync(&*self.dist, &mut flat);
-        let global: Vec<(T, T)> = flat.chunks_exact(2).map(|v| (T::from_f64(v[0]), T::from_f64(v[1]))).collect();
-        if let Some((dx, store)) = dx {
-            let (mean, invstd) = (&self.saved_mean, &self.saved_invstd);
-            batchnorm2d_train_input_grad(dx, store, dy, x, mean, invstd, gamma, &global, self.count, &self.p);
-        }
-    }
-    fn reads(&self) -> Reads {
-        Reads::INPUTS
-    }
-}
-
-/// An all-reduce inside a tape op, which cannot return an error: a failure of another
-/// rank ends this one too (the training loop reports the rank that failed first).
-fn sync(dist: &dyn Collective, buf: &mut [f64]) {
-    if let Err(e) = dist.all_reduce_f64(buf) {
-        panic!("synchronized batch norm: {e}");
-    }
+/// A training batch norm whose statistics are not this batch's alone: data-parallel
+/// training's synchronized batch norm, over all ranks' batches (src/dist/batchnorm.rs).
+/// This layer defines the seam so that the engine knows nothing of ranks: a tape handed
+/// one (`Tape::sync_batchnorm`) is in `Mode::TrainSynced` and calls it for every
+/// training-mode batch norm, which then records its own op.
+pub trait SharedBatchNorm<T: Float> {
+    /// How many replicas' batches the statistics are over.
+    fn replicas(&self) -> usize;
+    /// y = bn(x) recorded on `tape`, the running statistics moved in its store.
+    fn forward(&self, tape: &mut Tape<'_, T>, x: Var, gamma: Var, beta: Var, state: &BatchNormState) -> Var;
 }
 
 struct BatchNormEvalOp(BatchNormParams);
@@ -147,10 +102,7 @@ impl<T: Float> Tape<'_, T> {
     /// between them; the bits of `batchnorm2d` then `activation` (tests/it/models.rs).
     /// Not with batch norm synchronized across ranks (layers use the separate ops there).
     pub fn batchnorm2d_act(&mut self, x: Var, gamma: Var, beta: Var, state: &BatchNormState, act: Activation) -> Var {
-        assert!(
-            self.batchnorm_sync().filter(|d| d.size() > 1).is_none(),
-            "batchnorm2d_act: not with synchronized batch norm"
-        );
+        assert!(self.shared_batchnorm().is_none(), "batchnorm2d_act: not with synchronized batch norm");
         self.batchnorm2d_with(x, gamma, beta, state, true, act)
     }
 
@@ -176,6 +128,10 @@ impl<T: Float> Tape<'_, T> {
             eps: state.eps,
             momentum: state.momentum,
         };
+        if let Some(shared) = self.shared_batchnorm().filter(|_| training) {
+            assert_eq!(act, Activation::Identity, "batchnorm2d: no activation with synchronized batch norm");
+            return shared.forward(self, x, gamma, beta, state);
+        }
         // Training and eval forward both write every element of y.
         let mut y = self.output_buffer(s.clone());
         if training {
@@ -195,8 +151,8 @@ impl<T: Float> Tape<'_, T> {
         }
     }
 
-    /// `batchnorm2d_with`'s training mode, writing y: the batch statistics (all ranks'
-    /// with synchronized batch norm), the running ones moved in the store, the op.
+    /// `batchnorm2d_with`'s training mode, writing y: the batch statistics, the running
+    /// ones moved in the store, the op.
     #[allow(clippy::too_many_arguments)]
     fn batchnorm2d_training(
         &mut self,
@@ -209,76 +165,25 @@ impl<T: Float> Tape<'_, T> {
         act: Activation,
     ) -> Var {
         let (n, c) = (p.batch, p.channels);
-        let sync = self.batchnorm_sync().filter(|d| d.size() > 1);
         assert!(
-            sync.is_some() || n * p.spatial > 1,
+            n * p.spatial > 1,
             "batchnorm2d: training needs more than one value per channel, got input {}",
             self.shape(x)
-        );
-        assert!(
-            sync.is_none() || act == Activation::Identity,
-            "batchnorm2d: no activation with synchronized batch norm"
         );
         // The running statistics leave the store for the kernel call and come back updated.
         let mut rm = std::mem::take(&mut self.store_mut().value_mut(state.running_mean).data);
         let mut rv = std::mem::take(&mut self.store_mut().value_mut(state.running_var).data);
         let (mut mean, mut invstd) = (vec![T::ZERO; c], vec![T::ZERO; c]);
         let (x_data, g, b) = (self.data(x), self.data(gamma), self.data(beta));
-        let count = match &sync {
-            None => {
-                let (y, saved) = (&mut y.data, (&mut mean, &mut invstd));
-                batchnorm2d_train_act_forward(y, saved.0, saved.1, &mut rm, &mut rv, x_data, g, b, act, &p);
-                n * p.spatial
-            }
-            Some(dist) => {
-                let (stats_mean, stats_var, count) = synced_stats(&**dist, x_data, &p);
-                let stats = BatchStats { mean: &stats_mean, var: &stats_var, count };
-                batchnorm2d_train_apply(
-                    &mut y.data,
-                    &mut mean,
-                    &mut invstd,
-                    &mut rm,
-                    &mut rv,
-                    x_data,
-                    g,
-                    b,
-                    &stats,
-                    &p,
-                );
-                count
-            }
-        };
+        batchnorm2d_train_act_forward(&mut y.data, &mut mean, &mut invstd, &mut rm, &mut rv, x_data, g, b, act, &p);
         let store = self.store_mut();
         store.value_mut(state.running_mean).data = rm;
         store.value_mut(state.running_var).data = rv;
         if let Some(id) = state.num_batches_tracked {
             store.value_mut(id).data[0] += T::ONE;
         }
-        let inputs = [x, gamma, beta];
-        match sync {
-            None => self.record1(BatchNormTrainOp { p, saved_mean: mean, saved_invstd: invstd, act }, &inputs, y),
-            Some(dist) => {
-                let op = SyncBatchNormOp { p, count, saved_mean: mean, saved_invstd: invstd, dist };
-                self.record1(op, &inputs, y)
-            }
-        }
+        self.record1(BatchNormTrainOp { p, saved_mean: mean, saved_invstd: invstd, act }, &[x, gamma, beta], y)
     }
-}
-
-/// All ranks' mean and biased variance per channel, and their count of values: Σ x and
-/// the count summed over the ranks, then Σ (x − mean)² about the global mean.
-fn synced_stats<T: Float>(dist: &dyn Collective, x: &[T], p: &BatchNormParams) -> (Vec<T>, Vec<T>, usize) {
-    let c = p.channels;
-    let mut sums: Vec<f64> = batchnorm2d_channel_sums(x, p).iter().map(|v| v.to_f64()).collect();
-    sums.push((p.batch * p.spatial) as f64);
-    sync(dist, &mut sums);
-    let count = sums[c] as usize;
-    assert!(count > 1, "synchronized batchnorm2d: training needs more than one value per channel over all ranks");
-    let mean: Vec<T> = sums[..c].iter().map(|&s| T::from_f64(s / count as f64)).collect();
-    let mut sq: Vec<f64> = batchnorm2d_channel_sq_dev(x, &mean, p).iter().map(|v| v.to_f64()).collect();
-    sync(dist, &mut sq);
-    let var = sq.iter().map(|&s| T::from_f64(s / count as f64)).collect();
-    (mean, var, count)
 }
 
 impl<T: Float> Tape<'_, T> {

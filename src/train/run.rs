@@ -12,6 +12,7 @@ use crate::data::bddoia::{load_splits, LoadOptions, MissingImages, Sample};
 use crate::data::loader::load_images;
 use crate::data::reasons::Vocabulary;
 use crate::describe::DescribeOptions;
+use crate::dist::batchnorm::SyncBatchNorm;
 use crate::dist::{agree, gather_pieces, reduce_gradients, share, Collective, CommTimer};
 use crate::error::{Error, Result};
 use crate::eval::report::{explanations_of, predict, report, sentence_bytes, EvalReport};
@@ -255,8 +256,9 @@ impl Run {
             self.pool_frames = mine.len();
         }
         tape.set_pool(std::mem::take(&mut self.pool));
-        if cfg.sync_batchnorm && self.dist.size() > 1 {
-            tape.sync_batchnorm(self.dist.clone());
+        let sync = (cfg.sync_batchnorm && self.dist.size() > 1).then(|| SyncBatchNorm::new(self.dist.clone()));
+        if let Some(s) = &sync {
+            tape.sync_batchnorm(s.clone());
         }
         let (features, reason_targets) = match &self.cache {
             Some(c) => {
@@ -278,6 +280,8 @@ impl Run {
         }
         let value = tape.data(loss)[0] as f64;
         self.pool = tape.backward_into_pool(loss);
+        // A cross-rank sum inside batch norm failed (another rank stopped): the step ends here.
+        sync.map_or(Ok(()), |s| s.failure())?;
         Ok(value)
     }
 

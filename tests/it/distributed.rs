@@ -217,7 +217,7 @@ fn bn_step(x: &Tensor<f64>, dy: &Tensor<f64>, sync: Option<Arc<dyn Collective>>)
     let (y, dx) = {
         let mut tape = Tape::new(&mut store);
         if let Some(d) = sync {
-            tape.sync_batchnorm(d);
+            tape.sync_batchnorm(ria::dist::batchnorm::SyncBatchNorm::new(d));
         }
         let xv = tape.input_with_grad(x.clone());
         let (g, b) = (tape.param(bn.weight), tape.param(bn.bias));
@@ -345,7 +345,7 @@ fn f64_steps(
         {
             let mut tape = Tape::new(&mut store);
             if let Some(d) = &dist {
-                tape.sync_batchnorm(d.clone());
+                tape.sync_batchnorm(ria::dist::batchnorm::SyncBatchNorm::new(d.clone()));
             }
             let x = tape.input(images);
             let f = model.encoder.features(&mut tape, x, true);
@@ -421,7 +421,7 @@ fn encoder_grads<T: ria_kernels::Float>(
     {
         let mut tape = Tape::new(&mut store);
         if let Some(d) = dist {
-            tape.sync_batchnorm(d);
+            tape.sync_batchnorm(ria::dist::batchnorm::SyncBatchNorm::new(d));
         }
         let xv = tape.input(x);
         let f = model.encoder.features(&mut tape, xv, true);
@@ -480,4 +480,27 @@ fn the_command_line_trains_on_simulated_ranks() {
     assert!(stderr.contains("data-parallel: 2 simulated ranks"), "{stderr}");
     assert!(stderr.contains("rank 1: compute"), "{stderr}");
     assert!(out.join("model.safetensors").exists());
+}
+
+/// A rank that fails while another is inside a synchronized batch norm's all-reduce (the
+/// first collective of its step) ends that step with an error naming the rank and why,
+/// where an op could once only panic.
+#[test]
+fn a_failed_rank_ends_a_synchronized_batch_norm_step_with_its_error() {
+    let out = fresh_dir("sync-batchnorm-failure");
+    let cfg = config(&out, "mobilenet_v2", false, true);
+    let results = threads::run(2, |dist| {
+        let run = Run::set_up_on(cfg.clone(), false, &mut std::io::sink(), dist.clone())?;
+        dist.barrier()?;
+        if dist.rank() == 1 {
+            return Err(ria::error::Error::new("its disk is gone"));
+        }
+        // A panic would end an MPI rank without a word: it must not be one.
+        let step = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| steps(run, 1)));
+        step.unwrap_or_else(|_| Err(ria::error::Error::new("the step panicked")))
+    });
+    let message = results[0].as_ref().err().expect("rank 0's step fails").message().to_string();
+    assert_eq!(message, "synchronized batch norm: rank 1 failed: its disk is gone");
+    let reported = threads::first_failure(results).err().expect("the ranks fail");
+    assert!(reported.message().contains("rank 1 failed: its disk is gone"), "{}", reported.message());
 }
