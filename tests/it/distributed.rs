@@ -499,8 +499,8 @@ fn a_failed_rank_ends_a_synchronized_batch_norm_step_with_its_error() {
         let step = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| steps(run, 1)));
         step.unwrap_or_else(|_| Err(ria::error::Error::new("the step panicked")))
     });
-    let message = results[0].as_ref().err().expect("rank 0's step fails").message().to_string();
+    let message = results[0].as_ref().expect_err("rank 0's step fails").message().to_string();
     assert_eq!(message, "synchronized batch norm: rank 1 failed: its disk is gone");
-    let reported = threads::first_failure(results).err().expect("the ranks fail");
+    let reported = threads::first_failure(results).expect_err("the ranks fail");
     assert!(reported.message().contains("rank 1 failed: its disk is gone"), "{}", reported.message());
 }
