@@ -142,6 +142,7 @@ fn kernel_cases(filter: &Option<String>, rng: &mut Rng) {
         });
     }
     {
+        use ria_kernels::activation::Activation::Identity;
         use ria_kernels::batchnorm::*;
         let p = BatchNormParams::new(10, 64, 56 * 56);
         let x = uniform::<f32>([10 * 64 * 3136], -1.0, 1.0, rng).data;
@@ -149,7 +150,7 @@ fn kernel_cases(filter: &Option<String>, rng: &mut Rng) {
         let (mut y, mut m, mut s, mut rm, mut rv) =
             (vec![0.0f32; x.len()], vec![0.0; 64], vec![0.0; 64], vec![0.0; 64], vec![1.0; 64]);
         report(filter, "batchnorm 64 56x56 b10 forward", 5, || {
-            batchnorm2d_train_forward(&mut y, &mut m, &mut s, &mut rm, &mut rv, &x, &g, &b, &p)
+            batchnorm2d_train_forward(&mut y, &mut m, &mut s, &mut rm, &mut rv, &x, &g, &b, Identity, &p)
         });
         let mut dx = vec![0.0f32; x.len()];
         let (mut dg, mut db) = (vec![0.0f32; 64], vec![0.0f32; 64]);
@@ -164,6 +165,8 @@ fn kernel_cases(filter: &Option<String>, rng: &mut Rng) {
                 &m,
                 &s,
                 &g,
+                &b,
+                Identity,
                 &p,
             )
         });

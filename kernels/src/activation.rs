@@ -6,6 +6,17 @@ use crate::simd::simd_dispatch;
 use crate::{Float, GradStore};
 use rayon::prelude::*;
 
+/// An elementwise activation. Batch norm fuses Identity (none), ReLU and ReLU6 into
+/// its passes (batchnorm.rs); the tape runs every one as an op of its own as well.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    Identity,
+    Relu,
+    Relu6,
+    Sigmoid,
+    Tanh,
+}
+
 /// Elements per rayon task in pointwise loops.
 pub(crate) const POINTWISE_CHUNK: usize = 1 << 14;
 
@@ -45,7 +56,7 @@ pub fn relu6_forward_inplace<T: Float>(x: &mut [T]) {
 }
 
 #[inline(always)]
-fn relu6<T: Float>(v: T) -> T {
+pub(crate) fn relu6<T: Float>(v: T) -> T {
     let six = T::from_f64(6.0);
     if v <= T::ZERO {
         T::ZERO

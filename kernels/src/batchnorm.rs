@@ -7,7 +7,13 @@
 //!   running_mean ← (1 − momentum) running_mean + momentum · mean
 //!   running_var  ← (1 − momentum) running_var  + momentum · var · M / (M − 1)   (unbiased)
 //! Eval mode normalizes with the running statistics.
+//!
+//! The pairs: training forward and backward (each with the ReLU or ReLU6 that follows
+//! fused in, or `Activation::Identity`), eval forward and backward, and inference's
+//! batch norm and activation in place. [`parts`] holds the pieces of the training pass
+//! that synchronized batch norm runs with its cross-rank sums between them.
 
+use crate::activation::{relu, relu6, Activation};
 use crate::simd::{self, simd_dispatch};
 use crate::{Float, GradStore};
 use rayon::prelude::*;
@@ -40,27 +46,12 @@ impl BatchNormParams {
 }
 
 /// Training forward. Writes y and the saved statistics, and updates the running ones.
-pub fn batchnorm2d_train_forward<T: Float>(
-    y: &mut [T],            // [N, C, H, W]
-    saved_mean: &mut [T],   // [C]
-    saved_invstd: &mut [T], // [C]
-    running_mean: &mut [T], // [C]
-    running_var: &mut [T],  // [C]
-    x: &[T],                // [N, C, H, W]
-    gamma: &[T],            // [C]
-    beta: &[T],             // [C]
-    p: &BatchNormParams,
-) {
-    let act = Activation::Identity;
-    batchnorm2d_train_act_forward(y, saved_mean, saved_invstd, running_mean, running_var, x, gamma, beta, act, p);
-}
-
-/// `batchnorm2d_train_forward` and then `act` in the same pass over y:
-/// y = act(γ x̂ + β), the bits of the two kernels in turn (the same products, sums and
-/// comparisons) with a pass over memory fewer. Its backward
-/// ([`batchnorm2d_train_act_backward`]) recomputes act's input from x, so reads no y.
+/// With `act` ReLU or ReLU6, y = act(γ x̂ + β) in the same pass: the bits of batch norm
+/// and then the activation's kernel (the same products, sums and comparisons) with a
+/// pass over memory fewer. Its backward ([`batchnorm2d_train_backward`] with the same
+/// `act`) recomputes act's input from x, so reads no y.
 #[allow(clippy::too_many_arguments)]
-pub fn batchnorm2d_train_act_forward<T: Float>(
+pub fn batchnorm2d_train_forward<T: Float>(
     y: &mut [T],            // [N, C, H, W]
     saved_mean: &mut [T],   // [C]
     saved_invstd: &mut [T], // [C]
@@ -72,63 +63,284 @@ pub fn batchnorm2d_train_act_forward<T: Float>(
     act: Activation,
     p: &BatchNormParams,
 ) {
+    assert_fused(act);
     assert_eq!(x.len(), p.len(), "batchnorm: x is not [N, C, H, W]");
     assert_eq!(y.len(), p.len(), "batchnorm: y is not [N, C, H, W]");
     assert!(p.count() > 1, "batchnorm: training needs more than one value per channel");
     let m = T::from_usize(p.count());
-    let mean: Vec<T> = batchnorm2d_channel_sums(x, p).into_iter().map(|s| s / m).collect();
-    let var: Vec<T> = batchnorm2d_channel_sq_dev(x, &mean, p).into_iter().map(|s| s / m).collect();
-    let stats = BatchStats { mean: &mean, var: &var, count: p.count() };
+    let mean: Vec<T> = parts::channel_sums(x, p).into_iter().map(|s| s / m).collect();
+    let var: Vec<T> = parts::channel_sq_dev(x, &mean, p).into_iter().map(|s| s / m).collect();
+    let stats = parts::BatchStats { mean: &mean, var: &var, count: p.count() };
     let saved = (saved_mean, saved_invstd);
     train_apply_act(y, saved, (running_mean, running_var), x, (gamma, beta), &stats, act, p);
 }
 
-/// Per channel Σ x over the batch: each plane's sum in the fixed lane order of
-/// simd::sum, the planes in order; channels in parallel.
-pub fn batchnorm2d_channel_sums<T: Float>(x: &[T], p: &BatchNormParams) -> Vec<T> {
-    (0..p.channels)
-        .into_par_iter()
-        .map(|c| (0..p.batch).fold(T::ZERO, |s, n| s + simd::sum(p.plane(x, n, c))))
-        .collect()
-}
-
-/// Per channel Σ (x − mean)², in the same order as `batchnorm2d_channel_sums`.
-pub fn batchnorm2d_channel_sq_dev<T: Float>(x: &[T], mean: &[T], p: &BatchNormParams) -> Vec<T> {
-    (0..p.channels)
-        .into_par_iter()
-        .map(|c| (0..p.batch).fold(T::ZERO, |s, n| s + simd::sum_sq_dev(p.plane(x, n, c), mean[c])))
-        .collect()
-}
-
-/// A batch's statistics per channel over `count` values (this batch's, or, with
-/// batch norm synchronized across ranks, all ranks' batches').
-pub struct BatchStats<'a, T> {
-    pub mean: &'a [T],
-    /// Biased: Σ (x − mean)² / count.
-    pub var: &'a [T],
-    pub count: usize,
-}
-
-/// The rest of the training forward once the statistics are known: the saved ones, the
-/// running ones moved (unbiased variance over `stats.count`), y written.
+/// Training backward. With x̂ = (x − mean)·invstd and the batch statistics depending on x:
+///   dβ += Σ dy            dγ += Σ dy·x̂
+///   dx += γ·invstd / M · (M·dy − Σ dy − x̂ · Σ dy·x̂)
+/// (term 1 is the direct path, term 2 flows through the mean, term 3 through the variance).
+/// With `act` ReLU or ReLU6 (the forward's), dy is the gradient of act's output, gated
+/// to what reaches the batch norm's output (the gate recomputed from x, γ and β: no y
+/// read, no buffer for it): the bits of relu_backward or relu6_backward and then batch
+/// norm's backward.
 #[allow(clippy::too_many_arguments)]
-pub fn batchnorm2d_train_apply<T: Float>(
-    y: &mut [T],            // [N, C, H, W]
-    saved_mean: &mut [T],   // [C]
-    saved_invstd: &mut [T], // [C]
-    running_mean: &mut [T], // [C]
-    running_var: &mut [T],  // [C]
-    x: &[T],                // [N, C, H, W]
-    gamma: &[T],            // [C]
-    beta: &[T],             // [C]
-    stats: &BatchStats<'_, T>,
+pub fn batchnorm2d_train_backward<T: Float>(
+    dx: Option<&mut [T]>, // [N, C, H, W]
+    dx_store: GradStore,
+    dgamma: Option<&mut [T]>, // [C]
+    dbeta: Option<&mut [T]>,  // [C]
+    dy: &[T],                 // [N, C, H, W], the gradient of act's output
+    x: &[T],                  // [N, C, H, W]
+    saved_mean: &[T],         // [C]
+    saved_invstd: &[T],       // [C]
+    gamma: &[T],              // [C]
+    beta: &[T],               // [C]
+    act: Activation,
     p: &BatchNormParams,
 ) {
-    let (saved, running) = ((saved_mean, saved_invstd), (running_mean, running_var));
-    train_apply_act(y, saved, running, x, (gamma, beta), stats, Activation::Identity, p);
+    let gate = (act != Activation::Identity).then_some((act, gamma, beta));
+    let sums = gated_grad_sums(dy, x, saved_mean, saved_invstd, gate, p);
+    parts::accumulate_affine(dgamma, dbeta, &sums);
+    if let Some(dx) = dx {
+        let saved = (saved_mean, saved_invstd);
+        gated_input_grad(dx, dx_store, dy, x, saved, gamma, &sums, p.count(), gate, p);
+    }
 }
 
-/// `batchnorm2d_train_apply` with `act` applied as y is written.
+/// Eval forward: y = γ (x − running_mean) / √(running_var + eps) + β.
+pub fn batchnorm2d_eval_forward<T: Float>(
+    y: &mut [T],        // [N, C, H, W]
+    x: &[T],            // [N, C, H, W]
+    running_mean: &[T], // [C]
+    running_var: &[T],  // [C]
+    gamma: &[T],        // [C]
+    beta: &[T],         // [C]
+    p: &BatchNormParams,
+) {
+    assert_eq!(x.len(), p.len(), "batchnorm: x is not [N, C, H, W]");
+    let invstd = eval_invstd(running_var, p);
+    normalize(y, x, running_mean, &invstd, (gamma, beta), Activation::Identity, p);
+}
+
+/// Eval backward: the statistics are constants, so
+///   dx += dy · γ · invstd,   dγ += Σ dy·x̂,   dβ += Σ dy.
+pub fn batchnorm2d_eval_backward<T: Float>(
+    dx: Option<&mut [T]>,     // [N, C, H, W]
+    dgamma: Option<&mut [T]>, // [C]
+    dbeta: Option<&mut [T]>,  // [C]
+    dy: &[T],                 // [N, C, H, W]
+    x: &[T],                  // [N, C, H, W]
+    running_mean: &[T],       // [C]
+    running_var: &[T],        // [C]
+    gamma: &[T],              // [C]
+    p: &BatchNormParams,
+) {
+    let invstd = eval_invstd(running_var, p);
+    if dgamma.is_some() || dbeta.is_some() {
+        let sums = parts::grad_sums(dy, x, running_mean, &invstd, p);
+        parts::accumulate_affine(dgamma, dbeta, &sums);
+    }
+    if let Some(dx) = dx {
+        dx.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, dx)| {
+            let (n, c) = (plane / p.channels, plane % p.channels);
+            let k = gamma[c] * invstd[c];
+            for (g, &d) in dx.iter_mut().zip(p.plane(dy, n, c)) {
+                *g += k * d;
+            }
+        });
+    }
+}
+
+/// Inference batchnorm and its activation in one pass, in place over a convolution's
+/// output: y = act(y · s + t), s = γ / √(running_var + eps), t = β − running_mean · s.
+/// Computes exactly what `batchnorm2d_eval_forward` followed by `relu_forward` or
+/// `relu6_forward` computes (the same products and sums in the same order), without
+/// the second buffer and the second pass over memory.
+pub fn batchnorm2d_eval_act_inplace<T: Float>(
+    y: &mut [T],        // [N, C, H, W], in: x, out: act(bn(x))
+    running_mean: &[T], // [C]
+    running_var: &[T],  // [C]
+    gamma: &[T],        // [C]
+    beta: &[T],         // [C]
+    act: Activation,
+    p: &BatchNormParams,
+) {
+    assert_fused(act);
+    assert_eq!(y.len(), p.len(), "batchnorm: y is not [N, C, H, W]");
+    let invstd = eval_invstd(running_var, p);
+    y.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, y)| {
+        let c = plane % p.channels;
+        let scale = gamma[c] * invstd[c];
+        let shift = beta[c] - running_mean[c] * scale;
+        scale_shift_act(y, scale, shift, act);
+    });
+}
+
+/// The reference training forward: the definition in one sequential pass per channel,
+/// variance from E[x²] − E[x]² accumulated in f64 (a different route to the same numbers).
+pub fn batchnorm2d_train_naive<T: Float>(
+    y: &mut [T],
+    running_mean: &mut [T],
+    running_var: &mut [T],
+    x: &[T],
+    gamma: &[T],
+    beta: &[T],
+    p: &BatchNormParams,
+) {
+    let m = p.count() as f64;
+    for c in 0..p.channels {
+        let (mut s, mut s2) = (0.0f64, 0.0f64);
+        for n in 0..p.batch {
+            for &v in p.plane(x, n, c) {
+                s += v.to_f64();
+                s2 += v.to_f64() * v.to_f64();
+            }
+        }
+        let mean = s / m;
+        let var = (s2 / m - mean * mean).max(0.0);
+        let invstd = 1.0 / (var + p.eps).sqrt();
+        for n in 0..p.batch {
+            for hw in 0..p.spatial {
+                let i = (n * p.channels + c) * p.spatial + hw;
+                let xhat = (x[i].to_f64() - mean) * invstd;
+                y[i] = T::from_f64(gamma[c].to_f64() * xhat + beta[c].to_f64());
+            }
+        }
+        let mom = p.momentum;
+        running_mean[c] = T::from_f64((1.0 - mom) * running_mean[c].to_f64() + mom * mean);
+        running_var[c] = T::from_f64((1.0 - mom) * running_var[c].to_f64() + mom * var * m / (m - 1.0));
+    }
+}
+
+/// The training pass in pieces, for synchronized batch norm (src/dist/batchnorm.rs),
+/// which sums the per-channel statistics and gradient sums over the ranks between them:
+/// forward is `channel_sums`, `channel_sq_dev` about the mean, then `train_apply`;
+/// backward `grad_sums`, `accumulate_affine` with this rank's sums, `input_grad` with all
+/// ranks'. Each is the piece `batchnorm2d_train_forward` and `_backward` run.
+pub mod parts {
+    use super::*;
+
+    /// Per channel Σ x over the batch: each plane's sum in the fixed lane order of
+    /// simd::sum, the planes in order; channels in parallel.
+    pub fn channel_sums<T: Float>(x: &[T], p: &BatchNormParams) -> Vec<T> {
+        (0..p.channels)
+            .into_par_iter()
+            .map(|c| (0..p.batch).fold(T::ZERO, |s, n| s + simd::sum(p.plane(x, n, c))))
+            .collect()
+    }
+
+    /// Per channel Σ (x − mean)², in the same order as `channel_sums`.
+    pub fn channel_sq_dev<T: Float>(x: &[T], mean: &[T], p: &BatchNormParams) -> Vec<T> {
+        (0..p.channels)
+            .into_par_iter()
+            .map(|c| (0..p.batch).fold(T::ZERO, |s, n| s + simd::sum_sq_dev(p.plane(x, n, c), mean[c])))
+            .collect()
+    }
+
+    /// A batch's statistics per channel over `count` values (this batch's, or, with
+    /// batch norm synchronized across ranks, all ranks' batches').
+    pub struct BatchStats<'a, T> {
+        pub mean: &'a [T],
+        /// Biased: Σ (x − mean)² / count.
+        pub var: &'a [T],
+        pub count: usize,
+    }
+
+    /// The rest of the training forward once the statistics are known: the saved ones, the
+    /// running ones moved (unbiased variance over `stats.count`), y written.
+    #[allow(clippy::too_many_arguments)]
+    pub fn train_apply<T: Float>(
+        y: &mut [T],            // [N, C, H, W]
+        saved_mean: &mut [T],   // [C]
+        saved_invstd: &mut [T], // [C]
+        running_mean: &mut [T], // [C]
+        running_var: &mut [T],  // [C]
+        x: &[T],                // [N, C, H, W]
+        gamma: &[T],            // [C]
+        beta: &[T],             // [C]
+        stats: &BatchStats<'_, T>,
+        p: &BatchNormParams,
+    ) {
+        let (saved, running) = ((saved_mean, saved_invstd), (running_mean, running_var));
+        train_apply_act(y, saved, running, x, (gamma, beta), stats, Activation::Identity, p);
+    }
+
+    /// Σ dy and Σ dy·x̂ per channel.
+    pub fn grad_sums<T: Float>(dy: &[T], x: &[T], mean: &[T], invstd: &[T], p: &BatchNormParams) -> Vec<(T, T)> {
+        gated_grad_sums(dy, x, mean, invstd, None, p)
+    }
+
+    /// The training backward's dx from the gradient sums over `count` values (this batch's,
+    /// or all ranks' with synchronized batch norm, whose sums are then all ranks' too).
+    #[allow(clippy::too_many_arguments)]
+    pub fn input_grad<T: Float>(
+        dx: &mut [T], // [N, C, H, W]
+        store: GradStore,
+        dy: &[T],           // [N, C, H, W]
+        x: &[T],            // [N, C, H, W]
+        saved_mean: &[T],   // [C]
+        saved_invstd: &[T], // [C]
+        gamma: &[T],        // [C]
+        sums: &[(T, T)],    // [C] of (Σ dy, Σ dy·x̂)
+        count: usize,
+        p: &BatchNormParams,
+    ) {
+        gated_input_grad(dx, store, dy, x, (saved_mean, saved_invstd), gamma, sums, count, None, p);
+    }
+
+    /// dγ += Σ dy·x̂, dβ += Σ dy.
+    pub fn accumulate_affine<T: Float>(dgamma: Option<&mut [T]>, dbeta: Option<&mut [T]>, sums: &[(T, T)]) {
+        if let Some(dg) = dgamma {
+            for (g, &(_, s)) in dg.iter_mut().zip(sums) {
+                *g += s;
+            }
+        }
+        if let Some(db) = dbeta {
+            for (g, &(s, _)) in db.iter_mut().zip(sums) {
+                *g += s;
+            }
+        }
+    }
+}
+
+simd_dispatch!(fn scale_shift_act<T>(y: &mut [T], scale: T, shift: T, act: Activation) => scale_shift_act_body);
+
+simd_dispatch!(fn scale_shift_act_into<T>(y: &mut [T], x: &[T], scale: T, shift: T, act: Activation) => scale_shift_act_into_body);
+
+/// y = act(x · scale + shift) from x into y, with act's own function (activation.rs), so
+/// the comparisons are exactly relu_forward's and relu6_forward's. The match outside the
+/// loop, so each loop vectorizes.
+#[inline(always)]
+fn scale_shift_act_into_body<T: Float>(y: &mut [T], x: &[T], scale: T, shift: T, act: Activation) {
+    let pairs = y.iter_mut().zip(x);
+    match act {
+        Activation::Identity => pairs.for_each(|(o, &v)| *o = v * scale + shift),
+        Activation::Relu => pairs.for_each(|(o, &v)| *o = relu(v * scale + shift)),
+        Activation::Relu6 => pairs.for_each(|(o, &v)| *o = relu6(v * scale + shift)),
+        Activation::Sigmoid | Activation::Tanh => unreachable!("assert_fused"),
+    }
+}
+
+/// `scale_shift_act_into_body` in place.
+#[inline(always)]
+fn scale_shift_act_body<T: Float>(y: &mut [T], scale: T, shift: T, act: Activation) {
+    match act {
+        Activation::Identity => y.iter_mut().for_each(|o| *o = *o * scale + shift),
+        Activation::Relu => y.iter_mut().for_each(|o| *o = relu(*o * scale + shift)),
+        Activation::Relu6 => y.iter_mut().for_each(|o| *o = relu6(*o * scale + shift)),
+        Activation::Sigmoid | Activation::Tanh => unreachable!("assert_fused"),
+    }
+}
+
+/// Batch norm fuses ReLU and ReLU6 (or nothing) into its passes, no other activation.
+fn assert_fused(act: Activation) {
+    assert!(
+        matches!(act, Activation::Identity | Activation::Relu | Activation::Relu6),
+        "batch norm fuses ReLU and ReLU6, not {act:?}"
+    );
+}
+
+/// `parts::train_apply` with `act` applied as y is written.
 #[allow(clippy::too_many_arguments)]
 fn train_apply_act<T: Float>(
     y: &mut [T],
@@ -136,7 +348,7 @@ fn train_apply_act<T: Float>(
     (running_mean, running_var): (&mut [T], &mut [T]),
     x: &[T],
     (gamma, beta): (&[T], &[T]),
-    stats: &BatchStats<'_, T>,
+    stats: &parts::BatchStats<'_, T>,
     act: Activation,
     p: &BatchNormParams,
 ) {
@@ -155,105 +367,8 @@ fn train_apply_act<T: Float>(
     normalize(y, x, saved_mean, saved_invstd, (gamma, beta), act, p);
 }
 
-/// Eval forward: y = γ (x − running_mean) / √(running_var + eps) + β.
-pub fn batchnorm2d_eval_forward<T: Float>(
-    y: &mut [T],        // [N, C, H, W]
-    x: &[T],            // [N, C, H, W]
-    running_mean: &[T], // [C]
-    running_var: &[T],  // [C]
-    gamma: &[T],        // [C]
-    beta: &[T],         // [C]
-    p: &BatchNormParams,
-) {
-    assert_eq!(x.len(), p.len(), "batchnorm: x is not [N, C, H, W]");
-    let invstd = eval_invstd(running_var, p);
-    normalize(y, x, running_mean, &invstd, (gamma, beta), Activation::Identity, p);
-}
-
-/// What follows a batchnorm in a fused pass (inference's, in place, and training's).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Activation {
-    Identity,
-    Relu,
-    Relu6,
-}
-
-/// Inference batchnorm and its activation in one pass, in place over a convolution's
-/// output: y = act(y · s + t), s = γ / √(running_var + eps), t = β − running_mean · s.
-/// Computes exactly what `batchnorm2d_eval_forward` followed by `relu_forward` or
-/// `relu6_forward` computes (the same products and sums in the same order), without
-/// the second buffer and the second pass over memory.
-pub fn batchnorm2d_eval_act_inplace<T: Float>(
-    y: &mut [T],        // [N, C, H, W], in: x, out: act(bn(x))
-    running_mean: &[T], // [C]
-    running_var: &[T],  // [C]
-    gamma: &[T],        // [C]
-    beta: &[T],         // [C]
-    act: Activation,
-    p: &BatchNormParams,
-) {
-    assert_eq!(y.len(), p.len(), "batchnorm: y is not [N, C, H, W]");
-    let invstd = eval_invstd(running_var, p);
-    y.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, y)| {
-        let c = plane % p.channels;
-        let scale = gamma[c] * invstd[c];
-        let shift = beta[c] - running_mean[c] * scale;
-        scale_shift_act(y, scale, shift, act);
-    });
-}
-
-simd_dispatch!(fn scale_shift_act<T>(y: &mut [T], scale: T, shift: T, act: Activation) => scale_shift_act_body);
-simd_dispatch!(fn scale_shift_act_into<T>(y: &mut [T], x: &[T], scale: T, shift: T, act: Activation) => scale_shift_act_into_body);
-
-/// y = act(x · scale + shift): `scale_shift_act_body` from x into y.
-#[inline(always)]
-fn scale_shift_act_into_body<T: Float>(y: &mut [T], x: &[T], scale: T, shift: T, act: Activation) {
-    let six = T::from_f64(6.0);
-    let pairs = y.iter_mut().zip(x);
-    match act {
-        Activation::Identity => pairs.for_each(|(o, &v)| *o = v * scale + shift),
-        Activation::Relu => pairs.for_each(|(o, &v)| {
-            let u = v * scale + shift;
-            *o = if u > T::ZERO { u } else { T::ZERO };
-        }),
-        Activation::Relu6 => pairs.for_each(|(o, &v)| {
-            let u = v * scale + shift;
-            *o = if u <= T::ZERO {
-                T::ZERO
-            } else if u >= six {
-                six
-            } else {
-                u
-            };
-        }),
-    }
-}
-
-#[inline(always)]
-fn scale_shift_act_body<T: Float>(y: &mut [T], scale: T, shift: T, act: Activation) {
-    let six = T::from_f64(6.0);
-    match act {
-        Activation::Identity => y.iter_mut().for_each(|o| *o = *o * scale + shift),
-        // The comparisons are exactly those of relu_forward and relu6_forward.
-        Activation::Relu => y.iter_mut().for_each(|o| {
-            let v = *o * scale + shift;
-            *o = if v > T::ZERO { v } else { T::ZERO };
-        }),
-        Activation::Relu6 => y.iter_mut().for_each(|o| {
-            let v = *o * scale + shift;
-            *o = if v <= T::ZERO {
-                T::ZERO
-            } else if v >= six {
-                six
-            } else {
-                v
-            };
-        }),
-    }
-}
-
 /// 1 / √(running_var + eps), per channel.
-pub fn eval_invstd<T: Float>(running_var: &[T], p: &BatchNormParams) -> Vec<T> {
+fn eval_invstd<T: Float>(running_var: &[T], p: &BatchNormParams) -> Vec<T> {
     let eps = T::from_f64(p.eps);
     running_var.iter().map(|&v| T::ONE / (v + eps).sqrt()).collect()
 }
@@ -303,7 +418,9 @@ impl<T: Float> Gate<T> {
         let upper = match act {
             Activation::Relu6 => T::from_f64(6.0),
             Activation::Relu => T::from_f64(f64::NAN),
-            Activation::Identity => unreachable!("no gate for Identity (grad_sums takes None)"),
+            Activation::Identity | Activation::Sigmoid | Activation::Tanh => {
+                unreachable!("no gate for Identity (grad_sums takes None)")
+            }
         };
         Gate { scale, shift, upper }
     }
@@ -319,20 +436,9 @@ impl<T: Float> Gate<T> {
     }
 }
 
-/// Σ dy and Σ dy·x̂ per channel.
-pub fn batchnorm2d_grad_sums<T: Float>(
-    dy: &[T],
-    x: &[T],
-    mean: &[T],
-    invstd: &[T],
-    p: &BatchNormParams,
-) -> Vec<(T, T)> {
-    grad_sums(dy, x, mean, invstd, None, p)
-}
-
-/// `batchnorm2d_grad_sums` of dy, or (`gate`: the activation after the batch norm, with
+/// `parts::grad_sums` of dy, or (`gate`: the activation after the batch norm, with
 /// γ and β) of the gradient that reaches the batch norm's output through it.
-fn grad_sums<T: Float>(
+fn gated_grad_sums<T: Float>(
     dy: &[T],
     x: &[T],
     mean: &[T],
@@ -360,78 +466,9 @@ fn grad_sums<T: Float>(
         .collect()
 }
 
-/// Training backward. With x̂ = (x − mean)·invstd and the batch statistics depending on x:
-///   dβ += Σ dy            dγ += Σ dy·x̂
-///   dx += γ·invstd / M · (M·dy − Σ dy − x̂ · Σ dy·x̂)
-/// (term 1 is the direct path, term 2 flows through the mean, term 3 through the variance).
-pub fn batchnorm2d_train_backward<T: Float>(
-    dx: Option<&mut [T]>, // [N, C, H, W]
-    dx_store: GradStore,
-    dgamma: Option<&mut [T]>, // [C]
-    dbeta: Option<&mut [T]>,  // [C]
-    dy: &[T],                 // [N, C, H, W]
-    x: &[T],                  // [N, C, H, W]
-    saved_mean: &[T],         // [C]
-    saved_invstd: &[T],       // [C]
-    gamma: &[T],              // [C]
-    p: &BatchNormParams,
-) {
-    let sums = batchnorm2d_grad_sums(dy, x, saved_mean, saved_invstd, p);
-    batchnorm2d_accumulate_affine(dgamma, dbeta, &sums);
-    if let Some(dx) = dx {
-        batchnorm2d_train_input_grad(dx, dx_store, dy, x, saved_mean, saved_invstd, gamma, &sums, p.count(), p);
-    }
-}
-
-/// The backward of [`batchnorm2d_train_act_forward`]: `batchnorm2d_train_backward` of
-/// the gradient that reaches the batch norm's output through act (its gate recomputed
-/// from x, γ and β: no y read, no buffer for it), the bits of relu_backward or
-/// relu6_backward followed by `batchnorm2d_train_backward`.
+/// `parts::input_grad`, with dy through `gate` as in `grad_sums`.
 #[allow(clippy::too_many_arguments)]
-pub fn batchnorm2d_train_act_backward<T: Float>(
-    dx: Option<&mut [T]>, // [N, C, H, W]
-    dx_store: GradStore,
-    dgamma: Option<&mut [T]>, // [C]
-    dbeta: Option<&mut [T]>,  // [C]
-    dy: &[T],                 // [N, C, H, W], the gradient of act's output
-    x: &[T],                  // [N, C, H, W]
-    saved_mean: &[T],         // [C]
-    saved_invstd: &[T],       // [C]
-    gamma: &[T],              // [C]
-    beta: &[T],               // [C]
-    act: Activation,
-    p: &BatchNormParams,
-) {
-    let gate = (act != Activation::Identity).then_some((act, gamma, beta));
-    let sums = grad_sums(dy, x, saved_mean, saved_invstd, gate, p);
-    batchnorm2d_accumulate_affine(dgamma, dbeta, &sums);
-    if let Some(dx) = dx {
-        let saved = (saved_mean, saved_invstd);
-        train_input_grad(dx, dx_store, dy, x, saved, gamma, &sums, p.count(), gate, p);
-    }
-}
-
-/// The training backward's dx from the gradient sums over `count` values (this batch's,
-/// or all ranks' with synchronized batch norm, whose sums are then all ranks' too).
-#[allow(clippy::too_many_arguments)]
-pub fn batchnorm2d_train_input_grad<T: Float>(
-    dx: &mut [T], // [N, C, H, W]
-    store: GradStore,
-    dy: &[T],           // [N, C, H, W]
-    x: &[T],            // [N, C, H, W]
-    saved_mean: &[T],   // [C]
-    saved_invstd: &[T], // [C]
-    gamma: &[T],        // [C]
-    sums: &[(T, T)],    // [C] of (Σ dy, Σ dy·x̂)
-    count: usize,
-    p: &BatchNormParams,
-) {
-    train_input_grad(dx, store, dy, x, (saved_mean, saved_invstd), gamma, sums, count, None, p);
-}
-
-/// `batchnorm2d_train_input_grad`, with dy through `gate` as in `grad_sums`.
-#[allow(clippy::too_many_arguments)]
-fn train_input_grad<T: Float>(
+fn gated_input_grad<T: Float>(
     dx: &mut [T],
     store: GradStore,
     dy: &[T],
@@ -467,85 +504,6 @@ fn train_input_grad<T: Float>(
     });
 }
 
-/// Eval backward: the statistics are constants, so
-///   dx += dy · γ · invstd,   dγ += Σ dy·x̂,   dβ += Σ dy.
-pub fn batchnorm2d_eval_backward<T: Float>(
-    dx: Option<&mut [T]>,     // [N, C, H, W]
-    dgamma: Option<&mut [T]>, // [C]
-    dbeta: Option<&mut [T]>,  // [C]
-    dy: &[T],                 // [N, C, H, W]
-    x: &[T],                  // [N, C, H, W]
-    running_mean: &[T],       // [C]
-    running_var: &[T],        // [C]
-    gamma: &[T],              // [C]
-    p: &BatchNormParams,
-) {
-    let invstd = eval_invstd(running_var, p);
-    if dgamma.is_some() || dbeta.is_some() {
-        let sums = batchnorm2d_grad_sums(dy, x, running_mean, &invstd, p);
-        batchnorm2d_accumulate_affine(dgamma, dbeta, &sums);
-    }
-    if let Some(dx) = dx {
-        dx.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, dx)| {
-            let (n, c) = (plane / p.channels, plane % p.channels);
-            let k = gamma[c] * invstd[c];
-            for (g, &d) in dx.iter_mut().zip(p.plane(dy, n, c)) {
-                *g += k * d;
-            }
-        });
-    }
-}
-
-/// dγ += Σ dy·x̂, dβ += Σ dy.
-pub fn batchnorm2d_accumulate_affine<T: Float>(dgamma: Option<&mut [T]>, dbeta: Option<&mut [T]>, sums: &[(T, T)]) {
-    if let Some(dg) = dgamma {
-        for (g, &(_, s)) in dg.iter_mut().zip(sums) {
-            *g += s;
-        }
-    }
-    if let Some(db) = dbeta {
-        for (g, &(s, _)) in db.iter_mut().zip(sums) {
-            *g += s;
-        }
-    }
-}
-
-/// The reference training forward: the definition in one sequential pass per channel,
-/// variance from E[x²] − E[x]² accumulated in f64 (a different route to the same numbers).
-pub fn batchnorm2d_train_naive<T: Float>(
-    y: &mut [T],
-    running_mean: &mut [T],
-    running_var: &mut [T],
-    x: &[T],
-    gamma: &[T],
-    beta: &[T],
-    p: &BatchNormParams,
-) {
-    let m = p.count() as f64;
-    for c in 0..p.channels {
-        let (mut s, mut s2) = (0.0f64, 0.0f64);
-        for n in 0..p.batch {
-            for &v in p.plane(x, n, c) {
-                s += v.to_f64();
-                s2 += v.to_f64() * v.to_f64();
-            }
-        }
-        let mean = s / m;
-        let var = (s2 / m - mean * mean).max(0.0);
-        let invstd = 1.0 / (var + p.eps).sqrt();
-        for n in 0..p.batch {
-            for hw in 0..p.spatial {
-                let i = (n * p.channels + c) * p.spatial + hw;
-                let xhat = (x[i].to_f64() - mean) * invstd;
-                y[i] = T::from_f64(gamma[c].to_f64() * xhat + beta[c].to_f64());
-            }
-        }
-        let mom = p.momentum;
-        running_mean[c] = T::from_f64((1.0 - mom) * running_mean[c].to_f64() + mom * mean);
-        running_var[c] = T::from_f64((1.0 - mom) * running_var[c].to_f64() + mom * var * m / (m - 1.0));
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -565,7 +523,7 @@ mod tests {
             let (mut rm_n, mut rv_n) = (rm_f.clone(), rv_f.clone());
             let (mut y_f, mut y_n) = (vec![0.0; x.len()], vec![0.0; x.len()]);
             let (mut mean, mut invstd) = (vec![0.0; channels], vec![0.0; channels]);
-            batchnorm2d_train_forward(&mut y_f, &mut mean, &mut invstd, &mut rm_f, &mut rv_f, &x, &gamma, &beta, &p);
+            batchnorm2d_train_forward(&mut y_f, &mut mean, &mut invstd, &mut rm_f, &mut rv_f, &x, &gamma, &beta, Activation::Identity, &p);
             batchnorm2d_train_naive(&mut y_n, &mut rm_n, &mut rv_n, &x, &gamma, &beta, &p);
             assert_close(&y_f, &y_n, 1e-4, "batchnorm y");
             assert_close(&rm_f, &rm_n, 1e-5, "running_mean");
@@ -588,6 +546,7 @@ mod tests {
                 Activation::Identity => {}
                 Activation::Relu => crate::activation::relu_forward(&mut separate, &bn),
                 Activation::Relu6 => crate::activation::relu6_forward(&mut separate, &bn),
+                Activation::Sigmoid | Activation::Tanh => unreachable!(),
             }
             let mut fused = x.clone();
             batchnorm2d_eval_act_inplace(&mut fused, &rm, &rv, &g, &b, act, &p);
@@ -619,11 +578,11 @@ mod tests {
                 let mut y = vec![0.0f32; p.len()];
                 let (mut dx, mut dg, mut db) = (dx0.clone(), vec![0.25f32; channels], vec![0.5f32; channels]);
                 if fused {
-                    batchnorm2d_train_act_forward(&mut y, &mut mean, &mut invstd, &mut rm, &mut rv, &x, &gamma, &beta, act, &p);
-                    batchnorm2d_train_act_backward(Some(&mut dx), store, Some(&mut dg), Some(&mut db), &dy, &x, &mean, &invstd, &gamma, &beta, act, &p);
+                    batchnorm2d_train_forward(&mut y, &mut mean, &mut invstd, &mut rm, &mut rv, &x, &gamma, &beta, act, &p);
+                    batchnorm2d_train_backward(Some(&mut dx), store, Some(&mut dg), Some(&mut db), &dy, &x, &mean, &invstd, &gamma, &beta, act, &p);
                 } else {
                     let mut bn = vec![0.0f32; p.len()];
-                    batchnorm2d_train_forward(&mut bn, &mut mean, &mut invstd, &mut rm, &mut rv, &x, &gamma, &beta, &p);
+                    batchnorm2d_train_forward(&mut bn, &mut mean, &mut invstd, &mut rm, &mut rv, &x, &gamma, &beta, Activation::Identity, &p);
                     let mut dr = vec![f32::NAN; p.len()];
                     if relu6 {
                         relu6_forward(&mut y, &bn);
@@ -632,7 +591,7 @@ mod tests {
                         relu_forward(&mut y, &bn);
                         relu_backward(&mut dr, GradStore::Write, &dy, &y);
                     }
-                    batchnorm2d_train_backward(Some(&mut dx), store, Some(&mut dg), Some(&mut db), &dr, &x, &mean, &invstd, &gamma, &p);
+                    batchnorm2d_train_backward(Some(&mut dx), store, Some(&mut dg), Some(&mut db), &dr, &x, &mean, &invstd, &gamma, &beta, Activation::Identity, &p);
                 }
                 [y, mean, invstd, rm, rv, dx, dg, db].concat().iter().map(|v| v.to_bits()).collect::<Vec<u32>>()
             };
@@ -660,6 +619,7 @@ mod tests {
             &[1.0, 2.0, 3.0, 4.0],
             &[1.0],
             &[0.0],
+            Activation::Identity,
             &p,
         );
         assert!((mean[0] - 2.5).abs() < 1e-15);
@@ -672,7 +632,7 @@ mod tests {
     fn saved(x: &[f64], gamma: &[f64], beta: &[f64], act: Activation, p: &BatchNormParams) -> [Vec<f64>; 3] {
         let (mut y, mut mean, mut invstd) = (vec![0.0; x.len()], vec![0.0; p.channels], vec![0.0; p.channels]);
         let (mut rm, mut rv) = (vec![0.0; p.channels], vec![1.0; p.channels]);
-        batchnorm2d_train_act_forward(&mut y, &mut mean, &mut invstd, &mut rm, &mut rv, x, gamma, beta, act, p);
+        batchnorm2d_train_forward(&mut y, &mut mean, &mut invstd, &mut rm, &mut rv, x, gamma, beta, act, p);
         [y, mean, invstd]
     }
 
@@ -703,7 +663,7 @@ mod tests {
                     let [_, mean, invstd] = saved(&v[0], &v[1], &v[2], act, &p);
                     let [dx, dgamma, dbeta] = g else { unreachable!() };
                     let (dx, store) = (Some(&mut dx[..]), GradStore::Add);
-                    batchnorm2d_train_act_backward(
+                    batchnorm2d_train_backward(
                         dx,
                         store,
                         Some(dgamma),

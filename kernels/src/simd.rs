@@ -115,7 +115,8 @@ fn detected() -> Level {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::batchnorm::{batchnorm2d_eval_act_inplace, Activation, BatchNormParams};
+    use crate::activation::Activation;
+    use crate::batchnorm::{batchnorm2d_eval_act_inplace, BatchNormParams};
     use crate::conv::{conv2d_backward, conv2d_forward, Conv2dParams};
     use crate::testing::random_vec;
     use crate::Par;
@@ -178,6 +179,7 @@ mod tests {
                         &x,
                         &g,
                         &b,
+                        Activation::Identity,
                         &p,
                     );
                     let (mut dx, mut dg, mut db) = (vec![0.0f32; x.len()], vec![0.0; 3], vec![0.0; 3]);
@@ -191,6 +193,8 @@ mod tests {
                         &mean,
                         &invstd,
                         &g,
+                        &b,
+                        Activation::Identity,
                         &p,
                     );
                     // Pointwise ops through map_into / accumulate_with / zip_into / accumulate.

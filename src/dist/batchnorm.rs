@@ -15,7 +15,8 @@ use super::Collective;
 use crate::error::{Error, Result};
 use crate::ops::batchnorm::{BatchNormState, SharedBatchNorm};
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
-use ria_kernels::batchnorm::*;
+use ria_kernels::batchnorm::parts::{self, BatchStats};
+use ria_kernels::batchnorm::BatchNormParams;
 use ria_kernels::Float;
 use std::sync::{Arc, Mutex};
 
@@ -68,7 +69,7 @@ impl Sums {
     /// This rank's own after a failure.
     fn stats<T: Float>(&self, x: &[T], p: &BatchNormParams) -> Result<(Vec<T>, Vec<T>, usize)> {
         let c = p.channels;
-        let mut sums: Vec<f64> = batchnorm2d_channel_sums(x, p).iter().map(|v| v.to_f64()).collect();
+        let mut sums: Vec<f64> = parts::channel_sums(x, p).iter().map(|v| v.to_f64()).collect();
         sums.push((p.batch * p.spatial) as f64);
         self.sum(&mut sums);
         let count = sums[c] as usize;
@@ -78,7 +79,7 @@ impl Sums {
             )));
         }
         let mean: Vec<T> = sums[..c].iter().map(|&s| T::from_f64(s / count as f64)).collect();
-        let mut sq: Vec<f64> = batchnorm2d_channel_sq_dev(x, &mean, p).iter().map(|v| v.to_f64()).collect();
+        let mut sq: Vec<f64> = parts::channel_sq_dev(x, &mean, p).iter().map(|v| v.to_f64()).collect();
         self.sum(&mut sq);
         let var = sq.iter().map(|&s| T::from_f64(s / count as f64)).collect();
         Ok((mean, var, count))
@@ -114,7 +115,7 @@ impl<T: Float> SharedBatchNorm<T> for SyncBatchNorm {
         let mut rm = std::mem::take(&mut tape.store_mut().value_mut(state.running_mean).data);
         let mut rv = std::mem::take(&mut tape.store_mut().value_mut(state.running_var).data);
         let (xd, g, b) = (tape.data(x), tape.data(gamma), tape.data(beta));
-        batchnorm2d_train_apply(&mut y.data, &mut mean, &mut invstd, &mut rm, &mut rv, xd, g, b, &stats, &p);
+        parts::train_apply(&mut y.data, &mut mean, &mut invstd, &mut rm, &mut rv, xd, g, b, &stats, &p);
         let store = tape.store_mut();
         store.value_mut(state.running_mean).data = rm;
         store.value_mut(state.running_var).data = rv;
@@ -148,14 +149,14 @@ impl<T: Float> Op<T> for SyncBatchNormOp<T> {
         let mut g = ctx.input_grads_stored(&[true]).into_iter();
         let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
         let (dgamma, dbeta) = (dgamma.map(|g| g.0), dbeta.map(|g| g.0));
-        let local = batchnorm2d_grad_sums(dy, x, &self.saved_mean, &self.saved_invstd, &self.p);
-        batchnorm2d_accumulate_affine(dgamma, dbeta, &local);
+        let local = parts::grad_sums(dy, x, &self.saved_mean, &self.saved_invstd, &self.p);
+        parts::accumulate_affine(dgamma, dbeta, &local);
         let mut flat: Vec<f64> = local.iter().flat_map(|&(a, b)| [a.to_f64(), b.to_f64()]).collect();
         self.sums.sum(&mut flat);
         let global: Vec<(T, T)> = flat.chunks_exact(2).map(|v| (T::from_f64(v[0]), T::from_f64(v[1]))).collect();
         if let Some((dx, store)) = dx {
             let (mean, invstd) = (&self.saved_mean, &self.saved_invstd);
-            batchnorm2d_train_input_grad(dx, store, dy, x, mean, invstd, gamma, &global, self.count, &self.p);
+            parts::input_grad(dx, store, dy, x, mean, invstd, gamma, &global, self.count, &self.p);
         }
     }
     fn reads(&self) -> Reads {

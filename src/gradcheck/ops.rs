@@ -8,7 +8,7 @@ use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
-use ria_kernels::batchnorm::Activation;
+use ria_kernels::activation::Activation;
 
 pub fn checks() -> Vec<CheckKind> {
     vec![

@@ -17,7 +17,7 @@ use crate::ops::Conv2dConfig;
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
-use ria_kernels::batchnorm::Activation;
+use ria_kernels::activation::Activation;
 use ria_kernels::Float;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -5,7 +5,7 @@ use crate::ops::Conv2dConfig;
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
-use ria_kernels::batchnorm::Activation;
+use ria_kernels::activation::Activation;
 use ria_kernels::Float;
 
 /// torchvision's ResNet `Bottleneck` (v1.5: the stride sits in the 3×3 conv2):

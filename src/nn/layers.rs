@@ -6,7 +6,7 @@ use crate::params::{ParamId, ParamStore};
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
-use ria_kernels::batchnorm::Activation;
+use ria_kernels::activation::Activation;
 use ria_kernels::Float;
 
 /// `nn.Conv2d`: `{name}.weight` [C_out, C_in/groups, k, k], optional `{name}.bias` [C_out].
@@ -89,11 +89,7 @@ impl BatchNorm2d {
             return tape.batchnorm2d_act(x, g, b, &self.state, act);
         }
         let y = self.forward(tape, x, training);
-        match act {
-            Activation::Identity => y,
-            Activation::Relu => tape.activation_consuming(y, crate::ops::activation::Activation::Relu),
-            Activation::Relu6 => tape.activation_consuming(y, crate::ops::activation::Activation::Relu6),
-        }
+        tape.activation_consuming(y, act)
     }
     /// Training mode normalizes with batch statistics and updates the running ones.
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {

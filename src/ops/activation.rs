@@ -4,19 +4,14 @@ use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use ria_kernels::activation as k;
 use ria_kernels::Float;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Activation {
-    Relu,
-    Relu6,
-    Sigmoid,
-    Tanh,
-}
+pub use ria_kernels::activation::Activation;
 
 struct ActivationOp(Activation);
 
 impl<T: Float> Op<T> for ActivationOp {
     fn name(&self) -> &'static str {
         match self.0 {
+            Activation::Identity => "identity",
             Activation::Relu => "relu",
             Activation::Relu6 => "relu6",
             Activation::Sigmoid => "sigmoid",
@@ -38,6 +33,7 @@ impl<T: Float> Op<T> for ActivationOp {
             Activation::Relu6 => k::relu6_backward(dx, store, dy, y),
             Activation::Sigmoid => k::sigmoid_backward(dx, dy, y),
             Activation::Tanh => k::tanh_backward(dx, dy, y),
+            Activation::Identity => unreachable!("identity records no op"),
         }
     }
     fn reads(&self) -> Reads {
@@ -46,7 +42,11 @@ impl<T: Float> Op<T> for ActivationOp {
 }
 
 impl<T: Float> Tape<'_, T> {
+    /// `kind` of x: a new value, or with `Identity` x itself.
     pub fn activation(&mut self, x: Var, kind: Activation) -> Var {
+        if kind == Activation::Identity {
+            return x;
+        }
         let mut y = self.output_buffer(self.shape(x).clone()); // map_into writes all of y
         let xd = self.data(x);
         match kind {
@@ -54,6 +54,7 @@ impl<T: Float> Tape<'_, T> {
             Activation::Relu6 => k::relu6_forward(&mut y.data, xd),
             Activation::Sigmoid => k::sigmoid_forward(&mut y.data, xd),
             Activation::Tanh => k::tanh_forward(&mut y.data, xd),
+            Activation::Identity => unreachable!("returned above"),
         }
         self.record1(ActivationOp(kind), &[x], y)
     }
@@ -62,6 +63,9 @@ impl<T: Float> Tape<'_, T> {
     /// the activation's backward reads its output only); otherwise the plain op, x then
     /// released. The same values either way.
     pub fn activation_consuming(&mut self, x: Var, kind: Activation) -> Var {
+        if kind == Activation::Identity {
+            return x;
+        }
         let inplace = matches!(kind, Activation::Relu | Activation::Relu6);
         match inplace.then(|| self.take_for_overwrite(x)).flatten() {
             Some(mut y) => {

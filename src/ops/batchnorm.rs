@@ -4,6 +4,7 @@
 use crate::params::ParamId;
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
+use ria_kernels::activation::Activation;
 use ria_kernels::batchnorm::*;
 use ria_kernels::Float;
 
@@ -20,7 +21,7 @@ pub struct BatchNormState {
 
 /// Training batch norm, and with `act` other than Identity the ReLU or ReLU6 after it
 /// as the same op (`Tape::batchnorm2d_act`): its backward recomputes the activation's
-/// gate from x, γ and β (kernels' batchnorm2d_train_act_backward).
+/// gate from x, γ and β (kernels' batchnorm2d_train_backward).
 struct BatchNormTrainOp<T> {
     p: BatchNormParams,
     saved_mean: Vec<T>,   // [C]
@@ -34,6 +35,7 @@ impl<T: Float> Op<T> for BatchNormTrainOp<T> {
             Activation::Identity => "batchnorm2d(train)",
             Activation::Relu => "batchnorm2d(train)+relu",
             Activation::Relu6 => "batchnorm2d(train)+relu6",
+            Activation::Sigmoid | Activation::Tanh => unreachable!("batch norm fuses ReLU and ReLU6 only"),
         }
     }
     fn attributes(&self) -> String {
@@ -47,10 +49,7 @@ impl<T: Float> Op<T> for BatchNormTrainOp<T> {
         let (dx, store) = crate::ops::split_store(dx);
         let (dgamma, dbeta) = (dgamma.map(|g| g.0), dbeta.map(|g| g.0));
         let (mean, invstd, p) = (&self.saved_mean, &self.saved_invstd, &self.p);
-        match self.act {
-            Activation::Identity => batchnorm2d_train_backward(dx, store, dgamma, dbeta, dy, x, mean, invstd, gamma, p),
-            act => batchnorm2d_train_act_backward(dx, store, dgamma, dbeta, dy, x, mean, invstd, gamma, beta, act, p),
-        }
+        batchnorm2d_train_backward(dx, store, dgamma, dbeta, dy, x, mean, invstd, gamma, beta, self.act, p);
     }
     fn reads(&self) -> Reads {
         Reads::INPUTS
@@ -175,7 +174,7 @@ impl<T: Float> Tape<'_, T> {
         let mut rv = std::mem::take(&mut self.store_mut().value_mut(state.running_var).data);
         let (mut mean, mut invstd) = (vec![T::ZERO; c], vec![T::ZERO; c]);
         let (x_data, g, b) = (self.data(x), self.data(gamma), self.data(beta));
-        batchnorm2d_train_act_forward(&mut y.data, &mut mean, &mut invstd, &mut rm, &mut rv, x_data, g, b, act, &p);
+        batchnorm2d_train_forward(&mut y.data, &mut mean, &mut invstd, &mut rm, &mut rv, x_data, g, b, act, &p);
         let store = self.store_mut();
         store.value_mut(state.running_mean).data = rm;
         store.value_mut(state.running_var).data = rv;

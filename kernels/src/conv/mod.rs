@@ -407,6 +407,8 @@ mod tests {
                 &mean,
                 &invstd,
                 &gamma,
+                &gamma,
+                crate::activation::Activation::Identity,
                 &bn,
             );
         }
