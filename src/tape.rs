@@ -35,6 +35,62 @@ impl fmt::Display for Var {
     }
 }
 
+/// What a tape is for. The mode alone decides which fused ops run (`Fused::modes`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// Recording for backward; batch norm's statistics are this batch's.
+    Train,
+    /// Recording, batch norm's statistics every rank's (`Tape::sync_batchnorm`).
+    TrainSynced,
+    /// Recording, every layer's output kept under its name (`ria summary`'s tags).
+    TrainTraced,
+    /// Nothing recorded or kept: values may be overwritten once read.
+    Inference,
+    /// Nothing recorded, every named value kept (`ria trace`, the precision check).
+    Traced,
+}
+
+impl Mode {
+    pub const ALL: [Mode; 5] = [Mode::Train, Mode::TrainSynced, Mode::TrainTraced, Mode::Inference, Mode::Traced];
+}
+
+/// The fused ops, each with the modes it serves: the one place that decides whether
+/// a layer runs one fused op or the plain ops it stands for. Every fused op gives the
+/// plain ops' bits (tests/it/models.rs), so the choice changes speed and memory only.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Fused {
+    /// Inference batch norm and its ReLU/ReLU6 as one pass over the convolution's output,
+    /// in place (`Tape::batchnorm2d_eval_act`): the value before it is never seen.
+    BatchNormEvalAct,
+    /// Training batch norm and its ReLU/ReLU6 as one op (`Tape::batchnorm2d_act`). Not
+    /// synchronized (that op is dist's) and not traced (its output would not be named).
+    BatchNormTrainAct,
+    /// The decoder's whole step as one op (`Tape::decoder_step`), which has no backward
+    /// and names none of its intermediate values.
+    DecoderStep,
+    /// An op that writes over an input nothing reads again (`activation_consuming`,
+    /// `add_relu_consuming`); `take_for_overwrite` also checks that no backward reads it.
+    Overwrite,
+    /// Winograd's filter transforms made once and kept in the store (`ops/conv.rs`):
+    /// only where the weights cannot move.
+    ReusedFilters,
+}
+
+impl Fused {
+    pub const ALL: [Fused; 5] =
+        [Fused::BatchNormEvalAct, Fused::BatchNormTrainAct, Fused::DecoderStep, Fused::Overwrite, Fused::ReusedFilters];
+
+    /// The modes this fused op serves.
+    pub fn modes(self) -> &'static [Mode] {
+        match self {
+            Fused::BatchNormEvalAct | Fused::DecoderStep => &[Mode::Inference],
+            Fused::BatchNormTrainAct => &[Mode::Train, Mode::Inference],
+            Fused::Overwrite => &[Mode::Train, Mode::TrainSynced, Mode::Inference],
+            Fused::ReusedFilters => &[Mode::Inference, Mode::Traced],
+        }
+    }
+}
+
 /// What an op keeps for its backward pass, and that pass.
 pub trait Op<T: Float> {
     /// The op's name as the tape prints it.
@@ -190,6 +246,8 @@ pub struct Tape<'s, T: Float> {
     shared_batchnorm: Option<Arc<dyn SharedBatchNorm<T>>>,
     /// Buffers the tape is done with, for outputs that are written in full (src/pool.rs).
     pool: BufferPool<T>,
+    /// How often each op ran, recorded or not, when counting is on (`count_ops`).
+    ops_run: Option<std::collections::BTreeMap<&'static str, usize>>,
 }
 
 /// The gradient of the backward's output with respect to every leaf of the tape, inputs
@@ -232,6 +290,7 @@ impl<'s, T: Float> Tape<'s, T> {
             tags: None,
             tag_counts: HashMap::new(),
             shared_batchnorm: None,
+            ops_run: None,
             pool: if recording { BufferPool::new() } else { BufferPool::for_inference() },
         }
     }
@@ -455,11 +514,35 @@ impl<'s, T: Float> Tape<'s, T> {
         self.trace.take().unwrap_or_default()
     }
 
-    /// Whether ops may overwrite a computed value in place (`update_in_place`): only on
-    /// an inference tape that keeps no trace and no tags, where nothing can read the
-    /// value after its one consumer.
-    pub fn can_fuse(&self) -> bool {
-        !self.recording && !self.names_values()
+    /// Counts from now on how often each op runs (recorded or not: an inference tape's
+    /// ops too, the in-place ones included), for `ops_run`.
+    pub fn count_ops(&mut self) {
+        self.ops_run.get_or_insert_with(Default::default);
+    }
+    /// Each op's name and how often it ran since `count_ops`.
+    pub fn ops_run(&self) -> Vec<(&'static str, usize)> {
+        self.ops_run.iter().flatten().map(|(&k, &v)| (k, v)).collect()
+    }
+    fn count(&mut self, name: &'static str) {
+        if let Some(c) = self.ops_run.as_mut() {
+            *c.entry(name).or_default() += 1;
+        }
+    }
+
+    /// The tape's mode: recording or not, names kept or not, batch norm synchronized.
+    pub fn mode(&self) -> Mode {
+        match (self.recording, self.names_values(), self.shared_batchnorm.is_some()) {
+            (true, true, _) => Mode::TrainTraced,
+            (true, false, true) => Mode::TrainSynced,
+            (true, false, false) => Mode::Train,
+            (false, true, _) => Mode::Traced,
+            (false, false, _) => Mode::Inference,
+        }
+    }
+
+    /// Whether `op` runs in this tape's mode.
+    pub fn fuses(&self, op: Fused) -> bool {
+        op.modes().contains(&self.mode())
     }
 
     /// Whether the tape keeps named intermediate values (a trace or tags: `ria trace`,
@@ -469,9 +552,12 @@ impl<'s, T: Float> Tape<'s, T> {
     }
 
     /// Applies `f` to a computed value in place and returns it as a new value; the old
-    /// Var is released. Only where `can_fuse` holds; panics otherwise (a caller bug).
-    pub fn update_in_place(&mut self, v: Var, f: impl FnOnce(&mut Tensor<T>)) -> Var {
-        assert!(self.can_fuse() && self.origins[v.0] == Origin::Computed, "update_in_place needs a fusable tape");
+    /// Var is released; `name` is the op's (`ops_run`). For `Fused::BatchNormEvalAct`
+    /// only; panics elsewhere (a caller bug).
+    pub fn update_in_place(&mut self, v: Var, name: &'static str, f: impl FnOnce(&mut Tensor<T>)) -> Var {
+        self.count(name);
+        let fusable = self.fuses(Fused::BatchNormEvalAct) && self.origins[v.0] == Origin::Computed;
+        assert!(fusable, "update_in_place needs an inference tape and a computed value");
         let Slot::Owned(mut t) = std::mem::replace(&mut self.slots[v.0], Slot::Released) else {
             panic!("{v} was released and updated again");
         };
@@ -490,7 +576,7 @@ impl<'s, T: Float> Tape<'s, T> {
     /// or tags keep it. The value is released; None (and nothing changes) otherwise.
     pub fn take_for_overwrite(&mut self, v: Var) -> Option<Tensor<T>> {
         let computed = matches!(self.origins[v.0], Origin::Computed | Origin::Op(_));
-        if !computed || self.read_by_backward[v.0] || self.trace.is_some() || self.tags.is_some() {
+        if !self.fuses(Fused::Overwrite) || !computed || self.read_by_backward[v.0] {
             return None;
         }
         match std::mem::replace(&mut self.slots[v.0], Slot::Released) {
@@ -524,6 +610,7 @@ impl<'s, T: Float> Tape<'s, T> {
     /// gradients back through it (its outputs need a gradient when any input does).
     /// Ops in `src/ops/` call this.
     pub fn record(&mut self, op: impl Op<T> + 'static, inputs: &[Var], outputs: Vec<Tensor<T>>) -> Vec<Var> {
+        self.count(op.name());
         let needs_grad = self.recording && inputs.iter().any(|&v| self.requires_grad[v.0]);
         let recording = self.recording;
         let node_index = self.nodes.len();

@@ -3,7 +3,7 @@
 //! written with (the alpha of its step, S = h·w values in row-major map order).
 
 use super::decoder::{Attend, Decoder, DecoderState};
-use crate::tape::{Tape, Var};
+use crate::tape::{Fused, Tape, Var};
 use ria_kernels::Float;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -214,7 +214,7 @@ pub fn beam_search<T: Float>(
     let mut tree = Tree::default();
     // The one-op step (`Decoder::step_with`) lets every hypothesis attend over the one
     // copy of the image's regions; the op-by-op step needs a copy per hypothesis.
-    let shared_regions = tape.can_fuse() && cfg.attend == Attend::Model;
+    let shared_regions = tape.fuses(Fused::DecoderStep) && cfg.attend == Attend::Model;
     // The hypotheses: their last word (None before the first) and Σ log p, summed as
     // `Sentence::score` sums (from the same start, in the same order).
     let empty_score: f64 = std::iter::empty::<f64>().sum();

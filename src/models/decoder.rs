@@ -17,7 +17,7 @@ use crate::ops::decoder::{DecoderVars, StepVars};
 use crate::ops::LstmCellVars;
 use crate::params::ParamStore;
 use crate::rng::Rng;
-use crate::tape::{Tape, Var};
+use crate::tape::{Fused, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::Float;
 
@@ -192,7 +192,7 @@ impl Decoder {
         // One op for the whole step (kernels/decoder/step.rs, the same values) where no
         // one reads the values between the equations: not on a recording tape, not while
         // `ria trace` names every layer's output, not with an intervention.
-        if tape.can_fuse() && attend == Attend::Model {
+        if tape.fuses(Fused::DecoderStep) && attend == Attend::Model {
             let vars = self.step_vars(tape, weights);
             let step = tape.decoder_step(state.regions, state.h, state.c, previous, &vars);
             state.h = step.h;

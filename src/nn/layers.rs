@@ -4,7 +4,7 @@ use crate::nn::init;
 use crate::ops::{BatchNormState, Conv2dConfig, LstmCellVars};
 use crate::params::{ParamId, ParamStore};
 use crate::rng::Rng;
-use crate::tape::{Tape, Var};
+use crate::tape::{Fused, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::activation::Activation;
 use ria_kernels::Float;
@@ -79,12 +79,11 @@ impl BatchNorm2d {
     /// an activation, one op (`Tape::batchnorm2d_act`); elsewhere it is the separate
     /// ops, and the batchnorm's output is tagged as usual. `x` is left alone but there.
     pub fn forward_act<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool, act: Activation) -> Var {
-        if !training && tape.can_fuse() {
+        if !training && tape.fuses(Fused::BatchNormEvalAct) {
             let (g, b) = (tape.param(self.weight), tape.param(self.bias));
             return tape.batchnorm2d_eval_act(x, g, b, &self.state, act);
         }
-        let synced = tape.shared_batchnorm().is_some();
-        if training && act != Activation::Identity && !tape.names_values() && !synced {
+        if training && act != Activation::Identity && tape.fuses(Fused::BatchNormTrainAct) {
             let (g, b) = (tape.param(self.weight), tape.param(self.bias));
             return tape.batchnorm2d_act(x, g, b, &self.state, act);
         }

@@ -214,6 +214,11 @@ impl<T: Float> Tape<'_, T> {
         for (name, v) in [("weight", &g), ("bias", &b), ("running_mean", &mean), ("running_var", &var)] {
             assert_eq!(v.len(), c, "batchnorm2d: {name} is not [{c}]");
         }
-        self.update_in_place(x, |t| batchnorm2d_eval_act_inplace(&mut t.data, &mean, &var, &g, &b, act, &p))
+        let name = match act {
+            Activation::Relu => "batchnorm2d(eval)+relu, in place",
+            Activation::Relu6 => "batchnorm2d(eval)+relu6, in place",
+            _ => "batchnorm2d(eval), in place",
+        };
+        self.update_in_place(x, name, |t| batchnorm2d_eval_act_inplace(&mut t.data, &mean, &var, &g, &b, act, &p))
     }
 }

@@ -1,6 +1,6 @@
 //! 2-D convolution on the tape.
 
-use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
+use crate::tape::{BackwardCtx, Fused, Op, Reads, Tape, Var};
 use ria_kernels::conv::{conv2d_backward, conv2d_forward, winograd, Conv2dParams};
 use ria_kernels::Float;
 
@@ -105,7 +105,7 @@ impl<T: Float> Tape<'_, T> {
         let mut y = self.output_buffer([p.batch, p.out_channels, p.out_h(), p.out_w()]);
         // An inference tape's Winograd convolutions of a parameter take its filter
         // transform from the store, made once for every forward while the weights stay.
-        let reused = (!self.is_recording()).then(|| winograd::tile_for_reused_filters(&p)).flatten();
+        let reused = self.fuses(Fused::ReusedFilters).then(|| winograd::tile_for_reused_filters(&p)).flatten();
         // Its V and M come from the tape's pool (kept from one forward to the next), as
         // the kernel reads no value of theirs it has not written.
         if let (Some(tile), Some(id)) = (reused, self.param_id(weight)) {

@@ -9,6 +9,7 @@ mod data;
 mod decode;
 mod distributed;
 mod fidelity;
+mod golden;
 mod gradcheck_blocks;
 mod gradcheck_ops;
 mod models;

@@ -52,7 +52,7 @@ fn fused_inference_gives_the_bits_of_the_separate_ops() {
             if mode == 1 {
                 tape.start_tagging();
             }
-            assert_eq!(tape.can_fuse(), mode == 0);
+            assert_eq!(tape.fuses(ria::tape::Fused::BatchNormEvalAct), mode == 0);
             let x = tape.input(images.clone());
             let y = encoder.feature_map(&mut tape, x, false);
             tape.value(y).data.clone()
@@ -156,3 +156,66 @@ fn fused_training_batchnorm_gives_the_bits_of_the_separate_ops() {
         assert!(fused == separate, "{cfg:?}: the fused training batch norm's bits differ");
     }
 }
+
+/// One forward of `encoder` on a tape in `mode` (training-mode layers on the recording
+/// modes): each op's name and how often it ran. TrainSynced runs on two simulated ranks.
+fn ops_in_mode(cfg: ria::models::EncoderConfig, mode: ria::tape::Mode) -> Vec<(&'static str, usize)> {
+    use ria::models::Encoder;
+    use ria::tape::{Mode, Tape};
+    let run = |sync: Option<std::sync::Arc<dyn ria::dist::Collective>>| {
+        let mut store = ParamStore::<f32>::new();
+        let encoder = Encoder::new(&mut store, "encoder", cfg, &mut Rng::new(0));
+        let images = ria::nn::init::uniform::<f32>([2, 3, 64, 96], -2.0, 2.0, &mut Rng::new(7));
+        let training = matches!(mode, Mode::Train | Mode::TrainSynced | Mode::TrainTraced);
+        let mut tape = if training { Tape::new(&mut store) } else { Tape::inference(&mut store) };
+        match mode {
+            Mode::TrainTraced => tape.start_tagging(),
+            Mode::Traced => tape.start_trace(),
+            _ => {}
+        }
+        if let Some(d) = sync {
+            tape.sync_batchnorm(ria::dist::batchnorm::SyncBatchNorm::new(d));
+        }
+        assert_eq!(tape.mode(), mode);
+        tape.count_ops();
+        let x = tape.input(images);
+        encoder.features(&mut tape, x, training);
+        tape.ops_run()
+    };
+    match mode {
+        Mode::TrainSynced => ria::dist::threads::run(2, |d| Ok(run(Some(d)))).remove(0).unwrap(),
+        _ => run(None),
+    }
+}
+
+/// For each tape mode, the ops a ResNet and a MobileNetV2 forward run, by name and
+/// count: the fused ops each mode serves (tape.rs's `Fused::modes`), as they show.
+#[test]
+fn each_mode_runs_the_fused_ops_it_serves() {
+    use ria::tape::Mode;
+    let mut listing = String::new();
+    for cfg in crate::common::small_encoder_configs() {
+        for mode in Mode::ALL {
+            let ops: Vec<String> = ops_in_mode(cfg, mode).iter().map(|(name, n)| format!("{name} ×{n}")).collect();
+            let arch = match cfg {
+                ria::models::EncoderConfig::ResNet(_) => "resnet",
+                ria::models::EncoderConfig::MobileNetV2(_) => "mobilenet_v2",
+            };
+            listing += &format!("{arch} {mode:?}: {}\n", ops.join(", "));
+        }
+    }
+    assert_eq!(listing, EXPECTED_OPS, "the ops each mode runs changed:\n{listing}");
+}
+
+const EXPECTED_OPS: &str = concat!(
+    "resnet Train: add_relu ×5, batchnorm2d(train) ×9, batchnorm2d(train)+relu ×11, conv2d ×20, maxpool2d ×1, reshape ×1, transpose ×1\n",
+    "resnet TrainSynced: add_relu ×5, batchnorm2d(train, synchronized) ×20, conv2d ×20, maxpool2d ×1, relu ×11, reshape ×1, transpose ×1\n",
+    "resnet TrainTraced: add_relu ×5, batchnorm2d(train) ×20, conv2d ×20, maxpool2d ×1, relu ×11, reshape ×1, transpose ×1\n",
+    "resnet Inference: add_relu ×5, batchnorm2d(eval)+relu, in place ×11, batchnorm2d(eval), in place ×9, conv2d ×20, maxpool2d ×1, reshape ×1, transpose ×1\n",
+    "resnet Traced: add_relu ×5, batchnorm2d(eval) ×20, conv2d ×20, maxpool2d ×1, relu ×11, reshape ×1, transpose ×1\n",
+    "mobilenet_v2 Train: add ×5, batchnorm2d(train) ×12, batchnorm2d(train)+relu6 ×25, conv2d ×37, reshape ×1, transpose ×1\n",
+    "mobilenet_v2 TrainSynced: add ×5, batchnorm2d(train, synchronized) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
+    "mobilenet_v2 TrainTraced: add ×5, batchnorm2d(train) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
+    "mobilenet_v2 Inference: add ×5, batchnorm2d(eval)+relu6, in place ×25, batchnorm2d(eval), in place ×12, conv2d ×37, reshape ×1, transpose ×1\n",
+    "mobilenet_v2 Traced: add ×5, batchnorm2d(eval) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
+);
