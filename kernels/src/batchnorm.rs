@@ -50,7 +50,6 @@ impl BatchNormParams {
 /// and then the activation's kernel (the same products, sums and comparisons) with a
 /// pass over memory fewer. Its backward ([`batchnorm2d_train_backward`] with the same
 /// `act`) recomputes act's input from x, so reads no y.
-#[allow(clippy::too_many_arguments)]
 pub fn batchnorm2d_train_forward<T: Float>(
     y: &mut [T],            // [N, C, H, W]
     saved_mean: &mut [T],   // [C]
@@ -83,7 +82,6 @@ pub fn batchnorm2d_train_forward<T: Float>(
 /// to what reaches the batch norm's output (the gate recomputed from x, γ and β: no y
 /// read, no buffer for it): the bits of relu_backward or relu6_backward and then batch
 /// norm's backward.
-#[allow(clippy::too_many_arguments)]
 pub fn batchnorm2d_train_backward<T: Float>(
     dx: Option<&mut [T]>, // [N, C, H, W]
     dx_store: GradStore,
@@ -248,7 +246,6 @@ pub mod parts {
 
     /// The rest of the training forward once the statistics are known: the saved ones, the
     /// running ones moved (unbiased variance over `stats.count`), y written.
-    #[allow(clippy::too_many_arguments)]
     pub fn train_apply<T: Float>(
         y: &mut [T],            // [N, C, H, W]
         saved_mean: &mut [T],   // [C]
@@ -272,7 +269,6 @@ pub mod parts {
 
     /// The training backward's dx from the gradient sums over `count` values (this batch's,
     /// or all ranks' with synchronized batch norm, whose sums are then all ranks' too).
-    #[allow(clippy::too_many_arguments)]
     pub fn input_grad<T: Float>(
         dx: &mut [T], // [N, C, H, W]
         store: GradStore,
@@ -341,7 +337,6 @@ fn assert_fused(act: Activation) {
 }
 
 /// `parts::train_apply` with `act` applied as y is written.
-#[allow(clippy::too_many_arguments)]
 fn train_apply_act<T: Float>(
     y: &mut [T],
     (saved_mean, saved_invstd): (&mut [T], &mut [T]),
@@ -467,7 +462,6 @@ fn gated_grad_sums<T: Float>(
 }
 
 /// `parts::input_grad`, with dy through `gate` as in `grad_sums`.
-#[allow(clippy::too_many_arguments)]
 fn gated_input_grad<T: Float>(
     dx: &mut [T],
     store: GradStore,

@@ -76,12 +76,6 @@ impl EncoderConfig {
             EncoderConfig::MobileNetV2(c) => c.feature_dim(),
         }
     }
-    pub fn arch_name(&self) -> &'static str {
-        match self {
-            EncoderConfig::ResNet(_) => "resnet50",
-            EncoderConfig::MobileNetV2(_) => "mobilenet_v2",
-        }
-    }
     /// The output stride: 32 as torchvision builds both backbones, or 16 with the last
     /// stage dilated.
     pub fn stride(&self) -> usize {

@@ -202,7 +202,6 @@ fn spread_row<T: Float, const R: usize>(e: &mut [T], o: &mut [T], rows: [(&[T], 
 /// for one output channel oc reading input channel ic. Scratch: `phases` (stride 2),
 /// `masked` (dy with its first or last column zeroed).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 pub(super) fn weight_grad_body<T: Float>(
     dw_oc: &mut [T],
     x: &[T],  // [N, C_in, H, W]

@@ -244,7 +244,6 @@ pub(super) fn weight_grad_row_band(p: &Conv2dParams) -> usize {
 /// group: one GEMM per group (parallel as `par` says) where `dw_rows` covers a group's
 /// rows, else bands of `dw_rows` rows in parallel, each a sequential GEMM. The band's
 /// im2col runs in parallel blocks of channels when `par` is parallel.
-#[allow(clippy::too_many_arguments)]
 fn weight_grad_band<T: Float>(
     dw: &mut [T],  // [C_out, C_in/groups, kH, kW]
     col: &mut [T], // [Cg·kH·kW, |oys|·W_out] scratch

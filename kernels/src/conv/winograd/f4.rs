@@ -97,7 +97,6 @@ pub(super) fn filter_transform<T: Float>(w: &[T], k_out: usize, c_in: usize) -> 
 /// of L of o's length (a multiple of L). Separate slices (not arrays of them), so that
 /// the compiler knows they do not overlap.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn bt<T: Float>(
     o0: &mut [T],
     o1: &mut [T],
@@ -198,7 +197,6 @@ simd_dispatch!(pub(super) fn input_transform_plane<T>(out: &mut [T], scratch: &m
 /// tile rows share two input rows), Bᵀ d across the rows (per phase), then d B across
 /// the columns (per transformed row k), written to V.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn input_transform_plane_body<T: Float>(
     out: &mut [T],     // [36, all]: this channel's row of V
     scratch: &mut [T], // [(4 · (4 · rows + 3) + 24) · (blocks(tw) + L)]
@@ -265,7 +263,6 @@ simd_dispatch!(pub(super) fn output_transform_plane<T>(y_k: &mut [T], scratch: &
 /// Aᵀ s across the rows of the 6×6 tiles (t [6, 4, tw]), then t A across their columns:
 /// four output rows, each as its four column phases, interleaved into y.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn output_transform_plane_body<T: Float>(
     y_k: &mut [T],     // [H, W]: one output plane
     scratch: &mut [T], // [28 · blocks(tw)]

@@ -83,7 +83,6 @@ impl Tile {
             Tile::F4 => f4::filter_transform(w, k_out, c_in),
         }
     }
-    #[allow(clippy::too_many_arguments)]
     fn input_transform<T: Float>(
         self,
         v: &mut [T],
@@ -110,7 +109,6 @@ impl Tile {
             }
         }
     }
-    #[allow(clippy::too_many_arguments)]
     fn output_transform<T: Float>(
         self,
         y: &mut [T],
@@ -229,7 +227,6 @@ fn over_output_planes<T: Float>(
 }
 
 /// y (+)= conv(x, w) + bias for a convolution `applies` accepts, u the filter transform.
-#[allow(clippy::too_many_arguments)]
 fn run<T: Float>(
     tile: Tile,
     y: &mut [T],
@@ -279,7 +276,6 @@ pub fn forward_scratch_lens<T: Float>(filters: &Filters<T>, p: &Conv2dParams) ->
 /// `run` with V and M of `grouping`'s lengths supplied; their values on entry do not matter
 /// (each call writes every value of V and M that it reads for a result: the transforms'
 /// blocks that run past a tile row read values they then discard).
-#[allow(clippy::too_many_arguments)]
 fn run_in<T: Float>(
     tile: Tile,
     y: &mut [T],
@@ -623,8 +619,8 @@ mod accuracy {
 
     /// On ResNet50's 3×3 shapes at 180×320 (layer1 to layer4), each tile in f32 against
     /// the f64 convolution, beside the im2col path's error (measured: docs/performance.md):
-    /// F(2×2, 3×3) within 4× im2col's, F(4×4, 3×3) within 16×; both below 1e-5 and
-    /// 1e-4 of the output's largest value.
+    /// F(2×2, 3×3) within 4× im2col's and below 1e-5 of the output's largest value,
+    /// F(4×4, 3×3) within 32× and below 3e-5 (its transforms' larger constants).
     #[test]
     fn winograd_error_on_resnet_shapes() {
         for (c, h, w) in [(64, 45, 80), (128, 23, 40), (256, 12, 20), (512, 6, 10)] {

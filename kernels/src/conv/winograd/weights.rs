@@ -21,7 +21,6 @@ use std::ops::Range;
 /// (A d)_i for i = 0…5 of four vectors d (rows or column phases of dY), in blocks of L:
 ///   A = [1 0 0 0; 1 1 1 1; 1 −1 1 −1; 1 2 4 8; 1 −2 4 −8; 0 0 0 1].
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn a6<T: Float>(
     o0: &mut [T],
     o1: &mut [T],
@@ -70,7 +69,6 @@ simd_dispatch!(fn output_adjoint_plane<T>(out: &mut [T], scratch: &mut [T], dy_k
 /// One output plane's tiles: its four rows per tile row split into phases, A d across
 /// the rows (per phase), then A across the columns (per transformed row i), into dM.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn output_adjoint_plane_body<T: Float>(
     out: &mut [T],     // [36, all]: this channel's row of dM
     scratch: &mut [T], // [40 · blocks(tw)]
@@ -118,7 +116,6 @@ fn output_adjoint_plane_body<T: Float>(
 /// x [N, C, H, W] with output gradient dy [N, K, H, W]. Groups of samples and bands of
 /// tile rows as the forward's (`group` samples, `band` tile rows); dU accumulates over
 /// them in order, so the bits depend on the shape only.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn weight_gradient<T: Float>(
     dw: &mut [T],
     dy: &[T],
