@@ -104,3 +104,27 @@ fn run(command: Command) -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    /// Every flag of every command says what it is in `--help`.
+    #[test]
+    fn every_flag_has_help() {
+        use clap::CommandFactory;
+        let cli = super::Cli::command();
+        let mut missing = Vec::new();
+        for cmd in cli.get_subcommands() {
+            for arg in cmd.get_arguments() {
+                let help = arg.get_help().map(|h| h.to_string()).unwrap_or_default();
+                if help.trim().is_empty() && arg.get_long() != Some("help") {
+                    missing.push(format!(
+                        "ria {} --{}",
+                        cmd.get_name(),
+                        arg.get_long().unwrap_or(arg.get_id().as_str())
+                    ));
+                }
+            }
+        }
+        assert!(missing.is_empty(), "flags without help: {}", missing.join(", "));
+    }
+}

@@ -19,13 +19,16 @@ use std::time::Instant;
 /// Generate a synthetic data set, train a small model on it, evaluate and audit it, and write a report.
 #[derive(clap::Args, Debug)]
 pub struct DemoArgs {
+    /// The demo's folder: the scenes, the run, the evaluation, the audit, the report.
     #[arg(long, default_value = "demo")]
     pub out: PathBuf,
     /// Frames to generate (70 % train, 15 % val, 15 % test).
     #[arg(long, default_value_t = 3000)]
     pub count: usize,
+    /// Training epochs.
     #[arg(long, default_value_t = 10, value_parser = super::positive)]
     pub epochs: usize,
+    /// Seeds the scenes and the training (2022 makes weights/demo.safetensors).
     #[arg(long, default_value_t = 2022)]
     pub seed: u64,
     /// Overwrite the demo folder.

@@ -30,13 +30,16 @@ pub struct ExplainArgs {
     /// Labelled images from a data set folder, marked right or wrong and audited in the report.
     #[arg(long)]
     pub data: Option<PathBuf>,
+    /// With --data: the split the frames come from (train, val or test).
     #[arg(long, default_value = "test")]
     pub split: String,
+    /// With --data: how many of the split's frames, from its first.
     #[arg(long, default_value_t = 12)]
     pub count: usize,
     /// Where the figures and report.html go.
     #[arg(long, default_value = "explain")]
     pub out: PathBuf,
+    /// Replace what --out holds.
     #[arg(long)]
     pub force: bool,
     /// Beam width (1: greedy decoding).

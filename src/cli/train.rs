@@ -31,17 +31,21 @@ pub struct TrainArgs {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub data: Option<PathBuf>,
-    /// The run folder.
+    /// The run folder [default: runs/ria].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub out: Option<PathBuf>,
-    /// mobilenet_v2 or resnet50
+    /// The encoder: mobilenet_v2 or resnet50 [default: mobilenet_v2].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub arch: Option<String>,
+    /// The encoder's width: MobileNetV2's multiplier in (0, 4], or ResNet's stem channels
+    /// (torchvision's: 1.0 and 64) [default: torchvision's].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub width: Option<f64>,
+    /// At most this many blocks per stage (small models for tests and the demo)
+    /// [default: torchvision's].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub depth: Option<usize>,
@@ -57,76 +61,84 @@ pub struct TrainArgs {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub weights: Option<PathBuf>,
-    /// Frame size HEIGHTxWIDTH.
+    /// Frame size HEIGHTxWIDTH in pixels, frames resized to it [default: 180x320].
     #[arg(long, value_parser = super::parse_size)]
     #[serde(skip)]
     pub size: Option<(usize, usize)>,
+    /// d, the LSTM's hidden size and the regions' projected size [default: 128].
     #[arg(long, value_parser = super::positive)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub hidden: Option<usize>,
+    /// d_e, the word embedding size [default: 128].
     #[arg(long, value_parser = super::positive)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub embed: Option<usize>,
-    /// six or twenty_one
+    /// The reason set: six (the paper's) or twenty_one (BDD-OIA's) [default: six].
     #[arg(long, value_parser = super::serde_name::<ReasonSet>)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub reasons: Option<ReasonSet>,
-    /// official or seeded (80/20)
+    /// official (BDD-OIA's files) or seeded (80/20 of the training frames) [default: official].
     #[arg(long, value_parser = super::serde_name::<SplitMode>)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub split: Option<SplitMode>,
+    /// Passes over the training frames [default: 15].
     #[arg(long, value_parser = super::positive, allow_hyphen_values = true)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub epochs: Option<usize>,
+    /// Frames per optimizer step (the global batch over all ranks) [default: 10].
     #[arg(long, value_parser = super::positive, allow_hyphen_values = true)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub batch_size: Option<usize>,
-    /// sgd, adam or adamw
+    /// sgd, adam or adamw [default: sgd].
     #[arg(long, value_parser = super::serde_name::<OptimizerKind>)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub optimizer: Option<OptimizerKind>,
+    /// The learning rate [default: 1e-3].
     #[arg(long, allow_hyphen_values = true)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub lr: Option<f64>,
+    /// SGD's momentum (Adam's β₁) [default: 0.9].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub momentum: Option<f64>,
+    /// L2 weight decay (AdamW: decoupled) [default: 5e-4].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub weight_decay: Option<f64>,
-    /// Clip gradients to this global norm (0: off).
+    /// Clip gradients to this global L2 norm, 0 for off [default: 5].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub clip: Option<f64>,
-    /// none, step or plateau
+    /// The learning-rate schedule: none, step or plateau [default: none].
     #[arg(long, value_parser = super::serde_name::<ScheduleKind>)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub schedule: Option<ScheduleKind>,
-    /// step: epochs between cuts.
+    /// step: epochs between cuts [default: 5].
     #[arg(long, value_parser = super::positive)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub step_size: Option<usize>,
-    /// The schedule's factor.
+    /// The schedule's factor at each cut [default: 0.1].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub gamma: Option<f64>,
-    /// plateau: epochs without a lower validation loss before a cut.
+    /// plateau: epochs without a lower validation loss before a cut [default: 2].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub patience: Option<usize>,
-    /// λ of the doubly stochastic attention penalty.
+    /// λ of the doubly stochastic attention penalty [default: 0].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub attention_reg: Option<f64>,
-    /// λ of attention supervision with the reason masks (Liu et al. 2017; needs masks).
+    /// λ of attention supervision with the reason masks (Liu et al. 2017; needs masks)
+    /// [default: 0].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub attention_supervision: Option<f64>,
-    /// The LSTM's first state: mean (from the mean region, the paper) or zeros.
+    /// The LSTM's first state: mean (from the mean region, the paper) or zeros [default: mean].
     #[arg(long, value_parser = super::serde_name::<InitState>)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub init_state: Option<InitState>,
-    /// The encoder's output stride: 32, or 16 (the last stage dilated).
+    /// The encoder's output stride: 32, or 16 (the last stage dilated) [default: 32].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub feature_stride: Option<usize>,
@@ -134,13 +146,15 @@ pub struct TrainArgs {
     #[arg(long)]
     #[serde(skip_serializing_if = "is_false")]
     pub include_padding: bool,
+    /// Seeds the initialization, the shuffles and dropout [default: 2022].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
+    /// Train on at most this many frames (the first, in the split's order) [default: all].
     #[arg(long, value_parser = super::positive)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_train: Option<usize>,
-    /// Validate on at most this many frames each epoch.
+    /// Validate on at most this many frames each epoch [default: all].
     #[arg(long, value_parser = super::positive)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_val: Option<usize>,

@@ -330,7 +330,7 @@ pub fn load_split(root: &Path, split: &str, opts: &LoadOptions) -> Result<Split>
         samples.push(Sample { file_name: l.file_name, image, reasons: chosen, dataset_actions: l.actions, mask });
     }
     if samples.is_empty() {
-        return Err(Error::new(format!("{split} split of {}: no usable frames ({stats:?})", root.display())));
+        return Err(Error::new(format!("{split} split of {}: no usable frames ({})", root.display(), stats.words())));
     }
     Ok(Split { samples, stats })
 }

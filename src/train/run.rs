@@ -424,11 +424,11 @@ fn load_data(cfg: &TrainConfig, log: &mut dyn Write) -> Result<(Vec<Sample>, Vec
     }
     writeln!(
         log,
-        "data: {} training, {} validation frames from {} ({:?})",
+        "data: {} training, {} validation frames from {} (training split: {})",
         train_set.len(),
         val_set.len(),
         cfg.data.display(),
-        splits.train.stats
+        splits.train.stats.words()
     )
     .ok();
     Ok((train_set, val_set))
