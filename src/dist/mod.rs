@@ -27,6 +27,7 @@ pub mod mpi;
 
 use crate::error::{Error, Result};
 use crate::params::{EntryKind, ParamStore};
+use serde::{de::DeserializeOwned, Serialize};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -123,10 +124,38 @@ pub fn agree<T>(dist: &dyn Collective, outcome: Result<T>) -> Result<T> {
 }
 
 /// Pieces of work shared out over the ranks: rank r computes the pieces k with
-/// k mod N = r (`compute(k)`: its result as bytes), and every rank receives every
-/// piece's bytes, in piece order. An evaluation cut into batches this way computes each
-/// batch exactly as one process would, so its figures are one process's.
-pub fn gather_pieces(
+/// k mod N = r (`compute(k)`), and every rank receives every piece's value, in piece
+/// order. An evaluation cut into batches this way computes each batch exactly as one
+/// process would, so its figures are one process's. Values travel as postcard's bytes,
+/// every float bit for bit; one process exchanges nothing.
+pub fn gather<T: Serialize + DeserializeOwned>(
+    dist: &dyn Collective,
+    pieces: usize,
+    mut compute: impl FnMut(usize) -> Result<T>,
+) -> Result<Vec<T>> {
+    if dist.size() == 1 {
+        return (0..pieces).map(compute).collect();
+    }
+    let encode = |k| postcard::to_allocvec(&compute(k)?).map_err(|e| Error::new(format!("piece {k}: {e}")));
+    let bytes = gather_pieces(dist, pieces, encode)?;
+    let n = dist.size();
+    let decode = |(k, b): (usize, &Vec<u8>)| {
+        postcard::from_bytes(b).map_err(|e| Error::new(format!("piece {k} from rank {}: {e}", k % n)))
+    };
+    bytes.iter().enumerate().map(decode).collect()
+}
+
+/// What every rank adds up after its step: its share of the batch's loss (summed in
+/// rank order, in f64) and whether it was asked to stop (then all ranks stop after
+/// this step).
+pub fn step_totals(dist: &dyn Collective, loss: f64, stop: bool) -> Result<(f64, bool)> {
+    let mut sums = [loss, if stop { 1.0 } else { 0.0 }];
+    dist.all_reduce_f64(&mut sums)?;
+    Ok((sums[0], sums[1] > 0.0))
+}
+
+/// `gather`'s exchange: each piece as bytes.
+fn gather_pieces(
     dist: &dyn Collective,
     pieces: usize,
     mut compute: impl FnMut(usize) -> Result<Vec<u8>>,

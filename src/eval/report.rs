@@ -9,8 +9,8 @@ use crate::data::loader::load_images;
 use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
 use crate::describe::{DescribeOptions, Explanation};
-use crate::dist::{gather_pieces, Collective};
-use crate::error::{Error, Result};
+use crate::dist::{gather, Collective};
+use crate::error::Result;
 use crate::models::decode::Sentence;
 use crate::models::RiaModel;
 use crate::params::ParamStore;
@@ -102,42 +102,32 @@ pub fn evaluate_on(
     let opts = DescribeOptions { beam, ..DescribeOptions::default() };
     let chunks: Vec<&[Sample]> = samples.chunks(batch.max(1)).collect();
     let mut pool = BufferPool::for_inference();
-    let pieces = gather_pieces(dist, chunks.len(), |k| {
+    let pieces = gather(dist, chunks.len(), |k| {
         let refs: Vec<&Sample> = chunks[k].iter().collect();
         let images = load_images(&refs, cfg.image_h, cfg.image_w)?;
         let mut tape = Tape::inference(store);
         tape.set_pool(pool.hand_over());
         let x = tape.input(images);
-        let bytes = sentence_bytes(model.describe(&mut tape, x, vocab, &opts));
+        let sentences = sentences(model.describe(&mut tape, x, vocab, &opts));
         pool = tape.into_pool();
-        Ok(bytes)
+        Ok(sentences)
     })?;
     let mut predictions = Vec::with_capacity(samples.len());
-    for (chunk, bytes) in chunks.iter().zip(&pieces) {
+    for (chunk, sentences) in chunks.iter().zip(pieces) {
         let refs: Vec<&Sample> = chunk.iter().collect();
-        predictions.extend(predict(&refs, vocab, explanations_of(bytes, vocab, refs.len())?));
+        predictions.extend(predict(&refs, vocab, explanations(vocab, sentences)));
     }
     report(predictions, samples, vocab, cfg.feature_size(), beam)
 }
 
-/// Explanations' sentences as bytes (the rest of an explanation follows from them).
-pub fn sentence_bytes(explanations: Vec<Explanation>) -> Vec<u8> {
-    let mut b = Vec::new();
-    for e in explanations {
-        e.sentence.write_bytes(&mut b);
-    }
-    b
+/// Explanations' sentences: what ranks exchange (the rest of an explanation follows from them).
+pub fn sentences(explanations: Vec<Explanation>) -> Vec<Sentence> {
+    explanations.into_iter().map(|e| e.sentence).collect()
 }
 
-/// The `count` explanations `sentence_bytes` wrote.
-pub fn explanations_of(mut bytes: &[u8], vocab: &Vocabulary, count: usize) -> Result<Vec<Explanation>> {
-    (0..count)
-        .map(|_| {
-            Sentence::read_bytes(&mut bytes)
-                .map(|s| Explanation::new(vocab, s))
-                .ok_or_else(|| Error::new("a rank sent a truncated sentence"))
-        })
-        .collect()
+/// The explanations of `sentences`, read back.
+pub fn explanations(vocab: &Vocabulary, sentences: Vec<Sentence>) -> Vec<Explanation> {
+    sentences.into_iter().map(|s| Explanation::new(vocab, s)).collect()
 }
 
 /// The samples' predictions from their explanations.

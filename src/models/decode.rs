@@ -17,7 +17,7 @@ pub struct DecodeConfig {
 }
 
 /// One generated sentence.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Sentence {
     /// Token ids, ending in <EOS> unless max_len was reached first.
     pub tokens: Vec<usize>,
@@ -31,49 +31,6 @@ impl Sentence {
     /// Σ log p: the score beam search ranks by.
     pub fn score(&self) -> f64 {
         self.log_probs.iter().sum()
-    }
-
-    /// The sentence as bytes, every number's bits kept (what ranks exchange when they
-    /// share out an evaluation, src/dist/mod.rs): the token count, the tokens, the
-    /// log-probabilities, the attention rows each with its length, all little-endian.
-    pub fn write_bytes(&self, out: &mut Vec<u8>) {
-        out.extend((self.tokens.len() as u64).to_le_bytes());
-        for &t in &self.tokens {
-            out.extend((t as u64).to_le_bytes());
-        }
-        for &p in &self.log_probs {
-            out.extend(p.to_bits().to_le_bytes());
-        }
-        out.extend((self.attention.len() as u64).to_le_bytes());
-        for row in &self.attention {
-            out.extend((row.len() as u64).to_le_bytes());
-            for &a in row {
-                out.extend(a.to_bits().to_le_bytes());
-            }
-        }
-    }
-
-    /// Reads one sentence `write_bytes` wrote from the front of `bytes`, and moves past it.
-    pub fn read_bytes(bytes: &mut &[u8]) -> Option<Sentence> {
-        fn take<const N: usize>(b: &mut &[u8]) -> Option<[u8; N]> {
-            let (head, rest) = b.split_first_chunk::<N>()?;
-            *b = rest;
-            Some(*head)
-        }
-        let n = u64::from_le_bytes(take(bytes)?) as usize;
-        let tokens = (0..n).map(|_| take(bytes).map(|v| u64::from_le_bytes(v) as usize)).collect::<Option<Vec<_>>>()?;
-        let log_probs =
-            (0..n).map(|_| take(bytes).map(|v| f64::from_bits(u64::from_le_bytes(v)))).collect::<Option<Vec<_>>>()?;
-        let rows = u64::from_le_bytes(take(bytes)?) as usize;
-        let mut attention = Vec::with_capacity(rows.min(bytes.len()));
-        for _ in 0..rows {
-            let len = u64::from_le_bytes(take(bytes)?) as usize;
-            let row = (0..len)
-                .map(|_| take(bytes).map(|v| f32::from_bits(u32::from_le_bytes(v))))
-                .collect::<Option<Vec<_>>>()?;
-            attention.push(row);
-        }
-        Some(Sentence { tokens, log_probs, attention })
     }
 }
 

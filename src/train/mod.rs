@@ -6,6 +6,7 @@
 //! the best validation F1), `state.safetensors` (optimizer, schedule, position, history),
 //! `metrics.jsonl` (one line per epoch) and `curves.png` (the training curves).
 
+pub mod batch;
 pub mod cache;
 pub mod check;
 pub mod config;

@@ -3,19 +3,19 @@
 //! (`Run::validate`) and the end of an epoch (`Run::end_epoch`). `train::train` is the
 //! loop over them.
 
+use super::batch::Batch;
 use super::cache::FeatureCache;
 use super::config::{ScheduleKind, TrainConfig};
 use super::parallel::{self, RankTime};
 use super::state::{load_state, save_state, EpochMetrics, OptimizerState, Progress};
-use super::{batch_loss, batch_reason_targets, model_config, RunPaths};
+use super::{batch_loss, model_config, RunPaths};
 use crate::data::bddoia::{load_splits, LoadOptions, MissingImages, Sample};
-use crate::data::loader::load_images;
 use crate::data::reasons::Vocabulary;
 use crate::describe::DescribeOptions;
 use crate::dist::batchnorm::SyncBatchNorm;
-use crate::dist::{agree, gather_pieces, reduce_gradients, share, Collective, CommTimer};
+use crate::dist::{agree, gather, reduce_gradients, share, step_totals, Collective, CommTimer};
 use crate::error::{Error, Result};
-use crate::eval::report::{explanations_of, predict, report, sentence_bytes, EvalReport};
+use crate::eval::report::{explanations, predict, report, sentences, EvalReport};
 use crate::models::RiaModel;
 use crate::optim::{clip_grad_norm, ReduceOnPlateau, StepLr};
 use crate::params::ParamStore;
@@ -204,44 +204,58 @@ impl Run {
     /// `stop`: this rank was asked to stop. Returns the batch's loss and whether any
     /// rank was asked to stop (all ranks then stop after the same step).
     pub fn step(&mut self, idx: &[usize], stop: bool) -> Result<(f64, bool)> {
-        let (rank, ranks) = (self.dist.rank(), self.dist.size());
-        let mine = &idx[share(idx.len(), rank, ranks)];
+        let mine = &idx[share(idx.len(), self.dist.rank(), self.dist.size())];
         self.store.zero_grads();
-        let mut value = match mine.is_empty() {
-            true => 0.0,
-            false => self.local_loss_backward(mine, idx.len())?,
-        };
-        let mut stop = stop;
-        if ranks > 1 {
-            // The gradients, the loss and the stop flags summed over the ranks: one all-reduce.
-            let (dist, store) = (self.dist.clone(), &mut self.store);
-            let extra = self.comm.time(|| reduce_gradients(&*dist, store, &[value as f32, stop as u8 as f32]))?;
-            (value, stop) = (extra[0] as f64, extra[1] > 0.0);
-        }
-        if !value.is_finite() {
-            let p = &self.progress;
-            return Err(Error::new(format!(
-                "the loss became {value} at epoch {} batch {} (step {}): stopped; {} holds the last good checkpoint",
-                p.epoch + 1,
-                p.batch,
-                p.step + 1,
-                self.paths.model().display()
-            )));
+        let loss = if mine.is_empty() { 0.0 } else { self.local_loss_backward(mine, idx.len())? };
+        let (loss, stop) = self.sum_over_ranks(loss, stop)?;
+        if !loss.is_finite() {
+            return Err(self.diverged(loss));
         }
         if self.cfg.clip > 0.0 {
             clip_grad_norm(&mut self.store, self.cfg.clip);
         }
         self.optimizer.optimizer().step(&mut self.store);
-        if ranks > 1 && !self.cfg.freeze_encoder && !self.cfg.sync_batchnorm {
-            // Per-rank batch statistics: rank 0's running ones are everyone's (as
-            // PyTorch's DistributedDataParallel broadcasts its buffers).
-            let dist = self.dist.clone();
-            self.comm.time(|| crate::dist::broadcast_store(&*dist, &mut self.store, false, true))?;
-        }
+        self.share_batch_statistics()?;
         let p = &mut self.progress;
         (p.step, p.batch, p.epoch_loss_sum, p.epoch_batches) =
-            (p.step + 1, p.batch + 1, p.epoch_loss_sum + value, p.epoch_batches + 1);
-        Ok((value, stop))
+            (p.step + 1, p.batch + 1, p.epoch_loss_sum + loss, p.epoch_batches + 1);
+        Ok((loss, stop))
+    }
+
+    /// The gradients, the batch's loss and the stop flags summed over the ranks (one
+    /// process: as they are).
+    fn sum_over_ranks(&mut self, loss: f64, stop: bool) -> Result<(f64, bool)> {
+        if self.dist.size() == 1 {
+            return Ok((loss, stop));
+        }
+        let (dist, store) = (self.dist.clone(), &mut self.store);
+        self.comm.time(|| {
+            reduce_gradients(&*dist, store, &[])?;
+            step_totals(&*dist, loss, stop)
+        })
+    }
+
+    /// The error a non-finite loss stops the run with.
+    fn diverged(&self, loss: f64) -> Error {
+        let p = &self.progress;
+        Error::new(format!(
+            "the loss became {loss} at epoch {} batch {} (step {}): stopped; {} holds the last good checkpoint",
+            p.epoch + 1,
+            p.batch,
+            p.step + 1,
+            self.paths.model().display()
+        ))
+    }
+
+    /// With per-rank batch statistics (data-parallel, batch norm not synchronized),
+    /// rank 0's running statistics become every rank's, as PyTorch's
+    /// DistributedDataParallel broadcasts its buffers.
+    fn share_batch_statistics(&mut self) -> Result<()> {
+        if self.dist.size() == 1 || self.cfg.freeze_encoder || self.cfg.sync_batchnorm {
+            return Ok(());
+        }
+        let dist = self.dist.clone();
+        self.comm.time(|| crate::dist::broadcast_store(&*dist, &mut self.store, false, true))
     }
 
     /// The loss of this rank's frames `mine` of a global batch of `global` frames, as
@@ -250,6 +264,7 @@ impl Run {
     fn local_loss_backward(&mut self, mine: &[usize], global: usize) -> Result<f64> {
         let samples: Vec<&Sample> = mine.iter().map(|&i| &self.train_set[i]).collect();
         let (cfg, model, vocab) = (&self.cfg, &self.model, &self.vocab);
+        let batch = Batch::load(self.cache.as_ref(), mine, &samples, model, vocab, cfg)?;
         let mut tape = Tape::new(&mut self.store);
         if self.pool_frames != mine.len() {
             self.pool.clear();
@@ -260,20 +275,8 @@ impl Run {
         if let Some(s) = &sync {
             tape.sync_batchnorm(s.clone());
         }
-        let (features, reason_targets) = match &self.cache {
-            Some(c) => {
-                let (x, targets) = c.features(mine)?;
-                (tape.input(x), targets)
-            }
-            None => {
-                let images = load_images(&samples, cfg.image_h, cfg.image_w)?;
-                let supervised = cfg.attention_supervision > 0.0;
-                let targets = supervised.then(|| batch_reason_targets(&samples, model, vocab)).transpose()?;
-                let x = tape.input(images);
-                (model.encoder.features(&mut tape, x, !cfg.freeze_encoder), targets)
-            }
-        };
-        let mut loss = batch_loss(&mut tape, model, features, &samples, vocab, cfg, reason_targets.as_ref());
+        let (features, targets) = batch.features(&mut tape, model, !cfg.freeze_encoder);
+        let mut loss = batch_loss(&mut tape, model, features, &samples, vocab, cfg, targets.as_ref());
         if mine.len() != global {
             // batch_loss is the mean over `mine`: × |mine| / B makes it Σ / B.
             loss = tape.scale(loss, mine.len() as f64 / global as f64);
@@ -302,38 +305,24 @@ impl Run {
         let mut pool = BufferPool::for_inference();
         // The batches shared out over the ranks; each rank then holds every batch's
         // loss and sentences (one process: all of them, computed here).
-        let pieces = gather_pieces(&*self.dist, chunks.len(), |k| {
+        let pieces = gather(&*self.dist, chunks.len(), |k| {
             let refs: Vec<&Sample> = chunks[k].iter().collect();
-            let supervised = cfg.attention_supervision > 0.0;
+            let idx: Vec<usize> = (k * size..k * size + refs.len()).collect();
+            let batch = Batch::load(val_cache.as_ref(), &idx, &refs, model, vocab, cfg)?;
             let mut tape = Tape::inference(store);
             tape.set_pool(pool.hand_over());
-            let (features, targets) = match val_cache {
-                Some(c) => {
-                    let idx: Vec<usize> = (k * size..k * size + refs.len()).collect();
-                    let (x, targets) = c.features(&idx)?;
-                    (tape.input(x), targets)
-                }
-                None => {
-                    let images = load_images(&refs, cfg.image_h, cfg.image_w)?;
-                    let targets = supervised.then(|| batch_reason_targets(&refs, model, vocab)).transpose()?;
-                    let x = tape.input(images);
-                    (model.encoder.features(&mut tape, x, false), targets)
-                }
-            };
+            let (features, targets) = batch.features(&mut tape, model, false);
             let loss = batch_loss(&mut tape, model, features, &refs, vocab, cfg, targets.as_ref());
             let loss_sum = tape.data(loss)[0] as f64 * refs.len() as f64;
             let explanations = model.describe_features(&mut tape, features, vocab, &DescribeOptions::default());
-            let mut bytes = loss_sum.to_bits().to_le_bytes().to_vec();
-            bytes.extend(sentence_bytes(explanations));
             pool = tape.into_pool();
-            Ok(bytes)
+            Ok((loss_sum, sentences(explanations)))
         })?;
         let (mut sum, mut predictions) = (0.0, Vec::with_capacity(val_set.len()));
-        for (chunk, bytes) in chunks.iter().zip(&pieces) {
+        for (chunk, (loss_sum, sentences)) in chunks.iter().zip(pieces) {
             let refs: Vec<&Sample> = chunk.iter().collect();
-            let (loss, sentences) = bytes.split_first_chunk::<8>().ok_or_else(|| Error::new("a truncated batch"))?;
-            sum += f64::from_bits(u64::from_le_bytes(*loss));
-            predictions.extend(predict(&refs, vocab, explanations_of(sentences, vocab, refs.len())?));
+            sum += loss_sum;
+            predictions.extend(predict(&refs, vocab, explanations(vocab, sentences)));
         }
         let loss = sum / val_set.len().max(1) as f64;
         Ok(Validation { loss, report: report(predictions, val_set, vocab, model.cfg.feature_size(), 1)? })
