@@ -187,9 +187,9 @@ impl<T: Float> Tape<'_, T> {
 
 impl<T: Float> Tape<'_, T> {
     /// Inference batchnorm then `act`, fused into one in-place pass over `x`, a
-    /// computed value the caller is done with (a convolution's output). Only on a tape
-    /// where `can_fuse` holds; layers fall back to the separate ops elsewhere, and both
-    /// give the same bits (tests/it/models.rs).
+    /// computed value the caller is done with (a convolution's output). Only where the
+    /// tape's mode serves `Fused::BatchNormEvalAct`; layers fall back to the separate ops
+    /// elsewhere, and both give the same bits (tests/it/models.rs).
     pub fn batchnorm2d_eval_act(
         &mut self,
         x: Var,
