@@ -20,6 +20,10 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
+// safetensors is little-endian, and the byte views (bytemuck) are native-endian.
+#[cfg(not(target_endian = "little"))]
+compile_error!("ria reads and writes safetensors through native byte views: little-endian targets only");
+
 /// The largest JSON header accepted (the header of ResNet50's checkpoint is about 30 KB).
 pub const MAX_HEADER_BYTES: u64 = 16 << 20;
 
@@ -208,10 +212,11 @@ fn is_counter(name: &str) -> bool {
 fn decode<T: Float>(key: &str, view: &TensorView<'_>) -> Result<Vec<T>> {
     let bytes = view.data();
     let values: Vec<T> = match view.dtype() {
+        // The file's bytes need not be aligned for f32: pod_collect_to_vec copies them.
         Dtype::F32 => {
-            bytes.chunks_exact(4).map(|b| T::from_f64(f32::from_le_bytes(b.try_into().unwrap()) as f64)).collect()
+            bytemuck::pod_collect_to_vec::<u8, f32>(bytes).into_iter().map(|v| T::from_f64(v as f64)).collect()
         }
-        Dtype::F64 => bytes.chunks_exact(8).map(|b| T::from_f64(f64::from_le_bytes(b.try_into().unwrap()))).collect(),
+        Dtype::F64 => bytemuck::pod_collect_to_vec::<u8, f64>(bytes).into_iter().map(T::from_f64).collect(),
         Dtype::F16 => {
             bytes.chunks_exact(2).map(|b| T::from_f64(half::f16::from_le_bytes([b[0], b[1]]).to_f64())).collect()
         }
@@ -256,8 +261,10 @@ pub fn save_tensors(path: &Path, tensors: &[(String, Tensor<f32>)], metadata: &B
     if let Some((dup, _)) = tensors.iter().find(|(n, _)| !seen.insert(n.as_str())) {
         return Err(Error::new(format!("{}: the name {dup} appears twice", path.display())));
     }
-    let buffers: Vec<(String, Vec<usize>, Vec<u8>)> =
-        tensors.iter().map(|(n, t)| (n.clone(), t.shape.dims().to_vec(), bytemuck_f32(&t.data))).collect();
+    let buffers: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+        .iter()
+        .map(|(n, t)| (n.clone(), t.shape.dims().to_vec(), bytemuck::cast_slice(&t.data).to_vec()))
+        .collect();
     let views: Vec<(String, TensorView<'_>)> = buffers
         .iter()
         .map(|(n, s, b)| {
@@ -269,8 +276,4 @@ pub fn save_tensors(path: &Path, tensors: &[(String, Tensor<f32>)], metadata: &B
     let info: HashMap<String, String> = metadata.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     let bytes = safetensors::serialize(views, Some(info)).map_err(|e| Error::new(format!("serializing: {e}")))?;
     crate::io::write_atomic(path, &canonical_header(bytes))
-}
-
-fn bytemuck_f32(data: &[f32]) -> Vec<u8> {
-    data.iter().flat_map(|v| v.to_le_bytes()).collect()
 }
