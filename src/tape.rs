@@ -764,60 +764,92 @@ impl<'s, T: Float> Tape<'s, T> {
         (input_grads, taken, fresh)
     }
 
-    /// `release`: each value freed once the backward of the first node that reads it has
-    /// run (see `backward_into_pool`).
+    /// Reverse mode, plainly: the seed at `output`; then every recorded node from the
+    /// last to the first hands its outputs' gradients to its op's backward, which adds
+    /// into its inputs' (`node_backward`); at the end the parameters' gradients are
+    /// added into the store. `backward_releasing` is this loop with the freeing of
+    /// values beside it, and gives the same bits (tests/it/pool.rs).
     fn backward_with(&mut self, output: Var, seed: Tensor<T>, release: bool) -> Gradients<T> {
+        if release {
+            return self.backward_releasing(output, seed);
+        }
         assert_eq!(&seed.shape, self.shape(output), "backward seed shape differs from {output}");
-        // The pool leaves the tape while the nodes' values are borrowed.
-        let mut pool = std::mem::take(&mut self.pool);
-        let first_reader = if release { self.first_backward_readers() } else { Vec::new() };
-        pool.start_backward(release.then(|| self.held_by_length()));
+        let mut pool = std::mem::take(&mut self.pool); // out while the nodes' values are borrowed
+        pool.start_backward(None);
         let mut grads: Vec<Option<Tensor<T>>> = (0..self.slots.len()).map(|_| None).collect();
         grads[output.0] = Some(seed);
-        for (i, node) in self.nodes.iter().enumerate().rev() {
-            if release {
-                // Node i + 1's backward has run (at the start: values no backward reads).
-                Self::free_read_last_by(i + 1, self.nodes.get(i + 1), &first_reader, &mut self.slots, &mut pool);
-            }
-            if node.outputs.iter().all(|o| grads[o.0].is_none()) {
-                continue;
-            }
-            let output_grads: Vec<Option<Tensor<T>>> = node.outputs.iter().map(|o| grads[o.0].take()).collect();
-            let (mut input_grads, taken, mut fresh) = self.input_grad_buffers(node, &mut grads);
-            {
-                // A value the op does not read may have been released: it sees [].
-                let read = |v: Var, wanted: bool| if wanted { self.data(v) } else { self.data_if_held(v) };
-                let mut ctx = BackwardCtx {
-                    inputs: node.inputs.iter().map(|&v| read(v, node.op.reads().inputs)).collect(),
-                    outputs: node.outputs.iter().map(|&v| read(v, node.op.reads().outputs)).collect(),
-                    output_grads: output_grads.iter().map(|g| g.as_ref().map(|t| t.data.as_slice())).collect(),
-                    input_grads: &mut input_grads,
-                    fresh: &mut fresh,
-                    pool: &mut pool,
-                    par: self.par,
-                };
-                node.op.backward(&mut ctx);
-                // A placeholder the op did not touch is a zero gradient, as before.
-                for k in 0..node.inputs.len() {
-                    ctx.materialize(k, false);
-                }
-            }
-            // The outputs' gradients are complete and used: give them to the pool now
-            // rather than hold a gradient for every value until the end (only leaves'
-            // are returned).
-            for g in output_grads.into_iter().flatten() {
-                pool.give(g.data);
-            }
-            for ((k, &v), g) in node.inputs.iter().enumerate().zip(input_grads) {
-                let Some(g) = g else { continue };
-                if taken[k] {
-                    grads[v.0] = Some(g);
-                } else if let Some(acc) = grads[v.0].as_mut() {
-                    ria_kernels::elementwise::accumulate(&mut acc.data, &g.data);
-                    pool.give(g.data);
-                }
+        for node in self.nodes.iter().rev() {
+            self.node_backward(node, &mut grads, &mut pool);
+        }
+        self.add_param_grads(&grads);
+        self.pool = pool;
+        Gradients { grads }
+    }
+
+    /// `backward_with`, each value freed once the backward of the first node that reads
+    /// it has run (see `backward_into_pool`); the pool bounded by what the tape held.
+    fn backward_releasing(&mut self, output: Var, seed: Tensor<T>) -> Gradients<T> {
+        assert_eq!(&seed.shape, self.shape(output), "backward seed shape differs from {output}");
+        let mut pool = std::mem::take(&mut self.pool);
+        let first_reader = self.first_backward_readers();
+        pool.start_backward(Some(self.held_by_length()));
+        let mut grads: Vec<Option<Tensor<T>>> = (0..self.slots.len()).map(|_| None).collect();
+        grads[output.0] = Some(seed);
+        for i in (0..self.nodes.len()).rev() {
+            // Node i + 1's backward has run (at the start: values no backward reads).
+            Self::free_read_last_by(i + 1, self.nodes.get(i + 1), &first_reader, &mut self.slots, &mut pool);
+            self.node_backward(&self.nodes[i], &mut grads, &mut pool);
+        }
+        self.add_param_grads(&grads);
+        self.pool = pool;
+        Gradients { grads }
+    }
+
+    /// One node's backward: its outputs' gradients (taken from `grads`, given to the pool
+    /// once used) to its op, which adds into its inputs' gradient buffers; an input's
+    /// second buffer (an input named twice) is added into the first afterwards.
+    fn node_backward(&self, node: &Node<T>, grads: &mut [Option<Tensor<T>>], pool: &mut BufferPool<T>) {
+        if node.outputs.iter().all(|o| grads[o.0].is_none()) {
+            return;
+        }
+        let output_grads: Vec<Option<Tensor<T>>> = node.outputs.iter().map(|o| grads[o.0].take()).collect();
+        let (mut input_grads, taken, mut fresh) = self.input_grad_buffers(node, grads);
+        {
+            // A value the op does not read may have been released: it sees [].
+            let read = |v: Var, wanted: bool| if wanted { self.data(v) } else { self.data_if_held(v) };
+            let mut ctx = BackwardCtx {
+                inputs: node.inputs.iter().map(|&v| read(v, node.op.reads().inputs)).collect(),
+                outputs: node.outputs.iter().map(|&v| read(v, node.op.reads().outputs)).collect(),
+                output_grads: output_grads.iter().map(|g| g.as_ref().map(|t| t.data.as_slice())).collect(),
+                input_grads: &mut input_grads,
+                fresh: &mut fresh,
+                pool,
+                par: self.par,
+            };
+            node.op.backward(&mut ctx);
+            // A placeholder the op did not touch is a zero gradient, as before.
+            for k in 0..node.inputs.len() {
+                ctx.materialize(k, false);
             }
         }
+        // The outputs' gradients are complete and used: to the pool now rather than
+        // held for every value until the end (only leaves' are returned).
+        for g in output_grads.into_iter().flatten() {
+            pool.give(g.data);
+        }
+        for ((k, &v), g) in node.inputs.iter().enumerate().zip(input_grads) {
+            let Some(g) = g else { continue };
+            if taken[k] {
+                grads[v.0] = Some(g);
+            } else if let Some(acc) = grads[v.0].as_mut() {
+                ria_kernels::elementwise::accumulate(&mut acc.data, &g.data);
+                pool.give(g.data);
+            }
+        }
+    }
+
+    /// The parameters' gradients added into the store.
+    fn add_param_grads(&mut self, grads: &[Option<Tensor<T>>]) {
         for (&id, &v) in &self.param_vars {
             if let (Some(g), Some(store_grad)) = (&grads[v.0], self.store.entry_mut(id).grad.as_mut()) {
                 if self.requires_grad[v.0] {
@@ -825,8 +857,6 @@ impl<'s, T: Float> Tape<'s, T> {
                 }
             }
         }
-        self.pool = pool;
-        Gradients { grads }
     }
 
     fn leaf_label(&self, v: Var) -> String {
