@@ -109,7 +109,7 @@ pub fn words_log_prob<T: Float>(
     let out = decoder.teacher_forcing(tape, features, &inputs);
     let logits: Vec<Var> = out.iter().map(|s| s.logits).collect();
     let all = tape.concat(&logits, 0);
-    let nll = tape.cross_entropy_with(all, &chosen, -1, crate::ops::loss::Reduction::Sum);
+    let nll = tape.cross_entropy_ignoring(all, &chosen, -1, crate::ops::loss::Reduction::Sum);
     tape.scale(nll, -1.0)
 }
 

@@ -93,7 +93,7 @@ impl<T: Float> ParamStore<T> {
 
     /// Registers a trainable parameter of `shape` with the value `init(shape)`; `init`
     /// is not called when the shape does not fit the budget.
-    pub fn add_parameter_with(
+    pub fn add_parameter_init(
         &mut self,
         name: &str,
         shape: impl Into<Shape>,
@@ -103,7 +103,7 @@ impl<T: Float> ParamStore<T> {
     }
 
     /// Registers a buffer of `shape` with the value `init(shape)`, within the budget.
-    pub fn add_buffer_with(
+    pub fn add_buffer_init(
         &mut self,
         name: &str,
         shape: impl Into<Shape>,

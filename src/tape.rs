@@ -655,7 +655,7 @@ impl<'s, T: Float> Tape<'s, T> {
     /// product): the gradients of Σ output ⊙ seed. Parameter gradients are ADDED into
     /// the store; call `ParamStore::zero_grads` first for fresh ones.
     pub fn backward_from(&mut self, output: Var, seed: Tensor<T>) -> Gradients<T> {
-        self.backward_with(output, seed, false)
+        self.backward_plain(output, seed)
     }
 
     /// `backward(loss)` as a training step's last use of its tape: each value is freed
@@ -667,7 +667,7 @@ impl<'s, T: Float> Tape<'s, T> {
     pub fn backward_into_pool(mut self, loss: Var) -> BufferPool<T> {
         assert_eq!(self.shape(loss).numel(), 1, "backward needs a scalar; {loss} is {}", self.shape(loss));
         let seed = Tensor::full(self.shape(loss).clone(), T::ONE);
-        self.backward_with(loss, seed, true);
+        self.backward_releasing(loss, seed);
         self.into_pool()
     }
 
@@ -769,10 +769,7 @@ impl<'s, T: Float> Tape<'s, T> {
     /// into its inputs' (`node_backward`); at the end the parameters' gradients are
     /// added into the store. `backward_releasing` is this loop with the freeing of
     /// values beside it, and gives the same bits (tests/it/pool.rs).
-    fn backward_with(&mut self, output: Var, seed: Tensor<T>, release: bool) -> Gradients<T> {
-        if release {
-            return self.backward_releasing(output, seed);
-        }
+    fn backward_plain(&mut self, output: Var, seed: Tensor<T>) -> Gradients<T> {
         assert_eq!(&seed.shape, self.shape(output), "backward seed shape differs from {output}");
         let mut pool = std::mem::take(&mut self.pool); // out while the nodes' values are borrowed
         pool.start_backward(None);
@@ -786,7 +783,7 @@ impl<'s, T: Float> Tape<'s, T> {
         Gradients { grads }
     }
 
-    /// `backward_with`, each value freed once the backward of the first node that reads
+    /// `backward_plain`, each value freed once the backward of the first node that reads
     /// it has run (see `backward_into_pool`); the pool bounded by what the tape held.
     fn backward_releasing(&mut self, output: Var, seed: Tensor<T>) -> Gradients<T> {
         assert_eq!(&seed.shape, self.shape(output), "backward seed shape differs from {output}");

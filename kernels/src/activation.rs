@@ -92,7 +92,7 @@ pub fn sigmoid_forward<T: Float>(y: &mut [T], x: &[T]) {
 
 /// dx += dy · y (1 − y)
 pub fn sigmoid_backward<T: Float>(dx: &mut [T], dy: &[T], y: &[T]) {
-    accumulate_with(dx, dy, y, |d, s| d * s * (T::ONE - s));
+    accumulate_mapped(dx, dy, y, |d, s| d * s * (T::ONE - s));
 }
 
 /// y = tanh(x)
@@ -102,7 +102,7 @@ pub fn tanh_forward<T: Float>(y: &mut [T], x: &[T]) {
 
 /// dx += dy · (1 − y²)
 pub fn tanh_backward<T: Float>(dx: &mut [T], dy: &[T], y: &[T]) {
-    accumulate_with(dx, dy, y, |d, t| d * (T::ONE - t * t));
+    accumulate_mapped(dx, dy, y, |d, t| d * (T::ONE - t * t));
 }
 
 /// y[i] = f(x[i]), in parallel chunks (disjoint outputs), each chunk compiled for the
@@ -136,7 +136,7 @@ fn map_inplace_chunk_body<T: Float, F: Fn(T) -> T>(x: &mut [T], f: &F) {
 }
 
 /// dx[i] += f(dy[i], s[i]), in parallel chunks (disjoint outputs), vectorized as map_into.
-pub(crate) fn accumulate_with<T: Float>(dx: &mut [T], dy: &[T], saved: &[T], f: impl Fn(T, T) -> T + Sync) {
+pub(crate) fn accumulate_mapped<T: Float>(dx: &mut [T], dy: &[T], saved: &[T], f: impl Fn(T, T) -> T + Sync) {
     pointwise_grad(dx, GradStore::Add, dy, saved, f);
 }
 

@@ -451,7 +451,7 @@ fn gated_grad_sums<T: Float>(
                 let (d, v) = (p.plane(dy, n, c), p.plane(x, n, c));
                 let (a, b) = match gate {
                     None => simd::sum_and_dot_dev(d, v, mean[c]),
-                    Some(g) => simd::sum_and_dot_dev_with(d, v, mean[c], &move |d, v| g.apply(d, v)),
+                    Some(g) => simd::sum_and_dot_dev_gated(d, v, mean[c], &move |d, v| g.apply(d, v)),
                 };
                 sum_dy += a;
                 sum_dy_dev += b;

@@ -39,7 +39,7 @@ pub fn dropout_forward<T: Float>(
 
 /// dx += dy ⊙ mask
 pub fn dropout_backward<T: Float>(dx: &mut [T], dy: &[T], mask: &[T]) {
-    crate::activation::accumulate_with(dx, dy, mask, |d, m| d * m);
+    crate::activation::accumulate_mapped(dx, dy, mask, |d, m| d * m);
 }
 
 #[cfg(test)]

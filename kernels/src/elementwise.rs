@@ -25,7 +25,7 @@ pub fn add_relu_forward<T: Float>(y: &mut [T], a: &[T], b: &[T]) {
 
 /// `add_relu_forward` over a itself: a ← max(a + b, 0), for an a nothing reads again.
 pub fn add_relu_forward_inplace<T: Float>(a: &mut [T], b: &[T]) {
-    update_with(a, b, |u, v| crate::activation::relu(u + v));
+    update_from(a, b, |u, v| crate::activation::relu(u + v));
 }
 
 /// da (+)= dy · [y > 0],  db (+)= dy · [y > 0], from the output y (each written or added
@@ -50,10 +50,10 @@ pub fn mul_forward<T: Float>(y: &mut [T], a: &[T], b: &[T]) {
 /// da += dy ⊙ b,  db += dy ⊙ a
 pub fn mul_backward<T: Float>(da: Option<&mut [T]>, db: Option<&mut [T]>, dy: &[T], a: &[T], b: &[T]) {
     if let Some(da) = da {
-        crate::activation::accumulate_with(da, dy, b, |d, v| d * v);
+        crate::activation::accumulate_mapped(da, dy, b, |d, v| d * v);
     }
     if let Some(db) = db {
-        crate::activation::accumulate_with(db, dy, a, |d, v| d * v);
+        crate::activation::accumulate_mapped(db, dy, a, |d, v| d * v);
     }
 }
 
@@ -64,16 +64,16 @@ pub fn scale_forward<T: Float>(y: &mut [T], x: &[T], c: T) {
 
 /// dx += c · dy
 pub fn scale_backward<T: Float>(dx: &mut [T], dy: &[T], c: T) {
-    crate::activation::accumulate_with(dx, dy, dy, |d, _| c * d);
+    crate::activation::accumulate_mapped(dx, dy, dy, |d, _| c * d);
 }
 
 /// dst += src
 pub fn accumulate<T: Float>(dst: &mut [T], src: &[T]) {
-    update_with(dst, src, |d, s| d + s);
+    update_from(dst, src, |d, s| d + s);
 }
 
 /// dst[i] = f(dst[i], src[i]), in parallel chunks.
-fn update_with<T: Float>(dst: &mut [T], src: &[T], f: impl Fn(T, T) -> T + Sync) {
+fn update_from<T: Float>(dst: &mut [T], src: &[T], f: impl Fn(T, T) -> T + Sync) {
     assert_eq!(dst.len(), src.len(), "elementwise update: lengths differ");
     dst.par_chunks_mut(POINTWISE_CHUNK).zip(src.par_chunks(POINTWISE_CHUNK)).for_each(|(d, s)| update_chunk(d, s, &f));
 }

@@ -197,7 +197,7 @@ mod tests {
                         Activation::Identity,
                         &p,
                     );
-                    // Pointwise ops through map_into / accumulate_with / zip_into / accumulate.
+                    // Pointwise ops through map_into / accumulate_mapped / zip_into / accumulate.
                     let mut r = vec![0.0f32; x.len()];
                     crate::activation::relu6_forward(&mut r, &x);
                     crate::activation::relu6_backward(&mut dx, crate::GradStore::Add, &dy, &r);
@@ -268,7 +268,7 @@ fn fold_lanes<T: crate::Float>(lanes: [T; 16], rest: T) -> T {
 simd_dispatch!(pub fn sum<T>(x: &[T]) -> T => sum_body);
 simd_dispatch!(pub fn sum_sq_dev<T>(x: &[T], mean: T) -> T => sum_sq_dev_body);
 simd_dispatch!(pub fn sum_and_dot_dev<T>(d: &[T], x: &[T], mean: T) -> (T, T) => sum_and_dot_dev_body);
-simd_dispatch!(pub fn sum_and_dot_dev_with<T, F: Fn(T, T) -> T>(d: &[T], x: &[T], mean: T, f: &F) -> (T, T) => sum_and_dot_dev_with_body);
+simd_dispatch!(pub fn sum_and_dot_dev_gated<T, F: Fn(T, T) -> T>(d: &[T], x: &[T], mean: T, f: &F) -> (T, T) => sum_and_dot_dev_gated_body);
 
 /// Σ x
 #[inline(always)]
@@ -315,17 +315,17 @@ fn sum_sq_dev_body<T: crate::Float>(x: &[T], mean: T) -> T {
     fold_lanes(lanes, rest)
 }
 
-/// (Σ d, Σ d·(x − mean)) over equal lengths: `sum_and_dot_dev_with_body` of d itself.
+/// (Σ d, Σ d·(x − mean)) over equal lengths: `sum_and_dot_dev_gated_body` of d itself.
 #[inline(always)]
 fn sum_and_dot_dev_body<T: crate::Float>(d: &[T], x: &[T], mean: T) -> (T, T) {
-    sum_and_dot_dev_with_body(d, x, mean, &|d, _| d)
+    sum_and_dot_dev_gated_body(d, x, mean, &|d, _| d)
 }
 
 /// (Σ e, Σ e·(x − mean)) of e = f(d, x) (a gradient through a gate computed from x),
 /// without e stored: Σ e in the lane order of `sum`, as two passes (one loop with two
 /// lane arrays did not vectorize: 5× slower).
 #[inline(always)]
-fn sum_and_dot_dev_with_body<T: crate::Float, F: Fn(T, T) -> T>(d: &[T], x: &[T], mean: T, f: &F) -> (T, T) {
+fn sum_and_dot_dev_gated_body<T: crate::Float, F: Fn(T, T) -> T>(d: &[T], x: &[T], mean: T, f: &F) -> (T, T) {
     let n = d.len().min(x.len());
     let (d, x) = (&d[..n], &x[..n]);
     let (mut sums, mut dots) = ([T::ZERO; 16], [T::ZERO; 16]);

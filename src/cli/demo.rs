@@ -102,7 +102,7 @@ fn generate_scenes(args: &DemoArgs, data: &Path) -> Result<()> {
         twins: false,
         preset: args.preset,
     };
-    crate::data::synthetic::generate_with(data, &generate)?;
+    crate::data::synthetic::generate_into(data, &generate)?;
     Ok(())
 }
 

@@ -1,7 +1,7 @@
 //! `ria generate`: a synthetic data set in BDD-OIA's layout.
 
 use crate::data::reasons::ReasonSet;
-use crate::data::synthetic::{generate_with, GenerateConfig, Preset};
+use crate::data::synthetic::{generate_into, GenerateConfig, Preset};
 use crate::error::Result;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -55,7 +55,7 @@ pub fn run(args: &GenerateArgs) -> Result<()> {
         twins: args.twins,
         preset: args.preset,
     };
-    let report = generate_with(&args.out, &cfg)?;
+    let report = generate_into(&args.out, &cfg)?;
     println!("{} frames of {h}×{w} in {} ({:.1} s)", report.count, args.out.display(), start.elapsed().as_secs_f64());
     if args.counterfactuals {
         println!("  {} counterfactual and invariance images in counterfactuals/", report.counterfactuals);

@@ -219,8 +219,9 @@ fn draw_audit_figures(
         ];
         let mut files = Vec::new();
         for (side, (title, img, sentence, item, masks)) in sides.into_iter().enumerate() {
-            let figure =
-                reason_tiles_with(vocab, sentence, item, masks, grid, |tiles| titled_reasons(img, &title, tiles, grid));
+            let figure = reason_tiles_drawn(vocab, sentence, item, masks, grid, |tiles| {
+                titled_reasons(img, &title, tiles, grid)
+            });
             let name = format!("cf_{k:02}_{}.png", ["frame", "counterfactual"][side]);
             write_png(&out.join(&name), &figure)?;
             files.push(name);
@@ -294,7 +295,7 @@ fn reason_tiles(
 }
 
 /// `draw` of the tiles of a sentence's generated reasons, without audit marks.
-fn reason_tiles_with(
+fn reason_tiles_drawn(
     vocab: &Vocabulary,
     sentence: &Sentence,
     item: &Item,

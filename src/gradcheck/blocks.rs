@@ -128,10 +128,10 @@ fn lstm_step(rng: &mut Rng) -> Case {
 }
 
 fn small_decoder(store: &mut ParamStore<f64>, rng: &mut Rng, gate: bool) -> Decoder {
-    small_decoder_with(store, rng, gate, InitState::Mean)
+    small_decoder_of(store, rng, gate, InitState::Mean)
 }
 
-fn small_decoder_with(store: &mut ParamStore<f64>, rng: &mut Rng, gate: bool, init_state: InitState) -> Decoder {
+fn small_decoder_of(store: &mut ParamStore<f64>, rng: &mut Rng, gate: bool, init_state: InitState) -> Decoder {
     let cfg = DecoderConfig {
         feature_dim: rng.range(2, 5),
         hidden: rng.range(2, 4),
@@ -189,7 +189,7 @@ fn decoder_setup(rng: &mut Rng) -> DecoderSetup {
     // Every third case starts from h_0 = c_0 = 0 (`--init-state zeros`).
     let init_state = if rng.range(0, 2) == 0 { InitState::Zeros } else { InitState::Mean };
     let mut store = ParamStore::new();
-    let dec = small_decoder_with(&mut store, rng, gate, init_state);
+    let dec = small_decoder_of(&mut store, rng, gate, init_state);
     let (b, s, steps) = (rng.range(1, 3), rng.range(2, 5), rng.range(2, 4));
     let (inputs, targets) = word_sequences(rng, b, steps, dec.cfg.vocab);
     let x = uniform(&[b, s, dec.cfg.feature_dim], 1.0, rng);

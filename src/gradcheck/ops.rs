@@ -411,7 +411,7 @@ fn cross_entropy(rng: &mut Rng) -> Case {
     let reduction = if rng.range(0, 1) == 0 { Reduction::Mean } else { Reduction::Sum };
     let config = format!("logits [{n}, {c}] targets {target:?} {reduction:?}");
     inputs_only(config, vec![uniform(&[n, c], 2.0, rng)], move |t, v| {
-        t.cross_entropy_with(v[0], &target, ignore, reduction)
+        t.cross_entropy_ignoring(v[0], &target, ignore, reduction)
     })
 }
 

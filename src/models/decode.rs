@@ -68,7 +68,7 @@ pub fn greedy<T: Float>(decoder: &Decoder, tape: &mut Tape<'_, T>, regions: Var,
     let mut done = vec![false; batch];
     for t in 0..cfg.max_len {
         let (old_h, old_c) = (state.h, state.c);
-        let step = decoder.step_with(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
+        let step = decoder.step_attending(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
         tag_step(tape, t, &step);
         let rows = log_softmax_rows(tape.data(step.logits), vocab);
         let regions_count = tape.shape(step.alpha).dim(1);
@@ -126,7 +126,7 @@ pub fn score<T: Float>(
         let previous: Vec<usize> =
             sentences.iter().map(|s| if t == 0 { cfg.sos } else { s.get(t - 1).copied().unwrap_or(cfg.eos) }).collect();
         let (old_h, old_c) = (state.h, state.c);
-        let step = decoder.step_with(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
+        let step = decoder.step_attending(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
         let rows = log_softmax_rows(tape.data(step.logits), vocab);
         let s_count = tape.shape(step.alpha).dim(1);
         for (b, out) in scored.iter_mut().enumerate().filter(|(b, _)| t < lengths[*b]) {
@@ -169,7 +169,7 @@ pub fn beam_search<T: Float>(
     let weights = (width > 1).then(|| decoder.step_weights(tape)); // as in `greedy`
     let mut state = start;
     let mut tree = Tree::default();
-    // The one-op step (`Decoder::step_with`) lets every hypothesis attend over the one
+    // The one-op step (`Decoder::step_attending`) lets every hypothesis attend over the one
     // copy of the image's regions; the op-by-op step needs a copy per hypothesis.
     let shared_regions = tape.fuses(Fused::DecoderStep) && cfg.attend == Attend::Model;
     // The hypotheses: their last word (None before the first) and Σ log p, summed as
@@ -179,7 +179,7 @@ pub fn beam_search<T: Float>(
     let mut finished: Vec<(Option<usize>, f64)> = Vec::new();
     for t in 0..cfg.max_len {
         let previous: Vec<usize> = live.iter().map(|&(w, _)| w.map_or(cfg.sos, |w| tree.words[w].token)).collect();
-        let step = decoder.step_with(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
+        let step = decoder.step_attending(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
         tag_step(tape, t, &step);
         let rows = log_softmax_rows(tape.data(step.logits), vocab);
         let s_count = tape.shape(step.alpha).dim(1);

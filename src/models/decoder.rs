@@ -152,13 +152,13 @@ impl Decoder {
 
     /// One word: attend with h_{t−1}, feed [ctx ; E(previous word)], predict the next.
     pub fn step<T: Float>(&self, tape: &mut Tape<'_, T>, state: &mut DecoderState, previous: &[usize]) -> DecoderStep {
-        self.step_with(tape, state, previous, None, Attend::Model)
+        self.step_attending(tape, state, previous, None, Attend::Model)
     }
 
     /// The gate's, the LSTM's and the output layer's weights as transposed copies, made
     /// once (tape `transpose` ops) for decoding word by word: at a batch of one image or
     /// a few beams, faer packs a PyTorch-layout weight on every product, and that cost as
-    /// much as the product (kernels/linear.rs). Pass them to [`Decoder::step_with`].
+    /// much as the product (kernels/linear.rs). Pass them to [`Decoder::step_attending`].
     pub fn step_weights<T: Float>(&self, tape: &mut Tape<'_, T>) -> StepWeights {
         let transposed = |tape: &mut Tape<'_, T>, id| {
             let w = tape.param(id);
@@ -181,7 +181,7 @@ impl Decoder {
     /// [`Decoder::step`], with the weights of [`Decoder::step_weights`] when given (the
     /// same values; only where the products read their weights from differs), attending
     /// as `attend` says.
-    pub fn step_with<T: Float>(
+    pub fn step_attending<T: Float>(
         &self,
         tape: &mut Tape<'_, T>,
         state: &mut DecoderState,
@@ -354,7 +354,7 @@ impl Decoder {
         let all = tape.concat(&logits, 0); // [T·B, V], time-major
         let flat: Vec<i64> = targets.iter().flatten().copied().collect();
         let batch = targets.first().map_or(1, |t| t.len()).max(1);
-        let sum = tape.cross_entropy_with(all, &flat, ignore_index, crate::ops::loss::Reduction::Sum);
+        let sum = tape.cross_entropy_ignoring(all, &flat, ignore_index, crate::ops::loss::Reduction::Sum);
         tape.scale(sum, 1.0 / batch as f64)
     }
 }

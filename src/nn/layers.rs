@@ -34,9 +34,9 @@ impl Conv2d {
         let fan_in = in_channels / cfg.groups * kernel * kernel;
         let shape = [out_channels, in_channels / cfg.groups, kernel, kernel];
         let weight =
-            store.add_parameter_with(&format!("{name}.weight"), shape, |s| init::uniform_fan_in(s, fan_in, rng));
+            store.add_parameter_init(&format!("{name}.weight"), shape, |s| init::uniform_fan_in(s, fan_in, rng));
         let bias = bias.then(|| {
-            store.add_parameter_with(&format!("{name}.bias"), [out_channels], |s| init::uniform_fan_in(s, fan_in, rng))
+            store.add_parameter_init(&format!("{name}.bias"), [out_channels], |s| init::uniform_fan_in(s, fan_in, rng))
         });
         Conv2d { name: name.to_string(), weight, bias, cfg }
     }
@@ -63,11 +63,11 @@ pub struct BatchNorm2d {
 impl BatchNorm2d {
     pub fn new<T: Float>(store: &mut ParamStore<T>, name: &str, channels: usize) -> Self {
         let c = [channels];
-        let weight = store.add_parameter_with(&format!("{name}.weight"), c, |s| Tensor::full(s, T::ONE));
-        let bias = store.add_parameter_with(&format!("{name}.bias"), c, Tensor::zeros);
-        let running_mean = store.add_buffer_with(&format!("{name}.running_mean"), c, Tensor::zeros);
-        let running_var = store.add_buffer_with(&format!("{name}.running_var"), c, |s| Tensor::full(s, T::ONE));
-        let tracked = store.add_buffer_with(&format!("{name}.num_batches_tracked"), [0usize; 0], Tensor::zeros);
+        let weight = store.add_parameter_init(&format!("{name}.weight"), c, |s| Tensor::full(s, T::ONE));
+        let bias = store.add_parameter_init(&format!("{name}.bias"), c, Tensor::zeros);
+        let running_mean = store.add_buffer_init(&format!("{name}.running_mean"), c, Tensor::zeros);
+        let running_var = store.add_buffer_init(&format!("{name}.running_var"), c, |s| Tensor::full(s, T::ONE));
+        let tracked = store.add_buffer_init(&format!("{name}.num_batches_tracked"), [0usize; 0], Tensor::zeros);
         let state =
             BatchNormState { running_mean, running_var, num_batches_tracked: Some(tracked), eps: 1e-5, momentum: 0.1 };
         BatchNorm2d { name: name.to_string(), weight, bias, state }
@@ -117,11 +117,11 @@ impl Linear {
         bias: bool,
         rng: &mut Rng,
     ) -> Self {
-        let weight = store.add_parameter_with(&format!("{name}.weight"), [out_features, in_features], |s| {
+        let weight = store.add_parameter_init(&format!("{name}.weight"), [out_features, in_features], |s| {
             init::uniform_fan_in(s, in_features, rng)
         });
         let bias = bias.then(|| {
-            store.add_parameter_with(&format!("{name}.bias"), [out_features], |s| {
+            store.add_parameter_init(&format!("{name}.bias"), [out_features], |s| {
                 init::uniform_fan_in(s, in_features, rng)
             })
         });
@@ -148,7 +148,7 @@ impl Embedding {
     pub fn new<T: Float>(store: &mut ParamStore<T>, name: &str, vocab: usize, dim: usize, rng: &mut Rng) -> Self {
         Embedding {
             name: name.to_string(),
-            weight: store.add_parameter_with(&format!("{name}.weight"), [vocab, dim], |s| init::normal(s, 1.0, rng)),
+            weight: store.add_parameter_init(&format!("{name}.weight"), [vocab, dim], |s| init::normal(s, 1.0, rng)),
         }
     }
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, index: &[usize]) -> Var {
@@ -179,7 +179,7 @@ impl LstmCell {
     ) -> Self {
         let h = hidden_size;
         let mut add = |suffix: &str, shape: &[usize], rng: &mut Rng| {
-            store.add_parameter_with(&format!("{name}.{suffix}"), shape, |s| init::uniform_fan_in(s, h, rng))
+            store.add_parameter_init(&format!("{name}.{suffix}"), shape, |s| init::uniform_fan_in(s, h, rng))
         };
         let weight_ih = add("weight_ih", &[4 * h, input_size], rng);
         let weight_hh = add("weight_hh", &[4 * h, h], rng);

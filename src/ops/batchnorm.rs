@@ -93,7 +93,7 @@ impl<T: Float> Tape<'_, T> {
     /// x: [N, C, H, W], gamma/beta: [C]. In training mode the store's running
     /// statistics move (momentum, unbiased variance) and the batch counter counts.
     pub fn batchnorm2d(&mut self, x: Var, gamma: Var, beta: Var, state: &BatchNormState, training: bool) -> Var {
-        self.batchnorm2d_with(x, gamma, beta, state, training, Activation::Identity)
+        self.batchnorm2d_and_act(x, gamma, beta, state, training, Activation::Identity)
     }
 
     /// Training-mode `batchnorm2d` and then `act` as one op: y = act(bn(x)) written in
@@ -102,10 +102,10 @@ impl<T: Float> Tape<'_, T> {
     /// Not with batch norm synchronized across ranks (layers use the separate ops there).
     pub fn batchnorm2d_act(&mut self, x: Var, gamma: Var, beta: Var, state: &BatchNormState, act: Activation) -> Var {
         assert!(self.shared_batchnorm().is_none(), "batchnorm2d_act: not with synchronized batch norm");
-        self.batchnorm2d_with(x, gamma, beta, state, true, act)
+        self.batchnorm2d_and_act(x, gamma, beta, state, true, act)
     }
 
-    fn batchnorm2d_with(
+    fn batchnorm2d_and_act(
         &mut self,
         x: Var,
         gamma: Var,
@@ -150,7 +150,7 @@ impl<T: Float> Tape<'_, T> {
         }
     }
 
-    /// `batchnorm2d_with`'s training mode, writing y: the batch statistics, the running
+    /// `batchnorm2d_and_act`'s training mode, writing y: the batch statistics, the running
     /// ones moved in the store, the op.
     #[allow(clippy::too_many_arguments)]
     fn batchnorm2d_training(

@@ -33,16 +33,16 @@ impl<T: Float> Op<T> for LinearOp {
 impl<T: Float> Tape<'_, T> {
     /// x: [..., in], weight: [out, in], bias: [out] → [..., out]
     pub fn linear(&mut self, x: Var, weight: Var, bias: Option<Var>) -> Var {
-        self.linear_with(x, weight, bias, false)
+        self.linear_in_layout(x, weight, bias, false)
     }
 
     /// The same layer with its weight stored transposed, `[in, out]` (a copy made once
     /// for decoding word by word; see kernels/linear.rs).
     pub fn linear_transposed(&mut self, x: Var, weight_t: Var, bias: Option<Var>) -> Var {
-        self.linear_with(x, weight_t, bias, true)
+        self.linear_in_layout(x, weight_t, bias, true)
     }
 
-    fn linear_with(&mut self, x: Var, weight: Var, bias: Option<Var>, transposed: bool) -> Var {
+    fn linear_in_layout(&mut self, x: Var, weight: Var, bias: Option<Var>, transposed: bool) -> Var {
         let (sx, sw) = (self.shape(x).clone(), self.shape(weight).clone());
         let layout = if transposed { "[in, out]" } else { "[out, in]" };
         assert_eq!(sw.rank(), 2, "linear: weight {sw} is not {layout}");

@@ -53,11 +53,17 @@ impl<T: Float> Op<T> for CrossEntropyOp<T> {
 impl<T: Float> Tape<'_, T> {
     /// logits: [N, C], target: N class indices (or `ignore_index`) → scalar mean loss.
     pub fn cross_entropy(&mut self, logits: Var, target: &[i64], ignore_index: i64) -> Var {
-        self.cross_entropy_with(logits, target, ignore_index, Reduction::Mean)
+        self.cross_entropy_ignoring(logits, target, ignore_index, Reduction::Mean)
     }
 
     /// Cross-entropy with the reduction chosen: mean or sum over the kept rows.
-    pub fn cross_entropy_with(&mut self, logits: Var, target: &[i64], ignore_index: i64, reduction: Reduction) -> Var {
+    pub fn cross_entropy_ignoring(
+        &mut self,
+        logits: Var,
+        target: &[i64],
+        ignore_index: i64,
+        reduction: Reduction,
+    ) -> Var {
         let s = self.shape(logits).clone();
         assert_eq!(s.rank(), 2, "cross_entropy: logits {s} are not [N, C]");
         assert_eq!(s.dim(0), target.len(), "cross_entropy: {} targets for logits {s}", target.len());

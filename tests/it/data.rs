@@ -345,7 +345,7 @@ fn a_mask_that_is_not_8_bit_gray_is_refused() {
 /// shares a batch.
 #[test]
 fn twins_are_counterfactual_pairs_that_train_in_one_batch() {
-    use ria::data::synthetic::{generate_with, load_twins, GenerateConfig};
+    use ria::data::synthetic::{generate_into, load_twins, GenerateConfig};
     let dir = std::env::temp_dir().join(format!("ria-twins-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let cfg = GenerateConfig {
@@ -358,7 +358,7 @@ fn twins_are_counterfactual_pairs_that_train_in_one_batch() {
         twins: true,
         preset: Default::default(),
     };
-    let report = generate_with(&dir, &cfg).unwrap();
+    let report = generate_into(&dir, &cfg).unwrap();
     let train = report.per_split[0].1;
     let twins = load_twins(&dir).unwrap();
     assert_eq!(twins.len(), train / 2, "every second training frame is a twin");

@@ -133,7 +133,7 @@ fn beam_search_reference(
     let mut finished: Vec<Sentence> = Vec::new();
     for t in 0..cfg.max_len {
         let previous: Vec<usize> = live.iter().map(|s| s.tokens.last().copied().unwrap_or(cfg.sos)).collect();
-        let step = d.step_with(tape, &mut state, &previous, Some(&weights), cfg.attend);
+        let step = d.step_attending(tape, &mut state, &previous, Some(&weights), cfg.attend);
         let vocab = d.cfg.vocab;
         let rows: Vec<Vec<f64>> = tape
             .data(step.logits)

@@ -14,7 +14,7 @@
 use ria::audit::{audit, AuditConfig, AuditInputs};
 use ria::cli::demo::{demo_config, FRAME};
 use ria::data::bddoia::{load_named_split, SplitMode};
-use ria::data::synthetic::{generate_with, load_scenes, GenerateConfig};
+use ria::data::synthetic::{generate_into, load_scenes, GenerateConfig};
 use ria::models::{InitState, RiaModel};
 use ria::train::config::TrainConfig;
 use serde_json::Value;
@@ -63,7 +63,7 @@ fn data(root: &Path, seed: u64, twins: bool) -> PathBuf {
             twins,
             preset: Default::default(),
         };
-        generate_with(&dir, &cfg).unwrap();
+        generate_into(&dir, &cfg).unwrap();
     }
     dir
 }

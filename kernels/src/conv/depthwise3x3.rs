@@ -33,7 +33,7 @@
 //! dense convolution). Its sums run in a fixed lane order (dot_into), samples in order:
 //! not the general kernel's bits, the same bits for any thread count and SIMD level.
 
-use super::{deinterleave, interleave_with, valid_range, Conv2dParams};
+use super::{deinterleave, interleave_merging, valid_range, Conv2dParams};
 use crate::{Float, GradStore};
 
 /// Whether `p` is a depthwise convolution this kernel computes.
@@ -159,8 +159,8 @@ pub(super) fn input_grad_s2_plane_body<T: Float>(
         }
         let dx_row = &mut dx_plane[iy * w..(iy + 1) * w];
         match store {
-            GradStore::Write => interleave_with(dx_row, e, o, |_, v| v),
-            GradStore::Add => interleave_with(dx_row, e, o, |d, v| d + v),
+            GradStore::Write => interleave_merging(dx_row, e, o, |_, v| v),
+            GradStore::Add => interleave_merging(dx_row, e, o, |d, v| d + v),
         }
     }
 }

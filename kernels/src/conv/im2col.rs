@@ -2,7 +2,7 @@
 //! im2col (a 1×1 stride-1 convolution needs none: the input plane already is the
 //! column matrix), and its adjoint col2im for the input gradient.
 
-use super::{deinterleave, interleave_with, valid_range, Conv2dParams};
+use super::{deinterleave, interleave_merging, valid_range, Conv2dParams};
 use crate::matmul::{gemm, MatView};
 use crate::simd::simd_dispatch;
 use crate::{Float, GradStore, Par};
@@ -479,7 +479,7 @@ fn merge_phases<T: Float>(
         let (even, odd) = phases.split_at(h * phase_w);
         for (iy, dst) in plane.chunks_exact_mut(w).enumerate().take(h) {
             let at = iy * phase_w..(iy + 1) * phase_w;
-            interleave_with(dst, &even[at.clone()], &odd[at], |_, v| v);
+            interleave_merging(dst, &even[at.clone()], &odd[at], |_, v| v);
         }
         return;
     }

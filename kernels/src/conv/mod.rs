@@ -37,7 +37,7 @@ pub use naive::{conv2d_naive_backward, conv2d_naive_forward};
 
 use crate::{Float, GradStore, Par};
 use depthwise::{depthwise_backward, depthwise_forward};
-pub(crate) use phases::{deinterleave, interleave_with};
+pub(crate) use phases::{deinterleave, interleave_merging};
 use rayon::prelude::*;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -564,9 +564,9 @@ mod tests {
             check_conv(
                 &format!("winograd {tile:?}"),
                 &p,
-                |y, x, w, b| winograd::forward_with(tile, y, x, w, Some(b), &p, Par::Seq),
+                |y, x, w, b| winograd::forward_tiled(tile, y, x, w, Some(b), &p, Par::Seq),
                 |dx, dw, db, dy, x, w| {
-                    winograd::data_gradient_with(tile, dx, GradStore::Add, dy, w, &p, Par::Seq);
+                    winograd::data_gradient_tiled(tile, dx, GradStore::Add, dy, w, &p, Par::Seq);
                     winograd::weight_gradient(dw, dy, x, &p, Par::Seq);
                     bias_backward(db, dy, &p);
                 },

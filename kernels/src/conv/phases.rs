@@ -47,7 +47,7 @@ pub(crate) fn deinterleave<T: Float>(even: &mut [T], odd: &mut [T], row: &[T]) {
 /// row[2m] = f(row[2m], even[m]), row[2m + 1] = f(row[2m + 1], odd[m]), and with W odd
 /// row[W − 1] = f(row[W − 1], even[W / 2]).
 #[inline(always)]
-pub(crate) fn interleave_with<T: Float>(row: &mut [T], even: &[T], odd: &[T], f: impl Fn(T, T) -> T) {
+pub(crate) fn interleave_merging<T: Float>(row: &mut [T], even: &[T], odd: &[T], f: impl Fn(T, T) -> T) {
     let w = row.len();
     if w % 2 == 1 {
         row[w - 1] = f(row[w - 1], even[w / 2]);
@@ -96,7 +96,7 @@ pub(crate) fn deinterleave4<T: Float>(q: [&mut [T]; 4], x: &[T]) {
 /// row[4m + r] = f(row[4m + r], p_r[m]) for every value of `row`: the inverse of
 /// [`deinterleave4`], combining; each p_r holds ⌈len(row) / 4⌉ values at least.
 #[inline(always)]
-pub(crate) fn interleave4_with<T: Float>(row: &mut [T], p: [&[T]; 4], f: impl Fn(T, T) -> T) {
+pub(crate) fn interleave4_merging<T: Float>(row: &mut [T], p: [&[T]; 4], f: impl Fn(T, T) -> T) {
     let w = row.len();
     if permutes::<T>() {
         let n = w.div_ceil(4);
@@ -284,9 +284,9 @@ mod tests {
             let want_o: Vec<T> = (0..half).map(|m| if 2 * m + 1 < w { x[2 * m + 1] } else { sentinel }).collect();
             assert!(same_bits(&e, &want_e) && same_bits(&o, &want_o), "deinterleave, W = {w}");
             let mut row = vec![T::ONE; w];
-            interleave_with(&mut row, &e, &o, |r, v| r + v);
+            interleave_merging(&mut row, &e, &o, |r, v| r + v);
             let want: Vec<T> = x.iter().map(|&v| T::ONE + v).collect();
-            assert!(same_bits(&row, &want), "interleave_with, W = {w}");
+            assert!(same_bits(&row, &want), "interleave_merging, W = {w}");
             // Four phases.
             let quarter = w.div_ceil(4);
             let mut q: [Vec<T>; 4] = std::array::from_fn(|_| vec![sentinel; quarter]);
@@ -296,8 +296,8 @@ mod tests {
                 assert!(same_bits(q_r, &want), "deinterleave4 phase {r}, W = {w}");
             }
             let mut row = vec![T::ONE; w];
-            interleave4_with(&mut row, [&q[0], &q[1], &q[2], &q[3]], |r, v| r + v);
-            assert!(same_bits(&row, &want), "interleave4_with, W = {w}");
+            interleave4_merging(&mut row, [&q[0], &q[1], &q[2], &q[3]], |r, v| r + v);
+            assert!(same_bits(&row, &want), "interleave4_merging, W = {w}");
         }
     }
 

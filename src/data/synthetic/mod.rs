@@ -141,11 +141,11 @@ pub fn generate(
         twins: false,
         preset: Preset::Default,
     };
-    generate_with(out, &cfg)
+    generate_into(out, &cfg)
 }
 
 /// [`generate`] with every setting.
-pub fn generate_with(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport> {
+pub fn generate_into(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport> {
     let (count, width, height) = (cfg.count, cfg.width, cfg.height);
     if count < 3 {
         return Err(Error::new(format!("--count {count}: at least 3 frames (one per split)")));

@@ -1,6 +1,6 @@
 //! F(2×2, 3×3): 2×2 output tiles from 4×4 input patches (the matrices in mod.rs).
 
-use super::super::{deinterleave, interleave_with};
+use super::super::{deinterleave, interleave_merging};
 use crate::simd::simd_dispatch;
 use crate::Float;
 use rayon::prelude::*;
@@ -180,9 +180,9 @@ fn output_transform_plane_body<T: Float>(
             }
             let y_row = &mut y_k[row * w..(row + 1) * w];
             if accumulate {
-                interleave_with(y_row, &even[..tw], &odd[..tw], |y, v| y + v + b);
+                interleave_merging(y_row, &even[..tw], &odd[..tw], |y, v| y + v + b);
             } else {
-                interleave_with(y_row, &even[..tw], &odd[..tw], |_, v| v + b);
+                interleave_merging(y_row, &even[..tw], &odd[..tw], |_, v| v + b);
             }
         }
     }

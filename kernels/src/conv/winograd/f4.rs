@@ -17,7 +17,7 @@
 //! one: p_r[m] = x[4m − 1 + r] (zero outside), so tile tx's six columns are p_0[tx],
 //! p_1[tx], p_2[tx], p_3[tx], p_0[tx + 1], p_1[tx + 1].
 
-use super::super::phases::{deinterleave4, interleave4_with};
+use super::super::phases::{deinterleave4, interleave4_merging};
 use crate::simd::simd_dispatch;
 use crate::Float;
 use rayon::prelude::*;
@@ -299,9 +299,9 @@ fn output_transform_plane_body<T: Float>(
             let ph = |r: usize| &phases[r * n..(r + 1) * n];
             let y_row = &mut y_k[row * w..(row + 1) * w];
             if accumulate {
-                interleave4_with(y_row, [ph(0), ph(1), ph(2), ph(3)], |y, v| y + v + b);
+                interleave4_merging(y_row, [ph(0), ph(1), ph(2), ph(3)], |y, v| y + v + b);
             } else {
-                interleave4_with(y_row, [ph(0), ph(1), ph(2), ph(3)], |_, v| v + b);
+                interleave4_merging(y_row, [ph(0), ph(1), ph(2), ph(3)], |_, v| v + b);
             }
         }
     }

@@ -331,11 +331,11 @@ const F4_MAX_TILES: usize = 256;
 
 /// y = conv(x, w) + bias, with the tile `tile_for` picks.
 pub fn forward<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &Conv2dParams, par: Par) {
-    forward_with(tile_for(p), y, x, w, bias, p, par)
+    forward_tiled(tile_for(p), y, x, w, bias, p, par)
 }
 
 /// y = conv(x, w) + bias with the given tile.
-pub fn forward_with<T: Float>(
+pub fn forward_tiled<T: Float>(
     tile: Tile,
     y: &mut [T],
     x: &[T],
@@ -463,11 +463,11 @@ pub fn weight_gradient<T: Float>(dw: &mut [T], dy: &[T], x: &[T], p: &Conv2dPara
 /// dx += convᵀ(dy, w) = conv(dy, w′) (or dx = …, store Write), w′ the flipped filter
 /// with its channels swapped; the tile `tile_for` picks.
 pub fn data_gradient<T: Float>(dx: &mut [T], store: GradStore, dy: &[T], w: &[T], p: &Conv2dParams, par: Par) {
-    data_gradient_with(tile_for(p), dx, store, dy, w, p, par)
+    data_gradient_tiled(tile_for(p), dx, store, dy, w, p, par)
 }
 
 /// [`data_gradient`] with the given tile.
-pub fn data_gradient_with<T: Float>(
+pub fn data_gradient_tiled<T: Float>(
     tile: Tile,
     dx: &mut [T],
     store: GradStore,
@@ -512,13 +512,13 @@ mod tests {
         let wt = random_vec(seed ^ 1, p.w_len());
         let b = random_vec(seed ^ 2, k);
         let (mut fast, mut naive) = (vec![0.0; p.y_len()], vec![0.0; p.y_len()]);
-        forward_with(tile, &mut fast, &x, &wt, Some(&b), &p, Par::rayon(0));
+        forward_tiled(tile, &mut fast, &x, &wt, Some(&b), &p, Par::rayon(0));
         conv2d_naive_forward(&mut naive, &x, &wt, Some(&b), &p);
         assert_close(&fast, &naive, 1e-5, &format!("winograd {tile:?} forward"));
         let dy = random_vec(seed ^ 3, p.y_len());
         let start = random_vec(seed ^ 4, p.x_len());
         let (mut dx_f, mut dx_n) = (start.clone(), start);
-        data_gradient_with(tile, &mut dx_f, GradStore::Add, &dy, &wt, &p, Par::rayon(0));
+        data_gradient_tiled(tile, &mut dx_f, GradStore::Add, &dy, &wt, &p, Par::rayon(0));
         conv2d_naive_backward(Some(&mut dx_n), None, None, &dy, &x, &wt, &p);
         assert_close(&dx_f, &dx_n, 1e-5, &format!("winograd {tile:?} data gradient"));
         if tile == Tile::F4 {
@@ -566,7 +566,7 @@ mod tests {
             let filters = Filters::new(tile, &w, p.out_channels, p.in_channels);
             assert_eq!(filters.len(), tile.positions() * p.w_len() / 9);
             forward_transformed(&mut once, &x, &filters, Some(&b), &p, Par::rayon(0));
-            forward_with(tile, &mut call, &x, &w, Some(&b), &p, Par::rayon(0));
+            forward_tiled(tile, &mut call, &x, &w, Some(&b), &p, Par::rayon(0));
             assert!(once == call, "{p:?}");
         }
         assert_eq!(tile_for_reused_filters(&sq(1, 32, 20, 20, 1)), None);
@@ -582,7 +582,7 @@ mod tests {
             let mut out = Vec::new();
             for tile in [Tile::F2, Tile::F4] {
                 let mut y = vec![0.0f32; p.y_len()];
-                forward_with(tile, &mut y, &x, &w, None, &p, par);
+                forward_tiled(tile, &mut y, &x, &w, None, &p, par);
                 out.extend(y);
             }
             let mut dw = vec![0.0f32; p.w_len()];
@@ -626,8 +626,8 @@ mod accuracy {
         for (c, h, w) in [(64, 45, 80), (128, 23, 40), (256, 12, 20), (512, 6, 10)] {
             let p = Conv2dParams::square(1, c, h, w, c, 3, 1, 1);
             let im2col = error(&p, |y, x, w| super::super::im2col::forward(y, x, w, None, &p, Par::rayon(0)));
-            let f2 = error(&p, |y, x, w| forward_with(Tile::F2, y, x, w, None, &p, Par::rayon(0)));
-            let f4 = error(&p, |y, x, w| forward_with(Tile::F4, y, x, w, None, &p, Par::rayon(0)));
+            let f2 = error(&p, |y, x, w| forward_tiled(Tile::F2, y, x, w, None, &p, Par::rayon(0)));
+            let f4 = error(&p, |y, x, w| forward_tiled(Tile::F4, y, x, w, None, &p, Par::rayon(0)));
             println!("{c}×{h}×{w}: im2col {im2col:.2e}, F(2×2) {f2:.2e}, F(4×4) {f4:.2e}");
             assert!(f2 <= 4.0 * im2col && f2 < 1e-5, "{c}×{h}×{w}: F(2×2) {f2:.2e} against im2col {im2col:.2e}");
             assert!(f4 <= 32.0 * im2col && f4 < 3e-5, "{c}×{h}×{w}: F(4×4) {f4:.2e} against im2col {im2col:.2e}");
