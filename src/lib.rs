@@ -38,7 +38,7 @@ pub use ria_kernels::{Float, Par};
 /// starts from inside the pool, where rayon splits work by stealing; called from
 /// outside, each loop is handed to the pool and the caller sleeps until it is done,
 /// and for the decoder's many small ops those hand-overs cost more than the ops
-/// (measured: a decoder step 3× slower on two threads than on one).
+/// (measured: docs/performance.md).
 pub fn run_in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     rayon::scope(|_| f())
 }
@@ -55,11 +55,10 @@ pub fn run_in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
 /// That holds for the main arena only. A thread of rayon's pool (where commands run,
 /// `run_in_pool`) allocates from an arena of its own, whose heaps are at most 64 MiB:
 /// glibc serves any larger block there with mmap even with M_MMAP_MAX at 0, and unmaps it
-/// on free. Batch 32's activations are 90–180 MiB, so the MobileNetV2 training step at
-/// batch 32 spent more time in the kernel than in ria (measured: 2.06 M page faults over
-/// six steps, 18.6 s system time against 14.0 s user) and was 5.4× the batch-10 step for
-/// 3.2× the work. One arena for all threads (M_ARENA_MAX 1): 0.67 M faults, the step
-/// 4.18 → 2.21 s, the batch-10 step 720 → 611 ms too. The heap is never trimmed
+/// on free. Batch 32's activations are 90–180 MiB, so a training step at batch 32
+/// spent more time in the kernel than in ria, and cost more than its share of work
+/// against batch 10; hence one arena for all threads (M_ARENA_MAX 1; measured:
+/// docs/performance.md, "The measurements behind the code"). The heap is never trimmed
 /// (M_TRIM_THRESHOLD −1): a training process keeps its peak, as it would reach it again.
 pub fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]

@@ -65,8 +65,8 @@ fn for_each_image<A: Send, C: Send>(
 
 /// Per image: S dot products of length D (the scores), a softmax, and S row updates of
 /// the context. These matrix-vector products are written out rather than handed to
-/// faer: at the paper's sizes one is 7,680 multiply-adds, and faer's cost per call
-/// (about 6 µs measured, 40 calls a step) was several times the work itself. The sums
+/// faer: at the paper's sizes one is 7,680 multiply-adds, and faer's cost per call was
+/// several times the work itself (docs/performance.md). The sums
 /// run in a fixed order (simd.rs: `dot_body`), so every thread count and vector unit gives
 /// the same bits.
 pub fn attention_forward<T: Float>(

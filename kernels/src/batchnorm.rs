@@ -399,7 +399,7 @@ fn scale_shift<T: Float>(mean: T, invstd: T, gamma: T, beta: T) -> (T, T) {
 /// and relu6_backward make on act's output, which hold exactly where these do. Both as
 /// `u > 0 && !(u >= upper)`, upper 6 or NaN (no bound: every comparison with NaN is
 /// false), one branch-free select per value that vectorizes (a match on the kind per
-/// value did not: MobileNetV2's batch-10 training step took 924 ms with it, 573 without).
+/// value did not, and slowed the training step by half: docs/performance.md).
 #[derive(Clone, Copy)]
 struct Gate<T> {
     scale: T,

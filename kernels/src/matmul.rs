@@ -146,9 +146,8 @@ const MAX_BANDS: usize = 8;
 
 /// A parallel product as bands of dst's columns (or, with fewer than 2·MIN_BAND_COLUMNS
 /// of them, of its rows), each band one sequential faer product, the bands side by side
-/// on the pool. faer's own parallel product scaled to 1.6× on two threads here (ResNet50's
-/// 1×1 convolutions at batch 1: 1024 → 256 channels at 45×80, 14.3 ms on one thread,
-/// 8.7 on two; 7.0 in bands). The bands depend on the shape only, and every element is
+/// on the pool: faer's own parallel product scaled worse on two threads (measured:
+/// docs/performance.md). The bands depend on the shape only, and every element is
 /// the same sequence of operations in a band as in the whole product, so the bits do
 /// not depend on the threads.
 fn gemm_in_bands<T: Float>(dst: MatMut<'_, T>, accum: Accum, lhs: MatRef<'_, T>, rhs: MatRef<'_, T>, alpha: T) {
@@ -176,8 +175,8 @@ fn gemm_in_bands<T: Float>(dst: MatMut<'_, T>, accum: Accum, lhs: MatRef<'_, T>,
 /// faer's AVX-512 kernels return with the upper halves of the vector registers dirty
 /// (no `vzeroupper`). Until they are cleared, every legacy-SSE instruction after them,
 /// which is what scalar Rust code for baseline x86-64 compiles to, pays a transition
-/// penalty: libm's expf was measured 60–120× slower after a GEMM (2.4 → 140–300 ns a
-/// call; docs/performance.md). So every GEMM is followed by `vzeroupper`
+/// penalty, which made libm's expf many times slower after a GEMM (docs/performance.md).
+/// So every GEMM is followed by `vzeroupper`
 /// on each thread that may have run its kernels: this one, and with a parallel GEMM
 /// every thread of the pool.
 fn clear_upper_vector_state(par: Par) {

@@ -259,7 +259,7 @@ mod tests {
 /// the remaining elements in order. The order depends on the length only, so the result
 /// is the same on every thread count and every SIMD level. (Written as elementwise adds
 /// of a chunk into the lanes, which the compiler turns into one vector add: an indexed
-/// loop over the lanes measured 4× slower.)
+/// loop over the lanes stays scalar.)
 #[inline(always)]
 fn fold_lanes<T: crate::Float>(lanes: [T; 16], rest: T) -> T {
     lanes.iter().fold(T::ZERO, |a, &l| a + l) + rest

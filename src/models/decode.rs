@@ -59,9 +59,9 @@ pub fn greedy<T: Float>(decoder: &Decoder, tape: &mut Tape<'_, T>, regions: Var,
     let batch = tape.shape(regions).dim(0);
     let vocab = decoder.cfg.vocab;
     let mut state = decoder.start(tape, regions);
-    // Transposed weight copies pay off from two rows on (beam-5: 4.1 → 2.8 ms for 34
-    // words); a single row's products are matrix-vector ones, which read either layout
-    // in place (one image, 34 words: 1.4–1.7 ms with or without), so they are skipped.
+    // Transposed weight copies pay off from two rows on; a single row's products are
+    // matrix-vector ones, which read either layout in place, so they are skipped there
+    // (measured: docs/performance.md, "The measurements behind the code").
     let weights = (batch > 1).then(|| decoder.step_weights(tape));
     let mut sentences = vec![Sentence { tokens: vec![], log_probs: vec![], attention: vec![] }; batch];
     let mut previous = vec![cfg.sos; batch];

@@ -46,8 +46,8 @@ simd_dispatch!(fn depthwise3x3_weight_grad<T>(dw_oc: &mut [T], x: &[T], dy: &[T]
 /// One output plane: y_plane [H_out, W_out] from x_plane [H, W] and w_oc [kH, kW].
 ///
 /// This and the two backward plane kernels below walk the same taps and rows, each
-/// written out: one walker taking a closure was measured 2× slower (the row loops inside
-/// the closure no longer vectorized).
+/// written out: with one walker taking a closure the row loops inside the closure no
+/// longer vectorized.
 #[inline(always)]
 pub(super) fn depthwise_forward_plane_body<T: Float>(
     y_plane: &mut [T],

@@ -55,12 +55,11 @@ fn forward_one_sample<T: Float>(
 
 /// Values of a band's column matrix: bands of this size stay in a core's L2 cache
 /// between im2col writing them and the GEMM reading them (a whole ResNet50 stem's at
-/// 180×320 is 8.5 MB, written to memory and read back). Measured on the stem at
-/// 180×320, batch 1, 2 threads, medians of 31: 4.0–4.8 ms whole, 2.0–2.3 in bands of
-/// 2¹⁷ values, 2.4 in bands of 2¹⁸.
+/// 180×320 is 8.5 MB, written to memory and read back). The size was measured on the
+/// stem (docs/performance.md).
 const BAND_VALUES: usize = 1 << 17;
 /// Columns a band has at least, so that the GEMM's packing of w (C_out × K) is spread
-/// over enough work: the stem in bands of 640 columns took 3.4 ms, of 800–1600 1.7–2.3.
+/// over enough work (measured on the stem: docs/performance.md).
 const MIN_BAND_COLUMNS: usize = 768;
 
 /// Output rows per band of the forward (H_out when a sample goes through whole), the
@@ -160,8 +159,7 @@ pub(super) fn backward<T: Float>(
 /// band where the forward goes in bands) as bands of dw's rows in parallel, each band a
 /// sequential GEMM adding into dw. Several samples with a smaller dw: every sample's dw_n
 /// in parallel, then dw += Σ_n dw_n with the samples in order (a large dw so made cost
-/// a zeroed, a written and a read dw per sample: 10 × 4 MB each for ResNet50's
-/// 2048 → 512 at batch 10). One sample: one parallel GEMM into dw, or where it goes in
+/// a zeroed, a written and a read dw per sample). One sample: one parallel GEMM into dw, or where it goes in
 /// bands, the bands' products in parallel and then their sum in order. Which way is
 /// fixed by the shape, so the sums are the same for any thread count.
 fn weight_gradient<T: Float>(dw: &mut [T], dy: &[T], x: &[T], p: &Conv2dParams, par: Par) {
@@ -223,11 +221,9 @@ fn weight_gradient<T: Float>(dw: &mut [T], dy: &[T], x: &[T], p: &Conv2dParams, 
 
 /// dw at least this large, from maps of at most this many output positions, goes by
 /// bands of its rows (`weight_gradient`): the per-sample dw_n cost three passes over dw
-/// per sample against a product of H_out·W_out multiply-adds per value of dw. Measured
-/// at batch 10, 2 threads, medians of 9 (ResNet50 at 180×320): 2048 → 512 at 6×10
-/// 34 → 9 ms, 512 → 2048 at 6×10 34 → 8, the 1×1/2 downsample 1024 → 2048 to 6×10
-/// 35 → 18; at 240 positions even (1024 → 256 at 12×20: 10.9 and 11.0; the 3×3/2 of 256
-/// channels 27.3 and 28.5), at 920 slower (128 → 512 at 23×40: 7.6 → 8.3).
+/// per sample against a product of H_out·W_out multiply-adds per value of dw: faster
+/// on small maps, even at 240 positions, slower at 920 (measured on ResNet50's
+/// convolutions: docs/performance.md).
 const ROW_BAND_VALUES: usize = 1 << 16;
 const ROW_BAND_MAX_POSITIONS: usize = 128;
 /// Rows of dw per band: at least 64 (faer's micro-kernels are 96 and 64 rows tall), at

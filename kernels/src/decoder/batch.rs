@@ -3,8 +3,8 @@
 //! the kernel of `decoder/mod.rs` over its own images.
 //!
 //! Why groups: the recurrence is a chain of small products; sharing each step's work
-//! between threads (its attention's images in parallel) made the decoder step slower,
-//! 13.0 against 10.9 ms, while whole groups of images need no hand-over per step. The
+//! between threads (its attention's images in parallel) made the decoder step slower
+//! (docs/performance.md), while whole groups of images need no hand-over per step. The
 //! grouping depends on the batch size only, never on the thread count, and the weight
 //! gradients of the groups are added in group order, so neither do the bits.
 //!

@@ -53,8 +53,8 @@ pub(super) const G: [[f64; 3]; 6] = [
 
 /// U [K, 36·C]: row k holds G g Gᵀ of every filter g = w[k, c], position ξ of filter c
 /// at column ξ·C + c. In f64, as vectors across the filters of row k (each position is a
-/// contiguous run of C there): one filter at a time in scalar code measured 30 ms for
-/// ResNet50's 512-channel filters, as long as their convolution.
+/// contiguous run of C there): one filter at a time in scalar code took as long as the
+/// convolution itself for ResNet50's 512-channel filters.
 pub(super) fn filter_transform<T: Float>(w: &[T], k_out: usize, c_in: usize) -> Vec<T> {
     let mut u = vec![T::ZERO; POSITIONS * k_out * c_in];
     u.par_chunks_mut(POSITIONS * c_in).enumerate().for_each_init(

@@ -155,12 +155,9 @@ pub fn tile_for(p: &Conv2dParams) -> Tile {
     }
 }
 
-/// F(4×4, 3×3)'s tiles from which it is faster than F(2×2, 3×3). Measured, medians of 9
-/// on 2 threads, forward / input gradient in ms, F(2×2) against F(4×4): 64 channels at
-/// 45×80, batch 1 (240 tiles), 3.4 / 3.2 against 1.6 / 1.5; 128 at 23×40, batch 10
-/// (600), 11.5 / 11.8 against 8.2 / 8.6; 128 at 23×40, batch 1 (60), and 256 at 12×20,
-/// batch 10 (150), the same within the noise; 256 at 12×20, batch 1 (15), 2.0 / 3.1
-/// against 4.5 / 6.4 (its 36 filter transforms per weight and short tile rows).
+/// F(4×4, 3×3)'s tiles from which it is faster than F(2×2, 3×3), forward and input
+/// gradient; below, its 36 filter transforms per weight and short tile rows cost more
+/// than its products save (measured: docs/performance.md).
 pub const F4_MIN_TILES: usize = 200;
 
 /// The geometry Winograd computes here, whatever the channels.
@@ -176,12 +173,11 @@ pub fn fits(p: &Conv2dParams) -> bool {
         && p.groups == 1
 }
 
-/// Below this many input or output channels the im2col path is faster (measured, 2
-/// threads: 16 channels at 45×80 1.27×, 32 at 23×40 1.13× the im2col time).
+/// Below this many input or output channels the im2col path is faster (measured:
+/// docs/performance.md).
 pub const MIN_CHANNELS: usize = 64;
 /// Below this many output tiles in the batch the filter transform and the thin products
-/// cost more than they save (measured one sample at a time: 256 channels at 12×20, 60
-/// tiles, 0.93× forward but 1.17× for the input gradient; 512 at 6×10, 15 tiles, 1.9×).
+/// cost more than they save (measured one sample at a time: docs/performance.md).
 pub const MIN_TILES: usize = 128;
 
 /// The parallel loop of the transforms that write V (or dM): for every channel c of
@@ -351,8 +347,8 @@ pub fn forward_tiled<T: Float>(
 
 /// A filter bank's transform for one tile, U [α², K·C] as the products read it, made
 /// once for many forwards where the weights do not change (inference), instead of in
-/// every call: there it was as costly as the products on small maps (512 channels at
-/// 6×10, batch 1: 2.0 of 3.8 ms for F(2×2); F(4×4)'s 36 values per weight 13.5 of 16).
+/// every call: there it was as costly as the products on small maps (measured:
+/// docs/performance.md).
 #[derive(Clone, Debug)]
 pub struct Filters<T> {
     tile: Tile,
@@ -381,10 +377,8 @@ impl<T: Float> Filters<T> {
 
 /// The tile for a convolution whose filter transform is made once ([`Filters`]), or
 /// None where im2col is faster even so. Without the transform in every call, Winograd
-/// wins from 64 channels at any map (512 channels at 6×10, batch 1: 1.1–1.9 against
-/// im2col's 1.9–2.4 ms), and F(4×4) from 48 of its tiles and 3 tile rows and columns
-/// (128 channels at 23×40, batch 1, 60 tiles: 0.8–1.2 against F(2×2)'s 1.6–2.0; 512 at
-/// 6×10, batch 10, 2 tile rows: 7.9–8.9 against 7.1–7.6; medians of 21, 2 threads).
+/// wins from 64 channels at any map, and F(4×4) from 48 of its tiles and 3 tile rows
+/// and columns (measured: docs/performance.md).
 pub fn tile_for_reused_filters(p: &Conv2dParams) -> Option<Tile> {
     if !fits(p) || p.in_channels < MIN_CHANNELS || p.out_channels < MIN_CHANNELS {
         return None;
