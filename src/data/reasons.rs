@@ -309,5 +309,30 @@ mod tests {
         assert_eq!(t.actions(&r), vec![false, false, true, false]);
         r[16] = true;
         assert_eq!(t.actions(&r), vec![false, false, false, false], "no lane on the left forbids turning left");
+        // Every can't-turn reason of its side forbids the turn, and none of the other side's.
+        for (allow, side, action) in
+            [(9, 15..18, 2), (10, 15..18, 2), (11, 15..18, 2), (12, 18..21, 3), (13, 18..21, 3), (14, 18..21, 3)]
+        {
+            let mut r = vec![false; 21];
+            r[allow] = true;
+            assert!(t.actions(&r)[action], "{} allows action {action}", BDD_OIA_REASONS[allow]);
+            for forbid in side {
+                let mut r = r.clone();
+                r[forbid] = true;
+                assert!(!t.actions(&r)[action], "{} forbids action {action}", BDD_OIA_REASONS[forbid]);
+                let other = if action == 2 { forbid + 3 } else { forbid - 3 };
+                let mut r = vec![false; 21];
+                r[allow] = true;
+                r[other] = true;
+                assert!(t.actions(&r)[action], "{} does not forbid action {action}", BDD_OIA_REASONS[other]);
+            }
+        }
+        // By hand: "traffic light allows right" and "solid line on the right" → no right turn;
+        // with "green" also forward, and the left turn not allowed (nothing allows it).
+        let mut r = vec![false; 21];
+        (r[0], r[14], r[20]) = (true, true, true);
+        assert_eq!(t.actions(&r), vec![true, false, false, false]);
+        r[20] = false;
+        assert_eq!(t.actions(&r), vec![true, false, false, true]);
     }
 }

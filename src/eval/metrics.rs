@@ -233,6 +233,27 @@ mod tests {
         assert!((sentence_bleu(&c, &r) - expected).abs() < 1e-12);
     }
 
+    /// A candidate shorter than its reference pays the brevity penalty e^(1 − r/c): the
+    /// candidate 1..6 of the reference 1..8 matches every n-gram it has (precisions 6/6,
+    /// 5/5, 4/4, 3/3), so its BLEU is the penalty alone, e^(1 − 8/6) = 0.71653; and over
+    /// a corpus the lengths are summed first: with a second pair of equal sentences of
+    /// length 4, c = 10, r = 12, and the precisions (10/10, 8/8, 6/6, 4/4) give e^(1 − 12/10).
+    #[test]
+    fn a_short_candidate_pays_the_brevity_penalty() {
+        let (c, r): (Vec<usize>, Vec<usize>) = ((1..=6).collect(), (1..=8).collect());
+        let penalty = (1.0f64 - 8.0 / 6.0).exp();
+        assert!((penalty - 0.716_531).abs() < 1e-6);
+        assert!((sentence_bleu(&c, &r) - penalty).abs() < 1e-12);
+        assert!((corpus_bleu(&[(c.clone(), r.clone())]) - penalty).abs() < 1e-12);
+        let same = vec![9, 10, 11, 12];
+        let corpus = corpus_bleu(&[(c, r), (same.clone(), same)]);
+        assert!((corpus - (1.0f64 - 12.0 / 10.0).exp()).abs() < 1e-12, "{corpus}");
+        // A longer candidate pays none: 1..8 against 1..6 has precisions 6/8, 5/7, 4/6, 3/5.
+        let (long, short): (Vec<usize>, Vec<usize>) = ((1..=8).collect(), (1..=6).collect());
+        let expected = (6.0f64 / 8.0 * 5.0 / 7.0 * 4.0 / 6.0 * 3.0 / 5.0).powf(0.25);
+        assert!((corpus_bleu(&[(long, short)]) - expected).abs() < 1e-12);
+    }
+
     #[test]
     fn f1_scores_follow_the_papers_equations() {
         let truth = vec![vec![true, false, true], vec![false, false, true]];
