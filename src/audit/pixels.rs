@@ -331,4 +331,35 @@ mod tests {
         order.sort();
         assert_eq!(order, (0..6).collect::<Vec<_>>());
     }
+
+    /// The random-cell control is random: as many distinct cells as the masked ones,
+    /// drawn from the whole grid, another draw for another frame, reason or seed. Over
+    /// 600 frames of a 60-cell grid with 3 cells each, every cell is drawn 30 times in
+    /// expectation (P(a given cell never) = (57/60)^600 < 1e-13): each is drawn 10 to 55
+    /// times here. Drawing the first cells instead, or the attention's, fails it.
+    #[test]
+    fn the_random_cells_are_drawn_from_the_whole_grid() {
+        let mut pooled = vec![0.45f32 / 57.0; 60];
+        pooled[..3].copy_from_slice(&[0.3, 0.15, 0.1]);
+        let reason = GeneratedReason { reason: 0, span: 0..1, pooled, log_prob: 0.0 };
+        let top = plan(&reason, 0.5, 7, 0, 0).top;
+        assert_eq!(top, 3, "0.3 + 0.15 < 0.5 ≤ 0.3 + 0.15 + 0.1");
+        let mut drawn = [0usize; 60];
+        for frame in 0..600 {
+            let cells = plan(&reason, 0.5, 7, frame, 0).random_cells;
+            let mut distinct = cells.clone();
+            distinct.sort();
+            distinct.dedup();
+            assert_eq!((cells.len(), distinct.len()), (top, top), "frame {frame}: {cells:?}");
+            for c in cells {
+                drawn[c] += 1;
+            }
+        }
+        assert!(drawn.iter().all(|&n| (10..=55).contains(&n)), "cells drawn unevenly: {drawn:?}");
+        let cells = |seed, frame, j| plan(&reason, 0.5, seed, frame, j).random_cells;
+        assert_ne!(cells(7, 0, 0), cells(7, 1, 0), "two frames drew the same cells");
+        assert_ne!(cells(7, 0, 0), cells(8, 0, 0), "two seeds drew the same cells");
+        assert_ne!(cells(7, 0, 0), cells(7, 0, 1), "two reasons drew the same cells");
+        assert_eq!(cells(7, 3, 1), cells(7, 3, 1), "the same frame, reason and seed draw the same cells");
+    }
 }
