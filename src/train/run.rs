@@ -6,6 +6,7 @@
 use super::batch::Batch;
 use super::cache::FeatureCache;
 use super::config::{ScheduleKind, TrainConfig};
+use super::lock::{FolderLock, LOCK_FILE};
 use super::parallel::{self, RankTime};
 use super::state::{load_state, save_state, EpochMetrics, OptimizerState, Progress};
 use super::{batch_loss, model_config, RunPaths};
@@ -53,6 +54,8 @@ pub struct Run {
     /// number of frames that step had (a different number needs other lengths).
     pool: BufferPool<f32>,
     pool_frames: usize,
+    /// The run folder, held for the run (rank 0; None on the other ranks).
+    lock: Option<FolderLock>,
 }
 
 /// What one validation pass measured.
@@ -78,6 +81,25 @@ impl Run {
     /// computes its share of the feature cache. A failure on any rank fails every rank
     /// with its message.
     pub fn set_up_on(cfg: TrainConfig, resume: bool, log: &mut dyn Write, dist: Arc<dyn Collective>) -> Result<Run> {
+        // Rank 0 writes the folder, and holds it from before anything is read or written
+        // until the run ends (`lock`); a second writer is refused at once.
+        let lead = dist.rank() == 0;
+        let lock = agree(&*dist, if lead { FolderLock::acquire(&cfg.out).map(Some) } else { Ok(None) })?;
+        match Self::set_up_locked(cfg, resume, log, dist) {
+            Ok(mut run) => {
+                run.lock = lock;
+                Ok(run)
+            }
+            Err(e) => {
+                if let Some(l) = lock {
+                    l.undo();
+                }
+                Err(e)
+            }
+        }
+    }
+
+    fn set_up_locked(cfg: TrainConfig, resume: bool, log: &mut dyn Write, dist: Arc<dyn Collective>) -> Result<Run> {
         let paths = RunPaths { dir: cfg.out.clone() };
         let lead = dist.rank() == 0;
         if !resume {
@@ -156,6 +178,7 @@ impl Run {
             comm,
             pool: BufferPool::new(),
             pool_frames: 0,
+            lock: None,
         })
     }
 
@@ -488,8 +511,8 @@ fn load_initial_weights(store: &mut ParamStore<f32>, init: &Path, log: &mut dyn 
 /// A new run refuses a folder that holds anything, unless told to overwrite.
 fn check_run_folder(dir: &Path, force: bool) -> Result<()> {
     if dir.exists() && !force {
-        let non_empty =
-            std::fs::read_dir(dir).map_err(|e| Error::new(format!("{}: {e}", dir.display())))?.next().is_some();
+        let entries = std::fs::read_dir(dir).map_err(|e| Error::new(format!("{}: {e}", dir.display())))?;
+        let non_empty = entries.flatten().any(|e| e.file_name() != LOCK_FILE);
         if non_empty {
             return Err(Error::new(format!(
                 "{} exists and is not empty: pass --force to overwrite it, or --resume to continue it",

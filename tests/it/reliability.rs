@@ -112,3 +112,86 @@ fn training_gives_the_same_weights_on_one_and_two_threads() {
         std::fs::remove_dir_all(d).unwrap();
     }
 }
+
+/// Waits until the run folder's lock names `pid` (the child holds the folder) and its
+/// config.json is written (the run is past its checks), or fails.
+fn wait_for_lock(out: &Path, pid: u32, child: &mut std::process::Child) {
+    let start = Instant::now();
+    let needle = format!("pid {pid} ");
+    while start.elapsed() < Duration::from_secs(120) {
+        let locked = std::fs::read_to_string(out.join(".lock")).map(|t| t.contains(&needle)).unwrap_or(false);
+        if locked && out.join("config.json").exists() {
+            return;
+        }
+        assert!(child.try_wait().unwrap().is_none(), "the first run ended before it held its folder");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    panic!("the first run never locked {}", out.display());
+}
+
+/// A child process killed (SIGKILL) when dropped: a failing test leaves no run behind.
+struct Killed(std::process::Child);
+
+impl Drop for Killed {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Runs `ria args` for at most 30 s: (succeeded, stderr); a run still going then is
+/// killed and reported as such (a second writer that was not refused would run on).
+fn run_for_at_most_30s(args: &[&str]) -> (bool, String) {
+    let mut child = Killed(ria().args(args).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap());
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(30) {
+        if let Some(status) = child.0.try_wait().unwrap() {
+            let mut err = String::new();
+            std::io::Read::read_to_string(child.0.stderr.as_mut().unwrap(), &mut err).unwrap();
+            return (status.success(), err);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    (true, "still running after 30 s: it was not refused".into())
+}
+
+/// One writer per run folder: while a run holds its folder (one process, and rank 0 of
+/// two simulated ranks), a second `--resume` and a `--force` run of the same folder are
+/// refused at once, naming the holder's pid, and change nothing; once the holder is
+/// killed (SIGKILL: the OS drops its lock), `--resume` runs.
+#[test]
+fn a_run_folder_has_one_writer() {
+    let data = data("lock-data");
+    for ranks in [None, Some("2")] {
+        let out = dir(&format!("lock-run-{}", ranks.unwrap_or("1")));
+        let mut args = train_args(&data, &out);
+        args[6] = "100000"; // --epochs: the holder runs until it is killed
+        if let Some(n) = ranks {
+            args.extend(["--simulate-ranks", n]);
+        }
+        let mut holder = Killed(ria().args(&args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap());
+        let pid = holder.0.id();
+        wait_for_lock(&out, pid, &mut holder.0);
+        let listing = |d: &Path| {
+            let mut names: Vec<String> =
+                std::fs::read_dir(d).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+            names.sort();
+            names
+        };
+        let config_before = std::fs::read(out.join("config.json")).unwrap();
+        let mut forced = train_args(&data, &out);
+        forced.push("--force");
+        for (what, second) in [("--resume", vec!["train", "--resume", s(&out)]), ("--force", forced)] {
+            let (ok, err) = run_for_at_most_30s(&second);
+            assert!(!ok, "{what} ran beside the holder: {err}");
+            assert!(err.contains(&format!("is in use by ria (pid {pid} on host")), "{what}: {err}");
+        }
+        assert_eq!(std::fs::read(out.join("config.json")).unwrap(), config_before, "a refused run wrote config.json");
+        assert!(listing(&out).iter().all(|n| !n.starts_with("tmp")), "{:?}", listing(&out));
+        drop(holder); // SIGKILL
+        let o = ria().args(["train", "--resume", s(&out), "--epochs", "1"]).output().unwrap();
+        assert!(o.status.success(), "--resume after the holder was killed: {}", String::from_utf8_lossy(&o.stderr));
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+    std::fs::remove_dir_all(&data).unwrap();
+}
