@@ -99,6 +99,9 @@ impl Run {
         }
     }
 
+    /// The set-up's steps in the order that keeps its promise (every check before the
+    /// first write, every rank agreeing at each step), kept in one function so that the
+    /// order can be read top to bottom.
     fn set_up_locked(cfg: TrainConfig, resume: bool, log: &mut dyn Write, dist: Arc<dyn Collective>) -> Result<Run> {
         let paths = RunPaths { dir: cfg.out.clone() };
         let lead = dist.rank() == 0;
