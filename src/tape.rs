@@ -65,9 +65,6 @@ pub enum Fused {
     /// Training batch norm and its ReLU/ReLU6 as one op (`Tape::batchnorm2d_act`). Not
     /// synchronized (that op is dist's) and not traced (its output would not be named).
     BatchNormTrainAct,
-    /// The decoder's whole step as one op (`Tape::decoder_step`), which has no backward
-    /// and names none of its intermediate values.
-    DecoderStep,
     /// An op that writes over an input nothing reads again (`activation_consuming`,
     /// `add_relu_consuming`); `take_for_overwrite` also checks that no backward reads it.
     Overwrite,
@@ -77,13 +74,13 @@ pub enum Fused {
 }
 
 impl Fused {
-    pub const ALL: [Fused; 5] =
-        [Fused::BatchNormEvalAct, Fused::BatchNormTrainAct, Fused::DecoderStep, Fused::Overwrite, Fused::ReusedFilters];
+    pub const ALL: [Fused; 4] =
+        [Fused::BatchNormEvalAct, Fused::BatchNormTrainAct, Fused::Overwrite, Fused::ReusedFilters];
 
     /// The modes this fused op serves.
     pub fn modes(self) -> &'static [Mode] {
         match self {
-            Fused::BatchNormEvalAct | Fused::DecoderStep => &[Mode::Inference],
+            Fused::BatchNormEvalAct => &[Mode::Inference],
             Fused::BatchNormTrainAct => &[Mode::Train, Mode::Inference],
             Fused::Overwrite => &[Mode::Train, Mode::TrainSynced, Mode::Inference],
             Fused::ReusedFilters => &[Mode::Inference, Mode::Traced],

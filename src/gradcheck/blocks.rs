@@ -203,7 +203,7 @@ fn decoder_unrolled(rng: &mut Rng) -> Case {
         dec.cfg.vocab, dec.cfg.init_state
     );
     let build = move |t: &mut Tape<'_, f64>, v: &[Var]| {
-        let out = dec.teacher_forcing_stepwise(t, v[0], &inputs);
+        let out = dec.teacher_forcing_reference(t, v[0], &inputs);
         dec.loss(t, &out, &targets, -100)
     };
     Case { config, store, inputs: vec![x], build: Box::new(build) }

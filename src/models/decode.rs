@@ -3,7 +3,7 @@
 //! written with (the alpha of its step, S = h·w values in row-major map order).
 
 use super::decoder::{Attend, Decoder, DecoderState};
-use crate::tape::{Fused, Tape, Var};
+use crate::tape::{Tape, Var};
 use ria_kernels::Float;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -59,16 +59,14 @@ pub fn greedy<T: Float>(decoder: &Decoder, tape: &mut Tape<'_, T>, regions: Var,
     let batch = tape.shape(regions).dim(0);
     let vocab = decoder.cfg.vocab;
     let mut state = decoder.start(tape, regions);
-    // Transposed weight copies pay off from two rows on; a single row's products are
-    // matrix-vector ones, which read either layout in place, so they are skipped there
-    // (measured: docs/performance.md, "The measurements behind the code").
-    let weights = (batch > 1).then(|| decoder.step_weights(tape));
+    // Transposed weight copies pay off from two rows on (`Decoder::weights`).
+    let weights = decoder.weights(tape, batch > 1);
     let mut sentences = vec![Sentence { tokens: vec![], log_probs: vec![], attention: vec![] }; batch];
     let mut previous = vec![cfg.sos; batch];
     let mut done = vec![false; batch];
     for t in 0..cfg.max_len {
         let (old_h, old_c) = (state.h, state.c);
-        let step = decoder.step_attending(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
+        let step = decoder.step(tape, &mut state, &previous, &weights, cfg.attend);
         tag_step(tape, t, &step);
         let rows = log_softmax_rows(tape.data(step.logits), vocab);
         let regions_count = tape.shape(step.alpha).dim(1);
@@ -120,13 +118,13 @@ pub fn score<T: Float>(
     let lengths: Vec<usize> = sentences.iter().map(|s| s.len().min(cfg.max_len)).collect();
     let steps = lengths.iter().copied().max().unwrap_or(0);
     let mut state = decoder.start(tape, regions);
-    let weights = (batch > 1).then(|| decoder.step_weights(tape)); // as in `greedy`
+    let weights = decoder.weights(tape, batch > 1); // as in `greedy`
     let mut scored = vec![Sentence { tokens: vec![], log_probs: vec![], attention: vec![] }; batch];
     for t in 0..steps {
         let previous: Vec<usize> =
             sentences.iter().map(|s| if t == 0 { cfg.sos } else { s.get(t - 1).copied().unwrap_or(cfg.eos) }).collect();
         let (old_h, old_c) = (state.h, state.c);
-        let step = decoder.step_attending(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
+        let step = decoder.step(tape, &mut state, &previous, &weights, cfg.attend);
         let rows = log_softmax_rows(tape.data(step.logits), vocab);
         let s_count = tape.shape(step.alpha).dim(1);
         for (b, out) in scored.iter_mut().enumerate().filter(|(b, _)| t < lengths[*b]) {
@@ -166,12 +164,9 @@ pub fn beam_search<T: Float>(
     assert_eq!(tape.shape(regions).dim(0), 1, "beam search decodes one image at a time");
     let vocab = decoder.cfg.vocab;
     let start = decoder.start(tape, regions);
-    let weights = (width > 1).then(|| decoder.step_weights(tape)); // as in `greedy`
+    let weights = decoder.weights(tape, width > 1); // as in `greedy`
     let mut state = start;
     let mut tree = Tree::default();
-    // The one-op step (`Decoder::step_attending`) lets every hypothesis attend over the one
-    // copy of the image's regions; the op-by-op step needs a copy per hypothesis.
-    let shared_regions = tape.fuses(Fused::DecoderStep) && cfg.attend == Attend::Model;
     // The hypotheses: their last word (None before the first) and Σ log p, summed as
     // `Sentence::score` sums (from the same start, in the same order).
     let empty_score: f64 = std::iter::empty::<f64>().sum();
@@ -179,7 +174,7 @@ pub fn beam_search<T: Float>(
     let mut finished: Vec<(Option<usize>, f64)> = Vec::new();
     for t in 0..cfg.max_len {
         let previous: Vec<usize> = live.iter().map(|&(w, _)| w.map_or(cfg.sos, |w| tree.words[w].token)).collect();
-        let step = decoder.step_attending(tape, &mut state, &previous, weights.as_ref(), cfg.attend);
+        let step = decoder.step(tape, &mut state, &previous, &weights, cfg.attend);
         tag_step(tape, t, &step);
         let rows = log_softmax_rows(tape.data(step.logits), vocab);
         let s_count = tape.shape(step.alpha).dim(1);
@@ -210,7 +205,7 @@ pub fn beam_search<T: Float>(
             break;
         }
         // The surviving hypotheses continue from their parents' states.
-        state = reorder(tape, &state, &parents, shared_regions);
+        state = reorder(tape, &state, &parents);
         live = next_live;
         if t + 1 == cfg.max_len {
             finished.append(&mut live);
@@ -272,27 +267,15 @@ impl Tree {
     }
 }
 
-/// The decoder state with its rows gathered by `parents` (the embedding op is a row gather).
-/// Every hypothesis attends over the same image, so the regions' rows are all equal: they
-/// are kept as they are when `shared` (one copy for all hypotheses) or when the number
-/// of hypotheses stays, and only re-gathered (copied) when it changes.
-fn reorder<T: Float>(tape: &mut Tape<'_, T>, state: &DecoderState, parents: &[usize], shared: bool) -> DecoderState {
+/// The decoder state with its rows gathered by `parents` (the embedding op is a row
+/// gather). Every hypothesis attends over the one copy of the image's regions [1, S, d]
+/// (the step reads it for every row), so they stay as they are.
+fn reorder<T: Float>(tape: &mut Tape<'_, T>, state: &DecoderState, parents: &[usize]) -> DecoderState {
     let h = tape.embedding(state.h, parents);
     let c = tape.embedding(state.c, parents);
     tape.release(state.h);
     tape.release(state.c);
-    let shape = tape.shape(state.regions).clone();
-    let (rows, s, d) = (shape.dim(0), shape.dim(1), shape.dim(2));
-    if parents.len() == rows || (shared && rows == 1) {
-        return DecoderState { regions: state.regions, h, c };
-    }
-    let flat = tape.reshape(state.regions, [rows, s * d]);
-    let picked = tape.embedding(flat, parents);
-    let regions = tape.reshape(picked, [parents.len(), s, d]);
-    for v in [state.regions, flat, picked] {
-        tape.release(v);
-    }
-    DecoderState { regions, h, c }
+    DecoderState { regions: state.regions, h, c }
 }
 
 /// Names a step's values for `ria trace`.

@@ -10,7 +10,7 @@ pub mod ria;
 pub mod seeded;
 pub mod summary;
 
-pub use decoder::{Attend, Decoder, DecoderConfig, DecoderStep, InitState, StepWeights};
+pub use decoder::{Attend, Decoder, DecoderConfig, DecoderStep, DecoderWeights, InitState};
 pub use encoder::{Encoder, EncoderConfig};
 pub use mobilenet_v2::{MobileNetV2, MobileNetV2Config};
 pub use resnet::{ResNet, ResNetConfig};

@@ -4,22 +4,9 @@
 
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
-use ria_kernels::decoder::step::{decoder_step_forward, StepOutputs, StepParams, StepWeights};
+use ria_kernels::decoder::step::{decoder_step_forward, Attend, StepOutputs, StepParams};
 use ria_kernels::decoder::*;
 use ria_kernels::Float;
-
-/// The decoder's parameters as tape values, PyTorch's layouts.
-#[derive(Clone, Copy, Debug)]
-pub struct DecoderVars {
-    pub weight_ih: Var,           // [4d, d + d_e]
-    pub weight_hh: Var,           // [4d, d]
-    pub bias_ih: Var,             // [4d]
-    pub bias_hh: Var,             // [4d]
-    pub gate: Option<(Var, Var)>, // weight [d, d], bias [d]
-    pub out_weight: Var,          // [V, d]
-    pub out_bias: Var,            // [V]
-    pub embed: Var,               // [V, d_e]
-}
 
 /// What one decoding step produced, every piece a tape value an auditor can read (the
 /// decoder's `DecoderStep`).
@@ -73,19 +60,30 @@ fn per_step(p: &DecoderParams) -> usize {
     }
 }
 
-/// The kernel's weights from the op's inputs.
-fn weights<'a, T>(input: impl Fn(usize) -> &'a [T], gate: bool) -> DecoderWeights<'a, T> {
-    DecoderWeights {
-        weight_ih: input(slot::WEIGHT_IH),
-        weight_hh: input(slot::WEIGHT_HH),
-        bias_ih: input(slot::BIAS_IH),
-        bias_hh: input(slot::BIAS_HH),
-        out_weight: input(slot::OUT_WEIGHT),
-        out_bias: input(slot::OUT_BIAS),
-        embed: input(slot::EMBED),
-        gate_weight: gate.then(|| input(slot::GATE_WEIGHT)),
-        gate_bias: gate.then(|| input(slot::GATE_BIAS)),
+/// The op's inputs, in slot order: the regions, h, c, then the weights.
+fn inputs(regions: Var, h: Var, c: Var, w: &DecoderWeights<Var>) -> Vec<Var> {
+    let mut inputs =
+        vec![regions, h, c, w.weight_ih, w.weight_hh, w.bias_ih, w.bias_hh, w.out_weight, w.out_bias, w.embed];
+    if let Some((gw, gb)) = w.gate {
+        inputs.extend([gw, gb]);
     }
+    inputs
+}
+
+/// The kernel's weights from the op's inputs.
+fn weights<'a, T>(input: impl Fn(usize) -> &'a [T], gate: bool, transposed: bool) -> DecoderWeights<&'a [T]> {
+    let slots = DecoderWeights {
+        weight_ih: slot::WEIGHT_IH,
+        weight_hh: slot::WEIGHT_HH,
+        bias_ih: slot::BIAS_IH,
+        bias_hh: slot::BIAS_HH,
+        gate: gate.then_some((slot::GATE_WEIGHT, slot::GATE_BIAS)),
+        out_weight: slot::OUT_WEIGHT,
+        out_bias: slot::OUT_BIAS,
+        embed: slot::EMBED,
+        transposed,
+    };
+    slots.map(input)
 }
 
 impl<T: Float> Op<T> for DecoderOp<T> {
@@ -127,7 +125,7 @@ impl<T: Float> Op<T> for DecoderOp<T> {
         let gate = if p.gate { dense(output::GATE, d) } else { Vec::new() };
         let logits = dense(k - 1, v);
         let dout = DecoderOutputGrads { h: &h, c: &c, alpha: &alpha, context: &context, gate: &gate, logits: &logits };
-        let (regions, w, par) = (ctx.input(slot::REGIONS), weights(|i| ctx.input(i), p.gate), ctx.par());
+        let (regions, w, par) = (ctx.input(slot::REGIONS), weights(|i| ctx.input(i), p.gate, false), ctx.par());
         let mut g = ctx.input_grads();
         let mut take = |i: usize| g.get_mut(i).and_then(Option::take);
         let grads = DecoderGrads {
@@ -161,19 +159,15 @@ impl<T: Float> Tape<'_, T> {
         h0: Var,
         c0: Var,
         words: &[Vec<usize>],
-        w: &DecoderVars,
+        w: &DecoderWeights<Var>,
     ) -> Vec<DecoderStepVars> {
         let p = self.decoder_params(regions, h0, c0, words, w);
-        let mut inputs =
-            vec![regions, h0, c0, w.weight_ih, w.weight_hh, w.bias_ih, w.bias_hh, w.out_weight, w.out_bias, w.embed];
-        if let Some((gw, gb)) = w.gate {
-            inputs.extend([gw, gb]);
-        }
+        let inputs = inputs(regions, h0, c0, w);
         let flat_words: Vec<usize> = words.iter().flatten().copied().collect(); // [T, B]
         let groups = {
             let data = |i: usize| self.data(inputs[i]);
             let (r, h, c) = (data(slot::REGIONS), data(slot::H0), data(slot::C0));
-            decoder_batch_forward(r, h, c, &flat_words, &weights(data, p.gate), &p, self.par())
+            decoder_batch_forward(r, h, c, &flat_words, &weights(data, p.gate, false), &p, self.par())
         };
         let (batch, d, s, v, xw) = (p.batch, p.hidden, p.regions, p.vocab, p.hidden + p.embed);
         let mut outputs = Vec::new();
@@ -205,7 +199,15 @@ impl<T: Float> Tape<'_, T> {
     }
 
     /// The op's sizes from its inputs' shapes, each checked.
-    fn decoder_params(&self, regions: Var, h0: Var, c0: Var, words: &[Vec<usize>], w: &DecoderVars) -> DecoderParams {
+    fn decoder_params(
+        &self,
+        regions: Var,
+        h0: Var,
+        c0: Var,
+        words: &[Vec<usize>],
+        w: &DecoderWeights<Var>,
+    ) -> DecoderParams {
+        assert!(!w.transposed, "decoder: teacher forcing reads PyTorch's layouts");
         let sr = self.shape(regions).clone();
         assert_eq!(sr.rank(), 3, "decoder: regions {sr} are not [B, S, d]");
         let (batch, hidden) = (sr.dim(0), sr.dim(2));
@@ -266,21 +268,19 @@ impl<T: Float> Op<T> for DecoderStepOp {
     }
 }
 
-/// The weights one decoding step reads, as tape values: PyTorch's layouts, or the
-/// transposed copies of `Decoder::step_weights` (`transposed`; the embedding never is).
-#[derive(Clone, Copy, Debug)]
-pub struct StepVars {
-    pub lstm: crate::ops::LstmCellVars,
-    pub gate: Option<(Var, Var)>, // weight, bias
-    pub out: (Var, Var),          // weight, bias
-    pub embed: Var,               // [V, d_e]
-}
-
 impl<T: Float> Tape<'_, T> {
     /// One decoding step for B rows on an inference tape: regions [B, S, d] (or [1, S, d],
     /// one image every row attends over), h and c [B, d], `words` the B words written
-    /// last. The values of `Decoder::step` from one op, its outputs taken from the pool.
-    pub fn decoder_step(&mut self, regions: Var, h: Var, c: Var, words: &[usize], w: &StepVars) -> DecoderStepVars {
+    /// last, attending as `attend` says. Its outputs are taken from the pool.
+    pub fn decoder_step(
+        &mut self,
+        regions: Var,
+        h: Var,
+        c: Var,
+        words: &[usize],
+        w: &DecoderWeights<Var>,
+        attend: Attend<'_>,
+    ) -> DecoderStepVars {
         assert!(!self.is_recording(), "decoder_step has no backward: it is for inference tapes");
         let (sr, sh, se) = (self.shape(regions).clone(), self.shape(h).clone(), self.shape(w.embed).clone());
         assert!(
@@ -296,7 +296,6 @@ impl<T: Float> Tape<'_, T> {
             vocab: se.dim(0),
             gate: w.gate.is_some(),
             shared_regions: sr.dim(0) == 1 && batch != 1,
-            transposed: w.lstm.transposed,
         };
         assert!(sr.dim(0) == batch || sr.dim(0) == 1, "decoder_step: regions {sr} for {batch} rows");
         assert_eq!(sr.dim(2), hidden, "decoder_step: regions {sr} are not [·, S, {hidden}]");
@@ -309,25 +308,8 @@ impl<T: Float> Tape<'_, T> {
         let mut context = self.output_buffer([batch, d]);
         let mut gate = p.gate.then(|| self.output_buffer([batch, d]));
         let mut logits = self.output_buffer([batch, v]);
-        let lstm = &w.lstm;
-        let mut inputs =
-            vec![regions, h, c, lstm.weight_ih, lstm.weight_hh, lstm.bias_ih, lstm.bias_hh, w.out.0, w.out.1];
-        inputs.push(w.embed);
-        if let Some((gw, gb)) = w.gate {
-            inputs.extend([gw, gb]);
-        }
-        let weights = StepWeights {
-            lstm: ria_kernels::lstm::LstmWeights {
-                weight_ih: self.data(lstm.weight_ih),
-                weight_hh: self.data(lstm.weight_hh),
-                bias_ih: self.data(lstm.bias_ih),
-                bias_hh: self.data(lstm.bias_hh),
-            },
-            gate: w.gate.map(|(gw, gb)| (self.data(gw), self.data(gb))),
-            out_weight: self.data(w.out.0),
-            out_bias: self.data(w.out.1),
-            embed: self.data(w.embed),
-        };
+        let inputs = inputs(regions, h, c, w);
+        let weights = weights(|i| self.data(inputs[i]), p.gate, w.transposed);
         let out = StepOutputs {
             h: &mut h_out.data,
             c: &mut c_out.data,
@@ -336,7 +318,8 @@ impl<T: Float> Tape<'_, T> {
             gate: gate.as_mut().map(|g| &mut g.data[..]),
             logits: &mut logits.data,
         };
-        decoder_step_forward(out, self.data(regions), self.data(h), self.data(c), words, &weights, &p, self.par());
+        let (r, h, c) = (self.data(regions), self.data(h), self.data(c));
+        decoder_step_forward(out, r, h, c, words, &weights, &p, attend, self.par());
         let mut outputs = vec![h_out, c_out, alpha, context];
         outputs.extend(gate);
         outputs.push(logits);

@@ -37,17 +37,8 @@ fn image(i: usize) -> ria::tensor::Tensor<f64> {
 
 /// Decodes one image with `f` on a fresh inference tape.
 fn decode_with(f: impl Fn(&RiaModel, &mut Tape<'_, f64>, ria::tape::Var) -> Sentence, i: usize) -> Sentence {
-    decode_on(false, f, i)
-}
-
-/// Decodes one image with `f` on a fresh tape, recording or not.
-fn decode_on(
-    recording: bool,
-    f: impl Fn(&RiaModel, &mut Tape<'_, f64>, ria::tape::Var) -> Sentence,
-    i: usize,
-) -> Sentence {
     let (model, mut store) = model();
-    let mut tape = if recording { Tape::new(&mut store) } else { Tape::inference(&mut store) };
+    let mut tape = Tape::inference(&mut store);
     let x = tape.input(image(i));
     let regions = model.encoder.features(&mut tape, x, false);
     f(&model, &mut tape, regions)
@@ -128,12 +119,12 @@ fn beam_search_reference(
 ) -> Sentence {
     let d = &m.decoder;
     let mut state = d.start(tape, regions);
-    let weights = d.step_weights(tape);
+    let weights = d.weights(tape, true);
     let mut live = vec![Sentence { tokens: vec![], log_probs: vec![], attention: vec![] }];
     let mut finished: Vec<Sentence> = Vec::new();
     for t in 0..cfg.max_len {
         let previous: Vec<usize> = live.iter().map(|s| s.tokens.last().copied().unwrap_or(cfg.sos)).collect();
-        let step = d.step_attending(tape, &mut state, &previous, Some(&weights), cfg.attend);
+        let step = d.step_reference(tape, &mut state, &previous, &weights, cfg.attend);
         let vocab = d.cfg.vocab;
         let rows: Vec<Vec<f64>> = tape
             .data(step.logits)
@@ -209,36 +200,56 @@ fn beam_search_matches_the_plain_reference() {
     }
 }
 
-/// Decodes with `f` on a recording tape, where a step runs op by op (the one-op step
-/// `Tape::decoder_step` is for inference tapes that keep no trace).
-fn decode_op_by_op(f: impl Fn(&RiaModel, &mut Tape<'_, f64>, ria::tape::Var) -> Sentence, i: usize) -> Sentence {
-    decode_on(true, f, i)
-}
-
+/// Every output of every step of the one-op step (`Decoder::step`, what all decoding
+/// runs) against the op-by-op reference (`Decoder::step_reference`), bit for bit, with
+/// each attention the audit uses: one row with the weights as stored (greedy on one
+/// image), two images with transposed copies (a greedy batch), and three rows over one
+/// shared copy of an image (beam search; the reference reads a copy per row).
 #[test]
 fn the_one_op_step_gives_the_op_by_op_bits() {
-    // Greedy (one row, weights as stored), beam search (several rows over one shared
-    // copy of the regions, transposed weights), each against the op-by-op step.
-    for i in 0..4 {
-        let one_op = decode_with(|m, t, r| greedy(&m.decoder, t, r, &CFG).remove(0), i);
-        let by_ops = decode_op_by_op(|m, t, r| greedy(&m.decoder, t, r, &CFG).remove(0), i);
-        assert_eq!(one_op, by_ops, "greedy, image {i}");
-        for width in [2, 5] {
-            let one_op = decode_with(|m, t, r| beam_search(&m.decoder, t, r, &CFG, width), i);
-            let by_ops = decode_op_by_op(|m, t, r| beam_search(&m.decoder, t, r, &CFG, width), i);
-            assert_eq!(one_op, by_ops, "beam {width}, image {i}");
+    let (model, mut store) = model();
+    let d = &model.decoder;
+    let two = ria::tensor::Tensor::from_vec([2, 3, 64, 96], [image(0).data, image(1).data].concat());
+    let attends = [Attend::Model, Attend::Uniform, Attend::Permuted { seed: 9 }, Attend::ZeroContext];
+    for attend in attends {
+        for (case, rows, transposed) in
+            [("one row", 1, false), ("two images", 2, true), ("one image, three rows", 3, true)]
+        {
+            let mut run = |reference: bool| -> Vec<Vec<f64>> {
+                let mut tape = Tape::inference(&mut store);
+                let x = tape.input(if rows == 2 { two.clone() } else { image(0) });
+                let features = model.encoder.features(&mut tape, x, false);
+                let mut state = d.start(&mut tape, features);
+                if rows == 3 {
+                    let same = [0; 3];
+                    state.h = tape.embedding(state.h, &same);
+                    state.c = tape.embedding(state.c, &same);
+                    if reference {
+                        let shape = tape.shape(state.regions).clone();
+                        let flat = tape.reshape(state.regions, [1, shape.dim(1) * shape.dim(2)]);
+                        let copies = tape.embedding(flat, &same);
+                        state.regions = tape.reshape(copies, [3, shape.dim(1), shape.dim(2)]);
+                    }
+                }
+                let weights = d.weights(&mut tape, transposed);
+                let mut out = Vec::new();
+                for word in [SOS, 4, 5, 3, 6] {
+                    let words: Vec<usize> = (0..rows).map(|r| (word + r) % d.cfg.vocab).collect();
+                    let step = match reference {
+                        true => d.step_reference(&mut tape, &mut state, &words, &weights, attend),
+                        false => d.step(&mut tape, &mut state, &words, &weights, attend),
+                    };
+                    let gate = step.gate.expect("the test model has the gate");
+                    for v in [step.h, step.c, step.alpha, step.context, gate, step.logits] {
+                        out.push(tape.data(v).to_vec());
+                    }
+                }
+                out
+            };
+            let (one_op, by_ops) = (run(false), run(true));
+            assert_eq!(one_op, by_ops, "{case}, {attend:?}");
         }
     }
-    // A batch of two images, transposed weights, a region set per row.
-    let (model, mut store) = model();
-    let batch = ria::tensor::Tensor::from_vec([2, 3, 64, 96], [image(0).data, image(1).data].concat());
-    let mut run = |recording: bool| {
-        let mut tape = if recording { Tape::new(&mut store) } else { Tape::inference(&mut store) };
-        let x = tape.input(batch.clone());
-        let regions = model.encoder.features(&mut tape, x, false);
-        greedy(&model.decoder, &mut tape, regions, &CFG)
-    };
-    assert_eq!(run(false), run(true), "greedy on a batch of two");
 }
 
 #[test]

@@ -127,7 +127,7 @@ fn decoder_forward_backward(one_op: bool, gate: bool) -> (Vec<f32>, Vec<Vec<f32>
     let out = if one_op {
         dec.teacher_forcing(&mut tape, x, &words[..steps])
     } else {
-        dec.teacher_forcing_stepwise(&mut tape, x, &words[..steps])
+        dec.teacher_forcing_reference(&mut tape, x, &words[..steps])
     };
     let loss = dec.loss(&mut tape, &out, &targets, -100);
     let alphas: Vec<Var> = out.iter().map(|s| s.alpha).collect();

@@ -49,7 +49,7 @@ pub fn decoder_batch_forward<T: Float>(
     h0: &[T],        // [B, d]
     c0: &[T],        // [B, d]
     words: &[usize], // [T, B]
-    w: &DecoderWeights<'_, T>,
+    w: &DecoderWeights<&[T]>,
     p: &DecoderParams,
     par: Par,
 ) -> Vec<DecoderGroup<T>> {
@@ -129,7 +129,7 @@ pub fn decoder_batch_backward<T: Float>(
     dout: &DecoderOutputGrads<'_, T>,
     groups: &[DecoderGroup<T>],
     regions: &[T], // [B, S, d]
-    w: &DecoderWeights<'_, T>,
+    w: &DecoderWeights<&[T]>,
     p: &DecoderParams,
     par: Par,
 ) {

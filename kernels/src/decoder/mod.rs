@@ -22,16 +22,18 @@
 //! together, and the finite-difference checks run through this one.
 
 pub mod batch;
+pub mod equations;
 pub mod step;
 
 pub use batch::{decoder_batch_backward, decoder_batch_forward, gather_step, DecoderGroup};
 
-use crate::activation::sigmoid;
 use crate::attention::{attention_backward, attention_forward, AttentionParams};
 use crate::layout::transpose_forward;
+use crate::linear::{linear_forward, LinearParams};
 use crate::lstm::{lstm_pointwise_backward, lstm_pointwise_forward};
 use crate::matmul::{gemm, MatView};
 use crate::{join_for_work, Float, Par};
+use equations::{gate_backward, gate_forward, lstm_input_context, lstm_input_words};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct DecoderParams {
@@ -56,18 +58,41 @@ impl DecoderParams {
     }
 }
 
-/// The decoder's weights, PyTorch's layouts and names (`decoder.lstm.weight_ih`, …).
-#[derive(Clone, Copy)]
-pub struct DecoderWeights<'a, T> {
-    pub weight_ih: &'a [T],           // [4d, d + d_e]
-    pub weight_hh: &'a [T],           // [4d, d]
-    pub bias_ih: &'a [T],             // [4d]
-    pub bias_hh: &'a [T],             // [4d]
-    pub gate_weight: Option<&'a [T]>, // [d, d]
-    pub gate_bias: Option<&'a [T]>,   // [d]
-    pub out_weight: &'a [T],          // [V, d]
-    pub out_bias: &'a [T],            // [V]
-    pub embed: &'a [T],               // [V, d_e]
+/// The decoder's weights, PyTorch's layouts and names (`decoder.lstm.weight_ih`, …):
+/// slices for the kernels (`DecoderWeights<&[T]>`), tape values for the ops that call
+/// them (`DecoderWeights<Var>`), one bundle for both.
+#[derive(Clone, Copy, Debug)]
+pub struct DecoderWeights<W> {
+    pub weight_ih: W,         // [4d, d + d_e]
+    pub weight_hh: W,         // [4d, d]
+    pub bias_ih: W,           // [4d]
+    pub bias_hh: W,           // [4d]
+    pub gate: Option<(W, W)>, // eq. 5: weight [d, d], bias [d]
+    pub out_weight: W,        // [V, d]
+    pub out_bias: W,          // [V]
+    pub embed: W,             // [V, d_e]
+    /// The LSTM's, the gate's and the output layer's weights are stored transposed,
+    /// `[in, out]` (decoding's copies, which the step reads faster at a few rows;
+    /// linear.rs); the embedding never is. The teacher-forced kernel reads PyTorch's
+    /// layouts only.
+    pub transposed: bool,
+}
+
+impl<W: Copy> DecoderWeights<W> {
+    /// The same bundle with every weight mapped by `f` (tape values to slices).
+    pub fn map<U>(&self, mut f: impl FnMut(W) -> U) -> DecoderWeights<U> {
+        DecoderWeights {
+            weight_ih: f(self.weight_ih),
+            weight_hh: f(self.weight_hh),
+            bias_ih: f(self.bias_ih),
+            bias_hh: f(self.bias_hh),
+            gate: self.gate.map(|(w, b)| (f(w), f(b))),
+            out_weight: f(self.out_weight),
+            out_bias: f(self.out_bias),
+            embed: f(self.embed),
+            transposed: self.transposed,
+        }
+    }
 }
 
 /// Everything the forward computes, kept for backward; also the values a caller reads.
@@ -84,7 +109,7 @@ pub struct DecoderActivations<T> {
     pub logits: Vec<T>,   // [T, B, V]
 }
 
-fn check<T>(regions: &[T], h0: &[T], c0: &[T], words: &[usize], w: &DecoderWeights<'_, T>, p: &DecoderParams) {
+fn check<T>(regions: &[T], h0: &[T], c0: &[T], words: &[usize], w: &DecoderWeights<&[T]>, p: &DecoderParams) {
     let (b, d, v) = (p.batch, p.hidden, p.vocab);
     assert_eq!(regions.len(), b * p.regions * d, "decoder: regions are not [B, S, d]");
     assert!(h0.len() == b * d && c0.len() == b * d, "decoder: h_0 or c_0 is not [B, d]");
@@ -93,9 +118,10 @@ fn check<T>(regions: &[T], h0: &[T], c0: &[T], words: &[usize], w: &DecoderWeigh
     assert_eq!(w.weight_ih.len(), 4 * d * p.input(), "decoder: weight_ih is not [4d, d + d_e]");
     assert_eq!(w.weight_hh.len(), 4 * d * d, "decoder: weight_hh is not [4d, d]");
     assert!(w.bias_ih.len() == 4 * d && w.bias_hh.len() == 4 * d, "decoder: an LSTM bias is not [4d]");
-    assert_eq!(w.gate_weight.is_some(), p.gate, "decoder: gate weights present iff the gate is on");
-    assert_eq!(w.gate_weight.map_or(d * d, |g| g.len()), d * d, "decoder: gate weight is not [d, d]");
-    assert_eq!(w.gate_bias.map_or(d, |g| g.len()), d, "decoder: gate bias is not [d]");
+    assert!(!w.transposed, "decoder: the teacher-forced kernel reads PyTorch's layouts");
+    assert_eq!(w.gate.is_some(), p.gate, "decoder: gate weights present iff the gate is on");
+    assert_eq!(w.gate.map_or(d * d, |g| g.0.len()), d * d, "decoder: gate weight is not [d, d]");
+    assert_eq!(w.gate.map_or(d, |g| g.1.len()), d, "decoder: gate bias is not [d]");
     assert!(w.out_weight.len() == v * d && w.out_bias.len() == v, "decoder: output layer is not [V, d], [V]");
     assert_eq!(w.embed.len(), v * p.embed, "decoder: embedding is not [V, d_e]");
 }
@@ -110,7 +136,7 @@ pub fn decoder_forward<T: Float>(
     h0: &[T],                         // [B, d]
     c0: &[T],                         // [B, d]
     words: &[usize],                  // [T, B]
-    w: &DecoderWeights<'_, T>,
+    w: &DecoderWeights<&[T]>,
     p: &DecoderParams,
     par: Par,
 ) {
@@ -134,9 +160,7 @@ pub fn decoder_forward<T: Float>(
     // The embeddings into x[t, b, d..]; then the pre-activations' parts that do not
     // depend on the recurrence, for all steps at once:
     //   gates[t, b] = b_ih + b_hh + E(y) W_ih[:, d:]ᵀ          [T·B, d_e]·[d_e, 4d]
-    for (row, &y) in acts.x.chunks_exact_mut(xw).zip(words) {
-        row[d..].copy_from_slice(&w.embed[y * de..(y + 1) * de]);
-    }
+    lstm_input_words(&mut acts.x, w.embed, words, d, de);
     for row in acts.gates.chunks_exact_mut(4 * d) {
         for ((z, &bi), &bh) in row.iter_mut().zip(w.bias_ih).zip(w.bias_hh) {
             *z = bi + bh;
@@ -152,7 +176,7 @@ pub fn decoder_forward<T: Float>(
     let w_ih_t = transposed(w.weight_ih, 4 * d, xw); // [d + d_e, 4d]
     let w_ctx_t = &w_ih_t[..d * 4 * d]; // [d, 4d]
     let w_hh_t = transposed(w.weight_hh, 4 * d, d); // [d, 4d]
-    let w_gate_t = w.gate_weight.map(|g| transposed(g, d, d)); // [d, d]
+    let w_gate_t = w.gate.map(|(g, _)| transposed(g, d, d)); // [d, d]
     let ap = p.attention();
     let mut z_hh = zero(b * 4 * d); // [B, 4d]
     let mut gated = zero(b * d); // [B, d]
@@ -161,22 +185,14 @@ pub fn decoder_forward<T: Float>(
         let (h_prev, h_next) = acts.h.split_at_mut((t + 1) * b * d);
         let h_prev = &h_prev[t * b * d..];
         attention_forward(&mut acts.attended[bd.clone()], &mut acts.alpha[bs], regions, h_prev, &ap);
-        gated.copy_from_slice(&acts.attended[bd.clone()]);
-        if let (Some(gw_t), Some(gb)) = (&w_gate_t, w.gate_bias) {
-            let g = &mut acts.gate[bd.clone()];
-            for row in g.chunks_exact_mut(d) {
-                row.copy_from_slice(gb);
+        match (&w_gate_t, w.gate) {
+            (Some(gw_t), Some((_, gb))) => {
+                let (g, a) = (&mut acts.gate[bd.clone()], &acts.attended[bd.clone()]);
+                gate_forward(g, &mut gated, a, h_prev, MatView::new(gw_t, d, d), gb, Par::Seq);
             }
-            gemm(g, true, MatView::new(h_prev, b, d), MatView::new(gw_t, d, d), T::ONE, Par::Seq);
-            for (gv, a) in g.iter_mut().zip(gated.iter_mut()) {
-                *gv = sigmoid(*gv);
-                *a *= *gv;
-            }
+            _ => gated.copy_from_slice(&acts.attended[bd.clone()]),
         }
-        let x_t = &mut acts.x[t * b * xw..(t + 1) * b * xw];
-        for (row, a) in x_t.chunks_exact_mut(xw).zip(gated.chunks_exact(d)) {
-            row[..d].copy_from_slice(a);
-        }
+        lstm_input_context(&mut acts.x[t * b * xw..(t + 1) * b * xw], &gated, d, de);
         // z_t = gates[t] (bias and embedding share) + (g ⊙ a) W_ih[:, :d]ᵀ, then + h W_hhᵀ
         let z = &mut acts.gates[t * b * 4 * d..(t + 1) * b * 4 * d];
         gemm(z, true, MatView::new(&gated, b, d), MatView::new(w_ctx_t, d, 4 * d), T::ONE, Par::Seq);
@@ -196,11 +212,14 @@ pub fn decoder_forward<T: Float>(
         }
     }
     // logits = h_{1..T} W_outᵀ + b_out                          [T·B, d]·[d, V]
-    for row in acts.logits.chunks_exact_mut(v) {
-        row.copy_from_slice(w.out_bias);
-    }
-    let h_all = MatView::new(&acts.h[b * d..], n, d);
-    gemm(&mut acts.logits, true, h_all, MatView::new(w.out_weight, v, d).t(), T::ONE, par);
+    linear_forward(
+        &mut acts.logits,
+        &acts.h[b * d..],
+        w.out_weight,
+        Some(w.out_bias),
+        &LinearParams::new(n, d, v),
+        par,
+    );
 }
 
 /// The transpose of the row-major `[rows, cols]` matrix m, as a new `[cols, rows]` one.
@@ -257,7 +276,7 @@ pub fn decoder_backward<T: Float>(
     acts: &DecoderActivations<T>,
     regions: &[T],   // [B, S, d]
     words: &[usize], // [T, B]
-    w: &DecoderWeights<'_, T>,
+    w: &DecoderWeights<&[T]>,
     p: &DecoderParams,
     par: Par,
 ) {
@@ -307,16 +326,21 @@ pub fn decoder_backward<T: Float>(
         gemm(&mut dcontext, true, dz, w_ih_ctx, T::ONE, Par::Seq);
         let mut dh_prev = zero(b * d);
         gemm(&mut dh_prev, true, dz, w_hh, T::ONE, Par::Seq);
-        let dattended = match w.gate_weight {
-            Some(gw) => {
+        let dattended = match w.gate {
+            Some((gw, _)) => {
                 let (g, a) = (&acts.gate[bd.clone()], &acts.attended[bd.clone()]);
-                let dzg = &mut dzg_all[bd.clone()];
-                for k in 0..b * d {
-                    let dg = dcontext[k] * a[k] + dout.gate[bd.start + k];
-                    dzg[k] = dg * g[k] * (T::ONE - g[k]);
-                }
-                gemm(&mut dh_prev, true, MatView::new(dzg, b, d), MatView::new(gw, d, d), T::ONE, Par::Seq);
-                dcontext.iter().zip(g).map(|(&dc, &gv)| dc * gv).collect()
+                let mut dattended = zero(b * d);
+                gate_backward(
+                    &mut dzg_all[bd.clone()],
+                    &mut dattended,
+                    &mut dh_prev,
+                    &dcontext,
+                    &dout.gate[bd.clone()],
+                    g,
+                    a,
+                    gw,
+                );
+                dattended
             }
             None => dcontext,
         };
@@ -355,7 +379,7 @@ fn weight_gradients<T: Float>(
     dlogits: &[T], // [T·B, V]
     acts: &DecoderActivations<T>,
     words: &[usize], // [T, B]
-    w: &DecoderWeights<'_, T>,
+    w: &DecoderWeights<&[T]>,
     p: &DecoderParams,
     par: Par,
 ) {
@@ -456,17 +480,17 @@ mod tests {
             sizes.extend([v * d, v, v * p.embed]);
             let inputs: Vec<Vec<f64>> =
                 sizes.iter().enumerate().map(|(k, &n)| random_f64(100 + k as u64, n, -1.0, 1.0)).collect();
-            fn weights(x: &[Vec<f64>], gate: bool) -> DecoderWeights<'_, f64> {
+            fn weights(x: &[Vec<f64>], gate: bool) -> DecoderWeights<&[f64]> {
                 DecoderWeights {
                     weight_ih: &x[3],
                     weight_hh: &x[4],
                     bias_ih: &x[5],
                     bias_hh: &x[6],
-                    gate_weight: gate.then_some(&x[7][..]),
-                    gate_bias: gate.then_some(&x[8][..]),
+                    gate: gate.then_some((&x[7][..], &x[8][..])),
                     out_weight: &x[9],
                     out_bias: &x[10],
                     embed: &x[11],
+                    transposed: false,
                 }
             }
             let forward =

@@ -1,24 +1,26 @@
 //! One word of decoding for a batch of rows (the images of a greedy batch, or the
-//! hypotheses of a beam) as one kernel: what `Decoder::step` computes as eight tape ops,
-//! with no value of its own allocated on the tape. Row b, with d the hidden size and d_e
-//! the embedding size:
-//!   alpha_b, a_b = attention(regions_b, h_b)          [S], [d]    (attention.rs)
-//!   g_b   = σ(h_b W_gᵀ + b_g)   (gate on; else none)  [d]
+//! hypotheses of a beam) as one kernel: the step every decoding runs, writing every
+//! intermediate value a reader may ask for (h, c, the attention map, the gate, the
+//! context, the logits). Row b, with d the hidden size and d_e the embedding size:
+//!   alpha_b, a_b = attention(regions_b, h_b)          [S], [d]    eqs. 2–3 (attention.rs)
+//!   g_b   = σ(h_b W_gᵀ + b_g)   (gate on; else none)  [d]         eq. 5 (equations.rs)
 //!   ctx_b = g_b ⊙ a_b           (gate off: a_b)       [d]
-//!   x_b   = [ctx_b ; E(y_b)]                          [d + d_e]
+//!   x_b   = [ctx_b ; E(y_b)]                          [d + d_e]   (equations.rs)
 //!   (h'_b, c'_b) = LSTMCell(x_b, (h_b, c_b))          [d], [d]    (lstm.rs)
-//!   logits_b = h'_b W_outᵀ + b_out                    [V]
-//! Each line is the kernel the tape op of that equation calls, with the same sizes and
-//! layouts, so the values are those of the op-by-op step, bit for bit (the tests hold
-//! them together). With `shared_regions` every row attends over the one image in
-//! `regions` ([1, S, d]): beam search's hypotheses need no copies of it.
+//!   logits_b = h'_b W_outᵀ + b_out                    [V]         (linear.rs)
+//! The op-by-op decoder (src/models/decoder/reference.rs) computes the same values with
+//! one tape op per line, bit for bit; the tests hold them together. With
+//! `shared_regions` every row attends over the one image in `regions` ([1, S, d]):
+//! beam search's hypotheses need no copies of it. [`Attend`] replaces the attention for
+//! the audit's interventions.
 
-use crate::activation::sigmoid_forward;
+use super::equations::{gate_forward, lstm_input_context, lstm_input_words};
+use super::DecoderWeights;
 use crate::attention::{attention_forward, AttentionParams};
-use crate::elementwise::mul_forward;
-use crate::embedding::embedding_forward;
 use crate::linear::{linear_forward, LinearParams};
 use crate::lstm::{lstm_cell_forward, LstmCellParams, LstmWeights};
+use crate::matmul::MatView;
+use crate::reduce::{mean_axis_forward, MeanAxisParams};
 use crate::{Float, Par};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -34,19 +36,21 @@ pub struct StepParams {
     pub gate: bool,
     /// regions is [1, S, d], the same image for every row (else [B, S, d]).
     pub shared_regions: bool,
-    /// The LSTM's, the gate's and the output layer's weights are stored transposed,
-    /// `[in, out]` (decoding's copies, linear.rs); the embedding never is.
-    pub transposed: bool,
 }
 
-/// The decoder's weights, PyTorch's layouts (or transposed, see `StepParams`).
-#[derive(Clone, Copy)]
-pub struct StepWeights<'a, T> {
-    pub lstm: LstmWeights<'a, T>,
-    pub gate: Option<(&'a [T], &'a [T])>, // weight [d, d], bias [d]
-    pub out_weight: &'a [T],              // [V, d] ([d, V] transposed)
-    pub out_bias: &'a [T],                // [V]
-    pub embed: &'a [T],                   // [V, d_e]
+/// What a step attends with: the model's attention (eqs. 2–3), or an intervention in
+/// its place, which the gate and the LSTM then read as they would the model's.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Attend<'a> {
+    #[default]
+    Model,
+    /// alpha = 1/S over every region: the context is the mean region.
+    Uniform,
+    /// The model's alpha moved by the permutation π of the S regions: alpha'_s =
+    /// alpha_{π(s)}, and the context is Σ_s alpha'_s x_s (summed in order of s).
+    Permuted(&'a [usize]),
+    /// The context the LSTM reads (after the gate) is zero.
+    ZeroContext,
 }
 
 /// What one step writes, every element.
@@ -66,8 +70,9 @@ pub fn decoder_step_forward<T: Float>(
     h: &[T],       // [B, d]
     c: &[T],       // [B, d]
     words: &[usize],
-    w: &StepWeights<'_, T>,
+    w: &DecoderWeights<&[T]>,
     p: &StepParams,
+    attend: Attend<'_>,
     par: Par,
 ) {
     let (b, s, d, de) = (p.batch, p.regions, p.hidden, p.embed);
@@ -75,38 +80,66 @@ pub fn decoder_step_forward<T: Float>(
     assert_eq!(regions.len(), region_rows * s * d, "decoder step: regions are not [{region_rows}, S, d]");
     assert!(h.len() == b * d && c.len() == b * d && words.len() == b, "decoder step: h, c or words are not [B, ·]");
     assert_eq!(out.gate.is_some(), p.gate, "decoder step: a gate output iff the gate is on");
+    assert_eq!(w.gate.is_some(), p.gate, "decoder step: gate weights iff the gate is on");
+    assert!(words.iter().all(|&y| y < p.vocab), "decoder step: a word index is outside the vocabulary");
     let linear =
-        |inputs, outputs| LinearParams { weight_transposed: p.transposed, ..LinearParams::new(b, inputs, outputs) };
+        |inputs, outputs| LinearParams { weight_transposed: w.transposed, ..LinearParams::new(b, inputs, outputs) };
 
-    // alpha, a = attention(regions, h): one image per row, or the one image for all rows.
+    // eqs. 2–3 (or the intervention): alpha and a, into the context itself without a gate.
     let mut attended = vec![T::ZERO; if p.gate { b * d } else { 0 }];
     let a = if p.gate { &mut attended[..] } else { &mut out.context[..] };
+    attend_rows(a, out.alpha, regions, h, p, attend);
+    // eq. 5: ctx = σ(h W_gᵀ + b_g) ⊙ a
+    if let (Some(g), Some((gw, gb))) = (out.gate, w.gate) {
+        let weight_t = if w.transposed { MatView::new(gw, d, d) } else { MatView::new(gw, d, d).t() };
+        gate_forward(g, out.context, &attended, h, weight_t, gb, par);
+    }
+    if attend == Attend::ZeroContext {
+        out.context.fill(T::ZERO);
+    }
+    // x = [ctx ; E(y)], (h', c') = LSTMCell(x, (h, c)), then the logits.
+    let mut x = vec![T::ZERO; b * (d + de)];
+    lstm_input_context(&mut x, out.context, d, de);
+    lstm_input_words(&mut x, w.embed, words, d, de);
+    let (mut gates, mut tanh_c) = (vec![T::ZERO; b * 4 * d], vec![T::ZERO; b * d]);
+    let cell = LstmCellParams { batch: b, input_size: d + de, hidden_size: d, weights_transposed: w.transposed };
+    let lstm = LstmWeights { weight_ih: w.weight_ih, weight_hh: w.weight_hh, bias_ih: w.bias_ih, bias_hh: w.bias_hh };
+    lstm_cell_forward(out.h, out.c, &mut gates, &mut tanh_c, &x, h, c, &lstm, &cell, par);
+    linear_forward(out.logits, out.h, w.out_weight, Some(w.out_bias), &linear(d, p.vocab), par);
+}
+
+/// alpha [B, S] and the attended context a [B, d] of every row, as `attend` says.
+fn attend_rows<T: Float>(a: &mut [T], alpha: &mut [T], regions: &[T], h: &[T], p: &StepParams, attend: Attend<'_>) {
+    let (b, s, d) = (p.batch, p.regions, p.hidden);
+    let image = |r: usize| if p.shared_regions { &regions[..s * d] } else { &regions[r * s * d..(r + 1) * s * d] };
+    if attend == Attend::Uniform {
+        alpha.fill(T::ONE / T::from_usize(s));
+        let mean = MeanAxisParams { outer: 1, axis: s, inner: d };
+        for (r, a_r) in a.chunks_exact_mut(d).enumerate() {
+            mean_axis_forward(a_r, image(r), &mean);
+        }
+        return;
+    }
     if p.shared_regions {
         let one = AttentionParams { batch: 1, regions: s, dim: d };
-        for ((a_b, alpha_b), h_b) in a.chunks_exact_mut(d).zip(out.alpha.chunks_exact_mut(s)).zip(h.chunks_exact(d)) {
-            attention_forward(a_b, alpha_b, regions, h_b, &one);
+        for ((a_r, alpha_r), h_r) in a.chunks_exact_mut(d).zip(alpha.chunks_exact_mut(s)).zip(h.chunks_exact(d)) {
+            attention_forward(a_r, alpha_r, regions, h_r, &one);
         }
     } else {
-        attention_forward(a, out.alpha, regions, h, &AttentionParams { batch: b, regions: s, dim: d });
+        attention_forward(a, alpha, regions, h, &AttentionParams { batch: b, regions: s, dim: d });
     }
-    // ctx = σ(h W_gᵀ + b_g) ⊙ a
-    if let (Some(g), Some((gw, gb))) = (out.gate, w.gate) {
-        let mut z = vec![T::ZERO; b * d];
-        linear_forward(&mut z, h, gw, Some(gb), &linear(d, d), par);
-        sigmoid_forward(g, &z);
-        mul_forward(out.context, g, &attended);
+    let Attend::Permuted(pi) = attend else { return };
+    assert_eq!(pi.len(), s, "decoder step: the permutation is not of the {s} regions");
+    for (r, (a_r, alpha_r)) in a.chunks_exact_mut(d).zip(alpha.chunks_exact_mut(s)).enumerate() {
+        let model = alpha_r.to_vec();
+        for (moved, &from) in alpha_r.iter_mut().zip(pi) {
+            *moved = model[from];
+        }
+        a_r.fill(T::ZERO);
+        for (&weight, x_q) in alpha_r.iter().zip(image(r).chunks_exact(d)) {
+            for (ctx, &v) in a_r.iter_mut().zip(x_q) {
+                *ctx += weight * v;
+            }
+        }
     }
-    // x = [ctx ; E(y)]
-    let mut word = vec![T::ZERO; b * de];
-    embedding_forward(&mut word, w.embed, words, de);
-    let mut x = vec![T::ZERO; b * (d + de)];
-    for ((row, ctx), e) in x.chunks_exact_mut(d + de).zip(out.context.chunks_exact(d)).zip(word.chunks_exact(de)) {
-        row[..d].copy_from_slice(ctx);
-        row[d..].copy_from_slice(e);
-    }
-    // (h', c') = LSTMCell(x, (h, c)), then the logits.
-    let (mut gates, mut tanh_c) = (vec![T::ZERO; b * 4 * d], vec![T::ZERO; b * d]);
-    let cell = LstmCellParams { batch: b, input_size: d + de, hidden_size: d, weights_transposed: p.transposed };
-    lstm_cell_forward(out.h, out.c, &mut gates, &mut tanh_c, &x, h, c, &w.lstm, &cell, par);
-    linear_forward(out.logits, out.h, w.out_weight, Some(w.out_bias), &linear(d, p.vocab), par);
 }

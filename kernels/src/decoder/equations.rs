@@ -1,0 +1,86 @@
+//! The decoder's equations that are not a kernel of their own, each written once and
+//! called by both decoder kernels: the teacher-forced one (`decoder/mod.rs`) and the
+//! one-word step (`step.rs`). With d the hidden size and d_e the embedding size:
+//!   eqs. 2–3  alpha, a = attention(regions, h_{t−1})      `attention::attention_forward`
+//!   eq. 5     g = σ(h_{t−1} W_gᵀ + b_g), ctx = g ⊙ a      [`gate_forward`], [`gate_backward`]
+//!             x = [ctx ; E(y_{t−1})]                     [`lstm_input_context`], [`lstm_input_words`]
+//!             the LSTM cell's gates on z = x W_ihᵀ + h W_hhᵀ + b   `lstm::lstm_pointwise_forward`
+//!             logits = h_t W_outᵀ + b_out                `linear::linear_forward`
+//! (eq. 1, the projection, and eq. 4, the loss, are tape ops of their own.) The two
+//! kernels differ only in how they group the matrix products around these: the step
+//! makes each for the B rows of one word, the teacher-forced kernel makes every product
+//! off the recurrence once for all T·B rows.
+
+use crate::activation::sigmoid;
+use crate::elementwise::mul_forward;
+use crate::matmul::{gemm, MatView};
+use crate::{Float, Par};
+
+/// Eq. 5 for B rows: gate = σ(h W_gᵀ + b_g) and context = gate ⊙ attended, both [B, d].
+/// `weight_t` is W_gᵀ as a [d, d] view (of the PyTorch-layout weight read transposed,
+/// or of a transposed copy read as it is), `bias` is b_g [d].
+pub fn gate_forward<T: Float>(
+    gate: &mut [T],    // [B, d], overwritten
+    context: &mut [T], // [B, d], overwritten
+    attended: &[T],    // [B, d]: the attention's context a
+    h: &[T],           // [B, d]: h_{t−1}
+    weight_t: MatView<'_, T>,
+    bias: &[T],
+    par: Par,
+) {
+    let d = bias.len();
+    let b = h.len() / d.max(1);
+    assert!(gate.len() == b * d && context.len() == b * d && attended.len() == b * d, "gate: buffers are not [B, d]");
+    for row in gate.chunks_exact_mut(d) {
+        row.copy_from_slice(bias);
+    }
+    gemm(gate, true, MatView::new(h, b, d), weight_t, T::ONE, par);
+    for g in gate.iter_mut() {
+        *g = sigmoid(*g);
+    }
+    mul_forward(context, gate, attended);
+}
+
+/// Backward of eq. 5 for B rows, from the gradient at the gated context d(g ⊙ a) and at
+/// the gate itself:
+///   dz_g = (d(g ⊙ a) ⊙ a + dgate) ⊙ g (1 − g)     the gate's pre-activation (overwritten)
+///   da   = d(g ⊙ a) ⊙ g                          (overwritten)
+///   dh  += dz_g W_g
+/// The gate's weight and bias gradients are products over dz_g, which the caller makes
+/// (for every step at once, in the teacher-forced kernel).
+pub fn gate_backward<T: Float>(
+    dz_gate: &mut [T],   // [B, d]
+    dattended: &mut [T], // [B, d]
+    dh: &mut [T],        // [B, d]
+    dcontext: &[T],      // [B, d]
+    dgate: &[T],         // [B, d]
+    gate: &[T],          // [B, d]
+    attended: &[T],      // [B, d]
+    weight: &[T],        // W_g [d, d], PyTorch's layout
+) {
+    let n = gate.len();
+    let d = (weight.len() as f64).sqrt() as usize;
+    assert!(d * d == weight.len() && n % d.max(1) == 0, "gate backward: W_g is not [d, d] or the rows not [B, d]");
+    for k in 0..n {
+        let dg = dcontext[k] * attended[k] + dgate[k];
+        dz_gate[k] = dg * gate[k] * (T::ONE - gate[k]);
+        dattended[k] = dcontext[k] * gate[k];
+    }
+    gemm(dh, true, MatView::new(dz_gate, n / d, d), MatView::new(weight, d, d), T::ONE, Par::Seq);
+}
+
+/// The LSTM input's context half: x[r, ..d] = context[r], for rows of width d + d_e.
+pub fn lstm_input_context<T: Float>(x: &mut [T], context: &[T], d: usize, de: usize) {
+    assert_eq!(x.len() / (d + de) * d, context.len(), "LSTM input: context is not [rows, d]");
+    for (row, ctx) in x.chunks_exact_mut(d + de).zip(context.chunks_exact(d)) {
+        row[..d].copy_from_slice(ctx);
+    }
+}
+
+/// The LSTM input's word half: x[r, d..] = E[words[r]], for rows of width d + d_e.
+pub fn lstm_input_words<T: Float>(x: &mut [T], embed: &[T], words: &[usize], d: usize, de: usize) {
+    assert_eq!(x.len(), words.len() * (d + de), "LSTM input: x is not [rows, d + d_e]");
+    for (row, &y) in x.chunks_exact_mut(d + de).zip(words) {
+        row[d..].copy_from_slice(&embed[y * de..(y + 1) * de]);
+    }
+}
