@@ -23,6 +23,7 @@ pub mod nn;
 pub mod ops;
 pub mod optim;
 pub mod params;
+pub mod parse;
 pub mod pool;
 pub mod precision;
 pub mod reproduce;

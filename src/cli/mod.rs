@@ -18,21 +18,7 @@ pub mod train;
 
 use crate::error::{Error, Result};
 
-/// A frame size flag: "180x320" → (180, 320), each side 32 to 8192.
-pub fn parse_size(text: &str) -> std::result::Result<(usize, usize), String> {
-    let bad = || format!("expected HEIGHTxWIDTH, e.g. 180x320, each side 32 to 8192 (got {text:?})");
-    let (h, w) = text.split_once(['x', 'X', '×']).ok_or_else(bad)?;
-    let (h, w): (usize, usize) = (h.trim().parse().map_err(|_| bad())?, w.trim().parse().map_err(|_| bad())?);
-    if h < 32 || w < 32 || h > 8192 || w > 8192 {
-        return Err(bad());
-    }
-    Ok((h, w))
-}
-
-/// A count flag that must be at least 1.
-pub fn positive(text: &str) -> std::result::Result<usize, String> {
-    text.parse::<usize>().ok().filter(|&n| n > 0).ok_or_else(|| "must be at least 1".to_string())
-}
+pub use crate::parse::{positive, serde_name, size as parse_size};
 
 /// `1234567` as `1,234,567`.
 pub fn thousands(n: u64) -> String {
@@ -45,11 +31,6 @@ pub fn thousands(n: u64) -> String {
         out.push(c);
     }
     out
-}
-
-/// A flag whose values are a configuration enum's serde names ("adam", "twenty_one", …).
-pub fn serde_name<T: serde::de::DeserializeOwned>(text: &str) -> std::result::Result<T, String> {
-    serde_json::from_value(serde_json::Value::String(text.to_string())).map_err(|e| e.to_string())
 }
 
 /// A checkpoint and the labelled split it runs on: the flags `ria eval` and `ria audit`

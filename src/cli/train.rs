@@ -1,208 +1,126 @@
 //! `ria train`: settings from the defaults, then an optional JSON file, then flags,
 //! merged in one place (`TrainConfig::merge`); or `--resume RUN` with the run's own.
 
-use crate::data::bddoia::SplitMode;
-use crate::data::reasons::ReasonSet;
 use crate::dist::threads;
 use crate::error::{Error, Result};
-use crate::models::InitState;
-use crate::train::config::{OptimizerKind, ScheduleKind, TrainConfig};
+use crate::train::config::TrainConfig;
 use crate::train::{train, train_on, Outcome};
-use serde::Serialize;
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 /// Train a model (teacher forcing, checkpoints every epoch and on Ctrl-C). Flags
-/// override the config file, which overrides the defaults (the authors' settings); each
-/// flag has the name of its setting in `TrainConfig` (`--batch-size` is `batch_size`).
-#[derive(clap::Args, Debug, Default, Serialize)]
-pub struct TrainArgs {
+/// override the config file, which overrides the defaults (the authors' settings); the
+/// settings' flags are `TrainConfig`'s own (`--batch-size` is `batch_size`).
+#[derive(clap::Args, Debug)]
+struct TrainFlags {
     /// A JSON file with any of the settings below (snake_case names).
     #[arg(long)]
-    #[serde(skip)]
-    pub config: Option<PathBuf>,
-    /// Continue the run in this folder where it stopped (with --epochs: to that many).
+    config: Option<PathBuf>,
+    /// Continue the run in this folder where it stopped, with its own settings (with
+    /// --epochs: to that many).
     #[arg(long)]
-    #[serde(skip)]
-    pub resume: Option<PathBuf>,
-    /// A data set folder in BDD-OIA's layout.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub data: Option<PathBuf>,
-    /// The run folder [default: runs/ria].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub out: Option<PathBuf>,
-    /// The encoder: mobilenet_v2 or resnet50 [default: mobilenet_v2].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub arch: Option<String>,
-    /// The encoder's width: MobileNetV2's multiplier in (0, 4], or ResNet's stem channels
-    /// (torchvision's: 1.0 and 64) [default: torchvision's].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub width: Option<f64>,
-    /// At most this many blocks per stage (small models for tests and the demo)
-    /// [default: torchvision's].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub depth: Option<usize>,
-    /// The input gate of eq. 5.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "is_false")]
-    pub gate: bool,
-    /// Train the decoder only, on cached encoder features.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "is_false")]
-    pub freeze_encoder: bool,
-    /// Initial weights (a ria checkpoint, or a torchvision backbone).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub weights: Option<PathBuf>,
+    resume: Option<PathBuf>,
     /// Frame size HEIGHTxWIDTH in pixels, frames resized to it [default: 180x320].
     #[arg(long, value_parser = super::parse_size)]
-    #[serde(skip)]
-    pub size: Option<(usize, usize)>,
-    /// d, the LSTM's hidden size and the regions' projected size [default: 128].
-    #[arg(long, value_parser = super::positive)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub hidden: Option<usize>,
-    /// d_e, the word embedding size [default: 128].
-    #[arg(long, value_parser = super::positive)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub embed: Option<usize>,
-    /// The reason set: six (the paper's) or twenty_one (BDD-OIA's) [default: six].
-    #[arg(long, value_parser = super::serde_name::<ReasonSet>)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub reasons: Option<ReasonSet>,
-    /// official (BDD-OIA's files) or seeded (80/20 of the training frames) [default: official].
-    #[arg(long, value_parser = super::serde_name::<SplitMode>)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub split: Option<SplitMode>,
-    /// Passes over the training frames [default: 15].
-    #[arg(long, value_parser = super::positive, allow_hyphen_values = true)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub epochs: Option<usize>,
-    /// Frames per optimizer step (the global batch over all ranks) [default: 10].
-    #[arg(long, value_parser = super::positive, allow_hyphen_values = true)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub batch_size: Option<usize>,
-    /// sgd, adam or adamw [default: sgd].
-    #[arg(long, value_parser = super::serde_name::<OptimizerKind>)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub optimizer: Option<OptimizerKind>,
-    /// The learning rate [default: 1e-3].
-    #[arg(long, allow_hyphen_values = true)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub lr: Option<f64>,
-    /// SGD's momentum (Adam's β₁) [default: 0.9].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub momentum: Option<f64>,
-    /// L2 weight decay (AdamW: decoupled) [default: 5e-4].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub weight_decay: Option<f64>,
-    /// Clip gradients to this global L2 norm, 0 for off [default: 5].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub clip: Option<f64>,
-    /// The learning-rate schedule: none, step or plateau [default: none].
-    #[arg(long, value_parser = super::serde_name::<ScheduleKind>)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub schedule: Option<ScheduleKind>,
-    /// step: epochs between cuts [default: 5].
-    #[arg(long, value_parser = super::positive)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub step_size: Option<usize>,
-    /// The schedule's factor at each cut [default: 0.1].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub gamma: Option<f64>,
-    /// plateau: epochs without a lower validation loss before a cut [default: 2].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub patience: Option<usize>,
-    /// λ of the doubly stochastic attention penalty [default: 0].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub attention_reg: Option<f64>,
-    /// λ of attention supervision with the reason masks (Liu et al. 2017; needs masks)
-    /// [default: 0].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub attention_supervision: Option<f64>,
-    /// The LSTM's first state: mean (from the mean region, the paper) or zeros [default: mean].
-    #[arg(long, value_parser = super::serde_name::<InitState>)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub init_state: Option<InitState>,
-    /// The encoder's output stride: 32, or 16 (the last stage dilated) [default: 32].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub feature_stride: Option<usize>,
-    /// Count the padding after <EOS> in the loss.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "is_false")]
-    pub include_padding: bool,
-    /// Seeds the initialization, the shuffles and dropout [default: 2022].
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub seed: Option<u64>,
-    /// Train on at most this many frames (the first, in the split's order) [default: all].
-    #[arg(long, value_parser = super::positive)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub max_train: Option<usize>,
-    /// Validate on at most this many frames each epoch [default: all].
-    #[arg(long, value_parser = super::positive)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub max_val: Option<usize>,
-    /// Fail on a missing image instead of skipping it.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "is_false")]
-    pub strict_images: bool,
-    /// Train on the training frames' labels (and reason masks) permuted among them by the
-    /// seed: the data randomization check of ria audit --sanity-label-randomized.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "is_false")]
-    pub permute_labels: bool,
-    /// Keep each counterfactual twin (ria generate --twins) in its original's batch.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "is_false")]
-    pub pair_twins: bool,
-    /// Overwrite a run folder that holds anything.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "is_false")]
-    pub force: bool,
-    /// Data-parallel runs: batch norm with the statistics of all ranks' frames.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "is_false")]
-    pub sync_batchnorm: bool,
-    /// Also checkpoint every this many steps (0: each epoch and on Ctrl-C only).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub checkpoint_every: Option<usize>,
+    size: Option<(usize, usize)>,
     /// Train as N data-parallel ranks simulated on threads of this process: the same
     /// model `mpirun -n N` trains (a check of a cluster run, or of the scheme).
     #[arg(long, value_parser = super::positive)]
-    #[serde(skip)]
-    pub simulate_ranks: Option<usize>,
+    simulate_ranks: Option<usize>,
+    #[command(flatten)]
+    settings: TrainConfig,
 }
 
-fn is_false(b: &bool) -> bool {
-    !*b
+/// `ria train`'s flags, and which settings the command line gave (clap's value
+/// sources): only those override the config file, even where one equals its default.
+#[derive(Debug)]
+pub struct TrainArgs {
+    pub config: Option<PathBuf>,
+    pub resume: Option<PathBuf>,
+    pub size: Option<(usize, usize)>,
+    pub simulate_ranks: Option<usize>,
+    /// The settings as parsed: the defaults where no flag was given.
+    pub settings: TrainConfig,
+    /// The settings given on the command line, by name (`batch_size`, `image_h`, …).
+    pub given: Vec<String>,
 }
+
+impl clap::FromArgMatches for TrainArgs {
+    fn from_arg_matches(m: &clap::ArgMatches) -> std::result::Result<Self, clap::Error> {
+        let flags = TrainFlags::from_arg_matches(m)?;
+        let on_command_line = |id: &str| m.value_source(id) == Some(clap::parser::ValueSource::CommandLine);
+        // The flags' ids (clap also lists the argument groups, named after the structs).
+        let settings = serde_json::to_value(&flags.settings).unwrap_or_default();
+        let is_flag = |id: &str| NOT_SETTINGS.contains(&id) || settings.get(id).is_some();
+        let mut given: Vec<String> =
+            m.ids().map(|id| id.as_str()).filter(|id| is_flag(id) && on_command_line(id)).map(String::from).collect();
+        if flags.size.is_some() {
+            given.extend(["image_h".into(), "image_w".into()]);
+        }
+        let mut settings = flags.settings;
+        if let Some((h, w)) = flags.size {
+            (settings.image_h, settings.image_w) = (h, w);
+        }
+        let TrainFlags { config, resume, size, simulate_ranks, .. } = flags;
+        Ok(TrainArgs { config, resume, size, simulate_ranks, settings, given })
+    }
+    fn update_from_arg_matches(&mut self, m: &clap::ArgMatches) -> std::result::Result<(), clap::Error> {
+        *self = Self::from_arg_matches(m)?;
+        Ok(())
+    }
+}
+
+impl clap::Args for TrainArgs {
+    fn augment_args(cmd: clap::Command) -> clap::Command {
+        TrainFlags::augment_args(cmd)
+    }
+    fn augment_args_for_update(cmd: clap::Command) -> clap::Command {
+        TrainFlags::augment_args_for_update(cmd)
+    }
+}
+
+/// The settings' names that are flags of their own, not settings.
+const NOT_SETTINGS: [&str; 4] = ["config", "resume", "size", "simulate_ranks"];
 
 impl TrainArgs {
+    /// The settings given on the command line, as a JSON object by their names.
+    fn given_settings(&self) -> Result<serde_json::Map<String, serde_json::Value>> {
+        let all = serde_json::to_value(&self.settings).map_err(|e| Error::new(format!("the flags: {e}")))?;
+        let all = all.as_object().cloned().unwrap_or_default();
+        Ok(all.into_iter().filter(|(name, _)| self.given.iter().any(|g| g == name)).collect())
+    }
+
     /// The run's settings: defaults ← `--config` file ← flags.
     pub fn config(&self) -> Result<TrainConfig> {
-        let mut flags = serde_json::to_value(self).map_err(|e| Error::new(format!("the flags: {e}")))?;
-        if let (Some((h, w)), Some(object)) = (self.size, flags.as_object_mut()) {
-            object.insert("image_h".into(), h.into());
-            object.insert("image_w".into(), w.into());
+        TrainConfig::merge(self.config.as_deref(), serde_json::Value::Object(self.given_settings()?))
+    }
+
+    /// The settings of the run `--resume` continues: its own, with `--epochs` when
+    /// given. Any other setting or `--config` cannot apply to a run under way, and is
+    /// refused by name.
+    pub fn resumed(&self, dir: &std::path::Path) -> Result<TrainConfig> {
+        let mut refused: Vec<String> = self
+            .given
+            .iter()
+            .filter(|g| !NOT_SETTINGS.contains(&g.as_str()) && g.as_str() != "epochs" && g.as_str() != "image_w")
+            .map(|g| if g == "image_h" { "--size".to_string() } else { format!("--{}", g.replace('_', "-")) })
+            .collect();
+        if self.config.is_some() {
+            refused.insert(0, "--config".into());
         }
-        TrainConfig::merge(self.config.as_deref(), flags)
+        if let Some(first) = refused.first() {
+            return Err(Error::new(format!(
+                "{first}: --resume continues {} with its own settings (config.json); only --epochs may change",
+                dir.display()
+            )));
+        }
+        let mut saved = TrainConfig::of_run(dir)?;
+        if self.given.iter().any(|g| g == "epochs") {
+            saved.epochs = self.settings.epochs;
+        }
+        Ok(saved)
     }
 }
 
@@ -220,13 +138,7 @@ pub fn stop_flag() -> Arc<AtomicBool> {
 pub fn run(args: &TrainArgs) -> Result<()> {
     let stop = stop_flag();
     let (cfg, resuming) = match &args.resume {
-        Some(dir) => {
-            let mut saved = TrainConfig::of_run(dir)?;
-            if let Some(e) = args.epochs {
-                saved.epochs = e;
-            }
-            (saved, true)
-        }
+        Some(dir) => (args.resumed(dir)?, true),
         None => (args.config()?, false),
     };
     let out = cfg.out.clone();

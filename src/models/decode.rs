@@ -286,6 +286,7 @@ fn tag_step<T: Float>(tape: &mut Tape<'_, T>, t: usize, step: &super::DecoderSte
         tape.tag(g, || format!("decoder.step{t}.gate"));
     }
     tape.tag(step.h, || format!("decoder.step{t}.hidden"));
+    tape.tag(step.c, || format!("decoder.step{t}.cell"));
     tape.tag(step.logits, || format!("decoder.step{t}.logits"));
 }
 

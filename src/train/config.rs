@@ -26,124 +26,157 @@ pub enum ScheduleKind {
     Plateau,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// Every setting of a training run, and the flags of `ria train` that set them: each
+/// flag is its setting's name (`--batch-size` is `batch_size`), its help the setting's
+/// doc line, its default the setting's default (the authors' prototype: MobileNetV2 …
+/// ResNet50, SGD lr 1e-3, momentum 0.9, weight decay 5e-4, batch 10, 15 epochs;
+/// d = d_e = 128; 180×320 frames). The defaults are written once, here, for clap; serde
+/// and `Default` read them from clap.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
-    /// A data set folder in BDD-OIA's layout.
+    /// A data set folder in BDD-OIA's layout (required).
+    #[arg(long, default_value = "", hide_default_value = true, value_parser = clap::builder::TypedValueParser::map(clap::builder::OsStringValueParser::new(), PathBuf::from))]
     pub data: PathBuf,
     /// The run folder.
+    #[arg(long, default_value = "runs/ria")]
     pub out: PathBuf,
-    /// resnet50 or mobilenet_v2
+    /// The encoder: mobilenet_v2 or resnet50.
+    #[arg(long, default_value = "mobilenet_v2")]
     pub arch: String,
-    /// ResNet: the stem's channels (64); MobileNetV2: the width multiplier (1.0).
+    /// The encoder's width: MobileNetV2's multiplier in (0, 4], or ResNet's stem channels
+    /// [default: torchvision's, 1.0 and 64].
+    #[arg(long)]
     pub width: Option<f64>,
-    /// At most this many blocks per stage.
+    /// At most this many blocks per stage (small models for tests and the demo)
+    /// [default: torchvision's].
+    #[arg(long)]
     pub depth: Option<usize>,
+    /// The input gate of eq. 5.
+    #[arg(long)]
     pub gate: bool,
-    /// Train the decoder only: the encoder is fixed (eval-mode batchnorm) and its features
-    /// are computed once and cached on disk.
+    /// Train the decoder only: the encoder is fixed (eval-mode batch norm) and its
+    /// features are computed once and cached on disk.
+    #[arg(long)]
     pub freeze_encoder: bool,
     /// Initial weights: a ria checkpoint, or a torchvision backbone for the encoder.
+    #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// Frame height in pixels (the flag --size HEIGHTxWIDTH sets both sides).
+    #[arg(skip = 180usize)]
     pub image_h: usize,
+    /// Frame width in pixels.
+    #[arg(skip = 320usize)]
     pub image_w: usize,
+    /// d, the LSTM's hidden size and the regions' projected size.
+    #[arg(long, default_value_t = 128, value_parser = crate::parse::positive)]
     pub hidden: usize,
+    /// d_e, the word embedding size.
+    #[arg(long, default_value_t = 128, value_parser = crate::parse::positive)]
     pub embed: usize,
+    /// The reason set: six (the paper's) or twenty_one (BDD-OIA's).
+    #[arg(long, default_value = "six", value_parser = crate::parse::serde_name::<ReasonSet>)]
     pub reasons: ReasonSet,
+    /// official (BDD-OIA's files) or seeded (80/20 of the training frames).
+    #[arg(long, default_value = "official", value_parser = crate::parse::serde_name::<SplitMode>)]
     pub split: SplitMode,
+    /// Passes over the training frames.
+    #[arg(long, default_value_t = 15, value_parser = crate::parse::positive, allow_hyphen_values = true)]
     pub epochs: usize,
+    /// Frames per optimizer step (the global batch over all ranks).
+    #[arg(long, default_value_t = 10, value_parser = crate::parse::positive, allow_hyphen_values = true)]
     pub batch_size: usize,
+    /// sgd, adam or adamw.
+    #[arg(long, default_value = "sgd", value_parser = crate::parse::serde_name::<OptimizerKind>)]
     pub optimizer: OptimizerKind,
+    /// The learning rate.
+    #[arg(long, default_value_t = 1e-3, allow_hyphen_values = true)]
     pub lr: f64,
+    /// SGD's momentum (Adam's β₁), in [0, 1).
+    #[arg(long, default_value_t = 0.9)]
     pub momentum: f64,
+    /// L2 weight decay (AdamW: decoupled).
+    #[arg(long, default_value_t = 5e-4)]
     pub weight_decay: f64,
-    /// Clip gradients to this global norm (0: no clipping).
+    /// Clip gradients to this global L2 norm (0: no clipping).
+    #[arg(long, default_value_t = 5.0)]
     pub clip: f64,
+    /// The learning-rate schedule: none, step (lr · gamma every step_size epochs) or
+    /// plateau (lr · gamma after patience epochs without a lower validation loss).
+    #[arg(long, default_value = "none", value_parser = crate::parse::serde_name::<ScheduleKind>)]
     pub schedule: ScheduleKind,
+    /// step: epochs between cuts.
+    #[arg(long, default_value_t = 5, value_parser = crate::parse::positive)]
     pub step_size: usize,
+    /// The schedule's factor at each cut, in (0, 1).
+    #[arg(long, default_value_t = 0.1)]
     pub gamma: f64,
+    /// plateau: epochs without a lower validation loss before a cut.
+    #[arg(long, default_value_t = 2)]
     pub patience: usize,
-    /// λ of Show, Attend and Tell's doubly stochastic attention penalty λ Σ_s (1 − Σ_t α_ts)² (0: off).
+    /// λ of Show, Attend and Tell's doubly stochastic attention penalty
+    /// λ Σ_s (1 − Σ_t α_ts)² (0: off).
+    #[arg(long, default_value_t = 0.0)]
     pub attention_reg: f64,
-    /// λ of attention supervision (Liu et al. 2017): λ Σ_t −Σ_s β_ts log α_ts over the
-    /// words of each reason, β its mask pooled to the feature grid (0: off; needs masks).
+    /// λ of attention supervision with the reason masks (Liu et al. 2017):
+    /// λ Σ_t −Σ_s β_ts log α_ts over each reason's words, β its mask pooled to the
+    /// feature grid (0: off; needs masks).
+    #[arg(long, default_value_t = 0.0)]
     pub attention_supervision: f64,
-    /// The LSTM's first state: from the mean region (the paper) or zeros.
+    /// The LSTM's first state: mean (from the mean region, the paper) or zeros.
+    #[arg(long, default_value = "mean", value_parser = crate::parse::serde_name::<InitState>)]
     pub init_state: InitState,
     /// The encoder's output stride: 32 (torchvision's backbones) or 16 (the last stage
-    /// dilated: twice the feature map's resolution in each direction).
+    /// dilated: twice the feature map's resolution each way).
+    #[arg(long, default_value_t = 32)]
     pub feature_stride: usize,
     /// Count the padding after <EOS> in the loss (the paper's literal fixed-length setup).
+    #[arg(long)]
     pub include_padding: bool,
+    /// Seeds the initialization, the shuffles and dropout.
+    #[arg(long, default_value_t = 2022)]
     pub seed: u64,
-    /// Use at most this many training frames (quick runs).
+    /// Train on at most this many frames (the first, in the split's order) [default: all].
+    #[arg(long, value_parser = crate::parse::positive)]
     pub max_train: Option<usize>,
-    /// Validate on at most this many frames each epoch.
+    /// Validate on at most this many frames each epoch [default: all].
+    #[arg(long, value_parser = crate::parse::positive)]
     pub max_val: Option<usize>,
     /// Fail on a listed image that is missing instead of skipping it.
+    #[arg(long)]
     pub strict_images: bool,
     /// Train on labels permuted among the training frames (each frame gets another's
-    /// reasons, actions and reason masks, by the seed): the sanity checks' data
-    /// randomization (Adebayo et al. 2018). Validation keeps its true labels.
+    /// reasons, actions and reason masks, by the seed): the data randomization check of
+    /// ria audit --sanity-label-randomized (Adebayo et al. 2018). Validation keeps its
+    /// true labels.
+    #[arg(long)]
     pub permute_labels: bool,
-    /// Keep each counterfactual twin (`ria generate --twins`) in the batch of the frame
-    /// it was made from, so that a reason's presence must come from its cause.
+    /// Keep each counterfactual twin (ria generate --twins) in the batch of the frame it
+    /// was made from, so that a reason's presence must come from its cause.
+    #[arg(long)]
     pub pair_twins: bool,
     /// Overwrite a run folder that holds anything.
+    #[arg(long)]
     pub force: bool,
-    /// Data-parallel runs: batch norm takes its statistics over all ranks' frames
-    /// (torch.nn.SyncBatchNorm) instead of each rank's own (DistributedDataParallel's default).
+    /// Data-parallel runs: batch norm with the statistics of all ranks' frames
+    /// (torch.nn.SyncBatchNorm) instead of each rank's own (DistributedDataParallel's).
+    #[arg(long)]
     pub sync_batchnorm: bool,
-    /// Also write the resumable checkpoint every this many steps (0: at the end of each
-    /// epoch and on interruption only).
+    /// Also checkpoint every this many steps (0: at the end of each epoch and on
+    /// Ctrl-C only).
+    #[arg(long, default_value_t = 0)]
     pub checkpoint_every: usize,
 }
 
 impl Default for TrainConfig {
-    /// The authors' prototype: MobileNetV2 … ResNet50, SGD lr 1e-3, momentum 0.9, weight
-    /// decay 5e-4, batch 10, 15 epochs; d = d_e = 128; 180×320 frames.
+    /// The defaults of the flags above.
     fn default() -> Self {
-        TrainConfig {
-            data: PathBuf::new(),
-            out: PathBuf::from("runs/ria"),
-            arch: "mobilenet_v2".into(),
-            width: None,
-            depth: None,
-            gate: false,
-            freeze_encoder: false,
-            weights: None,
-            image_h: 180,
-            image_w: 320,
-            hidden: 128,
-            embed: 128,
-            reasons: ReasonSet::Six,
-            split: SplitMode::Official,
-            epochs: 15,
-            batch_size: 10,
-            optimizer: OptimizerKind::Sgd,
-            lr: 1e-3,
-            momentum: 0.9,
-            weight_decay: 5e-4,
-            clip: 5.0,
-            schedule: ScheduleKind::None,
-            step_size: 5,
-            gamma: 0.1,
-            patience: 2,
-            attention_reg: 0.0,
-            attention_supervision: 0.0,
-            init_state: InitState::Mean,
-            feature_stride: 32,
-            include_padding: false,
-            seed: 2022,
-            max_train: None,
-            max_val: None,
-            strict_images: false,
-            permute_labels: false,
-            pair_twins: false,
-            force: false,
-            sync_batchnorm: false,
-            checkpoint_every: 0,
+        #[derive(clap::Parser)]
+        struct Defaults {
+            #[command(flatten)]
+            cfg: TrainConfig,
         }
+        <Defaults as clap::Parser>::try_parse_from(["ria"]).expect("the settings' defaults parse").cfg
     }
 }
 

@@ -103,9 +103,9 @@ fn trace_writes_every_named_value_and_keeps_existing_files() {
         "decoder.step0.gate",
         "decoder.step0.context",
         "decoder.step0.hidden",
+        "decoder.step0.cell",
         "decoder.step0.logits",
-        "decoder.out",
-        "decoder.out#1",
+        "decoder.step1.logits",
     ] {
         assert!(names.iter().any(|n| n == name), "no {name} in the trace: {names:?}");
     }
@@ -144,6 +144,30 @@ fn train_settings_merge_defaults_then_file_then_flags() {
     assert_eq!((cfg.epochs, cfg.image_h, cfg.image_w, cfg.gate), (7, 90, 160, true), "flags over the file");
     assert_eq!(cfg.init_state, ria::models::InitState::Zeros);
     assert_eq!((cfg.batch_size, cfg.momentum, cfg.hidden), (defaults.batch_size, defaults.momentum, defaults.hidden));
+    // A flag given with its default's value still overrides the file.
+    assert_eq!(parse(&["--lr", "0.001"]).unwrap().lr, 0.001, "--lr 0.001 (the default) over the file's 0.01");
+    // The defaults are the authors' prototype's.
+    assert_eq!(
+        (defaults.arch.as_str(), defaults.lr, defaults.momentum, defaults.weight_decay),
+        ("mobilenet_v2", 1e-3, 0.9, 5e-4)
+    );
+    assert_eq!((defaults.batch_size, defaults.epochs, defaults.hidden, defaults.embed), (10, 15, 128, 128));
+    assert_eq!((defaults.image_h, defaults.image_w, defaults.seed, defaults.clip), (180, 320, 2022, 5.0));
+    // --resume continues with the run's own settings: another setting is refused by name.
+    let resume = |extra: &[&str]| {
+        let mut args = vec!["ria", "--resume", "no-such-run"];
+        args.extend(extra);
+        Cli::try_parse_from(args).unwrap().train.resumed(std::path::Path::new("no-such-run"))
+    };
+    let err = resume(&["--lr", "0.1"]).unwrap_err().to_string();
+    assert!(err.contains("--lr") && err.contains("only --epochs"), "{err}");
+    let err = resume(&["--size", "90x160"]).unwrap_err().to_string();
+    assert!(err.starts_with("--size"), "{err}");
+    let err = resume(&["--epochs", "9"]).unwrap_err().to_string();
+    assert!(
+        err.contains("config.json") && err.contains("missing"),
+        "--epochs is allowed; the folder is not a run: {err}"
+    );
     std::fs::write(&file, r#"{"learning_rate": 0.01}"#).unwrap();
     let err = parse(&[]).unwrap_err().to_string();
     assert!(err.contains("settings.json") && err.contains("unknown field `learning_rate`"), "{err}");

@@ -57,10 +57,13 @@ pub fn gate_backward<T: Float>(
     gate: &[T],          // [B, d]
     attended: &[T],      // [B, d]
     weight: &[T],        // W_g [d, d], PyTorch's layout
+    d: usize,
 ) {
     let n = gate.len();
-    let d = (weight.len() as f64).sqrt() as usize;
-    assert!(d * d == weight.len() && n % d.max(1) == 0, "gate backward: W_g is not [d, d] or the rows not [B, d]");
+    assert!(
+        d * d == weight.len() && n.is_multiple_of(d.max(1)),
+        "gate backward: W_g is not [d, d] or the rows not [B, d]"
+    );
     for k in 0..n {
         let dg = dcontext[k] * attended[k] + dgate[k];
         dz_gate[k] = dg * gate[k] * (T::ONE - gate[k]);

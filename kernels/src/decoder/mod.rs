@@ -17,9 +17,11 @@
 //! A batch runs as fixed groups of images side by side (batch.rs); this file is one
 //! group's forward and backward.
 //!
-//! It computes exactly what the step-by-step decoder on the tape computes
-//! (`Decoder::step`), only in another order of summation; the tests hold the two
-//! together, and the finite-difference checks run through this one.
+//! Attention, the gate, the LSTM's input and its gates are the functions the one-word
+//! step calls too (equations.rs); only the products around them are grouped otherwise.
+//! It computes what the op-by-op reference decoder computes
+//! (src/models/decoder/reference.rs), only in another order of summation; the tests
+//! hold the two together, and the finite-difference check below runs through this one.
 
 pub mod batch;
 pub mod equations;
@@ -339,6 +341,7 @@ pub fn decoder_backward<T: Float>(
                     g,
                     a,
                     gw,
+                    d,
                 );
                 dattended
             }
