@@ -26,7 +26,8 @@ pub struct GenerateArgs {
     /// markings, ambiguous "confuse" frames; docs/usage.md).
     #[arg(long, value_enum, default_value_t = Preset::Default)]
     pub preset: Preset,
-    /// Overwrite a folder that holds anything.
+    /// Write into a folder that holds anything: what an earlier generate wrote there
+    /// (frames, masks, counterfactuals, scenes, labels) is removed first, other files kept.
     #[arg(long)]
     pub force: bool,
     /// Also write each frame's counterfactuals (each true reason's cause removed) and

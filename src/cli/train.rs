@@ -159,6 +159,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             println!("trained: {}", out.join("model.safetensors").display());
             Ok(())
         }
+        Outcome::AlreadyFinished { epochs } => {
+            println!(
+                "{} has finished its {epochs} epochs: nothing to train. To train it further: ria train --resume {} --epochs N (N > {epochs})",
+                out.display(),
+                out.display()
+            );
+            Ok(())
+        }
         Outcome::Interrupted { .. } => {
             Err(Error::new(format!("interrupted; continue with: ria train --resume {}", out.display())))
         }

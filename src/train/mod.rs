@@ -38,6 +38,10 @@ use std::time::Instant;
 #[derive(Clone, Debug, PartialEq)]
 pub enum Outcome {
     Finished,
+    /// `--resume` of a run that had already trained its `epochs`: nothing was done.
+    AlreadyFinished {
+        epochs: usize,
+    },
     /// Stopped on request after saving a checkpoint.
     Interrupted {
         epoch: usize,
@@ -141,6 +145,9 @@ pub fn train_on(
     dist: Arc<dyn Collective>,
 ) -> Result<Outcome> {
     let mut run = Run::set_up_on(cfg, resume, log, dist.clone())?;
+    if resume && run.progress.epoch >= run.cfg.epochs {
+        return Ok(Outcome::AlreadyFinished { epochs: run.progress.epoch });
+    }
     if dist.size() > 1 {
         writeln!(log, "data-parallel: {}, each batch of {} shared out", dist.describe(), run.cfg.batch_size).ok();
     }

@@ -135,8 +135,10 @@ impl Run {
         let checkpoint = resume && paths.state().exists();
         if checkpoint {
             progress = agree(&*dist, load_state(&paths.state(), &mut optimizer, &mut store))?;
-            writeln!(log, "resuming at epoch {} batch {} (step {})", progress.epoch + 1, progress.batch, progress.step)
-                .ok();
+            if progress.epoch < cfg.epochs {
+                let (epoch, batch, step) = (progress.epoch + 1, progress.batch, progress.step);
+                writeln!(log, "resuming at epoch {epoch} batch {batch} (step {step})").ok();
+            }
         } else if resume {
             writeln!(log, "no checkpoint in {} yet: starting the run from the beginning", paths.dir.display()).ok();
         }

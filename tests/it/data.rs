@@ -160,6 +160,12 @@ fn generated_scenes_are_read_back_by_the_bdd_oia_loader_with_their_labels() {
     let before = std::fs::read(dir.join("lastframe/data/synthetic_000005.jpg")).unwrap();
     generate(&dir, 40, 7, 96, 64, true).unwrap();
     assert_eq!(before, std::fs::read(dir.join("lastframe/data/synthetic_000005.jpg")).unwrap());
+    // Overwriting with fewer frames leaves none of the old ones; a file of the user's stays.
+    std::fs::write(dir.join("notes.txt"), "mine").unwrap();
+    generate(&dir, 4, 7, 96, 64, true).unwrap();
+    let count = |sub: &str| std::fs::read_dir(dir.join(sub)).unwrap().count();
+    assert_eq!((count("lastframe/data"), count("masks")), (4, 4), "only the 4 new frames and masks");
+    assert_eq!(std::fs::read_to_string(dir.join("notes.txt")).unwrap(), "mine");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -57,6 +57,16 @@ fn generate_train_resume_evaluate_explain() {
     assert!(ok, "{out}{err}");
     assert!(err.contains("resuming at epoch 3"), "{err}");
     assert_eq!(lines(&run.join("metrics.jsonl")), 3);
+    // A finished run has nothing to resume: it says so, and how to extend it.
+    let before = std::fs::read(run.join("model.safetensors")).unwrap();
+    let (ok, out, err) = ria(&["train", "--resume", s(&run), "--epochs", "3"]);
+    assert!(
+        ok && out.contains("has finished its 3 epochs: nothing to train") && out.contains("--epochs N (N > 3)"),
+        "{out}{err}"
+    );
+    assert!(!err.contains("resuming at"), "{err}");
+    assert_eq!(std::fs::read(run.join("model.safetensors")).unwrap(), before, "the model is left as it was");
+    assert_eq!(lines(&run.join("metrics.jsonl")), 3);
 
     // Inspecting the run: its position, its history and its model.
     let inspected = run.join("inspect.json");

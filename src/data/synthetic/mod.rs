@@ -159,6 +159,9 @@ pub fn generate_into(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport>
     let images = out.join("lastframe").join("data");
     let masks = out.join("masks");
     let edits_dir = out.join("counterfactuals");
+    if cfg.overwrite {
+        clear_generated(out)?;
+    }
     let mut dirs = vec![&images, &masks];
     if cfg.counterfactuals {
         dirs.push(&edits_dir);
@@ -218,6 +221,32 @@ pub fn generate_into(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport>
     }
     let counterfactuals = written.iter().map(|(_, _, e)| e.len()).sum();
     Ok(GenerateReport { count, reason_counts, per_split, counterfactuals, confuse })
+}
+
+/// Removes what an earlier `generate` wrote into `out` (frames, masks, counterfactuals,
+/// scenes and split files, by their names), so that an overwrite with fewer frames
+/// leaves none of the old ones beside the new labels. Files of other names are left.
+fn clear_generated(out: &Path) -> Result<()> {
+    let remove = |path: &Path| match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(Error::new(format!("{}: {e}", path.display()))),
+        _ => Ok(()),
+    };
+    let generated = |name: &str| name.starts_with("synthetic_") || name == "index.jsonl";
+    for dir in [out.join("lastframe").join("data"), out.join("masks"), out.join("counterfactuals")] {
+        let Ok(entries) = std::fs::read_dir(&dir) else { continue };
+        for entry in entries.flatten() {
+            if entry.file_name().to_str().is_some_and(generated) {
+                remove(&entry.path())?;
+            }
+        }
+    }
+    remove(&out.join(SCENES_FILE))?;
+    for split in ["train", "val", "test"] {
+        for kind in ["actions", "reasons"] {
+            remove(&out.join(format!("{split}_25k_images_{kind}.json")))?;
+        }
+    }
+    Ok(())
 }
 
 /// A scene's frame and its mask.
