@@ -50,6 +50,9 @@ pub struct AuditArgs {
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Overwrite the --json file if it exists.
+    #[arg(long)]
+    pub force: bool,
 }
 
 impl AuditArgs {
@@ -98,6 +101,7 @@ pub fn sanity_models(
 }
 
 pub fn run(args: &AuditArgs) -> Result<()> {
+    super::refuse_existing(args.json.as_deref(), args.force)?;
     let report = audit_checkpoint(args)?;
     let on = &args.on;
     println!("audit of {} on the {} split of {}\n", on.weights.display(), on.split, on.data.display());

@@ -29,6 +29,9 @@ pub struct BaselinesArgs {
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Overwrite the --json file if it exists.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// The baselines of a data set's split, the constants chosen on its training split;
@@ -57,6 +60,7 @@ pub fn of_data(
 }
 
 pub fn run(args: &BaselinesArgs) -> Result<()> {
+    super::refuse_existing(args.json.as_deref(), args.force)?;
     let (b, note) = of_data(&args.data, &args.split, args.reasons, args.draws, args.seed)?;
     println!("blind baselines on {note}\n");
     println!("{:<16} {:>8} {:>8} {:>8} {:>8} {:>8}", "", "BLEU-4", "F1", "mF1", "act F1", "act mF1");

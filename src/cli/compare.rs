@@ -24,6 +24,9 @@ pub struct CompareArgs {
     /// Also write the differences as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Overwrite the --json file if it exists.
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// The frames of an eval JSON.
@@ -40,6 +43,7 @@ pub fn predictions(path: &Path) -> Result<Vec<Prediction>> {
 }
 
 pub fn run(args: &CompareArgs) -> Result<()> {
+    super::refuse_existing(args.json.as_deref(), args.force)?;
     let (a, b) = (predictions(&args.a)?, predictions(&args.b)?);
     let boot = Bootstrap { resamples: args.bootstrap, seed: args.seed };
     let diffs = compare(&a, &b, &boot)?;

@@ -5,7 +5,7 @@
 //! call with a typed configuration.
 
 use crate::audit::{audit, AuditConfig, AuditInputs, AuditReport};
-use crate::data::bddoia::{load_named_split, SplitMode};
+use crate::data::bddoia::{load_named_split, MissingImages, SplitMode};
 use crate::data::reasons::ReasonSet;
 use crate::data::synthetic::{GenerateConfig, Preset};
 use crate::error::{Error, Result};
@@ -130,8 +130,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let vocab = model.vocabulary()?;
     // Table 2's figures on the paper's subset (scenes with at least one reason); the audit
     // on every test scene.
-    let subset = load_named_split(&data, "test", SplitMode::Official, args.seed, vocab.set, true)?;
-    let test = load_named_split(&data, "test", SplitMode::Official, args.seed, vocab.set, false)?;
+    let subset =
+        load_named_split(&data, "test", SplitMode::Official, args.seed, vocab.set, true, MissingImages::Skip)?.samples;
+    let test =
+        load_named_split(&data, "test", SplitMode::Official, args.seed, vocab.set, false, MissingImages::Skip)?.samples;
     println!(
         "\n3/4 evaluating on the {} held-out test scenes with a reason ({} without one left out, as the paper's subset)",
         subset.len(),

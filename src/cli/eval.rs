@@ -15,6 +15,9 @@ pub struct EvalArgs {
     /// Also write the report as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Overwrite the --json file if it exists.
+    #[arg(long)]
+    pub force: bool,
     /// Frames decoded together.
     #[arg(long, default_value_t = 16, value_parser = super::positive)]
     pub batch_size: usize,
@@ -43,6 +46,7 @@ pub fn evaluate_checkpoint(args: &EvalArgs, dist: &dyn crate::dist::Collective) 
 /// Under mpirun the batches are shared out over the processes, and rank 0 prints and
 /// writes the report (the figures one process would give).
 pub fn run(args: &EvalArgs) -> Result<()> {
+    super::refuse_existing(args.json.as_deref(), args.force)?;
     let report = match super::mpi_processes()? {
         None => evaluate_checkpoint(args, &crate::dist::Single)?,
         Some(_) => {

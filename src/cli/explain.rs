@@ -1,7 +1,7 @@
 //! `ria explain`: reasons, actions and attention pictures for images, and an HTML report.
 
 use crate::audit::{audit, AuditConfig, AuditInputs};
-use crate::data::bddoia::{load_named_split, SplitMode};
+use crate::data::bddoia::{load_named_split, MissingImages, SplitMode};
 use crate::error::{Error, Result};
 use crate::explain::{action_text, write_report, Item, ReportConfig};
 use crate::models::RiaModel;
@@ -68,7 +68,10 @@ pub fn run(args: &ExplainArgs) -> Result<()> {
     let vocab = model.vocabulary()?;
     let mut items: Vec<Item> = args.images.iter().map(|p| Item { image: p.clone(), ..Item::default() }).collect();
     let mut labelled = match &args.data {
-        Some(data) => load_named_split(data, &args.split, SplitMode::Official, 2022, vocab.set, false)?,
+        Some(data) => {
+            load_named_split(data, &args.split, SplitMode::Official, 2022, vocab.set, false, MissingImages::Skip)?
+                .samples
+        }
         None => Vec::new(),
     };
     labelled.truncate(args.count);

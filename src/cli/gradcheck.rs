@@ -133,8 +133,16 @@ fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
     let (model, store) = crate::models::RiaModel::load_as::<f64>(weights)?;
     let vocab = model.vocabulary()?;
     let (settings, from) = loss_settings(args, weights)?;
-    let frames =
-        crate::data::bddoia::load_named_split(data, &args.split, settings.train.split, args.seed, vocab.set, false)?;
+    let frames = crate::data::bddoia::load_named_split(
+        data,
+        &args.split,
+        settings.train.split,
+        args.seed,
+        vocab.set,
+        false,
+        crate::data::bddoia::MissingImages::Skip,
+    )?
+    .samples;
     if frames.is_empty() {
         return Err(Error::new(format!("{}: the {} split has no frames", data.display(), args.split)));
     }

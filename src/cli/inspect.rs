@@ -16,9 +16,13 @@ pub struct InspectArgs {
     /// Also write everything shown as JSON to this file.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Overwrite the --json file if it exists.
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub fn run(args: &InspectArgs) -> Result<()> {
+    super::refuse_existing(args.json.as_deref(), args.force)?;
     if args.path.is_dir() {
         let run = inspect_run(&args.path)?;
         print_run(&run);

@@ -20,6 +20,18 @@ use crate::error::{Error, Result};
 
 pub use crate::parse::{positive, serde_name, size as parse_size};
 
+/// A file a command was asked to write (`--json`, `--out`): refused when it exists,
+/// unless `--force`, before any work is done, so that nothing a user made is
+/// overwritten without it.
+pub fn refuse_existing(path: Option<&std::path::Path>, force: bool) -> Result<()> {
+    match path {
+        Some(p) if p.exists() && !force => {
+            Err(Error::new(format!("{} exists: pass --force to overwrite it", p.display())))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// `1234567` as `1,234,567`.
 pub fn thousands(n: u64) -> String {
     let s = n.to_string();
@@ -52,11 +64,16 @@ pub struct CheckpointOnSplit {
     /// Seed of a seeded split (and of the audit's random choices).
     #[arg(long, default_value_t = 2022)]
     pub seed: u64,
+    /// Fail on a listed image that is missing instead of skipping it (and counting it).
+    #[arg(long)]
+    pub strict_images: bool,
 }
 
 impl CheckpointOnSplit {
     /// The checkpoint, its vocabulary and the split's frames (at most `count`); with
     /// `subset`, only those with at least one of the vocabulary's reasons (the paper's).
+    /// What was left out (missing images, "confuse" frames) is printed to stderr, as
+    /// training prints it; with --strict-images a missing image is an error.
     pub fn load(
         &self,
         count: Option<usize>,
@@ -67,16 +84,21 @@ impl CheckpointOnSplit {
         crate::data::reasons::Vocabulary,
         Vec<crate::data::bddoia::Sample>,
     )> {
+        use crate::data::bddoia::MissingImages;
         let (model, store) = crate::models::RiaModel::load(&self.weights)?;
         let vocab = model.vocabulary()?;
-        let mut set = crate::data::bddoia::load_named_split(
+        let missing = if self.strict_images { MissingImages::Fail } else { MissingImages::Skip };
+        let split = crate::data::bddoia::load_named_split(
             &self.data,
             &self.split,
             self.split_mode,
             self.seed,
             vocab.set,
             subset,
+            missing,
         )?;
+        eprintln!("{} split: {} frames ({})", self.split, split.samples.len(), split.stats.words());
+        let mut set = split.samples;
         set.truncate(count.unwrap_or(usize::MAX));
         Ok((model, store, vocab, set))
     }

@@ -25,7 +25,7 @@ pub struct TraceArgs {
     /// Longest sentence, in words.
     #[arg(long, default_value_t = 40)]
     pub max_len: usize,
-    /// Overwrite --out if it exists.
+    /// Overwrite --out (and --json) if they exist.
     #[arg(long)]
     pub force: bool,
     /// Also run the checkpoint in f64 and print, per named value, how far the f32 value
@@ -39,11 +39,8 @@ pub struct TraceArgs {
 
 pub fn run(args: &TraceArgs) -> Result<()> {
     let (weights, image, out, max_len) = (&args.weights, &args.image, args.out.as_deref(), args.max_len);
-    if let Some(out) = out {
-        if out.exists() && !args.force {
-            return Err(Error::new(format!("{} exists: pass --force to overwrite it", out.display())));
-        }
-    }
+    super::refuse_existing(out, args.force)?;
+    super::refuse_existing(args.json.as_deref(), args.force)?;
     if max_len == 0 {
         return Err(Error::new("--max-len must be at least 1"));
     }

@@ -390,7 +390,8 @@ pub fn load_splits(root: &Path, mode: SplitMode, seed: u64, opts: &LoadOptions) 
 }
 
 /// The split a user names (`train`, `val` or `test`) of a data set folder, drawn as
-/// `mode` says, with the reasons of `set`; missing images are skipped. Only that split's
+/// `mode` says, with the reasons of `set`; a listed image that is missing is skipped and
+/// counted in the stats, or refused, as `missing_images` says. Only that split's
 /// images are looked for (a folder holding the test split's images alone evaluates);
 /// with `require_reason`, frames with none of the set's reasons are left out (the
 /// paper's subset).
@@ -401,31 +402,39 @@ pub fn load_named_split(
     seed: u64,
     set: ReasonSet,
     require_reason: bool,
-) -> Result<Vec<Sample>> {
+    missing_images: MissingImages,
+) -> Result<Split> {
     if !SPLITS.contains(&split) {
         return Err(Error::new(format!("--split {split}: expected train, val or test")));
     }
-    let opts = LoadOptions { set, missing_images: MissingImages::Skip, require_reason };
+    let opts = LoadOptions { set, missing_images, require_reason };
     match mode {
-        SplitMode::Official => Ok(load_split(root, split, &opts)?.samples),
+        SplitMode::Official => load_split(root, split, &opts),
         SplitMode::Seeded => {
             // The seeded split is drawn from every split's labels, then only the named
             // part's images are looked for.
             let all = LoadOptions { missing_images: MissingImages::Keep, ..opts };
             let splits = load_splits(root, mode, seed, &all)?;
-            let part = match split {
-                "train" => splits.train.samples,
-                "val" => splits.val.samples,
-                _ => splits.test.samples,
+            let mut part = match split {
+                "train" => splits.train,
+                "val" => splits.val,
+                _ => splits.test,
             };
-            let kept: Vec<Sample> = part.into_iter().filter(|s| s.image.is_file()).collect();
-            if kept.is_empty() {
+            if let (MissingImages::Fail, Some(s)) = (missing_images, part.samples.iter().find(|s| !s.image.is_file())) {
+                return Err(Error::new(format!("{}: listed but missing (--strict-images)", s.image.display())));
+            }
+            if missing_images != MissingImages::Keep {
+                let listed = part.samples.len();
+                part.samples.retain(|s| s.image.is_file());
+                part.stats.missing_images += listed - part.samples.len();
+            }
+            if part.samples.is_empty() {
                 return Err(Error::new(format!(
                     "{split} part of the seeded split of {}: no frame's image exists",
                     root.display()
                 )));
             }
-            Ok(kept)
+            Ok(part)
         }
     }
 }

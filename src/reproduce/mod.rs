@@ -30,7 +30,7 @@ mod table;
 pub use table::table;
 
 use crate::audit::{audit, AuditConfig};
-use crate::data::bddoia::{load_labels, load_named_split};
+use crate::data::bddoia::{load_labels, load_named_split, MissingImages};
 use crate::error::{Error, Result};
 use crate::eval::intervals::attach_intervals;
 use crate::eval::report::evaluate;
@@ -276,7 +276,7 @@ fn run_seed(
     }
     let (model, mut store) = RiaModel::load(&dir.join("model.safetensors"))?;
     let vocab = model.vocabulary()?;
-    let test = load_named_split(&cfg.data, "test", split, seed, vocab.set, true)?;
+    let test = load_named_split(&cfg.data, "test", split, seed, vocab.set, true, MissingImages::Skip)?.samples;
     let (train_labels, _) = load_labels(&cfg.data, "train", vocab.set, true)?;
     let eval: serde_json::Value = if eval_path.is_file() {
         read_json(&eval_path)?

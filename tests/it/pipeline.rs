@@ -699,3 +699,42 @@ fn reproduce_trains_the_three_rows_and_continues_after_an_interruption() {
         std::fs::remove_dir_all(d).unwrap();
     }
 }
+
+/// `ria eval` says how many listed images were missing and skipped, as training does,
+/// and with --strict-images refuses the first one by name; an existing --json file is
+/// refused (eval, inspect, baselines) unless --force.
+#[test]
+fn eval_reports_skipped_images_and_accepts_strict_images() {
+    let data = dir("eval-missing");
+    let (ok, out, err) = ria(&["generate", "--out", s(&data), "--count", "30", "--size", "64x96", "--seed", "3"]);
+    assert!(ok, "{out}{err}");
+    let test: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("test_25k_images_reasons.json")).unwrap()).unwrap();
+    let names: Vec<String> =
+        test.as_array().unwrap().iter().map(|r| r["file_name"].as_str().unwrap().to_string()).collect();
+    assert!(names.len() >= 4, "{names:?}");
+    for name in &names[..2] {
+        std::fs::remove_file(data.join("lastframe/data").join(name)).unwrap();
+    }
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/demo.safetensors");
+    let args = ["eval", "--weights", s(&weights), "--data", s(&data), "--bootstrap", "0"];
+    let (ok, out, err) = ria(&args);
+    assert!(ok, "{out}{err}");
+    assert!(
+        err.contains(&format!("test split: {} frames", names.len() - 2)) && err.contains("2 listed images missing"),
+        "{err}"
+    );
+    let (ok, _, err) = ria(&[&args[..], &["--strict-images"]].concat());
+    assert!(!ok && err.contains(&names[0]) && err.contains("missing"), "{err}");
+    // A --json file that exists is the user's: refused before any work, unless --force.
+    let json = data.join("mine.json");
+    std::fs::write(&json, "mine").unwrap();
+    for command in [&args[..], &["inspect", s(&weights)], &["baselines", "--data", s(&data)]] {
+        let (ok, _, err) = ria(&[command, &["--json", s(&json)]].concat());
+        assert!(!ok && err.contains("mine.json exists: pass --force"), "{command:?}: {err}");
+        assert_eq!(std::fs::read_to_string(&json).unwrap(), "mine");
+    }
+    let (ok, out, err) = ria(&[&args[..], &["--json", s(&json), "--force"]].concat());
+    assert!(ok && std::fs::read_to_string(&json).unwrap().starts_with('{'), "{out}{err}");
+    std::fs::remove_dir_all(&data).unwrap();
+}

@@ -13,7 +13,7 @@
 
 use ria::audit::{audit, AuditConfig, AuditInputs};
 use ria::cli::demo::{demo_config, FRAME};
-use ria::data::bddoia::{load_named_split, SplitMode};
+use ria::data::bddoia::{load_named_split, MissingImages, SplitMode};
 use ria::data::synthetic::{generate_into, load_scenes, GenerateConfig};
 use ria::models::{InitState, RiaModel};
 use ria::train::config::TrainConfig;
@@ -102,7 +102,9 @@ fn audited(root: &Path, row: &Row, seed: u64, models: &[PathBuf], permuted: &Pat
     let data = data(root, seed, false);
     let (model, mut store) = RiaModel::load(&models[me]).unwrap();
     let vocab = model.vocabulary().unwrap();
-    let test = load_named_split(&data, "test", SplitMode::Official, seed, vocab.set, false).unwrap();
+    let test = load_named_split(&data, "test", SplitMode::Official, seed, vocab.set, false, MissingImages::Skip)
+        .unwrap()
+        .samples;
     let scenes = load_scenes(&data).unwrap();
     let load = |p: &Path| {
         let (m, s) = RiaModel::load(p).unwrap();
