@@ -34,32 +34,69 @@ pub fn decode_rgb(bytes: &[u8], name: &str) -> Result<RgbImage> {
 }
 
 /// [`decode_rgb`] without the conversion to RGB: the image as its file stores it (reason
-/// masks must stay 8-bit gray).
+/// masks must stay 8-bit gray), turned upright as its EXIF orientation says (as image
+/// viewers and PIL's `exif_transpose` do: a dash-cam frame stored sideways is seen as
+/// it was filmed).
 pub fn decode_any(bytes: &[u8], name: &str) -> Result<image::DynamicImage> {
     let fail = |e: &dyn std::fmt::Display| Error::new(format!("{name}: {e}"));
-    let reader = || -> Result<ImageReader<Cursor<&[u8]>>> {
-        let mut reader = ImageReader::new(Cursor::new(bytes)).with_guessed_format().map_err(|e| fail(&e))?;
-        let mut limits = Limits::default();
-        limits.max_image_width = Some(MAX_SIDE);
-        limits.max_image_height = Some(MAX_SIDE);
-        limits.max_alloc = Some(MAX_DECODE_BYTES);
-        reader.limits(limits);
-        Ok(reader)
-    };
-    let (w, h) = reader()?.into_dimensions().map_err(|e| fail(&format!("not a readable image ({e})")))?;
-    if w == 0 || h == 0 {
-        return Err(fail(&format!("the image is {w}×{h}")));
+    let unreadable = |e: &dyn std::fmt::Display| fail(&format!("not a readable image ({e})"));
+    let reader = ImageReader::new(Cursor::new(bytes)).with_guessed_format().map_err(|e| fail(&e))?;
+    let format = reader.format();
+    let mut decoder = reader.into_decoder().map_err(|e| unreadable(&e))?;
+    check_size(image::ImageDecoder::dimensions(&decoder), name)?;
+    let mut limits = Limits::default();
+    limits.max_image_width = Some(MAX_SIDE);
+    limits.max_image_height = Some(MAX_SIDE);
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    image::ImageDecoder::set_limits(&mut decoder, limits).map_err(|e| unreadable(&e))?;
+    let orientation =
+        image::ImageDecoder::orientation(&mut decoder).unwrap_or(image::metadata::Orientation::NoTransforms);
+    if format == Some(image::ImageFormat::Jpeg) && !jpeg_is_complete(bytes) {
+        return Err(fail(&"the JPEG ends before its end-of-image marker: the file is truncated"));
     }
-    let decoded = quietly_catching_panics(|| reader().map(|r| r.decode()));
-    let img = match decoded {
-        Ok(Ok(Ok(img))) => img,
-        Ok(Ok(Err(e))) => return Err(fail(&format!("not a readable image ({e})"))),
-        Ok(Err(e)) => return Err(e),
+    let decoded = quietly_catching_panics(|| image::DynamicImage::from_decoder(decoder));
+    let mut img = match decoded {
+        Ok(Ok(img)) => img,
+        Ok(Err(e)) => return Err(unreadable(&e)),
         // Found by fuzzing: a crafted JPEG makes zune-jpeg 0.5.15 (the image crate's JPEG
         // decoder) panic in its IDCT (tests/fixtures/fuzz/jpeg-decoder-panic.jpg).
-        Err(message) => return Err(fail(&format!("not a readable image (the decoder failed: {message})"))),
+        Err(message) => return Err(unreadable(&format!("the decoder failed: {message}"))),
     };
+    img.apply_orientation(orientation);
     Ok(img)
+}
+
+/// Refuses, from the header alone, an image of zero size, with a side over [`MAX_SIDE`],
+/// or whose RGB pixels (what the encoder reads) need more than [`MAX_DECODE_BYTES`],
+/// naming the size and the limit.
+fn check_size((w, h): (u32, u32), name: &str) -> Result<()> {
+    let rgb = w as u64 * h as u64 * 3;
+    let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+    if w == 0 || h == 0 {
+        return Err(Error::new(format!("{name}: the image is {w}×{h}")));
+    }
+    if w > MAX_SIDE || h > MAX_SIDE {
+        return Err(Error::new(format!("{name}: the image is {w}×{h} pixels, over the limit of {MAX_SIDE} a side")));
+    }
+    if rgb > MAX_DECODE_BYTES {
+        return Err(Error::new(format!(
+            "{name}: the image is {w}×{h} pixels, {:.0} MiB as RGB, over the limit of {:.0} MiB",
+            mib(rgb),
+            mib(MAX_DECODE_BYTES)
+        )));
+    }
+    Ok(())
+}
+
+/// Whether a JPEG's last scan is followed by its end-of-image marker (FF D9). Inside
+/// entropy-coded data a 0xFF byte is always followed by 0x00 or a restart marker, so an
+/// FF D9 after the last start-of-scan (FF DA) is the image's end; a file cut short has
+/// none (and its decoder would fill the missing rows with grey). An embedded EXIF
+/// thumbnail's markers come before the main image's scans; bytes after the end are
+/// allowed.
+fn jpeg_is_complete(bytes: &[u8]) -> bool {
+    let last_scan = bytes.windows(2).rposition(|m| m == [0xFF, 0xDA]);
+    last_scan.is_some_and(|at| bytes[at..].windows(2).any(|m| m == [0xFF, 0xD9]))
 }
 
 thread_local! {

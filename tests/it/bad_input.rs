@@ -141,6 +141,81 @@ fn write(name: &str, bytes: &[u8]) -> PathBuf {
     p
 }
 
+/// CRC-32 (ISO-HDLC, PNG's), bit by bit.
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in bytes {
+        crc ^= b as u32;
+        for _ in 0..8 {
+            crc = if crc & 1 == 1 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+        }
+    }
+    !crc
+}
+
+/// A PNG signature, a valid IHDR chunk for a w × h image of `color` type (0: gray),
+/// 8 bits, an empty IDAT and IEND: enough for a decoder to read the size.
+fn png_header(w: u32, h: u32, color: u8) -> Vec<u8> {
+    let mut chunk = b"IHDR".to_vec();
+    chunk.extend(w.to_be_bytes());
+    chunk.extend(h.to_be_bytes());
+    chunk.extend([8, color, 0, 0, 0]);
+    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+    png.extend(13u32.to_be_bytes());
+    png.extend(&chunk);
+    png.extend(crc32(&chunk).to_be_bytes());
+    for kind in [&b"IDAT"[..], b"IEND"] {
+        png.extend(0u32.to_be_bytes());
+        png.extend(kind);
+        png.extend(crc32(kind).to_be_bytes());
+    }
+    png
+}
+
+/// A JPEG with an EXIF APP1 segment saying `orientation` inserted after its SOI marker.
+fn with_exif_orientation(jpg: &[u8], orientation: u16) -> Vec<u8> {
+    let mut tiff = b"MM\x00\x2a\x00\x00\x00\x08".to_vec(); // big-endian, IFD at 8
+    tiff.extend(1u16.to_be_bytes()); // one entry
+    tiff.extend(0x0112u16.to_be_bytes()); // Orientation
+    tiff.extend(3u16.to_be_bytes()); // SHORT
+    tiff.extend(1u32.to_be_bytes());
+    tiff.extend(orientation.to_be_bytes());
+    tiff.extend([0, 0]);
+    tiff.extend(0u32.to_be_bytes()); // no next IFD
+    let mut app1 = b"Exif\x00\x00".to_vec();
+    app1.extend(tiff);
+    let mut out = jpg[..2].to_vec();
+    out.extend([0xFF, 0xE1]);
+    out.extend(((app1.len() + 2) as u16).to_be_bytes());
+    out.extend(app1);
+    out.extend(&jpg[2..]);
+    out
+}
+
+/// A frame whose EXIF orientation is 6 (stored rotated: turn it 90° clockwise to view)
+/// is read upright, as PIL's `exif_transpose` reads it.
+#[test]
+fn the_exif_orientation_is_applied() {
+    // 48 × 24, left half dark and right half bright.
+    let img =
+        image::RgbImage::from_fn(
+            48,
+            24,
+            |x, _| if x < 24 { image::Rgb([20, 20, 20]) } else { image::Rgb([230, 230, 230]) },
+        );
+    let mut jpg = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut jpg), image::ImageFormat::Jpeg).unwrap();
+    let plain = load_rgb(&write("upright.jpg", &jpg)).unwrap();
+    let turned = load_rgb(&write("exif6.jpg", &with_exif_orientation(&jpg, 6))).unwrap();
+    assert_eq!(plain.dimensions(), (48, 24));
+    assert_eq!(turned.dimensions(), (24, 48), "orientation 6 is read turned 90° clockwise");
+    assert_eq!(turned, image::imageops::rotate90(&plain), "the same pixels, turned");
+    // Turned clockwise, the stored left (dark) half is on top.
+    assert!(turned.get_pixel(12, 4).0[0] < 60 && turned.get_pixel(12, 44).0[0] > 200);
+    let same = load_rgb(&write("exif1.jpg", &with_exif_orientation(&jpg, 1))).unwrap();
+    assert_eq!(same, plain, "orientation 1 is upright");
+}
+
 #[test]
 fn broken_images_say_what_is_wrong_and_odd_ones_are_converted() {
     let not_image = write("notes.jpg", b"this is not a picture");
@@ -157,6 +232,13 @@ fn broken_images_say_what_is_wrong_and_odd_ones_are_converted() {
         .unwrap();
     let truncated = write("truncated.jpg", &jpg[..jpg.len() / 3]);
     assert!(load_rgb(&truncated).is_err());
+    // Cut inside its scan, a JPEG still decodes (the missing rows grey): it is refused.
+    let cut = write("cut.jpg", &jpg[..jpg.len() - 8]);
+    let err = load_rgb(&cut).unwrap_err().to_string();
+    assert!(err.contains("cut.jpg") && err.contains("truncated"), "{err}");
+    // Bytes after the end-of-image marker are allowed (some cameras append data).
+    let tail = write("tail.jpg", &[&jpg[..], b"trailing bytes"].concat());
+    assert_eq!(load_rgb(&tail).unwrap().dimensions(), (40, 30));
     // A PNG header claiming 100000 × 100000 pixels is refused before any decoding.
     let mut bomb = png.clone();
     bomb[16..20].copy_from_slice(&100_000u32.to_be_bytes());
@@ -164,6 +246,11 @@ fn broken_images_say_what_is_wrong_and_odd_ones_are_converted() {
     let bomb = write("bomb.png", &bomb);
     let err = load_rgb(&bomb).unwrap_err().to_string();
     assert!(err.contains("bomb.png"), "{err}");
+    // Sizes over the limits are refused from the header, naming the size and the limit.
+    let err = load_rgb(&write("wide.png", &png_header(20_000, 100, 0))).unwrap_err().to_string();
+    assert!(err.contains("wide.png") && err.contains("20000×100") && err.contains("16384"), "{err}");
+    let err = load_rgb(&write("big.png", &png_header(16_000, 12_000, 0))).unwrap_err().to_string();
+    assert!(err.contains("16000×12000") && err.contains("549 MiB") && err.contains("512 MiB"), "{err}");
     // Gray and RGBA images become RGB.
     let gray = temp("gray.png");
     image::GrayImage::from_pixel(8, 6, image::Luma([200])).save(&gray).unwrap();
