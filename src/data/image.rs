@@ -4,7 +4,7 @@
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
 use image::imageops::FilterType;
-use image::{ImageReader, Limits, RgbImage};
+use image::{ImageDecoder, ImageReader, Limits, RgbImage};
 use std::io::Cursor;
 use std::path::Path;
 
@@ -38,22 +38,9 @@ pub fn decode_rgb(bytes: &[u8], name: &str) -> Result<RgbImage> {
 /// viewers and PIL's `exif_transpose` do: a dash-cam frame stored sideways is seen as
 /// it was filmed).
 pub fn decode_any(bytes: &[u8], name: &str) -> Result<image::DynamicImage> {
-    let fail = |e: &dyn std::fmt::Display| Error::new(format!("{name}: {e}"));
-    let unreadable = |e: &dyn std::fmt::Display| fail(&format!("not a readable image ({e})"));
-    let reader = ImageReader::new(Cursor::new(bytes)).with_guessed_format().map_err(|e| fail(&e))?;
-    let format = reader.format();
-    let mut decoder = reader.into_decoder().map_err(|e| unreadable(&e))?;
-    check_size(image::ImageDecoder::dimensions(&decoder), name)?;
-    let mut limits = Limits::default();
-    limits.max_image_width = Some(MAX_SIDE);
-    limits.max_image_height = Some(MAX_SIDE);
-    limits.max_alloc = Some(MAX_DECODE_BYTES);
-    image::ImageDecoder::set_limits(&mut decoder, limits).map_err(|e| unreadable(&e))?;
-    let orientation =
-        image::ImageDecoder::orientation(&mut decoder).unwrap_or(image::metadata::Orientation::NoTransforms);
-    if format == Some(image::ImageFormat::Jpeg) && !jpeg_is_complete(bytes) {
-        return Err(fail(&"the JPEG ends before its end-of-image marker: the file is truncated"));
-    }
+    let unreadable = |e: &dyn std::fmt::Display| Error::new(format!("{name}: not a readable image ({e})"));
+    let mut decoder = checked_decoder(bytes, name)?;
+    let orientation = decoder.orientation().unwrap_or(image::metadata::Orientation::NoTransforms);
     let decoded = quietly_catching_panics(|| image::DynamicImage::from_decoder(decoder));
     let mut img = match decoded {
         Ok(Ok(img)) => img,
@@ -64,6 +51,36 @@ pub fn decode_any(bytes: &[u8], name: &str) -> Result<image::DynamicImage> {
     };
     img.apply_orientation(orientation);
     Ok(img)
+}
+
+/// The checks of [`decode_any`] that need no decoding, on a file: it reads, its format
+/// and header are readable, its size is within the limits, and a JPEG is complete. A
+/// training run makes them on every frame before it writes anything.
+pub fn check_file(path: &Path) -> Result<()> {
+    let bytes = std::fs::read(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
+    checked_decoder(&bytes, &path.display().to_string()).map(drop)
+}
+
+/// A decoder for `bytes` whose header has been read and checked (size, limits, a JPEG's
+/// end), ready to decode within [`MAX_DECODE_BYTES`].
+fn checked_decoder<'a>(bytes: &'a [u8], name: &str) -> Result<impl ImageDecoder + 'a> {
+    let fail = |e: &dyn std::fmt::Display| Error::new(format!("{name}: {e}"));
+    let unreadable = |e: &dyn std::fmt::Display| fail(&format!("not a readable image ({e})"));
+    let reader = ImageReader::new(Cursor::new(bytes)).with_guessed_format().map_err(|e| fail(&e))?;
+    let format = reader.format();
+    let mut decoder = quietly_catching_panics(|| reader.into_decoder())
+        .map_err(|m| unreadable(&format!("the decoder failed: {m}")))?
+        .map_err(|e| unreadable(&e))?;
+    check_size(decoder.dimensions(), name)?;
+    let mut limits = Limits::default();
+    limits.max_image_width = Some(MAX_SIDE);
+    limits.max_image_height = Some(MAX_SIDE);
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    decoder.set_limits(limits).map_err(|e| unreadable(&e))?;
+    if format == Some(image::ImageFormat::Jpeg) && !jpeg_is_complete(bytes) {
+        return Err(fail(&"the JPEG ends before its end-of-image marker: the file is truncated"));
+    }
+    Ok(decoder)
 }
 
 /// Refuses, from the header alone, an image of zero size, with a side over [`MAX_SIDE`],

@@ -55,16 +55,19 @@ impl FolderLock {
         Ok(FolderLock { _file: file, dir: dir.to_path_buf(), created })
     }
 
-    /// For a run refused after the lock: the folder as it was, if the lock made it and
-    /// nothing else was written there (nothing a refused run made is left behind).
+    /// For a run refused after the lock: the folder as it was when nothing else was
+    /// written there: the lock file removed, and the folder too if the lock made it
+    /// (nothing a refused run made is left behind).
     pub fn undo(self) {
         let lock = self.dir.join(LOCK_FILE);
         let only_lock = std::fs::read_dir(&self.dir)
             .map(|entries| entries.flatten().all(|e| e.file_name() == LOCK_FILE))
             .unwrap_or(false);
-        if self.created && only_lock {
+        if only_lock {
             let _ = std::fs::remove_file(&lock);
-            let _ = std::fs::remove_dir(&self.dir);
+            if self.created {
+                let _ = std::fs::remove_dir(&self.dir);
+            }
         }
     }
 }

@@ -115,6 +115,18 @@ impl Run {
         let units = if cfg.pair_twins { Some(agree(&*dist, twin_units(&cfg, &train_set, log))?) } else { None };
         parallel::check_ranks(&*dist, &cfg, &train_set, &val_set)?;
         if !resume {
+            agree(&*dist, if lead { check_frames(&train_set, &val_set) } else { Ok(()) })?;
+        }
+        // The model and its initial weights before anything is written: a missing or
+        // mismatched --weights file leaves the folder as it was.
+        let mut store = ParamStore::<f32>::new();
+        let model = RiaModel::new(&mut store, model_config(&cfg)?, &mut Rng::new(cfg.seed));
+        // A run killed before its first checkpoint resumes from the beginning.
+        let checkpoint = resume && paths.state().exists();
+        if let (false, Some(init)) = (checkpoint, &cfg.weights) {
+            agree(&*dist, load_initial_weights(&mut store, init, log))?;
+        }
+        if !resume {
             let prepared = if lead {
                 prepare_run_folder(&paths.dir).and_then(|_| crate::io::write_json(&paths.config(), &cfg))
             } else {
@@ -123,16 +135,12 @@ impl Run {
             agree(&*dist, prepared)?;
         }
         parallel::check_shared_folder(&*dist, &paths)?;
-        let mut store = ParamStore::<f32>::new();
-        let model = RiaModel::new(&mut store, model_config(&cfg)?, &mut Rng::new(cfg.seed));
         let mut optimizer = OptimizerState::new(cfg.optimizer, cfg.lr, cfg.momentum, cfg.weight_decay);
         let mut progress = Progress::start(cfg.lr);
         if cfg.schedule == ScheduleKind::Plateau {
             progress.plateau =
                 Some(ReduceOnPlateau { factor: cfg.gamma, patience: cfg.patience, ..ReduceOnPlateau::new() });
         }
-        // A run killed before its first checkpoint resumes from the beginning.
-        let checkpoint = resume && paths.state().exists();
         if checkpoint {
             progress = agree(&*dist, load_state(&paths.state(), &mut optimizer, &mut store))?;
             if progress.epoch < cfg.epochs {
@@ -141,9 +149,6 @@ impl Run {
             }
         } else if resume {
             writeln!(log, "no checkpoint in {} yet: starting the run from the beginning", paths.dir.display()).ok();
-        }
-        if let (false, Some(init)) = (checkpoint, &cfg.weights) {
-            agree(&*dist, load_initial_weights(&mut store, init, log))?;
         }
         crate::dist::broadcast_store(&*dist, &mut store, true, true)?;
         if cfg.freeze_encoder {
@@ -526,6 +531,16 @@ fn check_run_folder(dir: &Path, force: bool) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Every frame's file read and its header checked (`data::image::check_file`: format,
+/// size, a JPEG's end) before a new run writes anything, so that a corrupt frame is
+/// refused with nothing left behind; the first bad one in split order is named.
+fn check_frames(train: &[Sample], val: &[Sample]) -> Result<()> {
+    use rayon::prelude::*;
+    let checked: Vec<Result<()>> =
+        train.par_iter().chain(val.par_iter()).map(|s| crate::data::image::check_file(&s.image)).collect();
+    checked.into_iter().collect()
 }
 
 /// The run folder, made or (with --force, checked before) cleared of a previous run's

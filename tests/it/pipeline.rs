@@ -738,3 +738,55 @@ fn eval_reports_skipped_images_and_accepts_strict_images() {
     assert!(ok && std::fs::read_to_string(&json).unwrap().starts_with('{'), "{out}{err}");
     std::fs::remove_dir_all(&data).unwrap();
 }
+
+/// A new run refused at set-up leaves nothing behind: a missing --weights file, weights
+/// of another architecture and a corrupt frame are each found before the first write,
+/// so the folder is as it was (absent, or empty) and the corrected command runs.
+#[test]
+fn a_refused_run_leaves_nothing_behind() {
+    let data = dir("refused-data");
+    let (ok, out, err) = ria(&["generate", "--out", s(&data), "--count", "12", "--size", "64x96", "--seed", "4"]);
+    assert!(ok, "{out}{err}");
+    let absent = dir("refused-run");
+    let empty = dir("refused-empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/demo.safetensors");
+    let train = |out: &Path, extra: &[&str]| {
+        let mut args = vec!["train", "--data", s(&data), "--out", s(out), "--epochs", "1"];
+        args.extend(TINY);
+        args.extend(extra);
+        ria(&args)
+    };
+    let cases: [(&[&str], &str); 2] = [
+        (&["--weights", "/no/such/init.safetensors"], "init.safetensors"),
+        (&["--weights", s(&demo)], "demo.safetensors"),
+    ];
+    for (extra, named) in cases {
+        for out in [&absent, &empty] {
+            let (ok, _, err) = train(out, extra);
+            assert!(!ok && err.contains(named), "{extra:?}: {err}");
+            assert!(!absent.exists(), "{extra:?}: the refused run left {}", absent.display());
+            assert_eq!(
+                std::fs::read_dir(&empty).unwrap().count(),
+                0,
+                "{extra:?}: the refused run wrote into the folder"
+            );
+        }
+    }
+    // A corrupt frame (a JPEG cut short) is found before anything is written.
+    let labels = std::fs::read_to_string(data.join("train_25k_images_reasons.json")).unwrap();
+    let labels: serde_json::Value = serde_json::from_str(&labels).unwrap();
+    let frame = data.join("lastframe/data").join(labels[0]["file_name"].as_str().unwrap());
+    let bytes = std::fs::read(&frame).unwrap();
+    std::fs::write(&frame, &bytes[..bytes.len() / 2]).unwrap();
+    let name = frame.file_name().unwrap().to_str().unwrap().to_string();
+    let (ok, _, err) = train(&absent, &[]);
+    assert!(!ok && err.contains(&name) && err.contains("truncated"), "{err}");
+    assert!(!absent.exists(), "the refused run left {}", absent.display());
+    std::fs::write(&frame, &bytes).unwrap();
+    let (ok, out, err) = train(&absent, &[]);
+    assert!(ok, "the corrected command runs: {out}{err}");
+    for d in [&data, &absent, &empty] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
