@@ -50,3 +50,14 @@ impl Rng {
         }
     }
 }
+
+/// FNV-1a, 64 bits, of `bytes`: the fingerprints of caches and ranks' settings (not a
+/// cryptographic hash: it guards against mistakes, not adversaries).
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    fnv1a64_continue(0xcbf2_9ce4_8422_2325, bytes)
+}
+
+/// FNV-1a continued from the digest `h` of what came before.
+pub fn fnv1a64_continue(h: u64, bytes: &[u8]) -> u64 {
+    bytes.iter().fold(h, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
+}

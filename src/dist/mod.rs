@@ -216,11 +216,8 @@ pub fn check_same(dist: &dyn Collective, what: &str, value: u64, detail: &str) -
     )))
 }
 
-/// FNV-1a, 64 bits: the fingerprint `check_same` compares (not a cryptographic hash:
-/// it guards against mistakes, not adversaries).
-pub fn fingerprint(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3))
-}
+/// The fingerprint `check_same` compares: FNV-1a, 64 bits (`rng::fnv1a64`).
+pub use crate::rng::fnv1a64 as fingerprint;
 
 /// Time a rank spends communicating, against the rest of its step.
 #[derive(Clone, Copy, Debug, Default)]

@@ -16,15 +16,7 @@ use crate::tensor::Tensor;
 use ria_kernels::dropout::uniform;
 use ria_kernels::Float;
 
-/// FNV-1a, 64 bits.
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
+pub use crate::rng::fnv1a64;
 
 /// The value of element i of the entry `name` with shape `dims` under the rule above.
 fn seeded_values(name: &str, dims: &[usize], is_batchnorm: bool) -> Vec<f64> {

@@ -43,6 +43,52 @@ pub struct FeatureCache {
 /// (shard index, its regions, its attention targets)
 type LoadedShard = (usize, Tensor<f32>, Option<Tensor<f32>>);
 
+/// What every shard's features depend on besides its frames: the encoder's
+/// configuration, the frame size and a digest of every encoder tensor (weights and batch
+/// norm statistics). The bits do not depend on the CPU's vector unit (tests/it/golden.rs),
+/// so it is not part of the key.
+fn encoder_key(model: &RiaModel, store: &ParamStore<f32>) -> String {
+    let cfg = &model.cfg;
+    let mut digest = crate::rng::fnv1a64(b"");
+    for e in store.entries().iter().filter(|e| e.name.starts_with("encoder.")) {
+        let bytes: &[u8] = bytemuck::cast_slice(&e.value.data);
+        digest = crate::rng::fnv1a64_continue(digest, e.name.as_bytes());
+        digest = crate::rng::fnv1a64_continue(digest, bytes);
+    }
+    format!("{:?} {}x{} weights {digest:016x}", cfg.encoder, cfg.image_h, cfg.image_w)
+}
+
+/// A shard's key: everything that made its bytes. Its frames (each image's name, size
+/// and modification time; with targets, each mask's too), the encoder (`encoder_key`),
+/// the grid and whether it holds attention targets. A shard whose stored key differs in
+/// any of them is recomputed, and the log says which.
+fn shard_key(
+    encoder: &str,
+    frames: &[Sample],
+    (h, w): (usize, usize),
+    target_shape: Option<[usize; 2]>,
+    with_masks: bool,
+) -> Result<BTreeMap<String, String>> {
+    let stamp = |p: &Path| -> Result<String> {
+        let meta = std::fs::metadata(p).map_err(|e| Error::new(format!("{}: {e}", p.display())))?;
+        let modified = meta.modified().ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok());
+        Ok(format!("{} {} {}", p.display(), meta.len(), modified.map_or(0, |d| d.as_nanos())))
+    };
+    let mut files = Vec::new();
+    for s in frames {
+        files.push(stamp(&s.image)?);
+        if let (true, Some(mask)) = (with_masks, &s.mask) {
+            files.push(stamp(mask)?);
+        }
+    }
+    Ok(BTreeMap::from([
+        ("files".to_string(), files.join("\n")),
+        ("encoder".to_string(), encoder.to_string()),
+        ("grid".to_string(), format!("{h}x{w}")),
+        ("targets".to_string(), target_shape.map_or("none".into(), |[r, s]| format!("{r}x{s}"))),
+    ]))
+}
+
 impl FeatureCache {
     fn shard_path(dir: &Path, split: &str, k: usize) -> PathBuf {
         dir.join(format!("{split}_{k:05}.safetensors"))
@@ -71,18 +117,19 @@ impl FeatureCache {
         let row_shape = vec![h * w, cfg.encoder.feature_dim()];
         let target_shape = targets.map(|v| [v.reason_count(), h * w]);
         let shards = samples.len().div_ceil(SHARD);
+        let encoder = encoder_key(model, store);
         let mut computed = 0;
         for k in (rank..shards).step_by(ranks.max(1)) {
             let path = Self::shard_path(dir, split, k);
             let frames = &samples[k * SHARD..((k + 1) * SHARD).min(samples.len())];
-            // What a shard is valid for: its frames, the grid, whether it holds targets.
-            let key = BTreeMap::from([
-                ("files".to_string(), frames.iter().map(|s| s.file_name.as_str()).collect::<Vec<_>>().join("\n")),
-                ("grid".to_string(), format!("{h}x{w}")),
-                ("targets".to_string(), target_shape.map_or("none".into(), |[r, s]| format!("{r}x{s}"))),
-            ]);
-            if path.exists() && crate::weights::read_metadata(&path).ok().as_ref() == Some(&key) {
-                continue;
+            let key = shard_key(&encoder, frames, (h, w), target_shape, targets.is_some())?;
+            match crate::weights::read_metadata(&path).ok() {
+                Some(found) if found == key => continue,
+                Some(found) if path.exists() => {
+                    let why = key.keys().find(|k| found.get(*k) != key.get(*k)).map_or("its key", |k| k.as_str());
+                    writeln!(log, "feature cache: {} was made for another {why}: recomputing it", path.display()).ok();
+                }
+                _ => {}
             }
             let mut rows = Vec::new();
             let mut target_rows = Vec::new();

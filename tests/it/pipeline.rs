@@ -790,3 +790,46 @@ fn a_refused_run_leaves_nothing_behind() {
         std::fs::remove_dir_all(d).unwrap();
     }
 }
+
+/// The feature cache is keyed by everything that made it: a run retrained into the same
+/// folder with another encoder recomputes every shard and says why, giving the weights
+/// of a fresh run with those settings; the same settings again reuse the shards; a frame
+/// file that changed recomputes its shard.
+#[test]
+fn a_stale_feature_cache_is_recomputed_and_says_why() {
+    let data = dir("stale-cache-data");
+    assert!(ria(&["generate", "--out", s(&data), "--count", "30", "--size", "64x96", "--seed", "9"]).0);
+    let (run, fresh) = (dir("stale-cache-run"), dir("stale-cache-fresh"));
+    let train = |out: &Path, width: &str, seed: &str| {
+        let mut args =
+            vec!["train", "--data", s(&data), "--out", s(out), "--epochs", "1", "--freeze-encoder", "--force"];
+        args.extend(TINY.chunks(2).filter(|f| f[0] != "--width").flatten());
+        args.extend(["--width", width, "--seed", seed]);
+        let (ok, out, err) = ria(&args);
+        assert!(ok, "{out}{err}");
+        err
+    };
+    let err = train(&run, "0.35", "2022");
+    assert!(err.contains("(21 computed now)"), "{err}");
+    let err = train(&run, "0.5", "5");
+    assert!(err.contains("was made for another encoder: recomputing it") && err.contains("(21 computed now)"), "{err}");
+    train(&fresh, "0.5", "5");
+    let model = |d: &Path| std::fs::read(d.join("model.safetensors")).unwrap();
+    assert!(model(&run) == model(&fresh), "the retrained run differs from a fresh one with the same settings");
+    let shard = |d: &Path| std::fs::read(d.join("cache/train_00000.safetensors")).unwrap();
+    assert!(shard(&run) == shard(&fresh), "the recomputed shard differs from a fresh one");
+    let err = train(&run, "0.5", "5");
+    assert!(err.contains("(0 computed now)") && !err.contains("recomputing"), "the same settings reuse it: {err}");
+    // A frame file rewritten (new bytes, so a new size or time) recomputes its shard.
+    let labels = std::fs::read_to_string(data.join("train_25k_images_reasons.json")).unwrap();
+    let labels: serde_json::Value = serde_json::from_str(&labels).unwrap();
+    let frame = data.join("lastframe/data").join(labels[0]["file_name"].as_str().unwrap());
+    let img = image::open(&frame).unwrap().to_rgb8();
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    img.save_with_format(&frame, image::ImageFormat::Jpeg).unwrap();
+    let err = train(&run, "0.5", "5");
+    assert!(err.contains("made for another files: recomputing it"), "{err}");
+    for d in [&data, &run, &fresh] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
