@@ -38,6 +38,10 @@ pub struct ReproduceArgs {
     /// Resamples of the test frames for each figure's 95 % interval (0: no intervals).
     #[arg(long, default_value_t = 1000)]
     pub bootstrap: usize,
+    /// Remove and recompute the runs in --out that were made for other data or settings
+    /// (without it they are refused, naming what differs).
+    #[arg(long)]
+    pub force: bool,
 }
 
 pub fn run(args: &ReproduceArgs) -> Result<()> {
@@ -51,6 +55,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         audit_count: args.audit_count,
         seeds: args.seeds,
         bootstrap: args.bootstrap,
+        force: args.force,
     };
     if cfg.resnet50.is_none() || cfg.mobilenet_v2.is_none() {
         eprintln!(

@@ -101,6 +101,8 @@ pub struct ReproduceConfig {
     pub seeds: usize,
     /// Resamples of the test frames for the intervals (0: none).
     pub bootstrap: usize,
+    /// Remove and recompute the runs made for other data or settings (else refused).
+    pub force: bool,
 }
 
 /// One row of Table 2 over its seeds, in the order of `COLUMNS`.
@@ -214,6 +216,21 @@ pub fn reproduce(cfg: &ReproduceConfig, stop: &AtomicBool, log: &mut dyn Write) 
             return Err(Error::new(format!("{}: no such weights file", w.display())));
         }
     }
+    // Runs already in `out` count only when they were made for these data and settings.
+    let labels = labels_digest(&cfg.data)?;
+    for train in trains.iter().flatten() {
+        let Some(differences) = stale(train, &labels)? else { continue };
+        let dir = &train.out;
+        if !cfg.force {
+            return Err(Error::new(format!(
+                "{} was computed for other {}: pass --force to recompute it, or another --out",
+                dir.display(),
+                differences.join(", ")
+            )));
+        }
+        writeln!(log, "{} was computed for other {}: recomputing it", dir.display(), differences.join(", ")).ok();
+        std::fs::remove_dir_all(dir).map_err(|e| Error::new(format!("removing {}: {e}", dir.display())))?;
+    }
     std::fs::create_dir_all(&cfg.out).map_err(|e| Error::new(format!("creating {}: {e}", cfg.out.display())))?;
     let mut rows = Vec::new();
     let total = TABLE2.len() * cfg.seeds;
@@ -222,7 +239,7 @@ pub fn reproduce(cfg: &ReproduceConfig, stop: &AtomicBool, log: &mut dyn Write) 
         for (k, train_cfg) in runs.into_iter().enumerate() {
             let n = i * cfg.seeds + k + 1;
             writeln!(log, "\n[{n}/{total}] {} seed {} in {}", row.name, train_cfg.seed, train_cfg.out.display()).ok();
-            match run_seed(cfg, train_cfg, k == 0, stop, log)? {
+            match run_seed(cfg, train_cfg, k == 0, &labels, stop, log)? {
                 Some(run) => done.push(run),
                 None => return Ok(None),
             }
@@ -238,6 +255,77 @@ pub fn reproduce(cfg: &ReproduceConfig, stop: &AtomicBool, log: &mut dyn Write) 
 /// The row's settings with seed `seed` and its folder.
 fn seeded(first: &TrainConfig, seed: u64, cfg: &ReproduceConfig, row: &PaperRow) -> TrainConfig {
     TrainConfig { seed, out: cfg.out.join(row.slug).join(format!("seed-{seed}")), ..first.clone() }
+}
+
+/// The file in each run's folder that says what it was computed for.
+const KEY_FILE: &str = "reproduce-key.json";
+
+/// What a run was computed for: its training settings (without `force`, and without
+/// `out`, which is the folder itself) and a digest of the data's label files.
+#[derive(Debug, PartialEq, Serialize, serde::Deserialize)]
+struct RunKey {
+    settings: serde_json::Map<String, serde_json::Value>,
+    labels: String,
+}
+
+impl RunKey {
+    fn of(train: &TrainConfig, labels: &str) -> Result<RunKey> {
+        let value = serde_json::to_value(train).map_err(|e| Error::new(e.to_string()))?;
+        Ok(RunKey { settings: comparable(value), labels: labels.to_string() })
+    }
+}
+
+/// A settings object without the entries that do not change what a run computes.
+fn comparable(value: serde_json::Value) -> serde_json::Map<String, serde_json::Value> {
+    let mut map = value.as_object().cloned().unwrap_or_default();
+    map.remove("force");
+    map.remove("out");
+    map
+}
+
+/// FNV-1a of every label file of the data set (each split's actions and reasons, and the
+/// generator's scenes.jsonl when there is one), by name: what the rows' figures depend on
+/// besides the images.
+fn labels_digest(data: &Path) -> Result<String> {
+    let mut digest = crate::rng::fnv1a64(b"");
+    let mut names: Vec<String> = crate::data::bddoia::SPLITS
+        .iter()
+        .flat_map(|split| ["actions", "reasons"].map(|kind| format!("{split}_25k_images_{kind}.json")))
+        .collect();
+    names.push("scenes.jsonl".into());
+    for name in names {
+        let path = data.join(&name);
+        let Ok(bytes) = std::fs::read(&path) else { continue };
+        digest = crate::rng::fnv1a64_continue(digest, name.as_bytes());
+        digest = crate::rng::fnv1a64_continue(digest, &bytes);
+    }
+    Ok(format!("{digest:016x}"))
+}
+
+/// What differs between what `train.out` was computed for and what is asked now (the
+/// settings by name, "data labels"), or None when it holds no run or the same one. A
+/// folder with a checkpoint but no key yet (a training interrupted before it finished)
+/// is compared by its config.json.
+fn stale(train: &TrainConfig, labels: &str) -> Result<Option<Vec<String>>> {
+    let dir = &train.out;
+    let wanted = RunKey::of(train, labels)?;
+    let found = if dir.join(KEY_FILE).is_file() {
+        read_json::<RunKey>(&dir.join(KEY_FILE))?
+    } else if dir.join("config.json").is_file() {
+        RunKey { settings: comparable(read_json(&dir.join("config.json"))?), labels: labels.to_string() }
+    } else {
+        return Ok(None);
+    };
+    let mut differences: Vec<String> = wanted
+        .settings
+        .iter()
+        .filter(|(name, value)| found.settings.get(*name) != Some(value))
+        .map(|(name, _)| name.clone())
+        .collect();
+    if found.labels != wanted.labels {
+        differences.push("data labels".into());
+    }
+    Ok((!differences.is_empty()).then_some(differences))
 }
 
 /// One finished run: its folder, its evaluation (eval.json) with its frames, and (the
@@ -257,10 +345,12 @@ fn run_seed(
     cfg: &ReproduceConfig,
     train_cfg: TrainConfig,
     audited: bool,
+    labels: &str,
     stop: &AtomicBool,
     log: &mut dyn Write,
 ) -> Result<Option<SeedRun>> {
     let dir = train_cfg.out.clone();
+    let key = RunKey::of(&train_cfg, labels)?;
     let (eval_path, audit_path) = (dir.join("eval.json"), dir.join("audit.json"));
     let (split, seed) = (train_cfg.split, train_cfg.seed);
     if !eval_path.is_file() {
@@ -273,6 +363,7 @@ fn run_seed(
         if let Outcome::Interrupted { .. } = outcome {
             return Ok(None);
         }
+        crate::io::write_json(&dir.join(KEY_FILE), &key)?;
     }
     let (model, mut store) = RiaModel::load(&dir.join("model.safetensors"))?;
     let vocab = model.vocabulary()?;

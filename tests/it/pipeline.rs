@@ -665,7 +665,6 @@ fn reproduce_trains_the_three_rows_and_continues_after_an_interruption() {
     let (ok, _, err) =
         ria(&["reproduce", "--data", s(&data), "--out", s(&out), "--config", s(&settings), "--seeds", "2"]);
     assert!(ok && !err.contains("epoch 1/2"), "{err}");
-
     // Interrupted at its first step, then run again: the same weights.
     let again = dir("reproduce-again");
     let cfg = ReproduceConfig {
@@ -678,6 +677,7 @@ fn reproduce_trains_the_three_rows_and_continues_after_an_interruption() {
         audit_count: 0,
         seeds: 1,
         bootstrap: 0,
+        force: false,
     };
     let mut log = Vec::new();
     assert!(reproduce(&cfg, &AtomicBool::new(true), &mut log).unwrap().is_none());
@@ -690,6 +690,30 @@ fn reproduce_trains_the_three_rows_and_continues_after_an_interruption() {
         let b = std::fs::read(again.join(row.slug).join("seed-2022/model.safetensors")).unwrap();
         assert!(a == b, "{}: the interrupted reproduction ended with other weights", row.name);
     }
+    // Other data, or other settings, into the same folder: refused before anything runs,
+    // naming what differs, never printed under the new label; --force recomputes.
+    let other = dir("reproduce-other-data");
+    assert!(ria(&["generate", "--out", s(&other), "--count", "30", "--size", "64x96", "--seed", "9"]).0);
+    let before = std::fs::read(out.join("reproduce.json")).unwrap();
+    let again_with = |data: &Path, settings: &Path, extra: &[&str]| {
+        let base = ["reproduce", "--data", s(data), "--out", s(&out), "--config", s(settings), "--seeds", "2"];
+        ria(&[&base[..], &["--audit-count", "0", "--bootstrap", "0"], extra].concat())
+    };
+    let (ok, stdout, err) = again_with(&other, &settings, &[]);
+    assert!(!ok && err.contains("computed for other data, data labels: pass --force"), "{err}");
+    assert!(!stdout.contains("Table 2"), "{stdout}");
+    let lr = dir("reproduce-lr.json");
+    let text = std::fs::read_to_string(&settings).unwrap().replace("0.003", "0.002");
+    std::fs::write(&lr, text).unwrap();
+    let (ok, _, err) = again_with(&data, &lr, &[]);
+    assert!(!ok && err.contains("computed for other lr: pass --force"), "{err}");
+    assert_eq!(std::fs::read(out.join("reproduce.json")).unwrap(), before, "nothing was written");
+    let (ok, stdout, err) = again_with(&other, &settings, &["--force"]);
+    assert!(ok && err.contains("recomputing it") && err.contains("epoch 2/2"), "{stdout}{err}");
+    let (ok, _, err) = again_with(&other, &settings, &[]);
+    assert!(ok && !err.contains("epoch 1/2"), "the recomputed runs are reused: {err}");
+    std::fs::remove_dir_all(&other).unwrap();
+
     // Settings that do not fit an encoder are refused before anything runs.
     let bad = dir("reproduce-bad.json");
     std::fs::write(&bad, r#"{"width": 0.25}"#).unwrap();
