@@ -2,15 +2,22 @@
 # Runs one fuzz target for a while on the committed corpus, then minimizes the corpus
 # and packs it again (fuzz/corpus/TARGET.tar.gz). Needs a nightly toolchain and
 # cargo-fuzz (`cargo install cargo-fuzz`); ria itself never does.
-#   tools/fuzz.sh checkpoint|dataset_json|image [SECONDS, default 600]
+#   tools/fuzz.sh TARGET [SECONDS, default 600]
+# TARGET: checkpoint, dataset_json, image, train_config, reason_mask, eval_json, scenes,
+# run_folder (fuzz/fuzz_targets/; each file's header says what it checks).
 set -euo pipefail
 cd "$(dirname "$0")/../fuzz"
-target=${1:?usage: tools/fuzz.sh checkpoint|dataset_json|image [SECONDS]}
+target=${1:?usage: tools/fuzz.sh TARGET [SECONDS]}
 seconds=${2:-600}
 case $target in
   checkpoint) max_len=45000 ;;
   dataset_json) max_len=45000 ;;
   image) max_len=8192 ;;
+  train_config) max_len=4096 ;;
+  reason_mask) max_len=8192 ;;
+  eval_json) max_len=16384 ;;
+  scenes) max_len=16384 ;;
+  run_folder) max_len=65536 ;;
   *) echo "unknown target $target" >&2; exit 2 ;;
 esac
 work=$(mktemp -d)

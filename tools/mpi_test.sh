@@ -3,7 +3,8 @@
 # missing, builds ria with `--features mpi` (its binary copied to target/mpi/ria),
 # and checks:
 #   1. `mpirun -n 2 ria train` trains the weights `ria train --simulate-ranks 2` trains, bit for bit;
-#   2. a rank killed with SIGKILL stops the job with a message naming it, and `--resume`
+#   2. a second job on a running job's folder is refused by its lock; a rank killed with
+#      SIGKILL stops the job with a message naming it, and `--resume`
 #      then ends with the uninterrupted run's weights, bit for bit;
 #   3. refused setups: more ranks than frames in a batch; a ria built without MPI under mpirun.
 # MPICH runs as root without further settings (Open MPI would need
@@ -59,7 +60,13 @@ mpirun -n 2 "$mpi_ria" train "${common[@]}" --batch-size 6 --out "$work/killed" 
 job=$!
 for _ in $(seq 1 600); do [[ -e "$work/killed/state.safetensors" ]] && break; sleep 0.05; done
 [[ -e "$work/killed/state.safetensors" ]] || fail "no checkpoint appeared"
-sleep 1.5  # a few steps and checkpoints more
+# One writer per run folder: a second job on the running job's folder is refused.
+if mpirun -n 2 "$mpi_ria" train --resume "$work/killed" > "$work/second.log" 2>&1; then
+  fail "a second mpirun job wrote the folder of a running one"
+fi
+grep -q "is in use by ria (pid" "$work/second.log" || { cat "$work/second.log"; fail "the second job was not refused by the lock"; }
+echo "   a second job on its folder while it runs: refused ($(grep -o 'in use by ria (pid [0-9]* on host [^)]*)' "$work/second.log" | head -n 1))"
+kill -0 "$job" 2>/dev/null || fail "the run ended before the kill (the second job took too long)"
 rank1=""
 for pid in $(pgrep -f "$work/killed" || true); do
   if tr '\0' '\n' < "/proc/$pid/environ" 2>/dev/null | grep -qx "PMI_RANK=1"; then rank1=$pid; fi

@@ -32,14 +32,18 @@ pub struct CompareArgs {
 /// The frames of an eval JSON.
 pub fn predictions(path: &Path) -> Result<Vec<Prediction>> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
-    let value: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
+    predictions_of(&text, &path.display().to_string())
+}
+
+/// The frames of an eval JSON held in memory (`name` names it in errors): what the
+/// eval-JSON fuzz target drives.
+pub fn predictions_of(text: &str, name: &str) -> Result<Vec<Prediction>> {
+    let value: serde_json::Value = serde_json::from_str(text).map_err(|e| Error::new(format!("{name}: {e}")))?;
     let frames = value.get("predictions").cloned().ok_or_else(|| {
-        Error::new(format!("{}: no \"predictions\": not an evaluation written by ria eval --json", path.display()))
+        Error::new(format!("{name}: no \"predictions\": not an evaluation written by ria eval --json"))
     })?;
-    serde_json::from_value(frames).map_err(|e| {
-        Error::new(format!("{}: its predictions: {e} (written by an older ria? evaluate again)", path.display()))
-    })
+    serde_json::from_value(frames)
+        .map_err(|e| Error::new(format!("{name}: its predictions: {e} (written by an older ria? evaluate again)")))
 }
 
 pub fn run(args: &CompareArgs) -> Result<()> {

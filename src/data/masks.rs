@@ -53,11 +53,16 @@ impl ReasonMasks {
     /// colour image converted to gray would not keep its bits).
     pub fn load(path: &Path) -> Result<ReasonMasks> {
         let bytes = std::fs::read(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
-        let img = crate::data::image::decode_any(&bytes, &path.display().to_string())?;
+        Self::decode(&bytes, &path.display().to_string())
+    }
+
+    /// [`ReasonMasks::load`] on bytes held in memory (`name` names them in errors): what
+    /// the reason-mask fuzz target drives.
+    pub fn decode(bytes: &[u8], name: &str) -> Result<ReasonMasks> {
+        let img = crate::data::image::decode_any(bytes, name)?;
         let image::DynamicImage::ImageLuma8(gray) = img else {
             return Err(Error::new(format!(
-                "{}: a reason mask must be an 8-bit grayscale PNG (bit r for reason r), this one is {:?}",
-                path.display(),
+                "{name}: a reason mask must be an 8-bit grayscale PNG (bit r for reason r), this one is {:?}",
                 img.color()
             )));
         };

@@ -216,6 +216,25 @@ pub fn reproduce(cfg: &ReproduceConfig, stop: &AtomicBool, log: &mut dyn Write) 
             return Err(Error::new(format!("{}: no such weights file", w.display())));
         }
     }
+    // One reproduction writes a folder at a time: the lock is held until the end (each
+    // run also holds its own folder's).
+    let lock = crate::train::lock::FolderLock::acquire(&cfg.out)?;
+    match reproduce_locked(cfg, trains, stop, log) {
+        Err(e) => {
+            lock.undo();
+            Err(e)
+        }
+        done => done,
+    }
+}
+
+/// [`reproduce`] with the folder held.
+fn reproduce_locked(
+    cfg: &ReproduceConfig,
+    trains: Vec<Vec<TrainConfig>>,
+    stop: &AtomicBool,
+    log: &mut dyn Write,
+) -> Result<Option<Reproduction>> {
     // Runs already in `out` count only when they were made for these data and settings.
     let labels = labels_digest(&cfg.data)?;
     for train in trains.iter().flatten() {
@@ -231,7 +250,6 @@ pub fn reproduce(cfg: &ReproduceConfig, stop: &AtomicBool, log: &mut dyn Write) 
         writeln!(log, "{} was computed for other {}: recomputing it", dir.display(), differences.join(", ")).ok();
         std::fs::remove_dir_all(dir).map_err(|e| Error::new(format!("removing {}: {e}", dir.display())))?;
     }
-    std::fs::create_dir_all(&cfg.out).map_err(|e| Error::new(format!("creating {}: {e}", cfg.out.display())))?;
     let mut rows = Vec::new();
     let total = TABLE2.len() * cfg.seeds;
     for (i, (row, runs)) in TABLE2.iter().zip(trains).enumerate() {

@@ -185,15 +185,25 @@ impl TrainConfig {
     /// settings (every field optional, unknown names refused), then `flags` (a JSON
     /// object of the settings given on the command line, by the same names).
     pub fn merge(file: Option<&Path>, flags: serde_json::Value) -> Result<TrainConfig> {
-        let mut settings = match file {
+        match file {
             Some(path) => {
                 let text = std::fs::read_to_string(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
-                serde_json::from_str::<serde_json::Value>(&text)
-                    .map_err(|e| Error::new(format!("{}: {e}", path.display())))?
+                Self::merge_text(Some(&text), &path.display().to_string(), flags)
+            }
+            None => Self::merge_text(None, "the settings", flags),
+        }
+    }
+
+    /// [`TrainConfig::merge`] with the file's text held in memory (`source` names it in
+    /// errors): what the configuration fuzz target drives.
+    pub fn merge_text(text: Option<&str>, source: &str, flags: serde_json::Value) -> Result<TrainConfig> {
+        let mut settings = match text {
+            Some(text) => {
+                serde_json::from_str::<serde_json::Value>(text).map_err(|e| Error::new(format!("{source}: {e}")))?
             }
             None => serde_json::json!({}),
         };
-        let source = file.map_or("the settings".to_string(), |p| p.display().to_string());
+        let source = source.to_string();
         let Some(object) = settings.as_object_mut() else {
             return Err(Error::new(format!("{source}: expected a JSON object of settings")));
         };

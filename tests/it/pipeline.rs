@@ -714,6 +714,11 @@ fn reproduce_trains_the_three_rows_and_continues_after_an_interruption() {
     assert!(ok && !err.contains("epoch 1/2"), "the recomputed runs are reused: {err}");
     std::fs::remove_dir_all(&other).unwrap();
 
+    // One reproduction writes a folder at a time: a second is refused while one holds it.
+    let held = ria::train::lock::FolderLock::acquire(&again).unwrap();
+    let err = reproduce(&cfg, &AtomicBool::new(false), &mut Vec::new()).unwrap_err().to_string();
+    assert!(err.contains("is in use by ria (pid") && err.contains("one run writes a folder at a time"), "{err}");
+    drop(held);
     // Settings that do not fit an encoder are refused before anything runs.
     let bad = dir("reproduce-bad.json");
     std::fs::write(&bad, r#"{"width": 0.25}"#).unwrap();

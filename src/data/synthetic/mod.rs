@@ -352,9 +352,15 @@ pub fn load_scenes(root: &Path) -> Result<Option<HashMap<String, Scene>>> {
         return Ok(None);
     }
     let text = std::fs::read_to_string(&path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
+    parse_scenes(&text, &path.display().to_string()).map(Some)
+}
+
+/// The scenes of a `scenes.jsonl` held in memory (`name` names it in errors), every
+/// line checked: what the stored-scenes fuzz target drives.
+pub fn parse_scenes(text: &str, name: &str) -> Result<HashMap<String, Scene>> {
     let mut scenes = HashMap::new();
     for (k, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-        let at = || format!("{} line {}", path.display(), k + 1);
+        let at = || format!("{name} line {}", k + 1);
         let parsed: SceneLine = serde_json::from_str(line).map_err(|e| Error::new(format!("{}: {e}", at())))?;
         if parsed.generator != GENERATOR {
             return Err(Error::new(format!(
@@ -366,5 +372,5 @@ pub fn load_scenes(root: &Path) -> Result<Option<HashMap<String, Scene>>> {
         parsed.scene.check().map_err(|e| Error::new(format!("{}: {e}", at())))?;
         scenes.insert(parsed.file_name, parsed.scene);
     }
-    Ok(Some(scenes))
+    Ok(scenes)
 }
