@@ -101,7 +101,10 @@ mod tests {
         drop(first);
         let again = FolderLock::acquire(&dir).unwrap();
         again.undo();
-        assert!(dir.join(LOCK_FILE).exists(), "undo leaves a folder the lock did not make");
+        assert!(
+            dir.is_dir() && !dir.join(LOCK_FILE).exists(),
+            "undo keeps a folder the lock did not make, without the lock file"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
         FolderLock::acquire(&dir).unwrap().undo();
         assert!(!dir.exists(), "a lock that made the folder and wrote nothing else leaves nothing");

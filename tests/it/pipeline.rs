@@ -137,6 +137,7 @@ fn generate_train_resume_evaluate_explain() {
         "3",
         "--json",
         s(&json),
+        "--force",
     ]);
     assert!(ok && out.contains("BLEU-4"), "{out}{err}");
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
