@@ -160,8 +160,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             Ok(())
         }
         Outcome::AlreadyFinished { epochs } => {
+            let noun = if epochs == 1 { "epoch" } else { "epochs" };
             println!(
-                "{} has finished its {epochs} epochs: nothing to train. To train it further: ria train --resume {} --epochs N (N > {epochs})",
+                "{} has finished its {epochs} {noun}: nothing to train. To train it further: ria train --resume {} --epochs N (N > {epochs})",
                 out.display(),
                 out.display()
             );
