@@ -42,8 +42,28 @@ pub fn predictions_of(text: &str, name: &str) -> Result<Vec<Prediction>> {
     let frames = value.get("predictions").cloned().ok_or_else(|| {
         Error::new(format!("{name}: no \"predictions\": not an evaluation written by ria eval --json"))
     })?;
-    serde_json::from_value(frames)
-        .map_err(|e| Error::new(format!("{name}: its predictions: {e} (written by an older ria? evaluate again)")))
+    let frames: Vec<Prediction> = serde_json::from_value(frames)
+        .map_err(|e| Error::new(format!("{name}: its predictions: {e} (written by an older ria? evaluate again)")))?;
+    // Every frame has as many reasons, true reasons, actions and true actions as the
+    // first (found by fuzzing: a ragged file made the metrics index out of bounds).
+    if let Some(first) = frames.first() {
+        let sizes = |p: &Prediction| [p.reasons.len(), p.truth.len(), p.actions.len(), p.true_actions.len()];
+        let (want, first_name) = (sizes(first), &first.file_name);
+        if want[0] != want[1] || want[2] != want[3] {
+            return Err(Error::new(format!(
+                "{name}: {first_name} has {} predicted and {} true reasons, {} predicted and {} true actions",
+                want[0], want[1], want[2], want[3]
+            )));
+        }
+        if let Some(p) = frames.iter().find(|p| sizes(p) != want) {
+            return Err(Error::new(format!(
+                "{name}: {} has {:?} reasons, truths, actions and true actions, {first_name} {want:?}",
+                p.file_name,
+                sizes(p)
+            )));
+        }
+    }
+    Ok(frames)
 }
 
 pub fn run(args: &CompareArgs) -> Result<()> {

@@ -352,3 +352,14 @@ proptest! {
         let _ = load_rgb(&p);
     }
 }
+
+/// Found by fuzzing (fuzz/fuzz_targets/eval_json.rs): an eval JSON whose frames have
+/// reason vectors of different lengths made the metrics index out of bounds in
+/// `ria compare`. It is refused, naming the frame.
+#[test]
+fn an_eval_json_with_ragged_frames_is_refused() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz/eval-json-ragged.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let err = ria::cli::compare::predictions_of(&text, "eval.json").unwrap_err().to_string();
+    assert!(err.starts_with("eval.json: ") && err.contains("reasons"), "{err}");
+}
