@@ -175,13 +175,20 @@ pub fn run(args: &TrainArgs) -> Result<()> {
 }
 
 /// Trains as this process's MPI rank; rank 0 logs. An error on one rank aborts the job
-/// with its message (the others are waiting in a collective).
+/// with its message (the others may be waiting in a collective): at once on rank 0,
+/// after 3 s on the others, so that a refused run's rank 0 has undone its folder first.
 fn train_mpi(cfg: TrainConfig, resuming: bool, stop: &AtomicBool) -> Result<Outcome> {
     let dist = super::mpi_collective()?;
     let (mut quiet, mut loud) = (std::io::sink(), std::io::stderr());
     let log: &mut dyn Write = if dist.rank() == 0 { &mut loud } else { &mut quiet };
     let out = train_on(cfg, resuming, stop, log, dist.clone());
     if let Err(e) = &out {
+        // Rank 0 ends the job itself once it has put the run folder back as it was (a
+        // refused set-up removes what it made); another rank first gives it the time to,
+        // and ends the job only if rank 0 did not (it may wait in a collective).
+        if dist.rank() != 0 {
+            std::thread::sleep(std::time::Duration::from_secs(3));
+        }
         dist.abort(&format!("rank {}: {e}", dist.rank()));
     }
     out
