@@ -2,7 +2,8 @@
 //! lever changed per row, five seeds each (each seed its own data set and training
 //! seed), every model audited on its own test split with the other seeds' models of the
 //! same row as the sanity checks' references and a model of its seed trained on permuted
-//! labels. Hours on two cores, so ignored by default:
+//! labels (at the row's stride, where it changes the grid). Hours on two cores, so
+//! ignored by default:
 //!
 //! ```text
 //! RIA_SWEEP=/some/folder cargo test --release -- --ignored explanation_sweep --nocapture
@@ -160,15 +161,26 @@ fn explanation_sweep() {
             .collect(),
         Err(_) => ROWS.iter().collect(),
     };
-    let permuted: Vec<PathBuf> = SEEDS
-        .iter()
-        .map(|&seed| {
-            let mut cfg =
-                demo_config(&data(&root, seed, false), &root.join("permuted").join(seed.to_string()), 3, seed);
-            cfg.permute_labels = true;
-            trained(cfg)
-        })
-        .collect();
+    // The data randomization check's models: the demo's settings, 3 epochs, labels
+    // permuted; with the row's stride where it changes the grid, since the maps compared
+    // must be of one grid.
+    let permuted = |row: &Row| -> Vec<PathBuf> {
+        SEEDS
+            .iter()
+            .map(|&seed| {
+                let mut cfg =
+                    demo_config(&data(&root, seed, false), &root.join("permuted").join(seed.to_string()), 3, seed);
+                cfg.permute_labels = true;
+                let mut changed = cfg.clone();
+                (row.change)(&mut changed);
+                if changed.feature_stride != cfg.feature_stride {
+                    cfg.feature_stride = changed.feature_stride;
+                    cfg.out = root.join(format!("permuted-stride{}", cfg.feature_stride)).join(seed.to_string());
+                }
+                trained(cfg)
+            })
+            .collect()
+    };
     // Row by row: every seed's run (the references need them all), then every audit; the
     // tables so far are printed after each row, so a sweep stopped early still reports.
     let mut done: Vec<(&Row, Vec<Value>)> = Vec::new();
@@ -182,6 +194,7 @@ fn explanation_sweep() {
                 trained(cfg)
             })
             .collect();
+        let permuted = permuted(row);
         let audits = SEEDS.iter().zip(&permuted).map(|(&seed, p)| audited(&root, row, seed, &models, p)).collect();
         done.push((row, audits));
         tables(&done);
