@@ -128,6 +128,8 @@ fn loss_settings(args: &GradcheckArgs, weights: &Path) -> Result<(LossSettings, 
 }
 
 /// `ria gradcheck --weights W --data DIR`: prints a row per tensor; true when all pass.
+/// (About eighty lines, most of them the report's printed lines in the order a reader
+/// sees them: the settings, the rows, the totals; the check itself is one call.)
 fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
     let data = args.data.as_ref().expect("clap requires --data with --weights");
     let (model, store) = crate::models::RiaModel::load_as::<f64>(weights)?;
