@@ -52,9 +52,12 @@ enum Command {
 
 fn main() -> ExitCode {
     // Die quietly when the reader of our output goes away (`ria summary | head`).
-    // SAFETY: restoring the default action of a signal before any thread starts.
+    // SAFETY: setting the actions of two signals before any thread starts.
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        // A write past the file-size limit (`ulimit -f`) is then an error naming the
+        // file, whose temporary is removed (src/io.rs), not a death in mid-write.
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
     }
     ria::tune_allocator();
     let args = Cli::parse();

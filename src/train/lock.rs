@@ -32,8 +32,19 @@ impl FolderLock {
         std::fs::create_dir_all(dir).map_err(|e| Error::new(format!("{}: {e}", dir.display())))?;
         let path = dir.join(LOCK_FILE);
         let named = |e: std::io::Error| Error::new(format!("{}: {e}", path.display()));
-        let mut file =
-            OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).map_err(named)?;
+        let unwritable = |e: &dyn std::fmt::Display| {
+            Error::new(format!(
+                "{}: the run folder cannot be written ({e}); nothing was read or written",
+                dir.display()
+            ))
+        };
+        let mut file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|e| unwritable(&format!("{}: {e}", path.display())))?;
         // SAFETY: flock on a file descriptor this process owns; no memory is touched.
         if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
             let err = std::io::Error::last_os_error();
@@ -52,7 +63,15 @@ impl FolderLock {
         file.set_len(0).and_then(|_| file.seek(SeekFrom::Start(0))).map_err(named)?;
         write!(file, "ria (pid {} on host {})", std::process::id(), hostname()).map_err(named)?;
         file.flush().map_err(named)?;
-        Ok(FolderLock { _file: file, dir: dir.to_path_buf(), created })
+        let lock = FolderLock { _file: file, dir: dir.to_path_buf(), created };
+        // The lock file of an earlier run can stay writable in a folder that is not
+        // (chmod a-w), and every file a run writes is a new one renamed into place: so
+        // the folder itself must take a new file, checked now, before anything is read.
+        if let Err(e) = probe_writable(dir) {
+            lock.undo();
+            return Err(unwritable(&e));
+        }
+        Ok(lock)
     }
 
     /// For a run refused after the lock: the folder as it was when nothing else was
@@ -70,6 +89,13 @@ impl FolderLock {
             }
         }
     }
+}
+
+/// Makes and removes a new file in `dir`, as an atomic write would.
+fn probe_writable(dir: &Path) -> std::io::Result<()> {
+    let probe = dir.join(format!(".write-probe-{}", std::process::id()));
+    OpenOptions::new().write(true).create_new(true).open(&probe)?;
+    std::fs::remove_file(&probe)
 }
 
 /// This machine's host name (or "unknown").

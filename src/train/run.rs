@@ -379,11 +379,6 @@ impl Run {
             ranks,
         };
         p.history.push(metrics.clone());
-        let lines: Vec<String> =
-            p.history.iter().map(|m| serde_json::to_string(m).expect("metrics serialize")).collect();
-        if lead {
-            crate::io::write_atomic(&self.paths.metrics(), (lines.join("\n") + "\n").as_bytes())?;
-        }
         p.lr = next_lr(&self.cfg, p, val.loss);
         self.optimizer.optimizer().set_lr(p.lr);
         (p.epoch, p.batch, p.epoch_loss_sum, p.epoch_batches) = (p.epoch + 1, 0, 0.0, 0);
@@ -394,7 +389,13 @@ impl Run {
             }
         }
         self.checkpoint()?;
+        // The log after the checkpoint, so that it never shows an epoch the state does
+        // not hold (a full disk stops the run at the checkpoint); `--resume` rewrites it
+        // from the state's history.
         if lead {
+            let lines: Vec<String> =
+                self.progress.history.iter().map(|m| serde_json::to_string(m).expect("metrics serialize")).collect();
+            crate::io::write_atomic(&self.paths.metrics(), (lines.join("\n") + "\n").as_bytes())?;
             super::plot_history(&self.paths.curves(), &self.progress.history)?;
         }
         Ok(metrics)

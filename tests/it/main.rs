@@ -8,6 +8,7 @@ mod common;
 mod data;
 mod decode;
 mod distributed;
+mod faults;
 mod fidelity;
 mod golden;
 mod gradcheck_blocks;
