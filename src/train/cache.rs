@@ -232,3 +232,46 @@ impl FeatureCache {
         Ok((regions, targets))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Three shards on disk (each frame's one region feature is its index): frames from
+    /// any shard come back right, memory never holds more than two shards, and an
+    /// epoch's order is a permutation that visits each shard's frames together.
+    #[test]
+    fn at_most_two_shards_are_in_memory_and_an_epoch_visits_shard_by_shard() {
+        let dir = std::env::temp_dir().join(format!("ria-cache-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let len = 2 * SHARD + 10;
+        for k in 0..3 {
+            let frames: Vec<f32> = (k * SHARD..((k + 1) * SHARD).min(len)).map(|i| i as f32).collect();
+            let t = Tensor::from_vec([frames.len(), 1, 1], frames);
+            save_tensors(&FeatureCache::shard_path(&dir, "train", k), &[("regions".into(), t)], &BTreeMap::new())
+                .unwrap();
+        }
+        let cache = FeatureCache {
+            dir: dir.clone(),
+            split: "train".into(),
+            len,
+            row_shape: vec![1, 1],
+            target_len: None,
+            loaded: RefCell::new(Vec::new()),
+        };
+        for idx in [vec![0, 300], vec![2 * SHARD + 3, 1], vec![2 * SHARD + 9, SHARD, 5], vec![257]] {
+            let (regions, targets) = cache.features(&idx).unwrap();
+            assert_eq!(regions.data, idx.iter().map(|&i| i as f32).collect::<Vec<_>>());
+            assert!(targets.is_none());
+            assert!(cache.loaded.borrow().len() <= 2, "{} shards in memory", cache.loaded.borrow().len());
+        }
+        let order = cache.epoch_order(7, 0);
+        let mut sorted = order.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..len).collect::<Vec<_>>());
+        let shard_changes = order.windows(2).filter(|w| w[0] / SHARD != w[1] / SHARD).count();
+        assert_eq!(shard_changes, 2, "each shard's frames are visited together");
+        assert_ne!(order, cache.epoch_order(7, 1), "another epoch, another order");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

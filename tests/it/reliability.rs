@@ -195,3 +195,36 @@ fn a_run_folder_has_one_writer() {
     }
     std::fs::remove_dir_all(&data).unwrap();
 }
+
+/// Readers take no lock: every file a run writes is renamed into place whole. While a
+/// run writes a checkpoint at every epoch, a reader parses `state.safetensors` and
+/// `model.safetensors` in a loop for 4 s: every read succeeds, and it sees several
+/// versions of each (the reads did race the writes).
+#[test]
+fn a_reader_never_sees_a_torn_checkpoint() {
+    let data = data("torn-data");
+    let out = dir("torn-run");
+    let mut args = train_args(&data, &out);
+    args[6] = "100000"; // --epochs: runs until it is killed
+    let mut writer = Killed(ria().args(&args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap());
+    let pid = writer.0.id();
+    wait_for_lock(&out, pid, &mut writer.0);
+    wait_for_lines(&out.join("metrics.jsonl"), 1, &mut writer.0);
+    let mut seen = [std::collections::HashSet::new(), std::collections::HashSet::new()];
+    let mut reads = 0;
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(4) {
+        for (k, name) in ["state.safetensors", "model.safetensors"].iter().enumerate() {
+            let tensors = ria::weights::read_tensors(&out.join(name))
+                .unwrap_or_else(|e| panic!("read {name} while the run writes it: {e}"));
+            let bits: Vec<u32> = tensors.iter().flat_map(|(_, t)| t.data.iter().map(|v| v.to_bits())).collect();
+            seen[k].insert(ria::rng::fnv1a64(bytemuck::cast_slice(&bits)));
+            reads += 1;
+        }
+    }
+    assert!(writer.0.try_wait().unwrap().is_none(), "the run ended while it was read");
+    drop(writer);
+    assert!(seen.iter().all(|s| s.len() >= 3), "{reads} reads saw only {:?} versions", seen.map(|s| s.len()));
+    std::fs::remove_dir_all(&out).unwrap();
+    std::fs::remove_dir_all(&data).unwrap();
+}
