@@ -13,41 +13,42 @@ use std::process::ExitCode;
 )]
 struct Cli {
     /// Threads for parallel kernels (default: all cores; also RIA_THREADS).
-    #[arg(long, global = true, env = "RIA_THREADS")]
+    #[arg(long, global = true)]
     threads: Option<usize>,
     #[command(subcommand)]
     command: Command,
 }
 
+/// The commands in the order a newcomer meets them: the demo, the pieces it runs, the
+/// paper's table, then the tools for looking inside.
 #[derive(Subcommand)]
 enum Command {
-    /// Check every op's and block's backward against central finite differences (f64).
-    Gradcheck(cli::gradcheck::GradcheckArgs),
+    /// Generate scenes, train a small model, evaluate and audit it, write a report: start here.
+    Demo(cli::demo::DemoArgs),
     /// Write a synthetic data set of driving scenes in BDD-OIA's layout.
     Generate(cli::generate::GenerateArgs),
     /// Train a model (teacher forcing, checkpoints every epoch and on Ctrl-C).
     Train(Box<cli::train::TrainArgs>),
     /// The paper's Table 2 metrics (BLEU-4, F1, mF1) of a checkpoint on a labelled split.
     Eval(cli::eval::EvalArgs),
-    /// How faithful a checkpoint's explanations are: grounding on the reason masks, and
-    /// what happens to the decisions when the attention or the attended pixels change.
+    /// Reasons, actions and per-word attention pictures for images, with an HTML report.
+    Explain(cli::explain::ExplainArgs),
+    /// How faithful a checkpoint's explanations are: counterfactuals, sanity checks, grounding.
     Audit(cli::audit::AuditArgs),
     /// Table 2's figures for predictors that never look at the image (label files only).
     Baselines(cli::baselines::BaselinesArgs),
     /// Two evaluations of the same frames, figure by figure, with paired intervals.
     Compare(cli::compare::CompareArgs),
-    /// Reasons, actions and per-word attention pictures for images, with an HTML report.
-    Explain(cli::explain::ExplainArgs),
-    /// Generate a synthetic data set, train a small model on it, evaluate and audit it, write a report.
-    Demo(cli::demo::DemoArgs),
+    /// The paper's Table 2: its three models trained, evaluated and audited, beside its figures.
+    Reproduce(cli::reproduce::ReproduceArgs),
+    /// A checkpoint's configuration, tensors and value statistics; a run folder's history.
+    Inspect(cli::inspect::InspectArgs),
     /// Every layer of an encoder: torchvision path, output shape, parameters, mult-adds.
     Summary(cli::summary::SummaryArgs),
     /// Run a checkpoint on one image and keep every named intermediate value.
     Trace(cli::trace::TraceArgs),
-    /// A checkpoint's configuration, tensors and value statistics; a run folder's history.
-    Inspect(cli::inspect::InspectArgs),
-    /// The paper's Table 2: its three models trained, evaluated and audited, beside its figures.
-    Reproduce(cli::reproduce::ReproduceArgs),
+    /// Check every op's and block's backward against central finite differences (f64).
+    Gradcheck(cli::gradcheck::GradcheckArgs),
 }
 
 fn main() -> ExitCode {
@@ -61,15 +62,28 @@ fn main() -> ExitCode {
     }
     ria::tune_allocator();
     let args = Cli::parse();
-    if args.threads == Some(0) {
-        eprintln!("error: --threads must be at least 1");
+    // The flag beats the variable, and an error names the one at fault.
+    let asked = match (args.threads, std::env::var("RIA_THREADS")) {
+        (Some(n), _) => Some(n),
+        (None, Ok(v)) if !v.trim().is_empty() => match v.trim().parse::<usize>() {
+            Ok(n) => Some(n),
+            Err(_) => {
+                eprintln!("error: RIA_THREADS={v}: not a thread count (a whole number, at least 1); unset it or pass --threads N");
+                return ExitCode::FAILURE;
+            }
+        },
+        _ => None,
+    };
+    if asked == Some(0) {
+        eprintln!("error: --threads (or RIA_THREADS) must be at least 1");
         return ExitCode::FAILURE;
     }
-    // The whole command runs on a thread of the pool (`ria::run_in_pool`), with the
-    // main thread's stack size.
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.threads.unwrap_or(0)).stack_size(8 << 20);
+    let threads = asked.unwrap_or(0); // 0: all cores
+                                      // The whole command runs on a thread of the pool (`ria::run_in_pool`), with the
+                                      // main thread's stack size.
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).stack_size(8 << 20);
     if let Err(e) = pool.build_global() {
-        eprintln!("error: could not set up {} threads: {e}", args.threads.unwrap_or(0));
+        eprintln!("error: could not set up {threads} threads: {e}");
         return ExitCode::FAILURE;
     }
     // Simulated ranks are threads of their own whose kernels hand work to the pool (and

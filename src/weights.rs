@@ -37,6 +37,13 @@ fn check_header(bytes: &[u8]) -> Result<()> {
         )));
     };
     let n = u64::from_le_bytes(len.try_into().expect("8 bytes"));
+    // A header length is a small number: 8 printable bytes are text (JSON, a CSV, …).
+    if n > MAX_HEADER_BYTES && len.iter().all(|b| b.is_ascii_graphic() || b.is_ascii_whitespace()) {
+        return Err(Error::new(format!(
+            "not a safetensors file: it begins with text ({:?}); --weights takes a .safetensors checkpoint",
+            String::from_utf8_lossy(len)
+        )));
+    }
     if n > MAX_HEADER_BYTES {
         return Err(Error::new(format!("the header claims {n} bytes, over the {MAX_HEADER_BYTES}-byte limit")));
     }
@@ -157,9 +164,23 @@ pub fn load_bytes<T: Float>(store: &mut ParamStore<T>, bytes: &[u8], opts: &Load
         metadata: meta.metadata().clone().unwrap_or_default().into_iter().collect(),
         ..LoadReport::default()
     };
-    let names: Vec<String> = file.names().into_iter().map(str::to_string).collect();
+    // Sorted: the first key at fault is the same on every run.
+    let mut names: Vec<String> = file.names().into_iter().map(str::to_string).collect();
+    names.sort();
     report.backbone = !names.iter().any(|n| n.starts_with("encoder.") || n.starts_with("decoder."));
     let encoder_only = opts.encoder_only || report.backbone;
+    let prefix = if report.backbone { "" } else { "encoder." };
+    let file_family = encoder_family(names.iter().map(String::as_str), prefix);
+    let model_names: Vec<String> = store.ids().map(|id| store.name(id).to_string()).collect();
+    let model_family = encoder_family(model_names.iter().map(String::as_str), "encoder.");
+    if let (Some(found), Some(want)) = (file_family, model_family) {
+        if found != want {
+            return Err(Error::new(format!(
+                "this checkpoint's encoder is a {found}, the model's a {want}: give weights of a {want}, or train a {found} (--arch {})",
+                if found == "MobileNetV2" { "mobilenet_v2" } else { "resnet50" }
+            )));
+        }
+    }
 
     // File key → store name.
     let mut by_store_name: HashMap<String, String> = HashMap::new();
@@ -202,6 +223,21 @@ pub fn load_bytes<T: Float>(store: &mut ParamStore<T>, bytes: &[u8], opts: &Load
     }
     report.ignored.sort();
     Ok(report)
+}
+
+/// The encoder a set of tensor names belongs to, from the names torchvision gives its
+/// first layer: ResNet's `conv1` and MobileNetV2's `features.0` (`prefix` before them).
+fn encoder_family<'a>(mut names: impl Iterator<Item = &'a str>, prefix: &str) -> Option<&'static str> {
+    names.find_map(|n| {
+        let rest = n.strip_prefix(prefix)?;
+        if rest.starts_with("conv1.") || rest.starts_with("layer1.") {
+            Some("ResNet50")
+        } else if rest.starts_with("features.") {
+            Some("MobileNetV2")
+        } else {
+            None
+        }
+    })
 }
 
 fn is_counter(name: &str) -> bool {

@@ -388,6 +388,8 @@ impl AuditReport {
             s += &g.generated.table("grounding, correctly generated reasons");
             s += &g.teacher_forced.table("grounding, true sentences teacher-forced");
             s += "\n";
+        } else {
+            s += "grounding: not measured (the data set has no reason masks: a masks/ folder beside the images, as `ria generate` writes)\n\n";
         }
         if let Some(c) = &self.counterfactual {
             s += &c.table();

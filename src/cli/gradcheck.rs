@@ -176,10 +176,18 @@ fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
         crate::gradcheck::TOLERANCE
     );
     let mut rng = crate::rng::Rng::new(args.seed);
-    let mut progress = |name: &str| eprint!("\rchecking {name:<60}");
+    // Progress on a terminal only: a log file gets no carriage returns.
+    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let mut progress = |name: &str| {
+        if tty {
+            eprint!("\rchecking {name:<60}")
+        }
+    };
     let opts = CheckOptions { coords: args.coords, fault: None };
     let check = check_model_gradients(&model, store, &batch, &vocab, &settings, &opts, &mut rng, &mut progress)?;
-    eprint!("\r{:<70}\r", "");
+    if tty {
+        eprint!("\r{:<70}\r", "");
+    }
     println!(
         "{:<52} {:>10} {:>6} {:>7} {:>12} {:>12}",
         "tensor", "values", "coords", "skipped", "|grad| max", "max rel err"

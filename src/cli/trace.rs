@@ -72,6 +72,12 @@ pub fn run(args: &TraceArgs) -> Result<()> {
     drop(tape);
 
     let words: Vec<&str> = sentence.tokens.iter().map(|&t| cfg.tokens[t].as_str()).collect();
+    // The file first: a reader that stops early (`| head`) ends the printing, not the file.
+    if let Some(out) = out {
+        let mut meta = BTreeMap::from([("ria.sentence".to_string(), words.join(" "))]);
+        meta.insert("ria.image".into(), image.display().to_string());
+        save_tensors(out, &trace, &meta)?;
+    }
     println!("{}: {}", image.display(), words.join(" "));
     println!("\n{:<40} {:>20} {:>12} {:>12} {:>12} {:>12}", "name", "shape", "mean", "std", "min", "max");
     for (name, t) in &trace {
@@ -86,11 +92,9 @@ pub fn run(args: &TraceArgs) -> Result<()> {
             s.max
         );
     }
-    if let Some(out) = out {
-        let mut meta = BTreeMap::from([("ria.sentence".to_string(), words.join(" "))]);
-        meta.insert("ria.image".into(), image.display().to_string());
-        save_tensors(out, &trace, &meta)?;
-        println!("\n{} values written to {}", trace.len(), out.display());
+    match out {
+        Some(out) => println!("\n{} values written to {}", trace.len(), out.display()),
+        None => println!("\n{} values shown; nothing written (--out FILE keeps them as safetensors)", trace.len()),
     }
     Ok(())
 }

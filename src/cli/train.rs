@@ -142,6 +142,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         None => (args.config()?, false),
     };
     let out = cfg.out.clone();
+    if !resuming && out == TrainConfig::default().out && !args.given.iter().any(|g| g == "out") {
+        eprintln!("run folder: {} (the default; --out DIR names another)", out.display());
+    }
     let outcome = match (args.simulate_ranks, super::mpi_processes()?) {
         (Some(_), Some(n)) => {
             return Err(Error::new(format!("--simulate-ranks under mpirun ({n} processes): use one or the other")))

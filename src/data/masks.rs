@@ -48,6 +48,25 @@ pub fn mask_bit(set: ReasonSet, r: usize) -> Option<usize> {
     }
 }
 
+/// An image's pixel format as a person names it ("16-bit grayscale", "8-bit RGB").
+fn color_in_words(c: image::ColorType) -> String {
+    use image::ColorType::*;
+    let (bits, what) = match c {
+        L8 => (8, "grayscale"),
+        La8 => (8, "grayscale with alpha"),
+        Rgb8 => (8, "RGB"),
+        Rgba8 => (8, "RGBA"),
+        L16 => (16, "grayscale"),
+        La16 => (16, "grayscale with alpha"),
+        Rgb16 => (16, "RGB"),
+        Rgba16 => (16, "RGBA"),
+        Rgb32F => (32, "floating-point RGB"),
+        Rgba32F => (32, "floating-point RGBA"),
+        _ => return "in a pixel format of its own".into(),
+    };
+    format!("{bits}-bit {what}")
+}
+
 impl ReasonMasks {
     /// Reads a mask file; anything but an 8-bit grayscale PNG is refused (a 16-bit or
     /// colour image converted to gray would not keep its bits).
@@ -62,8 +81,8 @@ impl ReasonMasks {
         let img = crate::data::image::decode_any(bytes, name)?;
         let image::DynamicImage::ImageLuma8(gray) = img else {
             return Err(Error::new(format!(
-                "{name}: a reason mask must be an 8-bit grayscale PNG (bit r for reason r), this one is {:?}",
-                img.color()
+                "{name}: a reason mask must be an 8-bit grayscale PNG (bit r for reason r), this one is {}",
+                color_in_words(img.color())
             )));
         };
         let (width, height) = (gray.width() as usize, gray.height() as usize);
@@ -134,6 +153,25 @@ pub fn batch_targets(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A mask in another pixel format is refused in words a person uses.
+    #[test]
+    fn a_mask_of_another_pixel_format_is_named_in_words() {
+        let encode = |img: image::DynamicImage| {
+            let mut bytes = std::io::Cursor::new(Vec::new());
+            img.write_to(&mut bytes, image::ImageFormat::Png).unwrap();
+            bytes.into_inner()
+        };
+        for (img, words) in [
+            (image::DynamicImage::new_rgb8(4, 3), "this one is 8-bit RGB"),
+            (image::DynamicImage::new_luma16(4, 3), "this one is 16-bit grayscale"),
+            (image::DynamicImage::new_rgba8(4, 3), "this one is 8-bit RGBA"),
+        ] {
+            let err = ReasonMasks::decode(&encode(img), "m.png").unwrap_err().to_string();
+            assert!(err.contains("m.png") && err.contains(words), "{err}");
+        }
+        assert!(ReasonMasks::decode(&encode(image::DynamicImage::new_luma8(4, 3)), "m.png").is_ok());
+    }
 
     #[test]
     fn targets_pool_each_reason_by_area_and_sum_to_one() {

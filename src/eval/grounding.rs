@@ -236,12 +236,21 @@ impl Grounding {
                 p[0], p[1], m[0], m[1]
             );
         }
+        if g.count == 0 {
+            // Nothing to measure: "–", as the report shows, not a figure of 0.
+            s += &format!("{title}: – (no reason was generated correctly, so there is no attention to ground)\n");
+            return s;
+        }
         s += &format!(
             "{title} over {} reasons: pointing {:.3}, mass in mask {:.3} (each word alone: pointing {:.3}, mass {:.3}; \
              the grid allows mass {:.3} at best, {:.3} for attention equal to the mask)\n",
             g.count, g.pointing, g.mass, g.word_pointing, g.word_mass, g.best_possible_mass, g.mask_as_attention_mass
         );
         for (name, r) in &self.per_reason {
+            if r.count == 0 {
+                s += &format!("  {name:<28} {:>5} –\n", 0);
+                continue;
+            }
             s += &format!(
                 "  {:<28} {:>5} pointing {:.3} mass {:.3}  words: pointing {:.3} mass {:.3}  (mass at best {:.3}, as the mask {:.3})\n",
                 name, r.count, r.pointing, r.mass, r.word_pointing, r.word_mass, r.best_possible_mass, r.mask_as_attention_mass
@@ -254,6 +263,22 @@ impl Grounding {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Nothing to measure is shown as "–", not as a figure of 0.
+    #[test]
+    fn a_grounding_over_no_reasons_prints_a_dash() {
+        let one = GroundingFigures { count: 3, pointing: 1.0, mass: 0.5, ..GroundingFigures::default() };
+        let g = |overall, second| Grounding {
+            overall,
+            per_reason: vec![("a".into(), overall), ("b".into(), second)],
+            instances: Vec::new(),
+        };
+        let none = g(GroundingFigures::default(), GroundingFigures::default()).table("t");
+        assert_eq!(none, "t: – (no reason was generated correctly, so there is no attention to ground)\n");
+        let some = g(one, GroundingFigures::default()).table("t");
+        assert!(some.contains("t over 3 reasons: pointing 1.000, mass in mask 0.500"), "{some}");
+        assert!(some.contains("  b                                0 –\n"), "{some}");
+    }
 
     #[test]
     fn attention_on_the_mask_is_grounded() {

@@ -122,9 +122,26 @@ impl RiaModel {
     }
 
     /// Rebuilds the model a checkpoint describes and loads its weights (strictly).
+    /// A run folder stands for its latest weights (`RUN/model.safetensors`).
     pub fn load(path: &Path) -> Result<(RiaModel, ParamStore<f32>)> {
-        let bytes = std::fs::read(path).map_err(|e| Error::new(format!("reading {}: {e}", path.display())))?;
-        Self::from_bytes(&bytes).map_err(|e| e.context(path.display()))
+        Self::load_as(path)
+    }
+
+    /// The checkpoint file `--weights PATH` names: PATH itself, or a run folder's
+    /// `model.safetensors`.
+    pub fn checkpoint_file(path: &Path) -> Result<std::path::PathBuf> {
+        if !path.is_dir() {
+            return Ok(path.to_path_buf());
+        }
+        let model = path.join("model.safetensors");
+        if model.is_file() {
+            Ok(model)
+        } else {
+            Err(Error::new(format!(
+                "{} is a folder without model.safetensors: give a checkpoint file, or a run folder",
+                path.display()
+            )))
+        }
     }
 
     /// `load` on a checkpoint's bytes. The model is built within a budget of the file's
@@ -137,7 +154,8 @@ impl RiaModel {
     /// `load` in the precision `T`: f64 for the gradient and precision checks (a
     /// checkpoint's f32 values are exact in f64).
     pub fn load_as<T: Float>(path: &Path) -> Result<(RiaModel, ParamStore<T>)> {
-        let bytes = std::fs::read(path).map_err(|e| Error::new(format!("reading {}: {e}", path.display())))?;
+        let path = Self::checkpoint_file(path)?;
+        let bytes = std::fs::read(&path).map_err(|e| Error::new(format!("reading {}: {e}", path.display())))?;
         Self::from_bytes_as(&bytes).map_err(|e| e.context(path.display()))
     }
 
@@ -145,9 +163,13 @@ impl RiaModel {
     pub fn from_bytes_as<T: Float>(bytes: &[u8]) -> Result<(RiaModel, ParamStore<T>)> {
         let (meta, elements) = weights::header_summary(bytes)?;
         let json = meta.get(CONFIG_KEY).ok_or_else(|| {
-            Error::new(format!(
-                "no {CONFIG_KEY} metadata: not a ria checkpoint (a bare backbone loads with --backbone)"
-            ))
+            Error::new(if meta.contains_key("ria.progress") {
+                "a run's training state, not a model: give the run's model.safetensors (or the run folder), or continue it with `ria train --resume RUN`".to_string()
+            } else {
+                format!(
+                    "no {CONFIG_KEY} metadata: not a ria checkpoint (a torchvision backbone's weights start a run's encoder: `ria train --weights FILE`)"
+                )
+            })
         })?;
         let cfg: ModelConfig = serde_json::from_str(json)
             .map_err(|e| Error::new(format!("metadata {CONFIG_KEY} is not a model configuration: {e}")))?;

@@ -46,11 +46,11 @@ pub struct TrainConfig {
     pub arch: String,
     /// The encoder's width: MobileNetV2's multiplier in (0, 4], or ResNet's stem channels
     /// [default: torchvision's, 1.0 and 64].
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub width: Option<f64>,
     /// At most this many blocks per stage (small models for tests and the demo)
     /// [default: torchvision's].
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub depth: Option<usize>,
     /// The input gate of eq. 5.
     #[arg(long)]
@@ -69,10 +69,10 @@ pub struct TrainConfig {
     #[arg(skip = 320usize)]
     pub image_w: usize,
     /// d, the LSTM's hidden size and the regions' projected size.
-    #[arg(long, default_value_t = 128, value_parser = crate::parse::positive)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 128, value_parser = crate::parse::positive)]
     pub hidden: usize,
     /// d_e, the word embedding size.
-    #[arg(long, default_value_t = 128, value_parser = crate::parse::positive)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 128, value_parser = crate::parse::positive)]
     pub embed: usize,
     /// The reason set: six (the paper's) or twenty_one (BDD-OIA's).
     #[arg(long, default_value = "six", value_parser = crate::parse::serde_name::<ReasonSet>)]
@@ -93,54 +93,54 @@ pub struct TrainConfig {
     #[arg(long, default_value_t = 1e-3, allow_hyphen_values = true)]
     pub lr: f64,
     /// SGD's momentum (Adam's β₁), in [0, 1).
-    #[arg(long, default_value_t = 0.9)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.9)]
     pub momentum: f64,
     /// L2 weight decay (AdamW: decoupled).
-    #[arg(long, default_value_t = 5e-4)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 5e-4)]
     pub weight_decay: f64,
     /// Clip gradients to this global L2 norm (0: no clipping).
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 5.0)]
     pub clip: f64,
     /// The learning-rate schedule: none, step (lr · gamma every step_size epochs) or
     /// plateau (lr · gamma after patience epochs without a lower validation loss).
     #[arg(long, default_value = "none", value_parser = crate::parse::serde_name::<ScheduleKind>)]
     pub schedule: ScheduleKind,
     /// step: epochs between cuts.
-    #[arg(long, default_value_t = 5, value_parser = crate::parse::positive)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 5, value_parser = crate::parse::positive)]
     pub step_size: usize,
     /// The schedule's factor at each cut, in (0, 1).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.1)]
     pub gamma: f64,
     /// plateau: epochs without a lower validation loss before a cut.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 2)]
     pub patience: usize,
     /// λ of Show, Attend and Tell's doubly stochastic attention penalty
     /// λ Σ_s (1 − Σ_t α_ts)² (0: off).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.0)]
     pub attention_reg: f64,
     /// λ of attention supervision with the reason masks (Liu et al. 2017):
     /// λ Σ_t −Σ_s β_ts log α_ts over each reason's words, β its mask pooled to the
     /// feature grid (0: off; needs masks).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.0)]
     pub attention_supervision: f64,
     /// The LSTM's first state: mean (from the mean region, the paper) or zeros.
     #[arg(long, default_value = "mean", value_parser = crate::parse::serde_name::<InitState>)]
     pub init_state: InitState,
     /// The encoder's output stride: 32 (torchvision's backbones) or 16 (the last stage
     /// dilated: twice the feature map's resolution each way).
-    #[arg(long, default_value_t = 32)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 32)]
     pub feature_stride: usize,
     /// Count the padding after <EOS> in the loss (the paper's literal fixed-length setup).
     #[arg(long)]
     pub include_padding: bool,
     /// Seeds the initialization, the shuffles and dropout.
-    #[arg(long, default_value_t = 2022)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 2022)]
     pub seed: u64,
     /// Train on at most this many frames (the first, in the split's order) [default: all].
-    #[arg(long, value_parser = crate::parse::positive)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse::positive)]
     pub max_train: Option<usize>,
     /// Validate on at most this many frames each epoch [default: all].
-    #[arg(long, value_parser = crate::parse::positive)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse::positive)]
     pub max_val: Option<usize>,
     /// Fail on a listed image that is missing instead of skipping it.
     #[arg(long)]
@@ -164,7 +164,7 @@ pub struct TrainConfig {
     pub sync_batchnorm: bool,
     /// Also checkpoint every this many steps (0: at the end of each epoch and on
     /// Ctrl-C only).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0)]
     pub checkpoint_every: usize,
 }
 

@@ -512,6 +512,7 @@ pub fn permute_labels(samples: &mut [Sample], seed: u64) {
 
 /// `--weights`: a ria checkpoint, or else a torchvision backbone as the encoder.
 fn load_initial_weights(store: &mut ParamStore<f32>, init: &Path, log: &mut dyn Write) -> Result<()> {
+    let init = &RiaModel::checkpoint_file(init)?;
     let report = weights::load(store, init, &WeightOptions { encoder_only: false })
         .or_else(|_| weights::load(store, init, &WeightOptions { encoder_only: true }))?;
     let backbone = if report.backbone { " (a backbone, as the encoder)" } else { "" };

@@ -25,7 +25,7 @@ fn gradcheck_refuses_zero_cases_and_unknown_filters() {
     let (ok, _, stderr) = ria(&["gradcheck", "--only", "no such op"]);
     assert!(!ok && stderr.contains("no check's name contains"), "{stderr}");
     let (ok, _, stderr) = ria(&["--threads", "0", "gradcheck"]);
-    assert!(!ok && stderr.contains("--threads must be at least 1"), "{stderr}");
+    assert!(!ok && stderr.contains("--threads (or RIA_THREADS) must be at least 1"), "{stderr}");
 }
 
 #[test]
@@ -260,4 +260,69 @@ fn baselines_come_from_the_label_files_alone() {
     let (ok, _, err) = ria(&["baselines", "--data", s(&dir), "--split", "val"]);
     assert!(!ok && err.contains("val_25k_images_actions.json: missing"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// usage.md names every flag of every command, in that command's section (`## \`ria X`
+/// up to the next `## `): a flag added without its doc fails here.
+#[test]
+fn usage_md_names_every_flag_of_every_command() {
+    let usage = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/usage.md")).unwrap();
+    let (_, help, _) = common::ria(&["--help"]);
+    let commands: Vec<String> = help
+        .lines()
+        .skip_while(|l| !l.starts_with("Commands:"))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter_map(|l| l.split_whitespace().next().map(String::from))
+        .filter(|c| c != "help")
+        .collect();
+    assert!(commands.len() >= 13, "{commands:?}");
+    let mut missing = Vec::new();
+    for c in &commands {
+        // The command's sections (`## \`ria X`, and `## The demo` for the demo) and its
+        // bullets (`- \`ria X`, as "For auditors" lists them).
+        let mut section = String::new();
+        let mut heads = vec![
+            format!("\n## `ria {c}"),
+            format!("\n### `ria {c}"),
+            format!("\n- `ria {c} "),
+            format!("\n- `ria {c}`"),
+        ];
+        if c == "demo" {
+            heads.push("\n## The demo".into());
+        }
+        for head in &heads {
+            for (start, _) in usage.match_indices(head.as_str()) {
+                let rest = &usage[start + head.len()..];
+                let end = if head.starts_with("\n###") {
+                    rest.find("\n#")
+                } else if head.starts_with("\n##") {
+                    rest.find("\n## ")
+                } else {
+                    rest.find("\n- ").into_iter().chain(rest.find("\n## ")).min()
+                };
+                section += &rest[..end.unwrap_or(rest.len())];
+            }
+        }
+        if section.is_empty() {
+            missing.push(format!("{c}: no section"));
+            continue;
+        }
+        let (_, text, _) = common::ria(&[c, "--help"]);
+        for flag in text.split_whitespace().filter(|w| w.starts_with("--")) {
+            let flag = flag.trim_end_matches(|ch: char| !ch.is_ascii_alphanumeric());
+            if ["--threads", "--help"].contains(&flag) {
+                continue;
+            }
+            let named = section.match_indices(flag).any(|(i, _)| {
+                !section[i + flag.len()..].starts_with(|ch: char| ch.is_ascii_alphanumeric() || ch == '-')
+            });
+            if !named {
+                missing.push(format!("{c} {flag}"));
+            }
+        }
+    }
+    missing.sort();
+    missing.dedup();
+    assert!(missing.is_empty(), "usage.md does not name: {missing:?}");
 }

@@ -13,6 +13,7 @@ mod fidelity;
 mod golden;
 mod gradcheck_blocks;
 mod gradcheck_ops;
+mod mistakes;
 mod models;
 mod optim;
 mod pipeline;

@@ -546,6 +546,7 @@ fn gradcheck_of_a_checkpoint_passes_and_catches_a_wrong_backward() {
     assert!(ok, "{out}{err}");
     assert!(out.contains("attention supervision λ 1") && out.contains("passed"), "{out}");
     assert!(out.contains("decoder.lstm.weight_hh") && out.contains("input images"), "{out}");
+    assert!(!err.contains('\r'), "progress with carriage returns into a log that is no terminal: {err:?}");
 
     let opts = LoadOptions { set: ReasonSet::Six, missing_images: MissingImages::Fail, require_reason: false };
     let samples = load_split(&data, "train", &opts).unwrap().samples;
