@@ -23,6 +23,10 @@ pub struct GradcheckArgs {
     /// Only the checks (or, with --weights, the tensors) whose name contains this text.
     #[arg(long)]
     pub only: Option<String>,
+    /// Print the first case of each check laid open: the tape it records, f, and input
+    /// 0's gradient beside its central difference (for learners; with --only).
+    #[arg(long, requires = "only", conflicts_with = "weights")]
+    pub show_tape: bool,
     /// Check this ria checkpoint's training loss instead, on frames of --data.
     #[arg(long, requires = "data")]
     pub weights: Option<PathBuf>,
@@ -67,6 +71,13 @@ pub fn run(args: &GradcheckArgs) -> ExitCode {
     if checks.is_empty() {
         eprintln!("error: no check's name contains {:?}", only.unwrap_or_default());
         return ExitCode::FAILURE;
+    }
+    if args.show_tape {
+        for check in &checks {
+            let mut case_rng = Rng::new(seed).fork();
+            let case = (check.generate)(&mut case_rng);
+            println!("{}\n{}", check.name, crate::gradcheck::walkthrough(case, &mut case_rng));
+        }
     }
     println!("Gradient checks: analytic backward vs central differences (h = 1e-5) in f64, seed {seed}");
     println!("error = ‖analytic − numeric‖∞ / max(‖analytic‖∞, ‖numeric‖∞), worst tensor of the worst case; pass ≤ {TOLERANCE:e}\n");

@@ -166,6 +166,42 @@ pub fn run(case: Case, rng: &mut Rng) -> Outcome {
     judge(config, &checked, skipped_total)
 }
 
+/// One case laid open, for learners (`ria gradcheck --only NAME --show-tape`): its
+/// configuration, the tape its graph records, f = Σ out ⊙ R, and for the first
+/// coordinates of input 0 the gradient backward computes beside the central difference.
+pub fn walkthrough(case: Case, rng: &mut Rng) -> String {
+    let Case { config, mut store, inputs, build } = case;
+    store.zero_grads();
+    let mut s = format!("case: {config}\n");
+    let (analytic, weights) = {
+        let mut tape = Tape::new(&mut store);
+        let vars: Vec<Var> = inputs.iter().map(|t| tape.input_with_grad(t.clone())).collect();
+        let out = build(&mut tape, &vars);
+        let shape = tape.shape(out).clone();
+        let weights: Vec<f64> = (0..shape.numel()).map(|_| rng.normal()).collect();
+        let f: f64 = tape.data(out).iter().zip(&weights).map(|(a, b)| a * b).sum();
+        s += &tape.to_string();
+        s += &format!("f = Σ {out} ⊙ R, R {shape} drawn at random: f = {f:.6}\n");
+        let grads = tape.backward_from(out, Tensor::from_vec(shape, weights.clone()));
+        let g = grads.get(vars[0]).cloned().unwrap_or_else(|| Tensor::zeros(inputs[0].shape.clone()));
+        (g, weights)
+    };
+    s += &format!("backward: ∂f/∂%0 beside (f(θ + h) − f(θ − h)) / 2h, h = {STEP:e}\n");
+    let mut perturbed = inputs.clone();
+    for j in 0..analytic.numel().min(4) {
+        let original = inputs[0].data[j];
+        let mut f_at = |delta: f64| {
+            perturbed[0].data[j] = original + delta;
+            let f = weighted_output(&mut store, &perturbed, &*build, &weights);
+            perturbed[0].data[j] = original;
+            f
+        };
+        let numeric = central_difference(&mut f_at).map_or("a kink within h".to_string(), |d| format!("{d:+.9}"));
+        s += &format!("  %0[{j}]  analytic {:+.9}  numeric {numeric}\n", analytic.data[j]);
+    }
+    s
+}
+
 /// The error of each tensor is ‖a − n‖∞ / max(‖a‖∞, ‖n‖∞, FLOOR · G), G the largest
 /// numeric gradient of the whole case: a tensor whose gradient is a thousand times
 /// smaller than the case's largest is measured against that thousandth, since below it

@@ -133,6 +133,11 @@ impl Run {
                 Ok(())
             };
             agree(&*dist, prepared)?;
+        } else {
+            // `--resume RUN --epochs N`: the run's config.json records the count it now
+            // trains to.
+            let raised = lead && TrainConfig::of_run(&paths.dir).is_ok_and(|saved| saved.epochs != cfg.epochs);
+            agree(&*dist, if raised { crate::io::write_json(&paths.config(), &cfg) } else { Ok(()) })?;
         }
         parallel::check_shared_folder(&*dist, &paths)?;
         let mut optimizer = OptimizerState::new(cfg.optimizer, cfg.lr, cfg.momentum, cfg.weight_decay);

@@ -141,6 +141,8 @@ fn a_full_disk_stops_at_the_checkpoint_and_resume_ends_as_if_nothing_failed() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(weights(&out) == weights(&reference), "resumed after the failed write: weights differ");
     assert_eq!(logged_epochs(&out), [1, 2]);
+    let saved = ria::train::config::TrainConfig::of_run(&out).unwrap();
+    assert_eq!(saved.epochs, 2, "config.json records the epoch count --resume raised it to");
 
     // A tmpfs too small for the second checkpoint.
     if !is_root() {

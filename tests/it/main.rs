@@ -8,6 +8,7 @@ mod common;
 mod data;
 mod decode;
 mod distributed;
+mod docs;
 mod faults;
 mod fidelity;
 mod golden;
