@@ -15,6 +15,7 @@ pub mod draw;
 pub mod error;
 pub mod eval;
 pub mod explain;
+pub mod familiarity;
 pub mod gradcheck;
 pub mod inspect;
 pub mod io;

@@ -189,6 +189,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         curves: Some(run_dir.join("curves.png")),
         beam: 1,
         method: crate::attribution::Method::Attention,
+        familiarity: crate::familiarity::Familiarity::of_checkpoint(&weights)?,
     };
     let (path, _) = write_report(&model, &mut store, &vocab, &items, Some(&audited), &cfg)?;
     println!("\ndemo finished in {:.0} s; open {}", start.elapsed().as_secs_f64(), path.display());

@@ -66,6 +66,13 @@ pub fn run(args: &ExplainArgs) -> Result<()> {
     }
     let (model, mut store) = RiaModel::load(&weights)?;
     let vocab = model.vocabulary()?;
+    let familiarity = crate::familiarity::Familiarity::of_checkpoint(&RiaModel::checkpoint_file(&weights)?)?;
+    if familiarity.is_none() {
+        eprintln!(
+            "note: {} holds no statistics of its training frames, so whether an image is like them is not checked",
+            weights.display()
+        );
+    }
     let mut items: Vec<Item> = args.images.iter().map(|p| Item { image: p.clone(), ..Item::default() }).collect();
     let mut labelled = match &args.data {
         Some(data) => {
@@ -100,11 +107,15 @@ pub fn run(args: &ExplainArgs) -> Result<()> {
         },
         beam: args.beam,
         method: args.method,
+        familiarity,
         ..ReportConfig::default()
     };
     let (path, done) = write_report(&model, &mut store, &vocab, &items, audited.as_ref(), &cfg)?;
     for e in &done {
         let sentence = if e.sentence.is_empty() { "(no reason)" } else { &e.sentence };
+        if let Some(w) = &e.warning {
+            println!("{}: {w}", e.image.display());
+        }
         println!("{}: {sentence} → {}", e.image.display(), action_text(&vocab, &e.actions));
     }
     println!("report: {}", path.display());

@@ -25,7 +25,7 @@ pub struct ReportParts<'a> {
 
 const STYLE: &str = "body{font-family:sans-serif;margin:2em;max-width:1150px;line-height:1.4}\
 figure{margin:1.5em 0;border-top:1px solid #ccc;padding-top:1em}img{max-width:100%}\
-.tp{color:#1a7f37}.fn{color:#b35900}.fp{color:#c62828}.tag{font-weight:bold;margin-right:.4em}\
+.tp{color:#1a7f37}.fn{color:#b35900}.fp{color:#c62828}.tag{font-weight:bold;margin-right:.4em}.warning{color:#c62828;font-weight:bold}\
 table{border-collapse:collapse;margin:.6em 0}td,th{padding:.2em .6em;border-bottom:1px solid #eee;text-align:right}\
 td:first-child,th:first-child{text-align:left}.verdict{background:#f4f6f8;padding:.6em 1em;border-left:4px solid #567}\
 table.pairs td{vertical-align:top;text-align:left;width:50%}";
@@ -69,6 +69,9 @@ fn item(it: &Explained, vocab: &Vocabulary) -> String {
         escape(if it.sentence.is_empty() { "(no reason)" } else { &it.sentence }),
         escape(&action_text(vocab, &it.actions))
     );
+    if let Some(w) = &it.warning {
+        h += &format!("<p class=\"warning\">{}</p>\n", escape(w));
+    }
     if let Some(truth) = &it.truth {
         h += "<ul>\n";
         for (i, p) in vocab.set.phrases().iter().enumerate() {

@@ -14,6 +14,7 @@ use crate::data::reasons::Vocabulary;
 use crate::describe::{DescribeOptions, Explanation};
 use crate::error::{Error, Result};
 use crate::eval::grounding::ground;
+use crate::familiarity::Familiarity;
 use crate::models::decode::Sentence;
 use crate::models::RiaModel;
 use crate::params::ParamStore;
@@ -46,6 +47,8 @@ pub struct Explained {
     /// The figures' file names inside the output folder: per word, and per reason.
     pub figure: String,
     pub reasons_figure: String,
+    /// Said when the image is unlike the training frames (`crate::familiarity`).
+    pub warning: Option<String>,
 }
 
 /// Explains each image and writes `<k>_<stem>.png` (per word) and `<k>_<stem>_reasons.png`
@@ -63,6 +66,7 @@ pub fn explain(
     beam: usize,
     method: Method,
     audit: Option<&AuditReport>,
+    familiarity: Option<&Familiarity>,
 ) -> Result<Vec<Explained>> {
     std::fs::create_dir_all(out).map_err(|e| Error::new(format!("{}: {e}", out.display())))?;
     let opts = DescribeOptions { beam, ..DescribeOptions::default() };
@@ -85,7 +89,12 @@ pub fn explain(
             explanation.sentence.attention = word_maps(model, store, &frame, &explanation.sentence, method, IG_STEPS);
         }
         let audit = audit.filter(|_| method == Method::Attention);
-        done.push(draw_explanation(model, vocab, item, &rgb, explanation, k, out, audit)?);
+        let mut explained = draw_explanation(model, vocab, item, &rgb, explanation, k, out, audit)?;
+        if let Some(f) = familiarity {
+            let described = crate::familiarity::describe(model, store, frame);
+            explained.warning = f.warning(f.distances(&described[0]));
+        }
+        done.push(explained);
     }
     Ok(done)
 }
@@ -132,6 +141,7 @@ fn draw_explanation(
         truth: item.truth.clone(),
         figure: name,
         reasons_figure: reasons_name,
+        warning: None,
     })
 }
 
@@ -149,6 +159,9 @@ pub struct ReportConfig {
     pub beam: usize,
     /// What the figures draw: the attention (the default) or a post-hoc method's maps.
     pub method: Method,
+    /// The checkpoint's statistics of its training frames, when it holds them: each
+    /// image unlike them gets a warning.
+    pub familiarity: Option<Familiarity>,
 }
 
 /// Explains `items` and writes the self-contained report (figures, curves, the audit's
@@ -162,7 +175,8 @@ pub fn write_report(
     audit: Option<&AuditReport>,
     cfg: &ReportConfig,
 ) -> Result<(PathBuf, Vec<Explained>)> {
-    let done = explain(model, store, vocab, items, &cfg.out, cfg.beam.max(1), cfg.method, audit)?;
+    let familiarity = cfg.familiarity.as_ref();
+    let done = explain(model, store, vocab, items, &cfg.out, cfg.beam.max(1), cfg.method, audit, familiarity)?;
     let curves = match &cfg.curves {
         Some(path) => {
             let bytes = std::fs::read(path).map_err(|e| Error::new(format!("{}: {e}", path.display())))?;

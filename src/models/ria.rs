@@ -121,6 +121,13 @@ impl RiaModel {
         weights::save(store, path, &self.metadata())
     }
 
+    /// `save` with more metadata entries beside the configuration.
+    pub fn save_with<T: Float>(&self, store: &ParamStore<T>, path: &Path, extra: &[(String, String)]) -> Result<()> {
+        let mut meta = self.metadata();
+        meta.extend(extra.iter().cloned());
+        weights::save(store, path, &meta)
+    }
+
     /// Rebuilds the model a checkpoint describes and loads its weights (strictly).
     /// A run folder stands for its latest weights (`RUN/model.safetensors`).
     pub fn load(path: &Path) -> Result<(RiaModel, ParamStore<f32>)> {

@@ -205,6 +205,9 @@ pub fn train_on(
             return Ok(Outcome::Interrupted { epoch: run.progress.epoch, batch: 0 });
         }
     }
+    if dist.rank() == 0 {
+        run.stamp_familiarity(log)?;
+    }
     Ok(Outcome::Finished)
 }
 

@@ -406,6 +406,31 @@ impl Run {
         Ok(metrics)
     }
 
+    /// At the end of the run: the final model's statistics of its training frames
+    /// (`crate::familiarity`) written into `model.safetensors`, so that `ria explain`
+    /// can tell an input unlike them.
+    pub fn stamp_familiarity(&mut self, log: &mut dyn Write) -> Result<()> {
+        let fam = crate::familiarity::Familiarity::measure(
+            &self.model,
+            &mut self.store,
+            &self.train_set,
+            &self.val_set,
+            self.cfg.batch_size,
+        )?;
+        writeln!(
+            log,
+            "familiarity: statistics of {} training frames; thresholds ({} × the 99th percentile of {} held-out frames) {:.2} for the features, {:.2} for the pixels, {:.2} for the layout",
+            fam.frames,
+            crate::familiarity::MARGIN,
+            fam.held_out,
+            fam.features.threshold,
+            fam.pixels.threshold,
+            fam.layout.threshold
+        )
+        .ok();
+        self.model.save_with(&self.store, &self.paths.model(), &[fam.metadata_entry()])
+    }
+
     /// The latest weights and the resumable state, each written atomically (by rank 0:
     /// every rank holds the same).
     pub fn checkpoint(&self) -> Result<()> {

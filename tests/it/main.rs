@@ -9,6 +9,7 @@ mod data;
 mod decode;
 mod distributed;
 mod docs;
+mod familiarity;
 mod faults;
 mod fidelity;
 mod golden;

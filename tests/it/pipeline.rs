@@ -72,7 +72,7 @@ fn generate_train_resume_evaluate_explain() {
     let inspected = run.join("inspect.json");
     let (ok, out, err) = ria(&["inspect", s(&run), "--json", s(&inspected)]);
     assert!(ok, "{out}{err}");
-    assert!(out.contains("state: 3 epochs done (config.json: 2), 12 optimizer steps"), "{out}");
+    assert!(out.contains("state: 3 epochs done (config.json: 3), 12 optimizer steps"), "{out}");
     assert!(out.contains("exactly the entries of this model"), "{out}");
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&inspected).unwrap()).unwrap();
     assert_eq!(report["progress"]["history"].as_array().unwrap().len(), 3);

@@ -1,0 +1,126 @@
+//! The out-of-distribution warning of `ria explain` (src/familiarity.rs): a trained
+//! model's checkpoint holds its training frames' statistics; held-out frames of the
+//! same generator stay silent, and noise, flat pictures and a picture of something else
+//! (a plot) are called unlike the training frames, by library and by command.
+
+use crate::common;
+
+use common::{fresh_dir as dir, ria, s};
+use ria::data::bddoia::{load_named_split, MissingImages, SplitMode};
+use ria::data::reasons::ReasonSet;
+use ria::familiarity::{describe, Familiarity};
+use ria::models::RiaModel;
+use std::path::{Path, PathBuf};
+
+fn write_png(path: &Path, w: u32, h: u32, f: impl Fn(u32, u32) -> [u8; 3]) -> PathBuf {
+    image::RgbImage::from_fn(w, h, |x, y| image::Rgb(f(x, y))).save(path).unwrap();
+    path.to_path_buf()
+}
+
+#[test]
+fn explain_warns_on_images_unlike_the_training_frames_and_not_on_held_out_ones() {
+    let train_data = common::generate("fam-train", 200, "64x96", 3);
+    let run = dir("fam-run");
+    let mut args = vec!["train", "--data", s(&train_data), "--out", s(&run), "--epochs", "1"];
+    args.extend(common::TINY_MODEL);
+    let (ok, out, err) = ria(&args);
+    assert!(ok, "{out}{err}");
+    assert!(err.contains("familiarity: statistics of 140 training frames"), "{err}");
+    let model_file = run.join("model.safetensors");
+    let fam = Familiarity::of_checkpoint(&model_file).unwrap().expect("the final model holds the statistics");
+    assert_eq!((fam.frames, fam.held_out), (140, 30));
+
+    // Held-out frames of another seed: at least 99 % silent.
+    let held = common::generate("fam-held", 300, "64x96", 8);
+    let (model, mut store) = RiaModel::load(&model_file).unwrap();
+    let (h, w) = (model.cfg.image_h, model.cfg.image_w);
+    let mut frames = Vec::new();
+    for split in ["train", "val", "test"] {
+        let samples =
+            load_named_split(&held, split, SplitMode::Official, 8, ReasonSet::Six, false, MissingImages::Skip)
+                .unwrap()
+                .samples;
+        frames.extend(samples.into_iter().map(|s| s.image));
+    }
+    let warned = frames
+        .iter()
+        .filter(|p| {
+            let t = ria::data::image::load_tensor(p, h, w).unwrap().reshape([1, 3, h, w]);
+            fam.warning(fam.distances(&describe(&model, &mut store, t)[0])).is_some()
+        })
+        .count();
+    assert!(warned * 100 <= frames.len(), "{warned} of {} held-out frames were called unlike", frames.len());
+
+    // Noise, flat pictures and a plot: each warned, by the command.
+    let odd = dir("fam-odd");
+    std::fs::create_dir_all(&odd).unwrap();
+    let mut rng = ria::rng::Rng::new(1);
+    let noise: Vec<[u8; 3]> = (0..96 * 64).map(|_| [0, 1, 2].map(|_| (rng.next_f64() * 255.0) as u8)).collect();
+    let images = [
+        write_png(&odd.join("noise.png"), 96, 64, |x, y| noise[(y * 96 + x) as usize]),
+        write_png(&odd.join("grey.png"), 96, 64, |_, _| [128, 128, 128]),
+        write_png(&odd.join("black.png"), 96, 64, |_, _| [0, 0, 0]),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/demo-curves.png"),
+    ];
+    let report = odd.join("report");
+    let mut args = vec!["explain", "--weights", s(&run), "--out", s(&report)];
+    args.extend(images.iter().map(|p| s(p)));
+    let (ok, out, err) = ria(&args);
+    assert!(ok, "{out}{err}");
+    for p in &images {
+        let line = format!("{}: warning: this image is unlike the frames the model was trained on", p.display());
+        assert!(out.contains(&line), "{} not warned:\n{out}", p.display());
+    }
+    let html = std::fs::read_to_string(odd.join("report/report.html")).unwrap();
+    assert_eq!(html.matches("class=\"warning\"").count(), images.len(), "the report shows each warning");
+    // A held-out frame by the command: no warning.
+    let second = odd.join("r2");
+    let (ok, out, _) = ria(&["explain", "--weights", s(&run), "--out", s(&second), s(&frames[0])]);
+    assert!(ok && !out.contains("warning"), "{out}");
+    for d in [train_data, run, held, odd] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+/// Writes the statistics of the demo's training frames into `weights/demo.safetensors`
+/// (the scenes `ria demo` trains it on: seed 2022, 3,000 frames), as `ria demo` writes
+/// them into the model it trains. A maintainer's step, run once when the file is
+/// re-shipped; ignored by default:
+/// `cargo test --release -- --ignored stamp_the_shipped_demo_weights`.
+#[test]
+#[ignore]
+fn stamp_the_shipped_demo_weights() {
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/demo.safetensors");
+    let data = dir("stamp-demo-data");
+    let (h, w) = ria::cli::demo::FRAME;
+    let cfg = ria::data::synthetic::GenerateConfig {
+        count: 3000,
+        seed: 2022,
+        width: w,
+        height: h,
+        overwrite: true,
+        counterfactuals: false,
+        twins: false,
+        preset: Default::default(),
+    };
+    ria::data::synthetic::generate_into(&data, &cfg).unwrap();
+    let (model, mut store) = RiaModel::load(&file).unwrap();
+    let split = |name: &str| {
+        load_named_split(&data, name, SplitMode::Official, 2022, ReasonSet::Six, false, MissingImages::Skip)
+            .unwrap()
+            .samples
+    };
+    // The demo validates on its first 240 validation frames (`demo_config`'s max_val).
+    let mut val = split("val");
+    val.truncate(240);
+    let fam = Familiarity::measure(&model, &mut store, &split("train"), &val, 16).unwrap();
+    let before = ria::weights::read_tensors(&file).unwrap();
+    model.save_with(&store, &file, &[fam.metadata_entry()]).unwrap();
+    let after = ria::weights::read_tensors(&file).unwrap();
+    assert!(before.iter().zip(&after).all(|(a, b)| a.0 == b.0 && a.1.data == b.1.data), "the weights changed");
+    eprintln!(
+        "thresholds: features {:.3}, pixels {:.3}, layout {:.3} ({} frames, {} held out)",
+        fam.features.threshold, fam.pixels.threshold, fam.layout.threshold, fam.frames, fam.held_out
+    );
+    std::fs::remove_dir_all(data).unwrap();
+}
