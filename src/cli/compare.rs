@@ -63,6 +63,9 @@ pub fn predictions_of(text: &str, name: &str) -> Result<Vec<Prediction>> {
             )));
         }
     }
+    for p in &frames {
+        p.bleu_counts.check().map_err(|e| Error::new(format!("{name}: {}: its BLEU counts: {e}", p.file_name)))?;
+    }
     Ok(frames)
 }
 

@@ -69,6 +69,33 @@ pub struct BleuCounts {
     pub reference_len: usize,
 }
 
+impl BleuCounts {
+    /// The longest sentence a count may come from, in words: far above any decoder's
+    /// limit, and low enough that corpus sums over any resampling cannot overflow.
+    pub const MAX_WORDS: usize = 10_000;
+
+    /// Whether these counts can come from a pair of sentences: each order's candidate
+    /// n-grams are its length less n − 1, matches are at most those and the
+    /// reference's, lengths at most [`Self::MAX_WORDS`] (found by fuzzing: counts read
+    /// from an eval JSON near usize::MAX overflowed corpus BLEU's sums).
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let (c, r) = (self.candidate_len, self.reference_len);
+        if c > Self::MAX_WORDS || r > Self::MAX_WORDS {
+            return Err(format!("sentence lengths {c} and {r}: over {} words", Self::MAX_WORDS));
+        }
+        for k in 0..4 {
+            let (hits, total) = (self.hits[k], self.totals[k]);
+            if total != c.saturating_sub(k) || hits > total || hits > r.saturating_sub(k) {
+                return Err(format!(
+                    "{}-gram counts {hits} of {total} do not fit sentences of {c} and {r} words",
+                    k + 1
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 pub fn bleu_counts(candidate: &[usize], reference: &[usize]) -> BleuCounts {
     let m = matches(candidate, reference);
     BleuCounts {

@@ -363,3 +363,21 @@ fn an_eval_json_with_ragged_frames_is_refused() {
     let err = ria::cli::compare::predictions_of(&text, "eval.json").unwrap_err().to_string();
     assert!(err.starts_with("eval.json: ") && err.contains("reasons"), "{err}");
 }
+
+/// Found by fuzzing (fuzz/fuzz_targets/eval_json.rs): an eval JSON whose BLEU counts were
+/// near usize::MAX overflowed corpus BLEU's sums in `ria compare` (a panic with debug
+/// assertions, a wrapped and wrong BLEU without). Counts that no pair of sentences can
+/// have are refused, naming the frame.
+#[test]
+fn an_eval_json_with_impossible_bleu_counts_is_refused() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz/eval-json-bleu-overflow.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let err = ria::cli::compare::predictions_of(&text, "eval.json").unwrap_err().to_string();
+    assert!(err.starts_with("eval.json: ") && err.contains("its BLEU counts"), "{err}");
+    use ria::eval::metrics::{bleu_counts, BleuCounts};
+    assert_eq!(bleu_counts(&[1, 2, 3], &[1, 2, 4, 5]).check(), Ok(()));
+    let too_many_hits = BleuCounts { hits: [4, 0, 0, 0], ..bleu_counts(&[1, 2, 3], &[1, 2, 4, 5]) };
+    assert!(too_many_hits.check().unwrap_err().contains("1-gram counts 4 of 3"));
+    let long = BleuCounts { candidate_len: BleuCounts::MAX_WORDS + 1, ..BleuCounts::default() };
+    assert!(long.check().is_err());
+}
