@@ -172,6 +172,10 @@ impl Collective for Mpi {
     }
     fn abort(&self, message: &str) {
         eprintln!("error: {message}");
+        // A rank's stderr reaches mpirun through its proxy, which the abort tears down:
+        // give it time to forward the message first (on a loaded machine it was lost,
+        // and tools/mpi_test.sh saw a refused job with an empty log).
+        std::thread::sleep(std::time::Duration::from_millis(500));
         // Not through the lock: the rank may hold it, waiting in a collective.
         SimpleCommunicator::world().abort(1);
     }
