@@ -378,7 +378,8 @@ impl AuditReport {
         (word, lines)
     }
 
-    /// The figures as text.
+    /// The figures as text: one section after another in the order the report reads
+    /// (a list of sections, each a call or a line; splitting it would only scatter it).
     pub fn table(&self) -> String {
         let mut s = format!(
             "{} images, {} generated reasons, reasons F1 {:.3}\n\n",
