@@ -335,4 +335,24 @@ mod tests {
         r[20] = false;
         assert_eq!(t.actions(&r), vec![true, false, false, true]);
     }
+
+    #[test]
+    fn each_set_names_its_reasons_positions_and_actions() {
+        let six = ReasonSet::Six;
+        // The paper's six are BDD-OIA's reasons 15–20, in that order.
+        assert_eq!(six.bdd_oia_indices(), vec![15, 16, 17, 18, 19, 20]);
+        assert_eq!(six.phrases()[0], "obstacles on the left lane");
+        assert_eq!(six.phrases()[5], "solid line on the right");
+        assert_eq!(six.action_names(), vec!["cannot turn left", "cannot turn right"]);
+        let all = ReasonSet::TwentyOne;
+        assert_eq!(all.bdd_oia_indices(), (0..21).collect::<Vec<_>>());
+        assert_eq!(all.action_names(), vec!["forward", "stop", "turn left", "turn right"]);
+        for set in [six, all] {
+            let phrases = set.phrases();
+            let picked: Vec<&str> = set.bdd_oia_indices().iter().map(|&i| BDD_OIA_REASONS[i]).collect();
+            assert_eq!(picked, phrases, "{set:?}: the indices pick the set's phrases");
+            let n = phrases.len();
+            assert_eq!(set.action_names().len(), set.actions(&vec![false; n]).len(), "{set:?}: one name per action");
+        }
+    }
 }
