@@ -193,3 +193,110 @@ pub fn load_state(path: &Path, optimizer: &mut OptimizerState, store: &mut Param
     optimizer.restore(store, &tensors, &steps)?;
     Ok(progress)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A store of one weight and one bias, with gradients, and a unique scratch file.
+    fn store_and_path(tag: &str) -> (ParamStore<f32>, std::path::PathBuf) {
+        let mut store = ParamStore::new();
+        store.add_parameter("fc.weight", Tensor::from_vec([2, 3], vec![0.5, -1.0, 2.0, 0.25, 1.5, -0.75]));
+        store.add_parameter("fc.bias", Tensor::from_vec([2], vec![0.1, -0.2]));
+        store.add_buffer("bn.running_mean", Tensor::from_vec([2], vec![3.0, 4.0]));
+        for (e, g) in store.entries_mut().iter_mut().zip([0.3f32, -0.6]) {
+            if let Some(grad) = e.grad.as_mut() {
+                grad.data.iter_mut().enumerate().for_each(|(i, x)| *x = g * (i as f32 + 1.0));
+            }
+        }
+        let dir = std::env::temp_dir().join(format!("ria-state-test-{}-{tag}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        (store, dir.join("state.safetensors"))
+    }
+
+    fn progress() -> Progress {
+        let mut p = Progress::start(0.01);
+        (p.epoch, p.batch, p.step, p.epoch_loss_sum, p.epoch_batches, p.best_val_f1) = (3, 5, 41, 12.5, 5, 0.75);
+        p.plateau = Some(ReduceOnPlateau::new());
+        p
+    }
+
+    #[test]
+    fn a_run_starts_before_its_first_step_with_no_best_yet() {
+        let p = Progress::start(0.02);
+        assert_eq!((p.epoch, p.batch, p.step, p.lr, p.epoch_batches), (0, 0, 0, 0.02, 0));
+        // Any validation F1, even 0, is better than the start's: the first epoch is the best so far.
+        assert!(p.best_val_f1 < 0.0);
+        assert!(p.history.is_empty() && p.plateau.is_none());
+    }
+
+    #[test]
+    fn the_state_round_trips_weights_optimizer_buffers_and_progress() {
+        for (tag, kind) in [("sgd", OptimizerKind::Sgd), ("adam", OptimizerKind::Adam)] {
+            let (mut store, path) = store_and_path(tag);
+            let mut opt = OptimizerState::new(kind, 0.01, 0.9, 0.0);
+            opt.optimizer().step(&mut store);
+            opt.optimizer().step(&mut store);
+            save_state(&path, &progress(), &opt, &store).unwrap();
+            assert_eq!(read_progress(&path).unwrap(), progress());
+
+            // A fresh model and optimizer read back every number.
+            let (mut fresh, _) = store_and_path(tag);
+            let mut back = OptimizerState::new(kind, 0.01, 0.9, 0.0);
+            assert_eq!(load_state(&path, &mut back, &mut fresh).unwrap(), progress());
+            for (a, b) in store.entries().iter().zip(fresh.entries()) {
+                assert_eq!(a.value.data, b.value.data, "{tag}: {}", a.name);
+            }
+            match (&opt, &back) {
+                (OptimizerState::Sgd(a), OptimizerState::Sgd(b)) => {
+                    assert_eq!(a.momentum_buffers, b.momentum_buffers);
+                    assert_eq!(a.momentum_buffers.iter().flatten().count(), 2, "the two parameters' momentum");
+                }
+                (OptimizerState::Adam(a), OptimizerState::Adam(b)) => {
+                    assert_eq!(a.first_moment, b.first_moment);
+                    assert_eq!(a.second_moment, b.second_moment);
+                    assert_eq!(a.first_moment.iter().flatten().count(), 2);
+                    assert_eq!(a.steps, b.steps);
+                    assert!(a.steps.contains(&2), "two Adam steps: {:?}", a.steps);
+                }
+                _ => unreachable!(),
+            }
+            // The next step from the restored state is the next step of the original.
+            opt.optimizer().step(&mut store);
+            back.optimizer().step(&mut fresh);
+            for (a, b) in store.entries().iter().zip(fresh.entries()) {
+                assert_eq!(a.value.data, b.value.data, "{tag}: {} after one more step", a.name);
+            }
+            std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
+        }
+    }
+
+    #[test]
+    fn a_state_for_another_model_is_refused_by_name() {
+        let (store, path) = store_and_path("other");
+        let opt = OptimizerState::new(OptimizerKind::Adam, 0.01, 0.9, 0.0);
+        save_state(&path, &progress(), &opt, &store).unwrap();
+
+        let mut wider = ParamStore::new();
+        wider.add_parameter("fc.weight", Tensor::from_vec([2, 4], vec![0.0; 8]));
+        wider.add_parameter("fc.bias", Tensor::from_vec([2], vec![0.0; 2]));
+        let mut o = OptimizerState::new(OptimizerKind::Adam, 0.01, 0.9, 0.0);
+        let e = load_state(&path, &mut o, &mut wider).unwrap_err().to_string();
+        assert!(e.contains("fc.weight: shape") && e.contains("saved"), "{e}");
+
+        let mut renamed = ParamStore::new();
+        renamed.add_parameter("head.weight", Tensor::from_vec([2], vec![0.0; 2]));
+        let e = load_state(&path, &mut o, &mut renamed).unwrap_err().to_string();
+        assert!(e.contains("no weights.head.weight"), "{e}");
+
+        // Adam's step counts for another number of entries.
+        let mut steps = OptimizerState::new(OptimizerKind::Adam, 0.01, 0.9, 0.0);
+        let tensors = BTreeMap::new();
+        let e = steps.restore(&store, &tensors, &[1, 1]).unwrap_err().to_string();
+        assert!(e.contains("Adam steps for 2 entries, the model has 3"), "{e}");
+        steps.restore(&store, &tensors, &[]).unwrap();
+        let OptimizerState::Adam(a) = &steps else { unreachable!() };
+        assert_eq!(a.steps, vec![0, 0, 0], "no saved counts: every entry starts at step 0");
+        std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
+    }
+}
