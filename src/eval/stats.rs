@@ -228,4 +228,74 @@ mod tests {
         let reversed: Vec<f32> = a.iter().rev().copied().collect();
         assert!(ssim(&a, &reversed, (4, 7)) < 0.5);
     }
+
+    #[test]
+    fn ssim_of_small_maps_is_the_figure_worked_by_hand() {
+        let (c1, c2) = (1e-4, 9e-4);
+        let close = |got: f64, want: f64| assert!((got - want).abs() <= 1e-12 * want.abs().max(1.0), "{got} ≠ {want}");
+        // 3×3, one window of 9 cells: a peak at the centre against one in a corner (its sign
+        // dropped: maps are compared by magnitude). Both means are 1/9, so the luminance term
+        // is 1; each variance is (8·(1/9)² + (8/9)²)/8 = 1/9, the covariance
+        // (2·(8/9)(−1/9) + 7·(1/9)²)/8 = −1/72: SSIM = (2·(−1/72) + c2) / (2/9 + c2).
+        let centre = [0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0];
+        let corner = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -3.0];
+        close(ssim(&centre, &corner, (3, 3)), (c2 - 1.0 / 36.0) / (c2 + 2.0 / 9.0));
+        // 3×4: two windows, columns 0–2 and 1–3. A lights column 0, B columns 0 and 3.
+        // The first window sees the same map in both (SSIM 1); the second sees nothing of A
+        // and B's column 3: means 0 and 1/3, variances 0 and (3·(2/3)² + 6·(1/3)²)/8 = 1/4,
+        // no covariance: c1·c2 / ((1/9 + c1)(1/4 + c2)). The figure is the windows' mean.
+        let a = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0];
+        let b = [1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0];
+        close(ssim(&a, &b, (3, 4)), (1.0 + c1 * c2 / ((1.0 / 9.0 + c1) * (0.25 + c2))) / 2.0);
+        // 2×2: the window is the whole map, 4 cells (n − 1 = 3). Means 1/4, variances
+        // ((3/4)² + 3·(1/4)²)/3 = 1/4, covariance (2·(3/4)(−1/4) + 2·(1/4)²)/3 = −1/12.
+        close(ssim(&[1.0, 0.0, 0.0, 0.0], &[0.0, 0.0, 0.0, 1.0], (2, 2)), (c2 - 1.0 / 6.0) / (c2 + 0.5));
+        // A map of zeros against itself: no structure either side, SSIM 1.
+        close(ssim(&[0.0; 9], &[0.0; 9], (3, 3)), 1.0);
+    }
+
+    #[test]
+    fn ratios_percentiles_and_pearson_are_the_figures_worked_by_hand() {
+        // Σ wᵢ numᵢ / Σ wᵢ denᵢ = (2·1 + 0·5 + 1·3) / (2·2 + 0·1 + 1·4) = 5/8.
+        assert_eq!(weighted_ratio(&[2, 0, 1], &[1.0, 5.0, 3.0], &[2.0, 1.0, 4.0]), 0.625);
+        assert!(weighted_ratio(&[0, 0], &[1.0, 1.0], &[1.0, 1.0]).is_nan(), "nothing drawn: no rate");
+        // Position q·(m − 1) between order statistics: 0.4 → 1 + 0.4·(2 − 1).
+        let sorted = [1.0, 2.0, 4.0, 8.0, 16.0];
+        assert_eq!(percentile(&sorted, 0.0), 1.0);
+        assert_eq!(percentile(&sorted, 0.1), 1.4);
+        assert_eq!(percentile(&sorted, 0.5), 4.0);
+        assert_eq!(percentile(&sorted, 0.875), 12.0); // position 3.5: 8 + 0.5·(16 − 8)
+        assert_eq!(percentile(&sorted, 1.0), 16.0);
+        // x = 1 2 3, y = 1 3 2: means 2 and 2, Σ dx·dy = 1, Σ dx² = Σ dy² = 2: r = 1/2.
+        assert_eq!(pearson(&[1.0, 2.0, 3.0], &[1.0, 3.0, 2.0]), 0.5);
+        assert_eq!(pearson(&[1.0, 2.0, 3.0], &[-2.0, -4.0, -6.0]), -1.0);
+        assert!(pearson(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0]).is_nan());
+        // Ties take the mean of the ranks they span; the ties may come first or last.
+        assert_eq!(ranks(&[5.0, 5.0, 5.0, 1.0]), vec![3.0, 3.0, 3.0, 1.0]);
+        assert_eq!(ranks(&[2.0, 2.0, 9.0]), vec![1.5, 1.5, 3.0]);
+    }
+
+    #[test]
+    fn a_resample_draws_n_frames_from_all_n_and_each_resample_its_own() {
+        let b = Bootstrap { resamples: 100, seed: 4 };
+        let mut seen = [0u32; 7];
+        for k in 0..100 {
+            let w = b.weights(7, k);
+            assert_eq!(w.iter().sum::<u32>(), 7, "resample {k} draws n frames");
+            seen.iter_mut().zip(&w).for_each(|(s, &x)| *s += x);
+        }
+        // 700 draws of 7 frames: each about 100 times, none left out.
+        assert!(seen.iter().all(|&s| (60..140).contains(&s)), "{seen:?}");
+        assert_ne!(b.weights(7, 0), b.weights(7, 1));
+        assert_ne!(b.weights(7, 0), Bootstrap { seed: 5, ..b }.weights(7, 0));
+        assert_eq!(b.weights(1, 3), vec![1]);
+        // The interval is the 2.5th and 97.5th percentile of the resampled figures: for a
+        // statistic that is its resample's index, 2.5 % and 97.5 % of the way up 0…99.
+        let count = std::sync::atomic::AtomicUsize::new(0);
+        let ci = b.ci95(3, |_| count.fetch_add(1, std::sync::atomic::Ordering::Relaxed) as f64).unwrap();
+        assert!((ci[0] - 2.475).abs() < 1e-12 && (ci[1] - 96.525).abs() < 1e-12, "{ci:?}");
+        assert_eq!(b.ci95(0, |_| 1.0), None);
+        assert_eq!(b.ci95(3, |_| f64::NAN), None, "no finite resample: no interval");
+        assert_eq!(Bootstrap { resamples: 0, ..b }.ci95(3, |_| 1.0), None);
+    }
 }
