@@ -275,4 +275,34 @@ mod tests {
         assert!(best[7] && best[15], "{best:?}");
         assert_eq!(best.iter().filter(|&&b| b).count(), 2);
     }
+
+    #[test]
+    fn the_best_of_each_figure_and_the_table_show_every_baseline() {
+        let train = vec![set(&[1, 4]), set(&[1, 4]), set(&[1, 4]), set(&[0])];
+        let truth = vec![set(&[1, 4]), set(&[1]), set(&[0, 5]), set(&[4])];
+        let mut b = baselines(ReasonSet::Six, &train, &truth, 50, 1);
+        // Reasons F1: all true 11/28, the two constants 7/12, prior sampling below: 7/12.
+        assert!((b.best()[1] - 7.0 / 12.0).abs() < 1e-12);
+        assert_eq!(b.best()[1], b.best_constant.reasons.f1);
+        // Every figure's best is its highest row, whichever row that is.
+        for k in 0..5 {
+            let max = b.rows().iter().map(|(_, r)| r.five()[k]).fold(f64::NEG_INFINITY, f64::max);
+            assert_eq!(b.best()[k], max, "figure {k}");
+        }
+        // A figure a baseline cannot give (NaN) is never the best.
+        b.all_true.bleu4 = f64::NAN;
+        b.best_constant.bleu4 = 0.1;
+        b.train_mode.bleu4 = 0.3;
+        b.prior_sampling.bleu4 = 0.2;
+        assert_eq!(b.best()[0], 0.3);
+
+        let table = b.table();
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), 4);
+        assert!(lines[0].starts_with("all true") && lines[0].contains("–"), "{table}");
+        assert!(lines[1].starts_with("best constant") && lines[1].contains("0.583"), "{table}");
+        assert!(lines[1].ends_with("{no lane on the left, no lane on the right}"), "{table}");
+        assert!(lines[2].starts_with("train mode") && lines[2].contains("0.300"), "{table}");
+        assert!(lines[3].starts_with("prior sampling") && lines[3].ends_with("(mean of 50 draws)"), "{table}");
+    }
 }
