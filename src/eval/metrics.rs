@@ -295,4 +295,74 @@ mod tests {
         assert!((s.mf1 - (1.0 + 2.0 / 3.0) / 2.0).abs() < 1e-12);
         assert_eq!(s.mf1_classes, 2);
     }
+
+    #[test]
+    fn counts_that_no_pair_of_sentences_gives_are_refused() {
+        // a b c against a b d e: 1-grams 2 of 3, 2-grams 1 of 2, 3-grams 0 of 1, none of 4.
+        let ok = bleu_counts(&[1, 2, 3], &[1, 2, 4, 5]);
+        assert_eq!((ok.hits, ok.totals, ok.candidate_len, ok.reference_len), ([2, 1, 0, 0], [3, 2, 1, 0], 3, 4));
+        assert_eq!(ok.check(), Ok(()));
+        let bad = |c: BleuCounts| c.check().unwrap_err();
+        assert_eq!(
+            bad(BleuCounts { hits: [4, 1, 0, 0], ..ok }),
+            "1-gram counts 4 of 3 do not fit sentences of 3 and 4 words"
+        );
+        assert!(bad(BleuCounts { totals: [3, 3, 1, 0], ..ok }).starts_with("2-gram counts 1 of 3"));
+        assert!(bad(BleuCounts { totals: [3, 2, 1, 1], ..ok }).starts_with("4-gram counts 0 of 1"));
+        // More matches than the reference has n-grams: a b c against a b (one 2-gram).
+        let short_ref = bleu_counts(&[1, 2, 3], &[1, 2]);
+        assert_eq!(short_ref.check(), Ok(()));
+        assert!(bad(BleuCounts { hits: [2, 2, 0, 0], ..short_ref }).starts_with("2-gram counts 2 of 2"));
+        assert!(bad(BleuCounts { hits: [3, 1, 0, 0], ..short_ref }).starts_with("1-gram counts 3 of 3"));
+        let words = BleuCounts::MAX_WORDS;
+        let long = |c: usize, r: usize| BleuCounts {
+            hits: [0; 4],
+            totals: [c, c - 1, c - 2, c - 3],
+            candidate_len: c,
+            reference_len: r,
+        };
+        assert_eq!(long(words, words).check(), Ok(()));
+        assert_eq!(bad(long(words + 1, 5)), format!("sentence lengths {} and 5: over {words} words", words + 1));
+        assert!(bad(long(5, words + 1)).starts_with("sentence lengths 5 and"));
+    }
+
+    #[test]
+    fn a_weight_counts_a_pair_or_an_image_that_many_times() {
+        let pairs = [(vec![1, 2, 3, 4], vec![1, 2, 3, 5]), (vec![6, 7, 8], vec![6, 7, 8, 9, 10])];
+        let counts: Vec<BleuCounts> = pairs.iter().map(|(c, r)| bleu_counts(c, r)).collect();
+        let twice = corpus_bleu(&[pairs[0].clone(), pairs[0].clone(), pairs[1].clone()]);
+        assert_eq!(corpus_bleu_of(counts.iter().zip([2, 1])), twice);
+        assert_eq!(corpus_bleu_of(counts.iter().zip([1, 0])), corpus_bleu(&pairs[..1]));
+        // By hand, pairs 1 + 2: 1-grams (3 + 3)/(4 + 3), 2-grams (2 + 2)/(3 + 2), 3-grams
+        // (1 + 1)/(2 + 1), 4-grams (0 + 0)/(1 + 0): no 4-gram matches, corpus BLEU 0.
+        assert_eq!(corpus_bleu(&pairs), 0.0);
+        // With pair 1 alone, (3/4 · 2/3 · 1/2 · 0/1): 0 as well; a pair that matches every
+        // order: a b c d e against itself and pair 2 (c = 8, r = 10):
+        // precisions 8/8, 6/6, 4/4 and 2/2 (pair 2 has no 4-gram), so the brevity penalty
+        // alone, e^(1 − 10/8).
+        let full = vec![1, 2, 3, 4, 5];
+        let corpus = corpus_bleu(&[(full.clone(), full), pairs[1].clone()]);
+        let expected = (1.0f64 - 10.0 / 8.0).exp();
+        assert!((corpus - expected).abs() < 1e-12, "{corpus} ≠ {expected}");
+
+        let truth = vec![vec![true, false], vec![false, true], vec![true, true]];
+        let pred = vec![vec![true, true], vec![false, true], vec![false, false]];
+        let repeated = f1_scores(
+            &[pred[0].clone(), pred[0].clone(), pred[1].clone()],
+            &[truth[0].clone(), truth[0].clone(), truth[1].clone()],
+        );
+        let weighted = f1_scores_weighted(&pred, &truth, &[2, 1, 0]);
+        // Image 1 twice (F1 2/3), image 2 once (1): (2/3 + 2/3 + 1) / 3 = 7/9.
+        assert!((weighted.f1 - 7.0 / 9.0).abs() < 1e-12);
+        assert_eq!(weighted.per_class, repeated.per_class);
+        assert_eq!((weighted.f1, weighted.micro_f1, weighted.mf1), (repeated.f1, repeated.micro_f1, repeated.mf1));
+        // Class 0: tp 2 (image 1 twice), support 2; class 1: tp 1, fp 2, support 1.
+        assert_eq!(weighted.per_class[0], ClassCounts { tp: 2, fp: 0, fn_: 0, support: 2 });
+        assert_eq!(weighted.per_class[1], ClassCounts { tp: 1, fp: 2, fn_: 0, support: 1 });
+        // mF1 (1 + 2/4) / 2; micro F1: tp 3, fp 2 → 6/8.
+        assert!((weighted.mf1 - 0.75).abs() < 1e-12 && (weighted.micro_f1 - 0.75).abs() < 1e-12);
+        // F1 with nothing to find and nothing claimed is 1; otherwise 2·tp / (2·tp + fp + fn).
+        assert_eq!((f1(0, 0, 0), f1(0, 1, 0), f1(0, 0, 1), f1(1, 1, 2)), (1.0, 0.0, 0.0, 0.4));
+        assert!(f1_scores(&[vec![false]], &[vec![false]]).mf1.is_nan(), "no class with support: no mF1");
+    }
 }
