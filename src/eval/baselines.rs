@@ -305,4 +305,26 @@ mod tests {
         assert!(lines[2].starts_with("train mode") && lines[2].contains("0.300"), "{table}");
         assert!(lines[3].starts_with("prior sampling") && lines[3].ends_with("(mean of 50 draws)"), "{table}");
     }
+
+    #[test]
+    fn six_reasons_are_searched_exhaustively_where_greedy_selection_stops_short() {
+        // Training frames {0}, {} and {2, 4, 5}. The empty set scores (0 + 1 + 0) / 3 = 1/3
+        // (a frame with no reason, predicted none, has F1 1), and no single reason raises
+        // that: {0} gives (1 + 0 + 0) / 3, {2} (0 + 0 + 2/4) / 3. Greedy selection stops at {}.
+        // All 64 sets: {0, 2, 4, 5} gives (2/5 + 0 + 6/7) / 3 = 0.419, the best.
+        let train = vec![set(&[0]), set(&[]), set(&[2, 4, 5])];
+        assert_eq!(best_constant(&train, 6), set(&[0, 2, 4, 5]));
+        assert!((constant_f1(&set(&[0, 2, 4, 5]), &train) - (0.4 + 6.0 / 7.0) / 3.0).abs() < 1e-12);
+        assert!((constant_f1(&set(&[]), &train) - 1.0 / 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_mode_breaks_ties_by_the_lowest_bit_pattern() {
+        // {1} and {0} twice each: bit patterns 2 and 1, so {0}.
+        assert_eq!(mode(&[set(&[1]), set(&[0]), set(&[0]), set(&[1])]), set(&[0]));
+        // {2} (pattern 4) and {0, 1} (pattern 3), once each: {0, 1}; three {5}: {5}.
+        assert_eq!(mode(&[set(&[2]), set(&[0, 1])]), set(&[0, 1]));
+        assert_eq!(mode(&[set(&[2]), set(&[5]), set(&[5]), set(&[0, 1]), set(&[5])]), set(&[5]));
+        assert_eq!(mode(&[]), Vec::<bool>::new());
+    }
 }
