@@ -5,8 +5,9 @@
 //!
 //! - **all true**: every reason for every frame;
 //! - **best constant**: the one reason set with the highest reasons F1 (eq. 6) on the
-//!   training split, applied to every frame (all 2⁶ sets tried for the six reasons; for
-//!   the 21, greedy forward selection: add the reason that raises F1 most while one does);
+//!   training split, applied to every frame (all 2⁶ sets tried for the six reasons, ties
+//!   going to the lowest bit pattern; for the 21, greedy forward selection: add the reason
+//!   that raises F1 most while one does);
 //! - **train mode**: the training split's most frequent reason set (ties: the set with
 //!   the lowest bit pattern, reason k as bit k);
 //! - **prior sampling**: each reason drawn on its own with its training frequency;
@@ -316,6 +317,11 @@ mod tests {
         assert_eq!(best_constant(&train, 6), set(&[0, 2, 4, 5]));
         assert!((constant_f1(&set(&[0, 2, 4, 5]), &train) - (0.4 + 6.0 / 7.0) / 3.0).abs() < 1e-12);
         assert!((constant_f1(&set(&[]), &train) - 1.0 / 3.0).abs() < 1e-12);
+        // A tie: on {4, 5} and {1, 4, 5}, both sets score (1 + 4/5) / 2 = 0.9; the lower bit
+        // pattern (48 against 50) is chosen.
+        let tied = vec![set(&[4, 5]), set(&[1, 4, 5])];
+        assert_eq!(constant_f1(&set(&[4, 5]), &tied), constant_f1(&set(&[1, 4, 5]), &tied));
+        assert_eq!(best_constant(&tied, 6), set(&[4, 5]));
     }
 
     #[test]
