@@ -7,7 +7,7 @@
 //! - **best constant**: the one reason set with the highest reasons F1 (eq. 6) on the
 //!   training split, applied to every frame (all 2⁶ sets tried for the six reasons, ties
 //!   going to the lowest bit pattern; for the 21, greedy forward selection: add the reason
-//!   that raises F1 most while one does);
+//!   that raises F1 most while one does, the lowest-numbered on a tie);
 //! - **train mode**: the training split's most frequent reason set (ties: the set with
 //!   the lowest bit pattern, reason k as bit k);
 //! - **prior sampling**: each reason drawn on its own with its training frequency;
@@ -275,6 +275,16 @@ mod tests {
         let best = best_constant(&train, 21);
         assert!(best[7] && best[15], "{best:?}");
         assert_eq!(best.iter().filter(|&&b| b).count(), 2);
+
+        // Frames {}, {0}, {2}, {1}, {4}, {3, 5}, {3, 4}: from {} (F1 1/7), adding 4 scores
+        // best (0.238), then 3 (0.310); then 0, 1 and 2 each give 0.314, a tie that goes to
+        // the lowest index, 0; then no reason raises it ({0, 1, 3, 4} ties: stop).
+        let frames: Vec<Vec<bool>> = [&[][..], &[0], &[2], &[1], &[4], &[3, 5], &[3, 4]]
+            .iter()
+            .map(|t| (0..21).map(|k| t.contains(&k)).collect())
+            .collect();
+        let chosen: Vec<usize> = (0..21).filter(|&k| best_constant(&frames, 21)[k]).collect();
+        assert_eq!(chosen, vec![0, 3, 4]);
     }
 
     #[test]
