@@ -9,7 +9,7 @@
 //!   the share of the attention inside the mask;
 //! - pointing (Zhang et al. 2016's pointing game): the cell with the most attention
 //!   overlaps the mask (at this grid's resolution a cell is the smallest place attention
-//!   can point to).
+//!   can point to; of equal cells, the first in row-major order).
 //!
 //! Both are reported for the pooled maps (one judgement per reason) and for every word
 //! on its own, per reason class and over all reasons (each reason instance counts once).
@@ -290,6 +290,17 @@ mod tests {
         let off = [0.0, 0.6, 0.0, 0.1, 0.3, 0.0];
         let (mass, hit) = ground(&off, &shares);
         assert!((mass - 0.1).abs() < 1e-6 && !hit);
+        // Mass is a share of the map's total: a map summing to 2 with 1.2 on the mask, 0.6.
+        let (mass, _) = ground(&[1.0, 0.5, 0.0, 0.2, 0.3, 0.0], &shares);
+        assert!((mass - 0.6).abs() < 1e-6, "{mass}");
+        // Cells partly inside count by their share: 0.5 · 0.5 + 0.5 · 0.25.
+        let (mass, hit) = ground(&[0.5, 0.5], &[0.5, 0.25]);
+        assert!((mass - 0.375).abs() < 1e-12 && hit);
+        // Two equal peaks: the first (row-major) decides.
+        assert!(ground(&[0.4, 0.0, 0.4], &[1.0, 0.0, 0.0]).1);
+        assert!(!ground(&[0.4, 0.0, 0.4], &[0.0, 0.0, 1.0]).1);
+        // A map of zeros puts no mass anywhere (0, not NaN).
+        assert_eq!(ground(&[0.0; 3], &[1.0, 1.0, 0.0]).0, 0.0);
     }
 
     #[test]
@@ -306,6 +317,27 @@ mod tests {
         assert_eq!((g.overall.best_possible_mass, g.overall.mask_as_attention_mass), (1.0, 1.0));
         assert_eq!(mass_limits(&[0.5, 0.25, 0.0, 0.25]), (0.5, (0.25 + 0.0625 + 0.0625) / 1.0));
         assert_eq!(g.per_reason[1].1.count, 0);
+        // Three words averaged: each cell's mean over the maps.
+        assert_eq!(mean_map(&[&[0.3, 0.0], &[0.0, 0.6], &[0.6, 0.3]]), vec![0.3, 0.3]);
+        assert!(mean_map(&[]).is_empty());
+        // A second reason class and a second instance: the overall figures pool every
+        // instance (3 pooled, 4 words), each class keeps its own.
+        tally.add(1, 1, &[&[0.2, 0.8]], &[0.0, 0.5]);
+        tally.add(2, 0, &[&[0.0, 1.0]], &shares);
+        let g2 = tally.summary(&["a".into(), "b".into()]);
+        assert_eq!((g2.overall.count, g2.overall.word_count, tally.count()), (3, 4, 3));
+        assert!((g2.overall.pointing - 2.0 / 3.0).abs() < 1e-12);
+        assert!((g2.overall.mass - (0.65 + 0.4 + 0.0) / 3.0).abs() < 1e-6);
+        assert!((g2.overall.word_pointing - 2.0 / 4.0).abs() < 1e-12);
+        assert!((g2.overall.word_mass - (0.9 + 0.4 + 0.4 + 0.0) / 4.0).abs() < 1e-6);
+        // The limits: 1 for the one-cell mask, and for [0, 0.5], best 0.5, as the mask 0.5.
+        assert!((g2.overall.best_possible_mass - 2.5 / 3.0).abs() < 1e-12);
+        assert!((g2.overall.mask_as_attention_mass - 2.5 / 3.0).abs() < 1e-12);
+        let b = g2.per_reason[1].1;
+        assert_eq!((b.count, b.pointing, b.best_possible_mass, b.mask_as_attention_mass), (1, 1.0, 0.5, 0.5));
+        assert!((b.mass - 0.4).abs() < 1e-6);
+        assert_eq!(g2.per_reason[0].1.count, 2);
+        assert_eq!(mass_limits(&[0.0, 0.0]), (0.0, 0.0), "an empty mask allows nothing");
         let json = serde_json::to_value(&g).unwrap();
         assert_eq!(json["per_reason"]["a"]["pointing"], 1.0);
         assert_eq!(json["pointing"], 1.0, "the overall figures sit at the top level");
