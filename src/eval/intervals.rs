@@ -276,6 +276,40 @@ mod tests {
         b[2].file_name = "other".into();
         let err = compare(&a, &b, &Bootstrap::default()).unwrap_err().to_string();
         assert!(err.contains("not of the same frames") && err.contains("f2"), "{err}");
+        // One frame more in the second: its names cover the first's, but it is refused.
+        let longer = frames(6, 0);
+        let err = compare(&a, &longer, &Bootstrap::default()).unwrap_err().to_string();
+        assert!(err.contains("(5 and 6 frames; in the first only: none)"), "{err}");
+        // The same names with other labels.
+        let mut relabelled = frames(5, 0);
+        relabelled[3].truth[1] = !relabelled[3].truth[1];
+        let err = compare(&a, &relabelled, &Bootstrap::default()).unwrap_err().to_string();
+        assert_eq!(err, "f3: the two evaluations give it different labels");
+    }
+
+    #[test]
+    fn a_frame_drawn_k_times_counts_as_k_copies_of_it() {
+        let all = frames(6, 2);
+        let w = [3, 0, 1, 2, 0, 1];
+        let copies: Vec<Prediction> =
+            all.iter().zip(w).flat_map(|(p, k)| std::iter::repeat_n(p.clone(), k as usize)).collect();
+        let (weighted, repeated) = (figures(&all, &w), figures(&copies, &vec![1; copies.len()]));
+        for f in 0..8 {
+            assert!((weighted[f] - repeated[f]).abs() < 1e-12, "{}: {} ≠ {}", FIGURES[f], weighted[f], repeated[f]);
+        }
+        // BLEU-4 is the frames' mean: frames 0, 2 and 4 (wrong) score the partial match,
+        // the others 1; drawn 3, 1 and 0 times of 7: (4 · bleu + 3) / 7.
+        let partial = all[0].bleu4;
+        assert!(partial < 1.0 && all[1].bleu4 == 1.0);
+        assert!((weighted[0] - (4.0 * partial + 3.0) / 7.0).abs() < 1e-12);
+        // Two runs' mean figures are the mean of each run's.
+        let other = frames(6, 3);
+        let runs = Runs::new(&[all.clone(), other.clone()]).unwrap();
+        let (a, b, mean) = (figures(&all, &w), figures(&other, &w), runs.mean_figures(&w));
+        for f in 0..8 {
+            assert!((mean[f] - (a[f] + b[f]) / 2.0).abs() < 1e-12, "{}", FIGURES[f]);
+        }
+        assert_eq!(runs.seed_mean(&Bootstrap { resamples: 0, seed: 1 }).1, [None; 8], "no resamples: no interval");
     }
 
     #[test]
