@@ -324,3 +324,111 @@ pub fn add_generated_grounding(
         tally.add(frame, r, &maps, &masks.cell_shares(bit, grid.0, grid.1));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::reasons::ReasonSet;
+
+    /// Three frames worked by hand: one sentence right, one with a reason too many, one
+    /// malformed ("solid lane").
+    #[test]
+    fn the_report_of_three_frames_is_the_figures_worked_by_hand() {
+        let v = Vocabulary::new(ReasonSet::Six);
+        let id = |w: &str| v.tokens.iter().position(|t| t == w).unwrap();
+        let set = |bits: &[usize]| (0..6).map(|k| bits.contains(&k)).collect::<Vec<bool>>();
+        let sample = |i: usize, truth: &[usize]| Sample {
+            file_name: format!("f{i}.jpg"),
+            image: format!("f{i}.jpg").into(),
+            reasons: set(truth),
+            dataset_actions: vec![false; 4],
+            mask: None,
+        };
+        let samples = [sample(0, &[0, 5]), sample(1, &[1]), sample(2, &[3])];
+        // What a decoder writes: the label without <SOS>, up to <EOS>.
+        let written = |tokens: Vec<usize>| Sentence { log_probs: vec![0.0; tokens.len()], attention: vec![], tokens };
+        let spoken = |bits: &[usize]| written(v.encode(&set(bits))[1..].to_vec());
+        let sentences = vec![spoken(&[0, 5]), spoken(&[1, 4]), written(vec![id("solid"), id("lane"), v.eos()])];
+        let refs: Vec<&Sample> = samples.iter().collect();
+        let predictions = predict(&refs, &v, explanations(&v, sentences));
+        let r = report(predictions, &samples, &v, (2, 4), 1).unwrap();
+
+        assert_eq!((r.images, r.malformed, r.beam), (3, 1, 1));
+        assert_eq!(r.predictions[1].sentence, "no lane on the left ; no lane on the right");
+        assert_eq!(r.predictions[2].malformed, vec!["solid lane".to_string()]);
+        // Reasons per frame: 1, 2·1/(2 + 1) = 2/3, 0 → 5/9. Actions (left: any of 0–2,
+        // right: any of 3–5): [T T]/[T T], [T T]/[T F], [F F]/[F T]: 1, 2/3, 0 → 5/9.
+        assert!((r.reasons.f1 - 5.0 / 9.0).abs() < 1e-12);
+        assert!((r.actions.f1 - 5.0 / 9.0).abs() < 1e-12);
+        assert_eq!(r.predictions[1].actions, vec![true, true]);
+        assert_eq!(r.predictions[2].true_actions, vec![false, true]);
+        // Classes with support: 0, 1, 5 found (F1 1) and 3 missed (0); 4 was claimed once
+        // without support, 2 never: mF1 over four classes, 3/4.
+        assert_eq!((r.reasons.mf1, r.reasons.mf1_classes), (0.75, 4));
+        assert_eq!(r.reason_names[2], "solid line on the left");
+        assert_eq!(r.action_names, vec!["cannot turn left", "cannot turn right"]);
+
+        // BLEU-4, `<;>` kept as a token. Frame 0: identical, 1. Frame 1, 11 tokens against
+        // the 5 of "no lane on the left": clipped matches 5/11, 4/10, 3/9, 2/8, no
+        // brevity penalty. Frame 2, "solid lane" against "solid line on the right": 1/2,
+        // 0 of 1 (smoothed to 0.1/1), no 3- or 4-gram (0.1), penalty e^(1 − 5/2).
+        let b1 = (5.0f64 / 11.0 * 4.0 / 10.0 * 3.0 / 9.0 * 2.0 / 8.0).powf(0.25);
+        let b2 = (1.0f64 - 5.0 / 2.0).exp() * (0.5f64 * 0.1 * 0.1 * 0.1).powf(0.25);
+        for (p, want) in r.predictions.iter().zip([1.0, b1, b2]) {
+            assert!((p.bleu4 - want).abs() < 1e-12, "{}: {} ≠ {want}", p.file_name, p.bleu4);
+        }
+        assert!((r.bleu4 - (1.0 + b1 + b2) / 3.0).abs() < 1e-12);
+        // Corpus: matches 11 + 5 + 1 of 24, 10 + 4 of 21, 9 + 3 of 18, 8 + 2 of 16; the
+        // candidates' 24 tokens against the references' 21: no penalty.
+        let corpus = (17.0f64 / 24.0 * 14.0 / 21.0 * 12.0 / 18.0 * 10.0 / 16.0).powf(0.25);
+        assert!((r.corpus_bleu4 - corpus).abs() < 1e-12, "{} ≠ {corpus}", r.corpus_bleu4);
+        assert_eq!(r.predictions[2].bleu_counts.totals, [2, 1, 0, 0]);
+        assert!(r.grounding.is_none(), "no masks: no grounding");
+        assert_eq!(r.five(), [r.bleu4, r.reasons.f1, r.reasons.mf1, r.actions.f1, r.actions.mf1]);
+
+        let table = r.table();
+        assert!(table.starts_with("3 images\n"), "{table}");
+        let row = table.lines().find(|l| l.starts_with("ria ")).unwrap();
+        let shown: Vec<&str> = row.split_whitespace().skip(1).collect();
+        let three = |x: f64| format!("{x:.3}");
+        assert_eq!(
+            shown,
+            [
+                three(r.bleu4),
+                three(corpus),
+                three(5.0 / 9.0),
+                three(0.75),
+                three(r.reasons.micro_f1),
+                three(5.0 / 9.0),
+                three(r.actions.mf1)
+            ]
+        );
+        let class = |name: &str| {
+            table.lines().find(|l| l.starts_with(name)).unwrap().split_whitespace().rev().take(5).collect::<Vec<_>>()
+        };
+        // "no lane on the right": support 0, tp 0, fp 1, fn 0, no F1 to speak of.
+        assert_eq!(class("no lane on the right"), ["support", "no", "0", "1", "0"]);
+        assert_eq!(class("obstacles on the right lane"), ["0.000", "1", "0", "0", "1"]);
+        assert!(table.contains("(mF1 is over the classes with support in these images"), "{table}");
+        assert!(table.contains("\n1 generated pieces were no reason's phrase"), "{table}");
+        assert!(!table.contains("intervals") && !table.contains("blind baselines"), "none attached yet");
+
+        // With baselines (chosen on a training split of {1} twice and {3}): their rows, then
+        // the model's margin over the best of each figure.
+        let mut r = r;
+        r.attach_baselines(&v, &[set(&[1]), set(&[1]), set(&[3])], 10, 1);
+        let b = r.baselines.as_ref().unwrap();
+        assert_eq!(b.train_mode.reasons.set, Some(vec!["no lane on the left".to_string()]));
+        let best = b.best();
+        r.bleu4_ci95 = Some([0.25, 0.75]);
+        let table = r.table();
+        let margin = table.lines().find(|l| l.starts_with("ria − best")).unwrap();
+        let shown: Vec<String> = margin.split_whitespace().skip(3).map(String::from).collect();
+        let want: Vec<String> = r.five().iter().zip(best).map(|(o, b)| format!("{:+.3}", o - b)).collect();
+        assert_eq!(shown, want, "{table}");
+        assert!(table.contains("  95 % intervals over frames: BLEU-4 0.250–0.750, corpus –,"), "{table}");
+        for name in ["all true", "best constant", "train mode", "prior sampling"] {
+            assert!(table.lines().any(|l| l.starts_with(name)), "{name}: {table}");
+        }
+    }
+}
