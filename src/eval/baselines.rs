@@ -176,6 +176,16 @@ fn mode(train: &[Vec<bool>]) -> Vec<bool> {
     counts.into_iter().max_by(|a, b| a.1.cmp(&b.1).then(key(&b.0).cmp(&key(&a.0)))).map(|(s, _)| s).unwrap_or_default()
 }
 
+/// Each figure's mean over the draws and its sample standard deviation (n − 1; 0 for
+/// one draw).
+fn mean_and_std(runs: &[[f64; 5]]) -> ([f64; 5], [f64; 5]) {
+    let mean: [f64; 5] = std::array::from_fn(|k| runs.iter().map(|r| r[k]).sum::<f64>() / runs.len() as f64);
+    let std = std::array::from_fn(|k| {
+        (runs.iter().map(|r| (r[k] - mean[k]).powi(2)).sum::<f64>() / (runs.len().max(2) - 1) as f64).sqrt()
+    });
+    (mean, std)
+}
+
 /// Every baseline of the evaluated frames' labels `truth`, chosen on `train`'s.
 pub fn baselines(set: ReasonSet, train: &[Vec<bool>], truth: &[Vec<bool>], draws: usize, seed: u64) -> Baselines {
     let vocab = Vocabulary::new(set);
@@ -195,20 +205,14 @@ pub fn baselines(set: ReasonSet, train: &[Vec<bool>], truth: &[Vec<bool>], draws
             figures(&vocab, &predicted, truth, None).five()
         })
         .collect();
-    let mean: Vec<f64> = (0..5).map(|k| runs.iter().map(|r| r[k]).sum::<f64>() / runs.len() as f64).collect();
-    let std: Vec<f64> = (0..5)
-        .map(|k| {
-            let m = mean[k];
-            (runs.iter().map(|r| (r[k] - m).powi(2)).sum::<f64>() / (runs.len().max(2) - 1) as f64).sqrt()
-        })
-        .collect();
+    let (mean, std) = mean_and_std(&runs);
     let prior_sampling = BaselineFigures {
         images: truth.len(),
         bleu4: mean[0],
         reasons: BaselineScores { f1: mean[1], mf1: mean[2], set: None },
         actions: BaselineScores { f1: mean[3], mf1: mean[4], set: None },
         draws: Some(runs.len()),
-        std_over_draws: Some([std[0], std[1], std[2], std[3], std[4]]),
+        std_over_draws: Some(std),
     };
     Baselines {
         all_true: constant(&all),
@@ -342,5 +346,29 @@ mod tests {
         assert_eq!(mode(&[set(&[2]), set(&[0, 1])]), set(&[0, 1]));
         assert_eq!(mode(&[set(&[2]), set(&[5]), set(&[5]), set(&[0, 1]), set(&[5])]), set(&[5]));
         assert_eq!(mode(&[]), Vec::<bool>::new());
+    }
+
+    #[test]
+    fn draws_are_summarized_by_their_mean_and_sample_deviation() {
+        // Figure 0 over three draws: 1, 2, 6: mean 3, Σ d² = 4 + 1 + 9 = 14, s = √(14/2).
+        let runs = [[1.0, 0.5, 0.0, 0.0, 0.0], [2.0, 0.5, 0.0, 0.0, 0.0], [6.0, 0.5, 0.0, 0.0, 0.0]];
+        let (mean, std) = mean_and_std(&runs);
+        assert_eq!(mean, [3.0, 0.5, 0.0, 0.0, 0.0]);
+        assert!((std[0] - 7f64.sqrt()).abs() < 1e-12 && std[1] == 0.0, "{std:?}");
+        // One draw: its figures, no spread.
+        assert_eq!(mean_and_std(&runs[..1]), (runs[0], [0.0; 5]));
+        // The baselines report it: two draws of a split whose prior is neither 0 nor 1 differ.
+        let train = vec![set(&[0]), set(&[1]), set(&[0, 1]), set(&[])];
+        let truth: Vec<Vec<bool>> = (0..20).map(|i| set(&[i % 3, 3 + i % 2])).collect();
+        let b = baselines(ReasonSet::Six, &train, &truth, 2, 9).prior_sampling;
+        assert!(b.std_over_draws.unwrap()[1] > 0.0, "{b:?}");
+        assert_eq!(baselines(ReasonSet::Six, &train, &truth, 1, 9).prior_sampling.std_over_draws, Some([0.0; 5]));
+        // Frequencies of 1 draw every reason: prior sampling is "all true", exactly; of 1
+        // and 0 (reasons 0–2 always, 3–5 never), the constant {0, 1, 2}.
+        let every = baselines(ReasonSet::Six, &vec![set(&[0, 1, 2, 3, 4, 5]); 3], &truth, 5, 9);
+        assert_eq!(every.prior_sampling.five(), every.all_true.five());
+        let left = baselines(ReasonSet::Six, &vec![set(&[0, 1, 2]); 4], &truth, 5, 9);
+        assert_eq!(left.prior_sampling.five(), left.train_mode.five());
+        assert_eq!(left.train_mode.reasons.set.as_ref().map(Vec::len), Some(3));
     }
 }
