@@ -334,4 +334,38 @@ mod tests {
         }
         assert!(Runs::new(&[]).is_err());
     }
+
+    #[test]
+    fn every_figure_of_a_report_gets_its_interval() {
+        let (_, mut r) = crate::eval::report::tests::three_frames();
+        attach_intervals(&mut r, &Bootstrap { resamples: 0, seed: 1 });
+        assert_eq!((r.bleu4_ci95, r.reasons.f1_ci95), (None, None), "no resamples: no interval");
+        let b = Bootstrap { resamples: 400, seed: 3 };
+        attach_intervals(&mut r, &b);
+        let per = resampled(&r.predictions, &b);
+        let got = [
+            r.bleu4_ci95,
+            r.corpus_bleu4_ci95,
+            r.reasons.f1_ci95,
+            r.reasons.mf1_ci95,
+            r.reasons.micro_f1_ci95,
+            r.actions.f1_ci95,
+            r.actions.mf1_ci95,
+            r.actions.micro_f1_ci95,
+        ];
+        for f in 0..8 {
+            assert_eq!(got[f], interval(&per[f]), "{}", FIGURES[f]);
+            let [lo, hi] = got[f].unwrap();
+            assert!(lo < hi, "{}: three different frames give a spread, {lo}–{hi}", FIGURES[f]);
+        }
+        // Frame 0 scores 1 on reasons F1, frame 2 scores 0: the interval lies between
+        // and holds the figure, 5/9.
+        let [lo, hi] = r.reasons.f1_ci95.unwrap();
+        assert!((0.0..=5.0 / 9.0).contains(&lo) && (5.0 / 9.0..=1.0).contains(&hi), "{lo}–{hi}");
+        let mut empty = r.clone();
+        empty.predictions.clear();
+        empty.bleu4_ci95 = None;
+        attach_intervals(&mut empty, &b);
+        assert_eq!(empty.bleu4_ci95, None, "no frames: no interval");
+    }
 }

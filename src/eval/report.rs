@@ -326,14 +326,13 @@ pub fn add_generated_grounding(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::data::reasons::ReasonSet;
 
     /// Three frames worked by hand: one sentence right, one with a reason too many, one
-    /// malformed ("solid lane").
-    #[test]
-    fn the_report_of_three_frames_is_the_figures_worked_by_hand() {
+    /// malformed ("solid lane"); the vocabulary and the report.
+    pub(crate) fn three_frames() -> (Vocabulary, EvalReport) {
         let v = Vocabulary::new(ReasonSet::Six);
         let id = |w: &str| v.tokens.iter().position(|t| t == w).unwrap();
         let set = |bits: &[usize]| (0..6).map(|k| bits.contains(&k)).collect::<Vec<bool>>();
@@ -352,7 +351,15 @@ mod tests {
         let refs: Vec<&Sample> = samples.iter().collect();
         let predictions = predict(&refs, &v, explanations(&v, sentences));
         let r = report(predictions, &samples, &v, (2, 4), 1).unwrap();
+        (v, r)
+    }
 
+    #[test]
+    fn the_report_of_three_frames_is_the_figures_worked_by_hand() {
+        let (v, r) = three_frames();
+        let id = |w: &str| v.tokens.iter().position(|t| t == w).unwrap();
+        let set = |bits: &[usize]| (0..6).map(|k| bits.contains(&k)).collect::<Vec<bool>>();
+        assert_eq!(r.predictions[2].decoded.tokens, vec![id("solid"), id("lane"), v.eos()]);
         assert_eq!((r.images, r.malformed, r.beam), (3, 1, 1));
         assert_eq!(r.predictions[1].sentence, "no lane on the left ; no lane on the right");
         assert_eq!(r.predictions[2].malformed, vec!["solid lane".to_string()]);
