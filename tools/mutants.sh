@@ -3,6 +3,7 @@
 # src/eval, src/audit, src/data/reasons.rs and src/train/state.rs. Not part of CI: its
 # time and the last measured kill rates are in docs/reliability.md.
 #   tools/mutants.sh [AREA...]    AREA: reasons, state, eval, audit (default: all four)
+#   tools/mutants.sh --summary [AREA...]    only the table of the last run's results
 # Each area runs in two passes, on a copy of the tree (the working tree is never touched):
 #   1. every mutant against the library's unit tests: a mutant costs one rebuild of the
 #      library's test binary and a two-second test run;
@@ -19,6 +20,8 @@ fi
 # in Cargo.toml), and each pass rebuilds only ria.
 export CARGO_TARGET_DIR=$PWD/target/mutants-lab
 out=$PWD/target/mutants-out
+summary_only=false
+if [[ ${1:-} == --summary ]]; then summary_only=true; shift; fi
 areas=("$@")
 [[ ${#areas[@]} -gt 0 ]] || areas=(reasons state eval audit)
 
@@ -26,6 +29,7 @@ areas=("$@")
 mutants() { cargo mutants "$@" || { rc=$?; [[ $rc -eq 2 || $rc -eq 3 ]] || exit $rc; }; }
 
 for area in "${areas[@]}"; do
+  $summary_only && break
   case $area in
     reasons) files=(-f src/data/reasons.rs); it=(data:: pipeline::generate) ;;
     state) files=(-f src/train/state.rs); it=(reliability:: faults:: pipeline::generate) ;;
@@ -36,7 +40,7 @@ for area in "${areas[@]}"; do
   start=$(date +%s)
   mutants "${files[@]}" -o "$out/$area" --cargo-arg=--lib
   if [[ -s $out/$area/mutants.out/missed.txt ]]; then
-    mutants "${files[@]}" -o "$out/$area" --iterate --cargo-arg=--test=it -- "${it[@]}"
+    mutants "${files[@]}" -o "$out/$area" --iterate --cargo-arg=--test=it -- -- "${it[@]}"
   fi
   echo "$area: $(( ($(date +%s) - start) / 60 )) min" >> "$out/times.txt"
 done
