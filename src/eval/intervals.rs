@@ -242,14 +242,17 @@ mod tests {
         let diffs = compare(&good, &bad, &Bootstrap::default()).unwrap();
         let f1 = diffs.iter().find(|d| d.figure == "reasons.f1").unwrap();
         assert!(f1.difference > 0.0 && f1.verdict == "a is higher", "{f1:?}");
-        assert!(f1.a_higher_share > 0.99);
+        // Every resample holds wrong frames of the second model and none of the first.
+        assert_eq!(f1.a_higher_share, 1.0);
         // The reversed comparison says the opposite.
         let back = compare(&bad, &good, &Bootstrap::default()).unwrap();
-        assert_eq!(back.iter().find(|d| d.figure == "reasons.f1").unwrap().verdict, "b is higher");
+        let back_f1 = back.iter().find(|d| d.figure == "reasons.f1").unwrap();
+        assert_eq!((back_f1.verdict, back_f1.a_higher_share), ("b is higher", 0.0));
         // On 12 frames, whatever each verdict is, it is the interval's.
         for d in compare(&frames(12, 0), &frames(12, 3), &Bootstrap::default()).unwrap() {
             let clears = d.difference_ci95.is_some_and(|[lo, hi]| lo > 0.0 || hi < 0.0);
             assert_eq!(clears, d.verdict != "no difference shown", "{d:?}");
+            assert!((0.0..=1.0).contains(&d.a_higher_share), "{d:?}");
         }
     }
 
