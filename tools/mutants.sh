@@ -19,11 +19,22 @@ fi
 # One build folder kept between runs: the dependencies build once (the `mutants` profile
 # in Cargo.toml), and each pass rebuilds only ria.
 export CARGO_TARGET_DIR=$PWD/target/mutants-lab
+# One run at a time: two cargo-mutants sharing the folder overwrite each other's test
+# binary between its build and its run, and each then tests the other's mutant (seen:
+# a mutant "missed" whose test fails when applied by hand).
 out=$PWD/target/mutants-out
 summary_only=false
 if [[ ${1:-} == --summary ]]; then summary_only=true; shift; fi
 areas=("$@")
 [[ ${#areas[@]} -gt 0 ]] || areas=(reasons state eval audit)
+if ! $summary_only; then
+  mkdir -p "$CARGO_TARGET_DIR"
+  exec 9>"$CARGO_TARGET_DIR/.mutants.lock"
+  if ! flock -n 9; then
+    echo "tools/mutants.sh: another run holds $CARGO_TARGET_DIR; wait for it to end" >&2
+    exit 1
+  fi
+fi
 
 # cargo-mutants exits 2 when a mutant survives and 3 on a time-out: both are results.
 mutants() { cargo mutants "$@" || { rc=$?; [[ $rc -eq 2 || $rc -eq 3 ]] || exit $rc; }; }

@@ -295,6 +295,15 @@ mod tests {
         let parsed = v.decode(&tokens);
         assert_eq!(parsed.reasons, vec![false, true, false, false, false, false]);
         assert_eq!(parsed.malformed, vec!["solid lane".to_string()]);
+        // Two delimiters in a row leave an empty piece: reported, as "".
+        let mut doubled = v.encode(&[true, false, false, false, false, true]);
+        doubled.insert(6, v.delimiter()); // after "obstacles on the left lane <;>"
+        let parsed = v.decode(&doubled);
+        assert_eq!(parsed.reasons, vec![true, false, false, false, false, true]);
+        assert_eq!(parsed.malformed, vec![String::new()]);
+        // A sentence of no reason is empty, not malformed.
+        assert!(v.decode(&v.encode(&[false; 6])).malformed.is_empty());
+        assert!(v.decode(&[v.eos()]).malformed.is_empty());
     }
 
     #[test]
