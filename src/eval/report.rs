@@ -358,7 +358,6 @@ pub(crate) mod tests {
     fn the_report_of_three_frames_is_the_figures_worked_by_hand() {
         let (v, r) = three_frames();
         let id = |w: &str| v.tokens.iter().position(|t| t == w).unwrap();
-        let set = |bits: &[usize]| (0..6).map(|k| bits.contains(&k)).collect::<Vec<bool>>();
         assert_eq!(r.predictions[2].decoded.tokens, vec![id("solid"), id("lane"), v.eos()]);
         assert_eq!((r.images, r.malformed, r.beam), (3, 1, 1));
         assert_eq!(r.predictions[1].sentence, "no lane on the left ; no lane on the right");
@@ -392,7 +391,13 @@ pub(crate) mod tests {
         assert_eq!(r.predictions[2].bleu_counts.totals, [2, 1, 0, 0]);
         assert!(r.grounding.is_none(), "no masks: no grounding");
         assert_eq!(r.five(), [r.bleu4, r.reasons.f1, r.reasons.mf1, r.actions.f1, r.actions.mf1]);
+    }
 
+    #[test]
+    fn the_table_shows_the_three_frames_their_classes_baselines_and_margins() {
+        let (v, r) = three_frames();
+        let set = |bits: &[usize]| (0..6).map(|k| bits.contains(&k)).collect::<Vec<bool>>();
+        let corpus = r.corpus_bleu4;
         let table = r.table();
         assert!(table.starts_with("3 images\n"), "{table}");
         let row = table.lines().find(|l| l.starts_with("ria ")).unwrap();
