@@ -37,16 +37,24 @@ pub fn plot_panels(panels: &[Panel], x_label: &str) -> Canvas {
         panels.iter().flat_map(|p| p.series.iter().flat_map(|s| s.points.iter().map(|q| q.0))).fold(1.0, f64::max);
     for (k, panel) in panels.iter().enumerate() {
         let last = k + 1 == panels.len();
-        draw_panel(&mut c, panel, (k * PANEL_HEIGHT) as f32, x_max, last.then_some(x_label));
+        draw_panel(&mut c, panel, (k * PANEL_HEIGHT) as f32, x_max, legend_margin(panels), last.then_some(x_label));
     }
     c
 }
 
-fn draw_panel(c: &mut Canvas, panel: &Panel, top: f32, x_max: f64, x_label: Option<&str>) {
+/// The room right of the plots for the legend: the longest series name in full (the
+/// swatch and gaps take 36 px before it), at least 200 px and at most half the width
+/// (a longer name is cut there).
+fn legend_margin(panels: &[Panel]) -> usize {
+    let longest = panels.iter().flat_map(|p| p.series.iter().map(|s| s.name.chars().count())).max().unwrap_or(0);
+    (36 + longest * ADVANCE * SCALE + 8).clamp(200, WIDTH / 2)
+}
+
+fn draw_panel(c: &mut Canvas, panel: &Panel, top: f32, x_max: f64, right: usize, x_label: Option<&str>) {
     let line_h = (LINE_HEIGHT * SCALE) as f32;
-    let (left, right) = (84.0f32, 200.0f32);
+    let left = 84.0f32;
     let (plot_top, plot_bottom) = (top + line_h + 14.0, top + PANEL_HEIGHT as f32 - 2.0 * line_h - 6.0);
-    let plot_right = WIDTH as f32 - right;
+    let plot_right = (WIDTH - right) as f32;
     for (i, line) in wrap(&panel.title, WIDTH - 20, SCALE).iter().take(1).enumerate() {
         text(c, 10.0, top + 6.0 + i as f32 * line_h, line, AXIS, SCALE);
     }
@@ -96,7 +104,7 @@ fn draw_panel(c: &mut Canvas, panel: &Panel, top: f32, x_max: f64, x_label: Opti
         }
         let ly = plot_top + 4.0 + k as f32 * (line_h + 4.0);
         c.rect(plot_right + 14.0, ly + 3.0, plot_right + 30.0, ly + 11.0, s.color, 1.0);
-        let room = (right as usize - 40) / (ADVANCE * SCALE);
+        let room = (right - 36) / (ADVANCE * SCALE);
         let name: String = s.name.chars().take(room).collect();
         text(c, plot_right + 36.0, ly, &name, AXIS, SCALE);
     }
@@ -110,4 +118,27 @@ pub fn save_png(canvas: &Canvas, path: &Path) -> Result<()> {
         .write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
         .map_err(|e| Error::new(format!("{}: {e}", path.display())))?;
     crate::io::write_atomic(path, &bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn panel(names: &[&str]) -> Panel {
+        let series = names
+            .iter()
+            .map(|n| Series { name: n.to_string(), color: AXIS, points: vec![(1.0, 0.5)], band: vec![] })
+            .collect();
+        Panel { title: String::new(), series, y_range: None }
+    }
+
+    #[test]
+    fn the_legend_has_room_for_the_longest_name_up_to_half_the_width() {
+        // 12 px a character at scale 2: "ResNet (no gate)" needs 36 + 16 · 12 = 228 px.
+        let m = legend_margin(&[panel(&["MobileNet (gate)"]), panel(&["ResNet (no gate)", "ResNet"])]);
+        assert_eq!(m, 236);
+        assert!((m - 36) / (ADVANCE * SCALE) >= 16);
+        assert_eq!(legend_margin(&[panel(&["a"])]), 200);
+        assert_eq!(legend_margin(&[panel(&[&"x".repeat(100)])]), WIDTH / 2);
+    }
 }
