@@ -443,4 +443,69 @@ pub(crate) mod tests {
             assert!(table.lines().any(|l| l.starts_with(name)), "{name}: {table}");
         }
     }
+
+    #[test]
+    fn a_table_where_every_class_has_support_and_nothing_is_malformed_adds_no_notes() {
+        let v = Vocabulary::new(ReasonSet::Six);
+        let set = |bits: &[usize]| (0..6).map(|k| bits.contains(&k)).collect::<Vec<bool>>();
+        let truths = [[0, 3], [1, 4], [2, 5]];
+        let samples: Vec<Sample> = truths
+            .iter()
+            .enumerate()
+            .map(|(i, t)| Sample {
+                file_name: format!("f{i}.jpg"),
+                image: format!("f{i}.jpg").into(),
+                reasons: set(t),
+                dataset_actions: vec![false; 4],
+                mask: None,
+            })
+            .collect();
+        let sentences = truths
+            .iter()
+            .map(|t| {
+                let tokens = v.encode(&set(t))[1..].to_vec();
+                Sentence { log_probs: vec![0.0; tokens.len()], attention: vec![], tokens }
+            })
+            .collect();
+        let refs: Vec<&Sample> = samples.iter().collect();
+        let r = report(predict(&refs, &v, explanations(&v, sentences)), &samples, &v, (2, 4), 1).unwrap();
+        // Every reason and both actions are true somewhere and found: six and two classes.
+        assert_eq!((r.reasons.mf1_classes, r.actions.mf1_classes, r.malformed), (6, 2, 0));
+        assert_eq!((r.reasons.mf1, r.actions.mf1), (1.0, 1.0));
+        let table = r.table();
+        assert!(!table.contains("support in these images"), "{table}");
+        assert!(!table.contains("generated pieces"), "{table}");
+    }
+
+    #[test]
+    fn grounding_judges_the_true_generated_reasons_that_have_a_mask_and_no_others() {
+        // A 2 × 4 mask, one cell a pixel: reason 0's bit in cell 0, reason 1's in cell 5;
+        // reason 3 has none.
+        let mut bits = vec![0u8; 8];
+        bits[0] = 1;
+        bits[5] = 1 << 1;
+        let mut png = Vec::new();
+        image::GrayImage::from_raw(4, 2, bits)
+            .unwrap()
+            .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .unwrap();
+        let masks = ReasonMasks::decode(&png, "mask").unwrap();
+        let v = Vocabulary::new(ReasonSet::Six);
+        // The sentence says reasons 0, 1 and 3, every word looking at cell 0; 0 and 3 are
+        // true, 1 is not. Only reason 0 is judged: true, said and masked.
+        let said: Vec<bool> = (0..6).map(|k| [0, 1, 3].contains(&k)).collect();
+        let tokens = v.encode(&said)[1..].to_vec();
+        let mut peak = vec![0.0f32; 8];
+        peak[0] = 1.0;
+        let sentence = Sentence { log_probs: vec![0.0; tokens.len()], attention: vec![peak; tokens.len()], tokens };
+        let truth: Vec<bool> = (0..6).map(|k| [0, 3].contains(&k)).collect();
+        let mut tally = GroundingTally::new(6);
+        add_generated_grounding(&mut tally, 7, &masks, &v, &sentence, &truth, (2, 4));
+        assert_eq!(tally.count(), 1);
+        let names: Vec<String> = v.set.phrases().iter().map(|s| s.to_string()).collect();
+        let g = tally.summary(&names);
+        assert_eq!(g.instances.len(), 1);
+        let i = g.instances[0];
+        assert_eq!((i.frame, i.reason, i.hit, i.mass), (7, 0, true, 1.0));
+    }
 }
