@@ -259,6 +259,8 @@ mod tests {
         // Σ wᵢ numᵢ / Σ wᵢ denᵢ = (2·1 + 0·5 + 1·3) / (2·2 + 0·1 + 1·4) = 5/8.
         assert_eq!(weighted_ratio(&[2, 0, 1], &[1.0, 5.0, 3.0], &[2.0, 1.0, 4.0]), 0.625);
         assert!(weighted_ratio(&[0, 0], &[1.0, 1.0], &[1.0, 1.0]).is_nan(), "nothing drawn: no rate");
+        // A zero denominator is no rate whatever the numerator: NaN, never ±∞.
+        assert!(weighted_ratio(&[1, 0], &[1.0, 0.0], &[0.0, 1.0]).is_nan(), "1/0 is no rate");
         // Position q·(m − 1) between order statistics: 0.4 → 1 + 0.4·(2 − 1).
         let sorted = [1.0, 2.0, 4.0, 8.0, 16.0];
         assert_eq!(percentile(&sorted, 0.0), 1.0);

@@ -127,6 +127,11 @@ fn generate_train_resume_evaluate_explain() {
     assert!(ok && out.contains("blind baselines"), "{out}{err}");
     std::fs::remove_dir_all(&no_train).unwrap();
     // Beam search from the command line; a width of 0 is refused.
+    let sentences = |report: &serde_json::Value| -> Vec<(String, String)> {
+        let p = report["predictions"].as_array().unwrap().iter();
+        p.map(|p| (p["file_name"].to_string(), p["sentence"].to_string())).collect()
+    };
+    let greedy = sentences(&report);
     let (ok, out, err) = ria(&[
         "eval",
         "--weights",
@@ -142,6 +147,12 @@ fn generate_train_resume_evaluate_explain() {
     assert!(ok && out.contains("BLEU-4"), "{out}{err}");
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(report["beam"], 3);
+    // On this barely trained model a beam of 3 changes the sentences (the greedy ones run
+    // on to the length limit): the frames are the same, the sentences are not, so the
+    // width is used, not only recorded.
+    let beam = sentences(&report);
+    assert_eq!(greedy.iter().map(|g| &g.0).collect::<Vec<_>>(), beam.iter().map(|b| &b.0).collect::<Vec<_>>());
+    assert!(greedy.iter().zip(&beam).any(|(g, b)| g.1 != b.1), "beam 3 decoded as greedy: {beam:?}");
     let (ok, _, err) =
         ria(&["eval", "--weights", s(&run.join("model.safetensors")), "--data", s(&data), "--beam", "0"]);
     assert!(!ok && err.contains("'0' for '--beam <BEAM>': must be at least 1"), "{err}");
