@@ -107,9 +107,16 @@ pub fn ranks(values: &[f64]) -> Vec<f64> {
     r
 }
 
-/// Pearson's correlation (NaN when either side is constant).
+/// Pearson's correlation (NaN when either side is constant). Constancy is tested on the
+/// values themselves: the mean of equal values need not equal them in floating point
+/// (three 0.1s average to 0.1 + 2⁻⁵⁶), which would leave Σ dx² a rounding residue and
+/// give r = 0.
 pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
     assert_eq!(x.len(), y.len(), "pearson: as many x as y");
+    let constant = |v: &[f64]| v.iter().all(|&a| a == v[0]);
+    if x.is_empty() || constant(x) || constant(y) {
+        return f64::NAN;
+    }
     let n = x.len() as f64;
     let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
     let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
@@ -118,11 +125,7 @@ pub fn pearson(x: &[f64], y: &[f64]) -> f64 {
         sxx += (a - mx) * (a - mx);
         syy += (b - my) * (b - my);
     }
-    if sxx > 0.0 && syy > 0.0 {
-        sxy / (sxx * syy).sqrt()
-    } else {
-        f64::NAN
-    }
+    sxy / (sxx * syy).sqrt()
 }
 
 /// Spearman's rank correlation: Pearson's on the ranks, ties averaged (NaN when either
@@ -272,6 +275,10 @@ mod tests {
         assert_eq!(pearson(&[1.0, 2.0, 3.0], &[1.0, 3.0, 2.0]), 0.5);
         assert_eq!(pearson(&[1.0, 2.0, 3.0], &[-2.0, -4.0, -6.0]), -1.0);
         assert!(pearson(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0]).is_nan());
+        // Constant sides whose mean is not exact (0.1 · 3 / 3 ≠ 0.1) are still constant.
+        assert!(pearson(&[0.1, 0.1, 0.1], &[1.0, 2.0, 3.0]).is_nan());
+        assert!(pearson(&[1.0, 2.0, 3.0], &[0.1, 0.1, 0.1]).is_nan());
+        assert!(pearson(&[], &[]).is_nan());
         // Ties take the mean of the ranks they span; the ties may come first or last.
         assert_eq!(ranks(&[5.0, 5.0, 5.0, 1.0]), vec![3.0, 3.0, 3.0, 1.0]);
         assert_eq!(ranks(&[2.0, 2.0, 9.0]), vec![1.5, 1.5, 3.0]);
