@@ -139,4 +139,25 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn an_edit_changes_its_own_frame_at_its_cells_row_and_column() {
+        // Two 4×6 frames; frame 1's cell 3 of a 2×3 grid is row 1, column 0: y 2..4, x 0..2.
+        let data: Vec<f32> = (0..144).map(|i| i as f32).collect();
+        let frames = Tensor::from_vec([2, 3, 4, 6], data.clone());
+        let out = cell_edited_frames(&frames, (2, 3), &[CellEdit::removed(1, vec![3])]);
+        assert_eq!(out.shape.dims(), &[1, 3, 4, 6]);
+        let frame1 = &data[72..];
+        for c in 0..3 {
+            let plane = &frame1[c * 24..(c + 1) * 24];
+            let mean = plane.iter().sum::<f32>() / 24.0;
+            for y in 0..4 {
+                for x in 0..6 {
+                    let i = (c * 4 + y) * 6 + x;
+                    let inside = (2..4).contains(&y) && x < 2;
+                    assert_eq!(out.data[i], if inside { mean } else { frame1[i] }, "c {c} y {y} x {x}");
+                }
+            }
+        }
+    }
 }
