@@ -35,9 +35,10 @@ pub fn plot_panels(panels: &[Panel], x_label: &str) -> Canvas {
     let mut c = Canvas::new(WIDTH, PANEL_HEIGHT * panels.len().max(1), [1.0, 1.0, 1.0]);
     let x_max =
         panels.iter().flat_map(|p| p.series.iter().flat_map(|s| s.points.iter().map(|q| q.0))).fold(1.0, f64::max);
+    let right = legend_margin(panels);
     for (k, panel) in panels.iter().enumerate() {
         let last = k + 1 == panels.len();
-        draw_panel(&mut c, panel, (k * PANEL_HEIGHT) as f32, x_max, legend_margin(panels), last.then_some(x_label));
+        draw_panel(&mut c, panel, (k * PANEL_HEIGHT) as f32, x_max, right, last.then_some(x_label));
     }
     c
 }
@@ -134,7 +135,8 @@ mod tests {
 
     #[test]
     fn the_legend_has_room_for_the_longest_name_up_to_half_the_width() {
-        // 12 px a character at scale 2: "ResNet (no gate)" needs 36 + 16 · 12 = 228 px.
+        // 12 px a character at scale 2: "ResNet (no gate)" needs 36 + 16 · 12 = 228 px,
+        // and 8 px of margin after it.
         let m = legend_margin(&[panel(&["MobileNet (gate)"]), panel(&["ResNet (no gate)", "ResNet"])]);
         assert_eq!(m, 236);
         assert!((m - 36) / (ADVANCE * SCALE) >= 16);
