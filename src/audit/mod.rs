@@ -361,3 +361,36 @@ fn decoding_intervention(
         tally.add(&redecoded[k], &sample.reasons, Some((&own[k].sentence, &rescored[k])), vocab);
     }
 }
+
+/// A small model for the audit's unit tests: ResNet50's layout at width 8 with one block
+/// per stage, or MobileNetV2 at width 0.25 and depth 1; 64 × 96 frames, the six reasons.
+/// Every value is moved off its initializer's, as training would.
+#[cfg(test)]
+pub(crate) fn small_model(arch: &str) -> (RiaModel, ParamStore<f32>) {
+    let encoder = match arch {
+        "resnet" => crate::models::EncoderConfig::ResNet(crate::models::ResNetConfig {
+            layers: [1, 1, 1, 1],
+            width: 8,
+            output_stride: 32,
+        }),
+        _ => crate::models::EncoderConfig::from_arch("mobilenet_v2", Some(0.25), Some(1)).unwrap(),
+    };
+    let cfg = crate::models::ModelConfig {
+        encoder,
+        hidden: 8,
+        embed: 4,
+        gate: true,
+        init_state: Default::default(),
+        tokens: crate::data::reasons::Vocabulary::new(crate::data::reasons::ReasonSet::Six).tokens,
+        image_h: 64,
+        image_w: 96,
+    };
+    let mut store = ParamStore::new();
+    let model = RiaModel::new(&mut store, cfg, &mut crate::rng::Rng::new(1));
+    // "Trained": every value moved away from any initializer's.
+    let mut rng = crate::rng::Rng::new(2);
+    for e in store.entries_mut() {
+        e.value.data.iter_mut().for_each(|v| *v += rng.uniform(0.1, 0.2) as f32);
+    }
+    (model, store)
+}

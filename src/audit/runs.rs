@@ -160,4 +160,62 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn a_cell_in_the_last_row_of_a_three_row_grid_covers_that_row_alone() {
+        // One 6×4 frame; a 3×2 grid of 2×2 cells. Cell 5 is row 2, column 1: y 4..6, x 2..4.
+        let data: Vec<f32> = (0..72).map(|i| i as f32).collect();
+        let frames = Tensor::from_vec([1, 3, 6, 4], data.clone());
+        let out = cell_edited_frames(&frames, (3, 2), &[CellEdit::removed(0, vec![5])]);
+        for c in 0..3 {
+            let mean = 11.5 + 24.0 * c as f32;
+            for y in 0..6 {
+                for x in 0..4 {
+                    let i = (c * 6 + y) * 4 + x;
+                    let inside = y >= 4 && x >= 2;
+                    assert_eq!(out.data[i], if inside { mean } else { data[i] }, "c {c} y {y} x {x}");
+                }
+            }
+        }
+    }
+
+    /// Three variants in chunks of two: one run each, in order, each the sentence's scores
+    /// on its own frame as one frame alone gets them, and (re-decoded) the greedy sentence.
+    #[test]
+    fn each_variant_is_run_on_its_own_frame_in_order_and_its_log_prob_sums_the_span() {
+        let (model, mut store) = super::super::small_model("mobilenet_v2");
+        let vocab = Vocabulary::new(crate::data::reasons::ReasonSet::Six);
+        let mut rng = crate::rng::Rng::new(4);
+        let len = 3 * 64 * 96;
+        let frames: Vec<Vec<f32>> = (0..3).map(|_| (0..len).map(|_| rng.normal() as f32).collect()).collect();
+        let sentence = |v: &usize| {
+            let reasons: Vec<bool> = (0..6).map(|r| r == *v || r == 5).collect();
+            let t = vocab.encode(&reasons);
+            t[1..=t.iter().position(|&x| x == vocab.eos()).unwrap()].to_vec()
+        };
+        let variants = [0usize, 1, 2];
+        let batch_of = |chunk: &[usize]| {
+            let data = chunk.iter().flat_map(|&v| frames[v].iter().copied()).collect();
+            Ok(Tensor::from_vec([chunk.len(), 3, 64, 96], data))
+        };
+        let runs = run_variants(&model, &mut store, &vocab, &variants, 2, true, batch_of, sentence).unwrap();
+        assert_eq!(runs.len(), 3);
+        for (v, run) in runs.iter().enumerate() {
+            let alone = run_variants(&model, &mut store, &vocab, &[v], 1, true, batch_of, sentence).unwrap();
+            let alone = &alone[0];
+            assert_eq!(run.rescored.tokens, sentence(&v));
+            for (a, b) in run.rescored.log_probs.iter().zip(&alone.rescored.log_probs) {
+                assert!((a - b).abs() < 1e-4, "variant {v}: {a} alone {b}");
+            }
+            assert_eq!(run.decoded.as_ref().unwrap().sentence.tokens, alone.decoded.as_ref().unwrap().sentence.tokens);
+            let lp = &run.rescored.log_probs;
+            assert!(lp.iter().all(|&p| p < 0.0));
+            assert_eq!(run.log_prob(&(1..3)), lp[1] + lp[2]);
+            assert_eq!(run.log_prob(&(0..lp.len())), lp.iter().sum::<f64>());
+        }
+        // A sentence differs across the variants: their scores are their own.
+        assert_ne!(runs[0].rescored.log_probs, runs[1].rescored.log_probs);
+        let plain = run_variants(&model, &mut store, &vocab, &variants, 2, false, batch_of, sentence).unwrap();
+        assert!(plain.iter().all(|r| r.decoded.is_none()));
+    }
 }
