@@ -22,6 +22,8 @@ mod pixels;
 mod report;
 mod runs;
 mod sanity;
+#[cfg(test)]
+mod tests;
 
 pub use counterfactual::{CounterfactualFigures, Estimate, ReasonCounterfactual, ShownCounterfactual};
 pub use methods::{MethodFigures, MethodScores};

@@ -1,0 +1,184 @@
+//! The audit end to end on the shipped demo model and four generated test frames, and
+//! the checks on the sanity checks' models.
+
+use super::*;
+use crate::data::bddoia::{load_split, LoadOptions};
+use crate::data::reasons::ReasonSet;
+use crate::data::synthetic::{generate_into, load_scenes, GenerateConfig};
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+/// 30 generated scenes of the demo's size (128 × 224), made once for this test binary.
+fn data() -> &'static Path {
+    static DATA: OnceLock<PathBuf> = OnceLock::new();
+    DATA.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("ria-audit-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let cfg = GenerateConfig {
+            count: 30,
+            seed: 5,
+            width: 224,
+            height: 128,
+            overwrite: false,
+            counterfactuals: false,
+            twins: false,
+            preset: Default::default(),
+        };
+        generate_into(&dir, &cfg).expect("generate");
+        dir
+    })
+}
+
+fn shipped(name: &str) -> (String, RiaModel, ParamStore<f32>) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights").join(name);
+    let (m, s) = RiaModel::load(&path).expect("the shipped weights");
+    (name.to_string(), m, s)
+}
+
+/// The demo model's audit of the first four test frames, `batch` at a time; the sanity
+/// checks on the first three, the post-hoc methods on all four.
+fn demo_audit(batch: usize) -> (Vec<Sample>, AuditReport) {
+    let opts = LoadOptions { set: ReasonSet::Six, missing_images: Default::default(), require_reason: true };
+    let mut samples = load_split(data(), "test", &opts).unwrap().samples;
+    samples.truncate(4);
+    let scenes = load_scenes(data()).unwrap().expect("scenes.jsonl");
+    let (_, model, mut store) = shipped("demo.safetensors");
+    let vocab = Vocabulary::new(ReasonSet::Six);
+    let cfg = AuditConfig {
+        batch,
+        deletion_steps: 3,
+        bootstrap: Bootstrap { resamples: 100, seed: 2022 },
+        methods_frames: 4,
+        ig_steps: 4,
+        sanity_frames: 3,
+        ..AuditConfig::default()
+    };
+    let inputs = AuditInputs {
+        scenes: Some(&scenes),
+        references: vec![shipped("demo-reference.safetensors")],
+        label_randomized: Some(shipped("demo-permuted.safetensors")),
+    };
+    let report = audit(&model, &mut store, &samples, &vocab, &cfg, inputs).unwrap();
+    (samples, report)
+}
+
+/// Two JSON values equal up to float rounding (relative 1e-6).
+fn close(a: &serde_json::Value, b: &serde_json::Value, at: &str) {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) if x.is_f64() || y.is_f64() => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            assert!((x - y).abs() <= 1e-6 * x.abs().max(y.abs()).max(1.0), "{at}: {x} against {y}");
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            assert_eq!(x.len(), y.len(), "{at}");
+            x.iter().zip(y).enumerate().for_each(|(i, (x, y))| close(x, y, &format!("{at}[{i}]")));
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            assert_eq!(x.keys().collect::<Vec<_>>(), y.keys().collect::<Vec<_>>(), "{at}");
+            x.iter().for_each(|(k, v)| close(v, &y[k], &format!("{at}.{k}")));
+        }
+        _ => assert_eq!(a, b, "{at}"),
+    }
+}
+
+/// Every section is there, over the frames it is for, and the figures do not depend on
+/// how the frames are batched: each frame keeps its own index (its random cells, its
+/// place in the intervals) whichever batch it is in.
+#[test]
+fn the_audit_covers_its_frames_in_every_section_whatever_the_batch() {
+    let (samples, whole) = demo_audit(4);
+    assert_eq!((whole.images, whole.per_image.len()), (4, 4));
+    let names: Vec<&str> = whole.per_image.iter().map(|i| i.file_name.as_str()).collect();
+    assert_eq!(names, samples.iter().map(|s| s.file_name.as_str()).collect::<Vec<_>>());
+    // The demo model writes every reason of these frames (its test F1 is 0.997).
+    let labelled: usize = samples.iter().map(|s| s.reasons.iter().filter(|&&r| r).count()).sum();
+    assert_eq!(whole.reasons_f1, 1.0);
+    assert_eq!(whole.generated_reasons, labelled);
+    let g = whole.grounding.as_ref().expect("the frames have masks");
+    assert_eq!((g.generated.overall.count, g.teacher_forced.overall.count), (labelled, labelled));
+    // Each intervention decodes again under its own attention: none leaves F1 at 1.
+    let iv = &whole.interventions;
+    for (name, d) in [("uniform", &iv.uniform), ("permuted", &iv.permuted), ("zero context", &iv.zero_context)] {
+        assert!(d.reasons_f1 < 1.0 && d.f1_drop > 0.0 && d.log_prob_drop > 0.0, "{name}: {d:?}");
+        assert_eq!(d.count, labelled, "{name}: the model's own reasons, rescored");
+    }
+    assert_eq!(iv.masked_pixels.count, labelled);
+    let cf = whole.counterfactual.as_ref().expect("scenes given");
+    assert_eq!((cf.frames, cf.flip_rate.count), (4, labelled));
+    assert_eq!(whole.methods.as_ref().expect("methods on 4 frames").frames, 4);
+    let sanity = whole.sanity.as_ref().expect("sanity checks on 3 frames");
+    assert_eq!(sanity.frames, 3);
+    let keys: Vec<&str> = sanity.randomized.iter().map(|r| r.key.as_str()).collect();
+    assert_eq!((keys[0], *keys.last().unwrap()), ("decoder_output_and_attention", "label_randomized"));
+    assert_eq!(sanity.references.len(), 1);
+    assert!(sanity.passes.is_some() && sanity.band_low.is_some(), "a reference: a band to judge against");
+    // Three frames then one, and one at a time: the same report.
+    let whole = serde_json::to_value(&whole).unwrap();
+    for batch in [3, 1] {
+        let (_, other) = demo_audit(batch);
+        close(&whole, &serde_json::to_value(&other).unwrap(), &format!("batch {batch}"));
+    }
+}
+
+/// A small model as `small_model` makes it, with another input size, output stride or
+/// reason set.
+fn variant(h: usize, w: usize, stride: usize, set: ReasonSet) -> (RiaModel, ParamStore<f32>) {
+    let (model, _) = small_model("mobilenet_v2");
+    let mut cfg = model.cfg.clone();
+    cfg.encoder =
+        crate::models::EncoderConfig::from_arch_with_stride("mobilenet_v2", Some(0.25), Some(1), stride).unwrap();
+    (cfg.image_h, cfg.image_w) = (h, w);
+    cfg.tokens = Vocabulary::new(set).tokens;
+    let mut store = ParamStore::new();
+    let model = RiaModel::new(&mut store, cfg, &mut crate::rng::Rng::new(5));
+    (model, store)
+}
+
+/// A compared model must see the same input, on the same grid, with the same words;
+/// each of the three differences alone is refused, naming the model.
+#[test]
+fn a_sanity_model_of_another_input_grid_or_vocabulary_is_refused() {
+    let (model, store) = small_model("mobilenet_v2");
+    let same = variant(64, 96, 32, ReasonSet::Six);
+    let mut inputs = AuditInputs {
+        references: vec![("r1".into(), same.0.clone(), same.1.clone()), ("r2".into(), same.0.clone(), same.1.clone())],
+        label_randomized: Some(("p".into(), same.0, same.1)),
+        ..Default::default()
+    };
+    let (compared, references) = sanity_models(&model, &store, &mut inputs).unwrap();
+    let stages = sanity::cascade_stages(&store).len();
+    let keys: Vec<&str> = compared.iter().map(|c| c.key.as_str()).collect();
+    assert_eq!(references, 2);
+    assert_eq!(keys[stages..], ["label_randomized", "reference_1", "reference_2"]);
+    assert_eq!(compared[stages + 2].what, "trained independently (r2)");
+    // 60 × 90 has the 2 × 3 grid of 64 × 96; stride 16 on 64 × 96 gives 4 × 6.
+    for (what, (h, w, stride, set)) in [
+        ("input", (60, 90, 32, ReasonSet::Six)),
+        ("grid", (64, 96, 16, ReasonSet::Six)),
+        ("vocabulary", (64, 96, 32, ReasonSet::TwentyOne)),
+    ] {
+        let (m, s) = variant(h, w, stride, set);
+        for as_reference in [true, false] {
+            let mut inputs = AuditInputs::default();
+            if as_reference {
+                inputs.references.push(("other.safetensors".into(), m.clone(), s.clone()));
+            } else {
+                inputs.label_randomized = Some(("other.safetensors".into(), m.clone(), s.clone()));
+            }
+            let e = sanity_models(&model, &store, &mut inputs).err().unwrap_or_else(|| panic!("{what}: accepted"));
+            assert!(e.to_string().starts_with("other.safetensors: its input"), "{what}: {e}");
+        }
+    }
+}
+
+#[test]
+fn a_label_is_scored_from_its_first_word_to_its_end() {
+    let vocab = Vocabulary::new(ReasonSet::Six);
+    let reasons = [true, false, false, false, false, true];
+    let full = vocab.encode(&reasons);
+    let end = full.iter().position(|&t| t == vocab.eos()).unwrap();
+    let tokens = label_tokens(&vocab, &reasons);
+    assert_eq!(tokens, full[1..=end]);
+    assert_eq!(label_tokens(&vocab, &[false; 6]), [vocab.eos()]);
+}
