@@ -807,4 +807,101 @@ mod tests {
         t.frames[1].causal[0].collateral = true;
         assert_eq!(t.figures(&names, &Bootstrap::default()).verdict().0, "partly faithful");
     }
+
+    /// Maps need not sum to 1 (a post-hoc method's do not): a cause's mass is its share
+    /// of the map's total.
+    #[test]
+    fn a_pair_holds_the_maps_share_on_the_cause_and_the_drop_of_removing_it() {
+        let f = FrameOutcome {
+            reasons: vec![3],
+            object_shares: vec![vec![1.0, 0.0, 0.5], vec![0.0, 1.0, 0.5]],
+            object_drop: vec![vec![0.4, 1.5]],
+            ..FrameOutcome::default()
+        };
+        // Total 8: cause 0 holds 2 + 0.5·2 = 3, cause 1 holds 4 + 0.5·2 = 5.
+        let pairs = f.pairs(&[vec![2.0, 4.0, 2.0]]);
+        assert_eq!(pairs, [(3, 3.0 / 8.0, 0.4), (3, 5.0 / 8.0, 1.5)]);
+        // Cause 1 holds most and its removal lowers the reason most.
+        assert_eq!(f.top_cause_agreement(&[vec![2.0, 4.0, 2.0]]), (1.0, 1.0));
+        assert_eq!(f.top_cause_agreement(&[vec![4.0, 2.0, 2.0]]), (0.0, 1.0));
+        // Equal masses go to the first cause; here the first is not the most effective.
+        assert_eq!(f.top_cause_agreement(&[vec![1.0, 1.0, 0.0]]), (0.0, 1.0));
+        let tied = FrameOutcome { object_drop: vec![vec![1.5, 1.5]], ..f.clone() };
+        assert_eq!(tied.top_cause_agreement(&[vec![1.0, 1.0, 0.0]]), (1.0, 1.0));
+        assert_eq!(tied.top_cause_agreement(&[vec![2.0, 4.0, 2.0]]), (0.0, 1.0));
+        // One cause: nothing to rank.
+        let one = FrameOutcome { object_shares: vec![vec![1.0; 3]], object_drop: vec![vec![1.0]], ..f };
+        assert!(one.pairs(&[vec![1.0; 3]]).is_empty());
+        assert_eq!(one.top_cause_agreement(&[vec![1.0; 3]]), (0.0, 0.0));
+    }
+
+    /// A reason's Spearman needs three pairs of its own class; the class filter keeps
+    /// only those.
+    #[test]
+    fn a_reasons_spearman_is_over_its_own_pairs_from_three_on() {
+        let frame = |reasons: Vec<usize>, drops: Vec<Vec<f64>>| FrameOutcome {
+            attention: vec![vec![0.6, 0.3, 0.1]; reasons.len()],
+            reasons,
+            object_shares: vec![vec![1.0, 0.0, 0.0], vec![0.0, 1.0, 0.0], vec![0.0, 0.0, 1.0]],
+            object_drop: drops,
+            ..FrameOutcome::default()
+        };
+        // Reason 2's three pairs rank their masses (0.6, 0.3, 0.1) by drops (3, 1, 2):
+        // d = (0, 1, 1), ρ = 1 − 6·2 / (3·8) = 0.5. Reason 4's rank them in reverse: −1.
+        let frames = [frame(vec![2, 4], vec![vec![3.0, 1.0, 2.0], vec![0.0, 1.0, 2.0]])];
+        let b = Bootstrap { resamples: 0, seed: 1 };
+        let maps = |i: usize| frames[i].attention.clone();
+        let two = spearman_estimate(&b, &frames, &maps, Some(2));
+        assert_eq!(two.count, 3);
+        assert!((two.value - 0.5).abs() < 1e-12, "{}", two.value);
+        assert!((spearman_estimate(&b, &frames, &maps, Some(4)).value + 1.0).abs() < 1e-12);
+        assert_eq!(spearman_estimate(&b, &frames, &maps, None).count, 6);
+        assert_eq!(spearman_estimate(&b, &frames, &maps, Some(0)).count, 0);
+        // Two pairs: no figure.
+        let frames = [FrameOutcome { object_shares: frames[0].object_shares[..2].to_vec(), ..frames[0].clone() }];
+        let maps = |i: usize| frames[i].attention.clone();
+        assert!(spearman_estimate(&b, &frames, &maps, Some(2)).value.is_nan());
+    }
+
+    /// Each frame's edits, deduplicated: every distinct edited scene once, and each edit
+    /// and removed object pointing at its own scene.
+    #[test]
+    fn a_frames_plan_renders_each_distinct_edit_once() {
+        let mut shared = 0;
+        for index in 0..20 {
+            let scene = crate::data::synthetic::scene_for(5, index, 224, 128);
+            let p = plan(&scene);
+            for (i, a) in p.scenes.iter().enumerate() {
+                assert!(p.scenes[..i].iter().all(|b| b != a), "scene {index}: slot {i} twice");
+            }
+            for &(edit, slot) in &p.causal {
+                assert_eq!(Some(&p.scenes[slot]), scene.edited(edit).as_ref(), "scene {index}: {edit:?}");
+            }
+            for &(k, slot) in &p.invariance {
+                assert_eq!(Some(&p.scenes[slot]), scene.edited(Edit::INVARIANCE[k]).as_ref());
+            }
+            for &(object, slot) in &p.objects {
+                assert_eq!(Some(&p.scenes[slot]), scene.edited(Edit::RemoveObject(object)).as_ref());
+            }
+            assert_eq!(p.causal.len(), scene.causal_edits().len());
+            assert_eq!(p.objects.len(), scene.causes().len());
+            shared += p.causal.len() + p.invariance.len() + p.objects.len() - p.scenes.len();
+        }
+        assert!(shared > 0, "no two edits of 20 scenes made the same scene: nothing was deduplicated");
+    }
+
+    #[test]
+    fn an_estimate_is_written_as_three_sibling_keys() {
+        let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
+        let f = tally().figures(&names, &Bootstrap { resamples: 50, seed: 1 });
+        let json = serde_json::to_value(&f).unwrap();
+        assert_eq!(json["flip_rate"], 0.5);
+        assert_eq!(json["flip_rate_count"], 2);
+        let ci = json["flip_rate_ci95"].as_array().expect("an interval");
+        assert_eq!(ci.len(), 2);
+        assert_eq!(json["per_reason"]["obstacles on the left lane"]["flip_rate"], 1.0);
+        assert!(json["per_reason"]["obstacles on the left lane"]["moved_far_flip_rate_count"].is_number());
+        assert!(json["per_reason"]["no lane on the left"].get("moved_far_flip_rate").is_none());
+        assert_eq!(json["per_invariance_edit"][Edit::INVARIANCE[3].name()]["flip_rate"], 1.0);
+    }
 }

@@ -106,6 +106,20 @@ fn the_audit_covers_its_frames_in_every_section_whatever_the_batch() {
     assert_eq!(iv.masked_pixels.count, labelled);
     let cf = whole.counterfactual.as_ref().expect("scenes given");
     assert_eq!((cf.frames, cf.flip_rate.count), (4, labelled));
+    // Measured on these frames: every reason goes with its cause, nothing else moves, the
+    // reason's log-probability falls, and its attention leaves the emptied region.
+    assert_eq!((cf.flip_rate.value, cf.collateral_flip_rate.value, cf.invariance_flip_rate.value), (1.0, 0.0, 0.0));
+    assert!(cf.invariance_flip_rate.count > 0 && cf.moved_far_flip_rate.count > 0);
+    assert!(cf.log_prob_drop.value > 1.0, "{:?}", cf.log_prob_drop);
+    assert!(cf.attention_in_region_before.value > 2.0 * cf.attention_in_region_after.value);
+    assert!(cf.attention_spearman.value > 0.6 && cf.attention_spearman.count > 0, "{:?}", cf.attention_spearman);
+    let shown: std::collections::BTreeSet<&str> =
+        whole.shown_counterfactuals.iter().map(|c| c.file_name.as_str()).collect();
+    assert_eq!(shown.len(), 4, "the first {SHOWN_COUNTERFACTUALS} frames' counterfactuals are kept for the report");
+    assert!(whole
+        .shown_counterfactuals
+        .iter()
+        .all(|c| c.explanation.reasons[c.reason] != c.original.reasons[c.reason]));
     assert_eq!(whole.methods.as_ref().expect("methods on 4 frames").frames, 4);
     let sanity = whole.sanity.as_ref().expect("sanity checks on 3 frames");
     assert_eq!(sanity.frames, 3);
