@@ -904,4 +904,24 @@ mod tests {
         assert!(json["per_reason"]["no lane on the left"].get("moved_far_flip_rate").is_none());
         assert_eq!(json["per_invariance_edit"][Edit::INVARIANCE[3].name()]["flip_rate"], 1.0);
     }
+
+    #[test]
+    fn the_table_shows_each_figure_with_its_interval_and_a_dash_for_none() {
+        let e = |value, ci95| Estimate { value, ci95, count: 3 };
+        assert_eq!(shown(&e(0.98765, Some([0.9721, 0.9954]))), "0.988 [0.972–0.995]");
+        assert_eq!(shown(&e(0.5, None)), "0.500");
+        assert_eq!(shown(&e(f64::NAN, Some([0.0, 1.0]))), "–");
+        let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
+        let f = tally().figures(&names, &Bootstrap { resamples: 0, seed: 1 });
+        let table = f.table();
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines[0], "counterfactuals of 2 frames (95 % intervals over frames)");
+        assert_eq!(lines.len(), 2 + 1 + 6 + 3);
+        let all: Vec<&str> = lines[2].split_whitespace().collect();
+        assert_eq!(all, ["all", "2", "0.500", "0.333", "1.250", "0.800", "0.200"]);
+        assert!(lines[3].starts_with("  obstacles on the left lane "), "{}", lines[3]);
+        assert!(lines[5].trim_end().ends_with("–"), "no figure for a reason never removed: {}", lines[5]);
+        assert!(lines[10].contains("some reason changed in 0.333 of 3 (far-cars-removed 0.000, far-cars-moved –, ego-lane-car-toggled –, recoloured 1.000, relit 0.000)"), "{}", lines[10]);
+        assert!(lines[11].contains("Spearman 0.800 over 4 (reason, cause) pairs"), "{}", lines[11]);
+    }
 }
