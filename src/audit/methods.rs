@@ -416,8 +416,13 @@ mod tests {
         let mut tape = Tape::inference(store);
         let x = tape.input(frame);
         let features = model.encoder.features(&mut tape, x, false);
-        let scored =
-            score(&model.decoder, &mut tape, features, &[s.tokens.clone()], &decode_config(&vocab, Attend::Model));
+        let scored = score(
+            &model.decoder,
+            &mut tape,
+            features,
+            std::slice::from_ref(&s.tokens),
+            &decode_config(&vocab, Attend::Model),
+        );
         scored[0].log_probs[g.span.clone()].iter().sum::<f64>().exp()
     }
 
