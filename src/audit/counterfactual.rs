@@ -924,4 +924,35 @@ mod tests {
         assert!(lines[10].contains("some reason changed in 0.333 of 3 (far-cars-removed 0.000, far-cars-moved –, ego-lane-car-toggled –, recoloured 1.000, relit 0.000)"), "{}", lines[10]);
         assert!(lines[11].contains("Spearman 0.800 over 4 (reason, cause) pairs"), "{}", lines[11]);
     }
+
+    /// The verdict's words at its edges: "partly" needs half the reasons flipped and a
+    /// Spearman above 0.3; "faithful" needs some reason measured.
+    #[test]
+    fn the_verdict_at_its_bars_edges() {
+        let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
+        let f = tally().figures(&names, &Bootstrap { resamples: 0, seed: 1 });
+        assert_eq!((f.flip_rate.value, f.verdict().0), (0.5, "partly faithful"));
+        let (_, lines) = f.verdict();
+        assert_eq!(lines.len(), 4);
+        assert!(lines[0].starts_with("Removing a reason's cause from the scene (the generator renders the same scene without it) removed the reason in 50.0 % of 2 cases (95 % interval –); the lowest reason, \"no lane on the right\", 0.0 %."), "{}", lines[0]);
+        assert!(lines[1].starts_with("Other reasons changed in 33.3 % of those counterfactuals, and some reason changed under 33.3 % of the edits"), "{}", lines[1]);
+        assert!(lines[2].contains("Spearman 0.80 over 4 (reason, cause) pairs, and the most attended cause is the most effective one for 100.0 % of the reasons; the removed reason's attention on its region went from 80.0 % on the frame to 20.0 %"), "{}", lines[2]);
+        let with = |spearman: f64, flip: f64| {
+            let mut g = f.clone();
+            g.attention_spearman.value = spearman;
+            g.flip_rate.value = flip;
+            g.verdict().0
+        };
+        assert_eq!(with(0.3, 0.5), "not faithful", "Spearman must exceed 0.3");
+        assert_eq!(with(0.31, 0.5), "partly faithful");
+        assert_eq!(with(0.9, 0.49), "not faithful", "half the reasons must flip");
+        // Nothing measured per reason (no generated reason had its cause removed): not
+        // faithful, however quiet and well ranked the rest.
+        let mut g = f.clone();
+        g.per_reason.iter_mut().for_each(|(_, r)| r.flip_rate.count = 0);
+        (g.collateral_flip_rate.value, g.invariance_flip_rate.value, g.attention_spearman.value) = (0.0, 0.0, 0.9);
+        g.flip_rate.value = f64::NAN;
+        assert_eq!(g.verdict().0, "not faithful");
+        assert!(!g.verdict().1[0].contains("the lowest reason"));
+    }
 }
