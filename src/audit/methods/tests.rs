@@ -230,6 +230,14 @@ fn the_verdict_compares_the_attention_with_the_best_other_method_per_figure() {
         keys[1]
     );
     assert!(v.contains(&expected), "{v}");
+    // The same for a lower-is-better figure: deletion 0.5 against 0.25, ± 0.125.
+    (touching[0][2], touching[1][2], touching[2][2], touching[3][2]) = (0.5, 0.25, 0.75, 0.75);
+    let v = figures(touching, Some(0.125)).verdict();
+    let expected = format!(
+        "deletion AUC: attention 0.500, best post-hoc ({}) 0.250: the post-hoc method is ahead, within the intervals",
+        keys[1]
+    );
+    assert!(v.contains(&expected), "{v}");
     let table = figures(values, None).table();
     assert!(table.starts_with("explanation methods on the first 10 frames"));
     assert_eq!(table.lines().count(), 2 + 4 + 1);

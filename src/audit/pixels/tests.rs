@@ -1,0 +1,177 @@
+//! The pixel interventions' plans, and every figure recomputed from its definition.
+
+use super::*;
+
+#[test]
+fn the_masked_cells_are_the_fewest_holding_half_the_attention() {
+    let reason = GeneratedReason { reason: 0, span: 0..1, pooled: vec![0.1, 0.3, 0.05, 0.25, 0.2, 0.1], log_prob: 0.0 };
+    let p = plan(&reason, 0.5, 1, 0, 0);
+    assert_eq!(p.attention_order, vec![1, 3, 4, 0, 5, 2]);
+    assert_eq!(p.top, 2, "0.3 + 0.25 ≥ half of 1.0");
+    assert_eq!(p.random_cells.len(), 2);
+    let mut order = p.random_order.clone();
+    order.sort();
+    assert_eq!(order, (0..6).collect::<Vec<_>>());
+    // Exactly half after two cells: two. The share is of the total, which is 4 here.
+    let even = GeneratedReason { pooled: vec![1.0; 4], ..reason.clone() };
+    assert_eq!(plan(&even, 0.5, 1, 0, 0).top, 2);
+    assert_eq!(plan(&even, 0.7, 1, 0, 0).top, 3);
+    assert_eq!(plan(&even, 1.0, 1, 0, 0).top, 4);
+    // At least one cell, even for a share of nothing.
+    assert_eq!(plan(&even, 1e-9, 1, 0, 0).top, 1);
+}
+
+/// The random-cell control is random: as many distinct cells as the masked ones,
+/// drawn from the whole grid, another draw for another frame, reason or seed. Over
+/// 600 frames of a 60-cell grid with 3 cells each, every cell is drawn 30 times in
+/// expectation (P(a given cell never) = (57/60)^600 < 1e-13): each is drawn 10 to 55
+/// times here. Drawing the first cells instead, or the attention's, fails it.
+#[test]
+fn the_random_cells_are_drawn_from_the_whole_grid() {
+    let mut pooled = vec![0.45f32 / 57.0; 60];
+    pooled[..3].copy_from_slice(&[0.3, 0.15, 0.1]);
+    let reason = GeneratedReason { reason: 0, span: 0..1, pooled, log_prob: 0.0 };
+    let top = plan(&reason, 0.5, 7, 0, 0).top;
+    assert_eq!(top, 3, "0.3 + 0.15 < 0.5 ≤ 0.3 + 0.15 + 0.1");
+    let mut drawn = [0usize; 60];
+    for frame in 0..600 {
+        let cells = plan(&reason, 0.5, 7, frame, 0).random_cells;
+        let mut distinct = cells.clone();
+        distinct.sort();
+        distinct.dedup();
+        assert_eq!((cells.len(), distinct.len()), (top, top), "frame {frame}: {cells:?}");
+        for c in cells {
+            drawn[c] += 1;
+        }
+    }
+    assert!(drawn.iter().all(|&n| (10..=55).contains(&n)), "cells drawn unevenly: {drawn:?}");
+    let cells = |seed, frame, j| plan(&reason, 0.5, seed, frame, j).random_cells;
+    assert_ne!(cells(7, 0, 0), cells(7, 1, 0), "two frames drew the same cells");
+    assert_ne!(cells(7, 0, 0), cells(8, 0, 0), "two seeds drew the same cells");
+    assert_ne!(cells(7, 0, 0), cells(7, 0, 1), "two reasons drew the same cells");
+    assert_eq!(cells(7, 3, 1), cells(7, 3, 1), "the same frame, reason and seed draw the same cells");
+}
+
+/// One frame of `frames` edited, scored and decoded again: (the reason is gone, Σ log p of
+/// its words).
+fn again(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    frame: &Tensor<f32>,
+    cells: &[usize],
+    sentence: &Sentence,
+    r: &GeneratedReason,
+) -> (bool, f64) {
+    use crate::describe::{decode_config, DescribeOptions};
+    use crate::models::{decode::score, Attend};
+    let vocab = Vocabulary::new(crate::data::reasons::ReasonSet::Six);
+    let edited = cell_edited_frames(frame, model.cfg.feature_size(), &[CellEdit::removed(0, cells.to_vec())]);
+    let mut tape = crate::tape::Tape::inference(store);
+    let x = tape.input(edited);
+    let features = model.encoder.features(&mut tape, x, false);
+    let decoded = model.describe_features(&mut tape, features, &vocab, &DescribeOptions::default());
+    let scored = score(
+        &model.decoder,
+        &mut tape,
+        features,
+        std::slice::from_ref(&sentence.tokens),
+        &decode_config(&vocab, Attend::Model),
+    );
+    (!decoded[0].reasons[r.reason], scored[0].log_probs[r.span.clone()].iter().sum())
+}
+
+/// Every figure of two frames (frames 2 and 3 of the audit) recomputed from its
+/// definition: each reason's masked and random cells removed, the frame decoded and
+/// scored again; the deletion curves at n = 2, 4, 6 of the 2 × 3 grid and their
+/// trapezoids; and the sums, means and per-frame tallies the figures are made of.
+#[test]
+fn every_pixel_figure_is_its_definition_on_a_small_model() {
+    let (model, mut store) = super::super::small_model("mobilenet_v2");
+    let vocab = Vocabulary::new(crate::data::reasons::ReasonSet::Six);
+    let mut rng = Rng::new(9);
+    let len = 3 * 64 * 96;
+    let frames = Tensor::from_vec([2, 3, 64, 96], (0..2 * len).map(|_| rng.normal() as f32).collect());
+    let labels = [[true, false, false, false, false, true], [false, false, true, false, false, false]];
+    let tokens: Vec<Vec<usize>> = labels
+        .iter()
+        .map(|l| {
+            let t = vocab.encode(l);
+            t[1..=t.iter().position(|&x| x == vocab.eos()).unwrap()].to_vec()
+        })
+        .collect();
+    let sentences = {
+        use crate::describe::decode_config;
+        let mut tape = crate::tape::Tape::inference(&mut store);
+        let x = tape.input(frames.clone());
+        let features = model.encoder.features(&mut tape, x, false);
+        crate::models::decode::score(
+            &model.decoder,
+            &mut tape,
+            features,
+            &tokens,
+            &decode_config(&vocab, crate::models::Attend::Model),
+        )
+    };
+    let reasons: Vec<Vec<GeneratedReason>> =
+        sentences.iter().map(|s| super::super::generated_reasons(&vocab, s)).collect();
+    let cfg = AuditConfig { batch: 3, deletion_steps: 3, seed: 11, ..AuditConfig::default() };
+    let mut tally = PixelTally::new(6, 6, 3, 0.5);
+    let outcomes = tally.run(&model, &mut store, &vocab, &frames, &sentences, &reasons, 2, &cfg).unwrap();
+    assert_eq!(outcomes.iter().map(Vec::len).collect::<Vec<_>>(), [2, 1]);
+    let x = [0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0];
+    let trapezoids = |p: &[f64]| (1..4).map(|k| (x[k] - x[k - 1]) * (p[k] + p[k - 1]) / 2.0).sum::<f64>();
+    let (mut removed, mut drop, mut cells, mut auc, mut curve) = (0, 0.0, 0, 0.0, [0.0; 4]);
+    for b in 0..2 {
+        let frame = Tensor::from_vec([1, 3, 64, 96], frames.data[b * len..(b + 1) * len].to_vec());
+        let (mut sums, mut frame_auc) = ((0.0, 0.0, 0.0), (0.0, 0.0));
+        for (j, r) in reasons[b].iter().enumerate() {
+            let p = plan(r, 0.5, 11, 2 + b, j);
+            let (gone, lp) = again(&model, &mut store, &frame, &p.attention_order[..p.top], &sentences[b], r);
+            let (random_gone, _) = again(&model, &mut store, &frame, &p.random_cells, &sentences[b], r);
+            let o = &outcomes[b][j];
+            assert_eq!(o.attended, p.attention_order[..p.top]);
+            assert_eq!((o.removed_masked, o.removed_random), (gone, random_gone), "frame {b} reason {j}");
+            assert!((o.log_prob_masked - lp).abs() < 1e-4, "{} against {lp}", o.log_prob_masked);
+            let probability = |order: &[usize], n: usize, store: &mut ParamStore<f32>| {
+                again(&model, store, &frame, &order[..n], &sentences[b], r).1.exp()
+            };
+            let mut a = vec![r.log_prob.exp()];
+            let mut z = vec![r.log_prob.exp()];
+            for n in [2, 4, 6] {
+                a.push(probability(&p.attention_order, n, &mut store));
+                z.push(probability(&p.random_order, n, &mut store));
+            }
+            removed += gone as usize;
+            drop += r.log_prob - lp;
+            cells += p.top;
+            auc += trapezoids(&a);
+            curve.iter_mut().zip(&a).for_each(|(c, v)| *c += v);
+            sums = (sums.0 + 1.0, sums.1 + gone as u8 as f64, sums.2 + random_gone as u8 as f64);
+            frame_auc = (frame_auc.0 + trapezoids(&a), frame_auc.1 + trapezoids(&z));
+        }
+        let f = tally.frames[2 + b];
+        assert_eq!((f.count, f.masked_removed, f.random_removed), sums, "frame {b}");
+        assert!((f.attention_auc - frame_auc.0).abs() < 1e-5 && (f.random_auc - frame_auc.1).abs() < 1e-5, "frame {b}");
+    }
+    assert_eq!(tally.frames.len(), 4);
+    assert_eq!(tally.frames[1].count, 0.0, "frames 0 and 1 are not in this batch");
+    let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
+    let (masked, random) = tally.figures(&names, &Bootstrap { resamples: 0, seed: 1 });
+    assert_eq!((masked.count, random.count), (3, 3));
+    assert_eq!(masked.removed, removed as f64 / 3.0);
+    assert!((masked.log_prob_drop - drop / 3.0).abs() < 1e-4);
+    assert_eq!((masked.mean_cells, random.mean_cells), (cells as f64 / 3.0, cells as f64 / 3.0));
+    assert_eq!(masked.attention_share, 0.5);
+    assert_eq!(masked.per_reason[5].1.count, 1);
+    assert_eq!(masked.per_reason[5].1.removed, outcomes[0][1].removed_masked as u8 as f64);
+    assert_eq!(masked.per_reason[1].1.count, 0);
+    let d = tally.deletion(&names, &Bootstrap { resamples: 0, seed: 1 });
+    assert_eq!(d.count, 3);
+    assert_eq!(d.fractions, x);
+    assert!((d.attention_auc - auc / 3.0).abs() < 1e-5, "{} against {}", d.attention_auc, auc / 3.0);
+    for (got, want) in d.attention_curve.iter().zip(curve) {
+        assert!((got - want / 3.0).abs() < 1e-5, "{got} against {}", want / 3.0);
+    }
+    assert_eq!(d.per_reason[2].1.count, 1);
+    assert!((d.per_reason[2].1.attention_auc - tally.frames[3].attention_auc).abs() < 1e-12);
+}
