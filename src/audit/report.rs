@@ -467,3 +467,6 @@ impl AuditReport {
 pub fn interval(ci: Option<[f64; 2]>) -> String {
     ci.map_or("–".into(), |[lo, hi]| format!("[{lo:.3}, {hi:.3}]"))
 }
+
+#[cfg(test)]
+mod tests;
