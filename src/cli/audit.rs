@@ -61,6 +61,11 @@ impl AuditArgs {
         if !(self.mask_share > 0.0 && self.mask_share <= 1.0) {
             return Err(Error::new(format!("--mask-share {}: expected a share in (0, 1]", self.mask_share)));
         }
+        if self.sanity_count == 0 && (!self.sanity_reference.is_empty() || self.sanity_label_randomized.is_some()) {
+            return Err(Error::new(
+                "--sanity-reference and --sanity-label-randomized are models for the sanity checks, which --sanity-count 0 turns off: drop them, or give a count",
+            ));
+        }
         Ok(AuditConfig {
             batch: self.batch_size,
             seed: self.on.seed,

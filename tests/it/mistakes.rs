@@ -73,6 +73,11 @@ fn flags_and_the_environment_are_refused_by_name() {
     refused(&train(["--attention-supervision", "-1"]), &["--attention-supervision -1: must be zero or positive"]);
     refused(&train(["--clip", "-2"]), &["--clip -2: must be zero or positive"]);
     refused(&train(["--lr", "-1"]), &["--lr -1: the learning rate must be positive"]);
+    // A sanity model with the sanity checks off would be ignored: refused.
+    let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/demo.safetensors");
+    let audit = ["audit", "--weights", s(&weights), "--data", s(&data), "--sanity-count", "0"];
+    refused(&[&audit[..], &["--sanity-reference", s(&weights)]].concat(), &["--sanity-count 0 turns off"]);
+    refused(&[&audit[..], &["--sanity-label-randomized", s(&weights)]].concat(), &["--sanity-count 0 turns off"]);
     // The flag beats the variable; a bad variable is named as the variable.
     let with_env = |args: &[&str]| {
         let o = common::command().env("RIA_THREADS", "abc").args(args).output().unwrap();
