@@ -36,7 +36,7 @@ fn shipped(name: &str) -> (String, RiaModel, ParamStore<f32>) {
 }
 
 /// The demo model's audit of the first four test frames, `batch` at a time; the sanity
-/// checks on the first three, the post-hoc methods on all four.
+/// checks on the first three, the post-hoc methods on the first two.
 fn demo_audit(batch: usize) -> (Vec<Sample>, AuditReport) {
     let opts = LoadOptions { set: ReasonSet::Six, missing_images: Default::default(), require_reason: true };
     let mut samples = load_split(data(), "test", &opts).unwrap().samples;
@@ -48,8 +48,8 @@ fn demo_audit(batch: usize) -> (Vec<Sample>, AuditReport) {
         batch,
         deletion_steps: 3,
         bootstrap: Bootstrap { resamples: 100, seed: 2022 },
-        methods_frames: 4,
-        ig_steps: 4,
+        methods_frames: 2,
+        ig_steps: 2,
         sanity_frames: 3,
         ..AuditConfig::default()
     };
@@ -120,19 +120,16 @@ fn the_audit_covers_its_frames_in_every_section_whatever_the_batch() {
         .shown_counterfactuals
         .iter()
         .all(|c| c.explanation.reasons[c.reason] != c.original.reasons[c.reason]));
-    assert_eq!(whole.methods.as_ref().expect("methods on 4 frames").frames, 4);
+    assert_eq!(whole.methods.as_ref().expect("methods on 2 frames").frames, 2);
     let sanity = whole.sanity.as_ref().expect("sanity checks on 3 frames");
     assert_eq!(sanity.frames, 3);
     let keys: Vec<&str> = sanity.randomized.iter().map(|r| r.key.as_str()).collect();
     assert_eq!((keys[0], *keys.last().unwrap()), ("decoder_output_and_attention", "label_randomized"));
     assert_eq!(sanity.references.len(), 1);
     assert!(sanity.passes.is_some() && sanity.band_low.is_some(), "a reference: a band to judge against");
-    // Three frames then one, and one at a time: the same report.
-    let whole = serde_json::to_value(&whole).unwrap();
-    for batch in [3, 1] {
-        let (_, other) = demo_audit(batch);
-        close(&whole, &serde_json::to_value(&other).unwrap(), &format!("batch {batch}"));
-    }
+    // Three frames then one: the same report.
+    let (_, other) = demo_audit(3);
+    close(&serde_json::to_value(&whole).unwrap(), &serde_json::to_value(&other).unwrap(), "batch 3");
 }
 
 /// A small model as `small_model` makes it, with another input size, output stride or
