@@ -97,6 +97,13 @@ fn the_audit_covers_its_frames_in_every_section_whatever_the_batch() {
     assert_eq!(whole.generated_reasons, labelled);
     let g = whole.grounding.as_ref().expect("the frames have masks");
     assert_eq!((g.generated.overall.count, g.teacher_forced.overall.count), (labelled, labelled));
+    // Each judgement is filed under its own frame (the intervals resample frames).
+    for grounding in [&g.generated, &g.teacher_forced] {
+        let frames: std::collections::BTreeSet<usize> = grounding.instances.iter().map(|i| i.frame).collect();
+        assert_eq!(frames, (0..4).collect(), "every test frame has a reason");
+    }
+    // Three points of the deletion curves on the 4 × 7 grid: 9, 19 and 28 cells.
+    assert_eq!(whole.deletion.fractions, [0.0, 9.0 / 28.0, 19.0 / 28.0, 1.0]);
     // Each intervention decodes again under its own attention: none leaves F1 at 1.
     let iv = &whole.interventions;
     for (name, d) in [("uniform", &iv.uniform), ("permuted", &iv.permuted), ("zero context", &iv.zero_context)] {
