@@ -200,3 +200,19 @@ fn a_label_is_scored_from_its_first_word_to_its_end() {
     assert_eq!(tokens, full[1..=end]);
     assert_eq!(label_tokens(&vocab, &[false; 6]), [vocab.eos()]);
 }
+
+/// No frames: no method comparison or sanity checks to report, however many were asked.
+#[test]
+fn an_audit_of_no_frames_reports_no_method_or_sanity_figures() {
+    let (_, model, mut store) = shipped("demo.safetensors");
+    let vocab = Vocabulary::new(ReasonSet::Six);
+    let cfg = AuditConfig {
+        methods_frames: 5,
+        sanity_frames: 5,
+        bootstrap: Bootstrap { resamples: 0, seed: 1 },
+        ..AuditConfig::default()
+    };
+    let report = audit(&model, &mut store, &[], &vocab, &cfg, AuditInputs::default()).unwrap();
+    assert_eq!((report.images, report.methods.is_none(), report.sanity.is_none()), (0, true, true));
+    assert!(report.grounding.is_none() && report.counterfactual.is_none());
+}
