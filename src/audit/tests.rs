@@ -216,3 +216,31 @@ fn an_audit_of_no_frames_reports_no_method_or_sanity_figures() {
     assert_eq!((report.images, report.methods.is_none(), report.sanity.is_none()), (0, true, true));
     assert!(report.grounding.is_none() && report.counterfactual.is_none());
 }
+
+/// The report keeps the counterfactuals of the first `shown_frames` frames only.
+#[test]
+fn only_the_first_frames_counterfactuals_are_kept_for_the_report() {
+    let opts = LoadOptions { set: ReasonSet::Six, missing_images: Default::default(), require_reason: true };
+    let mut samples = load_split(data(), "test", &opts).unwrap().samples;
+    samples.truncate(2);
+    let scenes = load_scenes(data()).unwrap().expect("scenes.jsonl");
+    let (_, model, mut store) = shipped("demo.safetensors");
+    let vocab = Vocabulary::new(ReasonSet::Six);
+    let refs: Vec<&Sample> = samples.iter().collect();
+    let frames = load_images(&refs, model.cfg.image_h, model.cfg.image_w).unwrap();
+    let own = {
+        let mut tape = Tape::inference(&mut store);
+        let x = tape.input(frames);
+        let features = model.encoder.features(&mut tape, x, false);
+        model.describe_features(&mut tape, features, &vocab, &DescribeOptions::default())
+    };
+    let reasons: Vec<Vec<GeneratedReason>> = own.iter().map(|e| generated_reasons(&vocab, &e.sentence)).collect();
+    let mut tally = CounterfactualTally::new(1);
+    tally.run(&model, &mut store, &vocab, &samples, &scenes, &own, &reasons, 2).unwrap();
+    let kept: Vec<bool> = tally.frames.iter().map(|f| f.original.is_some()).collect();
+    assert_eq!(kept, [true, false]);
+    assert!(tally.frames[0].causal.iter().all(|o| o.shown.is_some()));
+    assert!(tally.frames[1].causal.iter().all(|o| o.shown.is_none()) && !tally.frames[1].causal.is_empty());
+    let shown = tally.shown();
+    assert!(!shown.is_empty() && shown.iter().all(|c| c.file_name == samples[0].file_name));
+}

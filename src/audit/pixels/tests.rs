@@ -19,6 +19,13 @@ fn the_masked_cells_are_the_fewest_holding_half_the_attention() {
     assert_eq!(plan(&even, 1.0, 1, 0, 0).top, 4);
     // At least one cell, even for a share of nothing.
     assert_eq!(plan(&even, 1e-9, 1, 0, 0).top, 1);
+    // The whole map, when the running sum in attention order never reaches the total
+    // summed in cell order: 1 + 2⁻⁶⁰ rounds to 1, but 1024 · 2⁻⁶⁰ + 1 does not. The loop
+    // stops at the last cell.
+    let mut pooled = vec![2f32.powi(-60); 1024];
+    pooled.push(1.0);
+    let uneven = GeneratedReason { pooled, ..reason };
+    assert_eq!(plan(&uneven, 1.0, 1, 0, 0).top, 1025);
 }
 
 /// The random-cell control is random: as many distinct cells as the masked ones,

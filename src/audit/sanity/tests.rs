@@ -188,11 +188,14 @@ fn a_randomized_model_passes_only_below_the_reference_band() {
     assert!(table.starts_with("sanity checks on 20 frames"));
     assert_eq!(table.lines().count(), 2 + 4);
     assert!(table.lines().nth(3).unwrap().starts_with("m1 "), "{table}");
-    // At the band's lower end exactly: not below it.
-    let f = tally(&[0.1, 0.8, 0.9, 0.8], 2);
-    assert_eq!(f.passes, Some(false));
+    // At the band's lower end exactly: not below it. (0.75: every resample's Σ 1.5 w /
+    // Σ 2 w is exact, so the interval is [0.75, 0.75] on both sides; with 0.8 the two
+    // percentiles differ in the last bit.)
+    let f = tally(&[0.1, 0.75, 0.9, 0.75], 2);
+    assert_eq!(f.randomized[1].spearman.ci95, Some([0.75, 0.75]));
+    assert_eq!((f.band_low, f.passes), (Some(0.75), Some(false)));
     assert!(f.verdict().starts_with("Sanity checks fail"), "{}", f.verdict());
-    assert!(f.verdict().contains("(the band starts at Spearman 0.80; m1 (Spearman 0.80))"), "{}", f.verdict());
+    assert!(f.verdict().contains("(the band starts at Spearman 0.75; m1 (Spearman 0.75))"), "{}", f.verdict());
     // One reference: the band is its interval alone.
     let f = tally(&[0.1, 0.2, 0.9], 1);
     assert_eq!((keys(&f.randomized).len(), f.passes), (2, Some(true)));
