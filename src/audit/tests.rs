@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 /// 30 generated scenes of the demo's size (128 × 224), made once for this test binary.
-fn data() -> &'static Path {
+pub(super) fn data() -> &'static Path {
     static DATA: OnceLock<PathBuf> = OnceLock::new();
     DATA.get_or_init(|| {
         let dir = std::env::temp_dir().join(format!("ria-audit-test-{}", std::process::id()));
@@ -29,7 +29,7 @@ fn data() -> &'static Path {
     })
 }
 
-fn shipped(name: &str) -> (String, RiaModel, ParamStore<f32>) {
+pub(super) fn shipped(name: &str) -> (String, RiaModel, ParamStore<f32>) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights").join(name);
     let (m, s) = RiaModel::load(&path).expect("the shipped weights");
     (name.to_string(), m, s)

@@ -39,15 +39,21 @@ fn probability(
 
 /// The attention's scores on one frame recomputed from their definitions: the cells
 /// in the map's order removed from the frame (deletion) or put back into the
-/// mean-colour frame (insertion) at n = 0, 2, 4, 6 of the 2 × 3 grid, the reason's
+/// mean-colour frame (insertion) at n = 0, 9, 19, 28 of the 4 × 7 grid, the reason's
 /// probability at each, the trapezoids; and pointing and mass on a mask of the left
-/// column for the reasons the label holds.
+/// column for the reasons the label holds. The demo model on two generated frames.
 #[test]
 fn the_attentions_curves_and_grounding_are_their_definitions() {
-    let (model, mut store) = super::super::small_model("mobilenet_v2");
+    let (_, model, mut store) = super::super::tests::shipped("demo.safetensors");
     let vocab = Vocabulary::new(ReasonSet::Six);
-    let mut rng = crate::rng::Rng::new(8);
-    let frames = Tensor::from_vec([2, 3, 64, 96], (0..2 * 3 * 64 * 96).map(|_| rng.normal() as f32).collect());
+    let opts = crate::data::bddoia::LoadOptions {
+        set: ReasonSet::Six,
+        missing_images: Default::default(),
+        require_reason: true,
+    };
+    let samples = crate::data::bddoia::load_split(super::super::tests::data(), "test", &opts).unwrap().samples;
+    let refs: Vec<&crate::data::bddoia::Sample> = samples[..2].iter().collect();
+    let frames = crate::data::loader::load_images(&refs, 128, 224).unwrap();
     let labels = [[true, false, false, false, false, true], [false, true, false, false, false, false]];
     let tokens: Vec<Vec<usize>> = labels
         .iter()
@@ -66,13 +72,13 @@ fn the_attentions_curves_and_grounding_are_their_definitions() {
         sentences.iter().map(|s| super::super::generated_reasons(&vocab, s)).collect();
     assert_eq!(reasons[0].len(), 2);
     // Reason 0's mask is the left column of cells; reason 5's mask bit is empty.
-    let mut bits = vec![0u8; 64 * 96];
-    for y in 0..64 {
+    let mut bits = vec![0u8; 128 * 224];
+    for y in 0..128 {
         for x in 0..32 {
-            bits[y * 96 + x] = 1;
+            bits[y * 224 + x] = 1;
         }
     }
-    let masks = vec![Some(ReasonMasks { bits, width: 96, height: 64 }), None];
+    let masks = vec![Some(ReasonMasks { bits, width: 224, height: 128 }), None];
     // The label of frame 0 says reason 0 only: reason 5 is generated but not true.
     let truth: Vec<&[bool]> = vec![&[true, false, false, false, false, false], &labels[1]];
     let batch = Batch { frames: &frames, sentences: &sentences, reasons: &reasons, masks: &masks, truth };
@@ -81,21 +87,21 @@ fn the_attentions_curves_and_grounding_are_their_definitions() {
     assert_eq!(tally.frames(), 1, "the limit: one frame");
     tally.run(&model, &mut store, &vocab, &batch, 4).unwrap();
     assert_eq!(tally.frames(), 1);
-    let frame0 = Tensor::from_vec([1, 3, 64, 96], frames.data[..3 * 64 * 96].to_vec());
-    let x = [0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0];
-    let (mut deletion, mut insertion) = (0.0, 0.0);
+    let frame0 = Tensor::from_vec([1, 3, 128, 224], frames.data[..3 * 128 * 224].to_vec());
+    let x = [0.0, 9.0 / 28.0, 19.0 / 28.0, 1.0];
+    let (mut deletion, mut insertion, mut spread) = (0.0, 0.0, 0.0f64);
     for g in &reasons[0] {
-        let mut order: Vec<usize> = (0..6).collect();
+        let mut order: Vec<usize> = (0..28).collect();
         order.sort_by(|&a, &b| g.pooled[b].total_cmp(&g.pooled[a]).then(a.cmp(&b)));
         let edited = |n: usize, insert: bool| {
             let edit = CellEdit { image: 0, cells: order[..n].to_vec(), insert };
-            cell_edited_frames(&frame0, (2, 3), &[edit])
+            cell_edited_frames(&frame0, (4, 7), &[edit])
         };
         let full = probability(&model, &mut store, frame0.clone(), &sentences[0], g);
         let d: Vec<f64> = std::iter::once(full)
-            .chain([2, 4, 6].map(|n| probability(&model, &mut store, edited(n, false), &sentences[0], g)))
+            .chain([9, 19, 28].map(|n| probability(&model, &mut store, edited(n, false), &sentences[0], g)))
             .collect();
-        let i: Vec<f64> = [0, 2, 4]
+        let i: Vec<f64> = [0, 9, 19]
             .map(|n| probability(&model, &mut store, edited(n, true), &sentences[0], g))
             .into_iter()
             .chain(std::iter::once(full))
@@ -103,18 +109,20 @@ fn the_attentions_curves_and_grounding_are_their_definitions() {
         let trapezoids = |p: &[f64]| (1..4).map(|k| (x[k] - x[k - 1]) * (p[k] + p[k - 1]) / 2.0).sum::<f64>();
         deletion += trapezoids(&d);
         insertion += trapezoids(&i);
+        spread = spread.max(d[0] - d[3]).max(i[3] - i[0]);
     }
+    assert!(spread > 0.1, "removing cells barely changes the reasons' probabilities ({spread})");
     let s = tally.scores[0][0];
-    assert_eq!(s.deletion.1, 2.0);
+    assert_eq!((s.deletion.1, s.insertion.1), (2.0, 2.0));
     assert!((s.deletion.0 - deletion).abs() < 1e-5, "{} against {deletion}", s.deletion.0);
     assert!((s.insertion.0 - insertion).abs() < 1e-5, "{} against {insertion}", s.insertion.0);
     // Grounding: reason 0 alone (true, with a mask); its mass is the left column's.
     let a = &reasons[0][0].pooled;
-    let left = (a[0] + a[3]) as f64 / a.iter().map(|&v| v as f64).sum::<f64>();
-    let peak = (0..6).fold(0, |m, i| if a[i] > a[m] { i } else { m });
+    let left = (a[0] + a[7] + a[14] + a[21]) as f64 / a.iter().map(|&v| v as f64).sum::<f64>();
+    let peak = (0..28).fold(0, |m, i| if a[i] > a[m] { i } else { m });
     assert_eq!(s.mass.1, 1.0);
     assert!((s.mass.0 - left).abs() < 1e-6);
-    assert_eq!(s.pointing, ((peak % 3 == 0) as u8 as f64, 1.0));
+    assert_eq!(s.pointing, ((peak % 7 == 0) as u8 as f64, 1.0));
     assert_eq!(tally.maps[0][0], vec![reasons[0][0].pooled.clone(), reasons[0][1].pooled.clone()]);
     assert_eq!(tally.completeness.len(), 2);
 }
@@ -189,10 +197,14 @@ fn figures(values: [[f64; 5]; 4], ci: Option<f64>) -> MethodFigures {
 #[test]
 fn the_verdict_compares_the_attention_with_the_best_other_method_per_figure() {
     let keys: Vec<&str> = Method::ALL.iter().map(|m| m.key()).collect();
-    // Attention first: pointing 0.9 against 0.5, 0.7, 0.6; deletion 0.3 against 0.15
-    // (best, method 1), 0.4, 0.5.
-    let values =
-        [[0.9, 0.6, 0.3, 0.8, 0.7], [0.5, 0.2, 0.15, 0.95, 0.1], [0.7, 0.1, 0.4, 0.5, 0.2], [0.6, 0.3, 0.5, 0.6, 0.85]];
+    // Attention first: pointing 0.9 against 0.5, 0.7, 0.6; deletion 0.3 against 0.4,
+    // 0.15 and 0.15 (the best: method 2, the first of the tied).
+    let values = [
+        [0.9, 0.6, 0.3, 0.8, 0.7],
+        [0.5, 0.2, 0.4, 0.95, 0.1],
+        [0.7, 0.1, 0.15, 0.5, 0.2],
+        [0.6, 0.3, 0.15, 0.6, 0.85],
+    ];
     let v = figures(values, Some(0.05)).verdict();
     assert!(
         v.starts_with(
@@ -207,7 +219,7 @@ fn the_verdict_compares_the_attention_with_the_best_other_method_per_figure() {
         )),
         "{v}"
     );
-    assert!(v.contains(&format!("deletion AUC: attention 0.300, best post-hoc ({}) 0.150: the post-hoc method is better, beyond the intervals", keys[1])), "{v}");
+    assert!(v.contains(&format!("deletion AUC: attention 0.300, best post-hoc ({}) 0.150: the post-hoc method is better, beyond the intervals", keys[2])), "{v}");
     assert!(v.contains(&format!("insertion AUC: attention 0.800, best post-hoc ({}) 0.950: the post-hoc method is better, beyond the intervals", keys[1])), "{v}");
     assert!(v.contains(&format!("Spearman with the counterfactual Δ log p: attention 0.700, best post-hoc ({}) 0.850: the post-hoc method is better", keys[3])), "{v}");
     // Wide intervals: ahead or behind, within them.

@@ -88,16 +88,23 @@ fn again(
 }
 
 /// Every figure of two frames (frames 2 and 3 of the audit) recomputed from its
-/// definition: each reason's masked and random cells removed, the frame decoded and
-/// scored again; the deletion curves at n = 2, 4, 6 of the 2 × 3 grid and their
-/// trapezoids; and the sums, means and per-frame tallies the figures are made of.
+/// definition, on the demo model and two generated test frames: each reason's masked and
+/// random cells removed, the frame decoded and scored again; the deletion curves at
+/// n = 9, 19, 28 of the 4 × 7 grid and their trapezoids; and the sums, means and
+/// per-frame tallies the figures are made of.
 #[test]
-fn every_pixel_figure_is_its_definition_on_a_small_model() {
-    let (model, mut store) = super::super::small_model("mobilenet_v2");
+fn every_pixel_figure_is_its_definition() {
+    let (_, model, mut store) = super::super::tests::shipped("demo.safetensors");
     let vocab = Vocabulary::new(crate::data::reasons::ReasonSet::Six);
-    let mut rng = Rng::new(9);
-    let len = 3 * 64 * 96;
-    let frames = Tensor::from_vec([2, 3, 64, 96], (0..2 * len).map(|_| rng.normal() as f32).collect());
+    let opts = crate::data::bddoia::LoadOptions {
+        set: crate::data::reasons::ReasonSet::Six,
+        missing_images: Default::default(),
+        require_reason: true,
+    };
+    let samples = crate::data::bddoia::load_split(super::super::tests::data(), "test", &opts).unwrap().samples;
+    let refs: Vec<&crate::data::bddoia::Sample> = samples[..2].iter().collect();
+    let frames = crate::data::loader::load_images(&refs, 128, 224).unwrap();
+    let len = 3 * 128 * 224;
     let labels = [[true, false, false, false, false, true], [false, false, true, false, false, false]];
     let tokens: Vec<Vec<usize>> = labels
         .iter()
@@ -122,14 +129,16 @@ fn every_pixel_figure_is_its_definition_on_a_small_model() {
     let reasons: Vec<Vec<GeneratedReason>> =
         sentences.iter().map(|s| super::super::generated_reasons(&vocab, s)).collect();
     let cfg = AuditConfig { batch: 3, deletion_steps: 3, seed: 11, ..AuditConfig::default() };
-    let mut tally = PixelTally::new(6, 6, 3, 0.5);
+    let mut tally = PixelTally::new(6, 28, 3, 0.5);
     let outcomes = tally.run(&model, &mut store, &vocab, &frames, &sentences, &reasons, 2, &cfg).unwrap();
     assert_eq!(outcomes.iter().map(Vec::len).collect::<Vec<_>>(), [2, 1]);
-    let x = [0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0];
+    let x = [0.0, 9.0 / 28.0, 19.0 / 28.0, 1.0];
     let trapezoids = |p: &[f64]| (1..4).map(|k| (x[k] - x[k - 1]) * (p[k] + p[k - 1]) / 2.0).sum::<f64>();
     let (mut removed, mut drop, mut cells, mut auc, mut curve) = (0, 0.0, 0, 0.0, [0.0; 4]);
+    // The model must care about the cells for the comparisons below to mean anything.
+    let mut spread = 0.0f64;
     for b in 0..2 {
-        let frame = Tensor::from_vec([1, 3, 64, 96], frames.data[b * len..(b + 1) * len].to_vec());
+        let frame = Tensor::from_vec([1, 3, 128, 224], frames.data[b * len..(b + 1) * len].to_vec());
         let (mut sums, mut frame_auc) = ((0.0, 0.0, 0.0), (0.0, 0.0));
         for (j, r) in reasons[b].iter().enumerate() {
             let p = plan(r, 0.5, 11, 2 + b, j);
@@ -144,10 +153,11 @@ fn every_pixel_figure_is_its_definition_on_a_small_model() {
             };
             let mut a = vec![r.log_prob.exp()];
             let mut z = vec![r.log_prob.exp()];
-            for n in [2, 4, 6] {
+            for n in [9, 19, 28] {
                 a.push(probability(&p.attention_order, n, &mut store));
                 z.push(probability(&p.random_order, n, &mut store));
             }
+            spread = spread.max(a[0] - a[3]).max(r.log_prob - lp);
             removed += gone as usize;
             drop += r.log_prob - lp;
             cells += p.top;
@@ -160,6 +170,7 @@ fn every_pixel_figure_is_its_definition_on_a_small_model() {
         assert_eq!((f.count, f.masked_removed, f.random_removed), sums, "frame {b}");
         assert!((f.attention_auc - frame_auc.0).abs() < 1e-5 && (f.random_auc - frame_auc.1).abs() < 1e-5, "frame {b}");
     }
+    assert!(spread > 0.1, "removing cells barely changes the reasons' probabilities ({spread})");
     assert_eq!(tally.frames.len(), 4);
     assert_eq!(tally.frames[1].count, 0.0, "frames 0 and 1 are not in this batch");
     let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
