@@ -5,6 +5,7 @@ use super::*;
 use crate::data::bddoia::{load_split, LoadOptions};
 use crate::data::reasons::ReasonSet;
 use crate::data::synthetic::{generate_into, load_scenes, GenerateConfig};
+use crate::tensor::Tensor;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -33,6 +34,30 @@ pub(super) fn shipped(name: &str) -> (String, RiaModel, ParamStore<f32>) {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights").join(name);
     let (m, s) = RiaModel::load(&path).expect("the shipped weights");
     (name.to_string(), m, s)
+}
+
+/// The first two generated test frames, normalized [2, 3, 128, 224].
+pub(super) fn two_frames() -> Tensor<f32> {
+    let opts = LoadOptions { set: ReasonSet::Six, missing_images: Default::default(), require_reason: true };
+    let samples = load_split(data(), "test", &opts).unwrap().samples;
+    let refs: Vec<&Sample> = samples[..2].iter().collect();
+    load_images(&refs, 128, 224).unwrap()
+}
+
+/// Each frame's sentence for `labels`, teacher-forced: as a decoder writes it (no
+/// `<SOS>`, ending in `<EOS>`), with its scores and attention on that frame.
+pub(super) fn labels_scored(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    frames: &Tensor<f32>,
+    labels: &[[bool; 6]],
+) -> Vec<Sentence> {
+    let vocab = Vocabulary::new(ReasonSet::Six);
+    let tokens: Vec<Vec<usize>> = labels.iter().map(|l| label_tokens(&vocab, l)).collect();
+    let mut tape = Tape::inference(store);
+    let x = tape.input(frames.clone());
+    let features = model.encoder.features(&mut tape, x, false);
+    score(&model.decoder, &mut tape, features, &tokens, &decode_config(&vocab, Attend::Model))
 }
 
 /// The demo model's audit of the first four test frames, `batch` at a time; the sanity

@@ -46,28 +46,9 @@ fn probability(
 fn the_attentions_curves_and_grounding_are_their_definitions() {
     let (_, model, mut store) = super::super::tests::shipped("demo.safetensors");
     let vocab = Vocabulary::new(ReasonSet::Six);
-    let opts = crate::data::bddoia::LoadOptions {
-        set: ReasonSet::Six,
-        missing_images: Default::default(),
-        require_reason: true,
-    };
-    let samples = crate::data::bddoia::load_split(super::super::tests::data(), "test", &opts).unwrap().samples;
-    let refs: Vec<&crate::data::bddoia::Sample> = samples[..2].iter().collect();
-    let frames = crate::data::loader::load_images(&refs, 128, 224).unwrap();
+    let frames = super::super::tests::two_frames();
     let labels = [[true, false, false, false, false, true], [false, true, false, false, false, false]];
-    let tokens: Vec<Vec<usize>> = labels
-        .iter()
-        .map(|l| {
-            let t = vocab.encode(l);
-            t[1..=t.iter().position(|&x| x == vocab.eos()).unwrap()].to_vec()
-        })
-        .collect();
-    let sentences = {
-        let mut tape = Tape::inference(&mut store);
-        let x = tape.input(frames.clone());
-        let features = model.encoder.features(&mut tape, x, false);
-        score(&model.decoder, &mut tape, features, &tokens, &decode_config(&vocab, Attend::Model))
-    };
+    let sentences = super::super::tests::labels_scored(&model, &mut store, &frames, &labels);
     let reasons: Vec<Vec<GeneratedReason>> =
         sentences.iter().map(|s| super::super::generated_reasons(&vocab, s)).collect();
     assert_eq!(reasons[0].len(), 2);

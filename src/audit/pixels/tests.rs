@@ -96,36 +96,10 @@ fn again(
 fn every_pixel_figure_is_its_definition() {
     let (_, model, mut store) = super::super::tests::shipped("demo.safetensors");
     let vocab = Vocabulary::new(crate::data::reasons::ReasonSet::Six);
-    let opts = crate::data::bddoia::LoadOptions {
-        set: crate::data::reasons::ReasonSet::Six,
-        missing_images: Default::default(),
-        require_reason: true,
-    };
-    let samples = crate::data::bddoia::load_split(super::super::tests::data(), "test", &opts).unwrap().samples;
-    let refs: Vec<&crate::data::bddoia::Sample> = samples[..2].iter().collect();
-    let frames = crate::data::loader::load_images(&refs, 128, 224).unwrap();
+    let frames = super::super::tests::two_frames();
     let len = 3 * 128 * 224;
     let labels = [[true, false, false, false, false, true], [false, false, true, false, false, false]];
-    let tokens: Vec<Vec<usize>> = labels
-        .iter()
-        .map(|l| {
-            let t = vocab.encode(l);
-            t[1..=t.iter().position(|&x| x == vocab.eos()).unwrap()].to_vec()
-        })
-        .collect();
-    let sentences = {
-        use crate::describe::decode_config;
-        let mut tape = crate::tape::Tape::inference(&mut store);
-        let x = tape.input(frames.clone());
-        let features = model.encoder.features(&mut tape, x, false);
-        crate::models::decode::score(
-            &model.decoder,
-            &mut tape,
-            features,
-            &tokens,
-            &decode_config(&vocab, crate::models::Attend::Model),
-        )
-    };
+    let sentences = super::super::tests::labels_scored(&model, &mut store, &frames, &labels);
     let reasons: Vec<Vec<GeneratedReason>> =
         sentences.iter().map(|s| super::super::generated_reasons(&vocab, s)).collect();
     let cfg = AuditConfig { batch: 3, deletion_steps: 3, seed: 11, ..AuditConfig::default() };
