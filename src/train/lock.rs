@@ -5,23 +5,62 @@
 //! once, naming the process and host that hold the folder. Readers (`ria eval`,
 //! `inspect`, `explain`, `audit`) take no lock: every file they read is renamed into
 //! place whole (src/io.rs).
+//!
+//! A `flock` belongs to the open file, and a process started by another thread holds a
+//! copy of every descriptor from its fork to its exec (which closes them). A lock this
+//! process dropped can so stay held for that moment, and the file then still names
+//! this process. The folders this process holds are listed (`HELD`): a folder it does
+//! not hold but whose lock names it is waited for (up to `RELEASE_WAIT`), and one it
+//! holds is refused at once, as another process's is.
 
 use crate::error::{Error, Result};
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Seek, SeekFrom, Write};
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
 
 /// The lock file's name inside a run folder.
 pub const LOCK_FILE: &str = ".lock";
+
+/// The folders this process holds locked, by canonical path.
+static HELD: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+/// How long a lock that names this process, on a folder this process does not hold, is
+/// waited for: a child between fork and exec holds it, and a loaded machine can leave
+/// that child unscheduled for a while.
+const RELEASE_WAIT: Duration = Duration::from_secs(10);
 
 /// A held lock on a run folder; released when dropped (the file is closed).
 #[derive(Debug)]
 pub struct FolderLock {
     _file: File,
     dir: PathBuf,
+    /// `dir`'s canonical path, as listed in `HELD`.
+    canonical: PathBuf,
     /// The folder did not exist before the lock made it.
     created: bool,
+}
+
+impl Drop for FolderLock {
+    fn drop(&mut self) {
+        let mut held = HELD.lock().unwrap_or_else(|p| p.into_inner());
+        held.retain(|d| *d != self.canonical);
+    }
+}
+
+/// The lock file's text: who holds the folder.
+fn holder_text() -> String {
+    format!("ria (pid {} on host {})", std::process::id(), hostname())
+}
+
+fn in_use(dir: &Path, holder: &str) -> Error {
+    let who = if holder.is_empty() { "another process" } else { holder };
+    Error::new(format!(
+        "{} is in use by {who}: one run writes a folder at a time; wait for it to end or stop it",
+        dir.display()
+    ))
 }
 
 impl FolderLock {
@@ -38,6 +77,12 @@ impl FolderLock {
                 dir.display()
             ))
         };
+        let canonical = dir.canonicalize().map_err(|e| Error::new(format!("{}: {e}", dir.display())))?;
+        // Held from the check to the listing, so two threads cannot both take the folder.
+        let mut held = HELD.lock().unwrap_or_else(|p| p.into_inner());
+        if held.contains(&canonical) {
+            return Err(in_use(dir, &holder_text()));
+        }
         let mut file = OpenOptions::new()
             .read(true)
             .write(true)
@@ -45,25 +90,29 @@ impl FolderLock {
             .truncate(false)
             .open(&path)
             .map_err(|e| unwritable(&format!("{}: {e}", path.display())))?;
+        let deadline = Instant::now() + RELEASE_WAIT;
         // SAFETY: flock on a file descriptor this process owns; no memory is touched.
-        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        while unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
             let err = std::io::Error::last_os_error();
-            if err.raw_os_error() == Some(libc::EWOULDBLOCK) {
-                let mut holder = String::new();
-                let _ = file.read_to_string(&mut holder);
-                let holder = holder.trim();
-                let who = if holder.is_empty() { "another process".to_string() } else { holder.to_string() };
-                return Err(Error::new(format!(
-                    "{} is in use by {who}: one run writes a folder at a time; wait for it to end or stop it",
-                    dir.display()
-                )));
+            if err.raw_os_error() != Some(libc::EWOULDBLOCK) {
+                return Err(named(err));
             }
-            return Err(named(err));
+            let mut holder = String::new();
+            let _ = file.seek(SeekFrom::Start(0)).and_then(|_| file.read_to_string(&mut holder));
+            let holder = holder.trim();
+            // Not this process's (it holds none of its own that `HELD` does not list):
+            // another writer, refused at once.
+            if holder != holder_text() || Instant::now() >= deadline {
+                return Err(in_use(dir, holder));
+            }
+            std::thread::sleep(Duration::from_millis(2));
         }
         file.set_len(0).and_then(|_| file.seek(SeekFrom::Start(0))).map_err(named)?;
-        write!(file, "ria (pid {} on host {})", std::process::id(), hostname()).map_err(named)?;
+        write!(file, "{}", holder_text()).map_err(named)?;
         file.flush().map_err(named)?;
-        let lock = FolderLock { _file: file, dir: dir.to_path_buf(), created };
+        held.push(canonical.clone());
+        drop(held);
+        let lock = FolderLock { _file: file, dir: dir.to_path_buf(), canonical, created };
         // The lock file of an earlier run can stay writable in a folder that is not
         // (chmod a-w), and every file a run writes is a new one renamed into place: so
         // the folder itself must take a new file, checked now, before anything is read.
@@ -134,5 +183,43 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
         FolderLock::acquire(&dir).unwrap().undo();
         assert!(!dir.exists(), "a lock that made the folder and wrote nothing else leaves nothing");
+    }
+
+    /// A process started by another thread inherits the lock file's descriptor until it
+    /// execs: a lock dropped in that moment is still held by the child for a while. The
+    /// folder must then be taken again, not refused as another writer's.
+    #[test]
+    fn a_released_folder_is_taken_again_while_another_thread_starts_processes() {
+        let dir = std::env::temp_dir().join(format!("ria-lock-spawn-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let spawner = {
+            let done = done.clone();
+            std::thread::spawn(move || {
+                let mut started = 0;
+                while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                    std::process::Command::new("true").status().unwrap();
+                    started += 1;
+                }
+                started
+            })
+        };
+        let mut refused = Vec::new();
+        for _ in 0..400 {
+            match FolderLock::acquire(&dir) {
+                Ok(lock) => drop(lock),
+                Err(e) => refused.push(e.message().to_string()),
+            }
+        }
+        done.store(true, std::sync::atomic::Ordering::Relaxed);
+        let started = spawner.join().unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(started > 10, "the other thread started only {started} processes");
+        assert!(
+            refused.is_empty(),
+            "{} of 400 refused, while {started} processes started: {:?}",
+            refused.len(),
+            refused.first()
+        );
     }
 }
