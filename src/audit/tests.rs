@@ -242,30 +242,58 @@ fn an_audit_of_no_frames_reports_no_method_or_sanity_figures() {
     assert!(report.grounding.is_none() && report.counterfactual.is_none());
 }
 
-/// The report keeps the counterfactuals of the first `shown_frames` frames only.
-#[test]
-fn only_the_first_frames_counterfactuals_are_kept_for_the_report() {
+/// The counterfactual tally of the first `frames` test frames by the shipped `weights`,
+/// keeping the first `shown` frames' counterfactuals.
+fn counterfactual_tally(weights: &str, frames: usize, shown: usize) -> (Vec<Sample>, CounterfactualTally) {
     let opts = LoadOptions { set: ReasonSet::Six, missing_images: Default::default(), require_reason: true };
     let mut samples = load_split(data(), "test", &opts).unwrap().samples;
-    samples.truncate(2);
+    samples.truncate(frames);
     let scenes = load_scenes(data()).unwrap().expect("scenes.jsonl");
-    let (_, model, mut store) = shipped("demo.safetensors");
+    let (_, model, mut store) = shipped(weights);
     let vocab = Vocabulary::new(ReasonSet::Six);
     let refs: Vec<&Sample> = samples.iter().collect();
-    let frames = load_images(&refs, model.cfg.image_h, model.cfg.image_w).unwrap();
+    let images = load_images(&refs, model.cfg.image_h, model.cfg.image_w).unwrap();
     let own = {
         let mut tape = Tape::inference(&mut store);
-        let x = tape.input(frames);
+        let x = tape.input(images);
         let features = model.encoder.features(&mut tape, x, false);
         model.describe_features(&mut tape, features, &vocab, &DescribeOptions::default())
     };
     let reasons: Vec<Vec<GeneratedReason>> = own.iter().map(|e| generated_reasons(&vocab, &e.sentence)).collect();
-    let mut tally = CounterfactualTally::new(1);
+    let mut tally = CounterfactualTally::new(shown);
     tally.run(&model, &mut store, &vocab, &samples, &scenes, &own, &reasons, 2).unwrap();
+    (samples, tally)
+}
+
+/// The report keeps the counterfactuals of the first `shown_frames` frames only.
+#[test]
+fn only_the_first_frames_counterfactuals_are_kept_for_the_report() {
+    let (samples, tally) = counterfactual_tally("demo.safetensors", 2, 1);
     let kept: Vec<bool> = tally.frames.iter().map(|f| f.original.is_some()).collect();
     assert_eq!(kept, [true, false]);
     assert!(tally.frames[0].causal.iter().all(|o| o.shown.is_some()));
     assert!(tally.frames[1].causal.iter().all(|o| o.shown.is_none()) && !tally.frames[1].causal.is_empty());
     let shown = tally.shown();
     assert!(!shown.is_empty() && shown.iter().all(|c| c.file_name == samples[0].file_name));
+}
+
+/// A reason flips when it was generated on the frame and is not on the counterfactual;
+/// one still there has not flipped. The label-randomized model's reasons do not follow
+/// their causes: on these frames every one outlives its cause's removal, where every
+/// one of the demo model's goes with it.
+#[test]
+fn a_reason_that_outlives_its_cause_has_not_flipped() {
+    for (weights, frames, kept_all) in [("demo.safetensors", 2, false), ("demo-permuted.safetensors", 6, true)] {
+        let (_, tally) = counterfactual_tally(weights, frames, frames);
+        let mut generated = 0;
+        for o in tally.frames.iter().flat_map(|f| f.causal.iter().chain(&f.moved_far)) {
+            let after = &o.shown.as_ref().expect("every frame kept").1;
+            assert_eq!(o.flipped, o.generated && !after.reasons[o.reason], "{weights}: {o:?}");
+            if o.generated {
+                generated += 1;
+                assert_eq!(o.flipped, !kept_all, "{weights}: {o:?}");
+            }
+        }
+        assert!(generated > 0, "{weights}: no generated reason has a cause to remove");
+    }
 }
