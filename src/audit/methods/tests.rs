@@ -179,10 +179,11 @@ fn figures(values: [[f64; 5]; 4], ci: Option<f64>) -> MethodFigures {
 fn the_verdict_compares_the_attention_with_the_best_other_method_per_figure() {
     let keys: Vec<&str> = Method::ALL.iter().map(|m| m.key()).collect();
     // Attention first: pointing 0.9 against 0.5, 0.7, 0.6; deletion 0.3 against 0.4,
-    // 0.15 and 0.15 (the best: method 2, the first of the tied).
+    // 0.15 and 0.15 (the best: method 2, the first of the tied); mass 0.6 against 0.3,
+    // 0.1 and 0.3 (method 1, the first of the tied).
     let values = [
         [0.9, 0.6, 0.3, 0.8, 0.7],
-        [0.5, 0.2, 0.4, 0.95, 0.1],
+        [0.5, 0.3, 0.4, 0.95, 0.1],
         [0.7, 0.1, 0.15, 0.5, 0.2],
         [0.6, 0.3, 0.15, 0.6, 0.85],
     ];
@@ -200,6 +201,7 @@ fn the_verdict_compares_the_attention_with_the_best_other_method_per_figure() {
         )),
         "{v}"
     );
+    assert!(v.contains(&format!("mass in the mask: attention 0.600, best post-hoc ({}) 0.300: the attention is better, beyond the intervals", keys[1])), "{v}");
     assert!(v.contains(&format!("deletion AUC: attention 0.300, best post-hoc ({}) 0.150: the post-hoc method is better, beyond the intervals", keys[2])), "{v}");
     assert!(v.contains(&format!("insertion AUC: attention 0.800, best post-hoc ({}) 0.950: the post-hoc method is better, beyond the intervals", keys[1])), "{v}");
     assert!(v.contains(&format!("Spearman with the counterfactual Δ log p: attention 0.700, best post-hoc ({}) 0.850: the post-hoc method is better", keys[3])), "{v}");
