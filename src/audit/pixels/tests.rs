@@ -90,8 +90,8 @@ fn again(
 /// Every figure of two frames (frames 2 and 3 of the audit) recomputed from its
 /// definition, on the demo model and two generated test frames: each reason's masked and
 /// random cells removed, the frame decoded and scored again; the deletion curves at
-/// n = 9, 19, 28 of the 4 × 7 grid and their trapezoids; and the sums, means and
-/// per-frame tallies the figures are made of.
+/// n = 9, 19, 28 of the 4 × 7 grid and their trapezoids; the sums, means and
+/// per-frame tallies the figures are made of, and their intervals over the frames.
 #[test]
 fn every_pixel_figure_is_its_definition() {
     let (_, model, mut store) = super::super::tests::shipped("demo.safetensors");
@@ -109,6 +109,10 @@ fn every_pixel_figure_is_its_definition() {
     let x = [0.0, 9.0 / 28.0, 19.0 / 28.0, 1.0];
     let trapezoids = |p: &[f64]| (1..4).map(|k| (x[k] - x[k - 1]) * (p[k] + p[k - 1]) / 2.0).sum::<f64>();
     let (mut removed, mut drop, mut cells, mut auc, mut curve) = (0, 0.0, 0, 0.0, [0.0; 4]);
+    let (mut random_removed, mut random_drop, mut random_auc, mut random_curve) = (0, 0.0, 0.0, [0.0; 4]);
+    // Per frame (0 and 1 are not in this batch): count, masked and random removals,
+    // attention and random deletion areas.
+    let mut per_frame = [[0.0; 5]; 4];
     // The model must care about the cells for the comparisons below to mean anything.
     let mut spread = 0.0f64;
     for b in 0..2 {
@@ -117,7 +121,7 @@ fn every_pixel_figure_is_its_definition() {
         for (j, r) in reasons[b].iter().enumerate() {
             let p = plan(r, 0.5, 11, 2 + b, j);
             let (gone, lp) = again(&model, &mut store, &frame, &p.attention_order[..p.top], &sentences[b], r);
-            let (random_gone, _) = again(&model, &mut store, &frame, &p.random_cells, &sentences[b], r);
+            let (random_gone, random_lp) = again(&model, &mut store, &frame, &p.random_cells, &sentences[b], r);
             let o = &outcomes[b][j];
             assert_eq!(o.attended, p.attention_order[..p.top]);
             assert_eq!((o.removed_masked, o.removed_random), (gone, random_gone), "frame {b} reason {j}");
@@ -137,21 +141,39 @@ fn every_pixel_figure_is_its_definition() {
             cells += p.top;
             auc += trapezoids(&a);
             curve.iter_mut().zip(&a).for_each(|(c, v)| *c += v);
+            random_removed += random_gone as usize;
+            random_drop += r.log_prob - random_lp;
+            random_auc += trapezoids(&z);
+            random_curve.iter_mut().zip(&z).for_each(|(c, v)| *c += v);
             sums = (sums.0 + 1.0, sums.1 + gone as u8 as f64, sums.2 + random_gone as u8 as f64);
             frame_auc = (frame_auc.0 + trapezoids(&a), frame_auc.1 + trapezoids(&z));
         }
         let f = tally.frames[2 + b];
         assert_eq!((f.count, f.masked_removed, f.random_removed), sums, "frame {b}");
+        per_frame[2 + b] = [sums.0, sums.1, sums.2, frame_auc.0, frame_auc.1];
         assert!((f.attention_auc - frame_auc.0).abs() < 1e-5 && (f.random_auc - frame_auc.1).abs() < 1e-5, "frame {b}");
     }
     assert!(spread > 0.1, "removing cells barely changes the reasons' probabilities ({spread})");
     assert_eq!(tally.frames.len(), 4);
     assert_eq!(tally.frames[1].count, 0.0, "frames 0 and 1 are not in this batch");
     let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
-    let (masked, random) = tally.figures(&names, &Bootstrap { resamples: 0, seed: 1 });
+    let boot = Bootstrap { resamples: 200, seed: 1 };
+    let (masked, random) = tally.figures(&names, &boot);
     assert_eq!((masked.count, random.count), (3, 3));
-    assert_eq!(masked.removed, removed as f64 / 3.0);
+    assert_eq!((masked.removed, random.removed), (removed as f64 / 3.0, random_removed as f64 / 3.0));
     assert!((masked.log_prob_drop - drop / 3.0).abs() < 1e-4);
+    assert!((random.log_prob_drop - random_drop / 3.0).abs() < 1e-4);
+    // The intervals resample the four frames' sums (frames 0 and 1 count nothing).
+    let interval = |k: usize| {
+        let column = |k: usize| per_frame.iter().map(|f| f[k]).collect::<Vec<f64>>();
+        boot.ratio_ci95(&column(k), &column(0)).expect("200 resamples of frames with reasons")
+    };
+    let near = |got: Option<[f64; 2]>, want: [f64; 2], what: &str| {
+        let got = got.unwrap_or_else(|| panic!("{what}: no interval"));
+        assert!((got[0] - want[0]).abs() < 1e-5 && (got[1] - want[1]).abs() < 1e-5, "{what}: {got:?} against {want:?}");
+    };
+    near(masked.removed_ci95, interval(1), "masked removal");
+    near(random.removed_ci95, interval(2), "random removal");
     assert_eq!((masked.mean_cells, random.mean_cells), (cells as f64 / 3.0, cells as f64 / 3.0));
     assert_eq!(masked.attention_share, 0.5);
     assert_eq!(masked.per_reason[5].1.count, 1);
@@ -161,9 +183,13 @@ fn every_pixel_figure_is_its_definition() {
     assert_eq!(d.count, 3);
     assert_eq!(d.fractions, x);
     assert!((d.attention_auc - auc / 3.0).abs() < 1e-5, "{} against {}", d.attention_auc, auc / 3.0);
-    for (got, want) in d.attention_curve.iter().zip(curve) {
+    assert!((d.random_auc - random_auc / 3.0).abs() < 1e-5, "{} against {}", d.random_auc, random_auc / 3.0);
+    for (got, want) in d.attention_curve.iter().zip(curve).chain(d.random_curve.iter().zip(random_curve)) {
         assert!((got - want / 3.0).abs() < 1e-5, "{got} against {}", want / 3.0);
     }
+    let d = tally.deletion(&names, &boot);
+    near(d.attention_auc_ci95, interval(3), "attention deletion area");
+    near(d.random_auc_ci95, interval(4), "random deletion area");
     assert_eq!(d.per_reason[2].1.count, 1);
     assert!((d.per_reason[2].1.attention_auc - tally.frames[3].attention_auc).abs() < 1e-12);
 }
