@@ -98,14 +98,15 @@ fn every_pixel_figure_is_its_definition() {
     let vocab = Vocabulary::new(crate::data::reasons::ReasonSet::Six);
     let frames = super::super::tests::two_frames();
     let len = 3 * 128 * 224;
-    let labels = [[true, false, false, false, false, true], [false, false, true, false, false, false]];
+    // Reason 0 on both frames: a per-reason mean over two.
+    let labels = [[true, false, false, false, false, true], [true, false, true, false, false, false]];
     let sentences = super::super::tests::labels_scored(&model, &mut store, &frames, &labels);
     let reasons: Vec<Vec<GeneratedReason>> =
         sentences.iter().map(|s| super::super::generated_reasons(&vocab, s)).collect();
     let cfg = AuditConfig { batch: 3, deletion_steps: 3, seed: 11, ..AuditConfig::default() };
     let mut tally = PixelTally::new(6, 28, 3, 0.5);
     let outcomes = tally.run(&model, &mut store, &vocab, &frames, &sentences, &reasons, 2, &cfg).unwrap();
-    assert_eq!(outcomes.iter().map(Vec::len).collect::<Vec<_>>(), [2, 1]);
+    assert_eq!(outcomes.iter().map(Vec::len).collect::<Vec<_>>(), [2, 2]);
     let x = [0.0, 9.0 / 28.0, 19.0 / 28.0, 1.0];
     let trapezoids = |p: &[f64]| (1..4).map(|k| (x[k] - x[k - 1]) * (p[k] + p[k - 1]) / 2.0).sum::<f64>();
     let (mut removed, mut drop, mut cells, mut auc, mut curve) = (0, 0.0, 0, 0.0, [0.0; 4]);
@@ -113,6 +114,8 @@ fn every_pixel_figure_is_its_definition() {
     // Per frame (0 and 1 are not in this batch): count, masked and random removals,
     // attention and random deletion areas.
     let mut per_frame = [[0.0; 5]; 4];
+    // Per reason: count, masked and random removals and log-p drops, deletion areas.
+    let mut per_reason = [[0.0; 7]; 6];
     // The model must care about the cells for the comparisons below to mean anything.
     let mut spread = 0.0f64;
     for b in 0..2 {
@@ -145,6 +148,9 @@ fn every_pixel_figure_is_its_definition() {
             random_drop += r.log_prob - random_lp;
             random_auc += trapezoids(&z);
             random_curve.iter_mut().zip(&z).for_each(|(c, v)| *c += v);
+            let terms = [1.0, gone as u8 as f64, random_gone as u8 as f64, r.log_prob - lp, r.log_prob - random_lp];
+            let terms = [terms[0], terms[1], terms[2], terms[3], terms[4], trapezoids(&a), trapezoids(&z)];
+            per_reason[r.reason].iter_mut().zip(terms).for_each(|(s, t)| *s += t);
             sums = (sums.0 + 1.0, sums.1 + gone as u8 as f64, sums.2 + random_gone as u8 as f64);
             frame_auc = (frame_auc.0 + trapezoids(&a), frame_auc.1 + trapezoids(&z));
         }
@@ -159,10 +165,10 @@ fn every_pixel_figure_is_its_definition() {
     let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
     let boot = Bootstrap { resamples: 200, seed: 1 };
     let (masked, random) = tally.figures(&names, &boot);
-    assert_eq!((masked.count, random.count), (3, 3));
-    assert_eq!((masked.removed, random.removed), (removed as f64 / 3.0, random_removed as f64 / 3.0));
-    assert!((masked.log_prob_drop - drop / 3.0).abs() < 1e-4);
-    assert!((random.log_prob_drop - random_drop / 3.0).abs() < 1e-4);
+    assert_eq!((masked.count, random.count), (4, 4));
+    assert_eq!((masked.removed, random.removed), (removed as f64 / 4.0, random_removed as f64 / 4.0));
+    assert!((masked.log_prob_drop - drop / 4.0).abs() < 1e-4);
+    assert!((random.log_prob_drop - random_drop / 4.0).abs() < 1e-4);
     // The intervals resample the four frames' sums (frames 0 and 1 count nothing).
     let interval = |k: usize| {
         let column = |k: usize| per_frame.iter().map(|f| f[k]).collect::<Vec<f64>>();
@@ -174,22 +180,33 @@ fn every_pixel_figure_is_its_definition() {
     };
     near(masked.removed_ci95, interval(1), "masked removal");
     near(random.removed_ci95, interval(2), "random removal");
-    assert_eq!((masked.mean_cells, random.mean_cells), (cells as f64 / 3.0, cells as f64 / 3.0));
+    assert_eq!((masked.mean_cells, random.mean_cells), (cells as f64 / 4.0, cells as f64 / 4.0));
     assert_eq!(masked.attention_share, 0.5);
-    assert_eq!(masked.per_reason[5].1.count, 1);
-    assert_eq!(masked.per_reason[5].1.removed, outcomes[0][1].removed_masked as u8 as f64);
-    assert_eq!(masked.per_reason[1].1.count, 0);
+    for (k, want) in per_reason.iter().enumerate() {
+        let c = want[0].max(1.0);
+        let (m, z) = (&masked.per_reason[k].1, &random.per_reason[k].1);
+        assert_eq!((m.count, z.count), (want[0] as usize, want[0] as usize), "reason {k}");
+        assert_eq!((m.removed, z.removed), (want[1] / c, want[2] / c), "reason {k}");
+        assert!((m.log_prob_drop - want[3] / c).abs() < 1e-4 && (z.log_prob_drop - want[4] / c).abs() < 1e-4);
+    }
+    assert_eq!(per_reason.map(|r| r[0]), [2.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
     let d = tally.deletion(&names, &Bootstrap { resamples: 0, seed: 1 });
-    assert_eq!(d.count, 3);
+    assert_eq!(d.count, 4);
     assert_eq!(d.fractions, x);
-    assert!((d.attention_auc - auc / 3.0).abs() < 1e-5, "{} against {}", d.attention_auc, auc / 3.0);
-    assert!((d.random_auc - random_auc / 3.0).abs() < 1e-5, "{} against {}", d.random_auc, random_auc / 3.0);
+    assert!((d.attention_auc - auc / 4.0).abs() < 1e-5, "{} against {}", d.attention_auc, auc / 4.0);
+    assert!((d.random_auc - random_auc / 4.0).abs() < 1e-5, "{} against {}", d.random_auc, random_auc / 4.0);
     for (got, want) in d.attention_curve.iter().zip(curve).chain(d.random_curve.iter().zip(random_curve)) {
-        assert!((got - want / 3.0).abs() < 1e-5, "{got} against {}", want / 3.0);
+        assert!((got - want / 4.0).abs() < 1e-5, "{got} against {}", want / 4.0);
     }
     let d = tally.deletion(&names, &boot);
     near(d.attention_auc_ci95, interval(3), "attention deletion area");
     near(d.random_auc_ci95, interval(4), "random deletion area");
-    assert_eq!(d.per_reason[2].1.count, 1);
-    assert!((d.per_reason[2].1.attention_auc - tally.frames[3].attention_auc).abs() < 1e-12);
+    for (k, want) in per_reason.iter().enumerate() {
+        let (got, c) = (&d.per_reason[k].1, want[0].max(1.0));
+        assert_eq!(got.count, want[0] as usize, "reason {k}");
+        assert!(
+            (got.attention_auc - want[5] / c).abs() < 1e-5 && (got.random_auc - want[6] / c).abs() < 1e-5,
+            "reason {k}"
+        );
+    }
 }
