@@ -211,3 +211,40 @@ fn an_images_reasons_are_grounded_only_where_true_and_masked() {
     let no_bit = ReasonMasks { bits: vec![32; 6], ..masks };
     assert_eq!(ImageAudit::new(&sample, &v, &s, &reasons, &outcomes, Some(&no_bit), (2, 3)).reasons[0].mass, None);
 }
+
+/// An intervention that loses one frame's reasons of three: its F1 drop is the base F1
+/// (1) less its own, within (0, 1), as is every resample's; reason 0, rescored on two
+/// frames (each word falling by 0.4, then 0.2), has the mean of the two drops.
+#[test]
+fn a_partial_intervention_drops_the_f1_it_loses_and_each_reason_its_mean() {
+    let v = vocab();
+    let (mut base, mut partial) = (DecodingTally::new(6), DecodingTally::new(6));
+    for (truth, decoded, after) in [(A, A, -0.5), (B, NONE, -0.5), (A, A, -0.3)] {
+        base.add(&explained(&truth), &truth, None, &v);
+        partial.add(&explained(&decoded), &truth, Some((&sentence(&truth, -0.1), &sentence(&truth, after))), &v);
+    }
+    let decoding = [partial.clone(), partial.clone(), partial];
+    let pixel = PixelTally::new(6, 6, 3, 0.5);
+    let bootstrap = Bootstrap { resamples: 200, seed: 4 };
+    let parts = Parts {
+        grounding: None,
+        decoding: &decoding,
+        pixel: &pixel,
+        bootstrap: &bootstrap,
+        counterfactual: None,
+        methods: None,
+        sanity: None,
+    };
+    let r = AuditReport::assemble(&names(), 3, &base, parts, Vec::new());
+    let u = &r.interventions.uniform;
+    assert_eq!(r.reasons_f1, 1.0);
+    assert!(u.reasons_f1 > 0.0 && u.reasons_f1 < 1.0, "{}", u.reasons_f1);
+    assert_eq!(u.f1_drop, 1.0 - u.reasons_f1);
+    let [lo, hi] = u.f1_drop_ci95.expect("200 resamples");
+    assert!(0.0 <= lo && lo < u.f1_drop && u.f1_drop < hi && hi <= 1.0, "{lo} {} {hi}", u.f1_drop);
+    assert_eq!(u.f1_drop_ci95, decoding[0].f1_drop_ci95(&base, &bootstrap));
+    let words = v.reason_spans(&sentence(&A, 0.0).tokens).into_iter().find(|(k, _)| *k == 0).unwrap().1.len();
+    assert_eq!(u.per_reason[0].1.count, 2);
+    let want = (0.4 + 0.2) * words as f64 / 2.0;
+    assert!((u.per_reason[0].1.log_prob_drop - want).abs() < 1e-12, "{:?} against {want}", u.per_reason[0]);
+}
