@@ -87,17 +87,94 @@ fn again(
     (!decoded[0].reasons[r.reason], scored[0].log_probs[r.span.clone()].iter().sum())
 }
 
-/// Every figure of two frames (frames 2 and 3 of the audit) recomputed from its
-/// definition, on the demo model and two generated test frames: each reason's masked and
-/// random cells removed, the frame decoded and scored again; the deletion curves at
-/// n = 9, 19, 28 of the 4 × 7 grid and their trapezoids; the sums, means and
-/// per-frame tallies the figures are made of, and their intervals over the frames.
+/// The deletion curves' points on the 4 × 7 grid: n = 9, 19, 28 cells.
+const FRACTIONS: [f64; 4] = [0.0, 9.0 / 28.0, 19.0 / 28.0, 1.0];
+
+fn trapezoids(p: &[f64]) -> f64 {
+    let x = FRACTIONS;
+    (1..4).map(|k| (x[k] - x[k - 1]) * (p[k] + p[k - 1]) / 2.0).sum()
+}
+
+/// What the figures are made of, recomputed edit by edit.
+struct Recomputed {
+    /// Per frame (0 and 1 are not in the batch): count, masked and random removals,
+    /// attention and random deletion areas.
+    per_frame: [[f64; 5]; 4],
+    /// Per reason: count, masked and random removals, masked and random log-p drops,
+    /// attention and random deletion areas.
+    per_reason: [[f64; 7]; 6],
+    /// Σ of the attention and of the random deletion curves.
+    curves: [[f64; 4]; 2],
+    cells: usize,
+}
+
+impl Recomputed {
+    /// Column `k` of `per_reason` summed over the reasons.
+    fn total(&self, k: usize) -> f64 {
+        self.per_reason.iter().map(|r| r[k]).sum()
+    }
+}
+
+/// Each reason's masked and random cells removed from its frame (frames 2 and 3 of the
+/// audit), the frame decoded and scored again, and its deletion curves, checked against
+/// `outcomes` and the tally's per-frame sums as it goes.
+fn recompute(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    frames: &Tensor<f32>,
+    sentences: &[Sentence],
+    reasons: &[Vec<GeneratedReason>],
+    tally: &PixelTally,
+    outcomes: &[Vec<PixelOutcome>],
+) -> Recomputed {
+    let len = 3 * 128 * 224;
+    let mut e = Recomputed { per_frame: [[0.0; 5]; 4], per_reason: [[0.0; 7]; 6], curves: [[0.0; 4]; 2], cells: 0 };
+    // The model must care about the cells for the comparisons to mean anything.
+    let mut spread = 0.0f64;
+    for b in 0..2 {
+        let frame = Tensor::from_vec([1, 3, 128, 224], frames.data[b * len..(b + 1) * len].to_vec());
+        let mut sums = [0.0; 5];
+        for (j, r) in reasons[b].iter().enumerate() {
+            let p = plan(r, 0.5, 11, 2 + b, j);
+            let (gone, lp) = again(model, store, &frame, &p.attention_order[..p.top], &sentences[b], r);
+            let (random_gone, random_lp) = again(model, store, &frame, &p.random_cells, &sentences[b], r);
+            let o = &outcomes[b][j];
+            assert_eq!(o.attended, p.attention_order[..p.top]);
+            assert_eq!((o.removed_masked, o.removed_random), (gone, random_gone), "frame {b} reason {j}");
+            assert!((o.log_prob_masked - lp).abs() < 1e-4, "{} against {lp}", o.log_prob_masked);
+            let curve = |order: &[usize], store: &mut ParamStore<f32>| -> Vec<f64> {
+                let after = [9, 19, 28].map(|n| again(model, store, &frame, &order[..n], &sentences[b], r).1.exp());
+                std::iter::once(r.log_prob.exp()).chain(after).collect()
+            };
+            let (a, z) = (curve(&p.attention_order, store), curve(&p.random_order, store));
+            spread = spread.max(a[0] - a[3]).max(r.log_prob - lp);
+            e.cells += p.top;
+            e.curves[0].iter_mut().zip(&a).for_each(|(c, v)| *c += v);
+            e.curves[1].iter_mut().zip(&z).for_each(|(c, v)| *c += v);
+            let (g, rg) = (gone as u8 as f64, random_gone as u8 as f64);
+            let terms = [1.0, g, rg, r.log_prob - lp, r.log_prob - random_lp, trapezoids(&a), trapezoids(&z)];
+            e.per_reason[r.reason].iter_mut().zip(terms).for_each(|(s, t)| *s += t);
+            let terms = [1.0, g, rg, trapezoids(&a), trapezoids(&z)];
+            sums.iter_mut().zip(terms).for_each(|(s, t)| *s += t);
+        }
+        let f = tally.frames[2 + b];
+        assert_eq!((f.count, f.masked_removed, f.random_removed), (sums[0], sums[1], sums[2]), "frame {b}");
+        assert!((f.attention_auc - sums[3]).abs() < 1e-5 && (f.random_auc - sums[4]).abs() < 1e-5, "frame {b}");
+        e.per_frame[2 + b] = sums;
+    }
+    assert!(spread > 0.1, "removing cells barely changes the reasons' probabilities ({spread})");
+    e
+}
+
+/// Every figure of two frames recomputed from its definition (`recompute`), on the demo
+/// model and two generated test frames: the deletion curves at n = 9, 19, 28 of the
+/// 4 × 7 grid and their trapezoids; the sums, means and per-frame tallies the figures are
+/// made of, and their intervals over the frames.
 #[test]
 fn every_pixel_figure_is_its_definition() {
     let (_, model, mut store) = super::super::tests::shipped("demo.safetensors");
     let vocab = Vocabulary::new(crate::data::reasons::ReasonSet::Six);
     let frames = super::super::tests::two_frames();
-    let len = 3 * 128 * 224;
     // Reason 0 on both frames: a per-reason mean over two.
     let labels = [[true, false, false, false, false, true], [true, false, true, false, false, false]];
     let sentences = super::super::tests::labels_scored(&model, &mut store, &frames, &labels);
@@ -107,71 +184,32 @@ fn every_pixel_figure_is_its_definition() {
     let mut tally = PixelTally::new(6, 28, 3, 0.5);
     let outcomes = tally.run(&model, &mut store, &vocab, &frames, &sentences, &reasons, 2, &cfg).unwrap();
     assert_eq!(outcomes.iter().map(Vec::len).collect::<Vec<_>>(), [2, 2]);
-    let x = [0.0, 9.0 / 28.0, 19.0 / 28.0, 1.0];
-    let trapezoids = |p: &[f64]| (1..4).map(|k| (x[k] - x[k - 1]) * (p[k] + p[k - 1]) / 2.0).sum::<f64>();
-    let (mut removed, mut drop, mut cells, mut auc, mut curve) = (0, 0.0, 0, 0.0, [0.0; 4]);
-    let (mut random_removed, mut random_drop, mut random_auc, mut random_curve) = (0, 0.0, 0.0, [0.0; 4]);
-    // Per frame (0 and 1 are not in this batch): count, masked and random removals,
-    // attention and random deletion areas.
-    let mut per_frame = [[0.0; 5]; 4];
-    // Per reason: count, masked and random removals and log-p drops, deletion areas.
-    let mut per_reason = [[0.0; 7]; 6];
-    // The model must care about the cells for the comparisons below to mean anything.
-    let mut spread = 0.0f64;
-    for b in 0..2 {
-        let frame = Tensor::from_vec([1, 3, 128, 224], frames.data[b * len..(b + 1) * len].to_vec());
-        let (mut sums, mut frame_auc) = ((0.0, 0.0, 0.0), (0.0, 0.0));
-        for (j, r) in reasons[b].iter().enumerate() {
-            let p = plan(r, 0.5, 11, 2 + b, j);
-            let (gone, lp) = again(&model, &mut store, &frame, &p.attention_order[..p.top], &sentences[b], r);
-            let (random_gone, random_lp) = again(&model, &mut store, &frame, &p.random_cells, &sentences[b], r);
-            let o = &outcomes[b][j];
-            assert_eq!(o.attended, p.attention_order[..p.top]);
-            assert_eq!((o.removed_masked, o.removed_random), (gone, random_gone), "frame {b} reason {j}");
-            assert!((o.log_prob_masked - lp).abs() < 1e-4, "{} against {lp}", o.log_prob_masked);
-            let probability = |order: &[usize], n: usize, store: &mut ParamStore<f32>| {
-                again(&model, store, &frame, &order[..n], &sentences[b], r).1.exp()
-            };
-            let mut a = vec![r.log_prob.exp()];
-            let mut z = vec![r.log_prob.exp()];
-            for n in [9, 19, 28] {
-                a.push(probability(&p.attention_order, n, &mut store));
-                z.push(probability(&p.random_order, n, &mut store));
-            }
-            spread = spread.max(a[0] - a[3]).max(r.log_prob - lp);
-            removed += gone as usize;
-            drop += r.log_prob - lp;
-            cells += p.top;
-            auc += trapezoids(&a);
-            curve.iter_mut().zip(&a).for_each(|(c, v)| *c += v);
-            random_removed += random_gone as usize;
-            random_drop += r.log_prob - random_lp;
-            random_auc += trapezoids(&z);
-            random_curve.iter_mut().zip(&z).for_each(|(c, v)| *c += v);
-            let terms = [1.0, gone as u8 as f64, random_gone as u8 as f64, r.log_prob - lp, r.log_prob - random_lp];
-            let terms = [terms[0], terms[1], terms[2], terms[3], terms[4], trapezoids(&a), trapezoids(&z)];
-            per_reason[r.reason].iter_mut().zip(terms).for_each(|(s, t)| *s += t);
-            sums = (sums.0 + 1.0, sums.1 + gone as u8 as f64, sums.2 + random_gone as u8 as f64);
-            frame_auc = (frame_auc.0 + trapezoids(&a), frame_auc.1 + trapezoids(&z));
-        }
-        let f = tally.frames[2 + b];
-        assert_eq!((f.count, f.masked_removed, f.random_removed), sums, "frame {b}");
-        per_frame[2 + b] = [sums.0, sums.1, sums.2, frame_auc.0, frame_auc.1];
-        assert!((f.attention_auc - frame_auc.0).abs() < 1e-5 && (f.random_auc - frame_auc.1).abs() < 1e-5, "frame {b}");
-    }
-    assert!(spread > 0.1, "removing cells barely changes the reasons' probabilities ({spread})");
+    let e = recompute(&model, &mut store, &frames, &sentences, &reasons, &tally, &outcomes);
     assert_eq!(tally.frames.len(), 4);
     assert_eq!(tally.frames[1].count, 0.0, "frames 0 and 1 are not in this batch");
+    assert_eq!(e.per_reason.map(|r| r[0]), [2.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
+    compare_figures(&tally, &e);
+}
+
+/// The tally's figures against their recomputation: means over the four reasons, per
+/// reason, and the intervals as the bootstrap of the recomputed per-frame sums.
+fn compare_figures(tally: &PixelTally, e: &Recomputed) {
     let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
     let boot = Bootstrap { resamples: 200, seed: 1 };
+    // Log-probabilities to 1e-4, probabilities and their areas to 1e-5 (f32 scores).
+    let within = |tol: f64| {
+        move |got: f64, want: f64, what: &str| assert!((got - want).abs() < tol, "{what}: {got} against {want}")
+    };
+    let (close, closer) = (within(1e-4), within(1e-5));
     let (masked, random) = tally.figures(&names, &boot);
     assert_eq!((masked.count, random.count), (4, 4));
-    assert_eq!((masked.removed, random.removed), (removed as f64 / 4.0, random_removed as f64 / 4.0));
-    assert!((masked.log_prob_drop - drop / 4.0).abs() < 1e-4);
-    assert!((random.log_prob_drop - random_drop / 4.0).abs() < 1e-4);
-    // The intervals resample the four frames' sums (frames 0 and 1 count nothing).
+    assert_eq!((masked.removed, random.removed), (e.total(1) / 4.0, e.total(2) / 4.0));
+    close(masked.log_prob_drop, e.total(3) / 4.0, "masked log-p drop");
+    close(random.log_prob_drop, e.total(4) / 4.0, "random log-p drop");
+    assert_eq!((masked.mean_cells, random.mean_cells), (e.cells as f64 / 4.0, e.cells as f64 / 4.0));
+    assert_eq!(masked.attention_share, 0.5);
     let interval = |k: usize| {
-        let column = |k: usize| per_frame.iter().map(|f| f[k]).collect::<Vec<f64>>();
+        let column = |k: usize| e.per_frame.iter().map(|f| f[k]).collect::<Vec<f64>>();
         boot.ratio_ci95(&column(k), &column(0)).expect("200 resamples of frames with reasons")
     };
     let near = |got: Option<[f64; 2]>, want: [f64; 2], what: &str| {
@@ -180,33 +218,23 @@ fn every_pixel_figure_is_its_definition() {
     };
     near(masked.removed_ci95, interval(1), "masked removal");
     near(random.removed_ci95, interval(2), "random removal");
-    assert_eq!((masked.mean_cells, random.mean_cells), (cells as f64 / 4.0, cells as f64 / 4.0));
-    assert_eq!(masked.attention_share, 0.5);
-    for (k, want) in per_reason.iter().enumerate() {
-        let c = want[0].max(1.0);
-        let (m, z) = (&masked.per_reason[k].1, &random.per_reason[k].1);
-        assert_eq!((m.count, z.count), (want[0] as usize, want[0] as usize), "reason {k}");
-        assert_eq!((m.removed, z.removed), (want[1] / c, want[2] / c), "reason {k}");
-        assert!((m.log_prob_drop - want[3] / c).abs() < 1e-4 && (z.log_prob_drop - want[4] / c).abs() < 1e-4);
-    }
-    assert_eq!(per_reason.map(|r| r[0]), [2.0, 0.0, 1.0, 0.0, 0.0, 1.0]);
-    let d = tally.deletion(&names, &Bootstrap { resamples: 0, seed: 1 });
-    assert_eq!(d.count, 4);
-    assert_eq!(d.fractions, x);
-    assert!((d.attention_auc - auc / 4.0).abs() < 1e-5, "{} against {}", d.attention_auc, auc / 4.0);
-    assert!((d.random_auc - random_auc / 4.0).abs() < 1e-5, "{} against {}", d.random_auc, random_auc / 4.0);
-    for (got, want) in d.attention_curve.iter().zip(curve).chain(d.random_curve.iter().zip(random_curve)) {
-        assert!((got - want / 4.0).abs() < 1e-5, "{got} against {}", want / 4.0);
-    }
     let d = tally.deletion(&names, &boot);
+    assert_eq!((d.count, d.fractions.as_slice()), (4, FRACTIONS.as_slice()));
+    closer(d.attention_auc, e.total(5) / 4.0, "attention deletion area");
+    closer(d.random_auc, e.total(6) / 4.0, "random deletion area");
+    for (got, want) in d.attention_curve.iter().zip(e.curves[0]).chain(d.random_curve.iter().zip(e.curves[1])) {
+        closer(*got, want / 4.0, "a deletion curve's point");
+    }
     near(d.attention_auc_ci95, interval(3), "attention deletion area");
     near(d.random_auc_ci95, interval(4), "random deletion area");
-    for (k, want) in per_reason.iter().enumerate() {
-        let (got, c) = (&d.per_reason[k].1, want[0].max(1.0));
-        assert_eq!(got.count, want[0] as usize, "reason {k}");
-        assert!(
-            (got.attention_auc - want[5] / c).abs() < 1e-5 && (got.random_auc - want[6] / c).abs() < 1e-5,
-            "reason {k}"
-        );
+    for (k, want) in e.per_reason.iter().enumerate() {
+        let c = want[0].max(1.0);
+        let (m, z, del) = (&masked.per_reason[k].1, &random.per_reason[k].1, &d.per_reason[k].1);
+        assert_eq!((m.count, z.count, del.count), (want[0] as usize, want[0] as usize, want[0] as usize), "reason {k}");
+        assert_eq!((m.removed, z.removed), (want[1] / c, want[2] / c), "reason {k}");
+        close(m.log_prob_drop, want[3] / c, "masked log-p drop of a reason");
+        close(z.log_prob_drop, want[4] / c, "random log-p drop of a reason");
+        closer(del.attention_auc, want[5] / c, "attention deletion area of a reason");
+        closer(del.random_auc, want[6] / c, "random deletion area of a reason");
     }
 }
