@@ -44,6 +44,22 @@ pub(super) fn two_frames() -> Tensor<f32> {
     load_images(&refs, 128, 224).unwrap()
 }
 
+/// Frame `b` of `two_frames`, as a batch of one.
+pub(super) fn frame_of(frames: &Tensor<f32>, b: usize) -> Tensor<f32> {
+    let len = 3 * 128 * 224;
+    Tensor::from_vec([1, 3, 128, 224], frames.data[b * len..(b + 1) * len].to_vec())
+}
+
+/// The deletion and insertion curves' points on the demo's 4 × 7 grid at three steps:
+/// n = 0, 9, 19, 28 cells.
+pub(super) const FRACTIONS: [f64; 4] = [0.0, 9.0 / 28.0, 19.0 / 28.0, 1.0];
+
+/// The area under a curve sampled at `FRACTIONS`, by trapezoids.
+pub(super) fn trapezoids(p: &[f64]) -> f64 {
+    let x = FRACTIONS;
+    (1..4).map(|k| (x[k] - x[k - 1]) * (p[k] + p[k - 1]) / 2.0).sum()
+}
+
 /// Each frame's sentence for `labels`, teacher-forced: as a decoder writes it (no
 /// `<SOS>`, ending in `<EOS>`), with its scores and attention on that frame.
 pub(super) fn labels_scored(
@@ -128,7 +144,7 @@ fn the_audit_covers_its_frames_in_every_section_whatever_the_batch() {
         assert_eq!(frames, (0..4).collect(), "every test frame has a reason");
     }
     // Three points of the deletion curves on the 4 × 7 grid: 9, 19 and 28 cells.
-    assert_eq!(whole.deletion.fractions, [0.0, 9.0 / 28.0, 19.0 / 28.0, 1.0]);
+    assert_eq!(whole.deletion.fractions, FRACTIONS);
     // Each intervention decodes again under its own attention: none leaves F1 at 1.
     let iv = &whole.interventions;
     for (name, d) in [("uniform", &iv.uniform), ("permuted", &iv.permuted), ("zero context", &iv.zero_context)] {

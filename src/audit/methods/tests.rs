@@ -68,8 +68,7 @@ fn the_attentions_curves_and_grounding_are_their_definitions() {
     assert_eq!(tally.frames(), 1, "the limit: one frame");
     tally.run(&model, &mut store, &vocab, &batch, 4).unwrap();
     assert_eq!(tally.frames(), 1);
-    let frame0 = Tensor::from_vec([1, 3, 128, 224], frames.data[..3 * 128 * 224].to_vec());
-    let x = [0.0, 9.0 / 28.0, 19.0 / 28.0, 1.0];
+    let frame0 = super::super::tests::frame_of(&frames, 0);
     let (mut deletion, mut insertion, mut spread) = (0.0, 0.0, 0.0f64);
     for g in &reasons[0] {
         let mut order: Vec<usize> = (0..28).collect();
@@ -87,9 +86,8 @@ fn the_attentions_curves_and_grounding_are_their_definitions() {
             .into_iter()
             .chain(std::iter::once(full))
             .collect();
-        let trapezoids = |p: &[f64]| (1..4).map(|k| (x[k] - x[k - 1]) * (p[k] + p[k - 1]) / 2.0).sum::<f64>();
-        deletion += trapezoids(&d);
-        insertion += trapezoids(&i);
+        deletion += super::super::tests::trapezoids(&d);
+        insertion += super::super::tests::trapezoids(&i);
         spread = spread.max(d[0] - d[3]).max(i[3] - i[0]);
     }
     assert!(spread > 0.1, "removing cells barely changes the reasons' probabilities ({spread})");

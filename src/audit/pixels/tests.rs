@@ -1,6 +1,7 @@
 //! The pixel interventions' plans, and every figure recomputed from its definition.
 
 use super::*;
+use crate::audit::tests::{frame_of, trapezoids, FRACTIONS};
 
 #[test]
 fn the_masked_cells_are_the_fewest_holding_half_the_attention() {
@@ -87,14 +88,6 @@ fn again(
     (!decoded[0].reasons[r.reason], scored[0].log_probs[r.span.clone()].iter().sum())
 }
 
-/// The deletion curves' points on the 4 × 7 grid: n = 9, 19, 28 cells.
-const FRACTIONS: [f64; 4] = [0.0, 9.0 / 28.0, 19.0 / 28.0, 1.0];
-
-fn trapezoids(p: &[f64]) -> f64 {
-    let x = FRACTIONS;
-    (1..4).map(|k| (x[k] - x[k - 1]) * (p[k] + p[k - 1]) / 2.0).sum()
-}
-
 /// What the figures are made of, recomputed edit by edit.
 struct Recomputed {
     /// Per frame (0 and 1 are not in the batch): count, masked and random removals,
@@ -127,12 +120,11 @@ fn recompute(
     tally: &PixelTally,
     outcomes: &[Vec<PixelOutcome>],
 ) -> Recomputed {
-    let len = 3 * 128 * 224;
     let mut e = Recomputed { per_frame: [[0.0; 5]; 4], per_reason: [[0.0; 7]; 6], curves: [[0.0; 4]; 2], cells: 0 };
     // The model must care about the cells for the comparisons to mean anything.
     let mut spread = 0.0f64;
     for b in 0..2 {
-        let frame = Tensor::from_vec([1, 3, 128, 224], frames.data[b * len..(b + 1) * len].to_vec());
+        let frame = frame_of(frames, b);
         let mut sums = [0.0; 5];
         for (j, r) in reasons[b].iter().enumerate() {
             let p = plan(r, 0.5, 11, 2 + b, j);
