@@ -63,7 +63,7 @@ pub(crate) struct Batch<'a> {
 }
 
 /// The area under a curve sampled at x (trapezoids).
-fn auc(x: &[f64], p: &[f64]) -> f64 {
+pub(super) fn auc(x: &[f64], p: &[f64]) -> f64 {
     (1..p.len()).map(|i| (x[i] - x[i - 1]) * (p[i] + p[i - 1]) / 2.0).sum()
 }
 

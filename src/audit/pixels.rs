@@ -12,6 +12,7 @@
 //!   probability Π p(word) after removing the first n_i = round(i·S/K) cells of the
 //!   attention order or of a random order, i = 0 … K; the area under p against n_i / S.
 
+use super::methods::auc;
 use super::report::{DeletionFigures, DeletionReasonFigures, PixelFigures, PixelReasonFigures};
 use super::runs::{cell_edited_frames, run_variants, CellEdit, Run};
 use super::{AuditConfig, GeneratedReason};
@@ -234,7 +235,7 @@ impl PixelTally {
     /// Adds one reason's deletion curves; returns their areas.
     fn add_deletion(&mut self, reason: usize, counts: &[usize], attention: &[f64], random: &[f64]) -> (f64, f64) {
         let x: Vec<f64> = std::iter::once(0.0).chain(counts.iter().map(|&n| n as f64 / self.cells as f64)).collect();
-        let auc = |p: &[f64]| (1..p.len()).map(|i| (x[i] - x[i - 1]) * (p[i] + p[i - 1]) / 2.0).sum::<f64>();
+        let auc = |p: &[f64]| auc(&x, p);
         let t = &mut self.deletion[reason];
         t.count += 1;
         t.attention_auc += auc(attention);
