@@ -182,8 +182,9 @@ impl CounterfactualTally {
         CounterfactualTally { frames: Vec::new(), shown_frames }
     }
 
-    /// Runs every counterfactual of one batch of frames, given the model's own
-    /// sentences and their generated reasons.
+    /// Runs every counterfactual of one batch of frames (their scenes, as
+    /// [`scenes_of`] checks them or as a shift films them), given the model's own
+    /// sentences on those frames and their generated reasons.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &mut self,
@@ -191,28 +192,13 @@ impl CounterfactualTally {
         store: &mut ParamStore<f32>,
         vocab: &Vocabulary,
         chunk: &[Sample],
-        scenes: &HashMap<String, Scene>,
+        frame_scenes: &[&Scene],
         own: &[Explanation],
         reasons: &[Vec<GeneratedReason>],
         batch: usize,
     ) -> Result<()> {
         let (h, w) = (model.cfg.image_h, model.cfg.image_w);
         let grid = model.cfg.feature_size();
-        let mut frame_scenes = Vec::with_capacity(chunk.len());
-        for sample in chunk {
-            let scene = scenes
-                .get(&sample.file_name)
-                .ok_or_else(|| Error::new(format!("{}: not in the data set's scenes.jsonl", sample.file_name)))?;
-            let on_disk =
-                std::fs::read(&sample.image).map_err(|e| Error::new(format!("{}: {e}", sample.image.display())))?;
-            if frame_jpeg(scene)? != on_disk {
-                return Err(Error::new(format!(
-                    "{}: the frame is not its scene in scenes.jsonl re-rendered (the file was changed, or another version of ria wrote it): regenerate the data set",
-                    sample.image.display()
-                )));
-            }
-            frame_scenes.push(scene);
-        }
         let plans: Vec<FramePlan> = frame_scenes.iter().map(|s| plan(s)).collect();
         let variants: Vec<(usize, &Scene)> =
             plans.iter().enumerate().flat_map(|(k, p)| p.scenes.iter().map(move |s| (k, s))).collect();
@@ -223,13 +209,7 @@ impl CounterfactualTally {
             &variants,
             batch,
             true,
-            |chunk| {
-                let mut data = Vec::with_capacity(chunk.len() * 3 * h * w);
-                for (_, s) in chunk {
-                    data.extend(to_tensor(&frame_rgb(s)?, h, w).data);
-                }
-                Ok(Tensor::from_vec([chunk.len(), 3, h, w], data))
-            },
+            |chunk| scene_frames(chunk.iter().map(|(_, s)| *s), h, w),
             |(k, _)| own[*k].sentence.tokens.clone(),
         )?;
         let mut at = 0;
@@ -242,6 +222,39 @@ impl CounterfactualTally {
         }
         Ok(())
     }
+}
+
+/// The scenes of a batch's frames, each checked to render to the frame on disk byte for
+/// byte (a frame changed since, or written by another version of ria, is refused).
+pub(crate) fn scenes_of<'a>(chunk: &[Sample], scenes: &'a HashMap<String, Scene>) -> Result<Vec<&'a Scene>> {
+    let mut frame_scenes = Vec::with_capacity(chunk.len());
+    for sample in chunk {
+        let scene = scenes
+            .get(&sample.file_name)
+            .ok_or_else(|| Error::new(format!("{}: not in the data set's scenes.jsonl", sample.file_name)))?;
+        let on_disk =
+            std::fs::read(&sample.image).map_err(|e| Error::new(format!("{}: {e}", sample.image.display())))?;
+        if frame_jpeg(scene)? != on_disk {
+            return Err(Error::new(format!(
+                "{}: the frame is not its scene in scenes.jsonl re-rendered (the file was changed, or another version of ria wrote it): regenerate the data set",
+                sample.image.display()
+            )));
+        }
+        frame_scenes.push(scene);
+    }
+    Ok(frame_scenes)
+}
+
+/// A batch of scenes' frames as the model reads them: [n, 3, H, W], each rendered,
+/// stored as JPEG, decoded and resized to the model's input as the loader does.
+pub(crate) fn scene_frames<'a>(scenes: impl Iterator<Item = &'a Scene>, h: usize, w: usize) -> Result<Tensor<f32>> {
+    let mut data = Vec::new();
+    let mut n = 0;
+    for s in scenes {
+        data.extend(to_tensor(&frame_rgb(s)?, h, w).data);
+        n += 1;
+    }
+    Ok(Tensor::from_vec([n, 3, h, w], data))
 }
 
 /// One frame's figures from its runs (one per distinct edited scene, in `plan` order).
@@ -321,7 +334,7 @@ pub struct Estimate {
 
 impl Estimate {
     /// Σ num / Σ den over frames, with its interval.
-    fn ratio(b: &Bootstrap, num: &[f64], den: &[f64]) -> Estimate {
+    pub(crate) fn ratio(b: &Bootstrap, num: &[f64], den: &[f64]) -> Estimate {
         let ones = vec![1; num.len()];
         let value = weighted_ratio(&ones, num, den);
         Estimate { value, ci95: b.ratio_ci95(num, den), count: den.iter().sum::<f64>() as usize }

@@ -20,6 +20,7 @@ mod counterfactual;
 mod methods;
 mod pixels;
 mod report;
+mod robustness;
 mod runs;
 mod sanity;
 #[cfg(test)]
@@ -28,6 +29,7 @@ mod tests;
 pub use counterfactual::{CounterfactualFigures, Estimate, ReasonCounterfactual, ShownCounterfactual};
 pub use methods::{MethodFigures, MethodScores};
 pub use report::{AuditReport, DecodingFigures, DeletionFigures, PixelFigures, ReasonAudit};
+pub use robustness::{RobustnessFigures, ShiftFigures};
 pub use sanity::{SanityFigures, SanityRow};
 
 use crate::data::bddoia::Sample;
@@ -48,10 +50,11 @@ use counterfactual::CounterfactualTally;
 use methods::MethodTally;
 use pixels::PixelTally;
 use report::{DecodingTally, ImageAudit};
+use robustness::RobustnessTally;
 use std::collections::HashMap;
 
 /// How the audit runs.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct AuditConfig {
     /// Frames encoded together.
     pub batch: usize,
@@ -72,6 +75,9 @@ pub struct AuditConfig {
     pub ig_steps: usize,
     /// The sanity checks run on this many of the first frames (0: not run).
     pub sanity_frames: usize,
+    /// The robustness section's shifts (robustness.rs; empty: not run). They film the
+    /// audited scenes again, so they need the data set's scenes.
+    pub shifts: Vec<crate::data::synthetic::Shift>,
 }
 
 impl Default for AuditConfig {
@@ -85,6 +91,7 @@ impl Default for AuditConfig {
             methods_frames: 100,
             ig_steps: 32,
             sanity_frames: 100,
+            shifts: Vec::new(),
         }
     }
 }
@@ -180,6 +187,7 @@ struct Tallies {
     decoding: Vec<DecodingTally>,
     pixel: PixelTally,
     counterfactual: Option<CounterfactualTally>,
+    robustness: Option<RobustnessTally>,
     methods: Option<MethodTally>,
     sanity: Option<sanity::SanityTally>,
     images: Vec<ImageAudit>,
@@ -194,6 +202,11 @@ pub fn audit(
     cfg: &AuditConfig,
     mut inputs: AuditInputs<'_>,
 ) -> Result<AuditReport> {
+    if !cfg.shifts.is_empty() && inputs.scenes.is_none() {
+        return Err(crate::error::Error::new(
+            "--shifts films the audited scenes again under each shift, and this data set has no scenes.jsonl (only generated data sets keep their scenes): drop --shifts",
+        ));
+    }
     let sanity = if cfg.sanity_frames > 0 {
         let (compared, references) = sanity_models(model, store, &mut inputs)?;
         Some(sanity::SanityTally::new(cfg.sanity_frames, compared, references))
@@ -210,6 +223,7 @@ pub fn audit(
         decoding: DECODING.iter().map(|_| DecodingTally::new(names.len())).collect(),
         pixel: PixelTally::new(names.len(), grid.0 * grid.1, cfg.deletion_steps, cfg.mask_share),
         counterfactual: inputs.scenes.map(|_| CounterfactualTally::new(SHOWN_COUNTERFACTUALS)),
+        robustness: None,
         methods: (cfg.methods_frames > 0)
             .then(|| MethodTally::new(cfg.methods_frames, cfg.ig_steps, cfg.deletion_steps)),
         sanity,
@@ -217,6 +231,9 @@ pub fn audit(
         names,
         grid,
     };
+    if !cfg.shifts.is_empty() {
+        t.robustness = Some(RobustnessTally::new(&cfg.shifts));
+    }
     for (chunk_index, chunk) in samples.chunks(cfg.batch.max(1)).enumerate() {
         audit_batch(model, store, vocab, cfg, &inputs, chunk, chunk_index * cfg.batch.max(1), &mut t)?;
     }
@@ -230,7 +247,9 @@ pub fn audit(
     let cf_frames = t.counterfactual.as_ref().map(|c| &c.frames[..]);
     let methods = t.methods.as_ref().filter(|m| m.frames() > 0).map(|m| m.figures(&cfg.bootstrap, cf_frames));
     let sanity = t.sanity.as_ref().filter(|s| s.frames() > 0).map(|s| s.figures(&cfg.bootstrap));
+    let robustness = t.robustness.as_ref().map(|r| r.figures(&t.names, &cfg.bootstrap));
     let parts = report::Parts {
+        robustness,
         grounding,
         decoding: &t.decoding,
         pixel: &t.pixel,
@@ -282,7 +301,11 @@ fn audit_batch(
     drop(tape);
     let reasons: Vec<Vec<GeneratedReason>> = own.iter().map(|e| generated_reasons(vocab, &e.sentence)).collect();
     if let (Some(tally), Some(scenes)) = (t.counterfactual.as_mut(), inputs.scenes) {
-        tally.run(model, store, vocab, chunk, scenes, &own, &reasons, cfg.batch)?;
+        let frame_scenes = counterfactual::scenes_of(chunk, scenes)?;
+        tally.run(model, store, vocab, chunk, &frame_scenes, &own, &reasons, cfg.batch)?;
+        if let Some(r) = t.robustness.as_mut() {
+            r.run(model, store, vocab, chunk, &frame_scenes, &own, &reasons, cfg.batch)?;
+        }
     }
     let sentences: Vec<Sentence> = own.into_iter().map(|e| e.sentence).collect();
     if let Some(s) = t.sanity.as_mut() {

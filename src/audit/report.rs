@@ -4,6 +4,7 @@
 use super::counterfactual::{CounterfactualFigures, ShownCounterfactual};
 use super::methods::MethodFigures;
 use super::pixels::{PixelOutcome, PixelTally};
+use super::robustness::RobustnessFigures;
 use super::sanity::SanityFigures;
 use super::{GeneratedReason, DECODING};
 use crate::data::bddoia::Sample;
@@ -237,6 +238,10 @@ pub struct AuditReport {
     /// Whether the attention maps survive randomizing the model (Adebayo et al.).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sanity: Option<SanityFigures>,
+    /// With `--shifts`: the counterfactual audit and the explanation's stability with the
+    /// scenes filmed under each shift.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub robustness: Option<RobustnessFigures>,
     /// The verdict in one word: "faithful", "partly faithful" or "not faithful".
     pub faithfulness: String,
     /// What the figures say, in plain words.
@@ -256,6 +261,7 @@ pub(crate) struct Parts<'a> {
     pub counterfactual: Option<(CounterfactualFigures, Vec<ShownCounterfactual>)>,
     pub methods: Option<MethodFigures>,
     pub sanity: Option<SanityFigures>,
+    pub robustness: Option<RobustnessFigures>,
 }
 
 impl AuditReport {
@@ -302,6 +308,7 @@ impl AuditReport {
             deletion: parts.pixel.deletion(names, parts.bootstrap),
             methods: parts.methods,
             sanity: parts.sanity,
+            robustness: parts.robustness,
             faithfulness: String::new(),
             verdict: Vec::new(),
             per_image,
@@ -374,6 +381,9 @@ impl AuditReport {
         if let Some(s) = &self.sanity {
             lines.push(s.verdict());
         }
+        if let Some(r) = &self.robustness {
+            lines.push(r.verdict());
+        }
         let word = primary.map_or(masking_word, |(w, _)| w).to_string();
         (word, lines)
     }
@@ -402,6 +412,10 @@ impl AuditReport {
         }
         if let Some(m) = &self.sanity {
             s += &m.table();
+            s += "\n";
+        }
+        if let Some(r) = &self.robustness {
+            s += &r.table();
             s += "\n";
         }
         s += &format!(

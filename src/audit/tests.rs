@@ -24,6 +24,7 @@ pub(super) fn data() -> &'static Path {
             counterfactuals: false,
             twins: false,
             preset: Default::default(),
+            vary_camera: false,
         };
         generate_into(&dir, &cfg).expect("generate");
         dir
@@ -277,7 +278,8 @@ fn counterfactual_tally(weights: &str, frames: usize, shown: usize) -> (Vec<Samp
     };
     let reasons: Vec<Vec<GeneratedReason>> = own.iter().map(|e| generated_reasons(&vocab, &e.sentence)).collect();
     let mut tally = CounterfactualTally::new(shown);
-    tally.run(&model, &mut store, &vocab, &samples, &scenes, &own, &reasons, 2).unwrap();
+    let frame_scenes = counterfactual::scenes_of(&samples, &scenes).unwrap();
+    tally.run(&model, &mut store, &vocab, &samples, &frame_scenes, &own, &reasons, 2).unwrap();
     (samples, tally)
 }
 

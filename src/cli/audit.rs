@@ -3,6 +3,7 @@
 
 use super::CheckpointOnSplit;
 use crate::audit::{audit, AuditConfig, AuditInputs, AuditReport};
+use crate::data::synthetic::Shift;
 use crate::error::{Error, Result};
 use crate::eval::stats::Bootstrap;
 use std::path::PathBuf;
@@ -47,6 +48,12 @@ pub struct AuditArgs {
     /// randomization check.
     #[arg(long)]
     pub sanity_label_randomized: Option<PathBuf>,
+    /// Film the audited scenes again under each of these shifts, comma-separated, and
+    /// report the counterfactual figures and the explanation's stability under each:
+    /// size=HxW, brightness=B, contrast=C, blur=S, jpeg=Q, noise=N, pitch=P (docs/explain.md).
+    /// Needs the data set's scenes.jsonl.
+    #[arg(long)]
+    pub shifts: Option<String>,
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -75,6 +82,7 @@ impl AuditArgs {
             methods_frames: self.methods_count,
             ig_steps: self.ig_steps,
             sanity_frames: self.sanity_count,
+            shifts: self.shifts.as_deref().map(Shift::parse_list).transpose()?.unwrap_or_default(),
         })
     }
 }

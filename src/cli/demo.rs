@@ -101,6 +101,7 @@ fn generate_scenes(args: &DemoArgs, data: &Path) -> Result<()> {
         counterfactuals: false,
         twins: false,
         preset: args.preset,
+        vary_camera: true,
     };
     crate::data::synthetic::generate_into(data, &generate)?;
     Ok(())

@@ -38,6 +38,11 @@ pub struct GenerateArgs {
     /// predecessor with one cause removed (ria train --pair-twins batches them together).
     #[arg(long)]
     pub twins: bool,
+    /// Film every frame with its own camera, drawn at random: at 1–5.6 times the frame's
+    /// size and resized to it (as the loader resizes larger frames), brightness, contrast,
+    /// blur and JPEG quality (docs/usage.md). The scenes are the seed's without it.
+    #[arg(long)]
+    pub vary_camera: bool,
 }
 
 pub fn run(args: &GenerateArgs) -> Result<()> {
@@ -55,6 +60,7 @@ pub fn run(args: &GenerateArgs) -> Result<()> {
         counterfactuals: args.counterfactuals,
         twins: args.twins,
         preset: args.preset,
+        vary_camera: args.vary_camera,
     };
     let report = generate_into(&args.out, &cfg)?;
     println!("{} frames of {h}×{w} in {} ({:.1} s)", report.count, args.out.display(), start.elapsed().as_secs_f64());

@@ -363,6 +363,7 @@ fn twins_are_counterfactual_pairs_that_train_in_one_batch() {
         counterfactuals: false,
         twins: true,
         preset: Default::default(),
+        vary_camera: false,
     };
     let report = generate_into(&dir, &cfg).unwrap();
     let train = report.per_split[0].1;

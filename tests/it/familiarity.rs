@@ -102,6 +102,7 @@ fn stamp_the_shipped_demo_weights() {
         counterfactuals: false,
         twins: false,
         preset: Default::default(),
+        vary_camera: false,
     };
     ria::data::synthetic::generate_into(&data, &cfg).unwrap();
     let (model, mut store) = RiaModel::load(&file).unwrap();

@@ -3,6 +3,7 @@
 
 mod attribution;
 mod bad_input;
+mod camera;
 mod cli;
 mod common;
 mod data;

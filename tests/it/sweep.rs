@@ -63,6 +63,7 @@ fn data(root: &Path, seed: u64, twins: bool) -> PathBuf {
             counterfactuals: false,
             twins,
             preset: Default::default(),
+            vary_camera: false,
         };
         generate_into(&dir, &cfg).unwrap();
     }
@@ -70,7 +71,7 @@ fn data(root: &Path, seed: u64, twins: bool) -> PathBuf {
 }
 
 /// Trains the run unless the folder holds a finished one with these settings.
-fn trained(cfg: TrainConfig) -> PathBuf {
+pub(crate) fn trained(cfg: TrainConfig) -> PathBuf {
     let dir = cfg.out.clone();
     let model = dir.join("model.safetensors");
     if model.exists() {
@@ -124,12 +125,12 @@ fn audited(root: &Path, row: &Row, seed: u64, models: &[PathBuf], permuted: &Pat
     serde_json::to_value(&report).unwrap()
 }
 
-fn at(v: &Value, pointer: &str) -> f64 {
+pub(crate) fn at(v: &Value, pointer: &str) -> f64 {
     v.pointer(pointer).and_then(Value::as_f64).unwrap_or(f64::NAN)
 }
 
 /// "mean ± std" (sample std) of finite values.
-fn spread(values: &[f64]) -> String {
+pub(crate) fn spread(values: &[f64]) -> String {
     let v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
     if v.is_empty() {
         return "–".into();
@@ -139,12 +140,12 @@ fn spread(values: &[f64]) -> String {
     format!("{mean:.3} ± {sd:.3}")
 }
 
-fn min(values: &[f64]) -> f64 {
+pub(crate) fn min(values: &[f64]) -> f64 {
     values.iter().copied().filter(|x| x.is_finite()).fold(f64::INFINITY, f64::min)
 }
 
 /// The six reasons' phrases, the audit's per-reason keys.
-fn phrases() -> Vec<&'static str> {
+pub(crate) fn phrases() -> Vec<&'static str> {
     ria::data::reasons::ReasonSet::Six.phrases()
 }
 

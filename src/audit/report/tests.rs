@@ -47,6 +47,7 @@ fn assembled(pixel: &PixelTally) -> AuditReport {
         counterfactual: None,
         methods: None,
         sanity: None,
+        robustness: None,
     };
     AuditReport::assemble(&names(), 2, &base, parts, Vec::new())
 }
@@ -234,6 +235,7 @@ fn a_partial_intervention_drops_the_f1_it_loses_and_each_reason_its_mean() {
         counterfactual: None,
         methods: None,
         sanity: None,
+        robustness: None,
     };
     let r = AuditReport::assemble(&names(), 3, &base, parts, Vec::new());
     let u = &r.interventions.uniform;

@@ -8,11 +8,25 @@
 //! - motion blur: each row averaged over a window of 2·`motion_blur` + 1 pixels (the
 //!   window clipped at the frame's edges).
 //!
-//! The frame is then clamped to [0, 1]. JPEG quality applies when the frame is stored.
+//! The frame is then clamped to [0, 1]. Then the frame as the camera delivers it
+//! ([`Scene::frame`]):
+//! - filmed at `render_scale` times the frame's size (the scene scaled to it,
+//!   [`Scene::at_size`], painted as above), then resized to the frame with the loader's
+//!   filter (`data::image::to_tensor`'s) on its 8-bit pixels: what the loader makes of a
+//!   frame filmed at a higher resolution;
+//! - Gaussian blur of standard deviation `blur` (frame pixels), separable, its kernel cut
+//!   at 3σ and the frame's edge pixels repeated beyond it;
+//! - brightness: p ← p · b; contrast: p ← ½ + c · (p − ½); clamped to [0, 1].
+//!
+//! Each step acts on a pixel's neighbourhood at most, so an edit still changes the frame
+//! only near where it paints (`Scene::changed_region` widens its regions by the reach).
+//! JPEG quality applies when the frame is stored.
 
 use super::scene::Scene;
 use crate::draw::Canvas;
 use crate::rng::Rng;
+use image::imageops::FilterType;
+use image::RgbImage;
 
 const FOG: [f32; 3] = [0.78, 0.8, 0.82];
 
@@ -79,4 +93,102 @@ impl Scene {
             p.iter_mut().for_each(|v| *v = v.clamp(0.0, 1.0));
         }
     }
+}
+
+impl Scene {
+    /// The frame as the camera delivers it (module docs): 8-bit RGB at the scene's size.
+    /// Without a render scale, blur, brightness or contrast it is the picture itself.
+    pub fn frame(&self) -> RgbImage {
+        let c = &self.capture;
+        let mut canvas = match c.render_scale.filter(|&k| k != 1.0) {
+            Some(k) => {
+                let (w, h) = ((self.width as f32 * k).round() as usize, (self.height as f32 * k).round() as usize);
+                let filmed = self.at_size(h, w).picture().to_rgb8();
+                let resized =
+                    image::imageops::resize(&filmed, self.width as u32, self.height as u32, FilterType::Triangle);
+                let mut canvas = Canvas::new(self.width, self.height, [0.0; 3]);
+                canvas.blit(&resized, 0, 0);
+                canvas
+            }
+            None => self.picture(),
+        };
+        if c.blur > 0.0 {
+            gaussian_blur(&mut canvas, c.blur);
+        }
+        let (b, k) = (c.brightness.unwrap_or(1.0), c.contrast.unwrap_or(1.0));
+        if b != 1.0 || k != 1.0 {
+            for v in canvas.pixels.iter_mut().flatten() {
+                *v = (0.5 + k * (*v * b - 0.5)).clamp(0.0, 1.0);
+            }
+        }
+        canvas.to_rgb8()
+    }
+
+    /// The scene as a camera of `height` × `width` pixels films it: every parameter in
+    /// pixels scaled by the ratio of the sides (rows by the heights', columns by the
+    /// widths'), the rest (depths, lanes, colours, seeds) kept. Rendered at the scene's
+    /// own size it is the scene.
+    pub fn at_size(&self, height: usize, width: usize) -> Scene {
+        let (sx, sy) = (width as f32 / self.width as f32, height as f32 / self.height as f32);
+        let mut s = self.clone();
+        s.width = width;
+        s.height = height;
+        let c = &mut s.camera;
+        c.horizon *= sy;
+        c.vanish_x *= sx;
+        c.lane_width *= sx;
+        c.ego_offset *= sx;
+        c.curvature *= sx;
+        for b in &mut s.buildings {
+            b.x0 *= sx;
+            b.width *= sx;
+            b.height *= sy;
+        }
+        for t in &mut s.trees {
+            t.x *= sx;
+            t.radius *= sy;
+        }
+        if let Some([x, y, radius, _]) = s.capture.glare.as_mut() {
+            *x *= sx;
+            *y *= sy;
+            *radius *= sy;
+        }
+        if s.capture.motion_blur > 0 {
+            s.capture.motion_blur = ((s.capture.motion_blur as f32 * sx).round() as usize).max(1);
+        }
+        s
+    }
+}
+
+/// The pixels on either side of a Gaussian blur's centre that its kernel reaches.
+pub(super) fn blur_reach(sigma: f32) -> usize {
+    (3.0 * sigma).ceil() as usize
+}
+
+/// Separable Gaussian blur of standard deviation `sigma` pixels, the kernel cut at 3σ and
+/// normalized, edge pixels repeated beyond the frame.
+fn gaussian_blur(img: &mut Canvas, sigma: f32) {
+    let reach = blur_reach(sigma) as isize;
+    let weights: Vec<f32> = (-reach..=reach).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let total: f32 = weights.iter().sum();
+    let weights: Vec<f32> = weights.iter().map(|w| w / total).collect();
+    let (w, h) = (img.width as isize, img.height as isize);
+    let pass = |src: &[[f32; 3]], at: &dyn Fn(isize, isize) -> usize, along: isize, across: isize| {
+        let mut out = vec![[0.0f32; 3]; src.len()];
+        for j in 0..across {
+            for i in 0..along {
+                let mut acc = [0.0f32; 3];
+                for (k, wt) in weights.iter().enumerate() {
+                    let p = src[at((i + k as isize - reach).clamp(0, along - 1), j)];
+                    for ch in 0..3 {
+                        acc[ch] += wt * p[ch];
+                    }
+                }
+                out[at(i, j)] = acc;
+            }
+        }
+        out
+    };
+    let rows = pass(&img.pixels, &|x, y| (y * w + x) as usize, w, h);
+    img.pixels = pass(&rows, &|y, x| (y * w + x) as usize, h, w);
 }

@@ -8,10 +8,12 @@ pub mod edit;
 pub mod preset;
 mod render;
 pub mod scene;
+pub mod shift;
 
 pub use edit::{Edit, Object};
 pub use preset::Preset;
 pub use scene::{Scene, Side};
+pub use shift::Shift;
 
 use crate::data::reasons::SIX_IN_BDD_OIA;
 use crate::error::{Error, Result};
@@ -65,6 +67,10 @@ pub struct GenerateConfig {
     pub twins: bool,
     /// Which scenes (preset.rs).
     pub preset: Preset,
+    /// Every frame filmed by its own camera, drawn at random (shift.rs, `vary_camera`):
+    /// another resolution resized, brightness, contrast, blur, JPEG quality. The scenes
+    /// are those of the same seed without it.
+    pub vary_camera: bool,
 }
 
 /// One line of `scenes.jsonl`.
@@ -96,6 +102,13 @@ pub fn scene_for(seed: u64, index: usize, width: usize, height: usize) -> Scene 
     preset_scene_for(Preset::Default, seed, index, width, height)
 }
 
+/// The generator of frame `index`'s camera under `--vary-camera`: its own stream, so the
+/// scenes are those the seed draws without it.
+fn camera_rng(seed: u64, index: usize) -> Rng {
+    let mixed = seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0x6361_6D65_7261;
+    Rng::new(ria_kernels::dropout::splitmix64(ria_kernels::dropout::splitmix64(mixed)))
+}
+
 /// [`scene_for`] of a preset.
 pub fn preset_scene_for(preset: Preset, seed: u64, index: usize, width: usize, height: usize) -> Scene {
     let mut rng = Rng::new(ria_kernels::dropout::splitmix64(seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)));
@@ -111,7 +124,7 @@ pub fn frame_jpeg(scene: &Scene) -> Result<Vec<u8>> {
     let mut bytes = Vec::new();
     let quality = scene.capture.jpeg_quality.unwrap_or(JPEG_QUALITY);
     let mut enc = image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality);
-    enc.encode_image(&scene.picture().to_rgb8()).map_err(|e| Error::new(format!("encoding a scene's JPEG: {e}")))?;
+    enc.encode_image(&scene.frame()).map_err(|e| Error::new(format!("encoding a scene's JPEG: {e}")))?;
     Ok(bytes)
 }
 
@@ -140,6 +153,7 @@ pub fn generate(
         counterfactuals: false,
         twins: false,
         preset: Preset::Default,
+        vary_camera: false,
     };
     generate_into(out, &cfg)
 }
@@ -175,12 +189,17 @@ pub fn generate_into(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport>
     // predecessor's twin.
     let scene_of = |i: usize| -> (Scene, Option<Edit>) {
         let original = preset_scene_for(cfg.preset, cfg.seed, i, width, height);
-        if cfg.twins && ranges[0].contains(&i) && (i - ranges[0].start) % 2 == 1 {
-            if let Some((edit, twin)) = twin(&preset_scene_for(cfg.preset, cfg.seed, i - 1, width, height)) {
-                return (twin, Some(edit));
-            }
+        let (scene, edit) = match cfg.twins && ranges[0].contains(&i) && (i - ranges[0].start) % 2 == 1 {
+            true => match twin(&preset_scene_for(cfg.preset, cfg.seed, i - 1, width, height)) {
+                Some((edit, twin)) => (twin, Some(edit)),
+                None => (original, None),
+            },
+            false => (original, None),
+        };
+        match cfg.vary_camera {
+            true => (shift::vary_camera(&scene, &mut camera_rng(cfg.seed, i)), edit),
+            false => (scene, edit),
         }
-        (original, None)
     };
     let written: Vec<(Scene, Option<Edit>, Vec<String>)> = (0..count)
         .into_par_iter()

@@ -135,9 +135,12 @@ pub struct Lighting {
     pub noise_seed: u64,
 }
 
-/// How the camera saw the frame (the `bdd-oia` preset; all off by default): fog thickening
-/// with depth, rain streaks, a glare spot, horizontal motion blur, JPEG quality. Painted
-/// after the lighting, in that order (capture.rs).
+/// How the camera saw the frame (all off by default): fog thickening with depth, rain
+/// streaks, a glare spot, horizontal motion blur (the `bdd-oia` preset), painted after the
+/// lighting in that order; then the frame as a camera delivers it: filmed at another
+/// resolution and resized, blurred, brighter or darker, more or less contrasted (`ria
+/// generate --vary-camera`, `ria audit --shifts`), and the JPEG quality it is stored at
+/// (capture.rs).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Capture {
@@ -152,6 +155,24 @@ pub struct Capture {
     pub motion_blur: usize,
     /// JPEG quality the frame is stored at (None: the data set's default).
     pub jpeg_quality: Option<u8>,
+    /// The scene filmed at this many times the frame's size (each side rounded), then
+    /// resized to the frame with the loader's filter, as the loader resizes a larger
+    /// frame (None: filmed at the frame's size).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub render_scale: Option<f32>,
+    /// Gaussian blur of the frame, its standard deviation in the frame's pixels (0: none).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub blur: f32,
+    /// Every value multiplied by this (None: 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub brightness: Option<f32>,
+    /// Every value's distance from mid-grey multiplied by this (None: 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contrast: Option<f32>,
+}
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -405,6 +426,21 @@ impl Scene {
             return Err(
                 "capture: rain over 10000 streaks, motion blur over 64 pixels or JPEG quality outside 1..=100".into()
             );
+        }
+        if let Some(k) = c.render_scale {
+            let side = |n: usize| (n as f32 * k).round();
+            if !(k > 0.0 && side(self.width) >= 1.0 && side(self.height) >= 1.0)
+                || side(self.width) > 4096.0
+                || side(self.height) > 4096.0
+            {
+                return Err(format!("capture: render scale {k} films the frame outside 1..=4096 pixels a side"));
+            }
+        }
+        if !(0.0..=32.0).contains(&c.blur) {
+            return Err(format!("capture: blur {} outside 0..=32 pixels", c.blur));
+        }
+        if [c.brightness, c.contrast].iter().flatten().any(|v| !(0.0..=16.0).contains(v)) {
+            return Err("capture: brightness or contrast outside 0..=16".into());
         }
         if self.cars.len() > 64 || self.buildings.len() > 64 || self.trees.len() > 64 || self.shadows.len() > 64 {
             return Err("more than 64 cars, buildings, trees or shadows".into());

@@ -1,0 +1,218 @@
+//! The camera sweep behind weights/README.md's and docs/explain.md's robustness tables:
+//! the demo's settings trained on frames of one fixed camera (the scenes as rendered at
+//! 128 × 224) and on frames each filmed by its own camera (`ria generate --vary-camera`,
+//! what `ria demo` trains on), three seeds each, every model audited on the test split
+//! of seed 4711 under each condition a camera brings: filmed at 128 × 224, 180 × 320,
+//! 360 × 640 and 720 × 1280 (the loader resizing each to the model's input), and the
+//! `bdd-oia` preset's dash-cam frames. About an hour on two cores, so ignored by default:
+//!
+//! ```text
+//! RIA_CAMERA_SWEEP=/some/folder cargo test --release -- --ignored camera_sweep --nocapture
+//! ```
+//!
+//! Runs and audits already in the folder are reused (a run's `config.json` must match).
+//! The varied rows' seed-2022 model is `ria demo`'s (weights/demo.safetensors), seed 7's
+//! is weights/demo-reference.safetensors; the permuted-label model of seed 2022
+//! (weights/demo-permuted.safetensors) is trained here too.
+
+use crate::sweep::{at, min, phrases, spread, trained};
+use ria::audit::{audit, AuditConfig, AuditInputs};
+use ria::cli::demo::{demo_config, FRAME};
+use ria::data::bddoia::{load_named_split, MissingImages, SplitMode};
+use ria::data::synthetic::{generate_into, load_scenes, GenerateConfig, Preset, Shift};
+use ria::models::RiaModel;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+const SEEDS: [u64; 3] = [2022, 7, 1];
+/// The seed of every condition's scenes: none of the training seeds.
+const TEST_SEED: u64 = 4711;
+
+/// A condition: its name, the preset and frame size its data set is generated at, and
+/// how many frames (150 or more of them test frames the loader keeps).
+const CONDITIONS: [(&str, Preset, (usize, usize), usize); 5] = [
+    ("128x224", Preset::Default, (128, 224), 1000),
+    ("180x320", Preset::Default, (180, 320), 1000),
+    ("360x640", Preset::Default, (360, 640), 1000),
+    ("720x1280", Preset::Default, (720, 1280), 1000),
+    ("bdd-oia", Preset::BddOia, (720, 1280), 1100),
+];
+
+/// The shifts the audit's robustness section applies to the 128 × 224 condition's scenes.
+pub const SHIFTS: &str =
+    "size=180x320,size=720x1280,brightness=0.6,brightness=1.5,contrast=0.6,blur=1.5,blur=3,jpeg=20,noise=0.06,pitch=0.05";
+
+fn generated(dir: PathBuf, cfg: GenerateConfig) -> PathBuf {
+    if !dir.join("scenes.jsonl").exists() {
+        generate_into(&dir, &cfg).unwrap();
+    }
+    dir
+}
+
+/// The training data of a seed: the demo's 3,000 scenes of 128 × 224, one camera or many.
+fn training_data(root: &Path, seed: u64, vary_camera: bool) -> PathBuf {
+    let name = format!("data-{seed}{}", if vary_camera { "-varied" } else { "" });
+    let cfg = GenerateConfig {
+        count: 3000,
+        seed,
+        width: FRAME.1,
+        height: FRAME.0,
+        overwrite: true,
+        counterfactuals: false,
+        twins: false,
+        preset: Preset::Default,
+        vary_camera,
+    };
+    generated(root.join(name), cfg)
+}
+
+fn condition_data(root: &Path, (name, preset, (h, w), count): (&str, Preset, (usize, usize), usize)) -> PathBuf {
+    let cfg = GenerateConfig {
+        count,
+        seed: TEST_SEED,
+        width: w,
+        height: h,
+        overwrite: true,
+        counterfactuals: false,
+        twins: false,
+        preset,
+        vary_camera: false,
+    };
+    generated(root.join(format!("condition-{name}")), cfg)
+}
+
+/// A model's audit on a condition's test split: the counterfactuals (and, on the first
+/// condition, the robustness section's shifts), no method comparison or sanity checks.
+fn audited(root: &Path, model_file: &Path, tag: &str, condition: &str, data: &Path, shifts: bool) -> Value {
+    let path = root.join("audits").join(format!("{tag}-{condition}.json"));
+    if path.exists() {
+        return serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    }
+    eprintln!("auditing {tag} on {condition}");
+    let (model, mut store) = RiaModel::load(model_file).unwrap();
+    let vocab = model.vocabulary().unwrap();
+    let test = load_named_split(data, "test", SplitMode::Official, TEST_SEED, vocab.set, false, MissingImages::Skip)
+        .unwrap()
+        .samples;
+    assert!(test.len() >= 150, "{condition}: {} test frames", test.len());
+    let scenes = load_scenes(data).unwrap();
+    let mut cfg = AuditConfig { seed: TEST_SEED, methods_frames: 0, sanity_frames: 0, ..AuditConfig::default() };
+    if shifts {
+        cfg.shifts = Shift::parse_list(SHIFTS).unwrap();
+    }
+    let inputs = AuditInputs { scenes: scenes.as_ref(), ..AuditInputs::default() };
+    let report = audit(&model, &mut store, &test, &vocab, &cfg, inputs).unwrap();
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    ria::io::write_json(&path, &report).unwrap();
+    serde_json::to_value(&report).unwrap()
+}
+
+/// The lowest per-reason flip rate of an audit (or of its robustness entry `prefix`).
+fn lowest_flip(v: &Value, prefix: &str) -> f64 {
+    phrases()
+        .iter()
+        .map(|n| at(v, &format!("{prefix}/counterfactual/per_reason/{n}/flip_rate")))
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+#[ignore = "about an hour on two cores: the camera sweep behind weights/README.md"]
+fn camera_sweep() {
+    let root = PathBuf::from(std::env::var("RIA_CAMERA_SWEEP").unwrap_or_else(|_| "/tmp/ria-camera-sweep".into()));
+    std::fs::create_dir_all(&root).unwrap();
+    let mut rows: Vec<(&str, Vec<PathBuf>)> = Vec::new();
+    for (row, vary) in [("fixed", false), ("varied", true)] {
+        let models = SEEDS
+            .iter()
+            .map(|&seed| {
+                trained(demo_config(
+                    &training_data(&root, seed, vary),
+                    &root.join(row).join(seed.to_string()),
+                    10,
+                    seed,
+                ))
+            })
+            .collect();
+        rows.push((row, models));
+    }
+    let mut permuted =
+        demo_config(&training_data(&root, 2022, true), &root.join("varied-permuted").join("2022"), 3, 2022);
+    permuted.permute_labels = true;
+    eprintln!("the permuted-label model: {}", trained(permuted).display());
+
+    println!("\n| condition | cameras in training | reasons F1 | lowest reason's flip rate (worst seed) | collateral | invariance | attention–Δ Spearman | verdicts |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
+    let mut per_seed = Vec::new();
+    for (k, condition) in CONDITIONS.iter().enumerate() {
+        let data = condition_data(&root, *condition);
+        for (row, models) in &rows {
+            let audits: Vec<Value> = models
+                .iter()
+                .zip(SEEDS)
+                .map(|(m, seed)| audited(&root, m, &format!("{row}-{seed}"), condition.0, &data, k == 0))
+                .collect();
+            let each = |p: &str| audits.iter().map(|v| at(v, p)).collect::<Vec<f64>>();
+            let lowest: Vec<f64> = audits.iter().map(|v| lowest_flip(v, "")).collect();
+            let verdicts: Vec<&str> = audits.iter().map(|v| v["faithfulness"].as_str().unwrap_or("?")).collect();
+            println!(
+                "| {} | {row} | {} | {} ({:.3}) | {} | {} | {} | {} |",
+                condition.0,
+                spread(&each("/reasons_f1")),
+                spread(&lowest),
+                min(&lowest),
+                spread(&each("/counterfactual/collateral_flip_rate")),
+                spread(&each("/counterfactual/invariance_flip_rate")),
+                spread(&each("/counterfactual/attention_spearman")),
+                verdicts.join(", ")
+            );
+            let seeds: Vec<String> = audits
+                .iter()
+                .zip(SEEDS)
+                .zip(&lowest)
+                .map(|((v, s), low)| {
+                    format!(
+                        "{s}: F1 {:.3} flip≥{low:.3} coll {:.3} inv {:.3} ρ {:.3}",
+                        at(v, "/reasons_f1"),
+                        at(v, "/counterfactual/collateral_flip_rate"),
+                        at(v, "/counterfactual/invariance_flip_rate"),
+                        at(v, "/counterfactual/attention_spearman")
+                    )
+                })
+                .collect();
+            per_seed.push(format!("{} {row}: {}", condition.0, seeds.join("; ")));
+        }
+    }
+    println!("\nper seed:\n{}", per_seed.join("\n"));
+    robustness_table(&root, &rows);
+}
+
+/// The robustness section of the 128 × 224 condition's audits, per shift and row.
+fn robustness_table(root: &Path, rows: &[(&str, Vec<PathBuf>)]) {
+    println!("\n| shift | cameras in training | reasons F1 | flip rate | collateral | invariance | Spearman | map stability | max-sensitivity |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    for shift in Shift::parse_list(SHIFTS).unwrap() {
+        for (row, _) in rows {
+            let audits: Vec<Value> = SEEDS
+                .iter()
+                .map(|seed| {
+                    let path = root.join("audits").join(format!("{row}-{seed}-{}.json", CONDITIONS[0].0));
+                    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+                })
+                .collect();
+            let each = |f: &str| {
+                audits.iter().map(|v| at(v, &format!("/robustness/{}/{f}", shift.name()))).collect::<Vec<f64>>()
+            };
+            println!(
+                "| {} | {row} | {} | {} | {} | {} | {} | {} | {} |",
+                shift.name(),
+                spread(&each("reasons_f1")),
+                spread(&each("flip_rate")),
+                spread(&each("collateral_flip_rate")),
+                spread(&each("invariance_flip_rate")),
+                spread(&each("attention_spearman")),
+                spread(&each("map_stability")),
+                spread(&each("max_sensitivity"))
+            );
+        }
+    }
+}
