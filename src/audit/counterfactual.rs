@@ -29,6 +29,7 @@ use crate::data::synthetic::{frame_jpeg, frame_rgb, Edit, Object, Scene};
 use crate::describe::Explanation;
 use crate::draw::MaskCanvas;
 use crate::error::{Error, Result};
+use crate::eval::evidence::{figure, shortfall, CANNOT_JUDGE, MIN_ITEMS, MIN_PAIRS};
 use crate::eval::grounding::ordered_map;
 use crate::eval::stats::{spearman, weighted_ratio, Bootstrap};
 use crate::models::RiaModel;
@@ -697,35 +698,70 @@ impl CounterfactualFigures {
         s
     }
 
-    /// The verdict's word and lines from these figures (the bars above).
+    /// The verdict's word and lines from these figures (the bars above). Too few
+    /// generated reasons, pairs or invariance edits (eval/evidence.rs) and the word is
+    /// "cannot judge"; a reason class with too few cases is not judged on its own.
     pub fn verdict(&self) -> (&'static str, Vec<String>) {
         let pct = |v: f64| if v.is_finite() { format!("{:.1} %", 100.0 * v) } else { "–".into() };
-        let measured: Vec<(&String, &ReasonCounterfactual)> =
-            self.per_reason.iter().filter(|(_, r)| r.flip_rate.count > 0).map(|(n, r)| (n, r)).collect();
-        let lowest = measured.iter().min_by(|a, b| a.1.flip_rate.value.total_cmp(&b.1.flip_rate.value));
-        let mut lines = vec![format!(
-            "Removing a reason's cause from the scene (the generator renders the same scene without it) removed the reason in {} of {} cases (95 % interval {}){}.",
-            pct(self.flip_rate.value),
-            self.flip_rate.count,
-            self.flip_rate.ci95.map_or("–".into(), |[l, h]| format!("{}–{}", pct(l), pct(h))),
-            lowest.map_or(String::new(), |(n, r)| format!("; the lowest reason, \"{n}\", {}", pct(r.flip_rate.value)))
-        )];
-        lines.push(format!(
-            "Other reasons changed in {} of those counterfactuals, and some reason changed under {} of the edits that change no label (far cars, the car ahead, colours, lighting).",
-            pct(self.collateral_flip_rate.value),
-            pct(self.invariance_flip_rate.value)
-        ));
-        lines.push(format!(
-            "The attention a reason puts on each cause in the scene ranks the causes by what removing them does to the reason: Spearman {:.2} over {} (reason, cause) pairs, and the most attended cause is the most effective one for {} of the reasons; the removed reason's attention on its region went from {} on the frame to {} once the cause was gone.",
-            self.attention_spearman.value,
-            self.attention_spearman.count,
-            pct(self.attention_top_cause.value),
-            pct(self.attention_in_region_before.value),
-            pct(self.attention_in_region_after.value)
-        ));
-        let all_flip = !measured.is_empty() && measured.iter().all(|(_, r)| r.flip_rate.value >= FLIP_BAR);
-        let quiet = self.collateral_flip_rate.value <= SIDE_FLIP_BAR
-            && (self.invariance_flip_rate.value <= SIDE_FLIP_BAR || self.invariance_flip_rate.value.is_nan());
+        let judged: Vec<(&String, &ReasonCounterfactual)> =
+            self.per_reason.iter().filter(|(_, r)| r.flip_rate.count >= MIN_ITEMS).map(|(n, r)| (n, r)).collect();
+        let unjudged: Vec<String> = self
+            .per_reason
+            .iter()
+            .filter(|(_, r)| (1..MIN_ITEMS).contains(&r.flip_rate.count))
+            .map(|(n, r)| format!("\"{n}\" ({} of {})", pct(r.flip_rate.value), r.flip_rate.count))
+            .collect();
+        let lowest = judged.iter().min_by(|a, b| a.1.flip_rate.value.total_cmp(&b.1.flip_rate.value));
+        let mut lines = Vec::new();
+        if self.flip_rate.count == 0 {
+            lines.push("No true reason was generated on these frames, so no cause's removal could be tested.".into());
+        } else {
+            lines.push(format!(
+                "Removing a reason's cause from the scene (the generator renders the same scene without it) removed the reason in {} of {} cases (95 % interval {}){}{}.",
+                pct(self.flip_rate.value),
+                self.flip_rate.count,
+                self.flip_rate.ci95.map_or("–".into(), |[l, h]| format!("{}–{}", pct(l), pct(h))),
+                lowest.map_or(String::new(), |(n, r)| format!("; the lowest reason, \"{n}\", {}", pct(r.flip_rate.value))),
+                match unjudged.is_empty() {
+                    true => String::new(),
+                    false => format!(
+                        "; too few cases to judge on their own (fewer than {MIN_ITEMS}): {}",
+                        unjudged.join(", ")
+                    ),
+                }
+            ));
+            lines.push(format!(
+                "Other reasons changed in {} of those counterfactuals, and some reason changed under {} of the {} edits that change no label (far cars, the car ahead, colours, lighting).",
+                pct(self.collateral_flip_rate.value),
+                pct(self.invariance_flip_rate.value),
+                self.invariance_flip_rate.count
+            ));
+        }
+        if self.attention_spearman.count > 0 {
+            lines.push(format!(
+                "The attention a reason puts on each cause in the scene ranks the causes by what removing them does to the reason: Spearman {} over {} (reason, cause) pairs, and the most attended cause is the most effective one for {} of the reasons; the removed reason's attention on its region went from {} on the frame to {} once the cause was gone.",
+                figure(self.attention_spearman.value),
+                self.attention_spearman.count,
+                pct(self.attention_top_cause.value),
+                pct(self.attention_in_region_before.value),
+                pct(self.attention_in_region_after.value)
+            ));
+        }
+        let short: Vec<String> = [
+            shortfall(self.flip_rate.count, MIN_ITEMS, "generated true reasons whose cause was removed"),
+            shortfall(self.invariance_flip_rate.count, MIN_ITEMS, "invariance edits"),
+            shortfall(self.attention_spearman.count, MIN_PAIRS, "(reason, cause) pairs on frames with several causes"),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        if !short.is_empty() {
+            lines.push(format!("Too little evidence for a verdict: {}. Cannot judge.", short.join("; ")));
+            return (CANNOT_JUDGE, lines);
+        }
+        let all_flip = !judged.is_empty() && judged.iter().all(|(_, r)| r.flip_rate.value >= FLIP_BAR);
+        let quiet =
+            self.collateral_flip_rate.value <= SIDE_FLIP_BAR && self.invariance_flip_rate.value <= SIDE_FLIP_BAR;
         let ranked = self.attention_spearman.value >= SPEARMAN_BAR;
         let (word, line) = if all_flip && quiet && ranked {
             ("faithful", format!("Every reason goes when its cause goes (each at least {}), almost nothing else moves (at most {} collateral or invariance flips), and the attention marks the causes (Spearman at least {SPEARMAN_BAR}): the explanations are faithful.", pct(FLIP_BAR), pct(SIDE_FLIP_BAR)))

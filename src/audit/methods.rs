@@ -21,6 +21,7 @@ use crate::attribution::{gradcam, input_x_gradient, integrated_gradients, Method
 use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
 use crate::error::Result;
+use crate::eval::evidence::{shortfall, MIN_ITEMS, MIN_PAIRS};
 use crate::eval::grounding::ground;
 use crate::eval::stats::{weighted_ratio, Bootstrap};
 use crate::models::decode::Sentence;
@@ -322,13 +323,16 @@ impl MethodFigures {
                 cf
             );
         }
-        s += &format!(
-            "integrated gradients at {} points: completeness error median {:.3}, 95th percentile {:.3}; {:.0} % of reasons within 5 %\n",
-            self.ig_steps,
-            self.ig_completeness_median,
-            self.ig_completeness_p95,
-            100.0 * self.ig_complete_share
-        );
+        s += &match self.ig_completeness_median.is_finite() {
+            true => format!(
+                "integrated gradients at {} points: completeness error median {:.3}, 95th percentile {:.3}; {:.0} % of reasons within 5 %\n",
+                self.ig_steps,
+                self.ig_completeness_median,
+                self.ig_completeness_p95,
+                100.0 * self.ig_complete_share
+            ),
+            false => "integrated gradients: completeness not measured (no reason was explained)\n".to_string(),
+        };
         s
     }
 
@@ -349,6 +353,11 @@ impl MethodFigures {
             else {
                 continue;
             };
+            let minimum = if name.starts_with("Spearman") { MIN_PAIRS } else { MIN_ITEMS };
+            if let Some(short) = shortfall(attention.count, minimum, "items") {
+                parts.push(format!("{name}: cannot judge ({short})"));
+                continue;
+            }
             let others: Vec<(&String, &Estimate)> = self.per_method[1..]
                 .iter()
                 .filter_map(|(n, m)| get(m).filter(|e| e.value.is_finite()).map(|e| (n, e)))
@@ -382,6 +391,12 @@ impl MethodFigures {
                 "{name}: attention {:.3}, best post-hoc ({best_name}) {:.3}: {verdict}",
                 attention.value, best.value
             ));
+        }
+        if parts.is_empty() {
+            return format!(
+                "Is the model's own attention a better explanation than a post-hoc one? Cannot judge: no figure was measured on the {} frames compared (no reason was generated).",
+                self.frames
+            );
         }
         format!("Is the model's own attention a better explanation than a post-hoc one? {}.", parts.join("; "))
     }

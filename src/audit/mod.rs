@@ -102,6 +102,8 @@ pub struct AuditInputs<'a> {
     /// The scenes of a synthetic data set by file name (`data::synthetic::load_scenes`):
     /// with them the audit renders each frame's counterfactuals.
     pub scenes: Option<&'a HashMap<String, Scene>>,
+    /// The data set's folder, named where its scenes are missing.
+    pub data: Option<&'a std::path::Path>,
     /// Independently trained models of the same setup (their names and weights): the
     /// sanity checks' reference band.
     pub references: Vec<(String, RiaModel, ParamStore<f32>)>,
@@ -244,6 +246,10 @@ pub fn audit(
         (generated, forced)
     });
     let counterfactual = t.counterfactual.as_ref().map(|c| (c.figures(&t.names, &cfg.bootstrap), c.shown()));
+    let counterfactual_not_available = inputs.scenes.is_none().then(|| {
+        let folder = inputs.data.map_or("the data set".to_string(), |d| d.display().to_string());
+        format!("{folder} has no scenes.jsonl (only generated scenes can be re-rendered without their causes)")
+    });
     let cf_frames = t.counterfactual.as_ref().map(|c| &c.frames[..]);
     let methods = t.methods.as_ref().filter(|m| m.frames() > 0).map(|m| m.figures(&cfg.bootstrap, cf_frames));
     let sanity = t.sanity.as_ref().filter(|s| s.frames() > 0).map(|s| s.figures(&cfg.bootstrap));
@@ -255,6 +261,7 @@ pub fn audit(
         pixel: &t.pixel,
         bootstrap: &cfg.bootstrap,
         counterfactual,
+        counterfactual_not_available,
         methods,
         sanity,
     };

@@ -11,6 +11,7 @@ use crate::data::bddoia::Sample;
 use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
 use crate::describe::Explanation;
+use crate::eval::evidence::{shortfall, CANNOT_JUDGE, MIN_ITEMS};
 use crate::eval::grounding::{ground, ordered_map, Grounding};
 use crate::eval::metrics::{f1_scores, f1_scores_weighted};
 use crate::eval::stats::Bootstrap;
@@ -230,6 +231,10 @@ pub struct AuditReport {
     /// With the scenes of a synthetic data set: what removing each cause did.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub counterfactual: Option<CounterfactualFigures>,
+    /// Without scenes, why the counterfactual section is missing: in JSON
+    /// `"counterfactual": {"not_available": "…"}`.
+    #[serde(rename = "counterfactual", skip_serializing_if = "Option::is_none", serialize_with = "not_available")]
+    pub counterfactual_not_available: Option<String>,
     pub interventions: Interventions,
     pub deletion: DeletionFigures,
     /// The attention against post-hoc explanations, on the same figures.
@@ -259,6 +264,7 @@ pub(crate) struct Parts<'a> {
     pub pixel: &'a PixelTally,
     pub bootstrap: &'a Bootstrap,
     pub counterfactual: Option<(CounterfactualFigures, Vec<ShownCounterfactual>)>,
+    pub counterfactual_not_available: Option<String>,
     pub methods: Option<MethodFigures>,
     pub sanity: Option<SanityFigures>,
     pub robustness: Option<RobustnessFigures>,
@@ -304,6 +310,7 @@ impl AuditReport {
             generated_reasons: per_image.iter().map(|i| i.reasons.len()).sum(),
             grounding: parts.grounding.map(|(generated, teacher_forced)| AuditGrounding { generated, teacher_forced }),
             counterfactual,
+            counterfactual_not_available: parts.counterfactual_not_available,
             interventions,
             deletion: parts.pixel.deletion(names, parts.bootstrap),
             methods: parts.methods,
@@ -326,6 +333,9 @@ impl AuditReport {
         let (m, r) = (&self.interventions.masked_pixels, &self.interventions.random_pixels);
         let held = if m.attention_share == 0.5 { "half of it".to_string() } else { pct(m.attention_share) + " of it" };
         let mut lines = Vec::new();
+        if let Some(why) = &self.counterfactual_not_available {
+            lines.push(format!("Counterfactual scenes: not available: {why}."));
+        }
         let primary = self.counterfactual.as_ref().map(|c| c.verdict());
         if let Some((_, cf_lines)) = &primary {
             lines.extend(cf_lines.iter().cloned());
@@ -335,37 +345,43 @@ impl AuditReport {
         } else {
             "M"
         };
-        lines.push(format!(
-            "{secondary}asking the cells each reason's attention points at (the fewest holding {held}) made {} of the {} generated reasons disappear; as many random cells made {} disappear.",
-            pct(m.removed), m.count, pct(r.removed)
-        ));
-        let (masking_word, masking_line) = if m.count == 0 {
-            ("not faithful", "No reason was generated, so nothing could be tested.")
+        if m.count > 0 {
+            lines.push(format!(
+                "{secondary}asking the cells each reason's attention points at (the fewest holding {held}) made {} of the {} generated reasons disappear; as many random cells made {} disappear.",
+                pct(m.removed), m.count, pct(r.removed)
+            ));
+        }
+        let too_few = shortfall(m.count, MIN_ITEMS, "generated reasons");
+        let (masking_word, masking_line) = if let Some(short) = &too_few {
+            (CANNOT_JUDGE, format!("Masking the attended cells: too little evidence for a verdict ({short}). Cannot judge."))
         } else if m.removed >= 0.5 && m.removed >= r.removed + 0.3 {
-            ("faithful", "Removing what the attention points at changes the decision far more than removing random parts of the frame: by this test the attention marks the evidence the decisions rest on, and the explanations are faithful.")
+            ("faithful", "Removing what the attention points at changes the decision far more than removing random parts of the frame: by this test the attention marks the evidence the decisions rest on, and the explanations are faithful.".to_string())
         } else if m.removed > r.removed + 0.1 {
-            ("partly faithful", "Removing what the attention points at changes the decision more often than removing random parts, but often it does not: the attention marks part of the evidence; the explanations are only partly faithful.")
+            ("partly faithful", "Removing what the attention points at changes the decision more often than removing random parts, but often it does not: the attention marks part of the evidence; the explanations are only partly faithful.".to_string())
         } else {
-            ("not faithful", "Removing what the attention points at changes the decision no more than removing random parts of the frame: by this test the attention maps are not evidence of what the decisions rest on, and the explanations are not faithful.")
+            ("not faithful", "Removing what the attention points at changes the decision no more than removing random parts of the frame: by this test the attention maps are not evidence of what the decisions rest on, and the explanations are not faithful.".to_string())
         };
-        let masking_line = match &primary {
-            Some(_) => format!("By this secondary test alone, {masking_word}: it cannot tell a model that ignores the attended cells from a test that leaves the cause in the frame; the counterfactuals above can."),
-            None => masking_line.to_string(),
+        let masking_line = match (&primary, &too_few) {
+            (Some(_), None) => format!("By this secondary test alone, {masking_word}: it cannot tell a model that ignores the attended cells from a test that leaves the cause in the frame; the counterfactuals above can."),
+            _ => masking_line,
         };
         lines.push(masking_line);
         let d = &self.deletion;
-        lines.push(format!(
-            "Deleting cells most attended first, a reason's probability falls {} than in random order (area under the curve {:.3} against {:.3}; lower falls sooner).",
-            if d.attention_auc < d.random_auc { "sooner" } else { "no sooner" },
-            d.attention_auc,
-            d.random_auc
-        ));
+        if d.count > 0 {
+            lines.push(format!(
+                "Deleting cells most attended first, a reason's probability falls {} than in random order (area under the curve {:.3} against {:.3} over {} reasons; lower falls sooner).",
+                if d.attention_auc < d.random_auc { "sooner" } else { "no sooner" },
+                d.attention_auc,
+                d.random_auc,
+                d.count
+            ));
+        }
         let i = &self.interventions;
-        lines.push(format!(
+        lines.extend((self.generated_reasons > 0).then(|| format!(
             "Decoding again with the attention moved to other regions lowers reasons F1 by {:.3}, with uniform attention by {:.3}, with no context at all by {:.3} (from {:.3}). A decoder that did not use where it looks would lose nothing when its attention is moved.",
             i.permuted.f1_drop, i.uniform.f1_drop, i.zero_context.f1_drop, self.reasons_f1
-        ));
-        if let Some(g) = &self.grounding {
+        )));
+        if let Some(g) = self.grounding.as_ref().filter(|g| g.generated.overall.count > 0) {
             lines.push(format!(
                 "On the reason masks, the attention's peak lies on the reason's region for {} of the {} correctly generated reasons, and {} of their attention falls inside it ({} and {} with the true sentences teacher-forced).",
                 pct(g.generated.overall.pointing),
@@ -406,6 +422,9 @@ impl AuditReport {
             s += &c.table();
             s += "\n";
         }
+        if let Some(why) = &self.counterfactual_not_available {
+            s += &format!("counterfactuals: not available: {why}\n\n");
+        }
         if let Some(m) = &self.methods {
             s += &m.table();
             s += "\n";
@@ -437,14 +456,17 @@ impl AuditReport {
             "\n{:<30} {:>7} {:>10} {:>10} {:>11} {:>11}\n",
             "masking cells", "reasons", "attended", "random", "lp drop att", "lp drop rnd"
         );
+        // A figure over no reason is shown as "–", never as 0.
+        let over = |v: f64, n: usize| if n > 0 && v.is_finite() { format!("{v:.3}") } else { "–".into() };
+        let (m, r) = (&i.masked_pixels, &i.random_pixels);
         s += &format!(
-            "{:<30} {:>7} {:>10.3} {:>10.3} {:>11.3} {:>11.3}\n",
+            "{:<30} {:>7} {:>10} {:>10} {:>11} {:>11}\n",
             "all (share removed)",
-            i.masked_pixels.count,
-            i.masked_pixels.removed,
-            i.random_pixels.removed,
-            i.masked_pixels.log_prob_drop,
-            i.random_pixels.log_prob_drop
+            m.count,
+            over(m.removed, m.count),
+            over(r.removed, r.count),
+            over(m.log_prob_drop, m.count),
+            over(r.log_prob_drop, r.count)
         );
         s += &format!(
             "{:<30} {:>7} {:>10} {:>10}\n",
@@ -455,19 +477,26 @@ impl AuditReport {
         );
         for ((name, m), (_, r)) in i.masked_pixels.per_reason.iter().zip(&i.random_pixels.per_reason) {
             s += &format!(
-                "  {:<28} {:>7} {:>10.3} {:>10.3} {:>11.3} {:>11.3}\n",
-                name, m.count, m.removed, r.removed, m.log_prob_drop, r.log_prob_drop
+                "  {:<28} {:>7} {:>10} {:>10} {:>11} {:>11}\n",
+                name,
+                m.count,
+                over(m.removed, m.count),
+                over(r.removed, r.count),
+                over(m.log_prob_drop, m.count),
+                over(r.log_prob_drop, r.count)
             );
         }
         let d = &self.deletion;
-        s += &format!(
-            "\ndeletion curves over {} reasons: AUC attention order {:.3} {}, random order {:.3} {}\n",
-            d.count,
-            d.attention_auc,
-            interval(d.attention_auc_ci95),
-            d.random_auc,
-            interval(d.random_auc_ci95)
-        );
+        s += &match d.count {
+            0 => "\ndeletion curves: no reason was generated, none drawn\n".to_string(),
+            n => format!(
+                "\ndeletion curves over {n} reasons: AUC attention order {:.3} {}, random order {:.3} {}\n",
+                d.attention_auc,
+                interval(d.attention_auc_ci95),
+                d.random_auc,
+                interval(d.random_auc_ci95)
+            ),
+        };
         s += "\n";
         for line in &self.verdict {
             s += line;
@@ -475,6 +504,14 @@ impl AuditReport {
         }
         s
     }
+}
+
+/// A missing section as JSON: `{"not_available": why}`.
+fn not_available<S: serde::Serializer>(why: &Option<String>, s: S) -> std::result::Result<S::Ok, S::Error> {
+    use serde::ser::SerializeMap;
+    let mut map = s.serialize_map(Some(1))?;
+    map.serialize_entry("not_available", why)?;
+    map.end()
 }
 
 /// An interval as text, "[0.120, 0.180]", or "–" when none was computed.

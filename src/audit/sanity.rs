@@ -23,6 +23,7 @@
 
 use super::counterfactual::{put_estimate, shown, Estimate};
 use crate::describe::decode_config;
+use crate::eval::evidence::{shortfall, MIN_FRAMES, MIN_ITEMS};
 use crate::eval::stats::{spearman, ssim, weighted_ratio, Bootstrap};
 use crate::models::decode::{score, Sentence};
 use crate::models::{Attend, RiaModel};
@@ -211,14 +212,18 @@ impl SanityTally {
             .map(|r| r.spearman.ci95.map_or(r.spearman.value, |c| c[0]))
             .fold(f64::INFINITY, f64::min);
         let below = |r: &SanityRow| r.spearman.ci95.map_or(r.spearman.value, |c| c[1]) < band_low;
-        let passes = (self.references > 0).then(|| rows[..split].iter().all(below));
-        SanityFigures {
+        let mut figures = SanityFigures {
             frames: self.frames(),
             band_low: (self.references > 0).then_some(band_low),
-            passes,
+            passes: (self.references > 0).then(|| rows[..split].iter().all(below)),
             randomized: rows[..split].to_vec(),
             references: rows[split..].to_vec(),
+        };
+        // Judged on too little, the checks neither pass nor fail.
+        if figures.shortfall().is_some() {
+            figures.passes = None;
         }
+        figures
     }
 }
 
@@ -273,6 +278,13 @@ impl Serialize for SanityFigures {
 }
 
 impl SanityFigures {
+    /// Why the checks cannot be judged, if they cannot: too few frames for their
+    /// intervals, or too few words compared (eval/evidence.rs).
+    pub fn shortfall(&self) -> Option<String> {
+        let words = self.randomized.first().map_or(0, |r| r.spearman.count);
+        shortfall(self.frames, MIN_FRAMES, "frames").or_else(|| shortfall(words, MIN_ITEMS, "words compared"))
+    }
+
     pub fn table(&self) -> String {
         let mut s = format!(
             "sanity checks on {} frames: each model's attention for the trained model's words against the trained model's\n{:<34} {:>22} {:>22} {:>22}\n",
@@ -291,6 +303,9 @@ impl SanityFigures {
     }
 
     pub fn verdict(&self) -> String {
+        if let Some(short) = self.shortfall() {
+            return format!("Sanity checks: too little evidence for a verdict ({short}). Cannot judge.");
+        }
         let (Some(low), Some(passes)) = (self.band_low, self.passes) else {
             return "Sanity checks: the attention's similarity to the trained model's falls as the model is randomized from the top down (the table), but without an independently trained reference model (--sanity-reference) there is no band to judge it against.".to_string();
         };

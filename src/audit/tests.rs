@@ -99,6 +99,7 @@ fn demo_audit(batch: usize) -> (Vec<Sample>, AuditReport) {
         scenes: Some(&scenes),
         references: vec![shipped("demo-reference.safetensors")],
         label_randomized: Some(shipped("demo-permuted.safetensors")),
+        data: None,
     };
     let report = audit(&model, &mut store, &samples, &vocab, &cfg, inputs).unwrap();
     (samples, report)
@@ -175,7 +176,9 @@ fn the_audit_covers_its_frames_in_every_section_whatever_the_batch() {
     let keys: Vec<&str> = sanity.randomized.iter().map(|r| r.key.as_str()).collect();
     assert_eq!((keys[0], *keys.last().unwrap()), ("decoder_output_and_attention", "label_randomized"));
     assert_eq!(sanity.references.len(), 1);
-    assert!(sanity.passes.is_some() && sanity.band_low.is_some(), "a reference: a band to judge against");
+    assert!(sanity.band_low.is_some(), "a reference: a band to judge against");
+    assert_eq!(sanity.passes, None, "on 3 frames the checks cannot be judged");
+    assert!(sanity.verdict().contains("3 frames, and a verdict needs at least 19"), "{}", sanity.verdict());
     // Three frames then one: the same report.
     let (_, other) = demo_audit(3);
     close(&serde_json::to_value(&whole).unwrap(), &serde_json::to_value(&other).unwrap(), "batch 3");

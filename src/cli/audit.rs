@@ -94,6 +94,7 @@ pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
     let scenes = crate::data::synthetic::load_scenes(&args.on.data)?;
     let inputs = AuditInputs {
         scenes: scenes.as_ref(),
+        data: Some(&args.on.data),
         references: sanity_models(&args.sanity_reference)?,
         label_randomized: sanity_models(args.sanity_label_randomized.as_slice())?.pop(),
     };

@@ -81,6 +81,9 @@ pub fn run(args: &CompareArgs) -> Result<()> {
         a.len(),
         args.bootstrap
     );
+    if let Some(short) = crate::eval::evidence::shortfall(a.len(), crate::eval::evidence::MIN_FRAMES, "frames") {
+        println!("Too few frames to tell the two apart: {short}. Every figure's verdict is \"cannot judge\".\n");
+    }
     print!("{}", table(&diffs));
     if let Some(path) = &args.json {
         crate::io::write_json(path, &diffs)?;

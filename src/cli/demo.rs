@@ -172,6 +172,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     };
     let inputs = AuditInputs {
         scenes: scenes.as_ref(),
+        data: Some(&data),
         references: load(REFERENCE)?.into_iter().collect(),
         label_randomized: load(PERMUTED)?,
     };
@@ -205,7 +206,9 @@ fn summary(report: &EvalReport, audited: &AuditReport) -> String {
         report.images,
         crate::explain::html::eval_table(report)
     );
-    if let Some(g) = &report.grounding {
+    if report.grounding.as_ref().is_some_and(|g| g.overall.count == 0) {
+        s += " Attention grounding: not measured (no reason was generated correctly).";
+    } else if let Some(g) = &report.grounding {
         s += &format!(
             " Attention grounding: {:.1} % of a reason's attention inside its mask, pointing accuracy {:.3}.",
             100.0 * g.overall.mass,

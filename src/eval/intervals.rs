@@ -11,6 +11,7 @@
 use super::metrics::{corpus_bleu_of, f1_scores_weighted};
 use super::report::{EvalReport, Prediction};
 use super::stats::{percentile, Bootstrap};
+use super::evidence::{CANNOT_JUDGE, MIN_FRAMES};
 use crate::error::{Error, Result};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -82,7 +83,8 @@ pub struct Difference {
     pub difference: f64,
     pub difference_ci95: Option<[f64; 2]>,
     pub a_higher_share: f64,
-    /// "a is higher", "b is higher", or "no difference shown" (the interval holds 0).
+    /// "a is higher", "b is higher", "no difference shown" (the interval holds 0), or
+    /// "cannot judge" (fewer frames than `evidence::MIN_FRAMES`).
     pub verdict: &'static str,
 }
 
@@ -177,6 +179,7 @@ pub fn compare_runs(a: &Runs, b: &Runs, boot: &Bootstrap) -> Result<Vec<Differen
             let ci = interval(&diffs);
             let higher = runs.iter().filter(|(x, y)| x[f] > y[f]).count() as f64 / runs.len().max(1) as f64;
             let verdict = match ci {
+                _ if a.frames() < MIN_FRAMES => CANNOT_JUDGE,
                 Some([lo, _]) if lo > 0.0 => "a is higher",
                 Some([_, hi]) if hi < 0.0 => "b is higher",
                 _ => "no difference shown",
@@ -248,12 +251,25 @@ mod tests {
         let back = compare(&bad, &good, &Bootstrap::default()).unwrap();
         let back_f1 = back.iter().find(|d| d.figure == "reasons.f1").unwrap();
         assert_eq!((back_f1.verdict, back_f1.a_higher_share), ("b is higher", 0.0));
-        // On 12 frames, whatever each verdict is, it is the interval's.
-        for d in compare(&frames(12, 0), &frames(12, 3), &Bootstrap::default()).unwrap() {
+        // On 24 frames, whatever each verdict is, it is the interval's.
+        for d in compare(&frames(24, 0), &frames(24, 3), &Bootstrap::default()).unwrap() {
             let clears = d.difference_ci95.is_some_and(|[lo, hi]| lo > 0.0 || hi < 0.0);
             assert_eq!(clears, d.verdict != "no difference shown", "{d:?}");
             assert!((0.0..=1.0).contains(&d.a_higher_share), "{d:?}");
         }
+    }
+
+    /// Below `evidence::MIN_FRAMES` frames no comparison is judged, however far apart
+    /// the figures: on one frame every resample is that frame, and its "interval" is a point.
+    #[test]
+    fn too_few_frames_cannot_be_judged() {
+        for n in [1, 18] {
+            for d in compare(&frames(n, 0), &frames(n, 1), &Bootstrap::default()).unwrap() {
+                assert_eq!(d.verdict, "cannot judge", "{n} frames: {d:?}");
+            }
+        }
+        let diffs = compare(&frames(19, 0), &frames(19, 1), &Bootstrap::default()).unwrap();
+        assert!(diffs.iter().any(|d| d.verdict == "a is higher"), "19 frames, every one of B's wrong: {diffs:?}");
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! (bootstrap intervals, rank correlation, SSIM) figures are read with.
 
 pub mod baselines;
+pub mod evidence;
 pub mod grounding;
 pub mod intervals;
 pub mod metrics;

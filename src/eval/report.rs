@@ -248,6 +248,11 @@ impl EvalReport {
     pub fn table(&self) -> String {
         let mut s = String::new();
         s += &format!("{} images\n\n", self.images);
+        if let Some(short) = crate::eval::evidence::shortfall(self.images, crate::eval::evidence::MIN_FRAMES, "frames") {
+            s += &format!(
+                "Too few frames to tell figures apart: {short}; the intervals below are too wide to tell one model from another or from a baseline.\n\n"
+            );
+        }
         s += &format!(
             "{:<16} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8}\n",
             "", "BLEU-4", "corpus", "F1", "mF1", "microF1", "act F1", "act mF1"
@@ -423,7 +428,8 @@ pub(crate) mod tests {
         assert_eq!(class("obstacles on the right lane"), ["0.000", "1", "0", "0", "1"]);
         assert!(table.contains("(mF1 is over the classes with support in these images"), "{table}");
         assert!(table.contains("\n1 generated pieces were no reason's phrase"), "{table}");
-        assert!(!table.contains("intervals") && !table.contains("blind baselines"), "none attached yet");
+        assert!(!table.contains("95 % intervals") && !table.contains("blind baselines"), "none attached yet");
+        assert!(table.contains("Too few frames to tell figures apart: 3 frames, and a verdict needs at least 19"), "{table}");
 
         // With baselines (chosen on a training split of {1} twice and {3}): their rows, then
         // the model's margin over the best of each figure.

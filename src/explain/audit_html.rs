@@ -109,13 +109,16 @@ fn methods_section(a: &AuditReport) -> String {
             opt(&s.counterfactual_top_cause)
         );
     }
-    h += &format!(
-        "</table>\n<p>Integrated gradients at {} points: the attributions sum to the output's change within 5 % for {:.0} % of the reasons \
-         (median error {:.1} %).</p>\n",
-        m.ig_steps,
-        100.0 * m.ig_complete_share,
-        100.0 * m.ig_completeness_median
-    );
+    h += &match m.ig_completeness_median.is_finite() {
+        true => format!(
+            "</table>\n<p>Integrated gradients at {} points: the attributions sum to the output's change within 5 % for {:.0} % of the reasons \
+             (median error {:.1} %).</p>\n",
+            m.ig_steps,
+            100.0 * m.ig_complete_share,
+            100.0 * m.ig_completeness_median
+        ),
+        false => "</table>\n<p>Integrated gradients: completeness not measured (no reason was explained).</p>\n".to_string(),
+    };
     h
 }
 

@@ -408,7 +408,7 @@ fn run_seed(
         writeln!(log, "auditing the explanations of {} test frames", cfg.audit_count.min(test.len())).ok();
         let frames: Vec<_> = test.iter().take(cfg.audit_count).cloned().collect();
         let scenes = crate::data::synthetic::load_scenes(&cfg.data)?;
-        let inputs = crate::audit::AuditInputs { scenes: scenes.as_ref(), ..Default::default() };
+        let inputs = crate::audit::AuditInputs { scenes: scenes.as_ref(), data: Some(&cfg.data), ..Default::default() };
         let audited =
             audit(&model, &mut store, &frames, &vocab, &AuditConfig { seed, ..AuditConfig::default() }, inputs)?;
         crate::io::write_json(&audit_path, &audited)?;

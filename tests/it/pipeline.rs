@@ -111,7 +111,9 @@ fn generate_train_resume_evaluate_explain() {
     }
     // An evaluation compared with itself differs by exactly 0, figure by figure.
     let (ok, out, err) = ria(&["compare", s(&json), s(&json), "--bootstrap", "100"]);
-    assert!(ok && out.matches("no difference shown").count() == 8 && out.contains("+0.000 … +0.000"), "{out}{err}");
+    // On 5 test frames, too few to tell two evaluations apart: every figure says so.
+    assert!(ok && out.matches("cannot judge").count() == 8 && out.contains("+0.000 … +0.000"), "{out}{err}");
+    assert!(out.contains("Too few frames to tell the two apart: 5 frames, and a verdict needs at least 19"), "{out}");
     let (ok, _, err) = ria(&["compare", s(&json), s(&run.join("config.json"))]);
     assert!(!ok && err.contains("config.json: no \"predictions\""), "{err}");
     // The evaluated split is all that is read: without the training frames' images, the
@@ -298,7 +300,9 @@ fn audit_writes_every_figure_under_its_stable_key() {
     ]);
     assert!(ok, "{out}{err}");
     assert!(out.contains("sanity checks on 6 frames") && out.contains("Sanity checks "), "{out}");
-    assert!(out.contains("masking the cells") && out.contains("faithful"), "{out}");
+    assert!(out.contains("masking the cells"), "{out}");
+    // Six frames are too few for any verdict (eval/evidence.rs): each says so.
+    assert!(out.contains("Cannot judge") && !out.contains("are faithful") && !out.contains("not faithful"), "{out}");
     assert!(out.contains("counterfactuals of 6 frames") && out.contains("Removing a reason's cause"), "{out}");
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert!(report["generated_reasons"].as_u64().unwrap() > 0, "the model wrote no reason: nothing was tested");
@@ -378,7 +382,7 @@ fn audit_writes_every_figure_under_its_stable_key() {
         assert!(sanity[stage].get("ssim_ci95").is_some() && sanity[stage].get("top_cell").is_some(), "sanity.{stage}");
     }
     assert!(sanity["references"][0]["spearman"].is_number());
-    assert!(sanity["passes"].is_boolean());
+    assert!(sanity["passes"].is_null(), "6 frames: the sanity checks neither pass nor fail");
     // A reference that cannot be read is named.
     let (ok, _, err) = ria(&[
         "audit",
@@ -391,7 +395,7 @@ fn audit_writes_every_figure_under_its_stable_key() {
     ]);
     assert!(!ok && err.contains("nowhere"), "{err}");
     std::fs::remove_dir_all(&others).unwrap();
-    assert!(["faithful", "partly faithful", "not faithful"].contains(&report["faithfulness"].as_str().unwrap()));
+    assert_eq!(report["faithfulness"], "cannot judge");
     // A frame that is not its stored scene re-rendered is refused, by name.
     let frame = data.join("lastframe/data/synthetic_000039.jpg");
     let mut bytes = std::fs::read(&frame).unwrap();

@@ -116,6 +116,7 @@ fn audited(root: &Path, row: &Row, seed: u64, models: &[PathBuf], permuted: &Pat
         scenes: scenes.as_ref(),
         references: models.iter().enumerate().filter(|(k, _)| *k != me).map(|(_, p)| load(p)).collect(),
         label_randomized: Some(load(permuted)),
+        data: Some(&data),
     };
     // The method comparison is tabled for the demo's and the paper's rows only.
     let methods_frames = if row.name == "demo" || row.name == "paper" { 40 } else { 0 };

@@ -64,20 +64,71 @@ fn the_counterfactual_figures_are_the_rates_worked_by_hand() {
     assert!(lo <= 0.5 && 0.5 <= hi);
 }
 
+/// The tally's frames, each `times` times: the same rates (and the same Spearman: the
+/// ranks of repeated pairs are an affine map of the ranks), over `times` as many items,
+/// enough for a verdict at 40 (80 reasons, 120 invariance edits, 160 pairs).
+fn repeated(t: &CounterfactualTally, times: usize) -> CounterfactualTally {
+    let frames = (0..times).flat_map(|_| t.frames.iter().cloned()).collect();
+    CounterfactualTally { frames, shown_frames: 0 }
+}
+
+fn verdict_of(t: &CounterfactualTally) -> &'static str {
+    let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
+    repeated(t, 40).figures(&names, &Bootstrap::default()).verdict().0
+}
+
 #[test]
 fn the_verdict_needs_every_bar() {
-    let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
     let mut t = tally();
-    assert_eq!(t.figures(&names, &Bootstrap::default()).verdict().0, "partly faithful");
+    assert_eq!(verdict_of(&t), "partly faithful");
     // Every reason flips, nothing else moves, the ranking is right: faithful.
     t.frames[0].causal[1].flipped = true;
     t.frames[0].causal[1].collateral = false;
     t.frames[0].invariance[1].1 = false;
     t.frames[0].object_drop = vec![vec![3.0, 0.0], vec![0.1, 2.0]];
-    assert_eq!(t.figures(&names, &Bootstrap::default()).verdict().0, "faithful");
+    assert_eq!(verdict_of(&t), "faithful");
     // One collateral flip in three counterfactuals is over the 2 % bar.
     t.frames[1].causal[0].collateral = true;
-    assert_eq!(t.figures(&names, &Bootstrap::default()).verdict().0, "partly faithful");
+    assert_eq!(verdict_of(&t), "partly faithful");
+}
+
+/// Below the minimums of eval/evidence.rs the verdict is "cannot judge", naming each
+/// count and its minimum; a reason class with fewer cases is reported, not judged.
+#[test]
+fn too_little_evidence_is_said_not_judged() {
+    let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
+    let mut t = tally();
+    t.frames[0].causal[1].flipped = true;
+    t.frames[0].causal[1].collateral = false;
+    t.frames[0].invariance[1].1 = false;
+    t.frames[0].object_drop = vec![vec![3.0, 0.0], vec![0.1, 2.0]];
+    let (word, lines) = t.figures(&names, &Bootstrap::default()).verdict();
+    assert_eq!(word, "cannot judge", "a perfect record on 2 reasons proves nothing");
+    let last = lines.last().unwrap();
+    for needed in [
+        "2 generated true reasons whose cause was removed, and a verdict needs at least 19",
+        "3 invariance edits, and a verdict needs at least 19",
+        "4 (reason, cause) pairs on frames with several causes, and a verdict needs at least 123",
+    ] {
+        assert!(last.contains(needed), "{last}");
+    }
+    // Enough evidence overall, and one more reason class seen once, not flipped: it is
+    // named, not judged, and the verdict stands.
+    let mut big = repeated(&t, 40);
+    big.frames[0].causal.push(outcome(2, true, false, false, 0.1));
+    let f = big.figures(&names, &Bootstrap::default());
+    let (word, lines) = f.verdict();
+    assert_eq!(word, "faithful", "{lines:?}");
+    assert!(lines[0].contains("too few cases to judge on their own (fewer than 19): \"solid line on the left\" (0.0 % of 1)"), "{}", lines[0]);
+    // No reason generated at all: said so, and no figure printed as NaN.
+    let mut none = repeated(&t, 40);
+    none.frames.iter_mut().for_each(|f| f.causal.iter_mut().for_each(|c| c.generated = false));
+    none.frames.iter_mut().for_each(|f| f.object_drop.clear());
+    none.frames.iter_mut().for_each(|f| (f.reasons.clear(), f.attention.clear()).1);
+    let (word, lines) = none.figures(&names, &Bootstrap::default()).verdict();
+    assert_eq!(word, "cannot judge");
+    assert_eq!(lines[0], "No true reason was generated on these frames, so no cause's removal could be tested.");
+    assert!(lines.iter().all(|l| !l.contains("NaN")), "{lines:?}");
 }
 
 /// Maps need not sum to 1 (a post-hoc method's do not): a cause's mass is its share
@@ -202,13 +253,13 @@ fn the_table_shows_each_figure_with_its_interval_and_a_dash_for_none() {
 #[test]
 fn the_verdict_at_its_bars_edges() {
     let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
-    let f = tally().figures(&names, &Bootstrap { resamples: 0, seed: 1 });
+    let f = repeated(&tally(), 40).figures(&names, &Bootstrap { resamples: 0, seed: 1 });
     assert_eq!((f.flip_rate.value, f.verdict().0), (0.5, "partly faithful"));
     let (_, lines) = f.verdict();
     assert_eq!(lines.len(), 4);
-    assert!(lines[0].starts_with("Removing a reason's cause from the scene (the generator renders the same scene without it) removed the reason in 50.0 % of 2 cases (95 % interval –); the lowest reason, \"no lane on the right\", 0.0 %."), "{}", lines[0]);
-    assert!(lines[1].starts_with("Other reasons changed in 33.3 % of those counterfactuals, and some reason changed under 33.3 % of the edits"), "{}", lines[1]);
-    assert!(lines[2].contains("Spearman 0.80 over 4 (reason, cause) pairs, and the most attended cause is the most effective one for 100.0 % of the reasons; the removed reason's attention on its region went from 80.0 % on the frame to 20.0 %"), "{}", lines[2]);
+    assert!(lines[0].starts_with("Removing a reason's cause from the scene (the generator renders the same scene without it) removed the reason in 50.0 % of 80 cases (95 % interval –); the lowest reason, \"no lane on the right\", 0.0 %."), "{}", lines[0]);
+    assert!(lines[1].starts_with("Other reasons changed in 33.3 % of those counterfactuals, and some reason changed under 33.3 % of the 120 edits"), "{}", lines[1]);
+    assert!(lines[2].contains("Spearman 0.800 over 160 (reason, cause) pairs, and the most attended cause is the most effective one for 100.0 % of the reasons; the removed reason's attention on its region went from 80.0 % on the frame to 20.0 %"), "{}", lines[2]);
     let with = |spearman: f64, flip: f64| {
         let mut g = f.clone();
         g.attention_spearman.value = spearman;

@@ -145,7 +145,11 @@ fn the_figures_are_the_ratios_and_order_statistics_of_the_scores() {
 }
 
 fn figures(values: [[f64; 5]; 4], ci: Option<f64>) -> MethodFigures {
-    let e = |v: f64| Estimate { value: v, ci95: ci.map(|w| [v - w, v + w]), count: 10 };
+    figures_over(values, ci, 200)
+}
+
+fn figures_over(values: [[f64; 5]; 4], ci: Option<f64>, count: usize) -> MethodFigures {
+    let e = |v: f64| Estimate { value: v, ci95: ci.map(|w| [v - w, v + w]), count };
     MethodFigures {
         frames: 10,
         per_method: Method::ALL
@@ -203,6 +207,13 @@ fn the_verdict_compares_the_attention_with_the_best_other_method_per_figure() {
     assert!(v.contains(&format!("deletion AUC: attention 0.300, best post-hoc ({}) 0.150: the post-hoc method is better, beyond the intervals", keys[2])), "{v}");
     assert!(v.contains(&format!("insertion AUC: attention 0.800, best post-hoc ({}) 0.950: the post-hoc method is better, beyond the intervals", keys[1])), "{v}");
     assert!(v.contains(&format!("Spearman with the counterfactual Δ log p: attention 0.700, best post-hoc ({}) 0.850: the post-hoc method is better", keys[3])), "{v}");
+    // Over 18 reasons and pairs, nothing is judged; over 19 reasons and 122 pairs, the
+    // pixel figures are and the Spearman is not.
+    let v = figures_over(values, Some(0.05), 18).verdict();
+    assert!(!v.contains("the attention is") && !v.contains("the post-hoc method is"), "{v}");
+    assert!(v.contains("pointing: cannot judge (18 items, and a verdict needs at least 19)"), "{v}");
+    let v = figures_over(values, Some(0.05), 122).verdict();
+    assert!(v.contains("pointing: attention 0.900") && v.contains("Δ log p: cannot judge (122 items, and a verdict needs at least 123)"), "{v}");
     // Wide intervals: ahead or behind, within them.
     let v = figures(values, Some(0.5)).verdict();
     assert!(

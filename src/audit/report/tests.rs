@@ -45,6 +45,7 @@ fn assembled(pixel: &PixelTally) -> AuditReport {
         pixel,
         bootstrap: &Bootstrap { resamples: 0, seed: 1 },
         counterfactual: None,
+        counterfactual_not_available: None,
         methods: None,
         sanity: None,
         robustness: None,
@@ -96,11 +97,13 @@ fn the_cell_masking_verdict_at_each_bar() {
     let pixel = PixelTally::new(6, 6, 3, 0.5);
     let mut r = assembled(&pixel);
     let (word, lines) = r.verdict_lines();
-    assert_eq!(word, "not faithful");
-    assert!(lines[0].starts_with("Masking the cells each reason's attention points at (the fewest holding half of it) made 0 % of the 0 generated reasons"), "{}", lines[0]);
-    assert_eq!(lines[1], "No reason was generated, so nothing could be tested.");
+    assert_eq!(word, "cannot judge", "no reason generated: nothing to judge");
+    assert_eq!(lines, ["Masking the attended cells: too little evidence for a verdict (0 generated reasons, and a verdict needs at least 19). Cannot judge."]);
+    r.interventions.masked_pixels.count = 18;
+    r.interventions.masked_pixels.removed = 1.0;
+    assert_eq!(r.verdict_lines().0, "cannot judge", "18 reasons, all removed: still too few");
     let mut verdict = |masked: f64, random: f64| {
-        r.interventions.masked_pixels.count = 10;
+        r.interventions.masked_pixels.count = 40;
         (r.interventions.masked_pixels.removed, r.interventions.random_pixels.removed) = (masked, random);
         r.verdict_lines().0
     };
@@ -112,10 +115,11 @@ fn the_cell_masking_verdict_at_each_bar() {
     assert_eq!(verdict(0.31, 0.2), "partly faithful");
     assert_eq!(verdict(0.4, 0.4), "not faithful");
     r.interventions.masked_pixels.attention_share = 0.3;
-    (r.deletion.attention_auc, r.deletion.random_auc) = (0.4, 0.6);
+    (r.deletion.attention_auc, r.deletion.random_auc, r.deletion.count) = (0.4, 0.6, 40);
+    r.generated_reasons = 40;
     let lines = r.verdict_lines().1;
-    assert!(lines[0].contains("(the fewest holding 30 % of it) made 40 % of the 10 generated reasons disappear; as many random cells made 40 % disappear."), "{}", lines[0]);
-    assert!(lines[2].starts_with("Deleting cells most attended first, a reason's probability falls sooner than in random order (area under the curve 0.400 against 0.600"), "{}", lines[2]);
+    assert!(lines[0].contains("(the fewest holding 30 % of it) made 40 % of the 40 generated reasons disappear; as many random cells made 40 % disappear."), "{}", lines[0]);
+    assert!(lines[2].starts_with("Deleting cells most attended first, a reason's probability falls sooner than in random order (area under the curve 0.400 against 0.600 over 40 reasons"), "{}", lines[2]);
     r.deletion.attention_auc = 0.6;
     assert!(r.verdict_lines().1[2].contains("falls no sooner"));
     assert!(r.verdict_lines().1[3].starts_with("Decoding again with the attention moved to other regions lowers reasons F1 by 1.000, with uniform attention by 1.000, with no context at all by 1.000 (from 1.000)."));
@@ -132,10 +136,11 @@ fn counterfactuals_decide_the_word_and_the_masking_is_secondary() {
         .figures(&names(), &Bootstrap { resamples: 0, seed: 1 });
     let (cf_word, cf_lines) = cf.verdict();
     r.counterfactual = Some(cf);
-    r.interventions.masked_pixels.count = 10;
+    r.interventions.masked_pixels.count = 40;
     (r.interventions.masked_pixels.removed, r.interventions.random_pixels.removed) = (0.9, 0.0);
     let (word, lines) = r.verdict_lines();
-    assert_eq!((cf_word, word.as_str()), ("not faithful", "not faithful"));
+    // The counterfactuals had nothing to judge; the masking alone decides nothing.
+    assert_eq!((cf_word, word.as_str()), ("cannot judge", "cannot judge"));
     assert_eq!(lines[..cf_lines.len()], cf_lines[..]);
     let next = &lines[cf_lines.len()..];
     assert!(next[0].starts_with("Secondary test (confounded: a masked half of a car still shows a car, and a blanked verge is no lane): masking the cells"), "{}", next[0]);
@@ -163,8 +168,8 @@ fn the_table_lists_every_section() {
         ["permuted", "0.000", "1.000", "–", &format!("{:.3}", r.interventions.permuted.log_prob_drop)]
     );
     assert_eq!(row("zero context")[2..4], ["0.000", "1.000"]);
-    assert_eq!(row("all (share removed)"), ["all", "(share", "removed)", "0", "0.000", "0.000", "0.000", "0.000"]);
-    assert!(t.contains("\ndeletion curves over 0 reasons: AUC attention order 0.000 –, random order 0.000 –\n"), "{t}");
+    assert_eq!(row("all (share removed)"), ["all", "(share", "removed)", "0", "–", "–", "–", "–"]);
+    assert!(t.contains("\ndeletion curves: no reason was generated, none drawn\n"), "{t}");
     assert_eq!(lines.iter().filter(|l| l.starts_with("  no lane on the left ")).count(), 1);
     assert!(t.ends_with(&format!("{}\n", r.verdict.last().unwrap())));
     assert_eq!(interval(Some([0.12, 0.18])), "[0.120, 0.180]");
@@ -233,6 +238,7 @@ fn a_partial_intervention_drops_the_f1_it_loses_and_each_reason_its_mean() {
         pixel: &pixel,
         bootstrap: &bootstrap,
         counterfactual: None,
+        counterfactual_not_available: None,
         methods: None,
         sanity: None,
         robustness: None,
