@@ -260,6 +260,13 @@ impl Familiarity {
         (KEY.to_string(), serde_json::to_string(self).expect("the statistics serialize"))
     }
 
+    /// Each frame's warning (None: like the training frames), for normalized frames
+    /// [B, 3, H, W] as the model reads them: what every output that carries an
+    /// explanation carries beside it.
+    pub fn warnings(&self, model: &RiaModel, store: &mut ParamStore<f32>, frames: Tensor<f32>) -> Vec<Option<String>> {
+        describe(model, store, frames).iter().map(|d| self.warning(self.distances(d))).collect()
+    }
+
     /// The warning for an image at these distances, or None when it is like the
     /// training frames.
     pub fn warning(&self, [df, dp, dl]: [f64; 3]) -> Option<String> {

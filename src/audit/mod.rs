@@ -104,6 +104,9 @@ pub struct AuditInputs<'a> {
     pub scenes: Option<&'a HashMap<String, Scene>>,
     /// The data set's folder, named where its scenes are missing.
     pub data: Option<&'a std::path::Path>,
+    /// The audited model's training-frame statistics (`crate::familiarity`): each frame
+    /// unlike them is warned, and the report counts them.
+    pub familiarity: Option<&'a crate::familiarity::Familiarity>,
     /// Independently trained models of the same setup (their names and weights): the
     /// sanity checks' reference band.
     pub references: Vec<(String, RiaModel, ParamStore<f32>)>,
@@ -265,7 +268,17 @@ pub fn audit(
         methods,
         sanity,
     };
-    Ok(AuditReport::assemble(&t.names, samples.len(), &t.base, parts, t.images))
+    let mut report = AuditReport::assemble(&t.names, samples.len(), &t.base, parts, t.images);
+    if inputs.familiarity.is_some() {
+        report.warned_frames = Some(report.per_image.iter().filter(|i| i.warning.is_some()).count());
+        if let Some(n) = report.warned_frames.filter(|&n| n > 0) {
+            report.verdict.push(format!(
+                "{n} of the {} frames are unlike the frames the model was trained on (each frame's warning is in per_image): their explanations say little, whatever the figures above.",
+                report.images
+            ));
+        }
+    }
+    Ok(report)
 }
 
 /// One batch of frames (the first is frame `first` of the audited set): decoded, judged
@@ -323,10 +336,15 @@ fn audit_batch(
         let batch = methods::Batch { frames: &frames, sentences: &sentences, reasons: &reasons, masks: &masks, truth };
         m.run(model, store, vocab, &batch, cfg.batch)?;
     }
+    let warnings = match inputs.familiarity {
+        Some(f) => f.warnings(model, store, frames.clone()),
+        None => vec![None; chunk.len()],
+    };
     let per_image = t.pixel.run(model, store, vocab, &frames, &sentences, &reasons, first, cfg)?;
-    for (k, sample) in chunk.iter().enumerate() {
-        let image =
+    for (k, (sample, warning)) in chunk.iter().zip(warnings).enumerate() {
+        let mut image =
             ImageAudit::new(sample, vocab, &sentences[k], &reasons[k], &per_image[k], masks[k].as_ref(), t.grid);
+        image.warning = warning;
         t.images.push(image);
     }
     Ok(())

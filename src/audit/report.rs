@@ -180,6 +180,9 @@ pub struct ImageAudit {
     pub file_name: String,
     pub sentence: String,
     pub reasons: Vec<ReasonAudit>,
+    /// The frame's warning for being unlike the training frames, when checked.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub warning: Option<String>,
 }
 
 impl ImageAudit {
@@ -215,7 +218,12 @@ impl ImageAudit {
                 }
             })
             .collect();
-        ImageAudit { file_name: sample.file_name.clone(), sentence: vocab.sentence(&sentence.tokens), reasons }
+        ImageAudit {
+            file_name: sample.file_name.clone(),
+            sentence: vocab.sentence(&sentence.tokens),
+            reasons,
+            warning: None,
+        }
     }
 }
 
@@ -247,7 +255,12 @@ pub struct AuditReport {
     /// scenes filmed under each shift.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub robustness: Option<RobustnessFigures>,
-    /// The verdict in one word: "faithful", "partly faithful" or "not faithful".
+    /// With the model's training-frame statistics: how many frames were warned as
+    /// unlike them (each frame's warning is in `per_image`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub warned_frames: Option<usize>,
+    /// The verdict in one word: "faithful", "partly faithful", "not faithful" or
+    /// "cannot judge".
     pub faithfulness: String,
     /// What the figures say, in plain words.
     pub verdict: Vec<String>,
@@ -316,6 +329,7 @@ impl AuditReport {
             methods: parts.methods,
             sanity: parts.sanity,
             robustness: parts.robustness,
+            warned_frames: None,
             faithfulness: String::new(),
             verdict: Vec::new(),
             per_image,
@@ -353,7 +367,10 @@ impl AuditReport {
         }
         let too_few = shortfall(m.count, MIN_ITEMS, "generated reasons");
         let (masking_word, masking_line) = if let Some(short) = &too_few {
-            (CANNOT_JUDGE, format!("Masking the attended cells: too little evidence for a verdict ({short}). Cannot judge."))
+            (
+                CANNOT_JUDGE,
+                format!("Masking the attended cells: too little evidence for a verdict ({short}). Cannot judge."),
+            )
         } else if m.removed >= 0.5 && m.removed >= r.removed + 0.3 {
             ("faithful", "Removing what the attention points at changes the decision far more than removing random parts of the frame: by this test the attention marks the evidence the decisions rest on, and the explanations are faithful.".to_string())
         } else if m.removed > r.removed + 0.1 {

@@ -100,6 +100,7 @@ fn demo_audit(batch: usize) -> (Vec<Sample>, AuditReport) {
         references: vec![shipped("demo-reference.safetensors")],
         label_randomized: Some(shipped("demo-permuted.safetensors")),
         data: None,
+        familiarity: None,
     };
     let report = audit(&model, &mut store, &samples, &vocab, &cfg, inputs).unwrap();
     (samples, report)

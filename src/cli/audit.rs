@@ -92,9 +92,12 @@ pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
     let cfg = args.config()?;
     let (model, mut store, vocab, set) = args.on.load(args.count, false)?;
     let scenes = crate::data::synthetic::load_scenes(&args.on.data)?;
+    let checkpoint = crate::models::RiaModel::checkpoint_file(&args.on.weights)?;
+    let familiarity = crate::familiarity::Familiarity::of_checkpoint(&checkpoint)?;
     let inputs = AuditInputs {
         scenes: scenes.as_ref(),
         data: Some(&args.on.data),
+        familiarity: familiarity.as_ref(),
         references: sanity_models(&args.sanity_reference)?,
         label_randomized: sanity_models(args.sanity_label_randomized.as_slice())?.pop(),
     };

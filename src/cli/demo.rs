@@ -140,7 +140,11 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         subset.len(),
         test.len() - subset.len()
     );
+    let familiarity = crate::familiarity::Familiarity::of_checkpoint(&weights)?;
     let mut report = evaluate(&model, &mut store, &subset, &vocab, 16, 1)?;
+    if let Some(f) = &familiarity {
+        report.attach_warnings(&model, &mut store, &subset, f, 16)?;
+    }
     let (train_labels, _) = crate::data::bddoia::load_labels(&data, "train", vocab.set, true)?;
     report.attach_baselines(&vocab, &train_labels, 200, args.seed);
     crate::eval::intervals::attach_intervals(&mut report, &Default::default());
@@ -173,6 +177,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let inputs = AuditInputs {
         scenes: scenes.as_ref(),
         data: Some(&data),
+        familiarity: familiarity.as_ref(),
         references: load(REFERENCE)?.into_iter().collect(),
         label_randomized: load(PERMUTED)?,
     };
@@ -191,7 +196,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         curves: Some(run_dir.join("curves.png")),
         beam: 1,
         method: crate::attribution::Method::Attention,
-        familiarity: crate::familiarity::Familiarity::of_checkpoint(&weights)?,
+        familiarity,
     };
     let (path, _) = write_report(&model, &mut store, &vocab, &items, Some(&audited), &cfg)?;
     println!("\ndemo finished in {:.0} s; open {}", start.elapsed().as_secs_f64(), path.display());

@@ -95,7 +95,12 @@ pub fn run(args: &ExplainArgs) -> Result<()> {
             Some(data) => crate::data::synthetic::load_scenes(data)?,
             None => None,
         };
-        let inputs = AuditInputs { scenes: scenes.as_ref(), data: args.data.as_deref(), ..AuditInputs::default() };
+        let inputs = AuditInputs {
+            scenes: scenes.as_ref(),
+            data: args.data.as_deref(),
+            familiarity: familiarity.as_ref(),
+            ..AuditInputs::default()
+        };
         Some(audit(&model, &mut store, &labelled, &vocab, &AuditConfig::default(), inputs)?)
     };
     let cfg = ReportConfig {

@@ -8,10 +8,10 @@
 //! evaluations, so what the two have in common (a hard frame is hard for both) cancels:
 //! the interval of the difference is narrower than the two intervals side by side.
 
+use super::evidence::{CANNOT_JUDGE, MIN_FRAMES};
 use super::metrics::{corpus_bleu_of, f1_scores_weighted};
 use super::report::{EvalReport, Prediction};
 use super::stats::{percentile, Bootstrap};
-use super::evidence::{CANNOT_JUDGE, MIN_FRAMES};
 use crate::error::{Error, Result};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -222,6 +222,7 @@ mod tests {
                     malformed: Vec::new(),
                     bleu4: crate::eval::metrics::sentence_bleu(&c, &r),
                     bleu_counts: bleu_counts(&c, &r),
+                    warning: None,
                     decoded: Default::default(),
                 }
             })

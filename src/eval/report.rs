@@ -32,6 +32,10 @@ pub struct Prediction {
     /// The sentence's BLEU-4 against the label's, and its share of corpus BLEU.
     pub bleu4: f64,
     pub bleu_counts: BleuCounts,
+    /// The warning the frame gets for being unlike the model's training frames
+    /// (`crate::familiarity`), when the checkpoint holds their statistics.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warning: Option<String>,
     #[serde(skip)]
     pub decoded: Sentence,
 }
@@ -60,6 +64,10 @@ pub struct EvalReport {
     /// What predictors that never look at the images score on these frames' labels.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub baselines: Option<Baselines>,
+    /// How many frames were warned as unlike the training frames (each prediction holds
+    /// its warning); None where the checkpoint holds no statistics to check with.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub warned_frames: Option<usize>,
     pub predictions: Vec<Prediction>,
 }
 
@@ -145,6 +153,7 @@ pub fn predict(samples: &[&Sample], vocab: &Vocabulary, explanations: Vec<Explan
             malformed: e.malformed,
             bleu4: f64::NAN,
             bleu_counts: BleuCounts::default(),
+            warning: None,
             decoded: e.sentence,
         })
         .collect()
@@ -201,11 +210,35 @@ pub fn report(
         malformed: predictions.iter().map(|p| p.malformed.len()).sum(),
         grounding,
         baselines: None,
+        warned_frames: None,
         predictions,
     })
 }
 
 impl EvalReport {
+    /// Each frame's warning for being unlike the training frames `familiarity` describes
+    /// (the frames `samples`, the report's, in order), `batch` frames at a time.
+    pub fn attach_warnings(
+        &mut self,
+        model: &RiaModel,
+        store: &mut ParamStore<f32>,
+        samples: &[Sample],
+        familiarity: &crate::familiarity::Familiarity,
+        batch: usize,
+    ) -> Result<()> {
+        let (h, w) = (model.cfg.image_h, model.cfg.image_w);
+        let mut warnings = Vec::with_capacity(samples.len());
+        for chunk in samples.chunks(batch.max(1)) {
+            let refs: Vec<&Sample> = chunk.iter().collect();
+            warnings.extend(familiarity.warnings(model, store, load_images(&refs, h, w)?));
+        }
+        for (p, w) in self.predictions.iter_mut().zip(warnings) {
+            p.warning = w;
+        }
+        self.warned_frames = Some(self.predictions.iter().filter(|p| p.warning.is_some()).count());
+        Ok(())
+    }
+
     /// The blind baselines of these frames' labels, the constants chosen on `train`'s
     /// (eval/baselines.rs).
     pub fn attach_baselines(&mut self, vocab: &Vocabulary, train: &[Vec<bool>], draws: usize, seed: u64) {
@@ -248,7 +281,14 @@ impl EvalReport {
     pub fn table(&self) -> String {
         let mut s = String::new();
         s += &format!("{} images\n\n", self.images);
-        if let Some(short) = crate::eval::evidence::shortfall(self.images, crate::eval::evidence::MIN_FRAMES, "frames") {
+        if let Some(n) = self.warned_frames.filter(|&n| n > 0) {
+            s += &format!(
+                "warning: {n} of the {} frames are unlike the frames the model was trained on (each prediction in the JSON holds its warning): their explanations say little\n\n",
+                self.images
+            );
+        }
+        if let Some(short) = crate::eval::evidence::shortfall(self.images, crate::eval::evidence::MIN_FRAMES, "frames")
+        {
             s += &format!(
                 "Too few frames to tell figures apart: {short}; the intervals below are too wide to tell one model from another or from a baseline.\n\n"
             );
@@ -429,7 +469,10 @@ pub(crate) mod tests {
         assert!(table.contains("(mF1 is over the classes with support in these images"), "{table}");
         assert!(table.contains("\n1 generated pieces were no reason's phrase"), "{table}");
         assert!(!table.contains("95 % intervals") && !table.contains("blind baselines"), "none attached yet");
-        assert!(table.contains("Too few frames to tell figures apart: 3 frames, and a verdict needs at least 19"), "{table}");
+        assert!(
+            table.contains("Too few frames to tell figures apart: 3 frames, and a verdict needs at least 19"),
+            "{table}"
+        );
 
         // With baselines (chosen on a training split of {1} twice and {3}): their rows, then
         // the model's margin over the best of each figure.

@@ -5,6 +5,8 @@
 //! - `reasons_figure`: one tile per generated reason with its pooled attention (the mean
 //!   of its words' maps), the outline of the reason's ground-truth mask when there is one
 //!   (cyan), and the cells the audit masked (white boxes), with what was found below.
+//! - `with_warning`: either figure under the warning an image unlike the training frames
+//!   gets, so that the figure carries it wherever it goes.
 
 use crate::data::masks::ReasonMasks;
 use crate::draw::colormap::{outline, overlay};
@@ -115,6 +117,20 @@ pub fn titled_reasons(frame: &RgbImage, title: &str, tiles: &[ReasonTile<'_>], g
     canvas.blit(&reasons, 0, title_h + frame.height() as usize + MARGIN);
     canvas.to_rgb8()
 }
+
+/// A figure with a warning above it: the warning's text in red on a pale band across the
+/// figure's width (wrapped to it), text at `scale`.
+pub fn with_warning(figure: &RgbImage, warning: &str, scale: usize) -> RgbImage {
+    let width = figure.width() as usize;
+    let lines = wrap(warning, width - 2 * MARGIN, scale).len();
+    let band = lines * LINE_HEIGHT * scale + 2 * MARGIN;
+    let mut canvas = Canvas::new(width, band + figure.height() as usize, [1.0, 0.93, 0.93]);
+    paragraph(&mut canvas, MARGIN as f32, MARGIN as f32, warning, width - 2 * MARGIN, WARNING_INK, scale);
+    canvas.blit(figure, 0, band);
+    canvas.to_rgb8()
+}
+
+const WARNING_INK: [f32; 3] = [0.75, 0.08, 0.08];
 
 fn resize(img: &RgbImage, w: usize, h: usize) -> RgbImage {
     image::imageops::resize(img, w as u32, h as u32, image::imageops::FilterType::Triangle)

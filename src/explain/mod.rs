@@ -21,7 +21,7 @@ use crate::params::ParamStore;
 use crate::pool::BufferPool;
 use crate::tape::Tape;
 use crate::tensor::Tensor;
-use figure::{reasons_figure, titled_reasons, words_figure, ReasonTile};
+use figure::{reasons_figure, titled_reasons, with_warning, words_figure, ReasonTile};
 use std::path::{Path, PathBuf};
 
 /// Points of integrated gradients' path when a report draws them.
@@ -89,17 +89,14 @@ pub fn explain(
             explanation.sentence.attention = word_maps(model, store, &frame, &explanation.sentence, method, IG_STEPS);
         }
         let audit = audit.filter(|_| method == Method::Attention);
-        let mut explained = draw_explanation(model, vocab, item, &rgb, explanation, k, out, audit)?;
-        if let Some(f) = familiarity {
-            let described = crate::familiarity::describe(model, store, frame);
-            explained.warning = f.warning(f.distances(&described[0]));
-        }
-        done.push(explained);
+        let warning = familiarity.and_then(|f| f.warnings(model, store, frame).remove(0));
+        done.push(draw_explanation(model, vocab, item, &rgb, explanation, (k, warning), out, audit)?);
     }
     Ok(done)
 }
 
-/// Writes the two figures of one explained image.
+/// Writes the two figures of image `k`, each with its warning drawn above it (a figure
+/// shared alone still carries it).
 #[allow(clippy::too_many_arguments)]
 fn draw_explanation(
     model: &RiaModel,
@@ -107,7 +104,7 @@ fn draw_explanation(
     item: &Item,
     rgb: &image::RgbImage,
     e: Explanation,
-    k: usize,
+    (k, warning): (usize, Option<String>),
     out: &Path,
     audit: Option<&AuditReport>,
 ) -> Result<Explained> {
@@ -126,13 +123,18 @@ fn draw_explanation(
     let text = if e.text.is_empty() { "(no reason)" } else { &e.text };
     let caption = format!("{text} → {}", action_text(vocab, &e.actions));
     let name = format!("{k:04}_{stem}.png");
-    write_png(&out.join(&name), &words_figure(&shown, &words, &e.sentence.attention, grid, &caption, zoom))?;
+    let warned = |figure: image::RgbImage| match &warning {
+        Some(w) => with_warning(&figure, w, zoom),
+        None => figure,
+    };
+    let words_png = words_figure(&shown, &words, &e.sentence.attention, grid, &caption, zoom);
+    write_png(&out.join(&name), &warned(words_png))?;
     let file_name = item.image.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let audited = audit.and_then(|a| a.per_image.iter().find(|i| i.file_name == file_name)).map(|a| &a.reasons[..]);
     let masks = item.mask.as_deref().map(ReasonMasks::load).transpose()?;
     let reasons_name = format!("{k:04}_{stem}_reasons.png");
     let tiles = reason_tiles(vocab, &e.sentence, item, masks.as_ref(), audited, grid, (&shown, zoom));
-    write_png(&out.join(&reasons_name), &tiles)?;
+    write_png(&out.join(&reasons_name), &warned(tiles))?;
     Ok(Explained {
         image: item.image.clone(),
         sentence: e.text,
@@ -141,7 +143,7 @@ fn draw_explanation(
         truth: item.truth.clone(),
         figure: name,
         reasons_figure: reasons_name,
-        warning: None,
+        warning,
     })
 }
 

@@ -77,9 +77,54 @@ fn explain_warns_on_images_unlike_the_training_frames_and_not_on_held_out_ones()
     let second = odd.join("r2");
     let (ok, out, _) = ria(&["explain", "--weights", s(&run), "--out", s(&second), s(&frames[0])]);
     assert!(ok && !out.contains("warning"), "{out}");
+    warning_goes_with_every_output(&run, &odd, &held, &frames[0]);
     for d in [train_data, run, held, odd] {
         std::fs::remove_dir_all(d).unwrap();
     }
+}
+
+/// The warning travels with the explanation: drawn above both of explain's figures (a
+/// figure shared alone still carries it, and an unwarned one has no band), printed by
+/// trace, held per frame in eval's and the audit's JSON with the count of warned frames.
+fn warning_goes_with_every_output(run: &Path, odd: &Path, held: &Path, held_frame: &Path) {
+    let band = [255, 237, 237];
+    for figure in ["report/0000_noise.png", "report/0000_noise_reasons.png"] {
+        let png = image::open(odd.join(figure)).unwrap().to_rgb8();
+        assert_eq!(png.get_pixel(0, 0).0, band, "{figure} carries the warning's band");
+        let red = png.pixels().take(png.width() as usize * 40).filter(|p| p.0[0] > 150 && p.0[1] < 60).count();
+        assert!(red > 50, "{figure}: the warning's red text ({red} pixels)");
+    }
+    let calm =
+        std::fs::read_dir(odd.join("r2")).unwrap().flatten().find(|e| e.path().extension().is_some_and(|x| x == "png"));
+    let calm = image::open(calm.unwrap().path()).unwrap().to_rgb8();
+    assert_eq!(calm.get_pixel(0, 0).0, [255, 255, 255], "an unwarned figure has no band");
+    let (ok, out, err) = ria(&["trace", "--weights", s(run), "--image", s(&odd.join("noise.png"))]);
+    assert!(
+        ok && out.contains("noise.png: warning: this image is unlike the frames the model was trained on"),
+        "{out}{err}"
+    );
+    let (ok, out, _) = ria(&["trace", "--weights", s(run), "--image", s(held_frame)]);
+    assert!(ok && !out.contains("warning"), "{out}");
+    // eval and audit on the held-out frames: each frame's warning (if any) in the JSON,
+    // and their count.
+    let (eval_json, audit_json) = (odd.join("eval.json"), odd.join("audit.json"));
+    let (ok, out, err) = ria(&["eval", "--weights", s(run), "--data", s(held), "--json", s(&eval_json)]);
+    assert!(ok, "{out}{err}");
+    let eval: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&eval_json).unwrap()).unwrap();
+    let predictions = eval["predictions"].as_array().unwrap();
+    let warned = predictions.iter().filter(|p| p.get("warning").is_some()).count();
+    assert_eq!(eval["warned_frames"].as_u64(), Some(warned as u64), "{}", eval["warned_frames"]);
+    let args = ["audit", "--weights", s(run), "--data", s(held), "--methods-count", "0", "--sanity-count", "0"];
+    let (ok, out, err) = ria(&[&args[..], &["--json", s(&audit_json)]].concat());
+    assert!(ok, "{out}{err}");
+    let audit: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&audit_json).unwrap()).unwrap();
+    let warned = audit["per_image"].as_array().unwrap().iter().filter(|p| p.get("warning").is_some()).count();
+    assert_eq!(audit["warned_frames"].as_u64(), Some(warned as u64));
+    assert!(
+        audit["warned_frames"].as_u64().unwrap() <= 1,
+        "held-out frames are rarely warned: {}",
+        audit["warned_frames"]
+    );
 }
 
 /// Writes the statistics of the demo's training frames into `weights/demo.safetensors`

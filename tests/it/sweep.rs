@@ -117,6 +117,7 @@ fn audited(root: &Path, row: &Row, seed: u64, models: &[PathBuf], permuted: &Pat
         references: models.iter().enumerate().filter(|(k, _)| *k != me).map(|(_, p)| load(p)).collect(),
         label_randomized: Some(load(permuted)),
         data: Some(&data),
+        familiarity: None,
     };
     // The method comparison is tabled for the demo's and the paper's rows only.
     let methods_frames = if row.name == "demo" || row.name == "paper" { 40 } else { 0 };

@@ -119,7 +119,12 @@ fn too_little_evidence_is_said_not_judged() {
     let f = big.figures(&names, &Bootstrap::default());
     let (word, lines) = f.verdict();
     assert_eq!(word, "faithful", "{lines:?}");
-    assert!(lines[0].contains("too few cases to judge on their own (fewer than 19): \"solid line on the left\" (0.0 % of 1)"), "{}", lines[0]);
+    assert!(
+        lines[0]
+            .contains("too few cases to judge on their own (fewer than 19): \"solid line on the left\" (0.0 % of 1)"),
+        "{}",
+        lines[0]
+    );
     // No reason generated at all: said so, and no figure printed as NaN.
     let mut none = repeated(&t, 40);
     none.frames.iter_mut().for_each(|f| f.causal.iter_mut().for_each(|c| c.generated = false));

@@ -213,7 +213,11 @@ fn the_verdict_compares_the_attention_with_the_best_other_method_per_figure() {
     assert!(!v.contains("the attention is") && !v.contains("the post-hoc method is"), "{v}");
     assert!(v.contains("pointing: cannot judge (18 items, and a verdict needs at least 19)"), "{v}");
     let v = figures_over(values, Some(0.05), 122).verdict();
-    assert!(v.contains("pointing: attention 0.900") && v.contains("Δ log p: cannot judge (122 items, and a verdict needs at least 123)"), "{v}");
+    assert!(
+        v.contains("pointing: attention 0.900")
+            && v.contains("Δ log p: cannot judge (122 items, and a verdict needs at least 123)"),
+        "{v}"
+    );
     // Wide intervals: ahead or behind, within them.
     let v = figures(values, Some(0.5)).verdict();
     assert!(
