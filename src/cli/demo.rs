@@ -79,30 +79,49 @@ pub fn demo_config(data: &Path, out: &Path, epochs: usize, seed: u64) -> TrainCo
         // Attention supervised by the reason masks: without it, where the attention
         // points changes from seed to seed (docs/explain.md, weights/README.md).
         attention_supervision: 1.0,
+        // Each counterfactual pair (ria generate --twins) in one batch: the frames differ
+        // in one object and one reason, which keeps the other reasons still when a cause
+        // goes (docs/explain.md §10).
+        pair_twins: true,
         seed,
         force: true,
         ..TrainConfig::default()
     }
 }
 
-/// Step 1: the scenes, at the preset's frame size (the default's is the model's input).
-fn generate_scenes(args: &DemoArgs, data: &Path) -> Result<()> {
-    let (height, width) = match args.preset {
+/// The demo's scenes (also how weights/demo.safetensors's were made): at the preset's
+/// frame size (the default's is the model's input), every frame filmed by a camera of its
+/// own (another resolution resized, brightness, contrast, blur, noise, JPEG quality:
+/// `ria generate --vary-camera`), every second training frame its predecessor with one
+/// cause removed (`--twins`).
+pub fn demo_data(count: usize, seed: u64, preset: Preset) -> GenerateConfig {
+    let (height, width) = match preset {
         Preset::Default => FRAME,
         Preset::BddOia => crate::data::synthetic::preset::FRAME,
     };
-    println!("1/4 generating {} synthetic scenes of {height}×{width} in {}", args.count, data.display());
-    let generate = GenerateConfig {
-        count: args.count,
-        seed: args.seed,
+    GenerateConfig {
+        count,
+        seed,
         width,
         height,
         overwrite: true,
         counterfactuals: false,
-        twins: false,
-        preset: args.preset,
+        twins: true,
+        preset,
         vary_camera: true,
-    };
+    }
+}
+
+/// Step 1: the scenes.
+fn generate_scenes(args: &DemoArgs, data: &Path) -> Result<()> {
+    let generate = demo_data(args.count, args.seed, args.preset);
+    println!(
+        "1/4 generating {} synthetic scenes of {}×{}, each filmed by a camera of its own, in {}",
+        args.count,
+        generate.height,
+        generate.width,
+        data.display()
+    );
     crate::data::synthetic::generate_into(data, &generate)?;
     Ok(())
 }
@@ -118,7 +137,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let (data, run_dir) = (out.join("data"), out.join("run"));
     generate_scenes(args, &data)?;
     println!(
-        "\n2/4 training (MobileNetV2 ×0.35 encoder fine-tuned end to end, gated decoder, attention supervised) in {}",
+        "\n2/4 training (MobileNetV2 ×0.35 encoder fine-tuned end to end, gated decoder, attention supervised, counterfactual pairs batched together) in {}",
         run_dir.display()
     );
     let cfg = demo_config(&data, &run_dir, args.epochs, args.seed);

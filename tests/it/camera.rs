@@ -1,7 +1,7 @@
 //! The camera sweep behind weights/README.md's and docs/explain.md's robustness tables:
-//! the demo's settings trained on frames of one fixed camera (the scenes as rendered at
-//! 128 × 224) and on frames each filmed by its own camera (`ria generate --vary-camera`,
-//! what `ria demo` trains on), three seeds each, every model audited on the test split
+//! the demo's model trained on the demo's data (`demo_data`: every frame filmed by its
+//! own camera, counterfactual pairs in one batch) and, as the baseline, on the same
+//! scenes as rendered at 128 × 224 without pairs, three seeds each, every model audited on the test split
 //! of seed 4711 under each condition a camera brings: filmed at 128 × 224, 180 × 320,
 //! 360 × 640 and 720 × 1280 (the loader resizing each to the model's input), and the
 //! `bdd-oia` preset's dash-cam frames. About an hour on two cores, so ignored by default:
@@ -11,13 +11,13 @@
 //! ```
 //!
 //! Runs and audits already in the folder are reused (a run's `config.json` must match).
-//! The varied rows' seed-2022 model is `ria demo`'s (weights/demo.safetensors), seed 7's
+//! The demo rows' seed-2022 model is `ria demo`'s (weights/demo.safetensors), seed 7's
 //! is weights/demo-reference.safetensors; the permuted-label model of seed 2022
 //! (weights/demo-permuted.safetensors) is trained here too.
 
 use crate::sweep::{at, min, phrases, spread, trained};
 use ria::audit::{audit, AuditConfig, AuditInputs};
-use ria::cli::demo::{demo_config, FRAME};
+use ria::cli::demo::{demo_config, demo_data, FRAME};
 use ria::data::bddoia::{load_named_split, MissingImages, SplitMode};
 use ria::data::synthetic::{generate_into, load_scenes, GenerateConfig, Preset, Shift};
 use ria::models::RiaModel;
@@ -40,7 +40,7 @@ const CONDITIONS: [(&str, Preset, (usize, usize), usize); 5] = [
 
 /// The shifts the audit's robustness section applies to the 128 × 224 condition's scenes.
 pub const SHIFTS: &str =
-    "size=180x320,size=720x1280,brightness=0.6,brightness=1.5,contrast=0.6,blur=1.5,blur=3,jpeg=20,noise=0.06,pitch=0.05";
+    "size=180x320,size=720x1280,brightness=0.6,brightness=1.5,contrast=0.6,blur=1.5,blur=3,jpeg=20,noise=0.06,noise=0.15,pitch=0.05";
 
 fn generated(dir: PathBuf, cfg: GenerateConfig) -> PathBuf {
     if !dir.join("scenes.jsonl").exists() {
@@ -49,21 +49,32 @@ fn generated(dir: PathBuf, cfg: GenerateConfig) -> PathBuf {
     dir
 }
 
-/// The training data of a seed: the demo's 3,000 scenes of 128 × 224, one camera or many.
-fn training_data(root: &Path, seed: u64, vary_camera: bool) -> PathBuf {
-    let name = format!("data-{seed}{}", if vary_camera { "-varied" } else { "" });
-    let cfg = GenerateConfig {
-        count: 3000,
-        seed,
-        width: FRAME.1,
-        height: FRAME.0,
-        overwrite: true,
-        counterfactuals: false,
-        twins: false,
-        preset: Preset::Default,
-        vary_camera,
+/// The training data of a seed: the demo's 3,000 scenes (`demo_data`: every frame its
+/// own camera, counterfactual pairs), or the same scenes of 128 × 224 as the scene
+/// renders them, without pairs.
+fn training_data(root: &Path, seed: u64, demo: bool) -> PathBuf {
+    let cfg = match demo {
+        true => demo_data(3000, seed, Preset::Default),
+        false => GenerateConfig {
+            count: 3000,
+            seed,
+            width: FRAME.1,
+            height: FRAME.0,
+            overwrite: true,
+            counterfactuals: false,
+            twins: false,
+            preset: Preset::Default,
+            vary_camera: false,
+        },
     };
-    generated(root.join(name), cfg)
+    generated(root.join(format!("data-{seed}{}", if demo { "-demo" } else { "" })), cfg)
+}
+
+/// A row's settings: the demo's, or the same without pairs on the fixed-camera frames.
+fn row_config(root: &Path, row: &str, seed: u64, demo: bool) -> ria::train::config::TrainConfig {
+    let mut cfg = demo_config(&training_data(root, seed, demo), &root.join(row).join(seed.to_string()), 10, seed);
+    cfg.pair_twins = demo;
+    cfg
 }
 
 fn condition_data(root: &Path, (name, preset, (h, w), count): (&str, Preset, (usize, usize), usize)) -> PathBuf {
@@ -121,26 +132,16 @@ fn camera_sweep() {
     let root = PathBuf::from(std::env::var("RIA_CAMERA_SWEEP").unwrap_or_else(|_| "/tmp/ria-camera-sweep".into()));
     std::fs::create_dir_all(&root).unwrap();
     let mut rows: Vec<(&str, Vec<PathBuf>)> = Vec::new();
-    for (row, vary) in [("fixed", false), ("varied", true)] {
-        let models = SEEDS
-            .iter()
-            .map(|&seed| {
-                trained(demo_config(
-                    &training_data(&root, seed, vary),
-                    &root.join(row).join(seed.to_string()),
-                    10,
-                    seed,
-                ))
-            })
-            .collect();
+    for (row, demo) in [("fixed", false), ("demo", true)] {
+        let models = SEEDS.iter().map(|&seed| trained(row_config(&root, row, seed, demo))).collect();
         rows.push((row, models));
     }
-    let mut permuted =
-        demo_config(&training_data(&root, 2022, true), &root.join("varied-permuted").join("2022"), 3, 2022);
+    let mut permuted = row_config(&root, "demo-permuted", 2022, true);
+    permuted.epochs = 3;
     permuted.permute_labels = true;
     eprintln!("the permuted-label model: {}", trained(permuted).display());
 
-    println!("\n| condition | cameras in training | reasons F1 | lowest reason's flip rate (worst seed) | collateral | invariance | attention–Δ Spearman | verdicts |");
+    println!("\n| condition | training | reasons F1 | lowest reason's flip rate (worst seed) | collateral | invariance | attention–Δ Spearman | verdicts |");
     println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
     let mut per_seed = Vec::new();
     for (k, condition) in CONDITIONS.iter().enumerate() {
@@ -188,7 +189,7 @@ fn camera_sweep() {
 
 /// The robustness section of the 128 × 224 condition's audits, per shift and row.
 fn robustness_table(root: &Path, rows: &[(&str, Vec<PathBuf>)]) {
-    println!("\n| shift | cameras in training | reasons F1 | flip rate | collateral | invariance | Spearman | map stability | max-sensitivity |");
+    println!("\n| shift | training | reasons F1 | flip rate | collateral | invariance | Spearman | map stability | max-sensitivity |");
     println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for shift in Shift::parse_list(SHIFTS).unwrap() {
         for (row, _) in rows {

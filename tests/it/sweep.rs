@@ -173,7 +173,7 @@ fn explanation_sweep() {
             .map(|&seed| {
                 let mut cfg =
                     demo_config(&data(&root, seed, false), &root.join("permuted").join(seed.to_string()), 3, seed);
-                cfg.permute_labels = true;
+                (cfg.permute_labels, cfg.pair_twins) = (true, false);
                 let mut changed = cfg.clone();
                 (row.change)(&mut changed);
                 if changed.feature_stride != cfg.feature_stride {
@@ -193,6 +193,8 @@ fn explanation_sweep() {
             .map(|&seed| {
                 let out = root.join(row.name).join(seed.to_string());
                 let mut cfg = demo_config(&data(&root, seed, row.twins), &out, 10, seed);
+                // The rows are on fixed-camera frames, pairs only where the row says.
+                cfg.pair_twins = row.twins;
                 (row.change)(&mut cfg);
                 trained(cfg)
             })

@@ -196,8 +196,10 @@ pub fn generate_into(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport>
             },
             false => (original, None),
         };
+        // A twin is filmed by its original's camera: the pair differs in one object.
+        let filmed = if edit.is_some() { i - 1 } else { i };
         match cfg.vary_camera {
-            true => (shift::vary_camera(&scene, &mut camera_rng(cfg.seed, i)), edit),
+            true => (shift::vary_camera(&scene, &mut camera_rng(cfg.seed, filmed)), edit),
             false => (scene, edit),
         }
     };

@@ -119,28 +119,38 @@ impl Shift {
     }
 }
 
-/// The ranges `ria generate --vary-camera` draws each frame's camera from: filmed at 1 to
-/// 5.625 times the frame's size (a log-uniform scale: 128 × 224 to 720 × 1280 for the
-/// demo's frames), brightness 0.7–1.35, contrast 0.7–1.25, a blur of 0.3–1.5 pixels for
-/// 40 % of the frames, JPEG quality 30–95.
+/// The ranges `ria generate --vary-camera` draws each frame's camera from: a quarter of
+/// the frames filmed at the frame's size, the rest at 1 to 5.625 times it (a log-uniform
+/// scale: 128 × 224 to 720 × 1280 for the demo's frames); brightness 0.7–1.35, contrast
+/// 0.7–1.25, a blur of 0.3–1.5 pixels for 40 % of the frames, sensor noise raised by up
+/// to 0.06 for 40 %, JPEG quality 30–95.
+pub const VARIED_NATIVE: f64 = 0.25;
 pub const VARIED_SCALE: (f64, f64) = (1.0, 5.625);
 pub const VARIED_BRIGHTNESS: (f64, f64) = (0.7, 1.35);
 pub const VARIED_CONTRAST: (f64, f64) = (0.7, 1.25);
 pub const VARIED_BLUR: (f64, f64, f64) = (0.4, 0.3, 1.5);
+pub const VARIED_NOISE: (f64, f64) = (0.4, 0.06);
 pub const VARIED_JPEG: (usize, usize) = (30, 95);
 
-/// A scene filmed by a camera drawn from `rng` in the ranges above (its scene unchanged).
+/// A scene filmed by a camera drawn from `rng` in the ranges above (what it holds
+/// unchanged; the sensor noise is the lighting's, whose own seed draws it).
 pub fn vary_camera(scene: &Scene, rng: &mut Rng) -> Scene {
     let mut s = scene.clone();
     let c = &mut s.capture;
+    let native = rng.next_f64() < VARIED_NATIVE;
     let scale = rng.uniform(VARIED_SCALE.0.ln(), VARIED_SCALE.1.ln()).exp() as f32;
-    c.render_scale = (scale > 1.0).then_some(scale);
+    c.render_scale = (!native && scale > 1.0).then_some(scale);
     c.brightness = Some(rng.uniform(VARIED_BRIGHTNESS.0, VARIED_BRIGHTNESS.1) as f32);
     c.contrast = Some(rng.uniform(VARIED_CONTRAST.0, VARIED_CONTRAST.1) as f32);
     let blurred = rng.next_f64() < VARIED_BLUR.0;
     let sigma = rng.uniform(VARIED_BLUR.1, VARIED_BLUR.2) as f32;
     c.blur = if blurred { sigma } else { 0.0 };
     c.jpeg_quality = Some(rng.range(VARIED_JPEG.0, VARIED_JPEG.1) as u8);
+    let noisier = rng.next_f64() < VARIED_NOISE.0;
+    let extra = rng.uniform(0.0, VARIED_NOISE.1) as f32;
+    if noisier {
+        s.lighting.noise += extra;
+    }
     s
 }
 
@@ -238,7 +248,7 @@ mod tests {
     #[test]
     fn a_varied_camera_stays_in_its_ranges_and_keeps_the_scene() {
         let mut rng = Rng::new(4);
-        let mut blurred = 0;
+        let (mut blurred, mut noisier, mut native) = (0, 0, 0);
         for i in 0..200 {
             let scene = scene_for(6, i, 224, 128);
             let v = vary_camera(&scene, &mut rng);
@@ -248,10 +258,17 @@ mod tests {
             assert!((0.7..=1.35).contains(&c.brightness.unwrap()) && (0.7..=1.25).contains(&c.contrast.unwrap()));
             assert!((30..=95).contains(&c.jpeg_quality.unwrap()));
             blurred += (c.blur > 0.0) as usize;
+            native += c.render_scale.is_none() as usize;
+            let extra = v.lighting.noise - scene.lighting.noise;
+            assert!((0.0..=0.06).contains(&extra), "sensor noise raised by {extra}");
+            noisier += (extra > 0.0) as usize;
             let mut back = v.clone();
             back.capture = scene.capture.clone();
-            assert_eq!(back, scene, "only the capture changes");
+            back.lighting.noise = scene.lighting.noise;
+            assert_eq!(back, scene, "only the capture and the sensor noise change");
         }
         assert!((50..=110).contains(&blurred), "{blurred} of 200 blurred (40 %)");
+        assert!((50..=110).contains(&noisier), "{noisier} of 200 noisier (40 %)");
+        assert!((30..=70).contains(&native), "{native} of 200 filmed at the frame's size (25 %)");
     }
 }
