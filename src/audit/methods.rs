@@ -15,6 +15,8 @@
 //! Each figure is a mean over reasons with a bootstrap 95 % interval over frames.
 
 use super::counterfactual::{map_fidelity, put_estimate, shown, Estimate, FrameOutcome};
+use super::road::{self, RoadTally};
+use super::road_stream;
 use super::runs::{cell_edited_frames, run_variants, CellEdit};
 use super::GeneratedReason;
 use crate::attribution::{gradcam, input_x_gradient, integrated_gradients, Method, Target};
@@ -51,6 +53,9 @@ pub(crate) struct MethodTally {
     maps: Vec<Vec<Vec<Vec<f32>>>>,
     /// Integrated gradients' completeness error of every reason.
     completeness: Vec<f64>,
+    /// [method]: each map's ROAD curves (road.rs).
+    road: Vec<RoadTally>,
+    seed: u64,
 }
 
 /// One batch's frames as the comparison needs them.
@@ -69,7 +74,7 @@ pub(super) fn auc(x: &[f64], p: &[f64]) -> f64 {
 }
 
 impl MethodTally {
-    pub fn new(limit: usize, ig_steps: usize, deletion_steps: usize) -> Self {
+    pub fn new(limit: usize, ig_steps: usize, deletion_steps: usize, seed: u64) -> Self {
         let n = Method::ALL.len();
         MethodTally {
             limit,
@@ -78,6 +83,8 @@ impl MethodTally {
             scores: vec![Vec::new(); n],
             maps: vec![Vec::new(); n],
             completeness: Vec::new(),
+            road: vec![RoadTally::default(); n],
+            seed,
         }
     }
 
@@ -117,6 +124,20 @@ impl MethodTally {
             ig.into_iter().map(|g| g.map).collect(),
         ];
         let curves = self.curves(model, store, vocab, b, &targets, &per_method, batch)?;
+        let first = self.frames();
+        for (tally, maps) in self.road.iter_mut().zip(&per_method) {
+            let mut road = Vec::with_capacity(maps.len());
+            let mut at = 0;
+            for k in 0..take {
+                for (j, g) in b.reasons[k].iter().enumerate() {
+                    let stream = road_stream(self.seed, first + k, j);
+                    let tokens = &b.sentences[k].tokens[..];
+                    road.push(road::Target { frame: k, tokens, span: g.span.clone(), map: &maps[at], stream });
+                    at += 1;
+                }
+            }
+            tally.run(model, store, vocab, b.frames, &road, first, batch)?;
+        }
         let grid = model.cfg.feature_size();
         for (m, maps) in per_method.into_iter().enumerate() {
             let mut at = 0;
@@ -218,11 +239,15 @@ impl MethodTally {
                     let frames = &frames[..self.frames().min(frames.len())];
                     map_fidelity(b, frames, &|i| self.maps[m][i].clone())
                 });
+                let road = self.road[m].figures(b);
                 let scores = MethodScores {
                     pointing: est(m, &|s| s.pointing),
                     mass: est(m, &|s| s.mass),
                     deletion_auc: est(m, &|s| s.deletion),
                     insertion_auc: est(m, &|s| s.insertion),
+                    road_gap: road.gap,
+                    road_morf: road.morf,
+                    road_lerf: road.lerf,
                     counterfactual_spearman: fidelity.map(|f| f.0),
                     counterfactual_top_cause: fidelity.map(|f| f.1),
                 };
@@ -256,6 +281,10 @@ pub struct MethodScores {
     pub mass: Estimate,
     pub deletion_auc: Estimate,
     pub insertion_auc: Estimate,
+    /// ROAD (road.rs): LeRF − MoRF, and each order's mean probability.
+    pub road_gap: Estimate,
+    pub road_morf: Estimate,
+    pub road_lerf: Estimate,
     pub counterfactual_spearman: Option<Estimate>,
     pub counterfactual_top_cause: Option<Estimate>,
 }
@@ -267,6 +296,9 @@ impl Serialize for MethodScores {
         put_estimate(&mut m, "mass", &self.mass)?;
         put_estimate(&mut m, "deletion_auc", &self.deletion_auc)?;
         put_estimate(&mut m, "insertion_auc", &self.insertion_auc)?;
+        put_estimate(&mut m, "road_gap", &self.road_gap)?;
+        put_estimate(&mut m, "road_morf", &self.road_morf)?;
+        put_estimate(&mut m, "road_lerf", &self.road_lerf)?;
         if let Some(e) = &self.counterfactual_spearman {
             put_estimate(&mut m, "counterfactual_spearman", e)?;
         }
@@ -308,18 +340,19 @@ impl Serialize for MethodFigures {
 impl MethodFigures {
     pub fn table(&self) -> String {
         let mut s = format!(
-            "explanation methods on the first {} frames (95 % intervals over frames)\n{:<22} {:>22} {:>22} {:>22} {:>22} {:>22}\n",
-            self.frames, "method", "pointing", "mass", "deletion AUC (low)", "insertion AUC (high)", "Spearman with Δ log p"
+            "explanation methods on the first {} frames (95 % intervals over frames)\n{:<22} {:>22} {:>22} {:>22} {:>22} {:>22} {:>22}\n",
+            self.frames, "method", "pointing", "mass", "deletion AUC (low)", "insertion AUC (high)", "ROAD gap (high)", "Spearman with Δ log p"
         );
         for (name, m) in &self.per_method {
             let cf = m.counterfactual_spearman.as_ref().map_or("–".to_string(), shown);
             s += &format!(
-                "{:<22} {:>22} {:>22} {:>22} {:>22} {:>22}\n",
+                "{:<22} {:>22} {:>22} {:>22} {:>22} {:>22} {:>22}\n",
                 name,
                 shown(&m.pointing),
                 shown(&m.mass),
                 shown(&m.deletion_auc),
                 shown(&m.insertion_auc),
+                shown(&m.road_gap),
                 cf
             );
         }
@@ -340,11 +373,12 @@ impl MethodFigures {
     /// interval clears the attention's (or the attention's clears the best other's).
     pub fn verdict(&self) -> String {
         type Figure = fn(&MethodScores) -> Option<&Estimate>;
-        let figures: [(&str, bool, Figure); 5] = [
+        let figures: [(&str, bool, Figure); 6] = [
             ("pointing", true, |m| Some(&m.pointing)),
             ("mass in the mask", true, |m| Some(&m.mass)),
             ("deletion AUC", false, |m| Some(&m.deletion_auc)),
             ("insertion AUC", true, |m| Some(&m.insertion_auc)),
+            ("ROAD gap", true, |m| Some(&m.road_gap)),
             ("Spearman with the counterfactual Δ log p", true, |m| m.counterfactual_spearman.as_ref()),
         ];
         let mut parts = Vec::new();

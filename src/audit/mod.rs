@@ -17,9 +17,11 @@
 //! the same encoded regions; the pixel interventions encode their modified frames.
 
 mod counterfactual;
+mod imputation;
 mod methods;
 mod pixels;
 mod report;
+mod road;
 mod robustness;
 mod runs;
 mod sanity;
@@ -29,6 +31,7 @@ mod tests;
 pub use counterfactual::{CounterfactualFigures, Estimate, ReasonCounterfactual, ShownCounterfactual};
 pub use methods::{MethodFigures, MethodScores};
 pub use report::{AuditReport, DecodingFigures, DeletionFigures, PixelFigures, ReasonAudit};
+pub use road::RoadFigures;
 pub use robustness::{RobustnessFigures, ShiftFigures};
 pub use sanity::{SanityFigures, SanityRow};
 
@@ -78,6 +81,8 @@ pub struct AuditConfig {
     /// The robustness section's shifts (robustness.rs; empty: not run). They film the
     /// audited scenes again, so they need the data set's scenes.
     pub shifts: Vec<crate::data::synthetic::Shift>,
+    /// ROAD on the attention of this many of the first frames (road.rs; 0: not run).
+    pub road_frames: usize,
 }
 
 impl Default for AuditConfig {
@@ -92,6 +97,7 @@ impl Default for AuditConfig {
             ig_steps: 32,
             sanity_frames: 100,
             shifts: Vec::new(),
+            road_frames: 100,
         }
     }
 }
@@ -193,6 +199,7 @@ struct Tallies {
     pixel: PixelTally,
     counterfactual: Option<CounterfactualTally>,
     robustness: Option<RobustnessTally>,
+    road: Option<road::RoadTally>,
     methods: Option<MethodTally>,
     sanity: Option<sanity::SanityTally>,
     images: Vec<ImageAudit>,
@@ -229,8 +236,9 @@ pub fn audit(
         pixel: PixelTally::new(names.len(), grid.0 * grid.1, cfg.deletion_steps, cfg.mask_share),
         counterfactual: inputs.scenes.map(|_| CounterfactualTally::new(SHOWN_COUNTERFACTUALS)),
         robustness: None,
+        road: (cfg.road_frames > 0).then(road::RoadTally::default),
         methods: (cfg.methods_frames > 0)
-            .then(|| MethodTally::new(cfg.methods_frames, cfg.ig_steps, cfg.deletion_steps)),
+            .then(|| MethodTally::new(cfg.methods_frames, cfg.ig_steps, cfg.deletion_steps, cfg.seed)),
         sanity,
         images: Vec::with_capacity(samples.len()),
         names,
@@ -257,7 +265,9 @@ pub fn audit(
     let methods = t.methods.as_ref().filter(|m| m.frames() > 0).map(|m| m.figures(&cfg.bootstrap, cf_frames));
     let sanity = t.sanity.as_ref().filter(|s| s.frames() > 0).map(|s| s.figures(&cfg.bootstrap));
     let robustness = t.robustness.as_ref().map(|r| r.figures(&t.names, &cfg.bootstrap));
+    let road = t.road.as_ref().filter(|r| r.frames() > 0).map(|r| r.figures(&cfg.bootstrap));
     let parts = report::Parts {
+        road,
         robustness,
         grounding,
         decoding: &t.decoding,
@@ -328,6 +338,11 @@ fn audit_batch(
         }
     }
     let sentences: Vec<Sentence> = own.into_iter().map(|e| e.sentence).collect();
+    if let Some(r) = t.road.as_mut() {
+        let take = cfg.road_frames.saturating_sub(first).min(chunk.len());
+        let targets = road_targets(&sentences[..take], &reasons[..take], first, cfg.seed);
+        r.run(model, store, vocab, &frames, &targets, first, cfg.batch)?;
+    }
     if let Some(s) = t.sanity.as_mut() {
         s.run(&frames, &sentences, vocab);
     }
@@ -348,6 +363,29 @@ fn audit_batch(
         t.images.push(image);
     }
     Ok(())
+}
+
+/// ROAD's targets: every generated reason of the frames with its pooled attention, its
+/// noise stream named by the frame's place in the audit (`first` + k) and the reason's.
+pub(crate) fn road_targets<'a>(
+    sentences: &'a [Sentence],
+    reasons: &'a [Vec<GeneratedReason>],
+    first: usize,
+    seed: u64,
+) -> Vec<road::Target<'a>> {
+    let mut targets = Vec::new();
+    for (k, (s, rs)) in sentences.iter().zip(reasons).enumerate() {
+        for (j, g) in rs.iter().enumerate() {
+            let stream = road_stream(seed, first + k, j);
+            targets.push(road::Target { frame: k, tokens: &s.tokens, span: g.span.clone(), map: &g.pooled, stream });
+        }
+    }
+    targets
+}
+
+/// The imputation noise's stream of generated reason `j` of frame `frame` of the audit.
+pub(crate) fn road_stream(seed: u64, frame: usize, j: usize) -> u64 {
+    seed ^ (frame as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ (j as u64 + 1).wrapping_mul(0xD6E8_FEB8_6659_FD93)
 }
 
 /// A label as the sentence teacher forcing scores: without `<SOS>`, up to its `<EOS>`.

@@ -4,6 +4,7 @@
 use super::counterfactual::{CounterfactualFigures, ShownCounterfactual};
 use super::methods::MethodFigures;
 use super::pixels::{PixelOutcome, PixelTally};
+use super::road::RoadFigures;
 use super::robustness::RobustnessFigures;
 use super::sanity::SanityFigures;
 use super::{GeneratedReason, DECODING};
@@ -251,6 +252,10 @@ pub struct AuditReport {
     /// Whether the attention maps survive randomizing the model (Adebayo et al.).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sanity: Option<SanityFigures>,
+    /// ROAD on the attention (road.rs): removal by noisy linear imputation, most and
+    /// least attended cells first.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub road: Option<RoadFigures>,
     /// With `--shifts`: the counterfactual audit and the explanation's stability with the
     /// scenes filmed under each shift.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -281,6 +286,7 @@ pub(crate) struct Parts<'a> {
     pub methods: Option<MethodFigures>,
     pub sanity: Option<SanityFigures>,
     pub robustness: Option<RobustnessFigures>,
+    pub road: Option<RoadFigures>,
 }
 
 impl AuditReport {
@@ -329,6 +335,7 @@ impl AuditReport {
             methods: parts.methods,
             sanity: parts.sanity,
             robustness: parts.robustness,
+            road: parts.road,
             warned_frames: None,
             faithfulness: String::new(),
             verdict: Vec::new(),
@@ -392,6 +399,9 @@ impl AuditReport {
                 d.random_auc,
                 d.count
             ));
+        }
+        if let Some(r) = &self.road {
+            lines.push(r.verdict().1);
         }
         let i = &self.interventions;
         lines.extend((self.generated_reasons > 0).then(|| format!(
@@ -502,6 +512,10 @@ impl AuditReport {
                 over(m.log_prob_drop, m.count),
                 over(r.log_prob_drop, r.count)
             );
+        }
+        if let Some(r) = &self.road {
+            s += "\n";
+            s += &r.table();
         }
         let d = &self.deletion;
         s += &match d.count {

@@ -54,6 +54,10 @@ pub struct AuditArgs {
     /// Needs the data set's scenes.jsonl.
     #[arg(long)]
     pub shifts: Option<String>,
+    /// Run ROAD (removal by noisy linear imputation) on the attention of this many of the
+    /// first frames (0: not run).
+    #[arg(long, default_value_t = 100)]
+    pub road_count: usize,
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -83,6 +87,7 @@ impl AuditArgs {
             ig_steps: self.ig_steps,
             sanity_frames: self.sanity_count,
             shifts: self.shifts.as_deref().map(Shift::parse_list).transpose()?.unwrap_or_default(),
+            road_frames: self.road_count,
         })
     }
 }

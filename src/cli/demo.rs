@@ -174,7 +174,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     // The method comparison's integrated gradients cost 32 backward passes per reason: the
     // demo compares the methods on its first 40 test frames (the intervals say how far
     // that goes), the rest of the audit covers them all.
-    let audit_cfg = AuditConfig { seed: args.seed, methods_frames: 40, ..AuditConfig::default() };
+    let audit_cfg = AuditConfig { seed: args.seed, methods_frames: 40, road_frames: 40, ..AuditConfig::default() };
     // The sanity checks' band and data randomization: models of the demo's setup the
     // project ships (weights/README.md), trained with another seed and on permuted labels.
     let load = |name: &str| -> Result<Option<(String, RiaModel, crate::params::ParamStore<f32>)>> {

@@ -93,18 +93,19 @@ fn methods_section(a: &AuditReport) -> String {
         "<h3>The attention against post-hoc explanations</h3>\n<p>Each generated reason explained by the model's own attention \
          and by three post-hoc methods computed with the same tape, scored the same way on the first {} frames \
          (deletion: lower is better; the others: higher).</p>\n<table><tr><th>method</th><th>pointing</th><th>mass in mask</th>\
-         <th>deletion AUC</th><th>insertion AUC</th><th>Spearman with the counterfactual Δ log p</th><th>top cause</th></tr>\n",
+         <th>deletion AUC</th><th>insertion AUC</th><th>ROAD gap</th><th>Spearman with the counterfactual Δ log p</th><th>top cause</th></tr>\n",
         m.frames
     );
     for (name, s) in &m.per_method {
         let opt = |e: &Option<Estimate>| e.as_ref().map_or("–".to_string(), est);
         h += &format!(
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
+            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
             escape(&name.replace('_', " ")),
             est(&s.pointing),
             est(&s.mass),
             est(&s.deletion_auc),
             est(&s.insertion_auc),
+            est(&s.road_gap),
             opt(&s.counterfactual_spearman),
             opt(&s.counterfactual_top_cause)
         );

@@ -63,7 +63,7 @@ fn the_attentions_curves_and_grounding_are_their_definitions() {
     // The label of frame 0 says reason 0 only: reason 5 is generated but not true.
     let truth: Vec<&[bool]> = vec![&[true, false, false, false, false, false], &labels[1]];
     let batch = Batch { frames: &frames, sentences: &sentences, reasons: &reasons, masks: &masks, truth };
-    let mut tally = MethodTally::new(1, 2, 3);
+    let mut tally = MethodTally::new(1, 2, 3, 1);
     tally.run(&model, &mut store, &vocab, &batch, 4).unwrap();
     assert_eq!(tally.frames(), 1, "the limit: one frame");
     tally.run(&model, &mut store, &vocab, &batch, 4).unwrap();
@@ -110,7 +110,7 @@ fn the_attentions_curves_and_grounding_are_their_definitions() {
 /// figures are order statistics of the errors.
 #[test]
 fn the_figures_are_the_ratios_and_order_statistics_of_the_scores() {
-    let mut t = MethodTally::new(3, 8, 4);
+    let mut t = MethodTally::new(3, 8, 4, 1);
     let s = |p: f64, n: f64| FrameScores {
         pointing: (p, n),
         mass: (0.5 * p, n),
@@ -161,6 +161,10 @@ fn figures_over(values: [[f64; 5]; 4], ci: Option<f64>, count: usize) -> MethodF
                     mass: e(v[1]),
                     deletion_auc: e(v[2]),
                     insertion_auc: e(v[3]),
+                    // No ROAD figure: the verdict leaves it out.
+                    road_gap: e(f64::NAN),
+                    road_morf: e(f64::NAN),
+                    road_lerf: e(f64::NAN),
                     counterfactual_spearman: Some(e(v[4])),
                     counterfactual_top_cause: None,
                 };

@@ -49,6 +49,7 @@ fn assembled(pixel: &PixelTally) -> AuditReport {
         methods: None,
         sanity: None,
         robustness: None,
+        road: None,
     };
     AuditReport::assemble(&names(), 2, &base, parts, Vec::new())
 }
@@ -242,6 +243,7 @@ fn a_partial_intervention_drops_the_f1_it_loses_and_each_reason_its_mean() {
         methods: None,
         sanity: None,
         robustness: None,
+        road: None,
     };
     let r = AuditReport::assemble(&names(), 3, &base, parts, Vec::new());
     let u = &r.interventions.uniform;
