@@ -10,6 +10,7 @@ mod data;
 mod decode;
 mod distributed;
 mod docs;
+mod evidence;
 mod familiarity;
 mod faults;
 mod fidelity;
