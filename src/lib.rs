@@ -29,6 +29,7 @@ pub mod pool;
 pub mod precision;
 pub mod reproduce;
 pub mod rng;
+pub mod stability;
 pub mod tape;
 pub mod tensor;
 pub mod train;

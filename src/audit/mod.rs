@@ -279,14 +279,12 @@ pub fn audit(
         sanity,
     };
     let mut report = AuditReport::assemble(&t.names, samples.len(), &t.base, parts, t.images);
-    if inputs.familiarity.is_some() {
-        report.warned_frames = Some(report.per_image.iter().filter(|i| i.warning.is_some()).count());
-        if let Some(n) = report.warned_frames.filter(|&n| n > 0) {
-            report.verdict.push(format!(
-                "{n} of the {} frames are unlike the frames the model was trained on (each frame's warning is in per_image): their explanations say little, whatever the figures above.",
-                report.images
-            ));
-        }
+    report.warned_frames = Some(report.per_image.iter().filter(|i| i.warning.is_some()).count());
+    if let Some(n) = report.warned_frames.filter(|&n| n > 0) {
+        report.verdict.push(format!(
+            "{n} of the {} frames are warned: unlike the frames the model was trained on, or with an explanation that small changes of the image change (each frame's warning is in per_image); their explanations say little, whatever the figures above.",
+            report.images
+        ));
     }
     Ok(report)
 }
@@ -334,9 +332,11 @@ fn audit_batch(
         let frame_scenes = counterfactual::scenes_of(chunk, scenes)?;
         tally.run(model, store, vocab, chunk, &frame_scenes, &own, &reasons, cfg.batch)?;
         if let Some(r) = t.robustness.as_mut() {
-            r.run(model, store, vocab, chunk, &frame_scenes, &own, &reasons, cfg.batch)?;
+            r.run(model, store, vocab, chunk, &frame_scenes, &own, &reasons, inputs.familiarity, cfg.batch)?;
         }
     }
+    let seeds: Vec<u64> = chunk.iter().map(|s| crate::stability::seed_of(&s.image)).collect();
+    let warnings = crate::stability::warnings(model, store, vocab, inputs.familiarity, &frames, &own, &seeds);
     let sentences: Vec<Sentence> = own.into_iter().map(|e| e.sentence).collect();
     if let Some(r) = t.road.as_mut() {
         let take = cfg.road_frames.saturating_sub(first).min(chunk.len());
@@ -351,10 +351,7 @@ fn audit_batch(
         let batch = methods::Batch { frames: &frames, sentences: &sentences, reasons: &reasons, masks: &masks, truth };
         m.run(model, store, vocab, &batch, cfg.batch)?;
     }
-    let warnings = match inputs.familiarity {
-        Some(f) => f.warnings(model, store, frames.clone()),
-        None => vec![None; chunk.len()],
-    };
+
     let per_image = t.pixel.run(model, store, vocab, &frames, &sentences, &reasons, first, cfg)?;
     for (k, (sample, warning)) in chunk.iter().zip(warnings).enumerate() {
         let mut image =

@@ -11,7 +11,11 @@
 //!   reason's pooled attention map before and after; `max_sensitivity`, Quantus's
 //!   MaxSensitivity (Yeh et al., *On the (in)fidelity and sensitivity of explanations*,
 //!   NeurIPS 2019) with the shift as the perturbation: ‖α − α′‖₂ / ‖α‖₂, the largest over
-//!   the reason's words (each word's map explains that word).
+//!   the reason's words (each word's map explains that word);
+//! - whether the image checks warn where the explanation breaks (crate::stability): the
+//!   share of shifted frames warned (`warning_rate`; by the familiarity check alone and
+//!   by the stability check alone), beside the share whose reasons the shift changed
+//!   (`unstable_rate`).
 //!
 //! Each figure is a mean over frames' items with its bootstrap 95 % interval over frames.
 
@@ -24,6 +28,7 @@ use crate::describe::{DescribeOptions, Explanation};
 use crate::error::Result;
 use crate::eval::metrics::f1_scores_weighted;
 use crate::eval::stats::{spearman, Bootstrap};
+use crate::familiarity::Familiarity;
 use crate::models::RiaModel;
 use crate::params::ParamStore;
 use crate::tape::Tape;
@@ -38,6 +43,12 @@ struct ShiftTally {
     /// Per frame: (Σ over its stable reasons, how many).
     stability: Vec<(f64, f64)>,
     sensitivity: Vec<(f64, f64)>,
+    /// Per frame: (warned on the shifted frame, 1), (reasons changed by the shift, 1).
+    warned: Vec<(f64, f64)>,
+    unstable: Vec<(f64, f64)>,
+    /// Per frame: warned by each check alone (familiarity, stability).
+    unfamiliar: Vec<(f64, f64)>,
+    perturbed: Vec<(f64, f64)>,
 }
 
 /// Every shift's tallies.
@@ -54,6 +65,10 @@ impl RobustnessTally {
             counterfactual: CounterfactualTally::new(0),
             stability: Vec::new(),
             sensitivity: Vec::new(),
+            warned: Vec::new(),
+            unstable: Vec::new(),
+            unfamiliar: Vec::new(),
+            perturbed: Vec::new(),
         };
         RobustnessTally { shifts: shifts.iter().map(tally).collect() }
     }
@@ -70,18 +85,33 @@ impl RobustnessTally {
         scenes: &[&Scene],
         before: &[Explanation],
         reasons: &[Vec<GeneratedReason>],
+        familiarity: Option<&Familiarity>,
         batch: usize,
     ) -> Result<()> {
         let (h, w) = (model.cfg.image_h, model.cfg.image_w);
+        let seeds: Vec<u64> = chunk.iter().map(|s| crate::stability::seed_of(&s.image)).collect();
         for t in &mut self.shifts {
             let shifted: Vec<Scene> = scenes.iter().map(|s| t.shift.apply(s)).collect();
             let frames = scene_frames(shifted.iter(), h, w)?;
             let own = {
                 let mut tape = Tape::inference(store);
-                let x = tape.input(frames);
+                let x = tape.input(frames.clone());
                 let features = model.encoder.features(&mut tape, x, false);
                 model.describe_features(&mut tape, features, vocab, &DescribeOptions::default())
             };
+            // The two checks on the shifted frames, alone and together.
+            let unlike = match familiarity {
+                Some(f) => f.warnings(model, store, frames.clone()).iter().map(Option::is_some).collect(),
+                None => vec![false; chunk.len()],
+            };
+            let stable = crate::stability::stability(model, store, vocab, &frames, &own, &seeds);
+            for k in 0..chunk.len() {
+                let one = |b: bool| (b as u8 as f64, 1.0);
+                t.unfamiliar.push(one(unlike[k]));
+                t.perturbed.push(one(stable[k].is_unstable()));
+                t.warned.push(one(unlike[k] || stable[k].is_unstable()));
+                t.unstable.push(one(own[k].reasons != before[k].reasons));
+            }
             let after: Vec<Vec<GeneratedReason>> = own.iter().map(|e| generated_reasons(vocab, &e.sentence)).collect();
             for (k, sample) in chunk.iter().enumerate() {
                 t.predicted.push(own[k].reasons.clone());
@@ -155,6 +185,10 @@ impl ShiftTally {
             counterfactual: self.counterfactual.figures(names, b),
             map_stability: ratio(&self.stability),
             max_sensitivity: ratio(&self.sensitivity),
+            warning_rate: ratio(&self.warned),
+            familiarity_warning_rate: ratio(&self.unfamiliar),
+            stability_warning_rate: ratio(&self.perturbed),
+            unstable_rate: ratio(&self.unstable),
         }
     }
 }
@@ -168,6 +202,12 @@ pub struct ShiftFigures {
     pub counterfactual: CounterfactualFigures,
     pub map_stability: Estimate,
     pub max_sensitivity: Estimate,
+    /// Shifted frames warned by either check (crate::stability), by each alone, and the
+    /// share whose reasons the shift changed.
+    pub warning_rate: Estimate,
+    pub familiarity_warning_rate: Estimate,
+    pub stability_warning_rate: Estimate,
+    pub unstable_rate: Estimate,
 }
 
 impl Serialize for ShiftFigures {
@@ -181,6 +221,10 @@ impl Serialize for ShiftFigures {
         put_estimate(&mut map, "attention_spearman", &c.attention_spearman)?;
         put_estimate(&mut map, "map_stability", &self.map_stability)?;
         put_estimate(&mut map, "max_sensitivity", &self.max_sensitivity)?;
+        put_estimate(&mut map, "warning_rate", &self.warning_rate)?;
+        put_estimate(&mut map, "familiarity_warning_rate", &self.familiarity_warning_rate)?;
+        put_estimate(&mut map, "stability_warning_rate", &self.stability_warning_rate)?;
+        put_estimate(&mut map, "unstable_rate", &self.unstable_rate)?;
         map.serialize_entry("counterfactual", c)?;
         map.end()
     }
@@ -205,13 +249,13 @@ impl RobustnessFigures {
     /// shifted frames (the intervals are in the JSON).
     pub fn table(&self) -> String {
         let mut s = format!(
-            "robustness: the audited scenes filmed again under each shift\n{:<18} {:>6} {:>10} {:>9} {:>10} {:>10} {:>8} {:>9} {:>9}  {}\n",
-            "shift", "frames", "reasons F1", "flip rate", "collateral", "invariance", "Spearman", "stability", "max-sens.", "verdict"
+            "robustness: the audited scenes filmed again under each shift\n{:<18} {:>6} {:>10} {:>9} {:>10} {:>10} {:>8} {:>9} {:>9} {:>8} {:>8}  {}\n",
+            "shift", "frames", "reasons F1", "flip rate", "collateral", "invariance", "Spearman", "stability", "max-sens.", "changed", "warned", "verdict"
         );
         for (name, f) in &self.0 {
             let c = &f.counterfactual;
             s += &format!(
-                "{:<18} {:>6} {:>10.3} {:>9.3} {:>10.3} {:>10.3} {:>8.3} {:>9.3} {:>9.3}  {}\n",
+                "{:<18} {:>6} {:>10.3} {:>9.3} {:>10.3} {:>10.3} {:>8.3} {:>9.3} {:>9.3} {:>8.3} {:>8.3}  {}\n",
                 name,
                 f.reasons_f1.count,
                 f.reasons_f1.value,
@@ -221,6 +265,8 @@ impl RobustnessFigures {
                 c.attention_spearman.value,
                 f.map_stability.value,
                 f.max_sensitivity.value,
+                f.unstable_rate.value,
+                f.warning_rate.value,
                 c.verdict().0
             );
         }

@@ -161,9 +161,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     );
     let familiarity = crate::familiarity::Familiarity::of_checkpoint(&weights)?;
     let mut report = evaluate(&model, &mut store, &subset, &vocab, 16, 1)?;
-    if let Some(f) = &familiarity {
-        report.attach_warnings(&model, &mut store, &subset, f, 16)?;
-    }
+    report.attach_warnings(&model, &mut store, &vocab, &subset, familiarity.as_ref(), 16)?;
     let (train_labels, _) = crate::data::bddoia::load_labels(&data, "train", vocab.set, true)?;
     report.attach_baselines(&vocab, &train_labels, 200, args.seed);
     crate::eval::intervals::attach_intervals(&mut report, &Default::default());

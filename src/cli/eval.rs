@@ -37,9 +37,8 @@ pub fn evaluate_checkpoint(args: &EvalArgs, dist: &dyn crate::dist::Collective) 
     let (model, mut store, vocab, set) = args.on.load(None, true)?;
     let mut report = evaluate_on(&model, &mut store, &set, &vocab, args.batch_size, args.beam, dist)?;
     let checkpoint = crate::models::RiaModel::checkpoint_file(&args.on.weights)?;
-    if let Some(familiarity) = crate::familiarity::Familiarity::of_checkpoint(&checkpoint)? {
-        report.attach_warnings(&model, &mut store, &set, &familiarity, args.batch_size)?;
-    }
+    let familiarity = crate::familiarity::Familiarity::of_checkpoint(&checkpoint)?;
+    report.attach_warnings(&model, &mut store, &vocab, &set, familiarity.as_ref(), args.batch_size)?;
     let (train, _) = load_labels(&args.on.data, "train", vocab.set, true)?;
     report.attach_baselines(&vocab, &train, 200, args.on.seed);
     let boot = crate::eval::stats::Bootstrap { resamples: args.bootstrap, seed: args.on.seed };

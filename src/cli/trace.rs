@@ -47,20 +47,26 @@ pub fn run(args: &TraceArgs) -> Result<()> {
     let (model, mut store) = RiaModel::load(weights)?;
     let cfg = model.cfg.clone();
     let pixels = load_tensor(image, cfg.image_h, cfg.image_w)?.reshape([1, 3, cfg.image_h, cfg.image_w]);
+    let vocab = model.vocabulary()?;
     // The warning an image unlike the training frames gets, first: it goes with every
     // explanation, this one too.
-    match crate::familiarity::Familiarity::of_checkpoint(&RiaModel::checkpoint_file(weights)?)? {
-        Some(f) => {
-            if let Some(w) = f.warnings(&model, &mut store, pixels.clone()).remove(0) {
-                println!("{}: {w}\n", image.display());
-            }
-        }
-        None => println!(
+    let familiarity = crate::familiarity::Familiarity::of_checkpoint(&RiaModel::checkpoint_file(weights)?)?;
+    if familiarity.is_none() {
+        println!(
             "note: {} holds no training-frame statistics, so whether this image is like its training frames is not checked\n",
             weights.display()
-        ),
+        );
     }
-    let vocab = model.vocabulary()?;
+    let own = {
+        let mut tape = Tape::inference(&mut store);
+        let x = tape.input(pixels.clone());
+        model.describe(&mut tape, x, &vocab, &DescribeOptions::default())
+    };
+    let seed = crate::stability::seed_of(image);
+    let warned = crate::stability::warnings(&model, &mut store, &vocab, familiarity.as_ref(), &pixels, &own, &[seed]);
+    if let Some(w) = &warned[0] {
+        println!("{}: {w}\n", image.display());
+    }
     let opts = DescribeOptions { max_words: Some(max_len), ..DescribeOptions::default() };
     if args.f64 {
         let (_, mut store64) = RiaModel::load_as::<f64>(weights)?;

@@ -32,8 +32,8 @@ pub struct Prediction {
     /// The sentence's BLEU-4 against the label's, and its share of corpus BLEU.
     pub bleu4: f64,
     pub bleu_counts: BleuCounts,
-    /// The warning the frame gets for being unlike the model's training frames
-    /// (`crate::familiarity`), when the checkpoint holds their statistics.
+    /// The frame's warning: unlike the model's training frames (`crate::familiarity`), or
+    /// an explanation small perturbations change (`crate::stability`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub warning: Option<String>,
     #[serde(skip)]
@@ -64,8 +64,8 @@ pub struct EvalReport {
     /// What predictors that never look at the images score on these frames' labels.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub baselines: Option<Baselines>,
-    /// How many frames were warned as unlike the training frames (each prediction holds
-    /// its warning); None where the checkpoint holds no statistics to check with.
+    /// How many frames were warned (each prediction holds its warning): unlike the
+    /// training frames, or with an unstable explanation (crate::stability).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub warned_frames: Option<usize>,
     pub predictions: Vec<Prediction>,
@@ -216,21 +216,26 @@ pub fn report(
 }
 
 impl EvalReport {
-    /// Each frame's warning for being unlike the training frames `familiarity` describes
-    /// (the frames `samples`, the report's, in order), `batch` frames at a time.
+    /// Each frame's warning (the frames `samples`, the report's, in order), `batch` frames
+    /// at a time: unlike the training frames `familiarity` describes, or an explanation
+    /// that small perturbations change (crate::stability).
     pub fn attach_warnings(
         &mut self,
         model: &RiaModel,
         store: &mut ParamStore<f32>,
+        vocab: &Vocabulary,
         samples: &[Sample],
-        familiarity: &crate::familiarity::Familiarity,
+        familiarity: Option<&crate::familiarity::Familiarity>,
         batch: usize,
     ) -> Result<()> {
         let (h, w) = (model.cfg.image_h, model.cfg.image_w);
         let mut warnings = Vec::with_capacity(samples.len());
-        for chunk in samples.chunks(batch.max(1)) {
+        for (chunk, predicted) in samples.chunks(batch.max(1)).zip(self.predictions.chunks(batch.max(1))) {
             let refs: Vec<&Sample> = chunk.iter().collect();
-            warnings.extend(familiarity.warnings(model, store, load_images(&refs, h, w)?));
+            let own: Vec<Explanation> = predicted.iter().map(|p| Explanation::new(vocab, p.decoded.clone())).collect();
+            let seeds: Vec<u64> = chunk.iter().map(|s| crate::stability::seed_of(&s.image)).collect();
+            let frames = load_images(&refs, h, w)?;
+            warnings.extend(crate::stability::warnings(model, store, vocab, familiarity, &frames, &own, &seeds));
         }
         for (p, w) in self.predictions.iter_mut().zip(warnings) {
             p.warning = w;
@@ -283,7 +288,7 @@ impl EvalReport {
         s += &format!("{} images\n\n", self.images);
         if let Some(n) = self.warned_frames.filter(|&n| n > 0) {
             s += &format!(
-                "warning: {n} of the {} frames are unlike the frames the model was trained on (each prediction in the JSON holds its warning): their explanations say little\n\n",
+                "warning: {n} of the {} frames are unlike the frames the model was trained on or have unstable explanations (each prediction in the JSON holds its warning): their explanations say little\n\n",
                 self.images
             );
         }

@@ -85,11 +85,23 @@ pub fn explain(
             pool = tape.into_pool();
             e
         };
+        // Both checks on the model's own explanation, before any post-hoc maps replace
+        // its attention.
+        let seed = crate::stability::seed_of(&item.image);
+        let warning = crate::stability::warnings(
+            model,
+            store,
+            vocab,
+            familiarity,
+            &frame,
+            std::slice::from_ref(&explanation),
+            &[seed],
+        )
+        .remove(0);
         if method != Method::Attention {
             explanation.sentence.attention = word_maps(model, store, &frame, &explanation.sentence, method, IG_STEPS);
         }
         let audit = audit.filter(|_| method == Method::Attention);
-        let warning = familiarity.and_then(|f| f.warnings(model, store, frame).remove(0));
         done.push(draw_explanation(model, vocab, item, &rgb, explanation, (k, warning), out, audit)?);
     }
     Ok(done)

@@ -77,6 +77,9 @@ fn a_shift_that_changes_nothing_changes_no_figure_and_a_blur_moves_the_maps() {
         assert_eq!(json(&f.counterfactual), json(own), "{name}: the counterfactual figures are the audit's");
         assert_eq!(f.map_stability.value, 1.0, "{name}");
         assert_eq!(f.max_sensitivity.value, 0.0, "{name}");
+        assert_eq!(f.unstable_rate.value, 0.0, "{name}: no reason changes");
+        let warned = report.warned_frames.unwrap() as f64 / 4.0;
+        assert_eq!(f.warning_rate.value, warned, "{name}: the same frames, the same warnings");
         assert!(f.map_stability.count > 0, "{name}: some reason compared");
     }
     let blur = &r.0[2].1;
