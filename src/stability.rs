@@ -148,8 +148,8 @@ pub fn stability(
     let mut spread = vec![(0.0f64, 0usize); b];
     for p in PERTURBATIONS {
         let mut data = Vec::with_capacity(b * len);
-        for k in 0..b {
-            data.extend(p.apply(&frames.data[k * len..(k + 1) * len], (h, w), seeds[k]));
+        for (frame, &seed) in frames.data.chunks_exact(len).zip(seeds) {
+            data.extend(p.apply(frame, (h, w), seed));
         }
         let perturbed = {
             let mut tape = Tape::inference(store);
