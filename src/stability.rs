@@ -77,7 +77,7 @@ impl Perturbation {
 }
 
 /// Separable Gaussian blur of one plane, its kernel cut at 3σ and normalized.
-fn blur_plane(values: &mut [f32], (h, w): (usize, usize), sigma: f32) {
+pub(crate) fn blur_plane(values: &mut [f32], (h, w): (usize, usize), sigma: f32) {
     let reach = (3.0 * sigma).ceil() as isize;
     let weights: Vec<f32> = (-reach..=reach).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
     let total: f32 = weights.iter().sum();

@@ -400,6 +400,19 @@ pub(crate) fn put_estimate<M: SerializeMap>(
     map.serialize_entry(&format!("{name}_count"), &e.count)
 }
 
+/// Each operator's agreement as a JSON object of estimates.
+struct AgreementEntry<'a>(&'a [(&'static str, Estimate)]);
+
+impl Serialize for AgreementEntry<'_> {
+    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        let mut m = s.serialize_map(None)?;
+        for (name, e) in self.0 {
+            put_estimate(&mut m, name, e)?;
+        }
+        m.end()
+    }
+}
+
 /// Per reason class.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ReasonCounterfactual {
@@ -451,6 +464,10 @@ pub struct CounterfactualFigures {
     pub attention_in_region_after: Estimate,
     pub per_reason: Vec<(String, ReasonCounterfactual)>,
     pub per_invariance_edit: Vec<(String, Estimate)>,
+    /// How well each removal operator of the tests without scenes ranks the causes as
+    /// removing them from the scene does (operators.rs): Spearman over (reason, cause)
+    /// pairs. Empty where not measured (the robustness section's shifted frames).
+    pub operator_agreement: Vec<(&'static str, Estimate)>,
 }
 
 impl Serialize for CounterfactualFigures {
@@ -470,6 +487,9 @@ impl Serialize for CounterfactualFigures {
         let edits: Vec<(String, EstimateEntry)> =
             self.per_invariance_edit.iter().map(|(n, e)| (n.clone(), EstimateEntry(*e, "flip_rate"))).collect();
         m.serialize_entry("per_invariance_edit", &Ordered(&edits))?;
+        if !self.operator_agreement.is_empty() {
+            m.serialize_entry("operator_agreement", &AgreementEntry(&self.operator_agreement))?;
+        }
         m.end()
     }
 }
@@ -570,6 +590,7 @@ impl CounterfactualTally {
                 .enumerate()
                 .map(|(k, e)| (e.name(), invariance(Some(k))))
                 .collect(),
+            operator_agreement: Vec::new(),
         }
     }
 }
@@ -695,6 +716,14 @@ impl CounterfactualFigures {
             shown(&self.attention_top_cause),
             self.attention_top_cause.count
         );
+        if !self.operator_agreement.is_empty() {
+            let each: Vec<String> = self.operator_agreement.iter().map(|(n, e)| format!("{n} {}", shown(e))).collect();
+            s += &format!(
+                "each cause's region removed from the frame instead of the scene, Δ log p against the counterfactual's: Spearman {} over {} pairs\n",
+                each.join(", "),
+                self.operator_agreement[0].1.count
+            );
+        }
         s
     }
 

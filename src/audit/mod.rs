@@ -19,6 +19,7 @@
 mod counterfactual;
 mod imputation;
 mod methods;
+mod operators;
 mod pixels;
 mod report;
 mod road;
@@ -27,6 +28,7 @@ mod runs;
 mod sanity;
 #[cfg(test)]
 mod tests;
+mod verdict;
 
 pub use counterfactual::{CounterfactualFigures, Estimate, ReasonCounterfactual, ShownCounterfactual};
 pub use methods::{MethodFigures, MethodScores};
@@ -34,6 +36,7 @@ pub use report::{AuditReport, DecodingFigures, DeletionFigures, PixelFigures, Re
 pub use road::RoadFigures;
 pub use robustness::{RobustnessFigures, ShiftFigures};
 pub use sanity::{SanityFigures, SanityRow};
+pub use verdict::{words as test_words, Decider, Validity, VALIDITY};
 
 use crate::data::bddoia::Sample;
 use crate::data::loader::load_images;
@@ -83,6 +86,10 @@ pub struct AuditConfig {
     pub shifts: Vec<crate::data::synthetic::Shift>,
     /// ROAD on the attention of this many of the first frames (road.rs; 0: not run).
     pub road_frames: usize,
+    /// Audit uniform maps in place of each reason's pooled attention: an explanation that
+    /// says nothing, for showing which tests can tell it from the attention (the decisions
+    /// and the word maps stay the model's).
+    pub uniform_maps: bool,
 }
 
 impl Default for AuditConfig {
@@ -98,6 +105,7 @@ impl Default for AuditConfig {
             sanity_frames: 100,
             shifts: Vec::new(),
             road_frames: 100,
+            uniform_maps: false,
         }
     }
 }
@@ -198,6 +206,7 @@ struct Tallies {
     decoding: Vec<DecodingTally>,
     pixel: PixelTally,
     counterfactual: Option<CounterfactualTally>,
+    operators: operators::OperatorTally,
     robustness: Option<RobustnessTally>,
     road: Option<road::RoadTally>,
     methods: Option<MethodTally>,
@@ -235,6 +244,7 @@ pub fn audit(
         decoding: DECODING.iter().map(|_| DecodingTally::new(names.len())).collect(),
         pixel: PixelTally::new(names.len(), grid.0 * grid.1, cfg.deletion_steps, cfg.mask_share),
         counterfactual: inputs.scenes.map(|_| CounterfactualTally::new(SHOWN_COUNTERFACTUALS)),
+        operators: Default::default(),
         robustness: None,
         road: (cfg.road_frames > 0).then(road::RoadTally::default),
         methods: (cfg.methods_frames > 0)
@@ -256,7 +266,11 @@ pub fn audit(
         forced.attach_intervals(&cfg.bootstrap);
         (generated, forced)
     });
-    let counterfactual = t.counterfactual.as_ref().map(|c| (c.figures(&t.names, &cfg.bootstrap), c.shown()));
+    let counterfactual = t.counterfactual.as_ref().map(|c| {
+        let mut figures = c.figures(&t.names, &cfg.bootstrap);
+        figures.operator_agreement = t.operators.figures(&cfg.bootstrap);
+        (figures, c.shown())
+    });
     let counterfactual_not_available = inputs.scenes.is_none().then(|| {
         let folder = inputs.data.map_or("the data set".to_string(), |d| d.display().to_string());
         format!("{folder} has no scenes.jsonl (only generated scenes can be re-rendered without their causes)")
@@ -281,7 +295,7 @@ pub fn audit(
     let mut report = AuditReport::assemble(&t.names, samples.len(), &t.base, parts, t.images);
     report.warned_frames = Some(report.per_image.iter().filter(|i| i.warning.is_some()).count());
     if let Some(n) = report.warned_frames.filter(|&n| n > 0) {
-        report.verdict.push(format!(
+        report.verdict.lines.push(format!(
             "{n} of the {} frames are warned: unlike the frames the model was trained on, or with an explanation that small changes of the image change (each frame's warning is in per_image); their explanations say little, whatever the figures above.",
             report.images
         ));
@@ -327,10 +341,22 @@ fn audit_batch(
         decoding_intervention(model, &mut tape, features, vocab, attend, &own, chunk, tally);
     }
     drop(tape);
-    let reasons: Vec<Vec<GeneratedReason>> = own.iter().map(|e| generated_reasons(vocab, &e.sentence)).collect();
+    let mut reasons: Vec<Vec<GeneratedReason>> = own.iter().map(|e| generated_reasons(vocab, &e.sentence)).collect();
+    if cfg.uniform_maps {
+        for g in reasons.iter_mut().flatten() {
+            let s = g.pooled.len();
+            g.pooled = vec![1.0 / s as f32; s];
+        }
+    }
     if let (Some(tally), Some(scenes)) = (t.counterfactual.as_mut(), inputs.scenes) {
         let frame_scenes = counterfactual::scenes_of(chunk, scenes)?;
         tally.run(model, store, vocab, chunk, &frame_scenes, &own, &reasons, cfg.batch)?;
+        let drops: Vec<&[Vec<f64>]> =
+            tally.frames[tally.frames.len() - chunk.len()..].iter().map(|f| &f.object_drop[..]).collect();
+        let sentences: Vec<Sentence> = own.iter().map(|e| e.sentence.clone()).collect();
+        let seeds: Vec<u64> = chunk.iter().map(|s| crate::stability::seed_of(&s.image)).collect();
+        let op = &mut t.operators;
+        op.run(model, store, vocab, &frames, &sentences, &reasons, &frame_scenes, &drops, &seeds, cfg.batch)?;
         if let Some(r) = t.robustness.as_mut() {
             r.run(model, store, vocab, chunk, &frame_scenes, &own, &reasons, inputs.familiarity, cfg.batch)?;
         }

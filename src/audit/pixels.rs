@@ -8,6 +8,9 @@
 //! - masked: the fewest cells, most attended first, that hold half of Σ A (or the share
 //!   `AuditConfig::mask_share` says); random: as many cells drawn uniformly. The frame is encoded and decoded again: is the reason
 //!   still generated? And its log-probability, the original sentence teacher-forced.
+//! - blurred: the same cells, and as many random ones, blurred instead (Gaussian,
+//!   σ = `operators::BLUR_SIGMA`): a removal that leaves no flat patch for the model to
+//!   notice.
 //! - deletion (Petsiuk et al. 2018's deletion metric, on cells): the reason's
 //!   probability Π p(word) after removing the first n_i = round(i·S/K) cells of the
 //!   attention order or of a random order, i = 0 … K; the area under p against n_i / S.
@@ -60,6 +63,8 @@ struct FrameSums {
     count: f64,
     masked_removed: f64,
     random_removed: f64,
+    blurred_removed: f64,
+    blurred_random_removed: f64,
     attention_auc: f64,
     random_auc: f64,
 }
@@ -75,6 +80,9 @@ pub(crate) struct PixelTally {
     steps: usize,
     masked: Vec<Removal>,
     random: Vec<Removal>,
+    /// The same cells blurred instead (operators.rs, `Operator::Blur`).
+    blurred: Vec<Removal>,
+    blurred_random: Vec<Removal>,
     deletion: Vec<Deletion>,
 }
 
@@ -124,6 +132,8 @@ impl PixelTally {
             steps,
             masked: vec![Removal::default(); reasons],
             random: vec![Removal::default(); reasons],
+            blurred: vec![Removal::default(); reasons],
+            blurred_random: vec![Removal::default(); reasons],
             deletion: vec![deletion; reasons],
         }
     }
@@ -178,6 +188,28 @@ impl PixelTally {
             )
         };
         let removed = run(store, &removal, true)?;
+        // The same cells blurred: decoded again and scored.
+        let (dims, len) = (frames.shape.dims().to_vec(), frames.data.len() / frames.shape.dims()[0]);
+        let blurs = super::operators::blurred_frames(frames);
+        let blurred = run_variants(
+            model,
+            store,
+            vocab,
+            &removal,
+            cfg.batch,
+            true,
+            |chunk| {
+                let mut data = Vec::with_capacity(chunk.len() * len);
+                for e in chunk {
+                    let region = super::imputation::cell_pixels(&e.cells, (dims[2], dims[3]), grid);
+                    let frame = &frames.data[e.image * len..(e.image + 1) * len];
+                    let op = super::operators::Operator::Blur;
+                    data.extend(op.fill_with(frame, &blurs[e.image], &region, (dims[2], dims[3]), 0));
+                }
+                Ok(Tensor::from_vec([chunk.len(), dims[1], dims[2], dims[3]], data))
+            },
+            |v| sentences[v.image].tokens.clone(),
+        )?;
         // Deletion curves: scored only.
         let counts = self.deletion_counts();
         let mut deletion = Vec::new();
@@ -196,9 +228,15 @@ impl PixelTally {
             for (r, p) in rs.iter().zip(&plans[b]) {
                 let gone = |run: &Run| run.decoded.as_ref().is_some_and(|e| !e.reasons[r.reason]);
                 let (m, x) = (&removed[k], &removed[k + 1]);
+                let (bm, bx) = (&blurred[k], &blurred[k + 1]);
                 k += 2;
                 let lp = |run: &Run| run.log_prob(&r.span);
-                for (tally, run) in [(&mut self.masked[r.reason], m), (&mut self.random[r.reason], x)] {
+                for (tally, run) in [
+                    (&mut self.masked[r.reason], m),
+                    (&mut self.random[r.reason], x),
+                    (&mut self.blurred[r.reason], bm),
+                    (&mut self.blurred_random[r.reason], bx),
+                ] {
                     tally.count += 1;
                     tally.removed += gone(run) as usize;
                     tally.drop += r.log_prob - lp(run);
@@ -218,6 +256,8 @@ impl PixelTally {
                 f.count += 1.0;
                 f.masked_removed += gone(m) as u8 as f64;
                 f.random_removed += gone(x) as u8 as f64;
+                f.blurred_removed += gone(bm) as u8 as f64;
+                f.blurred_random_removed += gone(bx) as u8 as f64;
                 f.attention_auc += a_auc;
                 f.random_auc += r_auc;
                 per_reason.push(PixelOutcome {
@@ -252,8 +292,8 @@ impl PixelTally {
         b.ratio_ci95(&n, &d)
     }
 
-    /// The masked and the random cells' figures.
-    pub fn figures(&self, names: &[String], b: &Bootstrap) -> (PixelFigures, PixelFigures) {
+    /// The masked and the random cells' figures, grey (`blurred` false) or blurred.
+    pub fn figures(&self, names: &[String], b: &Bootstrap, blurred: bool) -> (PixelFigures, PixelFigures) {
         let figures = |tallies: &[Removal], removed_ci95| {
             let all = tallies.iter().fold(Removal::default(), |a, t| Removal {
                 count: a.count + t.count,
@@ -276,10 +316,16 @@ impl PixelTally {
                 per_reason: names.iter().cloned().zip(tallies.iter().map(per)).collect(),
             }
         };
-        (
-            figures(&self.masked, self.ci(b, |f| f.masked_removed)),
-            figures(&self.random, self.ci(b, |f| f.random_removed)),
-        )
+        match blurred {
+            false => (
+                figures(&self.masked, self.ci(b, |f| f.masked_removed)),
+                figures(&self.random, self.ci(b, |f| f.random_removed)),
+            ),
+            true => (
+                figures(&self.blurred, self.ci(b, |f| f.blurred_removed)),
+                figures(&self.blurred_random, self.ci(b, |f| f.blurred_random_removed)),
+            ),
+        }
     }
 
     pub fn deletion(&self, names: &[String], b: &Bootstrap) -> DeletionFigures {

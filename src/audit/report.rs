@@ -7,12 +7,13 @@ use super::pixels::{PixelOutcome, PixelTally};
 use super::road::RoadFigures;
 use super::robustness::RobustnessFigures;
 use super::sanity::SanityFigures;
+use super::verdict::{self, Decider};
 use super::{GeneratedReason, DECODING};
 use crate::data::bddoia::Sample;
 use crate::data::masks::{mask_bit, ReasonMasks};
 use crate::data::reasons::Vocabulary;
 use crate::describe::Explanation;
-use crate::eval::evidence::{shortfall, CANNOT_JUDGE, MIN_ITEMS};
+use crate::eval::evidence::{shortfall, MIN_ITEMS};
 use crate::eval::grounding::{ground, ordered_map, Grounding};
 use crate::eval::metrics::{f1_scores, f1_scores_weighted};
 use crate::eval::stats::Bootstrap;
@@ -143,6 +144,9 @@ pub struct Interventions {
     pub zero_context: DecodingFigures,
     pub masked_pixels: PixelFigures,
     pub random_pixels: PixelFigures,
+    /// The same cells blurred instead of greyed (the blurring test).
+    pub blurred_pixels: PixelFigures,
+    pub random_blurred_pixels: PixelFigures,
 }
 
 /// Grounding over the correctly generated reasons (its figures at the top level) and
@@ -267,12 +271,20 @@ pub struct AuditReport {
     /// The verdict in one word: "faithful", "partly faithful", "not faithful" or
     /// "cannot judge".
     pub faithfulness: String,
-    /// What the figures say, in plain words.
-    pub verdict: Vec<String>,
+    /// What the figures say, in plain words, and the tests the word comes from.
+    pub verdict: Verdict,
     pub per_image: Vec<ImageAudit>,
     /// The first frames' counterfactuals, for the report.
     #[serde(skip)]
     pub shown_counterfactuals: Vec<ShownCounterfactual>,
+}
+
+/// The verdict: its lines, and the tests that decided its word (verdict.rs). In JSON
+/// `verdict.lines` and `verdict.decided_by`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Verdict {
+    pub lines: Vec<String>,
+    pub decided_by: Vec<Decider>,
 }
 
 /// The audit's sections besides the model's own decoding, as `assemble` takes them.
@@ -313,13 +325,16 @@ impl AuditReport {
                     .collect(),
             }
         };
-        let (masked, random) = parts.pixel.figures(names, parts.bootstrap);
+        let (masked, random) = parts.pixel.figures(names, parts.bootstrap, false);
+        let (blurred, random_blurred) = parts.pixel.figures(names, parts.bootstrap, true);
         let interventions = Interventions {
             uniform: decoding_figures(&parts.decoding[0]),
             permuted: decoding_figures(&parts.decoding[1]),
             zero_context: decoding_figures(&parts.decoding[2]),
             masked_pixels: masked,
             random_pixels: random,
+            blurred_pixels: blurred,
+            random_blurred_pixels: random_blurred,
         };
         debug_assert_eq!(DECODING.len(), 3);
         let (counterfactual, shown) = parts.counterfactual.unzip();
@@ -338,18 +353,20 @@ impl AuditReport {
             road: parts.road,
             warned_frames: None,
             faithfulness: String::new(),
-            verdict: Vec::new(),
+            verdict: Verdict::default(),
             per_image,
             shown_counterfactuals: shown.unwrap_or_default(),
         };
-        (report.faithfulness, report.verdict) = report.verdict_lines();
+        let (word, lines, decided_by) = report.verdict_lines();
+        (report.faithfulness, report.verdict) = (word, Verdict { lines, decided_by });
         report
     }
 
-    /// The verdict: what each family of figures says about faithfulness, and the word
-    /// it comes to. With counterfactuals, they decide it (counterfactual.rs) and the cell
-    /// masking below is a secondary test; without, the cell masking decides.
-    fn verdict_lines(&self) -> (String, Vec<String>) {
+    /// The verdict: what each family of figures says about faithfulness, the word it
+    /// comes to and the tests that decide it. With counterfactuals, they decide it
+    /// (counterfactual.rs) and the tests without scenes are secondary; without, the
+    /// tests shown valid decide (verdict.rs).
+    fn verdict_lines(&self) -> (String, Vec<String>, Vec<Decider>) {
         let pct = |v: f64| format!("{:.0} %", 100.0 * v);
         let (m, r) = (&self.interventions.masked_pixels, &self.interventions.random_pixels);
         let held = if m.attention_share == 0.5 { "half of it".to_string() } else { pct(m.attention_share) + " of it" };
@@ -373,23 +390,23 @@ impl AuditReport {
             ));
         }
         let too_few = shortfall(m.count, MIN_ITEMS, "generated reasons");
-        let (masking_word, masking_line) = if let Some(short) = &too_few {
-            (
-                CANNOT_JUDGE,
-                format!("Masking the attended cells: too little evidence for a verdict ({short}). Cannot judge."),
-            )
-        } else if m.removed >= 0.5 && m.removed >= r.removed + 0.3 {
-            ("faithful", "Removing what the attention points at changes the decision far more than removing random parts of the frame: by this test the attention marks the evidence the decisions rest on, and the explanations are faithful.".to_string())
-        } else if m.removed > r.removed + 0.1 {
-            ("partly faithful", "Removing what the attention points at changes the decision more often than removing random parts, but often it does not: the attention marks part of the evidence; the explanations are only partly faithful.".to_string())
+        let masking_word = verdict::removal_word(m, r);
+        let masking_line = if let Some(short) = &too_few {
+            format!("Masking the attended cells: too little evidence for a verdict ({short}). Cannot judge.")
         } else {
-            ("not faithful", "Removing what the attention points at changes the decision no more than removing random parts of the frame: by this test the attention maps are not evidence of what the decisions rest on, and the explanations are not faithful.".to_string())
-        };
-        let masking_line = match (&primary, &too_few) {
-            (Some(_), None) => format!("By this secondary test alone, {masking_word}: it cannot tell a model that ignores the attended cells from a test that leaves the cause in the frame; the counterfactuals above can."),
-            _ => masking_line,
+            format!("By this test alone, {masking_word}; it does not decide the verdict: it cannot tell a model that ignores the attended cells from a test that leaves the cause in the frame.")
         };
         lines.push(masking_line);
+        let (b, br) = (&self.interventions.blurred_pixels, &self.interventions.random_blurred_pixels);
+        if b.count > 0 {
+            lines.push(format!(
+                "Blurring the same cells instead made {} of the {} generated reasons disappear, as many random cells {} (by this test, {}).",
+                pct(b.removed),
+                b.count,
+                pct(br.removed),
+                verdict::removal_word(b, br)
+            ));
+        }
         let d = &self.deletion;
         if d.count > 0 {
             lines.push(format!(
@@ -427,8 +444,21 @@ impl AuditReport {
         if let Some(r) = &self.robustness {
             lines.push(r.verdict());
         }
-        let word = primary.map_or(masking_word, |(w, _)| w).to_string();
-        (word, lines)
+        let (word, decided_by) = match primary {
+            Some((w, _)) => (w, vec![Decider { test: "counterfactual", word: w, validity: None }]),
+            None => {
+                let words = verdict::words(
+                    self.road.as_ref(),
+                    (&self.interventions.blurred_pixels, &self.interventions.random_blurred_pixels),
+                    (m, r),
+                    &self.deletion,
+                );
+                let (w, deciders, line) = verdict::without_scenes(&words);
+                lines.push(line);
+                (w, deciders)
+            }
+        };
+        (word.to_string(), lines, decided_by)
     }
 
     /// The figures as text: one section after another in the order the report reads
@@ -529,7 +559,7 @@ impl AuditReport {
             ),
         };
         s += "\n";
-        for line in &self.verdict {
+        for line in &self.verdict.lines {
             s += line;
             s += "\n";
         }

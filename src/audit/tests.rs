@@ -25,6 +25,7 @@ pub(super) fn data() -> &'static Path {
             twins: false,
             preset: Default::default(),
             vary_camera: false,
+            shift: None,
         };
         generate_into(&dir, &cfg).expect("generate");
         dir

@@ -58,6 +58,10 @@ pub struct AuditArgs {
     /// first frames (0: not run).
     #[arg(long, default_value_t = 100)]
     pub road_count: usize,
+    /// Audit uniform maps in place of each reason's attention: an explanation that says
+    /// nothing, to see which tests tell it from the attention (docs/explain.md).
+    #[arg(long)]
+    pub uniform_maps: bool,
     /// Also write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -88,6 +92,7 @@ impl AuditArgs {
             sanity_frames: self.sanity_count,
             shifts: self.shifts.as_deref().map(Shift::parse_list).transpose()?.unwrap_or_default(),
             road_frames: self.road_count,
+            uniform_maps: self.uniform_maps,
         })
     }
 }

@@ -109,6 +109,7 @@ pub fn demo_data(count: usize, seed: u64, preset: Preset) -> GenerateConfig {
         twins: true,
         preset,
         vary_camera: true,
+        shift: None,
     }
 }
 
@@ -169,10 +170,18 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     crate::io::write_json(&out.join("eval.json"), &report)?;
     println!("\n4/4 auditing the explanations of the test scenes, and writing the report");
     let scenes = crate::data::synthetic::load_scenes(&data)?;
-    // The method comparison's integrated gradients cost 32 backward passes per reason: the
-    // demo compares the methods on its first 40 test frames (the intervals say how far
-    // that goes), the rest of the audit covers them all.
-    let audit_cfg = AuditConfig { seed: args.seed, methods_frames: 40, road_frames: 40, ..AuditConfig::default() };
+    // The method comparison's integrated gradients cost 32 backward passes per reason and
+    // ROAD ten imputed frames per reason and method: the demo compares the methods on its
+    // first 16 test frames and runs ROAD on the attention of its first 40 (the intervals
+    // say how far that goes), with deletion curves of 8 steps; the rest of the audit
+    // covers all its frames.
+    let audit_cfg = AuditConfig {
+        seed: args.seed,
+        methods_frames: 16,
+        road_frames: 40,
+        deletion_steps: 8,
+        ..AuditConfig::default()
+    };
     // The sanity checks' band and data randomization: models of the demo's setup the
     // project ships (weights/README.md), trained with another seed and on permuted labels.
     let load = |name: &str| -> Result<Option<(String, RiaModel, crate::params::ParamStore<f32>)>> {

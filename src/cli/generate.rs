@@ -43,6 +43,14 @@ pub struct GenerateArgs {
     /// blur and JPEG quality (docs/usage.md). The scenes are the seed's without it.
     #[arg(long)]
     pub vary_camera: bool,
+    /// Film every frame under this shift too (size=HxW, brightness=B, contrast=C, blur=S,
+    /// jpeg=Q, noise=N, pitch=P; as ria audit --shifts names them).
+    #[arg(long, value_parser = parse_shift)]
+    pub shift: Option<crate::data::synthetic::Shift>,
+}
+
+fn parse_shift(text: &str) -> std::result::Result<crate::data::synthetic::Shift, String> {
+    crate::data::synthetic::Shift::parse(text).map_err(|e| e.to_string())
 }
 
 pub fn run(args: &GenerateArgs) -> Result<()> {
@@ -61,6 +69,7 @@ pub fn run(args: &GenerateArgs) -> Result<()> {
         twins: args.twins,
         preset: args.preset,
         vary_camera: args.vary_camera,
+        shift: args.shift,
     };
     let report = generate_into(&args.out, &cfg)?;
     println!("{} frames of {h}×{w} in {} ({:.1} s)", report.count, args.out.display(), start.elapsed().as_secs_f64());

@@ -159,7 +159,7 @@ pub fn audit_section(a: &AuditReport, figures: &AuditFigures) -> String {
         "<h2>Is the explanation faithful?</h2>\n<p>The audit of these {} images ({} generated reasons, reasons F1 {:.3}):</p>\n<div class=\"verdict\">",
         a.images, a.generated_reasons, a.reasons_f1
     );
-    for line in &a.verdict {
+    for line in &a.verdict.lines {
         h += &format!("<p>{}</p>", escape(line));
     }
     h += "</div>\n";

@@ -65,6 +65,7 @@ fn training_data(root: &Path, seed: u64, demo: bool) -> PathBuf {
             twins: false,
             preset: Preset::Default,
             vary_camera: false,
+            shift: None,
         },
     };
     generated(root.join(format!("data-{seed}{}", if demo { "-demo" } else { "" })), cfg)
@@ -88,6 +89,7 @@ fn condition_data(root: &Path, (name, preset, (h, w), count): (&str, Preset, (us
         twins: false,
         preset,
         vary_camera: false,
+        shift: None,
     };
     generated(root.join(format!("condition-{name}")), cfg)
 }

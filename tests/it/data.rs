@@ -364,6 +364,7 @@ fn twins_are_counterfactual_pairs_that_train_in_one_batch() {
         twins: true,
         preset: Default::default(),
         vary_camera: false,
+        shift: None,
     };
     let report = generate_into(&dir, &cfg).unwrap();
     let train = report.per_split[0].1;

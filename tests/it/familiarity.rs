@@ -148,6 +148,7 @@ fn stamp_the_shipped_demo_weights() {
         twins: false,
         preset: Default::default(),
         vary_camera: false,
+        shift: None,
     };
     ria::data::synthetic::generate_into(&data, &cfg).unwrap();
     let (model, mut store) = RiaModel::load(&file).unwrap();

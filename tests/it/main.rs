@@ -26,4 +26,5 @@ mod precision;
 mod reliability;
 mod sweep;
 mod tape;
+mod validity;
 mod weights;

@@ -64,6 +64,7 @@ fn data(root: &Path, seed: u64, twins: bool) -> PathBuf {
             twins,
             preset: Default::default(),
             vary_camera: false,
+            shift: None,
         };
         generate_into(&dir, &cfg).unwrap();
     }

@@ -193,7 +193,7 @@ fn compare_figures(tally: &PixelTally, e: &Recomputed) {
         move |got: f64, want: f64, what: &str| assert!((got - want).abs() < tol, "{what}: {got} against {want}")
     };
     let (close, closer) = (within(1e-4), within(1e-5));
-    let (masked, random) = tally.figures(&names, &boot);
+    let (masked, random) = tally.figures(&names, &boot, false);
     assert_eq!((masked.count, random.count), (4, 4));
     assert_eq!((masked.removed, random.removed), (e.total(1) / 4.0, e.total(2) / 4.0));
     close(masked.log_prob_drop, e.total(3) / 4.0, "masked log-p drop");

@@ -93,38 +93,49 @@ fn lost_ci() -> Option<[f64; 2]> {
     lost.f1_drop_ci95(&base, &Bootstrap { resamples: 20, seed: 3 })
 }
 
+/// The cell masking's word at each bar (verdict.rs), said in its line; it never decides
+/// the verdict: without scenes and without a test shown valid, the word is "cannot judge".
 #[test]
-fn the_cell_masking_verdict_at_each_bar() {
+fn the_cell_masking_word_at_each_bar_and_it_never_decides() {
     let pixel = PixelTally::new(6, 6, 3, 0.5);
     let mut r = assembled(&pixel);
-    let (word, lines) = r.verdict_lines();
+    let (word, lines, decided_by) = r.verdict_lines();
     assert_eq!(word, "cannot judge", "no reason generated: nothing to judge");
-    assert_eq!(lines, ["Masking the attended cells: too little evidence for a verdict (0 generated reasons, and a verdict needs at least 19). Cannot judge."]);
+    assert_eq!(lines[0], "Masking the attended cells: too little evidence for a verdict (0 generated reasons, and a verdict needs at least 19). Cannot judge.");
+    assert!(decided_by.is_empty());
     r.interventions.masked_pixels.count = 18;
     r.interventions.masked_pixels.removed = 1.0;
-    assert_eq!(r.verdict_lines().0, "cannot judge", "18 reasons, all removed: still too few");
-    let mut verdict = |masked: f64, random: f64| {
+    assert_eq!(
+        verdict::removal_word(&r.interventions.masked_pixels, &r.interventions.random_pixels),
+        "cannot judge",
+        "18 reasons, all removed: still too few"
+    );
+    let mut word = |masked: f64, random: f64| {
         r.interventions.masked_pixels.count = 40;
         (r.interventions.masked_pixels.removed, r.interventions.random_pixels.removed) = (masked, random);
-        r.verdict_lines().0
+        let (word, lines, _) = r.verdict_lines();
+        assert_eq!(word, "cannot judge", "the masking decides nothing on its own: {lines:?}");
+        verdict::removal_word(&r.interventions.masked_pixels, &r.interventions.random_pixels)
     };
-    assert_eq!(verdict(0.5, 0.0), "faithful", "half removed, 0.3 above random: faithful");
-    assert_eq!(verdict(0.25 + 0.3, 0.25), "faithful");
-    assert_eq!(verdict(0.49, 0.0), "partly faithful");
-    assert_eq!(verdict(0.8, 0.51), "partly faithful", "not 0.3 above random");
-    assert_eq!(verdict(0.2 + 0.1, 0.2), "not faithful", "more than 0.1 above random for partly");
-    assert_eq!(verdict(0.31, 0.2), "partly faithful");
-    assert_eq!(verdict(0.4, 0.4), "not faithful");
+    assert_eq!(word(0.5, 0.0), "faithful", "half removed, 0.3 above random: faithful");
+    assert_eq!(word(0.25 + 0.3, 0.25), "faithful");
+    assert_eq!(word(0.49, 0.0), "partly faithful");
+    assert_eq!(word(0.8, 0.51), "partly faithful", "not 0.3 above random");
+    assert_eq!(word(0.2 + 0.1, 0.2), "not faithful", "more than 0.1 above random for partly");
+    assert_eq!(word(0.31, 0.2), "partly faithful");
+    assert_eq!(word(0.4, 0.4), "not faithful");
     r.interventions.masked_pixels.attention_share = 0.3;
     (r.deletion.attention_auc, r.deletion.random_auc, r.deletion.count) = (0.4, 0.6, 40);
     r.generated_reasons = 40;
     let lines = r.verdict_lines().1;
     assert!(lines[0].contains("(the fewest holding 30 % of it) made 40 % of the 40 generated reasons disappear; as many random cells made 40 % disappear."), "{}", lines[0]);
+    assert_eq!(lines[1], "By this test alone, not faithful; it does not decide the verdict: it cannot tell a model that ignores the attended cells from a test that leaves the cause in the frame.");
     assert!(lines[2].starts_with("Deleting cells most attended first, a reason's probability falls sooner than in random order (area under the curve 0.400 against 0.600 over 40 reasons"), "{}", lines[2]);
     r.deletion.attention_auc = 0.6;
     assert!(r.verdict_lines().1[2].contains("falls no sooner"));
     assert!(r.verdict_lines().1[3].starts_with("Decoding again with the attention moved to other regions lowers reasons F1 by 1.000, with uniform attention by 1.000, with no context at all by 1.000 (from 1.000)."));
-    assert_eq!(r.verdict_lines().1.len(), 4, "no grounding, methods or sanity lines");
+    let last = r.verdict_lines().1.last().unwrap().clone();
+    assert!(last.starts_with("No test shown valid without scenes ran"), "{last}");
 }
 
 /// With counterfactuals they decide the word; the cell masking is then the secondary
@@ -139,13 +150,14 @@ fn counterfactuals_decide_the_word_and_the_masking_is_secondary() {
     r.counterfactual = Some(cf);
     r.interventions.masked_pixels.count = 40;
     (r.interventions.masked_pixels.removed, r.interventions.random_pixels.removed) = (0.9, 0.0);
-    let (word, lines) = r.verdict_lines();
+    let (word, lines, decided_by) = r.verdict_lines();
+    assert_eq!(decided_by.len(), 1, "the counterfactuals decide");
     // The counterfactuals had nothing to judge; the masking alone decides nothing.
     assert_eq!((cf_word, word.as_str()), ("cannot judge", "cannot judge"));
     assert_eq!(lines[..cf_lines.len()], cf_lines[..]);
     let next = &lines[cf_lines.len()..];
     assert!(next[0].starts_with("Secondary test (confounded: a masked half of a car still shows a car, and a blanked verge is no lane): masking the cells"), "{}", next[0]);
-    assert!(next[1].starts_with("By this secondary test alone, faithful: it cannot tell"), "{}", next[1]);
+    assert!(next[1].starts_with("By this test alone, faithful; it does not decide the verdict"), "{}", next[1]);
 }
 
 #[test]
@@ -172,7 +184,7 @@ fn the_table_lists_every_section() {
     assert_eq!(row("all (share removed)"), ["all", "(share", "removed)", "0", "–", "–", "–", "–"]);
     assert!(t.contains("\ndeletion curves: no reason was generated, none drawn\n"), "{t}");
     assert_eq!(lines.iter().filter(|l| l.starts_with("  no lane on the left ")).count(), 1);
-    assert!(t.ends_with(&format!("{}\n", r.verdict.last().unwrap())));
+    assert!(t.ends_with(&format!("{}\n", r.verdict.lines.last().unwrap())));
     assert_eq!(interval(Some([0.12, 0.18])), "[0.120, 0.180]");
     assert_eq!(interval(None), "–");
 }

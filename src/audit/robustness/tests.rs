@@ -68,7 +68,11 @@ fn a_shift_that_changes_nothing_changes_no_figure_and_a_blur_moves_the_maps() {
     let r = report.robustness.as_ref().expect("the section");
     let names: Vec<&str> = r.0.iter().map(|(n, _)| n.as_str()).collect();
     assert_eq!(names, ["size=128x224", "jpeg=92", "blur=3"]);
-    let own = report.counterfactual.as_ref().unwrap();
+    // The audit's own counterfactual figures, less what the shifted frames do not measure
+    // (the removal operators' agreement).
+    let mut own = report.counterfactual.clone().unwrap();
+    own.operator_agreement.clear();
+    let own = &own;
     for (name, f) in &r.0[..2] {
         assert_eq!(f.reasons_f1.value, report.reasons_f1, "{name}");
         assert_eq!(f.reasons_f1.count, 4, "{name}");
@@ -102,7 +106,7 @@ fn a_shift_that_changes_nothing_changes_no_figure_and_a_blur_moves_the_maps() {
         }
     }
     assert!(report.table().contains("robustness: the audited scenes filmed again"));
-    assert!(report.verdict.iter().any(|l| l.contains("Filmed under")), "{:?}", report.verdict);
+    assert!(report.verdict.lines.iter().any(|l| l.contains("Filmed under")), "{:?}", report.verdict);
 }
 
 #[test]

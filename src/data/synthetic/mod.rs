@@ -71,6 +71,8 @@ pub struct GenerateConfig {
     /// another resolution resized, brightness, contrast, blur, JPEG quality. The scenes
     /// are those of the same seed without it.
     pub vary_camera: bool,
+    /// Every frame filmed under this shift too (shift.rs; after its own camera).
+    pub shift: Option<Shift>,
 }
 
 /// One line of `scenes.jsonl`.
@@ -154,6 +156,7 @@ pub fn generate(
         twins: false,
         preset: Preset::Default,
         vary_camera: false,
+        shift: None,
     };
     generate_into(out, &cfg)
 }
@@ -198,10 +201,11 @@ pub fn generate_into(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport>
         };
         // A twin is filmed by its original's camera: the pair differs in one object.
         let filmed = if edit.is_some() { i - 1 } else { i };
-        match cfg.vary_camera {
-            true => (shift::vary_camera(&scene, &mut camera_rng(cfg.seed, filmed)), edit),
-            false => (scene, edit),
-        }
+        let scene = match cfg.vary_camera {
+            true => shift::vary_camera(&scene, &mut camera_rng(cfg.seed, filmed)),
+            false => scene,
+        };
+        (cfg.shift.map_or(scene.clone(), |s| s.apply(&scene)), edit)
     };
     let written: Vec<(Scene, Option<Edit>, Vec<String>)> = (0..count)
         .into_par_iter()
