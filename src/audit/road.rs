@@ -239,7 +239,9 @@ mod tests {
         let (_, model, mut store) = shipped("demo.safetensors");
         let vocab = Vocabulary::new(ReasonSet::Six);
         let frames = two_frames();
-        let labels = [[true, false, false, false, false, true], [true, false, true, false, false, false]];
+        // The two frames' own labels: no lane on the left, and on frame 1 a solid line on
+        // the right.
+        let labels = [[false, true, false, false, false, false], [false, true, false, false, false, true]];
         let sentences = labels_scored(&model, &mut store, &frames, &labels);
         let reasons: Vec<Vec<GeneratedReason>> = sentences.iter().map(|s| generated_reasons(&vocab, s)).collect();
         let tally = |maps: &dyn Fn(&GeneratedReason) -> Vec<f32>, store: &mut ParamStore<f32>| {

@@ -44,7 +44,7 @@ pub struct GenerateArgs {
     #[arg(long)]
     pub vary_camera: bool,
     /// Film every frame under this shift too (size=HxW, brightness=B, contrast=C, blur=S,
-    /// jpeg=Q, noise=N, pitch=P; as ria audit --shifts names them).
+    /// jpeg=Q, noise=N, pitch=P; the shifts of the audit's robustness section).
     #[arg(long, value_parser = parse_shift)]
     pub shift: Option<crate::data::synthetic::Shift>,
 }

@@ -48,8 +48,8 @@ pub fn run(args: &TraceArgs) -> Result<()> {
     let cfg = model.cfg.clone();
     let pixels = load_tensor(image, cfg.image_h, cfg.image_w)?.reshape([1, 3, cfg.image_h, cfg.image_w]);
     let vocab = model.vocabulary()?;
-    // The warning an image unlike the training frames gets, first: it goes with every
-    // explanation, this one too.
+    // The warning an image unlike the training frames or with an unstable explanation
+    // gets: it goes with every explanation, this one too (printed first, after the file).
     let familiarity = crate::familiarity::Familiarity::of_checkpoint(&RiaModel::checkpoint_file(weights)?)?;
     if familiarity.is_none() {
         println!(
@@ -64,9 +64,6 @@ pub fn run(args: &TraceArgs) -> Result<()> {
     };
     let seed = crate::stability::seed_of(image);
     let warned = crate::stability::warnings(&model, &mut store, &vocab, familiarity.as_ref(), &pixels, &own, &[seed]);
-    if let Some(w) = &warned[0] {
-        println!("{}: {w}\n", image.display());
-    }
     let opts = DescribeOptions { max_words: Some(max_len), ..DescribeOptions::default() };
     if args.f64 {
         let (_, mut store64) = RiaModel::load_as::<f64>(weights)?;
@@ -96,6 +93,9 @@ pub fn run(args: &TraceArgs) -> Result<()> {
         let mut meta = BTreeMap::from([("ria.sentence".to_string(), words.join(" "))]);
         meta.insert("ria.image".into(), image.display().to_string());
         save_tensors(out, &trace, &meta)?;
+    }
+    if let Some(w) = &warned[0] {
+        println!("{}: {w}\n", image.display());
     }
     println!("{}: {}", image.display(), words.join(" "));
     println!("\n{:<40} {:>20} {:>12} {:>12} {:>12} {:>12}", "name", "shape", "mean", "std", "min", "max");

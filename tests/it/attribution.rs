@@ -83,12 +83,13 @@ fn integrated_gradients_are_complete_and_every_map_is_a_distribution() {
     let targets = targets(&vocab);
     let cells = model.cfg.feature_size().0 * model.cfg.feature_size().1;
     // Completeness, Σ attributions = y(x) − y(x′), holds as the midpoint rule converges:
-    // the path crosses ReLU6 kinks, where the gradient jumps, so 32 points leave errors
-    // of 14 %, 0.6 % and 84 % on these targets (measured); 128 points, 1.4 %, 0.2 % and
-    // 0.2 % (within Sundararajan et al.'s 5 %). The fine run is the costly one: only the
+    // the path crosses ReLU6 kinks, where the gradient jumps, and the shipped model's
+    // attention is sharp, so 32 points leave errors of 2.6 %, 311 % and 1170 % on these
+    // targets (measured); 128 points 4.3 %, 31 % and 203 %; 512 points 0.6 %, 1.0 % and
+    // 1.8 % (within Sundararajan et al.'s 5 %). The fine run is the costly one: only the
     // whole sentence.
     let coarse = integrated_gradients(&model, &mut store, &x, &targets, 32);
-    let fine = integrated_gradients(&model, &mut store, &x, &targets[2..], 128);
+    let fine = integrated_gradients(&model, &mut store, &x, &targets[2..], 512);
     let (c, f) = (&coarse[2], &fine[0]);
     assert_eq!(c.output_change, f.output_change, "the same y(x) − y(x′) at any number of points");
     assert!(f.completeness_error() < 0.05, "Σ attributions {} against Δy {}", f.attribution_sum, f.output_change);

@@ -112,7 +112,8 @@ fn generate_train_resume_evaluate_explain() {
     // An evaluation compared with itself differs by exactly 0, figure by figure.
     let (ok, out, err) = ria(&["compare", s(&json), s(&json), "--bootstrap", "100"]);
     // On 5 test frames, too few to tell two evaluations apart: every figure says so.
-    assert!(ok && out.matches("cannot judge").count() == 8 && out.contains("+0.000 … +0.000"), "{out}{err}");
+    let judged = out.lines().filter(|l| l.ends_with("cannot judge")).count();
+    assert!(ok && judged == 8 && out.contains("+0.000 … +0.000"), "{out}{err}");
     assert!(out.contains("Too few frames to tell the two apart: 5 frames, and a verdict needs at least 19"), "{out}");
     let (ok, _, err) = ria(&["compare", s(&json), s(&run.join("config.json"))]);
     assert!(!ok && err.contains("config.json: no \"predictions\""), "{err}");
@@ -299,7 +300,7 @@ fn audit_writes_every_figure_under_its_stable_key() {
         s(&permuted),
     ]);
     assert!(ok, "{out}{err}");
-    assert!(out.contains("sanity checks on 6 frames") && out.contains("Sanity checks "), "{out}");
+    assert!(out.contains("sanity checks on 6 frames") && out.contains("Sanity checks"), "{out}");
     assert!(out.contains("masking the cells"), "{out}");
     // Six frames are too few for any verdict (eval/evidence.rs): each says so.
     assert!(out.contains("Cannot judge") && !out.contains("are faithful") && !out.contains("not faithful"), "{out}");
