@@ -453,7 +453,9 @@ impl AuditReport {
                     (m, r),
                     &self.deletion,
                 );
-                let (w, deciders, line) = verdict::without_scenes(&words);
+                let warned = self.per_image.iter().filter(|i| i.warning.is_some()).count();
+                let share = warned as f64 / self.images.max(1) as f64;
+                let (w, deciders, line) = verdict::without_scenes(&words, share);
                 lines.push(line);
                 (w, deciders)
             }

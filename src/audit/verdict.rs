@@ -14,6 +14,9 @@
 //!   when the attention's area is lower by 0.1 or more with the intervals apart, partly
 //!   when it is lower with the intervals apart.
 //!
+//! On data where more than [`WARNED_CAP`] of the frames are warned, no such test may say
+//! "faithful".
+//!
 //! [`VALIDITY`] holds what tests/it/validity.rs measured of each on generated scenes,
 //! where the truth is known (docs/explain.md, "Which tests hold without scenes").
 
@@ -107,19 +110,39 @@ pub fn words(
     out
 }
 
+/// Above this share of warned frames (crate::stability: unlike the training frames, or
+/// with unstable explanations) a test that sees only the model's own decisions cannot
+/// call the explanations faithful: there the decisions may follow the attention and not
+/// the causes (on the `bdd-oia` preset ROAD says faithful, the counterfactuals partly).
+pub const WARNED_CAP: f64 = 0.1;
+
+/// A test's word on data where `warned_share` of the frames are warned: "faithful"
+/// becomes "partly faithful" above [`WARNED_CAP`].
+pub fn capped(word: &'static str, warned_share: f64) -> &'static str {
+    if word == "faithful" && warned_share > WARNED_CAP {
+        "partly faithful"
+    } else {
+        word
+    }
+}
+
 /// The order of the words, weakest first: a verdict from several tests is the weakest.
 fn rank(word: &str) -> usize {
     ["cannot judge", "not faithful", "partly faithful", "faithful"].iter().position(|w| *w == word).unwrap_or(0)
 }
 
-/// Without scenes: the verdict of the tests shown valid, the weakest of their words; and
-/// the line that names them. "cannot judge" when none that decides ran.
-pub fn without_scenes(words: &[(&'static str, &'static str)]) -> (&'static str, Vec<Decider>, String) {
+/// Without scenes: the verdict of the tests shown valid, each word capped by the share
+/// of warned frames, the weakest of them; and the line that names them. "cannot judge"
+/// when none that decides ran.
+pub fn without_scenes(
+    words: &[(&'static str, &'static str)],
+    warned_share: f64,
+) -> (&'static str, Vec<Decider>, String) {
     let deciders: Vec<Decider> = words
         .iter()
         .filter_map(|&(test, word)| {
             let v = VALIDITY.iter().find(|v| v.test == test).filter(|v| v.decides())?;
-            Some(Decider { test, word, validity: Some(*v) })
+            Some(Decider { test, word: capped(word, warned_share), validity: Some(*v) })
         })
         .collect();
     if deciders.is_empty() {
@@ -137,8 +160,16 @@ pub fn without_scenes(words: &[(&'static str, &'static str)]) -> (&'static str, 
             )
         })
         .collect();
+    let cap = match warned_share > WARNED_CAP {
+        true => format!(
+            " {:.0} % of the frames are warned, over the {:.0} % above which no test that sees only the model's own decisions can call them faithful.",
+            100.0 * warned_share,
+            100.0 * WARNED_CAP
+        ),
+        false => String::new(),
+    };
     let line = format!(
-        "Without the scenes, the verdict comes from the tests shown to agree with the counterfactuals where the truth is known: {}. The explanations are {word}.",
+        "Without the scenes, the verdict comes from the tests shown to agree with the counterfactuals where the truth is known: {}.{cap} The explanations are {word}.",
         named.join("; ")
     );
     (word, deciders, line)

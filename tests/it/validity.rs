@@ -110,18 +110,24 @@ fn validity_sweep() {
             at(&v, "/counterfactual/operator_agreement/road_count"),
             truth
         ));
+        // Each test's word, capped by the share of warned frames as the verdict caps it.
+        let share = r.warned_frames.unwrap_or(0) as f64 / r.images as f64;
         let ws = words(&r);
         let cells: Vec<String> = ws
             .iter()
-            .map(|(_, w)| format!("{w}{}", if (*w == "faithful") == (truth == "faithful") { "" } else { " ✗" }))
+            .map(|(_, w)| {
+                let c = ria::audit::capped(w, share);
+                let shown = if c == *w { w.to_string() } else { format!("{w} → {c}") };
+                format!("{shown}{}", if (c == "faithful") == (truth == "faithful") { "" } else { " ✗" })
+            })
             .collect();
-        table.push(format!("| {name} | {truth} | {} |", cells.join(" | ")));
+        table.push(format!("| {name} | {truth} | {:.1} % | {} |", 100.0 * share, cells.join(" | ")));
     }
     println!("\n| model | grey | blur | road | pairs | counterfactual verdict |");
     println!("| --- | --- | --- | --- | --- | --- |");
     agreement.iter().for_each(|l| println!("{l}"));
-    println!("\n| model | counterfactual verdict | road | blurring | masking | deletion |");
-    println!("| --- | --- | --- | --- | --- | --- |");
+    println!("\n| model | counterfactual verdict | frames warned | road | blurring | masking | deletion |");
+    println!("| --- | --- | --- | --- | --- | --- | --- |");
     table.iter().for_each(|l| println!("{l}"));
 
     // The preset without its scenes, as a real data set: the verdict of the tests shown
