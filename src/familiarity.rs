@@ -3,26 +3,28 @@
 //! picture, a real dash-cam frame given to the synthetic-scene model) instead of
 //! explaining it as if it were a road.
 //!
-//! Three descriptions of a frame are compared ([`describe`]): the encoder's pooled
+//! Four descriptions of a frame are compared ([`describe`]): the encoder's pooled
 //! features (each channel's mean and standard deviation over the regions), the pixels on
-//! the region grid (each cell's mean and standard deviation of each colour), and the
+//! the region grid (each cell's mean and standard deviation of each colour), the
 //! picture's layout (per colour, how much the cells' means differ, and the whole
-//! picture's spread). At the end of training the mean μ_c and spread σ_c of each value
-//! over (up to [`MAX_FRAMES`]) training frames go into the checkpoint's metadata
-//! (`ria.familiarity`). A frame's distance in each description is the root mean square
-//! of the largest tenth of its values' squared z-scores,
+//! picture's spread) and its texture (per colour, the logarithms of the neighbouring
+//! values' mean differences and of the noise's standard deviation: what a blur, a
+//! downscale or sensor noise change). At the end of training the mean μ_c and spread σ_c
+//! of each value over (up to [`MAX_FRAMES`]) training frames go into the checkpoint's
+//! metadata (`ria.familiarity`). A frame's distance in each description is the root mean
+//! square of the largest tenth of its values' squared z-scores,
 //!   z_c = (v_c − μ_c) / σ'_c,  σ'_c = √(σ_c² + (0.1 σ̄)²),
 //! σ̄ the root mean square of the σ_c (the floor keeps a value that never varied in
 //! training from turning any change into an infinite distance; the largest tenth, so
 //! that a few values far out are not averaged away by many ordinary ones). Each
 //! description's threshold is [`MARGIN`] times the 99th percentile of the held-out
 //! (validation) frames' distances; an image above any threshold is called unlike the
-//! training frames, and the warning gives the three figures and thresholds.
+//! training frames, and the warning gives the four figures and thresholds.
 //!
-//! Measured on the shipped demo model (thresholds 6.08, 5.40 and 3.84 from 240 held-out
-//! frames): 1 of its 450 test scenes is above a threshold; a photograph of a circuit
-//! board (features 7.21), uniform noise (10.3), flat grey, black and sky-blue pictures
-//! (layout 6.91) and the training-curves plot (pixels 8.14) are all above one.
+//! Measured on the shipped demo model (thresholds 3.58, 5.68, 4.24 and 4.71 from 240
+//! held-out frames): uniform noise (pixels 10.4, texture 8.9), flat grey, black and
+//! sky-blue pictures (texture 19.6) and the training-curves plot (pixels 5.90) are each
+//! above one; docs/explain.md §9 has the rates on held-out and shifted frames.
 
 use crate::data::bddoia::Sample;
 use crate::data::loader::load_images;
@@ -40,6 +42,9 @@ pub const KEY: &str = "ria.familiarity";
 pub const MAX_FRAMES: usize = 1024;
 /// The threshold over the held-out frames' 99th percentile.
 pub const MARGIN: f64 = 1.5;
+/// Added to each texture figure before its logarithm (normalized units): a flat picture's
+/// zero differences stay finite.
+pub const TEXTURE_FLOOR: f64 = 1e-4;
 
 /// The statistics of one kind of value over the training frames, and its threshold.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -109,6 +114,10 @@ pub struct Familiarity {
     pub pixels: Part,
     /// The picture's layout ([`Described::layout`]).
     pub layout: Part,
+    /// The picture's texture ([`Described::texture`]); absent from checkpoints stamped
+    /// before it was measured, whose frames are then not judged by it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub texture: Option<Part>,
     /// Frames the statistics were taken over, and held-out frames the thresholds were.
     pub frames: usize,
     pub held_out: usize,
@@ -121,6 +130,7 @@ pub struct Familiarity {
 /// things by the first.
 pub fn describe(model: &RiaModel, store: &mut ParamStore<f32>, images: Tensor<f32>) -> Vec<Described> {
     let pixels = pixel_stats(&images, model.cfg.feature_size());
+    let textures: Vec<Vec<f32>> = (0..images.shape.dims()[0]).map(|i| texture_of(&images, i)).collect();
     let mut tape = Tape::inference(store);
     let x = tape.input(images);
     let regions = model.encoder.features(&mut tape, x, false);
@@ -137,7 +147,8 @@ pub fn describe(model: &RiaModel, store: &mut ParamStore<f32>, images: Tensor<f3
                 }
             }
             let (cells, layout) = pixels[i].clone();
-            Described { features: mean_and_spread(&sum, &sq, s as f64), pixels: cells, layout }
+            let texture = textures[i].clone();
+            Described { features: mean_and_spread(&sum, &sq, s as f64), pixels: cells, layout, texture }
         })
         .collect()
 }
@@ -150,6 +161,49 @@ pub struct Described {
     /// Per colour, the spread of the cells' means across the picture and the whole
     /// picture's spread: a road scene always has sky above and road below.
     pub layout: Vec<f32>,
+    /// Per colour, the logarithms of the mean absolute difference between horizontally
+    /// and between vertically neighbouring values, and of the noise's standard deviation
+    /// by Immerkær's estimate (*Fast Noise Variance Estimation*, CVIU 64(2), 1996):
+    /// what a blur, a downscale and sensor noise change, which the cells' means and
+    /// spreads barely see. Logarithms, since each of them scales.
+    pub texture: Vec<f32>,
+}
+
+/// [`Described::texture`] of image `i` of a batch [B, C, H, W].
+fn texture_of(images: &Tensor<f32>, i: usize) -> Vec<f32> {
+    let d = images.shape.dims();
+    let (c, h, w) = (d[1], d[2], d[3]);
+    let mut out = Vec::with_capacity(3 * c);
+    if h < 3 || w < 3 {
+        return vec![0.0; 3 * c];
+    }
+    for ch in 0..c {
+        let plane = &images.data[(i * c + ch) * h * w..(i * c + ch + 1) * h * w];
+        let at = |y: usize, x: usize| plane[y * w + x] as f64;
+        let (mut across, mut down, mut high) = (0.0f64, 0.0f64, 0.0f64);
+        for y in 0..h {
+            for x in 0..w {
+                if x + 1 < w {
+                    across += (at(y, x + 1) - at(y, x)).abs();
+                }
+                if y + 1 < h {
+                    down += (at(y + 1, x) - at(y, x)).abs();
+                }
+                if (1..h - 1).contains(&y) && (1..w - 1).contains(&x) {
+                    // Immerkær's kernel [1 −2 1; −2 4 −2; 1 −2 1]: the difference of two
+                    // Laplacians, which cancels the picture's edges and keeps its noise.
+                    let corners = at(y - 1, x - 1) + at(y - 1, x + 1) + at(y + 1, x - 1) + at(y + 1, x + 1);
+                    let sides = at(y - 1, x) + at(y, x - 1) + at(y, x + 1) + at(y + 1, x);
+                    high += (corners - 2.0 * sides + 4.0 * at(y, x)).abs();
+                }
+            }
+        }
+        let noise = (std::f64::consts::FRAC_PI_2).sqrt() * high / (6.0 * ((h - 2) * (w - 2)) as f64);
+        for v in [across / (h * (w - 1)) as f64, down / ((h - 1) * w) as f64, noise] {
+            out.push((v + TEXTURE_FLOOR).ln() as f32);
+        }
+    }
+    out
 }
 
 /// Means then standard deviations, from sums and sums of squares over `n` values.
@@ -201,9 +255,15 @@ fn pixel_stats(images: &Tensor<f32>, (gh, gw): (usize, usize)) -> Vec<(Vec<f32>,
 }
 
 impl Familiarity {
-    /// The distances of an image's features, pixels and layout.
-    pub fn distances(&self, d: &Described) -> [f64; 3] {
-        [self.features.distance(&d.features), self.pixels.distance(&d.pixels), self.layout.distance(&d.layout)]
+    /// The distances of an image's features, pixels, layout and texture (0 where the
+    /// checkpoint holds no texture statistics).
+    pub fn distances(&self, d: &Described) -> [f64; 4] {
+        [
+            self.features.distance(&d.features),
+            self.pixels.distance(&d.pixels),
+            self.layout.distance(&d.layout),
+            self.texture.as_ref().map_or(0.0, |t| t.distance(&d.texture)),
+        ]
     }
 
     /// The statistics of `model` over `train` (its first [`MAX_FRAMES`]) and the
@@ -239,6 +299,7 @@ impl Familiarity {
             features: part(|d| &d.features),
             pixels: part(|d| &d.pixels),
             layout: part(|d| &d.layout),
+            texture: Some(part(|d| &d.texture)),
             frames: train.len(),
             held_out: held.len(),
         })
@@ -269,13 +330,44 @@ impl Familiarity {
 
     /// The warning for an image at these distances, or None when it is like the
     /// training frames.
-    pub fn warning(&self, [df, dp, dl]: [f64; 3]) -> Option<String> {
+    pub fn warning(&self, [df, dp, dl, dt]: [f64; 4]) -> Option<String> {
         let (f, p, l) = (&self.features, &self.pixels, &self.layout);
-        (df > f.threshold || dp > p.threshold || dl > l.threshold).then(|| {
+        let t = self.texture.as_ref().map_or(f64::INFINITY, |t| t.threshold);
+        (df > f.threshold || dp > p.threshold || dl > l.threshold || dt > t).then(|| {
+            let texture =
+                if t.is_finite() { format!("; of its texture {dt:.2}, threshold {t:.2}") } else { String::new() };
             format!(
-                "warning: this image is unlike the frames the model was trained on (distance of its features {df:.2}, threshold {:.2}; of its pixels {dp:.2}, threshold {:.2}; of its layout {dl:.2}, threshold {:.2}; each threshold {MARGIN} × the 99th percentile of {} held-out frames), so its explanation says little",
+                "warning: this image is unlike the frames the model was trained on (distance of its features {df:.2}, threshold {:.2}; of its pixels {dp:.2}, threshold {:.2}; of its layout {dl:.2}, threshold {:.2}{texture}; each threshold {MARGIN} × the 99th percentile of {} held-out frames), so its explanation says little",
                 f.threshold, p.threshold, l.threshold, self.held_out
             )
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+
+    /// Immerkær's estimate recovers the standard deviation of noise on a smooth picture
+    /// (a ramp, whose second differences vanish), and the neighbour differences follow the
+    /// noise: a blur's lowering and a camera's noise show in the texture.
+    #[test]
+    fn the_texture_measures_the_noise_on_a_smooth_picture() {
+        let (h, w) = (64, 96);
+        let mut rng = Rng::new(3);
+        for sigma in [0.02f64, 0.1, 0.3] {
+            // Uniform noise of half-width a has standard deviation a / √3.
+            let a = sigma * 3f64.sqrt();
+            let data: Vec<f32> =
+                (0..3 * h * w).map(|i| ((i % w) as f64 / w as f64 + rng.uniform(-a, a)) as f32).collect();
+            let t = texture_of(&Tensor::from_vec([1, 3, h, w], data), 0);
+            for ch in 0..3 {
+                let noise = (t[3 * ch + 2] as f64).exp() - TEXTURE_FLOOR;
+                assert!((noise / sigma - 1.0).abs() < 0.08, "σ {sigma}: estimated {noise}");
+            }
+        }
+        let flat = texture_of(&Tensor::from_vec([1, 3, h, w], vec![0.5f32; 3 * h * w]), 0);
+        assert!(flat.iter().all(|&v| (v as f64 - TEXTURE_FLOOR.ln()).abs() < 1e-6), "{flat:?}");
     }
 }

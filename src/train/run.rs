@@ -419,13 +419,14 @@ impl Run {
         )?;
         writeln!(
             log,
-            "familiarity: statistics of {} training frames; thresholds ({} × the 99th percentile of {} held-out frames) {:.2} for the features, {:.2} for the pixels, {:.2} for the layout",
+            "familiarity: statistics of {} training frames; thresholds ({} × the 99th percentile of {} held-out frames) {:.2} for the features, {:.2} for the pixels, {:.2} for the layout, {:.2} for the texture",
             fam.frames,
             crate::familiarity::MARGIN,
             fam.held_out,
             fam.features.threshold,
             fam.pixels.threshold,
-            fam.layout.threshold
+            fam.layout.threshold,
+            fam.texture.as_ref().map_or(f64::NAN, |t| t.threshold)
         )
         .ok();
         self.model.save_with(&self.store, &self.paths.model(), &[fam.metadata_entry()])

@@ -51,6 +51,38 @@ fn explain_warns_on_images_unlike_the_training_frames_and_not_on_held_out_ones()
         .count();
     assert!(warned * 100 <= frames.len(), "{warned} of {} held-out frames were called unlike", frames.len());
 
+    // The same generator's scenes blurred by 3 pixels (a model of one camera breaks
+    // under it): their texture is unlike, nearly every one warned.
+    let blurred = dir("fam-blurred");
+    let (ok, out, err) = ria(&[
+        "generate",
+        "--out",
+        s(&blurred),
+        "--count",
+        "60",
+        "--size",
+        "64x96",
+        "--seed",
+        "8",
+        "--shift",
+        "blur=3",
+    ]);
+    assert!(ok, "{out}{err}");
+    let samples =
+        load_named_split(&blurred, "train", SplitMode::Official, 8, ReasonSet::Six, false, MissingImages::Skip)
+            .unwrap()
+            .samples;
+    let unlike = samples
+        .iter()
+        .filter(|p| {
+            let t = ria::data::image::load_tensor(&p.image, h, w).unwrap().reshape([1, 3, h, w]);
+            let d = fam.distances(&describe(&model, &mut store, t)[0]);
+            d[3] > fam.texture.as_ref().unwrap().threshold
+        })
+        .count();
+    assert!(unlike * 10 >= samples.len() * 9, "{unlike} of {} blurred frames were called unlike", samples.len());
+    std::fs::remove_dir_all(blurred).unwrap();
+
     // Noise, flat pictures and a plot: each warned, by the command.
     let odd = dir("fam-odd");
     std::fs::create_dir_all(&odd).unwrap();
@@ -127,47 +159,64 @@ fn warning_goes_with_every_output(run: &Path, odd: &Path, held: &Path, held_fram
     );
 }
 
-/// Writes the statistics of the demo's training frames into `weights/demo.safetensors`
-/// (the scenes `ria demo` trains it on: seed 2022, 3,000 frames), as `ria demo` writes
-/// them into the model it trains. A maintainer's step, run once when the file is
-/// re-shipped; ignored by default:
-/// `cargo test --release -- --ignored stamp_the_shipped_demo_weights`.
+/// Writes the statistics of each model's training frames into its checkpoint, as
+/// training ends by writing them (`Run::stamp_familiarity`: the first 1,024 training
+/// frames, the first 240 validation frames as the demo validates on), the weights left
+/// bit for bit as they are. A maintainer's step when what the statistics describe
+/// changes. `RIA_RESTAMP` lists `MODEL=DATA` pairs, comma-separated; without it, the
+/// three shipped checkpoints with the scenes `ria demo` trains on (the reference, seed
+/// 7, on its own seed's scenes); ignored by default:
+/// `cargo test --release -- --ignored restamp_familiarity --nocapture`.
 #[test]
-#[ignore]
-fn stamp_the_shipped_demo_weights() {
-    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/demo.safetensors");
-    let data = dir("stamp-demo-data");
-    let (h, w) = ria::cli::demo::FRAME;
-    let cfg = ria::data::synthetic::GenerateConfig {
-        count: 3000,
-        seed: 2022,
-        width: w,
-        height: h,
-        overwrite: true,
-        counterfactuals: false,
-        twins: false,
-        preset: Default::default(),
-        vary_camera: false,
-        shift: None,
+#[ignore = "a maintainer's step: rewrites checkpoints' familiarity statistics"]
+fn restamp_familiarity() {
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights");
+    let pairs: Vec<(PathBuf, PathBuf)> = match std::env::var("RIA_RESTAMP") {
+        Ok(list) => list
+            .split(',')
+            .map(|p| {
+                let (m, d) = p.split_once('=').expect("MODEL=DATA");
+                (PathBuf::from(m), PathBuf::from(d))
+            })
+            .collect(),
+        Err(_) => {
+            let data = |seed: u64| {
+                let d = dir(&format!("restamp-data-{seed}"));
+                let cfg = ria::cli::demo::demo_data(3000, seed, Default::default());
+                ria::data::synthetic::generate_into(&d, &cfg).unwrap();
+                d
+            };
+            let (own, reference) = (data(2022), data(7));
+            vec![
+                (weights.join("demo.safetensors"), own.clone()),
+                (weights.join(ria::cli::demo::REFERENCE), reference),
+                (weights.join(ria::cli::demo::PERMUTED), own),
+            ]
+        }
     };
-    ria::data::synthetic::generate_into(&data, &cfg).unwrap();
-    let (model, mut store) = RiaModel::load(&file).unwrap();
-    let split = |name: &str| {
-        load_named_split(&data, name, SplitMode::Official, 2022, ReasonSet::Six, false, MissingImages::Skip)
-            .unwrap()
-            .samples
-    };
-    // The demo validates on its first 240 validation frames (`demo_config`'s max_val).
-    let mut val = split("val");
-    val.truncate(240);
-    let fam = Familiarity::measure(&model, &mut store, &split("train"), &val, 16).unwrap();
-    let before = ria::weights::read_tensors(&file).unwrap();
-    model.save_with(&store, &file, &[fam.metadata_entry()]).unwrap();
-    let after = ria::weights::read_tensors(&file).unwrap();
-    assert!(before.iter().zip(&after).all(|(a, b)| a.0 == b.0 && a.1.data == b.1.data), "the weights changed");
-    eprintln!(
-        "thresholds: features {:.3}, pixels {:.3}, layout {:.3} ({} frames, {} held out)",
-        fam.features.threshold, fam.pixels.threshold, fam.layout.threshold, fam.frames, fam.held_out
-    );
-    std::fs::remove_dir_all(data).unwrap();
+    for (file, data) in pairs {
+        let (model, mut store) = RiaModel::load(&file).unwrap();
+        let split = |name: &str| {
+            load_named_split(&data, name, SplitMode::Official, 2022, ReasonSet::Six, false, MissingImages::Skip)
+                .unwrap()
+                .samples
+        };
+        let mut val = split("val");
+        val.truncate(240);
+        let fam = Familiarity::measure(&model, &mut store, &split("train"), &val, 16).unwrap();
+        let before = ria::weights::read_tensors(&file).unwrap();
+        model.save_with(&store, &file, &[fam.metadata_entry()]).unwrap();
+        let after = ria::weights::read_tensors(&file).unwrap();
+        assert!(before.iter().zip(&after).all(|(a, b)| a.0 == b.0 && a.1.data == b.1.data), "the weights changed");
+        let t = fam.texture.as_ref().map_or(f64::NAN, |t| t.threshold);
+        eprintln!(
+            "{}: thresholds features {:.3}, pixels {:.3}, layout {:.3}, texture {t:.3} ({} frames, {} held out)",
+            file.display(),
+            fam.features.threshold,
+            fam.pixels.threshold,
+            fam.layout.threshold,
+            fam.frames,
+            fam.held_out
+        );
+    }
 }
