@@ -36,7 +36,7 @@ pub use report::{AuditReport, DecodingFigures, DeletionFigures, PixelFigures, Re
 pub use road::RoadFigures;
 pub use robustness::{RobustnessFigures, ShiftFigures};
 pub use sanity::{SanityFigures, SanityRow};
-pub use verdict::{capped, words as test_words, Decider, Validity, VALIDITY, WARNED_CAP};
+pub use verdict::{capped, words as test_words, Decider, Validity, VALIDITY, WARNED_CAP, WARNED_OPEN};
 
 use crate::data::bddoia::Sample;
 use crate::data::loader::load_images;

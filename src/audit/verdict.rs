@@ -15,7 +15,7 @@
 //!   when it is lower with the intervals apart.
 //!
 //! On data where more than [`WARNED_CAP`] of the frames are warned, no such test may say
-//! "faithful".
+//! "faithful"; where more than [`WARNED_OPEN`] are, none may judge.
 //!
 //! [`VALIDITY`] holds what tests/it/validity.rs measured of each on generated scenes,
 //! where the truth is known (docs/explain.md, "Which tests hold without scenes").
@@ -115,11 +115,18 @@ pub fn words(
 /// call the explanations faithful: there the decisions may follow the attention and not
 /// the causes (on the `bdd-oia` preset ROAD says faithful, the counterfactuals partly).
 pub const WARNED_CAP: f64 = 0.1;
+/// Above this share no such test can judge at all: most of the explanations it would
+/// judge say little (the fixed-camera model on the `bdd-oia` preset, 96 % warned, drew
+/// "partly faithful" from ROAD and deletion where the counterfactuals say "not").
+pub const WARNED_OPEN: f64 = 0.5;
 
 /// A test's word on data where `warned_share` of the frames are warned: "faithful"
-/// becomes "partly faithful" above [`WARNED_CAP`].
+/// becomes "partly faithful" above [`WARNED_CAP`], and every word "cannot judge" above
+/// [`WARNED_OPEN`].
 pub fn capped(word: &'static str, warned_share: f64) -> &'static str {
-    if word == "faithful" && warned_share > WARNED_CAP {
+    if warned_share > WARNED_OPEN {
+        CANNOT_JUDGE
+    } else if word == "faithful" && warned_share > WARNED_CAP {
         "partly faithful"
     } else {
         word
@@ -160,25 +167,75 @@ pub fn without_scenes(
             )
         })
         .collect();
-    let cap = match warned_share > WARNED_CAP {
-        true => format!(
+    let cap = if warned_share > WARNED_OPEN {
+        format!(
+            " {:.0} % of the frames are warned, over the {:.0} % above which these tests cannot judge: most of the explanations say little.",
+            100.0 * warned_share,
+            100.0 * WARNED_OPEN
+        )
+    } else if warned_share > WARNED_CAP {
+        format!(
             " {:.0} % of the frames are warned, over the {:.0} % above which no test that sees only the model's own decisions can call them faithful.",
             100.0 * warned_share,
             100.0 * WARNED_CAP
-        ),
-        false => String::new(),
+        )
+    } else {
+        String::new()
+    };
+    let ending = match word {
+        CANNOT_JUDGE => "Cannot judge.".to_string(),
+        w => format!("The explanations are {w}."),
     };
     let line = format!(
-        "Without the scenes, the verdict comes from the tests shown to agree with the counterfactuals where the truth is known: {}.{cap} The explanations are {word}.",
+        "Without the scenes, the verdict comes from the tests shown to agree with the counterfactuals where the truth is known: {}.{cap} {ending}",
         named.join("; ")
     );
     (word, deciders, line)
 }
 
-/// What tests/it/validity.rs measured (docs/explain.md has the table and the command).
+/// What tests/it/validity.rs measured (docs/explain.md has the table and the command):
+/// each operator's agreement on the shipped model's 128 × 224 test scenes of seed 4711
+/// (673 pairs), and each word against the counterfactuals' on the five models there.
 pub const VALIDITY: [Validity; 4] = [
-    Validity { test: "road", operator: "road", operator_agreement: f64::NAN, verdicts_agreed: 0, models: 0 },
-    Validity { test: "blurring", operator: "blur", operator_agreement: f64::NAN, verdicts_agreed: 0, models: 0 },
-    Validity { test: "masking", operator: "grey", operator_agreement: f64::NAN, verdicts_agreed: 0, models: 0 },
-    Validity { test: "deletion", operator: "grey", operator_agreement: f64::NAN, verdicts_agreed: 0, models: 0 },
+    Validity { test: "road", operator: "road", operator_agreement: 0.498, verdicts_agreed: 5, models: 5 },
+    Validity { test: "blurring", operator: "blur", operator_agreement: 0.386, verdicts_agreed: 4, models: 5 },
+    Validity { test: "masking", operator: "grey", operator_agreement: 0.820, verdicts_agreed: 5, models: 5 },
+    Validity { test: "deletion", operator: "grey", operator_agreement: 0.820, verdicts_agreed: 5, models: 5 },
 ];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Without scenes the verdict is the weakest word of the tests shown valid (ROAD and
+    /// deletion, each matched on every model), capped where over a tenth of the frames
+    /// are warned; the masking and the blurring (4 of 5 models) never decide.
+    #[test]
+    fn without_scenes_only_the_tests_shown_valid_decide() {
+        let all =
+            [("road", "faithful"), ("blurring", "not faithful"), ("masking", "not faithful"), ("deletion", "faithful")];
+        let (word, deciders, line) = without_scenes(&all, 0.05);
+        assert_eq!(word, "faithful");
+        assert_eq!(deciders.iter().map(|d| d.test).collect::<Vec<_>>(), ["road", "deletion"]);
+        assert!(line.contains("road (faithful; its removal ranks the causes as removing them from the scene does with Spearman 0.50, and its word matched the counterfactuals' on 5 of 5 models)"), "{line}");
+        let (word, deciders, line) = without_scenes(&all, 0.291);
+        assert_eq!(word, "partly faithful");
+        assert!(deciders.iter().all(|d| d.word == "partly faithful"));
+        assert!(line.contains("29 % of the frames are warned, over the 10 %"), "{line}");
+        let (word, _, line) = without_scenes(&all, 0.96);
+        assert_eq!(word, CANNOT_JUDGE, "most frames warned: nothing to judge by");
+        assert!(
+            line.contains("96 % of the frames are warned, over the 50 % above which these tests cannot judge"),
+            "{line}"
+        );
+        let (word, _, _) = without_scenes(&[("road", "partly faithful"), ("deletion", "not faithful")], 0.0);
+        assert_eq!(word, "not faithful", "the weakest word");
+        let (word, deciders, line) = without_scenes(&[("blurring", "faithful"), ("masking", "faithful")], 0.0);
+        assert_eq!((word, deciders.len()), (CANNOT_JUDGE, 0));
+        assert!(line.starts_with("No test shown valid without scenes ran"), "{line}");
+        let (word, _, line) = without_scenes(&[("road", CANNOT_JUDGE), ("deletion", "faithful")], 0.0);
+        assert_eq!(word, CANNOT_JUDGE, "a test that cannot judge leaves the verdict open");
+        assert!(line.ends_with("models). Cannot judge."), "{line}");
+        assert!(VALIDITY.iter().all(|v| v.operator_agreement.is_finite() && v.models == 5));
+    }
+}

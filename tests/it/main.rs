@@ -24,6 +24,7 @@ mod pipeline;
 mod pool;
 mod precision;
 mod reliability;
+mod shipped;
 mod sweep;
 mod tape;
 mod validity;

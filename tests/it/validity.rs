@@ -150,8 +150,9 @@ fn validity_sweep() {
     }
 }
 
-/// A data set's folder without its scenes.jsonl: the frames, masks and label files.
-fn copy_without_scenes(from: &Path, to: &Path) {
+/// A data set's folder without its scenes.jsonl (the frames, masks and label files), as a
+/// real data set is.
+pub fn copy_without_scenes(from: &Path, to: &Path) {
     for entry in walk(from) {
         let rel = entry.strip_prefix(from).unwrap();
         if rel == Path::new("scenes.jsonl") {

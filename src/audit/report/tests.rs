@@ -102,7 +102,7 @@ fn the_cell_masking_word_at_each_bar_and_it_never_decides() {
     let (word, lines, decided_by) = r.verdict_lines();
     assert_eq!(word, "cannot judge", "no reason generated: nothing to judge");
     assert_eq!(lines[0], "Masking the attended cells: too little evidence for a verdict (0 generated reasons, and a verdict needs at least 19). Cannot judge.");
-    assert!(decided_by.is_empty());
+    assert_eq!(decided_by.iter().map(|d| (d.test, d.word)).collect::<Vec<_>>(), [("deletion", "cannot judge")]);
     r.interventions.masked_pixels.count = 18;
     r.interventions.masked_pixels.removed = 1.0;
     assert_eq!(
@@ -135,7 +135,8 @@ fn the_cell_masking_word_at_each_bar_and_it_never_decides() {
     assert!(r.verdict_lines().1[2].contains("falls no sooner"));
     assert!(r.verdict_lines().1[3].starts_with("Decoding again with the attention moved to other regions lowers reasons F1 by 1.000, with uniform attention by 1.000, with no context at all by 1.000 (from 1.000)."));
     let last = r.verdict_lines().1.last().unwrap().clone();
-    assert!(last.starts_with("No test shown valid without scenes ran"), "{last}");
+    assert!(last.starts_with("Without the scenes, the verdict comes from the tests shown to agree with the counterfactuals where the truth is known: deletion (not faithful;"), "{last}");
+    assert_eq!(r.verdict_lines().0, "not faithful", "deletion decides; the masking's word does not");
 }
 
 /// With counterfactuals they decide the word; the cell masking is then the secondary
