@@ -78,9 +78,15 @@ fn main() -> ExitCode {
         eprintln!("error: --threads (or RIA_THREADS) must be at least 1");
         return ExitCode::FAILURE;
     }
-    let threads = asked.unwrap_or(0); // 0: all cores
-                                      // The whole command runs on a thread of the pool (`ria::run_in_pool`), with the
-                                      // main thread's stack size.
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if let Some(n) = asked.filter(|&n| n > cores) {
+        // The same bits for any thread count, but threads beyond the cores only wait on
+        // one another (1,000 threads on 2 cores: an epoch 850 times slower).
+        eprintln!("warning: {n} threads on {cores} cores: the results are the same, but each thread beyond the cores slows the run; --threads {cores} or fewer is faster");
+    }
+    // 0: all cores. The whole command runs on a thread of the pool (`ria::run_in_pool`),
+    // with the main thread's stack size.
+    let threads = asked.unwrap_or(0);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).stack_size(8 << 20);
     if let Err(e) = pool.build_global() {
         eprintln!("error: could not set up {threads} threads: {e}");

@@ -17,6 +17,16 @@ pub fn positive(text: &str) -> std::result::Result<usize, String> {
     text.parse::<usize>().ok().filter(|&n| n > 0).ok_or_else(|| "must be at least 1".to_string())
 }
 
+/// A number that must be finite: NaN and the infinities are refused, naming the flag
+/// (clap puts its name before this message).
+pub fn finite(text: &str) -> std::result::Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(_) => Err(format!("must be a finite number (got {text:?})")),
+        Err(_) => Err(format!("expected a number (got {text:?})")),
+    }
+}
+
 /// One of a configuration enum's serde names ("adam", "twenty_one", …).
 pub fn serde_name<T: serde::de::DeserializeOwned>(text: &str) -> std::result::Result<T, String> {
     serde_json::from_value(serde_json::Value::String(text.to_string())).map_err(|e| e.to_string())

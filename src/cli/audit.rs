@@ -21,7 +21,7 @@ pub struct AuditArgs {
     #[arg(long, default_value_t = 16, value_parser = super::positive)]
     pub deletion_steps: usize,
     /// Mask the fewest most attended cells holding this share of a reason's attention.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = crate::parse::finite)]
     pub mask_share: f64,
     /// Frames encoded together.
     #[arg(long, default_value_t = 16, value_parser = super::positive)]

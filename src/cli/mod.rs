@@ -20,15 +20,18 @@ use crate::error::{Error, Result};
 
 pub use crate::parse::{positive, serde_name, size as parse_size};
 
-/// A file a command was asked to write (`--json`, `--out`): refused when it exists,
-/// unless `--force`, before any work is done, so that nothing a user made is
-/// overwritten without it.
+/// A file a command was asked to write (`--json`, `--out`), checked before any work is
+/// done: refused when it exists, unless `--force`, so that nothing a user made is
+/// overwritten without it; and refused when it could not be written (a folder, a folder
+/// that does not exist, one that cannot be written to), so that no work is lost to it.
 pub fn refuse_existing(path: Option<&std::path::Path>, force: bool) -> Result<()> {
     match path {
+        Some(p) if p.is_dir() => Err(Error::new(format!("{} is a folder: name the file to write", p.display()))),
         Some(p) if p.exists() && !force => {
             Err(Error::new(format!("{} exists: pass --force to overwrite it", p.display())))
         }
-        _ => Ok(()),
+        Some(p) => crate::io::check_writable(p),
+        None => Ok(()),
     }
 }
 

@@ -15,7 +15,7 @@ pub struct SummaryArgs {
     #[arg(long, default_value = "180x320", value_parser = super::parse_size)]
     pub input: (usize, usize),
     /// ResNet: the stem's channels (64); MobileNetV2: the width multiplier (1.0).
-    #[arg(long)]
+    #[arg(long, value_parser = crate::parse::finite)]
     pub width: Option<f64>,
     /// At most this many blocks per stage (a smaller model).
     #[arg(long)]

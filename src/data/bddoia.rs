@@ -12,8 +12,10 @@
 //! ```
 //!
 //! The two lists are matched by file name (an annotation by its `id` to the image with
-//! that id); "confuse" frames are skipped and counted.
+//! that id); "confuse" frames are skipped and counted. Every reader checks the label
+//! files first (checks.rs: each frame once, in one split, inside the folder).
 
+use super::checks::{inside_the_folder, listed_once, splits_disjoint, without_bom};
 use super::reasons::ReasonSet;
 use crate::error::{Error, Result};
 use crate::rng::Rng;
@@ -139,18 +141,27 @@ pub fn parse_labels(
     reasons_name: &str,
 ) -> Result<Vec<Labels>> {
     let actions: ActionsFile =
-        serde_json::from_str(actions_json).map_err(|e| Error::new(format!("{actions_name}: {e}")))?;
+        serde_json::from_str(without_bom(actions_json)).map_err(|e| Error::new(format!("{actions_name}: {e}")))?;
     let reasons: Vec<ReasonEntry> =
-        serde_json::from_str(reasons_json).map_err(|e| Error::new(format!("{reasons_name}: {e}")))?;
+        serde_json::from_str(without_bom(reasons_json)).map_err(|e| Error::new(format!("{reasons_name}: {e}")))?;
+    for r in &reasons {
+        inside_the_folder(&r.file_name, reasons_name)?;
+    }
+    listed_once(reasons.iter().map(|r| (r.file_name.as_str(), &r.reason)), reasons_name)?;
 
     let file_of: HashMap<i64, &str> = actions.images.iter().map(|i| (i.id, i.file_name.as_str())).collect();
-    let mut by_file: HashMap<&str, Vec<bool>> = HashMap::new();
+    let mut annotated = Vec::with_capacity(actions.annotations.len());
     for a in &actions.annotations {
         let file = file_of
             .get(&a.id)
             .ok_or_else(|| Error::new(format!("{actions_name}: annotation {} names no image", a.id)))?;
+        annotated.push((*file, &a.category));
+    }
+    listed_once(annotated.iter().map(|(f, c)| (*f, *c)), actions_name)?;
+    let mut by_file: HashMap<&str, Vec<bool>> = HashMap::new();
+    for (file, category) in annotated {
         let what = format!("{actions_name}: category of {file}");
-        by_file.insert(file, multi_hot(&a.category, &[4, 5], &what)?);
+        by_file.insert(file, multi_hot(category, &[4, 5], &what)?);
     }
     let reason_files: std::collections::HashSet<&str> = reasons.iter().map(|r| r.file_name.as_str()).collect();
     let mut only_actions: Vec<&str> = by_file.keys().filter(|f| !reason_files.contains(*f)).copied().collect();
@@ -197,6 +208,7 @@ pub fn load_labels(
     set: ReasonSet,
     require_reason: bool,
 ) -> Result<(Vec<Vec<bool>>, SplitStats)> {
+    splits_disjoint(root)?;
     let one_file = root.join(format!("gt_4a_21r_{split}.json"));
     let labels = if !root.join(format!("{split}_25k_images_reasons.json")).exists() && one_file.exists() {
         parse_one_file_labels(&read_text(&one_file)?, &one_file.display().to_string())?
@@ -243,7 +255,10 @@ pub fn parse_one_file_labels(text: &str, name: &str) -> Result<Vec<Labels>> {
         reason: Vec<serde_json::Value>,
     }
     let entries: std::collections::BTreeMap<String, Entry> =
-        serde_json::from_str(text).map_err(|e| Error::new(format!("{name}: {e}")))?;
+        serde_json::from_str(without_bom(text)).map_err(|e| Error::new(format!("{name}: {e}")))?;
+    for id in entries.keys() {
+        inside_the_folder(&format!("{id}.jpg"), name)?;
+    }
     entries
         .into_iter()
         .map(|(id, e)| {
@@ -354,6 +369,7 @@ pub struct DataSplits {
 
 /// Loads a folder's frames as train, val and test sets.
 pub fn load_splits(root: &Path, mode: SplitMode, seed: u64, opts: &LoadOptions) -> Result<DataSplits> {
+    splits_disjoint(root)?;
     match mode {
         SplitMode::Official => Ok(DataSplits {
             train: load_split(root, "train", opts)?,
@@ -409,7 +425,10 @@ pub fn load_named_split(
     }
     let opts = LoadOptions { set, missing_images, require_reason };
     match mode {
-        SplitMode::Official => load_split(root, split, &opts),
+        SplitMode::Official => {
+            splits_disjoint(root)?;
+            load_split(root, split, &opts)
+        }
         SplitMode::Seeded => {
             // The seeded split is drawn from every split's labels, then only the named
             // part's images are looked for.

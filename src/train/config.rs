@@ -46,7 +46,7 @@ pub struct TrainConfig {
     pub arch: String,
     /// The encoder's width: MobileNetV2's multiplier in (0, 4], or ResNet's stem channels
     /// [default: torchvision's, 1.0 and 64].
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, allow_hyphen_values = true, value_parser = crate::parse::finite)]
     pub width: Option<f64>,
     /// At most this many blocks per stage (small models for tests and the demo)
     /// [default: torchvision's].
@@ -90,16 +90,16 @@ pub struct TrainConfig {
     #[arg(long, default_value = "sgd", value_parser = crate::parse::serde_name::<OptimizerKind>)]
     pub optimizer: OptimizerKind,
     /// The learning rate.
-    #[arg(long, default_value_t = 1e-3, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = 1e-3, allow_hyphen_values = true, value_parser = crate::parse::finite)]
     pub lr: f64,
     /// SGD's momentum (Adam's β₁), in [0, 1).
-    #[arg(long, allow_hyphen_values = true, default_value_t = 0.9)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.9, value_parser = crate::parse::finite)]
     pub momentum: f64,
     /// L2 weight decay (AdamW: decoupled).
-    #[arg(long, allow_hyphen_values = true, default_value_t = 5e-4)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 5e-4, value_parser = crate::parse::finite)]
     pub weight_decay: f64,
     /// Clip gradients to this global L2 norm (0: no clipping).
-    #[arg(long, allow_hyphen_values = true, default_value_t = 5.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 5.0, value_parser = crate::parse::finite)]
     pub clip: f64,
     /// The learning-rate schedule: none, step (lr · gamma every step_size epochs) or
     /// plateau (lr · gamma after patience epochs without a lower validation loss).
@@ -109,19 +109,19 @@ pub struct TrainConfig {
     #[arg(long, allow_hyphen_values = true, default_value_t = 5, value_parser = crate::parse::positive)]
     pub step_size: usize,
     /// The schedule's factor at each cut, in (0, 1).
-    #[arg(long, allow_hyphen_values = true, default_value_t = 0.1)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.1, value_parser = crate::parse::finite)]
     pub gamma: f64,
     /// plateau: epochs without a lower validation loss before a cut.
     #[arg(long, allow_hyphen_values = true, default_value_t = 2)]
     pub patience: usize,
     /// λ of Show, Attend and Tell's doubly stochastic attention penalty
     /// λ Σ_s (1 − Σ_t α_ts)² (0: off).
-    #[arg(long, allow_hyphen_values = true, default_value_t = 0.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.0, value_parser = crate::parse::finite)]
     pub attention_reg: f64,
     /// λ of attention supervision with the reason masks (Liu et al. 2017):
     /// λ Σ_t −Σ_s β_ts log α_ts over each reason's words, β its mask pooled to the
     /// feature grid (0: off; needs masks).
-    #[arg(long, allow_hyphen_values = true, default_value_t = 0.0)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.0, value_parser = crate::parse::finite)]
     pub attention_supervision: f64,
     /// The LSTM's first state: mean (from the mean region, the paper) or zeros.
     #[arg(long, default_value = "mean", value_parser = crate::parse::serde_name::<InitState>)]

@@ -39,8 +39,9 @@ pub struct FolderLock {
     dir: PathBuf,
     /// `dir`'s canonical path, as listed in `HELD`.
     canonical: PathBuf,
-    /// The folder did not exist before the lock made it.
-    created: bool,
+    /// The folders this lock made, deepest first (`dir` and any missing parents): a
+    /// refused run removes them again.
+    created: Vec<PathBuf>,
 }
 
 impl Drop for FolderLock {
@@ -67,7 +68,8 @@ impl FolderLock {
     /// Locks `dir` (made if it does not exist) for this process, or refuses: the folder
     /// is another process's while it runs.
     pub fn acquire(dir: &Path) -> Result<FolderLock> {
-        let created = !dir.exists();
+        let created: Vec<PathBuf> =
+            dir.ancestors().take_while(|a| !a.as_os_str().is_empty() && !a.exists()).map(Path::to_path_buf).collect();
         std::fs::create_dir_all(dir).map_err(|e| Error::new(format!("{}: {e}", dir.display())))?;
         let path = dir.join(LOCK_FILE);
         let named = |e: std::io::Error| Error::new(format!("{}: {e}", path.display()));
@@ -133,8 +135,11 @@ impl FolderLock {
             .unwrap_or(false);
         if only_lock {
             let _ = std::fs::remove_file(&lock);
-            if self.created {
-                let _ = std::fs::remove_dir(&self.dir);
+            // Deepest first; a folder something else was put in meanwhile stays.
+            for d in &self.created {
+                if std::fs::remove_dir(d).is_err() {
+                    break;
+                }
             }
         }
     }

@@ -115,7 +115,8 @@ impl Run {
         let units = if cfg.pair_twins { Some(agree(&*dist, twin_units(&cfg, &train_set, log))?) } else { None };
         parallel::check_ranks(&*dist, &cfg, &train_set, &val_set)?;
         if !resume {
-            agree(&*dist, if lead { check_frames(&train_set, &val_set) } else { Ok(()) })?;
+            let masks = cfg.attention_supervision > 0.0;
+            agree(&*dist, if lead { check_frames(&train_set, &val_set, masks) } else { Ok(()) })?;
         }
         // The model and its initial weights before anything is written: a missing or
         // mismatched --weights file leaves the folder as it was.
@@ -567,13 +568,23 @@ fn check_run_folder(dir: &Path, force: bool) -> Result<()> {
 }
 
 /// Every frame's file read and its header checked (`data::image::check_file`: format,
-/// size, a JPEG's end) before a new run writes anything, so that a corrupt frame is
-/// refused with nothing left behind; the first bad one in split order is named.
-fn check_frames(train: &[Sample], val: &[Sample]) -> Result<()> {
+/// size, a JPEG's end), and with `masks` every training frame's reason mask decoded,
+/// before a new run writes anything, so that a corrupt frame or mask is refused with
+/// nothing left behind; the first bad one in split order is named.
+fn check_frames(train: &[Sample], val: &[Sample], masks: bool) -> Result<()> {
     use rayon::prelude::*;
     let checked: Vec<Result<()>> =
         train.par_iter().chain(val.par_iter()).map(|s| crate::data::image::check_file(&s.image)).collect();
-    checked.into_iter().collect()
+    checked.into_iter().collect::<Result<()>>()?;
+    if masks {
+        let decoded: Vec<Result<()>> = train
+            .par_iter()
+            .filter_map(|s| s.mask.as_deref())
+            .map(|m| crate::data::masks::ReasonMasks::load(m).map(|_| ()))
+            .collect();
+        decoded.into_iter().collect::<Result<()>>()?;
+    }
+    Ok(())
 }
 
 /// The run folder, made or (with --force, checked before) cleared of a previous run's
