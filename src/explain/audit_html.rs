@@ -2,7 +2,7 @@
 //! the method comparison, the sanity-check curve, grounding, the decoding and pixel
 //! interventions.
 
-use super::html::escape;
+use super::html::{escape, url};
 use crate::audit::{AuditReport, Estimate};
 
 /// Figures of the audit drawn into the report folder, by file name.
@@ -76,8 +76,8 @@ fn counterfactual_section(a: &AuditReport, figures: &AuditFigures) -> String {
         for (original, counterfactual, caption) in &figures.pairs {
             h += &format!(
                 "<tr><td><img src=\"{}\" alt=\"the frame\"></td><td><img src=\"{}\" alt=\"{}\"></td></tr>\n<tr><td colspan=\"2\">{}</td></tr>\n",
-                escape(original),
-                escape(counterfactual),
+                url(original),
+                url(counterfactual),
                 escape(caption),
                 escape(caption)
             );
@@ -132,8 +132,7 @@ fn sanity_section(a: &AuditReport, figures: &AuditFigures) -> String {
         s.frames
     );
     if let Some(plot) = &figures.sanity_plot {
-        h +=
-            &format!("<img src=\"{}\" alt=\"similarity to the trained model's maps, stage by stage\">\n", escape(plot));
+        h += &format!("<img src=\"{}\" alt=\"similarity to the trained model's maps, stage by stage\">\n", url(plot));
     }
     h += "<table><tr><th>stage</th><th>model</th><th>Spearman</th><th>SSIM</th><th>top cell agrees</th></tr>\n";
     for (k, r) in s.randomized.iter().chain(&s.references).enumerate() {

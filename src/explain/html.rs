@@ -11,6 +11,16 @@ pub(super) fn escape(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
+/// A path inside the report folder as an `src` value: every byte but RFC 3986's
+/// unreserved ones and `/` percent-encoded, so that a file named `cam#1.jpg`, `q?x.jpg`,
+/// `50%.jpg`, `a b.jpg` or `é.jpg` is the file the browser loads (and no character of
+/// it can end the attribute).
+pub(super) fn url(path: &str) -> String {
+    use percent_encoding::{utf8_percent_encode, AsciiSet, NON_ALPHANUMERIC};
+    const KEEP: &AsciiSet = &NON_ALPHANUMERIC.remove(b'-').remove(b'.').remove(b'_').remove(b'~').remove(b'/');
+    utf8_percent_encode(path, KEEP).to_string()
+}
+
 /// What the report shows besides the images.
 pub struct ReportParts<'a> {
     pub title: &'a str,
@@ -40,7 +50,7 @@ pub fn report(parts: &ReportParts<'_>, items: &[Explained], vocab: &Vocabulary) 
     }
     if let Some(curves) = parts.curves {
         h += "<h2>Training</h2>\n<p>Losses (top) and validation scores (bottom) per epoch, each on its own axis.</p>\n";
-        h += &format!("<img src=\"{}\" alt=\"training curves\">\n", escape(curves));
+        h += &format!("<img src=\"{}\" alt=\"training curves\">\n", url(curves));
     }
     h += "<h2>Explanations</h2>\n<p>For each image: the words the model wrote, each with the attention it wrote that word with (red: most); \
           then each generated reason with its pooled attention (the mean of its words' maps), the outline of its true region (cyan) \
@@ -57,12 +67,8 @@ pub fn report(parts: &ReportParts<'_>, items: &[Explained], vocab: &Vocabulary) 
 fn item(it: &Explained, vocab: &Vocabulary) -> String {
     let name = it.image.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let mut h = String::from("<figure>\n");
-    h += &format!("<img src=\"{}\" alt=\"attention of each word for {}\">\n", escape(&it.figure), escape(&name));
-    h += &format!(
-        "<img src=\"{}\" alt=\"attention of each reason for {}\">\n",
-        escape(&it.reasons_figure),
-        escape(&name)
-    );
+    h += &format!("<img src=\"{}\" alt=\"attention of each word for {}\">\n", url(&it.figure), escape(&name));
+    h += &format!("<img src=\"{}\" alt=\"attention of each reason for {}\">\n", url(&it.reasons_figure), escape(&name));
     h += &format!(
         "<figcaption><p><b>{}</b>: “{}” → {}</p>\n",
         escape(&name),

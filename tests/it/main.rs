@@ -26,6 +26,7 @@ mod pool;
 mod precision;
 mod refused_first;
 mod reliability;
+mod report_links;
 mod shipped;
 mod sweep;
 mod tape;

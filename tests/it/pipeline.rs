@@ -236,8 +236,9 @@ fn copy_dir(from: &Path, to: &Path) {
 }
 
 /// Every `src="…"` and `href="…"` of the folder's report.html names a file inside the
-/// folder that exists: the report can be moved or sent as it is.
-fn assert_references_stay_inside(folder: &Path) {
+/// folder that exists, once percent-decoded as a browser does: the report can be moved
+/// or sent as it is.
+pub fn assert_references_stay_inside(folder: &Path) {
     let html = std::fs::read_to_string(folder.join("report.html")).unwrap();
     let mut count = 0;
     for attr in ["src=\"", "href=\""] {
@@ -247,8 +248,10 @@ fn assert_references_stay_inside(folder: &Path) {
                 !target.contains("..") && !target.starts_with('/') && !target.contains(':'),
                 "report.html refers outside its folder: {target}"
             );
+            assert!(!target.contains(['#', '?', ' ']), "{target} is not percent-encoded");
+            let decoded = percent_encoding::percent_decode_str(target).decode_utf8().expect("UTF-8 once decoded");
             assert!(
-                folder.join(target).is_file(),
+                folder.join(&*decoded).is_file(),
                 "report.html refers to {target}, which is not in {}",
                 folder.display()
             );
