@@ -6,9 +6,10 @@
 use super::batch::Batch;
 use super::cache::FeatureCache;
 use super::config::{ScheduleKind, TrainConfig};
+use super::fingerprint::DataFingerprint;
 use super::lock::{FolderLock, LOCK_FILE};
 use super::parallel::{self, RankTime};
-use super::state::{load_state, save_state, EpochMetrics, OptimizerState, Progress};
+use super::state::{load_state, read_progress, save_state, EpochMetrics, OptimizerState, Progress};
 use super::{batch_loss, model_config, RunPaths};
 use crate::data::bddoia::{load_splits, LoadOptions, MissingImages, Sample};
 use crate::data::reasons::Vocabulary;
@@ -112,6 +113,12 @@ impl Run {
             )?;
         }
         let (train_set, val_set) = agree(&*dist, load_data(&cfg, log))?;
+        // The data the run began on, and a resumed run refused on other data before
+        // anything is written.
+        let fingerprint = agree(&*dist, DataFingerprint::of(&cfg.data, &train_set, &val_set))?;
+        if resume && paths.state().exists() {
+            agree(&*dist, same_data(&paths, &fingerprint, log))?;
+        }
         let units = if cfg.pair_twins { Some(agree(&*dist, twin_units(&cfg, &train_set, log))?) } else { None };
         parallel::check_ranks(&*dist, &cfg, &train_set, &val_set)?;
         if !resume {
@@ -149,12 +156,16 @@ impl Run {
         }
         if checkpoint {
             progress = agree(&*dist, load_state(&paths.state(), &mut optimizer, &mut store))?;
+            progress.data = Some(fingerprint);
             if progress.epoch < cfg.epochs {
                 let (epoch, batch, step) = (progress.epoch + 1, progress.batch, progress.step);
                 writeln!(log, "resuming at epoch {epoch} batch {batch} (step {step})").ok();
             }
-        } else if resume {
-            writeln!(log, "no checkpoint in {} yet: starting the run from the beginning", paths.dir.display()).ok();
+        } else {
+            progress.data = Some(fingerprint);
+            if resume {
+                writeln!(log, "no checkpoint in {} yet: starting the run from the beginning", paths.dir.display()).ok();
+            }
         }
         crate::dist::broadcast_store(&*dist, &mut store, true, true)?;
         if cfg.freeze_encoder {
@@ -441,6 +452,29 @@ impl Run {
         }
         save_state(&self.paths.state(), &self.progress, &self.optimizer, &self.store)?;
         self.model.save(&self.store, &self.paths.model())
+    }
+}
+
+/// `--resume` on the data the run began on, or refused naming what changed. A state
+/// written before runs kept their data's fingerprint is resumed, and the log says it
+/// was not checked.
+fn same_data(paths: &RunPaths, now: &DataFingerprint, log: &mut dyn Write) -> Result<()> {
+    match read_progress(&paths.state())?.data {
+        Some(began) => {
+            let changes = began.changes(now);
+            if changes.is_empty() {
+                return Ok(());
+            }
+            Err(Error::new(format!(
+                "{}: the data changed since this run began ({}): resuming would continue a run that matches neither the old data nor the new; resume it on the data it began with, or start afresh with --force (or another --out)",
+                paths.dir.display(),
+                changes.join("; ")
+            )))
+        }
+        None => {
+            writeln!(log, "note: {} holds no fingerprint of its data (an older ria wrote it): resumed without checking that the data is the same", paths.state().display()).ok();
+            Ok(())
+        }
     }
 }
 

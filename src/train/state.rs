@@ -45,6 +45,10 @@ pub struct Progress {
     pub epoch_batches: usize,
     pub best_val_f1: f64,
     pub history: Vec<EpochMetrics>,
+    /// The data the run began on (`--resume` refuses other data); absent from states
+    /// written before it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data: Option<super::fingerprint::DataFingerprint>,
 }
 
 impl Progress {
@@ -60,6 +64,7 @@ impl Progress {
             epoch_batches: 0,
             best_val_f1: -1.0,
             history: Vec::new(),
+            data: None,
         }
     }
 }

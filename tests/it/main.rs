@@ -27,6 +27,7 @@ mod precision;
 mod refused_first;
 mod reliability;
 mod report_links;
+mod resume_data;
 mod shipped;
 mod sweep;
 mod tape;
