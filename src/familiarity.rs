@@ -349,6 +349,20 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
+    /// The distance is the root mean square of the largest tenth of the squared
+    /// z-scores: one value far out among ordinary ones sets it, as the warning needs.
+    #[test]
+    fn the_distance_is_the_largest_tenth_of_the_z_scores() {
+        let part = Part { mean: vec![0.0; 20], spread: vec![1.0; 20], held_out_p99: 0.0, threshold: 0.0 };
+        let mut v = vec![0.5f32; 20];
+        (v[3], v[11]) = (6.0, -8.0);
+        // The two largest of twenty: √((36 + 64) / 2).
+        assert!((part.distance(&v) - 50f64.sqrt()).abs() < 1e-9, "{}", part.distance(&v));
+        let spread = Part { spread: vec![2.0; 20], ..part.clone() };
+        assert!((spread.distance(&v) - 50f64.sqrt() / 2.0).abs() < 1e-9, "z-scores divide by the spread");
+        assert!((part.distance(&[0.5; 20]) - 0.5).abs() < 1e-9);
+    }
+
     /// Immerkær's estimate recovers the standard deviation of noise on a smooth picture
     /// (a ramp, whose second differences vanish), and the neighbour differences follow the
     /// noise: a blur's lowering and a camera's noise show in the texture.

@@ -86,3 +86,55 @@ pub fn adam_step<T: Float>(
         param[i] -= step_size * m[i] / denom;
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two steps from p = 1 with gradients 0.5 then −0.25, worked by hand. Step 1 of
+    /// Adam (lr 0.1, β 0.9/0.999, eps 1e-8): m = 0.05, v = 0.00025, the bias corrections
+    /// 0.1 and √0.001, so p = 1 − (0.1/0.1)·0.05 / (√0.00025/√0.001 + 1e-8)
+    /// = 1 − 0.05/(0.5 + 1e-8) = 0.900000002. Step 2: m = 0.02, v = 0.00031225,
+    /// p = 0.900000002 − (0.1/0.19)·0.02 / (√0.00031225/√0.001999 + 1e-8).
+    #[test]
+    fn adam_and_adamw_steps_are_the_worked_numbers() {
+        let run = |wd: f64, decoupled: bool| {
+            let p = AdamParams { lr: 0.1, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: wd, decoupled };
+            let (mut param, mut m, mut v) = (vec![1.0f64], vec![0.0], vec![0.0]);
+            let mut out = Vec::new();
+            for (t, g) in [0.5, -0.25].into_iter().enumerate() {
+                adam_step(&mut param, &[g], &mut m, &mut v, t as u64 + 1, &p);
+                out.push(param[0]);
+            }
+            out
+        };
+        let close = |a: &[f64], b: [f64; 2]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-14 * y.abs());
+        let second = 0.900000002 - (0.1 / 0.19) * 0.02 / (0.00031225f64.sqrt() / 0.001999f64.sqrt() + 1e-8);
+        assert!(close(&run(0.0, false), [0.900000002, second]), "{:?}", run(0.0, false));
+        // Adam's L2 (g + 0.1·p) and AdamW's decoupled decay (p·(1 − 0.1·0.1) first).
+        assert!(close(&run(0.1, false), [0.9000000016666666, 0.8544413674617625]), "{:?}", run(0.1, false));
+        assert!(close(&run(0.1, true), [0.890000002, 0.8544662986878463]), "{:?}", run(0.1, true));
+    }
+
+    /// SGD with momentum 0.9 and weight decay 0.01 from p = 1: step 1 d = 0.5 + 0.01 =
+    /// 0.51, p = 1 − 0.051 = 0.949; step 2 d = −0.25 + 0.00949, buf = 0.9·0.51 + d =
+    /// 0.21899, p = 0.949 − 0.021899 = 0.927101… (Nesterov: d + 0.9·buf each step).
+    #[test]
+    fn sgd_steps_are_the_worked_numbers() {
+        let run = |nesterov: bool| {
+            let p = SgdParams { lr: 0.1, momentum: 0.9, dampening: 0.0, weight_decay: 0.01, nesterov };
+            let (mut param, mut buf) = (vec![1.0f64], vec![0.0]);
+            [0.5, -0.25]
+                .into_iter()
+                .enumerate()
+                .map(|(t, g)| {
+                    sgd_step(&mut param, &[g], &mut buf, t == 0, &p);
+                    param[0]
+                })
+                .collect::<Vec<_>>()
+        };
+        let close = |a: Vec<f64>, b: [f64; 2]| a.iter().zip(b).all(|(x, y)| (x - y).abs() <= 1e-14);
+        assert!(close(run(false), [0.949, 0.949 - 0.1 * (0.9 * 0.51 + (-0.25 + 0.00949))]), "{:?}", run(false));
+        assert!(close(run(true), [0.9031, 0.90757411]), "{:?}", run(true));
+    }
+}

@@ -303,13 +303,15 @@ mod tests {
         }
     }
 
-    /// Max pooling (padded, strided; values 0.05 apart so no step reaches a tie) and
-    /// global average pooling against central differences in f64.
+    /// Max pooling (padded, strided, a non-square output; values 0.05 apart so no step
+    /// reaches a tie) and global average pooling against central differences in f64.
     #[test]
     fn backward_matches_finite_differences() {
         use crate::testing::{check_gradients, random_f64};
-        let p = MaxPool2dParams { batch: 2, channels: 2, in_h: 5, in_w: 6, kernel: 3, stride: 2, pad: 1 };
-        let len = 2 * 2 * 5 * 6;
+        // Output 3 × 5: a plane size taken from the wrong side fails.
+        let p = MaxPool2dParams { batch: 2, channels: 2, in_h: 5, in_w: 9, kernel: 3, stride: 2, pad: 1 };
+        assert_ne!(p.out_h(), p.out_w());
+        let len = 2 * 2 * 5 * 9;
         let x: Vec<f64> = (0..len).map(|i| ((i * 37) % len) as f64 * 0.05 - 1.0).collect();
         let out = 2 * 2 * p.out_h() * p.out_w();
         let forward = |v: &[Vec<f64>]| {
