@@ -879,6 +879,23 @@ fn a_stale_feature_cache_is_recomputed_and_says_why() {
     img.save_with_format(&frame, image::ImageFormat::Jpeg).unwrap();
     let err = train(&run, "0.5", "5");
     assert!(err.contains("made for another files: recomputing it"), "{err}");
+    // Each part of a frame's key alone: its time (the same bytes), then its size (the
+    // time put back).
+    let set_time =
+        |t: std::time::SystemTime| std::fs::File::options().write(true).open(&frame).unwrap().set_modified(t).unwrap();
+    let time = std::fs::metadata(&frame).unwrap().modified().unwrap();
+    set_time(time + std::time::Duration::from_secs(1));
+    let err = train(&run, "0.5", "5");
+    assert!(err.contains("made for another files: recomputing it"), "a new time alone: {err}");
+    let time = std::fs::metadata(&frame).unwrap().modified().unwrap();
+    let size = std::fs::metadata(&frame).unwrap().len();
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 40).encode_image(&img).unwrap();
+    assert_ne!(jpeg.len() as u64, size);
+    std::fs::write(&frame, &jpeg).unwrap();
+    set_time(time);
+    let err = train(&run, "0.5", "5");
+    assert!(err.contains("made for another files: recomputing it"), "a new size alone: {err}");
     for d in [&data, &run, &fresh] {
         std::fs::remove_dir_all(d).unwrap();
     }
