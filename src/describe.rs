@@ -50,6 +50,8 @@ pub struct Explanation {
     pub actions: Vec<bool>,
     /// Pieces between delimiters that are no reason's exact phrase (counted as no reason).
     pub malformed: Vec<String>,
+    /// Reasons written more than once (counted once).
+    pub repeated: Vec<String>,
 }
 
 impl Explanation {
@@ -60,6 +62,7 @@ impl Explanation {
             actions: vocab.set.actions(&parsed.reasons),
             reasons: parsed.reasons,
             malformed: parsed.malformed,
+            repeated: parsed.repeated,
             sentence,
         }
     }

@@ -122,6 +122,9 @@ pub fn run(args: &ExplainArgs) -> Result<()> {
             println!("{}: {w}", e.image.display());
         }
         println!("{}: {sentence} → {}", e.image.display(), action_text(&vocab, &e.actions));
+        if let Some(odd) = e.odd_phrases() {
+            println!("{}: {odd}", e.image.display());
+        }
     }
     println!("report: {}", path.display());
     Ok(())

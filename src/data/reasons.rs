@@ -99,6 +99,8 @@ pub struct Parsed {
     pub reasons: Vec<bool>,
     /// Pieces between delimiters that are no reason's exact phrase.
     pub malformed: Vec<String>,
+    /// Reasons written again after their first time (each counts once).
+    pub repeated: Vec<String>,
 }
 
 impl Vocabulary {
@@ -168,7 +170,7 @@ impl Vocabulary {
     /// is not counts as no reason and is reported.
     pub fn decode(&self, tokens: &[usize]) -> Parsed {
         let mut reasons = vec![false; self.phrases.len()];
-        let mut malformed = Vec::new();
+        let (mut malformed, mut repeated) = (Vec::new(), Vec::new());
         let body: Vec<usize> =
             tokens.iter().copied().skip_while(|&t| t == self.sos()).take_while(|&t| t != self.eos()).collect();
         for piece in body.split(|&t| t == self.delimiter()) {
@@ -179,11 +181,12 @@ impl Vocabulary {
                 continue;
             }
             match self.phrases.iter().position(|p| p.as_slice() == piece) {
+                Some(i) if reasons[i] => repeated.push(self.words(piece)),
                 Some(i) => reasons[i] = true,
                 None => malformed.push(self.words(piece)),
             }
         }
-        Parsed { reasons, malformed }
+        Parsed { reasons, malformed, repeated }
     }
 
     /// Where each reason phrase sits in a token sequence (generated, or a label with its
@@ -244,7 +247,7 @@ mod tests {
         assert_eq!(label.len(), 37);
         assert_eq!(
             v.decode(&label),
-            Parsed { reasons: vec![true, false, false, false, false, true], malformed: vec![] }
+            Parsed { reasons: vec![true, false, false, false, false, true], malformed: vec![], repeated: vec![] }
         );
         assert_eq!(v.sentence(&label), "obstacles on the left lane ; solid line on the right");
         assert_eq!(v.decode(&v.encode(&[false; 6])).reasons, vec![false; 6]);
@@ -304,6 +307,24 @@ mod tests {
         // A sentence of no reason is empty, not malformed.
         assert!(v.decode(&v.encode(&[false; 6])).malformed.is_empty());
         assert!(v.decode(&[v.eos()]).malformed.is_empty());
+        assert!(parsed.repeated.is_empty());
+    }
+
+    /// A reason written twice counts once and is reported as repeated.
+    #[test]
+    fn a_repeated_reason_counts_once_and_is_reported() {
+        let v = Vocabulary::new(ReasonSet::Six);
+        let once = v.encode(&[false, false, true, false, false, false]);
+        let body: Vec<usize> = once[1..].iter().copied().take_while(|&t| t != v.eos()).collect();
+        let mut twice = vec![v.sos()];
+        twice.extend(&body);
+        twice.push(v.delimiter());
+        twice.extend(&body);
+        twice.push(v.eos());
+        let parsed = v.decode(&twice);
+        assert_eq!(parsed.reasons, vec![false, false, true, false, false, false]);
+        assert_eq!(parsed.repeated, vec!["solid line on the left".to_string()]);
+        assert!(parsed.malformed.is_empty());
     }
 
     #[test]

@@ -220,6 +220,7 @@ mod tests {
                     reasons,
                     truth,
                     malformed: Vec::new(),
+                    repeated: Vec::new(),
                     bleu4: crate::eval::metrics::sentence_bleu(&c, &r),
                     bleu_counts: bleu_counts(&c, &r),
                     warning: None,

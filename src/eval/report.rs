@@ -29,6 +29,9 @@ pub struct Prediction {
     pub actions: Vec<bool>,
     pub true_actions: Vec<bool>,
     pub malformed: Vec<String>,
+    /// Reasons the sentence writes again after their first time (counted once).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub repeated: Vec<String>,
     /// The sentence's BLEU-4 against the label's, and its share of corpus BLEU.
     pub bleu4: f64,
     pub bleu_counts: BleuCounts,
@@ -60,6 +63,8 @@ pub struct EvalReport {
     pub actions: F1Scores,
     /// Generated pieces that were no reason's phrase.
     pub malformed: usize,
+    /// Reasons written again in the same sentence.
+    pub repeated: usize,
     pub grounding: Option<Grounding>,
     /// What predictors that never look at the images score on these frames' labels.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -151,6 +156,7 @@ pub fn predict(samples: &[&Sample], vocab: &Vocabulary, explanations: Vec<Explan
             reasons: e.reasons,
             truth: s.reasons.clone(),
             malformed: e.malformed,
+            repeated: e.repeated,
             bleu4: f64::NAN,
             bleu_counts: BleuCounts::default(),
             warning: None,
@@ -208,6 +214,7 @@ pub fn report(
         action_names: vocab.set.action_names().iter().map(|s| s.to_string()).collect(),
         actions: f1_scores(&pred_actions, &true_actions),
         malformed: predictions.iter().map(|p| p.malformed.len()).sum(),
+        repeated: predictions.iter().map(|p| p.repeated.len()).sum(),
         grounding,
         baselines: None,
         warned_frames: None,
@@ -349,6 +356,11 @@ impl EvalReport {
         if self.malformed > 0 {
             s += &format!("\n{} generated pieces were no reason's phrase (counted as no reason)\n", self.malformed);
         }
+        if self.repeated > 0 {
+            let (n, was) = if self.repeated == 1 { ("1 reason", "was") } else { ("", "were") };
+            let n = if n.is_empty() { format!("{} reasons", self.repeated) } else { n.to_string() };
+            s += &format!("{n} {was} written again in the same sentence (each counted once)\n");
+        }
         if let Some(g) = &self.grounding {
             s += "\n";
             s += &g.table("attention grounding, correctly generated reasons");
@@ -402,6 +414,41 @@ pub(crate) mod tests {
         let predictions = predict(&refs, &v, explanations(&v, sentences));
         let r = report(predictions, &samples, &v, (2, 4), 1).unwrap();
         (v, r)
+    }
+
+    /// A reason written twice counts once (F1 as if written once) and is counted in
+    /// `repeated`, per frame and in the report, and said under the table.
+    #[test]
+    fn a_repeated_reason_counts_once_and_is_said() {
+        let v = Vocabulary::new(ReasonSet::Six);
+        let set = |bits: &[usize]| (0..6).map(|k| bits.contains(&k)).collect::<Vec<bool>>();
+        let samples = [Sample {
+            file_name: "f.jpg".into(),
+            image: "f.jpg".into(),
+            reasons: set(&[2]),
+            dataset_actions: vec![false; 4],
+            mask: None,
+        }];
+        let once = v.encode(&set(&[2]));
+        let body: Vec<usize> = once[1..].iter().copied().take_while(|&t| t != v.eos()).collect();
+        let mut tokens = body.clone();
+        tokens.push(v.delimiter());
+        tokens.extend(&body);
+        tokens.push(v.eos());
+        let sentence = Sentence { log_probs: vec![0.0; tokens.len()], attention: vec![], tokens };
+        let refs: Vec<&Sample> = samples.iter().collect();
+        let r = report(predict(&refs, &v, explanations(&v, vec![sentence])), &samples, &v, (2, 4), 1).unwrap();
+        assert_eq!(r.repeated, 1);
+        assert_eq!(r.predictions[0].repeated, vec!["solid line on the left".to_string()]);
+        assert_eq!(r.reasons.f1, 1.0, "counted once: the frame's one reason, right");
+        assert!(
+            r.table().contains("1 reason was written again in the same sentence (each counted once)"),
+            "{}",
+            r.table()
+        );
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["repeated"], 1);
+        assert_eq!(json["predictions"][0]["repeated"][0], "solid line on the left");
     }
 
     #[test]

@@ -49,6 +49,25 @@ pub struct Explained {
     pub reasons_figure: String,
     /// Said when the image is unlike the training frames (`crate::familiarity`).
     pub warning: Option<String>,
+    /// Pieces of the sentence that are no reason, and reasons it writes again.
+    pub malformed: Vec<String>,
+    pub repeated: Vec<String>,
+}
+
+impl Explained {
+    /// What the sentence holds besides its reasons, in words ("not a reason: …",
+    /// "repeated: …"), or None.
+    pub fn odd_phrases(&self) -> Option<String> {
+        let quoted = |v: &[String]| v.iter().map(|p| format!("\"{p}\"")).collect::<Vec<_>>().join(", ");
+        let mut parts = Vec::new();
+        if !self.malformed.is_empty() {
+            parts.push(format!("not a reason: {} (counted as no reason)", quoted(&self.malformed)));
+        }
+        if !self.repeated.is_empty() {
+            parts.push(format!("repeated: {} (counted once)", quoted(&self.repeated)));
+        }
+        (!parts.is_empty()).then(|| parts.join("; "))
+    }
 }
 
 /// Explains each image and writes `<k>_<stem>.png` (per word) and `<k>_<stem>_reasons.png`
@@ -156,6 +175,8 @@ fn draw_explanation(
         figure: name,
         reasons_figure: reasons_name,
         warning,
+        malformed: e.malformed,
+        repeated: e.repeated,
     })
 }
 
@@ -392,6 +413,30 @@ mod tests {
     use super::*;
     use crate::data::reasons::ReasonSet;
     use crate::draw::font::missing_glyphs;
+
+    /// What a sentence holds besides its reasons is said, and nothing when it holds none.
+    #[test]
+    fn odd_phrases_are_said() {
+        let mut e = Explained {
+            image: "a.png".into(),
+            sentence: String::new(),
+            reasons: vec![],
+            actions: vec![],
+            truth: None,
+            figure: String::new(),
+            reasons_figure: String::new(),
+            warning: None,
+            malformed: vec![],
+            repeated: vec![],
+        };
+        assert_eq!(e.odd_phrases(), None);
+        e.malformed = vec!["solid line on the right lane".into()];
+        e.repeated = vec!["solid line on the left".into()];
+        assert_eq!(
+            e.odd_phrases().unwrap(),
+            "not a reason: \"solid line on the right lane\" (counted as no reason); repeated: \"solid line on the left\" (counted once)"
+        );
+    }
 
     /// Every text the figures and the curves write: the words of both vocabularies, the
     /// reasons, the actions and the fixed labels. None may fall back to '?'.
