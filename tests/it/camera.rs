@@ -78,7 +78,13 @@ fn row_config(root: &Path, row: &str, seed: u64, demo: bool) -> ria::train::conf
     cfg
 }
 
-fn condition_data(root: &Path, (name, preset, (h, w), count): (&str, Preset, (usize, usize), usize)) -> PathBuf {
+/// A condition's test scenes of seed 4711 in `root/condition-NAME`, generated once,
+/// optionally filmed under a shift (`ria generate --shift`).
+pub fn condition_data(
+    root: &Path,
+    (name, preset, (h, w), count): (&str, Preset, (usize, usize), usize),
+    shift: Option<&str>,
+) -> PathBuf {
     let cfg = GenerateConfig {
         count,
         seed: TEST_SEED,
@@ -89,7 +95,7 @@ fn condition_data(root: &Path, (name, preset, (h, w), count): (&str, Preset, (us
         twins: false,
         preset,
         vary_camera: false,
-        shift: None,
+        shift: shift.map(|s| Shift::parse(s).unwrap()),
     };
     generated(root.join(format!("condition-{name}")), cfg)
 }
@@ -147,7 +153,7 @@ fn camera_sweep() {
     println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
     let mut per_seed = Vec::new();
     for (k, condition) in CONDITIONS.iter().enumerate() {
-        let data = condition_data(&root, *condition);
+        let data = condition_data(&root, *condition, None);
         for (row, models) in &rows {
             let audits: Vec<Value> = models
                 .iter()

@@ -18,41 +18,15 @@
 //! RIA_CAMERA_SWEEP=/some/folder cargo test --release -- --ignored validity_sweep --nocapture
 //! ```
 
+use crate::camera::condition_data;
 use crate::sweep::at;
 use ria::audit::{audit, AuditConfig, AuditInputs, AuditReport};
 use ria::data::bddoia::{load_named_split, MissingImages, SplitMode};
-use ria::data::synthetic::{generate_into, load_scenes, GenerateConfig, Preset, Shift};
+use ria::data::synthetic::{load_scenes, Preset};
 use ria::models::RiaModel;
 use std::path::{Path, PathBuf};
 
 const TEST_SEED: u64 = 4711;
-
-fn condition(
-    root: &Path,
-    name: &str,
-    preset: Preset,
-    (h, w): (usize, usize),
-    count: usize,
-    shift: Option<&str>,
-) -> PathBuf {
-    let dir = root.join(format!("condition-{name}"));
-    if !dir.join("scenes.jsonl").exists() {
-        let cfg = GenerateConfig {
-            count,
-            seed: TEST_SEED,
-            width: w,
-            height: h,
-            overwrite: true,
-            counterfactuals: false,
-            twins: false,
-            preset,
-            vary_camera: false,
-            shift: shift.map(|s| Shift::parse(s).unwrap()),
-        };
-        generate_into(&dir, &cfg).unwrap();
-    }
-    dir
-}
 
 /// The audit of a model on a data set's test split; with `scenes` false, as if the data
 /// set had no scenes.jsonl.
@@ -85,9 +59,9 @@ fn words(r: &AuditReport) -> Vec<(&'static str, &'static str)> {
 fn validity_sweep() {
     let root = PathBuf::from(std::env::var("RIA_CAMERA_SWEEP").unwrap_or_else(|_| "/tmp/ria-camera-sweep".into()));
     let model = |row: &str| root.join(row).join("2022").join("model.safetensors");
-    let plain = condition(&root, "128x224", Preset::Default, (128, 224), 1000, None);
-    let blurred = condition(&root, "blur3", Preset::Default, (128, 224), 1000, Some("blur=3"));
-    let bdd = condition(&root, "bdd-oia", Preset::BddOia, (720, 1280), 1100, None);
+    let plain = condition_data(&root, ("128x224", Preset::Default, (128, 224), 1000), None);
+    let blurred = condition_data(&root, ("blur3", Preset::Default, (128, 224), 1000), Some("blur=3"));
+    let bdd = condition_data(&root, ("bdd-oia", Preset::BddOia, (720, 1280), 1100), None);
     let cases: [(&str, PathBuf, &Path, bool); 5] = [
         ("the shipped model", model("demo"), &plain, false),
         ("trained on permuted labels", model("demo-permuted"), &plain, false),
