@@ -265,11 +265,14 @@ fn restore(store: &mut ParamStore<f64>, saved: &[Vec<f64>]) {
     }
 }
 
-/// Perturbations of L's rounding noise: each moves a parameter by 10⁻¹³ or so, far
-/// below anything L can show (a gradient of 10⁻⁴ moves it by 10⁻¹⁷).
-const NOISE_PASSES: usize = 8;
+/// Perturbations of L's rounding noise: each moves a parameter by 10⁻¹³ or so.
+const NOISE_PASSES: usize = 32;
 
-/// n: the largest change of L over NOISE_PASSES such perturbations of random entries.
+/// n: the largest change of L over NOISE_PASSES such perturbations, beyond the change
+/// the gradient predicts (δ·g, at most 10⁻¹³·|g|). Each perturbs an entry whose
+/// gradient is not zero, so that the loss is recomputed along a path that reaches it: an
+/// entry behind a dead unit leaves L bit for bit as it was, and a noise measured as 0
+/// let rounding pass for a wrong gradient.
 fn rounding_noise(
     loss: &Loss<'_>,
     store: &mut ParamStore<f64>,
@@ -279,12 +282,19 @@ fn rounding_noise(
     saved: &[Vec<f64>],
     rng: &mut Rng,
 ) -> f64 {
+    let live: Vec<(crate::params::ParamId, usize, f64)> = ids
+        .iter()
+        .flat_map(|&id| {
+            let g = &store.grad(id).expect("parameters have gradients").data;
+            g.iter().enumerate().filter(|(_, g)| **g != 0.0).map(move |(j, &g)| (id, j, g))
+        })
+        .collect();
     let mut noise = 0.0f64;
-    for k in 0..NOISE_PASSES {
-        let id = ids[rng.range(0, ids.len() - 1)];
-        let j = rng.range(0, store.value(id).numel() - 1);
-        store.value_mut(id).data[j] += 1e-13 * (k as f64 + 1.0);
-        noise = noise.max((loss.value(store, images) - value).abs());
+    for k in 0..NOISE_PASSES.min(live.len()) {
+        let (id, j, g) = live[rng.range(0, live.len() - 1)];
+        let delta = 1e-13 * (k as f64 + 1.0);
+        store.value_mut(id).data[j] += delta;
+        noise = noise.max((loss.value(store, images) - value - delta * g).abs());
         restore(store, saved);
     }
     noise
