@@ -356,6 +356,12 @@ fn spearman_estimate(
             f.pairs(&maps(i)).into_iter().filter(|p| class.is_none_or(|c| p.0 == c)).map(|p| (p.1, p.2)).collect()
         })
         .collect();
+    pooled_spearman(&pairs, b)
+}
+
+/// Spearman's ρ over every frame's (x, y) pairs pooled, with its interval from the
+/// frames resampled (each frame's pairs go together); NaN under 3 pairs.
+pub(super) fn pooled_spearman(pairs: &[Vec<(f64, f64)>], b: &Bootstrap) -> Estimate {
     let of = |w: &[u32]| -> f64 {
         let (mut x, mut y) = (Vec::new(), Vec::new());
         for (ps, &k) in pairs.iter().zip(w) {
@@ -372,8 +378,8 @@ fn spearman_estimate(
             spearman(&x, &y)
         }
     };
-    let ones = vec![1; frames.len()];
-    Estimate { value: of(&ones), ci95: b.ci95(frames.len(), of), count: pairs.iter().map(Vec::len).sum() }
+    let ones = vec![1; pairs.len()];
+    Estimate { value: of(&ones), ci95: b.ci95(pairs.len(), of), count: pairs.iter().map(Vec::len).sum() }
 }
 
 /// The fidelity of a set of maps (`maps(i)`: frame i's maps, one per generated reason):

@@ -20,7 +20,7 @@ use crate::data::reasons::Vocabulary;
 use crate::data::synthetic::Scene;
 use crate::draw::MaskCanvas;
 use crate::error::Result;
-use crate::eval::stats::{spearman, Bootstrap};
+use crate::eval::stats::Bootstrap;
 use crate::models::decode::Sentence;
 use crate::models::RiaModel;
 use crate::params::ParamStore;
@@ -203,27 +203,7 @@ impl OperatorTally {
         Operator::ALL
             .iter()
             .zip(&self.pairs)
-            .map(|(op, frames)| {
-                let of = |weights: &[u32]| {
-                    let (mut x, mut y) = (Vec::new(), Vec::new());
-                    for (pairs, &n) in frames.iter().zip(weights) {
-                        for _ in 0..n {
-                            for &(a, c) in pairs {
-                                x.push(a);
-                                y.push(c);
-                            }
-                        }
-                    }
-                    if x.len() < 3 {
-                        f64::NAN
-                    } else {
-                        spearman(&x, &y)
-                    }
-                };
-                let ones = vec![1; frames.len()];
-                let count = frames.iter().map(Vec::len).sum();
-                (op.key(), Estimate { value: of(&ones), ci95: b.ci95(frames.len(), of), count })
-            })
+            .map(|(op, frames)| (op.key(), super::counterfactual::pooled_spearman(frames, b)))
             .collect()
     }
 }
