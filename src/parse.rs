@@ -27,6 +27,14 @@ pub fn finite(text: &str) -> std::result::Result<f64, String> {
     }
 }
 
+/// A finite number above zero.
+pub fn finite_positive(text: &str) -> std::result::Result<f64, String> {
+    match finite(text)? {
+        v if v > 0.0 => Ok(v),
+        v => Err(format!("must be above 0 (got {v})")),
+    }
+}
+
 /// One of a configuration enum's serde names ("adam", "twenty_one", …).
 pub fn serde_name<T: serde::de::DeserializeOwned>(text: &str) -> std::result::Result<T, String> {
     serde_json::from_value(serde_json::Value::String(text.to_string())).map_err(|e| e.to_string())

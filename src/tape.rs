@@ -48,10 +48,14 @@ pub enum Mode {
     Inference,
     /// Nothing recorded, every named value kept (`ria trace`, the precision check).
     Traced,
+    /// Nothing recorded; every ReLU, ReLU6 and max-pool takes the piece a recorded
+    /// forward took (`Tape::frozen`, ops/frozen.rs): `ria gradcheck --weights`.
+    Frozen,
 }
 
 impl Mode {
-    pub const ALL: [Mode; 5] = [Mode::Train, Mode::TrainSynced, Mode::TrainTraced, Mode::Inference, Mode::Traced];
+    pub const ALL: [Mode; 6] =
+        [Mode::Train, Mode::TrainSynced, Mode::TrainTraced, Mode::Inference, Mode::Traced, Mode::Frozen];
 }
 
 /// The fused ops, each with the modes it serves: the one place that decides whether
@@ -71,11 +75,13 @@ pub enum Fused {
     /// Winograd's filter transforms made once and kept in the store (`ops/conv.rs`):
     /// only where the weights cannot move.
     ReusedFilters,
+    /// A residual sum and its ReLU as one op (`Tape::add_relu_consuming`).
+    AddRelu,
 }
 
 impl Fused {
-    pub const ALL: [Fused; 4] =
-        [Fused::BatchNormEvalAct, Fused::BatchNormTrainAct, Fused::Overwrite, Fused::ReusedFilters];
+    pub const ALL: [Fused; 5] =
+        [Fused::BatchNormEvalAct, Fused::BatchNormTrainAct, Fused::Overwrite, Fused::ReusedFilters, Fused::AddRelu];
 
     /// The modes this fused op serves.
     pub fn modes(self) -> &'static [Mode] {
@@ -83,7 +89,8 @@ impl Fused {
             Fused::BatchNormEvalAct => &[Mode::Inference],
             Fused::BatchNormTrainAct => &[Mode::Train, Mode::Inference],
             Fused::Overwrite => &[Mode::Train, Mode::TrainSynced, Mode::Inference],
-            Fused::ReusedFilters => &[Mode::Inference, Mode::Traced],
+            Fused::ReusedFilters => &[Mode::Inference, Mode::Traced, Mode::Frozen],
+            Fused::AddRelu => &[Mode::Train, Mode::TrainSynced, Mode::TrainTraced, Mode::Inference, Mode::Traced],
         }
     }
 }
@@ -245,6 +252,8 @@ pub struct Tape<'s, T: Float> {
     pool: BufferPool<T>,
     /// How often each op ran, recorded or not, when counting is on (`count_ops`).
     ops_run: Option<std::collections::BTreeMap<&'static str, usize>>,
+    /// The kinks' decisions, recorded or replayed (`Mode::Frozen`).
+    pub(crate) branches: Option<crate::ops::frozen::Branches>,
 }
 
 /// The gradient of the backward's output with respect to every leaf of the tape, inputs
@@ -271,6 +280,19 @@ impl<'s, T: Float> Tape<'s, T> {
         Self::with_mode(store, false)
     }
 
+    /// An inference tape whose kinks record their decisions into `branches`, or, given
+    /// `Branches::replay`, take the recorded ones (`Mode::Frozen`); `into_branches`
+    /// gives them back.
+    pub fn frozen(store: &'s mut ParamStore<T>, branches: crate::ops::frozen::Branches) -> Self {
+        let mut tape = Self::with_mode(store, false);
+        tape.branches = Some(branches);
+        tape
+    }
+    /// The decisions a frozen tape recorded (empty on any other tape).
+    pub fn into_branches(mut self) -> crate::ops::frozen::Branches {
+        self.branches.take().unwrap_or_default()
+    }
+
     fn with_mode(store: &'s mut ParamStore<T>, recording: bool) -> Self {
         Tape {
             store,
@@ -288,6 +310,7 @@ impl<'s, T: Float> Tape<'s, T> {
             tag_counts: HashMap::new(),
             shared_batchnorm: None,
             ops_run: None,
+            branches: None,
             pool: if recording { BufferPool::new() } else { BufferPool::for_inference() },
         }
     }
@@ -528,6 +551,9 @@ impl<'s, T: Float> Tape<'s, T> {
 
     /// The tape's mode: recording or not, names kept or not, batch norm synchronized.
     pub fn mode(&self) -> Mode {
+        if self.branches.is_some() {
+            return Mode::Frozen;
+        }
         match (self.recording, self.names_values(), self.shared_batchnorm.is_some()) {
             (true, true, _) => Mode::TrainTraced,
             (true, false, true) => Mode::TrainSynced,

@@ -31,6 +31,7 @@ pub mod dropout;
 pub mod elementwise;
 pub mod embedding;
 pub mod float;
+pub mod frozen;
 pub mod layout;
 pub mod linear;
 pub mod loss;

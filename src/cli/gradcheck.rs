@@ -5,7 +5,7 @@
 use crate::error::{Error, Result};
 use crate::gradcheck::{all_checks, run as run_check, TOLERANCE};
 use crate::rng::Rng;
-use crate::train::check::{check_model_gradients, CheckOptions, LossSettings};
+use crate::train::check::{check_model_gradients, CheckOptions, LossSettings, ModelCheck};
 use crate::train::config::TrainConfig;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -46,9 +46,16 @@ pub struct GradcheckArgs {
     /// --weights, else ria train's defaults).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Also tell, for every tensor, whether a backward this share off there (its gradient
+    /// times 1 + share) would fail the check: the check's own test (0.01 for 1 %).
+    #[arg(long, requires = "weights", value_parser = crate::parse::finite_positive)]
+    pub faults: Option<f64>,
     /// Also write the checked tensors as JSON to this file.
     #[arg(long, requires = "weights")]
     pub json: Option<PathBuf>,
+    /// Overwrite --json's file if it exists.
+    #[arg(long, requires = "json")]
+    pub force: bool,
 }
 
 pub fn run(args: &GradcheckArgs) -> ExitCode {
@@ -143,6 +150,7 @@ fn loss_settings(args: &GradcheckArgs, weights: &Path) -> Result<(LossSettings, 
 /// sees them: the settings, the rows, the totals; the check itself is one call.)
 fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
     let data = args.data.as_ref().expect("clap requires --data with --weights");
+    super::refuse_existing(args.json.as_deref(), args.force)?;
     let (model, store) = crate::models::RiaModel::load_as::<f64>(weights)?;
     let vocab = model.vocabulary()?;
     let (settings, from) = loss_settings(args, weights)?;
@@ -180,7 +188,7 @@ fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
         if settings.batch_statistics { "batch" } else { "running" },
     );
     println!(
-        "{} coordinates per tensor, central differences h = {:e} (with h/2 to detect kinks), seed {}\nerror = ‖analytic − numeric‖∞ / max(‖analytic‖∞, ‖numeric‖∞, 1e-3·largest gradient, resolution / bar); pass ≤ {:e} (docs/usage.md)\n",
+        "{} coordinates per tensor, central differences h = {:e}, every ReLU, ReLU6 and max-pool held on the piece the forward at θ took (h/2 beside to find any kink not held), seed {}\nerror = ‖analytic − numeric‖∞ / max(‖analytic‖∞, ‖numeric‖∞, ρ/τ) over the coordinates above the resolution ρ; pass ≤ τ = {:e} (docs/usage.md)\n",
         args.coords,
         crate::gradcheck::STEP,
         args.seed,
@@ -199,36 +207,90 @@ fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
     if tty {
         eprint!("\r{:<70}\r", "");
     }
-    println!(
-        "{:<52} {:>10} {:>6} {:>7} {:>12} {:>12}",
-        "tensor", "values", "coords", "skipped", "|grad| max", "max rel err"
-    );
-    for tc in check.tensors.iter().filter(|t| args.only.as_deref().is_none_or(|o| t.name.contains(o))) {
-        let mark = if tc.max_rel_error <= crate::gradcheck::TOLERANCE { "" } else { "  FAIL" };
+    print_rows(&check, args.only.as_deref());
+    print_totals(&check);
+    let sweep = args.faults.map(|share| check.fault_sweep(share));
+    if let Some(sweep) = &sweep {
         println!(
-            "{:<52} {:>10} {:>6} {:>7} {:>12.3e} {:>12.2e}{mark}",
-            tc.name, tc.values, tc.coords, tc.skipped, tc.largest_gradient, tc.max_rel_error
+            "planted faults of {} %: caught in {} of {} judged tensors{}{}",
+            100.0 * sweep.share,
+            sweep.caught,
+            sweep.caught + sweep.missed.len(),
+            if sweep.missed.is_empty() { String::new() } else { format!("; missed in {}", sweep.missed.join(", ")) },
+            if sweep.unjudged.is_empty() {
+                String::new()
+            } else {
+                format!("; {} tensors it cannot judge say so with or without one", sweep.unjudged.len())
+            },
         );
     }
-    let coords: usize = check.tensors.iter().map(|t| t.coords).sum();
-    let skipped: usize = check.tensors.iter().map(|t| t.skipped).sum();
+    if let Some(path) = &args.json {
+        let mut value = serde_json::to_value(&check).map_err(|e| Error::new(format!("serializing: {e}")))?;
+        if let Some(sweep) = &sweep {
+            value["faults"] = serde_json::to_value(sweep).map_err(|e| Error::new(format!("serializing: {e}")))?;
+        }
+        let text = serde_json::to_string_pretty(&value).map_err(|e| Error::new(format!("serializing: {e}")))?;
+        crate::io::write_atomic(path, text.as_bytes())?;
+    }
+    Ok(check.passed())
+}
+
+/// A row per tensor: its coordinates by status, its largest gradient, the smallest
+/// relative error it can see, its error and verdict.
+fn print_rows(check: &ModelCheck, only: Option<&str>) {
     println!(
-        "\nloss {:.6}; {} tensors, {coords} coordinates checked, {skipped} skipped at kinks; {} forward passes in {:.1} s",
+        "{:<50} {:>9} {:>6} {:>5} {:>8} {:>10} {:>9} {:>9}  verdict",
+        "tensor", "values", "judged", "kink", "rounding", "|grad| max", "resolves", "error"
+    );
+    let or_dash = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1e}"));
+    for t in check.tensors.iter().filter(|t| only.is_none_or(|o| t.name.contains(o))) {
+        println!(
+            "{:<50} {:>9} {:>6} {:>5} {:>8} {:>10.2e} {:>9} {:>9}  {}",
+            t.name,
+            t.values,
+            t.count("judged"),
+            t.count("kink"),
+            t.count("rounding"),
+            t.largest_gradient,
+            or_dash(t.resolves),
+            or_dash(t.max_rel_error),
+            t.verdict()
+        );
+    }
+}
+
+/// The totals, the resolution, the tensors it cannot judge and the verdict.
+fn print_totals(check: &ModelCheck) {
+    let count = |status: &str| check.tensors.iter().map(|t| t.count(status)).sum::<usize>();
+    let verdicts = |v: &str| check.tensors.iter().filter(|t| t.verdict() == v).count();
+    println!(
+        "\nloss {:.6}; {} tensors: {} pass, {} fail, {} cannot judge; coordinates: {} judged, {} at a kink not held, {} within rounding; {} forward passes in {:.1} s",
         check.loss,
         check.tensors.len(),
+        verdicts("pass"),
+        verdicts("FAIL"),
+        verdicts("cannot judge"),
+        count("judged"),
+        count("kink"),
+        count("rounding"),
         check.forward_passes,
         check.seconds
     );
     println!(
-        "resolution of the differences {:.1e} (rounding noise of L divided by h, measured); largest error {:.2e} in {}: {}",
+        "rounding σ {:.1e} (measured: L's rounding noise divided by h); resolution ρ = {}σ = {:.1e}: values within ρ are not compared; {} activations and max-pool windows held on their pieces",
+        check.rounding,
+        crate::train::check::RESOLUTION_SIGMAS,
         check.resolution,
+        check.held_kinks
+    );
+    let unjudged = check.unjudged();
+    if !unjudged.is_empty() {
+        println!("cannot judge (every coordinate's gradient within ρ): {}", unjudged.join(", "));
+    }
+    println!(
+        "largest error {:.2e} in {}: {}",
         check.max_rel_error,
-        check.worst,
+        if check.worst.is_empty() { "-" } else { &check.worst },
         if check.passed() { "passed" } else { "FAILED" }
     );
-    if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&check).map_err(|e| Error::new(format!("serializing: {e}")))?;
-        crate::io::write_atomic(path, text.as_bytes())?;
-    }
-    Ok(check.passed())
 }

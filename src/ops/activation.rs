@@ -56,6 +56,7 @@ impl<T: Float> Tape<'_, T> {
             Activation::Tanh => k::tanh_forward(&mut y.data, xd),
             Activation::Identity => unreachable!("returned above"),
         }
+        self.hold_activation(&mut y, x, kind);
         self.record1(ActivationOp(kind), &[x], y)
     }
     /// ReLU or ReLU6 of `x`, a value the caller is done with (a batch norm's output inside

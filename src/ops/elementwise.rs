@@ -99,6 +99,11 @@ impl<T: Float> Tape<'_, T> {
     /// and nothing else can read (`take_for_overwrite`; the backward reads the output
     /// only), else into a new one, a then released. The bits of `add` then `relu`.
     pub fn add_relu_consuming(&mut self, a: Var, b: Var) -> Var {
+        if !self.fuses(crate::tape::Fused::AddRelu) {
+            let sum = self.add(a, b);
+            self.release(a);
+            return self.activation_consuming(sum, ria_kernels::activation::Activation::Relu);
+        }
         self.same_shape("add_relu", a, b);
         let y = match self.take_for_overwrite(a) {
             Some(mut y) => {

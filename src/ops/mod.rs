@@ -12,6 +12,7 @@ pub mod decoder;
 pub mod dropout;
 pub mod elementwise;
 pub mod embedding;
+pub mod frozen;
 pub mod layout;
 pub mod linear;
 pub mod loss;

@@ -68,6 +68,7 @@ impl<T: Float> Tape<'_, T> {
         let mut y = Tensor::zeros([p.batch, p.channels, p.out_h(), p.out_w()]);
         let mut argmax = vec![0u32; y.numel()];
         maxpool2d_forward(&mut y.data, &mut argmax, self.data(x), &p);
+        self.hold_maxpool(&mut y, &mut argmax, x, &p);
         self.record1(MaxPoolOp { p, argmax }, &[x], y)
     }
 

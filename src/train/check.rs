@@ -39,6 +39,7 @@ use crate::data::reasons::Vocabulary;
 use crate::error::Result;
 use crate::gradcheck::{pick_n_coords, STEP, TOLERANCE};
 use crate::models::RiaModel;
+use crate::ops::frozen::Branches;
 use crate::params::{EntryKind, ParamStore};
 use crate::rng::Rng;
 use crate::tape::Tape;
@@ -64,18 +65,46 @@ impl LossSettings {
     }
 }
 
+/// One checked coordinate: ∂L/∂θ from the backward beside its central difference.
+#[derive(Clone, Debug, Serialize)]
+pub struct Coordinate {
+    /// The coordinate's index within its tensor (row-major).
+    pub index: usize,
+    pub analytic: f64,
+    pub numeric: f64,
+    /// Which it is: `judged`, `kink` (a kink within the step, L not smooth there) or
+    /// `rounding` (both values within the resolution ρ: nothing to compare).
+    pub status: &'static str,
+}
+
 /// One tensor's check.
 #[derive(Clone, Debug, Serialize)]
 pub struct TensorCheck {
     /// A parameter's name, or `input images`.
     pub name: String,
     pub values: usize,
-    pub coords: usize,
-    /// Coordinates with a kink within the step.
-    pub skipped: usize,
-    pub max_rel_error: f64,
-    /// ‖∂L/∂θ‖∞ over the checked coordinates (numeric).
+    pub coordinates: Vec<Coordinate>,
+    /// ‖a − n‖∞ / max(‖a‖∞, ‖n‖∞, ρ/τ) over the judged coordinates; None when none is.
+    pub max_rel_error: Option<f64>,
+    /// max(‖a‖∞, ‖n‖∞) over the judged coordinates.
     pub largest_gradient: f64,
+    /// The smallest relative error in this tensor's gradient the check can see,
+    /// max(τ, ρ / largest gradient); None when no coordinate is judged.
+    pub resolves: Option<f64>,
+}
+
+impl TensorCheck {
+    pub fn count(&self, status: &str) -> usize {
+        self.coordinates.iter().filter(|c| c.status == status).count()
+    }
+    /// `pass`, `FAIL` or `cannot judge` (no coordinate above the resolution).
+    pub fn verdict(&self) -> &'static str {
+        match self.max_rel_error {
+            None => "cannot judge",
+            Some(e) if e <= TOLERANCE => "pass",
+            Some(_) => "FAIL",
+        }
+    }
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -83,40 +112,119 @@ pub struct ModelCheck {
     pub loss: f64,
     pub frames: usize,
     pub tensors: Vec<TensorCheck>,
+    /// The largest error of a judged tensor, and its name.
     pub max_rel_error: f64,
     pub worst: String,
-    /// ρ: below it no finite difference is trusted.
+    /// σ: a central difference's rounding error, measured (n/h).
+    pub rounding: f64,
+    /// ρ = RESOLUTION_SIGMAS · σ: values within it are not compared.
     pub resolution: f64,
+    /// Elements whose piece (a ReLU's or ReLU6's side, a max-pool window's winner) the
+    /// differences held as the forward at θ took it.
+    pub held_kinks: usize,
     pub forward_passes: usize,
     pub seconds: f64,
 }
 
 impl ModelCheck {
+    /// No judged tensor fails, and some tensor is judged.
     pub fn passed(&self) -> bool {
-        self.max_rel_error <= TOLERANCE && self.tensors.iter().any(|t| t.coords > 0)
+        self.tensors.iter().all(|t| t.verdict() != "FAIL") && self.tensors.iter().any(|t| t.max_rel_error.is_some())
+    }
+    /// The tensors no coordinate of which is above the resolution.
+    pub fn unjudged(&self) -> Vec<&str> {
+        self.tensors.iter().filter(|t| t.max_rel_error.is_none()).map(|t| t.name.as_str()).collect()
+    }
+
+    /// The check as it would have come out had the backward made `name`'s gradient
+    /// `factor` times what it is (the differences do not depend on the backward, so they
+    /// are reused; `CheckOptions::fault` plants the same fault before the check).
+    pub fn with_fault(&self, name: &str, factor: f64) -> ModelCheck {
+        let mut faulty = self.clone();
+        for t in faulty.tensors.iter_mut().filter(|t| t.name == name) {
+            let coords = t.coordinates.iter().map(|c| (c.index, c.analytic * factor, c.numeric, c.status == "kink"));
+            *t = judge(t.name.clone(), t.values, coords.collect(), self.resolution);
+        }
+        faulty.find_worst();
+        faulty
+    }
+
+    /// For every tensor, whether a backward `share` off there (its gradient times
+    /// 1 + share) fails the check: the check's own test.
+    pub fn fault_sweep(&self, share: f64) -> FaultSweep {
+        let mut sweep = FaultSweep { share, ..FaultSweep::default() };
+        for t in &self.tensors {
+            match t.max_rel_error {
+                None => sweep.unjudged.push(t.name.clone()),
+                Some(_) if self.with_fault(&t.name, 1.0 + share).passed() => sweep.missed.push(t.name.clone()),
+                Some(_) => sweep.caught += 1,
+            }
+        }
+        sweep
+    }
+
+    fn find_worst(&mut self) {
+        let worst = self.tensors.iter().filter_map(|t| t.max_rel_error.map(|e| (e, &t.name))).fold(None, |w, (e, n)| {
+            match w {
+                Some((we, _)) if we >= e => w,
+                _ => Some((e, n)),
+            }
+        });
+        (self.max_rel_error, self.worst) = worst.map_or((0.0, String::new()), |(e, n)| (e, n.clone()));
     }
 }
 
-/// L on an inference tape.
+/// What `ModelCheck::fault_sweep` found.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct FaultSweep {
+    pub share: f64,
+    /// Judged tensors whose fault fails the check.
+    pub caught: usize,
+    /// Judged tensors whose fault passes it.
+    pub missed: Vec<String>,
+    /// Tensors it cannot judge (their fault leaves the verdict "cannot judge").
+    pub unjudged: Vec<String>,
+}
+
+/// L on frozen tapes (`Mode::Frozen`): every ReLU, ReLU6 and max-pool on the piece the
+/// forward at θ took (`record`), so that L is smooth around θ and its differences
+/// converge to the gradient a correct backward computes.
 struct Loss<'a> {
     model: &'a RiaModel,
     batch: &'a [&'a Sample],
     vocab: &'a Vocabulary,
     settings: &'a LossSettings,
     targets: Option<&'a Tensor<f32>>,
+    branches: Branches,
 }
 
 impl Loss<'_> {
-    fn value(&self, store: &mut ParamStore<f64>, images: &Tensor<f64>) -> f64 {
-        let mut tape = Tape::inference(store);
+    fn forward(&self, tape: &mut Tape<'_, f64>, images: &Tensor<f64>) -> crate::tape::Var {
         let x = tape.input(images.clone());
-        let features = self.model.encoder.features(&mut tape, x, self.settings.batch_statistics);
-        let loss =
-            batch_loss(&mut tape, self.model, features, self.batch, self.vocab, &self.settings.train, self.targets);
-        tape.data(loss)[0]
+        let features = self.model.encoder.features(tape, x, self.settings.batch_statistics);
+        batch_loss(tape, self.model, features, self.batch, self.vocab, &self.settings.train, self.targets)
     }
 
-    /// L and ∂L/∂images from one backward; the parameters' gradients land in the store.
+    /// L(θ), its decisions recorded for every `value` after it.
+    fn record(&mut self, store: &mut ParamStore<f64>, images: &Tensor<f64>) -> f64 {
+        let mut tape = Tape::frozen(store, Branches::record());
+        let loss = self.forward(&mut tape, images);
+        let value = tape.data(loss)[0];
+        self.branches = tape.into_branches();
+        value
+    }
+
+    /// L with the recorded decisions.
+    fn value(&mut self, store: &mut ParamStore<f64>, images: &Tensor<f64>) -> f64 {
+        let mut tape = Tape::frozen(store, std::mem::take(&mut self.branches).replay());
+        let loss = self.forward(&mut tape, images);
+        let value = tape.data(loss)[0];
+        self.branches = tape.into_branches();
+        value
+    }
+
+    /// L and ∂L/∂images from one backward of the training tape; the parameters'
+    /// gradients land in the store.
     fn gradients(&self, store: &mut ParamStore<f64>, images: &Tensor<f64>) -> (f64, Tensor<f64>) {
         store.zero_grads();
         let mut tape = Tape::new(store);
@@ -130,13 +238,8 @@ impl Loss<'_> {
     }
 }
 
-/// A tensor's coordinates checked: (analytic, numeric) pairs and the kinks skipped.
-#[derive(Default)]
-struct Coords {
-    analytic: Vec<f64>,
-    numeric: Vec<f64>,
-    skipped: usize,
-}
+/// A coordinate as `estimate` leaves it: (index, analytic, numeric, kink within the step).
+type Raw = (usize, f64, f64, bool);
 
 /// How many coordinates, and (to test the checker itself) a fault to plant.
 #[derive(Clone, Debug, Default)]
@@ -148,10 +251,14 @@ pub struct CheckOptions {
     pub fault: Option<(String, f64)>,
 }
 
+/// ρ in units of σ (`rounding_noise`): σ is the largest of 16 draws of a difference's
+/// rounding error, about 2.2 times its typical size; ρ = 4σ is about 9 times that.
+pub const RESOLUTION_SIGMAS: f64 = 4.0;
+
 /// Checks ∂L/∂θ of `model` (weights `store`) on `batch`. `progress` is told each
 /// tensor's name before it is checked. (One function of about ninety lines: the images'
 /// loop and the parameters' share the loss, the store, the saved weights, L(θ), σ and
-/// the floor; apart, each would take all of them.)
+/// ρ; apart, each would take all of them.)
 #[allow(clippy::too_many_arguments)]
 pub fn check_model_gradients(
     model: &RiaModel,
@@ -167,12 +274,20 @@ pub fn check_model_gradients(
     let images: Tensor<f64> = load_images(batch, model.cfg.image_h, model.cfg.image_w)?.cast();
     let supervised = settings.train.attention_supervision > 0.0;
     let targets = supervised.then(|| batch_reason_targets(batch, model, vocab)).transpose()?;
-    let loss = Loss { model, batch, vocab, settings, targets: targets.as_ref() };
+    let mut loss = Loss { model, batch, vocab, settings, targets: targets.as_ref(), branches: Branches::record() };
     // Training-mode batchnorms update their running statistics on every pass; the
     // weights are put back as they were given after each.
     let saved: Vec<Vec<f64>> = store.entries().iter().map(|e| e.value.data.clone()).collect();
     let (value, mut image_grad) = loss.gradients(&mut store, &images);
     restore(&mut store, &saved);
+    let recorded = loss.record(&mut store, &images);
+    restore(&mut store, &saved);
+    if recorded.to_bits() != value.to_bits() {
+        return Err(crate::error::Error::new(format!(
+            "the op-by-op forward's loss {recorded:e} differs from the training forward's {value:e}: \
+             a fused op gives other bits than the ops it stands for (a bug in ria)"
+        )));
+    }
     if let Some((name, factor)) = &opts.fault {
         match store.id(name) {
             Some(id) => {
@@ -181,25 +296,15 @@ pub fn check_model_gradients(
             None => image_grad.data.iter_mut().for_each(|g| *g *= factor),
         }
     }
-    let largest = store
-        .entries()
-        .iter()
-        .filter_map(|e| e.grad.as_ref())
-        .chain(std::iter::once(&image_grad))
-        .flat_map(|g| g.data.iter())
-        .fold(0.0f64, |m, v| m.max(v.abs()));
     let ids: Vec<_> = store.ids().filter(|&id| store.entry(id).kind == EntryKind::Parameter).collect();
-    // σ = n/h bounds a central difference's rounding error; an undetected kink (its jump
-    // below the tests' 20σ) biases one by at most 10σ: that is the resolution ρ.
-    let sigma = rounding_noise(&loss, &mut store, &images, value, &ids, &saved, rng) / STEP;
-    let resolution = 10.0 * sigma;
-    let floor = (1e-3 * largest).max(resolution / TOLERANCE);
-    let mut passes = 1 + NOISE_PASSES;
+    let sigma = rounding_noise(&mut loss, &mut store, &images, &ids, &saved, rng);
+    let resolution = RESOLUTION_SIGMAS * sigma;
+    let mut passes = 2 + 4 * NOISE_ENTRIES;
 
     let mut tensors = Vec::new();
     progress("input images");
     let mut perturbed = images.clone();
-    let mut c = Coords::default();
+    let mut raw = Vec::new();
     for j in coords_to_check(&image_grad.data, opts.coords, rng) {
         let mut at = |delta: f64| {
             perturbed.data[j] = images.data[j] + delta;
@@ -208,15 +313,15 @@ pub fn check_model_gradients(
             restore(&mut store, &saved);
             f
         };
-        estimate(&mut at, value, image_grad.data[j], sigma, floor, &mut c);
+        raw.push(estimate(j, &mut at, value, image_grad.data[j], sigma, resolution));
         passes += 4;
     }
-    tensors.push(judge("input images".to_string(), images.numel(), c, floor));
+    tensors.push(judge("input images".to_string(), images.numel(), raw, resolution));
     for id in ids {
         let name = store.name(id).to_string();
         progress(&name);
         let analytic = store.grad(id).expect("parameters have gradients").data.clone();
-        let mut c = Coords::default();
+        let mut raw = Vec::new();
         for j in coords_to_check(&analytic, opts.coords, rng) {
             let original = saved[id.0][j];
             let mut at = |delta: f64| {
@@ -225,22 +330,25 @@ pub fn check_model_gradients(
                 restore(&mut store, &saved);
                 f
             };
-            estimate(&mut at, value, analytic[j], sigma, floor, &mut c);
+            raw.push(estimate(j, &mut at, value, analytic[j], sigma, resolution));
             passes += 4;
         }
-        tensors.push(judge(name, analytic.len(), c, floor));
+        tensors.push(judge(name, analytic.len(), raw, resolution));
     }
-    let worst = tensors.iter().fold(&tensors[0], |w, t| if t.max_rel_error > w.max_rel_error { t } else { w });
-    Ok(ModelCheck {
+    let mut check = ModelCheck {
         loss: value,
         frames: batch.len(),
-        max_rel_error: worst.max_rel_error,
-        worst: worst.name.clone(),
-        resolution,
         tensors,
+        max_rel_error: 0.0,
+        worst: String::new(),
+        rounding: sigma,
+        resolution,
+        held_kinks: loss.branches.held(),
         forward_passes: passes,
         seconds: start.elapsed().as_secs_f64(),
-    })
+    };
+    check.find_worst();
+    Ok(check)
 }
 
 /// The coordinates of a tensor to check: its largest analytic gradient (so that a tensor
@@ -265,83 +373,97 @@ fn restore(store: &mut ParamStore<f64>, saved: &[Vec<f64>]) {
     }
 }
 
-/// Perturbations of L's rounding noise: each moves a parameter by 10⁻¹³ or so.
-const NOISE_PASSES: usize = 32;
+/// Entries whose loss is recomputed to measure its rounding (four passes each).
+const NOISE_ENTRIES: usize = 16;
 
-/// n: the largest change of L over NOISE_PASSES such perturbations, beyond the change
-/// the gradient predicts (δ·g, at most 10⁻¹³·|g|). Each perturbs an entry whose
-/// gradient is not zero, so that the loss is recomputed along a path that reaches it: an
-/// entry behind a dead unit leaves L bit for bit as it was, and a noise measured as 0
-/// let rounding pass for a wrong gradient.
+/// The step of the rounding measurement: a tenth of h, so that the perturbed forwards
+/// round as the differences' forwards do.
+const NOISE_STEP: f64 = STEP / 10.0;
+
+/// σ, a central difference's rounding error: the largest of
+/// N = (L(θ+2δ) − 2L(θ+δ) + 2L(θ−δ) − L(θ−2δ)) / 2 over NOISE_ENTRIES entries (δ =
+/// NOISE_STEP), divided by 2h. For a smooth L, N is δ³·L‴ (10⁻¹⁸·L‴) plus rounding
+/// of the size of L(θ+h) − L(θ−h)'s: the error of the difference is that divided by
+/// 2h. It reads no gradient, so a wrong backward cannot hide in it. The entries are
+/// drawn among those whose gradient is not zero, so that the loss is recomputed along a
+/// path that reaches them (an entry behind a dead unit leaves L bit for bit as it was).
 fn rounding_noise(
-    loss: &Loss<'_>,
+    loss: &mut Loss<'_>,
     store: &mut ParamStore<f64>,
     images: &Tensor<f64>,
-    value: f64,
     ids: &[crate::params::ParamId],
     saved: &[Vec<f64>],
     rng: &mut Rng,
 ) -> f64 {
-    let live: Vec<(crate::params::ParamId, usize, f64)> = ids
+    let live: Vec<(crate::params::ParamId, usize)> = ids
         .iter()
         .flat_map(|&id| {
             let g = &store.grad(id).expect("parameters have gradients").data;
-            g.iter().enumerate().filter(|(_, g)| **g != 0.0).map(move |(j, &g)| (id, j, g))
+            g.iter().enumerate().filter(|(_, g)| **g != 0.0).map(move |(j, _)| (id, j))
         })
         .collect();
     let mut noise = 0.0f64;
-    for k in 0..NOISE_PASSES.min(live.len()) {
-        let (id, j, g) = live[rng.range(0, live.len() - 1)];
-        let delta = 1e-13 * (k as f64 + 1.0);
-        store.value_mut(id).data[j] += delta;
-        noise = noise.max((loss.value(store, images) - value - delta * g).abs());
-        restore(store, saved);
+    for _ in 0..NOISE_ENTRIES.min(live.len()) {
+        let (id, j) = live[rng.range(0, live.len() - 1)];
+        let mut at = |k: f64| {
+            store.value_mut(id).data[j] = saved[id.0][j] + k * NOISE_STEP;
+            let f = loss.value(store, images);
+            restore(store, saved);
+            f
+        };
+        let n = (at(2.0) - 2.0 * at(1.0) + 2.0 * at(-1.0) - at(-2.0)) / 2.0;
+        noise = noise.max(n.abs());
     }
-    noise
+    noise / (2.0 * STEP)
 }
 
-/// A tensor's error: ‖a − n‖∞ over its checked coordinates against max(‖a‖∞, ‖n‖∞, floor).
-fn judge(name: String, values: usize, c: Coords, floor: f64) -> TensorCheck {
-    let norm = |v: &[f64]| v.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-    let diff = c.analytic.iter().zip(&c.numeric).map(|(a, n)| (a - n).abs()).fold(0.0, f64::max);
-    let scale = norm(&c.analytic).max(norm(&c.numeric)).max(floor);
-    TensorCheck {
-        name,
-        values,
-        coords: c.numeric.len(),
-        skipped: c.skipped,
-        max_rel_error: if scale > 0.0 { diff / scale } else { 0.0 },
-        largest_gradient: norm(&c.numeric),
-    }
+/// A tensor's verdict from its coordinates: those off kinks and above the resolution ρ
+/// are judged, ‖a − n‖∞ over them against max(‖a‖∞, ‖n‖∞, ρ/τ), so that it fails when
+/// some |a − n| exceeds both τ·max(|a|, |n|) and ρ.
+fn judge(name: String, values: usize, raw: Vec<Raw>, resolution: f64) -> TensorCheck {
+    let coordinates: Vec<Coordinate> = raw
+        .into_iter()
+        .map(|(index, analytic, numeric, kink)| {
+            let status = match kink {
+                true => "kink",
+                false if analytic.abs().max(numeric.abs()) <= resolution => "rounding",
+                false => "judged",
+            };
+            Coordinate { index, analytic, numeric, status }
+        })
+        .collect();
+    let judged: Vec<&Coordinate> = coordinates.iter().filter(|c| c.status == "judged").collect();
+    let largest = judged.iter().fold(0.0f64, |m, c| m.max(c.analytic.abs()).max(c.numeric.abs()));
+    let diff = judged.iter().fold(0.0f64, |m, c| m.max((c.analytic - c.numeric).abs()));
+    let (max_rel_error, resolves) = match judged.is_empty() {
+        true => (None, None),
+        false => (Some(diff / largest.max(resolution / TOLERANCE)), Some(TOLERANCE.max(resolution / largest))),
+    };
+    TensorCheck { name, values, coordinates, max_rel_error, largest_gradient: largest, resolves }
 }
 
 /// One coordinate: L at θ ± h and θ ± h/2 (`at(δ)` is L with the coordinate moved by
-/// δ; `center` = L(θ)). The central difference with h is kept unless a kink lies within
-/// the step, which two tests find (s the kink's jump in slope, δ its distance from θ):
+/// δ; `center` = L(θ)), every kink the forward at θ passed held where it was. The
+/// central difference with h is kept; two tests look for a kink within the step that
+/// was not held (s the kink's jump in slope, δ its distance from θ), and mark the
+/// coordinate if they find one:
 /// - the differences with h and h/2 differ by s·δ/2h, where a smooth L moves them by
 ///   O(h²): this finds kinks away from θ;
 /// - the second differences D(h) = (L(θ+h) − 2L(θ) + L(θ−h))/h are h·L″ for a smooth L,
 ///   so D(h) = 2·D(h/2), but about s for both with a kink close to θ: this finds the
 ///   kinks the first test cannot see (both differences then carry the same s/2).
 ///
-/// Either beyond KINK_SHARE of the scale the error is judged against (the larger
-/// difference, or the check's floor) plus its rounding (σ = n/h for a difference with
-/// h, 2σ with h/2; 4σ and 16σ for the second differences): skipped. A kink below both
-/// tests moves the estimate by less than the bar allows.
-fn estimate(at: &mut dyn FnMut(f64) -> f64, center: f64, analytic: f64, sigma: f64, floor: f64, c: &mut Coords) {
+/// Either beyond KINK_SHARE of the larger difference (or ρ/τ) plus its rounding (σ for
+/// a difference with h, 2σ with h/2; 4σ and 16σ for the second differences) is a kink.
+fn estimate(index: usize, at: &mut dyn FnMut(f64) -> f64, center: f64, analytic: f64, sigma: f64, rho: f64) -> Raw {
     let (fp, fm) = (at(STEP), at(-STEP));
     let (hp, hm) = (at(STEP / 2.0), at(-STEP / 2.0));
     let full = (fp - fm) / (2.0 * STEP);
     let half = (hp - hm) / STEP;
     let curvature_full = (fp - 2.0 * center + fm) / STEP;
     let curvature_half = (hp - 2.0 * center + hm) / (STEP / 2.0);
-    let allowed = KINK_SHARE * full.abs().max(half.abs()).max(floor);
-    let away = (full - half).abs() > allowed + 3.0 * sigma;
-    let close = (curvature_full - 2.0 * curvature_half).abs() > allowed + 20.0 * sigma;
-    if away || close {
-        c.skipped += 1;
-        return;
-    }
-    c.analytic.push(analytic);
-    c.numeric.push(full);
+    let allowed = KINK_SHARE * full.abs().max(half.abs()).max(rho / TOLERANCE);
+    let away = (full - half).abs() > allowed + 6.0 * sigma;
+    let close = (curvature_full - 2.0 * curvature_half).abs() > allowed + 30.0 * sigma;
+    (index, analytic, full, away || close)
 }

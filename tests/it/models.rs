@@ -166,8 +166,13 @@ fn ops_in_mode(cfg: ria::models::EncoderConfig, mode: ria::tape::Mode) -> Vec<(&
         let mut store = ParamStore::<f32>::new();
         let encoder = Encoder::new(&mut store, "encoder", cfg, &mut Rng::new(0));
         let images = ria::nn::init::uniform::<f32>([2, 3, 64, 96], -2.0, 2.0, &mut Rng::new(7));
-        let training = matches!(mode, Mode::Train | Mode::TrainSynced | Mode::TrainTraced);
-        let mut tape = if training { Tape::new(&mut store) } else { Tape::inference(&mut store) };
+        // The frozen tape runs training-mode layers, as gradcheck's differences do.
+        let training = matches!(mode, Mode::Train | Mode::TrainSynced | Mode::TrainTraced | Mode::Frozen);
+        let mut tape = match mode {
+            Mode::Frozen => Tape::frozen(&mut store, ria::ops::frozen::Branches::record()),
+            _ if training => Tape::new(&mut store),
+            _ => Tape::inference(&mut store),
+        };
         match mode {
             Mode::TrainTraced => tape.start_tagging(),
             Mode::Traced => tape.start_trace(),
@@ -213,9 +218,11 @@ const EXPECTED_OPS: &str = concat!(
     "resnet TrainTraced: add_relu ×5, batchnorm2d(train) ×20, conv2d ×20, maxpool2d ×1, relu ×11, reshape ×1, transpose ×1\n",
     "resnet Inference: add_relu ×5, batchnorm2d(eval)+relu, in place ×11, batchnorm2d(eval), in place ×9, conv2d ×20, maxpool2d ×1, reshape ×1, transpose ×1\n",
     "resnet Traced: add_relu ×5, batchnorm2d(eval) ×20, conv2d ×20, maxpool2d ×1, relu ×11, reshape ×1, transpose ×1\n",
+    "resnet Frozen: add ×5, batchnorm2d(train) ×20, conv2d ×20, maxpool2d ×1, relu ×16, reshape ×1, transpose ×1\n",
     "mobilenet_v2 Train: add ×5, batchnorm2d(train) ×12, batchnorm2d(train)+relu6 ×25, conv2d ×37, reshape ×1, transpose ×1\n",
     "mobilenet_v2 TrainSynced: add ×5, batchnorm2d(train, synchronized) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
     "mobilenet_v2 TrainTraced: add ×5, batchnorm2d(train) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
     "mobilenet_v2 Inference: add ×5, batchnorm2d(eval)+relu6, in place ×25, batchnorm2d(eval), in place ×12, conv2d ×37, reshape ×1, transpose ×1\n",
     "mobilenet_v2 Traced: add ×5, batchnorm2d(eval) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
+    "mobilenet_v2 Frozen: add ×5, batchnorm2d(train) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
 );

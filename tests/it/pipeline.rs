@@ -578,25 +578,64 @@ fn gradcheck_of_a_checkpoint_passes_and_catches_a_wrong_backward() {
         let mut rng = ria::rng::Rng::new(3);
         check_model_gradients(&model, store.clone(), &batch, &vocab, &settings, &opts, &mut rng, &mut |_| {}).unwrap()
     };
-    // The encoder tensor to break: one whose coordinates the check resolves on these
-    // frames (at initialization some of a small MobileNetV2's channels sit exactly on a
-    // ReLU6 kink, where every coordinate is skipped).
+    // At initialization some of a small MobileNetV2's units sit exactly on a ReLU6
+    // kink; held on their pieces, no coordinate is lost to one.
     let clean = check(None);
+    assert!(clean.passed());
+    assert!(clean.tensors.iter().all(|t| t.count("kink") == 0), "a coordinate at a kink not held");
+    // The encoder tensor to break: the judged one with the largest gradient.
     let encoder_tensor = clean
         .tensors
         .iter()
-        .filter(|t| t.name.starts_with("encoder.") && t.largest_gradient > 0.0 && t.skipped == 0)
+        .filter(|t| t.name.starts_with("encoder.") && t.max_rel_error.is_some())
         .max_by(|a, b| a.largest_gradient.total_cmp(&b.largest_gradient))
-        .expect("some encoder tensor is checked at every coordinate")
+        .expect("some encoder tensor is judged")
         .name
         .clone();
     for tensor in ["decoder.lstm.weight_hh", encoder_tensor.as_str(), "input images"] {
-        let check = check(Some((tensor.to_string(), 1.01)));
-        assert!(!check.passed(), "a 1 % error in {tensor} went unnoticed: {:.2e}", check.max_rel_error);
-        assert_eq!(check.worst, tensor);
+        let planted = check(Some((tensor.to_string(), 1.01)));
+        assert!(!planted.passed(), "a 1 % error in {tensor} went unnoticed: {:.2e}", planted.max_rel_error);
+        assert_eq!(planted.worst, tensor);
+        // The sweep's shortcut (the differences reused, the analytic values scaled)
+        // gives the planted check's verdict and error, bit for bit.
+        let reused = clean.with_fault(tensor, 1.01);
+        assert_eq!((reused.passed(), &reused.worst), (false, &planted.worst));
+        assert_eq!(reused.max_rel_error.to_bits(), planted.max_rel_error.to_bits());
     }
+    let sweep = clean.fault_sweep(0.01);
+    assert!(sweep.missed.is_empty() && sweep.caught > 0, "{sweep:?}");
     std::fs::remove_dir_all(data).unwrap();
     std::fs::remove_dir_all(run).unwrap();
+}
+
+/// A ResNet's training loss (ReLUs, a max-pool, residual sums with their ReLU): the
+/// check holds every kink, passes with no coordinate lost to one, and a 1 % fault in any
+/// tensor it judges fails it.
+#[test]
+fn gradcheck_holds_a_resnets_kinks_and_catches_a_fault_in_every_judged_tensor() {
+    use ria::data::bddoia::{load_split, LoadOptions, MissingImages};
+    use ria::data::reasons::{ReasonSet, Vocabulary};
+    use ria::models::RiaModel;
+    use ria::train::check::{check_model_gradients, CheckOptions, LossSettings};
+    let data = dir("gradcheck-resnet-data");
+    assert!(ria(&["generate", "--out", s(&data), "--count", "8", "--size", "64x96", "--seed", "9"]).0);
+    let vocab = Vocabulary::new(ReasonSet::Six);
+    let cfg = common::six_reason_config(common::small_encoder_configs()[0], 8, 4, true, (64, 96));
+    let mut store = ria::params::ParamStore::<f64>::new();
+    let model = RiaModel::new(&mut store, cfg, &mut ria::rng::Rng::new(4));
+    let opts = LoadOptions { set: ReasonSet::Six, missing_images: MissingImages::Fail, require_reason: false };
+    let samples = load_split(&data, "train", &opts).unwrap().samples;
+    let batch: Vec<_> = samples.iter().take(2).collect();
+    let settings = LossSettings::of(ria::train::config::TrainConfig::default());
+    let opts = CheckOptions { coords: 2, fault: None };
+    let mut rng = ria::rng::Rng::new(5);
+    let check = check_model_gradients(&model, store, &batch, &vocab, &settings, &opts, &mut rng, &mut |_| {}).unwrap();
+    assert!(check.passed(), "largest error {:.2e} in {}", check.max_rel_error, check.worst);
+    assert!(check.held_kinks > 0 && check.tensors.iter().all(|t| t.count("kink") == 0));
+    let sweep = check.fault_sweep(0.01);
+    assert!(sweep.missed.is_empty(), "1 % faults passed in {:?}", sweep.missed);
+    assert!(sweep.caught >= check.tensors.len() / 2, "{sweep:?}");
+    std::fs::remove_dir_all(data).unwrap();
 }
 
 /// `ria reproduce` end to end on synthetic data with small encoders: three runs, the
