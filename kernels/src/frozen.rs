@@ -97,7 +97,8 @@ mod tests {
             activation_forward_frozen(&mut frozen, &x, &sides);
             assert_eq!(bits(&frozen), bits(&y), "{kind:?}");
             // Every element moved by ±0.5 towards and past its nearest kink.
-            let moved: Vec<f64> = x.iter().map(|&v| if (v - 6.0).abs() < v.abs() { v - 6.5 * v.signum() } else { -v }).collect();
+            let moved: Vec<f64> =
+                x.iter().map(|&v| if (v - 6.0).abs() < v.abs() { v - 6.5 * v.signum() } else { -v }).collect();
             activation_forward_frozen(&mut frozen, &moved, &sides);
             for i in 0..x.len() {
                 let expected = match sides[i] {

@@ -53,7 +53,7 @@ pub struct GradcheckArgs {
     /// Also write the checked tensors as JSON to this file.
     #[arg(long, requires = "weights")]
     pub json: Option<PathBuf>,
-    /// Overwrite --json's file if it exists.
+    /// Overwrite the file of --json if it exists.
     #[arg(long, requires = "json")]
     pub force: bool,
 }

@@ -10,26 +10,21 @@
 //!   the run froze it (running statistics then). One backward gives every analytic
 //!   gradient ∂L/∂θ.
 //! - For N coordinates of every trained parameter tensor and of the input images (the
-//!   one with the largest analytic gradient and N − 1 drawn by the seed), ∂L/∂θ ≈ (L(θ + h) − L(θ − h)) / 2h with h = 1e-5, each L a forward
-//!   pass of the whole model on an inference tape; the estimate with h/2 beside it
-//!   detects a ReLU or max-pool kink within the step (the coordinate is then skipped and
-//!   counted: it says nothing about the backward). Only the chosen coordinates are
-//!   perturbed, so a ResNet50 costs 4·N forward passes per tensor, not one per weight.
+//!   one with the largest analytic gradient and N − 1 drawn by the seed), ∂L/∂θ is
+//!   estimated from L at θ ± h and θ ± h/2 (h = 1e-5, `estimate`), each L a forward pass
+//!   of the whole model on a frozen tape: every ReLU, ReLU6 and max-pool on the piece the
+//!   forward at θ took (src/ops/frozen.rs), so that L is smooth within the step and its
+//!   gradient at θ is the backward's. Only the chosen coordinates are perturbed, so a
+//!   ResNet50 costs 4·N forward passes per tensor, not one per weight.
 //! - The resolution ρ. L is a sum of cross-entropy terms of logits around ten, each
 //!   rounded to about eps · 10 whatever L is, so the computed L carries noise of ~10⁻¹⁴
-//!   that the difference divides by h: about 10⁻⁹ on every estimate, while a trained
-//!   model's gradients are often 10⁻⁵ (measured on the demo model: L changes by 10⁻¹⁴
-//!   under perturbations of 10⁻¹³ that move it by 10⁻¹⁷). So the noise is measured: n,
-//!   the largest change of L over eight such perturbations, bounds a difference's
-//!   rounding error by σ = n/h, and a kink too small for the tests below (a slope jump
-//!   under 20σ) biases an estimate by at most 10σ. No estimate is trusted closer than
-//!   ρ = 10σ, the check's resolution (about 2·10⁻⁸ on the demo model).
-//! - A tensor's error: ‖a − n‖∞ over its coordinates, relative to max(‖a‖∞, ‖n‖∞,
-//!   10⁻³ · G, ρ / τ), G the largest analytic gradient of the check and τ =
-//!   `crate::gradcheck::TOLERANCE` (1e-6) the bar. It passes when |a − n| ≤ τ · max(|a|,
-//!   10⁻³ · G) or |a − n| ≤ ρ: as tight as the op checks where the differences resolve
-//!   the gradient, and within the differences' own resolution where they do not. A
-//!   backward wrong by 1 % on a gradient of 10⁻⁴ is 10⁻⁶ off, a hundred times ρ.
+//!   that a difference divides by h: about 10⁻⁹ on every estimate. It is measured
+//!   (`rounding_noise`: σ), and values within ρ = RESOLUTION_SIGMAS · σ are not compared.
+//! - A tensor's error: ‖a − n‖∞ over its compared coordinates, relative to max(‖a‖∞,
+//!   ‖n‖∞, ρ / τ), τ = `crate::gradcheck::TOLERANCE` (1e-6) the bar. It passes when every
+//!   |a − n| ≤ τ · max(|a|, |n|) or ≤ ρ: as tight as the op checks where the differences
+//!   resolve the gradient, and within their own resolution where they do not. A tensor
+//!   with no coordinate above ρ cannot be judged, and says so.
 
 use super::config::TrainConfig;
 use super::{batch_loss, batch_reason_targets};
@@ -39,17 +34,18 @@ use crate::data::reasons::Vocabulary;
 use crate::error::Result;
 use crate::gradcheck::{pick_n_coords, STEP, TOLERANCE};
 use crate::models::RiaModel;
-use crate::ops::frozen::Branches;
 use crate::params::{EntryKind, ParamStore};
 use crate::rng::Rng;
+use crate::tape::branches::Branches;
 use crate::tape::Tape;
 use crate::tensor::Tensor;
 use serde::Serialize;
 use std::time::Instant;
 
-/// The h and h/2 estimates of a smooth loss agree to this share of the larger (beyond
-/// the resolution ρ); more disagreement means a kink within the step.
-pub const KINK_SHARE: f64 = 1e-6;
+/// The h and h/2 differences of a smooth loss agree to this share of the larger (beyond
+/// their rounding; they differ by h²/8·L‴, 10⁻¹¹·L‴); more disagreement means a kink
+/// within the step that was not held.
+pub const KINK_SHARE: f64 = 1e-4;
 
 /// What the loss is made of, as the run that trained the model set it.
 #[derive(Clone, Debug)]
@@ -164,12 +160,11 @@ impl ModelCheck {
     }
 
     fn find_worst(&mut self) {
-        let worst = self.tensors.iter().filter_map(|t| t.max_rel_error.map(|e| (e, &t.name))).fold(None, |w, (e, n)| {
-            match w {
+        let worst =
+            self.tensors.iter().filter_map(|t| t.max_rel_error.map(|e| (e, &t.name))).fold(None, |w, (e, n)| match w {
                 Some((we, _)) if we >= e => w,
                 _ => Some((e, n)),
-            }
-        });
+            });
         (self.max_rel_error, self.worst) = worst.map_or((0.0, String::new()), |(e, n)| (e, n.clone()));
     }
 }
@@ -251,9 +246,10 @@ pub struct CheckOptions {
     pub fault: Option<(String, f64)>,
 }
 
-/// ρ in units of σ (`rounding_noise`): σ is the largest of 16 draws of a difference's
-/// rounding error, about 2.2 times its typical size; ρ = 4σ is about 9 times that.
-pub const RESOLUTION_SIGMAS: f64 = 4.0;
+/// ρ in units of σ (`rounding_noise`, a bound on D(h)'s rounding error from 16 draws).
+/// The estimate (4·D(h/2) − D(h)) / 3 rounds with a standard deviation of about 1.1σ
+/// (D(h/2)'s rounding is twice D(h)'s), so ρ = 8σ is some seven of them.
+pub const RESOLUTION_SIGMAS: f64 = 8.0;
 
 /// Checks ∂L/∂θ of `model` (weights `store`) on `batch`. `progress` is told each
 /// tensor's name before it is checked. (One function of about ninety lines: the images'
@@ -443,27 +439,31 @@ fn judge(name: String, values: usize, raw: Vec<Raw>, resolution: f64) -> TensorC
 }
 
 /// One coordinate: L at θ ± h and θ ± h/2 (`at(δ)` is L with the coordinate moved by
-/// δ; `center` = L(θ)), every kink the forward at θ passed held where it was. The
-/// central difference with h is kept; two tests look for a kink within the step that
+/// δ; `center` = L(θ)), every kink the forward at θ passed held where it was. With
+/// D(h) = (L(θ+h) − L(θ−h)) / 2h = L′ + h²/6·L‴ + O(h⁴), the estimate is Richardson's
+/// (4·D(h/2) − D(h)) / 3 = L′ + O(h⁴): a fresh model's first convolution has L‴ large
+/// enough that D(h) alone is off by 10⁻⁶ of L′ (measured: 1.0·10⁻⁶ on the demo's
+/// configuration at initialization). Two tests look for a kink within the step that
 /// was not held (s the kink's jump in slope, δ its distance from θ), and mark the
 /// coordinate if they find one:
-/// - the differences with h and h/2 differ by s·δ/2h, where a smooth L moves them by
-///   O(h²): this finds kinks away from θ;
-/// - the second differences D(h) = (L(θ+h) − 2L(θ) + L(θ−h))/h are h·L″ for a smooth L,
-///   so D(h) = 2·D(h/2), but about s for both with a kink close to θ: this finds the
+/// - D(h) and D(h/2) differ by s·δ/2h, where a smooth L moves them by h²/8·L‴: this
+///   finds kinks away from θ;
+/// - the second differences C(h) = (L(θ+h) − 2L(θ) + L(θ−h))/h are h·L″ for a smooth L,
+///   so C(h) = 2·C(h/2), but about s for both with a kink close to θ: this finds the
 ///   kinks the first test cannot see (both differences then carry the same s/2).
 ///
 /// Either beyond KINK_SHARE of the larger difference (or ρ/τ) plus its rounding (σ for
-/// a difference with h, 2σ with h/2; 4σ and 16σ for the second differences) is a kink.
+/// D(h), 2σ for D(h/2); 4σ and 16σ for the second differences, each doubled) is a kink.
 fn estimate(index: usize, at: &mut dyn FnMut(f64) -> f64, center: f64, analytic: f64, sigma: f64, rho: f64) -> Raw {
     let (fp, fm) = (at(STEP), at(-STEP));
     let (hp, hm) = (at(STEP / 2.0), at(-STEP / 2.0));
     let full = (fp - fm) / (2.0 * STEP);
     let half = (hp - hm) / STEP;
+    let richardson = (4.0 * half - full) / 3.0;
     let curvature_full = (fp - 2.0 * center + fm) / STEP;
     let curvature_half = (hp - 2.0 * center + hm) / (STEP / 2.0);
     let allowed = KINK_SHARE * full.abs().max(half.abs()).max(rho / TOLERANCE);
     let away = (full - half).abs() > allowed + 6.0 * sigma;
-    let close = (curvature_full - 2.0 * curvature_half).abs() > allowed + 30.0 * sigma;
-    (index, analytic, full, away || close)
+    let close = (curvature_full - 2.0 * curvature_half).abs() > allowed + 40.0 * sigma;
+    (index, analytic, richardson, away || close)
 }

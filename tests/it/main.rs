@@ -17,6 +17,7 @@ mod faults;
 mod fidelity;
 mod golden;
 mod gradcheck_blocks;
+mod gradcheck_model;
 mod gradcheck_ops;
 mod mistakes;
 mod models;

@@ -44,10 +44,11 @@ fn an_output_file_that_cannot_be_written_is_refused_before_the_work() {
     let data = generate("first-json", 60, "64x96", 3);
     let folder = data.join("lastframe");
     let missing = data.join("no-such-folder/x.json");
-    let runs: [Vec<&str>; 3] = [
+    let runs: [Vec<&str>; 4] = [
         vec!["eval", "--weights", SHIPPED, "--data", s(&data)],
         vec!["audit", "--weights", SHIPPED, "--data", s(&data)],
         vec!["baselines", "--data", s(&data)],
+        vec!["gradcheck", "--weights", SHIPPED, "--data", s(&data)],
     ];
     for args in runs {
         for (json, says) in
@@ -61,6 +62,12 @@ fn an_output_file_that_cannot_be_written_is_refused_before_the_work() {
             assert!(out.is_empty(), "{}: work was done before the refusal:\n{out}", args[0]);
         }
     }
+    // gradcheck's --json, like the others', is not overwritten without --force.
+    let made = data.join("made.json");
+    std::fs::write(&made, "a user's file").unwrap();
+    let (ok, out, err) = ria(&["gradcheck", "--weights", SHIPPED, "--data", s(&data), "--json", s(&made)]);
+    assert!(!ok && err.contains("exists: pass --force") && out.is_empty(), "{out}{err}");
+    assert_eq!(std::fs::read_to_string(&made).unwrap(), "a user's file");
     std::fs::remove_dir_all(data).unwrap();
 }
 

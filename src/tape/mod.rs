@@ -16,6 +16,8 @@
 //! `Display` prints one line per leaf and per op with every shape, so an auditor can
 //! read exactly what ran.
 
+pub mod branches;
+
 use crate::ops::batchnorm::SharedBatchNorm;
 use crate::params::{ParamId, ParamStore};
 use crate::pool::BufferPool;
@@ -253,7 +255,7 @@ pub struct Tape<'s, T: Float> {
     /// How often each op ran, recorded or not, when counting is on (`count_ops`).
     ops_run: Option<std::collections::BTreeMap<&'static str, usize>>,
     /// The kinks' decisions, recorded or replayed (`Mode::Frozen`).
-    pub(crate) branches: Option<crate::ops::frozen::Branches>,
+    pub(crate) branches: Option<branches::Branches>,
 }
 
 /// The gradient of the backward's output with respect to every leaf of the tape, inputs
@@ -283,13 +285,13 @@ impl<'s, T: Float> Tape<'s, T> {
     /// An inference tape whose kinks record their decisions into `branches`, or, given
     /// `Branches::replay`, take the recorded ones (`Mode::Frozen`); `into_branches`
     /// gives them back.
-    pub fn frozen(store: &'s mut ParamStore<T>, branches: crate::ops::frozen::Branches) -> Self {
+    pub fn frozen(store: &'s mut ParamStore<T>, branches: branches::Branches) -> Self {
         let mut tape = Self::with_mode(store, false);
         tape.branches = Some(branches);
         tape
     }
     /// The decisions a frozen tape recorded (empty on any other tape).
-    pub fn into_branches(mut self) -> crate::ops::frozen::Branches {
+    pub fn into_branches(mut self) -> branches::Branches {
         self.branches.take().unwrap_or_default()
     }
 
