@@ -1,23 +1,12 @@
 //! Batch normalization on the tape, in training mode (batch statistics; the running
 //! ones are updated in the store) or eval mode (running statistics).
 
-use crate::params::ParamId;
+pub use crate::tape::seam::{BatchNormState, SharedBatchNorm};
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::activation::Activation;
 use ria_kernels::batchnorm::*;
 use ria_kernels::Float;
-
-/// The buffers of one batchnorm layer in the store.
-#[derive(Clone, Copy, Debug)]
-pub struct BatchNormState {
-    pub running_mean: ParamId,
-    pub running_var: ParamId,
-    /// PyTorch's counter of training batches (kept so checkpoints round-trip).
-    pub num_batches_tracked: Option<ParamId>,
-    pub eps: f64,
-    pub momentum: f64,
-}
 
 /// Training batch norm, and with `act` other than Identity the ReLU or ReLU6 after it
 /// as the same op (`Tape::batchnorm2d_act`): its backward recomputes the activation's
@@ -54,18 +43,6 @@ impl<T: Float> Op<T> for BatchNormTrainOp<T> {
     fn reads(&self) -> Reads {
         Reads::INPUTS
     }
-}
-
-/// A training batch norm whose statistics are not this batch's alone: data-parallel
-/// training's synchronized batch norm, over all ranks' batches (src/dist/batchnorm.rs).
-/// This layer defines the seam so that the engine knows nothing of ranks: a tape handed
-/// one (`Tape::sync_batchnorm`) is in `Mode::TrainSynced` and calls it for every
-/// training-mode batch norm, which then records its own op.
-pub trait SharedBatchNorm<T: Float> {
-    /// How many replicas' batches the statistics are over.
-    fn replicas(&self) -> usize;
-    /// y = bn(x) recorded on `tape`, the running statistics moved in its store.
-    fn forward(&self, tape: &mut Tape<'_, T>, x: Var, gamma: Var, beta: Var, state: &BatchNormState) -> Var;
 }
 
 struct BatchNormEvalOp(BatchNormParams);

@@ -109,7 +109,7 @@ impl<T: Float> Tape<'_, T> {
         // Its V and M come from the tape's pool (kept from one forward to the next), as
         // the kernel reads no value of theirs it has not written.
         if let (Some(tile), Some(id)) = (reused, self.param_id(weight)) {
-            let filters = self.winograd_filters(id, tile);
+            let filters = self.store_mut().winograd_filters(id, tile);
             let (v_len, m_len) = winograd::forward_scratch_lens(&filters, &p);
             let (mut v, mut m) = (self.scratch(v_len), self.scratch(m_len));
             let (x, bias) = (self.data(x), bias.map(|b| self.data(b)));

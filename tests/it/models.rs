@@ -194,7 +194,7 @@ fn ops_in_mode(cfg: ria::models::EncoderConfig, mode: ria::tape::Mode) -> Vec<(&
 }
 
 /// For each tape mode, the ops a ResNet and a MobileNetV2 forward run, by name and
-/// count: the fused ops each mode serves (tape.rs's `Fused::modes`), as they show.
+/// count: the fused ops each mode serves (src/tape/mode.rs's `Fused::modes`), as they show.
 #[test]
 fn each_mode_runs_the_fused_ops_it_serves() {
     use ria::tape::Mode;

@@ -1,0 +1,122 @@
+//! The contract between the tape and an op: what an op keeps for its backward
+//! ([`Op`]), what that backward reads ([`Reads`]) and sees ([`BackwardCtx`]), and the
+//! record of one application ([`Node`]).
+
+use super::Var;
+use crate::pool::BufferPool;
+use crate::tensor::Tensor;
+use ria_kernels::{Float, GradStore, Par};
+
+/// What an op keeps for its backward pass, and that pass.
+pub trait Op<T: Float> {
+    /// The op's name as the tape prints it.
+    fn name(&self) -> &'static str;
+    /// Its settings as the tape prints them ("stride 2×2, pad 3×3"), if any.
+    fn attributes(&self) -> String {
+        String::new()
+    }
+    /// Multiply-adds of the forward (convolutions, products), for `ria summary`.
+    fn macs(&self) -> u64 {
+        0
+    }
+    /// Accumulates the inputs' gradients from the outputs' gradients.
+    fn backward(&self, ctx: &mut BackwardCtx<'_, T>);
+    /// Which values backward reads (all, by default). A value that no recorded op
+    /// reads can be freed by `Tape::release` on a recording tape too.
+    fn reads(&self) -> Reads {
+        Reads::ALL
+    }
+}
+
+/// What an op's backward reads: its inputs' values, its outputs' values, both or
+/// neither (an op that reads a released value would see an empty slice).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Reads {
+    pub inputs: bool,
+    pub outputs: bool,
+}
+
+impl Reads {
+    pub const ALL: Reads = Reads { inputs: true, outputs: true };
+    pub const INPUTS: Reads = Reads { inputs: true, outputs: false };
+    pub const OUTPUTS: Reads = Reads { inputs: false, outputs: true };
+    /// Backward uses only the gradients and what the op saved itself.
+    pub const NOTHING: Reads = Reads { inputs: false, outputs: false };
+}
+
+/// What an op's backward sees: its inputs' and outputs' values, its outputs'
+/// gradients (None where nothing flowed back), and its inputs' gradient buffers
+/// (None where an input needs no gradient).
+pub struct BackwardCtx<'a, T> {
+    pub(super) inputs: Vec<&'a [T]>,
+    pub(super) outputs: Vec<&'a [T]>,
+    pub(super) output_grads: Vec<Option<&'a [T]>>,
+    pub(super) input_grads: &'a mut [Option<Tensor<T>>],
+    /// Which input gradients have no buffer yet (no gradient has reached that input):
+    /// made on first use, zeroed or (input_grads_stored) from the pool.
+    pub(super) fresh: &'a mut [bool],
+    pub(super) pool: &'a mut BufferPool<T>,
+    pub(super) par: Par,
+}
+
+impl<'a, T: Float> BackwardCtx<'a, T> {
+    /// The parallelism for matrix products (as the forward had it).
+    pub fn par(&self) -> Par {
+        self.par
+    }
+    pub fn input(&self, k: usize) -> &'a [T] {
+        self.inputs[k]
+    }
+    pub fn output(&self, k: usize) -> &'a [T] {
+        self.outputs[k]
+    }
+    pub fn output_grad(&self, k: usize) -> Option<&'a [T]> {
+        self.output_grads[k]
+    }
+    /// The gradient buffers of all inputs, in input order (disjoint borrows), to
+    /// accumulate into.
+    pub fn input_grads(&mut self) -> Vec<Option<&mut [T]>> {
+        self.input_grads_stored(&[]).into_iter().map(|g| g.map(|(buf, _)| buf)).collect()
+    }
+    /// The gradient buffer of one input, to accumulate into.
+    pub fn input_grad(&mut self, k: usize) -> Option<&mut [T]> {
+        self.materialize(k, false);
+        self.input_grads[k].as_mut().map(|t| t.data.as_mut_slice())
+    }
+    /// The gradient buffers of all inputs with how to store into each: `Write` (every
+    /// element, over unspecified values) where input k is the first to receive a
+    /// gradient and `write[k]` says the op's kernel can write it; `Add` otherwise.
+    pub fn input_grads_stored(&mut self, write: &[bool]) -> Vec<Option<(&mut [T], GradStore)>> {
+        let stores: Vec<GradStore> = (0..self.input_grads.len())
+            .map(|k| {
+                let w = self.fresh[k] && write.get(k).copied().unwrap_or(false);
+                self.materialize(k, w);
+                if w {
+                    GradStore::Write
+                } else {
+                    GradStore::Add
+                }
+            })
+            .collect();
+        self.input_grads.iter_mut().zip(stores).map(|(g, s)| g.as_mut().map(|t| (t.data.as_mut_slice(), s))).collect()
+    }
+    /// Gives input k a buffer if it has none yet: from the pool when it is to be
+    /// written, zeroed when it is to be added to.
+    pub(super) fn materialize(&mut self, k: usize, write: bool) {
+        if !self.fresh[k] {
+            return;
+        }
+        self.fresh[k] = false;
+        if let Some(t) = self.input_grads[k].as_mut() {
+            let n = t.shape.numel();
+            t.data = if write { self.pool.take(n) } else { self.pool.take_zeroed(n) };
+        }
+    }
+}
+
+/// One op application.
+pub struct Node<T: Float> {
+    pub inputs: Vec<Var>,
+    pub outputs: Vec<Var>,
+    pub op: Box<dyn Op<T>>,
+}
