@@ -101,7 +101,7 @@ fn demo_epoch(filter: &Option<String>) {
     }
     let Ok(data) = std::env::var("RIA_BENCH_DEMO_DATA") else { return };
     let out = std::env::temp_dir().join(format!("ria-bench-demo-{}", std::process::id()));
-    let cfg = ria::cli::demo::demo_config(std::path::Path::new(&data), &out, 1, 2022);
+    let cfg = ria::train::demo::demo_config(std::path::Path::new(&data), &out, 1, 2022);
     let mut run = Run::set_up(cfg, false, &mut std::io::sink()).expect("the demo data set");
     let (order, size) = (run.epoch_order(), run.cfg.batch_size);
     run.train_step(&order[..size]).expect("a training step");

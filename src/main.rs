@@ -62,41 +62,12 @@ fn main() -> ExitCode {
     }
     ria::tune_allocator();
     let args = Cli::parse();
-    // The flag beats the variable, and an error names the one at fault.
-    let asked = match (args.threads, std::env::var("RIA_THREADS")) {
-        (Some(n), _) => Some(n),
-        (None, Ok(v)) if !v.trim().is_empty() => match v.trim().parse::<usize>() {
-            Ok(n) => Some(n),
-            Err(_) => {
-                eprintln!("error: RIA_THREADS={v}: not a thread count (a whole number, at least 1); unset it or pass --threads N");
-                return ExitCode::FAILURE;
-            }
-        },
-        _ => None,
-    };
-    if asked == Some(0) {
-        eprintln!("error: --threads (or RIA_THREADS) must be at least 1");
+    if let Err(e) = cli::set_up_threads(args.threads) {
+        eprintln!("error: {e}");
         return ExitCode::FAILURE;
     }
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if let Some(n) = asked.filter(|&n| n > cores) {
-        // The same bits for any thread count, but threads beyond the cores only wait on
-        // one another (1,000 threads on 2 cores: an epoch 850 times slower).
-        eprintln!("warning: {n} threads on {cores} cores: the results are the same, but each thread beyond the cores slows the run; --threads {cores} or fewer is faster");
-    }
-    // 0: all cores. The whole command runs on a thread of the pool (`ria::run_in_pool`),
-    // with the main thread's stack size.
-    let threads = asked.unwrap_or(0);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).stack_size(8 << 20);
-    if let Err(e) = pool.build_global() {
-        eprintln!("error: could not set up {threads} threads: {e}");
-        return ExitCode::FAILURE;
-    }
-    // Simulated ranks are threads of their own whose kernels hand work to the pool (and
-    // broadcast to every pool thread, kernels/src/matmul.rs): the command must not hold
-    // one of the pool's threads while it waits for them.
     if let Command::Train(a) = &args.command {
-        if a.simulate_ranks.is_some_and(|n| n > 1) {
+        if a.runs_outside_the_pool() {
             return run(args.command);
         }
     }

@@ -7,7 +7,7 @@ use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|bytes: &[u8]| {
     let Ok(text) = std::str::from_utf8(bytes) else { return };
-    if let Ok(frames) = ria::cli::compare::predictions_of(text, "eval.json") {
+    if let Ok(frames) = ria::eval::predictions::predictions_of(text, "eval.json") {
         let boot = ria::eval::stats::Bootstrap { resamples: 20, seed: 1 };
         let _ = ria::eval::intervals::compare(&frames, &frames, &boot);
     }

@@ -128,9 +128,20 @@ pub struct AuditInputs<'a> {
     pub label_randomized: Option<(String, RiaModel, ParamStore<f32>)>,
 }
 
+/// The checkpoints the sanity checks compare with, loaded, each with its path.
+pub fn load_models(paths: &[std::path::PathBuf]) -> Result<Vec<(String, RiaModel, ParamStore<f32>)>> {
+    paths
+        .iter()
+        .map(|p| {
+            let (m, s) = RiaModel::load(p)?;
+            Ok((p.display().to_string(), m, s))
+        })
+        .collect()
+}
+
 /// The sanity checks' models: the cascade, then the label-randomized model, then the
 /// references; each must write the same words over the same grid from the same frames.
-fn sanity_models(
+fn sanity_comparisons(
     model: &RiaModel,
     store: &ParamStore<f32>,
     inputs: &mut AuditInputs<'_>,
@@ -229,7 +240,7 @@ pub fn audit(
         ));
     }
     let sanity = if cfg.sanity_frames > 0 {
-        let (compared, references) = sanity_models(model, store, &mut inputs)?;
+        let (compared, references) = sanity_comparisons(model, store, &mut inputs)?;
         Some(sanity::SanityTally::new(cfg.sanity_frames, compared, references))
     } else {
         None

@@ -211,7 +211,7 @@ fn a_sanity_model_of_another_input_grid_or_vocabulary_is_refused() {
         label_randomized: Some(("p".into(), same.0, same.1)),
         ..Default::default()
     };
-    let (compared, references) = sanity_models(&model, &store, &mut inputs).unwrap();
+    let (compared, references) = sanity_comparisons(&model, &store, &mut inputs).unwrap();
     let stages = sanity::cascade_stages(&store).len();
     let keys: Vec<&str> = compared.iter().map(|c| c.key.as_str()).collect();
     assert_eq!(references, 2);
@@ -231,7 +231,7 @@ fn a_sanity_model_of_another_input_grid_or_vocabulary_is_refused() {
             } else {
                 inputs.label_randomized = Some(("other.safetensors".into(), m.clone(), s.clone()));
             }
-            let e = sanity_models(&model, &store, &mut inputs).err().unwrap_or_else(|| panic!("{what}: accepted"));
+            let e = sanity_comparisons(&model, &store, &mut inputs).err().unwrap_or_else(|| panic!("{what}: accepted"));
             assert!(e.to_string().starts_with("other.safetensors: its input"), "{what}: {e}");
         }
     }

@@ -108,23 +108,10 @@ pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
         scenes: scenes.as_ref(),
         data: Some(&args.on.data),
         familiarity: familiarity.as_ref(),
-        references: sanity_models(&args.sanity_reference)?,
-        label_randomized: sanity_models(args.sanity_label_randomized.as_slice())?.pop(),
+        references: crate::audit::load_models(&args.sanity_reference)?,
+        label_randomized: crate::audit::load_models(args.sanity_label_randomized.as_slice())?.pop(),
     };
     audit(&model, &mut store, &set, &vocab, &cfg, inputs)
-}
-
-/// The checkpoints the sanity checks compare with, loaded, each with its path.
-pub fn sanity_models(
-    paths: &[PathBuf],
-) -> Result<Vec<(String, crate::models::RiaModel, crate::params::ParamStore<f32>)>> {
-    paths
-        .iter()
-        .map(|p| {
-            let (m, s) = crate::models::RiaModel::load(p)?;
-            Ok((p.display().to_string(), m, s))
-        })
-        .collect()
 }
 
 pub fn run(args: &AuditArgs) -> Result<()> {

@@ -35,6 +35,35 @@ pub fn refuse_existing(path: Option<&std::path::Path>, force: bool) -> Result<()
     }
 }
 
+/// The global thread pool of `--threads` (else `RIA_THREADS`, else every core): the flag
+/// beats the variable, and an error names the one at fault. More threads than cores are
+/// warned of: the same bits for any thread count, but threads beyond the cores only wait
+/// on one another (1,000 threads on 2 cores: an epoch 850 times slower). The whole
+/// command then runs on a thread of the pool (`ria::run_in_pool`), with the main
+/// thread's stack size.
+pub fn set_up_threads(flag: Option<usize>) -> Result<()> {
+    let asked = match (flag, std::env::var("RIA_THREADS")) {
+        (Some(n), _) => Some(n),
+        (None, Ok(v)) if !v.trim().is_empty() => Some(v.trim().parse::<usize>().map_err(|_| {
+            Error::new(format!(
+                "RIA_THREADS={v}: not a thread count (a whole number, at least 1); unset it or pass --threads N"
+            ))
+        })?),
+        _ => None,
+    };
+    if asked == Some(0) {
+        return Err(Error::new("--threads (or RIA_THREADS) must be at least 1"));
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if let Some(n) = asked.filter(|&n| n > cores) {
+        eprintln!("warning: {n} threads on {cores} cores: the results are the same, but each thread beyond the cores slows the run; --threads {cores} or fewer is faster");
+    }
+    // 0: all cores.
+    let threads = asked.unwrap_or(0);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).stack_size(8 << 20);
+    pool.build_global().map_err(|e| Error::new(format!("could not set up {threads} threads: {e}")))
+}
+
 /// `1234567` as `1,234,567`.
 pub fn thousands(n: u64) -> String {
     let s = n.to_string();

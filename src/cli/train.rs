@@ -85,6 +85,13 @@ impl clap::Args for TrainArgs {
 const NOT_SETTINGS: [&str; 4] = ["config", "resume", "size", "simulate_ranks"];
 
 impl TrainArgs {
+    /// Simulated ranks are threads of their own whose kernels hand work to the pool (and
+    /// broadcast to every pool thread, kernels/src/matmul.rs): the command must not hold
+    /// one of the pool's threads while it waits for them.
+    pub fn runs_outside_the_pool(&self) -> bool {
+        self.simulate_ranks.is_some_and(|n| n > 1)
+    }
+
     /// The settings given on the command line, as a JSON object by their names.
     fn given_settings(&self) -> Result<serde_json::Map<String, serde_json::Value>> {
         let all = serde_json::to_value(&self.settings).map_err(|e| Error::new(format!("the flags: {e}")))?;

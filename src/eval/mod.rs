@@ -6,5 +6,6 @@ pub mod evidence;
 pub mod grounding;
 pub mod intervals;
 pub mod metrics;
+pub mod predictions;
 pub mod report;
 pub mod stats;

@@ -397,7 +397,7 @@ fn run_seed(
         crate::io::write_json(&eval_path, &report)?;
         serde_json::to_value(&report).map_err(|e| Error::new(e.to_string()))?
     };
-    let predictions = crate::cli::compare::predictions(&eval_path)?;
+    let predictions = crate::eval::predictions::predictions(&eval_path)?;
     let truth: Vec<Vec<bool>> = predictions.iter().map(|p| p.truth.clone()).collect();
     let baselines = crate::eval::baselines::baselines(vocab.set, &train_labels, &truth, 200, seed);
     let audit = if !audited || cfg.audit_count == 0 || test.is_empty() {

@@ -10,6 +10,7 @@ pub mod batch;
 pub mod cache;
 pub mod check;
 pub mod config;
+pub mod demo;
 pub mod fingerprint;
 pub mod lock;
 pub mod parallel;

@@ -360,7 +360,7 @@ proptest! {
 fn an_eval_json_with_ragged_frames_is_refused() {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz/eval-json-ragged.json");
     let text = std::fs::read_to_string(&path).unwrap();
-    let err = ria::cli::compare::predictions_of(&text, "eval.json").unwrap_err().to_string();
+    let err = ria::eval::predictions::predictions_of(&text, "eval.json").unwrap_err().to_string();
     assert!(err.starts_with("eval.json: ") && err.contains("reasons"), "{err}");
 }
 
@@ -372,7 +372,7 @@ fn an_eval_json_with_ragged_frames_is_refused() {
 fn an_eval_json_with_impossible_bleu_counts_is_refused() {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz/eval-json-bleu-overflow.json");
     let text = std::fs::read_to_string(&path).unwrap();
-    let err = ria::cli::compare::predictions_of(&text, "eval.json").unwrap_err().to_string();
+    let err = ria::eval::predictions::predictions_of(&text, "eval.json").unwrap_err().to_string();
     assert!(err.starts_with("eval.json: ") && err.contains("its BLEU counts"), "{err}");
     use ria::eval::metrics::{bleu_counts, BleuCounts};
     assert_eq!(bleu_counts(&[1, 2, 3], &[1, 2, 4, 5]).check(), Ok(()));

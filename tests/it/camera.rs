@@ -17,10 +17,10 @@
 
 use crate::sweep::{at, min, phrases, spread, trained};
 use ria::audit::{audit, AuditConfig, AuditInputs};
-use ria::cli::demo::{demo_config, demo_data, FRAME};
 use ria::data::bddoia::{load_named_split, MissingImages, SplitMode};
 use ria::data::synthetic::{generate_into, load_scenes, GenerateConfig, Preset, Shift};
 use ria::models::RiaModel;
+use ria::train::demo::{demo_config, demo_data, FRAME};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 

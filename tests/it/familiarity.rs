@@ -182,15 +182,15 @@ fn restamp_familiarity() {
         Err(_) => {
             let data = |seed: u64| {
                 let d = dir(&format!("restamp-data-{seed}"));
-                let cfg = ria::cli::demo::demo_data(3000, seed, Default::default());
+                let cfg = ria::train::demo::demo_data(3000, seed, Default::default());
                 ria::data::synthetic::generate_into(&d, &cfg).unwrap();
                 d
             };
             let (own, reference) = (data(2022), data(7));
             vec![
                 (weights.join("demo.safetensors"), own.clone()),
-                (weights.join(ria::cli::demo::REFERENCE), reference),
-                (weights.join(ria::cli::demo::PERMUTED), own),
+                (weights.join(ria::train::demo::REFERENCE), reference),
+                (weights.join(ria::train::demo::PERMUTED), own),
             ]
         }
     };

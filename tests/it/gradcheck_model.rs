@@ -35,7 +35,7 @@ fn gradcheck_passes_and_catches_every_judged_fault_at_ten_seeds() {
     let (shipped, shipped_store) = RiaModel::load_as::<f64>(std::path::Path::new(SHIPPED)).unwrap();
     let vocab = shipped.vocabulary().unwrap();
     let here = std::path::Path::new(".");
-    let settings = LossSettings::of(ria::cli::demo::demo_config(here, here, 1, 2022));
+    let settings = LossSettings::of(ria::train::demo::demo_config(here, here, 1, 2022));
     println!("| model | seed | largest error | ρ | judged | cannot judge | 1 % faults caught |\n| --- | --- | --- | --- | --- | --- | --- |");
     let only: Option<u64> = std::env::var("SEED").ok().map(|v| v.parse().unwrap());
     for seed in SEEDS.into_iter().filter(|s| only.is_none_or(|o| o == *s)) {

@@ -13,11 +13,11 @@
 //! `config.json`); it prints the tables in Markdown at the end.
 
 use ria::audit::{audit, AuditConfig, AuditInputs};
-use ria::cli::demo::{demo_config, FRAME};
 use ria::data::bddoia::{load_named_split, MissingImages, SplitMode};
 use ria::data::synthetic::{generate_into, load_scenes, GenerateConfig};
 use ria::models::{InitState, RiaModel};
 use ria::train::config::TrainConfig;
+use ria::train::demo::{demo_config, FRAME};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
