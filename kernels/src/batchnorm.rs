@@ -398,8 +398,8 @@ fn scale_shift<T: Float>(mean: T, invstd: T, gamma: T, beta: T) -> (T, T) {
 /// passes it, else 0. ReLU passes u > 0, ReLU6 0 < u < 6: the comparisons relu_backward
 /// and relu6_backward make on act's output, which hold exactly where these do. Both as
 /// `u > 0 && !(u >= upper)`, upper 6 or NaN (no bound: every comparison with NaN is
-/// false), one branch-free select per value that vectorizes (a match on the kind per
-/// value did not, and slowed the training step by half: docs/performance.md).
+/// false), one branch-free select per value that vectorizes, where a match on the kind
+/// per value does not (docs/performance.md).
 #[derive(Clone, Copy)]
 struct Gate<T> {
     scale: T,

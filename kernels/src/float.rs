@@ -125,7 +125,8 @@ fn exp_nonpositive_f64(v: f64) -> f64 {
 
 /// e^{v} for v ≤ 0 in f32, as Cephes' expf computes it, written without branches or
 /// calls so that a loop over it compiles to vector code (libm's expf is one scalar call
-/// per element: it was a third of an LSTM step). Only +, ·, comparisons and integer
+/// per element, which the LSTM's gates would pay at every step: docs/performance.md).
+/// Only +, ·, comparisons and integer
 /// conversions: the same bits at every vector width (no FMA contraction in Rust).
 ///   v = n·ln 2 + r,  n = round(v / ln 2),  |r| ≤ ln 2 / 2
 ///   e^{v} = 2ⁿ · e^{r},  e^{r} ≈ 1 + r + r²·P(r)  (P of degree 5, Cephes' coefficients)

@@ -47,9 +47,10 @@ pub fn transpose_forward<T: Float>(
 
 /// One f32 matrix in 8 × 8 blocks transposed in registers (eight loads, the
 /// unpack / shuffle / lane-swap network, eight stores), then the edges element by
-/// element. The compiler makes nothing of the element-by-element loop but scalar moves,
-/// 0.8 ns per element: transposing the decoder's weights for decoding was a sixth of a
-/// beam search. A transpose moves values and computes none: the bits are the same.
+/// element. The compiler makes nothing of an element-by-element loop but scalar moves,
+/// and decoding transposes the decoder's weights at every sentence, so the blocks are
+/// written out (docs/performance.md has the figures). A transpose moves values and
+/// computes none: the bits are the same.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx")]
 unsafe fn transpose_f32_avx(y: &mut [f32], x: &[f32], rows: usize, cols: usize) {

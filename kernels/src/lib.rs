@@ -13,7 +13,11 @@
 //! - where a kernel is optimized, a naive reference kernel (`*_naive`) sits beside it
 //!   and the tests check one against the other.
 //!
-//! No I/O, no global state. Parallel loops write disjoint outputs and every
+//! No I/O and no global state, with one exception: which vector unit the kernels use
+//! (`simd::level`) is the CPU's, read once into a static and capped by the environment
+//! variable `RIA_SIMD` (baseline, avx2) or, on one thread, by `simd::with_level_cap`
+//! (a thread-local the tests use to compare the levels' bits). Every level gives the
+//! same bits. Parallel loops write disjoint outputs and every
 //! reduction runs in a fixed order, so results are bitwise identical for any
 //! number of threads. Inside our own rayon loops faer always runs with `Par::Seq`.
 

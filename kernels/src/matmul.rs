@@ -175,7 +175,7 @@ fn gemm_in_bands<T: Float>(dst: MatMut<'_, T>, accum: Accum, lhs: MatRef<'_, T>,
 /// faer's AVX-512 kernels return with the upper halves of the vector registers dirty
 /// (no `vzeroupper`). Until they are cleared, every legacy-SSE instruction after them,
 /// which is what scalar Rust code for baseline x86-64 compiles to, pays a transition
-/// penalty, which made libm's expf many times slower after a GEMM (docs/performance.md).
+/// penalty, which makes libm's expf many times slower after a GEMM (docs/performance.md).
 /// So every GEMM is followed by `vzeroupper`
 /// on each thread that may have run its kernels: this one, and with a parallel GEMM
 /// every thread of the pool.

@@ -54,13 +54,12 @@ fn release_step<T: Float>(tape: &mut Tape<'_, T>, vars: &[Var]) {
 }
 
 /// Greedy decoding of a batch: at each step every image takes its most probable word
-/// (the lowest id on a tie). regions: [B, S, f].
-pub fn greedy<T: Float>(decoder: &Decoder, tape: &mut Tape<'_, T>, regions: Var, cfg: &DecodeConfig) -> Vec<Sentence> {
-    let batch = tape.shape(regions).dim(0);
+/// (the lowest id on a tie). features: the encoder's [B, S, f], S regions of f values.
+pub fn greedy<T: Float>(decoder: &Decoder, tape: &mut Tape<'_, T>, features: Var, cfg: &DecodeConfig) -> Vec<Sentence> {
+    let batch = tape.shape(features).dim(0);
     let vocab = decoder.cfg.vocab;
-    let mut state = decoder.start(tape, regions);
-    // Transposed weight copies pay off from two rows on (`Decoder::weights`).
-    let weights = decoder.weights(tape, batch > 1);
+    let mut state = decoder.start(tape, features);
+    let weights = decoder.decoding_weights(tape, batch);
     let mut sentences = vec![Sentence { tokens: vec![], log_probs: vec![], attention: vec![] }; batch];
     let mut previous = vec![cfg.sos; batch];
     let mut done = vec![false; batch];
@@ -104,21 +103,21 @@ pub fn greedy<T: Float>(decoder: &Decoder, tape: &mut Tape<'_, T>, regions: Var,
 
 /// Teacher-forced scoring: each image's given sentence (token ids without `<SOS>`, up to
 /// its `<EOS>` or `cfg.max_len` words) fed word by word, with the log-probability the
-/// decoder gives each token and the attention it is written with. regions: [B, S, f].
+/// decoder gives each token and the attention it is written with. features: [B, S, f].
 pub fn score<T: Float>(
     decoder: &Decoder,
     tape: &mut Tape<'_, T>,
-    regions: Var,
+    features: Var,
     sentences: &[Vec<usize>],
     cfg: &DecodeConfig,
 ) -> Vec<Sentence> {
-    let batch = tape.shape(regions).dim(0);
+    let batch = tape.shape(features).dim(0);
     assert_eq!(sentences.len(), batch, "score: {} sentences for {batch} images", sentences.len());
     let vocab = decoder.cfg.vocab;
     let lengths: Vec<usize> = sentences.iter().map(|s| s.len().min(cfg.max_len)).collect();
     let steps = lengths.iter().copied().max().unwrap_or(0);
-    let mut state = decoder.start(tape, regions);
-    let weights = decoder.weights(tape, batch > 1); // as in `greedy`
+    let mut state = decoder.start(tape, features);
+    let weights = decoder.decoding_weights(tape, batch);
     let mut scored = vec![Sentence { tokens: vec![], log_probs: vec![], attention: vec![] }; batch];
     for t in 0..steps {
         let previous: Vec<usize> =
@@ -143,7 +142,7 @@ pub fn score<T: Float>(
     scored
 }
 
-/// Beam search of width k for one image (regions: [1, S, f]): keeps the k most probable
+/// Beam search of width k for one image (features: [1, S, f]): keeps the k most probable
 /// partial sentences by Σ log p; a hypothesis that writes <EOS> is finished. Stops when
 /// k are finished or after max_len words, and returns the finished one with the highest
 /// score (an unfinished one only if none finished). Ties go to the earlier candidate
@@ -151,20 +150,20 @@ pub fn score<T: Float>(
 ///
 /// A hypothesis is its last word, kept in a tree: each word points at the word before
 /// it (`Word::parent`), and its attention row sits in one arena. Extending a hypothesis
-/// adds one word instead of copying the whole sentence (copying every kept sentence at
-/// every step was a sixth of a beam-5 search); the sentence is read back at the end.
+/// adds one word instead of copying the whole sentence, which would copy every kept
+/// sentence at every step (docs/performance.md); the sentence is read back at the end.
 pub fn beam_search<T: Float>(
     decoder: &Decoder,
     tape: &mut Tape<'_, T>,
-    regions: Var,
+    features: Var,
     cfg: &DecodeConfig,
     width: usize,
 ) -> Sentence {
     assert!(width >= 1, "beam width must be at least 1");
-    assert_eq!(tape.shape(regions).dim(0), 1, "beam search decodes one image at a time");
+    assert_eq!(tape.shape(features).dim(0), 1, "beam search decodes one image at a time");
     let vocab = decoder.cfg.vocab;
-    let start = decoder.start(tape, regions);
-    let weights = decoder.weights(tape, width > 1); // as in `greedy`
+    let start = decoder.start(tape, features);
+    let weights = decoder.decoding_weights(tape, width);
     let mut state = start;
     let mut tree = Tree::default();
     // The hypotheses: their last word (None before the first) and Σ log p, summed as
@@ -290,21 +289,21 @@ fn tag_step<T: Float>(tape: &mut Tape<'_, T>, t: usize, step: &super::DecoderSte
     tape.tag(step.logits, || format!("decoder.step{t}.logits"));
 }
 
-/// Decodes every image of a batch (regions: [B, S, f]): greedily when `beam` ≤ 1, else by
+/// Decodes every image of a batch (features: [B, S, f]): greedily when `beam` ≤ 1, else by
 /// beam search of that width, one image at a time.
 pub fn decode_batch<T: Float>(
     decoder: &Decoder,
     tape: &mut Tape<'_, T>,
-    regions: Var,
+    features: Var,
     cfg: &DecodeConfig,
     beam: usize,
 ) -> Vec<Sentence> {
     if beam <= 1 {
-        return greedy(decoder, tape, regions, cfg);
+        return greedy(decoder, tape, features, cfg);
     }
-    let shape = tape.shape(regions).clone();
+    let shape = tape.shape(features).clone();
     let (b, s, f) = (shape.dim(0), shape.dim(1), shape.dim(2));
-    let flat = tape.reshape(regions, [b, s * f]);
+    let flat = tape.reshape(features, [b, s * f]);
     (0..b)
         .map(|i| {
             let row = tape.embedding(flat, &[i]); // the embedding op gathers row i

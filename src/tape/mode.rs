@@ -24,8 +24,10 @@ impl Mode {
 }
 
 /// The fused ops, each with the modes it serves: the one place that decides whether
-/// a layer runs one fused op or the plain ops it stands for. Every fused op gives the
-/// plain ops' bits (tests/it/models.rs), so the choice changes speed and memory only.
+/// a layer runs one fused op or the plain ops it stands for. The encoder's fusions give
+/// the plain ops' bits (tests/it/models.rs), so for them the choice changes speed and
+/// memory only; the decoder's two give the plain path's values up to the order of
+/// summation (tests/it/decode.rs, tests/it/tape.rs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Fused {
     /// Inference batch norm and its ReLU/ReLU6 as one pass over the convolution's output,
@@ -42,11 +44,24 @@ pub enum Fused {
     ReusedFilters,
     /// A residual sum and its ReLU as one op (`Tape::add_relu_consuming`).
     AddRelu,
+    /// The decoder's teacher-forced steps as one op (`Tape::decoder_teacher_forcing`,
+    /// kernels/src/decoder/); the plain path is `Decoder::teacher_forcing_reference`.
+    DecoderAsOneOp,
+    /// Decoding reads the LSTM's, the gate's and the output layer's weights as
+    /// transposed copies, from two rows on (`Decoder::decoding_weights`).
+    TransposedWeights,
 }
 
 impl Fused {
-    pub const ALL: [Fused; 5] =
-        [Fused::BatchNormEvalAct, Fused::BatchNormTrainAct, Fused::Overwrite, Fused::ReusedFilters, Fused::AddRelu];
+    pub const ALL: [Fused; 7] = [
+        Fused::BatchNormEvalAct,
+        Fused::BatchNormTrainAct,
+        Fused::Overwrite,
+        Fused::ReusedFilters,
+        Fused::AddRelu,
+        Fused::DecoderAsOneOp,
+        Fused::TransposedWeights,
+    ];
 
     /// The modes this fused op serves.
     pub fn modes(self) -> &'static [Mode] {
@@ -56,6 +71,10 @@ impl Fused {
             Fused::Overwrite => &[Mode::Train, Mode::TrainSynced, Mode::Inference],
             Fused::ReusedFilters => &[Mode::Inference, Mode::Traced, Mode::Frozen],
             Fused::AddRelu => &[Mode::Train, Mode::TrainSynced, Mode::TrainTraced, Mode::Inference, Mode::Traced],
+            // Frozen too: gradcheck's differences must run the training forward's ops.
+            Fused::DecoderAsOneOp => &Mode::ALL,
+            // Decoding runs on inference tapes only.
+            Fused::TransposedWeights => &[Mode::Inference, Mode::Traced],
         }
     }
 }

@@ -212,6 +212,63 @@ fn each_mode_runs_the_fused_ops_it_serves() {
     assert_eq!(listing, EXPECTED_OPS, "the ops each mode runs changed:\n{listing}");
 }
 
+/// For each tape mode, the ops the decoder runs: teacher forcing where layers train
+/// (one op, `Fused::DecoderAsOneOp`), greedy decoding of two rows on the inference
+/// modes (transposed weights, `Fused::TransposedWeights`).
+#[test]
+fn each_mode_runs_the_decoders_fused_ops() {
+    use ria::models::decode::{greedy, DecodeConfig};
+    use ria::models::{Attend, RiaModel};
+    use ria::tape::{Mode, Tape};
+    let cfg = crate::common::six_reason_config(crate::common::small_encoder_configs()[1], 8, 4, true, (64, 96));
+    let mut listing = String::new();
+    for mode in Mode::ALL {
+        let mut store = ParamStore::<f32>::new();
+        let model = RiaModel::new(&mut store, cfg.clone(), &mut Rng::new(3));
+        let images = ria::nn::init::uniform::<f32>([2, 3, 64, 96], -2.0, 2.0, &mut Rng::new(7));
+        let training = matches!(mode, Mode::Train | Mode::TrainSynced | Mode::TrainTraced | Mode::Frozen);
+        let ops = |tape: &mut Tape<'_, f32>| {
+            let x = tape.input(images.clone());
+            let features = model.encoder.features(tape, x, training);
+            tape.count_ops();
+            if training {
+                model.decoder.teacher_forcing(tape, features, &[vec![1, 1], vec![4, 5]]);
+            } else {
+                let decode = DecodeConfig { sos: 1, eos: 2, max_len: 2, attend: Attend::Model };
+                greedy(&model.decoder, tape, features, &decode);
+            }
+            tape.ops_run().iter().map(|(name, n)| format!("{name} ×{n}")).collect::<Vec<_>>().join(", ")
+        };
+        let line = match mode {
+            // Synchronized batch norm needs ranks: its decoder is Train's.
+            Mode::TrainSynced => continue,
+            Mode::Frozen => ops(&mut Tape::frozen(&mut store, ria::ops::frozen::Branches::record())),
+            Mode::Train => ops(&mut Tape::new(&mut store)),
+            Mode::TrainTraced => {
+                let mut tape = Tape::new(&mut store);
+                tape.start_tagging();
+                ops(&mut tape)
+            }
+            Mode::Inference => ops(&mut Tape::inference(&mut store)),
+            Mode::Traced => {
+                let mut tape = Tape::inference(&mut store);
+                tape.start_trace();
+                ops(&mut tape)
+            }
+        };
+        listing += &format!("{mode:?}: {line}\n");
+    }
+    assert_eq!(listing, EXPECTED_DECODER_OPS, "the ops the decoder runs changed:\n{listing}");
+}
+
+const EXPECTED_DECODER_OPS: &str = concat!(
+    "Train: decoder_teacher_forcing ×1, linear ×3, mean ×1\n",
+    "TrainTraced: decoder_teacher_forcing ×1, linear ×3, mean ×1\n",
+    "Inference: decoder_step ×2, linear ×3, mean ×1, transpose ×4\n",
+    "Traced: decoder_step ×2, linear ×3, mean ×1, transpose ×4\n",
+    "Frozen: decoder_teacher_forcing ×1, linear ×3, mean ×1\n",
+);
+
 const EXPECTED_OPS: &str = concat!(
     "resnet Train: add_relu ×5, batchnorm2d(train) ×9, batchnorm2d(train)+relu ×11, conv2d ×20, maxpool2d ×1, reshape ×1, transpose ×1\n",
     "resnet TrainSynced: add_relu ×5, batchnorm2d(train, synchronized) ×20, conv2d ×20, maxpool2d ×1, relu ×11, reshape ×1, transpose ×1\n",

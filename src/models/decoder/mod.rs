@@ -147,7 +147,7 @@ impl Decoder {
     /// layouts, or (`transposed`) the LSTM's, the gate's and the output layer's weights
     /// as transposed copies (tape `transpose` ops; the embedding stays as it is). At a
     /// batch of a few rows faer packs a PyTorch-layout weight on every product, which
-    /// cost as much as the product; a single row's products are matrix-vector ones,
+    /// costs as much as the product; a single row's products are matrix-vector ones,
     /// which read either layout in place (docs/performance.md, "The measurements behind
     /// the code"). The values are the same either way; only the bits of the products
     /// may differ.
@@ -174,6 +174,13 @@ impl Decoder {
             embed: tape.param(self.embed.weight),
             transposed,
         }
+    }
+
+    /// The weights a decoding of `rows` rows reads: transposed copies from two rows on,
+    /// where the tape's mode serves `Fused::TransposedWeights` (see `weights`).
+    pub fn decoding_weights<T: Float>(&self, tape: &mut Tape<'_, T>, rows: usize) -> DecoderWeights<Var> {
+        let transposed = rows > 1 && tape.fuses(crate::tape::Fused::TransposedWeights);
+        self.weights(tape, transposed)
     }
 
     /// One word for every row, on an inference tape: attend with h_{t−1} (or as `attend`
@@ -214,6 +221,9 @@ impl Decoder {
         features: Var,
         inputs: &[Vec<usize>],
     ) -> Vec<DecoderStep> {
+        if !tape.fuses(crate::tape::Fused::DecoderAsOneOp) {
+            return self.teacher_forcing_reference(tape, features, inputs);
+        }
         let state = self.start(tape, features);
         let weights = self.weights(tape, false);
         let steps = tape.decoder_teacher_forcing(state.regions, state.h, state.c, inputs, &weights);

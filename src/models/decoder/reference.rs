@@ -1,6 +1,8 @@
-//! The decoder written op by op, one tape op per equation: the naive reference the two
-//! decoder kernels are tested against, as each optimized kernel has a naive one beside
-//! it. Nothing outside the tests and `ria gradcheck` runs it. On a recording tape its
+//! The decoder written as plain tape ops (attention for eqs. 2–3, then linear,
+//! sigmoid, mul, embedding, concat, the LSTM cell and linear), each over a kernel with a
+//! naive reference of its own: the reference the two decoder kernels are tested
+//! against, as each optimized kernel has a naive one beside it. The permuted-attention
+//! intervention is computed on the values themselves (inference tapes only). Nothing outside the tests and `ria gradcheck` runs it. On a recording tape its
 //! backward is that of the plain ops, so it also checks the kernels' gradients.
 //!
 //! The one-word step (`Decoder::step`) gives these values bit for bit, interventions
