@@ -86,6 +86,32 @@ impl RiaModel {
 
     /// images [N, 3, H, W] (normalized) → one explanation each. Runs the encoder in eval
     /// mode; meant for inference tapes.
+    ///
+    /// ```
+    /// use ria::data::image::to_tensor;
+    /// use ria::data::synthetic::Scene;
+    /// use ria::describe::DescribeOptions;
+    /// use ria::models::RiaModel;
+    /// use ria::tape::Tape;
+    /// use ria::tensor::Tensor;
+    ///
+    /// # fn main() -> ria::error::Result<()> {
+    /// let (model, mut store) = RiaModel::load("weights/demo.safetensors".as_ref())?;
+    /// let vocab = model.vocabulary()?;
+    /// // A generated dash-cam frame; a photograph is `ria::data::image::load_tensor`.
+    /// let frame = Scene::sample(&mut ria::rng::Rng::new(7), 224, 128).picture().to_rgb8();
+    /// let (h, w) = (model.cfg.image_h, model.cfg.image_w);
+    /// let image = Tensor::from_vec([1, 3, h, w], to_tensor(&frame, h, w).data);
+    /// let mut tape = Tape::inference(&mut store);
+    /// let x = tape.input(image);
+    /// let e = &model.describe(&mut tape, x, &vocab, &DescribeOptions::default())[0];
+    /// println!("{}", e.text); // "obstacles on the left lane ; …"
+    /// // One attention map over the encoder's cells per word written.
+    /// assert_eq!(e.sentence.attention.len(), e.sentence.tokens.len());
+    /// assert_eq!(e.actions.len(), vocab.set.action_names().len());
+    /// # Ok(())
+    /// # }
+    /// ```
     pub fn describe<T: Float>(
         &self,
         tape: &mut Tape<'_, T>,

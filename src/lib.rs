@@ -5,6 +5,11 @@
 //! [`tape`], [`ops`], [`params`] (autodiff) → [`nn`] (layers and blocks) → [`optim`] →
 //! [`gradcheck`] → the `ria` binary.
 
+// The docs write math as it is read: shapes [B, S, d], elements x[i], E[x²]. Rustdoc
+// would take every such bracket for a link; links here are written as [`path`] and
+// checked by reading, not by this lint.
+#![allow(rustdoc::broken_intra_doc_links)]
+
 pub mod attribution;
 pub mod audit;
 pub mod cli;

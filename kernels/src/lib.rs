@@ -21,6 +21,10 @@
 //! reduction runs in a fixed order, so results are bitwise identical for any
 //! number of threads. Inside our own rayon loops faer always runs with `Par::Seq`.
 
+// The docs write math as it is read: shapes [B, S, d], elements x[i], E[x²]. Rustdoc
+// would take every such bracket for a link; links here are written as [`path`] and
+// checked by reading, not by this lint.
+#![allow(rustdoc::broken_intra_doc_links)]
 // Kernels take every buffer as its own argument, outputs first, as llm.c does: the
 // signature is the documentation of what a kernel reads and writes.
 #![allow(clippy::too_many_arguments)]

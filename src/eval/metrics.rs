@@ -178,6 +178,24 @@ pub struct F1Scores {
     pub micro_f1_ci95: Option<[f64; 2]>,
 }
 
+/// The paper's F1 (eq. 6) and mF1 (eq. 7) of predicted reasons against true ones, one
+/// row of flags per image; with BLEU-4, Table 2 from predictions:
+///
+/// ```
+/// use ria::data::reasons::{ReasonSet, Vocabulary};
+/// use ria::eval::metrics::{corpus_bleu, f1_scores};
+///
+/// let vocab = Vocabulary::new(ReasonSet::Six);
+/// // Two frames: the first right, the second with one reason missed.
+/// let truth = vec![vec![true, false, false, false, true, false], vec![true, true, false, false, false, false]];
+/// let predicted = vec![truth[0].clone(), vec![true, false, false, false, false, false]];
+/// let f1 = f1_scores(&predicted, &truth);
+/// assert!((f1.f1 - (1.0 + 2.0 / 3.0) / 2.0).abs() < 1e-12); // the second frame's F1 is 2/3
+/// // BLEU-4 over the sentences the reasons spell, against the labels' sentences.
+/// let pairs: Vec<_> = predicted.iter().zip(&truth).map(|(p, t)| (vocab.encode(p), vocab.encode(t))).collect();
+/// let bleu = corpus_bleu(&pairs);
+/// assert!(bleu > 0.5 && bleu < 1.0, "{bleu}");
+/// ```
 pub fn f1_scores(predicted: &[Vec<bool>], truth: &[Vec<bool>]) -> F1Scores {
     f1_scores_weighted(predicted, truth, &vec![1; truth.len()])
 }

@@ -7,7 +7,7 @@
 //! [`MAX_COORDS_PER_TENSOR`] coordinates θ of each, estimates
 //!   ∂f/∂θ ≈ (f(θ + h) − f(θ − h)) / 2h,   h = 1e-5.
 //! The error of one tensor is ‖analytic − numeric‖∞ / max(‖analytic‖∞, ‖numeric‖∞) over
-//! its checked coordinates (with a floor, see [`judge`]); a check's error is the largest
+//! its checked coordinates (with a floor, see `judge`); a check's error is the largest
 //! over its tensors. The truncation error of the estimate is O(h²) ≈ 1e-10 relative, far
 //! below the 1e-6 bar.
 //!

@@ -10,7 +10,7 @@ use ria_kernels::Float;
 pub struct DecodeConfig {
     pub sos: usize,
     pub eos: usize,
-    /// At most this many words (the <EOS> included).
+    /// At most this many words (the `<EOS>` included).
     pub max_len: usize,
     /// The model's attention, or an intervention in its place (the audit's).
     pub attend: Attend,
@@ -19,7 +19,7 @@ pub struct DecodeConfig {
 /// One generated sentence.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Sentence {
-    /// Token ids, ending in <EOS> unless max_len was reached first.
+    /// Token ids, ending in `<EOS>` unless max_len was reached first.
     pub tokens: Vec<usize>,
     /// log p of each token given the ones before it.
     pub log_probs: Vec<f64>,
@@ -143,7 +143,7 @@ pub fn score<T: Float>(
 }
 
 /// Beam search of width k for one image (features: [1, S, f]): keeps the k most probable
-/// partial sentences by Σ log p; a hypothesis that writes <EOS> is finished. Stops when
+/// partial sentences by Σ log p; a hypothesis that writes `<EOS>` is finished. Stops when
 /// k are finished or after max_len words, and returns the finished one with the highest
 /// score (an unfinished one only if none finished). Ties go to the earlier candidate
 /// (lower beam, then lower token id), so the result is deterministic.

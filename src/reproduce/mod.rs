@@ -142,7 +142,7 @@ pub struct RowComparison {
     pub differences: Vec<crate::eval::intervals::Difference>,
     /// a − b seed by seed (the k-th seed of each row).
     pub per_seed_differences: Vec<[f64; 5]>,
-    /// Per figure: "<a> is higher" / "<b> is higher" where the interval over frames
+    /// Per figure: "`<a>` is higher" / "`<b>` is higher" where the interval over frames
     /// excludes 0 and every seed's difference has its sign; "no difference shown" where
     /// the interval holds 0; "not the same over seeds" where seeds disagree.
     pub verdicts: Vec<String>,

@@ -78,6 +78,25 @@ enum Slot<T> {
     Released,
 }
 
+/// A computation recorded for reverse-mode differentiation, or run for inference.
+///
+/// ```
+/// use ria::params::ParamStore;
+/// use ria::tape::Tape;
+/// use ria::tensor::Tensor;
+///
+/// let mut store = ParamStore::<f64>::new();
+/// let mut tape = Tape::new(&mut store);
+/// let x = tape.input_with_grad(Tensor::from_vec([3], vec![1.0, -2.0, 3.0]));
+/// let squares = tape.mul(x, x);
+/// let loss = tape.mean(squares, 0); // L = (x₀² + x₁² + x₂²) / 3
+/// println!("{tape}"); // every leaf and op, with its shapes
+/// let grads = tape.backward(loss);
+/// let dx = &grads.get(x).expect("x asked for a gradient").data;
+/// for (g, want) in dx.iter().zip([2.0 / 3.0, -4.0 / 3.0, 2.0]) {
+///     assert!((g - want).abs() < 1e-15, "∂L/∂x = 2x/3: {g} against {want}");
+/// }
+/// ```
 pub struct Tape<'s, T: Float> {
     store: &'s mut ParamStore<T>,
     recording: bool,

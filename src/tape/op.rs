@@ -8,6 +8,57 @@ use crate::tensor::Tensor;
 use ria_kernels::{Float, GradStore, Par};
 
 /// What an op keeps for its backward pass, and that pass.
+///
+/// A new op is a forward that computes its output and records it with `record1`, and
+/// an `Op` whose backward accumulates into its inputs' gradients. `ria::gradcheck::run`
+/// holds the backward to central finite differences in f64, and fails a wrong one:
+///
+/// ```
+/// use ria::gradcheck::{run, uniform, Case};
+/// use ria::params::ParamStore;
+/// use ria::rng::Rng;
+/// use ria::tape::{BackwardCtx, Op, Tape, Var};
+/// use ria::tensor::Tensor;
+/// use ria::Float;
+///
+/// /// y = x³; its backward dx += slope · x² · dy, where a correct one has slope 3.
+/// struct Cube {
+///     slope: f64,
+/// }
+///
+/// impl<T: Float> Op<T> for Cube {
+///     fn name(&self) -> &'static str {
+///         "cube"
+///     }
+///     fn backward(&self, ctx: &mut BackwardCtx<'_, T>) {
+///         let (x, slope) = (ctx.input(0), T::from_f64(self.slope));
+///         let Some(dy) = ctx.output_grad(0) else { return };
+///         if let Some(dx) = ctx.input_grad(0) {
+///             for ((g, &x), &d) in dx.iter_mut().zip(x).zip(dy) {
+///                 *g += slope * x * x * d;
+///             }
+///         }
+///     }
+/// }
+///
+/// fn cube<T: Float>(tape: &mut Tape<'_, T>, x: Var, slope: f64) -> Var {
+///     let y = tape.data(x).iter().map(|&v| v * v * v).collect();
+///     let y = Tensor::from_vec(tape.shape(x).clone(), y);
+///     tape.record1(Cube { slope }, &[x], y)
+/// }
+///
+/// for (slope, passes) in [(3.0, true), (2.97, false)] {
+///     let mut rng = Rng::new(1);
+///     let case = Case {
+///         config: format!("x [4, 3], slope {slope}"),
+///         store: ParamStore::new(),
+///         inputs: vec![uniform(&[4, 3], 1.0, &mut rng)],
+///         build: Box::new(move |tape, v| cube(tape, v[0], slope)),
+///     };
+///     let outcome = run(case, &mut rng);
+///     assert_eq!(outcome.passed(), passes, "slope {slope}: error {:.1e}", outcome.max_rel_error);
+/// }
+/// ```
 pub trait Op<T: Float> {
     /// The op's name as the tape prints it.
     fn name(&self) -> &'static str;

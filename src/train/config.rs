@@ -130,7 +130,7 @@ pub struct TrainConfig {
     /// dilated: twice the feature map's resolution each way).
     #[arg(long, allow_hyphen_values = true, default_value_t = 32)]
     pub feature_stride: usize,
-    /// Count the padding after <EOS> in the loss (the paper's literal fixed-length setup).
+    /// Count the padding after `<EOS>` in the loss (the paper's literal fixed-length setup).
     #[arg(long)]
     pub include_padding: bool,
     /// Seeds the initialization, the shuffles and dropout.

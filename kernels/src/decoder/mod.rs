@@ -129,7 +129,7 @@ fn check<T>(regions: &[T], h0: &[T], c0: &[T], words: &[usize], w: &DecoderWeigh
 }
 
 /// Teacher-forced forward over T steps. `words[t·B + b]` is the word fed to image b at
-/// step t (the label shifted right, starting with <SOS>). One function, in the order of
+/// step t (the label shifted right, starting with `<SOS>`). One function, in the order of
 /// the equations in the header (as llm.c writes a layer's forward): the batched
 /// products before the loop, the recurrence, the logits after it.
 pub fn decoder_forward<T: Float>(

@@ -63,7 +63,7 @@ pub struct StepOutputs<'a, T> {
     pub logits: &'a mut [T],       // [B, V]
 }
 
-/// One step for every row: `words[b]` is the word row b wrote last (<SOS> first).
+/// One step for every row: `words[b]` is the word row b wrote last (`<SOS>` first).
 pub fn decoder_step_forward<T: Float>(
     out: StepOutputs<'_, T>,
     regions: &[T], // [B, S, d], or [1, S, d] shared

@@ -211,7 +211,7 @@ impl Decoder {
     }
 
     /// Teacher forcing: `inputs[t]` holds the B words fed at step t (the label shifted
-    /// right, starting with <SOS>). Returns every step. All steps run as one op
+    /// right, starting with `<SOS>`). Returns every step. All steps run as one op
     /// (kernels/src/decoder/mod.rs; the batch in groups, batch.rs), which batches over
     /// time every product that is not on the recurrence; the values are those of
     /// [`Decoder::teacher_forcing_reference`], up to the order of summation.
