@@ -19,7 +19,9 @@
 //!
 //! Rates are over frames' items, with bootstrap 95 % intervals over frames (eval/stats.rs).
 
+use super::estimate::{put_estimate, Estimate};
 use super::runs::{run_variants, Run};
+use super::verdict::{FLIP_BAR, PARTLY_FLIP_BAR, PARTLY_SPEARMAN_BAR, SIDE_FLIP_BAR, SPEARMAN_BAR};
 use super::GeneratedReason;
 use crate::data::bddoia::Sample;
 use crate::data::image::to_tensor;
@@ -31,7 +33,7 @@ use crate::draw::MaskCanvas;
 use crate::error::{Error, Result};
 use crate::eval::evidence::{figure, shortfall, CANNOT_JUDGE, MIN_ITEMS, MIN_PAIRS};
 use crate::eval::grounding::ordered_map;
-use crate::eval::stats::{spearman, weighted_ratio, Bootstrap};
+use crate::eval::stats::{spearman, Bootstrap};
 use crate::models::RiaModel;
 use crate::params::ParamStore;
 use crate::tensor::Tensor;
@@ -323,25 +325,6 @@ fn frame_outcome(
     out
 }
 
-/// A rate or mean with its bootstrap interval and how many items it is over. In JSON a
-/// figure `name` is three sibling keys: `name`, `name_ci95` ([low, high] or null) and
-/// `name_count`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Estimate {
-    pub value: f64,
-    pub ci95: Option<[f64; 2]>,
-    pub count: usize,
-}
-
-impl Estimate {
-    /// Σ num / Σ den over frames, with its interval.
-    pub(crate) fn ratio(b: &Bootstrap, num: &[f64], den: &[f64]) -> Estimate {
-        let ones = vec![1; num.len()];
-        let value = weighted_ratio(&ones, num, den);
-        Estimate { value, ci95: b.ratio_ci95(num, den), count: den.iter().sum::<f64>() as usize }
-    }
-}
-
 /// The fidelity of a set of maps: Spearman over (reason, object) pairs.
 fn spearman_estimate(
     b: &Bootstrap,
@@ -393,17 +376,6 @@ pub(crate) fn map_fidelity(
     let (num, den): (Vec<f64>, Vec<f64>) =
         frames.iter().enumerate().map(|(i, f)| f.top_cause_agreement(&maps(i))).unzip();
     (spearman_estimate(b, frames, maps, None), Estimate::ratio(b, &num, &den))
-}
-
-/// Writes an estimate as its three sibling keys.
-pub(crate) fn put_estimate<M: SerializeMap>(
-    map: &mut M,
-    name: &str,
-    e: &Estimate,
-) -> std::result::Result<(), M::Error> {
-    map.serialize_entry(name, &e.value)?;
-    map.serialize_entry(&format!("{name}_ci95"), &e.ci95)?;
-    map.serialize_entry(&format!("{name}_count"), &e.count)
 }
 
 /// Each operator's agreement as a JSON object of estimates.
@@ -642,24 +614,6 @@ impl CounterfactualTally {
     }
 }
 
-/// The verdict's bars (docs/explain.md): each reason's flip rate at least this, …
-pub const FLIP_BAR: f64 = 0.95;
-/// … collateral and invariance flips at most this, …
-pub const SIDE_FLIP_BAR: f64 = 0.02;
-/// … and the attention–Δ log p Spearman at least this.
-pub const SPEARMAN_BAR: f64 = 0.6;
-
-/// "0.987 [0.972–0.995]", or "–" where there was nothing to measure.
-pub(crate) fn shown(e: &Estimate) -> String {
-    if !e.value.is_finite() {
-        return "–".into();
-    }
-    match e.ci95 {
-        Some([lo, hi]) => format!("{:.3} [{lo:.3}–{hi:.3}]", e.value),
-        None => format!("{:.3}", e.value),
-    }
-}
-
 impl CounterfactualFigures {
     /// The figures as text.
     pub fn table(&self) -> String {
@@ -674,9 +628,9 @@ impl CounterfactualFigures {
                     "{:<28} {:>5} {:>22} {:>22} {:>22} {:>14} {:>14}\n",
                     name,
                     flip.count,
-                    shown(flip),
-                    shown(coll),
-                    shown(drop),
+                    flip.text(),
+                    coll.text(),
+                    drop.text(),
                     short(before),
                     short(after)
                 )
@@ -701,12 +655,12 @@ impl CounterfactualFigures {
         }
         s += &format!(
             "obstacles moved beyond FAR instead: flip rate {} over {}\n",
-            shown(&self.moved_far_flip_rate),
+            self.moved_far_flip_rate.text(),
             self.moved_far_flip_rate.count
         );
         s += &format!(
             "invariance edits (no label changes): some reason changed in {} of {}",
-            shown(&self.invariance_flip_rate),
+            self.invariance_flip_rate.text(),
             self.invariance_flip_rate.count
         );
         let each: Vec<String> = self
@@ -717,13 +671,13 @@ impl CounterfactualFigures {
         s += &format!(" ({})\n", each.join(", "));
         s += &format!(
             "attention on each cause vs Δ log p of removing it: Spearman {} over {} (reason, cause) pairs; the most attended cause is the most effective for {} of {} reasons\n",
-            shown(&self.attention_spearman),
+            self.attention_spearman.text(),
             self.attention_spearman.count,
-            shown(&self.attention_top_cause),
+            self.attention_top_cause.text(),
             self.attention_top_cause.count
         );
         if !self.operator_agreement.is_empty() {
-            let each: Vec<String> = self.operator_agreement.iter().map(|(n, e)| format!("{n} {}", shown(e))).collect();
+            let each: Vec<String> = self.operator_agreement.iter().map(|(n, e)| format!("{n} {}", e.text())).collect();
             s += &format!(
                 "each cause's region removed from the frame instead of the scene, Δ log p against the counterfactual's: Spearman {} over {} pairs\n",
                 each.join(", "),
@@ -800,7 +754,7 @@ impl CounterfactualFigures {
         let ranked = self.attention_spearman.value >= SPEARMAN_BAR;
         let (word, line) = if all_flip && quiet && ranked {
             ("faithful", format!("Every reason goes when its cause goes (each at least {}), almost nothing else moves (at most {} collateral or invariance flips), and the attention marks the causes (Spearman at least {SPEARMAN_BAR}): the explanations are faithful.", pct(FLIP_BAR), pct(SIDE_FLIP_BAR)))
-        } else if self.flip_rate.value >= 0.5 && self.attention_spearman.value > 0.3 {
+        } else if self.flip_rate.value >= PARTLY_FLIP_BAR && self.attention_spearman.value > PARTLY_SPEARMAN_BAR {
             ("partly faithful", format!("The decisions follow their causes and the attention marks them in part, short of the bars (each reason's flip rate {}, side flips {}, Spearman {SPEARMAN_BAR}): the explanations are only partly faithful.", pct(FLIP_BAR), pct(SIDE_FLIP_BAR)))
         } else {
             ("not faithful", "Removing the causes does not reliably remove the reasons, or the attention does not mark what the reasons rest on: the explanations are not faithful.".to_string())

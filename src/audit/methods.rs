@@ -14,7 +14,8 @@
 //!
 //! Each figure is a mean over reasons with a bootstrap 95 % interval over frames.
 
-use super::counterfactual::{map_fidelity, put_estimate, shown, Estimate, FrameOutcome};
+use super::counterfactual::{map_fidelity, FrameOutcome};
+use super::estimate::{put_estimate, Estimate};
 use super::road::{self, RoadTally};
 use super::road_stream;
 use super::runs::{cell_edited_frames, run_variants, CellEdit};
@@ -344,15 +345,15 @@ impl MethodFigures {
             self.frames, "method", "pointing", "mass", "deletion AUC (low)", "insertion AUC (high)", "ROAD gap (high)", "Spearman with Δ log p"
         );
         for (name, m) in &self.per_method {
-            let cf = m.counterfactual_spearman.as_ref().map_or("–".to_string(), shown);
+            let cf = m.counterfactual_spearman.as_ref().map_or("–".to_string(), Estimate::text);
             s += &format!(
                 "{:<22} {:>22} {:>22} {:>22} {:>22} {:>22} {:>22}\n",
                 name,
-                shown(&m.pointing),
-                shown(&m.mass),
-                shown(&m.deletion_auc),
-                shown(&m.insertion_auc),
-                shown(&m.road_gap),
+                m.pointing.text(),
+                m.mass.text(),
+                m.deletion_auc.text(),
+                m.insertion_auc.text(),
+                m.road_gap.text(),
                 cf
             );
         }

@@ -17,6 +17,7 @@
 //! the same encoded regions; the pixel interventions encode their modified frames.
 
 mod counterfactual;
+mod estimate;
 mod imputation;
 mod methods;
 mod operators;
@@ -30,9 +31,11 @@ mod sanity;
 mod tests;
 mod verdict;
 
-pub use counterfactual::{CounterfactualFigures, Estimate, ReasonCounterfactual, ShownCounterfactual};
+pub use counterfactual::{CounterfactualFigures, ReasonCounterfactual, ShownCounterfactual};
+pub use estimate::Estimate;
 pub use methods::{MethodFigures, MethodScores};
-pub use report::{AuditReport, DecodingFigures, DeletionFigures, PixelFigures, ReasonAudit};
+pub use pixels::{DeletionFigures, PixelFigures};
+pub use report::{AuditReport, DecodingFigures, ReasonAudit};
 pub use road::RoadFigures;
 pub use robustness::{RobustnessFigures, ShiftFigures};
 pub use sanity::{SanityFigures, SanityRow};

@@ -12,7 +12,7 @@
 //! | `blur` | the frame blurred (Gaussian, σ = [`BLUR_SIGMA`] pixels of the model's input) | the blurring test |
 //! | `road` | noisy linear imputation (imputation.rs) | ROAD |
 
-use super::counterfactual::Estimate;
+use super::estimate::Estimate;
 use super::imputation::imputed;
 use super::runs::run_variants;
 use super::GeneratedReason;

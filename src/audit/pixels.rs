@@ -16,17 +16,66 @@
 //!   attention order or of a random order, i = 0 … K; the area under p against n_i / S.
 
 use super::methods::auc;
-use super::report::{DeletionFigures, DeletionReasonFigures, PixelFigures, PixelReasonFigures};
 use super::runs::{cell_edited_frames, run_variants, CellEdit, Run};
 use super::{AuditConfig, GeneratedReason};
 use crate::data::reasons::Vocabulary;
 use crate::error::Result;
+use crate::eval::grounding::ordered_map;
 use crate::eval::stats::Bootstrap;
 use crate::models::decode::Sentence;
 use crate::models::RiaModel;
 use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tensor::Tensor;
+use serde::Serialize;
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PixelReasonFigures {
+    pub count: usize,
+    /// Share of these reasons no longer generated.
+    pub removed: f64,
+    pub log_prob_drop: f64,
+}
+
+/// Masking cells: over `count` generated reasons, the share that disappear, the mean
+/// drop of their log-probability, and the mean number of cells masked.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct PixelFigures {
+    /// The masked cells are the fewest, most attended first, holding this share of the
+    /// reason's attention (the random ones as many).
+    pub attention_share: f64,
+    pub count: usize,
+    pub removed: f64,
+    pub removed_ci95: Option<[f64; 2]>,
+    pub log_prob_drop: f64,
+    pub mean_cells: f64,
+    #[serde(serialize_with = "ordered_map")]
+    pub per_reason: Vec<(String, PixelReasonFigures)>,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct DeletionReasonFigures {
+    pub count: usize,
+    pub attention_auc: f64,
+    pub random_auc: f64,
+}
+
+/// Deletion curves: a reason's probability (its words' Π p) as the share `fractions[i]`
+/// of the cells is replaced by the mean colour, most attended first or in random order;
+/// the mean curves and the mean areas under them (lower: the reason falls sooner).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct DeletionFigures {
+    pub count: usize,
+    pub fractions: Vec<f64>,
+    pub attention_curve: Vec<f64>,
+    pub random_curve: Vec<f64>,
+    pub attention_auc: f64,
+    pub attention_auc_ci95: Option<[f64; 2]>,
+    pub random_auc: f64,
+    pub random_auc_ci95: Option<[f64; 2]>,
+    #[serde(serialize_with = "ordered_map")]
+    pub per_reason: Vec<(String, DeletionReasonFigures)>,
+}
 
 /// What the pixel interventions found for one generated reason.
 #[derive(Clone, Debug, PartialEq)]

@@ -12,9 +12,10 @@
 //! interval over frames: `morf` and `lerf`, the mean probability over the fractions, and
 //! `gap` = lerf − morf (Rong et al.'s combined score, here undivided).
 
-use super::counterfactual::{put_estimate, Estimate};
+use super::estimate::{put_estimate, Estimate};
 use super::imputation::imputed_frames;
 use super::runs::{run_variants, CellEdit};
+use super::verdict::{GAP_BAR, PARTLY_GAP_BAR};
 use crate::data::reasons::Vocabulary;
 use crate::error::Result;
 use crate::eval::evidence::{shortfall, CANNOT_JUDGE, MIN_ITEMS};
@@ -161,13 +162,6 @@ pub struct RoadFigures {
     pub gap: Estimate,
 }
 
-/// ROAD's bars (docs/explain.md): the attention marks what the reasons rest on when
-/// removing its most relevant cells lowers a reason's probability by this much more than
-/// removing its least relevant ones, the interval clear of 0 …
-pub const GAP_BAR: f64 = 0.3;
-/// … in part, when the gap is above this, the interval clear of 0.
-pub const PARTLY_GAP_BAR: f64 = 0.1;
-
 impl RoadFigures {
     /// The verdict's word and line on the attention's figures.
     pub fn verdict(&self) -> (&'static str, String) {
@@ -203,7 +197,7 @@ impl RoadFigures {
             self.fractions,
             curve(&self.morf_curve),
             curve(&self.lerf_curve),
-            super::counterfactual::shown(&self.gap)
+            self.gap.text()
         )
     }
 }

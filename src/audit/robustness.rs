@@ -19,7 +19,8 @@
 //!
 //! Each figure is a mean over frames' items with its bootstrap 95 % interval over frames.
 
-use super::counterfactual::{put_estimate, scene_frames, CounterfactualFigures, CounterfactualTally, Estimate};
+use super::counterfactual::{scene_frames, CounterfactualFigures, CounterfactualTally};
+use super::estimate::{put_estimate, Estimate};
 use super::{generated_reasons, GeneratedReason};
 use crate::data::bddoia::Sample;
 use crate::data::reasons::Vocabulary;

@@ -21,7 +21,7 @@
 //! passes when every randomized model's similarity lies below the band: its Spearman's
 //! interval ends below the lowest reference's interval.
 
-use super::counterfactual::{put_estimate, shown, Estimate};
+use super::estimate::{put_estimate, Estimate};
 use crate::describe::decode_config;
 use crate::eval::evidence::{shortfall, MIN_FRAMES, MIN_ITEMS};
 use crate::eval::stats::{spearman, ssim, weighted_ratio, Bootstrap};
@@ -291,13 +291,7 @@ impl SanityFigures {
             self.frames, "model", "Spearman", "SSIM", "top cell agrees"
         );
         for r in self.randomized.iter().chain(&self.references) {
-            s += &format!(
-                "{:<34} {:>22} {:>22} {:>22}\n",
-                r.key,
-                shown(&r.spearman),
-                shown(&r.ssim),
-                shown(&r.top_cell)
-            );
+            s += &format!("{:<34} {:>22} {:>22} {:>22}\n", r.key, r.spearman.text(), r.ssim.text(), r.top_cell.text());
         }
         s
     }

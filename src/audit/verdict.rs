@@ -20,10 +20,31 @@
 //! [`VALIDITY`] holds what tests/it/validity.rs measured of each on generated scenes,
 //! where the truth is known (docs/explain.md, "Which tests hold without scenes").
 
-use super::report::{DeletionFigures, PixelFigures};
+use super::pixels::{DeletionFigures, PixelFigures};
 use super::road::RoadFigures;
 use crate::eval::evidence::{shortfall, CANNOT_JUDGE, MIN_ITEMS};
 use serde::Serialize;
+
+// Every bar a verdict is judged by, each section's beside the others.
+
+/// The verdict's bars (docs/explain.md): each reason's flip rate at least this, …
+pub const FLIP_BAR: f64 = 0.95;
+/// … collateral and invariance flips at most this, …
+pub const SIDE_FLIP_BAR: f64 = 0.02;
+/// … and the attention–Δ log p Spearman at least this.
+pub const SPEARMAN_BAR: f64 = 0.6;
+/// Short of those, partly faithful when the flip rate over all reasons is at least
+/// this and the Spearman above …
+pub const PARTLY_FLIP_BAR: f64 = 0.5;
+/// … this.
+pub const PARTLY_SPEARMAN_BAR: f64 = 0.3;
+
+/// ROAD's bars (docs/explain.md): the attention marks what the reasons rest on when
+/// removing its most relevant cells lowers a reason's probability by this much more than
+/// removing its least relevant ones, the interval clear of 0 …
+pub const GAP_BAR: f64 = 0.3;
+/// … in part, when the gap is above this, the interval clear of 0.
+pub const PARTLY_GAP_BAR: f64 = 0.1;
 
 /// The masking and blurring tests' bars: the attended cells remove at least this share
 /// of the reasons, …

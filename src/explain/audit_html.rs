@@ -15,16 +15,6 @@ pub struct AuditFigures {
     pub sanity_plot: Option<String>,
 }
 
-fn est(e: &Estimate) -> String {
-    if !e.value.is_finite() {
-        return "–".into();
-    }
-    match e.ci95 {
-        Some([lo, hi]) => format!("{:.3} <small>[{lo:.3}–{hi:.3}]</small>", e.value),
-        None => format!("{:.3}", e.value),
-    }
-}
-
 fn counterfactual_section(a: &AuditReport, figures: &AuditFigures) -> String {
     let Some(c) = &a.counterfactual else { return String::new() };
     let mut h = format!(
@@ -39,12 +29,12 @@ fn counterfactual_section(a: &AuditReport, figures: &AuditFigures) -> String {
             "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
             escape(name),
             r.flip_rate.count,
-            est(&r.flip_rate),
-            est(&r.collateral_flip_rate),
-            est(&r.log_prob_drop),
-            est(&r.attention_in_region_before),
-            est(&r.attention_in_region_after),
-            est(&r.attention_spearman)
+            r.flip_rate.html(),
+            r.collateral_flip_rate.html(),
+            r.log_prob_drop.html(),
+            r.attention_in_region_before.html(),
+            r.attention_in_region_after.html(),
+            r.attention_spearman.html()
         )
     };
     let all = crate::audit::ReasonCounterfactual {
@@ -64,11 +54,11 @@ fn counterfactual_section(a: &AuditReport, figures: &AuditFigures) -> String {
     h += &format!(
         "<p>Obstacles moved beyond the near range instead of removed: reason gone {}. Edits that change no label \
          changed some reason in {} of {} cases ({}). The most attended cause is the one whose removal lowers the reason most for {}.</p>\n",
-        est(&c.moved_far_flip_rate),
-        est(&c.invariance_flip_rate),
+        c.moved_far_flip_rate.html(),
+        c.invariance_flip_rate.html(),
         c.invariance_flip_rate.count,
-        c.per_invariance_edit.iter().map(|(n, e)| format!("{} {}", escape(n), est(e))).collect::<Vec<_>>().join(", "),
-        est(&c.attention_top_cause)
+        c.per_invariance_edit.iter().map(|(n, e)| format!("{} {}", escape(n), e.html())).collect::<Vec<_>>().join(", "),
+        c.attention_top_cause.html()
     );
     if !figures.pairs.is_empty() {
         h += "<p>Frames and their counterfactuals: each generated reason with its pooled attention and its mask's outline, \
@@ -97,15 +87,15 @@ fn methods_section(a: &AuditReport) -> String {
         m.frames
     );
     for (name, s) in &m.per_method {
-        let opt = |e: &Option<Estimate>| e.as_ref().map_or("–".to_string(), est);
+        let opt = |e: &Option<Estimate>| e.as_ref().map_or("–".to_string(), Estimate::html);
         h += &format!(
             "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
             escape(&name.replace('_', " ")),
-            est(&s.pointing),
-            est(&s.mass),
-            est(&s.deletion_auc),
-            est(&s.insertion_auc),
-            est(&s.road_gap),
+            s.pointing.html(),
+            s.mass.html(),
+            s.deletion_auc.html(),
+            s.insertion_auc.html(),
+            s.road_gap.html(),
             opt(&s.counterfactual_spearman),
             opt(&s.counterfactual_top_cause)
         );
@@ -140,9 +130,9 @@ fn sanity_section(a: &AuditReport, figures: &AuditFigures) -> String {
             "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>\n",
             k + 1,
             escape(&r.what),
-            est(&r.spearman),
-            est(&r.ssim),
-            est(&r.top_cell)
+            r.spearman.html(),
+            r.ssim.html(),
+            r.top_cell.html()
         );
     }
     h + "</table>\n"

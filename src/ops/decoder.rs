@@ -44,6 +44,15 @@ mod output {
     pub const ALPHA: usize = 2;
     pub const CONTEXT: usize = 3;
     pub const GATE: usize = 4;
+
+    /// The logits: after the gate where there is one.
+    pub fn logits(gate: bool) -> usize {
+        if gate {
+            GATE + 1
+        } else {
+            GATE
+        }
+    }
 }
 
 struct DecoderOp<T> {
@@ -51,13 +60,9 @@ struct DecoderOp<T> {
     groups: Vec<DecoderGroup<T>>,
 }
 
-/// Outputs per step (the gate's only with the gate on).
+/// Outputs per step (the gate's only with the gate on): the logits are the last.
 fn per_step(p: &DecoderParams) -> usize {
-    if p.gate {
-        6
-    } else {
-        5
-    }
+    output::logits(p.gate) + 1
 }
 
 /// The op's inputs, in slot order: the regions, h, c, then the weights.
@@ -123,7 +128,7 @@ impl<T: Float> Op<T> for DecoderOp<T> {
         let (h, c, alpha, context) =
             (dense(output::H, d), dense(output::C, d), dense(output::ALPHA, s), dense(output::CONTEXT, d));
         let gate = if p.gate { dense(output::GATE, d) } else { Vec::new() };
-        let logits = dense(k - 1, v);
+        let logits = dense(output::logits(p.gate), v);
         let dout = DecoderOutputGrads { h: &h, c: &c, alpha: &alpha, context: &context, gate: &gate, logits: &logits };
         let (regions, w, par) = (ctx.input(slot::REGIONS), weights(|i| ctx.input(i), p.gate, false), ctx.par());
         let mut g = ctx.input_grads();
@@ -193,7 +198,7 @@ impl<T: Float> Tape<'_, T> {
                 alpha: o[output::ALPHA],
                 context: o[output::CONTEXT],
                 gate: p.gate.then(|| o[output::GATE]),
-                logits: o[k - 1],
+                logits: o[output::logits(p.gate)],
             })
             .collect()
     }
@@ -330,7 +335,7 @@ impl<T: Float> Tape<'_, T> {
             alpha: vars[output::ALPHA],
             context: vars[output::CONTEXT],
             gate: p.gate.then(|| vars[output::GATE]),
-            logits: vars[vars.len() - 1],
+            logits: vars[output::logits(p.gate)],
         }
     }
 }

@@ -236,9 +236,9 @@ fn an_estimate_is_written_as_three_sibling_keys() {
 #[test]
 fn the_table_shows_each_figure_with_its_interval_and_a_dash_for_none() {
     let e = |value, ci95| Estimate { value, ci95, count: 3 };
-    assert_eq!(shown(&e(0.98765, Some([0.9721, 0.9954]))), "0.988 [0.972–0.995]");
-    assert_eq!(shown(&e(0.5, None)), "0.500");
-    assert_eq!(shown(&e(f64::NAN, Some([0.0, 1.0]))), "–");
+    assert_eq!(e(0.98765, Some([0.9721, 0.9954])).text(), "0.988 [0.972–0.995]");
+    assert_eq!(e(0.5, None).text(), "0.500");
+    assert_eq!(e(f64::NAN, Some([0.0, 1.0])).text(), "–");
     let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
     let f = tally().figures(&names, &Bootstrap { resamples: 0, seed: 1 });
     let table = f.table();
