@@ -5,7 +5,7 @@
 use crate::error::{Error, Result};
 use crate::gradcheck::{all_checks, run as run_check, TOLERANCE};
 use crate::rng::Rng;
-use crate::train::check::{check_model_gradients, CheckOptions, LossSettings, ModelCheck};
+use crate::train::check::{check_model_gradients, CheckOptions, LossSettings};
 use crate::train::config::TrainConfig;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -145,9 +145,8 @@ fn loss_settings(args: &GradcheckArgs, weights: &Path) -> Result<(LossSettings, 
     Ok((LossSettings::of(cfg), from))
 }
 
-/// `ria gradcheck --weights W --data DIR`: prints a row per tensor; true when all pass.
-/// (About eighty lines, most of them the report's printed lines in the order a reader
-/// sees them: the settings, the rows, the totals; the check itself is one call.)
+/// `ria gradcheck --weights W --data DIR`: prints the settings and a row per tensor
+/// (`ModelCheck::table`); true when all pass.
 fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
     let data = args.data.as_ref().expect("clap requires --data with --weights");
     super::refuse_existing(args.json.as_deref(), args.force)?;
@@ -168,7 +167,6 @@ fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
         return Err(Error::new(format!("{}: the {} split has no frames", data.display(), args.split)));
     }
     let batch: Vec<_> = frames.iter().take(args.batch).collect();
-    let t = &settings.train;
     println!(
         "Gradient of the training loss of {} on {} {} frames of {}, in f64",
         weights.display(),
@@ -176,17 +174,7 @@ fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
         args.split,
         data.display()
     );
-    println!(
-        "loss: eq. 4{}{}{}; encoder batchnorms with {} statistics; settings from {from}",
-        if t.include_padding { " with padding" } else { "" },
-        if t.attention_reg > 0.0 { format!(" + attention penalty λ {}", t.attention_reg) } else { String::new() },
-        if t.attention_supervision > 0.0 {
-            format!(" + attention supervision λ {}", t.attention_supervision)
-        } else {
-            String::new()
-        },
-        if settings.batch_statistics { "batch" } else { "running" },
-    );
+    println!("loss: {}; settings from {from}", settings.described());
     println!(
         "{} coordinates per tensor, central differences h = {:e}, every ReLU, ReLU6 and max-pool held on the piece the forward at θ took (h/2 beside to find any kink not held), seed {}\nerror = ‖analytic − numeric‖∞ / max(‖analytic‖∞, ‖numeric‖∞, ρ/τ) over the coordinates above the resolution ρ; pass ≤ τ = {:e} (docs/usage.md)\n",
         args.coords,
@@ -207,22 +195,10 @@ fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
     if tty {
         eprint!("\r{:<70}\r", "");
     }
-    print_rows(&check, args.only.as_deref());
-    print_totals(&check);
+    print!("{}", check.table(args.only.as_deref()));
     let sweep = args.faults.map(|share| check.fault_sweep(share));
     if let Some(sweep) = &sweep {
-        println!(
-            "planted faults of {} %: caught in {} of {} judged tensors{}{}",
-            100.0 * sweep.share,
-            sweep.caught,
-            sweep.caught + sweep.missed.len(),
-            if sweep.missed.is_empty() { String::new() } else { format!("; missed in {}", sweep.missed.join(", ")) },
-            if sweep.unjudged.is_empty() {
-                String::new()
-            } else {
-                format!("; {} tensors it cannot judge say so with or without one", sweep.unjudged.len())
-            },
-        );
+        println!("{}", sweep.line());
     }
     if let Some(path) = &args.json {
         let mut value = serde_json::to_value(&check).map_err(|e| Error::new(format!("serializing: {e}")))?;
@@ -233,64 +209,4 @@ fn check_checkpoint(args: &GradcheckArgs, weights: &Path) -> Result<bool> {
         crate::io::write_atomic(path, text.as_bytes())?;
     }
     Ok(check.passed())
-}
-
-/// A row per tensor: its coordinates by status, its largest gradient, the smallest
-/// relative error it can see, its error and verdict.
-fn print_rows(check: &ModelCheck, only: Option<&str>) {
-    println!(
-        "{:<50} {:>9} {:>6} {:>5} {:>8} {:>10} {:>9} {:>9}  verdict",
-        "tensor", "values", "judged", "kink", "rounding", "|grad| max", "resolves", "error"
-    );
-    let or_dash = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1e}"));
-    for t in check.tensors.iter().filter(|t| only.is_none_or(|o| t.name.contains(o))) {
-        println!(
-            "{:<50} {:>9} {:>6} {:>5} {:>8} {:>10.2e} {:>9} {:>9}  {}",
-            t.name,
-            t.values,
-            t.count("judged"),
-            t.count("kink"),
-            t.count("rounding"),
-            t.largest_gradient,
-            or_dash(t.resolves),
-            or_dash(t.max_rel_error),
-            t.verdict()
-        );
-    }
-}
-
-/// The totals, the resolution, the tensors it cannot judge and the verdict.
-fn print_totals(check: &ModelCheck) {
-    let count = |status: &str| check.tensors.iter().map(|t| t.count(status)).sum::<usize>();
-    let verdicts = |v: &str| check.tensors.iter().filter(|t| t.verdict() == v).count();
-    println!(
-        "\nloss {:.6}; {} tensors: {} pass, {} fail, {} cannot judge; coordinates: {} judged, {} at a kink not held, {} within rounding; {} forward passes in {:.1} s",
-        check.loss,
-        check.tensors.len(),
-        verdicts("pass"),
-        verdicts("FAIL"),
-        verdicts("cannot judge"),
-        count("judged"),
-        count("kink"),
-        count("rounding"),
-        check.forward_passes,
-        check.seconds
-    );
-    println!(
-        "rounding σ {:.1e} (measured: L's rounding noise divided by h); resolution ρ = {}σ = {:.1e}: values within ρ are not compared; {} activations and max-pool windows held on their pieces",
-        check.rounding,
-        crate::train::check::RESOLUTION_SIGMAS,
-        check.resolution,
-        check.held_kinks
-    );
-    let unjudged = check.unjudged();
-    if !unjudged.is_empty() {
-        println!("cannot judge (every coordinate's gradient within ρ): {}", unjudged.join(", "));
-    }
-    println!(
-        "largest error {:.2e} in {}: {}",
-        check.max_rel_error,
-        if check.worst.is_empty() { "-" } else { &check.worst },
-        if check.passed() { "passed" } else { "FAILED" }
-    );
 }

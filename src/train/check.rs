@@ -252,9 +252,7 @@ pub struct CheckOptions {
 pub const RESOLUTION_SIGMAS: f64 = 8.0;
 
 /// Checks ∂L/∂θ of `model` (weights `store`) on `batch`. `progress` is told each
-/// tensor's name before it is checked. (One function of about ninety lines: the images'
-/// loop and the parameters' share the loss, the store, the saved weights, L(θ), σ and
-/// ρ; apart, each would take all of them.)
+/// tensor's name before it is checked.
 #[allow(clippy::too_many_arguments)]
 pub fn check_model_gradients(
     model: &RiaModel,
@@ -285,52 +283,22 @@ pub fn check_model_gradients(
         )));
     }
     if let Some((name, factor)) = &opts.fault {
-        match store.id(name) {
-            Some(id) => {
-                store.entry_mut(id).grad.as_mut().expect("a parameter").data.iter_mut().for_each(|g| *g *= factor)
-            }
-            None => image_grad.data.iter_mut().for_each(|g| *g *= factor),
-        }
+        plant(&mut store, &mut image_grad, name, *factor);
     }
     let ids: Vec<_> = store.ids().filter(|&id| store.entry(id).kind == EntryKind::Parameter).collect();
     let sigma = rounding_noise(&mut loss, &mut store, &images, &ids, &saved, rng);
-    let resolution = RESOLUTION_SIGMAS * sigma;
-    let mut passes = 2 + 4 * NOISE_ENTRIES;
+    let at = Point { images: &images, saved: &saved, value, sigma, resolution: RESOLUTION_SIGMAS * sigma };
 
-    let mut tensors = Vec::new();
     progress("input images");
-    let mut perturbed = images.clone();
-    let mut raw = Vec::new();
-    for j in coords_to_check(&image_grad.data, opts.coords, rng) {
-        let mut at = |delta: f64| {
-            perturbed.data[j] = images.data[j] + delta;
-            let f = loss.value(&mut store, &perturbed);
-            perturbed.data[j] = images.data[j];
-            restore(&mut store, &saved);
-            f
-        };
-        raw.push(estimate(j, &mut at, value, image_grad.data[j], sigma, resolution));
-        passes += 4;
-    }
-    tensors.push(judge("input images".to_string(), images.numel(), raw, resolution));
+    let raw = differences(&mut loss, &mut store, &at, None, &image_grad.data, opts.coords, rng);
+    let mut tensors = vec![judge("input images".to_string(), images.numel(), raw, at.resolution)];
     for id in ids {
-        let name = store.name(id).to_string();
-        progress(&name);
+        progress(store.name(id));
         let analytic = store.grad(id).expect("parameters have gradients").data.clone();
-        let mut raw = Vec::new();
-        for j in coords_to_check(&analytic, opts.coords, rng) {
-            let original = saved[id.0][j];
-            let mut at = |delta: f64| {
-                store.value_mut(id).data[j] = original + delta;
-                let f = loss.value(&mut store, &images);
-                restore(&mut store, &saved);
-                f
-            };
-            raw.push(estimate(j, &mut at, value, analytic[j], sigma, resolution));
-            passes += 4;
-        }
-        tensors.push(judge(name, analytic.len(), raw, resolution));
+        let raw = differences(&mut loss, &mut store, &at, Some(id), &analytic, opts.coords, rng);
+        tensors.push(judge(store.name(id).to_string(), analytic.len(), raw, at.resolution));
     }
+    let coordinates: usize = tensors.iter().map(|t| t.coordinates.len()).sum();
     let mut check = ModelCheck {
         loss: value,
         frames: batch.len(),
@@ -338,13 +306,69 @@ pub fn check_model_gradients(
         max_rel_error: 0.0,
         worst: String::new(),
         rounding: sigma,
-        resolution,
+        resolution: at.resolution,
         held_kinks: loss.branches.held(),
-        forward_passes: passes,
+        forward_passes: 2 + 4 * NOISE_ENTRIES + 4 * coordinates,
         seconds: start.elapsed().as_secs_f64(),
     };
     check.find_worst();
     Ok(check)
+}
+
+/// Multiplies the analytic gradient of the tensor `name` (the input images when no
+/// parameter has that name) by `factor`, as a backward wrong by that much would.
+fn plant(store: &mut ParamStore<f64>, image_grad: &mut Tensor<f64>, name: &str, factor: f64) {
+    let grad = match store.id(name) {
+        Some(id) => store.entry_mut(id).grad.as_mut().expect("a parameter"),
+        None => image_grad,
+    };
+    grad.data.iter_mut().for_each(|g| *g *= factor);
+}
+
+/// Where the differences are taken: the images and weights at θ, L(θ), σ and ρ.
+struct Point<'a> {
+    images: &'a Tensor<f64>,
+    saved: &'a [Vec<f64>],
+    value: f64,
+    sigma: f64,
+    resolution: f64,
+}
+
+/// One tensor's checked coordinates (the parameter `id`, or the input images), each
+/// estimated from L with it moved (`estimate`); the store is put back after each pass.
+#[allow(clippy::too_many_arguments)]
+fn differences(
+    loss: &mut Loss<'_>,
+    store: &mut ParamStore<f64>,
+    at: &Point<'_>,
+    id: Option<crate::params::ParamId>,
+    analytic: &[f64],
+    coords: usize,
+    rng: &mut Rng,
+) -> Vec<Raw> {
+    let mut perturbed = at.images.clone();
+    coords_to_check(analytic, coords, rng)
+        .into_iter()
+        .map(|j| {
+            let mut moved = |delta: f64| {
+                let f = match id {
+                    Some(id) => {
+                        store.value_mut(id).data[j] = at.saved[id.0][j] + delta;
+                        loss.value(store, at.images)
+                    }
+                    None => {
+                        perturbed.data[j] = at.images.data[j] + delta;
+                        let f = loss.value(store, &perturbed);
+                        perturbed.data[j] = at.images.data[j];
+                        f
+                    }
+                };
+                restore(store, at.saved);
+                f
+            };
+            estimate(j, &mut moved, at.value, analytic[j], at.sigma, at.resolution)
+        })
+        .collect()
 }
 
 /// The coordinates of a tensor to check: its largest analytic gradient (so that a tensor

@@ -9,6 +9,7 @@
 pub mod batch;
 pub mod cache;
 pub mod check;
+mod check_table;
 pub mod config;
 pub mod demo;
 pub mod fingerprint;
