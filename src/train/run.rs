@@ -134,39 +134,11 @@ impl Run {
         if let (false, Some(init)) = (checkpoint, &cfg.weights) {
             agree(&*dist, load_initial_weights(&mut store, init, log))?;
         }
-        if !resume {
-            let prepared = if lead {
-                prepare_run_folder(&paths.dir).and_then(|_| crate::io::write_json(&paths.config(), &cfg))
-            } else {
-                Ok(())
-            };
-            agree(&*dist, prepared)?;
-        } else {
-            // `--resume RUN --epochs N`: the run's config.json records the count it now
-            // trains to.
-            let raised = lead && TrainConfig::of_run(&paths.dir).is_ok_and(|saved| saved.epochs != cfg.epochs);
-            agree(&*dist, if raised { crate::io::write_json(&paths.config(), &cfg) } else { Ok(()) })?;
-        }
+        agree(&*dist, if lead { write_config(&cfg, &paths, resume) } else { Ok(()) })?;
         parallel::check_shared_folder(&*dist, &paths)?;
         let mut optimizer = OptimizerState::new(cfg.optimizer, cfg.lr, cfg.momentum, cfg.weight_decay);
-        let mut progress = Progress::start(cfg.lr);
-        if cfg.schedule == ScheduleKind::Plateau {
-            progress.plateau =
-                Some(ReduceOnPlateau { factor: cfg.gamma, patience: cfg.patience, ..ReduceOnPlateau::new() });
-        }
-        if checkpoint {
-            progress = agree(&*dist, load_state(&paths.state(), &mut optimizer, &mut store))?;
-            progress.data = Some(fingerprint);
-            if progress.epoch < cfg.epochs {
-                let (epoch, batch, step) = (progress.epoch + 1, progress.batch, progress.step);
-                writeln!(log, "resuming at epoch {epoch} batch {batch} (step {step})").ok();
-            }
-        } else {
-            progress.data = Some(fingerprint);
-            if resume {
-                writeln!(log, "no checkpoint in {} yet: starting the run from the beginning", paths.dir.display()).ok();
-            }
-        }
+        let state = checkpoint.then(|| load_state(&paths.state(), &mut optimizer, &mut store));
+        let progress = agree(&*dist, starting_progress(&cfg, &paths, resume, state, fingerprint, log))?;
         crate::dist::broadcast_store(&*dist, &mut store, true, true)?;
         if cfg.freeze_encoder {
             store.set_requires_grad("encoder.", false);
@@ -175,14 +147,8 @@ impl Run {
         let vocab = Vocabulary::new(cfg.reasons);
         let (cache, val_cache) = match cfg.freeze_encoder {
             true => {
-                let targets = (cfg.attention_supervision > 0.0).then_some(&vocab);
-                let (dir, batch) = (paths.cache(), cfg.batch_size);
-                let part = (dist.rank(), dist.size());
-                let train =
-                    FeatureCache::build(&dir, "train", &model, &mut store, &train_set, batch, targets, part, log);
-                let train = agree(&*dist, train)?;
-                let val = FeatureCache::build(&dir, "val", &model, &mut store, &val_set, batch, targets, part, log);
-                let val = agree(&*dist, val)?;
+                let sets = (train_set.as_slice(), val_set.as_slice());
+                let (train, val) = feature_caches(&cfg, &paths, &vocab, &model, &mut store, sets, &*dist, log)?;
                 (Some(train), Some(val))
             }
             false => (None, None),
@@ -628,6 +594,75 @@ fn prepare_run_folder(dir: &Path) -> Result<()> {
         let _ = std::fs::remove_file(dir.join(f));
     }
     std::fs::create_dir_all(dir).map_err(|e| Error::new(format!("{}: {e}", dir.display())))
+}
+
+/// A new run's folder and config.json; on `--resume RUN --epochs N`, config.json
+/// rewritten with the count it now trains to (rank 0 only).
+fn write_config(cfg: &TrainConfig, paths: &RunPaths, resume: bool) -> Result<()> {
+    if !resume {
+        return prepare_run_folder(&paths.dir).and_then(|_| crate::io::write_json(&paths.config(), cfg));
+    }
+    match TrainConfig::of_run(&paths.dir).is_ok_and(|saved| saved.epochs != cfg.epochs) {
+        true => crate::io::write_json(&paths.config(), cfg),
+        false => Ok(()),
+    }
+}
+
+/// Where the run starts: the loaded state's position (`state`, a checkpoint's), else
+/// the beginning, with the plateau schedule set up and the data's fingerprint kept.
+fn starting_progress(
+    cfg: &TrainConfig,
+    paths: &RunPaths,
+    resume: bool,
+    state: Option<Result<Progress>>,
+    fingerprint: DataFingerprint,
+    log: &mut dyn Write,
+) -> Result<Progress> {
+    let mut progress = match state {
+        Some(loaded) => {
+            let progress = loaded?;
+            if progress.epoch < cfg.epochs {
+                let (epoch, batch, step) = (progress.epoch + 1, progress.batch, progress.step);
+                writeln!(log, "resuming at epoch {epoch} batch {batch} (step {step})").ok();
+            }
+            progress
+        }
+        None => {
+            if resume {
+                writeln!(log, "no checkpoint in {} yet: starting the run from the beginning", paths.dir.display()).ok();
+            }
+            let mut progress = Progress::start(cfg.lr);
+            if cfg.schedule == ScheduleKind::Plateau {
+                progress.plateau =
+                    Some(ReduceOnPlateau { factor: cfg.gamma, patience: cfg.patience, ..ReduceOnPlateau::new() });
+            }
+            progress
+        }
+    };
+    progress.data = Some(fingerprint);
+    Ok(progress)
+}
+
+/// A frozen encoder's features of the training and validation frames, from the run's
+/// cache or computed into it (this rank's share of them).
+#[allow(clippy::too_many_arguments)]
+fn feature_caches(
+    cfg: &TrainConfig,
+    paths: &RunPaths,
+    vocab: &Vocabulary,
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    (train_set, val_set): (&[Sample], &[Sample]),
+    dist: &dyn Collective,
+    log: &mut dyn Write,
+) -> Result<(FeatureCache, FeatureCache)> {
+    let targets = (cfg.attention_supervision > 0.0).then_some(vocab);
+    let (dir, batch) = (paths.cache(), cfg.batch_size);
+    let part = (dist.rank(), dist.size());
+    let train = FeatureCache::build(&dir, "train", model, store, train_set, batch, targets, part, log);
+    let train = agree(dist, train)?;
+    let val = FeatureCache::build(&dir, "val", model, store, val_set, batch, targets, part, log);
+    Ok((train, agree(dist, val)?))
 }
 
 #[cfg(test)]
