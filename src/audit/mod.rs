@@ -228,6 +228,40 @@ struct Tallies {
     images: Vec<ImageAudit>,
 }
 
+impl Tallies {
+    /// Empty tallies for `frames` frames: each section's, where `cfg` and `inputs` ask
+    /// for it.
+    fn new(
+        model: &RiaModel,
+        vocab: &Vocabulary,
+        cfg: &AuditConfig,
+        inputs: &AuditInputs<'_>,
+        sanity: Option<sanity::SanityTally>,
+        frames: usize,
+    ) -> Self {
+        let names: Vec<String> = vocab.set.phrases().iter().map(|s| s.to_string()).collect();
+        let grid = model.cfg.feature_size();
+        Tallies {
+            generated: GroundingTally::new(names.len()),
+            teacher_forced: GroundingTally::new(names.len()),
+            any_mask: false,
+            base: DecodingTally::new(names.len()),
+            decoding: DECODING.iter().map(|_| DecodingTally::new(names.len())).collect(),
+            pixel: PixelTally::new(names.len(), grid.0 * grid.1, cfg.deletion_steps, cfg.mask_share),
+            counterfactual: inputs.scenes.map(|_| CounterfactualTally::new(SHOWN_COUNTERFACTUALS)),
+            operators: Default::default(),
+            robustness: (!cfg.shifts.is_empty()).then(|| RobustnessTally::new(&cfg.shifts)),
+            road: (cfg.road_frames > 0).then(road::RoadTally::default),
+            methods: (cfg.methods_frames > 0)
+                .then(|| MethodTally::new(cfg.methods_frames, cfg.ig_steps, cfg.deletion_steps, cfg.seed)),
+            sanity,
+            images: Vec::with_capacity(frames),
+            names,
+            grid,
+        }
+    }
+}
+
 /// Audits a model on labelled frames.
 pub fn audit(
     model: &RiaModel,
@@ -248,29 +282,7 @@ pub fn audit(
     } else {
         None
     };
-    let names: Vec<String> = vocab.set.phrases().iter().map(|s| s.to_string()).collect();
-    let grid = model.cfg.feature_size();
-    let mut t = Tallies {
-        generated: GroundingTally::new(names.len()),
-        teacher_forced: GroundingTally::new(names.len()),
-        any_mask: false,
-        base: DecodingTally::new(names.len()),
-        decoding: DECODING.iter().map(|_| DecodingTally::new(names.len())).collect(),
-        pixel: PixelTally::new(names.len(), grid.0 * grid.1, cfg.deletion_steps, cfg.mask_share),
-        counterfactual: inputs.scenes.map(|_| CounterfactualTally::new(SHOWN_COUNTERFACTUALS)),
-        operators: Default::default(),
-        robustness: None,
-        road: (cfg.road_frames > 0).then(road::RoadTally::default),
-        methods: (cfg.methods_frames > 0)
-            .then(|| MethodTally::new(cfg.methods_frames, cfg.ig_steps, cfg.deletion_steps, cfg.seed)),
-        sanity,
-        images: Vec::with_capacity(samples.len()),
-        names,
-        grid,
-    };
-    if !cfg.shifts.is_empty() {
-        t.robustness = Some(RobustnessTally::new(&cfg.shifts));
-    }
+    let mut t = Tallies::new(model, vocab, cfg, &inputs, sanity, samples.len());
     for (chunk_index, chunk) in samples.chunks(cfg.batch.max(1)).enumerate() {
         audit_batch(model, store, vocab, cfg, &inputs, chunk, chunk_index * cfg.batch.max(1), &mut t)?;
     }

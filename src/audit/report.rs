@@ -319,9 +319,7 @@ impl AuditReport {
     /// (counterfactual.rs) and the tests without scenes are secondary; without, the
     /// tests shown valid decide (verdict.rs).
     fn verdict_lines(&self) -> (String, Vec<String>, Vec<Decider>) {
-        let pct = |v: f64| format!("{:.0} %", 100.0 * v);
         let (m, r) = (&self.interventions.masked_pixels, &self.interventions.random_pixels);
-        let held = if m.attention_share == 0.5 { "half of it".to_string() } else { pct(m.attention_share) + " of it" };
         let mut lines = Vec::new();
         if let Some(why) = &self.counterfactual_not_available {
             lines.push(format!("Counterfactual scenes: not available: {why}."));
@@ -330,7 +328,47 @@ impl AuditReport {
         if let Some((_, cf_lines)) = &primary {
             lines.extend(cf_lines.iter().cloned());
         }
-        let secondary = if primary.is_some() {
+        lines.extend(self.pixel_lines(primary.is_some()));
+        if let Some(r) = &self.road {
+            lines.push(r.verdict().1);
+        }
+        lines.extend(self.attention_lines());
+        if let Some(m) = &self.methods {
+            lines.push(m.verdict());
+        }
+        if let Some(s) = &self.sanity {
+            lines.push(s.verdict());
+        }
+        if let Some(r) = &self.robustness {
+            lines.push(r.verdict());
+        }
+        let (word, decided_by) = match primary {
+            Some((w, _)) => (w, vec![Decider { test: "counterfactual", word: w, validity: None }]),
+            None => {
+                let words = verdict::words(
+                    self.road.as_ref(),
+                    (&self.interventions.blurred_pixels, &self.interventions.random_blurred_pixels),
+                    (m, r),
+                    &self.deletion,
+                );
+                let warned = self.per_image.iter().filter(|i| i.warning.is_some()).count();
+                let share = warned as f64 / self.images.max(1) as f64;
+                let (w, deciders, line) = verdict::without_scenes(&words, share);
+                lines.push(line);
+                (w, deciders)
+            }
+        };
+        (word.to_string(), lines, decided_by)
+    }
+
+    /// The cell tests' lines: masking (secondary where counterfactuals decide), blurring
+    /// and deletion.
+    fn pixel_lines(&self, counterfactuals: bool) -> Vec<String> {
+        let pct = |v: f64| format!("{:.0} %", 100.0 * v);
+        let (m, r) = (&self.interventions.masked_pixels, &self.interventions.random_pixels);
+        let held = if m.attention_share == 0.5 { "half of it".to_string() } else { pct(m.attention_share) + " of it" };
+        let mut lines = Vec::new();
+        let secondary = if counterfactuals {
             "Secondary test (confounded: a masked half of a car still shows a car, and a blanked verge is no lane): m"
         } else {
             "M"
@@ -369,9 +407,13 @@ impl AuditReport {
                 d.count
             ));
         }
-        if let Some(r) = &self.road {
-            lines.push(r.verdict().1);
-        }
+        lines
+    }
+
+    /// The lines on where the attention looks: decoding with it moved, and the masks.
+    fn attention_lines(&self) -> Vec<String> {
+        let pct = |v: f64| format!("{:.0} %", 100.0 * v);
+        let mut lines = Vec::new();
         let i = &self.interventions;
         lines.extend((self.generated_reasons > 0).then(|| format!(
             "Decoding again with the attention moved to other regions lowers reasons F1 by {:.3}, with uniform attention by {:.3}, with no context at all by {:.3} (from {:.3}). A decoder that did not use where it looks would lose nothing when its attention is moved.",
@@ -387,32 +429,7 @@ impl AuditReport {
                 pct(g.teacher_forced.overall.mass)
             ));
         }
-        if let Some(m) = &self.methods {
-            lines.push(m.verdict());
-        }
-        if let Some(s) = &self.sanity {
-            lines.push(s.verdict());
-        }
-        if let Some(r) = &self.robustness {
-            lines.push(r.verdict());
-        }
-        let (word, decided_by) = match primary {
-            Some((w, _)) => (w, vec![Decider { test: "counterfactual", word: w, validity: None }]),
-            None => {
-                let words = verdict::words(
-                    self.road.as_ref(),
-                    (&self.interventions.blurred_pixels, &self.interventions.random_blurred_pixels),
-                    (m, r),
-                    &self.deletion,
-                );
-                let warned = self.per_image.iter().filter(|i| i.warning.is_some()).count();
-                let share = warned as f64 / self.images.max(1) as f64;
-                let (w, deciders, line) = verdict::without_scenes(&words, share);
-                lines.push(line);
-                (w, deciders)
-            }
-        };
-        (word.to_string(), lines, decided_by)
+        lines
     }
 
     /// The figures as text: one section after another in the order the report reads
