@@ -149,6 +149,13 @@ pub fn train_on(
 ) -> Result<Outcome> {
     let mut run = Run::set_up_on(cfg, resume, log, dist.clone())?;
     if resume && run.progress.epoch >= run.cfg.epochs {
+        // A stop between the finished state's write and model.safetensors' (the copy,
+        // then its familiarity stamp) leaves an older copy beside a finished state.
+        if dist.rank() == 0 && !run.model_file_is_final() {
+            let path = run.paths.model();
+            writeln!(log, "{}: not the finished run's weights and statistics (the run stopped between its last two writes): written again", path.display()).ok();
+            run.stamp_familiarity(log)?;
+        }
         return Ok(Outcome::AlreadyFinished { epochs: run.progress.epoch });
     }
     if dist.size() > 1 {

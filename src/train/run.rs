@@ -410,6 +410,20 @@ impl Run {
         self.model.save_with(&self.store, &self.paths.model(), &[fam.metadata_entry()])
     }
 
+    /// Whether model.safetensors holds this run's weights, bit for bit, and its
+    /// familiarity statistics: what a finished run leaves.
+    pub fn model_file_is_final(&self) -> bool {
+        let path = self.paths.model();
+        let Ok((_, saved)) = RiaModel::load(&path) else { return false };
+        let same = self.store.entries().iter().all(|e| {
+            saved.id(&e.name).is_some_and(|id| {
+                let bits = |d: &[f32]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                bits(&saved.entry(id).value.data) == bits(&e.value.data)
+            })
+        });
+        same && matches!(crate::familiarity::Familiarity::of_checkpoint(&path), Ok(Some(_)))
+    }
+
     /// The latest weights and the resumable state, each written atomically (by rank 0:
     /// every rank holds the same).
     pub fn checkpoint(&self) -> Result<()> {

@@ -228,3 +228,35 @@ fn a_reader_never_sees_a_torn_checkpoint() {
     std::fs::remove_dir_all(&out).unwrap();
     std::fs::remove_dir_all(&data).unwrap();
 }
+
+/// A run stopped between its finished state's write and model.safetensors' (the copy,
+/// then its familiarity stamp) leaves an older copy beside a finished state: `--resume`
+/// writes the finished weights and statistics again instead of calling the stale copy
+/// finished (found by a SIGKILL that landed there under load).
+#[test]
+fn resuming_a_finished_run_restores_a_stale_model_copy() {
+    let data = data("stale-copy-data");
+    let reference = run_through(&data, "stale-copy-ref", "2");
+    let out = run_through(&data, "stale-copy", "2");
+    // The copy as it stood after epoch 1 of another run: other weights, no stamp.
+    let early = dir("stale-copy-early");
+    let mut args = train_args(&data, &early);
+    args[6] = "1";
+    assert!(ria().args(&args).output().unwrap().status.success());
+    let (model, store) = ria::models::RiaModel::load(&early.join("model.safetensors")).unwrap();
+    model.save(&store, &out.join("model.safetensors")).unwrap();
+    assert!(weights(&out) != weights(&reference));
+    let said =
+        |o: &std::process::Output| String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+    let o = ria().args(["train", "--resume", s(&out)]).output().unwrap();
+    assert!(said(&o).contains("written again") && said(&o).contains("nothing to train"), "{}", said(&o));
+    assert!(weights(&out) == weights(&reference), "the stale copy stayed");
+    let fam = ria::familiarity::Familiarity::of_checkpoint(&out.join("model.safetensors")).unwrap();
+    assert!(fam.is_some(), "the familiarity stamp is back");
+    // A finished run whose copy is right is left as it is.
+    let o = ria().args(["train", "--resume", s(&out)]).output().unwrap();
+    assert!(!said(&o).contains("written again"), "{}", said(&o));
+    for d in [reference, out, early, data] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
