@@ -40,17 +40,19 @@ impl Branches {
         self.winners.push(winners);
     }
     pub(crate) fn next_sides(&mut self, len: usize) -> &[u8] {
-        let i = self.next_sides;
-        self.next_sides += 1;
-        let sides = self.sides.get(i).expect("a frozen forward ran more activations than the recorded one");
-        assert_eq!(sides.len(), len, "a frozen forward's activation {i} differs in size from the recorded one");
-        sides
+        next(&self.sides, &mut self.next_sides, len, "activation")
     }
     pub(crate) fn next_winners(&mut self, len: usize) -> &[u32] {
-        let i = self.next_winners;
-        self.next_winners += 1;
-        let winners = self.winners.get(i).expect("a frozen forward ran more max-pools than the recorded one");
-        assert_eq!(winners.len(), len, "a frozen forward's max-pool {i} differs in size from the recorded one");
-        winners
+        next(&self.winners, &mut self.next_winners, len, "max-pool")
     }
+}
+
+/// The next op's record in `list` (`cursor` moved on); a replay that asks for more ops,
+/// or another length, than the record holds is a different forward (a caller bug).
+fn next<'a, V>(list: &'a [Vec<V>], cursor: &mut usize, len: usize, op: &str) -> &'a [V] {
+    let i = *cursor;
+    *cursor += 1;
+    let record = list.get(i).unwrap_or_else(|| panic!("a frozen forward ran more of op {op} than the recorded one"));
+    assert_eq!(record.len(), len, "a frozen forward's {op} {i} differs in size from the recorded one");
+    record
 }
