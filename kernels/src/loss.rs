@@ -15,6 +15,7 @@ pub enum Reduction {
 }
 
 use crate::float::exp_nonpositive;
+use crate::softmax::log_sum_exp;
 use crate::Float;
 
 /// Returns the loss and the number of kept rows; `probs` saves softmax(z) for backward.
@@ -30,9 +31,7 @@ pub fn cross_entropy_forward<T: Float>(
     let mut total = T::ZERO;
     let mut kept = 0;
     for ((p, z), &t) in probs.chunks_exact_mut(classes).zip(logits.chunks_exact(classes)).zip(target) {
-        let max = z.iter().fold(z[0], |m, &v| m.max_of(v));
-        let sum: T = z.iter().map(|&v| exp_nonpositive(v - max)).sum();
-        let lse = max + sum.ln();
+        let lse = log_sum_exp(z);
         for (pi, &v) in p.iter_mut().zip(z) {
             *pi = exp_nonpositive(v - lse);
         }

@@ -27,6 +27,15 @@ pub fn softmax_row<T: Float>(y: &mut [T], x: &[T]) {
     y.iter_mut().for_each(|o| *o *= inv);
 }
 
+/// log Σ_i exp(x_i), computed stably: max + log Σ exp(x_i − max), the sum in order.
+/// Cross-entropy's normalizer (loss.rs) and decoding's log-probabilities (log x_i −
+/// log_sum_exp(x), src/models/decode.rs) both take it from here.
+pub fn log_sum_exp<T: Float>(x: &[T]) -> T {
+    let max = x.iter().fold(x[0], |m, &v| m.max_of(v));
+    let sum: T = x.iter().map(|&v| exp_nonpositive(v - max)).sum();
+    max + sum.ln()
+}
+
 /// dx += y ⊙ (dy − Σ dy ⊙ y)   (the Jacobian diag(y) − y yᵀ applied to dy)
 pub fn softmax_backward<T: Float>(
     dx: &mut [T], // [rows, len]

@@ -196,7 +196,7 @@ pub const SHOWN_COUNTERFACTUALS: usize = 6;
 
 /// The three decoding interventions, in report order.
 pub const DECODING: [(&str, Attend); 3] =
-    [("uniform", Attend::Uniform), ("permuted", Attend::Permuted { seed: 0 }), ("zero_context", Attend::ZeroContext)];
+    [("uniform", Attend::Uniform), ("permuted", Attend::Permuted(0)), ("zero_context", Attend::ZeroContext)];
 
 /// One generated reason of one frame, as the pixel interventions and the report see it.
 #[derive(Clone, Debug)]
@@ -361,7 +361,7 @@ fn audit_batch(
     }
     for ((_, attend), tally) in DECODING.iter().zip(&mut t.decoding) {
         let attend = match attend {
-            Attend::Permuted { .. } => Attend::Permuted { seed: cfg.seed },
+            Attend::Permuted(_) => Attend::Permuted(cfg.seed),
             other => *other,
         };
         decoding_intervention(model, &mut tape, features, vocab, attend, &own, chunk, tally);

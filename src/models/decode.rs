@@ -4,6 +4,7 @@
 
 use super::decoder::{Attend, Decoder, DecoderState};
 use crate::tape::{Tape, Var};
+use ria_kernels::softmax::log_sum_exp;
 use ria_kernels::Float;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -34,14 +35,14 @@ impl Sentence {
     }
 }
 
-/// log_softmax of each row of logits, in f64.
+/// log_softmax of each row of logits, in f64: z − log Σ exp z.
 fn log_softmax_rows<T: Float>(logits: &[T], vocab: usize) -> Vec<Vec<f64>> {
     logits
         .chunks_exact(vocab)
         .map(|row| {
-            let max = row.iter().map(|v| v.to_f64()).fold(f64::NEG_INFINITY, f64::max);
-            let lse = max + row.iter().map(|v| (v.to_f64() - max).exp()).sum::<f64>().ln();
-            row.iter().map(|v| v.to_f64() - lse).collect()
+            let row: Vec<f64> = row.iter().map(|v| v.to_f64()).collect();
+            let lse = log_sum_exp(&row);
+            row.iter().map(|v| v - lse).collect()
         })
         .collect()
 }

@@ -20,21 +20,18 @@ pub struct DecoderStepVars {
     pub logits: Var,       // [B, V]
 }
 
-/// The op's inputs, by name.
+/// The op's first three inputs, by name; the weights follow in the order of
+/// `DecoderWeights::list` (their slots: `weight_slots`).
 mod slot {
     pub const REGIONS: usize = 0;
     pub const H0: usize = 1;
     pub const C0: usize = 2;
-    pub const WEIGHT_IH: usize = 3;
-    pub const WEIGHT_HH: usize = 4;
-    pub const BIAS_IH: usize = 5;
-    pub const BIAS_HH: usize = 6;
-    pub const OUT_WEIGHT: usize = 7;
-    pub const OUT_BIAS: usize = 8;
-    pub const EMBED: usize = 9;
-    /// Present with the gate on only.
-    pub const GATE_WEIGHT: usize = 10;
-    pub const GATE_BIAS: usize = 11;
+    pub const WEIGHTS: usize = 3;
+}
+
+/// Each weight's input slot.
+fn weight_slots(gate: bool) -> DecoderWeights<usize> {
+    DecoderWeights::from_list(slot::WEIGHTS.., gate, false)
 }
 
 /// Each step's outputs, by name: h, c, alpha, context, (gate), logits.
@@ -67,28 +64,12 @@ fn per_step(p: &DecoderParams) -> usize {
 
 /// The op's inputs, in slot order: the regions, h, c, then the weights.
 fn inputs(regions: Var, h: Var, c: Var, w: &DecoderWeights<Var>) -> Vec<Var> {
-    let mut inputs =
-        vec![regions, h, c, w.weight_ih, w.weight_hh, w.bias_ih, w.bias_hh, w.out_weight, w.out_bias, w.embed];
-    if let Some((gw, gb)) = w.gate {
-        inputs.extend([gw, gb]);
-    }
-    inputs
+    [vec![regions, h, c], w.list()].concat()
 }
 
 /// The kernel's weights from the op's inputs.
 fn weights<'a, T>(input: impl Fn(usize) -> &'a [T], gate: bool, transposed: bool) -> DecoderWeights<&'a [T]> {
-    let slots = DecoderWeights {
-        weight_ih: slot::WEIGHT_IH,
-        weight_hh: slot::WEIGHT_HH,
-        bias_ih: slot::BIAS_IH,
-        bias_hh: slot::BIAS_HH,
-        gate: gate.then_some((slot::GATE_WEIGHT, slot::GATE_BIAS)),
-        out_weight: slot::OUT_WEIGHT,
-        out_bias: slot::OUT_BIAS,
-        embed: slot::EMBED,
-        transposed,
-    };
-    slots.map(input)
+    DecoderWeights { transposed, ..weight_slots(gate) }.map(input)
 }
 
 impl<T: Float> Op<T> for DecoderOp<T> {
@@ -137,15 +118,7 @@ impl<T: Float> Op<T> for DecoderOp<T> {
             regions: take(slot::REGIONS),
             h0: take(slot::H0),
             c0: take(slot::C0),
-            weight_ih: take(slot::WEIGHT_IH),
-            weight_hh: take(slot::WEIGHT_HH),
-            bias_ih: take(slot::BIAS_IH),
-            bias_hh: take(slot::BIAS_HH),
-            out_weight: take(slot::OUT_WEIGHT),
-            out_bias: take(slot::OUT_BIAS),
-            embed: take(slot::EMBED),
-            gate_weight: take(slot::GATE_WEIGHT),
-            gate_bias: take(slot::GATE_BIAS),
+            weights: weight_slots(p.gate).map(take),
         };
         decoder_batch_backward(grads, &dout, &self.groups, regions, &w, &p, par);
     }
@@ -227,16 +200,10 @@ impl<T: Float> Tape<'_, T> {
             steps: words.len(),
             gate: w.gate.is_some(),
         };
-        for (name, var, dims) in [
-            ("h_0", h0, vec![batch, hidden]),
-            ("c_0", c0, vec![batch, hidden]),
-            ("weight_ih", w.weight_ih, vec![4 * hidden, hidden + p.embed]),
-            ("weight_hh", w.weight_hh, vec![4 * hidden, hidden]),
-            ("bias_ih", w.bias_ih, vec![4 * hidden]),
-            ("bias_hh", w.bias_hh, vec![4 * hidden]),
-            ("out.weight", w.out_weight, vec![p.vocab, hidden]),
-            ("out.bias", w.out_bias, vec![p.vocab]),
-        ] {
+        let names = DecoderWeights::names(p.gate).list().into_iter().chain(["h_0", "c_0"]);
+        let vars = w.list().into_iter().chain([h0, c0]);
+        let shapes = p.weight_shapes().list().into_iter().chain([vec![batch, hidden], vec![batch, hidden]]);
+        for ((name, var), dims) in names.zip(vars).zip(shapes) {
             assert_eq!(self.shape(var).dims(), &dims[..], "decoder: {name} is {}, not {dims:?}", self.shape(var));
         }
         assert!(words.iter().all(|w| w.len() == batch), "decoder: every step needs {batch} words");
@@ -284,7 +251,7 @@ impl<T: Float> Tape<'_, T> {
         c: Var,
         words: &[usize],
         w: &DecoderWeights<Var>,
-        attend: Attend<'_>,
+        attend: Attend<&[usize]>,
     ) -> DecoderStepVars {
         assert!(!self.is_recording(), "decoder_step has no backward: it is for inference tapes");
         let (sr, sh, se) = (self.shape(regions).clone(), self.shape(h).clone(), self.shape(w.embed).clone());

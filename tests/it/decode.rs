@@ -210,7 +210,7 @@ fn the_one_op_step_gives_the_op_by_op_bits() {
     let (model, mut store) = model();
     let d = &model.decoder;
     let two = ria::tensor::Tensor::from_vec([2, 3, 64, 96], [image(0).data, image(1).data].concat());
-    let attends = [Attend::Model, Attend::Uniform, Attend::Permuted { seed: 9 }, Attend::ZeroContext];
+    let attends = [Attend::Model, Attend::Uniform, Attend::Permuted(9), Attend::ZeroContext];
     for attend in attends {
         for (case, rows, transposed) in
             [("one row", 1, false), ("two images", 2, true), ("one image, three rows", 3, true)]
@@ -306,8 +306,8 @@ fn attention_interventions_change_only_the_attention() {
     };
     let uniform = with(&mut tape, Attend::Uniform);
     assert!(uniform.attention.iter().flatten().all(|&a| (a - 1.0 / 6.0).abs() < 1e-7));
-    let permuted = with(&mut tape, Attend::Permuted { seed: 3 });
-    let pi = Attend::derangement(3, 6);
+    let permuted = with(&mut tape, Attend::Permuted(3));
+    let pi = ria::models::decoder::derangement(3, 6);
     assert!(pi.iter().enumerate().all(|(i, &p)| p != i), "{pi:?} has a fixed point");
     for (p, o) in permuted.attention.iter().zip(&own.attention).take(1) {
         // The first step attends from h_0, which no intervention changes.

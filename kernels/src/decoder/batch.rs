@@ -122,8 +122,6 @@ fn split_rows<'a, T>(buf: &mut Option<&'a mut [T]>, len: usize) -> Option<&'a mu
 /// batch's output gradients, dense and time-major. The gradients of the regions, h_0 and
 /// c_0 are split by image; the weights' gradients are accumulated by the first group
 /// and, for every other group, into zeroed scratch added afterwards in group order.
-/// (About ninety lines, most of them the per-group slicing of a dozen gradient buffers;
-/// they are kept side by side so that each buffer's split can be read against the next.)
 pub fn decoder_batch_backward<T: Float>(
     grads: DecoderGrads<'_, T>,
     dout: &DecoderOutputGrads<'_, T>,
@@ -134,58 +132,37 @@ pub fn decoder_batch_backward<T: Float>(
     par: Par,
 ) {
     let (b, s, d, v) = (p.batch, p.regions, p.hidden, p.vocab);
-    let DecoderGrads { regions: mut dregions, h0: mut dh0, c0: mut dc0, .. } = grads;
-    let mut weight_grads = [
-        grads.weight_ih,
-        grads.weight_hh,
-        grads.bias_ih,
-        grads.bias_hh,
-        grads.gate_weight,
-        grads.gate_bias,
-        grads.out_weight,
-        grads.out_bias,
-        grads.embed,
-    ];
+    let DecoderGrads { regions: mut dregions, h0: mut dh0, c0: mut dc0, weights: mut weight_grads } = grads;
     let zeroed = |g: &Option<&mut [T]>| g.as_ref().map(|g| vec![T::ZERO; g.len()]);
-    let mut scratch: Vec<[Option<Vec<T>>; 9]> =
-        groups[1..].iter().map(|_| std::array::from_fn(|k| zeroed(&weight_grads[k]))).collect();
+    let mut scratch: Vec<DecoderWeights<Option<Vec<T>>>> =
+        groups[1..].iter().map(|_| weight_grads.as_mut().map(|g| zeroed(g))).collect();
     {
-        let first = weight_grads.each_mut().map(|g| g.as_deref_mut());
-        let others = scratch.iter_mut().map(|sc| sc.each_mut().map(|g| g.as_deref_mut()));
+        let first = weight_grads.as_mut().map(|g| g.as_deref_mut());
+        let others = scratch.iter_mut().map(|sc| sc.as_mut().map(|g| g.as_deref_mut()));
         let mut jobs: Vec<Job<'_, T>> = groups
             .iter()
             .zip(std::iter::once(first).chain(others))
-            .map(
-                |(g, [weight_ih, weight_hh, bias_ih, bias_hh, gate_weight, gate_bias, out_weight, out_bias, embed])| {
-                    let n = g.images.len();
-                    let rows = |all: &[T], width| group_rows(all, &g.images, b, width);
-                    Job {
-                        group: g,
-                        dout: GroupGrads {
-                            h: rows(dout.h, d),
-                            c: rows(dout.c, d),
-                            alpha: rows(dout.alpha, s),
-                            context: rows(dout.context, d),
-                            gate: if p.gate { rows(dout.gate, d) } else { Vec::new() },
-                            logits: rows(dout.logits, v),
-                        },
-                        grads: DecoderGrads {
-                            regions: split_rows(&mut dregions, n * s * d),
-                            h0: split_rows(&mut dh0, n * d),
-                            c0: split_rows(&mut dc0, n * d),
-                            weight_ih,
-                            weight_hh,
-                            bias_ih,
-                            bias_hh,
-                            gate_weight,
-                            gate_bias,
-                            out_weight,
-                            out_bias,
-                            embed,
-                        },
-                    }
-                },
-            )
+            .map(|(g, weights)| {
+                let n = g.images.len();
+                let rows = |all: &[T], width| group_rows(all, &g.images, b, width);
+                Job {
+                    group: g,
+                    dout: GroupGrads {
+                        h: rows(dout.h, d),
+                        c: rows(dout.c, d),
+                        alpha: rows(dout.alpha, s),
+                        context: rows(dout.context, d),
+                        gate: if p.gate { rows(dout.gate, d) } else { Vec::new() },
+                        logits: rows(dout.logits, v),
+                    },
+                    grads: DecoderGrads {
+                        regions: split_rows(&mut dregions, n * s * d),
+                        h0: split_rows(&mut dh0, n * d),
+                        c0: split_rows(&mut dc0, n * d),
+                        weights,
+                    },
+                }
+            })
             .collect();
         side_by_side(&mut jobs, par, |job| {
             let (g, o) = (job.group, &job.dout);
@@ -202,10 +179,11 @@ pub fn decoder_batch_backward<T: Float>(
             decoder_backward(grads, &dout, &g.acts, &regions[images], &g.words, w, &g.p, Par::Seq);
         });
     }
-    for group in &scratch {
-        for (total, part) in weight_grads.iter_mut().zip(group) {
+    let mut totals = weight_grads.list();
+    for group in scratch {
+        for (total, part) in totals.iter_mut().zip(group.list()) {
             if let (Some(total), Some(part)) = (total, part) {
-                crate::elementwise::accumulate(total, part);
+                crate::elementwise::accumulate(total, &part);
             }
         }
     }

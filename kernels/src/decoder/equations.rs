@@ -1,15 +1,22 @@
-//! The decoder's equations that are not a kernel of their own, each written once and
-//! called by both decoder kernels: the teacher-forced one (`decoder/mod.rs`) and the
-//! one-word step (`step.rs`). With d the hidden size and d_e the embedding size:
-//!   eqs. 2–3  alpha, a = attention(regions, h_{t−1})      `attention::attention_forward`
-//!   eq. 5     g = σ(h_{t−1} W_gᵀ + b_g), ctx = g ⊙ a      [`gate_forward`], [`gate_backward`]
-//!             x = [ctx ; E(y_{t−1})]                     [`lstm_input_context`], [`lstm_input_words`]
-//!             the LSTM cell's gates on z = x W_ihᵀ + h W_hhᵀ + b   `lstm::lstm_pointwise_forward`
-//!             logits = h_t W_outᵀ + b_out                `linear::linear_forward`
-//! (eq. 1, the projection, and eq. 4, the loss, are tape ops of their own.) The two
-//! kernels differ only in how they group the matrix products around these: the step
-//! makes each for the B rows of one word, the teacher-forced kernel makes every product
-//! off the recurrence once for all T·B rows.
+//! The reason decoder's equations (Chen et al., eqs. 1–5), written here once: every
+//! other decoder file points to this list. X is the encoder's [B, S, f] features, d the
+//! hidden size, d_e the embedding size, V the vocabulary, y_{t−1} the word fed at step t.
+//!   eq. 1     x = X W_projᵀ (no bias)                              [B, S, d]  a tape op
+//!             h_0 = init_h(mean_s X), c_0 = init_c(mean_s X)          [B, d]     or zeros (`InitState`)
+//!   eqs. 2–3  alpha_t = softmax_s(x · h_{t−1} / √d)                    [B, S]
+//!             a_t = Σ_s alpha_t,s x_s                                 [B, d]     `attention::attention_forward`
+//!   eq. 5     g_t = σ(h_{t−1} W_gᵀ + b_g), ctx_t = g_t ⊙ a_t           [B, d]     [`gate_forward`], [`gate_backward`]
+//!             (gate off: ctx_t = a_t)
+//!             x_t = [ctx_t ; E(y_{t−1})]                              [B, d + d_e]  [`lstm_input_context`], [`lstm_input_words`]
+//!             z_t = x_t W_ihᵀ + b_ih + h_{t−1} W_hhᵀ + b_hh            [B, 4d]
+//!             (h_t, c_t) = the LSTM cell's gates of z_t                [B, d]     `lstm::lstm_pointwise_forward`
+//!             logits_t = h_t W_outᵀ + b_out                           [B, V]     `linear::linear_forward`
+//!   eq. 4     loss = Σ_t −log softmax(logits_t)[y_t]                            a tape op (cross-entropy)
+//! The functions here are the equations that are not a kernel of their own, called by
+//! both decoder kernels: the teacher-forced one (`decoder/mod.rs`) and the one-word step
+//! (`step.rs`). The two differ only in how they group the matrix products around them:
+//! the step makes each for the B rows of one word, the teacher-forced kernel makes every
+//! product off the recurrence once for all T·B rows.
 
 use crate::activation::sigmoid;
 use crate::elementwise::mul_forward;

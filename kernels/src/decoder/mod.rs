@@ -1,13 +1,8 @@
-//! The reason decoder of Chen et al. run teacher-forced over a whole sentence: T steps
-//! of attention, the optional input gate, the LSTM cell and the output layer as one
-//! forward and one backward, with every buffer time-major (`[T, B, ·]`), as llm.c lays
-//! out a whole model. Step t, with d the hidden size and d_e the embedding size:
-//!   alpha_t, a_t = attention(regions, h_{t−1})                    [B, S], [B, d]
-//!   g_t   = σ(h_{t−1} W_gᵀ + b_g)   (gate on; else g_t = 1)        [B, d]
-//!   x_t   = [g_t ⊙ a_t ; E(y_{t−1})]                             [B, d + d_e]
-//!   z_t   = x_t W_ihᵀ + b_ih + h_{t−1} W_hhᵀ + b_hh                [B, 4d]
-//!   (h_t, c_t) = LSTM gates of z_t (lstm.rs)
-//!   logits_t = h_t W_outᵀ + b_out                                  [B, V]
+//! The reason decoder run teacher-forced over a whole sentence: the T steps of the
+//! equations in equations.rs (attention, the optional gate, the LSTM cell, the output
+//! layer) as one forward and one backward, with every buffer time-major (`[T, B, ·]`),
+//! as llm.c lays out a whole model.
+//!
 //! Only the recurrence runs step by step. Everything else is one matrix product over all
 //! T·B rows: the embeddings' share of z (E W_ih[:, d:]ᵀ) before the loop, the logits
 //! after it, and in backward every weight gradient (dW = Σ_t dz_tᵀ x_t as one product with
@@ -15,13 +10,9 @@
 //! products are [B, d]·[d, 4d] (ctx and h into z, and back) and [B, d]·[d, d] (the gate).
 //!
 //! A batch runs as fixed groups of images side by side (batch.rs); this file is one
-//! group's forward and backward.
-//!
-//! Attention, the gate, the LSTM's input and its gates are the functions the one-word
-//! step calls too (equations.rs); only the products around them are grouped otherwise.
-//! It computes what the op-by-op reference decoder computes
-//! (src/models/decoder/reference.rs), only in another order of summation; the tests
-//! hold the two together, and the finite-difference check below runs through this one.
+//! group's forward and backward. It computes what the op-by-op reference decoder
+//! computes (src/models/decoder/reference.rs), only in another order of summation; the
+//! tests hold the two together, and the finite-difference check below runs through this one.
 
 pub mod batch;
 pub mod equations;
@@ -60,10 +51,13 @@ impl DecoderParams {
     }
 }
 
-/// The decoder's weights, PyTorch's layouts and names (`decoder.lstm.weight_ih`, …):
-/// slices for the kernels (`DecoderWeights<&[T]>`), tape values for the ops that call
-/// them (`DecoderWeights<Var>`), one bundle for both.
-#[derive(Clone, Copy, Debug)]
+/// The decoder's weights, PyTorch's layouts and names (`decoder.lstm.weight_ih`, …), as
+/// one bundle for every use: slices for the kernels (`DecoderWeights<&[T]>`), their
+/// gradients (`DecoderWeights<Option<&mut [T]>>`, in `DecoderGrads`), tape values and
+/// the tape op's input slots (`DecoderWeights<Var>`, `DecoderWeights<usize>`), names
+/// and shapes ([`DecoderWeights::names`], [`DecoderParams::weight_shapes`]). A weight
+/// added here and to [`DecoderWeights::list`] reaches all of them.
+#[derive(Clone, Copy, Debug, Default)]
 pub struct DecoderWeights<W> {
     pub weight_ih: W,         // [4d, d + d_e]
     pub weight_hh: W,         // [4d, d]
@@ -76,23 +70,93 @@ pub struct DecoderWeights<W> {
     /// The LSTM's, the gate's and the output layer's weights are stored transposed,
     /// `[in, out]` (decoding's copies, which the step reads faster at a few rows;
     /// linear.rs); the embedding never is. The teacher-forced kernel reads PyTorch's
-    /// layouts only.
+    /// layouts only, and gradients are always in them.
     pub transposed: bool,
 }
 
-impl<W: Copy> DecoderWeights<W> {
-    /// The same bundle with every weight mapped by `f` (tape values to slices).
-    pub fn map<U>(&self, mut f: impl FnMut(W) -> U) -> DecoderWeights<U> {
+impl<W> DecoderWeights<W> {
+    /// The same bundle with every weight mapped by `f`, in the order of [`Self::list`].
+    pub fn map<U>(self, mut f: impl FnMut(W) -> U) -> DecoderWeights<U> {
+        let (gate, transposed) = (self.gate.is_some(), self.transposed);
+        DecoderWeights::from_list(self.list().into_iter().map(&mut f), gate, transposed)
+    }
+
+    /// The weights in their one order: the LSTM's four, the output layer's two, the
+    /// embedding, then the gate's two when it is on (the tape op's input slots follow it).
+    pub fn list(self) -> Vec<W> {
+        let mut list = vec![
+            self.weight_ih,
+            self.weight_hh,
+            self.bias_ih,
+            self.bias_hh,
+            self.out_weight,
+            self.out_bias,
+            self.embed,
+        ];
+        if let Some((w, b)) = self.gate {
+            list.extend([w, b]);
+        }
+        list
+    }
+
+    /// The bundle from its weights in the order of [`Self::list`]; panics on too few.
+    pub fn from_list(items: impl IntoIterator<Item = W>, gate: bool, transposed: bool) -> Self {
+        let mut it = items.into_iter();
+        let mut next = || it.next().expect("decoder weights: fewer than the bundle holds");
+        let (weight_ih, weight_hh, bias_ih, bias_hh) = (next(), next(), next(), next());
+        let (out_weight, out_bias, embed) = (next(), next(), next());
+        let gate = gate.then(|| (next(), next()));
+        DecoderWeights { weight_ih, weight_hh, bias_ih, bias_hh, gate, out_weight, out_bias, embed, transposed }
+    }
+
+    /// Every weight by reference (to reborrow a bundle of gradient buffers).
+    pub fn as_mut(&mut self) -> DecoderWeights<&mut W> {
+        let gate = self.gate.as_mut().map(|(w, b)| (w, b));
         DecoderWeights {
-            weight_ih: f(self.weight_ih),
-            weight_hh: f(self.weight_hh),
-            bias_ih: f(self.bias_ih),
-            bias_hh: f(self.bias_hh),
-            gate: self.gate.map(|(w, b)| (f(w), f(b))),
-            out_weight: f(self.out_weight),
-            out_bias: f(self.out_bias),
-            embed: f(self.embed),
+            weight_ih: &mut self.weight_ih,
+            weight_hh: &mut self.weight_hh,
+            bias_ih: &mut self.bias_ih,
+            bias_hh: &mut self.bias_hh,
+            gate,
+            out_weight: &mut self.out_weight,
+            out_bias: &mut self.out_bias,
+            embed: &mut self.embed,
             transposed: self.transposed,
+        }
+    }
+}
+
+impl DecoderWeights<&'static str> {
+    /// Each weight's PyTorch name under the decoder's prefix.
+    pub fn names(gate: bool) -> Self {
+        DecoderWeights {
+            weight_ih: "lstm.weight_ih",
+            weight_hh: "lstm.weight_hh",
+            bias_ih: "lstm.bias_ih",
+            bias_hh: "lstm.bias_hh",
+            gate: gate.then_some(("gate.weight", "gate.bias")),
+            out_weight: "out.weight",
+            out_bias: "out.bias",
+            embed: "embed.weight",
+            transposed: false,
+        }
+    }
+}
+
+impl DecoderParams {
+    /// Each weight's shape in PyTorch's layout.
+    pub fn weight_shapes(&self) -> DecoderWeights<Vec<usize>> {
+        let (d, v) = (self.hidden, self.vocab);
+        DecoderWeights {
+            weight_ih: vec![4 * d, self.input()],
+            weight_hh: vec![4 * d, d],
+            bias_ih: vec![4 * d],
+            bias_hh: vec![4 * d],
+            gate: self.gate.then(|| (vec![d, d], vec![d])),
+            out_weight: vec![v, d],
+            out_bias: vec![v],
+            embed: vec![v, self.embed],
+            transposed: false,
         }
     }
 }
@@ -117,15 +181,12 @@ fn check<T>(regions: &[T], h0: &[T], c0: &[T], words: &[usize], w: &DecoderWeigh
     assert!(h0.len() == b * d && c0.len() == b * d, "decoder: h_0 or c_0 is not [B, d]");
     assert_eq!(words.len(), p.steps * b, "decoder: words are not [T, B]");
     assert!(words.iter().all(|&y| y < v), "decoder: a word index is outside the vocabulary");
-    assert_eq!(w.weight_ih.len(), 4 * d * p.input(), "decoder: weight_ih is not [4d, d + d_e]");
-    assert_eq!(w.weight_hh.len(), 4 * d * d, "decoder: weight_hh is not [4d, d]");
-    assert!(w.bias_ih.len() == 4 * d && w.bias_hh.len() == 4 * d, "decoder: an LSTM bias is not [4d]");
     assert!(!w.transposed, "decoder: the teacher-forced kernel reads PyTorch's layouts");
     assert_eq!(w.gate.is_some(), p.gate, "decoder: gate weights present iff the gate is on");
-    assert_eq!(w.gate.map_or(d * d, |g| g.0.len()), d * d, "decoder: gate weight is not [d, d]");
-    assert_eq!(w.gate.map_or(d, |g| g.1.len()), d, "decoder: gate bias is not [d]");
-    assert!(w.out_weight.len() == v * d && w.out_bias.len() == v, "decoder: output layer is not [V, d], [V]");
-    assert_eq!(w.embed.len(), v * p.embed, "decoder: embedding is not [V, d_e]");
+    let names = DecoderWeights::names(p.gate).list();
+    for ((name, shape), weight) in names.into_iter().zip(p.weight_shapes().list()).zip(w.list()) {
+        assert_eq!(weight.len(), shape.iter().product::<usize>(), "decoder: {name} is not {shape:?}");
+    }
 }
 
 /// Teacher-forced forward over T steps. `words[t·B + b]` is the word fed to image b at
@@ -234,18 +295,11 @@ fn transposed<T: Float>(m: &[T], rows: usize, cols: usize) -> Vec<T> {
 /// The gradients backward produces, each accumulated (`+=`), each optional.
 #[derive(Default)]
 pub struct DecoderGrads<'a, T> {
-    pub regions: Option<&'a mut [T]>,     // [B, S, d]
-    pub h0: Option<&'a mut [T]>,          // [B, d]
-    pub c0: Option<&'a mut [T]>,          // [B, d]
-    pub weight_ih: Option<&'a mut [T]>,   // [4d, d + d_e]
-    pub weight_hh: Option<&'a mut [T]>,   // [4d, d]
-    pub bias_ih: Option<&'a mut [T]>,     // [4d]
-    pub bias_hh: Option<&'a mut [T]>,     // [4d]
-    pub gate_weight: Option<&'a mut [T]>, // [d, d]
-    pub gate_bias: Option<&'a mut [T]>,   // [d]
-    pub out_weight: Option<&'a mut [T]>,  // [V, d]
-    pub out_bias: Option<&'a mut [T]>,    // [V]
-    pub embed: Option<&'a mut [T]>,       // [V, d_e]
+    pub regions: Option<&'a mut [T]>, // [B, S, d]
+    pub h0: Option<&'a mut [T]>,      // [B, d]
+    pub c0: Option<&'a mut [T]>,      // [B, d]
+    /// Each weight's, in PyTorch's layout (`gate` is Some iff the gate is on).
+    pub weights: DecoderWeights<Option<&'a mut [T]>>,
 }
 
 /// The gradients arriving at the forward's outputs, dense and time-major; a caller
@@ -368,7 +422,7 @@ pub fn decoder_backward<T: Float>(
     };
     add(grads.h0.take(), &dh_next);
     add(grads.c0.take(), &dc_next);
-    weight_gradients(grads, &dz_all, &dzg_all, dout.logits, acts, words, w, p, par);
+    weight_gradients(grads.weights, &dz_all, &dzg_all, dout.logits, acts, words, w, p, par);
 }
 
 /// Every weight gradient of the sentence, as products over all T·B rows (see
@@ -376,7 +430,7 @@ pub fn decoder_backward<T: Float>(
 /// (their outputs are disjoint; each product runs with Par::Seq, so the bits do not
 /// depend on the thread count).
 fn weight_gradients<T: Float>(
-    grads: DecoderGrads<'_, T>,
+    grads: DecoderWeights<Option<&mut [T]>>,
     dz_all: &[T],  // [T·B, 4d] at the LSTM's pre-activations
     dzg_all: &[T], // [T·B, d] at the gate's pre-activation (empty with the gate off)
     dlogits: &[T], // [T·B, V]
@@ -399,18 +453,8 @@ fn weight_gradients<T: Float>(
         }
     };
     let dz = MatView::new(dz_all, n, 4 * d);
-    let DecoderGrads {
-        weight_ih,
-        weight_hh,
-        bias_ih,
-        bias_hh,
-        gate_weight,
-        gate_bias,
-        out_weight,
-        out_bias,
-        embed,
-        ..
-    } = grads;
+    let DecoderWeights { weight_ih, weight_hh, bias_ih, bias_hh, gate, out_weight, out_bias, embed, .. } = grads;
+    let (gate_weight, gate_bias) = gate.unwrap_or((None, None));
     let input_side = |_: Par| {
         if let Some(dw) = weight_ih {
             gemm(dw, true, dz.t(), MatView::new(&acts.x, n, xw), T::ONE, Par::Seq);
@@ -476,29 +520,18 @@ mod tests {
     fn backward_matches_finite_differences() {
         for gate in [true, false] {
             let p = DecoderParams { batch: 3, regions: 4, hidden: 3, embed: 2, vocab: 5, steps: 3, gate };
-            let (b, d, v, xw) = (p.batch, p.hidden, p.vocab, p.input());
+            let (b, d, v) = (p.batch, p.hidden, p.vocab);
             let words = [0, 1, 4, 2, 2, 3, 1, 0, 4];
-            let mut sizes = vec![b * p.regions * d, b * d, b * d, 4 * d * xw, 4 * d * d, 4 * d, 4 * d];
-            sizes.extend(if gate { vec![d * d, d] } else { vec![0, 0] });
-            sizes.extend([v * d, v, v * p.embed]);
+            let mut sizes = vec![b * p.regions * d, b * d, b * d];
+            sizes.extend(p.weight_shapes().list().iter().map(|shape| shape.iter().product::<usize>()));
             let inputs: Vec<Vec<f64>> =
                 sizes.iter().enumerate().map(|(k, &n)| random_f64(100 + k as u64, n, -1.0, 1.0)).collect();
             fn weights(x: &[Vec<f64>], gate: bool) -> DecoderWeights<&[f64]> {
-                DecoderWeights {
-                    weight_ih: &x[3],
-                    weight_hh: &x[4],
-                    bias_ih: &x[5],
-                    bias_hh: &x[6],
-                    gate: gate.then_some((&x[7][..], &x[8][..])),
-                    out_weight: &x[9],
-                    out_bias: &x[10],
-                    embed: &x[11],
-                    transposed: false,
-                }
+                DecoderWeights::from_list(x[3..].iter().map(|w| &w[..]), gate, false)
             }
             let forward =
                 |x: &[Vec<f64>]| decoder_batch_forward(&x[0], &x[1], &x[2], &words, &weights(x, gate), &p, Par::Seq);
-            let wrt: Vec<usize> = (0..12).filter(|&k| gate || !(7..=8).contains(&k)).collect();
+            let wrt: Vec<usize> = (0..inputs.len()).collect();
             check_gradients(
                 &format!("decoder (gate {gate})"),
                 &inputs,
@@ -512,24 +545,12 @@ mod tests {
                     let (alpha, rest) = rest.split_at(n * p.regions);
                     let (context, dgate) = rest.split_at(n * d);
                     let dout = DecoderOutputGrads { h, c, alpha, context, gate: dgate, logits };
-                    let [regions, h0, c0, weight_ih, weight_hh, bias_ih, bias_hh, gate_weight, gate_bias, out_weight, out_bias, embed] =
-                        g
-                    else {
-                        unreachable!()
-                    };
+                    let [regions, h0, c0, rest @ ..] = g else { unreachable!() };
                     let grads = DecoderGrads {
                         regions: Some(regions),
                         h0: Some(h0),
                         c0: Some(c0),
-                        weight_ih: Some(weight_ih),
-                        weight_hh: Some(weight_hh),
-                        bias_ih: Some(bias_ih),
-                        bias_hh: Some(bias_hh),
-                        gate_weight: gate.then_some(gate_weight),
-                        gate_bias: gate.then_some(gate_bias),
-                        out_weight: Some(out_weight),
-                        out_bias: Some(out_bias),
-                        embed: Some(embed),
+                        weights: DecoderWeights::from_list(rest.iter_mut().map(|g| Some(&mut g[..])), gate, false),
                     };
                     decoder_batch_backward(grads, &dout, &forward(x), &x[0], &weights(x, gate), &p, Par::Seq);
                 },

@@ -1,18 +1,11 @@
 //! One word of decoding for a batch of rows (the images of a greedy batch, or the
-//! hypotheses of a beam) as one kernel: the step every decoding runs, writing every
-//! intermediate value a reader may ask for (h, c, the attention map, the gate, the
-//! context, the logits). Row b, with d the hidden size and d_e the embedding size:
-//!   alpha_b, a_b = attention(regions_b, h_b)          [S], [d]    eqs. 2–3 (attention.rs)
-//!   g_b   = σ(h_b W_gᵀ + b_g)   (gate on; else none)  [d]         eq. 5 (equations.rs)
-//!   ctx_b = g_b ⊙ a_b           (gate off: a_b)       [d]
-//!   x_b   = [ctx_b ; E(y_b)]                          [d + d_e]   (equations.rs)
-//!   (h'_b, c'_b) = LSTMCell(x_b, (h_b, c_b))          [d], [d]    (lstm.rs)
-//!   logits_b = h'_b W_outᵀ + b_out                    [V]         (linear.rs)
-//! The op-by-op decoder (src/models/decoder/reference.rs) computes the same values with
-//! one tape op per line, bit for bit; the tests hold them together. With
-//! `shared_regions` every row attends over the one image in `regions` ([1, S, d]):
-//! beam search's hypotheses need no copies of it. [`Attend`] replaces the attention for
-//! the audit's interventions.
+//! hypotheses of a beam) as one kernel: one step of the equations in equations.rs,
+//! writing every intermediate value a reader may ask for (h, c, the attention map, the
+//! gate, the context, the logits). The op-by-op decoder (src/models/decoder/reference.rs)
+//! computes the same values with a tape op for each product and activation, bit for
+//! bit; the tests hold them together. With `shared_regions` every row attends over the
+//! one image in `regions` ([1, S, d]): beam search's hypotheses need no copies of it.
+//! [`Attend`] replaces the attention for the audit's interventions.
 
 use super::equations::{gate_forward, lstm_input_context, lstm_input_words};
 use super::DecoderWeights;
@@ -39,18 +32,55 @@ pub struct StepParams {
 }
 
 /// What a step attends with: the model's attention (eqs. 2–3), or an intervention in
-/// its place, which the gate and the LSTM then read as they would the model's.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum Attend<'a> {
-    #[default]
+/// its place, which the gate and the LSTM then read as they would the model's. `P`
+/// names the permutation: π itself here (`Attend<&[usize]>`), its seed above the
+/// kernels (src/models/decoder, which draws π from it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Attend<P> {
     Model,
     /// alpha = 1/S over every region: the context is the mean region.
     Uniform,
-    /// The model's alpha moved by the permutation π of the S regions: alpha'_s =
-    /// alpha_{π(s)}, and the context is Σ_s alpha'_s x_s (summed in order of s).
-    Permuted(&'a [usize]),
+    /// The model's alpha moved by a permutation π of the S regions:
+    /// alpha'_s = alpha_{π(s)}, and the context is Σ_s alpha'_s x_s
+    /// ([`permuted_attention`]).
+    Permuted(P),
     /// The context the LSTM reads (after the gate) is zero.
     ZeroContext,
+}
+
+impl<P> Default for Attend<P> {
+    fn default() -> Self {
+        Attend::Model
+    }
+}
+
+impl<P> Attend<P> {
+    /// The same attention with the permutation's name mapped by `f`.
+    pub fn with_permutation<Q>(self, f: impl FnOnce(P) -> Q) -> Attend<Q> {
+        match self {
+            Attend::Model => Attend::Model,
+            Attend::Uniform => Attend::Uniform,
+            Attend::Permuted(p) => Attend::Permuted(f(p)),
+            Attend::ZeroContext => Attend::ZeroContext,
+        }
+    }
+}
+
+/// One row of the permuted intervention: alpha [S] (the model's, overwritten with
+/// alpha'_s = alpha_{π(s)}) and the context a [d] = Σ_s alpha'_s x_s over the image's
+/// regions x [S, d], summed in order of s.
+pub fn permuted_attention<T: Float>(a: &mut [T], alpha: &mut [T], image: &[T], pi: &[usize]) {
+    assert_eq!(pi.len(), alpha.len(), "permuted attention: the permutation is not of the {} regions", alpha.len());
+    let model = alpha.to_vec();
+    for (moved, &from) in alpha.iter_mut().zip(pi) {
+        *moved = model[from];
+    }
+    a.fill(T::ZERO);
+    for (&weight, x_s) in alpha.iter().zip(image.chunks_exact(a.len())) {
+        for (ctx, &v) in a.iter_mut().zip(x_s) {
+            *ctx += weight * v;
+        }
+    }
 }
 
 /// What one step writes, every element.
@@ -72,7 +102,7 @@ pub fn decoder_step_forward<T: Float>(
     words: &[usize],
     w: &DecoderWeights<&[T]>,
     p: &StepParams,
-    attend: Attend<'_>,
+    attend: Attend<&[usize]>,
     par: Par,
 ) {
     let (b, s, d, de) = (p.batch, p.regions, p.hidden, p.embed);
@@ -94,7 +124,7 @@ pub fn decoder_step_forward<T: Float>(
         let weight_t = if w.transposed { MatView::new(gw, d, d) } else { MatView::new(gw, d, d).t() };
         gate_forward(g, out.context, &attended, h, weight_t, gb, par);
     }
-    if attend == Attend::ZeroContext {
+    if matches!(attend, Attend::ZeroContext) {
         out.context.fill(T::ZERO);
     }
     // x = [ctx ; E(y)], (h', c') = LSTMCell(x, (h, c)), then the logits.
@@ -109,10 +139,17 @@ pub fn decoder_step_forward<T: Float>(
 }
 
 /// alpha [B, S] and the attended context a [B, d] of every row, as `attend` says.
-fn attend_rows<T: Float>(a: &mut [T], alpha: &mut [T], regions: &[T], h: &[T], p: &StepParams, attend: Attend<'_>) {
+fn attend_rows<T: Float>(
+    a: &mut [T],
+    alpha: &mut [T],
+    regions: &[T],
+    h: &[T],
+    p: &StepParams,
+    attend: Attend<&[usize]>,
+) {
     let (b, s, d) = (p.batch, p.regions, p.hidden);
     let image = |r: usize| if p.shared_regions { &regions[..s * d] } else { &regions[r * s * d..(r + 1) * s * d] };
-    if attend == Attend::Uniform {
+    if matches!(attend, Attend::Uniform) {
         alpha.fill(T::ONE / T::from_usize(s));
         let mean = MeanAxisParams { outer: 1, axis: s, inner: d };
         for (r, a_r) in a.chunks_exact_mut(d).enumerate() {
@@ -129,17 +166,7 @@ fn attend_rows<T: Float>(a: &mut [T], alpha: &mut [T], regions: &[T], h: &[T], p
         attention_forward(a, alpha, regions, h, &AttentionParams { batch: b, regions: s, dim: d });
     }
     let Attend::Permuted(pi) = attend else { return };
-    assert_eq!(pi.len(), s, "decoder step: the permutation is not of the {s} regions");
     for (r, (a_r, alpha_r)) in a.chunks_exact_mut(d).zip(alpha.chunks_exact_mut(s)).enumerate() {
-        let model = alpha_r.to_vec();
-        for (moved, &from) in alpha_r.iter_mut().zip(pi) {
-            *moved = model[from];
-        }
-        a_r.fill(T::ZERO);
-        for (&weight, x_q) in alpha_r.iter().zip(image(r).chunks_exact(d)) {
-            for (ctx, &v) in a_r.iter_mut().zip(x_q) {
-                *ctx += weight * v;
-            }
-        }
+        permuted_attention(a_r, alpha_r, image(r), pi);
     }
 }

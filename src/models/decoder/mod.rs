@@ -1,13 +1,7 @@
 //! The reason decoder of Chen et al. (eqs. 1–5): an LSTM that writes the reasons word
-//! by word, attending over the image regions at every step.
-//!
-//!   x    = X W_projᵀ                                   [B, S, d]   (eq. 1, no bias)
-//!   h_0  = init_h(mean_s X),  c_0 = init_c(mean_s X)   [B, d]   (or zeros, see InitState)
-//!   A_t  = softmax_s(x · h_{t−1} / √d)                 [B, S]      (eq. 2)
-//!   ctx_t = Σ_s A_t,s x_s                               [B, d]      (eq. 3)
-//!   ctx_t ← σ(W_g h_{t−1} + b_g) ⊙ ctx_t               (optional gate, eq. 5)
-//!   (h_t, c_t) = LSTMCell([ctx_t ; E(y_{t−1})], (h_{t−1}, c_{t−1}))
-//!   logits_t = W_out h_t + b_out                        [B, V]
+//! by word, attending over the image regions at every step. Its equations are written
+//! once, in kernels/src/decoder/equations.rs; this file builds the layers, starts the
+//! state (eq. 1 and h_0, c_0) and runs a step or a whole sentence.
 //!
 //! Parameters live under `decoder.`: `proj`, `init_h`, `init_c`, `embed`, `lstm`,
 //! `gate` (when enabled), `out`, with PyTorch's layouts.
@@ -19,7 +13,6 @@ use crate::params::ParamStore;
 use crate::rng::Rng;
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
-use ria_kernels::decoder::step::Attend as KernelAttend;
 pub use ria_kernels::decoder::DecoderWeights;
 use ria_kernels::Float;
 
@@ -68,34 +61,22 @@ pub struct Decoder {
 pub use crate::ops::decoder::DecoderStepVars as DecoderStep;
 
 /// What a decoding step attends with: the model's own attention, or an intervention that
-/// replaces it (for the audit: does the sentence change when the attention does?).
-/// Interventions compute on the values the tape holds and record no op, so they belong
-/// on inference tapes only.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum Attend {
-    #[default]
-    Model,
-    /// α = 1/S over every region: the context is the mean region.
-    Uniform,
-    /// The model's α moved to other regions by a fixed derangement π of the S regions
-    /// (Sattolo's shuffle seeded with `seed`, the same for every image and step):
-    /// α'_s = α_{π(s)}, and the context is Σ_s α'_s x_s.
-    Permuted { seed: u64 },
-    /// The context the LSTM reads (after the gate) is zero.
-    ZeroContext,
-}
+/// replaces it (for the audit: does the sentence change when the attention does?). The
+/// kernels' type (its variants' math is written there), with a permutation named by its
+/// seed: `Permuted(seed)` moves α by the fixed derangement [`derangement`]`(seed, S)`,
+/// the same for every image and step. Interventions compute on the values the tape
+/// holds and record no op, so they belong on inference tapes only.
+pub type Attend = ria_kernels::decoder::step::Attend<u64>;
 
-impl Attend {
-    /// A permutation of 0..n without fixed points (n > 1): Sattolo's algorithm.
-    pub fn derangement(seed: u64, n: usize) -> Vec<usize> {
-        let mut p: Vec<usize> = (0..n).collect();
-        let mut rng = Rng::new(seed);
-        for i in (1..n).rev() {
-            let j = rng.range(0, i - 1);
-            p.swap(i, j);
-        }
-        p
+/// A permutation of 0..n without fixed points (n > 1): Sattolo's algorithm, seeded.
+pub fn derangement(seed: u64, n: usize) -> Vec<usize> {
+    let mut p: Vec<usize> = (0..n).collect();
+    let mut rng = Rng::new(seed);
+    for i in (1..n).rev() {
+        let j = rng.range(0, i - 1);
+        p.swap(i, j);
     }
+    p
 }
 
 /// The decoder's state between steps.
@@ -194,16 +175,11 @@ impl Decoder {
         weights: &DecoderWeights<Var>,
         attend: Attend,
     ) -> DecoderStep {
-        let permutation;
-        let attend = match attend {
-            Attend::Model => KernelAttend::Model,
-            Attend::Uniform => KernelAttend::Uniform,
-            Attend::Permuted { seed } => {
-                permutation = Attend::derangement(seed, tape.shape(state.regions).dim(1));
-                KernelAttend::Permuted(&permutation)
-            }
-            Attend::ZeroContext => KernelAttend::ZeroContext,
+        let permutation = match attend {
+            Attend::Permuted(seed) => derangement(seed, tape.shape(state.regions).dim(1)),
+            _ => Vec::new(),
         };
+        let attend = attend.with_permutation(|_| &permutation[..]);
         let step = tape.decoder_step(state.regions, state.h, state.c, previous, weights, attend);
         state.h = step.h;
         state.c = step.c;

@@ -2,17 +2,20 @@
 //! sigmoid, mul, embedding, concat, the LSTM cell and linear), each over a kernel with a
 //! naive reference of its own: the reference the two decoder kernels are tested
 //! against, as each optimized kernel has a naive one beside it. The permuted-attention
-//! intervention is computed on the values themselves (inference tapes only). Nothing outside the tests and `ria gradcheck` runs it. On a recording tape its
-//! backward is that of the plain ops, so it also checks the kernels' gradients.
+//! intervention is computed on the values themselves, by the kernels' own
+//! `permuted_attention` (inference tapes only). Nothing outside the tests and
+//! `ria gradcheck` runs it. On a recording tape its backward is that of the plain ops,
+//! so it also checks the kernels' gradients.
 //!
 //! The one-word step (`Decoder::step`) gives these values bit for bit, interventions
 //! included; the teacher-forced kernel gives them up to the order of summation of the
 //! LSTM's products (tests/it/tape.rs, tests/it/decode.rs).
 
-use super::{Attend, Decoder, DecoderState, DecoderStep, DecoderWeights};
+use super::{derangement, Attend, Decoder, DecoderState, DecoderStep, DecoderWeights};
 use crate::ops::LstmCellVars;
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
+use ria_kernels::decoder::step::permuted_attention;
 use ria_kernels::Float;
 
 impl Decoder {
@@ -39,7 +42,7 @@ impl Decoder {
         if let Some(g) = gate {
             context = tape.mul(g, context);
         }
-        if attend == Attend::ZeroContext {
+        if matches!(attend, Attend::ZeroContext) {
             tape.release(context);
             context = tape.input(Tensor::zeros([previous.len(), self.cfg.hidden]));
         }
@@ -71,22 +74,16 @@ impl Decoder {
             }
             _ => tape.attention(state.regions, state.h),
         };
-        let Attend::Permuted { seed } = attend else { return (context, alpha) };
+        let Attend::Permuted(seed) = attend else { return (context, alpha) };
         assert!(!tape.is_recording(), "attention interventions are for inference tapes");
         let shape = tape.shape(state.regions).clone();
         let (b, s, d) = (shape.dim(0), shape.dim(1), shape.dim(2));
-        let pi = Attend::derangement(seed, s);
-        let (x, a) = (tape.data(state.regions), tape.data(alpha));
-        let mut permuted = vec![T::ZERO; b * s];
+        let pi = derangement(seed, s);
+        let mut permuted = tape.data(alpha).to_vec();
         let mut mixed = vec![T::ZERO; b * d];
-        for i in 0..b {
-            for r in 0..s {
-                let w = a[i * s + pi[r]];
-                permuted[i * s + r] = w;
-                for (c, &v) in mixed[i * d..(i + 1) * d].iter_mut().zip(&x[(i * s + r) * d..(i * s + r + 1) * d]) {
-                    *c += w * v;
-                }
-            }
+        let rows = mixed.chunks_exact_mut(d).zip(permuted.chunks_exact_mut(s));
+        for ((a_i, alpha_i), image) in rows.zip(tape.data(state.regions).chunks_exact(s * d)) {
+            permuted_attention(a_i, alpha_i, image, &pi);
         }
         tape.release(context);
         tape.release(alpha);
