@@ -24,14 +24,14 @@ impl Estimate {
 }
 
 impl Estimate {
-    /// "0.988 [0.972–0.995]", "0.500" without an interval, "–" without a value: the one
-    /// format of an estimate, `interval` dressing the bracket.
-    fn formatted(&self, interval: impl Fn(String) -> String) -> String {
+    /// "0.988 [0.972, 0.995]", "0.500" without an interval, "–" without a value: the one
+    /// format of an estimate, `dress` dressing the bracket.
+    fn formatted(&self, dress: impl Fn(String) -> String) -> String {
         if !self.value.is_finite() {
             return "–".into();
         }
         match self.ci95 {
-            Some([lo, hi]) => format!("{:.3} {}", self.value, interval(format!("[{lo:.3}–{hi:.3}]"))),
+            Some(ci) => format!("{:.3} {}", self.value, dress(interval(Some(ci)))),
             None => format!("{:.3}", self.value),
         }
     }
@@ -43,6 +43,12 @@ impl Estimate {
     pub fn html(&self) -> String {
         self.formatted(|i| format!("<small>{i}</small>"))
     }
+}
+
+/// An interval as text, "[0.120, 0.180]", or "–" when none was computed: the one format
+/// of every interval in the audit's text and HTML.
+pub fn interval(ci: Option<[f64; 2]>) -> String {
+    ci.map_or("–".into(), |[lo, hi]| format!("[{lo:.3}, {hi:.3}]"))
 }
 
 /// Writes an estimate as its three sibling keys.

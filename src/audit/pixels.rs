@@ -15,6 +15,7 @@
 //!   probability Π p(word) after removing the first n_i = round(i·S/K) cells of the
 //!   attention order or of a random order, i = 0 … K; the area under p against n_i / S.
 
+use super::estimate::interval;
 use super::methods::auc;
 use super::runs::{cell_edited_frames, run_variants, CellEdit, Run};
 use super::{AuditConfig, GeneratedReason};
@@ -75,6 +76,62 @@ pub struct DeletionFigures {
     pub random_auc_ci95: Option<[f64; 2]>,
     #[serde(serialize_with = "ordered_map")]
     pub per_reason: Vec<(String, DeletionReasonFigures)>,
+}
+
+impl PixelFigures {
+    /// The masking table: these (the attended cells') figures beside `random`'s, overall
+    /// with their intervals and per reason. A figure over no reason is "–", never 0.
+    pub fn table(&self, random: &PixelFigures) -> String {
+        let over = |v: f64, n: usize| if n > 0 && v.is_finite() { format!("{v:.3}") } else { "–".into() };
+        let row = |name: &str, m: &PixelReasonFigures, r: &PixelReasonFigures| {
+            format!(
+                "{:<30} {:>7} {:>10} {:>10} {:>11} {:>11}\n",
+                name,
+                m.count,
+                over(m.removed, m.count),
+                over(r.removed, r.count),
+                over(m.log_prob_drop, m.count),
+                over(r.log_prob_drop, r.count)
+            )
+        };
+        let all = |f: &PixelFigures| PixelReasonFigures {
+            count: f.count,
+            removed: f.removed,
+            log_prob_drop: f.log_prob_drop,
+        };
+        let mut s = format!(
+            "\n{:<30} {:>7} {:>10} {:>10} {:>11} {:>11}\n",
+            "masking cells", "reasons", "attended", "random", "lp drop att", "lp drop rnd"
+        );
+        s += &row("all (share removed)", &all(self), &all(random));
+        s += &format!(
+            "{:<30} {:>7} {:>10} {:>10}\n",
+            "  95 % intervals over frames",
+            "",
+            interval(self.removed_ci95),
+            interval(random.removed_ci95)
+        );
+        for ((name, m), (_, r)) in self.per_reason.iter().zip(&random.per_reason) {
+            s += &row(&format!("  {name}"), m, r);
+        }
+        s
+    }
+}
+
+impl DeletionFigures {
+    /// The deletion curves' areas, attention order against random order.
+    pub fn table(&self) -> String {
+        match self.count {
+            0 => "deletion curves: no reason was generated, none drawn\n".to_string(),
+            n => format!(
+                "deletion curves over {n} reasons: AUC attention order {:.3} {}, random order {:.3} {}\n",
+                self.attention_auc,
+                interval(self.attention_auc_ci95),
+                self.random_auc,
+                interval(self.random_auc_ci95)
+            ),
+        }
+    }
 }
 
 /// What the pixel interventions found for one generated reason.
@@ -166,6 +223,78 @@ fn plan(reason: &GeneratedReason, share: f64, seed: u64, image_index: usize, j: 
     Plan { attention_order, top, random_cells, random_order }
 }
 
+/// Where one reason's variants sit in the queues.
+struct Places {
+    /// In `Queue::removal` (and so in `PixelRuns::removed` and `blurred`).
+    masked: usize,
+    random: usize,
+    /// In `Queue::deletion`: the K points of each deletion curve after the first.
+    attention_deletion: std::ops::Range<usize>,
+    random_deletion: std::ops::Range<usize>,
+}
+
+/// Every reason's variants of a batch, queued to run in batches, and each reason's places.
+struct Queue {
+    /// Each reason's masked, then its random cells.
+    removal: Vec<CellEdit>,
+    /// Each reason's deletion curve in attention order, then in random order.
+    deletion: Vec<CellEdit>,
+    /// [frame][reason].
+    places: Vec<Vec<Places>>,
+}
+
+impl Queue {
+    fn of(plans: &[Vec<Plan>], counts: &[usize]) -> Queue {
+        let mut q = Queue { removal: Vec::new(), deletion: Vec::new(), places: Vec::new() };
+        for (b, ps) in plans.iter().enumerate() {
+            let mut frame = Vec::with_capacity(ps.len());
+            for p in ps {
+                let (masked, random) = (q.removal.len(), q.removal.len() + 1);
+                q.removal.push(CellEdit::removed(b, p.attention_order[..p.top].to_vec()));
+                q.removal.push(CellEdit::removed(b, p.random_cells.clone()));
+                let mut curve = |order: &[usize]| {
+                    let start = q.deletion.len();
+                    q.deletion.extend(counts.iter().map(|&n| CellEdit::removed(b, order[..n].to_vec())));
+                    start..q.deletion.len()
+                };
+                let attention_deletion = curve(&p.attention_order);
+                let random_deletion = curve(&p.random_order);
+                frame.push(Places { masked, random, attention_deletion, random_deletion });
+            }
+            q.places.push(frame);
+        }
+        q
+    }
+}
+
+/// The queues' runs, in queue order.
+struct PixelRuns {
+    removed: Vec<Run>,
+    blurred: Vec<Run>,
+    deleted: Vec<Run>,
+}
+
+/// The frames of a chunk of variants: their cells set to the frame's mean colour, or
+/// (with `blurs`, each frame's blurred copy) blurred.
+fn edited_frames(
+    frames: &Tensor<f32>,
+    grid: (usize, usize),
+    chunk: &[CellEdit],
+    blurs: Option<&[Vec<f32>]>,
+) -> Tensor<f32> {
+    let Some(blurs) = blurs else { return cell_edited_frames(frames, grid, chunk) };
+    let dims = frames.shape.dims().to_vec();
+    let len = frames.data.len() / dims[0];
+    let mut data = Vec::with_capacity(chunk.len() * len);
+    for e in chunk {
+        let region = super::imputation::cell_pixels(&e.cells, (dims[2], dims[3]), grid);
+        let frame = &frames.data[e.image * len..(e.image + 1) * len];
+        let op = super::operators::Operator::Blur;
+        data.extend(op.fill_with(frame, &blurs[e.image], &region, (dims[2], dims[3]), 0));
+    }
+    Tensor::from_vec([chunk.len(), dims[1], dims[2], dims[3]], data)
+}
+
 impl PixelTally {
     pub fn new(reasons: usize, cells: usize, deletion_steps: usize, share: f64) -> Self {
         let steps = deletion_steps.clamp(1, cells.max(1));
@@ -192,10 +321,10 @@ impl PixelTally {
         (1..=self.steps).map(|i| ((i * self.cells) as f64 / self.steps as f64).round() as usize).collect()
     }
 
-    // One function on purpose: the plans, the two batched runs and the tally read the
-    // variants back in the order they were queued; split, that order would cross calls.
     /// Runs every pixel intervention for the generated reasons of one batch of frames
-    /// ([B, 3, H, W], normalized; the first is frame `first` of the audited set).
+    /// ([B, 3, H, W], normalized; the first is frame `first` of the audited set): each
+    /// reason's plan, its variants queued (each reason keeps its own places in the
+    /// queues), the queues run in batches, then each reason tallied from its places.
     #[allow(clippy::too_many_arguments)]
     pub fn run(
         &mut self,
@@ -215,16 +344,11 @@ impl PixelTally {
                 rs.iter().enumerate().map(|(j, r)| plan(r, cfg.mask_share, cfg.seed, first + b, j)).collect()
             })
             .collect();
-        // Masked and random cells: decoded again and scored.
-        let mut removal = Vec::new();
-        for (b, ps) in plans.iter().enumerate() {
-            for p in ps {
-                removal.push(CellEdit::removed(b, p.attention_order[..p.top].to_vec()));
-                removal.push(CellEdit::removed(b, p.random_cells.clone()));
-            }
-        }
+        let counts = self.deletion_counts();
+        let queue = Queue::of(&plans, &counts);
         let grid = model.cfg.feature_size();
-        let run = |store: &mut ParamStore<f32>, variants: &[CellEdit], redecode: bool| {
+        let run = |store: &mut ParamStore<f32>, variants: &[CellEdit], redecode: bool, blurred: bool| {
+            let blurs = blurred.then(|| super::operators::blurred_frames(frames));
             run_variants(
                 model,
                 store,
@@ -232,93 +356,74 @@ impl PixelTally {
                 variants,
                 cfg.batch,
                 redecode,
-                |chunk| Ok(cell_edited_frames(frames, grid, chunk)),
+                |chunk| Ok(edited_frames(frames, grid, chunk, blurs.as_deref())),
                 |v| sentences[v.image].tokens.clone(),
             )
         };
-        let removed = run(store, &removal, true)?;
-        // The same cells blurred: decoded again and scored.
-        let (dims, len) = (frames.shape.dims().to_vec(), frames.data.len() / frames.shape.dims()[0]);
-        let blurs = super::operators::blurred_frames(frames);
-        let blurred = run_variants(
-            model,
-            store,
-            vocab,
-            &removal,
-            cfg.batch,
-            true,
-            |chunk| {
-                let mut data = Vec::with_capacity(chunk.len() * len);
-                for e in chunk {
-                    let region = super::imputation::cell_pixels(&e.cells, (dims[2], dims[3]), grid);
-                    let frame = &frames.data[e.image * len..(e.image + 1) * len];
-                    let op = super::operators::Operator::Blur;
-                    data.extend(op.fill_with(frame, &blurs[e.image], &region, (dims[2], dims[3]), 0));
-                }
-                Ok(Tensor::from_vec([chunk.len(), dims[1], dims[2], dims[3]], data))
-            },
-            |v| sentences[v.image].tokens.clone(),
-        )?;
-        // Deletion curves: scored only.
-        let counts = self.deletion_counts();
-        let mut deletion = Vec::new();
-        for (b, ps) in plans.iter().enumerate() {
-            for p in ps {
-                for order in [&p.attention_order, &p.random_order] {
-                    deletion.extend(counts.iter().map(|&n| CellEdit::removed(b, order[..n].to_vec())));
-                }
-            }
-        }
-        let deleted = run(store, &deletion, false)?;
-
-        let (mut outcomes, mut k, mut d) = (Vec::with_capacity(reasons.len()), 0, 0);
+        // Masked and random cells, grey and blurred: decoded again and scored. The
+        // deletion curves: scored only.
+        let runs = PixelRuns {
+            removed: run(store, &queue.removal, true, false)?,
+            blurred: run(store, &queue.removal, true, true)?,
+            deleted: run(store, &queue.deletion, false, false)?,
+        };
+        let mut outcomes = Vec::with_capacity(reasons.len());
         for (b, rs) in reasons.iter().enumerate() {
-            let mut per_reason = Vec::with_capacity(rs.len());
-            for (r, p) in rs.iter().zip(&plans[b]) {
-                let gone = |run: &Run| run.decoded.as_ref().is_some_and(|e| !e.reasons[r.reason]);
-                let (m, x) = (&removed[k], &removed[k + 1]);
-                let (bm, bx) = (&blurred[k], &blurred[k + 1]);
-                k += 2;
-                let lp = |run: &Run| run.log_prob(&r.span);
-                for (tally, run) in [
-                    (&mut self.masked[r.reason], m),
-                    (&mut self.random[r.reason], x),
-                    (&mut self.blurred[r.reason], bm),
-                    (&mut self.blurred_random[r.reason], bx),
-                ] {
-                    tally.count += 1;
-                    tally.removed += gone(run) as usize;
-                    tally.drop += r.log_prob - lp(run);
-                    tally.cells += p.top;
-                }
-                let curve = |runs: &[Run]| -> Vec<f64> {
-                    std::iter::once(r.log_prob.exp()).chain(runs.iter().map(|run| lp(run).exp())).collect()
-                };
-                let attention_curve = curve(&deleted[d..d + self.steps]);
-                let random_curve = curve(&deleted[d + self.steps..d + 2 * self.steps]);
-                d += 2 * self.steps;
-                let (a_auc, r_auc) = self.add_deletion(r.reason, &counts, &attention_curve, &random_curve);
-                if self.frames.len() <= first + b {
-                    self.frames.resize(first + b + 1, FrameSums::default());
-                }
-                let f = &mut self.frames[first + b];
-                f.count += 1.0;
-                f.masked_removed += gone(m) as u8 as f64;
-                f.random_removed += gone(x) as u8 as f64;
-                f.blurred_removed += gone(bm) as u8 as f64;
-                f.blurred_random_removed += gone(bx) as u8 as f64;
-                f.attention_auc += a_auc;
-                f.random_auc += r_auc;
-                per_reason.push(PixelOutcome {
-                    attended: p.attention_order[..p.top].to_vec(),
-                    removed_masked: gone(m),
-                    removed_random: gone(x),
-                    log_prob_masked: lp(m),
-                });
-            }
-            outcomes.push(per_reason);
+            let places = rs.iter().zip(&plans[b]).zip(&queue.places[b]);
+            outcomes.push(places.map(|((r, p), at)| self.tally(r, p, at, &runs, &counts, first + b)).collect());
         }
         Ok(outcomes)
+    }
+
+    /// Adds one reason's outcomes (its variants at `at` in `runs`) to the tallies of its
+    /// class and of its frame.
+    fn tally(
+        &mut self,
+        r: &GeneratedReason,
+        p: &Plan,
+        at: &Places,
+        runs: &PixelRuns,
+        counts: &[usize],
+        frame: usize,
+    ) -> PixelOutcome {
+        let gone = |run: &Run| run.decoded.as_ref().is_some_and(|e| !e.reasons[r.reason]);
+        let lp = |run: &Run| run.log_prob(&r.span);
+        let (m, x) = (&runs.removed[at.masked], &runs.removed[at.random]);
+        let (bm, bx) = (&runs.blurred[at.masked], &runs.blurred[at.random]);
+        for (tally, run) in [
+            (&mut self.masked[r.reason], m),
+            (&mut self.random[r.reason], x),
+            (&mut self.blurred[r.reason], bm),
+            (&mut self.blurred_random[r.reason], bx),
+        ] {
+            tally.count += 1;
+            tally.removed += gone(run) as usize;
+            tally.drop += r.log_prob - lp(run);
+            tally.cells += p.top;
+        }
+        let curve = |runs: &[Run]| -> Vec<f64> {
+            std::iter::once(r.log_prob.exp()).chain(runs.iter().map(|run| lp(run).exp())).collect()
+        };
+        let attention_curve = curve(&runs.deleted[at.attention_deletion.clone()]);
+        let random_curve = curve(&runs.deleted[at.random_deletion.clone()]);
+        let (a_auc, r_auc) = self.add_deletion(r.reason, counts, &attention_curve, &random_curve);
+        if self.frames.len() <= frame {
+            self.frames.resize(frame + 1, FrameSums::default());
+        }
+        let f = &mut self.frames[frame];
+        f.count += 1.0;
+        f.masked_removed += gone(m) as u8 as f64;
+        f.random_removed += gone(x) as u8 as f64;
+        f.blurred_removed += gone(bm) as u8 as f64;
+        f.blurred_random_removed += gone(bx) as u8 as f64;
+        f.attention_auc += a_auc;
+        f.random_auc += r_auc;
+        PixelOutcome {
+            attended: p.attention_order[..p.top].to_vec(),
+            removed_masked: gone(m),
+            removed_random: gone(x),
+            log_prob_masked: lp(m),
+        }
     }
 
     /// Adds one reason's deletion curves; returns their areas.

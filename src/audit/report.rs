@@ -2,6 +2,7 @@
 //! JSON keys (docs/explain.md lists them), a text table and a verdict in plain words.
 
 use super::counterfactual::{CounterfactualFigures, ShownCounterfactual};
+use super::estimate::interval;
 use super::methods::MethodFigures;
 use super::pixels::{DeletionFigures, PixelFigures, PixelOutcome, PixelTally};
 use super::road::RoadFigures;
@@ -99,6 +100,29 @@ pub struct Interventions {
     /// The same cells blurred instead of greyed (the blurring test).
     pub blurred_pixels: PixelFigures,
     pub random_blurred_pixels: PixelFigures,
+}
+
+impl Interventions {
+    /// The decoding interventions' table: reasons F1, its drop and interval, Δ log p.
+    pub fn decoding_table(&self) -> String {
+        let mut s = format!(
+            "{:<14} {:>10} {:>8} {:>18} {:>14}\n",
+            "decoding with", "reasons F1", "drop", "drop 95 % interval", "log p drop"
+        );
+        for (name, f) in
+            [("uniform", &self.uniform), ("permuted", &self.permuted), ("zero context", &self.zero_context)]
+        {
+            s += &format!(
+                "{:<14} {:>10.3} {:>8.3} {:>18} {:>14.3}\n",
+                name,
+                f.reasons_f1,
+                f.f1_drop,
+                interval(f.f1_drop_ci95),
+                f.log_prob_drop
+            );
+        }
+        s
+    }
 }
 
 /// Grounding over the correctly generated reasons (its figures at the top level) and
@@ -465,70 +489,15 @@ impl AuditReport {
             s += &r.table();
             s += "\n";
         }
-        s += &format!(
-            "{:<14} {:>10} {:>8} {:>18} {:>14}\n",
-            "decoding with", "reasons F1", "drop", "drop 95 % interval", "log p drop"
-        );
         let i = &self.interventions;
-        for (name, f) in [("uniform", &i.uniform), ("permuted", &i.permuted), ("zero context", &i.zero_context)] {
-            s += &format!(
-                "{:<14} {:>10.3} {:>8.3} {:>18} {:>14.3}\n",
-                name,
-                f.reasons_f1,
-                f.f1_drop,
-                interval(f.f1_drop_ci95),
-                f.log_prob_drop
-            );
-        }
-        s += &format!(
-            "\n{:<30} {:>7} {:>10} {:>10} {:>11} {:>11}\n",
-            "masking cells", "reasons", "attended", "random", "lp drop att", "lp drop rnd"
-        );
-        // A figure over no reason is shown as "–", never as 0.
-        let over = |v: f64, n: usize| if n > 0 && v.is_finite() { format!("{v:.3}") } else { "–".into() };
-        let (m, r) = (&i.masked_pixels, &i.random_pixels);
-        s += &format!(
-            "{:<30} {:>7} {:>10} {:>10} {:>11} {:>11}\n",
-            "all (share removed)",
-            m.count,
-            over(m.removed, m.count),
-            over(r.removed, r.count),
-            over(m.log_prob_drop, m.count),
-            over(r.log_prob_drop, r.count)
-        );
-        s += &format!(
-            "{:<30} {:>7} {:>10} {:>10}\n",
-            "  95 % intervals over frames",
-            "",
-            interval(i.masked_pixels.removed_ci95),
-            interval(i.random_pixels.removed_ci95)
-        );
-        for ((name, m), (_, r)) in i.masked_pixels.per_reason.iter().zip(&i.random_pixels.per_reason) {
-            s += &format!(
-                "  {:<28} {:>7} {:>10} {:>10} {:>11} {:>11}\n",
-                name,
-                m.count,
-                over(m.removed, m.count),
-                over(r.removed, r.count),
-                over(m.log_prob_drop, m.count),
-                over(r.log_prob_drop, r.count)
-            );
-        }
+        s += &i.decoding_table();
+        s += &i.masked_pixels.table(&i.random_pixels);
         if let Some(r) = &self.road {
             s += "\n";
             s += &r.table();
         }
-        let d = &self.deletion;
-        s += &match d.count {
-            0 => "\ndeletion curves: no reason was generated, none drawn\n".to_string(),
-            n => format!(
-                "\ndeletion curves over {n} reasons: AUC attention order {:.3} {}, random order {:.3} {}\n",
-                d.attention_auc,
-                interval(d.attention_auc_ci95),
-                d.random_auc,
-                interval(d.random_auc_ci95)
-            ),
-        };
+        s += "\n";
+        s += &self.deletion.table();
         s += "\n";
         for line in &self.verdict.lines {
             s += line;
@@ -544,11 +513,6 @@ fn not_available<S: serde::Serializer>(why: &Option<String>, s: S) -> std::resul
     let mut map = s.serialize_map(Some(1))?;
     map.serialize_entry("not_available", why)?;
     map.end()
-}
-
-/// An interval as text, "[0.120, 0.180]", or "–" when none was computed.
-pub fn interval(ci: Option<[f64; 2]>) -> String {
-    ci.map_or("–".into(), |[lo, hi]| format!("[{lo:.3}, {hi:.3}]"))
 }
 
 #[cfg(test)]

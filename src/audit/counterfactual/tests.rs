@@ -1,6 +1,9 @@
 //! The counterfactual figures worked by hand: rates, pairs, plans, the table and the verdict.
 
+use super::figures::*;
 use super::*;
+use crate::audit::estimate::Estimate;
+use crate::eval::stats::Bootstrap;
 
 fn outcome(reason: usize, generated: bool, flipped: bool, collateral: bool, drop: f64) -> CausalOutcome {
     CausalOutcome {
@@ -236,7 +239,7 @@ fn an_estimate_is_written_as_three_sibling_keys() {
 #[test]
 fn the_table_shows_each_figure_with_its_interval_and_a_dash_for_none() {
     let e = |value, ci95| Estimate { value, ci95, count: 3 };
-    assert_eq!(e(0.98765, Some([0.9721, 0.9954])).text(), "0.988 [0.972–0.995]");
+    assert_eq!(e(0.98765, Some([0.9721, 0.9954])).text(), "0.988 [0.972, 0.995]");
     assert_eq!(e(0.5, None).text(), "0.500");
     assert_eq!(e(f64::NAN, Some([0.0, 1.0])).text(), "–");
     let names: Vec<String> = crate::data::reasons::ReasonSet::Six.phrases().iter().map(|s| s.to_string()).collect();
