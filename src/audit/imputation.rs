@@ -57,13 +57,60 @@ pub fn impute(planes: &mut [f32], removed: &[bool], h: usize, w: usize) {
     if unknown.is_empty() || unknown.len() == hw {
         return;
     }
-    let n = unknown.len();
+    assert!(c <= 4, "impute: at most 4 channels");
+    let (m, b) = system(planes, removed, &unknown, (h, w, c));
+    let mut x = initial_guess(planes, removed, &unknown, (h, w, c));
+    conjugate_gradients(&m, &b, &mut x);
+    for (k, &i) in unknown.iter().enumerate() {
+        for ch in 0..c {
+            planes[ch * hw + i] = x[k * c + ch] as f32;
+        }
+    }
+}
+
+/// M = diag(s) − W over the n unknown pixels, as sparse rows of (unknown, weight), applied
+/// to c channels at once (vectors n × c, channel-minor).
+struct Laplacian {
+    diag: Vec<f64>,
+    starts: Vec<usize>,
+    cols: Vec<u32>,
+    weights: Vec<f64>,
+    c: usize,
+}
+
+impl Laplacian {
+    /// y = M x.
+    fn apply(&self, x: &[f64], y: &mut [f64]) {
+        let c = self.c;
+        for k in 0..self.diag.len() {
+            let mut v = [0.0f64; 4];
+            for ch in 0..c {
+                v[ch] = self.diag[k] * x[k * c + ch];
+            }
+            for e in self.starts[k]..self.starts[k + 1] {
+                let (j, wt) = (self.cols[e] as usize, self.weights[e]);
+                for ch in 0..c {
+                    v[ch] -= wt * x[j * c + ch];
+                }
+            }
+            y[k * c..k * c + c].copy_from_slice(&v[..c]);
+        }
+    }
+}
+
+/// The system M x = b of the unknown pixels: M over the unknowns, b (n × c) the kept
+/// neighbours' weighted values.
+fn system(
+    planes: &[f32],
+    removed: &[bool],
+    unknown: &[usize],
+    (h, w, c): (usize, usize, usize),
+) -> (Laplacian, Vec<f64>) {
+    let (hw, n) = (h * w, unknown.len());
     let mut slot = vec![usize::MAX; hw];
     for (k, &i) in unknown.iter().enumerate() {
         slot[i] = k;
     }
-    // The matrix M = diag(s) − W over the unknowns, as rows of (unknown, weight), and
-    // the right-hand side b (n × c, channel-minor).
     let (mut diag, mut b) = (vec![0.0f64; n], vec![0.0f64; n * c]);
     let (mut starts, mut cols, mut weights) = (Vec::with_capacity(n + 1), Vec::new(), Vec::new());
     for (k, &i) in unknown.iter().enumerate() {
@@ -81,41 +128,30 @@ pub fn impute(planes: &mut [f32], removed: &[bool], h: usize, w: usize) {
         }
     }
     starts.push(cols.len());
-    let apply = |x: &[f64], y: &mut [f64]| {
-        for k in 0..n {
-            let mut v = [0.0f64; 4];
-            for ch in 0..c {
-                v[ch] = diag[k] * x[k * c + ch];
-            }
-            for e in starts[k]..starts[k + 1] {
-                let (j, wt) = (cols[e] as usize, weights[e]);
-                for ch in 0..c {
-                    v[ch] -= wt * x[j * c + ch];
-                }
-            }
-            y[k * c..k * c + c].copy_from_slice(&v[..c]);
-        }
-    };
-    assert!(c <= 4, "impute: at most 4 channels");
-    let mut x = initial_guess(planes, removed, &unknown, (h, w, c));
-    // Conjugate gradients per channel (the channels' scalars kept apart), preconditioned
-    // by the diagonal.
+    (Laplacian { diag, starts, cols, weights, c }, b)
+}
+
+/// Conjugate gradients on M x = b from x, per channel (the channels' scalars kept
+/// apart), preconditioned by the diagonal, until every channel's residual is under
+/// 2·10⁻⁴ of its ‖b‖ (at most 4·max(n, 16) iterations).
+fn conjugate_gradients(m: &Laplacian, b: &[f64], x: &mut [f64]) {
+    let (n, c) = (m.diag.len(), m.c);
     let dot = |a: &[f64], b: &[f64], ch: usize| (0..n).map(|k| a[k * c + ch] * b[k * c + ch]).sum::<f64>();
     let mut r = vec![0.0; n * c];
-    apply(&x, &mut r);
-    r.iter_mut().zip(&b).for_each(|(r, b)| *r = b - *r);
-    let precondition = |r: &[f64], z: &mut [f64]| (0..n * c).for_each(|e| z[e] = r[e] / diag[e / c]);
+    m.apply(x, &mut r);
+    r.iter_mut().zip(b).for_each(|(r, b)| *r = b - *r);
+    let precondition = |r: &[f64], z: &mut [f64]| (0..n * c).for_each(|e| z[e] = r[e] / m.diag[e / c]);
     let mut z = vec![0.0; n * c];
     precondition(&r, &mut z);
     let mut p = z.clone();
-    let norm_b: Vec<f64> = (0..c).map(|ch| dot(&b, &b, ch).sqrt().max(1e-30)).collect();
+    let norm_b: Vec<f64> = (0..c).map(|ch| dot(b, b, ch).sqrt().max(1e-30)).collect();
     let mut rz: Vec<f64> = (0..c).map(|ch| dot(&r, &z, ch)).collect();
     let mut q = vec![0.0; n * c];
     for _ in 0..4 * n.max(16) {
         if (0..c).all(|ch| dot(&r, &r, ch).sqrt() <= 2e-4 * norm_b[ch]) {
             break;
         }
-        apply(&p, &mut q);
+        m.apply(&p, &mut q);
         let alpha: Vec<f64> = (0..c).map(|ch| rz[ch] / dot(&p, &q, ch)).collect();
         for e in 0..n * c {
             x[e] += alpha[e % c] * p[e];
@@ -127,11 +163,6 @@ pub fn impute(planes: &mut [f32], removed: &[bool], h: usize, w: usize) {
             let beta = next / rz[ch];
             rz[ch] = next;
             (0..n).for_each(|k| p[k * c + ch] = z[k * c + ch] + beta * p[k * c + ch]);
-        }
-    }
-    for (k, &i) in unknown.iter().enumerate() {
-        for ch in 0..c {
-            planes[ch * hw + i] = x[k * c + ch] as f32;
         }
     }
 }

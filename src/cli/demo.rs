@@ -5,12 +5,15 @@
 //! call with a typed configuration.
 
 use crate::audit::{audit, AuditConfig, AuditInputs, AuditReport};
-use crate::data::bddoia::{load_named_split, MissingImages, SplitMode};
+use crate::data::bddoia::{load_named_split, MissingImages, Sample, SplitMode};
+use crate::data::reasons::Vocabulary;
 use crate::data::synthetic::Preset;
 use crate::error::{Error, Result};
 use crate::eval::report::{evaluate, EvalReport};
 use crate::explain::{write_report, Item, ReportConfig};
+use crate::familiarity::Familiarity;
 use crate::models::RiaModel;
+use crate::params::ParamStore;
 pub use crate::train::demo::{demo_config, demo_data, FRAME, PERMUTED, REFERENCE};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -76,66 +79,13 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let weights = run_dir.join("model.safetensors");
     let (model, mut store) = RiaModel::load(&weights)?;
     let vocab = model.vocabulary()?;
-    // Table 2's figures on the paper's subset (scenes with at least one reason); the audit
-    // on every test scene.
-    let subset =
-        load_named_split(&data, "test", SplitMode::Official, args.seed, vocab.set, true, MissingImages::Skip)?.samples;
-    let test =
-        load_named_split(&data, "test", SplitMode::Official, args.seed, vocab.set, false, MissingImages::Skip)?.samples;
-    println!(
-        "\n3/4 evaluating on the {} held-out test scenes with a reason ({} without one left out, as the paper's subset)",
-        subset.len(),
-        test.len() - subset.len()
-    );
     let familiarity = crate::familiarity::Familiarity::of_checkpoint(&weights)?;
-    let mut report = evaluate(&model, &mut store, &subset, &vocab, 16, 1)?;
-    report.attach_warnings(&model, &mut store, &vocab, &subset, familiarity.as_ref(), 16)?;
-    let (train_labels, _) = crate::data::bddoia::load_labels(&data, "train", vocab.set, true)?;
-    report.attach_baselines(&vocab, &train_labels, 200, args.seed);
-    crate::eval::intervals::attach_intervals(&mut report, &Default::default());
-    print!("{}", report.table());
+    let report = evaluate_demo(args, &data, &model, &mut store, &vocab, familiarity.as_ref())?;
     crate::io::write_json(&out.join("eval.json"), &report)?;
     println!("\n4/4 auditing the explanations of the test scenes, and writing the report");
-    let scenes = crate::data::synthetic::load_scenes(&data)?;
-    // The method comparison's integrated gradients cost 32 backward passes per reason and
-    // ROAD ten imputed frames per reason and method: the demo compares the methods on its
-    // first 16 test frames and runs ROAD on the attention of its first 40 (the intervals
-    // say how far that goes), with deletion curves of 8 steps; the rest of the audit
-    // covers all its frames.
-    let audit_cfg = AuditConfig {
-        seed: args.seed,
-        methods_frames: 16,
-        road_frames: 40,
-        deletion_steps: 8,
-        ..AuditConfig::default()
-    };
-    // The sanity checks' band and data randomization: models of the demo's setup the
-    // project ships (weights/README.md), trained with another seed and on permuted labels.
-    let load = |name: &str| -> Result<Option<(String, RiaModel, crate::params::ParamStore<f32>)>> {
-        let path = super::explain::shipped(name);
-        if args.preset != Preset::Default {
-            println!(
-                "note: {} was trained on the default scenes, not this preset's: the sanity checks run without it",
-                path.display()
-            );
-            return Ok(None);
-        }
-        if !path.exists() {
-            println!("note: {} is missing: the sanity checks run without it", path.display());
-            return Ok(None);
-        }
-        let (m, s) = RiaModel::load(&path)?;
-        Ok(Some((path.display().to_string(), m, s)))
-    };
-    let inputs = AuditInputs {
-        scenes: scenes.as_ref(),
-        data: Some(&data),
-        familiarity: familiarity.as_ref(),
-        references: load(REFERENCE)?.into_iter().collect(),
-        label_randomized: load(PERMUTED)?,
-    };
-    let audited = audit(&model, &mut store, &test, &vocab, &audit_cfg, inputs)?;
-    print!("{}", audited.table());
+    let test =
+        load_named_split(&data, "test", SplitMode::Official, args.seed, vocab.set, false, MissingImages::Skip)?.samples;
+    let audited = audit_demo(args, &data, &model, &mut store, &vocab, &test, familiarity.as_ref())?;
     crate::io::write_json(&out.join("audit.json"), &audited)?;
     let items: Vec<Item> = test
         .iter()
@@ -154,6 +104,87 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     let (path, _) = write_report(&model, &mut store, &vocab, &items, Some(&audited), &cfg)?;
     println!("\ndemo finished in {:.0} s; open {}", start.elapsed().as_secs_f64(), path.display());
     Ok(())
+}
+
+/// Step 3: Table 2's figures on the paper's subset (test scenes with at least one
+/// reason), with warnings, baselines and intervals, printed.
+fn evaluate_demo(
+    args: &DemoArgs,
+    data: &Path,
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    vocab: &Vocabulary,
+    familiarity: Option<&Familiarity>,
+) -> Result<EvalReport> {
+    let split =
+        |subset| load_named_split(data, "test", SplitMode::Official, args.seed, vocab.set, subset, MissingImages::Skip);
+    let (subset, test) = (split(true)?.samples, split(false)?.samples);
+    println!(
+        "\n3/4 evaluating on the {} held-out test scenes with a reason ({} without one left out, as the paper's subset)",
+        subset.len(),
+        test.len() - subset.len()
+    );
+    let mut report = evaluate(model, store, &subset, vocab, 16, 1)?;
+    report.attach_warnings(model, store, vocab, &subset, familiarity, 16)?;
+    let (train_labels, _) = crate::data::bddoia::load_labels(data, "train", vocab.set, true)?;
+    report.attach_baselines(vocab, &train_labels, 200, args.seed);
+    crate::eval::intervals::attach_intervals(&mut report, &Default::default());
+    print!("{}", report.table());
+    Ok(report)
+}
+
+/// Step 4: the audit of every test scene, printed. The method comparison's integrated
+/// gradients cost 32 backward passes per reason and ROAD ten imputed frames per reason
+/// and method: the demo compares the methods on its first 16 test frames and runs ROAD
+/// on the attention of its first 40 (the intervals say how far that goes), with deletion
+/// curves of 8 steps; the rest of the audit covers all its frames.
+fn audit_demo(
+    args: &DemoArgs,
+    data: &Path,
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    vocab: &Vocabulary,
+    test: &[Sample],
+    familiarity: Option<&Familiarity>,
+) -> Result<AuditReport> {
+    let scenes = crate::data::synthetic::load_scenes(data)?;
+    let audit_cfg = AuditConfig {
+        seed: args.seed,
+        methods_frames: 16,
+        road_frames: 40,
+        deletion_steps: 8,
+        ..AuditConfig::default()
+    };
+    let inputs = AuditInputs {
+        scenes: scenes.as_ref(),
+        data: Some(data),
+        familiarity,
+        references: sanity_model(args, REFERENCE)?.into_iter().collect(),
+        label_randomized: sanity_model(args, PERMUTED)?,
+    };
+    let audited = audit(model, store, test, vocab, &audit_cfg, inputs)?;
+    print!("{}", audited.table());
+    Ok(audited)
+}
+
+/// A model of the demo's setup the project ships for the sanity checks' band and data
+/// randomization (weights/README.md: trained with another seed, and on permuted labels),
+/// or None, said, where it is missing or was trained on other scenes than the preset's.
+fn sanity_model(args: &DemoArgs, name: &str) -> Result<Option<(String, RiaModel, ParamStore<f32>)>> {
+    let path = super::explain::shipped(name);
+    if args.preset != Preset::Default {
+        println!(
+            "note: {} was trained on the default scenes, not this preset's: the sanity checks run without it",
+            path.display()
+        );
+        return Ok(None);
+    }
+    if !path.exists() {
+        println!("note: {} is missing: the sanity checks run without it", path.display());
+        return Ok(None);
+    }
+    let (m, s) = RiaModel::load(&path)?;
+    Ok(Some((path.display().to_string(), m, s)))
 }
 
 /// The report's opening paragraph: the evaluation's figures.

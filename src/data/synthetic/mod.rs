@@ -188,25 +188,7 @@ pub fn generate_into(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport>
     }
     let name = |i: usize| format!("synthetic_{i:06}");
     let ranges = split_ranges(count);
-    // Frame i's scene; with twins, an odd frame of the training split is its
-    // predecessor's twin.
-    let scene_of = |i: usize| -> (Scene, Option<Edit>) {
-        let original = preset_scene_for(cfg.preset, cfg.seed, i, width, height);
-        let (scene, edit) = match cfg.twins && ranges[0].contains(&i) && (i - ranges[0].start) % 2 == 1 {
-            true => match twin(&preset_scene_for(cfg.preset, cfg.seed, i - 1, width, height)) {
-                Some((edit, twin)) => (twin, Some(edit)),
-                None => (original, None),
-            },
-            false => (original, None),
-        };
-        // A twin is filmed by its original's camera: the pair differs in one object.
-        let filmed = if edit.is_some() { i - 1 } else { i };
-        let scene = match cfg.vary_camera {
-            true => shift::vary_camera(&scene, &mut camera_rng(cfg.seed, filmed)),
-            false => scene,
-        };
-        (cfg.shift.map_or(scene.clone(), |s| s.apply(&scene)), edit)
-    };
+    let scene_of = |i: usize| frame_scene(cfg, &ranges, i);
     let written: Vec<(Scene, Option<Edit>, Vec<String>)> = (0..count)
         .into_par_iter()
         .map(|i| -> Result<(Scene, Option<Edit>, Vec<String>)> {
@@ -218,19 +200,7 @@ pub fn generate_into(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport>
         })
         .collect::<Result<_>>()?;
 
-    let mut lines = String::new();
-    for (i, (scene, edit, _)) in written.iter().enumerate() {
-        let line = SceneLine {
-            file_name: format!("{}.jpg", name(i)),
-            generator: GENERATOR,
-            scene: scene.clone(),
-            twin_of: edit.map(|_| format!("{}.jpg", name(i - 1))),
-            edit: *edit,
-        };
-        lines += &serde_json::to_string(&line).expect("a scene serializes");
-        lines.push('\n');
-    }
-    crate::io::write_atomic(&out.join(SCENES_FILE), lines.as_bytes())?;
+    write_scene_lines(out, &written, name)?;
     if cfg.counterfactuals {
         let index: String = written.iter().flat_map(|(_, _, e)| e.iter().map(|l| l.clone() + "\n")).collect();
         crate::io::write_atomic(&edits_dir.join("index.jsonl"), index.as_bytes())?;
@@ -246,6 +216,48 @@ pub fn generate_into(out: &Path, cfg: &GenerateConfig) -> Result<GenerateReport>
     }
     let counterfactuals = written.iter().map(|(_, _, e)| e.len()).sum();
     Ok(GenerateReport { count, reason_counts, per_split, counterfactuals, confuse })
+}
+
+/// Frame i's scene and, for a twin, the edit that made it from its predecessor: with
+/// twins, an odd frame of the training split is its predecessor's twin. A twin is
+/// filmed by its original's camera, so the pair differs in one object.
+fn frame_scene(cfg: &GenerateConfig, ranges: &[std::ops::Range<usize>], i: usize) -> (Scene, Option<Edit>) {
+    let (width, height) = (cfg.width, cfg.height);
+    let original = preset_scene_for(cfg.preset, cfg.seed, i, width, height);
+    let (scene, edit) = match cfg.twins && ranges[0].contains(&i) && (i - ranges[0].start) % 2 == 1 {
+        true => match twin(&preset_scene_for(cfg.preset, cfg.seed, i - 1, width, height)) {
+            Some((edit, twin)) => (twin, Some(edit)),
+            None => (original, None),
+        },
+        false => (original, None),
+    };
+    let filmed = if edit.is_some() { i - 1 } else { i };
+    let scene = match cfg.vary_camera {
+        true => shift::vary_camera(&scene, &mut camera_rng(cfg.seed, filmed)),
+        false => scene,
+    };
+    (cfg.shift.map_or(scene.clone(), |s| s.apply(&scene)), edit)
+}
+
+/// scenes.jsonl: every frame's scene, in frame order.
+fn write_scene_lines(
+    out: &Path,
+    written: &[(Scene, Option<Edit>, Vec<String>)],
+    name: impl Fn(usize) -> String,
+) -> Result<()> {
+    let mut lines = String::new();
+    for (i, (scene, edit, _)) in written.iter().enumerate() {
+        let line = SceneLine {
+            file_name: format!("{}.jpg", name(i)),
+            generator: GENERATOR,
+            scene: scene.clone(),
+            twin_of: edit.map(|_| format!("{}.jpg", name(i - 1))),
+            edit: *edit,
+        };
+        lines += &serde_json::to_string(&line).expect("a scene serializes");
+        lines.push('\n');
+    }
+    crate::io::write_atomic(&out.join(SCENES_FILE), lines.as_bytes())
 }
 
 /// Removes what an earlier `generate` wrote into `out` (frames, masks, counterfactuals,

@@ -258,30 +258,68 @@ pub(super) fn sample_tint(rng: &mut Rng) -> [f32; 3] {
     [0, 1, 2].map(|_| rng.uniform(0.92, 1.08) as f32)
 }
 
+/// The cars of every lane: a near car half the time in the lanes beside the ego lane,
+/// and far cars in any lane.
+fn sample_cars(rng: &mut Rng, lanes: usize, ego: usize) -> Vec<Car> {
+    let mut cars = Vec::new();
+    for lane in 0..lanes {
+        let adjacent = lane + 1 == ego || lane == ego + 1;
+        // Adjacent lanes: a near car half the time; every lane may hold far cars.
+        if adjacent && rng.next_f64() < 0.5 {
+            cars.push(Car { lane, depth: rng.uniform(0.04, NEAR as f64 - 0.02) as f32, color: car_color(rng) });
+        }
+        for _ in 0..rng.range(0, 2) {
+            if rng.next_f64() < 0.6 {
+                let d = if lane == ego { rng.uniform(0.25, 0.85) } else { rng.uniform(FAR as f64, 0.85) };
+                cars.push(Car { lane, depth: d as f32, color: car_color(rng) });
+            }
+        }
+    }
+    cars
+}
+
+fn sample_buildings(rng: &mut Rng, w: f32, h: f32) -> Vec<Building> {
+    (0..rng.range(3, 8))
+        .map(|_| {
+            let width = w * rng.uniform(0.05, 0.16) as f32;
+            let x0 = if rng.next_f64() < 0.5 { rng.uniform(0.0, 0.35) } else { rng.uniform(0.6, 0.95) } as f32 * w;
+            let height = h * rng.uniform(0.06, 0.22) as f32;
+            Building { x0, width, height, color: sample_building_color(rng) }
+        })
+        .collect()
+}
+
+fn sample_trees(rng: &mut Rng, w: f32, h: f32) -> Vec<Tree> {
+    (0..rng.range(0, 4))
+        .map(|_| {
+            let x = if rng.next_f64() < 0.5 { rng.uniform(0.0, 0.2) } else { rng.uniform(0.8, 1.0) } as f32 * w;
+            Tree { x, radius: h * rng.uniform(0.04, 0.09) as f32, leaves: sample_leaves(rng) }
+        })
+        .collect()
+}
+
+fn sample_shadows(rng: &mut Rng, lanes: usize) -> Vec<Shadow> {
+    (0..rng.range(0, 3))
+        .map(|_| {
+            let t0 = rng.uniform(0.0, 0.7) as f32;
+            let t1 = (t0 + rng.uniform(0.05, 0.2) as f32).min(0.95);
+            let b0 = rng.uniform(-0.5, lanes as f64) as f32;
+            Shadow { t0, t1, b0, b1: b0 + rng.uniform(0.3, 1.5) as f32 }
+        })
+        .collect()
+}
+
 impl Scene {
-    // One function on purpose: every parameter is drawn here, in a fixed order that
-    // defines the data set (reordering draws would change every stored scene).
-    /// Draws a scene; the six reasons come out roughly balanced.
+    /// Draws a scene; the six reasons come out roughly balanced. The draws run in a fixed
+    /// order that defines the data set (reordering them, here or in the `sample_*`
+    /// helpers it calls in turn, would change every stored scene).
     pub fn sample(rng: &mut Rng, width: usize, height: usize) -> Scene {
         let (w, h) = (width as f32, height as f32);
         let lanes = rng.range(1, 4);
         let ego = rng.range(0, lanes - 1);
         let solid: Vec<bool> = (0..=lanes).map(|b| b == 0 || b == lanes || rng.next_f64() < 0.45).collect();
         let dash_phase = (0..=lanes).map(|_| rng.uniform(0.0, DASH_PERIOD as f64) as f32).collect();
-        let mut cars = Vec::new();
-        for lane in 0..lanes {
-            let adjacent = lane + 1 == ego || lane == ego + 1;
-            // Adjacent lanes: a near car half the time; every lane may hold far cars.
-            if adjacent && rng.next_f64() < 0.5 {
-                cars.push(Car { lane, depth: rng.uniform(0.04, NEAR as f64 - 0.02) as f32, color: car_color(rng) });
-            }
-            for _ in 0..rng.range(0, 2) {
-                if rng.next_f64() < 0.6 {
-                    let d = if lane == ego { rng.uniform(0.25, 0.85) } else { rng.uniform(FAR as f64, 0.85) };
-                    cars.push(Car { lane, depth: d as f32, color: car_color(rng) });
-                }
-            }
-        }
+        let cars = sample_cars(rng, lanes, ego);
         let camera = Camera {
             horizon: h * rng.uniform(0.38, 0.46) as f32,
             vanish_x: w * rng.uniform(0.44, 0.56) as f32,
@@ -292,29 +330,10 @@ impl Scene {
         let marking_yellow = rng.next_f64() < 0.3;
         let sky_top = sample_sky(rng);
         let verge = uniform3(rng, [0.25, 0.4, 0.2], [0.45, 0.6, 0.35]);
-        let buildings = (0..rng.range(3, 8))
-            .map(|_| {
-                let width = w * rng.uniform(0.05, 0.16) as f32;
-                let x0 = if rng.next_f64() < 0.5 { rng.uniform(0.0, 0.35) } else { rng.uniform(0.6, 0.95) } as f32 * w;
-                let height = h * rng.uniform(0.06, 0.22) as f32;
-                Building { x0, width, height, color: sample_building_color(rng) }
-            })
-            .collect();
-        let trees = (0..rng.range(0, 4))
-            .map(|_| {
-                let x = if rng.next_f64() < 0.5 { rng.uniform(0.0, 0.2) } else { rng.uniform(0.8, 1.0) } as f32 * w;
-                Tree { x, radius: h * rng.uniform(0.04, 0.09) as f32, leaves: sample_leaves(rng) }
-            })
-            .collect();
+        let buildings = sample_buildings(rng, w, h);
+        let trees = sample_trees(rng, w, h);
         let road_grey = rng.uniform(0.28, 0.45) as f32;
-        let shadows = (0..rng.range(0, 3))
-            .map(|_| {
-                let t0 = rng.uniform(0.0, 0.7) as f32;
-                let t1 = (t0 + rng.uniform(0.05, 0.2) as f32).min(0.95);
-                let b0 = rng.uniform(-0.5, lanes as f64) as f32;
-                Shadow { t0, t1, b0, b1: b0 + rng.uniform(0.3, 1.5) as f32 }
-            })
-            .collect();
+        let shadows = sample_shadows(rng, lanes);
         let sign = (rng.next_f64() < 0.5).then(|| {
             let depth = rng.uniform(0.2, 0.6) as f32;
             Sign { side: if rng.next_f64() < 0.5 { Side::Left } else { Side::Right }, depth }
