@@ -131,116 +131,9 @@ mod tests {
             pool.install(|| {
                 with_level_cap(cap, || {
                     let mut out = Vec::new();
-                    for (stride, mult) in [(1, 1), (2, 1), (1, 2)] {
-                        let p = Conv2dParams {
-                            groups: 6,
-                            stride_h: stride,
-                            stride_w: stride,
-                            ..Conv2dParams::square(2, 6, 13, 37, 6 * mult, 3, 1, 1)
-                        };
-                        let x = random_vec(1, p.x_len());
-                        let w = random_vec(2, p.w_len());
-                        let dy = random_vec(3, p.y_len());
-                        let mut y = vec![0.0f32; p.y_len()];
-                        conv2d_forward(&mut y, &x, &w, None, &p, Par::Seq);
-                        let (mut dx, mut dw) = (vec![0.0f32; p.x_len()], vec![0.0f32; p.w_len()]);
-                        conv2d_backward(
-                            Some(&mut dx),
-                            crate::GradStore::Add,
-                            Some(&mut dw),
-                            None,
-                            &dy,
-                            &x,
-                            &w,
-                            &p,
-                            Par::Seq,
-                        );
-                        out.extend(y.iter().chain(&dx).chain(&dw).map(|v| v.to_bits()));
-                    }
-                    let p = BatchNormParams::new(2, 3, 45);
-                    for act in [Activation::Identity, Activation::Relu, Activation::Relu6] {
-                        let mut y: Vec<f32> = random_vec(4, 2 * 3 * 45).iter().map(|v| 9.0 * v).collect();
-                        let (m, g, b) = (random_vec(5, 3), random_vec(6, 3), random_vec(7, 3));
-                        batchnorm2d_eval_act_inplace(&mut y, &m, &[0.5, 2.0, 1.0], &g, &b, act, &p);
-                        out.extend(y.iter().map(|v| v.to_bits()));
-                    }
-                    // Batchnorm training (the sums of simd::sum*, the pointwise passes).
-                    let x: Vec<f32> = random_vec(8, p.len()).iter().map(|v| 3.0 * v + 1.0).collect();
-                    let dy = random_vec(9, x.len());
-                    let (g, b) = (random_vec(10, 3), random_vec(11, 3));
-                    let (mut y, mut mean, mut invstd, mut rm, mut rv) =
-                        (vec![0.0f32; x.len()], vec![0.0; 3], vec![0.0; 3], vec![0.0; 3], vec![1.0; 3]);
-                    crate::batchnorm::batchnorm2d_train_forward(
-                        &mut y,
-                        &mut mean,
-                        &mut invstd,
-                        &mut rm,
-                        &mut rv,
-                        &x,
-                        &g,
-                        &b,
-                        Activation::Identity,
-                        &p,
-                    );
-                    let (mut dx, mut dg, mut db) = (vec![0.0f32; x.len()], vec![0.0; 3], vec![0.0; 3]);
-                    crate::batchnorm::batchnorm2d_train_backward(
-                        Some(&mut dx),
-                        crate::GradStore::Add,
-                        Some(&mut dg),
-                        Some(&mut db),
-                        &dy,
-                        &x,
-                        &mean,
-                        &invstd,
-                        &g,
-                        &b,
-                        Activation::Identity,
-                        &p,
-                    );
-                    // Pointwise ops through map_into / accumulate_mapped / zip_into / accumulate.
-                    let mut r = vec![0.0f32; x.len()];
-                    crate::activation::relu6_forward(&mut r, &x);
-                    crate::activation::relu6_backward(&mut dx, crate::GradStore::Add, &dy, &r);
-                    crate::activation::sigmoid_forward(&mut r, &y);
-                    crate::elementwise::mul_forward(&mut y, &r, &x);
-                    crate::elementwise::accumulate(&mut dx, &y);
-                    crate::activation::tanh_forward(&mut r, &x);
-                    for v in [&y, &r, &rm, &rv, &dx, &dg, &db] {
-                        out.extend(v.iter().map(|v| v.to_bits()));
-                    }
-                    // The attention (dot products, row updates, softmax) and the LSTM's
-                    // gates (sigmoid and tanh through exp_nonpositive_f32), forward and back.
-                    // (dim 85: one block of 64 context columns held in registers, and a tail.)
-                    let ap = crate::attention::AttentionParams { batch: 3, regions: 37, dim: 85 };
-                    let xa: Vec<f32> = random_vec(12, 3 * 37 * 85).iter().map(|v| 4.0 * v).collect();
-                    let ha: Vec<f32> = random_vec(13, 3 * 85).iter().map(|v| 4.0 * v).collect();
-                    let (mut ctx, mut alpha) = (vec![0.0f32; 3 * 85], vec![0.0f32; 3 * 37]);
-                    crate::attention::attention_forward(&mut ctx, &mut alpha, &xa, &ha, &ap);
-                    let (mut dxa, mut dha) = (vec![0.0f32; xa.len()], vec![0.0f32; ha.len()]);
-                    let (dctx, dalpha) = (random_vec(14, 3 * 85), random_vec(15, 3 * 37));
-                    crate::attention::attention_backward(
-                        Some(&mut dxa),
-                        Some(&mut dha),
-                        Some(&dctx),
-                        Some(&dalpha),
-                        &xa,
-                        &ha,
-                        &alpha,
-                        &ap,
-                    );
-                    use crate::lstm::*;
-                    let lp = LstmCellParams { batch: 2, input_size: 19, hidden_size: 23, weights_transposed: false };
-                    let (wih, whh) = (random_vec(16, 4 * 23 * 19), random_vec(17, 4 * 23 * 23));
-                    let (bih, bhh) = (random_vec(18, 4 * 23), random_vec(19, 4 * 23));
-                    let lw = LstmWeights { weight_ih: &wih, weight_hh: &whh, bias_ih: &bih, bias_hh: &bhh };
-                    let xl: Vec<f32> = random_vec(20, 2 * 19).iter().map(|v| 6.0 * v).collect();
-                    let (hl, cl) = (random_vec(21, 2 * 23), random_vec(22, 2 * 23));
-                    let (mut ho, mut co) = (vec![0.0f32; 2 * 23], vec![0.0f32; 2 * 23]);
-                    let (mut gates, mut tanh_c) = (vec![0.0f32; 2 * 4 * 23], vec![0.0f32; 2 * 23]);
-                    lstm_cell_forward(&mut ho, &mut co, &mut gates, &mut tanh_c, &xl, &hl, &cl, &lw, &lp, Par::Seq);
-                    for v in [&ctx, &alpha, &dxa, &dha, &ho, &co, &gates, &tanh_c] {
-                        out.extend(v.iter().map(|v| v.to_bits()));
-                    }
+                    convolutions(&mut out);
+                    batch_norms_and_pointwise(&mut out);
+                    attention_and_lstm(&mut out);
                     (level(), out)
                 })
             })
@@ -250,6 +143,121 @@ mod tests {
             let (got_level, got) = run(cap);
             assert!(got_level.rank() <= cap.rank());
             assert!(got == reference, "{got_level:?} and {top:?} differ");
+        }
+    }
+
+    /// Grouped 3×3 convolutions at strides 1 and 2 and a channel multiplier, forward and
+    /// back: their bits appended to `out`.
+    fn convolutions(out: &mut Vec<u32>) {
+        for (stride, mult) in [(1, 1), (2, 1), (1, 2)] {
+            let p = Conv2dParams {
+                groups: 6,
+                stride_h: stride,
+                stride_w: stride,
+                ..Conv2dParams::square(2, 6, 13, 37, 6 * mult, 3, 1, 1)
+            };
+            let x = random_vec(1, p.x_len());
+            let w = random_vec(2, p.w_len());
+            let dy = random_vec(3, p.y_len());
+            let mut y = vec![0.0f32; p.y_len()];
+            conv2d_forward(&mut y, &x, &w, None, &p, Par::Seq);
+            let (mut dx, mut dw) = (vec![0.0f32; p.x_len()], vec![0.0f32; p.w_len()]);
+            conv2d_backward(Some(&mut dx), crate::GradStore::Add, Some(&mut dw), None, &dy, &x, &w, &p, Par::Seq);
+            out.extend(y.iter().chain(&dx).chain(&dw).map(|v| v.to_bits()));
+        }
+    }
+
+    /// Batch norm in eval (with each fused activation) and training, forward and back,
+    /// and the pointwise ops through map_into / accumulate_mapped / zip_into / accumulate.
+    fn batch_norms_and_pointwise(out: &mut Vec<u32>) {
+        let p = BatchNormParams::new(2, 3, 45);
+        for act in [Activation::Identity, Activation::Relu, Activation::Relu6] {
+            let mut y: Vec<f32> = random_vec(4, 2 * 3 * 45).iter().map(|v| 9.0 * v).collect();
+            let (m, g, b) = (random_vec(5, 3), random_vec(6, 3), random_vec(7, 3));
+            batchnorm2d_eval_act_inplace(&mut y, &m, &[0.5, 2.0, 1.0], &g, &b, act, &p);
+            out.extend(y.iter().map(|v| v.to_bits()));
+        }
+        // Batchnorm training (the sums of simd::sum*, the pointwise passes).
+        let x: Vec<f32> = random_vec(8, p.len()).iter().map(|v| 3.0 * v + 1.0).collect();
+        let dy = random_vec(9, x.len());
+        let (g, b) = (random_vec(10, 3), random_vec(11, 3));
+        let (mut y, mut mean, mut invstd, mut rm, mut rv) =
+            (vec![0.0f32; x.len()], vec![0.0; 3], vec![0.0; 3], vec![0.0; 3], vec![1.0; 3]);
+        crate::batchnorm::batchnorm2d_train_forward(
+            &mut y,
+            &mut mean,
+            &mut invstd,
+            &mut rm,
+            &mut rv,
+            &x,
+            &g,
+            &b,
+            Activation::Identity,
+            &p,
+        );
+        let (mut dx, mut dg, mut db) = (vec![0.0f32; x.len()], vec![0.0; 3], vec![0.0; 3]);
+        crate::batchnorm::batchnorm2d_train_backward(
+            Some(&mut dx),
+            crate::GradStore::Add,
+            Some(&mut dg),
+            Some(&mut db),
+            &dy,
+            &x,
+            &mean,
+            &invstd,
+            &g,
+            &b,
+            Activation::Identity,
+            &p,
+        );
+        // Pointwise ops through map_into / accumulate_mapped / zip_into / accumulate.
+        let mut r = vec![0.0f32; x.len()];
+        crate::activation::relu6_forward(&mut r, &x);
+        crate::activation::relu6_backward(&mut dx, crate::GradStore::Add, &dy, &r);
+        crate::activation::sigmoid_forward(&mut r, &y);
+        crate::elementwise::mul_forward(&mut y, &r, &x);
+        crate::elementwise::accumulate(&mut dx, &y);
+        crate::activation::tanh_forward(&mut r, &x);
+        for v in [&y, &r, &rm, &rv, &dx, &dg, &db] {
+            out.extend(v.iter().map(|v| v.to_bits()));
+        }
+    }
+
+    /// The attention (dot products, row updates, softmax) and the LSTM's gates (sigmoid
+    /// and tanh through exp_nonpositive_f32), forward and back.
+    fn attention_and_lstm(out: &mut Vec<u32>) {
+        // The attention (dot products, row updates, softmax) and the LSTM's
+        // gates (sigmoid and tanh through exp_nonpositive_f32), forward and back.
+        // (dim 85: one block of 64 context columns held in registers, and a tail.)
+        let ap = crate::attention::AttentionParams { batch: 3, regions: 37, dim: 85 };
+        let xa: Vec<f32> = random_vec(12, 3 * 37 * 85).iter().map(|v| 4.0 * v).collect();
+        let ha: Vec<f32> = random_vec(13, 3 * 85).iter().map(|v| 4.0 * v).collect();
+        let (mut ctx, mut alpha) = (vec![0.0f32; 3 * 85], vec![0.0f32; 3 * 37]);
+        crate::attention::attention_forward(&mut ctx, &mut alpha, &xa, &ha, &ap);
+        let (mut dxa, mut dha) = (vec![0.0f32; xa.len()], vec![0.0f32; ha.len()]);
+        let (dctx, dalpha) = (random_vec(14, 3 * 85), random_vec(15, 3 * 37));
+        crate::attention::attention_backward(
+            Some(&mut dxa),
+            Some(&mut dha),
+            Some(&dctx),
+            Some(&dalpha),
+            &xa,
+            &ha,
+            &alpha,
+            &ap,
+        );
+        use crate::lstm::*;
+        let lp = LstmCellParams { batch: 2, input_size: 19, hidden_size: 23, weights_transposed: false };
+        let (wih, whh) = (random_vec(16, 4 * 23 * 19), random_vec(17, 4 * 23 * 23));
+        let (bih, bhh) = (random_vec(18, 4 * 23), random_vec(19, 4 * 23));
+        let lw = LstmWeights { weight_ih: &wih, weight_hh: &whh, bias_ih: &bih, bias_hh: &bhh };
+        let xl: Vec<f32> = random_vec(20, 2 * 19).iter().map(|v| 6.0 * v).collect();
+        let (hl, cl) = (random_vec(21, 2 * 23), random_vec(22, 2 * 23));
+        let (mut ho, mut co) = (vec![0.0f32; 2 * 23], vec![0.0f32; 2 * 23]);
+        let (mut gates, mut tanh_c) = (vec![0.0f32; 2 * 4 * 23], vec![0.0f32; 2 * 23]);
+        lstm_cell_forward(&mut ho, &mut co, &mut gates, &mut tanh_c, &xl, &hl, &cl, &lw, &lp, Par::Seq);
+        for v in [&ctx, &alpha, &dxa, &dha, &ho, &co, &gates, &tanh_c] {
+            out.extend(v.iter().map(|v| v.to_bits()));
         }
     }
 }
