@@ -16,6 +16,7 @@ pub mod fingerprint;
 pub mod lock;
 pub mod parallel;
 pub mod run;
+mod setup;
 pub mod state;
 
 use crate::data::bddoia::Sample;

@@ -35,8 +35,9 @@ pub struct StepParams {
 /// its place, which the gate and the LSTM then read as they would the model's. `P`
 /// names the permutation: π itself here (`Attend<&[usize]>`), its seed above the
 /// kernels (src/models/decoder, which draws π from it).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Attend<P> {
+    #[default]
     Model,
     /// alpha = 1/S over every region: the context is the mean region.
     Uniform,
@@ -46,12 +47,6 @@ pub enum Attend<P> {
     Permuted(P),
     /// The context the LSTM reads (after the gate) is zero.
     ZeroContext,
-}
-
-impl<P> Default for Attend<P> {
-    fn default() -> Self {
-        Attend::Model
-    }
 }
 
 impl<P> Attend<P> {
