@@ -356,9 +356,7 @@ pub struct ShownCounterfactual {
     pub explanation: Explanation,
 }
 
-mod figures;
-pub(crate) use figures::{map_fidelity, pooled_spearman};
-pub use figures::{CounterfactualFigures, ReasonCounterfactual};
+pub mod figures;
 
 #[cfg(test)]
 mod tests;

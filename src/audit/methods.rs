@@ -14,7 +14,8 @@
 //!
 //! Each figure is a mean over reasons with a bootstrap 95 % interval over frames.
 
-use super::counterfactual::{map_fidelity, FrameOutcome};
+use super::counterfactual::figures::map_fidelity;
+use super::counterfactual::FrameOutcome;
 use super::estimate::{put_estimate, Estimate};
 use super::road::{self, RoadTally};
 use super::road_stream;

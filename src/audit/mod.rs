@@ -16,6 +16,7 @@
 //! One batch of frames at a time: load, encode once, decode, then every intervention on
 //! the same encoded regions; the pixel interventions encode their modified frames.
 
+mod bars;
 mod counterfactual;
 mod estimate;
 mod imputation;
@@ -31,7 +32,9 @@ mod sanity;
 mod tests;
 mod verdict;
 
-pub use counterfactual::{CounterfactualFigures, ReasonCounterfactual, ShownCounterfactual};
+pub use bars::{WARNED_CAP, WARNED_OPEN};
+pub use counterfactual::figures::{CounterfactualFigures, ReasonCounterfactual};
+pub use counterfactual::ShownCounterfactual;
 pub use estimate::Estimate;
 pub use methods::{MethodFigures, MethodScores};
 pub use pixels::{DeletionFigures, PixelFigures};
@@ -39,7 +42,7 @@ pub use report::{AuditReport, DecodingFigures, ReasonAudit};
 pub use road::RoadFigures;
 pub use robustness::{RobustnessFigures, ShiftFigures};
 pub use sanity::{SanityFigures, SanityRow};
-pub use verdict::{capped, words as test_words, Decider, Validity, VALIDITY, WARNED_CAP, WARNED_OPEN};
+pub use verdict::{capped, words as test_words, Decider, Validity, VALIDITY};
 
 use crate::data::bddoia::Sample;
 use crate::data::loader::load_images;

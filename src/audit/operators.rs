@@ -203,7 +203,7 @@ impl OperatorTally {
         Operator::ALL
             .iter()
             .zip(&self.pairs)
-            .map(|(op, frames)| (op.key(), super::counterfactual::pooled_spearman(frames, b)))
+            .map(|(op, frames)| (op.key(), super::counterfactual::figures::pooled_spearman(frames, b)))
             .collect()
     }
 }

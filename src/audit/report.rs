@@ -1,7 +1,8 @@
 //! The audit's figures: tallies collected batch by batch, then one report with stable
 //! JSON keys (docs/explain.md lists them), a text table and a verdict in plain words.
 
-use super::counterfactual::{CounterfactualFigures, ShownCounterfactual};
+use super::counterfactual::figures::CounterfactualFigures;
+use super::counterfactual::ShownCounterfactual;
 use super::estimate::interval;
 use super::methods::MethodFigures;
 use super::pixels::{DeletionFigures, PixelFigures, PixelOutcome, PixelTally};

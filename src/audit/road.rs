@@ -12,10 +12,10 @@
 //! interval over frames: `morf` and `lerf`, the mean probability over the fractions, and
 //! `gap` = lerf − morf (Rong et al.'s combined score, here undivided).
 
+use super::bars::{GAP_BAR, PARTLY_GAP_BAR};
 use super::estimate::{put_estimate, Estimate};
 use super::imputation::imputed_frames;
 use super::runs::{run_variants, CellEdit};
-use super::verdict::{GAP_BAR, PARTLY_GAP_BAR};
 use crate::data::reasons::Vocabulary;
 use crate::error::Result;
 use crate::eval::evidence::{shortfall, CANNOT_JUDGE, MIN_ITEMS};

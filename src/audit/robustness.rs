@@ -19,7 +19,8 @@
 //!
 //! Each figure is a mean over frames' items with its bootstrap 95 % interval over frames.
 
-use super::counterfactual::{scene_frames, CounterfactualFigures, CounterfactualTally};
+use super::counterfactual::figures::CounterfactualFigures;
+use super::counterfactual::{scene_frames, CounterfactualTally};
 use super::estimate::{put_estimate, Estimate};
 use super::{generated_reasons, GeneratedReason};
 use crate::data::bddoia::Sample;

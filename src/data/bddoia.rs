@@ -23,7 +23,7 @@ use serde::Deserialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-pub const SPLITS: [&str; 3] = ["train", "val", "test"];
+pub use super::checks::SPLITS;
 
 #[derive(Deserialize)]
 struct ActionsFile {

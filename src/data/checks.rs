@@ -11,7 +11,6 @@
 //!
 //! Each refusal names the frames (the first three, and how many) and the files.
 
-use super::bddoia::SPLITS;
 use crate::error::{Error, Result};
 use serde::Deserialize;
 use std::collections::{BTreeMap, BTreeSet};
@@ -76,6 +75,9 @@ pub fn listed_once<'a, L: PartialEq + std::fmt::Debug + 'a>(
     }
     Ok(())
 }
+
+/// BDD-OIA's splits, in the order their label files are read.
+pub const SPLITS: [&str; 3] = ["train", "val", "test"];
 
 #[derive(Deserialize)]
 struct Named {

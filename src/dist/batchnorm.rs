@@ -4,7 +4,7 @@
 //! sums the ranks' Σ dy and Σ dy·x̂ for dx, while dγ and dβ take this rank's sums only
 //! (the gradient all-reduce adds the ranks'). Cross-rank sums run in f64, in rank order.
 //!
-//! The tape knows nothing of ranks: it calls this through `tape::seam::SharedBatchNorm`,
+//! The tape knows nothing of ranks: it calls this through `tape::SharedBatchNorm`,
 //! the seam its layer defines, when a training loop hands it one (`Tape::sync_batchnorm`).
 //! An op cannot return an error, so a failed all-reduce is kept here: every later
 //! synchronized batch norm of the step then uses this rank's own statistics without
@@ -13,7 +13,8 @@
 
 use super::Collective;
 use crate::error::{Error, Result};
-use crate::tape::seam::{BatchNormState, SharedBatchNorm};
+use crate::tape::seam::BatchNormState;
+use crate::tape::SharedBatchNorm;
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use ria_kernels::batchnorm::parts::{self, BatchStats};
 use ria_kernels::batchnorm::BatchNormParams;

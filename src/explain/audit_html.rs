@@ -2,7 +2,7 @@
 //! the method comparison, the sanity-check curve, grounding, the decoding and pixel
 //! interventions.
 
-use super::html::{escape, url};
+use super::markup::{escape, url};
 use crate::audit::{AuditReport, Estimate};
 
 /// Figures of the audit drawn into the report folder, by file name.

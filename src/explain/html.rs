@@ -3,23 +3,10 @@
 //! each reason marked as a true positive, false negative or false positive. It refers
 //! only to files inside its own folder, so the folder can be moved or sent as it is.
 
+use super::markup::{escape, url};
 use super::{action_text, Explained};
 use crate::audit::AuditReport;
 use crate::data::reasons::Vocabulary;
-
-pub(super) fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
-}
-
-/// A path inside the report folder as an `src` value: every byte but RFC 3986's
-/// unreserved ones and `/` percent-encoded, so that a file named `cam#1.jpg`, `q?x.jpg`,
-/// `50%.jpg`, `a b.jpg` or `é.jpg` is the file the browser loads (and no character of
-/// it can end the attribute).
-pub(super) fn url(path: &str) -> String {
-    use percent_encoding::{utf8_percent_encode, AsciiSet, NON_ALPHANUMERIC};
-    const KEEP: &AsciiSet = &NON_ALPHANUMERIC.remove(b'-').remove(b'.').remove(b'_').remove(b'~').remove(b'/');
-    utf8_percent_encode(path, KEEP).to_string()
-}
 
 /// What the report shows besides the images.
 pub struct ReportParts<'a> {

@@ -5,6 +5,7 @@
 pub mod audit_html;
 pub mod figure;
 pub mod html;
+mod markup;
 
 use crate::attribution::{word_maps, Method};
 use crate::audit::{generated_reasons, AuditReport, ReasonAudit};

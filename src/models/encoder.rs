@@ -9,11 +9,6 @@ use crate::rng::Rng;
 use crate::tape::{Tape, Var};
 use ria_kernels::Float;
 
-/// What a configuration without an `output_stride` (written before the option) means.
-pub fn default_output_stride() -> usize {
-    32
-}
-
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "arch")]
 pub enum EncoderConfig {

@@ -33,7 +33,7 @@ pub struct MobileNetV2Config {
     pub max_repeats: Option<usize>,
     /// 32 (torchvision's MobileNetV2) or 16 (the last stride-2 stage dilated); checkpoints
     /// written before the option have none and mean 32.
-    #[serde(default = "super::encoder::default_output_stride")]
+    #[serde(default = "super::resnet::default_output_stride")]
     pub output_stride: usize,
 }
 

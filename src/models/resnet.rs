@@ -20,6 +20,12 @@ use crate::tape::{Tape, Var};
 use ria_kernels::activation::Activation;
 use ria_kernels::Float;
 
+/// What an encoder configuration without an `output_stride` (written before the option)
+/// means: torchvision's 32, for ResNet and MobileNetV2 alike.
+pub fn default_output_stride() -> usize {
+    32
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ResNetConfig {
     /// Bottleneck blocks in layer1 … layer4.
@@ -28,7 +34,7 @@ pub struct ResNetConfig {
     pub width: usize,
     /// 32 (torchvision's ResNet50) or 16 (layer4 dilated); checkpoints written before the
     /// option have none and mean 32.
-    #[serde(default = "super::encoder::default_output_stride")]
+    #[serde(default = "default_output_stride")]
     pub output_stride: usize,
 }
 

@@ -1,7 +1,8 @@
 //! Batch normalization on the tape, in training mode (batch statistics; the running
 //! ones are updated in the store) or eval mode (running statistics).
 
-pub use crate::tape::seam::{BatchNormState, SharedBatchNorm};
+pub use crate::tape::seam::BatchNormState;
+pub use crate::tape::SharedBatchNorm;
 use crate::tape::{BackwardCtx, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::activation::Activation;
@@ -35,7 +36,7 @@ impl<T: Float> Op<T> for BatchNormTrainOp<T> {
         let Some(dy) = ctx.output_grad(0) else { return };
         let mut g = ctx.input_grads_stored(&[true]).into_iter();
         let (dx, dgamma, dbeta) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
-        let (dx, store) = crate::ops::split_store(dx);
+        let (dx, store) = crate::tape::split_store(dx);
         let (dgamma, dbeta) = (dgamma.map(|g| g.0), dbeta.map(|g| g.0));
         let (mean, invstd, p) = (&self.saved_mean, &self.saved_invstd, &self.p);
         batchnorm2d_train_backward(dx, store, dgamma, dbeta, dy, x, mean, invstd, gamma, beta, self.act, p);

@@ -59,7 +59,7 @@ impl<T: Float> Op<T> for Conv2dOp {
         let Some(dy) = ctx.output_grad(0) else { return };
         let mut g = ctx.input_grads_stored(&[true]).into_iter();
         let (dx, dw, db) = (g.next().flatten(), g.next().flatten(), g.next().flatten());
-        let (dx, store) = crate::ops::split_store(dx);
+        let (dx, store) = crate::tape::split_store(dx);
         conv2d_backward(dx, store, dw.map(|g| g.0), db.map(|g| g.0), dy, x, w, &self.0, par);
     }
     fn reads(&self) -> Reads {

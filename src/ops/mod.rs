@@ -25,14 +25,3 @@ pub mod softmax;
 pub use batchnorm::BatchNormState;
 pub use conv::Conv2dConfig;
 pub use lstm::LstmCellVars;
-
-/// An input gradient as `BackwardCtx::input_grads_stored` hands it, split the way the
-/// kernels take it: the buffer, and how to store into it (Add when there is none).
-pub(crate) fn split_store<T>(
-    g: Option<(&mut [T], ria_kernels::GradStore)>,
-) -> (Option<&mut [T]>, ria_kernels::GradStore) {
-    match g {
-        Some((buf, store)) => (Some(buf), store),
-        None => (None, ria_kernels::GradStore::Add),
-    }
-}

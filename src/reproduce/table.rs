@@ -8,8 +8,8 @@
 //! when it lies in that interval. A comparison of two rows resamples the frames once for
 //! both and calls a difference real only where its interval excludes 0.
 
-use super::{PaperRow, ReproduceConfig};
-use super::{Reproduction, RowComparison, RowResult, SeedRun, COLUMNS, COMPARED, TABLE2};
+use super::rows::{PaperRow, ReproduceConfig};
+use super::rows::{Reproduction, RowComparison, RowResult, SeedRun, COLUMNS, COMPARED, TABLE2};
 use crate::error::{Error, Result};
 use crate::eval::intervals::{compare_runs, Runs};
 use crate::eval::stats::Bootstrap;

@@ -13,11 +13,11 @@
 //! In inference mode nothing is recorded and no op saves anything; a model may also
 //! `release` a value it has finished with, so activations do not pile up.
 //!
-//! This file holds the values and the record; the reverse walk is backward.rs, the op
-//! contract op.rs, the modes and the fusion table mode.rs, the instrumentation
-//! recorder.rs, the seam dist implements seam.rs, a frozen forward's decisions
-//! branches.rs, and the printed tape (one line per leaf and per op, every shape)
-//! display.rs.
+//! This file holds the values, the record and the seam dist implements
+//! (`SharedBatchNorm`, whose buffers are in seam.rs); the reverse walk is backward.rs,
+//! the op contract and `Var` op.rs, the modes and the fusion table mode.rs, the
+//! instrumentation recorder.rs, a frozen forward's decisions branches.rs, and the
+//! printed tape (one line per leaf and per op, every shape) display.rs.
 
 mod backward;
 pub mod branches;
@@ -28,27 +28,16 @@ mod recorder;
 pub mod seam;
 
 pub use mode::{Fused, Mode};
-pub use op::{BackwardCtx, Node, Op, Reads};
+pub use op::{split_store, BackwardCtx, Node, Op, Reads, Var};
 use recorder::Recorder;
 
 use crate::params::{ParamId, ParamStore};
 use crate::pool::BufferPool;
 use crate::tensor::{Shape, Tensor};
 use ria_kernels::{Float, Par};
-use seam::SharedBatchNorm;
+use seam::BatchNormState;
 use std::collections::HashMap;
-use std::fmt;
 use std::sync::Arc;
-
-/// A value on the tape: the index of its slot.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub struct Var(pub usize);
-
-impl fmt::Display for Var {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "%{}", self.0)
-    }
-}
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Origin {
@@ -490,4 +479,16 @@ impl<'s, T: Float> Tape<'s, T> {
             }
         }
     }
+}
+
+/// A training batch norm whose statistics are not this batch's alone: data-parallel
+/// training's synchronized batch norm, over all ranks' batches (src/dist/batchnorm.rs).
+/// This layer defines the seam so that the engine knows nothing of ranks: a tape handed
+/// one (`Tape::sync_batchnorm`) is in `Mode::TrainSynced` and calls it for every
+/// training-mode batch norm, which then records its own op.
+pub trait SharedBatchNorm<T: Float> {
+    /// How many replicas' batches the statistics are over.
+    fn replicas(&self) -> usize;
+    /// y = bn(x) recorded on `tape`, the running statistics moved in its store.
+    fn forward(&self, tape: &mut Tape<'_, T>, x: Var, gamma: Var, beta: Var, state: &BatchNormState) -> Var;
 }

@@ -2,10 +2,29 @@
 //! ([`Op`]), what that backward reads ([`Reads`]) and sees ([`BackwardCtx`]), and the
 //! record of one application ([`Node`]).
 
-use super::Var;
 use crate::pool::BufferPool;
 use crate::tensor::Tensor;
 use ria_kernels::{Float, GradStore, Par};
+use std::fmt;
+
+/// A value on the tape: the index of its slot.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Var(pub usize);
+
+impl fmt::Display for Var {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "%{}", self.0)
+    }
+}
+
+/// An input gradient as `BackwardCtx::input_grads_stored` hands it, split the way the
+/// kernels take it: the buffer, and how to store into it (Add when there is none).
+pub fn split_store<T>(g: Option<(&mut [T], GradStore)>) -> (Option<&mut [T]>, GradStore) {
+    match g {
+        Some((buf, store)) => (Some(buf), store),
+        None => (None, GradStore::Add),
+    }
+}
 
 /// What an op keeps for its backward pass, and that pass.
 ///

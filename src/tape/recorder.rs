@@ -3,7 +3,7 @@
 //! values they output (`ria summary`), and how often each op ran (the golden op lists of
 //! tests/it/models.rs). Off by default, and then free.
 
-use super::Var;
+use super::op::Var;
 use crate::tensor::Tensor;
 use std::collections::{BTreeMap, HashMap};
 

@@ -27,7 +27,7 @@
 //!   with no coordinate above ρ cannot be judged, and says so.
 
 use super::config::TrainConfig;
-use super::{batch_loss, batch_reason_targets};
+use super::loss::{batch_loss, batch_reason_targets};
 use crate::data::bddoia::Sample;
 use crate::data::loader::load_images;
 use crate::data::reasons::Vocabulary;

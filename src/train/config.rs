@@ -266,3 +266,19 @@ impl TrainConfig {
         Ok(())
     }
 }
+
+/// The model a training configuration describes.
+pub fn model_config(cfg: &TrainConfig) -> Result<crate::models::ModelConfig> {
+    use crate::data::reasons::Vocabulary;
+    use crate::models::{EncoderConfig, ModelConfig};
+    Ok(ModelConfig {
+        encoder: EncoderConfig::from_arch_with_stride(&cfg.arch, cfg.width, cfg.depth, cfg.feature_stride)?,
+        hidden: cfg.hidden,
+        embed: cfg.embed,
+        gate: cfg.gate,
+        init_state: cfg.init_state,
+        tokens: Vocabulary::new(cfg.reasons).tokens,
+        image_h: cfg.image_h,
+        image_w: cfg.image_w,
+    })
+}

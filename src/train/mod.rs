@@ -11,29 +11,24 @@ pub mod cache;
 pub mod check;
 mod check_table;
 pub mod config;
+mod curves;
 pub mod demo;
 pub mod fingerprint;
 pub mod lock;
+mod loss;
 pub mod parallel;
+mod paths;
 pub mod run;
 mod setup;
 pub mod state;
 
-use crate::data::bddoia::Sample;
-use crate::data::loader::{load_masks, supervision_targets, teacher_forcing};
-use crate::data::masks::{batch_targets, ReasonMasks};
-use crate::data::reasons::Vocabulary;
 use crate::dist::Collective;
 use crate::error::Result;
-use crate::models::{EncoderConfig, ModelConfig, RiaModel};
-use crate::tape::{Tape, Var};
-use crate::tensor::Tensor;
-use crate::Float;
-use config::TrainConfig;
+pub use config::{model_config, TrainConfig};
+pub use loss::{batch_loss, batch_reason_targets};
+pub use paths::RunPaths;
 use run::Run;
-use state::EpochMetrics;
 use std::io::{IsTerminal, Write};
-use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
@@ -51,85 +46,6 @@ pub enum Outcome {
         epoch: usize,
         batch: usize,
     },
-}
-
-pub struct RunPaths {
-    pub dir: PathBuf,
-}
-
-impl RunPaths {
-    pub fn config(&self) -> PathBuf {
-        self.dir.join("config.json")
-    }
-    pub fn model(&self) -> PathBuf {
-        self.dir.join("model.safetensors")
-    }
-    pub fn best(&self) -> PathBuf {
-        self.dir.join("best.safetensors")
-    }
-    pub fn state(&self) -> PathBuf {
-        self.dir.join("state.safetensors")
-    }
-    pub fn metrics(&self) -> PathBuf {
-        self.dir.join("metrics.jsonl")
-    }
-    pub fn curves(&self) -> PathBuf {
-        self.dir.join("curves.png")
-    }
-    pub fn cache(&self) -> PathBuf {
-        self.dir.join("cache")
-    }
-}
-
-/// The model a training configuration describes.
-pub fn model_config(cfg: &TrainConfig) -> Result<ModelConfig> {
-    Ok(ModelConfig {
-        encoder: EncoderConfig::from_arch_with_stride(&cfg.arch, cfg.width, cfg.depth, cfg.feature_stride)?,
-        hidden: cfg.hidden,
-        embed: cfg.embed,
-        gate: cfg.gate,
-        init_state: cfg.init_state,
-        tokens: Vocabulary::new(cfg.reasons).tokens,
-        image_h: cfg.image_h,
-        image_w: cfg.image_w,
-    })
-}
-
-/// The loss of one batch on a recording tape: eq. 4 averaged over the batch (padding
-/// left out unless asked), plus the attention penalty and the attention supervision
-/// when their λ > 0. `reason_targets` [B, R, S]: the batch's pooled reason masks
-/// (masks.rs), needed with supervision only.
-pub fn batch_loss<T: Float>(
-    tape: &mut Tape<'_, T>,
-    model: &RiaModel,
-    regions: Var,
-    samples: &[&Sample],
-    vocab: &Vocabulary,
-    cfg: &TrainConfig,
-    reason_targets: Option<&Tensor<f32>>,
-) -> Var {
-    let (inputs, targets) = teacher_forcing(samples, vocab);
-    let steps = model.decoder.teacher_forcing(tape, regions, &inputs);
-    let ignore = if cfg.include_padding { -1 } else { vocab.null() as i64 };
-    let mut loss = model.decoder.loss(tape, &steps, &targets, ignore);
-    let alphas: Vec<Var> = steps.iter().map(|s| s.alpha).collect();
-    if cfg.attention_reg > 0.0 {
-        let penalty = tape.attention_penalty(&alphas, cfg.attention_reg);
-        loss = tape.add(loss, penalty);
-    }
-    if let (true, Some(reason_targets)) = (cfg.attention_supervision > 0.0, reason_targets) {
-        let beta = supervision_targets(samples, vocab, reason_targets).cast::<T>();
-        let supervision = tape.attention_supervision(&alphas, beta, cfg.attention_supervision);
-        loss = tape.add(loss, supervision);
-    }
-    loss
-}
-
-/// The pooled reason masks [B, R, S] of a batch, when attention is supervised.
-pub fn batch_reason_targets(samples: &[&Sample], model: &RiaModel, vocab: &Vocabulary) -> Result<Tensor<f32>> {
-    let masks = load_masks(samples)?;
-    let refs: Vec<Option<&ReasonMasks>> = masks.iter().map(Option::as_ref).collect();
-    Ok(batch_targets(&refs, vocab.set, vocab.reason_count(), model.cfg.feature_size()))
 }
 
 /// Trains (or, with `resume`, continues: `cfg` is then the run's own, see
@@ -266,35 +182,4 @@ impl EpochDisplay {
             b.finish_and_clear();
         }
     }
-}
-
-/// The training curves (the paper's Figure 4): losses on one axis, validation scores on
-/// another, since they live on different scales.
-fn plot_history(path: &Path, history: &[EpochMetrics]) -> Result<()> {
-    use crate::draw::plot::{plot_panels, save_png, Panel, Series};
-    let series = |name: &str, color, value: fn(&EpochMetrics) -> f64| Series {
-        name: name.to_string(),
-        color,
-        points: history.iter().map(|m| (m.epoch as f64, value(m))).collect(),
-        band: Vec::new(),
-    };
-    let panels = [
-        Panel {
-            title: "loss per epoch (training objective)".into(),
-            series: vec![
-                series("train loss", [0.1, 0.3, 0.8], |m| m.train_loss),
-                series("val loss", [0.9, 0.4, 0.1], |m| m.val_loss),
-            ],
-            y_range: None,
-        },
-        Panel {
-            title: "validation scores (greedy decoding)".into(),
-            series: vec![
-                series("val F1", [0.1, 0.6, 0.2], |m| m.val_f1),
-                series("val BLEU-4", [0.6, 0.2, 0.7], |m| m.val_bleu4),
-            ],
-            y_range: Some((0.0, 1.0)),
-        },
-    ];
-    save_png(&plot_panels(&panels, "epoch"), path)
 }

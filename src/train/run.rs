@@ -7,9 +7,10 @@ use super::batch::Batch;
 use super::cache::FeatureCache;
 use super::config::{ScheduleKind, TrainConfig};
 use super::lock::FolderLock;
+use super::loss::batch_loss;
 use super::parallel::{self, RankTime};
+use super::paths::RunPaths;
 use super::state::{save_state, EpochMetrics, OptimizerState, Progress};
-use super::{batch_loss, RunPaths};
 use crate::data::bddoia::Sample;
 use crate::data::reasons::Vocabulary;
 use crate::describe::DescribeOptions;
@@ -269,7 +270,7 @@ impl Run {
             let lines: Vec<String> =
                 self.progress.history.iter().map(|m| serde_json::to_string(m).expect("metrics serialize")).collect();
             crate::io::write_atomic(&self.paths.metrics(), (lines.join("\n") + "\n").as_bytes())?;
-            super::plot_history(&self.paths.curves(), &self.progress.history)?;
+            super::curves::plot_history(&self.paths.curves(), &self.progress.history)?;
         }
         Ok(metrics)
     }

@@ -3,13 +3,14 @@
 //! caches, every rank agreeing at each step (`Run::set_up`).
 
 use super::cache::FeatureCache;
+use super::config::model_config;
 use super::config::{ScheduleKind, TrainConfig};
 use super::fingerprint::DataFingerprint;
 use super::lock::{FolderLock, LOCK_FILE};
 use super::parallel;
+use super::paths::RunPaths;
 use super::run::Run;
 use super::state::{load_state, read_progress, OptimizerState, Progress};
-use super::{model_config, RunPaths};
 use crate::data::bddoia::{load_splits, LoadOptions, MissingImages, Sample};
 use crate::data::reasons::Vocabulary;
 use crate::dist::{agree, Collective, CommTimer};

@@ -3,8 +3,8 @@
 //! its verdict.
 
 use super::{CausalOutcome, CounterfactualTally, FrameOutcome};
+use crate::audit::bars::{FLIP_BAR, PARTLY_FLIP_BAR, PARTLY_SPEARMAN_BAR, SIDE_FLIP_BAR, SPEARMAN_BAR};
 use crate::audit::estimate::{put_estimate, Estimate};
-use crate::audit::verdict::{FLIP_BAR, PARTLY_FLIP_BAR, PARTLY_SPEARMAN_BAR, SIDE_FLIP_BAR, SPEARMAN_BAR};
 use crate::data::synthetic::Edit;
 use crate::eval::evidence::{figure, shortfall, CANNOT_JUDGE, MIN_ITEMS, MIN_PAIRS};
 use crate::eval::grounding::ordered_map;
