@@ -30,6 +30,7 @@ mod reliability;
 mod report_links;
 mod resume_data;
 mod shipped;
+mod structure;
 mod sweep;
 mod tape;
 mod validity;
