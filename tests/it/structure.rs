@@ -157,3 +157,38 @@ fn no_file_imports_one_that_imports_it_back() {
     let tape_ops: Vec<_> = edges.iter().filter(|(a, b)| a.starts_with("tape/") && b.starts_with("ops/")).collect();
     assert!(tape_ops.is_empty(), "the tape imports the ops: {tape_ops:?}");
 }
+
+/// name → version of every package a Cargo.lock pins.
+fn locked(path: &Path) -> BTreeMap<String, BTreeSet<String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut out: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for block in text.split("[[package]]").skip(1) {
+        let field = |key: &str| {
+            block
+                .lines()
+                .find_map(|l| l.strip_prefix(key))
+                .map(|v| v.trim_matches(|c| c == ' ' || c == '"' || c == '=').to_string())
+        };
+        if let (Some(name), Some(version)) = (field("name"), field("version")) {
+            out.entry(name).or_default().insert(version);
+        }
+    }
+    out
+}
+
+/// The Python package builds the engine from this tree with its own lockfile; every crate
+/// the two share must be the version the engine is tested with (a JPEG decoder a patch
+/// release apart decodes other pixels, and the explanations differ).
+#[test]
+fn the_python_bindings_build_against_the_engines_own_versions() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let (engine, bindings) = (locked(&root.join("Cargo.lock")), locked(&root.join("bindings/python/Cargo.lock")));
+    assert!(engine.len() > 100 && bindings.contains_key("pyo3"), "the lockfiles are read");
+    let differ: Vec<String> = bindings
+        .iter()
+        .filter_map(|(name, v)| {
+            engine.get(name).filter(|e| !v.is_subset(e)).map(|e| format!("{name}: engine {e:?}, bindings {v:?}"))
+        })
+        .collect();
+    assert!(differ.is_empty(), "copy Cargo.lock into bindings/python and rebuild: {differ:?}");
+}
