@@ -8,6 +8,7 @@ use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArray3};
 use pyo3::exceptions::{PyFileNotFoundError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
+use ria::attribution::{word_maps, Method};
 use ria::data::image::{load_rgb, to_tensor};
 use ria::data::reasons::Vocabulary;
 use ria::describe::{DescribeOptions, Explanation};
@@ -78,6 +79,17 @@ fn image_tensor(model: &RiaModel, image: &Bound<'_, PyAny>) -> PyResult<(Tensor<
     Ok((Tensor::from_vec([1, 3, h, w], to_tensor(&rgb, h, w).data), seed))
 }
 
+/// Per-word maps as a list of float32 [gh, gw] arrays.
+fn map_list<'py>(py: Python<'py>, grid: (usize, usize), maps: &[Vec<f32>]) -> PyResult<Bound<'py, PyList>> {
+    let list = PyList::empty(py);
+    for m in maps {
+        let map = numpy::ndarray::Array2::from_shape_vec(grid, m.clone())
+            .map_err(|err| PyValueError::new_err(format!("map: {err}")))?;
+        list.append(map.into_pyarray(py))?;
+    }
+    Ok(list)
+}
+
 /// One explanation as the dict `Model.explain` returns.
 fn explanation_dict<'py>(
     py: Python<'py>,
@@ -91,13 +103,7 @@ fn explanation_dict<'py>(
     let words: Vec<&str> = e.sentence.tokens.iter().map(|&t| vocab.tokens[t].as_str()).collect();
     d.set_item("words", words)?;
     d.set_item("log_probs", e.sentence.log_probs.clone())?;
-    let maps = PyList::empty(py);
-    for a in &e.sentence.attention {
-        let map = numpy::ndarray::Array2::from_shape_vec(grid, a.clone())
-            .map_err(|err| PyValueError::new_err(format!("attention map: {err}")))?;
-        maps.append(map.into_pyarray(py))?;
-    }
-    d.set_item("attention", maps)?;
+    d.set_item("attention", map_list(py, grid, &e.sentence.attention)?)?;
     let on = |names: Vec<&'static str>, flags: &[bool]| -> Vec<&'static str> {
         names.into_iter().zip(flags).filter(|(_, &f)| f).map(|(n, _)| n).collect()
     };
@@ -139,22 +145,34 @@ impl Model {
 
     /// The reasons for one image (a path, or an H×W×3 uint8 RGB array): the sentence,
     /// its words, each word's log-probability and attention map [gh, gw] (float32), the
-    /// reasons and actions it implies, and the warning for an image unlike the training
-    /// frames (None when familiar, or when the checkpoint cannot tell). `beam` > 1 decodes
-    /// with beam search. The computation runs without the GIL.
-    #[pyo3(signature = (image, beam = 1))]
+    /// reasons and actions it implies, and the warning `ria explain` prints (None when it
+    /// prints none). `beam` > 1 decodes with beam search. `method` names the per-word maps
+    /// under `maps`: "attention" (the model's own), or a post-hoc one of the sentence
+    /// written, "gradcam", "input_x_gradient" or "integrated_gradients" (`ig_steps`
+    /// Riemann midpoints from a black frame), as `ria explain --method` draws them. The
+    /// computation runs without the GIL.
+    #[pyo3(signature = (image, beam = 1, method = "attention", ig_steps = 32))]
     fn explain<'py>(
         &mut self,
         py: Python<'py>,
         image: &Bound<'py, PyAny>,
         beam: usize,
+        method: &str,
+        ig_steps: usize,
     ) -> PyResult<Bound<'py, PyDict>> {
         if beam == 0 {
             return Err(PyValueError::new_err("beam: at least 1"));
         }
+        if ig_steps == 0 {
+            return Err(PyValueError::new_err("ig_steps: at least 1"));
+        }
+        let method = Method::ALL.into_iter().find(|m| m.key() == method).ok_or_else(|| {
+            let keys: Vec<&str> = Method::ALL.iter().map(|m| m.key()).collect();
+            PyValueError::new_err(format!("method {method:?}: one of {}", keys.join(", ")))
+        })?;
         let (frame, seed) = image_tensor(&self.model, image)?;
         let (model, store, vocab, familiarity) = (&self.model, &mut self.store, &self.vocab, &self.familiarity);
-        let (explanation, warning) = py.allow_threads(|| {
+        let (explanation, warning, maps) = py.allow_threads(|| {
             let opts = DescribeOptions { beam, ..DescribeOptions::default() };
             let explanation = {
                 let mut tape = Tape::inference(store);
@@ -166,9 +184,14 @@ impl Model {
             let own = std::slice::from_ref(&explanation);
             let warning =
                 ria::stability::warnings(model, store, vocab, familiarity.as_ref(), &frame, own, &[seed]).remove(0);
-            (explanation, warning)
+            let maps = word_maps(model, store, &frame, &explanation.sentence, method, ig_steps);
+            (explanation, warning, maps)
         });
-        explanation_dict(py, vocab, self.model.cfg.feature_size(), &explanation, warning)
+        let grid = self.model.cfg.feature_size();
+        let d = explanation_dict(py, vocab, grid, &explanation, warning)?;
+        d.set_item("method", method.key())?;
+        d.set_item("maps", map_list(py, grid, &maps)?)?;
+        Ok(d)
     }
 
     fn __repr__(&self) -> String {

@@ -115,3 +115,21 @@ def test_bad_input_raises_the_exception_python_expects(model, tmp_path):
         model.explain(np.zeros((32, 32, 4), dtype=np.uint8))
     with pytest.raises(ValueError, match="beam"):
         model.explain(str(IMAGE), beam=0)
+
+
+def test_post_hoc_maps_are_per_word_and_deterministic(model):
+    e = model.explain(str(IMAGE))
+    assert e["method"] == "attention"
+    assert all(m.tobytes() == a.tobytes() for m, a in zip(e["maps"], e["attention"]))
+    for method in ["gradcam", "input_x_gradient", "integrated_gradients"]:
+        a = model.explain(str(IMAGE), method=method, ig_steps=4)
+        b = model.explain(str(IMAGE), method=method, ig_steps=4)
+        assert a["method"] == method and a["sentence"] == e["sentence"]
+        assert len(a["maps"]) == len(e["words"])
+        assert all(m.shape == e["attention"][0].shape and m.dtype == np.float32 for m in a["maps"])
+        assert all(np.isfinite(m).all() for m in a["maps"])
+        assert all(x.tobytes() == y.tobytes() for x, y in zip(a["maps"], b["maps"])), method
+        # Not the attention under another name.
+        assert any(m.tobytes() != att.tobytes() for m, att in zip(a["maps"], e["attention"])), method
+    with pytest.raises(ValueError, match="method"):
+        model.explain(str(IMAGE), method="saliency")

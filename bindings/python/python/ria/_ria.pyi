@@ -12,6 +12,8 @@ class Explanation(TypedDict):
     reasons: list[str]
     actions: list[str]
     warning: Union[str, None]
+    method: str
+    maps: list[npt.NDArray[np.float32]]
 
 class Model:
     @property
@@ -19,6 +21,12 @@ class Model:
     @property
     def familiarity(self) -> bool: ...
     def named_parameters(self) -> dict[str, npt.NDArray[np.float32]]: ...
-    def explain(self, image: Union[str, PathLike[str], npt.NDArray[np.uint8]], beam: int = 1) -> Explanation: ...
+    def explain(
+        self,
+        image: Union[str, PathLike[str], npt.NDArray[np.uint8]],
+        beam: int = 1,
+        method: str = "attention",
+        ig_steps: int = 32,
+    ) -> Explanation: ...
 
 def load(path: Union[str, PathLike[str]]) -> Model: ...
