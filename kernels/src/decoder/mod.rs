@@ -190,9 +190,10 @@ fn check<T>(regions: &[T], h0: &[T], c0: &[T], words: &[usize], w: &DecoderWeigh
 }
 
 /// Teacher-forced forward over T steps. `words[t·B + b]` is the word fed to image b at
-/// step t (the label shifted right, starting with `<SOS>`). One function, in the order of
-/// the equations in the header (as llm.c writes a layer's forward): the batched
-/// products before the loop, the recurrence, the logits after it.
+/// step t (the label shifted right, starting with `<SOS>`). One function, kept whole so
+/// that it reads top to bottom in the order of the equations (equations.rs), as llm.c
+/// writes a layer's forward: the batched products before the loop, the recurrence, the
+/// logits after it.
 pub fn decoder_forward<T: Float>(
     acts: &mut DecoderActivations<T>, // overwritten, resized to the shapes above
     regions: &[T],                    // [B, S, d] the projected regions
@@ -313,8 +314,9 @@ pub struct DecoderOutputGrads<'a, T> {
     pub logits: &'a [T],  // [T, B, V]
 }
 
-/// Backward through all T steps (backpropagation through time), one function in the
-/// order of the math below (the weight gradients, one product each, in `weight_gradients`):
+/// Backward through all T steps (backpropagation through time), one function kept whole
+/// so that it reads in the order of the math below (the weight gradients, one product
+/// each, in `weight_gradients`):
 ///   dH = dlogits W_out + (dh arriving at each h_t)                 one product, [T·B, V]·[V, d]
 ///   then for t = T−1 … 0, with dh_t = dH[t] + (from step t+1), dc_t likewise:
 ///     dz_t, dc_{t−1} from the LSTM gates (lstm.rs)
