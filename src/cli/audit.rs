@@ -99,19 +99,34 @@ impl AuditArgs {
 
 /// Audits the checkpoint on the split the flags name.
 pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
-    let cfg = args.config()?;
-    let (model, mut store, vocab, set) = args.on.load(args.count, false)?;
-    let scenes = crate::data::synthetic::load_scenes(&args.on.data)?;
+    args.config()?; // the flags, checked before the checkpoint is read
+    let (model, mut store) = crate::models::RiaModel::load(&args.on.weights)?;
     let checkpoint = crate::models::RiaModel::checkpoint_file(&args.on.weights)?;
     let familiarity = crate::familiarity::Familiarity::of_checkpoint(&checkpoint)?;
+    audit_model(&model, &mut store, familiarity.as_ref(), args)
+}
+
+/// `audit_checkpoint` on a model already in memory, with its training frames'
+/// statistics if it has them (the Python package's `ria.audit`); `args.on.weights` is
+/// not read.
+pub fn audit_model(
+    model: &crate::models::RiaModel,
+    store: &mut crate::params::ParamStore<f32>,
+    familiarity: Option<&crate::familiarity::Familiarity>,
+    args: &AuditArgs,
+) -> Result<AuditReport> {
+    let cfg = args.config()?;
+    let vocab = model.vocabulary()?;
+    let set = args.on.load_split(&vocab, args.count, false)?;
+    let scenes = crate::data::synthetic::load_scenes(&args.on.data)?;
     let inputs = AuditInputs {
         scenes: scenes.as_ref(),
         data: Some(&args.on.data),
-        familiarity: familiarity.as_ref(),
+        familiarity,
         references: crate::audit::load_models(&args.sanity_reference)?,
         label_randomized: crate::audit::load_models(args.sanity_label_randomized.as_slice())?.pop(),
     };
-    audit(&model, &mut store, &set, &vocab, &cfg, inputs)
+    audit(model, store, &set, &vocab, &cfg, inputs)
 }
 
 pub fn run(args: &AuditArgs) -> Result<()> {

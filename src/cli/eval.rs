@@ -5,6 +5,9 @@ use super::CheckpointOnSplit;
 use crate::data::bddoia::load_labels;
 use crate::error::Result;
 use crate::eval::report::{evaluate_on, EvalReport};
+use crate::familiarity::Familiarity;
+use crate::models::RiaModel;
+use crate::params::ParamStore;
 use std::path::PathBuf;
 
 /// The paper's Table 2 metrics (BLEU-4, F1, mF1) of a checkpoint on a labelled split.
@@ -34,11 +37,26 @@ pub struct EvalArgs {
 /// the blind baselines of the same frames (their constants chosen on the train split's
 /// labels, which need no images).
 pub fn evaluate_checkpoint(args: &EvalArgs, dist: &dyn crate::dist::Collective) -> Result<EvalReport> {
-    let (model, mut store, vocab, set) = args.on.load(None, true)?;
-    let mut report = evaluate_on(&model, &mut store, &set, &vocab, args.batch_size, args.beam, dist)?;
+    let (model, mut store) = crate::models::RiaModel::load(&args.on.weights)?;
     let checkpoint = crate::models::RiaModel::checkpoint_file(&args.on.weights)?;
     let familiarity = crate::familiarity::Familiarity::of_checkpoint(&checkpoint)?;
-    report.attach_warnings(&model, &mut store, &vocab, &set, familiarity.as_ref(), args.batch_size)?;
+    evaluate_model(&model, &mut store, familiarity.as_ref(), args, dist)
+}
+
+/// `evaluate_checkpoint` on a model already in memory, with its training frames'
+/// statistics if it has them (the Python package's `ria.eval`); `args.on.weights` is
+/// not read.
+pub fn evaluate_model(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    familiarity: Option<&Familiarity>,
+    args: &EvalArgs,
+    dist: &dyn crate::dist::Collective,
+) -> Result<EvalReport> {
+    let vocab = model.vocabulary()?;
+    let set = args.on.load_split(&vocab, None, true)?;
+    let mut report = evaluate_on(model, store, &set, &vocab, args.batch_size, args.beam, dist)?;
+    report.attach_warnings(model, store, &vocab, &set, familiarity, args.batch_size)?;
     let (train, _) = load_labels(&args.on.data, "train", vocab.set, true)?;
     report.attach_baselines(&vocab, &train, 200, args.on.seed);
     let boot = crate::eval::stats::Bootstrap { resamples: args.bootstrap, seed: args.on.seed };

@@ -116,9 +116,21 @@ impl CheckpointOnSplit {
         crate::data::reasons::Vocabulary,
         Vec<crate::data::bddoia::Sample>,
     )> {
-        use crate::data::bddoia::MissingImages;
         let (model, store) = crate::models::RiaModel::load(&self.weights)?;
         let vocab = model.vocabulary()?;
+        let set = self.load_split(&vocab, count, subset)?;
+        Ok((model, store, vocab, set))
+    }
+
+    /// The split's frames for a model of this vocabulary, as `load` reads them; the
+    /// checkpoint is not read.
+    pub fn load_split(
+        &self,
+        vocab: &crate::data::reasons::Vocabulary,
+        count: Option<usize>,
+        subset: bool,
+    ) -> crate::error::Result<Vec<crate::data::bddoia::Sample>> {
+        use crate::data::bddoia::MissingImages;
         let missing = if self.strict_images { MissingImages::Fail } else { MissingImages::Skip };
         let split = crate::data::bddoia::load_named_split(
             &self.data,
@@ -132,7 +144,7 @@ impl CheckpointOnSplit {
         eprintln!("{} split: {} frames ({})", self.split, split.samples.len(), split.stats.words());
         let mut set = split.samples;
         set.truncate(count.unwrap_or(usize::MAX));
-        Ok((model, store, vocab, set))
+        Ok(set)
     }
 }
 

@@ -13,9 +13,11 @@
 //!
 //! Inputs are drawn off every kink (relu at 0, relu6 at 0 and 6, maxpool ties), so no
 //! perturbation crosses one. Inside composite blocks pre-activations cannot be placed,
-//! so each coordinate is also estimated with h/2: where the two estimates disagree by
-//! more than smoothness allows, a kink lies within h and the coordinate is skipped and
-//! counted (it says nothing about the backward).
+//! and a caller's own inputs (`ria.gradcheck` from Python) may sit on a kink, so each
+//! coordinate is also estimated with h/2, and its one-sided slopes compared: where the
+//! estimates disagree by more than smoothness allows, a kink lies within h (or at θ
+//! itself) and the coordinate is skipped and counted (it says nothing about the
+//! backward).
 //!
 //! The same case generators serve `ria gradcheck` and the property tests.
 
@@ -236,16 +238,25 @@ pub fn tensor_errors(checked: &[(String, Vec<f64>, Vec<f64>)]) -> Vec<f64> {
         .collect()
 }
 
-/// (f(θ+h) − f(θ−h)) / 2h, or None when the estimate with h/2 disagrees beyond what a
-/// smooth f allows (a kink within the step).
+/// (f(θ+h) − f(θ−h)) / 2h, or None when a kink lies within the step: where the
+/// estimate with h/2 disagrees beyond what a smooth f allows (a kink between h/2 and h),
+/// or where the one-sided slopes' gap does not halve with the step (a kink at θ itself,
+/// which a central difference averages over unseen: relu at exactly 0 gives half its
+/// slope).
 pub fn central_difference(f_at: &mut dyn FnMut(f64) -> f64) -> Option<f64> {
     let (fp, fm) = (f_at(STEP), f_at(-STEP));
     let (hp, hm) = (f_at(STEP / 2.0), f_at(-STEP / 2.0));
+    let f0 = f_at(0.0);
     let d_full = (fp - fm) / (2.0 * STEP);
     let d_half = (hp - hm) / STEP;
     // For smooth f the two differ by O(h²)·f''' + O(eps·|f|/h), about 1e-10; across a kink
     // by a share of the slope's jump.
-    if (d_full - d_half).abs() > 1e-8 * (d_full.abs() + 1.0) {
+    let bar = 1e-8 * (d_full.abs() + 1.0);
+    // The one-sided slopes differ by h·f'' + O(h³) for smooth f, so the gap halves with
+    // the step; at a kink on θ it is the slope's jump at every step.
+    let gap_full = (fp - 2.0 * f0 + fm) / STEP;
+    let gap_half = (hp - 2.0 * f0 + hm) / (STEP / 2.0);
+    if (d_full - d_half).abs() > bar || (gap_half - gap_full / 2.0).abs() > bar {
         return None;
     }
     Some(d_full)

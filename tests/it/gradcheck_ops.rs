@@ -131,3 +131,21 @@ fn every_op_has_a_check() {
         assert!(SUITE.contains(&kind.name), "the suite does not run the check {}", kind.name);
     }
 }
+
+/// The finite difference tells a kink from a slope: on one within the step, or on θ
+/// itself (where a central difference averages the two slopes and agrees with itself
+/// at h/2), it gives no estimate; on smooth functions, the slope.
+#[test]
+fn the_finite_difference_refuses_a_kink_and_measures_a_slope() {
+    use ria::gradcheck::{central_difference, STEP};
+    let relu_at = |x: f64| move |d: f64| (x + d).max(0.0);
+    assert_eq!(central_difference(&mut relu_at(0.0)), None, "a kink on θ");
+    assert_eq!(central_difference(&mut relu_at(-0.7 * STEP)), None, "a kink between h/2 and h");
+    assert_eq!(central_difference(&mut relu_at(-0.3 * STEP)), None, "a kink within h/2");
+    let slope = central_difference(&mut relu_at(0.5)).unwrap();
+    assert!((slope - 1.0).abs() < 1e-9, "{slope}");
+    let cube = central_difference(&mut |d: f64| (0.3f64 + d).powi(3) * 40.0).unwrap();
+    assert!((cube - 40.0 * 3.0 * 0.09).abs() < 1e-7, "{cube}");
+    let wave = central_difference(&mut |d: f64| (2.0f64 + d).sin() * 1e3).unwrap();
+    assert!((wave - 2.0f64.cos() * 1e3).abs() < 1e-5, "{wave}");
+}

@@ -4,26 +4,20 @@
 //! computes a number of its own. Errors are Python exceptions carrying ria's message: a
 //! missing file `FileNotFoundError`, anything else ria refuses `ValueError`.
 
-use numpy::{IntoPyArray, PyArrayDyn, PyReadonlyArray3};
+mod evaluate;
+mod model;
+mod tape;
+
 use pyo3::exceptions::{PyFileNotFoundError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
-use ria::attribution::{word_maps, Method};
-use ria::data::image::{load_rgb, to_tensor};
-use ria::data::reasons::Vocabulary;
-use ria::describe::{DescribeOptions, Explanation};
-use ria::familiarity::Familiarity;
-use ria::models::RiaModel;
-use ria::params::ParamStore;
-use ria::tape::Tape;
-use ria::tensor::Tensor;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// ria's error as a Python exception.
 fn value_error(e: ria::error::Error) -> PyErr {
     PyValueError::new_err(e.to_string())
 }
 
+/// `FileNotFoundError` naming a path that is not there.
 fn existing(path: &Path) -> PyResult<()> {
     match path.exists() {
         true => Ok(()),
@@ -31,185 +25,16 @@ fn existing(path: &Path) -> PyResult<()> {
     }
 }
 
-/// A ria checkpoint: its configuration, its parameters with PyTorch's names, and the
-/// statistics of its training frames that warn on unfamiliar images.
-#[pyclass(module = "ria", name = "Model")]
-struct Model {
-    path: PathBuf,
-    model: RiaModel,
-    store: ParamStore<f32>,
-    vocab: Vocabulary,
-    familiarity: Option<Familiarity>,
-}
-
-/// The checkpoint at `path` (a `.safetensors` file ria wrote, or a run folder).
-#[pyfunction]
-fn load(path: PathBuf) -> PyResult<Model> {
-    existing(&path)?;
-    let (model, store) = RiaModel::load(&path).map_err(value_error)?;
-    let vocab = model.vocabulary().map_err(value_error)?;
-    let file = RiaModel::checkpoint_file(&path).map_err(value_error)?;
-    let familiarity = Familiarity::of_checkpoint(&file).map_err(value_error)?;
-    Ok(Model { path, model, store, vocab, familiarity })
-}
-
-/// An image argument: a path, or an H×W×3 uint8 array (RGB), as the model's input
-/// tensor [1, 3, H, W] (resized and normalized as the loader does), with the seed of its
-/// stability check: `ria explain`'s for a file (its name's), the pixels' FNV-1a hash for
-/// an array.
-fn image_tensor(model: &RiaModel, image: &Bound<'_, PyAny>) -> PyResult<(Tensor<f32>, u64)> {
-    let (rgb, seed) = if let Ok(array) = image.extract::<PyReadonlyArray3<'_, u8>>() {
-        let view = array.as_array();
-        let (h, w, c) = view.dim();
-        if c != 3 {
-            return Err(PyValueError::new_err(format!("image: an H×W×3 uint8 array, not H×W×{c}")));
-        }
-        let bytes: Vec<u8> = view.iter().copied().collect();
-        let seed = ria::rng::fnv1a64(&bytes);
-        let rgb = image::RgbImage::from_raw(w as u32, h as u32, bytes)
-            .ok_or_else(|| PyValueError::new_err("image: the array's size does not match H×W×3"))?;
-        (rgb, seed)
-    } else {
-        let path: PathBuf =
-            image.extract().map_err(|_| PyValueError::new_err("image: a path or an H×W×3 uint8 numpy array"))?;
-        existing(&path)?;
-        (load_rgb(&path).map_err(value_error)?, ria::stability::seed_of(&path))
-    };
-    let (h, w) = (model.cfg.image_h, model.cfg.image_w);
-    Ok((Tensor::from_vec([1, 3, h, w], to_tensor(&rgb, h, w).data), seed))
-}
-
-/// Per-word maps as a list of float32 [gh, gw] arrays.
-fn map_list<'py>(py: Python<'py>, grid: (usize, usize), maps: &[Vec<f32>]) -> PyResult<Bound<'py, PyList>> {
-    let list = PyList::empty(py);
-    for m in maps {
-        let map = numpy::ndarray::Array2::from_shape_vec(grid, m.clone())
-            .map_err(|err| PyValueError::new_err(format!("map: {err}")))?;
-        list.append(map.into_pyarray(py))?;
-    }
-    Ok(list)
-}
-
-/// One explanation as the dict `Model.explain` returns.
-fn explanation_dict<'py>(
-    py: Python<'py>,
-    vocab: &Vocabulary,
-    grid: (usize, usize),
-    e: &Explanation,
-    warning: Option<String>,
-) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("sentence", &e.text)?;
-    let words: Vec<&str> = e.sentence.tokens.iter().map(|&t| vocab.tokens[t].as_str()).collect();
-    d.set_item("words", words)?;
-    d.set_item("log_probs", e.sentence.log_probs.clone())?;
-    d.set_item("attention", map_list(py, grid, &e.sentence.attention)?)?;
-    let on = |names: Vec<&'static str>, flags: &[bool]| -> Vec<&'static str> {
-        names.into_iter().zip(flags).filter(|(_, &f)| f).map(|(n, _)| n).collect()
-    };
-    d.set_item("reasons", on(vocab.set.phrases(), &e.reasons))?;
-    d.set_item("actions", on(vocab.set.action_names(), &e.actions))?;
-    d.set_item("warning", warning)?;
-    Ok(d)
-}
-
-#[pymethods]
-impl Model {
-    /// The model's configuration (the checkpoint's `ria.model` metadata) as a dict.
-    #[getter]
-    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        let text = serde_json::to_string(&self.model.cfg).map_err(|e| PyValueError::new_err(e.to_string()))?;
-        py.import("json")?.call_method1("loads", (text,))
-    }
-
-    /// Whether the checkpoint holds the statistics of its training frames, so that
-    /// `explain` can warn on an image unlike them.
-    #[getter]
-    fn familiarity(&self) -> bool {
-        self.familiarity.is_some()
-    }
-
-    /// Every parameter and buffer, PyTorch's name → a float32 array in PyTorch's layout
-    /// (a copy: changing it does not change the model).
-    fn named_parameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let d = PyDict::new(py);
-        for entry in self.store.entries() {
-            let array =
-                numpy::ndarray::ArrayD::from_shape_vec(entry.value.shape.dims().to_vec(), entry.value.data.clone())
-                    .map_err(|e| PyValueError::new_err(format!("{}: {e}", entry.name)))?;
-            let array: Bound<'py, PyArrayDyn<f32>> = array.into_pyarray(py);
-            d.set_item(&entry.name, array)?;
-        }
-        Ok(d)
-    }
-
-    /// The reasons for one image (a path, or an H×W×3 uint8 RGB array): the sentence,
-    /// its words, each word's log-probability and attention map [gh, gw] (float32), the
-    /// reasons and actions it implies, and the warning `ria explain` prints (None when it
-    /// prints none). `beam` > 1 decodes with beam search. `method` names the per-word maps
-    /// under `maps`: "attention" (the model's own), or a post-hoc one of the sentence
-    /// written, "gradcam", "input_x_gradient" or "integrated_gradients" (`ig_steps`
-    /// Riemann midpoints from a black frame), as `ria explain --method` draws them. The
-    /// computation runs without the GIL.
-    #[pyo3(signature = (image, beam = 1, method = "attention", ig_steps = 32))]
-    fn explain<'py>(
-        &mut self,
-        py: Python<'py>,
-        image: &Bound<'py, PyAny>,
-        beam: usize,
-        method: &str,
-        ig_steps: usize,
-    ) -> PyResult<Bound<'py, PyDict>> {
-        if beam == 0 {
-            return Err(PyValueError::new_err("beam: at least 1"));
-        }
-        if ig_steps == 0 {
-            return Err(PyValueError::new_err("ig_steps: at least 1"));
-        }
-        let method = Method::ALL.into_iter().find(|m| m.key() == method).ok_or_else(|| {
-            let keys: Vec<&str> = Method::ALL.iter().map(|m| m.key()).collect();
-            PyValueError::new_err(format!("method {method:?}: one of {}", keys.join(", ")))
-        })?;
-        let (frame, seed) = image_tensor(&self.model, image)?;
-        let (model, store, vocab, familiarity) = (&self.model, &mut self.store, &self.vocab, &self.familiarity);
-        let (explanation, warning, maps) = py.allow_threads(|| {
-            let opts = DescribeOptions { beam, ..DescribeOptions::default() };
-            let explanation = {
-                let mut tape = Tape::inference(store);
-                let x = tape.input(frame.clone());
-                model.describe(&mut tape, x, vocab, &opts).remove(0)
-            };
-            // The warning `ria explain` prints: unlike the training frames, or an
-            // explanation that does not hold under resampling (crate::stability).
-            let own = std::slice::from_ref(&explanation);
-            let warning =
-                ria::stability::warnings(model, store, vocab, familiarity.as_ref(), &frame, own, &[seed]).remove(0);
-            let maps = word_maps(model, store, &frame, &explanation.sentence, method, ig_steps);
-            (explanation, warning, maps)
-        });
-        let grid = self.model.cfg.feature_size();
-        let d = explanation_dict(py, vocab, grid, &explanation, warning)?;
-        d.set_item("method", method.key())?;
-        d.set_item("maps", map_list(py, grid, &maps)?)?;
-        Ok(d)
-    }
-
-    fn __repr__(&self) -> String {
-        let c = &self.model.cfg;
-        format!(
-            "ria.Model('{}': {:?} encoder, {}×{} input, {} words)",
-            self.path.display(),
-            c.encoder,
-            c.image_h,
-            c.image_w,
-            c.tokens.len()
-        )
-    }
-}
-
 #[pymodule]
 fn _ria(m: &Bound<'_, PyModule>) -> PyResult<()> {
-    m.add_function(wrap_pyfunction!(load, m)?)?;
-    m.add_class::<Model>()?;
+    m.add_function(wrap_pyfunction!(model::load, m)?)?;
+    m.add_function(wrap_pyfunction!(model::from_state_dict, m)?)?;
+    m.add_class::<model::Model>()?;
+    m.add_function(wrap_pyfunction!(evaluate::eval, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate::audit, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate::baselines, m)?)?;
+    m.add_class::<tape::PyTape>()?;
+    m.add_class::<tape::PyVar>()?;
+    m.add_function(wrap_pyfunction!(tape::gradcheck, m)?)?;
     Ok(())
 }

@@ -1,0 +1,149 @@
+//! `ria.eval`, `ria.audit` and `ria.baselines`: the commands' reports as the dicts their
+//! `--json` files hold. Keyword arguments are the commands' own flags, underscores for
+//! dashes (`methods_count=4` is `--methods-count 4`), parsed by the commands' own clap
+//! definitions: one set of defaults and checks, and a refused flag is refused with the
+//! command's message.
+
+use crate::model::Model;
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyBool, PyDict, PyList, PyTuple};
+use ria::cli::audit::{audit_model, AuditArgs};
+use ria::cli::baselines::{of_data, BaselinesArgs};
+use ria::cli::eval::{evaluate_model, EvalArgs};
+use std::path::PathBuf;
+
+#[derive(clap::Parser)]
+#[command(name = "ria.eval", no_binary_name = true)]
+struct EvalCall {
+    #[command(flatten)]
+    args: EvalArgs,
+}
+
+#[derive(clap::Parser)]
+#[command(name = "ria.audit", no_binary_name = true)]
+struct AuditCall {
+    #[command(flatten)]
+    args: AuditArgs,
+}
+
+#[derive(clap::Parser)]
+#[command(name = "ria.baselines", no_binary_name = true)]
+struct BaselinesCall {
+    #[command(flatten)]
+    args: BaselinesArgs,
+}
+
+/// Keyword arguments as the command's flags: True is a bare flag, False and None leave
+/// it out, a list repeats it; `json`, `force`, `weights` and `data` are not keywords
+/// (the dict is returned; the model and folder are the positional arguments).
+fn flags(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Vec<String>> {
+    let mut argv = Vec::new();
+    let Some(kwargs) = kwargs else { return Ok(argv) };
+    for (key, value) in kwargs.iter() {
+        let key: String = key.extract()?;
+        if ["json", "force", "weights", "data"].contains(&key.as_str()) {
+            return Err(PyValueError::new_err(format!(
+                "{key}=: not a keyword here (the report is returned as a dict; the model and the data folder are the first arguments)"
+            )));
+        }
+        let flag = format!("--{}", key.replace('_', "-"));
+        if let Ok(b) = value.downcast::<PyBool>() {
+            if b.is_true() {
+                argv.push(flag);
+            }
+        } else if value.is_none() {
+        } else if value.is_instance_of::<PyList>() || value.is_instance_of::<PyTuple>() {
+            for item in value.try_iter()? {
+                argv.extend([flag.clone(), item?.str()?.to_string()]);
+            }
+        } else {
+            argv.extend([flag, value.str()?.to_string()]);
+        }
+    }
+    Ok(argv)
+}
+
+/// Parses `argv` with the command's clap definition; its message on a refusal.
+fn parse<P: clap::Parser>(argv: Vec<String>) -> PyResult<P> {
+    P::try_parse_from(argv).map_err(|e| PyValueError::new_err(e.render().to_string().trim_end().to_string()))
+}
+
+/// A report as the dict its JSON file holds.
+fn to_dict<'py>(py: Python<'py>, report: &impl serde::Serialize) -> PyResult<Bound<'py, PyAny>> {
+    let text = serde_json::to_string(report).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    py.import("json")?.call_method1("loads", (text,))
+}
+
+/// The flags every checkpoint command takes first: the model's file (never read: the
+/// model in memory is evaluated) and the data folder.
+fn head(model: &Model, data: &std::path::Path) -> PyResult<Vec<String>> {
+    crate::existing(data)?;
+    let weights = model.path.clone().unwrap_or_else(|| PathBuf::from("<state_dict>"));
+    Ok(vec!["--weights".into(), weights.display().to_string(), "--data".into(), data.display().to_string()])
+}
+
+/// `ria eval --json`'s report of `model` on a split of `data`, as a dict: Table 2's
+/// figures with their intervals, the blind baselines and the warnings. Keywords are
+/// `ria eval`'s flags (split, split_mode, seed, strict_images, batch_size, beam,
+/// bootstrap). Runs without the GIL.
+#[pyfunction]
+#[pyo3(signature = (model, data, **kwargs))]
+pub fn eval<'py>(
+    py: Python<'py>,
+    model: &Bound<'py, Model>,
+    data: PathBuf,
+    kwargs: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let mut m = model.borrow_mut();
+    let mut argv = head(&m, &data)?;
+    argv.extend(flags(kwargs)?);
+    let call: EvalCall = parse(argv)?;
+    let m = &mut *m;
+    let (model, store, familiarity) = (&m.model, &mut m.store, m.familiarity.as_ref());
+    let report = py
+        .allow_threads(|| evaluate_model(model, store, familiarity, &call.args, &ria::dist::Single))
+        .map_err(crate::value_error)?;
+    to_dict(py, &report)
+}
+
+/// `ria audit --json`'s report of `model` on a split of `data`, as a dict. Keywords are
+/// `ria audit`'s flags (count, methods_count, sanity_count, road_count, bootstrap,
+/// shifts, uniform_maps, …). Runs without the GIL.
+#[pyfunction]
+#[pyo3(signature = (model, data, **kwargs))]
+pub fn audit<'py>(
+    py: Python<'py>,
+    model: &Bound<'py, Model>,
+    data: PathBuf,
+    kwargs: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let mut m = model.borrow_mut();
+    let mut argv = head(&m, &data)?;
+    argv.extend(flags(kwargs)?);
+    let call: AuditCall = parse(argv)?;
+    let m = &mut *m;
+    let (model, store, familiarity) = (&m.model, &mut m.store, m.familiarity.as_ref());
+    let report = py.allow_threads(|| audit_model(model, store, familiarity, &call.args)).map_err(crate::value_error)?;
+    to_dict(py, &report)
+}
+
+/// `ria baselines --json`'s figures for the predictors that never look at an image, from
+/// `data`'s label files alone. Keywords are `ria baselines`'s flags (split, reasons,
+/// draws, seed).
+#[pyfunction]
+#[pyo3(signature = (data, **kwargs))]
+pub fn baselines<'py>(
+    py: Python<'py>,
+    data: PathBuf,
+    kwargs: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    crate::existing(&data)?;
+    let mut argv = vec!["--data".to_string(), data.display().to_string()];
+    argv.extend(flags(kwargs)?);
+    let call: BaselinesCall = parse(argv)?;
+    let a = &call.args;
+    let (b, _) =
+        py.allow_threads(|| of_data(&a.data, &a.split, a.reasons, a.draws, a.seed)).map_err(crate::value_error)?;
+    to_dict(py, &b)
+}
