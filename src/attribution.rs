@@ -199,6 +199,17 @@ pub fn gradcam(
     frames: &Tensor<f32>,
     targets: &[Target],
 ) -> Vec<Vec<f32>> {
+    gradcam_cams(model, store, frames, targets).into_iter().map(normalized).collect()
+}
+
+/// Grad-CAM of the targets before normalization: ReLU(Σ_k w_k X_{s,k}) over the cells,
+/// [S] each (what Captum's `LayerGradCam` on the encoder gives).
+pub fn gradcam_cams(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    frames: &Tensor<f32>,
+    targets: &[Target],
+) -> Vec<Vec<f64>> {
     if targets.is_empty() {
         return Vec::new();
     }
@@ -217,8 +228,7 @@ pub fn gradcam(
             let g = &grad.data[r * s * f..(r + 1) * s * f];
             let weights: Vec<f64> =
                 (0..f).map(|k| (0..s).map(|i| g[i * f + k] as f64).sum::<f64>() / s as f64).collect();
-            let cam = (0..s).map(|i| (0..f).map(|k| weights[k] * x[i * f + k] as f64).sum::<f64>().max(0.0)).collect();
-            normalized(cam)
+            (0..s).map(|i| (0..f).map(|k| weights[k] * x[i * f + k] as f64).sum::<f64>().max(0.0)).collect()
         })
         .collect()
 }
@@ -230,19 +240,26 @@ pub fn input_x_gradient(
     frames: &Tensor<f32>,
     targets: &[Target],
 ) -> Vec<Vec<f32>> {
+    let (h, w) = (model.cfg.image_h, model.cfg.image_w);
+    let raw = input_x_gradient_attributions(model, store, frames, targets);
+    raw.iter().map(|a| pool_to_grid(a, (h, w), model.cfg.feature_size())).collect()
+}
+
+/// x ⊙ ∂y/∂x of the targets before pooling: [3, H, W] each, at the normalized frame
+/// (what Captum's `InputXGradient` gives).
+pub fn input_x_gradient_attributions(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    frames: &Tensor<f32>,
+    targets: &[Target],
+) -> Vec<Vec<f32>> {
     if targets.is_empty() {
         return Vec::new();
     }
     let rows = rows_of(frames, targets);
     let grad = input_gradients(model, store, rows.clone(), true, targets);
-    let len = rows.numel() / targets.len().max(1);
-    let (h, w) = (model.cfg.image_h, model.cfg.image_w);
-    (0..targets.len())
-        .map(|r| {
-            let a: Vec<f32> = (0..len).map(|i| rows.data[r * len + i] * grad.data[r * len + i]).collect();
-            pool_to_grid(&a, (h, w), model.cfg.feature_size())
-        })
-        .collect()
+    let len = rows.numel() / targets.len();
+    (0..targets.len()).map(|r| (0..len).map(|i| rows.data[r * len + i] * grad.data[r * len + i]).collect()).collect()
 }
 
 /// One map per word of a sentence written for frame 0 of `frames` [1, 3, H, W], by
@@ -313,41 +330,57 @@ pub fn integrated_gradients(
     steps: usize,
 ) -> Vec<IntegratedGradients> {
     let (h, w) = (model.cfg.image_h, model.cfg.image_w);
+    targets
+        .iter()
+        .map(|target| {
+            let (attribution, output_change) = integrated_gradients_attribution(model, store, frames, target, steps);
+            IntegratedGradients {
+                attribution_sum: attribution.iter().map(|&v| v as f64).sum(),
+                output_change,
+                map: pool_to_grid(&attribution, (h, w), model.cfg.feature_size()),
+            }
+        })
+        .collect()
+}
+
+/// One target's integrated gradients before pooling, [3, H, W] (what Captum's
+/// `IntegratedGradients` with `method="riemann_middle"` and the mean-colour baseline
+/// gives), and y(x) − y(x′).
+pub fn integrated_gradients_attribution(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    frames: &Tensor<f32>,
+    target: &Target,
+    steps: usize,
+) -> (Vec<f32>, f64) {
+    let (h, w) = (model.cfg.image_h, model.cfg.image_w);
     let len = 3 * h * w;
     let (sos, _) = special_tokens(model);
-    let mut out = Vec::with_capacity(targets.len());
-    for target in targets {
-        let x = &frames.data[target.frame * len..(target.frame + 1) * len];
-        let baseline = mean_colour_frame(x);
-        // The path's points, PATH_BATCH at a time (a recording tape holds every
-        // activation of its batch).
-        let mut grad_sum = vec![0.0f64; len];
-        for first in (0..steps).step_by(PATH_BATCH) {
-            let points = PATH_BATCH.min(steps - first);
-            let mut path = Vec::with_capacity(points * len);
-            for k in first..first + points {
-                let a = (k as f32 + 0.5) / steps as f32;
-                path.extend(x.iter().zip(&baseline).map(|(&v, &b)| b + a * (v - b)));
-            }
-            let rows: Vec<Target> = (0..points).map(|_| Target { frame: 0, ..target.clone() }).collect();
-            let grad = input_gradients(model, store, Tensor::from_vec([points, 3, h, w], path), true, &rows);
-            for k in 0..points {
-                for (s, &g) in grad_sum.iter_mut().zip(&grad.data[k * len..(k + 1) * len]) {
-                    *s += g as f64;
-                }
+    let x = &frames.data[target.frame * len..(target.frame + 1) * len];
+    let baseline = mean_colour_frame(x);
+    // The path's points, PATH_BATCH at a time (a recording tape holds every activation
+    // of its batch).
+    let mut grad_sum = vec![0.0f64; len];
+    for first in (0..steps).step_by(PATH_BATCH) {
+        let points = PATH_BATCH.min(steps - first);
+        let mut path = Vec::with_capacity(points * len);
+        for k in first..first + points {
+            let a = (k as f32 + 0.5) / steps as f32;
+            path.extend(x.iter().zip(&baseline).map(|(&v, &b)| b + a * (v - b)));
+        }
+        let rows: Vec<Target> = (0..points).map(|_| Target { frame: 0, ..target.clone() }).collect();
+        let grad = input_gradients(model, store, Tensor::from_vec([points, 3, h, w], path), true, &rows);
+        for k in 0..points {
+            for (s, &g) in grad_sum.iter_mut().zip(&grad.data[k * len..(k + 1) * len]) {
+                *s += g as f64;
             }
         }
-        let attribution: Vec<f32> =
-            (0..len).map(|i| ((x[i] - baseline[i]) as f64 * grad_sum[i] / steps as f64) as f32).collect();
-        let ends = Tensor::from_vec([2, 3, h, w], [x, &baseline[..]].concat());
-        let y = words_value(model, store, ends, &[target.clone(), target.clone()], sos);
-        out.push(IntegratedGradients {
-            attribution_sum: attribution.iter().map(|&v| v as f64).sum(),
-            output_change: y[0] - y[1],
-            map: pool_to_grid(&attribution, (h, w), model.cfg.feature_size()),
-        });
     }
-    out
+    let attribution: Vec<f32> =
+        (0..len).map(|i| ((x[i] - baseline[i]) as f64 * grad_sum[i] / steps as f64) as f32).collect();
+    let ends = Tensor::from_vec([2, 3, h, w], [x, &baseline[..]].concat());
+    let y = words_value(model, store, ends, &[target.clone(), target.clone()], sos);
+    (attribution, y[0] - y[1])
 }
 
 /// y of each target on its row of `frames` [R, 3, H, W], on an inference tape.

@@ -97,6 +97,18 @@ fn explanation_dict<'py>(
     d.set_item("reasons", on(vocab.set.phrases(), &e.reasons))?;
     d.set_item("actions", on(vocab.set.action_names(), &e.actions))?;
     d.set_item("warning", warning)?;
+    // Each stated reason's words and the mean of their attention maps: the map the
+    // audit grounds on the reason's mask (ria::audit::generated_reasons).
+    let phrases = vocab.set.phrases();
+    let reason_maps = PyList::empty(py);
+    for g in ria::audit::generated_reasons(vocab, &e.sentence) {
+        let r = PyDict::new(py);
+        r.set_item("reason", phrases[g.reason])?;
+        r.set_item("words", (g.span.start, g.span.end))?;
+        r.set_item("map", map_list(py, grid, std::slice::from_ref(&g.pooled))?.get_item(0)?)?;
+        reason_maps.append(r)?;
+    }
+    d.set_item("reason_maps", reason_maps)?;
     Ok(d)
 }
 
@@ -178,6 +190,103 @@ impl Model {
         let d = explanation_dict(py, vocab, grid, &explanation, warning)?;
         d.set_item("method", method.key())?;
         d.set_item("maps", map_list(py, grid, &maps)?)?;
+        Ok(d)
+    }
+
+    /// The post-hoc attributions of each word of the sentence the model writes for
+    /// `image` (greedy), before pooling and normalization: "gradcam" gives ReLU(Σ_k w_k
+    /// X_k) over the encoder's cells, float64 [gh, gw]; "input_x_gradient" and
+    /// "integrated_gradients" give float32 [3, H, W] at the normalized frame. The dict
+    /// also holds the frame as the model reads it (`input`, [1, 3, H, W]), the tokens
+    /// (ids and words, `<SOS>` not among them) whose log-probabilities are explained,
+    /// and for integrated gradients its `baseline` (the frame's mean colour per
+    /// channel) and each word's `output_change` y(x) − y(x′). What Captum computes for
+    /// the same model, target and input (docs/python.md).
+    #[pyo3(signature = (image, method, ig_steps = 32))]
+    fn attributions<'py>(
+        &mut self,
+        py: Python<'py>,
+        image: &Bound<'py, PyAny>,
+        method: &str,
+        ig_steps: usize,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        use ria::attribution::{gradcam_cams, input_x_gradient_attributions, integrated_gradients_attribution};
+        if ig_steps == 0 {
+            return Err(PyValueError::new_err("ig_steps: at least 1"));
+        }
+        let method = match method {
+            "gradcam" | "input_x_gradient" | "integrated_gradients" => method.to_string(),
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "method {other:?}: one of gradcam, input_x_gradient, integrated_gradients"
+                )))
+            }
+        };
+        let (frame, _) = image_tensor(&self.model, image)?;
+        let (model, store, vocab) = (&self.model, &mut self.store, &self.vocab);
+        let (h, w) = (model.cfg.image_h, model.cfg.image_w);
+        let (sentence, raw, changes) = py.allow_threads(|| {
+            let sentence = {
+                let mut tape = Tape::inference(store);
+                let x = tape.input(frame.clone());
+                model.describe(&mut tape, x, vocab, &DescribeOptions::default()).remove(0).sentence
+            };
+            let targets: Vec<ria::attribution::Target> = (0..sentence.tokens.len())
+                .map(|t| ria::attribution::Target { frame: 0, tokens: sentence.tokens.clone(), words: vec![t] })
+                .collect();
+            let (raw, changes): (Vec<Vec<f64>>, Vec<f64>) = match method.as_str() {
+                "gradcam" => (gradcam_cams(model, store, &frame, &targets), Vec::new()),
+                "input_x_gradient" => (
+                    input_x_gradient_attributions(model, store, &frame, &targets)
+                        .into_iter()
+                        .map(|a| a.into_iter().map(f64::from).collect())
+                        .collect(),
+                    Vec::new(),
+                ),
+                _ => targets
+                    .iter()
+                    .map(|t| {
+                        let (a, change) = integrated_gradients_attribution(model, store, &frame, t, ig_steps);
+                        (a.into_iter().map(f64::from).collect(), change)
+                    })
+                    .unzip(),
+            };
+            (sentence, raw, changes)
+        });
+        let grid = self.model.cfg.feature_size();
+        let list = PyList::empty(py);
+        for a in raw {
+            let array = if method == "gradcam" {
+                numpy::ndarray::ArrayD::from_shape_vec(vec![grid.0, grid.1], a)
+                    .map_err(|e| PyValueError::new_err(e.to_string()))?
+                    .into_pyarray(py)
+                    .into_any()
+            } else {
+                let a: Vec<f32> = a.into_iter().map(|v| v as f32).collect(); // exact: they were f32
+                numpy::ndarray::ArrayD::from_shape_vec(vec![3, h, w], a)
+                    .map_err(|e| PyValueError::new_err(e.to_string()))?
+                    .into_pyarray(py)
+                    .into_any()
+            };
+            list.append(array)?;
+        }
+        let tensor = |data: Vec<f32>| -> PyResult<Bound<'py, PyAny>> {
+            Ok(numpy::ndarray::ArrayD::from_shape_vec(vec![1, 3, h, w], data)
+                .map_err(|e| PyValueError::new_err(e.to_string()))?
+                .into_pyarray(py)
+                .into_any())
+        };
+        let d = PyDict::new(py);
+        d.set_item("method", &method)?;
+        d.set_item("tokens", sentence.tokens.clone())?;
+        let words: Vec<&str> = sentence.tokens.iter().map(|&t| self.vocab.tokens[t].as_str()).collect();
+        d.set_item("words", words)?;
+        d.set_item("input", tensor(frame.data.clone())?)?;
+        if method == "integrated_gradients" {
+            d.set_item("baseline", tensor(ria::attribution::mean_colour_frame(&frame.data))?)?;
+            d.set_item("output_change", changes)?;
+        }
+        d.set_item("attributions", list)?;
         Ok(d)
     }
 
