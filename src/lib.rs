@@ -32,6 +32,7 @@ pub mod params;
 pub mod parse;
 pub mod pool;
 pub mod precision;
+pub mod progress;
 pub mod reproduce;
 pub mod rng;
 pub mod stability;

@@ -132,6 +132,8 @@ pub struct AuditInputs<'a> {
     pub references: Vec<(String, RiaModel, ParamStore<f32>)>,
     /// A model trained on permuted labels: the data randomization check.
     pub label_randomized: Option<(String, RiaModel, ParamStore<f32>)>,
+    /// Told of each batch of frames audited.
+    pub progress: Option<&'a dyn crate::progress::Progress>,
 }
 
 /// The checkpoints the sanity checks compare with, loaded, each with its path.
@@ -286,8 +288,13 @@ pub fn audit(
         None
     };
     let mut t = Tallies::new(model, vocab, cfg, &inputs, sanity, samples.len());
+    let mut done = 0;
     for (chunk_index, chunk) in samples.chunks(cfg.batch.max(1)).enumerate() {
         audit_batch(model, store, vocab, cfg, &inputs, chunk, chunk_index * cfg.batch.max(1), &mut t)?;
+        done += chunk.len();
+        if let Some(p) = inputs.progress {
+            p.advance("frames", done, samples.len());
+        }
     }
     let grounding = t.any_mask.then(|| {
         let (mut generated, mut forced) = (t.generated.summary(&t.names), t.teacher_forced.summary(&t.names));

@@ -103,17 +103,18 @@ pub fn audit_checkpoint(args: &AuditArgs) -> Result<AuditReport> {
     let (model, mut store) = crate::models::RiaModel::load(&args.on.weights)?;
     let checkpoint = crate::models::RiaModel::checkpoint_file(&args.on.weights)?;
     let familiarity = crate::familiarity::Familiarity::of_checkpoint(&checkpoint)?;
-    audit_model(&model, &mut store, familiarity.as_ref(), args)
+    audit_model(&model, &mut store, familiarity.as_ref(), args, None)
 }
 
 /// `audit_checkpoint` on a model already in memory, with its training frames'
-/// statistics if it has them (the Python package's `ria.audit`); `args.on.weights` is
-/// not read.
+/// statistics if it has them (the Python package's `ria.audit`), telling `progress`
+/// of each batch; `args.on.weights` is not read.
 pub fn audit_model(
     model: &crate::models::RiaModel,
     store: &mut crate::params::ParamStore<f32>,
     familiarity: Option<&crate::familiarity::Familiarity>,
     args: &AuditArgs,
+    progress: Option<&dyn crate::progress::Progress>,
 ) -> Result<AuditReport> {
     let cfg = args.config()?;
     let vocab = model.vocabulary()?;
@@ -125,6 +126,7 @@ pub fn audit_model(
         familiarity,
         references: crate::audit::load_models(&args.sanity_reference)?,
         label_randomized: crate::audit::load_models(args.sanity_label_randomized.as_slice())?.pop(),
+        progress,
     };
     audit(model, store, &set, &vocab, &cfg, inputs)
 }

@@ -161,6 +161,7 @@ fn audit_demo(
         familiarity,
         references: sanity_model(args, REFERENCE)?.into_iter().collect(),
         label_randomized: sanity_model(args, PERMUTED)?,
+        progress: None,
     };
     let audited = audit(model, store, test, vocab, &audit_cfg, inputs)?;
     print!("{}", audited.table());

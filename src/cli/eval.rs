@@ -4,7 +4,7 @@
 use super::CheckpointOnSplit;
 use crate::data::bddoia::load_labels;
 use crate::error::Result;
-use crate::eval::report::{evaluate_on, EvalReport};
+use crate::eval::report::{evaluate_with_progress, EvalReport};
 use crate::familiarity::Familiarity;
 use crate::models::RiaModel;
 use crate::params::ParamStore;
@@ -40,22 +40,23 @@ pub fn evaluate_checkpoint(args: &EvalArgs, dist: &dyn crate::dist::Collective) 
     let (model, mut store) = crate::models::RiaModel::load(&args.on.weights)?;
     let checkpoint = crate::models::RiaModel::checkpoint_file(&args.on.weights)?;
     let familiarity = crate::familiarity::Familiarity::of_checkpoint(&checkpoint)?;
-    evaluate_model(&model, &mut store, familiarity.as_ref(), args, dist)
+    evaluate_model(&model, &mut store, familiarity.as_ref(), args, dist, None)
 }
 
 /// `evaluate_checkpoint` on a model already in memory, with its training frames'
-/// statistics if it has them (the Python package's `ria.eval`); `args.on.weights` is
-/// not read.
+/// statistics if it has them (the Python package's `ria.eval`), telling `progress` of
+/// each batch; `args.on.weights` is not read.
 pub fn evaluate_model(
     model: &RiaModel,
     store: &mut ParamStore<f32>,
     familiarity: Option<&Familiarity>,
     args: &EvalArgs,
     dist: &dyn crate::dist::Collective,
+    progress: Option<&dyn crate::progress::Progress>,
 ) -> Result<EvalReport> {
     let vocab = model.vocabulary()?;
     let set = args.on.load_split(&vocab, None, true)?;
-    let mut report = evaluate_on(model, store, &set, &vocab, args.batch_size, args.beam, dist)?;
+    let mut report = evaluate_with_progress(model, store, &set, &vocab, args.batch_size, args.beam, dist, progress)?;
     report.attach_warnings(model, store, &vocab, &set, familiarity, args.batch_size)?;
     let (train, _) = load_labels(&args.on.data, "train", vocab.set, true)?;
     report.attach_baselines(&vocab, &train, 200, args.on.seed);

@@ -111,10 +111,26 @@ pub fn evaluate_on(
     beam: usize,
     dist: &dyn Collective,
 ) -> Result<EvalReport> {
+    evaluate_with_progress(model, store, samples, vocab, batch, beam, dist, None)
+}
+
+/// `evaluate_on`, telling `progress` of each batch decoded (on this process).
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_with_progress(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    samples: &[Sample],
+    vocab: &Vocabulary,
+    batch: usize,
+    beam: usize,
+    dist: &dyn Collective,
+    progress: Option<&dyn crate::progress::Progress>,
+) -> Result<EvalReport> {
     let cfg = &model.cfg;
     let opts = DescribeOptions { beam, ..DescribeOptions::default() };
     let chunks: Vec<&[Sample]> = samples.chunks(batch.max(1)).collect();
     let mut pool = BufferPool::for_inference();
+    let mut done = 0;
     let pieces = gather(dist, chunks.len(), |k| {
         let refs: Vec<&Sample> = chunks[k].iter().collect();
         let images = load_images(&refs, cfg.image_h, cfg.image_w)?;
@@ -123,6 +139,10 @@ pub fn evaluate_on(
         let x = tape.input(images);
         let sentences = sentences(model.describe(&mut tape, x, vocab, &opts));
         pool = tape.into_pool();
+        done += chunks[k].len();
+        if let Some(p) = progress {
+            p.advance("frames", done, samples.len());
+        }
         Ok(sentences)
     })?;
     let mut predictions = Vec::with_capacity(samples.len());

@@ -11,7 +11,9 @@ use pyo3::types::{PyBool, PyDict, PyList, PyTuple};
 use ria::cli::audit::{audit_model, AuditArgs};
 use ria::cli::baselines::{of_data, BaselinesArgs};
 use ria::cli::eval::{evaluate_model, EvalArgs};
+use ria::progress::Progress;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 #[derive(clap::Parser)]
 #[command(name = "ria.eval", no_binary_name = true)]
@@ -34,7 +36,58 @@ struct BaselinesCall {
     args: BaselinesArgs,
 }
 
-/// Keyword arguments as the command's flags: True is a bare flag, False and None leave
+/// A tqdm bar (`tqdm.auto`: a widget in Jupyter, text in a terminal) that the engine
+/// advances batch by batch; none without tqdm or with `progress=False`.
+struct Bar {
+    bar: Option<Py<PyAny>>,
+    shown: AtomicUsize,
+}
+
+impl Bar {
+    fn new(py: Python<'_>, desc: &str, kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Bar> {
+        let wanted = match kwargs.map(|k| k.get_item("progress")).transpose()?.flatten() {
+            Some(v) => {
+                kwargs.expect("it held progress").del_item("progress")?;
+                v.is_truthy()?
+            }
+            None => true,
+        };
+        let bar = match (wanted, py.import("tqdm.auto")) {
+            (true, Ok(tqdm)) => {
+                let opts = PyDict::new(py);
+                opts.set_item("desc", desc)?;
+                opts.set_item("unit", "frame")?;
+                Some(tqdm.getattr("tqdm")?.call((), Some(&opts))?.unbind())
+            }
+            _ => None,
+        };
+        Ok(Bar { bar, shown: AtomicUsize::new(0) })
+    }
+    fn close(&self, py: Python<'_>) -> PyResult<()> {
+        if let Some(bar) = &self.bar {
+            bar.call_method0(py, "close")?;
+        }
+        Ok(())
+    }
+    fn progress(&self) -> Option<&dyn Progress> {
+        self.bar.as_ref().map(|_| self as &dyn Progress)
+    }
+}
+
+impl Progress for Bar {
+    fn advance(&self, _stage: &'static str, done: usize, total: usize) {
+        let Some(bar) = &self.bar else { return };
+        let step = done.saturating_sub(self.shown.swap(done, Ordering::Relaxed));
+        Python::with_gil(|py| {
+            // A bar that cannot be drawn is not worth failing the call for.
+            let bar = bar.bind(py);
+            let _ = bar.setattr("total", total);
+            let _ = bar.call_method1("update", (step,));
+        });
+    }
+}
+
+/// Keyword arguments (but `progress`) as the command's flags: True is a bare flag, False and None leave
 /// it out, a list repeats it; `json`, `force`, `weights` and `data` are not keywords
 /// (the dict is returned; the model and folder are the positional arguments).
 fn flags(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Vec<String>> {
@@ -86,7 +139,7 @@ fn head(model: &Model, data: &std::path::Path) -> PyResult<Vec<String>> {
 /// `ria eval --json`'s report of `model` on a split of `data`, as a dict: Table 2's
 /// figures with their intervals, the blind baselines and the warnings. Keywords are
 /// `ria eval`'s flags (split, split_mode, seed, strict_images, batch_size, beam,
-/// bootstrap). Runs without the GIL.
+/// bootstrap), and `progress=False` to draw no tqdm bar. Runs without the GIL.
 #[pyfunction]
 #[pyo3(signature = (model, data, **kwargs))]
 pub fn eval<'py>(
@@ -96,20 +149,22 @@ pub fn eval<'py>(
     kwargs: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let mut m = model.borrow_mut();
+    let bar = Bar::new(py, "ria.eval", kwargs)?;
     let mut argv = head(&m, &data)?;
     argv.extend(flags(kwargs)?);
     let call: EvalCall = parse(argv)?;
     let m = &mut *m;
     let (model, store, familiarity) = (&m.model, &mut m.store, m.familiarity.as_ref());
-    let report = py
-        .allow_threads(|| evaluate_model(model, store, familiarity, &call.args, &ria::dist::Single))
-        .map_err(crate::value_error)?;
-    to_dict(py, &report)
+    let single = ria::dist::Single;
+    let report = py.allow_threads(|| evaluate_model(model, store, familiarity, &call.args, &single, bar.progress()));
+    bar.close(py)?;
+    to_dict(py, &report.map_err(crate::value_error)?)
 }
 
 /// `ria audit --json`'s report of `model` on a split of `data`, as a dict. Keywords are
 /// `ria audit`'s flags (count, methods_count, sanity_count, road_count, bootstrap,
-/// shifts, uniform_maps, …). Runs without the GIL.
+/// shifts, uniform_maps, …), and `progress=False` to draw no tqdm bar. Runs without the
+/// GIL.
 #[pyfunction]
 #[pyo3(signature = (model, data, **kwargs))]
 pub fn audit<'py>(
@@ -119,13 +174,15 @@ pub fn audit<'py>(
     kwargs: Option<&Bound<'py, PyDict>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let mut m = model.borrow_mut();
+    let bar = Bar::new(py, "ria.audit", kwargs)?;
     let mut argv = head(&m, &data)?;
     argv.extend(flags(kwargs)?);
     let call: AuditCall = parse(argv)?;
     let m = &mut *m;
     let (model, store, familiarity) = (&m.model, &mut m.store, m.familiarity.as_ref());
-    let report = py.allow_threads(|| audit_model(model, store, familiarity, &call.args)).map_err(crate::value_error)?;
-    to_dict(py, &report)
+    let report = py.allow_threads(|| audit_model(model, store, familiarity, &call.args, bar.progress()));
+    bar.close(py)?;
+    to_dict(py, &report.map_err(crate::value_error)?)
 }
 
 /// `ria baselines --json`'s figures for the predictors that never look at an image, from

@@ -148,8 +148,9 @@ impl Model {
     /// prints none). `beam` > 1 decodes with beam search. `method` names the per-word maps
     /// under `maps`: "attention" (the model's own), or a post-hoc one of the sentence
     /// written, "gradcam", "input_x_gradient" or "integrated_gradients" (`ig_steps`
-    /// Riemann midpoints from a black frame), as `ria explain --method` draws them. The
-    /// computation runs without the GIL.
+    /// Riemann midpoints from the frame's mean colour), as `ria explain --method` draws
+    /// them. `reason_maps` holds each stated reason's words and the mean of their
+    /// attention maps, the map the audit grounds. The computation runs without the GIL.
     #[pyo3(signature = (image, beam = 1, method = "attention", ig_steps = 32))]
     fn explain<'py>(
         &mut self,

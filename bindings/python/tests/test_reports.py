@@ -96,3 +96,16 @@ def test_a_state_dict_that_does_not_fit_is_refused(model):
         ria.from_state_dict(params, dict(cfg, hidden=0))
     with pytest.raises(ValueError, match="dtype"):
         ria.from_state_dict(dict(params, **{"decoder.out.bias": np.array(["a"])}), cfg)
+
+
+def test_long_calls_draw_a_tqdm_bar_unless_asked_not_to(model, data, capsys):
+    pytest.importorskip("tqdm")
+    ria.eval(model, str(data), bootstrap=0)
+    err = capsys.readouterr().err
+    assert "ria.eval" in err and "frame" in err, err
+    ria.eval(model, str(data), bootstrap=0, progress=False)
+    err = capsys.readouterr().err
+    assert "ria.eval" not in err, err
+    ria.audit(model, str(data), count=3, methods_count=0, sanity_count=0, road_count=0, bootstrap=0)
+    err = capsys.readouterr().err
+    assert "ria.audit" in err and "3/3" in err, err

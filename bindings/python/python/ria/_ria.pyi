@@ -17,6 +17,21 @@ class Explanation(TypedDict):
     warning: Union[str, None]
     method: str
     maps: list[npt.NDArray[np.float32]]
+    reason_maps: list[ReasonMap]
+
+class ReasonMap(TypedDict):
+    reason: str
+    words: tuple[int, int]
+    map: npt.NDArray[np.float32]
+
+class Attributions(TypedDict, total=False):
+    method: str
+    tokens: list[int]
+    words: list[str]
+    input: npt.NDArray[np.float32]
+    baseline: npt.NDArray[np.float32]
+    output_change: list[float]
+    attributions: list[npt.NDArray[Any]]
 
 class Model:
     """A ria checkpoint in memory: its configuration, parameters and explanations."""
@@ -32,6 +47,12 @@ class Model:
         method: str = "attention",
         ig_steps: int = 32,
     ) -> Explanation: ...
+    def attributions(
+        self,
+        image: Union[_Path, npt.NDArray[np.uint8]],
+        method: str,
+        ig_steps: int = 32,
+    ) -> Attributions: ...
 
 def load(path: _Path) -> Model: ...
 def from_state_dict(state_dict: dict[str, _Array], config: dict[str, Any]) -> Model: ...
@@ -49,6 +70,7 @@ def eval(
     batch_size: int = ...,
     beam: int = ...,
     bootstrap: int = ...,
+    progress: bool = True,
 ) -> dict[str, Any]: ...
 def audit(
     model: Model,
@@ -71,6 +93,7 @@ def audit(
     shifts: Optional[str] = ...,
     road_count: int = ...,
     uniform_maps: bool = ...,
+    progress: bool = True,
 ) -> dict[str, Any]: ...
 def baselines(
     data: _Path,
