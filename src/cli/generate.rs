@@ -53,24 +53,32 @@ fn parse_shift(text: &str) -> std::result::Result<crate::data::synthetic::Shift,
     crate::data::synthetic::Shift::parse(text).map_err(|e| e.to_string())
 }
 
+impl GenerateArgs {
+    /// The generator's settings the flags give, with the frame size.
+    pub fn config(&self) -> GenerateConfig {
+        let (height, width) = self.size.unwrap_or(match self.preset {
+            Preset::Default => (180, 320),
+            Preset::BddOia => crate::data::synthetic::preset::FRAME,
+        });
+        GenerateConfig {
+            count: self.count,
+            seed: self.seed,
+            width,
+            height,
+            overwrite: self.force,
+            counterfactuals: self.counterfactuals,
+            twins: self.twins,
+            preset: self.preset,
+            vary_camera: self.vary_camera,
+            shift: self.shift,
+        }
+    }
+}
+
 pub fn run(args: &GenerateArgs) -> Result<()> {
-    let (h, w) = args.size.unwrap_or(match args.preset {
-        Preset::Default => (180, 320),
-        Preset::BddOia => crate::data::synthetic::preset::FRAME,
-    });
     let start = Instant::now();
-    let cfg = GenerateConfig {
-        count: args.count,
-        seed: args.seed,
-        width: w,
-        height: h,
-        overwrite: args.force,
-        counterfactuals: args.counterfactuals,
-        twins: args.twins,
-        preset: args.preset,
-        vary_camera: args.vary_camera,
-        shift: args.shift,
-    };
+    let cfg = args.config();
+    let (h, w) = (cfg.height, cfg.width);
     let report = generate_into(&args.out, &cfg)?;
     println!("{} frames of {h}×{w} in {} ({:.1} s)", report.count, args.out.display(), start.elapsed().as_secs_f64());
     if args.counterfactuals {

@@ -30,6 +30,13 @@ struct AuditCall {
 }
 
 #[derive(clap::Parser)]
+#[command(name = "ria.generate", no_binary_name = true)]
+struct GenerateCall {
+    #[command(flatten)]
+    args: ria::cli::generate::GenerateArgs,
+}
+
+#[derive(clap::Parser)]
 #[command(name = "ria.baselines", no_binary_name = true)]
 struct BaselinesCall {
     #[command(flatten)]
@@ -91,11 +98,16 @@ impl Progress for Bar {
 /// it out, a list repeats it; `json`, `force`, `weights` and `data` are not keywords
 /// (the dict is returned; the model and folder are the positional arguments).
 fn flags(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Vec<String>> {
+    flags_but(kwargs, &["json", "force", "weights", "data"])
+}
+
+/// `flags`, refusing the keywords `refused`.
+fn flags_but(kwargs: Option<&Bound<'_, PyDict>>, refused: &[&str]) -> PyResult<Vec<String>> {
     let mut argv = Vec::new();
     let Some(kwargs) = kwargs else { return Ok(argv) };
     for (key, value) in kwargs.iter() {
         let key: String = key.extract()?;
-        if ["json", "force", "weights", "data"].contains(&key.as_str()) {
+        if refused.contains(&key.as_str()) {
             return Err(PyValueError::new_err(format!(
                 "{key}=: not a keyword here (the report is returned as a dict; the model and the data folder are the first arguments)"
             )));
@@ -203,4 +215,31 @@ pub fn baselines<'py>(
     let (b, _) =
         py.allow_threads(|| of_data(&a.data, &a.split, a.reasons, a.draws, a.seed)).map_err(crate::value_error)?;
     to_dict(py, &b)
+}
+
+/// `ria generate`: a synthetic data set in BDD-OIA's layout written to `out` (its frames,
+/// reason masks, labels and scene file). Keywords are `ria generate`'s flags (count,
+/// seed, size="HxW", preset, counterfactuals, twins, vary_camera, shift, force). Returns
+/// the frames written per split. Runs without the GIL.
+#[pyfunction]
+#[pyo3(signature = (out, **kwargs))]
+pub fn generate<'py>(
+    py: Python<'py>,
+    out: PathBuf,
+    kwargs: Option<&Bound<'py, PyDict>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let mut argv = vec!["--out".to_string(), out.display().to_string()];
+    argv.extend(flags_but(kwargs, &["out"])?);
+    let call: GenerateCall = parse(argv)?;
+    let cfg = call.args.config();
+    let report =
+        py.allow_threads(|| ria::data::synthetic::generate_into(&call.args.out, &cfg)).map_err(crate::value_error)?;
+    let d = PyDict::new(py);
+    d.set_item("frames", report.count)?;
+    for (split, n) in &report.per_split {
+        d.set_item(split, *n)?;
+    }
+    d.set_item("confuse", report.confuse)?;
+    d.set_item("counterfactuals", report.counterfactuals)?;
+    Ok(d)
 }

@@ -33,6 +33,7 @@ fn _ria(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(evaluate::eval, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate::audit, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate::baselines, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate::generate, m)?)?;
     m.add_class::<tape::PyTape>()?;
     m.add_class::<tape::PyVar>()?;
     m.add_function(wrap_pyfunction!(tape::gradcheck, m)?)?;

@@ -109,3 +109,15 @@ def test_long_calls_draw_a_tqdm_bar_unless_asked_not_to(model, data, capsys):
     ria.audit(model, str(data), count=3, methods_count=0, sanity_count=0, road_count=0, bootstrap=0)
     err = capsys.readouterr().err
     assert "ria.audit" in err and "3/3" in err, err
+
+
+def test_generate_writes_what_the_command_writes(tmp_path):
+    ours, theirs = tmp_path / "ours", tmp_path / "theirs"
+    got = ria.generate(str(ours), count=20, seed=9, counterfactuals=True)
+    cli("generate", "--out", str(theirs), "--count", "20", "--seed", "9", "--counterfactuals")
+    files = sorted(p.relative_to(ours) for p in ours.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(theirs) for p in theirs.rglob("*") if p.is_file())
+    assert all((ours / f).read_bytes() == (theirs / f).read_bytes() for f in files)
+    assert got["frames"] == 20 and got["train"] + got["val"] + got["test"] == 20 and got["counterfactuals"] > 0
+    with pytest.raises(ValueError, match="refused|holds|--force"):
+        ria.generate(str(ours), count=20)

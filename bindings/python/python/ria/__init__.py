@@ -14,7 +14,7 @@
 Every number comes from the Rust engine (docs/python.md lists each call).
 """
 
-from ._ria import Model, Tape, Var, audit, baselines, from_state_dict, gradcheck, load
+from ._ria import Model, Tape, Var, audit, baselines, from_state_dict, generate, gradcheck, load
 from ._ria import eval  # noqa: A004 (ria.eval, as the command is named)
 
-__all__ = ["Model", "Tape", "Var", "audit", "baselines", "eval", "from_state_dict", "gradcheck", "load"]
+__all__ = ["Model", "Tape", "Var", "audit", "baselines", "eval", "from_state_dict", "generate", "gradcheck", "load"]

@@ -104,6 +104,20 @@ def baselines(
     seed: int = ...,
 ) -> dict[str, Any]: ...
 
+def generate(
+    out: _Path,
+    *,
+    count: int = ...,
+    seed: int = ...,
+    size: str = ...,
+    preset: str = ...,
+    force: bool = ...,
+    counterfactuals: bool = ...,
+    twins: bool = ...,
+    vary_camera: bool = ...,
+    shift: str = ...,
+) -> dict[str, int]: ...
+
 class Var:
     """A value on a Tape: `%index` in its listing."""
     @property
