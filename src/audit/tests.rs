@@ -102,6 +102,7 @@ fn demo_audit(batch: usize) -> (Vec<Sample>, AuditReport) {
         label_randomized: Some(shipped("demo-permuted.safetensors")),
         data: None,
         familiarity: None,
+        progress: None,
     };
     let report = audit(&model, &mut store, &samples, &vocab, &cfg, inputs).unwrap();
     (samples, report)

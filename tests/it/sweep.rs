@@ -119,6 +119,7 @@ fn audited(root: &Path, row: &Row, seed: u64, models: &[PathBuf], permuted: &Pat
         label_randomized: Some(load(permuted)),
         data: Some(&data),
         familiarity: None,
+        progress: None,
     };
     // The method comparison is tabled for the demo's and the paper's rows only.
     let methods_frames = if row.name == "demo" || row.name == "paper" { 40 } else { 0 };
