@@ -244,35 +244,41 @@ impl CounterfactualTally {
 
 /// The scenes of a batch's frames, each checked to render to the frame on disk byte for
 /// byte (a frame changed since, or written by another version of ria, is refused).
+/// Rendered in parallel, one frame a job; the first frame refused in batch order is named.
 pub(crate) fn scenes_of<'a>(chunk: &[Sample], scenes: &'a HashMap<String, Scene>) -> Result<Vec<&'a Scene>> {
-    let mut frame_scenes = Vec::with_capacity(chunk.len());
-    for sample in chunk {
-        let scene = scenes
-            .get(&sample.file_name)
-            .ok_or_else(|| Error::new(format!("{}: not in the data set's scenes.jsonl", sample.file_name)))?;
-        let on_disk =
-            std::fs::read(&sample.image).map_err(|e| Error::new(format!("{}: {e}", sample.image.display())))?;
-        if frame_jpeg(scene)? != on_disk {
-            return Err(Error::new(format!(
-                "{}: the frame is not its scene in scenes.jsonl re-rendered (the file was changed, or another version of ria wrote it): regenerate the data set",
-                sample.image.display()
-            )));
-        }
-        frame_scenes.push(scene);
-    }
-    Ok(frame_scenes)
+    use rayon::prelude::*;
+    let checked: Vec<Result<&Scene>> = chunk
+        .par_iter()
+        .map(|sample| {
+            let scene = scenes
+                .get(&sample.file_name)
+                .ok_or_else(|| Error::new(format!("{}: not in the data set's scenes.jsonl", sample.file_name)))?;
+            let on_disk =
+                std::fs::read(&sample.image).map_err(|e| Error::new(format!("{}: {e}", sample.image.display())))?;
+            if frame_jpeg(scene)? != on_disk {
+                return Err(Error::new(format!(
+                    "{}: the frame is not its scene in scenes.jsonl re-rendered (the file was changed, or another version of ria wrote it): regenerate the data set",
+                    sample.image.display()
+                )));
+            }
+            Ok(scene)
+        })
+        .collect();
+    checked.into_iter().collect()
 }
 
 /// A batch of scenes' frames as the model reads them: [n, 3, H, W], each rendered,
-/// stored as JPEG, decoded and resized to the model's input as the loader does.
+/// stored as JPEG, decoded and resized to the model's input as the loader does (in
+/// parallel, one frame a job, laid out in the scenes' order).
 pub(crate) fn scene_frames<'a>(scenes: impl Iterator<Item = &'a Scene>, h: usize, w: usize) -> Result<Tensor<f32>> {
-    let mut data = Vec::new();
-    let mut n = 0;
-    for s in scenes {
-        data.extend(to_tensor(&frame_rgb(s)?, h, w).data);
-        n += 1;
+    use rayon::prelude::*;
+    let scenes: Vec<&Scene> = scenes.collect();
+    let frames: Vec<Result<Vec<f32>>> = scenes.par_iter().map(|s| Ok(to_tensor(&frame_rgb(s)?, h, w).data)).collect();
+    let mut data = Vec::with_capacity(scenes.len() * 3 * h * w);
+    for frame in frames {
+        data.extend(frame?);
     }
-    Ok(Tensor::from_vec([n, 3, h, w], data))
+    Ok(Tensor::from_vec([scenes.len(), 3, h, w], data))
 }
 
 /// One frame's figures from its runs (one per distinct edited scene, in `plan` order).
