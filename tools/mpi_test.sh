@@ -10,8 +10,15 @@
 # MPICH runs as root without further settings (Open MPI would need
 # OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1).
 #   tools/mpi_test.sh
+#   tools/mpi_test.sh --install-only   MPICH and libclang only (.ci/run, beside the suite)
 set -euo pipefail
 cd "$(dirname "$0")/.."
+install_only=0
+case "${1:-}" in
+  "") ;;
+  --install-only) install_only=1 ;;
+  *) echo "mpi_test: unknown argument $1 (--install-only)" >&2; exit 2 ;;
+esac
 need=0
 command -v mpirun >/dev/null 2>&1 || need=1
 command -v mpicc >/dev/null 2>&1 || need=1
@@ -20,6 +27,7 @@ if (( need )); then
   echo "installing MPICH and libclang (bindgen needs it)"
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mpich libmpich-dev libclang-dev >/dev/null
 fi
+(( install_only )) && exit 0
 # In the default target directory, so that the dependencies the test build compiled are
 # reused (a target directory of its own compiled them all again: 5–6 of CI's 15 minutes);
 # the MPI binary is copied aside before the plain one is linked again.

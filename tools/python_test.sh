@@ -3,33 +3,48 @@
 # environment outside the repository (PyPI and crates.io only; nothing prebuilt of ria),
 # then runs pytest bindings/python/tests, the notebook docs/notebooks/explain.ipynb
 # included. Installs python3-venv first where it is missing (Debian).
-#   tools/python_test.sh            the package, its reports, tape and notebook (~6 min)
+#   tools/python_test.sh            the package, its reports, tape and notebook (~5 min)
 #   tools/python_test.sh --captum   also Captum and Quantus against ria (torch from PyPI:
 #                                   a download of about 3 GB, ~15 min on a fresh machine)
+#   --only env|wheel|test           one stage: the environment and its packages, the
+#                                   wheel built and installed, or pytest (.ci/run runs
+#                                   the first two beside other steps)
 #   RIA_PYENV=/path reuses an environment.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 captum=0
-for arg in "$@"; do
-  case "$arg" in
+stages="env wheel test"
+while (( $# )); do
+  case "$1" in
     --captum) captum=1 ;;
-    *) echo "python_test: unknown argument $arg (--captum)" >&2; exit 2 ;;
+    --only)
+      [[ "${2:-}" =~ ^(env|wheel|test)$ ]] || { echo "python_test: --only takes env, wheel or test" >&2; exit 2; }
+      stages=$2
+      shift ;;
+    *) echo "python_test: unknown argument $1 (--captum, --only env|wheel|test)" >&2; exit 2 ;;
   esac
+  shift
 done
 env_dir=${RIA_PYENV:-${TMPDIR:-/tmp}/ria-python-test}
-if ! python3 -c 'import venv, ensurepip' 2>/dev/null; then
-  echo "python_test: installing python3-venv"
-  (apt-get update -qq && apt-get install -y -qq python3-venv) > /dev/null
+if [[ " $stages " == *" env "* ]]; then
+  if ! python3 -c 'import venv, ensurepip' 2>/dev/null; then
+    echo "python_test: installing python3-venv"
+    (apt-get update -qq && apt-get install -y -qq python3-venv) > /dev/null
+  fi
+  [[ -x "$env_dir/bin/python" ]] || python3 -m venv "$env_dir"
+  "$env_dir/bin/pip" install -q --upgrade pip
+  "$env_dir/bin/pip" install -q maturin numpy pytest pillow tqdm nbclient nbformat ipykernel matplotlib
+  if (( captum )); then
+    "$env_dir/bin/pip" install -q torch torchvision safetensors captum quantus
+  fi
 fi
-[[ -x "$env_dir/bin/python" ]] || python3 -m venv "$env_dir"
-"$env_dir/bin/pip" install -q --upgrade pip
-"$env_dir/bin/pip" install -q numpy pytest pillow tqdm nbclient nbformat ipykernel matplotlib
-if (( captum )); then
-  "$env_dir/bin/pip" install -q torch torchvision safetensors captum quantus
-  export RIA_CAPTUM=1
+if [[ " $stages " == *" wheel "* ]]; then
+  "$env_dir/bin/pip" install -q ./bindings/python
 fi
-export RIA_NOTEBOOK=1
-# The engine's own binary, for the tests that hold the package to the command line.
-cargo build --release --quiet
-"$env_dir/bin/pip" install -q ./bindings/python
-"$env_dir/bin/python" -m pytest -q -W ignore::DeprecationWarning bindings/python/tests
+if [[ " $stages " == *" test "* ]]; then
+  (( captum )) && export RIA_CAPTUM=1
+  export RIA_NOTEBOOK=1
+  # The engine's own binary, for the tests that hold the package to the command line.
+  cargo build --release --quiet
+  "$env_dir/bin/python" -m pytest -q -W ignore::DeprecationWarning bindings/python/tests
+fi
