@@ -7,8 +7,8 @@
 #   tools/python_test.sh --captum   also Captum and Quantus against ria (torch from PyPI:
 #                                   a download of about 3 GB, ~15 min on a fresh machine)
 #   --only env|wheel|test           one stage: the environment and its packages, the
-#                                   wheel built and installed, or pytest (.ci/run runs
-#                                   the first two beside other steps)
+#                                   wheel built and installed, or pytest (.ci/run
+#                                   installs the environment while the suite compiles)
 #   RIA_PYENV=/path reuses an environment.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -39,7 +39,11 @@ if [[ " $stages " == *" env "* ]]; then
   fi
 fi
 if [[ " $stages " == *" wheel "* ]]; then
-  "$env_dir/bin/pip" install -q ./bindings/python
+  # In the engine's target directory: the package's crates resolve to the engine's
+  # features and profile (bindings/python/Cargo.toml, kernels/Cargo.toml), so the
+  # engine's compiled dependencies are reused and only PyO3, numpy and the bindings
+  # compile (a build of its own compiled everything again: 2–3.5 of CI's minutes).
+  CARGO_TARGET_DIR="$PWD/target" "$env_dir/bin/pip" install -q ./bindings/python
 fi
 if [[ " $stages " == *" test "* ]]; then
   (( captum )) && export RIA_CAPTUM=1
