@@ -3,7 +3,7 @@
 # environment outside the repository (PyPI and crates.io only; nothing prebuilt of ria),
 # then runs pytest bindings/python/tests, the notebook docs/notebooks/explain.ipynb
 # included. Installs python3-venv first where it is missing (Debian).
-#   tools/python_test.sh            the package, its reports, tape and notebook (~5 min)
+#   tools/python_test.sh            the package, its reports, tape and notebook (~3 min)
 #   tools/python_test.sh --captum   also Captum and Quantus against ria (torch from PyPI:
 #                                   a download of about 3 GB, ~15 min on a fresh machine)
 #   --only env|wheel|test           one stage: the environment and its packages, the
