@@ -50,7 +50,7 @@ fn a_resampled_frame_keeps_the_shipped_models_explanations_faithful() {
 /// and the tests without scenes still "partly": they cannot see where the attention lies
 /// against the causes, and the docs say so.
 #[test]
-#[ignore = "two minutes on two cores: cargo test --release --test it without_scenes -- --ignored"]
+#[ignore = "about three minutes on two cores: cargo test --release --test it without_scenes -- --ignored"]
 fn without_scenes_the_verdict_rests_on_the_tests_shown_valid_and_agrees_with_the_scenes() {
     let full = dir("shipped-bdd");
     let (ok, out, err) =
