@@ -211,6 +211,8 @@ impl Model {
         method: &str,
         ig_steps: usize,
     ) -> PyResult<Bound<'py, PyDict>> {
+        // One function for the three methods (over 80 lines): they share the frame, the
+        // sentence and the dict's layout, and only the maps' arm differs.
         use ria::attribution::{gradcam_cams, input_x_gradient_attributions, integrated_gradients_attribution};
         if ig_steps == 0 {
             return Err(PyValueError::new_err("ig_steps: at least 1"));
