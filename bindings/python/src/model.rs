@@ -77,6 +77,45 @@ fn map_list<'py>(py: Python<'py>, grid: (usize, usize), maps: &[Vec<f32>]) -> Py
     Ok(list)
 }
 
+/// A numpy array of `shape` holding `data`.
+fn array<T: numpy::Element>(py: Python<'_>, shape: Vec<usize>, data: Vec<T>) -> PyResult<Bound<'_, PyAny>> {
+    Ok(numpy::ndarray::ArrayD::from_shape_vec(shape, data)
+        .map_err(|e| PyValueError::new_err(e.to_string()))?
+        .into_pyarray(py)
+        .into_any())
+}
+
+/// Each word's post-hoc map before pooling: Grad-CAM's over the encoder's cells (f64),
+/// or input × gradient's and integrated gradients' over the frame's pixels (f32).
+enum Maps {
+    Cells(Vec<Vec<f64>>),
+    Pixels(Vec<Vec<f32>>),
+}
+
+/// `method`'s map of each word of `tokens` (one target a word), and for integrated
+/// gradients each word's y(x) − y(x′).
+fn post_hoc_maps(
+    model: &RiaModel,
+    store: &mut ParamStore<f32>,
+    frame: &Tensor<f32>,
+    tokens: &[usize],
+    method: &str,
+    ig_steps: usize,
+) -> (Maps, Vec<f64>) {
+    use ria::attribution::{gradcam_cams, input_x_gradient_attributions, integrated_gradients_attribution, Target};
+    let targets: Vec<Target> =
+        (0..tokens.len()).map(|t| Target { frame: 0, tokens: tokens.to_vec(), words: vec![t] }).collect();
+    match method {
+        "gradcam" => (Maps::Cells(gradcam_cams(model, store, frame, &targets)), Vec::new()),
+        "input_x_gradient" => (Maps::Pixels(input_x_gradient_attributions(model, store, frame, &targets)), Vec::new()),
+        _ => {
+            let (maps, changes) =
+                targets.iter().map(|t| integrated_gradients_attribution(model, store, frame, t, ig_steps)).unzip();
+            (Maps::Pixels(maps), changes)
+        }
+    }
+}
+
 /// One explanation as the dict `Model.explain` returns.
 fn explanation_dict<'py>(
     py: Python<'py>,
@@ -211,9 +250,6 @@ impl Model {
         method: &str,
         ig_steps: usize,
     ) -> PyResult<Bound<'py, PyDict>> {
-        // One function for the three methods (over 80 lines): they share the frame, the
-        // sentence and the dict's layout, and only the maps' arm differs.
-        use ria::attribution::{gradcam_cams, input_x_gradient_attributions, integrated_gradients_attribution};
         if ig_steps == 0 {
             return Err(PyValueError::new_err("ig_steps: at least 1"));
         }
@@ -228,65 +264,29 @@ impl Model {
         let (frame, _) = image_tensor(&self.model, image)?;
         let (model, store, vocab) = (&self.model, &mut self.store, &self.vocab);
         let (h, w) = (model.cfg.image_h, model.cfg.image_w);
-        let (sentence, raw, changes) = py.allow_threads(|| {
+        let (sentence, maps, changes) = py.allow_threads(|| {
             let sentence = {
                 let mut tape = Tape::inference(store);
                 let x = tape.input(frame.clone());
                 model.describe(&mut tape, x, vocab, &DescribeOptions::default()).remove(0).sentence
             };
-            let targets: Vec<ria::attribution::Target> = (0..sentence.tokens.len())
-                .map(|t| ria::attribution::Target { frame: 0, tokens: sentence.tokens.clone(), words: vec![t] })
-                .collect();
-            let (raw, changes): (Vec<Vec<f64>>, Vec<f64>) = match method.as_str() {
-                "gradcam" => (gradcam_cams(model, store, &frame, &targets), Vec::new()),
-                "input_x_gradient" => (
-                    input_x_gradient_attributions(model, store, &frame, &targets)
-                        .into_iter()
-                        .map(|a| a.into_iter().map(f64::from).collect())
-                        .collect(),
-                    Vec::new(),
-                ),
-                _ => targets
-                    .iter()
-                    .map(|t| {
-                        let (a, change) = integrated_gradients_attribution(model, store, &frame, t, ig_steps);
-                        (a.into_iter().map(f64::from).collect(), change)
-                    })
-                    .unzip(),
-            };
-            (sentence, raw, changes)
+            let (maps, changes) = post_hoc_maps(model, store, &frame, &sentence.tokens, &method, ig_steps);
+            (sentence, maps, changes)
         });
         let grid = self.model.cfg.feature_size();
         let list = PyList::empty(py);
-        for a in raw {
-            let array = if method == "gradcam" {
-                numpy::ndarray::ArrayD::from_shape_vec(vec![grid.0, grid.1], a)
-                    .map_err(|e| PyValueError::new_err(e.to_string()))?
-                    .into_pyarray(py)
-                    .into_any()
-            } else {
-                let a: Vec<f32> = a.into_iter().map(|v| v as f32).collect(); // exact: they were f32
-                numpy::ndarray::ArrayD::from_shape_vec(vec![3, h, w], a)
-                    .map_err(|e| PyValueError::new_err(e.to_string()))?
-                    .into_pyarray(py)
-                    .into_any()
-            };
-            list.append(array)?;
+        match maps {
+            Maps::Cells(cams) => cams.into_iter().try_for_each(|a| list.append(array(py, vec![grid.0, grid.1], a)?))?,
+            Maps::Pixels(pixels) => pixels.into_iter().try_for_each(|a| list.append(array(py, vec![3, h, w], a)?))?,
         }
-        let tensor = |data: Vec<f32>| -> PyResult<Bound<'py, PyAny>> {
-            Ok(numpy::ndarray::ArrayD::from_shape_vec(vec![1, 3, h, w], data)
-                .map_err(|e| PyValueError::new_err(e.to_string()))?
-                .into_pyarray(py)
-                .into_any())
-        };
         let d = PyDict::new(py);
         d.set_item("method", &method)?;
         d.set_item("tokens", sentence.tokens.clone())?;
         let words: Vec<&str> = sentence.tokens.iter().map(|&t| self.vocab.tokens[t].as_str()).collect();
         d.set_item("words", words)?;
-        d.set_item("input", tensor(frame.data.clone())?)?;
+        d.set_item("input", array(py, vec![1, 3, h, w], frame.data.clone())?)?;
         if method == "integrated_gradients" {
-            d.set_item("baseline", tensor(ria::attribution::mean_colour_frame(&frame.data))?)?;
+            d.set_item("baseline", array(py, vec![1, 3, h, w], ria::attribution::mean_colour_frame(&frame.data))?)?;
             d.set_item("output_change", changes)?;
         }
         d.set_item("attributions", list)?;
