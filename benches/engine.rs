@@ -186,6 +186,7 @@ fn model_cases(filter: &Option<String>, arch: &str, rng: &mut Rng) {
         "forward b1 720x1280",
         "train step b1 180x320 T34",
         "train step b32 180x320 T34",
+        "explain 1 frame 180x320 end to end",
     ]
     .iter()
     .map(|c| format!("{arch} {c}"))
@@ -207,6 +208,7 @@ fn model_cases(filter: &Option<String>, arch: &str, rng: &mut Rng) {
         return;
     }
     let (model, mut store) = model(arch);
+    explain_case(filter, arch, &model, &mut store);
     // The first three are the standing cases; the last two the scaling table's larger
     // frames (BDD-OIA's native 720×1280 among them).
     // As an inference loop runs (train::cache, eval, explain): the pool kept from one
@@ -244,6 +246,27 @@ fn model_cases(filter: &Option<String>, arch: &str, rng: &mut Rng) {
     if arch == "mobilenet_v2" {
         decoder_cases(filter, arch, &model, &mut store, &img, (&inputs, &targets), rng);
     }
+}
+
+/// `ria explain` on one frame, end to end, as the command runs it: the JPEG read and
+/// decoded, the encoder and greedy decoding, the four perturbations' explanations of the
+/// stability check, and both figures drawn and written as PNG. The frame is the file
+/// `RIA_BENCH_EXPLAIN_FRAME` names (tools/bench.sh writes a 180×320 one with `ria
+/// generate`, and PyTorch's side reads the same); without it the case is skipped. The
+/// seeded weights (the same on PyTorch's side) write the same words on both. The model
+/// holds no statistics of training frames, so there is no familiarity check (as `ria
+/// explain` with such a checkpoint).
+fn explain_case(filter: &Option<String>, arch: &str, model: &RiaModel, store: &mut ParamStore<f32>) {
+    let name = format!("{arch} explain 1 frame 180x320 end to end");
+    let Ok(frame) = std::env::var("RIA_BENCH_EXPLAIN_FRAME") else { return };
+    let out = std::env::temp_dir().join(format!("ria-bench-explain-{}", std::process::id()));
+    let vocab = Vocabulary::new(ReasonSet::Six);
+    let items = [ria::explain::Item { image: frame.into(), ..Default::default() }];
+    let method = ria::attribution::Method::Attention;
+    report(filter, &name, 5, || {
+        ria::explain::explain(model, store, &vocab, &items, &out, 1, method, None, None).expect("the explanation");
+    });
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// The frozen-encoder and decoder-only steps, and decoding (MobileNetV2's decoder).

@@ -14,8 +14,14 @@ rounds=${ROUNDS:-3}
 out=$(mktemp -d)
 # The demo-epoch case trains on the demo's own data: 3000 generated frames of 128×224.
 if [[ -z "$filter" || "demo train epoch b16 128x224 T36" == *"$filter"* ]]; then
-  cargo run --release --quiet -- generate --out "$out/demo-data" --count 3000 --seed 2022 --size 128x224 > /dev/null
+  cargo run --release --quiet -- generate --out "$out/demo-data" --count 3000 --seed 2022 --size 128x224 --twins --vary-camera > /dev/null
   export RIA_BENCH_DEMO_DATA="$out/demo-data"
+fi
+# The explain cases read one 180×320 frame of the generator's (both sides the same file).
+if [[ -z "$filter" || "mobilenet_v2 explain 1 frame 180x320 end to end" == *"$filter"* \
+  || "resnet50 explain 1 frame 180x320 end to end" == *"$filter"* ]]; then
+  cargo run --release --quiet -- generate --out "$out/explain-data" --count 10 --seed 7 --size 180x320 > /dev/null
+  export RIA_BENCH_EXPLAIN_FRAME=$(ls "$out"/explain-data/lastframe/data/*.jpg | head -n 1)
 fi
 # The machines are shared and noisy: the whole suite runs ROUNDS times, ria and PyTorch
 # alternating (and swapping which goes first), and the table gives medians over rounds.

@@ -53,7 +53,7 @@ def main():
     for arch in ["mobilenet_v2", "resnet50"]:
         # Build a model only when one of its cases is wanted (the peak-memory runs
         # measure one case in a process of its own), as benches/engine.rs does.
-        cases = [f"{arch} {c}" for c in ["forward b1 224x224", "forward b1 180x320", "forward b10 180x320", "train step b10 180x320 T34",
+        cases = [f"{arch} {c}" for c in ["explain 1 frame 180x320 end to end", "forward b1 224x224", "forward b1 180x320", "forward b10 180x320", "train step b10 180x320 T34",
                                          "forward b1 360x640", "forward b1 720x1280", "train step b1 180x320 T34", "train step b32 180x320 T34"]]
         if arch == "mobilenet_v2":
             cases += [f"{arch} {c}" for c in ["frozen-encoder step b10 180x320 T34", "greedy decoding 1 image 180x320 34 words", "beam-5 decoding 1 image 180x320 34 words"]]
@@ -64,6 +64,7 @@ def main():
         enc = {"arch": "resnet50", "layers": [3, 4, 6, 3], "width": 64} if arch == "resnet50" else {"arch": "mobilenet_v2", "width": 1.0, "max_repeats": None}
         model = RiaModel({"encoder": enc, "hidden": 128, "embed": 128, "gate": True, "tokens": TOKENS, "image_h": 180, "image_w": 320})
         model.eval()
+        explain_case(arch, model)
         for b, h, w in [(1, 224, 224), (1, 180, 320), (10, 180, 320), (1, 360, 640), (1, 720, 1280)]:
             img = torch.rand(b, 3, h, w) * 4 - 2
             with torch.no_grad():
@@ -133,6 +134,115 @@ def main():
                     report(f"{arch} {name} decoding 1 image 180x320 {steps} words", 5, decode)
                 else:
                     report(f"{name} decoding 60 cached regions f1280 {steps} words", 5, decode)
+
+
+def greedy(model, x, max_words):
+    """Greedy decoding until <EOS> (as ria's describe): the words and each one's attention."""
+    d = model.decoder
+    feats = model.regions(x)
+    mean = feats.mean(1)
+    h, c = d.init_h(mean), d.init_c(mean)
+    p = d.proj(feats)
+    word, words, maps = torch.ones(1, dtype=torch.long), [], []
+    for _ in range(max_words):
+        att = F.softmax(torch.bmm(p, h.unsqueeze(2)).squeeze(2) / (d.hidden ** 0.5), 1)
+        ctx = torch.sigmoid(d.gate(h)) * torch.bmm(att.unsqueeze(1), p).squeeze(1)
+        h, c = d.lstm(torch.cat([ctx, d.embed(word)], 1), (h, c))
+        word = F.log_softmax(d.out(h), 1).argmax(1)
+        words.append(int(word))
+        maps.append(att[0])
+        if words[-1] == 2:
+            break
+    return words, maps
+
+
+def reason_spans(words):
+    """(reason, the span of its words) for each phrase of PHRASES the words spell."""
+    spans, start = [], 0
+    for k, w in enumerate(words + [3]):
+        if w in (2, 3) or k == len(words):
+            phrase = [TOKENS[t] for t in words[start:k]]
+            if phrase in PHRASES:
+                spans.append((PHRASES.index(phrase), slice(start, k)))
+            start = k + 1
+            if w == 2:
+                break
+    return spans
+
+
+def explain_case(arch, model):
+    """`ria explain` on one frame end to end, as benches/engine.rs's explain_case times it:
+    the JPEG read and decoded (PIL), greedy decoding, the stability check's four
+    perturbations (brightness x0.8, contrast x0.8, a Gaussian blur of sigma 1, noise of
+    +-0.04, each explained and its reasons' maps ranked against the frame's), and both
+    figures (one tile per word, one per reason: the map upsampled bilinearly, coloured,
+    blended, labelled) written as PNG. The weights are the seeded ones ria's side uses."""
+    import tempfile
+    import numpy as np
+    import torchvision.transforms.functional as TF
+    from PIL import Image, ImageDraw
+    from seeded import seeded_state_dict
+    name = f"{arch} explain 1 frame 180x320 end to end"
+    path = os.environ.get("RIA_BENCH_EXPLAIN_FRAME")
+    if not path or (FILTER and FILTER not in name):
+        return
+    model.load_state_dict(seeded_state_dict(model), strict=True)
+    out = tempfile.mkdtemp()
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
+    stops = np.array([[0.0, 0.0, 0.5], [0.0, 0.4, 1.0], [0.0, 0.9, 0.4], [1.0, 0.9, 0.0], [1.0, 0.1, 0.0]], dtype=np.float32)
+    max_words = SENTENCE_LEN + 4
+
+    def overlay(frame, att, size):
+        a = F.interpolate(att.view(1, 1, 6, 10), size=frame.shape[:2], mode="bilinear", align_corners=False)[0, 0].numpy()
+        a = a / max(a.max(), 1e-38)
+        x = np.clip(a, 0, 1) * 4
+        i = np.minimum(x.astype(int), 3)
+        t = (x - i)[..., None]
+        heat = stops[i] * (1 - t) + stops[i + 1] * t
+        mix = (0.55 * np.sqrt(a))[..., None]
+        blended = np.clip(frame / 255 * (1 - mix) + heat * mix, 0, 1)
+        return Image.fromarray((blended * 255).round().astype(np.uint8)).resize(size, Image.BILINEAR)
+
+    def rank(v):
+        return v.argsort().argsort().double()
+
+    def explain():
+        rgb = np.asarray(Image.open(path).convert("RGB"))
+        x = ((torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1) / 255 - mean) / std)[None]
+        with torch.no_grad():
+            words, maps = greedy(model, x, max_words)
+            own = {r: torch.stack(maps[s]).mean(0) for r, s in reason_spans(words)}
+            pixels = x * std + mean
+            blur = TF.gaussian_blur(pixels, 7, 1.0)
+            noise = pixels + 0.04 * (2 * torch.rand_like(pixels) - 1)
+            for p in [pixels * 0.8, 0.5 + 0.8 * (pixels - 0.5), blur, noise]:
+                w2, m2 = greedy(model, (p.clamp(0, 1) - mean) / std, max_words)
+                for r, s in reason_spans(w2):
+                    if r in own:
+                        a, b = rank(own[r]), rank(torch.stack(m2[s]).mean(0))
+                        torch.corrcoef(torch.stack([a, b]))
+        fw, fh = rgb.shape[1], rgb.shape[0]
+        tw, th = fw // 2, fw // 2 * fh // fw
+        cols = min(4, len(words))
+        canvas = Image.new("RGB", (max(cols * (tw + 6) + 6, fw + 12), 30 + fh + 10 + -(-len(words) // cols) * (th + 20)), "white")
+        draw = ImageDraw.Draw(canvas)
+        draw.text((6, 6), " ".join(TOKENS[w] for w in words), fill=(25, 25, 25))
+        canvas.paste(Image.fromarray(rgb), (6, 30))
+        for k, (w, m) in enumerate(zip(words, maps)):
+            xy = (6 + k % cols * (tw + 6), 30 + fh + 10 + k // cols * (th + 20))
+            canvas.paste(overlay(rgb, m, (tw, th)), xy)
+            draw.text((xy[0], xy[1] + th + 3), TOKENS[w], fill=(25, 25, 25))
+        canvas.save(os.path.join(out, "words.png"))
+        tiles = Image.new("RGB", (3 * (fw + 6) + 6, 2 * (fh + 40) + 6), "white")
+        draw = ImageDraw.Draw(tiles)
+        for k, (r, m) in enumerate(own.items()):
+            xy = (6 + k % 3 * (fw + 6), 6 + k // 3 * (fh + 40))
+            tiles.paste(overlay(rgb, m, (fw, fh)), xy)
+            draw.text((xy[0], xy[1] + fh + 4), " ".join(PHRASES[r]), fill=(25, 25, 25))
+        tiles.save(os.path.join(out, "reasons.png"))
+
+    report(name, 5, explain)
 
 
 PHRASES = [["obstacles", "on", "the", "left", "lane"], ["no", "lane", "on", "the", "left"], ["solid", "line", "on", "the", "left"],
