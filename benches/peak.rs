@@ -52,9 +52,12 @@ mod fma {
     }
 }
 
-/// The widest unit this CPU has, its lanes, and one thread's run.
+/// A vector unit: its name, its f32 lanes, and one thread's run.
+type Unit = (&'static str, usize, fn(f32) -> f32);
+
+/// The widest unit this CPU has.
 #[cfg(target_arch = "x86_64")]
-fn unit() -> Option<(&'static str, usize, fn(f32) -> f32)> {
+fn unit() -> Option<Unit> {
     if std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: the CPU has AVX-512F.
         Some(("avx512", 16, |s| unsafe { fma::avx512(s) }))
@@ -67,7 +70,7 @@ fn unit() -> Option<(&'static str, usize, fn(f32) -> f32)> {
 }
 
 #[cfg(not(target_arch = "x86_64"))]
-fn unit() -> Option<(&'static str, usize, fn(f32) -> f32)> {
+fn unit() -> Option<Unit> {
     None
 }
 

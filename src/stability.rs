@@ -79,29 +79,60 @@ impl Perturbation {
     }
 }
 
-/// Separable Gaussian blur of one plane, its kernel cut at 3σ and normalized.
+/// Separable Gaussian blur of one plane, its kernel cut at 3σ and normalized. Each
+/// value is Σ_d wt_d · v_(i+d) in the order of d (edge values repeated), over the total
+/// of the weights; away from the edges the same sums are taken a row at a time, which
+/// the compiler turns into vector operations (the same operations per value: the fold
+/// of `Iterator::sum` starts from −0, and −0 + p = p).
 pub(crate) fn blur_plane(values: &mut [f32], (h, w): (usize, usize), sigma: f32) {
-    let reach = (3.0 * sigma).ceil() as isize;
-    let weights: Vec<f32> = (-reach..=reach).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+    let reach = (3.0 * sigma).ceil() as usize;
+    let r = reach as isize;
+    let weights: Vec<f32> = (-r..=r).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
     let total: f32 = weights.iter().sum();
-    let (wi, hi) = (w as isize, h as isize);
+    let clamped = |i: isize, d: isize, n: usize| (i + d).clamp(0, n as isize - 1) as usize;
     let mut rows = vec![0.0f32; values.len()];
-    for y in 0..hi {
-        for x in 0..wi {
-            rows[(y * wi + x) as usize] = (-reach..=reach)
-                .zip(&weights)
-                .map(|(d, wt)| wt * values[(y * wi + (x + d).clamp(0, wi - 1)) as usize])
-                .sum::<f32>()
-                / total;
+    for (src, dst) in values.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
+        let edge = |x: usize| -> f32 {
+            (-r..=r).zip(&weights).map(|(d, wt)| wt * src[clamped(x as isize, d, w)]).sum::<f32>() / total
+        };
+        if w > 2 * reach {
+            let inner = &mut dst[reach..w - reach];
+            for (x, o) in inner.iter_mut().enumerate() {
+                *o = weights[0] * src[x];
+            }
+            for (i, &wt) in weights.iter().enumerate().skip(1) {
+                for (o, &v) in inner.iter_mut().zip(&src[i..]) {
+                    *o += wt * v;
+                }
+            }
+            inner.iter_mut().for_each(|o| *o /= total);
+            for x in (0..reach).chain(w - reach..w) {
+                dst[x] = edge(x);
+            }
+        } else {
+            for (x, o) in dst.iter_mut().enumerate() {
+                *o = edge(x);
+            }
         }
     }
-    for y in 0..hi {
-        for x in 0..wi {
-            values[(y * wi + x) as usize] = (-reach..=reach)
-                .zip(&weights)
-                .map(|(d, wt)| wt * rows[((y + d).clamp(0, hi - 1) * wi + x) as usize])
-                .sum::<f32>()
-                / total;
+    for y in 0..h {
+        let out = &mut values[y * w..(y + 1) * w];
+        if y >= reach && y + reach < h {
+            let row = |i: usize| &rows[(y - reach + i) * w..(y - reach + i + 1) * w];
+            for (o, &v) in out.iter_mut().zip(row(0)) {
+                *o = weights[0] * v;
+            }
+            for (i, &wt) in weights.iter().enumerate().skip(1) {
+                for (o, &v) in out.iter_mut().zip(row(i)) {
+                    *o += wt * v;
+                }
+            }
+            out.iter_mut().for_each(|o| *o /= total);
+        } else {
+            for (x, o) in out.iter_mut().enumerate() {
+                *o = (-r..=r).zip(&weights).map(|(d, wt)| wt * rows[clamped(y as isize, d, h) * w + x]).sum::<f32>()
+                    / total;
+            }
         }
     }
 }
@@ -234,6 +265,48 @@ pub fn warnings(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The blur as its definition reads, every value with its clamped taps: the
+    /// row-wise blur must match it bit for bit.
+    fn blur_reference(values: &mut [f32], (h, w): (usize, usize), sigma: f32) {
+        let reach = (3.0 * sigma).ceil() as isize;
+        let weights: Vec<f32> = (-reach..=reach).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
+        let total: f32 = weights.iter().sum();
+        let (wi, hi) = (w as isize, h as isize);
+        let mut rows = vec![0.0f32; values.len()];
+        for y in 0..hi {
+            for x in 0..wi {
+                rows[(y * wi + x) as usize] = (-reach..=reach)
+                    .zip(&weights)
+                    .map(|(d, wt)| wt * values[(y * wi + (x + d).clamp(0, wi - 1)) as usize])
+                    .sum::<f32>()
+                    / total;
+            }
+        }
+        for y in 0..hi {
+            for x in 0..wi {
+                values[(y * wi + x) as usize] = (-reach..=reach)
+                    .zip(&weights)
+                    .map(|(d, wt)| wt * rows[((y + d).clamp(0, hi - 1) * wi + x) as usize])
+                    .sum::<f32>()
+                    / total;
+            }
+        }
+    }
+
+    #[test]
+    fn the_blur_is_its_definition_bit_for_bit() {
+        let mut rng = Rng::new(3);
+        for (h, w, sigma) in [(180, 320, 1.0), (7, 6, 1.0), (6, 7, 1.0), (2, 3, 1.0), (1, 1, 1.0), (40, 30, 2.5)] {
+            let mut v: Vec<f32> = (0..h * w).map(|_| (rng.next_f64() * 4.0 - 2.0) as f32).collect();
+            v[0] = -0.0;
+            let mut reference = v.clone();
+            blur_plane(&mut v, (h, w), sigma);
+            blur_reference(&mut reference, (h, w), sigma);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&v), bits(&reference), "{h}×{w}, σ {sigma}");
+        }
+    }
 
     #[test]
     fn each_perturbation_does_what_it_says_to_the_pixels() {

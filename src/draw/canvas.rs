@@ -120,7 +120,7 @@ impl Canvas {
     pub fn to_rgb8(&self) -> image::RgbImage {
         image::RgbImage::from_fn(self.width as u32, self.height as u32, |x, y| {
             let p = self.pixels[y as usize * self.width + x as usize];
-            image::Rgb(p.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
+            image::Rgb(p.map(|v| to_byte(v.clamp(0.0, 1.0))))
         })
     }
 }
@@ -146,4 +146,12 @@ impl MaskCanvas {
     pub fn to_luma8(&self) -> image::GrayImage {
         image::GrayImage::from_raw(self.width as u32, self.height as u32, self.bits.clone()).expect("mask size")
     }
+}
+
+/// v in [0, 1] as a byte: v·255 rounded half away from zero, as `(v * 255.0).round() as
+/// u8` gives it, without libm's `roundf` (a call per value on baseline x86-64).
+pub(crate) fn to_byte(v: f32) -> u8 {
+    let x = v * 255.0;
+    let floor = x as u32; // x ≥ 0 (or NaN: 0)
+    (if x - floor as f32 >= 0.5 { floor + 1 } else { floor }) as u8
 }
