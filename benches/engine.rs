@@ -3,6 +3,7 @@
 //! (and the peak resident memory of the training steps) for tools/bench.sh to join.
 //!
 //! cargo bench --bench engine [-- FILTER]
+//! RIA_BENCH_LIST=1 cargo bench --bench engine [-- FILTER]   (the cases' names only)
 
 use ria::data::reasons::{ReasonSet, Vocabulary};
 use ria::describe::DescribeOptions;
@@ -32,11 +33,21 @@ fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
     times[times.len() / 2]
 }
 
-/// Times a case if its name contains the filter. `RIA_BENCH_REPEAT=K` runs every case
-/// K times as often (for profiling the timed part under perf).
+/// Whether the cases are only to be named (`RIA_BENCH_LIST`: tools/bench.sh runs them
+/// one at a time, each beside PyTorch's).
+fn listing() -> bool {
+    std::env::var_os("RIA_BENCH_LIST").is_some()
+}
+
+/// Times a case if its name contains the filter (or, listing, prints its name).
+/// `RIA_BENCH_REPEAT=K` runs every case K times as often (for profiling the timed part
+/// under perf).
 fn report(filter: &Option<String>, name: &str, reps: usize, f: impl FnMut()) {
     if filter.as_ref().is_some_and(|flt| !name.contains(flt.as_str())) {
         return;
+    }
+    if listing() {
+        return println!("{name}");
     }
     let repeat: usize = std::env::var("RIA_BENCH_REPEAT").ok().and_then(|v| v.parse().ok()).unwrap_or(1);
     println!("{name}\t{:.3}", median_ms(reps * repeat.max(1), f));
@@ -100,6 +111,9 @@ fn demo_epoch(filter: &Option<String>) {
         return;
     }
     let Ok(data) = std::env::var("RIA_BENCH_DEMO_DATA") else { return };
+    if listing() {
+        return println!("{name}");
+    }
     let out = std::env::temp_dir().join(format!("ria-bench-demo-{}", std::process::id()));
     let cfg = ria::train::demo::demo_config(std::path::Path::new(&data), &out, 1, 2022);
     let mut run = Run::set_up(cfg, false, &mut std::io::sink()).expect("the demo data set");
@@ -206,6 +220,12 @@ fn model_cases(filter: &Option<String>, arch: &str, rng: &mut Rng) {
     }
     if filter.as_ref().is_some_and(|f| !cases.iter().any(|c| c.contains(f.as_str()))) {
         return;
+    }
+    if listing() {
+        let frame = std::env::var_os("RIA_BENCH_EXPLAIN_FRAME").is_some();
+        let wanted =
+            |c: &&String| filter.as_ref().is_none_or(|f| c.contains(f.as_str())) && (frame || !c.contains("explain"));
+        return cases.iter().filter(wanted).for_each(|c| println!("{c}"));
     }
     let (model, mut store) = model(arch);
     explain_case(filter, arch, &model, &mut store);

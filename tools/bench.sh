@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Runs ria's benchmarks and PyTorch's on the same machine with the same thread count,
-# and prints one table: case, ria median, PyTorch median, ratio ria/PyTorch (medians
-# over ROUNDS rounds, default 3, with the range of the ratio); then the
+# case by case, and prints one table: case, ria median, PyTorch median, ratio
+# ria/PyTorch (medians over ROUNDS rounds, default 3, with the range of the ratio); then the
 # peak memory of each training step, measured in a process of its own for each side
 # (the whole process's peak resident set: model, inputs, activations, gradients).
 #   PYTHON=/tmp/peer/bin/python RIA_THREADS=2 [ROUNDS=3] tools/bench.sh [FILTER]
@@ -23,12 +23,27 @@ if [[ -z "$filter" || "mobilenet_v2 explain 1 frame 180x320 end to end" == *"$fi
   cargo run --release --quiet -- generate --out "$out/explain-data" --count 10 --seed 7 --size 180x320 > /dev/null
   export RIA_BENCH_EXPLAIN_FRAME=$(ls "$out"/explain-data/lastframe/data/*.jpg | head -n 1)
 fi
-# The machines are shared and noisy: the whole suite runs ROUNDS times, ria and PyTorch
-# alternating (and swapping which goes first), and the table gives medians over rounds.
+# The machines are shared and noisy, and their load drifts within minutes: each case runs
+# in processes of its own, ria's and PyTorch's one after the other (which goes first
+# alternating by case and round), and the whole list ROUNDS times; the table gives the
+# medians over rounds and the median of the per-round ratios.
+mapfile -t cases < <(RIA_BENCH_LIST=1 cargo bench --quiet --bench engine -- "$filter")
+if (( ${#cases[@]} == 0 )); then
+  echo "no benchmark case matches '$filter'" >&2
+  exit 1
+fi
 for r in $(seq 1 "$rounds"); do
-  ria() { RIA_THREADS=$threads RAYON_NUM_THREADS=$threads cargo bench --quiet --bench engine -- "$filter" > "$out/ria.$r.tsv"; }
-  torch() { RIA_THREADS=$threads "$python" tools/bench_pytorch.py "$filter" > "$out/torch.$r.tsv"; }
-  if (( r % 2 )); then ria; torch; else torch; ria; fi
+  : > "$out/ria.$r.tsv"
+  : > "$out/torch.$r.tsv"
+  for i in "${!cases[@]}"; do
+    case=${cases[$i]}
+    # Only the line of this case (a name may be part of another's).
+    ria() { RIA_THREADS=$threads RAYON_NUM_THREADS=$threads cargo bench --quiet --bench engine -- "$case" \
+      | awk -F'\t' -v c="$case" '$1 == c' >> "$out/ria.$r.tsv"; }
+    torch() { RIA_THREADS=$threads "$python" tools/bench_pytorch.py "$case" \
+      | awk -F'\t' -v c="$case" '$1 == c' >> "$out/torch.$r.tsv"; }
+    if (( (r + i) % 2 )); then ria; torch; else torch; ria; fi
+  done
 done
 echo "CPU: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores, $threads threads, $rounds rounds"
 python3 tools/bench_table.py "$out"
