@@ -90,22 +90,16 @@ pub(crate) fn blur_plane(values: &mut [f32], (h, w): (usize, usize), sigma: f32)
     let weights: Vec<f32> = (-r..=r).map(|d| (-(d * d) as f32 / (2.0 * sigma * sigma)).exp()).collect();
     let total: f32 = weights.iter().sum();
     let clamped = |i: isize, d: isize, n: usize| (i + d).clamp(0, n as isize - 1) as usize;
+    if w == 0 {
+        return;
+    }
     let mut rows = vec![0.0f32; values.len()];
     for (src, dst) in values.chunks_exact(w).zip(rows.chunks_exact_mut(w)) {
         let edge = |x: usize| -> f32 {
             (-r..=r).zip(&weights).map(|(d, wt)| wt * src[clamped(x as isize, d, w)]).sum::<f32>() / total
         };
         if w > 2 * reach {
-            let inner = &mut dst[reach..w - reach];
-            for (x, o) in inner.iter_mut().enumerate() {
-                *o = weights[0] * src[x];
-            }
-            for (i, &wt) in weights.iter().enumerate().skip(1) {
-                for (o, &v) in inner.iter_mut().zip(&src[i..]) {
-                    *o += wt * v;
-                }
-            }
-            inner.iter_mut().for_each(|o| *o /= total);
+            weighted_sum(&mut dst[reach..w - reach], &weights, total, |i| &src[i..]);
             for x in (0..reach).chain(w - reach..w) {
                 dst[x] = edge(x);
             }
@@ -118,16 +112,7 @@ pub(crate) fn blur_plane(values: &mut [f32], (h, w): (usize, usize), sigma: f32)
     for y in 0..h {
         let out = &mut values[y * w..(y + 1) * w];
         if y >= reach && y + reach < h {
-            let row = |i: usize| &rows[(y - reach + i) * w..(y - reach + i + 1) * w];
-            for (o, &v) in out.iter_mut().zip(row(0)) {
-                *o = weights[0] * v;
-            }
-            for (i, &wt) in weights.iter().enumerate().skip(1) {
-                for (o, &v) in out.iter_mut().zip(row(i)) {
-                    *o += wt * v;
-                }
-            }
-            out.iter_mut().for_each(|o| *o /= total);
+            weighted_sum(out, &weights, total, |i| &rows[(y - reach + i) * w..]);
         } else {
             for (x, o) in out.iter_mut().enumerate() {
                 *o = (-r..=r).zip(&weights).map(|(d, wt)| wt * rows[clamped(y as isize, d, h) * w + x]).sum::<f32>()
@@ -135,6 +120,20 @@ pub(crate) fn blur_plane(values: &mut [f32], (h, w): (usize, usize), sigma: f32)
             }
         }
     }
+}
+
+/// out[x] = Σ_i weights[i] · tap(i)[x] / total, the terms in the order of i: one pass
+/// over out per tap, which vectorizes.
+fn weighted_sum<'a>(out: &mut [f32], weights: &[f32], total: f32, tap: impl Fn(usize) -> &'a [f32]) {
+    for (o, &v) in out.iter_mut().zip(tap(0)) {
+        *o = weights[0] * v;
+    }
+    for (i, &wt) in weights.iter().enumerate().skip(1) {
+        for (o, &v) in out.iter_mut().zip(tap(i)) {
+            *o += wt * v;
+        }
+    }
+    out.iter_mut().for_each(|o| *o /= total);
 }
 
 /// How one image's explanation fared under the perturbations.

@@ -97,7 +97,8 @@ mod tests {
     use super::*;
     use crate::rng::Rng;
 
-    /// The overlay pixel by pixel as its formula reads, `sample` at each pixel and
+    /// The overlay pixel by pixel as its formula reads, the bilinear sample written out at
+    /// each pixel and
     /// libm's rounding: the reference the row-wise overlay must match byte for byte.
     fn overlay_reference(frame: &RgbImage, map: &[f32], grid_h: usize, grid_w: usize) -> RgbImage {
         let (w, h) = (frame.width() as usize, frame.height() as usize);
