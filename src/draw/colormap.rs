@@ -98,8 +98,8 @@ mod tests {
     use crate::rng::Rng;
 
     /// The overlay pixel by pixel as its formula reads, the bilinear sample written out at
-    /// each pixel and
-    /// libm's rounding: the reference the row-wise overlay must match byte for byte.
+    /// each pixel and libm's rounding: the reference the row-wise overlay must match byte
+    /// for byte.
     fn overlay_reference(frame: &RgbImage, map: &[f32], grid_h: usize, grid_w: usize) -> RgbImage {
         let (w, h) = (frame.width() as usize, frame.height() as usize);
         let peak = map.iter().cloned().fold(f32::MIN_POSITIVE, f32::max);
