@@ -32,17 +32,21 @@ if (( ${#cases[@]} == 0 )); then
   echo "no benchmark case matches '$filter'" >&2
   exit 1
 fi
+# One case of one side (ria CASE ROUND, torch CASE ROUND), appended to that round's file:
+# only the line of this case (a name may be part of another's).
+ria() { RIA_THREADS=$threads RAYON_NUM_THREADS=$threads cargo bench --quiet --bench engine -- "$1" \
+  | awk -F'\t' -v c="$1" '$1 == c' >> "$out/ria.$2.tsv"; }
+torch() { RIA_THREADS=$threads "$python" tools/bench_pytorch.py "$1" \
+  | awk -F'\t' -v c="$1" '$1 == c' >> "$out/torch.$2.tsv"; }
 for r in $(seq 1 "$rounds"); do
   : > "$out/ria.$r.tsv"
   : > "$out/torch.$r.tsv"
   for i in "${!cases[@]}"; do
-    case=${cases[$i]}
-    # Only the line of this case (a name may be part of another's).
-    ria() { RIA_THREADS=$threads RAYON_NUM_THREADS=$threads cargo bench --quiet --bench engine -- "$case" \
-      | awk -F'\t' -v c="$case" '$1 == c' >> "$out/ria.$r.tsv"; }
-    torch() { RIA_THREADS=$threads "$python" tools/bench_pytorch.py "$case" \
-      | awk -F'\t' -v c="$case" '$1 == c' >> "$out/torch.$r.tsv"; }
-    if (( (r + i) % 2 )); then ria; torch; else torch; ria; fi
+    if (( (r + i) % 2 )); then
+      ria "${cases[$i]}" "$r"; torch "${cases[$i]}" "$r"
+    else
+      torch "${cases[$i]}" "$r"; ria "${cases[$i]}" "$r"
+    fi
   done
 done
 echo "CPU: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores, $threads threads, $rounds rounds"
