@@ -165,13 +165,27 @@ pub fn batchnorm2d_eval_act_inplace<T: Float>(
 ) {
     assert_fused(act);
     assert_eq!(y.len(), p.len(), "batchnorm: y is not [N, C, H, W]");
-    let invstd = eval_invstd(running_var, p);
+    let (scale, shift) = eval_scale_shift(running_mean, running_var, gamma, beta, p.eps);
     y.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, y)| {
         let c = plane % p.channels;
-        let scale = gamma[c] * invstd[c];
-        let shift = beta[c] - running_mean[c] * scale;
-        scale_shift_act(y, scale, shift, act);
+        scale_shift_act(y, scale[c], shift[c], act);
     });
+}
+
+/// Inference batch norm as y = x · scale + shift per channel: scale = γ / √(var + ε),
+/// shift = β − mean · scale. The one place both `batchnorm2d_eval_act_inplace` and a
+/// convolution's epilogue (conv/epilogue.rs) take them from, so both give the same bits.
+pub fn eval_scale_shift<T: Float>(
+    running_mean: &[T],
+    running_var: &[T],
+    gamma: &[T],
+    beta: &[T],
+    eps: f64,
+) -> (Vec<T>, Vec<T>) {
+    let eps = T::from_f64(eps);
+    let scale: Vec<T> = gamma.iter().zip(running_var).map(|(&g, &v)| g * (T::ONE / (v + eps).sqrt())).collect();
+    let shift = beta.iter().zip(running_mean).zip(&scale).map(|((&b, &m), &s)| b - m * s).collect();
+    (scale, shift)
 }
 
 /// The reference training forward: the definition in one sequential pass per channel,
@@ -299,7 +313,7 @@ pub mod parts {
     }
 }
 
-simd_dispatch!(fn scale_shift_act<T>(y: &mut [T], scale: T, shift: T, act: Activation) => scale_shift_act_body);
+simd_dispatch!(pub(crate) fn scale_shift_act<T>(y: &mut [T], scale: T, shift: T, act: Activation) => scale_shift_act_body);
 
 simd_dispatch!(fn scale_shift_act_into<T>(y: &mut [T], x: &[T], scale: T, shift: T, act: Activation) => scale_shift_act_into_body);
 

@@ -88,10 +88,40 @@ pub fn gemm<T: Float>(
     let dst = MatMut::from_row_major_slice_mut(dst, m, n);
     // Whatever the pool's size (the bits must not depend on it).
     if matches!(par, Par::Rayon(_)) && (n >= 2 * MIN_BAND_COLUMNS || m >= 2 * MIN_BAND_ROWS) {
-        return gemm_in_bands(dst, accum, lhs.faer(), rhs.faer(), alpha);
+        return gemm_in_bands(dst, accum, lhs.faer(), rhs.faer(), alpha, None);
     }
     faer::linalg::matmul::matmul(dst, accum, lhs.faer(), rhs.faer(), alpha, par);
     clear_upper_vector_state(par);
+}
+
+/// What [`gemm_then`] runs on each row of each computed part of dst: (row, its first
+/// column, the part's values of that row).
+pub type RowFinish<'f, T> = &'f (dyn Fn(usize, usize, &mut [T]) + Sync);
+
+/// dst[m, n] = alpha · lhs · rhs as [`gemm`] computes it (the same bands, so the same
+/// bits), then `finish` on every row of each band as soon as that band is written, on
+/// the thread that wrote it, while it is in cache: a fused convolution's bias and
+/// epilogue (conv/epilogue.rs). An unbanded product is one band.
+pub fn gemm_then<T: Float>(
+    dst: &mut [T],
+    lhs: MatView<'_, T>,
+    rhs: MatView<'_, T>,
+    alpha: T,
+    par: Par,
+    finish: RowFinish<'_, T>,
+) {
+    let (m, k, n) = (lhs.rows(), lhs.cols(), rhs.cols());
+    assert_eq!(rhs.rows(), k, "gemm: inner dimensions differ");
+    assert_eq!(dst.len(), m * n, "gemm: dst is not [m, n]");
+    let par = par_for_work(par, m * n * k);
+    if k > 0 && matches!(par, Par::Rayon(_)) && (n >= 2 * MIN_BAND_COLUMNS || m >= 2 * MIN_BAND_ROWS) {
+        let dst = MatMut::from_row_major_slice_mut(dst, m, n);
+        return gemm_in_bands(dst, Accum::Replace, lhs.faer(), rhs.faer(), alpha, Some(finish));
+    }
+    gemm(dst, false, lhs, rhs, alpha, par);
+    for (row, values) in dst.chunks_exact_mut(n.max(1)).enumerate().take(m) {
+        finish(row, 0, values);
+    }
 }
 
 /// Independent products into the column blocks of one row-major matrix: block i of
@@ -150,7 +180,15 @@ const MAX_BANDS: usize = 8;
 /// docs/performance.md). The bands depend on the shape only, and every element is
 /// the same sequence of operations in a band as in the whole product, so the bits do
 /// not depend on the threads.
-fn gemm_in_bands<T: Float>(dst: MatMut<'_, T>, accum: Accum, lhs: MatRef<'_, T>, rhs: MatRef<'_, T>, alpha: T) {
+/// With `finish`, each band's rows are passed to it after the band's product.
+fn gemm_in_bands<T: Float>(
+    dst: MatMut<'_, T>,
+    accum: Accum,
+    lhs: MatRef<'_, T>,
+    rhs: MatRef<'_, T>,
+    alpha: T,
+    finish: Option<RowFinish<'_, T>>,
+) {
     use rayon::prelude::*;
     let (m, n) = (dst.nrows(), dst.ncols());
     let by_columns = n >= 2 * MIN_BAND_COLUMNS;
@@ -167,8 +205,16 @@ fn gemm_in_bands<T: Float>(dst: MatMut<'_, T>, accum: Accum, lhs: MatRef<'_, T>,
     bands.into_par_iter().for_each(|(first, band)| {
         let (lhs, rhs) =
             if by_columns { (lhs, rhs.subcols(first, band.ncols())) } else { (lhs.subrows(first, band.nrows()), rhs) };
-        faer::linalg::matmul::matmul(band, accum, lhs, rhs, alpha, Par::Seq);
+        let mut band = band;
+        faer::linalg::matmul::matmul(faer::reborrow::ReborrowMut::rb_mut(&mut band), accum, lhs, rhs, alpha, Par::Seq);
         clear_upper_vector_state(Par::Seq);
+        if let Some(finish) = finish {
+            let (row0, col0) = if by_columns { (0, first) } else { (first, 0) };
+            let rows = band.try_as_row_major_mut().expect("gemm: dst is row-major");
+            for (i, row) in rows.row_iter_mut().enumerate() {
+                finish(row0 + i, col0, row.as_slice_mut());
+            }
+        }
     });
 }
 

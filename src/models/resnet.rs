@@ -97,9 +97,7 @@ impl ResNet {
 
     /// images: [N, 3, H, W] → features [N, f, H/s, W/s], s the output stride
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, images: Var, training: bool) -> Var {
-        let c = self.conv1.forward(tape, images);
-        let r = self.bn1.forward_act(tape, c, training, Activation::Relu);
-        tape.release(c);
+        let r = self.bn1.after_conv(tape, &self.conv1, images, training, Activation::Relu);
         tape.tag(r, || format!("{}.relu", self.prefix));
         let mut x = tape.maxpool2d(r, 3, 2, 1);
         tape.release(r);

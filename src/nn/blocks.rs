@@ -78,6 +78,9 @@ impl Bottleneck {
     }
 
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
+        if BatchNorm2d::fuses_after_conv(tape, training) {
+            return self.forward_fused(tape, x);
+        }
         let mut y = x;
         for (conv, bn, relu) in
             [(&self.conv1, &self.bn1, true), (&self.conv2, &self.bn2, true), (&self.conv3, &self.bn3, false)]
@@ -104,6 +107,24 @@ impl Bottleneck {
             tape.release(identity);
         }
         tape.tag(out, || self.name.clone());
+        out
+    }
+
+    /// `forward` on an inference tape: each convolution with its batch norm and ReLU as
+    /// one op, conv3's with the residual sum and its ReLU too (the identity first).
+    fn forward_fused<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var) -> Var {
+        let identity = match &self.downsample {
+            Some((conv, bn)) => bn.after_conv(tape, conv, x, false, Activation::Identity),
+            None => x,
+        };
+        let a = self.bn1.after_conv(tape, &self.conv1, x, false, Activation::Relu);
+        let b = self.bn2.after_conv(tape, &self.conv2, a, false, Activation::Relu);
+        tape.release(a);
+        let out = self.bn3.after_conv_fused(tape, &self.conv3, b, Activation::Identity, Some((identity, true)));
+        tape.release(b);
+        if identity != x {
+            tape.release(identity);
+        }
         out
     }
 }
@@ -141,10 +162,7 @@ impl ConvBnAct {
         ConvBnAct { name, conv, bn, relu6 }
     }
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
-        let c = self.conv.forward(tape, x);
-        let act = if self.relu6 { Activation::Relu6 } else { Activation::Identity };
-        let out = self.bn.forward_act(tape, c, training, act);
-        tape.release(c);
+        let out = self.bn.after_conv(tape, &self.conv, x, training, self.act());
         if self.relu6 {
             if let Some(name) = &self.name {
                 tape.tag(out, || format!("{name}.2"));
@@ -154,6 +172,13 @@ impl ConvBnAct {
             tape.tag(out, || name.clone());
         }
         out
+    }
+    fn act(&self) -> Activation {
+        if self.relu6 {
+            Activation::Relu6
+        } else {
+            Activation::Identity
+        }
     }
 }
 
@@ -235,13 +260,25 @@ impl InvertedResidual {
 
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
         let mut y = x;
-        for layer in self.expand.iter().chain([&self.depthwise, &self.project]) {
+        for layer in self.expand.iter().chain([&self.depthwise]) {
             let next = layer.forward(tape, y, training);
             if y != x {
                 tape.release(y);
             }
             y = next;
         }
+        if self.use_residual && BatchNorm2d::fuses_after_conv(tape, training) {
+            // On an inference tape the projection, its batch norm and the sum as one op.
+            let (conv, bn) = (&self.project.conv, &self.project.bn);
+            let out = bn.after_conv_fused(tape, conv, y, Activation::Identity, Some((x, false)));
+            tape.release(y);
+            return out;
+        }
+        let next = self.project.forward(tape, y, training);
+        if y != x {
+            tape.release(y);
+        }
+        y = next;
         let out = if self.use_residual {
             let sum = tape.add(x, y);
             tape.release(y);

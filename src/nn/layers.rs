@@ -72,23 +72,55 @@ impl BatchNorm2d {
             BatchNormState { running_mean, running_var, num_batches_tracked: Some(tracked), eps: 1e-5, momentum: 0.1 };
         BatchNorm2d { name: name.to_string(), weight, bias, state }
     }
-    /// The batchnorm then `act` (ReLU, ReLU6 or none). On an inference tape without
-    /// trace or tags this is one fused in-place pass over `x`, which must then be a
-    /// computed value nothing else reads (a convolution's output); in training mode on a
-    /// tape without trace or tags (and batch norm not synchronized across ranks), with
-    /// an activation, one op (`Tape::batchnorm2d_act`); elsewhere it is the separate
-    /// ops, and the batchnorm's output is tagged as usual. `x` is left alone but there.
+    /// The batchnorm then `act` (ReLU, ReLU6 or none). In training mode on a tape
+    /// without trace or tags (and batch norm not synchronized across ranks), with an
+    /// activation, one op (`Tape::batchnorm2d_act`); elsewhere the separate ops, and the
+    /// batchnorm's output is tagged as usual. `x` is left alone but there.
     pub fn forward_act<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool, act: Activation) -> Var {
-        if !training && tape.fuses(Fused::BatchNormEvalAct) {
-            let (g, b) = (tape.param(self.weight), tape.param(self.bias));
-            return tape.batchnorm2d_eval_act(x, g, b, &self.state, act);
-        }
         if training && act != Activation::Identity && tape.fuses(Fused::BatchNormTrainAct) {
             let (g, b) = (tape.param(self.weight), tape.param(self.bias));
             return tape.batchnorm2d_act(x, g, b, &self.state, act);
         }
         let y = self.forward(tape, x, training);
         tape.activation_consuming(y, act)
+    }
+    /// `conv` of x, then this batch norm and `act`: on a tape that serves
+    /// `Fused::ConvBatchNormEval` (inference, no names kept) one op, elsewhere the
+    /// convolution's op and `forward_act`.
+    pub fn after_conv<T: Float>(
+        &self,
+        tape: &mut Tape<'_, T>,
+        conv: &Conv2d,
+        x: Var,
+        training: bool,
+        act: Activation,
+    ) -> Var {
+        if Self::fuses_after_conv(tape, training) {
+            return self.after_conv_fused(tape, conv, x, act, None);
+        }
+        let c = conv.forward(tape, x);
+        let y = self.forward_act(tape, c, training, act);
+        tape.release(c);
+        y
+    }
+    /// Whether `after_conv` and `after_conv_fused` run as one op here.
+    pub fn fuses_after_conv<T: Float>(tape: &Tape<'_, T>, training: bool) -> bool {
+        !training && tape.fuses(Fused::ConvBatchNormEval)
+    }
+    /// The one op of `after_conv` on an inference tape, with a residual (r, relu) added
+    /// (and ReLU after it) when given: `Tape::conv2d_bn_eval`. For a convolution without
+    /// bias, where `fuses_after_conv`.
+    pub fn after_conv_fused<T: Float>(
+        &self,
+        tape: &mut Tape<'_, T>,
+        conv: &Conv2d,
+        x: Var,
+        act: Activation,
+        residual: Option<(Var, bool)>,
+    ) -> Var {
+        assert!(conv.bias.is_none(), "{}: a convolution before batch norm has no bias here", conv.name);
+        let (w, g, b) = (tape.param(conv.weight), tape.param(self.weight), tape.param(self.bias));
+        tape.conv2d_bn_eval(x, w, conv.cfg, (g, b, &self.state), act, residual)
     }
     /// Training mode normalizes with batch statistics and updates the running ones.
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {

@@ -1,7 +1,11 @@
 //! 2-D convolution on the tape.
 
+use crate::ops::batchnorm::BatchNormState;
 use crate::tape::{BackwardCtx, Fused, Op, Reads, Tape, Var};
-use ria_kernels::conv::{conv2d_backward, conv2d_forward, winograd, Conv2dParams};
+use crate::tensor::Tensor;
+use ria_kernels::activation::Activation;
+use ria_kernels::batchnorm::eval_scale_shift;
+use ria_kernels::conv::{conv2d_backward, conv2d_forward_fused, winograd, Conv2dParams, Epilogue};
 use ria_kernels::Float;
 
 /// The settings of a convolution besides its weight's shape.
@@ -71,6 +75,55 @@ impl<T: Float> Tape<'_, T> {
     /// x: [N, C_in, H, W], weight: [C_out, C_in/groups, kH, kW], bias: [C_out]
     /// → [N, C_out, H_out, W_out]
     pub fn conv2d(&mut self, x: Var, weight: Var, bias: Option<Var>, cfg: Conv2dConfig) -> Var {
+        let p = self.conv2d_params(x, weight, bias, cfg);
+        let y = self.conv2d_output(x, weight, bias, &p, None);
+        let mut inputs = vec![x, weight];
+        inputs.extend(bias);
+        self.record1(Conv2dOp(p), &inputs, y)
+    }
+
+    /// An inference tape's convolution (no bias), its batch norm with running statistics,
+    /// `act` (ReLU, ReLU6 or none) and, with `residual` (r, relu), r added and ReLU after
+    /// it where asked, as one op: each part of the output gets the rest while in cache
+    /// (kernels/src/conv/epilogue.rs). Where the mode serves `Fused::ConvBatchNormEval`;
+    /// the bits of `conv2d`, `batchnorm2d`, the activation and `add` or
+    /// `add_relu_consuming` (tests/it/models.rs).
+    pub fn conv2d_bn_eval(
+        &mut self,
+        x: Var,
+        weight: Var,
+        cfg: Conv2dConfig,
+        (gamma, beta, state): (Var, Var, &BatchNormState),
+        act: Activation,
+        residual: Option<(Var, bool)>,
+    ) -> Var {
+        assert!(self.fuses(Fused::ConvBatchNormEval), "conv2d_bn_eval: not on a {:?} tape", self.mode());
+        let p = self.conv2d_params(x, weight, None, cfg);
+        let c = p.out_channels;
+        let (rm, rv) = (self.param(state.running_mean), self.param(state.running_var));
+        for (name, v) in [("weight", gamma), ("bias", beta), ("running_mean", rm), ("running_var", rv)] {
+            assert_eq!(self.shape(v).dims(), &[c], "batchnorm2d: {name} is not [{c}]");
+        }
+        let (scale, shift) =
+            eval_scale_shift(self.data(rm), self.data(rv), self.data(gamma), self.data(beta), state.eps);
+        let out_dims = [p.batch, c, p.out_h(), p.out_w()];
+        if let Some((r, _)) = residual {
+            assert_eq!(self.shape(r).dims(), &out_dims, "conv2d_bn_eval: the residual {r} is not {out_dims:?}");
+        }
+        let y = self.conv2d_output(x, weight, None, &p, Some(BatchNormAfter { scale, shift, act, residual }));
+        let name = match (act, residual.map(|(_, relu)| relu)) {
+            (Activation::Relu, None) => "conv2d+batchnorm2d(eval)+relu",
+            (Activation::Relu6, None) => "conv2d+batchnorm2d(eval)+relu6",
+            (_, None) => "conv2d+batchnorm2d(eval)",
+            (_, Some(false)) => "conv2d+batchnorm2d(eval)+add",
+            (_, Some(true)) => "conv2d+batchnorm2d(eval)+add+relu",
+        };
+        self.computed(name, y)
+    }
+
+    /// The kernel's parameters for x and weight under cfg; panics on shapes that do not
+    /// fit (a caller bug).
+    fn conv2d_params(&self, x: Var, weight: Var, bias: Option<Var>, cfg: Conv2dConfig) -> Conv2dParams {
         let (sx, sw) = (self.shape(x).clone(), self.shape(weight).clone());
         assert!(sx.rank() == 4 && sw.rank() == 4, "conv2d: input {sx} and weight {sw} must be rank 4");
         let p = Conv2dParams {
@@ -101,26 +154,56 @@ impl<T: Float> Tape<'_, T> {
         if let Some(b) = bias {
             assert_eq!(self.shape(b).dims(), &[p.out_channels], "conv2d: bias is not [{}]", p.out_channels);
         }
+        p
+    }
+
+    /// The convolution's output, with the batch norm after it if any.
+    fn conv2d_output(
+        &mut self,
+        x: Var,
+        weight: Var,
+        bias: Option<Var>,
+        p: &Conv2dParams,
+        after: Option<BatchNormAfter<T>>,
+    ) -> Tensor<T> {
         // Every path of conv2d_forward writes all of y.
         let mut y = self.output_buffer([p.batch, p.out_channels, p.out_h(), p.out_w()]);
         // An inference tape's Winograd convolutions of a parameter take its filter
         // transform from the store, made once for every forward while the weights stay.
-        let reused = self.fuses(Fused::ReusedFilters).then(|| winograd::tile_for_reused_filters(&p)).flatten();
+        let reused = self.fuses(Fused::ReusedFilters).then(|| winograd::tile_for_reused_filters(p)).flatten();
         // Its V and M come from the tape's pool (kept from one forward to the next), as
         // the kernel reads no value of theirs it has not written.
         if let (Some(tile), Some(id)) = (reused, self.param_id(weight)) {
             let filters = self.store_mut().winograd_filters(id, tile);
-            let (v_len, m_len) = winograd::forward_scratch_lens(&filters, &p);
+            let (v_len, m_len) = winograd::forward_scratch_lens(&filters, p);
             let (mut v, mut m) = (self.scratch(v_len), self.scratch(m_len));
             let (x, bias) = (self.data(x), bias.map(|b| self.data(b)));
-            winograd::forward_transformed_in(&mut y.data, x, &filters, bias, &p, self.par(), (&mut v, &mut m));
+            let epilogue = after.as_ref().map(|a| a.epilogue(self));
+            let scratch = (&mut v[..], &mut m[..]);
+            winograd::forward_transformed_in(&mut y.data, x, &filters, bias, p, self.par(), scratch, epilogue.as_ref());
             self.give_scratch(v);
             self.give_scratch(m);
         } else {
-            conv2d_forward(&mut y.data, self.data(x), self.data(weight), bias.map(|b| self.data(b)), &p, self.par());
+            let (x, w, bias) = (self.data(x), self.data(weight), bias.map(|b| self.data(b)));
+            let epilogue = after.as_ref().map(|a| a.epilogue(self));
+            conv2d_forward_fused(&mut y.data, x, w, bias, p, self.par(), epilogue.as_ref());
         }
-        let mut inputs = vec![x, weight];
-        inputs.extend(bias);
-        self.record1(Conv2dOp(p), &inputs, y)
+        y
+    }
+}
+
+/// Inference batch norm folded into a scale and shift, its activation and the residual
+/// after a convolution: `Tape::conv2d_bn_eval`'s epilogue before its borrows.
+struct BatchNormAfter<T> {
+    scale: Vec<T>,
+    shift: Vec<T>,
+    act: Activation,
+    residual: Option<(Var, bool)>,
+}
+
+impl<T: Float> BatchNormAfter<T> {
+    fn epilogue<'a>(&'a self, tape: &'a Tape<'_, T>) -> Epilogue<'a, T> {
+        let residual = self.residual.map(|(r, relu)| (tape.data(r), relu));
+        Epilogue { scale: &self.scale, shift: &self.shift, act: self.act, residual }
     }
 }

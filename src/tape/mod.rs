@@ -385,17 +385,12 @@ impl<'s, T: Float> Tape<'s, T> {
         self.recorder.names_values()
     }
 
-    /// Applies `f` to a computed value in place and returns it as a new value; the old
-    /// Var is released; `name` is the op's (`ops_run`). For `Fused::BatchNormEvalAct`
-    /// only; panics elsewhere (a caller bug).
-    pub fn update_in_place(&mut self, v: Var, name: &'static str, f: impl FnOnce(&mut Tensor<T>)) -> Var {
+    /// A value a fused inference op computed (`Fused::ConvBatchNormEval`), as a new
+    /// value; `name` is the op's (`ops_run`). No backward can see it: panics on a
+    /// recording tape (a caller bug).
+    pub fn computed(&mut self, name: &'static str, t: Tensor<T>) -> Var {
+        assert!(!self.recording, "{name}: a fused inference op on a recording tape");
         self.recorder.count(name);
-        let fusable = self.fuses(Fused::BatchNormEvalAct) && self.values[v.0].origin == Origin::Computed;
-        assert!(fusable, "update_in_place needs an inference tape and a computed value");
-        let Slot::Owned(mut t) = std::mem::replace(&mut self.values[v.0].slot, Slot::Released) else {
-            panic!("{v} was released and updated again");
-        };
-        f(&mut t);
         self.push_value(Slot::Owned(t), false, Origin::Computed)
     }
 

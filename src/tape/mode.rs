@@ -30,9 +30,10 @@ impl Mode {
 /// summation (tests/it/decode.rs, tests/it/tape.rs).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Fused {
-    /// Inference batch norm and its ReLU/ReLU6 as one pass over the convolution's output,
-    /// in place (`Tape::batchnorm2d_eval_act`): the value before it is never seen.
-    BatchNormEvalAct,
+    /// A convolution, the inference batch norm after it, its ReLU/ReLU6 and a block's
+    /// residual sum (and ReLU) as one op (`Tape::conv2d_bn_eval`): each part of the
+    /// output gets the rest while in cache, and the values between are never seen.
+    ConvBatchNormEval,
     /// Training batch norm and its ReLU/ReLU6 as one op (`Tape::batchnorm2d_act`). Not
     /// synchronized (that op is dist's) and not traced (its output would not be named).
     BatchNormTrainAct,
@@ -54,7 +55,7 @@ pub enum Fused {
 
 impl Fused {
     pub const ALL: [Fused; 7] = [
-        Fused::BatchNormEvalAct,
+        Fused::ConvBatchNormEval,
         Fused::BatchNormTrainAct,
         Fused::Overwrite,
         Fused::ReusedFilters,
@@ -66,7 +67,7 @@ impl Fused {
     /// The modes this fused op serves.
     pub fn modes(self) -> &'static [Mode] {
         match self {
-            Fused::BatchNormEvalAct => &[Mode::Inference],
+            Fused::ConvBatchNormEval => &[Mode::Inference],
             Fused::BatchNormTrainAct => &[Mode::Train, Mode::Inference],
             Fused::Overwrite => &[Mode::Train, Mode::TrainSynced, Mode::Inference],
             Fused::ReusedFilters => &[Mode::Inference, Mode::Traced, Mode::Frozen],

@@ -21,9 +21,10 @@ fn mobilenet_v2_has_torchvisions_parameter_count() {
     assert_eq!(store.parameter_count(), 3_504_872 - 1_281_000);
 }
 
-/// Inference fuses each batchnorm with its activation into one in-place pass; with
-/// tags on (as `ria trace` and `ria summary` run) the ops stay separate. Both must give
-/// the same bits, and a recording tape in eval mode too.
+/// Inference fuses each convolution with its batch norm, activation and residual sum
+/// into one op (`Fused::ConvBatchNormEval`); with tags on (as `ria trace` and `ria
+/// summary` run) the ops stay separate. Both must give the same bits, and a recording
+/// tape in eval mode too, at batch 1 (one sample's products in bands) and 2.
 #[test]
 fn fused_inference_gives_the_bits_of_the_separate_ops() {
     use ria::models::seeded::apply_seeded_weights;
@@ -46,21 +47,23 @@ fn fused_inference_gives_the_bits_of_the_separate_ops() {
                     .collect();
             }
         }
-        let images = uniform::<f32>([2, 3, 64, 96], -2.0, 2.0, &mut Rng::new(7));
-        let run = |store: &mut ParamStore<f32>, mode: u8| {
-            let mut tape = if mode == 2 { Tape::new(store) } else { Tape::inference(store) };
-            if mode == 1 {
-                tape.start_tagging();
-            }
-            assert_eq!(tape.fuses(ria::tape::Fused::BatchNormEvalAct), mode == 0);
-            let x = tape.input(images.clone());
-            let y = encoder.feature_map(&mut tape, x, false);
-            tape.value(y).data.clone()
-        };
-        let fused = run(&mut store, 0);
-        assert!(fused.iter().any(|&v| v != 0.0) && fused.iter().all(|v| v.is_finite()));
-        assert_eq!(fused, run(&mut store, 1), "{cfg:?}: fused vs separate ops");
-        assert_eq!(fused, run(&mut store, 2), "{cfg:?}: fused vs a recording tape");
+        for batch in [1, 2] {
+            let images = uniform::<f32>([batch, 3, 64, 96], -2.0, 2.0, &mut Rng::new(7));
+            let run = |store: &mut ParamStore<f32>, mode: u8| {
+                let mut tape = if mode == 2 { Tape::new(store) } else { Tape::inference(store) };
+                if mode == 1 {
+                    tape.start_tagging();
+                }
+                assert_eq!(tape.fuses(ria::tape::Fused::ConvBatchNormEval), mode == 0);
+                let x = tape.input(images.clone());
+                let y = encoder.feature_map(&mut tape, x, false);
+                tape.value(y).data.clone()
+            };
+            let fused = run(&mut store, 0);
+            assert!(fused.iter().any(|&v| v != 0.0) && fused.iter().all(|v| v.is_finite()));
+            assert_eq!(fused, run(&mut store, 1), "{cfg:?}: fused vs separate ops");
+            assert_eq!(fused, run(&mut store, 2), "{cfg:?}: fused vs a recording tape");
+        }
     }
 }
 
@@ -273,13 +276,13 @@ const EXPECTED_OPS: &str = concat!(
     "resnet Train: add_relu ×5, batchnorm2d(train) ×9, batchnorm2d(train)+relu ×11, conv2d ×20, maxpool2d ×1, reshape ×1, transpose ×1\n",
     "resnet TrainSynced: add_relu ×5, batchnorm2d(train, synchronized) ×20, conv2d ×20, maxpool2d ×1, relu ×11, reshape ×1, transpose ×1\n",
     "resnet TrainTraced: add_relu ×5, batchnorm2d(train) ×20, conv2d ×20, maxpool2d ×1, relu ×11, reshape ×1, transpose ×1\n",
-    "resnet Inference: add_relu ×5, batchnorm2d(eval)+relu, in place ×11, batchnorm2d(eval), in place ×9, conv2d ×20, maxpool2d ×1, reshape ×1, transpose ×1\n",
+    "resnet Inference: conv2d+batchnorm2d(eval) ×4, conv2d+batchnorm2d(eval)+add+relu ×5, conv2d+batchnorm2d(eval)+relu ×11, maxpool2d ×1, reshape ×1, transpose ×1\n",
     "resnet Traced: add_relu ×5, batchnorm2d(eval) ×20, conv2d ×20, maxpool2d ×1, relu ×11, reshape ×1, transpose ×1\n",
     "resnet Frozen: add ×5, batchnorm2d(train) ×20, conv2d ×20, maxpool2d ×1, relu ×16, reshape ×1, transpose ×1\n",
     "mobilenet_v2 Train: add ×5, batchnorm2d(train) ×12, batchnorm2d(train)+relu6 ×25, conv2d ×37, reshape ×1, transpose ×1\n",
     "mobilenet_v2 TrainSynced: add ×5, batchnorm2d(train, synchronized) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
     "mobilenet_v2 TrainTraced: add ×5, batchnorm2d(train) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
-    "mobilenet_v2 Inference: add ×5, batchnorm2d(eval)+relu6, in place ×25, batchnorm2d(eval), in place ×12, conv2d ×37, reshape ×1, transpose ×1\n",
+    "mobilenet_v2 Inference: conv2d+batchnorm2d(eval) ×7, conv2d+batchnorm2d(eval)+add ×5, conv2d+batchnorm2d(eval)+relu6 ×25, reshape ×1, transpose ×1\n",
     "mobilenet_v2 Traced: add ×5, batchnorm2d(eval) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
     "mobilenet_v2 Frozen: add ×5, batchnorm2d(train) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
 );

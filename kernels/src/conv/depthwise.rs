@@ -4,7 +4,7 @@
 use super::depthwise3x3::{
     self, forward_plane_body, input_grad_plane_body, input_grad_s2_plane_body, weight_grad_body,
 };
-use super::{valid_range, Conv2dParams};
+use super::{valid_range, Conv2dParams, Epilogue};
 use crate::simd::simd_dispatch;
 use crate::{Float, GradStore};
 use rayon::prelude::*;
@@ -18,6 +18,7 @@ pub(super) fn depthwise_forward<T: Float>(
     w: &[T],            // [C_out, 1, kH, kW]
     bias: Option<&[T]>, // [C_out]
     p: &Conv2dParams,
+    epilogue: Option<&Epilogue<'_, T>>,
 ) {
     let (ho, wo) = (p.out_h(), p.out_w());
     let (hw_in, taps) = (p.in_h * p.in_w, p.kernel_h * p.kernel_w);
@@ -33,6 +34,9 @@ pub(super) fn depthwise_forward<T: Float>(
             depthwise3x3_forward_plane(y_plane, x_plane, w_oc, b, p, phases);
         } else {
             depthwise_forward_plane(y_plane, x_plane, w_oc, b, p);
+        }
+        if let Some(e) = epilogue {
+            e.apply(y_plane, plane_idx, 0, ho * wo, p.out_channels);
         }
     });
 }

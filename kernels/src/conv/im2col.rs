@@ -2,8 +2,8 @@
 //! im2col (a 1×1 stride-1 convolution needs none: the input plane already is the
 //! column matrix), and its adjoint col2im for the input gradient.
 
-use super::{deinterleave, interleave_merging, valid_range, Conv2dParams};
-use crate::matmul::{gemm, MatView};
+use super::{deinterleave, interleave_merging, valid_range, Conv2dParams, Epilogue};
+use crate::matmul::{gemm, gemm_then, MatView};
 use crate::simd::simd_dispatch;
 use crate::{Float, GradStore, Par};
 use rayon::prelude::*;
@@ -11,10 +11,19 @@ use std::ops::Range;
 
 /// y = conv(x, w) + bias: the samples in parallel, or (where a sample's column matrix
 /// is larger than [`BAND_VALUES`]) bands of its output rows in parallel.
-pub(super) fn forward<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &Conv2dParams, par: Par) {
+/// With an epilogue, each part of y gets it right after the product writes it.
+pub(super) fn forward<T: Float>(
+    y: &mut [T],
+    x: &[T],
+    w: &[T],
+    bias: Option<&[T]>,
+    p: &Conv2dParams,
+    par: Par,
+    epilogue: Option<&Epilogue<'_, T>>,
+) {
     let rows = band_rows(p);
     if rows < p.out_h() {
-        return forward_in_bands(y, x, w, bias, p, rows);
+        return forward_in_bands(y, x, w, bias, p, rows, epilogue);
     }
     let (x_per_n, y_per_n) = (x.len() / p.batch.max(1), y.len() / p.batch.max(1));
     // Samples in parallel with sequential GEMMs, or one sample with a parallel GEMM:
@@ -22,17 +31,21 @@ pub(super) fn forward<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]
     let inner_par = if p.batch > 1 { Par::Seq } else { par };
     // One column buffer per rayon job, reused across its samples (im2col overwrites it).
     let col_len = if p.is_pointwise() { 0 } else { p.col_rows() * p.out_h() * p.out_w() };
-    y.par_chunks_mut(y_per_n.max(1)).zip(x.par_chunks(x_per_n.max(1))).for_each_init(
+    y.par_chunks_mut(y_per_n.max(1)).zip(x.par_chunks(x_per_n.max(1))).enumerate().for_each_init(
         || vec![T::ZERO; col_len],
-        |col, (y_n, x_n)| forward_one_sample(y_n, x_n, w, bias, p, col, inner_par),
+        |col, (n, (y_n, x_n))| forward_one_sample(y_n, x_n, w, (bias, epilogue), n, p, col, inner_par),
     );
 }
 
+/// Sample n's output; the bias, then the epilogue, on each band of rows `gemm_then`
+/// hands back.
+#[allow(clippy::too_many_arguments)]
 fn forward_one_sample<T: Float>(
     y_n: &mut [T], // [C_out, H_out·W_out]
     x_n: &[T],     // [C_in, H·W]
     w: &[T],
-    bias: Option<&[T]>,
+    (bias, epilogue): (Option<&[T]>, Option<&Epilogue<'_, T>>),
+    n: usize,
     p: &Conv2dParams,
     col: &mut [T], // [Cg·kH·kW, H_out·W_out] scratch
     par: Par,
@@ -43,12 +56,20 @@ fn forward_one_sample<T: Float>(
         let x_g = &x_n[g * cg * p.in_h * p.in_w..(g + 1) * cg * p.in_h * p.in_w];
         let w_g = MatView::new(&w[g * cog * k..(g + 1) * cog * k], cog, k);
         let y_g = &mut y_n[g * cog * hw_out..(g + 1) * cog * hw_out];
-        gemm(y_g, false, w_g, columns(col, x_g, p, 0..p.out_h(), par), T::ONE, par);
-        if let Some(b) = bias {
-            for (oc, plane) in y_g.chunks_exact_mut(hw_out).enumerate() {
-                let b_oc = b[g * cog + oc];
-                plane.iter_mut().for_each(|v| *v += b_oc);
+        let finish = |row: usize, first: usize, values: &mut [T]| {
+            let oc = g * cog + row;
+            if let Some(b) = bias {
+                values.iter_mut().for_each(|v| *v += b[oc]);
             }
+            if let Some(e) = epilogue {
+                e.apply(values, n * p.out_channels + oc, first, hw_out, p.out_channels);
+            }
+        };
+        let cols = columns(col, x_g, p, 0..p.out_h(), par);
+        if bias.is_none() && epilogue.is_none() {
+            gemm(y_g, false, w_g, cols, T::ONE, par);
+        } else {
+            gemm_then(y_g, w_g, cols, T::ONE, par, &finish);
         }
     }
 }
@@ -77,7 +98,15 @@ pub(super) fn band_rows(p: &Conv2dParams) -> usize {
 /// im2col into a column buffer that stays in cache, a sequential GEMM into a buffer
 /// [C_out/groups, band] and a copy (+ bias) into y's rows. Each job's result depends on
 /// its band alone, so the bits do not depend on the threads.
-fn forward_in_bands<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &Conv2dParams, rows: usize) {
+fn forward_in_bands<T: Float>(
+    y: &mut [T],
+    x: &[T],
+    w: &[T],
+    bias: Option<&[T]>,
+    p: &Conv2dParams,
+    rows: usize,
+    epilogue: Option<&Epilogue<'_, T>>,
+) {
     let (k, ho, wo) = (p.col_rows(), p.out_h(), p.out_w());
     let (cg, cog) = (p.in_per_group(), p.out_per_group());
     let (x_per_n, bands) = (p.in_channels * p.in_h * p.in_w, ho.div_ceil(rows));
@@ -104,6 +133,9 @@ fn forward_in_bands<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>,
                 match bias {
                     Some(bias) => dst.iter_mut().zip(src).for_each(|(d, &s)| *d = s + bias[g * cog + oc]),
                     None => dst.copy_from_slice(src),
+                }
+                if let Some(e) = epilogue {
+                    e.apply(dst, n * p.out_channels + g * cog + oc, b * rows * wo, ho * wo, p.out_channels);
                 }
             }
         }

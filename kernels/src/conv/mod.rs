@@ -28,11 +28,13 @@
 
 mod depthwise;
 mod depthwise3x3;
+mod epilogue;
 mod im2col;
 mod naive;
 mod phases;
 pub mod winograd;
 
+pub use epilogue::Epilogue;
 pub use naive::{conv2d_naive_backward, conv2d_naive_forward};
 
 use crate::{Float, GradStore, Par};
@@ -196,14 +198,32 @@ pub fn conv2d_forward<T: Float>(
     p: &Conv2dParams,
     par: Par,
 ) {
+    conv2d_forward_fused(y, x, w, bias, p, par, None)
+}
+
+/// y = `epilogue`(conv(x, w) + bias): [`conv2d_forward`] with inference batch norm, its
+/// activation and a residual sum applied as each part of y is written (epilogue.rs),
+/// the bits of the separate passes.
+pub fn conv2d_forward_fused<T: Float>(
+    y: &mut [T],        // [N, C_out, H_out, W_out]
+    x: &[T],            // [N, C_in, H, W]
+    w: &[T],            // [C_out, C_in/groups, kH, kW]
+    bias: Option<&[T]>, // [C_out]
+    p: &Conv2dParams,
+    par: Par,
+    epilogue: Option<&Epilogue<'_, T>>,
+) {
     p.check_lengths(y.len(), x.len(), w.len());
+    if let Some(e) = epilogue {
+        e.check(p.out_channels, y.len());
+    }
     if p.is_depthwise() {
-        return depthwise_forward(y, x, w, bias, p);
+        return depthwise_forward(y, x, w, bias, p, epilogue);
     }
     if winograd::applies(p) {
-        return winograd::forward(y, x, w, bias, p, par);
+        return winograd::forward(y, x, w, bias, p, par, epilogue);
     }
-    im2col::forward(y, x, w, bias, p, par);
+    im2col::forward(y, x, w, bias, p, par, epilogue);
 }
 
 /// dx += convᵀ(dy, w) (or dx = …, dx_store Write);  dw += Σ_n dy_n · im2col(x_n)ᵀ;

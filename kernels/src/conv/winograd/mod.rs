@@ -33,7 +33,7 @@ mod f2;
 mod f4;
 mod weights;
 
-use super::Conv2dParams;
+use super::{Conv2dParams, Epilogue};
 use crate::matmul::{gemm_column_blocks, MatView};
 use crate::{Float, GradStore, Par};
 use rayon::prelude::*;
@@ -109,11 +109,15 @@ impl Tile {
             }
         }
     }
+    /// With an epilogue, each plane's rows of this band get it once written; y's first
+    /// plane is plane `plane0` of the epilogue's residual.
+    #[allow(clippy::too_many_arguments)]
     fn output_transform<T: Float>(
         self,
         y: &mut [T],
         m: &[T],
-        bias: Option<&[T]>,
+        (bias, epilogue): Post<'_, T>,
+        plane0: usize,
         k_out: usize,
         (h, w): (usize, usize),
         rows: Range<usize>,
@@ -124,13 +128,20 @@ impl Tile {
         let tiles = rows.len() * tw;
         let all = y.len() / (k_out * h * w) * tiles;
         let sizes = (k_out, h * w, tiles, self.positions());
+        // The output rows this band writes.
+        let written = rows.start * self.side() * w..(rows.end * self.side()).min(h) * w;
+        let epilogue = epilogue.map(|e| (e, plane0, written));
         match self {
-            Tile::F2 => over_output_planes(y, bias, sizes, f2::output_scratch(tw), |y_k, scratch, b, first| {
-                f2::output_transform_plane(y_k, scratch, m, first, all, b, h, w, rows.clone(), tw, accumulate)
-            }),
-            Tile::F4 => over_output_planes(y, bias, sizes, f4::output_scratch(tw), |y_k, scratch, b, first| {
-                f4::output_transform_plane(y_k, scratch, m, first, all, b, h, w, rows.clone(), tw, accumulate)
-            }),
+            Tile::F2 => {
+                over_output_planes(y, bias, epilogue, sizes, f2::output_scratch(tw), |y_k, scratch, b, first| {
+                    f2::output_transform_plane(y_k, scratch, m, first, all, b, h, w, rows.clone(), tw, accumulate)
+                })
+            }
+            Tile::F4 => {
+                over_output_planes(y, bias, epilogue, sizes, f4::output_scratch(tw), |y_k, scratch, b, first| {
+                    f4::output_transform_plane(y_k, scratch, m, first, all, b, h, w, rows.clone(), tw, accumulate)
+                })
+            }
         }
     }
 }
@@ -205,9 +216,15 @@ fn over_channels<T: Float>(
 /// The parallel loop of the output transforms: for every plane (n, k) of y [N, K, H·W],
 /// f(the plane, scratch, bias k, where its tiles start in M_0, the first of the
 /// `positions` blocks of row k of M [K, positions·N·tiles]).
+/// The bias and the epilogue after a Winograd product: `Tile::output_transform`'s.
+type Post<'a, T> = (Option<&'a [T]>, Option<&'a Epilogue<'a, T>>);
+
+/// `f` on each output plane; then, with an epilogue (its first plane's index and the
+/// values of each plane just written), the epilogue on those values.
 fn over_output_planes<T: Float>(
     y: &mut [T],
     bias: Option<&[T]>,
+    epilogue: Option<(&Epilogue<'_, T>, usize, Range<usize>)>,
     (k_out, hw, tiles, positions): (usize, usize, usize, usize),
     scratch: usize,
     f: impl Fn(&mut [T], &mut [T], T, usize) + Sync + Send,
@@ -218,6 +235,9 @@ fn over_output_planes<T: Float>(
         |scratch, (nk, y_k)| {
             let (n, k) = (nk / k_out, nk % k_out);
             f(y_k, scratch, bias.map_or(T::ZERO, |b| b[k]), k * positions * all + n * tiles);
+            if let Some((e, plane0, written)) = &epilogue {
+                e.apply(&mut y_k[written.clone()], plane0 + nk, written.start, hw, k_out);
+            }
         },
     );
 }
@@ -228,7 +248,7 @@ fn run<T: Float>(
     y: &mut [T],
     x: &[T],
     u: &[T],
-    bias: Option<&[T]>,
+    post: Post<'_, T>,
     batch: usize,
     c_in: usize,
     k_out: usize,
@@ -238,7 +258,7 @@ fn run<T: Float>(
 ) {
     let (_, _, v_len, m_len) = grouping(tile, batch, c_in, k_out, (h, w));
     let (mut v, mut m) = (vec![T::ZERO; v_len], vec![T::ZERO; m_len]);
-    run_in(tile, y, x, u, bias, batch, c_in, k_out, (h, w), accumulate, par, (&mut v, &mut m));
+    run_in(tile, y, x, u, post, batch, c_in, k_out, (h, w), accumulate, par, (&mut v, &mut m));
 }
 
 /// Samples per group and tile rows per band of `run_in`, and the lengths of V and M.
@@ -277,7 +297,7 @@ fn run_in<T: Float>(
     y: &mut [T],
     x: &[T],
     u: &[T],
-    bias: Option<&[T]>,
+    post: Post<'_, T>,
     batch: usize,
     c_in: usize,
     k_out: usize,
@@ -312,7 +332,7 @@ fn run_in<T: Float>(
             let products = &mut m[..positions * k_out * cols];
             gemm_column_blocks(products, (k_out, cols, positions), false, operands, T::ONE, par);
             let y_group = &mut y[first * k_out * h * w..(first + n) * k_out * h * w];
-            tile.output_transform(y_group, m, bias, k_out, (h, w), rows, tw, accumulate);
+            tile.output_transform(y_group, m, post, first * k_out, k_out, (h, w), rows, tw, accumulate);
         }
     }
 }
@@ -326,8 +346,20 @@ const F4_GROUP_TILES: usize = 128;
 const F4_MAX_TILES: usize = 256;
 
 /// y = conv(x, w) + bias, with the tile `tile_for` picks.
-pub fn forward<T: Float>(y: &mut [T], x: &[T], w: &[T], bias: Option<&[T]>, p: &Conv2dParams, par: Par) {
-    forward_tiled(tile_for(p), y, x, w, bias, p, par)
+/// With an epilogue (conv/epilogue.rs), each band of output rows gets it once written.
+pub fn forward<T: Float>(
+    y: &mut [T],
+    x: &[T],
+    w: &[T],
+    bias: Option<&[T]>,
+    p: &Conv2dParams,
+    par: Par,
+    epilogue: Option<&Epilogue<'_, T>>,
+) {
+    assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
+    let tile = tile_for(p);
+    let u = tile.filter_transform(w, p.out_channels, p.in_channels);
+    run(tile, y, x, &u, (bias, epilogue), p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par);
 }
 
 /// y = conv(x, w) + bias with the given tile.
@@ -342,7 +374,7 @@ pub fn forward_tiled<T: Float>(
 ) {
     assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
     let u = tile.filter_transform(w, p.out_channels, p.in_channels);
-    run(tile, y, x, &u, bias, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par);
+    run(tile, y, x, &u, (bias, None), p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par);
 }
 
 /// A filter bank's transform for one tile, U [α², K·C] as the products read it, made
@@ -407,7 +439,7 @@ pub fn forward_transformed<T: Float>(
     );
     let (v_len, m_len) = forward_scratch_lens(filters, p);
     let (mut v, mut m) = (vec![T::ZERO; v_len], vec![T::ZERO; m_len]);
-    forward_transformed_in(y, x, filters, bias, p, par, (&mut v, &mut m));
+    forward_transformed_in(y, x, filters, bias, p, par, (&mut v, &mut m), None);
 }
 
 /// [`forward_transformed`] with its V and M buffers supplied, of the lengths
@@ -421,6 +453,7 @@ pub fn forward_transformed_in<T: Float>(
     p: &Conv2dParams,
     par: Par,
     scratch: (&mut [T], &mut [T]),
+    epilogue: Option<&Epilogue<'_, T>>,
 ) {
     assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
     assert!(
@@ -433,7 +466,11 @@ pub fn forward_transformed_in<T: Float>(
     );
     p.check_lengths(y.len(), x.len(), p.w_len());
     let (tile, u) = (filters.tile, &filters.u[..]);
-    run_in(tile, y, x, u, bias, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par, scratch);
+    if let Some(e) = epilogue {
+        e.check(p.out_channels, y.len());
+    }
+    let post = (bias, epilogue);
+    run_in(tile, y, x, u, post, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par, scratch);
 }
 
 /// Whether [`weight_gradient`] computes this convolution's weight gradient: where
@@ -483,7 +520,7 @@ pub fn data_gradient_tiled<T: Float>(
         }
     }
     let u = tile.filter_transform(&flipped, c_in, k_out);
-    run(tile, dx, dy, &u, None, p.batch, k_out, c_in, (p.in_h, p.in_w), store == GradStore::Add, par);
+    run(tile, dx, dy, &u, (None, None), p.batch, k_out, c_in, (p.in_h, p.in_w), store == GradStore::Add, par);
 }
 
 #[cfg(test)]
@@ -619,7 +656,7 @@ mod accuracy {
     fn winograd_error_on_resnet_shapes() {
         for (c, h, w) in [(64, 45, 80), (128, 23, 40), (256, 12, 20), (512, 6, 10)] {
             let p = Conv2dParams::square(1, c, h, w, c, 3, 1, 1);
-            let im2col = error(&p, |y, x, w| super::super::im2col::forward(y, x, w, None, &p, Par::rayon(0)));
+            let im2col = error(&p, |y, x, w| super::super::im2col::forward(y, x, w, None, &p, Par::rayon(0), None));
             let f2 = error(&p, |y, x, w| forward_tiled(Tile::F2, y, x, w, None, &p, Par::rayon(0)));
             let f4 = error(&p, |y, x, w| forward_tiled(Tile::F4, y, x, w, None, &p, Par::rayon(0)));
             println!("{c}×{h}×{w}: im2col {im2col:.2e}, F(2×2) {f2:.2e}, F(4×4) {f4:.2e}");
