@@ -63,7 +63,7 @@ fn add_residual_body<T: Float>(y: &mut [T], r: &[T], relu_after: bool) {
     if relu_after {
         pairs.for_each(|(o, &v)| *o = relu(*o + v));
     } else {
-        pairs.for_each(|(o, &v)| *o = *o + v);
+        pairs.for_each(|(o, &v)| *o += v);
     }
 }
 
