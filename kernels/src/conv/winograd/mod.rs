@@ -356,10 +356,7 @@ pub fn forward<T: Float>(
     par: Par,
     epilogue: Option<&Epilogue<'_, T>>,
 ) {
-    assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
-    let tile = tile_for(p);
-    let u = tile.filter_transform(w, p.out_channels, p.in_channels);
-    run(tile, y, x, &u, (bias, epilogue), p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par);
+    forward_with(tile_for(p), y, x, w, (bias, epilogue), p, par)
 }
 
 /// y = conv(x, w) + bias with the given tile.
@@ -372,9 +369,14 @@ pub fn forward_tiled<T: Float>(
     p: &Conv2dParams,
     par: Par,
 ) {
+    forward_with(tile, y, x, w, (bias, None), p, par)
+}
+
+/// `forward_tiled` with the epilogue too.
+fn forward_with<T: Float>(tile: Tile, y: &mut [T], x: &[T], w: &[T], post: Post<'_, T>, p: &Conv2dParams, par: Par) {
     assert!(fits(p), "winograd: not a 3×3 stride-1 padding-1 convolution");
     let u = tile.filter_transform(w, p.out_channels, p.in_channels);
-    run(tile, y, x, &u, (bias, None), p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par);
+    run(tile, y, x, &u, post, p.batch, p.in_channels, p.out_channels, (p.in_h, p.in_w), false, par);
 }
 
 /// A filter bank's transform for one tile, U [α², K·C] as the products read it, made
