@@ -39,10 +39,11 @@ if [[ " $stages " == *" env "* ]]; then
   fi
 fi
 if [[ " $stages " == *" wheel "* ]]; then
-  # In the engine's target directory: the package's crates resolve to the engine's
-  # features and profile (bindings/python/Cargo.toml, kernels/Cargo.toml), so the
-  # engine's compiled dependencies are reused and only PyO3, numpy and the bindings
-  # compile (a build of its own compiled everything again: 2–3.5 of CI's minutes).
+  # In the engine's target directory: the package is a member of the engine's workspace
+  # and its crates resolve to the engine's features and profile (kernels/Cargo.toml), so
+  # the engine's compiled crates, ria and ria-kernels included, are reused and only PyO3,
+  # numpy and the bindings compile (as a workspace of its own, ria and ria-kernels
+  # compiled again: their package path is part of each build's hash).
   CARGO_TARGET_DIR="$PWD/target" "$env_dir/bin/pip" install -q ./bindings/python
 fi
 if [[ " $stages " == *" test "* ]]; then

@@ -176,19 +176,26 @@ fn locked(path: &Path) -> BTreeMap<String, BTreeSet<String>> {
     out
 }
 
-/// The Python package builds the engine from this tree with its own lockfile; every crate
-/// the two share must be the version the engine is tested with (a JPEG decoder a patch
-/// release apart decodes other pixels, and the explanations differ).
+/// The Python package builds the engine from this tree, and every crate the two share
+/// must be the version the engine is tested with (a JPEG decoder a patch release apart
+/// decodes other pixels, and the explanations differ): it is a member of the engine's
+/// workspace, so one lockfile pins both, and it has none of its own that could drift.
 #[test]
 fn the_python_bindings_build_against_the_engines_own_versions() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let (engine, bindings) = (locked(&root.join("Cargo.lock")), locked(&root.join("bindings/python/Cargo.lock")));
-    assert!(engine.len() > 100 && bindings.contains_key("pyo3"), "the lockfiles are read");
-    let differ: Vec<String> = bindings
-        .iter()
-        .filter_map(|(name, v)| {
-            engine.get(name).filter(|e| !v.is_subset(e)).map(|e| format!("{name}: engine {e:?}, bindings {v:?}"))
-        })
-        .collect();
-    assert!(differ.is_empty(), "copy Cargo.lock into bindings/python and rebuild: {differ:?}");
+    let manifest = std::fs::read_to_string(root.join("Cargo.toml")).unwrap();
+    let members = manifest.lines().find(|l| l.starts_with("members")).unwrap_or_default();
+    assert!(members.contains("\"bindings/python\""), "bindings/python is not a workspace member: {members}");
+    let default = manifest.lines().find(|l| l.starts_with("default-members")).unwrap_or_default();
+    assert!(
+        !default.contains("bindings"),
+        "the bindings are a default member (cargo test would need Python): {default}"
+    );
+    let own = root.join("bindings/python/Cargo.lock");
+    assert!(!own.exists(), "{} would pin versions of its own", own.display());
+    let engine = locked(&root.join("Cargo.lock"));
+    assert!(
+        engine.len() > 100 && engine.contains_key("pyo3"),
+        "the engine's lockfile does not pin the bindings' crates"
+    );
 }
