@@ -81,8 +81,10 @@ mod tests {
     }
 
     /// The shapes of every forward path: depthwise 3×3 at strides 1 and 2 and a general
-    /// depthwise, pointwise at batch 1 (tiles of the product) and 2 (samples), im2col in
-    /// bands (a large stem), and Winograd F(2×2) and F(4×4).
+    /// depthwise, pointwise at batch 1 (column and row bands of the product) and 2
+    /// (samples), a strided 1×1, im2col in bands (a large stem), the 3×3 by im2col at
+    /// batch 2, Winograd F(2×2) at 56×56 b1 and F(4×4) at 72×72 b2 (a group per sample,
+    /// two bands of tile rows each, so the epilogue's plane and row offsets are used).
     fn shapes() -> Vec<Conv2dParams> {
         let conv = |batch, c_in, c_out, h, w, k: usize, stride, groups| Conv2dParams {
             batch,
@@ -111,6 +113,7 @@ mod tests {
             conv(1, 3, 64, 180, 320, 7, 2, 1),
             conv(2, 64, 64, 9, 11, 3, 1, 1),
             conv(1, 64, 64, 56, 56, 3, 1, 1),
+            conv(2, 64, 64, 72, 72, 3, 1, 1),
         ]
     }
 
