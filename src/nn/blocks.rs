@@ -1,6 +1,7 @@
 //! The two residual blocks the encoders are built from, named as torchvision names them.
 
 use crate::nn::layers::{BatchNorm2d, Conv2d};
+use crate::ops::batchnorm::BatchNormState;
 use crate::ops::Conv2dConfig;
 use crate::params::ParamStore;
 use crate::rng::Rng;
@@ -173,6 +174,17 @@ impl ConvBnAct {
         }
         out
     }
+    /// The convolution's weight and config, the batch norm's weight, bias and state, and
+    /// the activation: what a fused inference op takes (`Tape::expand_depthwise_bn_eval`).
+    #[allow(clippy::type_complexity)]
+    fn parts<'a, T: Float>(
+        &'a self,
+        tape: &mut Tape<'_, T>,
+    ) -> (Var, Conv2dConfig, (Var, Var, &'a BatchNormState), Activation) {
+        assert!(self.conv.bias.is_none(), "{}: a convolution before batch norm has no bias here", self.conv.name);
+        let (w, g, b) = (tape.param(self.conv.weight), tape.param(self.bn.weight), tape.param(self.bn.bias));
+        (w, self.conv.cfg, (g, b, &self.bn.state), self.act())
+    }
     fn act(&self) -> Activation {
         if self.relu6 {
             Activation::Relu6
@@ -260,7 +272,13 @@ impl InvertedResidual {
 
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
         let mut y = x;
-        for layer in self.expand.iter().chain([&self.depthwise]) {
+        if let (Some(expand), true) = (&self.expand, BatchNorm2d::fuses_after_conv(tape, training)) {
+            // On an inference tape the expansion and the depthwise layer as one op.
+            let (e, d) = (expand.parts(tape), self.depthwise.parts(tape));
+            y = tape.expand_depthwise_bn_eval(x, e, d).unwrap_or(x);
+        }
+        let layers = if y == x { self.expand.as_ref().into_iter().chain([&self.depthwise]).collect() } else { vec![] };
+        for layer in layers {
             let next = layer.forward(tape, y, training);
             if y != x {
                 tape.release(y);

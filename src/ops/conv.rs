@@ -5,7 +5,7 @@ use crate::tape::{BackwardCtx, Fused, Op, Reads, Tape, Var};
 use crate::tensor::Tensor;
 use ria_kernels::activation::Activation;
 use ria_kernels::batchnorm::eval_scale_shift;
-use ria_kernels::conv::{conv2d_backward, conv2d_forward_fused, winograd, Conv2dParams, Epilogue};
+use ria_kernels::conv::{conv2d_backward, conv2d_forward_fused, expand_depthwise, winograd, Conv2dParams, Epilogue};
 use ria_kernels::Float;
 
 /// The settings of a convolution besides its weight's shape.
@@ -100,12 +100,7 @@ impl<T: Float> Tape<'_, T> {
         assert!(self.fuses(Fused::ConvBatchNormEval), "conv2d_bn_eval: not on a {:?} tape", self.mode());
         let p = self.conv2d_params(x, weight, None, cfg);
         let c = p.out_channels;
-        let (rm, rv) = (self.param(state.running_mean), self.param(state.running_var));
-        for (name, v) in [("weight", gamma), ("bias", beta), ("running_mean", rm), ("running_var", rv)] {
-            assert_eq!(self.shape(v).dims(), &[c], "batchnorm2d: {name} is not [{c}]");
-        }
-        let (scale, shift) =
-            eval_scale_shift(self.data(rm), self.data(rv), self.data(gamma), self.data(beta), state.eps);
+        let (scale, shift) = self.folded_batchnorm(c, (gamma, beta, state));
         let out_dims = [p.batch, c, p.out_h(), p.out_w()];
         if let Some((r, _)) = residual {
             assert_eq!(self.shape(r).dims(), &out_dims, "conv2d_bn_eval: the residual {r} is not {out_dims:?}");
@@ -121,16 +116,63 @@ impl<T: Float> Tape<'_, T> {
         self.computed(name, y)
     }
 
+    /// On an inference tape, MobileNetV2's 1×1 expansion and 3×3 depthwise layer, each
+    /// with its inference batch norm and activation, as one op
+    /// (`ria_kernels::conv::expand_depthwise`: the expanded map is never written out),
+    /// where that kernel computes the shapes; None (and nothing recorded) where not,
+    /// for the caller to run the layers one by one. The same bits either way.
+    pub fn expand_depthwise_bn_eval(
+        &mut self,
+        x: Var,
+        (w_expand, cfg_expand, bn_expand, act_expand): (Var, Conv2dConfig, (Var, Var, &BatchNormState), Activation),
+        (w_dw, cfg_dw, bn_dw, act_dw): (Var, Conv2dConfig, (Var, Var, &BatchNormState), Activation),
+    ) -> Option<Var> {
+        assert!(self.fuses(Fused::ConvBatchNormEval), "expand_depthwise_bn_eval: not on a {:?} tape", self.mode());
+        let p_expand = self.conv2d_params(x, w_expand, None, cfg_expand);
+        let hidden = p_expand.out_channels;
+        let dims = [p_expand.batch, hidden, p_expand.in_h, p_expand.in_w];
+        let p_dw = self.conv2d_params_for(&dims, w_dw, cfg_dw);
+        if !p_expand.is_pointwise() || p_expand.groups != 1 || !expand_depthwise::applies(p_expand.in_channels, &p_dw) {
+            return None;
+        }
+        let (scale_e, shift_e) = self.folded_batchnorm(hidden, bn_expand);
+        let (scale_d, shift_d) = self.folded_batchnorm(hidden, bn_dw);
+        let mut d = self.output_buffer([p_dw.batch, hidden, p_dw.out_h(), p_dw.out_w()]);
+        let after_e = Epilogue { scale: &scale_e, shift: &shift_e, act: act_expand, residual: None };
+        let after_d = Epilogue { scale: &scale_d, shift: &shift_d, act: act_dw, residual: None };
+        let (x, we, wd) = (self.data(x), self.data(w_expand), self.data(w_dw));
+        expand_depthwise::expand_depthwise_forward(&mut d.data, x, we, &after_e, wd, &p_dw, &after_d, self.par());
+        Some(self.computed("expansion+depthwise: conv2d+batchnorm2d(eval)+act, twice", d))
+    }
+
+    /// Inference batch norm over `c` channels folded into a per-channel scale and shift.
+    fn folded_batchnorm(&mut self, c: usize, (gamma, beta, state): (Var, Var, &BatchNormState)) -> (Vec<T>, Vec<T>) {
+        let (rm, rv) = (self.param(state.running_mean), self.param(state.running_var));
+        for (name, v) in [("weight", gamma), ("bias", beta), ("running_mean", rm), ("running_var", rv)] {
+            assert_eq!(self.shape(v).dims(), &[c], "batchnorm2d: {name} is not [{c}]");
+        }
+        eval_scale_shift(self.data(rm), self.data(rv), self.data(gamma), self.data(beta), state.eps)
+    }
+
     /// The kernel's parameters for x and weight under cfg; panics on shapes that do not
     /// fit (a caller bug).
     fn conv2d_params(&self, x: Var, weight: Var, bias: Option<Var>, cfg: Conv2dConfig) -> Conv2dParams {
-        let (sx, sw) = (self.shape(x).clone(), self.shape(weight).clone());
-        assert!(sx.rank() == 4 && sw.rank() == 4, "conv2d: input {sx} and weight {sw} must be rank 4");
+        let p = self.conv2d_params_for(self.shape(x).dims(), weight, cfg);
+        if let Some(b) = bias {
+            assert_eq!(self.shape(b).dims(), &[p.out_channels], "conv2d: bias is not [{}]", p.out_channels);
+        }
+        p
+    }
+
+    /// `conv2d_params` for an input of these dimensions.
+    fn conv2d_params_for(&self, x: &[usize], weight: Var, cfg: Conv2dConfig) -> Conv2dParams {
+        let sw = self.shape(weight).clone();
+        assert!(x.len() == 4 && sw.rank() == 4, "conv2d: input {x:?} and weight {sw} must be rank 4");
         let p = Conv2dParams {
-            batch: sx.dim(0),
-            in_channels: sx.dim(1),
-            in_h: sx.dim(2),
-            in_w: sx.dim(3),
+            batch: x[0],
+            in_channels: x[1],
+            in_h: x[2],
+            in_w: x[3],
             out_channels: sw.dim(0),
             kernel_h: sw.dim(2),
             kernel_w: sw.dim(3),
@@ -143,7 +185,7 @@ impl<T: Float> Tape<'_, T> {
             groups: cfg.groups,
         };
         if let Err(e) = p.validate() {
-            panic!("{e} (input {sx}, weight {sw})");
+            panic!("{e} (input {x:?}, weight {sw})");
         }
         assert_eq!(
             sw.dim(1),
@@ -151,9 +193,6 @@ impl<T: Float> Tape<'_, T> {
             "conv2d: weight {sw} does not take {} channels per group",
             p.in_per_group()
         );
-        if let Some(b) = bias {
-            assert_eq!(self.shape(b).dims(), &[p.out_channels], "conv2d: bias is not [{}]", p.out_channels);
-        }
         p
     }
 

@@ -282,7 +282,7 @@ const EXPECTED_OPS: &str = concat!(
     "mobilenet_v2 Train: add ×5, batchnorm2d(train) ×12, batchnorm2d(train)+relu6 ×25, conv2d ×37, reshape ×1, transpose ×1\n",
     "mobilenet_v2 TrainSynced: add ×5, batchnorm2d(train, synchronized) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
     "mobilenet_v2 TrainTraced: add ×5, batchnorm2d(train) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
-    "mobilenet_v2 Inference: conv2d+batchnorm2d(eval) ×7, conv2d+batchnorm2d(eval)+add ×5, conv2d+batchnorm2d(eval)+relu6 ×25, reshape ×1, transpose ×1\n",
+    "mobilenet_v2 Inference: conv2d+batchnorm2d(eval) ×7, conv2d+batchnorm2d(eval)+add ×5, conv2d+batchnorm2d(eval)+relu6 ×3, expansion+depthwise: conv2d+batchnorm2d(eval)+act, twice ×11, reshape ×1, transpose ×1\n",
     "mobilenet_v2 Traced: add ×5, batchnorm2d(eval) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
     "mobilenet_v2 Frozen: add ×5, batchnorm2d(train) ×37, conv2d ×37, relu6 ×25, reshape ×1, transpose ×1\n",
 );

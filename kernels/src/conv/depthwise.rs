@@ -42,7 +42,7 @@ pub(super) fn depthwise_forward<T: Float>(
 }
 
 simd_dispatch!(fn depthwise_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams) => depthwise_forward_plane_body);
-simd_dispatch!(fn depthwise3x3_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams, phases: &mut Vec<T>) => forward_plane_body);
+simd_dispatch!(pub(super) fn depthwise3x3_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams, phases: &mut Vec<T>) => forward_plane_body);
 simd_dispatch!(fn depthwise3x3_input_grad_plane<T>(dx_plane: &mut [T], store: GradStore, dy_plane: &[T], w_oc: &[T], p: &Conv2dParams, sum: &mut Vec<T>) => input_grad_plane_body);
 simd_dispatch!(fn depthwise3x3_input_grad_s2_plane<T>(dx_plane: &mut [T], store: GradStore, dy_plane: &[T], w_oc: &[T], p: &Conv2dParams, split: &mut Vec<T>) => input_grad_s2_plane_body);
 simd_dispatch!(fn depthwise3x3_weight_grad<T>(dw_oc: &mut [T], x: &[T], dy: &[T], oc: usize, ic: usize, p: &Conv2dParams, phases: &mut Vec<T>, masked: &mut Vec<T>) => weight_grad_body);

@@ -29,6 +29,7 @@
 mod depthwise;
 mod depthwise3x3;
 mod epilogue;
+pub mod expand_depthwise;
 mod im2col;
 mod naive;
 mod phases;
