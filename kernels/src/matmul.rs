@@ -87,7 +87,7 @@ pub fn gemm<T: Float>(
     let par = par_for_work(par, m * n * k);
     let dst = MatMut::from_row_major_slice_mut(dst, m, n);
     // Whatever the pool's size (the bits must not depend on it).
-    if matches!(par, Par::Rayon(_)) && (n >= 2 * MIN_BAND_COLUMNS || m >= 2 * MIN_BAND_ROWS) {
+    if matches!(par, Par::Rayon(_)) && in_bands(m, n, k) {
         return gemm_in_bands(dst, accum, lhs.faer(), rhs.faer(), alpha, None);
     }
     faer::linalg::matmul::matmul(dst, accum, lhs.faer(), rhs.faer(), alpha, par);
@@ -114,7 +114,7 @@ pub fn gemm_then<T: Float>(
     assert_eq!(rhs.rows(), k, "gemm: inner dimensions differ");
     assert_eq!(dst.len(), m * n, "gemm: dst is not [m, n]");
     let par = par_for_work(par, m * n * k);
-    if k > 0 && matches!(par, Par::Rayon(_)) && (n >= 2 * MIN_BAND_COLUMNS || m >= 2 * MIN_BAND_ROWS) {
+    if k > 0 && matches!(par, Par::Rayon(_)) && in_bands(m, n, k) {
         let dst = MatMut::from_row_major_slice_mut(dst, m, n);
         return gemm_in_bands(dst, Accum::Replace, lhs.faer(), rhs.faer(), alpha, Some(finish));
     }
@@ -169,10 +169,21 @@ pub fn gemm_column_blocks<'a, T: Float>(
 }
 
 /// Columns (or rows, where the columns are too few) a band of a parallel product has at
-/// least, and the most bands it is cut into.
+/// least, and the most bands it is cut into. A product with fewer columns and rows
+/// than two such bands, at least 2·MIN_HALF_ROWS rows and a right-hand side of at most
+/// HALF_ROWS_MAX_RHS values (each band packs all of it) is cut into two bands of rows.
 const MIN_BAND_COLUMNS: usize = 384;
 const MIN_BAND_ROWS: usize = 192;
+const MIN_HALF_ROWS: usize = 32;
+const HALF_ROWS_MAX_RHS: usize = 1 << 18;
 const MAX_BANDS: usize = 8;
+
+/// Whether a parallel product dst [m, n] = lhs [m, k] · rhs [k, n] runs in bands (else
+/// through faer's own parallel product, which scaled worse on two threads wherever
+/// bands apply: docs/performance.md).
+fn in_bands(m: usize, n: usize, k: usize) -> bool {
+    n >= 2 * MIN_BAND_COLUMNS || m >= 2 * MIN_BAND_ROWS || (m >= 2 * MIN_HALF_ROWS && k * n <= HALF_ROWS_MAX_RHS)
+}
 
 /// A parallel product as bands of dst's columns (or, with fewer than 2·MIN_BAND_COLUMNS
 /// of them, of its rows), each band one sequential faer product, the bands side by side
@@ -193,7 +204,8 @@ fn gemm_in_bands<T: Float>(
     let (m, n) = (dst.nrows(), dst.ncols());
     let by_columns = n >= 2 * MIN_BAND_COLUMNS;
     let (len, min) = if by_columns { (n, MIN_BAND_COLUMNS) } else { (m, MIN_BAND_ROWS) };
-    let width = len.div_ceil((len / min).clamp(2, MAX_BANDS));
+    // An even number of bands, so that two threads share them evenly.
+    let width = len.div_ceil((len / min).clamp(2, MAX_BANDS) & !1);
     let mut bands = Vec::with_capacity(MAX_BANDS);
     let (mut rest, mut first) = (dst, 0);
     while first < len {
@@ -412,15 +424,22 @@ mod tests {
     }
 
     /// Parallel products in bands of columns and of rows (transposed operands, added
-    /// into a nonzero dst with α = ½) equal the triple loop, and give the bits of the
-    /// whole sequential product on a pool of one thread and of three.
+    /// into a nonzero dst with α = ½; two halves of the rows of a small product; a
+    /// length cut into an even number of bands) equal the triple loop, and give the bits
+    /// of the whole sequential product on a pool of one thread and of three.
     #[test]
     fn banded_products_match_naive_and_the_whole_product() {
-        for (m, n, k, ta, tb) in [(64, 800, 40, false, true), (512, 16, 160, true, false), (200, 1000, 9, true, true)] {
+        let shapes = [
+            (64, 800, 40, false, true),
+            (512, 16, 160, true, false),
+            (200, 1000, 9, true, true),
+            (96, 240, 576, false, false),
+            (161, 60, 960, false, true),
+            (576, 240, 96, true, false),
+        ];
+        for (m, n, k, ta, tb) in shapes {
             let p = MatmulParams { batch: 1, m, n, k, transpose_a: ta, transpose_b: tb };
-            assert!(
-                m * n * k >= crate::PARALLEL_GEMM_MIN_WORK && (n >= 2 * MIN_BAND_COLUMNS || m >= 2 * MIN_BAND_ROWS)
-            );
+            assert!(m * n * k >= crate::PARALLEL_GEMM_MIN_WORK && in_bands(m, n, k));
             let (a, b, start) = (random_vec(1, m * k), random_vec(2, k * n), random_vec(3, m * n));
             let mut naive = start.clone();
             let mut fresh = vec![0.0f32; m * n];
