@@ -7,8 +7,8 @@
 //! block's input) and read it back in a second parallel region; here each job takes a
 //! chunk of one sample's hidden channels, computes their rows of e into a buffer of its
 //! own (a sequential product of those rows of w_e with x_n) and runs the depthwise
-//! layer on them at once, while they are in its core's cache: one fork-join per block
-//! instead of two, and e is never written to memory.
+//! layer on them at once, while they are in its core's cache: one parallel region for
+//! the two layers instead of two, and e is never written to memory.
 //!
 //! Every value is the same sequence of operations as in the separate ops: a row of a
 //! product does not depend on which other rows are computed with it (as matmul.rs's
@@ -23,9 +23,10 @@ use crate::matmul::{gemm_then, MatView};
 use crate::{Float, Par};
 use rayon::prelude::*;
 
-/// Values of a job's chunk of the expanded map at most: it stays in a core's L2
-/// cache (512 KiB on the smallest of the three CPU kinds) between the product writing
-/// it and the depthwise layer reading it.
+/// Values of a job's chunk of the expanded map at most, so that it stays in a core's
+/// L2 cache between the product writing it and the depthwise layer reading it (512 KiB
+/// of f32, a quarter of the AVX-512 EPYC's 2 MiB a core; measured there against other
+/// sizes: docs/performance.md).
 const CHUNK_VALUES: usize = 1 << 17;
 /// Chunks a sample's hidden channels are cut into at least (where they are enough),
 /// so that two threads share the work evenly.
