@@ -277,13 +277,14 @@ impl InvertedResidual {
             let (e, d) = (expand.parts(tape), self.depthwise.parts(tape));
             y = tape.expand_depthwise_bn_eval(x, e, d).unwrap_or(x);
         }
-        let layers = if y == x { self.expand.as_ref().into_iter().chain([&self.depthwise]).collect() } else { vec![] };
-        for layer in layers {
-            let next = layer.forward(tape, y, training);
-            if y != x {
-                tape.release(y);
+        if y == x {
+            for layer in self.expand.iter().chain([&self.depthwise]) {
+                let next = layer.forward(tape, y, training);
+                if y != x {
+                    tape.release(y);
+                }
+                y = next;
             }
-            y = next;
         }
         if self.use_residual && BatchNorm2d::fuses_after_conv(tape, training) {
             // On an inference tape the projection, its batch norm and the sum as one op.
