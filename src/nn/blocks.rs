@@ -181,9 +181,8 @@ impl ConvBnAct {
         &'a self,
         tape: &mut Tape<'_, T>,
     ) -> (Var, Conv2dConfig, (Var, Var, &'a BatchNormState), Activation) {
-        assert!(self.conv.bias.is_none(), "{}: a convolution before batch norm has no bias here", self.conv.name);
-        let (w, g, b) = (tape.param(self.conv.weight), tape.param(self.bn.weight), tape.param(self.bn.bias));
-        (w, self.conv.cfg, (g, b, &self.bn.state), self.act())
+        let (w, bn) = self.bn.fused_with(tape, &self.conv);
+        (w, self.conv.cfg, bn, self.act())
     }
     fn act(&self) -> Activation {
         if self.relu6 {

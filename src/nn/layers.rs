@@ -118,9 +118,19 @@ impl BatchNorm2d {
         act: Activation,
         residual: Option<(Var, bool)>,
     ) -> Var {
+        let (w, bn) = self.fused_with(tape, conv);
+        tape.conv2d_bn_eval(x, w, conv.cfg, bn, act, residual)
+    }
+    /// What a fused inference op takes of `conv` (no bias) and this batch norm after it:
+    /// the convolution's weight, and the batch norm's weight, bias and state.
+    pub fn fused_with<'a, T: Float>(
+        &'a self,
+        tape: &mut Tape<'_, T>,
+        conv: &Conv2d,
+    ) -> (Var, (Var, Var, &'a BatchNormState)) {
         assert!(conv.bias.is_none(), "{}: a convolution before batch norm has no bias here", conv.name);
         let (w, g, b) = (tape.param(conv.weight), tape.param(self.weight), tape.param(self.bias));
-        tape.conv2d_bn_eval(x, w, conv.cfg, (g, b, &self.state), act, residual)
+        (w, (g, b, &self.state))
     }
     /// Training mode normalizes with batch statistics and updates the running ones.
     pub fn forward<T: Float>(&self, tape: &mut Tape<'_, T>, x: Var, training: bool) -> Var {
