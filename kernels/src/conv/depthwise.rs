@@ -4,6 +4,7 @@
 use super::depthwise3x3::{
     self, forward_plane_body, input_grad_plane_body, input_grad_s2_plane_body, weight_grad_body,
 };
+use super::depthwise_lanes::{self, forward_lanes, LANES};
 use super::{valid_range, Conv2dParams, Epilogue};
 use crate::simd::simd_dispatch;
 use crate::{Float, GradStore};
@@ -24,6 +25,9 @@ pub(super) fn depthwise_forward<T: Float>(
     let (hw_in, taps) = (p.in_h * p.in_w, p.kernel_h * p.kernel_w);
     let mult = p.out_per_group();
     let three = depthwise3x3::applies(p);
+    if three && mult == 1 && depthwise_lanes::applies(p) {
+        return forward_in_lanes(y, x, w, bias, p, epilogue);
+    }
     y.par_chunks_mut(ho * wo).enumerate().for_each_init(Vec::new, |phases, (plane_idx, y_plane)| {
         let (n, oc) = (plane_idx / p.out_channels, plane_idx % p.out_channels);
         let ic = oc / mult;
@@ -39,6 +43,33 @@ pub(super) fn depthwise_forward<T: Float>(
             e.apply(y_plane, plane_idx, 0, ho * wo, p.out_channels);
         }
     });
+}
+
+/// `depthwise_forward` for small planes with one output per input channel: each
+/// sample's channels in groups of LANES (depthwise_lanes.rs), the groups in parallel.
+fn forward_in_lanes<T: Float>(
+    y: &mut [T],
+    x: &[T],
+    w: &[T],
+    bias: Option<&[T]>,
+    p: &Conv2dParams,
+    epilogue: Option<&Epilogue<'_, T>>,
+) {
+    let (c, hw, hw_out) = (p.out_channels, p.in_h * p.in_w, p.out_h() * p.out_w());
+    y.par_chunks_mut(c * hw_out)
+        .enumerate()
+        .flat_map(|(n, y_n)| y_n.par_chunks_mut(LANES * hw_out).enumerate().map(move |(i, g)| (n, i * LANES, g)))
+        .for_each_init(Vec::new, |scratch, (n, c0, y_group)| {
+            let g = y_group.len() / hw_out;
+            let x_group = &x[(n * c + c0) * hw..][..g * hw];
+            let b = bias.map(|b| &b[c0..c0 + g]);
+            forward_lanes(y_group, x_group, &w[9 * c0..9 * (c0 + g)], b, p, scratch);
+            if let Some(e) = epilogue {
+                for (i, plane) in y_group.chunks_exact_mut(hw_out).enumerate() {
+                    e.apply(plane, n * c + c0 + i, 0, hw_out, c);
+                }
+            }
+        });
 }
 
 simd_dispatch!(fn depthwise_forward_plane<T>(y_plane: &mut [T], x_plane: &[T], w_oc: &[T], bias: T, p: &Conv2dParams) => depthwise_forward_plane_body);

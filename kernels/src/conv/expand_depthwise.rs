@@ -18,6 +18,7 @@
 //! the bits against the separate ops.
 
 use super::depthwise::depthwise3x3_forward_plane;
+use super::depthwise_lanes::{self, forward_lanes, LANES};
 use super::{depthwise3x3, Conv2dParams, Epilogue};
 use crate::matmul::{gemm_then, MatView};
 use crate::{Float, Par};
@@ -107,10 +108,20 @@ pub fn expand_depthwise_forward<T: Float>(
             expand.apply(values, n * hidden + first + row, col, hw, hidden);
         };
         gemm_then(e, w_rows, x_n, T::ONE, Par::Seq, &finish);
-        for (i, (d_plane, e_plane)) in planes.chunks_exact_mut(hw_out).zip(e.chunks_exact(hw)).enumerate() {
-            let c = first + i;
-            depthwise3x3_forward_plane(d_plane, e_plane, &w_depthwise[9 * c..9 * c + 9], T::ZERO, dw, phases);
-            depthwise.apply(d_plane, n * hidden + c, 0, hw_out, hidden);
+        if depthwise_lanes::applies(dw) {
+            let groups = planes.chunks_mut(LANES * hw_out).zip(e.chunks(LANES * hw));
+            for (i, (d_group, e_group)) in groups.enumerate() {
+                let (c, g) = (first + i * LANES, d_group.len() / hw_out);
+                forward_lanes(d_group, e_group, &w_depthwise[9 * c..9 * (c + g)], None, dw, phases);
+            }
+        } else {
+            for (i, (d_plane, e_plane)) in planes.chunks_exact_mut(hw_out).zip(e.chunks_exact(hw)).enumerate() {
+                let c = first + i;
+                depthwise3x3_forward_plane(d_plane, e_plane, &w_depthwise[9 * c..9 * c + 9], T::ZERO, dw, phases);
+            }
+        }
+        for (i, d_plane) in planes.chunks_exact_mut(hw_out).enumerate() {
+            depthwise.apply(d_plane, n * hidden + first + i, 0, hw_out, hidden);
         }
     };
     match par {

@@ -28,6 +28,7 @@
 
 mod depthwise;
 mod depthwise3x3;
+mod depthwise_lanes;
 mod epilogue;
 pub mod expand_depthwise;
 mod im2col;
