@@ -158,36 +158,38 @@ mod tests {
 
     /// Every lane is bit for bit the plane kernel's output of its channel: strides 1
     /// and 2, planes from 1×1 to MobileNetV2's 12×20 and 6×10, odd sizes, fewer
-    /// channels than lanes, with and without a bias, at every SIMD level.
+    /// channels than lanes, with and without a bias, at every SIMD level, in f32 and
+    /// f64; one scratch for all the calls, so each finds what the one before left.
     #[test]
     fn each_lane_gives_the_bits_of_the_plane_kernel() {
+        check::<f32>();
+        check::<f64>();
+    }
+
+    fn check<T: Float>() {
         let shapes = [(12, 20), (6, 10), (23, 40), (1, 1), (1, 7), (5, 1), (2, 2), (3, 3), (7, 9), (13, 11), (4, 17)];
+        let mut scratch = Vec::new();
+        let bits = |v: &[T]| v.iter().map(|x| x.to_f64().to_bits()).collect::<Vec<_>>();
         for (seed, &(h, w)) in shapes.iter().enumerate() {
             for (s, g, with_bias) in [(1, 16, true), (2, 16, false), (1, 5, false), (2, 11, true)] {
                 let p = Conv2dParams { groups: g, ..Conv2dParams::square(1, g, h, w, g, 3, s, 1) };
                 let seed = seed as u64 * 10 + s as u64;
-                let (x, wt, b) =
-                    (random_vec(seed, p.x_len()), random_vec(seed + 1, p.w_len()), random_vec(seed + 2, g));
+                let random = |seed, len| random_vec(seed, len).into_iter().map(|v| T::from_f64(v as f64)).collect();
+                let (x, wt, b): (Vec<T>, Vec<T>, Vec<T>) =
+                    (random(seed, p.x_len()), random(seed + 1, p.w_len()), random(seed + 2, g));
                 let bias = with_bias.then_some(&b[..]);
                 let hwo = p.out_h() * p.out_w();
-                let mut want = vec![f32::NAN; g * hwo];
+                let mut want = vec![T::ZERO; g * hwo];
                 let mut phases = Vec::new();
                 for (c, plane) in want.chunks_exact_mut(hwo).enumerate() {
-                    let b = bias.map_or(0.0, |b| b[c]);
-                    depthwise3x3_forward_plane(
-                        plane,
-                        &x[c * h * w..][..h * w],
-                        &wt[9 * c..9 * c + 9],
-                        b,
-                        &p,
-                        &mut phases,
-                    );
+                    let b = bias.map_or(T::ZERO, |b| b[c]);
+                    let x_c = &x[c * h * w..][..h * w];
+                    depthwise3x3_forward_plane(plane, x_c, &wt[9 * c..9 * c + 9], b, &p, &mut phases);
                 }
                 for level in [Level::Avx512, Level::Avx2, Level::Baseline] {
-                    let mut got = vec![f32::NAN; g * hwo];
-                    with_level_cap(level, || forward_lanes(&mut got, &x, &wt, bias, &p, &mut Vec::new()));
-                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                    assert_eq!(bits(&got), bits(&want), "{h}×{w} stride {s}, {g} channels, {level:?}");
+                    let mut got = vec![T::from_f64(f64::NAN); g * hwo];
+                    with_level_cap(level, || forward_lanes(&mut got, &x, &wt, bias, &p, &mut scratch));
+                    assert_eq!(bits(&got), bits(&want), "{} {h}×{w} stride {s}, {g} channels, {level:?}", T::NAME);
                 }
             }
         }
