@@ -16,6 +16,7 @@ python=${PYTHON:-/tmp/peer/bin/python}
 filter=${1:-}
 rounds=${ROUNDS:-3}
 out=$(mktemp -d)
+trap 'rm -rf "$out"' EXIT
 # The demo-epoch case trains on the demo's own data: 3000 generated frames of 128×224.
 if [[ -z "$filter" || "demo train epoch b16 128x224 T36" == *"$filter"* ]]; then
   cargo run --release --quiet -- generate --out "$out/demo-data" --count 3000 --seed 2022 --size 128x224 --twins --vary-camera > /dev/null

@@ -4,6 +4,7 @@ for a GEMM-bound case (a product or a dense convolution) ria's GFLOP/s and, when
 holds the machine's peak readings (`peak`, one GFLOP/s a line), its share of the higher.
     [FORMAT=markdown] python3 tools/bench_table.py DIR   (DIR holds ria.N.tsv and torch.N.tsv)"""
 import glob
+import math
 import os
 import re
 import statistics
@@ -34,6 +35,11 @@ def flops(case):
     return None
 
 
+def ms(v):
+    """Three significant figures, without an exponent (15100, 6.52, 0.831)."""
+    return f"{v:.{max(0, 2 - math.floor(math.log10(abs(v))))}f}" if v else "0"
+
+
 def main(d):
     rounds = sorted(int(os.path.basename(p).split(".")[1]) for p in glob.glob(os.path.join(d, "ria.*.tsv")))
     ria = [read(os.path.join(d, f"ria.{r}.tsv")) for r in rounds]
@@ -58,7 +64,7 @@ def main(d):
         if rate and peak:
             rate += f", {100 * f / ria_ms / 1e6 / peak:.0f} %"
         if markdown:
-            print(f"| {c} | {ria_ms:.3g} | {torch_ms:.3g} | {r:.2f} ({min(ratios):.2f}–{max(ratios):.2f}) | {rate} |")
+            print(f"| {c} | {ms(ria_ms)} | {ms(torch_ms)} | {r:.2f} ({min(ratios):.2f}–{max(ratios):.2f}) | {rate} |")
         else:
             print(f"{c:<56} {ria_ms:>10.2f} {torch_ms:>11.2f} {r:>6.2f}  {min(ratios):>5.2f}-{max(ratios):<5.2f}  {rate}")
 
