@@ -86,6 +86,12 @@ fn words(b: usize, steps: usize) -> (Vec<Vec<usize>>, Vec<Vec<i64>>) {
 
 fn main() {
     ria::tune_allocator();
+    // The pool of RIA_THREADS threads (else every core), as `ria` sets it up: rayon alone
+    // would read RAYON_NUM_THREADS only and run RIA_THREADS=1 on every core.
+    if let Err(e) = ria::cli::set_up_threads(None) {
+        eprintln!("error: {e}");
+        std::process::exit(2);
+    }
     // As `ria` runs its commands: on a thread of the pool (see ria::run_in_pool).
     ria::run_in_pool(cases);
 }
