@@ -39,7 +39,7 @@ if (( ${#cases[@]} == 0 )); then
 fi
 # One case of one side (ria CASE ROUND, torch CASE ROUND), appended to that round's file:
 # only the line of this case (a name may be part of another's).
-ria() { RIA_THREADS=$threads RAYON_NUM_THREADS=$threads cargo bench --quiet --bench engine -- "$1" \
+ria() { RIA_THREADS=$threads cargo bench --quiet --bench engine -- "$1" \
   | awk -F'\t' -v c="$1" '$1 == c' >> "$out/ria.$2.tsv"; }
 torch() { RIA_THREADS=$threads "$python" tools/bench_pytorch.py "$1" \
   | awk -F'\t' -v c="$1" '$1 == c' >> "$out/torch.$2.tsv"; }
@@ -67,7 +67,7 @@ echo "CPU: $(cpu 'model name'), family $(cpu 'cpu family'), model $(cpu 'model')
   "$(grep -qw avx512f /proc/cpuinfo && echo AVX-512 || echo 'no AVX-512'), $(nproc) cores"
 echo "command: PYTHON=$python RIA_THREADS=$threads ROUNDS=$rounds tools/bench.sh${filter:+ \"$filter\"}"
 if [[ -s "$out/peak" ]]; then
-  echo "peak f32 FMA, $threads threads: $(paste -sd' ' "$out/peak" | sed 's/ / before, /') after (GFLOP/s)"
+  echo "peak f32 FMA, $threads thread$( ((threads > 1)) && echo s): $(paste -sd' ' "$out/peak" | sed 's/ / before, /') after (GFLOP/s)"
 else
   echo "peak f32 FMA: not measured (no AVX2 or AVX-512 unit)"
 fi
@@ -86,7 +86,7 @@ else
   row='%-56s %12.0f %12.0f %8.2f\n'
 fi
 for case in "${memory[@]}"; do
-  ria_kb=$( { RIA_THREADS=$threads RAYON_NUM_THREADS=$threads /usr/bin/time -f '%M' \
+  ria_kb=$( { RIA_THREADS=$threads /usr/bin/time -f '%M' \
     cargo bench --quiet --bench engine -- "$case" > /dev/null; } 2>&1 | tail -n 1)
   torch_kb=$( { RIA_THREADS=$threads /usr/bin/time -f '%M' "$python" tools/bench_pytorch.py "$case" > /dev/null; } 2>&1 | tail -n 1)
   awk -v c="$case" -v r="$ria_kb" -v t="$torch_kb" -v f="$row" 'BEGIN { printf f, c, r / 1024, t / 1024, r / t }'
