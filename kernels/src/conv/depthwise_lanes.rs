@@ -63,17 +63,7 @@ fn forward_lanes_body<T: Float>(
     let (xt, rest) = scratch[..need].split_at_mut(hw * L);
     let (yt, rest) = rest.split_at_mut(hwo * L);
     let (wt, b) = rest.split_at_mut(9 * L);
-    // A whole group transposes in 8 × 8 register blocks (layout.rs); an element-by-element
-    // loop became scattered stores, most of the time.
-    if g == L {
-        transpose_forward(xt, x, 1, L, hw);
-    } else {
-        for (j, xt_j) in xt.chunks_exact_mut(L).enumerate() {
-            for (c, v) in xt_j[..g].iter_mut().enumerate() {
-                *v = x[c * hw + j];
-            }
-        }
-    }
+    to_lanes(xt, x, g, hw);
     for c in 0..g {
         for t in 0..9 {
             wt[t * L + c] = w[9 * c + t];
@@ -110,11 +100,33 @@ fn forward_lanes_body<T: Float>(
             yt_row[ox * L..ox * L + L].copy_from_slice(&acc);
         }
     }
-    if g == L {
-        transpose_forward(y, yt, 1, hwo, L);
+    from_lanes(y, yt, g, hwo);
+}
+
+/// xt [len, L] ← the g planes [g, len] side by side (lanes past g left as they were). A
+/// whole group transposes in 8 × 8 register blocks (layout.rs); an element-by-element
+/// loop became scattered stores, most of the kernel's time.
+#[inline(always)]
+fn to_lanes<T: Float>(xt: &mut [T], planes: &[T], g: usize, len: usize) {
+    if g == LANES {
+        transpose_forward(xt, planes, 1, LANES, len);
     } else {
-        for (c, plane) in y.chunks_exact_mut(hwo).enumerate() {
-            for (o, yt_j) in plane.iter_mut().zip(yt.chunks_exact(L)) {
+        for (j, xt_j) in xt.chunks_exact_mut(LANES).enumerate() {
+            for (c, v) in xt_j[..g].iter_mut().enumerate() {
+                *v = planes[c * len + j];
+            }
+        }
+    }
+}
+
+/// The g planes [g, len] ← the first g lanes of yt [len, L].
+#[inline(always)]
+fn from_lanes<T: Float>(planes: &mut [T], yt: &[T], g: usize, len: usize) {
+    if g == LANES {
+        transpose_forward(planes, yt, 1, len, LANES);
+    } else {
+        for (c, plane) in planes.chunks_exact_mut(len).enumerate() {
+            for (o, yt_j) in plane.iter_mut().zip(yt.chunks_exact(LANES)) {
                 *o = yt_j[c];
             }
         }
