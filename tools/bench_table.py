@@ -36,7 +36,7 @@ def flops(case):
 
 
 def ms(v):
-    """Three significant figures, without an exponent (15100, 6.52, 0.831)."""
+    """At least three significant figures, without an exponent (15144, 6.52, 0.831)."""
     return f"{v:.{max(0, 2 - math.floor(math.log10(abs(v))))}f}" if v else "0"
 
 

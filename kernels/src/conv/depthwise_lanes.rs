@@ -24,8 +24,8 @@ use crate::Float;
 /// Channels computed side by side: one AVX-512 vector of f32.
 pub(super) const LANES: usize = 16;
 
-/// Output positions from which a plane goes through the plane kernel instead (measured
-/// with both kernels on MobileNetV2's shapes: docs/performance.md).
+/// Output positions a plane has at most for this kernel; a larger plane goes through the
+/// plane kernel (measured with both kernels on MobileNetV2's shapes: docs/performance.md).
 pub(super) const MAX_OUTPUTS: usize = 512;
 
 /// Whether planes of this depthwise 3×3 layer (one that depthwise3x3.rs computes) are

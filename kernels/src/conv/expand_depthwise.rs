@@ -12,9 +12,10 @@
 //!
 //! Every value is the same sequence of operations as in the separate ops: a row of a
 //! product does not depend on which other rows are computed with it (as matmul.rs's
-//! bands rely on), the epilogues are elementwise, and the depthwise kernel computes
-//! each plane alone. [`applies`] keeps every chunk's product on faer's general path
-//! (no matrix-vector or nano-gemm special case), where that holds; the tests check
+//! bands rely on), the epilogues are elementwise, and the depthwise kernels compute
+//! each plane alone (depthwise_lanes.rs's 16 at once, each in a lane of its own).
+//! [`applies`] keeps every chunk's product on faer's general path (no matrix-vector or
+//! nano-gemm special case), where that holds; the tests check
 //! the bits against the separate ops.
 
 use super::depthwise::depthwise3x3_forward_plane;
