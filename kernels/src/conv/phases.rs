@@ -181,13 +181,19 @@ mod avx512 {
         ((1u32 << n.min(L)) - 1) as __mmask16
     }
 
-    /// s's values from `at` (as many as there are, up to L), zeros after.
+    /// s's values from `at` (as many as there are, up to L), zeros after. A whole block
+    /// is a plain load: on the AVX-512 EPYC the masked one made the 3×3 convolution's
+    /// forward and backward 7–8 % slower (docs/performance.md).
     #[inline]
     #[target_feature(enable = "avx512f")]
     fn load(s: &[f32], at: usize) -> __m512 {
         let n = s.len().saturating_sub(at);
-        // SAFETY: the masked lanes read s[at..at + min(n, L)] only, and no lane is read
-        // when n is 0 (the load does not touch memory for masked-off lanes).
+        if n >= L {
+            // SAFETY: s[at..at + L] is in s.
+            return unsafe { _mm512_loadu_ps(s.as_ptr().add(at)) };
+        }
+        // SAFETY: the masked lanes read s[at..at + n] only, and no lane is read when n
+        // is 0 (the load does not touch memory for masked-off lanes).
         unsafe { _mm512_maskz_loadu_ps(mask(n), s.as_ptr().wrapping_add(at.min(s.len()))) }
     }
 
