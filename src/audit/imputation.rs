@@ -79,22 +79,27 @@ struct Laplacian {
 }
 
 impl Laplacian {
-    /// y = M x.
-    fn apply(&self, x: &[f64], y: &mut [f64]) {
-        let c = self.c;
-        for k in 0..self.diag.len() {
-            let mut v = [0.0f64; 4];
-            for ch in 0..c {
-                v[ch] = self.diag[k] * x[k * c + ch];
+    /// y = M x, and each channel's x · y (summed over the unknowns in order).
+    #[inline(always)]
+    fn apply<const C: usize>(&self, x: &[f64], y: &mut [f64]) -> [f64; C] {
+        let mut dot = [-0.0f64; C];
+        for (k, (yk, xk)) in y.chunks_exact_mut(C).zip(x.chunks_exact(C)).enumerate() {
+            let mut v = [0.0f64; C];
+            for ch in 0..C {
+                v[ch] = self.diag[k] * xk[ch];
             }
             for e in self.starts[k]..self.starts[k + 1] {
                 let (j, wt) = (self.cols[e] as usize, self.weights[e]);
-                for ch in 0..c {
-                    v[ch] -= wt * x[j * c + ch];
+                for ch in 0..C {
+                    v[ch] -= wt * x[j * C + ch];
                 }
             }
-            y[k * c..k * c + c].copy_from_slice(&v[..c]);
+            for ch in 0..C {
+                yk[ch] = v[ch];
+                dot[ch] += xk[ch] * v[ch];
+            }
         }
+        dot
     }
 }
 
@@ -135,34 +140,59 @@ fn system(
 /// apart), preconditioned by the diagonal, until every channel's residual is under
 /// 2·10⁻⁴ of its ‖b‖ (at most 4·max(n, 16) iterations).
 fn conjugate_gradients(m: &Laplacian, b: &[f64], x: &mut [f64]) {
-    let (n, c) = (m.diag.len(), m.c);
-    let dot = |a: &[f64], b: &[f64], ch: usize| (0..n).map(|k| a[k * c + ch] * b[k * c + ch]).sum::<f64>();
-    let mut r = vec![0.0; n * c];
-    m.apply(x, &mut r);
+    match m.c {
+        1 => cg::<1>(m, b, x),
+        2 => cg::<2>(m, b, x),
+        3 => cg::<3>(m, b, x),
+        _ => cg::<4>(m, b, x),
+    }
+}
+
+/// [`conjugate_gradients`] for C channels, in three passes an iteration: q = M p with
+/// p · q; x, r and z = r / diag with r · z and r · r; p. Every sum runs over the
+/// unknowns in order.
+fn cg<const C: usize>(m: &Laplacian, b: &[f64], x: &mut [f64]) {
+    let n = m.diag.len();
+    let mut r = vec![0.0; n * C];
+    m.apply::<C>(x, &mut r);
     r.iter_mut().zip(b).for_each(|(r, b)| *r = b - *r);
-    let precondition = |r: &[f64], z: &mut [f64]| (0..n * c).for_each(|e| z[e] = r[e] / m.diag[e / c]);
-    let mut z = vec![0.0; n * c];
-    precondition(&r, &mut z);
+    let mut z = vec![0.0; n * C];
+    let (mut rz, mut rr, mut bb) = ([-0.0f64; C], [-0.0f64; C], [-0.0f64; C]);
+    for k in 0..n {
+        for ch in 0..C {
+            let e = k * C + ch;
+            z[e] = r[e] / m.diag[k];
+            rz[ch] += r[e] * z[e];
+            rr[ch] += r[e] * r[e];
+            bb[ch] += b[e] * b[e];
+        }
+    }
+    let norm_b = bb.map(|s| s.sqrt().max(1e-30));
     let mut p = z.clone();
-    let norm_b: Vec<f64> = (0..c).map(|ch| dot(b, b, ch).sqrt().max(1e-30)).collect();
-    let mut rz: Vec<f64> = (0..c).map(|ch| dot(&r, &z, ch)).collect();
-    let mut q = vec![0.0; n * c];
+    let mut q = vec![0.0; n * C];
     for _ in 0..4 * n.max(16) {
-        if (0..c).all(|ch| dot(&r, &r, ch).sqrt() <= 2e-4 * norm_b[ch]) {
+        if (0..C).all(|ch| rr[ch].sqrt() <= 2e-4 * norm_b[ch]) {
             break;
         }
-        m.apply(&p, &mut q);
-        let alpha: Vec<f64> = (0..c).map(|ch| rz[ch] / dot(&p, &q, ch)).collect();
-        for e in 0..n * c {
-            x[e] += alpha[e % c] * p[e];
-            r[e] -= alpha[e % c] * q[e];
+        let pq = m.apply::<C>(&p, &mut q);
+        let alpha: [f64; C] = std::array::from_fn(|ch| rz[ch] / pq[ch]);
+        let (mut next, mut next_rr) = ([-0.0f64; C], [-0.0f64; C]);
+        for k in 0..n {
+            for ch in 0..C {
+                let e = k * C + ch;
+                x[e] += alpha[ch] * p[e];
+                r[e] -= alpha[ch] * q[e];
+                z[e] = r[e] / m.diag[k];
+                next[ch] += r[e] * z[e];
+                next_rr[ch] += r[e] * r[e];
+            }
         }
-        precondition(&r, &mut z);
-        for ch in 0..c {
-            let next = dot(&r, &z, ch);
-            let beta = next / rz[ch];
-            rz[ch] = next;
-            (0..n).for_each(|k| p[k * c + ch] = z[k * c + ch] + beta * p[k * c + ch]);
+        let beta: [f64; C] = std::array::from_fn(|ch| next[ch] / rz[ch]);
+        (rz, rr) = (next, next_rr);
+        for (pk, zk) in p.chunks_exact_mut(C).zip(z.chunks_exact(C)) {
+            for ch in 0..C {
+                pk[ch] = zk[ch] + beta[ch] * pk[ch];
+            }
         }
     }
 }
