@@ -67,11 +67,26 @@ pub fn batchnorm2d_train_forward<T: Float>(
     assert_eq!(y.len(), p.len(), "batchnorm: y is not [N, C, H, W]");
     assert!(p.count() > 1, "batchnorm: training needs more than one value per channel");
     let m = T::from_usize(p.count());
-    let mean: Vec<T> = parts::channel_sums(x, p).into_iter().map(|s| s / m).collect();
-    let var: Vec<T> = parts::channel_sq_dev(x, &mean, p).into_iter().map(|s| s / m).collect();
-    let stats = parts::BatchStats { mean: &mean, var: &var, count: p.count() };
-    let saved = (saved_mean, saved_invstd);
-    train_apply_act(y, saved, (running_mean, running_var), x, (gamma, beta), &stats, act, p);
+    let (eps, mom, unbias) = (T::from_f64(p.eps), T::from_f64(p.momentum), m / (m - T::ONE));
+    // One channel at a time: its statistics, then its y, while its N planes of x are in
+    // cache (the three passes of `parts`, with their bits, in one visit).
+    let mut planes: Vec<Vec<&mut [T]>> = (0..p.channels).map(|_| Vec::with_capacity(p.batch)).collect();
+    for (plane, chunk) in y.chunks_mut(p.spatial).enumerate() {
+        planes[plane % p.channels].push(chunk);
+    }
+    let saved = saved_mean.par_iter_mut().zip(saved_invstd.par_iter_mut());
+    let running = running_mean.par_iter_mut().zip(running_var.par_iter_mut());
+    planes.into_par_iter().zip(saved.zip(running)).enumerate().for_each(|(c, (ys, ((sm, si), (rm, rv))))| {
+        let mean = (0..p.batch).fold(T::ZERO, |s, n| s + simd::sum(p.plane(x, n, c))) / m;
+        let var = (0..p.batch).fold(T::ZERO, |s, n| s + simd::sum_sq_dev(p.plane(x, n, c), mean)) / m;
+        (*sm, *si) = (mean, T::ONE / (var + eps).sqrt());
+        *rm = (T::ONE - mom) * *rm + mom * mean;
+        *rv = (T::ONE - mom) * *rv + mom * var * unbias;
+        let (scale, shift) = scale_shift(mean, *si, gamma[c], beta[c]);
+        for (n, y) in ys.into_iter().enumerate() {
+            scale_shift_act_into(y, p.plane(x, n, c), scale, shift, act);
+        }
+    });
 }
 
 /// Training backward. With x̂ = (x − mean)·invstd and the batch statistics depending on x:
@@ -97,12 +112,30 @@ pub fn batchnorm2d_train_backward<T: Float>(
     p: &BatchNormParams,
 ) {
     let gate = (act != Activation::Identity).then_some((act, gamma, beta));
-    let sums = gated_grad_sums(dy, x, saved_mean, saved_invstd, gate, p);
-    parts::accumulate_affine(dgamma, dbeta, &sums);
-    if let Some(dx) = dx {
-        let saved = (saved_mean, saved_invstd);
-        gated_input_grad(dx, dx_store, dy, x, saved, gamma, &sums, p.count(), gate, p);
+    let Some(dx) = dx else {
+        let sums = gated_grad_sums(dy, x, saved_mean, saved_invstd, gate, p);
+        return parts::accumulate_affine(dgamma, dbeta, &sums);
+    };
+    // One channel at a time, its sums and then its dx, so that the second pass reads
+    // the channel's x and dy from cache (N planes of each: 250 KB at 56×56, batch 10),
+    // not from memory. The same sums and the same dx as the two passes of `parts`.
+    let mut planes: Vec<Vec<&mut [T]>> = (0..p.channels).map(|_| Vec::with_capacity(p.batch)).collect();
+    for (plane, chunk) in dx.chunks_mut(p.spatial.max(1)).enumerate() {
+        planes[plane % p.channels].push(chunk);
     }
+    let sums: Vec<(T, T)> = planes
+        .into_par_iter()
+        .enumerate()
+        .map(|(c, dx)| {
+            let sums = channel_grad_sums(dy, x, saved_mean, saved_invstd, gate, p, c);
+            for (n, dx) in dx.into_iter().enumerate() {
+                let saved = (saved_mean, saved_invstd);
+                plane_input_grad(dx, dx_store, dy, x, saved, gamma, sums, p.count(), gate, p, (n, c));
+            }
+            sums
+        })
+        .collect();
+    parts::accumulate_affine(dgamma, dbeta, &sums);
 }
 
 /// Eval forward: y = γ (x − running_mean) / √(running_var + eps) + β.
@@ -455,24 +488,32 @@ fn gated_grad_sums<T: Float>(
     gate: Option<(Activation, &[T], &[T])>,
     p: &BatchNormParams,
 ) -> Vec<(T, T)> {
-    (0..p.channels)
-        .into_par_iter()
-        .map(|c| {
-            // Σ dy·x̂ = invstd · Σ dy·(x − mean), each plane in simd's fixed lane order.
-            let (mut sum_dy, mut sum_dy_dev) = (T::ZERO, T::ZERO);
-            let gate = gate.map(|(act, gamma, beta)| Gate::new(act, c, mean, invstd, gamma, beta));
-            for n in 0..p.batch {
-                let (d, v) = (p.plane(dy, n, c), p.plane(x, n, c));
-                let (a, b) = match gate {
-                    None => simd::sum_and_dot_dev(d, v, mean[c]),
-                    Some(g) => simd::sum_and_dot_dev_gated(d, v, mean[c], &move |d, v| g.apply(d, v)),
-                };
-                sum_dy += a;
-                sum_dy_dev += b;
-            }
-            (sum_dy, sum_dy_dev * invstd[c])
-        })
-        .collect()
+    (0..p.channels).into_par_iter().map(|c| channel_grad_sums(dy, x, mean, invstd, gate, p, c)).collect()
+}
+
+/// Channel c's (Σ dy, Σ dy·x̂) of [`gated_grad_sums`].
+fn channel_grad_sums<T: Float>(
+    dy: &[T],
+    x: &[T],
+    mean: &[T],
+    invstd: &[T],
+    gate: Option<(Activation, &[T], &[T])>,
+    p: &BatchNormParams,
+    c: usize,
+) -> (T, T) {
+    // Σ dy·x̂ = invstd · Σ dy·(x − mean), each plane in simd's fixed lane order.
+    let (mut sum_dy, mut sum_dy_dev) = (T::ZERO, T::ZERO);
+    let gate = gate.map(|(act, gamma, beta)| Gate::new(act, c, mean, invstd, gamma, beta));
+    for n in 0..p.batch {
+        let (d, v) = (p.plane(dy, n, c), p.plane(x, n, c));
+        let (a, b) = match gate {
+            None => simd::sum_and_dot_dev(d, v, mean[c]),
+            Some(g) => simd::sum_and_dot_dev_gated(d, v, mean[c], &move |d, v| g.apply(d, v)),
+        };
+        sum_dy += a;
+        sum_dy_dev += b;
+    }
+    (sum_dy, sum_dy_dev * invstd[c])
 }
 
 /// `parts::input_grad`, with dy through `gate` as in `grad_sums`.
@@ -481,35 +522,50 @@ fn gated_input_grad<T: Float>(
     store: GradStore,
     dy: &[T],
     x: &[T],
-    (saved_mean, saved_invstd): (&[T], &[T]),
+    saved: (&[T], &[T]),
     gamma: &[T],
     sums: &[(T, T)],
     count: usize,
     gate: Option<(Activation, &[T], &[T])>,
     p: &BatchNormParams,
 ) {
-    let m = T::from_usize(count);
     dx.par_chunks_mut(p.spatial.max(1)).enumerate().for_each(|(plane, dx)| {
         let (n, c) = (plane / p.channels, plane % p.channels);
-        let (sum_dy, sum_dy_xhat) = sums[c];
-        let k = gamma[c] * saved_invstd[c] / m;
-        let (mean, invstd) = (saved_mean[c], saved_invstd[c]);
-        let grad = move |d: T, v: T| {
-            let xhat = (v - mean) * invstd;
-            k * (m * d - sum_dy - xhat * sum_dy_xhat)
-        };
-        let (dy, x) = (p.plane(dy, n, c), p.plane(x, n, c));
-        match (gate.map(|(act, g, b)| Gate::new(act, c, saved_mean, saved_invstd, g, b)), store) {
-            (None, GradStore::Add) => crate::activation::accumulate_chunk(dx, dy, x, &grad),
-            (None, GradStore::Write) => crate::activation::write_chunk(dx, dy, x, &grad),
-            (Some(g), GradStore::Add) => {
-                crate::activation::accumulate_chunk(dx, dy, x, &move |d, v| grad(g.apply(d, v), v))
-            }
-            (Some(g), GradStore::Write) => {
-                crate::activation::write_chunk(dx, dy, x, &move |d, v| grad(g.apply(d, v), v))
-            }
-        }
+        plane_input_grad(dx, store, dy, x, saved, gamma, sums[c], count, gate, p, (n, c));
     });
+}
+
+/// The dx of sample n's plane of channel c, from the channel's sums.
+#[inline]
+fn plane_input_grad<T: Float>(
+    dx: &mut [T],
+    store: GradStore,
+    dy: &[T],
+    x: &[T],
+    (saved_mean, saved_invstd): (&[T], &[T]),
+    gamma: &[T],
+    (sum_dy, sum_dy_xhat): (T, T),
+    count: usize,
+    gate: Option<(Activation, &[T], &[T])>,
+    p: &BatchNormParams,
+    (n, c): (usize, usize),
+) {
+    let m = T::from_usize(count);
+    let k = gamma[c] * saved_invstd[c] / m;
+    let (mean, invstd) = (saved_mean[c], saved_invstd[c]);
+    let grad = move |d: T, v: T| {
+        let xhat = (v - mean) * invstd;
+        k * (m * d - sum_dy - xhat * sum_dy_xhat)
+    };
+    let (dy, x) = (p.plane(dy, n, c), p.plane(x, n, c));
+    match (gate.map(|(act, g, b)| Gate::new(act, c, saved_mean, saved_invstd, g, b)), store) {
+        (None, GradStore::Add) => crate::activation::accumulate_chunk(dx, dy, x, &grad),
+        (None, GradStore::Write) => crate::activation::write_chunk(dx, dy, x, &grad),
+        (Some(g), GradStore::Add) => {
+            crate::activation::accumulate_chunk(dx, dy, x, &move |d, v| grad(g.apply(d, v), v))
+        }
+        (Some(g), GradStore::Write) => crate::activation::write_chunk(dx, dy, x, &move |d, v| grad(g.apply(d, v), v)),
+    }
 }
 
 #[cfg(test)]
@@ -607,6 +663,48 @@ mod tests {
             for cap in [Level::Baseline, Level::Avx2, Level::Avx512] {
                 let (separate, fused) = one.install(|| with_level_cap(cap, || (run(false), run(true))));
                 prop_assert!(separate == fused, "{:?} at {:?}: the fused pair's bits differ", act, cap);
+            }
+        }
+    }
+
+    proptest! {
+        /// The training forward's and backward's one visit per channel (its statistics and
+        /// then its y; its sums and then its dx) give the bits of the whole passes `parts`
+        /// makes (synchronized batch norm's path).
+        #[test]
+        fn one_visit_per_channel_is_bitwise_the_whole_passes(batch in 1usize..4, channels in 1usize..6, spatial in 1usize..70, add: bool, seed: u64) {
+            let p = BatchNormParams::new(batch, channels, spatial);
+            let x: Vec<f32> = random_vec(seed, p.len()).iter().map(|v| 4.0 * v + 0.5).collect();
+            let dy = random_vec(seed ^ 1, p.len());
+            let gamma = random_vec(seed ^ 2, channels);
+            let mean = random_vec(seed ^ 3, channels);
+            let invstd: Vec<f32> = random_vec(seed ^ 4, channels).iter().map(|v| 1.5 + v).collect();
+            let dx0 = if add { random_vec(seed ^ 5, p.len()) } else { vec![f32::NAN; p.len()] };
+            let store = if add { GradStore::Add } else { GradStore::Write };
+            let (mut dx, mut dg, mut db) = (dx0.clone(), vec![0.25f32; channels], vec![0.5f32; channels]);
+            batchnorm2d_train_backward(Some(&mut dx), store, Some(&mut dg), Some(&mut db), &dy, &x, &mean, &invstd, &gamma, &gamma, Activation::Identity, &p);
+            let sums = parts::grad_sums(&dy, &x, &mean, &invstd, &p);
+            let (mut dx2, mut dg2, mut db2) = (dx0, vec![0.25f32; channels], vec![0.5f32; channels]);
+            parts::accumulate_affine(Some(&mut dg2), Some(&mut db2), &sums);
+            parts::input_grad(&mut dx2, store, &dy, &x, &mean, &invstd, &gamma, &sums, p.count(), &p);
+            let bits = |v: &[f32]| v.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
+            prop_assert_eq!(bits(&[dx, dg, db].concat()), bits(&[dx2, dg2, db2].concat()));
+            if p.count() > 1 {
+                let forward = |whole_passes: bool| {
+                    let (mut sm, mut si, mut rm, mut rv) = (vec![0.0; channels], vec![0.0; channels], vec![0.1; channels], vec![1.5; channels]);
+                    let mut y = vec![0.0f32; p.len()];
+                    if whole_passes {
+                        let m = p.count() as f32;
+                        let mean: Vec<f32> = parts::channel_sums(&x, &p).iter().map(|s| s / m).collect();
+                        let var: Vec<f32> = parts::channel_sq_dev(&x, &mean, &p).iter().map(|s| s / m).collect();
+                        let stats = parts::BatchStats { mean: &mean, var: &var, count: p.count() };
+                        parts::train_apply(&mut y, &mut sm, &mut si, &mut rm, &mut rv, &x, &gamma, &invstd, &stats, &p);
+                    } else {
+                        batchnorm2d_train_forward(&mut y, &mut sm, &mut si, &mut rm, &mut rv, &x, &gamma, &invstd, Activation::Identity, &p);
+                    }
+                    bits(&[y, sm, si, rm, rv].concat())
+                };
+                prop_assert_eq!(forward(false), forward(true));
             }
         }
     }
