@@ -94,8 +94,8 @@ impl Laplacian {
                     v[ch] -= wt * x[j * C + ch];
                 }
             }
+            yk.copy_from_slice(&v);
             for ch in 0..C {
-                yk[ch] = v[ch];
                 dot[ch] += xk[ch] * v[ch];
             }
         }
