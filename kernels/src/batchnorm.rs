@@ -43,6 +43,15 @@ impl BatchNormParams {
     fn plane<'a, T>(&self, x: &'a [T], n: usize, c: usize) -> &'a [T] {
         &x[(n * self.channels + c) * self.spatial..][..self.spatial]
     }
+    /// The planes of `x` ([N, C, H, W]) by channel: entry c holds channel c's N planes,
+    /// in sample order.
+    fn planes_by_channel<'a, T>(&self, x: &'a mut [T]) -> Vec<Vec<&'a mut [T]>> {
+        let mut planes: Vec<Vec<&mut [T]>> = (0..self.channels).map(|_| Vec::with_capacity(self.batch)).collect();
+        for (plane, chunk) in x.chunks_mut(self.spatial.max(1)).enumerate() {
+            planes[plane % self.channels].push(chunk);
+        }
+        planes
+    }
 }
 
 /// Training forward. Writes y and the saved statistics, and updates the running ones.
@@ -70,10 +79,7 @@ pub fn batchnorm2d_train_forward<T: Float>(
     let (eps, mom, unbias) = (T::from_f64(p.eps), T::from_f64(p.momentum), m / (m - T::ONE));
     // One channel at a time: its statistics, then its y, while its N planes of x are in
     // cache (the three passes of `parts`, with their bits, in one visit).
-    let mut planes: Vec<Vec<&mut [T]>> = (0..p.channels).map(|_| Vec::with_capacity(p.batch)).collect();
-    for (plane, chunk) in y.chunks_mut(p.spatial).enumerate() {
-        planes[plane % p.channels].push(chunk);
-    }
+    let planes = p.planes_by_channel(y);
     let saved = saved_mean.par_iter_mut().zip(saved_invstd.par_iter_mut());
     let running = running_mean.par_iter_mut().zip(running_var.par_iter_mut());
     planes.into_par_iter().zip(saved.zip(running)).enumerate().for_each(|(c, (ys, ((sm, si), (rm, rv))))| {
@@ -119,10 +125,7 @@ pub fn batchnorm2d_train_backward<T: Float>(
     // One channel at a time, its sums and then its dx, so that the second pass reads
     // the channel's x and dy from cache (N planes of each: 250 KB at 56×56, batch 10),
     // not from memory. The same sums and the same dx as the two passes of `parts`.
-    let mut planes: Vec<Vec<&mut [T]>> = (0..p.channels).map(|_| Vec::with_capacity(p.batch)).collect();
-    for (plane, chunk) in dx.chunks_mut(p.spatial.max(1)).enumerate() {
-        planes[plane % p.channels].push(chunk);
-    }
+    let planes = p.planes_by_channel(dx);
     let sums: Vec<(T, T)> = planes
         .into_par_iter()
         .enumerate()
