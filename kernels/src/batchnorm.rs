@@ -85,9 +85,7 @@ pub fn batchnorm2d_train_forward<T: Float>(
     planes.into_par_iter().zip(saved.zip(running)).enumerate().for_each(|(c, (ys, ((sm, si), (rm, rv))))| {
         let mean = (0..p.batch).fold(T::ZERO, |s, n| s + simd::sum(p.plane(x, n, c))) / m;
         let var = (0..p.batch).fold(T::ZERO, |s, n| s + simd::sum_sq_dev(p.plane(x, n, c), mean)) / m;
-        (*sm, *si) = (mean, T::ONE / (var + eps).sqrt());
-        *rm = (T::ONE - mom) * *rm + mom * mean;
-        *rv = (T::ONE - mom) * *rv + mom * var * unbias;
+        keep_stats((mean, var), (sm, si), (rm, rv), (eps, mom, unbias));
         let (scale, shift) = scale_shift(mean, *si, gamma[c], beta[c]);
         for (n, y) in ys.into_iter().enumerate() {
             scale_shift_act_into(y, p.plane(x, n, c), scale, shift, act);
@@ -404,12 +402,24 @@ fn train_apply_act<T: Float>(
     let unbias = m / (m - T::ONE);
     for c in 0..p.channels {
         let (mean, var) = (stats.mean[c], stats.var[c]);
-        saved_mean[c] = mean;
-        saved_invstd[c] = T::ONE / (var + eps).sqrt();
-        running_mean[c] = (T::ONE - mom) * running_mean[c] + mom * mean;
-        running_var[c] = (T::ONE - mom) * running_var[c] + mom * var * unbias;
+        let (sm, si) = (&mut saved_mean[c], &mut saved_invstd[c]);
+        keep_stats((mean, var), (sm, si), (&mut running_mean[c], &mut running_var[c]), (eps, mom, unbias));
     }
     normalize(y, x, saved_mean, saved_invstd, (gamma, beta), act, p);
+}
+
+/// A channel's batch statistics kept: the saved mean and 1 / √(var + eps), and the
+/// running ones moved by `mom` (the variance unbiased by `unbias`).
+#[inline(always)]
+fn keep_stats<T: Float>(
+    (mean, var): (T, T),
+    (saved_mean, saved_invstd): (&mut T, &mut T),
+    (running_mean, running_var): (&mut T, &mut T),
+    (eps, mom, unbias): (T, T, T),
+) {
+    (*saved_mean, *saved_invstd) = (mean, T::ONE / (var + eps).sqrt());
+    *running_mean = (T::ONE - mom) * *running_mean + mom * mean;
+    *running_var = (T::ONE - mom) * *running_var + mom * var * unbias;
 }
 
 /// 1 / √(running_var + eps), per channel.
