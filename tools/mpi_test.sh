@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Data-parallel training under MPI, end to end (docs/scaling.md). Installs MPICH if it is
-# missing, builds ria with `--features mpi` (its binary copied to target/mpi/ria),
-# and checks:
-#   1. `mpirun -n 2 ria train` trains the weights `ria train --simulate-ranks 2` trains, bit for bit;
+# missing, builds the MPI binary (`cargo build --release -p ria-mpi`: mpi/, which reuses
+# the compiled ria library), and checks:
+#   1. `mpirun -n 2 ria-mpi train` trains the weights `ria train --simulate-ranks 2` trains, bit for bit;
 #   2. a second job on a running job's folder is refused by its lock; a rank killed with
 #      SIGKILL stops the job with a message naming it, and `--resume`
 #      then ends with the uninterrupted run's weights, bit for bit;
@@ -28,15 +28,12 @@ if (( need )); then
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mpich libmpich-dev libclang-dev >/dev/null
 fi
 (( install_only )) && exit 0
-# In the default target directory, so that the dependencies the test build compiled are
-# reused (a target directory of its own compiled them all again: 5–6 of CI's 15 minutes);
-# the MPI binary is copied aside before the plain one is linked again.
-echo "building ria with --features mpi (copied to target/mpi/ria)"
-cargo build --release --quiet --features mpi
-mkdir -p target/mpi
-cp target/release/ria target/mpi/ria
+# In the default target directory, so that the ria library and the dependencies the
+# test build compiled are reused: only the MPI crates and mpi/ compile.
+echo "building ria-mpi (cargo build --release -p ria-mpi)"
+cargo build --release --quiet -p ria-mpi
 cargo build --release --quiet
-mpi_ria=$PWD/target/mpi/ria
+mpi_ria=$PWD/target/release/ria-mpi
 plain_ria=$PWD/target/release/ria
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT

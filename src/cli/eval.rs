@@ -66,13 +66,13 @@ pub fn evaluate_model(
 }
 
 /// Under mpirun the batches are shared out over the processes, and rank 0 prints and
-/// writes the report (the figures one process would give).
-pub fn run(args: &EvalArgs) -> Result<()> {
+/// writes the report (the figures one process would give); `mpi` starts the rank.
+pub fn run(args: &EvalArgs, mpi: Option<super::MpiStart>) -> Result<()> {
     super::refuse_existing(args.json.as_deref(), args.force)?;
-    let report = match super::mpi_processes()? {
+    let report = match super::mpi_processes(mpi)? {
         None => evaluate_checkpoint(args, &crate::dist::Single)?,
         Some(_) => {
-            let dist = super::mpi_collective()?;
+            let dist = super::mpi_collective(mpi)?;
             let report = match evaluate_checkpoint(args, &*dist) {
                 Ok(r) => r,
                 Err(e) => {

@@ -1,9 +1,10 @@
 //! The commands behind the `ria` binary, one file each: its flags (a clap `Args`
 //! struct), the typed configuration they make, and its `run`. Commands call library
-//! functions with typed values, never one another; src/main.rs only dispatches.
+//! functions with typed values, never one another; command.rs only dispatches.
 
 pub mod audit;
 pub mod baselines;
+pub mod command;
 pub mod compare;
 pub mod demo;
 pub mod eval;
@@ -148,31 +149,33 @@ impl CheckpointOnSplit {
     }
 }
 
+/// Starts this process as its MPI job's rank: what the `ria-mpi` binary (mpi/, the
+/// MPI library's backend) gives the command line; `ria` itself has none.
+pub type MpiStart = fn() -> Result<std::sync::Arc<dyn crate::dist::Collective>>;
+
+/// How a ria without MPI says so, and how to get one with it.
+const WITHOUT_MPI: &str = "this ria was built without MPI: build target/release/ria-mpi with \
+     `cargo build --release -p ria-mpi` and start that (README, \"Many machines\")";
+
 /// The process count when this process was started by mpirun (MPICH's and Open MPI's
-/// launchers set these variables), if more than one; an error when this ria was built
-/// without MPI.
-pub fn mpi_processes() -> Result<Option<usize>> {
+/// launchers set these variables), if more than one; an error when this binary has no
+/// MPI backend (`mpi`).
+pub fn mpi_processes(mpi: Option<MpiStart>) -> Result<Option<usize>> {
     let size = ["PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE"]
         .iter()
         .find_map(|v| std::env::var(v).ok())
         .and_then(|v| v.trim().parse::<usize>().ok())
         .filter(|&n| n > 1);
-    if let (Some(n), false) = (size, cfg!(feature = "mpi")) {
-        return Err(Error::new(format!(
-            "started by mpirun with {n} processes, but this ria was built without MPI: build it with \
-             `cargo build --release --features mpi` (README, \"Many machines\")"
-        )));
+    if let (Some(n), None) = (size, mpi) {
+        return Err(Error::new(format!("started by mpirun with {n} processes, but {WITHOUT_MPI}")));
     }
     Ok(size)
 }
 
-/// This process's MPI rank (the `mpi` feature).
-#[cfg(feature = "mpi")]
-pub fn mpi_collective() -> Result<std::sync::Arc<dyn crate::dist::Collective>> {
-    Ok(crate::dist::mpi::Mpi::init()?)
-}
-
-#[cfg(not(feature = "mpi"))]
-pub fn mpi_collective() -> Result<std::sync::Arc<dyn crate::dist::Collective>> {
-    Err(Error::new("this ria was built without MPI: build it with `cargo build --release --features mpi`"))
+/// This process's MPI rank, from the binary's backend.
+pub fn mpi_collective(mpi: Option<MpiStart>) -> Result<std::sync::Arc<dyn crate::dist::Collective>> {
+    match mpi {
+        Some(start) => start(),
+        None => Err(Error::new(WITHOUT_MPI)),
+    }
 }

@@ -141,8 +141,9 @@ pub fn stop_flag() -> Arc<AtomicBool> {
 }
 
 /// Trains with the flags' settings, or continues the run `--resume` names (its own
-/// settings, `--epochs` raising its epoch count when given).
-pub fn run(args: &TrainArgs) -> Result<()> {
+/// settings, `--epochs` raising its epoch count when given); under mpirun as this
+/// process's rank, which `mpi` starts.
+pub fn run(args: &TrainArgs, mpi: Option<super::MpiStart>) -> Result<()> {
     let stop = stop_flag();
     let (cfg, resuming) = match &args.resume {
         Some(dir) => (args.resumed(dir)?, true),
@@ -152,7 +153,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if !resuming && out == TrainConfig::default().out && !args.given.iter().any(|g| g == "out") {
         eprintln!("run folder: {} (the default; --out DIR names another)", out.display());
     }
-    let outcome = match (args.simulate_ranks, super::mpi_processes()?) {
+    let outcome = match (args.simulate_ranks, super::mpi_processes(mpi)?) {
         (Some(_), Some(n)) => {
             return Err(Error::new(format!("--simulate-ranks under mpirun ({n} processes): use one or the other")))
         }
@@ -162,7 +163,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             train_on(cfg.clone(), resuming, &stop, log, dist)
         }))?,
         (_, None) => train(cfg, resuming, &stop, &mut std::io::stderr())?,
-        (None, Some(_)) => train_mpi(cfg, resuming, &stop)?,
+        (None, Some(_)) => train_mpi(cfg, resuming, &stop, mpi)?,
     };
     match outcome {
         Outcome::Finished => {
@@ -187,8 +188,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
 /// Trains as this process's MPI rank; rank 0 logs. An error on one rank aborts the job
 /// with its message (the others may be waiting in a collective): at once on rank 0,
 /// after 3 s on the others, so that a refused run's rank 0 has undone its folder first.
-fn train_mpi(cfg: TrainConfig, resuming: bool, stop: &AtomicBool) -> Result<Outcome> {
-    let dist = super::mpi_collective()?;
+fn train_mpi(cfg: TrainConfig, resuming: bool, stop: &AtomicBool, mpi: Option<super::MpiStart>) -> Result<Outcome> {
+    let dist = super::mpi_collective(mpi)?;
     let (mut quiet, mut loud) = (std::io::sink(), std::io::stderr());
     let log: &mut dyn Write = if dist.rank() == 0 { &mut loud } else { &mut quiet };
     let out = train_on(cfg, resuming, stop, log, dist.clone());

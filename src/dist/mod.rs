@@ -16,14 +16,11 @@
 //! bits.
 //!
 //! Backends: `Single` (one process, every operation the identity), `threads::Threads`
-//! (N simulated ranks on threads of one process: the test suite's), and `mpi::Mpi`
-//! (behind the cargo feature `mpi`).
+//! (N simulated ranks on threads of one process: the test suite's), and the MPI
+//! library's (mpi/, a crate of its own: the `ria-mpi` binary).
 
 pub mod batchnorm;
 pub mod threads;
-
-#[cfg(feature = "mpi")]
-pub mod mpi;
 
 use crate::error::{Error, Result};
 use crate::params::{EntryKind, ParamStore};

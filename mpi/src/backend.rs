@@ -1,5 +1,5 @@
-//! The MPI backend (cargo feature `mpi`): rsmpi over the system's MPI library (MPICH
-//! from Debian in tools/mpi_test.sh). One process per rank, started by `mpirun`.
+//! The MPI backend: rsmpi over the system's MPI library (MPICH from Debian in
+//! tools/mpi_test.sh). One process per rank, started by `mpirun`.
 //!
 //! The all-reduce is not MPI_Allreduce, whose order of summation is the library's
 //! choice: the buffer is cut into N chunks, chunk j goes to rank j from every rank
@@ -15,12 +15,12 @@
 //! MPI errors are fatal (the library's default handler ends the job), so the operations
 //! here return Ok or do not return.
 
-use super::Collective;
-use crate::error::{Error, Result};
 use mpi::datatype::{Partition, PartitionMut};
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
 use mpi::Count;
+use ria::dist::Collective;
+use ria::error::{Error, Result};
 use std::sync::{Arc, Mutex};
 
 /// Up to this many bytes gathered from all ranks, a buffer is summed from an

@@ -1,10 +1,14 @@
 //! The all-reduce of data-parallel training (src/dist/), timed on the buffers a step
 //! reduces: MobileNetV2's and ResNet50's gradients as ria's model has them. Under
-//! `mpirun -n N` (built with `--features mpi`) the MPI backend; otherwise N = 2
-//! simulated ranks (threads). Prints `backend<TAB>MB<TAB>median ms` from rank 0.
+//! `mpirun -n N` the MPI backend (the `ria-mpi` binary's, mpi/src/backend.rs);
+//! otherwise N = 2 simulated ranks (threads). Prints `backend<TAB>MB<TAB>median ms`
+//! from rank 0.
 //!
-//! cargo bench --bench collective
-//! mpirun -n 2 target/mpi/release/deps/collective-HASH      (after cargo bench --no-run --features mpi --target-dir target/mpi)
+//! cargo bench -p ria-mpi --bench collective
+//! mpirun -n 2 target/release/deps/collective-HASH      (after cargo bench -p ria-mpi --no-run)
+
+#[path = "../src/backend.rs"]
+mod backend;
 
 use ria::dist::Collective;
 use ria::models::RiaModel;
@@ -60,9 +64,9 @@ fn main() {
     if std::env::args().any(|a| a == "--list") {
         return;
     }
-    #[cfg(feature = "mpi")]
-    if ria::cli::mpi_processes().ok().flatten().is_some() {
-        cases(ria::cli::mpi_collective().expect("MPI")).expect("the cases");
+    let start: ria::cli::MpiStart = || Ok(backend::Mpi::init()?);
+    if ria::cli::mpi_processes(Some(start)).ok().flatten().is_some() {
+        cases(ria::cli::mpi_collective(Some(start)).expect("MPI")).expect("the cases");
         return;
     }
     for r in ria::dist::threads::run(2, cases) {
