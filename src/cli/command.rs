@@ -1,6 +1,6 @@
 //! The `ria` command line: the commands and their dispatch, for the two binaries that
 //! run it (src/main.rs, and mpi/'s `ria-mpi`, which adds the MPI backend). Each
-//! command's flags, configuration and `run` live in src/cli/<command>.rs.
+//! command's flags, configuration and `run` live in `src/cli/<command>.rs`.
 
 use super::MpiStart;
 use clap::{Parser, Subcommand};

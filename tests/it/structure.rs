@@ -199,3 +199,18 @@ fn the_python_bindings_build_against_the_engines_own_versions() {
         "the engine's lockfile does not pin the bindings' crates"
     );
 }
+
+/// The MPI binary is a crate of its own (mpi/), a member of the workspace but not a
+/// default one (`cargo build` and `cargo test` never need an MPI library), and the ria
+/// package has no feature that would compile its library a second time for it.
+#[test]
+fn the_mpi_binary_is_a_member_of_its_own_and_ria_has_no_mpi_feature() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let manifest = std::fs::read_to_string(root.join("Cargo.toml")).unwrap();
+    let line = |key: &str| manifest.lines().find(|l| l.starts_with(key)).unwrap_or_default().to_string();
+    assert!(line("members").contains("\"mpi\""), "mpi/ is not a workspace member: {}", line("members"));
+    assert!(!line("default-members").contains("mpi"), "mpi/ is a default member: {}", line("default-members"));
+    assert!(!manifest.contains("[features]"), "the ria package has features: an MPI one would compile ria twice");
+    let mpi = std::fs::read_to_string(root.join("mpi/Cargo.toml")).unwrap();
+    assert!(mpi.contains("name = \"ria-mpi\"") && mpi.contains("mpi = "), "mpi/Cargo.toml: {mpi}");
+}
