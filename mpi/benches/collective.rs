@@ -7,9 +7,6 @@
 //! cargo bench -p ria-mpi --bench collective
 //! mpirun -n 2 target/release/deps/collective-HASH      (after cargo bench -p ria-mpi --no-run)
 
-#[path = "../src/backend.rs"]
-mod backend;
-
 use ria::dist::Collective;
 use ria::models::RiaModel;
 use ria::params::ParamStore;
@@ -64,9 +61,8 @@ fn main() {
     if std::env::args().any(|a| a == "--list") {
         return;
     }
-    let start: ria::cli::MpiStart = || Ok(backend::Mpi::init()?);
-    if ria::cli::mpi_processes(Some(start)).ok().flatten().is_some() {
-        cases(ria::cli::mpi_collective(Some(start)).expect("MPI")).expect("the cases");
+    if ria::cli::mpi_processes(Some(ria_mpi::start)).ok().flatten().is_some() {
+        cases(ria_mpi::start().expect("MPI")).expect("the cases");
         return;
     }
     for r in ria::dist::threads::run(2, cases) {

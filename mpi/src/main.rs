@@ -2,8 +2,6 @@
 //! `mpirun -n N ria-mpi train …` and `mpirun -n N ria-mpi eval …` (docs/scaling.md).
 //! Every other command runs as in `ria`; started without mpirun, so do these.
 
-mod backend;
-
 fn main() -> std::process::ExitCode {
-    ria::cli::command::main(Some(|| Ok(backend::Mpi::init()?)))
+    ria::cli::command::main(Some(ria_mpi::start))
 }
