@@ -43,6 +43,14 @@ pub mod weights;
 
 pub use ria_kernels::{Float, Par};
 
+// The integration tests (tests/it/main.rs says why they live in this crate's test
+// harness), by the paths a user's crate would name.
+#[cfg(test)]
+extern crate self as ria;
+#[cfg(test)]
+#[path = "../tests/it/main.rs"]
+mod integration;
+
 /// Runs `f` on a thread of rayon's global pool. Every kernel's parallel loop then
 /// starts from inside the pool, where rayon splits work by stealing; called from
 /// outside, each loop is handed to the pool and the caller sleeps until it is done,

@@ -8,7 +8,10 @@
 #   1. every mutant against the library's unit tests: a mutant costs one rebuild of the
 #      library's test binary and a two-second test run;
 #   2. the mutants that survived, against the integration tests named for the area below
-#      (--iterate skips the mutants pass 1 caught).
+#      (--iterate skips the mutants pass 1 caught). tests/it is compiled into the
+#      library's test binary (tests/it/main.rs), so pass 1 skips its modules (`integration::`)
+#      and pass 2 runs them with `--tests`, which also builds the mutated `ria` binary
+#      they run (`--lib` alone would leave the old one, which common.rs refuses).
 # Results: target/mutants-out/AREA/mutants.out/ (missed.txt lists the survivors;
 # previously_caught.txt and caught.txt the killed). A summary is printed at the end.
 set -euo pipefail
@@ -49,9 +52,9 @@ for area in "${areas[@]}"; do
     *) echo "unknown area $area (reasons, state, eval, audit)" >&2; exit 2 ;;
   esac
   start=$(date +%s)
-  mutants "${files[@]}" -o "$out/$area" --cargo-arg=--lib
+  mutants "${files[@]}" -o "$out/$area" --cargo-arg=--lib -- -- --skip integration::
   if [[ -s $out/$area/mutants.out/missed.txt ]]; then
-    mutants "${files[@]}" -o "$out/$area" --iterate --cargo-arg=--test=it -- -- "${it[@]}"
+    mutants "${files[@]}" -o "$out/$area" --iterate --cargo-arg=--tests -- -- "${it[@]/#/integration::}"
   fi
   echo "$area: $(( ($(date +%s) - start) / 60 )) min" >> "$out/times.txt"
 done

@@ -44,7 +44,9 @@ if [[ " $stages " == *" wheel "* ]]; then
   # the engine's compiled crates, ria and ria-kernels included, are reused and only PyO3,
   # numpy and the bindings compile (as a workspace of its own, ria and ria-kernels
   # compiled again: their package path is part of each build's hash).
-  CARGO_TARGET_DIR="$PWD/target" "$env_dir/bin/pip" install -q ./bindings/python
+  # Without build isolation: the environment's maturin builds it, instead of one pip
+  # downloads into a build environment of its own each time.
+  CARGO_TARGET_DIR="$PWD/target" "$env_dir/bin/pip" install -q --no-build-isolation ./bindings/python
 fi
 if [[ " $stages " == *" test "* ]]; then
   (( captum )) && export RIA_CAPTUM=1

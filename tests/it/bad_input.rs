@@ -1,7 +1,7 @@
 //! Input ria did not write gets an error that says what is wrong, never a panic: broken
 //! checkpoints, broken images, arbitrary bytes to every loader, a loss that diverges.
 
-use crate::common;
+use super::common;
 
 use proptest::prelude::*;
 use ria::data::bddoia::{load_split, LoadOptions as DataOptions, MissingImages};

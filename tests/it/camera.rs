@@ -15,7 +15,7 @@
 //! is weights/demo-reference.safetensors; the permuted-label model of seed 2022
 //! (weights/demo-permuted.safetensors) is trained here too.
 
-use crate::sweep::{at, min, phrases, spread, trained};
+use super::sweep::{at, min, phrases, spread, trained};
 use ria::audit::{audit, AuditConfig, AuditInputs};
 use ria::data::bddoia::{load_named_split, MissingImages, SplitMode};
 use ria::data::synthetic::{generate_into, load_scenes, GenerateConfig, Preset, Shift};

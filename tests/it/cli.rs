@@ -1,6 +1,6 @@
 //! The `ria` binary as a user runs it.
 
-use crate::common;
+use super::common;
 
 use common::{fresh_dir, ria, s};
 

@@ -4,15 +4,59 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::sync::OnceLock;
 
 /// The small model the command-line tests train: MobileNetV2 ×0.25 with one block per
 /// stage on 64×96 frames, d = 12, d_e = 8.
 pub const TINY_MODEL: [&str; 12] =
     ["--arch", "mobilenet_v2", "--width", "0.25", "--depth", "1", "--size", "64x96", "--hidden", "12", "--embed", "8"];
 
-/// The `ria` binary this test build made.
+/// The `ria` binary of this build: `ria` in the folder above this test binary's
+/// (target/<profile>/ beside target/<profile>/deps/). Cargo builds it for a `cargo test`
+/// that selects an integration test (tests/bin.rs), not for `cargo test --lib`; a binary
+/// older than a source file of the engine is refused, so that no test runs code other
+/// than the code it was built with.
+pub fn binary() -> &'static Path {
+    static BINARY: OnceLock<PathBuf> = OnceLock::new();
+    BINARY.get_or_init(|| {
+        let exe = std::env::current_exe().expect("the test binary's path");
+        let bin = exe.parent().and_then(Path::parent).expect("target/<profile>/deps").join("ria");
+        let built = std::fs::metadata(&bin).and_then(|m| m.modified()).unwrap_or_else(|e| {
+            panic!("{}: {e}; `cargo test --release` builds it (`--lib` alone does not)", bin.display())
+        });
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut sources = vec![root.join("Cargo.toml"), root.join("Cargo.lock"), root.join("build.rs")];
+        for dir in ["src", "kernels/src"] {
+            rust_files(&root.join(dir), &mut sources);
+        }
+        for source in sources {
+            let changed = std::fs::metadata(&source).and_then(|m| m.modified()).expect("a source file's time");
+            assert!(
+                changed <= built,
+                "{} is older than {}: run `cargo test --release` (without --lib), which builds it again",
+                bin.display(),
+                source.display()
+            );
+        }
+        bin
+    })
+}
+
+/// Every `.rs` file under `dir`, into `out`.
+fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).expect("a source folder") {
+        let path = entry.expect("a source folder's entry").path();
+        if path.is_dir() {
+            rust_files(&path, out);
+        } else if path.extension().is_some_and(|e| e == "rs") {
+            out.push(path);
+        }
+    }
+}
+
+/// A command running [`binary`].
 pub fn command() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_ria"))
+    Command::new(binary())
 }
 
 /// Runs `ria` with `args`: (succeeded, stdout, stderr).

@@ -176,12 +176,12 @@ fn generated_scenes_are_read_back_by_the_bdd_oia_loader_with_their_labels() {
 fn the_bdd_oia_preset_is_read_back_with_its_confuse_frames_skipped() {
     use ria::data::synthetic::{preset_scene_for, Preset};
     let dir = temp("preset");
-    let (ok, out, err) = crate::common::ria(&[
+    let (ok, out, err) = super::common::ria(&[
         "generate",
         "--preset",
         "bdd-oia",
         "--out",
-        crate::common::s(&dir),
+        super::common::s(&dir),
         "--count",
         "120",
         "--size",
@@ -207,12 +207,12 @@ fn the_bdd_oia_preset_is_read_back_with_its_confuse_frames_skipped() {
     // Without --size, BDD-OIA's 720×1280.
     let big = temp("preset-big");
     assert!(
-        crate::common::ria(&[
+        super::common::ria(&[
             "generate",
             "--preset",
             "bdd-oia",
             "--out",
-            crate::common::s(&big),
+            super::common::s(&big),
             "--count",
             "3",
             "--force"

@@ -3,7 +3,7 @@
 //! refused by `train`, `eval` and `baselines` alike, naming the frames and the files; a
 //! label file with a UTF-8 byte-order mark is read.
 
-use crate::common::{fresh_dir, generate, ria, s, TINY_MODEL};
+use super::common::{fresh_dir, generate, ria, s, TINY_MODEL};
 use serde_json::Value;
 use std::path::Path;
 
@@ -49,7 +49,7 @@ fn bad_label_files_are_refused_by_every_command_naming_the_frames() {
     let clean = generate("checks-clean", 60, "64x96", 5);
     let fresh = |name: &str| {
         let d = fresh_dir(name);
-        crate::validity::copy_without_scenes(&clean, &d);
+        super::validity::copy_without_scenes(&clean, &d);
         std::fs::copy(clean.join("scenes.jsonl"), d.join("scenes.jsonl")).unwrap();
         d
     };

@@ -2,7 +2,7 @@
 //! global batches in the same order, so N ranks must give the single-process model up to
 //! the order of the sums, and the same N twice the same bits.
 
-use crate::common;
+use super::common;
 
 use common::{fresh_dir, generate, s};
 use ria::dist::{share, threads, Collective};

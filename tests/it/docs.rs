@@ -85,10 +85,10 @@ fn run_doc(doc: &str) -> usize {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let text = std::fs::read_to_string(root.join(doc)).unwrap();
     let examples = examples(&text);
-    let work = crate::common::fresh_dir(&format!("docs-{}", doc.replace('/', "-")));
+    let work = super::common::fresh_dir(&format!("docs-{}", doc.replace('/', "-")));
     let bin = work.join(".bin");
     std::fs::create_dir_all(&bin).unwrap();
-    std::os::unix::fs::symlink(env!("CARGO_BIN_EXE_ria"), bin.join("ria")).unwrap();
+    std::os::unix::fs::symlink(super::common::binary(), bin.join("ria")).unwrap();
     std::os::unix::fs::symlink(root.join("weights"), work.join("weights")).unwrap();
     let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap_or_default());
     let mut failures = Vec::new();

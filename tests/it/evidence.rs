@@ -3,7 +3,7 @@
 //! has nothing to judge, prints no NaN, no "0 % of the 0" and no failed check; two
 //! evaluations of one frame cannot be told apart.
 
-use crate::common::{fresh_dir as dir, ria, s};
+use super::common::{fresh_dir as dir, ria, s};
 
 #[test]
 fn a_model_that_writes_no_reason_is_not_judged_and_one_frame_tells_nothing() {

@@ -3,7 +3,7 @@
 //! same generator stay silent, and noise, flat pictures and a picture of something else
 //! (a plot) are called unlike the training frames, by library and by command.
 
-use crate::common;
+use super::common;
 
 use common::{fresh_dir as dir, ria, s};
 use ria::data::bddoia::{load_named_split, MissingImages, SplitMode};

@@ -4,7 +4,7 @@
 //! file or folder, leaves what was there intact, and the run resumes to the weights of
 //! one that never failed.
 
-use crate::common;
+use super::common;
 
 use common::{command as ria, fresh_dir as dir, s};
 use std::os::unix::process::CommandExt;

@@ -9,7 +9,7 @@
 //! products are not capped by `RIA_SIMD`; docs/performance.md says what is known of
 //! their bits across CPUs.
 
-use crate::common::{fresh_dir, generate, s};
+use super::common::{fresh_dir, generate, s};
 use std::path::Path;
 use std::sync::OnceLock;
 
@@ -34,7 +34,7 @@ fn digest(model: &Path) -> u64 {
 /// widest); the digest of its final weights.
 fn train(case: &str, level: Option<&str>, flags: &[&str]) -> u64 {
     let out = fresh_dir(&format!("golden-{case}-{}", level.unwrap_or("native")));
-    let mut cmd = crate::common::command();
+    let mut cmd = super::common::command();
     cmd.args(["train", "--data", s(data()), "--out", s(&out), "--seed", "5", "--epochs", "2", "--batch-size", "6"]);
     cmd.args(["--max-train", "24", "--max-val", "6", "--size", "64x96", "--hidden", "16", "--embed", "8"]);
     cmd.args(flags).env("RIA_THREADS", "2");

@@ -4,9 +4,9 @@
 //! passes at every seed, loses no coordinate to a kink, and a 1 % fault planted in any
 //! tensor it judges fails it. About eight minutes on two cores, so ignored by default:
 //!
-//!     cargo test --release --test it gradcheck_model -- --ignored --nocapture
+//!     cargo test --release -- --ignored gradcheck_model --nocapture
 
-use crate::common::generate;
+use super::common::generate;
 use ria::data::bddoia::{load_split, LoadOptions, MissingImages};
 use ria::models::RiaModel;
 use ria::params::ParamStore;
@@ -30,7 +30,7 @@ fn row(model: &str, seed: u64, check: &ModelCheck) -> String {
 }
 
 #[test]
-#[ignore = "about eight minutes: cargo test --release --test it gradcheck_model -- --ignored"]
+#[ignore = "about eight minutes: cargo test --release -- --ignored gradcheck_model"]
 fn gradcheck_passes_and_catches_every_judged_fault_at_ten_seeds() {
     let (shipped, shipped_store) = RiaModel::load_as::<f64>(std::path::Path::new(SHIPPED)).unwrap();
     let vocab = shipped.vocabulary().unwrap();

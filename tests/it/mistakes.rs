@@ -3,7 +3,7 @@
 //! checkpoint of the other architecture, an environment variable that is no number,
 //! data without masks.
 
-use crate::common;
+use super::common;
 
 use common::{fresh_dir as dir, ria, s};
 use std::path::{Path, PathBuf};

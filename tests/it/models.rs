@@ -30,7 +30,7 @@ fn fused_inference_gives_the_bits_of_the_separate_ops() {
     use ria::models::seeded::apply_seeded_weights;
     use ria::nn::init::uniform;
     use ria::tape::Tape;
-    for cfg in crate::common::small_encoder_configs() {
+    for cfg in super::common::small_encoder_configs() {
         let mut store = ParamStore::<f32>::new();
         let encoder = ria::models::Encoder::new(&mut store, "encoder", cfg, &mut Rng::new(0));
         apply_seeded_weights(&mut store);
@@ -131,7 +131,7 @@ fn fused_training_batchnorm_gives_the_bits_of_the_separate_ops() {
     use ria::models::Encoder;
     use ria::nn::init::uniform;
     use ria::tape::Tape;
-    for cfg in crate::common::small_encoder_configs() {
+    for cfg in super::common::small_encoder_configs() {
         let mut store = ParamStore::<f32>::new();
         let encoder = Encoder::new(&mut store, "encoder", cfg, &mut Rng::new(0));
         let images = uniform::<f32>([2, 3, 64, 96], -2.0, 2.0, &mut Rng::new(7));
@@ -145,7 +145,7 @@ fn fused_training_batchnorm_gives_the_bits_of_the_separate_ops() {
             let y = encoder.features(&mut tape, x, true);
             let fused = tape.nodes().iter().filter(|n| n.op.name().contains("+relu")).count();
             let mut bits: Vec<u32> = tape.value(y).data.iter().map(|v| v.to_bits()).collect();
-            let loss = crate::common::weighted_mean(&mut tape, y);
+            let loss = super::common::weighted_mean(&mut tape, y);
             tape.backward(loss);
             drop(tape);
             bits.extend(
@@ -202,7 +202,7 @@ fn ops_in_mode(cfg: ria::models::EncoderConfig, mode: ria::tape::Mode) -> Vec<(&
 fn each_mode_runs_the_fused_ops_it_serves() {
     use ria::tape::Mode;
     let mut listing = String::new();
-    for cfg in crate::common::small_encoder_configs() {
+    for cfg in super::common::small_encoder_configs() {
         for mode in Mode::ALL {
             let ops: Vec<String> = ops_in_mode(cfg, mode).iter().map(|(name, n)| format!("{name} ×{n}")).collect();
             let arch = match cfg {
@@ -223,7 +223,7 @@ fn each_mode_runs_the_decoders_fused_ops() {
     use ria::models::decode::{greedy, DecodeConfig};
     use ria::models::{Attend, RiaModel};
     use ria::tape::{Mode, Tape};
-    let cfg = crate::common::six_reason_config(crate::common::small_encoder_configs()[1], 8, 4, true, (64, 96));
+    let cfg = super::common::six_reason_config(super::common::small_encoder_configs()[1], 8, 4, true, (64, 96));
     let mut listing = String::new();
     for mode in Mode::ALL {
         let mut store = ParamStore::<f32>::new();

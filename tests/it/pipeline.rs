@@ -1,7 +1,7 @@
 //! The whole pipeline from the command line, on a tiny synthetic set and a tiny model:
 //! generate, train (with resume), evaluate, explain; and the errors a user gets.
 
-use crate::common;
+use super::common;
 
 use common::{fresh_dir as dir, ria, s};
 use std::path::Path;

@@ -7,7 +7,7 @@
 //! with the bits of fresh tapes, and Winograd's scratch taken from such a pool (the
 //! small models above have too few channels for Winograd) changes no bit of a forward.
 
-use crate::common;
+use super::common;
 
 use common::{fresh_dir, generate};
 use ria::data::loader::load_images;

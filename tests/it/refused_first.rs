@@ -3,7 +3,7 @@
 //! before the evaluation or audit runs, a refused run leaving no folder behind (a bad
 //! reason mask, no arguments at all), and more threads than cores warned of.
 
-use crate::common::{command, fresh_dir, generate, ria, s, TINY_MODEL};
+use super::common::{command, fresh_dir, generate, ria, s, TINY_MODEL};
 
 const SHIPPED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/weights/demo.safetensors");
 

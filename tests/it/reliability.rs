@@ -2,7 +2,7 @@
 //! SIGINT) and resumed ends with the same weights, bit for bit, as one that ran through;
 //! and the thread count does not change them either.
 
-use crate::common;
+use super::common;
 
 use common::{command as ria, fresh_dir as dir, s};
 use std::path::{Path, PathBuf};

@@ -1,8 +1,8 @@
 //! The report shows every file: each image's figures are linked percent-encoded, so that
 //! names with `#`, `?`, `%`, a space or non-ASCII letters load in a browser.
 
-use crate::common::{fresh_dir, ria, s};
-use crate::pipeline::assert_references_stay_inside;
+use super::common::{fresh_dir, ria, s};
+use super::pipeline::assert_references_stay_inside;
 
 #[test]
 fn the_report_links_files_whatever_their_names() {

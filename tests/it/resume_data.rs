@@ -2,7 +2,7 @@
 //! gone or rewritten are refused by `--resume`, naming what changed and how to start
 //! afresh, with the run left as it was; on the data it began with, it resumes.
 
-use crate::common::{generate, ria, s, TINY_MODEL};
+use super::common::{generate, ria, s, TINY_MODEL};
 use std::path::Path;
 
 fn resume(run: &Path, epochs: usize) -> (bool, String) {

@@ -5,8 +5,8 @@
 //! rests on with their measured validity, never the masking alone, and reaches the
 //! verdict of the same frames audited with their scenes.
 
-use crate::common::{fresh_dir as dir, generate, ria, s};
-use crate::validity::copy_without_scenes;
+use super::common::{fresh_dir as dir, generate, ria, s};
+use super::validity::copy_without_scenes;
 use serde_json::Value;
 use std::path::Path;
 
@@ -50,7 +50,7 @@ fn a_resampled_frame_keeps_the_shipped_models_explanations_faithful() {
 /// and the tests without scenes still "partly": they cannot see where the attention lies
 /// against the causes, and the docs say so.
 #[test]
-#[ignore = "about three minutes on two cores: cargo test --release --test it without_scenes -- --ignored"]
+#[ignore = "about three minutes on two cores: cargo test --release -- --ignored without_scenes"]
 fn without_scenes_the_verdict_rests_on_the_tests_shown_valid_and_agrees_with_the_scenes() {
     let full = dir("shipped-bdd");
     let (ok, out, err) =

@@ -18,8 +18,8 @@
 //! RIA_CAMERA_SWEEP=/some/folder cargo test --release -- --ignored validity_sweep --nocapture
 //! ```
 
-use crate::camera::condition_data;
-use crate::sweep::at;
+use super::camera::condition_data;
+use super::sweep::at;
 use ria::audit::{audit, AuditConfig, AuditInputs, AuditReport};
 use ria::data::bddoia::{load_named_split, MissingImages, SplitMode};
 use ria::data::synthetic::{load_scenes, Preset};
