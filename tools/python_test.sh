@@ -33,7 +33,7 @@ if [[ " $stages " == *" env "* ]]; then
   fi
   [[ -x "$env_dir/bin/python" ]] || python3 -m venv "$env_dir"
   "$env_dir/bin/pip" install -q --upgrade pip
-  "$env_dir/bin/pip" install -q maturin numpy pytest pillow tqdm nbclient nbformat ipykernel matplotlib
+  "$env_dir/bin/pip" install -q maturin numpy pytest pytest-xdist pillow tqdm nbclient nbformat ipykernel matplotlib
   if (( captum )); then
     "$env_dir/bin/pip" install -q torch torchvision safetensors captum quantus
   fi
@@ -44,14 +44,18 @@ if [[ " $stages " == *" wheel "* ]]; then
   # the engine's compiled crates, ria and ria-kernels included, are reused and only PyO3,
   # numpy and the bindings compile (as a workspace of its own, ria and ria-kernels
   # compiled again: their package path is part of each build's hash).
-  # Without build isolation: the environment's maturin builds it, instead of one pip
-  # downloads into a build environment of its own each time.
-  CARGO_TARGET_DIR="$PWD/target" "$env_dir/bin/pip" install -q --no-build-isolation ./bindings/python
+  # Without build isolation: the environment's maturin (on PATH for pip's build hook)
+  # builds it, instead of one pip downloads into a build environment of its own.
+  PATH="$env_dir/bin:$PATH" CARGO_TARGET_DIR="$PWD/target" \
+    "$env_dir/bin/pip" install -q --no-build-isolation ./bindings/python
 fi
 if [[ " $stages " == *" test "* ]]; then
   (( captum )) && export RIA_CAPTUM=1
   export RIA_NOTEBOOK=1
   # The engine's own binary, for the tests that hold the package to the command line.
   cargo build --release --quiet
-  "$env_dir/bin/python" -m pytest -q -W ignore::DeprecationWarning bindings/python/tests
+  # Two workers, each file's tests on one (its module fixtures made once): the notebook
+  # beside the other files, whose ria calls fill the cores the notebook's kernel start,
+  # imports and plotting leave idle.
+  "$env_dir/bin/python" -m pytest -q -n 2 --dist loadfile -W ignore::DeprecationWarning bindings/python/tests
 fi
