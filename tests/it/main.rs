@@ -1,11 +1,12 @@
 //! The integration tests: each file a module, compiled into the library's unit-test
 //! harness (src/lib.rs includes this file under `cfg(test)`), not into a test binary of
 //! their own. They reach the engine by its public paths (`ria::…`, which `extern crate
-//! self as ria` gives them) as a user's crate would; a binary of their own would compile
-//! every generic function they instantiate a second time and link and optimize a second
-//! copy of the engine (measured on the 2-core AVX2 EPYC: 148 s of CI's compile), and would
-//! run after the unit tests, its long tests alone on the cores at the end. The tests that
-//! run the `ria` binary find it beside their own (common.rs, `binary`).
+//! self as ria` gives them) as a user's crate would. In a binary of their own they ran
+//! after the unit tests, and each harness ended with its longest tests alone on the
+//! cores; in one harness the 333 tests share both cores to the end (measured on the
+//! 2-core AVX2 EPYC: 233–243 s against 330–360 s for the two). The compile is the same
+//! either way (505 against 508 s of CPU for ria's crates). The tests that run the `ria`
+//! binary find it beside their own (common.rs, `binary`).
 
 mod attribution;
 mod bad_input;
