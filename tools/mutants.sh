@@ -6,8 +6,8 @@
 #   tools/mutants.sh --summary [AREA...]    only the table of the last run's results
 # Each area runs in two passes, on a copy of the tree (the working tree is never touched):
 #   1. every mutant against the library's unit tests: a mutant costs one rebuild of the
-#      library's test binary (which holds tests/it too, so about twice the library's
-#      compile) and a two-second test run;
+#      library's test binary (which holds tests/it too: 263 s against 150 s of compile
+#      on the 2-core AVX2 EPYC) and a two-second test run;
 #   2. the mutants that survived, against the integration tests named for the area below
 #      (--iterate skips the mutants pass 1 caught). tests/it is compiled into the
 #      library's test binary (tests/it/main.rs), so pass 1 skips its modules (`integration::`)
