@@ -43,7 +43,7 @@ pub fn binary() -> &'static Path {
 }
 
 /// Every `.rs` file under `dir`, into `out`.
-fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
+pub fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     for entry in std::fs::read_dir(dir).expect("a source folder") {
         let path = entry.expect("a source folder's entry").path();
         if path.is_dir() {

@@ -4,8 +4,9 @@
 //! self as ria` gives them) as a user's crate would. In a binary of their own they ran
 //! after the unit tests, and each harness ended with its longest tests alone on the
 //! cores; in one harness the 333 tests share both cores to the end (measured on the
-//! 2-core AVX2 EPYC: 233–243 s against 330–360 s for the two). The compile is the same
-//! either way (505 against 508 s of CPU for ria's crates). The tests that run the `ria`
+//! 2-core AVX2 EPYC: 211 and 244 s, and 338 s on a busy run, against 306–335 s for the
+//! two in earlier CI runs). The compile is the same either way (505 against 508 s of CPU
+//! for ria's crates). The tests that run the `ria`
 //! binary find it beside their own (common.rs, `binary`).
 
 mod attribution;

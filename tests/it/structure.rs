@@ -9,19 +9,13 @@ use std::path::Path;
 
 /// src/-relative file → its text, without its `#[cfg(test)] mod tests` part.
 fn sources(root: &Path) -> BTreeMap<String, String> {
+    let mut files = Vec::new();
+    super::common::rust_files(root, &mut files);
     let mut out = BTreeMap::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(dir) = stack.pop() {
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
-            if path.is_dir() {
-                stack.push(path);
-            } else if path.extension().is_some_and(|e| e == "rs") && path.file_name().unwrap() != "tests.rs" {
-                let text = std::fs::read_to_string(&path).unwrap();
-                let code = text.split("#[cfg(test)]\nmod tests").next().unwrap().to_string();
-                out.insert(path.strip_prefix(root).unwrap().to_string_lossy().replace('\\', "/"), code);
-            }
-        }
+    for path in files.into_iter().filter(|p| p.file_name().unwrap() != "tests.rs") {
+        let text = std::fs::read_to_string(&path).unwrap();
+        let code = text.split("#[cfg(test)]\nmod tests").next().unwrap().to_string();
+        out.insert(path.strip_prefix(root).unwrap().to_string_lossy().replace('\\', "/"), code);
     }
     out
 }
